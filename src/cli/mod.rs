@@ -1,0 +1,199 @@
+//! Command-line entry points: parse arguments (clap), read files, call the
+//! library, write results. Errors go to stderr with a non-zero exit code.
+
+mod reproduce;
+
+use std::io::{IsTerminal, Write};
+use std::ops::ControlFlow;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+
+use torquelab::spec::{Limits, Problem, SimulationSpec, parse_spec};
+use torquelab::{output, presets, sim};
+
+#[derive(Parser)]
+#[command(
+    name = "torquelab",
+    version,
+    about = "Simulate robot manipulators under model-based tracking control"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run one simulation from a spec file or a preset and print the result.
+    Run(RunArgs),
+    /// List the presets, or print one preset's spec as JSON.
+    Presets {
+        /// Print this preset's full spec.
+        name: Option<String>,
+    },
+    /// Regenerate docs/reproduction.md and its figures from simulations.
+    Reproduce {
+        /// Output directory (the page goes to DIR/reproduction.md, figures to DIR/figures).
+        #[arg(long, default_value = "docs")]
+        out: PathBuf,
+    },
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Spec file (JSON); `-` reads standard input.
+    #[arg(conflicts_with = "preset", required_unless_present = "preset")]
+    spec: Option<PathBuf>,
+    /// Run a preset instead of a file.
+    #[arg(long)]
+    preset: Option<String>,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Json)]
+    format: Format,
+    /// Write the result here instead of standard output.
+    #[arg(long, short)]
+    output: Option<PathBuf>,
+    /// Most integration steps a run may take.
+    #[arg(long, default_value_t = Limits::default().max_steps)]
+    max_steps: u64,
+    /// Never show a progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Format {
+    Json,
+    Csv,
+}
+
+/// Entry point.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let outcome = match cli.command {
+        Command::Run(args) => run(args),
+        Command::Presets { name } => list_presets(name),
+        Command::Reproduce { out } => reproduce::write(&out).map(|()| ExitCode::SUCCESS),
+    };
+    outcome.unwrap_or_else(|err| {
+        eprintln!("error: {err:#}");
+        ExitCode::FAILURE
+    })
+}
+
+/// Exit code for a spec that fails parsing or validation.
+const INVALID_SPEC: u8 = 2;
+
+fn print_problems(problems: &[Problem]) -> ExitCode {
+    eprintln!(
+        "error: the spec is invalid ({} problem{}):",
+        problems.len(),
+        if problems.len() == 1 { "" } else { "s" }
+    );
+    for p in problems {
+        eprintln!("  {p}");
+    }
+    ExitCode::from(INVALID_SPEC)
+}
+
+fn load_spec(args: &RunArgs) -> anyhow::Result<Result<SimulationSpec, Problem>> {
+    if let Some(name) = &args.preset {
+        return match presets::find(name) {
+            Some(p) => Ok(Ok(p.spec)),
+            None => bail!("no preset named {name:?}; `torquelab presets` lists them"),
+        };
+    }
+    let path = args
+        .spec
+        .as_ref()
+        .expect("clap requires a spec or a preset");
+    let text = if path.as_os_str() == "-" {
+        std::io::read_to_string(std::io::stdin()).context("reading the spec from standard input")?
+    } else {
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?
+    };
+    Ok(parse_spec(&text))
+}
+
+fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
+    let spec = match load_spec(&args)? {
+        Ok(spec) => spec,
+        Err(problem) => return Ok(print_problems(&[problem])),
+    };
+    let limits = Limits {
+        max_steps: args.max_steps,
+        ..Limits::default()
+    };
+    let prepared = match sim::prepare(&spec, &limits) {
+        Ok(p) => p,
+        Err(problems) => return Ok(print_problems(&problems)),
+    };
+    let show_bar = !args.quiet
+        && std::io::stderr().is_terminal()
+        && spec.simulation.t_end / spec.simulation.dt > 2e5;
+    let mut bar = ProgressBar::new(show_bar);
+    let result = sim::run(prepared, &mut bar);
+    bar.0.finish_and_clear();
+    if result.status != sim::RunStatus::Completed {
+        eprintln!("warning: {}", result.message);
+    }
+    let body = match args.format {
+        Format::Json => serde_json::to_string(&result)?,
+        Format::Csv => output::series_csv(&result),
+    };
+    match &args.output {
+        Some(path) => {
+            std::fs::write(path, body).with_context(|| format!("writing {}", path.display()))?
+        }
+        None => {
+            let mut out = std::io::stdout().lock();
+            out.write_all(body.as_bytes())?;
+            out.write_all(b"\n")?;
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A terminal progress bar over simulated time (indicatif), hidden when not wanted.
+struct ProgressBar(indicatif::ProgressBar);
+
+impl ProgressBar {
+    fn new(visible: bool) -> Self {
+        if !visible {
+            return Self(indicatif::ProgressBar::hidden());
+        }
+        let bar = indicatif::ProgressBar::new(1000);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:40} {percent:>3}% simulated, {elapsed} elapsed, ETA {eta}",
+            )
+            .expect("static template"),
+        );
+        Self(bar)
+    }
+}
+
+impl sim::Observer for ProgressBar {
+    fn progress(&mut self, t: f64, t_end: f64) -> ControlFlow<()> {
+        self.0.set_position((1000.0 * t / t_end) as u64);
+        ControlFlow::Continue(())
+    }
+}
+
+fn list_presets(name: Option<String>) -> anyhow::Result<ExitCode> {
+    match name {
+        Some(name) => match presets::find(&name) {
+            Some(p) => println!("{}", serde_json::to_string_pretty(&p.spec)?),
+            None => bail!("no preset named {name:?}; `torquelab presets` lists them"),
+        },
+        None => {
+            for p in presets::all() {
+                println!("{:<28} {}", p.name, p.description);
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

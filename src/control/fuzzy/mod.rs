@@ -1,0 +1,194 @@
+//! The adaptive fuzzy compensator of Section 3: rho_hat = W_hat xi(z) (eq. 16),
+//! tau_c = -M0(q) rho_hat (eq. 17), and the update law (21)
+//! W_hat_dot = Gamma^-1 B^T P x xi^T, with P from eq. (22).
+
+mod basis;
+
+pub use basis::{BasisWorkspace, FuzzyBasis};
+
+use nalgebra::{DMatrix, DVector};
+
+use super::riccati::{self, RiccatiError, RiccatiSolution};
+use crate::spec::{CtcFuzzySpec, FuzzySignal, GammaConvention, RiccatiQ};
+
+/// The compensator's constant data. Its state W_hat (n x N, row-major) lives
+/// in the integrated state vector.
+#[derive(Debug, Clone)]
+pub struct FuzzyCompensator {
+    /// The fuzzy basis xi(z).
+    pub basis: FuzzyBasis,
+    /// Signals feeding z, each giving one input per joint.
+    pub signals: Vec<FuzzySignal>,
+    /// Per-joint adaptation rate: 1 / Gamma_i (inverse-gain convention) or Gamma_i (rate).
+    adaptation_rate: Vec<f64>,
+    /// The solution of eq. (22).
+    pub riccati: RiccatiSolution,
+    projection_radius: Option<f64>,
+    sigma: f64,
+    initial_weights: Vec<f64>,
+    n: usize,
+}
+
+/// Scratch space of the compensator.
+#[derive(Debug, Clone)]
+pub struct FuzzyWorkspace {
+    /// z of eq. (14).
+    pub z: Vec<f64>,
+    /// xi(z).
+    pub xi: Vec<f64>,
+    basis: BasisWorkspace,
+    /// B^T P x.
+    s: Vec<f64>,
+}
+
+impl FuzzyCompensator {
+    /// Builds a validated spec for `n` joints; fails when eq. (22) has no solution.
+    pub fn new(spec: &CtcFuzzySpec, n: usize) -> Result<Self, RiccatiError> {
+        let sets: Vec<_> = (0..spec.input_count(n))
+            .map(|i| spec.sets_of_input(i))
+            .collect();
+        let basis = FuzzyBasis::new(&sets, spec.rules, spec.normalisation);
+        let riccati = riccati::solve(&spec.kp, &spec.kv, &q_matrix(&spec.riccati_q, n))?;
+        let adaptation_rate = spec
+            .gamma
+            .iter()
+            .map(|&g| match spec.gamma_convention {
+                GammaConvention::InverseGain => 1.0 / g,
+                GammaConvention::Rate => g,
+            })
+            .collect();
+        let size = basis.size();
+        let initial_weights = match &spec.initial_weights {
+            Some(rows) => rows.iter().flatten().copied().collect(),
+            None => vec![0.0; n * size],
+        };
+        Ok(Self {
+            basis,
+            signals: spec.inputs.clone(),
+            adaptation_rate,
+            riccati,
+            projection_radius: spec.projection_radius,
+            sigma: spec.sigma.unwrap_or(0.0),
+            initial_weights,
+            n,
+        })
+    }
+
+    /// Length of the compensator state (n N).
+    pub fn state_len(&self) -> usize {
+        self.n * self.basis.size()
+    }
+
+    /// W_hat(0), row-major.
+    pub fn initial_state(&self) -> &[f64] {
+        &self.initial_weights
+    }
+
+    /// Scratch space sized for this compensator.
+    pub fn workspace(&self) -> FuzzyWorkspace {
+        FuzzyWorkspace {
+            z: vec![0.0; self.basis.input_count()],
+            xi: vec![0.0; self.basis.size()],
+            basis: self.basis.workspace(),
+            s: vec![0.0; self.n],
+        }
+    }
+
+    /// Fills z (eq. 14) from the signals the controller sees.
+    pub fn fill_inputs(&self, ws: &mut FuzzyWorkspace, values: &Signals<'_>) {
+        let n = self.n;
+        for (s, kind) in self.signals.iter().enumerate() {
+            let v = values.get(*kind);
+            ws.z[s * n..(s + 1) * n].copy_from_slice(v.as_slice());
+        }
+    }
+
+    /// Evaluates rho_hat = W_hat xi(z) and the update law dW_hat/dt.
+    /// `x` is [e; edot]; `w` and `dw` are W_hat and its derivative, row-major.
+    pub fn evaluate(
+        &self,
+        ws: &mut FuzzyWorkspace,
+        x: &[f64],
+        w: &[f64],
+        dw: &mut [f64],
+        rho_hat: &mut DVector<f64>,
+    ) {
+        let n = self.n;
+        let size = self.basis.size();
+        self.basis.evaluate(&ws.z, &mut ws.basis, &mut ws.xi);
+        let p = &self.riccati.p;
+        for i in 0..n {
+            let row = &w[i * size..(i + 1) * size];
+            rho_hat[i] = row.iter().zip(&ws.xi).map(|(a, b)| a * b).sum();
+            ws.s[i] = (0..2 * n).map(|k| p[(n + i, k)] * x[k]).sum();
+        }
+        for i in 0..n {
+            let gain = self.adaptation_rate[i] * ws.s[i];
+            for j in 0..size {
+                dw[i * size + j] = gain * ws.xi[j] - self.sigma * w[i * size + j];
+            }
+        }
+        if let Some(radius) = self.projection_radius {
+            project(w, dw, radius);
+        }
+    }
+
+    /// x^T P x.
+    pub fn lyapunov(&self, x: &[f64]) -> f64 {
+        let p = &self.riccati.p;
+        let m = x.len();
+        (0..m)
+            .map(|i| x[i] * (0..m).map(|k| p[(i, k)] * x[k]).sum::<f64>())
+            .sum()
+    }
+}
+
+/// Projection onto the Frobenius ball ||W|| <= radius: on or outside the
+/// boundary, the outward component of dW is removed.
+fn project(w: &[f64], dw: &mut [f64], radius: f64) {
+    let norm2: f64 = w.iter().map(|v| v * v).sum();
+    if norm2 < radius * radius {
+        return;
+    }
+    let outward: f64 = w.iter().zip(dw.iter()).map(|(a, b)| a * b).sum();
+    if outward > 0.0 {
+        let k = outward / norm2;
+        for (d, a) in dw.iter_mut().zip(w) {
+            *d -= k * a;
+        }
+    }
+}
+
+/// The signals the controller sees, for building z.
+pub struct Signals<'a> {
+    /// Acceleration (from `acceleration_source`).
+    pub qddot: &'a DVector<f64>,
+    /// Measured velocity.
+    pub qdot: &'a DVector<f64>,
+    /// Measured position.
+    pub q: &'a DVector<f64>,
+    /// Error.
+    pub e: &'a DVector<f64>,
+    /// Error rate.
+    pub edot: &'a DVector<f64>,
+}
+
+impl Signals<'_> {
+    fn get(&self, kind: FuzzySignal) -> &DVector<f64> {
+        match kind {
+            FuzzySignal::Qddot => self.qddot,
+            FuzzySignal::Qdot => self.qdot,
+            FuzzySignal::Q => self.q,
+            FuzzySignal::E => self.e,
+            FuzzySignal::Edot => self.edot,
+        }
+    }
+}
+
+/// Q of eq. (22) as a matrix.
+pub fn q_matrix(q: &RiccatiQ, n: usize) -> DMatrix<f64> {
+    match q {
+        RiccatiQ::Diagonal(d) => DMatrix::from_diagonal(&DVector::from_column_slice(d)),
+        RiccatiQ::Full(rows) => DMatrix::from_fn(2 * n, 2 * n, |i, j| rows[i][j]),
+    }
+}

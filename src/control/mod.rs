@@ -1,0 +1,321 @@
+//! Tracking controllers: PD, PID, CTC (eq. 9), and CTC with a fuzzy (eqs. 12-22)
+//! or sliding-mode compensator. Controllers read the nominal model only and the
+//! measured state; they never see the actual plant.
+
+pub mod fuzzy;
+pub mod riccati;
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::model::{Arm, Dynamics};
+use crate::spec::{AccelerationSource, ControllerSpec};
+use crate::trajectory::Reference;
+use fuzzy::{FuzzyCompensator, FuzzyWorkspace, Signals};
+use riccati::RiccatiError;
+
+/// A controller's constant data.
+#[derive(Debug, Clone)]
+pub enum Controller {
+    /// PD, optionally with nominal gravity compensation.
+    Pd {
+        kp: Vec<f64>,
+        kv: Vec<f64>,
+        gravity: bool,
+    },
+    /// PID with a clamped integral; state: integral of e (n).
+    Pid {
+        kp: Vec<f64>,
+        ki: Vec<f64>,
+        kv: Vec<f64>,
+        limit: f64,
+        gravity: bool,
+    },
+    /// CTC of eq. (9).
+    Ctc { kp: Vec<f64>, kv: Vec<f64> },
+    /// CTC plus fuzzy compensator; state: W_hat (n x N).
+    CtcFuzzy {
+        kp: Vec<f64>,
+        kv: Vec<f64>,
+        compensator: Box<FuzzyCompensator>,
+        acceleration: AccelerationSource,
+    },
+    /// CTC plus sliding-mode compensator with boundary layer.
+    CtcSmc {
+        kp: Vec<f64>,
+        kv: Vec<f64>,
+        lambda: Vec<f64>,
+        gain: Vec<f64>,
+        boundary: Vec<f64>,
+    },
+}
+
+/// What the controller is given at one instant.
+pub struct ControlInput<'a> {
+    /// Measured q.
+    pub q: &'a DVector<f64>,
+    /// Measured qdot.
+    pub qdot: &'a DVector<f64>,
+    /// The plant acceleration held from the previous sample.
+    pub qddot_held: &'a DVector<f64>,
+    /// q_d, qd_dot, qd_ddot.
+    pub reference: &'a Reference,
+}
+
+/// What the controller produces.
+#[derive(Debug, Clone)]
+pub struct ControlOutput {
+    /// tau = tau0 + tau_c (before saturation), N m.
+    pub tau: DVector<f64>,
+    /// Base law (CTC part), N m.
+    pub tau0: DVector<f64>,
+    /// Compensator part, N m.
+    pub tau_c: DVector<f64>,
+    /// The compensator's estimate of rho, rad/s^2.
+    pub rho_hat: DVector<f64>,
+}
+
+impl ControlOutput {
+    /// Zeroed buffers for `n` joints.
+    pub fn zeros(n: usize) -> Self {
+        Self {
+            tau: DVector::zeros(n),
+            tau0: DVector::zeros(n),
+            tau_c: DVector::zeros(n),
+            rho_hat: DVector::zeros(n),
+        }
+    }
+}
+
+/// Scratch space of a controller.
+#[derive(Debug, Clone)]
+pub struct ControlWorkspace {
+    m0: DMatrix<f64>,
+    h0: DVector<f64>,
+    /// e = q - q_d (measured).
+    pub e: DVector<f64>,
+    /// edot = qdot - qd_dot (measured).
+    pub edot: DVector<f64>,
+    /// [e; edot].
+    pub x: Vec<f64>,
+    v: DVector<f64>,
+    fuzzy: Option<FuzzyWorkspace>,
+}
+
+impl Controller {
+    /// Builds a validated spec for `n` joints. Fails only when the fuzzy
+    /// compensator's eq. (22) has no solution.
+    pub fn from_spec(spec: &ControllerSpec, n: usize) -> Result<Self, RiccatiError> {
+        Ok(match spec {
+            ControllerSpec::Pd(s) => Controller::Pd {
+                kp: s.kp.clone(),
+                kv: s.kv.clone(),
+                gravity: s.gravity_compensation,
+            },
+            ControllerSpec::Pid(s) => Controller::Pid {
+                kp: s.kp.clone(),
+                ki: s.ki.clone(),
+                kv: s.kv.clone(),
+                limit: s.integral_limit,
+                gravity: s.gravity_compensation,
+            },
+            ControllerSpec::Ctc(g) => Controller::Ctc {
+                kp: g.kp.clone(),
+                kv: g.kv.clone(),
+            },
+            ControllerSpec::CtcFuzzy(s) => Controller::CtcFuzzy {
+                kp: s.kp.clone(),
+                kv: s.kv.clone(),
+                compensator: Box::new(FuzzyCompensator::new(s, n)?),
+                acceleration: s.acceleration_source,
+            },
+            ControllerSpec::CtcSmc(s) => Controller::CtcSmc {
+                kp: s.kp.clone(),
+                kv: s.kv.clone(),
+                lambda: s.lambda.clone(),
+                gain: s.gain.clone(),
+                boundary: s.boundary_layer.clone(),
+            },
+        })
+    }
+
+    /// Length of the controller's integrated state.
+    pub fn state_len(&self, n: usize) -> usize {
+        match self {
+            Controller::Pid { .. } => n,
+            Controller::CtcFuzzy { compensator, .. } => compensator.state_len(),
+            _ => 0,
+        }
+    }
+
+    /// Writes the initial controller state.
+    pub fn initial_state(&self, out: &mut [f64]) {
+        match self {
+            Controller::CtcFuzzy { compensator, .. } => {
+                out.copy_from_slice(compensator.initial_state())
+            }
+            _ => out.fill(0.0),
+        }
+    }
+
+    /// The fuzzy compensator, if any.
+    pub fn fuzzy(&self) -> Option<&FuzzyCompensator> {
+        match self {
+            Controller::CtcFuzzy { compensator, .. } => Some(compensator),
+            _ => None,
+        }
+    }
+
+    /// Scratch space for `n` joints.
+    pub fn workspace(&self, n: usize) -> ControlWorkspace {
+        ControlWorkspace {
+            m0: DMatrix::zeros(n, n),
+            h0: DVector::zeros(n),
+            e: DVector::zeros(n),
+            edot: DVector::zeros(n),
+            x: vec![0.0; 2 * n],
+            v: DVector::zeros(n),
+            fuzzy: self.fuzzy().map(FuzzyCompensator::workspace),
+        }
+    }
+
+    /// Evaluates the control law: writes the torques into `out` and the
+    /// controller-state derivative into `dstate`.
+    pub fn compute(
+        &self,
+        nominal: &Arm,
+        ws: &mut ControlWorkspace,
+        input: &ControlInput<'_>,
+        state: &[f64],
+        dstate: &mut [f64],
+        out: &mut ControlOutput,
+    ) {
+        let n = input.q.len();
+        let r = input.reference;
+        for i in 0..n {
+            ws.e[i] = input.q[i] - r.q[i];
+            ws.edot[i] = input.qdot[i] - r.qdot[i];
+            ws.x[i] = ws.e[i];
+            ws.x[n + i] = ws.edot[i];
+        }
+        out.tau_c.fill(0.0);
+        out.rho_hat.fill(0.0);
+        match self {
+            Controller::Pd { kp, kv, gravity } => {
+                pd(ws, kp, kv, &mut out.tau0);
+                add_gravity(nominal, *gravity, input.q, ws, &mut out.tau0);
+            }
+            Controller::Pid {
+                kp,
+                ki,
+                kv,
+                limit,
+                gravity,
+            } => {
+                pd(ws, kp, kv, &mut out.tau0);
+                for i in 0..n {
+                    let integral = state[i].clamp(-limit, *limit);
+                    out.tau0[i] -= ki[i] * integral;
+                    let winding_up = state[i].abs() >= *limit && ws.e[i] * state[i] > 0.0;
+                    dstate[i] = if winding_up { 0.0 } else { ws.e[i] };
+                }
+                add_gravity(nominal, *gravity, input.q, ws, &mut out.tau0);
+            }
+            Controller::Ctc { kp, kv } => ctc(nominal, ws, input, kp, kv, &mut out.tau0),
+            Controller::CtcFuzzy {
+                kp,
+                kv,
+                compensator,
+                acceleration,
+            } => {
+                ctc(nominal, ws, input, kp, kv, &mut out.tau0);
+                let qddot = match acceleration {
+                    AccelerationSource::PreviousSample => input.qddot_held,
+                    AccelerationSource::Desired => &r.qddot,
+                };
+                let fz = ws.fuzzy.as_mut().expect("fuzzy workspace");
+                let signals = Signals {
+                    qddot,
+                    qdot: input.qdot,
+                    q: input.q,
+                    e: &ws.e,
+                    edot: &ws.edot,
+                };
+                compensator.fill_inputs(fz, &signals);
+                compensator.evaluate(fz, &ws.x, state, dstate, &mut out.rho_hat);
+                // eq. (17): tau_c = -M0(q) rho_hat.
+                ws.m0.mul_to(&out.rho_hat, &mut out.tau_c);
+                out.tau_c.neg_mut();
+            }
+            Controller::CtcSmc {
+                kp,
+                kv,
+                lambda,
+                gain,
+                boundary,
+            } => {
+                ctc(nominal, ws, input, kp, kv, &mut out.tau0);
+                for i in 0..n {
+                    let s = ws.edot[i] + lambda[i] * ws.e[i];
+                    let sat = if boundary[i] > 0.0 {
+                        (s / boundary[i]).clamp(-1.0, 1.0)
+                    } else {
+                        sign(s)
+                    };
+                    out.rho_hat[i] = gain[i] * sat;
+                }
+                ws.m0.mul_to(&out.rho_hat, &mut out.tau_c);
+                out.tau_c.neg_mut();
+            }
+        }
+        out.tau.copy_from(&out.tau0);
+        out.tau += &out.tau_c;
+    }
+}
+
+fn sign(s: f64) -> f64 {
+    if s > 0.0 {
+        1.0
+    } else if s < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// tau = -Kp e - Kv edot.
+fn pd(ws: &ControlWorkspace, kp: &[f64], kv: &[f64], tau: &mut DVector<f64>) {
+    for i in 0..tau.len() {
+        tau[i] = -kp[i] * ws.e[i] - kv[i] * ws.edot[i];
+    }
+}
+
+fn add_gravity(
+    nominal: &Arm,
+    on: bool,
+    q: &DVector<f64>,
+    ws: &mut ControlWorkspace,
+    tau: &mut DVector<f64>,
+) {
+    if on {
+        nominal.gravity(q, &mut ws.h0);
+        *tau += &ws.h0;
+    }
+}
+
+/// eq. (9): tau0 = M0(q)(qd_ddot - Kv edot - Kp e) + H0(q, qdot). Leaves M0(q) in `ws.m0`.
+fn ctc(
+    nominal: &Arm,
+    ws: &mut ControlWorkspace,
+    input: &ControlInput<'_>,
+    kp: &[f64],
+    kv: &[f64],
+    tau0: &mut DVector<f64>,
+) {
+    for i in 0..kp.len() {
+        ws.v[i] = input.reference.qddot[i] - kv[i] * ws.edot[i] - kp[i] * ws.e[i];
+    }
+    nominal.mass_matrix(input.q, &mut ws.m0);
+    nominal.bias(input.q, input.qdot, &mut ws.h0);
+    ws.m0.mul_to(&ws.v, tau0);
+    *tau0 += &ws.h0;
+}

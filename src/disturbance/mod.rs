@@ -1,0 +1,233 @@
+//! Unmodelled dynamics f(q, qdot, t) of eq. (5) and measurement noise.
+//!
+//! Torque terms are summed into f, which enters the plant on the left-hand
+//! side (M qddot + C qdot + G + f = tau). Noise is drawn from a counter-based
+//! stream: the sample held over period k depends only on (seed, k), so the
+//! same seed gives the same run whatever the integrator or its stage order.
+
+use nalgebra::DVector;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::spec::DisturbanceSpec;
+
+/// One torque term of f.
+#[derive(Debug, Clone)]
+enum Term {
+    Paper,
+    Sinusoid {
+        amplitude: Vec<f64>,
+        omega: Vec<f64>,
+        phase: Vec<f64>,
+    },
+    Step {
+        magnitude: Vec<f64>,
+        at: f64,
+    },
+    Viscous(Vec<f64>),
+    Coulomb {
+        level: Vec<f64>,
+        sharpness: f64,
+    },
+    Stribeck {
+        coulomb: Vec<f64>,
+        stiction: Vec<f64>,
+        velocity: Vec<f64>,
+        viscous: Vec<f64>,
+        sharpness: f64,
+    },
+    Noise(HeldGaussian),
+}
+
+/// All disturbances of a run, with their noise caches.
+#[derive(Debug, Clone, Default)]
+pub struct Disturbances {
+    terms: Vec<Term>,
+    measurement: Option<HeldGaussian>,
+}
+
+impl Disturbances {
+    /// Builds a validated list for `n` joints.
+    pub fn from_spec(specs: &[DisturbanceSpec], n: usize) -> Self {
+        let mut out = Self::default();
+        for s in specs {
+            let term = match s {
+                DisturbanceSpec::Paper => Term::Paper,
+                DisturbanceSpec::Sinusoid {
+                    amplitude,
+                    omega,
+                    phase,
+                } => Term::Sinusoid {
+                    amplitude: amplitude.clone(),
+                    omega: omega.clone(),
+                    phase: phase.clone().unwrap_or_else(|| vec![0.0; n]),
+                },
+                DisturbanceSpec::Step { magnitude, at } => Term::Step {
+                    magnitude: magnitude.clone(),
+                    at: *at,
+                },
+                DisturbanceSpec::Viscous { coefficient } => Term::Viscous(coefficient.clone()),
+                DisturbanceSpec::Coulomb { level, sharpness } => Term::Coulomb {
+                    level: level.clone(),
+                    sharpness: *sharpness,
+                },
+                DisturbanceSpec::Stribeck {
+                    coulomb,
+                    stiction,
+                    stribeck_velocity,
+                    viscous,
+                    sharpness,
+                } => Term::Stribeck {
+                    coulomb: coulomb.clone(),
+                    stiction: stiction.clone(),
+                    velocity: stribeck_velocity.clone(),
+                    viscous: viscous.clone().unwrap_or_else(|| vec![0.0; n]),
+                    sharpness: *sharpness,
+                },
+                DisturbanceSpec::TorqueNoise {
+                    std,
+                    sample_period,
+                    seed,
+                } => Term::Noise(HeldGaussian::new(*seed, *sample_period, std.clone())),
+                DisturbanceSpec::MeasurementNoise {
+                    q_std,
+                    qdot_std,
+                    sample_period,
+                    seed,
+                } => {
+                    let std = q_std.iter().chain(qdot_std).copied().collect();
+                    out.measurement = Some(HeldGaussian::new(*seed, *sample_period, std));
+                    continue;
+                }
+            };
+            out.terms.push(term);
+        }
+        out
+    }
+
+    /// True when no torque term is present.
+    pub fn is_torque_free(&self) -> bool {
+        self.terms.is_empty()
+    }
+
+    /// Writes f(qdot, t) into `f` (no term here depends on q).
+    pub fn load_torque(&mut self, t: f64, qdot: &DVector<f64>, f: &mut DVector<f64>) {
+        f.fill(0.0);
+        for term in &mut self.terms {
+            match term {
+                Term::Paper => {
+                    let (s, c) = t.sin_cos();
+                    f[0] += s;
+                    f[1] += c;
+                }
+                Term::Sinusoid {
+                    amplitude,
+                    omega,
+                    phase,
+                } => {
+                    for i in 0..f.len() {
+                        f[i] += amplitude[i] * (omega[i] * t + phase[i]).sin();
+                    }
+                }
+                Term::Step { magnitude, at } if t >= *at => {
+                    for (fi, m) in f.iter_mut().zip(magnitude.iter()) {
+                        *fi += m;
+                    }
+                }
+                Term::Step { .. } => {}
+                Term::Viscous(b) => {
+                    for i in 0..f.len() {
+                        f[i] += b[i] * qdot[i];
+                    }
+                }
+                Term::Coulomb { level, sharpness } => {
+                    for i in 0..f.len() {
+                        f[i] += level[i] * (*sharpness * qdot[i]).tanh();
+                    }
+                }
+                Term::Stribeck {
+                    coulomb,
+                    stiction,
+                    velocity,
+                    viscous,
+                    sharpness,
+                } => {
+                    for i in 0..f.len() {
+                        let v = qdot[i] / velocity[i];
+                        let level = coulomb[i] + (stiction[i] - coulomb[i]) * (-v * v).exp();
+                        f[i] += level * (*sharpness * qdot[i]).tanh() + viscous[i] * qdot[i];
+                    }
+                }
+                Term::Noise(noise) => {
+                    for (fi, w) in f.iter_mut().zip(noise.sample(t)) {
+                        *fi += w;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Writes the measured state the controller sees.
+    pub fn measure(
+        &mut self,
+        t: f64,
+        q: &DVector<f64>,
+        qdot: &DVector<f64>,
+        q_meas: &mut DVector<f64>,
+        qdot_meas: &mut DVector<f64>,
+    ) {
+        q_meas.copy_from(q);
+        qdot_meas.copy_from(qdot);
+        if let Some(noise) = &mut self.measurement {
+            let n = q.len();
+            let w = noise.sample(t);
+            for i in 0..n {
+                q_meas[i] += w[i];
+                qdot_meas[i] += w[n + i];
+            }
+        }
+    }
+}
+
+/// Zero-mean Gaussian samples with per-channel standard deviations, held over
+/// `period`; the sample for period k is a pure function of (seed, k).
+#[derive(Debug, Clone)]
+pub struct HeldGaussian {
+    seed: u64,
+    period: f64,
+    std: Vec<f64>,
+    index: Option<i64>,
+    value: Vec<f64>,
+}
+
+impl HeldGaussian {
+    /// A new stream.
+    pub fn new(seed: u64, period: f64, std: Vec<f64>) -> Self {
+        let value = vec![0.0; std.len()];
+        Self {
+            seed,
+            period,
+            std,
+            index: None,
+            value,
+        }
+    }
+
+    /// The sample held at time `t`.
+    pub fn sample(&mut self, t: f64) -> &[f64] {
+        let k = (t / self.period + 1e-9).floor() as i64;
+        if self.index != Some(k) {
+            let mut key = [0u8; 32];
+            key[..8].copy_from_slice(&self.seed.to_le_bytes());
+            key[8..16].copy_from_slice(&k.to_le_bytes());
+            let mut rng = ChaCha8Rng::from_seed(key);
+            for (v, s) in self.value.iter_mut().zip(&self.std) {
+                let z: f64 = StandardNormal.sample(&mut rng);
+                *v = s * z;
+            }
+            self.index = Some(k);
+        }
+        &self.value
+    }
+}

@@ -1,0 +1,95 @@
+//! The paper's two-link planar elbow (Section 4), in closed form.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::Dynamics;
+use crate::spec::TwoLinkParams;
+
+/// Closed-form dynamics of the two-link planar elbow. With centre-of-mass
+/// offsets lc_i (the paper: lc_i = l_i / 2):
+///
+/// - theta1 = I1 + m1 lc1^2 + m2 l1^2, theta2 = m2 l1 lc2, theta3 = I2 + m2 lc2^2
+/// - M = [[theta1 + theta3 + 2 theta2 cos q2, theta3 + theta2 cos q2], [theta3 + theta2 cos q2, theta3]]
+/// - C = [[-theta2 s2 qdot2, -theta2 s2 (qdot1 + qdot2)], [theta2 s2 qdot1, 0]], s2 = sin q2
+/// - G = [g111 + g12, g12], g111 = (m1 lc1 + m2 l1) g cos q1, g12 = m2 lc2 g cos(q1 + q2)
+///
+/// which is the paper's printed form for lc_i = l_i / 2.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TwoLinkPlanar {
+    /// theta1 = I1 + m1 lc1^2 + m2 l1^2, kg m^2.
+    pub theta1: f64,
+    /// theta2 = m2 l1 lc2, kg m^2.
+    pub theta2: f64,
+    /// theta3 = I2 + m2 lc2^2, kg m^2.
+    pub theta3: f64,
+    /// (m1 lc1 + m2 l1) g, N m.
+    pub gravity1: f64,
+    /// m2 lc2 g, N m.
+    pub gravity2: f64,
+}
+
+impl TwoLinkPlanar {
+    /// Derives the model constants from physical parameters.
+    pub fn new(p: &TwoLinkParams) -> Self {
+        let lc1 = p.lc1.unwrap_or(p.l1 / 2.0);
+        let lc2 = p.lc2.unwrap_or(p.l2 / 2.0);
+        Self {
+            theta1: p.i1 + p.m1 * lc1 * lc1 + p.m2 * p.l1 * p.l1,
+            theta2: p.m2 * p.l1 * lc2,
+            theta3: p.i2 + p.m2 * lc2 * lc2,
+            gravity1: (p.m1 * lc1 + p.m2 * p.l1) * p.g,
+            gravity2: p.m2 * lc2 * p.g,
+        }
+    }
+}
+
+impl Dynamics for TwoLinkPlanar {
+    fn dof(&self) -> usize {
+        2
+    }
+
+    fn mass_matrix(&self, q: &DVector<f64>, m: &mut DMatrix<f64>) {
+        let c2 = q[1].cos();
+        let off = self.theta3 + self.theta2 * c2;
+        m[(0, 0)] = self.theta1 + self.theta3 + 2.0 * self.theta2 * c2;
+        m[(0, 1)] = off;
+        m[(1, 0)] = off;
+        m[(1, 1)] = self.theta3;
+    }
+
+    fn coriolis_matrix(&self, q: &DVector<f64>, qdot: &DVector<f64>, c: &mut DMatrix<f64>) {
+        let h = self.theta2 * q[1].sin();
+        c[(0, 0)] = -h * qdot[1];
+        c[(0, 1)] = -h * (qdot[0] + qdot[1]);
+        c[(1, 0)] = h * qdot[0];
+        c[(1, 1)] = 0.0;
+    }
+
+    fn gravity(&self, q: &DVector<f64>, g: &mut DVector<f64>) {
+        let g12 = self.gravity2 * (q[0] + q[1]).cos();
+        g[0] = self.gravity1 * q[0].cos() + g12;
+        g[1] = g12;
+    }
+
+    fn bias(&self, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>) {
+        let (s2, _) = q[1].sin_cos();
+        let k = self.theta2 * s2;
+        let g12 = self.gravity2 * (q[0] + q[1]).cos();
+        h[0] =
+            -k * (2.0 * qdot[0] * qdot[1] + qdot[1] * qdot[1]) + self.gravity1 * q[0].cos() + g12;
+        h[1] = k * qdot[0] * qdot[0] + g12;
+    }
+
+    fn energy(&self, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64) {
+        let c2 = q[1].cos();
+        let m11 = self.theta1 + self.theta3 + 2.0 * self.theta2 * c2;
+        let m12 = self.theta3 + self.theta2 * c2;
+        let kinetic = 0.5
+            * (m11 * qdot[0] * qdot[0]
+                + 2.0 * m12 * qdot[0] * qdot[1]
+                + self.theta3 * qdot[1] * qdot[1]);
+        // dV/dq = G: V = gravity1 sin q1 + gravity2 sin(q1 + q2).
+        let potential = self.gravity1 * q[0].sin() + self.gravity2 * (q[0] + q[1]).sin();
+        (kinetic, potential)
+    }
+}

@@ -1,0 +1,501 @@
+//! Running a simulation: building the closed loop from a spec, integrating it,
+//! recording and scoring it. No I/O happens here.
+
+mod integrate;
+pub mod metrics;
+pub mod record;
+pub mod system;
+
+use std::ops::ControlFlow;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::control::Controller;
+use crate::disturbance::Disturbances;
+use crate::model::{Arm, Plant};
+use crate::spec::{ControllerSpec, IntegratorKind, Limits, Problem, RiccatiQ, SimulationSpec};
+use crate::trajectory::Trajectory;
+use integrate::Stages;
+pub use metrics::{Metrics, MetricsAccumulator};
+pub use record::{Recorder, Series};
+pub use system::System;
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunStatus {
+    /// Reached t_end.
+    Completed,
+    /// Stopped early because the state left the divergence bound or stopped being finite.
+    Diverged,
+    /// Stopped by the caller.
+    Cancelled,
+}
+
+/// Everything a run used that the request may have left implicit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Resolved {
+    /// The spec with every default filled in.
+    pub spec: SimulationSpec,
+    /// Number of joints.
+    pub dof: usize,
+    /// Fixed-step integrators: the number of steps planned. Adaptive: null.
+    pub planned_steps: Option<u64>,
+    /// Record period, s.
+    pub record_period: f64,
+    /// The fuzzy compensator as built, when there is one.
+    pub fuzzy: Option<ResolvedFuzzy>,
+    /// Statements about conventions that are not spec fields.
+    pub conventions: Vec<String>,
+}
+
+/// The fuzzy compensator's derived quantities.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ResolvedFuzzy {
+    /// Number of inputs (signals x joints).
+    pub inputs: usize,
+    /// Number of rules N (columns of W_hat).
+    pub rules: usize,
+    /// The effective per-joint adaptation rate multiplying B^T P x xi^T.
+    pub adaptation_rate: Vec<f64>,
+    /// P of eq. (22), row by row, ordered [e; edot].
+    pub riccati_p: Vec<Vec<f64>>,
+    /// ||A^T P + P A + P B B^T P + Q||_F.
+    pub riccati_residual: f64,
+    /// The residual relative to ||Q||_F.
+    pub riccati_relative_residual: f64,
+}
+
+/// The result of one run: the same document from the command line and the API.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimulationResult {
+    /// How the run ended.
+    pub status: RunStatus,
+    /// One sentence: "completed at t = 20 s", "diverged at t = 3.2 s: ...".
+    pub message: String,
+    /// Time of divergence or cancellation, s.
+    pub stopped_at: Option<f64>,
+    /// Per-joint metrics over the part of the run that was simulated.
+    pub metrics: Metrics,
+    /// Recorded series.
+    pub series: Series,
+    /// Defaults and conventions used, and the solved P.
+    pub resolved: Resolved,
+    /// Integration steps taken (accepted steps for Dormand-Prince).
+    pub steps: u64,
+    /// Rejected Dormand-Prince steps.
+    pub rejected_steps: u64,
+    /// Wall-clock time of the integration, s.
+    pub wall_time_s: f64,
+    /// torquelab version.
+    pub version: String,
+    /// SHA-256 of the resolved spec's JSON.
+    pub spec_hash: String,
+}
+
+/// Receives progress; may stop the run.
+pub trait Observer {
+    /// Called every few hundred steps with the current time.
+    fn progress(&mut self, t: f64, t_end: f64) -> ControlFlow<()>;
+}
+
+/// An observer that never stops the run.
+pub struct NoObserver;
+
+impl Observer for NoObserver {
+    fn progress(&mut self, _: f64, _: f64) -> ControlFlow<()> {
+        ControlFlow::Continue(())
+    }
+}
+
+/// A validated, built run, ready to integrate.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    spec: SimulationSpec,
+    system: System,
+    resolved: Resolved,
+    spec_hash: String,
+}
+
+impl Prepared {
+    /// The resolved spec.
+    pub fn spec(&self) -> &SimulationSpec {
+        &self.spec
+    }
+}
+
+/// Validates and builds a run. Every problem is reported at once, including a
+/// Q for which eq. (22) has no solution.
+pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<Problem>> {
+    spec.validate(limits)?;
+    let n = spec.dof();
+    let controller = Controller::from_spec(&spec.controller, n).map_err(|e| {
+        let q = match &spec.controller {
+            ControllerSpec::CtcFuzzy(f) => describe_q(&f.riccati_q),
+            _ => String::new(),
+        };
+        vec![Problem::new(
+            "/controller/riccati_q",
+            format!("Q = {q}: {e}"),
+        )]
+    })?;
+    let system = System::new(
+        Arm::from_spec(&spec.robot.nominal),
+        Plant::new(&spec.robot),
+        controller,
+        Trajectory::from_spec(&spec.trajectory),
+        Disturbances::from_spec(&spec.disturbances, n),
+        spec.simulation.torque_limit.clone(),
+        spec.simulation.control_period,
+    );
+    let resolved = resolve(spec, &system);
+    let json = serde_json::to_vec(spec).expect("a spec always serialises");
+    let spec_hash = Sha256::digest(&json)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    Ok(Prepared {
+        spec: spec.clone(),
+        system,
+        resolved,
+        spec_hash,
+    })
+}
+
+fn describe_q(q: &RiccatiQ) -> String {
+    match q {
+        RiccatiQ::Diagonal(d) => format!(
+            "diag({})",
+            d.iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        RiccatiQ::Full(rows) => format!("{rows:?}"),
+    }
+}
+
+fn record_period(spec: &SimulationSpec) -> f64 {
+    spec.record
+        .period
+        .unwrap_or(spec.record.every as f64 * spec.simulation.dt)
+}
+
+fn planned_steps(spec: &SimulationSpec) -> u64 {
+    (spec.simulation.t_end / spec.simulation.dt - 1e-9)
+        .ceil()
+        .max(1.0) as u64
+}
+
+fn resolve(spec: &SimulationSpec, system: &System) -> Resolved {
+    let fixed = spec.simulation.integrator != IntegratorKind::DormandPrince45;
+    let fuzzy = system.controller.fuzzy().map(|c| ResolvedFuzzy {
+        inputs: c.basis.input_count(),
+        rules: c.basis.size(),
+        adaptation_rate: match &spec.controller {
+            ControllerSpec::CtcFuzzy(f) => f
+                .gamma
+                .iter()
+                .map(|g| {
+                    if f.gamma_convention == crate::spec::GammaConvention::Rate {
+                        *g
+                    } else {
+                        1.0 / g
+                    }
+                })
+                .collect(),
+            _ => Vec::new(),
+        },
+        riccati_p: c
+            .riccati
+            .p
+            .row_iter()
+            .map(|r| r.iter().copied().collect())
+            .collect(),
+        riccati_residual: c.riccati.residual,
+        riccati_relative_residual: c.riccati.relative_residual,
+    });
+    let mut conventions = vec![
+        "f enters the plant on the left-hand side: M(q) qddot + C(q, qdot) qdot + G(q) + f = tau".to_string(),
+        "x = [e; edot] with e = q - q_d; metrics use the true state, the controller the measured one".to_string(),
+    ];
+    if fuzzy.is_some() {
+        conventions.push(
+            "acceleration input 'previous_sample' = the plant acceleration at the start of the previous step (zero before the first)"
+                .to_string(),
+        );
+        conventions.push(
+            "lyapunov = x^T P x only (the Tr(W~^T Gamma W~) term needs the unknown W*)".to_string(),
+        );
+    }
+    Resolved {
+        spec: spec.clone(),
+        dof: system.n,
+        planned_steps: fixed.then(|| planned_steps(spec)),
+        record_period: record_period(spec),
+        fuzzy,
+        conventions,
+    }
+}
+
+/// Validates, builds and runs a spec with no observer.
+pub fn simulate(spec: &SimulationSpec, limits: &Limits) -> Result<SimulationResult, Vec<Problem>> {
+    Ok(run(prepare(spec, limits)?, &mut NoObserver))
+}
+
+/// Integrates a prepared run to the end, to divergence or to cancellation.
+pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult {
+    let Prepared {
+        spec,
+        system,
+        resolved,
+        spec_hash,
+    } = prepared;
+    let started = Instant::now();
+    let s = &spec.simulation;
+    let x = system.initial_state(&spec.initial_state.q, &spec.initial_state.qdot);
+    let period = record_period(&spec);
+    let capacity = (s.t_end / period).floor() as usize + 2;
+    let n = system.n;
+    let mut runner = Runner {
+        stages: Stages::new(x.len()),
+        metrics: MetricsAccumulator::new(
+            n,
+            s.t_end,
+            spec.metrics.tail_window,
+            spec.metrics.settling_band,
+        ),
+        recorder: Recorder::new(
+            &spec.record.series,
+            n,
+            capacity,
+            system.controller.fuzzy().is_some(),
+        ),
+        system,
+        x,
+        steps: 0,
+        rejected: 0,
+        limit: s.divergence_limit,
+        observer,
+    };
+    let end = match s.integrator {
+        IntegratorKind::DormandPrince45 => runner.adaptive(&spec, period),
+        kind => runner.fixed(&spec, kind),
+    };
+    let (status, message, stopped_at) = match end {
+        End::Completed => (
+            RunStatus::Completed,
+            format!("completed at t = {} s", s.t_end),
+            None,
+        ),
+        End::Diverged(t, why) => (
+            RunStatus::Diverged,
+            format!("diverged at t = {t:.6} s: {why}"),
+            Some(t),
+        ),
+        End::Cancelled(t) => (
+            RunStatus::Cancelled,
+            format!("cancelled at t = {t:.6} s"),
+            Some(t),
+        ),
+    };
+    SimulationResult {
+        status,
+        message,
+        stopped_at,
+        metrics: runner.metrics.finish(),
+        series: runner.recorder.series,
+        resolved,
+        steps: runner.steps,
+        rejected_steps: runner.rejected,
+        wall_time_s: started.elapsed().as_secs_f64(),
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        spec_hash,
+    }
+}
+
+enum End {
+    Completed,
+    Diverged(f64, String),
+    Cancelled(f64),
+}
+
+/// How often the observer hears of progress, in steps.
+const PROGRESS_EVERY: u64 = 512;
+
+struct Runner<'a> {
+    system: System,
+    x: Vec<f64>,
+    stages: Stages,
+    metrics: MetricsAccumulator,
+    recorder: Recorder,
+    steps: u64,
+    rejected: u64,
+    limit: f64,
+    observer: &'a mut dyn Observer,
+}
+
+impl Runner<'_> {
+    /// Evaluates f(t, x) into k1 and accounts for the sample (metrics, record).
+    fn sample(&mut self, t: f64, record: bool) -> Result<(), String> {
+        self.system.begin_sample(t, &self.x);
+        let ok = self.system.derivative(t, &self.x, &mut self.stages.k1);
+        self.system.end_first_stage();
+        self.check(ok)?;
+        let ws = &self.system.ws;
+        let e = ws.q.iter().zip(ws.reference.q.iter()).map(|(q, qd)| q - qd);
+        self.metrics.push(t, e, ws.tau.as_slice());
+        if record {
+            self.recorder.push(t, &self.system, &self.x);
+        }
+        Ok(())
+    }
+
+    fn check(&self, ok: bool) -> Result<(), String> {
+        let n = self.system.n;
+        if !ok {
+            return Err("the plant's inertia matrix M(q) is not positive definite".into());
+        }
+        for (i, v) in self.x.iter().enumerate() {
+            let (what, joint) = match i {
+                i if i < n => ("q", i),
+                i if i < 2 * n => ("qdot", i - n),
+                _ => ("controller state", i - 2 * n),
+            };
+            if !v.is_finite() {
+                return Err(format!("{what}[{joint}] is not finite"));
+            }
+            if i < 2 * n && v.abs() > self.limit {
+                return Err(format!(
+                    "|{what}_{}| = {v:.3e} exceeds the divergence limit {}",
+                    joint + 1,
+                    self.limit
+                ));
+            }
+        }
+        let ws = &self.system.ws;
+        if ws.tau.iter().chain(ws.qddot.iter()).any(|v| !v.is_finite()) {
+            return Err("the torque or the acceleration is not finite".into());
+        }
+        Ok(())
+    }
+
+    fn keep_going(&mut self, t: f64, t_end: f64) -> bool {
+        self.steps % PROGRESS_EVERY != 0 || self.observer.progress(t, t_end).is_continue()
+    }
+
+    fn fixed(&mut self, spec: &SimulationSpec, kind: IntegratorKind) -> End {
+        let s = &spec.simulation;
+        let total = planned_steps(spec);
+        let stride = match spec.record.period {
+            Some(p) => (p / s.dt).round().max(1.0) as u64,
+            None => spec.record.every,
+        };
+        let n = self.system.n;
+        for k in 0..=total {
+            let t = if k == total { s.t_end } else { k as f64 * s.dt };
+            if let Err(why) = self.sample(t, k % stride == 0) {
+                return End::Diverged(t, why);
+            }
+            if k == total {
+                break;
+            }
+            let h = ((k + 1) as f64 * s.dt).min(s.t_end) - t;
+            let ok = match kind {
+                IntegratorKind::Rk4 => {
+                    integrate::rk4(&mut self.system, t, h, &mut self.x, &mut self.stages)
+                }
+                IntegratorKind::Euler => {
+                    integrate::euler(&mut self.x, h, &self.stages);
+                    true
+                }
+                _ => {
+                    integrate::semi_implicit_euler(&mut self.x, h, n, &self.stages);
+                    true
+                }
+            };
+            self.steps += 1;
+            if !ok {
+                return End::Diverged(
+                    t,
+                    "the plant's inertia matrix M(q) is not positive definite".into(),
+                );
+            }
+            if !self.keep_going(t + h, s.t_end) {
+                return End::Cancelled(t + h);
+            }
+        }
+        End::Completed
+    }
+
+    fn adaptive(&mut self, spec: &SimulationSpec, period: f64) -> End {
+        let s = &spec.simulation;
+        let max_step = s.max_step.unwrap_or(f64::INFINITY);
+        let max_attempts = 50_000_000u64;
+        let (mut t, mut h) = (0.0, s.dt);
+        let mut next_record = 1u64;
+        if let Err(why) = self.sample(0.0, true) {
+            return End::Diverged(0.0, why);
+        }
+        while t < s.t_end {
+            let record_time = (next_record as f64 * period).min(s.t_end);
+            let bound = match s.control_period {
+                Some(cp) => record_time.min(((t / cp + 1e-9).floor() + 1.0) * cp),
+                None => record_time,
+            };
+            let h_try = h.min(max_step).min(bound - t);
+            let Some(err) = integrate::dormand_prince(
+                &mut self.system,
+                t,
+                h_try,
+                &self.x,
+                &mut self.stages,
+                s.rtol,
+                s.atol,
+            ) else {
+                return End::Diverged(
+                    t,
+                    "the plant's inertia matrix M(q) is not positive definite".into(),
+                );
+            };
+            let factor = if err == 0.0 {
+                5.0
+            } else {
+                (0.9 * err.powf(-0.2)).clamp(0.2, 5.0)
+            };
+            if err <= 1.0 {
+                self.x.copy_from_slice(&self.stages.x_new);
+                let landed = t + h_try >= bound - 1e-12 * bound.max(1.0);
+                t = if landed { bound } else { t + h_try };
+                self.steps += 1;
+                let record = landed && bound == record_time;
+                if record {
+                    next_record += 1;
+                }
+                if let Err(why) = self.sample(t, record) {
+                    return End::Diverged(t, why);
+                }
+                h = if h_try < h {
+                    h.max(h_try * factor)
+                } else {
+                    h_try * factor
+                };
+                if !self.keep_going(t, s.t_end) {
+                    return End::Cancelled(t);
+                }
+            } else {
+                self.rejected += 1;
+                h = h_try * factor.min(1.0);
+            }
+            if h < 1e-14 * t.max(1.0) {
+                return End::Diverged(t, format!("step size fell to {h:.3e} s"));
+            }
+            if self.steps + self.rejected > max_attempts {
+                return End::Diverged(t, format!("more than {max_attempts} step attempts"));
+            }
+        }
+        End::Completed
+    }
+}

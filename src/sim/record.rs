@@ -1,0 +1,218 @@
+//! Columnar recording of the chosen series on the record grid.
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use super::system::System;
+use crate::model::{Dynamics, solve_spd_in_place};
+use crate::spec::SeriesName;
+
+/// Recorded time series. Per-joint series are one array per joint
+/// (`q[j][k]` is joint j at sample k); absent series were not requested or do
+/// not apply to the controller (`w_hat_norm` and `lyapunov` need the fuzzy compensator).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub struct Series {
+    /// Sample times, s.
+    pub t: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qdot: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qddot: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qd: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qd_dot: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qd_ddot: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub e: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub edot: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tau: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tau0: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tau_c: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rho: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rho_hat: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub w_hat_norm: Option<Vec<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lyapunov: Option<Vec<f64>>,
+}
+
+impl Series {
+    /// The per-joint series by name.
+    pub fn joint(&self, name: SeriesName) -> Option<&Vec<Vec<f64>>> {
+        self.joint_slot(name).as_ref()
+    }
+
+    /// The scalar series by name.
+    pub fn scalar(&self, name: SeriesName) -> Option<&Vec<f64>> {
+        match name {
+            SeriesName::WHatNorm => self.w_hat_norm.as_ref(),
+            SeriesName::Lyapunov => self.lyapunov.as_ref(),
+            _ => None,
+        }
+    }
+
+    fn joint_slot_mut(&mut self, name: SeriesName) -> &mut Option<Vec<Vec<f64>>> {
+        match name {
+            SeriesName::Q => &mut self.q,
+            SeriesName::Qdot => &mut self.qdot,
+            SeriesName::Qddot => &mut self.qddot,
+            SeriesName::Qd => &mut self.qd,
+            SeriesName::QdDot => &mut self.qd_dot,
+            SeriesName::QdDdot => &mut self.qd_ddot,
+            SeriesName::E => &mut self.e,
+            SeriesName::Edot => &mut self.edot,
+            SeriesName::Tau => &mut self.tau,
+            SeriesName::Tau0 => &mut self.tau0,
+            SeriesName::TauC => &mut self.tau_c,
+            SeriesName::Rho => &mut self.rho,
+            SeriesName::RhoHat => &mut self.rho_hat,
+            SeriesName::WHatNorm | SeriesName::Lyapunov => unreachable!("scalar series"),
+        }
+    }
+
+    fn joint_slot(&self, name: SeriesName) -> &Option<Vec<Vec<f64>>> {
+        match name {
+            SeriesName::Q => &self.q,
+            SeriesName::Qdot => &self.qdot,
+            SeriesName::Qddot => &self.qddot,
+            SeriesName::Qd => &self.qd,
+            SeriesName::QdDot => &self.qd_dot,
+            SeriesName::QdDdot => &self.qd_ddot,
+            SeriesName::E => &self.e,
+            SeriesName::Edot => &self.edot,
+            SeriesName::Tau => &self.tau,
+            SeriesName::Tau0 => &self.tau0,
+            SeriesName::TauC => &self.tau_c,
+            SeriesName::Rho => &self.rho,
+            SeriesName::RhoHat => &self.rho_hat,
+            SeriesName::WHatNorm | SeriesName::Lyapunov => &None,
+        }
+    }
+}
+
+/// Appends samples to a [`Series`]; buffers are reserved up front.
+#[derive(Debug, Clone)]
+pub struct Recorder {
+    /// What has been recorded.
+    pub series: Series,
+    joint_series: Vec<SeriesName>,
+    e: DVector<f64>,
+    edot: DVector<f64>,
+    rho: DVector<f64>,
+    m0: DMatrix<f64>,
+    h0: DVector<f64>,
+    chol: DMatrix<f64>,
+    x: Vec<f64>,
+}
+
+impl Recorder {
+    /// Prepares for `capacity` samples of `names` for `n` joints; `fuzzy` tells
+    /// whether the fuzzy-only series apply.
+    pub fn new(names: &[SeriesName], n: usize, capacity: usize, fuzzy: bool) -> Self {
+        let mut series = Series {
+            t: Vec::with_capacity(capacity),
+            ..Series::default()
+        };
+        let mut joint_series = Vec::new();
+        for &name in SeriesName::ALL.iter().filter(|s| names.contains(s)) {
+            if name.per_joint() {
+                *series.joint_slot_mut(name) =
+                    Some((0..n).map(|_| Vec::with_capacity(capacity)).collect());
+                joint_series.push(name);
+            } else if fuzzy {
+                let slot = if name == SeriesName::WHatNorm {
+                    &mut series.w_hat_norm
+                } else {
+                    &mut series.lyapunov
+                };
+                *slot = Some(Vec::with_capacity(capacity));
+            }
+        }
+        let v = || DVector::zeros(n);
+        Self {
+            series,
+            joint_series,
+            e: v(),
+            edot: v(),
+            rho: v(),
+            m0: DMatrix::zeros(n, n),
+            h0: v(),
+            chol: DMatrix::zeros(n, n),
+            x: vec![0.0; 2 * n],
+        }
+    }
+
+    /// Records the signals of the system's last evaluation at (t, x).
+    pub fn push(&mut self, t: f64, sys: &System, x: &[f64]) {
+        let ws = &sys.ws;
+        let n = sys.n;
+        for i in 0..n {
+            self.e[i] = ws.q[i] - ws.reference.q[i];
+            self.edot[i] = ws.qdot[i] - ws.reference.qdot[i];
+            self.x[i] = self.e[i];
+            self.x[n + i] = self.edot[i];
+        }
+        if self.series.rho.is_some() {
+            self.lumped_uncertainty(sys);
+        }
+        self.series.t.push(t);
+        for k in 0..self.joint_series.len() {
+            let name = self.joint_series[k];
+            let source: &DVector<f64> = match name {
+                SeriesName::Q => &ws.q,
+                SeriesName::Qdot => &ws.qdot,
+                SeriesName::Qddot => &ws.qddot,
+                SeriesName::Qd => &ws.reference.q,
+                SeriesName::QdDot => &ws.reference.qdot,
+                SeriesName::QdDdot => &ws.reference.qddot,
+                SeriesName::E => &self.e,
+                SeriesName::Edot => &self.edot,
+                SeriesName::Tau => &ws.tau,
+                SeriesName::Tau0 => &ws.out.tau0,
+                SeriesName::TauC => &ws.out.tau_c,
+                SeriesName::Rho => &self.rho,
+                SeriesName::RhoHat => &ws.out.rho_hat,
+                SeriesName::WHatNorm | SeriesName::Lyapunov => continue,
+            };
+            if let Some(cols) = self.series.joint_slot_mut(name) {
+                for (col, v) in cols.iter_mut().zip(source.iter()) {
+                    col.push(*v);
+                }
+            }
+        }
+        if let Some(fz) = sys.controller.fuzzy() {
+            let w = sys.controller_state(x);
+            if let Some(s) = &mut self.series.w_hat_norm {
+                s.push(w.iter().map(|v| v * v).sum::<f64>().sqrt());
+            }
+            if let Some(s) = &mut self.series.lyapunov {
+                s.push(fz.lyapunov(&self.x));
+            }
+        }
+    }
+
+    /// rho of eq. (11) from the actual plant at the true state:
+    /// rho = M0^-1 [(M0 - M) qddot + (H0 - H) - f].
+    fn lumped_uncertainty(&mut self, sys: &System) {
+        let ws = &sys.ws;
+        sys.nominal.mass_matrix(&ws.q, &mut self.m0);
+        sys.nominal.bias(&ws.q, &ws.qdot, &mut self.h0);
+        self.rho.copy_from(&self.h0);
+        self.rho -= &ws.h;
+        self.rho -= &ws.f;
+        self.rho.gemv(1.0, &self.m0, &ws.qddot, 1.0);
+        self.rho.gemv(-1.0, &ws.m, &ws.qddot, 1.0);
+        solve_spd_in_place(&self.m0, &mut self.chol, &mut self.rho);
+    }
+}

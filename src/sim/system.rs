@@ -1,0 +1,216 @@
+//! The closed loop as one ODE: x = [q, qdot, controller state], with the
+//! right-hand side evaluated into preallocated buffers (no allocation).
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::control::{ControlInput, ControlOutput, ControlWorkspace, Controller};
+use crate::disturbance::Disturbances;
+use crate::model::{Arm, Dynamics, Plant, solve_spd_in_place};
+use crate::trajectory::{Reference, Trajectory};
+
+/// Every buffer the right-hand side writes, plus the values a step holds.
+#[derive(Debug, Clone)]
+pub struct Workspace {
+    /// True q at the last evaluation.
+    pub q: DVector<f64>,
+    /// True qdot at the last evaluation.
+    pub qdot: DVector<f64>,
+    q_meas: DVector<f64>,
+    qdot_meas: DVector<f64>,
+    /// Reference at the last evaluation.
+    pub reference: Reference,
+    /// Controller outputs at the last evaluation (before saturation).
+    pub out: ControlOutput,
+    /// Applied torque (after saturation).
+    pub tau: DVector<f64>,
+    /// Load torque f of eq. (5).
+    pub f: DVector<f64>,
+    /// Actual M(q).
+    pub m: DMatrix<f64>,
+    /// Actual H(q, qdot).
+    pub h: DVector<f64>,
+    /// Plant acceleration at the last evaluation.
+    pub qddot: DVector<f64>,
+    chol: DMatrix<f64>,
+    control: ControlWorkspace,
+    qddot_held: DVector<f64>,
+    qddot_candidate: DVector<f64>,
+    zoh_out: ControlOutput,
+    zoh_dstate: Vec<f64>,
+    next_sample: f64,
+}
+
+/// The closed-loop system of one run: models, controller, reference and
+/// disturbances, with their workspace.
+#[derive(Debug, Clone)]
+pub struct System {
+    /// Number of joints.
+    pub n: usize,
+    /// The controller's model.
+    pub nominal: Arm,
+    /// The actual arm.
+    pub plant: Plant,
+    /// The control law.
+    pub controller: Controller,
+    trajectory: Trajectory,
+    disturbances: Disturbances,
+    torque_limit: Option<Vec<f64>>,
+    control_period: Option<f64>,
+    /// Scratch space and the last evaluation's signals.
+    pub ws: Workspace,
+}
+
+impl System {
+    /// Assembles a system; all parts must be built for the same `n`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        nominal: Arm,
+        plant: Plant,
+        controller: Controller,
+        trajectory: Trajectory,
+        disturbances: Disturbances,
+        torque_limit: Option<Vec<f64>>,
+        control_period: Option<f64>,
+    ) -> Self {
+        let n = nominal.dof();
+        let v = || DVector::zeros(n);
+        let ws = Workspace {
+            q: v(),
+            qdot: v(),
+            q_meas: v(),
+            qdot_meas: v(),
+            reference: Reference::zeros(n),
+            out: ControlOutput::zeros(n),
+            tau: v(),
+            f: v(),
+            m: DMatrix::zeros(n, n),
+            h: v(),
+            qddot: v(),
+            chol: DMatrix::zeros(n, n),
+            control: controller.workspace(n),
+            qddot_held: v(),
+            qddot_candidate: v(),
+            zoh_out: ControlOutput::zeros(n),
+            zoh_dstate: vec![0.0; controller.state_len(n)],
+            next_sample: 0.0,
+        };
+        Self {
+            n,
+            nominal,
+            plant,
+            controller,
+            trajectory,
+            disturbances,
+            torque_limit,
+            control_period,
+            ws,
+        }
+    }
+
+    /// Length of the state vector.
+    pub fn state_len(&self) -> usize {
+        2 * self.n + self.controller.state_len(self.n)
+    }
+
+    /// The initial state [q(0), qdot(0), controller state(0)].
+    pub fn initial_state(&self, q0: &[f64], qdot0: &[f64]) -> Vec<f64> {
+        let mut x = vec![0.0; self.state_len()];
+        x[..self.n].copy_from_slice(q0);
+        x[self.n..2 * self.n].copy_from_slice(qdot0);
+        self.controller.initial_state(&mut x[2 * self.n..]);
+        x
+    }
+
+    /// Called once per accepted step, at its start (t, x): commits the
+    /// previous sample's acceleration and refreshes the zero-order hold.
+    pub fn begin_sample(&mut self, t: f64, x: &[f64]) {
+        self.ws.qddot_held.copy_from(&self.ws.qddot_candidate);
+        if let Some(period) = self.control_period {
+            if t >= self.ws.next_sample - 1e-9 * period {
+                self.load_state(t, x);
+                let mut dstate = std::mem::take(&mut self.ws.zoh_dstate);
+                self.control(&x[2 * self.n..], &mut dstate);
+                self.ws.zoh_dstate = dstate;
+                self.ws.zoh_out.clone_from(&self.ws.out);
+                self.ws.next_sample = ((t / period + 1e-9).floor() + 1.0) * period;
+            }
+        }
+    }
+
+    /// Called after the first stage of a step: that stage's acceleration is the
+    /// "previous sample" of the next step.
+    pub fn end_first_stage(&mut self) {
+        self.ws.qddot_candidate.copy_from(&self.ws.qddot);
+    }
+
+    fn load_state(&mut self, t: f64, x: &[f64]) {
+        let n = self.n;
+        self.plant.update(t);
+        self.ws.q.copy_from_slice(&x[..n]);
+        self.ws.qdot.copy_from_slice(&x[n..2 * n]);
+        self.trajectory.eval(t, &mut self.ws.reference);
+        self.disturbances.measure(
+            t,
+            &self.ws.q,
+            &self.ws.qdot,
+            &mut self.ws.q_meas,
+            &mut self.ws.qdot_meas,
+        );
+    }
+
+    fn control(&mut self, state: &[f64], dstate: &mut [f64]) {
+        let ws = &mut self.ws;
+        let input = ControlInput {
+            q: &ws.q_meas,
+            qdot: &ws.qdot_meas,
+            qddot_held: &ws.qddot_held,
+            reference: &ws.reference,
+        };
+        self.controller.compute(
+            &self.nominal,
+            &mut ws.control,
+            &input,
+            state,
+            dstate,
+            &mut ws.out,
+        );
+    }
+
+    /// dx/dt at (t, x). Returns false when the plant's M(q) is not positive definite.
+    pub fn derivative(&mut self, t: f64, x: &[f64], dx: &mut [f64]) -> bool {
+        let n = self.n;
+        self.load_state(t, x);
+        let (dq, rest) = dx.split_at_mut(n);
+        let (dqdot, dstate) = rest.split_at_mut(n);
+        if self.control_period.is_some() {
+            self.ws.out.clone_from(&self.ws.zoh_out);
+            dstate.copy_from_slice(&self.ws.zoh_dstate);
+        } else {
+            self.control(&x[2 * n..], dstate);
+        }
+        let ws = &mut self.ws;
+        ws.tau.copy_from(&ws.out.tau);
+        if let Some(limit) = &self.torque_limit {
+            for (t, l) in ws.tau.iter_mut().zip(limit) {
+                *t = t.clamp(-l, *l);
+            }
+        }
+        self.disturbances.load_torque(t, &ws.qdot, &mut ws.f);
+        let arm = self.plant.arm();
+        arm.mass_matrix(&ws.q, &mut ws.m);
+        arm.bias(&ws.q, &ws.qdot, &mut ws.h);
+        // M qddot = tau - H - f.
+        ws.qddot.copy_from(&ws.tau);
+        ws.qddot -= &ws.h;
+        ws.qddot -= &ws.f;
+        let ok = solve_spd_in_place(&ws.m, &mut ws.chol, &mut ws.qddot);
+        dq.copy_from_slice(&x[n..2 * n]);
+        dqdot.copy_from_slice(ws.qddot.as_slice());
+        ok
+    }
+
+    /// Controller state (W_hat or the PID integral) of `x`.
+    pub fn controller_state<'a>(&self, x: &'a [f64]) -> &'a [f64] {
+        &x[2 * self.n..]
+    }
+}

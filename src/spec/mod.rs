@@ -1,0 +1,253 @@
+//! The request: one [`SimulationSpec`] describing a whole run, as JSON.
+//!
+//! Every field has a unit and a default, written beside it. Unknown fields are
+//! refused (`deny_unknown_fields`), so a typo never passes silently. This module
+//! only describes and checks; it builds nothing and runs nothing.
+
+mod controller;
+mod parse;
+mod robot;
+mod signals;
+mod validate;
+
+pub use controller::*;
+pub use parse::{Problem, parse_spec};
+pub use robot::*;
+pub use signals::*;
+pub use validate::Limits;
+
+use serde::{Deserialize, Serialize};
+
+/// A complete simulation request. `{}` is valid: every section defaults to the
+/// paper's Section 4 set-up (Table 1 robots, q(0) = [4, 4], the paper's
+/// trajectory, CTC + fuzzy compensator, 20 s at dt = 1 ms with RK4), except that
+/// the disturbance list defaults to empty.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulationSpec {
+    /// Nominal (controller) and actual (plant) arms.
+    pub robot: RobotSpec,
+    /// q(0) in rad and qdot(0) in rad/s.
+    pub initial_state: InitialState,
+    /// The reference q_d(t) to track.
+    pub trajectory: TrajectorySpec,
+    /// Unmodelled dynamics and disturbances, summed (see [`DisturbanceSpec`]).
+    pub disturbances: Vec<DisturbanceSpec>,
+    /// The tracking controller and its settings.
+    pub controller: ControllerSpec,
+    /// Time span, step, integrator, torque limits, controller sampling.
+    pub simulation: SimulationSettings,
+    /// Which series to record and how densely.
+    pub record: RecordSpec,
+    /// How metrics are computed (tail window, settling band).
+    pub metrics: MetricsSpec,
+}
+
+/// Initial joint state of the actual plant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InitialState {
+    /// q(0), rad (one per joint). Default: the paper's [4, 4].
+    pub q: Vec<f64>,
+    /// qdot(0), rad/s (one per joint). Default: zeros.
+    pub qdot: Vec<f64>,
+}
+
+impl Default for InitialState {
+    fn default() -> Self {
+        Self {
+            q: vec![4.0, 4.0],
+            qdot: vec![0.0, 0.0],
+        }
+    }
+}
+
+/// Numerical integration scheme. The controller state (W_hat, PID integral)
+/// is integrated together with the plant by the same scheme.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum IntegratorKind {
+    /// Classical fixed-step fourth-order Runge-Kutta (default).
+    #[default]
+    Rk4,
+    /// Explicit (forward) Euler, first order.
+    Euler,
+    /// Semi-implicit (symplectic) Euler: velocity first, then position with the new velocity.
+    SemiImplicitEuler,
+    /// Adaptive Dormand-Prince 5(4) with `rtol`/`atol`, landing exactly on the record grid.
+    DormandPrince45,
+}
+
+/// Time span and numerical settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulationSettings {
+    /// End time, s (the run starts at t = 0). Default 20 (the paper's runs).
+    pub t_end: f64,
+    /// Step, s. Fixed step for RK4 and the Euler schemes; initial step for
+    /// Dormand-Prince. Default 0.001.
+    pub dt: f64,
+    /// Integrator. Default `rk4`.
+    pub integrator: IntegratorKind,
+    /// Relative tolerance for `dormand_prince45`. Default 1e-6.
+    pub rtol: f64,
+    /// Absolute tolerance for `dormand_prince45`. Default 1e-9.
+    pub atol: f64,
+    /// Largest step `dormand_prince45` may take, s. Default: no limit beyond the record grid.
+    pub max_step: Option<f64>,
+    /// Per-joint torque limit |tau_i| <= limit_i, N m (or N for prismatic joints).
+    /// Default: none. Applied after the controller, before the plant.
+    pub torque_limit: Option<Vec<f64>>,
+    /// Controller sample period, s, with zero-order hold of the torque (and of the
+    /// controller-state derivative, i.e. the controller's own states advance by
+    /// forward Euler at this rate). Must be a whole multiple of `dt` for fixed-step
+    /// integrators. Default: none, the control law is evaluated at every integrator stage.
+    pub control_period: Option<f64>,
+    /// The run is stopped and reported as diverged when any |q_i| or |qdot_i|
+    /// exceeds this bound (rad, rad/s) or a value stops being finite. Default 1e4.
+    pub divergence_limit: f64,
+}
+
+impl Default for SimulationSettings {
+    fn default() -> Self {
+        Self {
+            t_end: 20.0,
+            dt: 1e-3,
+            integrator: IntegratorKind::Rk4,
+            rtol: 1e-6,
+            atol: 1e-9,
+            max_step: None,
+            torque_limit: None,
+            control_period: None,
+            divergence_limit: 1e4,
+        }
+    }
+}
+
+/// A recordable time series. Per-joint series are recorded as one array per joint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[serde(rename_all = "snake_case")]
+pub enum SeriesName {
+    /// Joint position q, rad.
+    Q,
+    /// Joint velocity qdot, rad/s.
+    Qdot,
+    /// Joint acceleration qddot of the actual plant, rad/s^2.
+    Qddot,
+    /// Desired position q_d, rad.
+    Qd,
+    /// Desired velocity qd_dot, rad/s.
+    QdDot,
+    /// Desired acceleration qd_ddot, rad/s^2.
+    QdDdot,
+    /// Tracking error e = q - q_d, rad (true state, not the measurement).
+    E,
+    /// Error rate edot = qdot - qd_dot, rad/s.
+    Edot,
+    /// Applied torque tau (after saturation), N m.
+    Tau,
+    /// Base-law torque tau0 (the CTC part, eq. 9; the whole law for PD/PID), N m.
+    Tau0,
+    /// Compensator torque tau_c (eq. 17 for the fuzzy compensator), N m.
+    TauC,
+    /// True lumped uncertainty rho of eq. (11), from the actual plant, rad/s^2.
+    Rho,
+    /// Compensator's estimate rho_hat (eq. 16; -M0^-1 tau_c for other compensators), rad/s^2.
+    RhoHat,
+    /// Frobenius norm of W_hat (fuzzy compensator only).
+    WHatNorm,
+    /// x^T P x with x = [e; edot] and P from eq. (22) (fuzzy compensator only).
+    Lyapunov,
+}
+
+impl SeriesName {
+    /// Every series, in output order.
+    pub const ALL: [SeriesName; 15] = [
+        Self::Q,
+        Self::Qdot,
+        Self::Qddot,
+        Self::Qd,
+        Self::QdDot,
+        Self::QdDdot,
+        Self::E,
+        Self::Edot,
+        Self::Tau,
+        Self::Tau0,
+        Self::TauC,
+        Self::Rho,
+        Self::RhoHat,
+        Self::WHatNorm,
+        Self::Lyapunov,
+    ];
+
+    /// The JSON key of this series.
+    pub fn key(self) -> &'static str {
+        match self {
+            Self::Q => "q",
+            Self::Qdot => "qdot",
+            Self::Qddot => "qddot",
+            Self::Qd => "qd",
+            Self::QdDot => "qd_dot",
+            Self::QdDdot => "qd_ddot",
+            Self::E => "e",
+            Self::Edot => "edot",
+            Self::Tau => "tau",
+            Self::Tau0 => "tau0",
+            Self::TauC => "tau_c",
+            Self::Rho => "rho",
+            Self::RhoHat => "rho_hat",
+            Self::WHatNorm => "w_hat_norm",
+            Self::Lyapunov => "lyapunov",
+        }
+    }
+
+    /// True for series with one value per joint, false for scalars.
+    pub fn per_joint(self) -> bool {
+        !matches!(self, Self::WHatNorm | Self::Lyapunov)
+    }
+}
+
+/// What to record. Memory is bounded by the number of recorded samples, never by steps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordSpec {
+    /// Record every k-th step (fixed-step integrators). Default 10. Ignored when `period` is set.
+    pub every: u64,
+    /// Record period, s: overrides `every`; must be a whole multiple of `dt` for
+    /// fixed-step integrators. For Dormand-Prince the record grid is `period`
+    /// (or `every * dt`).
+    pub period: Option<f64>,
+    /// The series to record (`t` is always recorded). Default: all of them.
+    pub series: Vec<SeriesName>,
+}
+
+impl Default for RecordSpec {
+    fn default() -> Self {
+        Self {
+            every: 10,
+            period: None,
+            series: SeriesName::ALL.to_vec(),
+        }
+    }
+}
+
+/// How metrics are computed. Metrics always use every integrator step, not
+/// only the recorded samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MetricsSpec {
+    /// Length of the tail window for `rms_error_tail` and `max_abs_error_tail`, s. Default 5.
+    pub tail_window: f64,
+    /// Settling band on |e_i|, rad: the settling time is the first time after which
+    /// |e_i| stays within it. Default 0.02.
+    pub settling_band: f64,
+}
+
+impl Default for MetricsSpec {
+    fn default() -> Self {
+        Self {
+            tail_window: 5.0,
+            settling_band: 0.02,
+        }
+    }
+}

@@ -1,0 +1,188 @@
+//! Robot descriptions: the controller's nominal arm and the plant's actual arm.
+
+use serde::{Deserialize, Serialize};
+
+/// The two arms of a run. The controller only ever sees `nominal`; the plant is
+/// `actual`, optionally with a payload and time-varying parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotSpec {
+    /// Model the controller uses (M0, C0, G0 of eq. 7). Default: Table 1 nominal.
+    pub nominal: ArmSpec,
+    /// Model of the plant (M, C, G of eq. 5). Default: Table 1 actual (every mass and inertia doubled).
+    pub actual: ArmSpec,
+    /// A point mass at the tip of the actual arm's last link. Default: none.
+    pub payload: Option<PayloadSpec>,
+    /// Time variations of the actual arm's parameters, applied in order. Default: none.
+    pub variations: Vec<ParameterVariation>,
+}
+
+impl Default for RobotSpec {
+    fn default() -> Self {
+        Self {
+            nominal: ArmSpec::TwoLinkPlanar(TwoLinkParams::paper_nominal()),
+            actual: ArmSpec::TwoLinkPlanar(TwoLinkParams::paper_actual()),
+            payload: None,
+            variations: Vec::new(),
+        }
+    }
+}
+
+/// One arm model, chosen by `model`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "model", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ArmSpec {
+    /// The paper's two-link planar elbow (Section 4, Fig. 3).
+    TwoLinkPlanar(TwoLinkParams),
+}
+
+impl ArmSpec {
+    /// Number of joints.
+    pub fn dof(&self) -> usize {
+        match self {
+            ArmSpec::TwoLinkPlanar(_) => 2,
+        }
+    }
+}
+
+/// Parameters of the two-link planar elbow. Angles are measured so that gravity
+/// enters through cos(q1) and cos(q1 + q2) (the paper's convention).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TwoLinkParams {
+    /// Mass of link 1, kg.
+    pub m1: f64,
+    /// Mass of link 2, kg.
+    pub m2: f64,
+    /// Length of link 1, m.
+    pub l1: f64,
+    /// Length of link 2, m.
+    pub l2: f64,
+    /// Moment of inertia of link 1 about its centre of mass, kg m^2.
+    pub i1: f64,
+    /// Moment of inertia of link 2 about its centre of mass, kg m^2.
+    pub i2: f64,
+    /// Distance from joint 1 to link 1's centre of mass, m. Default l1 / 2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lc1: Option<f64>,
+    /// Distance from joint 2 to link 2's centre of mass, m. Default l2 / 2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lc2: Option<f64>,
+    /// Gravitational acceleration, m/s^2. Default 9.81 (the paper's presets set 10).
+    #[serde(default = "standard_gravity")]
+    pub g: f64,
+}
+
+fn standard_gravity() -> f64 {
+    9.81
+}
+
+impl TwoLinkParams {
+    /// Table 1, nominal column: m = 4 kg, l = 0.5 m, I = 0.2 kg m^2, g = 10 m/s^2.
+    pub fn paper_nominal() -> Self {
+        Self {
+            m1: 4.0,
+            m2: 4.0,
+            l1: 0.5,
+            l2: 0.5,
+            i1: 0.2,
+            i2: 0.2,
+            lc1: None,
+            lc2: None,
+            g: 10.0,
+        }
+    }
+
+    /// Table 1, actual column: m = 8 kg, I = 0.4 kg m^2, lengths unchanged.
+    pub fn paper_actual() -> Self {
+        Self {
+            m1: 8.0,
+            m2: 8.0,
+            i1: 0.4,
+            i2: 0.4,
+            ..Self::paper_nominal()
+        }
+    }
+}
+
+/// A point mass carried at the tip of the last link of the actual arm,
+/// present between `attach_at` and `detach_at`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PayloadSpec {
+    /// Payload mass, kg.
+    pub mass: f64,
+    /// Payload moment of inertia about its own centre, kg m^2. Default 0 (a point mass).
+    #[serde(default)]
+    pub inertia: f64,
+    /// Time the payload is picked up, s. Default 0 (carried from the start).
+    #[serde(default)]
+    pub attach_at: f64,
+    /// Time the payload is dropped, s. Default: never.
+    #[serde(default)]
+    pub detach_at: Option<f64>,
+}
+
+/// A parameter of the actual arm that may vary in time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ArmParameter {
+    /// Mass of link 1, kg.
+    M1,
+    /// Mass of link 2, kg.
+    M2,
+    /// Inertia of link 1, kg m^2.
+    I1,
+    /// Inertia of link 2, kg m^2.
+    I2,
+}
+
+/// A time variation of one actual-arm parameter p with base value p0.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ParameterVariation {
+    /// p(t) = value for t >= at (p0 before).
+    Step {
+        /// The parameter.
+        parameter: ArmParameter,
+        /// Switching time, s.
+        at: f64,
+        /// New value (unit of the parameter).
+        value: f64,
+    },
+    /// p(t) = p0 + amplitude * sin(2 pi frequency t + phase). The amplitude must be
+    /// smaller than p0 so the parameter stays positive.
+    Sinusoid {
+        /// The parameter.
+        parameter: ArmParameter,
+        /// Amplitude (unit of the parameter).
+        amplitude: f64,
+        /// Frequency, Hz.
+        frequency: f64,
+        /// Phase, rad. Default 0.
+        #[serde(default)]
+        phase: f64,
+    },
+}
+
+impl TwoLinkParams {
+    /// The value of one named parameter.
+    pub fn parameter(&self, p: ArmParameter) -> f64 {
+        match p {
+            ArmParameter::M1 => self.m1,
+            ArmParameter::M2 => self.m2,
+            ArmParameter::I1 => self.i1,
+            ArmParameter::I2 => self.i2,
+        }
+    }
+
+    /// Sets one named parameter.
+    pub fn set_parameter(&mut self, p: ArmParameter, v: f64) {
+        match p {
+            ArmParameter::M1 => self.m1 = v,
+            ArmParameter::M2 => self.m2 = v,
+            ArmParameter::I1 => self.i1 = v,
+            ArmParameter::I2 => self.i2 = v,
+        }
+    }
+}

@@ -1,0 +1,155 @@
+//! Reference trajectories and disturbances, as requested.
+
+use serde::{Deserialize, Serialize};
+
+/// The reference q_d(t); every kind gives q_d, qd_dot and qd_ddot analytically.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum TrajectorySpec {
+    /// Section 4: q1d = 0.5 cos t + 0.2 sin 3t, q2d = -0.2 sin 2t - 0.5 cos t (two joints).
+    #[default]
+    Paper,
+    /// q_d,i(t) = offset_i + sum_k amplitude_k sin(omega_k t + phase_k), per joint.
+    Sinusoids {
+        /// One list of components per joint.
+        joints: Vec<SinusoidSum>,
+    },
+    /// Quintic point-to-point from `start` to `goal` (rad) over `duration` (s),
+    /// starting at `t0` (s), with zero velocity and acceleration at both ends.
+    Quintic {
+        /// Start position per joint, rad.
+        start: Vec<f64>,
+        /// Goal position per joint, rad.
+        goal: Vec<f64>,
+        /// Motion duration, s.
+        duration: f64,
+        /// Start time of the motion, s. Default 0.
+        #[serde(default)]
+        t0: f64,
+    },
+    /// Clamped cubic spline (C2, zero velocity at the first and last waypoint)
+    /// through waypoints at strictly increasing times; held after the last one.
+    Spline {
+        /// Waypoint times, s, strictly increasing, at least two.
+        times: Vec<f64>,
+        /// One position vector (rad, per joint) per waypoint.
+        points: Vec<Vec<f64>>,
+    },
+    /// Regulation to a fixed position (rad, per joint).
+    Constant {
+        /// The set point per joint, rad.
+        position: Vec<f64>,
+    },
+}
+
+/// A sum of sinusoids for one joint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SinusoidSum {
+    /// Constant offset, rad. Default 0.
+    #[serde(default)]
+    pub offset: f64,
+    /// The components.
+    pub components: Vec<SinusoidComponent>,
+}
+
+/// amplitude * sin(omega t + phase).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SinusoidComponent {
+    /// Amplitude (rad for trajectories, N m for disturbances).
+    pub amplitude: f64,
+    /// Angular frequency, rad/s.
+    pub omega: f64,
+    /// Phase, rad. Default 0.
+    #[serde(default)]
+    pub phase: f64,
+}
+
+/// One term of the unmodelled dynamics f(q, qdot, t) of eq. (5). All torque
+/// terms are summed into f, which enters the plant on the left-hand side,
+/// M qddot + C qdot + G + f = tau: a positive f opposes a positive tau.
+/// `measurement_noise` is the exception: it changes what the controller sees.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DisturbanceSpec {
+    /// The paper's f = [sin t, cos t] N m (two joints).
+    Paper,
+    /// f_i = amplitude_i sin(omega_i t + phase_i), N m, per joint.
+    Sinusoid {
+        /// Amplitude per joint, N m.
+        amplitude: Vec<f64>,
+        /// Angular frequency per joint, rad/s.
+        omega: Vec<f64>,
+        /// Phase per joint, rad. Default zeros.
+        #[serde(default)]
+        phase: Option<Vec<f64>>,
+    },
+    /// f_i = magnitude_i for t >= at, N m.
+    Step {
+        /// Step size per joint, N m.
+        magnitude: Vec<f64>,
+        /// Step time, s.
+        at: f64,
+    },
+    /// Viscous friction f_i = b_i qdot_i, b in N m s/rad.
+    Viscous {
+        /// Coefficient per joint, N m s/rad (>= 0).
+        coefficient: Vec<f64>,
+    },
+    /// Coulomb friction f_i = fc_i tanh(k qdot_i). The sign function is smoothed
+    /// by tanh with sharpness k (s/rad) because a discontinuous right-hand side
+    /// destroys the order of fixed-step integrators and makes the stick phase
+    /// chatter between signs at every step; tanh keeps it Lipschitz while
+    /// approaching sign(qdot) for |qdot| >> 1/k.
+    Coulomb {
+        /// Coulomb level per joint, N m (>= 0).
+        level: Vec<f64>,
+        /// Sharpness k, s/rad. Default 100.
+        #[serde(default = "default_sharpness")]
+        sharpness: f64,
+    },
+    /// Stribeck friction f_i = (fc_i + (fs_i - fc_i) exp(-(qdot_i / vs_i)^2)) tanh(k qdot_i) + b_i qdot_i.
+    Stribeck {
+        /// Coulomb level per joint, N m.
+        coulomb: Vec<f64>,
+        /// Static (breakaway) level per joint, N m (>= coulomb).
+        stiction: Vec<f64>,
+        /// Stribeck velocity per joint, rad/s (> 0).
+        stribeck_velocity: Vec<f64>,
+        /// Viscous coefficient per joint, N m s/rad. Default zeros.
+        #[serde(default)]
+        viscous: Option<Vec<f64>>,
+        /// Sharpness k of the tanh, s/rad. Default 100.
+        #[serde(default = "default_sharpness")]
+        sharpness: f64,
+    },
+    /// Zero-mean Gaussian torque noise, std_i in N m, drawn once per `sample_period`
+    /// and held in between. The same seed gives the same noise, whatever the integrator.
+    TorqueNoise {
+        /// Standard deviation per joint, N m.
+        std: Vec<f64>,
+        /// Hold period, s (> 0).
+        sample_period: f64,
+        /// Seed. Default 0.
+        #[serde(default)]
+        seed: u64,
+    },
+    /// Gaussian noise added to the q and qdot the controller measures (the plant
+    /// and the metrics use the true state), held over `sample_period`.
+    MeasurementNoise {
+        /// Standard deviation on q per joint, rad.
+        q_std: Vec<f64>,
+        /// Standard deviation on qdot per joint, rad/s.
+        qdot_std: Vec<f64>,
+        /// Hold period, s (> 0).
+        sample_period: f64,
+        /// Seed. Default 0.
+        #[serde(default)]
+        seed: u64,
+    },
+}
+
+fn default_sharpness() -> f64 {
+    100.0
+}

@@ -1,0 +1,530 @@
+//! Semantic validation: every problem at once, each with its JSON Pointer.
+
+use super::*;
+
+/// Configurable limits enforced at validation time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Most integration steps one run may take (t_end / dt for fixed steps).
+    pub max_steps: u64,
+    /// Most fuzzy rules (basis functions) per compensator.
+    pub max_rules: usize,
+    /// Most recorded samples per run.
+    pub max_recorded_samples: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_steps: 5_000_000,
+            max_rules: 20_000,
+            max_recorded_samples: 1_000_000,
+        }
+    }
+}
+
+/// Collects problems while walking the spec.
+#[derive(Default)]
+pub(crate) struct Check {
+    pub problems: Vec<Problem>,
+}
+
+impl Check {
+    pub fn fail(&mut self, pointer: impl Into<String>, message: impl Into<String>) {
+        self.problems.push(Problem::new(pointer, message));
+    }
+
+    fn finite(&mut self, p: &str, what: &str, v: f64) -> bool {
+        if !v.is_finite() {
+            self.fail(p, format!("{what} must be a finite number, got {v}"));
+        }
+        v.is_finite()
+    }
+
+    pub fn positive(&mut self, p: &str, what: &str, v: f64) {
+        if self.finite(p, what, v) && v <= 0.0 {
+            self.fail(p, format!("{what} must be positive, got {v}"));
+        }
+    }
+
+    pub fn non_negative(&mut self, p: &str, what: &str, v: f64) {
+        if self.finite(p, what, v) && v < 0.0 {
+            self.fail(p, format!("{what} must not be negative, got {v}"));
+        }
+    }
+
+    pub fn any_finite(&mut self, p: &str, what: &str, v: f64) {
+        self.finite(p, what, v);
+    }
+
+    /// Checks the length, then applies `each` to every element with its pointer.
+    pub fn joints(
+        &mut self,
+        p: &str,
+        what: &str,
+        v: &[f64],
+        n: usize,
+        each: fn(&mut Check, &str, &str, f64),
+    ) {
+        if v.len() != n {
+            self.fail(
+                p,
+                format!("{what} needs one value per joint ({n}), got {}", v.len()),
+            );
+            return;
+        }
+        for (i, &x) in v.iter().enumerate() {
+            each(self, &format!("{p}/{i}"), what, x);
+        }
+    }
+
+    fn opt_positive(&mut self, p: &str, what: &str, v: Option<f64>) {
+        if let Some(v) = v {
+            self.positive(p, what, v);
+        }
+    }
+}
+
+pub(crate) fn positive_each(c: &mut Check, p: &str, w: &str, v: f64) {
+    c.positive(p, w, v)
+}
+pub(crate) fn non_negative_each(c: &mut Check, p: &str, w: &str, v: f64) {
+    c.non_negative(p, w, v)
+}
+pub(crate) fn finite_each(c: &mut Check, p: &str, w: &str, v: f64) {
+    c.any_finite(p, w, v)
+}
+
+impl SimulationSpec {
+    /// Number of joints (of the nominal arm).
+    pub fn dof(&self) -> usize {
+        self.robot.nominal.dof()
+    }
+
+    /// Checks everything that can be checked without building the run; returns
+    /// every problem found. Building the run (`sim::prepare`) adds the checks that
+    /// need computation, such as the existence of the Riccati solution.
+    pub fn validate(&self, limits: &Limits) -> Result<(), Vec<Problem>> {
+        let mut c = Check::default();
+        let n = self.dof();
+        self.check_robot(&mut c, n);
+        c.joints(
+            "/initial_state/q",
+            "initial position",
+            &self.initial_state.q,
+            n,
+            finite_each,
+        );
+        c.joints(
+            "/initial_state/qdot",
+            "initial velocity",
+            &self.initial_state.qdot,
+            n,
+            finite_each,
+        );
+        check_trajectory(&mut c, &self.trajectory, n);
+        for (i, d) in self.disturbances.iter().enumerate() {
+            check_disturbance(&mut c, &format!("/disturbances/{i}"), d, n);
+        }
+        super::controller::check_controller(&mut c, &self.controller, n, limits);
+        self.check_simulation(&mut c, n, limits);
+        c.positive(
+            "/metrics/tail_window",
+            "tail window",
+            self.metrics.tail_window,
+        );
+        c.positive(
+            "/metrics/settling_band",
+            "settling band",
+            self.metrics.settling_band,
+        );
+        if c.problems.is_empty() {
+            Ok(())
+        } else {
+            Err(c.problems)
+        }
+    }
+
+    fn check_robot(&self, c: &mut Check, n: usize) {
+        check_arm(c, "/robot/nominal", &self.robot.nominal);
+        check_arm(c, "/robot/actual", &self.robot.actual);
+        if self.robot.actual.dof() != n {
+            c.fail(
+                "/robot/actual",
+                format!(
+                    "actual arm has {} joints, nominal has {n}",
+                    self.robot.actual.dof()
+                ),
+            );
+        }
+        if let Some(p) = &self.robot.payload {
+            c.positive("/robot/payload/mass", "payload mass", p.mass);
+            c.non_negative("/robot/payload/inertia", "payload inertia", p.inertia);
+            c.non_negative("/robot/payload/attach_at", "attach time", p.attach_at);
+            if let Some(d) = p.detach_at {
+                if !(d.is_finite() && d > p.attach_at) {
+                    c.fail(
+                        "/robot/payload/detach_at",
+                        format!(
+                            "detach time must be after attach time {}, got {d}",
+                            p.attach_at
+                        ),
+                    );
+                }
+            }
+        }
+        let ArmSpec::TwoLinkPlanar(base) = &self.robot.actual;
+        for (i, v) in self.robot.variations.iter().enumerate() {
+            let p = format!("/robot/variations/{i}");
+            match v {
+                ParameterVariation::Step { at, value, .. } => {
+                    c.non_negative(&format!("{p}/at"), "step time", *at);
+                    c.positive(&format!("{p}/value"), "parameter value", *value);
+                }
+                ParameterVariation::Sinusoid {
+                    parameter,
+                    amplitude,
+                    frequency,
+                    phase,
+                } => {
+                    let p0 = base.parameter(*parameter);
+                    c.any_finite(&format!("{p}/phase"), "phase", *phase);
+                    c.non_negative(&format!("{p}/frequency"), "frequency", *frequency);
+                    if !(amplitude.is_finite() && amplitude.abs() < p0) {
+                        c.fail(
+                            format!("{p}/amplitude"),
+                            format!(
+                                "amplitude must be finite and smaller than the base value {p0} so the parameter stays positive, got {amplitude}"
+                            ),
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    fn check_simulation(&self, c: &mut Check, n: usize, limits: &Limits) {
+        let s = &self.simulation;
+        c.positive("/simulation/t_end", "end time", s.t_end);
+        c.positive("/simulation/dt", "time step", s.dt);
+        c.positive("/simulation/rtol", "relative tolerance", s.rtol);
+        c.positive("/simulation/atol", "absolute tolerance", s.atol);
+        c.opt_positive("/simulation/max_step", "maximum step", s.max_step);
+        c.positive(
+            "/simulation/divergence_limit",
+            "divergence limit",
+            s.divergence_limit,
+        );
+        if let Some(limit) = &s.torque_limit {
+            c.joints(
+                "/simulation/torque_limit",
+                "torque limit",
+                limit,
+                n,
+                positive_each,
+            );
+        }
+        if !(s.t_end > 0.0 && s.dt > 0.0 && s.t_end.is_finite() && s.dt.is_finite()) {
+            return;
+        }
+        let fixed = s.integrator != IntegratorKind::DormandPrince45;
+        let steps = (s.t_end / s.dt - 1e-9).ceil();
+        if fixed && steps > limits.max_steps as f64 {
+            c.fail(
+                "/simulation/dt",
+                format!(
+                    "t_end / dt = {steps} steps exceeds the limit of {} steps; use a larger dt or a shorter t_end",
+                    limits.max_steps
+                ),
+            );
+        }
+        if let Some(period) = s.control_period {
+            c.positive("/simulation/control_period", "control period", period);
+            if fixed && period > 0.0 && !is_multiple(period, s.dt) {
+                c.fail(
+                    "/simulation/control_period",
+                    format!(
+                        "control period {period} s must be a whole multiple of dt = {} s",
+                        s.dt
+                    ),
+                );
+            }
+        }
+        self.check_record(c, fixed, limits);
+    }
+
+    fn check_record(&self, c: &mut Check, fixed: bool, limits: &Limits) {
+        let r = &self.record;
+        let s = &self.simulation;
+        if r.every == 0 {
+            c.fail(
+                "/record/every",
+                "record interval must be at least 1 step, got 0",
+            );
+            return;
+        }
+        let period = match r.period {
+            Some(period) => {
+                c.positive("/record/period", "record period", period);
+                if !(period > 0.0 && period.is_finite()) {
+                    return;
+                }
+                if fixed && !is_multiple(period, s.dt) {
+                    c.fail(
+                        "/record/period",
+                        format!(
+                            "record period {period} s must be a whole multiple of dt = {} s",
+                            s.dt
+                        ),
+                    );
+                }
+                period
+            }
+            None => r.every as f64 * s.dt,
+        };
+        let samples = (s.t_end / period).floor() + 1.0;
+        if samples > limits.max_recorded_samples as f64 {
+            let at = if r.period.is_some() {
+                "/record/period"
+            } else {
+                "/record/every"
+            };
+            c.fail(
+                at,
+                format!(
+                    "{samples} recorded samples exceed the limit of {}; record less often",
+                    limits.max_recorded_samples
+                ),
+            );
+        }
+    }
+}
+
+/// True when `a` is a whole multiple of `b` (to a relative 1e-9).
+pub(crate) fn is_multiple(a: f64, b: f64) -> bool {
+    let k = (a / b).round();
+    k >= 1.0 && ((a - k * b).abs() <= 1e-9 * a.abs())
+}
+
+fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {
+    match arm {
+        ArmSpec::TwoLinkPlanar(t) => {
+            c.positive(&format!("{p}/m1"), "mass", t.m1);
+            c.positive(&format!("{p}/m2"), "mass", t.m2);
+            c.positive(&format!("{p}/l1"), "length", t.l1);
+            c.positive(&format!("{p}/l2"), "length", t.l2);
+            let why = "inertia (must be positive definite)";
+            c.positive(&format!("{p}/i1"), why, t.i1);
+            c.positive(&format!("{p}/i2"), why, t.i2);
+            if let Some(v) = t.lc1 {
+                c.non_negative(&format!("{p}/lc1"), "centre-of-mass offset", v);
+            }
+            if let Some(v) = t.lc2 {
+                c.non_negative(&format!("{p}/lc2"), "centre-of-mass offset", v);
+            }
+            c.any_finite(&format!("{p}/g"), "gravity", t.g);
+        }
+    }
+}
+
+fn needs_two_joints(c: &mut Check, p: &str, what: &str, n: usize) {
+    if n != 2 {
+        c.fail(
+            p,
+            format!("{what} is defined for two joints only, the arm has {n}"),
+        );
+    }
+}
+
+fn check_trajectory(c: &mut Check, t: &TrajectorySpec, n: usize) {
+    let p = "/trajectory";
+    match t {
+        TrajectorySpec::Paper => needs_two_joints(c, p, "the paper's trajectory", n),
+        TrajectorySpec::Sinusoids { joints } => {
+            if joints.len() != n {
+                c.fail(
+                    format!("{p}/joints"),
+                    format!("needs one entry per joint ({n}), got {}", joints.len()),
+                );
+            }
+            for (j, s) in joints.iter().enumerate() {
+                let pj = format!("{p}/joints/{j}");
+                c.any_finite(&format!("{pj}/offset"), "offset", s.offset);
+                check_components(c, &format!("{pj}/components"), &s.components);
+            }
+        }
+        TrajectorySpec::Quintic {
+            start,
+            goal,
+            duration,
+            t0,
+        } => {
+            c.joints(
+                &format!("{p}/start"),
+                "start position",
+                start,
+                n,
+                finite_each,
+            );
+            c.joints(&format!("{p}/goal"), "goal position", goal, n, finite_each);
+            c.positive(&format!("{p}/duration"), "duration", *duration);
+            c.non_negative(&format!("{p}/t0"), "start time", *t0);
+        }
+        TrajectorySpec::Spline { times, points } => check_spline(c, p, times, points, n),
+        TrajectorySpec::Constant { position } => {
+            c.joints(
+                &format!("{p}/position"),
+                "set point",
+                position,
+                n,
+                finite_each,
+            );
+        }
+    }
+}
+
+fn check_components(c: &mut Check, p: &str, components: &[SinusoidComponent]) {
+    for (k, s) in components.iter().enumerate() {
+        c.any_finite(&format!("{p}/{k}/amplitude"), "amplitude", s.amplitude);
+        c.any_finite(&format!("{p}/{k}/omega"), "angular frequency", s.omega);
+        c.any_finite(&format!("{p}/{k}/phase"), "phase", s.phase);
+    }
+}
+
+fn check_spline(c: &mut Check, p: &str, times: &[f64], points: &[Vec<f64>], n: usize) {
+    if times.len() < 2 {
+        c.fail(
+            format!("{p}/times"),
+            format!("a spline needs at least two waypoints, got {}", times.len()),
+        );
+    }
+    if points.len() != times.len() {
+        c.fail(
+            format!("{p}/points"),
+            format!(
+                "needs one point per waypoint time ({}), got {}",
+                times.len(),
+                points.len()
+            ),
+        );
+    }
+    for (k, w) in times.windows(2).enumerate() {
+        if !(w[1] > w[0]) {
+            c.fail(
+                format!("{p}/times/{}", k + 1),
+                format!(
+                    "waypoint times must increase strictly, got {} after {}",
+                    w[1], w[0]
+                ),
+            );
+        }
+    }
+    for (k, &t) in times.iter().enumerate() {
+        c.non_negative(&format!("{p}/times/{k}"), "waypoint time", t);
+    }
+    for (k, pt) in points.iter().enumerate() {
+        c.joints(&format!("{p}/points/{k}"), "waypoint", pt, n, finite_each);
+    }
+}
+
+fn check_disturbance(c: &mut Check, p: &str, d: &DisturbanceSpec, n: usize) {
+    let f = |name: &str| format!("{p}/{name}");
+    match d {
+        DisturbanceSpec::Paper => needs_two_joints(c, p, "the paper's disturbance", n),
+        DisturbanceSpec::Sinusoid {
+            amplitude,
+            omega,
+            phase,
+        } => {
+            c.joints(&f("amplitude"), "amplitude", amplitude, n, finite_each);
+            c.joints(&f("omega"), "angular frequency", omega, n, finite_each);
+            if let Some(phase) = phase {
+                c.joints(&f("phase"), "phase", phase, n, finite_each);
+            }
+        }
+        DisturbanceSpec::Step { magnitude, at } => {
+            c.joints(&f("magnitude"), "step magnitude", magnitude, n, finite_each);
+            c.non_negative(&f("at"), "step time", *at);
+        }
+        DisturbanceSpec::Viscous { coefficient } => {
+            c.joints(
+                &f("coefficient"),
+                "viscous coefficient",
+                coefficient,
+                n,
+                non_negative_each,
+            );
+        }
+        DisturbanceSpec::Coulomb { level, sharpness } => {
+            c.joints(&f("level"), "Coulomb level", level, n, non_negative_each);
+            c.positive(&f("sharpness"), "sharpness", *sharpness);
+        }
+        DisturbanceSpec::Stribeck {
+            coulomb,
+            stiction,
+            stribeck_velocity,
+            viscous,
+            sharpness,
+        } => {
+            c.joints(
+                &f("coulomb"),
+                "Coulomb level",
+                coulomb,
+                n,
+                non_negative_each,
+            );
+            c.joints(
+                &f("stiction"),
+                "stiction level",
+                stiction,
+                n,
+                non_negative_each,
+            );
+            c.joints(
+                &f("stribeck_velocity"),
+                "Stribeck velocity",
+                stribeck_velocity,
+                n,
+                positive_each,
+            );
+            if let Some(v) = viscous {
+                c.joints(
+                    &f("viscous"),
+                    "viscous coefficient",
+                    v,
+                    n,
+                    non_negative_each,
+                );
+            }
+            c.positive(&f("sharpness"), "sharpness", *sharpness);
+        }
+        DisturbanceSpec::TorqueNoise {
+            std, sample_period, ..
+        } => {
+            c.joints(&f("std"), "standard deviation", std, n, non_negative_each);
+            c.positive(&f("sample_period"), "sample period", *sample_period);
+        }
+        DisturbanceSpec::MeasurementNoise {
+            q_std,
+            qdot_std,
+            sample_period,
+            ..
+        } => {
+            c.joints(
+                &f("q_std"),
+                "standard deviation",
+                q_std,
+                n,
+                non_negative_each,
+            );
+            c.joints(
+                &f("qdot_std"),
+                "standard deviation",
+                qdot_std,
+                n,
+                non_negative_each,
+            );
+            c.positive(&f("sample_period"), "sample period", *sample_period);
+        }
+    }
+}

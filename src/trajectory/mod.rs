@@ -1,0 +1,207 @@
+//! Reference trajectories q_d(t) with analytic first and second derivatives.
+//! Evaluation writes into caller buffers and never allocates.
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::spec::{SinusoidSum, TrajectorySpec};
+
+/// A desired joint trajectory.
+#[derive(Debug, Clone)]
+pub enum Trajectory {
+    /// Section 4's q_d.
+    Paper,
+    /// Sums of sinusoids per joint.
+    Sinusoids(Vec<SinusoidSum>),
+    /// Quintic point-to-point.
+    Quintic {
+        start: Vec<f64>,
+        goal: Vec<f64>,
+        duration: f64,
+        t0: f64,
+    },
+    /// Clamped cubic spline, one per joint.
+    Spline(Vec<CubicSpline>),
+    /// A fixed set point.
+    Constant(Vec<f64>),
+}
+
+/// The reference at one instant: q_d, qd_dot, qd_ddot.
+#[derive(Debug, Clone)]
+pub struct Reference {
+    /// q_d, rad.
+    pub q: DVector<f64>,
+    /// qd_dot, rad/s.
+    pub qdot: DVector<f64>,
+    /// qd_ddot, rad/s^2.
+    pub qddot: DVector<f64>,
+}
+
+impl Reference {
+    /// Zeroed buffers for `n` joints.
+    pub fn zeros(n: usize) -> Self {
+        Self {
+            q: DVector::zeros(n),
+            qdot: DVector::zeros(n),
+            qddot: DVector::zeros(n),
+        }
+    }
+}
+
+impl Trajectory {
+    /// Builds a validated trajectory spec.
+    pub fn from_spec(spec: &TrajectorySpec) -> Self {
+        match spec {
+            TrajectorySpec::Paper => Trajectory::Paper,
+            TrajectorySpec::Sinusoids { joints } => Trajectory::Sinusoids(joints.clone()),
+            TrajectorySpec::Quintic {
+                start,
+                goal,
+                duration,
+                t0,
+            } => Trajectory::Quintic {
+                start: start.clone(),
+                goal: goal.clone(),
+                duration: *duration,
+                t0: *t0,
+            },
+            TrajectorySpec::Spline { times, points } => {
+                let n = points[0].len();
+                Trajectory::Spline(
+                    (0..n)
+                        .map(|j| {
+                            CubicSpline::clamped(
+                                times,
+                                &points.iter().map(|p| p[j]).collect::<Vec<_>>(),
+                            )
+                        })
+                        .collect(),
+                )
+            }
+            TrajectorySpec::Constant { position } => Trajectory::Constant(position.clone()),
+        }
+    }
+
+    /// Evaluates q_d(t), qd_dot(t) and qd_ddot(t) into `r`.
+    pub fn eval(&self, t: f64, r: &mut Reference) {
+        match self {
+            Trajectory::Paper => paper(t, r),
+            Trajectory::Sinusoids(joints) => {
+                for (j, s) in joints.iter().enumerate() {
+                    let (mut q, mut v, mut a) = (s.offset, 0.0, 0.0);
+                    for c in &s.components {
+                        let (sn, cs) = (c.omega * t + c.phase).sin_cos();
+                        q += c.amplitude * sn;
+                        v += c.amplitude * c.omega * cs;
+                        a -= c.amplitude * c.omega * c.omega * sn;
+                    }
+                    (r.q[j], r.qdot[j], r.qddot[j]) = (q, v, a);
+                }
+            }
+            Trajectory::Quintic {
+                start,
+                goal,
+                duration,
+                t0,
+            } => {
+                let s = ((t - t0) / duration).clamp(0.0, 1.0);
+                let p = s * s * s * (10.0 + s * (-15.0 + 6.0 * s));
+                let dp = 30.0 * s * s * (1.0 - s) * (1.0 - s);
+                let ddp = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s);
+                for j in 0..start.len() {
+                    let d = goal[j] - start[j];
+                    r.q[j] = start[j] + d * p;
+                    r.qdot[j] = d * dp / duration;
+                    r.qddot[j] = d * ddp / (duration * duration);
+                }
+            }
+            Trajectory::Spline(splines) => {
+                for (j, s) in splines.iter().enumerate() {
+                    (r.q[j], r.qdot[j], r.qddot[j]) = s.eval(t);
+                }
+            }
+            Trajectory::Constant(p) => {
+                for (j, &v) in p.iter().enumerate() {
+                    (r.q[j], r.qdot[j], r.qddot[j]) = (v, 0.0, 0.0);
+                }
+            }
+        }
+    }
+}
+
+/// q1d = 0.5 cos t + 0.2 sin 3t, q2d = -0.2 sin 2t - 0.5 cos t.
+fn paper(t: f64, r: &mut Reference) {
+    let (s1, c1) = t.sin_cos();
+    let (s2, c2) = (2.0 * t).sin_cos();
+    let (s3, c3) = (3.0 * t).sin_cos();
+    r.q[0] = 0.5 * c1 + 0.2 * s3;
+    r.qdot[0] = -0.5 * s1 + 0.6 * c3;
+    r.qddot[0] = -0.5 * c1 - 1.8 * s3;
+    r.q[1] = -0.2 * s2 - 0.5 * c1;
+    r.qdot[1] = -0.4 * c2 + 0.5 * s1;
+    r.qddot[1] = 0.8 * s2 + 0.5 * c1;
+}
+
+/// A cubic spline with zero slope at both ends, held constant outside its knots.
+#[derive(Debug, Clone)]
+pub struct CubicSpline {
+    times: Vec<f64>,
+    values: Vec<f64>,
+    /// Second derivatives at the knots.
+    curvature: Vec<f64>,
+}
+
+impl CubicSpline {
+    /// The clamped (zero end velocity) cubic spline through (times[k], values[k]);
+    /// times strictly increasing, at least two.
+    pub fn clamped(times: &[f64], values: &[f64]) -> Self {
+        let m = times.len();
+        let h: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+        let slope: Vec<f64> = (0..m - 1)
+            .map(|i| (values[i + 1] - values[i]) / h[i])
+            .collect();
+        let mut a = DMatrix::zeros(m, m);
+        let mut b = DVector::zeros(m);
+        a[(0, 0)] = 2.0 * h[0];
+        a[(0, 1)] = h[0];
+        b[0] = 6.0 * slope[0];
+        for i in 1..m - 1 {
+            a[(i, i - 1)] = h[i - 1];
+            a[(i, i)] = 2.0 * (h[i - 1] + h[i]);
+            a[(i, i + 1)] = h[i];
+            b[i] = 6.0 * (slope[i] - slope[i - 1]);
+        }
+        a[(m - 1, m - 2)] = h[m - 2];
+        a[(m - 1, m - 1)] = 2.0 * h[m - 2];
+        b[m - 1] = -6.0 * slope[m - 2];
+        let curvature = a
+            .lu()
+            .solve(&b)
+            .expect("clamped spline system is diagonally dominant");
+        Self {
+            times: times.to_vec(),
+            values: values.to_vec(),
+            curvature: curvature.as_slice().to_vec(),
+        }
+    }
+
+    /// (position, velocity, acceleration) at `t`.
+    pub fn eval(&self, t: f64) -> (f64, f64, f64) {
+        let last = self.times.len() - 1;
+        if t <= self.times[0] {
+            return (self.values[0], 0.0, 0.0);
+        }
+        if t >= self.times[last] {
+            return (self.values[last], 0.0, 0.0);
+        }
+        let i = self.times.partition_point(|&x| x <= t) - 1;
+        let h = self.times[i + 1] - self.times[i];
+        let (a, b) = (self.times[i + 1] - t, t - self.times[i]);
+        let (mi, mj) = (self.curvature[i], self.curvature[i + 1]);
+        let ci = self.values[i] / h - mi * h / 6.0;
+        let cj = self.values[i + 1] / h - mj * h / 6.0;
+        let q = (mi * a * a * a + mj * b * b * b) / (6.0 * h) + ci * a + cj * b;
+        let v = (-mi * a * a + mj * b * b) / (2.0 * h) - ci + cj;
+        let acc = (mi * a + mj * b) / h;
+        (q, v, acc)
+    }
+}
