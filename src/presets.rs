@@ -60,6 +60,22 @@ pub fn all() -> Vec<Preset> {
                 ControllerSpec::CtcFuzzy(CtcFuzzySpec::default()),
             ),
         },
+        Preset {
+            name: "paper-case-3-reproduced",
+            description: "Case 3 under the reading that shows the published behaviour (docs/reproduction.md): \
+                          per-input normalisation, Gamma = 9 as the adaptation rate, desired acceleration as the \
+                          fuzzy input; everything else as paper-case-3",
+            spec: paper_base(
+                TwoLinkParams::paper_actual(),
+                true,
+                ControllerSpec::CtcFuzzy(CtcFuzzySpec {
+                    normalisation: Normalisation::PerInput,
+                    gamma_convention: GammaConvention::Rate,
+                    acceleration_source: AccelerationSource::Desired,
+                    ..CtcFuzzySpec::default()
+                }),
+            ),
+        },
     ]
 }
 

@@ -289,11 +289,11 @@ pub(crate) fn check_controller(c: &mut Check, spec: &ControllerSpec, n: usize, l
     let at = |name: &str| format!("{p}/{name}");
     match spec {
         ControllerSpec::Pd(s) => {
-            c.joints(&at("kp"), "Kp", &s.kp, n, positive_each);
+            c.joints(&at("kp"), "Kp", &s.kp, n, non_negative_each);
             c.joints(&at("kv"), "Kv", &s.kv, n, non_negative_each);
         }
         ControllerSpec::Pid(s) => {
-            c.joints(&at("kp"), "Kp", &s.kp, n, positive_each);
+            c.joints(&at("kp"), "Kp", &s.kp, n, non_negative_each);
             c.joints(&at("ki"), "Ki", &s.ki, n, non_negative_each);
             c.joints(&at("kv"), "Kv", &s.kv, n, non_negative_each);
             c.positive(&at("integral_limit"), "integral limit", s.integral_limit);

@@ -44,8 +44,12 @@ pub fn parse_spec(json: &str) -> Result<SimulationSpec, Problem> {
         let mut pointer = path_to_pointer(err.path());
         let message = err.inner().to_string();
         if let Some(field) = unknown_field_name(&message) {
-            pointer.push('/');
-            pointer.push_str(&escape_token(field));
+            // The path ends at the unknown key itself, except inside buffered
+            // (internally tagged) content, where it ends at the parent.
+            let token = format!("/{}", escape_token(field));
+            if !pointer.ends_with(&token) {
+                pointer.push_str(&token);
+            }
         }
         Problem::new(pointer, strip_position(&message))
     })

@@ -27,8 +27,10 @@ pub enum TrajectorySpec {
         #[serde(default)]
         t0: f64,
     },
-    /// Clamped cubic spline (C2, zero velocity at the first and last waypoint)
-    /// through waypoints at strictly increasing times; held after the last one.
+    /// A C2 spline through waypoints at strictly increasing times: quintic
+    /// segments taking the clamped cubic spline's velocity and acceleration at
+    /// interior waypoints, zero velocity and acceleration at the first and last;
+    /// held before the first and after the last.
     Spline {
         /// Waypoint times, s, strictly increasing, at least two.
         times: Vec<f64>,

@@ -409,7 +409,7 @@ fn check_spline(c: &mut Check, p: &str, times: &[f64], points: &[Vec<f64>], n: u
         );
     }
     for (k, w) in times.windows(2).enumerate() {
-        if !(w[1] > w[0]) {
+        if w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater) {
             c.fail(
                 format!("{p}/times/{}", k + 1),
                 format!(

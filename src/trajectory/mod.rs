@@ -19,8 +19,8 @@ pub enum Trajectory {
         duration: f64,
         t0: f64,
     },
-    /// Clamped cubic spline, one per joint.
-    Spline(Vec<CubicSpline>),
+    /// C2 quintic spline through waypoints, one per joint.
+    Spline(Vec<QuinticSpline>),
     /// A fixed set point.
     Constant(Vec<f64>),
 }
@@ -69,7 +69,7 @@ impl Trajectory {
                 Trajectory::Spline(
                     (0..n)
                         .map(|j| {
-                            CubicSpline::clamped(
+                            QuinticSpline::through(
                                 times,
                                 &points.iter().map(|p| p[j]).collect::<Vec<_>>(),
                             )
@@ -141,46 +141,53 @@ fn paper(t: f64, r: &mut Reference) {
     r.qddot[1] = 0.8 * s2 + 0.5 * c1;
 }
 
-/// A cubic spline with zero slope at both ends, held constant outside its knots.
+/// A C2 spline through waypoints, held constant outside them. Each segment is
+/// a quintic matching position, velocity and acceleration at both ends: at
+/// interior waypoints the velocity and acceleration of the clamped cubic spline
+/// through the same points, at the first and last waypoint zero velocity and
+/// zero acceleration, so that the hold before and after joins smoothly.
 #[derive(Debug, Clone)]
-pub struct CubicSpline {
+pub struct QuinticSpline {
     times: Vec<f64>,
-    values: Vec<f64>,
-    /// Second derivatives at the knots.
-    curvature: Vec<f64>,
+    /// Per segment: polynomial coefficients in s = (t - t_i) / h_i, lowest first.
+    coefficients: Vec<[f64; 6]>,
 }
 
-impl CubicSpline {
-    /// The clamped (zero end velocity) cubic spline through (times[k], values[k]);
-    /// times strictly increasing, at least two.
-    pub fn clamped(times: &[f64], values: &[f64]) -> Self {
+impl QuinticSpline {
+    /// The spline through (times[k], values[k]); times strictly increasing, at least two.
+    pub fn through(times: &[f64], values: &[f64]) -> Self {
         let m = times.len();
-        let h: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
-        let slope: Vec<f64> = (0..m - 1)
-            .map(|i| (values[i + 1] - values[i]) / h[i])
+        let (velocity, acceleration) = clamped_cubic_knots(times, values);
+        let coefficients = (0..m - 1)
+            .map(|i| {
+                let h = times[i + 1] - times[i];
+                let (v0, a0) = if i == 0 {
+                    (0.0, 0.0)
+                } else {
+                    (velocity[i], acceleration[i])
+                };
+                let (v1, a1) = if i + 1 == m - 1 {
+                    (0.0, 0.0)
+                } else {
+                    (velocity[i + 1], acceleration[i + 1])
+                };
+                let (c0, c1, c2) = (values[i], v0 * h, 0.5 * a0 * h * h);
+                let p = values[i + 1] - (c0 + c1 + c2);
+                let v = v1 * h - (c1 + 2.0 * c2);
+                let a = a1 * h * h - 2.0 * c2;
+                [
+                    c0,
+                    c1,
+                    c2,
+                    10.0 * p - 4.0 * v + 0.5 * a,
+                    -15.0 * p + 7.0 * v - a,
+                    6.0 * p - 3.0 * v + 0.5 * a,
+                ]
+            })
             .collect();
-        let mut a = DMatrix::zeros(m, m);
-        let mut b = DVector::zeros(m);
-        a[(0, 0)] = 2.0 * h[0];
-        a[(0, 1)] = h[0];
-        b[0] = 6.0 * slope[0];
-        for i in 1..m - 1 {
-            a[(i, i - 1)] = h[i - 1];
-            a[(i, i)] = 2.0 * (h[i - 1] + h[i]);
-            a[(i, i + 1)] = h[i];
-            b[i] = 6.0 * (slope[i] - slope[i - 1]);
-        }
-        a[(m - 1, m - 2)] = h[m - 2];
-        a[(m - 1, m - 1)] = 2.0 * h[m - 2];
-        b[m - 1] = -6.0 * slope[m - 2];
-        let curvature = a
-            .lu()
-            .solve(&b)
-            .expect("clamped spline system is diagonally dominant");
         Self {
             times: times.to_vec(),
-            values: values.to_vec(),
-            curvature: curvature.as_slice().to_vec(),
+            coefficients,
         }
     }
 
@@ -188,20 +195,53 @@ impl CubicSpline {
     pub fn eval(&self, t: f64) -> (f64, f64, f64) {
         let last = self.times.len() - 1;
         if t <= self.times[0] {
-            return (self.values[0], 0.0, 0.0);
+            return (self.coefficients[0][0], 0.0, 0.0);
         }
         if t >= self.times[last] {
-            return (self.values[last], 0.0, 0.0);
+            let c = &self.coefficients[last - 1];
+            return (c.iter().sum(), 0.0, 0.0);
         }
         let i = self.times.partition_point(|&x| x <= t) - 1;
         let h = self.times[i + 1] - self.times[i];
-        let (a, b) = (self.times[i + 1] - t, t - self.times[i]);
-        let (mi, mj) = (self.curvature[i], self.curvature[i + 1]);
-        let ci = self.values[i] / h - mi * h / 6.0;
-        let cj = self.values[i + 1] / h - mj * h / 6.0;
-        let q = (mi * a * a * a + mj * b * b * b) / (6.0 * h) + ci * a + cj * b;
-        let v = (-mi * a * a + mj * b * b) / (2.0 * h) - ci + cj;
-        let acc = (mi * a + mj * b) / h;
-        (q, v, acc)
+        let s = (t - self.times[i]) / h;
+        let c = &self.coefficients[i];
+        let q = c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5]))));
+        let ds = c[1] + s * (2.0 * c[2] + s * (3.0 * c[3] + s * (4.0 * c[4] + s * 5.0 * c[5])));
+        let dds = 2.0 * c[2] + s * (6.0 * c[3] + s * (12.0 * c[4] + s * 20.0 * c[5]));
+        (q, ds / h, dds / (h * h))
     }
+}
+
+/// Velocities and accelerations at the knots of the clamped (zero end slope)
+/// cubic spline through the points.
+fn clamped_cubic_knots(times: &[f64], values: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let m = times.len();
+    let h: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    let slope: Vec<f64> = (0..m - 1)
+        .map(|i| (values[i + 1] - values[i]) / h[i])
+        .collect();
+    let mut a = DMatrix::zeros(m, m);
+    let mut b = DVector::zeros(m);
+    a[(0, 0)] = 2.0 * h[0];
+    a[(0, 1)] = h[0];
+    b[0] = 6.0 * slope[0];
+    for i in 1..m - 1 {
+        a[(i, i - 1)] = h[i - 1];
+        a[(i, i)] = 2.0 * (h[i - 1] + h[i]);
+        a[(i, i + 1)] = h[i];
+        b[i] = 6.0 * (slope[i] - slope[i - 1]);
+    }
+    a[(m - 1, m - 2)] = h[m - 2];
+    a[(m - 1, m - 1)] = 2.0 * h[m - 2];
+    b[m - 1] = -6.0 * slope[m - 2];
+    let curvature = a
+        .lu()
+        .solve(&b)
+        .expect("the clamped spline system is diagonally dominant");
+    // S'(t_i) from the left end of segment i: slope_i - h_i (2 M_i + M_i+1) / 6.
+    let mut velocity: Vec<f64> = (0..m - 1)
+        .map(|i| slope[i] - h[i] * (2.0 * curvature[i] + curvature[i + 1]) / 6.0)
+        .collect();
+    velocity.push(0.0);
+    (velocity, curvature.as_slice().to_vec())
 }

@@ -207,3 +207,128 @@ fn log_sum_exp(ln_mu: &[f64]) -> f64 {
     }
     top + ln_mu.iter().map(|l| (l - top).exp()).sum::<f64>().ln()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::paper_membership_sets;
+
+    fn paper_basis(rules: RuleStructure, normalisation: Normalisation) -> FuzzyBasis {
+        let sets = paper_membership_sets();
+        let per: Vec<&[MembershipSpec]> = (0..6).map(|_| sets.as_slice()).collect();
+        FuzzyBasis::new(&per, rules, normalisation)
+    }
+
+    fn eval(b: &FuzzyBasis, z: &[f64]) -> Vec<f64> {
+        let mut ws = b.workspace();
+        let mut xi = vec![f64::NAN; b.size()];
+        b.evaluate(z, &mut ws, &mut xi);
+        xi
+    }
+
+    const INPUTS: [[f64; 6]; 4] = [
+        [0.0, 0.3, -0.7, 1.2, 2.0, -2.5],
+        [4.0, 4.0, -3.0, 0.0, 0.1, 0.2],
+        [1e6, -1e6, 1e6, -1e6, 1e6, -1e6],
+        [30.0, -45.0, 12.0, 80.0, -9.0, 200.0],
+    ];
+
+    #[test]
+    fn global_normalisation_sums_to_one_even_when_everything_underflows() {
+        let b = paper_basis(RuleStructure::SingleAntecedent, Normalisation::Global);
+        assert_eq!(b.size(), 30);
+        for z in INPUTS {
+            let xi = eval(&b, &z);
+            assert!(
+                xi.iter().all(|v| v.is_finite() && *v >= 0.0),
+                "{z:?}: {xi:?}"
+            );
+            assert!((xi.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{z:?}");
+        }
+    }
+
+    #[test]
+    fn global_normalisation_is_eq_4_where_it_is_representable() {
+        let b = paper_basis(RuleStructure::SingleAntecedent, Normalisation::Global);
+        let z = INPUTS[0];
+        let mu: Vec<f64> = z
+            .iter()
+            .flat_map(|&zi| {
+                [-2.0, -1.0, 0.0, 1.0, 2.0].map(|c: f64| (-((zi - c) / 0.5f64).powi(2)).exp())
+            })
+            .collect();
+        let total: f64 = mu.iter().sum();
+        for (a, m) in eval(&b, &z).iter().zip(&mu) {
+            assert!((a - m / total).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn per_input_normalisation_sums_to_one_per_input() {
+        let b = paper_basis(RuleStructure::SingleAntecedent, Normalisation::PerInput);
+        for z in INPUTS {
+            let xi = eval(&b, &z);
+            for chunk in xi.chunks(5) {
+                assert!((chunk.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{z:?}");
+            }
+            assert!((xi.iter().sum::<f64>() - 6.0).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn no_normalisation_gives_raw_memberships_and_underflows_to_zero() {
+        let b = paper_basis(RuleStructure::SingleAntecedent, Normalisation::None);
+        let xi = eval(&b, &[0.0, 1.0, -1.0, 2.0, -2.0, 0.5]);
+        assert_eq!(xi[2], 1.0); // input 0 at centre 0
+        assert!((xi[1] - (-4.0f64).exp()).abs() < 1e-15);
+        let far = eval(&b, &INPUTS[2]);
+        assert!(far.iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn product_grid_sums_to_one_and_handles_underflow() {
+        let sets = paper_membership_sets();
+        let per: Vec<&[MembershipSpec]> = (0..3).map(|_| sets.as_slice()).collect();
+        let b = FuzzyBasis::new(&per, RuleStructure::ProductGrid, Normalisation::Global);
+        assert_eq!(b.size(), 125);
+        for z in [[0.1, -0.4, 1.7], [1e6, -1e6, 3.0]] {
+            let xi = eval(&b, &z);
+            assert!(xi.iter().all(|v| v.is_finite()));
+            assert!((xi.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        }
+        // Rule (k0, k1, k2) = (2, 2, 2) fires mu(0)^3 / norm at z = 0; the grid is row-major.
+        let raw = FuzzyBasis::new(&per, RuleStructure::ProductGrid, Normalisation::None);
+        let xi = eval(&raw, &[0.0, 0.0, 1.0]);
+        assert!((xi[2 * 25 + 2 * 5 + 3] - 1.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn triangular_sets_with_no_rule_firing_give_zero_not_nan() {
+        let sets = vec![
+            MembershipSpec::Triangular {
+                left: -1.0,
+                peak: 0.0,
+                right: 1.0,
+            },
+            MembershipSpec::Triangular {
+                left: 0.0,
+                peak: 1.0,
+                right: 2.0,
+            },
+        ];
+        let per: Vec<&[MembershipSpec]> = vec![sets.as_slice(), sets.as_slice()];
+        for norm in [
+            Normalisation::Global,
+            Normalisation::PerInput,
+            Normalisation::None,
+        ] {
+            for rules in [RuleStructure::SingleAntecedent, RuleStructure::ProductGrid] {
+                let b = FuzzyBasis::new(&per, rules, norm);
+                let xi = eval(&b, &[10.0, -10.0]);
+                assert!(xi.iter().all(|v| *v == 0.0), "{norm:?} {rules:?}: {xi:?}");
+                let xi = eval(&b, &[0.5, 0.25]);
+                assert!(xi.iter().all(|v| v.is_finite()));
+            }
+        }
+    }
+}

@@ -1,0 +1,360 @@
+//! Baselines, disturbances, trajectories, sampling, saturation and divergence.
+
+use torquelab::sim::RunStatus;
+use torquelab::spec::*;
+
+use crate::common::*;
+
+fn with_controller(c: ControllerSpec) -> SimulationSpec {
+    let mut spec = preset("paper-case-2");
+    spec.controller = c;
+    spec.simulation.t_end = 10.0;
+    spec
+}
+
+#[test]
+fn every_baseline_runs_and_pd_with_gravity_beats_plain_pd() {
+    let pd = |gravity| {
+        ControllerSpec::Pd(PdSpec {
+            kp: vec![200.0, 100.0],
+            kv: vec![40.0, 20.0],
+            gravity_compensation: gravity,
+        })
+    };
+    let plain = run(&with_controller(pd(false)));
+    let grav = run(&with_controller(pd(true)));
+    assert_eq!(plain.status, RunStatus::Completed);
+    assert!(grav.metrics.rms_error_tail[0] < plain.metrics.rms_error_tail[0]);
+    let pid = run(&with_controller(ControllerSpec::Pid(PidSpec {
+        kp: vec![200.0, 100.0],
+        ki: vec![100.0, 50.0],
+        kv: vec![40.0, 20.0],
+        integral_limit: 0.5,
+        gravity_compensation: false,
+    })));
+    assert_eq!(pid.status, RunStatus::Completed);
+    assert!(
+        pid.metrics.rms_error_tail[0] < plain.metrics.rms_error_tail[0],
+        "integral action removes offset"
+    );
+}
+
+#[test]
+fn pid_integral_is_held_within_its_anti_windup_bound() {
+    // A tiny torque limit makes the error persist, so an unclamped integral would grow without bound.
+    let mut spec = with_controller(ControllerSpec::Pid(PidSpec {
+        kp: vec![10.0, 10.0],
+        ki: vec![5.0, 5.0],
+        kv: vec![1.0, 1.0],
+        integral_limit: 0.3,
+        gravity_compensation: false,
+    }));
+    spec.simulation.torque_limit = Some(vec![5.0, 5.0]);
+    let r = run(&spec);
+    // tau0 = -Kp e - Ki z - Kv edot, so Ki z = -(tau0 + Kp e + Kv edot).
+    for j in 0..2 {
+        let (t0, e, ed) = (
+            joint(&r.series.tau0, j),
+            joint(&r.series.e, j),
+            joint(&r.series.edot, j),
+        );
+        for k in 0..t0.len() {
+            let z = -(t0[k] + 10.0 * e[k] + 1.0 * ed[k]) / 5.0;
+            assert!(z.abs() <= 0.3 + 1e-3, "integral {z} at sample {k}");
+        }
+    }
+}
+
+#[test]
+fn torque_saturation_is_applied() {
+    let mut spec = preset("paper-case-2");
+    spec.simulation.torque_limit = Some(vec![30.0, 10.0]);
+    let r = run(&spec);
+    assert!(r.metrics.max_abs_torque[0] <= 30.0 && r.metrics.max_abs_torque[1] <= 10.0);
+    let unsat = joint(&r.series.tau0, 0)
+        .iter()
+        .fold(0.0f64, |a, b| a.max(b.abs()));
+    assert!(unsat > 30.0, "the limit must have been active");
+}
+
+#[test]
+fn zero_order_hold_keeps_the_torque_constant_over_each_control_period() {
+    let mut spec = preset("paper-case-3-reproduced");
+    spec.simulation.t_end = 2.0;
+    spec.simulation.control_period = Some(0.01);
+    spec.record.every = 1;
+    let r = run(&spec);
+    let tau = joint(&r.series.tau, 0);
+    for period in tau.chunks(10).take(199) {
+        assert!(
+            period.iter().all(|v| *v == period[0]),
+            "torque changed inside a period: {period:?}"
+        );
+    }
+    assert!(tau[0] != tau[10]);
+}
+
+#[test]
+fn sliding_mode_without_boundary_layer_chatters_and_with_one_does_not() {
+    let smc = |phi: f64| {
+        let mut spec = preset("paper-case-2");
+        spec.simulation.t_end = 10.0;
+        spec.controller = ControllerSpec::CtcSmc(CtcSmcSpec {
+            kp: vec![8.0, 8.0],
+            kv: vec![5.5, 5.5],
+            lambda: vec![2.0, 2.0],
+            gain: vec![30.0, 30.0],
+            boundary_layer: vec![phi, phi],
+        });
+        run(&spec)
+    };
+    let (sharp, smooth) = (smc(0.0), smc(0.2));
+    let c2 = run(&preset("paper-case-2"));
+    for j in 0..2 {
+        assert!(
+            sharp.metrics.torque_variation[j] > 5.0 * smooth.metrics.torque_variation[j],
+            "joint {j}"
+        );
+        assert!(smooth.metrics.rms_error_tail[j] < 0.2 * c2.metrics.rms_error_tail[j]);
+    }
+}
+
+#[test]
+fn noise_is_reproducible_by_seed_and_changes_with_it() {
+    let noisy = |seed| {
+        let mut spec = preset("paper-case-3-reproduced");
+        spec.simulation.t_end = 3.0;
+        spec.disturbances.push(DisturbanceSpec::TorqueNoise {
+            std: vec![1.0, 0.5],
+            sample_period: 0.01,
+            seed,
+        });
+        spec.disturbances.push(DisturbanceSpec::MeasurementNoise {
+            q_std: vec![1e-3, 1e-3],
+            qdot_std: vec![1e-2, 1e-2],
+            sample_period: 0.002,
+            seed: seed + 1,
+        });
+        run(&spec)
+    };
+    let (a, b, c) = (noisy(1), noisy(1), noisy(2));
+    assert_eq!(a.series, b.series);
+    assert_eq!(a.metrics, b.metrics);
+    assert_ne!(a.series.q, c.series.q);
+}
+
+#[test]
+fn friction_terms_oppose_motion() {
+    for d in [
+        DisturbanceSpec::Coulomb {
+            level: vec![2.0, 1.0],
+            sharpness: 100.0,
+        },
+        DisturbanceSpec::Stribeck {
+            coulomb: vec![2.0, 1.0],
+            stiction: vec![3.0, 1.5],
+            stribeck_velocity: vec![0.1, 0.1],
+            viscous: Some(vec![0.2, 0.1]),
+            sharpness: 100.0,
+        },
+    ] {
+        let mut spec = passive([1.0, 0.5], 5.0, 1e-3);
+        let free = run(&spec);
+        spec.disturbances = vec![d];
+        let damped = run(&spec);
+        let speed = |r: &torquelab::sim::SimulationResult| {
+            joint(&r.series.qdot, 0)
+                .iter()
+                .map(|v| v.abs())
+                .sum::<f64>()
+        };
+        assert!(speed(&damped) < speed(&free));
+    }
+}
+
+fn check_derivatives(trajectory: TrajectorySpec, t_end: f64) {
+    let mut spec = preset("paper-case-1");
+    spec.trajectory = trajectory;
+    spec.simulation.t_end = t_end;
+    spec.record.every = 1;
+    let r = run(&spec);
+    let h = 1e-3;
+    for j in 0..2 {
+        let (q, v, a) = (
+            joint(&r.series.qd, j),
+            joint(&r.series.qd_dot, j),
+            joint(&r.series.qd_ddot, j),
+        );
+        for k in 1..q.len() - 1 {
+            assert!(
+                ((q[k + 1] - q[k - 1]) / (2.0 * h) - v[k]).abs() < 1e-3,
+                "velocity at {k}"
+            );
+            assert!(
+                ((v[k + 1] - v[k - 1]) / (2.0 * h) - a[k]).abs() < 5e-2,
+                "acceleration at {k}"
+            );
+        }
+    }
+}
+
+#[test]
+fn every_trajectory_has_consistent_analytic_derivatives() {
+    check_derivatives(TrajectorySpec::Paper, 4.0);
+    check_derivatives(
+        TrajectorySpec::Sinusoids {
+            joints: vec![
+                SinusoidSum {
+                    offset: 0.2,
+                    components: vec![SinusoidComponent {
+                        amplitude: 0.5,
+                        omega: 2.0,
+                        phase: 0.3,
+                    }],
+                },
+                SinusoidSum {
+                    offset: 0.0,
+                    components: vec![SinusoidComponent {
+                        amplitude: 0.1,
+                        omega: 7.0,
+                        phase: 0.0,
+                    }],
+                },
+            ],
+        },
+        3.0,
+    );
+    check_derivatives(
+        TrajectorySpec::Quintic {
+            start: vec![0.0, 1.0],
+            goal: vec![1.0, -1.0],
+            duration: 2.0,
+            t0: 0.5,
+        },
+        3.0,
+    );
+    check_derivatives(
+        TrajectorySpec::Spline {
+            times: vec![0.0, 1.0, 2.5, 3.0],
+            points: vec![
+                vec![0.0, 0.0],
+                vec![1.0, 0.5],
+                vec![-0.5, 0.2],
+                vec![0.0, 0.0],
+            ],
+        },
+        3.5,
+    );
+}
+
+#[test]
+fn quintic_and_spline_pass_through_their_points() {
+    let mut spec = preset("paper-case-1");
+    spec.trajectory = TrajectorySpec::Spline {
+        times: vec![0.0, 1.0, 2.0],
+        points: vec![vec![0.0, 0.0], vec![1.0, -1.0], vec![0.5, 0.5]],
+    };
+    spec.simulation.t_end = 3.0;
+    spec.record.every = 100;
+    let r = run(&spec);
+    let qd = |j: usize, t: f64| joint(&r.series.qd, j)[(t * 10.0).round() as usize];
+    assert!((qd(0, 1.0) - 1.0).abs() < 1e-12 && (qd(1, 1.0) + 1.0).abs() < 1e-12);
+    assert!(
+        (qd(0, 2.5) - 0.5).abs() < 1e-12,
+        "held after the last waypoint"
+    );
+    assert_eq!(joint(&r.series.qd_dot, 0)[25], 0.0);
+}
+
+#[test]
+fn a_diverging_run_is_reported_with_finite_json() {
+    let mut spec = preset("paper-case-2");
+    spec.simulation.integrator = IntegratorKind::Euler;
+    spec.simulation.dt = 0.05;
+    spec.controller = ControllerSpec::Ctc(CtcGains {
+        kp: vec![1e4, 1e4],
+        kv: vec![1e2, 1e2],
+    });
+    let r = run(&spec);
+    assert_eq!(r.status, RunStatus::Diverged);
+    let t = r.stopped_at.unwrap();
+    assert!(t > 0.0 && t < 20.0);
+    assert!(r.message.starts_with("diverged at t = "), "{}", r.message);
+    let text = serde_json::to_string(&r).unwrap();
+    assert!(!text.contains("null,") || !text.contains("NaN"));
+    let value: serde_json::Value = serde_json::from_str(&text).unwrap();
+    fn all_numbers_finite(v: &serde_json::Value, path: &str) {
+        match v {
+            serde_json::Value::Null => panic!("null at {path}"),
+            serde_json::Value::Array(a) => a
+                .iter()
+                .enumerate()
+                .for_each(|(i, x)| all_numbers_finite(x, &format!("{path}/{i}"))),
+            serde_json::Value::Object(o) => o
+                .iter()
+                .for_each(|(k, x)| all_numbers_finite(x, &format!("{path}/{k}"))),
+            serde_json::Value::Number(n) => assert!(n.as_f64().unwrap().is_finite()),
+            _ => {}
+        }
+    }
+    all_numbers_finite(&value["series"], "/series");
+    let metrics = &value["metrics"];
+    for name in torquelab::sim::Metrics::NAMES
+        .iter()
+        .filter(|n| **n != "settling_time")
+    {
+        all_numbers_finite(&metrics[name], name);
+    }
+    assert!(r.series.t.last().unwrap() <= &t);
+}
+
+#[test]
+fn metrics_match_their_definitions_on_recorded_data() {
+    let mut spec = preset("paper-case-2");
+    spec.record.every = 1;
+    let r = run(&spec);
+    let e = joint(&r.series.e, 1);
+    let tau = joint(&r.series.tau, 1);
+    let h = 1e-3;
+    let trap = |f: &dyn Fn(usize) -> f64, from: usize| {
+        (from + 1..e.len())
+            .map(|k| 0.5 * (f(k - 1) + f(k)) * h)
+            .sum::<f64>()
+    };
+    let ise = trap(&|k| e[k] * e[k], 0);
+    assert!((r.metrics.ise[1] - ise).abs() < 1e-9 * ise);
+    assert!((r.metrics.rms_error[1] - (ise / 20.0).sqrt()).abs() < 1e-9);
+    let tail = trap(&|k| e[k] * e[k], 15_000);
+    assert!((r.metrics.rms_error_tail[1] - (tail / 5.0).sqrt()).abs() < 1e-6);
+    let peak = tau.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+    assert_eq!(r.metrics.max_abs_torque[1], peak);
+    let tv: f64 = tau.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>() / 20.0;
+    assert!((r.metrics.torque_variation[1] - tv).abs() < 1e-9 * tv);
+    assert_eq!(r.metrics.final_abs_error[1], e.last().unwrap().abs());
+    let c1 = run(&preset("paper-case-1"));
+    let settle = c1.metrics.settling_time[0].unwrap();
+    assert!(settle > 0.5 && settle < 6.0, "{settle}");
+    assert_eq!(
+        r.metrics.settling_time[0], None,
+        "case 2 never settles within 0.02 rad"
+    );
+}
+
+#[test]
+fn recording_is_decimated_and_limited_to_the_requested_series() {
+    let mut spec = preset("paper-case-3");
+    spec.record = RecordSpec {
+        every: 100,
+        period: None,
+        series: vec![SeriesName::E, SeriesName::WHatNorm],
+    };
+    let r = run(&spec);
+    assert_eq!(r.series.t.len(), 201);
+    assert!(r.series.q.is_none() && r.series.tau.is_none());
+    assert_eq!(joint(&r.series.e, 0).len(), 201);
+    assert_eq!(r.series.w_hat_norm.as_ref().unwrap().len(), 201);
+    let csv = torquelab::output::series_csv(&r);
+    let mut lines = csv.lines();
+    assert_eq!(lines.next().unwrap(), "t,e_1,e_2,w_hat_norm");
+    assert_eq!(lines.count(), 201);
+}

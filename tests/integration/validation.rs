@@ -1,0 +1,246 @@
+//! Bad input is refused before anything runs, each problem named by a JSON Pointer.
+
+use torquelab::sim;
+use torquelab::spec::*;
+
+use crate::common::*;
+
+fn problems(spec: &SimulationSpec) -> Vec<Problem> {
+    sim::prepare(spec, &Limits::default())
+        .err()
+        .unwrap_or_default()
+}
+
+fn has(problems: &[Problem], pointer: &str, text: &str) -> bool {
+    problems
+        .iter()
+        .any(|p| p.pointer == pointer && p.message.contains(text))
+}
+
+fn actual(spec: &mut SimulationSpec) -> &mut TwoLinkParams {
+    let ArmSpec::TwoLinkPlanar(p) = &mut spec.robot.actual;
+    p
+}
+
+#[test]
+fn every_problem_is_reported_at_once() {
+    let mut spec = preset("paper-case-3");
+    actual(&mut spec).m2 = -1.0;
+    actual(&mut spec).l1 = 0.0;
+    actual(&mut spec).i1 = 0.0;
+    spec.simulation.dt = 0.0;
+    spec.initial_state.q = vec![1.0];
+    let p = problems(&spec);
+    assert!(
+        has(&p, "/robot/actual/m2", "mass must be positive, got -1"),
+        "{p:?}"
+    );
+    assert!(has(
+        &p,
+        "/robot/actual/l1",
+        "length must be positive, got 0"
+    ));
+    assert!(has(&p, "/robot/actual/i1", "positive definite"));
+    assert!(has(&p, "/simulation/dt", "time step must be positive"));
+    assert!(has(
+        &p,
+        "/initial_state/q",
+        "one value per joint (2), got 1"
+    ));
+    assert_eq!(p.len(), 5, "{p:?}");
+    let shown = p[0].to_string();
+    assert_eq!(shown, "/robot/actual/m2: mass must be positive, got -1");
+}
+
+#[test]
+fn non_finite_numbers_are_refused() {
+    let mut spec = preset("paper-case-2");
+    actual(&mut spec).m1 = f64::NAN;
+    spec.simulation.t_end = f64::INFINITY;
+    spec.initial_state.qdot = vec![0.0, f64::NEG_INFINITY];
+    let p = problems(&spec);
+    assert!(has(&p, "/robot/actual/m1", "finite"));
+    assert!(has(&p, "/simulation/t_end", "finite"));
+    assert!(has(&p, "/initial_state/qdot/1", "finite"));
+}
+
+#[test]
+fn too_many_steps_are_refused_with_the_limit_named() {
+    let mut spec = preset("paper-case-1");
+    spec.simulation.dt = 1e-7;
+    let p = problems(&spec);
+    assert!(
+        has(&p, "/simulation/dt", "exceeds the limit of 5000000 steps"),
+        "{p:?}"
+    );
+    let tight = Limits {
+        max_steps: 1000,
+        ..Limits::default()
+    };
+    let p = sim::prepare(&preset("paper-case-1"), &tight).err().unwrap();
+    assert!(
+        has(
+            &p,
+            "/simulation/dt",
+            "20000 steps exceeds the limit of 1000"
+        ),
+        "{p:?}"
+    );
+}
+
+#[test]
+fn wrong_vector_lengths_are_refused_everywhere() {
+    let mut spec = preset("paper-case-3");
+    spec.controller = ControllerSpec::CtcFuzzy(CtcFuzzySpec {
+        gamma: vec![9.0; 4],
+        riccati_q: RiccatiQ::Diagonal(vec![15.0; 2]),
+        ..CtcFuzzySpec::default()
+    });
+    spec.disturbances.push(DisturbanceSpec::Viscous {
+        coefficient: vec![1.0, 2.0, 3.0],
+    });
+    spec.simulation.torque_limit = Some(vec![1.0]);
+    let p = problems(&spec);
+    assert!(
+        has(&p, "/controller/gamma", "one value per joint (2), got 4"),
+        "{p:?}"
+    );
+    assert!(has(&p, "/controller/riccati_q/diagonal", "got 2"));
+    assert!(has(&p, "/disturbances/1/coefficient", "got 3"));
+    assert!(has(&p, "/simulation/torque_limit", "got 1"));
+}
+
+#[test]
+fn q_without_a_riccati_solution_is_refused_before_running() {
+    let mut spec = preset("paper-case-3");
+    if let ControllerSpec::CtcFuzzy(f) = &mut spec.controller {
+        f.riccati_q = RiccatiQ::Diagonal(vec![30.0; 4]);
+    }
+    let p = problems(&spec);
+    assert_eq!(p.len(), 1);
+    assert_eq!(p[0].pointer, "/controller/riccati_q");
+    assert!(
+        p[0].message.contains("Q = diag(30, 30, 30, 30)")
+            && p[0].message.contains("imaginary axis"),
+        "{}",
+        p[0].message
+    );
+}
+
+#[test]
+fn fuzzy_settings_are_checked() {
+    let mut spec = preset("paper-case-3");
+    spec.controller = ControllerSpec::CtcFuzzy(CtcFuzzySpec {
+        sets: vec![
+            MembershipSpec::Gaussian {
+                centre: 0.0,
+                width: 0.0,
+            },
+            MembershipSpec::Triangular {
+                left: 1.0,
+                peak: 0.0,
+                right: 2.0,
+            },
+        ],
+        rules: RuleStructure::ProductGrid,
+        inputs: vec![
+            FuzzySignal::Qddot,
+            FuzzySignal::Qdot,
+            FuzzySignal::Q,
+            FuzzySignal::E,
+            FuzzySignal::Edot,
+            FuzzySignal::Q,
+            FuzzySignal::Q,
+            FuzzySignal::Q,
+        ],
+        initial_weights: Some(vec![vec![0.0; 3]]),
+        riccati_q: RiccatiQ::Full(vec![
+            vec![1.0, 2.0, 0.0, 0.0],
+            vec![0.0, 1.0, 0.0, 0.0],
+            vec![0.0; 4],
+            vec![0.0; 4],
+        ]),
+        ..CtcFuzzySpec::default()
+    });
+    let p = problems(&spec);
+    assert!(
+        has(&p, "/controller/sets/0/width", "must be positive"),
+        "{p:?}"
+    );
+    assert!(has(&p, "/controller/sets/1", "left < peak < right"));
+    assert!(has(
+        &p,
+        "/controller/rules",
+        "65536 rules exceed the limit of 20000"
+    ));
+    assert!(has(&p, "/controller/initial_weights", "needs 2 rows"));
+    assert!(has(&p, "/controller/riccati_q/full", "symmetric"));
+}
+
+#[test]
+fn json_errors_name_the_field() {
+    let cases = [
+        (
+            r#"{"robot": {"actual": {"model": "two_link_planar", "m1": 1, "m2": 1, "l1": 1, "l2": 1, "i1": 1, "i2": 1, "mass3": 2}}}"#,
+            "/robot/actual/mass3",
+            "unknown field",
+        ),
+        (
+            r#"{"simulation": {"dt": "fast"}}"#,
+            "/simulation/dt",
+            "invalid type",
+        ),
+        (
+            r#"{"controller": {"type": "lqr"}}"#,
+            "/controller/type",
+            "unknown variant `lqr`",
+        ),
+        (
+            r#"{"disturbances": [{"type": "viscous", "coefficient": [1, 2], "extra": 1}]}"#,
+            "/disturbances/0/extra",
+            "unknown field",
+        ),
+        (
+            r#"{"record": {"series": ["q", "torque"]}}"#,
+            "/record/series/1",
+            "unknown variant",
+        ),
+        (r#"{"simulatoin": {}}"#, "/simulatoin", "unknown field"),
+        (
+            r#"{"simulation": {"dt": 1e999}}"#,
+            "/simulation/dt",
+            "out of range",
+        ),
+    ];
+    for (json, pointer, text) in cases {
+        let p = parse_spec(json).expect_err(json);
+        assert_eq!(p.pointer, pointer, "{json}: {p:?}");
+        assert!(p.message.contains(text), "{json}: {p:?}");
+    }
+    let p = parse_spec(r#"{"simulation": {"dt": 0.1"#).unwrap_err();
+    assert!(p.message.contains("EOF"), "{p:?}");
+}
+
+#[test]
+fn a_valid_spec_round_trips_through_json() {
+    for preset in torquelab::presets::all() {
+        let text = serde_json::to_string(&preset.spec).unwrap();
+        assert_eq!(parse_spec(&text).unwrap(), preset.spec, "{}", preset.name);
+    }
+}
+
+#[test]
+fn sampling_periods_must_align_with_dt() {
+    let mut spec = preset("paper-case-1");
+    spec.simulation.control_period = Some(0.0025);
+    spec.record.period = Some(0.0015);
+    let p = problems(&spec);
+    assert!(
+        has(&p, "/simulation/control_period", "whole multiple"),
+        "{p:?}"
+    );
+    assert!(has(&p, "/record/period", "whole multiple"));
+    spec.simulation.control_period = Some(0.003);
+    spec.record.period = Some(0.005);
+    assert!(problems(&spec).is_empty());
+}
