@@ -7,7 +7,7 @@ pub mod riccati;
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::model::{Arm, Dynamics};
+use crate::model::{Arm, Dynamics, JointTrig};
 use crate::spec::{AccelerationSource, ControllerSpec};
 use crate::trajectory::Reference;
 use fuzzy::{FuzzyCompensator, FuzzyWorkspace, Signals};
@@ -51,6 +51,8 @@ pub enum Controller {
 
 /// What the controller is given at one instant.
 pub struct ControlInput<'a> {
+    /// Measured q, with its joint sines and cosines.
+    pub trig: &'a JointTrig,
     /// Measured q.
     pub q: &'a DVector<f64>,
     /// Measured qdot.
@@ -314,8 +316,7 @@ fn ctc(
     for i in 0..kp.len() {
         ws.v[i] = input.reference.qddot[i] - kv[i] * ws.edot[i] - kp[i] * ws.e[i];
     }
-    nominal.mass_matrix(input.q, &mut ws.m0);
-    nominal.bias(input.q, input.qdot, &mut ws.h0);
+    nominal.mass_and_bias(input.trig, input.qdot, &mut ws.m0, &mut ws.h0);
     ws.m0.mul_to(&ws.v, tau0);
     *tau0 += &ws.h0;
 }

@@ -40,11 +40,80 @@ enum Term {
     Noise(HeldGaussian),
 }
 
+impl Term {
+    /// True for terms that depend on time only (not on the state).
+    fn time_only(&self) -> bool {
+        matches!(
+            self,
+            Term::Paper | Term::Sinusoid { .. } | Term::Step { .. } | Term::Noise(_)
+        )
+    }
+}
+
+impl Term {
+    /// Adds this term's torque at (t, qdot) to `f`.
+    fn add(&mut self, t: f64, qdot: &DVector<f64>, f: &mut [f64]) {
+        match self {
+            Term::Paper => {
+                let (s, c) = t.sin_cos();
+                f[0] += s;
+                f[1] += c;
+            }
+            Term::Sinusoid {
+                amplitude,
+                omega,
+                phase,
+            } => {
+                for i in 0..f.len() {
+                    f[i] += amplitude[i] * (omega[i] * t + phase[i]).sin();
+                }
+            }
+            Term::Step { magnitude, at } if t >= *at => {
+                for (fi, m) in f.iter_mut().zip(magnitude.iter()) {
+                    *fi += m;
+                }
+            }
+            Term::Step { .. } => {}
+            Term::Viscous(b) => {
+                for i in 0..f.len() {
+                    f[i] += b[i] * qdot[i];
+                }
+            }
+            Term::Coulomb { level, sharpness } => {
+                for i in 0..f.len() {
+                    f[i] += level[i] * (*sharpness * qdot[i]).tanh();
+                }
+            }
+            Term::Stribeck {
+                coulomb,
+                stiction,
+                velocity,
+                viscous,
+                sharpness,
+            } => {
+                for i in 0..f.len() {
+                    let v = qdot[i] / velocity[i];
+                    let level = coulomb[i] + (stiction[i] - coulomb[i]) * (-v * v).exp();
+                    f[i] += level * (*sharpness * qdot[i]).tanh() + viscous[i] * qdot[i];
+                }
+            }
+            Term::Noise(noise) => {
+                for (fi, w) in f.iter_mut().zip(noise.sample(t)) {
+                    *fi += w;
+                }
+            }
+        }
+    }
+}
+
 /// All disturbances of a run, with their noise caches.
 #[derive(Debug, Clone, Default)]
 pub struct Disturbances {
     terms: Vec<Term>,
     measurement: Option<HeldGaussian>,
+    /// Sum of the time-only terms at `time_part_at` (RK4's two mid-step stages share a time).
+    time_part: Vec<f64>,
+    time_part_at: Option<f64>,
 }
 
 impl Disturbances {
@@ -103,7 +172,13 @@ impl Disturbances {
             };
             out.terms.push(term);
         }
+        out.time_part = vec![0.0; n];
         out
+    }
+
+    /// True when the controller sees a noisy measurement.
+    pub fn has_measurement_noise(&self) -> bool {
+        self.measurement.is_some()
     }
 
     /// True when no torque term is present.
@@ -113,58 +188,16 @@ impl Disturbances {
 
     /// Writes f(qdot, t) into `f` (no term here depends on q).
     pub fn load_torque(&mut self, t: f64, qdot: &DVector<f64>, f: &mut DVector<f64>) {
-        f.fill(0.0);
-        for term in &mut self.terms {
-            match term {
-                Term::Paper => {
-                    let (s, c) = t.sin_cos();
-                    f[0] += s;
-                    f[1] += c;
-                }
-                Term::Sinusoid {
-                    amplitude,
-                    omega,
-                    phase,
-                } => {
-                    for i in 0..f.len() {
-                        f[i] += amplitude[i] * (omega[i] * t + phase[i]).sin();
-                    }
-                }
-                Term::Step { magnitude, at } if t >= *at => {
-                    for (fi, m) in f.iter_mut().zip(magnitude.iter()) {
-                        *fi += m;
-                    }
-                }
-                Term::Step { .. } => {}
-                Term::Viscous(b) => {
-                    for i in 0..f.len() {
-                        f[i] += b[i] * qdot[i];
-                    }
-                }
-                Term::Coulomb { level, sharpness } => {
-                    for i in 0..f.len() {
-                        f[i] += level[i] * (*sharpness * qdot[i]).tanh();
-                    }
-                }
-                Term::Stribeck {
-                    coulomb,
-                    stiction,
-                    velocity,
-                    viscous,
-                    sharpness,
-                } => {
-                    for i in 0..f.len() {
-                        let v = qdot[i] / velocity[i];
-                        let level = coulomb[i] + (stiction[i] - coulomb[i]) * (-v * v).exp();
-                        f[i] += level * (*sharpness * qdot[i]).tanh() + viscous[i] * qdot[i];
-                    }
-                }
-                Term::Noise(noise) => {
-                    for (fi, w) in f.iter_mut().zip(noise.sample(t)) {
-                        *fi += w;
-                    }
-                }
+        if self.time_part_at != Some(t) {
+            self.time_part.fill(0.0);
+            for term in self.terms.iter_mut().filter(|term| term.time_only()) {
+                term.add(t, qdot, &mut self.time_part);
             }
+            self.time_part_at = Some(t);
+        }
+        f.copy_from_slice(&self.time_part);
+        for term in self.terms.iter_mut().filter(|term| !term.time_only()) {
+            term.add(t, qdot, f.as_mut_slice());
         }
     }
 

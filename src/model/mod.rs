@@ -30,6 +30,50 @@ pub trait Dynamics {
     fn bias(&self, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>);
     /// Kinetic and potential energy, J.
     fn energy(&self, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64);
+    /// M(q) and H(q, qdot) together, given the joint angles' sines and cosines
+    /// (computed once per configuration and shared by every model evaluated
+    /// there); models override this to share work between the two.
+    fn mass_and_bias(
+        &self,
+        q: &JointTrig,
+        qdot: &DVector<f64>,
+        m: &mut DMatrix<f64>,
+        h: &mut DVector<f64>,
+    ) {
+        self.mass_matrix(&q.q, m);
+        self.bias(&q.q, qdot, h);
+    }
+}
+
+/// A configuration q with the sine and cosine of every joint coordinate,
+/// computed once by [`JointTrig::set`] and read by every model evaluated at q.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointTrig {
+    /// The configuration.
+    pub q: DVector<f64>,
+    /// sin q_i.
+    pub sin: DVector<f64>,
+    /// cos q_i.
+    pub cos: DVector<f64>,
+}
+
+impl JointTrig {
+    /// For `n` joints, at q = 0.
+    pub fn zeros(n: usize) -> Self {
+        Self {
+            q: DVector::zeros(n),
+            sin: DVector::zeros(n),
+            cos: DVector::from_element(n, 1.0),
+        }
+    }
+
+    /// Moves to configuration `q`.
+    pub fn set(&mut self, q: &DVector<f64>) {
+        self.q.copy_from(q);
+        for i in 0..q.len() {
+            (self.sin[i], self.cos[i]) = q[i].sin_cos();
+        }
+    }
 }
 
 /// Any supported arm, dispatched without trait objects.
@@ -79,27 +123,117 @@ impl Dynamics for Arm {
             Arm::TwoLink(a) => a.energy(q, qdot),
         }
     }
+    fn mass_and_bias(
+        &self,
+        q: &JointTrig,
+        qdot: &DVector<f64>,
+        m: &mut DMatrix<f64>,
+        h: &mut DVector<f64>,
+    ) {
+        match self {
+            Arm::TwoLink(a) => a.mass_and_bias(q, qdot, m, h),
+        }
+    }
 }
 
-/// Solves M x = b in place with a Cholesky factor held in `scratch` (n x n),
-/// without allocating: the matrix storage is moved in and out of nalgebra's
-/// `Cholesky`. Returns false when M is not positive definite.
+/// Solves M x = b in place for a symmetric positive-definite M, using
+/// `scratch` (n x n) for the Cholesky factor L (M = L L^T). Returns false, with
+/// `b` unspecified, when M is not positive definite (or not finite).
+///
+/// Written out rather than calling `nalgebra::Cholesky`: that API consumes and
+/// returns its matrix, and for the small dynamic sizes here its generic views
+/// cost about 8% of a whole paper-case-3 run (profiled with `perf`); this loop
+/// does the same arithmetic in the same order without them.
 pub fn solve_spd_in_place(
     m: &DMatrix<f64>,
     scratch: &mut DMatrix<f64>,
     b: &mut DVector<f64>,
 ) -> bool {
-    scratch.copy_from(m);
-    let storage = std::mem::replace(scratch, DMatrix::zeros(0, 0));
-    match nalgebra::Cholesky::new(storage) {
-        Some(chol) => {
-            chol.solve_mut(b);
-            *scratch = chol.unpack();
-            true
+    let n = m.nrows();
+    let a = m.as_slice();
+    if n == 2 {
+        return solve_spd_2x2(a, b.as_mut_slice());
+    }
+    let l = scratch.as_mut_slice();
+    // Column-major: element (i, j) at i + j n.
+    for j in 0..n {
+        let mut d = a[j + j * n];
+        for k in 0..j {
+            d -= l[j + k * n] * l[j + k * n];
         }
-        None => {
-            *scratch = DMatrix::zeros(m.nrows(), m.ncols());
-            false
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
         }
+        let d = d.sqrt();
+        l[j + j * n] = d;
+        for i in j + 1..n {
+            let mut s = a[i + j * n];
+            for k in 0..j {
+                s -= l[i + k * n] * l[j + k * n];
+            }
+            l[i + j * n] = s / d;
+        }
+    }
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= l[i + k * n] * b[k];
+        }
+        b[i] = s / l[i + i * n];
+    }
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in i + 1..n {
+            s -= l[k + i * n] * b[k];
+        }
+        b[i] = s / l[i + i * n];
+    }
+    true
+}
+
+/// The same factorisation written out for n = 2 (the paper's arm).
+fn solve_spd_2x2(a: &[f64], b: &mut [f64]) -> bool {
+    let (a11, a21, a22) = (a[0], a[1], a[3]);
+    if !(a11 > 0.0 && a11.is_finite()) {
+        return false;
+    }
+    let l11 = a11.sqrt();
+    let l21 = a21 / l11;
+    let d = a22 - l21 * l21;
+    if !(d > 0.0 && d.is_finite()) {
+        return false;
+    }
+    let l22 = d.sqrt();
+    let y1 = b[0] / l11;
+    let y2 = (b[1] - l21 * y1) / l22;
+    b[1] = y2 / l22;
+    b[0] = (y1 - l21 * b[1]) / l11;
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spd_solve_matches_nalgebra_and_refuses_indefinite_matrices() {
+        let m = DMatrix::from_row_slice(3, 3, &[4.0, 1.0, 0.5, 1.0, 3.0, 0.2, 0.5, 0.2, 2.0]);
+        let b = DVector::from_vec(vec![1.0, -2.0, 0.5]);
+        let expected = m.clone().cholesky().unwrap().solve(&b);
+        let (mut x, mut scratch) = (b.clone(), DMatrix::zeros(3, 3));
+        assert!(solve_spd_in_place(&m, &mut scratch, &mut x));
+        assert!((x - expected).amax() < 1e-14);
+        let m2 = DMatrix::from_row_slice(2, 2, &[3.0, 0.7, 0.7, 1.5]);
+        let b2 = DVector::from_vec(vec![0.3, -1.1]);
+        let mut x2 = b2.clone();
+        assert!(solve_spd_in_place(&m2, &mut DMatrix::zeros(2, 2), &mut x2));
+        assert!((x2 - m2.clone().cholesky().unwrap().solve(&b2)).amax() < 1e-15);
+        let indefinite = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
+        let mut y = DVector::from_vec(vec![1.0, 1.0]);
+        assert!(!solve_spd_in_place(
+            &indefinite,
+            &mut DMatrix::zeros(2, 2),
+            &mut y
+        ));
     }
 }

@@ -2,7 +2,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::Dynamics;
+use super::{Dynamics, JointTrig};
 use crate::spec::TwoLinkParams;
 
 /// Closed-form dynamics of the two-link planar elbow. With centre-of-mass
@@ -77,6 +77,26 @@ impl Dynamics for TwoLinkPlanar {
         let g12 = self.gravity2 * (q[0] + q[1]).cos();
         h[0] =
             -k * (2.0 * qdot[0] * qdot[1] + qdot[1] * qdot[1]) + self.gravity1 * q[0].cos() + g12;
+        h[1] = k * qdot[0] * qdot[0] + g12;
+    }
+
+    fn mass_and_bias(
+        &self,
+        q: &JointTrig,
+        qdot: &DVector<f64>,
+        m: &mut DMatrix<f64>,
+        h: &mut DVector<f64>,
+    ) {
+        let (s1, c1, s2, c2) = (q.sin[0], q.cos[0], q.sin[1], q.cos[1]);
+        let c12 = c1 * c2 - s1 * s2;
+        let off = self.theta3 + self.theta2 * c2;
+        m[(0, 0)] = self.theta1 + self.theta3 + 2.0 * self.theta2 * c2;
+        m[(0, 1)] = off;
+        m[(1, 0)] = off;
+        m[(1, 1)] = self.theta3;
+        let k = self.theta2 * s2;
+        let g12 = self.gravity2 * c12;
+        h[0] = -k * (2.0 * qdot[0] * qdot[1] + qdot[1] * qdot[1]) + self.gravity1 * c1 + g12;
         h[1] = k * qdot[0] * qdot[0] + g12;
     }
 

@@ -358,28 +358,39 @@ impl Runner<'_> {
         if !ok {
             return Err("the plant's inertia matrix M(q) is not positive definite".into());
         }
-        for (i, v) in self.x.iter().enumerate() {
-            let (what, joint) = match i {
-                i if i < n => ("q", i),
-                i if i < 2 * n => ("qdot", i - n),
-                _ => ("controller state", i - 2 * n),
-            };
-            if !v.is_finite() {
-                return Err(format!("{what}[{joint}] is not finite"));
-            }
-            if i < 2 * n && v.abs() > self.limit {
-                return Err(format!(
-                    "|{what}_{}| = {v:.3e} exceeds the divergence limit {}",
-                    joint + 1,
-                    self.limit
-                ));
-            }
+        let plant_ok = self.x[..2 * n].iter().all(|v| v.abs() <= self.limit);
+        let rest_ok = self.x[2 * n..].iter().all(|v| v.is_finite());
+        if !(plant_ok && rest_ok) {
+            return Err(self.describe_bad_state());
         }
         let ws = &self.system.ws;
         if ws.tau.iter().chain(ws.qddot.iter()).any(|v| !v.is_finite()) {
             return Err("the torque or the acceleration is not finite".into());
         }
         Ok(())
+    }
+
+    /// Names the first state entry that is out of bounds or not finite.
+    fn describe_bad_state(&self) -> String {
+        let n = self.system.n;
+        for (i, v) in self.x.iter().enumerate() {
+            let (what, index) = match i {
+                i if i < n => ("q", i),
+                i if i < 2 * n => ("qdot", i - n),
+                _ => ("controller state", i - 2 * n),
+            };
+            if !v.is_finite() {
+                return format!("{what}[{index}] is not finite");
+            }
+            if i < 2 * n && v.abs() > self.limit {
+                return format!(
+                    "|{what}_{}| = {v:.3e} exceeds the divergence limit {}",
+                    index + 1,
+                    self.limit
+                );
+            }
+        }
+        "the state left its bounds".into()
     }
 
     fn keep_going(&mut self, t: f64, t_end: f64) -> bool {

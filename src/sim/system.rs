@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::control::{ControlInput, ControlOutput, ControlWorkspace, Controller};
 use crate::disturbance::Disturbances;
-use crate::model::{Arm, Dynamics, Plant, solve_spd_in_place};
+use crate::model::{Arm, Dynamics, JointTrig, Plant, solve_spd_in_place};
 use crate::trajectory::{Reference, Trajectory};
 
 /// Every buffer the right-hand side writes, plus the values a step holds.
@@ -17,6 +17,10 @@ pub struct Workspace {
     pub qdot: DVector<f64>,
     q_meas: DVector<f64>,
     qdot_meas: DVector<f64>,
+    /// Trigonometry of the true q.
+    trig: JointTrig,
+    /// Trigonometry of the measured q (only kept apart when there is measurement noise).
+    trig_meas: JointTrig,
     /// Reference at the last evaluation.
     pub reference: Reference,
     /// Controller outputs at the last evaluation (before saturation).
@@ -38,6 +42,8 @@ pub struct Workspace {
     zoh_out: ControlOutput,
     zoh_dstate: Vec<f64>,
     next_sample: f64,
+    /// Time of the last trajectory and plant update.
+    time: Option<f64>,
 }
 
 /// The closed-loop system of one run: models, controller, reference and
@@ -79,6 +85,8 @@ impl System {
             qdot: v(),
             q_meas: v(),
             qdot_meas: v(),
+            trig: JointTrig::zeros(n),
+            trig_meas: JointTrig::zeros(n),
             reference: Reference::zeros(n),
             out: ControlOutput::zeros(n),
             tau: v(),
@@ -93,6 +101,7 @@ impl System {
             zoh_out: ControlOutput::zeros(n),
             zoh_dstate: vec![0.0; controller.state_len(n)],
             next_sample: 0.0,
+            time: None,
         };
         Self {
             n,
@@ -145,10 +154,14 @@ impl System {
 
     fn load_state(&mut self, t: f64, x: &[f64]) {
         let n = self.n;
-        self.plant.update(t);
         self.ws.q.copy_from_slice(&x[..n]);
         self.ws.qdot.copy_from_slice(&x[n..2 * n]);
-        self.trajectory.eval(t, &mut self.ws.reference);
+        // RK4 evaluates stages 2 and 3 at the same time: the time-only parts are reused.
+        if self.ws.time != Some(t) {
+            self.plant.update(t);
+            self.trajectory.eval(t, &mut self.ws.reference);
+            self.ws.time = Some(t);
+        }
         self.disturbances.measure(
             t,
             &self.ws.q,
@@ -156,11 +169,21 @@ impl System {
             &mut self.ws.q_meas,
             &mut self.ws.qdot_meas,
         );
+        self.ws.trig.set(&self.ws.q);
+        if self.disturbances.has_measurement_noise() {
+            self.ws.trig_meas.set(&self.ws.q_meas);
+        }
     }
 
     fn control(&mut self, state: &[f64], dstate: &mut [f64]) {
         let ws = &mut self.ws;
+        let trig = if self.disturbances.has_measurement_noise() {
+            &ws.trig_meas
+        } else {
+            &ws.trig
+        };
         let input = ControlInput {
+            trig,
             q: &ws.q_meas,
             qdot: &ws.qdot_meas,
             qddot_held: &ws.qddot_held,
@@ -197,8 +220,7 @@ impl System {
         }
         self.disturbances.load_torque(t, &ws.qdot, &mut ws.f);
         let arm = self.plant.arm();
-        arm.mass_matrix(&ws.q, &mut ws.m);
-        arm.bias(&ws.q, &ws.qdot, &mut ws.h);
+        arm.mass_and_bias(&ws.trig, &ws.qdot, &mut ws.m, &mut ws.h);
         // M qddot = tau - H - f.
         ws.qddot.copy_from(&ws.tau);
         ws.qddot -= &ws.h;

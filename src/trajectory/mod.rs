@@ -130,9 +130,10 @@ impl Trajectory {
 
 /// q1d = 0.5 cos t + 0.2 sin 3t, q2d = -0.2 sin 2t - 0.5 cos t.
 fn paper(t: f64, r: &mut Reference) {
+    // Multiple-angle identities: one sin_cos instead of three.
     let (s1, c1) = t.sin_cos();
-    let (s2, c2) = (2.0 * t).sin_cos();
-    let (s3, c3) = (3.0 * t).sin_cos();
+    let (s2, c2) = (2.0 * s1 * c1, c1 * c1 - s1 * s1);
+    let (s3, c3) = (s1 * (3.0 - 4.0 * s1 * s1), c1 * (4.0 * c1 * c1 - 3.0));
     r.q[0] = 0.5 * c1 + 0.2 * s3;
     r.qdot[0] = -0.5 * s1 + 0.6 * c3;
     r.qddot[0] = -0.5 * c1 - 1.8 * s3;

@@ -48,6 +48,93 @@ impl Membership {
     }
 }
 
+/// Gaussians of one width at evenly spaced centres (the paper's sets). Their
+/// memberships follow a recurrence: with u = (z - c0) / w and d = spacing / w,
+/// mu_k+1 / mu_k = exp(2 (u - k d) d - d^2), and each ratio is the previous one
+/// times exp(-2 d^2). Starting from the largest membership (the nearest centre)
+/// this needs two or three exp calls per input instead of one per set, and
+/// every factor is at most one, so nothing overflows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct UniformGrid {
+    first_centre: f64,
+    inv_width: f64,
+    /// spacing / width.
+    step: f64,
+    /// width / spacing.
+    inv_step: f64,
+    count: usize,
+    /// exp(-2 step^2).
+    ratio_decay: f64,
+}
+
+impl UniformGrid {
+    fn detect(sets: &[Membership]) -> Option<Self> {
+        let params: Vec<(f64, f64)> = sets
+            .iter()
+            .map(|m| match *m {
+                Membership::Gaussian { centre, inv_width } => Some((centre, inv_width)),
+                Membership::Triangular { .. } => None,
+            })
+            .collect::<Option<_>>()?;
+        if params.len() < 2 {
+            return None;
+        }
+        let (c0, inv_width) = params[0];
+        let spacing = params[1].0 - c0;
+        let uniform = spacing > 0.0
+            && params.iter().enumerate().all(|(k, &(c, w))| {
+                w == inv_width
+                    && (c - (c0 + k as f64 * spacing)).abs() <= 1e-12 * spacing.max(c.abs())
+            });
+        let step = spacing * inv_width;
+        uniform.then_some(Self {
+            first_centre: c0,
+            inv_width,
+            step,
+            inv_step: 1.0 / step,
+            count: params.len(),
+            ratio_decay: (-2.0 * step * step).exp(),
+        })
+    }
+
+    /// The nearest set and (u - k* d), the scaled offset from its centre.
+    fn nearest(&self, z: f64) -> (usize, f64) {
+        let u = (z - self.first_centre) * self.inv_width;
+        // Truncation of x + 0.5 rounds half up for x >= 0; below zero it gives
+        // 0, which the clamp would give anyway (and `as` saturates; NaN -> 0).
+        let k = ((u * self.inv_step + 0.5) as i64).clamp(0, self.count as i64 - 1) as usize;
+        (k, u - k as f64 * self.step)
+    }
+
+    /// Writes exp(ln mu_k - top) for every set, given the nearest set and offset.
+    fn fill(&self, nearest: usize, offset: f64, top: f64, out: &mut [f64]) {
+        let d = self.step;
+        let ln_top = -offset * offset - top;
+        out[nearest] = if ln_top == 0.0 { 1.0 } else { ln_top.exp() };
+        let interior = nearest > 0 && nearest + 1 < self.count;
+        let mut up = if nearest + 1 < self.count {
+            (2.0 * offset * d - d * d).exp()
+        } else {
+            0.0
+        };
+        let mut down = if interior && 2.0 * d * d < 700.0 {
+            self.ratio_decay / up
+        } else if nearest > 0 {
+            (-2.0 * offset * d - d * d).exp()
+        } else {
+            0.0
+        };
+        for k in nearest + 1..self.count {
+            out[k] = out[k - 1] * up;
+            up *= self.ratio_decay;
+        }
+        for k in (0..nearest).rev() {
+            out[k] = out[k + 1] * down;
+            down *= self.ratio_decay;
+        }
+    }
+}
+
 /// The basis of one fuzzy system: membership sets per input, a rule structure
 /// and a normalisation.
 #[derive(Debug, Clone)]
@@ -57,12 +144,16 @@ pub struct FuzzyBasis {
     normalisation: Normalisation,
     size: usize,
     total_sets: usize,
+    /// Every input's grid, when the fast path of [`UniformGrid`] applies.
+    grids: Option<Vec<UniformGrid>>,
 }
 
 /// Scratch space of [`FuzzyBasis::evaluate`].
 #[derive(Debug, Clone)]
 pub struct BasisWorkspace {
     ln_mu: Vec<f64>,
+    /// Per input: the nearest set and the scaled offset from it (uniform grids).
+    nearest: Vec<(usize, f64)>,
 }
 
 impl FuzzyBasis {
@@ -81,13 +172,27 @@ impl FuzzyBasis {
             RuleStructure::SingleAntecedent => total_sets,
             RuleStructure::ProductGrid => sets.iter().map(Vec::len).product(),
         };
+        let fast = rules == RuleStructure::SingleAntecedent && normalisation != Normalisation::None;
+        let grids = if fast {
+            sets.iter().map(|s| UniformGrid::detect(s)).collect()
+        } else {
+            None
+        };
         Self {
             sets,
             rules,
             normalisation,
             size,
             total_sets,
+            grids,
         }
+    }
+
+    /// The same basis evaluated set by set, without the uniform-grid recurrence
+    /// (the reference the fast path is tested against).
+    pub fn without_fast_path(mut self) -> Self {
+        self.grids = None;
+        self
     }
 
     /// Number of basis functions N (rules).
@@ -104,11 +209,15 @@ impl FuzzyBasis {
     pub fn workspace(&self) -> BasisWorkspace {
         BasisWorkspace {
             ln_mu: vec![0.0; self.total_sets],
+            nearest: vec![(0, 0.0); self.sets.len()],
         }
     }
 
     /// Writes xi(z) (length N) into `xi`. Finite for every finite z.
     pub fn evaluate(&self, z: &[f64], ws: &mut BasisWorkspace, xi: &mut [f64]) {
+        if let Some(grids) = &self.grids {
+            return self.evaluate_grids(grids, z, ws, xi);
+        }
         let mut k = 0;
         for (sets, &zi) in self.sets.iter().zip(z) {
             for m in sets {
@@ -119,6 +228,34 @@ impl FuzzyBasis {
         match self.rules {
             RuleStructure::SingleAntecedent => self.single_antecedent(&ws.ln_mu, xi),
             RuleStructure::ProductGrid => self.product_grid(&mut ws.ln_mu, xi),
+        }
+    }
+
+    fn evaluate_grids(
+        &self,
+        grids: &[UniformGrid],
+        z: &[f64],
+        ws: &mut BasisWorkspace,
+        xi: &mut [f64],
+    ) {
+        let global = self.normalisation == Normalisation::Global;
+        let mut top = f64::NEG_INFINITY;
+        for ((g, &zi), near) in grids.iter().zip(z).zip(ws.nearest.iter_mut()) {
+            *near = g.nearest(zi);
+            top = top.max(-near.1 * near.1);
+        }
+        let mut start = 0;
+        for (g, &(k, offset)) in grids.iter().zip(&ws.nearest) {
+            let local_top = if global { top } else { -offset * offset };
+            let chunk = &mut xi[start..start + g.count];
+            g.fill(k, offset, local_top, chunk);
+            if !global {
+                scale_to_unit_sum(chunk);
+            }
+            start += g.count;
+        }
+        if global {
+            scale_to_unit_sum(xi);
         }
     }
 
@@ -191,12 +328,24 @@ fn normalise_exp(ln_mu: &[f64], xi: &mut [f64]) {
     }
     let mut sum = 0.0;
     for (x, &l) in xi.iter_mut().zip(ln_mu) {
-        *x = (l - top).exp();
+        let d = l - top;
+        // Below e^-60 a term is under 1e-26 of the largest: flushed to zero
+        // without calling exp (it cannot change the sum in double precision).
+        *x = if d > -60.0 { d.exp() } else { 0.0 };
         sum += *x;
     }
     // sum >= 1 because the largest term is exp(0).
+    let inv = 1.0 / sum;
     for x in xi.iter_mut() {
-        *x /= sum;
+        *x *= inv;
+    }
+}
+
+/// Divides by the sum, which the callers guarantee is at least one.
+fn scale_to_unit_sum(xi: &mut [f64]) {
+    let inv = 1.0 / xi.iter().sum::<f64>();
+    for x in xi.iter_mut() {
+        *x *= inv;
     }
 }
 
@@ -232,6 +381,36 @@ mod tests {
         [1e6, -1e6, 1e6, -1e6, 1e6, -1e6],
         [30.0, -45.0, 12.0, 80.0, -9.0, 200.0],
     ];
+
+    #[test]
+    fn the_uniform_grid_recurrence_equals_the_set_by_set_evaluation() {
+        let mut rng_state = 12345u64;
+        let mut next = || {
+            rng_state = rng_state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (rng_state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for norm in [Normalisation::Global, Normalisation::PerInput] {
+            let fast = paper_basis(RuleStructure::SingleAntecedent, norm);
+            assert!(fast.grids.is_some(), "the paper's sets are a uniform grid");
+            let slow = fast.clone().without_fast_path();
+            let mut inputs: Vec<[f64; 6]> = INPUTS.to_vec();
+            for _ in 0..500 {
+                inputs.push([0; 6].map(|_| 12.0 * next() - 6.0));
+            }
+            for z in inputs {
+                let (a, b) = (eval(&fast, &z), eval(&slow, &z));
+                for (x, y) in a.iter().zip(&b) {
+                    // the set-by-set path flushes terms below e^-60 of the largest to zero
+                    assert!(
+                        (x - y).abs() <= 1e-13 * y + 1e-25,
+                        "{norm:?} {z:?}: {x} vs {y}"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn global_normalisation_sums_to_one_even_when_everything_underflows() {

@@ -23,6 +23,8 @@ pub struct FuzzyCompensator {
     adaptation_rate: Vec<f64>,
     /// The solution of eq. (22).
     pub riccati: RiccatiSolution,
+    /// B^T P (n x 2n, row-major): the rows of P belonging to edot.
+    bt_p: Vec<f64>,
     projection_radius: Option<f64>,
     sigma: f64,
     initial_weights: Vec<f64>,
@@ -62,7 +64,13 @@ impl FuzzyCompensator {
             Some(rows) => rows.iter().flatten().copied().collect(),
             None => vec![0.0; n * size],
         };
+        let m = 2 * n;
+        let bt_p = (0..n)
+            .flat_map(|i| (0..m).map(move |k| (i, k)))
+            .map(|(i, k)| riccati.p[(n + i, k)])
+            .collect();
         Ok(Self {
+            bt_p,
             basis,
             signals: spec.inputs.clone(),
             adaptation_rate,
@@ -116,16 +124,20 @@ impl FuzzyCompensator {
         let n = self.n;
         let size = self.basis.size();
         self.basis.evaluate(&ws.z, &mut ws.basis, &mut ws.xi);
-        let p = &self.riccati.p;
         for i in 0..n {
             let row = &w[i * size..(i + 1) * size];
             rho_hat[i] = row.iter().zip(&ws.xi).map(|(a, b)| a * b).sum();
-            ws.s[i] = (0..2 * n).map(|k| p[(n + i, k)] * x[k]).sum();
+            let bt_p = &self.bt_p[i * 2 * n..(i + 1) * 2 * n];
+            ws.s[i] = bt_p.iter().zip(x).map(|(a, b)| a * b).sum();
         }
         for i in 0..n {
             let gain = self.adaptation_rate[i] * ws.s[i];
-            for j in 0..size {
-                dw[i * size + j] = gain * ws.xi[j] - self.sigma * w[i * size + j];
+            let (w_row, dw_row) = (
+                &w[i * size..(i + 1) * size],
+                &mut dw[i * size..(i + 1) * size],
+            );
+            for ((d, xi), wij) in dw_row.iter_mut().zip(&ws.xi).zip(w_row) {
+                *d = gain * xi - self.sigma * wij;
             }
         }
         if let Some(radius) = self.projection_radius {
