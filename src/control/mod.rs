@@ -86,6 +86,14 @@ impl ControlOutput {
             rho_hat: DVector::zeros(n),
         }
     }
+
+    /// Copies every field from `other` (same size) without allocating.
+    pub fn copy_from(&mut self, other: &ControlOutput) {
+        self.tau.copy_from(&other.tau);
+        self.tau0.copy_from(&other.tau0);
+        self.tau_c.copy_from(&other.tau_c);
+        self.rho_hat.copy_from(&other.rho_hat);
+    }
 }
 
 /// Scratch space of a controller.

@@ -140,7 +140,7 @@ impl System {
                 let mut dstate = std::mem::take(&mut self.ws.zoh_dstate);
                 self.control(&x[2 * self.n..], &mut dstate);
                 self.ws.zoh_dstate = dstate;
-                self.ws.zoh_out.clone_from(&self.ws.out);
+                self.ws.zoh_out.copy_from(&self.ws.out);
                 self.ws.next_sample = ((t / period + 1e-9).floor() + 1.0) * period;
             }
         }
@@ -206,7 +206,7 @@ impl System {
         let (dq, rest) = dx.split_at_mut(n);
         let (dqdot, dstate) = rest.split_at_mut(n);
         if self.control_period.is_some() {
-            self.ws.out.clone_from(&self.ws.zoh_out);
+            self.ws.out.copy_from(&self.ws.zoh_out);
             dstate.copy_from_slice(&self.ws.zoh_dstate);
         } else {
             self.control(&x[2 * n..], dstate);

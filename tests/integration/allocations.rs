@@ -1,0 +1,86 @@
+//! Nothing allocates inside the integration loop: the number of heap
+//! allocations of a run does not depend on how many steps it takes.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use torquelab::sim::{self, NoObserver};
+use torquelab::spec::*;
+
+use crate::common::*;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+// SAFETY: defers to the system allocator; only counts calls on this thread.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations_of_run(spec: &SimulationSpec) -> u64 {
+    let prepared = sim::prepare(spec, &Limits::default()).unwrap();
+    let before = ALLOCATIONS.with(Cell::get);
+    let result = sim::run(prepared, &mut NoObserver);
+    let after = ALLOCATIONS.with(Cell::get);
+    assert_eq!(result.status, sim::RunStatus::Completed);
+    after - before
+}
+
+fn specs() -> Vec<(&'static str, SimulationSpec)> {
+    let mut out = vec![
+        ("case 3", preset("paper-case-3")),
+        ("case 3 reproduced", preset("paper-case-3-reproduced")),
+        ("case 2", preset("paper-case-2")),
+    ];
+    let mut busy = preset("paper-case-3-reproduced");
+    busy.disturbances.push(DisturbanceSpec::TorqueNoise { std: vec![0.1, 0.1], sample_period: 0.01, seed: 3 });
+    busy.disturbances.push(DisturbanceSpec::MeasurementNoise { q_std: vec![1e-4; 2], qdot_std: vec![1e-3; 2], sample_period: 0.01, seed: 4 });
+    busy.disturbances.push(DisturbanceSpec::Stribeck {
+        coulomb: vec![1.0; 2],
+        stiction: vec![1.5; 2],
+        stribeck_velocity: vec![0.1; 2],
+        viscous: None,
+        sharpness: 50.0,
+    });
+    busy.robot.payload = Some(PayloadSpec { mass: 1.0, inertia: 0.0, attach_at: 0.5, detach_at: Some(1.5) });
+    busy.simulation.control_period = Some(0.005);
+    out.push(("noise, friction, payload, zero-order hold", busy));
+    let mut adaptive = preset("paper-case-2");
+    adaptive.simulation.integrator = IntegratorKind::DormandPrince45;
+    out.push(("Dormand-Prince", adaptive));
+    let mut pid = preset("paper-case-2");
+    pid.controller = ControllerSpec::Pid(PidSpec { kp: vec![100.0; 2], ki: vec![10.0; 2], kv: vec![20.0; 2], integral_limit: 1.0, gravity_compensation: true });
+    out.push(("PID", pid));
+    out
+}
+
+#[test]
+fn allocation_count_does_not_grow_with_the_number_of_steps() {
+    for (name, spec) in specs() {
+        let counts: Vec<u64> = [1.0, 4.0]
+            .iter()
+            .map(|&t_end| {
+                let mut s = spec.clone();
+                s.simulation.t_end = t_end;
+                allocations_of_run(&s)
+            })
+            .collect();
+        assert_eq!(counts[0], counts[1], "{name}: allocations {counts:?} grew with the run length");
+    }
+}
