@@ -15,9 +15,12 @@
 
 pub mod control;
 pub mod disturbance;
+pub mod http;
+pub mod jobs;
 pub mod model;
 pub mod output;
 pub mod presets;
 pub mod sim;
 pub mod spec;
+pub mod sweep;
 pub mod trajectory;

@@ -34,6 +34,10 @@ enum Command {
         /// Print this preset's full spec.
         name: Option<String>,
     },
+    /// Start the HTTP service (REST API, dashboard, OpenAPI docs at /docs).
+    Serve(torquelab::http::ServeConfig),
+    /// Print the service's OpenAPI document.
+    Openapi,
     /// Regenerate docs/reproduction.md and its figures from simulations.
     Reproduce {
         /// Output directory (the page goes to DIR/reproduction.md, figures to DIR/figures).
@@ -77,6 +81,16 @@ pub fn main() -> ExitCode {
         Command::Run(args) => run(args),
         Command::Presets { name } => list_presets(name),
         Command::Reproduce { out } => reproduce::write(&out).map(|()| ExitCode::SUCCESS),
+        Command::Serve(config) => serve(config),
+        Command::Openapi => {
+            println!(
+                "{}",
+                torquelab::http::openapi()
+                    .to_pretty_json()
+                    .expect("the document serialises")
+            );
+            Ok(ExitCode::SUCCESS)
+        }
     };
     outcome.unwrap_or_else(|err| {
         eprintln!("error: {err:#}");
@@ -181,6 +195,23 @@ impl sim::Observer for ProgressBar {
         self.0.set_position((1000.0 * t / t_end) as u64);
         ControlFlow::Continue(())
     }
+}
+
+fn serve(config: torquelab::http::ServeConfig) -> anyhow::Result<ExitCode> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("TORQUELAB_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,tower_http=info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime
+        .block_on(torquelab::http::serve(config))
+        .context("serving")?;
+    Ok(ExitCode::SUCCESS)
 }
 
 fn list_presets(name: Option<String>) -> anyhow::Result<ExitCode> {

@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Per-joint metrics of one run (arrays indexed by joint).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Metrics {
     /// sqrt(1/T integral e^2 dt), rad.
     pub rms_error: Vec<f64>,

@@ -23,7 +23,7 @@ pub use record::{Recorder, Series};
 pub use system::System;
 
 /// How a run ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RunStatus {
     /// Reached t_end.
@@ -35,7 +35,7 @@ pub enum RunStatus {
 }
 
 /// Everything a run used that the request may have left implicit.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Resolved {
     /// The spec with every default filled in.
     pub spec: SimulationSpec,
@@ -52,7 +52,7 @@ pub struct Resolved {
 }
 
 /// The fuzzy compensator's derived quantities.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ResolvedFuzzy {
     /// Number of inputs (signals x joints).
     pub inputs: usize,
@@ -69,7 +69,7 @@ pub struct ResolvedFuzzy {
 }
 
 /// The result of one run: the same document from the command line and the API.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SimulationResult {
     /// How the run ended.
     pub status: RunStatus,
@@ -394,7 +394,7 @@ impl Runner<'_> {
     }
 
     fn keep_going(&mut self, t: f64, t_end: f64) -> bool {
-        self.steps % PROGRESS_EVERY != 0 || self.observer.progress(t, t_end).is_continue()
+        !self.steps.is_multiple_of(PROGRESS_EVERY) || self.observer.progress(t, t_end).is_continue()
     }
 
     fn fixed(&mut self, spec: &SimulationSpec, kind: IntegratorKind) -> End {

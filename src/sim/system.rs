@@ -134,15 +134,15 @@ impl System {
     /// previous sample's acceleration and refreshes the zero-order hold.
     pub fn begin_sample(&mut self, t: f64, x: &[f64]) {
         self.ws.qddot_held.copy_from(&self.ws.qddot_candidate);
-        if let Some(period) = self.control_period {
-            if t >= self.ws.next_sample - 1e-9 * period {
-                self.load_state(t, x);
-                let mut dstate = std::mem::take(&mut self.ws.zoh_dstate);
-                self.control(&x[2 * self.n..], &mut dstate);
-                self.ws.zoh_dstate = dstate;
-                self.ws.zoh_out.copy_from(&self.ws.out);
-                self.ws.next_sample = ((t / period + 1e-9).floor() + 1.0) * period;
-            }
+        if let Some(period) = self.control_period
+            && t >= self.ws.next_sample - 1e-9 * period
+        {
+            self.load_state(t, x);
+            let mut dstate = std::mem::take(&mut self.ws.zoh_dstate);
+            self.control(&x[2 * self.n..], &mut dstate);
+            self.ws.zoh_dstate = dstate;
+            self.ws.zoh_out.copy_from(&self.ws.out);
+            self.ws.next_sample = ((t / period + 1e-9).floor() + 1.0) * period;
         }
     }
 

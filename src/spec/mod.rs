@@ -11,7 +11,7 @@ mod signals;
 mod validate;
 
 pub use controller::*;
-pub use parse::{Problem, parse_spec};
+pub use parse::{JsonError, Problem, parse_json, parse_spec};
 pub use robot::*;
 pub use signals::*;
 pub use validate::Limits;
@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 /// paper's Section 4 set-up (Table 1 robots, q(0) = [4, 4], the paper's
 /// trajectory, CTC + fuzzy compensator, 20 s at dt = 1 ms with RK4), except that
 /// the disturbance list defaults to empty.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, utoipa::ToSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimulationSpec {
     /// Nominal (controller) and actual (plant) arms.
@@ -44,7 +44,7 @@ pub struct SimulationSpec {
 }
 
 /// Initial joint state of the actual plant.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct InitialState {
     /// q(0), rad (one per joint). Default: the paper's [4, 4].
@@ -64,7 +64,7 @@ impl Default for InitialState {
 
 /// Numerical integration scheme. The controller state (W_hat, PID integral)
 /// is integrated together with the plant by the same scheme.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum IntegratorKind {
     /// Classical fixed-step fourth-order Runge-Kutta (default).
@@ -79,7 +79,7 @@ pub enum IntegratorKind {
 }
 
 /// Time span and numerical settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimulationSettings {
     /// End time, s (the run starts at t = 0). Default 20 (the paper's runs).
@@ -125,7 +125,19 @@ impl Default for SimulationSettings {
 }
 
 /// A recordable time series. Per-joint series are recorded as one array per joint.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    PartialOrd,
+    Ord,
+    utoipa::ToSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum SeriesName {
     /// Joint position q, rad.
@@ -208,7 +220,7 @@ impl SeriesName {
 }
 
 /// What to record. Memory is bounded by the number of recorded samples, never by steps.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RecordSpec {
     /// Record every k-th step (fixed-step integrators). Default 10. Ignored when `period` is set.
@@ -233,7 +245,7 @@ impl Default for RecordSpec {
 
 /// How metrics are computed. Metrics always use every integrator step, not
 /// only the recorded samples.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct MetricsSpec {
     /// Length of the tail window for `rms_error_tail` and `max_abs_error_tail`, s. Default 5.

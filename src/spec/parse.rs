@@ -6,7 +6,7 @@ use super::SimulationSpec;
 
 /// One thing wrong with a request: where (an RFC 6901 JSON Pointer into the
 /// request body, "" for the whole document) and what, in a plain sentence.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 pub struct Problem {
     /// JSON Pointer to the offending field.
     pub pointer: String,
@@ -39,8 +39,23 @@ impl std::fmt::Display for Problem {
 /// reported with the pointer of the field involved. The spec is not validated
 /// semantically here; call [`SimulationSpec::validate`] next.
 pub fn parse_spec(json: &str) -> Result<SimulationSpec, Problem> {
-    let de = &mut serde_json::Deserializer::from_str(json);
-    serde_path_to_error::deserialize(de).map_err(|err| {
+    parse_json(json.as_bytes()).map_err(|e| e.problem)
+}
+
+/// A JSON document that could not be read as the expected type.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct JsonError {
+    /// Where and what.
+    pub problem: Problem,
+    /// True when the text is not JSON at all (syntax or early end), false when
+    /// it is JSON of the wrong shape (unknown field, wrong type, bad value).
+    pub syntax: bool,
+}
+
+/// Parses any request type from JSON bytes, naming the offending field.
+pub fn parse_json<T: serde::de::DeserializeOwned>(json: &[u8]) -> Result<T, JsonError> {
+    let de = &mut serde_json::Deserializer::from_slice(json);
+    let value = serde_path_to_error::deserialize(de).map_err(|err| {
         let mut pointer = path_to_pointer(err.path());
         let message = err.inner().to_string();
         if let Some(field) = unknown_field_name(&message) {
@@ -51,8 +66,18 @@ pub fn parse_spec(json: &str) -> Result<SimulationSpec, Problem> {
                 pointer.push_str(&token);
             }
         }
-        Problem::new(pointer, strip_position(&message))
-    })
+        let syntax = err.inner().is_syntax() || err.inner().is_eof();
+        let message = if syntax {
+            message
+        } else {
+            strip_position(&message)
+        };
+        JsonError {
+            problem: Problem::new(pointer, message),
+            syntax,
+        }
+    })?;
+    Ok(value)
 }
 
 /// Converts serde_path_to_error's path to an RFC 6901 pointer.

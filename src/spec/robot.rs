@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 /// The two arms of a run. The controller only ever sees `nominal`; the plant is
 /// `actual`, optionally with a payload and time-varying parameters.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RobotSpec {
     /// Model the controller uses (M0, C0, G0 of eq. 7). Default: Table 1 nominal.
@@ -29,7 +29,7 @@ impl Default for RobotSpec {
 }
 
 /// One arm model, chosen by `model`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(tag = "model", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ArmSpec {
     /// The paper's two-link planar elbow (Section 4, Fig. 3).
@@ -47,7 +47,7 @@ impl ArmSpec {
 
 /// Parameters of the two-link planar elbow. Angles are measured so that gravity
 /// enters through cos(q1) and cos(q1 + q2) (the paper's convention).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TwoLinkParams {
     /// Mass of link 1, kg.
@@ -107,7 +107,7 @@ impl TwoLinkParams {
 
 /// A point mass carried at the tip of the last link of the actual arm,
 /// present between `attach_at` and `detach_at`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PayloadSpec {
     /// Payload mass, kg.
@@ -124,7 +124,7 @@ pub struct PayloadSpec {
 }
 
 /// A parameter of the actual arm that may vary in time.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ArmParameter {
     /// Mass of link 1, kg.
@@ -138,7 +138,7 @@ pub enum ArmParameter {
 }
 
 /// A time variation of one actual-arm parameter p with base value p0.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ParameterVariation {
     /// p(t) = value for t >= at (p0 before).

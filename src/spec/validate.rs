@@ -161,16 +161,16 @@ impl SimulationSpec {
             c.positive("/robot/payload/mass", "payload mass", p.mass);
             c.non_negative("/robot/payload/inertia", "payload inertia", p.inertia);
             c.non_negative("/robot/payload/attach_at", "attach time", p.attach_at);
-            if let Some(d) = p.detach_at {
-                if !(d.is_finite() && d > p.attach_at) {
-                    c.fail(
-                        "/robot/payload/detach_at",
-                        format!(
-                            "detach time must be after attach time {}, got {d}",
-                            p.attach_at
-                        ),
-                    );
-                }
+            if let Some(d) = p.detach_at
+                && !(d.is_finite() && d > p.attach_at)
+            {
+                c.fail(
+                    "/robot/payload/detach_at",
+                    format!(
+                        "detach time must be after attach time {}, got {d}",
+                        p.attach_at
+                    ),
+                );
             }
         }
         let ArmSpec::TwoLinkPlanar(base) = &self.robot.actual;

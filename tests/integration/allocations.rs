@@ -49,8 +49,17 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
         ("case 2", preset("paper-case-2")),
     ];
     let mut busy = preset("paper-case-3-reproduced");
-    busy.disturbances.push(DisturbanceSpec::TorqueNoise { std: vec![0.1, 0.1], sample_period: 0.01, seed: 3 });
-    busy.disturbances.push(DisturbanceSpec::MeasurementNoise { q_std: vec![1e-4; 2], qdot_std: vec![1e-3; 2], sample_period: 0.01, seed: 4 });
+    busy.disturbances.push(DisturbanceSpec::TorqueNoise {
+        std: vec![0.1, 0.1],
+        sample_period: 0.01,
+        seed: 3,
+    });
+    busy.disturbances.push(DisturbanceSpec::MeasurementNoise {
+        q_std: vec![1e-4; 2],
+        qdot_std: vec![1e-3; 2],
+        sample_period: 0.01,
+        seed: 4,
+    });
     busy.disturbances.push(DisturbanceSpec::Stribeck {
         coulomb: vec![1.0; 2],
         stiction: vec![1.5; 2],
@@ -58,14 +67,25 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
         viscous: None,
         sharpness: 50.0,
     });
-    busy.robot.payload = Some(PayloadSpec { mass: 1.0, inertia: 0.0, attach_at: 0.5, detach_at: Some(1.5) });
+    busy.robot.payload = Some(PayloadSpec {
+        mass: 1.0,
+        inertia: 0.0,
+        attach_at: 0.5,
+        detach_at: Some(1.5),
+    });
     busy.simulation.control_period = Some(0.005);
     out.push(("noise, friction, payload, zero-order hold", busy));
     let mut adaptive = preset("paper-case-2");
     adaptive.simulation.integrator = IntegratorKind::DormandPrince45;
     out.push(("Dormand-Prince", adaptive));
     let mut pid = preset("paper-case-2");
-    pid.controller = ControllerSpec::Pid(PidSpec { kp: vec![100.0; 2], ki: vec![10.0; 2], kv: vec![20.0; 2], integral_limit: 1.0, gravity_compensation: true });
+    pid.controller = ControllerSpec::Pid(PidSpec {
+        kp: vec![100.0; 2],
+        ki: vec![10.0; 2],
+        kv: vec![20.0; 2],
+        integral_limit: 1.0,
+        gravity_compensation: true,
+    });
     out.push(("PID", pid));
     out
 }
@@ -81,6 +101,9 @@ fn allocation_count_does_not_grow_with_the_number_of_steps() {
                 allocations_of_run(&s)
             })
             .collect();
-        assert_eq!(counts[0], counts[1], "{name}: allocations {counts:?} grew with the run length");
+        assert_eq!(
+            counts[0], counts[1],
+            "{name}: allocations {counts:?} grew with the run length"
+        );
     }
 }

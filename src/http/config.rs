@@ -1,0 +1,72 @@
+//! Service configuration: flags, each with a `TORQUELAB_*` environment variable and a default.
+
+use std::net::SocketAddr;
+
+/// `torquelab serve` settings.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeConfig {
+    /// Address to listen on.
+    #[arg(long, env = "TORQUELAB_LISTEN", default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// Worker threads for simulations (default: the number of cores).
+    #[arg(long, env = "TORQUELAB_WORKERS")]
+    pub workers: Option<usize>,
+    /// Largest request body, bytes.
+    #[arg(long, env = "TORQUELAB_MAX_BODY_BYTES", default_value_t = 8 * 1024 * 1024)]
+    pub max_body_bytes: usize,
+    /// Most integration steps of any one run.
+    #[arg(long, env = "TORQUELAB_MAX_STEPS", default_value_t = 5_000_000)]
+    pub max_steps: u64,
+    /// Most steps of a run answered synchronously by POST /v1/simulations; larger runs go to /v1/jobs.
+    #[arg(long, env = "TORQUELAB_MAX_SYNC_STEPS", default_value_t = 1_000_000)]
+    pub max_sync_steps: u64,
+    /// Most recorded samples per run.
+    #[arg(
+        long,
+        env = "TORQUELAB_MAX_RECORDED_SAMPLES",
+        default_value_t = 1_000_000
+    )]
+    pub max_recorded_samples: u64,
+    /// Most runs in one job.
+    #[arg(long, env = "TORQUELAB_MAX_RUNS_PER_JOB", default_value_t = 20_000)]
+    pub max_runs_per_job: usize,
+    /// Most job runs waiting in the queue (over all jobs); beyond it submissions get 503.
+    #[arg(long, env = "TORQUELAB_MAX_QUEUED_RUNS", default_value_t = 100_000)]
+    pub max_queued_runs: usize,
+    /// Most synchronous runs waiting for a worker; beyond it requests get 503.
+    #[arg(long, env = "TORQUELAB_MAX_QUEUED_SYNC", default_value_t = 64)]
+    pub max_queued_sync: usize,
+    /// Time limit of a synchronous run, seconds (503 after it, with the run stopped).
+    #[arg(long, env = "TORQUELAB_SYNC_TIMEOUT_S", default_value_t = 60.0)]
+    pub sync_timeout_s: f64,
+    /// On SIGTERM, how long running work may continue before it is cancelled, seconds.
+    #[arg(long, env = "TORQUELAB_GRACE_PERIOD_S", default_value_t = 30.0)]
+    pub grace_period_s: f64,
+    /// Allowed CORS origins, comma-separated ("*" for any). Default: CORS off.
+    #[arg(long, env = "TORQUELAB_CORS_ORIGINS", value_delimiter = ',')]
+    pub cors_origins: Vec<String>,
+    /// Bearer token required on every /v1 endpoint (health, metrics and docs stay open).
+    #[arg(long, env = "TORQUELAB_API_TOKEN", hide_env_values = true)]
+    pub api_token: Option<String>,
+}
+
+impl Default for ServeConfig {
+    fn default() -> Self {
+        use clap::Parser;
+        #[derive(clap::Parser)]
+        struct Wrapper {
+            #[command(flatten)]
+            config: ServeConfig,
+        }
+        Wrapper::parse_from(["torquelab"]).config
+    }
+}
+
+impl ServeConfig {
+    /// The worker count actually used.
+    pub fn worker_count(&self) -> usize {
+        self.workers
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()))
+            .max(1)
+    }
+}

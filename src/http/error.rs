@@ -1,0 +1,193 @@
+//! Every error the service returns, as RFC 9457 `application/problem+json`.
+
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+
+use crate::spec::Problem;
+
+/// The media type of error bodies.
+pub const PROBLEM_JSON: &str = "application/problem+json";
+
+/// One offending field of a request.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct FieldError {
+    /// JSON Pointer (RFC 6901) into the request body.
+    pub pointer: String,
+    /// What is wrong with it.
+    pub detail: String,
+}
+
+/// An RFC 9457 problem document.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct ProblemDetails {
+    /// A URI naming the kind of problem.
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// Short summary of the kind of problem.
+    pub title: String,
+    /// HTTP status code.
+    pub status: u16,
+    /// What went wrong this time.
+    pub detail: String,
+    /// The offending fields, when the request body is at fault.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub errors: Vec<FieldError>,
+}
+
+/// A failed request.
+#[derive(Debug)]
+pub enum ApiError {
+    /// 400: the body is not JSON.
+    Malformed(Problem),
+    /// 422: well-formed but invalid; every problem found.
+    Invalid(Vec<Problem>),
+    /// 404.
+    NotFound(String),
+    /// 409: the resource is not in a state that allows this.
+    Conflict(String),
+    /// 413.
+    TooLarge(String),
+    /// 415.
+    UnsupportedMediaType(String),
+    /// 406.
+    NotAcceptable(String),
+    /// 401.
+    Unauthorized,
+    /// 503 with Retry-After (seconds).
+    Unavailable {
+        detail: String,
+        retry_after: Option<u64>,
+    },
+    /// 500.
+    Internal(String),
+}
+
+impl ApiError {
+    fn status(&self) -> StatusCode {
+        match self {
+            ApiError::Malformed(_) => StatusCode::BAD_REQUEST,
+            ApiError::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::NotFound(_) => StatusCode::NOT_FOUND,
+            ApiError::Conflict(_) => StatusCode::CONFLICT,
+            ApiError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::NotAcceptable(_) => StatusCode::NOT_ACCEPTABLE,
+            ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
+            ApiError::Unavailable { .. } => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+
+    fn details(&self) -> ProblemDetails {
+        let status = self.status();
+        let field = |p: &Problem| FieldError {
+            pointer: p.pointer.clone(),
+            detail: p.message.clone(),
+        };
+        let (kind, detail, errors) = match self {
+            ApiError::Malformed(p) => (
+                "malformed-json",
+                format!("the body is not valid JSON: {p}"),
+                vec![field(p)],
+            ),
+            ApiError::Invalid(ps) => {
+                let detail = match ps.as_slice() {
+                    [one] => one.to_string(),
+                    many => format!("{} problems in the request; see errors", many.len()),
+                };
+                ("invalid-request", detail, ps.iter().map(field).collect())
+            }
+            ApiError::NotFound(d) => ("not-found", d.clone(), vec![]),
+            ApiError::Conflict(d) => ("conflict", d.clone(), vec![]),
+            ApiError::TooLarge(d) => ("too-large", d.clone(), vec![]),
+            ApiError::UnsupportedMediaType(d) => ("unsupported-media-type", d.clone(), vec![]),
+            ApiError::NotAcceptable(d) => ("not-acceptable", d.clone(), vec![]),
+            ApiError::Unauthorized => (
+                "unauthorized",
+                "a valid bearer token is required".into(),
+                vec![],
+            ),
+            ApiError::Unavailable { detail, .. } => ("unavailable", detail.clone(), vec![]),
+            ApiError::Internal(d) => ("internal", d.clone(), vec![]),
+        };
+        ProblemDetails {
+            kind: format!("urn:torquelab:problem:{kind}"),
+            title: status.canonical_reason().unwrap_or("Error").to_string(),
+            status: status.as_u16(),
+            detail,
+            errors,
+        }
+    }
+}
+
+/// A problem response with the right content type.
+pub fn problem_response(status: StatusCode, details: &ProblemDetails) -> Response {
+    let body = serde_json::to_vec(details).expect("problem details serialise");
+    let mut response = (status, body).into_response();
+    response
+        .headers_mut()
+        .insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
+    response
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        if let ApiError::Internal(detail) = &self {
+            tracing::error!(%detail, "internal error");
+        }
+        let mut response = problem_response(self.status(), &self.details());
+        match &self {
+            ApiError::Unavailable {
+                retry_after: Some(s),
+                ..
+            } => {
+                response
+                    .headers_mut()
+                    .insert(header::RETRY_AFTER, HeaderValue::from(*s));
+            }
+            ApiError::Unauthorized => {
+                response
+                    .headers_mut()
+                    .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+            }
+            _ => {}
+        }
+        response
+    }
+}
+
+/// Turns any error response that is not already a problem document (axum's
+/// 404 and 405, tower-http's 413, ...) into one, keeping its status and headers.
+pub async fn problem_for_plain_errors(response: Response) -> Response {
+    let status = response.status();
+    let is_problem = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(PROBLEM_JSON.as_bytes()));
+    if !(status.is_client_error() || status.is_server_error()) || is_problem {
+        return response;
+    }
+    let (parts, body) = response.into_parts();
+    let text = axum::body::to_bytes(body, 64 * 1024)
+        .await
+        .unwrap_or_default();
+    let detail = match String::from_utf8_lossy(&text).trim() {
+        "" => status.canonical_reason().unwrap_or("error").to_lowercase(),
+        t => t.to_string(),
+    };
+    let details = ProblemDetails {
+        kind: "about:blank".into(),
+        title: status.canonical_reason().unwrap_or("Error").to_string(),
+        status: status.as_u16(),
+        detail,
+        errors: vec![],
+    };
+    let mut out = problem_response(status, &details);
+    for (name, value) in parts.headers.iter() {
+        if name != header::CONTENT_TYPE && name != header::CONTENT_LENGTH {
+            out.headers_mut().insert(name.clone(), value.clone());
+        }
+    }
+    out
+}

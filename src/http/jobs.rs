@@ -1,0 +1,349 @@
+//! `/v1/jobs`: batches, sweeps and Monte Carlo studies on the worker pool.
+
+use std::convert::Infallible;
+use std::sync::Arc;
+use std::time::UNIX_EPOCH;
+
+use axum::Json;
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use futures_util::{Stream, StreamExt};
+use serde::{Deserialize, Serialize};
+use uuid::Uuid;
+
+use super::AppState;
+use super::error::{ApiError, ProblemDetails};
+use super::extract::{JsonBody, Representation};
+use super::simulations::encode;
+use crate::jobs::{Job, JobState, Progress, Refused, RunRow, RunState, Summary};
+use crate::sim::SimulationResult;
+use crate::sweep::{self, JobRequest};
+
+/// Where to find a job.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct JobLinks {
+    /// This job.
+    #[serde(rename = "self")]
+    pub this: String,
+    /// Its Server-Sent Events stream.
+    pub events: String,
+}
+
+/// A job in a list, or as accepted.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct JobBrief {
+    /// Identifier.
+    pub id: Uuid,
+    /// batch, sweep or monte_carlo.
+    pub kind: String,
+    /// Submission time, seconds since the Unix epoch.
+    pub created_at: f64,
+    /// State and runs done.
+    pub progress: Progress,
+    /// Links.
+    pub links: JobLinks,
+}
+
+/// A job with its run table and summary.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct JobView {
+    /// Identifier, kind, time, progress, links.
+    #[serde(flatten)]
+    pub brief: JobBrief,
+    /// Index of the first row in `runs`.
+    pub runs_offset: usize,
+    /// Per-run parameters, state and metrics (no series; see `/runs/{index}`).
+    pub runs: Vec<RunRow>,
+    /// Best and worst run per metric and joint; mean, median, p95, max.
+    pub summary: Summary,
+}
+
+/// A page of jobs.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct JobList {
+    /// Newest first.
+    pub items: Vec<JobBrief>,
+    /// Number of jobs.
+    pub total: usize,
+    /// Offset of the first item.
+    pub offset: usize,
+    /// Page size asked for.
+    pub limit: usize,
+}
+
+/// Pagination.
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct Page {
+    /// Items to skip. Default 0.
+    pub offset: Option<usize>,
+    /// Items to return. Default 100 for jobs, 10000 for runs.
+    pub limit: Option<usize>,
+}
+
+fn brief(job: &Job) -> JobBrief {
+    let created_at = job
+        .created_at
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
+    JobBrief {
+        id: job.id,
+        kind: job.kind.clone(),
+        created_at,
+        progress: job.progress(),
+        links: JobLinks {
+            this: format!("/v1/jobs/{}", job.id),
+            events: format!("/v1/jobs/{}/events", job.id),
+        },
+    }
+}
+
+fn find(state: &AppState, id: &str) -> Result<Arc<Job>, ApiError> {
+    Uuid::parse_str(id)
+        .ok()
+        .and_then(|id| state.jobs.get(id))
+        .ok_or_else(|| ApiError::NotFound(format!("no job {id}")))
+}
+
+/// Submit a batch, sweep or Monte Carlo study.
+///
+/// Every run is expanded and validated before anything is queued; the job is
+/// queued whole or refused whole. Sweep and Monte Carlo parameters are JSON
+/// Pointers to numbers of the (default-filled) base spec.
+#[utoipa::path(
+    post,
+    path = "/v1/jobs",
+    tag = "jobs",
+    request_body = JobRequest,
+    responses(
+        (status = 202, description = "Accepted; Location names the job", body = JobBrief,
+            headers(("Location" = String, description = "The job's URL"))),
+        (status = 400, description = "The body is not JSON", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 413, description = "Body over the size limit", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 415, description = "Body is not application/json", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid request: a pointer that addresses no number, a bad value, too many runs, an invalid spec", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 503, description = "The queue cannot take these runs now (see Retry-After), or shutting down", body = ProblemDetails, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn create(
+    State(state): State<AppState>,
+    JsonBody(request): JsonBody<JobRequest>,
+) -> Result<Response, ApiError> {
+    state.refuse_when_draining()?;
+    let kind = match &request {
+        JobRequest::Batch { .. } => "batch",
+        JobRequest::Sweep(_) => "sweep",
+        JobRequest::MonteCarlo(_) => "monte_carlo",
+    };
+    let (limits, max_runs) = (state.limits, state.config.max_runs_per_job);
+    let runs = tokio::task::spawn_blocking(move || sweep::expand(&request, &limits, max_runs))
+        .await
+        .map_err(|e| ApiError::Internal(format!("expanding the job failed: {e}")))?
+        .map_err(ApiError::Invalid)?;
+    let job = state
+        .jobs
+        .submit(kind, runs)
+        .map_err(|Refused::QueueFull| ApiError::Unavailable {
+            detail: "the job queue cannot take this many runs now; retry later or submit fewer"
+                .into(),
+            retry_after: Some(5),
+        })?;
+    let body = brief(&job);
+    let mut response = (StatusCode::ACCEPTED, Json(body)).into_response();
+    let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
+    response.headers_mut().insert(header::LOCATION, location);
+    Ok(response)
+}
+
+/// List jobs, newest first.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs",
+    tag = "jobs",
+    params(Page),
+    responses(
+        (status = 200, body = JobList),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn list(State(state): State<AppState>, Query(page): Query<Page>) -> Json<JobList> {
+    let (offset, limit) = (
+        page.offset.unwrap_or(0),
+        page.limit.unwrap_or(100).min(1000),
+    );
+    let (jobs, total) = state.jobs.list(offset, limit);
+    Json(JobList {
+        items: jobs.iter().map(|j| brief(j)).collect(),
+        total,
+        offset,
+        limit,
+    })
+}
+
+/// A job's state, progress, per-run metrics and summary.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}",
+    tag = "jobs",
+    params(("id" = Uuid, Path, description = "Job id"), Page),
+    responses(
+        (status = 200, body = JobView),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn get(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    Query(page): Query<Page>,
+) -> Result<Json<JobView>, ApiError> {
+    let job = find(&state, &id)?;
+    let offset = page.offset.unwrap_or(0);
+    let limit = page.limit.unwrap_or(10_000);
+    let view = tokio::task::spawn_blocking(move || JobView {
+        brief: brief(&job),
+        runs_offset: offset,
+        runs: job.rows(offset, limit),
+        summary: job.summary(),
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("building the job view failed: {e}")))?;
+    Ok(Json(view))
+}
+
+/// Cancel a job: queued runs are skipped, running ones stop within a few hundred steps.
+#[utoipa::path(
+    delete,
+    path = "/v1/jobs/{id}",
+    tag = "jobs",
+    params(("id" = Uuid, Path, description = "Job id")),
+    responses(
+        (status = 202, description = "Cancellation under way", body = JobBrief),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 409, description = "The job had already ended", body = ProblemDetails, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn cancel(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let job = find(&state, &id)?;
+    if !job.cancel() {
+        return Err(ApiError::Conflict(format!(
+            "job {id} has already ended ({:?})",
+            job.state()
+        )));
+    }
+    Ok((StatusCode::ACCEPTED, Json(brief(&job))).into_response())
+}
+
+/// One run's full result with its series (JSON, or CSV with `Accept: text/csv`).
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/runs/{index}",
+    tag = "jobs",
+    params(("id" = Uuid, Path, description = "Job id"), ("index" = usize, Path, description = "Run index, from 0")),
+    responses(
+        (status = 200, body = SimulationResult, content_type = "application/json"),
+        (status = 200, description = "The series as CSV", body = String, content_type = "text/csv"),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 404, description = "No such job or run", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 409, description = "The run has no result (queued, running, cancelled or failed)", body = ProblemDetails, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn run_result(
+    State(state): State<AppState>,
+    Path((id, index)): Path<(String, String)>,
+    representation: Representation,
+) -> Result<Response, ApiError> {
+    let job = find(&state, &id)?;
+    let missing = || {
+        ApiError::NotFound(format!(
+            "job {id} has no run {index} (it has {})",
+            job.total()
+        ))
+    };
+    let i: usize = index.parse().map_err(|_| missing())?;
+    match job.result(i).ok_or_else(missing)? {
+        Ok(result) => encode(SimulationResult::clone(&result), representation).await,
+        Err(state) => Err(ApiError::Conflict(format!(
+            "run {i} has no result: it is {}",
+            run_state_name(state)
+        ))),
+    }
+}
+
+fn run_state_name(s: RunState) -> &'static str {
+    match s {
+        RunState::Queued => "queued",
+        RunState::Running => "running",
+        RunState::Completed => "completed",
+        RunState::Diverged => "diverged",
+        RunState::Cancelled => "cancelled",
+        RunState::Failed => "failed",
+    }
+}
+
+/// Progress as Server-Sent Events.
+///
+/// Events named `progress` carry a `Progress` object each time runs finish;
+/// the stream ends with one event named after the final state (`completed`,
+/// `failed` or `cancelled`). It also ends when the server shuts down.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/events",
+    tag = "jobs",
+    params(("id" = Uuid, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "text/event-stream of Progress objects", body = Progress, content_type = "text/event-stream"),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn events(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
+    let job = find(&state, &id)?;
+    let updates = tokio_stream::wrappers::WatchStream::new(job.subscribe());
+    let mut ended = false;
+    let stream = updates
+        .take_while(move |p| {
+            let go_on = !ended;
+            ended = p.state.is_final();
+            std::future::ready(go_on)
+        })
+        .map(|p: Progress| {
+            let name = if p.state.is_final() {
+                final_name(p.state)
+            } else {
+                "progress"
+            };
+            Ok(Event::default()
+                .event(name)
+                .json_data(p)
+                .expect("progress serialises"))
+        })
+        .take_until(state.shutdown_signal());
+    Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
+}
+
+fn final_name(s: JobState) -> &'static str {
+    match s {
+        JobState::Completed => "completed",
+        JobState::Failed => "failed",
+        JobState::Cancelled => "cancelled",
+        JobState::Queued | JobState::Running => "progress",
+    }
+}

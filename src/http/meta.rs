@@ -1,0 +1,118 @@
+//! Presets, health, readiness and metrics.
+
+use axum::Json;
+use axum::extract::{Path, State};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+
+use super::AppState;
+use super::error::{ApiError, ProblemDetails};
+use crate::presets;
+use crate::spec::SimulationSpec;
+
+/// A preset in the list.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct PresetBrief {
+    /// Name, for `/v1/presets/{name}` and `torquelab run --preset`.
+    pub name: String,
+    /// What it is.
+    pub description: String,
+}
+
+/// A preset with its full spec.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct PresetView {
+    /// Name.
+    pub name: String,
+    /// What it is.
+    pub description: String,
+    /// The spec, ready to POST to /v1/simulations.
+    pub spec: SimulationSpec,
+}
+
+/// The ready-made specs (the paper's cases).
+#[utoipa::path(get, path = "/v1/presets", tag = "presets",
+    responses((status = 200, body = Vec<PresetBrief>),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json")),
+    security((), ("bearer" = [])))]
+pub async fn list_presets() -> Json<Vec<PresetBrief>> {
+    Json(
+        presets::all()
+            .into_iter()
+            .map(|p| PresetBrief {
+                name: p.name.into(),
+                description: p.description.into(),
+            })
+            .collect(),
+    )
+}
+
+/// One preset's spec.
+#[utoipa::path(get, path = "/v1/presets/{name}", tag = "presets",
+    params(("name" = String, Path, description = "Preset name, e.g. paper-case-3")),
+    responses((status = 200, body = PresetView),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 404, description = "No such preset", body = ProblemDetails, content_type = "application/problem+json")),
+    security((), ("bearer" = [])))]
+pub async fn get_preset(Path(name): Path<String>) -> Result<Json<PresetView>, ApiError> {
+    let p = presets::find(&name).ok_or_else(|| {
+        let names: Vec<&str> = presets::all().iter().map(|p| p.name).collect();
+        ApiError::NotFound(format!(
+            "no preset {name:?}; presets are {}",
+            names.join(", ")
+        ))
+    })?;
+    Ok(Json(PresetView {
+        name: p.name.into(),
+        description: p.description.into(),
+        spec: p.spec,
+    }))
+}
+
+/// Health and readiness answers.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Health {
+    /// "ok", or "draining" while shutting down.
+    pub status: String,
+}
+
+/// Liveness: the process answers.
+#[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, body = Health)))]
+pub async fn healthz() -> Json<Health> {
+    Json(Health {
+        status: "ok".into(),
+    })
+}
+
+/// Readiness: 503 while draining for shutdown.
+#[utoipa::path(get, path = "/readyz", tag = "operations",
+    responses((status = 200, body = Health), (status = 503, description = "Draining", body = Health)))]
+pub async fn readyz(State(state): State<AppState>) -> Response {
+    if state.is_draining() {
+        (
+            StatusCode::SERVICE_UNAVAILABLE,
+            Json(Health {
+                status: "draining".into(),
+            }),
+        )
+            .into_response()
+    } else {
+        Json(Health {
+            status: "ok".into(),
+        })
+        .into_response()
+    }
+}
+
+/// Prometheus text exposition.
+#[utoipa::path(get, path = "/metrics", tag = "operations",
+    responses((status = 200, description = "Prometheus metrics", body = String, content_type = "text/plain")))]
+pub async fn metrics(State(state): State<AppState>) -> Response {
+    let mut response = state.metrics.render().into_response();
+    response.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/openmetrics-text; version=1.0.0; charset=utf-8"),
+    );
+    response
+}

@@ -1,0 +1,156 @@
+//! Prometheus metrics (prometheus-client): requests by route and status,
+//! latency, queue depth, runs finished and simulation steps.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Instant;
+
+use axum::extract::{MatchedPath, Request, State};
+use axum::middleware::Next;
+use axum::response::Response;
+use prometheus_client::collector::Collector;
+use prometheus_client::encoding::{DescriptorEncoder, EncodeLabelSet, EncodeMetric};
+use prometheus_client::metrics::counter::{ConstCounter, Counter};
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::ConstGauge;
+use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
+use prometheus_client::registry::Registry;
+
+use super::AppState;
+use crate::jobs::JobManager;
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct RequestLabels {
+    route: String,
+    method: String,
+    status: u16,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct RouteLabels {
+    route: String,
+}
+
+/// The service's metric registry.
+pub struct HttpMetrics {
+    registry: Registry,
+    requests: Family<RequestLabels, Counter>,
+    latency: Family<RouteLabels, Histogram, fn() -> Histogram>,
+}
+
+impl HttpMetrics {
+    /// A registry reading pool and run counters from `jobs` at each scrape.
+    pub fn new(jobs: Arc<JobManager>) -> Self {
+        let mut registry = Registry::with_prefix("torquelab");
+        let requests = Family::<RequestLabels, Counter>::default();
+        registry.register(
+            "http_requests",
+            "HTTP requests by route, method and status",
+            requests.clone(),
+        );
+        let latency =
+            Family::<RouteLabels, Histogram, fn() -> Histogram>::new_with_constructor(|| {
+                Histogram::new(exponential_buckets(0.0005, 2.0, 18))
+            });
+        registry.register(
+            "http_request_duration_seconds",
+            "HTTP request latency by route",
+            latency.clone(),
+        );
+        registry.register_collector(Box::new(PoolCollector(jobs)));
+        Self {
+            registry,
+            requests,
+            latency,
+        }
+    }
+
+    /// The text exposition.
+    pub fn render(&self) -> String {
+        let mut out = String::new();
+        prometheus_client::encoding::text::encode(&mut out, &self.registry)
+            .expect("writing to a String");
+        out
+    }
+}
+
+#[derive(Debug)]
+struct PoolCollector(Arc<JobManager>);
+
+impl std::fmt::Debug for JobManager {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("JobManager")
+    }
+}
+
+impl Collector for PoolCollector {
+    fn encode(&self, mut encoder: DescriptorEncoder) -> Result<(), std::fmt::Error> {
+        let (interactive, batch, running) = self.0.load();
+        let stats = &self.0.stats;
+        let steps = stats.steps.load(Ordering::Relaxed);
+        let busy = stats.busy_micros.load(Ordering::Relaxed) as f64 * 1e-6;
+        let gauges: [(&str, &str, f64); 5] = [
+            (
+                "queue_depth_sync",
+                "Synchronous runs waiting for a worker",
+                interactive as f64,
+            ),
+            (
+                "queue_depth_jobs",
+                "Job runs waiting for a worker",
+                batch as f64,
+            ),
+            ("runs_in_progress", "Runs on a worker now", running as f64),
+            ("workers", "Worker threads", self.0.workers() as f64),
+            (
+                "simulation_steps_per_second",
+                "Integration steps per second of worker time, over all finished runs",
+                if busy > 0.0 { steps as f64 / busy } else { 0.0 },
+            ),
+        ];
+        for (name, help, value) in gauges {
+            let g = ConstGauge::new(value);
+            g.encode(encoder.encode_descriptor(name, help, None, g.metric_type())?)?;
+        }
+        let counters: [(&str, &str, u64); 2] = [
+            (
+                "runs_finished",
+                "Runs finished (any status)",
+                stats.runs_finished.load(Ordering::Relaxed),
+            ),
+            (
+                "simulation_steps",
+                "Integration steps of finished runs",
+                steps,
+            ),
+        ];
+        for (name, help, value) in counters {
+            let c = ConstCounter::new(value);
+            c.encode(encoder.encode_descriptor(name, help, None, c.metric_type())?)?;
+        }
+        Ok(())
+    }
+}
+
+/// Middleware recording every request.
+pub async fn track(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let route = request
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
+    let method = request.method().to_string();
+    let started = Instant::now();
+    let response = next.run(request).await;
+    let m = &state.metrics;
+    m.requests
+        .get_or_create(&RequestLabels {
+            route: route.clone(),
+            method,
+            status: response.status().as_u16(),
+        })
+        .inc();
+    m.latency
+        .get_or_create(&RouteLabels { route })
+        .observe(started.elapsed().as_secs_f64());
+    response
+}

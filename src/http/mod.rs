@@ -1,0 +1,323 @@
+//! The HTTP service: axum router, handlers, problem+json errors, OpenAPI,
+//! metrics. Handlers are thin: parse, validate, hand to `jobs`/`sim`, map the
+//! result. Nothing here simulates.
+
+pub mod config;
+pub mod error;
+mod extract;
+mod jobs;
+mod meta;
+mod metrics;
+mod simulations;
+
+use std::future::Future;
+use std::ops::Deref;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use axum::Router;
+use axum::extract::{DefaultBodyLimit, Request, State};
+use axum::http::{HeaderName, HeaderValue, Method, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use subtle::ConstantTimeEq;
+use tokio::sync::watch;
+use tower_http::compression::CompressionLayer;
+use tower_http::cors::{AllowOrigin, CorsLayer};
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::trace::TraceLayer;
+use utoipa::OpenApi;
+use utoipa::openapi::OpenApi as OpenApiDoc;
+use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+use utoipa_swagger_ui::SwaggerUi;
+
+pub use config::ServeConfig;
+use error::ApiError;
+use metrics::HttpMetrics;
+
+use crate::jobs::JobManager;
+use crate::spec::Limits;
+
+/// Shared state of one service instance.
+pub struct Inner {
+    /// The configuration it was started with.
+    pub config: ServeConfig,
+    /// Jobs and the worker pool.
+    pub jobs: Arc<JobManager>,
+    /// Validation limits derived from the configuration.
+    pub limits: Limits,
+    metrics: HttpMetrics,
+    draining: AtomicBool,
+    shutdown: watch::Sender<bool>,
+}
+
+/// Cheap-to-clone handle on [`Inner`].
+#[derive(Clone)]
+pub struct AppState(Arc<Inner>);
+
+impl Deref for AppState {
+    type Target = Inner;
+    fn deref(&self) -> &Inner {
+        &self.0
+    }
+}
+
+impl AppState {
+    /// Builds the pool and the registries for `config`.
+    pub fn new(config: ServeConfig) -> Self {
+        let limits = Limits {
+            max_steps: config.max_steps,
+            max_recorded_samples: config.max_recorded_samples,
+            ..Limits::default()
+        };
+        let jobs = Arc::new(JobManager::new(
+            config.worker_count(),
+            config.max_queued_sync,
+            config.max_queued_runs,
+            limits,
+        ));
+        let metrics = HttpMetrics::new(Arc::clone(&jobs));
+        let (shutdown, _) = watch::channel(false);
+        Self(Arc::new(Inner {
+            config,
+            jobs,
+            limits,
+            metrics,
+            draining: AtomicBool::new(false),
+            shutdown,
+        }))
+    }
+
+    /// True once shutdown has begun.
+    pub fn is_draining(&self) -> bool {
+        self.draining.load(Ordering::Acquire)
+    }
+
+    fn refuse_when_draining(&self) -> Result<(), ApiError> {
+        if self.is_draining() {
+            return Err(ApiError::Unavailable {
+                detail: "the server is shutting down".into(),
+                retry_after: Some(5),
+            });
+        }
+        Ok(())
+    }
+
+    /// Marks the service as draining and ends event streams.
+    pub fn begin_shutdown(&self) {
+        self.draining.store(true, Ordering::Release);
+        self.shutdown.send_replace(true);
+    }
+
+    /// Resolves when shutdown begins.
+    fn shutdown_signal(&self) -> impl Future<Output = ()> + Send + 'static + use<> {
+        let mut rx = self.shutdown.subscribe();
+        async move {
+            let _ = rx.wait_for(|stopping| *stopping).await;
+        }
+    }
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "torquelab",
+        description = "Simulation of robot manipulators under model-based tracking control: computed torque control \
+                       with an adaptive fuzzy compensator, and its baselines. Every error is application/problem+json \
+                       (RFC 9457) with JSON Pointers to the offending fields."
+    ),
+    tags(
+        (name = "simulations", description = "One run, answered synchronously"),
+        (name = "jobs", description = "Batches, sweeps and Monte Carlo studies on the worker pool"),
+        (name = "presets", description = "The paper's cases, ready to run"),
+        (name = "operations", description = "Health, readiness, metrics")
+    )
+)]
+struct ApiDoc;
+
+/// The routes and the OpenAPI document generated from them.
+fn routes(state: &AppState) -> (Router<AppState>, OpenApiDoc) {
+    let v1 = OpenApiRouter::new()
+        .routes(routes!(simulations::create))
+        .routes(routes!(jobs::create, jobs::list))
+        .routes(routes!(jobs::get, jobs::cancel))
+        .routes(routes!(jobs::run_result))
+        .routes(routes!(jobs::events))
+        .routes(routes!(meta::list_presets))
+        .routes(routes!(meta::get_preset))
+        .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
+    let open = OpenApiRouter::new()
+        .routes(routes!(meta::healthz))
+        .routes(routes!(meta::readyz))
+        .routes(routes!(meta::metrics));
+    let (router, mut api) = OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .merge(v1)
+        .merge(open)
+        .split_for_parts();
+    decorate(&mut api);
+    (router, api)
+}
+
+/// The bearer scheme and the preset request examples.
+fn decorate(api: &mut OpenApiDoc) {
+    let components = api.components.get_or_insert_with(Default::default);
+    components.add_security_scheme(
+        "bearer",
+        SecurityScheme::Http(
+            HttpBuilder::new()
+                .scheme(HttpAuthScheme::Bearer)
+                .description(Some(
+                    "Required on /v1 when the server runs with --api-token (TORQUELAB_API_TOKEN)",
+                ))
+                .build(),
+        ),
+    );
+    let examples: Vec<(String, utoipa::openapi::example::Example)> = crate::presets::all()
+        .into_iter()
+        .map(|p| {
+            let example = utoipa::openapi::example::ExampleBuilder::new()
+                .summary(p.description)
+                .value(Some(
+                    serde_json::to_value(&p.spec).expect("presets serialise"),
+                ))
+                .build();
+            (p.name.to_string(), example)
+        })
+        .collect();
+    if let Some(post) = api
+        .paths
+        .paths
+        .get_mut("/v1/simulations")
+        .and_then(|item| item.post.as_mut())
+        && let Some(utoipa::openapi::RefOr::T(body)) = post.request_body.as_mut()
+        && let Some(utoipa::openapi::RefOr::T(content)) = body.content.get_mut("application/json")
+    {
+        content.examples.extend(
+            examples
+                .into_iter()
+                .map(|(k, v)| (k, utoipa::openapi::RefOr::T(v))),
+        );
+    }
+}
+
+/// The OpenAPI document of the service (as served at /openapi.json).
+pub fn openapi() -> OpenApiDoc {
+    routes(&AppState::new(ServeConfig {
+        workers: Some(1),
+        ..ServeConfig::default()
+    }))
+    .1
+}
+
+/// The whole application: routes, docs, middleware.
+pub fn app(state: AppState) -> Router {
+    let (router, api) = routes(&state);
+    let request_id = HeaderName::from_static("x-request-id");
+    let mut app = router
+        .fallback(|| async { ApiError::NotFound("no such endpoint; see /docs".into()) })
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            metrics::track,
+        ))
+        .layer(DefaultBodyLimit::max(state.config.max_body_bytes))
+        .with_state(state.clone())
+        .merge(SwaggerUi::new("/docs").url("/openapi.json", api))
+        .layer(middleware::map_response(error::problem_for_plain_errors))
+        .layer(CompressionLayer::new().gzip(true).zstd(true))
+        .layer(TraceLayer::new_for_http())
+        .layer(PropagateRequestIdLayer::new(request_id.clone()))
+        .layer(SetRequestIdLayer::new(request_id, MakeRequestUuid));
+    if let Some(cors) = cors(&state.config.cors_origins) {
+        app = app.layer(cors);
+    }
+    app
+}
+
+fn cors(origins: &[String]) -> Option<CorsLayer> {
+    if origins.is_empty() {
+        return None;
+    }
+    let allow = if origins.iter().any(|o| o == "*") {
+        AllowOrigin::any()
+    } else {
+        AllowOrigin::list(origins.iter().filter_map(|o| HeaderValue::from_str(o).ok()))
+    };
+    Some(
+        CorsLayer::new()
+            .allow_origin(allow)
+            .allow_methods([Method::GET, Method::POST, Method::DELETE])
+            .allow_headers([header::CONTENT_TYPE, header::AUTHORIZATION, header::ACCEPT]),
+    )
+}
+
+/// Bearer-token check on /v1, in constant time.
+async fn require_token(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    if let Some(token) = &state.config.api_token {
+        let given = request
+            .headers()
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "));
+        let ok = given.is_some_and(|g| bool::from(g.as_bytes().ct_eq(token.as_bytes())));
+        if !ok {
+            return ApiError::Unauthorized.into_response();
+        }
+    }
+    next.run(request).await
+}
+
+/// Serves on `listener` until `stop` resolves, then drains: no new
+/// connections, event streams closed, in-flight requests answered, running
+/// work given the grace period before it is cancelled.
+pub async fn serve_on(
+    listener: tokio::net::TcpListener,
+    state: AppState,
+    stop: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let drain = state.clone();
+    let graceful = async move {
+        stop.await;
+        tracing::info!("shutting down: draining");
+        drain.begin_shutdown();
+    };
+    axum::serve(listener, app(state.clone()))
+        .with_graceful_shutdown(graceful)
+        .await?;
+    let grace = Duration::from_secs_f64(state.config.grace_period_s);
+    let jobs = Arc::clone(&state.jobs);
+    let idle = tokio::task::spawn_blocking(move || jobs.wait_idle(grace))
+        .await
+        .unwrap_or(false);
+    if !idle {
+        tracing::warn!("grace period over: cancelling remaining runs");
+        state.jobs.cancel_all();
+        let jobs = Arc::clone(&state.jobs);
+        let _ = tokio::task::spawn_blocking(move || jobs.wait_idle(Duration::from_secs(10))).await;
+    }
+    Ok(())
+}
+
+/// `torquelab serve`: binds, serves, and shuts down cleanly on SIGTERM or Ctrl-C.
+pub async fn serve(config: ServeConfig) -> std::io::Result<()> {
+    let listener = tokio::net::TcpListener::bind(config.listen).await?;
+    tracing::info!(address = %listener.local_addr()?, workers = config.worker_count(), "torquelab listening");
+    serve_on(listener, AppState::new(config), termination()).await
+}
+
+async fn termination() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .expect("SIGTERM handler");
+        tokio::select! {
+            _ = ctrl_c => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = ctrl_c.await;
+}

@@ -1,0 +1,116 @@
+//! `POST /v1/simulations`: one run, answered when it finishes.
+
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use axum::extract::State;
+use axum::http::{HeaderValue, header};
+use axum::response::{IntoResponse, Response};
+
+use super::AppState;
+use super::error::{ApiError, ProblemDetails};
+use super::extract::{JsonBody, Representation};
+use crate::jobs::Refused;
+use crate::output;
+use crate::sim::{self, SimulationResult};
+use crate::spec::{IntegratorKind, Problem, SimulationSpec};
+
+/// Run one simulation now.
+///
+/// The run executes on the worker pool with priority over job runs. The result
+/// (status, metrics, recorded series, resolved settings) is JSON, or the series
+/// as CSV with `Accept: text/csv`. Choose series and decimation in `record`.
+#[utoipa::path(
+    post,
+    path = "/v1/simulations",
+    tag = "simulations",
+    request_body(content = SimulationSpec, description = "The run; `{}` is the paper's default set-up"),
+    responses(
+        (status = 200, description = "The finished run (also when it diverged: see `status`)", body = SimulationResult,
+            content_type = "application/json"),
+        (status = 200, description = "The recorded series as CSV", body = String, content_type = "text/csv"),
+        (status = 400, description = "The body is not JSON", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 413, description = "Body over the size limit", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 415, description = "Body is not application/json", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid spec, every problem with a JSON Pointer; also a run too long to answer synchronously", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 503, description = "Queue full (see Retry-After), shutting down, or over the synchronous time limit", body = ProblemDetails, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn create(
+    State(state): State<AppState>,
+    representation: Representation,
+    JsonBody(spec): JsonBody<SimulationSpec>,
+) -> Result<Response, ApiError> {
+    state.refuse_when_draining()?;
+    check_sync_size(&spec, state.config.max_sync_steps)?;
+    sim::prepare(&spec, &state.limits).map_err(ApiError::Invalid)?;
+    let (cancel, rx) =
+        state
+            .jobs
+            .run_now(spec)
+            .map_err(|Refused::QueueFull| ApiError::Unavailable {
+                detail: "the synchronous queue is full; retry later".into(),
+                retry_after: Some(1),
+            })?;
+    let timeout = Duration::from_secs_f64(state.config.sync_timeout_s);
+    let result = match tokio::time::timeout(timeout, rx).await {
+        Ok(Ok(result)) => result,
+        Ok(Err(_)) => return Err(ApiError::Internal("the worker dropped the run".into())),
+        Err(_) => {
+            cancel.store(true, Ordering::Relaxed);
+            return Err(ApiError::Unavailable {
+                detail: format!(
+                    "the run did not finish within the synchronous limit of {} s; submit it to POST /v1/jobs",
+                    state.config.sync_timeout_s
+                ),
+                retry_after: None,
+            });
+        }
+    };
+    encode(result, representation).await
+}
+
+/// Refuses runs too long for a synchronous answer, pointing at the jobs endpoint.
+fn check_sync_size(spec: &SimulationSpec, max_sync_steps: u64) -> Result<(), ApiError> {
+    let s = &spec.simulation;
+    if s.integrator == IntegratorKind::DormandPrince45 || !(s.dt > 0.0 && s.t_end > 0.0) {
+        return Ok(());
+    }
+    let steps = (s.t_end / s.dt).ceil();
+    if steps > max_sync_steps as f64 {
+        return Err(ApiError::Invalid(vec![Problem::new(
+            "/simulation/t_end",
+            format!(
+                "{steps} steps exceed the synchronous limit of {max_sync_steps}; submit the spec as a batch job to POST /v1/jobs"
+            ),
+        )]));
+    }
+    Ok(())
+}
+
+/// Serialises a result off the async runtime (a 20,000-sample result takes milliseconds).
+pub async fn encode(
+    result: SimulationResult,
+    representation: Representation,
+) -> Result<Response, ApiError> {
+    let (body, media) = tokio::task::spawn_blocking(move || match representation {
+        Representation::Json => (
+            serde_json::to_vec(&result).expect("results serialise"),
+            "application/json",
+        ),
+        Representation::Csv => (
+            output::series_csv(&result).into_bytes(),
+            "text/csv; charset=utf-8",
+        ),
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("encoding the result failed: {e}")))?;
+    let mut response = body.into_response();
+    response
+        .headers_mut()
+        .insert(header::CONTENT_TYPE, HeaderValue::from_static(media));
+    Ok(response)
+}

@@ -1,0 +1,99 @@
+//! Statistics across a job's runs, per metric and joint.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::sim::{Metrics, RunStatus, SimulationResult};
+
+/// One metric on one joint across the runs that completed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct MetricSummary {
+    /// Index of the run with the smallest value.
+    pub best_run: usize,
+    /// The smallest value.
+    pub best: f64,
+    /// Index of the run with the largest value.
+    pub worst_run: usize,
+    /// Mean.
+    pub mean: f64,
+    /// Median.
+    pub median: f64,
+    /// 95th percentile (nearest rank).
+    pub p95: f64,
+    /// The largest value.
+    pub max: f64,
+}
+
+/// Statistics over finished runs. Only runs that completed enter the metric
+/// statistics; diverged runs are counted apart (their metrics cover a shorter time).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+pub struct Summary {
+    /// Runs that completed.
+    pub completed: usize,
+    /// Runs that diverged.
+    pub diverged: usize,
+    /// Per metric name, one entry per joint (absent for a metric with no finite values, such as a settling time never reached).
+    pub metrics: BTreeMap<String, Vec<Option<MetricSummary>>>,
+}
+
+impl Summary {
+    /// The summary of (run index, result) pairs.
+    pub fn of(finished: &[(usize, Arc<SimulationResult>)]) -> Self {
+        let completed: Vec<(usize, &Metrics)> = finished
+            .iter()
+            .filter(|(_, r)| r.status == RunStatus::Completed)
+            .map(|(i, r)| (*i, &r.metrics))
+            .collect();
+        let diverged = finished
+            .iter()
+            .filter(|(_, r)| r.status == RunStatus::Diverged)
+            .count();
+        let mut metrics = BTreeMap::new();
+        if let Some((_, first)) = completed.first() {
+            let joints = first.rms_error.len();
+            for name in Metrics::NAMES {
+                let per_joint = (0..joints)
+                    .map(|j| {
+                        let values: Vec<(usize, f64)> = completed
+                            .iter()
+                            .filter_map(|(i, m)| m.by_name(name).map(|v| (*i, v[j])))
+                            .filter(|(_, v)| v.is_finite())
+                            .collect();
+                        summarise(&values)
+                    })
+                    .collect();
+                metrics.insert(name.to_string(), per_joint);
+            }
+        }
+        Self {
+            completed: completed.len(),
+            diverged,
+            metrics,
+        }
+    }
+}
+
+fn summarise(values: &[(usize, f64)]) -> Option<MetricSummary> {
+    let (best_run, best) = *values.iter().min_by(|a, b| a.1.total_cmp(&b.1))?;
+    let (worst_run, max) = *values.iter().max_by(|a, b| a.1.total_cmp(&b.1))?;
+    let mut sorted: Vec<f64> = values.iter().map(|v| v.1).collect();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    let median = if n % 2 == 1 {
+        sorted[n / 2]
+    } else {
+        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
+    };
+    let rank = ((0.95 * n as f64).ceil() as usize).clamp(1, n);
+    Some(MetricSummary {
+        best_run,
+        best,
+        worst_run,
+        mean: sorted.iter().sum::<f64>() / n as f64,
+        median,
+        p95: sorted[rank - 1],
+        max,
+    })
+}

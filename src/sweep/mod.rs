@@ -1,0 +1,508 @@
+//! Expanding a job request (a batch of specs, a parameter sweep, or a Monte
+//! Carlo study) into individual runs. Parameters address numbers in the spec
+//! by JSON Pointer (RFC 6901). Expansion is deterministic: the same request
+//! gives the same runs, in the same order, whoever executes them.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution as _, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::spec::{Limits, Problem, SimulationSpec};
+
+/// A job: several runs executed on the worker pool.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum JobRequest {
+    /// An explicit list of specs.
+    Batch {
+        /// The specs, run in this order.
+        specs: Vec<SimulationSpec>,
+    },
+    /// A base spec with parameters set from value lists.
+    Sweep(SweepSpec),
+    /// A base spec with parameters drawn at random.
+    MonteCarlo(MonteCarloSpec),
+}
+
+/// How sweep parameters are combined.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Combine {
+    /// Every combination (the first parameter varies slowest).
+    #[default]
+    Grid,
+    /// The k-th values of every parameter together; all lists must have the same length.
+    Zip,
+}
+
+/// A parameter sweep.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SweepSpec {
+    /// The spec every run starts from (defaults filled in before pointers are applied).
+    #[serde(default)]
+    pub base: SimulationSpec,
+    /// The swept parameters.
+    pub parameters: Vec<SweepParameter>,
+    /// Grid or zip. Default grid.
+    #[serde(default)]
+    pub combine: Combine,
+}
+
+/// One swept parameter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SweepParameter {
+    /// JSON Pointer to a number in the spec, e.g. `/controller/gamma/0` or `/robot/actual/m2`.
+    pub pointer: String,
+    /// Its values.
+    pub values: Values,
+}
+
+/// Values of a swept parameter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Values {
+    /// These values.
+    List {
+        /// The values.
+        values: Vec<f64>,
+    },
+    /// `num` evenly spaced values from `start` to `stop` inclusive.
+    Linspace {
+        /// First value.
+        start: f64,
+        /// Last value.
+        stop: f64,
+        /// Number of values (>= 1).
+        num: usize,
+    },
+    /// `num` geometrically spaced values from `start` to `stop` inclusive (both > 0).
+    Logspace {
+        /// First value (> 0).
+        start: f64,
+        /// Last value (> 0).
+        stop: f64,
+        /// Number of values (>= 1).
+        num: usize,
+    },
+}
+
+/// A Monte Carlo robustness study.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct MonteCarloSpec {
+    /// The spec every sample starts from.
+    #[serde(default)]
+    pub base: SimulationSpec,
+    /// Number of samples.
+    pub samples: usize,
+    /// Seed; sample k's values depend only on (seed, k).
+    #[serde(default)]
+    pub seed: u64,
+    /// The random parameters.
+    pub parameters: Vec<RandomParameter>,
+}
+
+/// One random parameter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RandomParameter {
+    /// JSON Pointer to a number in the spec.
+    pub pointer: String,
+    /// Its distribution.
+    pub distribution: Distribution,
+}
+
+/// A distribution to sample a parameter from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Distribution {
+    /// Uniform on [low, high).
+    Uniform {
+        /// Lower bound.
+        low: f64,
+        /// Upper bound (> low).
+        high: f64,
+    },
+    /// Normal with this mean and standard deviation.
+    Normal {
+        /// Mean.
+        mean: f64,
+        /// Standard deviation (>= 0).
+        std: f64,
+    },
+    /// log-uniform on [low, high): exp of a uniform between ln low and ln high.
+    LogUniform {
+        /// Lower bound (> 0).
+        low: f64,
+        /// Upper bound (> low).
+        high: f64,
+    },
+}
+
+/// A parameter value a run used.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ParameterValue {
+    /// JSON Pointer into the spec.
+    pub pointer: String,
+    /// The value set there.
+    pub value: f64,
+}
+
+/// One run of a job.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedRun {
+    /// Position in the job, from 0.
+    pub index: usize,
+    /// The parameter values of this run (empty for batches).
+    pub parameters: Vec<ParameterValue>,
+    /// The full spec of the run.
+    pub spec: SimulationSpec,
+}
+
+/// Expands a job request into validated runs, or every problem found, with
+/// pointers into the request body.
+pub fn expand(
+    request: &JobRequest,
+    limits: &Limits,
+    max_runs: usize,
+) -> Result<Vec<PlannedRun>, Vec<Problem>> {
+    let runs = match request {
+        JobRequest::Batch { specs } => {
+            if specs.is_empty() {
+                return Err(vec![Problem::new(
+                    "/specs",
+                    "a batch needs at least one spec",
+                )]);
+            }
+            check_count(specs.len(), max_runs, "/specs")?;
+            specs
+                .iter()
+                .enumerate()
+                .map(|(index, spec)| PlannedRun {
+                    index,
+                    parameters: Vec::new(),
+                    spec: spec.clone(),
+                })
+                .collect()
+        }
+        JobRequest::Sweep(sweep) => sweep_runs(sweep, max_runs)?,
+        JobRequest::MonteCarlo(mc) => monte_carlo_runs(mc, max_runs)?,
+    };
+    let mut problems = Vec::new();
+    for run in &runs {
+        if let Err(found) = run.spec.validate(limits) {
+            let prefix = match request {
+                JobRequest::Batch { .. } => format!("/specs/{}", run.index),
+                _ => "/base".to_string(),
+            };
+            for p in found {
+                let with = if run.parameters.is_empty() {
+                    p.message
+                } else {
+                    format!(
+                        "{} (run {} with {})",
+                        p.message,
+                        run.index,
+                        describe(&run.parameters)
+                    )
+                };
+                problems.push(Problem::new(format!("{prefix}{}", p.pointer), with));
+            }
+            if problems.len() >= 50 {
+                break;
+            }
+        }
+    }
+    if problems.is_empty() {
+        Ok(runs)
+    } else {
+        Err(problems)
+    }
+}
+
+fn describe(parameters: &[ParameterValue]) -> String {
+    parameters
+        .iter()
+        .map(|p| format!("{} = {}", p.pointer, p.value))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn check_count(count: usize, max_runs: usize, pointer: &str) -> Result<(), Vec<Problem>> {
+    if count > max_runs {
+        return Err(vec![Problem::new(
+            pointer,
+            format!("{count} runs exceed the limit of {max_runs} runs per job"),
+        )]);
+    }
+    Ok(())
+}
+
+impl Values {
+    /// The values, or a problem message.
+    pub fn expand(&self) -> Result<Vec<f64>, String> {
+        let values = match *self {
+            Values::List { ref values } => values.clone(),
+            Values::Linspace { start, stop, num } => {
+                if num == 0 {
+                    return Err("num must be at least 1".into());
+                }
+                let step = if num > 1 {
+                    (stop - start) / (num - 1) as f64
+                } else {
+                    0.0
+                };
+                (0..num)
+                    .map(|k| {
+                        if k + 1 == num && num > 1 {
+                            stop
+                        } else {
+                            start + k as f64 * step
+                        }
+                    })
+                    .collect()
+            }
+            Values::Logspace { start, stop, num } => {
+                if num == 0 {
+                    return Err("num must be at least 1".into());
+                }
+                if !(start > 0.0 && stop > 0.0) {
+                    return Err(format!(
+                        "logspace needs positive start and stop, got {start} and {stop}"
+                    ));
+                }
+                let (a, b) = (start.ln(), stop.ln());
+                let step = if num > 1 {
+                    (b - a) / (num - 1) as f64
+                } else {
+                    0.0
+                };
+                (0..num)
+                    .map(|k| {
+                        if k + 1 == num && num > 1 {
+                            stop
+                        } else {
+                            (a + k as f64 * step).exp()
+                        }
+                    })
+                    .collect()
+            }
+        };
+        if values.is_empty() {
+            return Err("at least one value is needed".into());
+        }
+        if let Some(v) = values.iter().find(|v| !v.is_finite()) {
+            return Err(format!("values must be finite, got {v}"));
+        }
+        Ok(values)
+    }
+}
+
+/// The base spec as JSON, with every pointer checked to address a number.
+fn base_value(base: &SimulationSpec, pointers: &[&str]) -> Result<serde_json::Value, Vec<Problem>> {
+    let value = serde_json::to_value(base).expect("a spec always serialises");
+    let problems: Vec<Problem> = pointers
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| !value.pointer(p).is_some_and(serde_json::Value::is_number))
+        .map(|(i, p)| {
+            let what = match value.pointer(p) {
+                None => "does not address anything in the spec (defaults included)".to_string(),
+                Some(v) => format!("addresses {}, not a number", kind_of(v)),
+            };
+            Problem::new(format!("/parameters/{i}/pointer"), format!("{p:?} {what}"))
+        })
+        .collect();
+    if problems.is_empty() {
+        Ok(value)
+    } else {
+        Err(problems)
+    }
+}
+
+fn kind_of(v: &serde_json::Value) -> &'static str {
+    match v {
+        serde_json::Value::Null => "null",
+        serde_json::Value::Bool(_) => "a boolean",
+        serde_json::Value::Number(_) => "a number",
+        serde_json::Value::String(_) => "a string",
+        serde_json::Value::Array(_) => "an array",
+        serde_json::Value::Object(_) => "an object",
+    }
+}
+
+fn instantiate(
+    base: &serde_json::Value,
+    parameters: &[ParameterValue],
+    index: usize,
+) -> Result<PlannedRun, Problem> {
+    let mut value = base.clone();
+    for p in parameters {
+        let slot = value
+            .pointer_mut(&p.pointer)
+            .expect("pointer checked against the base");
+        *slot = serde_json::Number::from_f64(p.value)
+            .map(serde_json::Value::Number)
+            .expect("finite value");
+    }
+    let spec: SimulationSpec = serde_json::from_value(value).map_err(|e| {
+        Problem::new(
+            "/parameters",
+            format!("run {index} with {}: {e}", describe(parameters)),
+        )
+    })?;
+    Ok(PlannedRun {
+        index,
+        parameters: parameters.to_vec(),
+        spec,
+    })
+}
+
+fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec<Problem>> {
+    if sweep.parameters.is_empty() {
+        return Err(vec![Problem::new(
+            "/parameters",
+            "a sweep needs at least one parameter",
+        )]);
+    }
+    let pointers: Vec<&str> = sweep
+        .parameters
+        .iter()
+        .map(|p| p.pointer.as_str())
+        .collect();
+    let base = base_value(&sweep.base, &pointers)?;
+    let mut lists = Vec::new();
+    let mut problems = Vec::new();
+    for (i, p) in sweep.parameters.iter().enumerate() {
+        match p.values.expand() {
+            Ok(v) => lists.push(v),
+            Err(e) => problems.push(Problem::new(format!("/parameters/{i}/values"), e)),
+        }
+    }
+    if !problems.is_empty() {
+        return Err(problems);
+    }
+    let count = match sweep.combine {
+        Combine::Grid => lists
+            .iter()
+            .try_fold(1usize, |acc, l| acc.checked_mul(l.len()))
+            .unwrap_or(usize::MAX),
+        Combine::Zip => {
+            let n = lists[0].len();
+            if let Some(i) = lists.iter().position(|l| l.len() != n) {
+                return Err(vec![Problem::new(
+                    format!("/parameters/{i}/values"),
+                    format!(
+                        "zip needs lists of equal length: {} values here, {n} in the first",
+                        lists[i].len()
+                    ),
+                )]);
+            }
+            n
+        }
+    };
+    check_count(count, max_runs, "/parameters")?;
+    (0..count)
+        .map(|index| {
+            let mut rest = index;
+            let mut values = vec![0.0; lists.len()];
+            for (k, list) in lists.iter().enumerate().rev() {
+                values[k] = match sweep.combine {
+                    Combine::Grid => {
+                        let v = list[rest % list.len()];
+                        rest /= list.len();
+                        v
+                    }
+                    Combine::Zip => list[index],
+                };
+            }
+            let parameters = pointers
+                .iter()
+                .zip(values)
+                .map(|(p, value)| ParameterValue {
+                    pointer: p.to_string(),
+                    value,
+                })
+                .collect::<Vec<_>>();
+            instantiate(&base, &parameters, index).map_err(|p| vec![p])
+        })
+        .collect()
+}
+
+impl Distribution {
+    fn check(&self) -> Result<(), String> {
+        let ok = match *self {
+            Distribution::Uniform { low, high } => {
+                low.is_finite() && high.is_finite() && high > low
+            }
+            Distribution::Normal { mean, std } => mean.is_finite() && std.is_finite() && std >= 0.0,
+            Distribution::LogUniform { low, high } => low > 0.0 && high.is_finite() && high > low,
+        };
+        if ok {
+            Ok(())
+        } else {
+            Err(format!("invalid distribution {self:?}"))
+        }
+    }
+
+    fn sample(&self, rng: &mut ChaCha8Rng) -> f64 {
+        match *self {
+            Distribution::Uniform { low, high } => {
+                low + (high - low) * rand::RngExt::random::<f64>(rng)
+            }
+            Distribution::Normal { mean, std } => {
+                let z: f64 = StandardNormal.sample(rng);
+                mean + std * z
+            }
+            Distribution::LogUniform { low, high } => {
+                (low.ln() + (high.ln() - low.ln()) * rand::RngExt::random::<f64>(rng)).exp()
+            }
+        }
+    }
+}
+
+fn monte_carlo_runs(mc: &MonteCarloSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec<Problem>> {
+    if mc.samples == 0 {
+        return Err(vec![Problem::new(
+            "/samples",
+            "at least one sample is needed",
+        )]);
+    }
+    check_count(mc.samples, max_runs, "/samples")?;
+    let pointers: Vec<&str> = mc.parameters.iter().map(|p| p.pointer.as_str()).collect();
+    let base = base_value(&mc.base, &pointers)?;
+    let problems: Vec<Problem> = mc
+        .parameters
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| {
+            p.distribution
+                .check()
+                .err()
+                .map(|e| Problem::new(format!("/parameters/{i}/distribution"), e))
+        })
+        .collect();
+    if !problems.is_empty() {
+        return Err(problems);
+    }
+    (0..mc.samples)
+        .map(|index| {
+            let mut key = [0u8; 32];
+            key[..8].copy_from_slice(&mc.seed.to_le_bytes());
+            key[8..16].copy_from_slice(&(index as u64).to_le_bytes());
+            let mut rng = ChaCha8Rng::from_seed(key);
+            let parameters = mc
+                .parameters
+                .iter()
+                .map(|p| ParameterValue {
+                    pointer: p.pointer.clone(),
+                    value: p.distribution.sample(&mut rng),
+                })
+                .collect::<Vec<_>>();
+            instantiate(&base, &parameters, index).map_err(|p| vec![p])
+        })
+        .collect()
+}
