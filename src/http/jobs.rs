@@ -316,26 +316,27 @@ pub async fn events(
     Path(id): Path<String>,
 ) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
     let job = find(&state, &id)?;
-    let updates = tokio_stream::wrappers::WatchStream::new(job.subscribe());
-    let mut ended = false;
-    let stream = updates
-        .take_while(move |p| {
-            let go_on = !ended;
-            ended = p.state.is_final();
-            std::future::ready(go_on)
-        })
-        .map(|p: Progress| {
+    // Yields the current progress, then each change, and ends after the final state.
+    let stream = futures_util::stream::unfold(
+        (job.subscribe(), true, false),
+        |(mut rx, first, done)| async move {
+            if done || (!first && rx.changed().await.is_err()) {
+                return None;
+            }
+            let p = *rx.borrow_and_update();
             let name = if p.state.is_final() {
                 final_name(p.state)
             } else {
                 "progress"
             };
-            Ok(Event::default()
+            let event = Event::default()
                 .event(name)
                 .json_data(p)
-                .expect("progress serialises"))
-        })
-        .take_until(state.shutdown_signal());
+                .expect("progress serialises");
+            Some((Ok(event), (rx, false, p.state.is_final())))
+        },
+    )
+    .take_until(state.shutdown_signal());
     Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
 }
 

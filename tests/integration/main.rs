@@ -6,4 +6,5 @@ mod controllers;
 mod convergence;
 mod paper;
 mod physics;
+mod service;
 mod validation;
