@@ -694,11 +694,7 @@ async fn events_stream_progress_to_completion_over_a_real_socket() {
         text.push_str(&String::from_utf8_lossy(&chunk.unwrap()));
     }
     assert!(text.contains("event: completed"), "{text}");
-    let last = text
-        .lines()
-        .filter(|l| l.starts_with("data:"))
-        .last()
-        .unwrap();
+    let last = text.lines().rfind(|l| l.starts_with("data:")).unwrap();
     let progress: Value = serde_json::from_str(last.trim_start_matches("data:").trim()).unwrap();
     assert_eq!(
         progress,
