@@ -4,6 +4,7 @@ mod allocations;
 mod common;
 mod controllers;
 mod convergence;
+mod openapi;
 mod paper;
 mod physics;
 mod service;
