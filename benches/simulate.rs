@@ -51,10 +51,7 @@ fn controllers() -> Vec<(&'static str, ControllerSpec)> {
             }),
         ),
         ("ctc", ControllerSpec::Ctc(CtcGains::default())),
-        (
-            "ctc_fuzzy",
-            ControllerSpec::CtcFuzzy(CtcFuzzySpec::default()),
-        ),
+        ("ctc_fuzzy", ControllerSpec::CtcFuzzy(CtcFuzzySpec::default())),
         (
             "ctc_smc",
             ControllerSpec::CtcSmc(CtcSmcSpec {
@@ -89,9 +86,7 @@ fn scaling(c: &mut Criterion) {
         s.simulation.t_end = t_end;
         let steps = (t_end / s.simulation.dt).round() as u64;
         group.throughput(Throughput::Elements(steps));
-        group.bench_with_input(BenchmarkId::from_parameter(steps), &s, |b, s| {
-            b.iter(|| run(s))
-        });
+        group.bench_with_input(BenchmarkId::from_parameter(steps), &s, |b, s| b.iter(|| run(s)));
     }
     group.finish();
 }

@@ -7,12 +7,9 @@ use crate::spec::SeriesName;
 /// Per-joint series become one column per joint (1-based); the metrics are not included.
 pub fn series_csv(result: &SimulationResult) -> String {
     let columns = columns(&result.series);
-    let mut w = csv::Writer::from_writer(Vec::with_capacity(
-        result.series.t.len() * columns.len() * 12,
-    ));
-    let header: Vec<&str> = std::iter::once("t")
-        .chain(columns.iter().map(|(name, _)| name.as_str()))
-        .collect();
+    let mut w = csv::Writer::from_writer(Vec::with_capacity(result.series.t.len() * columns.len() * 12));
+    let header: Vec<&str> =
+        std::iter::once("t").chain(columns.iter().map(|(name, _)| name.as_str())).collect();
     w.write_record(&header).expect("writing to memory");
     let mut row: Vec<String> = Vec::with_capacity(header.len());
     for (k, t) in result.series.t.iter().enumerate() {

@@ -13,11 +13,7 @@ pub struct Preset {
     pub spec: SimulationSpec,
 }
 
-fn paper_base(
-    actual: TwoLinkParams,
-    disturbed: bool,
-    controller: ControllerSpec,
-) -> SimulationSpec {
+fn paper_base(actual: TwoLinkParams, disturbed: bool, controller: ControllerSpec) -> SimulationSpec {
     SimulationSpec {
         robot: RobotSpec {
             nominal: ArmSpec::TwoLinkPlanar(TwoLinkParams::paper_nominal()),
@@ -25,11 +21,7 @@ fn paper_base(
             payload: None,
             variations: Vec::new(),
         },
-        disturbances: if disturbed {
-            vec![DisturbanceSpec::Paper]
-        } else {
-            Vec::new()
-        },
+        disturbances: if disturbed { vec![DisturbanceSpec::Paper] } else { Vec::new() },
         controller,
         ..SimulationSpec::default()
     }

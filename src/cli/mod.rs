@@ -2,6 +2,7 @@
 //! library, write results. Errors go to stderr with a non-zero exit code.
 
 mod reproduce;
+mod sweep;
 
 use std::io::{IsTerminal, Write};
 use std::ops::ControlFlow;
@@ -36,6 +37,8 @@ enum Command {
     },
     /// Start the HTTP service (REST API, dashboard, OpenAPI docs at /docs).
     Serve(torquelab::http::ServeConfig),
+    /// Run a sweep, Monte Carlo study or batch (locally or on --server) and gate on its metrics.
+    Sweep(sweep::SweepArgs),
     /// Print the service's OpenAPI document.
     Openapi,
     /// Regenerate docs/reproduction.md and its figures from simulations.
@@ -82,13 +85,11 @@ pub fn main() -> ExitCode {
         Command::Presets { name } => list_presets(name),
         Command::Reproduce { out } => reproduce::write(&out).map(|()| ExitCode::SUCCESS),
         Command::Serve(config) => serve(config),
+        Command::Sweep(args) => {
+            sweep::run(args).map(|passed| if passed { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+        }
         Command::Openapi => {
-            println!(
-                "{}",
-                torquelab::http::openapi()
-                    .to_pretty_json()
-                    .expect("the document serialises")
-            );
+            println!("{}", torquelab::http::openapi().to_pretty_json().expect("the document serialises"));
             Ok(ExitCode::SUCCESS)
         }
     };
@@ -120,10 +121,7 @@ fn load_spec(args: &RunArgs) -> anyhow::Result<Result<SimulationSpec, Problem>> 
             None => bail!("no preset named {name:?}; `torquelab presets` lists them"),
         };
     }
-    let path = args
-        .spec
-        .as_ref()
-        .expect("clap requires a spec or a preset");
+    let path = args.spec.as_ref().expect("clap requires a spec or a preset");
     let text = if path.as_os_str() == "-" {
         std::io::read_to_string(std::io::stdin()).context("reading the spec from standard input")?
     } else {
@@ -137,17 +135,13 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         Ok(spec) => spec,
         Err(problem) => return Ok(print_problems(&[problem])),
     };
-    let limits = Limits {
-        max_steps: args.max_steps,
-        ..Limits::default()
-    };
+    let limits = Limits { max_steps: args.max_steps, ..Limits::default() };
     let prepared = match sim::prepare(&spec, &limits) {
         Ok(p) => p,
         Err(problems) => return Ok(print_problems(&problems)),
     };
-    let show_bar = !args.quiet
-        && std::io::stderr().is_terminal()
-        && spec.simulation.t_end / spec.simulation.dt > 2e5;
+    let show_bar =
+        !args.quiet && std::io::stderr().is_terminal() && spec.simulation.t_end / spec.simulation.dt > 2e5;
     let mut bar = ProgressBar::new(show_bar);
     let result = sim::run(prepared, &mut bar);
     bar.0.finish_and_clear();
@@ -159,9 +153,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         Format::Csv => output::series_csv(&result),
     };
     match &args.output {
-        Some(path) => {
-            std::fs::write(path, body).with_context(|| format!("writing {}", path.display()))?
-        }
+        Some(path) => std::fs::write(path, body).with_context(|| format!("writing {}", path.display()))?,
         None => {
             let mut out = std::io::stdout().lock();
             out.write_all(body.as_bytes())?;
@@ -205,12 +197,8 @@ fn serve(config: torquelab::http::ServeConfig) -> anyhow::Result<ExitCode> {
         )
         .with_writer(std::io::stderr)
         .init();
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?;
-    runtime
-        .block_on(torquelab::http::serve(config))
-        .context("serving")?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(torquelab::http::serve(config)).context("serving")?;
     Ok(ExitCode::SUCCESS)
 }
 

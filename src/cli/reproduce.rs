@@ -52,33 +52,19 @@ impl Reading {
 }
 
 fn preset(name: &str) -> SimulationSpec {
-    presets::find(name)
-        .unwrap_or_else(|| panic!("preset {name} exists"))
-        .spec
+    presets::find(name).unwrap_or_else(|| panic!("preset {name} exists")).spec
 }
 
 fn simulate(spec: &SimulationSpec) -> anyhow::Result<SimulationResult> {
-    sim::simulate(spec, &Limits::default())
-        .map_err(|p| anyhow::anyhow!("preset spec invalid: {p:?}"))
+    sim::simulate(spec, &Limits::default()).map_err(|p| anyhow::anyhow!("preset spec invalid: {p:?}"))
 }
 
 fn readings() -> Vec<Reading> {
     let mut out = Vec::new();
-    for normalisation in [
-        Normalisation::Global,
-        Normalisation::PerInput,
-        Normalisation::None,
-    ] {
+    for normalisation in [Normalisation::Global, Normalisation::PerInput, Normalisation::None] {
         for convention in [GammaConvention::InverseGain, GammaConvention::Rate] {
-            for acceleration in [
-                AccelerationSource::PreviousSample,
-                AccelerationSource::Desired,
-            ] {
-                out.push(Reading {
-                    normalisation,
-                    convention,
-                    acceleration,
-                });
+            for acceleration in [AccelerationSource::PreviousSample, AccelerationSource::Desired] {
+                out.push(Reading { normalisation, convention, acceleration });
             }
         }
     }
@@ -111,11 +97,7 @@ pub fn write(out: &Path) -> anyhow::Result<()> {
     figures_section(&mut page, &figures, &case1, &case2, literal, &reproduced)?;
     let path = out.join("reproduction.md");
     std::fs::write(&path, page).with_context(|| format!("writing {}", path.display()))?;
-    eprintln!(
-        "wrote {} and {}/fig*.svg",
-        path.display(),
-        figures.display()
-    );
+    eprintln!("wrote {} and {}/fig*.svg", path.display(), figures.display());
     Ok(())
 }
 
@@ -133,11 +115,7 @@ fn header(page: &mut String) {
 }
 
 fn fmt(v: f64) -> String {
-    if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e4) {
-        format!("{v:.2e}")
-    } else {
-        format!("{v:.4}")
-    }
+    if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e4) { format!("{v:.2e}") } else { format!("{v:.4}") }
 }
 
 fn metric_cells(r: &SimulationResult) -> String {
@@ -165,19 +143,12 @@ fn cases_table(
     lit: &SimulationResult,
     rep: &SimulationResult,
 ) {
-    let _ = writeln!(
-        page,
-        "## The three cases\n\n| case | {COLUMNS} |\n|---|{}",
-        "---|".repeat(8)
-    );
+    let _ = writeln!(page, "## The three cases\n\n| case | {COLUMNS} |\n|---|{}", "---|".repeat(8));
     for (name, r) in [
         ("1: CTC, exact model (`paper-case-1`)", c1),
         ("2: CTC, 2 x plant + f (`paper-case-2`)", c2),
         ("3: + fuzzy, literal reading (`paper-case-3`)", lit),
-        (
-            "3: + fuzzy, reproducing reading (`paper-case-3-reproduced`)",
-            rep,
-        ),
+        ("3: + fuzzy, reproducing reading (`paper-case-3-reproduced`)", rep),
     ] {
         let _ = writeln!(page, "| {name} | {} |", metric_cells(r));
     }
@@ -198,21 +169,13 @@ fn readings_table(page: &mut String, c2: &SimulationResult, rows: &[(Reading, Si
     );
     for (r, res) in rows {
         let [a, b] = improvement(c2, res);
-        let _ = writeln!(
-            page,
-            "| {} | {} | {:.1}x | {:.1}x |",
-            r.label(),
-            metric_cells(res),
-            a,
-            b
-        );
+        let _ = writeln!(page, "| {} | {} | {:.1}x | {:.1}x |", r.label(), metric_cells(res), a, b);
     }
     page.push('\n');
 }
 
 fn reproduces(c2: &SimulationResult, r: &SimulationResult) -> bool {
-    let tv =
-        |r: &SimulationResult| r.metrics.torque_variation[0].max(r.metrics.torque_variation[1]);
+    let tv = |r: &SimulationResult| r.metrics.torque_variation[0].max(r.metrics.torque_variation[1]);
     improvement(c2, r).iter().all(|&f| f >= GREAT_IMPROVEMENT) && tv(r) <= SMOOTH_FACTOR * tv(c2)
 }
 
@@ -232,15 +195,10 @@ fn verdict(
          so the literal reading does **not** reproduce the published behaviour.\n"
     );
     let tv2 = c2.metrics.torque_variation[0].max(c2.metrics.torque_variation[1]);
-    let great: Vec<_> = rows
-        .iter()
-        .filter(|(_, r)| improvement(c2, r).iter().all(|&f| f >= GREAT_IMPROVEMENT))
-        .collect();
+    let great: Vec<_> =
+        rows.iter().filter(|(_, r)| improvement(c2, r).iter().all(|&f| f >= GREAT_IMPROVEMENT)).collect();
     if great.is_empty() {
-        let _ = writeln!(
-            page,
-            "No reading cuts the tail error by {GREAT_IMPROVEMENT}x on both joints.\n"
-        );
+        let _ = writeln!(page, "No reading cuts the tail error by {GREAT_IMPROVEMENT}x on both joints.\n");
         return;
     }
     let _ = writeln!(
@@ -272,11 +230,7 @@ fn verdict(
          so xi sums to 6 and the update is six times stronger), `gamma_convention: rate` (Gamma = 9 multiplies the \
          update instead of dividing it) and `acceleration_source: desired` (qd_ddot instead of the delayed measured \
          acceleration, whose one-step delay closes a fast loop through rho_hat and makes the torque chatter).\n",
-        if reproduces(c2, rep) {
-            "is"
-        } else {
-            "is **not**"
-        }
+        if reproduces(c2, rep) { "is" } else { "is **not**" }
     );
 }
 
@@ -293,14 +247,9 @@ fn chart(path: &Path, title: &str, y_label: &str, lines: &[Line<'_>]) -> anyhow:
     let (lo, hi) = lines
         .iter()
         .flat_map(|l| l.y.iter())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
-            (lo.min(v), hi.max(v))
-        });
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
     let pad = 0.05 * (hi - lo).max(1e-9);
-    let t_end = lines
-        .iter()
-        .filter_map(|l| l.t.last())
-        .fold(0.0f64, |a, &b| a.max(b));
+    let t_end = lines.iter().filter_map(|l| l.t.last()).fold(0.0f64, |a, &b| a.max(b));
     let mut c = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 18))
         .margin(10)
@@ -310,17 +259,11 @@ fn chart(path: &Path, title: &str, y_label: &str, lines: &[Line<'_>]) -> anyhow:
     c.configure_mesh().x_desc("t (s)").y_desc(y_label).draw()?;
     for l in lines {
         let color = l.color;
-        c.draw_series(LineSeries::new(
-            l.t.iter().copied().zip(l.y.iter().copied()),
-            color.stroke_width(2),
-        ))?
-        .label(l.label)
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+        c.draw_series(LineSeries::new(l.t.iter().copied().zip(l.y.iter().copied()), color.stroke_width(2)))?
+            .label(l.label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
     }
-    c.configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
+    c.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
     root.present()?;
     Ok(())
 }
@@ -341,14 +284,9 @@ fn figures_section(
     const DESIRED: RGBColor = RGBColor(0, 0, 0);
     const ACTUAL: RGBColor = RGBColor(31, 119, 180);
     const OTHER: RGBColor = RGBColor(214, 39, 40);
-    page.push_str(
-        "## Figures\n\nEquivalent to the paper's Figures 4-11 (solid black: desired).\n\n",
-    );
+    page.push_str("## Figures\n\nEquivalent to the paper's Figures 4-11 (solid black: desired).\n\n");
     let mut fig = 4;
-    for (case, r) in [
-        ("case 1 (CTC, exact model)", c1),
-        ("case 2 (CTC, uncertain)", c2),
-    ] {
+    for (case, r) in [("case 1 (CTC, exact model)", c1), ("case 2 (CTC, uncertain)", c2)] {
         for j in 0..2 {
             let name = format!("fig{fig}.svg");
             chart(
@@ -356,18 +294,8 @@ fn figures_section(
                 &format!("Fig. {fig}: joint {} tracking, {case}", j + 1),
                 "q (rad)",
                 &[
-                    Line {
-                        label: "q_d",
-                        t: &r.series.t,
-                        y: joint(r, &r.series.qd, j),
-                        color: DESIRED,
-                    },
-                    Line {
-                        label: "q",
-                        t: &r.series.t,
-                        y: joint(r, &r.series.q, j),
-                        color: ACTUAL,
-                    },
+                    Line { label: "q_d", t: &r.series.t, y: joint(r, &r.series.qd, j), color: DESIRED },
+                    Line { label: "q", t: &r.series.t, y: joint(r, &r.series.q, j), color: ACTUAL },
                 ],
             )?;
             let _ = writeln!(page, "![Fig. {fig}](figures/{name})\n");
@@ -381,12 +309,7 @@ fn figures_section(
             &format!("Fig. {fig}: joint {} tracking, case 3 (CTC + fuzzy)", j + 1),
             "q (rad)",
             &[
-                Line {
-                    label: "q_d",
-                    t: &rep.series.t,
-                    y: joint(rep, &rep.series.qd, j),
-                    color: DESIRED,
-                },
+                Line { label: "q_d", t: &rep.series.t, y: joint(rep, &rep.series.qd, j), color: DESIRED },
                 Line {
                     label: "q, reproducing reading",
                     t: &rep.series.t,

@@ -17,19 +17,9 @@ use riccati::RiccatiError;
 #[derive(Debug, Clone)]
 pub enum Controller {
     /// PD, optionally with nominal gravity compensation.
-    Pd {
-        kp: Vec<f64>,
-        kv: Vec<f64>,
-        gravity: bool,
-    },
+    Pd { kp: Vec<f64>, kv: Vec<f64>, gravity: bool },
     /// PID with a clamped integral; state: integral of e (n).
-    Pid {
-        kp: Vec<f64>,
-        ki: Vec<f64>,
-        kv: Vec<f64>,
-        limit: f64,
-        gravity: bool,
-    },
+    Pid { kp: Vec<f64>, ki: Vec<f64>, kv: Vec<f64>, limit: f64, gravity: bool },
     /// CTC of eq. (9).
     Ctc { kp: Vec<f64>, kv: Vec<f64> },
     /// CTC plus fuzzy compensator; state: W_hat (n x N).
@@ -40,13 +30,7 @@ pub enum Controller {
         acceleration: AccelerationSource,
     },
     /// CTC plus sliding-mode compensator with boundary layer.
-    CtcSmc {
-        kp: Vec<f64>,
-        kv: Vec<f64>,
-        lambda: Vec<f64>,
-        gain: Vec<f64>,
-        boundary: Vec<f64>,
-    },
+    CtcSmc { kp: Vec<f64>, kv: Vec<f64>, lambda: Vec<f64>, gain: Vec<f64>, boundary: Vec<f64> },
 }
 
 /// What the controller is given at one instant.
@@ -116,11 +100,9 @@ impl Controller {
     /// compensator's eq. (22) has no solution.
     pub fn from_spec(spec: &ControllerSpec, n: usize) -> Result<Self, RiccatiError> {
         Ok(match spec {
-            ControllerSpec::Pd(s) => Controller::Pd {
-                kp: s.kp.clone(),
-                kv: s.kv.clone(),
-                gravity: s.gravity_compensation,
-            },
+            ControllerSpec::Pd(s) => {
+                Controller::Pd { kp: s.kp.clone(), kv: s.kv.clone(), gravity: s.gravity_compensation }
+            }
             ControllerSpec::Pid(s) => Controller::Pid {
                 kp: s.kp.clone(),
                 ki: s.ki.clone(),
@@ -128,10 +110,7 @@ impl Controller {
                 limit: s.integral_limit,
                 gravity: s.gravity_compensation,
             },
-            ControllerSpec::Ctc(g) => Controller::Ctc {
-                kp: g.kp.clone(),
-                kv: g.kv.clone(),
-            },
+            ControllerSpec::Ctc(g) => Controller::Ctc { kp: g.kp.clone(), kv: g.kv.clone() },
             ControllerSpec::CtcFuzzy(s) => Controller::CtcFuzzy {
                 kp: s.kp.clone(),
                 kv: s.kv.clone(),
@@ -160,9 +139,7 @@ impl Controller {
     /// Writes the initial controller state.
     pub fn initial_state(&self, out: &mut [f64]) {
         match self {
-            Controller::CtcFuzzy { compensator, .. } => {
-                out.copy_from_slice(compensator.initial_state())
-            }
+            Controller::CtcFuzzy { compensator, .. } => out.copy_from_slice(compensator.initial_state()),
             _ => out.fill(0.0),
         }
     }
@@ -214,13 +191,7 @@ impl Controller {
                 pd(ws, kp, kv, &mut out.tau0);
                 add_gravity(nominal, *gravity, input.q, ws, &mut out.tau0);
             }
-            Controller::Pid {
-                kp,
-                ki,
-                kv,
-                limit,
-                gravity,
-            } => {
+            Controller::Pid { kp, ki, kv, limit, gravity } => {
                 pd(ws, kp, kv, &mut out.tau0);
                 for i in 0..n {
                     let integral = state[i].clamp(-limit, *limit);
@@ -231,46 +202,25 @@ impl Controller {
                 add_gravity(nominal, *gravity, input.q, ws, &mut out.tau0);
             }
             Controller::Ctc { kp, kv } => ctc(nominal, ws, input, kp, kv, &mut out.tau0),
-            Controller::CtcFuzzy {
-                kp,
-                kv,
-                compensator,
-                acceleration,
-            } => {
+            Controller::CtcFuzzy { kp, kv, compensator, acceleration } => {
                 ctc(nominal, ws, input, kp, kv, &mut out.tau0);
                 let qddot = match acceleration {
                     AccelerationSource::PreviousSample => input.qddot_held,
                     AccelerationSource::Desired => &r.qddot,
                 };
                 let fz = ws.fuzzy.as_mut().expect("fuzzy workspace");
-                let signals = Signals {
-                    qddot,
-                    qdot: input.qdot,
-                    q: input.q,
-                    e: &ws.e,
-                    edot: &ws.edot,
-                };
+                let signals = Signals { qddot, qdot: input.qdot, q: input.q, e: &ws.e, edot: &ws.edot };
                 compensator.fill_inputs(fz, &signals);
                 compensator.evaluate(fz, &ws.x, state, dstate, &mut out.rho_hat);
                 // eq. (17): tau_c = -M0(q) rho_hat.
                 ws.m0.mul_to(&out.rho_hat, &mut out.tau_c);
                 out.tau_c.neg_mut();
             }
-            Controller::CtcSmc {
-                kp,
-                kv,
-                lambda,
-                gain,
-                boundary,
-            } => {
+            Controller::CtcSmc { kp, kv, lambda, gain, boundary } => {
                 ctc(nominal, ws, input, kp, kv, &mut out.tau0);
                 for i in 0..n {
                     let s = ws.edot[i] + lambda[i] * ws.e[i];
-                    let sat = if boundary[i] > 0.0 {
-                        (s / boundary[i]).clamp(-1.0, 1.0)
-                    } else {
-                        sign(s)
-                    };
+                    let sat = if boundary[i] > 0.0 { (s / boundary[i]).clamp(-1.0, 1.0) } else { sign(s) };
                     out.rho_hat[i] = gain[i] * sat;
                 }
                 ws.m0.mul_to(&out.rho_hat, &mut out.tau_c);
@@ -299,13 +249,7 @@ fn pd(ws: &ControlWorkspace, kp: &[f64], kv: &[f64], tau: &mut DVector<f64>) {
     }
 }
 
-fn add_gravity(
-    nominal: &Arm,
-    on: bool,
-    q: &DVector<f64>,
-    ws: &mut ControlWorkspace,
-    tau: &mut DVector<f64>,
-) {
+fn add_gravity(nominal: &Arm, on: bool, q: &DVector<f64>, ws: &mut ControlWorkspace, tau: &mut DVector<f64>) {
     if on {
         nominal.gravity(q, &mut ws.h0);
         *tau += &ws.h0;

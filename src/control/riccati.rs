@@ -68,15 +68,8 @@ pub fn solve(kp: &[f64], kv: &[f64], q: &DMatrix<f64>) -> Result<RiccatiSolution
     h.view_mut((m, m), (m, m)).copy_from(&(-a.transpose()));
 
     let scale = h.norm().max(1.0);
-    if let Some(lambda) = h
-        .complex_eigenvalues()
-        .iter()
-        .find(|l| l.re.abs() <= 1e-7 * scale)
-    {
-        return Err(RiccatiError::ImaginaryAxisEigenvalue(format!(
-            "{:.4} {:+.4}i",
-            lambda.re, lambda.im
-        )));
+    if let Some(lambda) = h.complex_eigenvalues().iter().find(|l| l.re.abs() <= 1e-7 * scale) {
+        return Err(RiccatiError::ImaginaryAxisEigenvalue(format!("{:.4} {:+.4}i", lambda.re, lambda.im)));
     }
     let w = matrix_sign(h)
         .ok_or_else(|| RiccatiError::NoSolution("the sign iteration did not converge".into()))?;
@@ -85,15 +78,11 @@ pub fn solve(kp: &[f64], kv: &[f64], q: &DMatrix<f64>) -> Result<RiccatiSolution
     // [W12; W22 + I] P = -[W11 + I; W21].
     let eye = DMatrix::<f64>::identity(m, m);
     let mut lhs = DMatrix::zeros(2 * m, m);
-    lhs.view_mut((0, 0), (m, m))
-        .copy_from(&w.view((0, m), (m, m)));
-    lhs.view_mut((m, 0), (m, m))
-        .copy_from(&(w.view((m, m), (m, m)) + &eye));
+    lhs.view_mut((0, 0), (m, m)).copy_from(&w.view((0, m), (m, m)));
+    lhs.view_mut((m, 0), (m, m)).copy_from(&(w.view((m, m), (m, m)) + &eye));
     let mut rhs = DMatrix::zeros(2 * m, m);
-    rhs.view_mut((0, 0), (m, m))
-        .copy_from(&(-(w.view((0, 0), (m, m)) + &eye)));
-    rhs.view_mut((m, 0), (m, m))
-        .copy_from(&(-w.view((m, 0), (m, m))));
+    rhs.view_mut((0, 0), (m, m)).copy_from(&(-(w.view((0, 0), (m, m)) + &eye)));
+    rhs.view_mut((m, 0), (m, m)).copy_from(&(-w.view((m, 0), (m, m))));
     let p = lhs
         .svd(true, true)
         .solve(&rhs, 1e-14)
@@ -113,9 +102,7 @@ fn check(
         return Err(RiccatiError::NoSolution("P is not finite".into()));
     }
     if p.clone().cholesky().is_none() {
-        return Err(RiccatiError::NoSolution(
-            "the stabilising P is not positive definite".into(),
-        ));
+        return Err(RiccatiError::NoSolution("the stabilising P is not positive definite".into()));
     }
     let residual = residual_matrix(a, b, q, &p).norm();
     let relative_residual = residual / q.norm();
@@ -124,11 +111,7 @@ fn check(
             "relative residual {relative_residual:.2e} is too large"
         )));
     }
-    Ok(RiccatiSolution {
-        p,
-        residual,
-        relative_residual,
-    })
+    Ok(RiccatiSolution { p, residual, relative_residual })
 }
 
 /// sign(H) by the scaled Newton iteration Z <- (c Z + (c Z)^-1) / 2,
@@ -139,11 +122,7 @@ fn matrix_sign(mut z: DMatrix<f64>) -> Option<DMatrix<f64>> {
         let lu = z.clone().lu();
         let det = lu.determinant().abs();
         let inv = lu.try_inverse()?;
-        let c = if det > 0.0 && det.is_finite() {
-            det.powf(-1.0 / dim)
-        } else {
-            1.0
-        };
+        let c = if det > 0.0 && det.is_finite() { det.powf(-1.0 / dim) } else { 1.0 };
         let next = (&z * c + inv / c) * 0.5;
         let change = (&next - &z).norm() / next.norm();
         z = next;
@@ -166,11 +145,7 @@ mod tests {
     #[test]
     fn paper_values_match_the_notes_with_tiny_residual() {
         let sol = solve(&[8.0, 8.0], &[5.5, 5.5], &q_diag(15.0, 4)).unwrap();
-        assert!(
-            sol.relative_residual < 1e-12,
-            "residual {}",
-            sol.relative_residual
-        );
+        assert!(sol.relative_residual < 1e-12, "residual {}", sol.relative_residual);
         // Per-joint block in the ordering [e, edot]: ~[[18.52, 1.00], [1.00, 1.86]].
         for j in 0..2 {
             assert!((sol.p[(j, j)] - 18.52).abs() < 0.01, "{}", sol.p);
@@ -183,10 +158,7 @@ mod tests {
     #[test]
     fn too_large_q_is_refused() {
         let err = solve(&[8.0, 8.0], &[5.5, 5.5], &q_diag(30.0, 4)).unwrap_err();
-        assert!(
-            matches!(err, RiccatiError::ImaginaryAxisEigenvalue(_)),
-            "{err}"
-        );
+        assert!(matches!(err, RiccatiError::ImaginaryAxisEigenvalue(_)), "{err}");
         assert!(solve(&[8.0, 8.0], &[5.5, 5.5], &q_diag(20.0, 4)).is_ok());
     }
 
@@ -199,9 +171,6 @@ mod tests {
         let (a, b) = error_dynamics(&[8.0, 6.0], &[5.5, 4.0]);
         assert!(residual_matrix(&a, &b, &q, &sol.p).norm() < 1e-9);
         let closed = &a + &b * b.transpose() * &sol.p;
-        assert!(
-            closed.complex_eigenvalues().iter().all(|l| l.re < 0.0),
-            "A + B B^T P must be Hurwitz"
-        );
+        assert!(closed.complex_eigenvalues().iter().all(|l| l.re < 0.0), "A + B B^T P must be Hurwitz");
     }
 }

@@ -16,37 +16,18 @@ use crate::spec::DisturbanceSpec;
 #[derive(Debug, Clone)]
 enum Term {
     Paper,
-    Sinusoid {
-        amplitude: Vec<f64>,
-        omega: Vec<f64>,
-        phase: Vec<f64>,
-    },
-    Step {
-        magnitude: Vec<f64>,
-        at: f64,
-    },
+    Sinusoid { amplitude: Vec<f64>, omega: Vec<f64>, phase: Vec<f64> },
+    Step { magnitude: Vec<f64>, at: f64 },
     Viscous(Vec<f64>),
-    Coulomb {
-        level: Vec<f64>,
-        sharpness: f64,
-    },
-    Stribeck {
-        coulomb: Vec<f64>,
-        stiction: Vec<f64>,
-        velocity: Vec<f64>,
-        viscous: Vec<f64>,
-        sharpness: f64,
-    },
+    Coulomb { level: Vec<f64>, sharpness: f64 },
+    Stribeck { coulomb: Vec<f64>, stiction: Vec<f64>, velocity: Vec<f64>, viscous: Vec<f64>, sharpness: f64 },
     Noise(HeldGaussian),
 }
 
 impl Term {
     /// True for terms that depend on time only (not on the state).
     fn time_only(&self) -> bool {
-        matches!(
-            self,
-            Term::Paper | Term::Sinusoid { .. } | Term::Step { .. } | Term::Noise(_)
-        )
+        matches!(self, Term::Paper | Term::Sinusoid { .. } | Term::Step { .. } | Term::Noise(_))
     }
 }
 
@@ -59,11 +40,7 @@ impl Term {
                 f[0] += s;
                 f[1] += c;
             }
-            Term::Sinusoid {
-                amplitude,
-                omega,
-                phase,
-            } => {
+            Term::Sinusoid { amplitude, omega, phase } => {
                 for i in 0..f.len() {
                     f[i] += amplitude[i] * (omega[i] * t + phase[i]).sin();
                 }
@@ -84,13 +61,7 @@ impl Term {
                     f[i] += level[i] * (*sharpness * qdot[i]).tanh();
                 }
             }
-            Term::Stribeck {
-                coulomb,
-                stiction,
-                velocity,
-                viscous,
-                sharpness,
-            } => {
+            Term::Stribeck { coulomb, stiction, velocity, viscous, sharpness } => {
                 for i in 0..f.len() {
                     let v = qdot[i] / velocity[i];
                     let level = coulomb[i] + (stiction[i] - coulomb[i]) * (-v * v).exp();
@@ -123,48 +94,31 @@ impl Disturbances {
         for s in specs {
             let term = match s {
                 DisturbanceSpec::Paper => Term::Paper,
-                DisturbanceSpec::Sinusoid {
-                    amplitude,
-                    omega,
-                    phase,
-                } => Term::Sinusoid {
+                DisturbanceSpec::Sinusoid { amplitude, omega, phase } => Term::Sinusoid {
                     amplitude: amplitude.clone(),
                     omega: omega.clone(),
                     phase: phase.clone().unwrap_or_else(|| vec![0.0; n]),
                 },
-                DisturbanceSpec::Step { magnitude, at } => Term::Step {
-                    magnitude: magnitude.clone(),
-                    at: *at,
-                },
+                DisturbanceSpec::Step { magnitude, at } => {
+                    Term::Step { magnitude: magnitude.clone(), at: *at }
+                }
                 DisturbanceSpec::Viscous { coefficient } => Term::Viscous(coefficient.clone()),
-                DisturbanceSpec::Coulomb { level, sharpness } => Term::Coulomb {
-                    level: level.clone(),
-                    sharpness: *sharpness,
-                },
-                DisturbanceSpec::Stribeck {
-                    coulomb,
-                    stiction,
-                    stribeck_velocity,
-                    viscous,
-                    sharpness,
-                } => Term::Stribeck {
-                    coulomb: coulomb.clone(),
-                    stiction: stiction.clone(),
-                    velocity: stribeck_velocity.clone(),
-                    viscous: viscous.clone().unwrap_or_else(|| vec![0.0; n]),
-                    sharpness: *sharpness,
-                },
-                DisturbanceSpec::TorqueNoise {
-                    std,
-                    sample_period,
-                    seed,
-                } => Term::Noise(HeldGaussian::new(*seed, *sample_period, std.clone())),
-                DisturbanceSpec::MeasurementNoise {
-                    q_std,
-                    qdot_std,
-                    sample_period,
-                    seed,
-                } => {
+                DisturbanceSpec::Coulomb { level, sharpness } => {
+                    Term::Coulomb { level: level.clone(), sharpness: *sharpness }
+                }
+                DisturbanceSpec::Stribeck { coulomb, stiction, stribeck_velocity, viscous, sharpness } => {
+                    Term::Stribeck {
+                        coulomb: coulomb.clone(),
+                        stiction: stiction.clone(),
+                        velocity: stribeck_velocity.clone(),
+                        viscous: viscous.clone().unwrap_or_else(|| vec![0.0; n]),
+                        sharpness: *sharpness,
+                    }
+                }
+                DisturbanceSpec::TorqueNoise { std, sample_period, seed } => {
+                    Term::Noise(HeldGaussian::new(*seed, *sample_period, std.clone()))
+                }
+                DisturbanceSpec::MeasurementNoise { q_std, qdot_std, sample_period, seed } => {
                     let std = q_std.iter().chain(qdot_std).copied().collect();
                     out.measurement = Some(HeldGaussian::new(*seed, *sample_period, std));
                     continue;
@@ -238,13 +192,7 @@ impl HeldGaussian {
     /// A new stream.
     pub fn new(seed: u64, period: f64, std: Vec<f64>) -> Self {
         let value = vec![0.0; std.len()];
-        Self {
-            seed,
-            period,
-            std,
-            index: None,
-            value,
-        }
+        Self { seed, period, std, index: None, value }
     }
 
     /// The sample held at time `t`.

@@ -21,11 +21,7 @@ pub struct ServeConfig {
     #[arg(long, env = "TORQUELAB_MAX_SYNC_STEPS", default_value_t = 1_000_000)]
     pub max_sync_steps: u64,
     /// Most recorded samples per run.
-    #[arg(
-        long,
-        env = "TORQUELAB_MAX_RECORDED_SAMPLES",
-        default_value_t = 1_000_000
-    )]
+    #[arg(long, env = "TORQUELAB_MAX_RECORDED_SAMPLES", default_value_t = 1_000_000)]
     pub max_recorded_samples: u64,
     /// Most runs in one job.
     #[arg(long, env = "TORQUELAB_MAX_RUNS_PER_JOB", default_value_t = 20_000)]
@@ -65,8 +61,6 @@ impl Default for ServeConfig {
 impl ServeConfig {
     /// The worker count actually used.
     pub fn worker_count(&self) -> usize {
-        self.workers
-            .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()))
-            .max(1)
+        self.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get())).max(1)
     }
 }

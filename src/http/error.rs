@@ -55,10 +55,7 @@ pub enum ApiError {
     /// 401.
     Unauthorized,
     /// 503 with Retry-After (seconds).
-    Unavailable {
-        detail: String,
-        retry_after: Option<u64>,
-    },
+    Unavailable { detail: String, retry_after: Option<u64> },
     /// 500.
     Internal(String),
 }
@@ -81,16 +78,11 @@ impl ApiError {
 
     fn details(&self) -> ProblemDetails {
         let status = self.status();
-        let field = |p: &Problem| FieldError {
-            pointer: p.pointer.clone(),
-            detail: p.message.clone(),
-        };
+        let field = |p: &Problem| FieldError { pointer: p.pointer.clone(), detail: p.message.clone() };
         let (kind, detail, errors) = match self {
-            ApiError::Malformed(p) => (
-                "malformed-json",
-                format!("the body is not valid JSON: {p}"),
-                vec![field(p)],
-            ),
+            ApiError::Malformed(p) => {
+                ("malformed-json", format!("the body is not valid JSON: {p}"), vec![field(p)])
+            }
             ApiError::Invalid(ps) => {
                 let detail = match ps.as_slice() {
                     [one] => one.to_string(),
@@ -103,11 +95,7 @@ impl ApiError {
             ApiError::TooLarge(d) => ("too-large", d.clone(), vec![]),
             ApiError::UnsupportedMediaType(d) => ("unsupported-media-type", d.clone(), vec![]),
             ApiError::NotAcceptable(d) => ("not-acceptable", d.clone(), vec![]),
-            ApiError::Unauthorized => (
-                "unauthorized",
-                "a valid bearer token is required".into(),
-                vec![],
-            ),
+            ApiError::Unauthorized => ("unauthorized", "a valid bearer token is required".into(), vec![]),
             ApiError::Unavailable { detail, .. } => ("unavailable", detail.clone(), vec![]),
             ApiError::Internal(d) => ("internal", d.clone(), vec![]),
         };
@@ -125,9 +113,7 @@ impl ApiError {
 pub fn problem_response(status: StatusCode, details: &ProblemDetails) -> Response {
     let body = serde_json::to_vec(details).expect("problem details serialise");
     let mut response = (status, body).into_response();
-    response
-        .headers_mut()
-        .insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
+    response.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
     response
 }
 
@@ -138,18 +124,11 @@ impl IntoResponse for ApiError {
         }
         let mut response = problem_response(self.status(), &self.details());
         match &self {
-            ApiError::Unavailable {
-                retry_after: Some(s),
-                ..
-            } => {
-                response
-                    .headers_mut()
-                    .insert(header::RETRY_AFTER, HeaderValue::from(*s));
+            ApiError::Unavailable { retry_after: Some(s), .. } => {
+                response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(*s));
             }
             ApiError::Unauthorized => {
-                response
-                    .headers_mut()
-                    .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+                response.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
             }
             _ => {}
         }
@@ -169,9 +148,7 @@ pub async fn problem_for_plain_errors(response: Response) -> Response {
         return response;
     }
     let (parts, body) = response.into_parts();
-    let text = axum::body::to_bytes(body, 64 * 1024)
-        .await
-        .unwrap_or_default();
+    let text = axum::body::to_bytes(body, 64 * 1024).await.unwrap_or_default();
     let detail = match String::from_utf8_lossy(&text).trim() {
         "" => status.canonical_reason().unwrap_or("error").to_lowercase(),
         t => t.to_string(),

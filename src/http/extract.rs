@@ -59,18 +59,16 @@ impl<S: Send + Sync> FromRequestParts<S> for Representation {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, Self::Rejection> {
-        let Some(accept) = parts
-            .headers
-            .get(header::ACCEPT)
-            .and_then(|v| v.to_str().ok())
-        else {
+        let Some(accept) = parts.headers.get(header::ACCEPT).and_then(|v| v.to_str().ok()) else {
             return Ok(Representation::Json);
         };
         // First acceptable media range in the client's order (q-values of 0 refuse).
         for range in accept.split(',') {
             let mut pieces = range.split(';');
             let media = pieces.next().unwrap_or("").trim().to_ascii_lowercase();
-            let refused = pieces.any(|p| matches!(p.trim().strip_prefix("q="), Some(q) if q.trim().parse::<f64>() == Ok(0.0)));
+            let refused = pieces.any(
+                |p| matches!(p.trim().strip_prefix("q="), Some(q) if q.trim().parse::<f64>() == Ok(0.0)),
+            );
             if refused {
                 continue;
             }

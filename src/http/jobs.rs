@@ -84,10 +84,7 @@ pub struct Page {
 }
 
 fn brief(job: &Job) -> JobBrief {
-    let created_at = job
-        .created_at
-        .duration_since(UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64());
+    let created_at = job.created_at.duration_since(UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
     JobBrief {
         id: job.id,
         kind: job.kind.clone(),
@@ -144,14 +141,10 @@ pub async fn create(
         .await
         .map_err(|e| ApiError::Internal(format!("expanding the job failed: {e}")))?
         .map_err(ApiError::Invalid)?;
-    let job = state
-        .jobs
-        .submit(kind, runs)
-        .map_err(|Refused::QueueFull| ApiError::Unavailable {
-            detail: "the job queue cannot take this many runs now; retry later or submit fewer"
-                .into(),
-            retry_after: Some(5),
-        })?;
+    let job = state.jobs.submit(kind, runs).map_err(|Refused::QueueFull| ApiError::Unavailable {
+        detail: "the job queue cannot take this many runs now; retry later or submit fewer".into(),
+        retry_after: Some(5),
+    })?;
     let body = brief(&job);
     let mut response = (StatusCode::ACCEPTED, Json(body)).into_response();
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
@@ -172,17 +165,9 @@ pub async fn create(
     security((), ("bearer" = []))
 )]
 pub async fn list(State(state): State<AppState>, Query(page): Query<Page>) -> Json<JobList> {
-    let (offset, limit) = (
-        page.offset.unwrap_or(0),
-        page.limit.unwrap_or(100).min(1000),
-    );
+    let (offset, limit) = (page.offset.unwrap_or(0), page.limit.unwrap_or(100).min(1000));
     let (jobs, total) = state.jobs.list(offset, limit);
-    Json(JobList {
-        items: jobs.iter().map(|j| brief(j)).collect(),
-        total,
-        offset,
-        limit,
-    })
+    Json(JobList { items: jobs.iter().map(|j| brief(j)).collect(), total, offset, limit })
 }
 
 /// A job's state, progress, per-run metrics and summary.
@@ -231,16 +216,10 @@ pub async fn get(
     ),
     security((), ("bearer" = []))
 )]
-pub async fn cancel(
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-) -> Result<Response, ApiError> {
+pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     let job = find(&state, &id)?;
     if !job.cancel() {
-        return Err(ApiError::Conflict(format!(
-            "job {id} has already ended ({:?})",
-            job.state()
-        )));
+        return Err(ApiError::Conflict(format!("job {id} has already ended ({:?})", job.state())));
     }
     Ok((StatusCode::ACCEPTED, Json(brief(&job))).into_response())
 }
@@ -267,19 +246,13 @@ pub async fn run_result(
     representation: Representation,
 ) -> Result<Response, ApiError> {
     let job = find(&state, &id)?;
-    let missing = || {
-        ApiError::NotFound(format!(
-            "job {id} has no run {index} (it has {})",
-            job.total()
-        ))
-    };
+    let missing = || ApiError::NotFound(format!("job {id} has no run {index} (it has {})", job.total()));
     let i: usize = index.parse().map_err(|_| missing())?;
     match job.result(i).ok_or_else(missing)? {
         Ok(result) => encode(SimulationResult::clone(&result), representation).await,
-        Err(state) => Err(ApiError::Conflict(format!(
-            "run {i} has no result: it is {}",
-            run_state_name(state)
-        ))),
+        Err(state) => {
+            Err(ApiError::Conflict(format!("run {i} has no result: it is {}", run_state_name(state))))
+        }
     }
 }
 
@@ -317,26 +290,17 @@ pub async fn events(
 ) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
     let job = find(&state, &id)?;
     // Yields the current progress, then each change, and ends after the final state.
-    let stream = futures_util::stream::unfold(
-        (job.subscribe(), true, false),
-        |(mut rx, first, done)| async move {
+    let stream =
+        futures_util::stream::unfold((job.subscribe(), true, false), |(mut rx, first, done)| async move {
             if done || (!first && rx.changed().await.is_err()) {
                 return None;
             }
             let p = *rx.borrow_and_update();
-            let name = if p.state.is_final() {
-                final_name(p.state)
-            } else {
-                "progress"
-            };
-            let event = Event::default()
-                .event(name)
-                .json_data(p)
-                .expect("progress serialises");
+            let name = if p.state.is_final() { final_name(p.state) } else { "progress" };
+            let event = Event::default().event(name).json_data(p).expect("progress serialises");
             Some((Ok(event), (rx, false, p.state.is_final())))
-        },
-    )
-    .take_until(state.shutdown_signal());
+        })
+        .take_until(state.shutdown_signal());
     Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
 }
 

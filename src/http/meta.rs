@@ -40,10 +40,7 @@ pub async fn list_presets() -> Json<Vec<PresetBrief>> {
     Json(
         presets::all()
             .into_iter()
-            .map(|p| PresetBrief {
-                name: p.name.into(),
-                description: p.description.into(),
-            })
+            .map(|p| PresetBrief { name: p.name.into(), description: p.description.into() })
             .collect(),
     )
 }
@@ -58,16 +55,9 @@ pub async fn list_presets() -> Json<Vec<PresetBrief>> {
 pub async fn get_preset(Path(name): Path<String>) -> Result<Json<PresetView>, ApiError> {
     let p = presets::find(&name).ok_or_else(|| {
         let names: Vec<&str> = presets::all().iter().map(|p| p.name).collect();
-        ApiError::NotFound(format!(
-            "no preset {name:?}; presets are {}",
-            names.join(", ")
-        ))
+        ApiError::NotFound(format!("no preset {name:?}; presets are {}", names.join(", ")))
     })?;
-    Ok(Json(PresetView {
-        name: p.name.into(),
-        description: p.description.into(),
-        spec: p.spec,
-    }))
+    Ok(Json(PresetView { name: p.name.into(), description: p.description.into(), spec: p.spec }))
 }
 
 /// Health and readiness answers.
@@ -80,9 +70,7 @@ pub struct Health {
 /// Liveness: the process answers.
 #[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, body = Health)))]
 pub async fn healthz() -> Json<Health> {
-    Json(Health {
-        status: "ok".into(),
-    })
+    Json(Health { status: "ok".into() })
 }
 
 /// Readiness: 503 while draining for shutdown.
@@ -90,18 +78,9 @@ pub async fn healthz() -> Json<Health> {
     responses((status = 200, body = Health), (status = 503, description = "Draining", body = Health)))]
 pub async fn readyz(State(state): State<AppState>) -> Response {
     if state.is_draining() {
-        (
-            StatusCode::SERVICE_UNAVAILABLE,
-            Json(Health {
-                status: "draining".into(),
-            }),
-        )
-            .into_response()
+        (StatusCode::SERVICE_UNAVAILABLE, Json(Health { status: "draining".into() })).into_response()
     } else {
-        Json(Health {
-            status: "ok".into(),
-        })
-        .into_response()
+        Json(Health { status: "ok".into() }).into_response()
     }
 }
 

@@ -43,33 +43,19 @@ impl HttpMetrics {
     pub fn new(jobs: Arc<JobManager>) -> Self {
         let mut registry = Registry::with_prefix("torquelab");
         let requests = Family::<RequestLabels, Counter>::default();
-        registry.register(
-            "http_requests",
-            "HTTP requests by route, method and status",
-            requests.clone(),
-        );
-        let latency =
-            Family::<RouteLabels, Histogram, fn() -> Histogram>::new_with_constructor(|| {
-                Histogram::new(exponential_buckets(0.0005, 2.0, 18))
-            });
-        registry.register(
-            "http_request_duration_seconds",
-            "HTTP request latency by route",
-            latency.clone(),
-        );
+        registry.register("http_requests", "HTTP requests by route, method and status", requests.clone());
+        let latency = Family::<RouteLabels, Histogram, fn() -> Histogram>::new_with_constructor(|| {
+            Histogram::new(exponential_buckets(0.0005, 2.0, 18))
+        });
+        registry.register("http_request_duration_seconds", "HTTP request latency by route", latency.clone());
         registry.register_collector(Box::new(PoolCollector(jobs)));
-        Self {
-            registry,
-            requests,
-            latency,
-        }
+        Self { registry, requests, latency }
     }
 
     /// The text exposition.
     pub fn render(&self) -> String {
         let mut out = String::new();
-        prometheus_client::encoding::text::encode(&mut out, &self.registry)
-            .expect("writing to a String");
+        prometheus_client::encoding::text::encode(&mut out, &self.registry).expect("writing to a String");
         out
     }
 }
@@ -90,16 +76,8 @@ impl Collector for PoolCollector {
         let steps = stats.steps.load(Ordering::Relaxed);
         let busy = stats.busy_micros.load(Ordering::Relaxed) as f64 * 1e-6;
         let gauges: [(&str, &str, f64); 5] = [
-            (
-                "queue_depth_sync",
-                "Synchronous runs waiting for a worker",
-                interactive as f64,
-            ),
-            (
-                "queue_depth_jobs",
-                "Job runs waiting for a worker",
-                batch as f64,
-            ),
+            ("queue_depth_sync", "Synchronous runs waiting for a worker", interactive as f64),
+            ("queue_depth_jobs", "Job runs waiting for a worker", batch as f64),
             ("runs_in_progress", "Runs on a worker now", running as f64),
             ("workers", "Worker threads", self.0.workers() as f64),
             (
@@ -113,16 +91,8 @@ impl Collector for PoolCollector {
             g.encode(encoder.encode_descriptor(name, help, None, g.metric_type())?)?;
         }
         let counters: [(&str, &str, u64); 2] = [
-            (
-                "runs_finished",
-                "Runs finished (any status)",
-                stats.runs_finished.load(Ordering::Relaxed),
-            ),
-            (
-                "simulation_steps",
-                "Integration steps of finished runs",
-                steps,
-            ),
+            ("runs_finished", "Runs finished (any status)", stats.runs_finished.load(Ordering::Relaxed)),
+            ("simulation_steps", "Integration steps of finished runs", steps),
         ];
         for (name, help, value) in counters {
             let c = ConstCounter::new(value);
@@ -143,14 +113,8 @@ pub async fn track(State(state): State<AppState>, request: Request, next: Next) 
     let response = next.run(request).await;
     let m = &state.metrics;
     m.requests
-        .get_or_create(&RequestLabels {
-            route: route.clone(),
-            method,
-            status: response.status().as_u16(),
-        })
+        .get_or_create(&RequestLabels { route: route.clone(), method, status: response.status().as_u16() })
         .inc();
-    m.latency
-        .get_or_create(&RouteLabels { route })
-        .observe(started.elapsed().as_secs_f64());
+    m.latency.get_or_create(&RouteLabels { route }).observe(started.elapsed().as_secs_f64());
     response
 }

@@ -81,14 +81,7 @@ impl AppState {
         ));
         let metrics = HttpMetrics::new(Arc::clone(&jobs));
         let (shutdown, _) = watch::channel(false);
-        Self(Arc::new(Inner {
-            config,
-            jobs,
-            limits,
-            metrics,
-            draining: AtomicBool::new(false),
-            shutdown,
-        }))
+        Self(Arc::new(Inner { config, jobs, limits, metrics, draining: AtomicBool::new(false), shutdown }))
     }
 
     /// True once shutdown has begun.
@@ -153,10 +146,8 @@ fn routes(state: &AppState) -> (Router<AppState>, OpenApiDoc) {
         .routes(routes!(meta::healthz))
         .routes(routes!(meta::readyz))
         .routes(routes!(meta::metrics));
-    let (router, mut api) = OpenApiRouter::with_openapi(ApiDoc::openapi())
-        .merge(v1)
-        .merge(open)
-        .split_for_parts();
+    let (router, mut api) =
+        OpenApiRouter::with_openapi(ApiDoc::openapi()).merge(v1).merge(open).split_for_parts();
     decorate(&mut api);
     (router, api)
 }
@@ -180,36 +171,22 @@ fn decorate(api: &mut OpenApiDoc) {
         .map(|p| {
             let example = utoipa::openapi::example::ExampleBuilder::new()
                 .summary(p.description)
-                .value(Some(
-                    serde_json::to_value(&p.spec).expect("presets serialise"),
-                ))
+                .value(Some(serde_json::to_value(&p.spec).expect("presets serialise")))
                 .build();
             (p.name.to_string(), example)
         })
         .collect();
-    if let Some(post) = api
-        .paths
-        .paths
-        .get_mut("/v1/simulations")
-        .and_then(|item| item.post.as_mut())
+    if let Some(post) = api.paths.paths.get_mut("/v1/simulations").and_then(|item| item.post.as_mut())
         && let Some(utoipa::openapi::RefOr::T(body)) = post.request_body.as_mut()
         && let Some(utoipa::openapi::RefOr::T(content)) = body.content.get_mut("application/json")
     {
-        content.examples.extend(
-            examples
-                .into_iter()
-                .map(|(k, v)| (k, utoipa::openapi::RefOr::T(v))),
-        );
+        content.examples.extend(examples.into_iter().map(|(k, v)| (k, utoipa::openapi::RefOr::T(v))));
     }
 }
 
 /// The OpenAPI document of the service (as served at /openapi.json).
 pub fn openapi() -> OpenApiDoc {
-    routes(&AppState::new(ServeConfig {
-        workers: Some(1),
-        ..ServeConfig::default()
-    }))
-    .1
+    routes(&AppState::new(ServeConfig { workers: Some(1), ..ServeConfig::default() })).1
 }
 
 /// The whole application: routes, docs, middleware.
@@ -218,10 +195,7 @@ pub fn app(state: AppState) -> Router {
     let request_id = HeaderName::from_static("x-request-id");
     let mut app = router
         .fallback(|| async { ApiError::NotFound("no such endpoint; see /docs".into()) })
-        .layer(middleware::from_fn_with_state(
-            state.clone(),
-            metrics::track,
-        ))
+        .layer(middleware::from_fn_with_state(state.clone(), metrics::track))
         .layer(DefaultBodyLimit::max(state.config.max_body_bytes))
         .with_state(state.clone())
         .merge(SwaggerUi::new("/docs").url("/openapi.json", api))
@@ -283,14 +257,10 @@ pub async fn serve_on(
         tracing::info!("shutting down: draining");
         drain.begin_shutdown();
     };
-    axum::serve(listener, app(state.clone()))
-        .with_graceful_shutdown(graceful)
-        .await?;
+    axum::serve(listener, app(state.clone())).with_graceful_shutdown(graceful).await?;
     let grace = Duration::from_secs_f64(state.config.grace_period_s);
     let jobs = Arc::clone(&state.jobs);
-    let idle = tokio::task::spawn_blocking(move || jobs.wait_idle(grace))
-        .await
-        .unwrap_or(false);
+    let idle = tokio::task::spawn_blocking(move || jobs.wait_idle(grace)).await.unwrap_or(false);
     if !idle {
         tracing::warn!("grace period over: cancelling remaining runs");
         state.jobs.cancel_all();

@@ -47,14 +47,10 @@ pub async fn create(
     state.refuse_when_draining()?;
     check_sync_size(&spec, state.config.max_sync_steps)?;
     sim::prepare(&spec, &state.limits).map_err(ApiError::Invalid)?;
-    let (cancel, rx) =
-        state
-            .jobs
-            .run_now(spec)
-            .map_err(|Refused::QueueFull| ApiError::Unavailable {
-                detail: "the synchronous queue is full; retry later".into(),
-                retry_after: Some(1),
-            })?;
+    let (cancel, rx) = state.jobs.run_now(spec).map_err(|Refused::QueueFull| ApiError::Unavailable {
+        detail: "the synchronous queue is full; retry later".into(),
+        retry_after: Some(1),
+    })?;
     let timeout = Duration::from_secs_f64(state.config.sync_timeout_s);
     let result = match tokio::time::timeout(timeout, rx).await {
         Ok(Ok(result)) => result,
@@ -92,25 +88,14 @@ fn check_sync_size(spec: &SimulationSpec, max_sync_steps: u64) -> Result<(), Api
 }
 
 /// Serialises a result off the async runtime (a 20,000-sample result takes milliseconds).
-pub async fn encode(
-    result: SimulationResult,
-    representation: Representation,
-) -> Result<Response, ApiError> {
+pub async fn encode(result: SimulationResult, representation: Representation) -> Result<Response, ApiError> {
     let (body, media) = tokio::task::spawn_blocking(move || match representation {
-        Representation::Json => (
-            serde_json::to_vec(&result).expect("results serialise"),
-            "application/json",
-        ),
-        Representation::Csv => (
-            output::series_csv(&result).into_bytes(),
-            "text/csv; charset=utf-8",
-        ),
+        Representation::Json => (serde_json::to_vec(&result).expect("results serialise"), "application/json"),
+        Representation::Csv => (output::series_csv(&result).into_bytes(), "text/csv; charset=utf-8"),
     })
     .await
     .map_err(|e| ApiError::Internal(format!("encoding the result failed: {e}")))?;
     let mut response = body.into_response();
-    response
-        .headers_mut()
-        .insert(header::CONTENT_TYPE, HeaderValue::from_static(media));
+    response.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static(media));
     Ok(response)
 }

@@ -40,10 +40,7 @@ pub enum JobState {
 impl JobState {
     /// True for completed, failed and cancelled.
     pub fn is_final(self) -> bool {
-        matches!(
-            self,
-            JobState::Completed | JobState::Failed | JobState::Cancelled
-        )
+        matches!(self, JobState::Completed | JobState::Failed | JobState::Cancelled)
     }
 }
 
@@ -137,11 +134,7 @@ impl Job {
         if self.cancelled.load(Ordering::Acquire) {
             JobState::Cancelled
         } else if done == self.total() {
-            if self.failed.load(Ordering::Acquire) {
-                JobState::Failed
-            } else {
-                JobState::Completed
-            }
+            if self.failed.load(Ordering::Acquire) { JobState::Failed } else { JobState::Completed }
         } else if self.started.load(Ordering::Acquire) {
             JobState::Running
         } else {
@@ -151,11 +144,7 @@ impl Job {
 
     /// Runs done of total, and the state.
     pub fn progress(&self) -> Progress {
-        Progress {
-            done: self.done.load(Ordering::Acquire),
-            total: self.total(),
-            state: self.state(),
-        }
+        Progress { done: self.done.load(Ordering::Acquire), total: self.total(), state: self.state() }
     }
 
     /// A receiver of progress updates (the current value is available at once).
@@ -180,13 +169,7 @@ impl Job {
 
     /// The table of runs (metrics only), `offset..offset + limit`.
     pub fn rows(&self, offset: usize, limit: usize) -> Vec<RunRow> {
-        self.runs
-            .iter()
-            .enumerate()
-            .skip(offset)
-            .take(limit)
-            .map(|(i, r)| row(i, r))
-            .collect()
+        self.runs.iter().enumerate().skip(offset).take(limit).map(|(i, r)| row(i, r)).collect()
     }
 
     /// The full result of run `index`, when it has one.
@@ -221,11 +204,7 @@ fn row(index: usize, run: &JobRun) -> RunRow {
     let (state, message, metrics) = match slot {
         Slot::Queued => (RunState::Queued, None, None),
         Slot::Running => (RunState::Running, None, None),
-        Slot::Skipped => (
-            RunState::Cancelled,
-            Some("cancelled before it started".into()),
-            None,
-        ),
+        Slot::Skipped => (RunState::Cancelled, Some("cancelled before it started".into()), None),
         Slot::Failed(m) => (RunState::Failed, Some(m), None),
         Slot::Finished(r) => {
             let state = match r.status {
@@ -236,13 +215,7 @@ fn row(index: usize, run: &JobRun) -> RunRow {
             (state, Some(r.message.clone()), Some(r.metrics.clone()))
         }
     };
-    RunRow {
-        index,
-        parameters: run.parameters.clone(),
-        state,
-        message,
-        metrics,
-    }
+    RunRow { index, parameters: run.parameters.clone(), state, message, metrics }
 }
 
 /// Counters for the service's metrics endpoint.
@@ -260,8 +233,7 @@ impl Stats {
     fn record(&self, r: &SimulationResult) {
         self.runs_finished.fetch_add(1, Ordering::Relaxed);
         self.steps.fetch_add(r.steps, Ordering::Relaxed);
-        self.busy_micros
-            .fetch_add((r.wall_time_s * 1e6) as u64, Ordering::Relaxed);
+        self.busy_micros.fetch_add((r.wall_time_s * 1e6) as u64, Ordering::Relaxed);
     }
 }
 
@@ -277,11 +249,7 @@ struct CancelFlag<'a>(&'a AtomicBool);
 
 impl Observer for CancelFlag<'_> {
     fn progress(&mut self, _: f64, _: f64) -> ControlFlow<()> {
-        if self.0.load(Ordering::Relaxed) {
-            ControlFlow::Break(())
-        } else {
-            ControlFlow::Continue(())
-        }
+        if self.0.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
     }
 }
 
@@ -302,12 +270,7 @@ struct Index {
 
 impl JobManager {
     /// A manager over a new pool.
-    pub fn new(
-        workers: usize,
-        interactive_capacity: usize,
-        batch_capacity: usize,
-        limits: Limits,
-    ) -> Self {
+    pub fn new(workers: usize, interactive_capacity: usize, batch_capacity: usize, limits: Limits) -> Self {
         Self {
             pool: Pool::new(workers, interactive_capacity, batch_capacity),
             jobs: RwLock::new(Index::default()),
@@ -352,30 +315,21 @@ impl JobManager {
                 let _ = tx.send(result);
             }
         });
-        self.pool
-            .submit(Priority::Interactive, task)
-            .map_err(|QueueFull| Refused::QueueFull)?;
+        self.pool.submit(Priority::Interactive, task).map_err(|QueueFull| Refused::QueueFull)?;
         Ok((cancel, rx))
     }
 
     /// Queues every run of a validated job; all or nothing.
     pub fn submit(&self, kind: &str, runs: Vec<PlannedRun>) -> Result<Arc<Job>, Refused> {
         let total = runs.len();
-        let (progress, _) = watch::channel(Progress {
-            done: 0,
-            total,
-            state: JobState::Queued,
-        });
+        let (progress, _) = watch::channel(Progress { done: 0, total, state: JobState::Queued });
         let job = Arc::new(Job {
             id: Uuid::new_v4(),
             kind: kind.to_string(),
             created_at: SystemTime::now(),
             runs: runs
                 .iter()
-                .map(|r| JobRun {
-                    parameters: r.parameters.clone(),
-                    slot: Mutex::new(Slot::Queued),
-                })
+                .map(|r| JobRun { parameters: r.parameters.clone(), slot: Mutex::new(Slot::Queued) })
                 .collect(),
             done: AtomicUsize::new(0),
             started: AtomicBool::new(false),
@@ -392,9 +346,7 @@ impl JobManager {
                 Box::new(move || execute(&job, run, &limits, &stats)) as Task
             })
             .collect();
-        self.pool
-            .submit_all(Priority::Batch, tasks)
-            .map_err(|QueueFull| Refused::QueueFull)?;
+        self.pool.submit_all(Priority::Batch, tasks).map_err(|QueueFull| Refused::QueueFull)?;
         let mut index = self.jobs.write().expect("jobs lock");
         index.by_id.insert(job.id, Arc::clone(&job));
         index.order.push(Arc::clone(&job));
@@ -409,14 +361,7 @@ impl JobManager {
     /// Jobs in submission order, newest first, `offset..offset + limit`, and the total count.
     pub fn list(&self, offset: usize, limit: usize) -> (Vec<Arc<Job>>, usize) {
         let index = self.jobs.read().expect("jobs lock");
-        let page = index
-            .order
-            .iter()
-            .rev()
-            .skip(offset)
-            .take(limit)
-            .cloned()
-            .collect();
+        let page = index.order.iter().rev().skip(offset).take(limit).cloned().collect();
         (page, index.order.len())
     }
 
@@ -446,9 +391,7 @@ fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats) {
                 Slot::Finished(Arc::new(result))
             }
             Ok(Err(problems)) => Slot::Failed(format!("the spec was refused: {problems:?}")),
-            Err(_) => {
-                Slot::Failed("the simulation panicked (a bug: please report the spec)".into())
-            }
+            Err(_) => Slot::Failed("the simulation panicked (a bug: please report the spec)".into()),
         };
         if matches!(finished, Slot::Failed(_)) {
             job.failed.store(true, Ordering::Release);

@@ -68,11 +68,7 @@ impl Pool {
                     .expect("spawning a worker thread")
             })
             .collect();
-        Self {
-            shared,
-            workers: Mutex::new(handles),
-            size,
-        }
+        Self { shared, workers: Mutex::new(handles), size }
     }
 
     /// Number of worker threads.
@@ -122,12 +118,7 @@ impl Pool {
             if now >= deadline {
                 return false;
             }
-            q = self
-                .shared
-                .idle
-                .wait_timeout(q, deadline - now)
-                .expect("pool lock")
-                .0;
+            q = self.shared.idle.wait_timeout(q, deadline - now).expect("pool lock").0;
         }
     }
 }

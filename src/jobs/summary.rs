@@ -46,10 +46,7 @@ impl Summary {
             .filter(|(_, r)| r.status == RunStatus::Completed)
             .map(|(i, r)| (*i, &r.metrics))
             .collect();
-        let diverged = finished
-            .iter()
-            .filter(|(_, r)| r.status == RunStatus::Diverged)
-            .count();
+        let diverged = finished.iter().filter(|(_, r)| r.status == RunStatus::Diverged).count();
         let mut metrics = BTreeMap::new();
         if let Some((_, first)) = completed.first() {
             let joints = first.rms_error.len();
@@ -67,11 +64,7 @@ impl Summary {
                 metrics.insert(name.to_string(), per_joint);
             }
         }
-        Self {
-            completed: completed.len(),
-            diverged,
-            metrics,
-        }
+        Self { completed: completed.len(), diverged, metrics }
     }
 }
 
@@ -81,11 +74,7 @@ fn summarise(values: &[(usize, f64)]) -> Option<MetricSummary> {
     let mut sorted: Vec<f64> = values.iter().map(|v| v.1).collect();
     sorted.sort_by(f64::total_cmp);
     let n = sorted.len();
-    let median = if n % 2 == 1 {
-        sorted[n / 2]
-    } else {
-        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
-    };
+    let median = if n % 2 == 1 { sorted[n / 2] } else { 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]) };
     let rank = ((0.95 * n as f64).ceil() as usize).clamp(1, n);
     Some(MetricSummary {
         best_run,

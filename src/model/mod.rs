@@ -33,13 +33,7 @@ pub trait Dynamics {
     /// M(q) and H(q, qdot) together, given the joint angles' sines and cosines
     /// (computed once per configuration and shared by every model evaluated
     /// there); models override this to share work between the two.
-    fn mass_and_bias(
-        &self,
-        q: &JointTrig,
-        qdot: &DVector<f64>,
-        m: &mut DMatrix<f64>,
-        h: &mut DVector<f64>,
-    ) {
+    fn mass_and_bias(&self, q: &JointTrig, qdot: &DVector<f64>, m: &mut DMatrix<f64>, h: &mut DVector<f64>) {
         self.mass_matrix(&q.q, m);
         self.bias(&q.q, qdot, h);
     }
@@ -60,11 +54,7 @@ pub struct JointTrig {
 impl JointTrig {
     /// For `n` joints, at q = 0.
     pub fn zeros(n: usize) -> Self {
-        Self {
-            q: DVector::zeros(n),
-            sin: DVector::zeros(n),
-            cos: DVector::from_element(n, 1.0),
-        }
+        Self { q: DVector::zeros(n), sin: DVector::zeros(n), cos: DVector::from_element(n, 1.0) }
     }
 
     /// Moves to configuration `q`.
@@ -123,13 +113,7 @@ impl Dynamics for Arm {
             Arm::TwoLink(a) => a.energy(q, qdot),
         }
     }
-    fn mass_and_bias(
-        &self,
-        q: &JointTrig,
-        qdot: &DVector<f64>,
-        m: &mut DMatrix<f64>,
-        h: &mut DVector<f64>,
-    ) {
+    fn mass_and_bias(&self, q: &JointTrig, qdot: &DVector<f64>, m: &mut DMatrix<f64>, h: &mut DVector<f64>) {
         match self {
             Arm::TwoLink(a) => a.mass_and_bias(q, qdot, m, h),
         }
@@ -144,11 +128,7 @@ impl Dynamics for Arm {
 /// returns its matrix, and for the small dynamic sizes here its generic views
 /// cost about 8% of a whole paper-case-3 run (profiled with `perf`); this loop
 /// does the same arithmetic in the same order without them.
-pub fn solve_spd_in_place(
-    m: &DMatrix<f64>,
-    scratch: &mut DMatrix<f64>,
-    b: &mut DVector<f64>,
-) -> bool {
+pub fn solve_spd_in_place(m: &DMatrix<f64>, scratch: &mut DMatrix<f64>, b: &mut DVector<f64>) -> bool {
     let n = m.nrows();
     let a = m.as_slice();
     if n == 2 {
@@ -230,10 +210,6 @@ mod tests {
         assert!((x2 - m2.clone().cholesky().unwrap().solve(&b2)).amax() < 1e-15);
         let indefinite = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
         let mut y = DVector::from_vec(vec![1.0, 1.0]);
-        assert!(!solve_spd_in_place(
-            &indefinite,
-            &mut DMatrix::zeros(2, 2),
-            &mut y
-        ));
+        assert!(!solve_spd_in_place(&indefinite, &mut DMatrix::zeros(2, 2), &mut y));
     }
 }

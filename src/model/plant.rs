@@ -50,18 +50,11 @@ impl Plant {
         let mut p = self.base;
         for v in &self.variations {
             match *v {
-                ParameterVariation::Step {
-                    parameter,
-                    at,
-                    value,
-                } if t >= at => p.set_parameter(parameter, value),
+                ParameterVariation::Step { parameter, at, value } if t >= at => {
+                    p.set_parameter(parameter, value)
+                }
                 ParameterVariation::Step { .. } => {}
-                ParameterVariation::Sinusoid {
-                    parameter,
-                    amplitude,
-                    frequency,
-                    phase,
-                } => {
+                ParameterVariation::Sinusoid { parameter, amplitude, frequency, phase } => {
                     let p0 = p.parameter(parameter);
                     let w = 2.0 * std::f64::consts::PI * frequency;
                     p.set_parameter(parameter, p0 + amplitude * (w * t + phase).sin());

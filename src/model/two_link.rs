@@ -75,18 +75,11 @@ impl Dynamics for TwoLinkPlanar {
         let (s2, _) = q[1].sin_cos();
         let k = self.theta2 * s2;
         let g12 = self.gravity2 * (q[0] + q[1]).cos();
-        h[0] =
-            -k * (2.0 * qdot[0] * qdot[1] + qdot[1] * qdot[1]) + self.gravity1 * q[0].cos() + g12;
+        h[0] = -k * (2.0 * qdot[0] * qdot[1] + qdot[1] * qdot[1]) + self.gravity1 * q[0].cos() + g12;
         h[1] = k * qdot[0] * qdot[0] + g12;
     }
 
-    fn mass_and_bias(
-        &self,
-        q: &JointTrig,
-        qdot: &DVector<f64>,
-        m: &mut DMatrix<f64>,
-        h: &mut DVector<f64>,
-    ) {
+    fn mass_and_bias(&self, q: &JointTrig, qdot: &DVector<f64>, m: &mut DMatrix<f64>, h: &mut DVector<f64>) {
         let (s1, c1, s2, c2) = (q.sin[0], q.cos[0], q.sin[1], q.cos[1]);
         let c12 = c1 * c2 - s1 * s2;
         let off = self.theta3 + self.theta2 * c2;
@@ -104,10 +97,8 @@ impl Dynamics for TwoLinkPlanar {
         let c2 = q[1].cos();
         let m11 = self.theta1 + self.theta3 + 2.0 * self.theta2 * c2;
         let m12 = self.theta3 + self.theta2 * c2;
-        let kinetic = 0.5
-            * (m11 * qdot[0] * qdot[0]
-                + 2.0 * m12 * qdot[0] * qdot[1]
-                + self.theta3 * qdot[1] * qdot[1]);
+        let kinetic =
+            0.5 * (m11 * qdot[0] * qdot[0] + 2.0 * m12 * qdot[0] * qdot[1] + self.theta3 * qdot[1] * qdot[1]);
         // dV/dq = G: V = gravity1 sin q1 + gravity2 sin(q1 + q2).
         let potential = self.gravity1 * q[0].sin() + self.gravity2 * (q[0] + q[1]).sin();
         (kinetic, potential)

@@ -113,21 +113,13 @@ impl MetricsAccumulator {
         let span = self.t_last - self.t_first.unwrap_or(0.0);
         let tail_span = self.t_last - self.tail_start.max(self.t_first.unwrap_or(0.0));
         let per_time = |integral: f64, fallback: f64| {
-            if span > 0.0 {
-                integral / span
-            } else {
-                fallback
-            }
+            if span > 0.0 { integral / span } else { fallback }
         };
         let col = |f: &dyn Fn(&Joint) -> f64| self.joints.iter().map(f).collect::<Vec<_>>();
         Metrics {
             rms_error: col(&|j| per_time(j.ise, j.last_e * j.last_e).sqrt()),
             rms_error_tail: col(&|j| {
-                if tail_span > 0.0 {
-                    (j.tail_ise / tail_span).sqrt()
-                } else {
-                    j.last_e.abs()
-                }
+                if tail_span > 0.0 { (j.tail_ise / tail_span).sqrt() } else { j.last_e.abs() }
             }),
             max_abs_error: col(&|j| j.max_e),
             max_abs_error_tail: col(&|j| j.max_e_tail),
@@ -157,11 +149,7 @@ impl Metrics {
             "ise" => self.ise.clone(),
             "itae" => self.itae.clone(),
             "final_abs_error" => self.final_abs_error.clone(),
-            "settling_time" => self
-                .settling_time
-                .iter()
-                .map(|s| s.unwrap_or(f64::INFINITY))
-                .collect(),
+            "settling_time" => self.settling_time.iter().map(|s| s.unwrap_or(f64::INFINITY)).collect(),
             "rms_torque" => self.rms_torque.clone(),
             "max_abs_torque" => self.max_abs_torque.clone(),
             "torque_variation" => self.torque_variation.clone(),

@@ -136,10 +136,7 @@ pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<P
             ControllerSpec::CtcFuzzy(f) => describe_q(&f.riccati_q),
             _ => String::new(),
         };
-        vec![Problem::new(
-            "/controller/riccati_q",
-            format!("Q = {q}: {e}"),
-        )]
+        vec![Problem::new("/controller/riccati_q", format!("Q = {q}: {e}"))]
     })?;
     let system = System::new(
         Arm::from_spec(&spec.robot.nominal),
@@ -152,41 +149,25 @@ pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<P
     );
     let resolved = resolve(spec, &system);
     let json = serde_json::to_vec(spec).expect("a spec always serialises");
-    let spec_hash = Sha256::digest(&json)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
-    Ok(Prepared {
-        spec: spec.clone(),
-        system,
-        resolved,
-        spec_hash,
-    })
+    let spec_hash = Sha256::digest(&json).iter().map(|b| format!("{b:02x}")).collect();
+    Ok(Prepared { spec: spec.clone(), system, resolved, spec_hash })
 }
 
 fn describe_q(q: &RiccatiQ) -> String {
     match q {
-        RiccatiQ::Diagonal(d) => format!(
-            "diag({})",
-            d.iter()
-                .map(|v| v.to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
+        RiccatiQ::Diagonal(d) => {
+            format!("diag({})", d.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", "))
+        }
         RiccatiQ::Full(rows) => format!("{rows:?}"),
     }
 }
 
 fn record_period(spec: &SimulationSpec) -> f64 {
-    spec.record
-        .period
-        .unwrap_or(spec.record.every as f64 * spec.simulation.dt)
+    spec.record.period.unwrap_or(spec.record.every as f64 * spec.simulation.dt)
 }
 
 fn planned_steps(spec: &SimulationSpec) -> u64 {
-    (spec.simulation.t_end / spec.simulation.dt - 1e-9)
-        .ceil()
-        .max(1.0) as u64
+    (spec.simulation.t_end / spec.simulation.dt - 1e-9).ceil().max(1.0) as u64
 }
 
 fn resolve(spec: &SimulationSpec, system: &System) -> Resolved {
@@ -198,37 +179,26 @@ fn resolve(spec: &SimulationSpec, system: &System) -> Resolved {
             ControllerSpec::CtcFuzzy(f) => f
                 .gamma
                 .iter()
-                .map(|g| {
-                    if f.gamma_convention == crate::spec::GammaConvention::Rate {
-                        *g
-                    } else {
-                        1.0 / g
-                    }
-                })
+                .map(|g| if f.gamma_convention == crate::spec::GammaConvention::Rate { *g } else { 1.0 / g })
                 .collect(),
             _ => Vec::new(),
         },
-        riccati_p: c
-            .riccati
-            .p
-            .row_iter()
-            .map(|r| r.iter().copied().collect())
-            .collect(),
+        riccati_p: c.riccati.p.row_iter().map(|r| r.iter().copied().collect()).collect(),
         riccati_residual: c.riccati.residual,
         riccati_relative_residual: c.riccati.relative_residual,
     });
     let mut conventions = vec![
         "f enters the plant on the left-hand side: M(q) qddot + C(q, qdot) qdot + G(q) + f = tau".to_string(),
-        "x = [e; edot] with e = q - q_d; metrics use the true state, the controller the measured one".to_string(),
+        "x = [e; edot] with e = q - q_d; metrics use the true state, the controller the measured one"
+            .to_string(),
     ];
     if fuzzy.is_some() {
         conventions.push(
             "acceleration input 'previous_sample' = the plant acceleration at the start of the previous step (zero before the first)"
                 .to_string(),
         );
-        conventions.push(
-            "lyapunov = x^T P x only (the Tr(W~^T Gamma W~) term needs the unknown W*)".to_string(),
-        );
+        conventions
+            .push("lyapunov = x^T P x only (the Tr(W~^T Gamma W~) term needs the unknown W*)".to_string());
     }
     Resolved {
         spec: spec.clone(),
@@ -247,12 +217,7 @@ pub fn simulate(spec: &SimulationSpec, limits: &Limits) -> Result<SimulationResu
 
 /// Integrates a prepared run to the end, to divergence or to cancellation.
 pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult {
-    let Prepared {
-        spec,
-        system,
-        resolved,
-        spec_hash,
-    } = prepared;
+    let Prepared { spec, system, resolved, spec_hash } = prepared;
     let started = Instant::now();
     let s = &spec.simulation;
     let x = system.initial_state(&spec.initial_state.q, &spec.initial_state.qdot);
@@ -261,18 +226,8 @@ pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult 
     let n = system.n;
     let mut runner = Runner {
         stages: Stages::new(x.len()),
-        metrics: MetricsAccumulator::new(
-            n,
-            s.t_end,
-            spec.metrics.tail_window,
-            spec.metrics.settling_band,
-        ),
-        recorder: Recorder::new(
-            &spec.record.series,
-            n,
-            capacity,
-            system.controller.fuzzy().is_some(),
-        ),
+        metrics: MetricsAccumulator::new(n, s.t_end, spec.metrics.tail_window, spec.metrics.settling_band),
+        recorder: Recorder::new(&spec.record.series, n, capacity, system.controller.fuzzy().is_some()),
         system,
         x,
         steps: 0,
@@ -285,21 +240,9 @@ pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult 
         kind => runner.fixed(&spec, kind),
     };
     let (status, message, stopped_at) = match end {
-        End::Completed => (
-            RunStatus::Completed,
-            format!("completed at t = {} s", s.t_end),
-            None,
-        ),
-        End::Diverged(t, why) => (
-            RunStatus::Diverged,
-            format!("diverged at t = {t:.6} s: {why}"),
-            Some(t),
-        ),
-        End::Cancelled(t) => (
-            RunStatus::Cancelled,
-            format!("cancelled at t = {t:.6} s"),
-            Some(t),
-        ),
+        End::Completed => (RunStatus::Completed, format!("completed at t = {} s", s.t_end), None),
+        End::Diverged(t, why) => (RunStatus::Diverged, format!("diverged at t = {t:.6} s: {why}"), Some(t)),
+        End::Cancelled(t) => (RunStatus::Cancelled, format!("cancelled at t = {t:.6} s"), Some(t)),
     };
     SimulationResult {
         status,
@@ -415,9 +358,7 @@ impl Runner<'_> {
             }
             let h = ((k + 1) as f64 * s.dt).min(s.t_end) - t;
             let ok = match kind {
-                IntegratorKind::Rk4 => {
-                    integrate::rk4(&mut self.system, t, h, &mut self.x, &mut self.stages)
-                }
+                IntegratorKind::Rk4 => integrate::rk4(&mut self.system, t, h, &mut self.x, &mut self.stages),
                 IntegratorKind::Euler => {
                     integrate::euler(&mut self.x, h, &self.stages);
                     true
@@ -429,10 +370,7 @@ impl Runner<'_> {
             };
             self.steps += 1;
             if !ok {
-                return End::Diverged(
-                    t,
-                    "the plant's inertia matrix M(q) is not positive definite".into(),
-                );
+                return End::Diverged(t, "the plant's inertia matrix M(q) is not positive definite".into());
             }
             if !self.keep_going(t + h, s.t_end) {
                 return End::Cancelled(t + h);
@@ -466,16 +404,9 @@ impl Runner<'_> {
                 s.rtol,
                 s.atol,
             ) else {
-                return End::Diverged(
-                    t,
-                    "the plant's inertia matrix M(q) is not positive definite".into(),
-                );
+                return End::Diverged(t, "the plant's inertia matrix M(q) is not positive definite".into());
             };
-            let factor = if err == 0.0 {
-                5.0
-            } else {
-                (0.9 * err.powf(-0.2)).clamp(0.2, 5.0)
-            };
+            let factor = if err == 0.0 { 5.0 } else { (0.9 * err.powf(-0.2)).clamp(0.2, 5.0) };
             if err <= 1.0 {
                 self.x.copy_from_slice(&self.stages.x_new);
                 let landed = t + h_try >= bound - 1e-12 * bound.max(1.0);
@@ -488,11 +419,7 @@ impl Runner<'_> {
                 if let Err(why) = self.sample(t, record) {
                     return End::Diverged(t, why);
                 }
-                h = if h_try < h {
-                    h.max(h_try * factor)
-                } else {
-                    h_try * factor
-                };
+                h = if h_try < h { h.max(h_try * factor) } else { h_try * factor };
                 if !self.keep_going(t, s.t_end) {
                     return End::Cancelled(t);
                 }

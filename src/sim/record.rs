@@ -120,22 +120,15 @@ impl Recorder {
     /// Prepares for `capacity` samples of `names` for `n` joints; `fuzzy` tells
     /// whether the fuzzy-only series apply.
     pub fn new(names: &[SeriesName], n: usize, capacity: usize, fuzzy: bool) -> Self {
-        let mut series = Series {
-            t: Vec::with_capacity(capacity),
-            ..Series::default()
-        };
+        let mut series = Series { t: Vec::with_capacity(capacity), ..Series::default() };
         let mut joint_series = Vec::new();
         for &name in SeriesName::ALL.iter().filter(|s| names.contains(s)) {
             if name.per_joint() {
-                *series.joint_slot_mut(name) =
-                    Some((0..n).map(|_| Vec::with_capacity(capacity)).collect());
+                *series.joint_slot_mut(name) = Some((0..n).map(|_| Vec::with_capacity(capacity)).collect());
                 joint_series.push(name);
             } else if fuzzy {
-                let slot = if name == SeriesName::WHatNorm {
-                    &mut series.w_hat_norm
-                } else {
-                    &mut series.lyapunov
-                };
+                let slot =
+                    if name == SeriesName::WHatNorm { &mut series.w_hat_norm } else { &mut series.lyapunov };
                 *slot = Some(Vec::with_capacity(capacity));
             }
         }

@@ -103,17 +103,7 @@ impl System {
             next_sample: 0.0,
             time: None,
         };
-        Self {
-            n,
-            nominal,
-            plant,
-            controller,
-            trajectory,
-            disturbances,
-            torque_limit,
-            control_period,
-            ws,
-        }
+        Self { n, nominal, plant, controller, trajectory, disturbances, torque_limit, control_period, ws }
     }
 
     /// Length of the state vector.
@@ -162,13 +152,7 @@ impl System {
             self.trajectory.eval(t, &mut self.ws.reference);
             self.ws.time = Some(t);
         }
-        self.disturbances.measure(
-            t,
-            &self.ws.q,
-            &self.ws.qdot,
-            &mut self.ws.q_meas,
-            &mut self.ws.qdot_meas,
-        );
+        self.disturbances.measure(t, &self.ws.q, &self.ws.qdot, &mut self.ws.q_meas, &mut self.ws.qdot_meas);
         self.ws.trig.set(&self.ws.q);
         if self.disturbances.has_measurement_noise() {
             self.ws.trig_meas.set(&self.ws.q_meas);
@@ -177,11 +161,7 @@ impl System {
 
     fn control(&mut self, state: &[f64], dstate: &mut [f64]) {
         let ws = &mut self.ws;
-        let trig = if self.disturbances.has_measurement_noise() {
-            &ws.trig_meas
-        } else {
-            &ws.trig
-        };
+        let trig = if self.disturbances.has_measurement_noise() { &ws.trig_meas } else { &ws.trig };
         let input = ControlInput {
             trig,
             q: &ws.q_meas,
@@ -189,14 +169,7 @@ impl System {
             qddot_held: &ws.qddot_held,
             reference: &ws.reference,
         };
-        self.controller.compute(
-            &self.nominal,
-            &mut ws.control,
-            &input,
-            state,
-            dstate,
-            &mut ws.out,
-        );
+        self.controller.compute(&self.nominal, &mut ws.control, &input, state, dstate, &mut ws.out);
     }
 
     /// dx/dt at (t, x). Returns false when the plant's M(q) is not positive definite.

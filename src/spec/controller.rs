@@ -72,10 +72,7 @@ pub struct CtcGains {
 
 impl Default for CtcGains {
     fn default() -> Self {
-        Self {
-            kp: vec![8.0, 8.0],
-            kv: vec![5.5, 5.5],
-        }
+        Self { kp: vec![8.0, 8.0], kv: vec![5.5, 5.5] }
     }
 }
 
@@ -301,51 +298,24 @@ pub(crate) fn check_controller(c: &mut Check, spec: &ControllerSpec, n: usize, l
         ControllerSpec::Ctc(g) => check_ctc_gains(c, p, &g.kp, &g.kv, n),
         ControllerSpec::CtcSmc(s) => {
             check_ctc_gains(c, p, &s.kp, &s.kv, n);
-            c.joints(
-                &at("lambda"),
-                "sliding-surface slope",
-                &s.lambda,
-                n,
-                positive_each,
-            );
+            c.joints(&at("lambda"), "sliding-surface slope", &s.lambda, n, positive_each);
             c.joints(&at("gain"), "switching gain", &s.gain, n, non_negative_each);
-            c.joints(
-                &at("boundary_layer"),
-                "boundary-layer width",
-                &s.boundary_layer,
-                n,
-                non_negative_each,
-            );
+            c.joints(&at("boundary_layer"), "boundary-layer width", &s.boundary_layer, n, non_negative_each);
         }
         ControllerSpec::CtcFuzzy(s) => check_fuzzy(c, p, s, n, limits),
     }
 }
 
 fn check_ctc_gains(c: &mut Check, p: &str, kp: &[f64], kv: &[f64], n: usize) {
-    c.joints(
-        &format!("{p}/kp"),
-        "Kp (must be positive definite, Remark 1)",
-        kp,
-        n,
-        positive_each,
-    );
-    c.joints(
-        &format!("{p}/kv"),
-        "Kv (must be positive definite, Remark 1)",
-        kv,
-        n,
-        positive_each,
-    );
+    c.joints(&format!("{p}/kp"), "Kp (must be positive definite, Remark 1)", kp, n, positive_each);
+    c.joints(&format!("{p}/kv"), "Kv (must be positive definite, Remark 1)", kv, n, positive_each);
 }
 
 fn check_fuzzy(c: &mut Check, p: &str, s: &CtcFuzzySpec, n: usize, limits: &Limits) {
     let at = |name: &str| format!("{p}/{name}");
     check_ctc_gains(c, p, &s.kp, &s.kv, n);
     if s.inputs.is_empty() {
-        c.fail(
-            at("inputs"),
-            "the fuzzy system needs at least one input signal",
-        );
+        c.fail(at("inputs"), "the fuzzy system needs at least one input signal");
     }
     check_sets(c, &at("sets"), &s.sets);
     if let Some(per) = &s.sets_per_input {
@@ -366,29 +336,17 @@ fn check_fuzzy(c: &mut Check, p: &str, s: &CtcFuzzySpec, n: usize, limits: &Limi
     }
     let rules = s.rule_count(n);
     if rules > limits.max_rules {
-        c.fail(
-            at("rules"),
-            format!("{rules} rules exceed the limit of {}", limits.max_rules),
-        );
+        c.fail(at("rules"), format!("{rules} rules exceed the limit of {}", limits.max_rules));
     }
     c.joints(&at("gamma"), "Gamma", &s.gamma, n, positive_each);
     check_riccati_q(c, &at("riccati_q"), &s.riccati_q, n);
     if let Some(w) = &s.initial_weights {
         if w.len() != n {
-            c.fail(
-                at("initial_weights"),
-                format!("W_hat(0) needs {n} rows, got {}", w.len()),
-            );
+            c.fail(at("initial_weights"), format!("W_hat(0) needs {n} rows, got {}", w.len()));
         }
         for (i, row) in w.iter().enumerate() {
             let pr = format!("{p}/initial_weights/{i}");
-            c.joints(
-                &pr,
-                "W_hat(0) row (one entry per rule)",
-                row,
-                rules,
-                finite_each,
-            );
+            c.joints(&pr, "W_hat(0) row (one entry per rule)", row, rules, finite_each);
         }
     }
     if let Some(r) = s.projection_radius {
@@ -411,11 +369,12 @@ fn check_sets(c: &mut Check, p: &str, sets: &[MembershipSpec]) {
                 c.positive(&format!("{pk}/width"), "width", width);
             }
             MembershipSpec::Triangular { left, peak, right } => {
-                let ok = [left, peak, right].iter().all(|v| v.is_finite())
-                    && left < peak
-                    && peak < right;
+                let ok = [left, peak, right].iter().all(|v| v.is_finite()) && left < peak && peak < right;
                 if !ok {
-                    c.fail(pk, format!("a triangle needs finite left < peak < right, got {left}, {peak}, {right}"));
+                    c.fail(
+                        pk,
+                        format!("a triangle needs finite left < peak < right, got {left}, {peak}, {right}"),
+                    );
                 }
             }
         }
@@ -424,13 +383,9 @@ fn check_sets(c: &mut Check, p: &str, sets: &[MembershipSpec]) {
 
 fn check_riccati_q(c: &mut Check, p: &str, q: &RiccatiQ, n: usize) {
     match q {
-        RiccatiQ::Diagonal(d) => c.joints(
-            &format!("{p}/diagonal"),
-            "Q diagonal (2n entries, positive)",
-            d,
-            2 * n,
-            positive_each,
-        ),
+        RiccatiQ::Diagonal(d) => {
+            c.joints(&format!("{p}/diagonal"), "Q diagonal (2n entries, positive)", d, 2 * n, positive_each)
+        }
         RiccatiQ::Full(rows) => {
             let m = 2 * n;
             if rows.len() != m || rows.iter().any(|r| r.len() != m) {

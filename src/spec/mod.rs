@@ -55,10 +55,7 @@ pub struct InitialState {
 
 impl Default for InitialState {
     fn default() -> Self {
-        Self {
-            q: vec![4.0, 4.0],
-            qdot: vec![0.0, 0.0],
-        }
+        Self { q: vec![4.0, 4.0], qdot: vec![0.0, 0.0] }
     }
 }
 
@@ -126,17 +123,7 @@ impl Default for SimulationSettings {
 
 /// A recordable time series. Per-joint series are recorded as one array per joint.
 #[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Hash,
-    Serialize,
-    Deserialize,
-    PartialOrd,
-    Ord,
-    utoipa::ToSchema,
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord, utoipa::ToSchema,
 )]
 #[serde(rename_all = "snake_case")]
 pub enum SeriesName {
@@ -235,11 +222,7 @@ pub struct RecordSpec {
 
 impl Default for RecordSpec {
     fn default() -> Self {
-        Self {
-            every: 10,
-            period: None,
-            series: SeriesName::ALL.to_vec(),
-        }
+        Self { every: 10, period: None, series: SeriesName::ALL.to_vec() }
     }
 }
 
@@ -257,9 +240,6 @@ pub struct MetricsSpec {
 
 impl Default for MetricsSpec {
     fn default() -> Self {
-        Self {
-            tail_window: 5.0,
-            settling_band: 0.02,
-        }
+        Self { tail_window: 5.0, settling_band: 0.02 }
     }
 }

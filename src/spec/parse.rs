@@ -17,20 +17,13 @@ pub struct Problem {
 impl Problem {
     /// A problem at `pointer`.
     pub fn new(pointer: impl Into<String>, message: impl Into<String>) -> Self {
-        Self {
-            pointer: pointer.into(),
-            message: message.into(),
-        }
+        Self { pointer: pointer.into(), message: message.into() }
     }
 }
 
 impl std::fmt::Display for Problem {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let at = if self.pointer.is_empty() {
-            "(document)"
-        } else {
-            &self.pointer
-        };
+        let at = if self.pointer.is_empty() { "(document)" } else { &self.pointer };
         write!(f, "{at}: {}", self.message)
     }
 }
@@ -67,15 +60,8 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(json: &[u8]) -> Result<T, Json
             }
         }
         let syntax = err.inner().is_syntax() || err.inner().is_eof();
-        let message = if syntax {
-            message
-        } else {
-            strip_position(&message)
-        };
-        JsonError {
-            problem: Problem::new(pointer, message),
-            syntax,
-        }
+        let message = if syntax { message } else { strip_position(&message) };
+        JsonError { problem: Problem::new(pointer, message), syntax }
     })?;
     Ok(value)
 }

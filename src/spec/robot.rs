@@ -80,28 +80,12 @@ fn standard_gravity() -> f64 {
 impl TwoLinkParams {
     /// Table 1, nominal column: m = 4 kg, l = 0.5 m, I = 0.2 kg m^2, g = 10 m/s^2.
     pub fn paper_nominal() -> Self {
-        Self {
-            m1: 4.0,
-            m2: 4.0,
-            l1: 0.5,
-            l2: 0.5,
-            i1: 0.2,
-            i2: 0.2,
-            lc1: None,
-            lc2: None,
-            g: 10.0,
-        }
+        Self { m1: 4.0, m2: 4.0, l1: 0.5, l2: 0.5, i1: 0.2, i2: 0.2, lc1: None, lc2: None, g: 10.0 }
     }
 
     /// Table 1, actual column: m = 8 kg, I = 0.4 kg m^2, lengths unchanged.
     pub fn paper_actual() -> Self {
-        Self {
-            m1: 8.0,
-            m2: 8.0,
-            i1: 0.4,
-            i2: 0.4,
-            ..Self::paper_nominal()
-        }
+        Self { m1: 8.0, m2: 8.0, i1: 0.4, i2: 0.4, ..Self::paper_nominal() }
     }
 }
 

@@ -15,11 +15,7 @@ pub struct Limits {
 
 impl Default for Limits {
     fn default() -> Self {
-        Self {
-            max_steps: 5_000_000,
-            max_rules: 20_000,
-            max_recorded_samples: 1_000_000,
-        }
+        Self { max_steps: 5_000_000, max_rules: 20_000, max_recorded_samples: 1_000_000 }
     }
 }
 
@@ -67,10 +63,7 @@ impl Check {
         each: fn(&mut Check, &str, &str, f64),
     ) {
         if v.len() != n {
-            self.fail(
-                p,
-                format!("{what} needs one value per joint ({n}), got {}", v.len()),
-            );
+            self.fail(p, format!("{what} needs one value per joint ({n}), got {}", v.len()));
             return;
         }
         for (i, &x) in v.iter().enumerate() {
@@ -108,41 +101,17 @@ impl SimulationSpec {
         let mut c = Check::default();
         let n = self.dof();
         self.check_robot(&mut c, n);
-        c.joints(
-            "/initial_state/q",
-            "initial position",
-            &self.initial_state.q,
-            n,
-            finite_each,
-        );
-        c.joints(
-            "/initial_state/qdot",
-            "initial velocity",
-            &self.initial_state.qdot,
-            n,
-            finite_each,
-        );
+        c.joints("/initial_state/q", "initial position", &self.initial_state.q, n, finite_each);
+        c.joints("/initial_state/qdot", "initial velocity", &self.initial_state.qdot, n, finite_each);
         check_trajectory(&mut c, &self.trajectory, n);
         for (i, d) in self.disturbances.iter().enumerate() {
             check_disturbance(&mut c, &format!("/disturbances/{i}"), d, n);
         }
         super::controller::check_controller(&mut c, &self.controller, n, limits);
         self.check_simulation(&mut c, n, limits);
-        c.positive(
-            "/metrics/tail_window",
-            "tail window",
-            self.metrics.tail_window,
-        );
-        c.positive(
-            "/metrics/settling_band",
-            "settling band",
-            self.metrics.settling_band,
-        );
-        if c.problems.is_empty() {
-            Ok(())
-        } else {
-            Err(c.problems)
-        }
+        c.positive("/metrics/tail_window", "tail window", self.metrics.tail_window);
+        c.positive("/metrics/settling_band", "settling band", self.metrics.settling_band);
+        if c.problems.is_empty() { Ok(()) } else { Err(c.problems) }
     }
 
     fn check_robot(&self, c: &mut Check, n: usize) {
@@ -151,10 +120,7 @@ impl SimulationSpec {
         if self.robot.actual.dof() != n {
             c.fail(
                 "/robot/actual",
-                format!(
-                    "actual arm has {} joints, nominal has {n}",
-                    self.robot.actual.dof()
-                ),
+                format!("actual arm has {} joints, nominal has {n}", self.robot.actual.dof()),
             );
         }
         if let Some(p) = &self.robot.payload {
@@ -166,10 +132,7 @@ impl SimulationSpec {
             {
                 c.fail(
                     "/robot/payload/detach_at",
-                    format!(
-                        "detach time must be after attach time {}, got {d}",
-                        p.attach_at
-                    ),
+                    format!("detach time must be after attach time {}, got {d}", p.attach_at),
                 );
             }
         }
@@ -181,12 +144,7 @@ impl SimulationSpec {
                     c.non_negative(&format!("{p}/at"), "step time", *at);
                     c.positive(&format!("{p}/value"), "parameter value", *value);
                 }
-                ParameterVariation::Sinusoid {
-                    parameter,
-                    amplitude,
-                    frequency,
-                    phase,
-                } => {
+                ParameterVariation::Sinusoid { parameter, amplitude, frequency, phase } => {
                     let p0 = base.parameter(*parameter);
                     c.any_finite(&format!("{p}/phase"), "phase", *phase);
                     c.non_negative(&format!("{p}/frequency"), "frequency", *frequency);
@@ -210,19 +168,9 @@ impl SimulationSpec {
         c.positive("/simulation/rtol", "relative tolerance", s.rtol);
         c.positive("/simulation/atol", "absolute tolerance", s.atol);
         c.opt_positive("/simulation/max_step", "maximum step", s.max_step);
-        c.positive(
-            "/simulation/divergence_limit",
-            "divergence limit",
-            s.divergence_limit,
-        );
+        c.positive("/simulation/divergence_limit", "divergence limit", s.divergence_limit);
         if let Some(limit) = &s.torque_limit {
-            c.joints(
-                "/simulation/torque_limit",
-                "torque limit",
-                limit,
-                n,
-                positive_each,
-            );
+            c.joints("/simulation/torque_limit", "torque limit", limit, n, positive_each);
         }
         if !(s.t_end > 0.0 && s.dt > 0.0 && s.t_end.is_finite() && s.dt.is_finite()) {
             return;
@@ -243,10 +191,7 @@ impl SimulationSpec {
             if fixed && period > 0.0 && !is_multiple(period, s.dt) {
                 c.fail(
                     "/simulation/control_period",
-                    format!(
-                        "control period {period} s must be a whole multiple of dt = {} s",
-                        s.dt
-                    ),
+                    format!("control period {period} s must be a whole multiple of dt = {} s", s.dt),
                 );
             }
         }
@@ -257,10 +202,7 @@ impl SimulationSpec {
         let r = &self.record;
         let s = &self.simulation;
         if r.every == 0 {
-            c.fail(
-                "/record/every",
-                "record interval must be at least 1 step, got 0",
-            );
+            c.fail("/record/every", "record interval must be at least 1 step, got 0");
             return;
         }
         let period = match r.period {
@@ -272,10 +214,7 @@ impl SimulationSpec {
                 if fixed && !is_multiple(period, s.dt) {
                     c.fail(
                         "/record/period",
-                        format!(
-                            "record period {period} s must be a whole multiple of dt = {} s",
-                            s.dt
-                        ),
+                        format!("record period {period} s must be a whole multiple of dt = {} s", s.dt),
                     );
                 }
                 period
@@ -284,11 +223,7 @@ impl SimulationSpec {
         };
         let samples = (s.t_end / period).floor() + 1.0;
         if samples > limits.max_recorded_samples as f64 {
-            let at = if r.period.is_some() {
-                "/record/period"
-            } else {
-                "/record/every"
-            };
+            let at = if r.period.is_some() { "/record/period" } else { "/record/every" };
             c.fail(
                 at,
                 format!(
@@ -329,10 +264,7 @@ fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {
 
 fn needs_two_joints(c: &mut Check, p: &str, what: &str, n: usize) {
     if n != 2 {
-        c.fail(
-            p,
-            format!("{what} is defined for two joints only, the arm has {n}"),
-        );
+        c.fail(p, format!("{what} is defined for two joints only, the arm has {n}"));
     }
 }
 
@@ -353,32 +285,15 @@ fn check_trajectory(c: &mut Check, t: &TrajectorySpec, n: usize) {
                 check_components(c, &format!("{pj}/components"), &s.components);
             }
         }
-        TrajectorySpec::Quintic {
-            start,
-            goal,
-            duration,
-            t0,
-        } => {
-            c.joints(
-                &format!("{p}/start"),
-                "start position",
-                start,
-                n,
-                finite_each,
-            );
+        TrajectorySpec::Quintic { start, goal, duration, t0 } => {
+            c.joints(&format!("{p}/start"), "start position", start, n, finite_each);
             c.joints(&format!("{p}/goal"), "goal position", goal, n, finite_each);
             c.positive(&format!("{p}/duration"), "duration", *duration);
             c.non_negative(&format!("{p}/t0"), "start time", *t0);
         }
         TrajectorySpec::Spline { times, points } => check_spline(c, p, times, points, n),
         TrajectorySpec::Constant { position } => {
-            c.joints(
-                &format!("{p}/position"),
-                "set point",
-                position,
-                n,
-                finite_each,
-            );
+            c.joints(&format!("{p}/position"), "set point", position, n, finite_each);
         }
     }
 }
@@ -393,29 +308,19 @@ fn check_components(c: &mut Check, p: &str, components: &[SinusoidComponent]) {
 
 fn check_spline(c: &mut Check, p: &str, times: &[f64], points: &[Vec<f64>], n: usize) {
     if times.len() < 2 {
-        c.fail(
-            format!("{p}/times"),
-            format!("a spline needs at least two waypoints, got {}", times.len()),
-        );
+        c.fail(format!("{p}/times"), format!("a spline needs at least two waypoints, got {}", times.len()));
     }
     if points.len() != times.len() {
         c.fail(
             format!("{p}/points"),
-            format!(
-                "needs one point per waypoint time ({}), got {}",
-                times.len(),
-                points.len()
-            ),
+            format!("needs one point per waypoint time ({}), got {}", times.len(), points.len()),
         );
     }
     for (k, w) in times.windows(2).enumerate() {
         if w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater) {
             c.fail(
                 format!("{p}/times/{}", k + 1),
-                format!(
-                    "waypoint times must increase strictly, got {} after {}",
-                    w[1], w[0]
-                ),
+                format!("waypoint times must increase strictly, got {} after {}", w[1], w[0]),
             );
         }
     }
@@ -431,11 +336,7 @@ fn check_disturbance(c: &mut Check, p: &str, d: &DisturbanceSpec, n: usize) {
     let f = |name: &str| format!("{p}/{name}");
     match d {
         DisturbanceSpec::Paper => needs_two_joints(c, p, "the paper's disturbance", n),
-        DisturbanceSpec::Sinusoid {
-            amplitude,
-            omega,
-            phase,
-        } => {
+        DisturbanceSpec::Sinusoid { amplitude, omega, phase } => {
             c.joints(&f("amplitude"), "amplitude", amplitude, n, finite_each);
             c.joints(&f("omega"), "angular frequency", omega, n, finite_each);
             if let Some(phase) = phase {
@@ -447,83 +348,28 @@ fn check_disturbance(c: &mut Check, p: &str, d: &DisturbanceSpec, n: usize) {
             c.non_negative(&f("at"), "step time", *at);
         }
         DisturbanceSpec::Viscous { coefficient } => {
-            c.joints(
-                &f("coefficient"),
-                "viscous coefficient",
-                coefficient,
-                n,
-                non_negative_each,
-            );
+            c.joints(&f("coefficient"), "viscous coefficient", coefficient, n, non_negative_each);
         }
         DisturbanceSpec::Coulomb { level, sharpness } => {
             c.joints(&f("level"), "Coulomb level", level, n, non_negative_each);
             c.positive(&f("sharpness"), "sharpness", *sharpness);
         }
-        DisturbanceSpec::Stribeck {
-            coulomb,
-            stiction,
-            stribeck_velocity,
-            viscous,
-            sharpness,
-        } => {
-            c.joints(
-                &f("coulomb"),
-                "Coulomb level",
-                coulomb,
-                n,
-                non_negative_each,
-            );
-            c.joints(
-                &f("stiction"),
-                "stiction level",
-                stiction,
-                n,
-                non_negative_each,
-            );
-            c.joints(
-                &f("stribeck_velocity"),
-                "Stribeck velocity",
-                stribeck_velocity,
-                n,
-                positive_each,
-            );
+        DisturbanceSpec::Stribeck { coulomb, stiction, stribeck_velocity, viscous, sharpness } => {
+            c.joints(&f("coulomb"), "Coulomb level", coulomb, n, non_negative_each);
+            c.joints(&f("stiction"), "stiction level", stiction, n, non_negative_each);
+            c.joints(&f("stribeck_velocity"), "Stribeck velocity", stribeck_velocity, n, positive_each);
             if let Some(v) = viscous {
-                c.joints(
-                    &f("viscous"),
-                    "viscous coefficient",
-                    v,
-                    n,
-                    non_negative_each,
-                );
+                c.joints(&f("viscous"), "viscous coefficient", v, n, non_negative_each);
             }
             c.positive(&f("sharpness"), "sharpness", *sharpness);
         }
-        DisturbanceSpec::TorqueNoise {
-            std, sample_period, ..
-        } => {
+        DisturbanceSpec::TorqueNoise { std, sample_period, .. } => {
             c.joints(&f("std"), "standard deviation", std, n, non_negative_each);
             c.positive(&f("sample_period"), "sample period", *sample_period);
         }
-        DisturbanceSpec::MeasurementNoise {
-            q_std,
-            qdot_std,
-            sample_period,
-            ..
-        } => {
-            c.joints(
-                &f("q_std"),
-                "standard deviation",
-                q_std,
-                n,
-                non_negative_each,
-            );
-            c.joints(
-                &f("qdot_std"),
-                "standard deviation",
-                qdot_std,
-                n,
-                non_negative_each,
-            );
+        DisturbanceSpec::MeasurementNoise { q_std, qdot_std, sample_period, .. } => {
+            c.joints(&f("q_std"), "standard deviation", q_std, n, non_negative_each);
+            c.joints(&f("qdot_std"), "standard deviation", qdot_std, n, non_negative_each);
             c.positive(&f("sample_period"), "sample period", *sample_period);
         }
     }

@@ -78,7 +78,8 @@ pub enum Values {
         /// Number of values (>= 1).
         num: usize,
     },
-    /// `num` geometrically spaced values from `start` to `stop` inclusive (both > 0).
+    /// `num` geometrically spaced values from `start` to `stop` inclusive (both > 0),
+    /// rounded to 15 significant digits.
     Logspace {
         /// First value (> 0).
         start: f64,
@@ -172,20 +173,13 @@ pub fn expand(
     let runs = match request {
         JobRequest::Batch { specs } => {
             if specs.is_empty() {
-                return Err(vec![Problem::new(
-                    "/specs",
-                    "a batch needs at least one spec",
-                )]);
+                return Err(vec![Problem::new("/specs", "a batch needs at least one spec")]);
             }
             check_count(specs.len(), max_runs, "/specs")?;
             specs
                 .iter()
                 .enumerate()
-                .map(|(index, spec)| PlannedRun {
-                    index,
-                    parameters: Vec::new(),
-                    spec: spec.clone(),
-                })
+                .map(|(index, spec)| PlannedRun { index, parameters: Vec::new(), spec: spec.clone() })
                 .collect()
         }
         JobRequest::Sweep(sweep) => sweep_runs(sweep, max_runs)?,
@@ -202,12 +196,7 @@ pub fn expand(
                 let with = if run.parameters.is_empty() {
                     p.message
                 } else {
-                    format!(
-                        "{} (run {} with {})",
-                        p.message,
-                        run.index,
-                        describe(&run.parameters)
-                    )
+                    format!("{} (run {} with {})", p.message, run.index, describe(&run.parameters))
                 };
                 problems.push(Problem::new(format!("{prefix}{}", p.pointer), with));
             }
@@ -216,19 +205,11 @@ pub fn expand(
             }
         }
     }
-    if problems.is_empty() {
-        Ok(runs)
-    } else {
-        Err(problems)
-    }
+    if problems.is_empty() { Ok(runs) } else { Err(problems) }
 }
 
 fn describe(parameters: &[ParameterValue]) -> String {
-    parameters
-        .iter()
-        .map(|p| format!("{} = {}", p.pointer, p.value))
-        .collect::<Vec<_>>()
-        .join(", ")
+    parameters.iter().map(|p| format!("{} = {}", p.pointer, p.value)).collect::<Vec<_>>().join(", ")
 }
 
 fn check_count(count: usize, max_runs: usize, pointer: &str) -> Result<(), Vec<Problem>> {
@@ -250,19 +231,9 @@ impl Values {
                 if num == 0 {
                     return Err("num must be at least 1".into());
                 }
-                let step = if num > 1 {
-                    (stop - start) / (num - 1) as f64
-                } else {
-                    0.0
-                };
+                let step = if num > 1 { (stop - start) / (num - 1) as f64 } else { 0.0 };
                 (0..num)
-                    .map(|k| {
-                        if k + 1 == num && num > 1 {
-                            stop
-                        } else {
-                            start + k as f64 * step
-                        }
-                    })
+                    .map(|k| if k + 1 == num && num > 1 { stop } else { start + k as f64 * step })
                     .collect()
             }
             Values::Logspace { start, stop, num } => {
@@ -270,22 +241,18 @@ impl Values {
                     return Err("num must be at least 1".into());
                 }
                 if !(start > 0.0 && stop > 0.0) {
-                    return Err(format!(
-                        "logspace needs positive start and stop, got {start} and {stop}"
-                    ));
+                    return Err(format!("logspace needs positive start and stop, got {start} and {stop}"));
                 }
                 let (a, b) = (start.ln(), stop.ln());
-                let step = if num > 1 {
-                    (b - a) / (num - 1) as f64
-                } else {
-                    0.0
-                };
+                let step = if num > 1 { (b - a) / (num - 1) as f64 } else { 0.0 };
                 (0..num)
                     .map(|k| {
                         if k + 1 == num && num > 1 {
                             stop
                         } else {
-                            (a + k as f64 * step).exp()
+                            // 15 significant digits: 1..27 gives 3 and 9, not 3.0000000000000004.
+                            let v = (a + k as f64 * step).exp();
+                            format!("{v:.14e}").parse::<f64>().unwrap_or(v)
                         }
                     })
                     .collect()
@@ -316,11 +283,7 @@ fn base_value(base: &SimulationSpec, pointers: &[&str]) -> Result<serde_json::Va
             Problem::new(format!("/parameters/{i}/pointer"), format!("{p:?} {what}"))
         })
         .collect();
-    if problems.is_empty() {
-        Ok(value)
-    } else {
-        Err(problems)
-    }
+    if problems.is_empty() { Ok(value) } else { Err(problems) }
 }
 
 fn kind_of(v: &serde_json::Value) -> &'static str {
@@ -341,38 +304,20 @@ fn instantiate(
 ) -> Result<PlannedRun, Problem> {
     let mut value = base.clone();
     for p in parameters {
-        let slot = value
-            .pointer_mut(&p.pointer)
-            .expect("pointer checked against the base");
-        *slot = serde_json::Number::from_f64(p.value)
-            .map(serde_json::Value::Number)
-            .expect("finite value");
+        let slot = value.pointer_mut(&p.pointer).expect("pointer checked against the base");
+        *slot = serde_json::Number::from_f64(p.value).map(serde_json::Value::Number).expect("finite value");
     }
     let spec: SimulationSpec = serde_json::from_value(value).map_err(|e| {
-        Problem::new(
-            "/parameters",
-            format!("run {index} with {}: {e}", describe(parameters)),
-        )
+        Problem::new("/parameters", format!("run {index} with {}: {e}", describe(parameters)))
     })?;
-    Ok(PlannedRun {
-        index,
-        parameters: parameters.to_vec(),
-        spec,
-    })
+    Ok(PlannedRun { index, parameters: parameters.to_vec(), spec })
 }
 
 fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec<Problem>> {
     if sweep.parameters.is_empty() {
-        return Err(vec![Problem::new(
-            "/parameters",
-            "a sweep needs at least one parameter",
-        )]);
+        return Err(vec![Problem::new("/parameters", "a sweep needs at least one parameter")]);
     }
-    let pointers: Vec<&str> = sweep
-        .parameters
-        .iter()
-        .map(|p| p.pointer.as_str())
-        .collect();
+    let pointers: Vec<&str> = sweep.parameters.iter().map(|p| p.pointer.as_str()).collect();
     let base = base_value(&sweep.base, &pointers)?;
     let mut lists = Vec::new();
     let mut problems = Vec::new();
@@ -386,10 +331,9 @@ fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec
         return Err(problems);
     }
     let count = match sweep.combine {
-        Combine::Grid => lists
-            .iter()
-            .try_fold(1usize, |acc, l| acc.checked_mul(l.len()))
-            .unwrap_or(usize::MAX),
+        Combine::Grid => {
+            lists.iter().try_fold(1usize, |acc, l| acc.checked_mul(l.len())).unwrap_or(usize::MAX)
+        }
         Combine::Zip => {
             let n = lists[0].len();
             if let Some(i) = lists.iter().position(|l| l.len() != n) {
@@ -422,10 +366,7 @@ fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec
             let parameters = pointers
                 .iter()
                 .zip(values)
-                .map(|(p, value)| ParameterValue {
-                    pointer: p.to_string(),
-                    value,
-                })
+                .map(|(p, value)| ParameterValue { pointer: p.to_string(), value })
                 .collect::<Vec<_>>();
             instantiate(&base, &parameters, index).map_err(|p| vec![p])
         })
@@ -435,24 +376,16 @@ fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec
 impl Distribution {
     fn check(&self) -> Result<(), String> {
         let ok = match *self {
-            Distribution::Uniform { low, high } => {
-                low.is_finite() && high.is_finite() && high > low
-            }
+            Distribution::Uniform { low, high } => low.is_finite() && high.is_finite() && high > low,
             Distribution::Normal { mean, std } => mean.is_finite() && std.is_finite() && std >= 0.0,
             Distribution::LogUniform { low, high } => low > 0.0 && high.is_finite() && high > low,
         };
-        if ok {
-            Ok(())
-        } else {
-            Err(format!("invalid distribution {self:?}"))
-        }
+        if ok { Ok(()) } else { Err(format!("invalid distribution {self:?}")) }
     }
 
     fn sample(&self, rng: &mut ChaCha8Rng) -> f64 {
         match *self {
-            Distribution::Uniform { low, high } => {
-                low + (high - low) * rand::RngExt::random::<f64>(rng)
-            }
+            Distribution::Uniform { low, high } => low + (high - low) * rand::RngExt::random::<f64>(rng),
             Distribution::Normal { mean, std } => {
                 let z: f64 = StandardNormal.sample(rng);
                 mean + std * z
@@ -466,10 +399,7 @@ impl Distribution {
 
 fn monte_carlo_runs(mc: &MonteCarloSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec<Problem>> {
     if mc.samples == 0 {
-        return Err(vec![Problem::new(
-            "/samples",
-            "at least one sample is needed",
-        )]);
+        return Err(vec![Problem::new("/samples", "at least one sample is needed")]);
     }
     check_count(mc.samples, max_runs, "/samples")?;
     let pointers: Vec<&str> = mc.parameters.iter().map(|p| p.pointer.as_str()).collect();
@@ -479,10 +409,7 @@ fn monte_carlo_runs(mc: &MonteCarloSpec, max_runs: usize) -> Result<Vec<PlannedR
         .iter()
         .enumerate()
         .filter_map(|(i, p)| {
-            p.distribution
-                .check()
-                .err()
-                .map(|e| Problem::new(format!("/parameters/{i}/distribution"), e))
+            p.distribution.check().err().map(|e| Problem::new(format!("/parameters/{i}/distribution"), e))
         })
         .collect();
     if !problems.is_empty() {
@@ -505,4 +432,52 @@ fn monte_carlo_runs(mc: &MonteCarloSpec, max_runs: usize) -> Result<Vec<PlannedR
             instantiate(&base, &parameters, index).map_err(|p| vec![p])
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn value_lists_expand_as_documented() {
+        assert_eq!(
+            Values::Linspace { start: 0.0, stop: 1.0, num: 5 }.expand().unwrap(),
+            [0.0, 0.25, 0.5, 0.75, 1.0]
+        );
+        assert_eq!(
+            Values::Logspace { start: 1.0, stop: 27.0, num: 4 }.expand().unwrap(),
+            [1.0, 3.0, 9.0, 27.0]
+        );
+        assert_eq!(Values::Linspace { start: 2.0, stop: 5.0, num: 1 }.expand().unwrap(), [2.0]);
+        assert!(Values::Logspace { start: 0.0, stop: 1.0, num: 3 }.expand().is_err());
+        assert!(Values::List { values: vec![] }.expand().is_err());
+    }
+
+    #[test]
+    fn grids_vary_the_last_parameter_fastest_and_zip_pairs_values() {
+        let sweep = |combine| SweepSpec {
+            base: SimulationSpec::default(),
+            parameters: vec![
+                SweepParameter {
+                    pointer: "/controller/gamma/0".into(),
+                    values: Values::List { values: vec![1.0, 2.0] },
+                },
+                SweepParameter {
+                    pointer: "/controller/gamma/1".into(),
+                    values: Values::List { values: vec![3.0, 4.0] },
+                },
+            ],
+            combine,
+        };
+        let grid = sweep_runs(&sweep(Combine::Grid), 100).unwrap();
+        let values: Vec<(f64, f64)> =
+            grid.iter().map(|r| (r.parameters[0].value, r.parameters[1].value)).collect();
+        assert_eq!(values, [(1.0, 3.0), (1.0, 4.0), (2.0, 3.0), (2.0, 4.0)]);
+        let zip = sweep_runs(&sweep(Combine::Zip), 100).unwrap();
+        assert_eq!(zip.len(), 2);
+        assert_eq!((zip[1].parameters[0].value, zip[1].parameters[1].value), (2.0, 4.0));
+        let crate::spec::ControllerSpec::CtcFuzzy(f) = &zip[1].spec.controller else { panic!() };
+        assert_eq!(f.gamma, [2.0, 4.0]);
+        assert!(sweep_runs(&sweep(Combine::Grid), 3).is_err(), "run limit");
+    }
 }

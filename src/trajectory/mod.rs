@@ -13,12 +13,7 @@ pub enum Trajectory {
     /// Sums of sinusoids per joint.
     Sinusoids(Vec<SinusoidSum>),
     /// Quintic point-to-point.
-    Quintic {
-        start: Vec<f64>,
-        goal: Vec<f64>,
-        duration: f64,
-        t0: f64,
-    },
+    Quintic { start: Vec<f64>, goal: Vec<f64>, duration: f64, t0: f64 },
     /// C2 quintic spline through waypoints, one per joint.
     Spline(Vec<QuinticSpline>),
     /// A fixed set point.
@@ -39,11 +34,7 @@ pub struct Reference {
 impl Reference {
     /// Zeroed buffers for `n` joints.
     pub fn zeros(n: usize) -> Self {
-        Self {
-            q: DVector::zeros(n),
-            qdot: DVector::zeros(n),
-            qddot: DVector::zeros(n),
-        }
+        Self { q: DVector::zeros(n), qdot: DVector::zeros(n), qddot: DVector::zeros(n) }
     }
 }
 
@@ -53,26 +44,15 @@ impl Trajectory {
         match spec {
             TrajectorySpec::Paper => Trajectory::Paper,
             TrajectorySpec::Sinusoids { joints } => Trajectory::Sinusoids(joints.clone()),
-            TrajectorySpec::Quintic {
-                start,
-                goal,
-                duration,
-                t0,
-            } => Trajectory::Quintic {
-                start: start.clone(),
-                goal: goal.clone(),
-                duration: *duration,
-                t0: *t0,
-            },
+            TrajectorySpec::Quintic { start, goal, duration, t0 } => {
+                Trajectory::Quintic { start: start.clone(), goal: goal.clone(), duration: *duration, t0: *t0 }
+            }
             TrajectorySpec::Spline { times, points } => {
                 let n = points[0].len();
                 Trajectory::Spline(
                     (0..n)
                         .map(|j| {
-                            QuinticSpline::through(
-                                times,
-                                &points.iter().map(|p| p[j]).collect::<Vec<_>>(),
-                            )
+                            QuinticSpline::through(times, &points.iter().map(|p| p[j]).collect::<Vec<_>>())
                         })
                         .collect(),
                 )
@@ -97,12 +77,7 @@ impl Trajectory {
                     (r.q[j], r.qdot[j], r.qddot[j]) = (q, v, a);
                 }
             }
-            Trajectory::Quintic {
-                start,
-                goal,
-                duration,
-                t0,
-            } => {
+            Trajectory::Quintic { start, goal, duration, t0 } => {
                 let s = ((t - t0) / duration).clamp(0.0, 1.0);
                 let p = s * s * s * (10.0 + s * (-15.0 + 6.0 * s));
                 let dp = 30.0 * s * s * (1.0 - s) * (1.0 - s);
@@ -162,16 +137,9 @@ impl QuinticSpline {
         let coefficients = (0..m - 1)
             .map(|i| {
                 let h = times[i + 1] - times[i];
-                let (v0, a0) = if i == 0 {
-                    (0.0, 0.0)
-                } else {
-                    (velocity[i], acceleration[i])
-                };
-                let (v1, a1) = if i + 1 == m - 1 {
-                    (0.0, 0.0)
-                } else {
-                    (velocity[i + 1], acceleration[i + 1])
-                };
+                let (v0, a0) = if i == 0 { (0.0, 0.0) } else { (velocity[i], acceleration[i]) };
+                let (v1, a1) =
+                    if i + 1 == m - 1 { (0.0, 0.0) } else { (velocity[i + 1], acceleration[i + 1]) };
                 let (c0, c1, c2) = (values[i], v0 * h, 0.5 * a0 * h * h);
                 let p = values[i + 1] - (c0 + c1 + c2);
                 let v = v1 * h - (c1 + 2.0 * c2);
@@ -186,10 +154,7 @@ impl QuinticSpline {
                 ]
             })
             .collect();
-        Self {
-            times: times.to_vec(),
-            coefficients,
-        }
+        Self { times: times.to_vec(), coefficients }
     }
 
     /// (position, velocity, acceleration) at `t`.
@@ -218,9 +183,7 @@ impl QuinticSpline {
 fn clamped_cubic_knots(times: &[f64], values: &[f64]) -> (Vec<f64>, Vec<f64>) {
     let m = times.len();
     let h: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
-    let slope: Vec<f64> = (0..m - 1)
-        .map(|i| (values[i + 1] - values[i]) / h[i])
-        .collect();
+    let slope: Vec<f64> = (0..m - 1).map(|i| (values[i + 1] - values[i]) / h[i]).collect();
     let mut a = DMatrix::zeros(m, m);
     let mut b = DVector::zeros(m);
     a[(0, 0)] = 2.0 * h[0];
@@ -235,14 +198,10 @@ fn clamped_cubic_knots(times: &[f64], values: &[f64]) -> (Vec<f64>, Vec<f64>) {
     a[(m - 1, m - 2)] = h[m - 2];
     a[(m - 1, m - 1)] = 2.0 * h[m - 2];
     b[m - 1] = -6.0 * slope[m - 2];
-    let curvature = a
-        .lu()
-        .solve(&b)
-        .expect("the clamped spline system is diagonally dominant");
+    let curvature = a.lu().solve(&b).expect("the clamped spline system is diagonally dominant");
     // S'(t_i) from the left end of segment i: slope_i - h_i (2 M_i + M_i+1) / 6.
-    let mut velocity: Vec<f64> = (0..m - 1)
-        .map(|i| slope[i] - h[i] * (2.0 * curvature[i] + curvature[i + 1]) / 6.0)
-        .collect();
+    let mut velocity: Vec<f64> =
+        (0..m - 1).map(|i| slope[i] - h[i] * (2.0 * curvature[i] + curvature[i + 1]) / 6.0).collect();
     velocity.push(0.0);
     (velocity, curvature.as_slice().to_vec())
 }

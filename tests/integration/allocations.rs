@@ -67,12 +67,7 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
         viscous: None,
         sharpness: 50.0,
     });
-    busy.robot.payload = Some(PayloadSpec {
-        mass: 1.0,
-        inertia: 0.0,
-        attach_at: 0.5,
-        detach_at: Some(1.5),
-    });
+    busy.robot.payload = Some(PayloadSpec { mass: 1.0, inertia: 0.0, attach_at: 0.5, detach_at: Some(1.5) });
     busy.simulation.control_period = Some(0.005);
     out.push(("noise, friction, payload, zero-order hold", busy));
     let mut adaptive = preset("paper-case-2");
@@ -101,9 +96,6 @@ fn allocation_count_does_not_grow_with_the_number_of_steps() {
                 allocations_of_run(&s)
             })
             .collect();
-        assert_eq!(
-            counts[0], counts[1],
-            "{name}: allocations {counts:?} grew with the run length"
-        );
+        assert_eq!(counts[0], counts[1], "{name}: allocations {counts:?} grew with the run length");
     }
 }

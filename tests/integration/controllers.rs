@@ -53,11 +53,7 @@ fn pid_integral_is_held_within_its_anti_windup_bound() {
     let r = run(&spec);
     // tau0 = -Kp e - Ki z - Kv edot, so Ki z = -(tau0 + Kp e + Kv edot).
     for j in 0..2 {
-        let (t0, e, ed) = (
-            joint(&r.series.tau0, j),
-            joint(&r.series.e, j),
-            joint(&r.series.edot, j),
-        );
+        let (t0, e, ed) = (joint(&r.series.tau0, j), joint(&r.series.e, j), joint(&r.series.edot, j));
         for k in 0..t0.len() {
             let z = -(t0[k] + 10.0 * e[k] + 1.0 * ed[k]) / 5.0;
             assert!(z.abs() <= 0.3 + 1e-3, "integral {z} at sample {k}");
@@ -71,9 +67,7 @@ fn torque_saturation_is_applied() {
     spec.simulation.torque_limit = Some(vec![30.0, 10.0]);
     let r = run(&spec);
     assert!(r.metrics.max_abs_torque[0] <= 30.0 && r.metrics.max_abs_torque[1] <= 10.0);
-    let unsat = joint(&r.series.tau0, 0)
-        .iter()
-        .fold(0.0f64, |a, b| a.max(b.abs()));
+    let unsat = joint(&r.series.tau0, 0).iter().fold(0.0f64, |a, b| a.max(b.abs()));
     assert!(unsat > 30.0, "the limit must have been active");
 }
 
@@ -86,10 +80,7 @@ fn zero_order_hold_keeps_the_torque_constant_over_each_control_period() {
     let r = run(&spec);
     let tau = joint(&r.series.tau, 0);
     for period in tau.chunks(10).take(199) {
-        assert!(
-            period.iter().all(|v| *v == period[0]),
-            "torque changed inside a period: {period:?}"
-        );
+        assert!(period.iter().all(|v| *v == period[0]), "torque changed inside a period: {period:?}");
     }
     assert!(tau[0] != tau[10]);
 }
@@ -111,10 +102,7 @@ fn sliding_mode_without_boundary_layer_chatters_and_with_one_does_not() {
     let (sharp, smooth) = (smc(0.0), smc(0.2));
     let c2 = run(&preset("paper-case-2"));
     for j in 0..2 {
-        assert!(
-            sharp.metrics.torque_variation[j] > 5.0 * smooth.metrics.torque_variation[j],
-            "joint {j}"
-        );
+        assert!(sharp.metrics.torque_variation[j] > 5.0 * smooth.metrics.torque_variation[j], "joint {j}");
         assert!(smooth.metrics.rms_error_tail[j] < 0.2 * c2.metrics.rms_error_tail[j]);
     }
 }
@@ -146,10 +134,7 @@ fn noise_is_reproducible_by_seed_and_changes_with_it() {
 #[test]
 fn friction_terms_oppose_motion() {
     for d in [
-        DisturbanceSpec::Coulomb {
-            level: vec![2.0, 1.0],
-            sharpness: 100.0,
-        },
+        DisturbanceSpec::Coulomb { level: vec![2.0, 1.0], sharpness: 100.0 },
         DisturbanceSpec::Stribeck {
             coulomb: vec![2.0, 1.0],
             stiction: vec![3.0, 1.5],
@@ -163,10 +148,7 @@ fn friction_terms_oppose_motion() {
         spec.disturbances = vec![d];
         let damped = run(&spec);
         let speed = |r: &torquelab::sim::SimulationResult| {
-            joint(&r.series.qdot, 0)
-                .iter()
-                .map(|v| v.abs())
-                .sum::<f64>()
+            joint(&r.series.qdot, 0).iter().map(|v| v.abs()).sum::<f64>()
         };
         assert!(speed(&damped) < speed(&free));
     }
@@ -180,20 +162,10 @@ fn check_derivatives(trajectory: TrajectorySpec, t_end: f64) {
     let r = run(&spec);
     let h = 1e-3;
     for j in 0..2 {
-        let (q, v, a) = (
-            joint(&r.series.qd, j),
-            joint(&r.series.qd_dot, j),
-            joint(&r.series.qd_ddot, j),
-        );
+        let (q, v, a) = (joint(&r.series.qd, j), joint(&r.series.qd_dot, j), joint(&r.series.qd_ddot, j));
         for k in 1..q.len() - 1 {
-            assert!(
-                ((q[k + 1] - q[k - 1]) / (2.0 * h) - v[k]).abs() < 1e-3,
-                "velocity at {k}"
-            );
-            assert!(
-                ((v[k + 1] - v[k - 1]) / (2.0 * h) - a[k]).abs() < 5e-2,
-                "acceleration at {k}"
-            );
+            assert!(((q[k + 1] - q[k - 1]) / (2.0 * h) - v[k]).abs() < 1e-3, "velocity at {k}");
+            assert!(((v[k + 1] - v[k - 1]) / (2.0 * h) - a[k]).abs() < 5e-2, "acceleration at {k}");
         }
     }
 }
@@ -206,42 +178,24 @@ fn every_trajectory_has_consistent_analytic_derivatives() {
             joints: vec![
                 SinusoidSum {
                     offset: 0.2,
-                    components: vec![SinusoidComponent {
-                        amplitude: 0.5,
-                        omega: 2.0,
-                        phase: 0.3,
-                    }],
+                    components: vec![SinusoidComponent { amplitude: 0.5, omega: 2.0, phase: 0.3 }],
                 },
                 SinusoidSum {
                     offset: 0.0,
-                    components: vec![SinusoidComponent {
-                        amplitude: 0.1,
-                        omega: 7.0,
-                        phase: 0.0,
-                    }],
+                    components: vec![SinusoidComponent { amplitude: 0.1, omega: 7.0, phase: 0.0 }],
                 },
             ],
         },
         3.0,
     );
     check_derivatives(
-        TrajectorySpec::Quintic {
-            start: vec![0.0, 1.0],
-            goal: vec![1.0, -1.0],
-            duration: 2.0,
-            t0: 0.5,
-        },
+        TrajectorySpec::Quintic { start: vec![0.0, 1.0], goal: vec![1.0, -1.0], duration: 2.0, t0: 0.5 },
         3.0,
     );
     check_derivatives(
         TrajectorySpec::Spline {
             times: vec![0.0, 1.0, 2.5, 3.0],
-            points: vec![
-                vec![0.0, 0.0],
-                vec![1.0, 0.5],
-                vec![-0.5, 0.2],
-                vec![0.0, 0.0],
-            ],
+            points: vec![vec![0.0, 0.0], vec![1.0, 0.5], vec![-0.5, 0.2], vec![0.0, 0.0]],
         },
         3.5,
     );
@@ -259,10 +213,7 @@ fn quintic_and_spline_pass_through_their_points() {
     let r = run(&spec);
     let qd = |j: usize, t: f64| joint(&r.series.qd, j)[(t * 10.0).round() as usize];
     assert!((qd(0, 1.0) - 1.0).abs() < 1e-12 && (qd(1, 1.0) + 1.0).abs() < 1e-12);
-    assert!(
-        (qd(0, 2.5) - 0.5).abs() < 1e-12,
-        "held after the last waypoint"
-    );
+    assert!((qd(0, 2.5) - 0.5).abs() < 1e-12, "held after the last waypoint");
     assert_eq!(joint(&r.series.qd_dot, 0)[25], 0.0);
 }
 
@@ -271,10 +222,7 @@ fn a_diverging_run_is_reported_with_finite_json() {
     let mut spec = preset("paper-case-2");
     spec.simulation.integrator = IntegratorKind::Euler;
     spec.simulation.dt = 0.05;
-    spec.controller = ControllerSpec::Ctc(CtcGains {
-        kp: vec![1e4, 1e4],
-        kv: vec![1e2, 1e2],
-    });
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![1e4, 1e4], kv: vec![1e2, 1e2] });
     let r = run(&spec);
     assert_eq!(r.status, RunStatus::Diverged);
     let t = r.stopped_at.unwrap();
@@ -286,23 +234,19 @@ fn a_diverging_run_is_reported_with_finite_json() {
     fn all_numbers_finite(v: &serde_json::Value, path: &str) {
         match v {
             serde_json::Value::Null => panic!("null at {path}"),
-            serde_json::Value::Array(a) => a
-                .iter()
-                .enumerate()
-                .for_each(|(i, x)| all_numbers_finite(x, &format!("{path}/{i}"))),
-            serde_json::Value::Object(o) => o
-                .iter()
-                .for_each(|(k, x)| all_numbers_finite(x, &format!("{path}/{k}"))),
+            serde_json::Value::Array(a) => {
+                a.iter().enumerate().for_each(|(i, x)| all_numbers_finite(x, &format!("{path}/{i}")))
+            }
+            serde_json::Value::Object(o) => {
+                o.iter().for_each(|(k, x)| all_numbers_finite(x, &format!("{path}/{k}")))
+            }
             serde_json::Value::Number(n) => assert!(n.as_f64().unwrap().is_finite()),
             _ => {}
         }
     }
     all_numbers_finite(&value["series"], "/series");
     let metrics = &value["metrics"];
-    for name in torquelab::sim::Metrics::NAMES
-        .iter()
-        .filter(|n| **n != "settling_time")
-    {
+    for name in torquelab::sim::Metrics::NAMES.iter().filter(|n| **n != "settling_time") {
         all_numbers_finite(&metrics[name], name);
     }
     assert!(r.series.t.last().unwrap() <= &t);
@@ -317,9 +261,7 @@ fn metrics_match_their_definitions_on_recorded_data() {
     let tau = joint(&r.series.tau, 1);
     let h = 1e-3;
     let trap = |f: &dyn Fn(usize) -> f64, from: usize| {
-        (from + 1..e.len())
-            .map(|k| 0.5 * (f(k - 1) + f(k)) * h)
-            .sum::<f64>()
+        (from + 1..e.len()).map(|k| 0.5 * (f(k - 1) + f(k)) * h).sum::<f64>()
     };
     let ise = trap(&|k| e[k] * e[k], 0);
     assert!((r.metrics.ise[1] - ise).abs() < 1e-9 * ise);
@@ -334,20 +276,13 @@ fn metrics_match_their_definitions_on_recorded_data() {
     let c1 = run(&preset("paper-case-1"));
     let settle = c1.metrics.settling_time[0].unwrap();
     assert!(settle > 0.5 && settle < 6.0, "{settle}");
-    assert_eq!(
-        r.metrics.settling_time[0], None,
-        "case 2 never settles within 0.02 rad"
-    );
+    assert_eq!(r.metrics.settling_time[0], None, "case 2 never settles within 0.02 rad");
 }
 
 #[test]
 fn recording_is_decimated_and_limited_to_the_requested_series() {
     let mut spec = preset("paper-case-3");
-    spec.record = RecordSpec {
-        every: 100,
-        period: None,
-        series: vec![SeriesName::E, SeriesName::WHatNorm],
-    };
+    spec.record = RecordSpec { every: 100, period: None, series: vec![SeriesName::E, SeriesName::WHatNorm] };
     let r = run(&spec);
     assert_eq!(r.series.t.len(), 201);
     assert!(r.series.q.is_none() && r.series.tau.is_none());

@@ -38,10 +38,7 @@ fn final_state(kind: IntegratorKind, dt: f64) -> [f64; 4] {
 }
 
 fn distance(a: [f64; 4], b: [f64; 4]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max)
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
 }
 
 #[test]
@@ -53,10 +50,7 @@ fn rk4_error_shrinks_sixteen_fold_when_dt_halves() {
         .collect();
     for w in errors.windows(2) {
         let ratio = w[0] / w[1];
-        assert!(
-            (12.0..20.0).contains(&ratio),
-            "ratio {ratio}, errors {errors:?}"
-        );
+        assert!((12.0..20.0).contains(&ratio), "ratio {ratio}, errors {errors:?}");
     }
 }
 
@@ -83,11 +77,7 @@ fn dormand_prince_meets_its_tolerance_and_tightens_with_it() {
         spec.simulation.atol = rtol * 1e-2;
         spec.record.period = Some(0.5);
         let r = run(&spec);
-        assert_eq!(
-            r.series.t,
-            vec![0.0, 0.5, 1.0, 1.5, 2.0],
-            "lands on the record grid"
-        );
+        assert_eq!(r.series.t, vec![0.0, 0.5, 1.0, 1.5, 2.0], "lands on the record grid");
         let err = distance(last_state(&r), reference);
         assert!(err < 50.0 * rtol, "rtol {rtol}: error {err}");
         assert!(err < last, "tighter tolerance must not be less accurate");

@@ -47,14 +47,18 @@ fn every_endpoint_documents_its_errors_and_the_presets_are_examples() {
             if route.starts_with("/v1/") {
                 assert!(responses.contains_key("401"), "{method} {route} must document 401");
                 for (code, r) in responses.iter().filter(|(c, _)| c.starts_with('4') || c.starts_with('5')) {
-                    assert!(r["content"]["application/problem+json"].is_object(), "{method} {route} {code} is a problem document");
+                    assert!(
+                        r["content"]["application/problem+json"].is_object(),
+                        "{method} {route} {code} is a problem document"
+                    );
                 }
             }
         }
     }
-    let examples = doc["paths"]["/v1/simulations"]["post"]["requestBody"]["content"]["application/json"]["examples"]
-        .as_object()
-        .unwrap();
+    let examples =
+        doc["paths"]["/v1/simulations"]["post"]["requestBody"]["content"]["application/json"]["examples"]
+            .as_object()
+            .unwrap();
     assert!(examples.contains_key("paper-case-3") && examples.contains_key("paper-case-3-reproduced"));
     assert!(doc["components"]["schemas"]["SimulationSpec"].is_object());
     assert!(doc["components"]["securitySchemes"]["bearer"].is_object());

@@ -11,16 +11,11 @@ fn recorded_rho_matches_the_closed_form_for_the_doubled_plant() {
     // With M = 2 M0 and H = 2 H0: rho = -(qddot + M0^-1 H0 + M0^-1 f), f = [sin t, cos t].
     let r = run(&preset("paper-case-2"));
     let nominal = Arm::from_spec(&ArmSpec::TwoLinkPlanar(TwoLinkParams::paper_nominal()));
-    let (mut m0, mut chol, mut h0) = (
-        DMatrix::zeros(2, 2),
-        DMatrix::zeros(2, 2),
-        DVector::zeros(2),
-    );
+    let (mut m0, mut chol, mut h0) = (DMatrix::zeros(2, 2), DMatrix::zeros(2, 2), DVector::zeros(2));
     let rho = r.series.rho.as_ref().unwrap();
     let mut worst: f64 = 0.0;
     for (k, &t) in r.series.t.iter().enumerate() {
-        let at =
-            |s: &Option<Vec<Vec<f64>>>| DVector::from_vec(vec![joint(s, 0)[k], joint(s, 1)[k]]);
+        let at = |s: &Option<Vec<Vec<f64>>>| DVector::from_vec(vec![joint(s, 0)[k], joint(s, 1)[k]]);
         let (q, v, a) = (at(&r.series.q), at(&r.series.qdot), at(&r.series.qddot));
         nominal.mass_matrix(&q, &mut m0);
         nominal.bias(&q, &v, &mut h0);
@@ -38,41 +33,21 @@ fn recorded_rho_matches_the_closed_form_for_the_doubled_plant() {
 fn rho_also_equals_qddot_plus_m0_inverse_of_h0_minus_tau() {
     // Second, independent identity: M qddot + H + f = tau gives rho = qddot + M0^-1 (H0 - tau).
     let mut spec = preset("paper-case-3-reproduced");
-    spec.disturbances.push(DisturbanceSpec::Viscous {
-        coefficient: vec![0.3, 0.1],
-    });
-    spec.robot.payload = Some(PayloadSpec {
-        mass: 1.0,
-        inertia: 0.01,
-        attach_at: 5.0,
-        detach_at: None,
-    });
+    spec.disturbances.push(DisturbanceSpec::Viscous { coefficient: vec![0.3, 0.1] });
+    spec.robot.payload = Some(PayloadSpec { mass: 1.0, inertia: 0.01, attach_at: 5.0, detach_at: None });
     let r = run(&spec);
     let nominal = Arm::from_spec(&spec.robot.nominal);
-    let (mut m0, mut chol, mut h0) = (
-        DMatrix::zeros(2, 2),
-        DMatrix::zeros(2, 2),
-        DVector::zeros(2),
-    );
+    let (mut m0, mut chol, mut h0) = (DMatrix::zeros(2, 2), DMatrix::zeros(2, 2), DVector::zeros(2));
     for k in (0..r.series.t.len()).step_by(37) {
-        let at =
-            |s: &Option<Vec<Vec<f64>>>| DVector::from_vec(vec![joint(s, 0)[k], joint(s, 1)[k]]);
-        let (q, v, a, tau) = (
-            at(&r.series.q),
-            at(&r.series.qdot),
-            at(&r.series.qddot),
-            at(&r.series.tau),
-        );
+        let at = |s: &Option<Vec<Vec<f64>>>| DVector::from_vec(vec![joint(s, 0)[k], joint(s, 1)[k]]);
+        let (q, v, a, tau) = (at(&r.series.q), at(&r.series.qdot), at(&r.series.qddot), at(&r.series.tau));
         nominal.mass_matrix(&q, &mut m0);
         nominal.bias(&q, &v, &mut h0);
         let mut x = &h0 - &tau;
         solve_spd_in_place(&m0, &mut chol, &mut x);
         let expected = a + x;
         let got = at(&r.series.rho);
-        assert!(
-            (&got - &expected).amax() < 1e-9 * (1.0 + expected.amax()),
-            "k = {k}: {got} vs {expected}"
-        );
+        assert!((&got - &expected).amax() < 1e-9 * (1.0 + expected.amax()), "k = {k}: {got} vs {expected}");
     }
 }
 
@@ -82,16 +57,8 @@ fn case_1_tracks_exactly_case_2_does_not_and_the_compensator_fixes_it() {
     let c2 = run(&preset("paper-case-2"));
     let c3 = run(&preset("paper-case-3-reproduced"));
     for j in 0..2 {
-        assert!(
-            c1.metrics.rms_error_tail[j] < 1e-9,
-            "case 1 tail {:?}",
-            c1.metrics.rms_error_tail
-        );
-        assert!(
-            c2.metrics.rms_error_tail[j] > 0.2,
-            "case 2 tail {:?}",
-            c2.metrics.rms_error_tail
-        );
+        assert!(c1.metrics.rms_error_tail[j] < 1e-9, "case 1 tail {:?}", c1.metrics.rms_error_tail);
+        assert!(c2.metrics.rms_error_tail[j] > 0.2, "case 2 tail {:?}", c2.metrics.rms_error_tail);
     }
     // Measured (docs/reproduction.md): 30.7x on joint 1 and 6.5x on joint 2.
     let cut = [0, 1].map(|j| c2.metrics.rms_error_tail[j] / c3.metrics.rms_error_tail[j]);

@@ -12,9 +12,7 @@ fn random_states(count: usize) -> Vec<(DVector<f64>, DVector<f64>)> {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     (0..count)
         .map(|_| {
-            let q = DVector::from_fn(2, |_, _| {
-                rng.random_range(-std::f64::consts::PI..std::f64::consts::PI)
-            });
+            let q = DVector::from_fn(2, |_, _| rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
             let v = DVector::from_fn(2, |_, _| rng.random_range(-3.0..3.0));
             (q, v)
         })
@@ -33,14 +31,10 @@ fn arms() -> Vec<Arm> {
         lc2: Some(0.25),
         g: 9.81,
     };
-    [
-        TwoLinkParams::paper_nominal(),
-        TwoLinkParams::paper_actual(),
-        odd,
-    ]
-    .iter()
-    .map(|p| Arm::from_spec(&ArmSpec::TwoLinkPlanar(*p)))
-    .collect()
+    [TwoLinkParams::paper_nominal(), TwoLinkParams::paper_actual(), odd]
+        .iter()
+        .map(|p| Arm::from_spec(&ArmSpec::TwoLinkPlanar(*p)))
+        .collect()
 }
 
 #[test]
@@ -58,11 +52,7 @@ fn mass_matrix_is_symmetric_positive_definite() {
 
 #[test]
 fn mdot_minus_two_c_is_skew_symmetric() {
-    let (mut m1, mut m2, mut c) = (
-        DMatrix::zeros(2, 2),
-        DMatrix::zeros(2, 2),
-        DMatrix::zeros(2, 2),
-    );
+    let (mut m1, mut m2, mut c) = (DMatrix::zeros(2, 2), DMatrix::zeros(2, 2), DMatrix::zeros(2, 2));
     let eps = 1e-6;
     for arm in arms() {
         for (q, v) in random_states(200) {
@@ -71,11 +61,7 @@ fn mdot_minus_two_c_is_skew_symmetric() {
             let mdot = (&m1 - &m2) / (2.0 * eps);
             arm.coriolis_matrix(&q, &v, &mut c);
             let n = &mdot - &c * 2.0;
-            assert!(
-                (&n + n.transpose()).amax() < 1e-7,
-                "N + N^T = {}",
-                &n + n.transpose()
-            );
+            assert!((&n + n.transpose()).amax() < 1e-7, "N + N^T = {}", &n + n.transpose());
         }
     }
 }
@@ -106,10 +92,7 @@ fn energies(spec: &SimulationSpec) -> Vec<f64> {
     (0..r.series.t.len())
         .map(|k| {
             let q = DVector::from_vec(vec![joint(&r.series.q, 0)[k], joint(&r.series.q, 1)[k]]);
-            let v = DVector::from_vec(vec![
-                joint(&r.series.qdot, 0)[k],
-                joint(&r.series.qdot, 1)[k],
-            ]);
+            let v = DVector::from_vec(vec![joint(&r.series.qdot, 0)[k], joint(&r.series.qdot, 1)[k]]);
             let (t, u) = arm.energy(&q, &v);
             t + u
         })
@@ -125,9 +108,7 @@ fn energy_is_conserved_without_torque_or_friction() {
     assert!(drift(&coarse) < 1e-8, "relative drift {}", drift(&coarse));
     // The motion is not trivial: most of the energy is exchanged between kinetic and potential.
     let kinetic = run(&passive([0.0, 0.0], 10.0, 1e-3));
-    let fastest = joint(&kinetic.series.qdot, 0)
-        .iter()
-        .fold(0.0f64, |a, v| a.max(v.abs()));
+    let fastest = joint(&kinetic.series.qdot, 0).iter().fold(0.0f64, |a, v| a.max(v.abs()));
     assert!(fastest > 5.0, "peak joint-1 speed {fastest}");
     // The drift is RK4 truncation: it falls about 16x when dt halves.
     let ratio = drift(&coarse) / drift(&energy(5e-4));
@@ -137,34 +118,19 @@ fn energy_is_conserved_without_torque_or_friction() {
 #[test]
 fn viscous_friction_only_removes_energy() {
     let mut spec = passive([1.0, 0.5], 10.0, 1e-3);
-    spec.disturbances = vec![DisturbanceSpec::Viscous {
-        coefficient: vec![0.5, 0.2],
-    }];
+    spec.disturbances = vec![DisturbanceSpec::Viscous { coefficient: vec![0.5, 0.2] }];
     let e = energies(&spec);
     for w in e.windows(2) {
-        assert!(
-            w[1] <= w[0] + 1e-9 * e[0].abs(),
-            "energy rose from {} to {}",
-            w[0],
-            w[1]
-        );
+        assert!(w[1] <= w[0] + 1e-9 * e[0].abs(), "energy rose from {} to {}", w[0], w[1]);
     }
-    assert!(
-        e[0] - e.last().unwrap() > 1.0,
-        "friction must dissipate visibly"
-    );
+    assert!(e[0] - e.last().unwrap() > 1.0, "friction must dissipate visibly");
 }
 
 #[test]
 fn a_tip_payload_adds_the_point_mass_inertia() {
     // Independent formula: a point mass at the tip adds m J^T J to M(q), J the tip Jacobian.
     let spec = RobotSpec {
-        payload: Some(PayloadSpec {
-            mass: 1.5,
-            inertia: 0.0,
-            attach_at: 2.0,
-            detach_at: Some(5.0),
-        }),
+        payload: Some(PayloadSpec { mass: 1.5, inertia: 0.0, attach_at: 2.0, detach_at: Some(5.0) }),
         ..RobotSpec::default()
     };
     let mut plant = Plant::new(&spec);
@@ -172,17 +138,9 @@ fn a_tip_payload_adds_the_point_mass_inertia() {
     let (mut with, mut without) = (DMatrix::zeros(2, 2), DMatrix::zeros(2, 2));
     for (q, _) in random_states(20) {
         let (l1, l2) = (0.5, 0.5);
-        let (s1, c1, s12, c12) = (
-            q[0].sin(),
-            q[0].cos(),
-            (q[0] + q[1]).sin(),
-            (q[0] + q[1]).cos(),
-        );
-        let j = DMatrix::from_row_slice(
-            2,
-            2,
-            &[-l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12],
-        );
+        let (s1, c1, s12, c12) = (q[0].sin(), q[0].cos(), (q[0] + q[1]).sin(), (q[0] + q[1]).cos());
+        let j =
+            DMatrix::from_row_slice(2, 2, &[-l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12]);
         let expected_extra = j.transpose() * &j * 1.5;
         plant.update(3.0);
         plant.arm().mass_matrix(&q, &mut with);
@@ -204,11 +162,7 @@ fn sinusoidal_and_step_variations_change_the_parameter_in_time() {
                 frequency: 0.25,
                 phase: 0.0,
             },
-            ParameterVariation::Step {
-                parameter: ArmParameter::M2,
-                at: 4.0,
-                value: 12.0,
-            },
+            ParameterVariation::Step { parameter: ArmParameter::M2, at: 4.0, value: 12.0 },
         ],
         ..RobotSpec::default()
     };

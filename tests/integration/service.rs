@@ -10,10 +10,7 @@ use torquelab::sim::SimulationResult;
 use tower::ServiceExt;
 
 fn config() -> ServeConfig {
-    ServeConfig {
-        workers: Some(2),
-        ..ServeConfig::default()
-    }
+    ServeConfig { workers: Some(2), ..ServeConfig::default() }
 }
 
 struct Reply {
@@ -28,18 +25,11 @@ impl Reply {
             .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&self.body)))
     }
     fn content_type(&self) -> &str {
-        self.headers
-            .get(header::CONTENT_TYPE)
-            .map_or("", |v| v.to_str().unwrap())
+        self.headers.get(header::CONTENT_TYPE).map_or("", |v| v.to_str().unwrap())
     }
     /// A problem document with this status; returns it.
     fn problem(&self, status: u16) -> Value {
-        assert_eq!(
-            self.status.as_u16(),
-            status,
-            "{}",
-            String::from_utf8_lossy(&self.body)
-        );
+        assert_eq!(self.status.as_u16(), status, "{}", String::from_utf8_lossy(&self.body));
         assert_eq!(self.content_type(), "application/problem+json");
         let p = self.json();
         assert_eq!(p["status"], status);
@@ -59,32 +49,15 @@ async fn call(
     for (k, v) in headers {
         request = request.header(*k, *v);
     }
-    let response = app(state.clone())
-        .oneshot(request.body(body.into()).unwrap())
-        .await
-        .unwrap();
+    let response = app(state.clone()).oneshot(request.body(body.into()).unwrap()).await.unwrap();
     let status = response.status();
     let headers = response.headers().clone();
-    let body = axum::body::to_bytes(response.into_body(), usize::MAX)
-        .await
-        .unwrap()
-        .to_vec();
-    Reply {
-        status,
-        headers,
-        body,
-    }
+    let body = axum::body::to_bytes(response.into_body(), usize::MAX).await.unwrap().to_vec();
+    Reply { status, headers, body }
 }
 
 async fn post_json(state: &AppState, uri: &str, body: &Value) -> Reply {
-    call(
-        state,
-        Method::POST,
-        uri,
-        &[("content-type", "application/json")],
-        body.to_string(),
-    )
-    .await
+    call(state, Method::POST, uri, &[("content-type", "application/json")], body.to_string()).await
 }
 
 async fn get(state: &AppState, uri: &str) -> Reply {
@@ -99,9 +72,7 @@ async fn wait_for_job(state: &AppState, location: &str) -> Value {
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
         let job = get(state, location).await.json();
-        if ["completed", "failed", "cancelled"]
-            .contains(&job["progress"]["state"].as_str().unwrap())
-        {
+        if ["completed", "failed", "cancelled"].contains(&job["progress"]["state"].as_str().unwrap()) {
             return job;
         }
         assert!(Instant::now() < deadline, "job did not finish: {job}");
@@ -133,10 +104,7 @@ async fn a_run_answers_json_or_csv() {
         &state,
         Method::POST,
         "/v1/simulations",
-        &[
-            ("content-type", "application/json"),
-            ("accept", "image/png"),
-        ],
+        &[("content-type", "application/json"), ("accept", "image/png")],
         "{}",
     )
     .await;
@@ -146,17 +114,10 @@ async fn a_run_answers_json_or_csv() {
 #[tokio::test]
 async fn the_same_spec_gives_the_same_result_as_the_library() {
     let state = AppState::new(config());
-    let spec = torquelab::presets::find("paper-case-3-reproduced")
-        .unwrap()
-        .spec;
+    let spec = torquelab::presets::find("paper-case-3-reproduced").unwrap().spec;
     let mut small = spec.clone();
     small.simulation.t_end = 2.0;
-    let r = post_json(
-        &state,
-        "/v1/simulations",
-        &serde_json::to_value(&small).unwrap(),
-    )
-    .await;
+    let r = post_json(&state, "/v1/simulations", &serde_json::to_value(&small).unwrap()).await;
     let over_http: SimulationResult = serde_json::from_slice(&r.body).unwrap();
     let direct = torquelab::sim::simulate(&small, &torquelab::spec::Limits::default()).unwrap();
     assert!(over_http.series == direct.series, "series differ");
@@ -166,21 +127,11 @@ async fn the_same_spec_gives_the_same_result_as_the_library() {
 
 #[tokio::test]
 async fn every_client_error_is_a_problem_document_with_pointers() {
-    let state = AppState::new(ServeConfig {
-        max_body_bytes: 4096,
-        max_sync_steps: 10_000,
-        ..config()
-    });
+    let state = AppState::new(ServeConfig { max_body_bytes: 4096, max_sync_steps: 10_000, ..config() });
     let json_header = [("content-type", "application/json")];
-    let p = call(
-        &state,
-        Method::POST,
-        "/v1/simulations",
-        &json_header,
-        r#"{"simulation": {"dt": 0.1"#,
-    )
-    .await
-    .problem(400);
+    let p = call(&state, Method::POST, "/v1/simulations", &json_header, r#"{"simulation": {"dt": 0.1"#)
+        .await
+        .problem(400);
     assert_eq!(p["errors"][0]["pointer"], "/simulation");
     let p = post_json(
         &state,
@@ -190,13 +141,8 @@ async fn every_client_error_is_a_problem_document_with_pointers() {
     .await
     .problem(422);
     assert_eq!(p["errors"][0]["pointer"], "/controller/ki");
-    let p = post_json(
-        &state,
-        "/v1/simulations",
-        &json!({"simulation": {"t_end": "long"}}),
-    )
-    .await
-    .problem(422);
+    let p =
+        post_json(&state, "/v1/simulations", &json!({"simulation": {"t_end": "long"}})).await.problem(422);
     assert_eq!(p["errors"][0]["pointer"], "/simulation/t_end");
     let p = post_json(
         &state,
@@ -205,12 +151,8 @@ async fn every_client_error_is_a_problem_document_with_pointers() {
     )
     .await
     .problem(422);
-    let pointers: Vec<&str> = p["errors"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e["pointer"].as_str().unwrap())
-        .collect();
+    let pointers: Vec<&str> =
+        p["errors"].as_array().unwrap().iter().map(|e| e["pointer"].as_str().unwrap()).collect();
     assert!(
         pointers.contains(&"/simulation/dt")
             && pointers.contains(&"/simulation/t_end")
@@ -219,63 +161,27 @@ async fn every_client_error_is_a_problem_document_with_pointers() {
     );
     let p = post_json(&state, "/v1/simulations", &json!({"simulation": {"t_end": 1}, "controller": {"type": "ctc_fuzzy", "riccati_q": {"diagonal": [30, 30, 30, 30]}}})).await.problem(422);
     assert_eq!(p["errors"][0]["pointer"], "/controller/riccati_q");
-    let p = post_json(
-        &state,
-        "/v1/simulations",
-        &json!({"simulation": {"t_end": 20}}),
-    )
-    .await
-    .problem(422);
-    assert!(
-        p["detail"].as_str().unwrap().contains("POST /v1/jobs"),
-        "{p}"
-    );
-    call(
-        &state,
-        Method::POST,
-        "/v1/simulations",
-        &[("content-type", "text/plain")],
-        "{}",
-    )
-    .await
-    .problem(415);
-    call(&state, Method::POST, "/v1/simulations", &[], "{}")
-        .await
-        .problem(415);
-    let big = format!(
-        "{{\"disturbances\": [{}]}}",
-        vec!["{\"type\": \"paper\"}"; 400].join(",")
-    );
-    call(&state, Method::POST, "/v1/simulations", &json_header, big)
-        .await
-        .problem(413);
+    let p = post_json(&state, "/v1/simulations", &json!({"simulation": {"t_end": 20}})).await.problem(422);
+    assert!(p["detail"].as_str().unwrap().contains("POST /v1/jobs"), "{p}");
+    call(&state, Method::POST, "/v1/simulations", &[("content-type", "text/plain")], "{}").await.problem(415);
+    call(&state, Method::POST, "/v1/simulations", &[], "{}").await.problem(415);
+    let big = format!("{{\"disturbances\": [{}]}}", vec!["{\"type\": \"paper\"}"; 400].join(","));
+    call(&state, Method::POST, "/v1/simulations", &json_header, big).await.problem(413);
     let r = call(&state, Method::PUT, "/v1/simulations", &[], Body::empty()).await;
     r.problem(405);
     assert_eq!(r.headers.get(header::ALLOW).unwrap(), "POST");
     get(&state, "/v1/presets/paper-case-9").await.problem(404);
-    get(&state, "/v1/jobs/00000000-0000-0000-0000-000000000000")
-        .await
-        .problem(404);
+    get(&state, "/v1/jobs/00000000-0000-0000-0000-000000000000").await.problem(404);
     get(&state, "/v1/jobs/not-a-uuid").await.problem(404);
     get(&state, "/v2/anything").await.problem(404);
-    call(
-        &state,
-        Method::DELETE,
-        "/v1/jobs/00000000-0000-0000-0000-000000000000",
-        &[],
-        Body::empty(),
-    )
-    .await
-    .problem(404);
+    call(&state, Method::DELETE, "/v1/jobs/00000000-0000-0000-0000-000000000000", &[], Body::empty())
+        .await
+        .problem(404);
 }
 
 #[tokio::test]
 async fn a_full_queue_answers_503_with_retry_after() {
-    let state = AppState::new(ServeConfig {
-        max_queued_sync: 0,
-        max_queued_runs: 2,
-        ..config()
-    });
+    let state = AppState::new(ServeConfig { max_queued_sync: 0, max_queued_runs: 2, ..config() });
     let r = post_json(&state, "/v1/simulations", &short(0.5)).await;
     r.problem(503);
     assert_eq!(r.headers.get(header::RETRY_AFTER).unwrap(), "1");
@@ -287,30 +193,15 @@ async fn a_full_queue_answers_503_with_retry_after() {
 
 #[tokio::test]
 async fn bearer_token_guards_v1_but_not_health() {
-    let state = AppState::new(ServeConfig {
-        api_token: Some("s3cret".into()),
-        ..config()
-    });
+    let state = AppState::new(ServeConfig { api_token: Some("s3cret".into()), ..config() });
     let r = get(&state, "/v1/presets").await;
     r.problem(401);
     assert_eq!(r.headers.get(header::WWW_AUTHENTICATE).unwrap(), "Bearer");
-    call(
-        &state,
-        Method::GET,
-        "/v1/presets",
-        &[("authorization", "Bearer wrong")],
-        Body::empty(),
-    )
-    .await
-    .problem(401);
-    let ok = call(
-        &state,
-        Method::GET,
-        "/v1/presets",
-        &[("authorization", "Bearer s3cret")],
-        Body::empty(),
-    )
-    .await;
+    call(&state, Method::GET, "/v1/presets", &[("authorization", "Bearer wrong")], Body::empty())
+        .await
+        .problem(401);
+    let ok =
+        call(&state, Method::GET, "/v1/presets", &[("authorization", "Bearer s3cret")], Body::empty()).await;
     assert_eq!(ok.status, 200);
     assert_eq!(get(&state, "/healthz").await.status, 200);
     assert_eq!(get(&state, "/readyz").await.status, 200);
@@ -321,21 +212,8 @@ async fn bearer_token_guards_v1_but_not_health() {
 async fn presets_health_metrics_and_docs_are_served() {
     let state = AppState::new(config());
     let list = get(&state, "/v1/presets").await.json();
-    let names: Vec<&str> = list
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| p["name"].as_str().unwrap())
-        .collect();
-    assert_eq!(
-        names,
-        [
-            "paper-case-1",
-            "paper-case-2",
-            "paper-case-3",
-            "paper-case-3-reproduced"
-        ]
-    );
+    let names: Vec<&str> = list.as_array().unwrap().iter().map(|p| p["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["paper-case-1", "paper-case-2", "paper-case-3", "paper-case-3-reproduced"]);
     let one = get(&state, "/v1/presets/paper-case-2").await.json();
     assert_eq!(one["spec"]["disturbances"][0]["type"], "paper");
     post_json(&state, "/v1/simulations", &short(0.2)).await;
@@ -349,16 +227,10 @@ async fn presets_health_metrics_and_docs_are_served() {
     ] {
         assert!(metrics.contains(name), "{name} missing from\n{metrics}");
     }
-    assert!(
-        metrics.contains(r#"route="/v1/simulations",method="POST",status="200""#),
-        "{metrics}"
-    );
+    assert!(metrics.contains(r#"route="/v1/simulations",method="POST",status="200""#), "{metrics}");
     let docs = get(&state, "/docs/").await;
     assert_eq!(docs.status, 200);
-    assert!(
-        String::from_utf8_lossy(&docs.body).contains("swagger"),
-        "Swagger UI is served offline"
-    );
+    assert!(String::from_utf8_lossy(&docs.body).contains("swagger"), "Swagger UI is served offline");
     let spec = get(&state, "/openapi.json").await.json();
     assert!(spec["paths"]["/v1/jobs/{id}/events"].is_object());
 }
@@ -370,10 +242,7 @@ async fn compression_is_offered() {
         &state,
         Method::POST,
         "/v1/simulations",
-        &[
-            ("content-type", "application/json"),
-            ("accept-encoding", "zstd"),
-        ],
+        &[("content-type", "application/json"), ("accept-encoding", "zstd")],
         short(1.0).to_string(),
     )
     .await;
@@ -382,10 +251,7 @@ async fn compression_is_offered() {
         &state,
         Method::POST,
         "/v1/simulations",
-        &[
-            ("content-type", "application/json"),
-            ("accept-encoding", "gzip"),
-        ],
+        &[("content-type", "application/json"), ("accept-encoding", "gzip")],
         short(1.0).to_string(),
     )
     .await;
@@ -408,13 +274,7 @@ async fn a_sweep_reports_parameters_and_equals_the_same_runs_made_singly() {
     let state = AppState::new(config());
     let r = post_json(&state, "/v1/jobs", &sweep_request()).await;
     assert_eq!(r.status, 202, "{}", String::from_utf8_lossy(&r.body));
-    let location = r
-        .headers
-        .get(header::LOCATION)
-        .unwrap()
-        .to_str()
-        .unwrap()
-        .to_string();
+    let location = r.headers.get(header::LOCATION).unwrap().to_str().unwrap().to_string();
     let job = wait_for_job(&state, &location).await;
     assert_eq!(job["progress"]["state"], "completed");
     assert_eq!(job["progress"]["total"], 6);
@@ -426,42 +286,27 @@ async fn a_sweep_reports_parameters_and_equals_the_same_runs_made_singly() {
     for (i, row) in runs.iter().enumerate() {
         assert_eq!(row["state"], "completed");
         let mut single = short(1.0);
-        single["controller"] =
-            json!({"type": "ctc_fuzzy", "gamma": [row["parameters"][0]["value"], 9.0]});
+        single["controller"] = json!({"type": "ctc_fuzzy", "gamma": [row["parameters"][0]["value"], 9.0]});
         let mut spec: torquelab::spec::SimulationSpec = serde_json::from_value(single).unwrap();
         let torquelab::spec::ArmSpec::TwoLinkPlanar(p) = &mut spec.robot.actual;
         p.m2 = row["parameters"][1]["value"].as_f64().unwrap();
         let alone: SimulationResult = serde_json::from_slice(
-            &post_json(
-                &state,
-                "/v1/simulations",
-                &serde_json::to_value(&spec).unwrap(),
-            )
-            .await
-            .body,
+            &post_json(&state, "/v1/simulations", &serde_json::to_value(&spec).unwrap()).await.body,
         )
         .unwrap();
         let from_job: SimulationResult =
-            serde_json::from_slice(&get(&state, &format!("{location}/runs/{i}")).await.body)
-                .unwrap();
+            serde_json::from_slice(&get(&state, &format!("{location}/runs/{i}")).await.body).unwrap();
         assert!(from_job.series == alone.series, "run {i}: series differ");
         assert!(from_job.metrics == alone.metrics, "run {i}: metrics differ");
     }
     let summary = &job["summary"]["metrics"]["rms_error_tail"][0];
     assert!(summary["best"].as_f64().unwrap() <= summary["median"].as_f64().unwrap());
     assert!(summary["median"].as_f64().unwrap() <= summary["max"].as_f64().unwrap());
-    let csv = call(
-        &state,
-        Method::GET,
-        &format!("{location}/runs/0"),
-        &[("accept", "text/csv")],
-        Body::empty(),
-    )
-    .await;
+    let csv =
+        call(&state, Method::GET, &format!("{location}/runs/0"), &[("accept", "text/csv")], Body::empty())
+            .await;
     assert!(String::from_utf8(csv.body).unwrap().starts_with("t,"));
-    get(&state, &format!("{location}/runs/6"))
-        .await
-        .problem(404);
+    get(&state, &format!("{location}/runs/6")).await.problem(404);
     let list = get(&state, "/v1/jobs?limit=1").await.json();
     assert_eq!(list["total"], 1);
     assert_eq!(list["items"][0]["links"]["self"], location);
@@ -475,31 +320,14 @@ async fn sweep_pointers_and_values_are_checked() {
     bad["parameters"][1]["pointer"] = json!("/controller/type");
     let p = post_json(&state, "/v1/jobs", &bad).await.problem(422);
     assert_eq!(p["errors"][0]["pointer"], "/parameters/0/pointer");
-    assert!(
-        p["errors"][0]["detail"]
-            .as_str()
-            .unwrap()
-            .contains("/controller/gamma/7")
-    );
+    assert!(p["errors"][0]["detail"].as_str().unwrap().contains("/controller/gamma/7"));
     assert_eq!(p["errors"][1]["pointer"], "/parameters/1/pointer");
-    assert!(
-        p["errors"][1]["detail"]
-            .as_str()
-            .unwrap()
-            .contains("a string, not a number"),
-        "{p}"
-    );
+    assert!(p["errors"][1]["detail"].as_str().unwrap().contains("a string, not a number"), "{p}");
     let mut negative = sweep_request();
     negative["parameters"][1]["values"] = json!({"type": "list", "values": [8, -1]});
     let p = post_json(&state, "/v1/jobs", &negative).await.problem(422);
     assert_eq!(p["errors"][0]["pointer"], "/base/robot/actual/m2");
-    assert!(
-        p["errors"][0]["detail"]
-            .as_str()
-            .unwrap()
-            .contains("/robot/actual/m2 = -1"),
-        "{p}"
-    );
+    assert!(p["errors"][0]["detail"].as_str().unwrap().contains("/robot/actual/m2 = -1"), "{p}");
     let too_many = json!({"kind": "monte_carlo", "samples": 1_000_000, "parameters": []});
     let p = post_json(&state, "/v1/jobs", &too_many).await.problem(422);
     assert_eq!(p["errors"][0]["pointer"], "/samples");
@@ -518,47 +346,26 @@ fn monte_carlo(seed: u64) -> Value {
 
 async fn job_results(state: &AppState, request: &Value) -> Vec<SimulationResult> {
     let r = post_json(state, "/v1/jobs", request).await;
-    let location = r
-        .headers
-        .get(header::LOCATION)
-        .unwrap()
-        .to_str()
-        .unwrap()
-        .to_string();
+    let location = r.headers.get(header::LOCATION).unwrap().to_str().unwrap().to_string();
     let job = wait_for_job(state, &location).await;
     let mut out = Vec::new();
     for i in 0..job["progress"]["total"].as_u64().unwrap() {
-        out.push(
-            serde_json::from_slice(&get(state, &format!("{location}/runs/{i}")).await.body)
-                .unwrap(),
-        );
+        out.push(serde_json::from_slice(&get(state, &format!("{location}/runs/{i}")).await.body).unwrap());
     }
     out
 }
 
 #[tokio::test]
 async fn monte_carlo_is_reproducible_bit_for_bit_whatever_the_worker_count() {
-    let one = AppState::new(ServeConfig {
-        workers: Some(1),
-        ..config()
-    });
-    let two = AppState::new(ServeConfig {
-        workers: Some(2),
-        ..config()
-    });
+    let one = AppState::new(ServeConfig { workers: Some(1), ..config() });
+    let two = AppState::new(ServeConfig { workers: Some(2), ..config() });
     let a = job_results(&one, &monte_carlo(7)).await;
     let b = job_results(&two, &monte_carlo(7)).await;
     let c = job_results(&two, &monte_carlo(8)).await;
     for (x, y) in a.iter().zip(&b) {
-        assert!(
-            x.series == y.series && x.metrics == y.metrics,
-            "one and two workers differ"
-        );
+        assert!(x.series == y.series && x.metrics == y.metrics, "one and two workers differ");
     }
-    assert_ne!(
-        a[0].spec_hash, c[0].spec_hash,
-        "another seed draws other parameters"
-    );
+    assert_ne!(a[0].spec_hash, c[0].spec_hash, "another seed draws other parameters");
     let m1: Vec<f64> = a
         .iter()
         .map(|r| match r.resolved.spec.robot.actual {
@@ -573,19 +380,8 @@ async fn monte_carlo_is_reproducible_bit_for_bit_whatever_the_worker_count() {
 async fn cancelling_a_job_stops_its_runs() {
     let state = AppState::new(config());
     let specs: Vec<Value> = (0..40).map(|_| short(20.0)).collect();
-    let r = post_json(
-        &state,
-        "/v1/jobs",
-        &json!({"kind": "batch", "specs": specs}),
-    )
-    .await;
-    let location = r
-        .headers
-        .get(header::LOCATION)
-        .unwrap()
-        .to_str()
-        .unwrap()
-        .to_string();
+    let r = post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": specs})).await;
+    let location = r.headers.get(header::LOCATION).unwrap().to_str().unwrap().to_string();
     tokio::time::sleep(Duration::from_millis(100)).await;
     let started = Instant::now();
     let d = call(&state, Method::DELETE, &location, &[], Body::empty()).await;
@@ -602,57 +398,30 @@ async fn cancelling_a_job_stops_its_runs() {
     }
     assert_eq!(job["progress"]["state"], "cancelled");
     assert_eq!(job["progress"]["done"], 40);
-    let states: Vec<&str> = job["runs"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| r["state"].as_str().unwrap())
-        .collect();
-    assert!(
-        states.iter().filter(|s| **s == "cancelled").count() >= 30,
-        "{states:?}"
-    );
-    call(&state, Method::DELETE, &location, &[], Body::empty())
-        .await
-        .problem(409);
+    let states: Vec<&str> =
+        job["runs"].as_array().unwrap().iter().map(|r| r["state"].as_str().unwrap()).collect();
+    assert!(states.iter().filter(|s| **s == "cancelled").count() >= 30, "{states:?}");
+    call(&state, Method::DELETE, &location, &[], Body::empty()).await.problem(409);
 }
 
 #[tokio::test]
 async fn a_big_sweep_does_not_starve_a_synchronous_run() {
     let state = AppState::new(config());
     let specs: Vec<Value> = (0..60).map(|_| short(4.0)).collect();
-    let r = post_json(
-        &state,
-        "/v1/jobs",
-        &json!({"kind": "batch", "specs": specs}),
-    )
-    .await;
-    let location = r
-        .headers
-        .get(header::LOCATION)
-        .unwrap()
-        .to_str()
-        .unwrap()
-        .to_string();
+    let r = post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": specs})).await;
+    let location = r.headers.get(header::LOCATION).unwrap().to_str().unwrap().to_string();
     tokio::time::sleep(Duration::from_millis(50)).await;
     let sync = post_json(&state, "/v1/simulations", &short(0.5)).await;
     assert_eq!(sync.status, 200);
     let job = get(&state, &location).await.json();
     let done = job["progress"]["done"].as_u64().unwrap();
-    assert!(
-        done < 30,
-        "the synchronous run waited for {done} of 60 sweep runs"
-    );
+    assert!(done < 30, "the synchronous run waited for {done} of 60 sweep runs");
     call(&state, Method::DELETE, &location, &[], Body::empty()).await;
 }
 
 async fn listen(
     state: AppState,
-) -> (
-    String,
-    tokio::sync::oneshot::Sender<()>,
-    tokio::task::JoinHandle<std::io::Result<()>>,
-) {
+) -> (String, tokio::sync::oneshot::Sender<()>, tokio::task::JoinHandle<std::io::Result<()>>) {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
@@ -676,17 +445,8 @@ async fn events_stream_progress_to_completion_over_a_real_socket() {
         .unwrap();
     assert_eq!(r.status(), 202);
     let location = r.headers()["location"].to_str().unwrap().to_string();
-    let events = client
-        .get(format!("{base}{location}/events"))
-        .send()
-        .await
-        .unwrap();
-    assert!(
-        events.headers()["content-type"]
-            .to_str()
-            .unwrap()
-            .starts_with("text/event-stream")
-    );
+    let events = client.get(format!("{base}{location}/events")).send().await.unwrap();
+    assert!(events.headers()["content-type"].to_str().unwrap().starts_with("text/event-stream"));
     let mut text = String::new();
     let mut stream = events.bytes_stream();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
@@ -696,10 +456,7 @@ async fn events_stream_progress_to_completion_over_a_real_socket() {
     assert!(text.contains("event: completed"), "{text}");
     let last = text.lines().rfind(|l| l.starts_with("data:")).unwrap();
     let progress: Value = serde_json::from_str(last.trim_start_matches("data:").trim()).unwrap();
-    assert_eq!(
-        progress,
-        json!({"done": 8, "total": 8, "state": "completed"})
-    );
+    assert_eq!(progress, json!({"done": 8, "total": 8, "state": "completed"}));
     stop.send(()).unwrap();
     server.await.unwrap().unwrap();
 }
@@ -707,10 +464,7 @@ async fn events_stream_progress_to_completion_over_a_real_socket() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn shutdown_finishes_work_in_flight_and_closes_event_streams() {
     use futures_util::StreamExt;
-    let state = AppState::new(ServeConfig {
-        grace_period_s: 1.0,
-        ..config()
-    });
+    let state = AppState::new(ServeConfig { grace_period_s: 1.0, ..config() });
     let (base, stop, server) = listen(state.clone()).await;
     let client = reqwest::Client::new();
     let specs: Vec<Value> = (0..200).map(|_| short(20.0)).collect();
@@ -721,11 +475,7 @@ async fn shutdown_finishes_work_in_flight_and_closes_event_streams() {
         .await
         .unwrap();
     let location = r.headers()["location"].to_str().unwrap().to_string();
-    let events = client
-        .get(format!("{base}{location}/events"))
-        .send()
-        .await
-        .unwrap();
+    let events = client.get(format!("{base}{location}/events")).send().await.unwrap();
     let in_flight = {
         let client = client.clone();
         let url = format!("{base}/v1/simulations");
@@ -738,27 +488,15 @@ async fn shutdown_finishes_work_in_flight_and_closes_event_streams() {
     // The in-flight request is answered, the event stream ends, the server returns.
     let answered = in_flight.await.unwrap();
     assert_eq!(answered.status(), 200);
-    let body: Vec<_> = tokio::time::timeout(
-        Duration::from_secs(10),
-        events.bytes_stream().collect::<Vec<_>>(),
-    )
-    .await
-    .expect("stream closed");
+    let body: Vec<_> =
+        tokio::time::timeout(Duration::from_secs(10), events.bytes_stream().collect::<Vec<_>>())
+            .await
+            .expect("stream closed");
     assert!(!body.is_empty());
     let waited = Instant::now();
-    tokio::time::timeout(Duration::from_secs(30), server)
-        .await
-        .expect("server stopped")
-        .unwrap()
-        .unwrap();
-    assert!(
-        waited.elapsed() < Duration::from_secs(15),
-        "the grace period bounds the wait"
-    );
-    assert!(
-        client.get(format!("{base}/healthz")).send().await.is_err(),
-        "no new connections after shutdown"
-    );
+    tokio::time::timeout(Duration::from_secs(30), server).await.expect("server stopped").unwrap().unwrap();
+    assert!(waited.elapsed() < Duration::from_secs(15), "the grace period bounds the wait");
+    assert!(client.get(format!("{base}/healthz")).send().await.is_err(), "no new connections after shutdown");
     // The long job could not finish in the grace period: its remaining runs were cancelled.
     let job = state.jobs.list(0, 1).0.remove(0);
     assert_eq!(job.progress().state, torquelab::jobs::JobState::Cancelled);
@@ -767,11 +505,7 @@ async fn shutdown_finishes_work_in_flight_and_closes_event_streams() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn fifty_concurrent_clients_get_a_result_or_503_and_none_is_lost() {
-    let state = AppState::new(ServeConfig {
-        workers: Some(2),
-        max_queued_sync: 8,
-        ..config()
-    });
+    let state = AppState::new(ServeConfig { workers: Some(2), max_queued_sync: 8, ..config() });
     let (base, stop, server) = listen(state).await;
     let client = reqwest::Client::new();
     let tasks: Vec<_> = (0..50)
@@ -794,9 +528,7 @@ async fn fifty_concurrent_clients_get_a_result_or_503_and_none_is_lost() {
         match status {
             200 => {
                 ok += 1;
-                let q0 = body["resolved"]["spec"]["initial_state"]["q"][0]
-                    .as_f64()
-                    .unwrap();
+                let q0 = body["resolved"]["spec"]["initial_state"]["q"][0].as_f64().unwrap();
                 assert!(
                     (q0 - (1.0 + i as f64 * 0.01)).abs() < 1e-12,
                     "client {i} got another client's answer"

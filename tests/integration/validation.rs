@@ -6,15 +6,11 @@ use torquelab::spec::*;
 use crate::common::*;
 
 fn problems(spec: &SimulationSpec) -> Vec<Problem> {
-    sim::prepare(spec, &Limits::default())
-        .err()
-        .unwrap_or_default()
+    sim::prepare(spec, &Limits::default()).err().unwrap_or_default()
 }
 
 fn has(problems: &[Problem], pointer: &str, text: &str) -> bool {
-    problems
-        .iter()
-        .any(|p| p.pointer == pointer && p.message.contains(text))
+    problems.iter().any(|p| p.pointer == pointer && p.message.contains(text))
 }
 
 fn actual(spec: &mut SimulationSpec) -> &mut TwoLinkParams {
@@ -31,22 +27,11 @@ fn every_problem_is_reported_at_once() {
     spec.simulation.dt = 0.0;
     spec.initial_state.q = vec![1.0];
     let p = problems(&spec);
-    assert!(
-        has(&p, "/robot/actual/m2", "mass must be positive, got -1"),
-        "{p:?}"
-    );
-    assert!(has(
-        &p,
-        "/robot/actual/l1",
-        "length must be positive, got 0"
-    ));
+    assert!(has(&p, "/robot/actual/m2", "mass must be positive, got -1"), "{p:?}");
+    assert!(has(&p, "/robot/actual/l1", "length must be positive, got 0"));
     assert!(has(&p, "/robot/actual/i1", "positive definite"));
     assert!(has(&p, "/simulation/dt", "time step must be positive"));
-    assert!(has(
-        &p,
-        "/initial_state/q",
-        "one value per joint (2), got 1"
-    ));
+    assert!(has(&p, "/initial_state/q", "one value per joint (2), got 1"));
     assert_eq!(p.len(), 5, "{p:?}");
     let shown = p[0].to_string();
     assert_eq!(shown, "/robot/actual/m2: mass must be positive, got -1");
@@ -69,23 +54,10 @@ fn too_many_steps_are_refused_with_the_limit_named() {
     let mut spec = preset("paper-case-1");
     spec.simulation.dt = 1e-7;
     let p = problems(&spec);
-    assert!(
-        has(&p, "/simulation/dt", "exceeds the limit of 5000000 steps"),
-        "{p:?}"
-    );
-    let tight = Limits {
-        max_steps: 1000,
-        ..Limits::default()
-    };
+    assert!(has(&p, "/simulation/dt", "exceeds the limit of 5000000 steps"), "{p:?}");
+    let tight = Limits { max_steps: 1000, ..Limits::default() };
     let p = sim::prepare(&preset("paper-case-1"), &tight).err().unwrap();
-    assert!(
-        has(
-            &p,
-            "/simulation/dt",
-            "20000 steps exceeds the limit of 1000"
-        ),
-        "{p:?}"
-    );
+    assert!(has(&p, "/simulation/dt", "20000 steps exceeds the limit of 1000"), "{p:?}");
 }
 
 #[test]
@@ -96,15 +68,10 @@ fn wrong_vector_lengths_are_refused_everywhere() {
         riccati_q: RiccatiQ::Diagonal(vec![15.0; 2]),
         ..CtcFuzzySpec::default()
     });
-    spec.disturbances.push(DisturbanceSpec::Viscous {
-        coefficient: vec![1.0, 2.0, 3.0],
-    });
+    spec.disturbances.push(DisturbanceSpec::Viscous { coefficient: vec![1.0, 2.0, 3.0] });
     spec.simulation.torque_limit = Some(vec![1.0]);
     let p = problems(&spec);
-    assert!(
-        has(&p, "/controller/gamma", "one value per joint (2), got 4"),
-        "{p:?}"
-    );
+    assert!(has(&p, "/controller/gamma", "one value per joint (2), got 4"), "{p:?}");
     assert!(has(&p, "/controller/riccati_q/diagonal", "got 2"));
     assert!(has(&p, "/disturbances/1/coefficient", "got 3"));
     assert!(has(&p, "/simulation/torque_limit", "got 1"));
@@ -120,8 +87,7 @@ fn q_without_a_riccati_solution_is_refused_before_running() {
     assert_eq!(p.len(), 1);
     assert_eq!(p[0].pointer, "/controller/riccati_q");
     assert!(
-        p[0].message.contains("Q = diag(30, 30, 30, 30)")
-            && p[0].message.contains("imaginary axis"),
+        p[0].message.contains("Q = diag(30, 30, 30, 30)") && p[0].message.contains("imaginary axis"),
         "{}",
         p[0].message
     );
@@ -132,15 +98,8 @@ fn fuzzy_settings_are_checked() {
     let mut spec = preset("paper-case-3");
     spec.controller = ControllerSpec::CtcFuzzy(CtcFuzzySpec {
         sets: vec![
-            MembershipSpec::Gaussian {
-                centre: 0.0,
-                width: 0.0,
-            },
-            MembershipSpec::Triangular {
-                left: 1.0,
-                peak: 0.0,
-                right: 2.0,
-            },
+            MembershipSpec::Gaussian { centre: 0.0, width: 0.0 },
+            MembershipSpec::Triangular { left: 1.0, peak: 0.0, right: 2.0 },
         ],
         rules: RuleStructure::ProductGrid,
         inputs: vec![
@@ -163,16 +122,9 @@ fn fuzzy_settings_are_checked() {
         ..CtcFuzzySpec::default()
     });
     let p = problems(&spec);
-    assert!(
-        has(&p, "/controller/sets/0/width", "must be positive"),
-        "{p:?}"
-    );
+    assert!(has(&p, "/controller/sets/0/width", "must be positive"), "{p:?}");
     assert!(has(&p, "/controller/sets/1", "left < peak < right"));
-    assert!(has(
-        &p,
-        "/controller/rules",
-        "65536 rules exceed the limit of 20000"
-    ));
+    assert!(has(&p, "/controller/rules", "65536 rules exceed the limit of 20000"));
     assert!(has(&p, "/controller/initial_weights", "needs 2 rows"));
     assert!(has(&p, "/controller/riccati_q/full", "symmetric"));
 }
@@ -185,32 +137,16 @@ fn json_errors_name_the_field() {
             "/robot/actual/mass3",
             "unknown field",
         ),
-        (
-            r#"{"simulation": {"dt": "fast"}}"#,
-            "/simulation/dt",
-            "invalid type",
-        ),
-        (
-            r#"{"controller": {"type": "lqr"}}"#,
-            "/controller/type",
-            "unknown variant `lqr`",
-        ),
+        (r#"{"simulation": {"dt": "fast"}}"#, "/simulation/dt", "invalid type"),
+        (r#"{"controller": {"type": "lqr"}}"#, "/controller/type", "unknown variant `lqr`"),
         (
             r#"{"disturbances": [{"type": "viscous", "coefficient": [1, 2], "extra": 1}]}"#,
             "/disturbances/0/extra",
             "unknown field",
         ),
-        (
-            r#"{"record": {"series": ["q", "torque"]}}"#,
-            "/record/series/1",
-            "unknown variant",
-        ),
+        (r#"{"record": {"series": ["q", "torque"]}}"#, "/record/series/1", "unknown variant"),
         (r#"{"simulatoin": {}}"#, "/simulatoin", "unknown field"),
-        (
-            r#"{"simulation": {"dt": 1e999}}"#,
-            "/simulation/dt",
-            "out of range",
-        ),
+        (r#"{"simulation": {"dt": 1e999}}"#, "/simulation/dt", "out of range"),
     ];
     for (json, pointer, text) in cases {
         let p = parse_spec(json).expect_err(json);
@@ -235,10 +171,7 @@ fn sampling_periods_must_align_with_dt() {
     spec.simulation.control_period = Some(0.0025);
     spec.record.period = Some(0.0015);
     let p = problems(&spec);
-    assert!(
-        has(&p, "/simulation/control_period", "whole multiple"),
-        "{p:?}"
-    );
+    assert!(has(&p, "/simulation/control_period", "whole multiple"), "{p:?}");
     assert!(has(&p, "/record/period", "whole multiple"));
     spec.simulation.control_period = Some(0.003);
     spec.record.period = Some(0.005);

@@ -19,13 +19,10 @@ enum Membership {
 impl Membership {
     fn from_spec(spec: &MembershipSpec) -> Self {
         match *spec {
-            MembershipSpec::Gaussian { centre, width } => Membership::Gaussian {
-                centre,
-                inv_width: 1.0 / width,
-            },
-            MembershipSpec::Triangular { left, peak, right } => {
-                Membership::Triangular { left, peak, right }
+            MembershipSpec::Gaussian { centre, width } => {
+                Membership::Gaussian { centre, inv_width: 1.0 / width }
             }
+            MembershipSpec::Triangular { left, peak, right } => Membership::Triangular { left, peak, right },
         }
     }
 
@@ -37,11 +34,7 @@ impl Membership {
                 -u * u
             }
             Membership::Triangular { left, peak, right } => {
-                let mu = if z <= peak {
-                    (z - left) / (peak - left)
-                } else {
-                    (right - z) / (right - peak)
-                };
+                let mu = if z <= peak { (z - left) / (peak - left) } else { (right - z) / (right - peak) };
                 if mu > 0.0 { mu.ln() } else { f64::NEG_INFINITY }
             }
         }
@@ -83,8 +76,7 @@ impl UniformGrid {
         let spacing = params[1].0 - c0;
         let uniform = spacing > 0.0
             && params.iter().enumerate().all(|(k, &(c, w))| {
-                w == inv_width
-                    && (c - (c0 + k as f64 * spacing)).abs() <= 1e-12 * spacing.max(c.abs())
+                w == inv_width && (c - (c0 + k as f64 * spacing)).abs() <= 1e-12 * spacing.max(c.abs())
             });
         let step = spacing * inv_width;
         uniform.then_some(Self {
@@ -112,11 +104,7 @@ impl UniformGrid {
         let ln_top = -offset * offset - top;
         out[nearest] = if ln_top == 0.0 { 1.0 } else { ln_top.exp() };
         let interior = nearest > 0 && nearest + 1 < self.count;
-        let mut up = if nearest + 1 < self.count {
-            (2.0 * offset * d - d * d).exp()
-        } else {
-            0.0
-        };
+        let mut up = if nearest + 1 < self.count { (2.0 * offset * d - d * d).exp() } else { 0.0 };
         let mut down = if interior && 2.0 * d * d < 700.0 {
             self.ratio_decay / up
         } else if nearest > 0 {
@@ -158,34 +146,17 @@ pub struct BasisWorkspace {
 
 impl FuzzyBasis {
     /// A basis from per-input membership sets.
-    pub fn new(
-        sets: &[&[MembershipSpec]],
-        rules: RuleStructure,
-        normalisation: Normalisation,
-    ) -> Self {
-        let sets: Vec<Vec<Membership>> = sets
-            .iter()
-            .map(|s| s.iter().map(Membership::from_spec).collect())
-            .collect();
+    pub fn new(sets: &[&[MembershipSpec]], rules: RuleStructure, normalisation: Normalisation) -> Self {
+        let sets: Vec<Vec<Membership>> =
+            sets.iter().map(|s| s.iter().map(Membership::from_spec).collect()).collect();
         let total_sets = sets.iter().map(Vec::len).sum();
         let size = match rules {
             RuleStructure::SingleAntecedent => total_sets,
             RuleStructure::ProductGrid => sets.iter().map(Vec::len).product(),
         };
         let fast = rules == RuleStructure::SingleAntecedent && normalisation != Normalisation::None;
-        let grids = if fast {
-            sets.iter().map(|s| UniformGrid::detect(s)).collect()
-        } else {
-            None
-        };
-        Self {
-            sets,
-            rules,
-            normalisation,
-            size,
-            total_sets,
-            grids,
-        }
+        let grids = if fast { sets.iter().map(|s| UniformGrid::detect(s)).collect() } else { None };
+        Self { sets, rules, normalisation, size, total_sets, grids }
     }
 
     /// The same basis evaluated set by set, without the uniform-grid recurrence
@@ -207,10 +178,7 @@ impl FuzzyBasis {
 
     /// Scratch space sized for this basis.
     pub fn workspace(&self) -> BasisWorkspace {
-        BasisWorkspace {
-            ln_mu: vec![0.0; self.total_sets],
-            nearest: vec![(0, 0.0); self.sets.len()],
-        }
+        BasisWorkspace { ln_mu: vec![0.0; self.total_sets], nearest: vec![(0, 0.0); self.sets.len()] }
     }
 
     /// Writes xi(z) (length N) into `xi`. Finite for every finite z.
@@ -231,13 +199,7 @@ impl FuzzyBasis {
         }
     }
 
-    fn evaluate_grids(
-        &self,
-        grids: &[UniformGrid],
-        z: &[f64],
-        ws: &mut BasisWorkspace,
-        xi: &mut [f64],
-    ) {
+    fn evaluate_grids(&self, grids: &[UniformGrid], z: &[f64], ws: &mut BasisWorkspace, xi: &mut [f64]) {
         let global = self.normalisation == Normalisation::Global;
         let mut top = f64::NEG_INFINITY;
         for ((g, &zi), near) in grids.iter().zip(z).zip(ws.nearest.iter_mut()) {
@@ -290,11 +252,7 @@ impl FuzzyBasis {
                 let chunk = &mut ln_mu[start..end];
                 let lse = log_sum_exp(chunk);
                 for l in chunk.iter_mut() {
-                    *l = if lse.is_finite() {
-                        *l - lse
-                    } else {
-                        f64::NEG_INFINITY
-                    };
+                    *l = if lse.is_finite() { *l - lse } else { f64::NEG_INFINITY };
                 }
                 start = end;
             }
@@ -386,9 +344,7 @@ mod tests {
     fn the_uniform_grid_recurrence_equals_the_set_by_set_evaluation() {
         let mut rng_state = 12345u64;
         let mut next = || {
-            rng_state = rng_state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            rng_state = rng_state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (rng_state >> 11) as f64 / (1u64 << 53) as f64
         };
         for norm in [Normalisation::Global, Normalisation::PerInput] {
@@ -403,10 +359,7 @@ mod tests {
                 let (a, b) = (eval(&fast, &z), eval(&slow, &z));
                 for (x, y) in a.iter().zip(&b) {
                     // the set-by-set path flushes terms below e^-60 of the largest to zero
-                    assert!(
-                        (x - y).abs() <= 1e-13 * y + 1e-25,
-                        "{norm:?} {z:?}: {x} vs {y}"
-                    );
+                    assert!((x - y).abs() <= 1e-13 * y + 1e-25, "{norm:?} {z:?}: {x} vs {y}");
                 }
             }
         }
@@ -418,10 +371,7 @@ mod tests {
         assert_eq!(b.size(), 30);
         for z in INPUTS {
             let xi = eval(&b, &z);
-            assert!(
-                xi.iter().all(|v| v.is_finite() && *v >= 0.0),
-                "{z:?}: {xi:?}"
-            );
+            assert!(xi.iter().all(|v| v.is_finite() && *v >= 0.0), "{z:?}: {xi:?}");
             assert!((xi.iter().sum::<f64>() - 1.0).abs() < 1e-12, "{z:?}");
         }
     }
@@ -432,9 +382,7 @@ mod tests {
         let z = INPUTS[0];
         let mu: Vec<f64> = z
             .iter()
-            .flat_map(|&zi| {
-                [-2.0, -1.0, 0.0, 1.0, 2.0].map(|c: f64| (-((zi - c) / 0.5f64).powi(2)).exp())
-            })
+            .flat_map(|&zi| [-2.0, -1.0, 0.0, 1.0, 2.0].map(|c: f64| (-((zi - c) / 0.5f64).powi(2)).exp()))
             .collect();
         let total: f64 = mu.iter().sum();
         for (a, m) in eval(&b, &z).iter().zip(&mu) {
@@ -484,23 +432,11 @@ mod tests {
     #[test]
     fn triangular_sets_with_no_rule_firing_give_zero_not_nan() {
         let sets = vec![
-            MembershipSpec::Triangular {
-                left: -1.0,
-                peak: 0.0,
-                right: 1.0,
-            },
-            MembershipSpec::Triangular {
-                left: 0.0,
-                peak: 1.0,
-                right: 2.0,
-            },
+            MembershipSpec::Triangular { left: -1.0, peak: 0.0, right: 1.0 },
+            MembershipSpec::Triangular { left: 0.0, peak: 1.0, right: 2.0 },
         ];
         let per: Vec<&[MembershipSpec]> = vec![sets.as_slice(), sets.as_slice()];
-        for norm in [
-            Normalisation::Global,
-            Normalisation::PerInput,
-            Normalisation::None,
-        ] {
+        for norm in [Normalisation::Global, Normalisation::PerInput, Normalisation::None] {
             for rules in [RuleStructure::SingleAntecedent, RuleStructure::ProductGrid] {
                 let b = FuzzyBasis::new(&per, rules, norm);
                 let xi = eval(&b, &[10.0, -10.0]);

@@ -46,9 +46,7 @@ pub struct FuzzyWorkspace {
 impl FuzzyCompensator {
     /// Builds a validated spec for `n` joints; fails when eq. (22) has no solution.
     pub fn new(spec: &CtcFuzzySpec, n: usize) -> Result<Self, RiccatiError> {
-        let sets: Vec<_> = (0..spec.input_count(n))
-            .map(|i| spec.sets_of_input(i))
-            .collect();
+        let sets: Vec<_> = (0..spec.input_count(n)).map(|i| spec.sets_of_input(i)).collect();
         let basis = FuzzyBasis::new(&sets, spec.rules, spec.normalisation);
         let riccati = riccati::solve(&spec.kp, &spec.kv, &q_matrix(&spec.riccati_q, n))?;
         let adaptation_rate = spec
@@ -65,10 +63,8 @@ impl FuzzyCompensator {
             None => vec![0.0; n * size],
         };
         let m = 2 * n;
-        let bt_p = (0..n)
-            .flat_map(|i| (0..m).map(move |k| (i, k)))
-            .map(|(i, k)| riccati.p[(n + i, k)])
-            .collect();
+        let bt_p =
+            (0..n).flat_map(|i| (0..m).map(move |k| (i, k))).map(|(i, k)| riccati.p[(n + i, k)]).collect();
         Ok(Self {
             bt_p,
             basis,
@@ -132,10 +128,7 @@ impl FuzzyCompensator {
         }
         for i in 0..n {
             let gain = self.adaptation_rate[i] * ws.s[i];
-            let (w_row, dw_row) = (
-                &w[i * size..(i + 1) * size],
-                &mut dw[i * size..(i + 1) * size],
-            );
+            let (w_row, dw_row) = (&w[i * size..(i + 1) * size], &mut dw[i * size..(i + 1) * size]);
             for ((d, xi), wij) in dw_row.iter_mut().zip(&ws.xi).zip(w_row) {
                 *d = gain * xi - self.sigma * wij;
             }
@@ -149,9 +142,7 @@ impl FuzzyCompensator {
     pub fn lyapunov(&self, x: &[f64]) -> f64 {
         let p = &self.riccati.p;
         let m = x.len();
-        (0..m)
-            .map(|i| x[i] * (0..m).map(|k| p[(i, k)] * x[k]).sum::<f64>())
-            .sum()
+        (0..m).map(|i| x[i] * (0..m).map(|k| p[(i, k)] * x[k]).sum::<f64>()).sum()
     }
 }
 
