@@ -35,7 +35,7 @@ enum Command {
         /// Print this preset's full spec.
         name: Option<String>,
     },
-    /// Start the HTTP service (REST API, dashboard, OpenAPI docs at /docs).
+    /// Start the HTTP service (REST API; OpenAPI docs and Swagger UI at /docs).
     Serve(torquelab::http::ServeConfig),
     /// Run a sweep, Monte Carlo study or batch (locally or on --server) and gate on its metrics.
     Sweep(sweep::SweepArgs),

@@ -1,6 +1,7 @@
 //! The integration test binary: one binary, one module per area.
 
 mod allocations;
+mod cli;
 mod common;
 mod controllers;
 mod convergence;

@@ -1,0 +1,199 @@
+//! The command line and the README, run as a user would: the real binary,
+//! a real server, the README's own commands.
+
+use std::io::Write;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_torquelab");
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn torquelab(args: &[&str]) -> std::process::Output {
+    Command::new(BIN).args(args).current_dir(ROOT).output().unwrap()
+}
+
+#[test]
+fn run_prints_json_or_csv_and_refuses_bad_specs_with_pointers() {
+    let out = torquelab(&["run", "--preset", "paper-case-1"]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["status"], "completed");
+    let out = torquelab(&["run", "--preset", "paper-case-2", "--format", "csv"]);
+    assert!(String::from_utf8(out.stdout).unwrap().starts_with("t,q_1,q_2"));
+    let mut child = Command::new(BIN)
+        .args(["run", "-"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(br#"{"simulation": {"dt": -1}, "initial_state": {"q": [1]}}"#)
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("/simulation/dt: time step must be positive, got -1"), "{err}");
+    assert!(err.contains("/initial_state/q:"), "{err}");
+    let out = torquelab(&["run", "--preset", "nope"]);
+    assert_eq!(out.status.code(), Some(1));
+    let out = torquelab(&["presets"]);
+    assert!(String::from_utf8(out.stdout).unwrap().contains("paper-case-3-reproduced"));
+}
+
+#[test]
+fn sweep_gates_exit_non_zero_naming_each_failing_run_and_write_reports() {
+    let dir = std::env::temp_dir().join(format!("torquelab-sweep-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let junit = dir.join("report.xml");
+    let csv = dir.join("runs.csv");
+    let out = torquelab(&[
+        "sweep",
+        "examples/sweeps/gamma-grid.json",
+        "--fail-if",
+        "rms_error_tail[1] > 0.05",
+        "--junit",
+        junit.to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains(
+            "FAIL run 0 (/controller/gamma/0 = 1, /controller/gamma/1 = 3): rms_error_tail[1] = 0.1"
+        ),
+        "{err}"
+    );
+    assert!(!err.contains("FAIL run 7"), "run 7 meets the gate: {err}");
+    let xml = std::fs::read_to_string(&junit).unwrap();
+    assert!(xml.contains("tests=\"8\"") && xml.contains("<failure"));
+    let table = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(table.lines().count(), 9);
+    assert!(table.starts_with("run,/controller/gamma/0,/controller/gamma/1,state,message,rms_error_1"));
+    let ok = torquelab(&["sweep", "examples/sweeps/gamma-grid.json", "--fail-if", "rms_error_tail > 1"]);
+    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+struct Server {
+    child: Child,
+    port: u16,
+}
+
+impl Server {
+    fn start(extra: &[&str]) -> Self {
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let listen = format!("127.0.0.1:{port}");
+        let child = Command::new(BIN)
+            .args(["serve", "--listen", &listen, "--workers", "2", "--grace-period-s", "5"])
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while reqwest::blocking::get(format!("http://{listen}/healthz")).is_err() {
+            assert!(Instant::now() < deadline, "server did not start");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Self { child, port }
+    }
+
+    fn terminate(mut self) -> std::process::ExitStatus {
+        Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status().unwrap();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(Instant::now() < deadline, "server ignored SIGTERM");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+/// The ```sh blocks of the README, in order.
+fn readme_examples() -> Vec<String> {
+    let text = std::fs::read_to_string(format!("{ROOT}/README.md")).unwrap();
+    let mut blocks = Vec::new();
+    let mut current: Option<String> = None;
+    for line in text.lines() {
+        match (&mut current, line.trim_start()) {
+            (None, "```sh") => current = Some(String::new()),
+            (Some(block), "```") => {
+                blocks.push(std::mem::take(block));
+                current = None;
+            }
+            (Some(block), _) => {
+                block.push_str(line);
+                block.push('\n');
+            }
+            _ => {}
+        }
+    }
+    blocks
+}
+
+#[test]
+fn the_readme_examples_work_as_written_against_a_live_server() {
+    let server = Server::start(&[]);
+    let dir = std::env::temp_dir().join(format!("torquelab-readme-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let blocks = readme_examples();
+    assert_eq!(blocks.len(), 5, "README examples changed: update the expectations below");
+    let expectations = [
+        vec!["\"status\":\"completed\"", "\"rms_error_tail\""],
+        vec!["t,q_1,q_2"],
+        vec!["/robot/actual/m1", "mass must be positive, got -1", "\"status\":422"],
+        vec!["event: completed", "\"summary\"", "t,e_1,e_2"],
+        vec!["run", "state"],
+    ];
+    for (block, expect) in blocks.iter().zip(expectations) {
+        let script = block
+            .replace("localhost:8080", &format!("localhost:{}", server.port))
+            .replace("127.0.0.1:8080", &format!("127.0.0.1:{}", server.port))
+            .replace("cargo run --release --", BIN)
+            .replace("sweep-report.xml", dir.join("sweep-report.xml").to_str().unwrap());
+        let out = Command::new("bash")
+            .args(["-euo", "pipefail", "-c", &script])
+            .current_dir(ROOT)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "README example failed:\n{block}\nstdout: {stdout}\nstderr: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        for e in expect {
+            assert!(stdout.contains(e), "README example\n{block}\nprinted no {e:?}:\n{stdout}");
+        }
+    }
+    assert!(std::fs::read_to_string(dir.join("sweep-report.xml")).unwrap().contains("<testsuite"));
+    std::fs::remove_dir_all(dir).unwrap();
+    let status = server.terminate();
+    assert!(status.success(), "SIGTERM must end the server cleanly: {status:?}");
+}
+
+#[test]
+fn sigterm_lets_a_running_request_finish() {
+    let server = Server::start(&[]);
+    let url = format!("http://127.0.0.1:{}/v1/simulations", server.port);
+    let request = std::thread::spawn(move || {
+        reqwest::blocking::Client::new()
+            .post(url)
+            .header("content-type", "application/json")
+            .body(r#"{"disturbances": [{"type": "paper"}], "simulation": {"t_end": 200}, "record": {"every": 1000}}"#)
+            .send()
+            .unwrap()
+            .status()
+    });
+    std::thread::sleep(Duration::from_millis(150));
+    let status = server.terminate();
+    assert!(status.success());
+    assert_eq!(request.join().unwrap(), 200, "the in-flight run was answered");
+}
