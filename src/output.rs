@@ -5,20 +5,28 @@ use crate::spec::SeriesName;
 
 /// The recorded series as CSV: a header `t,q_1,q_2,...` then one row per sample.
 /// Per-joint series become one column per joint (1-based); the metrics are not included.
+/// Numbers are written in their shortest round-trip form (ryu). Column names need
+/// no quoting, so rows are written directly rather than through a CSV writer.
 pub fn series_csv(result: &SimulationResult) -> String {
     let columns = columns(&result.series);
-    let mut w = csv::Writer::from_writer(Vec::with_capacity(result.series.t.len() * columns.len() * 12));
-    let header: Vec<&str> =
-        std::iter::once("t").chain(columns.iter().map(|(name, _)| name.as_str())).collect();
-    w.write_record(&header).expect("writing to memory");
-    let mut row: Vec<String> = Vec::with_capacity(header.len());
-    for (k, t) in result.series.t.iter().enumerate() {
-        row.clear();
-        row.push(t.to_string());
-        row.extend(columns.iter().map(|(_, col)| col[k].to_string()));
-        w.write_record(&row).expect("writing to memory");
+    let rows = result.series.t.len();
+    let mut out = String::with_capacity((rows + 1) * (columns.len() + 1) * 20);
+    out.push('t');
+    for (name, _) in &columns {
+        out.push(',');
+        out.push_str(name);
     }
-    String::from_utf8(w.into_inner().expect("flushing to memory")).expect("CSV of numbers is UTF-8")
+    out.push('\n');
+    let mut number = ryu::Buffer::new();
+    for (k, t) in result.series.t.iter().enumerate() {
+        out.push_str(number.format(*t));
+        for (_, col) in &columns {
+            out.push(',');
+            out.push_str(number.format(col[k]));
+        }
+        out.push('\n');
+    }
+    out
 }
 
 fn columns(series: &Series) -> Vec<(String, &Vec<f64>)> {
@@ -33,4 +41,23 @@ fn columns(series: &Series) -> Vec<(String, &Vec<f64>)> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn csv_numbers_read_back_exactly() {
+        let mut spec = crate::presets::find("paper-case-2").unwrap().spec;
+        spec.simulation.t_end = 1.0;
+        let r = crate::sim::simulate(&spec, &crate::spec::Limits::default()).unwrap();
+        let csv = super::series_csv(&r);
+        let mut reader = csv::Reader::from_reader(csv.as_bytes());
+        let headers = reader.headers().unwrap().clone();
+        let q1 = headers.iter().position(|h| h == "q_1").unwrap();
+        for (k, row) in reader.records().enumerate() {
+            let row = row.unwrap();
+            assert_eq!(row[0].parse::<f64>().unwrap(), r.series.t[k]);
+            assert_eq!(row[q1].parse::<f64>().unwrap(), r.series.q.as_ref().unwrap()[0][k]);
+        }
+    }
 }

@@ -39,6 +39,12 @@ enum Command {
     Serve(torquelab::http::ServeConfig),
     /// Run a sweep, Monte Carlo study or batch (locally or on --server) and gate on its metrics.
     Sweep(sweep::SweepArgs),
+    /// Exit 0 when a torquelab server answers GET /healthz (for container health checks).
+    Healthcheck {
+        /// The server's base URL.
+        #[arg(long, env = "TORQUELAB_HEALTHCHECK_URL", default_value = "http://127.0.0.1:8080")]
+        url: String,
+    },
     /// Print the service's OpenAPI document.
     Openapi,
     /// Regenerate docs/reproduction.md and its figures from simulations.
@@ -88,6 +94,7 @@ pub fn main() -> ExitCode {
         Command::Sweep(args) => {
             sweep::run(args).map(|passed| if passed { ExitCode::SUCCESS } else { ExitCode::FAILURE })
         }
+        Command::Healthcheck { url } => healthcheck(&url),
         Command::Openapi => {
             println!("{}", torquelab::http::openapi().to_pretty_json().expect("the document serialises"));
             Ok(ExitCode::SUCCESS)
@@ -200,6 +207,12 @@ fn serve(config: torquelab::http::ServeConfig) -> anyhow::Result<ExitCode> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     runtime.block_on(torquelab::http::serve(config)).context("serving")?;
     Ok(ExitCode::SUCCESS)
+}
+
+fn healthcheck(url: &str) -> anyhow::Result<ExitCode> {
+    let client = reqwest::blocking::Client::builder().timeout(std::time::Duration::from_secs(3)).build()?;
+    let response = client.get(format!("{}/healthz", url.trim_end_matches('/'))).send()?;
+    Ok(if response.status().is_success() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
 
 fn list_presets(name: Option<String>) -> anyhow::Result<ExitCode> {

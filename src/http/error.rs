@@ -136,15 +136,15 @@ impl IntoResponse for ApiError {
     }
 }
 
-/// Turns any error response that is not already a problem document (axum's
-/// 404 and 405, tower-http's 413, ...) into one, keeping its status and headers.
+/// Turns plain error responses (axum's 405, body-limit 413, ...) into problem
+/// documents, keeping their status and headers.
 pub async fn problem_for_plain_errors(response: Response) -> Response {
     let status = response.status();
-    let is_problem = response
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .is_some_and(|v| v.as_bytes().starts_with(PROBLEM_JSON.as_bytes()));
-    if !(status.is_client_error() || status.is_server_error()) || is_problem {
+    // Only bodies without a type or in plain text are rewritten; a JSON body (a
+    // problem document, or /readyz's 503) is already what the client expects.
+    let plain =
+        response.headers().get(header::CONTENT_TYPE).is_none_or(|v| v.as_bytes().starts_with(b"text/plain"));
+    if !(status.is_client_error() || status.is_server_error()) || !plain {
         return response;
     }
     let (parts, body) = response.into_parts();

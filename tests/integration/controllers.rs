@@ -293,3 +293,43 @@ fn recording_is_decimated_and_limited_to_the_requested_series() {
     assert_eq!(lines.next().unwrap(), "t,e_1,e_2,w_hat_norm");
     assert_eq!(lines.count(), 201);
 }
+
+#[test]
+fn robust_modifications_bound_the_weights() {
+    let base = {
+        let mut s = preset("paper-case-3-reproduced");
+        s.record.series = vec![SeriesName::WHatNorm];
+        s
+    };
+    let free = run(&base);
+    let peak = |r: &torquelab::sim::SimulationResult| {
+        r.series.w_hat_norm.as_ref().unwrap().iter().fold(0.0f64, |a, b| a.max(*b))
+    };
+    let unbounded = peak(&free);
+    assert!(unbounded > 20.0, "{unbounded}");
+    let with = |f: &dyn Fn(&mut CtcFuzzySpec)| {
+        let mut s = base.clone();
+        if let ControllerSpec::CtcFuzzy(c) = &mut s.controller {
+            f(c);
+        }
+        run(&s)
+    };
+    let projected = with(&|c| c.projection_radius = Some(10.0));
+    assert!(peak(&projected) <= 10.0 + 0.05, "projection let ||W|| reach {}", peak(&projected));
+    let leaky = with(&|c| c.sigma = Some(1.0));
+    assert!(peak(&leaky) < 0.8 * unbounded, "sigma-modification: {} vs {unbounded}", peak(&leaky));
+}
+
+#[test]
+fn the_gamma_convention_scales_the_adaptation() {
+    let mut inverse = preset("paper-case-3");
+    inverse.simulation.t_end = 1.0;
+    let mut rate = inverse.clone();
+    if let ControllerSpec::CtcFuzzy(c) = &mut rate.controller {
+        c.gamma_convention = GammaConvention::Rate;
+    }
+    let (a, b) = (run(&inverse), run(&rate));
+    // In the first samples (before the loop reacts) W_hat grows 81 times faster with Gamma = 9 as a rate.
+    let (wa, wb) = (a.series.w_hat_norm.as_ref().unwrap()[1], b.series.w_hat_norm.as_ref().unwrap()[1]);
+    assert!((wb / wa - 81.0).abs() < 1.0, "ratio {}", wb / wa);
+}

@@ -546,3 +546,87 @@ async fn fifty_concurrent_clients_get_a_result_or_503_and_none_is_lost() {
     stop.send(()).unwrap();
     server.await.unwrap().unwrap();
 }
+
+#[tokio::test]
+async fn draining_turns_readiness_and_new_work_away() {
+    let state = AppState::new(config());
+    assert_eq!(get(&state, "/readyz").await.status, 200);
+    state.begin_shutdown();
+    let r = get(&state, "/readyz").await;
+    assert_eq!(r.status, 503);
+    assert_eq!(r.json()["status"], "draining");
+    assert_eq!(get(&state, "/healthz").await.status, 200, "still alive while draining");
+    post_json(&state, "/v1/simulations", &short(0.1)).await.problem(503);
+    post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": [short(0.1)]})).await.problem(503);
+}
+
+#[tokio::test]
+async fn cors_is_off_by_default_and_answers_configured_origins() {
+    let origin = [("origin", "https://lab.example"), ("access-control-request-method", "POST")];
+    let off = AppState::new(config());
+    let r = call(&off, Method::OPTIONS, "/v1/simulations", &origin, Body::empty()).await;
+    assert!(r.headers.get("access-control-allow-origin").is_none());
+    let on = AppState::new(ServeConfig { cors_origins: vec!["https://lab.example".into()], ..config() });
+    let r = call(&on, Method::OPTIONS, "/v1/simulations", &origin, Body::empty()).await;
+    assert_eq!(r.headers.get("access-control-allow-origin").unwrap(), "https://lab.example");
+}
+
+#[tokio::test]
+async fn no_malformed_input_produces_a_server_error() {
+    let state = AppState::new(ServeConfig { max_sync_steps: 20_000, ..config() });
+    let valid = serde_json::to_string(&short(0.2)).unwrap();
+    let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        seed
+    };
+    let replacements = [
+        "",
+        "-1",
+        "1e308",
+        "null",
+        "\"x\"",
+        "[]",
+        "{}",
+        "[1,2,3]",
+        "0",
+        "-0.0",
+        "true",
+        "\u{0}",
+        "{\"type\":\"pd\"}",
+    ];
+    for i in 0..300 {
+        let mut body = valid.clone().into_bytes();
+        match i % 3 {
+            // replace a random value-like span
+            0 => {
+                let at = (next() as usize) % body.len();
+                let end = (at + 1 + (next() as usize) % 6).min(body.len());
+                let with = replacements[(next() as usize) % replacements.len()];
+                body.splice(at..end, with.bytes());
+            }
+            // flip a byte
+            1 => {
+                let at = (next() as usize) % body.len();
+                body[at] = (next() % 256) as u8;
+            }
+            // truncate
+            _ => body.truncate((next() as usize) % body.len()),
+        }
+        for uri in ["/v1/simulations", "/v1/jobs"] {
+            let r =
+                call(&state, Method::POST, uri, &[("content-type", "application/json")], body.clone()).await;
+            assert!(
+                r.status.as_u16() < 500 || r.status.as_u16() == 503,
+                "{uri} answered {} to {:?}",
+                r.status,
+                String::from_utf8_lossy(&body)
+            );
+            if !r.status.is_success() {
+                assert_eq!(r.content_type(), "application/problem+json");
+            }
+        }
+    }
+}

@@ -1,0 +1,30 @@
+# syntax=docker/dockerfile:1
+# Multi-stage build: compile in the Rust image, run from a slim Debian image as a non-root user.
+
+FROM rust:1.95-slim-bookworm AS build
+WORKDIR /src
+# Dependencies first, so that source edits do not rebuild them.
+COPY Cargo.toml Cargo.lock rustfmt.toml ./
+RUN mkdir -p src benches && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
+    && echo 'fn main() {}' > benches/simulate.rs && echo 'fn main() {}' > benches/service.rs \
+    && cargo build --release --locked --bin torquelab && rm -rf src benches
+COPY src src
+COPY benches benches
+RUN touch src/main.rs src/lib.rs && cargo build --release --locked --bin torquelab
+
+FROM debian:bookworm-slim AS runtime
+RUN useradd --system --uid 10001 --user-group --home-dir /data --shell /usr/sbin/nologin torquelab \
+    && mkdir -p /data && chown torquelab:torquelab /data
+COPY --from=build /src/target/release/torquelab /usr/local/bin/torquelab
+USER torquelab
+WORKDIR /data
+# Results and (with the durable-jobs issue) the job database live here.
+VOLUME ["/data"]
+ENV TORQUELAB_LISTEN=0.0.0.0:8080 \
+    TORQUELAB_LOG=info
+EXPOSE 8080
+HEALTHCHECK --interval=15s --timeout=5s --start-period=5s --retries=3 \
+    CMD ["torquelab", "healthcheck", "--url", "http://127.0.0.1:8080"]
+STOPSIGNAL SIGTERM
+ENTRYPOINT ["torquelab"]
+CMD ["serve"]

@@ -1,0 +1,157 @@
+//! Service speed: HTTP + JSON overhead against the raw pool, sweep scaling on
+//! the pool, and the cost of encoding a large result.
+//!
+//! `cargo bench --bench service`. The sweep group runs `TORQUELAB_BENCH_SWEEP_RUNS`
+//! (default 1000) 20 s paper-case-3 runs per sample; set it lower for a quick look.
+
+use std::hint::black_box;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use torquelab::http::{AppState, ServeConfig, serve_on};
+use torquelab::jobs::JobManager;
+use torquelab::presets;
+use torquelab::spec::{Limits, SeriesName, SimulationSpec};
+use torquelab::sweep::{Combine, JobRequest, SweepParameter, SweepSpec, Values};
+
+fn case_3(t_end: f64) -> SimulationSpec {
+    let mut s = presets::find("paper-case-3").unwrap().spec;
+    s.simulation.t_end = t_end;
+    s
+}
+
+const REQUESTS: usize = 64;
+const CLIENTS: usize = 8;
+
+/// 64 one-second paper-case-3 runs, 8 at a time: over HTTP, and straight into the pool.
+fn http_overhead(c: &mut Criterion) {
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
+    let workers = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let state = AppState::new(ServeConfig { workers: Some(workers), ..ServeConfig::default() });
+    let (base, _stop) = runtime.block_on(async {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let base = format!("http://{}/v1/simulations", listener.local_addr().unwrap());
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        tokio::spawn(serve_on(listener, state, async move {
+            let _ = rx.await;
+        }));
+        (base, tx)
+    });
+    let body = serde_json::to_string(&case_3(1.0)).unwrap();
+    let client = reqwest::Client::new();
+    let pool = Arc::new(JobManager::new(workers, 1024, 1024, Limits::default()));
+    let mut group = c.benchmark_group("sync_runs_1s_case3_8_clients");
+    group.throughput(Throughput::Elements(REQUESTS as u64));
+    group.sample_size(20);
+    group.bench_function("http_post_v1_simulations", |b| {
+        b.iter_custom(|iters| {
+            runtime.block_on(async {
+                let started = Instant::now();
+                for _ in 0..iters {
+                    let tasks: Vec<_> = (0..CLIENTS)
+                        .map(|_| {
+                            let (client, base, body) = (client.clone(), base.clone(), body.clone());
+                            tokio::spawn(async move {
+                                for _ in 0..REQUESTS / CLIENTS {
+                                    let r = client
+                                        .post(&base)
+                                        .header("content-type", "application/json")
+                                        .body(body.clone())
+                                        .send()
+                                        .await
+                                        .unwrap();
+                                    assert_eq!(r.status(), 200);
+                                    black_box(r.bytes().await.unwrap());
+                                }
+                            })
+                        })
+                        .collect();
+                    for t in tasks {
+                        t.await.unwrap();
+                    }
+                }
+                started.elapsed()
+            })
+        })
+    });
+    group.bench_function("raw_pool", |b| {
+        b.iter_custom(|iters| {
+            runtime.block_on(async {
+                let started = Instant::now();
+                for _ in 0..iters {
+                    let tasks: Vec<_> = (0..CLIENTS)
+                        .map(|_| {
+                            let pool = Arc::clone(&pool);
+                            tokio::spawn(async move {
+                                for _ in 0..REQUESTS / CLIENTS {
+                                    let (_, rx) = pool.run_now(case_3(1.0)).unwrap();
+                                    black_box(rx.await.unwrap());
+                                }
+                            })
+                        })
+                        .collect();
+                    for t in tasks {
+                        t.await.unwrap();
+                    }
+                }
+                started.elapsed()
+            })
+        })
+    });
+    group.finish();
+}
+
+/// A sweep of N 20 s paper-case-3 runs on every core, against N single runs on one thread.
+fn sweep_scaling(c: &mut Criterion) {
+    let runs: usize =
+        std::env::var("TORQUELAB_BENCH_SWEEP_RUNS").ok().and_then(|v| v.parse().ok()).unwrap_or(1000);
+    let workers = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let mut base = case_3(20.0);
+    base.record.series = vec![SeriesName::E];
+    let request = JobRequest::Sweep(SweepSpec {
+        base: base.clone(),
+        parameters: vec![SweepParameter {
+            pointer: "/controller/gamma/0".into(),
+            values: Values::Linspace { start: 1.0, stop: 20.0, num: runs },
+        }],
+        combine: Combine::Grid,
+    });
+    let planned = torquelab::sweep::expand(&request, &Limits::default(), usize::MAX).unwrap();
+    let mut group = c.benchmark_group(format!("sweep_{runs}_runs_20s_case3"));
+    group.throughput(Throughput::Elements(runs as u64));
+    group.sample_size(10);
+    group.measurement_time(Duration::from_secs(1));
+    group.bench_function(format!("pool_{workers}_workers"), |b| {
+        b.iter(|| {
+            let manager = JobManager::new(workers, 1, usize::MAX, Limits::default());
+            let job = manager.submit("sweep", planned.clone()).unwrap();
+            while job.progress().done < job.total() {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            black_box(job.summary())
+        })
+    });
+    group.bench_function("one_thread_sequential", |b| {
+        b.iter(|| {
+            for run in &planned {
+                black_box(torquelab::sim::simulate(&run.spec, &Limits::default()).unwrap());
+            }
+        })
+    });
+    group.finish();
+}
+
+/// Encoding a 20 s run recorded at every millisecond (20,001 samples, every series).
+fn encoding(c: &mut Criterion) {
+    let mut spec = case_3(20.0);
+    spec.record.every = 1;
+    let result = torquelab::sim::simulate(&spec, &Limits::default()).unwrap();
+    let mut group = c.benchmark_group("encode_20001_samples_all_series");
+    group.bench_function("json", |b| b.iter(|| black_box(serde_json::to_vec(&result).unwrap())));
+    group.bench_function("csv", |b| b.iter(|| black_box(torquelab::output::series_csv(&result))));
+    group.finish();
+}
+
+criterion_group!(benches, http_overhead, encoding, sweep_scaling);
+criterion_main!(benches);
