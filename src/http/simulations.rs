@@ -46,8 +46,8 @@ pub async fn create(
 ) -> Result<Response, ApiError> {
     state.refuse_when_draining()?;
     check_sync_size(&spec, state.config.max_sync_steps)?;
-    sim::prepare(&spec, &state.limits).map_err(ApiError::Invalid)?;
-    let (cancel, rx) = state.jobs.run_now(spec).map_err(|Refused::QueueFull| ApiError::Unavailable {
+    let prepared = sim::prepare(&spec, &state.limits).map_err(ApiError::Invalid)?;
+    let (cancel, rx) = state.jobs.run_now(prepared).map_err(|Refused::QueueFull| ApiError::Unavailable {
         detail: "the synchronous queue is full; retry later".into(),
         retry_after: Some(1),
     })?;

@@ -15,8 +15,8 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 use uuid::Uuid;
 
-use crate::sim::{self, Metrics, Observer, RunStatus, SimulationResult};
-use crate::spec::{Limits, SimulationSpec};
+use crate::sim::{self, Metrics, Observer, Prepared, RunStatus, SimulationResult};
+use crate::spec::Limits;
 use crate::sweep::{ParameterValue, PlannedRun};
 use pool::{Pool, Priority, QueueFull, Task};
 pub use summary::{MetricSummary, Summary};
@@ -294,26 +294,23 @@ impl JobManager {
         self.pool.wait_idle(timeout)
     }
 
-    /// Runs one validated spec with interactive priority. The returned flag
+    /// Runs one prepared (validated and built) run with interactive priority. The returned flag
     /// stops it (for timeouts); the receiver yields the result.
     pub fn run_now(
         &self,
-        spec: SimulationSpec,
+        prepared: Prepared,
     ) -> Result<(Arc<AtomicBool>, oneshot::Receiver<SimulationResult>), Refused> {
         let (tx, rx) = oneshot::channel();
         let cancel = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&cancel);
-        let limits = self.limits;
         let stats = Arc::clone(&self.stats);
         let task: Task = Box::new(move || {
             if flag.load(Ordering::Relaxed) {
                 return;
             }
-            if let Ok(prepared) = sim::prepare(&spec, &limits) {
-                let result = sim::run(prepared, &mut CancelFlag(&flag));
-                stats.record(&result);
-                let _ = tx.send(result);
-            }
+            let result = sim::run(prepared, &mut CancelFlag(&flag));
+            stats.record(&result);
+            let _ = tx.send(result);
         });
         self.pool.submit(Priority::Interactive, task).map_err(|QueueFull| Refused::QueueFull)?;
         Ok((cancel, rx))
