@@ -85,7 +85,8 @@ fn http_overhead(c: &mut Criterion) {
                             let pool = Arc::clone(&pool);
                             tokio::spawn(async move {
                                 for _ in 0..REQUESTS / CLIENTS {
-                                    let prepared = torquelab::sim::prepare(&case_3(1.0), &Limits::default()).unwrap();
+                                    let prepared =
+                                        torquelab::sim::prepare(&case_3(1.0), &Limits::default()).unwrap();
                                     let (_, rx) = pool.run_now(prepared).unwrap();
                                     black_box(rx.await.unwrap());
                                 }

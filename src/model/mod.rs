@@ -5,9 +5,11 @@
 //! call allocates. This module knows nothing of controllers or time.
 
 mod plant;
+mod serial;
 mod two_link;
 
 pub use plant::Plant;
+pub use serial::SerialChain;
 pub use two_link::TwoLinkPlanar;
 
 use nalgebra::{DMatrix, DVector};
@@ -71,6 +73,8 @@ impl JointTrig {
 pub enum Arm {
     /// The paper's two-link planar elbow.
     TwoLink(TwoLinkPlanar),
+    /// A serial chain from a DH table.
+    Serial(Box<SerialChain>),
 }
 
 impl Arm {
@@ -78,6 +82,7 @@ impl Arm {
     pub fn from_spec(spec: &ArmSpec) -> Self {
         match spec {
             ArmSpec::TwoLinkPlanar(p) => Arm::TwoLink(TwoLinkPlanar::new(p)),
+            ArmSpec::Serial(s) => Arm::Serial(Box::new(SerialChain::new(s))),
         }
     }
 }
@@ -86,36 +91,43 @@ impl Dynamics for Arm {
     fn dof(&self) -> usize {
         match self {
             Arm::TwoLink(a) => a.dof(),
+            Arm::Serial(a) => a.dof(),
         }
     }
     fn mass_matrix(&self, q: &DVector<f64>, m: &mut DMatrix<f64>) {
         match self {
             Arm::TwoLink(a) => a.mass_matrix(q, m),
+            Arm::Serial(a) => a.mass_matrix(q, m),
         }
     }
     fn coriolis_matrix(&self, q: &DVector<f64>, qdot: &DVector<f64>, c: &mut DMatrix<f64>) {
         match self {
             Arm::TwoLink(a) => a.coriolis_matrix(q, qdot, c),
+            Arm::Serial(a) => a.coriolis_matrix(q, qdot, c),
         }
     }
     fn gravity(&self, q: &DVector<f64>, g: &mut DVector<f64>) {
         match self {
             Arm::TwoLink(a) => a.gravity(q, g),
+            Arm::Serial(a) => a.gravity(q, g),
         }
     }
     fn bias(&self, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>) {
         match self {
             Arm::TwoLink(a) => a.bias(q, qdot, h),
+            Arm::Serial(a) => a.bias(q, qdot, h),
         }
     }
     fn energy(&self, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64) {
         match self {
             Arm::TwoLink(a) => a.energy(q, qdot),
+            Arm::Serial(a) => a.energy(q, qdot),
         }
     }
     fn mass_and_bias(&self, q: &JointTrig, qdot: &DVector<f64>, m: &mut DMatrix<f64>, h: &mut DVector<f64>) {
         match self {
             Arm::TwoLink(a) => a.mass_and_bias(q, qdot, m, h),
+            Arm::Serial(a) => a.mass_and_bias(q, qdot, m, h),
         }
     }
 }

@@ -34,6 +34,8 @@ impl Default for RobotSpec {
 pub enum ArmSpec {
     /// The paper's two-link planar elbow (Section 4, Fig. 3).
     TwoLinkPlanar(TwoLinkParams),
+    /// An n-joint serial chain from a Denavit-Hartenberg table (RNEA and CRBA).
+    Serial(SerialArmSpec),
 }
 
 impl ArmSpec {
@@ -41,8 +43,88 @@ impl ArmSpec {
     pub fn dof(&self) -> usize {
         match self {
             ArmSpec::TwoLinkPlanar(_) => 2,
+            ArmSpec::Serial(s) => s.links.len(),
         }
     }
+}
+
+/// Which Denavit-Hartenberg convention a table uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum DhConvention {
+    /// Standard (distal) DH: T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i); link frame i at the
+    /// far end of link i, joint i moves about z_(i-1).
+    #[default]
+    Standard,
+    /// Modified (proximal, Craig) DH: T_i = Rx(alpha_i-1) Tx(a_i-1) Rz(theta_i) Tz(d_i); link
+    /// frame i at joint i. Each row holds a_(i-1) and alpha_(i-1) as `a` and `alpha`.
+    Modified,
+}
+
+/// A joint type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum JointKind {
+    /// q is added to theta (rad).
+    #[default]
+    Revolute,
+    /// q is added to d (m).
+    Prismatic,
+}
+
+/// A serial arm given by a DH table with link inertias.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SerialArmSpec {
+    /// DH convention. Default standard.
+    #[serde(default)]
+    pub convention: DhConvention,
+    /// Gravity in the base frame, m/s^2. Default [0, 0, -9.81].
+    #[serde(default = "default_gravity_vector")]
+    pub gravity: [f64; 3],
+    /// The links, base to tip.
+    pub links: Vec<DhLink>,
+}
+
+fn default_gravity_vector() -> [f64; 3] {
+    [0.0, 0.0, -9.81]
+}
+
+/// One DH row with the link's inertial parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DhLink {
+    /// Joint type. Default revolute.
+    #[serde(default)]
+    pub joint: JointKind,
+    /// Link length a, m.
+    #[serde(default)]
+    pub a: f64,
+    /// Link twist alpha, rad.
+    #[serde(default)]
+    pub alpha: f64,
+    /// Link offset d, m (the joint variable's offset for a prismatic joint).
+    #[serde(default)]
+    pub d: f64,
+    /// Joint angle offset theta, rad (the joint variable's offset for a revolute joint).
+    #[serde(default)]
+    pub theta: f64,
+    /// Link mass, kg.
+    pub mass: f64,
+    /// Centre of mass in the link frame, m.
+    pub com: [f64; 3],
+    /// Inertia about the centre of mass in the link frame, kg m^2: [Ixx, Iyy, Izz, Ixy, Ixz, Iyz].
+    pub inertia: [f64; 6],
+    /// Motor rotor inertia Jm, kg m^2 (reflected as G^2 Jm on M_ii). Default 0.
+    #[serde(default)]
+    pub motor_inertia: f64,
+    /// Gear ratio G. Default 1.
+    #[serde(default = "one")]
+    pub gear_ratio: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// Parameters of the two-link planar elbow. Angles are measured so that gravity

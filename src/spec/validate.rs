@@ -136,7 +136,15 @@ impl SimulationSpec {
                 );
             }
         }
-        let ArmSpec::TwoLinkPlanar(base) = &self.robot.actual;
+        let ArmSpec::TwoLinkPlanar(base) = &self.robot.actual else {
+            if !self.robot.variations.is_empty() {
+                c.fail(
+                    "/robot/variations",
+                    "parameter variations are supported for two_link_planar arms only",
+                );
+            }
+            return;
+        };
         for (i, v) in self.robot.variations.iter().enumerate() {
             let p = format!("/robot/variations/{i}");
             match v {
@@ -243,6 +251,7 @@ pub(crate) fn is_multiple(a: f64, b: f64) -> bool {
 
 fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {
     match arm {
+        ArmSpec::Serial(s) => check_serial(c, p, s),
         ArmSpec::TwoLinkPlanar(t) => {
             c.positive(&format!("{p}/m1"), "mass", t.m1);
             c.positive(&format!("{p}/m2"), "mass", t.m2);
@@ -371,6 +380,32 @@ fn check_disturbance(c: &mut Check, p: &str, d: &DisturbanceSpec, n: usize) {
             c.joints(&f("q_std"), "standard deviation", q_std, n, non_negative_each);
             c.joints(&f("qdot_std"), "standard deviation", qdot_std, n, non_negative_each);
             c.positive(&f("sample_period"), "sample period", *sample_period);
+        }
+    }
+}
+
+fn check_serial(c: &mut Check, p: &str, s: &SerialArmSpec) {
+    if s.links.is_empty() {
+        c.fail(format!("{p}/links"), "a serial arm needs at least one link");
+    }
+    for (k, g) in s.gravity.iter().enumerate() {
+        c.any_finite(&format!("{p}/gravity/{k}"), "gravity", *g);
+    }
+    for (i, l) in s.links.iter().enumerate() {
+        let at = |f: &str| format!("{p}/links/{i}/{f}");
+        for (name, v) in [("a", l.a), ("alpha", l.alpha), ("d", l.d), ("theta", l.theta)] {
+            c.any_finite(&at(name), "DH parameter", v);
+        }
+        c.positive(&at("mass"), "mass", l.mass);
+        for (k, v) in l.com.iter().enumerate() {
+            c.any_finite(&format!("{p}/links/{i}/com/{k}"), "centre of mass", *v);
+        }
+        c.non_negative(&at("motor_inertia"), "motor inertia", l.motor_inertia);
+        c.positive(&at("gear_ratio"), "gear ratio", l.gear_ratio);
+        let m = &l.inertia;
+        let tensor = nalgebra::Matrix3::new(m[0], m[3], m[4], m[3], m[1], m[5], m[4], m[5], m[2]);
+        if m.iter().any(|v| !v.is_finite()) || tensor.cholesky().is_none() {
+            c.fail(at("inertia"), format!("the inertia tensor must be positive definite, got {m:?}"));
         }
     }
 }

@@ -8,5 +8,6 @@ mod convergence;
 mod openapi;
 mod paper;
 mod physics;
+mod serial;
 mod service;
 mod validation;

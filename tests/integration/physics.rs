@@ -87,7 +87,7 @@ fn bias_is_c_qdot_plus_g_and_g_is_the_gradient_of_the_potential() {
 
 fn energies(spec: &SimulationSpec) -> Vec<f64> {
     let r = run(spec);
-    let ArmSpec::TwoLinkPlanar(p) = spec.robot.actual;
+    let ArmSpec::TwoLinkPlanar(p) = spec.robot.actual else { unreachable!() };
     let arm = Arm::from_spec(&ArmSpec::TwoLinkPlanar(p));
     (0..r.series.t.len())
         .map(|k| {
@@ -167,7 +167,7 @@ fn sinusoidal_and_step_variations_change_the_parameter_in_time() {
         ..RobotSpec::default()
     };
     let plant = Plant::new(&spec);
-    assert!((plant.params_at(1.0).m1 - 10.0).abs() < 1e-12); // 8 + 2 sin(pi/2)
-    assert_eq!(plant.params_at(3.9).m2, 8.0);
-    assert_eq!(plant.params_at(4.0).m2, 12.0);
+    assert!((plant.params_at(1.0).unwrap().m1 - 10.0).abs() < 1e-12); // 8 + 2 sin(pi/2)
+    assert_eq!(plant.params_at(3.9).unwrap().m2, 8.0);
+    assert_eq!(plant.params_at(4.0).unwrap().m2, 12.0);
 }

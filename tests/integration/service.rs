@@ -288,7 +288,7 @@ async fn a_sweep_reports_parameters_and_equals_the_same_runs_made_singly() {
         let mut single = short(1.0);
         single["controller"] = json!({"type": "ctc_fuzzy", "gamma": [row["parameters"][0]["value"], 9.0]});
         let mut spec: torquelab::spec::SimulationSpec = serde_json::from_value(single).unwrap();
-        let torquelab::spec::ArmSpec::TwoLinkPlanar(p) = &mut spec.robot.actual;
+        let torquelab::spec::ArmSpec::TwoLinkPlanar(p) = &mut spec.robot.actual else { unreachable!() };
         p.m2 = row["parameters"][1]["value"].as_f64().unwrap();
         let alone: SimulationResult = serde_json::from_slice(
             &post_json(&state, "/v1/simulations", &serde_json::to_value(&spec).unwrap()).await.body,
@@ -368,8 +368,9 @@ async fn monte_carlo_is_reproducible_bit_for_bit_whatever_the_worker_count() {
     assert_ne!(a[0].spec_hash, c[0].spec_hash, "another seed draws other parameters");
     let m1: Vec<f64> = a
         .iter()
-        .map(|r| match r.resolved.spec.robot.actual {
+        .map(|r| match &r.resolved.spec.robot.actual {
             torquelab::spec::ArmSpec::TwoLinkPlanar(p) => p.m1,
+            _ => unreachable!(),
         })
         .collect();
     assert!(m1.iter().all(|m| (6.0..10.0).contains(m)));

@@ -14,7 +14,7 @@ fn has(problems: &[Problem], pointer: &str, text: &str) -> bool {
 }
 
 fn actual(spec: &mut SimulationSpec) -> &mut TwoLinkParams {
-    let ArmSpec::TwoLinkPlanar(p) = &mut spec.robot.actual;
+    let ArmSpec::TwoLinkPlanar(p) = &mut spec.robot.actual else { unreachable!() };
     p
 }
 

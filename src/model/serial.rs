@@ -1,0 +1,332 @@
+//! Serial chains of revolute and prismatic joints described by standard or
+//! modified Denavit-Hartenberg tables, with the recursive Newton-Euler
+//! algorithm (RNEA) for inverse dynamics and the bias and gravity terms, and
+//! the composite-rigid-body algorithm (CRBA) for M(q).
+//!
+//! Both algorithms work with world-frame 3-vectors (nalgebra's stack-allocated
+//! `Vector3`/`Matrix3`). The per-link frames of the current q and the RNEA's
+//! per-link quantities live in fixed-length buffers inside the model (behind a
+//! `RefCell`), filled in place, so `mass_matrix`, `bias`, `gravity` and
+//! `inverse_dynamics` never allocate. `coriolis_matrix` (numerical Christoffel
+//! symbols, for tests and inspection) does.
+
+use std::cell::RefCell;
+
+use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
+
+use super::{Dynamics, JointTrig};
+use crate::spec::{DhConvention, JointKind, SerialArmSpec};
+
+/// One link: its joint, the fixed parts of its DH transform, its inertia.
+#[derive(Debug, Clone, PartialEq)]
+struct Link {
+    joint: JointKind,
+    /// Fixed transform before the joint motion (modified DH: Rx(alpha) Tx(a)).
+    pre: (Rotation3<f64>, Vector3<f64>),
+    /// Fixed transform after the joint motion (standard DH: Tx(a) Rx(alpha)).
+    post: (Rotation3<f64>, Vector3<f64>),
+    /// Joint offset: theta for revolute joints, d for prismatic ones.
+    offset: f64,
+    /// The other DH parameter along z: d for revolute joints, theta for prismatic ones.
+    fixed: f64,
+    mass: f64,
+    /// Centre of mass in the link frame.
+    com: Vector3<f64>,
+    /// Inertia about the centre of mass, in the link frame.
+    inertia: Matrix3<f64>,
+    /// Reflected motor inertia G^2 Jm, added to M_ii.
+    motor: f64,
+}
+
+/// Kinematics of one link at the current q, in the world frame.
+#[derive(Debug, Clone, Copy, Default)]
+struct Frame {
+    /// Joint axis (unit).
+    axis: Vector3<f64>,
+    /// Joint origin (a point of link i on the axis).
+    origin: Vector3<f64>,
+    /// Centre of mass.
+    com: Vector3<f64>,
+    /// Rotation of the link frame.
+    rotation: Matrix3<f64>,
+}
+
+/// A serial arm. The per-configuration frames are kept in an internal buffer
+/// (a `RefCell` of fixed length, filled in place), so `&self` methods do not allocate;
+/// the model is `Send` (it moves to a worker thread with its run) but not `Sync`.
+#[derive(Debug)]
+pub struct SerialChain {
+    links: Vec<Link>,
+    gravity: Vector3<f64>,
+    frames: RefCell<Vec<Frame>>,
+    /// Per link: (angular velocity, angular acceleration, origin acceleration, force, moment).
+    scratch: RefCell<Vec<[Vector3<f64>; 5]>>,
+}
+
+impl Clone for SerialChain {
+    fn clone(&self) -> Self {
+        Self::from_links(self.links.clone(), self.gravity)
+    }
+}
+
+impl PartialEq for SerialChain {
+    fn eq(&self, other: &Self) -> bool {
+        self.links == other.links && self.gravity == other.gravity
+    }
+}
+
+fn rot_x(a: f64) -> Rotation3<f64> {
+    Rotation3::from_axis_angle(&Vector3::x_axis(), a)
+}
+
+impl SerialChain {
+    /// Builds a validated spec.
+    pub fn new(spec: &SerialArmSpec) -> Self {
+        let links = spec
+            .links
+            .iter()
+            .map(|l| {
+                let (pre, post) = match spec.convention {
+                    DhConvention::Standard => (
+                        (Rotation3::identity(), Vector3::zeros()),
+                        (rot_x(l.alpha), Vector3::new(l.a, 0.0, 0.0)),
+                    ),
+                    DhConvention::Modified => (
+                        (rot_x(l.alpha), Vector3::new(l.a, 0.0, 0.0)),
+                        (Rotation3::identity(), Vector3::zeros()),
+                    ),
+                };
+                let (offset, fixed) = match l.joint {
+                    JointKind::Revolute => (l.theta, l.d),
+                    JointKind::Prismatic => (l.d, l.theta),
+                };
+                let i = &l.inertia;
+                Link {
+                    joint: l.joint,
+                    pre,
+                    post,
+                    offset,
+                    fixed,
+                    mass: l.mass,
+                    com: Vector3::from_column_slice(&l.com),
+                    inertia: Matrix3::new(i[0], i[3], i[4], i[3], i[1], i[5], i[4], i[5], i[2]),
+                    motor: l.gear_ratio * l.gear_ratio * l.motor_inertia,
+                }
+            })
+            .collect();
+        Self::from_links(links, Vector3::from_column_slice(&spec.gravity))
+    }
+
+    fn from_links(links: Vec<Link>, gravity: Vector3<f64>) -> Self {
+        let n = links.len();
+        Self {
+            links,
+            gravity,
+            frames: RefCell::new(vec![Frame::default(); n]),
+            scratch: RefCell::new(vec![[Vector3::zeros(); 5]; n]),
+        }
+    }
+
+    /// Adds a point mass (and inertia `extra_inertia` about its own centre) at
+    /// `at`, a point in the last link's frame: the payload of the plant.
+    pub fn add_tip_mass(&mut self, mass: f64, extra_inertia: f64, at: Vector3<f64>) {
+        let last = self.links.last_mut().expect("at least one link");
+        let total = last.mass + mass;
+        let com = (last.com * last.mass + at * mass) / total;
+        let shift = |m: f64, r: Vector3<f64>| m * (Matrix3::identity() * r.dot(&r) - r * r.transpose());
+        last.inertia +=
+            shift(last.mass, last.com - com) + shift(mass, at - com) + Matrix3::identity() * extra_inertia;
+        last.mass = total;
+        last.com = com;
+    }
+
+    /// Places every link at configuration q (world frame, base at the origin).
+    fn place(&self, q: &DVector<f64>) {
+        let mut frames = self.frames.borrow_mut();
+        let (mut r, mut p) = (Matrix3::<f64>::identity(), Vector3::<f64>::zeros());
+        for (i, link) in self.links.iter().enumerate() {
+            // Pre-transform, then the joint motion about/along the local z axis.
+            p += r * link.pre.1;
+            r *= link.pre.0.matrix();
+            let (theta, d) = match link.joint {
+                JointKind::Revolute => (link.offset + q[i], link.fixed),
+                JointKind::Prismatic => (link.fixed, link.offset + q[i]),
+            };
+            let axis = r.column(2).into_owned();
+            let joint_point = p;
+            r *= Rotation3::from_axis_angle(&Vector3::z_axis(), theta).matrix();
+            p += axis * d;
+            // For a revolute joint the origin on the axis is where it crosses the
+            // previous frame; for a prismatic one it moves with the link.
+            let origin = if link.joint == JointKind::Revolute { joint_point } else { p };
+            p += r * link.post.1;
+            r *= link.post.0.matrix();
+            frames[i] = Frame { axis, origin, com: p + r * link.com, rotation: r };
+        }
+    }
+
+    /// RNEA: tau = M(q) qddot + C(q, qdot) qdot + gravity_scale * G(q) (+ motor inertia).
+    fn rnea(
+        &self,
+        q: &DVector<f64>,
+        qdot: &DVector<f64>,
+        qddot: Option<&DVector<f64>>,
+        gravity_scale: f64,
+        tau: &mut DVector<f64>,
+    ) {
+        self.place(q);
+        let frames = self.frames.borrow();
+        let mut s = self.scratch.borrow_mut();
+        let n = self.links.len();
+        let (mut w, mut dw, mut a) = (Vector3::zeros(), Vector3::zeros(), -self.gravity * gravity_scale);
+        let mut prev_origin = Vector3::zeros();
+        for i in 0..n {
+            let (f, link) = (&frames[i], &self.links[i]);
+            let (qd, qdd) = (qdot[i], qddot.map_or(0.0, |v| v[i]));
+            let r = f.origin - prev_origin;
+            a += dw.cross(&r) + w.cross(&w.cross(&r));
+            match link.joint {
+                JointKind::Revolute => {
+                    dw += f.axis * qdd + w.cross(&(f.axis * qd));
+                    w += f.axis * qd;
+                }
+                JointKind::Prismatic => a += f.axis * qdd + 2.0 * w.cross(&(f.axis * qd)),
+            }
+            let rho = f.com - f.origin;
+            let a_com = a + dw.cross(&rho) + w.cross(&w.cross(&rho));
+            let inertia = f.rotation * link.inertia * f.rotation.transpose();
+            s[i] = [w, dw, a, a_com * link.mass, inertia * dw + w.cross(&(inertia * w))];
+            prev_origin = f.origin;
+        }
+        let (mut force, mut moment) = (Vector3::zeros(), Vector3::zeros());
+        let mut next_origin = Vector3::zeros();
+        for i in (0..n).rev() {
+            let (f, link) = (&frames[i], &self.links[i]);
+            let [_, _, _, f_i, n_i] = s[i];
+            // Moment about this joint's origin of everything outboard.
+            moment = n_i + (f.com - f.origin).cross(&f_i) + moment + (next_origin - f.origin).cross(&force);
+            force += f_i;
+            next_origin = f.origin;
+            tau[i] = match link.joint {
+                JointKind::Revolute => f.axis.dot(&moment),
+                JointKind::Prismatic => f.axis.dot(&force),
+            } + link.motor * qddot.map_or(0.0, |v| v[i]);
+        }
+    }
+
+    /// Inverse dynamics: the torques that produce `qddot` at (q, qdot).
+    pub fn inverse_dynamics(
+        &self,
+        q: &DVector<f64>,
+        qdot: &DVector<f64>,
+        qddot: &DVector<f64>,
+        tau: &mut DVector<f64>,
+    ) {
+        self.rnea(q, qdot, Some(qddot), 1.0, tau);
+    }
+
+    /// CRBA: M(q) from composite bodies (mass, centre, inertia about the centre), tip to base.
+    fn crba(&self, q: &DVector<f64>, m: &mut DMatrix<f64>) {
+        self.place(q);
+        let frames = self.frames.borrow();
+        let n = self.links.len();
+        let (mut mass, mut centre, mut inertia) = (0.0, Vector3::zeros(), Matrix3::zeros());
+        let shift = |m: f64, r: Vector3<f64>| m * (Matrix3::identity() * r.dot(&r) - r * r.transpose());
+        for j in (0..n).rev() {
+            let (f, link) = (&frames[j], &self.links[j]);
+            // Add link j to the composite of links j+1..n.
+            let total = mass + link.mass;
+            let c = if total > 0.0 { (centre * mass + f.com * link.mass) / total } else { f.com };
+            let i_link = f.rotation * link.inertia * f.rotation.transpose();
+            inertia = inertia + shift(mass, centre - c) + i_link + shift(link.mass, f.com - c);
+            (mass, centre) = (total, c);
+            // Force and moment (about the composite centre) for a unit acceleration of joint j.
+            let (force, torque_c) = match link.joint {
+                JointKind::Revolute => (f.axis.cross(&(centre - f.origin)) * mass, inertia * f.axis),
+                JointKind::Prismatic => (f.axis * mass, Vector3::zeros()),
+            };
+            for i in 0..=j {
+                let fi = &frames[i];
+                let value = match self.links[i].joint {
+                    JointKind::Revolute => fi.axis.dot(&(torque_c + (centre - fi.origin).cross(&force))),
+                    JointKind::Prismatic => fi.axis.dot(&force),
+                };
+                m[(i, j)] = value;
+                m[(j, i)] = value;
+            }
+            m[(j, j)] += link.motor;
+        }
+    }
+}
+
+impl Dynamics for SerialChain {
+    fn dof(&self) -> usize {
+        self.links.len()
+    }
+
+    fn mass_matrix(&self, q: &DVector<f64>, m: &mut DMatrix<f64>) {
+        self.crba(q, m);
+    }
+
+    /// C(q, qdot) from the Christoffel symbols of M, by central differences of
+    /// the CRBA in q (a diagnostic, used by tests and inspection, not by simulation).
+    fn coriolis_matrix(&self, q: &DVector<f64>, qdot: &DVector<f64>, c: &mut DMatrix<f64>) {
+        let n = self.dof();
+        let h = 1e-6;
+        let mut dm = vec![DMatrix::zeros(n, n); n];
+        let (mut plus, mut minus) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n));
+        for (k, dmk) in dm.iter_mut().enumerate() {
+            let mut qp = q.clone();
+            qp[k] += h;
+            let mut qm = q.clone();
+            qm[k] -= h;
+            self.crba(&qp, &mut plus);
+            self.crba(&qm, &mut minus);
+            *dmk = (&plus - &minus) / (2.0 * h);
+        }
+        for i in 0..n {
+            for j in 0..n {
+                c[(i, j)] =
+                    (0..n).map(|k| 0.5 * (dm[k][(i, j)] + dm[j][(i, k)] - dm[i][(j, k)]) * qdot[k]).sum();
+            }
+        }
+    }
+
+    fn gravity(&self, q: &DVector<f64>, g: &mut DVector<f64>) {
+        let zero = DVector::zeros(self.dof());
+        self.rnea(q, &zero, None, 1.0, g);
+    }
+
+    fn bias(&self, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>) {
+        self.rnea(q, qdot, None, 1.0, h);
+    }
+
+    fn energy(&self, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64) {
+        self.place(q);
+        let frames = self.frames.borrow();
+        let (mut w, mut kinetic, mut potential) = (Vector3::zeros(), 0.0, 0.0);
+        let mut velocity_origin = Vector3::zeros();
+        let mut prev_origin = Vector3::zeros();
+        let mut w_prev = Vector3::zeros();
+        for (i, (f, link)) in frames.iter().zip(&self.links).enumerate() {
+            velocity_origin += w_prev.cross(&(f.origin - prev_origin));
+            match link.joint {
+                JointKind::Revolute => w += f.axis * qdot[i],
+                JointKind::Prismatic => velocity_origin += f.axis * qdot[i],
+            }
+            let v_com = velocity_origin + w.cross(&(f.com - f.origin));
+            let inertia = f.rotation * link.inertia * f.rotation.transpose();
+            kinetic += 0.5 * link.mass * v_com.norm_squared()
+                + 0.5 * w.dot(&(inertia * w))
+                + 0.5 * link.motor * qdot[i] * qdot[i];
+            potential -= link.mass * self.gravity.dot(&f.com);
+            (prev_origin, w_prev) = (f.origin, w);
+        }
+        (kinetic, potential)
+    }
+
+    fn mass_and_bias(&self, q: &JointTrig, qdot: &DVector<f64>, m: &mut DMatrix<f64>, h: &mut DVector<f64>) {
+        self.crba(&q.q, m);
+        self.rnea(&q.q, qdot, None, 1.0, h);
+    }
+}

@@ -1,0 +1,206 @@
+//! Serial chains from DH tables (RNEA + CRBA), checked against the paper's
+//! closed form and against properties every rigid-body model must have.
+
+use nalgebra::{DMatrix, DVector};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use torquelab::model::{Arm, Dynamics, SerialChain, solve_spd_in_place};
+use torquelab::spec::*;
+
+use crate::common::*;
+
+/// The paper's elbow written as a DH table (planar, gravity along -y).
+fn elbow(p: &TwoLinkParams, convention: DhConvention) -> SerialArmSpec {
+    let lc1 = p.lc1.unwrap_or(p.l1 / 2.0);
+    let lc2 = p.lc2.unwrap_or(p.l2 / 2.0);
+    let link = |a: f64, mass: f64, com_x: f64, izz: f64| DhLink {
+        joint: JointKind::Revolute,
+        a,
+        alpha: 0.0,
+        d: 0.0,
+        theta: 0.0,
+        mass,
+        com: [com_x, 0.0, 0.0],
+        inertia: [izz, izz, izz, 0.0, 0.0, 0.0],
+        motor_inertia: 0.0,
+        gear_ratio: 1.0,
+    };
+    let links = match convention {
+        // Frame i at the far end of link i: the centre of mass is behind it.
+        DhConvention::Standard => {
+            vec![link(p.l1, p.m1, lc1 - p.l1, p.i1), link(p.l2, p.m2, lc2 - p.l2, p.i2)]
+        }
+        // Frame i at joint i; row i holds a_(i-1).
+        DhConvention::Modified => vec![link(0.0, p.m1, lc1, p.i1), link(p.l1, p.m2, lc2, p.i2)],
+    };
+    SerialArmSpec { convention, gravity: [0.0, -p.g, 0.0], links }
+}
+
+/// A 7-joint arm with a prismatic joint, twists, offsets and full inertia tensors.
+fn seven_joint() -> SerialArmSpec {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let links = (0..7)
+        .map(|i| {
+            let (a, b, c) =
+                (rng.random_range(0.02..0.2), rng.random_range(0.02..0.2), rng.random_range(0.02..0.2));
+            DhLink {
+                joint: if i == 2 { JointKind::Prismatic } else { JointKind::Revolute },
+                a: rng.random_range(0.0..0.4),
+                alpha: [std::f64::consts::FRAC_PI_2, -std::f64::consts::FRAC_PI_2, 0.3][i % 3],
+                d: rng.random_range(0.0..0.3),
+                theta: rng.random_range(-0.5..0.5),
+                mass: rng.random_range(0.5..5.0),
+                com: [rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1)],
+                inertia: [b + c, a + c, a + b, 0.01, -0.005, 0.002],
+                motor_inertia: if i < 3 { 1e-4 } else { 0.0 },
+                gear_ratio: if i < 3 { 50.0 } else { 1.0 },
+            }
+        })
+        .collect();
+    SerialArmSpec { convention: DhConvention::Modified, gravity: [0.0, 0.0, -9.81], links }
+}
+
+fn states(n: usize, count: usize) -> Vec<(DVector<f64>, DVector<f64>, DVector<f64>)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut v = |lo: f64, hi: f64| DVector::from_fn(n, |_, _| rng.random_range(lo..hi));
+    (0..count).map(|_| (v(-3.0, 3.0), v(-2.0, 2.0), v(-5.0, 5.0))).collect()
+}
+
+#[test]
+fn the_elbow_through_rnea_and_crba_equals_the_closed_form() {
+    let odd = TwoLinkParams {
+        m1: 2.3,
+        m2: 0.7,
+        l1: 0.9,
+        l2: 0.4,
+        i1: 0.05,
+        i2: 0.01,
+        lc1: Some(0.3),
+        lc2: Some(0.25),
+        g: 9.81,
+    };
+    for p in [TwoLinkParams::paper_nominal(), odd] {
+        let closed = Arm::from_spec(&ArmSpec::TwoLinkPlanar(p));
+        for convention in [DhConvention::Standard, DhConvention::Modified] {
+            let chain = SerialChain::new(&elbow(&p, convention));
+            let (mut m1, mut m2) = (DMatrix::zeros(2, 2), DMatrix::zeros(2, 2));
+            let (mut h1, mut h2, mut g1, mut g2) =
+                (DVector::zeros(2), DVector::zeros(2), DVector::zeros(2), DVector::zeros(2));
+            for (q, v, _) in states(2, 100) {
+                closed.mass_matrix(&q, &mut m1);
+                chain.mass_matrix(&q, &mut m2);
+                closed.bias(&q, &v, &mut h1);
+                chain.bias(&q, &v, &mut h2);
+                closed.gravity(&q, &mut g1);
+                chain.gravity(&q, &mut g2);
+                assert!((&m1 - &m2).amax() < 1e-12, "{convention:?} M: {m1} vs {m2}");
+                assert!((&h1 - &h2).amax() < 1e-12, "{convention:?} H: {h1} vs {h2}");
+                assert!((&g1 - &g2).amax() < 1e-12, "{convention:?} G");
+                let (e1, e2) = (closed.energy(&q, &v), chain.energy(&q, &v));
+                assert!((e1.0 - e2.0).abs() < 1e-12, "kinetic energy");
+                assert!(
+                    ((e1.1 - e2.1)
+                        - (closed.energy(&DVector::zeros(2), &v).1 - chain.energy(&DVector::zeros(2), &v).1))
+                        .abs()
+                        < 1e-12,
+                    "potential up to a constant"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_seven_joint_chain_is_a_consistent_rigid_body_model() {
+    let chain = SerialChain::new(&seven_joint());
+    let n = 7;
+    let (mut m, mut c, mut chol) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n), DMatrix::zeros(n, n));
+    let (mut h, mut g, mut tau) = (DVector::zeros(n), DVector::zeros(n), DVector::zeros(n));
+    for (q, v, a) in states(n, 40) {
+        chain.mass_matrix(&q, &mut m);
+        assert!((&m - m.transpose()).amax() < 1e-12);
+        assert!(m.clone().symmetric_eigen().eigenvalues.iter().all(|l| *l > 0.0), "M SPD");
+        // RNEA with qddot equals CRBA M qddot plus the RNEA bias.
+        chain.bias(&q, &v, &mut h);
+        chain.inverse_dynamics(&q, &v, &a, &mut tau);
+        assert!((&tau - (&m * &a + &h)).amax() < 1e-9 * (1.0 + tau.amax()), "RNEA vs CRBA");
+        // Forward dynamics by the Cholesky factor returns the acceleration.
+        let mut back = &tau - &h;
+        assert!(solve_spd_in_place(&m, &mut chol, &mut back));
+        assert!((&back - &a).amax() < 1e-10 * (1.0 + a.amax()), "inverse then forward dynamics");
+        // C from M's Christoffel symbols: C qdot = H - G, and Mdot - 2C is skew-symmetric.
+        chain.coriolis_matrix(&q, &v, &mut c);
+        chain.gravity(&q, &mut g);
+        assert!((&c * &v - (&h - &g)).amax() < 1e-6 * (1.0 + h.amax()), "C qdot = H - G");
+        let eps = 1e-6;
+        let (mut mp, mut mm) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n));
+        chain.mass_matrix(&(&q + &v * eps), &mut mp);
+        chain.mass_matrix(&(&q - &v * eps), &mut mm);
+        let skew = (&mp - &mm) / (2.0 * eps) - &c * 2.0;
+        assert!((&skew + skew.transpose()).amax() < 1e-6 * (1.0 + m.amax()), "Mdot - 2C skew");
+        // G is the gradient of the potential energy.
+        for k in 0..n {
+            let mut dq = DVector::zeros(n);
+            dq[k] = 1e-6;
+            let dv = (chain.energy(&(&q + &dq), &v).1 - chain.energy(&(&q - &dq), &v).1) / 2e-6;
+            assert!((dv - g[k]).abs() < 1e-5 * (1.0 + g.amax()), "dV/dq_{k} = {dv}, G = {}", g[k]);
+        }
+    }
+}
+
+#[test]
+fn a_serial_arm_simulates_with_energy_conserved_and_tracks_under_ctc() {
+    let arm = ArmSpec::Serial(seven_joint());
+    let n = 7;
+    let mut spec = preset("paper-case-1");
+    spec.robot = RobotSpec { nominal: arm.clone(), actual: arm, payload: None, variations: Vec::new() };
+    spec.initial_state = InitialState { q: vec![0.3; n], qdot: vec![0.2; n] };
+    spec.trajectory = TrajectorySpec::Constant { position: vec![0.0; n] };
+    spec.controller =
+        ControllerSpec::Pd(PdSpec { kp: vec![0.0; n], kv: vec![0.0; n], gravity_compensation: false });
+    spec.simulation.t_end = 2.0;
+    spec.simulation.dt = 2.5e-4;
+    let r = run(&spec);
+    assert_eq!(r.status, torquelab::sim::RunStatus::Completed, "{}", r.message);
+    let chain = SerialChain::new(&seven_joint());
+    let energy: Vec<f64> = (0..r.series.t.len())
+        .map(|k| {
+            let q = DVector::from_fn(n, |j, _| r.series.q.as_ref().unwrap()[j][k]);
+            let v = DVector::from_fn(n, |j, _| r.series.qdot.as_ref().unwrap()[j][k]);
+            let (t, u) = chain.energy(&q, &v);
+            t + u
+        })
+        .collect();
+    let scale = energy.iter().fold(0.0f64, |a, e| a.max(e.abs()));
+    let drift = energy.iter().map(|e| (e - energy[0]).abs()).fold(0.0, f64::max);
+    assert!(drift < 1e-7 * scale, "energy drift {drift} of {scale}");
+    // CTC on the exact model tracks a reference exactly (the closed-loop error dynamics are linear).
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; n], kv: vec![10.0; n] });
+    spec.simulation.t_end = 4.0;
+    spec.simulation.dt = 1e-3;
+    let tracked = run(&spec);
+    assert!(
+        tracked.metrics.final_abs_error.iter().all(|e| *e < 1e-3),
+        "{:?}",
+        tracked.metrics.final_abs_error
+    );
+}
+
+#[test]
+fn serial_specs_are_validated() {
+    let mut bad = seven_joint();
+    bad.links[1].inertia = [1.0, 1.0, -1.0, 0.0, 0.0, 0.0];
+    bad.links[3].mass = 0.0;
+    bad.links[4].gear_ratio = 0.0;
+    let mut spec = preset("paper-case-1");
+    spec.robot.actual = ArmSpec::Serial(bad);
+    let p = torquelab::sim::prepare(&spec, &Limits::default()).unwrap_err();
+    let has = |ptr: &str| p.iter().any(|x| x.pointer == ptr);
+    assert!(
+        has("/robot/actual/links/1/inertia")
+            && has("/robot/actual/links/3/mass")
+            && has("/robot/actual/links/4/gear_ratio"),
+        "{p:?}"
+    );
+    assert!(has("/robot/actual"), "7 joints against a 2-joint nominal arm: {p:?}");
+}
