@@ -82,6 +82,38 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
         gravity_compensation: true,
     });
     out.push(("PID", pid));
+    let link = |a: f64, joint| DhLink {
+        joint,
+        a,
+        alpha: 0.5,
+        d: 0.1,
+        theta: 0.0,
+        mass: 2.0,
+        com: [-0.1, 0.0, 0.02],
+        inertia: [0.02, 0.03, 0.04, 0.0, 0.0, 0.0],
+        motor_inertia: 1e-4,
+        gear_ratio: 20.0,
+    };
+    let arm = ArmSpec::Serial(SerialArmSpec {
+        convention: DhConvention::Standard,
+        gravity: [0.0, 0.0, -9.81],
+        links: vec![
+            link(0.3, JointKind::Revolute),
+            link(0.2, JointKind::Prismatic),
+            link(0.1, JointKind::Revolute),
+        ],
+    });
+    let mut serial = preset("paper-case-1");
+    serial.robot = RobotSpec {
+        nominal: arm.clone(),
+        actual: arm,
+        payload: Some(PayloadSpec { mass: 0.5, inertia: 0.0, attach_at: 0.5, detach_at: Some(2.0) }),
+        variations: Vec::new(),
+    };
+    serial.initial_state = InitialState { q: vec![0.1; 3], qdot: vec![0.0; 3] };
+    serial.trajectory = TrajectorySpec::Constant { position: vec![0.2; 3] };
+    serial.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; 3], kv: vec![10.0; 3] });
+    out.push(("serial chain with payload", serial));
     out
 }
 
