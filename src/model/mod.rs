@@ -7,10 +7,12 @@
 mod plant;
 mod serial;
 mod two_link;
+mod urdf;
 
 pub use plant::Plant;
-pub use serial::SerialChain;
+pub use serial::{GeneralJoint, SerialChain};
 pub use two_link::TwoLinkPlanar;
+pub use urdf::chain_from_urdf;
 
 use nalgebra::{DMatrix, DVector};
 
@@ -83,6 +85,9 @@ impl Arm {
         match spec {
             ArmSpec::TwoLinkPlanar(p) => Arm::TwoLink(TwoLinkPlanar::new(p)),
             ArmSpec::Serial(s) => Arm::Serial(Box::new(SerialChain::new(s))),
+            ArmSpec::Urdf(u) => Arm::Serial(Box::new(
+                chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity).expect("validated URDF"),
+            )),
         }
     }
 }

@@ -43,8 +43,10 @@ impl Plant {
                     variations: spec.variations.clone(),
                 }
             }
-            (ArmSpec::Serial(serial), Some(load)) => {
-                let mut chain = SerialChain::new(serial);
+            (ArmSpec::Serial(_) | ArmSpec::Urdf(_), Some(load)) => {
+                let Arm::Serial(chain) = &current else { unreachable!("serial specs build serial arms") };
+                let mut chain: SerialChain = (**chain).clone();
+                // At the origin of the last body's frame (DH: the tip; URDF: the last joint).
                 chain.add_tip_mass(load.mass, load.inertia, Vector3::zeros());
                 Schedule::SerialPayload {
                     unloaded: current.clone(),

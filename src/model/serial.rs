@@ -25,6 +25,8 @@ struct Link {
     pre: (Rotation3<f64>, Vector3<f64>),
     /// Fixed transform after the joint motion (standard DH: Tx(a) Rx(alpha)).
     post: (Rotation3<f64>, Vector3<f64>),
+    /// Joint axis in the joint frame (DH: z).
+    axis: nalgebra::Unit<Vector3<f64>>,
     /// Joint offset: theta for revolute joints, d for prismatic ones.
     offset: f64,
     /// The other DH parameter along z: d for revolute joints, theta for prismatic ones.
@@ -36,6 +38,25 @@ struct Link {
     inertia: Matrix3<f64>,
     /// Reflected motor inertia G^2 Jm, added to M_ii.
     motor: f64,
+}
+
+/// One movable joint and the rigid body it moves, for [`SerialChain::from_joints`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct GeneralJoint {
+    /// Revolute or prismatic.
+    pub kind: JointKind,
+    /// Rotation from the previous body's frame to this joint's frame.
+    pub rotation: Rotation3<f64>,
+    /// Position of this joint's frame in the previous body's frame.
+    pub translation: Vector3<f64>,
+    /// Joint axis in the joint frame (normalised on use).
+    pub axis: Vector3<f64>,
+    /// Mass of the body, kg.
+    pub mass: f64,
+    /// Its centre of mass in the joint frame.
+    pub com: Vector3<f64>,
+    /// Its inertia about the centre of mass, in the joint frame.
+    pub inertia: Matrix3<f64>,
 }
 
 /// Kinematics of one link at the current q, in the world frame.
@@ -105,6 +126,7 @@ impl SerialChain {
                     joint: l.joint,
                     pre,
                     post,
+                    axis: Vector3::z_axis(),
                     offset,
                     fixed,
                     mass: l.mass,
@@ -115,6 +137,29 @@ impl SerialChain {
             })
             .collect();
         Self::from_links(links, Vector3::from_column_slice(&spec.gravity))
+    }
+
+    /// A chain from general joints: for each, the fixed transform from the
+    /// previous body's frame to the joint frame, the joint axis in that frame,
+    /// and the body's mass, centre of mass and inertia (about the centre) in the
+    /// joint frame. Used for URDF models.
+    pub fn from_joints(joints: Vec<GeneralJoint>, gravity: Vector3<f64>) -> Self {
+        let links = joints
+            .into_iter()
+            .map(|j| Link {
+                joint: j.kind,
+                pre: (j.rotation, j.translation),
+                post: (Rotation3::identity(), Vector3::zeros()),
+                axis: nalgebra::Unit::new_normalize(j.axis),
+                offset: 0.0,
+                fixed: 0.0,
+                mass: j.mass,
+                com: j.com,
+                inertia: j.inertia,
+                motor: 0.0,
+            })
+            .collect();
+        Self::from_links(links, gravity)
     }
 
     fn from_links(links: Vec<Link>, gravity: Vector3<f64>) -> Self {
@@ -152,9 +197,9 @@ impl SerialChain {
                 JointKind::Revolute => (link.offset + q[i], link.fixed),
                 JointKind::Prismatic => (link.fixed, link.offset + q[i]),
             };
-            let axis = r.column(2).into_owned();
+            let axis = r * link.axis.into_inner();
             let joint_point = p;
-            r *= Rotation3::from_axis_angle(&Vector3::z_axis(), theta).matrix();
+            r *= Rotation3::from_axis_angle(&link.axis, theta).matrix();
             p += axis * d;
             // For a revolute joint the origin on the axis is where it crosses the
             // previous frame; for a prismatic one it moves with the link.

@@ -36,6 +36,23 @@ pub enum ArmSpec {
     TwoLinkPlanar(TwoLinkParams),
     /// An n-joint serial chain from a Denavit-Hartenberg table (RNEA and CRBA).
     Serial(SerialArmSpec),
+    /// A serial chain from URDF text (fixed and locked joints merged).
+    Urdf(UrdfArmSpec),
+}
+
+/// A robot given as URDF.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct UrdfArmSpec {
+    /// The URDF document (only `<link>` inertials and `<joint>` origins and axes are used).
+    pub urdf: String,
+    /// Joints held at a value (rad or m) and treated as fixed, e.g. a gripper's fingers
+    /// that make the tree branch. Default: none.
+    #[serde(default)]
+    pub locked_joints: std::collections::BTreeMap<String, f64>,
+    /// Gravity in the base frame, m/s^2. Default [0, 0, -9.81].
+    #[serde(default = "default_gravity_vector")]
+    pub gravity: [f64; 3],
 }
 
 impl ArmSpec {
@@ -44,6 +61,12 @@ impl ArmSpec {
         match self {
             ArmSpec::TwoLinkPlanar(_) => 2,
             ArmSpec::Serial(s) => s.links.len(),
+            ArmSpec::Urdf(u) => {
+                crate::model::chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity).map_or(0, |c| {
+                    use crate::model::Dynamics;
+                    c.dof()
+                })
+            }
         }
     }
 }

@@ -252,6 +252,14 @@ pub(crate) fn is_multiple(a: f64, b: f64) -> bool {
 fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {
     match arm {
         ArmSpec::Serial(s) => check_serial(c, p, s),
+        ArmSpec::Urdf(u) => {
+            for (k, g) in u.gravity.iter().enumerate() {
+                c.any_finite(&format!("{p}/gravity/{k}"), "gravity", *g);
+            }
+            if let Err(e) = crate::model::chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity) {
+                c.fail(format!("{p}/urdf"), e);
+            }
+        }
         ArmSpec::TwoLinkPlanar(t) => {
             c.positive(&format!("{p}/m1"), "mass", t.m1);
             c.positive(&format!("{p}/m2"), "mass", t.m2);

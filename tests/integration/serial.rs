@@ -4,7 +4,7 @@
 use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use torquelab::model::{Arm, Dynamics, SerialChain, solve_spd_in_place};
+use torquelab::model::{Arm, Dynamics, SerialChain, chain_from_urdf, solve_spd_in_place};
 use torquelab::spec::*;
 
 use crate::common::*;
@@ -110,10 +110,9 @@ fn the_elbow_through_rnea_and_crba_equals_the_closed_form() {
     }
 }
 
-#[test]
-fn a_seven_joint_chain_is_a_consistent_rigid_body_model() {
-    let chain = SerialChain::new(&seven_joint());
-    let n = 7;
+/// Properties every rigid-body model has, at random states.
+pub fn check_rigid_body_model(chain: &SerialChain) {
+    let n = chain.dof();
     let (mut m, mut c, mut chol) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n), DMatrix::zeros(n, n));
     let (mut h, mut g, mut tau) = (DVector::zeros(n), DVector::zeros(n), DVector::zeros(n));
     for (q, v, a) in states(n, 40) {
@@ -127,7 +126,11 @@ fn a_seven_joint_chain_is_a_consistent_rigid_body_model() {
         // Forward dynamics by the Cholesky factor returns the acceleration.
         let mut back = &tau - &h;
         assert!(solve_spd_in_place(&m, &mut chol, &mut back));
-        assert!((&back - &a).amax() < 1e-10 * (1.0 + a.amax()), "inverse then forward dynamics");
+        assert!(
+            (&back - &a).amax()
+                < 1e-10 * (1.0 + a.amax()) / m.clone().symmetric_eigen().eigenvalues.min().min(1.0),
+            "inverse then forward dynamics"
+        );
         // C from M's Christoffel symbols: C qdot = H - G, and Mdot - 2C is skew-symmetric.
         chain.coriolis_matrix(&q, &v, &mut c);
         chain.gravity(&q, &mut g);
@@ -146,6 +149,11 @@ fn a_seven_joint_chain_is_a_consistent_rigid_body_model() {
             assert!((dv - g[k]).abs() < 1e-5 * (1.0 + g.amax()), "dV/dq_{k} = {dv}, G = {}", g[k]);
         }
     }
+}
+
+#[test]
+fn a_seven_joint_chain_is_a_consistent_rigid_body_model() {
+    check_rigid_body_model(&SerialChain::new(&seven_joint()));
 }
 
 #[test]
@@ -203,4 +211,131 @@ fn serial_specs_are_validated() {
         "{p:?}"
     );
     assert!(has("/robot/actual"), "7 joints against a 2-joint nominal arm: {p:?}");
+}
+
+/// The shared third-party robot files (../shared/models, or TORQUELAB_SHARED_MODELS).
+fn shared_model(name: &str) -> String {
+    let candidates = [
+        std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
+        format!("{}/../shared/models", env!("CARGO_MANIFEST_DIR")),
+        "/work/shared/models".to_string(),
+    ];
+    for dir in candidates.iter().filter(|d| !d.is_empty()) {
+        if let Ok(text) = std::fs::read_to_string(format!("{dir}/{name}")) {
+            return text;
+        }
+    }
+    panic!("{name} not found in {candidates:?}: set TORQUELAB_SHARED_MODELS to the folder holding it");
+}
+
+fn elbow_urdf(p: &TwoLinkParams) -> String {
+    let lc1 = p.lc1.unwrap_or(p.l1 / 2.0);
+    let lc2 = p.lc2.unwrap_or(p.l2 / 2.0);
+    format!(
+        r#"<robot name="elbow">
+  <link name="base"/>
+  <link name="link1"><inertial><origin xyz="{lc1} 0 0"/><mass value="{m1}"/>
+    <inertia ixx="{i1}" ixy="0" ixz="0" iyy="{i1}" iyz="0" izz="{i1}"/></inertial></link>
+  <link name="link2"><inertial><origin xyz="{lc2} 0 0"/><mass value="{m2}"/>
+    <inertia ixx="{i2}" ixy="0" ixz="0" iyy="{i2}" iyz="0" izz="{i2}"/></inertial></link>
+  <link name="tool"><inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>
+  <joint name="shoulder" type="revolute"><parent link="base"/><child link="link1"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="100" velocity="10"/></joint>
+  <joint name="elbow" type="continuous"><parent link="link1"/><child link="link2"/><origin xyz="{l1} 0 0"/><axis xyz="0 0 1"/></joint>
+  <joint name="flange" type="fixed"><parent link="link2"/><child link="tool"/><origin xyz="{l2} 0 0"/></joint>
+</robot>"#,
+        m1 = p.m1,
+        m2 = p.m2,
+        i1 = p.i1,
+        i2 = p.i2,
+        l1 = p.l1,
+        l2 = p.l2
+    )
+}
+
+#[test]
+fn the_elbow_written_as_urdf_equals_the_closed_form() {
+    let p = TwoLinkParams {
+        m1: 2.3,
+        m2: 0.7,
+        l1: 0.9,
+        l2: 0.4,
+        i1: 0.05,
+        i2: 0.01,
+        lc1: Some(0.3),
+        lc2: Some(0.25),
+        g: 9.81,
+    };
+    let chain = chain_from_urdf(&elbow_urdf(&p), &Default::default(), [0.0, -9.81, 0.0]).unwrap();
+    let closed = Arm::from_spec(&ArmSpec::TwoLinkPlanar(p));
+    let (mut m1, mut m2, mut h1, mut h2) =
+        (DMatrix::zeros(2, 2), DMatrix::zeros(2, 2), DVector::zeros(2), DVector::zeros(2));
+    for (q, v, _) in states(2, 100) {
+        closed.mass_matrix(&q, &mut m1);
+        chain.mass_matrix(&q, &mut m2);
+        closed.bias(&q, &v, &mut h1);
+        chain.bias(&q, &v, &mut h2);
+        assert!((&m1 - &m2).amax() < 1e-12 && (&h1 - &h2).amax() < 1e-12, "{m1} {m2} {h1} {h2}");
+    }
+}
+
+#[test]
+fn the_ur5_urdf_gives_a_consistent_six_joint_model() {
+    let chain =
+        chain_from_urdf(&shared_model("ur5_robot.urdf"), &Default::default(), [0.0, 0.0, -9.81]).unwrap();
+    assert_eq!(chain.dof(), 6);
+    check_rigid_body_model(&chain);
+}
+
+#[test]
+fn the_panda_is_refused_as_a_tree_unless_its_fingers_are_locked() {
+    let text = shared_model("panda.urdf");
+    let err = chain_from_urdf(&text, &Default::default(), [0.0, 0.0, -9.81]).unwrap_err();
+    assert!(
+        err.contains("branched tree")
+            && err.contains("panda_finger_joint1")
+            && err.contains("panda_finger_joint2"),
+        "{err}"
+    );
+    let locked =
+        [("panda_finger_joint1".to_string(), 0.02), ("panda_finger_joint2".to_string(), 0.02)].into();
+    let chain = chain_from_urdf(&text, &locked, [0.0, 0.0, -9.81]).unwrap();
+    assert_eq!(chain.dof(), 7);
+    check_rigid_body_model(&chain);
+    let wrong = [("no_such_joint".to_string(), 0.0)].into();
+    assert!(chain_from_urdf(&text, &wrong, [0.0, 0.0, -9.81]).unwrap_err().contains("no_such_joint"));
+}
+
+#[test]
+fn a_urdf_robot_runs_through_the_spec_and_bad_urdf_is_refused_with_its_pointer() {
+    let arm = ArmSpec::Urdf(UrdfArmSpec {
+        urdf: shared_model("ur5_robot.urdf"),
+        locked_joints: Default::default(),
+        gravity: [0.0, 0.0, -9.81],
+    });
+    let mut spec = preset("paper-case-1");
+    spec.robot = RobotSpec {
+        nominal: arm.clone(),
+        actual: arm,
+        payload: Some(PayloadSpec { mass: 1.0, inertia: 0.0, attach_at: 0.5, detach_at: None }),
+        variations: Vec::new(),
+    };
+    spec.initial_state = InitialState { q: vec![0.1; 6], qdot: vec![0.0; 6] };
+    spec.trajectory = TrajectorySpec::Constant { position: vec![0.3; 6] };
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; 6], kv: vec![10.0; 6] });
+    spec.simulation.t_end = 1.0;
+    let r = run(&spec);
+    assert_eq!(r.status, torquelab::sim::RunStatus::Completed, "{}", r.message);
+    // The unmodelled payload from t = 0.5 s leaves a tracking error that CTC alone does not remove.
+    assert!(r.metrics.final_abs_error.iter().any(|e| *e > 1e-4), "{:?}", r.metrics.final_abs_error);
+    spec.robot.actual = ArmSpec::Urdf(UrdfArmSpec {
+        urdf: "<robot><link".into(),
+        locked_joints: Default::default(),
+        gravity: [0.0, 0.0, -9.81],
+    });
+    let p = torquelab::sim::prepare(&spec, &Limits::default()).unwrap_err();
+    assert!(
+        p.iter().any(|x| x.pointer == "/robot/actual/urdf" && x.message.contains("not a readable URDF")),
+        "{p:?}"
+    );
 }

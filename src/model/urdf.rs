@@ -1,0 +1,189 @@
+//! Serial chains from URDF (parsed with urdf-rs). Fixed joints, and joints the
+//! caller locks at a value, are merged into the body they hang from; what
+//! remains must be a single chain of revolute, continuous or prismatic joints.
+//! Branched trees and closed loops are refused with a message saying where.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+use super::serial::{GeneralJoint, SerialChain};
+use crate::spec::JointKind;
+
+/// A rigid transform (rotation, translation).
+#[derive(Clone, Copy)]
+struct Pose {
+    r: Rotation3<f64>,
+    t: Vector3<f64>,
+}
+
+impl Pose {
+    fn identity() -> Self {
+        Self { r: Rotation3::identity(), t: Vector3::zeros() }
+    }
+    fn from_urdf(p: &urdf_rs::Pose) -> Self {
+        Self {
+            r: Rotation3::from_euler_angles(p.rpy[0], p.rpy[1], p.rpy[2]),
+            t: Vector3::new(p.xyz[0], p.xyz[1], p.xyz[2]),
+        }
+    }
+    fn then(&self, other: &Pose) -> Pose {
+        Pose { r: self.r * other.r, t: self.t + self.r * other.t }
+    }
+}
+
+/// Mass properties being accumulated for one body.
+#[derive(Clone, Copy)]
+struct Body {
+    mass: f64,
+    com: Vector3<f64>,
+    inertia: Matrix3<f64>,
+}
+
+impl Body {
+    fn empty() -> Self {
+        Self { mass: 0.0, com: Vector3::zeros(), inertia: Matrix3::zeros() }
+    }
+
+    /// Adds a link's inertial, given the link frame's pose in the body frame.
+    fn add(&mut self, link: &urdf_rs::Link, pose: &Pose) {
+        let inertial = &link.inertial;
+        let m = inertial.mass.value;
+        if m == 0.0 {
+            return;
+        }
+        let local = Pose::from_urdf(&inertial.origin);
+        let frame = pose.then(&local);
+        let i = &inertial.inertia;
+        let tensor = Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz);
+        let tensor = frame.r.matrix() * tensor * frame.r.matrix().transpose();
+        let total = self.mass + m;
+        let com = (self.com * self.mass + frame.t * m) / total;
+        let shift = |mass: f64, r: Vector3<f64>| mass * (Matrix3::identity() * r.dot(&r) - r * r.transpose());
+        self.inertia = self.inertia + shift(self.mass, self.com - com) + tensor + shift(m, frame.t - com);
+        self.mass = total;
+        self.com = com;
+    }
+}
+
+/// The chain described by `text`, with `locked` joints held at their values.
+pub fn chain_from_urdf(
+    text: &str,
+    locked: &BTreeMap<String, f64>,
+    gravity: [f64; 3],
+) -> Result<SerialChain, String> {
+    let robot = urdf_rs::read_from_string(text).map_err(|e| format!("not a readable URDF: {e}"))?;
+    let links: HashMap<&str, &urdf_rs::Link> = robot.links.iter().map(|l| (l.name.as_str(), l)).collect();
+    let mut children: HashMap<&str, Vec<&urdf_rs::Joint>> = HashMap::new();
+    let mut parent_of: HashMap<&str, &str> = HashMap::new();
+    for j in &robot.joints {
+        if let Some(other) = parent_of.insert(j.child.link.as_str(), j.name.as_str()) {
+            return Err(format!(
+                "link {:?} is the child of two joints ({other:?} and {:?}): a closed loop",
+                j.child.link, j.name
+            ));
+        }
+        children.entry(j.parent.link.as_str()).or_default().push(j);
+    }
+    let known: HashSet<&str> = robot.joints.iter().map(|j| j.name.as_str()).collect();
+    if let Some(name) = locked.keys().find(|k| !known.contains(k.as_str())) {
+        return Err(format!("locked joint {name:?} is not in the URDF"));
+    }
+    let roots: Vec<&str> =
+        robot.links.iter().map(|l| l.name.as_str()).filter(|l| !parent_of.contains_key(l)).collect();
+    let [root] = roots.as_slice() else {
+        return Err(format!("a URDF needs exactly one root link, found {roots:?}"));
+    };
+    let mut joints = Vec::new();
+    // The root body is fixed to the world: its mass does not matter.
+    let mut pending: Option<(&urdf_rs::Joint, Pose)> = None;
+    let mut body_root = *root;
+    loop {
+        let mut body = Body::empty();
+        let mut movable = Vec::new();
+        collect(body_root, &Pose::identity(), &links, &children, locked, &mut body, &mut movable)?;
+        if let Some((joint, pre)) = pending.take() {
+            let kind = match joint.joint_type {
+                urdf_rs::JointType::Prismatic => JointKind::Prismatic,
+                _ => JointKind::Revolute,
+            };
+            let axis = Vector3::new(joint.axis.xyz[0], joint.axis.xyz[1], joint.axis.xyz[2]);
+            if axis.norm() == 0.0 {
+                return Err(format!("joint {:?} has a zero axis", joint.name));
+            }
+            joints.push(GeneralJoint {
+                kind,
+                rotation: pre.r,
+                translation: pre.t,
+                axis,
+                mass: body.mass,
+                com: body.com,
+                inertia: body.inertia,
+            });
+        }
+        match movable.as_slice() {
+            [] => break,
+            [(joint, pose)] => {
+                pending = Some((joint, pose.then(&Pose::from_urdf(&joint.origin))));
+                body_root = joint.child.link.as_str();
+            }
+            many => {
+                let names: Vec<&str> = many.iter().map(|(j, _)| j.name.as_str()).collect();
+                return Err(format!(
+                    "the URDF is a branched tree: after link {body_root:?} the joints {names:?} each start a branch; \
+                     lock all but one branch with `locked_joints`"
+                ));
+            }
+        }
+    }
+    if joints.is_empty() {
+        return Err("the URDF has no movable joint".into());
+    }
+    Ok(SerialChain::from_joints(joints, Vector3::from_column_slice(&gravity)))
+}
+
+/// Walks the links rigidly attached to `link` (at `pose` in the body frame),
+/// adding their inertia to `body` and collecting the movable joints that leave them.
+fn collect<'a>(
+    link: &str,
+    pose: &Pose,
+    links: &HashMap<&str, &'a urdf_rs::Link>,
+    children: &HashMap<&str, Vec<&'a urdf_rs::Joint>>,
+    locked: &BTreeMap<String, f64>,
+    body: &mut Body,
+    movable: &mut Vec<(&'a urdf_rs::Joint, Pose)>,
+) -> Result<(), String> {
+    let l = links.get(link).ok_or_else(|| format!("joint refers to unknown link {link:?}"))?;
+    body.add(l, pose);
+    for j in children.get(link).map(Vec::as_slice).unwrap_or(&[]) {
+        let origin = pose.then(&Pose::from_urdf(&j.origin));
+        let axis = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
+        let held = |value: f64| match j.joint_type {
+            urdf_rs::JointType::Prismatic => Pose { r: Rotation3::identity(), t: axis * value },
+            _ => Pose {
+                r: Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), value),
+                t: Vector3::zeros(),
+            },
+        };
+        match (&j.joint_type, locked.get(&j.name)) {
+            (urdf_rs::JointType::Fixed, _) => {
+                collect(&j.child.link, &origin, links, children, locked, body, movable)?
+            }
+            (
+                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous | urdf_rs::JointType::Prismatic,
+                Some(value),
+            ) => collect(&j.child.link, &origin.then(&held(*value)), links, children, locked, body, movable)?,
+            (
+                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous | urdf_rs::JointType::Prismatic,
+                None,
+            ) => movable.push((j, *pose)),
+            (other, _) => {
+                return Err(format!(
+                    "joint {:?} is {other:?}; only revolute, continuous, prismatic and fixed joints are supported",
+                    j.name
+                ));
+            }
+        }
+    }
+    Ok(())
+}
