@@ -45,6 +45,8 @@ enum Command {
         #[arg(long, env = "TORQUELAB_HEALTHCHECK_URL", default_value = "http://127.0.0.1:8080")]
         url: String,
     },
+    /// Print M(q), C(q, qdot) qdot and G(q) of a model as JSON.
+    Inspect(InspectArgs),
     /// Print the service's OpenAPI document.
     Openapi,
     /// Regenerate docs/reproduction.md and its figures from simulations.
@@ -77,6 +79,65 @@ struct RunArgs {
     quiet: bool,
 }
 
+#[derive(clap::Args)]
+struct InspectArgs {
+    /// The nominal arm of this preset.
+    #[arg(long, conflicts_with_all = ["arm", "urdf"])]
+    preset: Option<String>,
+    /// A JSON file holding an arm (`{"model": "two_link_planar" | "serial" | "urdf", ...}`).
+    #[arg(long, conflicts_with = "urdf")]
+    arm: Option<PathBuf>,
+    /// A URDF file.
+    #[arg(long)]
+    urdf: Option<PathBuf>,
+    /// Lock a URDF joint at a value, NAME=VALUE (repeatable), e.g. for gripper fingers.
+    #[arg(long = "lock", value_parser = parse_lock)]
+    locked: Vec<(String, f64)>,
+    /// Joint positions, comma-separated.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, required = true)]
+    q: Vec<f64>,
+    /// Joint velocities, comma-separated (default zeros).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    qdot: Vec<f64>,
+}
+
+fn parse_lock(s: &str) -> Result<(String, f64), String> {
+    let (name, value) = s.split_once('=').ok_or("expected NAME=VALUE")?;
+    Ok((name.to_string(), value.parse().map_err(|_| format!("{value:?} is not a number"))?))
+}
+
+fn inspect(args: InspectArgs) -> anyhow::Result<ExitCode> {
+    use torquelab::spec::{ArmSpec, UrdfArmSpec};
+    let robot = if let Some(name) = &args.preset {
+        presets::find(name).ok_or_else(|| anyhow::anyhow!("no preset named {name:?}"))?.spec.robot.nominal
+    } else if let Some(path) = &args.arm {
+        let text = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        torquelab::spec::parse_json::<ArmSpec>(&text)
+            .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.problem))?
+    } else if let Some(path) = &args.urdf {
+        let urdf = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        ArmSpec::Urdf(UrdfArmSpec {
+            urdf,
+            locked_joints: args.locked.iter().cloned().collect(),
+            gravity: [0.0, 0.0, -9.81],
+        })
+    } else {
+        bail!("give --preset, --arm or --urdf");
+    };
+    let request = torquelab::model::InspectRequest {
+        robot,
+        q: args.q,
+        qdot: if args.qdot.is_empty() { None } else { Some(args.qdot) },
+    };
+    match torquelab::model::inspect(&request) {
+        Ok(result) => {
+            println!("{}", serde_json::to_string_pretty(&result)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(problems) => Ok(print_problems(&problems)),
+    }
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum Format {
     Json,
@@ -95,6 +156,7 @@ pub fn main() -> ExitCode {
             sweep::run(args).map(|passed| if passed { ExitCode::SUCCESS } else { ExitCode::FAILURE })
         }
         Command::Healthcheck { url } => healthcheck(&url),
+        Command::Inspect(args) => inspect(args),
         Command::Openapi => {
             println!("{}", torquelab::http::openapi().to_pretty_json().expect("the document serialises"));
             Ok(ExitCode::SUCCESS)

@@ -95,3 +95,21 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
     );
     response
 }
+
+/// M(q), C(q, qdot) qdot and G(q) of a model (two-link, DH or URDF) at one state.
+#[utoipa::path(post, path = "/v1/inspect", tag = "models",
+    request_body = crate::model::InspectRequest,
+    responses((status = 200, body = crate::model::Inspection),
+        (status = 400, description = "The body is not JSON", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 415, description = "Body is not application/json", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid model or state", body = ProblemDetails, content_type = "application/problem+json")),
+    security((), ("bearer" = [])))]
+pub async fn inspect(
+    super::extract::JsonBody(request): super::extract::JsonBody<crate::model::InspectRequest>,
+) -> Result<Json<crate::model::Inspection>, ApiError> {
+    let result = tokio::task::spawn_blocking(move || crate::model::inspect(&request))
+        .await
+        .map_err(|e| ApiError::Internal(format!("inspection failed: {e}")))?;
+    result.map(Json).map_err(ApiError::Invalid)
+}

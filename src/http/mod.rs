@@ -126,6 +126,7 @@ impl AppState {
         (name = "simulations", description = "One run, answered synchronously"),
         (name = "jobs", description = "Batches, sweeps and Monte Carlo studies on the worker pool"),
         (name = "presets", description = "The paper's cases, ready to run"),
+        (name = "models", description = "Evaluating a robot model at a state"),
         (name = "operations", description = "Health, readiness, metrics")
     )
 )]
@@ -141,6 +142,7 @@ fn routes(state: &AppState) -> (Router<AppState>, OpenApiDoc) {
         .routes(routes!(jobs::events))
         .routes(routes!(meta::list_presets))
         .routes(routes!(meta::get_preset))
+        .routes(routes!(meta::inspect))
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
     let open = OpenApiRouter::new()
         .routes(routes!(meta::healthz))

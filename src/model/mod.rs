@@ -4,11 +4,13 @@
 //! and every buffer an algorithm writes lives in caller-owned outputs, so no
 //! call allocates. This module knows nothing of controllers or time.
 
+mod inspect;
 mod plant;
 mod serial;
 mod two_link;
 mod urdf;
 
+pub use inspect::{InspectRequest, Inspection, inspect};
 pub use plant::Plant;
 pub use serial::{GeneralJoint, SerialChain};
 pub use two_link::TwoLinkPlanar;

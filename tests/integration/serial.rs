@@ -339,3 +339,25 @@ fn a_urdf_robot_runs_through_the_spec_and_bad_urdf_is_refused_with_its_pointer()
         "{p:?}"
     );
 }
+
+#[test]
+fn inspect_reports_the_model_terms_and_refuses_bad_states() {
+    use torquelab::model::{InspectRequest, inspect};
+    let p = TwoLinkParams::paper_nominal();
+    let request =
+        InspectRequest { robot: ArmSpec::TwoLinkPlanar(p), q: vec![0.3, -0.2], qdot: Some(vec![1.0, 0.5]) };
+    let r = inspect(&request).unwrap();
+    let arm = Arm::from_spec(&ArmSpec::TwoLinkPlanar(p));
+    let q = DVector::from_vec(vec![0.3, -0.2]);
+    let (mut m, mut g) = (DMatrix::zeros(2, 2), DVector::zeros(2));
+    arm.mass_matrix(&q, &mut m);
+    arm.gravity(&q, &mut g);
+    assert_eq!(r.mass_matrix, vec![vec![m[(0, 0)], m[(0, 1)]], vec![m[(1, 0)], m[(1, 1)]]]);
+    assert_eq!(r.gravity, g.as_slice());
+    for j in 0..2 {
+        assert!((r.bias[j] - r.coriolis[j] - r.gravity[j]).abs() < 1e-12);
+    }
+    let bad = InspectRequest { q: vec![0.0], ..request };
+    let problems = inspect(&bad).unwrap_err();
+    assert_eq!(problems[0].pointer, "/q");
+}

@@ -631,3 +631,27 @@ async fn no_malformed_input_produces_a_server_error() {
         }
     }
 }
+
+#[tokio::test]
+async fn inspect_evaluates_a_model_sent_as_urdf() {
+    let state = AppState::new(config());
+    let urdf = r#"<robot name="pendulum"><link name="base"/>
+      <link name="arm"><inertial><origin xyz="0.5 0 0"/><mass value="2"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial></link>
+      <joint name="pivot" type="continuous"><parent link="base"/><child link="arm"/><axis xyz="0 0 1"/></joint></robot>"#;
+    let r = post_json(
+        &state,
+        "/v1/inspect",
+        &json!({"robot": {"model": "urdf", "urdf": urdf, "gravity": [0, -10, 0]}, "q": [0.0]}),
+    )
+    .await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    let v = r.json();
+    // A point-like pendulum: M = I + m l^2 = 0.1 + 2 * 0.25; G = m g l cos q = 10.
+    assert!((v["mass_matrix"][0][0].as_f64().unwrap() - 0.6).abs() < 1e-12, "{v}");
+    assert!((v["gravity"][0].as_f64().unwrap() - 10.0).abs() < 1e-12, "{v}");
+    let p =
+        post_json(&state, "/v1/inspect", &json!({"robot": {"model": "urdf", "urdf": "<robot>"}, "q": [0.0]}))
+            .await
+            .problem(422);
+    assert_eq!(p["errors"][0]["pointer"], "/robot/urdf");
+}

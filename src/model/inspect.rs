@@ -1,0 +1,92 @@
+//! M(q), C(q, qdot) qdot and G(q) of a model at one state, for checking a model
+//! against other tools before trusting a simulation.
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use super::{Arm, Dynamics};
+use crate::spec::{ArmSpec, Problem};
+
+/// A request to evaluate a model at one state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct InspectRequest {
+    /// The arm.
+    pub robot: ArmSpec,
+    /// Joint positions, rad or m (one per joint).
+    pub q: Vec<f64>,
+    /// Joint velocities, rad/s or m/s (one per joint). Default zeros.
+    #[serde(default)]
+    pub qdot: Option<Vec<f64>>,
+}
+
+/// The model's terms at (q, qdot).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Inspection {
+    /// Number of joints.
+    pub dof: usize,
+    /// M(q), row by row, kg m^2.
+    pub mass_matrix: Vec<Vec<f64>>,
+    /// C(q, qdot) qdot, N m.
+    pub coriolis: Vec<f64>,
+    /// G(q), N m.
+    pub gravity: Vec<f64>,
+    /// H = C(q, qdot) qdot + G(q), N m.
+    pub bias: Vec<f64>,
+    /// Kinetic energy, J.
+    pub kinetic_energy: f64,
+    /// Potential energy (zero at the model's reference configuration), J.
+    pub potential_energy: f64,
+}
+
+/// Evaluates the request, or says what is wrong with it (pointers into the request).
+pub fn inspect(request: &InspectRequest) -> Result<Inspection, Vec<Problem>> {
+    let mut spec = crate::spec::SimulationSpec::default();
+    spec.robot.nominal = request.robot.clone();
+    spec.robot.actual = request.robot.clone();
+    let n = request.robot.dof();
+    let qdot = request.qdot.clone().unwrap_or_else(|| vec![0.0; n]);
+    let mut problems: Vec<Problem> = match spec.validate(&Default::default()) {
+        Ok(()) => Vec::new(),
+        Err(found) => found
+            .into_iter()
+            .filter_map(|p| {
+                p.pointer
+                    .strip_prefix("/robot/nominal")
+                    .map(|rest| Problem::new(format!("/robot{rest}"), p.message))
+            })
+            .collect(),
+    };
+    let state_checks =
+        if problems.is_empty() { [("q", &request.q), ("qdot", &qdot)].to_vec() } else { Vec::new() };
+    for (name, v) in state_checks {
+        if v.len() != n {
+            problems.push(Problem::new(
+                format!("/{name}"),
+                format!("needs one value per joint ({n}), got {}", v.len()),
+            ));
+        } else if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            problems.push(Problem::new(format!("/{name}/{i}"), "must be a finite number"));
+        }
+    }
+    if !problems.is_empty() {
+        return Err(problems);
+    }
+    let arm = Arm::from_spec(&request.robot);
+    let (q, v) = (DVector::from_column_slice(&request.q), DVector::from_column_slice(&qdot));
+    let mut m = DMatrix::zeros(n, n);
+    let (mut g, mut h) = (DVector::zeros(n), DVector::zeros(n));
+    arm.mass_matrix(&q, &mut m);
+    arm.gravity(&q, &mut g);
+    arm.bias(&q, &v, &mut h);
+    let (kinetic_energy, potential_energy) = arm.energy(&q, &v);
+    Ok(Inspection {
+        dof: n,
+        mass_matrix: m.row_iter().map(|r| r.iter().copied().collect()).collect(),
+        coriolis: (&h - &g).iter().copied().collect(),
+        gravity: g.iter().copied().collect(),
+        bias: h.iter().copied().collect(),
+        kinetic_energy,
+        potential_energy,
+    })
+}
