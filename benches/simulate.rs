@@ -91,5 +91,88 @@ fn scaling(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, full_case_3, per_step, scaling);
+/// The shared third-party URDF files (see tests/integration/serial.rs).
+fn shared_model(name: &str) -> String {
+    [
+        std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
+        format!("{}/../shared/models", env!("CARGO_MANIFEST_DIR")),
+        "/work/shared/models".into(),
+    ]
+    .iter()
+    .filter(|d| !d.is_empty())
+    .find_map(|d| std::fs::read_to_string(format!("{d}/{name}")).ok())
+    .unwrap_or_else(|| panic!("{name} not found; set TORQUELAB_SHARED_MODELS"))
+}
+
+/// M(q) (CRBA), the bias term (RNEA) and forward dynamics for 2, 6 and 7 joints.
+fn dynamics(c: &mut Criterion) {
+    use nalgebra::{DMatrix, DVector};
+    use torquelab::model::{Arm, Dynamics, JointTrig, chain_from_urdf, solve_spd_in_place};
+    let locked =
+        [("panda_finger_joint1".to_string(), 0.02), ("panda_finger_joint2".to_string(), 0.02)].into();
+    let arms: Vec<(&str, Arm)> = vec![
+        ("2_closed_form", Arm::from_spec(&ArmSpec::TwoLinkPlanar(TwoLinkParams::paper_nominal()))),
+        (
+            "6_ur5_urdf",
+            Arm::Serial(Box::new(
+                chain_from_urdf(&shared_model("ur5_robot.urdf"), &Default::default(), [0.0, 0.0, -9.81])
+                    .unwrap(),
+            )),
+        ),
+        (
+            "7_panda_urdf",
+            Arm::Serial(Box::new(
+                chain_from_urdf(&shared_model("panda.urdf"), &locked, [0.0, 0.0, -9.81]).unwrap(),
+            )),
+        ),
+    ];
+    let mut group = c.benchmark_group("dynamics");
+    for (name, arm) in &arms {
+        let n = arm.dof();
+        let q = DVector::from_fn(n, |i, _| 0.3 + 0.1 * i as f64);
+        let v = DVector::from_fn(n, |i, _| 0.5 - 0.1 * i as f64);
+        let mut trig = JointTrig::zeros(n);
+        trig.set(&q);
+        let (mut m, mut chol, mut h) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n), DVector::zeros(n));
+        group.bench_function(format!("{name}/mass_matrix"), |b| {
+            b.iter(|| arm.mass_matrix(black_box(&q), &mut m))
+        });
+        group.bench_function(format!("{name}/bias"), |b| b.iter(|| arm.bias(black_box(&q), &v, &mut h)));
+        group.bench_function(format!("{name}/forward_dynamics"), |b| {
+            b.iter(|| {
+                arm.mass_and_bias(black_box(&trig), &v, &mut m, &mut h);
+                h.neg_mut();
+                solve_spd_in_place(&m, &mut chol, &mut h)
+            })
+        });
+    }
+    group.finish();
+    // A full CTC + fuzzy run on the 6-joint arm: 5 s at dt = 1 ms.
+    let arm = ArmSpec::Urdf(UrdfArmSpec {
+        urdf: shared_model("ur5_robot.urdf"),
+        locked_joints: Default::default(),
+        gravity: [0.0, 0.0, -9.81],
+    });
+    let mut s = spec("paper-case-3-reproduced");
+    s.robot = RobotSpec { nominal: arm.clone(), actual: arm, payload: None, variations: Vec::new() };
+    s.initial_state = InitialState { q: vec![0.2; 6], qdot: vec![0.0; 6] };
+    s.trajectory = TrajectorySpec::Constant { position: vec![0.5; 6] };
+    s.disturbances = vec![DisturbanceSpec::Viscous { coefficient: vec![0.5; 6] }];
+    if let ControllerSpec::CtcFuzzy(f) = &mut s.controller {
+        f.kp = vec![8.0; 6];
+        f.kv = vec![5.5; 6];
+        f.gamma = vec![9.0; 6];
+        f.riccati_q = RiccatiQ::Diagonal(vec![15.0; 12]);
+    }
+    s.simulation.t_end = 5.0;
+    let mut group = c.benchmark_group("ctc_fuzzy_run_5s");
+    group.throughput(Throughput::Elements(5000));
+    group.bench_function("6_joint_ur5", |b| b.iter(|| run(&s)));
+    let mut two = spec("paper-case-3-reproduced");
+    two.simulation.t_end = 5.0;
+    group.bench_function("2_joint_paper", |b| b.iter(|| run(&two)));
+    group.finish();
+}
+
+criterion_group!(benches, full_case_3, per_step, scaling, dynamics);
 criterion_main!(benches);
