@@ -227,7 +227,7 @@ impl Controller {
                 out.tau_c.neg_mut();
             }
         }
-        out.tau.copy_from(&out.tau0);
+        crate::model::copy_small(out.tau.as_mut_slice(), out.tau0.as_slice());
         out.tau += &out.tau_c;
     }
 }

@@ -149,7 +149,7 @@ impl Disturbances {
             }
             self.time_part_at = Some(t);
         }
-        f.copy_from_slice(&self.time_part);
+        crate::model::copy_small(f.as_mut_slice(), &self.time_part);
         for term in self.terms.iter_mut().filter(|term| !term.time_only()) {
             term.add(t, qdot, f.as_mut_slice());
         }
@@ -164,8 +164,8 @@ impl Disturbances {
         q_meas: &mut DVector<f64>,
         qdot_meas: &mut DVector<f64>,
     ) {
-        q_meas.copy_from(q);
-        qdot_meas.copy_from(qdot);
+        crate::model::copy_small(q_meas.as_mut_slice(), q.as_slice());
+        crate::model::copy_small(qdot_meas.as_mut_slice(), qdot.as_slice());
         if let Some(noise) = &mut self.measurement {
             let n = q.len();
             let w = noise.sample(t);

@@ -65,7 +65,7 @@ impl JointTrig {
 
     /// Moves to configuration `q`.
     pub fn set(&mut self, q: &DVector<f64>) {
-        self.q.copy_from(q);
+        copy_small(self.q.as_mut_slice(), q.as_slice());
         for i in 0..q.len() {
             (self.sin[i], self.cos[i]) = q[i].sin_cos();
         }
@@ -190,24 +190,32 @@ pub fn solve_spd_in_place(m: &DMatrix<f64>, scratch: &mut DMatrix<f64>, b: &mut 
     true
 }
 
-/// The same factorisation written out for n = 2 (the paper's arm).
+/// n = 2 (the paper's arm): positive definiteness from the leading minors, and
+/// the solve by the adjugate (one division; for a 2 x 2 SPD matrix this is as
+/// accurate as the factorisation).
 fn solve_spd_2x2(a: &[f64], b: &mut [f64]) -> bool {
     let (a11, a21, a22) = (a[0], a[1], a[3]);
-    if !(a11 > 0.0 && a11.is_finite()) {
+    let det = a11 * a22 - a21 * a21;
+    if !(a11 > 0.0 && det > 0.0 && det.is_finite()) {
         return false;
     }
-    let l11 = a11.sqrt();
-    let l21 = a21 / l11;
-    let d = a22 - l21 * l21;
-    if !(d > 0.0 && d.is_finite()) {
-        return false;
-    }
-    let l22 = d.sqrt();
-    let y1 = b[0] / l11;
-    let y2 = (b[1] - l21 * y1) / l22;
-    b[1] = y2 / l22;
-    b[0] = (y1 - l21 * b[1]) / l11;
+    let inv = 1.0 / det;
+    let (b0, b1) = (b[0], b[1]);
+    b[0] = (a22 * b0 - a21 * b1) * inv;
+    b[1] = (a11 * b1 - a21 * b0) * inv;
     true
+}
+
+/// Copies `src` into `dst` (equal lengths). Writes two elements directly: for
+/// the paper's arm a call to `memcpy` per small copy showed up in the profile.
+#[inline]
+pub fn copy_small(dst: &mut [f64], src: &[f64]) {
+    if dst.len() == 2 && src.len() == 2 {
+        dst[0] = src[0];
+        dst[1] = src[1];
+    } else {
+        dst.copy_from_slice(src);
+    }
 }
 
 #[cfg(test)]

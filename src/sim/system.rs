@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::control::{ControlInput, ControlOutput, ControlWorkspace, Controller};
 use crate::disturbance::Disturbances;
-use crate::model::{Arm, Dynamics, JointTrig, Plant, solve_spd_in_place};
+use crate::model::{Arm, Dynamics, JointTrig, Plant, copy_small, solve_spd_in_place};
 use crate::trajectory::{Reference, Trajectory};
 
 /// Every buffer the right-hand side writes, plus the values a step holds.
@@ -123,7 +123,7 @@ impl System {
     /// Called once per accepted step, at its start (t, x): commits the
     /// previous sample's acceleration and refreshes the zero-order hold.
     pub fn begin_sample(&mut self, t: f64, x: &[f64]) {
-        self.ws.qddot_held.copy_from(&self.ws.qddot_candidate);
+        copy_small(self.ws.qddot_held.as_mut_slice(), self.ws.qddot_candidate.as_slice());
         if let Some(period) = self.control_period
             && t >= self.ws.next_sample - 1e-9 * period
         {
@@ -139,13 +139,13 @@ impl System {
     /// Called after the first stage of a step: that stage's acceleration is the
     /// "previous sample" of the next step.
     pub fn end_first_stage(&mut self) {
-        self.ws.qddot_candidate.copy_from(&self.ws.qddot);
+        copy_small(self.ws.qddot_candidate.as_mut_slice(), self.ws.qddot.as_slice());
     }
 
     fn load_state(&mut self, t: f64, x: &[f64]) {
         let n = self.n;
-        self.ws.q.copy_from_slice(&x[..n]);
-        self.ws.qdot.copy_from_slice(&x[n..2 * n]);
+        copy_small(self.ws.q.as_mut_slice(), &x[..n]);
+        copy_small(self.ws.qdot.as_mut_slice(), &x[n..2 * n]);
         // RK4 evaluates stages 2 and 3 at the same time: the time-only parts are reused.
         if self.ws.time != Some(t) {
             self.plant.update(t);
@@ -185,7 +185,7 @@ impl System {
             self.control(&x[2 * n..], dstate);
         }
         let ws = &mut self.ws;
-        ws.tau.copy_from(&ws.out.tau);
+        copy_small(ws.tau.as_mut_slice(), ws.out.tau.as_slice());
         if let Some(limit) = &self.torque_limit {
             for (t, l) in ws.tau.iter_mut().zip(limit) {
                 *t = t.clamp(-l, *l);
@@ -195,12 +195,12 @@ impl System {
         let arm = self.plant.arm();
         arm.mass_and_bias(&ws.trig, &ws.qdot, &mut ws.m, &mut ws.h);
         // M qddot = tau - H - f.
-        ws.qddot.copy_from(&ws.tau);
+        copy_small(ws.qddot.as_mut_slice(), ws.tau.as_slice());
         ws.qddot -= &ws.h;
         ws.qddot -= &ws.f;
         let ok = solve_spd_in_place(&ws.m, &mut ws.chol, &mut ws.qddot);
-        dq.copy_from_slice(&x[n..2 * n]);
-        dqdot.copy_from_slice(ws.qddot.as_slice());
+        copy_small(dq, &x[n..2 * n]);
+        copy_small(dqdot, ws.qddot.as_slice());
         ok
     }
 

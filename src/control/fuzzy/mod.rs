@@ -103,7 +103,7 @@ impl FuzzyCompensator {
         let n = self.n;
         for (s, kind) in self.signals.iter().enumerate() {
             let v = values.get(*kind);
-            ws.z[s * n..(s + 1) * n].copy_from_slice(v.as_slice());
+            crate::model::copy_small(&mut ws.z[s * n..(s + 1) * n], v.as_slice());
         }
     }
 
