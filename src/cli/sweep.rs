@@ -272,17 +272,6 @@ fn params(row: &RunRow) -> String {
     format!(" ({})", p.join(", "))
 }
 
-fn state_name(s: RunState) -> &'static str {
-    match s {
-        RunState::Queued => "queued",
-        RunState::Running => "running",
-        RunState::Completed => "completed",
-        RunState::Diverged => "diverged",
-        RunState::Cancelled => "cancelled",
-        RunState::Failed => "failed",
-    }
-}
-
 /// A fixed-width table: run, parameters, state, tail RMS error and peak torque per joint.
 fn table(rows: &[RunRow]) -> String {
     let mut out = String::new();
@@ -303,7 +292,7 @@ fn table(rows: &[RunRow]) -> String {
         for p in &r.parameters {
             let _ = write!(out, " {:>22.6}", p.value);
         }
-        let _ = write!(out, " {:>10}", state_name(r.state));
+        let _ = write!(out, " {:>10}", r.state.as_str());
         if let Some(m) = &r.metrics {
             for j in 0..joints {
                 let _ = write!(out, " {:>16.6e} {:>16.4}", m.rms_error_tail[j], m.max_abs_torque[j]);
@@ -329,7 +318,7 @@ fn csv(rows: &[RunRow]) -> anyhow::Result<String> {
     for r in rows {
         let mut record = vec![r.index.to_string()];
         record.extend(r.parameters.iter().map(|p| p.value.to_string()));
-        record.extend([state_name(r.state).to_string(), r.message.clone().unwrap_or_default()]);
+        record.extend([r.state.as_str().to_string(), r.message.clone().unwrap_or_default()]);
         for name in torquelab::sim::Metrics::NAMES {
             let values = r.metrics.as_ref().and_then(|m| m.by_name(name)).unwrap_or_default();
             record.extend((0..joints).map(|j| values.get(j).map_or(String::new(), |v| v.to_string())));

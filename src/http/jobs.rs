@@ -17,7 +17,7 @@ use super::AppState;
 use super::error::{ApiError, ProblemDetails};
 use super::extract::{JsonBody, Representation};
 use super::simulations::encode;
-use crate::jobs::{Job, JobState, Progress, Refused, RunRow, RunState, Summary};
+use crate::jobs::{Job, JobState, Progress, Refused, RunRow, Summary};
 use crate::sim::SimulationResult;
 use crate::sweep::{self, JobRequest};
 
@@ -250,20 +250,7 @@ pub async fn run_result(
     let i: usize = index.parse().map_err(|_| missing())?;
     match job.result(i).ok_or_else(missing)? {
         Ok(result) => encode(SimulationResult::clone(&result), representation).await,
-        Err(state) => {
-            Err(ApiError::Conflict(format!("run {i} has no result: it is {}", run_state_name(state))))
-        }
-    }
-}
-
-fn run_state_name(s: RunState) -> &'static str {
-    match s {
-        RunState::Queued => "queued",
-        RunState::Running => "running",
-        RunState::Completed => "completed",
-        RunState::Diverged => "diverged",
-        RunState::Cancelled => "cancelled",
-        RunState::Failed => "failed",
+        Err(state) => Err(ApiError::Conflict(format!("run {i} has no result: it is {}", state.as_str()))),
     }
 }
 

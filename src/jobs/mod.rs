@@ -73,6 +73,20 @@ pub enum RunState {
     Failed,
 }
 
+impl RunState {
+    /// The state's name as it appears in JSON.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RunState::Queued => "queued",
+            RunState::Running => "running",
+            RunState::Completed => "completed",
+            RunState::Diverged => "diverged",
+            RunState::Cancelled => "cancelled",
+            RunState::Failed => "failed",
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 enum Slot {
     Queued,
