@@ -87,7 +87,7 @@ fn http_overhead(c: &mut Criterion) {
                                 for _ in 0..REQUESTS / CLIENTS {
                                     let prepared =
                                         torquelab::sim::prepare(&case_3(1.0), &Limits::default()).unwrap();
-                                    let (_, rx) = pool.run_now(prepared).unwrap();
+                                    let (_, rx) = pool.run_now(prepared, |r| r).unwrap();
                                     black_box(rx.await.unwrap());
                                 }
                             })

@@ -249,7 +249,7 @@ pub async fn run_result(
     let missing = || ApiError::NotFound(format!("job {id} has no run {index} (it has {})", job.total()));
     let i: usize = index.parse().map_err(|_| missing())?;
     match job.result(i).ok_or_else(missing)? {
-        Ok(result) => encode(SimulationResult::clone(&result), representation).await,
+        Ok(result) => encode(result, representation).await,
         Err(state) => Err(ApiError::Conflict(format!("run {i} has no result: it is {}", state.as_str()))),
     }
 }

@@ -47,12 +47,15 @@ pub async fn create(
     state.refuse_when_draining()?;
     check_sync_size(&spec, state.config.max_sync_steps)?;
     let prepared = sim::prepare(&spec, &state.limits).map_err(ApiError::Invalid)?;
-    let (cancel, rx) = state.jobs.run_now(prepared).map_err(|Refused::QueueFull| ApiError::Unavailable {
-        detail: "the synchronous queue is full; retry later".into(),
-        retry_after: Some(1),
-    })?;
+    let (cancel, rx) = state
+        .jobs
+        .run_now(prepared, move |result| encode_now(&result, representation))
+        .map_err(|Refused::QueueFull| ApiError::Unavailable {
+            detail: "the synchronous queue is full; retry later".into(),
+            retry_after: Some(1),
+        })?;
     let timeout = Duration::from_secs_f64(state.config.sync_timeout_s);
-    let result = match tokio::time::timeout(timeout, rx).await {
+    let (body, media) = match tokio::time::timeout(timeout, rx).await {
         Ok(Ok(result)) => result,
         Ok(Err(_)) => return Err(ApiError::Internal("the worker dropped the run".into())),
         Err(_) => {
@@ -66,7 +69,7 @@ pub async fn create(
             });
         }
     };
-    encode(result, representation).await
+    Ok(with_type(body, media))
 }
 
 /// Refuses runs too long for a synchronous answer, pointing at the jobs endpoint.
@@ -87,15 +90,27 @@ fn check_sync_size(spec: &SimulationSpec, max_sync_steps: u64) -> Result<(), Api
     Ok(())
 }
 
-/// Serialises a result off the async runtime (a 20,000-sample result takes milliseconds).
-pub async fn encode(result: SimulationResult, representation: Representation) -> Result<Response, ApiError> {
-    let (body, media) = tokio::task::spawn_blocking(move || match representation {
-        Representation::Json => (serde_json::to_vec(&result).expect("results serialise"), "application/json"),
-        Representation::Csv => (output::series_csv(&result).into_bytes(), "text/csv; charset=utf-8"),
-    })
-    .await
-    .map_err(|e| ApiError::Internal(format!("encoding the result failed: {e}")))?;
+/// The encoded body and its media type.
+fn encode_now(result: &SimulationResult, representation: Representation) -> (Vec<u8>, &'static str) {
+    match representation {
+        Representation::Json => (serde_json::to_vec(result).expect("results serialise"), "application/json"),
+        Representation::Csv => (output::series_csv(result).into_bytes(), "text/csv; charset=utf-8"),
+    }
+}
+
+fn with_type(body: Vec<u8>, media: &'static str) -> Response {
     let mut response = body.into_response();
     response.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static(media));
-    Ok(response)
+    response
+}
+
+/// Serialises a result off the async runtime (a 20,000-sample result takes milliseconds).
+pub async fn encode(
+    result: std::sync::Arc<SimulationResult>,
+    representation: Representation,
+) -> Result<Response, ApiError> {
+    let (body, media) = tokio::task::spawn_blocking(move || encode_now(&result, representation))
+        .await
+        .map_err(|e| ApiError::Internal(format!("encoding the result failed: {e}")))?;
+    Ok(with_type(body, media))
 }

@@ -308,12 +308,15 @@ impl JobManager {
         self.pool.wait_idle(timeout)
     }
 
-    /// Runs one prepared (validated and built) run with interactive priority. The returned flag
-    /// stops it (for timeouts); the receiver yields the result.
-    pub fn run_now(
+    /// Runs one prepared (validated and built) run with interactive priority,
+    /// then `finish` on the same worker (for example, encoding the response, so
+    /// that all the CPU work of a request stays on the pool). The returned flag
+    /// stops the run (for timeouts); the receiver yields `finish`'s value.
+    pub fn run_now<T: Send + 'static>(
         &self,
         prepared: Prepared,
-    ) -> Result<(Arc<AtomicBool>, oneshot::Receiver<SimulationResult>), Refused> {
+        finish: impl FnOnce(SimulationResult) -> T + Send + 'static,
+    ) -> Result<(Arc<AtomicBool>, oneshot::Receiver<T>), Refused> {
         let (tx, rx) = oneshot::channel();
         let cancel = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&cancel);
@@ -324,7 +327,7 @@ impl JobManager {
             }
             let result = sim::run(prepared, &mut CancelFlag(&flag));
             stats.record(&result);
-            let _ = tx.send(result);
+            let _ = tx.send(finish(result));
         });
         self.pool.submit(Priority::Interactive, task).map_err(|QueueFull| Refused::QueueFull)?;
         Ok((cancel, rx))
