@@ -268,9 +268,25 @@ fn chart(path: &Path, title: &str, y_label: &str, lines: &[Line<'_>]) -> anyhow:
     Ok(())
 }
 
-fn joint<'a>(r: &'a SimulationResult, series: &'a Option<Vec<Vec<f64>>>, j: usize) -> &'a [f64] {
-    let _ = r;
+fn joint(series: &Option<Vec<Vec<f64>>>, j: usize) -> &[f64] {
     series.as_ref().map(|s| s[j].as_slice()).unwrap_or(&[])
+}
+
+/// Numbered figures written to a directory and linked from the page.
+struct Figures<'p> {
+    dir: &'p Path,
+    page: &'p mut String,
+    next: usize,
+}
+
+impl Figures<'_> {
+    fn add(&mut self, title: &str, y_label: &str, lines: &[Line<'_>]) -> anyhow::Result<()> {
+        let (fig, name) = (self.next, format!("fig{}.svg", self.next));
+        chart(&self.dir.join(&name), &format!("Fig. {fig}: {title}"), y_label, lines)?;
+        let _ = writeln!(self.page, "![Fig. {fig}](figures/{name})\n");
+        self.next += 1;
+        Ok(())
+    }
 }
 
 fn figures_section(
@@ -285,71 +301,59 @@ fn figures_section(
     const ACTUAL: RGBColor = RGBColor(31, 119, 180);
     const OTHER: RGBColor = RGBColor(214, 39, 40);
     page.push_str("## Figures\n\nEquivalent to the paper's Figures 4-11 (solid black: desired).\n\n");
-    let mut fig = 4;
+    let mut figures = Figures { dir, page, next: 4 };
     for (case, r) in [("case 1 (CTC, exact model)", c1), ("case 2 (CTC, uncertain)", c2)] {
         for j in 0..2 {
-            let name = format!("fig{fig}.svg");
-            chart(
-                &dir.join(&name),
-                &format!("Fig. {fig}: joint {} tracking, {case}", j + 1),
+            figures.add(
+                &format!("joint {} tracking, {case}", j + 1),
                 "q (rad)",
                 &[
-                    Line { label: "q_d", t: &r.series.t, y: joint(r, &r.series.qd, j), color: DESIRED },
-                    Line { label: "q", t: &r.series.t, y: joint(r, &r.series.q, j), color: ACTUAL },
+                    Line { label: "q_d", t: &r.series.t, y: joint(&r.series.qd, j), color: DESIRED },
+                    Line { label: "q", t: &r.series.t, y: joint(&r.series.q, j), color: ACTUAL },
                 ],
             )?;
-            let _ = writeln!(page, "![Fig. {fig}](figures/{name})\n");
-            fig += 1;
         }
     }
     for j in 0..2 {
-        let name = format!("fig{fig}.svg");
-        chart(
-            &dir.join(&name),
-            &format!("Fig. {fig}: joint {} tracking, case 3 (CTC + fuzzy)", j + 1),
+        figures.add(
+            &format!("joint {} tracking, case 3 (CTC + fuzzy)", j + 1),
             "q (rad)",
             &[
-                Line { label: "q_d", t: &rep.series.t, y: joint(rep, &rep.series.qd, j), color: DESIRED },
+                Line { label: "q_d", t: &rep.series.t, y: joint(&rep.series.qd, j), color: DESIRED },
                 Line {
                     label: "q, reproducing reading",
                     t: &rep.series.t,
-                    y: joint(rep, &rep.series.q, j),
+                    y: joint(&rep.series.q, j),
                     color: ACTUAL,
                 },
                 Line {
                     label: "q, literal reading",
                     t: &lit.series.t,
-                    y: joint(lit, &lit.series.q, j),
+                    y: joint(&lit.series.q, j),
                     color: OTHER,
                 },
             ],
         )?;
-        let _ = writeln!(page, "![Fig. {fig}](figures/{name})\n");
-        fig += 1;
     }
     for j in 0..2 {
-        let name = format!("fig{fig}.svg");
-        chart(
-            &dir.join(&name),
-            &format!("Fig. {fig}: control input u{} , case 3", j + 1),
+        figures.add(
+            &format!("control input u{}, case 3", j + 1),
             "tau (N m)",
             &[
                 Line {
                     label: "reproducing reading",
                     t: &rep.series.t,
-                    y: joint(rep, &rep.series.tau, j),
+                    y: joint(&rep.series.tau, j),
                     color: ACTUAL,
                 },
                 Line {
                     label: "literal reading",
                     t: &lit.series.t,
-                    y: joint(lit, &lit.series.tau, j),
+                    y: joint(&lit.series.tau, j),
                     color: OTHER,
                 },
             ],
         )?;
-        let _ = writeln!(page, "![Fig. {fig}](figures/{name})\n");
-        fig += 1;
     }
     Ok(())
 }
