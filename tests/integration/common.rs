@@ -33,3 +33,18 @@ pub fn last_state(r: &SimulationResult) -> [f64; 4] {
     let k = r.series.t.len() - 1;
     [q[0][k], q[1][k], v[0][k], v[1][k]]
 }
+
+/// Two-link parameters with unequal links and centre-of-mass offsets that are not half the length.
+pub fn odd_two_link() -> TwoLinkParams {
+    TwoLinkParams {
+        m1: 2.3,
+        m2: 0.7,
+        l1: 0.9,
+        l2: 0.4,
+        i1: 0.05,
+        i2: 0.01,
+        lc1: Some(0.3),
+        lc2: Some(0.25),
+        g: 9.81,
+    }
+}

@@ -20,17 +20,7 @@ fn random_states(count: usize) -> Vec<(DVector<f64>, DVector<f64>)> {
 }
 
 fn arms() -> Vec<Arm> {
-    let odd = TwoLinkParams {
-        m1: 2.3,
-        m2: 0.7,
-        l1: 0.9,
-        l2: 0.4,
-        i1: 0.05,
-        i2: 0.01,
-        lc1: Some(0.3),
-        lc2: Some(0.25),
-        g: 9.81,
-    };
+    let odd = odd_two_link();
     [TwoLinkParams::paper_nominal(), TwoLinkParams::paper_actual(), odd]
         .iter()
         .map(|p| Arm::from_spec(&ArmSpec::TwoLinkPlanar(*p)))

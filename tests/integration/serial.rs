@@ -68,17 +68,7 @@ fn states(n: usize, count: usize) -> Vec<(DVector<f64>, DVector<f64>, DVector<f6
 
 #[test]
 fn the_elbow_through_rnea_and_crba_equals_the_closed_form() {
-    let odd = TwoLinkParams {
-        m1: 2.3,
-        m2: 0.7,
-        l1: 0.9,
-        l2: 0.4,
-        i1: 0.05,
-        i2: 0.01,
-        lc1: Some(0.3),
-        lc2: Some(0.25),
-        g: 9.81,
-    };
+    let odd = odd_two_link();
     for p in [TwoLinkParams::paper_nominal(), odd] {
         let closed = Arm::from_spec(&ArmSpec::TwoLinkPlanar(p));
         for convention in [DhConvention::Standard, DhConvention::Modified] {
@@ -255,17 +245,7 @@ fn elbow_urdf(p: &TwoLinkParams) -> String {
 
 #[test]
 fn the_elbow_written_as_urdf_equals_the_closed_form() {
-    let p = TwoLinkParams {
-        m1: 2.3,
-        m2: 0.7,
-        l1: 0.9,
-        l2: 0.4,
-        i1: 0.05,
-        i2: 0.01,
-        lc1: Some(0.3),
-        lc2: Some(0.25),
-        g: 9.81,
-    };
+    let p = odd_two_link();
     let chain = chain_from_urdf(&elbow_urdf(&p), &Default::default(), [0.0, -9.81, 0.0]).unwrap();
     let closed = Arm::from_spec(&ArmSpec::TwoLinkPlanar(p));
     let (mut m1, mut m2, mut h1, mut h2) =

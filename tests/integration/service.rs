@@ -238,24 +238,11 @@ async fn presets_health_metrics_and_docs_are_served() {
 #[tokio::test]
 async fn compression_is_offered() {
     let state = AppState::new(config());
-    let r = call(
-        &state,
-        Method::POST,
-        "/v1/simulations",
-        &[("content-type", "application/json"), ("accept-encoding", "zstd")],
-        short(1.0).to_string(),
-    )
-    .await;
-    assert_eq!(r.headers.get(header::CONTENT_ENCODING).unwrap(), "zstd");
-    let r = call(
-        &state,
-        Method::POST,
-        "/v1/simulations",
-        &[("content-type", "application/json"), ("accept-encoding", "gzip")],
-        short(1.0).to_string(),
-    )
-    .await;
-    assert_eq!(r.headers.get(header::CONTENT_ENCODING).unwrap(), "gzip");
+    for encoding in ["zstd", "gzip"] {
+        let headers = [("content-type", "application/json"), ("accept-encoding", encoding)];
+        let r = call(&state, Method::POST, "/v1/simulations", &headers, short(1.0).to_string()).await;
+        assert_eq!(r.headers.get(header::CONTENT_ENCODING).unwrap(), encoding);
+    }
 }
 
 fn sweep_request() -> Value {
