@@ -17,6 +17,7 @@ pub mod control;
 pub mod disturbance;
 pub mod http;
 pub mod jobs;
+pub mod library;
 pub mod model;
 pub mod output;
 pub mod presets;

@@ -35,6 +35,11 @@ enum Command {
         /// Print this preset's full spec.
         name: Option<String>,
     },
+    /// List the model library (published arms and their sources), or print one model as JSON.
+    Models {
+        /// Print this model in full (its arm, source and notes).
+        name: Option<String>,
+    },
     /// Start the HTTP service (REST API; OpenAPI docs and Swagger UI at /docs).
     Serve(torquelab::http::ServeConfig),
     /// Run a sweep, Monte Carlo study or batch (locally or on --server) and gate on its metrics.
@@ -82,8 +87,11 @@ struct RunArgs {
 #[derive(clap::Args)]
 struct InspectArgs {
     /// The nominal arm of this preset.
-    #[arg(long, conflicts_with_all = ["arm", "urdf"])]
+    #[arg(long, conflicts_with_all = ["arm", "urdf", "model"])]
     preset: Option<String>,
+    /// A model of the library (`torquelab models` lists them).
+    #[arg(long, conflicts_with_all = ["arm", "urdf"])]
+    model: Option<String>,
     /// A JSON file holding an arm (`{"model": "two_link_planar" | "serial" | "urdf", ...}`).
     #[arg(long, conflicts_with = "urdf")]
     arm: Option<PathBuf>,
@@ -110,6 +118,8 @@ fn inspect(args: InspectArgs) -> anyhow::Result<ExitCode> {
     use torquelab::spec::{ArmSpec, UrdfArmSpec};
     let robot = if let Some(name) = &args.preset {
         presets::find(name).ok_or_else(|| anyhow::anyhow!("no preset named {name:?}"))?.spec.robot.nominal
+    } else if let Some(name) = &args.model {
+        torquelab::library::find(name).ok_or_else(|| anyhow::anyhow!("no model named {name:?}"))?.arm
     } else if let Some(path) = &args.arm {
         let text = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
         torquelab::spec::parse_json::<ArmSpec>(&text)
@@ -122,7 +132,7 @@ fn inspect(args: InspectArgs) -> anyhow::Result<ExitCode> {
             gravity: [0.0, 0.0, -9.81],
         })
     } else {
-        bail!("give --preset, --arm or --urdf");
+        bail!("give --preset, --model, --arm or --urdf");
     };
     let request = torquelab::model::InspectRequest {
         robot,
@@ -150,6 +160,7 @@ pub fn main() -> ExitCode {
     let outcome = match cli.command {
         Command::Run(args) => run(args),
         Command::Presets { name } => list_presets(name),
+        Command::Models { name } => list_models(name),
         Command::Reproduce { out } => reproduce::write(&out).map(|()| ExitCode::SUCCESS),
         Command::Serve(config) => serve(config),
         Command::Sweep(args) => {
@@ -275,6 +286,21 @@ fn healthcheck(url: &str) -> anyhow::Result<ExitCode> {
     let client = reqwest::blocking::Client::builder().timeout(std::time::Duration::from_secs(3)).build()?;
     let response = client.get(format!("{}/healthz", url.trim_end_matches('/'))).send()?;
     Ok(if response.status().is_success() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}
+
+fn list_models(name: Option<String>) -> anyhow::Result<ExitCode> {
+    match name {
+        Some(name) => match torquelab::library::find(&name) {
+            Some(m) => println!("{}", serde_json::to_string_pretty(&m)?),
+            None => bail!("no model named {name:?}; `torquelab models` lists them"),
+        },
+        None => {
+            for m in torquelab::library::all() {
+                println!("{:<14} {:>2} joints  {}", m.name, m.home.len(), m.title);
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn list_presets(name: Option<String>) -> anyhow::Result<ExitCode> {

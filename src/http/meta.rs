@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::AppState;
 use super::error::{ApiError, ProblemDetails};
+use crate::library::{self, LibraryModel};
 use crate::presets;
 use crate::spec::SimulationSpec;
 
@@ -43,6 +44,29 @@ pub async fn list_presets() -> Json<Vec<PresetBrief>> {
             .map(|p| PresetBrief { name: p.name.into(), description: p.description.into() })
             .collect(),
     )
+}
+
+/// The model library: published arms with their sources.
+#[utoipa::path(get, path = "/v1/models", tag = "presets",
+    responses((status = 200, body = Vec<LibraryModel>),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json")),
+    security((), ("bearer" = [])))]
+pub async fn list_models() -> Json<Vec<LibraryModel>> {
+    Json(library::all())
+}
+
+/// One library model, with its arm ready for `robot.nominal` or `robot.actual`.
+#[utoipa::path(get, path = "/v1/models/{name}", tag = "presets",
+    params(("name" = String, Path, description = "Model name, e.g. puma560")),
+    responses((status = 200, body = LibraryModel),
+        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 404, description = "No such model", body = ProblemDetails, content_type = "application/problem+json")),
+    security((), ("bearer" = [])))]
+pub async fn get_model(Path(name): Path<String>) -> Result<Json<LibraryModel>, ApiError> {
+    library::find(&name).map(Json).ok_or_else(|| {
+        let names: Vec<&str> = library::all().iter().map(|m| m.name).collect();
+        ApiError::NotFound(format!("no model {name:?}; models are {}", names.join(", ")))
+    })
 }
 
 /// One preset's spec.

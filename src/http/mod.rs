@@ -125,7 +125,7 @@ impl AppState {
     tags(
         (name = "simulations", description = "One run, answered synchronously"),
         (name = "jobs", description = "Batches, sweeps and Monte Carlo studies on the worker pool"),
-        (name = "presets", description = "The paper's cases, ready to run"),
+        (name = "presets", description = "Ready-to-run specs (the paper's cases, the library arms) and the model library"),
         (name = "models", description = "Evaluating a robot model at a state"),
         (name = "operations", description = "Health, readiness, metrics")
     )
@@ -142,6 +142,8 @@ fn routes(state: &AppState) -> (Router<AppState>, OpenApiDoc) {
         .routes(routes!(jobs::events))
         .routes(routes!(meta::list_presets))
         .routes(routes!(meta::get_preset))
+        .routes(routes!(meta::list_models))
+        .routes(routes!(meta::get_model))
         .routes(routes!(meta::inspect))
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
     let open = OpenApiRouter::new()

@@ -1,4 +1,4 @@
-//! M(q), C(q, qdot) qdot and G(q) of a model at one state, for checking a model
+//! M(q), C(q, qdot) qdot, G(q) and the joint friction of a model at one state, for checking a model
 //! against other tools before trusting a simulation.
 
 use nalgebra::{DMatrix, DVector};
@@ -31,7 +31,9 @@ pub struct Inspection {
     pub coriolis: Vec<f64>,
     /// G(q), N m.
     pub gravity: Vec<f64>,
-    /// H = C(q, qdot) qdot + G(q), N m.
+    /// Joint friction F(qdot) (viscous and Coulomb, at the joint), N m.
+    pub friction: Vec<f64>,
+    /// H = C(q, qdot) qdot + G(q) + F(qdot), N m.
     pub bias: Vec<f64>,
     /// Kinetic energy, J.
     pub kinetic_energy: f64,
@@ -75,16 +77,18 @@ pub fn inspect(request: &InspectRequest) -> Result<Inspection, Vec<Problem>> {
     let arm = Arm::from_spec(&request.robot);
     let (q, v) = (DVector::from_column_slice(&request.q), DVector::from_column_slice(&qdot));
     let mut m = DMatrix::zeros(n, n);
-    let (mut g, mut h) = (DVector::zeros(n), DVector::zeros(n));
+    let (mut g, mut h, mut f) = (DVector::zeros(n), DVector::zeros(n), DVector::zeros(n));
     arm.mass_matrix(&q, &mut m);
     arm.gravity(&q, &mut g);
+    arm.friction(&v, &mut f);
     arm.bias(&q, &v, &mut h);
     let (kinetic_energy, potential_energy) = arm.energy(&q, &v);
     Ok(Inspection {
         dof: n,
         mass_matrix: m.row_iter().map(|r| r.iter().copied().collect()).collect(),
-        coriolis: (&h - &g).iter().copied().collect(),
+        coriolis: (&h - &g - &f).iter().copied().collect(),
         gravity: g.iter().copied().collect(),
+        friction: f.iter().copied().collect(),
         bias: h.iter().copied().collect(),
         kinetic_energy,
         potential_energy,

@@ -12,7 +12,7 @@ mod urdf;
 
 pub use inspect::{InspectRequest, Inspection, inspect};
 pub use plant::Plant;
-pub use serial::{GeneralJoint, SerialChain};
+pub use serial::{Friction, GeneralJoint, SerialChain};
 pub use two_link::TwoLinkPlanar;
 pub use urdf::chain_from_urdf;
 
@@ -32,7 +32,13 @@ pub trait Dynamics {
     fn coriolis_matrix(&self, q: &DVector<f64>, qdot: &DVector<f64>, c: &mut DMatrix<f64>);
     /// The gravity vector G(q).
     fn gravity(&self, q: &DVector<f64>, g: &mut DVector<f64>);
-    /// The bias H(q, qdot) = C(q, qdot) qdot + G(q) of eq. (6).
+    /// Joint friction F(qdot) that the model carries (zero unless it has some).
+    fn friction(&self, qdot: &DVector<f64>, f: &mut DVector<f64>) {
+        let _ = qdot;
+        f.fill(0.0);
+    }
+    /// The bias H(q, qdot) = C(q, qdot) qdot + G(q) of eq. (6), plus the model's
+    /// own joint friction F(qdot) when it has some.
     fn bias(&self, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>);
     /// Kinetic and potential energy, J.
     fn energy(&self, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64);
@@ -123,6 +129,12 @@ impl Dynamics for Arm {
         match self {
             Arm::TwoLink(a) => a.bias(q, qdot, h),
             Arm::Serial(a) => a.bias(q, qdot, h),
+        }
+    }
+    fn friction(&self, qdot: &DVector<f64>, f: &mut DVector<f64>) {
+        match self {
+            Arm::TwoLink(a) => a.friction(qdot, f),
+            Arm::Serial(a) => a.friction(qdot, f),
         }
     }
     fn energy(&self, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64) {

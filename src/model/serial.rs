@@ -38,6 +38,33 @@ struct Link {
     inertia: Matrix3<f64>,
     /// Reflected motor inertia G^2 Jm, added to M_ii.
     motor: f64,
+    /// Joint friction, reflected through the gear.
+    friction: Friction,
+}
+
+/// Friction at one joint (joint side): viscous and direction-dependent Coulomb.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Friction {
+    /// Viscous coefficient, N m s/rad (or N s/m).
+    pub viscous: f64,
+    /// Coulomb level for positive velocity (>= 0).
+    pub coulomb_positive: f64,
+    /// Coulomb level for negative velocity (<= 0).
+    pub coulomb_negative: f64,
+}
+
+impl Friction {
+    /// The friction torque at joint velocity `qdot` (zero at rest).
+    pub fn torque(&self, qdot: f64) -> f64 {
+        let coulomb = if qdot > 0.0 {
+            self.coulomb_positive
+        } else if qdot < 0.0 {
+            self.coulomb_negative
+        } else {
+            0.0
+        };
+        self.viscous * qdot + coulomb
+    }
 }
 
 /// One movable joint and the rigid body it moves, for [`SerialChain::from_joints`].
@@ -57,6 +84,8 @@ pub struct GeneralJoint {
     pub com: Vector3<f64>,
     /// Its inertia about the centre of mass, in the joint frame.
     pub inertia: Matrix3<f64>,
+    /// The joint's friction.
+    pub friction: Friction,
 }
 
 /// Kinematics of one link at the current q, in the world frame.
@@ -133,6 +162,11 @@ impl SerialChain {
                     com: Vector3::from_column_slice(&l.com),
                     inertia: Matrix3::new(i[0], i[3], i[4], i[3], i[1], i[5], i[4], i[5], i[2]),
                     motor: l.gear_ratio * l.gear_ratio * l.motor_inertia,
+                    friction: Friction {
+                        viscous: l.gear_ratio * l.gear_ratio * l.viscous_friction,
+                        coulomb_positive: l.gear_ratio.abs() * l.coulomb_friction[0],
+                        coulomb_negative: l.gear_ratio.abs() * l.coulomb_friction[1],
+                    },
                 }
             })
             .collect();
@@ -157,6 +191,7 @@ impl SerialChain {
                 com: j.com,
                 inertia: j.inertia,
                 motor: 0.0,
+                friction: j.friction,
             })
             .collect();
         Self::from_links(links, gravity)
@@ -210,7 +245,8 @@ impl SerialChain {
         }
     }
 
-    /// RNEA: tau = M(q) qddot + C(q, qdot) qdot + gravity_scale * G(q) (+ motor inertia).
+    /// RNEA: tau = M(q) qddot + C(q, qdot) qdot + gravity_scale * G(q) + F(qdot)
+    /// (with the motor inertia in M and the joint friction F).
     fn rnea(
         &self,
         q: &DVector<f64>,
@@ -255,11 +291,12 @@ impl SerialChain {
             tau[i] = match link.joint {
                 JointKind::Revolute => f.axis.dot(&moment),
                 JointKind::Prismatic => f.axis.dot(&force),
-            } + link.motor * qddot.map_or(0.0, |v| v[i]);
+            } + link.motor * qddot.map_or(0.0, |v| v[i])
+                + link.friction.torque(qdot[i]);
         }
     }
 
-    /// Inverse dynamics: the torques that produce `qddot` at (q, qdot).
+    /// Inverse dynamics: the torques that produce `qddot` at (q, qdot), friction included.
     pub fn inverse_dynamics(
         &self,
         q: &DVector<f64>,
@@ -340,6 +377,12 @@ impl Dynamics for SerialChain {
     fn gravity(&self, q: &DVector<f64>, g: &mut DVector<f64>) {
         let zero = DVector::zeros(self.dof());
         self.rnea(q, &zero, None, 1.0, g);
+    }
+
+    fn friction(&self, qdot: &DVector<f64>, f: &mut DVector<f64>) {
+        for (i, link) in self.links.iter().enumerate() {
+            f[i] = link.friction.torque(qdot[i]);
+        }
     }
 
     fn bias(&self, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>) {

@@ -2,12 +2,13 @@
 //! caller locks at a value, are merged into the body they hang from; what
 //! remains must be a single chain of revolute, continuous or prismatic joints.
 //! Branched trees and closed loops are refused with a message saying where.
+//! A joint's `<dynamics damping friction>` becomes its viscous and Coulomb friction.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
-use super::serial::{GeneralJoint, SerialChain};
+use super::serial::{Friction, GeneralJoint, SerialChain};
 use crate::spec::JointKind;
 
 /// A rigid transform (rotation, translation).
@@ -49,16 +50,17 @@ impl Body {
     fn add(&mut self, link: &urdf_rs::Link, pose: &Pose) {
         let inertial = &link.inertial;
         let m = inertial.mass.value;
-        if m == 0.0 {
-            return;
-        }
         let local = Pose::from_urdf(&inertial.origin);
         let frame = pose.then(&local);
         let i = &inertial.inertia;
         let tensor = Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz);
+        if m == 0.0 && tensor == Matrix3::zeros() {
+            return;
+        }
         let tensor = frame.r.matrix() * tensor * frame.r.matrix().transpose();
         let total = self.mass + m;
-        let com = (self.com * self.mass + frame.t * m) / total;
+        // A massless link may still publish an inertia (about an axis it spins on).
+        let com = if total > 0.0 { (self.com * self.mass + frame.t * m) / total } else { self.com };
         let shift = |mass: f64, r: Vector3<f64>| mass * (Matrix3::identity() * r.dot(&r) - r * r.transpose());
         self.inertia = self.inertia + shift(self.mass, self.com - com) + tensor + shift(m, frame.t - com);
         self.mass = total;
@@ -119,6 +121,11 @@ pub fn chain_from_urdf(
                 mass: body.mass,
                 com: body.com,
                 inertia: body.inertia,
+                friction: joint.dynamics.as_ref().map_or_else(Friction::default, |d| Friction {
+                    viscous: d.damping,
+                    coulomb_positive: d.friction,
+                    coulomb_negative: -d.friction,
+                }),
             });
         }
         match movable.as_slice() {

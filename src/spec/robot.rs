@@ -141,13 +141,44 @@ pub struct DhLink {
     /// Motor rotor inertia Jm, kg m^2 (reflected as G^2 Jm on M_ii). Default 0.
     #[serde(default)]
     pub motor_inertia: f64,
-    /// Gear ratio G. Default 1.
+    /// Gear ratio G (its sign, a convention for the motor's direction, does not
+    /// enter the dynamics). Default 1.
     #[serde(default = "one")]
     pub gear_ratio: f64,
+    /// Viscous friction B measured at the motor, N m s/rad; at the joint it is
+    /// G^2 B qdot (with G = 1, B is the joint's own coefficient). Default 0.
+    #[serde(default)]
+    pub viscous_friction: f64,
+    /// Coulomb friction [Tc+, Tc-] measured at the motor, N m, for positive and
+    /// negative joint velocity (Tc+ >= 0 >= Tc-); at the joint it is |G| Tc+ when
+    /// qdot > 0, |G| Tc- when qdot < 0 and zero at rest, the Robotics Toolbox's
+    /// convention. Default [0, 0].
+    #[serde(default)]
+    pub coulomb_friction: [f64; 2],
 }
 
 fn one() -> f64 {
     1.0
+}
+
+impl Default for DhLink {
+    /// A massless revolute link with every DH parameter zero, no motor and no friction.
+    fn default() -> Self {
+        Self {
+            joint: JointKind::Revolute,
+            a: 0.0,
+            alpha: 0.0,
+            d: 0.0,
+            theta: 0.0,
+            mass: 0.0,
+            com: [0.0; 3],
+            inertia: [0.0; 6],
+            motor_inertia: 0.0,
+            gear_ratio: 1.0,
+            viscous_friction: 0.0,
+            coulomb_friction: [0.0; 2],
+        }
+    }
 }
 
 /// Parameters of the two-link planar elbow. Angles are measured so that gravity

@@ -404,16 +404,42 @@ fn check_serial(c: &mut Check, p: &str, s: &SerialArmSpec) {
         for (name, v) in [("a", l.a), ("alpha", l.alpha), ("d", l.d), ("theta", l.theta)] {
             c.any_finite(&at(name), "DH parameter", v);
         }
-        c.positive(&at("mass"), "mass", l.mass);
+        c.non_negative(&at("mass"), "mass", l.mass);
         for (k, v) in l.com.iter().enumerate() {
             c.any_finite(&format!("{p}/links/{i}/com/{k}"), "centre of mass", *v);
         }
         c.non_negative(&at("motor_inertia"), "motor inertia", l.motor_inertia);
-        c.positive(&at("gear_ratio"), "gear ratio", l.gear_ratio);
-        let m = &l.inertia;
-        let tensor = nalgebra::Matrix3::new(m[0], m[3], m[4], m[3], m[1], m[5], m[4], m[5], m[2]);
-        if m.iter().any(|v| !v.is_finite()) || tensor.cholesky().is_none() {
-            c.fail(at("inertia"), format!("the inertia tensor must be positive definite, got {m:?}"));
+        if !(l.gear_ratio.is_finite() && l.gear_ratio != 0.0) {
+            c.fail(
+                at("gear_ratio"),
+                format!("the gear ratio must be a finite non-zero number, got {}", l.gear_ratio),
+            );
         }
+        c.non_negative(&at("viscous_friction"), "viscous friction", l.viscous_friction);
+        c.non_negative(
+            &at("coulomb_friction/0"),
+            "Coulomb friction for positive velocity",
+            l.coulomb_friction[0],
+        );
+        if !(l.coulomb_friction[1].is_finite() && l.coulomb_friction[1] <= 0.0) {
+            c.fail(
+                at("coulomb_friction/1"),
+                format!("Coulomb friction for negative velocity must be <= 0, got {}", l.coulomb_friction[1]),
+            );
+        }
+        check_inertia_tensor(c, &at("inertia"), &l.inertia);
+    }
+}
+
+/// A link's inertia tensor [Ixx, Iyy, Izz, Ixy, Ixz, Iyz] must be symmetric
+/// positive semi-definite (a link that only spins about one axis, such as the
+/// PUMA 560's first, may publish zeros for the others).
+fn check_inertia_tensor(c: &mut Check, pointer: &str, m: &[f64; 6]) {
+    let tensor = nalgebra::Matrix3::new(m[0], m[3], m[4], m[3], m[1], m[5], m[4], m[5], m[2]);
+    let scale = m.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+    let semi_definite = m.iter().all(|v| v.is_finite())
+        && tensor.symmetric_eigenvalues().iter().all(|&e| e >= -1e-12 * scale.max(f64::MIN_POSITIVE));
+    if !semi_definite {
+        c.fail(pointer, format!("the inertia tensor must be positive semi-definite, got {m:?}"));
     }
 }

@@ -93,6 +93,7 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
         inertia: [0.02, 0.03, 0.04, 0.0, 0.0, 0.0],
         motor_inertia: 1e-4,
         gear_ratio: 20.0,
+        ..DhLink::default()
     };
     let arm = ArmSpec::Serial(SerialArmSpec {
         convention: DhConvention::Standard,

@@ -24,6 +24,7 @@ fn elbow(p: &TwoLinkParams, convention: DhConvention) -> SerialArmSpec {
         inertia: [izz, izz, izz, 0.0, 0.0, 0.0],
         motor_inertia: 0.0,
         gear_ratio: 1.0,
+        ..DhLink::default()
     };
     let links = match convention {
         // Frame i at the far end of link i: the centre of mass is behind it.
@@ -54,6 +55,7 @@ fn seven_joint() -> SerialArmSpec {
                 inertia: [b + c, a + c, a + b, 0.01, -0.005, 0.002],
                 motor_inertia: if i < 3 { 1e-4 } else { 0.0 },
                 gear_ratio: if i < 3 { 50.0 } else { 1.0 },
+                ..DhLink::default()
             }
         })
         .collect();
@@ -105,6 +107,7 @@ pub fn check_rigid_body_model(chain: &SerialChain) {
     let n = chain.dof();
     let (mut m, mut c, mut chol) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n), DMatrix::zeros(n, n));
     let (mut h, mut g, mut tau) = (DVector::zeros(n), DVector::zeros(n), DVector::zeros(n));
+    let mut f = DVector::zeros(n);
     for (q, v, a) in states(n, 40) {
         chain.mass_matrix(&q, &mut m);
         assert!((&m - m.transpose()).amax() < 1e-12);
@@ -121,10 +124,12 @@ pub fn check_rigid_body_model(chain: &SerialChain) {
                 < 1e-10 * (1.0 + a.amax()) / m.clone().symmetric_eigen().eigenvalues.min().min(1.0),
             "inverse then forward dynamics"
         );
-        // C from M's Christoffel symbols: C qdot = H - G, and Mdot - 2C is skew-symmetric.
+        // C from M's Christoffel symbols: C qdot = H - G - F (F the joint friction, if
+        // the model has any), and Mdot - 2C is skew-symmetric.
         chain.coriolis_matrix(&q, &v, &mut c);
         chain.gravity(&q, &mut g);
-        assert!((&c * &v - (&h - &g)).amax() < 1e-6 * (1.0 + h.amax()), "C qdot = H - G");
+        chain.friction(&v, &mut f);
+        assert!((&c * &v - (&h - &g - &f)).amax() < 1e-6 * (1.0 + h.amax()), "C qdot = H - G - F");
         let eps = 1e-6;
         let (mut mp, mut mm) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n));
         chain.mass_matrix(&(&q + &v * eps), &mut mp);
@@ -139,6 +144,26 @@ pub fn check_rigid_body_model(chain: &SerialChain) {
             assert!((dv - g[k]).abs() < 1e-5 * (1.0 + g.amax()), "dV/dq_{k} = {dv}, G = {}", g[k]);
         }
     }
+}
+
+/// Runs `spec` (a passive arm: zero torque, no friction) and checks that the
+/// total energy stays within `tolerance` of its scale.
+pub fn assert_energy_conserved(spec: &SimulationSpec, tolerance: f64) {
+    let r = run(spec);
+    assert_eq!(r.status, torquelab::sim::RunStatus::Completed, "{}", r.message);
+    let arm = Arm::from_spec(&spec.robot.actual);
+    let n = arm.dof();
+    let energy: Vec<f64> = (0..r.series.t.len())
+        .map(|k| {
+            let q = DVector::from_fn(n, |j, _| r.series.q.as_ref().unwrap()[j][k]);
+            let v = DVector::from_fn(n, |j, _| r.series.qdot.as_ref().unwrap()[j][k]);
+            let (t, u) = arm.energy(&q, &v);
+            t + u
+        })
+        .collect();
+    let scale = energy.iter().fold(0.0f64, |a, e| a.max(e.abs()));
+    let drift = energy.iter().map(|e| (e - energy[0]).abs()).fold(0.0, f64::max);
+    assert!(drift < tolerance * scale, "energy drift {drift} of {scale}");
 }
 
 #[test]
@@ -158,20 +183,7 @@ fn a_serial_arm_simulates_with_energy_conserved_and_tracks_under_ctc() {
         ControllerSpec::Pd(PdSpec { kp: vec![0.0; n], kv: vec![0.0; n], gravity_compensation: false });
     spec.simulation.t_end = 2.0;
     spec.simulation.dt = 2.5e-4;
-    let r = run(&spec);
-    assert_eq!(r.status, torquelab::sim::RunStatus::Completed, "{}", r.message);
-    let chain = SerialChain::new(&seven_joint());
-    let energy: Vec<f64> = (0..r.series.t.len())
-        .map(|k| {
-            let q = DVector::from_fn(n, |j, _| r.series.q.as_ref().unwrap()[j][k]);
-            let v = DVector::from_fn(n, |j, _| r.series.qdot.as_ref().unwrap()[j][k]);
-            let (t, u) = chain.energy(&q, &v);
-            t + u
-        })
-        .collect();
-    let scale = energy.iter().fold(0.0f64, |a, e| a.max(e.abs()));
-    let drift = energy.iter().map(|e| (e - energy[0]).abs()).fold(0.0, f64::max);
-    assert!(drift < 1e-7 * scale, "energy drift {drift} of {scale}");
+    assert_energy_conserved(&spec, 1e-7);
     // CTC on the exact model tracks a reference exactly (the closed-loop error dynamics are linear).
     spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; n], kv: vec![10.0; n] });
     spec.simulation.t_end = 4.0;
@@ -188,7 +200,7 @@ fn a_serial_arm_simulates_with_energy_conserved_and_tracks_under_ctc() {
 fn serial_specs_are_validated() {
     let mut bad = seven_joint();
     bad.links[1].inertia = [1.0, 1.0, -1.0, 0.0, 0.0, 0.0];
-    bad.links[3].mass = 0.0;
+    bad.links[3].mass = -1.0;
     bad.links[4].gear_ratio = 0.0;
     let mut spec = preset("paper-case-1");
     spec.robot.actual = ArmSpec::Serial(bad);
@@ -204,7 +216,7 @@ fn serial_specs_are_validated() {
 }
 
 /// The shared third-party robot files (../shared/models, or TORQUELAB_SHARED_MODELS).
-fn shared_model(name: &str) -> String {
+pub fn shared_model(name: &str) -> String {
     let candidates = [
         std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
         format!("{}/../shared/models", env!("CARGO_MANIFEST_DIR")),

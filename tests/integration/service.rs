@@ -213,9 +213,28 @@ async fn presets_health_metrics_and_docs_are_served() {
     let state = AppState::new(config());
     let list = get(&state, "/v1/presets").await.json();
     let names: Vec<&str> = list.as_array().unwrap().iter().map(|p| p["name"].as_str().unwrap()).collect();
-    assert_eq!(names, ["paper-case-1", "paper-case-2", "paper-case-3", "paper-case-3-reproduced"]);
+    assert_eq!(
+        names,
+        [
+            "paper-case-1",
+            "paper-case-2",
+            "paper-case-3",
+            "paper-case-3-reproduced",
+            "puma560-ctc",
+            "puma560-ctc-fuzzy",
+            "stanford-arm-ctc-fuzzy",
+            "panda-ctc-fuzzy"
+        ]
+    );
     let one = get(&state, "/v1/presets/paper-case-2").await.json();
     assert_eq!(one["spec"]["disturbances"][0]["type"], "paper");
+    let models = get(&state, "/v1/models").await.json();
+    let names: Vec<&str> = models.as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["paper-elbow", "puma560", "stanford-arm", "panda"]);
+    let puma = get(&state, "/v1/models/puma560").await.json();
+    assert_eq!(puma["arm"]["links"].as_array().unwrap().len(), 6);
+    assert!(puma["source"].as_str().unwrap().contains("Armstrong"));
+    get(&state, "/v1/models/kuka").await.problem(404);
     post_json(&state, "/v1/simulations", &short(0.2)).await;
     let metrics = String::from_utf8(get(&state, "/metrics").await.body).unwrap();
     for name in [
