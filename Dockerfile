@@ -3,13 +3,18 @@
 
 FROM rust:1.95-slim-bookworm AS build
 WORKDIR /src
+# The dashboard embeds uPlot from npm (web/package-lock.json) at build time.
+RUN apt-get update -qq && apt-get install -y -qq --no-install-recommends nodejs npm && rm -rf /var/lib/apt/lists/*
+COPY web/package.json web/package-lock.json web/
+RUN npm ci --prefix web --omit=dev --no-audit --no-fund
 # Dependencies first, so that source edits do not rebuild them.
-COPY Cargo.toml Cargo.lock rustfmt.toml ./
+COPY Cargo.toml Cargo.lock rustfmt.toml build.rs ./
 RUN mkdir -p src benches && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
     && echo 'fn main() {}' > benches/simulate.rs && echo 'fn main() {}' > benches/service.rs \
     && cargo build --release --locked --bin torquelab && rm -rf src benches
 COPY src src
 COPY benches benches
+COPY web web
 RUN touch src/main.rs src/lib.rs && cargo build --release --locked --bin torquelab
 
 FROM debian:bookworm-slim AS runtime

@@ -3,6 +3,7 @@
 //! result. Nothing here simulates.
 
 pub mod config;
+mod dashboard;
 pub mod error;
 mod extract;
 mod jobs;
@@ -203,6 +204,7 @@ pub fn app(state: AppState) -> Router {
         .layer(DefaultBodyLimit::max(state.config.max_body_bytes))
         .with_state(state.clone())
         .merge(SwaggerUi::new("/docs").url("/openapi.json", api))
+        .merge(dashboard::router())
         .layer(middleware::map_response(error::problem_for_plain_errors))
         .layer(CompressionLayer::new().gzip(true).zstd(true))
         .layer(TraceLayer::new_for_http())

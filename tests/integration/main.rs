@@ -5,6 +5,7 @@ mod cli;
 mod common;
 mod controllers;
 mod convergence;
+mod dashboard;
 mod library;
 mod openapi;
 mod paper;

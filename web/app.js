@@ -1,0 +1,597 @@
+// The torquelab dashboard: Run, Compare, Sweep and Jobs views over the REST API.
+
+import { renderForm, clearErrors, showErrors, setAt, numericPointers } from "/form.js";
+import { timeChart, heatmap, histogram, fmt, download, colour } from "/charts.js";
+
+const $ = (id) => document.getElementById(id);
+
+/** State the page holds (exposed as `window.torquelab` for tests and the console). */
+const state = {
+  spec: null,
+  presets: [],
+  models: [],
+  runs: [], // { label, spec, result }
+  charts: [],
+  result: null,
+  job: null,
+};
+window.torquelab = state;
+
+// ---------- API ----------
+
+function headers(extra = {}) {
+  const token = $("token").value || localStorage.getItem("torquelab-token") || "";
+  return token ? { ...extra, Authorization: `Bearer ${token}` } : extra;
+}
+
+async function api(path, options = {}) {
+  const response = await fetch(path, { ...options, headers: headers(options.headers) });
+  const type = response.headers.get("content-type") || "";
+  const body = type.includes("json") ? await response.json() : await response.text();
+  if (!response.ok) {
+    const error = new Error(body.detail || `${response.status} ${response.statusText}`);
+    error.problem = body;
+    throw error;
+  }
+  return body;
+}
+
+const post = (path, body) =>
+  api(path, { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
+
+// ---------- views ----------
+
+function show(view) {
+  for (const tab of document.querySelectorAll("[role=tab]")) {
+    const on = tab.id === `tab-${view}`;
+    tab.setAttribute("aria-selected", String(on));
+    $(tab.getAttribute("aria-controls")).hidden = !on;
+  }
+  if (view === "compare") renderCompareList();
+  if (view === "jobs") refreshJobs();
+}
+
+// ---------- the spec: form, JSON, URL ----------
+
+function jointCount(spec) {
+  return spec.initial_state?.q?.length ?? 2;
+}
+
+function setSpec(spec, { keepUrl = false } = {}) {
+  state.spec = spec;
+  renderForm($("spec-form"), spec, (pointer, value) => {
+    setAt(state.spec, pointer, value);
+    syncJson();
+  });
+  $("controller-type").value = spec.controller?.type ?? "ctc_fuzzy";
+  $("trajectory-type").value = spec.trajectory?.type ?? "paper";
+  syncJson(keepUrl);
+  fillPointerPickers();
+}
+
+function syncJson(keepUrl = false) {
+  $("spec-json").value = JSON.stringify(state.spec, null, 2);
+  if (!keepUrl) {
+    const encoded = btoa(unescape(encodeURIComponent(JSON.stringify(state.spec))));
+    history.replaceState(null, "", `#spec=${encoded}`);
+  }
+}
+
+function specFromUrl() {
+  const m = location.hash.match(/^#spec=(.+)$/);
+  if (!m) return null;
+  try {
+    return JSON.parse(decodeURIComponent(escape(atob(m[1]))));
+  } catch {
+    return null;
+  }
+}
+
+function controllerTemplate(type, n) {
+  const v = (x) => new Array(n).fill(x);
+  switch (type) {
+    case "pd":
+      return { type, kp: v(100), kv: v(20), gravity_compensation: true };
+    case "pid":
+      return { type, kp: v(100), ki: v(10), kv: v(20), integral_limit: 1, gravity_compensation: true };
+    case "ctc":
+      return { type, kp: v(8), kv: v(5.5) };
+    case "ctc_smc":
+      return { type, kp: v(8), kv: v(5.5), lambda: v(5), gain: v(20), boundary_layer: v(0.05) };
+    default:
+      return {
+        type: "ctc_fuzzy",
+        kp: v(8),
+        kv: v(5.5),
+        gamma: v(9),
+        normalisation: "per_input",
+        gamma_convention: "rate",
+        acceleration_source: "desired",
+        riccati_q: { diagonal: new Array(2 * n).fill(15) },
+      };
+  }
+}
+
+function trajectoryTemplate(type, spec) {
+  const q0 = spec.initial_state.q;
+  switch (type) {
+    case "sinusoids":
+      return { type, joints: q0.map((q, i) => ({ offset: q, components: [{ amplitude: 0.3, omega: 1 + 0.25 * i, phase: 0 }] })) };
+    case "quintic":
+      return { type, start: [...q0], goal: q0.map((q) => q + 0.5), duration: 2, t0: 0 };
+    case "constant":
+      return { type, position: [...q0] };
+    default:
+      return { type: "paper" };
+  }
+}
+
+// ---------- running ----------
+
+async function runSpec() {
+  const form = $("spec-form");
+  clearErrors(form);
+  $("run-status").textContent = "Running…";
+  $("run-button").disabled = true;
+  try {
+    const result = await post("/v1/simulations", state.spec);
+    const label = `${state.runs.length + 1}: ${state.spec.controller?.type ?? "run"} (${$("preset").value || "custom"})`;
+    state.runs.push({ label, spec: structuredClone(state.spec), result });
+    showResult(result);
+    $("run-status").textContent = result.message;
+  } catch (e) {
+    const errors = e.problem?.errors ?? [];
+    const unplaced = showErrors(form, errors);
+    const listed = unplaced.map((p) => `${p.pointer || "(document)"}: ${p.detail}`).join("; ");
+    $("run-status").textContent = `Refused: ${e.message}${listed ? ` (${listed})` : ""}`;
+  } finally {
+    $("run-button").disabled = false;
+  }
+}
+
+function perJoint(series, name) {
+  return series[name] ?? null;
+}
+
+/** Draws every chart of one result, and its metrics table. */
+function showResult(result) {
+  state.result = result;
+  const box = $("charts");
+  box.replaceChildren();
+  state.charts = [];
+  const s = result.series;
+  const t = s.t;
+  const n = (s.q ?? s.e ?? s.tau ?? [[]]).length;
+  const add = (title, lines) => {
+    if (lines.every((l) => l.values)) state.charts.push(timeChart(box, title, t, lines));
+  };
+  for (let j = 0; j < n; j++) {
+    add(`q and qd, joint ${j + 1}`, [
+      { label: `q${j + 1}`, values: perJoint(s, "q")?.[j] },
+      { label: `qd${j + 1}`, values: perJoint(s, "qd")?.[j], dash: [6, 4] },
+    ]);
+  }
+  if (s.e) add("tracking error e", s.e.map((values, j) => ({ label: `e${j + 1}`, values })));
+  for (let j = 0; j < n; j++) {
+    add(`torques, joint ${j + 1}`, [
+      { label: `tau${j + 1}`, values: s.tau?.[j] },
+      { label: `tau0_${j + 1}`, values: s.tau0?.[j], dash: [6, 4] },
+      { label: `tau_c${j + 1}`, values: s.tau_c?.[j], dash: [2, 3] },
+    ]);
+  }
+  for (let j = 0; j < n; j++) {
+    add(`rho and rho_hat, joint ${j + 1}`, [
+      { label: `rho${j + 1}`, values: s.rho?.[j] },
+      { label: `rho_hat${j + 1}`, values: s.rho_hat?.[j], dash: [6, 4] },
+    ]);
+  }
+  add("Lyapunov V(t)", [{ label: "V", values: s.lyapunov }]);
+  add("norm of W_hat", [{ label: "||W_hat||", values: s.w_hat_norm }]);
+  $("metrics").replaceChildren(metricsTable(result.metrics));
+  $("download-csv").disabled = false;
+}
+
+function metricsTable(metrics) {
+  const table = document.createElement("table");
+  table.id = "metrics-table";
+  const names = Object.keys(metrics);
+  const n = Math.max(...names.map((k) => (Array.isArray(metrics[k]) ? metrics[k].length : 1)));
+  const head = table.createTHead().insertRow();
+  head.append(th("metric"), ...Array.from({ length: n }, (_, j) => th(`joint ${j + 1}`)));
+  const body = table.createTBody();
+  for (const name of names) {
+    const row = body.insertRow();
+    row.dataset.metric = name;
+    row.append(th(name));
+    const values = Array.isArray(metrics[name]) ? metrics[name] : [metrics[name]];
+    for (const v of values) row.insertCell().textContent = fmt(v);
+  }
+  return table;
+}
+
+function th(text) {
+  const cell = document.createElement("th");
+  cell.scope = "col";
+  cell.textContent = text;
+  return cell;
+}
+
+function resultCsv(result) {
+  const s = result.series;
+  const columns = [["t", s.t]];
+  for (const [name, value] of Object.entries(s)) {
+    if (name === "t" || !value) continue;
+    if (Array.isArray(value[0])) value.forEach((v, j) => columns.push([`${name}_${j + 1}`, v]));
+    else columns.push([name, value]);
+  }
+  const lines = [columns.map((c) => c[0]).join(",")];
+  for (let k = 0; k < s.t.length; k++) lines.push(columns.map((c) => c[1][k]).join(","));
+  return lines.join("\n") + "\n";
+}
+
+// ---------- compare ----------
+
+function renderCompareList() {
+  const box = $("compare-runs");
+  box.querySelectorAll("label").forEach((l) => l.remove());
+  state.runs.forEach((run, i) => {
+    const lab = document.createElement("label");
+    const box2 = document.createElement("input");
+    box2.type = "checkbox";
+    box2.value = i;
+    box2.checked = i >= state.runs.length - 2;
+    box2.addEventListener("change", drawCompare);
+    lab.append(box2, ` ${run.label} — ${run.result.message}`);
+    box.append(lab);
+  });
+  drawCompare();
+}
+
+function drawCompare() {
+  const chosen = [...$("compare-runs").querySelectorAll("input:checked")].map((b) => state.runs[Number(b.value)]);
+  const charts = $("compare-charts");
+  charts.replaceChildren();
+  $("compare-metrics").replaceChildren();
+  if (chosen.length < 2) return;
+  const t = chosen[0].result.series.t;
+  const sameGrid = chosen.every((r) => r.result.series.t.length === t.length);
+  const n = chosen[0].result.series.e?.length ?? 0;
+  for (const [name, title] of [["e", "tracking error"], ["tau", "torque"]]) {
+    for (let j = 0; j < n && sameGrid; j++) {
+      const lines = chosen.map((r, k) => ({ label: `${r.label}`, values: r.result.series[name]?.[j], colour: colour(k) }));
+      if (lines.every((l) => l.values)) timeChart(charts, `${title}, joint ${j + 1}`, t, lines, "compare");
+    }
+  }
+  if (!sameGrid) charts.textContent = "The chosen runs are recorded on different time grids; only metrics are compared.";
+  $("compare-metrics").replaceChildren(compareTable(chosen));
+}
+
+function compareTable(runs) {
+  const table = document.createElement("table");
+  table.id = "compare-table";
+  const head = table.createTHead().insertRow();
+  head.append(th("metric"), th("joint"), ...runs.map((r) => th(r.label)), ...runs.slice(1).map((r) => th(`${r.label} − first`)));
+  const body = table.createTBody();
+  for (const name of Object.keys(runs[0].result.metrics)) {
+    const first = [].concat(runs[0].result.metrics[name]);
+    first.forEach((_, j) => {
+      const row = body.insertRow();
+      row.append(th(name));
+      row.insertCell().textContent = j + 1;
+      const values = runs.map((r) => [].concat(r.result.metrics[name])[j]);
+      for (const v of values) row.insertCell().textContent = fmt(v);
+      for (const v of values.slice(1)) row.insertCell().textContent = v == null || values[0] == null ? "–" : fmt(v - values[0]);
+    });
+  }
+  return table;
+}
+
+// ---------- sweeps ----------
+
+function fillPointerPickers() {
+  const pointers = numericPointers(state.spec);
+  for (const select of document.querySelectorAll(".param-pointer")) {
+    const current = select.value;
+    select.replaceChildren(...pointers.map((p) => new Option(p, p, false, p === current)));
+  }
+}
+
+function addParameter(pointer = "/controller/kp/0") {
+  const div = document.createElement("div");
+  div.className = "param";
+  const k = document.querySelectorAll(".param").length + 1;
+  div.innerHTML = `
+    <div class="row">
+      <label>Field ${k} <select class="param-pointer"></select></label>
+      <label>Values <select class="param-mode">
+        <option value="linspace">linspace</option><option value="logspace">logspace</option><option value="list">list</option>
+        <option value="uniform">uniform (MC)</option><option value="normal">normal (MC)</option><option value="log_uniform">log-uniform (MC)</option>
+      </select></label>
+      <label>a <input class="param-a" type="number" step="any" value="4"></label>
+      <label>b <input class="param-b" type="number" step="any" value="12"></label>
+      <label>count <input class="param-num" type="number" min="1" value="3"></label>
+      <label>list <input class="param-list" placeholder="1, 2, 3"></label>
+      <button type="button" class="param-remove">Remove</button>
+    </div>`;
+  $("sweep-parameters").append(div);
+  fillPointerPickers();
+  div.querySelector(".param-pointer").value = pointer;
+  div.querySelector(".param-remove").addEventListener("click", () => div.remove());
+  return div;
+}
+
+function parameterRequests() {
+  return [...document.querySelectorAll(".param")].map((div) => {
+    const get = (c) => div.querySelector(c).value;
+    const [a, b, num] = [Number(get(".param-a")), Number(get(".param-b")), Number(get(".param-num"))];
+    const mode = get(".param-mode");
+    const pointer = get(".param-pointer");
+    const values =
+      mode === "list"
+        ? { type: "list", values: get(".param-list").split(",").map(Number) }
+        : mode === "logspace"
+          ? { type: "logspace", start: a, stop: b, num }
+          : { type: "linspace", start: a, stop: b, num };
+    const distribution =
+      mode === "normal" ? { type: "normal", mean: a, std: b } : { type: mode === "log_uniform" ? "log_uniform" : "uniform", low: a, high: b };
+    return { pointer, values, distribution };
+  });
+}
+
+async function submitSweep() {
+  const kind = $("sweep-kind").value;
+  const params = parameterRequests();
+  const request =
+    kind === "monte_carlo"
+      ? {
+          kind,
+          base: state.spec,
+          samples: Number($("mc-samples").value),
+          seed: Number($("mc-seed").value),
+          parameters: params.map(({ pointer, distribution }) => ({ pointer, distribution })),
+        }
+      : { kind: "sweep", base: state.spec, combine: kind === "zip" ? "zip" : "grid", parameters: params.map(({ pointer, values }) => ({ pointer, values })) };
+  $("sweep-status").textContent = "Submitting…";
+  setProgress(0, 1);
+  try {
+    const job = await post("/v1/jobs", request);
+    state.job = { id: job.id, request };
+    $("sweep-status").textContent = `Job ${job.id}: ${job.progress.state}`;
+    follow(job.id);
+  } catch (e) {
+    const listed = (e.problem?.errors ?? []).map((p) => `${p.pointer}: ${p.detail}`).join("; ");
+    $("sweep-status").textContent = `Refused: ${e.message}${listed ? ` (${listed})` : ""}`;
+  }
+}
+
+function setProgress(done, total) {
+  const pct = total ? Math.round((100 * done) / total) : 0;
+  $("sweep-progress").value = pct;
+  $("sweep-percent").textContent = `${pct}% (${done} of ${total})`;
+}
+
+/** Follows a job's progress by its event stream (or by polling when a token is needed). */
+function follow(id) {
+  const finish = async (state_) => {
+    $("sweep-status").textContent = `Job ${id}: ${state_}`;
+    await loadJob(id);
+  };
+  if (!$("token").value) {
+    const events = new EventSource(`/v1/jobs/${id}/events`);
+    const onProgress = (e) => {
+      const p = JSON.parse(e.data);
+      setProgress(p.done, p.total);
+    };
+    events.addEventListener("progress", onProgress);
+    for (const end of ["completed", "failed", "cancelled"]) {
+      events.addEventListener(end, (e) => {
+        onProgress(e);
+        events.close();
+        finish(end);
+      });
+    }
+    events.onerror = () => events.close();
+    return;
+  }
+  const poll = async () => {
+    const job = await api(`/v1/jobs/${id}?limit=0`).catch(() => null);
+    if (!job) return;
+    setProgress(job.progress.done, job.progress.total);
+    if (["completed", "failed", "cancelled"].includes(job.progress.state)) finish(job.progress.state);
+    else setTimeout(poll, 300);
+  };
+  poll();
+}
+
+async function loadJob(id) {
+  // The job with every run row, a page of 10,000 at a time.
+  const job = await api(`/v1/jobs/${id}?limit=10000`);
+  while (job.runs.length < job.progress.total) {
+    const page = await api(`/v1/jobs/${id}?offset=${job.runs.length}&limit=10000`);
+    if (page.runs.length === 0) break;
+    job.runs.push(...page.runs);
+  }
+  state.job = { ...(state.job?.id === id ? state.job : {}), id, view: job };
+  setProgress(job.progress.done, job.progress.total);
+  const metricNames = Object.keys(job.runs.find((r) => r.metrics)?.metrics ?? {});
+  const select = $("sweep-metric");
+  const current = select.value || "rms_error_tail";
+  select.replaceChildren(...metricNames.map((m) => new Option(m, m, false, m === current)));
+  drawSweep();
+}
+
+/** A run's value of a metric: the largest over joints. */
+function metricOf(run, name) {
+  const v = run.metrics?.[name];
+  if (v == null) return NaN;
+  const values = [].concat(v).filter((x) => x != null);
+  return values.length ? Math.max(...values) : NaN;
+}
+
+function drawSweep(sortKey = null, descending = false) {
+  const job = state.job?.view;
+  if (!job) return;
+  const metric = $("sweep-metric").value;
+  const runs = [...job.runs];
+  const pointers = runs[0]?.parameters.map((p) => p.pointer) ?? [];
+  if (sortKey !== null) {
+    const key = (r) => (sortKey.startsWith("/") ? r.parameters.find((p) => p.pointer === sortKey)?.value : sortKey === "#" ? r.index : metricOf(r, sortKey));
+    runs.sort((a, b) => (descending ? key(b) - key(a) : key(a) - key(b)));
+  }
+  const metricNames = [...$("sweep-metric").options].map((o) => o.value);
+  const table = document.createElement("table");
+  table.id = "sweep-results";
+  const head = table.createTHead().insertRow();
+  for (const key of ["#", ...pointers, "state", ...metricNames]) {
+    const cell = th("");
+    const button = document.createElement("button");
+    button.type = "button";
+    button.textContent = key;
+    button.title = key === "state" ? "" : "Sort (click again to reverse)";
+    button.addEventListener("click", () => drawSweep(key, sortKey === key ? !descending : false));
+    cell.append(button);
+    head.append(cell);
+  }
+  const body = table.createTBody();
+  for (const run of runs) {
+    const row = body.insertRow();
+    row.className = "clickable";
+    row.tabIndex = 0;
+    row.dataset.index = run.index;
+    row.insertCell().textContent = run.index;
+    for (const p of pointers) row.insertCell().textContent = fmt(run.parameters.find((x) => x.pointer === p)?.value);
+    row.insertCell().textContent = run.state;
+    for (const m of metricNames) row.insertCell().textContent = fmt(metricOf(run, m));
+    const open = () => openRun(job.id, run.index);
+    row.addEventListener("click", open);
+    row.addEventListener("keydown", (e) => e.key === "Enter" && open());
+  }
+  $("sweep-table").replaceChildren(table);
+  const canvas = $("sweep-plot");
+  const grid = job.kind === "sweep" && pointers.length === 2 && state.job.request?.combine !== "zip";
+  if (grid) {
+    const xs = [...new Set(job.runs.map((r) => r.parameters[0].value))];
+    const ys = [...new Set(job.runs.map((r) => r.parameters[1].value))];
+    const at = (i, j) => job.runs.find((r) => r.parameters[0].value === xs[i] && r.parameters[1].value === ys[j]);
+    heatmap(canvas, { xs, ys, value: (i, j) => metricOf(at(i, j) ?? {}, metric), xLabel: pointers[0], yLabel: pointers[1], title: `${metric} (max over joints)` });
+  } else {
+    histogram(canvas, { values: job.runs.map((r) => metricOf(r, metric)), title: `${metric} (max over joints) over ${job.runs.length} runs` });
+  }
+}
+
+async function openRun(id, index) {
+  const result = await api(`/v1/jobs/${id}/runs/${index}`);
+  const request = state.job?.request;
+  if (request?.base) {
+    const spec = structuredClone(request.base);
+    for (const p of state.job.view.runs.find((r) => r.index === index)?.parameters ?? []) setAt(spec, p.pointer, p.value);
+    setSpec(spec);
+  }
+  state.runs.push({ label: `${state.runs.length + 1}: job run ${index}`, spec: structuredClone(state.spec), result });
+  showResult(result);
+  $("run-status").textContent = `Job ${id}, run ${index}: ${result.message}`;
+  show("run");
+}
+
+// ---------- jobs ----------
+
+async function refreshJobs() {
+  const list = await api("/v1/jobs").catch((e) => ({ items: [], error: e.message }));
+  const table = document.createElement("table");
+  table.id = "jobs-list";
+  const head = table.createTHead().insertRow();
+  head.append(th("id"), th("kind"), th("state"), th("progress"), th("created"), th(""));
+  const body = table.createTBody();
+  for (const job of list.items) {
+    const row = body.insertRow();
+    row.insertCell().textContent = job.id;
+    row.insertCell().textContent = job.kind;
+    row.insertCell().textContent = job.progress.state;
+    row.insertCell().textContent = `${job.progress.done} / ${job.progress.total}`;
+    row.insertCell().textContent = new Date(job.created_at * 1000).toLocaleString();
+    const open = document.createElement("button");
+    open.type = "button";
+    open.textContent = "Open";
+    open.addEventListener("click", async () => {
+      state.job = { id: job.id };
+      show("sweep");
+      await loadJob(job.id);
+    });
+    row.insertCell().append(open);
+  }
+  $("jobs-table").replaceChildren(table);
+  if (list.error) $("jobs-table").append(` (${list.error})`);
+}
+
+// ---------- start ----------
+
+async function start() {
+  $("token").value = localStorage.getItem("torquelab-token") || "";
+  $("token").addEventListener("change", () => localStorage.setItem("torquelab-token", $("token").value));
+  for (const tab of document.querySelectorAll("[role=tab]")) tab.addEventListener("click", () => show(tab.id.slice(4)));
+  state.presets = await api("/v1/presets");
+  state.models = await api("/v1/models");
+  $("preset").replaceChildren(...state.presets.map((p) => new Option(p.name, p.name, false, p.name === "paper-case-3-reproduced")));
+  $("library-model").replaceChildren(...state.models.map((m) => new Option(`${m.name} (${m.home.length} joints)`, m.name)));
+  const loadPreset = async () => setSpec((await api(`/v1/presets/${$("preset").value}`)).spec);
+  $("load-preset").addEventListener("click", loadPreset);
+  $("preset").addEventListener("change", loadPreset);
+  $("use-model").addEventListener("click", () => {
+    const m = state.models.find((x) => x.name === $("library-model").value);
+    const spec = state.spec;
+    spec.robot.nominal = structuredClone(m.arm);
+    spec.robot.actual = structuredClone(m.arm);
+    spec.robot.variations = [];
+    spec.initial_state = { q: [...m.home], qdot: m.home.map(() => 0) };
+    spec.controller = controllerTemplate(spec.controller.type, m.home.length);
+    spec.trajectory = trajectoryTemplate("sinusoids", spec);
+    spec.disturbances = [];
+    setSpec(spec);
+  });
+  $("controller-type").addEventListener("change", () => {
+    state.spec.controller = controllerTemplate($("controller-type").value, jointCount(state.spec));
+    setSpec(state.spec);
+  });
+  $("trajectory-type").addEventListener("change", () => {
+    state.spec.trajectory = trajectoryTemplate($("trajectory-type").value, state.spec);
+    setSpec(state.spec);
+  });
+  $("run-button").addEventListener("click", runSpec);
+  $("apply-json").addEventListener("click", () => {
+    try {
+      setSpec(JSON.parse($("spec-json").value));
+      $("run-status").textContent = "";
+    } catch (e) {
+      $("run-status").textContent = `Not JSON: ${e.message}`;
+    }
+  });
+  $("download-spec").addEventListener("click", () =>
+    download("spec.json", URL.createObjectURL(new Blob([JSON.stringify(state.spec, null, 2)], { type: "application/json" }))),
+  );
+  $("upload-spec").addEventListener("change", async (e) => {
+    const file = e.target.files[0];
+    if (!file) return;
+    try {
+      setSpec(JSON.parse(await file.text()));
+    } catch (err) {
+      $("run-status").textContent = `${file.name} is not JSON: ${err.message}`;
+    }
+  });
+  $("download-csv").addEventListener("click", () =>
+    download("result.csv", URL.createObjectURL(new Blob([resultCsv(state.result)], { type: "text/csv" }))),
+  );
+  $("add-parameter").addEventListener("click", () => addParameter());
+  $("submit-sweep").addEventListener("click", submitSweep);
+  $("sweep-metric").addEventListener("change", () => drawSweep());
+  $("refresh-jobs").addEventListener("click", refreshJobs);
+  const fromUrl = specFromUrl();
+  if (fromUrl) setSpec(fromUrl, { keepUrl: true });
+  else await loadPreset();
+  addParameter();
+  document.body.dataset.ready = "true";
+}
+
+start().catch((e) => {
+  $("run-status").textContent = `Could not reach the API: ${e.message}`;
+});
+

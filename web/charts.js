@@ -1,0 +1,125 @@
+// Charts: uPlot time-series charts with a shared cursor, and two canvas plots
+// for sweeps (a heatmap for two-parameter grids, a histogram otherwise).
+
+import uPlot from "/vendor/uPlot.esm.js";
+
+const COLOURS = ["#1f5fbf", "#d9480f", "#2b8a3e", "#862e9c", "#e67700", "#0b7285", "#c2255c", "#5c940d"];
+
+export function colour(i) {
+  return COLOURS[i % COLOURS.length];
+}
+
+/**
+ * One chart: `t` against each of `lines` ({ label, values, dash }). Returns the
+ * uPlot instance (its `.data` is what is drawn).
+ */
+export function timeChart(container, title, t, lines, syncKey = "torquelab") {
+  const box = document.createElement("figure");
+  box.className = "chart";
+  const head = document.createElement("h3");
+  const name = document.createElement("span");
+  name.textContent = title;
+  const png = document.createElement("button");
+  png.type = "button";
+  png.textContent = "PNG";
+  png.setAttribute("aria-label", `Download ${title} as PNG`);
+  head.append(name, png);
+  box.append(head);
+  container.append(box);
+  const width = Math.max(320, Math.min(720, box.clientWidth || 480));
+  const opts = {
+    title: "",
+    width,
+    height: 220,
+    cursor: { sync: { key: syncKey, setSeries: true } },
+    scales: { x: { time: false } },
+    axes: [{ label: "t (s)" }, {}],
+    series: [
+      { label: "t" },
+      ...lines.map((l, i) => ({ label: l.label, stroke: l.colour ?? colour(i), dash: l.dash, width: 1.25 })),
+    ],
+  };
+  const u = new uPlot(opts, [t, ...lines.map((l) => l.values)], box);
+  u.title = title;
+  png.addEventListener("click", () => download(`${title.replace(/\W+/g, "_")}.png`, u.ctx.canvas.toDataURL("image/png")));
+  return u;
+}
+
+export function download(name, href) {
+  const a = document.createElement("a");
+  a.href = href;
+  a.download = name;
+  document.body.append(a);
+  a.click();
+  a.remove();
+}
+
+function ramp(f) {
+  // Blue (low) to yellow (high).
+  const r = Math.round(40 + 215 * f), g = Math.round(60 + 170 * f), b = Math.round(160 - 120 * f);
+  return `rgb(${r},${g},${b})`;
+}
+
+function frame(canvas, title) {
+  const ctx = canvas.getContext("2d");
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  ctx.fillStyle = "#1d2230";
+  ctx.font = "13px system-ui, sans-serif";
+  ctx.fillText(title, 10, 16);
+  return ctx;
+}
+
+/** A heatmap of `value(i, j)` over the grid `xs` by `ys`. */
+export function heatmap(canvas, { xs, ys, value, xLabel, yLabel, title }) {
+  const ctx = frame(canvas, title);
+  const [left, top, w, h] = [70, 28, canvas.width - 160, canvas.height - 70];
+  const cells = xs.flatMap((_, i) => ys.map((_, j) => value(i, j))).filter(Number.isFinite);
+  const lo = Math.min(...cells), hi = Math.max(...cells);
+  const cw = w / xs.length, ch = h / ys.length;
+  xs.forEach((x, i) =>
+    ys.forEach((y, j) => {
+      const v = value(i, j);
+      ctx.fillStyle = Number.isFinite(v) ? ramp(hi > lo ? (v - lo) / (hi - lo) : 0.5) : "#ccc";
+      ctx.fillRect(left + i * cw, top + (ys.length - 1 - j) * ch, cw - 1, ch - 1);
+    }),
+  );
+  ctx.fillStyle = "#1d2230";
+  xs.forEach((x, i) => ctx.fillText(fmt(x), left + i * cw + 2, top + h + 14));
+  ys.forEach((y, j) => ctx.fillText(fmt(y), 4, top + (ys.length - 1 - j) * ch + ch / 2));
+  ctx.fillText(`x: ${xLabel}    y: ${yLabel}`, left, canvas.height - 8);
+  for (let k = 0; k <= 10; k++) {
+    ctx.fillStyle = ramp(k / 10);
+    ctx.fillRect(left + w + 10, top + h - 20 - k * 12, 14, 12);
+  }
+  ctx.fillStyle = "#1d2230";
+  ctx.fillText(fmt(hi), left + w + 28, top + h - 140);
+  ctx.fillText(fmt(lo), left + w + 28, top + h - 20);
+}
+
+/** A histogram of `values` in `bins` bins. */
+export function histogram(canvas, { values, bins = 20, title }) {
+  const ctx = frame(canvas, title);
+  const finite = values.filter(Number.isFinite);
+  if (finite.length === 0) return;
+  const lo = Math.min(...finite), hi = Math.max(...finite);
+  const width = hi > lo ? (hi - lo) / bins : 1;
+  const counts = new Array(bins).fill(0);
+  for (const v of finite) counts[Math.min(bins - 1, Math.floor((v - lo) / width))]++;
+  const [left, top, w, h] = [50, 28, canvas.width - 70, canvas.height - 60];
+  const most = Math.max(...counts);
+  counts.forEach((c, k) => {
+    ctx.fillStyle = colour(0);
+    const bh = (c / most) * h;
+    ctx.fillRect(left + (k * w) / bins, top + h - bh, w / bins - 2, bh);
+  });
+  ctx.fillStyle = "#1d2230";
+  ctx.fillText(fmt(lo), left, top + h + 14);
+  ctx.fillText(fmt(hi), left + w - 40, top + h + 14);
+  ctx.fillText(`max count ${most}, ${finite.length} runs`, left, top + 10);
+}
+
+export function fmt(x) {
+  if (x === null || x === undefined) return "–";
+  if (!Number.isFinite(x)) return String(x);
+  return Number(x).toPrecision(6);
+}

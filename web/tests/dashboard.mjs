@@ -1,0 +1,150 @@
+// End-to-end test of the dashboard in headless Chromium (Debian's package),
+// driven by playwright-core, against a real torquelab server.
+//
+//   node web/tests/dashboard.mjs http://127.0.0.1:PORT SCREENSHOT_DIR
+//
+// Run by tests/integration/dashboard.rs, which starts the server. Exits
+// non-zero with a message on the first failed check.
+
+import { chromium } from "playwright-core";
+import assert from "node:assert/strict";
+import { mkdirSync } from "node:fs";
+
+const [base, shots = "target/dashboard-screenshots"] = process.argv.slice(2);
+mkdirSync(shots, { recursive: true });
+
+const browser = await chromium.launch({
+  executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
+  args: ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-quic",
+    "--no-first-run", "--disable-component-update", "--disable-sync"],
+});
+const page = await browser.newPage({ viewport: { width: 1280, height: 900 } });
+const pageErrors = [];
+page.on("pageerror", (e) => pageErrors.push(e.message));
+
+const fmt = (x) => (x === null || x === undefined ? "–" : Number.isFinite(x) ? Number(x).toPrecision(6) : String(x));
+const step = (name) => console.log(`dashboard: ${name}`);
+
+try {
+  step("load the page");
+  await page.goto(base + "/");
+  await page.waitForSelector("body[data-ready=true]");
+
+  step("pick paper-case-3 and run it");
+  await page.selectOption("#preset", "paper-case-3");
+  await page.waitForFunction(() => window.torquelab.spec?.controller?.normalisation === "global");
+  await page.click("#run-button");
+  await page.waitForFunction(() => window.torquelab.charts.length > 0 && window.torquelab.result);
+  await page.screenshot({ path: `${shots}/run-paper-case-3.png`, fullPage: true });
+
+  step("the charts hold the API's numbers for the same spec");
+  const spec = await page.evaluate(() => window.torquelab.spec);
+  const reference = await (await fetch(base + "/v1/simulations", {
+    method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(spec),
+  })).json();
+  const charts = await page.evaluate(() => window.torquelab.charts.map((u) => ({ title: u.title, data: u.data })));
+  const byTitle = Object.fromEntries(charts.map((c) => [c.title, c.data]));
+  const s = reference.series;
+  const expect = {
+    "q and qd, joint 1": [s.t, s.q[0], s.qd[0]],
+    "q and qd, joint 2": [s.t, s.q[1], s.qd[1]],
+    "tracking error e": [s.t, s.e[0], s.e[1]],
+    "torques, joint 1": [s.t, s.tau[0], s.tau0[0], s.tau_c[0]],
+    "torques, joint 2": [s.t, s.tau[1], s.tau0[1], s.tau_c[1]],
+    "rho and rho_hat, joint 1": [s.t, s.rho[0], s.rho_hat[0]],
+    "rho and rho_hat, joint 2": [s.t, s.rho[1], s.rho_hat[1]],
+    "Lyapunov V(t)": [s.t, s.lyapunov],
+    "norm of W_hat": [s.t, s.w_hat_norm],
+  };
+  for (const [title, series] of Object.entries(expect)) {
+    assert.ok(byTitle[title], `chart "${title}" missing; charts are ${Object.keys(byTitle)}`);
+    assert.equal(byTitle[title].length, series.length, `${title}: number of series`);
+    series.forEach((values, k) => {
+      assert.equal(byTitle[title][k].length, values.length, `${title}: series ${k} length`);
+      assert.deepEqual(byTitle[title][k], values, `${title}: series ${k} values`);
+    });
+  }
+  assert.equal(s.t.length, 2001, "20 s recorded every 10 steps of 1 ms");
+
+  step("the metrics table shows the same numbers");
+  const table = await page.$$eval("#metrics-table tbody tr", (rows) =>
+    rows.map((r) => [r.dataset.metric, [...r.querySelectorAll("td")].map((c) => c.textContent)]));
+  assert.ok(table.length >= 10, "metrics rows");
+  for (const [name, cells] of table) {
+    assert.deepEqual(cells, [].concat(reference.metrics[name]).map(fmt), `metric ${name}`);
+  }
+
+  step("an invalid value shows its error at its field");
+  await page.fill('[data-pointer="/simulation/dt"]', "-1");
+  await page.dispatchEvent('[data-pointer="/simulation/dt"]', "change");
+  await page.click("#run-button");
+  const error = page.locator('[data-error-for="/simulation/dt"]');
+  await error.filter({ hasText: /./ }).waitFor();
+  assert.match(await error.textContent(), /positive/);
+  assert.equal(await page.getAttribute('[data-pointer="/simulation/dt"]', "aria-invalid"), "true");
+  await page.screenshot({ path: `${shots}/invalid-field.png`, fullPage: true });
+  await page.fill('[data-pointer="/simulation/dt"]', "0.001");
+  await page.dispatchEvent('[data-pointer="/simulation/dt"]', "change");
+  await page.fill('[data-pointer="/simulation/t_end"]', "1");
+  await page.dispatchEvent('[data-pointer="/simulation/t_end"]', "change");
+
+  step("a small sweep reaches 100% and fills the table");
+  await page.click("#tab-sweep");
+  await page.selectOption(".param-pointer", "/controller/kp/0");
+  await page.selectOption(".param-mode", "list");
+  await page.fill(".param-list", "4, 8, 16");
+  await page.click("#submit-sweep");
+  await page.waitForFunction(() => document.querySelector("#sweep-progress").value === 100);
+  await page.waitForSelector("#sweep-results tbody tr:nth-child(3)");
+  const rows = await page.$$eval("#sweep-results tbody tr", (r) => r.map((x) => [...x.cells].map((c) => c.textContent)));
+  assert.equal(rows.length, 3);
+  assert.deepEqual(rows.map((r) => r[1]), ["4.00000", "8.00000", "16.0000"]);
+  assert.ok(rows.every((r) => r[2] === "completed"), JSON.stringify(rows));
+  assert.equal(await page.textContent("#sweep-percent"), "100% (3 of 3)");
+  await page.screenshot({ path: `${shots}/sweep.png`, fullPage: true });
+
+  step("sorting by a metric orders the rows");
+  await page.click('#sweep-results thead button:text-is("rms_error_tail")');
+  const sorted = await page.$$eval("#sweep-results tbody tr", (r) => r.map((x) => Number(x.cells[x.cells.length - 1].textContent)));
+  const column = await page.$$eval("#sweep-results thead th", (h) => h.map((x) => x.textContent).indexOf("rms_error_tail"));
+  const tails = await page.$$eval("#sweep-results tbody tr", (r, c) => r.map((x) => Number(x.cells[c].textContent)), column);
+  assert.deepEqual(tails, [...tails].sort((a, b) => a - b), "ascending by rms_error_tail");
+  assert.ok(sorted.length === 3);
+
+  step("opening a run from the table shows it in the Run view");
+  const jobId = await page.evaluate(() => window.torquelab.job.id);
+  await page.click('#sweep-results tbody tr[data-index="2"]');
+  await page.waitForSelector("#view-run:not([hidden])");
+  await page.waitForFunction(() => window.torquelab.result?.series?.t?.length === 101);
+  const opened = await page.evaluate(() => ({ kp: window.torquelab.spec.controller.kp[0], e: window.torquelab.charts.find((c) => c.title === "tracking error e").data }));
+  const run2 = await (await fetch(`${base}/v1/jobs/${jobId}/runs/2`)).json();
+  assert.equal(opened.kp, 16);
+  assert.deepEqual(opened.e, [run2.series.t, run2.series.e[0], run2.series.e[1]]);
+  await page.screenshot({ path: `${shots}/opened-run.png`, fullPage: true });
+
+  step("compare overlays two runs on one time grid, with a difference table");
+  await page.fill('[data-pointer="/controller/kp/0"]', "8");
+  await page.dispatchEvent('[data-pointer="/controller/kp/0"]', "change");
+  await page.click("#run-button");
+  await page.waitForFunction(() => window.torquelab.runs.length === 3);
+  await page.click("#tab-compare");
+  await page.waitForSelector("#compare-table tbody tr");
+  assert.ok((await page.$$("#compare-charts .chart")).length >= 2);
+
+  step("jobs lists the sweep");
+  await page.click("#tab-jobs");
+  await page.waitForSelector(`#jobs-list td:text-is("${jobId}")`);
+
+  step("a narrow screen still shows the page");
+  await page.setViewportSize({ width: 420, height: 900 });
+  await page.click("#tab-run");
+  await page.screenshot({ path: `${shots}/narrow.png`, fullPage: true });
+  assert.deepEqual(pageErrors, [], "no script errors on the page");
+  console.log("dashboard: all checks passed");
+} catch (e) {
+  await page.screenshot({ path: `${shots}/failure.png`, fullPage: true }).catch(() => {});
+  console.error(e);
+  process.exitCode = 1;
+} finally {
+  await browser.close();
+}
