@@ -155,6 +155,7 @@ function perJoint(series, name) {
 
 /** Draws every chart of one result, and its metrics table. */
 function showResult(result) {
+  const started = performance.now();
   state.result = result;
   const box = $("charts");
   box.replaceChildren();
@@ -189,6 +190,8 @@ function showResult(result) {
   add("norm of W_hat", [{ label: "||W_hat||", values: s.w_hat_norm }]);
   $("metrics").replaceChildren(metricsTable(result.metrics));
   $("download-csv").disabled = false;
+  // Time to charts on screen (the next frame), read by web/bench/charts.mjs.
+  requestAnimationFrame(() => (state.timing = { samples: t.length, charts: state.charts.length, ms: performance.now() - started }));
 }
 
 function metricsTable(metrics) {
@@ -381,6 +384,7 @@ function follow(id) {
     const onProgress = (e) => {
       const p = JSON.parse(e.data);
       setProgress(p.done, p.total);
+      refreshRowsSoon(id);
     };
     events.addEventListener("progress", onProgress);
     for (const end of ["completed", "failed", "cancelled"]) {
@@ -397,10 +401,24 @@ function follow(id) {
     const job = await api(`/v1/jobs/${id}?limit=0`).catch(() => null);
     if (!job) return;
     setProgress(job.progress.done, job.progress.total);
+    refreshRowsSoon(id);
     if (["completed", "failed", "cancelled"].includes(job.progress.state)) finish(job.progress.state);
     else setTimeout(poll, 300);
   };
   poll();
+}
+
+/**
+ * While a job runs, its table and plot are refreshed at most once a second,
+ * so that a large sweep streaming in never keeps the page busy.
+ */
+let refreshTimer = null;
+function refreshRowsSoon(id) {
+  if (refreshTimer) return;
+  refreshTimer = setTimeout(async () => {
+    refreshTimer = null;
+    if (state.job?.id === id) await loadJob(id).catch(() => {});
+  }, 1000);
 }
 
 async function loadJob(id) {
@@ -442,13 +460,14 @@ function drawSweep(sortKey = null, descending = false) {
   const table = document.createElement("table");
   table.id = "sweep-results";
   const head = table.createTHead().insertRow();
-  for (const key of ["#", ...pointers, "state", ...metricNames]) {
+  for (const key of ["#", ...pointers, "state", ...metricNames, "message"]) {
     const cell = th("");
     const button = document.createElement("button");
     button.type = "button";
     button.textContent = key;
-    button.title = key === "state" ? "" : "Sort (click again to reverse)";
-    button.addEventListener("click", () => drawSweep(key, sortKey === key ? !descending : false));
+    button.title = "Sort (click again to reverse)";
+    if (key === "state" || key === "message") button.disabled = true;
+    else button.addEventListener("click", () => drawSweep(key, sortKey === key ? !descending : false));
     cell.append(button);
     head.append(cell);
   }
@@ -460,8 +479,13 @@ function drawSweep(sortKey = null, descending = false) {
     row.dataset.index = run.index;
     row.insertCell().textContent = run.index;
     for (const p of pointers) row.insertCell().textContent = fmt(run.parameters.find((x) => x.pointer === p)?.value);
-    row.insertCell().textContent = run.state;
+    const stateCell = row.insertCell();
+    stateCell.textContent = run.state;
+    if (run.message) stateCell.title = run.message;
     for (const m of metricNames) row.insertCell().textContent = fmt(metricOf(run, m));
+    const message = row.insertCell();
+    message.textContent = run.message ?? "";
+    message.className = "message";
     const open = () => openRun(job.id, run.index);
     row.addEventListener("click", open);
     row.addEventListener("keydown", (e) => e.key === "Enter" && open());
@@ -473,9 +497,12 @@ function drawSweep(sortKey = null, descending = false) {
     const xs = [...new Set(job.runs.map((r) => r.parameters[0].value))];
     const ys = [...new Set(job.runs.map((r) => r.parameters[1].value))];
     const at = (i, j) => job.runs.find((r) => r.parameters[0].value === xs[i] && r.parameters[1].value === ys[j]);
-    heatmap(canvas, { xs, ys, value: (i, j) => metricOf(at(i, j) ?? {}, metric), xLabel: pointers[0], yLabel: pointers[1], title: `${metric} (max over joints)` });
+    const value = (i, j) => metricOf(at(i, j) ?? {}, metric);
+    heatmap(canvas, { xs, ys, value, xLabel: pointers[0], yLabel: pointers[1], title: `${metric} (max over joints)` });
+    state.plot = { kind: "heatmap", metric, xs, ys, cells: xs.map((_, i) => ys.map((_, j) => value(i, j))) };
   } else {
-    histogram(canvas, { values: job.runs.map((r) => metricOf(r, metric)), title: `${metric} (max over joints) over ${job.runs.length} runs` });
+    const values = job.runs.map((r) => metricOf(r, metric));
+    state.plot = { kind: "histogram", metric, ...histogram(canvas, { values, title: `${metric} (max over joints) over ${job.runs.length} runs` }) };
   }
 }
 

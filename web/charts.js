@@ -26,7 +26,7 @@ export function timeChart(container, title, t, lines, syncKey = "torquelab") {
   head.append(name, png);
   box.append(head);
   container.append(box);
-  const width = Math.max(320, Math.min(720, box.clientWidth || 480));
+  const width = Math.max(240, Math.floor(box.clientWidth || 480));
   const opts = {
     title: "",
     width,
@@ -41,6 +41,11 @@ export function timeChart(container, title, t, lines, syncKey = "torquelab") {
   };
   const u = new uPlot(opts, [t, ...lines.map((l) => l.values)], box);
   u.title = title;
+  // Follow the figure's width (a narrow screen, a resized window).
+  new ResizeObserver(() => {
+    const w = Math.max(240, Math.floor(box.clientWidth));
+    if (Math.abs(w - u.width) > 4) u.setSize({ width: w, height: 220 });
+  }).observe(box);
   png.addEventListener("click", () => download(`${title.replace(/\W+/g, "_")}.png`, u.ctx.canvas.toDataURL("image/png")));
   return u;
 }
@@ -100,7 +105,7 @@ export function heatmap(canvas, { xs, ys, value, xLabel, yLabel, title }) {
 export function histogram(canvas, { values, bins = 20, title }) {
   const ctx = frame(canvas, title);
   const finite = values.filter(Number.isFinite);
-  if (finite.length === 0) return;
+  if (finite.length === 0) return { counts: [] };
   const lo = Math.min(...finite), hi = Math.max(...finite);
   const width = hi > lo ? (hi - lo) / bins : 1;
   const counts = new Array(bins).fill(0);
@@ -116,10 +121,11 @@ export function histogram(canvas, { values, bins = 20, title }) {
   ctx.fillText(fmt(lo), left, top + h + 14);
   ctx.fillText(fmt(hi), left + w - 40, top + h + 14);
   ctx.fillText(`max count ${most}, ${finite.length} runs`, left, top + 10);
+  return { lo, hi, counts };
 }
 
 export function fmt(x) {
-  if (x === null || x === undefined) return "–";
+  if (x === null || x === undefined || Number.isNaN(x)) return "–";
   if (!Number.isFinite(x)) return String(x);
   return Number(x).toPrecision(6);
 }

@@ -105,11 +105,10 @@ try {
 
   step("sorting by a metric orders the rows");
   await page.click('#sweep-results thead button:text-is("rms_error_tail")');
-  const sorted = await page.$$eval("#sweep-results tbody tr", (r) => r.map((x) => Number(x.cells[x.cells.length - 1].textContent)));
   const column = await page.$$eval("#sweep-results thead th", (h) => h.map((x) => x.textContent).indexOf("rms_error_tail"));
   const tails = await page.$$eval("#sweep-results tbody tr", (r, c) => r.map((x) => Number(x.cells[c].textContent)), column);
   assert.deepEqual(tails, [...tails].sort((a, b) => a - b), "ascending by rms_error_tail");
-  assert.ok(sorted.length === 3);
+  assert.equal(tails.length, 3);
 
   step("opening a run from the table shows it in the Run view");
   const jobId = await page.evaluate(() => window.torquelab.job.id);
@@ -131,13 +130,82 @@ try {
   await page.waitForSelector("#compare-table tbody tr");
   assert.ok((await page.$$("#compare-charts .chart")).length >= 2);
 
+  step("a two-parameter grid draws a heatmap, a Monte Carlo study a histogram");
+  await page.click("#tab-sweep");
+  await page.click("#add-parameter");
+  const second = page.locator(".param").nth(1);
+  await second.locator(".param-pointer").selectOption("/controller/kv/0");
+  await second.locator(".param-mode").selectOption("linspace");
+  await second.locator(".param-a").fill("5");
+  await second.locator(".param-b").fill("6");
+  await second.locator(".param-num").fill("2");
+  await page.click("#submit-sweep");
+  const settled = (n) => window.torquelab.job.view?.runs.length === n && window.torquelab.job.view.runs.every((r) => r.state === "completed");
+  await page.waitForFunction(`window.torquelab.plot?.kind === "heatmap" && (${settled})(6)`);
+  const heat = await page.evaluate(() => window.torquelab.plot);
+  assert.deepEqual(heat.xs, [4, 8, 16]);
+  assert.deepEqual(heat.ys, [5, 6]);
+  const grid = await page.evaluate(() => window.torquelab.job.view.runs.map((r) => [r.parameters.map((p) => p.value), Math.max(...r.metrics.rms_error_tail)]));
+  for (const [[kp, kv], value] of grid) assert.equal(heat.cells[heat.xs.indexOf(kp)][heat.ys.indexOf(kv)], value);
+  await page.screenshot({ path: `${shots}/heatmap.png`, fullPage: true });
+  await page.click(".param:nth-child(2) .param-remove");
+  await page.selectOption("#sweep-kind", "monte_carlo");
+  await page.fill("#mc-samples", "7");
+  await page.selectOption(".param-mode", "uniform");
+  await page.fill(".param-a", "4");
+  await page.fill(".param-b", "12");
+  await page.click("#submit-sweep");
+  await page.waitForFunction(`window.torquelab.plot?.kind === "histogram" && (${settled})(7)`);
+  const hist = await page.evaluate(() => window.torquelab.plot);
+  assert.equal(hist.counts.reduce((a, b) => a + b, 0), 7, "every sample in the histogram");
+  await page.screenshot({ path: `${shots}/histogram.png`, fullPage: true });
+
   step("jobs lists the sweep");
   await page.click("#tab-jobs");
   await page.waitForSelector(`#jobs-list td:text-is("${jobId}")`);
 
+  step("a library arm runs with one chart per joint");
+  await page.click("#tab-run");
+  await page.selectOption("#library-model", "puma560");
+  await page.click("#use-model");
+  await page.fill('[data-pointer="/simulation/t_end"]', "0.5");
+  await page.dispatchEvent('[data-pointer="/simulation/t_end"]', "change");
+  await page.click("#run-button");
+  await page.waitForFunction(() => window.torquelab.result?.series?.q?.length === 6);
+  const titles = await page.evaluate(() => window.torquelab.charts.map((c) => c.title));
+  for (let j = 1; j <= 6; j++) assert.ok(titles.includes(`q and qd, joint ${j}`), titles.join());
+  assert.equal(await page.$$eval("#metrics-table thead th", (h) => h.length), 7, "metric + 6 joints");
+
+  step("the spec travels in the URL; specs, charts and data download");
+  const shared = page.url();
+  const specNow = await page.evaluate(() => window.torquelab.spec);
+  const other = await browser.newPage();
+  await other.goto(shared);
+  await other.waitForSelector("body[data-ready=true]");
+  assert.deepEqual(await other.evaluate(() => window.torquelab.spec), specNow, "the shared link restores the spec");
+  await other.close();
+  const downloaded = async (click) => {
+    const [d] = await Promise.all([page.waitForEvent("download"), click()]);
+    return d;
+  };
+  const specFile = await downloaded(() => page.click("#download-spec"));
+  assert.equal(specFile.suggestedFilename(), "spec.json");
+  const csv = await downloaded(() => page.click("#download-csv"));
+  const text = await (await import("node:fs/promises")).readFile(await csv.path(), "utf8");
+  const lines = text.trim().split("\n");
+  const last = await page.evaluate(() => window.torquelab.result.series);
+  assert.equal(lines.length, last.t.length + 1, "a CSV row per sample");
+  assert.ok(lines[0].startsWith("t,q_1,q_2,q_3,q_4,q_5,q_6"), lines[0]);
+  assert.equal(Number(lines[1].split(",")[1]), last.q[0][0]);
+  const png = await downloaded(() => page.click(".chart button"));
+  assert.match(png.suggestedFilename(), /\.png$/);
+
   step("a narrow screen still shows the page");
   await page.setViewportSize({ width: 420, height: 900 });
   await page.click("#tab-run");
+  await page.waitForTimeout(200);
+  const overflow = await page.evaluate(() => document.documentElement.scrollWidth);
+  assert.ok(overflow <= 420, `the page is ${overflow} px wide on a 420 px screen`);
   await page.screenshot({ path: `${shots}/narrow.png`, fullPage: true });
   assert.deepEqual(pageErrors, [], "no script errors on the page");
   console.log("dashboard: all checks passed");
