@@ -28,7 +28,8 @@ const CLIENTS: usize = 8;
 fn http_overhead(c: &mut Criterion) {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
     let workers = std::thread::available_parallelism().map_or(2, |n| n.get());
-    let state = AppState::new(ServeConfig { workers: Some(workers), ..ServeConfig::default() });
+    let state =
+        AppState::new(ServeConfig { workers: Some(workers), in_memory: true, ..ServeConfig::default() });
     let (base, _stop) = runtime.block_on(async {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}/v1/simulations", listener.local_addr().unwrap());

@@ -23,5 +23,6 @@ pub mod output;
 pub mod presets;
 pub mod sim;
 pub mod spec;
+pub mod store;
 pub mod sweep;
 pub mod trajectory;

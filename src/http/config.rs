@@ -41,6 +41,17 @@ pub struct ServeConfig {
     /// Allowed CORS origins, comma-separated ("*" for any). Default: CORS off.
     #[arg(long, env = "TORQUELAB_CORS_ORIGINS", value_delimiter = ',')]
     pub cors_origins: Vec<String>,
+    /// Directory of the job database (SQLite, `torquelab.db`, WAL mode): jobs and their
+    /// results survive restarts and crashes.
+    #[arg(long, env = "TORQUELAB_DATA_DIR", default_value = "torquelab-data")]
+    pub data_dir: std::path::PathBuf,
+    /// Keep jobs in memory only (lost on restart); for tests and throwaway use.
+    #[arg(long, env = "TORQUELAB_IN_MEMORY")]
+    pub in_memory: bool,
+    /// Time to live of a finished job and its results, seconds; afterwards the job
+    /// answers 410 Gone. Default: kept until the database is removed.
+    #[arg(long, env = "TORQUELAB_RESULT_TTL_S")]
+    pub result_ttl_s: Option<f64>,
     /// Bearer token required on every /v1 endpoint (health, metrics and docs stay open).
     #[arg(long, env = "TORQUELAB_API_TOKEN", hide_env_values = true)]
     pub api_token: Option<String>,

@@ -44,6 +44,8 @@ pub enum ApiError {
     Invalid(Vec<Problem>),
     /// 404.
     NotFound(String),
+    /// 410: it existed and was removed (a job past its time to live).
+    Gone(String),
     /// 409: the resource is not in a state that allows this.
     Conflict(String),
     /// 413.
@@ -66,6 +68,7 @@ impl ApiError {
             ApiError::Malformed(_) => StatusCode::BAD_REQUEST,
             ApiError::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
+            ApiError::Gone(_) => StatusCode::GONE,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
             ApiError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -91,6 +94,7 @@ impl ApiError {
                 ("invalid-request", detail, ps.iter().map(field).collect())
             }
             ApiError::NotFound(d) => ("not-found", d.clone(), vec![]),
+            ApiError::Gone(d) => ("gone", d.clone(), vec![]),
             ApiError::Conflict(d) => ("conflict", d.clone(), vec![]),
             ApiError::TooLarge(d) => ("too-large", d.clone(), vec![]),
             ApiError::UnsupportedMediaType(d) => ("unsupported-media-type", d.clone(), vec![]),

@@ -6,7 +6,7 @@ use std::time::UNIX_EPOCH;
 
 use axum::Json;
 use axum::extract::{Path, Query, State};
-use axum::http::{HeaderValue, StatusCode, header};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use futures_util::{Stream, StreamExt};
@@ -17,7 +17,7 @@ use super::AppState;
 use super::error::{ApiError, ProblemDetails};
 use super::extract::{JsonBody, Representation};
 use super::simulations::encode;
-use crate::jobs::{Job, JobState, Progress, Refused, RunRow, Summary};
+use crate::jobs::{Job, JobState, Lookup, Progress, Refused, RunRow, Submission, Summary};
 use crate::sim::SimulationResult;
 use crate::sweep::{self, JobRequest};
 
@@ -98,10 +98,28 @@ fn brief(job: &Job) -> JobBrief {
 }
 
 fn find(state: &AppState, id: &str) -> Result<Arc<Job>, ApiError> {
-    Uuid::parse_str(id)
-        .ok()
-        .and_then(|id| state.jobs.get(id))
-        .ok_or_else(|| ApiError::NotFound(format!("no job {id}")))
+    match Uuid::parse_str(id).map_or(Lookup::Missing, |id| state.jobs.lookup(id)) {
+        Lookup::Found(job) => Ok(job),
+        Lookup::Expired => Err(ApiError::Gone(format!(
+            "job {id} and its results were removed when their time to live ended"
+        ))),
+        Lookup::Missing => Err(ApiError::NotFound(format!("no job {id}"))),
+    }
+}
+
+/// The Idempotency-Key header, if any, with a hash of the request it came with.
+fn idempotency(headers: &HeaderMap, request: &JobRequest) -> Result<Option<(String, String)>, ApiError> {
+    use sha2::{Digest, Sha256};
+    let Some(key) = headers.get("idempotency-key") else { return Ok(None) };
+    let key = key.to_str().ok().filter(|k| !k.is_empty() && k.len() <= 255).ok_or_else(|| {
+        ApiError::Invalid(vec![crate::spec::Problem::new(
+            "",
+            "the Idempotency-Key header must be 1 to 255 visible ASCII characters",
+        )])
+    })?;
+    let canonical = serde_json::to_vec(request).expect("requests serialise");
+    let hash: String = Sha256::digest(&canonical).iter().map(|b| format!("{b:02x}")).collect();
+    Ok(Some((key.to_string(), hash)))
 }
 
 /// Submit a batch, sweep or Monte Carlo study.
@@ -114,41 +132,61 @@ fn find(state: &AppState, id: &str) -> Result<Arc<Job>, ApiError> {
     path = "/v1/jobs",
     tag = "jobs",
     request_body = JobRequest,
+    params(("Idempotency-Key" = Option<String>, Header,
+        description = "Makes retries safe: the same key with the same request returns the job it created (200, \
+                       header Idempotent-Replayed: true); the same key with a different request is refused (422)")),
     responses(
         (status = 202, description = "Accepted; Location names the job", body = JobBrief,
+            headers(("Location" = String, description = "The job's URL"))),
+        (status = 200, description = "A retry with the same Idempotency-Key and request: the job it created", body = JobBrief,
             headers(("Location" = String, description = "The job's URL"))),
         (status = 400, description = "The body is not JSON", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 413, description = "Body over the size limit", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 415, description = "Body is not application/json", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid request: a pointer that addresses no number, a bad value, too many runs, an invalid spec", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid request: a pointer that addresses no number, a bad value, too many runs, an invalid spec, or an Idempotency-Key used before with another request", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 503, description = "The queue cannot take these runs now (see Retry-After), or shutting down", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
 pub async fn create(
     State(state): State<AppState>,
+    headers: HeaderMap,
     JsonBody(request): JsonBody<JobRequest>,
 ) -> Result<Response, ApiError> {
     state.refuse_when_draining()?;
+    let idempotency = idempotency(&headers, &request)?;
     let kind = match &request {
         JobRequest::Batch { .. } => "batch",
         JobRequest::Sweep(_) => "sweep",
         JobRequest::MonteCarlo(_) => "monte_carlo",
     };
-    let (limits, max_runs) = (state.limits, state.config.max_runs_per_job);
-    let runs = tokio::task::spawn_blocking(move || sweep::expand(&request, &limits, max_runs))
-        .await
-        .map_err(|e| ApiError::Internal(format!("expanding the job failed: {e}")))?
-        .map_err(ApiError::Invalid)?;
-    let job = state.jobs.submit(kind, runs).map_err(|Refused::QueueFull| ApiError::Unavailable {
-        detail: "the job queue cannot take this many runs now; retry later or submit fewer".into(),
-        retry_after: Some(5),
-    })?;
-    let body = brief(&job);
-    let mut response = (StatusCode::ACCEPTED, Json(body)).into_response();
+    let (limits, max_runs, jobs) = (state.limits, state.config.max_runs_per_job, Arc::clone(&state.jobs));
+    // Expanding, validating and writing the job to the store are blocking work.
+    let (job, created) = tokio::task::spawn_blocking(move || {
+        let runs = sweep::expand(&request, &limits, max_runs).map_err(ApiError::Invalid)?;
+        let submission = Submission { kind: kind.into(), request: Some(request), idempotency };
+        jobs.submit_with(submission, runs).map_err(|refused| match refused {
+            Refused::QueueFull => ApiError::Unavailable {
+                detail: "the job queue cannot take this many runs now; retry later or submit fewer".into(),
+                retry_after: Some(5),
+            },
+            Refused::KeyReused(id) => ApiError::Invalid(vec![crate::spec::Problem::new(
+                "",
+                format!("this Idempotency-Key was used for job {id} with a different request"),
+            )]),
+            Refused::Store(e) => ApiError::Internal(format!("the job could not be stored: {e}")),
+        })
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("submitting the job failed: {e}")))??;
+    let status = if created { StatusCode::ACCEPTED } else { StatusCode::OK };
+    let mut response = (status, Json(brief(&job))).into_response();
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
     response.headers_mut().insert(header::LOCATION, location);
+    if !created {
+        response.headers_mut().insert("idempotent-replayed", HeaderValue::from_static("true"));
+    }
     Ok(response)
 }
 
@@ -180,6 +218,7 @@ pub async fn list(State(state): State<AppState>, Query(page): Query<Page>) -> Js
         (status = 200, body = JobView),
         (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
@@ -212,6 +251,7 @@ pub async fn get(
         (status = 202, description = "Cancellation under way", body = JobBrief),
         (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 409, description = "The job had already ended", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
@@ -235,6 +275,7 @@ pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Re
         (status = 200, description = "The series as CSV", body = String, content_type = "text/csv"),
         (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 404, description = "No such job or run", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 409, description = "The run has no result (queued, running, cancelled or failed)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
@@ -268,6 +309,7 @@ pub async fn run_result(
         (status = 200, description = "text/event-stream of Progress objects", body = Progress, content_type = "text/event-stream"),
         (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]

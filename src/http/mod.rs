@@ -39,7 +39,7 @@ pub use config::ServeConfig;
 use error::ApiError;
 use metrics::HttpMetrics;
 
-use crate::jobs::JobManager;
+use crate::jobs::{Durability, JobManager};
 use crate::spec::Limits;
 
 /// Shared state of one service instance.
@@ -67,22 +67,39 @@ impl Deref for AppState {
 }
 
 impl AppState {
-    /// Builds the pool and the registries for `config`.
+    /// Builds the pool and the registries for `config`; panics when the job
+    /// database cannot be opened (see [`AppState::open`]).
     pub fn new(config: ServeConfig) -> Self {
+        Self::open(config).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// Builds the pool and the registries for `config`, opening (and
+    /// recovering from) the job database unless `in_memory`.
+    pub fn open(config: ServeConfig) -> Result<Self, crate::store::StoreError> {
         let limits = Limits {
             max_steps: config.max_steps,
             max_recorded_samples: config.max_recorded_samples,
             ..Limits::default()
         };
-        let jobs = Arc::new(JobManager::new(
-            config.worker_count(),
-            config.max_queued_sync,
-            config.max_queued_runs,
-            limits,
-        ));
+        let (workers, sync, queued) = (config.worker_count(), config.max_queued_sync, config.max_queued_runs);
+        let jobs = Arc::new(if config.in_memory {
+            JobManager::new(workers, sync, queued, limits)
+        } else {
+            let store = crate::store::Store::open(&config.data_dir.join("torquelab.db"))?;
+            let durability =
+                Durability { store, ttl_s: config.result_ttl_s, max_runs: config.max_runs_per_job };
+            JobManager::durable(workers, sync, queued, limits, durability)?
+        });
         let metrics = HttpMetrics::new(Arc::clone(&jobs));
         let (shutdown, _) = watch::channel(false);
-        Self(Arc::new(Inner { config, jobs, limits, metrics, draining: AtomicBool::new(false), shutdown }))
+        Ok(Self(Arc::new(Inner {
+            config,
+            jobs,
+            limits,
+            metrics,
+            draining: AtomicBool::new(false),
+            shutdown,
+        })))
     }
 
     /// True once shutdown has begun.
@@ -191,7 +208,7 @@ fn decorate(api: &mut OpenApiDoc) {
 
 /// The OpenAPI document of the service (as served at /openapi.json).
 pub fn openapi() -> OpenApiDoc {
-    routes(&AppState::new(ServeConfig { workers: Some(1), ..ServeConfig::default() })).1
+    routes(&AppState::new(ServeConfig { workers: Some(1), in_memory: true, ..ServeConfig::default() })).1
 }
 
 /// The whole application: routes, docs, middleware.
@@ -280,7 +297,8 @@ pub async fn serve_on(
 pub async fn serve(config: ServeConfig) -> std::io::Result<()> {
     let listener = tokio::net::TcpListener::bind(config.listen).await?;
     tracing::info!(address = %listener.local_addr()?, workers = config.worker_count(), "torquelab listening");
-    serve_on(listener, AppState::new(config), termination()).await
+    let state = AppState::open(config).map_err(std::io::Error::other)?;
+    serve_on(listener, state, termination()).await
 }
 
 async fn termination() {

@@ -50,9 +50,12 @@ pub async fn create(
     let (cancel, rx) = state
         .jobs
         .run_now(prepared, move |result| encode_now(&result, representation))
-        .map_err(|Refused::QueueFull| ApiError::Unavailable {
-            detail: "the synchronous queue is full; retry later".into(),
-            retry_after: Some(1),
+        .map_err(|refused| match refused {
+            Refused::QueueFull => ApiError::Unavailable {
+                detail: "the synchronous queue is full; retry later".into(),
+                retry_after: Some(1),
+            },
+            other => ApiError::Internal(format!("the run was refused: {other:?}")),
         })?;
     let timeout = Duration::from_secs_f64(state.config.sync_timeout_s);
     let (body, media) = match tokio::time::timeout(timeout, rx).await {

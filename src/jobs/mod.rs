@@ -1,11 +1,13 @@
 //! Jobs: many runs of one request executed on the [`pool::Pool`], with their
-//! state, progress and results kept in memory. No HTTP here; the service maps
+//! state and progress in memory and, with a [`Store`], everything written
+//! through to SQLite and reloaded at start (queued and interrupted runs run
+//! again, finished results keep their ids). No HTTP here; the service maps
 //! these types to responses.
 
 pub mod pool;
 mod summary;
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
@@ -17,7 +19,8 @@ use uuid::Uuid;
 
 use crate::sim::{self, Metrics, Observer, Prepared, RunStatus, SimulationResult};
 use crate::spec::Limits;
-use crate::sweep::{ParameterValue, PlannedRun};
+use crate::store::{self, NewJob, Store, StoreError, StoredJob};
+use crate::sweep::{JobRequest, ParameterValue, PlannedRun};
 use pool::{Pool, Priority, QueueFull, Task};
 pub use summary::{MetricSummary, Summary};
 
@@ -87,14 +90,36 @@ impl RunState {
     }
 }
 
+/// A finished run: what its table row shows, and the full result while it is
+/// held in memory (with a store, results live on disk and are read on demand).
+#[derive(Debug, Clone)]
+struct Outcome {
+    status: RunStatus,
+    message: String,
+    metrics: Metrics,
+    result: Option<Arc<SimulationResult>>,
+}
+
+impl Outcome {
+    fn state(&self) -> RunState {
+        match self.status {
+            RunStatus::Completed => RunState::Completed,
+            RunStatus::Diverged => RunState::Diverged,
+            RunStatus::Cancelled => RunState::Cancelled,
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 enum Slot {
     Queued,
     Running,
-    Finished(Arc<SimulationResult>),
+    Finished(Box<Outcome>),
     Skipped,
     Failed(String),
 }
+
+const SKIPPED: &str = "cancelled before it started";
 
 /// One run of a job.
 #[derive(Debug)]
@@ -134,6 +159,19 @@ pub struct Job {
     cancelled: AtomicBool,
     failed: AtomicBool,
     progress: watch::Sender<Progress>,
+    /// Where it is written through, if anywhere.
+    store: Option<Arc<Store>>,
+    /// The Idempotency-Key it was submitted with, and the hash of its request.
+    idempotency: Option<(String, String)>,
+    /// How long it is kept once finished, seconds.
+    ttl_s: Option<f64>,
+    /// When it expires (seconds since the epoch), once finished and with a time to live.
+    expires_at: Mutex<Option<f64>>,
+}
+
+/// Seconds since the Unix epoch.
+pub fn unix_now() -> f64 {
+    SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
 }
 
 impl Job {
@@ -173,8 +211,25 @@ impl Job {
             return false;
         }
         self.cancelled.store(true, Ordering::Release);
+        if let Some(store) = &self.store {
+            log_store(store.cancel_job(&self.id.to_string()));
+        }
         self.publish();
         true
+    }
+
+    /// True once its time to live has passed.
+    pub fn is_expired(&self, now: f64) -> bool {
+        self.expires_at.lock().expect("expiry lock").is_some_and(|at| at <= now)
+    }
+
+    /// Called once, when the last run finishes.
+    fn finished(&self) {
+        let now = unix_now();
+        *self.expires_at.lock().expect("expiry lock") = self.ttl_s.map(|t| now + t);
+        if let Some(store) = &self.store {
+            log_store(store.finish_job(&self.id.to_string(), now, self.ttl_s));
+        }
     }
 
     fn publish(&self) {
@@ -186,11 +241,16 @@ impl Job {
         self.runs.iter().enumerate().skip(offset).take(limit).map(|(i, r)| row(i, r)).collect()
     }
 
-    /// The full result of run `index`, when it has one.
+    /// The full result of run `index`, when it has one (read from the store
+    /// when it is not in memory).
     pub fn result(&self, index: usize) -> Option<Result<Arc<SimulationResult>, RunState>> {
         let run = self.runs.get(index)?;
-        Some(match &*run.slot.lock().expect("run lock") {
-            Slot::Finished(r) => Ok(Arc::clone(r)),
+        let slot = run.slot.lock().expect("run lock").clone();
+        Some(match slot {
+            Slot::Finished(o) => match o.result {
+                Some(r) => Ok(r),
+                None => self.stored_result(index).ok_or(RunState::Failed),
+            },
             Slot::Queued => Err(RunState::Queued),
             Slot::Running => Err(RunState::Running),
             Slot::Skipped => Err(RunState::Cancelled),
@@ -198,18 +258,42 @@ impl Job {
         })
     }
 
+    fn stored_result(&self, index: usize) -> Option<Arc<SimulationResult>> {
+        let store = self.store.as_ref()?;
+        let read = || -> Result<Option<SimulationResult>, StoreError> {
+            let Some(blob) = store.result(&self.id.to_string(), index)? else { return Ok(None) };
+            let json = store::decompress(&blob)?;
+            serde_json::from_slice(&json)
+                .map(Some)
+                .map_err(|e| StoreError::new(format!("a stored result: {e}")))
+        };
+        match read() {
+            Ok(r) => r.map(Arc::new),
+            Err(e) => {
+                tracing::error!("job {} run {index}: {e}", self.id);
+                None
+            }
+        }
+    }
+
     /// Statistics over the finished runs.
     pub fn summary(&self) -> Summary {
-        let finished: Vec<(usize, Arc<SimulationResult>)> = self
+        let finished: Vec<(usize, RunStatus, Metrics)> = self
             .runs
             .iter()
             .enumerate()
             .filter_map(|(i, r)| match &*r.slot.lock().expect("run lock") {
-                Slot::Finished(res) => Some((i, Arc::clone(res))),
+                Slot::Finished(o) => Some((i, o.status, o.metrics.clone())),
                 _ => None,
             })
             .collect();
         Summary::of(&finished)
+    }
+}
+
+fn log_store<T>(outcome: Result<T, StoreError>) {
+    if let Err(e) = outcome {
+        tracing::error!("{e}");
     }
 }
 
@@ -218,16 +302,9 @@ fn row(index: usize, run: &JobRun) -> RunRow {
     let (state, message, metrics) = match slot {
         Slot::Queued => (RunState::Queued, None, None),
         Slot::Running => (RunState::Running, None, None),
-        Slot::Skipped => (RunState::Cancelled, Some("cancelled before it started".into()), None),
+        Slot::Skipped => (RunState::Cancelled, Some(SKIPPED.into()), None),
         Slot::Failed(m) => (RunState::Failed, Some(m), None),
-        Slot::Finished(r) => {
-            let state = match r.status {
-                RunStatus::Completed => RunState::Completed,
-                RunStatus::Diverged => RunState::Diverged,
-                RunStatus::Cancelled => RunState::Cancelled,
-            };
-            (state, Some(r.message.clone()), Some(r.metrics.clone()))
-        }
+        Slot::Finished(o) => (o.state(), Some(o.message.clone()), Some(o.metrics.clone())),
     };
     RunRow { index, parameters: run.parameters.clone(), state, message, metrics }
 }
@@ -256,6 +333,31 @@ impl Stats {
 pub enum Refused {
     /// The queue cannot take the runs now.
     QueueFull,
+    /// The Idempotency-Key was used before with a different request (the job it names).
+    KeyReused(Uuid),
+    /// The store could not record the job.
+    Store(String),
+}
+
+/// What a submission carries besides its runs.
+#[derive(Debug, Clone, Default)]
+pub struct Submission {
+    /// batch, sweep or monte_carlo.
+    pub kind: String,
+    /// The request the runs were expanded from (stored, to plan them again after a restart).
+    pub request: Option<JobRequest>,
+    /// The client's Idempotency-Key and a hash of its request.
+    pub idempotency: Option<(String, String)>,
+}
+
+/// What looking a job up found.
+pub enum Lookup {
+    /// The job.
+    Found(Arc<Job>),
+    /// It existed and was removed when its time to live ended.
+    Expired,
+    /// No such job.
+    Missing,
 }
 
 /// Stops a run when a flag is raised.
@@ -272,6 +374,8 @@ pub struct JobManager {
     pool: Pool,
     jobs: RwLock<Index>,
     limits: Limits,
+    store: Option<Arc<Store>>,
+    ttl_s: Option<f64>,
     /// Counters for metrics.
     pub stats: Arc<Stats>,
 }
@@ -280,17 +384,158 @@ pub struct JobManager {
 struct Index {
     by_id: HashMap<Uuid, Arc<Job>>,
     order: Vec<Arc<Job>>,
+    by_key: HashMap<String, Arc<Job>>,
+    expired: HashSet<Uuid>,
+}
+
+/// How a durable manager is set up.
+pub struct Durability {
+    /// The store to write through to and recover from.
+    pub store: Store,
+    /// Time to live of finished jobs, seconds (none: kept until deleted).
+    pub ttl_s: Option<f64>,
+    /// The largest job, to plan stored jobs again exactly as they were planned.
+    pub max_runs: usize,
 }
 
 impl JobManager {
-    /// A manager over a new pool.
+    /// A manager over a new pool, keeping jobs in memory only.
     pub fn new(workers: usize, interactive_capacity: usize, batch_capacity: usize, limits: Limits) -> Self {
         Self {
             pool: Pool::new(workers, interactive_capacity, batch_capacity),
             jobs: RwLock::new(Index::default()),
             limits,
+            store: None,
+            ttl_s: None,
             stats: Arc::new(Stats::default()),
         }
+    }
+
+    /// A manager that writes every job through to `durability.store`, after
+    /// loading what it holds: finished runs keep their results, and runs that
+    /// were queued or running when the last process stopped are queued again.
+    pub fn durable(
+        workers: usize,
+        interactive_capacity: usize,
+        batch_capacity: usize,
+        limits: Limits,
+        durability: Durability,
+    ) -> Result<Self, StoreError> {
+        let mut manager = Self::new(workers, interactive_capacity, batch_capacity, limits);
+        let store = Arc::new(durability.store);
+        store.expire(unix_now())?;
+        manager.store = Some(Arc::clone(&store));
+        manager.ttl_s = durability.ttl_s;
+        let mut index = Index::default();
+        for id in store.expired_ids()? {
+            if let Ok(id) = Uuid::parse_str(&id) {
+                index.expired.insert(id);
+            }
+        }
+        for stored in store.jobs()? {
+            let (job, planned) = manager.recover(stored, durability.max_runs)?;
+            manager.pool.resubmit(Priority::Batch, manager.tasks(&job, planned));
+            index.insert(job);
+        }
+        *manager.jobs.write().expect("jobs lock") = index;
+        Ok(manager)
+    }
+
+    /// A stored job back in memory, and the runs that must run again.
+    fn recover(&self, stored: StoredJob, max_runs: usize) -> Result<(Arc<Job>, Vec<PlannedRun>), StoreError> {
+        let bad = |what: &str, e: &dyn std::fmt::Display| {
+            StoreError::new(format!("job {}: {what}: {e}", stored.id))
+        };
+        let id = Uuid::parse_str(&stored.id).map_err(|e| bad("its id", &e))?;
+        let request: JobRequest =
+            serde_json::from_str(&stored.request).map_err(|e| bad("its request", &e))?;
+        let mut planned = match crate::sweep::expand(&request, &self.limits, max_runs) {
+            Ok(runs) => runs.into_iter().map(Some).collect(),
+            Err(problems) => {
+                tracing::error!("job {id} cannot be planned again: {problems:?}");
+                vec![None; stored.runs.len()]
+            }
+        };
+        let mut again = Vec::new();
+        let mut runs = Vec::with_capacity(stored.runs.len());
+        for (i, r) in stored.runs.iter().enumerate() {
+            let parameters = serde_json::from_str(&r.parameters).map_err(|e| bad("run parameters", &e))?;
+            let slot = match (r.state.as_str(), &r.metrics) {
+                ("queued", _) if stored.cancelled => Slot::Skipped,
+                ("queued", _) => match planned.get_mut(i).and_then(Option::take) {
+                    Some(run) => {
+                        again.push(run);
+                        Slot::Queued
+                    }
+                    None => Slot::Failed("could not be planned again after a restart".into()),
+                },
+                ("failed", _) => Slot::Failed(r.message.clone().unwrap_or_default()),
+                (state, Some(metrics)) => Slot::Finished(Box::new(Outcome {
+                    status: match state {
+                        "diverged" => RunStatus::Diverged,
+                        "cancelled" => RunStatus::Cancelled,
+                        _ => RunStatus::Completed,
+                    },
+                    message: r.message.clone().unwrap_or_default(),
+                    metrics: serde_json::from_str(metrics).map_err(|e| bad("run metrics", &e))?,
+                    result: None,
+                })),
+                (_, None) => Slot::Skipped,
+            };
+            runs.push(JobRun { parameters, slot: Mutex::new(slot) });
+        }
+        let done = runs.len() - again.len();
+        let created_at = SystemTime::UNIX_EPOCH + Duration::from_secs_f64(stored.created_at.max(0.0));
+        let job = self.new_job(id, &stored.kind, created_at, runs, stored.idempotency);
+        job.done.store(done, Ordering::Release);
+        job.started.store(done > 0, Ordering::Release);
+        job.cancelled.store(stored.cancelled, Ordering::Release);
+        let failed = job.runs.iter().any(|r| matches!(*r.slot.lock().expect("run lock"), Slot::Failed(_)));
+        job.failed.store(failed, Ordering::Release);
+        *job.expires_at.lock().expect("expiry lock") = stored.expires_at;
+        if done == job.total() && stored.expires_at.is_none() && self.ttl_s.is_some() {
+            job.finished();
+        }
+        job.publish();
+        Ok((job, again))
+    }
+
+    fn new_job(
+        &self,
+        id: Uuid,
+        kind: &str,
+        created_at: SystemTime,
+        runs: Vec<JobRun>,
+        idempotency: Option<(String, String)>,
+    ) -> Arc<Job> {
+        let total = runs.len();
+        let (progress, _) = watch::channel(Progress { done: 0, total, state: JobState::Queued });
+        Arc::new(Job {
+            id,
+            kind: kind.to_string(),
+            created_at,
+            runs,
+            done: AtomicUsize::new(0),
+            started: AtomicBool::new(false),
+            cancelled: AtomicBool::new(false),
+            failed: AtomicBool::new(false),
+            progress,
+            store: self.store.clone(),
+            idempotency,
+            ttl_s: self.ttl_s,
+            expires_at: Mutex::new(None),
+        })
+    }
+
+    fn tasks(&self, job: &Arc<Job>, runs: Vec<PlannedRun>) -> Vec<Task> {
+        runs.into_iter()
+            .map(|run| {
+                let job = Arc::clone(job);
+                let limits = self.limits;
+                let stats = Arc::clone(&self.stats);
+                Box::new(move || execute(&job, run, &limits, &stats)) as Task
+            })
+            .collect()
     }
 
     /// The pool's (interactive waiting, batch waiting, running).
@@ -335,48 +580,107 @@ impl JobManager {
 
     /// Queues every run of a validated job; all or nothing.
     pub fn submit(&self, kind: &str, runs: Vec<PlannedRun>) -> Result<Arc<Job>, Refused> {
-        let total = runs.len();
-        let (progress, _) = watch::channel(Progress { done: 0, total, state: JobState::Queued });
-        let job = Arc::new(Job {
-            id: Uuid::new_v4(),
-            kind: kind.to_string(),
-            created_at: SystemTime::now(),
-            runs: runs
-                .iter()
-                .map(|r| JobRun { parameters: r.parameters.clone(), slot: Mutex::new(Slot::Queued) })
-                .collect(),
-            done: AtomicUsize::new(0),
-            started: AtomicBool::new(false),
-            cancelled: AtomicBool::new(false),
-            failed: AtomicBool::new(false),
-            progress,
-        });
-        let tasks: Vec<Task> = runs
-            .into_iter()
-            .map(|run| {
-                let job = Arc::clone(&job);
-                let limits = self.limits;
-                let stats = Arc::clone(&self.stats);
-                Box::new(move || execute(&job, run, &limits, &stats)) as Task
-            })
-            .collect();
-        self.pool.submit_all(Priority::Batch, tasks).map_err(|QueueFull| Refused::QueueFull)?;
-        let mut index = self.jobs.write().expect("jobs lock");
-        index.by_id.insert(job.id, Arc::clone(&job));
-        index.order.push(Arc::clone(&job));
-        Ok(job)
+        self.submit_with(Submission { kind: kind.into(), ..Submission::default() }, runs).map(|(job, _)| job)
     }
 
-    /// The job with this id.
+    /// Queues every run of a validated job (all or nothing), writing it to the
+    /// store first. With an Idempotency-Key seen before, returns that job
+    /// (and false) when the request is the same, and refuses it otherwise.
+    pub fn submit_with(
+        &self,
+        submission: Submission,
+        runs: Vec<PlannedRun>,
+    ) -> Result<(Arc<Job>, bool), Refused> {
+        self.purge_expired();
+        let mut index = self.jobs.write().expect("jobs lock");
+        if let Some((key, hash)) = &submission.idempotency
+            && let Some(earlier) = index.by_key.get(key)
+        {
+            return match &earlier.idempotency {
+                Some((_, h)) if h == hash => Ok((Arc::clone(earlier), false)),
+                _ => Err(Refused::KeyReused(earlier.id)),
+            };
+        }
+        let slots =
+            runs.iter().map(|r| JobRun { parameters: r.parameters.clone(), slot: Mutex::new(Slot::Queued) });
+        let job = self.new_job(
+            Uuid::new_v4(),
+            &submission.kind,
+            SystemTime::now(),
+            slots.collect(),
+            submission.idempotency,
+        );
+        if let Some(store) = &self.store {
+            let request = serde_json::to_string(&submission.request).expect("requests serialise");
+            let parameters = runs
+                .iter()
+                .map(|r| serde_json::to_string(&r.parameters).expect("parameters serialise"))
+                .collect();
+            let id = job.id.to_string();
+            let idempotency = job.idempotency.as_ref().map(|(k, h)| (k.as_str(), h.as_str()));
+            let created_at = unix_now();
+            let new = NewJob {
+                id: &id,
+                kind: &submission.kind,
+                created_at,
+                request: &request,
+                parameters,
+                idempotency,
+            };
+            store.insert_job(&new).map_err(|e| Refused::Store(e.to_string()))?;
+        }
+        let tasks = self.tasks(&job, runs);
+        if self.pool.submit_all(Priority::Batch, tasks).is_err() {
+            if let Some(store) = &self.store {
+                log_store(store.delete_job(&job.id.to_string()));
+            }
+            return Err(Refused::QueueFull);
+        }
+        index.insert(Arc::clone(&job));
+        Ok((job, true))
+    }
+
+    /// The job with this id, if it is (still) here.
     pub fn get(&self, id: Uuid) -> Option<Arc<Job>> {
-        self.jobs.read().expect("jobs lock").by_id.get(&id).cloned()
+        match self.lookup(id) {
+            Lookup::Found(job) => Some(job),
+            Lookup::Expired | Lookup::Missing => None,
+        }
+    }
+
+    /// The job with this id, or whether it expired.
+    pub fn lookup(&self, id: Uuid) -> Lookup {
+        self.purge_expired();
+        let index = self.jobs.read().expect("jobs lock");
+        match index.by_id.get(&id) {
+            Some(job) => Lookup::Found(Arc::clone(job)),
+            None if index.expired.contains(&id) => Lookup::Expired,
+            None => Lookup::Missing,
+        }
     }
 
     /// Jobs in submission order, newest first, `offset..offset + limit`, and the total count.
     pub fn list(&self, offset: usize, limit: usize) -> (Vec<Arc<Job>>, usize) {
+        self.purge_expired();
         let index = self.jobs.read().expect("jobs lock");
         let page = index.order.iter().rev().skip(offset).take(limit).cloned().collect();
         (page, index.order.len())
+    }
+
+    /// Removes the jobs whose time to live has ended (from memory and the store).
+    fn purge_expired(&self) {
+        let now = unix_now();
+        if !self.jobs.read().expect("jobs lock").order.iter().any(|j| j.is_expired(now)) {
+            return;
+        }
+        let mut index = self.jobs.write().expect("jobs lock");
+        let gone: Vec<Arc<Job>> = index.order.iter().filter(|j| j.is_expired(now)).cloned().collect();
+        for job in gone {
+            index.remove(&job);
+        }
+        if let Some(store) = &self.store {
+            log_store(store.expire(now));
+        }
     }
 
     /// Raises every job's cancel flag (used at shutdown when the grace period ends).
@@ -387,10 +691,68 @@ impl JobManager {
     }
 }
 
+impl Index {
+    fn insert(&mut self, job: Arc<Job>) {
+        if let Some((key, _)) = &job.idempotency {
+            self.by_key.insert(key.clone(), Arc::clone(&job));
+        }
+        self.by_id.insert(job.id, Arc::clone(&job));
+        self.order.push(job);
+    }
+
+    fn remove(&mut self, job: &Arc<Job>) {
+        self.by_id.remove(&job.id);
+        self.order.retain(|j| j.id != job.id);
+        if let Some((key, _)) = &job.idempotency {
+            self.by_key.remove(key);
+        }
+        self.expired.insert(job.id);
+    }
+}
+
+/// Writes a finished run to the store; with a store, the full result is then
+/// dropped from memory (it is read back on demand).
+fn persist(job: &Job, index: usize, slot: Slot) -> Slot {
+    let Some(store) = &job.store else { return slot };
+    let id = job.id.to_string();
+    let written = match &slot {
+        Slot::Skipped => store.finish_run(&id, index, "cancelled", Some(SKIPPED), None, None),
+        Slot::Failed(m) => store.finish_run(&id, index, "failed", Some(m), None, None),
+        Slot::Finished(o) => {
+            let metrics = serde_json::to_string(&o.metrics).expect("metrics serialise");
+            let result = o
+                .result
+                .as_ref()
+                .map(|r| store::compress(&serde_json::to_vec(r).expect("results serialise")));
+            store.finish_run(
+                &id,
+                index,
+                o.state().as_str(),
+                Some(&o.message),
+                Some(&metrics),
+                result.as_deref(),
+            )
+        }
+        Slot::Queued | Slot::Running => return slot,
+    };
+    match written {
+        Ok(_) => match slot {
+            Slot::Finished(o) => Slot::Finished(Box::new(Outcome { result: None, ..*o })),
+            other => other,
+        },
+        Err(e) => {
+            // Keep the result in memory: the client can still read it from this process.
+            tracing::error!("job {id} run {index}: {e}");
+            slot
+        }
+    }
+}
+
 fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats) {
     let slot = &job.runs[run.index].slot;
     if job.cancelled.load(Ordering::Acquire) {
-        *slot.lock().expect("run lock") = Slot::Skipped;
+        let skipped = persist(job, run.index, Slot::Skipped);
+        *slot.lock().expect("run lock") = skipped;
     } else {
         *slot.lock().expect("run lock") = Slot::Running;
         if !job.started.swap(true, Ordering::AcqRel) {
@@ -402,7 +764,12 @@ fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats) {
         let finished = match outcome {
             Ok(Ok(result)) => {
                 stats.record(&result);
-                Slot::Finished(Arc::new(result))
+                Slot::Finished(Box::new(Outcome {
+                    status: result.status,
+                    message: result.message.clone(),
+                    metrics: result.metrics.clone(),
+                    result: Some(Arc::new(result)),
+                }))
             }
             Ok(Err(problems)) => Slot::Failed(format!("the spec was refused: {problems:?}")),
             Err(_) => Slot::Failed("the simulation panicked (a bug: please report the spec)".into()),
@@ -410,8 +777,11 @@ fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats) {
         if matches!(finished, Slot::Failed(_)) {
             job.failed.store(true, Ordering::Release);
         }
+        let finished = persist(job, run.index, finished);
         *slot.lock().expect("run lock") = finished;
     }
-    job.done.fetch_add(1, Ordering::AcqRel);
+    if job.done.fetch_add(1, Ordering::AcqRel) + 1 == job.total() {
+        job.finished();
+    }
     job.publish();
 }

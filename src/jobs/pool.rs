@@ -83,6 +83,16 @@ impl Pool {
 
     /// Queues every task or none of them.
     pub fn submit_all(&self, priority: Priority, tasks: Vec<Task>) -> Result<(), QueueFull> {
+        self.enqueue(priority, tasks, true)
+    }
+
+    /// Queues work accepted before a restart, whatever the queue's capacity:
+    /// nothing accepted is ever dropped.
+    pub fn resubmit(&self, priority: Priority, tasks: Vec<Task>) {
+        let _ = self.enqueue(priority, tasks, false);
+    }
+
+    fn enqueue(&self, priority: Priority, tasks: Vec<Task>, bounded: bool) -> Result<(), QueueFull> {
         let mut q = self.shared.queues.lock().expect("pool lock");
         if q.stopping {
             return Err(QueueFull);
@@ -91,7 +101,7 @@ impl Pool {
             Priority::Interactive => (&mut q.interactive, self.shared.interactive_capacity),
             Priority::Batch => (&mut q.batch, self.shared.batch_capacity),
         };
-        if queue.len() + tasks.len() > capacity {
+        if bounded && queue.len() + tasks.len() > capacity {
             return Err(QueueFull);
         }
         queue.extend(tasks);

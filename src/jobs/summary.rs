@@ -1,11 +1,10 @@
 //! Statistics across a job's runs, per metric and joint.
 
 use std::collections::BTreeMap;
-use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::sim::{Metrics, RunStatus, SimulationResult};
+use crate::sim::{Metrics, RunStatus};
 
 /// One metric on one joint across the runs that completed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -39,14 +38,11 @@ pub struct Summary {
 }
 
 impl Summary {
-    /// The summary of (run index, result) pairs.
-    pub fn of(finished: &[(usize, Arc<SimulationResult>)]) -> Self {
-        let completed: Vec<(usize, &Metrics)> = finished
-            .iter()
-            .filter(|(_, r)| r.status == RunStatus::Completed)
-            .map(|(i, r)| (*i, &r.metrics))
-            .collect();
-        let diverged = finished.iter().filter(|(_, r)| r.status == RunStatus::Diverged).count();
+    /// The summary of finished runs: (run index, status, metrics).
+    pub fn of(finished: &[(usize, RunStatus, Metrics)]) -> Self {
+        let completed: Vec<(usize, &Metrics)> =
+            finished.iter().filter(|(_, s, _)| *s == RunStatus::Completed).map(|(i, _, m)| (*i, m)).collect();
+        let diverged = finished.iter().filter(|(_, s, _)| *s == RunStatus::Diverged).count();
         let mut metrics = BTreeMap::new();
         if let Some((_, first)) = completed.first() {
             let joints = first.rms_error.len();

@@ -86,10 +86,17 @@ pub(crate) struct Server {
 
 impl Server {
     pub(crate) fn start(extra: &[&str]) -> Self {
+        Self::start_in(&crate::service::fresh_data_dir(), extra)
+    }
+
+    /// A server keeping its jobs in `data_dir`.
+    pub(crate) fn start_in(data_dir: &std::path::Path, extra: &[&str]) -> Self {
         let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
         let listen = format!("127.0.0.1:{port}");
         let child = Command::new(BIN)
             .args(["serve", "--listen", &listen, "--workers", "2", "--grace-period-s", "5"])
+            .arg("--data-dir")
+            .arg(data_dir)
             .args(extra)
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -101,6 +108,16 @@ impl Server {
             std::thread::sleep(Duration::from_millis(50));
         }
         Self { child, port }
+    }
+
+    /// SIGKILL: the process dies at once, as in a crash.
+    pub(crate) fn kill(mut self) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+    }
+
+    pub(crate) fn url(&self, path: &str) -> String {
+        format!("http://127.0.0.1:{}{path}", self.port)
     }
 
     pub(crate) fn terminate(mut self) -> std::process::ExitStatus {

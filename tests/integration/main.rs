@@ -6,6 +6,7 @@ mod common;
 mod controllers;
 mod convergence;
 mod dashboard;
+mod durability;
 mod library;
 mod openapi;
 mod paper;

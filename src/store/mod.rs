@@ -1,0 +1,320 @@
+//! Durable jobs in SQLite (rusqlite, bundled): the job requests, every run's
+//! state and metrics, and each result compressed with zstd. The job manager
+//! writes through to it and reloads it at start, so that a restart or a crash
+//! loses nothing submitted. Schema changes are versioned migrations
+//! (`migrations/sqlite/`, applied in order at open, tracked by SQLite's
+//! `user_version`), so a database written by an older version opens in a newer one.
+//!
+//! Calls are synchronous: they come from the pool's worker threads (a run's
+//! result) and from request handlers (submissions, reads), one connection
+//! behind a mutex, in WAL mode.
+
+use std::path::Path;
+use std::sync::Mutex;
+
+use rusqlite::{Connection, OptionalExtension, params};
+use rusqlite_migration::{M, Migrations};
+
+/// The schema's migrations, oldest first. Append; never edit a released one.
+pub const MIGRATIONS: &[&str] = &[
+    include_str!("../../migrations/sqlite/0001_jobs.sql"),
+    include_str!("../../migrations/sqlite/0002_idempotency_retention.sql"),
+];
+
+/// Migrations `0..count` (tests open a database written by an older version with it).
+pub fn migrations(count: usize) -> Migrations<'static> {
+    Migrations::new(MIGRATIONS[..count].iter().map(|sql| M::up(sql)).collect())
+}
+
+/// A store error, with what was being done.
+#[derive(Debug, thiserror::Error)]
+#[error("job store: {0}")]
+pub struct StoreError(String);
+
+impl StoreError {
+    /// An error with this message.
+    pub fn new(message: impl Into<String>) -> Self {
+        Self(message.into())
+    }
+}
+
+fn err(what: &str) -> impl Fn(rusqlite::Error) -> StoreError + '_ {
+    move |e| StoreError(format!("{what}: {e}"))
+}
+
+/// A job as written at submission.
+#[derive(Debug, Clone)]
+pub struct NewJob<'a> {
+    /// Identifier.
+    pub id: &'a str,
+    /// batch, sweep or monte_carlo.
+    pub kind: &'a str,
+    /// Seconds since the epoch.
+    pub created_at: f64,
+    /// The JobRequest as JSON.
+    pub request: &'a str,
+    /// JSON of each run's parameter values, in run order.
+    pub parameters: Vec<String>,
+    /// The client's Idempotency-Key and the hash of the request it came with.
+    pub idempotency: Option<(&'a str, &'a str)>,
+}
+
+/// A stored job, as read back at start.
+#[derive(Debug, Clone)]
+pub struct StoredJob {
+    /// Identifier.
+    pub id: String,
+    /// Kind.
+    pub kind: String,
+    /// Seconds since the epoch.
+    pub created_at: f64,
+    /// The JobRequest as JSON.
+    pub request: String,
+    /// Whether the client cancelled it.
+    pub cancelled: bool,
+    /// When it expires (seconds since the epoch), once finished and with a time to live.
+    pub expires_at: Option<f64>,
+    /// Its idempotency key and request hash.
+    pub idempotency: Option<(String, String)>,
+    /// Its runs, in order.
+    pub runs: Vec<StoredRun>,
+}
+
+/// A stored run (without its result, which is read on demand).
+#[derive(Debug, Clone)]
+pub struct StoredRun {
+    /// JSON of its parameter values.
+    pub parameters: String,
+    /// queued, or the final state.
+    pub state: String,
+    /// The result's message.
+    pub message: Option<String>,
+    /// JSON of its metrics.
+    pub metrics: Option<String>,
+}
+
+/// The SQLite job store.
+pub struct Store {
+    conn: Mutex<Connection>,
+}
+
+impl std::fmt::Debug for Store {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Store")
+    }
+}
+
+impl Store {
+    /// Opens (creating it if needed) the database at `path`, in WAL mode, and
+    /// applies the migrations it has not seen.
+    pub fn open(path: &Path) -> Result<Self, StoreError> {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir)
+                .map_err(|e| StoreError(format!("creating {}: {e}", dir.display())))?;
+        }
+        let mut conn = Connection::open(path).map_err(err("opening the database"))?;
+        conn.pragma_update(None, "journal_mode", "WAL").map_err(err("enabling WAL"))?;
+        conn.pragma_update(None, "synchronous", "NORMAL").map_err(err("setting synchronous"))?;
+        conn.pragma_update(None, "foreign_keys", "ON").map_err(err("enabling foreign keys"))?;
+        conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(err("setting the busy timeout"))?;
+        migrations(MIGRATIONS.len())
+            .to_latest(&mut conn)
+            .map_err(|e| StoreError(format!("migrating {}: {e}", path.display())))?;
+        Ok(Self { conn: Mutex::new(conn) })
+    }
+
+    fn with<T>(&self, f: impl FnOnce(&mut Connection) -> Result<T, StoreError>) -> Result<T, StoreError> {
+        f(&mut self.conn.lock().expect("store lock"))
+    }
+
+    /// Writes a new job and its queued runs, in one transaction.
+    pub fn insert_job(&self, job: &NewJob<'_>) -> Result<(), StoreError> {
+        self.with(|c| {
+            let tx = c.transaction().map_err(err("starting a transaction"))?;
+            let (key, hash) = job.idempotency.unzip();
+            tx.execute(
+                "INSERT INTO jobs (id, kind, created_at, request, total, idempotency_key, request_hash) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                params![
+                    job.id,
+                    job.kind,
+                    job.created_at,
+                    job.request,
+                    job.parameters.len() as i64,
+                    key,
+                    hash
+                ],
+            )
+            .map_err(err("inserting the job"))?;
+            {
+                let mut insert = tx
+                    .prepare(
+                        "INSERT INTO runs (job_id, idx, parameters, state) VALUES (?1, ?2, ?3, 'queued')",
+                    )
+                    .map_err(err("preparing the runs"))?;
+                for (i, p) in job.parameters.iter().enumerate() {
+                    insert.execute(params![job.id, i as i64, p]).map_err(err("inserting a run"))?;
+                }
+            }
+            tx.commit().map_err(err("committing the job"))
+        })
+    }
+
+    /// Records a finished run: its state, message, metrics and compressed result.
+    /// Only a run still queued is updated, so each result is written once.
+    pub fn finish_run(
+        &self,
+        job: &str,
+        index: usize,
+        state: &str,
+        message: Option<&str>,
+        metrics: Option<&str>,
+        result: Option<&[u8]>,
+    ) -> Result<bool, StoreError> {
+        self.with(|c| {
+            let n = c
+                .execute(
+                    "UPDATE runs SET state = ?3, message = ?4, metrics = ?5, result = ?6 \
+                     WHERE job_id = ?1 AND idx = ?2 AND state = 'queued'",
+                    params![job, index as i64, state, message, metrics, result],
+                )
+                .map_err(err("recording a run"))?;
+            Ok(n == 1)
+        })
+    }
+
+    /// Marks a job finished at `at`; with a time to live it expires `ttl_s` later.
+    pub fn finish_job(&self, job: &str, at: f64, ttl_s: Option<f64>) -> Result<(), StoreError> {
+        self.with(|c| {
+            c.execute(
+                "UPDATE jobs SET finished_at = ?2, expires_at = ?3 WHERE id = ?1",
+                params![job, at, ttl_s.map(|t| at + t)],
+            )
+            .map_err(err("finishing the job"))?;
+            Ok(())
+        })
+    }
+
+    /// Deletes a job that could not be queued after all.
+    pub fn delete_job(&self, job: &str) -> Result<(), StoreError> {
+        self.with(|c| {
+            c.execute("DELETE FROM runs WHERE job_id = ?1", params![job]).map_err(err("deleting runs"))?;
+            c.execute("DELETE FROM jobs WHERE id = ?1", params![job]).map_err(err("deleting the job"))?;
+            Ok(())
+        })
+    }
+
+    /// Marks a job cancelled.
+    pub fn cancel_job(&self, job: &str) -> Result<(), StoreError> {
+        self.with(|c| {
+            c.execute("UPDATE jobs SET cancelled = 1 WHERE id = ?1", params![job])
+                .map_err(err("cancelling"))?;
+            Ok(())
+        })
+    }
+
+    /// The compressed result of a run, if it has one.
+    pub fn result(&self, job: &str, index: usize) -> Result<Option<Vec<u8>>, StoreError> {
+        self.with(|c| {
+            c.query_row(
+                "SELECT result FROM runs WHERE job_id = ?1 AND idx = ?2",
+                params![job, index as i64],
+                |r| r.get::<_, Option<Vec<u8>>>(0),
+            )
+            .optional()
+            .map(Option::flatten)
+            .map_err(err("reading a result"))
+        })
+    }
+
+    /// Every stored job with its runs, oldest first.
+    pub fn jobs(&self) -> Result<Vec<StoredJob>, StoreError> {
+        self.with(|c| {
+            let mut jobs = c
+                .prepare(
+                    "SELECT id, kind, created_at, request, cancelled, expires_at, idempotency_key, request_hash \
+                     FROM jobs ORDER BY created_at, rowid",
+                )
+                .map_err(err("listing jobs"))?
+                .query_map([], |r| {
+                    let key: Option<String> = r.get(6)?;
+                    let hash: Option<String> = r.get(7)?;
+                    Ok(StoredJob {
+                        id: r.get(0)?,
+                        kind: r.get(1)?,
+                        created_at: r.get(2)?,
+                        request: r.get(3)?,
+                        cancelled: r.get::<_, i64>(4)? != 0,
+                        expires_at: r.get(5)?,
+                        idempotency: key.zip(hash),
+                        runs: Vec::new(),
+                    })
+                })
+                .map_err(err("listing jobs"))?
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(err("reading a job"))?;
+            let mut runs = c
+                .prepare("SELECT parameters, state, message, metrics FROM runs WHERE job_id = ?1 ORDER BY idx")
+                .map_err(err("listing runs"))?;
+            for job in &mut jobs {
+                job.runs = runs
+                    .query_map(params![job.id], |r| {
+                        Ok(StoredRun { parameters: r.get(0)?, state: r.get(1)?, message: r.get(2)?, metrics: r.get(3)? })
+                    })
+                    .map_err(err("listing runs"))?
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(err("reading a run"))?;
+            }
+            Ok(jobs)
+        })
+    }
+
+    /// Deletes the jobs whose time to live ended before `now`, remembering their ids.
+    /// Returns the ids removed.
+    pub fn expire(&self, now: f64) -> Result<Vec<String>, StoreError> {
+        self.with(|c| {
+            let tx = c.transaction().map_err(err("starting a transaction"))?;
+            let ids: Vec<String> = tx
+                .prepare("SELECT id FROM jobs WHERE expires_at IS NOT NULL AND expires_at <= ?1")
+                .map_err(err("finding expired jobs"))?
+                .query_map(params![now], |r| r.get(0))
+                .map_err(err("finding expired jobs"))?
+                .collect::<Result<_, _>>()
+                .map_err(err("reading expired jobs"))?;
+            for id in &ids {
+                tx.execute(
+                    "INSERT OR IGNORE INTO expired_jobs (id, expired_at) VALUES (?1, ?2)",
+                    params![id, now],
+                )
+                .map_err(err("remembering an expired job"))?;
+                tx.execute("DELETE FROM runs WHERE job_id = ?1", params![id])
+                    .map_err(err("deleting runs"))?;
+                tx.execute("DELETE FROM jobs WHERE id = ?1", params![id]).map_err(err("deleting a job"))?;
+            }
+            tx.commit().map_err(err("committing the expiry"))?;
+            Ok(ids)
+        })
+    }
+
+    /// Ids of jobs removed by retention.
+    pub fn expired_ids(&self) -> Result<Vec<String>, StoreError> {
+        self.with(|c| {
+            c.prepare("SELECT id FROM expired_jobs")
+                .map_err(err("listing expired jobs"))?
+                .query_map([], |r| r.get(0))
+                .map_err(err("listing expired jobs"))?
+                .collect::<Result<_, _>>()
+                .map_err(err("reading expired jobs"))
+        })
+    }
+}
+
+/// Compresses a result document for storage.
+pub fn compress(json: &[u8]) -> Vec<u8> {
+    zstd::encode_all(json, 3).expect("compressing in memory cannot fail")
+}
+
+/// The inverse of [`compress`].
+pub fn decompress(blob: &[u8]) -> Result<Vec<u8>, StoreError> {
+    zstd::decode_all(blob).map_err(|e| StoreError(format!("decompressing a result: {e}")))
+}

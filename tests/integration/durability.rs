@@ -1,0 +1,195 @@
+//! Durable jobs (SQLite in the data directory): a server killed mid-sweep and
+//! restarted finishes the sweep with its earlier results unchanged;
+//! idempotent submissions; retention (410 Gone); compressed results;
+//! migrations from an older schema.
+
+use std::time::{Duration, Instant};
+
+use axum::http::{Method, StatusCode};
+use serde_json::{Value, json};
+use torquelab::http::{AppState, ServeConfig};
+
+use crate::cli::Server;
+use crate::service::{call, config, fresh_data_dir, get, post_json, short, wait_for_job};
+
+fn sweep(runs: usize, t_end: f64) -> Value {
+    json!({
+        "kind": "sweep",
+        "base": {"disturbances": [{"type": "paper"}], "simulation": {"t_end": t_end}, "record": {"every": 20}},
+        "parameters": [{"pointer": "/controller/gamma/0", "values": {"type": "linspace", "start": 1, "stop": 24, "num": runs}}]
+    })
+}
+
+fn http() -> reqwest::blocking::Client {
+    reqwest::blocking::Client::builder().timeout(Duration::from_secs(60)).build().unwrap()
+}
+
+fn job_view(server: &Server, id: &str) -> Value {
+    http().get(server.url(&format!("/v1/jobs/{id}"))).send().unwrap().json().unwrap()
+}
+
+#[test]
+fn a_server_killed_mid_sweep_finishes_it_after_a_restart_with_earlier_results_unchanged() {
+    let data = fresh_data_dir();
+    let server = Server::start_in(&data, &[]);
+    let job: Value =
+        http().post(server.url("/v1/jobs")).json(&sweep(24, 3.0)).send().unwrap().json().unwrap();
+    let id = job["id"].as_str().unwrap().to_string();
+    // Wait for a few runs to finish, then crash the server.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let before = loop {
+        let view = job_view(&server, &id);
+        if view["progress"]["done"].as_u64().unwrap() >= 4 {
+            break view;
+        }
+        assert!(Instant::now() < deadline, "no progress: {view}");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let finished: Vec<u64> = before["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["state"] == "completed")
+        .map(|r| r["index"].as_u64().unwrap())
+        .collect();
+    let earlier: Vec<(u64, Value)> = finished
+        .iter()
+        .map(|i| {
+            (*i, http().get(server.url(&format!("/v1/jobs/{id}/runs/{i}"))).send().unwrap().json().unwrap())
+        })
+        .collect();
+    server.kill();
+    assert!(finished.len() < 24, "the sweep finished before the crash; make its runs longer");
+
+    // The same data directory: the job is there under the same id and completes.
+    let server = Server::start_in(&data, &[]);
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let after = loop {
+        let view = job_view(&server, &id);
+        if view["progress"]["state"] == "completed" {
+            break view;
+        }
+        assert!(Instant::now() < deadline, "the sweep did not resume: {view}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let runs = after["runs"].as_array().unwrap();
+    let indices: Vec<u64> = runs.iter().map(|r| r["index"].as_u64().unwrap()).collect();
+    assert_eq!(indices, (0..24).collect::<Vec<_>>(), "every run present exactly once");
+    assert!(runs.iter().all(|r| r["state"] == "completed"), "{after}");
+    assert_eq!(after["progress"]["done"], 24);
+    for (i, result) in &earlier {
+        let now: Value =
+            http().get(server.url(&format!("/v1/jobs/{id}/runs/{i}"))).send().unwrap().json().unwrap();
+        assert_eq!(&now, result, "run {i} changed across the restart");
+    }
+    // A run that was interrupted or queued gives what the same spec gives alone.
+    let last: Value =
+        http().get(server.url(&format!("/v1/jobs/{id}/runs/23"))).send().unwrap().json().unwrap();
+    let alone: Value = http()
+        .post(server.url("/v1/simulations"))
+        .json(&last["resolved"]["spec"])
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(last["metrics"], alone["metrics"]);
+    assert_eq!(last["series"], alone["series"]);
+    server.terminate();
+}
+
+async fn submit(state: &AppState, key: &str, body: &Value) -> crate::service::Reply {
+    let headers = [("content-type", "application/json"), ("idempotency-key", key)];
+    call(state, Method::POST, "/v1/jobs", &headers, body.to_string()).await
+}
+
+#[tokio::test]
+async fn a_retried_submission_with_its_idempotency_key_returns_the_same_job_even_after_a_restart() {
+    let data = fresh_data_dir();
+    let config = || ServeConfig { data_dir: data.clone(), ..config() };
+    let state = AppState::new(config());
+    let body = json!({"kind": "batch", "specs": [short(0.2)]});
+    let first = submit(&state, "order-66", &body).await;
+    assert_eq!(first.status, StatusCode::ACCEPTED);
+    let id = first.json()["id"].clone();
+    let again = submit(&state, "order-66", &body).await;
+    assert_eq!(again.status, StatusCode::OK);
+    assert_eq!(again.headers["idempotent-replayed"], "true");
+    assert_eq!(again.json()["id"], id);
+    let other = json!({"kind": "batch", "specs": [short(0.3)]});
+    let refused = submit(&state, "order-66", &other).await.problem(422);
+    assert!(refused["detail"].as_str().unwrap().contains("different request"), "{refused}");
+    assert_eq!(submit(&state, "order-67", &other).await.status, StatusCode::ACCEPTED);
+    wait_for_job(&state, &format!("/v1/jobs/{}", id.as_str().unwrap())).await;
+    drop(state);
+    let restarted = AppState::new(config());
+    let replay = submit(&restarted, "order-66", &body).await;
+    assert_eq!(replay.status, StatusCode::OK);
+    assert_eq!(replay.json()["id"], id);
+    submit(&restarted, "order-66", &other).await.problem(422);
+}
+
+#[tokio::test]
+async fn a_job_past_its_time_to_live_answers_410_gone_also_after_a_restart() {
+    let data = fresh_data_dir();
+    let config = || ServeConfig { data_dir: data.clone(), result_ttl_s: Some(0.5), ..config() };
+    let state = AppState::new(config());
+    let created =
+        post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": [short(0.2)]})).await.json();
+    let location = created["links"]["self"].as_str().unwrap().to_string();
+    let done = wait_for_job(&state, &location).await;
+    assert_eq!(done["progress"]["state"], "completed");
+    assert_eq!(get(&state, &format!("{location}/runs/0")).await.status, StatusCode::OK);
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    let gone = get(&state, &location).await.problem(410);
+    assert!(gone["detail"].as_str().unwrap().contains("time to live"), "{gone}");
+    get(&state, &format!("{location}/runs/0")).await.problem(410);
+    get(&state, &format!("{location}/events")).await.problem(410);
+    assert_eq!(get(&state, "/v1/jobs").await.json()["total"], 0);
+    drop(state);
+    let restarted = AppState::new(config());
+    get(&restarted, &location).await.problem(410);
+    get(&restarted, "/v1/jobs/00000000-0000-4000-8000-000000000000").await.problem(404);
+}
+
+#[tokio::test]
+async fn stored_results_are_compressed_and_read_back_identical() {
+    let data = fresh_data_dir();
+    let state = AppState::new(ServeConfig { data_dir: data.clone(), ..config() });
+    let spec = json!({"simulation": {"t_end": 2.0}, "record": {"every": 1}});
+    let created = post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": [spec]})).await.json();
+    let location = created["links"]["self"].as_str().unwrap().to_string();
+    wait_for_job(&state, &location).await;
+    let served = get(&state, &format!("{location}/runs/0")).await;
+    let store = torquelab::store::Store::open(&data.join("torquelab.db")).unwrap();
+    let blob = store.result(created["id"].as_str().unwrap(), 0).unwrap().expect("a stored result");
+    let json = torquelab::store::decompress(&blob).unwrap();
+    let stored: Value = serde_json::from_slice(&json).unwrap();
+    assert_eq!(stored, served.json());
+    assert!(blob.len() * 2 < json.len(), "{} compressed bytes for {} bytes of JSON", blob.len(), json.len());
+}
+
+#[test]
+fn a_database_written_by_the_first_schema_opens_with_the_current_one() {
+    let path = fresh_data_dir().join("old.db");
+    {
+        let mut conn = rusqlite::Connection::open(&path).unwrap();
+        torquelab::store::migrations(1).to_latest(&mut conn).unwrap();
+        let request = json!({"kind": "batch", "specs": [{}]}).to_string();
+        conn.execute(
+            "INSERT INTO jobs (id, kind, created_at, request, total) VALUES (?1, 'batch', 1.0, ?2, 1)",
+            rusqlite::params!["6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e6f", request],
+        )
+        .unwrap();
+        conn.execute(
+            "INSERT INTO runs (job_id, idx, parameters, state) VALUES (?1, 0, '[]', 'queued')",
+            rusqlite::params!["6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e6f"],
+        )
+        .unwrap();
+    }
+    let store = torquelab::store::Store::open(&path).unwrap();
+    let jobs = store.jobs().unwrap();
+    assert_eq!(jobs.len(), 1);
+    assert_eq!(jobs[0].runs.len(), 1);
+    assert!(jobs[0].idempotency.is_none() && jobs[0].expires_at.is_none());
+    assert!(store.expired_ids().unwrap().is_empty(), "the second migration's table exists");
+}
