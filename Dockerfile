@@ -23,9 +23,10 @@ RUN useradd --system --uid 10001 --user-group --home-dir /data --shell /usr/sbin
 COPY --from=build /src/target/release/torquelab /usr/local/bin/torquelab
 USER torquelab
 WORKDIR /data
-# Results and (with the durable-jobs issue) the job database live here.
+# The job database (SQLite, torquelab.db) lives here.
 VOLUME ["/data"]
 ENV TORQUELAB_LISTEN=0.0.0.0:8080 \
+    TORQUELAB_DATA_DIR=/data \
     TORQUELAB_LOG=info
 EXPOSE 8080
 HEALTHCHECK --interval=15s --timeout=5s --start-period=5s --retries=3 \

@@ -1,5 +1,6 @@
 //! Service speed: HTTP + JSON overhead against the raw pool, sweep scaling on
-//! the pool, and the cost of encoding a large result.
+//! the pool, the cost of encoding a large result, and the cost of persisting
+//! results in the job database.
 //!
 //! `cargo bench --bench service`. The sweep group runs `TORQUELAB_BENCH_SWEEP_RUNS`
 //! (default 1000) 20 s paper-case-3 runs per sample; set it lower for a quick look.
@@ -156,5 +157,130 @@ fn encoding(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, http_overhead, encoding, sweep_scaling);
+/// What durability costs per run: one 20 s paper-case-3 run (default recording)
+/// against writing its result to the job database (shuffled f64 columns and
+/// zstd, one SQLite update in WAL mode); and a 100-run sweep with every run written through,
+/// against the same sweep kept in memory, on 1 and 2 worker threads.
+fn persistence(c: &mut Criterion) {
+    use torquelab::jobs::{Durability, Submission};
+    use torquelab::store::{NewJob, Store, encode_result};
+    let spec = case_3(20.0);
+    let result = torquelab::sim::simulate(&spec, &Limits::default()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(&dir.path().join("bench.db")).unwrap();
+    let mut errors_only = spec.clone();
+    errors_only.record.series = vec![SeriesName::E];
+    let small = torquelab::sim::simulate(&errors_only, &Limits::default()).unwrap();
+    let mut group = c.benchmark_group("persistence_20s_case3");
+    group
+        .bench_function("run", |b| b.iter(|| black_box(torquelab::sim::simulate(&spec, &Limits::default()))));
+    let mut next = 0u64;
+    group.bench_function("store_result_all_series", |b| {
+        b.iter_batched(
+            || {
+                next += 1;
+                let id = format!("bench-{next}");
+                let job = NewJob {
+                    id: &id,
+                    kind: "batch",
+                    created_at: 0.0,
+                    request: "{}",
+                    parameters: vec!["[]".into()],
+                    idempotency: None,
+                };
+                store.insert_job(&job).unwrap();
+                id
+            },
+            |id| {
+                let metrics = serde_json::to_string(&result.metrics).unwrap();
+                let blob = encode_result(&result);
+                store
+                    .finish_run(&id, 0, "completed", Some(&result.message), Some(&metrics), Some(&blob))
+                    .unwrap()
+            },
+            criterion::BatchSize::SmallInput,
+        )
+    });
+    group.bench_function("store_result_errors_only", |b| {
+        b.iter_batched(
+            || {
+                next += 1;
+                let id = format!("bench-{next}");
+                let job = NewJob {
+                    id: &id,
+                    kind: "batch",
+                    created_at: 0.0,
+                    request: "{}",
+                    parameters: vec!["[]".into()],
+                    idempotency: None,
+                };
+                store.insert_job(&job).unwrap();
+                id
+            },
+            |id| {
+                let metrics = serde_json::to_string(&small.metrics).unwrap();
+                let blob = encode_result(&small);
+                store
+                    .finish_run(&id, 0, "completed", Some(&small.message), Some(&metrics), Some(&blob))
+                    .unwrap()
+            },
+            criterion::BatchSize::SmallInput,
+        )
+    });
+    group.bench_function("encode_result_all_series", |b| b.iter(|| black_box(encode_result(&result))));
+    group.bench_function("encode_result_errors_only", |b| b.iter(|| black_box(encode_result(&small))));
+    group.finish();
+
+    let runs = 100;
+    let request = JobRequest::Sweep(SweepSpec {
+        base: spec,
+        parameters: vec![SweepParameter {
+            pointer: "/controller/gamma/0".into(),
+            values: Values::Linspace { start: 1.0, stop: 20.0, num: runs },
+        }],
+        combine: Combine::Grid,
+    });
+    let planned = torquelab::sweep::expand(&request, &Limits::default(), usize::MAX).unwrap();
+    let mut group = c.benchmark_group(format!("sweep_{runs}_runs_20s_case3_stored"));
+    group.throughput(Throughput::Elements(runs as u64));
+    group.sample_size(10);
+    let mut errors_request = request.clone();
+    if let JobRequest::Sweep(sweep) = &mut errors_request {
+        sweep.base.record.series = vec![SeriesName::E];
+    }
+    let errors_planned = torquelab::sweep::expand(&errors_request, &Limits::default(), usize::MAX).unwrap();
+    let cases = [
+        (1, false, "all_series", &request, &planned),
+        (1, true, "all_series", &request, &planned),
+        (2, false, "all_series", &request, &planned),
+        (2, true, "all_series", &request, &planned),
+        (2, false, "errors_only", &errors_request, &errors_planned),
+        (2, true, "errors_only", &errors_request, &errors_planned),
+    ];
+    for (workers, durable, recorded, request, planned) in cases {
+        let name = format!("{}_{workers}_workers_{recorded}", if durable { "sqlite" } else { "memory" });
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                let limits = Limits::default();
+                let manager = if durable {
+                    let store = Store::open(&tempfile::tempdir().unwrap().keep().join("jobs.db")).unwrap();
+                    let durability = Durability { store, ttl_s: None, max_runs: usize::MAX };
+                    JobManager::durable(workers, 1, usize::MAX, limits, durability).unwrap()
+                } else {
+                    JobManager::new(workers, 1, usize::MAX, limits)
+                };
+                let submission =
+                    Submission { kind: "sweep".into(), request: Some(request.clone()), idempotency: None };
+                let (job, _) = manager.submit_with(submission, planned.clone()).unwrap();
+                while job.progress().done < job.total() {
+                    std::thread::sleep(Duration::from_millis(2));
+                }
+                black_box(job.summary())
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, http_overhead, encoding, sweep_scaling, persistence);
 criterion_main!(benches);

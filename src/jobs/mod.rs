@@ -262,10 +262,7 @@ impl Job {
         let store = self.store.as_ref()?;
         let read = || -> Result<Option<SimulationResult>, StoreError> {
             let Some(blob) = store.result(&self.id.to_string(), index)? else { return Ok(None) };
-            let json = store::decompress(&blob)?;
-            serde_json::from_slice(&json)
-                .map(Some)
-                .map_err(|e| StoreError::new(format!("a stored result: {e}")))
+            store::decode_result(&blob).map(Some)
         };
         match read() {
             Ok(r) => r.map(Arc::new),
@@ -720,10 +717,7 @@ fn persist(job: &Job, index: usize, slot: Slot) -> Slot {
         Slot::Failed(m) => store.finish_run(&id, index, "failed", Some(m), None, None),
         Slot::Finished(o) => {
             let metrics = serde_json::to_string(&o.metrics).expect("metrics serialise");
-            let result = o
-                .result
-                .as_ref()
-                .map(|r| store::compress(&serde_json::to_vec(r).expect("results serialise")));
+            let result = o.result.as_deref().map(store::encode_result);
             store.finish_run(
                 &id,
                 index,

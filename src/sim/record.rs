@@ -62,6 +62,28 @@ impl Series {
         }
     }
 
+    /// Sets a per-joint series (`q[j][k]`), or a scalar one as its only column.
+    pub fn set(&mut self, name: SeriesName, mut columns: Vec<Vec<f64>>) {
+        match name {
+            SeriesName::WHatNorm => self.w_hat_norm = columns.pop(),
+            SeriesName::Lyapunov => self.lyapunov = columns.pop(),
+            _ => *self.joint_slot_mut(name) = Some(columns),
+        }
+    }
+
+    /// Every recorded series but `t`, as (name, columns): one column per joint,
+    /// or one for a scalar series.
+    pub fn present(&self) -> Vec<(SeriesName, Vec<&Vec<f64>>)> {
+        SeriesName::ALL
+            .into_iter()
+            .filter_map(|name| match (self.joint(name), self.scalar(name)) {
+                (Some(joints), _) => Some((name, joints.iter().collect())),
+                (None, Some(column)) => Some((name, vec![column])),
+                (None, None) => None,
+            })
+            .collect()
+    }
+
     fn joint_slot_mut(&mut self, name: SeriesName) -> &mut Option<Vec<Vec<f64>>> {
         match name {
             SeriesName::Q => &mut self.q,

@@ -162,10 +162,22 @@ async fn stored_results_are_compressed_and_read_back_identical() {
     let served = get(&state, &format!("{location}/runs/0")).await;
     let store = torquelab::store::Store::open(&data.join("torquelab.db")).unwrap();
     let blob = store.result(created["id"].as_str().unwrap(), 0).unwrap().expect("a stored result");
-    let json = torquelab::store::decompress(&blob).unwrap();
-    let stored: Value = serde_json::from_slice(&json).unwrap();
-    assert_eq!(stored, served.json());
-    assert!(blob.len() * 2 < json.len(), "{} compressed bytes for {} bytes of JSON", blob.len(), json.len());
+    let stored = torquelab::store::decode_result(&blob).unwrap();
+    assert_eq!(serde_json::to_value(&stored).unwrap(), served.json(), "bit for bit, through the store");
+    let raw =
+        8 * stored.series.t.len() * (1 + stored.series.present().iter().map(|(_, c)| c.len()).sum::<usize>());
+    // Smaller than the raw samples (their low mantissa bytes are noise), and than half the JSON.
+    assert!(blob.len() * 10 < raw * 9, "{} stored bytes for {raw} bytes of samples", blob.len());
+    assert!(
+        blob.len() * 2 < served.body.len(),
+        "{} stored bytes for {} of JSON",
+        blob.len(),
+        served.body.len()
+    );
+    assert!(
+        torquelab::store::decode_result(&blob[..blob.len() - 10]).is_err(),
+        "a truncated blob is refused"
+    );
 }
 
 #[test]
