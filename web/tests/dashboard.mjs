@@ -200,6 +200,26 @@ try {
   const png = await downloaded(() => page.click(".chart button"));
   assert.match(png.suggestedFilename(), /\.png$/);
 
+  step("the keyboard alone reaches the views and runs a spec");
+  await page.focus("#tab-compare");
+  await page.keyboard.press("Enter");
+  await page.waitForSelector("#view-compare:not([hidden])");
+  await page.focus("#tab-run");
+  await page.keyboard.press("Enter");
+  const runsBefore = await page.evaluate(() => window.torquelab.runs.length);
+  await page.focus("#run-button");
+  await page.keyboard.press("Enter");
+  await page.waitForFunction((n) => window.torquelab.runs.length === n + 1, runsBefore);
+  const unlabelled = await page.$$eval("input, select, textarea", (els) =>
+    els.filter((e) => e.type !== "hidden" && !e.labels?.length && !e.getAttribute("aria-label")).map((e) => e.id || e.outerHTML));
+  assert.deepEqual(unlabelled, [], "every form control has a label");
+
+  step("an uploaded spec replaces the current one");
+  const uploaded = { ...specNow, simulation: { ...specNow.simulation, t_end: 0.25 } };
+  await page.setInputFiles("#upload-spec", { name: "spec.json", mimeType: "application/json", buffer: Buffer.from(JSON.stringify(uploaded)) });
+  await page.waitForFunction(() => window.torquelab.spec.simulation.t_end === 0.25);
+  assert.equal(await page.inputValue('[data-pointer="/simulation/t_end"]'), "0.25");
+
   step("a narrow screen still shows the page");
   await page.setViewportSize({ width: 420, height: 900 });
   await page.click("#tab-run");
