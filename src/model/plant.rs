@@ -4,7 +4,7 @@
 use nalgebra::Vector3;
 
 use super::{Arm, SerialChain, TwoLinkPlanar};
-use crate::spec::{ArmSpec, ParameterVariation, PayloadSpec, RobotSpec, TwoLinkParams};
+use crate::spec::{ArmParameter, ArmSpec, ParameterVariation, PayloadSpec, RobotSpec, TwoLinkParams};
 
 /// How the plant changes in time.
 #[derive(Debug, Clone)]
@@ -13,8 +13,9 @@ enum Schedule {
     Fixed,
     /// Two-link parameters rebuilt in place at each update (the model is small and `Copy`).
     TwoLink { base: TwoLinkParams, payload: Option<PayloadSpec>, variations: Vec<ParameterVariation> },
-    /// A serial chain with a payload: both arms are built up front and switched.
-    SerialPayload { unloaded: Arm, loaded: Arm, payload: PayloadSpec },
+    /// A serial chain whose link masses vary and that may carry a payload: the
+    /// current chain's inertials are reset from `base` and changed in place.
+    Serial { base: Box<SerialChain>, payload: Option<PayloadSpec>, variations: Vec<ParameterVariation> },
 }
 
 /// The plant's model at the current time. When nothing varies, [`Plant::update`]
@@ -23,40 +24,42 @@ enum Schedule {
 pub struct Plant {
     schedule: Schedule,
     current: Arm,
-    /// For a serial chain with a payload: whether the loaded arm is the current one.
-    loaded_now: bool,
 }
 
 fn attached(load: &PayloadSpec, t: f64) -> bool {
     t >= load.attach_at && load.detach_at.is_none_or(|d| t < d)
 }
 
+/// A parameter's value at `t` under one variation, from its value `p0` before it.
+fn varied(v: &ParameterVariation, p0: f64, t: f64) -> f64 {
+    match *v {
+        ParameterVariation::Step { at, value, .. } if t >= at => value,
+        ParameterVariation::Step { .. } => p0,
+        ParameterVariation::Sinusoid { amplitude, frequency, phase, .. } => {
+            p0 + amplitude * (2.0 * std::f64::consts::PI * frequency * t + phase).sin()
+        }
+    }
+}
+
 impl Plant {
     /// The actual arm of a validated robot spec.
     pub fn new(spec: &RobotSpec) -> Self {
         let current = Arm::from_spec(&spec.actual);
-        let schedule = match (&spec.actual, &spec.payload) {
-            (ArmSpec::TwoLinkPlanar(base), payload) if payload.is_some() || !spec.variations.is_empty() => {
-                Schedule::TwoLink {
-                    base: *base,
-                    payload: payload.clone(),
-                    variations: spec.variations.clone(),
-                }
-            }
-            (ArmSpec::Serial(_) | ArmSpec::Urdf(_), Some(load)) => {
-                let Arm::Serial(chain) = &current else { unreachable!("serial specs build serial arms") };
-                let mut chain: SerialChain = (**chain).clone();
-                // At the origin of the last body's frame (DH: the tip; URDF: the last joint).
-                chain.add_tip_mass(load.mass, load.inertia, Vector3::zeros());
-                Schedule::SerialPayload {
-                    unloaded: current.clone(),
-                    loaded: Arm::Serial(Box::new(chain)),
-                    payload: load.clone(),
-                }
-            }
+        let varies = spec.payload.is_some() || !spec.variations.is_empty();
+        let schedule = match (&spec.actual, &current) {
+            (ArmSpec::TwoLinkPlanar(base), _) if varies => Schedule::TwoLink {
+                base: *base,
+                payload: spec.payload.clone(),
+                variations: spec.variations.clone(),
+            },
+            (ArmSpec::Serial(_) | ArmSpec::Urdf(_), Arm::Serial(chain)) if varies => Schedule::Serial {
+                base: chain.clone(),
+                payload: spec.payload.clone(),
+                variations: spec.variations.clone(),
+            },
             _ => Schedule::Fixed,
         };
-        let mut plant = Self { schedule, current, loaded_now: false };
+        let mut plant = Self { schedule, current };
         plant.update(0.0);
         plant
     }
@@ -74,22 +77,30 @@ impl Plant {
                 let p = self.params_at(t).expect("two-link schedule");
                 self.current = Arm::TwoLink(TwoLinkPlanar::new(&p));
             }
-            Schedule::SerialPayload { payload, .. } => self.loaded_now = attached(payload, t),
+            Schedule::Serial { base, payload, variations } => {
+                let Arm::Serial(chain) = &mut self.current else {
+                    unreachable!("serial schedules hold serial arms")
+                };
+                chain.copy_inertials_from(base);
+                for v in variations {
+                    let (ParameterVariation::Step { parameter, .. }
+                    | ParameterVariation::Sinusoid { parameter, .. }) = v;
+                    if let ArmParameter::LinkMass(k) = *parameter {
+                        let m0 = chain.link_mass(k);
+                        chain.scale_link(k, varied(v, m0, t) / m0);
+                    }
+                }
+                if let Some(load) = payload.as_ref().filter(|l| attached(l, t)) {
+                    // At the origin of the last body's frame (DH: the tip; URDF: the last joint).
+                    chain.add_tip_mass(load.mass, load.inertia, Vector3::zeros());
+                }
+            }
         }
     }
 
     /// The model at the last updated time.
     pub fn arm(&self) -> &Arm {
-        match &self.schedule {
-            Schedule::SerialPayload { loaded, unloaded, .. } => {
-                if self.loaded_now {
-                    loaded
-                } else {
-                    unloaded
-                }
-            }
-            _ => &self.current,
-        }
+        &self.current
     }
 
     /// For a two-link plant, the physical parameters at time `t` (payload folded into link 2).
@@ -99,17 +110,9 @@ impl Plant {
         };
         let mut p = *base;
         for v in variations {
-            match *v {
-                ParameterVariation::Step { parameter, at, value } if t >= at => {
-                    p.set_parameter(parameter, value)
-                }
-                ParameterVariation::Step { .. } => {}
-                ParameterVariation::Sinusoid { parameter, amplitude, frequency, phase } => {
-                    let p0 = p.parameter(parameter);
-                    let w = 2.0 * std::f64::consts::PI * frequency;
-                    p.set_parameter(parameter, p0 + amplitude * (w * t + phase).sin());
-                }
-            }
+            let (ParameterVariation::Step { parameter, .. } | ParameterVariation::Sinusoid { parameter, .. }) =
+                v;
+            p.set_parameter(*parameter, varied(v, p.parameter(*parameter), t));
         }
         Some(match payload {
             Some(load) if attached(load, t) => with_tip_mass(p, load),

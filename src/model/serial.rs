@@ -220,6 +220,25 @@ impl SerialChain {
         last.com = com;
     }
 
+    /// Mass of link `k`, kg.
+    pub fn link_mass(&self, k: usize) -> f64 {
+        self.links[k].mass
+    }
+
+    /// Gives every link the mass, centre of mass and inertia it has in `base`
+    /// (a chain of the same structure), in place.
+    pub fn copy_inertials_from(&mut self, base: &SerialChain) {
+        for (link, b) in self.links.iter_mut().zip(&base.links) {
+            (link.mass, link.com, link.inertia) = (b.mass, b.com, b.inertia);
+        }
+    }
+
+    /// Multiplies link `k`'s mass and inertia tensor by `factor` (same shape, another density).
+    pub fn scale_link(&mut self, k: usize, factor: f64) {
+        self.links[k].mass *= factor;
+        self.links[k].inertia *= factor;
+    }
+
     /// Places every link at configuration q (world frame, base at the origin).
     fn place(&self, q: &DVector<f64>) {
         let mut frames = self.frames.borrow_mut();

@@ -243,7 +243,8 @@ pub struct PayloadSpec {
     pub detach_at: Option<f64>,
 }
 
-/// A parameter of the actual arm that may vary in time.
+/// A parameter of the actual arm that may vary in time: `m1`, `m2`, `i1`, `i2`
+/// for the two-link elbow, `{"link_mass": i}` for link i (from 0) of a serial arm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ArmParameter {
@@ -255,6 +256,9 @@ pub enum ArmParameter {
     I1,
     /// Inertia of link 2, kg m^2.
     I2,
+    /// Mass of link i of a serial arm, kg; its inertia tensor scales with it (same
+    /// shape and centre of mass, another density).
+    LinkMass(usize),
 }
 
 /// A time variation of one actual-arm parameter p with base value p0.
@@ -293,6 +297,7 @@ impl TwoLinkParams {
             ArmParameter::M2 => self.m2,
             ArmParameter::I1 => self.i1,
             ArmParameter::I2 => self.i2,
+            ArmParameter::LinkMass(_) => f64::NAN,
         }
     }
 
@@ -303,6 +308,7 @@ impl TwoLinkParams {
             ArmParameter::M2 => self.m2 = v,
             ArmParameter::I1 => self.i1 = v,
             ArmParameter::I2 => self.i2 = v,
+            ArmParameter::LinkMass(_) => {}
         }
     }
 }

@@ -136,24 +136,57 @@ impl SimulationSpec {
                 );
             }
         }
-        let ArmSpec::TwoLinkPlanar(base) = &self.robot.actual else {
-            if !self.robot.variations.is_empty() {
+        let links = match &self.robot.actual {
+            ArmSpec::Serial(s) => Some(s.links.iter().map(|l| l.mass).collect::<Vec<_>>()),
+            ArmSpec::Urdf(_) if !self.robot.variations.is_empty() => {
                 c.fail(
                     "/robot/variations",
-                    "parameter variations are supported for two_link_planar arms only",
+                    "parameter variations are supported for two_link_planar and serial arms",
                 );
+                return;
             }
-            return;
+            _ => None,
         };
         for (i, v) in self.robot.variations.iter().enumerate() {
             let p = format!("/robot/variations/{i}");
+            let parameter = match v {
+                ParameterVariation::Step { parameter, .. }
+                | ParameterVariation::Sinusoid { parameter, .. } => *parameter,
+            };
+            let base_value = match (&self.robot.actual, parameter, &links) {
+                (ArmSpec::TwoLinkPlanar(_), ArmParameter::LinkMass(_), _) => {
+                    c.fail(
+                        format!("{p}/parameter"),
+                        "link_mass is for serial arms; the elbow has m1, m2, i1, i2",
+                    );
+                    continue;
+                }
+                (ArmSpec::TwoLinkPlanar(base), named, _) => base.parameter(named),
+                (_, ArmParameter::LinkMass(k), Some(masses)) if k < masses.len() && masses[k] > 0.0 => {
+                    masses[k]
+                }
+                (_, ArmParameter::LinkMass(k), Some(masses)) => {
+                    c.fail(
+                        format!("{p}/parameter/link_mass"),
+                        format!(
+                            "needs a link with positive mass (the arm has {} links), got {k}",
+                            masses.len()
+                        ),
+                    );
+                    continue;
+                }
+                _ => {
+                    c.fail(format!("{p}/parameter"), "a serial arm varies link masses: {\"link_mass\": i}");
+                    continue;
+                }
+            };
             match v {
                 ParameterVariation::Step { at, value, .. } => {
                     c.non_negative(&format!("{p}/at"), "step time", *at);
                     c.positive(&format!("{p}/value"), "parameter value", *value);
                 }
-                ParameterVariation::Sinusoid { parameter, amplitude, frequency, phase } => {
-                    let p0 = base.parameter(*parameter);
+                ParameterVariation::Sinusoid { amplitude, frequency, phase, .. } => {
+                    let p0 = base_value;
                     c.any_finite(&format!("{p}/phase"), "phase", *phase);
                     c.non_negative(&format!("{p}/frequency"), "frequency", *frequency);
                     if !(amplitude.is_finite() && amplitude.abs() < p0) {

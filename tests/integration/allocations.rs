@@ -109,12 +109,17 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
         nominal: arm.clone(),
         actual: arm,
         payload: Some(PayloadSpec { mass: 0.5, inertia: 0.0, attach_at: 0.5, detach_at: Some(2.0) }),
-        variations: Vec::new(),
+        variations: vec![ParameterVariation::Sinusoid {
+            parameter: ArmParameter::LinkMass(1),
+            amplitude: 0.5,
+            frequency: 1.0,
+            phase: 0.0,
+        }],
     };
     serial.initial_state = InitialState { q: vec![0.1; 3], qdot: vec![0.0; 3] };
     serial.trajectory = TrajectorySpec::Constant { position: vec![0.2; 3] };
     serial.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; 3], kv: vec![10.0; 3] });
-    out.push(("serial chain with payload", serial));
+    out.push(("serial chain with payload and a varying link mass", serial));
     out
 }
 

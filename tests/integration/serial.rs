@@ -353,3 +353,63 @@ fn inspect_reports_the_model_terms_and_refuses_bad_states() {
     let problems = inspect(&bad).unwrap_err();
     assert_eq!(problems[0].pointer, "/q");
 }
+
+#[test]
+fn link_mass_variations_change_a_serial_plant_as_the_scaled_link_would() {
+    let arm = seven_joint();
+    let n = arm.links.len();
+    let mut spec = preset("paper-case-1");
+    spec.robot = RobotSpec {
+        nominal: ArmSpec::Serial(arm.clone()),
+        actual: ArmSpec::Serial(arm.clone()),
+        payload: None,
+        variations: Vec::new(),
+    };
+    spec.initial_state = InitialState { q: vec![0.2; n], qdot: vec![0.0; n] };
+    spec.trajectory = TrajectorySpec::Constant { position: vec![0.4; n] };
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; n], kv: vec![10.0; n] });
+    spec.simulation.t_end = 1.0;
+    let step = |at: f64| ParameterVariation::Step {
+        parameter: ArmParameter::LinkMass(3),
+        at,
+        value: arm.links[3].mass * 2.5,
+    };
+    // A step at t = 0 is the heavier link from the start: mass and inertia scaled together.
+    let mut heavier = arm.clone();
+    heavier.links[3].mass *= 2.5;
+    heavier.links[3].inertia = heavier.links[3].inertia.map(|x| x * 2.5);
+    let mut direct = spec.clone();
+    direct.robot.actual = ArmSpec::Serial(heavier);
+    let mut stepped = spec.clone();
+    stepped.robot.variations = vec![step(0.0)];
+    let (a, b) = (run(&direct), run(&stepped));
+    let e = |r: &torquelab::sim::SimulationResult| r.series.e.clone().unwrap();
+    for (x, y) in e(&a).iter().flatten().zip(e(&b).iter().flatten()) {
+        assert!((x - y).abs() < 1e-12, "{x} vs {y}");
+    }
+    // A later step leaves the run as it was before it, and changes it after.
+    let exact = run(&spec);
+    stepped.robot.variations = vec![step(0.5)];
+    let late = run(&stepped);
+    let k_half = late.series.t.iter().position(|t| *t >= 0.5).unwrap();
+    for j in 0..n {
+        assert_eq!(&e(&late)[j][..k_half], &e(&exact)[j][..k_half], "joint {j} before the step");
+    }
+    let changed = (0..n).any(|j| {
+        e(&late)[j][k_half + 1..].iter().zip(&e(&exact)[j][k_half + 1..]).any(|(l, x)| (l - x).abs() > 1e-9)
+    });
+    assert!(changed, "the heavier link changes the run after the step");
+    // Misuse is refused with pointers.
+    let problems = |s: &SimulationSpec| -> Vec<String> {
+        torquelab::sim::prepare(s, &Limits::default()).unwrap_err().into_iter().map(|p| p.pointer).collect()
+    };
+    stepped.robot.variations =
+        vec![ParameterVariation::Step { parameter: ArmParameter::LinkMass(9), at: 0.0, value: 1.0 }];
+    assert!(problems(&stepped).contains(&"/robot/variations/0/parameter/link_mass".to_string()));
+    stepped.robot.variations =
+        vec![ParameterVariation::Step { parameter: ArmParameter::M1, at: 0.0, value: 1.0 }];
+    assert!(problems(&stepped).contains(&"/robot/variations/0/parameter".to_string()));
+    let mut elbow = preset("paper-case-2");
+    elbow.robot.variations = vec![step(0.0)];
+    assert!(problems(&elbow).contains(&"/robot/variations/0/parameter".to_string()));
+}
