@@ -175,58 +175,35 @@ fn persistence(c: &mut Criterion) {
     group
         .bench_function("run", |b| b.iter(|| black_box(torquelab::sim::simulate(&spec, &Limits::default()))));
     let mut next = 0u64;
-    group.bench_function("store_result_all_series", |b| {
-        b.iter_batched(
-            || {
-                next += 1;
-                let id = format!("bench-{next}");
-                let job = NewJob {
-                    id: &id,
-                    kind: "batch",
-                    created_at: 0.0,
-                    request: "{}",
-                    parameters: vec!["[]".into()],
-                    idempotency: None,
-                };
-                store.insert_job(&job).unwrap();
-                id
-            },
-            |id| {
-                let metrics = serde_json::to_string(&result.metrics).unwrap();
-                let blob = encode_result(&result);
-                store
-                    .finish_run(&id, 0, "completed", Some(&result.message), Some(&metrics), Some(&blob))
-                    .unwrap()
-            },
-            criterion::BatchSize::SmallInput,
-        )
-    });
-    group.bench_function("store_result_errors_only", |b| {
-        b.iter_batched(
-            || {
-                next += 1;
-                let id = format!("bench-{next}");
-                let job = NewJob {
-                    id: &id,
-                    kind: "batch",
-                    created_at: 0.0,
-                    request: "{}",
-                    parameters: vec!["[]".into()],
-                    idempotency: None,
-                };
-                store.insert_job(&job).unwrap();
-                id
-            },
-            |id| {
-                let metrics = serde_json::to_string(&small.metrics).unwrap();
-                let blob = encode_result(&small);
-                store
-                    .finish_run(&id, 0, "completed", Some(&small.message), Some(&metrics), Some(&blob))
-                    .unwrap()
-            },
-            criterion::BatchSize::SmallInput,
-        )
-    });
+    for (name, result) in [("store_result_all_series", &result), ("store_result_errors_only", &small)] {
+        group.bench_function(name, |b| {
+            b.iter_batched(
+                || {
+                    next += 1;
+                    let id = format!("bench-{next}");
+                    let parameters = vec!["[]".into()];
+                    let job = NewJob {
+                        id: &id,
+                        kind: "batch",
+                        created_at: 0.0,
+                        request: "{}",
+                        parameters,
+                        idempotency: None,
+                    };
+                    store.insert_job(&job).unwrap();
+                    id
+                },
+                |id| {
+                    let metrics = serde_json::to_string(&result.metrics).unwrap();
+                    let blob = encode_result(result);
+                    store
+                        .finish_run(&id, 0, "completed", Some(&result.message), Some(&metrics), Some(&blob))
+                        .unwrap()
+                },
+                criterion::BatchSize::SmallInput,
+            )
+        });
+    }
     group.bench_function("encode_result_all_series", |b| b.iter(|| black_box(encode_result(&result))));
     group.bench_function("encode_result_errors_only", |b| b.iter(|| black_box(encode_result(&small))));
     group.finish();

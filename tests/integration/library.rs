@@ -87,6 +87,23 @@ fn the_puma_560_gives_the_gravity_torques_and_inertia_published_with_its_paramet
     assert_eq!(tau, zeros, "no friction at rest");
 }
 
+/// Two models of one arm agree in M (1e-12) and H (1e-11) at 20 spread-out states.
+fn assert_same_dynamics(a: &SerialChain, b: &SerialChain) {
+    let n = a.dof();
+    let (mut m1, mut m2) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n));
+    let (mut h1, mut h2) = (DVector::zeros(n), DVector::zeros(n));
+    for k in 0..20 {
+        let q = DVector::from_fn(n, |i, _| ((k * 7 + i * 3) as f64 * 0.37).sin() * 2.0);
+        let v = DVector::from_fn(n, |i, _| ((k * 5 + i) as f64 * 0.91).cos() * 1.5);
+        a.mass_matrix(&q, &mut m1);
+        b.mass_matrix(&q, &mut m2);
+        assert!((&m1 - &m2).amax() < 1e-12, "M differs at {q}: {}", &m1 - &m2);
+        a.bias(&q, &v, &mut h1);
+        b.bias(&q, &v, &mut h2);
+        assert!((&h1 - &h2).amax() < 1e-11, "H differs at {q}: {}", &h1 - &h2);
+    }
+}
+
 /// The library's Panda (modified DH, typed in from Gaz et al.) against the real
 /// Panda URDF under `../shared/models/` (franka_description's inertials, which
 /// are the same identified parameters), with the hand and fingers cut off after
@@ -106,19 +123,7 @@ fn the_panda_from_its_dh_table_equals_the_shared_urdf_without_its_hand() {
     for l in &mut panda.links {
         l.viscous_friction = 0.003;
     }
-    let table = SerialChain::new(&panda);
-    let (mut m1, mut m2) = (DMatrix::zeros(7, 7), DMatrix::zeros(7, 7));
-    let (mut h1, mut h2) = (DVector::zeros(7), DVector::zeros(7));
-    for k in 0..20 {
-        let q = DVector::from_fn(7, |i, _| ((k * 7 + i * 3) as f64 * 0.37).sin() * 2.0);
-        let v = DVector::from_fn(7, |i, _| ((k * 5 + i) as f64 * 0.91).cos() * 1.5);
-        table.mass_matrix(&q, &mut m1);
-        urdf.mass_matrix(&q, &mut m2);
-        assert!((&m1 - &m2).amax() < 1e-12, "M differs at {q}: {}", &m1 - &m2);
-        table.bias(&q, &v, &mut h1);
-        urdf.bias(&q, &v, &mut h2);
-        assert!((&h1 - &h2).amax() < 1e-11, "H differs at {q}: {}", &h1 - &h2);
-    }
+    assert_same_dynamics(&SerialChain::new(&panda), &urdf);
 }
 
 /// A passive run of `arm` from `q0` with every joint moving at 0.3 rad/s.
@@ -202,19 +207,7 @@ fn the_puma_560_written_as_urdf_has_the_dynamics_of_its_dh_table() {
         l.viscous_friction = 1e-3;
     }
     let urdf = chain_from_urdf(&standard_dh_as_urdf(&dh), &Default::default(), dh.gravity).expect("URDF");
-    let table = SerialChain::new(&dh);
-    let (mut m1, mut m2) = (DMatrix::zeros(6, 6), DMatrix::zeros(6, 6));
-    let (mut h1, mut h2) = (DVector::zeros(6), DVector::zeros(6));
-    for k in 0..20 {
-        let q = DVector::from_fn(6, |i, _| ((k * 7 + i * 3) as f64 * 0.37).sin() * 2.0);
-        let v = DVector::from_fn(6, |i, _| ((k * 5 + i) as f64 * 0.91).cos() * 1.5);
-        table.mass_matrix(&q, &mut m1);
-        urdf.mass_matrix(&q, &mut m2);
-        assert!((&m1 - &m2).amax() < 1e-12, "M differs at {q}");
-        table.bias(&q, &v, &mut h1);
-        urdf.bias(&q, &v, &mut h2);
-        assert!((&h1 - &h2).amax() < 1e-11, "H (with damping) differs at {q}");
-    }
+    assert_same_dynamics(&SerialChain::new(&dh), &urdf);
 }
 
 #[test]
