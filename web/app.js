@@ -554,7 +554,11 @@ async function refreshJobs() {
 
 async function start() {
   $("token").value = localStorage.getItem("torquelab-token") || "";
-  $("token").addEventListener("change", () => localStorage.setItem("torquelab-token", $("token").value));
+  $("token").addEventListener("change", () => {
+    localStorage.setItem("torquelab-token", $("token").value);
+    // A page that could not start (a missing or wrong token) starts again with the new one.
+    if (document.body.dataset.ready !== "true") location.reload();
+  });
   for (const tab of document.querySelectorAll("[role=tab]")) tab.addEventListener("click", () => show(tab.id.slice(4)));
   state.presets = await api("/v1/presets");
   state.models = await api("/v1/models");
@@ -619,6 +623,7 @@ async function start() {
 }
 
 start().catch((e) => {
-  $("run-status").textContent = `Could not reach the API: ${e.message}`;
+  const hint = e.problem?.status === 401 ? " Enter the server's API token above." : "";
+  $("run-status").textContent = `Could not reach the API: ${e.message}.${hint}`;
 });
 

@@ -28,20 +28,24 @@ fn the_dashboard_runs_compares_and_sweeps_in_a_real_browser() {
             .status();
         assert!(status.is_ok_and(|s| s.success()), "`npm ci` in web/ failed");
     }
-    let server = Server::start(&[]);
     let shots = root.join("target/dashboard-screenshots");
-    let out = Command::new("node")
-        .arg(root.join("web/tests/dashboard.mjs"))
-        .arg(format!("http://127.0.0.1:{}", server.port))
-        .arg(&shots)
-        .env("CHROMIUM", &chromium)
-        .output()
-        .expect("node runs");
-    server.terminate();
-    let log = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "the browser test failed (screenshots in {}):\n{log}", shots.display());
-    assert!(log.contains("all checks passed"), "{log}");
+    let browse = |script: &str, server: Server, extra: &[&str]| {
+        let out = Command::new("node")
+            .arg(root.join("web/tests").join(script))
+            .arg(format!("http://127.0.0.1:{}", server.port))
+            .args(extra)
+            .arg(&shots)
+            .env("CHROMIUM", &chromium)
+            .output()
+            .expect("node runs");
+        server.terminate();
+        let log = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success(), "{script} failed (screenshots in {}):\n{log}", shots.display());
+        assert!(log.contains("all checks passed"), "{log}");
+    };
+    browse("dashboard.mjs", Server::start(&[]), &[]);
     for shot in ["run-paper-case-3.png", "invalid-field.png", "sweep.png", "opened-run.png", "narrow.png"] {
         assert!(shots.join(shot).exists(), "{shot} was not written");
     }
+    browse("dashboard-token.mjs", Server::start(&["--api-token", "s3cret-token"]), &["s3cret-token"]);
 }
