@@ -264,3 +264,78 @@ fn friction_and_gear_ratio_are_validated() {
         assert!(pointers.iter().any(|q| q == p), "{p} not in {pointers:?}");
     }
 }
+
+/// Every controller, trajectory and disturbance on a 6-joint arm: each run
+/// completes with finite metrics for all six joints.
+#[test]
+fn every_controller_trajectory_and_disturbance_works_for_six_joints() {
+    let base = preset("puma560-ctc");
+    let home = library::find("puma560").unwrap().home;
+    let v = |x: f64| vec![x; 6];
+    let controllers = [
+        ControllerSpec::Pd(PdSpec { kp: v(400.0), kv: v(40.0), gravity_compensation: true }),
+        ControllerSpec::Pid(PidSpec {
+            kp: v(400.0),
+            ki: v(50.0),
+            kv: v(40.0),
+            integral_limit: 1.0,
+            gravity_compensation: true,
+        }),
+        ControllerSpec::Ctc(CtcGains { kp: v(25.0), kv: v(10.0) }),
+        preset("puma560-ctc-fuzzy").controller,
+        ControllerSpec::CtcSmc(CtcSmcSpec {
+            kp: v(25.0),
+            kv: v(10.0),
+            lambda: v(5.0),
+            gain: v(5.0),
+            boundary_layer: v(0.05),
+        }),
+    ];
+    let trajectories = [
+        base.trajectory.clone(),
+        TrajectorySpec::Quintic {
+            start: home.clone(),
+            goal: home.iter().map(|q| q + 0.3).collect(),
+            duration: 0.5,
+            t0: 0.0,
+        },
+        TrajectorySpec::Spline {
+            times: vec![0.0, 0.3, 0.6],
+            points: vec![home.clone(), home.iter().map(|q| q + 0.2).collect(), home.clone()],
+        },
+        TrajectorySpec::Constant { position: home.clone() },
+    ];
+    let disturbances = vec![
+        DisturbanceSpec::Sinusoid { amplitude: v(0.5), omega: v(2.0), phase: None },
+        DisturbanceSpec::Step { magnitude: v(0.3), at: 0.2 },
+        DisturbanceSpec::Viscous { coefficient: v(0.2) },
+        DisturbanceSpec::Coulomb { level: v(0.1), sharpness: 100.0 },
+        DisturbanceSpec::Stribeck {
+            coulomb: v(0.1),
+            stiction: v(0.15),
+            stribeck_velocity: v(0.05),
+            viscous: None,
+            sharpness: 100.0,
+        },
+        DisturbanceSpec::TorqueNoise { std: v(0.05), sample_period: 0.01, seed: 3 },
+        DisturbanceSpec::MeasurementNoise { q_std: v(1e-4), qdot_std: v(1e-3), sample_period: 0.01, seed: 4 },
+    ];
+    let check = |spec: &SimulationSpec, what: &str| {
+        let r = run(spec);
+        assert_eq!(r.status, torquelab::sim::RunStatus::Completed, "{what}: {}", r.message);
+        assert_eq!(r.metrics.rms_error.len(), 6, "{what}");
+        assert!(r.metrics.rms_error.iter().chain(&r.metrics.rms_torque).all(|x| x.is_finite()), "{what}");
+    };
+    let mut spec = base.clone();
+    spec.simulation.t_end = 0.6;
+    spec.disturbances = disturbances;
+    for (i, c) in controllers.into_iter().enumerate() {
+        spec.controller = c;
+        check(&spec, &format!("controller {i} with every disturbance"));
+    }
+    spec.controller = base.controller.clone();
+    for (i, t) in trajectories.into_iter().enumerate() {
+        spec.trajectory = t;
+        check(&spec, &format!("trajectory {i}"));
+    }
+}
