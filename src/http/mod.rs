@@ -281,12 +281,14 @@ pub async fn serve_on(
         drain.begin_shutdown();
     };
     axum::serve(listener, app(state.clone())).with_graceful_shutdown(graceful).await?;
+    // Durable jobs keep their unstarted runs queued for the next start.
+    state.jobs.drain();
     let grace = Duration::from_secs_f64(state.config.grace_period_s);
     let jobs = Arc::clone(&state.jobs);
     let idle = tokio::task::spawn_blocking(move || jobs.wait_idle(grace)).await.unwrap_or(false);
     if !idle {
-        tracing::warn!("grace period over: cancelling remaining runs");
-        state.jobs.cancel_all();
+        tracing::warn!("grace period over: stopping the remaining runs");
+        state.jobs.interrupt();
         let jobs = Arc::clone(&state.jobs);
         let _ = tokio::task::spawn_blocking(move || jobs.wait_idle(Duration::from_secs(10))).await;
     }

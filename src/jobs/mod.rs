@@ -357,13 +357,30 @@ pub enum Lookup {
     Missing,
 }
 
-/// Stops a run when a flag is raised.
-struct CancelFlag<'a>(&'a AtomicBool);
+/// A flag nobody raises.
+static NEVER: AtomicBool = AtomicBool::new(false);
+
+/// Stops a run when either flag is raised.
+struct CancelFlag<'a>(&'a AtomicBool, &'a AtomicBool);
 
 impl Observer for CancelFlag<'_> {
     fn progress(&mut self, _: f64, _: f64) -> ControlFlow<()> {
-        if self.0.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+        if self.0.load(Ordering::Relaxed) || self.1.load(Ordering::Relaxed) {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
     }
+}
+
+/// Shutdown of a durable manager: job runs not yet started stay queued in the
+/// store (`draining`), and at the end of the grace period running ones are
+/// stopped without recording an outcome (`interrupting`), so that the next
+/// start runs them again instead of counting them as cancelled.
+#[derive(Debug, Default)]
+struct Shutdown {
+    draining: AtomicBool,
+    interrupting: AtomicBool,
 }
 
 /// The jobs of one service instance, and the pool they run on.
@@ -373,6 +390,7 @@ pub struct JobManager {
     limits: Limits,
     store: Option<Arc<Store>>,
     ttl_s: Option<f64>,
+    shutdown: Arc<Shutdown>,
     /// Counters for metrics.
     pub stats: Arc<Stats>,
 }
@@ -404,6 +422,7 @@ impl JobManager {
             limits,
             store: None,
             ttl_s: None,
+            shutdown: Arc::new(Shutdown::default()),
             stats: Arc::new(Stats::default()),
         }
     }
@@ -530,7 +549,8 @@ impl JobManager {
                 let job = Arc::clone(job);
                 let limits = self.limits;
                 let stats = Arc::clone(&self.stats);
-                Box::new(move || execute(&job, run, &limits, &stats)) as Task
+                let shutdown = Arc::clone(&self.shutdown);
+                Box::new(move || execute(&job, run, &limits, &stats, &shutdown)) as Task
             })
             .collect()
     }
@@ -567,7 +587,8 @@ impl JobManager {
             if flag.load(Ordering::Relaxed) {
                 return;
             }
-            let result = sim::run(prepared, &mut CancelFlag(&flag));
+            // Only its own flag (a timeout) stops a synchronous run; shutdown waits for it.
+            let result = sim::run(prepared, &mut CancelFlag(&flag, &NEVER));
             stats.record(&result);
             let _ = tx.send(finish(result));
         });
@@ -680,10 +701,28 @@ impl JobManager {
         }
     }
 
-    /// Raises every job's cancel flag (used at shutdown when the grace period ends).
+    /// Raises every job's cancel flag.
     pub fn cancel_all(&self) {
         for job in &self.jobs.read().expect("jobs lock").order {
             job.cancel();
+        }
+    }
+
+    /// Shutdown begins: with a store, job runs that have not started stay queued
+    /// for the next start (running ones go on).
+    pub fn drain(&self) {
+        if self.store.is_some() {
+            self.shutdown.draining.store(true, Ordering::Release);
+        }
+    }
+
+    /// The grace period is over: with a store, running job runs stop and stay
+    /// queued for the next start; in memory, every job is cancelled.
+    pub fn interrupt(&self) {
+        if self.store.is_some() {
+            self.shutdown.interrupting.store(true, Ordering::Release);
+        } else {
+            self.cancel_all();
         }
     }
 }
@@ -742,8 +781,11 @@ fn persist(job: &Job, index: usize, slot: Slot) -> Slot {
     }
 }
 
-fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats) {
+fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats, shutdown: &Shutdown) {
     let slot = &job.runs[run.index].slot;
+    if shutdown.draining.load(Ordering::Acquire) && !job.cancelled.load(Ordering::Acquire) {
+        return; // Still queued in the store: the next start runs it.
+    }
     if job.cancelled.load(Ordering::Acquire) {
         let skipped = persist(job, run.index, Slot::Skipped);
         *slot.lock().expect("run lock") = skipped;
@@ -753,8 +795,16 @@ fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats) {
             job.publish();
         }
         let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            sim::prepare(&run.spec, limits).map(|p| sim::run(p, &mut CancelFlag(&job.cancelled)))
+            sim::prepare(&run.spec, limits)
+                .map(|p| sim::run(p, &mut CancelFlag(&job.cancelled, &shutdown.interrupting)))
         }));
+        let interrupted = matches!(&outcome, Ok(Ok(r)) if r.status == RunStatus::Cancelled)
+            && shutdown.interrupting.load(Ordering::Acquire)
+            && !job.cancelled.load(Ordering::Acquire);
+        if interrupted {
+            *slot.lock().expect("run lock") = Slot::Queued;
+            return;
+        }
         let finished = match outcome {
             Ok(Ok(result)) => {
                 stats.record(&result);

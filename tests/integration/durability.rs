@@ -205,3 +205,34 @@ fn a_database_written_by_the_first_schema_opens_with_the_current_one() {
     assert!(jobs[0].idempotency.is_none() && jobs[0].expires_at.is_none());
     assert!(store.expired_ids().unwrap().is_empty(), "the second migration's table exists");
 }
+
+#[test]
+fn a_server_stopped_with_sigterm_mid_sweep_resumes_it_at_the_next_start() {
+    let data = fresh_data_dir();
+    let server = Server::start_in(&data, &["--grace-period-s", "0.2"]);
+    let job: Value =
+        http().post(server.url("/v1/jobs")).json(&sweep(40, 10.0)).send().unwrap().json().unwrap();
+    let id = job["id"].as_str().unwrap().to_string();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while job_view(&server, &id)["progress"]["done"].as_u64().unwrap() < 2 {
+        assert!(Instant::now() < deadline, "no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(server.terminate().success(), "a clean exit on SIGTERM");
+    let server = Server::start_in(&data, &[]);
+    let resumed = job_view(&server, &id);
+    assert!(resumed["progress"]["done"].as_u64().unwrap() < 40, "the sweep was stopped part-way: {resumed}");
+    assert!(resumed["runs"].as_array().unwrap().iter().all(|r| r["state"] != "cancelled"), "{resumed}");
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let after = loop {
+        let view = job_view(&server, &id);
+        if view["progress"]["state"].as_str().unwrap() != "running" && view["progress"]["state"] != "queued" {
+            break view;
+        }
+        assert!(Instant::now() < deadline, "the sweep did not resume: {view}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(after["progress"]["state"], "completed", "a restart is not a cancellation: {after}");
+    assert!(after["runs"].as_array().unwrap().iter().all(|r| r["state"] == "completed"), "{after}");
+    server.terminate();
+}

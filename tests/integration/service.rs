@@ -6,6 +6,7 @@ use axum::body::Body;
 use axum::http::{Method, Request, StatusCode, header};
 use serde_json::{Value, json};
 use torquelab::http::{AppState, ServeConfig, app, serve_on};
+use torquelab::jobs::RunState;
 use torquelab::sim::SimulationResult;
 use tower::ServiceExt;
 
@@ -475,8 +476,22 @@ async fn events_stream_progress_to_completion_over_a_real_socket() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn shutdown_finishes_work_in_flight_and_closes_event_streams() {
+    // Durable: the long job's unfinished runs stay queued for the next start.
+    let job = shut_down_with_work_in_flight(ServeConfig { grace_period_s: 1.0, ..config() }).await;
+    assert_ne!(job.progress().state, torquelab::jobs::JobState::Cancelled);
+    assert!(job.progress().done < 200);
+    let rows = job.rows(0, 200);
+    assert!(rows.iter().all(|r| matches!(r.state, RunState::Completed | RunState::Queued)), "{rows:?}");
+    // In memory: they are cancelled.
+    let job =
+        shut_down_with_work_in_flight(ServeConfig { grace_period_s: 1.0, in_memory: true, ..config() }).await;
+    assert_eq!(job.progress().state, torquelab::jobs::JobState::Cancelled);
+    assert_eq!(job.progress().done, 200);
+}
+
+async fn shut_down_with_work_in_flight(config: ServeConfig) -> std::sync::Arc<torquelab::jobs::Job> {
     use futures_util::StreamExt;
-    let state = AppState::new(ServeConfig { grace_period_s: 1.0, ..config() });
+    let state = AppState::new(config);
     let (base, stop, server) = listen(state.clone()).await;
     let client = reqwest::Client::new();
     let specs: Vec<Value> = (0..200).map(|_| short(20.0)).collect();
@@ -509,10 +524,8 @@ async fn shutdown_finishes_work_in_flight_and_closes_event_streams() {
     tokio::time::timeout(Duration::from_secs(30), server).await.expect("server stopped").unwrap().unwrap();
     assert!(waited.elapsed() < Duration::from_secs(15), "the grace period bounds the wait");
     assert!(client.get(format!("{base}/healthz")).send().await.is_err(), "no new connections after shutdown");
-    // The long job could not finish in the grace period: its remaining runs were cancelled.
-    let job = state.jobs.list(0, 1).0.remove(0);
-    assert_eq!(job.progress().state, torquelab::jobs::JobState::Cancelled);
-    assert_eq!(job.progress().done, 200);
+    // The long job could not finish in the grace period.
+    state.jobs.list(0, 1).0.remove(0)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
