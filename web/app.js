@@ -1,6 +1,6 @@
 // The torquelab dashboard: Run, Compare, Sweep and Jobs views over the REST API.
 
-import { renderForm, clearErrors, showErrors, setAt, numericPointers } from "/form.js";
+import { renderForm, clearErrors, showErrors, setAt, numericPointers, openSection } from "/form.js";
 import { timeChart, heatmap, histogram, fmt, download, colour } from "/charts.js";
 
 const $ = (id) => document.getElementById(id);
@@ -124,6 +124,37 @@ function trajectoryTemplate(type, spec) {
     default:
       return { type: "paper" };
   }
+}
+
+function disturbanceTemplate(type, n) {
+  const v = (x) => new Array(n).fill(x);
+  switch (type) {
+    case "viscous":
+      return { type, coefficient: v(0.5) };
+    case "coulomb":
+      return { type, level: v(0.5), sharpness: 100 };
+    case "stribeck":
+      return { type, coulomb: v(0.5), stiction: v(0.8), stribeck_velocity: v(0.1), sharpness: 100 };
+    case "sinusoid":
+      return { type, amplitude: v(1), omega: v(1) };
+    case "step":
+      return { type, magnitude: v(1), at: 5 };
+    case "torque_noise":
+      return { type, std: v(0.1), sample_period: 0.01, seed: 1 };
+    case "measurement_noise":
+      return { type, q_std: v(1e-4), qdot_std: v(1e-3), sample_period: 0.001, seed: 1 };
+    default:
+      return { type: "paper" };
+  }
+}
+
+/** A step of a parameter of the actual arm at half the run: m2 of the elbow, or the last link's mass. */
+function variationTemplate(spec) {
+  const at = spec.simulation.t_end / 2;
+  const arm = spec.robot.actual;
+  if (arm.model === "two_link_planar") return { type: "step", parameter: "m2", at, value: arm.m2 * 1.5 };
+  const last = arm.links.length - 1;
+  return { type: "step", parameter: { link_mass: last }, at, value: Math.max(arm.links[last].mass, 0.1) * 1.5 };
 }
 
 // ---------- running ----------
@@ -585,6 +616,30 @@ async function start() {
   });
   $("trajectory-type").addEventListener("change", () => {
     state.spec.trajectory = trajectoryTemplate($("trajectory-type").value, state.spec);
+    setSpec(state.spec);
+  });
+  $("add-disturbance").addEventListener("click", () => {
+    state.spec.disturbances.push(disturbanceTemplate($("disturbance-type").value, jointCount(state.spec)));
+    openSection("disturbances");
+    setSpec(state.spec);
+  });
+  $("clear-disturbances").addEventListener("click", () => {
+    state.spec.disturbances = [];
+    setSpec(state.spec);
+  });
+  $("add-payload").addEventListener("click", () => {
+    state.spec.robot.payload = { mass: 1, inertia: 0, attach_at: 0, detach_at: null };
+    openSection("robot");
+    setSpec(state.spec);
+  });
+  $("add-variation").addEventListener("click", () => {
+    state.spec.robot.variations.push(variationTemplate(state.spec));
+    openSection("robot");
+    setSpec(state.spec);
+  });
+  $("clear-changes").addEventListener("click", () => {
+    state.spec.robot.payload = null;
+    state.spec.robot.variations = [];
     setSpec(state.spec);
   });
   $("run-button").addEventListener("click", runSpec);

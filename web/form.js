@@ -144,12 +144,21 @@ function node(pointer, value, onChange) {
   return leaf(pointer, value, onChange);
 }
 
+/** Top-level sections shown open; the user's choice is kept across re-renders. */
+const openSections = new Set(["initial_state", "controller", "simulation"]);
+
+/** Opens a top-level section at the next render (after adding something to it). */
+export function openSection(key) {
+  openSections.add(key);
+}
+
 /** Renders `spec` into `form`, one collapsible section per top-level key. */
 export function renderForm(form, spec, onChange) {
   form.replaceChildren();
   for (const [key, value] of Object.entries(spec)) {
     const details = document.createElement("details");
-    details.open = ["initial_state", "controller", "simulation"].includes(key);
+    details.open = openSections.has(key);
+    details.addEventListener("toggle", () => (details.open ? openSections.add(key) : openSections.delete(key)));
     const summary = document.createElement("summary");
     summary.textContent = key.replaceAll("_", " ");
     details.append(summary, node(`/${escapePointer(key)}`, value, onChange));

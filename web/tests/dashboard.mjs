@@ -176,6 +176,26 @@ try {
   for (let j = 1; j <= 6; j++) assert.ok(titles.includes(`q and qd, joint ${j}`), titles.join());
   assert.equal(await page.$$eval("#metrics-table thead th", (h) => h.length), 7, "metric + 6 joints");
 
+  step("disturbances, a payload and a parameter step are added from the pickers");
+  await page.selectOption("#disturbance-type", "viscous");
+  await page.click("#add-disturbance");
+  await page.click("#add-payload");
+  await page.click("#add-variation");
+  const changed = await page.evaluate(() => window.torquelab.spec);
+  assert.deepEqual(changed.disturbances.at(-1), { type: "viscous", coefficient: [0.5, 0.5, 0.5, 0.5, 0.5, 0.5] });
+  assert.equal(changed.robot.payload.mass, 1);
+  assert.deepEqual(changed.robot.variations[0].parameter, { link_mass: 5 });
+  await page.fill('[data-pointer="/disturbances/0/coefficient/2"]', "0.25");
+  await page.dispatchEvent('[data-pointer="/disturbances/0/coefficient/2"]', "change");
+  assert.equal(await page.evaluate(() => window.torquelab.spec.disturbances[0].coefficient[2]), 0.25);
+  const before = await page.evaluate(() => window.torquelab.runs.length);
+  await page.click("#run-button");
+  await page.waitForFunction((n) => window.torquelab.runs.length === n + 1, before);
+  assert.match(await page.textContent("#run-status"), /completed/);
+  await page.click("#clear-changes");
+  await page.click("#clear-disturbances");
+  assert.deepEqual(await page.evaluate(() => [window.torquelab.spec.disturbances, window.torquelab.spec.robot.payload]), [[], null]);
+
   step("the spec travels in the URL; specs, charts and data download");
   const shared = page.url();
   const specNow = await page.evaluate(() => window.torquelab.spec);
