@@ -15,6 +15,7 @@ RUN mkdir -p src benches && echo 'fn main() {}' > src/main.rs && echo '' > src/l
 COPY src src
 COPY benches benches
 COPY web web
+COPY migrations migrations
 RUN touch src/main.rs src/lib.rs && cargo build --release --locked --bin torquelab
 
 FROM debian:bookworm-slim AS runtime
