@@ -1,6 +1,6 @@
 // The torquelab dashboard: Run, Compare, Sweep and Jobs views over the REST API.
 
-import { renderForm, clearErrors, showErrors, setAt, numericPointers, openSection } from "/form.js";
+import { renderForm, clearErrors, showErrors, setAt, getAt, numericPointers, openSection } from "/form.js";
 import { timeChart, heatmap, histogram, fmt, download, colour } from "/charts.js";
 
 const $ = (id) => document.getElementById(id);
@@ -59,10 +59,15 @@ function jointCount(spec) {
 
 function setSpec(spec, { keepUrl = false } = {}) {
   state.spec = spec;
-  renderForm($("spec-form"), spec, (pointer, value) => {
+  const onChange = (pointer, value) => {
     setAt(state.spec, pointer, value);
     syncJson();
-  });
+  };
+  onChange.remove = (list, index) => {
+    getAt(state.spec, list).splice(index, 1);
+    setSpec(state.spec);
+  };
+  renderForm($("spec-form"), spec, onChange);
   $("controller-type").value = spec.controller?.type ?? "ctc_fuzzy";
   $("trajectory-type").value = spec.trajectory?.type ?? "paper";
   syncJson(keepUrl);

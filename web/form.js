@@ -137,12 +137,26 @@ function node(pointer, value, onChange) {
       none.textContent = "(none; edit in the JSON below to add)";
       fs.append(none);
     }
-    for (const [k, v] of entries) fs.append(node(`${pointer}/${escapePointer(k)}`, v, onChange));
+    for (const [k, v] of entries) {
+      const child = node(`${pointer}/${escapePointer(k)}`, v, onChange);
+      if (Array.isArray(value) && REMOVABLE.includes(pointer) && onChange.remove) {
+        const remove = document.createElement("button");
+        remove.type = "button";
+        remove.textContent = "Remove";
+        remove.setAttribute("aria-label", `Remove ${label(`${pointer}/${k}`)}`);
+        remove.addEventListener("click", () => onChange.remove(pointer, Number(k)));
+        child.append(remove);
+      }
+      fs.append(child);
+    }
     fs.append(errorSlot(pointer));
     return fs;
   }
   return leaf(pointer, value, onChange);
 }
+
+/** Lists whose items the form can remove one by one. */
+const REMOVABLE = ["/disturbances", "/robot/variations"];
 
 /** Top-level sections shown open; the user's choice is kept across re-renders. */
 const openSections = new Set(["initial_state", "controller", "simulation"]);
@@ -152,7 +166,11 @@ export function openSection(key) {
   openSections.add(key);
 }
 
-/** Renders `spec` into `form`, one collapsible section per top-level key. */
+/**
+ * Renders `spec` into `form`, one collapsible section per top-level key.
+ * `onChange(pointer, value)` is called on edits; `onChange.remove(listPointer, index)`,
+ * if set, on a list item's Remove button.
+ */
 export function renderForm(form, spec, onChange) {
   form.replaceChildren();
   for (const [key, value] of Object.entries(spec)) {

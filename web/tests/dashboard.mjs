@@ -192,6 +192,9 @@ try {
   await page.click("#run-button");
   await page.waitForFunction((n) => window.torquelab.runs.length === n + 1, before);
   assert.match(await page.textContent("#run-status"), /completed/);
+  const count = changed.disturbances.length;
+  await page.click('[aria-label="Remove disturbances 0"]');
+  assert.equal(await page.evaluate(() => window.torquelab.spec.disturbances.length), count - 1, "one removed");
   await page.click("#clear-changes");
   await page.click("#clear-disturbances");
   assert.deepEqual(await page.evaluate(() => [window.torquelab.spec.disturbances, window.torquelab.spec.robot.payload]), [[], null]);
