@@ -5,17 +5,13 @@
 //   cargo run --release -- serve &           # then
 //   node web/bench/charts.mjs http://127.0.0.1:8080 [repetitions]
 
-import { chromium } from "playwright-core";
+import { openPage } from "../tests/browser.mjs";
 
 const [base = "http://127.0.0.1:8080", reps = "5"] = process.argv.slice(2);
-const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
-  args: ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-});
-const page = await browser.newPage({ viewport: { width: 1280, height: 900 } });
+const { browser, page } = await openPage();
 await page.goto(base + "/");
 await page.waitForSelector("body[data-ready=true]");
-await page.selectOption("#preset", "paper-case-3-reproduced");
+// The page opens on paper-case-3-reproduced.
 await page.waitForFunction(() => window.torquelab.spec?.controller?.acceleration_source === "desired");
 await page.evaluate(() => (window.torquelab.spec.record.every = 1));
 const times = [];

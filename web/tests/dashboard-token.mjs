@@ -4,18 +4,13 @@
 //
 //   node web/tests/dashboard-token.mjs http://127.0.0.1:PORT TOKEN SCREENSHOT_DIR
 
-import { chromium } from "playwright-core";
+import { openPage } from "./browser.mjs";
 import assert from "node:assert/strict";
 import { mkdirSync } from "node:fs";
 
 const [base, token, shots = "target/dashboard-screenshots"] = process.argv.slice(2);
 mkdirSync(shots, { recursive: true });
-const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
-  args: ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-quic",
-    "--no-first-run", "--disable-component-update", "--disable-sync"],
-});
-const page = await browser.newPage({ viewport: { width: 1280, height: 900 } });
+const { browser, page } = await openPage();
 try {
   await page.goto(base + "/");
   await page.locator("#run-status").filter({ hasText: /token/ }).waitFor();

@@ -6,19 +6,14 @@
 // Run by tests/integration/dashboard.rs, which starts the server. Exits
 // non-zero with a message on the first failed check.
 
-import { chromium } from "playwright-core";
+import { openPage } from "./browser.mjs";
 import assert from "node:assert/strict";
 import { mkdirSync } from "node:fs";
 
 const [base, shots = "target/dashboard-screenshots"] = process.argv.slice(2);
 mkdirSync(shots, { recursive: true });
 
-const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
-  args: ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-quic",
-    "--no-first-run", "--disable-component-update", "--disable-sync"],
-});
-const page = await browser.newPage({ viewport: { width: 1280, height: 900 } });
+const { browser, page } = await openPage();
 const pageErrors = [];
 page.on("pageerror", (e) => pageErrors.push(e.message));
 
