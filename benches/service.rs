@@ -22,6 +22,28 @@ fn case_3(t_end: f64) -> SimulationSpec {
     s
 }
 
+/// A sweep of `runs` values of Gamma_1 over `base`, and its planned runs.
+fn gamma_sweep(base: SimulationSpec, runs: usize) -> (JobRequest, Vec<torquelab::sweep::PlannedRun>) {
+    let request = JobRequest::Sweep(SweepSpec {
+        base,
+        parameters: vec![SweepParameter {
+            pointer: "/controller/gamma/0".into(),
+            values: Values::Linspace { start: 1.0, stop: 20.0, num: runs },
+        }],
+        combine: Combine::Grid,
+    });
+    let planned = torquelab::sweep::expand(&request, &Limits::default(), usize::MAX).unwrap();
+    (request, planned)
+}
+
+/// Waits for every run of `job`, then returns its summary.
+fn finish(job: &torquelab::jobs::Job) -> torquelab::jobs::Summary {
+    while job.progress().done < job.total() {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    job.summary()
+}
+
 const REQUESTS: usize = 64;
 const CLIENTS: usize = 8;
 
@@ -113,15 +135,7 @@ fn sweep_scaling(c: &mut Criterion) {
     let workers = std::thread::available_parallelism().map_or(2, |n| n.get());
     let mut base = case_3(20.0);
     base.record.series = vec![SeriesName::E];
-    let request = JobRequest::Sweep(SweepSpec {
-        base: base.clone(),
-        parameters: vec![SweepParameter {
-            pointer: "/controller/gamma/0".into(),
-            values: Values::Linspace { start: 1.0, stop: 20.0, num: runs },
-        }],
-        combine: Combine::Grid,
-    });
-    let planned = torquelab::sweep::expand(&request, &Limits::default(), usize::MAX).unwrap();
+    let (_, planned) = gamma_sweep(base, runs);
     let mut group = c.benchmark_group(format!("sweep_{runs}_runs_20s_case3"));
     group.throughput(Throughput::Elements(runs as u64));
     group.sample_size(10);
@@ -130,10 +144,7 @@ fn sweep_scaling(c: &mut Criterion) {
         b.iter(|| {
             let manager = JobManager::new(workers, 1, usize::MAX, Limits::default());
             let job = manager.submit("sweep", planned.clone()).unwrap();
-            while job.progress().done < job.total() {
-                std::thread::sleep(Duration::from_millis(2));
-            }
-            black_box(job.summary())
+            black_box(finish(&job))
         })
     });
     group.bench_function("one_thread_sequential", |b| {
@@ -205,27 +216,24 @@ fn persistence(c: &mut Criterion) {
         });
     }
     group.bench_function("encode_result_all_series", |b| b.iter(|| black_box(encode_result(&result))));
+    // What storing the JSON document compressed would cost instead.
+    group.bench_function("json_zstd_all_series", |b| {
+        b.iter(|| black_box(zstd::encode_all(&serde_json::to_vec(&result).unwrap()[..], 3).unwrap()))
+    });
+    println!(
+        "stored result: {} bytes with every series, {} bytes with e only",
+        encode_result(&result).len(),
+        encode_result(&small).len()
+    );
     group.bench_function("encode_result_errors_only", |b| b.iter(|| black_box(encode_result(&small))));
     group.finish();
 
     let runs = 100;
-    let request = JobRequest::Sweep(SweepSpec {
-        base: spec,
-        parameters: vec![SweepParameter {
-            pointer: "/controller/gamma/0".into(),
-            values: Values::Linspace { start: 1.0, stop: 20.0, num: runs },
-        }],
-        combine: Combine::Grid,
-    });
-    let planned = torquelab::sweep::expand(&request, &Limits::default(), usize::MAX).unwrap();
+    let (request, planned) = gamma_sweep(spec, runs);
+    let (errors_request, errors_planned) = gamma_sweep(errors_only, runs);
     let mut group = c.benchmark_group(format!("sweep_{runs}_runs_20s_case3_stored"));
     group.throughput(Throughput::Elements(runs as u64));
     group.sample_size(10);
-    let mut errors_request = request.clone();
-    if let JobRequest::Sweep(sweep) = &mut errors_request {
-        sweep.base.record.series = vec![SeriesName::E];
-    }
-    let errors_planned = torquelab::sweep::expand(&errors_request, &Limits::default(), usize::MAX).unwrap();
     let cases = [
         (1, false, "all_series", &request, &planned),
         (1, true, "all_series", &request, &planned),
@@ -249,10 +257,7 @@ fn persistence(c: &mut Criterion) {
                 let submission =
                     Submission { kind: "sweep".into(), request: Some(request.clone()), idempotency: None };
                 let (job, _) = manager.submit_with(submission, planned.clone()).unwrap();
-                while job.progress().done < job.total() {
-                    std::thread::sleep(Duration::from_millis(2));
-                }
-                black_box(job.summary())
+                black_box(finish(&job))
             })
         });
     }

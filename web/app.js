@@ -185,10 +185,6 @@ async function runSpec() {
   }
 }
 
-function perJoint(series, name) {
-  return series[name] ?? null;
-}
-
 /** Draws every chart of one result, and its metrics table. */
 function showResult(result) {
   const started = performance.now();
@@ -204,8 +200,8 @@ function showResult(result) {
   };
   for (let j = 0; j < n; j++) {
     add(`q and qd, joint ${j + 1}`, [
-      { label: `q${j + 1}`, values: perJoint(s, "q")?.[j] },
-      { label: `qd${j + 1}`, values: perJoint(s, "qd")?.[j], dash: [6, 4] },
+      { label: `q${j + 1}`, values: s.q?.[j] },
+      { label: `qd${j + 1}`, values: s.qd?.[j], dash: [6, 4] },
     ]);
   }
   if (s.e) add("tracking error e", s.e.map((values, j) => ({ label: `e${j + 1}`, values })));

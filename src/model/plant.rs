@@ -83,9 +83,7 @@ impl Plant {
                 };
                 chain.copy_inertials_from(base);
                 for v in variations {
-                    let (ParameterVariation::Step { parameter, .. }
-                    | ParameterVariation::Sinusoid { parameter, .. }) = v;
-                    if let ArmParameter::LinkMass(k) = *parameter {
+                    if let ArmParameter::LinkMass(k) = v.parameter() {
                         let m0 = chain.link_mass(k);
                         chain.scale_link(k, varied(v, m0, t) / m0);
                     }
@@ -110,9 +108,8 @@ impl Plant {
         };
         let mut p = *base;
         for v in variations {
-            let (ParameterVariation::Step { parameter, .. } | ParameterVariation::Sinusoid { parameter, .. }) =
-                v;
-            p.set_parameter(*parameter, varied(v, p.parameter(*parameter), t));
+            let parameter = v.parameter();
+            p.set_parameter(parameter, varied(v, p.parameter(parameter), t));
         }
         Some(match payload {
             Some(load) if attached(load, t) => with_tip_mass(p, load),

@@ -289,6 +289,17 @@ pub enum ParameterVariation {
     },
 }
 
+impl ParameterVariation {
+    /// The parameter it varies.
+    pub fn parameter(&self) -> ArmParameter {
+        match self {
+            ParameterVariation::Step { parameter, .. } | ParameterVariation::Sinusoid { parameter, .. } => {
+                *parameter
+            }
+        }
+    }
+}
+
 impl TwoLinkParams {
     /// The value of one named parameter.
     pub fn parameter(&self, p: ArmParameter) -> f64 {

@@ -136,47 +136,19 @@ impl SimulationSpec {
                 );
             }
         }
-        let links = match &self.robot.actual {
-            ArmSpec::Serial(s) => Some(s.links.iter().map(|l| l.mass).collect::<Vec<_>>()),
-            ArmSpec::Urdf(_) if !self.robot.variations.is_empty() => {
-                c.fail(
-                    "/robot/variations",
-                    "parameter variations are supported for two_link_planar and serial arms",
-                );
-                return;
-            }
-            _ => None,
-        };
+        if matches!(self.robot.actual, ArmSpec::Urdf(_)) && !self.robot.variations.is_empty() {
+            c.fail(
+                "/robot/variations",
+                "parameter variations are supported for two_link_planar and serial arms",
+            );
+            return;
+        }
         for (i, v) in self.robot.variations.iter().enumerate() {
             let p = format!("/robot/variations/{i}");
-            let parameter = match v {
-                ParameterVariation::Step { parameter, .. }
-                | ParameterVariation::Sinusoid { parameter, .. } => *parameter,
-            };
-            let base_value = match (&self.robot.actual, parameter, &links) {
-                (ArmSpec::TwoLinkPlanar(_), ArmParameter::LinkMass(_), _) => {
-                    c.fail(
-                        format!("{p}/parameter"),
-                        "link_mass is for serial arms; the elbow has m1, m2, i1, i2",
-                    );
-                    continue;
-                }
-                (ArmSpec::TwoLinkPlanar(base), named, _) => base.parameter(named),
-                (_, ArmParameter::LinkMass(k), Some(masses)) if k < masses.len() && masses[k] > 0.0 => {
-                    masses[k]
-                }
-                (_, ArmParameter::LinkMass(k), Some(masses)) => {
-                    c.fail(
-                        format!("{p}/parameter/link_mass"),
-                        format!(
-                            "needs a link with positive mass (the arm has {} links), got {k}",
-                            masses.len()
-                        ),
-                    );
-                    continue;
-                }
-                _ => {
-                    c.fail(format!("{p}/parameter"), "a serial arm varies link masses: {\"link_mass\": i}");
+            let base_value = match variation_base(&self.robot.actual, v.parameter()) {
+                Ok(value) => value,
+                Err((suffix, message)) => {
+                    c.fail(format!("{p}/parameter{suffix}"), message);
                     continue;
                 }
             };
@@ -422,6 +394,25 @@ fn check_disturbance(c: &mut Check, p: &str, d: &DisturbanceSpec, n: usize) {
             c.joints(&f("qdot_std"), "standard deviation", qdot_std, n, non_negative_each);
             c.positive(&f("sample_period"), "sample period", *sample_period);
         }
+    }
+}
+
+/// The value before any variation of the parameter a variation names, or where
+/// (below `/parameter`) and why it does not apply to this arm.
+fn variation_base(arm: &ArmSpec, parameter: ArmParameter) -> Result<f64, (&'static str, String)> {
+    match (arm, parameter) {
+        (ArmSpec::TwoLinkPlanar(_), ArmParameter::LinkMass(_)) => {
+            Err(("", "link_mass is for serial arms; the elbow has m1, m2, i1, i2".into()))
+        }
+        (ArmSpec::TwoLinkPlanar(base), named) => Ok(base.parameter(named)),
+        (ArmSpec::Serial(s), ArmParameter::LinkMass(k)) => match s.links.get(k) {
+            Some(link) if link.mass > 0.0 => Ok(link.mass),
+            _ => Err((
+                "/link_mass",
+                format!("needs a link with positive mass (the arm has {} links), got {k}", s.links.len()),
+            )),
+        },
+        _ => Err(("", "a serial arm varies link masses: {\"link_mass\": i}".into())),
     }
 }
 

@@ -318,8 +318,8 @@ impl Store {
 /// all second bytes, ...) and compressed
 /// with zstd. Shuffling groups the slowly varying sign, exponent and high
 /// mantissa bytes of smooth signals; zstd runs at level -1 (fast), because the
-/// low mantissa bytes are noise that no level compresses. Writing JSON and
-/// compressing it instead costs about half of a 20 s run (docs/performance.md).
+/// low mantissa bytes are noise that no level compresses. Encoding JSON and
+/// compressing it instead costs over 20 times as much (docs/performance.md).
 const MAGIC: &[u8; 4] = b"TLR1";
 
 #[derive(serde::Serialize, serde::Deserialize)]

@@ -444,12 +444,9 @@ async fn listen(
     (base, stop_tx, server)
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
-async fn events_stream_progress_to_completion_over_a_real_socket() {
-    use futures_util::StreamExt;
-    let (base, stop, server) = listen(AppState::new(config())).await;
-    let client = reqwest::Client::new();
-    let specs: Vec<Value> = (0..8).map(|_| short(1.0)).collect();
+/// Submits a batch of `runs` short runs of `t_end` seconds over a socket; returns its Location.
+async fn submit_batch(client: &reqwest::Client, base: &str, runs: usize, t_end: f64) -> String {
+    let specs: Vec<Value> = (0..runs).map(|_| short(t_end)).collect();
     let r = client
         .post(format!("{base}/v1/jobs"))
         .json(&json!({"kind": "batch", "specs": specs}))
@@ -457,7 +454,15 @@ async fn events_stream_progress_to_completion_over_a_real_socket() {
         .await
         .unwrap();
     assert_eq!(r.status(), 202);
-    let location = r.headers()["location"].to_str().unwrap().to_string();
+    r.headers()["location"].to_str().unwrap().to_string()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn events_stream_progress_to_completion_over_a_real_socket() {
+    use futures_util::StreamExt;
+    let (base, stop, server) = listen(AppState::new(config())).await;
+    let client = reqwest::Client::new();
+    let location = submit_batch(&client, &base, 8, 1.0).await;
     let events = client.get(format!("{base}{location}/events")).send().await.unwrap();
     assert!(events.headers()["content-type"].to_str().unwrap().starts_with("text/event-stream"));
     let mut text = String::new();
@@ -494,14 +499,7 @@ async fn shut_down_with_work_in_flight(config: ServeConfig) -> std::sync::Arc<to
     let state = AppState::new(config);
     let (base, stop, server) = listen(state.clone()).await;
     let client = reqwest::Client::new();
-    let specs: Vec<Value> = (0..200).map(|_| short(20.0)).collect();
-    let r = client
-        .post(format!("{base}/v1/jobs"))
-        .json(&json!({"kind": "batch", "specs": specs}))
-        .send()
-        .await
-        .unwrap();
-    let location = r.headers()["location"].to_str().unwrap().to_string();
+    let location = submit_batch(&client, &base, 200, 20.0).await;
     let events = client.get(format!("{base}{location}/events")).send().await.unwrap();
     let in_flight = {
         let client = client.clone();
