@@ -13,6 +13,7 @@
 // Numerical kernels index several parallel arrays by joint; zipped iterators would hide that.
 #![allow(clippy::needless_range_loop)]
 
+pub mod cluster;
 pub mod control;
 pub mod disturbance;
 pub mod http;

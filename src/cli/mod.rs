@@ -42,6 +42,8 @@ enum Command {
     },
     /// Start the HTTP service (REST API; OpenAPI docs and Swagger UI at /docs).
     Serve(torquelab::http::ServeConfig),
+    /// Work the shared PostgreSQL job queue: claim runs, simulate them, write their results (no HTTP).
+    Worker(WorkerArgs),
     /// Run a sweep, Monte Carlo study or batch (locally or on --server) and gate on its metrics.
     Sweep(sweep::SweepArgs),
     /// Exit 0 when a torquelab server answers GET /healthz (for container health checks).
@@ -82,6 +84,21 @@ struct RunArgs {
     /// Never show a progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+#[derive(clap::Args)]
+struct WorkerArgs {
+    /// PostgreSQL URL of the shared job queue (the one the API nodes were given).
+    #[arg(long, env = "TORQUELAB_DATABASE_URL", hide_env_values = true)]
+    database_url: String,
+    /// Simulation threads (default: the number of cores).
+    #[arg(long, env = "TORQUELAB_WORKERS")]
+    workers: Option<usize>,
+    /// On SIGTERM, how long held runs may continue before they are stopped and put back in the queue, seconds.
+    #[arg(long, env = "TORQUELAB_GRACE_PERIOD_S", default_value_t = 30.0)]
+    grace_period_s: f64,
+    #[command(flatten)]
+    claims: torquelab::http::config::ClaimArgs,
 }
 
 #[derive(clap::Args)]
@@ -163,6 +180,7 @@ pub fn main() -> ExitCode {
         Command::Models { name } => list_models(name),
         Command::Reproduce { out } => reproduce::write(&out).map(|()| ExitCode::SUCCESS),
         Command::Serve(config) => serve(config),
+        Command::Worker(args) => worker(args),
         Command::Sweep(args) => {
             sweep::run(args).map(|passed| if passed { ExitCode::SUCCESS } else { ExitCode::FAILURE })
         }
@@ -270,6 +288,28 @@ impl sim::Observer for ProgressBar {
 }
 
 fn serve(config: torquelab::http::ServeConfig) -> anyhow::Result<ExitCode> {
+    init_logging();
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(torquelab::http::serve(config)).context("serving")?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn worker(args: WorkerArgs) -> anyhow::Result<ExitCode> {
+    init_logging();
+    let threads = args.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
+    let config = args.claims.worker(args.grace_period_s);
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let work = torquelab::cluster::worker::run(
+        &args.database_url,
+        threads.max(1),
+        config,
+        torquelab::http::termination(),
+    );
+    runtime.block_on(work).context("working the shared queue")?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn init_logging() {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_env("TORQUELAB_LOG")
@@ -277,9 +317,6 @@ fn serve(config: torquelab::http::ServeConfig) -> anyhow::Result<ExitCode> {
         )
         .with_writer(std::io::stderr)
         .init();
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-    runtime.block_on(torquelab::http::serve(config)).context("serving")?;
-    Ok(ExitCode::SUCCESS)
 }
 
 fn healthcheck(url: &str) -> anyhow::Result<ExitCode> {

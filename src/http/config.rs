@@ -52,6 +52,17 @@ pub struct ServeConfig {
     /// answers 410 Gone. Default: kept until the database is removed.
     #[arg(long, env = "TORQUELAB_RESULT_TTL_S")]
     pub result_ttl_s: Option<f64>,
+    /// PostgreSQL URL of a job queue shared with other nodes (`postgres://user@host/db`):
+    /// jobs live there instead of the data dir, and any number of API nodes and
+    /// `torquelab worker` processes share them.
+    #[arg(long, env = "TORQUELAB_DATABASE_URL", hide_env_values = true)]
+    pub database_url: Option<String>,
+    /// With --database-url: only serve the API; leave job runs to the workers.
+    #[arg(long, env = "TORQUELAB_API_ONLY", requires = "database_url")]
+    pub api_only: bool,
+    /// With --database-url: how shared runs are claimed and held.
+    #[command(flatten)]
+    pub claims: ClaimArgs,
     /// Bearer token required on every /v1 endpoint (health, metrics and docs stay open).
     #[arg(long, env = "TORQUELAB_API_TOKEN", hide_env_values = true)]
     pub api_token: Option<String>,
@@ -73,5 +84,31 @@ impl ServeConfig {
     /// The worker count actually used.
     pub fn worker_count(&self) -> usize {
         self.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get())).max(1)
+    }
+}
+
+/// How a node claims runs from the shared queue (`serve --database-url`, `worker`).
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct ClaimArgs {
+    /// Lease on claimed runs, seconds: a crashed worker's runs are claimed again this long after its last renewal.
+    #[arg(long, env = "TORQUELAB_LEASE_S", default_value_t = 30.0)]
+    pub lease_s: f64,
+    /// Runs claimed ahead of the worker threads (claimed together, in one chunk).
+    #[arg(long, env = "TORQUELAB_CLAIM_CHUNK", default_value_t = 4)]
+    pub claim_chunk: usize,
+    /// How often an idle worker looks for runs, seconds.
+    #[arg(long, env = "TORQUELAB_POLL_S", default_value_t = 0.25)]
+    pub poll_s: f64,
+}
+
+impl ClaimArgs {
+    /// The worker settings, with this grace period.
+    pub fn worker(&self, grace_period_s: f64) -> crate::cluster::worker::WorkerConfig {
+        crate::cluster::worker::WorkerConfig {
+            lease_s: self.lease_s,
+            chunk: self.claim_chunk,
+            poll_s: self.poll_s,
+            grace_period_s,
+        }
     }
 }

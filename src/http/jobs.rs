@@ -1,8 +1,6 @@
 //! `/v1/jobs`: batches, sweeps and Monte Carlo studies on the worker pool.
 
 use std::convert::Infallible;
-use std::sync::Arc;
-use std::time::UNIX_EPOCH;
 
 use axum::Json;
 use axum::extract::{Path, Query, State};
@@ -17,8 +15,9 @@ use super::AppState;
 use super::error::{ApiError, ProblemDetails};
 use super::extract::{JsonBody, Representation};
 use super::simulations::encode;
-use crate::jobs::{Job, JobState, Lookup, Progress, Refused, RunRow, Submission, Summary};
+use crate::jobs::{JobInfo, JobState, Lookup, Progress, Refused, RunRow, Submission, Summary};
 use crate::sim::SimulationResult;
+use crate::store::StoreError;
 use crate::sweep::{self, JobRequest};
 
 /// Where to find a job.
@@ -83,13 +82,12 @@ pub struct Page {
     pub limit: Option<usize>,
 }
 
-fn brief(job: &Job) -> JobBrief {
-    let created_at = job.created_at.duration_since(UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+fn brief(job: JobInfo) -> JobBrief {
     JobBrief {
         id: job.id,
-        kind: job.kind.clone(),
-        created_at,
-        progress: job.progress(),
+        kind: job.kind,
+        created_at: job.created_at,
+        progress: job.progress,
         links: JobLinks {
             this: format!("/v1/jobs/{}", job.id),
             events: format!("/v1/jobs/{}/events", job.id),
@@ -97,14 +95,26 @@ fn brief(job: &Job) -> JobBrief {
     }
 }
 
-fn find(state: &AppState, id: &str) -> Result<Arc<Job>, ApiError> {
-    match Uuid::parse_str(id).map_or(Lookup::Missing, |id| state.jobs.lookup(id)) {
+fn stored(e: StoreError) -> ApiError {
+    ApiError::Internal(e.to_string())
+}
+
+fn find_error(id: &str, lookup: Lookup<JobInfo>) -> Result<JobInfo, ApiError> {
+    match lookup {
         Lookup::Found(job) => Ok(job),
         Lookup::Expired => Err(ApiError::Gone(format!(
             "job {id} and its results were removed when their time to live ended"
         ))),
         Lookup::Missing => Err(ApiError::NotFound(format!("no job {id}"))),
     }
+}
+
+async fn find(state: &AppState, id: &str) -> Result<JobInfo, ApiError> {
+    let lookup = match Uuid::parse_str(id) {
+        Ok(uuid) => state.backend.lookup(uuid).await.map_err(stored)?,
+        Err(_) => Lookup::Missing,
+    };
+    find_error(id, lookup)
 }
 
 /// The Idempotency-Key header, if any, with a hash of the request it came with.
@@ -161,28 +171,29 @@ pub async fn create(
         JobRequest::Sweep(_) => "sweep",
         JobRequest::MonteCarlo(_) => "monte_carlo",
     };
-    let (limits, max_runs, jobs) = (state.limits, state.config.max_runs_per_job, Arc::clone(&state.jobs));
-    // Expanding, validating and writing the job to the store are blocking work.
-    let (job, created) = tokio::task::spawn_blocking(move || {
-        let runs = sweep::expand(&request, &limits, max_runs).map_err(ApiError::Invalid)?;
-        let submission = Submission { kind: kind.into(), request: Some(request), idempotency };
-        jobs.submit_with(submission, runs).map_err(|refused| match refused {
-            Refused::QueueFull => ApiError::Unavailable {
-                detail: "the job queue cannot take this many runs now; retry later or submit fewer".into(),
-                retry_after: Some(5),
-            },
-            Refused::KeyReused(id) => ApiError::Invalid(vec![crate::spec::Problem::new(
-                "",
-                format!("this Idempotency-Key was used for job {id} with a different request"),
-            )]),
-            Refused::Store(e) => ApiError::Internal(format!("the job could not be stored: {e}")),
-        })
-    })
-    .await
-    .map_err(|e| ApiError::Internal(format!("submitting the job failed: {e}")))??;
+    let (limits, max_runs) = (state.limits, state.config.max_runs_per_job);
+    // Expanding and validating every run is blocking work.
+    let runs =
+        tokio::task::spawn_blocking(move || sweep::expand(&request, &limits, max_runs).map(|r| (r, request)))
+            .await
+            .map_err(|e| ApiError::Internal(format!("expanding the job failed: {e}")))?
+            .map_err(ApiError::Invalid);
+    let (runs, request) = runs?;
+    let submission = Submission { kind: kind.into(), request: Some(request), idempotency };
+    let (job, created) = state.backend.submit(submission, runs).await.map_err(|refused| match refused {
+        Refused::QueueFull => ApiError::Unavailable {
+            detail: "the job queue cannot take this many runs now; retry later or submit fewer".into(),
+            retry_after: Some(5),
+        },
+        Refused::KeyReused(id) => ApiError::Invalid(vec![crate::spec::Problem::new(
+            "",
+            format!("this Idempotency-Key was used for job {id} with a different request"),
+        )]),
+        Refused::Store(e) => ApiError::Internal(format!("the job could not be stored: {e}")),
+    })?;
     let status = if created { StatusCode::ACCEPTED } else { StatusCode::OK };
-    let mut response = (status, Json(brief(&job))).into_response();
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
+    let mut response = (status, Json(brief(job))).into_response();
     response.headers_mut().insert(header::LOCATION, location);
     if !created {
         response.headers_mut().insert("idempotent-replayed", HeaderValue::from_static("true"));
@@ -202,10 +213,13 @@ pub async fn create(
     ),
     security((), ("bearer" = []))
 )]
-pub async fn list(State(state): State<AppState>, Query(page): Query<Page>) -> Json<JobList> {
+pub async fn list(
+    State(state): State<AppState>,
+    Query(page): Query<Page>,
+) -> Result<Json<JobList>, ApiError> {
     let (offset, limit) = (page.offset.unwrap_or(0), page.limit.unwrap_or(100).min(1000));
-    let (jobs, total) = state.jobs.list(offset, limit);
-    Json(JobList { items: jobs.iter().map(|j| brief(j)).collect(), total, offset, limit })
+    let (jobs, total) = state.backend.list(offset, limit).await.map_err(stored)?;
+    Ok(Json(JobList { items: jobs.into_iter().map(brief).collect(), total, offset, limit }))
 }
 
 /// A job's state, progress, per-run metrics and summary.
@@ -227,18 +241,11 @@ pub async fn get(
     Path(id): Path<String>,
     Query(page): Query<Page>,
 ) -> Result<Json<JobView>, ApiError> {
-    let job = find(&state, &id)?;
+    let job = find(&state, &id).await?;
     let offset = page.offset.unwrap_or(0);
     let limit = page.limit.unwrap_or(10_000);
-    let view = tokio::task::spawn_blocking(move || JobView {
-        brief: brief(&job),
-        runs_offset: offset,
-        runs: job.rows(offset, limit),
-        summary: job.summary(),
-    })
-    .await
-    .map_err(|e| ApiError::Internal(format!("building the job view failed: {e}")))?;
-    Ok(Json(view))
+    let (runs, summary) = state.backend.table(job.id, offset, limit).await.map_err(stored)?;
+    Ok(Json(JobView { brief: brief(job), runs_offset: offset, runs, summary }))
 }
 
 /// Cancel a job: queued runs are skipped, running ones stop within a few hundred steps.
@@ -257,11 +264,14 @@ pub async fn get(
     security((), ("bearer" = []))
 )]
 pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    let job = find(&state, &id)?;
-    if !job.cancel() {
-        return Err(ApiError::Conflict(format!("job {id} has already ended ({:?})", job.state())));
+    let job = find(&state, &id).await?;
+    match state.backend.cancel(job.id).await.map_err(stored)? {
+        Some(cancelled) => Ok((StatusCode::ACCEPTED, Json(brief(cancelled))).into_response()),
+        None => {
+            let now = find(&state, &id).await?;
+            Err(ApiError::Conflict(format!("job {id} has already ended ({:?})", now.progress.state)))
+        }
     }
-    Ok((StatusCode::ACCEPTED, Json(brief(&job))).into_response())
 }
 
 /// One run's full result with its series (JSON, or CSV with `Accept: text/csv`).
@@ -286,10 +296,11 @@ pub async fn run_result(
     Path((id, index)): Path<(String, String)>,
     representation: Representation,
 ) -> Result<Response, ApiError> {
-    let job = find(&state, &id)?;
-    let missing = || ApiError::NotFound(format!("job {id} has no run {index} (it has {})", job.total()));
+    let job = find(&state, &id).await?;
+    let total = job.progress.total;
+    let missing = || ApiError::NotFound(format!("job {id} has no run {index} (it has {total})"));
     let i: usize = index.parse().map_err(|_| missing())?;
-    match job.result(i).ok_or_else(missing)? {
+    match state.backend.result(job.id, i).await.map_err(stored)?.ok_or_else(missing)? {
         Ok(result) => encode(result, representation).await,
         Err(state) => Err(ApiError::Conflict(format!("run {i} has no result: it is {}", state.as_str()))),
     }
@@ -317,17 +328,13 @@ pub async fn events(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
-    let job = find(&state, &id)?;
-    // Yields the current progress, then each change, and ends after the final state.
-    let stream =
-        futures_util::stream::unfold((job.subscribe(), true, false), |(mut rx, first, done)| async move {
-            if done || (!first && rx.changed().await.is_err()) {
-                return None;
-            }
-            let p = *rx.borrow_and_update();
+    let job = find(&state, &id).await?;
+    let stream = state
+        .backend
+        .progress(job.id)
+        .map(|p| {
             let name = if p.state.is_final() { final_name(p.state) } else { "progress" };
-            let event = Event::default().event(name).json_data(p).expect("progress serialises");
-            Some((Ok(event), (rx, false, p.state.is_final())))
+            Ok(Event::default().event(name).json_data(p).expect("progress serialises"))
         })
         .take_until(state.shutdown_signal());
     Ok(Sse::new(stream).keep_alive(KeepAlive::default()))

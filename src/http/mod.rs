@@ -39,15 +39,18 @@ pub use config::ServeConfig;
 use error::ApiError;
 use metrics::HttpMetrics;
 
-use crate::jobs::{Durability, JobManager};
+use crate::cluster::Cluster;
+use crate::jobs::{Backend, Durability, JobManager};
 use crate::spec::Limits;
 
 /// Shared state of one service instance.
 pub struct Inner {
     /// The configuration it was started with.
     pub config: ServeConfig,
-    /// Jobs and the worker pool.
+    /// The worker pool (synchronous runs; local jobs, or shared runs this node claims).
     pub jobs: Arc<JobManager>,
+    /// Where jobs live: here, or in the shared PostgreSQL queue.
+    pub backend: Backend,
     /// Validation limits derived from the configuration.
     pub limits: Limits,
     metrics: HttpMetrics,
@@ -76,11 +79,7 @@ impl AppState {
     /// Builds the pool and the registries for `config`, opening (and
     /// recovering from) the job database unless `in_memory`.
     pub fn open(config: ServeConfig) -> Result<Self, crate::store::StoreError> {
-        let limits = Limits {
-            max_steps: config.max_steps,
-            max_recorded_samples: config.max_recorded_samples,
-            ..Limits::default()
-        };
+        let limits = Self::limits(&config);
         let (workers, sync, queued) = (config.worker_count(), config.max_queued_sync, config.max_queued_runs);
         let jobs = Arc::new(if config.in_memory {
             JobManager::new(workers, sync, queued, limits)
@@ -90,16 +89,45 @@ impl AppState {
                 Durability { store, ttl_s: config.result_ttl_s, max_runs: config.max_runs_per_job };
             JobManager::durable(workers, sync, queued, limits, durability)?
         });
+        let backend = Backend::Local(Arc::clone(&jobs));
+        Ok(Self::assemble(config, jobs, backend))
+    }
+
+    /// Builds the pool and the registries for `config`, with jobs in the shared queue.
+    pub fn shared(config: ServeConfig, cluster: Cluster) -> Self {
+        let limits = Self::limits(&config);
+        // Shared runs this node claims are bounded by its claims, not by the local queue.
+        let jobs = Arc::new(JobManager::new(config.worker_count(), config.max_queued_sync, 0, limits));
+        let backend = Backend::Shared {
+            cluster,
+            limits,
+            ttl_s: config.result_ttl_s,
+            max_queued: config.max_queued_runs,
+        };
+        Self::assemble(config, jobs, backend)
+    }
+
+    fn limits(config: &ServeConfig) -> Limits {
+        Limits {
+            max_steps: config.max_steps,
+            max_recorded_samples: config.max_recorded_samples,
+            ..Limits::default()
+        }
+    }
+
+    fn assemble(config: ServeConfig, jobs: Arc<JobManager>, backend: Backend) -> Self {
         let metrics = HttpMetrics::new(Arc::clone(&jobs));
         let (shutdown, _) = watch::channel(false);
-        Ok(Self(Arc::new(Inner {
+        let limits = Self::limits(&config);
+        Self(Arc::new(Inner {
             config,
             jobs,
+            backend,
             limits,
             metrics,
             draining: AtomicBool::new(false),
             shutdown,
-        })))
+        }))
     }
 
     /// True once shutdown has begun.
@@ -280,7 +308,24 @@ pub async fn serve_on(
         tracing::info!("shutting down: draining");
         drain.begin_shutdown();
     };
+    let worker = match (&state.backend, state.config.api_only) {
+        (Backend::Shared { cluster, .. }, false) => {
+            let config = state.config.claims.worker(state.config.grace_period_s);
+            let work = crate::cluster::worker::work(
+                cluster.clone(),
+                Arc::clone(&state.jobs),
+                config,
+                state.shutdown_signal(),
+            );
+            Some(tokio::spawn(work))
+        }
+        _ => None,
+    };
     axum::serve(listener, app(state.clone())).with_graceful_shutdown(graceful).await?;
+    if let Some(worker) = worker {
+        // It finishes or releases the shared runs it holds within the grace period.
+        let _ = worker.await;
+    }
     // Durable jobs keep their unstarted runs queued for the next start.
     state.jobs.drain();
     let grace = Duration::from_secs_f64(state.config.grace_period_s);
@@ -299,11 +344,19 @@ pub async fn serve_on(
 pub async fn serve(config: ServeConfig) -> std::io::Result<()> {
     let listener = tokio::net::TcpListener::bind(config.listen).await?;
     tracing::info!(address = %listener.local_addr()?, workers = config.worker_count(), "torquelab listening");
-    let state = AppState::open(config).map_err(std::io::Error::other)?;
+    let state = match &config.database_url {
+        Some(url) => {
+            let connections = config.worker_count() as u32 + 8;
+            let cluster = Cluster::connect(url, connections).await.map_err(std::io::Error::other)?;
+            AppState::shared(config, cluster)
+        }
+        None => AppState::open(config).map_err(std::io::Error::other)?,
+    };
     serve_on(listener, state, termination()).await
 }
 
-async fn termination() {
+/// Resolves on SIGTERM or Ctrl-C.
+pub async fn termination() {
     let ctrl_c = tokio::signal::ctrl_c();
     #[cfg(unix)]
     {

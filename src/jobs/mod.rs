@@ -1,9 +1,11 @@
 //! Jobs: many runs of one request executed on the [`pool::Pool`], with their
 //! state and progress in memory and, with a [`Store`], everything written
 //! through to SQLite and reloaded at start (queued and interrupted runs run
-//! again, finished results keep their ids). No HTTP here; the service maps
-//! these types to responses.
+//! again, finished results keep their ids). [`Backend`] puts these and the
+//! shared PostgreSQL queue ([`crate::cluster`]) behind one interface. No HTTP
+//! here; the service maps these types to responses.
 
+mod backend;
 pub mod pool;
 mod summary;
 
@@ -21,6 +23,7 @@ use crate::sim::{self, Metrics, Observer, Prepared, RunStatus, SimulationResult}
 use crate::spec::Limits;
 use crate::store::{self, NewJob, Store, StoreError, StoredJob};
 use crate::sweep::{JobRequest, ParameterValue, PlannedRun};
+pub use backend::{Backend, RunResult};
 use pool::{Pool, Priority, QueueFull, Task};
 pub use summary::{MetricSummary, Summary};
 
@@ -144,6 +147,19 @@ pub struct RunRow {
     pub metrics: Option<Metrics>,
 }
 
+/// What a job list shows of a job, from either backend.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobInfo {
+    /// Identifier.
+    pub id: Uuid,
+    /// batch, sweep or monte_carlo.
+    pub kind: String,
+    /// Submission time, seconds since the Unix epoch.
+    pub created_at: f64,
+    /// State and runs done.
+    pub progress: Progress,
+}
+
 /// A job.
 #[derive(Debug)]
 pub struct Job {
@@ -191,6 +207,19 @@ impl Job {
             JobState::Running
         } else {
             JobState::Queued
+        }
+    }
+
+    /// Identifier, kind, time and progress.
+    pub fn info(&self) -> JobInfo {
+        JobInfo {
+            id: self.id,
+            kind: self.kind.clone(),
+            created_at: self
+                .created_at
+                .duration_since(SystemTime::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+            progress: self.progress(),
         }
     }
 
@@ -348,9 +377,9 @@ pub struct Submission {
 }
 
 /// What looking a job up found.
-pub enum Lookup {
+pub enum Lookup<T = Arc<Job>> {
     /// The job.
-    Found(Arc<Job>),
+    Found(T),
     /// It existed and was removed when its time to live ended.
     Expired,
     /// No such job.
@@ -596,6 +625,27 @@ impl JobManager {
         Ok((cancel, rx))
     }
 
+    /// Runs a job run claimed from a shared queue with batch priority, whatever
+    /// the queue's length (the claimer bounds it), then `finish` with its
+    /// outcome on the same worker. `stop` stops it (cancellation, lost lease, shutdown).
+    pub fn run_claimed(
+        &self,
+        spec: crate::spec::SimulationSpec,
+        limits: Limits,
+        stop: Arc<AtomicBool>,
+        finish: impl FnOnce(Result<SimulationResult, String>) + Send + 'static,
+    ) {
+        let stats = Arc::clone(&self.stats);
+        let task: Task = Box::new(move || {
+            let outcome = simulate(&spec, &limits, &mut CancelFlag(&stop, &NEVER));
+            if let Ok(result) = &outcome {
+                stats.record(result);
+            }
+            finish(outcome);
+        });
+        self.pool.resubmit(Priority::Batch, vec![task]);
+    }
+
     /// Queues every run of a validated job; all or nothing.
     pub fn submit(&self, kind: &str, runs: Vec<PlannedRun>) -> Result<Arc<Job>, Refused> {
         self.submit_with(Submission { kind: kind.into(), ..Submission::default() }, runs).map(|(job, _)| job)
@@ -781,6 +831,22 @@ fn persist(job: &Job, index: usize, slot: Slot) -> Slot {
     }
 }
 
+/// Validates, builds and runs one job run; a refused spec or a panic is the
+/// failure's message (a job run was validated at submission, so either is a bug).
+pub fn simulate(
+    spec: &crate::spec::SimulationSpec,
+    limits: &Limits,
+    observer: &mut dyn Observer,
+) -> Result<SimulationResult, String> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        sim::prepare(spec, limits).map(|p| sim::run(p, observer))
+    })) {
+        Ok(Ok(result)) => Ok(result),
+        Ok(Err(problems)) => Err(format!("the spec was refused: {problems:?}")),
+        Err(_) => Err("the simulation panicked (a bug: please report the spec)".into()),
+    }
+}
+
 fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats, shutdown: &Shutdown) {
     let slot = &job.runs[run.index].slot;
     if shutdown.draining.load(Ordering::Acquire) && !job.cancelled.load(Ordering::Acquire) {
@@ -794,11 +860,8 @@ fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats, shutdown:
         if !job.started.swap(true, Ordering::AcqRel) {
             job.publish();
         }
-        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            sim::prepare(&run.spec, limits)
-                .map(|p| sim::run(p, &mut CancelFlag(&job.cancelled, &shutdown.interrupting)))
-        }));
-        let interrupted = matches!(&outcome, Ok(Ok(r)) if r.status == RunStatus::Cancelled)
+        let outcome = simulate(&run.spec, limits, &mut CancelFlag(&job.cancelled, &shutdown.interrupting));
+        let interrupted = matches!(&outcome, Ok(r) if r.status == RunStatus::Cancelled)
             && shutdown.interrupting.load(Ordering::Acquire)
             && !job.cancelled.load(Ordering::Acquire);
         if interrupted {
@@ -806,7 +869,7 @@ fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats, shutdown:
             return;
         }
         let finished = match outcome {
-            Ok(Ok(result)) => {
+            Ok(result) => {
                 stats.record(&result);
                 Slot::Finished(Box::new(Outcome {
                     status: result.status,
@@ -815,8 +878,7 @@ fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats, shutdown:
                     result: Some(Arc::new(result)),
                 }))
             }
-            Ok(Err(problems)) => Slot::Failed(format!("the spec was refused: {problems:?}")),
-            Err(_) => Slot::Failed("the simulation panicked (a bug: please report the spec)".into()),
+            Err(message) => Slot::Failed(message),
         };
         if matches!(finished, Slot::Failed(_)) {
             job.failed.store(true, Ordering::Release);

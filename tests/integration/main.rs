@@ -2,6 +2,7 @@
 
 mod allocations;
 mod cli;
+mod cluster;
 mod common;
 mod controllers;
 mod convergence;
@@ -11,6 +12,7 @@ mod library;
 mod openapi;
 mod paper;
 mod physics;
+mod postgres;
 mod serial;
 mod service;
 mod validation;

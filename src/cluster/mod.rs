@@ -1,0 +1,544 @@
+//! Jobs shared by many nodes through PostgreSQL (sqlx): any number of API
+//! nodes (`torquelab serve --database-url`) write jobs and read their state,
+//! and any number of workers (`torquelab worker`, or API nodes that also run
+//! jobs) claim runs from one queue.
+//!
+//! - Claiming takes the oldest queued runs in chunks with `FOR UPDATE SKIP
+//!   LOCKED`, so that concurrent workers never take the same run, and gives the
+//!   claimer a lease it renews ([`worker`]). A run whose lease ran out (its
+//!   worker crashed or lost the database) is claimable again.
+//! - A result is written only while its run is unfinished, in the same
+//!   statement that counts it done: each run's result is written exactly once,
+//!   whoever finishes it first.
+//! - Job state lives in the database only, so every node answers the same.
+//!
+//! Times are the database's clock (seconds since the epoch). Schema changes are
+//! versioned migrations in `migrations/postgres/` (sqlx's migrator, which takes
+//! an advisory lock so that nodes starting together migrate once).
+
+pub mod worker;
+
+use std::time::Duration;
+
+use sqlx::migrate::{Migration, MigrationType, Migrator};
+use sqlx::postgres::{PgPool, PgPoolOptions};
+use sqlx::{Row, SqlSafeStr};
+use uuid::Uuid;
+
+use crate::jobs::{JobInfo, JobState, Lookup, Progress, Refused, RunRow, RunState, Submission, Summary};
+use crate::sim::{Metrics, RunStatus, SimulationResult};
+use crate::spec::{Limits, SimulationSpec};
+use crate::store::{self, StoreError};
+use crate::sweep::PlannedRun;
+
+/// A query of the columns [`job_info`] reads, then `$rest`.
+macro_rules! job_query {
+    ($rest:literal) => {
+        concat!("SELECT id, kind, created_at, total, done, failed, started, cancelled FROM jobs ", $rest)
+    };
+}
+
+/// The schema's migrations, oldest first. Append; never edit a released one.
+const MIGRATIONS: &[(&str, &str)] = &[("jobs", include_str!("../../migrations/postgres/0001_jobs.sql"))];
+
+/// Runs inserted per statement when a job is submitted.
+const INSERT_CHUNK: usize = 1000;
+
+/// The message of a run skipped by cancellation.
+pub const SKIPPED: &str = "cancelled before it started";
+
+fn err(what: &'static str) -> impl Fn(sqlx::Error) -> StoreError {
+    move |e| StoreError::new(format!("{what}: {e}"))
+}
+
+/// A connection pool on the shared database.
+#[derive(Debug, Clone)]
+pub struct Cluster {
+    db: PgPool,
+}
+
+/// A run claimed by a worker.
+#[derive(Debug, Clone)]
+pub struct Claimed {
+    /// Its job.
+    pub job: Uuid,
+    /// Its index in the job.
+    pub index: usize,
+    /// What to do with it.
+    pub work: Work,
+    /// The limits of the node that accepted the job.
+    pub limits: Limits,
+}
+
+/// What a claimed run asks of its worker.
+#[derive(Debug, Clone)]
+pub enum Work {
+    /// Simulate this spec.
+    Run(Box<SimulationSpec>),
+    /// Record it as skipped: its job was cancelled.
+    Skip,
+    /// Record it as failed: its stored spec does not parse (the message says why).
+    Broken(String),
+}
+
+/// How a claimed run ended, as written.
+#[derive(Debug, Clone)]
+pub struct Finished<'a> {
+    /// completed, diverged, cancelled or failed.
+    pub state: RunState,
+    /// The result's message, or why it failed.
+    pub message: &'a str,
+    /// Metrics as JSON, when it has a result.
+    pub metrics: Option<String>,
+    /// The encoded result ([`store::encode_result`]).
+    pub result: Option<Vec<u8>>,
+}
+
+impl Cluster {
+    /// Connects to `url` with at most `connections` connections and applies
+    /// the migrations the database has not seen.
+    pub async fn connect(url: &str, connections: u32) -> Result<Self, StoreError> {
+        let db = PgPoolOptions::new()
+            .max_connections(connections.max(2))
+            .acquire_timeout(Duration::from_secs(30))
+            .connect(url)
+            .await
+            .map_err(err("connecting to PostgreSQL"))?;
+        let migrations = MIGRATIONS
+            .iter()
+            .enumerate()
+            .map(|(i, (name, sql))| {
+                Migration::new(i as i64 + 1, (*name).into(), MigrationType::Simple, sql.into_sql_str(), false)
+            })
+            .collect();
+        Migrator::with_migrations(migrations)
+            .run(&db)
+            .await
+            .map_err(|e| StoreError::new(format!("migrating the PostgreSQL schema: {e}")))?;
+        Ok(Self { db })
+    }
+
+    /// True when the database answers.
+    pub async fn ping(&self) -> bool {
+        sqlx::query("SELECT 1").execute(&self.db).await.is_ok()
+    }
+
+    /// Writes a job and its queued runs in one transaction, or returns the job an
+    /// earlier submission with the same Idempotency-Key created (and false).
+    pub async fn submit(
+        &self,
+        submission: &Submission,
+        runs: &[PlannedRun],
+        limits: &Limits,
+        ttl_s: Option<f64>,
+        max_queued: usize,
+    ) -> Result<(JobInfo, bool), Refused> {
+        let store_err = |e: StoreError| Refused::Store(e.to_string());
+        if let Some(earlier) = self.by_key(submission).await.map_err(store_err)? {
+            return earlier;
+        }
+        let mut tx = self.db.begin().await.map_err(err("starting a transaction")).map_err(store_err)?;
+        let queued: i64 = sqlx::query_scalar("SELECT count(*) FROM runs WHERE state = 'queued'")
+            .fetch_one(&mut *tx)
+            .await
+            .map_err(err("counting queued runs"))
+            .map_err(store_err)?;
+        if queued as usize + runs.len() > max_queued {
+            return Err(Refused::QueueFull);
+        }
+        let id = Uuid::new_v4();
+        let (key, hash) = submission.idempotency.clone().unzip();
+        let request = serde_json::to_string(&submission.request).expect("requests serialise");
+        let inserted = sqlx::query(
+            "INSERT INTO jobs (id, kind, created_at, request, total, max_steps, max_rules, max_samples, ttl_s, \
+             idempotency_key, request_hash) \
+             VALUES ($1, $2, extract(epoch FROM now()), $3, $4, $5, $6, $7, $8, $9, $10) \
+             ON CONFLICT (idempotency_key) DO NOTHING RETURNING seq",
+        )
+        .bind(id.to_string())
+        .bind(&submission.kind)
+        .bind(request)
+        .bind(runs.len() as i32)
+        .bind(limits.max_steps as i64)
+        .bind(limits.max_rules as i64)
+        .bind(limits.max_recorded_samples as i64)
+        .bind(ttl_s)
+        .bind(key)
+        .bind(hash)
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(err("inserting the job"))
+        .map_err(store_err)?;
+        let Some(row) = inserted else {
+            // Another node took the key between the lookup and the insert.
+            drop(tx);
+            return match self.by_key(submission).await.map_err(store_err)? {
+                Some(earlier) => earlier,
+                None => Err(Refused::Store("the Idempotency-Key's job vanished".into())),
+            };
+        };
+        let seq: i64 = row.get(0);
+        for chunk in runs.chunks(INSERT_CHUNK) {
+            let indices: Vec<i32> = chunk.iter().map(|r| r.index as i32).collect();
+            let parameters: Vec<String> = chunk
+                .iter()
+                .map(|r| serde_json::to_string(&r.parameters).expect("parameters serialise"))
+                .collect();
+            let specs: Vec<String> =
+                chunk.iter().map(|r| serde_json::to_string(&r.spec).expect("specs serialise")).collect();
+            sqlx::query(
+                "INSERT INTO runs (job_id, job_seq, idx, parameters, spec) \
+                 SELECT $1, $2, * FROM UNNEST($3::int4[], $4::text[], $5::text[])",
+            )
+            .bind(id.to_string())
+            .bind(seq)
+            .bind(indices)
+            .bind(parameters)
+            .bind(specs)
+            .execute(&mut *tx)
+            .await
+            .map_err(err("inserting runs"))
+            .map_err(store_err)?;
+        }
+        tx.commit().await.map_err(err("committing the job")).map_err(store_err)?;
+        let info = self.info(id).await.map_err(store_err)?;
+        Ok((info.ok_or_else(|| Refused::Store("the job vanished after its insert".into()))?, true))
+    }
+
+    /// The job an earlier submission with this Idempotency-Key created, if any:
+    /// Ok when the request is the same, refused otherwise.
+    async fn by_key(
+        &self,
+        submission: &Submission,
+    ) -> Result<Option<Result<(JobInfo, bool), Refused>>, StoreError> {
+        let Some((key, hash)) = &submission.idempotency else { return Ok(None) };
+        let row = sqlx::query("SELECT id, request_hash FROM jobs WHERE idempotency_key = $1")
+            .bind(key)
+            .fetch_optional(&self.db)
+            .await
+            .map_err(err("looking up the Idempotency-Key"))?;
+        let Some(row) = row else { return Ok(None) };
+        let id = parse_id(row.get(0))?;
+        if row.get::<Option<String>, _>(1).as_ref() != Some(hash) {
+            return Ok(Some(Err(Refused::KeyReused(id))));
+        }
+        Ok(self.info(id).await?.map(|info| Ok((info, false))))
+    }
+
+    /// Removes the jobs whose time to live has ended, remembering their ids.
+    pub async fn expire(&self) -> Result<(), StoreError> {
+        sqlx::query(
+            "WITH gone AS (DELETE FROM jobs WHERE expires_at <= extract(epoch FROM now()) RETURNING id) \
+             INSERT INTO expired_jobs (id, expired_at) SELECT id, extract(epoch FROM now()) FROM gone \
+             ON CONFLICT DO NOTHING",
+        )
+        .execute(&self.db)
+        .await
+        .map_err(err("expiring jobs"))?;
+        Ok(())
+    }
+
+    /// The job with this id, or whether it expired.
+    pub async fn lookup(&self, id: Uuid) -> Result<Lookup<JobInfo>, StoreError> {
+        self.expire().await?;
+        if let Some(info) = self.info(id).await? {
+            return Ok(Lookup::Found(info));
+        }
+        let expired = sqlx::query("SELECT 1 FROM expired_jobs WHERE id = $1")
+            .bind(id.to_string())
+            .fetch_optional(&self.db)
+            .await
+            .map_err(err("looking up expired jobs"))?;
+        Ok(if expired.is_some() { Lookup::Expired } else { Lookup::Missing })
+    }
+
+    async fn info(&self, id: Uuid) -> Result<Option<JobInfo>, StoreError> {
+        let row = sqlx::query(job_query!("WHERE id = $1"))
+            .bind(id.to_string())
+            .fetch_optional(&self.db)
+            .await
+            .map_err(err("reading a job"))?;
+        row.map(|r| job_info(&r)).transpose()
+    }
+
+    /// Jobs newest first, `offset..offset + limit`, and the total count.
+    pub async fn list(&self, offset: usize, limit: usize) -> Result<(Vec<JobInfo>, usize), StoreError> {
+        self.expire().await?;
+        let rows = sqlx::query(job_query!("ORDER BY seq DESC OFFSET $1 LIMIT $2"))
+            .bind(offset as i64)
+            .bind(limit as i64)
+            .fetch_all(&self.db)
+            .await
+            .map_err(err("listing jobs"))?;
+        let total: i64 = sqlx::query_scalar("SELECT count(*) FROM jobs")
+            .fetch_one(&self.db)
+            .await
+            .map_err(err("counting jobs"))?;
+        Ok((rows.iter().map(job_info).collect::<Result<_, _>>()?, total as usize))
+    }
+
+    /// The run table of a job, `offset..offset + limit`.
+    pub async fn rows(&self, id: Uuid, offset: usize, limit: usize) -> Result<Vec<RunRow>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT idx, parameters, state, message, metrics FROM runs \
+             WHERE job_id = $1 AND idx >= $2 ORDER BY idx LIMIT $3",
+        )
+        .bind(id.to_string())
+        .bind(offset as i32)
+        .bind(limit.min(i32::MAX as usize) as i64)
+        .fetch_all(&self.db)
+        .await
+        .map_err(err("reading runs"))?;
+        rows.iter()
+            .map(|r| {
+                let state = parse_state(r.get(2))?;
+                let metrics: Option<String> = r.get(4);
+                let message: Option<String> = r.get(3);
+                Ok(RunRow {
+                    index: r.get::<i32, _>(0) as usize,
+                    parameters: parse_json(r.get(1), "run parameters")?,
+                    state,
+                    message,
+                    metrics: metrics.map(|m| parse_json(&m, "run metrics")).transpose()?,
+                })
+            })
+            .collect()
+    }
+
+    /// Statistics over a job's finished runs.
+    pub async fn summary(&self, id: Uuid) -> Result<Summary, StoreError> {
+        let rows = sqlx::query(
+            "SELECT idx, state, metrics FROM runs WHERE job_id = $1 AND metrics IS NOT NULL ORDER BY idx",
+        )
+        .bind(id.to_string())
+        .fetch_all(&self.db)
+        .await
+        .map_err(err("reading run metrics"))?;
+        let finished = rows
+            .iter()
+            .map(|r| {
+                let status = match parse_state(r.get(1))? {
+                    RunState::Diverged => RunStatus::Diverged,
+                    RunState::Cancelled => RunStatus::Cancelled,
+                    _ => RunStatus::Completed,
+                };
+                let metrics: Metrics = parse_json(r.get(2), "run metrics")?;
+                Ok((r.get::<i32, _>(0) as usize, status, metrics))
+            })
+            .collect::<Result<Vec<_>, StoreError>>()?;
+        Ok(Summary::of(&finished))
+    }
+
+    /// The full result of a run: None when the job has no such run, the run's
+    /// state when it has no result.
+    pub async fn result(
+        &self,
+        id: Uuid,
+        index: usize,
+    ) -> Result<Option<Result<SimulationResult, RunState>>, StoreError> {
+        let Ok(index) = i32::try_from(index) else { return Ok(None) };
+        let row = sqlx::query("SELECT state, result FROM runs WHERE job_id = $1 AND idx = $2")
+            .bind(id.to_string())
+            .bind(index)
+            .fetch_optional(&self.db)
+            .await
+            .map_err(err("reading a result"))?;
+        let Some(row) = row else { return Ok(None) };
+        let state = parse_state(row.get(0))?;
+        Ok(Some(match row.get::<Option<Vec<u8>>, _>(1) {
+            Some(blob) => Ok(store::decode_result(&blob)?),
+            None => Err(state),
+        }))
+    }
+
+    /// Cancels a job: its queued runs are skipped at once, and the workers
+    /// running the others stop them at their next lease renewal. Returns the
+    /// job as it is after that, or None when it had already ended.
+    pub async fn cancel(&self, id: Uuid) -> Result<Option<JobInfo>, StoreError> {
+        let mut tx = self.db.begin().await.map_err(err("starting a transaction"))?;
+        let marked = sqlx::query(
+            "UPDATE jobs SET cancelled = TRUE WHERE id = $1 AND NOT cancelled AND done < total RETURNING id",
+        )
+        .bind(id.to_string())
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(err("cancelling the job"))?;
+        if marked.is_none() {
+            return Ok(None);
+        }
+        sqlx::query(
+            "WITH skipped AS (UPDATE runs SET state = 'cancelled', message = $2 \
+                              WHERE job_id = $1 AND state = 'queued' RETURNING 1), \
+                  n AS (SELECT count(*)::int AS n FROM skipped) \
+             UPDATE jobs SET done = done + n.n, \
+                 finished_at = CASE WHEN done + n.n = total THEN extract(epoch FROM now()) END, \
+                 expires_at = CASE WHEN done + n.n = total THEN extract(epoch FROM now()) + ttl_s END \
+             FROM n WHERE id = $1",
+        )
+        .bind(id.to_string())
+        .bind(SKIPPED)
+        .execute(&mut *tx)
+        .await
+        .map_err(err("skipping queued runs"))?;
+        tx.commit().await.map_err(err("committing the cancellation"))?;
+        self.info(id).await
+    }
+
+    /// Claims up to `count` runs for `worker`, oldest job first, with a lease of
+    /// `lease_s` seconds: queued runs, and running runs whose lease ran out.
+    pub async fn claim(&self, worker: &str, count: usize, lease_s: f64) -> Result<Vec<Claimed>, StoreError> {
+        let mut tx = self.db.begin().await.map_err(err("starting a transaction"))?;
+        let rows = sqlx::query(
+            "WITH picked AS ( \
+                 SELECT job_id, idx FROM runs \
+                 WHERE state = 'queued' OR (state = 'running' AND lease_expires_at < now()) \
+                 ORDER BY job_seq, idx LIMIT $2 FOR UPDATE SKIP LOCKED) \
+             UPDATE runs r SET state = 'running', lease_owner = $1, attempts = r.attempts + 1, \
+                 lease_expires_at = now() + make_interval(secs => $3) \
+             FROM picked, jobs j \
+             WHERE r.job_id = picked.job_id AND r.idx = picked.idx AND j.id = r.job_id \
+             RETURNING r.job_id, r.idx, r.spec, j.cancelled, j.max_steps, j.max_rules, j.max_samples",
+        )
+        .bind(worker)
+        .bind(count as i64)
+        .bind(lease_s)
+        .fetch_all(&mut *tx)
+        .await
+        .map_err(err("claiming runs"))?;
+        let mut jobs: Vec<String> = rows.iter().map(|r| r.get::<String, _>(0)).collect();
+        jobs.dedup();
+        sqlx::query("UPDATE jobs SET started = TRUE WHERE id = ANY($1) AND NOT started")
+            .bind(&jobs)
+            .execute(&mut *tx)
+            .await
+            .map_err(err("marking jobs started"))?;
+        tx.commit().await.map_err(err("committing the claim"))?;
+        rows.iter()
+            .map(|r| {
+                let work = if r.get::<bool, _>(3) {
+                    Work::Skip
+                } else {
+                    match parse_json(r.get(2), "its stored spec") {
+                        Ok(spec) => Work::Run(Box::new(spec)),
+                        Err(e) => Work::Broken(e.to_string()),
+                    }
+                };
+                Ok(Claimed {
+                    job: parse_id(r.get(0))?,
+                    index: r.get::<i32, _>(1) as usize,
+                    work,
+                    limits: Limits {
+                        max_steps: r.get::<i64, _>(4) as u64,
+                        max_rules: r.get::<i64, _>(5) as usize,
+                        max_recorded_samples: r.get::<i64, _>(6) as u64,
+                    },
+                })
+            })
+            .collect()
+    }
+
+    /// Extends the leases `worker` holds. Returns the runs it still holds, each
+    /// with whether its job was cancelled; a run missing from the answer was
+    /// claimed by another worker after its lease ran out.
+    pub async fn renew(&self, worker: &str, lease_s: f64) -> Result<Vec<(Uuid, usize, bool)>, StoreError> {
+        let rows = sqlx::query(
+            "UPDATE runs r SET lease_expires_at = now() + make_interval(secs => $2) FROM jobs j \
+             WHERE r.lease_owner = $1 AND r.state = 'running' AND j.id = r.job_id \
+             RETURNING r.job_id, r.idx, j.cancelled",
+        )
+        .bind(worker)
+        .bind(lease_s)
+        .fetch_all(&self.db)
+        .await
+        .map_err(err("renewing leases"))?;
+        rows.iter().map(|r| Ok((parse_id(r.get(0))?, r.get::<i32, _>(1) as usize, r.get(2)))).collect()
+    }
+
+    /// Puts a run `worker` holds back in the queue (it was interrupted).
+    pub async fn release(&self, worker: &str, job: Uuid, index: usize) -> Result<(), StoreError> {
+        sqlx::query(
+            "UPDATE runs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL \
+             WHERE job_id = $1 AND idx = $2 AND lease_owner = $3 AND state = 'running'",
+        )
+        .bind(job.to_string())
+        .bind(index as i32)
+        .bind(worker)
+        .execute(&self.db)
+        .await
+        .map_err(err("releasing a run"))?;
+        Ok(())
+    }
+
+    /// Records how a run ended and counts it done, unless it is finished
+    /// already (then nothing is written and the answer is false).
+    pub async fn finish(
+        &self,
+        worker: &str,
+        job: Uuid,
+        index: usize,
+        finished: Finished<'_>,
+    ) -> Result<bool, StoreError> {
+        let written = sqlx::query(
+            "WITH updated AS ( \
+                 UPDATE runs SET state = $3, message = $4, metrics = $5, result = $6, finished_by = $7, \
+                     lease_owner = NULL, lease_expires_at = NULL \
+                 WHERE job_id = $1 AND idx = $2 AND state IN ('queued', 'running') RETURNING job_id) \
+             UPDATE jobs SET done = done + 1, failed = failed + $8, \
+                 finished_at = CASE WHEN done + 1 = total THEN extract(epoch FROM now()) END, \
+                 expires_at = CASE WHEN done + 1 = total THEN extract(epoch FROM now()) + ttl_s END \
+             WHERE id IN (SELECT job_id FROM updated)",
+        )
+        .bind(job.to_string())
+        .bind(index as i32)
+        .bind(finished.state.as_str())
+        .bind(finished.message)
+        .bind(finished.metrics)
+        .bind(finished.result)
+        .bind(worker)
+        .bind(i32::from(finished.state == RunState::Failed))
+        .execute(&self.db)
+        .await
+        .map_err(err("recording a run"))?;
+        Ok(written.rows_affected() == 1)
+    }
+}
+
+fn job_info(r: &sqlx::postgres::PgRow) -> Result<JobInfo, StoreError> {
+    let (total, done, failed): (i32, i32, i32) = (r.get(3), r.get(4), r.get(5));
+    let (started, cancelled): (bool, bool) = (r.get(6), r.get(7));
+    let state = if cancelled {
+        JobState::Cancelled
+    } else if done == total {
+        if failed > 0 { JobState::Failed } else { JobState::Completed }
+    } else if started {
+        JobState::Running
+    } else {
+        JobState::Queued
+    };
+    Ok(JobInfo {
+        id: parse_id(r.get(0))?,
+        kind: r.get(1),
+        created_at: r.get(2),
+        progress: Progress { done: done as usize, total: total as usize, state },
+    })
+}
+
+fn parse_id(id: &str) -> Result<Uuid, StoreError> {
+    Uuid::parse_str(id).map_err(|e| StoreError::new(format!("a stored job id {id:?}: {e}")))
+}
+
+fn parse_json<T: serde::de::DeserializeOwned>(text: &str, what: &str) -> Result<T, StoreError> {
+    serde_json::from_str(text).map_err(|e| StoreError::new(format!("{what}: {e}")))
+}
+
+fn parse_state(state: &str) -> Result<RunState, StoreError> {
+    Ok(match state {
+        "queued" => RunState::Queued,
+        "running" => RunState::Running,
+        "completed" => RunState::Completed,
+        "diverged" => RunState::Diverged,
+        "cancelled" => RunState::Cancelled,
+        "failed" => RunState::Failed,
+        other => return Err(StoreError::new(format!("a stored run state {other:?}"))),
+    })
+}

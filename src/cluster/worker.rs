@@ -1,0 +1,249 @@
+//! A worker of the shared queue: claims runs in chunks, runs them on the
+//! local pool, renews its leases, and writes each result as it finishes.
+//! `torquelab worker` runs one of these alone; `torquelab serve
+//! --database-url` runs one beside the API unless `--api-only`.
+//!
+//! On shutdown it stops claiming, lets the runs it holds finish within the
+//! grace period, then stops the rest and puts them back in the queue. A
+//! worker that dies without that (SIGKILL, a lost machine) leaves leases that
+//! run out; other workers then claim its runs again.
+
+use std::collections::HashMap;
+use std::future::Future;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::time::Duration;
+
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+use uuid::Uuid;
+
+use super::{Claimed, Cluster, Finished, SKIPPED, Work};
+use crate::jobs::{JobManager, RunState};
+use crate::sim::{RunStatus, SimulationResult};
+use crate::store;
+
+/// How a worker claims and holds runs.
+#[derive(Debug, Clone, Copy)]
+pub struct WorkerConfig {
+    /// Lease length, seconds: a run whose worker has not renewed it for this long is claimed again.
+    pub lease_s: f64,
+    /// Runs claimed at a time, beyond one per thread.
+    pub chunk: usize,
+    /// How often an idle worker looks for work, seconds.
+    pub poll_s: f64,
+    /// On shutdown, how long held runs may go on before they are stopped and released, seconds.
+    pub grace_period_s: f64,
+}
+
+/// Why a held run was told to stop.
+const GO: u8 = 0;
+const CANCELLED: u8 = 1;
+const LOST: u8 = 2;
+const SHUTDOWN: u8 = 3;
+
+/// A run this worker holds: its stop flag (read by the simulation) and why it was raised.
+struct Held {
+    stop: Arc<AtomicBool>,
+    why: Arc<AtomicU8>,
+}
+
+impl Held {
+    fn raise(&self, why: u8) {
+        let _ = self.why.compare_exchange(GO, why, Ordering::AcqRel, Ordering::Acquire);
+        self.stop.store(true, Ordering::Release);
+    }
+}
+
+type Key = (Uuid, usize);
+
+/// A name for this worker's leases: host, process and a random part.
+pub fn worker_name() -> String {
+    let host = std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default();
+    let host = if host.is_empty() { "host".to_string() } else { host };
+    format!("{host}:{}:{}", std::process::id(), &Uuid::new_v4().simple().to_string()[..8])
+}
+
+/// Works the queue on `manager`'s pool until `stop` resolves, then shuts down as described above.
+pub async fn work(
+    cluster: Cluster,
+    manager: Arc<JobManager>,
+    config: WorkerConfig,
+    stop: impl Future<Output = ()>,
+) {
+    let me = worker_name();
+    let threads = manager.workers();
+    let capacity = threads + config.chunk.max(1);
+    let lease = config.lease_s;
+    tracing::info!(worker = %me, threads, capacity, lease_s = lease, "working the shared queue");
+    let (done_tx, mut done_rx) = mpsc::unbounded_channel::<Key>();
+    let mut held: HashMap<Key, Held> = HashMap::new();
+    let mut renew = tokio::time::interval(Duration::from_secs_f64((lease / 3.0).max(0.05)));
+    let poll = Duration::from_secs_f64(config.poll_s.max(0.01));
+    let mut deadline: Option<Instant> = None;
+    let mut interrupted = false;
+    tokio::pin!(stop);
+    loop {
+        let hungry = deadline.is_none() && held.len() <= threads;
+        let mut starved = false;
+        if hungry {
+            match cluster.claim(&me, capacity - held.len(), lease).await {
+                Ok(claimed) => {
+                    starved = claimed.len() < capacity - held.len();
+                    for c in claimed {
+                        let key = (c.job, c.index);
+                        if let Some(h) = start(&cluster, &manager, &me, c, done_tx.clone()).await {
+                            held.insert(key, h);
+                        }
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!("claiming runs: {e}");
+                    starved = true;
+                }
+            }
+        }
+        if deadline.is_some() && held.is_empty() {
+            break;
+        }
+        let grace_over = async move {
+            match deadline {
+                Some(at) if !interrupted => tokio::time::sleep_until(at).await,
+                _ => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            Some(key) = done_rx.recv() => { held.remove(&key); }
+            _ = renew.tick() => renew_leases(&cluster, &me, lease, &held).await,
+            () = tokio::time::sleep(poll), if hungry && starved => {}
+            () = &mut stop, if deadline.is_none() => {
+                tracing::info!(worker = %me, held = held.len(), "stopping: no more claims");
+                deadline = Some(Instant::now() + Duration::from_secs_f64(config.grace_period_s.max(0.0)));
+            }
+            () = grace_over => {
+                tracing::warn!(worker = %me, held = held.len(), "grace period over: releasing the runs held");
+                interrupted = true;
+                held.values().for_each(|h| h.raise(SHUTDOWN));
+            }
+        }
+    }
+    tracing::info!(worker = %me, "stopped");
+}
+
+/// `torquelab worker`: connects, then works the queue on a pool of `threads`
+/// until `stop` resolves.
+pub async fn run(
+    url: &str,
+    threads: usize,
+    config: WorkerConfig,
+    stop: impl Future<Output = ()>,
+) -> Result<(), store::StoreError> {
+    let cluster = Cluster::connect(url, threads as u32 + 2).await?;
+    let manager = Arc::new(JobManager::new(threads, 0, 0, crate::spec::Limits::default()));
+    work(cluster, manager, config, stop).await;
+    Ok(())
+}
+
+/// Starts a claimed run on the pool (or records it at once when there is
+/// nothing to simulate). Returns its flags while it runs.
+async fn start(
+    cluster: &Cluster,
+    manager: &JobManager,
+    me: &str,
+    claimed: Claimed,
+    done: mpsc::UnboundedSender<Key>,
+) -> Option<Held> {
+    let (job, index) = (claimed.job, claimed.index);
+    let spec = match claimed.work {
+        Work::Run(spec) => spec,
+        Work::Skip => {
+            let skipped =
+                Finished { state: RunState::Cancelled, message: SKIPPED, metrics: None, result: None };
+            log(cluster.finish(me, job, index, skipped).await.map(drop), job, index);
+            return None;
+        }
+        Work::Broken(why) => {
+            let failed = Finished { state: RunState::Failed, message: &why, metrics: None, result: None };
+            log(cluster.finish(me, job, index, failed).await.map(drop), job, index);
+            return None;
+        }
+    };
+    let held = Held { stop: Arc::new(AtomicBool::new(false)), why: Arc::new(AtomicU8::new(GO)) };
+    let (why, cluster, me, runtime) =
+        (Arc::clone(&held.why), cluster.clone(), me.to_string(), tokio::runtime::Handle::current());
+    manager.run_claimed(*spec, claimed.limits, Arc::clone(&held.stop), move |outcome| {
+        let reason = why.load(Ordering::Acquire);
+        let stopped = matches!(&outcome, Ok(r) if r.status == RunStatus::Cancelled);
+        runtime.block_on(async {
+            match (stopped, reason) {
+                // Another worker holds it now; it writes the result.
+                (true, LOST) => {}
+                (true, SHUTDOWN) => log(cluster.release(&me, job, index).await, job, index),
+                _ => record(&cluster, &me, job, index, outcome).await,
+            }
+        });
+        let _ = done.send((job, index));
+    });
+    Some(held)
+}
+
+/// Writes a finished run, retrying for a while when the database is unreachable
+/// (if it stays so, the lease runs out and another worker runs it again).
+async fn record(
+    cluster: &Cluster,
+    me: &str,
+    job: Uuid,
+    index: usize,
+    outcome: Result<SimulationResult, String>,
+) {
+    let (state, message, metrics, result) = match &outcome {
+        Ok(r) => (
+            match r.status {
+                RunStatus::Completed => RunState::Completed,
+                RunStatus::Diverged => RunState::Diverged,
+                RunStatus::Cancelled => RunState::Cancelled,
+            },
+            r.message.as_str(),
+            Some(serde_json::to_string(&r.metrics).expect("metrics serialise")),
+            Some(store::encode_result(r)),
+        ),
+        Err(m) => (RunState::Failed, m.as_str(), None, None),
+    };
+    for attempt in 0..5u32 {
+        let finished = Finished { state, message, metrics: metrics.clone(), result: result.clone() };
+        match cluster.finish(me, job, index, finished).await {
+            Ok(_) => return,
+            Err(e) => {
+                tracing::warn!("job {job} run {index}: writing its result (attempt {}): {e}", attempt + 1);
+                tokio::time::sleep(Duration::from_secs(1 << attempt)).await;
+            }
+        }
+    }
+}
+
+/// Renews the leases held, and stops the runs whose job was cancelled or
+/// whose lease was lost.
+async fn renew_leases(cluster: &Cluster, me: &str, lease_s: f64, held: &HashMap<Key, Held>) {
+    if held.is_empty() {
+        return;
+    }
+    match cluster.renew(me, lease_s).await {
+        Ok(still) => {
+            let still: HashMap<Key, bool> = still.into_iter().map(|(j, i, c)| ((j, i), c)).collect();
+            for (key, h) in held {
+                match still.get(key) {
+                    Some(true) => h.raise(CANCELLED),
+                    Some(false) => {}
+                    None => h.raise(LOST),
+                }
+            }
+        }
+        Err(e) => tracing::warn!("renewing leases: {e}"),
+    }
+}
+
+fn log(outcome: Result<(), store::StoreError>, job: Uuid, index: usize) {
+    if let Err(e) = outcome {
+        tracing::error!("job {job} run {index}: {e}");
+    }
+}

@@ -1,0 +1,269 @@
+//! Many nodes on one PostgreSQL queue (a real server from the Debian
+//! package, started here): API nodes and worker processes share sweeps; a
+//! worker SIGKILLed mid-sweep loses nothing; every node answers the same.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+
+use crate::cli::Server;
+use crate::postgres::Postgres;
+
+const BIN: &str = env!("CARGO_BIN_EXE_torquelab");
+
+/// A `torquelab worker` process.
+struct Worker(Child);
+
+impl Worker {
+    fn start(url: &str, extra: &[&str]) -> Self {
+        let child = Command::new(BIN)
+            .args(["worker", "--database-url", url, "--workers", "1", "--poll-s", "0.05"])
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        Self(child)
+    }
+
+    fn pid(&self) -> u32 {
+        self.0.id()
+    }
+
+    /// SIGKILL, as in a crash.
+    fn kill(mut self) {
+        self.0.kill().unwrap();
+        self.0.wait().unwrap();
+    }
+
+    /// SIGTERM, and the exit status.
+    fn terminate(mut self) -> std::process::ExitStatus {
+        Command::new("kill").args(["-TERM", &self.0.id().to_string()]).status().unwrap();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some(status) = self.0.try_wait().unwrap() {
+                return status;
+            }
+            assert!(Instant::now() < deadline, "worker ignored SIGTERM");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn sweep(runs: usize, t_end: f64) -> Value {
+    json!({
+        "kind": "sweep",
+        "base": {"disturbances": [{"type": "paper"}], "simulation": {"t_end": t_end}, "record": {"every": 20}},
+        "parameters": [{"pointer": "/controller/gamma/0", "values": {"type": "linspace", "start": 1, "stop": 24, "num": runs}}]
+    })
+}
+
+fn http() -> reqwest::blocking::Client {
+    reqwest::blocking::Client::builder().timeout(Duration::from_secs(60)).build().unwrap()
+}
+
+fn get(server: &Server, path: &str) -> Value {
+    http().get(server.url(path)).send().unwrap().json().unwrap()
+}
+
+fn submit(server: &Server, body: &Value, key: Option<&str>) -> reqwest::blocking::Response {
+    let mut request = http().post(server.url("/v1/jobs")).json(body);
+    if let Some(key) = key {
+        request = request.header("idempotency-key", key);
+    }
+    request.send().unwrap()
+}
+
+/// Polls the job on `server` until `done(view)`, for at most `limit`.
+fn wait_until(server: &Server, id: &str, limit: Duration, done: impl Fn(&Value) -> bool) -> Value {
+    let deadline = Instant::now() + limit;
+    loop {
+        let view = get(server, &format!("/v1/jobs/{id}"));
+        if done(&view) {
+            return view;
+        }
+        assert!(Instant::now() < deadline, "timed out: {view}");
+        std::thread::sleep(Duration::from_millis(25));
+    }
+}
+
+fn finished(view: &Value) -> bool {
+    view["progress"]["state"] != "queued" && view["progress"]["state"] != "running"
+}
+
+#[test]
+fn two_workers_share_a_sweep_and_one_killed_mid_sweep_loses_nothing() {
+    let pg = Postgres::start();
+    let api = Server::start(&["--database-url", &pg.url, "--api-only"]);
+    let lease = ["--lease-s", "2", "--claim-chunk", "2"];
+    let (doomed, survivor) = (Worker::start(&pg.url, &lease), Worker::start(&pg.url, &lease));
+    let body = sweep(24, 5.0);
+    let job: Value = submit(&api, &body, None).json().unwrap();
+    let id = job["id"].as_str().unwrap().to_string();
+
+    // Once a few runs are done, crash a worker that holds runs.
+    let owner = format!("%:{}:%", doomed.pid());
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let held = loop {
+        let view = get(&api, &format!("/v1/jobs/{id}"));
+        let held = pg.query(&format!(
+            "SELECT count(*) FROM runs WHERE state = 'running' AND lease_owner LIKE '{owner}'"
+        ))[0]
+            .parse::<u32>()
+            .unwrap();
+        if view["progress"]["done"].as_u64().unwrap() >= 4 && held > 0 {
+            break held;
+        }
+        assert!(Instant::now() < deadline, "no progress: {view}");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    doomed.kill();
+
+    let after = wait_until(&api, &id, Duration::from_secs(240), finished);
+    assert_eq!(after["progress"]["state"], "completed", "{after}");
+    assert_eq!(after["progress"]["done"], 24);
+    let runs = after["runs"].as_array().unwrap();
+    let indices: Vec<u64> = runs.iter().map(|r| r["index"].as_u64().unwrap()).collect();
+    assert_eq!(indices, (0..24).collect::<Vec<_>>(), "every run present exactly once");
+    assert!(runs.iter().all(|r| r["state"] == "completed"), "{after}");
+    // The killed worker's runs were claimed again once its leases ran out.
+    let again: u32 = pg.query(&format!("SELECT count(*) FROM runs WHERE job_id = '{id}' AND attempts > 1"))
+        [0]
+    .parse()
+    .unwrap();
+    assert!(again >= 1, "{held} runs were held by the killed worker, none claimed again");
+    let finishers = pg.query(&format!("SELECT DISTINCT finished_by FROM runs WHERE job_id = '{id}'"));
+    assert!(finishers.len() >= 2, "both workers should have finished runs: {finishers:?}");
+
+    // The same sweep on one node (SQLite) gives the same results, run for run.
+    let single = Server::start(&[]);
+    let alone: Value = submit(&single, &body, None).json().unwrap();
+    let alone_id = alone["id"].as_str().unwrap();
+    let alone_view = wait_until(&single, alone_id, Duration::from_secs(240), finished);
+    assert_eq!(alone_view["progress"]["state"], "completed");
+    assert_eq!(alone_view["summary"], after["summary"]);
+    for i in 0..24 {
+        let shared = get(&api, &format!("/v1/jobs/{id}/runs/{i}"));
+        let local = get(&single, &format!("/v1/jobs/{alone_id}/runs/{i}"));
+        assert_eq!(shared["metrics"], local["metrics"], "run {i}");
+        assert_eq!(shared["series"], local["series"], "run {i}");
+        assert_eq!(shared["resolved"], local["resolved"], "run {i}");
+    }
+    assert!(survivor.terminate().success());
+    single.terminate();
+    api.terminate();
+}
+
+#[test]
+fn every_api_node_answers_the_same_about_shared_jobs() {
+    let pg = Postgres::start();
+    // One node runs jobs itself; the other only serves the API, with a time to live.
+    let a = Server::start(&["--database-url", &pg.url, "--lease-s", "2"]);
+    let b = Server::start(&["--database-url", &pg.url, "--api-only", "--result-ttl-s", "2"]);
+    let body = sweep(6, 1.0);
+
+    // Idempotency across nodes.
+    let first = submit(&a, &body, Some("study-1"));
+    assert_eq!(first.status(), 202);
+    let id = first.json::<Value>().unwrap()["id"].as_str().unwrap().to_string();
+    let replay = submit(&b, &body, Some("study-1"));
+    assert_eq!(replay.status(), 200);
+    assert_eq!(replay.headers()["idempotent-replayed"], "true");
+    assert_eq!(replay.json::<Value>().unwrap()["id"], id.as_str());
+    let other = submit(&b, &sweep(5, 1.0), Some("study-1"));
+    assert_eq!(other.status(), 422);
+    assert!(other.text().unwrap().contains("different request"));
+
+    // Progress events from the node that did not take the job.
+    let events = http().get(b.url(&format!("/v1/jobs/{id}/events"))).send().unwrap().text().unwrap();
+    assert!(events.contains("event: completed"), "{events}");
+    let last = events.lines().filter(|l| l.starts_with("data:")).last().unwrap();
+    let progress: Value = serde_json::from_str(last.trim_start_matches("data:").trim()).unwrap();
+    assert_eq!(progress, json!({"done": 6, "total": 6, "state": "completed"}));
+    let (view_a, view_b) = (get(&a, &format!("/v1/jobs/{id}")), get(&b, &format!("/v1/jobs/{id}")));
+    assert_eq!(view_a, view_b);
+    assert_eq!(view_a["summary"]["completed"], 6);
+    assert_eq!(get(&a, "/v1/jobs")["items"][0]["id"], id.as_str());
+    assert_eq!(get(&b, "/v1/jobs")["total"], 1);
+    let result = get(&b, &format!("/v1/jobs/{id}/runs/5"));
+    assert_eq!(result["status"], "completed");
+    let csv = http()
+        .get(b.url(&format!("/v1/jobs/{id}/runs/5")))
+        .header("accept", "text/csv")
+        .send()
+        .unwrap()
+        .text()
+        .unwrap();
+    assert!(csv.starts_with("t,"), "{csv}");
+    let none = http().get(b.url(&format!("/v1/jobs/{id}/runs/6"))).send().unwrap();
+    assert_eq!(none.status(), 404);
+
+    // Cancellation through one node, seen by the other.
+    let long: Value = submit(&a, &sweep(24, 20.0), None).json().unwrap();
+    let long_id = long["id"].as_str().unwrap().to_string();
+    wait_until(&a, &long_id, Duration::from_secs(60), |v| v["progress"]["state"] == "running");
+    let cancelled = http().delete(b.url(&format!("/v1/jobs/{long_id}"))).send().unwrap();
+    assert_eq!(cancelled.status(), 202);
+    let seen = wait_until(&a, &long_id, Duration::from_secs(60), |v| {
+        v["progress"]["done"] == v["progress"]["total"]
+    });
+    assert_eq!(seen["progress"]["state"], "cancelled");
+    let states: Vec<&str> =
+        seen["runs"].as_array().unwrap().iter().map(|r| r["state"].as_str().unwrap()).collect();
+    assert!(states.iter().all(|s| *s == "completed" || *s == "cancelled"), "{states:?}");
+    let skipped =
+        seen["runs"].as_array().unwrap().iter().filter(|r| r["message"] == "cancelled before it started");
+    assert!(skipped.count() > 0, "{seen}");
+    let again = http().delete(a.url(&format!("/v1/jobs/{long_id}"))).send().unwrap();
+    assert_eq!(again.status(), 409);
+
+    // Retention set by the submitting node, seen by every node.
+    let brief: Value = submit(&b, &sweep(2, 0.5), None).json().unwrap();
+    let short_id = brief["id"].as_str().unwrap().to_string();
+    wait_until(&a, &short_id, Duration::from_secs(60), finished);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while http().get(a.url(&format!("/v1/jobs/{short_id}"))).send().unwrap().status() != 410 {
+        assert!(Instant::now() < deadline, "the job never expired");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(http().get(b.url(&format!("/v1/jobs/{short_id}/runs/0"))).send().unwrap().status(), 410);
+    assert_eq!(http().get(b.url(&format!("/v1/jobs/{id}"))).send().unwrap().status(), 200);
+    a.terminate();
+    b.terminate();
+}
+
+#[test]
+fn a_worker_stopped_with_sigterm_puts_its_unfinished_runs_back_in_the_queue() {
+    let pg = Postgres::start();
+    let api = Server::start(&["--database-url", &pg.url, "--api-only"]);
+    let worker = Worker::start(&pg.url, &["--grace-period-s", "0", "--claim-chunk", "3"]);
+    let job: Value = submit(&api, &sweep(8, 20.0), None).json().unwrap();
+    let id = job["id"].as_str().unwrap().to_string();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while pg.query(&format!("SELECT count(*) FROM runs WHERE job_id = '{id}' AND state = 'running'"))[0]
+        == "0"
+    {
+        assert!(Instant::now() < deadline, "the worker claimed nothing");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(worker.terminate().success());
+    // Nothing is left running or leased: the runs wait for the next worker.
+    let states = pg.query(&format!(
+        "SELECT state, count(*) FROM runs WHERE job_id = '{id}' AND lease_owner IS NOT NULL GROUP BY state"
+    ));
+    assert!(states.is_empty(), "runs still leased after a clean stop: {states:?}");
+    let view = get(&api, &format!("/v1/jobs/{id}"));
+    assert!(view["progress"]["done"].as_u64().unwrap() < 8, "{view}");
+    assert!(
+        view["runs"].as_array().unwrap().iter().all(|r| r["state"] == "queued" || r["state"] == "completed")
+    );
+    api.terminate();
+}
