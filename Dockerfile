@@ -10,7 +10,7 @@ RUN npm ci --prefix web --omit=dev --no-audit --no-fund
 # Dependencies first, so that source edits do not rebuild them.
 COPY Cargo.toml Cargo.lock rustfmt.toml build.rs ./
 RUN mkdir -p src benches && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
-    && echo 'fn main() {}' > benches/simulate.rs && echo 'fn main() {}' > benches/service.rs \
+    && for b in simulate service cluster; do echo 'fn main() {}' > benches/$b.rs; done \
     && cargo build --release --locked --bin torquelab && rm -rf src benches
 COPY src src
 COPY benches benches

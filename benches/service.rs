@@ -174,7 +174,7 @@ fn encoding(c: &mut Criterion) {
 /// against the same sweep kept in memory, on 1 and 2 worker threads.
 fn persistence(c: &mut Criterion) {
     use torquelab::jobs::{Durability, Submission};
-    use torquelab::store::{NewJob, Store, encode_result};
+    use torquelab::store::{FinishedRun, NewJob, Store, encode_result};
     let spec = case_3(20.0);
     let result = torquelab::sim::simulate(&spec, &Limits::default()).unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -207,9 +207,15 @@ fn persistence(c: &mut Criterion) {
                 |id| {
                     let metrics = serde_json::to_string(&result.metrics).unwrap();
                     let blob = encode_result(result);
-                    store
-                        .finish_run(&id, 0, "completed", Some(&result.message), Some(&metrics), Some(&blob))
-                        .unwrap()
+                    let run = FinishedRun {
+                        job: &id,
+                        index: 0,
+                        state: "completed",
+                        message: Some(&result.message),
+                        metrics: Some(&metrics),
+                        result: Some(&blob),
+                    };
+                    store.finish_runs(&[run]).unwrap()
                 },
                 criterion::BatchSize::SmallInput,
             )

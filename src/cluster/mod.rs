@@ -83,11 +83,11 @@ pub enum Work {
 
 /// How a claimed run ended, as written.
 #[derive(Debug, Clone)]
-pub struct Finished<'a> {
+pub struct Finished {
     /// completed, diverged, cancelled or failed.
     pub state: RunState,
     /// The result's message, or why it failed.
-    pub message: &'a str,
+    pub message: String,
     /// Metrics as JSON, when it has a result.
     pub metrics: Option<String>,
     /// The encoded result ([`store::encode_result`]).
@@ -476,7 +476,7 @@ impl Cluster {
         worker: &str,
         job: Uuid,
         index: usize,
-        finished: Finished<'_>,
+        finished: Finished,
     ) -> Result<bool, StoreError> {
         let written = sqlx::query(
             "WITH updated AS ( \

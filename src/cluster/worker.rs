@@ -157,14 +157,11 @@ async fn start(
     let spec = match claimed.work {
         Work::Run(spec) => spec,
         Work::Skip => {
-            let skipped =
-                Finished { state: RunState::Cancelled, message: SKIPPED, metrics: None, result: None };
-            log(cluster.finish(me, job, index, skipped).await.map(drop), job, index);
+            record(cluster, me, job, index, without_result(RunState::Cancelled, SKIPPED.into())).await;
             return None;
         }
         Work::Broken(why) => {
-            let failed = Finished { state: RunState::Failed, message: &why, metrics: None, result: None };
-            log(cluster.finish(me, job, index, failed).await.map(drop), job, index);
+            record(cluster, me, job, index, without_result(RunState::Failed, why)).await;
             return None;
         }
     };
@@ -174,44 +171,52 @@ async fn start(
     manager.run_claimed(*spec, claimed.limits, Arc::clone(&held.stop), move |outcome| {
         let reason = why.load(Ordering::Acquire);
         let stopped = matches!(&outcome, Ok(r) if r.status == RunStatus::Cancelled);
-        runtime.block_on(async {
-            match (stopped, reason) {
-                // Another worker holds it now; it writes the result.
-                (true, LOST) => {}
-                (true, SHUTDOWN) => log(cluster.release(&me, job, index).await, job, index),
-                _ => record(&cluster, &me, job, index, outcome).await,
+        // Encode here, on the simulation thread; write from the runtime, so
+        // that this thread goes on to its next run without waiting for the database.
+        let finished = match (stopped, reason) {
+            // Another worker holds it now; it writes the result.
+            (true, LOST) => None,
+            (true, SHUTDOWN) => Some(None),
+            _ => Some(Some(finished_of(outcome))),
+        };
+        runtime.spawn(async move {
+            match finished {
+                None => {}
+                Some(None) => log(cluster.release(&me, job, index).await, job, index),
+                Some(Some(finished)) => record(&cluster, &me, job, index, finished).await,
             }
+            let _ = done.send((job, index));
         });
-        let _ = done.send((job, index));
     });
     Some(held)
 }
 
-/// Writes a finished run, retrying for a while when the database is unreachable
-/// (if it stays so, the lease runs out and another worker runs it again).
-async fn record(
-    cluster: &Cluster,
-    me: &str,
-    job: Uuid,
-    index: usize,
-    outcome: Result<SimulationResult, String>,
-) {
-    let (state, message, metrics, result) = match &outcome {
-        Ok(r) => (
-            match r.status {
+fn without_result(state: RunState, message: String) -> Finished {
+    Finished { state, message, metrics: None, result: None }
+}
+
+/// How a run ended, as the database records it.
+fn finished_of(outcome: Result<SimulationResult, String>) -> Finished {
+    match outcome {
+        Ok(r) => Finished {
+            state: match r.status {
                 RunStatus::Completed => RunState::Completed,
                 RunStatus::Diverged => RunState::Diverged,
                 RunStatus::Cancelled => RunState::Cancelled,
             },
-            r.message.as_str(),
-            Some(serde_json::to_string(&r.metrics).expect("metrics serialise")),
-            Some(store::encode_result(r)),
-        ),
-        Err(m) => (RunState::Failed, m.as_str(), None, None),
-    };
+            metrics: Some(serde_json::to_string(&r.metrics).expect("metrics serialise")),
+            result: Some(store::encode_result(&r)),
+            message: r.message,
+        },
+        Err(m) => without_result(RunState::Failed, m),
+    }
+}
+
+/// Writes a finished run, retrying for a while when the database is unreachable
+/// (if it stays so, the lease runs out and another worker runs it again).
+async fn record(cluster: &Cluster, me: &str, job: Uuid, index: usize, finished: Finished) {
     for attempt in 0..5u32 {
-        let finished = Finished { state, message, metrics: metrics.clone(), result: result.clone() };
-        match cluster.finish(me, job, index, finished).await {
+        match cluster.finish(me, job, index, finished.clone()).await {
             Ok(_) => return,
             Err(e) => {
                 tracing::warn!("job {job} run {index}: writing its result (attempt {}): {e}", attempt + 1);

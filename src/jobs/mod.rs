@@ -8,6 +8,7 @@
 mod backend;
 pub mod pool;
 mod summary;
+mod writer;
 
 use std::collections::{HashMap, HashSet};
 use std::ops::ControlFlow;
@@ -415,6 +416,8 @@ struct Shutdown {
 /// The jobs of one service instance, and the pool they run on.
 pub struct JobManager {
     pool: Pool,
+    /// With a store: writes finished runs (dropped after the pool, so that it writes what the pool's last runs send).
+    writer: Option<Arc<writer::Writer>>,
     jobs: RwLock<Index>,
     limits: Limits,
     store: Option<Arc<Store>>,
@@ -447,6 +450,7 @@ impl JobManager {
     pub fn new(workers: usize, interactive_capacity: usize, batch_capacity: usize, limits: Limits) -> Self {
         Self {
             pool: Pool::new(workers, interactive_capacity, batch_capacity),
+            writer: None,
             jobs: RwLock::new(Index::default()),
             limits,
             store: None,
@@ -470,6 +474,7 @@ impl JobManager {
         let store = Arc::new(durability.store);
         store.expire(unix_now())?;
         manager.store = Some(Arc::clone(&store));
+        manager.writer = Some(Arc::new(writer::Writer::new(Arc::clone(&store))));
         manager.ttl_s = durability.ttl_s;
         let mut index = Index::default();
         for id in store.expired_ids()? {
@@ -573,13 +578,16 @@ impl JobManager {
     }
 
     fn tasks(&self, job: &Arc<Job>, runs: Vec<PlannedRun>) -> Vec<Task> {
+        let context = Arc::new(Context {
+            limits: self.limits,
+            stats: Arc::clone(&self.stats),
+            shutdown: Arc::clone(&self.shutdown),
+            writer: self.writer.clone(),
+        });
         runs.into_iter()
             .map(|run| {
-                let job = Arc::clone(job);
-                let limits = self.limits;
-                let stats = Arc::clone(&self.stats);
-                let shutdown = Arc::clone(&self.shutdown);
-                Box::new(move || execute(&job, run, &limits, &stats, &shutdown)) as Task
+                let (job, context) = (Arc::clone(job), Arc::clone(&context));
+                Box::new(move || execute(&job, run, &context)) as Task
             })
             .collect()
     }
@@ -594,9 +602,10 @@ impl JobManager {
         self.pool.size()
     }
 
-    /// Waits for queued and running work, at most `timeout`.
+    /// Waits for queued and running work, and for finished runs to be written, at most `timeout`.
     pub fn wait_idle(&self, timeout: Duration) -> bool {
-        self.pool.wait_idle(timeout)
+        let deadline = std::time::Instant::now() + timeout;
+        self.pool.wait_idle(timeout) && self.writer.as_ref().is_none_or(|w| w.wait_idle(deadline))
     }
 
     /// Runs one prepared (validated and built) run with interactive priority,
@@ -796,38 +805,48 @@ impl Index {
     }
 }
 
-/// Writes a finished run to the store; with a store, the full result is then
-/// dropped from memory (it is read back on demand).
-fn persist(job: &Job, index: usize, slot: Slot) -> Slot {
-    let Some(store) = &job.store else { return slot };
-    let id = job.id.to_string();
-    let written = match &slot {
-        Slot::Skipped => store.finish_run(&id, index, "cancelled", Some(SKIPPED), None, None),
-        Slot::Failed(m) => store.finish_run(&id, index, "failed", Some(m), None, None),
-        Slot::Finished(o) => {
-            let metrics = serde_json::to_string(&o.metrics).expect("metrics serialise");
-            let result = o.result.as_deref().map(store::encode_result);
-            store.finish_run(
-                &id,
-                index,
-                o.state().as_str(),
-                Some(&o.message),
-                Some(&metrics),
-                result.as_deref(),
-            )
-        }
-        Slot::Queued | Slot::Running => return slot,
+/// What the store records of a finished run (encoded on the simulation
+/// thread, written by the [`writer`]); None for a run that is not finished.
+fn record_of(slot: &Slot) -> Option<writer::Record> {
+    let record = |state: &'static str, message: &str| writer::Record {
+        state,
+        message: message.to_string(),
+        metrics: None,
+        result: None,
     };
-    match written {
-        Ok(_) => match slot {
-            Slot::Finished(o) => Slot::Finished(Box::new(Outcome { result: None, ..*o })),
-            other => other,
+    Some(match slot {
+        Slot::Skipped => record("cancelled", SKIPPED),
+        Slot::Failed(m) => record("failed", m),
+        Slot::Finished(o) => writer::Record {
+            metrics: Some(serde_json::to_string(&o.metrics).expect("metrics serialise")),
+            result: o.result.as_deref().map(store::encode_result),
+            ..record(o.state().as_str(), &o.message)
         },
-        Err(e) => {
-            // Keep the result in memory: the client can still read it from this process.
-            tracing::error!("job {id} run {index}: {e}");
-            slot
+        Slot::Queued | Slot::Running => return None,
+    })
+}
+
+/// A finished run becomes visible: its slot (without the full result when it
+/// is `stored`: it is read back on demand), the job's count, its progress.
+fn complete(job: &Job, index: usize, slot: Slot, stored: bool) {
+    let slot = match slot {
+        Slot::Finished(o) if stored => Slot::Finished(Box::new(Outcome { result: None, ..*o })),
+        other => other,
+    };
+    *job.runs[index].slot.lock().expect("run lock") = slot;
+    if job.done.fetch_add(1, Ordering::AcqRel) + 1 == job.total() {
+        job.finished();
+    }
+    job.publish();
+}
+
+/// Hands a finished run to the writer, or makes it visible at once without a store.
+fn finish(job: &Arc<Job>, index: usize, slot: Slot, writer: Option<&writer::Writer>) {
+    match (writer, record_of(&slot)) {
+        (Some(writer), Some(record)) => {
+            writer.send(writer::Write { job: Arc::clone(job), index, slot, record })
         }
+        _ => complete(job, index, slot, false),
     }
 }
 
@@ -847,47 +866,50 @@ pub fn simulate(
     }
 }
 
-fn execute(job: &Job, run: PlannedRun, limits: &Limits, stats: &Stats, shutdown: &Shutdown) {
-    let slot = &job.runs[run.index].slot;
+/// What every job run needs besides its job and spec.
+struct Context {
+    limits: Limits,
+    stats: Arc<Stats>,
+    shutdown: Arc<Shutdown>,
+    writer: Option<Arc<writer::Writer>>,
+}
+
+fn execute(job: &Arc<Job>, run: PlannedRun, context: &Context) {
+    let Context { limits, stats, shutdown, writer } = context;
+    let writer = writer.as_deref();
     if shutdown.draining.load(Ordering::Acquire) && !job.cancelled.load(Ordering::Acquire) {
         return; // Still queued in the store: the next start runs it.
     }
     if job.cancelled.load(Ordering::Acquire) {
-        let skipped = persist(job, run.index, Slot::Skipped);
-        *slot.lock().expect("run lock") = skipped;
-    } else {
-        *slot.lock().expect("run lock") = Slot::Running;
-        if !job.started.swap(true, Ordering::AcqRel) {
-            job.publish();
-        }
-        let outcome = simulate(&run.spec, limits, &mut CancelFlag(&job.cancelled, &shutdown.interrupting));
-        let interrupted = matches!(&outcome, Ok(r) if r.status == RunStatus::Cancelled)
-            && shutdown.interrupting.load(Ordering::Acquire)
-            && !job.cancelled.load(Ordering::Acquire);
-        if interrupted {
-            *slot.lock().expect("run lock") = Slot::Queued;
-            return;
-        }
-        let finished = match outcome {
-            Ok(result) => {
-                stats.record(&result);
-                Slot::Finished(Box::new(Outcome {
-                    status: result.status,
-                    message: result.message.clone(),
-                    metrics: result.metrics.clone(),
-                    result: Some(Arc::new(result)),
-                }))
-            }
-            Err(message) => Slot::Failed(message),
-        };
-        if matches!(finished, Slot::Failed(_)) {
-            job.failed.store(true, Ordering::Release);
-        }
-        let finished = persist(job, run.index, finished);
-        *slot.lock().expect("run lock") = finished;
+        return finish(job, run.index, Slot::Skipped, writer);
     }
-    if job.done.fetch_add(1, Ordering::AcqRel) + 1 == job.total() {
-        job.finished();
+    let slot = &job.runs[run.index].slot;
+    *slot.lock().expect("run lock") = Slot::Running;
+    if !job.started.swap(true, Ordering::AcqRel) {
+        job.publish();
     }
-    job.publish();
+    let outcome = simulate(&run.spec, limits, &mut CancelFlag(&job.cancelled, &shutdown.interrupting));
+    let interrupted = matches!(&outcome, Ok(r) if r.status == RunStatus::Cancelled)
+        && shutdown.interrupting.load(Ordering::Acquire)
+        && !job.cancelled.load(Ordering::Acquire);
+    if interrupted {
+        *slot.lock().expect("run lock") = Slot::Queued;
+        return;
+    }
+    let finished = match outcome {
+        Ok(result) => {
+            stats.record(&result);
+            Slot::Finished(Box::new(Outcome {
+                status: result.status,
+                message: result.message.clone(),
+                metrics: result.metrics.clone(),
+                result: Some(Arc::new(result)),
+            }))
+        }
+        Err(message) => Slot::Failed(message),
+    };
+    if matches!(finished, Slot::Failed(_)) {
+        job.failed.store(true, Ordering::Release);
+    }
+    finish(job, run.index, finished, writer);
 }

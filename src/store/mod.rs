@@ -59,6 +59,23 @@ pub struct NewJob<'a> {
     pub idempotency: Option<(&'a str, &'a str)>,
 }
 
+/// A finished run, as written.
+#[derive(Debug, Clone, Copy)]
+pub struct FinishedRun<'a> {
+    /// Its job's id.
+    pub job: &'a str,
+    /// Its index in the job.
+    pub index: usize,
+    /// completed, diverged, cancelled or failed.
+    pub state: &'a str,
+    /// The result's message, or why it failed.
+    pub message: Option<&'a str>,
+    /// Metrics as JSON.
+    pub metrics: Option<&'a str>,
+    /// The encoded result.
+    pub result: Option<&'a [u8]>,
+}
+
 /// A stored job, as read back at start.
 #[derive(Debug, Clone)]
 pub struct StoredJob {
@@ -162,26 +179,25 @@ impl Store {
         })
     }
 
-    /// Records a finished run: its state, message, metrics and compressed result.
-    /// Only a run still queued is updated, so each result is written once.
-    pub fn finish_run(
-        &self,
-        job: &str,
-        index: usize,
-        state: &str,
-        message: Option<&str>,
-        metrics: Option<&str>,
-        result: Option<&[u8]>,
-    ) -> Result<bool, StoreError> {
+    /// Records finished runs (state, message, metrics, compressed result) in
+    /// one transaction. Only runs still queued are updated, so each result is written once.
+    pub fn finish_runs(&self, runs: &[FinishedRun<'_>]) -> Result<(), StoreError> {
         self.with(|c| {
-            let n = c
-                .execute(
-                    "UPDATE runs SET state = ?3, message = ?4, metrics = ?5, result = ?6 \
-                     WHERE job_id = ?1 AND idx = ?2 AND state = 'queued'",
-                    params![job, index as i64, state, message, metrics, result],
-                )
-                .map_err(err("recording a run"))?;
-            Ok(n == 1)
+            let tx = c.transaction().map_err(err("starting a transaction"))?;
+            {
+                let mut update = tx
+                    .prepare_cached(
+                        "UPDATE runs SET state = ?3, message = ?4, metrics = ?5, result = ?6 \
+                         WHERE job_id = ?1 AND idx = ?2 AND state = 'queued'",
+                    )
+                    .map_err(err("preparing a run update"))?;
+                for r in runs {
+                    update
+                        .execute(params![r.job, r.index as i64, r.state, r.message, r.metrics, r.result])
+                        .map_err(err("recording a run"))?;
+                }
+            }
+            tx.commit().map_err(err("committing finished runs"))
         })
     }
 

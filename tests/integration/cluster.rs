@@ -185,7 +185,7 @@ fn every_api_node_answers_the_same_about_shared_jobs() {
     // Progress events from the node that did not take the job.
     let events = http().get(b.url(&format!("/v1/jobs/{id}/events"))).send().unwrap().text().unwrap();
     assert!(events.contains("event: completed"), "{events}");
-    let last = events.lines().filter(|l| l.starts_with("data:")).last().unwrap();
+    let last = events.lines().rfind(|l| l.starts_with("data:")).unwrap();
     let progress: Value = serde_json::from_str(last.trim_start_matches("data:").trim()).unwrap();
     assert_eq!(progress, json!({"done": 6, "total": 6, "state": "completed"}));
     let (view_a, view_b) = (get(&a, &format!("/v1/jobs/{id}")), get(&b, &format!("/v1/jobs/{id}")));

@@ -1,0 +1,64 @@
+# Three torquelab nodes sharing one PostgreSQL queue, on one machine:
+#
+#   docker compose -f deploy/compose.yaml up --build
+#
+# - api-1  (http://localhost:8080): the API and the dashboard; also runs job runs.
+# - api-2  (http://localhost:8081): the API only (--api-only); every node answers the same.
+# - worker: `torquelab worker`, runs job runs and serves nothing.
+#   More workers: `docker compose -f deploy/compose.yaml up --scale worker=3`.
+#
+# Jobs submitted to either API node are claimed by api-1 and the workers; kill
+# any of them and its runs are claimed again when their leases (30 s) run out.
+# See docs/deploy.md.
+
+x-torquelab: &torquelab
+  build:
+    context: ..
+    dockerfile: Dockerfile
+  image: torquelab:local
+  restart: unless-stopped
+  depends_on:
+    postgres:
+      condition: service_healthy
+  stop_grace_period: 40s
+  environment:
+    TORQUELAB_DATABASE_URL: postgres://torquelab:torquelab@postgres:5432/torquelab
+    TORQUELAB_RESULT_TTL_S: "604800"
+    TORQUELAB_LOG: info
+
+services:
+  postgres:
+    image: postgres:15-bookworm
+    environment:
+      POSTGRES_USER: torquelab
+      POSTGRES_PASSWORD: torquelab
+      POSTGRES_DB: torquelab
+    volumes:
+      - pgdata:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U torquelab -d torquelab"]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+
+  api-1:
+    <<: *torquelab
+    command: ["serve"]
+    ports:
+      - "8080:8080"
+
+  api-2:
+    <<: *torquelab
+    command: ["serve", "--api-only"]
+    ports:
+      - "8081:8080"
+
+  worker:
+    <<: *torquelab
+    command: ["worker"]
+    # A worker serves no HTTP: the image's health check (GET /healthz) does not apply.
+    healthcheck:
+      disable: true
+
+volumes:
+  pgdata: {}
