@@ -44,6 +44,15 @@ fn finish(job: &torquelab::jobs::Job) -> torquelab::jobs::Summary {
     job.summary()
 }
 
+/// Time this thread has spent on a CPU (CLOCK_THREAD_CPUTIME_ID), which leaves out waiting for the disk.
+fn thread_cpu() -> Duration {
+    let mut now = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec, which `now` is.
+    let status = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut now) };
+    assert_eq!(status, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID)");
+    Duration::new(now.tv_sec as u64, now.tv_nsec as u32)
+}
+
 const REQUESTS: usize = 64;
 const CLIENTS: usize = 8;
 
@@ -186,39 +195,56 @@ fn persistence(c: &mut Criterion) {
     group
         .bench_function("run", |b| b.iter(|| black_box(torquelab::sim::simulate(&spec, &Limits::default()))));
     let mut next = 0u64;
+    let mut new_job = || {
+        next += 1;
+        let id = format!("bench-{next}");
+        let job = NewJob {
+            id: &id,
+            kind: "batch",
+            created_at: 0.0,
+            request: "{}",
+            parameters: vec!["[]".into()],
+            idempotency: None,
+        };
+        store.insert_job(&job).unwrap();
+        id
+    };
+    let write = |id: &str, result: &torquelab::sim::SimulationResult| {
+        let metrics = serde_json::to_string(&result.metrics).unwrap();
+        let blob = encode_result(result);
+        let run = FinishedRun {
+            job: id,
+            index: 0,
+            state: "completed",
+            message: Some(&result.message),
+            metrics: Some(&metrics),
+            result: Some(&blob),
+        };
+        store.finish_runs(&[run]).unwrap()
+    };
+    // Wall time, and the CPU time of the writing thread (without waiting for the disk).
+    group.bench_function("run_thread_cpu", |b| {
+        b.iter_custom(|n| {
+            let start = thread_cpu();
+            (0..n).for_each(|_| drop(black_box(torquelab::sim::simulate(&spec, &Limits::default()))));
+            thread_cpu() - start
+        })
+    });
     for (name, result) in [("store_result_all_series", &result), ("store_result_errors_only", &small)] {
         group.bench_function(name, |b| {
-            b.iter_batched(
-                || {
-                    next += 1;
-                    let id = format!("bench-{next}");
-                    let parameters = vec!["[]".into()];
-                    let job = NewJob {
-                        id: &id,
-                        kind: "batch",
-                        created_at: 0.0,
-                        request: "{}",
-                        parameters,
-                        idempotency: None,
-                    };
-                    store.insert_job(&job).unwrap();
-                    id
-                },
-                |id| {
-                    let metrics = serde_json::to_string(&result.metrics).unwrap();
-                    let blob = encode_result(result);
-                    let run = FinishedRun {
-                        job: &id,
-                        index: 0,
-                        state: "completed",
-                        message: Some(&result.message),
-                        metrics: Some(&metrics),
-                        result: Some(&blob),
-                    };
-                    store.finish_runs(&[run]).unwrap()
-                },
-                criterion::BatchSize::SmallInput,
-            )
+            b.iter_batched(&mut new_job, |id| write(&id, result), criterion::BatchSize::SmallInput)
+        });
+        group.bench_function(format!("{name}_thread_cpu"), |b| {
+            b.iter_custom(|n| {
+                (0..n)
+                    .map(|_| {
+                        let id = new_job();
+                        let start = thread_cpu();
+                        write(&id, result);
+                        thread_cpu() - start
+                    })
+                    .sum()
+            })
         });
     }
     group.bench_function("encode_result_all_series", |b| b.iter(|| black_box(encode_result(&result))));
@@ -250,21 +276,30 @@ fn persistence(c: &mut Criterion) {
     ];
     for (workers, durable, recorded, request, planned) in cases {
         let name = format!("{}_{workers}_workers_{recorded}", if durable { "sqlite" } else { "memory" });
+        // Opening the database and starting the pool are not timed, nor is dropping them.
+        let setup = || {
+            let limits = Limits::default();
+            let manager = if durable {
+                let store = Store::open(&tempfile::tempdir().unwrap().keep().join("jobs.db")).unwrap();
+                let durability = Durability { store, ttl_s: None, max_runs: usize::MAX };
+                JobManager::durable(workers, 1, usize::MAX, limits, durability).unwrap()
+            } else {
+                JobManager::new(workers, 1, usize::MAX, limits)
+            };
+            let submission =
+                Submission { kind: "sweep".into(), request: Some(request.clone()), idempotency: None };
+            (manager, submission, planned.clone())
+        };
         group.bench_function(name, |b| {
-            b.iter(|| {
-                let limits = Limits::default();
-                let manager = if durable {
-                    let store = Store::open(&tempfile::tempdir().unwrap().keep().join("jobs.db")).unwrap();
-                    let durability = Durability { store, ttl_s: None, max_runs: usize::MAX };
-                    JobManager::durable(workers, 1, usize::MAX, limits, durability).unwrap()
-                } else {
-                    JobManager::new(workers, 1, usize::MAX, limits)
-                };
-                let submission =
-                    Submission { kind: "sweep".into(), request: Some(request.clone()), idempotency: None };
-                let (job, _) = manager.submit_with(submission, planned.clone()).unwrap();
-                black_box(finish(&job))
-            })
+            b.iter_batched(
+                setup,
+                |(manager, submission, planned)| {
+                    let (job, _) = manager.submit_with(submission, planned).unwrap();
+                    black_box(finish(&job));
+                    manager
+                },
+                criterion::BatchSize::PerIteration,
+            )
         });
     }
     group.finish();

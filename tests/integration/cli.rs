@@ -134,6 +134,14 @@ impl Server {
     }
 }
 
+impl Drop for Server {
+    /// A test that fails leaves no server behind.
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
 /// The ```sh blocks of the README, in order.
 fn readme_examples() -> Vec<String> {
     let text = std::fs::read_to_string(format!("{ROOT}/README.md")).unwrap();
