@@ -48,7 +48,15 @@ const INSERT_CHUNK: usize = 1000;
 pub const SKIPPED: &str = "cancelled before it started";
 
 fn err(what: &'static str) -> impl Fn(sqlx::Error) -> StoreError {
-    move |e| StoreError::new(format!("{what}: {e}"))
+    move |e| {
+        let message = format!("{what}: {e}");
+        match e {
+            sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed | sqlx::Error::Io(_) => {
+                StoreError::unreachable(message)
+            }
+            _ => StoreError::new(message),
+        }
+    }
 }
 
 /// A connection pool on the shared database.
@@ -100,7 +108,7 @@ impl Cluster {
     pub async fn connect(url: &str, connections: u32) -> Result<Self, StoreError> {
         let db = PgPoolOptions::new()
             .max_connections(connections.max(2))
-            .acquire_timeout(Duration::from_secs(30))
+            .acquire_timeout(Duration::from_secs(5))
             .connect(url)
             .await
             .map_err(err("connecting to PostgreSQL"))?;
@@ -133,7 +141,9 @@ impl Cluster {
         ttl_s: Option<f64>,
         max_queued: usize,
     ) -> Result<(JobInfo, bool), Refused> {
-        let store_err = |e: StoreError| Refused::Store(e.to_string());
+        let store_err = |e: StoreError| {
+            if e.unreachable { Refused::Unreachable(e.to_string()) } else { Refused::Store(e.to_string()) }
+        };
         if let Some(earlier) = self.by_key(submission).await.map_err(store_err)? {
             return earlier;
         }

@@ -96,7 +96,14 @@ fn brief(job: JobInfo) -> JobBrief {
 }
 
 fn stored(e: StoreError) -> ApiError {
-    ApiError::Internal(e.to_string())
+    if e.unreachable {
+        ApiError::Unavailable {
+            detail: format!("the job database does not answer: {e}"),
+            retry_after: Some(5),
+        }
+    } else {
+        ApiError::Internal(e.to_string())
+    }
 }
 
 fn find_error(id: &str, lookup: Lookup<JobInfo>) -> Result<JobInfo, ApiError> {
@@ -155,7 +162,7 @@ fn idempotency(headers: &HeaderMap, request: &JobRequest) -> Result<Option<(Stri
         (status = 413, description = "Body over the size limit", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 415, description = "Body is not application/json", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 422, description = "Invalid request: a pointer that addresses no number, a bad value, too many runs, an invalid spec, or an Idempotency-Key used before with another request", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 503, description = "The queue cannot take these runs now (see Retry-After), or shutting down", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 503, description = "The queue cannot take these runs now (see Retry-After), shutting down, or the shared job database does not answer", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
@@ -190,6 +197,10 @@ pub async fn create(
             format!("this Idempotency-Key was used for job {id} with a different request"),
         )]),
         Refused::Store(e) => ApiError::Internal(format!("the job could not be stored: {e}")),
+        Refused::Unreachable(e) => ApiError::Unavailable {
+            detail: format!("the job database does not answer: {e}"),
+            retry_after: Some(5),
+        },
     })?;
     let status = if created { StatusCode::ACCEPTED } else { StatusCode::OK };
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
@@ -210,6 +221,7 @@ pub async fn create(
     responses(
         (status = 200, body = JobList),
         (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
@@ -233,6 +245,7 @@ pub async fn list(
         (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
@@ -260,6 +273,7 @@ pub async fn get(
         (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 409, description = "The job had already ended", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
@@ -288,6 +302,7 @@ pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Re
         (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 409, description = "The run has no result (queued, running, cancelled or failed)", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
@@ -321,6 +336,7 @@ pub async fn run_result(
         (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]

@@ -87,7 +87,7 @@ pub async fn get_preset(Path(name): Path<String>) -> Result<Json<PresetView>, Ap
 /// Health and readiness answers.
 #[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Health {
-    /// "ok", or "draining" while shutting down.
+    /// "ok"; "draining" while shutting down; "database unreachable" when the shared job database does not answer.
     pub status: String,
 }
 
@@ -97,15 +97,22 @@ pub async fn healthz() -> Json<Health> {
     Json(Health { status: "ok".into() })
 }
 
-/// Readiness: 503 while draining for shutdown.
+/// Readiness: 503 while draining for shutdown, or when the shared job database does not answer.
 #[utoipa::path(get, path = "/readyz", tag = "operations",
-    responses((status = 200, body = Health), (status = 503, description = "Draining", body = Health)))]
+    responses((status = 200, body = Health),
+        (status = 503, description = "Draining, or the shared job database does not answer", body = Health)))]
 pub async fn readyz(State(state): State<AppState>) -> Response {
+    let unready = |status: &str| (StatusCode::SERVICE_UNAVAILABLE, Json(Health { status: status.into() }));
     if state.is_draining() {
-        (StatusCode::SERVICE_UNAVAILABLE, Json(Health { status: "draining".into() })).into_response()
-    } else {
-        Json(Health { status: "ok".into() }).into_response()
+        return unready("draining").into_response();
     }
+    if let crate::jobs::Backend::Shared { cluster, .. } = &state.backend {
+        let ping = tokio::time::timeout(std::time::Duration::from_secs(2), cluster.ping()).await;
+        if !ping.unwrap_or(false) {
+            return unready("database unreachable").into_response();
+        }
+    }
+    Json(Health { status: "ok".into() }).into_response()
 }
 
 /// Prometheus text exposition.

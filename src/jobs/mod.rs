@@ -364,6 +364,8 @@ pub enum Refused {
     KeyReused(Uuid),
     /// The store could not record the job.
     Store(String),
+    /// The store could not be reached (retry later).
+    Unreachable(String),
 }
 
 /// What a submission carries besides its runs.

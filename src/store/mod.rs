@@ -28,18 +28,27 @@ pub fn migrations(count: usize) -> Migrations<'static> {
 
 /// A store error, with what was being done.
 #[derive(Debug, thiserror::Error)]
-#[error("job store: {0}")]
-pub struct StoreError(String);
+#[error("job store: {message}")]
+pub struct StoreError {
+    message: String,
+    /// The database could not be reached (worth retrying later), rather than refusing the operation.
+    pub unreachable: bool,
+}
 
 impl StoreError {
     /// An error with this message.
     pub fn new(message: impl Into<String>) -> Self {
-        Self(message.into())
+        Self { message: message.into(), unreachable: false }
+    }
+
+    /// The database did not answer.
+    pub fn unreachable(message: impl Into<String>) -> Self {
+        Self { message: message.into(), unreachable: true }
     }
 }
 
 fn err(what: &str) -> impl Fn(rusqlite::Error) -> StoreError + '_ {
-    move |e| StoreError(format!("{what}: {e}"))
+    move |e| StoreError::new(format!("{what}: {e}"))
 }
 
 /// A job as written at submission.
@@ -127,7 +136,7 @@ impl Store {
     pub fn open(path: &Path) -> Result<Self, StoreError> {
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir)
-                .map_err(|e| StoreError(format!("creating {}: {e}", dir.display())))?;
+                .map_err(|e| StoreError::new(format!("creating {}: {e}", dir.display())))?;
         }
         let mut conn = Connection::open(path).map_err(err("opening the database"))?;
         // Results are blobs of a few hundred kB: large pages keep their overflow chains short.
@@ -138,7 +147,7 @@ impl Store {
         conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(err("setting the busy timeout"))?;
         migrations(MIGRATIONS.len())
             .to_latest(&mut conn)
-            .map_err(|e| StoreError(format!("migrating {}: {e}", path.display())))?;
+            .map_err(|e| StoreError::new(format!("migrating {}: {e}", path.display())))?;
         Ok(Self { conn: Mutex::new(conn) })
     }
 
@@ -381,7 +390,7 @@ pub fn encode_result(result: &crate::sim::SimulationResult) -> Vec<u8> {
 
 /// The inverse of [`encode_result`].
 pub fn decode_result(blob: &[u8]) -> Result<crate::sim::SimulationResult, StoreError> {
-    let bad = |what: &str| StoreError(format!("a stored result: {what}"));
+    let bad = |what: &str| StoreError::new(format!("a stored result: {what}"));
     if blob.len() < 8 || &blob[..4] != MAGIC {
         return Err(bad("not in the TLR1 format"));
     }

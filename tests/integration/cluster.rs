@@ -265,5 +265,14 @@ fn a_worker_stopped_with_sigterm_puts_its_unfinished_runs_back_in_the_queue() {
     assert!(
         view["runs"].as_array().unwrap().iter().all(|r| r["state"] == "queued" || r["state"] == "completed")
     );
+    // Without its database the node is not ready, and job requests get 503, not a hang.
+    assert_eq!(get(&api, "/readyz")["status"], "ok");
+    drop(pg);
+    let unready = http().get(api.url("/readyz")).send().unwrap();
+    assert_eq!(unready.status(), 503);
+    assert_eq!(unready.json::<Value>().unwrap()["status"], "database unreachable");
+    let refused = http().get(api.url(&format!("/v1/jobs/{id}"))).send().unwrap();
+    assert_eq!(refused.status(), 503);
+    assert!(refused.headers().contains_key("retry-after"));
     api.terminate();
 }
