@@ -113,7 +113,7 @@ fn throughput(c: &mut Criterion) {
 fn persistence(c: &mut Criterion) {
     let pg = postgres::Postgres::start();
     let runtime = tokio::runtime::Runtime::new().unwrap();
-    let cluster = runtime.block_on(Cluster::connect(&pg.url, 4)).unwrap();
+    let cluster = runtime.block_on(Cluster::connect(&pg.url, 4, "torquelab bench")).unwrap();
     let spec = torquelab::presets::find("paper-case-3").unwrap().spec;
     let result = torquelab::sim::simulate(&spec, &Limits::default()).unwrap();
     let mut errors_only = spec.clone();

@@ -21,7 +21,7 @@ pub mod worker;
 use std::time::Duration;
 
 use sqlx::migrate::{Migration, MigrationType, Migrator};
-use sqlx::postgres::{PgPool, PgPoolOptions};
+use sqlx::postgres::{PgConnectOptions, PgPool, PgPoolOptions};
 use sqlx::{Row, SqlSafeStr};
 use uuid::Uuid;
 
@@ -103,15 +103,30 @@ pub struct Finished {
 }
 
 impl Cluster {
-    /// Connects to `url` with at most `connections` connections and applies
-    /// the migrations the database has not seen.
-    pub async fn connect(url: &str, connections: u32) -> Result<Self, StoreError> {
-        let db = PgPoolOptions::new()
-            .max_connections(connections.max(2))
-            .acquire_timeout(Duration::from_secs(5))
-            .connect(url)
-            .await
-            .map_err(err("connecting to PostgreSQL"))?;
+    /// Connects to `url` with at most `connections` connections, as
+    /// `application_name` (what `pg_stat_activity` shows), and applies the
+    /// migrations the database has not seen. A database that is still starting
+    /// is given 30 s.
+    pub async fn connect(url: &str, connections: u32, application_name: &str) -> Result<Self, StoreError> {
+        let options: PgConnectOptions =
+            url.parse().map_err(|e| StoreError::new(format!("the database URL: {e}")))?;
+        let options = options.application_name(application_name);
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        let db = loop {
+            let pool = PgPoolOptions::new()
+                .max_connections(connections.max(2))
+                .acquire_timeout(Duration::from_secs(5))
+                .connect_with(options.clone())
+                .await;
+            match pool {
+                Ok(db) => break db,
+                Err(e) if std::time::Instant::now() < deadline => {
+                    tracing::warn!("connecting to PostgreSQL: {e}; retrying");
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                }
+                Err(e) => return Err(err("connecting to PostgreSQL")(e)),
+            }
+        };
         let migrations = MIGRATIONS
             .iter()
             .enumerate()

@@ -65,13 +65,14 @@ pub fn worker_name() -> String {
 }
 
 /// Works the queue on `manager`'s pool until `stop` resolves, then shuts down as described above.
+/// `me` names its leases ([`worker_name`]).
 pub async fn work(
     cluster: Cluster,
     manager: Arc<JobManager>,
+    me: &str,
     config: WorkerConfig,
     stop: impl Future<Output = ()>,
 ) {
-    let me = worker_name();
     let threads = manager.workers();
     let capacity = threads + config.chunk.max(1);
     let lease = config.lease_s;
@@ -87,12 +88,12 @@ pub async fn work(
         let hungry = deadline.is_none() && held.len() <= threads;
         let mut starved = false;
         if hungry {
-            match cluster.claim(&me, capacity - held.len(), lease).await {
+            match cluster.claim(me, capacity - held.len(), lease).await {
                 Ok(claimed) => {
                     starved = claimed.len() < capacity - held.len();
                     for c in claimed {
                         let key = (c.job, c.index);
-                        if let Some(h) = start(&cluster, &manager, &me, c, done_tx.clone()).await {
+                        if let Some(h) = start(&cluster, &manager, me, c, done_tx.clone()).await {
                             held.insert(key, h);
                         }
                     }
@@ -114,7 +115,7 @@ pub async fn work(
         };
         tokio::select! {
             Some(key) = done_rx.recv() => { held.remove(&key); }
-            _ = renew.tick() => renew_leases(&cluster, &me, lease, &held).await,
+            _ = renew.tick() => renew_leases(&cluster, me, lease, &held).await,
             () = tokio::time::sleep(poll), if hungry && starved => {}
             () = &mut stop, if deadline.is_none() => {
                 tracing::info!(worker = %me, held = held.len(), "stopping: no more claims");
@@ -138,9 +139,10 @@ pub async fn run(
     config: WorkerConfig,
     stop: impl Future<Output = ()>,
 ) -> Result<(), store::StoreError> {
-    let cluster = Cluster::connect(url, threads as u32 + 2).await?;
+    let me = worker_name();
+    let cluster = Cluster::connect(url, threads as u32 + 2, &format!("torquelab worker {me}")).await?;
     let manager = Arc::new(JobManager::new(threads, 0, 0, crate::spec::Limits::default()));
-    work(cluster, manager, config, stop).await;
+    work(cluster, manager, &me, config, stop).await;
     Ok(())
 }
 

@@ -311,13 +311,11 @@ pub async fn serve_on(
     let worker = match (&state.backend, state.config.api_only) {
         (Backend::Shared { cluster, .. }, false) => {
             let config = state.config.claims.worker(state.config.grace_period_s);
-            let work = crate::cluster::worker::work(
-                cluster.clone(),
-                Arc::clone(&state.jobs),
-                config,
-                state.shutdown_signal(),
-            );
-            Some(tokio::spawn(work))
+            let (cluster, jobs, stop) = (cluster.clone(), Arc::clone(&state.jobs), state.shutdown_signal());
+            let me = crate::cluster::worker::worker_name();
+            Some(tokio::spawn(
+                async move { crate::cluster::worker::work(cluster, jobs, &me, config, stop).await },
+            ))
         }
         _ => None,
     };
@@ -347,7 +345,8 @@ pub async fn serve(config: ServeConfig) -> std::io::Result<()> {
     let state = match &config.database_url {
         Some(url) => {
             let connections = config.worker_count() as u32 + 8;
-            let cluster = Cluster::connect(url, connections).await.map_err(std::io::Error::other)?;
+            let name = format!("torquelab serve {}", std::process::id());
+            let cluster = Cluster::connect(url, connections, &name).await.map_err(std::io::Error::other)?;
             AppState::shared(config, cluster)
         }
         None => AppState::open(config).map_err(std::io::Error::other)?,

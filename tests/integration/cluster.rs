@@ -105,7 +105,19 @@ fn two_workers_share_a_sweep_and_one_killed_mid_sweep_loses_nothing() {
     let api = Server::start(&["--database-url", &pg.url, "--api-only"]);
     let lease = ["--lease-s", "2", "--claim-chunk", "2"];
     let (doomed, survivor) = (Worker::start(&pg.url, &lease), Worker::start(&pg.url, &lease));
-    let body = sweep(24, 5.0);
+    // Both workers are connected before the sweep arrives (each names itself after its pid).
+    let deadline = Instant::now() + Duration::from_secs(60);
+    for worker in [&doomed, &survivor] {
+        let named = format!(
+            "SELECT count(*) FROM pg_stat_activity WHERE application_name LIKE '%:{}:%'",
+            worker.pid()
+        );
+        while pg.query(&named)[0] == "0" {
+            assert!(Instant::now() < deadline, "worker {} did not connect", worker.pid());
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    let body = sweep(24, 10.0);
     let job: Value = submit(&api, &body, None).json().unwrap();
     let id = job["id"].as_str().unwrap().to_string();
 
@@ -122,6 +134,7 @@ fn two_workers_share_a_sweep_and_one_killed_mid_sweep_loses_nothing() {
         if view["progress"]["done"].as_u64().unwrap() >= 4 && held > 0 {
             break held;
         }
+        assert!(view["progress"]["state"] == "running" || view["progress"]["state"] == "queued", "{view}");
         assert!(Instant::now() < deadline, "no progress: {view}");
         std::thread::sleep(Duration::from_millis(10));
     };
