@@ -105,8 +105,10 @@ pub struct Finished {
 impl Cluster {
     /// Connects to `url` with at most `connections` connections, as
     /// `application_name` (what `pg_stat_activity` shows), and applies the
-    /// migrations the database has not seen. A database that is still starting
-    /// is given 30 s.
+    /// migrations the database has not seen. A database that does not answer
+    /// yet, or is still starting, is given 30 s. With `sslmode=require`,
+    /// `verify-ca` or `verify-full` in the URL the connection uses TLS (rustls;
+    /// the CA from `sslrootcert`, or the Web PKI roots).
     pub async fn connect(url: &str, connections: u32, application_name: &str) -> Result<Self, StoreError> {
         let options: PgConnectOptions =
             url.parse().map_err(|e| StoreError::new(format!("the database URL: {e}")))?;
@@ -120,7 +122,7 @@ impl Cluster {
                 .await;
             match pool {
                 Ok(db) => break db,
-                Err(e) if std::time::Instant::now() < deadline => {
+                Err(e) if transient(&e) && std::time::Instant::now() < deadline => {
                     tracing::warn!("connecting to PostgreSQL: {e}; retrying");
                     tokio::time::sleep(Duration::from_millis(500)).await;
                 }
@@ -525,6 +527,18 @@ impl Cluster {
         .await
         .map_err(err("recording a run"))?;
         Ok(written.rows_affected() == 1)
+    }
+}
+
+/// True for errors that waiting may cure: no answer yet, or a database still starting.
+fn transient(e: &sqlx::Error) -> bool {
+    match e {
+        // TLS failures (an unverifiable certificate) arrive as invalid data; waiting does not cure them.
+        sqlx::Error::Io(io) => io.kind() != std::io::ErrorKind::InvalidData,
+        sqlx::Error::PoolTimedOut => true,
+        // 57P03: cannot_connect_now (starting up or shutting down).
+        sqlx::Error::Database(db) => db.code().as_deref() == Some("57P03"),
+        _ => false,
     }
 }
 

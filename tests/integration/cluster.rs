@@ -289,3 +289,30 @@ fn a_worker_stopped_with_sigterm_puts_its_unfinished_runs_back_in_the_queue() {
     assert!(refused.headers().contains_key("retry-after"));
     api.terminate();
 }
+
+#[test]
+fn nodes_reach_postgresql_over_tls_and_refuse_a_certificate_they_cannot_verify() {
+    let pg = Postgres::start_with_tls();
+    let verified = format!("{}?sslmode=verify-full&sslrootcert={}", pg.url, pg.ca().display());
+    let node = Server::start(&["--database-url", &verified]);
+    let job: Value =
+        submit(&node, &json!({"kind": "batch", "specs": [{"simulation": {"t_end": 0.5}}]}), None)
+            .json()
+            .unwrap();
+    let view = wait_until(&node, job["id"].as_str().unwrap(), Duration::from_secs(60), finished);
+    assert_eq!(view["progress"]["state"], "completed");
+    let encrypted = pg.query(
+        "SELECT bool_and(s.ssl), count(*) FROM pg_stat_ssl s JOIN pg_stat_activity a USING (pid) \
+         WHERE a.application_name LIKE 'torquelab serve%'",
+    );
+    assert!(encrypted[0].starts_with("t|"), "the node's connections: {encrypted:?}");
+    // Without the CA, the server's certificate cannot be verified: the worker stops at once.
+    let unverified = format!("{}?sslmode=verify-full", pg.url);
+    let started = Instant::now();
+    let out = Command::new(BIN).args(["worker", "--database-url", &unverified]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.to_lowercase().contains("certificate"), "{err}");
+    assert!(started.elapsed() < Duration::from_secs(20), "a verification failure is not retried: {err}");
+    node.terminate();
+}

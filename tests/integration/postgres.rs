@@ -46,6 +46,23 @@ fn run_as() -> Option<(u32, u32)> {
 
 impl Postgres {
     pub fn start() -> Self {
+        Self::start_with(false)
+    }
+
+    /// A server that also accepts TLS, with a certificate for 127.0.0.1 signed
+    /// by a CA of its own, at [`Postgres::ca`].
+    #[allow(dead_code)] // The benchmarks share this file and do not use TLS.
+    pub fn start_with_tls() -> Self {
+        Self::start_with(true)
+    }
+
+    /// The CA certificate of a TLS server.
+    #[allow(dead_code)]
+    pub fn ca(&self) -> PathBuf {
+        self.dir.join("ca.pem")
+    }
+
+    fn start_with(tls: bool) -> Self {
         let bin = server_bin().or_else(|| {
             // On a fresh Debian machine (as root) install it, as .ci/run does.
             let _ = Command::new("apt-get").args(["install", "-y", "-qq", "postgresql"]).status();
@@ -65,13 +82,22 @@ impl Postgres {
             .status()
             .unwrap();
         assert!(status.success(), "initdb failed");
+        if tls {
+            certificates(&dir, user);
+        }
         let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let ssl = [
+            format!("ssl={}", if tls { "on" } else { "off" }),
+            format!("ssl_cert_file={}", dir.join("server.pem").display()),
+            format!("ssl_key_file={}", dir.join("server.key").display()),
+        ];
         let child = as_user(Command::new(bin.join("postgres")), user)
             .arg("-D")
             .arg(&data)
             .args(["-p", &port.to_string(), "-k"])
             .arg(&dir)
             .args(["-c", "listen_addresses=127.0.0.1", "-c", "fsync=off", "-c", "max_connections=200"])
+            .args(ssl.iter().flat_map(|setting| ["-c", setting.as_str()]))
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(dir.join("server.log")).unwrap())
             .spawn()
@@ -108,6 +134,67 @@ impl Postgres {
             .unwrap();
         assert!(out.status.success(), "psql: {}", String::from_utf8_lossy(&out.stderr));
         String::from_utf8(out.stdout).unwrap().lines().map(str::to_string).collect()
+    }
+}
+
+/// A CA, and a server certificate for 127.0.0.1 and localhost signed by it (openssl).
+fn certificates(dir: &Path, user: Option<(u32, u32)>) {
+    let openssl = |args: &[&str]| {
+        let out = Command::new("openssl").args(args).current_dir(dir).output().expect("openssl runs");
+        assert!(out.status.success(), "openssl {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    };
+    let subject = |cn: &str| format!("/CN={cn}");
+    openssl(&[
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-days",
+        "2",
+        "-subj",
+        &subject("torquelab test CA"),
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+    ]);
+    openssl(&[
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-subj",
+        &subject("127.0.0.1"),
+        "-keyout",
+        "server.key",
+        "-out",
+        "server.csr",
+    ]);
+    std::fs::write(dir.join("san.ext"), "subjectAltName=IP:127.0.0.1,DNS:localhost\n").unwrap();
+    openssl(&[
+        "x509",
+        "-req",
+        "-in",
+        "server.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-extfile",
+        "san.ext",
+        "-out",
+        "server.pem",
+    ]);
+    let key = dir.join("server.key");
+    std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+    if let Some((uid, gid)) = user {
+        for file in ["server.key", "server.pem"] {
+            std::os::unix::fs::chown(dir.join(file), Some(uid), Some(gid)).unwrap();
+        }
     }
 }
 
