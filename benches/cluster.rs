@@ -67,25 +67,19 @@ fn sweep(runs: usize) -> Value {
     })
 }
 
-/// Submits the sweep to `url` and waits until it completes.
+/// Submits the sweep to `url` and waits until it completes (following its
+/// event stream, so that waiting costs the server nothing).
 fn run_sweep(client: &reqwest::blocking::Client, url: &str, body: &Value) {
     let job: Value = client.post(format!("{url}/v1/jobs")).json(body).send().unwrap().json().unwrap();
     let id = job["id"].as_str().unwrap();
-    loop {
-        let progress: Value =
-            client.get(format!("{url}/v1/jobs/{id}?limit=0")).send().unwrap().json().unwrap();
-        match progress["progress"]["state"].as_str().unwrap() {
-            "completed" => return,
-            "queued" | "running" => std::thread::sleep(Duration::from_millis(5)),
-            other => panic!("the sweep ended {other}"),
-        }
-    }
+    let events = client.get(format!("{url}/v1/jobs/{id}/events")).send().unwrap().text().unwrap();
+    assert!(events.contains("event: completed"), "the sweep did not complete: {events}");
 }
 
 fn throughput(c: &mut Criterion) {
     let runs = runs();
     let body = sweep(runs);
-    let client = reqwest::blocking::Client::new();
+    let client = reqwest::blocking::Client::builder().timeout(None).build().unwrap();
     let pg = postgres::Postgres::start();
     let mut group = c.benchmark_group(format!("sweep_{runs}_runs_20s_case3"));
     group.throughput(Throughput::Elements(runs as u64));
@@ -106,6 +100,86 @@ fn throughput(c: &mut Criterion) {
     group.bench_function("postgres_2_worker_processes", |b| b.iter(|| run_sweep(&client, &url, &body)));
     drop((first, second));
     group.finish();
+}
+
+/// CPU time of a process, seconds (utime + stime of /proc/PID/stat).
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // Fields after the command name, which is in parentheses: state is field 3, utime 14, stime 15.
+    let fields: Vec<&str> = stat.rsplit_once(')').map_or("", |(_, rest)| rest).split_whitespace().collect();
+    let ticks: f64 =
+        fields.get(11..13).map_or(0.0, |t| t.iter().map(|v| v.parse::<f64>().unwrap_or(0.0)).sum());
+    // SAFETY: sysconf has no preconditions.
+    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+/// CPU time of a process and its children, seconds (PostgreSQL's backends are children of its postmaster).
+fn tree_cpu_seconds(root: u32) -> f64 {
+    let children =
+        std::fs::read_dir("/proc").unwrap().filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok());
+    let parent = |pid: u32| -> Option<u32> {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+        stat.rsplit_once(')')?.1.split_whitespace().nth(1)?.parse().ok()
+    };
+    let tree: Vec<u32> = children.filter(|pid| parent(*pid) == Some(root)).collect();
+    cpu_seconds(root) + tree.into_iter().map(cpu_seconds).sum::<f64>()
+}
+
+/// Where the CPU time of a sweep goes, per run: a single node keeping jobs
+/// in memory, a single node with SQLite, and on the shared queue the worker
+/// process (simulating, encoding, claiming, writing), PostgreSQL and the API
+/// node; against simulating the same run alone. Printed, not timed.
+fn cpu_per_run(c: &mut Criterion) {
+    let _ = c;
+    let runs = 4 * runs();
+    let client = reqwest::blocking::Client::builder().timeout(None).build().unwrap();
+    // CPU seconds of each process of interest, around one sweep (after a warm-up sweep).
+    let measure = |url: &str, pids: &dyn Fn() -> Vec<f64>| {
+        run_sweep(&client, url, &sweep(4));
+        let before = pids();
+        run_sweep(&client, url, &sweep(runs));
+        pids()
+            .iter()
+            .zip(before)
+            .map(|(after, before)| 1e3 * (after - before) / runs as f64)
+            .collect::<Vec<_>>()
+    };
+    let base = torquelab::presets::find("paper-case-3").unwrap().spec;
+    let alone_runs = 40;
+    let start = thread_cpu();
+    for _ in 0..alone_runs {
+        black_box(torquelab::sim::simulate(&base, &Limits::default()).unwrap());
+    }
+    let alone_ms = 1e3 * (thread_cpu() - start).as_secs_f64() / alone_runs as f64;
+    let excess = |ms: f64| format!("{ms:.2} ms ({:+.1}%)", 100.0 * (ms / alone_ms - 1.0));
+    println!("CPU per run, {runs}-run sweeps of 20 s paper-case-3 runs, 1 simulation thread per process:");
+    println!("  one run simulated alone: {alone_ms:.2} ms");
+    for (name, flags) in [("in memory", &["--in-memory"][..]), ("SQLite", &[][..])] {
+        let (node, url) = serve(&[&["--workers", "1"][..], flags].concat());
+        let ms = measure(&url, &|| vec![cpu_seconds(node.0.id())]);
+        println!("  one node, jobs {name}: {}", excess(ms[0]));
+    }
+    let pg = postgres::Postgres::start();
+    let (api, url) = serve(&["--database-url", &pg.url, "--api-only"]);
+    let worker = spawn(&["worker", "--database-url", &pg.url, "--workers", "1", "--poll-s", "0.01"]);
+    let ms = measure(&url, &|| {
+        vec![cpu_seconds(worker.0.id()), tree_cpu_seconds(pg.pid()), cpu_seconds(api.0.id())]
+    });
+    println!(
+        "  PostgreSQL queue: worker process {}, PostgreSQL {:.2} ms, API node {:.2} ms",
+        excess(ms[0]),
+        ms[1],
+        ms[2]
+    );
+}
+
+/// Time this thread has spent on a CPU (CLOCK_THREAD_CPUTIME_ID).
+fn thread_cpu() -> Duration {
+    let mut now = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec, which `now` is.
+    let status = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut now) };
+    assert_eq!(status, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID)");
+    Duration::new(now.tv_sec as u64, now.tv_nsec as u32)
 }
 
 /// Per run on a worker: claiming it, encoding its result, writing it (one
@@ -182,5 +256,5 @@ fn one_run(
     (request, planned)
 }
 
-criterion_group!(benches, persistence, throughput);
+criterion_group!(benches, persistence, throughput, cpu_per_run);
 criterion_main!(benches);

@@ -21,8 +21,9 @@ pub mod worker;
 use std::time::Duration;
 
 use sqlx::migrate::{Migration, MigrationType, Migrator};
-use sqlx::postgres::{PgConnectOptions, PgPool, PgPoolOptions};
+use sqlx::postgres::{PgConnectOptions, PgListener, PgPool, PgPoolOptions};
 use sqlx::{Row, SqlSafeStr};
+use tokio::sync::broadcast;
 use uuid::Uuid;
 
 use crate::jobs::{JobInfo, JobState, Lookup, Progress, Refused, RunRow, RunState, Submission, Summary};
@@ -40,6 +41,9 @@ macro_rules! job_query {
 
 /// The schema's migrations, oldest first. Append; never edit a released one.
 const MIGRATIONS: &[(&str, &str)] = &[("jobs", include_str!("../../migrations/postgres/0001_jobs.sql"))];
+
+/// The channel on which the database announces job changes (the job's id as payload).
+const CHANGES: &str = "torquelab_job_changes";
 
 /// Runs inserted per statement when a job is submitted.
 const INSERT_CHUNK: usize = 1000;
@@ -141,6 +145,33 @@ impl Cluster {
             .await
             .map_err(|e| StoreError::new(format!("migrating the PostgreSQL schema: {e}")))?;
         Ok(Self { db })
+    }
+
+    /// The ids of jobs as they change (a run started or finished, a
+    /// cancellation), announced by the database when the change commits, from
+    /// a listener task that reconnects by itself.
+    pub async fn changes(&self) -> Result<broadcast::Sender<Uuid>, StoreError> {
+        let mut listener =
+            PgListener::connect_with(&self.db).await.map_err(err("listening for job changes"))?;
+        listener.listen(CHANGES).await.map_err(err("listening for job changes"))?;
+        let (changes, _) = broadcast::channel(1024);
+        let sender = changes.clone();
+        tokio::spawn(async move {
+            loop {
+                match listener.recv().await {
+                    Ok(n) => {
+                        if let Ok(id) = Uuid::parse_str(n.payload()) {
+                            let _ = sender.send(id);
+                        }
+                    }
+                    Err(e) => {
+                        tracing::warn!("listening for job changes: {e}; reconnecting");
+                        tokio::time::sleep(Duration::from_secs(1)).await;
+                    }
+                }
+            }
+        });
+        Ok(changes)
     }
 
     /// True when the database answers.
@@ -279,6 +310,11 @@ impl Cluster {
         Ok(if expired.is_some() { Lookup::Expired } else { Lookup::Missing })
     }
 
+    /// The job's progress (None once it is gone), without expiring anything.
+    pub async fn progress(&self, id: Uuid) -> Result<Option<Progress>, StoreError> {
+        Ok(self.info(id).await?.map(|info| info.progress))
+    }
+
     async fn info(&self, id: Uuid) -> Result<Option<JobInfo>, StoreError> {
         let row = sqlx::query(job_query!("WHERE id = $1"))
             .bind(id.to_string())
@@ -407,6 +443,12 @@ impl Cluster {
         .execute(&mut *tx)
         .await
         .map_err(err("skipping queued runs"))?;
+        sqlx::query("SELECT pg_notify($1, $2)")
+            .bind(CHANGES)
+            .bind(id.to_string())
+            .execute(&mut *tx)
+            .await
+            .map_err(err("announcing the cancellation"))?;
         tx.commit().await.map_err(err("committing the cancellation"))?;
         self.info(id).await
     }
@@ -434,9 +476,13 @@ impl Cluster {
         .map_err(err("claiming runs"))?;
         let mut jobs: Vec<String> = rows.iter().map(|r| r.get::<String, _>(0)).collect();
         jobs.dedup();
-        sqlx::query("UPDATE jobs SET started = TRUE WHERE id = ANY($1) AND NOT started")
-            .bind(&jobs)
-            .execute(&mut *tx)
+        sqlx::query(
+            "WITH started AS (UPDATE jobs SET started = TRUE WHERE id = ANY($1) AND NOT started RETURNING id) \
+             SELECT pg_notify($2, id) FROM started",
+        )
+        .bind(&jobs)
+        .bind(CHANGES)
+        .execute(&mut *tx)
             .await
             .map_err(err("marking jobs started"))?;
         tx.commit().await.map_err(err("committing the claim"))?;
@@ -509,11 +555,13 @@ impl Cluster {
             "WITH updated AS ( \
                  UPDATE runs SET state = $3, message = $4, metrics = $5, result = $6, finished_by = $7, \
                      lease_owner = NULL, lease_expires_at = NULL \
-                 WHERE job_id = $1 AND idx = $2 AND state IN ('queued', 'running') RETURNING job_id) \
-             UPDATE jobs SET done = done + 1, failed = failed + $8, \
-                 finished_at = CASE WHEN done + 1 = total THEN extract(epoch FROM now()) END, \
-                 expires_at = CASE WHEN done + 1 = total THEN extract(epoch FROM now()) + ttl_s END \
-             WHERE id IN (SELECT job_id FROM updated)",
+                 WHERE job_id = $1 AND idx = $2 AND state IN ('queued', 'running') RETURNING job_id), \
+             counted AS ( \
+                 UPDATE jobs SET done = done + 1, failed = failed + $8, \
+                     finished_at = CASE WHEN done + 1 = total THEN extract(epoch FROM now()) END, \
+                     expires_at = CASE WHEN done + 1 = total THEN extract(epoch FROM now()) + ttl_s END \
+                 WHERE id IN (SELECT job_id FROM updated) RETURNING id) \
+             SELECT pg_notify($9, id) FROM counted",
         )
         .bind(job.to_string())
         .bind(index as i32)
@@ -523,10 +571,11 @@ impl Cluster {
         .bind(finished.result)
         .bind(worker)
         .bind(i32::from(finished.state == RunState::Failed))
-        .execute(&self.db)
+        .bind(CHANGES)
+        .fetch_optional(&self.db)
         .await
         .map_err(err("recording a run"))?;
-        Ok(written.rows_affected() == 1)
+        Ok(written.is_some())
     }
 }
 

@@ -93,8 +93,13 @@ impl AppState {
         Ok(Self::assemble(config, jobs, backend))
     }
 
-    /// Builds the pool and the registries for `config`, with jobs in the shared queue.
-    pub fn shared(config: ServeConfig, cluster: Cluster) -> Self {
+    /// Builds the pool and the registries for `config`, with jobs in the shared
+    /// queue; `changes` announces job changes ([`Cluster::changes`]).
+    pub fn shared(
+        config: ServeConfig,
+        cluster: Cluster,
+        changes: tokio::sync::broadcast::Sender<uuid::Uuid>,
+    ) -> Self {
         let limits = Self::limits(&config);
         // Shared runs this node claims are bounded by its claims, not by the local queue.
         let jobs = Arc::new(JobManager::new(config.worker_count(), config.max_queued_sync, 0, limits));
@@ -103,6 +108,7 @@ impl AppState {
             limits,
             ttl_s: config.result_ttl_s,
             max_queued: config.max_queued_runs,
+            changes,
         };
         Self::assemble(config, jobs, backend)
     }
@@ -347,7 +353,8 @@ pub async fn serve(config: ServeConfig) -> std::io::Result<()> {
             let connections = config.worker_count() as u32 + 8;
             let name = format!("torquelab serve {}", std::process::id());
             let cluster = Cluster::connect(url, connections, &name).await.map_err(std::io::Error::other)?;
-            AppState::shared(config, cluster)
+            let changes = cluster.changes().await.map_err(std::io::Error::other)?;
+            AppState::shared(config, cluster, changes)
         }
         None => AppState::open(config).map_err(std::io::Error::other)?,
     };

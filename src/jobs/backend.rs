@@ -16,8 +16,9 @@ use crate::spec::Limits;
 use crate::store::StoreError;
 use crate::sweep::PlannedRun;
 
-/// How often a node reads a shared job's progress for its event streams.
-const SHARED_PROGRESS_POLL: Duration = Duration::from_millis(200);
+/// How long an event stream of a shared job waits for an announced change
+/// before it reads the job anyway (in case an announcement was lost).
+const SHARED_PROGRESS_FALLBACK: Duration = Duration::from_secs(1);
 
 /// A job's full result, or the state of a run that has none; None: no such run.
 pub type RunResult = Option<Result<Arc<SimulationResult>, RunState>>;
@@ -37,6 +38,8 @@ pub enum Backend {
         ttl_s: Option<f64>,
         /// Most runs queued over all jobs.
         max_queued: usize,
+        /// Ids of jobs as they change ([`Cluster::changes`]).
+        changes: tokio::sync::broadcast::Sender<Uuid>,
     },
 }
 
@@ -60,7 +63,7 @@ impl Backend {
                     .map_err(|e| Refused::Store(e.to_string()))?
                     .map(|(job, created)| (job.info(), created))
             }
-            Backend::Shared { cluster, limits, ttl_s, max_queued } => {
+            Backend::Shared { cluster, limits, ttl_s, max_queued, .. } => {
                 cluster.submit(&submission, &runs, limits, *ttl_s, *max_queued).await
             }
         }
@@ -135,31 +138,45 @@ impl Backend {
                 let changes = tokio_stream::wrappers::WatchStream::new(job.subscribe());
                 through_final(changes)
             }
-            Backend::Shared { cluster, .. } => {
-                let cluster = cluster.clone();
-                let polled = futures_util::stream::unfold(None, move |last: Option<Progress>| {
-                    let cluster = cluster.clone();
-                    async move {
+            Backend::Shared { cluster, changes, .. } => {
+                let state = (cluster.clone(), changes.subscribe(), None);
+                let read =
+                    futures_util::stream::unfold(state, move |(cluster, mut changes, last)| async move {
                         loop {
                             if last.is_some() {
-                                tokio::time::sleep(SHARED_PROGRESS_POLL).await;
+                                let _ =
+                                    tokio::time::timeout(SHARED_PROGRESS_FALLBACK, changed(&mut changes, id))
+                                        .await;
                             }
                             let now = match cluster.lookup(id).await {
                                 Ok(Lookup::Found(info)) => info.progress,
                                 Ok(_) => return None,
                                 Err(e) => {
                                     tracing::warn!("job {id}: reading its progress: {e}");
+                                    tokio::time::sleep(SHARED_PROGRESS_FALLBACK).await;
                                     continue;
                                 }
                             };
                             if last != Some(now) {
-                                return Some((now, Some(now)));
+                                return Some((now, (cluster, changes, Some(now))));
                             }
                         }
-                    }
-                });
-                through_final(polled)
+                    });
+                through_final(read)
             }
+        }
+    }
+}
+
+/// Resolves when job `id` is announced as changed (or announcements were missed).
+async fn changed(changes: &mut tokio::sync::broadcast::Receiver<Uuid>, id: Uuid) {
+    use tokio::sync::broadcast::error::RecvError;
+    loop {
+        match changes.recv().await {
+            Ok(job) if job == id => return,
+            Ok(_) => {}
+            Err(RecvError::Lagged(_)) => return,
+            Err(RecvError::Closed) => std::future::pending().await,
         }
     }
 }

@@ -316,3 +316,37 @@ fn nodes_reach_postgresql_over_tls_and_refuse_a_certificate_they_cannot_verify()
     assert!(started.elapsed() < Duration::from_secs(20), "a verification failure is not retried: {err}");
     node.terminate();
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_database_announces_each_start_finish_and_cancellation_of_a_job() {
+    use torquelab::cluster::{Cluster, Finished};
+    use torquelab::jobs::{RunState, Submission};
+    use torquelab::spec::Limits;
+    let pg = Postgres::start();
+    let cluster = Cluster::connect(&pg.url, 4, "torquelab test").await.unwrap();
+    let mut changes = cluster.changes().await.unwrap().subscribe();
+    let request: torquelab::sweep::JobRequest =
+        serde_json::from_value(json!({"kind": "batch", "specs": [{}, {}]})).unwrap();
+    let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
+    let submission = Submission { kind: "batch".into(), request: Some(request), idempotency: None };
+    let (job, created) = cluster.submit(&submission, &runs, &Limits::default(), None, 100).await.unwrap();
+    assert!(created);
+    let claimed = cluster.claim("test-worker", 1, 30.0).await.unwrap();
+    assert_eq!((claimed.len(), claimed[0].job, claimed[0].index), (1, job.id, 0));
+    assert_eq!(announced(&mut changes).await, job.id, "the job started");
+    let finished =
+        Finished { state: RunState::Failed, message: "a test".into(), metrics: None, result: None };
+    assert!(cluster.finish("test-worker", job.id, 0, finished.clone()).await.unwrap());
+    assert_eq!(announced(&mut changes).await, job.id, "a run finished");
+    // A second write of the same run is refused, and announces nothing.
+    assert!(!cluster.finish("another-worker", job.id, 0, finished).await.unwrap());
+    assert!(cluster.cancel(job.id).await.unwrap().is_some());
+    assert_eq!(announced(&mut changes).await, job.id, "the job was cancelled");
+    let progress = cluster.progress(job.id).await.unwrap().unwrap();
+    assert_eq!((progress.done, progress.total), (2, 2));
+    assert!(changes.try_recv().is_err(), "nothing else was announced");
+}
+
+async fn announced(changes: &mut tokio::sync::broadcast::Receiver<uuid::Uuid>) -> uuid::Uuid {
+    tokio::time::timeout(Duration::from_secs(10), changes.recv()).await.expect("announced in time").unwrap()
+}

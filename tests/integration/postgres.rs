@@ -56,6 +56,12 @@ impl Postgres {
         Self::start_with(true)
     }
 
+    /// The server's (postmaster's) process id.
+    #[allow(dead_code)] // Used by the benchmarks.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// The CA certificate of a TLS server.
     #[allow(dead_code)]
     pub fn ca(&self) -> PathBuf {
