@@ -50,6 +50,9 @@ ALTER TABLE runs ALTER COLUMN result SET STORAGE EXTERNAL;
 CREATE INDEX runs_claimable ON runs (job_seq, idx) WHERE state IN ('queued', 'running');
 CREATE INDEX runs_by_lease_owner ON runs (lease_owner) WHERE state = 'running';
 
+-- Retention deletes finished jobs past their time to live.
+CREATE INDEX jobs_by_expiry ON jobs (expires_at) WHERE expires_at IS NOT NULL;
+
 CREATE TABLE expired_jobs (
     id         TEXT             PRIMARY KEY,
     expired_at DOUBLE PRECISION NOT NULL

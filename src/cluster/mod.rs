@@ -235,29 +235,7 @@ impl Cluster {
                 None => Err(Refused::Store("the Idempotency-Key's job vanished".into())),
             };
         };
-        let seq: i64 = row.get(0);
-        for chunk in runs.chunks(INSERT_CHUNK) {
-            let indices: Vec<i32> = chunk.iter().map(|r| r.index as i32).collect();
-            let parameters: Vec<String> = chunk
-                .iter()
-                .map(|r| serde_json::to_string(&r.parameters).expect("parameters serialise"))
-                .collect();
-            let specs: Vec<String> =
-                chunk.iter().map(|r| serde_json::to_string(&r.spec).expect("specs serialise")).collect();
-            sqlx::query(
-                "INSERT INTO runs (job_id, job_seq, idx, parameters, spec) \
-                 SELECT $1, $2, * FROM UNNEST($3::int4[], $4::text[], $5::text[])",
-            )
-            .bind(id.to_string())
-            .bind(seq)
-            .bind(indices)
-            .bind(parameters)
-            .bind(specs)
-            .execute(&mut *tx)
-            .await
-            .map_err(err("inserting runs"))
-            .map_err(store_err)?;
-        }
+        insert_runs(&mut tx, id, row.get(0), runs).await.map_err(store_err)?;
         tx.commit().await.map_err(err("committing the job")).map_err(store_err)?;
         let info = self.info(id).await.map_err(store_err)?;
         Ok((info.ok_or_else(|| Refused::Store("the job vanished after its insert".into()))?, true))
@@ -577,6 +555,37 @@ impl Cluster {
         .map_err(err("recording a run"))?;
         Ok(written.is_some())
     }
+}
+
+/// Inserts the queued runs of job `id` (its sequence number `seq`), a chunk per statement.
+async fn insert_runs(
+    tx: &mut sqlx::Transaction<'_, sqlx::Postgres>,
+    id: Uuid,
+    seq: i64,
+    runs: &[PlannedRun],
+) -> Result<(), StoreError> {
+    for chunk in runs.chunks(INSERT_CHUNK) {
+        let indices: Vec<i32> = chunk.iter().map(|r| r.index as i32).collect();
+        let parameters: Vec<String> = chunk
+            .iter()
+            .map(|r| serde_json::to_string(&r.parameters).expect("parameters serialise"))
+            .collect();
+        let specs: Vec<String> =
+            chunk.iter().map(|r| serde_json::to_string(&r.spec).expect("specs serialise")).collect();
+        sqlx::query(
+            "INSERT INTO runs (job_id, job_seq, idx, parameters, spec) \
+             SELECT $1, $2, * FROM UNNEST($3::int4[], $4::text[], $5::text[])",
+        )
+        .bind(id.to_string())
+        .bind(seq)
+        .bind(indices)
+        .bind(parameters)
+        .bind(specs)
+        .execute(&mut **tx)
+        .await
+        .map_err(err("inserting runs"))?;
+    }
+    Ok(())
 }
 
 /// True for errors that waiting may cure: no answer yet, or a database still starting.

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use serde_json::{Value, json};
 
 use crate::cli::Server;
+use crate::durability::{http, sweep};
 use crate::postgres::Postgres;
 
 const BIN: &str = env!("CARGO_BIN_EXE_torquelab");
@@ -56,18 +57,6 @@ impl Drop for Worker {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
-}
-
-fn sweep(runs: usize, t_end: f64) -> Value {
-    json!({
-        "kind": "sweep",
-        "base": {"disturbances": [{"type": "paper"}], "simulation": {"t_end": t_end}, "record": {"every": 20}},
-        "parameters": [{"pointer": "/controller/gamma/0", "values": {"type": "linspace", "start": 1, "stop": 24, "num": runs}}]
-    })
-}
-
-fn http() -> reqwest::blocking::Client {
-    reqwest::blocking::Client::builder().timeout(Duration::from_secs(60)).build().unwrap()
 }
 
 fn get(server: &Server, path: &str) -> Value {

@@ -12,7 +12,8 @@ use torquelab::http::{AppState, ServeConfig};
 use crate::cli::Server;
 use crate::service::{call, config, fresh_data_dir, get, post_json, short, wait_for_job};
 
-fn sweep(runs: usize, t_end: f64) -> Value {
+/// A sweep of `runs` values of Gamma_1, each run `t_end` seconds.
+pub(crate) fn sweep(runs: usize, t_end: f64) -> Value {
     json!({
         "kind": "sweep",
         "base": {"disturbances": [{"type": "paper"}], "simulation": {"t_end": t_end}, "record": {"every": 20}},
@@ -20,7 +21,7 @@ fn sweep(runs: usize, t_end: f64) -> Value {
     })
 }
 
-fn http() -> reqwest::blocking::Client {
+pub(crate) fn http() -> reqwest::blocking::Client {
     reqwest::blocking::Client::builder().timeout(Duration::from_secs(60)).build().unwrap()
 }
 
