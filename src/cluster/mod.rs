@@ -174,6 +174,18 @@ impl Cluster {
         Ok(changes)
     }
 
+    /// Runs queued and running, over every job and node.
+    pub async fn queue_counts(&self) -> Result<(i64, i64), StoreError> {
+        let row = sqlx::query(
+            "SELECT count(*) FILTER (WHERE state = 'queued'), count(*) FILTER (WHERE state = 'running') \
+             FROM runs WHERE state IN ('queued', 'running')",
+        )
+        .fetch_one(&self.db)
+        .await
+        .map_err(err("counting queued runs"))?;
+        Ok((row.get(0), row.get(1)))
+    }
+
     /// True when the database answers.
     pub async fn ping(&self) -> bool {
         sqlx::query("SELECT 1").execute(&self.db).await.is_ok()

@@ -119,6 +119,13 @@ pub async fn readyz(State(state): State<AppState>) -> Response {
 #[utoipa::path(get, path = "/metrics", tag = "operations",
     responses((status = 200, description = "Prometheus metrics", body = String, content_type = "text/plain")))]
 pub async fn metrics(State(state): State<AppState>) -> Response {
+    if let crate::jobs::Backend::Shared { cluster, .. } = &state.backend {
+        match tokio::time::timeout(std::time::Duration::from_secs(2), cluster.queue_counts()).await {
+            Ok(Ok((queued, running))) => state.metrics.set_shared_queue(queued, running),
+            Ok(Err(e)) => tracing::warn!("reading the shared queue's counts: {e}"),
+            Err(_) => tracing::warn!("reading the shared queue's counts: no answer in 2 s"),
+        }
+    }
     let mut response = state.metrics.render().into_response();
     response.headers_mut().insert(
         header::CONTENT_TYPE,

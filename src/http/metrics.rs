@@ -12,7 +12,7 @@ use prometheus_client::collector::Collector;
 use prometheus_client::encoding::{DescriptorEncoder, EncodeLabelSet, EncodeMetric};
 use prometheus_client::metrics::counter::{ConstCounter, Counter};
 use prometheus_client::metrics::family::Family;
-use prometheus_client::metrics::gauge::ConstGauge;
+use prometheus_client::metrics::gauge::{ConstGauge, Gauge};
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
 
@@ -31,11 +31,17 @@ struct RouteLabels {
     route: String,
 }
 
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct StateLabels {
+    state: &'static str,
+}
+
 /// The service's metric registry.
 pub struct HttpMetrics {
     registry: Registry,
     requests: Family<RequestLabels, Counter>,
     latency: Family<RouteLabels, Histogram, fn() -> Histogram>,
+    shared_runs: Family<StateLabels, Gauge>,
 }
 
 impl HttpMetrics {
@@ -49,7 +55,19 @@ impl HttpMetrics {
         });
         registry.register("http_request_duration_seconds", "HTTP request latency by route", latency.clone());
         registry.register_collector(Box::new(PoolCollector(jobs)));
-        Self { registry, requests, latency }
+        let shared_runs = Family::<StateLabels, Gauge>::default();
+        registry.register(
+            "shared_queue_runs",
+            "Runs in the shared PostgreSQL queue by state, over all nodes (with --database-url; read at each scrape)",
+            shared_runs.clone(),
+        );
+        Self { registry, requests, latency, shared_runs }
+    }
+
+    /// Sets the shared queue's counts of queued and running runs.
+    pub fn set_shared_queue(&self, queued: i64, running: i64) {
+        self.shared_runs.get_or_create(&StateLabels { state: "queued" }).set(queued);
+        self.shared_runs.get_or_create(&StateLabels { state: "running" }).set(running);
     }
 
     /// The text exposition.

@@ -212,6 +212,14 @@ fn every_api_node_answers_the_same_about_shared_jobs() {
     let long: Value = submit(&a, &sweep(24, 20.0), None).json().unwrap();
     let long_id = long["id"].as_str().unwrap().to_string();
     wait_until(&a, &long_id, Duration::from_secs(60), |v| v["progress"]["state"] == "running");
+    let metrics = http().get(b.url("/metrics")).send().unwrap().text().unwrap();
+    let count = |state: &str| -> u64 {
+        let prefix = format!("torquelab_shared_queue_runs{{state=\"{state}\"}} ");
+        let line = metrics.lines().find(|l| l.starts_with(&prefix)).unwrap_or_else(|| panic!("{metrics}"));
+        line[prefix.len()..].parse().unwrap()
+    };
+    // The long sweep is under way: some of its 24 runs wait or run, on node a, seen from node b.
+    assert!(count("queued") + count("running") > 0, "{metrics}");
     let cancelled = http().delete(b.url(&format!("/v1/jobs/{long_id}"))).send().unwrap();
     assert_eq!(cancelled.status(), 202);
     let seen = wait_until(&a, &long_id, Duration::from_secs(60), |v| {
