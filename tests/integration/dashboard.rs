@@ -48,4 +48,7 @@ fn the_dashboard_runs_compares_and_sweeps_in_a_real_browser() {
         assert!(shots.join(shot).exists(), "{shot} was not written");
     }
     browse("dashboard-token.mjs", Server::start(&["--api-token", "s3cret-token"]), &["s3cret-token"]);
+    // The same checks against a node whose jobs live in PostgreSQL (progress from NOTIFY).
+    let pg = crate::postgres::Postgres::start();
+    browse("dashboard.mjs", Server::start(&["--database-url", &pg.url]), &[]);
 }
