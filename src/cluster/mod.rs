@@ -48,6 +48,11 @@ const CHANGES: &str = "torquelab_job_changes";
 /// Runs inserted per statement when a job is submitted.
 const INSERT_CHUNK: usize = 1000;
 
+/// Claims of one run whose worker stopped before finishing it (its lease ran
+/// out) after which it is recorded as failed rather than claimed again, so
+/// that a run that kills its workers cannot take the cluster down one worker at a time.
+pub const MAX_ATTEMPTS: i32 = 5;
+
 /// The message of a run skipped by cancellation.
 pub const SKIPPED: &str = "cancelled before it started";
 
@@ -140,7 +145,10 @@ impl Cluster {
                 Migration::new(i as i64 + 1, (*name).into(), MigrationType::Simple, sql.into_sql_str(), false)
             })
             .collect();
-        Migrator::with_migrations(migrations)
+        // A node older than the schema still starts (migrations only add), for rolling upgrades.
+        let mut migrator = Migrator::with_migrations(migrations);
+        migrator.set_ignore_missing(true);
+        migrator
             .run(&db)
             .await
             .map_err(|e| StoreError::new(format!("migrating the PostgreSQL schema: {e}")))?;
@@ -456,7 +464,7 @@ impl Cluster {
                  lease_expires_at = now() + make_interval(secs => $3) \
              FROM picked, jobs j \
              WHERE r.job_id = picked.job_id AND r.idx = picked.idx AND j.id = r.job_id \
-             RETURNING r.job_id, r.idx, r.spec, j.cancelled, j.max_steps, j.max_rules, j.max_samples",
+             RETURNING r.job_id, r.idx, r.spec, j.cancelled, j.max_steps, j.max_rules, j.max_samples, r.attempts",
         )
         .bind(worker)
         .bind(count as i64)
@@ -465,6 +473,7 @@ impl Cluster {
         .await
         .map_err(err("claiming runs"))?;
         let mut jobs: Vec<String> = rows.iter().map(|r| r.get::<String, _>(0)).collect();
+        jobs.sort();
         jobs.dedup();
         sqlx::query(
             "WITH started AS (UPDATE jobs SET started = TRUE WHERE id = ANY($1) AND NOT started RETURNING id) \
@@ -476,28 +485,7 @@ impl Cluster {
             .await
             .map_err(err("marking jobs started"))?;
         tx.commit().await.map_err(err("committing the claim"))?;
-        rows.iter()
-            .map(|r| {
-                let work = if r.get::<bool, _>(3) {
-                    Work::Skip
-                } else {
-                    match parse_json(r.get(2), "its stored spec") {
-                        Ok(spec) => Work::Run(Box::new(spec)),
-                        Err(e) => Work::Broken(e.to_string()),
-                    }
-                };
-                Ok(Claimed {
-                    job: parse_id(r.get(0))?,
-                    index: r.get::<i32, _>(1) as usize,
-                    work,
-                    limits: Limits {
-                        max_steps: r.get::<i64, _>(4) as u64,
-                        max_rules: r.get::<i64, _>(5) as usize,
-                        max_recorded_samples: r.get::<i64, _>(6) as u64,
-                    },
-                })
-            })
-            .collect()
+        rows.iter().map(claimed).collect()
     }
 
     /// Extends the leases `worker` holds. Returns the runs it still holds, each
@@ -517,10 +505,12 @@ impl Cluster {
         rows.iter().map(|r| Ok((parse_id(r.get(0))?, r.get::<i32, _>(1) as usize, r.get(2)))).collect()
     }
 
-    /// Puts a run `worker` holds back in the queue (it was interrupted).
+    /// Puts a run `worker` holds back in the queue (it was interrupted on
+    /// purpose, which does not count as an attempt).
     pub async fn release(&self, worker: &str, job: Uuid, index: usize) -> Result<(), StoreError> {
         sqlx::query(
-            "UPDATE runs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL \
+            "UPDATE runs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL, \
+                 attempts = attempts - 1 \
              WHERE job_id = $1 AND idx = $2 AND lease_owner = $3 AND state = 'running'",
         )
         .bind(job.to_string())
@@ -598,6 +588,34 @@ async fn insert_runs(
         .map_err(err("inserting runs"))?;
     }
     Ok(())
+}
+
+/// A claimed run from a row of the claim's answer.
+fn claimed(r: &sqlx::postgres::PgRow) -> Result<Claimed, StoreError> {
+    let attempts: i32 = r.get(7);
+    let work = if r.get::<bool, _>(3) {
+        Work::Skip
+    } else if attempts > MAX_ATTEMPTS {
+        Work::Broken(format!(
+            "its worker stopped during each of its {MAX_ATTEMPTS} attempts (a crash, a kill or a lost \
+             connection), so it is not tried again"
+        ))
+    } else {
+        match parse_json(r.get(2), "its stored spec") {
+            Ok(spec) => Work::Run(Box::new(spec)),
+            Err(e) => Work::Broken(e.to_string()),
+        }
+    };
+    Ok(Claimed {
+        job: parse_id(r.get(0))?,
+        index: r.get::<i32, _>(1) as usize,
+        work,
+        limits: Limits {
+            max_steps: r.get::<i64, _>(4) as u64,
+            max_rules: r.get::<i64, _>(5) as usize,
+            max_recorded_samples: r.get::<i64, _>(6) as u64,
+        },
+    })
 }
 
 /// True for errors that waiting may cure: no answer yet, or a database still starting.

@@ -347,3 +347,32 @@ async fn the_database_announces_each_start_finish_and_cancellation_of_a_job() {
 async fn announced(changes: &mut tokio::sync::broadcast::Receiver<uuid::Uuid>) -> uuid::Uuid {
     tokio::time::timeout(Duration::from_secs(10), changes.recv()).await.expect("announced in time").unwrap()
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_run_whose_workers_keep_dying_is_failed_after_five_attempts_and_a_released_run_is_not_counted() {
+    use torquelab::cluster::{Cluster, MAX_ATTEMPTS, Work};
+    use torquelab::jobs::Submission;
+    use torquelab::spec::Limits;
+    let pg = Postgres::start();
+    let cluster = Cluster::connect(&pg.url, 4, "torquelab test").await.unwrap();
+    let request: torquelab::sweep::JobRequest =
+        serde_json::from_value(json!({"kind": "batch", "specs": [{}]})).unwrap();
+    let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
+    let submission = Submission { kind: "batch".into(), request: Some(request), idempotency: None };
+    let (job, _) = cluster.submit(&submission, &runs, &Limits::default(), None, 100).await.unwrap();
+    // Released on purpose (a clean shutdown) twice: not counted as attempts.
+    for _ in 0..2 {
+        let claimed = cluster.claim("polite", 1, 30.0).await.unwrap();
+        assert!(matches!(claimed[0].work, Work::Run(_)));
+        cluster.release("polite", job.id, 0).await.unwrap();
+    }
+    // Leases of no length: each claim finds the previous claimer gone.
+    for attempt in 1..=MAX_ATTEMPTS {
+        let claimed = cluster.claim(&format!("doomed-{attempt}"), 1, 0.0).await.unwrap();
+        assert_eq!(claimed.len(), 1, "attempt {attempt}");
+        assert!(matches!(claimed[0].work, Work::Run(_)), "attempt {attempt}");
+    }
+    let last = cluster.claim("survivor", 1, 30.0).await.unwrap();
+    let Work::Broken(why) = &last[0].work else { panic!("claimed again after {MAX_ATTEMPTS} attempts") };
+    assert!(why.contains("not tried again"), "{why}");
+}
