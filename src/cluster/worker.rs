@@ -83,27 +83,36 @@ pub async fn work(
     let poll = Duration::from_secs_f64(config.poll_s.max(0.01));
     let mut deadline: Option<Instant> = None;
     let mut interrupted = false;
+    // Consecutive failed claims: the wait before the next one doubles, up to 5 s.
+    let mut failures = 0u32;
     tokio::pin!(stop);
     loop {
         let hungry = deadline.is_none() && held.len() <= threads;
         let mut starved = false;
         if hungry {
-            match cluster.claim(me, capacity - held.len(), lease).await {
+            let wanted = capacity - held.len();
+            match cluster.claim(me, wanted, lease).await {
                 Ok(claimed) => {
-                    starved = claimed.len() < capacity - held.len();
+                    failures = 0;
+                    starved = claimed.len() < wanted;
                     for c in claimed {
                         let key = (c.job, c.index);
                         if let Some(h) = start(&cluster, &manager, me, c, done_tx.clone()).await {
                             held.insert(key, h);
                         }
                     }
+                    if !starved && held.len() <= threads {
+                        continue; // Every run claimed was recorded at once (skipped or failed): claim again.
+                    }
                 }
                 Err(e) => {
+                    failures += 1;
                     tracing::warn!("claiming runs: {e}");
                     starved = true;
                 }
             }
         }
+        let wait = (poll * 2u32.pow(failures.min(10))).min(Duration::from_secs(5).max(poll));
         if deadline.is_some() && held.is_empty() {
             break;
         }
@@ -116,7 +125,7 @@ pub async fn work(
         tokio::select! {
             Some(key) = done_rx.recv() => { held.remove(&key); }
             _ = renew.tick() => renew_leases(&cluster, me, lease, &held).await,
-            () = tokio::time::sleep(poll), if hungry && starved => {}
+            () = tokio::time::sleep(wait), if hungry && starved => {}
             () = &mut stop, if deadline.is_none() => {
                 tracing::info!(worker = %me, held = held.len(), "stopping: no more claims");
                 deadline = Some(Instant::now() + Duration::from_secs_f64(config.grace_period_s.max(0.0)));
