@@ -106,7 +106,11 @@ fn stored(e: StoreError) -> ApiError {
     }
 }
 
-fn find_error(id: &str, lookup: Lookup<JobInfo>) -> Result<JobInfo, ApiError> {
+async fn find(state: &AppState, id: &str) -> Result<JobInfo, ApiError> {
+    let lookup = match Uuid::parse_str(id) {
+        Ok(uuid) => state.backend.lookup(uuid).await.map_err(stored)?,
+        Err(_) => Lookup::Missing,
+    };
     match lookup {
         Lookup::Found(job) => Ok(job),
         Lookup::Expired => Err(ApiError::Gone(format!(
@@ -116,12 +120,22 @@ fn find_error(id: &str, lookup: Lookup<JobInfo>) -> Result<JobInfo, ApiError> {
     }
 }
 
-async fn find(state: &AppState, id: &str) -> Result<JobInfo, ApiError> {
-    let lookup = match Uuid::parse_str(id) {
-        Ok(uuid) => state.backend.lookup(uuid).await.map_err(stored)?,
-        Err(_) => Lookup::Missing,
-    };
-    find_error(id, lookup)
+fn refused(refused: Refused) -> ApiError {
+    match refused {
+        Refused::QueueFull => ApiError::Unavailable {
+            detail: "the job queue cannot take this many runs now; retry later or submit fewer".into(),
+            retry_after: Some(5),
+        },
+        Refused::KeyReused(id) => ApiError::Invalid(vec![crate::spec::Problem::new(
+            "",
+            format!("this Idempotency-Key was used for job {id} with a different request"),
+        )]),
+        Refused::Store(e) => ApiError::Internal(format!("the job could not be stored: {e}")),
+        Refused::Unreachable(e) => ApiError::Unavailable {
+            detail: format!("the job database does not answer: {e}"),
+            retry_after: Some(5),
+        },
+    }
 }
 
 /// The Idempotency-Key header, if any, with a hash of the request it came with.
@@ -187,21 +201,7 @@ pub async fn create(
             .map_err(ApiError::Invalid);
     let (runs, request) = runs?;
     let submission = Submission { kind: kind.into(), request: Some(request), idempotency };
-    let (job, created) = state.backend.submit(submission, runs).await.map_err(|refused| match refused {
-        Refused::QueueFull => ApiError::Unavailable {
-            detail: "the job queue cannot take this many runs now; retry later or submit fewer".into(),
-            retry_after: Some(5),
-        },
-        Refused::KeyReused(id) => ApiError::Invalid(vec![crate::spec::Problem::new(
-            "",
-            format!("this Idempotency-Key was used for job {id} with a different request"),
-        )]),
-        Refused::Store(e) => ApiError::Internal(format!("the job could not be stored: {e}")),
-        Refused::Unreachable(e) => ApiError::Unavailable {
-            detail: format!("the job database does not answer: {e}"),
-            retry_after: Some(5),
-        },
-    })?;
+    let (job, created) = state.backend.submit(submission, runs).await.map_err(refused)?;
     let status = if created { StatusCode::ACCEPTED } else { StatusCode::OK };
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
     let mut response = (status, Json(brief(job))).into_response();
