@@ -45,6 +45,10 @@ const MIGRATIONS: &[(&str, &str)] = &[("jobs", include_str!("../../migrations/po
 /// The channel on which the database announces job changes (the job's id as payload).
 const CHANGES: &str = "torquelab_job_changes";
 
+/// The transaction-level advisory lock that orders submissions (any 64-bit key
+/// no other program on the database uses: "torquela" in ASCII).
+const SUBMISSION_LOCK: i64 = 0x746f_7271_7565_6c61;
+
 /// Runs inserted per statement when a job is submitted.
 const INSERT_CHUNK: usize = 1000;
 
@@ -216,6 +220,14 @@ impl Cluster {
             return earlier;
         }
         let mut tx = self.db.begin().await.map_err(err("starting a transaction")).map_err(store_err)?;
+        // One submission at a time across all nodes, so that two of them cannot
+        // both see room for their runs in the queue (held until commit).
+        sqlx::query("SELECT pg_advisory_xact_lock($1)")
+            .bind(SUBMISSION_LOCK)
+            .execute(&mut *tx)
+            .await
+            .map_err(err("waiting for other submissions"))
+            .map_err(store_err)?;
         let queued: i64 = sqlx::query_scalar("SELECT count(*) FROM runs WHERE state = 'queued'")
             .fetch_one(&mut *tx)
             .await

@@ -376,3 +376,47 @@ async fn a_run_whose_workers_keep_dying_is_failed_after_five_attempts_and_a_rele
     let Work::Broken(why) = &last[0].work else { panic!("claimed again after {MAX_ATTEMPTS} attempts") };
     assert!(why.contains("not tried again"), "{why}");
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn concurrent_submissions_never_fill_the_shared_queue_past_its_limit() {
+    use torquelab::cluster::Cluster;
+    use torquelab::jobs::{Refused, Submission};
+    use torquelab::spec::Limits;
+    let pg = Postgres::start();
+    // Two API nodes' worth of connections, each submission on its own.
+    let nodes = [
+        Cluster::connect(&pg.url, 8, "torquelab test a").await.unwrap(),
+        Cluster::connect(&pg.url, 8, "torquelab test b").await.unwrap(),
+    ];
+    // Every connection open before the race starts.
+    futures_util::future::join_all((0..16).map(|i| nodes[i % 2].ping())).await;
+    let request: torquelab::sweep::JobRequest =
+        serde_json::from_value(json!({"kind": "batch", "specs": vec![json!({}); 300]})).unwrap();
+    let runs = torquelab::sweep::expand(&request, &Limits::default(), 300).unwrap();
+    let submission = Submission { kind: "batch".into(), request: Some(request), idempotency: None };
+    // 16 submissions of 300 runs at once into a queue of 1000: three fit.
+    let start = std::sync::Arc::new(tokio::sync::Barrier::new(16));
+    let attempts: Vec<_> = (0..16)
+        .map(|i| {
+            let (cluster, submission, runs) = (nodes[i % 2].clone(), submission.clone(), runs.clone());
+            let start = start.clone();
+            tokio::spawn(async move {
+                start.wait().await;
+                cluster.submit(&submission, &runs, &Limits::default(), None, 1000).await
+            })
+        })
+        .collect();
+    let mut accepted = 0;
+    for attempt in attempts {
+        match attempt.await.unwrap() {
+            Ok((_, created)) => {
+                assert!(created);
+                accepted += 1;
+            }
+            Err(Refused::QueueFull) => {}
+            Err(other) => panic!("refused for another reason: {other:?}"),
+        }
+    }
+    assert_eq!(accepted, 3);
+    assert_eq!(pg.query("SELECT count(*) FROM runs WHERE state = 'queued'"), ["900"]);
+}
