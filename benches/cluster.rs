@@ -236,6 +236,34 @@ fn persistence(c: &mut Criterion) {
     group.finish();
     let sizes = pg.query("SELECT min(octet_length(result)), max(octet_length(result)) FROM runs");
     println!("stored results: {} bytes (smallest|largest)", sizes[0]);
+
+    // Submitting the largest job allowed by default: 20,000 runs, each with its spec.
+    let request: torquelab::sweep::JobRequest = serde_json::from_value(sweep(20_000)).unwrap();
+    let planned = torquelab::sweep::expand(&request, &Limits::default(), 20_000).unwrap();
+    let mut group = c.benchmark_group("postgres_submit");
+    group.sample_size(10);
+    group.bench_function("sweep_of_20000_runs", |b| {
+        b.iter_custom(|iterations| {
+            (0..iterations)
+                .map(|_| {
+                    let submission = Submission {
+                        kind: "sweep".into(),
+                        request: Some(request.clone()),
+                        idempotency: None,
+                    };
+                    let start = Instant::now();
+                    let limits = Limits::default();
+                    runtime
+                        .block_on(cluster.submit(&submission, &planned, &limits, None, usize::MAX))
+                        .unwrap();
+                    let spent = start.elapsed();
+                    pg.query("DELETE FROM jobs");
+                    spent
+                })
+                .sum()
+        })
+    });
+    group.finish();
 }
 
 /// A result as a worker writes it: metrics as JSON, the result encoded.
