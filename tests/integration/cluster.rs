@@ -1,6 +1,7 @@
 //! Many nodes on one PostgreSQL queue (a real server from the Debian
 //! package, started here): API nodes and worker processes share sweeps; a
-//! worker SIGKILLed mid-sweep loses nothing; every node answers the same.
+//! worker SIGKILLed mid-sweep loses nothing; every node answers the same;
+//! a restart of PostgreSQL mid-sweep loses nothing either.
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -419,4 +420,75 @@ async fn concurrent_submissions_never_fill_the_shared_queue_past_its_limit() {
     }
     assert_eq!(accepted, 3);
     assert_eq!(pg.query("SELECT count(*) FROM runs WHERE state = 'queued'"), ["900"]);
+}
+
+#[test]
+fn a_sweep_survives_a_restart_of_postgresql_and_every_node_carries_on() {
+    let mut pg = Postgres::start();
+    // A node with its own worker, and a worker process, sharing the sweep.
+    let node = Server::start(&["--database-url", &pg.url, "--lease-s", "3", "--poll-s", "0.05"]);
+    let mut worker = Worker::start(&pg.url, &["--lease-s", "3"]);
+    let job: Value = submit(&node, &sweep(200, 10.0), None).json().unwrap();
+    let id = job["id"].as_str().unwrap().to_string();
+    let done = format!(
+        "SELECT count(*) FROM runs WHERE job_id = '{id}' AND state <> 'queued' AND state <> 'running'"
+    );
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while pg.query(&done)[0].parse::<u32>().unwrap() < 10 {
+        assert!(Instant::now() < deadline, "no progress before the restart");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    pg.restart(Duration::from_secs(2));
+    let before = pg.query(&done)[0].parse::<u32>().unwrap();
+    assert!(before < 200, "the sweep ended before the restart; make it longer");
+    let by_worker = format!(
+        "SELECT count(*) FROM runs WHERE job_id = '{id}' AND finished_by LIKE '%:{}:%'",
+        worker.pid()
+    );
+    let worker_before = pg.query(&by_worker)[0].parse::<u32>().unwrap();
+
+    let after = wait_until(&node, &id, Duration::from_secs(240), finished);
+    assert_eq!(after["progress"]["state"], "completed", "{after}");
+    assert_eq!(after["progress"]["done"], 200);
+    let runs = after["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 200);
+    assert!(runs.iter().all(|r| r["state"] == "completed"), "{after}");
+    let worker_after = pg.query(&by_worker)[0].parse::<u32>().unwrap();
+    assert!(worker_after > worker_before, "the worker process finished nothing after the restart");
+    assert!(worker.0.try_wait().unwrap().is_none(), "the worker exited when its database went away");
+    assert_eq!(get(&node, "/readyz")["status"], "ok");
+    assert!(worker.terminate().success());
+    node.terminate();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn announcements_resume_once_a_restarted_database_is_back() {
+    use torquelab::cluster::Cluster;
+    use torquelab::jobs::Submission;
+    use torquelab::spec::Limits;
+    let mut pg = Postgres::start();
+    let cluster = Cluster::connect(&pg.url, 4, "torquelab test").await.unwrap();
+    let mut changes = cluster.changes().await.unwrap().subscribe();
+    tokio::task::block_in_place(|| pg.restart(Duration::from_secs(1)));
+    let request: torquelab::sweep::JobRequest =
+        serde_json::from_value(json!({"kind": "batch", "specs": [{}]})).unwrap();
+    let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
+    let submission = Submission { kind: "batch".into(), request: Some(request), idempotency: None };
+    // The pool's connections died with the server, and the listener's: the
+    // first uses may fail, then both reconnect. The listener misses what
+    // happened while it was away, but hears what happens after.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        assert!(Instant::now() < deadline, "announcements did not resume");
+        let Ok((job, _)) = cluster.submit(&submission, &runs, &Limits::default(), None, 100).await else {
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            continue;
+        };
+        if cluster.cancel(job.id).await.is_ok_and(|c| c.is_some()) {
+            let heard = tokio::time::timeout(Duration::from_millis(500), changes.recv()).await;
+            if heard.is_ok_and(|id| id.is_ok_and(|id| id == job.id)) {
+                break;
+            }
+        }
+    }
 }

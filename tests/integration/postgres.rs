@@ -14,6 +14,8 @@ pub struct Postgres {
     dir: PathBuf,
     bin: PathBuf,
     port: u16,
+    tls: bool,
+    user: Option<(u32, u32)>,
     /// `postgres://torquelab@127.0.0.1:PORT/postgres`.
     pub url: String,
 }
@@ -92,26 +94,32 @@ impl Postgres {
             certificates(&dir, user);
         }
         let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-        let ssl = [
-            format!("ssl={}", if tls { "on" } else { "off" }),
-            format!("ssl_cert_file={}", dir.join("server.pem").display()),
-            format!("ssl_key_file={}", dir.join("server.key").display()),
-        ];
-        let child = as_user(Command::new(bin.join("postgres")), user)
-            .arg("-D")
-            .arg(&data)
-            .args(["-p", &port.to_string(), "-k"])
-            .arg(&dir)
-            .args(["-c", "listen_addresses=127.0.0.1", "-c", "fsync=off", "-c", "max_connections=200"])
-            .args(ssl.iter().flat_map(|setting| ["-c", setting.as_str()]))
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(dir.join("server.log")).unwrap())
-            .spawn()
-            .unwrap();
         let url = format!("postgres://torquelab@127.0.0.1:{port}/postgres");
-        let server = Self { child, dir, bin, port, url };
+        let child = spawn(&bin, &dir, port, tls, user);
+        let server = Self { child, dir, bin, port, tls, user, url };
         server.wait_ready();
         server
+    }
+
+    /// Stops the server (a fast shutdown: clients are disconnected), waits
+    /// `down`, and starts it again on the same data and port.
+    #[allow(dead_code)] // Not used by the benchmarks.
+    pub fn restart(&mut self, down: Duration) {
+        self.stop();
+        std::thread::sleep(down);
+        self.child = spawn(&self.bin, &self.dir, self.port, self.tls, self.user);
+        self.wait_ready();
+    }
+
+    fn stop(&mut self) {
+        // SIGINT: fast shutdown (clients are disconnected).
+        let _ = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while self.child.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
     }
 
     fn wait_ready(&self) {
@@ -141,6 +149,27 @@ impl Postgres {
         assert!(out.status.success(), "psql: {}", String::from_utf8_lossy(&out.stderr));
         String::from_utf8(out.stdout).unwrap().lines().map(str::to_string).collect()
     }
+}
+
+/// The server on `dir`'s cluster, logging to `dir`/server.log (appended to).
+fn spawn(bin: &Path, dir: &Path, port: u16, tls: bool, user: Option<(u32, u32)>) -> Child {
+    let ssl = [
+        format!("ssl={}", if tls { "on" } else { "off" }),
+        format!("ssl_cert_file={}", dir.join("server.pem").display()),
+        format!("ssl_key_file={}", dir.join("server.key").display()),
+    ];
+    let log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join("server.log")).unwrap();
+    as_user(Command::new(bin.join("postgres")), user)
+        .arg("-D")
+        .arg(dir.join("data"))
+        .args(["-p", &port.to_string(), "-k"])
+        .arg(dir)
+        .args(["-c", "listen_addresses=127.0.0.1", "-c", "fsync=off", "-c", "max_connections=200"])
+        .args(ssl.iter().flat_map(|setting| ["-c", setting.as_str()]))
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap()
 }
 
 /// A CA, and a server certificate for 127.0.0.1 and localhost signed by it (openssl).
@@ -214,14 +243,7 @@ fn as_user(mut command: Command, user: Option<(u32, u32)>) -> Command {
 
 impl Drop for Postgres {
     fn drop(&mut self) {
-        // SIGINT: fast shutdown (clients are disconnected).
-        let _ = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
-        let deadline = Instant::now() + Duration::from_secs(20);
-        while self.child.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.stop();
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
