@@ -4,7 +4,7 @@
 #
 # - api-1  (http://localhost:8080): the API and the dashboard; also runs job runs.
 # - api-2  (http://localhost:8081): the API only (--api-only); every node answers the same.
-# - worker: `torquelab worker`, runs job runs and serves nothing.
+# - worker: `torquelab worker`, runs job runs; serves only health and metrics.
 #   More workers: `docker compose -f deploy/compose.yaml up --scale worker=3`.
 #
 # Jobs submitted to either API node are claimed by api-1 and the workers; kill
@@ -55,10 +55,9 @@ services:
 
   worker:
     <<: *torquelab
+    # The image sets TORQUELAB_LISTEN, so a worker serves /healthz, /readyz and
+    # /metrics on 8080 (inside its container only) and the image's health check applies.
     command: ["worker"]
-    # A worker serves no HTTP: the image's health check (GET /healthz) does not apply.
-    healthcheck:
-      disable: true
 
 volumes:
   pgdata: {}

@@ -97,6 +97,9 @@ struct WorkerArgs {
     /// On SIGTERM, how long held runs may continue before they are stopped and put back in the queue, seconds.
     #[arg(long, env = "TORQUELAB_GRACE_PERIOD_S", default_value_t = 30.0)]
     grace_period_s: f64,
+    /// Serve /healthz, /readyz and /metrics (Prometheus) on this address; nothing else. Default: no HTTP.
+    #[arg(long, env = "TORQUELAB_LISTEN")]
+    listen: Option<std::net::SocketAddr>,
     #[command(flatten)]
     claims: torquelab::http::config::ClaimArgs,
 }
@@ -299,10 +302,11 @@ fn worker(args: WorkerArgs) -> anyhow::Result<ExitCode> {
     let threads = args.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
     let config = args.claims.worker(args.grace_period_s);
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
-    let work = torquelab::cluster::worker::run(
+    let work = torquelab::http::worker::run(
         &args.database_url,
         threads.max(1),
         config,
+        args.listen,
         torquelab::http::termination(),
     );
     runtime.block_on(work).context("working the shared queue")?;

@@ -1,6 +1,6 @@
 //! A worker of the shared queue: claims runs in chunks, runs them on the
 //! local pool, renews its leases, and writes each result as it finishes.
-//! `torquelab worker` runs one of these alone; `torquelab serve
+//! `torquelab worker` runs one of these alone (`http::worker`); `torquelab serve
 //! --database-url` runs one beside the API unless `--api-only`.
 //!
 //! On shutdown it stops claiming, lets the runs it holds finish within the
@@ -11,7 +11,7 @@
 use std::collections::HashMap;
 use std::future::Future;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::time::Duration;
 
 use tokio::sync::mpsc;
@@ -34,6 +34,36 @@ pub struct WorkerConfig {
     pub poll_s: f64,
     /// On shutdown, how long held runs may go on before they are stopped and released, seconds.
     pub grace_period_s: f64,
+}
+
+/// What a worker has done since it started (read by the metrics endpoint).
+#[derive(Debug, Default)]
+pub struct WorkerStats {
+    /// Runs claimed from the queue (a run claimed again counts again).
+    pub claimed: AtomicU64,
+    /// Claims that failed (the database did not answer, say).
+    pub claim_errors: AtomicU64,
+    /// Runs held now: running here, or finished and not yet written.
+    pub held: AtomicU64,
+    /// Results written by this worker (its write counted the run done).
+    pub written: AtomicU64,
+    /// Results not written because the run was already finished (by another
+    /// worker, after this one's lease ran out) or cancelled.
+    pub refused: AtomicU64,
+    /// Writes of a result tried again after an error.
+    pub write_retries: AtomicU64,
+    /// Results given up after every retry failed (the run is claimed again when its lease runs out).
+    pub abandoned: AtomicU64,
+    /// Runs stopped because their lease went to another worker.
+    pub lost: AtomicU64,
+    /// Runs stopped because their job was cancelled.
+    pub cancelled: AtomicU64,
+    /// Runs put back in the queue on shutdown.
+    pub released: AtomicU64,
+}
+
+fn count(counter: &AtomicU64) {
+    counter.fetch_add(1, Ordering::Relaxed);
 }
 
 /// Why a held run was told to stop.
@@ -65,12 +95,13 @@ pub fn worker_name() -> String {
 }
 
 /// Works the queue on `manager`'s pool until `stop` resolves, then shuts down as described above.
-/// `me` names its leases ([`worker_name`]).
+/// `me` names its leases ([`worker_name`]); `stats` counts what it does.
 pub async fn work(
     cluster: Cluster,
     manager: Arc<JobManager>,
     me: &str,
     config: WorkerConfig,
+    stats: Arc<WorkerStats>,
     stop: impl Future<Output = ()>,
 ) {
     let threads = manager.workers();
@@ -95,18 +126,21 @@ pub async fn work(
                 Ok(claimed) => {
                     failures = 0;
                     starved = claimed.len() < wanted;
+                    stats.claimed.fetch_add(claimed.len() as u64, Ordering::Relaxed);
                     for c in claimed {
                         let key = (c.job, c.index);
-                        if let Some(h) = start(&cluster, &manager, me, c, done_tx.clone()).await {
+                        if let Some(h) = start(&cluster, &manager, me, c, &stats, done_tx.clone()).await {
                             held.insert(key, h);
                         }
                     }
+                    stats.held.store(held.len() as u64, Ordering::Relaxed);
                     if !starved && held.len() <= threads {
                         continue; // Every run claimed was recorded at once (skipped or failed): claim again.
                     }
                 }
                 Err(e) => {
                     failures += 1;
+                    count(&stats.claim_errors);
                     tracing::warn!("claiming runs: {e}");
                     starved = true;
                 }
@@ -123,7 +157,10 @@ pub async fn work(
             }
         };
         tokio::select! {
-            Some(key) = done_rx.recv() => { held.remove(&key); }
+            Some(key) = done_rx.recv() => {
+                held.remove(&key);
+                stats.held.store(held.len() as u64, Ordering::Relaxed);
+            }
             _ = renew.tick() => renew_leases(&cluster, me, lease, &held).await,
             () = tokio::time::sleep(wait), if hungry && starved => {}
             () = &mut stop, if deadline.is_none() => {
@@ -140,19 +177,16 @@ pub async fn work(
     tracing::info!(worker = %me, "stopped");
 }
 
-/// `torquelab worker`: connects, then works the queue on a pool of `threads`
-/// until `stop` resolves.
-pub async fn run(
+/// What `torquelab worker` works with: a connection pool (named after the
+/// worker), a pool of `threads` simulation threads, and the worker's name.
+pub async fn connect(
     url: &str,
     threads: usize,
-    config: WorkerConfig,
-    stop: impl Future<Output = ()>,
-) -> Result<(), store::StoreError> {
+) -> Result<(Cluster, Arc<JobManager>, String), store::StoreError> {
     let me = worker_name();
     let cluster = Cluster::connect(url, threads as u32 + 2, &format!("torquelab worker {me}")).await?;
     let manager = Arc::new(JobManager::new(threads, 0, 0, crate::spec::Limits::default()));
-    work(cluster, manager, &me, config, stop).await;
-    Ok(())
+    Ok((cluster, manager, me))
 }
 
 /// Starts a claimed run on the pool (or records it at once when there is
@@ -162,23 +196,29 @@ async fn start(
     manager: &JobManager,
     me: &str,
     claimed: Claimed,
+    stats: &Arc<WorkerStats>,
     done: mpsc::UnboundedSender<Key>,
 ) -> Option<Held> {
     let (job, index) = (claimed.job, claimed.index);
     let spec = match claimed.work {
         Work::Run(spec) => spec,
         Work::Skip => {
-            record(cluster, me, job, index, without_result(RunState::Cancelled, SKIPPED.into())).await;
+            record(cluster, me, job, index, without_result(RunState::Cancelled, SKIPPED.into()), stats).await;
             return None;
         }
         Work::Broken(why) => {
-            record(cluster, me, job, index, without_result(RunState::Failed, why)).await;
+            record(cluster, me, job, index, without_result(RunState::Failed, why), stats).await;
             return None;
         }
     };
     let held = Held { stop: Arc::new(AtomicBool::new(false)), why: Arc::new(AtomicU8::new(GO)) };
-    let (why, cluster, me, runtime) =
-        (Arc::clone(&held.why), cluster.clone(), me.to_string(), tokio::runtime::Handle::current());
+    let (why, cluster, me, stats, runtime) = (
+        Arc::clone(&held.why),
+        cluster.clone(),
+        me.to_string(),
+        Arc::clone(stats),
+        tokio::runtime::Handle::current(),
+    );
     manager.run_claimed(*spec, claimed.limits, Arc::clone(&held.stop), move |outcome| {
         let reason = why.load(Ordering::Acquire);
         let stopped = matches!(&outcome, Ok(r) if r.status == RunStatus::Cancelled);
@@ -190,11 +230,19 @@ async fn start(
             (true, SHUTDOWN) => Some(None),
             _ => Some(Some(finished_of(outcome))),
         };
+        match (stopped, reason) {
+            (true, LOST) => count(&stats.lost),
+            (true, CANCELLED) => count(&stats.cancelled),
+            _ => {}
+        }
         runtime.spawn(async move {
             match finished {
                 None => {}
-                Some(None) => log(cluster.release(&me, job, index).await, job, index),
-                Some(Some(finished)) => record(&cluster, &me, job, index, finished).await,
+                Some(None) => {
+                    log(cluster.release(&me, job, index).await, job, index);
+                    count(&stats.released);
+                }
+                Some(Some(finished)) => record(&cluster, &me, job, index, finished, &stats).await,
             }
             let _ = done.send((job, index));
         });
@@ -225,17 +273,37 @@ fn finished_of(outcome: Result<SimulationResult, String>) -> Finished {
 
 /// Writes a finished run, retrying for a while when the database is unreachable
 /// (if it stays so, the lease runs out and another worker runs it again).
-async fn record(cluster: &Cluster, me: &str, job: Uuid, index: usize, finished: Finished) {
-    for attempt in 0..5u32 {
+async fn record(
+    cluster: &Cluster,
+    me: &str,
+    job: Uuid,
+    index: usize,
+    finished: Finished,
+    stats: &WorkerStats,
+) {
+    for attempt in 0..WRITE_ATTEMPTS {
+        if attempt > 0 {
+            count(&stats.write_retries);
+        }
         match cluster.finish(me, job, index, finished.clone()).await {
-            Ok(_) => return,
+            Ok(written) => return count(if written { &stats.written } else { &stats.refused }),
             Err(e) => {
                 tracing::warn!("job {job} run {index}: writing its result (attempt {}): {e}", attempt + 1);
-                tokio::time::sleep(Duration::from_secs(1 << attempt)).await;
+                if attempt + 1 < WRITE_ATTEMPTS {
+                    tokio::time::sleep(Duration::from_secs(1 << attempt.min(4))).await;
+                }
             }
         }
     }
+    count(&stats.abandoned);
+    tracing::error!(
+        "job {job} run {index}: result not written; the run is claimed again once its lease runs out"
+    );
 }
+
+/// Tries at writing one result, 1, 2, 4, 8, 16, 16 and 16 s apart: a
+/// database that restarts within about a minute loses no work.
+const WRITE_ATTEMPTS: u32 = 8;
 
 /// Renews the leases held, and stops the runs whose job was cancelled or
 /// whose lease was lost.

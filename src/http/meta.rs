@@ -6,8 +6,11 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
+use std::time::Duration;
+
 use super::AppState;
 use super::error::{ApiError, ProblemDetails};
+use crate::cluster::Cluster;
 use crate::library::{self, LibraryModel};
 use crate::presets;
 use crate::spec::SimulationSpec;
@@ -102,31 +105,60 @@ pub async fn healthz() -> Json<Health> {
     responses((status = 200, body = Health),
         (status = 503, description = "Draining, or the shared job database does not answer", body = Health)))]
 pub async fn readyz(State(state): State<AppState>) -> Response {
+    let cluster = match &state.backend {
+        crate::jobs::Backend::Shared { cluster, .. } => Some(cluster),
+        crate::jobs::Backend::Local(_) => None,
+    };
+    readiness(state.is_draining(), cluster).await
+}
+
+/// The readiness answer of a node or worker: draining, or its database (if any) silent, is 503.
+pub(super) async fn readiness(draining: bool, cluster: Option<&Cluster>) -> Response {
     let unready = |status: &str| (StatusCode::SERVICE_UNAVAILABLE, Json(Health { status: status.into() }));
-    if state.is_draining() {
+    if draining {
         return unready("draining").into_response();
     }
-    if let crate::jobs::Backend::Shared { cluster, .. } = &state.backend {
-        let ping = tokio::time::timeout(std::time::Duration::from_secs(2), cluster.ping()).await;
-        if !ping.unwrap_or(false) {
-            return unready("database unreachable").into_response();
-        }
+    if let Some(cluster) = cluster
+        && !tokio::time::timeout(DATABASE_PATIENCE, cluster.ping()).await.unwrap_or(false)
+    {
+        return unready("database unreachable").into_response();
     }
     Json(Health { status: "ok".into() }).into_response()
 }
+
+/// How long a health or metrics request waits for the shared database.
+const DATABASE_PATIENCE: Duration = Duration::from_secs(2);
 
 /// Prometheus text exposition.
 #[utoipa::path(get, path = "/metrics", tag = "operations",
     responses((status = 200, description = "Prometheus metrics", body = String, content_type = "text/plain")))]
 pub async fn metrics(State(state): State<AppState>) -> Response {
-    if let crate::jobs::Backend::Shared { cluster, .. } = &state.backend {
-        match tokio::time::timeout(std::time::Duration::from_secs(2), cluster.queue_counts()).await {
-            Ok(Ok((queued, running))) => state.metrics.set_shared_queue(queued, running),
-            Ok(Err(e)) => tracing::warn!("reading the shared queue's counts: {e}"),
-            Err(_) => tracing::warn!("reading the shared queue's counts: no answer in 2 s"),
+    if let crate::jobs::Backend::Shared { cluster, .. } = &state.backend
+        && let Some((queued, running)) = shared_queue_counts(cluster).await
+    {
+        state.metrics.set_shared_queue(queued, running);
+    }
+    openmetrics(state.metrics.render())
+}
+
+/// The shared queue's runs queued and running, or None (logged) when the database does not answer.
+pub(super) async fn shared_queue_counts(cluster: &Cluster) -> Option<(i64, i64)> {
+    match tokio::time::timeout(DATABASE_PATIENCE, cluster.queue_counts()).await {
+        Ok(Ok(counts)) => Some(counts),
+        Ok(Err(e)) => {
+            tracing::warn!("reading the shared queue's counts: {e}");
+            None
+        }
+        Err(_) => {
+            tracing::warn!("reading the shared queue's counts: no answer in {DATABASE_PATIENCE:?}");
+            None
         }
     }
-    let mut response = state.metrics.render().into_response();
+}
+
+/// A metrics exposition with its content type.
+pub(super) fn openmetrics(text: String) -> Response {
+    let mut response = text.into_response();
     response.headers_mut().insert(
         header::CONTENT_TYPE,
         HeaderValue::from_static("application/openmetrics-text; version=1.0.0; charset=utf-8"),

@@ -1,5 +1,6 @@
 //! Prometheus metrics (prometheus-client): requests by route and status,
-//! latency, queue depth, runs finished and simulation steps.
+//! latency, queue depth, runs finished and simulation steps; on the shared
+//! queue, its depth and what this process's worker did.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -17,6 +18,7 @@ use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
 
 use super::AppState;
+use crate::cluster::worker::WorkerStats;
 use crate::jobs::JobManager;
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
@@ -41,7 +43,60 @@ pub struct HttpMetrics {
     registry: Registry,
     requests: Family<RequestLabels, Counter>,
     latency: Family<RouteLabels, Histogram, fn() -> Histogram>,
-    shared_runs: Family<StateLabels, Gauge>,
+    shared_runs: SharedQueueGauge,
+}
+
+/// The metric registry of a `torquelab worker` process: its pool, its claims
+/// and writes, and the shared queue.
+pub struct WorkerMetrics {
+    registry: Registry,
+    shared_runs: SharedQueueGauge,
+}
+
+impl WorkerMetrics {
+    pub fn new(jobs: Arc<JobManager>, stats: Arc<WorkerStats>) -> Self {
+        let mut registry = Registry::with_prefix("torquelab");
+        registry.register_collector(Box::new(PoolCollector(jobs)));
+        registry.register_collector(Box::new(WorkerCollector(stats)));
+        let shared_runs = SharedQueueGauge::register(&mut registry);
+        Self { registry, shared_runs }
+    }
+
+    /// Sets the shared queue's counts of queued and running runs.
+    pub fn set_shared_queue(&self, queued: i64, running: i64) {
+        self.shared_runs.set(queued, running);
+    }
+
+    /// The text exposition.
+    pub fn render(&self) -> String {
+        render(&self.registry)
+    }
+}
+
+/// Runs in the shared queue by state, read from the database at each scrape.
+struct SharedQueueGauge(Family<StateLabels, Gauge>);
+
+impl SharedQueueGauge {
+    fn register(registry: &mut Registry) -> Self {
+        let family = Family::<StateLabels, Gauge>::default();
+        registry.register(
+            "shared_queue_runs",
+            "Runs in the shared PostgreSQL queue by state, over all nodes (with --database-url; read at each scrape)",
+            family.clone(),
+        );
+        Self(family)
+    }
+
+    fn set(&self, queued: i64, running: i64) {
+        self.0.get_or_create(&StateLabels { state: "queued" }).set(queued);
+        self.0.get_or_create(&StateLabels { state: "running" }).set(running);
+    }
+}
+
+fn render(registry: &Registry) -> String {
+    let mut out = String::new();
+    prometheus_client::encoding::text::encode(&mut out, registry).expect("writing to a String");
+    out
 }
 
 impl HttpMetrics {
@@ -55,26 +110,23 @@ impl HttpMetrics {
         });
         registry.register("http_request_duration_seconds", "HTTP request latency by route", latency.clone());
         registry.register_collector(Box::new(PoolCollector(jobs)));
-        let shared_runs = Family::<StateLabels, Gauge>::default();
-        registry.register(
-            "shared_queue_runs",
-            "Runs in the shared PostgreSQL queue by state, over all nodes (with --database-url; read at each scrape)",
-            shared_runs.clone(),
-        );
+        let shared_runs = SharedQueueGauge::register(&mut registry);
         Self { registry, requests, latency, shared_runs }
+    }
+
+    /// Adds the counters of the worker this node runs on the shared queue.
+    pub fn count_worker(&mut self, stats: Arc<WorkerStats>) {
+        self.registry.register_collector(Box::new(WorkerCollector(stats)));
     }
 
     /// Sets the shared queue's counts of queued and running runs.
     pub fn set_shared_queue(&self, queued: i64, running: i64) {
-        self.shared_runs.get_or_create(&StateLabels { state: "queued" }).set(queued);
-        self.shared_runs.get_or_create(&StateLabels { state: "running" }).set(running);
+        self.shared_runs.set(queued, running);
     }
 
     /// The text exposition.
     pub fn render(&self) -> String {
-        let mut out = String::new();
-        prometheus_client::encoding::text::encode(&mut out, &self.registry).expect("writing to a String");
-        out
+        render(&self.registry)
     }
 }
 
@@ -114,6 +166,50 @@ impl Collector for PoolCollector {
         ];
         for (name, help, value) in counters {
             let c = ConstCounter::new(value);
+            c.encode(encoder.encode_descriptor(name, help, None, c.metric_type())?)?;
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug)]
+struct WorkerCollector(Arc<WorkerStats>);
+
+impl Collector for WorkerCollector {
+    fn encode(&self, mut encoder: DescriptorEncoder) -> Result<(), std::fmt::Error> {
+        let s = &self.0;
+        let held = ConstGauge::new(s.held.load(Ordering::Relaxed) as f64);
+        let help = "Shared-queue runs this worker holds: running, or finished and not yet written";
+        held.encode(encoder.encode_descriptor("worker_runs_held", help, None, held.metric_type())?)?;
+        let counters: [(&str, &str, &std::sync::atomic::AtomicU64); 9] = [
+            (
+                "worker_runs_claimed",
+                "Runs claimed from the shared queue (a run claimed again counts again)",
+                &s.claimed,
+            ),
+            ("worker_claim_errors", "Claims that failed (the database did not answer)", &s.claim_errors),
+            ("worker_results_written", "Results this worker wrote", &s.written),
+            (
+                "worker_results_refused",
+                "Results not written: the run was already finished by another worker, or cancelled",
+                &s.refused,
+            ),
+            (
+                "worker_result_write_retries",
+                "Writes of a result tried again after an error",
+                &s.write_retries,
+            ),
+            (
+                "worker_results_abandoned",
+                "Results given up after every retry (the run is claimed again when its lease runs out)",
+                &s.abandoned,
+            ),
+            ("worker_runs_lost", "Runs stopped because their lease went to another worker", &s.lost),
+            ("worker_runs_cancelled", "Runs stopped because their job was cancelled", &s.cancelled),
+            ("worker_runs_released", "Runs put back in the queue on shutdown", &s.released),
+        ];
+        for (name, help, value) in counters {
+            let c = ConstCounter::new(value.load(Ordering::Relaxed));
             c.encode(encoder.encode_descriptor(name, help, None, c.metric_type())?)?;
         }
         Ok(())

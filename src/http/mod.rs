@@ -10,6 +10,7 @@ mod jobs;
 mod meta;
 mod metrics;
 mod simulations;
+pub mod worker;
 
 use std::future::Future;
 use std::ops::Deref;
@@ -40,6 +41,7 @@ use error::ApiError;
 use metrics::HttpMetrics;
 
 use crate::cluster::Cluster;
+use crate::cluster::worker::WorkerStats;
 use crate::jobs::{Backend, Durability, JobManager};
 use crate::spec::Limits;
 
@@ -54,6 +56,8 @@ pub struct Inner {
     /// Validation limits derived from the configuration.
     pub limits: Limits,
     metrics: HttpMetrics,
+    /// What this node's worker on the shared queue has done (with `--database-url`, unless `--api-only`).
+    worker_stats: Arc<WorkerStats>,
     draining: AtomicBool,
     shutdown: watch::Sender<bool>,
 }
@@ -122,7 +126,11 @@ impl AppState {
     }
 
     fn assemble(config: ServeConfig, jobs: Arc<JobManager>, backend: Backend) -> Self {
-        let metrics = HttpMetrics::new(Arc::clone(&jobs));
+        let mut metrics = HttpMetrics::new(Arc::clone(&jobs));
+        let worker_stats = Arc::<WorkerStats>::default();
+        if matches!(backend, Backend::Shared { .. }) && !config.api_only {
+            metrics.count_worker(Arc::clone(&worker_stats));
+        }
         let (shutdown, _) = watch::channel(false);
         let limits = Self::limits(&config);
         Self(Arc::new(Inner {
@@ -131,6 +139,7 @@ impl AppState {
             backend,
             limits,
             metrics,
+            worker_stats,
             draining: AtomicBool::new(false),
             shutdown,
         }))
@@ -318,10 +327,10 @@ pub async fn serve_on(
         (Backend::Shared { cluster, .. }, false) => {
             let config = state.config.claims.worker(state.config.grace_period_s);
             let (cluster, jobs, stop) = (cluster.clone(), Arc::clone(&state.jobs), state.shutdown_signal());
-            let me = crate::cluster::worker::worker_name();
-            Some(tokio::spawn(
-                async move { crate::cluster::worker::work(cluster, jobs, &me, config, stop).await },
-            ))
+            let (me, stats) = (crate::cluster::worker::worker_name(), Arc::clone(&state.worker_stats));
+            Some(tokio::spawn(async move {
+                crate::cluster::worker::work(cluster, jobs, &me, config, stats, stop).await
+            }))
         }
         _ => None,
     };

@@ -492,3 +492,72 @@ async fn announcements_resume_once_a_restarted_database_is_back() {
         }
     }
 }
+
+/// The value of an unlabelled metric in a Prometheus text exposition.
+fn metric(exposition: &str, name: &str) -> f64 {
+    exposition
+        .lines()
+        .find_map(|line| line.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+        .unwrap_or_else(|| panic!("no {name} in:\n{exposition}"))
+}
+
+fn text(url: &str) -> (u16, String) {
+    let response = http().get(url).send().unwrap();
+    (response.status().as_u16(), response.text().unwrap())
+}
+
+#[test]
+fn workers_answer_health_and_readiness_and_count_what_they_did_in_their_metrics() {
+    let pg = Postgres::start();
+    let api = Server::start(&["--database-url", &pg.url, "--api-only"]);
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let worker = Worker::start(&pg.url, &["--listen", &format!("127.0.0.1:{port}")]);
+    let at = |path: &str| format!("http://127.0.0.1:{port}{path}");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while http().get(at("/healthz")).send().is_err() {
+        assert!(Instant::now() < deadline, "the worker did not listen");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(text(&at("/readyz")), (200, r#"{"status":"ok"}"#.to_string()));
+
+    // The worker alone runs a sweep: its metrics count every run.
+    let job: Value = submit(&api, &sweep(6, 2.0), None).json().unwrap();
+    wait_until(&api, job["id"].as_str().unwrap(), Duration::from_secs(120), finished);
+    let (status, scraped) = text(&at("/metrics"));
+    assert_eq!(status, 200);
+    for (name, value) in [
+        ("torquelab_worker_runs_claimed_total", 6.0),
+        ("torquelab_worker_results_written_total", 6.0),
+        ("torquelab_worker_results_refused_total", 0.0),
+        ("torquelab_worker_runs_held", 0.0),
+        ("torquelab_runs_finished_total", 6.0),
+        ("torquelab_workers", 1.0),
+    ] {
+        assert_eq!(metric(&scraped, name), value, "{name}");
+    }
+    assert!(scraped.contains(r#"torquelab_shared_queue_runs{state="queued"} 0"#), "{scraped}");
+    // An API-only node runs nothing, so it has no worker to count.
+    let (_, api_metrics) = text(&api.url("/metrics"));
+    assert!(!api_metrics.contains("torquelab_worker_"), "{api_metrics}");
+
+    // A node that runs jobs counts its own worker's share of a sweep.
+    let node = Server::start(&["--database-url", &pg.url]);
+    let job: Value = submit(&node, &sweep(8, 2.0), None).json().unwrap();
+    wait_until(&node, job["id"].as_str().unwrap(), Duration::from_secs(120), finished);
+    let by_node = metric(&text(&node.url("/metrics")).1, "torquelab_worker_results_written_total");
+    let by_worker = metric(&text(&at("/metrics")).1, "torquelab_worker_results_written_total") - 6.0;
+    assert_eq!(by_node + by_worker, 8.0);
+
+    // Without its database the worker is alive but not ready, and counts its failed claims.
+    node.terminate();
+    drop(pg);
+    assert_eq!(text(&at("/healthz")).0, 200);
+    assert_eq!(text(&at("/readyz")), (503, r#"{"status":"database unreachable"}"#.to_string()));
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while metric(&text(&at("/metrics")).1, "torquelab_worker_claim_errors_total") == 0.0 {
+        assert!(Instant::now() < deadline, "no failed claim counted");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(worker.terminate().success());
+    api.terminate();
+}
