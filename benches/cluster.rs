@@ -237,6 +237,27 @@ fn persistence(c: &mut Criterion) {
     let sizes = pg.query("SELECT min(octet_length(result)), max(octet_length(result)) FROM runs");
     println!("stored results: {} bytes (smallest|largest)", sizes[0]);
 
+    // PostgreSQL's own CPU time per result written (printed, not timed): 200
+    // one-run jobs submitted and claimed first, then their results written.
+    for (name, result) in [("every series", &result), ("e only", &small)] {
+        let jobs = 200;
+        for _ in 0..jobs {
+            let submission =
+                Submission { kind: "batch".into(), request: Some(request.clone()), idempotency: None };
+            runtime
+                .block_on(cluster.submit(&submission, &planned, &Limits::default(), None, usize::MAX))
+                .unwrap();
+        }
+        let claimed = runtime.block_on(cluster.claim("bench", jobs, 30.0)).unwrap();
+        let finished = stored(result);
+        let before = tree_cpu_seconds(pg.pid());
+        for run in &claimed {
+            assert!(runtime.block_on(cluster.finish("bench", run.job, 0, finished.clone())).unwrap());
+        }
+        let ms = 1e3 * (tree_cpu_seconds(pg.pid()) - before) / jobs as f64;
+        println!("PostgreSQL CPU per result written ({name}): {ms:.2} ms");
+    }
+
     // Submitting the largest job allowed by default: 20,000 runs, each with its spec.
     let request: torquelab::sweep::JobRequest = serde_json::from_value(sweep(20_000)).unwrap();
     let planned = torquelab::sweep::expand(&request, &Limits::default(), 20_000).unwrap();
