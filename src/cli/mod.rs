@@ -42,7 +42,7 @@ enum Command {
     },
     /// Start the HTTP service (REST API; OpenAPI docs and Swagger UI at /docs).
     Serve(torquelab::http::ServeConfig),
-    /// Work the shared PostgreSQL job queue: claim runs, simulate them, write their results (no HTTP).
+    /// Work the shared PostgreSQL job queue: claim runs, simulate them, write their results (HTTP only for health and metrics, with --listen).
     Worker(WorkerArgs),
     /// Run a sweep, Monte Carlo study or batch (locally or on --server) and gate on its metrics.
     Sweep(sweep::SweepArgs),
