@@ -21,8 +21,8 @@ use torquelab::spec::Limits;
 
 const BIN: &str = env!("CARGO_BIN_EXE_torquelab");
 
-/// A child process killed on drop.
-struct Process(Child);
+/// A child process killed on drop, and the data directory removed after it.
+struct Process(Child, Option<tempfile::TempDir>);
 
 impl Drop for Process {
     fn drop(&mut self) {
@@ -32,7 +32,8 @@ impl Drop for Process {
 }
 
 fn spawn(args: &[&str]) -> Process {
-    Process(Command::new(BIN).args(args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap())
+    let child = Command::new(BIN).args(args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    Process(child, None)
 }
 
 fn free_port() -> u16 {
@@ -42,10 +43,11 @@ fn free_port() -> u16 {
 /// A server on a free port, once it answers.
 fn serve(extra: &[&str]) -> (Process, String) {
     let listen = format!("127.0.0.1:{}", free_port());
-    let data = tempfile::tempdir().unwrap().keep();
-    let mut args = vec!["serve", "--listen", &listen, "--data-dir", data.to_str().unwrap()];
+    let data = tempfile::tempdir().unwrap();
+    let mut args = vec!["serve", "--listen", &listen, "--data-dir", data.path().to_str().unwrap()];
     args.extend_from_slice(extra);
-    let process = spawn(&args);
+    let mut process = spawn(&args);
+    process.1 = Some(data);
     let url = format!("http://{listen}");
     while reqwest::blocking::get(format!("{url}/healthz")).is_err() {
         std::thread::sleep(Duration::from_millis(50));

@@ -279,8 +279,10 @@ fn persistence(c: &mut Criterion) {
         // Opening the database and starting the pool are not timed, nor is dropping them.
         let setup = || {
             let limits = Limits::default();
+            // The directory is removed when the iteration's output is dropped (untimed).
+            let dir = tempfile::tempdir().unwrap();
             let manager = if durable {
-                let store = Store::open(&tempfile::tempdir().unwrap().keep().join("jobs.db")).unwrap();
+                let store = Store::open(&dir.path().join("jobs.db")).unwrap();
                 let durability = Durability { store, ttl_s: None, max_runs: usize::MAX };
                 JobManager::durable(workers, 1, usize::MAX, limits, durability).unwrap()
             } else {
@@ -288,15 +290,15 @@ fn persistence(c: &mut Criterion) {
             };
             let submission =
                 Submission { kind: "sweep".into(), request: Some(request.clone()), idempotency: None };
-            (manager, submission, planned.clone())
+            (manager, submission, planned.clone(), dir)
         };
         group.bench_function(name, |b| {
             b.iter_batched(
                 setup,
-                |(manager, submission, planned)| {
+                |(manager, submission, planned, dir)| {
                     let (job, _) = manager.submit_with(submission, planned).unwrap();
                     black_box(finish(&job));
-                    manager
+                    (manager, dir)
                 },
                 criterion::BatchSize::PerIteration,
             )

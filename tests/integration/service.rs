@@ -15,8 +15,29 @@ pub(crate) fn config() -> ServeConfig {
     ServeConfig { workers: Some(2), data_dir: fresh_data_dir(), ..ServeConfig::default() }
 }
 
+/// A new empty directory for one test's data. They live under
+/// `target/tmp/run-PID/` (Cargo's directory for test data), kept while this
+/// test process runs (servers started by tests may outlive their test's
+/// scope); the first call removes those of earlier, finished runs.
 pub fn fresh_data_dir() -> std::path::PathBuf {
-    tempfile::Builder::new().prefix("torquelab-test-").tempdir().expect("temporary directory").keep()
+    static RUN: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
+    let run = RUN.get_or_init(|| {
+        let root = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"));
+        let finished = |name: &str| {
+            name.strip_prefix("run-")
+                .and_then(|pid| pid.parse::<u32>().ok())
+                .is_some_and(|pid| !std::path::Path::new(&format!("/proc/{pid}")).exists())
+        };
+        for entry in std::fs::read_dir(root).into_iter().flatten().flatten() {
+            if entry.file_name().to_str().is_some_and(finished) {
+                let _ = std::fs::remove_dir_all(entry.path());
+            }
+        }
+        let run = root.join(format!("run-{}", std::process::id()));
+        std::fs::create_dir_all(&run).expect("the test data directory");
+        run
+    });
+    tempfile::Builder::new().prefix("data-").tempdir_in(run).expect("temporary directory").keep()
 }
 
 pub(crate) struct Reply {
