@@ -224,30 +224,42 @@ async fn start(
         let stopped = matches!(&outcome, Ok(r) if r.status == RunStatus::Cancelled);
         // Encode here, on the simulation thread; write from the runtime, so
         // that this thread goes on to its next run without waiting for the database.
-        let finished = match (stopped, reason) {
+        let next = match (stopped, reason) {
             // Another worker holds it now; it writes the result.
-            (true, LOST) => None,
-            (true, SHUTDOWN) => Some(None),
-            _ => Some(Some(finished_of(outcome))),
+            (true, LOST) => {
+                count(&stats.lost);
+                Next::Leave
+            }
+            (true, SHUTDOWN) => Next::Release,
+            (true, CANCELLED) => {
+                count(&stats.cancelled);
+                Next::Record(finished_of(outcome))
+            }
+            _ => Next::Record(finished_of(outcome)),
         };
-        match (stopped, reason) {
-            (true, LOST) => count(&stats.lost),
-            (true, CANCELLED) => count(&stats.cancelled),
-            _ => {}
-        }
         runtime.spawn(async move {
-            match finished {
-                None => {}
-                Some(None) => {
+            match next {
+                Next::Leave => {}
+                Next::Release => {
                     log(cluster.release(&me, job, index).await, job, index);
                     count(&stats.released);
                 }
-                Some(Some(finished)) => record(&cluster, &me, job, index, finished, &stats).await,
+                Next::Record(finished) => record(&cluster, &me, job, index, finished, &stats).await,
             }
             let _ = done.send((job, index));
         });
     });
     Some(held)
+}
+
+/// What becomes of a run that ended on this worker.
+enum Next {
+    /// Nothing: its lease went to another worker, which writes its result.
+    Leave,
+    /// Back to the queue (shutdown).
+    Release,
+    /// Its result is written.
+    Record(Finished),
 }
 
 fn without_result(state: RunState, message: String) -> Finished {
