@@ -26,8 +26,11 @@ use sqlx::{Row, SqlSafeStr};
 use tokio::sync::broadcast;
 use uuid::Uuid;
 
-use crate::jobs::{JobInfo, JobState, Lookup, Progress, Refused, RunRow, RunState, Submission, Summary};
-use crate::sim::{Metrics, RunStatus, SimulationResult};
+pub use crate::jobs::Finished;
+use crate::jobs::{
+    JobInfo, JobState, Lookup, Progress, Refused, RunRow, RunState, SKIPPED, Submission, Summary,
+};
+use crate::sim::{Metrics, SimulationResult};
 use crate::spec::{Limits, SimulationSpec};
 use crate::store::{self, StoreError};
 use crate::sweep::PlannedRun;
@@ -56,9 +59,6 @@ const INSERT_CHUNK: usize = 1000;
 /// out) after which it is recorded as failed rather than claimed again, so
 /// that a run that kills its workers cannot take the cluster down one worker at a time.
 pub const MAX_ATTEMPTS: i32 = 5;
-
-/// The message of a run skipped by cancellation.
-pub const SKIPPED: &str = "cancelled before it started";
 
 fn err(what: &'static str) -> impl Fn(sqlx::Error) -> StoreError {
     move |e| {
@@ -100,19 +100,6 @@ pub enum Work {
     Skip,
     /// Record it as failed: its stored spec does not parse (the message says why).
     Broken(String),
-}
-
-/// How a claimed run ended, as written.
-#[derive(Debug, Clone)]
-pub struct Finished {
-    /// completed, diverged, cancelled or failed.
-    pub state: RunState,
-    /// The result's message, or why it failed.
-    pub message: String,
-    /// Metrics as JSON, when it has a result.
-    pub metrics: Option<String>,
-    /// The encoded result ([`store::encode_result`]).
-    pub result: Option<Vec<u8>>,
 }
 
 impl Cluster {
@@ -320,11 +307,6 @@ impl Cluster {
         Ok(if expired.is_some() { Lookup::Expired } else { Lookup::Missing })
     }
 
-    /// The job's progress (None once it is gone), without expiring anything.
-    pub async fn progress(&self, id: Uuid) -> Result<Option<Progress>, StoreError> {
-        Ok(self.info(id).await?.map(|info| info.progress))
-    }
-
     async fn info(&self, id: Uuid) -> Result<Option<JobInfo>, StoreError> {
         let row = sqlx::query(job_query!("WHERE id = $1"))
             .bind(id.to_string())
@@ -390,11 +372,7 @@ impl Cluster {
         let finished = rows
             .iter()
             .map(|r| {
-                let status = match parse_state(r.get(1))? {
-                    RunState::Diverged => RunStatus::Diverged,
-                    RunState::Cancelled => RunStatus::Cancelled,
-                    _ => RunStatus::Completed,
-                };
+                let status = parse_state(r.get(1))?.result_status();
                 let metrics: Metrics = parse_json(r.get(2), "run metrics")?;
                 Ok((r.get::<i32, _>(0) as usize, status, metrics))
             })
@@ -494,8 +472,8 @@ impl Cluster {
         .bind(&jobs)
         .bind(CHANGES)
         .execute(&mut *tx)
-            .await
-            .map_err(err("marking jobs started"))?;
+        .await
+        .map_err(err("marking jobs started"))?;
         tx.commit().await.map_err(err("committing the claim"))?;
         rows.iter().map(claimed).collect()
     }
@@ -645,15 +623,7 @@ fn transient(e: &sqlx::Error) -> bool {
 fn job_info(r: &sqlx::postgres::PgRow) -> Result<JobInfo, StoreError> {
     let (total, done, failed): (i32, i32, i32) = (r.get(3), r.get(4), r.get(5));
     let (started, cancelled): (bool, bool) = (r.get(6), r.get(7));
-    let state = if cancelled {
-        JobState::Cancelled
-    } else if done == total {
-        if failed > 0 { JobState::Failed } else { JobState::Completed }
-    } else if started {
-        JobState::Running
-    } else {
-        JobState::Queued
-    };
+    let state = JobState::of(done as usize, total as usize, failed > 0, started, cancelled);
     Ok(JobInfo {
         id: parse_id(r.get(0))?,
         kind: r.get(1),
@@ -671,13 +641,5 @@ fn parse_json<T: serde::de::DeserializeOwned>(text: &str, what: &str) -> Result<
 }
 
 fn parse_state(state: &str) -> Result<RunState, StoreError> {
-    Ok(match state {
-        "queued" => RunState::Queued,
-        "running" => RunState::Running,
-        "completed" => RunState::Completed,
-        "diverged" => RunState::Diverged,
-        "cancelled" => RunState::Cancelled,
-        "failed" => RunState::Failed,
-        other => return Err(StoreError::new(format!("a stored run state {other:?}"))),
-    })
+    RunState::parse(state).ok_or_else(|| StoreError::new(format!("a stored run state {state:?}")))
 }

@@ -18,8 +18,8 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 use uuid::Uuid;
 
-use super::{Claimed, Cluster, Finished, SKIPPED, Work};
-use crate::jobs::{JobManager, RunState};
+use super::{Claimed, Cluster, Work};
+use crate::jobs::{Finished, JobManager, RunState, SKIPPED};
 use crate::sim::{RunStatus, SimulationResult};
 use crate::store;
 
@@ -203,11 +203,19 @@ async fn start(
     let spec = match claimed.work {
         Work::Run(spec) => spec,
         Work::Skip => {
-            record(cluster, me, job, index, without_result(RunState::Cancelled, SKIPPED.into()), stats).await;
+            record(
+                cluster,
+                me,
+                job,
+                index,
+                Finished::without_result(RunState::Cancelled, SKIPPED.into()),
+                stats,
+            )
+            .await;
             return None;
         }
         Work::Broken(why) => {
-            record(cluster, me, job, index, without_result(RunState::Failed, why), stats).await;
+            record(cluster, me, job, index, Finished::without_result(RunState::Failed, why), stats).await;
             return None;
         }
     };
@@ -262,24 +270,11 @@ enum Next {
     Record(Finished),
 }
 
-fn without_result(state: RunState, message: String) -> Finished {
-    Finished { state, message, metrics: None, result: None }
-}
-
 /// How a run ended, as the database records it.
 fn finished_of(outcome: Result<SimulationResult, String>) -> Finished {
     match outcome {
-        Ok(r) => Finished {
-            state: match r.status {
-                RunStatus::Completed => RunState::Completed,
-                RunStatus::Diverged => RunState::Diverged,
-                RunStatus::Cancelled => RunState::Cancelled,
-            },
-            metrics: Some(serde_json::to_string(&r.metrics).expect("metrics serialise")),
-            result: Some(store::encode_result(&r)),
-            message: r.message,
-        },
-        Err(m) => without_result(RunState::Failed, m),
+        Ok(r) => Finished::new(r.status, r.message.clone(), &r.metrics, Some(&r)),
+        Err(m) => Finished::without_result(RunState::Failed, m),
     }
 }
 

@@ -45,6 +45,20 @@ pub enum JobState {
 }
 
 impl JobState {
+    /// The state of a job of `total` runs, `done` of them finished, some
+    /// failed or not, some started or not, cancelled or not.
+    pub fn of(done: usize, total: usize, failed: bool, started: bool, cancelled: bool) -> Self {
+        if cancelled {
+            JobState::Cancelled
+        } else if done == total {
+            if failed { JobState::Failed } else { JobState::Completed }
+        } else if started {
+            JobState::Running
+        } else {
+            JobState::Queued
+        }
+    }
+
     /// True for completed, failed and cancelled.
     pub fn is_final(self) -> bool {
         matches!(self, JobState::Completed | JobState::Failed | JobState::Cancelled)
@@ -92,6 +106,75 @@ impl RunState {
             RunState::Failed => "failed",
         }
     }
+
+    /// The state named `name` ([`RunState::as_str`]), if any.
+    pub fn parse(name: &str) -> Option<Self> {
+        [
+            RunState::Queued,
+            RunState::Running,
+            RunState::Completed,
+            RunState::Diverged,
+            RunState::Cancelled,
+            RunState::Failed,
+        ]
+        .into_iter()
+        .find(|state| state.as_str() == name)
+    }
+
+    /// The status of a result recorded in this state (diverged, cancelled,
+    /// or else completed).
+    pub fn result_status(self) -> RunStatus {
+        match self {
+            RunState::Diverged => RunStatus::Diverged,
+            RunState::Cancelled => RunStatus::Cancelled,
+            _ => RunStatus::Completed,
+        }
+    }
+}
+
+impl From<RunStatus> for RunState {
+    fn from(status: RunStatus) -> Self {
+        match status {
+            RunStatus::Completed => RunState::Completed,
+            RunStatus::Diverged => RunState::Diverged,
+            RunStatus::Cancelled => RunState::Cancelled,
+        }
+    }
+}
+
+/// How a finished run is recorded, in the SQLite store or the shared queue.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    /// completed, diverged, cancelled or failed.
+    pub state: RunState,
+    /// The result's message, or why it failed.
+    pub message: String,
+    /// Metrics as JSON, when it has a result.
+    pub metrics: Option<String>,
+    /// The encoded result ([`store::encode_result`]).
+    pub result: Option<Vec<u8>>,
+}
+
+impl Finished {
+    /// A run that ended with a result: its metrics as JSON and, when given, the result encoded.
+    pub fn new(
+        status: RunStatus,
+        message: String,
+        metrics: &Metrics,
+        result: Option<&SimulationResult>,
+    ) -> Self {
+        Finished {
+            state: status.into(),
+            message,
+            metrics: Some(serde_json::to_string(metrics).expect("metrics serialise")),
+            result: result.map(store::encode_result),
+        }
+    }
+
+    /// A run that ended without a result (skipped, or failed).
+    pub fn without_result(state: RunState, message: String) -> Self {
+        Finished { state, message, metrics: None, result: None }
+    }
 }
 
 /// A finished run: what its table row shows, and the full result while it is
@@ -106,11 +189,7 @@ struct Outcome {
 
 impl Outcome {
     fn state(&self) -> RunState {
-        match self.status {
-            RunStatus::Completed => RunState::Completed,
-            RunStatus::Diverged => RunState::Diverged,
-            RunStatus::Cancelled => RunState::Cancelled,
-        }
+        self.status.into()
     }
 }
 
@@ -123,7 +202,8 @@ enum Slot {
     Failed(String),
 }
 
-const SKIPPED: &str = "cancelled before it started";
+/// The message of a run skipped by cancellation.
+pub const SKIPPED: &str = "cancelled before it started";
 
 /// One run of a job.
 #[derive(Debug)]
@@ -199,16 +279,13 @@ impl Job {
 
     /// The current state.
     pub fn state(&self) -> JobState {
-        let done = self.done.load(Ordering::Acquire);
-        if self.cancelled.load(Ordering::Acquire) {
-            JobState::Cancelled
-        } else if done == self.total() {
-            if self.failed.load(Ordering::Acquire) { JobState::Failed } else { JobState::Completed }
-        } else if self.started.load(Ordering::Acquire) {
-            JobState::Running
-        } else {
-            JobState::Queued
-        }
+        JobState::of(
+            self.done.load(Ordering::Acquire),
+            self.total(),
+            self.failed.load(Ordering::Acquire),
+            self.started.load(Ordering::Acquire),
+            self.cancelled.load(Ordering::Acquire),
+        )
     }
 
     /// Identifier, kind, time and progress.
@@ -523,11 +600,7 @@ impl JobManager {
                 },
                 ("failed", _) => Slot::Failed(r.message.clone().unwrap_or_default()),
                 (state, Some(metrics)) => Slot::Finished(Box::new(Outcome {
-                    status: match state {
-                        "diverged" => RunStatus::Diverged,
-                        "cancelled" => RunStatus::Cancelled,
-                        _ => RunStatus::Completed,
-                    },
+                    status: RunState::parse(state).map_or(RunStatus::Completed, RunState::result_status),
                     message: r.message.clone().unwrap_or_default(),
                     metrics: serde_json::from_str(metrics).map_err(|e| bad("run metrics", &e))?,
                     result: None,
@@ -809,21 +882,11 @@ impl Index {
 
 /// What the store records of a finished run (encoded on the simulation
 /// thread, written by the [`writer`]); None for a run that is not finished.
-fn record_of(slot: &Slot) -> Option<writer::Record> {
-    let record = |state: &'static str, message: &str| writer::Record {
-        state,
-        message: message.to_string(),
-        metrics: None,
-        result: None,
-    };
+fn record_of(slot: &Slot) -> Option<Finished> {
     Some(match slot {
-        Slot::Skipped => record("cancelled", SKIPPED),
-        Slot::Failed(m) => record("failed", m),
-        Slot::Finished(o) => writer::Record {
-            metrics: Some(serde_json::to_string(&o.metrics).expect("metrics serialise")),
-            result: o.result.as_deref().map(store::encode_result),
-            ..record(o.state().as_str(), &o.message)
-        },
+        Slot::Skipped => Finished::without_result(RunState::Cancelled, SKIPPED.into()),
+        Slot::Failed(m) => Finished::without_result(RunState::Failed, m.clone()),
+        Slot::Finished(o) => Finished::new(o.status, o.message.clone(), &o.metrics, o.result.as_deref()),
         Slot::Queued | Slot::Running => return None,
     })
 }

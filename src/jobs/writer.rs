@@ -8,30 +8,18 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
-use super::{Job, Slot, complete};
+use super::{Finished, Job, Slot, complete};
 use crate::store::{FinishedRun, Store};
 
 /// Most runs written in one transaction.
 const MAX_GROUP: usize = 256;
-
-/// What the store records of a finished run.
-pub(super) struct Record {
-    /// Its state's name.
-    pub state: &'static str,
-    /// The result's message, or why it failed.
-    pub message: String,
-    /// Metrics as JSON.
-    pub metrics: Option<String>,
-    /// The encoded result.
-    pub result: Option<Vec<u8>>,
-}
 
 /// A finished run on its way to the store.
 pub(super) struct Write {
     pub job: Arc<Job>,
     pub index: usize,
     pub slot: Slot,
-    pub record: Record,
+    pub record: Finished,
 }
 
 #[derive(Default)]
@@ -122,7 +110,7 @@ fn write_all(store: &Store, queue: &Receiver<Write>, pending: &Pending) {
             .map(|(w, id)| FinishedRun {
                 job: id,
                 index: w.index,
-                state: w.record.state,
+                state: w.record.state.as_str(),
                 message: Some(&w.record.message),
                 metrics: w.record.metrics.as_deref(),
                 result: w.record.result.as_deref(),

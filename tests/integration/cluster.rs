@@ -340,7 +340,10 @@ async fn the_database_announces_each_start_finish_and_cancellation_of_a_job() {
     assert!(!cluster.finish("another-worker", job.id, 0, finished).await.unwrap());
     assert!(cluster.cancel(job.id).await.unwrap().is_some());
     assert_eq!(announced(&mut changes).await, job.id, "the job was cancelled");
-    let progress = cluster.progress(job.id).await.unwrap().unwrap();
+    let torquelab::jobs::Lookup::Found(info) = cluster.lookup(job.id).await.unwrap() else {
+        panic!("no job")
+    };
+    let progress = info.progress;
     assert_eq!((progress.done, progress.total), (2, 2));
     assert!(changes.try_recv().is_err(), "nothing else was announced");
 }
