@@ -96,14 +96,12 @@ fn brief(job: JobInfo) -> JobBrief {
 }
 
 fn stored(e: StoreError) -> ApiError {
-    if e.unreachable {
-        ApiError::Unavailable {
-            detail: format!("the job database does not answer: {e}"),
-            retry_after: Some(5),
-        }
-    } else {
-        ApiError::Internal(e.to_string())
-    }
+    if e.unreachable { database_silent(&e) } else { ApiError::Internal(e.to_string()) }
+}
+
+/// 503 with Retry-After: the (shared) job database does not answer.
+fn database_silent(e: &dyn std::fmt::Display) -> ApiError {
+    ApiError::Unavailable { detail: format!("the job database does not answer: {e}"), retry_after: Some(5) }
 }
 
 async fn find(state: &AppState, id: &str) -> Result<JobInfo, ApiError> {
@@ -131,10 +129,7 @@ fn refused(refused: Refused) -> ApiError {
             format!("this Idempotency-Key was used for job {id} with a different request"),
         )]),
         Refused::Store(e) => ApiError::Internal(format!("the job could not be stored: {e}")),
-        Refused::Unreachable(e) => ApiError::Unavailable {
-            detail: format!("the job database does not answer: {e}"),
-            retry_after: Some(5),
-        },
+        Refused::Unreachable(e) => database_silent(&e),
     }
 }
 
