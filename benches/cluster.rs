@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use serde_json::{Value, json};
 use torquelab::cluster::{Cluster, Finished};
-use torquelab::jobs::{RunState, Submission};
+use torquelab::jobs::Submission;
 use torquelab::spec::Limits;
 
 const BIN: &str = env!("CARGO_BIN_EXE_torquelab");
@@ -205,15 +205,7 @@ fn persistence(c: &mut Criterion) {
             b.iter_custom(|iterations| {
                 (0..iterations)
                     .map(|_| {
-                        let submission = Submission {
-                            kind: "batch".into(),
-                            request: Some(request.clone()),
-                            idempotency: None,
-                        };
-                        let limits = Limits::default();
-                        runtime
-                            .block_on(cluster.submit(&submission, &planned, &limits, None, usize::MAX))
-                            .unwrap();
+                        submit(&runtime, &cluster, "batch", &request, &planned);
                         what(&cluster)
                     })
                     .sum()
@@ -244,11 +236,7 @@ fn persistence(c: &mut Criterion) {
     for (name, result) in [("every series", &result), ("e only", &small)] {
         let jobs = 200;
         for _ in 0..jobs {
-            let submission =
-                Submission { kind: "batch".into(), request: Some(request.clone()), idempotency: None };
-            runtime
-                .block_on(cluster.submit(&submission, &planned, &Limits::default(), None, usize::MAX))
-                .unwrap();
+            submit(&runtime, &cluster, "batch", &request, &planned);
         }
         let claimed = runtime.block_on(cluster.claim("bench", jobs, 30.0)).unwrap();
         let finished = stored(result);
@@ -269,16 +257,8 @@ fn persistence(c: &mut Criterion) {
         b.iter_custom(|iterations| {
             (0..iterations)
                 .map(|_| {
-                    let submission = Submission {
-                        kind: "sweep".into(),
-                        request: Some(request.clone()),
-                        idempotency: None,
-                    };
                     let start = Instant::now();
-                    let limits = Limits::default();
-                    runtime
-                        .block_on(cluster.submit(&submission, &planned, &limits, None, usize::MAX))
-                        .unwrap();
+                    submit(&runtime, &cluster, "sweep", &request, &planned);
                     let spent = start.elapsed();
                     pg.query("DELETE FROM jobs");
                     spent
@@ -291,12 +271,19 @@ fn persistence(c: &mut Criterion) {
 
 /// A result as a worker writes it: metrics as JSON, the result encoded.
 fn stored(result: &torquelab::sim::SimulationResult) -> Finished {
-    Finished {
-        state: RunState::Completed,
-        message: result.message.clone(),
-        metrics: Some(serde_json::to_string(&result.metrics).unwrap()),
-        result: Some(torquelab::store::encode_result(result)),
-    }
+    Finished::new(result.status, result.message.clone(), &result.metrics, Some(result))
+}
+
+/// Submits `request`, planned as `planned`, as a new job with the default limits.
+fn submit(
+    runtime: &tokio::runtime::Runtime,
+    cluster: &Cluster,
+    kind: &str,
+    request: &torquelab::sweep::JobRequest,
+    planned: &[torquelab::sweep::PlannedRun],
+) {
+    let submission = Submission { kind: kind.into(), request: Some(request.clone()), idempotency: None };
+    runtime.block_on(cluster.submit(&submission, planned, &Limits::default(), None, usize::MAX)).unwrap();
 }
 
 fn one_run(
