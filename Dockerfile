@@ -9,14 +9,17 @@ COPY web/package.json web/package-lock.json web/
 RUN npm ci --prefix web --omit=dev --no-audit --no-fund
 # Dependencies first, so that source edits do not rebuild them.
 COPY Cargo.toml Cargo.lock rustfmt.toml build.rs ./
-RUN mkdir -p src benches && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
+COPY crates/torquelab-core/Cargo.toml crates/torquelab-core/
+RUN mkdir -p src benches crates/torquelab-core/src && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
+    && echo '' > crates/torquelab-core/src/lib.rs \
     && for b in simulate service cluster; do echo 'fn main() {}' > benches/$b.rs; done \
-    && cargo build --release --locked --bin torquelab && rm -rf src benches
+    && cargo build --release --locked --bin torquelab && rm -rf src benches crates/torquelab-core/src
+COPY crates crates
 COPY src src
 COPY benches benches
 COPY web web
 COPY migrations migrations
-RUN touch src/main.rs src/lib.rs && cargo build --release --locked --bin torquelab
+RUN touch src/main.rs src/lib.rs crates/torquelab-core/src/lib.rs && cargo build --release --locked --bin torquelab
 
 FROM debian:bookworm-slim AS runtime
 RUN useradd --system --uid 10001 --user-group --home-dir /data --shell /usr/sbin/nologin torquelab \

@@ -204,6 +204,8 @@ fn persistence(c: &mut Criterion) {
             created_at: 0.0,
             request: "{}",
             parameters: vec!["[]".into()],
+            specs: vec![serde_json::to_string(&spec).unwrap()],
+            limits: Limits::default(),
             idempotency: None,
         };
         store.insert_job(&job).unwrap();

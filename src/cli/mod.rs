@@ -241,8 +241,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         Ok(p) => p,
         Err(problems) => return Ok(print_problems(&problems)),
     };
-    let show_bar =
-        !args.quiet && std::io::stderr().is_terminal() && spec.simulation.t_end / spec.simulation.dt > 2e5;
+    let show_bar = !args.quiet && std::io::stderr().is_terminal() && spec.simulation.planned_steps() > 2e5;
     let mut bar = ProgressBar::new(show_bar);
     let result = sim::run(prepared, &mut bar);
     bar.0.finish_and_clear();

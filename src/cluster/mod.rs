@@ -43,7 +43,10 @@ macro_rules! job_query {
 }
 
 /// The schema's migrations, oldest first. Append; never edit a released one.
-const MIGRATIONS: &[(&str, &str)] = &[("jobs", include_str!("../../migrations/postgres/0001_jobs.sql"))];
+const MIGRATIONS: &[(&str, &str)] = &[
+    ("jobs", include_str!("../../migrations/postgres/0001_jobs.sql")),
+    ("summaries", include_str!("../../migrations/postgres/0002_summaries.sql")),
+];
 
 /// The channel on which the database announces job changes (the job's id as payload).
 const CHANGES: &str = "torquelab_job_changes";
@@ -294,41 +297,50 @@ impl Cluster {
     }
 
     /// The job with this id, or whether it expired.
+    /// A job past its time to live answers as expired at once, whether or not
+    /// [`Cluster::expire`] has removed it yet (reads never delete).
     pub async fn lookup(&self, id: Uuid) -> Result<Lookup<JobInfo>, StoreError> {
-        self.expire().await?;
         if let Some(info) = self.info(id).await? {
             return Ok(Lookup::Found(info));
         }
-        let expired = sqlx::query("SELECT 1 FROM expired_jobs WHERE id = $1")
-            .bind(id.to_string())
-            .fetch_optional(&self.db)
-            .await
-            .map_err(err("looking up expired jobs"))?;
+        let expired = sqlx::query(
+            "SELECT 1 FROM expired_jobs WHERE id = $1 \
+             UNION ALL SELECT 1 FROM jobs WHERE id = $1 AND expires_at <= extract(epoch FROM now())",
+        )
+        .bind(id.to_string())
+        .fetch_optional(&self.db)
+        .await
+        .map_err(err("looking up expired jobs"))?;
         Ok(if expired.is_some() { Lookup::Expired } else { Lookup::Missing })
     }
 
     async fn info(&self, id: Uuid) -> Result<Option<JobInfo>, StoreError> {
-        let row = sqlx::query(job_query!("WHERE id = $1"))
-            .bind(id.to_string())
-            .fetch_optional(&self.db)
-            .await
-            .map_err(err("reading a job"))?;
+        let row = sqlx::query(job_query!(
+            "WHERE id = $1 AND NOT coalesce(expires_at <= extract(epoch FROM now()), FALSE)"
+        ))
+        .bind(id.to_string())
+        .fetch_optional(&self.db)
+        .await
+        .map_err(err("reading a job"))?;
         row.map(|r| job_info(&r)).transpose()
     }
 
     /// Jobs newest first, `offset..offset + limit`, and the total count.
     pub async fn list(&self, offset: usize, limit: usize) -> Result<(Vec<JobInfo>, usize), StoreError> {
-        self.expire().await?;
-        let rows = sqlx::query(job_query!("ORDER BY seq DESC OFFSET $1 LIMIT $2"))
+        let rows = sqlx::query(job_query!(
+            "WHERE NOT coalesce(expires_at <= extract(epoch FROM now()), FALSE) ORDER BY seq DESC OFFSET $1 LIMIT $2"
+        ))
             .bind(offset as i64)
             .bind(limit as i64)
             .fetch_all(&self.db)
             .await
             .map_err(err("listing jobs"))?;
-        let total: i64 = sqlx::query_scalar("SELECT count(*) FROM jobs")
-            .fetch_one(&self.db)
-            .await
-            .map_err(err("counting jobs"))?;
+        let total: i64 = sqlx::query_scalar(
+            "SELECT count(*) FROM jobs WHERE NOT coalesce(expires_at <= extract(epoch FROM now()), FALSE)",
+        )
+        .fetch_one(&self.db)
+        .await
+        .map_err(err("counting jobs"))?;
         Ok((rows.iter().map(job_info).collect::<Result<_, _>>()?, total as usize))
     }
 
@@ -360,8 +372,19 @@ impl Cluster {
             .collect()
     }
 
-    /// Statistics over a job's finished runs.
+    /// Statistics over a job's finished runs: computed once the job has ended
+    /// and kept with it, so that reading a finished job does not read every run again.
     pub async fn summary(&self, id: Uuid) -> Result<Summary, StoreError> {
+        let kept = sqlx::query("SELECT summary, done = total FROM jobs WHERE id = $1")
+            .bind(id.to_string())
+            .fetch_optional(&self.db)
+            .await
+            .map_err(err("reading a job's summary"))?;
+        let Some(kept) = kept else { return Ok(Summary::default()) };
+        if let Some(summary) = kept.get::<Option<String>, _>(0) {
+            return parse_json(&summary, "a job's summary");
+        }
+        let ended: bool = kept.get(1);
         let rows = sqlx::query(
             "SELECT idx, state, metrics FROM runs WHERE job_id = $1 AND metrics IS NOT NULL ORDER BY idx",
         )
@@ -377,7 +400,16 @@ impl Cluster {
                 Ok((r.get::<i32, _>(0) as usize, status, metrics))
             })
             .collect::<Result<Vec<_>, StoreError>>()?;
-        Ok(Summary::of(&finished))
+        let summary = Summary::of(&finished);
+        if ended {
+            sqlx::query("UPDATE jobs SET summary = $2 WHERE id = $1 AND summary IS NULL")
+                .bind(id.to_string())
+                .bind(serde_json::to_string(&summary).expect("summaries serialise"))
+                .execute(&self.db)
+                .await
+                .map_err(err("keeping a job's summary"))?;
+        }
+        Ok(summary)
     }
 
     /// The full result of a run: None when the job has no such run, the run's

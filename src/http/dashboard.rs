@@ -1,54 +1,61 @@
-//! The browser dashboard: the files under web/ and uPlot (installed from npm by
-//! build.rs, pinned by web/package-lock.json), embedded into the binary at
-//! build time so that `torquelab serve` needs nothing else at run time.
+//! The browser dashboard: every file at the top of web/, and uPlot's two
+//! files (installed from npm by build.rs, pinned by web/package-lock.json)
+//! under /vendor/, embedded into the binary at build time by rust-embed, so
+//! that `torquelab serve` needs nothing else at run time and a new file under
+//! web/ is served without any list to edit.
 
 use axum::Router;
 use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
+use rust_embed::Embed;
 
-/// One embedded file.
-struct Asset {
-    path: &'static str,
-    content_type: &'static str,
-    body: &'static [u8],
-}
+/// The dashboard's own files (not its tests, benchmarks or npm packages).
+#[derive(Embed)]
+#[folder = "web/"]
+#[exclude = "node_modules/*"]
+#[exclude = "tests/*"]
+#[exclude = "bench/*"]
+#[exclude = "package.json"]
+#[exclude = "package-lock.json"]
+struct Page;
 
-macro_rules! web {
-    ($path:literal, $file:literal, $type:literal) => {
-        Asset {
-            path: $path,
-            content_type: $type,
-            body: include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/web/", $file)),
-        }
-    };
-}
+/// The front-end libraries the page imports, from npm.
+#[derive(Embed)]
+#[folder = "web/node_modules/uplot/dist/"]
+#[include = "uPlot.esm.js"]
+#[include = "uPlot.min.css"]
+struct Vendor;
 
-const ASSETS: &[Asset] = &[
-    web!("/", "index.html", "text/html; charset=utf-8"),
-    web!("/app.js", "app.js", "text/javascript; charset=utf-8"),
-    web!("/charts.js", "charts.js", "text/javascript; charset=utf-8"),
-    web!("/form.js", "form.js", "text/javascript; charset=utf-8"),
-    web!("/style.css", "style.css", "text/css; charset=utf-8"),
-    web!("/vendor/uPlot.esm.js", "node_modules/uplot/dist/uPlot.esm.js", "text/javascript; charset=utf-8"),
-    web!("/vendor/uPlot.min.css", "node_modules/uplot/dist/uPlot.min.css", "text/css; charset=utf-8"),
-];
-
-fn serve(asset: &'static Asset) -> Response {
+fn serve(file: rust_embed::EmbeddedFile) -> Response {
+    let mime = file.metadata.mimetype();
+    let content_type =
+        if mime.starts_with("text/") { format!("{mime}; charset=utf-8") } else { mime.to_string() };
     (
         [
-            (header::CONTENT_TYPE, HeaderValue::from_static(asset.content_type)),
+            (
+                header::CONTENT_TYPE,
+                HeaderValue::from_str(&content_type).expect("a MIME type is a header value"),
+            ),
             (header::CACHE_CONTROL, HeaderValue::from_static("no-cache")),
         ],
-        asset.body,
+        file.data,
     )
         .into_response()
+}
+
+/// The route of each embedded file (`index.html` also at `/`) and the file.
+fn files() -> impl Iterator<Item = (String, rust_embed::EmbeddedFile)> {
+    let page = Page::iter().filter_map(|name| Some((format!("/{name}"), Page::get(&name)?)));
+    let vendor = Vendor::iter().filter_map(|name| Some((format!("/vendor/{name}"), Vendor::get(&name)?)));
+    let index = Page::get("index.html").map(|file| ("/".to_string(), file));
+    page.chain(vendor).chain(index)
 }
 
 /// GET routes for every dashboard file (no authentication: the page holds no
 /// data; its API calls carry the token the user enters).
 pub fn router<S: Clone + Send + Sync + 'static>() -> Router<S> {
-    ASSETS
-        .iter()
-        .fold(Router::new(), |r, asset| r.route(asset.path, get(move || async move { serve(asset) })))
+    files().fold(Router::new(), |router, (path, file)| {
+        router.route(&path, get(move || std::future::ready(serve(file.clone()))))
+    })
 }

@@ -33,6 +33,10 @@ pub struct ProblemDetails {
     /// The offending fields, when the request body is at fault.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub errors: Vec<FieldError>,
+    /// The request's id (its `x-request-id`), on internal errors: quote it when
+    /// reporting one; the server's log has what went wrong under this id.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub request_id: Option<String>,
 }
 
 /// A failed request.
@@ -58,9 +62,58 @@ pub enum ApiError {
     Unauthorized,
     /// 503 with Retry-After (seconds).
     Unavailable { detail: String, retry_after: Option<u64> },
-    /// 500.
+    /// 500: what went wrong, for the log only; the client is told no more than
+    /// "internal error" and the request's id.
     Internal(String),
 }
+
+impl From<crate::store::StoreError> for ApiError {
+    /// An unreachable database is a 503 to retry; anything else a store says is internal.
+    fn from(e: crate::store::StoreError) -> Self {
+        if e.unreachable { database_silent() } else { ApiError::Internal(e.to_string()) }
+    }
+}
+
+impl From<crate::jobs::Refused> for ApiError {
+    fn from(refused: crate::jobs::Refused) -> Self {
+        use crate::jobs::Refused;
+        match refused {
+            Refused::QueueFull => ApiError::Unavailable {
+                detail: "the job queue cannot take this many runs now; retry later or submit fewer".into(),
+                retry_after: Some(5),
+            },
+            Refused::KeyReused(id) => ApiError::Invalid(vec![Problem::new(
+                "",
+                format!("this Idempotency-Key was used for job {id} with a different request"),
+            )]),
+            Refused::Store(e) => ApiError::Internal(format!("the job could not be stored: {e}")),
+            Refused::Unreachable(e) => {
+                tracing::warn!("the job database does not answer: {e}");
+                database_silent()
+            }
+        }
+    }
+}
+
+impl From<tokio::task::JoinError> for ApiError {
+    /// A blocking task that panicked or was cancelled.
+    fn from(e: tokio::task::JoinError) -> Self {
+        ApiError::Internal(format!("a blocking task failed: {e}"))
+    }
+}
+
+/// 503 with Retry-After: the (shared) job database does not answer.
+pub fn database_silent() -> ApiError {
+    ApiError::Unavailable {
+        detail: "the job database does not answer; retry later".into(),
+        retry_after: Some(5),
+    }
+}
+
+/// What an internal error was, carried from the handler to [`internal_errors`]
+/// in the response's extensions (never in its body).
+#[derive(Debug, Clone)]
+struct InternalDetail(String);
 
 impl ApiError {
     fn status(&self) -> StatusCode {
@@ -101,7 +154,7 @@ impl ApiError {
             ApiError::NotAcceptable(d) => ("not-acceptable", d.clone(), vec![]),
             ApiError::Unauthorized => ("unauthorized", "a valid bearer token is required".into(), vec![]),
             ApiError::Unavailable { detail, .. } => ("unavailable", detail.clone(), vec![]),
-            ApiError::Internal(d) => ("internal", d.clone(), vec![]),
+            ApiError::Internal(_) => ("internal", "internal error".to_string(), vec![]),
         };
         ProblemDetails {
             kind: format!("urn:torquelab:problem:{kind}"),
@@ -109,6 +162,7 @@ impl ApiError {
             status: status.as_u16(),
             detail,
             errors,
+            request_id: None,
         }
     }
 }
@@ -123,10 +177,10 @@ pub fn problem_response(status: StatusCode, details: &ProblemDetails) -> Respons
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        if let ApiError::Internal(detail) = &self {
-            tracing::error!(%detail, "internal error");
-        }
         let mut response = problem_response(self.status(), &self.details());
+        if let ApiError::Internal(detail) = &self {
+            response.extensions_mut().insert(InternalDetail(detail.clone()));
+        }
         match &self {
             ApiError::Unavailable { retry_after: Some(s), .. } => {
                 response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(*s));
@@ -163,6 +217,7 @@ pub async fn problem_for_plain_errors(response: Response) -> Response {
         status: status.as_u16(),
         detail,
         errors: vec![],
+        request_id: None,
     };
     let mut out = problem_response(status, &details);
     for (name, value) in parts.headers.iter() {
@@ -171,4 +226,26 @@ pub async fn problem_for_plain_errors(response: Response) -> Response {
         }
     }
     out
+}
+
+/// Logs every internal error with its request's id, and answers it as a plain
+/// "internal error" problem that carries the id (the error's text stays in the log).
+pub async fn internal_errors(request: axum::extract::Request, next: axum::middleware::Next) -> Response {
+    let request_id =
+        request.headers().get("x-request-id").and_then(|v| v.to_str().ok()).unwrap_or("").to_string();
+    let response = next.run(request).await;
+    let Some(InternalDetail(detail)) = response.extensions().get::<InternalDetail>().cloned() else {
+        return response;
+    };
+    tracing::error!(request_id = %request_id, %detail, "internal error");
+    let status = response.status();
+    let details = ProblemDetails {
+        kind: "urn:torquelab:problem:internal".into(),
+        title: status.canonical_reason().unwrap_or("Error").to_string(),
+        status: status.as_u16(),
+        detail: format!("internal error; the server's log has it under request id {request_id}"),
+        errors: vec![],
+        request_id: Some(request_id),
+    };
+    problem_response(status, &details)
 }

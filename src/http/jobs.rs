@@ -15,9 +15,8 @@ use super::AppState;
 use super::error::{ApiError, ProblemDetails};
 use super::extract::{JsonBody, Representation};
 use super::simulations::encode;
-use crate::jobs::{JobInfo, JobState, Lookup, Progress, Refused, RunRow, Submission, Summary};
+use crate::jobs::{JobInfo, JobState, Lookup, Progress, RunRow, Submission, Summary};
 use crate::sim::SimulationResult;
-use crate::store::StoreError;
 use crate::sweep::{self, JobRequest};
 
 /// Where to find a job.
@@ -95,18 +94,9 @@ fn brief(job: JobInfo) -> JobBrief {
     }
 }
 
-fn stored(e: StoreError) -> ApiError {
-    if e.unreachable { database_silent(&e) } else { ApiError::Internal(e.to_string()) }
-}
-
-/// 503 with Retry-After: the (shared) job database does not answer.
-fn database_silent(e: &dyn std::fmt::Display) -> ApiError {
-    ApiError::Unavailable { detail: format!("the job database does not answer: {e}"), retry_after: Some(5) }
-}
-
 async fn find(state: &AppState, id: &str) -> Result<JobInfo, ApiError> {
     let lookup = match Uuid::parse_str(id) {
-        Ok(uuid) => state.backend.lookup(uuid).await.map_err(stored)?,
+        Ok(uuid) => state.backend.lookup(uuid).await?,
         Err(_) => Lookup::Missing,
     };
     match lookup {
@@ -115,21 +105,6 @@ async fn find(state: &AppState, id: &str) -> Result<JobInfo, ApiError> {
             "job {id} and its results were removed when their time to live ended"
         ))),
         Lookup::Missing => Err(ApiError::NotFound(format!("no job {id}"))),
-    }
-}
-
-fn refused(refused: Refused) -> ApiError {
-    match refused {
-        Refused::QueueFull => ApiError::Unavailable {
-            detail: "the job queue cannot take this many runs now; retry later or submit fewer".into(),
-            retry_after: Some(5),
-        },
-        Refused::KeyReused(id) => ApiError::Invalid(vec![crate::spec::Problem::new(
-            "",
-            format!("this Idempotency-Key was used for job {id} with a different request"),
-        )]),
-        Refused::Store(e) => ApiError::Internal(format!("the job could not be stored: {e}")),
-        Refused::Unreachable(e) => database_silent(&e),
     }
 }
 
@@ -191,12 +166,11 @@ pub async fn create(
     // Expanding and validating every run is blocking work.
     let runs =
         tokio::task::spawn_blocking(move || sweep::expand(&request, &limits, max_runs).map(|r| (r, request)))
-            .await
-            .map_err(|e| ApiError::Internal(format!("expanding the job failed: {e}")))?
+            .await?
             .map_err(ApiError::Invalid);
     let (runs, request) = runs?;
     let submission = Submission { kind: kind.into(), request: Some(request), idempotency };
-    let (job, created) = state.backend.submit(submission, runs).await.map_err(refused)?;
+    let (job, created) = state.backend.submit(submission, runs).await?;
     let status = if created { StatusCode::ACCEPTED } else { StatusCode::OK };
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
     let mut response = (status, Json(brief(job))).into_response();
@@ -225,7 +199,7 @@ pub async fn list(
     Query(page): Query<Page>,
 ) -> Result<Json<JobList>, ApiError> {
     let (offset, limit) = (page.offset.unwrap_or(0), page.limit.unwrap_or(100).min(1000));
-    let (jobs, total) = state.backend.list(offset, limit).await.map_err(stored)?;
+    let (jobs, total) = state.backend.list(offset, limit).await?;
     Ok(Json(JobList { items: jobs.into_iter().map(brief).collect(), total, offset, limit }))
 }
 
@@ -252,7 +226,7 @@ pub async fn get(
     let job = find(&state, &id).await?;
     let offset = page.offset.unwrap_or(0);
     let limit = page.limit.unwrap_or(10_000);
-    let (runs, summary) = state.backend.table(job.id, offset, limit).await.map_err(stored)?;
+    let (runs, summary) = state.backend.table(job.id, offset, limit).await?;
     Ok(Json(JobView { brief: brief(job), runs_offset: offset, runs, summary }))
 }
 
@@ -274,7 +248,7 @@ pub async fn get(
 )]
 pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     let job = find(&state, &id).await?;
-    match state.backend.cancel(job.id).await.map_err(stored)? {
+    match state.backend.cancel(job.id).await? {
         Some(cancelled) => Ok((StatusCode::ACCEPTED, Json(brief(cancelled))).into_response()),
         None => {
             let now = find(&state, &id).await?;
@@ -310,7 +284,7 @@ pub async fn run_result(
     let total = job.progress.total;
     let missing = || ApiError::NotFound(format!("job {id} has no run {index} (it has {total})"));
     let i: usize = index.parse().map_err(|_| missing())?;
-    match state.backend.result(job.id, i).await.map_err(stored)?.ok_or_else(missing)? {
+    match state.backend.result(job.id, i).await?.ok_or_else(missing)? {
         Ok(result) => encode(result, representation).await,
         Err(state) => Err(ApiError::Conflict(format!("run {i} has no result: it is {}", state.as_str()))),
     }

@@ -178,8 +178,6 @@ pub(super) fn openmetrics(text: String) -> Response {
 pub async fn inspect(
     super::extract::JsonBody(request): super::extract::JsonBody<crate::model::InspectRequest>,
 ) -> Result<Json<crate::model::Inspection>, ApiError> {
-    let result = tokio::task::spawn_blocking(move || crate::model::inspect(&request))
-        .await
-        .map_err(|e| ApiError::Internal(format!("inspection failed: {e}")))?;
+    let result = tokio::task::spawn_blocking(move || crate::model::inspect(&request)).await?;
     result.map(Json).map_err(ApiError::Invalid)
 }

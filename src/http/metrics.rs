@@ -160,7 +160,8 @@ impl Collector for PoolCollector {
             let g = ConstGauge::new(value);
             g.encode(encoder.encode_descriptor(name, help, None, g.metric_type())?)?;
         }
-        let counters: [(&str, &str, u64); 2] = [
+        let counters: [(&str, &str, u64); 3] = [
+            ("runs_started", "Runs started on a worker", stats.runs_started.load(Ordering::Relaxed)),
             ("runs_finished", "Runs finished (any status)", stats.runs_finished.load(Ordering::Relaxed)),
             ("simulation_steps", "Integration steps of finished runs", steps),
         ];

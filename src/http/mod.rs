@@ -266,6 +266,7 @@ pub fn app(state: AppState) -> Router {
         .merge(SwaggerUi::new("/docs").url("/openapi.json", api))
         .merge(dashboard::router())
         .layer(middleware::map_response(error::problem_for_plain_errors))
+        .layer(middleware::from_fn(error::internal_errors))
         .layer(CompressionLayer::new().gzip(true).zstd(true))
         .layer(TraceLayer::new_for_http())
         .layer(PropagateRequestIdLayer::new(request_id.clone()))
@@ -317,6 +318,10 @@ pub async fn serve_on(
     state: AppState,
     stop: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    if state.config.result_ttl_s.is_some() {
+        // Reads answer expired jobs as expired; this removes them (never a GET).
+        state.backend.purge_periodically(PURGE_EVERY);
+    }
     let drain = state.clone();
     let graceful = async move {
         stop.await;
@@ -352,6 +357,9 @@ pub async fn serve_on(
     }
     Ok(())
 }
+
+/// How often a node with a result time to live removes expired jobs.
+const PURGE_EVERY: Duration = Duration::from_secs(1);
 
 /// `torquelab serve`: binds, serves, and shuts down cleanly on SIGTERM or Ctrl-C.
 pub async fn serve(config: ServeConfig) -> std::io::Result<()> {

@@ -81,7 +81,7 @@ fn check_sync_size(spec: &SimulationSpec, max_sync_steps: u64) -> Result<(), Api
     if s.integrator == IntegratorKind::DormandPrince45 || !(s.dt > 0.0 && s.t_end > 0.0) {
         return Ok(());
     }
-    let steps = (s.t_end / s.dt).ceil();
+    let steps = s.planned_steps();
     if steps > max_sync_steps as f64 {
         return Err(ApiError::Invalid(vec![Problem::new(
             "/simulation/t_end",

@@ -72,11 +72,17 @@ impl Backend {
     /// The job with this id, or whether it expired.
     pub async fn lookup(&self, id: Uuid) -> Result<Lookup<JobInfo>, StoreError> {
         match self {
-            Backend::Local(jobs) => Ok(match jobs.lookup(id) {
-                Lookup::Found(job) => Lookup::Found(job.info()),
-                Lookup::Expired => Lookup::Expired,
-                Lookup::Missing => Lookup::Missing,
-            }),
+            Backend::Local(jobs) => {
+                let jobs = Arc::clone(jobs);
+                joined(
+                    tokio::task::spawn_blocking(move || match jobs.lookup(id) {
+                        Lookup::Found(job) => Lookup::Found(job.info()),
+                        Lookup::Expired => Lookup::Expired,
+                        Lookup::Missing => Lookup::Missing,
+                    })
+                    .await,
+                )
+            }
             Backend::Shared { cluster, .. } => cluster.lookup(id).await,
         }
     }
@@ -85,8 +91,14 @@ impl Backend {
     pub async fn list(&self, offset: usize, limit: usize) -> Result<(Vec<JobInfo>, usize), StoreError> {
         match self {
             Backend::Local(jobs) => {
-                let (page, total) = jobs.list(offset, limit);
-                Ok((page.iter().map(|j| j.info()).collect(), total))
+                let jobs = Arc::clone(jobs);
+                joined(
+                    tokio::task::spawn_blocking(move || {
+                        let (page, total) = jobs.list(offset, limit);
+                        (page.iter().map(|j| j.info()).collect(), total)
+                    })
+                    .await,
+                )
             }
             Backend::Shared { cluster, .. } => cluster.list(offset, limit).await,
         }
@@ -113,9 +125,45 @@ impl Backend {
     /// Cancels a job; None when it had already ended (or is gone).
     pub async fn cancel(&self, id: Uuid) -> Result<Option<JobInfo>, StoreError> {
         match self {
-            Backend::Local(jobs) => Ok(jobs.get(id).filter(|job| job.cancel()).map(|job| job.info())),
+            Backend::Local(jobs) => {
+                let jobs = Arc::clone(jobs);
+                // Cancelling writes through to the store.
+                joined(
+                    tokio::task::spawn_blocking(move || {
+                        jobs.get(id).filter(|job| job.cancel()).map(|job| job.info())
+                    })
+                    .await,
+                )
+            }
             Backend::Shared { cluster, .. } => cluster.cancel(id).await,
         }
+    }
+
+    /// Removes the jobs whose time to live has ended. Reads never do this
+    /// (they answer an expired job as expired already); [`Backend::purge_periodically`] does.
+    pub async fn purge_expired(&self) -> Result<(), StoreError> {
+        match self {
+            Backend::Local(jobs) => {
+                let jobs = Arc::clone(jobs);
+                joined(tokio::task::spawn_blocking(move || jobs.purge_expired()).await)
+            }
+            Backend::Shared { cluster, .. } => cluster.expire().await,
+        }
+    }
+
+    /// Purges expired jobs every `every`, for as long as the runtime runs.
+    pub fn purge_periodically(&self, every: Duration) {
+        let backend = self.clone();
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(every);
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            loop {
+                tick.tick().await;
+                if let Err(e) = backend.purge_expired().await {
+                    tracing::warn!("purging expired jobs: {e}");
+                }
+            }
+        });
     }
 
     /// The full result of run `index` of a job.

@@ -264,6 +264,8 @@ pub struct Job {
     ttl_s: Option<f64>,
     /// When it expires (seconds since the epoch), once finished and with a time to live.
     expires_at: Mutex<Option<f64>>,
+    /// Its summary, computed once it has ended (its runs no longer change).
+    final_summary: std::sync::OnceLock<Summary>,
 }
 
 /// Seconds since the Unix epoch.
@@ -380,8 +382,15 @@ impl Job {
         }
     }
 
-    /// Statistics over the finished runs.
+    /// Statistics over the finished runs (computed once when the job has ended).
     pub fn summary(&self) -> Summary {
+        if self.progress().state.is_final() && self.done.load(Ordering::Acquire) == self.total() {
+            return self.final_summary.get_or_init(|| self.compute_summary()).clone();
+        }
+        self.compute_summary()
+    }
+
+    fn compute_summary(&self) -> Summary {
         let finished: Vec<(usize, RunStatus, Metrics)> = self
             .runs
             .iter()
@@ -416,6 +425,8 @@ fn row(index: usize, run: &JobRun) -> RunRow {
 /// Counters for the service's metrics endpoint.
 #[derive(Debug, Default)]
 pub struct Stats {
+    /// Runs started on a worker, jobs and synchronous requests together.
+    pub runs_started: AtomicU64,
     /// Runs finished (any status), jobs and synchronous requests together.
     pub runs_finished: AtomicU64,
     /// Integration steps taken by finished runs.
@@ -498,6 +509,8 @@ pub struct JobManager {
     /// With a store: writes finished runs (dropped after the pool, so that it writes what the pool's last runs send).
     writer: Option<Arc<writer::Writer>>,
     jobs: RwLock<Index>,
+    /// Held by a submission from its idempotency check to its index insert.
+    submissions: Mutex<()>,
     limits: Limits,
     store: Option<Arc<Store>>,
     ttl_s: Option<f64>,
@@ -531,6 +544,7 @@ impl JobManager {
             pool: Pool::new(workers, interactive_capacity, batch_capacity),
             writer: None,
             jobs: RwLock::new(Index::default()),
+            submissions: Mutex::new(()),
             limits,
             store: None,
             ttl_s: None,
@@ -562,8 +576,9 @@ impl JobManager {
             }
         }
         for stored in store.jobs()? {
+            let limits = stored.limits.unwrap_or(manager.limits);
             let (job, planned) = manager.recover(stored, durability.max_runs)?;
-            manager.pool.resubmit(Priority::Batch, manager.tasks(&job, planned));
+            manager.pool.resubmit(Priority::Batch, manager.tasks(&job, planned, limits));
             index.insert(job);
         }
         *manager.jobs.write().expect("jobs lock") = index;
@@ -578,20 +593,31 @@ impl JobManager {
         let id = Uuid::parse_str(&stored.id).map_err(|e| bad("its id", &e))?;
         let request: JobRequest =
             serde_json::from_str(&stored.request).map_err(|e| bad("its request", &e))?;
-        let mut planned = match crate::sweep::expand(&request, &self.limits, max_runs) {
-            Ok(runs) => runs.into_iter().map(Some).collect(),
-            Err(problems) => {
-                tracing::error!("job {id} cannot be planned again: {problems:?}");
-                vec![None; stored.runs.len()]
+        // Runs are fixed at submission: each queued run runs the spec stored
+        // with it. Only a job stored before specs were (an older version's
+        // database) is planned again from its request.
+        let replan = stored.runs.iter().any(|r| r.state == "queued" && r.spec.is_none());
+        let mut planned: Vec<Option<PlannedRun>> = if replan {
+            match crate::sweep::expand(&request, &self.limits, max_runs) {
+                Ok(runs) => runs.into_iter().map(Some).collect(),
+                Err(problems) => {
+                    tracing::error!("job {id} cannot be planned again: {problems:?}");
+                    vec![None; stored.runs.len()]
+                }
             }
+        } else {
+            vec![None; stored.runs.len()]
         };
         let mut again = Vec::new();
         let mut runs = Vec::with_capacity(stored.runs.len());
         for (i, r) in stored.runs.iter().enumerate() {
-            let parameters = serde_json::from_str(&r.parameters).map_err(|e| bad("run parameters", &e))?;
+            let parameters: Vec<ParameterValue> =
+                serde_json::from_str(&r.parameters).map_err(|e| bad("run parameters", &e))?;
             let slot = match (r.state.as_str(), &r.metrics) {
                 ("queued", _) if stored.cancelled => Slot::Skipped,
-                ("queued", _) => match planned.get_mut(i).and_then(Option::take) {
+                ("queued", _) => match stored_run(i, r, &parameters, &bad)?
+                    .or_else(|| planned.get_mut(i).and_then(Option::take))
+                {
                     Some(run) => {
                         again.push(run);
                         Slot::Queued
@@ -649,12 +675,13 @@ impl JobManager {
             idempotency,
             ttl_s: self.ttl_s,
             expires_at: Mutex::new(None),
+            final_summary: std::sync::OnceLock::new(),
         })
     }
 
-    fn tasks(&self, job: &Arc<Job>, runs: Vec<PlannedRun>) -> Vec<Task> {
+    fn tasks(&self, job: &Arc<Job>, runs: Vec<PlannedRun>, limits: Limits) -> Vec<Task> {
         let context = Arc::new(Context {
-            limits: self.limits,
+            limits,
             stats: Arc::clone(&self.stats),
             shutdown: Arc::clone(&self.shutdown),
             writer: self.writer.clone(),
@@ -700,6 +727,7 @@ impl JobManager {
             if flag.load(Ordering::Relaxed) {
                 return;
             }
+            stats.runs_started.fetch_add(1, Ordering::Relaxed);
             // Only its own flag (a timeout) stops a synchronous run; shutdown waits for it.
             let result = sim::run(prepared, &mut CancelFlag(&flag, &NEVER));
             stats.record(&result);
@@ -721,6 +749,7 @@ impl JobManager {
     ) {
         let stats = Arc::clone(&self.stats);
         let task: Task = Box::new(move || {
+            stats.runs_started.fetch_add(1, Ordering::Relaxed);
             let outcome = simulate(&spec, &limits, &mut CancelFlag(&stop, &NEVER));
             if let Ok(result) = &outcome {
                 stats.record(result);
@@ -743,15 +772,18 @@ impl JobManager {
         submission: Submission,
         runs: Vec<PlannedRun>,
     ) -> Result<(Arc<Job>, bool), Refused> {
-        self.purge_expired();
-        let mut index = self.jobs.write().expect("jobs lock");
-        if let Some((key, hash)) = &submission.idempotency
-            && let Some(earlier) = index.by_key.get(key)
-        {
-            return match &earlier.idempotency {
-                Some((_, h)) if h == hash => Ok((Arc::clone(earlier), false)),
-                _ => Err(Refused::KeyReused(earlier.id)),
-            };
+        // Submissions take turns (as on the shared queue's advisory lock), so
+        // that two with one Idempotency-Key cannot both create a job; lookups
+        // and lists never wait for a submission's write.
+        let _turn = self.submissions.lock().expect("submission lock");
+        if let Some((key, hash)) = &submission.idempotency {
+            let earlier = self.jobs.read().expect("jobs lock").by_key.get(key).cloned();
+            if let Some(earlier) = earlier.filter(|job| !job.is_expired(unix_now())) {
+                return match &earlier.idempotency {
+                    Some((_, h)) if h == hash => Ok((earlier, false)),
+                    _ => Err(Refused::KeyReused(earlier.id)),
+                };
+            }
         }
         let slots =
             runs.iter().map(|r| JobRun { parameters: r.parameters.clone(), slot: Mutex::new(Slot::Queued) });
@@ -768,6 +800,8 @@ impl JobManager {
                 .iter()
                 .map(|r| serde_json::to_string(&r.parameters).expect("parameters serialise"))
                 .collect();
+            let specs =
+                runs.iter().map(|r| serde_json::to_string(&r.spec).expect("specs serialise")).collect();
             let id = job.id.to_string();
             let idempotency = job.idempotency.as_ref().map(|(k, h)| (k.as_str(), h.as_str()));
             let created_at = unix_now();
@@ -777,18 +811,20 @@ impl JobManager {
                 created_at,
                 request: &request,
                 parameters,
+                specs,
+                limits: self.limits,
                 idempotency,
             };
             store.insert_job(&new).map_err(|e| Refused::Store(e.to_string()))?;
         }
-        let tasks = self.tasks(&job, runs);
+        let tasks = self.tasks(&job, runs, self.limits);
         if self.pool.submit_all(Priority::Batch, tasks).is_err() {
             if let Some(store) = &self.store {
                 log_store(store.delete_job(&job.id.to_string()));
             }
             return Err(Refused::QueueFull);
         }
-        index.insert(Arc::clone(&job));
+        self.jobs.write().expect("jobs lock").insert(Arc::clone(&job));
         Ok((job, true))
     }
 
@@ -802,9 +838,9 @@ impl JobManager {
 
     /// The job with this id, or whether it expired.
     pub fn lookup(&self, id: Uuid) -> Lookup {
-        self.purge_expired();
         let index = self.jobs.read().expect("jobs lock");
         match index.by_id.get(&id) {
+            Some(job) if job.is_expired(unix_now()) => Lookup::Expired,
             Some(job) => Lookup::Found(Arc::clone(job)),
             None if index.expired.contains(&id) => Lookup::Expired,
             None => Lookup::Missing,
@@ -813,22 +849,26 @@ impl JobManager {
 
     /// Jobs in submission order, newest first, `offset..offset + limit`, and the total count.
     pub fn list(&self, offset: usize, limit: usize) -> (Vec<Arc<Job>>, usize) {
-        self.purge_expired();
+        let now = unix_now();
         let index = self.jobs.read().expect("jobs lock");
-        let page = index.order.iter().rev().skip(offset).take(limit).cloned().collect();
-        (page, index.order.len())
+        let live = || index.order.iter().rev().filter(|job| !job.is_expired(now));
+        (live().skip(offset).take(limit).cloned().collect(), live().count())
     }
 
-    /// Removes the jobs whose time to live has ended (from memory and the store).
-    fn purge_expired(&self) {
+    /// Removes the jobs whose time to live has ended (from memory and the
+    /// store). Called by a periodic task, never by a read: until it runs, an
+    /// expired job already answers as expired.
+    pub fn purge_expired(&self) {
         let now = unix_now();
         if !self.jobs.read().expect("jobs lock").order.iter().any(|j| j.is_expired(now)) {
             return;
         }
-        let mut index = self.jobs.write().expect("jobs lock");
-        let gone: Vec<Arc<Job>> = index.order.iter().filter(|j| j.is_expired(now)).cloned().collect();
-        for job in gone {
-            index.remove(&job);
+        {
+            let mut index = self.jobs.write().expect("jobs lock");
+            let gone: Vec<Arc<Job>> = index.order.iter().filter(|j| j.is_expired(now)).cloned().collect();
+            for job in gone {
+                index.remove(&job);
+            }
         }
         if let Some(store) = &self.store {
             log_store(store.expire(now));
@@ -873,11 +913,25 @@ impl Index {
     fn remove(&mut self, job: &Arc<Job>) {
         self.by_id.remove(&job.id);
         self.order.retain(|j| j.id != job.id);
-        if let Some((key, _)) = &job.idempotency {
+        if let Some((key, _)) = &job.idempotency
+            && self.by_key.get(key).is_some_and(|j| j.id == job.id)
+        {
             self.by_key.remove(key);
         }
         self.expired.insert(job.id);
     }
+}
+
+/// The run stored at `index` with its accepted spec, if it has one.
+fn stored_run(
+    index: usize,
+    run: &store::StoredRun,
+    parameters: &[ParameterValue],
+    bad: &dyn Fn(&str, &dyn std::fmt::Display) -> StoreError,
+) -> Result<Option<PlannedRun>, StoreError> {
+    let Some(spec) = &run.spec else { return Ok(None) };
+    let spec = serde_json::from_str(spec).map_err(|e| bad("a run's spec", &e))?;
+    Ok(Some(PlannedRun { index, parameters: parameters.to_vec(), spec }))
 }
 
 /// What the store records of a finished run (encoded on the simulation
@@ -953,6 +1007,7 @@ fn execute(job: &Arc<Job>, run: PlannedRun, context: &Context) {
     if !job.started.swap(true, Ordering::AcqRel) {
         job.publish();
     }
+    stats.runs_started.fetch_add(1, Ordering::Relaxed);
     let outcome = simulate(&run.spec, limits, &mut CancelFlag(&job.cancelled, &shutdown.interrupting));
     let interrupted = matches!(&outcome, Ok(r) if r.status == RunStatus::Cancelled)
         && shutdown.interrupting.load(Ordering::Acquire)

@@ -19,6 +19,7 @@ use rusqlite_migration::{M, Migrations};
 pub const MIGRATIONS: &[&str] = &[
     include_str!("../../migrations/sqlite/0001_jobs.sql"),
     include_str!("../../migrations/sqlite/0002_idempotency_retention.sql"),
+    include_str!("../../migrations/sqlite/0003_run_specs.sql"),
 ];
 
 /// Migrations `0..count` (tests open a database written by an older version with it).
@@ -64,6 +65,10 @@ pub struct NewJob<'a> {
     pub request: &'a str,
     /// JSON of each run's parameter values, in run order.
     pub parameters: Vec<String>,
+    /// JSON of each run's spec as accepted, in run order.
+    pub specs: Vec<String>,
+    /// The limits the runs were accepted under.
+    pub limits: torquelab_core::spec::Limits,
     /// The client's Idempotency-Key and the hash of the request it came with.
     pub idempotency: Option<(&'a str, &'a str)>,
 }
@@ -102,6 +107,9 @@ pub struct StoredJob {
     pub expires_at: Option<f64>,
     /// Its idempotency key and request hash.
     pub idempotency: Option<(String, String)>,
+    /// The limits its runs were accepted under (none for jobs stored before the
+    /// runs' specs were).
+    pub limits: Option<torquelab_core::spec::Limits>,
     /// Its runs, in order.
     pub runs: Vec<StoredRun>,
 }
@@ -117,6 +125,8 @@ pub struct StoredRun {
     pub message: Option<String>,
     /// JSON of its metrics.
     pub metrics: Option<String>,
+    /// JSON of its spec as accepted (none for jobs stored before specs were).
+    pub spec: Option<String>,
 }
 
 /// The SQLite job store.
@@ -161,8 +171,9 @@ impl Store {
             let tx = c.transaction().map_err(err("starting a transaction"))?;
             let (key, hash) = job.idempotency.unzip();
             tx.execute(
-                "INSERT INTO jobs (id, kind, created_at, request, total, idempotency_key, request_hash) \
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                "INSERT INTO jobs (id, kind, created_at, request, total, idempotency_key, request_hash, \
+                 max_steps, max_rules, max_samples) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
                 params![
                     job.id,
                     job.kind,
@@ -170,18 +181,21 @@ impl Store {
                     job.request,
                     job.parameters.len() as i64,
                     key,
-                    hash
+                    hash,
+                    job.limits.max_steps.min(i64::MAX as u64) as i64,
+                    job.limits.max_rules.min(i64::MAX as usize) as i64,
+                    job.limits.max_recorded_samples.min(i64::MAX as u64) as i64,
                 ],
             )
             .map_err(err("inserting the job"))?;
             {
                 let mut insert = tx
                     .prepare(
-                        "INSERT INTO runs (job_id, idx, parameters, state) VALUES (?1, ?2, ?3, 'queued')",
+                        "INSERT INTO runs (job_id, idx, parameters, spec, state) VALUES (?1, ?2, ?3, ?4, 'queued')",
                     )
                     .map_err(err("preparing the runs"))?;
-                for (i, p) in job.parameters.iter().enumerate() {
-                    insert.execute(params![job.id, i as i64, p]).map_err(err("inserting a run"))?;
+                for (i, (p, spec)) in job.parameters.iter().zip(&job.specs).enumerate() {
+                    insert.execute(params![job.id, i as i64, p, spec]).map_err(err("inserting a run"))?;
                 }
             }
             tx.commit().map_err(err("committing the job"))
@@ -259,13 +273,21 @@ impl Store {
         self.with(|c| {
             let mut jobs = c
                 .prepare(
-                    "SELECT id, kind, created_at, request, cancelled, expires_at, idempotency_key, request_hash \
-                     FROM jobs ORDER BY created_at, rowid",
+                    "SELECT id, kind, created_at, request, cancelled, expires_at, idempotency_key, request_hash, \
+                     max_steps, max_rules, max_samples FROM jobs ORDER BY created_at, rowid",
                 )
                 .map_err(err("listing jobs"))?
                 .query_map([], |r| {
                     let key: Option<String> = r.get(6)?;
                     let hash: Option<String> = r.get(7)?;
+                    let limits = match (r.get::<_, Option<i64>>(8)?, r.get::<_, Option<i64>>(9)?, r.get::<_, Option<i64>>(10)?) {
+                        (Some(steps), Some(rules), Some(samples)) => Some(torquelab_core::spec::Limits {
+                            max_steps: steps as u64,
+                            max_rules: rules as usize,
+                            max_recorded_samples: samples as u64,
+                        }),
+                        _ => None,
+                    };
                     Ok(StoredJob {
                         id: r.get(0)?,
                         kind: r.get(1)?,
@@ -274,6 +296,7 @@ impl Store {
                         cancelled: r.get::<_, i64>(4)? != 0,
                         expires_at: r.get(5)?,
                         idempotency: key.zip(hash),
+                        limits,
                         runs: Vec::new(),
                     })
                 })
@@ -281,12 +304,18 @@ impl Store {
                 .collect::<Result<Vec<_>, _>>()
                 .map_err(err("reading a job"))?;
             let mut runs = c
-                .prepare("SELECT parameters, state, message, metrics FROM runs WHERE job_id = ?1 ORDER BY idx")
+                .prepare("SELECT parameters, state, message, metrics, spec FROM runs WHERE job_id = ?1 ORDER BY idx")
                 .map_err(err("listing runs"))?;
             for job in &mut jobs {
                 job.runs = runs
                     .query_map(params![job.id], |r| {
-                        Ok(StoredRun { parameters: r.get(0)?, state: r.get(1)?, message: r.get(2)?, metrics: r.get(3)? })
+                        Ok(StoredRun {
+                            parameters: r.get(0)?,
+                            state: r.get(1)?,
+                            message: r.get(2)?,
+                            metrics: r.get(3)?,
+                            spec: r.get(4)?,
+                        })
                     })
                     .map_err(err("listing runs"))?
                     .collect::<Result<Vec<_>, _>>()

@@ -60,7 +60,14 @@ fn a_server_killed_mid_sweep_finishes_it_after_a_restart_with_earlier_results_un
         })
         .collect();
     server.kill();
-    assert!(finished.len() < 24, "the sweep finished before the crash; make its runs longer");
+    // Read at the kill, from the database itself: the resume path runs only if
+    // runs were still unfinished then.
+    let db = rusqlite::Connection::open(data.join("torquelab.db")).unwrap();
+    let unfinished: i64 = db
+        .query_row("SELECT count(*) FROM runs WHERE job_id = ?1 AND state = 'queued'", [&id], |r| r.get(0))
+        .unwrap();
+    drop(db);
+    assert!(unfinished > 0, "the sweep finished before the crash; make its runs longer");
 
     // The same data directory: the job is there under the same id and completes.
     let server = Server::start_in(&data, &[]);
@@ -236,4 +243,65 @@ fn a_server_stopped_with_sigterm_mid_sweep_resumes_it_at_the_next_start() {
     assert_eq!(after["progress"]["state"], "completed", "a restart is not a cancellation: {after}");
     assert!(after["runs"].as_array().unwrap().iter().all(|r| r["state"] == "completed"), "{after}");
     server.terminate();
+}
+
+#[test]
+fn a_restart_after_an_upgrade_runs_the_specs_that_were_accepted_not_a_new_planning() {
+    let data = fresh_data_dir();
+    let server = Server::start_in(&data, &[]);
+    let job: Value =
+        http().post(server.url("/v1/jobs")).json(&sweep(12, 3.0)).send().unwrap().json().unwrap();
+    let id = job["id"].as_str().unwrap().to_string();
+    server.kill();
+    // An upgrade that changes what the stored request plans to (as a changed
+    // default would): planning it again now gives 1 s runs, not 3 s ones.
+    let db = rusqlite::Connection::open(data.join("torquelab.db")).unwrap();
+    let queued: i64 = db
+        .query_row("SELECT count(*) FROM runs WHERE job_id = ?1 AND state = 'queued'", [&id], |r| r.get(0))
+        .unwrap();
+    assert!(queued > 0, "every run finished before the kill");
+    let mut changed = sweep(12, 3.0);
+    changed["base"]["simulation"]["t_end"] = json!(1.0);
+    db.execute("UPDATE jobs SET request = ?2 WHERE id = ?1", rusqlite::params![id, changed.to_string()])
+        .unwrap();
+    drop(db);
+    let server = Server::start_in(&data, &[]);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while job_view(&server, &id)["progress"]["state"] != "completed" {
+        assert!(Instant::now() < deadline, "the job did not finish: {}", job_view(&server, &id));
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    for i in 0..12 {
+        let run: Value =
+            http().get(server.url(&format!("/v1/jobs/{id}/runs/{i}"))).send().unwrap().json().unwrap();
+        assert_eq!(run["resolved"]["spec"]["simulation"]["t_end"], 3.0, "run {i}");
+        assert_eq!(run["series"]["t"].as_array().unwrap().last().unwrap(), 3.0, "run {i}");
+    }
+    server.terminate();
+}
+
+#[tokio::test]
+async fn an_unfinished_job_of_the_first_schema_is_planned_again_and_runs() {
+    let data = fresh_data_dir();
+    let id = "6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e6f";
+    {
+        let mut conn = rusqlite::Connection::open(data.join("torquelab.db")).unwrap();
+        torquelab::store::migrations(1).to_latest(&mut conn).unwrap();
+        let request = json!({"kind": "batch", "specs": [short(0.5)]}).to_string();
+        conn.execute(
+            "INSERT INTO jobs (id, kind, created_at, request, total) VALUES (?1, 'batch', 1.0, ?2, 1)",
+            rusqlite::params![id, request],
+        )
+        .unwrap();
+        conn.execute(
+            "INSERT INTO runs (job_id, idx, parameters, state) VALUES (?1, 0, '[]', 'queued')",
+            [id],
+        )
+        .unwrap();
+    }
+    let state = AppState::new(ServeConfig { data_dir: data, ..config() });
+    let job = wait_for_job(&state, &format!("/v1/jobs/{id}")).await;
+    assert_eq!(job["progress"]["state"], "completed", "{job}");
+    let run = get(&state, &format!("/v1/jobs/{id}/runs/0")).await.json();
+    assert_eq!(run["resolved"]["spec"]["simulation"]["t_end"], 0.5);
 }

@@ -282,12 +282,32 @@ async fn presets_health_metrics_and_docs_are_served() {
 }
 
 #[tokio::test]
-async fn compression_is_offered() {
+async fn compression_is_offered_and_decodes_to_the_same_result() {
+    use std::io::Read;
     let state = AppState::new(config());
+    let plain = post_json(&state, "/v1/simulations", &short(1.0)).await;
+    assert!(plain.headers.get(header::CONTENT_ENCODING).is_none());
+    let plain = plain.json();
     for encoding in ["zstd", "gzip"] {
         let headers = [("content-type", "application/json"), ("accept-encoding", encoding)];
         let r = call(&state, Method::POST, "/v1/simulations", &headers, short(1.0).to_string()).await;
         assert_eq!(r.headers.get(header::CONTENT_ENCODING).unwrap(), encoding);
+        let decoded = match encoding {
+            "zstd" => zstd::decode_all(&r.body[..]).unwrap(),
+            _ => {
+                let mut out = Vec::new();
+                flate2::read::GzDecoder::new(&r.body[..]).read_to_end(&mut out).unwrap();
+                out
+            }
+        };
+        assert!(decoded.len() > r.body.len(), "{encoding} made the body smaller");
+        let mut decoded: Value = serde_json::from_slice(&decoded).unwrap();
+        let mut expected = plain.clone();
+        // Everything but the wall time of the run is the same.
+        for v in [&mut decoded, &mut expected] {
+            v["wall_time_s"] = json!(0);
+        }
+        assert_eq!(decoded, expected, "{encoding}");
     }
 }
 

@@ -8,10 +8,9 @@ pub mod riccati;
 use nalgebra::{DMatrix, DVector};
 
 use crate::model::{Arm, Dynamics, JointTrig};
-use crate::spec::{AccelerationSource, ControllerSpec};
+use crate::spec::{AccelerationSource, ControllerSpec, Problem};
 use crate::trajectory::Reference;
 use fuzzy::{FuzzyCompensator, FuzzyWorkspace, Signals};
-use riccati::RiccatiError;
 
 /// A controller's constant data.
 #[derive(Debug, Clone)]
@@ -98,7 +97,8 @@ pub struct ControlWorkspace {
 impl Controller {
     /// Builds a validated spec for `n` joints. Fails only when the fuzzy
     /// compensator's eq. (22) has no solution.
-    pub fn from_spec(spec: &ControllerSpec, n: usize) -> Result<Self, RiccatiError> {
+    /// Builds a validated spec for `n` joints; the problem (at its field) when eq. (22) has no solution.
+    pub fn from_spec(spec: &ControllerSpec, n: usize) -> Result<Self, Problem> {
         Ok(match spec {
             ControllerSpec::Pd(s) => {
                 Controller::Pd { kp: s.kp.clone(), kv: s.kv.clone(), gravity: s.gravity_compensation }

@@ -12,7 +12,8 @@ use serde::Serialize;
 use crate::spec::{ArmSpec, DhConvention, DhLink, JointKind, SerialArmSpec, TwoLinkParams};
 
 /// One arm of the library.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct LibraryModel {
     /// Identifier, e.g. `puma560`.
     pub name: &'static str,

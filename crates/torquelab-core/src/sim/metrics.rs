@@ -4,7 +4,8 @@
 use serde::{Deserialize, Serialize};
 
 /// Per-joint metrics of one run (arrays indexed by joint).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Metrics {
     /// sqrt(1/T integral e^2 dt), rad.
     pub rms_error: Vec<f64>,

@@ -189,7 +189,7 @@ impl SimulationSpec {
             return;
         }
         let fixed = s.integrator != IntegratorKind::DormandPrince45;
-        let steps = (s.t_end / s.dt - 1e-9).ceil();
+        let steps = s.planned_steps();
         if fixed && steps > limits.max_steps as f64 {
             c.fail(
                 "/simulation/dt",

@@ -15,7 +15,7 @@ use sha2::{Digest, Sha256};
 use crate::control::Controller;
 use crate::disturbance::Disturbances;
 use crate::model::{Arm, Plant};
-use crate::spec::{ControllerSpec, IntegratorKind, Limits, Problem, RiccatiQ, SimulationSpec};
+use crate::spec::{IntegratorKind, Limits, Problem, SimulationSpec};
 use crate::trajectory::Trajectory;
 use integrate::Stages;
 pub use metrics::{Metrics, MetricsAccumulator};
@@ -23,7 +23,8 @@ pub use record::{Recorder, Series};
 pub use system::System;
 
 /// How a run ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum RunStatus {
     /// Reached t_end.
@@ -35,7 +36,8 @@ pub enum RunStatus {
 }
 
 /// Everything a run used that the request may have left implicit.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Resolved {
     /// The spec with every default filled in.
     pub spec: SimulationSpec,
@@ -52,7 +54,8 @@ pub struct Resolved {
 }
 
 /// The fuzzy compensator's derived quantities.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ResolvedFuzzy {
     /// Number of inputs (signals x joints).
     pub inputs: usize,
@@ -69,7 +72,8 @@ pub struct ResolvedFuzzy {
 }
 
 /// The result of one run: the same document from the command line and the API.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SimulationResult {
     /// How the run ended.
     pub status: RunStatus,
@@ -131,13 +135,7 @@ impl Prepared {
 pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<Problem>> {
     spec.validate(limits)?;
     let n = spec.dof();
-    let controller = Controller::from_spec(&spec.controller, n).map_err(|e| {
-        let q = match &spec.controller {
-            ControllerSpec::CtcFuzzy(f) => describe_q(&f.riccati_q),
-            _ => String::new(),
-        };
-        vec![Problem::new("/controller/riccati_q", format!("Q = {q}: {e}"))]
-    })?;
+    let controller = Controller::from_spec(&spec.controller, n).map_err(|problem| vec![problem])?;
     let system = System::new(
         Arm::from_spec(&spec.robot.nominal),
         Plant::new(&spec.robot),
@@ -153,21 +151,12 @@ pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<P
     Ok(Prepared { spec: spec.clone(), system, resolved, spec_hash })
 }
 
-fn describe_q(q: &RiccatiQ) -> String {
-    match q {
-        RiccatiQ::Diagonal(d) => {
-            format!("diag({})", d.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", "))
-        }
-        RiccatiQ::Full(rows) => format!("{rows:?}"),
-    }
-}
-
 fn record_period(spec: &SimulationSpec) -> f64 {
     spec.record.period.unwrap_or(spec.record.every as f64 * spec.simulation.dt)
 }
 
 fn planned_steps(spec: &SimulationSpec) -> u64 {
-    (spec.simulation.t_end / spec.simulation.dt - 1e-9).ceil().max(1.0) as u64
+    spec.simulation.planned_steps() as u64
 }
 
 fn resolve(spec: &SimulationSpec, system: &System) -> Resolved {
@@ -175,14 +164,7 @@ fn resolve(spec: &SimulationSpec, system: &System) -> Resolved {
     let fuzzy = system.controller.fuzzy().map(|c| ResolvedFuzzy {
         inputs: c.basis.input_count(),
         rules: c.basis.size(),
-        adaptation_rate: match &spec.controller {
-            ControllerSpec::CtcFuzzy(f) => f
-                .gamma
-                .iter()
-                .map(|g| if f.gamma_convention == crate::spec::GammaConvention::Rate { *g } else { 1.0 / g })
-                .collect(),
-            _ => Vec::new(),
-        },
+        adaptation_rate: c.adaptation_rate().to_vec(),
         riccati_p: c.riccati.p.row_iter().map(|r| r.iter().copied().collect()).collect(),
         riccati_residual: c.riccati.residual,
         riccati_relative_residual: c.riccati.relative_residual,

@@ -4,7 +4,8 @@ use serde::{Deserialize, Serialize};
 
 /// The two arms of a run. The controller only ever sees `nominal`; the plant is
 /// `actual`, optionally with a payload and time-varying parameters.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct RobotSpec {
     /// Model the controller uses (M0, C0, G0 of eq. 7). Default: Table 1 nominal.
@@ -29,7 +30,8 @@ impl Default for RobotSpec {
 }
 
 /// One arm model, chosen by `model`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "model", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ArmSpec {
     /// The paper's two-link planar elbow (Section 4, Fig. 3).
@@ -41,7 +43,8 @@ pub enum ArmSpec {
 }
 
 /// A robot given as URDF.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct UrdfArmSpec {
     /// The URDF document (only `<link>` inertials and `<joint>` origins and axes are used).
@@ -72,7 +75,8 @@ impl ArmSpec {
 }
 
 /// Which Denavit-Hartenberg convention a table uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum DhConvention {
     /// Standard (distal) DH: T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i); link frame i at the
@@ -85,7 +89,8 @@ pub enum DhConvention {
 }
 
 /// A joint type.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum JointKind {
     /// q is added to theta (rad).
@@ -96,7 +101,8 @@ pub enum JointKind {
 }
 
 /// A serial arm given by a DH table with link inertias.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SerialArmSpec {
     /// DH convention. Default standard.
@@ -114,7 +120,8 @@ fn default_gravity_vector() -> [f64; 3] {
 }
 
 /// One DH row with the link's inertial parameters.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct DhLink {
     /// Joint type. Default revolute.
@@ -183,7 +190,8 @@ impl Default for DhLink {
 
 /// Parameters of the two-link planar elbow. Angles are measured so that gravity
 /// enters through cos(q1) and cos(q1 + q2) (the paper's convention).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct TwoLinkParams {
     /// Mass of link 1, kg.
@@ -227,7 +235,8 @@ impl TwoLinkParams {
 
 /// A point mass carried at the tip of the last link of the actual arm,
 /// present between `attach_at` and `detach_at`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PayloadSpec {
     /// Payload mass, kg.
@@ -245,7 +254,8 @@ pub struct PayloadSpec {
 
 /// A parameter of the actual arm that may vary in time: `m1`, `m2`, `i1`, `i2`
 /// for the two-link elbow, `{"link_mass": i}` for link i (from 0) of a serial arm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum ArmParameter {
     /// Mass of link 1, kg.
@@ -262,7 +272,8 @@ pub enum ArmParameter {
 }
 
 /// A time variation of one actual-arm parameter p with base value p0.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ParameterVariation {
     /// p(t) = value for t >= at (p0 before).

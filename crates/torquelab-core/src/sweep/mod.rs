@@ -11,7 +11,8 @@ use serde::{Deserialize, Serialize};
 use crate::spec::{Limits, Problem, SimulationSpec};
 
 /// A job: several runs executed on the worker pool.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum JobRequest {
     /// An explicit list of specs.
@@ -26,7 +27,8 @@ pub enum JobRequest {
 }
 
 /// How sweep parameters are combined.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Combine {
     /// Every combination (the first parameter varies slowest).
@@ -37,7 +39,8 @@ pub enum Combine {
 }
 
 /// A parameter sweep.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SweepSpec {
     /// The spec every run starts from (defaults filled in before pointers are applied).
@@ -51,7 +54,8 @@ pub struct SweepSpec {
 }
 
 /// One swept parameter.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SweepParameter {
     /// JSON Pointer to a number in the spec, e.g. `/controller/gamma/0` or `/robot/actual/m2`.
@@ -61,7 +65,8 @@ pub struct SweepParameter {
 }
 
 /// Values of a swept parameter.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Values {
     /// These values.
@@ -91,7 +96,8 @@ pub enum Values {
 }
 
 /// A Monte Carlo robustness study.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct MonteCarloSpec {
     /// The spec every sample starts from.
@@ -107,7 +113,8 @@ pub struct MonteCarloSpec {
 }
 
 /// One random parameter.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct RandomParameter {
     /// JSON Pointer to a number in the spec.
@@ -117,7 +124,8 @@ pub struct RandomParameter {
 }
 
 /// A distribution to sample a parameter from.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Distribution {
     /// Uniform on [low, high).
@@ -144,7 +152,8 @@ pub enum Distribution {
 }
 
 /// A parameter value a run used.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ParameterValue {
     /// JSON Pointer into the spec.
     pub pointer: String,

@@ -3,7 +3,8 @@
 use serde::{Deserialize, Serialize};
 
 /// The tracking controller, chosen by `type`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ControllerSpec {
     /// tau = -Kp e - Kv edot (+ G0(q) when `gravity_compensation`).
@@ -26,7 +27,8 @@ impl Default for ControllerSpec {
 }
 
 /// PD gains.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PdSpec {
     /// Kp per joint, N m/rad.
@@ -39,7 +41,8 @@ pub struct PdSpec {
 }
 
 /// PID gains with a clamped integral.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PidSpec {
     /// Kp per joint, N m/rad.
@@ -61,7 +64,8 @@ fn default_integral_limit() -> f64 {
 }
 
 /// CTC gains of eq. (9). Default: the paper's Kp = diag(8, 8), Kv = diag(5.5, 5.5).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct CtcGains {
     /// Kp per joint, 1/s^2.
@@ -77,7 +81,8 @@ impl Default for CtcGains {
 }
 
 /// Sliding-mode compensator on top of CTC.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct CtcSmcSpec {
     /// CTC Kp per joint, 1/s^2.
@@ -93,7 +98,8 @@ pub struct CtcSmcSpec {
 }
 
 /// How eq. (21)'s Gamma is read.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum GammaConvention {
     /// As printed: W_hat_dot = Gamma^-1 B^T P x xi^T (a larger Gamma adapts more slowly).
@@ -104,7 +110,8 @@ pub enum GammaConvention {
 }
 
 /// How the fuzzy basis functions are normalised.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Normalisation {
     /// Eq. (4): divide each rule's firing strength by the sum over all rules (sum xi = 1).
@@ -118,7 +125,8 @@ pub enum Normalisation {
 }
 
 /// Rule structure of the fuzzy system.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum RuleStructure {
     /// Section 4: one rule per (input, set): "if z_ij is F_ij^k then rho is B^k"
@@ -130,7 +138,8 @@ pub enum RuleStructure {
 }
 
 /// The signal behind a group of fuzzy inputs (one input per joint).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum FuzzySignal {
     /// Joint acceleration (see `acceleration_source`), rad/s^2.
@@ -146,7 +155,8 @@ pub enum FuzzySignal {
 }
 
 /// Where the acceleration fed to the fuzzy system comes from (Remark 7's algebraic loop).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum AccelerationSource {
     /// The plant's acceleration at the previous integration step (or controller sample),
@@ -158,7 +168,8 @@ pub enum AccelerationSource {
 }
 
 /// A membership function.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum MembershipSpec {
     /// mu(z) = exp(-((z - centre) / width)^2), the paper's form.
@@ -180,7 +191,8 @@ pub enum MembershipSpec {
 }
 
 /// The Q of eq. (22), 2n x 2n, ordered as x = [e_1..e_n, edot_1..edot_n].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum RiccatiQ {
     /// The diagonal (2n entries).
@@ -190,7 +202,8 @@ pub enum RiccatiQ {
 }
 
 /// Settings of the fuzzy compensator.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct CtcFuzzySpec {
     /// CTC Kp per joint, 1/s^2. Default [8, 8].

@@ -10,7 +10,8 @@ use crate::spec::SeriesName;
 /// Recorded time series. Per-joint series are one array per joint
 /// (`q[j][k]` is joint j at sample k); absent series were not requested or do
 /// not apply to the controller (`w_hat_norm` and `lyapunov` need the fuzzy compensator).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[allow(missing_docs)]
 pub struct Series {
     /// Sample times, s.

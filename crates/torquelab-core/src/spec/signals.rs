@@ -3,7 +3,8 @@
 use serde::{Deserialize, Serialize};
 
 /// The reference q_d(t); every kind gives q_d, qd_dot and qd_ddot analytically.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum TrajectorySpec {
     /// Section 4: q1d = 0.5 cos t + 0.2 sin 3t, q2d = -0.2 sin 2t - 0.5 cos t (two joints).
@@ -45,7 +46,8 @@ pub enum TrajectorySpec {
 }
 
 /// A sum of sinusoids for one joint.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SinusoidSum {
     /// Constant offset, rad. Default 0.
@@ -56,7 +58,8 @@ pub struct SinusoidSum {
 }
 
 /// amplitude * sin(omega t + phase).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SinusoidComponent {
     /// Amplitude (rad for trajectories, N m for disturbances).
@@ -72,7 +75,8 @@ pub struct SinusoidComponent {
 /// terms are summed into f, which enters the plant on the left-hand side,
 /// M qddot + C qdot + G + f = tau: a positive f opposes a positive tau.
 /// `measurement_noise` is the exception: it changes what the controller sees.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum DisturbanceSpec {
     /// The paper's f = [sin t, cos t] N m (two joints).

@@ -22,7 +22,8 @@ use serde::{Deserialize, Serialize};
 /// paper's Section 4 set-up (Table 1 robots, q(0) = [4, 4], the paper's
 /// trajectory, CTC + fuzzy compensator, 20 s at dt = 1 ms with RK4), except that
 /// the disturbance list defaults to empty.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct SimulationSpec {
     /// Nominal (controller) and actual (plant) arms.
@@ -44,7 +45,8 @@ pub struct SimulationSpec {
 }
 
 /// Initial joint state of the actual plant.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct InitialState {
     /// q(0), rad (one per joint). Default: the paper's [4, 4].
@@ -61,7 +63,8 @@ impl Default for InitialState {
 
 /// Numerical integration scheme. The controller state (W_hat, PID integral)
 /// is integrated together with the plant by the same scheme.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum IntegratorKind {
     /// Classical fixed-step fourth-order Runge-Kutta (default).
@@ -76,7 +79,8 @@ pub enum IntegratorKind {
 }
 
 /// Time span and numerical settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct SimulationSettings {
     /// End time, s (the run starts at t = 0). Default 20 (the paper's runs).
@@ -105,6 +109,17 @@ pub struct SimulationSettings {
     pub divergence_limit: f64,
 }
 
+impl SimulationSettings {
+    /// Steps a fixed-step run takes: t_end / dt rounded up, where a ratio within
+    /// 1e-9 of a whole number counts as that number (so 20 / 1e-3 is 20,000
+    /// steps, not 20,001), and at least one. A float, so that an absurd ratio
+    /// is compared with a limit rather than wrapped. Every caller (validation,
+    /// the synchronous limit, the simulation, the CLI) uses this one rule.
+    pub fn planned_steps(&self) -> f64 {
+        (self.t_end / self.dt - 1e-9).ceil().max(1.0)
+    }
+}
+
 impl Default for SimulationSettings {
     fn default() -> Self {
         Self {
@@ -122,9 +137,8 @@ impl Default for SimulationSettings {
 }
 
 /// A recordable time series. Per-joint series are recorded as one array per joint.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord, utoipa::ToSchema,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum SeriesName {
     /// Joint position q, rad.
@@ -207,7 +221,8 @@ impl SeriesName {
 }
 
 /// What to record. Memory is bounded by the number of recorded samples, never by steps.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct RecordSpec {
     /// Record every k-th step (fixed-step integrators). Default 10. Ignored when `period` is set.
@@ -228,7 +243,8 @@ impl Default for RecordSpec {
 
 /// How metrics are computed. Metrics always use every integrator step, not
 /// only the recorded samples.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct MetricsSpec {
     /// Length of the tail window for `rms_error_tail` and `max_abs_error_tail`, s. Default 5.

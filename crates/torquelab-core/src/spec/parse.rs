@@ -6,7 +6,8 @@ use super::SimulationSpec;
 
 /// One thing wrong with a request: where (an RFC 6901 JSON Pointer into the
 /// request body, "" for the whole document) and what, in a plain sentence.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Problem {
     /// JSON Pointer to the offending field.
     pub pointer: String,

@@ -8,7 +8,8 @@ use super::{Arm, Dynamics};
 use crate::spec::{ArmSpec, Problem};
 
 /// A request to evaluate a model at one state.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct InspectRequest {
     /// The arm.
@@ -21,7 +22,8 @@ pub struct InspectRequest {
 }
 
 /// The model's terms at (q, qdot).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Inspection {
     /// Number of joints.
     pub dof: usize,

@@ -9,6 +9,7 @@ pub use basis::{BasisWorkspace, FuzzyBasis};
 use nalgebra::{DMatrix, DVector};
 
 use super::riccati::{self, RiccatiError, RiccatiSolution};
+use crate::spec::Problem;
 use crate::spec::{CtcFuzzySpec, FuzzySignal, GammaConvention, RiccatiQ};
 
 /// The compensator's constant data. Its state W_hat (n x N, row-major) lives
@@ -44,11 +45,19 @@ pub struct FuzzyWorkspace {
 }
 
 impl FuzzyCompensator {
-    /// Builds a validated spec for `n` joints; fails when eq. (22) has no solution.
-    pub fn new(spec: &CtcFuzzySpec, n: usize) -> Result<Self, RiccatiError> {
+    /// The effective per-joint adaptation rate multiplying B^T P x xi^T (Gamma_i, or 1 / Gamma_i
+    /// under the inverse-gain convention).
+    pub fn adaptation_rate(&self) -> &[f64] {
+        &self.adaptation_rate
+    }
+
+    /// Builds a validated spec for `n` joints; fails when eq. (22) has no
+    /// solution, with the problem at `/controller/riccati_q` (the Q the user chose).
+    pub fn new(spec: &CtcFuzzySpec, n: usize) -> Result<Self, Problem> {
         let sets: Vec<_> = (0..spec.input_count(n)).map(|i| spec.sets_of_input(i)).collect();
         let basis = FuzzyBasis::new(&sets, spec.rules, spec.normalisation);
-        let riccati = riccati::solve(&spec.kp, &spec.kv, &q_matrix(&spec.riccati_q, n))?;
+        let riccati = riccati::solve(&spec.kp, &spec.kv, &q_matrix(&spec.riccati_q, n))
+            .map_err(|e| riccati_problem(&spec.riccati_q, &e))?;
         let adaptation_rate = spec
             .gamma
             .iter()
@@ -194,4 +203,21 @@ pub fn q_matrix(q: &RiccatiQ, n: usize) -> DMatrix<f64> {
         RiccatiQ::Diagonal(d) => DMatrix::from_diagonal(&DVector::from_column_slice(d)),
         RiccatiQ::Full(rows) => DMatrix::from_fn(2 * n, 2 * n, |i, j| rows[i][j]),
     }
+}
+
+/// A refused Q as the problem a client sees: at its field, naming the Q as given.
+fn riccati_problem(q: &RiccatiQ, error: &RiccatiError) -> Problem {
+    let q = match q {
+        RiccatiQ::Diagonal(d) => {
+            format!("diag({})", d.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", "))
+        }
+        RiccatiQ::Full(rows) => format!(
+            "[{}]",
+            rows.iter()
+                .map(|r| format!("[{}]", r.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", ")))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    Problem::new("/controller/riccati_q", format!("Q = {q}: {error}"))
 }
