@@ -134,13 +134,16 @@ fn dynamics(c: &mut Criterion) {
         let mut trig = JointTrig::zeros(n);
         trig.set(&q);
         let (mut m, mut chol, mut h) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n), DVector::zeros(n));
+        let mut data = arm.data();
         group.bench_function(format!("{name}/mass_matrix"), |b| {
-            b.iter(|| arm.mass_matrix(black_box(&q), &mut m))
+            b.iter(|| arm.mass_matrix(&mut data, black_box(&q), &mut m))
         });
-        group.bench_function(format!("{name}/bias"), |b| b.iter(|| arm.bias(black_box(&q), &v, &mut h)));
+        group.bench_function(format!("{name}/bias"), |b| {
+            b.iter(|| arm.bias(&mut data, black_box(&q), &v, &mut h))
+        });
         group.bench_function(format!("{name}/forward_dynamics"), |b| {
             b.iter(|| {
-                arm.mass_and_bias(black_box(&trig), &v, &mut m, &mut h);
+                arm.mass_and_bias(&mut data, black_box(&trig), &v, &mut m, &mut h);
                 h.neg_mut();
                 solve_spd_in_place(&m, &mut chol, &mut h)
             })

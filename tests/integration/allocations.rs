@@ -137,3 +137,25 @@ fn allocation_count_does_not_grow_with_the_number_of_steps() {
         assert_eq!(counts[0], counts[1], "{name}: allocations {counts:?} grew with the run length");
     }
 }
+
+#[test]
+fn a_serial_chain_evaluated_with_its_data_allocates_nothing_per_call() {
+    use nalgebra::{DMatrix, DVector};
+    use torquelab::model::{Arm, Dynamics, JointTrig};
+    let arm = Arm::from_spec(&torquelab::library::find("puma560").unwrap().arm);
+    let n = arm.dof();
+    let mut data = arm.data();
+    let (q, v) = (DVector::from_element(n, 0.3), DVector::from_element(n, -0.2));
+    let mut trig = JointTrig::zeros(n);
+    trig.set(&q);
+    let (mut m, mut h, mut g) = (DMatrix::zeros(n, n), DVector::zeros(n), DVector::zeros(n));
+    let before = ALLOCATIONS.with(Cell::get);
+    for _ in 0..10 {
+        arm.mass_matrix(&mut data, &q, &mut m);
+        arm.bias(&mut data, &q, &v, &mut h);
+        arm.gravity(&mut data, &q, &mut g);
+        arm.mass_and_bias(&mut data, &trig, &v, &mut m, &mut h);
+        std::hint::black_box(arm.energy(&mut data, &q, &v));
+    }
+    assert_eq!(ALLOCATIONS.with(Cell::get) - before, 0);
+}

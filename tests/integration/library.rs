@@ -5,6 +5,7 @@ use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
 use nalgebra::{DMatrix, DVector};
 use torquelab::library;
+use torquelab::model::ModelData;
 use torquelab::model::{Arm, Dynamics, SerialChain, chain_from_urdf};
 use torquelab::spec::*;
 
@@ -52,12 +53,12 @@ fn the_puma_560_gives_the_gravity_torques_and_inertia_published_with_its_paramet
         ([0.0, FRAC_PI_4, -PI, 1.0, FRAC_PI_4, 0.0], [0.0, 31.6334, 6.0286, -0.0119, 0.0218, 0.0]),
         ([0.0, FRAC_PI_2, -PI, 1.0, FRAC_PI_2, 0.0], [0.0, 7.7198, 8.7439, -0.0238, 0.0, 0.0]),
     ] {
-        puma.gravity(&vector(&q), &mut g);
+        puma.gravity(&mut ModelData::default(), &vector(&q), &mut g);
         assert_close(&format!("G at {q:?}"), &g, &published, 1.5e-4);
     }
     let qn = vector(&[0.0, FRAC_PI_4, PI, 0.0, FRAC_PI_4, 0.0]);
     let mut m = DMatrix::zeros(6, 6);
-    puma.mass_matrix(&qn, &mut m);
+    puma.mass_matrix(&mut ModelData::default(), &qn, &mut m);
     let published = [
         [3.6594, -0.4044, 0.1006, -0.0025, 0.0000, -0.0000],
         [-0.4044, 4.4137, 0.3509, 0.0000, 0.0024, 0.0000],
@@ -72,11 +73,11 @@ fn the_puma_560_gives_the_gravity_torques_and_inertia_published_with_its_paramet
     // Inverse dynamics with friction (qdot = 1, qddot = 0), and without gravity (qdot = qddot = 1).
     let (ones, zeros) = (DVector::from_element(6, 1.0), DVector::zeros(6));
     let mut tau = DVector::zeros(6);
-    puma.bias(&qn, &ones, &mut tau);
+    puma.bias(&mut ModelData::default(), &qn, &ones, &mut tau);
     assert_close("rne(qn, 1, 0)", &tau, &[29.1421, 56.5044, 16.3528, 1.26448, 1.12392, 0.519648], 1.5e-4);
     let mut weightless = serial("puma560");
     weightless.gravity = [0.0; 3];
-    SerialChain::new(&weightless).inverse_dynamics(&qn, &ones, &ones, &mut tau);
+    SerialChain::new(&weightless).inverse_dynamics(&mut ModelData::default(), &qn, &ones, &ones, &mut tau);
     assert_close(
         "rne(qn, 1, 1), g = 0",
         &tau,
@@ -95,11 +96,11 @@ fn assert_same_dynamics(a: &SerialChain, b: &SerialChain) {
     for k in 0..20 {
         let q = DVector::from_fn(n, |i, _| ((k * 7 + i * 3) as f64 * 0.37).sin() * 2.0);
         let v = DVector::from_fn(n, |i, _| ((k * 5 + i) as f64 * 0.91).cos() * 1.5);
-        a.mass_matrix(&q, &mut m1);
-        b.mass_matrix(&q, &mut m2);
+        a.mass_matrix(&mut ModelData::default(), &q, &mut m1);
+        b.mass_matrix(&mut ModelData::default(), &q, &mut m2);
         assert!((&m1 - &m2).amax() < 1e-12, "M differs at {q}: {}", &m1 - &m2);
-        a.bias(&q, &v, &mut h1);
-        b.bias(&q, &v, &mut h2);
+        a.bias(&mut ModelData::default(), &q, &v, &mut h1);
+        b.bias(&mut ModelData::default(), &q, &v, &mut h2);
         assert!((&h1 - &h2).amax() < 1e-11, "H differs at {q}: {}", &h1 - &h2);
     }
 }

@@ -1,6 +1,7 @@
 //! The paper's quantities and claims.
 
 use nalgebra::{DMatrix, DVector};
+use torquelab::model::ModelData;
 use torquelab::model::{Arm, Dynamics, solve_spd_in_place};
 use torquelab::spec::*;
 
@@ -17,8 +18,8 @@ fn recorded_rho_matches_the_closed_form_for_the_doubled_plant() {
     for (k, &t) in r.series.t.iter().enumerate() {
         let at = |s: &Option<Vec<Vec<f64>>>| DVector::from_vec(vec![joint(s, 0)[k], joint(s, 1)[k]]);
         let (q, v, a) = (at(&r.series.q), at(&r.series.qdot), at(&r.series.qddot));
-        nominal.mass_matrix(&q, &mut m0);
-        nominal.bias(&q, &v, &mut h0);
+        nominal.mass_matrix(&mut ModelData::default(), &q, &mut m0);
+        nominal.bias(&mut ModelData::default(), &q, &v, &mut h0);
         let mut x = &h0 + DVector::from_vec(vec![t.sin(), t.cos()]);
         assert!(solve_spd_in_place(&m0, &mut chol, &mut x));
         let expected = -(a + x);
@@ -41,8 +42,8 @@ fn rho_also_equals_qddot_plus_m0_inverse_of_h0_minus_tau() {
     for k in (0..r.series.t.len()).step_by(37) {
         let at = |s: &Option<Vec<Vec<f64>>>| DVector::from_vec(vec![joint(s, 0)[k], joint(s, 1)[k]]);
         let (q, v, a, tau) = (at(&r.series.q), at(&r.series.qdot), at(&r.series.qddot), at(&r.series.tau));
-        nominal.mass_matrix(&q, &mut m0);
-        nominal.bias(&q, &v, &mut h0);
+        nominal.mass_matrix(&mut ModelData::default(), &q, &mut m0);
+        nominal.bias(&mut ModelData::default(), &q, &v, &mut h0);
         let mut x = &h0 - &tau;
         solve_spd_in_place(&m0, &mut chol, &mut x);
         let expected = a + x;

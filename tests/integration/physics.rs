@@ -3,6 +3,7 @@
 use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use torquelab::model::ModelData;
 use torquelab::model::{Arm, Dynamics, Plant};
 use torquelab::spec::*;
 
@@ -32,7 +33,7 @@ fn mass_matrix_is_symmetric_positive_definite() {
     let mut m = DMatrix::zeros(2, 2);
     for arm in arms() {
         for (q, _) in random_states(200) {
-            arm.mass_matrix(&q, &mut m);
+            arm.mass_matrix(&mut ModelData::default(), &q, &mut m);
             assert_eq!(m[(0, 1)], m[(1, 0)]);
             let eig = m.clone().symmetric_eigen().eigenvalues;
             assert!(eig.iter().all(|&l| l > 0.0), "M({q}) = {m}");
@@ -46,10 +47,10 @@ fn mdot_minus_two_c_is_skew_symmetric() {
     let eps = 1e-6;
     for arm in arms() {
         for (q, v) in random_states(200) {
-            arm.mass_matrix(&(&q + &v * eps), &mut m1);
-            arm.mass_matrix(&(&q - &v * eps), &mut m2);
+            arm.mass_matrix(&mut ModelData::default(), &(&q + &v * eps), &mut m1);
+            arm.mass_matrix(&mut ModelData::default(), &(&q - &v * eps), &mut m2);
             let mdot = (&m1 - &m2) / (2.0 * eps);
-            arm.coriolis_matrix(&q, &v, &mut c);
+            arm.coriolis_matrix(&mut ModelData::default(), &q, &v, &mut c);
             let n = &mdot - &c * 2.0;
             assert!((&n + n.transpose()).amax() < 1e-7, "N + N^T = {}", &n + n.transpose());
         }
@@ -61,14 +62,16 @@ fn bias_is_c_qdot_plus_g_and_g_is_the_gradient_of_the_potential() {
     let (mut c, mut g, mut h) = (DMatrix::zeros(2, 2), DVector::zeros(2), DVector::zeros(2));
     for arm in arms() {
         for (q, v) in random_states(100) {
-            arm.coriolis_matrix(&q, &v, &mut c);
-            arm.gravity(&q, &mut g);
-            arm.bias(&q, &v, &mut h);
+            arm.coriolis_matrix(&mut ModelData::default(), &q, &v, &mut c);
+            arm.gravity(&mut ModelData::default(), &q, &mut g);
+            arm.bias(&mut ModelData::default(), &q, &v, &mut h);
             assert!((&h - (&c * &v + &g)).amax() < 1e-12);
             for i in 0..2 {
                 let mut dq = DVector::zeros(2);
                 dq[i] = 1e-6;
-                let dv = (arm.energy(&(&q + &dq), &v).1 - arm.energy(&(&q - &dq), &v).1) / 2e-6;
+                let dv = (arm.energy(&mut ModelData::default(), &(&q + &dq), &v).1
+                    - arm.energy(&mut ModelData::default(), &(&q - &dq), &v).1)
+                    / 2e-6;
                 assert!((dv - g[i]).abs() < 1e-6, "dV/dq{i} = {dv}, G = {}", g[i]);
             }
         }
@@ -83,7 +86,7 @@ fn energies(spec: &SimulationSpec) -> Vec<f64> {
         .map(|k| {
             let q = DVector::from_vec(vec![joint(&r.series.q, 0)[k], joint(&r.series.q, 1)[k]]);
             let v = DVector::from_vec(vec![joint(&r.series.qdot, 0)[k], joint(&r.series.qdot, 1)[k]]);
-            let (t, u) = arm.energy(&q, &v);
+            let (t, u) = arm.energy(&mut ModelData::default(), &q, &v);
             t + u
         })
         .collect()
@@ -133,11 +136,11 @@ fn a_tip_payload_adds_the_point_mass_inertia() {
             DMatrix::from_row_slice(2, 2, &[-l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12]);
         let expected_extra = j.transpose() * &j * 1.5;
         plant.update(3.0);
-        plant.arm().mass_matrix(&q, &mut with);
-        bare.mass_matrix(&q, &mut without);
+        plant.arm().mass_matrix(&mut ModelData::default(), &q, &mut with);
+        bare.mass_matrix(&mut ModelData::default(), &q, &mut without);
         assert!((&with - &without - expected_extra).amax() < 1e-12);
         plant.update(6.0);
-        plant.arm().mass_matrix(&q, &mut with);
+        plant.arm().mass_matrix(&mut ModelData::default(), &q, &mut with);
         assert!((&with - &without).amax() < 1e-15, "payload dropped at 5 s");
     }
 }

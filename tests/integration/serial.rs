@@ -4,7 +4,7 @@
 use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use torquelab::model::{Arm, Dynamics, SerialChain, chain_from_urdf, solve_spd_in_place};
+use torquelab::model::{Arm, Dynamics, ModelData, SerialChain, chain_from_urdf, solve_spd_in_place};
 use torquelab::spec::*;
 
 use crate::common::*;
@@ -79,20 +79,24 @@ fn the_elbow_through_rnea_and_crba_equals_the_closed_form() {
             let (mut h1, mut h2, mut g1, mut g2) =
                 (DVector::zeros(2), DVector::zeros(2), DVector::zeros(2), DVector::zeros(2));
             for (q, v, _) in states(2, 100) {
-                closed.mass_matrix(&q, &mut m1);
-                chain.mass_matrix(&q, &mut m2);
-                closed.bias(&q, &v, &mut h1);
-                chain.bias(&q, &v, &mut h2);
-                closed.gravity(&q, &mut g1);
-                chain.gravity(&q, &mut g2);
+                closed.mass_matrix(&mut ModelData::default(), &q, &mut m1);
+                chain.mass_matrix(&mut ModelData::default(), &q, &mut m2);
+                closed.bias(&mut ModelData::default(), &q, &v, &mut h1);
+                chain.bias(&mut ModelData::default(), &q, &v, &mut h2);
+                closed.gravity(&mut ModelData::default(), &q, &mut g1);
+                chain.gravity(&mut ModelData::default(), &q, &mut g2);
                 assert!((&m1 - &m2).amax() < 1e-12, "{convention:?} M: {m1} vs {m2}");
                 assert!((&h1 - &h2).amax() < 1e-12, "{convention:?} H: {h1} vs {h2}");
                 assert!((&g1 - &g2).amax() < 1e-12, "{convention:?} G");
-                let (e1, e2) = (closed.energy(&q, &v), chain.energy(&q, &v));
+                let (e1, e2) = (
+                    closed.energy(&mut ModelData::default(), &q, &v),
+                    chain.energy(&mut ModelData::default(), &q, &v),
+                );
                 assert!((e1.0 - e2.0).abs() < 1e-12, "kinetic energy");
                 assert!(
                     ((e1.1 - e2.1)
-                        - (closed.energy(&DVector::zeros(2), &v).1 - chain.energy(&DVector::zeros(2), &v).1))
+                        - (closed.energy(&mut ModelData::default(), &DVector::zeros(2), &v).1
+                            - chain.energy(&mut ModelData::default(), &DVector::zeros(2), &v).1))
                         .abs()
                         < 1e-12,
                     "potential up to a constant"
@@ -109,12 +113,12 @@ pub fn check_rigid_body_model(chain: &SerialChain) {
     let (mut h, mut g, mut tau) = (DVector::zeros(n), DVector::zeros(n), DVector::zeros(n));
     let mut f = DVector::zeros(n);
     for (q, v, a) in states(n, 40) {
-        chain.mass_matrix(&q, &mut m);
+        chain.mass_matrix(&mut ModelData::default(), &q, &mut m);
         assert!((&m - m.transpose()).amax() < 1e-12);
         assert!(m.clone().symmetric_eigen().eigenvalues.iter().all(|l| *l > 0.0), "M SPD");
         // RNEA with qddot equals CRBA M qddot plus the RNEA bias.
-        chain.bias(&q, &v, &mut h);
-        chain.inverse_dynamics(&q, &v, &a, &mut tau);
+        chain.bias(&mut ModelData::default(), &q, &v, &mut h);
+        chain.inverse_dynamics(&mut ModelData::default(), &q, &v, &a, &mut tau);
         assert!((&tau - (&m * &a + &h)).amax() < 1e-9 * (1.0 + tau.amax()), "RNEA vs CRBA");
         // Forward dynamics by the Cholesky factor returns the acceleration.
         let mut back = &tau - &h;
@@ -126,21 +130,23 @@ pub fn check_rigid_body_model(chain: &SerialChain) {
         );
         // C from M's Christoffel symbols: C qdot = H - G - F (F the joint friction, if
         // the model has any), and Mdot - 2C is skew-symmetric.
-        chain.coriolis_matrix(&q, &v, &mut c);
-        chain.gravity(&q, &mut g);
+        chain.coriolis_matrix(&mut ModelData::default(), &q, &v, &mut c);
+        chain.gravity(&mut ModelData::default(), &q, &mut g);
         chain.friction(&v, &mut f);
         assert!((&c * &v - (&h - &g - &f)).amax() < 1e-6 * (1.0 + h.amax()), "C qdot = H - G - F");
         let eps = 1e-6;
         let (mut mp, mut mm) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n));
-        chain.mass_matrix(&(&q + &v * eps), &mut mp);
-        chain.mass_matrix(&(&q - &v * eps), &mut mm);
+        chain.mass_matrix(&mut ModelData::default(), &(&q + &v * eps), &mut mp);
+        chain.mass_matrix(&mut ModelData::default(), &(&q - &v * eps), &mut mm);
         let skew = (&mp - &mm) / (2.0 * eps) - &c * 2.0;
         assert!((&skew + skew.transpose()).amax() < 1e-6 * (1.0 + m.amax()), "Mdot - 2C skew");
         // G is the gradient of the potential energy.
         for k in 0..n {
             let mut dq = DVector::zeros(n);
             dq[k] = 1e-6;
-            let dv = (chain.energy(&(&q + &dq), &v).1 - chain.energy(&(&q - &dq), &v).1) / 2e-6;
+            let dv = (chain.energy(&mut ModelData::default(), &(&q + &dq), &v).1
+                - chain.energy(&mut ModelData::default(), &(&q - &dq), &v).1)
+                / 2e-6;
             assert!((dv - g[k]).abs() < 1e-5 * (1.0 + g.amax()), "dV/dq_{k} = {dv}, G = {}", g[k]);
         }
     }
@@ -157,7 +163,7 @@ pub fn assert_energy_conserved(spec: &SimulationSpec, tolerance: f64) {
         .map(|k| {
             let q = DVector::from_fn(n, |j, _| r.series.q.as_ref().unwrap()[j][k]);
             let v = DVector::from_fn(n, |j, _| r.series.qdot.as_ref().unwrap()[j][k]);
-            let (t, u) = arm.energy(&q, &v);
+            let (t, u) = arm.energy(&mut ModelData::default(), &q, &v);
             t + u
         })
         .collect();
@@ -263,10 +269,10 @@ fn the_elbow_written_as_urdf_equals_the_closed_form() {
     let (mut m1, mut m2, mut h1, mut h2) =
         (DMatrix::zeros(2, 2), DMatrix::zeros(2, 2), DVector::zeros(2), DVector::zeros(2));
     for (q, v, _) in states(2, 100) {
-        closed.mass_matrix(&q, &mut m1);
-        chain.mass_matrix(&q, &mut m2);
-        closed.bias(&q, &v, &mut h1);
-        chain.bias(&q, &v, &mut h2);
+        closed.mass_matrix(&mut ModelData::default(), &q, &mut m1);
+        chain.mass_matrix(&mut ModelData::default(), &q, &mut m2);
+        closed.bias(&mut ModelData::default(), &q, &v, &mut h1);
+        chain.bias(&mut ModelData::default(), &q, &v, &mut h2);
         assert!((&m1 - &m2).amax() < 1e-12 && (&h1 - &h2).amax() < 1e-12, "{m1} {m2} {h1} {h2}");
     }
 }
@@ -342,8 +348,8 @@ fn inspect_reports_the_model_terms_and_refuses_bad_states() {
     let arm = Arm::from_spec(&ArmSpec::TwoLinkPlanar(p));
     let q = DVector::from_vec(vec![0.3, -0.2]);
     let (mut m, mut g) = (DMatrix::zeros(2, 2), DVector::zeros(2));
-    arm.mass_matrix(&q, &mut m);
-    arm.gravity(&q, &mut g);
+    arm.mass_matrix(&mut ModelData::default(), &q, &mut m);
+    arm.gravity(&mut ModelData::default(), &q, &mut g);
     assert_eq!(r.mass_matrix, vec![vec![m[(0, 0)], m[(0, 1)]], vec![m[(1, 0)], m[(1, 1)]]]);
     assert_eq!(r.gravity, g.as_slice());
     for j in 0..2 {
@@ -412,4 +418,33 @@ fn link_mass_variations_change_a_serial_plant_as_the_scaled_link_would() {
     let mut elbow = preset("paper-case-2");
     elbow.robot.variations = vec![step(0.0)];
     assert!(problems(&elbow).contains(&"/robot/variations/0/parameter".to_string()));
+}
+
+#[test]
+fn one_chain_is_shared_by_threads_each_with_its_own_data_and_gives_the_same_numbers() {
+    use std::sync::Arc;
+    fn shareable<T: Send + Sync + Clone + PartialEq>() {}
+    shareable::<SerialChain>();
+    shareable::<Arm>();
+    fn evaluate(arm: &Arm, k: usize) -> (DMatrix<f64>, DVector<f64>) {
+        let n = arm.dof();
+        let at = |k: usize| DVector::from_fn(n, |i, _| 0.1 * (i + k) as f64 - 0.3);
+        let mut data = arm.data();
+        let (mut m, mut h) = (DMatrix::zeros(n, n), DVector::zeros(n));
+        arm.mass_matrix(&mut data, &at(k), &mut m);
+        arm.bias(&mut data, &at(k), &at(k + 1), &mut h);
+        (m, h)
+    }
+    let arm = Arc::new(Arm::from_spec(&torquelab::library::find("panda").unwrap().arm));
+    let alone: Vec<_> = (0..8).map(|k| evaluate(&arm, k)).collect();
+    let threads: Vec<_> = (0..8)
+        .map(|k| {
+            let arm = Arc::clone(&arm);
+            std::thread::spawn(move || evaluate(&arm, k))
+        })
+        .collect();
+    for (k, t) in threads.into_iter().enumerate() {
+        assert_eq!(t.join().unwrap(), alone[k], "configuration {k}: bit for bit");
+    }
+    assert_eq!(arm.as_ref().clone(), *arm, "a clone is the same model");
 }

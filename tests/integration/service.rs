@@ -720,3 +720,30 @@ async fn inspect_evaluates_a_model_sent_as_urdf() {
             .problem(422);
     assert_eq!(p["errors"][0]["pointer"], "/robot/urdf");
 }
+
+#[tokio::test]
+async fn an_internal_error_is_logged_and_answered_without_its_text_but_with_the_request_id() {
+    use torquelab::http::error::{ApiError, internal_errors};
+    use tower_http::request_id::{MakeRequestUuid, SetRequestIdLayer};
+    let app = axum::Router::new()
+        .route(
+            "/broken",
+            axum::routing::get(|| async {
+                Err::<(), _>(ApiError::Internal(
+                    "job store: UPDATE runs SET secret_column: disk I/O error".into(),
+                ))
+            }),
+        )
+        .layer(axum::middleware::from_fn(internal_errors))
+        .layer(SetRequestIdLayer::new(axum::http::HeaderName::from_static("x-request-id"), MakeRequestUuid));
+    let response = app.oneshot(Request::get("/broken").body(Body::empty()).unwrap()).await.unwrap();
+    assert_eq!(response.status(), 500);
+    assert_eq!(response.headers()[header::CONTENT_TYPE], "application/problem+json");
+    let body = axum::body::to_bytes(response.into_body(), usize::MAX).await.unwrap();
+    let text = String::from_utf8_lossy(&body);
+    assert!(!text.contains("secret_column") && !text.contains("UPDATE"), "{text}");
+    let problem: Value = serde_json::from_slice(&body).unwrap();
+    let id = problem["request_id"].as_str().unwrap();
+    assert_eq!(id.len(), 36, "a UUID: {problem}");
+    assert!(problem["detail"].as_str().unwrap().contains(id), "{problem}");
+}

@@ -7,7 +7,7 @@ pub mod riccati;
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::model::{Arm, Dynamics, JointTrig};
+use crate::model::{Arm, Dynamics, JointTrig, ModelData};
 use crate::spec::{AccelerationSource, ControllerSpec, Problem};
 use crate::trajectory::Reference;
 use fuzzy::{FuzzyCompensator, FuzzyWorkspace, Signals};
@@ -82,6 +82,8 @@ impl ControlOutput {
 /// Scratch space of a controller.
 #[derive(Debug, Clone)]
 pub struct ControlWorkspace {
+    /// The nominal model's scratch space.
+    model: ModelData,
     m0: DMatrix<f64>,
     h0: DVector<f64>,
     /// e = q - q_d (measured).
@@ -152,9 +154,10 @@ impl Controller {
         }
     }
 
-    /// Scratch space for `n` joints.
-    pub fn workspace(&self, n: usize) -> ControlWorkspace {
+    /// Scratch space for `n` joints, controlling with the `nominal` model.
+    pub fn workspace(&self, n: usize, nominal: &Arm) -> ControlWorkspace {
         ControlWorkspace {
+            model: nominal.data(),
             m0: DMatrix::zeros(n, n),
             h0: DVector::zeros(n),
             e: DVector::zeros(n),
@@ -251,7 +254,7 @@ fn pd(ws: &ControlWorkspace, kp: &[f64], kv: &[f64], tau: &mut DVector<f64>) {
 
 fn add_gravity(nominal: &Arm, on: bool, q: &DVector<f64>, ws: &mut ControlWorkspace, tau: &mut DVector<f64>) {
     if on {
-        nominal.gravity(q, &mut ws.h0);
+        nominal.gravity(&mut ws.model, q, &mut ws.h0);
         *tau += &ws.h0;
     }
 }
@@ -268,7 +271,7 @@ fn ctc(
     for i in 0..kp.len() {
         ws.v[i] = input.reference.qddot[i] - kv[i] * ws.edot[i] - kp[i] * ws.e[i];
     }
-    nominal.mass_and_bias(input.trig, input.qdot, &mut ws.m0, &mut ws.h0);
+    nominal.mass_and_bias(&mut ws.model, input.trig, input.qdot, &mut ws.m0, &mut ws.h0);
     ws.m0.mul_to(&ws.v, tau0);
     *tau0 += &ws.h0;
 }

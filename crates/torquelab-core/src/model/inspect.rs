@@ -80,11 +80,12 @@ pub fn inspect(request: &InspectRequest) -> Result<Inspection, Vec<Problem>> {
     let (q, v) = (DVector::from_column_slice(&request.q), DVector::from_column_slice(&qdot));
     let mut m = DMatrix::zeros(n, n);
     let (mut g, mut h, mut f) = (DVector::zeros(n), DVector::zeros(n), DVector::zeros(n));
-    arm.mass_matrix(&q, &mut m);
-    arm.gravity(&q, &mut g);
+    let mut data = arm.data();
+    arm.mass_matrix(&mut data, &q, &mut m);
+    arm.gravity(&mut data, &q, &mut g);
     arm.friction(&v, &mut f);
-    arm.bias(&q, &v, &mut h);
-    let (kinetic_energy, potential_energy) = arm.energy(&q, &v);
+    arm.bias(&mut data, &q, &v, &mut h);
+    let (kinetic_energy, potential_energy) = arm.energy(&mut data, &q, &v);
     Ok(Inspection {
         dof: n,
         mass_matrix: m.row_iter().map(|r| r.iter().copied().collect()).collect(),

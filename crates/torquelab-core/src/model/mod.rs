@@ -25,13 +25,24 @@ use crate::spec::ArmSpec;
 pub trait Dynamics {
     /// Number of joints n.
     fn dof(&self) -> usize;
+    /// Scratch space sized for this model, for every call below: with it no
+    /// call allocates. (A default [`ModelData`] also works; it grows on its first use.)
+    fn data(&self) -> ModelData {
+        ModelData::default()
+    }
     /// The inertia matrix M(q) (symmetric positive definite), n x n.
-    fn mass_matrix(&self, q: &DVector<f64>, m: &mut DMatrix<f64>);
+    fn mass_matrix(&self, data: &mut ModelData, q: &DVector<f64>, m: &mut DMatrix<f64>);
     /// The Coriolis/centripetal matrix C(q, qdot), in the factorisation for which
     /// Mdot - 2C is skew-symmetric.
-    fn coriolis_matrix(&self, q: &DVector<f64>, qdot: &DVector<f64>, c: &mut DMatrix<f64>);
+    fn coriolis_matrix(
+        &self,
+        data: &mut ModelData,
+        q: &DVector<f64>,
+        qdot: &DVector<f64>,
+        c: &mut DMatrix<f64>,
+    );
     /// The gravity vector G(q).
-    fn gravity(&self, q: &DVector<f64>, g: &mut DVector<f64>);
+    fn gravity(&self, data: &mut ModelData, q: &DVector<f64>, g: &mut DVector<f64>);
     /// Joint friction F(qdot) that the model carries (zero unless it has some).
     fn friction(&self, qdot: &DVector<f64>, f: &mut DVector<f64>) {
         let _ = qdot;
@@ -39,16 +50,33 @@ pub trait Dynamics {
     }
     /// The bias H(q, qdot) = C(q, qdot) qdot + G(q) of eq. (6), plus the model's
     /// own joint friction F(qdot) when it has some.
-    fn bias(&self, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>);
+    fn bias(&self, data: &mut ModelData, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>);
     /// Kinetic and potential energy, J.
-    fn energy(&self, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64);
+    fn energy(&self, data: &mut ModelData, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64);
     /// M(q) and H(q, qdot) together, given the joint angles' sines and cosines
     /// (computed once per configuration and shared by every model evaluated
     /// there); models override this to share work between the two.
-    fn mass_and_bias(&self, q: &JointTrig, qdot: &DVector<f64>, m: &mut DMatrix<f64>, h: &mut DVector<f64>) {
-        self.mass_matrix(&q.q, m);
-        self.bias(&q.q, qdot, h);
+    fn mass_and_bias(
+        &self,
+        data: &mut ModelData,
+        q: &JointTrig,
+        qdot: &DVector<f64>,
+        m: &mut DMatrix<f64>,
+        h: &mut DVector<f64>,
+    ) {
+        self.mass_matrix(data, &q.q, m);
+        self.bias(data, &q.q, qdot, h);
     }
+}
+
+/// A model's per-run scratch space, apart from the model itself (Pinocchio's
+/// `Data` beside its `Model`): models stay constant, `Send + Sync` and
+/// shareable between runs and threads, and each run keeps one of these in its
+/// workspace. Serial chains keep their per-link frames and recursion buffers
+/// here; the closed-form elbow needs none.
+#[derive(Debug, Clone, Default)]
+pub struct ModelData {
+    pub(crate) chain: serial::ChainData,
 }
 
 /// A configuration q with the sine and cosine of every joint coordinate,
@@ -107,28 +135,40 @@ impl Dynamics for Arm {
             Arm::Serial(a) => a.dof(),
         }
     }
-    fn mass_matrix(&self, q: &DVector<f64>, m: &mut DMatrix<f64>) {
+    fn data(&self) -> ModelData {
         match self {
-            Arm::TwoLink(a) => a.mass_matrix(q, m),
-            Arm::Serial(a) => a.mass_matrix(q, m),
+            Arm::TwoLink(a) => a.data(),
+            Arm::Serial(a) => a.data(),
         }
     }
-    fn coriolis_matrix(&self, q: &DVector<f64>, qdot: &DVector<f64>, c: &mut DMatrix<f64>) {
+    fn mass_matrix(&self, data: &mut ModelData, q: &DVector<f64>, m: &mut DMatrix<f64>) {
         match self {
-            Arm::TwoLink(a) => a.coriolis_matrix(q, qdot, c),
-            Arm::Serial(a) => a.coriolis_matrix(q, qdot, c),
+            Arm::TwoLink(a) => a.mass_matrix(data, q, m),
+            Arm::Serial(a) => a.mass_matrix(data, q, m),
         }
     }
-    fn gravity(&self, q: &DVector<f64>, g: &mut DVector<f64>) {
+    fn coriolis_matrix(
+        &self,
+        data: &mut ModelData,
+        q: &DVector<f64>,
+        qdot: &DVector<f64>,
+        c: &mut DMatrix<f64>,
+    ) {
         match self {
-            Arm::TwoLink(a) => a.gravity(q, g),
-            Arm::Serial(a) => a.gravity(q, g),
+            Arm::TwoLink(a) => a.coriolis_matrix(data, q, qdot, c),
+            Arm::Serial(a) => a.coriolis_matrix(data, q, qdot, c),
         }
     }
-    fn bias(&self, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>) {
+    fn gravity(&self, data: &mut ModelData, q: &DVector<f64>, g: &mut DVector<f64>) {
         match self {
-            Arm::TwoLink(a) => a.bias(q, qdot, h),
-            Arm::Serial(a) => a.bias(q, qdot, h),
+            Arm::TwoLink(a) => a.gravity(data, q, g),
+            Arm::Serial(a) => a.gravity(data, q, g),
+        }
+    }
+    fn bias(&self, data: &mut ModelData, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>) {
+        match self {
+            Arm::TwoLink(a) => a.bias(data, q, qdot, h),
+            Arm::Serial(a) => a.bias(data, q, qdot, h),
         }
     }
     fn friction(&self, qdot: &DVector<f64>, f: &mut DVector<f64>) {
@@ -137,16 +177,23 @@ impl Dynamics for Arm {
             Arm::Serial(a) => a.friction(qdot, f),
         }
     }
-    fn energy(&self, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64) {
+    fn energy(&self, data: &mut ModelData, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64) {
         match self {
-            Arm::TwoLink(a) => a.energy(q, qdot),
-            Arm::Serial(a) => a.energy(q, qdot),
+            Arm::TwoLink(a) => a.energy(data, q, qdot),
+            Arm::Serial(a) => a.energy(data, q, qdot),
         }
     }
-    fn mass_and_bias(&self, q: &JointTrig, qdot: &DVector<f64>, m: &mut DMatrix<f64>, h: &mut DVector<f64>) {
+    fn mass_and_bias(
+        &self,
+        data: &mut ModelData,
+        q: &JointTrig,
+        qdot: &DVector<f64>,
+        m: &mut DMatrix<f64>,
+        h: &mut DVector<f64>,
+    ) {
         match self {
-            Arm::TwoLink(a) => a.mass_and_bias(q, qdot, m, h),
-            Arm::Serial(a) => a.mass_and_bias(q, qdot, m, h),
+            Arm::TwoLink(a) => a.mass_and_bias(data, q, qdot, m, h),
+            Arm::Serial(a) => a.mass_and_bias(data, q, qdot, m, h),
         }
     }
 }

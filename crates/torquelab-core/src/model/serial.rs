@@ -4,17 +4,16 @@
 //! the composite-rigid-body algorithm (CRBA) for M(q).
 //!
 //! Both algorithms work with world-frame 3-vectors (nalgebra's stack-allocated
-//! `Vector3`/`Matrix3`). The per-link frames of the current q and the RNEA's
-//! per-link quantities live in fixed-length buffers inside the model (behind a
-//! `RefCell`), filled in place, so `mass_matrix`, `bias`, `gravity` and
-//! `inverse_dynamics` never allocate. `coriolis_matrix` (numerical Christoffel
-//! symbols, for tests and inspection) does.
-
-use std::cell::RefCell;
+//! `Vector3`/`Matrix3`). The chain itself is constant (`Send + Sync`, shared
+//! freely); the per-link frames of the current q and the RNEA's per-link
+//! quantities live in a [`ChainData`] inside the caller's [`ModelData`], filled
+//! in place, so with data sized by [`Dynamics::data`] `mass_matrix`, `bias`,
+//! `gravity`, `energy` and `inverse_dynamics` never allocate.
+//! `coriolis_matrix` (numerical Christoffel symbols, for tests and inspection) does.
 
 use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
 
-use super::{Dynamics, JointTrig};
+use super::{Dynamics, JointTrig, ModelData};
 use crate::spec::{DhConvention, JointKind, SerialArmSpec};
 
 /// One link: its joint, the fixed parts of its DH transform, its inertia.
@@ -101,27 +100,30 @@ struct Frame {
     rotation: Matrix3<f64>,
 }
 
-/// A serial arm. The per-configuration frames are kept in an internal buffer
-/// (a `RefCell` of fixed length, filled in place), so `&self` methods do not allocate;
-/// the model is `Send` (it moves to a worker thread with its run) but not `Sync`.
-#[derive(Debug)]
+/// A serial arm: its links and gravity, nothing that changes with q (that is
+/// in [`ChainData`]).
+#[derive(Debug, Clone, PartialEq)]
 pub struct SerialChain {
     links: Vec<Link>,
     gravity: Vector3<f64>,
-    frames: RefCell<Vec<Frame>>,
-    /// Per link: (angular velocity, angular acceleration, origin acceleration, force, moment).
-    scratch: RefCell<Vec<[Vector3<f64>; 5]>>,
 }
 
-impl Clone for SerialChain {
-    fn clone(&self) -> Self {
-        Self::from_links(self.links.clone(), self.gravity)
-    }
+/// A serial chain's scratch space: the frames of the last q placed, and per
+/// link the RNEA's (angular velocity, angular acceleration, origin
+/// acceleration, force, moment).
+#[derive(Debug, Clone, Default)]
+pub struct ChainData {
+    frames: Vec<Frame>,
+    scratch: Vec<[Vector3<f64>; 5]>,
 }
 
-impl PartialEq for SerialChain {
-    fn eq(&self, other: &Self) -> bool {
-        self.links == other.links && self.gravity == other.gravity
+impl ChainData {
+    /// Sized for `n` links (allocates only when the size changes).
+    fn fit(&mut self, n: usize) {
+        if self.frames.len() != n {
+            self.frames.resize(n, Frame::default());
+            self.scratch.resize(n, [Vector3::zeros(); 5]);
+        }
     }
 }
 
@@ -198,13 +200,7 @@ impl SerialChain {
     }
 
     fn from_links(links: Vec<Link>, gravity: Vector3<f64>) -> Self {
-        let n = links.len();
-        Self {
-            links,
-            gravity,
-            frames: RefCell::new(vec![Frame::default(); n]),
-            scratch: RefCell::new(vec![[Vector3::zeros(); 5]; n]),
-        }
+        Self { links, gravity }
     }
 
     /// Adds a point mass (and inertia `extra_inertia` about its own centre) at
@@ -240,8 +236,9 @@ impl SerialChain {
     }
 
     /// Places every link at configuration q (world frame, base at the origin).
-    fn place(&self, q: &DVector<f64>) {
-        let mut frames = self.frames.borrow_mut();
+    fn place(&self, data: &mut ChainData, q: &DVector<f64>) {
+        data.fit(self.links.len());
+        let frames = &mut data.frames;
         let (mut r, mut p) = (Matrix3::<f64>::identity(), Vector3::<f64>::zeros());
         for (i, link) in self.links.iter().enumerate() {
             // Pre-transform, then the joint motion about/along the local z axis.
@@ -268,21 +265,21 @@ impl SerialChain {
     /// (with the motor inertia in M and the joint friction F).
     fn rnea(
         &self,
+        data: &mut ChainData,
         q: &DVector<f64>,
-        qdot: &DVector<f64>,
+        qdot: Option<&DVector<f64>>,
         qddot: Option<&DVector<f64>>,
         gravity_scale: f64,
         tau: &mut DVector<f64>,
     ) {
-        self.place(q);
-        let frames = self.frames.borrow();
-        let mut s = self.scratch.borrow_mut();
+        self.place(data, q);
+        let ChainData { frames, scratch: s } = data;
         let n = self.links.len();
         let (mut w, mut dw, mut a) = (Vector3::zeros(), Vector3::zeros(), -self.gravity * gravity_scale);
         let mut prev_origin = Vector3::zeros();
         for i in 0..n {
             let (f, link) = (&frames[i], &self.links[i]);
-            let (qd, qdd) = (qdot[i], qddot.map_or(0.0, |v| v[i]));
+            let (qd, qdd) = (qdot.map_or(0.0, |v| v[i]), qddot.map_or(0.0, |v| v[i]));
             let r = f.origin - prev_origin;
             a += dw.cross(&r) + w.cross(&w.cross(&r));
             match link.joint {
@@ -311,25 +308,26 @@ impl SerialChain {
                 JointKind::Revolute => f.axis.dot(&moment),
                 JointKind::Prismatic => f.axis.dot(&force),
             } + link.motor * qddot.map_or(0.0, |v| v[i])
-                + link.friction.torque(qdot[i]);
+                + link.friction.torque(qdot.map_or(0.0, |v| v[i]));
         }
     }
 
     /// Inverse dynamics: the torques that produce `qddot` at (q, qdot), friction included.
     pub fn inverse_dynamics(
         &self,
+        data: &mut ModelData,
         q: &DVector<f64>,
         qdot: &DVector<f64>,
         qddot: &DVector<f64>,
         tau: &mut DVector<f64>,
     ) {
-        self.rnea(q, qdot, Some(qddot), 1.0, tau);
+        self.rnea(&mut data.chain, q, Some(qdot), Some(qddot), 1.0, tau);
     }
 
     /// CRBA: M(q) from composite bodies (mass, centre, inertia about the centre), tip to base.
-    fn crba(&self, q: &DVector<f64>, m: &mut DMatrix<f64>) {
-        self.place(q);
-        let frames = self.frames.borrow();
+    fn crba(&self, data: &mut ChainData, q: &DVector<f64>, m: &mut DMatrix<f64>) {
+        self.place(data, q);
+        let frames = &data.frames;
         let n = self.links.len();
         let (mut mass, mut centre, mut inertia) = (0.0, Vector3::zeros(), Matrix3::zeros());
         let shift = |m: f64, r: Vector3<f64>| m * (Matrix3::identity() * r.dot(&r) - r * r.transpose());
@@ -365,13 +363,25 @@ impl Dynamics for SerialChain {
         self.links.len()
     }
 
-    fn mass_matrix(&self, q: &DVector<f64>, m: &mut DMatrix<f64>) {
-        self.crba(q, m);
+    fn data(&self) -> ModelData {
+        let mut data = ModelData::default();
+        data.chain.fit(self.links.len());
+        data
+    }
+
+    fn mass_matrix(&self, data: &mut ModelData, q: &DVector<f64>, m: &mut DMatrix<f64>) {
+        self.crba(&mut data.chain, q, m);
     }
 
     /// C(q, qdot) from the Christoffel symbols of M, by central differences of
     /// the CRBA in q (a diagnostic, used by tests and inspection, not by simulation).
-    fn coriolis_matrix(&self, q: &DVector<f64>, qdot: &DVector<f64>, c: &mut DMatrix<f64>) {
+    fn coriolis_matrix(
+        &self,
+        data: &mut ModelData,
+        q: &DVector<f64>,
+        qdot: &DVector<f64>,
+        c: &mut DMatrix<f64>,
+    ) {
         let n = self.dof();
         let h = 1e-6;
         let mut dm = vec![DMatrix::zeros(n, n); n];
@@ -381,8 +391,8 @@ impl Dynamics for SerialChain {
             qp[k] += h;
             let mut qm = q.clone();
             qm[k] -= h;
-            self.crba(&qp, &mut plus);
-            self.crba(&qm, &mut minus);
+            self.crba(&mut data.chain, &qp, &mut plus);
+            self.crba(&mut data.chain, &qm, &mut minus);
             *dmk = (&plus - &minus) / (2.0 * h);
         }
         for i in 0..n {
@@ -393,9 +403,9 @@ impl Dynamics for SerialChain {
         }
     }
 
-    fn gravity(&self, q: &DVector<f64>, g: &mut DVector<f64>) {
-        let zero = DVector::zeros(self.dof());
-        self.rnea(q, &zero, None, 1.0, g);
+    fn gravity(&self, data: &mut ModelData, q: &DVector<f64>, g: &mut DVector<f64>) {
+        // At rest: no velocities (and no vector of zeros to allocate).
+        self.rnea(&mut data.chain, q, None, None, 1.0, g);
     }
 
     fn friction(&self, qdot: &DVector<f64>, f: &mut DVector<f64>) {
@@ -404,13 +414,13 @@ impl Dynamics for SerialChain {
         }
     }
 
-    fn bias(&self, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>) {
-        self.rnea(q, qdot, None, 1.0, h);
+    fn bias(&self, data: &mut ModelData, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>) {
+        self.rnea(&mut data.chain, q, Some(qdot), None, 1.0, h);
     }
 
-    fn energy(&self, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64) {
-        self.place(q);
-        let frames = self.frames.borrow();
+    fn energy(&self, data: &mut ModelData, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64) {
+        self.place(&mut data.chain, q);
+        let frames = &data.chain.frames;
         let (mut w, mut kinetic, mut potential) = (Vector3::zeros(), 0.0, 0.0);
         let mut velocity_origin = Vector3::zeros();
         let mut prev_origin = Vector3::zeros();
@@ -432,8 +442,15 @@ impl Dynamics for SerialChain {
         (kinetic, potential)
     }
 
-    fn mass_and_bias(&self, q: &JointTrig, qdot: &DVector<f64>, m: &mut DMatrix<f64>, h: &mut DVector<f64>) {
-        self.crba(&q.q, m);
-        self.rnea(&q.q, qdot, None, 1.0, h);
+    fn mass_and_bias(
+        &self,
+        data: &mut ModelData,
+        q: &JointTrig,
+        qdot: &DVector<f64>,
+        m: &mut DMatrix<f64>,
+        h: &mut DVector<f64>,
+    ) {
+        self.crba(&mut data.chain, &q.q, m);
+        self.rnea(&mut data.chain, &q.q, Some(qdot), None, 1.0, h);
     }
 }

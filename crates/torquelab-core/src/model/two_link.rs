@@ -2,7 +2,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::{Dynamics, JointTrig};
+use super::{Dynamics, JointTrig, ModelData};
 use crate::spec::TwoLinkParams;
 
 /// Closed-form dynamics of the two-link planar elbow. With centre-of-mass
@@ -48,7 +48,7 @@ impl Dynamics for TwoLinkPlanar {
         2
     }
 
-    fn mass_matrix(&self, q: &DVector<f64>, m: &mut DMatrix<f64>) {
+    fn mass_matrix(&self, _: &mut ModelData, q: &DVector<f64>, m: &mut DMatrix<f64>) {
         let c2 = q[1].cos();
         let off = self.theta3 + self.theta2 * c2;
         m[(0, 0)] = self.theta1 + self.theta3 + 2.0 * self.theta2 * c2;
@@ -57,7 +57,13 @@ impl Dynamics for TwoLinkPlanar {
         m[(1, 1)] = self.theta3;
     }
 
-    fn coriolis_matrix(&self, q: &DVector<f64>, qdot: &DVector<f64>, c: &mut DMatrix<f64>) {
+    fn coriolis_matrix(
+        &self,
+        _: &mut ModelData,
+        q: &DVector<f64>,
+        qdot: &DVector<f64>,
+        c: &mut DMatrix<f64>,
+    ) {
         let h = self.theta2 * q[1].sin();
         c[(0, 0)] = -h * qdot[1];
         c[(0, 1)] = -h * (qdot[0] + qdot[1]);
@@ -65,13 +71,13 @@ impl Dynamics for TwoLinkPlanar {
         c[(1, 1)] = 0.0;
     }
 
-    fn gravity(&self, q: &DVector<f64>, g: &mut DVector<f64>) {
+    fn gravity(&self, _: &mut ModelData, q: &DVector<f64>, g: &mut DVector<f64>) {
         let g12 = self.gravity2 * (q[0] + q[1]).cos();
         g[0] = self.gravity1 * q[0].cos() + g12;
         g[1] = g12;
     }
 
-    fn bias(&self, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>) {
+    fn bias(&self, _: &mut ModelData, q: &DVector<f64>, qdot: &DVector<f64>, h: &mut DVector<f64>) {
         let (s2, _) = q[1].sin_cos();
         let k = self.theta2 * s2;
         let g12 = self.gravity2 * (q[0] + q[1]).cos();
@@ -79,7 +85,14 @@ impl Dynamics for TwoLinkPlanar {
         h[1] = k * qdot[0] * qdot[0] + g12;
     }
 
-    fn mass_and_bias(&self, q: &JointTrig, qdot: &DVector<f64>, m: &mut DMatrix<f64>, h: &mut DVector<f64>) {
+    fn mass_and_bias(
+        &self,
+        _: &mut ModelData,
+        q: &JointTrig,
+        qdot: &DVector<f64>,
+        m: &mut DMatrix<f64>,
+        h: &mut DVector<f64>,
+    ) {
         let (s1, c1, s2, c2) = (q.sin[0], q.cos[0], q.sin[1], q.cos[1]);
         let c12 = c1 * c2 - s1 * s2;
         let off = self.theta3 + self.theta2 * c2;
@@ -93,7 +106,7 @@ impl Dynamics for TwoLinkPlanar {
         h[1] = k * qdot[0] * qdot[0] + g12;
     }
 
-    fn energy(&self, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64) {
+    fn energy(&self, _: &mut ModelData, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64) {
         let c2 = q[1].cos();
         let m11 = self.theta1 + self.theta3 + 2.0 * self.theta2 * c2;
         let m12 = self.theta3 + self.theta2 * c2;

@@ -135,6 +135,8 @@ pub struct Recorder {
     rho: DVector<f64>,
     m0: DMatrix<f64>,
     h0: DVector<f64>,
+    /// The nominal model's scratch space (grows on the first sample).
+    model: crate::model::ModelData,
     chol: DMatrix<f64>,
     x: Vec<f64>,
 }
@@ -164,6 +166,7 @@ impl Recorder {
             rho: v(),
             m0: DMatrix::zeros(n, n),
             h0: v(),
+            model: Default::default(),
             chol: DMatrix::zeros(n, n),
             x: vec![0.0; 2 * n],
         }
@@ -222,8 +225,8 @@ impl Recorder {
     /// rho = M0^-1 [(M0 - M) qddot + (H0 - H) - f].
     fn lumped_uncertainty(&mut self, sys: &System) {
         let ws = &sys.ws;
-        sys.nominal.mass_matrix(&ws.q, &mut self.m0);
-        sys.nominal.bias(&ws.q, &ws.qdot, &mut self.h0);
+        sys.nominal.mass_matrix(&mut self.model, &ws.q, &mut self.m0);
+        sys.nominal.bias(&mut self.model, &ws.q, &ws.qdot, &mut self.h0);
         self.rho.copy_from(&self.h0);
         self.rho -= &ws.h;
         self.rho -= &ws.f;

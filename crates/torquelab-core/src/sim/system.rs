@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::control::{ControlInput, ControlOutput, ControlWorkspace, Controller};
 use crate::disturbance::Disturbances;
-use crate::model::{Arm, Dynamics, JointTrig, Plant, copy_small, solve_spd_in_place};
+use crate::model::{Arm, Dynamics, JointTrig, ModelData, Plant, copy_small, solve_spd_in_place};
 use crate::trajectory::{Reference, Trajectory};
 
 /// Every buffer the right-hand side writes, plus the values a step holds.
@@ -36,6 +36,8 @@ pub struct Workspace {
     /// Plant acceleration at the last evaluation.
     pub qddot: DVector<f64>,
     chol: DMatrix<f64>,
+    /// The actual arm's scratch space.
+    plant_model: ModelData,
     control: ControlWorkspace,
     qddot_held: DVector<f64>,
     qddot_candidate: DVector<f64>,
@@ -95,7 +97,8 @@ impl System {
             h: v(),
             qddot: v(),
             chol: DMatrix::zeros(n, n),
-            control: controller.workspace(n),
+            plant_model: plant.arm().data(),
+            control: controller.workspace(n, &nominal),
             qddot_held: v(),
             qddot_candidate: v(),
             zoh_out: ControlOutput::zeros(n),
@@ -193,7 +196,7 @@ impl System {
         }
         self.disturbances.load_torque(t, &ws.qdot, &mut ws.f);
         let arm = self.plant.arm();
-        arm.mass_and_bias(&ws.trig, &ws.qdot, &mut ws.m, &mut ws.h);
+        arm.mass_and_bias(&mut ws.plant_model, &ws.trig, &ws.qdot, &mut ws.m, &mut ws.h);
         // M qddot = tau - H - f.
         copy_small(ws.qddot.as_mut_slice(), ws.tau.as_slice());
         ws.qddot -= &ws.h;
