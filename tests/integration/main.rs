@@ -4,6 +4,7 @@ mod allocations;
 mod cli;
 mod cluster;
 mod common;
+mod conformance;
 mod controllers;
 mod convergence;
 mod dashboard;

@@ -1,0 +1,227 @@
+//! One body per job rule, run against both stores: a node on its own SQLite
+//! database, and a node on a shared PostgreSQL queue (a real server, started
+//! here). Each rule is what a client sees over HTTP: submission, idempotent
+//! replay and conflict, progress and events, cancellation and the runs it
+//! skips, time to live and tombstones, limits, restart recovery, summaries.
+//! A rule that holds on one store and not the other fails here by name.
+
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+
+use crate::cli::Server;
+use crate::durability::{http, sweep};
+use crate::postgres::Postgres;
+
+/// Where a node keeps its jobs; starts nodes on that store (again on the same
+/// data for a restart).
+enum Store {
+    Sqlite(std::path::PathBuf),
+    Postgres(Postgres),
+}
+
+impl Store {
+    fn sqlite() -> Self {
+        Store::Sqlite(crate::service::fresh_data_dir())
+    }
+
+    fn postgres() -> Self {
+        Store::Postgres(Postgres::start())
+    }
+
+    /// A node on this store, with `extra` flags.
+    fn node(&self, extra: &[&str]) -> Server {
+        match self {
+            Store::Sqlite(dir) => Server::start_in(dir, extra),
+            Store::Postgres(pg) => {
+                let mut args = vec!["--database-url", pg.url.as_str(), "--poll-s", "0.05"];
+                args.extend_from_slice(extra);
+                Server::start(&args)
+            }
+        }
+    }
+}
+
+fn get(node: &Server, path: &str) -> reqwest::blocking::Response {
+    http().get(node.url(path)).send().unwrap()
+}
+
+fn view(node: &Server, id: &str) -> Value {
+    get(node, &format!("/v1/jobs/{id}")).json().unwrap()
+}
+
+fn submit(node: &Server, body: &Value, key: Option<&str>) -> reqwest::blocking::Response {
+    let mut request = http().post(node.url("/v1/jobs")).json(body);
+    if let Some(key) = key {
+        request = request.header("idempotency-key", key);
+    }
+    request.send().unwrap()
+}
+
+fn submitted(node: &Server, body: &Value) -> String {
+    let r = submit(node, body, None);
+    assert_eq!(r.status(), 202);
+    r.json::<Value>().unwrap()["id"].as_str().unwrap().to_string()
+}
+
+/// Polls job `id` until `done(view)`, at most `limit`.
+fn until(node: &Server, id: &str, limit: Duration, done: impl Fn(&Value) -> bool) -> Value {
+    let deadline = Instant::now() + limit;
+    loop {
+        let v = view(node, id);
+        if done(&v) {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "gave up waiting: {v}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn ended(v: &Value) -> bool {
+    ["completed", "failed", "cancelled"].contains(&v["progress"]["state"].as_str().unwrap_or(""))
+}
+
+/// A batch of `n` runs that take tens of seconds each unless stopped.
+fn long_batch(n: usize) -> Value {
+    let spec =
+        json!({"simulation": {"t_end": 1000.0, "dt": 1e-4}, "record": {"every": 100000, "series": ["e"]}});
+    json!({"kind": "batch", "specs": vec![spec; n]})
+}
+
+const LONG: &[&str] = &["--max-steps", "20000000"];
+
+fn a_job_completes_with_its_table_summary_and_results(store: Store) {
+    let node = store.node(&[]);
+    let id = submitted(&node, &sweep(6, 0.5));
+    let done = until(&node, &id, Duration::from_secs(60), ended);
+    assert_eq!(done["progress"], json!({"done": 6, "total": 6, "state": "completed"}));
+    let runs = done["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 6);
+    assert!(runs.iter().enumerate().all(|(i, r)| r["index"] == i && r["state"] == "completed"), "{done}");
+    assert_eq!(done["summary"]["completed"], 6);
+    let p95 = &done["summary"]["metrics"]["rms_error"][0]["p95"];
+    assert!(p95.as_f64().unwrap() > 0.0, "{done}");
+    assert_eq!(view(&node, &id)["summary"], done["summary"], "the kept summary is the computed one");
+    let run: Value = get(&node, &format!("/v1/jobs/{id}/runs/3")).json().unwrap();
+    assert_eq!(run["metrics"], runs[3]["metrics"]);
+    assert_eq!(get(&node, &format!("/v1/jobs/{id}/runs/6")).status(), 404);
+    assert_eq!(get(&node, "/v1/jobs/6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e6f").status(), 404);
+    let list: Value = get(&node, "/v1/jobs").json().unwrap();
+    assert_eq!(list["items"][0]["id"], id.as_str());
+}
+
+fn an_idempotency_key_replays_its_job_and_refuses_another_request(store: Store) {
+    let node = store.node(&[]);
+    let first = submit(&node, &sweep(2, 0.2), Some("k-1"));
+    assert_eq!(first.status(), 202);
+    let id = first.json::<Value>().unwrap()["id"].clone();
+    let again = submit(&node, &sweep(2, 0.2), Some("k-1"));
+    assert_eq!(again.status(), 200);
+    assert_eq!(again.headers()["idempotent-replayed"], "true");
+    assert_eq!(again.json::<Value>().unwrap()["id"], id);
+    let other = submit(&node, &sweep(3, 0.2), Some("k-1"));
+    assert_eq!(other.status(), 422);
+    assert!(other.text().unwrap().contains(id.as_str().unwrap()));
+    // After a restart the key still names the same job.
+    drop(node);
+    let node = store.node(&[]);
+    assert_eq!(submit(&node, &sweep(2, 0.2), Some("k-1")).json::<Value>().unwrap()["id"], id);
+}
+
+fn events_stream_progress_to_the_final_state(store: Store) {
+    let node = store.node(&[]);
+    let id = submitted(&node, &sweep(4, 0.5));
+    let text = http().get(node.url(&format!("/v1/jobs/{id}/events"))).send().unwrap().text().unwrap();
+    assert!(text.contains("event: completed"), "{text}");
+    let last = text.lines().rfind(|l| l.starts_with("data:")).unwrap();
+    let progress: Value = serde_json::from_str(last.trim_start_matches("data:").trim()).unwrap();
+    assert_eq!(progress, json!({"done": 4, "total": 4, "state": "completed"}));
+}
+
+fn cancelling_stops_running_runs_and_skips_queued_ones(store: Store) {
+    let node = store.node(LONG);
+    let id = submitted(&node, &long_batch(8));
+    until(&node, &id, Duration::from_secs(60), |v| v["progress"]["state"] == "running");
+    assert_eq!(http().delete(node.url(&format!("/v1/jobs/{id}"))).send().unwrap().status(), 202);
+    // The job reads as cancelled at once; its running runs stop within moments.
+    assert_eq!(view(&node, &id)["progress"]["state"], "cancelled");
+    let v = until(&node, &id, Duration::from_secs(30), |v| v["progress"]["done"] == 8);
+    assert_eq!(v["progress"]["state"], "cancelled", "{v}");
+    let messages: Vec<&str> =
+        v["runs"].as_array().unwrap().iter().map(|r| r["message"].as_str().unwrap()).collect();
+    assert!(v["runs"].as_array().unwrap().iter().all(|r| r["state"] == "cancelled"), "{v}");
+    let stopped = messages.iter().filter(|m| m.starts_with("cancelled at t = ")).count();
+    let skipped = messages.iter().filter(|m| **m == "cancelled before it started").count();
+    assert!(stopped >= 1 && stopped + skipped == 8, "{messages:?}");
+    assert_eq!(http().delete(node.url(&format!("/v1/jobs/{id}"))).send().unwrap().status(), 409);
+    // A run stopped mid-way has its partial result; a skipped one has none (409).
+    let first_stopped = messages.iter().position(|m| m.starts_with("cancelled at")).unwrap();
+    let run: Value = get(&node, &format!("/v1/jobs/{id}/runs/{first_stopped}")).json().unwrap();
+    assert_eq!(run["status"], "cancelled");
+    if let Some(skipped) = messages.iter().position(|m| *m == "cancelled before it started") {
+        assert_eq!(get(&node, &format!("/v1/jobs/{id}/runs/{skipped}")).status(), 409);
+    }
+}
+
+fn a_job_past_its_time_to_live_is_gone_and_stays_gone(store: Store) {
+    let node = store.node(&["--result-ttl-s", "1"]);
+    let id = submitted(&node, &sweep(2, 0.2));
+    until(&node, &id, Duration::from_secs(60), ended);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while get(&node, &format!("/v1/jobs/{id}")).status() != 410 {
+        assert!(Instant::now() < deadline, "never expired");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(get(&node, &format!("/v1/jobs/{id}/runs/0")).status(), 410);
+    assert_eq!(get(&node, &format!("/v1/jobs/{id}/events")).status(), 410);
+    let list: Value = get(&node, "/v1/jobs").json().unwrap();
+    assert!(list["items"].as_array().unwrap().iter().all(|j| j["id"] != id.as_str()), "{list}");
+    drop(node);
+    let node = store.node(&["--result-ttl-s", "1"]);
+    assert_eq!(get(&node, &format!("/v1/jobs/{id}")).status(), 410, "the tombstone outlives a restart");
+}
+
+fn limits_refuse_a_job_before_anything_runs(store: Store) {
+    let node = store.node(&["--max-runs-per-job", "5", "--max-steps", "1000"]);
+    let too_many = submit(&node, &sweep(6, 0.2), None);
+    assert_eq!(too_many.status(), 422);
+    let too_long = submit(&node, &json!({"kind": "batch", "specs": [{"simulation": {"t_end": 2.0}}]}), None);
+    assert_eq!(too_long.status(), 422);
+    assert!(too_long.text().unwrap().contains("/simulation/dt"));
+    let list: Value = get(&node, "/v1/jobs").json().unwrap();
+    assert_eq!(list["items"].as_array().unwrap().len(), 0, "nothing was stored");
+}
+
+fn a_node_killed_mid_job_finishes_it_after_a_restart(store: Store) {
+    let node = store.node(&["--lease-s", "1"]);
+    let id = submitted(&node, &sweep(16, 2.0));
+    until(&node, &id, Duration::from_secs(60), |v| v["progress"]["done"].as_u64().unwrap() >= 2);
+    node.kill();
+    let node = store.node(&["--lease-s", "1"]);
+    let v = until(&node, &id, Duration::from_secs(120), ended);
+    assert_eq!(v["progress"], json!({"done": 16, "total": 16, "state": "completed"}), "{v}");
+    let indices: Vec<u64> =
+        v["runs"].as_array().unwrap().iter().map(|r| r["index"].as_u64().unwrap()).collect();
+    assert_eq!(indices, (0..16).collect::<Vec<_>>());
+}
+
+macro_rules! on_both_stores {
+    ($($rule:ident),* $(,)?) => {
+        mod sqlite {
+            $(#[test] fn $rule() { super::$rule(super::Store::sqlite()) })*
+        }
+        mod postgres {
+            $(#[test] fn $rule() { super::$rule(super::Store::postgres()) })*
+        }
+    };
+}
+
+on_both_stores!(
+    a_job_completes_with_its_table_summary_and_results,
+    an_idempotency_key_replays_its_job_and_refuses_another_request,
+    events_stream_progress_to_the_final_state,
+    cancelling_stops_running_runs_and_skips_queued_ones,
+    a_job_past_its_time_to_live_is_gone_and_stays_gone,
+    limits_refuse_a_job_before_anything_runs,
+    a_node_killed_mid_job_finishes_it_after_a_restart,
+);
