@@ -12,6 +12,7 @@ mod postgres;
 use std::hint::black_box;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+use torquelab::jobs::store::JobStore;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use serde_json::{Value, json};
@@ -283,7 +284,9 @@ fn submit(
     planned: &[torquelab::sweep::PlannedRun],
 ) {
     let submission = Submission { kind: kind.into(), request: Some(request.clone()), idempotency: None };
-    runtime.block_on(cluster.submit(&submission, planned, &Limits::default(), None, usize::MAX)).unwrap();
+    let store: std::sync::Arc<dyn JobStore> = std::sync::Arc::new(cluster.clone());
+    let jobs = torquelab::jobs::Jobs::new(store, Limits::default(), None, usize::MAX);
+    runtime.block_on(jobs.submit(submission, planned.to_vec())).unwrap();
 }
 
 fn one_run(

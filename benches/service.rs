@@ -11,7 +11,8 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use torquelab::http::{AppState, ServeConfig, serve_on};
-use torquelab::jobs::JobManager;
+use torquelab::jobs::store::JobStore;
+use torquelab::jobs::{Executor, Lookup, Submission};
 use torquelab::presets;
 use torquelab::spec::{Limits, SeriesName, SimulationSpec};
 use torquelab::sweep::{Combine, JobRequest, SweepParameter, SweepSpec, Values};
@@ -36,12 +37,38 @@ fn gamma_sweep(base: SimulationSpec, runs: usize) -> (JobRequest, Vec<torquelab:
     (request, planned)
 }
 
-/// Waits for every run of `job`, then returns its summary.
-fn finish(job: &torquelab::jobs::Job) -> torquelab::jobs::Summary {
-    while job.progress().done < job.total() {
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    job.summary()
+/// A node's job layer (its store, the rules, its worker and pool) on `runtime`:
+/// in memory, or on SQLite in `dir`.
+fn node(runtime: &tokio::runtime::Runtime, workers: usize, dir: Option<&std::path::Path>) -> AppState {
+    let _inside = runtime.enter();
+    AppState::new(ServeConfig {
+        workers: Some(workers),
+        in_memory: dir.is_none(),
+        data_dir: dir.map(|d| d.to_path_buf()).unwrap_or_default(),
+        max_queued_runs: usize::MAX,
+        max_runs_per_job: usize::MAX,
+        ..ServeConfig::default()
+    })
+}
+
+/// Submits `planned` to `state`, waits for every run, then returns the job's summary.
+fn run_sweep(
+    runtime: &tokio::runtime::Runtime,
+    state: &AppState,
+    planned: Vec<torquelab::sweep::PlannedRun>,
+) -> torquelab::jobs::Summary {
+    runtime.block_on(async {
+        let submission = Submission { kind: "sweep".into(), request: None, idempotency: None };
+        let (job, _) = state.jobs.submit(submission, planned).await.unwrap();
+        let job = loop {
+            let Lookup::Found(now) = state.jobs.lookup(job.id).await.unwrap() else { panic!("no job") };
+            if now.progress.done == now.progress.total {
+                break now;
+            }
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        };
+        state.jobs.table(&job, 0, 0).await.unwrap().1
+    })
 }
 
 /// Time this thread has spent on a CPU (CLOCK_THREAD_CPUTIME_ID), which leaves out waiting for the disk.
@@ -73,7 +100,7 @@ fn http_overhead(c: &mut Criterion) {
     });
     let body = serde_json::to_string(&case_3(1.0)).unwrap();
     let client = reqwest::Client::new();
-    let pool = Arc::new(JobManager::new(workers, 1024, 1024, Limits::default()));
+    let pool = Arc::new(Executor::new(workers, 1024));
     let mut group = c.benchmark_group("sync_runs_1s_case3_8_clients");
     group.throughput(Throughput::Elements(REQUESTS as u64));
     group.sample_size(20);
@@ -149,12 +176,10 @@ fn sweep_scaling(c: &mut Criterion) {
     group.throughput(Throughput::Elements(runs as u64));
     group.sample_size(10);
     group.measurement_time(Duration::from_secs(1));
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    let state = node(&runtime, workers, None);
     group.bench_function(format!("pool_{workers}_workers"), |b| {
-        b.iter(|| {
-            let manager = JobManager::new(workers, 1, usize::MAX, Limits::default());
-            let job = manager.submit("sweep", planned.clone()).unwrap();
-            black_box(finish(&job))
-        })
+        b.iter(|| black_box(run_sweep(&runtime, &state, planned.clone())))
     });
     group.bench_function("one_thread_sequential", |b| {
         b.iter(|| {
@@ -179,52 +204,48 @@ fn encoding(c: &mut Criterion) {
 
 /// What durability costs per run: one 20 s paper-case-3 run (default recording)
 /// against writing its result to the job database (shuffled f64 columns and
-/// zstd, one SQLite update in WAL mode); and a 100-run sweep with every run written through,
-/// against the same sweep kept in memory, on 1 and 2 worker threads.
+/// zstd, one SQLite transaction in WAL mode, through the writer thread); and a
+/// 100-run sweep on a node's SQLite store against the same sweep on a store in
+/// memory, on 1 and 2 worker threads.
 fn persistence(c: &mut Criterion) {
-    use torquelab::jobs::{Durability, Submission};
-    use torquelab::store::{FinishedRun, NewJob, Store, encode_result};
+    use torquelab::jobs::Finished;
+    use torquelab::jobs::store::NewJob;
+    use torquelab::store::{SqliteStore, encode_result};
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
     let spec = case_3(20.0);
     let result = torquelab::sim::simulate(&spec, &Limits::default()).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let store = Store::open(&dir.path().join("bench.db")).unwrap();
+    let store = SqliteStore::open(&dir.path().join("bench.db"), &|_| None).unwrap();
     let mut errors_only = spec.clone();
     errors_only.record.series = vec![SeriesName::E];
     let small = torquelab::sim::simulate(&errors_only, &Limits::default()).unwrap();
     let mut group = c.benchmark_group("persistence_20s_case3");
     group
         .bench_function("run", |b| b.iter(|| black_box(torquelab::sim::simulate(&spec, &Limits::default()))));
-    let mut next = 0u64;
-    let mut new_job = || {
-        next += 1;
-        let id = format!("bench-{next}");
+    let one =
+        torquelab::sweep::expand(&JobRequest::Batch { specs: vec![spec.clone()] }, &Limits::default(), 1)
+            .unwrap();
+    let new_job = || {
+        let id = uuid::Uuid::new_v4();
         let job = NewJob {
-            id: &id,
+            id,
             kind: "batch",
-            created_at: 0.0,
-            request: "{}",
-            parameters: vec!["[]".into()],
-            specs: vec![serde_json::to_string(&spec).unwrap()],
+            request: "{}".into(),
+            runs: &one,
             limits: Limits::default(),
+            ttl_s: None,
             idempotency: None,
+            max_queued: usize::MAX,
         };
-        store.insert_job(&job).unwrap();
+        runtime.block_on(store.insert(job)).unwrap();
+        runtime.block_on(store.claim("bench", 1, 30.0)).unwrap();
         id
     };
-    let write = |id: &str, result: &torquelab::sim::SimulationResult| {
-        let metrics = serde_json::to_string(&result.metrics).unwrap();
-        let blob = encode_result(result);
-        let run = FinishedRun {
-            job: id,
-            index: 0,
-            state: "completed",
-            message: Some(&result.message),
-            metrics: Some(&metrics),
-            result: Some(&blob),
-        };
-        store.finish_runs(&[run]).unwrap()
+    let write = |id: uuid::Uuid, result: &torquelab::sim::SimulationResult| {
+        let finished = Finished::new(result.status, result.message.clone(), &result.metrics, Some(result));
+        assert!(runtime.block_on(store.finish("bench", id, 0, finished)).unwrap());
     };
-    // Wall time, and the CPU time of the writing thread (without waiting for the disk).
+    // Wall time, and the CPU time of a simulation thread (without waiting for the disk).
     group.bench_function("run_thread_cpu", |b| {
         b.iter_custom(|n| {
             let start = thread_cpu();
@@ -234,18 +255,21 @@ fn persistence(c: &mut Criterion) {
     });
     for (name, result) in [("store_result_all_series", &result), ("store_result_errors_only", &small)] {
         group.bench_function(name, |b| {
-            b.iter_batched(&mut new_job, |id| write(&id, result), criterion::BatchSize::SmallInput)
+            b.iter_batched(new_job, |id| write(id, result), criterion::BatchSize::SmallInput)
         });
-        group.bench_function(format!("{name}_thread_cpu"), |b| {
+        // What the simulation thread spends: encoding the result (the write is the writer thread's).
+        group.bench_function(format!("{name}_encode_thread_cpu"), |b| {
             b.iter_custom(|n| {
-                (0..n)
-                    .map(|_| {
-                        let id = new_job();
-                        let start = thread_cpu();
-                        write(&id, result);
-                        thread_cpu() - start
-                    })
-                    .sum()
+                let start = thread_cpu();
+                (0..n).for_each(|_| {
+                    drop(black_box(Finished::new(
+                        result.status,
+                        result.message.clone(),
+                        &result.metrics,
+                        Some(result),
+                    )))
+                });
+                thread_cpu() - start
             })
         });
     }
@@ -263,44 +287,34 @@ fn persistence(c: &mut Criterion) {
     group.finish();
 
     let runs = 100;
-    let (request, planned) = gamma_sweep(spec, runs);
-    let (errors_request, errors_planned) = gamma_sweep(errors_only, runs);
+    let (_, planned) = gamma_sweep(spec, runs);
+    let (_, errors_planned) = gamma_sweep(errors_only, runs);
     let mut group = c.benchmark_group(format!("sweep_{runs}_runs_20s_case3_stored"));
     group.throughput(Throughput::Elements(runs as u64));
     group.sample_size(10);
     let cases = [
-        (1, false, "all_series", &request, &planned),
-        (1, true, "all_series", &request, &planned),
-        (2, false, "all_series", &request, &planned),
-        (2, true, "all_series", &request, &planned),
-        (2, false, "errors_only", &errors_request, &errors_planned),
-        (2, true, "errors_only", &errors_request, &errors_planned),
+        (1, false, "all_series", &planned),
+        (1, true, "all_series", &planned),
+        (2, false, "all_series", &planned),
+        (2, true, "all_series", &planned),
+        (2, false, "errors_only", &errors_planned),
+        (2, true, "errors_only", &errors_planned),
     ];
-    for (workers, durable, recorded, request, planned) in cases {
+    for (workers, durable, recorded, planned) in cases {
         let name = format!("{}_{workers}_workers_{recorded}", if durable { "sqlite" } else { "memory" });
-        // Opening the database and starting the pool are not timed, nor is dropping them.
+        // Opening the database and starting the node are not timed, nor is dropping them.
         let setup = || {
-            let limits = Limits::default();
             // The directory is removed when the iteration's output is dropped (untimed).
             let dir = tempfile::tempdir().unwrap();
-            let manager = if durable {
-                let store = Store::open(&dir.path().join("jobs.db")).unwrap();
-                let durability = Durability { store, ttl_s: None, max_runs: usize::MAX };
-                JobManager::durable(workers, 1, usize::MAX, limits, durability).unwrap()
-            } else {
-                JobManager::new(workers, 1, usize::MAX, limits)
-            };
-            let submission =
-                Submission { kind: "sweep".into(), request: Some(request.clone()), idempotency: None };
-            (manager, submission, planned.clone(), dir)
+            let state = node(&runtime, workers, durable.then(|| dir.path()));
+            (state, planned.clone(), dir)
         };
         group.bench_function(name, |b| {
             b.iter_batched(
                 setup,
-                |(manager, submission, planned, dir)| {
-                    let (job, _) = manager.submit_with(submission, planned).unwrap();
-                    black_box(finish(&job));
-                    (manager, dir)
+                |(state, planned, dir)| {
+                    black_box(run_sweep(&runtime, &state, planned));
+                    (state, dir)
                 },
                 criterion::BatchSize::PerIteration,
             )

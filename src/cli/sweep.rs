@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use anyhow::{Context, anyhow, bail};
 
-use torquelab::jobs::{JobManager, JobState, RunRow, RunState};
+use torquelab::jobs::{JobState, Jobs, Lookup, RunRow, RunState, Submission};
 use torquelab::spec::{Limits, parse_json};
 use torquelab::sweep::{self, JobRequest};
 
@@ -209,14 +209,46 @@ fn local(
         )
     })?;
     let workers = workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
-    let manager = Arc::new(JobManager::new(workers, 1, usize::MAX, limits));
-    let job = manager.submit("sweep", runs).map_err(|_| anyhow!("the local queue refused the job"))?;
-    bar.set_length(job.total() as u64);
-    while !job.state().is_final() || job.progress().done < job.total() {
-        bar.set_position(job.progress().done as u64);
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    Ok(job.rows(0, usize::MAX))
+    // The service's own job layer, on a store in memory: the same rules, worker and pool.
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+    runtime.block_on(async move {
+        let store: Arc<dyn torquelab::jobs::store::JobStore> =
+            Arc::new(torquelab::store::SqliteStore::in_memory()?);
+        let executor = Arc::new(torquelab::jobs::Executor::new(workers, 1));
+        let jobs = Jobs::new(Arc::clone(&store), limits, None, usize::MAX);
+        let config = torquelab::jobs::worker::WorkerConfig {
+            lease_s: 30.0,
+            chunk: 4,
+            poll_s: 0.25,
+            grace_period_s: 0.0,
+        };
+        let stats = Arc::default();
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let worker = tokio::spawn(async move {
+            torquelab::jobs::worker::work(store, executor, "local", config, stats, async {
+                let _ = stop_rx.await;
+            })
+            .await
+        });
+        let submission = Submission { kind: "sweep".into(), request: None, idempotency: None };
+        let (job, _) = jobs
+            .submit(submission, runs)
+            .await
+            .map_err(|e| anyhow!("the local queue refused the job: {e:?}"))?;
+        bar.set_length(job.progress.total as u64);
+        let job = loop {
+            let Lookup::Found(now) = jobs.lookup(job.id).await? else { bail!("the local job vanished") };
+            bar.set_position(now.progress.done as u64);
+            if now.progress.done == now.progress.total {
+                break now;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        let (rows, _) = jobs.table(&job, 0, usize::MAX).await?;
+        let _ = stop_tx.send(());
+        let _ = worker.await;
+        Ok(rows)
+    })
 }
 
 fn remote(

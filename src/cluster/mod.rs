@@ -16,8 +16,6 @@
 //! versioned migrations in `migrations/postgres/` (sqlx's migrator, which takes
 //! an advisory lock so that nodes starting together migrate once).
 
-pub mod worker;
-
 use std::time::Duration;
 
 use sqlx::migrate::{Migration, MigrationType, Migrator};
@@ -26,19 +24,27 @@ use sqlx::{Row, SqlSafeStr};
 use tokio::sync::broadcast;
 use uuid::Uuid;
 
-pub use crate::jobs::Finished;
-use crate::jobs::{
-    JobInfo, JobState, Lookup, Progress, Refused, RunRow, RunState, SKIPPED, Submission, Summary,
+use futures_util::future::BoxFuture;
+
+pub use crate::jobs::store::{Claimed, Work};
+use crate::jobs::store::{
+    ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore, NewJob, Stored,
 };
+pub use crate::jobs::{Finished, MAX_ATTEMPTS};
+use crate::jobs::{JobInfo, JobState, Progress, RunRow, RunState, SKIPPED, StoreError, Summary};
 use crate::sim::{Metrics, SimulationResult};
-use crate::spec::{Limits, SimulationSpec};
-use crate::store::{self, StoreError};
+use crate::spec::Limits;
+use crate::store;
 use crate::sweep::PlannedRun;
 
 /// A query of the columns [`job_info`] reads, then `$rest`.
 macro_rules! job_query {
     ($rest:literal) => {
-        concat!("SELECT id, kind, created_at, total, done, failed, started, cancelled FROM jobs ", $rest)
+        concat!(
+            "SELECT id, kind, created_at, total, done, failed, started, cancelled, \
+             coalesce(expires_at <= extract(epoch FROM now()), FALSE) FROM jobs ",
+            $rest
+        )
     };
 }
 
@@ -58,11 +64,6 @@ const SUBMISSION_LOCK: i64 = 0x746f_7271_7565_6c61;
 /// Runs inserted per statement when a job is submitted.
 const INSERT_CHUNK: usize = 1000;
 
-/// Claims of one run whose worker stopped before finishing it (its lease ran
-/// out) after which it is recorded as failed rather than claimed again, so
-/// that a run that kills its workers cannot take the cluster down one worker at a time.
-pub const MAX_ATTEMPTS: i32 = 5;
-
 fn err(what: &'static str) -> impl Fn(sqlx::Error) -> StoreError {
     move |e| {
         let message = format!("{what}: {e}");
@@ -75,34 +76,12 @@ fn err(what: &'static str) -> impl Fn(sqlx::Error) -> StoreError {
     }
 }
 
-/// A connection pool on the shared database.
+/// A connection pool on the shared database, and the announcements of job
+/// changes it listens to.
 #[derive(Debug, Clone)]
 pub struct Cluster {
     db: PgPool,
-}
-
-/// A run claimed by a worker.
-#[derive(Debug, Clone)]
-pub struct Claimed {
-    /// Its job.
-    pub job: Uuid,
-    /// Its index in the job.
-    pub index: usize,
-    /// What to do with it.
-    pub work: Work,
-    /// The limits of the node that accepted the job.
-    pub limits: Limits,
-}
-
-/// What a claimed run asks of its worker.
-#[derive(Debug, Clone)]
-pub enum Work {
-    /// Simulate this spec.
-    Run(Box<SimulationSpec>),
-    /// Record it as skipped: its job was cancelled.
-    Skip,
-    /// Record it as failed: its stored spec does not parse (the message says why).
-    Broken(String),
+    changes: broadcast::Sender<Uuid>,
 }
 
 impl Cluster {
@@ -146,38 +125,12 @@ impl Cluster {
             .run(&db)
             .await
             .map_err(|e| StoreError::new(format!("migrating the PostgreSQL schema: {e}")))?;
-        Ok(Self { db })
-    }
-
-    /// The ids of jobs as they change (a run started or finished, a
-    /// cancellation), announced by the database when the change commits, from
-    /// a listener task that reconnects by itself.
-    pub async fn changes(&self) -> Result<broadcast::Sender<Uuid>, StoreError> {
-        let mut listener =
-            PgListener::connect_with(&self.db).await.map_err(err("listening for job changes"))?;
-        listener.listen(CHANGES).await.map_err(err("listening for job changes"))?;
-        let (changes, _) = broadcast::channel(1024);
-        let sender = changes.clone();
-        tokio::spawn(async move {
-            loop {
-                match listener.recv().await {
-                    Ok(n) => {
-                        if let Ok(id) = Uuid::parse_str(n.payload()) {
-                            let _ = sender.send(id);
-                        }
-                    }
-                    Err(e) => {
-                        tracing::warn!("listening for job changes: {e}; reconnecting");
-                        tokio::time::sleep(Duration::from_secs(1)).await;
-                    }
-                }
-            }
-        });
-        Ok(changes)
+        let changes = listen(&db).await?;
+        Ok(Self { db, changes })
     }
 
     /// Runs queued and running, over every job and node.
-    pub async fn queue_counts(&self) -> Result<(i64, i64), StoreError> {
+    async fn counts(&self) -> Result<(i64, i64), StoreError> {
         let row = sqlx::query(
             "SELECT count(*) FILTER (WHERE state = 'queued'), count(*) FILTER (WHERE state = 'running') \
              FROM runs WHERE state IN ('queued', 'running')",
@@ -189,102 +142,68 @@ impl Cluster {
     }
 
     /// True when the database answers.
-    pub async fn ping(&self) -> bool {
+    async fn answers(&self) -> bool {
         sqlx::query("SELECT 1").execute(&self.db).await.is_ok()
     }
 
-    /// Writes a job and its queued runs in one transaction, or returns the job an
-    /// earlier submission with the same Idempotency-Key created (and false).
-    pub async fn submit(
-        &self,
-        submission: &Submission,
-        runs: &[PlannedRun],
-        limits: &Limits,
-        ttl_s: Option<f64>,
-        max_queued: usize,
-    ) -> Result<(JobInfo, bool), Refused> {
-        let store_err = |e: StoreError| {
-            if e.unreachable { Refused::Unreachable(e.to_string()) } else { Refused::Store(e.to_string()) }
-        };
-        if let Some(earlier) = self.by_key(submission).await.map_err(store_err)? {
-            return earlier;
-        }
-        let mut tx = self.db.begin().await.map_err(err("starting a transaction")).map_err(store_err)?;
+    /// Writes a job and its queued runs in one transaction (see [`JobStore::insert`]).
+    async fn insert_job(&self, job: NewJob<'_>) -> Result<Inserted, StoreError> {
+        let mut tx = self.db.begin().await.map_err(err("starting a transaction"))?;
         // One submission at a time across all nodes, so that two of them cannot
         // both see room for their runs in the queue (held until commit).
         sqlx::query("SELECT pg_advisory_xact_lock($1)")
             .bind(SUBMISSION_LOCK)
             .execute(&mut *tx)
             .await
-            .map_err(err("waiting for other submissions"))
-            .map_err(store_err)?;
+            .map_err(err("waiting for other submissions"))?;
         let queued: i64 = sqlx::query_scalar("SELECT count(*) FROM runs WHERE state = 'queued'")
             .fetch_one(&mut *tx)
             .await
-            .map_err(err("counting queued runs"))
-            .map_err(store_err)?;
-        if queued as usize + runs.len() > max_queued {
-            return Err(Refused::QueueFull);
+            .map_err(err("counting queued runs"))?;
+        if queued as usize + job.runs.len() > job.max_queued {
+            return Ok(Inserted::QueueFull);
         }
-        let id = Uuid::new_v4();
-        let (key, hash) = submission.idempotency.clone().unzip();
-        let request = serde_json::to_string(&submission.request).expect("requests serialise");
+        let (key, hash) = job.idempotency.unzip();
         let inserted = sqlx::query(
             "INSERT INTO jobs (id, kind, created_at, request, total, max_steps, max_rules, max_samples, ttl_s, \
              idempotency_key, request_hash) \
              VALUES ($1, $2, extract(epoch FROM now()), $3, $4, $5, $6, $7, $8, $9, $10) \
-             ON CONFLICT (idempotency_key) DO NOTHING RETURNING seq",
+             ON CONFLICT (idempotency_key) DO NOTHING RETURNING seq, created_at",
         )
-        .bind(id.to_string())
-        .bind(&submission.kind)
-        .bind(request)
-        .bind(runs.len() as i32)
-        .bind(limits.max_steps as i64)
-        .bind(limits.max_rules as i64)
-        .bind(limits.max_recorded_samples as i64)
-        .bind(ttl_s)
+        .bind(job.id.to_string())
+        .bind(job.kind)
+        .bind(&job.request)
+        .bind(job.runs.len() as i32)
+        .bind(job.limits.max_steps as i64)
+        .bind(job.limits.max_rules as i64)
+        .bind(job.limits.max_recorded_samples as i64)
+        .bind(job.ttl_s)
         .bind(key)
         .bind(hash)
         .fetch_optional(&mut *tx)
         .await
-        .map_err(err("inserting the job"))
-        .map_err(store_err)?;
-        let Some(row) = inserted else {
-            // Another node took the key between the lookup and the insert.
-            drop(tx);
-            return match self.by_key(submission).await.map_err(store_err)? {
-                Some(earlier) => earlier,
-                None => Err(Refused::Store("the Idempotency-Key's job vanished".into())),
-            };
-        };
-        insert_runs(&mut tx, id, row.get(0), runs).await.map_err(store_err)?;
-        tx.commit().await.map_err(err("committing the job")).map_err(store_err)?;
-        let info = self.info(id).await.map_err(store_err)?;
-        Ok((info.ok_or_else(|| Refused::Store("the job vanished after its insert".into()))?, true))
-    }
-
-    /// The job an earlier submission with this Idempotency-Key created, if any:
-    /// Ok when the request is the same, refused otherwise.
-    async fn by_key(
-        &self,
-        submission: &Submission,
-    ) -> Result<Option<Result<(JobInfo, bool), Refused>>, StoreError> {
-        let Some((key, hash)) = &submission.idempotency else { return Ok(None) };
-        let row = sqlx::query("SELECT id, request_hash FROM jobs WHERE idempotency_key = $1")
-            .bind(key)
-            .fetch_optional(&self.db)
+        .map_err(err("inserting the job"))?;
+        let Some(row) = inserted else { return Ok(Inserted::KeyTaken) };
+        insert_runs(&mut tx, job.id, row.get(0), job.runs).await?;
+        sqlx::query("SELECT pg_notify($1, $2)")
+            .bind(CHANGES)
+            .bind(job.id.to_string())
+            .execute(&mut *tx)
             .await
-            .map_err(err("looking up the Idempotency-Key"))?;
-        let Some(row) = row else { return Ok(None) };
-        let id = parse_id(row.get(0))?;
-        if row.get::<Option<String>, _>(1).as_ref() != Some(hash) {
-            return Ok(Some(Err(Refused::KeyReused(id))));
-        }
-        Ok(self.info(id).await?.map(|info| Ok((info, false))))
+            .map_err(err("announcing the job"))?;
+        tx.commit().await.map_err(err("committing the job"))?;
+        let total = job.runs.len();
+        let progress = Progress { done: 0, total, state: JobState::of(0, total, false, false, false) };
+        Ok(Inserted::Created(JobInfo {
+            id: job.id,
+            kind: job.kind.to_string(),
+            created_at: row.get(1),
+            progress,
+        }))
     }
 
     /// Removes the jobs whose time to live has ended, remembering their ids.
-    pub async fn expire(&self) -> Result<(), StoreError> {
+    async fn expire(&self) -> Result<(), StoreError> {
         sqlx::query(
             "WITH gone AS (DELETE FROM jobs WHERE expires_at <= extract(epoch FROM now()) RETURNING id) \
              INSERT INTO expired_jobs (id, expired_at) SELECT id, extract(epoch FROM now()) FROM gone \
@@ -297,36 +216,17 @@ impl Cluster {
     }
 
     /// The job with this id, or whether it expired.
-    /// A job past its time to live answers as expired at once, whether or not
-    /// [`Cluster::expire`] has removed it yet (reads never delete).
-    pub async fn lookup(&self, id: Uuid) -> Result<Lookup<JobInfo>, StoreError> {
-        if let Some(info) = self.info(id).await? {
-            return Ok(Lookup::Found(info));
-        }
-        let expired = sqlx::query(
-            "SELECT 1 FROM expired_jobs WHERE id = $1 \
-             UNION ALL SELECT 1 FROM jobs WHERE id = $1 AND expires_at <= extract(epoch FROM now())",
-        )
-        .bind(id.to_string())
-        .fetch_optional(&self.db)
-        .await
-        .map_err(err("looking up expired jobs"))?;
-        Ok(if expired.is_some() { Lookup::Expired } else { Lookup::Missing })
-    }
-
-    async fn info(&self, id: Uuid) -> Result<Option<JobInfo>, StoreError> {
-        let row = sqlx::query(job_query!(
-            "WHERE id = $1 AND NOT coalesce(expires_at <= extract(epoch FROM now()), FALSE)"
-        ))
-        .bind(id.to_string())
-        .fetch_optional(&self.db)
-        .await
-        .map_err(err("reading a job"))?;
-        row.map(|r| job_info(&r)).transpose()
+    async fn record(&self, id: Uuid) -> Result<Option<JobRecord>, StoreError> {
+        let row = sqlx::query(job_query!("WHERE id = $1"))
+            .bind(id.to_string())
+            .fetch_optional(&self.db)
+            .await
+            .map_err(err("reading a job"))?;
+        row.map(|r| Ok(JobRecord { info: job_info(&r)?, expired: r.get(8) })).transpose()
     }
 
     /// Jobs newest first, `offset..offset + limit`, and the total count.
-    pub async fn list(&self, offset: usize, limit: usize) -> Result<(Vec<JobInfo>, usize), StoreError> {
+    async fn list_jobs(&self, offset: usize, limit: usize) -> Result<(Vec<JobInfo>, usize), StoreError> {
         let rows = sqlx::query(job_query!(
             "WHERE NOT coalesce(expires_at <= extract(epoch FROM now()), FALSE) ORDER BY seq DESC OFFSET $1 LIMIT $2"
         ))
@@ -345,7 +245,7 @@ impl Cluster {
     }
 
     /// The run table of a job, `offset..offset + limit`.
-    pub async fn rows(&self, id: Uuid, offset: usize, limit: usize) -> Result<Vec<RunRow>, StoreError> {
+    async fn run_rows(&self, id: Uuid, offset: usize, limit: usize) -> Result<Vec<RunRow>, StoreError> {
         let rows = sqlx::query(
             "SELECT idx, parameters, state, message, metrics FROM runs \
              WHERE job_id = $1 AND idx >= $2 ORDER BY idx LIMIT $3",
@@ -372,19 +272,7 @@ impl Cluster {
             .collect()
     }
 
-    /// Statistics over a job's finished runs: computed once the job has ended
-    /// and kept with it, so that reading a finished job does not read every run again.
-    pub async fn summary(&self, id: Uuid) -> Result<Summary, StoreError> {
-        let kept = sqlx::query("SELECT summary, done = total FROM jobs WHERE id = $1")
-            .bind(id.to_string())
-            .fetch_optional(&self.db)
-            .await
-            .map_err(err("reading a job's summary"))?;
-        let Some(kept) = kept else { return Ok(Summary::default()) };
-        if let Some(summary) = kept.get::<Option<String>, _>(0) {
-            return parse_json(&summary, "a job's summary");
-        }
-        let ended: bool = kept.get(1);
+    async fn metrics_of_finished(&self, id: Uuid) -> Result<Vec<FinishedMetrics>, StoreError> {
         let rows = sqlx::query(
             "SELECT idx, state, metrics FROM runs WHERE job_id = $1 AND metrics IS NOT NULL ORDER BY idx",
         )
@@ -392,29 +280,37 @@ impl Cluster {
         .fetch_all(&self.db)
         .await
         .map_err(err("reading run metrics"))?;
-        let finished = rows
-            .iter()
+        rows.iter()
             .map(|r| {
                 let status = parse_state(r.get(1))?.result_status();
                 let metrics: Metrics = parse_json(r.get(2), "run metrics")?;
                 Ok((r.get::<i32, _>(0) as usize, status, metrics))
             })
-            .collect::<Result<Vec<_>, StoreError>>()?;
-        let summary = Summary::of(&finished);
-        if ended {
-            sqlx::query("UPDATE jobs SET summary = $2 WHERE id = $1 AND summary IS NULL")
-                .bind(id.to_string())
-                .bind(serde_json::to_string(&summary).expect("summaries serialise"))
-                .execute(&self.db)
-                .await
-                .map_err(err("keeping a job's summary"))?;
-        }
-        Ok(summary)
+            .collect()
+    }
+
+    async fn summary_kept(&self, id: Uuid) -> Result<Option<Summary>, StoreError> {
+        let kept: Option<Option<String>> = sqlx::query_scalar("SELECT summary FROM jobs WHERE id = $1")
+            .bind(id.to_string())
+            .fetch_optional(&self.db)
+            .await
+            .map_err(err("reading a job's summary"))?;
+        kept.flatten().map(|s| parse_json(&s, "a job's summary")).transpose()
+    }
+
+    async fn summary_keep(&self, id: Uuid, summary: &Summary) -> Result<(), StoreError> {
+        sqlx::query("UPDATE jobs SET summary = $2 WHERE id = $1 AND summary IS NULL")
+            .bind(id.to_string())
+            .bind(serde_json::to_string(summary).expect("summaries serialise"))
+            .execute(&self.db)
+            .await
+            .map_err(err("keeping a job's summary"))?;
+        Ok(())
     }
 
     /// The full result of a run: None when the job has no such run, the run's
     /// state when it has no result.
-    pub async fn result(
+    async fn run_result(
         &self,
         id: Uuid,
         index: usize,
@@ -435,9 +331,8 @@ impl Cluster {
     }
 
     /// Cancels a job: its queued runs are skipped at once, and the workers
-    /// running the others stop them at their next lease renewal. Returns the
-    /// job as it is after that, or None when it had already ended.
-    pub async fn cancel(&self, id: Uuid) -> Result<Option<JobInfo>, StoreError> {
+    /// running the others stop them when they hear of it. False when it had already ended.
+    async fn cancel_job(&self, id: Uuid) -> Result<bool, StoreError> {
         let mut tx = self.db.begin().await.map_err(err("starting a transaction"))?;
         let marked = sqlx::query(
             "UPDATE jobs SET cancelled = TRUE WHERE id = $1 AND NOT cancelled AND done < total RETURNING id",
@@ -447,7 +342,7 @@ impl Cluster {
         .await
         .map_err(err("cancelling the job"))?;
         if marked.is_none() {
-            return Ok(None);
+            return Ok(false);
         }
         sqlx::query(
             "WITH skipped AS (UPDATE runs SET state = 'cancelled', message = $2 \
@@ -470,12 +365,17 @@ impl Cluster {
             .await
             .map_err(err("announcing the cancellation"))?;
         tx.commit().await.map_err(err("committing the cancellation"))?;
-        self.info(id).await
+        Ok(true)
     }
 
     /// Claims up to `count` runs for `worker`, oldest job first, with a lease of
     /// `lease_s` seconds: queued runs, and running runs whose lease ran out.
-    pub async fn claim(&self, worker: &str, count: usize, lease_s: f64) -> Result<Vec<Claimed>, StoreError> {
+    async fn claim_runs(
+        &self,
+        worker: &str,
+        count: usize,
+        lease_s: f64,
+    ) -> Result<Vec<ClaimedRow>, StoreError> {
         let mut tx = self.db.begin().await.map_err(err("starting a transaction"))?;
         let rows = sqlx::query(
             "WITH picked AS ( \
@@ -507,13 +407,13 @@ impl Cluster {
         .await
         .map_err(err("marking jobs started"))?;
         tx.commit().await.map_err(err("committing the claim"))?;
-        rows.iter().map(claimed).collect()
+        rows.iter().map(claimed_row).collect()
     }
 
     /// Extends the leases `worker` holds. Returns the runs it still holds, each
     /// with whether its job was cancelled; a run missing from the answer was
     /// claimed by another worker after its lease ran out.
-    pub async fn renew(&self, worker: &str, lease_s: f64) -> Result<Vec<(Uuid, usize, bool)>, StoreError> {
+    async fn renew_leases(&self, worker: &str, lease_s: f64) -> Result<Vec<(Uuid, usize, bool)>, StoreError> {
         let rows = sqlx::query(
             "UPDATE runs r SET lease_expires_at = now() + make_interval(secs => $2) FROM jobs j \
              WHERE r.lease_owner = $1 AND r.state = 'running' AND j.id = r.job_id \
@@ -529,7 +429,7 @@ impl Cluster {
 
     /// Puts a run `worker` holds back in the queue (it was interrupted on
     /// purpose, which does not count as an attempt).
-    pub async fn release(&self, worker: &str, job: Uuid, index: usize) -> Result<(), StoreError> {
+    async fn release_run(&self, worker: &str, job: Uuid, index: usize) -> Result<(), StoreError> {
         sqlx::query(
             "UPDATE runs SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL, \
                  attempts = attempts - 1 \
@@ -546,7 +446,7 @@ impl Cluster {
 
     /// Records how a run ended and counts it done, unless it is finished
     /// already (then nothing is written and the answer is false).
-    pub async fn finish(
+    async fn finish_run(
         &self,
         worker: &str,
         job: Uuid,
@@ -613,31 +513,44 @@ async fn insert_runs(
 }
 
 /// A claimed run from a row of the claim's answer.
-fn claimed(r: &sqlx::postgres::PgRow) -> Result<Claimed, StoreError> {
-    let attempts: i32 = r.get(7);
-    let work = if r.get::<bool, _>(3) {
-        Work::Skip
-    } else if attempts > MAX_ATTEMPTS {
-        Work::Broken(format!(
-            "its worker stopped during each of its {MAX_ATTEMPTS} attempts (a crash, a kill or a lost \
-             connection), so it is not tried again"
-        ))
-    } else {
-        match parse_json(r.get(2), "its stored spec") {
-            Ok(spec) => Work::Run(Box::new(spec)),
-            Err(e) => Work::Broken(e.to_string()),
-        }
-    };
-    Ok(Claimed {
+fn claimed_row(r: &sqlx::postgres::PgRow) -> Result<ClaimedRow, StoreError> {
+    Ok(ClaimedRow {
         job: parse_id(r.get(0))?,
         index: r.get::<i32, _>(1) as usize,
-        work,
+        spec: r.get(2),
+        cancelled: r.get(3),
+        attempts: r.get::<i32, _>(7).max(0) as u32,
         limits: Limits {
             max_steps: r.get::<i64, _>(4) as u64,
             max_rules: r.get::<i64, _>(5) as usize,
             max_recorded_samples: r.get::<i64, _>(6) as u64,
         },
     })
+}
+
+/// A listener on the announcement channel, in a task that reconnects by
+/// itself, and the sender it feeds.
+async fn listen(db: &PgPool) -> Result<broadcast::Sender<Uuid>, StoreError> {
+    let mut listener = PgListener::connect_with(db).await.map_err(err("listening for job changes"))?;
+    listener.listen(CHANGES).await.map_err(err("listening for job changes"))?;
+    let (changes, _) = broadcast::channel(1024);
+    let sender = changes.clone();
+    tokio::spawn(async move {
+        loop {
+            match listener.recv().await {
+                Ok(n) => {
+                    if let Ok(id) = Uuid::parse_str(n.payload()) {
+                        let _ = sender.send(id);
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!("listening for job changes: {e}; reconnecting");
+                    tokio::time::sleep(Duration::from_secs(1)).await;
+                }
+            }
+        }
+    });
+    Ok(changes)
 }
 
 /// True for errors that waiting may cure: no answer yet, or a database still starting.
@@ -674,4 +587,90 @@ fn parse_json<T: serde::de::DeserializeOwned>(text: &str, what: &str) -> Result<
 
 fn parse_state(state: &str) -> Result<RunState, StoreError> {
     RunState::parse(state).ok_or_else(|| StoreError::new(format!("a stored run state {state:?}")))
+}
+
+impl JobStore for Cluster {
+    fn insert<'a>(&'a self, job: NewJob<'a>) -> Stored<'a, Inserted> {
+        Box::pin(self.insert_job(job))
+    }
+    fn by_key<'a>(&'a self, key: &'a str) -> Stored<'a, Option<(Uuid, Option<String>)>> {
+        Box::pin(async move {
+            let row = sqlx::query("SELECT id, request_hash FROM jobs WHERE idempotency_key = $1")
+                .bind(key)
+                .fetch_optional(&self.db)
+                .await
+                .map_err(err("looking up the Idempotency-Key"))?;
+            row.map(|r| Ok((parse_id(r.get(0))?, r.get(1)))).transpose()
+        })
+    }
+    fn job(&self, id: Uuid) -> Stored<'_, Option<JobRecord>> {
+        Box::pin(self.record(id))
+    }
+    fn tombstone(&self, id: Uuid) -> Stored<'_, bool> {
+        Box::pin(async move {
+            let found = sqlx::query("SELECT 1 FROM expired_jobs WHERE id = $1")
+                .bind(id.to_string())
+                .fetch_optional(&self.db)
+                .await
+                .map_err(err("looking up expired jobs"))?;
+            Ok(found.is_some())
+        })
+    }
+    fn list(&self, offset: usize, limit: usize) -> Stored<'_, (Vec<JobInfo>, usize)> {
+        Box::pin(self.list_jobs(offset, limit))
+    }
+    fn rows(&self, id: Uuid, offset: usize, limit: usize) -> Stored<'_, Vec<RunRow>> {
+        Box::pin(self.run_rows(id, offset, limit))
+    }
+    fn finished_metrics(&self, id: Uuid) -> Stored<'_, Vec<FinishedMetrics>> {
+        Box::pin(self.metrics_of_finished(id))
+    }
+    fn kept_summary(&self, id: Uuid) -> Stored<'_, Option<Summary>> {
+        Box::pin(self.summary_kept(id))
+    }
+    fn keep_summary<'a>(&'a self, id: Uuid, summary: &'a Summary) -> Stored<'a, ()> {
+        Box::pin(self.summary_keep(id, summary))
+    }
+    fn cancel(&self, id: Uuid) -> Stored<'_, bool> {
+        Box::pin(self.cancel_job(id))
+    }
+    fn result(&self, id: Uuid, index: usize) -> Stored<'_, Option<Result<SimulationResult, RunState>>> {
+        Box::pin(self.run_result(id, index))
+    }
+    fn purge(&self) -> Stored<'_, ()> {
+        Box::pin(self.expire())
+    }
+    fn claim<'a>(&'a self, worker: &'a str, count: usize, lease_s: f64) -> Stored<'a, Vec<ClaimedRow>> {
+        Box::pin(self.claim_runs(worker, count, lease_s))
+    }
+    fn renew<'a>(&'a self, worker: &'a str, lease_s: f64) -> Stored<'a, Vec<HeldRun>> {
+        Box::pin(self.renew_leases(worker, lease_s))
+    }
+    fn release<'a>(&'a self, worker: &'a str, job: Uuid, index: usize) -> Stored<'a, ()> {
+        Box::pin(self.release_run(worker, job, index))
+    }
+    fn finish<'a>(
+        &'a self,
+        worker: &'a str,
+        job: Uuid,
+        index: usize,
+        finished: Finished,
+    ) -> Stored<'a, bool> {
+        Box::pin(self.finish_run(worker, job, index, finished))
+    }
+    fn changes(&self) -> broadcast::Receiver<Uuid> {
+        self.changes.subscribe()
+    }
+    fn queue_counts(&self) -> Stored<'_, (i64, i64)> {
+        Box::pin(self.counts())
+    }
+    fn ping(&self) -> BoxFuture<'_, bool> {
+        Box::pin(self.answers())
+    }
+    fn is_shared(&self) -> bool {
+        true
+    }
+    fn is_ephemeral(&self) -> bool {
+        false
+    }
 }

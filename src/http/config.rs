@@ -103,8 +103,8 @@ pub struct ClaimArgs {
 
 impl ClaimArgs {
     /// The worker settings, with this grace period.
-    pub fn worker(&self, grace_period_s: f64) -> crate::cluster::worker::WorkerConfig {
-        crate::cluster::worker::WorkerConfig {
+    pub fn worker(&self, grace_period_s: f64) -> crate::jobs::worker::WorkerConfig {
+        crate::jobs::worker::WorkerConfig {
             lease_s: self.lease_s,
             chunk: self.claim_chunk,
             poll_s: self.poll_s,

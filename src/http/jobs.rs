@@ -96,7 +96,7 @@ fn brief(job: JobInfo) -> JobBrief {
 
 async fn find(state: &AppState, id: &str) -> Result<JobInfo, ApiError> {
     let lookup = match Uuid::parse_str(id) {
-        Ok(uuid) => state.backend.lookup(uuid).await?,
+        Ok(uuid) => state.jobs.lookup(uuid).await?,
         Err(_) => Lookup::Missing,
     };
     match lookup {
@@ -170,7 +170,7 @@ pub async fn create(
             .map_err(ApiError::Invalid);
     let (runs, request) = runs?;
     let submission = Submission { kind: kind.into(), request: Some(request), idempotency };
-    let (job, created) = state.backend.submit(submission, runs).await?;
+    let (job, created) = state.jobs.submit(submission, runs).await?;
     let status = if created { StatusCode::ACCEPTED } else { StatusCode::OK };
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
     let mut response = (status, Json(brief(job))).into_response();
@@ -199,7 +199,7 @@ pub async fn list(
     Query(page): Query<Page>,
 ) -> Result<Json<JobList>, ApiError> {
     let (offset, limit) = (page.offset.unwrap_or(0), page.limit.unwrap_or(100).min(1000));
-    let (jobs, total) = state.backend.list(offset, limit).await?;
+    let (jobs, total) = state.jobs.list(offset, limit).await?;
     Ok(Json(JobList { items: jobs.into_iter().map(brief).collect(), total, offset, limit }))
 }
 
@@ -226,7 +226,7 @@ pub async fn get(
     let job = find(&state, &id).await?;
     let offset = page.offset.unwrap_or(0);
     let limit = page.limit.unwrap_or(10_000);
-    let (runs, summary) = state.backend.table(job.id, offset, limit).await?;
+    let (runs, summary) = state.jobs.table(&job, offset, limit).await?;
     Ok(Json(JobView { brief: brief(job), runs_offset: offset, runs, summary }))
 }
 
@@ -248,7 +248,7 @@ pub async fn get(
 )]
 pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     let job = find(&state, &id).await?;
-    match state.backend.cancel(job.id).await? {
+    match state.jobs.cancel(job.id).await? {
         Some(cancelled) => Ok((StatusCode::ACCEPTED, Json(brief(cancelled))).into_response()),
         None => {
             let now = find(&state, &id).await?;
@@ -284,7 +284,7 @@ pub async fn run_result(
     let total = job.progress.total;
     let missing = || ApiError::NotFound(format!("job {id} has no run {index} (it has {total})"));
     let i: usize = index.parse().map_err(|_| missing())?;
-    match state.backend.result(job.id, i).await?.ok_or_else(missing)? {
+    match state.jobs.result(job.id, i).await?.ok_or_else(missing)? {
         Ok(result) => encode(result, representation).await,
         Err(state) => Err(ApiError::Conflict(format!("run {i} has no result: it is {}", state.as_str()))),
     }
@@ -315,7 +315,7 @@ pub async fn events(
 ) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
     let job = find(&state, &id).await?;
     let stream = state
-        .backend
+        .jobs
         .progress(job.id)
         .map(|p| {
             let name = if p.state.is_final() { final_name(p.state) } else { "progress" };

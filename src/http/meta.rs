@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use super::AppState;
 use super::error::{ApiError, ProblemDetails};
-use crate::cluster::Cluster;
+use crate::jobs::store::JobStore;
 use crate::library::{self, LibraryModel};
 use crate::presets;
 use crate::spec::SimulationSpec;
@@ -105,22 +105,16 @@ pub async fn healthz() -> Json<Health> {
     responses((status = 200, body = Health),
         (status = 503, description = "Draining, or the shared job database does not answer", body = Health)))]
 pub async fn readyz(State(state): State<AppState>) -> Response {
-    let cluster = match &state.backend {
-        crate::jobs::Backend::Shared { cluster, .. } => Some(cluster),
-        crate::jobs::Backend::Local(_) => None,
-    };
-    readiness(state.is_draining(), cluster).await
+    readiness(state.is_draining(), state.jobs.store().as_ref()).await
 }
 
 /// The readiness answer of a node or worker: draining, or its database (if any) silent, is 503.
-pub(super) async fn readiness(draining: bool, cluster: Option<&Cluster>) -> Response {
+pub(super) async fn readiness(draining: bool, store: &dyn JobStore) -> Response {
     let unready = |status: &str| (StatusCode::SERVICE_UNAVAILABLE, Json(Health { status: status.into() }));
     if draining {
         return unready("draining").into_response();
     }
-    if let Some(cluster) = cluster
-        && !tokio::time::timeout(DATABASE_PATIENCE, cluster.ping()).await.unwrap_or(false)
-    {
+    if !tokio::time::timeout(DATABASE_PATIENCE, store.ping()).await.unwrap_or(false) {
         return unready("database unreachable").into_response();
     }
     Json(Health { status: "ok".into() }).into_response()
@@ -133,8 +127,8 @@ const DATABASE_PATIENCE: Duration = Duration::from_secs(2);
 #[utoipa::path(get, path = "/metrics", tag = "operations",
     responses((status = 200, description = "Prometheus metrics", body = String, content_type = "text/plain")))]
 pub async fn metrics(State(state): State<AppState>) -> Response {
-    if let crate::jobs::Backend::Shared { cluster, .. } = &state.backend
-        && let Some((queued, running)) = shared_queue_counts(cluster).await
+    if state.jobs.store().is_shared()
+        && let Some((queued, running)) = shared_queue_counts(state.jobs.store().as_ref()).await
     {
         state.metrics.set_shared_queue(queued, running);
     }
@@ -142,7 +136,7 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
 }
 
 /// The shared queue's runs queued and running, or None (logged) when the database does not answer.
-pub(super) async fn shared_queue_counts(cluster: &Cluster) -> Option<(i64, i64)> {
+pub(super) async fn shared_queue_counts(cluster: &dyn JobStore) -> Option<(i64, i64)> {
     match tokio::time::timeout(DATABASE_PATIENCE, cluster.queue_counts()).await {
         Ok(Ok(counts)) => Some(counts),
         Ok(Err(e)) => {

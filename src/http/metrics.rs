@@ -18,8 +18,8 @@ use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
 
 use super::AppState;
-use crate::cluster::worker::WorkerStats;
-use crate::jobs::JobManager;
+use crate::jobs::Executor;
+use crate::jobs::worker::WorkerStats;
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct RequestLabels {
@@ -54,7 +54,7 @@ pub struct WorkerMetrics {
 }
 
 impl WorkerMetrics {
-    pub fn new(jobs: Arc<JobManager>, stats: Arc<WorkerStats>) -> Self {
+    pub fn new(jobs: Arc<Executor>, stats: Arc<WorkerStats>) -> Self {
         let mut registry = Registry::with_prefix("torquelab");
         registry.register_collector(Box::new(PoolCollector(jobs)));
         registry.register_collector(Box::new(WorkerCollector(stats)));
@@ -101,7 +101,7 @@ fn render(registry: &Registry) -> String {
 
 impl HttpMetrics {
     /// A registry reading pool and run counters from `jobs` at each scrape.
-    pub fn new(jobs: Arc<JobManager>) -> Self {
+    pub fn new(jobs: Arc<Executor>) -> Self {
         let mut registry = Registry::with_prefix("torquelab");
         let requests = Family::<RequestLabels, Counter>::default();
         registry.register("http_requests", "HTTP requests by route, method and status", requests.clone());
@@ -131,13 +131,7 @@ impl HttpMetrics {
 }
 
 #[derive(Debug)]
-struct PoolCollector(Arc<JobManager>);
-
-impl std::fmt::Debug for JobManager {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("JobManager")
-    }
-}
+struct PoolCollector(Arc<Executor>);
 
 impl Collector for PoolCollector {
     fn encode(&self, mut encoder: DescriptorEncoder) -> Result<(), std::fmt::Error> {

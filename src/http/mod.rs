@@ -41,23 +41,27 @@ use error::ApiError;
 use metrics::HttpMetrics;
 
 use crate::cluster::Cluster;
-use crate::cluster::worker::WorkerStats;
-use crate::jobs::{Backend, Durability, JobManager};
+use crate::jobs::store::JobStore;
+use crate::jobs::worker::WorkerStats;
+use crate::jobs::{Executor, Jobs};
 use crate::spec::Limits;
+use crate::store::SqliteStore;
 
 /// Shared state of one service instance.
 pub struct Inner {
     /// The configuration it was started with.
     pub config: ServeConfig,
-    /// The worker pool (synchronous runs; local jobs, or shared runs this node claims).
-    pub jobs: Arc<JobManager>,
-    /// Where jobs live: here, or in the shared PostgreSQL queue.
-    pub backend: Backend,
+    /// The worker pool (synchronous runs, and the job runs this node's worker claims).
+    pub executor: Arc<Executor>,
+    /// The jobs, on this node's store or the shared PostgreSQL queue.
+    pub jobs: Jobs,
     /// Validation limits derived from the configuration.
     pub limits: Limits,
     metrics: HttpMetrics,
-    /// What this node's worker on the shared queue has done (with `--database-url`, unless `--api-only`).
+    /// What this node's worker has done (none with `--api-only`).
     worker_stats: Arc<WorkerStats>,
+    /// This node's worker, while it runs.
+    worker: std::sync::Mutex<Option<tokio::task::JoinHandle<()>>>,
     draining: AtomicBool,
     shutdown: watch::Sender<bool>,
 }
@@ -81,40 +85,29 @@ impl AppState {
     }
 
     /// Builds the pool and the registries for `config`, opening (and
-    /// recovering from) the job database unless `in_memory`.
+    /// recovering from) the job database, or one in memory with `in_memory`.
+    /// Within a Tokio runtime it starts the node's worker on it.
     pub fn open(config: ServeConfig) -> Result<Self, crate::store::StoreError> {
         let limits = Self::limits(&config);
-        let (workers, sync, queued) = (config.worker_count(), config.max_queued_sync, config.max_queued_runs);
-        let jobs = Arc::new(if config.in_memory {
-            JobManager::new(workers, sync, queued, limits)
+        let max_runs = config.max_runs_per_job;
+        let store = if config.in_memory {
+            SqliteStore::in_memory()?
         } else {
-            let store = crate::store::Store::open(&config.data_dir.join("torquelab.db"))?;
-            let durability =
-                Durability { store, ttl_s: config.result_ttl_s, max_runs: config.max_runs_per_job };
-            JobManager::durable(workers, sync, queued, limits, durability)?
-        });
-        let backend = Backend::Local(Arc::clone(&jobs));
-        Ok(Self::assemble(config, jobs, backend))
+            let replan = |request: &str| -> Option<Vec<String>> {
+                let request: crate::sweep::JobRequest = serde_json::from_str(request).ok()?;
+                let runs = crate::sweep::expand(&request, &limits, max_runs).ok()?;
+                Some(runs.iter().map(|r| serde_json::to_string(&r.spec).expect("specs serialise")).collect())
+            };
+            SqliteStore::open(&config.data_dir.join("torquelab.db"), &replan)?
+        };
+        Ok(Self::assemble(config, Arc::new(store)))
     }
 
     /// Builds the pool and the registries for `config`, with jobs in the shared
-    /// queue; `changes` announces job changes ([`Cluster::changes`]).
-    pub fn shared(
-        config: ServeConfig,
-        cluster: Cluster,
-        changes: tokio::sync::broadcast::Sender<uuid::Uuid>,
-    ) -> Self {
-        let limits = Self::limits(&config);
-        // Shared runs this node claims are bounded by its claims, not by the local queue.
-        let jobs = Arc::new(JobManager::new(config.worker_count(), config.max_queued_sync, 0, limits));
-        let backend = Backend::Shared {
-            cluster,
-            limits,
-            ttl_s: config.result_ttl_s,
-            max_queued: config.max_queued_runs,
-            changes,
-        };
-        Self::assemble(config, jobs, backend)
+    /// queue of `cluster`; within a Tokio runtime, and unless `--api-only`, it
+    /// starts the node's worker on it.
+    pub fn shared(config: ServeConfig, cluster: Cluster) -> Self {
+        Self::assemble(config, Arc::new(cluster))
     }
 
     fn limits(config: &ServeConfig) -> Limits {
@@ -125,24 +118,46 @@ impl AppState {
         }
     }
 
-    fn assemble(config: ServeConfig, jobs: Arc<JobManager>, backend: Backend) -> Self {
-        let mut metrics = HttpMetrics::new(Arc::clone(&jobs));
+    fn assemble(config: ServeConfig, store: Arc<dyn JobStore>) -> Self {
+        let executor = Arc::new(Executor::new(config.worker_count(), config.max_queued_sync));
+        let limits = Self::limits(&config);
+        let jobs = Jobs::new(store, limits, config.result_ttl_s, config.max_queued_runs);
+        let mut metrics = HttpMetrics::new(Arc::clone(&executor));
         let worker_stats = Arc::<WorkerStats>::default();
-        if matches!(backend, Backend::Shared { .. }) && !config.api_only {
+        if !config.api_only {
             metrics.count_worker(Arc::clone(&worker_stats));
         }
         let (shutdown, _) = watch::channel(false);
-        let limits = Self::limits(&config);
-        Self(Arc::new(Inner {
+        let state = Self(Arc::new(Inner {
             config,
+            executor,
             jobs,
-            backend,
             limits,
             metrics,
             worker_stats,
+            worker: std::sync::Mutex::new(None),
             draining: AtomicBool::new(false),
             shutdown,
-        }))
+        }));
+        if !state.config.api_only && tokio::runtime::Handle::try_current().is_ok() {
+            state.start_worker();
+        }
+        state
+    }
+
+    /// Starts the node's worker on its store; it stops claiming when shutdown begins.
+    fn start_worker(&self) {
+        // On a store in memory the worker never releases runs (there is no next
+        // start): `serve_on` cancels the unfinished jobs when the grace period ends.
+        let grace = if self.jobs.store().is_ephemeral() { 1e8 } else { self.config.grace_period_s };
+        let config = self.config.claims.worker(grace);
+        let (store, executor, stop) =
+            (Arc::clone(self.jobs.store()), Arc::clone(&self.executor), self.shutdown_signal());
+        let (me, stats) = (crate::jobs::worker::worker_name(), Arc::clone(&self.worker_stats));
+        let worker = tokio::spawn(async move {
+            crate::jobs::worker::work(store, executor, &me, config, stats, stop).await
+        });
+        *self.worker.lock().expect("worker lock") = Some(worker);
     }
 
     /// True once shutdown has begun.
@@ -320,7 +335,7 @@ pub async fn serve_on(
 ) -> std::io::Result<()> {
     if state.config.result_ttl_s.is_some() {
         // Reads answer expired jobs as expired; this removes them (never a GET).
-        state.backend.purge_periodically(PURGE_EVERY);
+        state.jobs.purge_periodically(PURGE_EVERY);
     }
     let drain = state.clone();
     let graceful = async move {
@@ -328,32 +343,26 @@ pub async fn serve_on(
         tracing::info!("shutting down: draining");
         drain.begin_shutdown();
     };
-    let worker = match (&state.backend, state.config.api_only) {
-        (Backend::Shared { cluster, .. }, false) => {
-            let config = state.config.claims.worker(state.config.grace_period_s);
-            let (cluster, jobs, stop) = (cluster.clone(), Arc::clone(&state.jobs), state.shutdown_signal());
-            let (me, stats) = (crate::cluster::worker::worker_name(), Arc::clone(&state.worker_stats));
-            Some(tokio::spawn(async move {
-                crate::cluster::worker::work(cluster, jobs, &me, config, stats, stop).await
-            }))
-        }
-        _ => None,
-    };
     axum::serve(listener, app(state.clone())).with_graceful_shutdown(graceful).await?;
-    if let Some(worker) = worker {
-        // It finishes or releases the shared runs it holds within the grace period.
-        let _ = worker.await;
-    }
-    // Durable jobs keep their unstarted runs queued for the next start.
-    state.jobs.drain();
-    let grace = Duration::from_secs_f64(state.config.grace_period_s);
-    let jobs = Arc::clone(&state.jobs);
-    let idle = tokio::task::spawn_blocking(move || jobs.wait_idle(grace)).await.unwrap_or(false);
-    if !idle {
-        tracing::warn!("grace period over: stopping the remaining runs");
-        state.jobs.interrupt();
-        let jobs = Arc::clone(&state.jobs);
-        let _ = tokio::task::spawn_blocking(move || jobs.wait_idle(Duration::from_secs(10))).await;
+    // The worker stops claiming; on a durable store it finishes or releases
+    // the runs it holds within the grace period (unstarted runs stay queued
+    // for the next start). A store in memory has no next start: once the
+    // grace period is over its unfinished jobs are cancelled.
+    let worker = state.worker.lock().expect("worker lock").take();
+    if let Some(mut worker) = worker {
+        if state.jobs.store().is_ephemeral() {
+            let grace = Duration::from_secs_f64(state.config.grace_period_s);
+            let ended = tokio::time::timeout(grace, &mut worker).await.is_ok();
+            if let Err(e) = state.jobs.cancel_all().await {
+                tracing::error!("cancelling jobs at shutdown: {e}");
+            }
+            if !ended {
+                tracing::warn!("grace period over: the jobs still running were cancelled");
+                let _ = worker.await;
+            }
+        } else {
+            let _ = worker.await;
+        }
     }
     Ok(())
 }
@@ -370,8 +379,7 @@ pub async fn serve(config: ServeConfig) -> std::io::Result<()> {
             let connections = config.worker_count() as u32 + 8;
             let name = format!("torquelab serve {}", std::process::id());
             let cluster = Cluster::connect(url, connections, &name).await.map_err(std::io::Error::other)?;
-            let changes = cluster.changes().await.map_err(std::io::Error::other)?;
-            AppState::shared(config, cluster, changes)
+            AppState::shared(config, cluster)
         }
         None => AppState::open(config).map_err(std::io::Error::other)?,
     };

@@ -10,7 +10,7 @@ use axum::response::{IntoResponse, Response};
 use super::AppState;
 use super::error::{ApiError, ProblemDetails};
 use super::extract::{JsonBody, Representation};
-use crate::jobs::Refused;
+use crate::jobs::pool::QueueFull;
 use crate::output;
 use crate::sim::{self, SimulationResult};
 use crate::spec::{IntegratorKind, Problem, SimulationSpec};
@@ -48,14 +48,11 @@ pub async fn create(
     check_sync_size(&spec, state.config.max_sync_steps)?;
     let prepared = sim::prepare(&spec, &state.limits).map_err(ApiError::Invalid)?;
     let (cancel, rx) = state
-        .jobs
+        .executor
         .run_now(prepared, move |result| encode_now(&result, representation))
-        .map_err(|refused| match refused {
-            Refused::QueueFull => ApiError::Unavailable {
-                detail: "the synchronous queue is full; retry later".into(),
-                retry_after: Some(1),
-            },
-            other => ApiError::Internal(format!("the run was refused: {other:?}")),
+        .map_err(|QueueFull| ApiError::Unavailable {
+            detail: "the synchronous queue is full; retry later".into(),
+            retry_after: Some(1),
         })?;
     let timeout = Duration::from_secs_f64(state.config.sync_timeout_s);
     let (body, media) = match tokio::time::timeout(timeout, rx).await {

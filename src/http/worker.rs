@@ -2,7 +2,7 @@
 //! `/healthz` (the process answers), `/readyz` (503 while it shuts down or
 //! its database does not answer) and `/metrics` (Prometheus: its pool, its
 //! claims and writes, the shared queue). The claiming itself is
-//! [`crate::cluster::worker`]; this serves nothing else.
+//! [`crate::jobs::worker`]; this serves nothing else.
 
 use axum::Router;
 use axum::extract::State;
@@ -16,7 +16,9 @@ use tokio::sync::watch;
 use super::meta::{healthz, openmetrics, readiness, shared_queue_counts};
 use super::metrics::WorkerMetrics;
 use crate::cluster::Cluster;
-use crate::cluster::worker::{self, WorkerConfig, WorkerStats};
+use crate::jobs::Executor;
+use crate::jobs::store::JobStore;
+use crate::jobs::worker::{self, WorkerConfig, WorkerStats};
 
 /// What the endpoints read.
 struct Observed {
@@ -35,13 +37,17 @@ pub async fn run(
     listen: Option<SocketAddr>,
     stop: impl Future<Output = ()>,
 ) -> std::io::Result<()> {
-    let (cluster, manager, me) = worker::connect(url, threads).await.map_err(std::io::Error::other)?;
+    let me = worker::worker_name();
+    let cluster = Cluster::connect(url, threads as u32 + 2, &format!("torquelab worker {me}"))
+        .await
+        .map_err(std::io::Error::other)?;
+    let executor = Arc::new(Executor::new(threads, 0));
     let stats = Arc::<WorkerStats>::default();
     let (stopping_tx, stopping) = watch::channel(false);
     if let Some(address) = listen {
         let listener = tokio::net::TcpListener::bind(address).await?;
         tracing::info!(address = %listener.local_addr()?, "worker health and metrics listening");
-        let metrics = WorkerMetrics::new(Arc::clone(&manager), Arc::clone(&stats));
+        let metrics = WorkerMetrics::new(Arc::clone(&executor), Arc::clone(&stats));
         let observed = Arc::new(Observed { cluster: cluster.clone(), metrics, stopping });
         // Served until the process exits, so that a draining worker stays observable.
         tokio::spawn(async move {
@@ -54,7 +60,8 @@ pub async fn run(
         stop.await;
         let _ = stopping_tx.send(true);
     };
-    worker::work(cluster, manager, &me, config, stats, stop).await;
+    let store: Arc<dyn JobStore> = Arc::new(cluster);
+    worker::work(store, executor, &me, config, stats, stop).await;
     Ok(())
 }
 
@@ -68,7 +75,7 @@ fn router(observed: Arc<Observed>) -> Router {
 
 async fn readyz(State(observed): State<Arc<Observed>>) -> Response {
     let stopping = *observed.stopping.borrow();
-    readiness(stopping, Some(&observed.cluster)).await
+    readiness(stopping, &observed.cluster as &dyn JobStore).await
 }
 
 async fn metrics(State(observed): State<Arc<Observed>>) -> Response {

@@ -7,6 +7,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
+use torquelab::jobs::store::JobStore;
 
 use crate::cli::Server;
 use crate::durability::{http, sweep};
@@ -322,30 +323,51 @@ async fn the_database_announces_each_start_finish_and_cancellation_of_a_job() {
     use torquelab::spec::Limits;
     let pg = Postgres::start();
     let cluster = Cluster::connect(&pg.url, 4, "torquelab test").await.unwrap();
-    let mut changes = cluster.changes().await.unwrap().subscribe();
+    let mut changes = JobStore::changes(&cluster);
     let request: torquelab::sweep::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": [{}, {}]})).unwrap();
     let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
     let submission = Submission { kind: "batch".into(), request: Some(request), idempotency: None };
-    let (job, created) = cluster.submit(&submission, &runs, &Limits::default(), None, 100).await.unwrap();
+    let (job, created) = jobs_on(&cluster, 100).submit(submission.clone(), runs.clone()).await.unwrap();
     assert!(created);
-    let claimed = cluster.claim("test-worker", 1, 30.0).await.unwrap();
+    assert_eq!(announced(&mut changes).await, job.id, "the job was submitted");
+    let claimed = claim(&cluster, "test-worker", 1, 30.0).await.unwrap();
     assert_eq!((claimed.len(), claimed[0].job, claimed[0].index), (1, job.id, 0));
     assert_eq!(announced(&mut changes).await, job.id, "the job started");
     let finished =
         Finished { state: RunState::Failed, message: "a test".into(), metrics: None, result: None };
-    assert!(cluster.finish("test-worker", job.id, 0, finished.clone()).await.unwrap());
+    assert!(JobStore::finish(&cluster, "test-worker", job.id, 0, finished.clone()).await.unwrap());
     assert_eq!(announced(&mut changes).await, job.id, "a run finished");
     // A second write of the same run is refused, and announces nothing.
-    assert!(!cluster.finish("another-worker", job.id, 0, finished).await.unwrap());
-    assert!(cluster.cancel(job.id).await.unwrap().is_some());
+    assert!(!JobStore::finish(&cluster, "another-worker", job.id, 0, finished).await.unwrap());
+    assert!(jobs_on(&cluster, 100).cancel(job.id).await.unwrap().is_some());
     assert_eq!(announced(&mut changes).await, job.id, "the job was cancelled");
-    let torquelab::jobs::Lookup::Found(info) = cluster.lookup(job.id).await.unwrap() else {
+    let torquelab::jobs::Lookup::Found(info) = jobs_on(&cluster, 100).lookup(job.id).await.unwrap() else {
         panic!("no job")
     };
     let progress = info.progress;
     assert_eq!((progress.done, progress.total), (2, 2));
     assert!(changes.try_recv().is_err(), "nothing else was announced");
+}
+
+/// The job rules over `cluster`, with a queue of `max_queued` runs.
+fn jobs_on(cluster: &torquelab::cluster::Cluster, max_queued: usize) -> torquelab::jobs::Jobs {
+    let store: std::sync::Arc<dyn JobStore> = std::sync::Arc::new(cluster.clone());
+    torquelab::jobs::Jobs::new(store, torquelab::spec::Limits::default(), None, max_queued)
+}
+
+/// Claims through the store, with what each claimed run asks of its worker.
+async fn claim(
+    cluster: &torquelab::cluster::Cluster,
+    worker: &str,
+    count: usize,
+    lease_s: f64,
+) -> Result<Vec<torquelab::cluster::Claimed>, torquelab::jobs::StoreError> {
+    Ok(JobStore::claim(cluster, worker, count, lease_s)
+        .await?
+        .into_iter()
+        .map(torquelab::jobs::work_for)
+        .collect())
 }
 
 async fn announced(changes: &mut tokio::sync::broadcast::Receiver<uuid::Uuid>) -> uuid::Uuid {
@@ -363,20 +385,20 @@ async fn a_run_whose_workers_keep_dying_is_failed_after_five_attempts_and_a_rele
         serde_json::from_value(json!({"kind": "batch", "specs": [{}]})).unwrap();
     let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
     let submission = Submission { kind: "batch".into(), request: Some(request), idempotency: None };
-    let (job, _) = cluster.submit(&submission, &runs, &Limits::default(), None, 100).await.unwrap();
+    let (job, _) = jobs_on(&cluster, 100).submit(submission.clone(), runs.clone()).await.unwrap();
     // Released on purpose (a clean shutdown) twice: not counted as attempts.
     for _ in 0..2 {
-        let claimed = cluster.claim("polite", 1, 30.0).await.unwrap();
+        let claimed = claim(&cluster, "polite", 1, 30.0).await.unwrap();
         assert!(matches!(claimed[0].work, Work::Run(_)));
-        cluster.release("polite", job.id, 0).await.unwrap();
+        JobStore::release(&cluster, "polite", job.id, 0).await.unwrap();
     }
     // Leases of no length: each claim finds the previous claimer gone.
     for attempt in 1..=MAX_ATTEMPTS {
-        let claimed = cluster.claim(&format!("doomed-{attempt}"), 1, 0.0).await.unwrap();
+        let claimed = claim(&cluster, &format!("doomed-{attempt}"), 1, 0.0).await.unwrap();
         assert_eq!(claimed.len(), 1, "attempt {attempt}");
         assert!(matches!(claimed[0].work, Work::Run(_)), "attempt {attempt}");
     }
-    let last = cluster.claim("survivor", 1, 30.0).await.unwrap();
+    let last = claim(&cluster, "survivor", 1, 30.0).await.unwrap();
     let Work::Broken(why) = &last[0].work else { panic!("claimed again after {MAX_ATTEMPTS} attempts") };
     assert!(why.contains("not tried again"), "{why}");
 }
@@ -393,7 +415,7 @@ async fn concurrent_submissions_never_fill_the_shared_queue_past_its_limit() {
         Cluster::connect(&pg.url, 8, "torquelab test b").await.unwrap(),
     ];
     // Every connection open before the race starts.
-    futures_util::future::join_all((0..16).map(|i| nodes[i % 2].ping())).await;
+    futures_util::future::join_all((0..16).map(|i| JobStore::ping(&nodes[i % 2]))).await;
     let request: torquelab::sweep::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": vec![json!({}); 300]})).unwrap();
     let runs = torquelab::sweep::expand(&request, &Limits::default(), 300).unwrap();
@@ -406,7 +428,7 @@ async fn concurrent_submissions_never_fill_the_shared_queue_past_its_limit() {
             let start = start.clone();
             tokio::spawn(async move {
                 start.wait().await;
-                cluster.submit(&submission, &runs, &Limits::default(), None, 1000).await
+                jobs_on(&cluster, 1000).submit(submission.clone(), runs.clone()).await
             })
         })
         .collect();
@@ -471,7 +493,7 @@ async fn announcements_resume_once_a_restarted_database_is_back() {
     use torquelab::spec::Limits;
     let mut pg = Postgres::start();
     let cluster = Cluster::connect(&pg.url, 4, "torquelab test").await.unwrap();
-    let mut changes = cluster.changes().await.unwrap().subscribe();
+    let mut changes = JobStore::changes(&cluster);
     tokio::task::block_in_place(|| pg.restart(Duration::from_secs(1)));
     let request: torquelab::sweep::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": [{}]})).unwrap();
@@ -483,11 +505,11 @@ async fn announcements_resume_once_a_restarted_database_is_back() {
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
         assert!(Instant::now() < deadline, "announcements did not resume");
-        let Ok((job, _)) = cluster.submit(&submission, &runs, &Limits::default(), None, 100).await else {
+        let Ok((job, _)) = jobs_on(&cluster, 100).submit(submission.clone(), runs.clone()).await else {
             tokio::time::sleep(Duration::from_millis(100)).await;
             continue;
         };
-        if cluster.cancel(job.id).await.is_ok_and(|c| c.is_some()) {
+        if jobs_on(&cluster, 100).cancel(job.id).await.is_ok_and(|c| c.is_some()) {
             let heard = tokio::time::timeout(Duration::from_millis(500), changes.recv()).await;
             if heard.is_ok_and(|id| id.is_ok_and(|id| id == job.id)) {
                 break;

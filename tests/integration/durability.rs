@@ -168,8 +168,14 @@ async fn stored_results_are_compressed_and_read_back_identical() {
     let location = created["links"]["self"].as_str().unwrap().to_string();
     wait_for_job(&state, &location).await;
     let served = get(&state, &format!("{location}/runs/0")).await;
-    let store = torquelab::store::Store::open(&data.join("torquelab.db")).unwrap();
-    let blob = store.result(created["id"].as_str().unwrap(), 0).unwrap().expect("a stored result");
+    let db = rusqlite::Connection::open(data.join("torquelab.db")).unwrap();
+    let blob: Vec<u8> = db
+        .query_row(
+            "SELECT result FROM runs WHERE job_id = ?1 AND idx = 0",
+            [created["id"].as_str().unwrap()],
+            |r| r.get(0),
+        )
+        .expect("a stored result");
     let stored = torquelab::store::decode_result(&blob).unwrap();
     assert_eq!(serde_json::to_value(&stored).unwrap(), served.json(), "bit for bit, through the store");
     let raw =
@@ -206,12 +212,21 @@ fn a_database_written_by_the_first_schema_opens_with_the_current_one() {
         )
         .unwrap();
     }
-    let store = torquelab::store::Store::open(&path).unwrap();
-    let jobs = store.jobs().unwrap();
-    assert_eq!(jobs.len(), 1);
-    assert_eq!(jobs[0].runs.len(), 1);
-    assert!(jobs[0].idempotency.is_none() && jobs[0].expires_at.is_none());
-    assert!(store.expired_ids().unwrap().is_empty(), "the second migration's table exists");
+    // Opened with nothing to plan its run from: the run fails, and is counted.
+    drop(torquelab::store::SqliteStore::open(&path, &|_| None).unwrap());
+    let db = rusqlite::Connection::open(&path).unwrap();
+    let (total, done, failed, key): (i64, i64, i64, Option<String>) = db
+        .query_row("SELECT total, done, failed, idempotency_key FROM jobs", [], |r| {
+            Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))
+        })
+        .unwrap();
+    assert_eq!((total, done, failed, key), (1, 1, 1, None));
+    let (state, message): (String, String) =
+        db.query_row("SELECT state, message FROM runs", [], |r| Ok((r.get(0)?, r.get(1)?))).unwrap();
+    assert_eq!(state, "failed");
+    assert!(message.contains("planned again"), "{message}");
+    let tombstones: i64 = db.query_row("SELECT count(*) FROM expired_jobs", [], |r| r.get(0)).unwrap();
+    assert_eq!(tombstones, 0, "the second migration's table exists");
 }
 
 #[test]

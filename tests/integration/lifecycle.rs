@@ -37,8 +37,22 @@ fn long_config() -> ServeConfig {
 /// Waits until the service has started `count` runs on its workers in all.
 async fn started(state: &AppState, count: u64) {
     let deadline = Instant::now() + Duration::from_secs(60);
-    while state.jobs.stats.runs_started.load(std::sync::atomic::Ordering::Relaxed) < count {
+    while state.executor.stats.runs_started.load(std::sync::atomic::Ordering::Relaxed) < count {
         assert!(Instant::now() < deadline, "fewer than {count} runs started");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
+/// Waits until every run of the job at `location` has finished (a cancelled
+/// job reads as cancelled at once, while its running runs wind down).
+async fn settled(state: &AppState, location: &str) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let job = get(state, location).await.json();
+        if job["progress"]["done"] == job["progress"]["total"] {
+            return job;
+        }
+        assert!(Instant::now() < deadline, "runs still unfinished: {job}");
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
 }
@@ -59,7 +73,9 @@ async fn cancelling_a_running_simulation_stops_it_mid_run_with_its_partial_resul
         call(&state, Method::GET, &format!("{location}/runs/0"), &[], Body::empty()).await.problem(409);
         let cancelled = Instant::now();
         assert_eq!(call(&state, Method::DELETE, &location, &[], Body::empty()).await.status, 202);
-        let job = wait_for_job(&state, &location).await;
+        // The job reads as cancelled at once; its running run stops within moments.
+        assert_eq!(wait_for_job(&state, &location).await["progress"]["state"], "cancelled");
+        let job = settled(&state, &location).await;
         assert!(cancelled.elapsed() < Duration::from_secs(20), "cancellation took {:?}", cancelled.elapsed());
         assert_eq!(job["progress"]["state"], "cancelled", "{job}");
         let row = &job["runs"][0];
@@ -128,9 +144,9 @@ async fn the_grace_period_interrupts_a_running_run_and_a_restart_runs_it_again()
     tokio::time::timeout(Duration::from_secs(30), server).await.expect("server stopped").unwrap().unwrap();
     assert!(stopping.elapsed() < Duration::from_secs(15), "the grace period bounds the shutdown");
     // Interrupted, not mislabelled: the running run is queued again, not cancelled.
-    let job = state.jobs.list(0, 1).0.remove(0);
-    assert_ne!(job.progress().state, JobState::Cancelled);
-    let rows = job.rows(0, 2);
+    let job = state.jobs.list(0, 1).await.unwrap().0.remove(0);
+    assert_ne!(job.progress.state, JobState::Cancelled);
+    let (rows, _) = state.jobs.table(&job, 0, 2).await.unwrap();
     assert_eq!(rows[0].state, RunState::Queued, "{rows:?}");
     drop((state, job));
 
@@ -140,7 +156,7 @@ async fn the_grace_period_interrupts_a_running_run_and_a_restart_runs_it_again()
     let view = get(&state, &location).await.json();
     assert_eq!(view["progress"]["state"], "running", "{view}");
     assert_eq!(call(&state, Method::DELETE, &location, &[], Body::empty()).await.status, 202);
-    let job = wait_for_job(&state, &location).await;
+    let job = settled(&state, &location).await;
     assert_eq!(job["runs"][0]["state"], "cancelled");
 
     // In memory there is no next start: the grace period cancels it.
@@ -168,8 +184,12 @@ async fn the_synchronous_timeout_answers_503_and_frees_the_worker() {
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
     assert_eq!(r.json()["status"], "completed");
     assert!(freed.elapsed() < Duration::from_secs(10), "the worker was busy for {:?}", freed.elapsed());
-    let (_, _, running) = state.jobs.load();
-    assert_eq!(running, 0);
+    // Nothing is left on the pool (the short run's task returns just after it answers).
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while state.executor.load() != (0, 0, 0) {
+        assert!(Instant::now() < deadline, "still on the pool: {:?}", state.executor.load());
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
@@ -199,7 +219,7 @@ async fn recorded_samples_over_the_limit_are_refused_before_the_run() {
     let errors = p["errors"].as_array().unwrap();
     assert!(errors.iter().any(|e| e["pointer"].as_str().unwrap().starts_with("/record")), "{p}");
     assert!(p.to_string().contains("100"), "the limit is named: {p}");
-    assert_eq!(state.jobs.stats.runs_started.load(std::sync::atomic::Ordering::Relaxed), 0);
+    assert_eq!(state.executor.stats.runs_started.load(std::sync::atomic::Ordering::Relaxed), 0);
     let within = json!({"simulation": {"t_end": 1.0}, "record": {"every": 20}});
     assert_eq!(post_json(&state, "/v1/simulations", &within).await.status, 200);
 }

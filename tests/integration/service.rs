@@ -523,19 +523,19 @@ async fn events_stream_progress_to_completion_over_a_real_socket() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn shutdown_finishes_work_in_flight_and_closes_event_streams() {
     // Durable: the long job's unfinished runs stay queued for the next start.
-    let job = shut_down_with_work_in_flight(ServeConfig { grace_period_s: 1.0, ..config() }).await;
-    assert_ne!(job.progress().state, torquelab::jobs::JobState::Cancelled);
-    assert!(job.progress().done < 200);
-    let rows = job.rows(0, 200);
+    let (state, job) = shut_down_with_work_in_flight(ServeConfig { grace_period_s: 1.0, ..config() }).await;
+    assert_ne!(job.progress.state, torquelab::jobs::JobState::Cancelled);
+    assert!(job.progress.done < 200);
+    let (rows, _) = state.jobs.table(&job, 0, 200).await.unwrap();
     assert!(rows.iter().all(|r| matches!(r.state, RunState::Completed | RunState::Queued)), "{rows:?}");
     // In memory: they are cancelled.
-    let job =
+    let (_, job) =
         shut_down_with_work_in_flight(ServeConfig { grace_period_s: 1.0, in_memory: true, ..config() }).await;
-    assert_eq!(job.progress().state, torquelab::jobs::JobState::Cancelled);
-    assert_eq!(job.progress().done, 200);
+    assert_eq!(job.progress.state, torquelab::jobs::JobState::Cancelled);
+    assert_eq!(job.progress.done, 200);
 }
 
-async fn shut_down_with_work_in_flight(config: ServeConfig) -> std::sync::Arc<torquelab::jobs::Job> {
+async fn shut_down_with_work_in_flight(config: ServeConfig) -> (AppState, torquelab::jobs::JobInfo) {
     use futures_util::StreamExt;
     let state = AppState::new(config);
     let (base, stop, server) = listen(state.clone()).await;
@@ -564,7 +564,8 @@ async fn shut_down_with_work_in_flight(config: ServeConfig) -> std::sync::Arc<to
     assert!(waited.elapsed() < Duration::from_secs(15), "the grace period bounds the wait");
     assert!(client.get(format!("{base}/healthz")).send().await.is_err(), "no new connections after shutdown");
     // The long job could not finish in the grace period.
-    state.jobs.list(0, 1).0.remove(0)
+    let job = state.jobs.list(0, 1).await.unwrap().0.remove(0);
+    (state, job)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]

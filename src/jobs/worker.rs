@@ -1,12 +1,19 @@
-//! A worker of the shared queue: claims runs in chunks, runs them on the
-//! local pool, renews its leases, and writes each result as it finishes.
-//! `torquelab worker` runs one of these alone (`http::worker`); `torquelab serve
-//! --database-url` runs one beside the API unless `--api-only`.
+//! The worker: claims job runs from a store in chunks, runs them on the
+//! executor, renews its leases, and writes each outcome as it finishes. One
+//! loop for both stores: `torquelab serve` runs one beside the API on its own
+//! database (and with `--database-url` unless `--api-only`); `torquelab
+//! worker` runs one alone on the shared queue (`http::worker`).
+//!
+//! It claims again when a run ends, when the store announces a change (a new
+//! job), and every `poll_s` while it has room. A cancellation announced for a
+//! job it holds runs of stops them at once; a lease lost to another worker
+//! stops its run at the next renewal.
 //!
 //! On shutdown it stops claiming, lets the runs it holds finish within the
-//! grace period, then stops the rest and puts them back in the queue. A
-//! worker that dies without that (SIGKILL, a lost machine) leaves leases that
-//! run out; other workers then claim its runs again.
+//! grace period, then stops the rest: on a durable store they go back to the
+//! queue for the next start; on one in memory they end as cancelled. A worker
+//! that dies without that (SIGKILL, a lost machine) leaves leases that run
+//! out; other workers (or the next start) then claim its runs again.
 
 use std::collections::HashMap;
 use std::future::Future;
@@ -18,10 +25,11 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 use uuid::Uuid;
 
-use super::{Claimed, Cluster, Work};
-use crate::jobs::{Finished, JobManager, RunState, SKIPPED};
-use crate::sim::{RunStatus, SimulationResult};
-use crate::store;
+use super::executor::Executor;
+use super::rules::work_for;
+use super::store::{Claimed, JobStore, Work};
+use super::{Finished, RunState, SKIPPED, StoreError};
+use crate::sim::RunStatus;
 
 /// How a worker claims and holds runs.
 #[derive(Debug, Clone, Copy)]
@@ -66,11 +74,28 @@ fn count(counter: &AtomicU64) {
     counter.fetch_add(1, Ordering::Relaxed);
 }
 
-/// Why a held run was told to stop.
-const GO: u8 = 0;
-const CANCELLED: u8 = 1;
-const LOST: u8 = 2;
-const SHUTDOWN: u8 = 3;
+/// Why a held run was told to stop (the first reason raised wins).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+enum Stop {
+    /// Not told to stop.
+    Go = 0,
+    /// Its job was cancelled: its partial result is recorded.
+    Cancelled = 1,
+    /// Its lease went to another worker, which writes its result.
+    Lost = 2,
+    /// Shutdown: back to the queue (a durable store) or cancelled (in memory).
+    Shutdown = 3,
+}
+
+impl Stop {
+    fn of(code: u8) -> Self {
+        [Stop::Go, Stop::Cancelled, Stop::Lost, Stop::Shutdown]
+            .into_iter()
+            .find(|s| *s as u8 == code)
+            .unwrap_or(Stop::Go)
+    }
+}
 
 /// A run this worker holds: its stop flag (read by the simulation) and why it was raised.
 struct Held {
@@ -79,8 +104,8 @@ struct Held {
 }
 
 impl Held {
-    fn raise(&self, why: u8) {
-        let _ = self.why.compare_exchange(GO, why, Ordering::AcqRel, Ordering::Acquire);
+    fn raise(&self, why: Stop) {
+        let _ = self.why.compare_exchange(Stop::Go as u8, why as u8, Ordering::AcqRel, Ordering::Acquire);
         self.stop.store(true, Ordering::Release);
     }
 }
@@ -94,17 +119,21 @@ pub fn worker_name() -> String {
     format!("{host}:{}:{}", std::process::id(), &Uuid::new_v4().simple().to_string()[..8])
 }
 
-/// Works the queue on `manager`'s pool until `stop` resolves, then shuts down as described above.
-/// `me` names its leases ([`worker_name`]); `stats` counts what it does.
+/// Works the queue of `store` on `executor` until `stop` resolves, then shuts
+/// down as described above. `me` names its leases ([`worker_name`]); `stats`
+/// counts what it does.
 pub async fn work(
-    cluster: Cluster,
-    manager: Arc<JobManager>,
+    store: Arc<dyn JobStore>,
+    executor: Arc<Executor>,
     me: &str,
     config: WorkerConfig,
     stats: Arc<WorkerStats>,
     stop: impl Future<Output = ()>,
 ) {
+    let cluster = &store;
+    let manager = &executor;
     let threads = manager.workers();
+    let mut changes = store.changes();
     let capacity = threads + config.chunk.max(1);
     let lease = config.lease_s;
     tracing::info!(worker = %me, threads, capacity, lease_s = lease, "working the shared queue");
@@ -122,14 +151,18 @@ pub async fn work(
         let mut starved = false;
         if hungry {
             let wanted = capacity - held.len();
-            match cluster.claim(me, wanted, lease).await {
+            match cluster
+                .claim(me, wanted, lease)
+                .await
+                .map(|rows| rows.into_iter().map(work_for).collect::<Vec<_>>())
+            {
                 Ok(claimed) => {
                     failures = 0;
                     starved = claimed.len() < wanted;
                     stats.claimed.fetch_add(claimed.len() as u64, Ordering::Relaxed);
                     for c in claimed {
                         let key = (c.job, c.index);
-                        if let Some(h) = start(&cluster, &manager, me, c, &stats, done_tx.clone()).await {
+                        if let Some(h) = start(cluster, manager, me, c, &stats, done_tx.clone()).await {
                             held.insert(key, h);
                         }
                     }
@@ -161,8 +194,18 @@ pub async fn work(
                 held.remove(&key);
                 stats.held.store(held.len() as u64, Ordering::Relaxed);
             }
-            _ = renew.tick() => renew_leases(&cluster, me, lease, &held).await,
+            _ = renew.tick() => renew_leases(cluster, me, lease, &held).await,
             () = tokio::time::sleep(wait), if hungry && starved => {}
+            change = changes.recv() => {
+                // A new job to claim from, or a cancellation of one held: look now.
+                let held_job = match change {
+                    Ok(job) => held.keys().any(|(j, _)| *j == job),
+                    Err(_) => !held.is_empty(),
+                };
+                if held_job {
+                    renew_leases(cluster, me, lease, &held).await;
+                }
+            }
             () = &mut stop, if deadline.is_none() => {
                 tracing::info!(worker = %me, held = held.len(), "stopping: no more claims");
                 deadline = Some(Instant::now() + Duration::from_secs_f64(config.grace_period_s.max(0.0)));
@@ -170,30 +213,19 @@ pub async fn work(
             () = grace_over => {
                 tracing::warn!(worker = %me, held = held.len(), "grace period over: releasing the runs held");
                 interrupted = true;
-                held.values().for_each(|h| h.raise(SHUTDOWN));
+                let why = if cluster.is_ephemeral() { Stop::Cancelled } else { Stop::Shutdown };
+                held.values().for_each(|h| h.raise(why));
             }
         }
     }
     tracing::info!(worker = %me, "stopped");
 }
 
-/// What `torquelab worker` works with: a connection pool (named after the
-/// worker), a pool of `threads` simulation threads, and the worker's name.
-pub async fn connect(
-    url: &str,
-    threads: usize,
-) -> Result<(Cluster, Arc<JobManager>, String), store::StoreError> {
-    let me = worker_name();
-    let cluster = Cluster::connect(url, threads as u32 + 2, &format!("torquelab worker {me}")).await?;
-    let manager = Arc::new(JobManager::new(threads, 0, 0, crate::spec::Limits::default()));
-    Ok((cluster, manager, me))
-}
-
 /// Starts a claimed run on the pool (or records it at once when there is
 /// nothing to simulate). Returns its flags while it runs.
 async fn start(
-    cluster: &Cluster,
-    manager: &JobManager,
+    cluster: &Arc<dyn JobStore>,
+    manager: &Executor,
     me: &str,
     claimed: Claimed,
     stats: &Arc<WorkerStats>,
@@ -204,7 +236,7 @@ async fn start(
         Work::Run(spec) => spec,
         Work::Skip => {
             record(
-                cluster,
+                &**cluster,
                 me,
                 job,
                 index,
@@ -215,35 +247,35 @@ async fn start(
             return None;
         }
         Work::Broken(why) => {
-            record(cluster, me, job, index, Finished::without_result(RunState::Failed, why), stats).await;
+            record(&**cluster, me, job, index, Finished::without_result(RunState::Failed, why), stats).await;
             return None;
         }
     };
-    let held = Held { stop: Arc::new(AtomicBool::new(false)), why: Arc::new(AtomicU8::new(GO)) };
+    let held = Held { stop: Arc::new(AtomicBool::new(false)), why: Arc::new(AtomicU8::new(Stop::Go as u8)) };
     let (why, cluster, me, stats, runtime) = (
         Arc::clone(&held.why),
-        cluster.clone(),
+        Arc::clone(cluster),
         me.to_string(),
         Arc::clone(stats),
         tokio::runtime::Handle::current(),
     );
-    manager.run_claimed(*spec, claimed.limits, Arc::clone(&held.stop), move |outcome| {
-        let reason = why.load(Ordering::Acquire);
+    manager.run_job(*spec, claimed.limits, Arc::clone(&held.stop), move |outcome| {
+        let reason = Stop::of(why.load(Ordering::Acquire));
         let stopped = matches!(&outcome, Ok(r) if r.status == RunStatus::Cancelled);
         // Encode here, on the simulation thread; write from the runtime, so
         // that this thread goes on to its next run without waiting for the database.
         let next = match (stopped, reason) {
             // Another worker holds it now; it writes the result.
-            (true, LOST) => {
+            (true, Stop::Lost) => {
                 count(&stats.lost);
                 Next::Leave
             }
-            (true, SHUTDOWN) => Next::Release,
-            (true, CANCELLED) => {
+            (true, Stop::Shutdown) => Next::Release,
+            (true, Stop::Cancelled) => {
                 count(&stats.cancelled);
-                Next::Record(finished_of(outcome))
+                Next::Record(Finished::of(outcome))
             }
-            _ => Next::Record(finished_of(outcome)),
+            _ => Next::Record(Finished::of(outcome)),
         };
         runtime.spawn(async move {
             match next {
@@ -252,7 +284,7 @@ async fn start(
                     log(cluster.release(&me, job, index).await, job, index);
                     count(&stats.released);
                 }
-                Next::Record(finished) => record(&cluster, &me, job, index, finished, &stats).await,
+                Next::Record(finished) => record(&*cluster, &me, job, index, finished, &stats).await,
             }
             let _ = done.send((job, index));
         });
@@ -270,18 +302,10 @@ enum Next {
     Record(Finished),
 }
 
-/// How a run ended, as the database records it.
-fn finished_of(outcome: Result<SimulationResult, String>) -> Finished {
-    match outcome {
-        Ok(r) => Finished::new(r.status, r.message.clone(), &r.metrics, Some(&r)),
-        Err(m) => Finished::without_result(RunState::Failed, m),
-    }
-}
-
 /// Writes a finished run, retrying for a while when the database is unreachable
 /// (if it stays so, the lease runs out and another worker runs it again).
 async fn record(
-    cluster: &Cluster,
+    cluster: &dyn JobStore,
     me: &str,
     job: Uuid,
     index: usize,
@@ -314,7 +338,7 @@ const WRITE_ATTEMPTS: u32 = 8;
 
 /// Renews the leases held, and stops the runs whose job was cancelled or
 /// whose lease was lost.
-async fn renew_leases(cluster: &Cluster, me: &str, lease_s: f64, held: &HashMap<Key, Held>) {
+async fn renew_leases(cluster: &Arc<dyn JobStore>, me: &str, lease_s: f64, held: &HashMap<Key, Held>) {
     if held.is_empty() {
         return;
     }
@@ -323,9 +347,9 @@ async fn renew_leases(cluster: &Cluster, me: &str, lease_s: f64, held: &HashMap<
             let still: HashMap<Key, bool> = still.into_iter().map(|(j, i, c)| ((j, i), c)).collect();
             for (key, h) in held {
                 match still.get(key) {
-                    Some(true) => h.raise(CANCELLED),
+                    Some(true) => h.raise(Stop::Cancelled),
                     Some(false) => {}
-                    None => h.raise(LOST),
+                    None => h.raise(Stop::Lost),
                 }
             }
         }
@@ -333,7 +357,7 @@ async fn renew_leases(cluster: &Cluster, me: &str, lease_s: f64, held: &HashMap<
     }
 }
 
-fn log(outcome: Result<(), store::StoreError>, job: Uuid, index: usize) {
+fn log(outcome: Result<(), StoreError>, job: Uuid, index: usize) {
     if let Err(e) = outcome {
         tracing::error!("job {job} run {index}: {e}");
     }

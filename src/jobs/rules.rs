@@ -1,0 +1,255 @@
+//! The job rules, written once over any [`JobStore`]: idempotent submission,
+//! lookups with time to live and tombstones, cancellation, summaries kept once
+//! a job has ended, progress streams, what a claimed run asks of its worker,
+//! and the periodic purge. The handlers see only [`Jobs`].
+
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::Duration;
+
+use futures_util::Stream;
+use uuid::Uuid;
+
+use super::store::{Claimed, ClaimedRow, Inserted, JobStore, NewJob, Work};
+use super::{JobInfo, Lookup, Progress, Refused, RunRow, RunState, StoreError, Submission, Summary};
+use crate::sim::SimulationResult;
+use crate::spec::Limits;
+use crate::sweep::PlannedRun;
+
+/// How long an event stream waits for an announced change before it reads
+/// the job anyway (in case an announcement was lost).
+const PROGRESS_FALLBACK: Duration = Duration::from_secs(1);
+
+/// Claims of one run whose worker stopped before finishing it (its lease ran
+/// out) after which it is recorded as failed rather than claimed again, so
+/// that a run that kills its workers cannot take the service down one worker at a time.
+pub const MAX_ATTEMPTS: u32 = 5;
+
+/// A job's full result, or the state of a run that has none; None: no such run.
+pub type RunResult = Option<Result<Arc<SimulationResult>, RunState>>;
+
+/// The jobs of a service, on one store.
+#[derive(Clone)]
+pub struct Jobs {
+    store: Arc<dyn JobStore>,
+    /// The limits stored with each job (its workers apply them).
+    limits: Limits,
+    /// Time to live of finished jobs, seconds.
+    ttl_s: Option<f64>,
+    /// Most runs queued over all jobs.
+    max_queued: usize,
+}
+
+impl Jobs {
+    /// The rules over `store`, for jobs accepted under `limits`.
+    pub fn new(store: Arc<dyn JobStore>, limits: Limits, ttl_s: Option<f64>, max_queued: usize) -> Self {
+        Self { store, limits, ttl_s, max_queued }
+    }
+
+    /// The store.
+    pub fn store(&self) -> &Arc<dyn JobStore> {
+        &self.store
+    }
+
+    /// Queues a validated job, all runs or none. With an Idempotency-Key seen
+    /// before: the job it created (and false) when the request is the same,
+    /// refused otherwise.
+    pub async fn submit(
+        &self,
+        submission: Submission,
+        runs: Vec<PlannedRun>,
+    ) -> Result<(JobInfo, bool), Refused> {
+        let refused = |e: StoreError| {
+            if e.unreachable { Refused::Unreachable(e.to_string()) } else { Refused::Store(e.to_string()) }
+        };
+        let idempotency = submission.idempotency.as_ref().map(|(k, h)| (k.as_str(), h.as_str()));
+        // Twice at most: a key taken between the lookup and the insert is looked up again.
+        for _ in 0..2 {
+            if let Some((key, hash)) = idempotency
+                && let Some(earlier) = self.earlier(key, hash).await.map_err(refused)?
+            {
+                return earlier;
+            }
+            let job = NewJob {
+                id: Uuid::new_v4(),
+                kind: &submission.kind,
+                request: serde_json::to_string(&submission.request).expect("requests serialise"),
+                runs: &runs,
+                limits: self.limits,
+                ttl_s: self.ttl_s,
+                idempotency,
+                max_queued: self.max_queued,
+            };
+            match self.store.insert(job).await.map_err(refused)? {
+                Inserted::Created(info) => return Ok((info, true)),
+                Inserted::QueueFull => return Err(Refused::QueueFull),
+                Inserted::KeyTaken => continue,
+            }
+        }
+        Err(Refused::Store("the Idempotency-Key's job vanished while it was submitted again".into()))
+    }
+
+    /// The job an earlier submission with `key` created, if it is still there.
+    async fn earlier(
+        &self,
+        key: &str,
+        hash: &str,
+    ) -> Result<Option<Result<(JobInfo, bool), Refused>>, StoreError> {
+        let Some((id, stored_hash)) = self.store.by_key(key).await? else { return Ok(None) };
+        if stored_hash.as_deref() != Some(hash) {
+            return Ok(Some(Err(Refused::KeyReused(id))));
+        }
+        Ok(match self.lookup(id).await? {
+            Lookup::Found(info) => Some(Ok((info, false))),
+            // An expired job's key is free again.
+            Lookup::Expired | Lookup::Missing => None,
+        })
+    }
+
+    /// The job with this id, or whether it expired.
+    pub async fn lookup(&self, id: Uuid) -> Result<Lookup<JobInfo>, StoreError> {
+        Ok(match self.store.job(id).await? {
+            Some(record) if record.expired => Lookup::Expired,
+            Some(record) => Lookup::Found(record.info),
+            None if self.store.tombstone(id).await? => Lookup::Expired,
+            None => Lookup::Missing,
+        })
+    }
+
+    /// Jobs newest first, `offset..offset + limit`, and the total count.
+    pub async fn list(&self, offset: usize, limit: usize) -> Result<(Vec<JobInfo>, usize), StoreError> {
+        self.store.list(offset, limit).await
+    }
+
+    /// A job's run table, `offset..offset + limit`, and its summary: computed
+    /// from the finished runs while it runs, computed once and kept when it has ended.
+    pub async fn table(
+        &self,
+        job: &JobInfo,
+        offset: usize,
+        limit: usize,
+    ) -> Result<(Vec<RunRow>, Summary), StoreError> {
+        let rows = self.store.rows(job.id, offset, limit).await?;
+        let ended = job.progress.done == job.progress.total;
+        if ended && let Some(summary) = self.store.kept_summary(job.id).await? {
+            return Ok((rows, summary));
+        }
+        let finished = self.store.finished_metrics(job.id).await?;
+        let summary = tokio::task::spawn_blocking(move || Summary::of(&finished))
+            .await
+            .map_err(|e| StoreError::new(format!("summarising: {e}")))?;
+        if ended {
+            self.store.keep_summary(job.id, &summary).await?;
+        }
+        Ok((rows, summary))
+    }
+
+    /// Cancels a job: queued runs are skipped at once, running ones stop within
+    /// moments. The job as it is then, or None when it had already ended.
+    pub async fn cancel(&self, id: Uuid) -> Result<Option<JobInfo>, StoreError> {
+        if !self.store.cancel(id).await? {
+            return Ok(None);
+        }
+        Ok(match self.lookup(id).await? {
+            Lookup::Found(info) => Some(info),
+            Lookup::Expired | Lookup::Missing => None,
+        })
+    }
+
+    /// Cancels every unfinished job (shutdown of a store that does not outlive the process).
+    pub async fn cancel_all(&self) -> Result<(), StoreError> {
+        let (jobs, _) = self.store.list(0, usize::MAX).await?;
+        for job in jobs.iter().filter(|j| j.progress.done < j.progress.total) {
+            self.store.cancel(job.id).await?;
+        }
+        Ok(())
+    }
+
+    /// The full result of run `index` of a job.
+    pub async fn result(&self, id: Uuid, index: usize) -> Result<RunResult, StoreError> {
+        Ok(self.store.result(id, index).await?.map(|r| r.map(Arc::new)))
+    }
+
+    /// The job's progress now, then each change, ending with the first final
+    /// state (or when the job disappears): read when the store announces a
+    /// change of the job, and at least every second.
+    pub fn progress(&self, id: Uuid) -> Pin<Box<dyn Stream<Item = Progress> + Send>> {
+        let state = (self.clone(), self.store.changes(), None::<Progress>, false);
+        Box::pin(futures_util::stream::unfold(state, move |(jobs, mut changes, last, ended)| async move {
+            if ended {
+                return None;
+            }
+            loop {
+                if last.is_some() {
+                    let _ = tokio::time::timeout(PROGRESS_FALLBACK, changed(&mut changes, id)).await;
+                }
+                let now = match jobs.lookup(id).await {
+                    Ok(Lookup::Found(info)) => info.progress,
+                    Ok(_) => return None,
+                    Err(e) => {
+                        tracing::warn!("job {id}: reading its progress: {e}");
+                        tokio::time::sleep(PROGRESS_FALLBACK).await;
+                        continue;
+                    }
+                };
+                if last != Some(now) {
+                    let ended = now.state.is_final();
+                    return Some((now, (jobs, changes, Some(now), ended)));
+                }
+            }
+        }))
+    }
+
+    /// Removes the jobs whose time to live has ended. Reads never do this
+    /// (they answer an expired job as expired already).
+    pub async fn purge_expired(&self) -> Result<(), StoreError> {
+        self.store.purge().await
+    }
+
+    /// Purges expired jobs every `every`, for as long as the runtime runs.
+    pub fn purge_periodically(&self, every: Duration) {
+        let jobs = self.clone();
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(every);
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            loop {
+                tick.tick().await;
+                if let Err(e) = jobs.purge_expired().await {
+                    tracing::warn!("purging expired jobs: {e}");
+                }
+            }
+        });
+    }
+}
+
+/// What a claimed run asks of its worker: skipped when its job was
+/// cancelled, failed after [`MAX_ATTEMPTS`] claims that all died, else run.
+pub fn work_for(row: ClaimedRow) -> Claimed {
+    let work = if row.cancelled {
+        Work::Skip
+    } else if row.attempts > MAX_ATTEMPTS {
+        Work::Broken(format!(
+            "its worker stopped during each of its {MAX_ATTEMPTS} attempts (a crash, a kill or a lost \
+             connection), so it is not tried again"
+        ))
+    } else {
+        match serde_json::from_str(&row.spec) {
+            Ok(spec) => Work::Run(Box::new(spec)),
+            Err(e) => Work::Broken(format!("its stored spec does not parse: {e}")),
+        }
+    };
+    Claimed { job: row.job, index: row.index, work, limits: row.limits }
+}
+
+/// Resolves when job `id` is announced as changed (or announcements were missed).
+async fn changed(changes: &mut tokio::sync::broadcast::Receiver<Uuid>, id: Uuid) {
+    use tokio::sync::broadcast::error::RecvError;
+    loop {
+        match changes.recv().await {
+            Ok(job) if job == id => return,
+            Ok(_) => {}
+            Err(RecvError::Lagged(_)) => return,
+            Err(RecvError::Closed) => std::future::pending().await,
+        }
+    }
+}

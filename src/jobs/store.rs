@@ -1,0 +1,167 @@
+//! The job store interface: what the rules ([`super::Jobs`]) and the worker
+//! ([`super::worker`]) need of a database, and nothing they decide. Two
+//! implementations: [`crate::store::SqliteStore`] (a node's own database, or
+//! one in memory) and [`crate::cluster::Cluster`] (PostgreSQL, shared by nodes).
+//!
+//! Invariants every implementation keeps (checked by
+//! `tests/integration/conformance.rs` on both):
+//! - a job and all its runs are inserted in one transaction, or not at all;
+//!   an Idempotency-Key names at most one job;
+//! - a run's outcome is written only while the run is unfinished, in the same
+//!   transaction that counts it done (and, for the last run, sets the job's
+//!   finish and expiry times): each run is counted once;
+//! - a job reads as expired from the moment its expiry time passes, whether or
+//!   not [`JobStore::purge`] has removed it; removed jobs leave a tombstone;
+//! - every change of a job (inserted, a run claimed or finished, cancelled) is
+//!   announced on [`JobStore::changes`] once it has committed.
+
+use futures_util::future::BoxFuture;
+use tokio::sync::broadcast;
+use uuid::Uuid;
+
+use super::{Finished, JobInfo, RunRow, RunState, StoreError, Summary};
+use crate::sim::{Metrics, RunStatus, SimulationResult};
+use crate::spec::{Limits, SimulationSpec};
+use crate::sweep::PlannedRun;
+
+/// A job to insert, with every run's spec as accepted.
+#[derive(Debug, Clone)]
+pub struct NewJob<'a> {
+    /// Its identifier.
+    pub id: Uuid,
+    /// batch, sweep or monte_carlo.
+    pub kind: &'a str,
+    /// The request as JSON (kept for reference; runs are never planned from it again).
+    pub request: String,
+    /// The runs.
+    pub runs: &'a [PlannedRun],
+    /// The limits the runs were accepted under, which their workers apply.
+    pub limits: Limits,
+    /// Time to live once finished, seconds.
+    pub ttl_s: Option<f64>,
+    /// The Idempotency-Key and the hash of its request.
+    pub idempotency: Option<(&'a str, &'a str)>,
+    /// Most runs queued over all jobs, this one included.
+    pub max_queued: usize,
+}
+
+/// What an insert did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Inserted {
+    /// The job is stored, queued.
+    Created(JobInfo),
+    /// Another job holds the Idempotency-Key (inserted meanwhile).
+    KeyTaken,
+    /// The queue cannot take this many runs now.
+    QueueFull,
+}
+
+/// A job as stored, and whether its time to live has passed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobRecord {
+    /// What lists and views show.
+    pub info: JobInfo,
+    /// True once its expiry time has passed (it reads as gone).
+    pub expired: bool,
+}
+
+/// A run claimed by a worker, as the store has it.
+#[derive(Debug, Clone)]
+pub struct ClaimedRow {
+    /// Its job.
+    pub job: Uuid,
+    /// Its index in the job.
+    pub index: usize,
+    /// Its spec as accepted, JSON.
+    pub spec: String,
+    /// Whether its job was cancelled.
+    pub cancelled: bool,
+    /// Claims of it so far, this one included (releases not counted).
+    pub attempts: u32,
+    /// The limits it was accepted under.
+    pub limits: Limits,
+}
+
+/// A run claimed by a worker.
+#[derive(Debug, Clone)]
+pub struct Claimed {
+    /// Its job.
+    pub job: Uuid,
+    /// Its index in the job.
+    pub index: usize,
+    /// What to do with it.
+    pub work: Work,
+    /// The limits of the node that accepted the job.
+    pub limits: Limits,
+}
+
+/// What a claimed run asks of its worker.
+#[derive(Debug, Clone)]
+pub enum Work {
+    /// Simulate this spec.
+    Run(Box<SimulationSpec>),
+    /// Record it as skipped: its job was cancelled.
+    Skip,
+    /// Record it as failed (the message says why).
+    Broken(String),
+}
+
+/// What a store method returns: its answer, later.
+pub type Stored<'a, T> = BoxFuture<'a, Result<T, StoreError>>;
+
+/// A run a worker holds after a renewal: its job, its index, and whether the job was cancelled.
+pub type HeldRun = (Uuid, usize, bool);
+
+/// A stored finished run's index, status and metrics (what a summary reads).
+pub type FinishedMetrics = (usize, RunStatus, Metrics);
+
+/// A job database. Every method is one short transaction; none decides a rule.
+pub trait JobStore: Send + Sync + 'static {
+    /// Inserts a job and its queued runs, unless the queue would overflow or the key is taken.
+    fn insert<'a>(&'a self, job: NewJob<'a>) -> Stored<'a, Inserted>;
+    /// The job holding an Idempotency-Key, with its request hash.
+    fn by_key<'a>(&'a self, key: &'a str) -> Stored<'a, Option<(Uuid, Option<String>)>>;
+    /// A job, if stored (also when expired and not yet purged).
+    fn job(&self, id: Uuid) -> Stored<'_, Option<JobRecord>>;
+    /// True when a job with this id was removed by retention.
+    fn tombstone(&self, id: Uuid) -> Stored<'_, bool>;
+    /// Unexpired jobs newest first, `offset..offset + limit`, and their count.
+    fn list(&self, offset: usize, limit: usize) -> Stored<'_, (Vec<JobInfo>, usize)>;
+    /// A job's run table, `offset..offset + limit`.
+    fn rows(&self, id: Uuid, offset: usize, limit: usize) -> Stored<'_, Vec<RunRow>>;
+    /// Index, status and metrics of every finished run that has metrics.
+    fn finished_metrics(&self, id: Uuid) -> Stored<'_, Vec<FinishedMetrics>>;
+    /// The summary kept with an ended job, if any.
+    fn kept_summary(&self, id: Uuid) -> Stored<'_, Option<Summary>>;
+    /// Keeps an ended job's summary (the first one kept stays).
+    fn keep_summary<'a>(&'a self, id: Uuid, summary: &'a Summary) -> Stored<'a, ()>;
+    /// Marks an unfinished job cancelled and records its queued runs as skipped
+    /// ([`super::SKIPPED`]), counting them done. False when it had already ended.
+    fn cancel(&self, id: Uuid) -> Stored<'_, bool>;
+    /// A run's full result; None without such a run; its state when it has none.
+    fn result(&self, id: Uuid, index: usize) -> Stored<'_, Option<Result<SimulationResult, RunState>>>;
+    /// Removes the jobs past their time to live, leaving tombstones.
+    fn purge(&self) -> Stored<'_, ()>;
+    /// Claims up to `count` runs for `worker`, oldest job first, leased for
+    /// `lease_s`: queued runs, and running runs whose lease ran out.
+    fn claim<'a>(&'a self, worker: &'a str, count: usize, lease_s: f64) -> Stored<'a, Vec<ClaimedRow>>;
+    /// Extends `worker`'s leases; the runs it still holds, each with whether its job was cancelled.
+    fn renew<'a>(&'a self, worker: &'a str, lease_s: f64) -> Stored<'a, Vec<HeldRun>>;
+    /// Puts a run `worker` holds back in the queue (not counted as an attempt).
+    fn release<'a>(&'a self, worker: &'a str, job: Uuid, index: usize) -> Stored<'a, ()>;
+    /// Records how a run ended and counts it done, unless it is finished
+    /// already (then nothing is written and the answer is false).
+    fn finish<'a>(&'a self, worker: &'a str, job: Uuid, index: usize, finished: Finished)
+    -> Stored<'a, bool>;
+    /// Announcements of changed jobs.
+    fn changes(&self) -> broadcast::Receiver<Uuid>;
+    /// Runs queued and running, over every job.
+    fn queue_counts(&self) -> Stored<'_, (i64, i64)>;
+    /// True when the database answers.
+    fn ping(&self) -> BoxFuture<'_, bool>;
+    /// True for a store shared by several nodes (its runs may run elsewhere).
+    fn is_shared(&self) -> bool;
+    /// True for a store that does not outlive the process (in memory): its
+    /// running runs are cancelled at shutdown rather than kept for a next start.
+    fn is_ephemeral(&self) -> bool;
+}

@@ -1,0 +1,261 @@
+//! The words every part of the job layer shares: states, progress, a run's
+//! row, how a finished run is recorded, why a submission is refused, what a
+//! lookup finds, and the error of any job store.
+
+use std::time::SystemTime;
+
+use serde::{Deserialize, Serialize};
+use uuid::Uuid;
+
+use crate::sim::{Metrics, RunStatus, SimulationResult};
+use crate::sweep::{JobRequest, ParameterValue};
+
+/// Where a job is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum JobState {
+    /// Accepted, no run started.
+    Queued,
+    /// Some runs started.
+    Running,
+    /// Every run finished (completed or diverged).
+    Completed,
+    /// A run failed unexpectedly.
+    Failed,
+    /// Cancelled by the client.
+    Cancelled,
+}
+
+impl JobState {
+    /// The state of a job of `total` runs, `done` of them finished, some
+    /// failed or not, some started or not, cancelled or not.
+    pub fn of(done: usize, total: usize, failed: bool, started: bool, cancelled: bool) -> Self {
+        if cancelled {
+            JobState::Cancelled
+        } else if done == total {
+            if failed { JobState::Failed } else { JobState::Completed }
+        } else if started {
+            JobState::Running
+        } else {
+            JobState::Queued
+        }
+    }
+
+    /// True for completed, failed and cancelled.
+    pub fn is_final(self) -> bool {
+        matches!(self, JobState::Completed | JobState::Failed | JobState::Cancelled)
+    }
+}
+
+/// Runs done out of the total, and the state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Progress {
+    /// Runs finished (in any way).
+    pub done: usize,
+    /// Runs in the job.
+    pub total: usize,
+    /// The job's state.
+    pub state: JobState,
+}
+
+/// Where one run of a job is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RunState {
+    /// Waiting for a worker.
+    Queued,
+    /// On a worker.
+    Running,
+    /// Reached t_end.
+    Completed,
+    /// Stopped by divergence (a result, with metrics up to that time).
+    Diverged,
+    /// Stopped or skipped by cancellation.
+    Cancelled,
+    /// Failed unexpectedly (an internal error; the message says what).
+    Failed,
+}
+
+impl RunState {
+    /// The state's name as it appears in JSON.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RunState::Queued => "queued",
+            RunState::Running => "running",
+            RunState::Completed => "completed",
+            RunState::Diverged => "diverged",
+            RunState::Cancelled => "cancelled",
+            RunState::Failed => "failed",
+        }
+    }
+
+    /// The state named `name` ([`RunState::as_str`]), if any.
+    pub fn parse(name: &str) -> Option<Self> {
+        [
+            RunState::Queued,
+            RunState::Running,
+            RunState::Completed,
+            RunState::Diverged,
+            RunState::Cancelled,
+            RunState::Failed,
+        ]
+        .into_iter()
+        .find(|state| state.as_str() == name)
+    }
+
+    /// The status of a result recorded in this state (diverged, cancelled,
+    /// or else completed).
+    pub fn result_status(self) -> RunStatus {
+        match self {
+            RunState::Diverged => RunStatus::Diverged,
+            RunState::Cancelled => RunStatus::Cancelled,
+            _ => RunStatus::Completed,
+        }
+    }
+}
+
+impl From<RunStatus> for RunState {
+    fn from(status: RunStatus) -> Self {
+        match status {
+            RunStatus::Completed => RunState::Completed,
+            RunStatus::Diverged => RunState::Diverged,
+            RunStatus::Cancelled => RunState::Cancelled,
+        }
+    }
+}
+
+/// How a finished run is recorded, in the SQLite store or the shared queue.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    /// completed, diverged, cancelled or failed.
+    pub state: RunState,
+    /// The result's message, or why it failed.
+    pub message: String,
+    /// Metrics as JSON, when it has a result.
+    pub metrics: Option<String>,
+    /// The encoded result ([`crate::store::encode_result`]).
+    pub result: Option<Vec<u8>>,
+}
+
+impl Finished {
+    /// A run that ended with a result: its metrics as JSON and, when given, the result encoded.
+    pub fn new(
+        status: RunStatus,
+        message: String,
+        metrics: &Metrics,
+        result: Option<&SimulationResult>,
+    ) -> Self {
+        Finished {
+            state: status.into(),
+            message,
+            metrics: Some(serde_json::to_string(metrics).expect("metrics serialise")),
+            result: result.map(crate::store::encode_result),
+        }
+    }
+
+    /// A run that ended without a result (skipped, or failed).
+    pub fn without_result(state: RunState, message: String) -> Self {
+        Finished { state, message, metrics: None, result: None }
+    }
+}
+
+/// The message of a run skipped by cancellation.
+pub const SKIPPED: &str = "cancelled before it started";
+
+/// One row of a job's run table.
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct RunRow {
+    /// Position in the job.
+    pub index: usize,
+    /// The parameter values used.
+    pub parameters: Vec<ParameterValue>,
+    /// Where the run is.
+    pub state: RunState,
+    /// The result's message, or why it failed.
+    pub message: Option<String>,
+    /// Metrics, once finished.
+    pub metrics: Option<Metrics>,
+}
+
+/// What a job list shows of a job, from either backend.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobInfo {
+    /// Identifier.
+    pub id: Uuid,
+    /// batch, sweep or monte_carlo.
+    pub kind: String,
+    /// Submission time, seconds since the Unix epoch.
+    pub created_at: f64,
+    /// State and runs done.
+    pub progress: Progress,
+}
+
+/// Seconds since the Unix epoch.
+pub fn unix_now() -> f64 {
+    SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// Why a submission was refused.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Refused {
+    /// The queue cannot take the runs now.
+    QueueFull,
+    /// The Idempotency-Key was used before with a different request (the job it names).
+    KeyReused(Uuid),
+    /// The store could not record the job.
+    Store(String),
+    /// The store could not be reached (retry later).
+    Unreachable(String),
+}
+
+/// What a submission carries besides its runs.
+#[derive(Debug, Clone, Default)]
+pub struct Submission {
+    /// batch, sweep or monte_carlo.
+    pub kind: String,
+    /// The request the runs were expanded from (stored, to plan them again after a restart).
+    pub request: Option<JobRequest>,
+    /// The client's Idempotency-Key and a hash of its request.
+    pub idempotency: Option<(String, String)>,
+}
+
+/// What looking a job up found.
+pub enum Lookup<T> {
+    /// The job.
+    Found(T),
+    /// It existed and was removed when its time to live ended.
+    Expired,
+    /// No such job.
+    Missing,
+}
+
+impl Finished {
+    /// How a job run ended on a worker (its result, or why it failed), as any store records it.
+    pub fn of(outcome: Result<SimulationResult, String>) -> Self {
+        match outcome {
+            Ok(r) => Finished::new(r.status, r.message.clone(), &r.metrics, Some(&r)),
+            Err(m) => Finished::without_result(RunState::Failed, m),
+        }
+    }
+}
+
+/// A store error, with what was being done.
+#[derive(Debug, thiserror::Error)]
+#[error("job store: {message}")]
+pub struct StoreError {
+    message: String,
+    /// The database could not be reached (worth retrying later), rather than refusing the operation.
+    pub unreachable: bool,
+}
+
+impl StoreError {
+    /// An error with this message.
+    pub fn new(message: impl Into<String>) -> Self {
+        Self { message: message.into(), unreachable: false }
+    }
+
+    /// The database did not answer.
+    pub fn unreachable(message: impl Into<String>) -> Self {
+        Self { message: message.into(), unreachable: true }
+    }
+}
