@@ -9,6 +9,7 @@
 pub use torquelab_core::{control, disturbance, library, model, presets, sim, spec, sweep, trajectory};
 
 pub mod cluster;
+pub mod codec;
 pub mod http;
 pub mod jobs;
 pub mod output;

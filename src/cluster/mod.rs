@@ -34,7 +34,6 @@ pub use crate::jobs::{Finished, MAX_ATTEMPTS};
 use crate::jobs::{JobInfo, JobState, Progress, RunRow, RunState, SKIPPED, StoreError, Summary};
 use crate::sim::{Metrics, SimulationResult};
 use crate::spec::Limits;
-use crate::store;
 use crate::sweep::PlannedRun;
 
 /// A query of the columns [`job_info`] reads, then `$rest`.
@@ -325,7 +324,7 @@ impl Cluster {
         let Some(row) = row else { return Ok(None) };
         let state = parse_state(row.get(0))?;
         Ok(Some(match row.get::<Option<Vec<u8>>, _>(1) {
-            Some(blob) => Ok(store::decode_result(&blob)?),
+            Some(blob) => Ok(crate::codec::decode_result(&blob).map_err(StoreError::new)?),
             None => Err(state),
         }))
     }

@@ -249,3 +249,43 @@ pub async fn internal_errors(request: axum::extract::Request, next: axum::middle
     };
     problem_response(status, &details)
 }
+
+/// The answer of a /v1 endpoint without the bearer token it requires (documented once, here).
+#[derive(utoipa::IntoResponses)]
+#[allow(dead_code)] // Documentation: the answers are built by `ApiError`.
+pub enum AuthErrors {
+    /// Missing or wrong bearer token
+    #[response(status = 401, content_type = "application/problem+json")]
+    Unauthorized(ProblemDetails),
+}
+
+/// The answers to a request body that is not JSON, or too large (documented once, here).
+#[derive(utoipa::IntoResponses)]
+#[allow(dead_code)] // Documentation: the answers are built by `JsonBody`'s rejections.
+pub enum BodyErrors {
+    /// The body is not JSON
+    #[response(status = 400, content_type = "application/problem+json")]
+    Malformed(ProblemDetails),
+    /// Body over the size limit
+    #[response(status = 413, content_type = "application/problem+json")]
+    TooLarge(ProblemDetails),
+    /// Body is not application/json
+    #[response(status = 415, content_type = "application/problem+json")]
+    UnsupportedMediaType(ProblemDetails),
+}
+
+/// The answers of an endpoint of one job that is not there, or whose database does not
+/// answer (documented once, here).
+#[derive(utoipa::IntoResponses)]
+#[allow(dead_code)] // Documentation: the answers are built by `ApiError`.
+pub enum JobErrors {
+    /// No such job (or, for a run, no such run of it)
+    #[response(status = 404, content_type = "application/problem+json")]
+    NotFound(ProblemDetails),
+    /// The job was removed when its time to live ended
+    #[response(status = 410, content_type = "application/problem+json")]
+    Gone(ProblemDetails),
+    /// The shared job database does not answer (see Retry-After)
+    #[response(status = 503, content_type = "application/problem+json")]
+    Unavailable(ProblemDetails),
+}

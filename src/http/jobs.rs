@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 
 use super::AppState;
-use super::error::{ApiError, ProblemDetails};
+use super::error::{ApiError, AuthErrors, BodyErrors, JobErrors, ProblemDetails};
 use super::extract::{JsonBody, Representation};
 use super::simulations::encode;
 use crate::jobs::{JobInfo, JobState, Lookup, Progress, RunRow, Submission, Summary};
@@ -141,10 +141,8 @@ fn idempotency(headers: &HeaderMap, request: &JobRequest) -> Result<Option<(Stri
             headers(("Location" = String, description = "The job's URL"))),
         (status = 200, description = "A retry with the same Idempotency-Key and request: the job it created", body = JobBrief,
             headers(("Location" = String, description = "The job's URL"))),
-        (status = 400, description = "The body is not JSON", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 413, description = "Body over the size limit", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 415, description = "Body is not application/json", body = ProblemDetails, content_type = "application/problem+json"),
+        BodyErrors,
+        AuthErrors,
         (status = 422, description = "Invalid request: a pointer that addresses no number, a bad value, too many runs, an invalid spec, or an Idempotency-Key used before with another request", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 503, description = "The queue cannot take these runs now (see Retry-After), shutting down, or the shared job database does not answer", body = ProblemDetails, content_type = "application/problem+json"),
     ),
@@ -189,7 +187,7 @@ pub async fn create(
     params(Page),
     responses(
         (status = 200, body = JobList),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        AuthErrors,
         (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
@@ -211,10 +209,8 @@ pub async fn list(
     params(("id" = Uuid, Path, description = "Job id"), Page),
     responses(
         (status = 200, body = JobView),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
+        AuthErrors,
+        JobErrors,
     ),
     security((), ("bearer" = []))
 )]
@@ -238,11 +234,9 @@ pub async fn get(
     params(("id" = Uuid, Path, description = "Job id")),
     responses(
         (status = 202, description = "Cancellation under way", body = JobBrief),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
+        AuthErrors,
+        JobErrors,
         (status = 409, description = "The job had already ended", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
@@ -266,12 +260,10 @@ pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Re
     responses(
         (status = 200, body = SimulationResult, content_type = "application/json"),
         (status = 200, description = "The series as CSV", body = String, content_type = "text/csv"),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 404, description = "No such job or run", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
+        AuthErrors,
+        JobErrors,
         (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 409, description = "The run has no result (queued, running, cancelled or failed)", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
@@ -302,10 +294,8 @@ pub async fn run_result(
     params(("id" = Uuid, Path, description = "Job id")),
     responses(
         (status = 200, description = "text/event-stream of Progress objects", body = Progress, content_type = "text/event-stream"),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 404, description = "No such job", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 410, description = "The job was removed when its time to live ended", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
+        AuthErrors,
+        JobErrors,
     ),
     security((), ("bearer" = []))
 )]

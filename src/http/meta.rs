@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use std::time::Duration;
 
 use super::AppState;
-use super::error::{ApiError, ProblemDetails};
+use super::error::{ApiError, AuthErrors, BodyErrors, ProblemDetails};
 use crate::jobs::store::JobStore;
 use crate::library::{self, LibraryModel};
 use crate::presets;
@@ -38,7 +38,7 @@ pub struct PresetView {
 /// The ready-made specs (the paper's cases).
 #[utoipa::path(get, path = "/v1/presets", tag = "presets",
     responses((status = 200, body = Vec<PresetBrief>),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json")),
+        AuthErrors),
     security((), ("bearer" = [])))]
 pub async fn list_presets() -> Json<Vec<PresetBrief>> {
     Json(
@@ -52,7 +52,7 @@ pub async fn list_presets() -> Json<Vec<PresetBrief>> {
 /// The model library: published arms with their sources.
 #[utoipa::path(get, path = "/v1/models", tag = "presets",
     responses((status = 200, body = Vec<LibraryModel>),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json")),
+        AuthErrors),
     security((), ("bearer" = [])))]
 pub async fn list_models() -> Json<Vec<LibraryModel>> {
     Json(library::all())
@@ -62,7 +62,7 @@ pub async fn list_models() -> Json<Vec<LibraryModel>> {
 #[utoipa::path(get, path = "/v1/models/{name}", tag = "presets",
     params(("name" = String, Path, description = "Model name, e.g. puma560")),
     responses((status = 200, body = LibraryModel),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        AuthErrors,
         (status = 404, description = "No such model", body = ProblemDetails, content_type = "application/problem+json")),
     security((), ("bearer" = [])))]
 pub async fn get_model(Path(name): Path<String>) -> Result<Json<LibraryModel>, ApiError> {
@@ -76,7 +76,7 @@ pub async fn get_model(Path(name): Path<String>) -> Result<Json<LibraryModel>, A
 #[utoipa::path(get, path = "/v1/presets/{name}", tag = "presets",
     params(("name" = String, Path, description = "Preset name, e.g. paper-case-3")),
     responses((status = 200, body = PresetView),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        AuthErrors,
         (status = 404, description = "No such preset", body = ProblemDetails, content_type = "application/problem+json")),
     security((), ("bearer" = [])))]
 pub async fn get_preset(Path(name): Path<String>) -> Result<Json<PresetView>, ApiError> {
@@ -164,9 +164,8 @@ pub(super) fn openmetrics(text: String) -> Response {
 #[utoipa::path(post, path = "/v1/inspect", tag = "models",
     request_body = crate::model::InspectRequest,
     responses((status = 200, body = crate::model::Inspection),
-        (status = 400, description = "The body is not JSON", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 415, description = "Body is not application/json", body = ProblemDetails, content_type = "application/problem+json"),
+        BodyErrors,
+        AuthErrors,
         (status = 422, description = "Invalid model or state", body = ProblemDetails, content_type = "application/problem+json")),
     security((), ("bearer" = [])))]
 pub async fn inspect(

@@ -8,7 +8,7 @@ use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 
 use super::AppState;
-use super::error::{ApiError, ProblemDetails};
+use super::error::{ApiError, AuthErrors, BodyErrors, ProblemDetails};
 use super::extract::{JsonBody, Representation};
 use crate::jobs::pool::QueueFull;
 use crate::output;
@@ -29,11 +29,9 @@ use crate::spec::{IntegratorKind, Problem, SimulationSpec};
         (status = 200, description = "The finished run (also when it diverged: see `status`)", body = SimulationResult,
             content_type = "application/json"),
         (status = 200, description = "The recorded series as CSV", body = String, content_type = "text/csv"),
-        (status = 400, description = "The body is not JSON", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 401, description = "Missing or wrong bearer token", body = ProblemDetails, content_type = "application/problem+json"),
+        BodyErrors,
+        AuthErrors,
         (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 413, description = "Body over the size limit", body = ProblemDetails, content_type = "application/problem+json"),
-        (status = 415, description = "Body is not application/json", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 422, description = "Invalid spec, every problem with a JSON Pointer; also a run too long to answer synchronously", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 503, description = "Queue full (see Retry-After), shutting down, or over the synchronous time limit", body = ProblemDetails, content_type = "application/problem+json"),
     ),

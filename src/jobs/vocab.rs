@@ -133,7 +133,7 @@ pub struct Finished {
     pub message: String,
     /// Metrics as JSON, when it has a result.
     pub metrics: Option<String>,
-    /// The encoded result ([`crate::store::encode_result`]).
+    /// The encoded result ([`crate::codec::encode_result`]).
     pub result: Option<Vec<u8>>,
 }
 
@@ -149,7 +149,7 @@ impl Finished {
             state: status.into(),
             message,
             metrics: Some(serde_json::to_string(metrics).expect("metrics serialise")),
-            result: result.map(crate::store::encode_result),
+            result: result.map(crate::codec::encode_result),
         }
     }
 

@@ -570,7 +570,7 @@ impl JobStore for SqliteStore {
                 .map_err(err("reading a result"))?;
             let Some((state, blob)) = row else { return Ok(None) };
             Ok(Some(match blob {
-                Some(blob) => Ok(decode_result(&blob)?),
+                Some(blob) => Ok(decode_result(&blob).map_err(StoreError::new)?),
                 None => Err(parse_state(&state)?),
             }))
         })
