@@ -29,6 +29,34 @@ pub fn series_csv(result: &SimulationResult) -> String {
     out
 }
 
+/// A job's run table as CSV: run, each parameter's value (one column per
+/// pointer), state, message, then `METRIC_J` for every metric and joint (1-based).
+pub fn runs_csv(rows: &[crate::jobs::RunRow]) -> Result<String, csv::Error> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let pointers: Vec<String> =
+        rows.first().map(|r| r.parameters.iter().map(|p| p.pointer.clone()).collect()).unwrap_or_default();
+    let joints = rows.iter().find_map(|r| r.metrics.as_ref().map(|m| m.rms_error.len())).unwrap_or(0);
+    let mut header: Vec<String> = vec!["run".into()];
+    header.extend(pointers.iter().cloned());
+    header.extend(["state".into(), "message".into()]);
+    for name in crate::sim::Metrics::NAMES {
+        header.extend((1..=joints).map(|j| format!("{name}_{j}")));
+    }
+    w.write_record(&header)?;
+    for r in rows {
+        let mut record = vec![r.index.to_string()];
+        record.extend(r.parameters.iter().map(|p| p.value.to_string()));
+        record.extend([r.state.as_str().to_string(), r.message.clone().unwrap_or_default()]);
+        for name in crate::sim::Metrics::NAMES {
+            let values = r.metrics.as_ref().and_then(|m| m.by_name(name)).unwrap_or_default();
+            record.extend((0..joints).map(|j| values.get(j).map_or(String::new(), |v| v.to_string())));
+        }
+        w.write_record(&record)?;
+    }
+    let bytes = w.into_inner().map_err(|e| e.into_error())?;
+    Ok(String::from_utf8(bytes).expect("CSV of UTF-8 fields is UTF-8"))
+}
+
 fn columns(series: &Series) -> Vec<(String, &Vec<f64>)> {
     let mut out = Vec::new();
     for name in SeriesName::ALL {

@@ -1,6 +1,8 @@
 //! Command-line entry points: parse arguments (clap), read files, call the
 //! library, write results. Errors go to stderr with a non-zero exit code.
 
+mod gates;
+mod report;
 mod reproduce;
 mod sweep;
 
@@ -184,9 +186,14 @@ pub fn main() -> ExitCode {
         Command::Reproduce { out } => reproduce::write(&out).map(|()| ExitCode::SUCCESS),
         Command::Serve(config) => serve(config),
         Command::Worker(args) => worker(args),
-        Command::Sweep(args) => {
-            sweep::run(args).map(|passed| if passed { ExitCode::SUCCESS } else { ExitCode::FAILURE })
-        }
+        Command::Sweep(args) => Ok(match sweep::run(args) {
+            Ok(true) => ExitCode::SUCCESS,
+            Ok(false) => ExitCode::FAILURE,
+            Err(failure) => {
+                eprintln!("error: {}", failure.message());
+                ExitCode::from(failure.code())
+            }
+        }),
         Command::Healthcheck { url } => healthcheck(&url),
         Command::Inspect(args) => inspect(args),
         Command::Openapi => {

@@ -1,20 +1,32 @@
-//! `torquelab sweep`: runs a job file locally (the service's own pool code) or
-//! on a server, shows progress, prints a table, writes CSV and JUnit reports,
-//! and gates on metric conditions for CI.
+//! `torquelab sweep`: runs a job file locally (the service's own job layer) or
+//! on a server, shows progress, prints the per-run table and a summary, writes
+//! CSV, JUnit, Markdown and baseline files, and gates on the runs, on
+//! statistics over them and on regressions against a baseline, for CI.
+//!
+//! Exit codes (`docs/ci.md`): 0 every gate passed; 1 a gate failed; 2 the
+//! command line or the job file is invalid (every problem listed); 3
+//! infrastructure (the server unreachable or unavailable after retries, a run
+//! that failed for a reason other than the controller, a cancelled job).
 
-use std::fmt::Write as _;
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
-use anyhow::{Context, anyhow, bail};
-
-use torquelab::jobs::{JobState, Jobs, Lookup, RunRow, RunState, Submission};
+use torquelab::jobs::{JobState, Jobs, Lookup, RunRow, RunState, Submission, Summary};
 use torquelab::spec::{Limits, parse_json};
 use torquelab::sweep::{self, JobRequest};
 
+use super::gates::{Baseline, Gate, Regression, summary_of};
+use super::report;
+
 /// `torquelab sweep` arguments.
 #[derive(clap::Args)]
+#[command(
+    after_help = "Exit codes: 0 every gate passed; 1 a gate failed; 2 the command line or the job file is \
+    invalid; 3 infrastructure (server unreachable or unavailable, a run failed for a reason other than the \
+    controller, the job was cancelled). See docs/ci.md."
+)]
 pub struct SweepArgs {
     /// The job file: {"kind": "sweep" | "monte_carlo" | "batch", ...} as for POST /v1/jobs.
     file: PathBuf,
@@ -27,193 +39,359 @@ pub struct SweepArgs {
     /// Local worker threads (default: the number of cores).
     #[arg(long)]
     workers: Option<usize>,
+    /// Most runs of a local job (the server's default limit; raise it here).
+    #[arg(long, default_value_t = 20_000)]
+    max_runs_per_job: usize,
+    /// Most integration steps of a local run (the server's default limit; raise it here).
+    #[arg(long, default_value_t = 5_000_000)]
+    max_steps: u64,
     /// Write the per-run table as CSV here.
     #[arg(long)]
     csv: Option<PathBuf>,
-    /// Write a JUnit XML report here (one test case per run).
+    /// Write a JUnit XML report here (one test case per run, its parameters as
+    /// properties; one per statistic or regression gate).
     #[arg(long)]
     junit: Option<PathBuf>,
-    /// Fail (exit 1) when a run meets this condition: `METRIC[JOINT] OP VALUE`, e.g.
+    /// Write the summary and the gates' verdicts as Markdown here (for a CI job summary).
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Fail (exit 1) when this holds: `METRIC[JOINT] OP VALUE` on any run, e.g.
     /// 'rms_error_tail > 0.05' (any joint), 'max_abs_torque[2] >= 80' (joint 2, from 1),
-    /// 'rms_error[all] > 0.1' (every joint). Repeatable.
+    /// 'rms_error[all] > 0.1' (every joint); or a statistic over the runs,
+    /// `STAT(METRIC)[JOINT] OP VALUE` with STAT one of p50, p95, mean, max, e.g.
+    /// 'p95(rms_error_tail)[any] > 0.05'. OP is >, >=, < or <=. Repeatable.
     #[arg(long = "fail-if")]
     fail_if: Vec<String>,
+    /// A baseline to compare with: a file written by --write-baseline, or a per-run CSV written by --csv.
+    #[arg(long)]
+    baseline: Option<PathBuf>,
+    /// Fail when a measure grew past the baseline's by more than LIMIT (or LIMIT%):
+    /// 'p95(rms_error_tail) > 5%' compares statistics; 'rms_error_tail > 5%' compares
+    /// run by run (the runs must match the baseline's). Needs --baseline. Repeatable.
+    #[arg(long = "fail-if-regressed")]
+    fail_if_regressed: Vec<String>,
+    /// Write this sweep's runs and summary as a baseline for later --baseline comparisons.
+    #[arg(long)]
+    write_baseline: Option<PathBuf>,
     /// Do not fail on runs that diverged.
     #[arg(long)]
     allow_diverged: bool,
-    /// Never show a progress bar.
+    /// Show no progress at all.
     #[arg(long)]
     quiet: bool,
 }
 
-/// Which joints a condition looks at.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Joints {
-    Any,
-    All,
-    One(usize),
+/// Why a sweep ended without a verdict.
+#[derive(Debug)]
+pub enum Failure {
+    /// The command line or the job file is invalid (exit 2): every problem.
+    Invalid(Vec<String>),
+    /// The job could not be run (exit 3).
+    Infrastructure(String),
 }
 
-/// A parsed `--fail-if` condition.
-#[derive(Debug, Clone, PartialEq)]
-struct Condition {
-    metric: String,
-    joints: Joints,
-    op: &'static str,
-    value: f64,
-    text: String,
-}
-
-impl Condition {
-    fn parse(text: &str) -> anyhow::Result<Self> {
-        let ops = [">=", "<=", ">", "<"];
-        let (at, op) = ops
-            .iter()
-            .filter_map(|op| text.find(op).map(|i| (i, *op)))
-            .min_by_key(|(i, op)| (*i, std::cmp::Reverse(op.len())))
-            .ok_or_else(|| {
-                anyhow!("--fail-if {text:?}: expected METRIC OP VALUE with OP one of >, >=, <, <=")
-            })?;
-        let lhs = text[..at].trim();
-        let value: f64 = text[at + op.len()..]
-            .trim()
-            .parse()
-            .map_err(|_| anyhow!("--fail-if {text:?}: the right-hand side must be a number"))?;
-        let (metric, joints) = match lhs.split_once('[') {
-            None => (lhs, Joints::Any),
-            Some((m, rest)) => {
-                let inside =
-                    rest.strip_suffix(']').ok_or_else(|| anyhow!("--fail-if {text:?}: missing ']'"))?.trim();
-                let joints = match inside {
-                    "all" => Joints::All,
-                    "any" => Joints::Any,
-                    j => Joints::One(j.parse::<usize>().ok().filter(|j| *j >= 1).ok_or_else(|| {
-                        anyhow!("--fail-if {text:?}: joint must be a number from 1, `any` or `all`")
-                    })?),
-                };
-                (m.trim(), joints)
-            }
-        };
-        if !torquelab::sim::Metrics::NAMES.contains(&metric) {
-            bail!(
-                "--fail-if {text:?}: unknown metric {metric:?}; metrics are {}",
-                torquelab::sim::Metrics::NAMES.join(", ")
-            );
-        }
-        Ok(Self { metric: metric.into(), joints, op, value, text: text.into() })
-    }
-
-    fn holds(&self, v: f64) -> bool {
-        match self.op {
-            ">" => v > self.value,
-            ">=" => v >= self.value,
-            "<" => v < self.value,
-            _ => v <= self.value,
+impl Failure {
+    /// The exit code.
+    pub fn code(&self) -> u8 {
+        match self {
+            Failure::Invalid(_) => 2,
+            Failure::Infrastructure(_) => 3,
         }
     }
 
-    /// The failures this condition finds in a run's row, as sentences.
-    fn failures(&self, row: &RunRow) -> Vec<String> {
-        let Some(values) = row.metrics.as_ref().and_then(|m| m.by_name(&self.metric)) else {
-            return Vec::new();
-        };
-        let hits: Vec<(usize, f64)> =
-            values.iter().copied().enumerate().filter(|(_, v)| self.holds(*v)).collect();
-        let describe =
-            |(j, v): (usize, f64)| format!("{}[{}] = {v:.6} {} {}", self.metric, j + 1, self.op, self.value);
-        match self.joints {
-            Joints::Any => hits.into_iter().map(describe).collect(),
-            Joints::One(j) => hits.into_iter().filter(|(i, _)| *i + 1 == j).map(describe).collect(),
-            Joints::All if !hits.is_empty() && hits.len() == values.len() => {
-                vec![format!(
-                    "{} on every joint: {}",
-                    self.text,
-                    hits.into_iter().map(describe).collect::<Vec<_>>().join(", ")
-                )]
-            }
-            Joints::All => Vec::new(),
+    /// What to print.
+    pub fn message(&self) -> String {
+        match self {
+            Failure::Invalid(problems) if problems.len() == 1 => problems[0].clone(),
+            Failure::Invalid(problems) => format!(
+                "{} problems:\n{}",
+                problems.len(),
+                problems.iter().map(|p| format!("  {p}")).collect::<Vec<_>>().join("\n")
+            ),
+            Failure::Infrastructure(why) => why.clone(),
         }
+    }
+}
+
+fn invalid(problem: impl Into<String>) -> Failure {
+    Failure::Invalid(vec![problem.into()])
+}
+
+fn infrastructure(why: impl std::fmt::Display) -> Failure {
+    Failure::Infrastructure(why.to_string())
+}
+
+/// The gates of the command line, all parsed (every problem at once).
+struct Gates {
+    fail_if: Vec<Gate>,
+    regressions: Vec<Regression>,
+    baseline: Option<Baseline>,
+}
+
+fn parse_gates(args: &SweepArgs) -> Result<Gates, Failure> {
+    let mut problems = Vec::new();
+    let fail_if: Vec<Gate> = args
+        .fail_if
+        .iter()
+        .filter_map(|g| Gate::parse(g).map_err(|e| problems.push(format!("--fail-if {e}"))).ok())
+        .collect();
+    let regressions: Vec<Regression> = args
+        .fail_if_regressed
+        .iter()
+        .filter_map(|g| {
+            Regression::parse(g).map_err(|e| problems.push(format!("--fail-if-regressed {e}"))).ok()
+        })
+        .collect();
+    if !regressions.is_empty() && args.baseline.is_none() {
+        problems.push("--fail-if-regressed needs --baseline FILE to compare with".into());
+    }
+    let baseline =
+        args.baseline.as_ref().and_then(|path| Baseline::read(path).map_err(|e| problems.push(e)).ok());
+    if problems.is_empty() {
+        Ok(Gates { fail_if, regressions, baseline })
+    } else {
+        Err(Failure::Invalid(problems))
+    }
+}
+
+/// The number of joints of the job's arm, from its base spec (or every spec of a batch).
+fn joints(request: &JobRequest) -> Vec<usize> {
+    match request {
+        JobRequest::Batch { specs } => {
+            let mut n: Vec<usize> = specs.iter().map(|s| s.dof()).collect();
+            n.sort_unstable();
+            n.dedup();
+            n
+        }
+        JobRequest::Sweep(s) => vec![s.base.dof()],
+        JobRequest::MonteCarlo(m) => vec![m.base.dof()],
     }
 }
 
 /// Runs the sweep; Ok(true) when every gate passed.
-pub fn run(args: SweepArgs) -> anyhow::Result<bool> {
-    let conditions = args.fail_if.iter().map(|c| Condition::parse(c)).collect::<anyhow::Result<Vec<_>>>()?;
-    let text = std::fs::read(&args.file).with_context(|| format!("reading {}", args.file.display()))?;
+pub fn run(args: SweepArgs) -> Result<bool, Failure> {
+    let gates = parse_gates(&args)?;
+    let text =
+        std::fs::read(&args.file).map_err(|e| invalid(format!("reading {}: {e}", args.file.display())))?;
     let request: JobRequest =
-        parse_json(&text).map_err(|e| anyhow!("{}: {}", args.file.display(), e.problem))?;
-    let bar = progress_bar(args.quiet);
+        parse_json(&text).map_err(|e| invalid(format!("{}: {}", args.file.display(), e.problem)))?;
+    let mut problems = Vec::new();
+    for n in joints(&request) {
+        let measures = gates.fail_if.iter().map(|g| (&g.measure, &g.text));
+        for (measure, text) in measures.chain(gates.regressions.iter().map(|r| (&r.measure, &r.text))) {
+            if let Err(e) = measure.check_joints(n, text) {
+                problems.push(e);
+            }
+        }
+    }
+    if !problems.is_empty() {
+        return Err(Failure::Invalid(problems));
+    }
+    let progress = Progress::new(args.quiet);
     let rows = match &args.server {
-        Some(server) => remote(server, args.token.as_deref(), &text, &bar)?,
-        None => local(&request, args.workers, &bar)?,
+        Some(server) => remote(server, args.token.as_deref(), &text, &progress)?,
+        None => {
+            let limits = Limits { max_steps: args.max_steps, ..Limits::default() };
+            let runs = sweep::expand(&request, &limits, args.max_runs_per_job).map_err(|problems| {
+                Failure::Invalid(
+                    problems
+                        .iter()
+                        .map(|p| {
+                            let hint = if p.message.contains("exceed the limit") {
+                                " (raise it with --max-runs-per-job or --max-steps)"
+                            } else {
+                                ""
+                            };
+                            format!("{}: {p}{hint}", args.file.display())
+                        })
+                        .collect(),
+                )
+            })?;
+            local(runs, limits, args.workers, &progress)?
+        }
     };
-    bar.finish_and_clear();
-    print!("{}", table(&rows));
-    if let Some(path) = &args.csv {
-        std::fs::write(path, csv(&rows)?).with_context(|| format!("writing {}", path.display()))?;
-    }
-    let failures: Vec<Vec<String>> =
-        rows.iter().map(|r| run_failures(r, &conditions, args.allow_diverged)).collect();
-    if let Some(path) = &args.junit {
-        std::fs::write(path, junit(&rows, &failures))
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    let failed: Vec<(usize, &Vec<String>)> =
-        failures.iter().enumerate().filter(|(_, f)| !f.is_empty()).collect();
-    for (i, f) in &failed {
-        eprintln!("FAIL run {i}{}: {}", params(&rows[*i]), f.join("; "));
-    }
-    if failed.is_empty() {
-        eprintln!("{} runs, all gates passed", rows.len());
-    } else {
-        eprintln!("{} of {} runs failed the gates", failed.len(), rows.len());
-    }
-    Ok(failed.is_empty())
+    progress.finish();
+    report(&args, &gates, &rows)
 }
 
-fn run_failures(row: &RunRow, conditions: &[Condition], allow_diverged: bool) -> Vec<String> {
+/// Prints the tables, writes the files, and judges the gates.
+fn report(args: &SweepArgs, gates: &Gates, rows: &[RunRow]) -> Result<bool, Failure> {
+    let summary = summary_of(rows);
+    let gated = gates.fail_if.iter().map(|g| g.measure.metric.as_str());
+    let metrics =
+        report::summary_metrics(gated.chain(gates.regressions.iter().map(|r| r.measure.metric.as_str())));
+    print!("{}", report::table(rows));
+    println!();
+    print!("{}", report::summary_table(rows, &summary, &metrics));
+    let write = |path: &PathBuf, body: String| {
+        std::fs::write(path, body).map_err(|e| infrastructure(format!("writing {}: {e}", path.display())))
+    };
+    if let Some(path) = &args.csv {
+        write(path, report::csv(rows).map_err(infrastructure)?)?;
+    }
+    if let Some(path) = &args.write_baseline {
+        write(
+            path,
+            serde_json::to_string_pretty(&Baseline::of(rows, &summary)).expect("baselines serialise"),
+        )?;
+    }
+    let per_run: Vec<Vec<String>> =
+        rows.iter().map(|r| run_failures(r, &gates.fail_if, args.allow_diverged)).collect();
+    let study = study_verdicts(rows, &summary, gates)?;
+    let mut verdicts: Vec<(String, bool)> = study.clone();
+    for (row, failures) in rows.iter().zip(&per_run) {
+        if !failures.is_empty() {
+            verdicts
+                .push((format!("run {}{}: {}", row.index, report::params(row), failures.join("; ")), true));
+        }
+    }
+    if gates.fail_if.iter().any(|g| g.measure.aggregate.is_none()) || per_run.iter().any(|f| !f.is_empty()) {
+        let passed = per_run.iter().filter(|f| f.is_empty()).count();
+        verdicts
+            .push((format!("{passed} of {} runs pass the per-run gates", rows.len()), passed < rows.len()));
+    }
+    if let Some(path) = &args.junit {
+        write(path, report::junit(rows, &per_run, &study))?;
+    }
+    if let Some(path) = &args.report {
+        let title = format!("torquelab sweep {}", args.file.display());
+        write(path, report::markdown(&title, rows, &summary, &metrics, &verdicts))?;
+    }
+    for (what, failed) in &study {
+        eprintln!("{} {what}", if *failed { "FAIL" } else { "ok  " });
+    }
+    for (row, failures) in rows.iter().zip(&per_run) {
+        if !failures.is_empty() {
+            eprintln!("FAIL run {}{}: {}", row.index, report::params(row), failures.join("; "));
+        }
+    }
+    // A run that failed inside the service says nothing of the controller.
+    if let Some(broken) = rows.iter().find(|r| r.state == RunState::Failed) {
+        return Err(infrastructure(format!(
+            "run {} failed for a reason other than the controller: {}",
+            broken.index,
+            broken.message.as_deref().unwrap_or("no message")
+        )));
+    }
+    let failed = per_run.iter().filter(|f| !f.is_empty()).count() + study.iter().filter(|(_, f)| *f).count();
+    if failed == 0 {
+        eprintln!("{} runs, all gates passed", rows.len());
+    } else {
+        eprintln!("{failed} gate failure{} over {} runs", if failed == 1 { "" } else { "s" }, rows.len());
+    }
+    Ok(failed == 0)
+}
+
+/// The verdicts of the statistic gates and of the regression gates.
+fn study_verdicts(rows: &[RunRow], summary: &Summary, gates: &Gates) -> Result<Vec<(String, bool)>, Failure> {
+    let mut out = Vec::new();
+    for gate in gates.fail_if.iter().filter(|g| g.measure.aggregate.is_some()) {
+        let failures = gate.aggregate_failures(summary);
+        if failures.is_empty() {
+            out.push((format!("{} (holds for none)", gate.text), false));
+        } else {
+            out.extend(failures.into_iter().map(|f| (f, true)));
+        }
+    }
+    if let Some(baseline) = &gates.baseline {
+        for regression in &gates.regressions {
+            let compared = regression
+                .compare(rows, summary, baseline)
+                .map_err(|e| invalid(format!("--fail-if-regressed {e}")))?;
+            out.extend(
+                compared.into_iter().map(|(what, failed)| (format!("{}: {what}", regression.text), failed)),
+            );
+        }
+    }
+    Ok(out)
+}
+
+fn run_failures(row: &RunRow, gates: &[Gate], allow_diverged: bool) -> Vec<String> {
     let mut out = match row.state {
         RunState::Completed => Vec::new(),
         RunState::Diverged if allow_diverged => Vec::new(),
+        RunState::Failed => return Vec::new(),
         _ => vec![format!("run did not complete: {}", row.message.as_deref().unwrap_or("no result"))],
     };
-    for c in conditions {
-        out.extend(c.failures(row));
+    for g in gates {
+        out.extend(g.run_failures(row));
     }
     out
 }
 
-fn progress_bar(quiet: bool) -> indicatif::ProgressBar {
-    use std::io::IsTerminal;
-    if quiet || !std::io::stderr().is_terminal() {
-        return indicatif::ProgressBar::hidden();
+/// Progress on stderr: a bar on a terminal, otherwise a line every few seconds.
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    lines: bool,
+    started: Instant,
+    last_line: std::cell::Cell<Instant>,
+}
+
+/// How often progress is printed off a terminal.
+const PROGRESS_LINE_EVERY: Duration = Duration::from_secs(5);
+
+impl Progress {
+    fn new(quiet: bool) -> Self {
+        let terminal = std::io::stderr().is_terminal();
+        let bar = (!quiet && terminal).then(|| {
+            let bar = indicatif::ProgressBar::new(0);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:40} {pos}/{len} runs, {elapsed} elapsed, ETA {eta}",
+                )
+                .expect("static template"),
+            );
+            bar
+        });
+        // The first update prints a line at once; then one every PROGRESS_LINE_EVERY.
+        let long_ago = Instant::now().checked_sub(PROGRESS_LINE_EVERY).unwrap_or_else(Instant::now);
+        Self {
+            bar,
+            lines: !quiet && !terminal,
+            started: Instant::now(),
+            last_line: std::cell::Cell::new(long_ago),
+        }
     }
-    let bar = indicatif::ProgressBar::new(0);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {elapsed} elapsed, ETA {eta}")
-            .expect("static template"),
-    );
-    bar
+
+    fn update(&self, done: usize, total: usize) {
+        if let Some(bar) = &self.bar {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        }
+        let due = self.last_line.get().elapsed() >= PROGRESS_LINE_EVERY || (done == total && total > 0);
+        if self.lines && due {
+            self.last_line.set(Instant::now());
+            eprintln!(
+                "progress: {done}/{total} runs ({:.0}%), {:.0} s elapsed",
+                100.0 * done as f64 / total.max(1) as f64,
+                self.started.elapsed().as_secs_f64()
+            );
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
 }
 
 fn local(
-    request: &JobRequest,
+    runs: Vec<sweep::PlannedRun>,
+    limits: Limits,
     workers: Option<usize>,
-    bar: &indicatif::ProgressBar,
-) -> anyhow::Result<Vec<RunRow>> {
-    let limits = Limits::default();
-    let runs = sweep::expand(request, &limits, usize::MAX).map_err(|problems| {
-        anyhow!(
-            "the job is invalid:\n{}",
-            problems.iter().map(|p| format!("  {p}")).collect::<Vec<_>>().join("\n")
-        )
-    })?;
+    progress: &Progress,
+) -> Result<Vec<RunRow>, Failure> {
     let workers = workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
     // The service's own job layer, on a store in memory: the same rules, worker and pool.
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .map_err(infrastructure)?;
     runtime.block_on(async move {
         let store: Arc<dyn torquelab::jobs::store::JobStore> =
-            Arc::new(torquelab::store::SqliteStore::in_memory()?);
+            Arc::new(torquelab::store::SqliteStore::in_memory().map_err(infrastructure)?);
         let executor = Arc::new(torquelab::jobs::Executor::new(workers, 1));
         let jobs = Jobs::new(Arc::clone(&store), limits, None, usize::MAX);
         let config = torquelab::jobs::worker::WorkerConfig {
@@ -222,239 +400,134 @@ fn local(
             poll_s: 0.25,
             grace_period_s: 0.0,
         };
-        let stats = Arc::default();
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
         let worker = tokio::spawn(async move {
-            torquelab::jobs::worker::work(store, executor, "local", config, stats, async {
+            let stop = async {
                 let _ = stop_rx.await;
-            })
-            .await
+            };
+            torquelab::jobs::worker::work(store, executor, "local", config, Arc::default(), stop).await
         });
         let submission = Submission { kind: "sweep".into(), request: None, idempotency: None };
         let (job, _) = jobs
             .submit(submission, runs)
             .await
-            .map_err(|e| anyhow!("the local queue refused the job: {e:?}"))?;
-        bar.set_length(job.progress.total as u64);
+            .map_err(|e| infrastructure(format!("the local queue refused the job: {e}")))?;
         let job = loop {
-            let Lookup::Found(now) = jobs.lookup(job.id).await? else { bail!("the local job vanished") };
-            bar.set_position(now.progress.done as u64);
+            let Lookup::Found(now) = jobs.lookup(job.id).await.map_err(infrastructure)? else {
+                return Err(infrastructure("the local job vanished"));
+            };
+            progress.update(now.progress.done, now.progress.total);
             if now.progress.done == now.progress.total {
                 break now;
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         };
-        let (rows, _) = jobs.table(&job, 0, usize::MAX).await?;
+        let (rows, _) = jobs.table(&job, 0, usize::MAX).await.map_err(infrastructure)?;
         let _ = stop_tx.send(());
         let _ = worker.await;
         Ok(rows)
     })
 }
 
+/// Tries at a request the server answered 503, with its Retry-After between them.
+const UNAVAILABLE_ATTEMPTS: u32 = 4;
+
 fn remote(
     server: &str,
     token: Option<&str>,
     body: &[u8],
-    bar: &indicatif::ProgressBar,
-) -> anyhow::Result<Vec<RunRow>> {
-    let client = reqwest::blocking::Client::builder().timeout(Duration::from_secs(600)).build()?;
+    progress: &Progress,
+) -> Result<Vec<RunRow>, Failure> {
+    let client = reqwest::blocking::Client::builder()
+        .timeout(Duration::from_secs(600))
+        .build()
+        .map_err(infrastructure)?;
     let base = server.trim_end_matches('/');
     let auth = |r: reqwest::blocking::RequestBuilder| match token {
         Some(t) => r.bearer_auth(t),
         None => r,
     };
-    let response = auth(client.post(format!("{base}/v1/jobs")))
-        .header("content-type", "application/json")
-        .body(body.to_vec())
-        .send()
-        .with_context(|| format!("posting the job to {base}"))?;
-    if response.status().as_u16() != 202 {
-        bail!("the server refused the job ({}): {}", response.status(), response.text().unwrap_or_default());
+    let send = |request: &dyn Fn() -> reqwest::blocking::RequestBuilder, what: &str| {
+        for attempt in 1..=UNAVAILABLE_ATTEMPTS {
+            let response = request()
+                .send()
+                .map_err(|e| infrastructure(format!("{what}: the server at {base} does not answer: {e}")))?;
+            if response.status().as_u16() != 503 {
+                return Ok(response);
+            }
+            let wait = response
+                .headers()
+                .get("retry-after")
+                .and_then(|v| v.to_str().ok()?.parse::<u64>().ok())
+                .unwrap_or(2)
+                .min(30);
+            if attempt == UNAVAILABLE_ATTEMPTS {
+                let detail = response.text().unwrap_or_default();
+                return Err(infrastructure(format!(
+                    "{what}: the server is unavailable (503) after {attempt} tries: {detail}"
+                )));
+            }
+            std::thread::sleep(Duration::from_secs(wait));
+        }
+        unreachable!("the loop returns")
+    };
+    let post = || {
+        auth(client.post(format!("{base}/v1/jobs")))
+            .header("content-type", "application/json")
+            .body(body.to_vec())
+    };
+    let response = send(&post, "posting the job")?;
+    match response.status().as_u16() {
+        202 | 200 => {}
+        400 | 413 | 415 | 422 => {
+            let problem: serde_json::Value = response.json().unwrap_or_default();
+            let mut problems: Vec<String> = problem["errors"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .map(|e| {
+                    format!("{}: {}", e["pointer"].as_str().unwrap_or(""), e["detail"].as_str().unwrap_or(""))
+                })
+                .collect();
+            if problems.is_empty() {
+                problems.push(problem["detail"].as_str().unwrap_or("the server refused the job").to_string());
+            }
+            return Err(Failure::Invalid(problems));
+        }
+        401 => return Err(invalid("the server wants a bearer token (--token or TORQUELAB_API_TOKEN)")),
+        status => {
+            return Err(infrastructure(format!(
+                "the server refused the job ({status}): {}",
+                response.text().unwrap_or_default()
+            )));
+        }
     }
     let location = response
         .headers()
         .get("location")
         .and_then(|v| v.to_str().ok())
-        .context("no Location header")?
+        .ok_or_else(|| infrastructure("the server's answer has no Location header"))?
         .to_string();
+    let view = |query: &str| -> Result<serde_json::Value, Failure> {
+        let get = || auth(client.get(format!("{base}{location}{query}")));
+        let response = send(&get, "reading the job")?;
+        if !response.status().is_success() {
+            return Err(infrastructure(format!("reading the job: {}", response.status())));
+        }
+        response.json().map_err(infrastructure)
+    };
     loop {
-        let view: serde_json::Value =
-            auth(client.get(format!("{base}{location}?limit=0"))).send()?.error_for_status()?.json()?;
-        let progress: torquelab::jobs::Progress = serde_json::from_value(view["progress"].clone())?;
-        bar.set_length(progress.total as u64);
-        bar.set_position(progress.done as u64);
-        if progress.state.is_final() && progress.done == progress.total {
-            if progress.state == JobState::Cancelled {
-                bail!("the job was cancelled on the server");
+        let now = view("?limit=0")?;
+        let p: torquelab::jobs::Progress =
+            serde_json::from_value(now["progress"].clone()).map_err(infrastructure)?;
+        progress.update(p.done, p.total);
+        if p.done == p.total {
+            if p.state == JobState::Cancelled {
+                return Err(infrastructure("the job was cancelled on the server"));
             }
             break;
         }
         std::thread::sleep(Duration::from_millis(200));
     }
-    let view: serde_json::Value =
-        auth(client.get(format!("{base}{location}"))).send()?.error_for_status()?.json()?;
-    Ok(serde_json::from_value(view["runs"].clone())?)
-}
-
-fn params(row: &RunRow) -> String {
-    if row.parameters.is_empty() {
-        return String::new();
-    }
-    let p: Vec<String> = row.parameters.iter().map(|p| format!("{} = {}", p.pointer, p.value)).collect();
-    format!(" ({})", p.join(", "))
-}
-
-/// A fixed-width table: run, parameters, state, tail RMS error and peak torque per joint.
-fn table(rows: &[RunRow]) -> String {
-    let mut out = String::new();
-    let pointers: Vec<&str> =
-        rows.first().map(|r| r.parameters.iter().map(|p| p.pointer.as_str()).collect()).unwrap_or_default();
-    let joints = rows.iter().find_map(|r| r.metrics.as_ref().map(|m| m.rms_error.len())).unwrap_or(0);
-    let _ = write!(out, "{:>5}", "run");
-    for p in &pointers {
-        let _ = write!(out, " {p:>22}");
-    }
-    let _ = write!(out, " {:>10}", "state");
-    for j in 1..=joints {
-        let _ = write!(out, " {:>16} {:>16}", format!("rms_err_tail[{j}]"), format!("max_torque[{j}]"));
-    }
-    out.push('\n');
-    for r in rows {
-        let _ = write!(out, "{:>5}", r.index);
-        for p in &r.parameters {
-            let _ = write!(out, " {:>22.6}", p.value);
-        }
-        let _ = write!(out, " {:>10}", r.state.as_str());
-        if let Some(m) = &r.metrics {
-            for j in 0..joints {
-                let _ = write!(out, " {:>16.6e} {:>16.4}", m.rms_error_tail[j], m.max_abs_torque[j]);
-            }
-        }
-        out.push('\n');
-    }
-    out
-}
-
-fn csv(rows: &[RunRow]) -> anyhow::Result<String> {
-    let mut w = csv::Writer::from_writer(Vec::new());
-    let pointers: Vec<String> =
-        rows.first().map(|r| r.parameters.iter().map(|p| p.pointer.clone()).collect()).unwrap_or_default();
-    let joints = rows.iter().find_map(|r| r.metrics.as_ref().map(|m| m.rms_error.len())).unwrap_or(0);
-    let mut header: Vec<String> = vec!["run".into()];
-    header.extend(pointers.iter().cloned());
-    header.extend(["state".into(), "message".into()]);
-    for name in torquelab::sim::Metrics::NAMES {
-        header.extend((1..=joints).map(|j| format!("{name}_{j}")));
-    }
-    w.write_record(&header)?;
-    for r in rows {
-        let mut record = vec![r.index.to_string()];
-        record.extend(r.parameters.iter().map(|p| p.value.to_string()));
-        record.extend([r.state.as_str().to_string(), r.message.clone().unwrap_or_default()]);
-        for name in torquelab::sim::Metrics::NAMES {
-            let values = r.metrics.as_ref().and_then(|m| m.by_name(name)).unwrap_or_default();
-            record.extend((0..joints).map(|j| values.get(j).map_or(String::new(), |v| v.to_string())));
-        }
-        w.write_record(&record)?;
-    }
-    Ok(String::from_utf8(w.into_inner()?)?)
-}
-
-fn xml_escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
-}
-
-fn junit(rows: &[RunRow], failures: &[Vec<String>]) -> String {
-    let failed = failures.iter().filter(|f| !f.is_empty()).count();
-    let mut out = format!(
-        "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<testsuites>\n  <testsuite name=\"torquelab sweep\" tests=\"{}\" failures=\"{failed}\">\n",
-        rows.len()
-    );
-    for (r, f) in rows.iter().zip(failures) {
-        let name = xml_escape(&format!("run {}{}", r.index, params(r)));
-        if f.is_empty() {
-            let _ = writeln!(out, "    <testcase classname=\"torquelab.sweep\" name=\"{name}\"/>");
-        } else {
-            let message = xml_escape(&f.join("; "));
-            let _ = writeln!(
-                out,
-                "    <testcase classname=\"torquelab.sweep\" name=\"{name}\">\n      <failure message=\"{message}\">{message}</failure>\n    </testcase>"
-            );
-        }
-    }
-    out.push_str("  </testsuite>\n</testsuites>\n");
-    out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use torquelab::sim::Metrics;
-
-    fn row(values: [f64; 2]) -> RunRow {
-        let v = values.to_vec();
-        RunRow {
-            index: 3,
-            parameters: vec![],
-            state: RunState::Completed,
-            message: None,
-            metrics: Some(Metrics {
-                rms_error: v.clone(),
-                rms_error_tail: v.clone(),
-                max_abs_error: v.clone(),
-                max_abs_error_tail: v.clone(),
-                iae: v.clone(),
-                ise: v.clone(),
-                itae: v.clone(),
-                final_abs_error: v.clone(),
-                settling_time: vec![None, Some(1.0)],
-                rms_torque: v.clone(),
-                max_abs_torque: v.clone(),
-                torque_variation: v.clone(),
-                control_energy: v,
-            }),
-        }
-    }
-
-    #[test]
-    fn conditions_parse_and_apply_to_any_one_or_all_joints() {
-        let r = row([0.1, 0.01]);
-        let any = Condition::parse("rms_error_tail > 0.05").unwrap();
-        assert_eq!(any.failures(&r).len(), 1);
-        assert!(any.failures(&r)[0].contains("rms_error_tail[1] = 0.100000 > 0.05"));
-        assert!(Condition::parse("rms_error_tail[2] > 0.05").unwrap().failures(&r).is_empty());
-        assert_eq!(Condition::parse("rms_error_tail[1]>=0.1").unwrap().failures(&r).len(), 1);
-        assert!(Condition::parse("rms_error_tail[all] > 0.05").unwrap().failures(&r).is_empty());
-        assert_eq!(Condition::parse("iae[all] > 0.001").unwrap().failures(&r).len(), 1);
-        assert_eq!(Condition::parse("max_abs_torque < 0.05").unwrap().failures(&r).len(), 1);
-        assert!(Condition::parse("settling_time > 100").unwrap().failures(&r)[0].contains("inf"));
-        for bad in [
-            "rms > 1",
-            "rms_error_tail",
-            "rms_error_tail > x",
-            "rms_error_tail[0] > 1",
-            "rms_error_tail[1 > 1",
-        ] {
-            assert!(Condition::parse(bad).is_err(), "{bad}");
-        }
-    }
-
-    #[test]
-    fn unfinished_runs_fail_unless_diverging_is_allowed() {
-        let mut r = row([0.0, 0.0]);
-        r.state = RunState::Diverged;
-        r.message = Some("diverged at t = 1 s".into());
-        assert_eq!(run_failures(&r, &[], false).len(), 1);
-        assert!(run_failures(&r, &[], true).is_empty());
-    }
-
-    #[test]
-    fn junit_escapes_and_counts_failures() {
-        let rows = vec![row([0.1, 0.2]), row([0.0, 0.0])];
-        let failures = vec![vec!["a < b & c".to_string()], vec![]];
-        let xml = junit(&rows, &failures);
-        assert!(xml.contains("tests=\"2\" failures=\"1\""));
-        assert!(xml.contains("a &lt; b &amp; c"));
-        assert_eq!(xml.matches("<testcase").count(), 2);
-    }
+    serde_json::from_value(view("")?["runs"].clone()).map_err(infrastructure)
 }

@@ -201,16 +201,20 @@ pub async fn list(
     Ok(Json(JobList { items: jobs.into_iter().map(brief).collect(), total, offset, limit }))
 }
 
-/// A job's state, progress, per-run metrics and summary.
+/// A job's state, progress, per-run metrics and summary; with `Accept: text/csv`,
+/// its run table (the page asked for) as CSV: run, parameters, state, message,
+/// then `METRIC_J` for every metric and joint.
 #[utoipa::path(
     get,
     path = "/v1/jobs/{id}",
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id"), Page),
     responses(
-        (status = 200, body = JobView),
+        (status = 200, body = JobView, content_type = "application/json"),
+        (status = 200, description = "The run table as CSV", body = String, content_type = "text/csv"),
         AuthErrors,
         JobErrors,
+        (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
@@ -218,12 +222,23 @@ pub async fn get(
     State(state): State<AppState>,
     Path(id): Path<String>,
     Query(page): Query<Page>,
-) -> Result<Json<JobView>, ApiError> {
+    representation: Representation,
+) -> Result<Response, ApiError> {
     let job = find(&state, &id).await?;
     let offset = page.offset.unwrap_or(0);
     let limit = page.limit.unwrap_or(10_000);
     let (runs, summary) = state.jobs.table(&job, offset, limit).await?;
-    Ok(Json(JobView { brief: brief(job), runs_offset: offset, runs, summary }))
+    match representation {
+        Representation::Json => {
+            Ok(Json(JobView { brief: brief(job), runs_offset: offset, runs, summary }).into_response())
+        }
+        Representation::Csv => {
+            let csv = tokio::task::spawn_blocking(move || crate::output::runs_csv(&runs))
+                .await?
+                .map_err(|e| ApiError::Internal(format!("writing the run table as CSV: {e}")))?;
+            Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], csv).into_response())
+        }
+    }
 }
 
 /// Cancel a job: queued runs are skipped, running ones stop within a few hundred steps.

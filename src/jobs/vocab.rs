@@ -208,6 +208,19 @@ pub enum Refused {
     Unreachable(String),
 }
 
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Refused::QueueFull => f.write_str("the queue cannot take this many runs now"),
+            Refused::KeyReused(id) => {
+                write!(f, "the Idempotency-Key was used for job {id} with another request")
+            }
+            Refused::Store(e) => write!(f, "the job could not be stored: {e}"),
+            Refused::Unreachable(e) => write!(f, "the job database does not answer: {e}"),
+        }
+    }
+}
+
 /// What a submission carries besides its runs.
 #[derive(Debug, Clone, Default)]
 pub struct Submission {

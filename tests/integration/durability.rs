@@ -34,7 +34,7 @@ fn a_server_killed_mid_sweep_finishes_it_after_a_restart_with_earlier_results_un
     let data = fresh_data_dir();
     let server = Server::start_in(&data, &[]);
     let job: Value =
-        http().post(server.url("/v1/jobs")).json(&sweep(24, 3.0)).send().unwrap().json().unwrap();
+        http().post(server.url("/v1/jobs")).json(&sweep(24, 30.0)).send().unwrap().json().unwrap();
     let id = job["id"].as_str().unwrap().to_string();
     // Wait for a few runs to finish, then crash the server.
     let deadline = Instant::now() + Duration::from_secs(120);
@@ -64,7 +64,11 @@ fn a_server_killed_mid_sweep_finishes_it_after_a_restart_with_earlier_results_un
     // runs were still unfinished then.
     let db = rusqlite::Connection::open(data.join("torquelab.db")).unwrap();
     let unfinished: i64 = db
-        .query_row("SELECT count(*) FROM runs WHERE job_id = ?1 AND state = 'queued'", [&id], |r| r.get(0))
+        .query_row(
+            "SELECT count(*) FROM runs WHERE job_id = ?1 AND state IN ('queued', 'running')",
+            [&id],
+            |r| r.get(0),
+        )
         .unwrap();
     drop(db);
     assert!(unfinished > 0, "the sweep finished before the crash; make its runs longer");
@@ -147,7 +151,12 @@ async fn a_job_past_its_time_to_live_answers_410_gone_also_after_a_restart() {
     let done = wait_for_job(&state, &location).await;
     assert_eq!(done["progress"]["state"], "completed");
     assert_eq!(get(&state, &format!("{location}/runs/0")).await.status, StatusCode::OK);
-    tokio::time::sleep(Duration::from_millis(700)).await;
+    // Gone once its time to live (0.5 s) has passed, and not before it finished.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while get(&state, &location).await.status != StatusCode::GONE {
+        assert!(Instant::now() < deadline, "never expired");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
     let gone = get(&state, &location).await.problem(410);
     assert!(gone["detail"].as_str().unwrap().contains("time to live"), "{gone}");
     get(&state, &format!("{location}/runs/0")).await.problem(410);
@@ -271,10 +280,14 @@ fn a_restart_after_an_upgrade_runs_the_specs_that_were_accepted_not_a_new_planni
     // An upgrade that changes what the stored request plans to (as a changed
     // default would): planning it again now gives 1 s runs, not 3 s ones.
     let db = rusqlite::Connection::open(data.join("torquelab.db")).unwrap();
-    let queued: i64 = db
-        .query_row("SELECT count(*) FROM runs WHERE job_id = ?1 AND state = 'queued'", [&id], |r| r.get(0))
+    let unfinished: i64 = db
+        .query_row(
+            "SELECT count(*) FROM runs WHERE job_id = ?1 AND state IN ('queued', 'running')",
+            [&id],
+            |r| r.get(0),
+        )
         .unwrap();
-    assert!(queued > 0, "every run finished before the kill");
+    assert!(unfinished > 0, "every run finished before the kill");
     let mut changed = sweep(12, 3.0);
     changed["base"]["simulation"]["t_end"] = json!(1.0);
     db.execute("UPDATE jobs SET request = ?2 WHERE id = ?1", rusqlite::params![id, changed.to_string()])

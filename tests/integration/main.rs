@@ -9,6 +9,7 @@ mod controllers;
 mod convergence;
 mod dashboard;
 mod durability;
+mod gates;
 mod layering;
 mod library;
 mod lifecycle;

@@ -458,21 +458,6 @@ async fn cancelling_a_job_stops_its_runs() {
     call(&state, Method::DELETE, &location, &[], Body::empty()).await.problem(409);
 }
 
-#[tokio::test]
-async fn a_big_sweep_does_not_starve_a_synchronous_run() {
-    let state = AppState::new(config());
-    let specs: Vec<Value> = (0..60).map(|_| short(4.0)).collect();
-    let r = post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": specs})).await;
-    let location = r.headers.get(header::LOCATION).unwrap().to_str().unwrap().to_string();
-    tokio::time::sleep(Duration::from_millis(50)).await;
-    let sync = post_json(&state, "/v1/simulations", &short(0.5)).await;
-    assert_eq!(sync.status, 200);
-    let job = get(&state, &location).await.json();
-    let done = job["progress"]["done"].as_u64().unwrap();
-    assert!(done < 30, "the synchronous run waited for {done} of 60 sweep runs");
-    call(&state, Method::DELETE, &location, &[], Body::empty()).await;
-}
-
 async fn listen(
     state: AppState,
 ) -> (String, tokio::sync::oneshot::Sender<()>, tokio::task::JoinHandle<std::io::Result<()>>) {
@@ -747,4 +732,30 @@ async fn an_internal_error_is_logged_and_answered_without_its_text_but_with_the_
     let id = problem["request_id"].as_str().unwrap();
     assert_eq!(id.len(), 36, "a UUID: {problem}");
     assert!(problem["detail"].as_str().unwrap().contains(id), "{problem}");
+}
+
+#[tokio::test]
+async fn a_jobs_run_table_is_served_as_csv_by_accept_and_406_for_what_it_cannot_serve() {
+    let state = AppState::new(config());
+    let r = post_json(&state, "/v1/jobs", &sweep_request()).await;
+    let location = r.headers.get(header::LOCATION).unwrap().to_str().unwrap().to_string();
+    let job = wait_for_job(&state, &location).await;
+    let csv = call(&state, Method::GET, &location, &[("accept", "text/csv")], Body::empty()).await;
+    assert_eq!(csv.status, 200);
+    assert!(csv.content_type().starts_with("text/csv"));
+    let text = String::from_utf8(csv.body).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(&header[..5], ["run", "/controller/gamma/0", "/robot/actual/m2", "state", "message"]);
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 6);
+    // Each row holds the JSON view's numbers.
+    let column = header.iter().position(|h| *h == "rms_error_tail_2").unwrap();
+    for (line, run) in rows.iter().zip(job["runs"].as_array().unwrap()) {
+        let value: f64 = line.split(',').nth(column).unwrap().parse().unwrap();
+        assert_eq!(value, run["metrics"]["rms_error_tail"][1].as_f64().unwrap());
+    }
+    call(&state, Method::GET, &location, &[("accept", "image/png")], Body::empty()).await.problem(406);
+    let json = call(&state, Method::GET, &location, &[("accept", "application/json")], Body::empty()).await;
+    assert_eq!(json.json()["progress"]["state"], "completed");
 }

@@ -241,7 +241,8 @@ try {
   step("a narrow screen still shows the page");
   await page.setViewportSize({ width: 420, height: 900 });
   await page.click("#tab-run");
-  await page.waitForTimeout(200);
+  // Laid out for the new width once the Run view is shown again (two frames after the resize).
+  await page.waitForFunction(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(() => r(true)))));
   const overflow = await page.evaluate(() => document.documentElement.scrollWidth);
   assert.ok(overflow <= 420, `the page is ${overflow} px wide on a 420 px screen`);
   await page.screenshot({ path: `${shots}/narrow.png`, fullPage: true });
