@@ -14,7 +14,7 @@ use std::process::ExitCode;
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 
-use torquelab::spec::{Limits, Problem, SimulationSpec, parse_spec};
+use torquelab::spec::{Limits, Problem, SimulationSpec, parse_json_all};
 use torquelab::{output, presets, sim};
 
 #[derive(Parser)]
@@ -222,7 +222,7 @@ fn print_problems(problems: &[Problem]) -> ExitCode {
     ExitCode::from(INVALID_SPEC)
 }
 
-fn load_spec(args: &RunArgs) -> anyhow::Result<Result<SimulationSpec, Problem>> {
+fn load_spec(args: &RunArgs) -> anyhow::Result<Result<SimulationSpec, Vec<Problem>>> {
     if let Some(name) = &args.preset {
         return match presets::find(name) {
             Some(p) => Ok(Ok(p.spec)),
@@ -235,13 +235,13 @@ fn load_spec(args: &RunArgs) -> anyhow::Result<Result<SimulationSpec, Problem>> 
     } else {
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?
     };
-    Ok(parse_spec(&text))
+    Ok(parse_json_all(text.as_bytes()).map_err(|errors| errors.into_iter().map(|e| e.problem).collect()))
 }
 
 fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let spec = match load_spec(&args)? {
         Ok(spec) => spec,
-        Err(problem) => return Ok(print_problems(&[problem])),
+        Err(problems) => return Ok(print_problems(&problems)),
     };
     let limits = Limits { max_steps: args.max_steps, ..Limits::default() };
     let prepared = match sim::prepare(&spec, &limits) {

@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use torquelab::jobs::{JobState, Jobs, Lookup, RunRow, RunState, Submission, Summary};
-use torquelab::spec::{Limits, parse_json};
+use torquelab::spec::{Limits, parse_json_all};
 use torquelab::sweep::{self, JobRequest};
 
 use super::gates::{Baseline, Gate, Regression, summary_of};
@@ -173,8 +173,9 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
     let gates = parse_gates(&args)?;
     let text =
         std::fs::read(&args.file).map_err(|e| invalid(format!("reading {}: {e}", args.file.display())))?;
-    let request: JobRequest =
-        parse_json(&text).map_err(|e| invalid(format!("{}: {}", args.file.display(), e.problem)))?;
+    let request: JobRequest = parse_json_all(&text).map_err(|errors| {
+        Failure::Invalid(errors.iter().map(|e| format!("{}: {}", args.file.display(), e.problem)).collect())
+    })?;
     let mut problems = Vec::new();
     for n in joints(&request) {
         let measures = gates.fail_if.iter().map(|g| (&g.measure, &g.text));

@@ -6,7 +6,7 @@ use axum::http::{StatusCode, header, request::Parts};
 use serde::de::DeserializeOwned;
 
 use super::error::ApiError;
-use crate::spec::parse_json;
+use crate::spec::parse_json_all;
 
 /// A JSON body: 415 without a JSON content type, 413 over the body limit,
 /// 400 for text that is not JSON, 422 (with the field's pointer) for JSON of the wrong shape.
@@ -38,10 +38,10 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for JsonBody<T> {
                 ApiError::Malformed(crate::spec::Problem::new("", rejection.body_text()))
             }
         })?;
-        match parse_json(&bytes) {
+        match parse_json_all(&bytes) {
             Ok(v) => Ok(JsonBody(v)),
-            Err(e) if e.syntax => Err(ApiError::Malformed(e.problem)),
-            Err(e) => Err(ApiError::Invalid(vec![e.problem])),
+            Err(mut errors) if errors[0].syntax => Err(ApiError::Malformed(errors.remove(0).problem)),
+            Err(errors) => Err(ApiError::Invalid(errors.into_iter().map(|e| e.problem).collect())),
         }
     }
 }

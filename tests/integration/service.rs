@@ -759,3 +759,71 @@ async fn a_jobs_run_table_is_served_as_csv_by_accept_and_406_for_what_it_cannot_
     let json = call(&state, Method::GET, &location, &[("accept", "application/json")], Body::empty()).await;
     assert_eq!(json.json()["progress"]["state"], "completed");
 }
+
+/// Every problem and run message a user sees for a corpus of bad inputs is a
+/// sentence, never Rust's debug output.
+#[tokio::test]
+async fn no_message_the_bad_input_corpus_produces_shows_debug_output() {
+    let state = AppState::new(config());
+    let corpus: Vec<(&str, Value)> = vec![
+        ("/v1/simulations", json!({"simulaton": {}, "controler": {}})),
+        ("/v1/simulations", json!({"controller": {"type": "ctc_fuzy"}})),
+        ("/v1/simulations", json!({"simulation": {"dt": -1, "t_end": "x"}})),
+        ("/v1/simulations", json!({"simulation": {"dt": -1}, "initial_state": {"q": [1]}})),
+        (
+            "/v1/simulations",
+            json!({"controller": {"type": "ctc_fuzzy", "riccati_q": {"diagonal": [30, 30, 30, 30]}}}),
+        ),
+        (
+            "/v1/simulations",
+            json!({"robot": {"actual": {"model": "urdf", "urdf": "<robot name='x'></robot>"}}}),
+        ),
+        (
+            "/v1/simulations",
+            json!({"robot": {"actual": {"model": "two_link_planar", "m1": -1, "m2": 8, "l1": 0.5, "l2": 0.5, "i1": 0.4, "i2": 0.4}}}),
+        ),
+        (
+            "/v1/jobs",
+            json!({"kind": "sweep", "base": {}, "parameters": [{"pointer": "/robot/actual/mm2", "values": {"type": "list", "values": [1]}}]}),
+        ),
+        ("/v1/jobs", json!({"kind": "monte_carlo", "base": {}, "samples": 0, "seed": 1, "parameters": []})),
+        ("/v1/jobs", json!({"kind": "batch", "specs": []})),
+        ("/v1/jobs", json!({"kind": "swep"})),
+        ("/v1/inspect", json!({"model": "nope"})),
+    ];
+    let mut seen = Vec::new();
+    for (uri, body) in corpus {
+        let r = post_json(&state, uri, &body).await;
+        assert!(r.status.is_client_error(), "{uri} {body}: {}", r.status);
+        let p = r.json();
+        seen.push(p["detail"].as_str().unwrap().to_string());
+        for e in p["errors"].as_array().into_iter().flatten() {
+            seen.push(e["detail"].as_str().unwrap().to_string());
+        }
+    }
+    // A run refused inside a job (a Q without a Riccati solution, swept in): its message.
+    let job = json!({"kind": "sweep", "base": {"simulation": {"t_end": 0.1}},
+        "parameters": [{"pointer": "/controller/riccati_q/diagonal/0", "values": {"type": "list", "values": [1, 1e6]}}]});
+    let r = post_json(&state, "/v1/jobs", &job).await;
+    if r.status == 202 {
+        let location = r.headers.get(header::LOCATION).unwrap().to_str().unwrap().to_string();
+        let done = wait_for_job(&state, &location).await;
+        for run in done["runs"].as_array().unwrap() {
+            seen.push(run["message"].as_str().unwrap_or("").to_string());
+        }
+    } else {
+        seen.extend(
+            r.json()["errors"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .map(|e| e["detail"].as_str().unwrap().to_string()),
+        );
+    }
+    assert!(seen.len() > 15, "{seen:?}");
+    for message in &seen {
+        for debug in ["{", "Problem {", "Some(", "None", "\\\""] {
+            assert!(!message.contains(debug), "debug text {debug:?} in {message:?}");
+        }
+    }
+}

@@ -177,3 +177,63 @@ fn sampling_periods_must_align_with_dt() {
     spec.record.period = Some(0.005);
     assert!(problems(&spec).is_empty());
 }
+
+#[test]
+fn every_unknown_field_is_named_at_once_with_the_nearest_valid_name() {
+    let text = r#"{"simulaton": {"t_end": 1}, "controller": {"type": "ctc_fuzzy", "gama": [1, 1]},
+                   "record": {"evry": 10}}"#;
+    let errors = torquelab::spec::parse_json_all::<SimulationSpec>(text.as_bytes()).unwrap_err();
+    let problems: Vec<String> = errors.iter().map(|e| e.problem.to_string()).collect();
+    assert_eq!(problems.len(), 3, "{problems:?}");
+    assert!(
+        problems.iter().any(|p| p.starts_with("/simulaton: unknown field `simulaton`")
+            && p.contains("did you mean `simulation`?")),
+        "{problems:?}"
+    );
+    assert!(
+        problems.iter().any(|p| p.starts_with("/controller/gama:") && p.contains("did you mean `gamma`?")),
+        "{problems:?}"
+    );
+    assert!(
+        problems.iter().any(|p| p.starts_with("/record/evry:") && p.contains("did you mean `every`?")),
+        "{problems:?}"
+    );
+    let e = torquelab::spec::parse_json_all::<SimulationSpec>(br#"{"controller": {"type": "ctc_fuzy"}}"#)
+        .unwrap_err();
+    assert!(e[0].problem.message.contains("did you mean `ctc_fuzzy`?"), "{:?}", e[0].problem);
+    // A syntax error is reported alone.
+    let e = torquelab::spec::parse_json_all::<SimulationSpec>(b"{\"simulation\": ").unwrap_err();
+    assert!(e.len() == 1 && e[0].syntax);
+}
+
+#[test]
+fn a_refused_urdf_is_reported_once_without_per_joint_cascades() {
+    // The Panda's two fingers branch its tree: refused unless they are locked.
+    let urdf = crate::serial::shared_model("panda.urdf");
+    let mut spec = preset("paper-case-1");
+    let arm =
+        ArmSpec::Urdf(UrdfArmSpec { urdf, locked_joints: Default::default(), gravity: [0.0, 0.0, -9.81] });
+    spec.robot.nominal = arm.clone();
+    spec.robot.actual = arm;
+    let problems = spec.validate(&Limits::default()).unwrap_err();
+    assert!(problems.iter().any(|p| p.pointer == "/robot/nominal/urdf"), "{problems:?}");
+    assert!(!problems.iter().any(|p| p.message.contains("one value per joint")), "cascade: {problems:?}");
+    assert!(!problems.iter().any(|p| p.message.contains("actual arm has")), "cascade: {problems:?}");
+}
+
+#[test]
+fn a_sweep_pointer_typo_gets_the_nearest_pointer_to_a_number() {
+    let request: torquelab::sweep::JobRequest = serde_json::from_value(serde_json::json!({
+        "kind": "sweep",
+        "base": {},
+        "parameters": [
+            {"pointer": "/robot/actual/mm2", "values": {"type": "list", "values": [1, 2]}},
+            {"pointer": "/controller/gama/1", "values": {"type": "list", "values": [1, 2]}}
+        ]
+    }))
+    .unwrap();
+    let problems = torquelab::sweep::expand(&request, &Limits::default(), 100).unwrap_err();
+    assert_eq!(problems[0].pointer, "/parameters/0/pointer");
+    assert!(problems[0].message.contains("did you mean \"/robot/actual/m2\"?"), "{problems:?}");
+    assert!(problems[1].message.contains("did you mean \"/controller/gamma/1\"?"), "{problems:?}");
+}

@@ -11,7 +11,7 @@ mod signals;
 mod validate;
 
 pub use controller::*;
-pub use parse::{JsonError, Problem, parse_json, parse_spec};
+pub use parse::{JsonError, Problem, escape_token, nearest, parse_json, parse_json_all, parse_spec};
 pub use robot::*;
 pub use signals::*;
 pub use validate::Limits;

@@ -46,25 +46,106 @@ pub struct JsonError {
     pub syntax: bool,
 }
 
-/// Parses any request type from JSON bytes, naming the offending field.
+/// Parses any request type from JSON bytes, naming the offending field (the
+/// first problem; [`parse_json_all`] finds every unknown field at once).
 pub fn parse_json<T: serde::de::DeserializeOwned>(json: &[u8]) -> Result<T, JsonError> {
+    parse_json_all(json).map_err(|mut errors| errors.remove(0))
+}
+
+/// Most problems one parse reports.
+const MAX_PARSE_PROBLEMS: usize = 50;
+
+/// Parses any request type from JSON bytes. On failure, every unknown field
+/// (each with the nearest valid name suggested), then the first other problem
+/// of shape or type; a syntax error alone. Never empty on failure.
+pub fn parse_json_all<T: serde::de::DeserializeOwned>(json: &[u8]) -> Result<T, Vec<JsonError>> {
     let de = &mut serde_json::Deserializer::from_slice(json);
-    let value = serde_path_to_error::deserialize(de).map_err(|err| {
-        let mut pointer = path_to_pointer(err.path());
-        let message = err.inner().to_string();
-        if let Some(field) = unknown_field_name(&message) {
+    let first = match serde_path_to_error::deserialize(de) {
+        Ok(value) => return Ok(value),
+        Err(err) => err,
+    };
+    let (error, unknown) = describe(first.path(), first.inner());
+    if error.syntax || unknown.is_none() {
+        return Err(vec![error]);
+    }
+    // Unknown fields: remove each from the document and read it again, so that
+    // the next unknown field (or the first other problem) is found too.
+    let mut document: serde_json::Value = serde_json::from_slice(json).expect("it parsed as JSON above");
+    let mut errors = vec![error];
+    let mut unknown = unknown;
+    while let Some(pointer) = unknown.take() {
+        if errors.len() >= MAX_PARSE_PROBLEMS || !remove_at(&mut document, &pointer) {
+            break;
+        }
+        match serde_path_to_error::deserialize::<_, T>(&document) {
+            Ok(_) => break,
+            Err(err) => {
+                let (error, next) = describe(err.path(), err.inner());
+                errors.push(error);
+                unknown = next;
+            }
+        }
+    }
+    Err(errors)
+}
+
+/// The error as a problem, and, for an unknown field, the pointer to remove.
+fn describe(path: &serde_path_to_error::Path, inner: &serde_json::Error) -> (JsonError, Option<String>) {
+    let mut pointer = path_to_pointer(path);
+    let message = inner.to_string();
+    let syntax = inner.is_syntax() || inner.is_eof();
+    let mut unknown = None;
+    let message = match unknown_field_name(&message) {
+        Some(field) => {
             // The path ends at the unknown key itself, except inside buffered
             // (internally tagged) content, where it ends at the parent.
             let token = format!("/{}", escape_token(field));
             if !pointer.ends_with(&token) {
                 pointer.push_str(&token);
             }
+            unknown = Some(pointer.clone());
+            let message = strip_position(&message);
+            match nearest(field, &expected_names(&message)) {
+                Some(name) => format!("{message} (did you mean `{name}`?)"),
+                None => message,
+            }
         }
-        let syntax = err.inner().is_syntax() || err.inner().is_eof();
-        let message = if syntax { message } else { strip_position(&message) };
-        JsonError { problem: Problem::new(pointer, message), syntax }
-    })?;
-    Ok(value)
+        None if syntax => message,
+        None => {
+            let message = strip_position(&message);
+            match message.strip_prefix("unknown variant `").and_then(|rest| rest.split('`').next()) {
+                Some(variant) => match nearest(variant, &expected_names(&message)) {
+                    Some(name) => format!("{message} (did you mean `{name}`?)"),
+                    None => message,
+                },
+                None => message,
+            }
+        }
+    };
+    (JsonError { problem: Problem::new(pointer, message), syntax }, unknown)
+}
+
+/// Removes the member at `pointer`; false when there is none.
+fn remove_at(document: &mut serde_json::Value, pointer: &str) -> bool {
+    let Some((parent, key)) = pointer.rsplit_once('/') else { return false };
+    let key = key.replace("~1", "/").replace("~0", "~");
+    document.pointer_mut(parent).and_then(|p| p.as_object_mut()).is_some_and(|o| o.remove(&key).is_some())
+}
+
+/// The names serde lists after "expected one of" (or "expected").
+fn expected_names(message: &str) -> Vec<String> {
+    let Some((_, list)) = message.split_once("expected") else { return Vec::new() };
+    list.split('`').skip(1).step_by(2).map(str::to_string).collect()
+}
+
+/// The valid name nearest to `given`, when it is near enough to be a typo.
+pub fn nearest<S: AsRef<str>>(given: &str, valid: &[S]) -> Option<String> {
+    valid
+        .iter()
+        .map(|v| (strsim::levenshtein(given, v.as_ref()), v.as_ref()))
+        .filter(|(d, v)| *d > 0 && *d <= 2.max(v.len() / 3))
+        .min_by_key(|(d, _)| *d)
+        .map(|(_, v)| v.to_string())
 }
 
 /// Converts serde_path_to_error's path to an RFC 6901 pointer.

@@ -23,6 +23,10 @@ impl Default for Limits {
 #[derive(Default)]
 pub(crate) struct Check {
     pub problems: Vec<Problem>,
+    /// The arm's joint count is unknown (its description was refused): per-joint
+    /// lengths are not checked, so that one root cause is not followed by a
+    /// cascade of "needs one value per joint (0)".
+    pub joints_unknown: bool,
 }
 
 impl Check {
@@ -62,6 +66,9 @@ impl Check {
         n: usize,
         each: fn(&mut Check, &str, &str, f64),
     ) {
+        if self.joints_unknown {
+            return;
+        }
         if v.len() != n {
             self.fail(p, format!("{what} needs one value per joint ({n}), got {}", v.len()));
             return;
@@ -101,6 +108,7 @@ impl SimulationSpec {
         let mut c = Check::default();
         let n = self.dof();
         self.check_robot(&mut c, n);
+        c.joints_unknown = !structure_known(&self.robot.nominal);
         c.joints("/initial_state/q", "initial position", &self.initial_state.q, n, finite_each);
         c.joints("/initial_state/qdot", "initial velocity", &self.initial_state.qdot, n, finite_each);
         check_trajectory(&mut c, &self.trajectory, n);
@@ -117,7 +125,8 @@ impl SimulationSpec {
     fn check_robot(&self, c: &mut Check, n: usize) {
         check_arm(c, "/robot/nominal", &self.robot.nominal);
         check_arm(c, "/robot/actual", &self.robot.actual);
-        if self.robot.actual.dof() != n {
+        let both_known = structure_known(&self.robot.nominal) && structure_known(&self.robot.actual);
+        if both_known && self.robot.actual.dof() != n {
             c.fail(
                 "/robot/actual",
                 format!("actual arm has {} joints, nominal has {n}", self.robot.actual.dof()),
@@ -252,6 +261,16 @@ impl SimulationSpec {
 pub(crate) fn is_multiple(a: f64, b: f64) -> bool {
     let k = (a / b).round();
     k >= 1.0 && ((a - k * b).abs() <= 1e-9 * a.abs())
+}
+
+/// True when the arm's joints are known: its description builds a chain (a
+/// refused URDF has none, and its problem is reported once, at `/urdf`).
+fn structure_known(arm: &ArmSpec) -> bool {
+    match arm {
+        ArmSpec::Urdf(u) => crate::model::chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity).is_ok(),
+        ArmSpec::Serial(s) => !s.links.is_empty(),
+        ArmSpec::TwoLinkPlanar(_) => true,
+    }
 }
 
 fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {

@@ -286,13 +286,47 @@ fn base_value(base: &SimulationSpec, pointers: &[&str]) -> Result<serde_json::Va
         .filter(|(_, p)| !value.pointer(p).is_some_and(serde_json::Value::is_number))
         .map(|(i, p)| {
             let what = match value.pointer(p) {
-                None => "does not address anything in the spec (defaults included)".to_string(),
+                None => {
+                    let hint = crate::spec::nearest(p, &number_pointers(&value))
+                        .map_or(String::new(), |near| format!(" (did you mean {near:?}?)"));
+                    format!("does not address anything in the spec (defaults included){hint}")
+                }
                 Some(v) => format!("addresses {}, not a number", kind_of(v)),
             };
             Problem::new(format!("/parameters/{i}/pointer"), format!("{p:?} {what}"))
         })
         .collect();
     if problems.is_empty() { Ok(value) } else { Err(problems) }
+}
+
+/// Every JSON Pointer to a number in `value` (what a sweep parameter may address).
+fn number_pointers(value: &serde_json::Value) -> Vec<String> {
+    fn walk(value: &serde_json::Value, at: &mut String, out: &mut Vec<String>) {
+        match value {
+            serde_json::Value::Number(_) => out.push(at.clone()),
+            serde_json::Value::Array(items) => {
+                for (i, item) in items.iter().enumerate() {
+                    let len = at.len();
+                    at.push_str(&format!("/{i}"));
+                    walk(item, at, out);
+                    at.truncate(len);
+                }
+            }
+            serde_json::Value::Object(members) => {
+                for (key, item) in members {
+                    let len = at.len();
+                    at.push('/');
+                    at.push_str(&crate::spec::escape_token(key));
+                    walk(item, at, out);
+                    at.truncate(len);
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    walk(value, &mut String::new(), &mut out);
+    out
 }
 
 fn kind_of(v: &serde_json::Value) -> &'static str {
