@@ -5,6 +5,7 @@ use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use torquelab::model::{Arm, Dynamics, ModelData, SerialChain, chain_from_urdf, solve_spd_in_place};
+use torquelab::sim;
 use torquelab::spec::*;
 
 use crate::common::*;
@@ -447,4 +448,80 @@ fn one_chain_is_shared_by_threads_each_with_its_own_data_and_gives_the_same_numb
         assert_eq!(t.join().unwrap(), alone[k], "configuration {k}: bit for bit");
     }
     assert_eq!(arm.as_ref().clone(), *arm, "a clone is the same model");
+}
+
+#[test]
+fn a_spec_that_names_only_a_six_joint_arm_runs_with_defaults_fitted_to_it() {
+    let puma = torquelab::library::find("puma560").unwrap().arm;
+    let mut spec = SimulationSpec::default();
+    spec.robot.nominal = puma.clone();
+    spec.robot.actual = puma;
+    spec.simulation.t_end = 1.0;
+    let result = sim::simulate(&spec, &Limits::default()).expect("runs from the defaults");
+    assert_eq!(result.status, sim::RunStatus::Completed, "{}", result.message);
+    let resolved = &result.resolved;
+    assert_eq!(resolved.spec.initial_state.q, vec![0.0; 6]);
+    assert_eq!(resolved.spec.controller, ControllerSpec::default_for(6));
+    let TrajectorySpec::Sinusoids { joints } = &resolved.spec.trajectory else {
+        panic!("{:?}", resolved.spec.trajectory)
+    };
+    assert_eq!(joints.len(), 6);
+    assert_eq!(joints[5].components[0].omega, 1.0 + 0.25 * 5.0);
+    assert!(
+        resolved.conventions.iter().any(|c| c.contains("fitted to the 6-joint arm")),
+        "{:?}",
+        resolved.conventions
+    );
+    // A section the request set stays: a CTC given for six joints is kept.
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![16.0; 6], kv: vec![8.0; 6] });
+    let result = sim::simulate(&spec, &Limits::default()).unwrap();
+    assert_eq!(result.resolved.spec.controller, spec.controller);
+    // The elbow is untouched.
+    assert_eq!(
+        sim::simulate(
+            &SimulationSpec {
+                simulation: SimulationSettings { t_end: 0.1, ..Default::default() },
+                ..Default::default()
+            },
+            &Limits::default()
+        )
+        .unwrap()
+        .resolved
+        .spec
+        .trajectory,
+        TrajectorySpec::Paper
+    );
+}
+
+#[test]
+fn mass_scale_scales_mass_and_inertia_together_and_mass_alone_leaves_the_inertia() {
+    let ArmSpec::Serial(puma) = torquelab::library::find("puma560").unwrap().arm else { panic!("a DH arm") };
+    let (q, v) = (DVector::from_element(6, 0.4), DVector::from_element(6, 0.3));
+    let m_of = |arm: &SerialArmSpec| {
+        let chain = SerialChain::new(arm);
+        let mut m = DMatrix::zeros(6, 6);
+        chain.mass_matrix(&mut ModelData::default(), &q, &mut m);
+        let mut h = DVector::zeros(6);
+        chain.bias(&mut ModelData::default(), &q, &v, &mut h);
+        (m, h)
+    };
+    let mut scaled = puma.clone();
+    scaled.links[2].mass_scale = 2.0;
+    let mut by_hand = puma.clone();
+    by_hand.links[2].mass *= 2.0;
+    by_hand.links[2].inertia.iter_mut().for_each(|i| *i *= 2.0);
+    let (ms, hs) = m_of(&scaled);
+    let (mh, hh) = m_of(&by_hand);
+    assert!((&ms - &mh).amax() <= 1e-15 * mh.amax() && (&hs - &hh).amax() <= 1e-15 * hh.amax());
+    let mut mass_only = puma.clone();
+    mass_only.links[2].mass *= 2.0;
+    let (mm, _) = m_of(&mass_only);
+    assert!((&mm - &mh).amax() > 1e-6, "mass alone must leave the inertia tensor as it was");
+    let mut bad = puma.clone();
+    bad.links[2].mass_scale = 0.0;
+    let mut spec = SimulationSpec::default();
+    spec.robot.nominal = ArmSpec::Serial(bad.clone());
+    spec.robot.actual = ArmSpec::Serial(bad);
+    let problems = spec.validate(&Limits::default()).unwrap_err();
+    assert!(problems.iter().any(|p| p.pointer == "/robot/nominal/links/2/mass_scale"), "{problems:?}");
 }

@@ -237,3 +237,11 @@ fn a_sweep_pointer_typo_gets_the_nearest_pointer_to_a_number() {
     assert!(problems[0].message.contains("did you mean \"/robot/actual/m2\"?"), "{problems:?}");
     assert!(problems[1].message.contains("did you mean \"/controller/gamma/1\"?"), "{problems:?}");
 }
+
+#[test]
+fn an_unknown_field_before_broken_json_is_reported_as_the_syntax_error_it_is() {
+    let e = torquelab::spec::parse_json_all::<SimulationSpec>(br#"{"simulaton": {}, "record" {"every": 1}}"#)
+        .unwrap_err();
+    assert_eq!(e.len(), 1);
+    assert!(e[0].syntax, "{:?}", e[0]);
+}

@@ -114,19 +114,9 @@ fn library_ctc(n: usize) -> ControllerSpec {
 
 /// The same CTC plus the fuzzy compensator under the reproducing reading, with
 /// the tracking error and its rate as inputs (the library arms' joint angles sit
-/// far from the paper's membership centres).
+/// far from the paper's membership centres): the n-joint default controller.
 fn library_fuzzy(n: usize) -> ControllerSpec {
-    ControllerSpec::CtcFuzzy(CtcFuzzySpec {
-        kp: vec![25.0; n],
-        kv: vec![10.0; n],
-        inputs: vec![FuzzySignal::Qddot, FuzzySignal::Qdot, FuzzySignal::E],
-        normalisation: Normalisation::PerInput,
-        gamma: vec![9.0; n],
-        gamma_convention: GammaConvention::Rate,
-        riccati_q: RiccatiQ::Diagonal(vec![15.0; 2 * n]),
-        acceleration_source: AccelerationSource::Desired,
-        ..CtcFuzzySpec::default()
-    })
+    ControllerSpec::default_for(n)
 }
 
 /// The presets on library arms.

@@ -160,9 +160,10 @@ impl SerialChain {
                     axis: Vector3::z_axis(),
                     offset,
                     fixed,
-                    mass: l.mass,
+                    mass: l.mass * l.mass_scale,
                     com: Vector3::from_column_slice(&l.com),
-                    inertia: Matrix3::new(i[0], i[3], i[4], i[3], i[1], i[5], i[4], i[5], i[2]),
+                    inertia: Matrix3::new(i[0], i[3], i[4], i[3], i[1], i[5], i[4], i[5], i[2])
+                        * l.mass_scale,
                     motor: l.gear_ratio * l.gear_ratio * l.motor_inertia,
                     friction: Friction {
                         viscous: l.gear_ratio * l.gear_ratio * l.viscous_friction,

@@ -133,6 +133,9 @@ impl Prepared {
 /// Validates and builds a run. Every problem is reported at once, including a
 /// Q for which eq. (22) has no solution.
 pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<Problem>> {
+    let mut fitted_spec = spec.clone();
+    let fitted = fitted_spec.fit_defaults_to_arm();
+    let spec = &fitted_spec;
     spec.validate(limits)?;
     let n = spec.dof();
     let controller = Controller::from_spec(&spec.controller, n).map_err(|problem| vec![problem])?;
@@ -145,7 +148,8 @@ pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<P
         spec.simulation.torque_limit.clone(),
         spec.simulation.control_period,
     );
-    let resolved = resolve(spec, &system);
+    let mut resolved = resolve(spec, &system);
+    resolved.conventions.extend(fitted);
     let json = serde_json::to_vec(spec).expect("a spec always serialises");
     let spec_hash = Sha256::digest(&json).iter().map(|b| format!("{b:02x}")).collect();
     Ok(Prepared { spec: spec.clone(), system, resolved, spec_hash })

@@ -26,6 +26,26 @@ impl Default for ControllerSpec {
     }
 }
 
+impl ControllerSpec {
+    /// The default controller for an arm of `n` joints other than the paper's
+    /// elbow (see [`crate::spec::SimulationSpec::fit_defaults_to_arm`]): CTC + fuzzy
+    /// with Kp = 25, Kv = 10, the desired acceleration, the velocity and the error
+    /// as inputs normalised per input, Gamma = 9 as a rate, Q = 15 I.
+    pub fn default_for(n: usize) -> Self {
+        ControllerSpec::CtcFuzzy(CtcFuzzySpec {
+            kp: vec![25.0; n],
+            kv: vec![10.0; n],
+            inputs: vec![FuzzySignal::Qddot, FuzzySignal::Qdot, FuzzySignal::E],
+            normalisation: Normalisation::PerInput,
+            gamma: vec![9.0; n],
+            gamma_convention: GammaConvention::Rate,
+            riccati_q: RiccatiQ::Diagonal(vec![15.0; 2 * n]),
+            acceleration_source: AccelerationSource::Desired,
+            ..CtcFuzzySpec::default()
+        })
+    }
+}
+
 /// PD gains.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]

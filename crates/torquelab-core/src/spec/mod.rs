@@ -21,7 +21,9 @@ use serde::{Deserialize, Serialize};
 /// A complete simulation request. `{}` is valid: every section defaults to the
 /// paper's Section 4 set-up (Table 1 robots, q(0) = [4, 4], the paper's
 /// trajectory, CTC + fuzzy compensator, 20 s at dt = 1 ms with RK4), except that
-/// the disturbance list defaults to empty.
+/// the disturbance list defaults to empty. A spec that names only an arm of n
+/// joints other than two also runs: the sections still at the elbow's defaults
+/// follow the arm ([`SimulationSpec::fit_defaults_to_arm`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
@@ -107,6 +109,53 @@ pub struct SimulationSettings {
     /// The run is stopped and reported as diverged when any |q_i| or |qdot_i|
     /// exceeds this bound (rad, rad/s) or a value stops being finite. Default 1e4.
     pub divergence_limit: f64,
+}
+
+impl SimulationSpec {
+    /// Fits the sections still at the two-joint elbow's defaults to an arm of n
+    /// joints (n other than 2), by a stated rule, and says what it chose:
+    /// - `initial_state`: q = qdot = 0 (the arm's zero configuration);
+    /// - `trajectory`: per joint i (from 0), q_d,i = 0.3 sin((1 + 0.25 i) t) rad
+    ///   about q = 0, so that the arm starts on its reference;
+    /// - `controller`: CTC + fuzzy compensator with Kp = 25, Kv = 10 on every joint
+    ///   (critically damped error dynamics, natural frequency 5 rad/s), the tracking
+    ///   error, its rate and the desired acceleration as fuzzy inputs normalised per
+    ///   input, Gamma = 9 as a rate, and Q = 15 I in eq. (22).
+    ///
+    /// A section the request set stays as it is. Returns None when nothing changed.
+    pub fn fit_defaults_to_arm(&mut self) -> Option<String> {
+        let n = self.dof();
+        if n == 2 || n == 0 {
+            return None;
+        }
+        let mut fitted = Vec::new();
+        if self.initial_state == InitialState::default() {
+            self.initial_state = InitialState { q: vec![0.0; n], qdot: vec![0.0; n] };
+            fitted.push("initial_state: q = qdot = 0");
+        }
+        if self.trajectory == TrajectorySpec::default() {
+            let joints = (0..n)
+                .map(|i| SinusoidSum {
+                    offset: 0.0,
+                    components: vec![SinusoidComponent {
+                        amplitude: 0.3,
+                        omega: 1.0 + 0.25 * i as f64,
+                        phase: 0.0,
+                    }],
+                })
+                .collect();
+            self.trajectory = TrajectorySpec::Sinusoids { joints };
+            fitted.push("trajectory: q_d,i = 0.3 sin((1 + 0.25 i) t) rad per joint i from 0");
+        }
+        if self.controller == ControllerSpec::default() {
+            self.controller = ControllerSpec::default_for(n);
+            fitted.push(
+                "controller: CTC + fuzzy, Kp = 25, Kv = 10, inputs qddot_d, qdot, e (per input), Gamma = 9 (rate), Q = 15 I",
+            );
+        }
+        (!fitted.is_empty())
+            .then(|| format!("the elbow's defaults were fitted to the {n}-joint arm: {}", fitted.join("; ")))
+    }
 }
 
 impl SimulationSettings {

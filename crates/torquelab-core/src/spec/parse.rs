@@ -70,7 +70,14 @@ pub fn parse_json_all<T: serde::de::DeserializeOwned>(json: &[u8]) -> Result<T, 
     }
     // Unknown fields: remove each from the document and read it again, so that
     // the next unknown field (or the first other problem) is found too.
-    let mut document: serde_json::Value = serde_json::from_slice(json).expect("it parsed as JSON above");
+    // The reader stops at the first unknown field; the rest of the text may still not be JSON.
+    let mut document: serde_json::Value = match serde_json::from_slice(json) {
+        Ok(document) => document,
+        Err(e) => {
+            let problem = Problem::new("", e.to_string());
+            return Err(vec![JsonError { problem, syntax: e.is_syntax() || e.is_eof() }]);
+        }
+    };
     let mut errors = vec![error];
     let mut unknown = unknown;
     while let Some(pointer) = unknown.take() {

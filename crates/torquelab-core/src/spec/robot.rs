@@ -139,8 +139,15 @@ pub struct DhLink {
     /// Joint angle offset theta, rad (the joint variable's offset for a revolute joint).
     #[serde(default)]
     pub theta: f64,
-    /// Link mass, kg.
+    /// Link mass, kg. Setting it alone (say by a sweep pointer) leaves `inertia`
+    /// as it is: another link of the same inertia tensor. For the same link made
+    /// heavier or lighter, use `mass_scale`.
     pub mass: f64,
+    /// Scales the link's mass and inertia tensor together (the same shape and
+    /// centre of mass, another density): the usual reading of an uncertain link
+    /// mass, and a number a sweep or Monte Carlo pointer can address. Default 1.
+    #[serde(default = "one")]
+    pub mass_scale: f64,
     /// Centre of mass in the link frame, m.
     pub com: [f64; 3],
     /// Inertia about the centre of mass in the link frame, kg m^2: [Ixx, Iyy, Izz, Ixy, Ixz, Iyz].
@@ -178,6 +185,7 @@ impl Default for DhLink {
             d: 0.0,
             theta: 0.0,
             mass: 0.0,
+            mass_scale: 1.0,
             com: [0.0; 3],
             inertia: [0.0; 6],
             motor_inertia: 0.0,

@@ -448,6 +448,7 @@ fn check_serial(c: &mut Check, p: &str, s: &SerialArmSpec) {
             c.any_finite(&at(name), "DH parameter", v);
         }
         c.non_negative(&at("mass"), "mass", l.mass);
+        c.positive(&at("mass_scale"), "mass scale", l.mass_scale);
         for (k, v) in l.com.iter().enumerate() {
             c.any_finite(&format!("{p}/links/{i}/com/{k}"), "centre of mass", *v);
         }

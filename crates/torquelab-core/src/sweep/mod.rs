@@ -188,7 +188,11 @@ pub fn expand(
             specs
                 .iter()
                 .enumerate()
-                .map(|(index, spec)| PlannedRun { index, parameters: Vec::new(), spec: spec.clone() })
+                .map(|(index, spec)| {
+                    let mut spec = spec.clone();
+                    spec.fit_defaults_to_arm();
+                    PlannedRun { index, parameters: Vec::new(), spec }
+                })
                 .collect()
         }
         JobRequest::Sweep(sweep) => sweep_runs(sweep, max_runs)?,
@@ -279,7 +283,10 @@ impl Values {
 
 /// The base spec as JSON, with every pointer checked to address a number.
 fn base_value(base: &SimulationSpec, pointers: &[&str]) -> Result<serde_json::Value, Vec<Problem>> {
-    let value = serde_json::to_value(base).expect("a spec always serialises");
+    // Pointers address the base as it runs: with the elbow's defaults fitted to its arm.
+    let mut base = base.clone();
+    base.fit_defaults_to_arm();
+    let value = serde_json::to_value(&base).expect("a spec always serialises");
     let problems: Vec<Problem> = pointers
         .iter()
         .enumerate()
