@@ -283,7 +283,8 @@ fn submit(
     request: &torquelab::sweep::JobRequest,
     planned: &[torquelab::sweep::PlannedRun],
 ) {
-    let submission = Submission { kind: kind.into(), request: Some(request.clone()), idempotency: None };
+    let submission =
+        Submission { kind: kind.into(), request: Some(request.clone()), ..Submission::default() };
     let store: std::sync::Arc<dyn JobStore> = std::sync::Arc::new(cluster.clone());
     let jobs = torquelab::jobs::Jobs::new(store, Limits::default(), None, usize::MAX);
     runtime.block_on(jobs.submit(submission, planned.to_vec())).unwrap();
@@ -292,7 +293,11 @@ fn submit(
 fn one_run(
     spec: &torquelab::spec::SimulationSpec,
 ) -> (torquelab::sweep::JobRequest, Vec<torquelab::sweep::PlannedRun>) {
-    let request = torquelab::sweep::JobRequest::Batch { specs: vec![spec.clone()] };
+    let request = torquelab::sweep::JobRequest::Batch {
+        specs: vec![spec.clone()],
+        name: None,
+        labels: Default::default(),
+    };
     let planned = torquelab::sweep::expand(&request, &Limits::default(), 1).unwrap();
     (request, planned)
 }

@@ -32,6 +32,8 @@ fn gamma_sweep(base: SimulationSpec, runs: usize) -> (JobRequest, Vec<torquelab:
             values: Values::Linspace { start: 1.0, stop: 20.0, num: runs },
         }],
         combine: Combine::Grid,
+        name: None,
+        labels: Default::default(),
     });
     let planned = torquelab::sweep::expand(&request, &Limits::default(), usize::MAX).unwrap();
     (request, planned)
@@ -58,7 +60,7 @@ fn run_sweep(
     planned: Vec<torquelab::sweep::PlannedRun>,
 ) -> torquelab::jobs::Summary {
     runtime.block_on(async {
-        let submission = Submission { kind: "sweep".into(), request: None, idempotency: None };
+        let submission = Submission { kind: "sweep".into(), request: None, ..Submission::default() };
         let (job, _) = state.jobs.submit(submission, planned).await.unwrap();
         let job = loop {
             let Lookup::Found(now) = state.jobs.lookup(job.id).await.unwrap() else { panic!("no job") };
@@ -222,9 +224,13 @@ fn persistence(c: &mut Criterion) {
     let mut group = c.benchmark_group("persistence_20s_case3");
     group
         .bench_function("run", |b| b.iter(|| black_box(torquelab::sim::simulate(&spec, &Limits::default()))));
-    let one =
-        torquelab::sweep::expand(&JobRequest::Batch { specs: vec![spec.clone()] }, &Limits::default(), 1)
-            .unwrap();
+    let one = torquelab::sweep::expand(
+        &JobRequest::Batch { specs: vec![spec.clone()], name: None, labels: Default::default() },
+        &Limits::default(),
+        1,
+    )
+    .unwrap();
+    let labels = std::collections::BTreeMap::new();
     let new_job = || {
         let id = uuid::Uuid::new_v4();
         let job = NewJob {
@@ -236,6 +242,8 @@ fn persistence(c: &mut Criterion) {
             ttl_s: None,
             idempotency: None,
             max_queued: usize::MAX,
+            name: None,
+            labels: &labels,
         };
         runtime.block_on(store.insert(job)).unwrap();
         runtime.block_on(store.claim("bench", 1, 30.0)).unwrap();

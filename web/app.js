@@ -175,6 +175,7 @@ async function runSpec() {
     state.runs.push({ label, spec: structuredClone(state.spec), result });
     showResult(result);
     $("run-status").textContent = result.message;
+    showWarnings(result.warnings ?? []);
   } catch (e) {
     const errors = e.problem?.errors ?? [];
     const unplaced = showErrors(form, errors);
@@ -552,6 +553,20 @@ async function openRun(id, index) {
   show("run");
 }
 
+/** The result's warnings (legal but suspect settings), each at its field. */
+function showWarnings(warnings) {
+  const list = $("run-warnings");
+  list.replaceChildren(
+    ...warnings.map((w) => {
+      const item = document.createElement("li");
+      item.dataset.pointer = w.pointer;
+      item.textContent = `${w.pointer}: ${w.message}`;
+      return item;
+    }),
+  );
+  list.hidden = warnings.length === 0;
+}
+
 // ---------- jobs ----------
 
 async function refreshJobs() {
@@ -559,11 +574,13 @@ async function refreshJobs() {
   const table = document.createElement("table");
   table.id = "jobs-list";
   const head = table.createTHead().insertRow();
-  head.append(th("id"), th("kind"), th("state"), th("progress"), th("created"), th(""));
+  head.append(th("id"), th("name"), th("labels"), th("kind"), th("state"), th("progress"), th("created"), th(""));
   const body = table.createTBody();
   for (const job of list.items) {
     const row = body.insertRow();
     row.insertCell().textContent = job.id;
+    row.insertCell().textContent = job.name ?? "";
+    row.insertCell().textContent = Object.entries(job.labels ?? {}).map(([k, v]) => `${k}=${v}`).join(", ");
     row.insertCell().textContent = job.kind;
     row.insertCell().textContent = job.progress.state;
     row.insertCell().textContent = `${job.progress.done} / ${job.progress.total}`;

@@ -412,6 +412,7 @@ mod tests {
         let v = values.to_vec();
         RunRow {
             index,
+            name: None,
             parameters: vec![],
             state: RunState::Completed,
             message: None,

@@ -255,6 +255,9 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     if result.status != sim::RunStatus::Completed {
         eprintln!("warning: {}", result.message);
     }
+    for w in &result.warnings {
+        eprintln!("warning: {}: {}", w.pointer, w.message);
+    }
     let body = match args.format {
         Format::Json => serde_json::to_string(&result)?,
         Format::Csv => output::series_csv(&result),

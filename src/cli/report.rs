@@ -27,13 +27,14 @@ pub fn unit(metric: &str) -> &'static str {
     }
 }
 
-/// ` (p = v, ...)` of a run's parameters, or nothing for a batch.
+/// ` "name" (p = v, ...)` of a run: its name, if it has one, and its parameters, if any.
 pub fn params(row: &RunRow) -> String {
+    let name = row.name.as_ref().map_or(String::new(), |n| format!(" {n:?}"));
     if row.parameters.is_empty() {
-        return String::new();
+        return name;
     }
     let p: Vec<String> = row.parameters.iter().map(|p| format!("{} = {}", p.pointer, p.value)).collect();
-    format!(" ({})", p.join(", "))
+    format!("{name} ({})", p.join(", "))
 }
 
 fn joints_of(rows: &[RunRow]) -> usize {
@@ -254,7 +255,7 @@ pub fn rows_from_csv(text: &str) -> Result<Vec<RunRow>, String> {
             None
         };
         let message = Some(field(state_at + 1).to_string()).filter(|m| !m.is_empty());
-        rows.push(RunRow { index, parameters, state, message, metrics });
+        rows.push(RunRow { index, name: None, parameters, state, message, metrics });
     }
     Ok(rows)
 }

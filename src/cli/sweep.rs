@@ -157,7 +157,7 @@ fn parse_gates(args: &SweepArgs) -> Result<Gates, Failure> {
 /// The number of joints of the job's arm, from its base spec (or every spec of a batch).
 fn joints(request: &JobRequest) -> Vec<usize> {
     match request {
-        JobRequest::Batch { specs } => {
+        JobRequest::Batch { specs, .. } => {
             let mut n: Vec<usize> = specs.iter().map(|s| s.dof()).collect();
             n.sort_unstable();
             n.dedup();
@@ -212,11 +212,11 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
         }
     };
     progress.finish();
-    report(&args, &gates, &rows)
+    report(&args, &gates, &rows, request.name())
 }
 
 /// Prints the tables, writes the files, and judges the gates.
-fn report(args: &SweepArgs, gates: &Gates, rows: &[RunRow]) -> Result<bool, Failure> {
+fn report(args: &SweepArgs, gates: &Gates, rows: &[RunRow], name: Option<&str>) -> Result<bool, Failure> {
     let summary = summary_of(rows);
     let gated = gates.fail_if.iter().map(|g| g.measure.metric.as_str());
     let metrics =
@@ -255,7 +255,10 @@ fn report(args: &SweepArgs, gates: &Gates, rows: &[RunRow]) -> Result<bool, Fail
         write(path, report::junit(rows, &per_run, &study))?;
     }
     if let Some(path) = &args.report {
-        let title = format!("torquelab sweep {}", args.file.display());
+        let title = match name {
+            Some(name) => format!("{name} (torquelab sweep {})", args.file.display()),
+            None => format!("torquelab sweep {}", args.file.display()),
+        };
         write(path, report::markdown(&title, rows, &summary, &metrics, &verdicts))?;
     }
     for (what, failed) in &study {
@@ -408,7 +411,7 @@ fn local(
             };
             torquelab::jobs::worker::work(store, executor, "local", config, Arc::default(), stop).await
         });
-        let submission = Submission { kind: "sweep".into(), request: None, idempotency: None };
+        let submission = Submission { kind: "sweep".into(), ..Submission::default() };
         let (job, _) = jobs
             .submit(submission, runs)
             .await

@@ -26,7 +26,7 @@ use uuid::Uuid;
 
 use futures_util::future::BoxFuture;
 
-pub use crate::jobs::store::{Claimed, Work};
+pub use crate::jobs::store::{Claimed, LabelFilter, Work};
 use crate::jobs::store::{
     ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore, NewJob, Stored,
 };
@@ -41,7 +41,7 @@ macro_rules! job_query {
     ($rest:literal) => {
         concat!(
             "SELECT id, kind, created_at, total, done, failed, started, cancelled, \
-             coalesce(expires_at <= extract(epoch FROM now()), FALSE) FROM jobs ",
+             coalesce(expires_at <= extract(epoch FROM now()), FALSE), name, labels FROM jobs ",
             $rest
         )
     };
@@ -51,6 +51,7 @@ macro_rules! job_query {
 const MIGRATIONS: &[(&str, &str)] = &[
     ("jobs", include_str!("../../migrations/postgres/0001_jobs.sql")),
     ("summaries", include_str!("../../migrations/postgres/0002_summaries.sql")),
+    ("names", include_str!("../../migrations/postgres/0003_names.sql")),
 ];
 
 /// The channel on which the database announces job changes (the job's id as payload).
@@ -165,8 +166,8 @@ impl Cluster {
         let (key, hash) = job.idempotency.unzip();
         let inserted = sqlx::query(
             "INSERT INTO jobs (id, kind, created_at, request, total, max_steps, max_rules, max_samples, ttl_s, \
-             idempotency_key, request_hash) \
-             VALUES ($1, $2, extract(epoch FROM now()), $3, $4, $5, $6, $7, $8, $9, $10) \
+             idempotency_key, request_hash, name, labels) \
+             VALUES ($1, $2, extract(epoch FROM now()), $3, $4, $5, $6, $7, $8, $9, $10, $11, $12) \
              ON CONFLICT (idempotency_key) DO NOTHING RETURNING seq, created_at",
         )
         .bind(job.id.to_string())
@@ -179,6 +180,8 @@ impl Cluster {
         .bind(job.ttl_s)
         .bind(key)
         .bind(hash)
+        .bind(job.name)
+        .bind((!job.labels.is_empty()).then(|| serde_json::to_string(job.labels).expect("labels serialise")))
         .fetch_optional(&mut *tx)
         .await
         .map_err(err("inserting the job"))?;
@@ -198,6 +201,8 @@ impl Cluster {
             kind: job.kind.to_string(),
             created_at: row.get(1),
             progress,
+            name: job.name.map(str::to_string),
+            labels: job.labels.clone(),
         }))
     }
 
@@ -225,18 +230,32 @@ impl Cluster {
     }
 
     /// Jobs newest first, `offset..offset + limit`, and the total count.
-    async fn list_jobs(&self, offset: usize, limit: usize) -> Result<(Vec<JobInfo>, usize), StoreError> {
+    async fn list_jobs(
+        &self,
+        offset: usize,
+        limit: usize,
+        label: LabelFilter,
+    ) -> Result<(Vec<JobInfo>, usize), StoreError> {
+        let (key, value) = label.unzip();
+        let value = value.flatten();
         let rows = sqlx::query(job_query!(
-            "WHERE NOT coalesce(expires_at <= extract(epoch FROM now()), FALSE) ORDER BY seq DESC OFFSET $1 LIMIT $2"
+            "WHERE NOT coalesce(expires_at <= extract(epoch FROM now()), FALSE) \
+             AND ($3::text IS NULL OR (labels::jsonb ? $3 AND ($4::text IS NULL OR labels::jsonb ->> $3 = $4))) \
+             ORDER BY seq DESC OFFSET $1 LIMIT $2"
         ))
-            .bind(offset as i64)
-            .bind(limit as i64)
-            .fetch_all(&self.db)
-            .await
-            .map_err(err("listing jobs"))?;
+        .bind(offset as i64)
+        .bind(limit.min(i64::MAX as usize) as i64)
+        .bind(&key)
+        .bind(&value)
+        .fetch_all(&self.db)
+        .await
+        .map_err(err("listing jobs"))?;
         let total: i64 = sqlx::query_scalar(
-            "SELECT count(*) FROM jobs WHERE NOT coalesce(expires_at <= extract(epoch FROM now()), FALSE)",
+            "SELECT count(*) FROM jobs WHERE NOT coalesce(expires_at <= extract(epoch FROM now()), FALSE) \
+             AND ($1::text IS NULL OR (labels::jsonb ? $1 AND ($2::text IS NULL OR labels::jsonb ->> $1 = $2)))",
         )
+        .bind(&key)
+        .bind(&value)
         .fetch_one(&self.db)
         .await
         .map_err(err("counting jobs"))?;
@@ -246,7 +265,7 @@ impl Cluster {
     /// The run table of a job, `offset..offset + limit`.
     async fn run_rows(&self, id: Uuid, offset: usize, limit: usize) -> Result<Vec<RunRow>, StoreError> {
         let rows = sqlx::query(
-            "SELECT idx, parameters, state, message, metrics FROM runs \
+            "SELECT idx, parameters, state, message, metrics, name FROM runs \
              WHERE job_id = $1 AND idx >= $2 ORDER BY idx LIMIT $3",
         )
         .bind(id.to_string())
@@ -262,6 +281,7 @@ impl Cluster {
                 let message: Option<String> = r.get(3);
                 Ok(RunRow {
                     index: r.get::<i32, _>(0) as usize,
+                    name: r.get(5),
                     parameters: parse_json(r.get(1), "run parameters")?,
                     state,
                     message,
@@ -495,15 +515,17 @@ async fn insert_runs(
             .collect();
         let specs: Vec<String> =
             chunk.iter().map(|r| serde_json::to_string(&r.spec).expect("specs serialise")).collect();
+        let names: Vec<Option<String>> = chunk.iter().map(|r| r.spec.name.clone()).collect();
         sqlx::query(
-            "INSERT INTO runs (job_id, job_seq, idx, parameters, spec) \
-             SELECT $1, $2, * FROM UNNEST($3::int4[], $4::text[], $5::text[])",
+            "INSERT INTO runs (job_id, job_seq, idx, parameters, spec, name) \
+             SELECT $1, $2, * FROM UNNEST($3::int4[], $4::text[], $5::text[], $6::text[])",
         )
         .bind(id.to_string())
         .bind(seq)
         .bind(indices)
         .bind(parameters)
         .bind(specs)
+        .bind(names)
         .execute(&mut **tx)
         .await
         .map_err(err("inserting runs"))?;
@@ -568,11 +590,14 @@ fn job_info(r: &sqlx::postgres::PgRow) -> Result<JobInfo, StoreError> {
     let (total, done, failed): (i32, i32, i32) = (r.get(3), r.get(4), r.get(5));
     let (started, cancelled): (bool, bool) = (r.get(6), r.get(7));
     let state = JobState::of(done as usize, total as usize, failed > 0, started, cancelled);
+    let labels: Option<String> = r.get(10);
     Ok(JobInfo {
         id: parse_id(r.get(0))?,
         kind: r.get(1),
         created_at: r.get(2),
         progress: Progress { done: done as usize, total: total as usize, state },
+        name: r.get(9),
+        labels: labels.map(|l| parse_json(&l, "a job's labels")).transpose()?.unwrap_or_default(),
     })
 }
 
@@ -615,8 +640,8 @@ impl JobStore for Cluster {
             Ok(found.is_some())
         })
     }
-    fn list(&self, offset: usize, limit: usize) -> Stored<'_, (Vec<JobInfo>, usize)> {
-        Box::pin(self.list_jobs(offset, limit))
+    fn list(&self, offset: usize, limit: usize, label: LabelFilter) -> Stored<'_, (Vec<JobInfo>, usize)> {
+        Box::pin(self.list_jobs(offset, limit, label))
     }
     fn rows(&self, id: Uuid, offset: usize, limit: usize) -> Stored<'_, Vec<RunRow>> {
         Box::pin(self.run_rows(id, offset, limit))

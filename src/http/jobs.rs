@@ -40,6 +40,12 @@ pub struct JobBrief {
     pub created_at: f64,
     /// State and runs done.
     pub progress: Progress,
+    /// Its name, if it was given one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Its labels.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub labels: std::collections::BTreeMap<String, String>,
     /// Links.
     pub links: JobLinks,
 }
@@ -71,10 +77,12 @@ pub struct JobList {
     pub limit: usize,
 }
 
-/// Pagination.
+/// Pagination and, for lists of jobs, a label to filter by.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct Page {
+    /// Only jobs with this label: `key=value`, or `key` for any value (lists of jobs only).
+    pub label: Option<String>,
     /// Items to skip. Default 0.
     pub offset: Option<usize>,
     /// Items to return. Default 100 for jobs, 10000 for runs.
@@ -87,6 +95,8 @@ fn brief(job: JobInfo) -> JobBrief {
         kind: job.kind,
         created_at: job.created_at,
         progress: job.progress,
+        name: job.name,
+        labels: job.labels,
         links: JobLinks {
             this: format!("/v1/jobs/{}", job.id),
             events: format!("/v1/jobs/{}/events", job.id),
@@ -167,7 +177,8 @@ pub async fn create(
             .await?
             .map_err(ApiError::Invalid);
     let (runs, request) = runs?;
-    let submission = Submission { kind: kind.into(), request: Some(request), idempotency };
+    let (name, labels) = (request.name().map(str::to_string), request.labels().clone());
+    let submission = Submission { kind: kind.into(), request: Some(request), idempotency, name, labels };
     let (job, created) = state.jobs.submit(submission, runs).await?;
     let status = if created { StatusCode::ACCEPTED } else { StatusCode::OK };
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
@@ -197,7 +208,11 @@ pub async fn list(
     Query(page): Query<Page>,
 ) -> Result<Json<JobList>, ApiError> {
     let (offset, limit) = (page.offset.unwrap_or(0), page.limit.unwrap_or(100).min(1000));
-    let (jobs, total) = state.jobs.list(offset, limit).await?;
+    let label = page.label.as_deref().map(|l| match l.split_once('=') {
+        Some((key, value)) => (key.to_string(), Some(value.to_string())),
+        None => (l.to_string(), None),
+    });
+    let (jobs, total) = state.jobs.list(offset, limit, label).await?;
     Ok(Json(JobList { items: jobs.into_iter().map(brief).collect(), total, offset, limit }))
 }
 

@@ -79,6 +79,8 @@ impl Jobs {
                 ttl_s: self.ttl_s,
                 idempotency,
                 max_queued: self.max_queued,
+                name: submission.name.as_deref(),
+                labels: &submission.labels,
             };
             match self.store.insert(job).await.map_err(refused)? {
                 Inserted::Created(info) => return Ok((info, true)),
@@ -116,9 +118,15 @@ impl Jobs {
         })
     }
 
-    /// Jobs newest first, `offset..offset + limit`, and the total count.
-    pub async fn list(&self, offset: usize, limit: usize) -> Result<(Vec<JobInfo>, usize), StoreError> {
-        self.store.list(offset, limit).await
+    /// Jobs newest first, `offset..offset + limit`, and the total count; with
+    /// `label`, only the jobs that carry it (with that value, when one is given).
+    pub async fn list(
+        &self,
+        offset: usize,
+        limit: usize,
+        label: super::store::LabelFilter,
+    ) -> Result<(Vec<JobInfo>, usize), StoreError> {
+        self.store.list(offset, limit, label).await
     }
 
     /// A job's run table, `offset..offset + limit`, and its summary: computed
@@ -158,7 +166,7 @@ impl Jobs {
 
     /// Cancels every unfinished job (shutdown of a store that does not outlive the process).
     pub async fn cancel_all(&self) -> Result<(), StoreError> {
-        let (jobs, _) = self.store.list(0, usize::MAX).await?;
+        let (jobs, _) = self.store.list(0, usize::MAX, None).await?;
         for job in jobs.iter().filter(|j| j.progress.done < j.progress.total) {
             self.store.cancel(job.id).await?;
         }

@@ -43,7 +43,14 @@ pub struct NewJob<'a> {
     pub idempotency: Option<(&'a str, &'a str)>,
     /// Most runs queued over all jobs, this one included.
     pub max_queued: usize,
+    /// Its name, if any.
+    pub name: Option<&'a str>,
+    /// Its labels.
+    pub labels: &'a std::collections::BTreeMap<String, String>,
 }
+
+/// A filter of job lists by one label: its key, and the value it must have (any value when none).
+pub type LabelFilter = Option<(String, Option<String>)>;
 
 /// What an insert did.
 #[derive(Debug, Clone, PartialEq)]
@@ -126,7 +133,7 @@ pub trait JobStore: Send + Sync + 'static {
     /// True when a job with this id was removed by retention.
     fn tombstone(&self, id: Uuid) -> Stored<'_, bool>;
     /// Unexpired jobs newest first, `offset..offset + limit`, and their count.
-    fn list(&self, offset: usize, limit: usize) -> Stored<'_, (Vec<JobInfo>, usize)>;
+    fn list(&self, offset: usize, limit: usize, label: LabelFilter) -> Stored<'_, (Vec<JobInfo>, usize)>;
     /// A job's run table, `offset..offset + limit`.
     fn rows(&self, id: Uuid, offset: usize, limit: usize) -> Stored<'_, Vec<RunRow>>;
     /// Index, status and metrics of every finished run that has metrics.

@@ -169,6 +169,9 @@ pub struct RunRow {
     pub index: usize,
     /// The parameter values used.
     pub parameters: Vec<ParameterValue>,
+    /// The run's name (its spec's), if it has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
     /// Where the run is.
     pub state: RunState,
     /// The result's message, or why it failed.
@@ -188,6 +191,10 @@ pub struct JobInfo {
     pub created_at: f64,
     /// State and runs done.
     pub progress: Progress,
+    /// Its name, if it has one.
+    pub name: Option<String>,
+    /// Its labels.
+    pub labels: std::collections::BTreeMap<String, String>,
 }
 
 /// Seconds since the Unix epoch.
@@ -230,6 +237,10 @@ pub struct Submission {
     pub request: Option<JobRequest>,
     /// The client's Idempotency-Key and a hash of its request.
     pub idempotency: Option<(String, String)>,
+    /// The job's name, if any.
+    pub name: Option<String>,
+    /// The job's labels.
+    pub labels: std::collections::BTreeMap<String, String>,
 }
 
 /// What looking a job up found.

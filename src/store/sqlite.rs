@@ -18,7 +18,7 @@ use uuid::Uuid;
 
 use super::{MIGRATIONS, StoreError, decode_result, migrations};
 use crate::jobs::store::{
-    ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore, NewJob, Stored,
+    ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore, LabelFilter, NewJob, Stored,
 };
 use crate::jobs::{Finished, JobInfo, JobState, Progress, RunRow, RunState, SKIPPED, Summary, unix_now};
 use crate::sim::SimulationResult;
@@ -250,7 +250,7 @@ fn plan_legacy_runs(conn: &mut Connection, replan: Replan<'_>) -> Result<(), Sto
 macro_rules! job_query {
     ($rest:literal) => {
         concat!(
-            "SELECT id, kind, created_at, total, done, failed, started, cancelled, expires_at FROM jobs ",
+            "SELECT id, kind, created_at, total, done, failed, started, cancelled, expires_at, name, labels FROM jobs ",
             $rest
         )
     };
@@ -261,11 +261,14 @@ fn job_info(r: &rusqlite::Row<'_>) -> rusqlite::Result<(JobInfo, Option<f64>)> {
     let (total, done, failed): (i64, i64, i64) = (r.get(3)?, r.get(4)?, r.get(5)?);
     let (started, cancelled): (bool, bool) = (r.get(6)?, r.get(7)?);
     let state = JobState::of(done as usize, total as usize, failed > 0, started, cancelled);
+    let labels: Option<String> = r.get(10)?;
     let info = JobInfo {
         id: Uuid::parse_str(&id).unwrap_or_default(),
         kind: r.get(1)?,
         created_at: r.get(2)?,
         progress: Progress { done: done as usize, total: total as usize, state },
+        name: r.get(9)?,
+        labels: labels.and_then(|l| serde_json::from_str(&l).ok()).unwrap_or_default(),
     };
     Ok((info, r.get(8)?))
 }
@@ -319,13 +322,18 @@ impl JobStore for SqliteStore {
         let request = job.request.clone();
         let (limits, ttl_s, max_queued) = (job.limits, job.ttl_s, job.max_queued);
         let idempotency = job.idempotency.map(|(k, h)| (k.to_string(), h.to_string()));
-        let runs: Vec<(String, String)> = job
+        let name = job.name.map(str::to_string);
+        let labels = job.labels.clone();
+        let labels_json =
+            (!labels.is_empty()).then(|| serde_json::to_string(&labels).expect("labels serialise"));
+        let runs: Vec<(String, String, Option<String>)> = job
             .runs
             .iter()
             .map(|r| {
                 (
                     serde_json::to_string(&r.parameters).expect("parameters serialise"),
                     serde_json::to_string(&r.spec).expect("specs serialise"),
+                    r.spec.name.clone(),
                 )
             })
             .collect();
@@ -342,7 +350,8 @@ impl JobStore for SqliteStore {
             let created_at = unix_now();
             let inserted = tx.execute(
                 "INSERT INTO jobs (id, kind, created_at, request, total, idempotency_key, request_hash, \
-                 max_steps, max_rules, max_samples, ttl_s) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+                 max_steps, max_rules, max_samples, ttl_s, name, labels) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
                 params![
                     id.to_string(),
                     kind,
@@ -355,10 +364,14 @@ impl JobStore for SqliteStore {
                     limits.max_rules.min(i64::MAX as usize) as i64,
                     limits.max_recorded_samples.min(i64::MAX as u64) as i64,
                     ttl_s,
+                    name,
+                    labels_json,
                 ],
             );
             match inserted {
-                Err(rusqlite::Error::SqliteFailure(e, _)) if e.code == rusqlite::ErrorCode::ConstraintViolation => {
+                Err(rusqlite::Error::SqliteFailure(e, _))
+                    if e.code == rusqlite::ErrorCode::ConstraintViolation =>
+                {
                     return Ok(Inserted::KeyTaken);
                 }
                 other => other.map_err(err("inserting the job"))?,
@@ -367,20 +380,20 @@ impl JobStore for SqliteStore {
             {
                 let mut insert = tx
                     .prepare(
-                        "INSERT INTO runs (job_id, job_seq, idx, parameters, spec, state) \
-                         VALUES (?1, ?2, ?3, ?4, ?5, 'queued')",
+                        "INSERT INTO runs (job_id, job_seq, idx, parameters, spec, name, state) \
+                         VALUES (?1, ?2, ?3, ?4, ?5, ?6, 'queued')",
                     )
                     .map_err(err("preparing the runs"))?;
-                for (i, (parameters, spec)) in runs.iter().enumerate() {
+                for (i, (parameters, spec, run_name)) in runs.iter().enumerate() {
                     insert
-                        .execute(params![id.to_string(), seq, i as i64, parameters, spec])
+                        .execute(params![id.to_string(), seq, i as i64, parameters, spec, run_name])
                         .map_err(err("inserting a run"))?;
                 }
             }
             tx.commit().map_err(err("committing the job"))?;
             let state = JobState::of(0, runs.len(), false, false, false);
             let progress = Progress { done: 0, total: runs.len(), state };
-            Ok(Inserted::Created(JobInfo { id, kind, created_at, progress }))
+            Ok(Inserted::Created(JobInfo { id, kind, created_at, progress, name, labels }))
         });
         Box::pin(async move {
             let inserted = insert.await?;
@@ -431,20 +444,30 @@ impl JobStore for SqliteStore {
         })
     }
 
-    fn list(&self, offset: usize, limit: usize) -> Stored<'_, (Vec<JobInfo>, usize)> {
+    fn list(&self, offset: usize, limit: usize, label: LabelFilter) -> Stored<'_, (Vec<JobInfo>, usize)> {
         self.blocking(move |c| {
             let now = unix_now();
-            let live = "WHERE expires_at IS NULL OR expires_at > ?1";
+            // ?4: the label's JSON path; ?5: its value (any value when null).
+            let live = "WHERE (expires_at IS NULL OR expires_at > ?1) AND (?4 IS NULL OR \
+                        (json_extract(labels, ?4) IS NOT NULL AND (?5 IS NULL OR json_extract(labels, ?4) = ?5)))";
+            let (path, value) = match &label {
+                Some((key, value)) => (Some(format!("$.\"{}\"", key.replace('"', ""))), value.clone()),
+                None => (None, None),
+            };
             let jobs = c
                 .prepare(&format!("{} {live} ORDER BY rowid DESC LIMIT ?2 OFFSET ?3", job_query!("")))
                 .map_err(err("listing jobs"))?
-                .query_map(params![now, limit.min(i64::MAX as usize) as i64, offset as i64], job_info)
+                .query_map(params![now, limit.min(i64::MAX as usize) as i64, offset as i64, path, value], job_info)
                 .map_err(err("listing jobs"))?
                 .map(|r| r.map(|(info, _)| info))
                 .collect::<Result<Vec<_>, _>>()
                 .map_err(err("reading a job"))?;
             let total: i64 = c
-                .query_row(&format!("SELECT count(*) FROM jobs {live}"), params![now], |r| r.get(0))
+                .query_row(
+                    &format!("SELECT count(*) FROM jobs {}", live.replace("?4", "?2").replace("?5", "?3")),
+                    params![now, path, value],
+                    |r| r.get(0),
+                )
                 .map_err(err("counting jobs"))?;
             Ok((jobs, total as usize))
         })
@@ -454,7 +477,7 @@ impl JobStore for SqliteStore {
         self.blocking(move |c| {
             let mut statement = c
                 .prepare_cached(
-                    "SELECT idx, parameters, state, message, metrics FROM runs \
+                    "SELECT idx, parameters, state, message, metrics, name FROM runs \
                      WHERE job_id = ?1 AND idx >= ?2 ORDER BY idx LIMIT ?3",
                 )
                 .map_err(err("reading runs"))?;
@@ -466,15 +489,17 @@ impl JobStore for SqliteStore {
                         r.get::<_, String>(2)?,
                         r.get::<_, Option<String>>(3)?,
                         r.get::<_, Option<String>>(4)?,
+                        r.get::<_, Option<String>>(5)?,
                     ))
                 })
                 .map_err(err("reading runs"))?
                 .collect::<Result<Vec<_>, _>>()
                 .map_err(err("reading a run"))?;
             raw.into_iter()
-                .map(|(index, parameters, state, message, metrics)| {
+                .map(|(index, parameters, state, message, metrics, name)| {
                     Ok(RunRow {
                         index: index as usize,
+                        name,
                         parameters: parse_json(&parameters, "run parameters")?,
                         state: parse_state(&state)?,
                         message,

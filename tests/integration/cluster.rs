@@ -327,7 +327,7 @@ async fn the_database_announces_each_start_finish_and_cancellation_of_a_job() {
     let request: torquelab::sweep::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": [{}, {}]})).unwrap();
     let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
-    let submission = Submission { kind: "batch".into(), request: Some(request), idempotency: None };
+    let submission = Submission { kind: "batch".into(), request: Some(request), ..Submission::default() };
     let (job, created) = jobs_on(&cluster, 100).submit(submission.clone(), runs.clone()).await.unwrap();
     assert!(created);
     assert_eq!(announced(&mut changes).await, job.id, "the job was submitted");
@@ -384,7 +384,7 @@ async fn a_run_whose_workers_keep_dying_is_failed_after_five_attempts_and_a_rele
     let request: torquelab::sweep::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": [{}]})).unwrap();
     let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
-    let submission = Submission { kind: "batch".into(), request: Some(request), idempotency: None };
+    let submission = Submission { kind: "batch".into(), request: Some(request), ..Submission::default() };
     let (job, _) = jobs_on(&cluster, 100).submit(submission.clone(), runs.clone()).await.unwrap();
     // Released on purpose (a clean shutdown) twice: not counted as attempts.
     for _ in 0..2 {
@@ -419,7 +419,7 @@ async fn concurrent_submissions_never_fill_the_shared_queue_past_its_limit() {
     let request: torquelab::sweep::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": vec![json!({}); 300]})).unwrap();
     let runs = torquelab::sweep::expand(&request, &Limits::default(), 300).unwrap();
-    let submission = Submission { kind: "batch".into(), request: Some(request), idempotency: None };
+    let submission = Submission { kind: "batch".into(), request: Some(request), ..Submission::default() };
     // 16 submissions of 300 runs at once into a queue of 1000: three fit.
     let start = std::sync::Arc::new(tokio::sync::Barrier::new(16));
     let attempts: Vec<_> = (0..16)
@@ -498,7 +498,7 @@ async fn announcements_resume_once_a_restarted_database_is_back() {
     let request: torquelab::sweep::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": [{}]})).unwrap();
     let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
-    let submission = Submission { kind: "batch".into(), request: Some(request), idempotency: None };
+    let submission = Submission { kind: "batch".into(), request: Some(request), ..Submission::default() };
     // The pool's connections died with the server, and the listener's: the
     // first uses may fail, then both reconnect. The listener misses what
     // happened while it was away, but hears what happens after.

@@ -205,6 +205,37 @@ fn a_node_killed_mid_job_finishes_it_after_a_restart(store: Store) {
     assert_eq!(indices, (0..16).collect::<Vec<_>>());
 }
 
+fn jobs_and_runs_carry_names_and_labels_and_lists_filter_by_label(store: Store) {
+    let node = store.node(&[]);
+    let named = json!({"kind": "batch", "name": "payload study", "labels": {"team": "control", "arm": "elbow"},
+        "specs": [{"name": "light", "simulation": {"t_end": 0.2}}, {"simulation": {"t_end": 0.2}}]});
+    let id = submitted(&node, &named);
+    let other = submitted(
+        &node,
+        &json!({"kind": "batch", "labels": {"team": "vision"}, "specs": [{"simulation": {"t_end": 0.2}}]}),
+    );
+    let plain = submitted(&node, &sweep(2, 0.2));
+    let v = until(&node, &id, Duration::from_secs(60), ended);
+    assert_eq!(v["name"], "payload study");
+    assert_eq!(v["labels"], json!({"team": "control", "arm": "elbow"}));
+    assert_eq!(v["runs"][0]["name"], "light");
+    assert!(v["runs"][1].get("name").is_none(), "{v}");
+    let ids = |query: &str| -> Vec<String> {
+        let list: Value = get(&node, &format!("/v1/jobs{query}")).json().unwrap();
+        list["items"].as_array().unwrap().iter().map(|j| j["id"].as_str().unwrap().to_string()).collect()
+    };
+    assert_eq!(ids("?label=team=control"), vec![id.clone()]);
+    assert_eq!(ids("?label=team"), vec![other.clone(), id.clone()]);
+    assert_eq!(ids("?label=team=nobody"), Vec::<String>::new());
+    assert_eq!(ids(""), vec![plain, other, id]);
+    let listed: Value = get(&node, "/v1/jobs?label=arm=elbow").json().unwrap();
+    assert_eq!(listed["total"], 1);
+    assert_eq!(listed["items"][0]["name"], "payload study");
+    let bad = submit(&node, &json!({"kind": "batch", "labels": {"bad key": "x"}, "specs": [{}]}), None);
+    assert_eq!(bad.status(), 422);
+    assert!(bad.text().unwrap().contains("/labels/bad key"));
+}
+
 macro_rules! on_both_stores {
     ($($rule:ident),* $(,)?) => {
         mod sqlite {
@@ -224,4 +255,5 @@ on_both_stores!(
     a_job_past_its_time_to_live_is_gone_and_stays_gone,
     limits_refuse_a_job_before_anything_runs,
     a_node_killed_mid_job_finishes_it_after_a_restart,
+    jobs_and_runs_carry_names_and_labels_and_lists_filter_by_label,
 );

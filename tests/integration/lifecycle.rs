@@ -144,7 +144,7 @@ async fn the_grace_period_interrupts_a_running_run_and_a_restart_runs_it_again()
     tokio::time::timeout(Duration::from_secs(30), server).await.expect("server stopped").unwrap().unwrap();
     assert!(stopping.elapsed() < Duration::from_secs(15), "the grace period bounds the shutdown");
     // Interrupted, not mislabelled: the running run is queued again, not cancelled.
-    let job = state.jobs.list(0, 1).await.unwrap().0.remove(0);
+    let job = state.jobs.list(0, 1, None).await.unwrap().0.remove(0);
     assert_ne!(job.progress.state, JobState::Cancelled);
     let (rows, _) = state.jobs.table(&job, 0, 2).await.unwrap();
     assert_eq!(rows[0].state, RunState::Queued, "{rows:?}");

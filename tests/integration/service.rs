@@ -549,7 +549,7 @@ async fn shut_down_with_work_in_flight(config: ServeConfig) -> (AppState, torque
     assert!(waited.elapsed() < Duration::from_secs(15), "the grace period bounds the wait");
     assert!(client.get(format!("{base}/healthz")).send().await.is_err(), "no new connections after shutdown");
     // The long job could not finish in the grace period.
-    let job = state.jobs.list(0, 1).await.unwrap().0.remove(0);
+    let job = state.jobs.list(0, 1, None).await.unwrap().0.remove(0);
     (state, job)
 }
 

@@ -245,3 +245,34 @@ fn an_unknown_field_before_broken_json_is_reported_as_the_syntax_error_it_is() {
     assert_eq!(e.len(), 1);
     assert!(e[0].syntax, "{:?}", e[0]);
 }
+
+#[test]
+fn legal_but_suspect_settings_come_back_as_warnings_at_their_field() {
+    let run = |spec: &SimulationSpec| sim::simulate(spec, &Limits::default()).unwrap();
+    let mut quiet = preset("paper-case-1");
+    quiet.simulation.t_end = 2.0;
+    assert_eq!(run(&quiet).warnings, vec![], "the paper's set-up is not suspect");
+    // A coarse step for RK4 on the elbow.
+    let mut coarse = quiet.clone();
+    coarse.simulation.dt = 0.5;
+    let w = run(&coarse).warnings;
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert_eq!(w[0].pointer, "/simulation/dt");
+    assert!(w[0].message.contains("fastest time constant") && w[0].message.contains("use dt <="), "{w:?}");
+    // A control period too coarse for the paper's sin 3t.
+    let mut slow = quiet.clone();
+    slow.simulation.control_period = Some(0.25);
+    let w = run(&slow).warnings;
+    assert!(
+        w.iter().any(|w| w.pointer == "/simulation/control_period" && w.message.contains("omega = 3 rad/s")),
+        "{w:?}"
+    );
+    // A torque limit the controller keeps hitting; a generous one is not.
+    let mut limited = quiet.clone();
+    limited.simulation.torque_limit = Some(vec![1.0, 1.0]);
+    let w = run(&limited).warnings;
+    let saturated = w.iter().find(|w| w.pointer == "/simulation/torque_limit").expect("a saturation warning");
+    assert!(saturated.message.contains("% of the control evaluations"), "{saturated:?}");
+    limited.simulation.torque_limit = Some(vec![1e6, 1e6]);
+    assert!(run(&limited).warnings.iter().all(|w| w.pointer != "/simulation/torque_limit"));
+}

@@ -155,9 +155,21 @@ try {
   assert.equal(hist.counts.reduce((a, b) => a + b, 0), 7, "every sample in the histogram");
   await page.screenshot({ path: `${shots}/histogram.png`, fullPage: true });
 
-  step("jobs lists the sweep");
+  step("jobs lists the sweep, and a job's name and labels");
+  const named = await (await fetch(base + "/v1/jobs", {
+    method: "POST",
+    headers: { "content-type": "application/json" },
+    body: JSON.stringify({ kind: "batch", name: "named study", labels: { team: "control" }, specs: [{ simulation: { t_end: 0.1 } }] }),
+  })).json();
   await page.click("#tab-jobs");
+  await page.click("#refresh-jobs");
   await page.waitForSelector(`#jobs-list td:text-is("${jobId}")`);
+  await page.waitForSelector(`#jobs-list td:text-is("${named.id}")`);
+  const namedRow = await page.$$eval(`#jobs-list tr`, (rows, id) => {
+    const row = rows.find((r) => r.cells[0]?.textContent === id);
+    return [row.cells[1].textContent, row.cells[2].textContent];
+  }, named.id);
+  assert.deepEqual(namedRow, ["named study", "team=control"]);
 
   step("a library arm runs with one chart per joint");
   await page.click("#tab-run");
@@ -187,6 +199,29 @@ try {
   await page.click("#run-button");
   await page.waitForFunction((n) => window.torquelab.runs.length === n + 1, before);
   assert.match(await page.textContent("#run-status"), /completed/);
+  assert.ok(await page.isHidden("#run-warnings"), "no warnings for sound settings");
+
+  step("a suspect setting comes back as a warning at the run");
+  const limited = await page.evaluate(() => {
+    const spec = structuredClone(window.torquelab.spec);
+    spec.simulation.torque_limit = spec.robot.nominal.links.map(() => 0.01);
+    window.torquelab.spec = spec;
+    return spec;
+  });
+  const expected = await (await fetch(base + "/v1/simulations", {
+    method: "POST",
+    headers: { "content-type": "application/json" },
+    body: JSON.stringify(limited),
+  })).json();
+  assert.ok(expected.warnings.length > 0, "the API warns about a torque limit it keeps hitting");
+  await page.click("#run-button");
+  await page.waitForFunction((n) => window.torquelab.runs.length === n + 2, before);
+  await page.waitForSelector("#run-warnings li");
+  const shown = await page.$$eval("#run-warnings li", (items) => items.map((i) => i.textContent));
+  assert.deepEqual(shown, expected.warnings.map((w) => `${w.pointer}: ${w.message}`));
+  await page.evaluate(() => {
+    window.torquelab.spec.simulation.torque_limit = null;
+  });
   const count = changed.disturbances.length;
   await page.click('[aria-label="Remove disturbances 0"]');
   assert.equal(await page.evaluate(() => window.torquelab.spec.disturbances.length), count - 1, "one removed");

@@ -5,6 +5,7 @@ mod integrate;
 pub mod metrics;
 pub mod record;
 pub mod system;
+pub mod warnings;
 
 use std::ops::ControlFlow;
 use std::time::Instant;
@@ -97,6 +98,11 @@ pub struct SimulationResult {
     pub version: String,
     /// SHA-256 of the resolved spec's JSON.
     pub spec_hash: String,
+    /// Settings that are legal but suspect (a step too coarse for the closed
+    /// loop, a control period too coarse for the trajectory, a torque limit
+    /// reached too often), each at its field.
+    #[serde(default)]
+    pub warnings: Vec<warnings::Warning>,
 }
 
 /// Receives progress; may stop the run.
@@ -121,6 +127,7 @@ pub struct Prepared {
     system: System,
     resolved: Resolved,
     spec_hash: String,
+    warnings: Vec<warnings::Warning>,
 }
 
 impl Prepared {
@@ -152,7 +159,8 @@ pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<P
     resolved.conventions.extend(fitted);
     let json = serde_json::to_vec(spec).expect("a spec always serialises");
     let spec_hash = Sha256::digest(&json).iter().map(|b| format!("{b:02x}")).collect();
-    Ok(Prepared { spec: spec.clone(), system, resolved, spec_hash })
+    let warnings = warnings::before_run(spec, &system.nominal);
+    Ok(Prepared { spec: spec.clone(), system, resolved, spec_hash, warnings })
 }
 
 fn record_period(spec: &SimulationSpec) -> f64 {
@@ -203,7 +211,7 @@ pub fn simulate(spec: &SimulationSpec, limits: &Limits) -> Result<SimulationResu
 
 /// Integrates a prepared run to the end, to divergence or to cancellation.
 pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult {
-    let Prepared { spec, system, resolved, spec_hash } = prepared;
+    let Prepared { spec, system, resolved, spec_hash, mut warnings } = prepared;
     let started = Instant::now();
     let s = &spec.simulation;
     let x = system.initial_state(&spec.initial_state.q, &spec.initial_state.qdot);
@@ -230,10 +238,13 @@ pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult 
         End::Diverged(t, why) => (RunStatus::Diverged, format!("diverged at t = {t:.6} s: {why}"), Some(t)),
         End::Cancelled(t) => (RunStatus::Cancelled, format!("cancelled at t = {t:.6} s"), Some(t)),
     };
+    let ws = &runner.system.ws;
+    warnings.extend(warnings::after_run(ws.saturated, ws.evaluations));
     SimulationResult {
         status,
         message,
         stopped_at,
+        warnings,
         metrics: runner.metrics.finish(),
         series: runner.recorder.series,
         resolved,

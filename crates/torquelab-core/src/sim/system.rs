@@ -36,6 +36,10 @@ pub struct Workspace {
     /// Plant acceleration at the last evaluation.
     pub qddot: DVector<f64>,
     chol: DMatrix<f64>,
+    /// Evaluations of the torque under a torque limit, and those in which a joint reached it.
+    pub evaluations: u64,
+    /// See `evaluations`.
+    pub saturated: u64,
     /// The actual arm's scratch space.
     plant_model: ModelData,
     control: ControlWorkspace,
@@ -97,6 +101,8 @@ impl System {
             h: v(),
             qddot: v(),
             chol: DMatrix::zeros(n, n),
+            evaluations: 0,
+            saturated: 0,
             plant_model: plant.arm().data(),
             control: controller.workspace(n, &nominal),
             qddot_held: v(),
@@ -190,9 +196,13 @@ impl System {
         let ws = &mut self.ws;
         copy_small(ws.tau.as_mut_slice(), ws.out.tau.as_slice());
         if let Some(limit) = &self.torque_limit {
+            let mut reached = false;
             for (t, l) in ws.tau.iter_mut().zip(limit) {
+                reached |= t.abs() > *l;
                 *t = t.clamp(-l, *l);
             }
+            ws.evaluations += 1;
+            ws.saturated += u64::from(reached);
         }
         self.disturbances.load_torque(t, &ws.qdot, &mut ws.f);
         let arm = self.plant.arm();

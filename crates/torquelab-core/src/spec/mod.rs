@@ -14,7 +14,7 @@ pub use controller::*;
 pub use parse::{JsonError, Problem, escape_token, nearest, parse_json, parse_json_all, parse_spec};
 pub use robot::*;
 pub use signals::*;
-pub use validate::Limits;
+pub use validate::{Limits, check_tags};
 
 use serde::{Deserialize, Serialize};
 
@@ -44,6 +44,13 @@ pub struct SimulationSpec {
     pub record: RecordSpec,
     /// How metrics are computed (tail window, settling band).
     pub metrics: MetricsSpec,
+    /// A name for people to read (shown in lists, the dashboard and reports), at most 200 characters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Labels to find and group by (shown with the run): at most 32, keys of
+    /// letters, digits, `_`, `-` and `.`, values of at most 100 characters.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub labels: std::collections::BTreeMap<String, String>,
 }
 
 /// Initial joint state of the actual plant.

@@ -117,6 +117,9 @@ impl SimulationSpec {
         }
         super::controller::check_controller(&mut c, &self.controller, n, limits);
         self.check_simulation(&mut c, n, limits);
+        if let Err(problems) = check_tags("", self.name.as_deref(), &self.labels) {
+            c.problems.extend(problems);
+        }
         c.positive("/metrics/tail_window", "tail window", self.metrics.tail_window);
         c.positive("/metrics/settling_band", "settling band", self.metrics.settling_band);
         if c.problems.is_empty() { Ok(()) } else { Err(c.problems) }
@@ -486,4 +489,43 @@ fn check_inertia_tensor(c: &mut Check, pointer: &str, m: &[f64; 6]) {
     if !semi_definite {
         c.fail(pointer, format!("the inertia tensor must be positive semi-definite, got {m:?}"));
     }
+}
+
+/// Checks a name and labels (at `prefix` + `/name`, `/labels/KEY`).
+pub fn check_tags(
+    prefix: &str,
+    name: Option<&str>,
+    labels: &std::collections::BTreeMap<String, String>,
+) -> Result<(), Vec<Problem>> {
+    let mut problems = Vec::new();
+    if let Some(name) = name
+        && name.chars().count() > 200
+    {
+        problems.push(Problem::new(
+            format!("{prefix}/name"),
+            format!("a name has at most 200 characters, got {}", name.chars().count()),
+        ));
+    }
+    if labels.len() > 32 {
+        problems.push(Problem::new(
+            format!("{prefix}/labels"),
+            format!("at most 32 labels, got {}", labels.len()),
+        ));
+    }
+    for (key, value) in labels {
+        let at = format!("{prefix}/labels/{}", super::escape_token(key));
+        let good_key = !key.is_empty()
+            && key.len() <= 64
+            && key.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'));
+        if !good_key {
+            problems.push(Problem::new(&at, "a label key is 1 to 64 letters, digits, `_`, `-` or `.`"));
+        }
+        if value.chars().count() > 100 {
+            problems.push(Problem::new(
+                &at,
+                format!("a label value has at most 100 characters, got {}", value.chars().count()),
+            ));
+        }
+    }
+    if problems.is_empty() { Ok(()) } else { Err(problems) }
 }

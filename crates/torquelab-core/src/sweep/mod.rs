@@ -19,6 +19,13 @@ pub enum JobRequest {
     Batch {
         /// The specs, run in this order.
         specs: Vec<SimulationSpec>,
+        /// A name for people to read (shown in lists, the dashboard and reports), at most 200 characters.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        name: Option<String>,
+        /// Labels to find and group by (`GET /v1/jobs?label=key=value`): at most 32, keys of
+        /// letters, digits, `_`, `-` and `.`, values of at most 100 characters.
+        #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+        labels: std::collections::BTreeMap<String, String>,
     },
     /// A base spec with parameters set from value lists.
     Sweep(SweepSpec),
@@ -51,6 +58,13 @@ pub struct SweepSpec {
     /// Grid or zip. Default grid.
     #[serde(default)]
     pub combine: Combine,
+    /// A name for people to read (shown in lists, the dashboard and reports), at most 200 characters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Labels to find and group by (`GET /v1/jobs?label=key=value`): at most 32, keys of
+    /// letters, digits, `_`, `-` and `.`, values of at most 100 characters.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub labels: std::collections::BTreeMap<String, String>,
 }
 
 /// One swept parameter.
@@ -110,6 +124,13 @@ pub struct MonteCarloSpec {
     pub seed: u64,
     /// The random parameters.
     pub parameters: Vec<RandomParameter>,
+    /// A name for people to read (shown in lists, the dashboard and reports), at most 200 characters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Labels to find and group by (`GET /v1/jobs?label=key=value`): at most 32, keys of
+    /// letters, digits, `_`, `-` and `.`, values of at most 100 characters.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub labels: std::collections::BTreeMap<String, String>,
 }
 
 /// One random parameter.
@@ -172,6 +193,26 @@ pub struct PlannedRun {
     pub spec: SimulationSpec,
 }
 
+impl JobRequest {
+    /// The job's name, if it has one.
+    pub fn name(&self) -> Option<&str> {
+        match self {
+            JobRequest::Batch { name, .. } => name.as_deref(),
+            JobRequest::Sweep(s) => s.name.as_deref(),
+            JobRequest::MonteCarlo(m) => m.name.as_deref(),
+        }
+    }
+
+    /// The job's labels.
+    pub fn labels(&self) -> &std::collections::BTreeMap<String, String> {
+        match self {
+            JobRequest::Batch { labels, .. } => labels,
+            JobRequest::Sweep(s) => &s.labels,
+            JobRequest::MonteCarlo(m) => &m.labels,
+        }
+    }
+}
+
 /// Expands a job request into validated runs, or every problem found, with
 /// pointers into the request body.
 pub fn expand(
@@ -179,8 +220,9 @@ pub fn expand(
     limits: &Limits,
     max_runs: usize,
 ) -> Result<Vec<PlannedRun>, Vec<Problem>> {
+    crate::spec::check_tags("", request.name(), request.labels())?;
     let runs = match request {
-        JobRequest::Batch { specs } => {
+        JobRequest::Batch { specs, .. } => {
             if specs.is_empty() {
                 return Err(vec![Problem::new("/specs", "a batch needs at least one spec")]);
             }
@@ -518,6 +560,8 @@ mod tests {
                 },
             ],
             combine,
+            name: None,
+            labels: Default::default(),
         };
         let grid = sweep_runs(&sweep(Combine::Grid), 100).unwrap();
         let values: Vec<(f64, f64)> =
