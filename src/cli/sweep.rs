@@ -76,6 +76,9 @@ pub struct SweepArgs {
     /// Do not fail on runs that diverged.
     #[arg(long)]
     allow_diverged: bool,
+    /// Tries again at a server that answers 503 (after its Retry-After, at most 30 s) this many times.
+    #[arg(long, default_value_t = 3)]
+    retries: u32,
     /// Show no progress at all.
     #[arg(long)]
     quiet: bool,
@@ -190,7 +193,7 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
     }
     let progress = Progress::new(args.quiet);
     let rows = match &args.server {
-        Some(server) => remote(server, args.token.as_deref(), &text, &progress)?,
+        Some(server) => remote(server, args.token.as_deref(), &text, args.retries, &progress)?,
         None => {
             let limits = Limits { max_steps: args.max_steps, ..Limits::default() };
             let runs = sweep::expand(&request, &limits, args.max_runs_per_job).map_err(|problems| {
@@ -433,13 +436,11 @@ fn local(
     })
 }
 
-/// Tries at a request the server answered 503, with its Retry-After between them.
-const UNAVAILABLE_ATTEMPTS: u32 = 4;
-
 fn remote(
     server: &str,
     token: Option<&str>,
     body: &[u8],
+    retries: u32,
     progress: &Progress,
 ) -> Result<Vec<RunRow>, Failure> {
     let client = reqwest::blocking::Client::builder()
@@ -452,7 +453,7 @@ fn remote(
         None => r,
     };
     let send = |request: &dyn Fn() -> reqwest::blocking::RequestBuilder, what: &str| {
-        for attempt in 1..=UNAVAILABLE_ATTEMPTS {
+        for attempt in 1..=retries + 1 {
             let response = request()
                 .send()
                 .map_err(|e| infrastructure(format!("{what}: the server at {base} does not answer: {e}")))?;
@@ -465,7 +466,7 @@ fn remote(
                 .and_then(|v| v.to_str().ok()?.parse::<u64>().ok())
                 .unwrap_or(2)
                 .min(30);
-            if attempt == UNAVAILABLE_ATTEMPTS {
+            if attempt == retries + 1 {
                 let detail = response.text().unwrap_or_default();
                 return Err(infrastructure(format!(
                     "{what}: the server is unavailable (503) after {attempt} tries: {detail}"

@@ -163,3 +163,21 @@ fn junit_carries_each_runs_parameters_and_the_study_gates() {
         "{xml}"
     );
 }
+
+#[test]
+fn a_server_that_stays_unavailable_is_infrastructure_and_a_refused_job_is_invalid() {
+    let server = crate::cli::Server::start(&["--max-queued-runs", "1"]);
+    let url = format!("http://127.0.0.1:{}", server.port);
+    // Eight runs into a queue of one: 503 with Retry-After, not retried here.
+    let (code, _, err) = sweep(&[GRID, "--server", &url, "--retries", "0"]);
+    assert_eq!(code, Some(3), "{err}");
+    assert!(err.contains("unavailable (503) after 1 tries"), "{err}");
+    // A job the server refuses (422) is the job file's fault: every problem listed.
+    let bad = scratch("bad.json");
+    std::fs::write(&bad, r#"{"kind": "sweep", "base": {}, "parameters": [{"pointer": "/robot/actual/mm2", "values": {"type": "list", "values": [1]}}, {"pointer": "/nope", "values": {"type": "list", "values": [1]}}]}"#).unwrap();
+    let (code, _, err) = sweep(&[bad.to_str().unwrap(), "--server", &url]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("/parameters/0/pointer") && err.contains("/parameters/1/pointer"), "{err}");
+    assert!(err.contains("did you mean \"/robot/actual/m2\"?"), "{err}");
+    drop(server);
+}

@@ -241,8 +241,24 @@ pub fn expand(
         JobRequest::MonteCarlo(mc) => monte_carlo_runs(mc, max_runs)?,
     };
     let mut problems = Vec::new();
+    // Eq. (22) is solved once per distinct (Kp, Kv, Q), so that a run refused
+    // for its Q is refused at submission, not failed when it runs.
+    let mut solvable: std::collections::HashMap<String, Result<(), Problem>> =
+        std::collections::HashMap::new();
     for run in &runs {
-        if let Err(found) = run.spec.validate(limits) {
+        let checked = run.spec.validate(limits).and_then(|()| match &run.spec.controller {
+            crate::spec::ControllerSpec::CtcFuzzy(f) => {
+                let key = serde_json::to_string(&(&f.kp, &f.kv, &f.riccati_q)).expect("gains serialise");
+                let n = run.spec.dof();
+                solvable
+                    .entry(key)
+                    .or_insert_with(|| crate::control::fuzzy::check_riccati(f, n))
+                    .clone()
+                    .map_err(|p| vec![p])
+            }
+            _ => Ok(()),
+        });
+        if let Err(found) = checked {
             let prefix = match request {
                 JobRequest::Batch { .. } => format!("/specs/{}", run.index),
                 _ => "/base".to_string(),

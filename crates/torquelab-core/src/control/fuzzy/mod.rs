@@ -205,6 +205,14 @@ pub fn q_matrix(q: &RiccatiQ, n: usize) -> DMatrix<f64> {
     }
 }
 
+/// Whether eq. (22) has a solution for this validated spec on `n` joints (the
+/// check `new` makes, without building the rest of the compensator).
+pub fn check_riccati(spec: &CtcFuzzySpec, n: usize) -> Result<(), Problem> {
+    riccati::solve(&spec.kp, &spec.kv, &q_matrix(&spec.riccati_q, n))
+        .map(|_| ())
+        .map_err(|e| riccati_problem(&spec.riccati_q, &e))
+}
+
 /// A refused Q as the problem a client sees: at its field, naming the Q as given.
 fn riccati_problem(q: &RiccatiQ, error: &RiccatiError) -> Problem {
     let q = match q {
