@@ -216,10 +216,23 @@ fn sigterm_lets_a_running_request_finish() {
             .body(r#"{"disturbances": [{"type": "paper"}], "simulation": {"t_end": 200}, "record": {"every": 1000}}"#)
             .send()
             .unwrap()
-            .status()
     });
-    std::thread::sleep(Duration::from_millis(150));
+    // SIGTERM once the run is on a worker (its start is counted), not after a guess at the time.
+    let metrics = format!("http://127.0.0.1:{}/metrics", server.port);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !reqwest::blocking::get(&metrics)
+        .unwrap()
+        .text()
+        .unwrap()
+        .contains("torquelab_runs_started_total 1")
+    {
+        assert!(Instant::now() < deadline, "the run never started");
+        std::thread::sleep(Duration::from_millis(5));
+    }
     let status = server.terminate();
     assert!(status.success());
-    assert_eq!(request.join().unwrap(), 200, "the in-flight run was answered");
+    let answered = request.join().unwrap();
+    assert_eq!(answered.status(), 200, "the in-flight run was answered");
+    let result: serde_json::Value = answered.json().unwrap();
+    assert_eq!(result["status"], "completed", "with its whole result: {}", result["message"]);
 }

@@ -25,6 +25,17 @@ pub(crate) fn http() -> reqwest::blocking::Client {
     reqwest::blocking::Client::builder().timeout(Duration::from_secs(60)).build().unwrap()
 }
 
+/// Runs of job `id` not finished in the database of `data` (read directly, e.g. right after a kill).
+fn unfinished(data: &std::path::Path, id: &str) -> i64 {
+    let db = rusqlite::Connection::open(data.join("torquelab.db")).unwrap();
+    db.query_row(
+        "SELECT count(*) FROM runs WHERE job_id = ?1 AND state IN ('queued', 'running')",
+        [id],
+        |r| r.get(0),
+    )
+    .unwrap()
+}
+
 fn job_view(server: &Server, id: &str) -> Value {
     http().get(server.url(&format!("/v1/jobs/{id}"))).send().unwrap().json().unwrap()
 }
@@ -62,16 +73,7 @@ fn a_server_killed_mid_sweep_finishes_it_after_a_restart_with_earlier_results_un
     server.kill();
     // Read at the kill, from the database itself: the resume path runs only if
     // runs were still unfinished then.
-    let db = rusqlite::Connection::open(data.join("torquelab.db")).unwrap();
-    let unfinished: i64 = db
-        .query_row(
-            "SELECT count(*) FROM runs WHERE job_id = ?1 AND state IN ('queued', 'running')",
-            [&id],
-            |r| r.get(0),
-        )
-        .unwrap();
-    drop(db);
-    assert!(unfinished > 0, "the sweep finished before the crash; make its runs longer");
+    assert!(unfinished(&data, &id) > 0, "the sweep finished before the crash; make its runs longer");
 
     // The same data directory: the job is there under the same id and completes.
     let server = Server::start_in(&data, &[]);
@@ -280,14 +282,7 @@ fn a_restart_after_an_upgrade_runs_the_specs_that_were_accepted_not_a_new_planni
     // An upgrade that changes what the stored request plans to (as a changed
     // default would): planning it again now gives 1 s runs, not 3 s ones.
     let db = rusqlite::Connection::open(data.join("torquelab.db")).unwrap();
-    let unfinished: i64 = db
-        .query_row(
-            "SELECT count(*) FROM runs WHERE job_id = ?1 AND state IN ('queued', 'running')",
-            [&id],
-            |r| r.get(0),
-        )
-        .unwrap();
-    assert!(unfinished > 0, "every run finished before the kill");
+    assert!(unfinished(&data, &id) > 0, "every run finished before the kill");
     let mut changed = sweep(12, 3.0);
     changed["base"]["simulation"]["t_end"] = json!(1.0);
     db.execute("UPDATE jobs SET request = ?2 WHERE id = ?1", rusqlite::params![id, changed.to_string()])

@@ -10,10 +10,10 @@ use std::time::{Duration, Instant};
 use axum::body::Body;
 use axum::http::Method;
 use serde_json::{Value, json};
-use torquelab::http::{AppState, ServeConfig, serve_on};
+use torquelab::http::{AppState, ServeConfig};
 use torquelab::jobs::{JobState, RunState};
 
-use crate::service::{call, config, get, post_json, short, wait_for_job};
+use crate::service::{call, config, get, listen, post_json, short, wait_for_job};
 
 /// Steps of [`endless`]: 10^7 steps of the paper's arm (tens of seconds of a
 /// worker at least, on any machine this runs on), so that only a stop ends it
@@ -117,18 +117,6 @@ fn a_cancelled_run_stops_within_one_check_of_the_flag() {
         );
         assert_eq!(result.steps % 512, 0, "stopped at a check");
     }
-}
-
-async fn listen(
-    state: AppState,
-) -> (String, tokio::sync::oneshot::Sender<()>, tokio::task::JoinHandle<std::io::Result<()>>) {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let base = format!("http://{}", listener.local_addr().unwrap());
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(serve_on(listener, state, async move {
-        let _ = stop_rx.await;
-    }));
-    (base, stop_tx, server)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]

@@ -458,7 +458,7 @@ async fn cancelling_a_job_stops_its_runs() {
     call(&state, Method::DELETE, &location, &[], Body::empty()).await.problem(409);
 }
 
-async fn listen(
+pub(crate) async fn listen(
     state: AppState,
 ) -> (String, tokio::sync::oneshot::Sender<()>, tokio::task::JoinHandle<std::io::Result<()>>) {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
