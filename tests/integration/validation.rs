@@ -276,3 +276,52 @@ fn legal_but_suspect_settings_come_back_as_warnings_at_their_field() {
     limited.simulation.torque_limit = Some(vec![1e6, 1e6]);
     assert!(run(&limited).warnings.iter().all(|w| w.pointer != "/simulation/torque_limit"));
 }
+
+#[test]
+fn implausible_gains_and_unmeetable_tolerances_are_refused_with_their_range() {
+    let mut huge = preset("paper-case-1");
+    if let ControllerSpec::CtcFuzzy(f) = &mut huge.controller {
+        f.kp = vec![1e300, 1e300];
+    } else {
+        huge.controller = ControllerSpec::Ctc(CtcGains { kp: vec![1e300, 1e300], kv: vec![1.0, 1.0] });
+    }
+    let p = huge.validate(&Limits::default()).unwrap_err();
+    assert!(
+        p.iter().any(|p| p.pointer == "/controller/kp/0" && p.message.contains("plausible range [0, 1e9]")),
+        "{p:?}"
+    );
+    let mut tight = preset("paper-case-1");
+    tight.simulation.integrator = IntegratorKind::DormandPrince45;
+    tight.simulation.rtol = 1e-300;
+    tight.simulation.atol = 1e-300;
+    let p = tight.validate(&Limits::default()).unwrap_err();
+    assert!(p.iter().any(|p| p.pointer == "/simulation/rtol" && p.message.contains("[1e-13, 1e0]")), "{p:?}");
+    assert!(
+        p.iter().any(|p| p.pointer == "/simulation/atol" && p.message.contains("step size collapses")),
+        "{p:?}"
+    );
+}
+
+#[test]
+fn a_run_that_blows_up_names_the_quantity_that_failed_not_the_inertia_matrix() {
+    // The largest accepted gains with a step far too large for them: the error
+    // dynamics are unstable under RK4 and the state leaves its bounds.
+    let mut spec = preset("paper-case-1");
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![1e9, 1e9], kv: vec![1e5, 1e5] });
+    spec.simulation.t_end = 1.0;
+    let result = sim::simulate(&spec, &Limits::default()).unwrap();
+    assert_eq!(result.status, sim::RunStatus::Diverged);
+    assert!(!result.message.contains("positive definite"), "{}", result.message);
+    assert!(
+        ["divergence limit", "stopped being finite", "torque on joint", "not finite"]
+            .iter()
+            .any(|w| result.message.contains(w)),
+        "{}",
+        result.message
+    );
+    assert!(
+        result.warnings.iter().any(|w| w.pointer == "/simulation/dt"),
+        "the step was flagged too: {:?}",
+        result.warnings
+    );
+}

@@ -296,7 +296,7 @@ impl Runner<'_> {
     fn check(&self, ok: bool) -> Result<(), String> {
         let n = self.system.n;
         if !ok {
-            return Err("the plant's inertia matrix M(q) is not positive definite".into());
+            return Err(self.describe_breakdown());
         }
         let plant_ok = self.x[..2 * n].iter().all(|v| v.abs() <= self.limit);
         let rest_ok = self.x[2 * n..].iter().all(|v| v.is_finite());
@@ -308,6 +308,24 @@ impl Runner<'_> {
             return Err("the torque or the acceleration is not finite".into());
         }
         Ok(())
+    }
+
+    /// Why an evaluation of the dynamics failed, from what it left in the
+    /// workspace: the first quantity that stopped being finite, in the order
+    /// they are computed (state, torque), and only then the inertia matrix.
+    fn describe_breakdown(&self) -> String {
+        let ws = &self.system.ws;
+        let first_bad = |v: &nalgebra::DVector<f64>| v.iter().position(|x| !x.is_finite());
+        if let Some(j) = first_bad(&ws.q).or_else(|| first_bad(&ws.qdot)) {
+            return format!(
+                "the state of joint {} stopped being finite inside a step (an integration stage overflowed: the torque or the step is too large for the dynamics)",
+                j + 1
+            );
+        }
+        if let Some(j) = first_bad(&ws.tau) {
+            return format!("the torque on joint {} is not finite (it overflowed)", j + 1);
+        }
+        "the plant's inertia matrix M(q) is not positive definite".into()
     }
 
     /// Names the first state entry that is out of bounds or not finite.
@@ -367,7 +385,7 @@ impl Runner<'_> {
             };
             self.steps += 1;
             if !ok {
-                return End::Diverged(t, "the plant's inertia matrix M(q) is not positive definite".into());
+                return End::Diverged(t, self.describe_breakdown());
             }
             if !self.keep_going(t + h, s.t_end) {
                 return End::Cancelled(t + h);
@@ -401,8 +419,16 @@ impl Runner<'_> {
                 s.rtol,
                 s.atol,
             ) else {
-                return End::Diverged(t, "the plant's inertia matrix M(q) is not positive definite".into());
+                return End::Diverged(t, self.describe_breakdown());
             };
+            if !err.is_finite() {
+                return End::Diverged(
+                    t,
+                    format!(
+                        "the error estimate is not finite at step size {h_try:.3e} s: the tolerances cannot be met in f64"
+                    ),
+                );
+            }
             let factor = if err == 0.0 { 5.0 } else { (0.9 * err.powf(-0.2)).clamp(0.2, 5.0) };
             if err <= 1.0 {
                 self.x.copy_from_slice(&self.stages.x_new);

@@ -337,6 +337,18 @@ pub(crate) fn check_controller(c: &mut Check, spec: &ControllerSpec, n: usize, l
         }
         ControllerSpec::CtcFuzzy(s) => check_fuzzy(c, p, s, n, limits),
     }
+    let gains: Vec<(&str, &Vec<f64>)> = match spec {
+        ControllerSpec::Pd(s) => vec![("kp", &s.kp), ("kv", &s.kv)],
+        ControllerSpec::Pid(s) => vec![("kp", &s.kp), ("ki", &s.ki), ("kv", &s.kv)],
+        ControllerSpec::Ctc(g) => vec![("kp", &g.kp), ("kv", &g.kv)],
+        ControllerSpec::CtcSmc(s) => {
+            vec![("kp", &s.kp), ("kv", &s.kv), ("lambda", &s.lambda), ("gain", &s.gain)]
+        }
+        ControllerSpec::CtcFuzzy(s) => vec![("kp", &s.kp), ("kv", &s.kv)],
+    };
+    for (name, values) in gains {
+        c.at_most_each(&at(name), "gain", values, n, super::validate::MAX_GAIN);
+    }
 }
 
 fn check_ctc_gains(c: &mut Check, p: &str, kp: &[f64], kv: &[f64], n: usize) {

@@ -78,6 +78,29 @@ impl Check {
         }
     }
 
+    /// A finite value outside `[low, high]` is refused with the range and why.
+    pub fn within(&mut self, p: &str, what: &str, v: f64, low: f64, high: f64, why: &str) {
+        if v.is_finite() && v > 0.0 && !(low..=high).contains(&v) {
+            self.fail(p, format!("{what} {v:e} is outside the supported range [{low:e}, {high:e}]: {why}"));
+        }
+    }
+
+    /// Each value at most `high` (when the length is right): beyond it a
+    /// computed torque overflows f64 long before the run could mean anything.
+    pub fn at_most_each(&mut self, p: &str, what: &str, v: &[f64], n: usize, high: f64) {
+        if v.len() != n {
+            return;
+        }
+        for (i, &x) in v.iter().enumerate() {
+            if x.is_finite() && x.abs() > high {
+                self.fail(
+                    format!("{p}/{i}"),
+                    format!("{what} {x:e} is beyond the plausible range [0, {high:e}]: torques computed from it overflow"),
+                );
+            }
+        }
+    }
+
     fn opt_positive(&mut self, p: &str, what: &str, v: Option<f64>) {
         if let Some(v) = v {
             self.positive(p, what, v);
@@ -94,6 +117,13 @@ pub(crate) fn non_negative_each(c: &mut Check, p: &str, w: &str, v: f64) {
 pub(crate) fn finite_each(c: &mut Check, p: &str, w: &str, v: f64) {
     c.any_finite(p, w, v)
 }
+
+/// The smallest relative tolerance Dormand-Prince accepts (about 450 times f64's epsilon).
+pub const MIN_RTOL: f64 = 1e-13;
+/// The smallest absolute tolerance Dormand-Prince accepts.
+pub const MIN_ATOL: f64 = 1e-20;
+/// The largest controller gain accepted (any of Kp, Kv, Ki, the switching gain, the slope).
+pub const MAX_GAIN: f64 = 1e9;
 
 impl SimulationSpec {
     /// Number of joints (of the nominal arm).
@@ -192,6 +222,24 @@ impl SimulationSpec {
         c.positive("/simulation/dt", "time step", s.dt);
         c.positive("/simulation/rtol", "relative tolerance", s.rtol);
         c.positive("/simulation/atol", "absolute tolerance", s.atol);
+        if s.integrator == IntegratorKind::DormandPrince45 {
+            c.within(
+                "/simulation/rtol",
+                "relative tolerance",
+                s.rtol,
+                MIN_RTOL,
+                1.0,
+                "below it the error estimate is f64 rounding and the step size collapses",
+            );
+            c.within(
+                "/simulation/atol",
+                "absolute tolerance",
+                s.atol,
+                MIN_ATOL,
+                1e3,
+                "below it the error estimate is f64 rounding and the step size collapses",
+            );
+        }
         c.opt_positive("/simulation/max_step", "maximum step", s.max_step);
         c.positive("/simulation/divergence_limit", "divergence limit", s.divergence_limit);
         if let Some(limit) = &s.torque_limit {
