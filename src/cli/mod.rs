@@ -161,7 +161,8 @@ fn inspect(args: InspectArgs) -> anyhow::Result<ExitCode> {
         q: args.q,
         qdot: if args.qdot.is_empty() { None } else { Some(args.qdot) },
     };
-    match torquelab::model::inspect(&request) {
+    // Local: the user's own machine, so no joint limit.
+    match torquelab::model::inspect(&request, &Limits { max_joints: usize::MAX, ..Limits::default() }) {
         Ok(result) => {
             println!("{}", serde_json::to_string_pretty(&result)?);
             Ok(ExitCode::SUCCESS)

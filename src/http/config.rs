@@ -23,6 +23,10 @@ pub struct ServeConfig {
     /// Most recorded samples per run.
     #[arg(long, env = "TORQUELAB_MAX_RECORDED_SAMPLES", default_value_t = 1_000_000)]
     pub max_recorded_samples: u64,
+    /// Most joints of an arm in a run or an inspection (422 beyond): a step costs n^2 to n^3 and an
+    /// inspection's answer grows with n^3.
+    #[arg(long, env = "TORQUELAB_MAX_JOINTS", default_value_t = 64)]
+    pub max_joints: usize,
     /// Most runs in one job.
     #[arg(long, env = "TORQUELAB_MAX_RUNS_PER_JOB", default_value_t = 20_000)]
     pub max_runs_per_job: usize,

@@ -169,8 +169,10 @@ pub(super) fn openmetrics(text: String) -> Response {
         (status = 422, description = "Invalid model or state", body = ProblemDetails, content_type = "application/problem+json")),
     security((), ("bearer" = [])))]
 pub async fn inspect(
+    State(state): State<AppState>,
     super::extract::JsonBody(request): super::extract::JsonBody<crate::model::InspectRequest>,
 ) -> Result<Json<crate::model::Inspection>, ApiError> {
-    let result = tokio::task::spawn_blocking(move || crate::model::inspect(&request)).await?;
+    let limits = state.limits;
+    let result = tokio::task::spawn_blocking(move || crate::model::inspect(&request, &limits)).await?;
     result.map(Json).map_err(ApiError::Invalid)
 }

@@ -114,6 +114,7 @@ impl AppState {
         Limits {
             max_steps: config.max_steps,
             max_recorded_samples: config.max_recorded_samples,
+            max_joints: config.max_joints,
             ..Limits::default()
         }
     }

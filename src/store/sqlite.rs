@@ -296,6 +296,8 @@ fn job_terms(conn: &Connection, id: &str) -> Result<(bool, Limits), StoreError> 
                     max_recorded_samples: r
                         .get::<_, Option<i64>>(3)?
                         .map_or(defaults.max_recorded_samples, |v| v as u64),
+                    // The arm was checked against the accepting node's limit at submission.
+                    max_joints: usize::MAX,
                 },
             ))
         },

@@ -345,7 +345,7 @@ fn inspect_reports_the_model_terms_and_refuses_bad_states() {
     let p = TwoLinkParams::paper_nominal();
     let request =
         InspectRequest { robot: ArmSpec::TwoLinkPlanar(p), q: vec![0.3, -0.2], qdot: Some(vec![1.0, 0.5]) };
-    let r = inspect(&request).unwrap();
+    let r = inspect(&request, &Limits::default()).unwrap();
     let arm = Arm::from_spec(&ArmSpec::TwoLinkPlanar(p));
     let q = DVector::from_vec(vec![0.3, -0.2]);
     let (mut m, mut g) = (DMatrix::zeros(2, 2), DVector::zeros(2));
@@ -357,7 +357,7 @@ fn inspect_reports_the_model_terms_and_refuses_bad_states() {
         assert!((r.bias[j] - r.coriolis[j] - r.gravity[j]).abs() < 1e-12);
     }
     let bad = InspectRequest { q: vec![0.0], ..request };
-    let problems = inspect(&bad).unwrap_err();
+    let problems = inspect(&bad, &Limits::default()).unwrap_err();
     assert_eq!(problems[0].pointer, "/q");
 }
 

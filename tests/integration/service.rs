@@ -827,3 +827,30 @@ async fn no_message_the_bad_input_corpus_produces_shows_debug_output() {
         }
     }
 }
+
+/// A long chain of small links (what a request of a few hundred kB can describe).
+fn chain(joints: usize) -> Value {
+    let link = json!({"a": 0.1, "mass": 1.0, "com": [0.05, 0, 0], "inertia": [0.01, 0.01, 0.01, 0, 0, 0]});
+    json!({"model": "serial", "links": vec![link; joints]})
+}
+
+#[tokio::test]
+async fn arms_beyond_the_joint_limit_are_refused_before_any_work_and_the_limit_is_configurable() {
+    let state = AppState::new(config());
+    let started = Instant::now();
+    let inspect = json!({"robot": chain(3000), "q": vec![0.0; 3000]});
+    let p = post_json(&state, "/v1/inspect", &inspect).await.problem(422);
+    assert!(p.to_string().contains("3000 joints, more than the limit of 64"), "{p}");
+    assert!(!p.to_string().contains("one value per joint"), "no cascade: {p}");
+    let spec = json!({"robot": {"nominal": chain(65), "actual": chain(65)}, "simulation": {"t_end": 0.01}});
+    let p = post_json(&state, "/v1/simulations", &spec).await.problem(422);
+    assert_eq!(p["errors"][0]["pointer"], "/robot/nominal", "{p}");
+    let p =
+        post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": [spec.clone()]})).await.problem(422);
+    assert!(p.to_string().contains("more than the limit of 64"), "{p}");
+    assert!(started.elapsed() < Duration::from_secs(10), "refused at once: {:?}", started.elapsed());
+    // Raised by configuration: the same 65-joint arm runs, from the defaults fitted to it.
+    let state = AppState::new(ServeConfig { max_joints: 100, ..config() });
+    let r = post_json(&state, "/v1/simulations", &spec).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+}

@@ -44,13 +44,14 @@ pub struct Inspection {
 }
 
 /// Evaluates the request, or says what is wrong with it (pointers into the request).
-pub fn inspect(request: &InspectRequest) -> Result<Inspection, Vec<Problem>> {
+/// Evaluates the model of `request` at its state, within `limits` (the arm's joint count).
+pub fn inspect(request: &InspectRequest, limits: &crate::spec::Limits) -> Result<Inspection, Vec<Problem>> {
     let mut spec = crate::spec::SimulationSpec::default();
     spec.robot.nominal = request.robot.clone();
     spec.robot.actual = request.robot.clone();
     let n = request.robot.dof();
     let qdot = request.qdot.clone().unwrap_or_else(|| vec![0.0; n]);
-    let mut problems: Vec<Problem> = match spec.validate(&Default::default()) {
+    let mut problems: Vec<Problem> = match spec.validate(limits) {
         Ok(()) => Vec::new(),
         Err(found) => found
             .into_iter()

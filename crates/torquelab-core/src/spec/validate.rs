@@ -11,11 +11,13 @@ pub struct Limits {
     pub max_rules: usize,
     /// Most recorded samples per run.
     pub max_recorded_samples: u64,
+    /// Most joints of an arm (a step's cost grows with n^2 to n^3, and inspection's answer with n^3).
+    pub max_joints: usize,
 }
 
 impl Default for Limits {
     fn default() -> Self {
-        Self { max_steps: 5_000_000, max_rules: 20_000, max_recorded_samples: 1_000_000 }
+        Self { max_steps: 5_000_000, max_rules: 20_000, max_recorded_samples: 1_000_000, max_joints: 64 }
     }
 }
 
@@ -137,8 +139,8 @@ impl SimulationSpec {
     pub fn validate(&self, limits: &Limits) -> Result<(), Vec<Problem>> {
         let mut c = Check::default();
         let n = self.dof();
-        self.check_robot(&mut c, n);
-        c.joints_unknown = !structure_known(&self.robot.nominal);
+        self.check_robot(&mut c, n, limits);
+        c.joints_unknown |= !structure_known(&self.robot.nominal);
         c.joints("/initial_state/q", "initial position", &self.initial_state.q, n, finite_each);
         c.joints("/initial_state/qdot", "initial velocity", &self.initial_state.qdot, n, finite_each);
         check_trajectory(&mut c, &self.trajectory, n);
@@ -155,7 +157,23 @@ impl SimulationSpec {
         if c.problems.is_empty() { Ok(()) } else { Err(c.problems) }
     }
 
-    fn check_robot(&self, c: &mut Check, n: usize) {
+    fn check_robot(&self, c: &mut Check, n: usize, limits: &Limits) {
+        for (p, arm) in [("/robot/nominal", &self.robot.nominal), ("/robot/actual", &self.robot.actual)] {
+            let joints = arm.dof();
+            if joints > limits.max_joints {
+                c.fail(
+                    p,
+                    format!(
+                        "the arm has {joints} joints, more than the limit of {} (its cost per step grows with n^2 to n^3)",
+                        limits.max_joints
+                    ),
+                );
+                c.joints_unknown = true;
+            }
+        }
+        if c.joints_unknown {
+            return;
+        }
         check_arm(c, "/robot/nominal", &self.robot.nominal);
         check_arm(c, "/robot/actual", &self.robot.actual);
         let both_known = structure_known(&self.robot.nominal) && structure_known(&self.robot.actual);
