@@ -27,6 +27,14 @@ pub struct ServeConfig {
     /// inspection's answer grows with n^3.
     #[arg(long, env = "TORQUELAB_MAX_JOINTS", default_value_t = 64)]
     pub max_joints: usize,
+    /// Seconds a client has to send a request's headers; an idle keep-alive connection is also
+    /// closed after this long without a new request (event streams are not affected: they are
+    /// answers being written). Slow or stalled clients cannot hold connections open.
+    #[arg(long, env = "TORQUELAB_HEADER_READ_TIMEOUT_S", default_value_t = 10.0)]
+    pub header_read_timeout_s: f64,
+    /// Most open connections; a connection past the cap is closed at once (the client may retry).
+    #[arg(long, env = "TORQUELAB_MAX_CONNECTIONS", default_value_t = 1024)]
+    pub max_connections: usize,
     /// Most runs in one job.
     #[arg(long, env = "TORQUELAB_MAX_RUNS_PER_JOB", default_value_t = 20_000)]
     pub max_runs_per_job: usize,

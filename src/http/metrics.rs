@@ -44,6 +44,7 @@ pub struct HttpMetrics {
     requests: Family<RequestLabels, Counter>,
     latency: Family<RouteLabels, Histogram, fn() -> Histogram>,
     shared_runs: SharedQueueGauge,
+    refused_connections: Counter,
 }
 
 /// The metric registry of a `torquelab worker` process: its pool, its claims
@@ -111,7 +112,18 @@ impl HttpMetrics {
         registry.register("http_request_duration_seconds", "HTTP request latency by route", latency.clone());
         registry.register_collector(Box::new(PoolCollector(jobs)));
         let shared_runs = SharedQueueGauge::register(&mut registry);
-        Self { registry, requests, latency, shared_runs }
+        let refused_connections = Counter::default();
+        registry.register(
+            "refused_connections",
+            "Connections closed at once because --max-connections were open",
+            refused_connections.clone(),
+        );
+        Self { registry, requests, latency, shared_runs, refused_connections }
+    }
+
+    /// Counts a connection closed at once over the connection cap.
+    pub fn count_refused_connection(&self) {
+        self.refused_connections.inc();
     }
 
     /// Adds the counters of the worker this node runs on the shared queue.

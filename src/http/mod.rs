@@ -338,13 +338,7 @@ pub async fn serve_on(
         // Reads answer expired jobs as expired; this removes them (never a GET).
         state.jobs.purge_periodically(PURGE_EVERY);
     }
-    let drain = state.clone();
-    let graceful = async move {
-        stop.await;
-        tracing::info!("shutting down: draining");
-        drain.begin_shutdown();
-    };
-    axum::serve(listener, app(state.clone())).with_graceful_shutdown(graceful).await?;
+    accept(listener, &state, stop).await?;
     // The worker stops claiming; on a durable store it finishes or releases
     // the runs it holds within the grace period (unstarted runs stay queued
     // for the next start). A store in memory has no next start: once the
@@ -365,6 +359,59 @@ pub async fn serve_on(
             let _ = worker.await;
         }
     }
+    Ok(())
+}
+
+/// Accepts connections until `stop` resolves, then drains: no new connections,
+/// event streams closed, in-flight requests answered. Each connection has the
+/// header-read timeout (which also closes idle keep-alive connections), and
+/// connections past `--max-connections` are closed at once.
+async fn accept(
+    listener: tokio::net::TcpListener,
+    state: &AppState,
+    stop: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
+    let app = app(state.clone());
+    let permits = Arc::new(tokio::sync::Semaphore::new(state.config.max_connections.max(1)));
+    let mut builder = hyper_util::server::conn::auto::Builder::new(TokioExecutor::new());
+    builder
+        .http1()
+        .timer(TokioTimer::new())
+        .header_read_timeout(Duration::from_secs_f64(state.config.header_read_timeout_s.max(0.001)));
+    builder.http2().timer(TokioTimer::new());
+    let graceful = hyper_util::server::graceful::GracefulShutdown::new();
+    tokio::pin!(stop);
+    loop {
+        let (stream, _) = tokio::select! {
+            accepted = listener.accept() => match accepted {
+                Ok(accepted) => accepted,
+                Err(e) => {
+                    // Out of descriptors, say: wait a moment instead of spinning.
+                    tracing::warn!("accepting a connection: {e}");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                }
+            },
+            () = &mut stop => break,
+        };
+        let Ok(permit) = Arc::clone(&permits).try_acquire_owned() else {
+            state.metrics.count_refused_connection();
+            drop(stream);
+            continue;
+        };
+        let service = hyper_util::service::TowerToHyperService::new(app.clone());
+        let connection = builder.serve_connection_with_upgrades(TokioIo::new(stream), service).into_owned();
+        let connection = graceful.watch(connection);
+        tokio::spawn(async move {
+            let _ = connection.await;
+            drop(permit);
+        });
+    }
+    drop(listener);
+    tracing::info!("shutting down: draining");
+    state.begin_shutdown();
+    graceful.shutdown().await;
     Ok(())
 }
 

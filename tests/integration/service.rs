@@ -854,3 +854,64 @@ async fn arms_beyond_the_joint_limit_are_refused_before_any_work_and_the_limit_i
     let r = post_json(&state, "/v1/simulations", &spec).await;
     assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn slow_clients_are_timed_out_connections_are_capped_and_event_streams_outlive_the_timeout() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let state = AppState::new(ServeConfig { header_read_timeout_s: 0.5, max_connections: 8, ..config() });
+    let (base, stop, server) = listen(state.clone()).await;
+    let address = base.trim_start_matches("http://").to_string();
+    // Eight clients that start a request and never finish its headers: they fill the cap.
+    let mut slow = Vec::new();
+    for _ in 0..8 {
+        let mut c = tokio::net::TcpStream::connect(&address).await.unwrap();
+        c.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n").await.unwrap();
+        slow.push(c);
+    }
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    // Past the cap a connection is closed at once.
+    let mut extra = tokio::net::TcpStream::connect(&address).await.unwrap();
+    let _ = extra.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n").await;
+    let mut buf = [0u8; 64];
+    let read =
+        tokio::time::timeout(Duration::from_secs(2), extra.read(&mut buf)).await.expect("closed, not held");
+    assert!(matches!(read, Ok(0) | Err(_)), "answered past the cap: {read:?}");
+    // The header-read timeout closes the slow ones.
+    for mut c in slow {
+        let read = tokio::time::timeout(Duration::from_secs(5), c.read(&mut buf))
+            .await
+            .expect("timed out by the server");
+        let text = String::from_utf8_lossy(match &read {
+            Ok(n) => &buf[..*n],
+            Err(_) => &[],
+        });
+        assert!(!text.contains("200 OK"), "{text}");
+    }
+    // Room again: an ordinary request works, and an event stream outlives the timeout.
+    let client = reqwest::Client::new();
+    assert_eq!(client.get(format!("{base}/healthz")).send().await.unwrap().status(), 200);
+    let long = json!({"simulation": {"t_end": 300.0}, "record": {"every": 1000, "series": ["e"]}});
+    let job: Value = client
+        .post(format!("{base}/v1/jobs"))
+        .json(&json!({"kind": "batch", "specs": vec![long; 4]}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let started = Instant::now();
+    let events =
+        client.get(format!("{base}/v1/jobs/{}/events", job["id"].as_str().unwrap())).send().await.unwrap();
+    let text = tokio::time::timeout(Duration::from_secs(120), events.text()).await.unwrap().unwrap();
+    assert!(text.contains("event: completed"), "{text}");
+    assert!(
+        started.elapsed() > Duration::from_millis(500),
+        "the stream lasted {:?}; make the runs longer",
+        started.elapsed()
+    );
+    let metrics = client.get(format!("{base}/metrics")).send().await.unwrap().text().await.unwrap();
+    assert!(metrics.contains("torquelab_refused_connections_total 1"), "{metrics}");
+    stop.send(()).unwrap();
+    server.await.unwrap().unwrap();
+}
