@@ -197,7 +197,7 @@ pub async fn create(
     tag = "jobs",
     params(Page),
     responses(
-        (status = 200, body = JobList),
+        (status = 200, description = "A page of jobs, newest first", body = JobList),
         AuthErrors,
         (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
@@ -225,7 +225,7 @@ pub async fn list(
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id"), Page),
     responses(
-        (status = 200, body = JobView, content_type = "application/json"),
+        (status = 200, description = "The job, its run table and summary", body = JobView, content_type = "application/json"),
         (status = 200, description = "The run table as CSV", body = String, content_type = "text/csv"),
         AuthErrors,
         JobErrors,
@@ -288,7 +288,7 @@ pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Re
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id"), ("index" = usize, Path, description = "Run index, from 0")),
     responses(
-        (status = 200, body = SimulationResult, content_type = "application/json"),
+        (status = 200, description = "The run's full result", body = SimulationResult, content_type = "application/json"),
         (status = 200, description = "The series as CSV", body = String, content_type = "text/csv"),
         AuthErrors,
         JobErrors,

@@ -37,7 +37,7 @@ pub struct PresetView {
 
 /// The ready-made specs (the paper's cases).
 #[utoipa::path(get, path = "/v1/presets", tag = "presets",
-    responses((status = 200, body = Vec<PresetBrief>),
+    responses((status = 200, description = "Every preset", body = Vec<PresetBrief>),
         AuthErrors),
     security((), ("bearer" = [])))]
 pub async fn list_presets() -> Json<Vec<PresetBrief>> {
@@ -51,7 +51,7 @@ pub async fn list_presets() -> Json<Vec<PresetBrief>> {
 
 /// The model library: published arms with their sources.
 #[utoipa::path(get, path = "/v1/models", tag = "presets",
-    responses((status = 200, body = Vec<LibraryModel>),
+    responses((status = 200, description = "Every model of the library", body = Vec<LibraryModel>),
         AuthErrors),
     security((), ("bearer" = [])))]
 pub async fn list_models() -> Json<Vec<LibraryModel>> {
@@ -61,7 +61,7 @@ pub async fn list_models() -> Json<Vec<LibraryModel>> {
 /// One library model, with its arm ready for `robot.nominal` or `robot.actual`.
 #[utoipa::path(get, path = "/v1/models/{name}", tag = "presets",
     params(("name" = String, Path, description = "Model name, e.g. puma560")),
-    responses((status = 200, body = LibraryModel),
+    responses((status = 200, description = "The model, its source and notes", body = LibraryModel),
         AuthErrors,
         (status = 404, description = "No such model", body = ProblemDetails, content_type = "application/problem+json")),
     security((), ("bearer" = [])))]
@@ -75,7 +75,7 @@ pub async fn get_model(Path(name): Path<String>) -> Result<Json<LibraryModel>, A
 /// One preset's spec.
 #[utoipa::path(get, path = "/v1/presets/{name}", tag = "presets",
     params(("name" = String, Path, description = "Preset name, e.g. paper-case-3")),
-    responses((status = 200, body = PresetView),
+    responses((status = 200, description = "The preset and its full spec", body = PresetView),
         AuthErrors,
         (status = 404, description = "No such preset", body = ProblemDetails, content_type = "application/problem+json")),
     security((), ("bearer" = [])))]
@@ -95,14 +95,14 @@ pub struct Health {
 }
 
 /// Liveness: the process answers.
-#[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, body = Health)))]
+#[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, description = "The process answers", body = Health)))]
 pub async fn healthz() -> Json<Health> {
     Json(Health { status: "ok".into() })
 }
 
 /// Readiness: 503 while draining for shutdown, or when the shared job database does not answer.
 #[utoipa::path(get, path = "/readyz", tag = "operations",
-    responses((status = 200, body = Health),
+    responses((status = 200, description = "Ready for requests", body = Health),
         (status = 503, description = "Draining, or the shared job database does not answer", body = Health)))]
 pub async fn readyz(State(state): State<AppState>) -> Response {
     readiness(state.is_draining(), state.jobs.store().as_ref()).await
@@ -163,7 +163,7 @@ pub(super) fn openmetrics(text: String) -> Response {
 /// M(q), C(q, qdot) qdot and G(q) of a model (two-link, DH or URDF) at one state.
 #[utoipa::path(post, path = "/v1/inspect", tag = "models",
     request_body = crate::model::InspectRequest,
-    responses((status = 200, body = crate::model::Inspection),
+    responses((status = 200, description = "M(q), C(q, qdot) qdot, G(q), friction and energy at the state", body = crate::model::Inspection),
         BodyErrors,
         AuthErrors,
         (status = 422, description = "Invalid model or state", body = ProblemDetails, content_type = "application/problem+json")),

@@ -63,3 +63,19 @@ fn every_endpoint_documents_its_errors_and_the_presets_are_examples() {
     assert!(doc["components"]["schemas"]["SimulationSpec"].is_object());
     assert!(doc["components"]["securitySchemes"]["bearer"].is_object());
 }
+
+#[test]
+fn every_response_has_the_description_openapi_requires() {
+    let doc: Value = serde_json::from_str(&generated()).unwrap();
+    let mut missing = Vec::new();
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for (method, operation) in item.as_object().unwrap() {
+            for (status, response) in operation["responses"].as_object().into_iter().flatten() {
+                if response["description"].as_str().is_none_or(str::is_empty) {
+                    missing.push(format!("{} {path} {status}", method.to_uppercase()));
+                }
+            }
+        }
+    }
+    assert!(missing.is_empty(), "responses without a description: {missing:?}");
+}
