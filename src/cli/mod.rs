@@ -310,7 +310,7 @@ fn serve(config: torquelab::http::ServeConfig) -> anyhow::Result<ExitCode> {
 fn worker(args: WorkerArgs) -> anyhow::Result<ExitCode> {
     init_logging();
     let threads = args.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
-    let config = args.claims.worker(args.grace_period_s);
+    let config = args.claims.worker(Some(args.grace_period_s));
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     let work = torquelab::http::worker::run(
         &args.database_url,

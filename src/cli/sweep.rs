@@ -405,7 +405,7 @@ fn local(
             lease_s: 30.0,
             chunk: 4,
             poll_s: 0.25,
-            grace_period_s: 0.0,
+            grace_period_s: Some(0.0),
         };
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
         let worker = tokio::spawn(async move {

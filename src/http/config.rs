@@ -115,7 +115,7 @@ pub struct ClaimArgs {
 
 impl ClaimArgs {
     /// The worker settings, with this grace period.
-    pub fn worker(&self, grace_period_s: f64) -> crate::jobs::worker::WorkerConfig {
+    pub fn worker(&self, grace_period_s: Option<f64>) -> crate::jobs::worker::WorkerConfig {
         crate::jobs::worker::WorkerConfig {
             lease_s: self.lease_s,
             chunk: self.claim_chunk,

@@ -150,7 +150,7 @@ impl AppState {
     fn start_worker(&self) {
         // On a store in memory the worker never releases runs (there is no next
         // start): `serve_on` cancels the unfinished jobs when the grace period ends.
-        let grace = if self.jobs.store().is_ephemeral() { 1e8 } else { self.config.grace_period_s };
+        let grace = (!self.jobs.store().is_ephemeral()).then_some(self.config.grace_period_s);
         let config = self.config.claims.worker(grace);
         let (store, executor, stop) =
             (Arc::clone(self.jobs.store()), Arc::clone(&self.executor), self.shutdown_signal());

@@ -103,8 +103,13 @@ impl Jobs {
         }
         Ok(match self.lookup(id).await? {
             Lookup::Found(info) => Some(Ok((info, false))),
-            // An expired job's key is free again.
-            Lookup::Expired | Lookup::Missing => None,
+            // An expired job's key is free again: remove the job now (as the
+            // periodic purge would), so that the new job can take its key.
+            Lookup::Expired => {
+                self.store.purge().await?;
+                None
+            }
+            Lookup::Missing => None,
         })
     }
 

@@ -10,8 +10,10 @@
 //! stops its run at the next renewal.
 //!
 //! On shutdown it stops claiming, lets the runs it holds finish within the
-//! grace period, then stops the rest: on a durable store they go back to the
-//! queue for the next start; on one in memory they end as cancelled. A worker
+//! grace period, then stops the rest and puts them back in the queue for the
+//! next start. Without a grace period (a store in memory, which has no next
+//! start) it releases nothing: its node cancels the unfinished jobs, and the
+//! runs end as cancelled when the worker hears of it. A worker
 //! that dies without that (SIGKILL, a lost machine) leaves leases that run
 //! out; other workers (or the next start) then claim its runs again.
 
@@ -40,8 +42,10 @@ pub struct WorkerConfig {
     pub chunk: usize,
     /// How often an idle worker looks for work, seconds.
     pub poll_s: f64,
-    /// On shutdown, how long held runs may go on before they are stopped and released, seconds.
-    pub grace_period_s: f64,
+    /// On shutdown, how long held runs may go on before they are stopped and
+    /// released, seconds; None: never released (a store in memory has no next
+    /// start, and its node cancels their jobs instead when its grace period ends).
+    pub grace_period_s: Option<f64>,
 }
 
 /// What a worker has done since it started (read by the metrics endpoint).
@@ -84,7 +88,7 @@ enum Stop {
     Cancelled = 1,
     /// Its lease went to another worker, which writes its result.
     Lost = 2,
-    /// Shutdown: back to the queue (a durable store) or cancelled (in memory).
+    /// Shutdown: back to the queue for the next start.
     Shutdown = 3,
 }
 
@@ -130,28 +134,27 @@ pub async fn work(
     stats: Arc<WorkerStats>,
     stop: impl Future<Output = ()>,
 ) {
-    let cluster = &store;
-    let manager = &executor;
-    let threads = manager.workers();
+    let threads = executor.workers();
     let mut changes = store.changes();
     let capacity = threads + config.chunk.max(1);
     let lease = config.lease_s;
-    tracing::info!(worker = %me, threads, capacity, lease_s = lease, "working the shared queue");
+    tracing::info!(worker = %me, threads, capacity, lease_s = lease, "working the job queue");
     let (done_tx, mut done_rx) = mpsc::unbounded_channel::<Key>();
     let mut held: HashMap<Key, Held> = HashMap::new();
     let mut renew = tokio::time::interval(Duration::from_secs_f64((lease / 3.0).max(0.05)));
     let poll = Duration::from_secs_f64(config.poll_s.max(0.01));
+    let mut stopping = false;
+    // When held runs are released (None: not yet stopping, never, or done).
     let mut deadline: Option<Instant> = None;
-    let mut interrupted = false;
     // Consecutive failed claims: the wait before the next one doubles, up to 5 s.
     let mut failures = 0u32;
     tokio::pin!(stop);
     loop {
-        let hungry = deadline.is_none() && held.len() <= threads;
+        let hungry = !stopping && held.len() <= threads;
         let mut starved = false;
         if hungry {
             let wanted = capacity - held.len();
-            match cluster
+            match store
                 .claim(me, wanted, lease)
                 .await
                 .map(|rows| rows.into_iter().map(work_for).collect::<Vec<_>>())
@@ -162,7 +165,7 @@ pub async fn work(
                     stats.claimed.fetch_add(claimed.len() as u64, Ordering::Relaxed);
                     for c in claimed {
                         let key = (c.job, c.index);
-                        if let Some(h) = start(cluster, manager, me, c, &stats, done_tx.clone()).await {
+                        if let Some(h) = start(&store, &executor, me, c, &stats, done_tx.clone()).await {
                             held.insert(key, h);
                         }
                     }
@@ -180,13 +183,13 @@ pub async fn work(
             }
         }
         let wait = (poll * 2u32.pow(failures.min(10))).min(Duration::from_secs(5).max(poll));
-        if deadline.is_some() && held.is_empty() {
+        if stopping && held.is_empty() {
             break;
         }
         let grace_over = async move {
             match deadline {
-                Some(at) if !interrupted => tokio::time::sleep_until(at).await,
-                _ => std::future::pending().await,
+                Some(at) => tokio::time::sleep_until(at).await,
+                None => std::future::pending().await,
             }
         };
         tokio::select! {
@@ -194,7 +197,7 @@ pub async fn work(
                 held.remove(&key);
                 stats.held.store(held.len() as u64, Ordering::Relaxed);
             }
-            _ = renew.tick() => renew_leases(cluster, me, lease, &held).await,
+            _ = renew.tick() => renew_leases(&store, me, lease, &held).await,
             () = tokio::time::sleep(wait), if hungry && starved => {}
             change = changes.recv() => {
                 // A new job to claim from, or a cancellation of one held: look now.
@@ -203,18 +206,18 @@ pub async fn work(
                     Err(_) => !held.is_empty(),
                 };
                 if held_job {
-                    renew_leases(cluster, me, lease, &held).await;
+                    renew_leases(&store, me, lease, &held).await;
                 }
             }
-            () = &mut stop, if deadline.is_none() => {
+            () = &mut stop, if !stopping => {
                 tracing::info!(worker = %me, held = held.len(), "stopping: no more claims");
-                deadline = Some(Instant::now() + Duration::from_secs_f64(config.grace_period_s.max(0.0)));
+                stopping = true;
+                deadline = config.grace_period_s.map(|g| Instant::now() + Duration::from_secs_f64(g.max(0.0)));
             }
             () = grace_over => {
                 tracing::warn!(worker = %me, held = held.len(), "grace period over: releasing the runs held");
-                interrupted = true;
-                let why = if cluster.is_ephemeral() { Stop::Cancelled } else { Stop::Shutdown };
-                held.values().for_each(|h| h.raise(why));
+                deadline = None;
+                held.values().for_each(|h| h.raise(Stop::Shutdown));
             }
         }
     }
@@ -224,8 +227,8 @@ pub async fn work(
 /// Starts a claimed run on the pool (or records it at once when there is
 /// nothing to simulate). Returns its flags while it runs.
 async fn start(
-    cluster: &Arc<dyn JobStore>,
-    manager: &Executor,
+    store: &Arc<dyn JobStore>,
+    executor: &Executor,
     me: &str,
     claimed: Claimed,
     stats: &Arc<WorkerStats>,
@@ -236,7 +239,7 @@ async fn start(
         Work::Run(spec) => spec,
         Work::Skip => {
             record(
-                &**cluster,
+                &**store,
                 me,
                 job,
                 index,
@@ -247,19 +250,19 @@ async fn start(
             return None;
         }
         Work::Broken(why) => {
-            record(&**cluster, me, job, index, Finished::without_result(RunState::Failed, why), stats).await;
+            record(&**store, me, job, index, Finished::without_result(RunState::Failed, why), stats).await;
             return None;
         }
     };
     let held = Held { stop: Arc::new(AtomicBool::new(false)), why: Arc::new(AtomicU8::new(Stop::Go as u8)) };
-    let (why, cluster, me, stats, runtime) = (
+    let (why, store, me, stats, runtime) = (
         Arc::clone(&held.why),
-        Arc::clone(cluster),
+        Arc::clone(store),
         me.to_string(),
         Arc::clone(stats),
         tokio::runtime::Handle::current(),
     );
-    manager.run_job(*spec, claimed.limits, Arc::clone(&held.stop), move |outcome| {
+    executor.run_job(*spec, claimed.limits, Arc::clone(&held.stop), move |outcome| {
         let reason = Stop::of(why.load(Ordering::Acquire));
         let stopped = matches!(&outcome, Ok(r) if r.status == RunStatus::Cancelled);
         // Encode here, on the simulation thread; write from the runtime, so
@@ -281,10 +284,10 @@ async fn start(
             match next {
                 Next::Leave => {}
                 Next::Release => {
-                    log(cluster.release(&me, job, index).await, job, index);
+                    log(store.release(&me, job, index).await, job, index);
                     count(&stats.released);
                 }
-                Next::Record(finished) => record(&*cluster, &me, job, index, finished, &stats).await,
+                Next::Record(finished) => record(&*store, &me, job, index, finished, &stats).await,
             }
             let _ = done.send((job, index));
         });
@@ -305,7 +308,7 @@ enum Next {
 /// Writes a finished run, retrying for a while when the database is unreachable
 /// (if it stays so, the lease runs out and another worker runs it again).
 async fn record(
-    cluster: &dyn JobStore,
+    store: &dyn JobStore,
     me: &str,
     job: Uuid,
     index: usize,
@@ -316,7 +319,7 @@ async fn record(
         if attempt > 0 {
             count(&stats.write_retries);
         }
-        match cluster.finish(me, job, index, finished.clone()).await {
+        match store.finish(me, job, index, finished.clone()).await {
             Ok(written) => return count(if written { &stats.written } else { &stats.refused }),
             Err(e) => {
                 tracing::warn!("job {job} run {index}: writing its result (attempt {}): {e}", attempt + 1);
@@ -338,11 +341,11 @@ const WRITE_ATTEMPTS: u32 = 8;
 
 /// Renews the leases held, and stops the runs whose job was cancelled or
 /// whose lease was lost.
-async fn renew_leases(cluster: &Arc<dyn JobStore>, me: &str, lease_s: f64, held: &HashMap<Key, Held>) {
+async fn renew_leases(store: &Arc<dyn JobStore>, me: &str, lease_s: f64, held: &HashMap<Key, Held>) {
     if held.is_empty() {
         return;
     }
-    match cluster.renew(me, lease_s).await {
+    match store.renew(me, lease_s).await {
         Ok(still) => {
             let still: HashMap<Key, bool> = still.into_iter().map(|(j, i, c)| ((j, i), c)).collect();
             for (key, h) in held {

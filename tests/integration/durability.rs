@@ -328,3 +328,22 @@ async fn an_unfinished_job_of_the_first_schema_is_planned_again_and_runs() {
     let run = get(&state, &format!("/v1/jobs/{id}/runs/0")).await.json();
     assert_eq!(run["resolved"]["spec"]["simulation"]["t_end"], 0.5);
 }
+
+#[tokio::test]
+async fn an_idempotency_key_is_free_again_once_its_job_has_expired() {
+    let state = AppState::new(ServeConfig { result_ttl_s: Some(0.2), ..config() });
+    let body = json!({"kind": "batch", "specs": [short(0.1)]});
+    let first = submit(&state, "again", &body).await;
+    assert_eq!(first.status, StatusCode::ACCEPTED);
+    let location = first.headers["location"].to_str().unwrap().to_string();
+    wait_for_job(&state, &location).await;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while get(&state, &location).await.status != StatusCode::GONE {
+        assert!(Instant::now() < deadline, "never expired");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    // No purge has run (no server loop here): the expired job still holds the key in the store.
+    let second = submit(&state, "again", &body).await;
+    assert_eq!(second.status, StatusCode::ACCEPTED, "{}", String::from_utf8_lossy(&second.body));
+    assert_ne!(second.json()["id"], first.json()["id"]);
+}
