@@ -24,3 +24,4 @@ pub mod sim;
 pub mod spec;
 pub mod sweep;
 pub mod trajectory;
+pub mod tune;

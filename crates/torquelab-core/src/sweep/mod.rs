@@ -348,20 +348,25 @@ fn base_value(base: &SimulationSpec, pointers: &[&str]) -> Result<serde_json::Va
     let problems: Vec<Problem> = pointers
         .iter()
         .enumerate()
-        .filter(|(_, p)| !value.pointer(p).is_some_and(serde_json::Value::is_number))
-        .map(|(i, p)| {
-            let what = match value.pointer(p) {
-                None => {
-                    let hint = crate::spec::nearest(p, &number_pointers(&value))
-                        .map_or(String::new(), |near| format!(" (did you mean {near:?}?)"));
-                    format!("does not address anything in the spec (defaults included){hint}")
-                }
-                Some(v) => format!("addresses {}, not a number", kind_of(v)),
-            };
-            Problem::new(format!("/parameters/{i}/pointer"), format!("{p:?} {what}"))
+        .filter_map(|(i, p)| {
+            number_problem(&value, p).map(|m| Problem::new(format!("/parameters/{i}/pointer"), m))
         })
         .collect();
     if problems.is_empty() { Ok(value) } else { Err(problems) }
+}
+
+/// Why `pointer` does not address a number of `spec` (a spec as JSON), if it does not.
+pub(crate) fn number_problem(spec: &serde_json::Value, pointer: &str) -> Option<String> {
+    let what = match spec.pointer(pointer) {
+        Some(v) if v.is_number() => return None,
+        None => {
+            let hint = crate::spec::nearest(pointer, &number_pointers(spec))
+                .map_or(String::new(), |near| format!(" (did you mean {near:?}?)"));
+            format!("does not address anything in the spec (defaults included){hint}")
+        }
+        Some(v) => format!("addresses {}, not a number", kind_of(v)),
+    };
+    Some(format!("{pointer:?} {what}"))
 }
 
 /// Every JSON Pointer to a number in `value` (what a sweep parameter may address).
@@ -482,7 +487,7 @@ fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec
 }
 
 impl Distribution {
-    fn check(&self) -> Result<(), String> {
+    pub(crate) fn check(&self) -> Result<(), String> {
         let ok = match *self {
             Distribution::Uniform { low, high } => low.is_finite() && high.is_finite() && high > low,
             Distribution::Normal { mean, std } => mean.is_finite() && std.is_finite() && std >= 0.0,
@@ -524,21 +529,19 @@ fn monte_carlo_runs(mc: &MonteCarloSpec, max_runs: usize) -> Result<Vec<PlannedR
         return Err(problems);
     }
     (0..mc.samples)
-        .map(|index| {
-            let mut key = [0u8; 32];
-            key[..8].copy_from_slice(&mc.seed.to_le_bytes());
-            key[8..16].copy_from_slice(&(index as u64).to_le_bytes());
-            let mut rng = ChaCha8Rng::from_seed(key);
-            let parameters = mc
-                .parameters
-                .iter()
-                .map(|p| ParameterValue {
-                    pointer: p.pointer.clone(),
-                    value: p.distribution.sample(&mut rng),
-                })
-                .collect::<Vec<_>>();
-            instantiate(&base, &parameters, index).map_err(|p| vec![p])
-        })
+        .map(|index| instantiate(&base, &draw(mc.seed, index, &mc.parameters), index).map_err(|p| vec![p]))
+        .collect()
+}
+
+/// Sample `index`'s values of `parameters`: they depend only on (seed, index).
+pub(crate) fn draw(seed: u64, index: usize, parameters: &[RandomParameter]) -> Vec<ParameterValue> {
+    let mut key = [0u8; 32];
+    key[..8].copy_from_slice(&seed.to_le_bytes());
+    key[8..16].copy_from_slice(&(index as u64).to_le_bytes());
+    let mut rng = ChaCha8Rng::from_seed(key);
+    parameters
+        .iter()
+        .map(|p| ParameterValue { pointer: p.pointer.clone(), value: p.distribution.sample(&mut rng) })
         .collect()
 }
 

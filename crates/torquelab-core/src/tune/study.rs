@@ -1,0 +1,713 @@
+//! Replaying a tune from the outcomes of its runs: the report (incumbent,
+//! history, candidates, Pareto set, validation) and what to do next.
+//!
+//! Pruning is exact. A candidate's partial score, with the members still
+//! unknown counted as 0 (every metric is >= 0, and every aggregate grows with
+//! each member's value), bounds its final score from below. CMA-ES's update
+//! depends on the `mu` best candidates of a generation alone, so a candidate is
+//! pruned once `mu` candidates of its generation are complete and better than
+//! its bound; Sobol and random search keep only the best, so there a candidate
+//! is pruned once one complete candidate is better than its bound. Either way
+//! the study's result is the one it has without pruning, whenever runs finish.
+
+use serde::{Deserialize, Serialize};
+
+use super::cmaes::CmaEs;
+use super::{Aggregate, JointCombine, Measure, Member, Method, TunePlan};
+use crate::sim::Metrics;
+use crate::sweep::PlannedRun;
+
+/// The message of a run stopped because its candidate was pruned.
+pub const PRUNED: &str = "pruned: its candidate can no longer change the tune's result";
+
+/// How one run of a tune ended, as far as the tune is concerned.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// Reached its end: its metrics.
+    Completed(Box<Metrics>),
+    /// Diverged or failed: why (its candidate is infeasible).
+    Failed(String),
+    /// Skipped by pruning.
+    Pruned,
+    /// Skipped or stopped by cancellation of the job.
+    Cancelled,
+}
+
+/// What the service should do next for a tune.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Next {
+    /// Runs to add at the end of the job (their indices follow its last run).
+    pub append: Vec<PlannedRun>,
+    /// Unfinished runs to skip (their candidates were pruned).
+    pub prune: Vec<usize>,
+    /// The tune is over: no run will be added.
+    pub close: bool,
+}
+
+/// Where a tune is, and what it found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct TuneReport {
+    /// cma_es, sobol or random.
+    pub method: Method,
+    /// The tuned parameters, one name per value in every candidate's `values`.
+    pub parameters: Vec<String>,
+    /// Candidates per generation.
+    pub population: usize,
+    /// Generations planned.
+    pub generations: usize,
+    /// Generations evaluated.
+    pub generations_done: usize,
+    /// Members of the training set.
+    pub members: usize,
+    /// Candidates whose every run finished.
+    pub evaluated: usize,
+    /// Candidates pruned.
+    pub pruned: usize,
+    /// Runs pruning skipped.
+    pub runs_saved_by_pruning: usize,
+    /// The best candidate so far.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub incumbent: Option<CandidateView>,
+    /// Per evaluated generation.
+    pub history: Vec<GenerationView>,
+    /// Every candidate so far.
+    pub candidates: Vec<CandidateView>,
+    /// Candidates no other complete feasible candidate beats on both the objective and
+    /// the `pareto` measure, by increasing objective (empty without a `pareto` measure).
+    pub pareto: Vec<usize>,
+    /// The held-out comparison, once its runs are done.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation: Option<ValidationView>,
+    /// True once no run will be added.
+    pub finished: bool,
+}
+
+/// One generation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct GenerationView {
+    /// From 0.
+    pub generation: usize,
+    /// Its best feasible score (null when none was feasible, or, for Sobol and
+    /// random search, when one of its candidates was pruned).
+    pub best: Option<f64>,
+    /// Its floor(population / 2)-th best feasible score (the lower median; the same conditions).
+    pub median: Option<f64>,
+    /// CMA-ES's step size while it was sampled, in units of the scaled ranges (null for search).
+    pub step_size: Option<f64>,
+    /// The best feasible score so far, after it.
+    pub incumbent: Option<f64>,
+}
+
+/// One candidate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct CandidateView {
+    /// Its number, from 0, over the whole tune.
+    pub candidate: usize,
+    /// Its generation.
+    pub generation: usize,
+    /// Its value of every tuned parameter.
+    pub values: Vec<f64>,
+    /// evaluated, pruned, running, or cancelled.
+    pub state: String,
+    /// True when evaluated and within every constraint and every run completed.
+    pub feasible: bool,
+    /// Its objective, when evaluated and feasible.
+    pub score: Option<f64>,
+    /// Its objective is at least this (the partial score, unknown members counted as 0).
+    pub lower_bound: Option<f64>,
+    /// Each constraint's measure, when evaluated.
+    pub constraints: Vec<Option<f64>>,
+    /// The `pareto` measure, when evaluated.
+    pub pareto_value: Option<f64>,
+    /// Why it is infeasible.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cause: Option<String>,
+    /// Index of its first run in the job (its members follow in order).
+    pub first_run: usize,
+}
+
+/// The best candidate and the base, on the training and the held-out sets.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct ValidationView {
+    /// The candidate that was best in training.
+    pub candidate: usize,
+    /// Its training objective.
+    pub best_training: Option<f64>,
+    /// Its held-out objective (null when infeasible there).
+    pub best_held_out: Option<f64>,
+    /// The base spec's training objective.
+    pub base_training: Option<f64>,
+    /// The base spec's held-out objective (null when no held-out set was asked for, or infeasible).
+    pub base_held_out: Option<f64>,
+    /// Why the best is infeasible on the held-out set, if it is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cause: Option<String>,
+}
+
+/// A total order on candidates: feasible ones by score, then infeasible ones
+/// by failed runs, then by how far they exceed their constraints.
+type Key = (u8, f64, f64);
+
+fn cmp_key(a: &(Key, usize), b: &(Key, usize)) -> std::cmp::Ordering {
+    (a.0.0.cmp(&b.0.0)).then(a.0.1.total_cmp(&b.0.1)).then(a.0.2.total_cmp(&b.0.2)).then(a.1.cmp(&b.1))
+}
+
+/// One candidate's runs, read.
+#[derive(Debug, Clone)]
+struct Eval {
+    /// Lower bound of its key (exact when complete).
+    bound: Key,
+    complete: bool,
+    pruned: bool,
+    cancelled: bool,
+    /// Its unfinished runs.
+    pending: Vec<usize>,
+    score: Option<f64>,
+    lower_bound: Option<f64>,
+    constraints: Vec<Option<f64>>,
+    pareto: Option<f64>,
+    cause: Option<String>,
+}
+
+/// A measure's per-member value of one run's metrics; Err when not finite.
+fn member_value(m: &Measure, metrics: &Metrics) -> Result<f64, String> {
+    let per_joint = metrics.by_name(&m.metric).unwrap_or_default();
+    let v = match &m.joints {
+        JointCombine::Max => per_joint.iter().copied().fold(0.0, f64::max),
+        JointCombine::Sum => per_joint.iter().sum(),
+        JointCombine::Weights(w) => per_joint.iter().zip(w).map(|(v, w)| v * w).sum(),
+    };
+    if v.is_finite() { Ok(v) } else { Err(format!("its {} is not finite (never reached)", m.metric)) }
+}
+
+/// The aggregate of per-member values, unknown members counted as 0.
+pub fn aggregate(over: Aggregate, values: &[Option<f64>]) -> f64 {
+    let mut v: Vec<f64> = values.iter().map(|v| v.unwrap_or(0.0)).collect();
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    let m = v.len();
+    match over {
+        Aggregate::Mean => v.iter().sum::<f64>() / m as f64,
+        Aggregate::Max => v[m - 1],
+        Aggregate::P95 => v[((0.95 * m as f64).ceil() as usize).clamp(1, m) - 1],
+        Aggregate::Cvar(level) => {
+            let k = (((1.0 - level) * m as f64).ceil() as usize).clamp(1, m);
+            v[m - k..].iter().sum::<f64>() / k as f64
+        }
+    }
+}
+
+/// Reads the runs `first .. first + members` of one candidate (or of the base).
+fn evaluate(plan: &TunePlan, first: usize, members: usize, outcomes: &[Option<Outcome>]) -> Eval {
+    let spec = &plan.spec;
+    let measures: Vec<&Measure> = std::iter::once(&spec.objective).chain(spec.pareto.as_ref()).collect();
+    let constraint_measures: Vec<Measure> = spec
+        .constraints
+        .iter()
+        .map(|c| Measure { metric: c.metric.clone(), joints: c.joints.clone(), over: c.over })
+        .collect();
+    let mut values = vec![vec![None; members]; measures.len()];
+    let mut limits = vec![vec![None; members]; constraint_measures.len()];
+    let (mut failed, mut pruned, mut cancelled) = (0usize, false, false);
+    let mut pending = Vec::new();
+    let mut cause = None;
+    for m in 0..members {
+        let index = first + m;
+        match outcomes.get(index).and_then(Option::as_ref) {
+            None => pending.push(index),
+            Some(Outcome::Pruned) => pruned = true,
+            Some(Outcome::Cancelled) => cancelled = true,
+            Some(Outcome::Failed(why)) => {
+                failed += 1;
+                cause.get_or_insert_with(|| format!("run {index}: {why}"));
+            }
+            Some(Outcome::Completed(metrics)) => {
+                let mut bad = None;
+                for (k, measure) in measures.iter().enumerate() {
+                    match member_value(measure, metrics) {
+                        Ok(v) => values[k][m] = Some(v),
+                        Err(e) => bad = bad.or(Some(e)),
+                    }
+                }
+                for (k, measure) in constraint_measures.iter().enumerate() {
+                    match member_value(measure, metrics) {
+                        Ok(v) => limits[k][m] = Some(v),
+                        Err(e) => bad = bad.or(Some(e)),
+                    }
+                }
+                if let Some(e) = bad {
+                    failed += 1;
+                    cause.get_or_insert_with(|| format!("run {index}: {e}"));
+                }
+            }
+        }
+    }
+    let complete = pending.is_empty() && !pruned && !cancelled;
+    let objective = aggregate(spec.objective.over, &values[0]);
+    let constraint_values: Vec<f64> =
+        constraint_measures.iter().zip(&limits).map(|(c, v)| aggregate(c.over, v)).collect();
+    let violation: f64 =
+        spec.constraints.iter().zip(&constraint_values).map(|(c, v)| (v / c.at_most - 1.0).max(0.0)).sum();
+    if failed == 0 && violation > 0.0 {
+        let (i, (c, v)) = spec
+            .constraints
+            .iter()
+            .zip(&constraint_values)
+            .enumerate()
+            .find(|(_, (c, v))| **v > c.at_most)
+            .expect("a violated constraint");
+        cause = Some(format!(
+            "constraint {i}: {:?} of {} is {v:.6} > {}{}",
+            c.over,
+            c.metric,
+            c.at_most,
+            if complete { "" } else { " already" }
+        ));
+    }
+    let bound: Key = if failed > 0 {
+        (1, failed as f64, violation)
+    } else if violation > 0.0 {
+        (1, 0.0, violation)
+    } else {
+        (0, objective, 0.0)
+    };
+    let feasible = complete && bound.0 == 0;
+    Eval {
+        bound,
+        complete,
+        pruned,
+        cancelled,
+        pending,
+        score: feasible.then_some(objective),
+        lower_bound: (bound.0 == 0).then_some(objective),
+        constraints: constraint_values.iter().map(|v| complete.then_some(*v)).collect(),
+        pareto: (complete && measures.len() > 1)
+            .then(|| aggregate(spec.pareto.as_ref().expect("a pareto measure").over, &values[1])),
+        cause,
+    }
+}
+
+/// Folds x into [0, 1] by reflection at the ends.
+fn reflect(x: f64) -> f64 {
+    let y = x.rem_euclid(2.0);
+    if y > 1.0 { 2.0 - y } else { y }
+}
+
+/// The candidates' points for Sobol or random search, generation `g`.
+fn search_points(plan: &TunePlan, g: usize) -> Vec<Vec<f64>> {
+    let d = plan.dimensions.len();
+    let seed = plan.spec.optimiser.seed;
+    (0..plan.population)
+        .map(|k| {
+            let i = g * plan.population + k;
+            match plan.spec.optimiser.method {
+                Method::Sobol => {
+                    (0..d).map(|j| f64::from(sobol_burley::sample(i as u32, j as u32, seed as u32))).collect()
+                }
+                _ => {
+                    use rand::SeedableRng;
+                    let mut key = [0u8; 32];
+                    key[..8].copy_from_slice(&seed.to_le_bytes());
+                    key[8..16].copy_from_slice(&(i as u64).to_le_bytes());
+                    key[16..20].copy_from_slice(b"rand");
+                    let mut rng = rand_chacha::ChaCha8Rng::from_seed(key);
+                    (0..d).map(|_| rand::RngExt::random::<f64>(&mut rng)).collect()
+                }
+            }
+        })
+        .collect()
+}
+
+/// A view of a candidate.
+fn view(candidate: usize, generation: usize, values: Vec<f64>, e: &Eval, first_run: usize) -> CandidateView {
+    let state = if e.complete {
+        "evaluated"
+    } else if e.cancelled {
+        "cancelled"
+    } else if e.pruned {
+        "pruned"
+    } else {
+        "running"
+    };
+    CandidateView {
+        candidate,
+        generation,
+        values,
+        state: state.into(),
+        feasible: e.score.is_some(),
+        score: e.score,
+        lower_bound: e.lower_bound,
+        constraints: e.constraints.clone(),
+        pareto_value: e.pareto,
+        cause: e.cause.clone(),
+        first_run,
+    }
+}
+
+/// The runs of one candidate (its values) on each of `members`, from index `first`.
+fn runs(plan: &TunePlan, first: usize, who: &str, values: &[f64], members: &[Member]) -> Vec<PlannedRun> {
+    members
+        .iter()
+        .enumerate()
+        .map(|(m, member)| plan.run(first + m, format!("{who} · {}", member.label), values, member))
+        .collect()
+}
+
+/// The report of a tune whose job holds `outcomes.len()` runs (None: not
+/// finished yet), and what to do next. `cancelled`: the job was cancelled.
+pub fn replay(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -> (TuneReport, Next) {
+    let total = outcomes.len();
+    let r = plan.runs_per_generation();
+    let m = plan.members.len();
+    let cma = plan.spec.optimiser.method == Method::CmaEs;
+    let mut es = CmaEs::new(
+        plan.base_point(),
+        plan.spec.optimiser.initial_step,
+        plan.population,
+        plan.spec.optimiser.seed,
+    );
+    let mut report = TuneReport {
+        method: plan.spec.optimiser.method,
+        parameters: plan.dimensions.iter().map(super::Dimension::label).collect(),
+        population: plan.population,
+        generations: plan.generations,
+        generations_done: 0,
+        members: m,
+        evaluated: 0,
+        pruned: 0,
+        runs_saved_by_pruning: outcomes.iter().filter(|o| matches!(o, Some(Outcome::Pruned))).count(),
+        incumbent: None,
+        history: Vec::new(),
+        candidates: Vec::new(),
+        pareto: Vec::new(),
+        validation: None,
+        finished: false,
+    };
+    let mut next = Next::default();
+    // The best complete candidate so far: (key, candidate number), and its view.
+    let mut incumbent: Option<((Key, usize), CandidateView)> = None;
+    let mut waiting = false;
+    for g in 0..plan.generations {
+        let start = g * r;
+        if total <= start {
+            if total == start && !cancelled {
+                next.append = generation_runs(plan, g, &points(plan, &es, g));
+            }
+            waiting = true;
+            break;
+        }
+        let points = points(plan, &es, g);
+        let evals: Vec<Eval> =
+            (0..plan.population).map(|k| evaluate(plan, start + k * m, m, outcomes)).collect();
+        let numbers: Vec<usize> = (0..plan.population).map(|k| g * plan.population + k).collect();
+        for (k, e) in evals.iter().enumerate() {
+            report.candidates.push(view(numbers[k], g, plan.values(&points[k]), e, start + k * m));
+        }
+        let mut complete: Vec<((Key, usize), usize)> = (0..plan.population)
+            .filter(|k| evals[*k].complete)
+            .map(|k| ((evals[k].bound, numbers[k]), k))
+            .collect();
+        complete.sort_by(|a, b| cmp_key(&a.0, &b.0));
+        if let Some((key, k)) = complete.first()
+            && incumbent.as_ref().is_none_or(|(best, _)| cmp_key(key, best).is_lt())
+        {
+            incumbent =
+                Some((*key, report.candidates[report.candidates.len() - plan.population + k].clone()));
+        }
+        let settled = evals.iter().all(|e| e.complete || e.pruned || e.cancelled);
+        if !settled || cancelled {
+            if plan.spec.prune && !cancelled {
+                for (k, e) in evals.iter().enumerate().filter(|(_, e)| !e.complete && !e.pruned) {
+                    let mine = (e.bound, numbers[k]);
+                    let beaten_by = if cma {
+                        complete.iter().filter(|(key, _)| cmp_key(key, &mine).is_lt()).count()
+                    } else {
+                        usize::from(incumbent.as_ref().is_some_and(|(key, _)| cmp_key(key, &mine).is_lt()))
+                    };
+                    let needed = if cma { es.mu() } else { 1 };
+                    if beaten_by >= needed {
+                        next.prune.extend(&e.pending);
+                    }
+                }
+            }
+            waiting = true;
+            break;
+        }
+        let any_pruned = evals.iter().any(|e| e.pruned);
+        let feasible: Vec<f64> =
+            complete.iter().filter(|(key, _)| key.0.0 == 0).map(|(key, _)| key.0.1).collect();
+        let exact = cma || !any_pruned;
+        report.history.push(GenerationView {
+            generation: g,
+            best: feasible.first().copied().filter(|_| exact),
+            median: feasible.get(plan.population / 2 - 1).copied().filter(|_| exact),
+            step_size: cma.then(|| es.sigma()),
+            incumbent: incumbent.as_ref().and_then(|(_, v)| v.score),
+        });
+        report.generations_done = g + 1;
+        if cma {
+            if complete.len() < es.mu() {
+                // Only cancellation leaves fewer than mu complete; it stops the tune.
+                waiting = true;
+                break;
+            }
+            let best: Vec<Vec<f64>> = complete.iter().map(|(_, k)| points[*k].clone()).collect();
+            es.tell(&best);
+        }
+    }
+    report.evaluated = report.candidates.iter().filter(|c| c.state == "evaluated").count();
+    report.pruned = report.candidates.iter().filter(|c| c.state == "pruned").count();
+    report.incumbent = incumbent.as_ref().map(|(_, v)| v.clone());
+    report.pareto = pareto(&report.candidates);
+    if cancelled {
+        next.append.clear();
+        next.close = true;
+        report.finished = true;
+        return (report, next);
+    }
+    if waiting {
+        return (report, next);
+    }
+    let layout = plan.validation_layout();
+    let best = incumbent.as_ref().map(|(_, v)| v.clone());
+    let base_values = plan.values(&plan.base_point());
+    if total == layout.best_held_out {
+        let best_values = best.as_ref().map_or(base_values.clone(), |b| b.values.clone());
+        next.append = runs(plan, layout.best_held_out, "best (held out)", &best_values, &plan.held_out);
+        next.append.extend(runs(plan, layout.base_held_out, "base (held out)", &base_values, &plan.held_out));
+        next.append.extend(runs(plan, layout.base_training, "base", &base_values, &plan.members));
+        return (report, next);
+    }
+    let v = plan.held_out.len();
+    let best_held_out = evaluate(plan, layout.best_held_out, v, outcomes);
+    let base_held_out = evaluate(plan, layout.base_held_out, v, outcomes);
+    let base_training = evaluate(plan, layout.base_training, m, outcomes);
+    let done = [&best_held_out, &base_held_out, &base_training].iter().all(|e| e.pending.is_empty());
+    if let Some(best) = best
+        && done
+    {
+        report.validation = Some(ValidationView {
+            candidate: best.candidate,
+            best_training: best.score,
+            best_held_out: if v > 0 { best_held_out.score } else { None },
+            base_training: base_training.score,
+            base_held_out: if v > 0 { base_held_out.score } else { None },
+            cause: if v > 0 { best_held_out.cause.clone() } else { None },
+        });
+    }
+    if done {
+        next.close = true;
+        report.finished = true;
+    }
+    (report, next)
+}
+
+/// Generation g's points in [0, 1]^d: CMA-ES's, folded into the ranges, or the search's.
+fn points(plan: &TunePlan, es: &CmaEs, g: usize) -> Vec<Vec<f64>> {
+    if plan.spec.optimiser.method == Method::CmaEs {
+        es.ask().into_iter().map(|x| x.into_iter().map(reflect).collect()).collect()
+    } else {
+        search_points(plan, g)
+    }
+}
+
+/// Generation g's runs: each candidate on each member.
+fn generation_runs(plan: &TunePlan, g: usize, points: &[Vec<f64>]) -> Vec<PlannedRun> {
+    let start = g * plan.runs_per_generation();
+    let m = plan.members.len();
+    points
+        .iter()
+        .enumerate()
+        .flat_map(|(k, p)| {
+            let who = format!("g{g} c{}", g * plan.population + k);
+            runs(plan, start + k * m, &who, &plan.values(p), &plan.members)
+        })
+        .collect()
+}
+
+/// The Pareto set of complete feasible candidates, objective against the `pareto` measure.
+fn pareto(candidates: &[CandidateView]) -> Vec<usize> {
+    let mut points: Vec<(f64, f64, usize)> =
+        candidates.iter().filter_map(|c| Some((c.score?, c.pareto_value?, c.candidate))).collect();
+    points.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
+    let mut best_second = f64::INFINITY;
+    let mut front = Vec::new();
+    for (_, second, candidate) in points {
+        if second < best_second {
+            best_second = second;
+            front.push(candidate);
+        }
+    }
+    front
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::Limits;
+    use crate::tune::TuneSpec;
+
+    fn spec(method: &str, prune: bool, over: &str) -> TuneSpec {
+        serde_json::from_value(serde_json::json!({
+            "parameters": [
+                {"pointer": "/controller/kp/0", "low": 1.0, "high": 200.0, "scale": "log"},
+                {"pointers": ["/controller/kv/0", "/controller/kv/1"], "low": 1.0, "high": 50.0}
+            ],
+            "uncertainty": {
+                "scenarios": [{"name": "heavy", "patch": {"robot": {"actual": {"m2": 3.0}}}}],
+                "monte_carlo": {"samples": 5, "seed": 1, "parameters": [
+                    {"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 1.0, "high": 3.0}}
+                ]}
+            },
+            "objective": {"metric": "rms_error_tail", "over": over},
+            "constraints": [{"metric": "max_abs_torque", "over": "max", "at_most": 60.0}],
+            "pareto": {"metric": "torque_variation"},
+            "optimiser": {"method": method, "population": 6, "budget": {"generations": 12}, "seed": 5},
+            "validation": {"samples": 3, "seed": 2},
+            "prune": prune
+        }))
+        .unwrap()
+    }
+
+    /// A stand-in for a simulation: metrics from the run's parameter values,
+    /// smooth with a minimum at kp = 40, kv = 12, worse for heavier m2.
+    fn fake_metrics(run: &PlannedRun) -> Outcome {
+        let get = |p: &str| run.parameters.iter().find(|v| v.pointer == p).map(|v| v.value);
+        let kp = get("/controller/kp/0").unwrap();
+        let kv = get("/controller/kv/0").unwrap();
+        let m2 = get("/robot/actual/m2")
+            .unwrap_or(if run.spec.name.as_deref().unwrap_or("").contains("heavy") { 3.0 } else { 2.0 });
+        let e = (kp.ln() - 40f64.ln()).powi(2) + 0.01 * (kv - 12.0).powi(2) + 0.05 * m2;
+        let torque = 20.0 + kp * 0.2 + m2;
+        if kp > 190.0 {
+            return Outcome::Failed("diverged".into());
+        }
+        let z = vec![0.0, 0.0];
+        let metrics = Metrics {
+            rms_error: z.clone(),
+            rms_error_tail: vec![e, e * 0.5],
+            max_abs_error: z.clone(),
+            max_abs_error_tail: z.clone(),
+            iae: z.clone(),
+            ise: z.clone(),
+            itae: z.clone(),
+            final_abs_error: z.clone(),
+            settling_time: vec![Some(1.0), Some(1.0)],
+            rms_torque: z.clone(),
+            max_abs_torque: vec![torque, torque * 0.5],
+            torque_variation: vec![kp + kv, 0.0],
+            control_energy: z,
+        };
+        Outcome::Completed(Box::new(metrics))
+    }
+
+    /// Runs a tune to its end, finishing runs in an order drawn from `order_seed`
+    /// (a few at a time, as workers would), applying prunes as they come.
+    fn run_to_end(spec: &TuneSpec, order_seed: u64) -> (TuneReport, usize) {
+        use rand::SeedableRng;
+        let plan = TunePlan::new(spec, &Limits::default(), 100_000).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(order_seed);
+        let mut planned: Vec<PlannedRun> = Vec::new();
+        let mut outcomes: Vec<Option<Outcome>> = Vec::new();
+        for _ in 0..100_000 {
+            let (report, next) = replay(&plan, &outcomes, false);
+            let pruned = !next.prune.is_empty();
+            for i in next.prune {
+                if outcomes[i].is_none() {
+                    outcomes[i] = Some(Outcome::Pruned);
+                }
+            }
+            assert!(next.append.iter().enumerate().all(|(k, r)| r.index == planned.len() + k));
+            outcomes.extend(next.append.iter().map(|_| None));
+            planned.extend(next.append);
+            if next.close {
+                return (report, planned.len());
+            }
+            let open: Vec<usize> = (0..outcomes.len()).filter(|i| outcomes[*i].is_none()).collect();
+            if pruned && open.is_empty() {
+                continue;
+            }
+            assert!(!open.is_empty(), "a tune that waits has runs to wait for");
+            // Finish one to three of the unfinished runs, in random order.
+            for _ in 0..rand::RngExt::random_range(&mut rng, 1..4usize) {
+                let open: Vec<usize> = (0..outcomes.len()).filter(|i| outcomes[*i].is_none()).collect();
+                if let Some(&i) = open.get(rand::RngExt::random_range(&mut rng, 0..open.len().max(1))) {
+                    outcomes[i] = Some(fake_metrics(&planned[i]));
+                }
+            }
+        }
+        panic!("the tune did not end");
+    }
+
+    #[test]
+    fn cma_es_finds_the_minimum_and_pruning_never_changes_the_result() {
+        for over in ["max", "p95", "mean"] {
+            let (plain, runs_plain) = run_to_end(&spec("cma_es", false, over), 1);
+            let (pruned, runs_pruned) = run_to_end(&spec("cma_es", true, over), 2);
+            let (pruned_again, _) = run_to_end(&spec("cma_es", true, over), 3);
+            assert_eq!(runs_plain, runs_pruned, "{over}: the same runs are planned");
+            let best = plain.incumbent.clone().unwrap();
+            assert_eq!(pruned.incumbent.as_ref().unwrap().values, best.values, "{over}");
+            assert_eq!(pruned_again.incumbent.as_ref().unwrap().values, best.values, "{over}");
+            assert_eq!(
+                plain.history.iter().map(|h| h.step_size).collect::<Vec<_>>(),
+                pruned.history.iter().map(|h| h.step_size).collect::<Vec<_>>(),
+                "{over}: the same CMA-ES path"
+            );
+            assert_eq!(plain.runs_saved_by_pruning, 0);
+            assert!(pruned.runs_saved_by_pruning > 0, "{over}: pruning saved nothing");
+            assert_eq!(plain.validation, pruned.validation, "{over}");
+            // The minimum is at kp = 40, kv = 12 (within the torque bound).
+            assert!((best.values[0] / 40.0 - 1.0).abs() < 0.05, "{over}: kp {}", best.values[0]);
+            assert!((best.values[1] - 12.0).abs() < 1.5, "{over}: kv {}", best.values[1]);
+            let v = plain.validation.unwrap();
+            assert!(v.best_held_out.unwrap() < v.base_held_out.unwrap());
+            assert!(plain.finished);
+            assert!(!plain.pareto.is_empty() && plain.pareto.contains(&best.candidate));
+        }
+    }
+
+    #[test]
+    fn search_baselines_keep_their_best_under_pruning() {
+        for method in ["sobol", "random"] {
+            let (plain, _) = run_to_end(&spec(method, false, "max"), 4);
+            let (pruned, _) = run_to_end(&spec(method, true, "max"), 5);
+            assert_eq!(
+                plain.incumbent.as_ref().unwrap().values,
+                pruned.incumbent.as_ref().unwrap().values,
+                "{method}"
+            );
+            assert!(pruned.runs_saved_by_pruning > 0, "{method}");
+            assert!(plain.history.iter().all(|h| h.step_size.is_none()));
+        }
+    }
+
+    #[test]
+    fn a_failed_run_makes_its_candidate_infeasible_without_a_nan() {
+        let (report, _) = run_to_end(&spec("sobol", false, "mean"), 6);
+        let infeasible: Vec<&CandidateView> =
+            report.candidates.iter().filter(|c| c.state == "evaluated" && !c.feasible).collect();
+        assert!(!infeasible.is_empty(), "kp above 190 diverges or breaks the torque bound");
+        for c in infeasible {
+            assert!(c.score.is_none() && c.cause.is_some(), "{c:?}");
+        }
+        let json = serde_json::to_string(&report).unwrap();
+        assert!(!json.contains("NaN") && !json.contains("inf"));
+    }
+
+    #[test]
+    fn aggregates_are_as_documented() {
+        let v: Vec<Option<f64>> = (1..=20).map(|k| Some(k as f64)).collect();
+        assert_eq!(aggregate(Aggregate::Mean, &v), 10.5);
+        assert_eq!(aggregate(Aggregate::Max, &v), 20.0);
+        assert_eq!(aggregate(Aggregate::P95, &v), 19.0);
+        assert_eq!(aggregate(Aggregate::Cvar(0.9), &v), 19.5);
+        assert_eq!(aggregate(Aggregate::Max, &[Some(1.0), None]), 1.0, "unknown members count as 0");
+    }
+}
