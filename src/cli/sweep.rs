@@ -168,6 +168,7 @@ fn joints(request: &JobRequest) -> Vec<usize> {
         }
         JobRequest::Sweep(s) => vec![s.base.dof()],
         JobRequest::MonteCarlo(m) => vec![m.base.dof()],
+        JobRequest::Tune(t) => vec![t.base.dof()],
     }
 }
 
@@ -179,6 +180,9 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
     let request: JobRequest = parse_json_all(&text).map_err(|errors| {
         Failure::Invalid(errors.iter().map(|e| format!("{}: {}", args.file.display(), e.problem)).collect())
     })?;
+    if matches!(request, JobRequest::Tune(_)) {
+        return Err(invalid(format!("{} is a tune: run it with `torquelab tune`", args.file.display())));
+    }
     let mut problems = Vec::new();
     for n in joints(&request) {
         let measures = gates.fail_if.iter().map(|g| (&g.measure, &g.text));

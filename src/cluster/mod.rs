@@ -26,7 +26,7 @@ use uuid::Uuid;
 
 use futures_util::future::BoxFuture;
 
-pub use crate::jobs::store::{Claimed, LabelFilter, Work};
+pub use crate::jobs::store::{Appended, Claimed, LabelFilter, Work};
 use crate::jobs::store::{
     ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore, NewJob, Stored,
 };
@@ -173,7 +173,7 @@ impl Cluster {
         .bind(job.id.to_string())
         .bind(job.kind)
         .bind(&job.request)
-        .bind(job.runs.len() as i32)
+        .bind(job.total as i32)
         .bind(job.limits.max_steps as i64)
         .bind(job.limits.max_rules as i64)
         .bind(job.limits.max_recorded_samples as i64)
@@ -194,7 +194,7 @@ impl Cluster {
             .await
             .map_err(err("announcing the job"))?;
         tx.commit().await.map_err(err("committing the job"))?;
-        let total = job.runs.len();
+        let total = job.total;
         let progress = Progress { done: 0, total, state: JobState::of(0, total, false, false, false) };
         Ok(Inserted::Created(JobInfo {
             id: job.id,
@@ -366,7 +366,9 @@ impl Cluster {
         sqlx::query(
             "WITH skipped AS (UPDATE runs SET state = 'cancelled', message = $2 \
                               WHERE job_id = $1 AND state = 'queued' RETURNING 1), \
-                  n AS (SELECT count(*)::int AS n FROM skipped) \
+                  stored AS (SELECT count(*)::int AS n FROM runs WHERE job_id = $1), \
+                  n AS (SELECT (SELECT count(*)::int FROM skipped) \
+                               + greatest(0, (SELECT total FROM jobs WHERE id = $1) - stored.n) AS n FROM stored) \
              UPDATE jobs SET done = done + n.n, \
                  finished_at = CASE WHEN done + n.n = total THEN extract(epoch FROM now()) END, \
                  expires_at = CASE WHEN done + n.n = total THEN extract(epoch FROM now()) + ttl_s END \
@@ -498,6 +500,114 @@ impl Cluster {
         .map_err(err("recording a run"))?;
         Ok(written.is_some())
     }
+}
+
+impl Cluster {
+    /// Appends queued runs to a job (see [`JobStore::append`]).
+    async fn append_runs(
+        &self,
+        id: Uuid,
+        runs: &[PlannedRun],
+        not_run: &[(usize, String)],
+        max_queued: usize,
+    ) -> Result<Appended, StoreError> {
+        let first = runs.first().map_or(0, |r| r.index);
+        let mut tx = self.db.begin().await.map_err(err("starting a transaction"))?;
+        sqlx::query("SELECT pg_advisory_xact_lock($1)")
+            .bind(SUBMISSION_LOCK)
+            .execute(&mut *tx)
+            .await
+            .map_err(err("waiting for other submissions"))?;
+        let job = sqlx::query(
+            "SELECT seq, total, cancelled, (SELECT count(*) FROM runs WHERE job_id = $1) FROM jobs \
+             WHERE id = $1 FOR UPDATE",
+        )
+        .bind(id.to_string())
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(err("reading a job"))?;
+        let Some(job) = job else { return Ok(Appended::Stale) };
+        let (seq, total, cancelled, stored): (i64, i32, bool, i64) =
+            (job.get(0), job.get(1), job.get(2), job.get(3));
+        if cancelled || stored as usize != first || first + runs.len() > total as usize {
+            return Ok(Appended::Stale);
+        }
+        let queued: i64 = sqlx::query_scalar("SELECT count(*) FROM runs WHERE state = 'queued'")
+            .fetch_one(&mut *tx)
+            .await
+            .map_err(err("counting queued runs"))?;
+        if queued as usize + runs.len() > max_queued {
+            return Ok(Appended::QueueFull);
+        }
+        insert_runs(&mut tx, id, seq, runs).await?;
+        if !not_run.is_empty() {
+            let (indices, messages): (Vec<i32>, Vec<String>) =
+                not_run.iter().map(|(i, m)| (*i as i32, m.clone())).unzip();
+            sqlx::query(
+                "UPDATE runs SET state = 'cancelled', message = n.message \
+                 FROM UNNEST($2::int4[], $3::text[]) AS n(idx, message) \
+                 WHERE runs.job_id = $1 AND runs.idx = n.idx",
+            )
+            .bind(id.to_string())
+            .bind(indices)
+            .bind(messages)
+            .execute(&mut *tx)
+            .await
+            .map_err(err("recording runs not run"))?;
+            sqlx::query(
+                "UPDATE jobs SET done = done + $2, \
+                     finished_at = CASE WHEN done + $2 = total THEN extract(epoch FROM now()) END, \
+                     expires_at = CASE WHEN done + $2 = total THEN extract(epoch FROM now()) + ttl_s END \
+                 WHERE id = $1",
+            )
+            .bind(id.to_string())
+            .bind(not_run.len() as i32)
+            .execute(&mut *tx)
+            .await
+            .map_err(err("counting runs not run"))?;
+        }
+        notify(&mut tx, id).await?;
+        tx.commit().await.map_err(err("committing the runs"))?;
+        Ok(Appended::Added)
+    }
+
+    /// Skips those of `indices` still queued (see [`JobStore::skip`]).
+    async fn skip_runs(&self, id: Uuid, indices: &[usize], message: &str) -> Result<usize, StoreError> {
+        let indices: Vec<i32> = indices.iter().map(|i| *i as i32).collect();
+        let mut tx = self.db.begin().await.map_err(err("starting a transaction"))?;
+        let skipped: i64 = sqlx::query_scalar(
+            "WITH skipped AS (UPDATE runs SET state = 'cancelled', message = $3 \
+                              WHERE job_id = $1 AND idx = ANY($2) AND state = 'queued' RETURNING 1), \
+                  n AS (SELECT count(*)::int AS n FROM skipped), \
+                  counted AS (UPDATE jobs SET done = done + n.n, \
+                      finished_at = CASE WHEN done + n.n = total THEN extract(epoch FROM now()) END, \
+                      expires_at = CASE WHEN done + n.n = total THEN extract(epoch FROM now()) + ttl_s END \
+                      FROM n WHERE id = $1 AND n.n > 0 RETURNING n.n) \
+             SELECT coalesce((SELECT n FROM counted), 0)::int8",
+        )
+        .bind(id.to_string())
+        .bind(indices)
+        .bind(message)
+        .fetch_one(&mut *tx)
+        .await
+        .map_err(err("skipping runs"))?;
+        if skipped > 0 {
+            notify(&mut tx, id).await?;
+        }
+        tx.commit().await.map_err(err("committing skipped runs"))?;
+        Ok(skipped as usize)
+    }
+}
+
+/// Announces a change of job `id` when the transaction commits.
+async fn notify(tx: &mut sqlx::Transaction<'_, sqlx::Postgres>, id: Uuid) -> Result<(), StoreError> {
+    sqlx::query("SELECT pg_notify($1, $2)")
+        .bind(CHANGES)
+        .bind(id.to_string())
+        .execute(&mut **tx)
+        .await
+        .map_err(err("announcing a change"))?;
+    Ok(())
 }
 
 /// Inserts the queued runs of job `id` (its sequence number `seq`), a chunk per statement.
@@ -683,6 +793,40 @@ impl JobStore for Cluster {
         finished: Finished,
     ) -> Stored<'a, bool> {
         Box::pin(self.finish_run(worker, job, index, finished))
+    }
+    fn append<'a>(
+        &'a self,
+        id: Uuid,
+        runs: &'a [PlannedRun],
+        not_run: &'a [(usize, String)],
+        max_queued: usize,
+    ) -> Stored<'a, Appended> {
+        Box::pin(self.append_runs(id, runs, not_run, max_queued))
+    }
+    fn skip<'a>(&'a self, id: Uuid, indices: &'a [usize], message: &'a str) -> Stored<'a, usize> {
+        Box::pin(self.skip_runs(id, indices, message))
+    }
+    fn request(&self, id: Uuid) -> Stored<'_, Option<(String, String)>> {
+        Box::pin(async move {
+            let row = sqlx::query("SELECT kind, request FROM jobs WHERE id = $1")
+                .bind(id.to_string())
+                .fetch_optional(&self.db)
+                .await
+                .map_err(err("reading a job's request"))?;
+            Ok(row.map(|r| (r.get(0), r.get(1))))
+        })
+    }
+    fn unfinished<'a>(&'a self, kind: &'a str) -> Stored<'a, Vec<Uuid>> {
+        Box::pin(async move {
+            let ids: Vec<String> = sqlx::query_scalar(
+                "SELECT id FROM jobs WHERE kind = $1 AND done < total AND NOT cancelled ORDER BY seq",
+            )
+            .bind(kind)
+            .fetch_all(&self.db)
+            .await
+            .map_err(err("listing unfinished jobs"))?;
+            ids.iter().map(|id| parse_id(id)).collect()
+        })
     }
     fn changes(&self) -> broadcast::Receiver<Uuid> {
         self.changes.subscribe()

@@ -62,6 +62,10 @@ pub struct JobView {
     pub runs: Vec<RunRow>,
     /// Best and worst run per metric and joint; mean, median, p95, max.
     pub summary: Summary,
+    /// For a tune: the incumbent, the history per generation, every candidate,
+    /// the Pareto set and the validation, as far as its runs have gone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tune: Option<crate::tune::study::TuneReport>,
 }
 
 /// A page of jobs.
@@ -165,20 +169,24 @@ pub async fn create(
 ) -> Result<Response, ApiError> {
     state.refuse_when_draining()?;
     let idempotency = idempotency(&headers, &request)?;
-    let kind = match &request {
-        JobRequest::Batch { .. } => "batch",
-        JobRequest::Sweep(_) => "sweep",
-        JobRequest::MonteCarlo(_) => "monte_carlo",
-    };
     let (limits, max_runs) = (state.limits, state.config.max_runs_per_job);
     // Expanding and validating every run is blocking work.
-    let runs =
-        tokio::task::spawn_blocking(move || sweep::expand(&request, &limits, max_runs).map(|r| (r, request)))
-            .await?
-            .map_err(ApiError::Invalid);
-    let (runs, request) = runs?;
+    let expanded = tokio::task::spawn_blocking(move || {
+        sweep::expand_job(&request, &limits, max_runs).map(|e| (e, request))
+    })
+    .await?
+    .map_err(ApiError::Invalid);
+    let (expanded, request) = expanded?;
     let (name, labels) = (request.name().map(str::to_string), request.labels().clone());
-    let submission = Submission { kind: kind.into(), request: Some(request), idempotency, name, labels };
+    let submission = Submission {
+        kind: request.kind().into(),
+        request: Some(request),
+        idempotency,
+        name,
+        labels,
+        planned_total: Some(expanded.total),
+    };
+    let runs = expanded.runs;
     let (job, created) = state.jobs.submit(submission, runs).await?;
     let status = if created { StatusCode::ACCEPTED } else { StatusCode::OK };
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
@@ -245,7 +253,12 @@ pub async fn get(
     let (runs, summary) = state.jobs.table(&job, offset, limit).await?;
     match representation {
         Representation::Json => {
-            Ok(Json(JobView { brief: brief(job), runs_offset: offset, runs, summary }).into_response())
+            let tune = if job.kind == "tune" {
+                state.jobs.tune_report(job.id).await?.map(|(_, report)| report)
+            } else {
+                None
+            };
+            Ok(Json(JobView { brief: brief(job), runs_offset: offset, runs, summary, tune }).into_response())
         }
         Representation::Csv => {
             let csv = tokio::task::spawn_blocking(move || crate::output::runs_csv(&runs))
@@ -309,6 +322,36 @@ pub async fn run_result(
     match state.jobs.result(job.id, i).await?.ok_or_else(missing)? {
         Ok(result) => encode(result, representation).await,
         Err(state) => Err(ApiError::Conflict(format!("run {i} has no result: it is {}", state.as_str()))),
+    }
+}
+
+/// The best spec a tune has found so far (the base with the incumbent's
+/// values), ready to POST to `/v1/simulations`.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/best",
+    tag = "jobs",
+    params(("id" = Uuid, Path, description = "Job id (a tune)")),
+    responses(
+        (status = 200, description = "The tuned spec", body = crate::spec::SimulationSpec, content_type = "application/json"),
+        AuthErrors,
+        JobErrors,
+        (status = 409, description = "The job is no tune, or none of its candidates has been evaluated yet", body = ProblemDetails, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn best(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<crate::spec::SimulationSpec>, ApiError> {
+    let job = find(&state, &id).await?;
+    match state.jobs.tune_best(job.id).await? {
+        None => Err(ApiError::Conflict(format!("job {id} is a {}, not a tune", job.kind))),
+        Some(None) => Err(ApiError::Conflict(format!(
+            "job {id} has no feasible evaluated candidate yet ({} of {} runs done)",
+            job.progress.done, job.progress.total
+        ))),
+        Some(Some(spec)) => Ok(Json(spec)),
     }
 }
 

@@ -140,8 +140,12 @@ impl AppState {
             draining: AtomicBool::new(false),
             shutdown,
         }));
-        if !state.config.api_only && tokio::runtime::Handle::try_current().is_ok() {
-            state.start_worker();
+        if tokio::runtime::Handle::try_current().is_ok() {
+            // Tunes are driven on every node of their store (drivers agree; see jobs::tuning).
+            state.jobs.drive_tunes();
+            if !state.config.api_only {
+                state.start_worker();
+            }
         }
         state
     }
@@ -216,6 +220,7 @@ fn routes(state: &AppState) -> (Router<AppState>, OpenApiDoc) {
         .routes(routes!(jobs::create, jobs::list))
         .routes(routes!(jobs::get, jobs::cancel))
         .routes(routes!(jobs::run_result))
+        .routes(routes!(jobs::best))
         .routes(routes!(jobs::events))
         .routes(routes!(meta::list_presets))
         .routes(routes!(meta::get_preset))

@@ -7,7 +7,8 @@
 //!   [`crate::cluster::Cluster`] (PostgreSQL, shared by nodes);
 //! - [`rules`]: the job rules written once over any store ([`Jobs`]);
 //! - [`worker`]: the loop that claims runs from a store and runs them on the executor;
-//! - [`summary`]: statistics across a job's runs.
+//! - [`summary`]: statistics across a job's runs;
+//! - [`tuning`]: driving tune jobs (appending generations, pruning) over any store.
 //!
 //! No HTTP here; the service maps these types to responses. Nothing here
 //! imports [`crate::cluster`] or [`crate::store`]: they implement [`store::JobStore`].
@@ -17,6 +18,7 @@ pub mod pool;
 pub mod rules;
 pub mod store;
 mod summary;
+pub mod tuning;
 mod vocab;
 pub mod worker;
 

@@ -51,6 +51,11 @@ impl Jobs {
         &self.store
     }
 
+    /// Most runs queued over all jobs.
+    pub fn max_queued(&self) -> usize {
+        self.max_queued
+    }
+
     /// Queues a validated job, all runs or none. With an Idempotency-Key seen
     /// before: the job it created (and false) when the request is the same,
     /// refused otherwise.
@@ -75,6 +80,7 @@ impl Jobs {
                 kind: &submission.kind,
                 request: serde_json::to_string(&submission.request).expect("requests serialise"),
                 runs: &runs,
+                total: submission.planned_total.unwrap_or(0).max(runs.len()),
                 limits: self.limits,
                 ttl_s: self.ttl_s,
                 idempotency,
@@ -255,7 +261,7 @@ pub fn work_for(row: ClaimedRow) -> Claimed {
 }
 
 /// Resolves when job `id` is announced as changed (or announcements were missed).
-async fn changed(changes: &mut tokio::sync::broadcast::Receiver<Uuid>, id: Uuid) {
+pub(super) async fn changed(changes: &mut tokio::sync::broadcast::Receiver<Uuid>, id: Uuid) {
     use tokio::sync::broadcast::error::RecvError;
     loop {
         match changes.recv().await {

@@ -33,8 +33,11 @@ pub struct NewJob<'a> {
     pub kind: &'a str,
     /// The request as JSON (kept for reference; runs are never planned from it again).
     pub request: String,
-    /// The runs.
+    /// The runs inserted now.
     pub runs: &'a [PlannedRun],
+    /// Runs the job will have in all (at least `runs.len()`): a tune inserts its
+    /// first generation and appends the rest ([`JobStore::append`]).
+    pub total: usize,
     /// The limits the runs were accepted under, which their workers apply.
     pub limits: Limits,
     /// Time to live once finished, seconds.
@@ -47,6 +50,18 @@ pub struct NewJob<'a> {
     pub name: Option<&'a str>,
     /// Its labels.
     pub labels: &'a std::collections::BTreeMap<String, String>,
+}
+
+/// What appending runs to a job did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Appended {
+    /// The runs are queued.
+    Added,
+    /// Not added: the job has another number of runs than the first new index
+    /// (another driver appended them), it was cancelled, or they would exceed its total.
+    Stale,
+    /// The queue cannot take this many runs now.
+    QueueFull,
 }
 
 /// A filter of job lists by one label: its key, and the value it must have (any value when none).
@@ -160,6 +175,23 @@ pub trait JobStore: Send + Sync + 'static {
     /// already (then nothing is written and the answer is false).
     fn finish<'a>(&'a self, worker: &'a str, job: Uuid, index: usize, finished: Finished)
     -> Stored<'a, bool>;
+    /// Adds queued runs to a job whose stored runs number exactly the first new
+    /// run's index, within its total, unless it was cancelled; those named in
+    /// `not_run` are recorded at once as cancelled with their message, and counted done.
+    fn append<'a>(
+        &'a self,
+        id: Uuid,
+        runs: &'a [PlannedRun],
+        not_run: &'a [(usize, String)],
+        max_queued: usize,
+    ) -> Stored<'a, Appended>;
+    /// Records those of `indices` that are still queued as cancelled with
+    /// `message`, counting them done; how many.
+    fn skip<'a>(&'a self, id: Uuid, indices: &'a [usize], message: &'a str) -> Stored<'a, usize>;
+    /// A job's kind and its request as stored.
+    fn request(&self, id: Uuid) -> Stored<'_, Option<(String, String)>>;
+    /// Unfinished, uncancelled jobs of a kind, oldest first.
+    fn unfinished<'a>(&'a self, kind: &'a str) -> Stored<'a, Vec<Uuid>>;
     /// Announcements of changed jobs.
     fn changes(&self) -> broadcast::Receiver<Uuid>;
     /// Runs queued and running, over every job.

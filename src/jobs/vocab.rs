@@ -241,6 +241,8 @@ pub struct Submission {
     pub name: Option<String>,
     /// The job's labels.
     pub labels: std::collections::BTreeMap<String, String>,
+    /// Runs it will have in all, when more than those submitted (a tune's later generations).
+    pub planned_total: Option<usize>,
 }
 
 /// What looking a job up found.

@@ -18,7 +18,8 @@ use uuid::Uuid;
 
 use super::{MIGRATIONS, StoreError, decode_result, migrations};
 use crate::jobs::store::{
-    ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore, LabelFilter, NewJob, Stored,
+    Appended, ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore, LabelFilter, NewJob,
+    Stored,
 };
 use crate::jobs::{Finished, JobInfo, JobState, Progress, RunRow, RunState, SKIPPED, Summary, unix_now};
 use crate::sim::SimulationResult;
@@ -201,6 +202,43 @@ fn record_all(conn: &mut Connection, group: &[Write]) -> Result<Vec<bool>, Store
     Ok(counted)
 }
 
+/// A run to insert: its parameters, spec and name, as stored.
+type RunColumns = (String, String, Option<String>);
+
+fn run_columns(runs: &[crate::sweep::PlannedRun]) -> Vec<RunColumns> {
+    runs.iter()
+        .map(|r| {
+            (
+                serde_json::to_string(&r.parameters).expect("parameters serialise"),
+                serde_json::to_string(&r.spec).expect("specs serialise"),
+                r.spec.name.clone(),
+            )
+        })
+        .collect()
+}
+
+/// Inserts queued runs of job `id` (sequence `seq`), numbered from `first`.
+fn insert_runs(
+    tx: &Connection,
+    id: &str,
+    seq: i64,
+    first: usize,
+    runs: &[RunColumns],
+) -> Result<(), StoreError> {
+    let mut insert = tx
+        .prepare_cached(
+            "INSERT INTO runs (job_id, job_seq, idx, parameters, spec, name, state) \
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, 'queued')",
+        )
+        .map_err(err("preparing the runs"))?;
+    for (i, (parameters, spec, run_name)) in runs.iter().enumerate() {
+        insert
+            .execute(params![id, seq, (first + i) as i64, parameters, spec, run_name])
+            .map_err(err("inserting a run"))?;
+    }
+    Ok(())
+}
+
 /// Queued runs without a spec (a database written before specs were kept)
 /// get the spec their job's request plans for them now, once, at open.
 fn plan_legacy_runs(conn: &mut Connection, replan: Replan<'_>) -> Result<(), StoreError> {
@@ -322,23 +360,13 @@ impl JobStore for SqliteStore {
         let id = job.id;
         let kind = job.kind.to_string();
         let request = job.request.clone();
-        let (limits, ttl_s, max_queued) = (job.limits, job.ttl_s, job.max_queued);
+        let (limits, ttl_s, max_queued, total) = (job.limits, job.ttl_s, job.max_queued, job.total);
         let idempotency = job.idempotency.map(|(k, h)| (k.to_string(), h.to_string()));
         let name = job.name.map(str::to_string);
         let labels = job.labels.clone();
         let labels_json =
             (!labels.is_empty()).then(|| serde_json::to_string(&labels).expect("labels serialise"));
-        let runs: Vec<(String, String, Option<String>)> = job
-            .runs
-            .iter()
-            .map(|r| {
-                (
-                    serde_json::to_string(&r.parameters).expect("parameters serialise"),
-                    serde_json::to_string(&r.spec).expect("specs serialise"),
-                    r.spec.name.clone(),
-                )
-            })
-            .collect();
+        let runs = run_columns(job.runs);
         let store = self.clone();
         let insert = self.blocking(move |c| {
             let tx = c.transaction().map_err(err("starting a transaction"))?;
@@ -359,7 +387,7 @@ impl JobStore for SqliteStore {
                     kind,
                     created_at,
                     request,
-                    runs.len() as i64,
+                    total as i64,
                     key,
                     hash,
                     limits.max_steps.min(i64::MAX as u64) as i64,
@@ -380,21 +408,11 @@ impl JobStore for SqliteStore {
             };
             let seq = tx.last_insert_rowid();
             {
-                let mut insert = tx
-                    .prepare(
-                        "INSERT INTO runs (job_id, job_seq, idx, parameters, spec, name, state) \
-                         VALUES (?1, ?2, ?3, ?4, ?5, ?6, 'queued')",
-                    )
-                    .map_err(err("preparing the runs"))?;
-                for (i, (parameters, spec, run_name)) in runs.iter().enumerate() {
-                    insert
-                        .execute(params![id.to_string(), seq, i as i64, parameters, spec, run_name])
-                        .map_err(err("inserting a run"))?;
-                }
+                insert_runs(&tx, &id.to_string(), seq, 0, &runs)?;
             }
             tx.commit().map_err(err("committing the job"))?;
-            let state = JobState::of(0, runs.len(), false, false, false);
-            let progress = Progress { done: 0, total: runs.len(), state };
+            let state = JobState::of(0, total, false, false, false);
+            let progress = Progress { done: 0, total, state };
             Ok(Inserted::Created(JobInfo { id, kind, created_at, progress, name, labels }))
         });
         Box::pin(async move {
@@ -572,7 +590,14 @@ impl JobStore for SqliteStore {
                     params![key, SKIPPED],
                 )
                 .map_err(err("skipping queued runs"))?;
-            count_done(&tx, &key, skipped, unix_now())?;
+            let never_appended: i64 = tx
+                .query_row(
+                    "SELECT total - (SELECT count(*) FROM runs WHERE job_id = ?1) FROM jobs WHERE id = ?1",
+                    params![key],
+                    |r| r.get(0),
+                )
+                .map_err(err("counting runs never appended"))?;
+            count_done(&tx, &key, skipped + never_appended.max(0) as usize, unix_now())?;
             tx.commit().map_err(err("committing the cancellation"))?;
             Ok(true)
         });
@@ -735,6 +760,118 @@ impl JobStore for SqliteStore {
                 return Err(StoreError::new("the job database is closed"));
             }
             written.await.map_err(|_| StoreError::new("the writer thread stopped"))?
+        })
+    }
+
+    fn append<'a>(
+        &'a self,
+        id: Uuid,
+        runs: &'a [crate::sweep::PlannedRun],
+        not_run: &'a [(usize, String)],
+        max_queued: usize,
+    ) -> Stored<'a, Appended> {
+        let first = runs.first().map_or(0, |r| r.index);
+        let columns = run_columns(runs);
+        let not_run = not_run.to_vec();
+        let store = self.clone();
+        let append = self.blocking(move |c| {
+            let tx = c.transaction().map_err(err("starting a transaction"))?;
+            let key = id.to_string();
+            let job: Option<(i64, i64, bool, i64)> = tx
+                .query_row(
+                    "SELECT rowid, total, cancelled, (SELECT count(*) FROM runs WHERE job_id = ?1) FROM jobs WHERE id = ?1",
+                    params![key],
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
+                )
+                .optional()
+                .map_err(err("reading a job"))?;
+            let Some((seq, total, cancelled, stored)) = job else { return Ok(Appended::Stale) };
+            if cancelled || stored as usize != first || first + columns.len() > total as usize {
+                return Ok(Appended::Stale);
+            }
+            let queued: i64 = tx
+                .query_row("SELECT count(*) FROM runs WHERE state = 'queued'", [], |r| r.get(0))
+                .map_err(err("counting queued runs"))?;
+            if queued as usize + columns.len() > max_queued {
+                return Ok(Appended::QueueFull);
+            }
+            insert_runs(&tx, &key, seq, first, &columns)?;
+            for (index, message) in &not_run {
+                tx.execute(
+                    "UPDATE runs SET state = 'cancelled', message = ?3 WHERE job_id = ?1 AND idx = ?2",
+                    params![key, *index as i64, message],
+                )
+                .map_err(err("recording a run not run"))?;
+            }
+            count_done(&tx, &key, not_run.len(), unix_now())?;
+            tx.commit().map_err(err("committing the runs"))?;
+            Ok(Appended::Added)
+        });
+        Box::pin(async move {
+            let appended = append.await?;
+            if appended == Appended::Added {
+                store.announce(id);
+            }
+            Ok(appended)
+        })
+    }
+
+    fn skip<'a>(&'a self, id: Uuid, indices: &'a [usize], message: &'a str) -> Stored<'a, usize> {
+        let (indices, message) = (indices.to_vec(), message.to_string());
+        let store = self.clone();
+        let skip = self.blocking(move |c| {
+            let tx = c.transaction().map_err(err("starting a transaction"))?;
+            let key = id.to_string();
+            let mut skipped = 0;
+            {
+                let mut one = tx
+                    .prepare_cached(
+                        "UPDATE runs SET state = 'cancelled', message = ?3 \
+                         WHERE job_id = ?1 AND idx = ?2 AND state = 'queued'",
+                    )
+                    .map_err(err("preparing to skip runs"))?;
+                for i in indices {
+                    skipped += one.execute(params![key, i as i64, message]).map_err(err("skipping a run"))?;
+                }
+            }
+            count_done(&tx, &key, skipped, unix_now())?;
+            tx.commit().map_err(err("committing skipped runs"))?;
+            Ok(skipped)
+        });
+        Box::pin(async move {
+            let skipped = skip.await?;
+            if skipped > 0 {
+                store.announce(id);
+            }
+            Ok(skipped)
+        })
+    }
+
+    fn request(&self, id: Uuid) -> Stored<'_, Option<(String, String)>> {
+        self.blocking(move |c| {
+            c.query_row("SELECT kind, request FROM jobs WHERE id = ?1", params![id.to_string()], |r| {
+                Ok((r.get(0)?, r.get(1)?))
+            })
+            .optional()
+            .map_err(err("reading a job's request"))
+        })
+    }
+
+    fn unfinished<'a>(&'a self, kind: &'a str) -> Stored<'a, Vec<Uuid>> {
+        let kind = kind.to_string();
+        self.blocking(move |c| {
+            let ids: Vec<String> = c
+                .prepare_cached(
+                    "SELECT id FROM jobs WHERE kind = ?1 AND done < total AND cancelled = 0 ORDER BY rowid",
+                )
+                .map_err(err("listing unfinished jobs"))?
+                .query_map(params![kind], |r| r.get(0))
+                .map_err(err("listing unfinished jobs"))?
+                .collect::<Result<_, _>>()
+                .map_err(err("listing unfinished jobs"))?;
+            ids.iter()
+                .map(|id| Uuid::parse_str(id).map_err(|e| StoreError::new(format!("a job id: {e}"))))
+                .collect()
         })
     }
 

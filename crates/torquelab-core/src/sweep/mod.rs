@@ -31,6 +31,18 @@ pub enum JobRequest {
     Sweep(SweepSpec),
     /// A base spec with parameters drawn at random.
     MonteCarlo(MonteCarloSpec),
+    /// A search for the parameters that do best over an uncertainty set
+    /// (`crate::tune`): its runs are queued a generation at a time.
+    Tune(crate::tune::TuneSpec),
+}
+
+/// A job's runs to queue now, and how many it will have in all.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Expanded {
+    /// The runs to queue now (all of them; none for a tune, whose driver appends them a generation at a time).
+    pub runs: Vec<PlannedRun>,
+    /// Runs in all.
+    pub total: usize,
 }
 
 /// How sweep parameters are combined.
@@ -194,12 +206,23 @@ pub struct PlannedRun {
 }
 
 impl JobRequest {
+    /// The job's kind, as stored and shown: batch, sweep, monte_carlo or tune.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            JobRequest::Batch { .. } => "batch",
+            JobRequest::Sweep(_) => "sweep",
+            JobRequest::MonteCarlo(_) => "monte_carlo",
+            JobRequest::Tune(_) => "tune",
+        }
+    }
+
     /// The job's name, if it has one.
     pub fn name(&self) -> Option<&str> {
         match self {
             JobRequest::Batch { name, .. } => name.as_deref(),
             JobRequest::Sweep(s) => s.name.as_deref(),
             JobRequest::MonteCarlo(m) => m.name.as_deref(),
+            JobRequest::Tune(t) => t.name.as_deref(),
         }
     }
 
@@ -209,19 +232,33 @@ impl JobRequest {
             JobRequest::Batch { labels, .. } => labels,
             JobRequest::Sweep(s) => &s.labels,
             JobRequest::MonteCarlo(m) => &m.labels,
+            JobRequest::Tune(t) => &t.labels,
         }
     }
 }
 
 /// Expands a job request into validated runs, or every problem found, with
-/// pointers into the request body.
+/// pointers into the request body (a tune: none, see [`expand_job`]).
 pub fn expand(
     request: &JobRequest,
     limits: &Limits,
     max_runs: usize,
 ) -> Result<Vec<PlannedRun>, Vec<Problem>> {
+    expand_job(request, limits, max_runs).map(|e| e.runs)
+}
+
+/// Expands a job request: the runs to queue now, validated, and how many
+/// the job will have; or every problem found, with pointers into the request body.
+pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Result<Expanded, Vec<Problem>> {
+    if let JobRequest::Tune(tune) = request {
+        // A tune's ranges were checked at both ends on every member; a candidate
+        // whose Riccati equation has no solution fails its runs and is infeasible.
+        // Its runs are appended by its driver, a generation at a time (the service's jobs::tuning).
+        let plan = crate::tune::TunePlan::new(tune, limits, max_runs)?;
+        return Ok(Expanded { runs: Vec::new(), total: plan.validation_layout().end });
+    }
     crate::spec::check_tags("", request.name(), request.labels())?;
-    let runs = match request {
+    let runs: Vec<PlannedRun> = match request {
         JobRequest::Batch { specs, .. } => {
             if specs.is_empty() {
                 return Err(vec![Problem::new("/specs", "a batch needs at least one spec")]);
@@ -239,6 +276,7 @@ pub fn expand(
         }
         JobRequest::Sweep(sweep) => sweep_runs(sweep, max_runs)?,
         JobRequest::MonteCarlo(mc) => monte_carlo_runs(mc, max_runs)?,
+        JobRequest::Tune(_) => unreachable!("tunes are planned above"),
     };
     let mut problems = Vec::new();
     // Eq. (22) is solved once per distinct (Kp, Kv, Q), so that a run refused
@@ -276,7 +314,7 @@ pub fn expand(
             }
         }
     }
-    if problems.is_empty() { Ok(runs) } else { Err(problems) }
+    if problems.is_empty() { Ok(Expanded { total: runs.len(), runs }) } else { Err(problems) }
 }
 
 fn describe(parameters: &[ParameterValue]) -> String {

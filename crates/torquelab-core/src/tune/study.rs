@@ -20,6 +20,10 @@ use crate::sweep::PlannedRun;
 /// The message of a run stopped because its candidate was pruned.
 pub const PRUNED: &str = "pruned: its candidate can no longer change the tune's result";
 
+/// How the message of a run recorded without running begins: its spec cannot
+/// run (the Riccati equation of its gains has no solution), so its candidate is infeasible.
+pub const NOT_RUN: &str = "not run: ";
+
 /// How one run of a tune ended, as far as the tune is concerned.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Outcome {
@@ -38,6 +42,8 @@ pub enum Outcome {
 pub struct Next {
     /// Runs to add at the end of the job (their indices follow its last run).
     pub append: Vec<PlannedRun>,
+    /// Those of `append` to record at once as not run, with why (each message begins with [`NOT_RUN`]).
+    pub not_run: Vec<(usize, String)>,
     /// Unfinished runs to skip (their candidates were pruned).
     pub prune: Vec<usize>,
     /// The tune is over: no run will be added.
@@ -362,6 +368,12 @@ fn runs(plan: &TunePlan, first: usize, who: &str, values: &[f64], members: &[Mem
 /// The report of a tune whose job holds `outcomes.len()` runs (None: not
 /// finished yet), and what to do next. `cancelled`: the job was cancelled.
 pub fn replay(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -> (TuneReport, Next) {
+    let (report, mut next) = replay_runs(plan, outcomes, cancelled);
+    next.not_run = not_runnable(&next.append);
+    (report, next)
+}
+
+fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -> (TuneReport, Next) {
     let total = outcomes.len();
     let r = plan.runs_per_generation();
     let m = plan.members.len();
@@ -508,6 +520,22 @@ pub fn replay(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) ->
     (report, next)
 }
 
+/// The runs of `append` that cannot run, and why: their controller's Riccati
+/// equation (eq. 22) has no solution.
+fn not_runnable(append: &[PlannedRun]) -> Vec<(usize, String)> {
+    append
+        .iter()
+        .filter_map(|run| match &run.spec.controller {
+            crate::spec::ControllerSpec::CtcFuzzy(f) => {
+                crate::control::fuzzy::check_riccati(f, run.spec.dof())
+                    .err()
+                    .map(|p| (run.index, format!("{NOT_RUN}{}: {}", p.pointer, p.message)))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
 /// Generation g's points in [0, 1]^d: CMA-ES's, folded into the ranges, or the search's.
 fn points(plan: &TunePlan, es: &CmaEs, g: usize) -> Vec<Vec<f64>> {
     if plan.spec.optimiser.method == Method::CmaEs {
@@ -625,6 +653,9 @@ mod tests {
             }
             assert!(next.append.iter().enumerate().all(|(k, r)| r.index == planned.len() + k));
             outcomes.extend(next.append.iter().map(|_| None));
+            for (i, why) in &next.not_run {
+                outcomes[*i] = Some(Outcome::Failed(why.clone()));
+            }
             planned.extend(next.append);
             if next.close {
                 return (report, planned.len());

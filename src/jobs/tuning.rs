@@ -1,0 +1,192 @@
+//! Driving tunes over any store: a tune job's later generations are appended
+//! and its hopeless candidates pruned by replaying its stored outcomes
+//! ([`crate::tune::study::replay`]). A driver holds no state the store does
+//! not: after a restart, or on another node, it reads the same runs and takes
+//! the same next step. Two drivers of one tune are harmless: an append is
+//! refused unless the job has exactly the runs it expects, and skipping a run
+//! twice skips it once.
+
+use std::collections::HashSet;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use uuid::Uuid;
+
+use super::store::Appended;
+use super::{JobState, Jobs, Lookup, RunRow, RunState, StoreError};
+use crate::spec::{Limits, SimulationSpec};
+use crate::sweep::JobRequest;
+use crate::tune::TunePlan;
+use crate::tune::study::{NOT_RUN, Outcome, PRUNED, TuneReport, replay};
+
+/// How long a driver waits for a change of its job before it looks anyway.
+const LOOK_AGAIN: Duration = Duration::from_secs(1);
+/// How long a driver waits while the queue is full before it tries again.
+const QUEUE_FULL_WAIT: Duration = Duration::from_millis(500);
+
+/// A tune as stored: its plan, and the outcomes of its runs so far.
+pub struct StoredTune {
+    /// The plan, from the stored request.
+    pub plan: TunePlan,
+    /// Per stored run, its outcome (None while unfinished).
+    pub outcomes: Vec<Option<Outcome>>,
+    /// True when the job was cancelled.
+    pub cancelled: bool,
+}
+
+/// A run's outcome, as a tune reads it (None while it is unfinished).
+pub fn outcome(row: &RunRow) -> Option<Outcome> {
+    let message = || row.message.clone().unwrap_or_default();
+    match row.state {
+        RunState::Queued | RunState::Running => None,
+        RunState::Completed => Some(match &row.metrics {
+            Some(m) => Outcome::Completed(Box::new(m.clone())),
+            None => Outcome::Failed("completed without metrics".into()),
+        }),
+        RunState::Diverged => Some(Outcome::Failed(format!("diverged: {}", message()))),
+        RunState::Failed => Some(Outcome::Failed(message())),
+        RunState::Cancelled if row.message.as_deref() == Some(PRUNED) => Some(Outcome::Pruned),
+        RunState::Cancelled if message().starts_with(NOT_RUN) => Some(Outcome::Failed(message())),
+        RunState::Cancelled => Some(Outcome::Cancelled),
+    }
+}
+
+/// The plan of a stored tune request. Limits were enforced when it was
+/// accepted; planning it again only needs its members and dimensions.
+pub fn plan_of(request: &str) -> Result<TunePlan, String> {
+    let JobRequest::Tune(spec) = serde_json::from_str::<JobRequest>(request).map_err(|e| e.to_string())?
+    else {
+        return Err("not a tune request".into());
+    };
+    let unlimited = Limits {
+        max_steps: u64::MAX,
+        max_rules: usize::MAX,
+        max_recorded_samples: u64::MAX,
+        max_joints: usize::MAX,
+    };
+    TunePlan::new(&spec, &unlimited, usize::MAX)
+        .map_err(|problems| problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))
+}
+
+impl Jobs {
+    /// A tune job as stored; None when `id` is no tune.
+    pub async fn stored_tune(&self, id: Uuid) -> Result<Option<StoredTune>, StoreError> {
+        let Some((kind, request)) = self.store().request(id).await? else { return Ok(None) };
+        if kind != "tune" {
+            return Ok(None);
+        }
+        let plan = tokio::task::spawn_blocking(move || plan_of(&request))
+            .await
+            .map_err(|e| StoreError::new(format!("planning a tune: {e}")))?
+            .map_err(|e| StoreError::new(format!("a stored tune does not plan: {e}")))?;
+        let rows = self.store().rows(id, 0, usize::MAX).await?;
+        let cancelled = matches!(self.lookup(id).await?, Lookup::Found(info) if info.progress.state == JobState::Cancelled);
+        Ok(Some(StoredTune { plan, outcomes: rows.iter().map(outcome).collect(), cancelled }))
+    }
+
+    /// A tune's report; None when `id` is no tune.
+    pub async fn tune_report(&self, id: Uuid) -> Result<Option<(TunePlan, TuneReport)>, StoreError> {
+        let Some(tune) = self.stored_tune(id).await? else { return Ok(None) };
+        let report = tokio::task::spawn_blocking(move || {
+            let (report, _) = replay(&tune.plan, &tune.outcomes, tune.cancelled);
+            (tune.plan, report)
+        })
+        .await
+        .map_err(|e| StoreError::new(format!("replaying a tune: {e}")))?;
+        Ok(Some(report))
+    }
+
+    /// The best spec a tune has found so far, ready to run on its own.
+    pub async fn tune_best(&self, id: Uuid) -> Result<Option<Option<SimulationSpec>>, StoreError> {
+        let Some((plan, report)) = self.tune_report(id).await? else { return Ok(None) };
+        Ok(Some(report.incumbent.filter(|best| best.feasible).and_then(|best| {
+            let mut spec = plan.spec_with(&best.values).ok()?;
+            spec.name = Some(format!("tuned: candidate {}", best.candidate));
+            Some(spec)
+        })))
+    }
+
+    /// One step of a tune: prune, append, until nothing changes; true once it is over.
+    async fn step_tune(
+        &self,
+        id: Uuid,
+        plan: &TunePlan,
+        outcomes: &mut Vec<Option<Outcome>>,
+    ) -> Result<bool, StoreError> {
+        loop {
+            // Finished runs never change: read from the first unfinished one.
+            let from = outcomes.iter().position(Option::is_none).unwrap_or(outcomes.len());
+            let rows = self.store().rows(id, from, usize::MAX).await?;
+            outcomes.truncate(from);
+            outcomes.extend(rows.iter().map(outcome));
+            let cancelled = match self.lookup(id).await? {
+                Lookup::Found(info) => info.progress.state == JobState::Cancelled,
+                Lookup::Expired | Lookup::Missing => return Ok(true),
+            };
+            let (_, next) = replay(plan, outcomes, cancelled);
+            if !next.prune.is_empty() && self.store().skip(id, &next.prune, PRUNED).await? > 0 {
+                continue;
+            }
+            if !next.append.is_empty() {
+                match self.store().append(id, &next.append, &next.not_run, self.max_queued()).await? {
+                    Appended::Added | Appended::Stale => continue,
+                    Appended::QueueFull => {
+                        tokio::time::sleep(QUEUE_FULL_WAIT).await;
+                        continue;
+                    }
+                }
+            }
+            return Ok(next.close);
+        }
+    }
+
+    /// Drives one tune until it is over.
+    async fn drive_tune(&self, id: Uuid) {
+        let plan = match self.stored_tune(id).await {
+            Ok(Some(tune)) => tune.plan,
+            Ok(None) => return,
+            Err(e) => {
+                tracing::error!("tune {id}: {e}");
+                return;
+            }
+        };
+        let mut changes = self.store().changes();
+        let mut outcomes = Vec::new();
+        loop {
+            match self.step_tune(id, &plan, &mut outcomes).await {
+                Ok(true) => return,
+                Ok(false) => {}
+                Err(e) => tracing::warn!("tune {id}: {e}"),
+            }
+            let _ = tokio::time::timeout(LOOK_AGAIN, super::rules::changed(&mut changes, id)).await;
+        }
+    }
+
+    /// Drives every unfinished tune of the store, now and as they are
+    /// submitted, for as long as the runtime runs.
+    pub fn drive_tunes(&self) {
+        let jobs = self.clone();
+        let driving: Arc<Mutex<HashSet<Uuid>>> = Arc::default();
+        tokio::spawn(async move {
+            let mut changes = jobs.store().changes();
+            loop {
+                match jobs.store().unfinished("tune").await {
+                    Ok(ids) => {
+                        for id in ids {
+                            if driving.lock().expect("driving lock").insert(id) {
+                                let (jobs, driving) = (jobs.clone(), Arc::clone(&driving));
+                                tokio::spawn(async move {
+                                    jobs.drive_tune(id).await;
+                                    driving.lock().expect("driving lock").remove(&id);
+                                });
+                            }
+                        }
+                    }
+                    Err(e) => tracing::warn!("listing unfinished tunes: {e}"),
+                }
+                // A new job is announced; look again then, or after a while.
+                let _ = tokio::time::timeout(LOOK_AGAIN * 2, changes.recv()).await;
+            }
+        });
+    }
+}
