@@ -238,6 +238,7 @@ fn persistence(c: &mut Criterion) {
             kind: "batch",
             request: "{}".into(),
             runs: &one,
+            total: one.len(),
             limits: Limits::default(),
             ttl_s: None,
             idempotency: None,

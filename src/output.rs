@@ -33,8 +33,14 @@ pub fn series_csv(result: &SimulationResult) -> String {
 /// pointer), state, message, then `METRIC_J` for every metric and joint (1-based).
 pub fn runs_csv(rows: &[crate::jobs::RunRow]) -> Result<String, csv::Error> {
     let mut w = csv::Writer::from_writer(Vec::new());
-    let pointers: Vec<String> =
-        rows.first().map(|r| r.parameters.iter().map(|p| p.pointer.clone()).collect()).unwrap_or_default();
+    // Every parameter any run set, in order of first use (a tune's Monte Carlo
+    // members set parameters its scenarios do not); empty where a run did not set it.
+    let mut pointers: Vec<String> = Vec::new();
+    for p in rows.iter().flat_map(|r| &r.parameters) {
+        if !pointers.contains(&p.pointer) {
+            pointers.push(p.pointer.clone());
+        }
+    }
     let joints = rows.iter().find_map(|r| r.metrics.as_ref().map(|m| m.rms_error.len())).unwrap_or(0);
     let mut header: Vec<String> = vec!["run".into()];
     header.extend(pointers.iter().cloned());
@@ -45,7 +51,9 @@ pub fn runs_csv(rows: &[crate::jobs::RunRow]) -> Result<String, csv::Error> {
     w.write_record(&header)?;
     for r in rows {
         let mut record = vec![r.index.to_string()];
-        record.extend(r.parameters.iter().map(|p| p.value.to_string()));
+        record.extend(pointers.iter().map(|pointer| {
+            r.parameters.iter().find(|p| &p.pointer == pointer).map_or(String::new(), |p| p.value.to_string())
+        }));
         record.extend([r.state.as_str().to_string(), r.message.clone().unwrap_or_default()]);
         for name in crate::sim::Metrics::NAMES {
             let values = r.metrics.as_ref().and_then(|m| m.by_name(name)).unwrap_or_default();

@@ -94,7 +94,8 @@ impl Server {
         let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
         let listen = format!("127.0.0.1:{port}");
         let child = Command::new(BIN)
-            .args(["serve", "--listen", &listen, "--workers", "2"])
+            .args(["serve", "--listen", &listen])
+            .args(if extra.contains(&"--workers") { &[][..] } else { &["--workers", "2"][..] })
             .args(if extra.contains(&"--grace-period-s") { &[][..] } else { &["--grace-period-s", "5"][..] })
             .arg("--data-dir")
             .arg(data_dir)

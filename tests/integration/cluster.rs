@@ -16,10 +16,10 @@ use crate::postgres::Postgres;
 const BIN: &str = env!("CARGO_BIN_EXE_torquelab");
 
 /// A `torquelab worker` process.
-struct Worker(Child);
+pub(crate) struct Worker(Child);
 
 impl Worker {
-    fn start(url: &str, extra: &[&str]) -> Self {
+    pub(crate) fn start(url: &str, extra: &[&str]) -> Self {
         let child = Command::new(BIN)
             .args(["worker", "--database-url", url, "--workers", "1", "--poll-s", "0.05"])
             .args(extra)

@@ -236,6 +236,109 @@ fn jobs_and_runs_carry_names_and_labels_and_lists_filter_by_label(store: Store) 
     assert!(bad.text().unwrap().contains("/labels/bad key"));
 }
 
+/// A small tune on the paper's elbow: 3 generations of 6 candidates (Kp and
+/// Kv, each tied over both joints) on 3 members (a heavier forearm, and two
+/// Monte Carlo draws of its mass), then 2 held-out samples: 61 runs of 2 s.
+pub(crate) fn small_tune() -> Value {
+    json!({
+        "kind": "tune",
+        "name": "small tune",
+        "base": {"disturbances": [{"type": "paper"}], "simulation": {"t_end": 2.0}, "record": {"every": 100}},
+        "parameters": [
+            {"pointers": ["/controller/kp/0", "/controller/kp/1"], "low": 20, "high": 400, "scale": "log"},
+            {"pointers": ["/controller/kv/0", "/controller/kv/1"], "low": 5, "high": 60, "scale": "log"}
+        ],
+        "uncertainty": {
+            "scenarios": [{"name": "heavy forearm", "patch": {"robot": {"actual": {"m2": 6.0}}}}],
+            "monte_carlo": {"samples": 2, "seed": 1, "parameters": [
+                {"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 1.0, "high": 4.0}}
+            ]}
+        },
+        "objective": {"metric": "rms_error_tail", "over": "max"},
+        "constraints": [{"metric": "max_abs_torque", "over": "max", "at_most": 2000}],
+        "pareto": {"metric": "torque_variation"},
+        "optimiser": {"population": 6, "budget": {"generations": 3}, "seed": 3},
+        "validation": {"samples": 2, "seed": 2}
+    })
+}
+
+/// What a tune found: every candidate's values, the history, the incumbent
+/// and the validation (not which candidates were pruned: that depends on
+/// when runs finish, and never changes these).
+pub(crate) fn tune_result(v: &Value) -> Value {
+    let tune = &v["tune"];
+    let values: Vec<&Value> = tune["candidates"].as_array().unwrap().iter().map(|c| &c["values"]).collect();
+    json!({"values": values, "history": tune["history"], "incumbent": tune["incumbent"],
+           "validation": tune["validation"], "pareto": tune["pareto"]})
+}
+
+fn a_tune_gives_one_result_across_a_kill_a_restart_and_worker_counts(store: Store) {
+    let node = store.node(&["--lease-s", "1"]);
+    let killed = submitted(&node, &small_tune());
+    // Into its second generation (runs 18 to 35), then a crash.
+    until(&node, &killed, Duration::from_secs(120), |v| v["progress"]["done"].as_u64().unwrap() >= 20);
+    node.kill();
+    let node = store.node(&["--lease-s", "1", "--workers", "1"]);
+    let fresh = submitted(&node, &small_tune());
+    let a = until(&node, &killed, Duration::from_secs(300), ended);
+    let b = until(&node, &fresh, Duration::from_secs(300), ended);
+    for v in [&a, &b] {
+        assert_eq!(v["progress"], json!({"done": 61, "total": 61, "state": "completed"}), "{v}");
+        assert_eq!(v["tune"]["generations_done"], 3);
+        assert_eq!(v["tune"]["finished"], true);
+    }
+    assert_eq!(
+        tune_result(&a),
+        tune_result(&b),
+        "a killed and resumed tune differs from an uninterrupted one"
+    );
+    let best = &a["tune"]["incumbent"];
+    assert_eq!(best["feasible"], true, "{a}");
+    // Its score is the max over its members' runs of the larger joint's tail error.
+    let first = best["first_run"].as_u64().unwrap() as usize;
+    let runs = a["runs"].as_array().unwrap();
+    let score = (first..first + 3)
+        .flat_map(|i| runs[i]["metrics"]["rms_error_tail"].as_array().unwrap().clone())
+        .map(|e| e.as_f64().unwrap())
+        .fold(0.0, f64::max);
+    assert_eq!(best["score"].as_f64().unwrap(), score);
+    let validation = &a["tune"]["validation"];
+    assert!(validation["best_held_out"].as_f64().unwrap() > 0.0, "{validation}");
+    assert!(validation["base_held_out"].as_f64().unwrap() > validation["best_held_out"].as_f64().unwrap());
+    // The best spec runs on its own, with the incumbent's values.
+    let spec: Value = get(&node, &format!("/v1/jobs/{killed}/best")).json().unwrap();
+    assert_eq!(spec["controller"]["kp"][1], best["values"][0]);
+    assert_eq!(spec["controller"]["kv"][0], best["values"][1]);
+    let alone = http().post(node.url("/v1/simulations")).json(&spec).send().unwrap();
+    assert_eq!(alone.status(), 200);
+    let csv =
+        http().get(node.url(&format!("/v1/jobs/{killed}"))).header("accept", "text/csv").send().unwrap();
+    let csv = csv.text().unwrap();
+    assert_eq!(csv.lines().count(), 62, "a header and 61 runs: {}", &csv[..csv.len().min(300)]);
+}
+
+fn cancelling_a_tune_ends_it_with_every_planned_run_counted(store: Store) {
+    let node = store.node(&[]);
+    let mut body = small_tune();
+    body["optimiser"]["budget"] = json!({"generations": 50});
+    let id = submitted(&node, &body);
+    until(&node, &id, Duration::from_secs(60), |v| v["progress"]["done"].as_u64().unwrap() >= 3);
+    assert_eq!(http().delete(node.url(&format!("/v1/jobs/{id}"))).send().unwrap().status(), 202);
+    let v = until(&node, &id, Duration::from_secs(60), |v| v["progress"]["done"] == v["progress"]["total"]);
+    assert_eq!(v["progress"]["state"], "cancelled");
+    assert_eq!(v["progress"]["total"], 50 * 18 + 4 + 3);
+    assert!(v["runs"].as_array().unwrap().len() < 50 * 18, "generations were appended after the cancel");
+    assert_eq!(v["tune"]["finished"], true);
+    let best = get(&node, &format!("/v1/jobs/{id}/best"));
+    assert!([200, 409].contains(&best.status().as_u16()));
+    std::thread::sleep(Duration::from_millis(1500));
+    assert_eq!(
+        view(&node, &id)["runs"].as_array().unwrap().len(),
+        v["runs"].as_array().unwrap().len(),
+        "still appending"
+    );
+}
+
 macro_rules! on_both_stores {
     ($($rule:ident),* $(,)?) => {
         mod sqlite {
@@ -256,4 +359,6 @@ on_both_stores!(
     limits_refuse_a_job_before_anything_runs,
     a_node_killed_mid_job_finishes_it_after_a_restart,
     jobs_and_runs_carry_names_and_labels_and_lists_filter_by_label,
+    a_tune_gives_one_result_across_a_kill_a_restart_and_worker_counts,
+    cancelling_a_tune_ends_it_with_every_planned_run_counted,
 );

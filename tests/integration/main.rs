@@ -19,4 +19,5 @@ mod physics;
 mod postgres;
 mod serial;
 mod service;
+mod tuning;
 mod validation;

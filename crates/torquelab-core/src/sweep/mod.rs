@@ -33,7 +33,7 @@ pub enum JobRequest {
     MonteCarlo(MonteCarloSpec),
     /// A search for the parameters that do best over an uncertainty set
     /// (`crate::tune`): its runs are queued a generation at a time.
-    Tune(crate::tune::TuneSpec),
+    Tune(Box<crate::tune::TuneSpec>),
 }
 
 /// A job's runs to queue now, and how many it will have in all.

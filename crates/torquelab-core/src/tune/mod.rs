@@ -378,9 +378,9 @@ impl TunePlan {
         crate::spec::check_tags("", spec.name.as_deref(), &spec.labels)?;
         let mut base = spec.base.clone();
         base.fit_defaults_to_arm();
-        base.validate(limits).map_err(|found| prefixed("/base", found))?;
+        let mut problems =
+            base.validate(limits).err().map_or_else(Vec::new, |found| prefixed("/base", found));
         let base_value = serde_json::to_value(&base).expect("a spec always serialises");
-        let mut problems = Vec::new();
         let dimensions = dimensions(spec, &base_value, &mut problems);
         measure_problems("/objective", &spec.objective, base.dof(), &mut problems);
         for (i, c) in spec.constraints.iter().enumerate() {

@@ -176,6 +176,8 @@ struct Eval {
     lower_bound: Option<f64>,
     constraints: Vec<Option<f64>>,
     pareto: Option<f64>,
+    /// Lower bound of the `pareto` measure (0 without one).
+    pareto_bound: f64,
     cause: Option<String>,
 }
 
@@ -284,6 +286,7 @@ fn evaluate(plan: &TunePlan, first: usize, members: usize, outcomes: &[Option<Ou
         (0, objective, 0.0)
     };
     let feasible = complete && bound.0 == 0;
+    let pareto_bound = spec.pareto.as_ref().map_or(0.0, |p| aggregate(p.over, &values[1]));
     Eval {
         bound,
         complete,
@@ -293,8 +296,8 @@ fn evaluate(plan: &TunePlan, first: usize, members: usize, outcomes: &[Option<Ou
         score: feasible.then_some(objective),
         lower_bound: (bound.0 == 0).then_some(objective),
         constraints: constraint_values.iter().map(|v| complete.then_some(*v)).collect(),
-        pareto: (complete && measures.len() > 1)
-            .then(|| aggregate(spec.pareto.as_ref().expect("a pareto measure").over, &values[1])),
+        pareto: (complete && measures.len() > 1).then_some(pareto_bound),
+        pareto_bound,
         cause,
     }
 }
@@ -405,6 +408,8 @@ fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -
     // The best complete candidate so far: (key, candidate number), and its view.
     let mut incumbent: Option<((Key, usize), CandidateView)> = None;
     let mut waiting = false;
+    // (objective, pareto measure) of every complete feasible candidate so far.
+    let mut front: Vec<(f64, f64)> = Vec::new();
     for g in 0..plan.generations {
         let start = g * r;
         if total <= start {
@@ -432,10 +437,20 @@ fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -
             incumbent =
                 Some((*key, report.candidates[report.candidates.len() - plan.population + k].clone()));
         }
+        front.extend(evals.iter().filter(|e| e.score.is_some()).map(|e| (e.bound.1, e.pareto_bound)));
         let settled = evals.iter().all(|e| e.complete || e.pruned || e.cancelled);
         if !settled || cancelled {
             if plan.spec.prune && !cancelled {
-                for (k, e) in evals.iter().enumerate().filter(|(_, e)| !e.complete && !e.pruned) {
+                // With a Pareto set asked for, a feasible-looking candidate is pruned
+                // only once a complete one beats it on both measures, even at its bounds.
+                let off_the_front = |e: &Eval| {
+                    plan.spec.pareto.is_none()
+                        || e.bound.0 == 1
+                        || front.iter().any(|(score, second)| *score < e.bound.1 && *second <= e.pareto_bound)
+                };
+                for (k, e) in
+                    evals.iter().enumerate().filter(|(_, e)| !e.complete && !e.pruned && off_the_front(e))
+                {
                     let mine = (e.bound, numbers[k]);
                     let beaten_by = if cma {
                         complete.iter().filter(|(key, _)| cmp_key(key, &mine).is_lt()).count()
@@ -694,6 +709,8 @@ mod tests {
             assert_eq!(plain.runs_saved_by_pruning, 0);
             assert!(pruned.runs_saved_by_pruning > 0, "{over}: pruning saved nothing");
             assert_eq!(plain.validation, pruned.validation, "{over}");
+            assert_eq!(plain.pareto, pruned.pareto, "{over}: pruning changed the Pareto set");
+            assert_eq!(plain.pareto, pruned_again.pareto, "{over}");
             // The minimum is at kp = 40, kv = 12 (within the torque bound).
             assert!((best.values[0] / 40.0 - 1.0).abs() < 0.05, "{over}: kp {}", best.values[0]);
             assert!((best.values[1] - 12.0).abs() < 1.5, "{over}: kv {}", best.values[1]);

@@ -1,0 +1,116 @@
+//! Tune jobs beyond the per-store rules (`conformance.rs`): the same result on
+//! SQLite and on PostgreSQL with the runs done by separate worker processes;
+//! bad requests refused whole, every problem named, before anything runs.
+
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+use torquelab::http::AppState;
+
+use crate::cli::Server;
+use crate::cluster::Worker;
+use crate::conformance::{small_tune, tune_result};
+use crate::durability::http;
+use crate::postgres::Postgres;
+use crate::service::{config, get, post_json};
+
+fn finished(server: &Server, id: &str) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(300);
+    loop {
+        let v: Value = http().get(server.url(&format!("/v1/jobs/{id}"))).send().unwrap().json().unwrap();
+        if v["progress"]["done"] == v["progress"]["total"] && v["tune"]["finished"] == true {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "the tune did not finish: {v}");
+        std::thread::sleep(Duration::from_millis(25));
+    }
+}
+
+fn submit(server: &Server, body: &Value) -> String {
+    let r = http().post(server.url("/v1/jobs")).json(body).send().unwrap();
+    assert_eq!(r.status(), 202);
+    r.json::<Value>().unwrap()["id"].as_str().unwrap().to_string()
+}
+
+#[test]
+fn a_tune_gives_the_same_result_on_sqlite_and_on_postgresql_with_its_runs_on_worker_processes() {
+    let pg = Postgres::start();
+    let api = Server::start(&["--database-url", &pg.url, "--api-only"]);
+    let _workers = [Worker::start(&pg.url, &[]), Worker::start(&pg.url, &[])];
+    let single = Server::start(&[]);
+    let shared = submit(&api, &small_tune());
+    let local = submit(&single, &small_tune());
+    let (shared, local) = (finished(&api, &shared), finished(&single, &local));
+    assert_eq!(shared["progress"]["state"], "completed");
+    assert_eq!(tune_result(&shared), tune_result(&local));
+    let report = &shared["tune"];
+    assert_eq!(report["evaluated"].as_u64().unwrap() + report["pruned"].as_u64().unwrap(), 18);
+    let saved = report["runs_saved_by_pruning"].as_u64().unwrap();
+    let skipped = shared["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["message"].as_str().is_some_and(|m| m.starts_with("pruned")))
+        .count();
+    assert_eq!(saved as usize, skipped, "the report counts the runs pruning skipped");
+}
+
+#[tokio::test]
+async fn bad_tune_requests_are_refused_whole_with_every_problem_named() {
+    let state = AppState::new(config());
+    let bad = json!({
+        "kind": "tune",
+        "parameters": [
+            {"pointer": "/controller/kp/0", "low": 50, "high": 10},
+            {"pointer": "/controller/kv/0", "low": 0, "high": 10, "scale": "log"},
+            {"pointer": "/controller/type", "low": 1, "high": 2},
+            {"pointer": "/controller/kpp/1", "low": 1, "high": 2},
+            {"pointer": "/simulation/t_end", "pointers": ["/simulation/dt"], "low": 1, "high": 2}
+        ],
+        "uncertainty": {},
+        "objective": {"metric": "rms_eror_tail", "over": {"cvar": 1.5}},
+        "constraints": [{"metric": "max_abs_torque", "at_most": -1}],
+        "optimiser": {"population": 1}
+    });
+    let r = post_json(&state, "/v1/jobs", &bad).await;
+    let p = r.problem(422);
+    let pointers: Vec<&str> =
+        p["errors"].as_array().unwrap().iter().map(|e| e["pointer"].as_str().unwrap()).collect();
+    for expected in [
+        "/parameters/0/high",
+        "/parameters/1/low",
+        "/parameters/2/pointer",
+        "/parameters/3/pointer",
+        "/parameters/4",
+        "/uncertainty",
+        "/objective/metric",
+        "/objective/over/cvar",
+        "/constraints/0/at_most",
+        "/optimiser/population",
+    ] {
+        assert!(pointers.contains(&expected), "{expected} missing from {pointers:?}: {p}");
+    }
+    let text = p.to_string();
+    assert!(text.contains("did you mean \\\"rms_error_tail\\\""), "{text}");
+    assert!(text.contains("did you mean \\\"/controller/kp/1\\\""), "{text}");
+
+    let mut none = small_tune();
+    none["parameters"] = json!([]);
+    let p = post_json(&state, "/v1/jobs", &none).await.problem(422);
+    assert_eq!(p["errors"][0]["pointer"], "/parameters", "{p}");
+
+    let mut over_budget = small_tune();
+    over_budget["optimiser"]["budget"] = json!({"evaluations": 100_000});
+    let p = post_json(&state, "/v1/jobs", &over_budget).await.problem(422);
+    assert_eq!(p["errors"][0]["pointer"], "/optimiser/budget", "{p}");
+    assert!(p.to_string().contains("over the limit"), "{p}");
+
+    let mut corner = small_tune();
+    corner["parameters"][1]["low"] = json!(-5.0);
+    corner["parameters"][1]["scale"] = json!("linear");
+    let p = post_json(&state, "/v1/jobs", &corner).await.problem(422);
+    assert!(p.to_string().contains("low end"), "a negative Kv at the low end is refused: {p}");
+
+    let list = get(&state, "/v1/jobs").await.json();
+    assert_eq!(list["total"], 0, "nothing was stored");
+}
