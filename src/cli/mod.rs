@@ -2,9 +2,11 @@
 //! library, write results. Errors go to stderr with a non-zero exit code.
 
 mod gates;
+mod jobfile;
 mod report;
 mod reproduce;
 mod sweep;
+mod tune;
 
 use std::io::{IsTerminal, Write};
 use std::ops::ControlFlow;
@@ -48,6 +50,8 @@ enum Command {
     Worker(WorkerArgs),
     /// Run a sweep, Monte Carlo study or batch (locally or on --server) and gate on its metrics.
     Sweep(sweep::SweepArgs),
+    /// Tune parameters over an uncertainty set (locally or on --server): CMA-ES, Sobol or random search
+    Tune(tune::TuneArgs),
     /// Exit 0 when a torquelab server answers GET /healthz (for container health checks).
     Healthcheck {
         /// The server's base URL.
@@ -188,6 +192,14 @@ pub fn main() -> ExitCode {
         Command::Serve(config) => serve(config),
         Command::Worker(args) => worker(args),
         Command::Sweep(args) => Ok(match sweep::run(args) {
+            Ok(true) => ExitCode::SUCCESS,
+            Ok(false) => ExitCode::FAILURE,
+            Err(failure) => {
+                eprintln!("error: {}", failure.message());
+                ExitCode::from(failure.code())
+            }
+        }),
+        Command::Tune(args) => Ok(match tune::run(args) {
             Ok(true) => ExitCode::SUCCESS,
             Ok(false) => ExitCode::FAILURE,
             Err(failure) => {

@@ -8,16 +8,14 @@
 //! infrastructure (the server unreachable or unavailable after retries, a run
 //! that failed for a reason other than the controller, a cancelled job).
 
-use std::io::IsTerminal;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::time::{Duration, Instant};
 
-use torquelab::jobs::{JobState, Jobs, Lookup, RunRow, RunState, Submission, Summary};
+use torquelab::jobs::{Jobs, RunRow, RunState, Submission, Summary};
 use torquelab::spec::{Limits, parse_json_all};
 use torquelab::sweep::{self, JobRequest};
 
 use super::gates::{Baseline, Gate, Regression, summary_of};
+use super::jobfile::{Failure, Progress, Remote, infrastructure, invalid, run_locally};
 use super::report;
 
 /// `torquelab sweep` arguments.
@@ -82,46 +80,6 @@ pub struct SweepArgs {
     /// Show no progress at all.
     #[arg(long)]
     quiet: bool,
-}
-
-/// Why a sweep ended without a verdict.
-#[derive(Debug)]
-pub enum Failure {
-    /// The command line or the job file is invalid (exit 2): every problem.
-    Invalid(Vec<String>),
-    /// The job could not be run (exit 3).
-    Infrastructure(String),
-}
-
-impl Failure {
-    /// The exit code.
-    pub fn code(&self) -> u8 {
-        match self {
-            Failure::Invalid(_) => 2,
-            Failure::Infrastructure(_) => 3,
-        }
-    }
-
-    /// What to print.
-    pub fn message(&self) -> String {
-        match self {
-            Failure::Invalid(problems) if problems.len() == 1 => problems[0].clone(),
-            Failure::Invalid(problems) => format!(
-                "{} problems:\n{}",
-                problems.len(),
-                problems.iter().map(|p| format!("  {p}")).collect::<Vec<_>>().join("\n")
-            ),
-            Failure::Infrastructure(why) => why.clone(),
-        }
-    }
-}
-
-fn invalid(problem: impl Into<String>) -> Failure {
-    Failure::Invalid(vec![problem.into()])
-}
-
-fn infrastructure(why: impl std::fmt::Display) -> Failure {
-    Failure::Infrastructure(why.to_string())
 }
 
 /// The gates of the command line, all parsed (every problem at once).
@@ -330,114 +288,17 @@ fn run_failures(row: &RunRow, gates: &[Gate], allow_diverged: bool) -> Vec<Strin
     out
 }
 
-/// Progress on stderr: a bar on a terminal, otherwise a line every few seconds.
-struct Progress {
-    bar: Option<indicatif::ProgressBar>,
-    lines: bool,
-    started: Instant,
-    last_line: std::cell::Cell<Instant>,
-}
-
-/// How often progress is printed off a terminal.
-const PROGRESS_LINE_EVERY: Duration = Duration::from_secs(5);
-
-impl Progress {
-    fn new(quiet: bool) -> Self {
-        let terminal = std::io::stderr().is_terminal();
-        let bar = (!quiet && terminal).then(|| {
-            let bar = indicatif::ProgressBar::new(0);
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{bar:40} {pos}/{len} runs, {elapsed} elapsed, ETA {eta}",
-                )
-                .expect("static template"),
-            );
-            bar
-        });
-        // The first update prints a line at once; then one every PROGRESS_LINE_EVERY.
-        let long_ago = Instant::now().checked_sub(PROGRESS_LINE_EVERY).unwrap_or_else(Instant::now);
-        Self {
-            bar,
-            lines: !quiet && !terminal,
-            started: Instant::now(),
-            last_line: std::cell::Cell::new(long_ago),
-        }
-    }
-
-    fn update(&self, done: usize, total: usize) {
-        if let Some(bar) = &self.bar {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        }
-        let due = self.last_line.get().elapsed() >= PROGRESS_LINE_EVERY || (done == total && total > 0);
-        if self.lines && due {
-            self.last_line.set(Instant::now());
-            eprintln!(
-                "progress: {done}/{total} runs ({:.0}%), {:.0} s elapsed",
-                100.0 * done as f64 / total.max(1) as f64,
-                self.started.elapsed().as_secs_f64()
-            );
-        }
-    }
-
-    fn finish(&self) {
-        if let Some(bar) = &self.bar {
-            bar.finish_and_clear();
-        }
-    }
-}
-
 fn local(
     runs: Vec<sweep::PlannedRun>,
     limits: Limits,
     workers: Option<usize>,
     progress: &Progress,
 ) -> Result<Vec<RunRow>, Failure> {
-    let workers = workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
-    // The service's own job layer, on a store in memory: the same rules, worker and pool.
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .map_err(infrastructure)?;
-    runtime.block_on(async move {
-        let store: Arc<dyn torquelab::jobs::store::JobStore> =
-            Arc::new(torquelab::store::SqliteStore::in_memory().map_err(infrastructure)?);
-        let executor = Arc::new(torquelab::jobs::Executor::new(workers, 1));
-        let jobs = Jobs::new(Arc::clone(&store), limits, None, usize::MAX);
-        let config = torquelab::jobs::worker::WorkerConfig {
-            lease_s: 30.0,
-            chunk: 4,
-            poll_s: 0.25,
-            grace_period_s: Some(0.0),
-        };
-        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let worker = tokio::spawn(async move {
-            let stop = async {
-                let _ = stop_rx.await;
-            };
-            torquelab::jobs::worker::work(store, executor, "local", config, Arc::default(), stop).await
-        });
-        let submission = Submission { kind: "sweep".into(), ..Submission::default() };
-        let (job, _) = jobs
-            .submit(submission, runs)
-            .await
-            .map_err(|e| infrastructure(format!("the local queue refused the job: {e}")))?;
-        let job = loop {
-            let Lookup::Found(now) = jobs.lookup(job.id).await.map_err(infrastructure)? else {
-                return Err(infrastructure("the local job vanished"));
-            };
-            progress.update(now.progress.done, now.progress.total);
-            if now.progress.done == now.progress.total {
-                break now;
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        };
-        let (rows, _) = jobs.table(&job, 0, usize::MAX).await.map_err(infrastructure)?;
-        let _ = stop_tx.send(());
-        let _ = worker.await;
-        Ok(rows)
-    })
+    let submission = Submission { kind: "sweep".into(), ..Submission::default() };
+    let read = async |jobs: &Jobs, job: &torquelab::jobs::JobInfo| {
+        jobs.table(job, 0, usize::MAX).await.map(|(rows, _)| rows).map_err(infrastructure)
+    };
+    run_locally(submission, runs, limits, workers, progress, read, |_, _| {})
 }
 
 fn remote(
@@ -447,96 +308,8 @@ fn remote(
     retries: u32,
     progress: &Progress,
 ) -> Result<Vec<RunRow>, Failure> {
-    let client = reqwest::blocking::Client::builder()
-        .timeout(Duration::from_secs(600))
-        .build()
-        .map_err(infrastructure)?;
-    let base = server.trim_end_matches('/');
-    let auth = |r: reqwest::blocking::RequestBuilder| match token {
-        Some(t) => r.bearer_auth(t),
-        None => r,
-    };
-    let send = |request: &dyn Fn() -> reqwest::blocking::RequestBuilder, what: &str| {
-        for attempt in 1..=retries + 1 {
-            let response = request()
-                .send()
-                .map_err(|e| infrastructure(format!("{what}: the server at {base} does not answer: {e}")))?;
-            if response.status().as_u16() != 503 {
-                return Ok(response);
-            }
-            let wait = response
-                .headers()
-                .get("retry-after")
-                .and_then(|v| v.to_str().ok()?.parse::<u64>().ok())
-                .unwrap_or(2)
-                .min(30);
-            if attempt == retries + 1 {
-                let detail = response.text().unwrap_or_default();
-                return Err(infrastructure(format!(
-                    "{what}: the server is unavailable (503) after {attempt} tries: {detail}"
-                )));
-            }
-            std::thread::sleep(Duration::from_secs(wait));
-        }
-        unreachable!("the loop returns")
-    };
-    let post = || {
-        auth(client.post(format!("{base}/v1/jobs")))
-            .header("content-type", "application/json")
-            .body(body.to_vec())
-    };
-    let response = send(&post, "posting the job")?;
-    match response.status().as_u16() {
-        202 | 200 => {}
-        400 | 413 | 415 | 422 => {
-            let problem: serde_json::Value = response.json().unwrap_or_default();
-            let mut problems: Vec<String> = problem["errors"]
-                .as_array()
-                .into_iter()
-                .flatten()
-                .map(|e| {
-                    format!("{}: {}", e["pointer"].as_str().unwrap_or(""), e["detail"].as_str().unwrap_or(""))
-                })
-                .collect();
-            if problems.is_empty() {
-                problems.push(problem["detail"].as_str().unwrap_or("the server refused the job").to_string());
-            }
-            return Err(Failure::Invalid(problems));
-        }
-        401 => return Err(invalid("the server wants a bearer token (--token or TORQUELAB_API_TOKEN)")),
-        status => {
-            return Err(infrastructure(format!(
-                "the server refused the job ({status}): {}",
-                response.text().unwrap_or_default()
-            )));
-        }
-    }
-    let location = response
-        .headers()
-        .get("location")
-        .and_then(|v| v.to_str().ok())
-        .ok_or_else(|| infrastructure("the server's answer has no Location header"))?
-        .to_string();
-    let view = |query: &str| -> Result<serde_json::Value, Failure> {
-        let get = || auth(client.get(format!("{base}{location}{query}")));
-        let response = send(&get, "reading the job")?;
-        if !response.status().is_success() {
-            return Err(infrastructure(format!("reading the job: {}", response.status())));
-        }
-        response.json().map_err(infrastructure)
-    };
-    loop {
-        let now = view("?limit=0")?;
-        let p: torquelab::jobs::Progress =
-            serde_json::from_value(now["progress"].clone()).map_err(infrastructure)?;
-        progress.update(p.done, p.total);
-        if p.done == p.total {
-            if p.state == JobState::Cancelled {
-                return Err(infrastructure("the job was cancelled on the server"));
-            }
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(200));
-    }
-    serde_json::from_value(view("")?["runs"].clone()).map_err(infrastructure)
+    let remote = Remote::new(server, token, retries)?;
+    let location = remote.submit(body)?;
+    remote.wait(&location, progress, |_| {})?;
+    serde_json::from_value(remote.get(&location)?["runs"].clone()).map_err(infrastructure)
 }

@@ -237,3 +237,49 @@ fn sigterm_lets_a_running_request_finish() {
     let result: serde_json::Value = answered.json().unwrap();
     assert_eq!(result["status"], "completed", "with its whole result: {}", result["message"]);
 }
+
+#[test]
+fn tune_runs_locally_and_on_a_server_with_the_same_best_spec() {
+    let dir = crate::service::fresh_data_dir();
+    let file = dir.join("tune.json");
+    std::fs::write(&file, crate::conformance::small_tune().to_string()).unwrap();
+    let (local_best, remote_best, report) =
+        (dir.join("local.json"), dir.join("remote.json"), dir.join("report.json"));
+    let local = torquelab(&[
+        "tune",
+        file.to_str().unwrap(),
+        "--quiet",
+        "--output",
+        local_best.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(local.status.success(), "{}", String::from_utf8_lossy(&local.stderr));
+    let text = String::from_utf8_lossy(&local.stdout);
+    assert!(text.contains("cma_es over 3 generations of 6 candidates on 3 members"), "{text}");
+    assert!(text.contains("held-out set") && text.contains("/controller/kp/0 (+1 tied)"), "{text}");
+    let server = Server::start(&[]);
+    let remote = torquelab(&[
+        "tune",
+        file.to_str().unwrap(),
+        "--quiet",
+        "--server",
+        &server.url(""),
+        "--output",
+        remote_best.to_str().unwrap(),
+    ]);
+    assert!(remote.status.success(), "{}", String::from_utf8_lossy(&remote.stderr));
+    assert_eq!(String::from_utf8_lossy(&remote.stdout), text, "the same tune, the same table");
+    let (a, b) =
+        (std::fs::read_to_string(&local_best).unwrap(), std::fs::read_to_string(&remote_best).unwrap());
+    assert_eq!(a, b);
+    let spec: serde_json::Value = serde_json::from_str(&a).unwrap();
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(spec["controller"]["kp"][0], report["incumbent"]["values"][0]);
+    let run = torquelab(&["run", local_best.to_str().unwrap()]);
+    assert!(run.status.success(), "the best spec runs: {}", String::from_utf8_lossy(&run.stderr));
+    // A sweep file is no tune, and a tune file no sweep: each says which command to use.
+    let refused = torquelab(&["sweep", file.to_str().unwrap()]);
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("torquelab tune"));
+}

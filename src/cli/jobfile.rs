@@ -1,0 +1,313 @@
+//! Running a job file, locally on the service's own job layer (a store in
+//! memory, its worker and pool) or on a server: what `torquelab sweep` and
+//! `torquelab tune` share. Exit codes: 2 for an invalid command line or job
+//! file, 3 for infrastructure (`docs/ci.md`).
+
+use std::io::IsTerminal;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use torquelab::jobs::{JobInfo, Jobs, Lookup, Submission};
+use torquelab::spec::Limits;
+use torquelab::sweep::PlannedRun;
+
+/// Why a job file ended without a verdict.
+#[derive(Debug)]
+pub enum Failure {
+    /// The command line or the job file is invalid (exit 2): every problem.
+    Invalid(Vec<String>),
+    /// The job could not be run (exit 3).
+    Infrastructure(String),
+}
+
+impl Failure {
+    /// The exit code.
+    pub fn code(&self) -> u8 {
+        match self {
+            Failure::Invalid(_) => 2,
+            Failure::Infrastructure(_) => 3,
+        }
+    }
+
+    /// What to print.
+    pub fn message(&self) -> String {
+        match self {
+            Failure::Invalid(problems) if problems.len() == 1 => problems[0].clone(),
+            Failure::Invalid(problems) => format!(
+                "{} problems:\n{}",
+                problems.len(),
+                problems.iter().map(|p| format!("  {p}")).collect::<Vec<_>>().join("\n")
+            ),
+            Failure::Infrastructure(why) => why.clone(),
+        }
+    }
+}
+
+pub fn invalid(problem: impl Into<String>) -> Failure {
+    Failure::Invalid(vec![problem.into()])
+}
+
+pub fn infrastructure(why: impl std::fmt::Display) -> Failure {
+    Failure::Infrastructure(why.to_string())
+}
+
+/// Progress on stderr: a bar on a terminal, otherwise a line every few seconds.
+pub struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    lines: bool,
+    started: Instant,
+    last_line: std::cell::Cell<Instant>,
+}
+
+/// How often progress is printed off a terminal.
+const PROGRESS_LINE_EVERY: Duration = Duration::from_secs(5);
+
+impl Progress {
+    pub fn new(quiet: bool) -> Self {
+        let terminal = std::io::stderr().is_terminal();
+        let bar = (!quiet && terminal).then(|| {
+            let bar = indicatif::ProgressBar::new(0);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:40} {pos}/{len} runs, {elapsed} elapsed, ETA {eta} {msg}",
+                )
+                .expect("static template"),
+            );
+            bar
+        });
+        // The first update prints a line at once; then one every PROGRESS_LINE_EVERY.
+        let long_ago = Instant::now().checked_sub(PROGRESS_LINE_EVERY).unwrap_or_else(Instant::now);
+        Self {
+            bar,
+            lines: !quiet && !terminal,
+            started: Instant::now(),
+            last_line: std::cell::Cell::new(long_ago),
+        }
+    }
+
+    pub fn update(&self, done: usize, total: usize) {
+        if let Some(bar) = &self.bar {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        }
+        let due = self.last_line.get().elapsed() >= PROGRESS_LINE_EVERY || (done == total && total > 0);
+        if self.lines && due {
+            self.last_line.set(Instant::now());
+            eprintln!(
+                "progress: {done}/{total} runs ({:.0}%), {:.0} s elapsed",
+                100.0 * done as f64 / total.max(1) as f64,
+                self.started.elapsed().as_secs_f64()
+            );
+        }
+    }
+
+    /// Shows `message` beside the bar (on a terminal) or prints it (off one, with the next line).
+    pub fn note(&self, message: String) {
+        if let Some(bar) = &self.bar {
+            bar.set_message(message);
+        } else if self.lines && self.last_line.get().elapsed() < Duration::from_millis(10) {
+            eprintln!("  {message}");
+        }
+    }
+
+    pub fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}
+
+/// Runs a job on the service's own job layer in this process, on a store in
+/// memory with `workers` threads (default: the cores), showing progress; the
+/// job as it ended and the rules it ran under (to read its table or report).
+pub fn run_locally<T>(
+    submission: Submission,
+    runs: Vec<PlannedRun>,
+    limits: Limits,
+    workers: Option<usize>,
+    progress: &Progress,
+    read: impl AsyncFnOnce(&Jobs, &JobInfo) -> Result<T, Failure>,
+    mut tick: impl FnMut(&Jobs, &JobInfo),
+) -> Result<T, Failure> {
+    let workers = workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .map_err(infrastructure)?;
+    runtime.block_on(async move {
+        let store: Arc<dyn torquelab::jobs::store::JobStore> =
+            Arc::new(torquelab::store::SqliteStore::in_memory().map_err(infrastructure)?);
+        let executor = Arc::new(torquelab::jobs::Executor::new(workers, 1));
+        let jobs = Jobs::new(Arc::clone(&store), limits, None, usize::MAX);
+        jobs.drive_tunes();
+        let config = torquelab::jobs::worker::WorkerConfig {
+            lease_s: 30.0,
+            chunk: 4,
+            poll_s: 0.25,
+            grace_period_s: Some(0.0),
+        };
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let worker = tokio::spawn(async move {
+            let stop = async {
+                let _ = stop_rx.await;
+            };
+            torquelab::jobs::worker::work(store, executor, "local", config, Arc::default(), stop).await
+        });
+        let (job, _) = jobs
+            .submit(submission, runs)
+            .await
+            .map_err(|e| infrastructure(format!("the local queue refused the job: {e}")))?;
+        let job = loop {
+            let Lookup::Found(now) = jobs.lookup(job.id).await.map_err(infrastructure)? else {
+                return Err(infrastructure("the local job vanished"));
+            };
+            progress.update(now.progress.done, now.progress.total);
+            tick(&jobs, &now);
+            if now.progress.done == now.progress.total {
+                break now;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        let answer = read(&jobs, &job).await;
+        let _ = stop_tx.send(());
+        let _ = worker.await;
+        answer
+    })
+}
+
+/// A torquelab server, asked with a bearer token if one is given, trying
+/// again after its Retry-After when it answers 503.
+pub struct Remote<'a> {
+    client: reqwest::blocking::Client,
+    base: &'a str,
+    token: Option<&'a str>,
+    retries: u32,
+}
+
+impl<'a> Remote<'a> {
+    /// The server at `server` (e.g. http://127.0.0.1:8080).
+    pub fn new(server: &'a str, token: Option<&'a str>, retries: u32) -> Result<Self, Failure> {
+        let client = reqwest::blocking::Client::builder()
+            .timeout(Duration::from_secs(600))
+            .build()
+            .map_err(infrastructure)?;
+        Ok(Self { client, base: server.trim_end_matches('/'), token, retries })
+    }
+
+    fn authorised(&self, r: reqwest::blocking::RequestBuilder) -> reqwest::blocking::RequestBuilder {
+        match self.token {
+            Some(t) => r.bearer_auth(t),
+            None => r,
+        }
+    }
+
+    fn send(
+        &self,
+        request: &dyn Fn() -> reqwest::blocking::RequestBuilder,
+        what: &str,
+    ) -> Result<reqwest::blocking::Response, Failure> {
+        let base = self.base;
+        for attempt in 1..=self.retries + 1 {
+            let response = request()
+                .send()
+                .map_err(|e| infrastructure(format!("{what}: the server at {base} does not answer: {e}")))?;
+            if response.status().as_u16() != 503 {
+                return Ok(response);
+            }
+            let wait = response
+                .headers()
+                .get("retry-after")
+                .and_then(|v| v.to_str().ok()?.parse::<u64>().ok())
+                .unwrap_or(2)
+                .min(30);
+            if attempt == self.retries + 1 {
+                let detail = response.text().unwrap_or_default();
+                return Err(infrastructure(format!(
+                    "{what}: the server is unavailable (503) after {attempt} tries: {detail}"
+                )));
+            }
+            std::thread::sleep(Duration::from_secs(wait));
+        }
+        unreachable!("the loop returns")
+    }
+
+    /// Posts a job file; the job's path (its Location).
+    pub fn submit(&self, body: &[u8]) -> Result<String, Failure> {
+        let post = || {
+            self.authorised(self.client.post(format!("{}/v1/jobs", self.base)))
+                .header("content-type", "application/json")
+                .body(body.to_vec())
+        };
+        let response = self.send(&post, "posting the job")?;
+        match response.status().as_u16() {
+            202 | 200 => {}
+            400 | 413 | 415 | 422 => {
+                let problem: serde_json::Value = response.json().unwrap_or_default();
+                let mut problems: Vec<String> = problem["errors"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .map(|e| {
+                        format!(
+                            "{}: {}",
+                            e["pointer"].as_str().unwrap_or(""),
+                            e["detail"].as_str().unwrap_or("")
+                        )
+                    })
+                    .collect();
+                if problems.is_empty() {
+                    problems
+                        .push(problem["detail"].as_str().unwrap_or("the server refused the job").to_string());
+                }
+                return Err(Failure::Invalid(problems));
+            }
+            401 => return Err(invalid("the server wants a bearer token (--token or TORQUELAB_API_TOKEN)")),
+            status => {
+                return Err(infrastructure(format!(
+                    "the server refused the job ({status}): {}",
+                    response.text().unwrap_or_default()
+                )));
+            }
+        }
+        response
+            .headers()
+            .get("location")
+            .and_then(|v| v.to_str().ok())
+            .map(str::to_string)
+            .ok_or_else(|| infrastructure("the server's answer has no Location header"))
+    }
+
+    /// GETs a path of the server as JSON.
+    pub fn get(&self, path: &str) -> Result<serde_json::Value, Failure> {
+        let get = || self.authorised(self.client.get(format!("{}{path}", self.base)));
+        let response = self.send(&get, "reading the job")?;
+        if !response.status().is_success() {
+            return Err(infrastructure(format!("reading {path}: {}", response.status())));
+        }
+        response.json().map_err(infrastructure)
+    }
+
+    /// Polls a job until all its runs are done, showing progress; its view (without runs).
+    pub fn wait(
+        &self,
+        location: &str,
+        progress: &Progress,
+        mut tick: impl FnMut(&serde_json::Value),
+    ) -> Result<serde_json::Value, Failure> {
+        loop {
+            let now = self.get(&format!("{location}?limit=0"))?;
+            let p: torquelab::jobs::Progress =
+                serde_json::from_value(now["progress"].clone()).map_err(infrastructure)?;
+            progress.update(p.done, p.total);
+            tick(&now);
+            if p.done == p.total {
+                if p.state == torquelab::jobs::JobState::Cancelled {
+                    return Err(infrastructure("the job was cancelled on the server"));
+                }
+                return Ok(now);
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}

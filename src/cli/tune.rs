@@ -1,0 +1,256 @@
+//! `torquelab tune`: runs a tune file (`{"kind": "tune", ...}`, as for
+//! `POST /v1/jobs`) locally on the service's own job layer or on a server,
+//! shows progress by generation, prints the tuned values against the base's,
+//! the convergence and the validation, and writes the best spec and the full report.
+//!
+//! Exit codes: 0 a feasible best was found; 1 no candidate was feasible; 2 the
+//! command line or the tune file is invalid; 3 infrastructure.
+
+use std::path::PathBuf;
+
+use torquelab::jobs::Submission;
+use torquelab::spec::{Limits, SimulationSpec, parse_json_all};
+use torquelab::sweep::{self, JobRequest};
+use torquelab::tune::TunePlan;
+use torquelab::tune::study::TuneReport;
+
+use super::jobfile::{Failure, Progress, Remote, infrastructure, invalid, run_locally};
+
+/// `torquelab tune` arguments.
+#[derive(clap::Args)]
+#[command(
+    after_help = "Exit codes: 0 a feasible best was found; 1 no candidate was feasible; 2 the command line or \
+    the tune file is invalid; 3 infrastructure (server unreachable or unavailable, the job was cancelled)."
+)]
+pub struct TuneArgs {
+    /// The tune file: {"kind": "tune", "base": ..., "parameters": [...], "uncertainty": ..., "objective": ...}.
+    file: PathBuf,
+    /// Run on this torquelab server instead of locally, e.g. http://127.0.0.1:8080.
+    #[arg(long, env = "TORQUELAB_SERVER")]
+    server: Option<String>,
+    /// Bearer token for the server.
+    #[arg(long, env = "TORQUELAB_API_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Local worker threads (default: the number of cores).
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Most runs of a local tune (the server's default limit; raise it here).
+    #[arg(long, default_value_t = 20_000)]
+    max_runs_per_job: usize,
+    /// Most integration steps of a local run (the server's default limit; raise it here).
+    #[arg(long, default_value_t = 5_000_000)]
+    max_steps: u64,
+    /// Write the best spec here (ready for `torquelab run` or POST /v1/simulations).
+    #[arg(long)]
+    output: Option<PathBuf>,
+    /// Write the full tune report (incumbent, history, candidates, Pareto set, validation) as JSON here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Tries again at a server that answers 503 (after its Retry-After, at most 30 s) this many times.
+    #[arg(long, default_value_t = 3)]
+    retries: u32,
+    /// Show no progress at all.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// Runs the tune; Ok(true) when a feasible best was found.
+pub fn run(args: TuneArgs) -> Result<bool, Failure> {
+    let text =
+        std::fs::read(&args.file).map_err(|e| invalid(format!("reading {}: {e}", args.file.display())))?;
+    let file = args.file.display().to_string();
+    let request: JobRequest = parse_json_all(&text).map_err(|errors| {
+        Failure::Invalid(errors.iter().map(|e| format!("{file}: {}", e.problem)).collect())
+    })?;
+    let JobRequest::Tune(spec) = &request else {
+        return Err(invalid(format!(
+            "{file} is a {}, not a tune: run it with `torquelab sweep`",
+            request.kind()
+        )));
+    };
+    let limits = Limits { max_steps: args.max_steps, ..Limits::default() };
+    let plan = TunePlan::new(spec, &limits, args.max_runs_per_job)
+        .map_err(|problems| Failure::Invalid(problems.iter().map(|p| format!("{file}: {p}")).collect()))?;
+    let progress = Progress::new(args.quiet);
+    let per_generation = plan.runs_per_generation();
+    let generation_note = |done: usize| {
+        let g = (done / per_generation.max(1) + 1).min(plan.generations);
+        format!("generation {g}/{}", plan.generations)
+    };
+    let (report, best) = match &args.server {
+        Some(server) => {
+            let remote = Remote::new(server, args.token.as_deref(), args.retries)?;
+            let location = remote.submit(&text)?;
+            remote.wait(&location, &progress, |view| {
+                let done = view["progress"]["done"].as_u64().unwrap_or(0) as usize;
+                progress.note(generation_note(done));
+            })?;
+            let view = remote.get(&format!("{location}?limit=0"))?;
+            let report: TuneReport = serde_json::from_value(view["tune"].clone()).map_err(infrastructure)?;
+            let best = report
+                .incumbent
+                .as_ref()
+                .filter(|b| b.feasible)
+                .map(|_| remote.get(&format!("{location}/best")))
+                .transpose()?
+                .map(serde_json::from_value::<SimulationSpec>)
+                .transpose()
+                .map_err(infrastructure)?;
+            (report, best)
+        }
+        None => {
+            let expanded =
+                sweep::expand_job(&request, &limits, args.max_runs_per_job).map_err(|problems| {
+                    Failure::Invalid(problems.iter().map(|p| format!("{file}: {p}")).collect())
+                })?;
+            let submission = Submission {
+                kind: request.kind().into(),
+                name: request.name().map(str::to_string),
+                labels: request.labels().clone(),
+                request: Some(request.clone()),
+                planned_total: Some(expanded.total),
+                ..Submission::default()
+            };
+            let read = async |jobs: &torquelab::jobs::Jobs, job: &torquelab::jobs::JobInfo| {
+                let report = jobs.tune_report(job.id).await.map_err(infrastructure)?;
+                let best = jobs.tune_best(job.id).await.map_err(infrastructure)?.flatten();
+                let (_, report) = report.ok_or_else(|| infrastructure("the local tune vanished"))?;
+                Ok((report, best))
+            };
+            run_locally(submission, expanded.runs, limits, args.workers, &progress, read, |_, job| {
+                progress.note(generation_note(job.progress.done));
+            })?
+        }
+    };
+    progress.finish();
+    print!("{}", describe(&plan, &report));
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(&report).expect("reports serialise");
+        std::fs::write(path, json).map_err(|e| infrastructure(format!("writing {}: {e}", path.display())))?;
+    }
+    match (&args.output, &best) {
+        (Some(path), Some(spec)) => {
+            let json = serde_json::to_string_pretty(spec).expect("specs serialise");
+            std::fs::write(path, json)
+                .map_err(|e| infrastructure(format!("writing {}: {e}", path.display())))?;
+            eprintln!("wrote the best spec to {}", path.display());
+        }
+        (Some(path), None) => eprintln!("no feasible candidate: {} not written", path.display()),
+        _ => {}
+    }
+    Ok(best.is_some())
+}
+
+/// A value's name as it is written in JSON (`cma_es`, `p95`, `{"cvar":0.9}`).
+fn name(v: &impl serde::Serialize) -> String {
+    match serde_json::to_value(v).expect("names serialise") {
+        serde_json::Value::String(s) => s,
+        other => other.to_string(),
+    }
+}
+
+fn number(v: Option<f64>) -> String {
+    v.map_or("-".into(), |v| format!("{v:.6}"))
+}
+
+/// The tuned values against the base's, the convergence, the validation and the Pareto set, as text.
+pub fn describe(plan: &TunePlan, report: &TuneReport) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let objective = &plan.spec.objective;
+    let _ = writeln!(
+        out,
+        "{} over {} generations of {} candidates on {} members: {} evaluated, {} pruned ({} runs saved)",
+        name(&report.method),
+        report.generations_done,
+        report.population,
+        report.members,
+        report.evaluated,
+        report.pruned,
+        report.runs_saved_by_pruning
+    );
+    let _ = writeln!(
+        out,
+        "objective: {} over the set of {} ({} over joints)",
+        name(&objective.over),
+        objective.metric,
+        name(&objective.joints)
+    );
+    let _ = writeln!(out, "\n{:<40} {:>14} {:>14}   range", "parameter", "base", "tuned");
+    let base = plan.values(&plan.base_point());
+    let tuned = report.incumbent.as_ref().map(|b| b.values.clone());
+    for (k, d) in plan.dimensions.iter().enumerate() {
+        let scale = if d.log { "log" } else { "linear" };
+        let value = tuned.as_ref().map(|t| format!("{:.6}", t[k])).unwrap_or("-".into());
+        let _ = writeln!(
+            out,
+            "{:<40} {:>14.6} {:>14}   [{}, {}] {scale}",
+            d.label(),
+            base[k],
+            value,
+            d.low,
+            d.high
+        );
+    }
+    if let Some(v) = &report.validation {
+        let _ = writeln!(out, "\n{:<40} {:>14} {:>14}", "score", "base", "tuned");
+        let _ = writeln!(
+            out,
+            "{:<40} {:>14} {:>14}",
+            "training set",
+            number(v.base_training),
+            number(v.best_training)
+        );
+        let _ = writeln!(
+            out,
+            "{:<40} {:>14} {:>14}",
+            "held-out set",
+            number(v.base_held_out),
+            number(v.best_held_out)
+        );
+        if let Some(cause) = &v.cause {
+            let _ = writeln!(out, "the best is infeasible on the held-out set: {cause}");
+        }
+    }
+    let _ = writeln!(
+        out,
+        "\n{:>10} {:>14} {:>14} {:>10} {:>14}",
+        "generation", "best", "median", "step", "incumbent"
+    );
+    for h in &report.history {
+        let step = h.step_size.map_or("-".into(), |s| format!("{s:.4}"));
+        let _ = writeln!(
+            out,
+            "{:>10} {:>14} {:>14} {:>10} {:>14}",
+            h.generation,
+            number(h.best),
+            number(h.median),
+            step,
+            number(h.incumbent)
+        );
+    }
+    if let Some(p) = &plan.spec.pareto {
+        let _ = writeln!(
+            out,
+            "\nPareto set, objective against {} of {}: candidates {:?}",
+            name(&p.over),
+            p.metric,
+            report.pareto
+        );
+    }
+    match &report.incumbent {
+        Some(b) if b.feasible => {
+            let _ = writeln!(
+                out,
+                "\nbest: candidate {} (generation {}), score {}",
+                b.candidate,
+                b.generation,
+                number(b.score)
+            );
+        }
+        _ => {
+            let _ = writeln!(out, "\nno feasible candidate");
+        }
+    }
+    out
+}
