@@ -141,13 +141,7 @@ pub fn run(args: TuneArgs) -> Result<bool, Failure> {
     Ok(best.is_some())
 }
 
-/// A value's name as it is written in JSON (`cma_es`, `p95`, `{"cvar":0.9}`).
-fn name(v: &impl serde::Serialize) -> String {
-    match serde_json::to_value(v).expect("names serialise") {
-        serde_json::Value::String(s) => s,
-        other => other.to_string(),
-    }
-}
+use torquelab::tune::name_of as name;
 
 fn number(v: Option<f64>) -> String {
     v.map_or("-".into(), |v| format!("{v:.6}"))

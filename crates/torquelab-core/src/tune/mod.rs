@@ -46,6 +46,11 @@ pub struct TuneSpec {
     /// How candidates are chosen. Default: CMA-ES, 20 generations.
     #[serde(default)]
     pub optimiser: Optimiser,
+    /// A reference controller, run on every training member first: constraints
+    /// may be bounded relative to it (`at_most_times_reference`), and the report
+    /// gives its score (e.g. the paper's case 2, CTC alone, against a tuned case 3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<Reference>,
     /// The held-out set the best candidate (and the base) are re-run on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub validation: Option<Validation>,
@@ -154,7 +159,16 @@ pub struct Measure {
     pub over: Aggregate,
 }
 
-/// A bound on a measure.
+/// A reference to judge candidates against.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct Reference {
+    /// The controller that replaces the base's on each training member.
+    pub controller: crate::spec::ControllerSpec,
+}
+
+/// A bound on a measure: `at_most`, or `at_most_times_reference` (exactly one).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
@@ -168,7 +182,11 @@ pub struct Constraint {
     #[serde(default)]
     pub over: Aggregate,
     /// The largest value a feasible candidate may have.
-    pub at_most: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at_most: Option<f64>,
+    /// The largest value, as a multiple of the reference's value of the same measure.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at_most_times_reference: Option<f64>,
 }
 
 /// How a metric's per-joint values combine into one number.
@@ -386,10 +404,25 @@ impl TunePlan {
         for (i, c) in spec.constraints.iter().enumerate() {
             let measure = Measure { metric: c.metric.clone(), joints: c.joints.clone(), over: c.over };
             measure_problems(&format!("/constraints/{i}"), &measure, base.dof(), &mut problems);
-            if !(c.at_most.is_finite() && c.at_most > 0.0) {
-                problems.push(Problem::new(
+            match (c.at_most, c.at_most_times_reference) {
+                (Some(v), None) | (None, Some(v)) if v.is_finite() && v > 0.0 => {}
+                (Some(v), None) => problems.push(Problem::new(
                     format!("/constraints/{i}/at_most"),
-                    format!("a bound must be a positive number, got {}", c.at_most),
+                    format!("a bound must be a positive number, got {v}"),
+                )),
+                (None, Some(v)) => problems.push(Problem::new(
+                    format!("/constraints/{i}/at_most_times_reference"),
+                    format!("a factor must be a positive number, got {v}"),
+                )),
+                _ => problems.push(Problem::new(
+                    format!("/constraints/{i}"),
+                    "give `at_most` or `at_most_times_reference`, exactly one of them",
+                )),
+            }
+            if c.at_most_times_reference.is_some() && spec.reference.is_none() {
+                problems.push(Problem::new(
+                    format!("/constraints/{i}/at_most_times_reference"),
+                    "a bound relative to the reference needs /reference",
                 ));
             }
         }
@@ -465,16 +498,17 @@ impl TunePlan {
             return Err(vec![Problem::new(
                 "/optimiser/budget",
                 format!(
-                    "{} generations of {} candidates on {} members, and {} validation runs, are {total} runs: \
+                    "{} generations of {} candidates on {} members, and {} reference and validation runs, are {total} runs: \
                      over the limit of {max_runs} runs per job",
                     plan.generations,
                     plan.population,
                     plan.members.len(),
-                    total - plan.generations * plan.runs_per_generation()
+                    total - plan.generations * plan.runs_per_generation() - plan.reference_runs()
                 ),
             )]);
         }
         plan.check_corners(limits)?;
+        plan.check_reference(limits)?;
         Ok(plan)
     }
 
@@ -483,9 +517,36 @@ impl TunePlan {
         self.population * self.members.len()
     }
 
+    /// Runs of the reference, at the start of the job (one per training member; none without a reference).
+    pub fn reference_runs(&self) -> usize {
+        if self.spec.reference.is_some() { self.members.len() } else { 0 }
+    }
+
+    /// Index of generation 0's first run (after the reference's).
+    pub fn first_generation(&self) -> usize {
+        self.reference_runs()
+    }
+
+    /// The reference's run on each training member, from index 0 (none without a reference).
+    pub fn reference_plan(&self) -> Vec<PlannedRun> {
+        let Some(reference) = &self.spec.reference else { return Vec::new() };
+        let controller = serde_json::to_value(&reference.controller).expect("controllers serialise");
+        self.members
+            .iter()
+            .enumerate()
+            .map(|(index, member)| {
+                let mut spec = member.spec.clone();
+                spec["controller"] = controller.clone();
+                spec["name"] = Value::String(format!("reference · {}", member.label));
+                let spec = serde_json::from_value(spec).expect("checked at submission");
+                PlannedRun { index, parameters: member.drawn.clone(), spec }
+            })
+            .collect()
+    }
+
     /// Where the validation runs are.
     pub fn validation_layout(&self) -> ValidationLayout {
-        let start = self.generations * self.runs_per_generation();
+        let start = self.first_generation() + self.generations * self.runs_per_generation();
         let v = self.held_out.len();
         ValidationLayout {
             best_held_out: start,
@@ -538,6 +599,32 @@ impl TunePlan {
         let spec = serde_json::from_value(spec)
             .unwrap_or_else(|_| serde_json::from_value(member.spec.clone()).expect("a member's spec parses"));
         PlannedRun { index, parameters, spec }
+    }
+
+    /// Each member with the reference's controller must be a valid spec.
+    fn check_reference(&self, limits: &Limits) -> Result<(), Vec<Problem>> {
+        let Some(reference) = &self.spec.reference else { return Ok(()) };
+        let controller = serde_json::to_value(&reference.controller).expect("controllers serialise");
+        for member in &self.members {
+            let mut spec = member.spec.clone();
+            spec["controller"] = controller.clone();
+            let checked = serde_json::from_value::<SimulationSpec>(spec)
+                .map_err(|e| vec![Problem::new("", e.to_string())])
+                .and_then(|s| s.validate(limits));
+            if let Err(found) = checked {
+                return Err(found
+                    .into_iter()
+                    .map(|p| {
+                        let at = p
+                            .pointer
+                            .strip_prefix("/controller")
+                            .map_or("/reference".to_string(), |rest| format!("/reference/controller{rest}"));
+                        Problem::new(at, format!("on {}: {}", member.label, p.message))
+                    })
+                    .collect());
+            }
+        }
+        Ok(())
     }
 
     /// Each member with every parameter at its low end and at its high end
@@ -738,6 +825,14 @@ fn member_set(
         }
     }
     out
+}
+
+/// A value's name as written in JSON (`p95`, `{"cvar":0.9}`).
+pub fn name_of(v: &impl Serialize) -> String {
+    match serde_json::to_value(v).expect("names serialise") {
+        Value::String(s) => s,
+        other => other.to_string(),
+    }
 }
 
 /// Applies a JSON merge patch (RFC 7396, section 2) to `target`.

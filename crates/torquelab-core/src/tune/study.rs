@@ -82,11 +82,29 @@ pub struct TuneReport {
     /// Candidates no other complete feasible candidate beats on both the objective and
     /// the `pareto` measure, by increasing objective (empty without a `pareto` measure).
     pub pareto: Vec<usize>,
+    /// The reference, when one was given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<ReferenceView>,
     /// The held-out comparison, once its runs are done.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub validation: Option<ValidationView>,
     /// True once no run will be added.
     pub finished: bool,
+}
+
+/// The reference controller on the training set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct ReferenceView {
+    /// Its objective, once its runs are done (null if one failed).
+    pub score: Option<f64>,
+    /// Each constraint's measure of it, once its runs are done.
+    pub constraints: Vec<Option<f64>>,
+    /// Each constraint's bound, as applied (absolute, or the factor times the reference's measure).
+    pub bounds: Vec<f64>,
+    /// Why a reference run failed, if one did (relative bounds are then not applied).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cause: Option<String>,
 }
 
 /// One generation.
@@ -212,7 +230,13 @@ pub fn aggregate(over: Aggregate, values: &[Option<f64>]) -> f64 {
 }
 
 /// Reads the runs `first .. first + members` of one candidate (or of the base).
-fn evaluate(plan: &TunePlan, first: usize, members: usize, outcomes: &[Option<Outcome>]) -> Eval {
+fn evaluate(
+    plan: &TunePlan,
+    first: usize,
+    members: usize,
+    outcomes: &[Option<Outcome>],
+    bounds: &[f64],
+) -> Eval {
     let spec = &plan.spec;
     let measures: Vec<&Measure> = std::iter::once(&spec.objective).chain(spec.pareto.as_ref()).collect();
     let constraint_measures: Vec<Measure> = spec
@@ -260,21 +284,19 @@ fn evaluate(plan: &TunePlan, first: usize, members: usize, outcomes: &[Option<Ou
     let objective = aggregate(spec.objective.over, &values[0]);
     let constraint_values: Vec<f64> =
         constraint_measures.iter().zip(&limits).map(|(c, v)| aggregate(c.over, v)).collect();
-    let violation: f64 =
-        spec.constraints.iter().zip(&constraint_values).map(|(c, v)| (v / c.at_most - 1.0).max(0.0)).sum();
+    let violation: f64 = bounds.iter().zip(&constraint_values).map(|(b, v)| (v / b - 1.0).max(0.0)).sum();
     if failed == 0 && violation > 0.0 {
-        let (i, (c, v)) = spec
+        let (i, (c, (v, b))) = spec
             .constraints
             .iter()
-            .zip(&constraint_values)
+            .zip(constraint_values.iter().zip(bounds))
             .enumerate()
-            .find(|(_, (c, v))| **v > c.at_most)
+            .find(|(_, (_, (v, b)))| *v > *b)
             .expect("a violated constraint");
         cause = Some(format!(
-            "constraint {i}: {:?} of {} is {v:.6} > {}{}",
-            c.over,
+            "constraint {i}: {} of {} is {v:.6} > {b}{}",
+            super::name_of(&c.over),
             c.metric,
-            c.at_most,
             if complete { "" } else { " already" }
         ));
     }
@@ -401,27 +423,59 @@ fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -
         history: Vec::new(),
         candidates: Vec::new(),
         pareto: Vec::new(),
+        reference: None,
         validation: None,
         finished: false,
     };
     let mut next = Next::default();
+    // The reference first: it fixes the relative bounds.
+    let offset = plan.first_generation();
+    let unbounded = vec![f64::INFINITY; plan.spec.constraints.len()];
+    let reference = plan.spec.reference.as_ref().map(|_| evaluate(plan, 0, m, outcomes, &unbounded));
+    let bounds: Option<Vec<f64>> = plan
+        .spec
+        .constraints
+        .iter()
+        .enumerate()
+        .map(|(i, c)| match (c.at_most, c.at_most_times_reference, &reference) {
+            (Some(v), _, _) => Some(v),
+            // A reference that failed bounds nothing (its cause is in the report).
+            (None, Some(_), Some(r)) if r.complete && r.cause.is_some() => Some(f64::INFINITY),
+            (None, Some(factor), Some(r)) => r.constraints[i].map(|v| v * factor),
+            _ => Some(f64::INFINITY),
+        })
+        .collect();
+    report.reference = reference.as_ref().map(|r| ReferenceView {
+        score: r.lower_bound.filter(|_| r.complete && r.cause.is_none()),
+        constraints: r.constraints.clone(),
+        bounds: bounds.clone().unwrap_or_default(),
+        cause: r.cause.clone(),
+    });
+    if total == 0 && !cancelled {
+        next.append = plan.reference_plan();
+    }
     // The best complete candidate so far: (key, candidate number), and its view.
     let mut incumbent: Option<((Key, usize), CandidateView)> = None;
     let mut waiting = false;
     // (objective, pareto measure) of every complete feasible candidate so far.
     let mut front: Vec<(f64, f64)> = Vec::new();
     for g in 0..plan.generations {
-        let start = g * r;
+        let start = offset + g * r;
         if total <= start {
-            if total == start && !cancelled {
-                next.append = generation_runs(plan, g, &points(plan, &es, g));
+            if (total == start || (g == 0 && total == 0)) && !cancelled {
+                next.append.extend(generation_runs(plan, g, &points(plan, &es, g)));
             }
             waiting = true;
             break;
         }
+        // Until the reference is done, relative bounds are unknown: nothing is judged yet.
+        let Some(bounds) = &bounds else {
+            waiting = true;
+            break;
+        };
         let points = points(plan, &es, g);
         let evals: Vec<Eval> =
-            (0..plan.population).map(|k| evaluate(plan, start + k * m, m, outcomes)).collect();
+            (0..plan.population).map(|k| evaluate(plan, start + k * m, m, outcomes, bounds)).collect();
         let numbers: Vec<usize> = (0..plan.population).map(|k| g * plan.population + k).collect();
         for (k, e) in evals.iter().enumerate() {
             report.candidates.push(view(numbers[k], g, plan.values(&points[k]), e, start + k * m));
@@ -512,9 +566,10 @@ fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -
         return (report, next);
     }
     let v = plan.held_out.len();
-    let best_held_out = evaluate(plan, layout.best_held_out, v, outcomes);
-    let base_held_out = evaluate(plan, layout.base_held_out, v, outcomes);
-    let base_training = evaluate(plan, layout.base_training, m, outcomes);
+    let bounds = bounds.unwrap_or(unbounded);
+    let best_held_out = evaluate(plan, layout.best_held_out, v, outcomes, &bounds);
+    let base_held_out = evaluate(plan, layout.base_held_out, v, outcomes, &bounds);
+    let base_training = evaluate(plan, layout.base_training, m, outcomes, &bounds);
     let done = [&best_held_out, &base_held_out, &base_training].iter().all(|e| e.pending.is_empty());
     if let Some(best) = best
         && done
@@ -562,7 +617,7 @@ fn points(plan: &TunePlan, es: &CmaEs, g: usize) -> Vec<Vec<f64>> {
 
 /// Generation g's runs: each candidate on each member.
 fn generation_runs(plan: &TunePlan, g: usize, points: &[Vec<f64>]) -> Vec<PlannedRun> {
-    let start = g * plan.runs_per_generation();
+    let start = plan.first_generation() + g * plan.runs_per_generation();
     let m = plan.members.len();
     points
         .iter()
@@ -622,8 +677,9 @@ mod tests {
     /// smooth with a minimum at kp = 40, kv = 12, worse for heavier m2.
     fn fake_metrics(run: &PlannedRun) -> Outcome {
         let get = |p: &str| run.parameters.iter().find(|v| v.pointer == p).map(|v| v.value);
-        let kp = get("/controller/kp/0").unwrap();
-        let kv = get("/controller/kv/0").unwrap();
+        // The reference's runs set no tuned value: they run its gains, 8 and 5.5.
+        let kp = get("/controller/kp/0").unwrap_or(8.0);
+        let kv = get("/controller/kv/0").unwrap_or(5.5);
         let m2 = get("/robot/actual/m2")
             .unwrap_or(if run.spec.name.as_deref().unwrap_or("").contains("heavy") { 3.0 } else { 2.0 });
         let e = (kp.ln() - 40f64.ln()).powi(2) + 0.01 * (kv - 12.0).powi(2) + 0.05 * m2;
@@ -747,6 +803,47 @@ mod tests {
         }
         let json = serde_json::to_string(&report).unwrap();
         assert!(!json.contains("NaN") && !json.contains("inf"));
+    }
+
+    #[test]
+    fn a_reference_runs_first_and_bounds_constraints_relative_to_it() {
+        let mut with_reference = spec("cma_es", true, "max");
+        with_reference.reference = Some(crate::tune::Reference {
+            controller: serde_json::from_value(
+                serde_json::json!({"type": "ctc", "kp": [8.0, 8.0], "kv": [5.5, 5.5]}),
+            )
+            .unwrap(),
+        });
+        with_reference.constraints[0].at_most = None;
+        with_reference.constraints[0].at_most_times_reference = Some(1.5);
+        let plan = TunePlan::new(&with_reference, &Limits::default(), 100_000).unwrap();
+        let (_, first) = replay(&plan, &[], false);
+        assert_eq!(first.append.len(), plan.members.len() + plan.runs_per_generation());
+        assert!(
+            first.append[..plan.members.len()].iter().all(|r| r
+                .spec
+                .name
+                .as_deref()
+                .unwrap()
+                .starts_with("reference"))
+        );
+        let (report, _) = run_to_end(&with_reference, 9);
+        let reference = report.reference.unwrap();
+        // The stand-in's torque with the reference's kp (8) is 20 + 1.6 + m2, 24.6 on the heaviest member (m2 = 3).
+        let measured = reference.constraints[0].unwrap();
+        assert!((measured - 24.6).abs() < 1e-9, "{measured}");
+        assert!((reference.bounds[0] - 1.5 * measured).abs() < 1e-9);
+        let best = report.incumbent.unwrap();
+        assert!(best.constraints[0].unwrap() <= reference.bounds[0]);
+        // 1.5 x 24.6 = 36.9 allows kp up to (36.9 - 23) / 0.2 = 69.5: every candidate above it is infeasible.
+        assert!(best.values[0] < 69.5, "{:?}", best.values);
+        let evaluated = report.candidates.iter().filter(|c| c.state == "evaluated");
+        let above: Vec<&CandidateView> =
+            evaluated.filter(|c| c.values[0] > 69.6 && c.values[0] < 190.0).collect();
+        assert!(!above.is_empty(), "no candidate tried a kp the bound forbids");
+        for c in above {
+            assert!(!c.feasible && c.cause.as_deref().unwrap().contains("constraint 0"), "{c:?}");
+        }
     }
 
     #[test]
