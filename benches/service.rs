@@ -29,7 +29,9 @@ fn gamma_sweep(base: SimulationSpec, runs: usize) -> (JobRequest, Vec<torquelab:
         base,
         parameters: vec![SweepParameter {
             pointer: "/controller/gamma/0".into(),
+            pointers: Vec::new(),
             values: Values::Linspace { start: 1.0, stop: 20.0, num: runs },
+            group: None,
         }],
         combine: Combine::Grid,
         name: None,

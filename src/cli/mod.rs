@@ -7,6 +7,7 @@ mod report;
 mod reproduce;
 mod sweep;
 mod tune;
+mod tune_docs;
 
 use std::io::{IsTerminal, Write};
 use std::ops::ControlFlow;
@@ -62,6 +63,15 @@ enum Command {
     Inspect(InspectArgs),
     /// Print the service's OpenAPI document.
     Openapi,
+    /// Regenerate docs/tuning.md and its figures by running the tuning examples (examples/tuning/).
+    DocumentTuning {
+        /// Output directory (the page goes to DIR/tuning.md, figures to DIR/figures).
+        #[arg(long, default_value = "docs")]
+        out: PathBuf,
+        /// Worker threads (default: the number of cores).
+        #[arg(long)]
+        workers: Option<usize>,
+    },
     /// Regenerate docs/reproduction.md and its figures from simulations.
     Reproduce {
         /// Output directory (the page goes to DIR/reproduction.md, figures to DIR/figures).
@@ -189,6 +199,9 @@ pub fn main() -> ExitCode {
         Command::Presets { name } => list_presets(name),
         Command::Models { name } => list_models(name),
         Command::Reproduce { out } => reproduce::write(&out).map(|()| ExitCode::SUCCESS),
+        Command::DocumentTuning { out, workers } => {
+            tune_docs::write(&out, workers).map(|()| ExitCode::SUCCESS)
+        }
         Command::Serve(config) => serve(config),
         Command::Worker(args) => worker(args),
         Command::Sweep(args) => Ok(match sweep::run(args) {

@@ -54,6 +54,50 @@ pub struct TuneArgs {
     quiet: bool,
 }
 
+/// A tune's report and best spec (when one is feasible).
+pub type Tuned = (TuneReport, Option<SimulationSpec>);
+
+/// Runs a tune request in this process (the service's job layer on a store in memory).
+pub fn tune_locally(
+    request: &JobRequest,
+    limits: Limits,
+    max_runs: usize,
+    workers: Option<usize>,
+    progress: &Progress,
+    file: &str,
+) -> Result<Tuned, Failure> {
+    let refused = |problems: Vec<torquelab::spec::Problem>| {
+        Failure::Invalid(problems.iter().map(|p| format!("{file}: {p}")).collect())
+    };
+    let JobRequest::Tune(spec) = request else { return Err(invalid(format!("{file} is no tune"))) };
+    let plan = TunePlan::new(spec, &limits, max_runs).map_err(refused)?;
+    let shape = (plan.runs_per_generation(), plan.generations);
+    let expanded = sweep::expand_job(request, &limits, max_runs).map_err(refused)?;
+    let submission = Submission {
+        kind: request.kind().into(),
+        name: request.name().map(str::to_string),
+        labels: request.labels().clone(),
+        request: Some(request.clone()),
+        planned_total: Some(expanded.total),
+        ..Submission::default()
+    };
+    let read = async |jobs: &torquelab::jobs::Jobs, job: &torquelab::jobs::JobInfo| {
+        let report = jobs.tune_report(job.id).await.map_err(infrastructure)?;
+        let best = jobs.tune_best(job.id).await.map_err(infrastructure)?.flatten();
+        let (_, report) = report.ok_or_else(|| infrastructure("the local tune vanished"))?;
+        Ok((report, best))
+    };
+    run_locally(submission, expanded.runs, limits, workers, progress, read, |_, job| {
+        progress.note(generation_note(job.progress.done, shape));
+    })
+}
+
+/// "generation g/G" for `done` runs of a tune of G generations of `per` runs each.
+fn generation_note(done: usize, (per, generations): (usize, usize)) -> String {
+    let g = (done / per.max(1) + 1).min(generations);
+    format!("generation {g}/{generations}")
+}
+
 /// Runs the tune; Ok(true) when a feasible best was found.
 pub fn run(args: TuneArgs) -> Result<bool, Failure> {
     let text =
@@ -72,18 +116,14 @@ pub fn run(args: TuneArgs) -> Result<bool, Failure> {
     let plan = TunePlan::new(spec, &limits, args.max_runs_per_job)
         .map_err(|problems| Failure::Invalid(problems.iter().map(|p| format!("{file}: {p}")).collect()))?;
     let progress = Progress::new(args.quiet);
-    let per_generation = plan.runs_per_generation();
-    let generation_note = |done: usize| {
-        let g = (done / per_generation.max(1) + 1).min(plan.generations);
-        format!("generation {g}/{}", plan.generations)
-    };
+    let shape = (plan.runs_per_generation(), plan.generations);
     let (report, best) = match &args.server {
         Some(server) => {
             let remote = Remote::new(server, args.token.as_deref(), args.retries)?;
             let location = remote.submit(&text)?;
             remote.wait(&location, &progress, |view| {
                 let done = view["progress"]["done"].as_u64().unwrap_or(0) as usize;
-                progress.note(generation_note(done));
+                progress.note(generation_note(done, shape));
             })?;
             let view = remote.get(&format!("{location}?limit=0"))?;
             let report: TuneReport = serde_json::from_value(view["tune"].clone()).map_err(infrastructure)?;
@@ -98,29 +138,7 @@ pub fn run(args: TuneArgs) -> Result<bool, Failure> {
                 .map_err(infrastructure)?;
             (report, best)
         }
-        None => {
-            let expanded =
-                sweep::expand_job(&request, &limits, args.max_runs_per_job).map_err(|problems| {
-                    Failure::Invalid(problems.iter().map(|p| format!("{file}: {p}")).collect())
-                })?;
-            let submission = Submission {
-                kind: request.kind().into(),
-                name: request.name().map(str::to_string),
-                labels: request.labels().clone(),
-                request: Some(request.clone()),
-                planned_total: Some(expanded.total),
-                ..Submission::default()
-            };
-            let read = async |jobs: &torquelab::jobs::Jobs, job: &torquelab::jobs::JobInfo| {
-                let report = jobs.tune_report(job.id).await.map_err(infrastructure)?;
-                let best = jobs.tune_best(job.id).await.map_err(infrastructure)?.flatten();
-                let (_, report) = report.ok_or_else(|| infrastructure("the local tune vanished"))?;
-                Ok((report, best))
-            };
-            run_locally(submission, expanded.runs, limits, args.workers, &progress, read, |_, job| {
-                progress.note(generation_note(job.progress.done));
-            })?
-        }
+        None => tune_locally(&request, limits, args.max_runs_per_job, args.workers, &progress, &file)?,
     };
     progress.finish();
     print!("{}", describe(&plan, &report));

@@ -85,9 +85,37 @@ pub struct SweepSpec {
 #[serde(deny_unknown_fields)]
 pub struct SweepParameter {
     /// JSON Pointer to a number in the spec, e.g. `/controller/gamma/0` or `/robot/actual/m2`.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
     pub pointer: String,
+    /// Instead of `pointer`: several pointers that take one value (e.g. Gamma on every joint).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pointers: Vec<String>,
     /// Its values.
     pub values: Values,
+    /// Parameters of one group take their k-th values together (zip; equal lengths);
+    /// groups, and parameters without one, are combined by `combine`. Default: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub group: Option<String>,
+}
+
+impl SweepParameter {
+    /// Where its value goes: its pointer, or its tied pointers, each with the
+    /// pointer of that field in the request.
+    fn targets(&self, i: usize) -> Result<Vec<(String, String)>, Problem> {
+        match (self.pointer.is_empty(), self.pointers.is_empty()) {
+            (false, true) => Ok(vec![(format!("/parameters/{i}/pointer"), self.pointer.clone())]),
+            (true, false) => Ok(self
+                .pointers
+                .iter()
+                .enumerate()
+                .map(|(j, p)| (format!("/parameters/{i}/pointers/{j}"), p.clone()))
+                .collect()),
+            _ => Err(Problem::new(
+                format!("/parameters/{i}"),
+                "give `pointer` or `pointers`, exactly one of them",
+            )),
+        }
+    }
 }
 
 /// Values of a swept parameter.
@@ -468,10 +496,26 @@ fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec
     if sweep.parameters.is_empty() {
         return Err(vec![Problem::new("/parameters", "a sweep needs at least one parameter")]);
     }
-    let pointers: Vec<&str> = sweep.parameters.iter().map(|p| p.pointer.as_str()).collect();
-    let base = base_value(&sweep.base, &pointers)?;
-    let mut lists = Vec::new();
     let mut problems = Vec::new();
+    let mut targets: Vec<Vec<(String, String)>> = Vec::new();
+    for (i, p) in sweep.parameters.iter().enumerate() {
+        match p.targets(i) {
+            Ok(t) => targets.push(t),
+            Err(e) => problems.push(e),
+        }
+    }
+    if !problems.is_empty() {
+        return Err(problems);
+    }
+    let mut base = sweep.base.clone();
+    base.fit_defaults_to_arm();
+    let base = serde_json::to_value(&base).expect("a spec always serialises");
+    for (at, pointer) in targets.iter().flatten() {
+        if let Some(problem) = number_problem(&base, pointer) {
+            problems.push(Problem::new(at, problem));
+        }
+    }
+    let mut lists = Vec::new();
     for (i, p) in sweep.parameters.iter().enumerate() {
         match p.values.expand() {
             Ok(v) => lists.push(v),
@@ -481,43 +525,64 @@ fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec
     if !problems.is_empty() {
         return Err(problems);
     }
-    let count = match sweep.combine {
-        Combine::Grid => {
-            lists.iter().try_fold(1usize, |acc, l| acc.checked_mul(l.len())).unwrap_or(usize::MAX)
-        }
-        Combine::Zip => {
-            let n = lists[0].len();
-            if let Some(i) = lists.iter().position(|l| l.len() != n) {
-                return Err(vec![Problem::new(
-                    format!("/parameters/{i}/values"),
-                    format!(
-                        "zip needs lists of equal length: {} values here, {n} in the first",
-                        lists[i].len()
-                    ),
-                )]);
+    // Axes: the parameters that move together (a group, every parameter under
+    // zip, or one parameter alone), in order of first appearance.
+    let mut axes: Vec<Vec<usize>> = Vec::new();
+    for (i, p) in sweep.parameters.iter().enumerate() {
+        let joins = match (&sweep.combine, &p.group) {
+            (Combine::Zip, _) => axes.first_mut(),
+            (Combine::Grid, Some(g)) => {
+                axes.iter_mut().find(|axis| sweep.parameters[axis[0]].group.as_ref() == Some(g))
             }
-            n
+            (Combine::Grid, None) => None,
+        };
+        match joins {
+            Some(axis) => axis.push(i),
+            None => axes.push(vec![i]),
         }
-    };
+    }
+    for axis in &axes {
+        let n = lists[axis[0]].len();
+        if let Some(&i) = axis.iter().find(|&&i| lists[i].len() != n) {
+            let with = match &sweep.parameters[i].group {
+                Some(g) if sweep.combine == Combine::Grid => format!("the parameters of group {g:?}"),
+                _ => "zip".to_string(),
+            };
+            return Err(vec![Problem::new(
+                format!("/parameters/{i}/values"),
+                format!(
+                    "{with} need lists of equal length: {} values here, {n} in parameter {}",
+                    lists[i].len(),
+                    axis[0]
+                ),
+            )]);
+        }
+    }
+    let count =
+        axes.iter().try_fold(1usize, |acc, axis| acc.checked_mul(lists[axis[0]].len())).unwrap_or(usize::MAX);
     check_count(count, max_runs, "/parameters")?;
     (0..count)
         .map(|index| {
+            // The last axis varies fastest.
             let mut rest = index;
-            let mut values = vec![0.0; lists.len()];
-            for (k, list) in lists.iter().enumerate().rev() {
-                values[k] = match sweep.combine {
-                    Combine::Grid => {
-                        let v = list[rest % list.len()];
-                        rest /= list.len();
-                        v
-                    }
-                    Combine::Zip => list[index],
-                };
+            let mut position = vec![0; axes.len()];
+            for (a, axis) in axes.iter().enumerate().rev() {
+                let len = lists[axis[0]].len();
+                position[a] = rest % len;
+                rest /= len;
             }
-            let parameters = pointers
+            let mut values = vec![0.0; lists.len()];
+            for (a, axis) in axes.iter().enumerate() {
+                for &i in axis {
+                    values[i] = lists[i][position[a]];
+                }
+            }
+            let parameters = targets
                 .iter()
-                .zip(values)
-                .map(|(p, value)| ParameterValue { pointer: p.to_string(), value })
+                .zip(&values)
+                .flat_map(|(t, value)| {
+                    t.iter().map(|(_, p)| ParameterValue { pointer: p.clone(), value: *value })
+                })
                 .collect::<Vec<_>>();
             instantiate(&base, &parameters, index).map_err(|p| vec![p])
         })
@@ -609,11 +674,15 @@ mod tests {
             parameters: vec![
                 SweepParameter {
                     pointer: "/controller/gamma/0".into(),
+                    pointers: Vec::new(),
                     values: Values::List { values: vec![1.0, 2.0] },
+                    group: None,
                 },
                 SweepParameter {
                     pointer: "/controller/gamma/1".into(),
+                    pointers: Vec::new(),
                     values: Values::List { values: vec![3.0, 4.0] },
+                    group: None,
                 },
             ],
             combine,
@@ -630,5 +699,29 @@ mod tests {
         let crate::spec::ControllerSpec::CtcFuzzy(f) = &zip[1].spec.controller else { panic!() };
         assert_eq!(f.gamma, [2.0, 4.0]);
         assert!(sweep_runs(&sweep(Combine::Grid), 3).is_err(), "run limit");
+    }
+
+    #[test]
+    fn tied_pointers_take_one_value_and_groups_zip_inside_a_grid() {
+        let sweep: SweepSpec = serde_json::from_value(serde_json::json!({
+            "parameters": [
+                {"pointers": ["/controller/gamma/0", "/controller/gamma/1"], "values": {"type": "list", "values": [1, 2, 3]}},
+                {"pointer": "/controller/kp/0", "group": "gains", "values": {"type": "list", "values": [10, 20]}},
+                {"pointer": "/controller/kv/0", "group": "gains", "values": {"type": "list", "values": [5, 6]}}
+            ]
+        }))
+        .unwrap();
+        let runs = sweep_runs(&sweep, 100).unwrap();
+        assert_eq!(runs.len(), 6, "3 tied Gammas x 2 zipped (Kp, Kv) pairs");
+        let crate::spec::ControllerSpec::CtcFuzzy(f) = &runs[5].spec.controller else { panic!() };
+        assert_eq!((f.gamma[0], f.gamma[1], f.kp[0], f.kv[0]), (3.0, 3.0, 20.0, 6.0));
+        let crate::spec::ControllerSpec::CtcFuzzy(f) = &runs[2].spec.controller else { panic!() };
+        assert_eq!((f.gamma[0], f.kp[0], f.kv[0]), (2.0, 10.0, 5.0));
+        assert_eq!(runs[0].parameters.len(), 4, "each tied pointer is named in the run's parameters");
+        let mut uneven = sweep.clone();
+        uneven.parameters[2].values = Values::List { values: vec![5.0] };
+        let problems = sweep_runs(&uneven, 100).unwrap_err();
+        assert_eq!(problems[0].pointer, "/parameters/2/values");
+        assert!(problems[0].message.contains("group \"gains\""), "{problems:?}");
     }
 }
