@@ -114,3 +114,41 @@ async fn bad_tune_requests_are_refused_whole_with_every_problem_named() {
     let list = get(&state, "/v1/jobs").await.json();
     assert_eq!(list["total"], 0, "nothing was stored");
 }
+
+/// Every tuning example plans within the target's 3,000 runs from its preset
+/// (so `torquelab document-tuning` runs what the page says).
+#[test]
+fn the_tuning_examples_start_from_their_presets_within_three_thousand_runs() {
+    for (file, preset) in
+        [("paper-case-3.json", "paper-case-3-reproduced"), ("puma560-ctc-fuzzy.json", "puma560-ctc-fuzzy")]
+    {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/tuning").join(file);
+        let request: torquelab::sweep::JobRequest =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let torquelab::sweep::JobRequest::Tune(spec) = request else { panic!("{file} is no tune") };
+        assert_eq!(spec.base, torquelab::presets::find(preset).unwrap().spec, "{file}");
+        let plan = torquelab::tune::TunePlan::new(&spec, &torquelab::spec::Limits::default(), 3000).unwrap();
+        assert!(plan.validation_layout().end <= 3000, "{file}");
+    }
+}
+
+/// The first generation of the PUMA example holds gains whose 24 x 24
+/// Hamiltonian the unbounded eigenvalue iteration never finished on (the
+/// tune's driver hung there): checking every run of it now returns.
+#[test]
+fn checking_the_riccati_equation_of_every_first_generation_candidate_returns() {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/tuning/puma560-ctc-fuzzy.json");
+    let request: torquelab::sweep::JobRequest =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let torquelab::sweep::JobRequest::Tune(spec) = request else { panic!() };
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let plan = torquelab::tune::TunePlan::new(&spec, &torquelab::spec::Limits::default(), 3000).unwrap();
+        let (_, next) = torquelab::tune::study::replay(&plan, &[], false);
+        let _ = tx.send((next.append.len(), next.not_run));
+    });
+    let (appended, not_run) = rx.recv_timeout(Duration::from_secs(120)).expect("the Riccati checks hang");
+    assert_eq!(appended, 9 + 8 * 9, "the reference's runs and generation 0's");
+    assert!(not_run.iter().all(|(_, why)| why.starts_with("not run: ")), "{not_run:?}");
+}

@@ -56,6 +56,10 @@ pub fn residual_matrix(
     a.transpose() * p + p * a + p * b * b.transpose() * p + q
 }
 
+/// Most QR sweeps of the Hamiltonian's Schur decomposition (a 2n x 2n matrix
+/// converges in a few times 2n sweeps when it converges at all).
+const SCHUR_SWEEPS: usize = 10_000;
+
 /// Solves eq. (22) for the CTC gains `kp`, `kv` (per joint) and a symmetric
 /// positive-definite `q` (2n x 2n).
 pub fn solve(kp: &[f64], kv: &[f64], q: &DMatrix<f64>) -> Result<RiccatiSolution, RiccatiError> {
@@ -68,7 +72,15 @@ pub fn solve(kp: &[f64], kv: &[f64], q: &DMatrix<f64>) -> Result<RiccatiSolution
     h.view_mut((m, m), (m, m)).copy_from(&(-a.transpose()));
 
     let scale = h.norm().max(1.0);
-    if let Some(lambda) = h.complex_eigenvalues().iter().find(|l| l.re.abs() <= 1e-7 * scale) {
+    // A bounded number of QR sweeps: nalgebra's `complex_eigenvalues` iterates
+    // without a bound, and some Hamiltonians (a 6-joint arm's, for example) never
+    // converge under it; such a Q is refused rather than hanging the caller.
+    let schur = nalgebra::linalg::Schur::try_new(h.clone(), f64::EPSILON, SCHUR_SWEEPS).ok_or_else(|| {
+        RiccatiError::NoSolution(format!(
+            "the eigenvalues of the Hamiltonian did not converge in {SCHUR_SWEEPS} QR sweeps"
+        ))
+    })?;
+    if let Some(lambda) = schur.complex_eigenvalues().iter().find(|l| l.re.abs() <= 1e-7 * scale) {
         return Err(RiccatiError::ImaginaryAxisEigenvalue(format!("{:.4} {:+.4}i", lambda.re, lambda.im)));
     }
     let w = matrix_sign(h)
