@@ -171,20 +171,22 @@ fn the_readme_examples_work_as_written_against_a_live_server() {
     let dir = std::env::temp_dir().join(format!("torquelab-readme-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let blocks = readme_examples();
-    assert_eq!(blocks.len(), 5, "README examples changed: update the expectations below");
+    assert_eq!(blocks.len(), 6, "README examples changed: update the expectations below");
     let expectations = [
         vec!["\"status\":\"completed\"", "\"rms_error_tail\""],
         vec!["t,q_1,q_2"],
         vec!["/robot/actual/m1", "mass must be positive, got -1", "\"status\":422"],
         vec!["event: completed", "\"summary\"", "t,e_1,e_2"],
         vec!["run", "state"],
+        vec!["held-out set", "best: candidate", "\"status\":\"completed\""],
     ];
     for (block, expect) in blocks.iter().zip(expectations) {
         let script = block
             .replace("localhost:8080", &format!("localhost:{}", server.port))
             .replace("127.0.0.1:8080", &format!("127.0.0.1:{}", server.port))
             .replace("cargo run --release --", BIN)
-            .replace("sweep-report.xml", dir.join("sweep-report.xml").to_str().unwrap());
+            .replace("sweep-report.xml", dir.join("sweep-report.xml").to_str().unwrap())
+            .replace("tuned.json", dir.join("tuned.json").to_str().unwrap());
         let out = Command::new("bash")
             .args(["-euo", "pipefail", "-c", &script])
             .current_dir(ROOT)

@@ -236,30 +236,13 @@ fn jobs_and_runs_carry_names_and_labels_and_lists_filter_by_label(store: Store) 
     assert!(bad.text().unwrap().contains("/labels/bad key"));
 }
 
-/// A small tune on the paper's elbow: 3 generations of 6 candidates (Kp and
-/// Kv, each tied over both joints) on 3 members (a heavier forearm, and two
-/// Monte Carlo draws of its mass), then 2 held-out samples: 61 runs of 2 s.
+/// A small tune on the paper's elbow, `examples/tuning/elbow-gains.json` (the
+/// README's): 3 generations of 6 candidates (Kp and Kv, each tied over both
+/// joints) on 3 members (a heavier forearm, and two Monte Carlo draws of its
+/// mass), then 2 held-out samples: 61 runs of 2 s.
 pub(crate) fn small_tune() -> Value {
-    json!({
-        "kind": "tune",
-        "name": "small tune",
-        "base": {"disturbances": [{"type": "paper"}], "simulation": {"t_end": 2.0}, "record": {"every": 100}},
-        "parameters": [
-            {"pointers": ["/controller/kp/0", "/controller/kp/1"], "low": 20, "high": 400, "scale": "log"},
-            {"pointers": ["/controller/kv/0", "/controller/kv/1"], "low": 5, "high": 60, "scale": "log"}
-        ],
-        "uncertainty": {
-            "scenarios": [{"name": "heavy forearm", "patch": {"robot": {"actual": {"m2": 6.0}}}}],
-            "monte_carlo": {"samples": 2, "seed": 1, "parameters": [
-                {"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 1.0, "high": 4.0}}
-            ]}
-        },
-        "objective": {"metric": "rms_error_tail", "over": "max"},
-        "constraints": [{"metric": "max_abs_torque", "over": "max", "at_most": 2000}],
-        "pareto": {"metric": "torque_variation"},
-        "optimiser": {"population": 6, "budget": {"generations": 3}, "seed": 3},
-        "validation": {"samples": 2, "seed": 2}
-    })
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/tuning/elbow-gains.json");
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
 /// What a tune found: every candidate's values, the history, the incumbent
