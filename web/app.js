@@ -1,7 +1,8 @@
-// The torquelab dashboard: Run, Compare, Sweep and Jobs views over the REST API.
+// The torquelab dashboard: Run, Compare, Sweep, Tune and Jobs views over the REST API.
 
 import { renderForm, clearErrors, showErrors, setAt, getAt, numericPointers, openSection } from "/form.js";
 import { timeChart, heatmap, histogram, fmt, download, colour } from "/charts.js";
+import { initTune } from "/tune.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -72,7 +73,11 @@ function setSpec(spec, { keepUrl = false } = {}) {
   $("trajectory-type").value = spec.trajectory?.type ?? "paper";
   syncJson(keepUrl);
   fillPointerPickers();
+  tune?.refresh();
 }
+
+/** The Tune view (web/tune.js), wired at start. */
+let tune = null;
 
 function syncJson(keepUrl = false) {
   $("spec-json").value = JSON.stringify(state.spec, null, 2);
@@ -688,6 +693,7 @@ async function start() {
   $("submit-sweep").addEventListener("click", submitSweep);
   $("sweep-metric").addEventListener("change", () => drawSweep());
   $("refresh-jobs").addEventListener("click", refreshJobs);
+  tune = initTune({ api, post, state, setSpec, show, numericPointers });
   const fromUrl = specFromUrl();
   if (fromUrl) setSpec(fromUrl, { keepUrl: true });
   else await loadPreset();

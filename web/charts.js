@@ -13,7 +13,7 @@ export function colour(i) {
  * One chart: `t` against each of `lines` ({ label, values, dash }). Returns the
  * uPlot instance (its `.data` is what is drawn).
  */
-export function timeChart(container, title, t, lines, syncKey = "torquelab") {
+export function timeChart(container, title, t, lines, syncKey = "torquelab", xLabel = "t (s)") {
   const box = document.createElement("figure");
   box.className = "chart";
   const head = document.createElement("h3");
@@ -33,7 +33,7 @@ export function timeChart(container, title, t, lines, syncKey = "torquelab") {
     height: 220,
     cursor: { sync: { key: syncKey, setSeries: true } },
     scales: { x: { time: false } },
-    axes: [{ label: "t (s)" }, {}],
+    axes: [{ label: xLabel }, {}],
     series: [
       { label: "t" },
       ...lines.map((l, i) => ({ label: l.label, stroke: l.colour ?? colour(i), dash: l.dash, width: 1.25 })),
@@ -122,6 +122,39 @@ export function histogram(canvas, { values, bins = 20, title }) {
   ctx.fillText(fmt(hi), left + w - 40, top + h + 14);
   ctx.fillText(`max count ${most}, ${finite.length} runs`, left, top + 10);
   return { lo, hi, counts };
+}
+
+/**
+ * A scatter of `points` ({x, y}), with `front` (points, in order) drawn as a
+ * line over them; y on a log scale when every y is positive.
+ */
+export function scatter(canvas, { points, front, xLabel, yLabel, title }) {
+  const ctx = frame(canvas, title);
+  const [left, top, w, h] = [70, 28, canvas.width - 90, canvas.height - 70];
+  if (points.length === 0) return { points: 0 };
+  const xs = points.map((p) => p.x), ys = points.map((p) => p.y);
+  const log = ys.every((y) => y > 0);
+  const fy = (y) => (log ? Math.log10(y) : y);
+  const [x0, x1] = [Math.min(...xs), Math.max(...xs)];
+  const [y0, y1] = [Math.min(...ys.map(fy)), Math.max(...ys.map(fy))];
+  const px = (x) => left + (x1 > x0 ? ((x - x0) / (x1 - x0)) * w : w / 2);
+  const py = (y) => top + h - (y1 > y0 ? ((fy(y) - y0) / (y1 - y0)) * h : h / 2);
+  ctx.fillStyle = "#8a8f98";
+  for (const p of points) ctx.fillRect(px(p.x) - 2, py(p.y) - 2, 4, 4);
+  ctx.strokeStyle = colour(1);
+  ctx.fillStyle = colour(1);
+  ctx.lineWidth = 2;
+  ctx.beginPath();
+  front.forEach((p, i) => (i ? ctx.lineTo(px(p.x), py(p.y)) : ctx.moveTo(px(p.x), py(p.y))));
+  ctx.stroke();
+  for (const p of front) ctx.fillRect(px(p.x) - 3, py(p.y) - 3, 6, 6);
+  ctx.fillStyle = "#1d2230";
+  ctx.fillText(fmt(x0), left, top + h + 14);
+  ctx.fillText(fmt(x1), left + w - 50, top + h + 14);
+  ctx.fillText(fmt(log ? 10 ** y1 : y1), 4, top + 10);
+  ctx.fillText(fmt(log ? 10 ** y0 : y0), 4, top + h);
+  ctx.fillText(`x: ${xLabel}    y: ${yLabel}${log ? " (log)" : ""}    grey: feasible candidates, line: Pareto set`, left, canvas.height - 8);
+  return { points: points.length, front: front.length };
 }
 
 export function fmt(x) {

@@ -155,6 +155,36 @@ try {
   assert.equal(hist.counts.reduce((a, b) => a + b, 0), 7, "every sample in the histogram");
   await page.screenshot({ path: `${shots}/histogram.png`, fullPage: true });
 
+  step("a tune converges live, lists its candidates, draws its Pareto set and opens its best");
+  await page.click("#tab-tune");
+  await page.waitForSelector(".tune-param");
+  await page.fill("#tune-population", "4");
+  await page.fill("#tune-generations", "2");
+  await page.fill("#tune-samples", "2");
+  await page.fill("#tune-validation", "2");
+  await page.click("#submit-tune");
+  await page.waitForFunction(() => window.torquelab.tune?.view?.tune?.finished === true, null, { timeout: 120000 });
+  const tuned = await page.evaluate(() => window.torquelab.tune.view);
+  assert.equal(tuned.kind, "tune");
+  assert.equal(tuned.progress.done, tuned.progress.total);
+  assert.equal(tuned.tune.generations_done, 2);
+  assert.equal(await page.textContent("#tune-percent"), `100% (${tuned.progress.total} of ${tuned.progress.total} runs)`);
+  const candidates = await page.$$eval("#tune-table tbody tr", (r) => r.length);
+  assert.equal(candidates, 8, "every candidate of both generations in the table");
+  const chart = await page.evaluate(() => window.torquelab.tune.chart.data);
+  assert.deepEqual(chart[0], [0, 1], "one point per generation");
+  assert.deepEqual(chart[2], tuned.tune.history.map((h) => h.incumbent), "the chart draws the report's numbers");
+  const pareto = await page.evaluate(() => window.torquelab.tune.pareto);
+  assert.equal(pareto.front, tuned.tune.pareto.length);
+  await page.screenshot({ path: `${shots}/tune.png`, fullPage: true });
+  if (tuned.tune.incumbent?.feasible) {
+    await page.waitForSelector("#tune-open-best:not([disabled])");
+    await page.click("#tune-open-best");
+    await page.waitForSelector("#view-run:not([hidden])");
+    const kp = await page.evaluate(() => window.torquelab.spec.controller.kp[0]);
+    assert.equal(kp, tuned.tune.incumbent.values[0], "the Run view holds the best spec");
+  }
+
   step("jobs lists the sweep, and a job's name and labels");
   const named = await (await fetch(base + "/v1/jobs", {
     method: "POST",
