@@ -37,8 +37,12 @@ fn tune_once(workers: usize) -> (f64, f64, usize) {
         let stats = Arc::clone(&executor.stats);
         let jobs = Jobs::new(Arc::clone(&store), Limits::default(), None, usize::MAX);
         jobs.drive_tunes();
-        let config =
-            torquelab::jobs::worker::WorkerConfig { lease_s: 30.0, chunk: 4, poll_s: 0.25, grace_period_s: Some(0.0) };
+        let config = torquelab::jobs::worker::WorkerConfig {
+            lease_s: 30.0,
+            chunk: 4,
+            poll_s: 0.25,
+            grace_period_s: Some(0.0),
+        };
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
         let worker = tokio::spawn(async move {
             let stop = async {

@@ -110,7 +110,7 @@ impl Jobs {
     async fn step_tune(
         &self,
         id: Uuid,
-        plan: &TunePlan,
+        plan: &Arc<TunePlan>,
         outcomes: &mut Vec<Option<Outcome>>,
     ) -> Result<bool, StoreError> {
         loop {
@@ -123,7 +123,16 @@ impl Jobs {
                 Lookup::Found(info) => info.progress.state == JobState::Cancelled,
                 Lookup::Expired | Lookup::Missing => return Ok(true),
             };
-            let (_, next) = replay(plan, outcomes, cancelled);
+            // Replaying (CMA-ES over every generation, the Riccati check of new
+            // candidates) is CPU work: off the async runtime's threads.
+            let (plan_now, taken) = (Arc::clone(plan), std::mem::take(outcomes));
+            let (next, back) = tokio::task::spawn_blocking(move || {
+                let (_, next) = replay(&plan_now, &taken, cancelled);
+                (next, taken)
+            })
+            .await
+            .map_err(|e| StoreError::new(format!("replaying a tune: {e}")))?;
+            *outcomes = back;
             if !next.prune.is_empty() && self.store().skip(id, &next.prune, PRUNED).await? > 0 {
                 continue;
             }
@@ -143,7 +152,7 @@ impl Jobs {
     /// Drives one tune until it is over.
     async fn drive_tune(&self, id: Uuid) {
         let plan = match self.stored_tune(id).await {
-            Ok(Some(tune)) => tune.plan,
+            Ok(Some(tune)) => Arc::new(tune.plan),
             Ok(None) => return,
             Err(e) => {
                 tracing::error!("tune {id}: {e}");

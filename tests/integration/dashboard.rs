@@ -44,7 +44,9 @@ fn the_dashboard_runs_compares_and_sweeps_in_a_real_browser() {
         assert!(log.contains("all checks passed"), "{log}");
     };
     browse("dashboard.mjs", Server::start(&[]), &[]);
-    for shot in ["run-paper-case-3.png", "invalid-field.png", "sweep.png", "opened-run.png", "tune.png", "narrow.png"] {
+    for shot in
+        ["run-paper-case-3.png", "invalid-field.png", "sweep.png", "opened-run.png", "tune.png", "narrow.png"]
+    {
         assert!(shots.join(shot).exists(), "{shot} was not written");
     }
     browse("dashboard-token.mjs", Server::start(&["--api-token", "s3cret-token"]), &["s3cret-token"]);
