@@ -11,6 +11,52 @@ use torquelab::jobs::{JobInfo, Jobs, Lookup, Submission};
 use torquelab::spec::Limits;
 use torquelab::sweep::PlannedRun;
 
+/// Where a job file runs, and under which limits: the options `torquelab sweep`
+/// and `torquelab tune` share.
+#[derive(clap::Args)]
+pub struct Target {
+    /// Run on this torquelab server instead of locally, e.g. http://127.0.0.1:8080.
+    #[arg(long, env = "TORQUELAB_SERVER")]
+    pub server: Option<String>,
+    /// Bearer token for the server.
+    #[arg(long, env = "TORQUELAB_API_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Local worker threads (default: the number of cores).
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Most runs of a local job (the server's default limit; raise it here).
+    #[arg(long, default_value_t = 20_000)]
+    pub max_runs_per_job: usize,
+    /// Most integration steps of a local run (the server's default limit; raise it here).
+    #[arg(long, default_value_t = 5_000_000)]
+    pub max_steps: u64,
+    /// Tries again at a server that answers 503 (after its Retry-After, at most 30 s) this many times.
+    #[arg(long, default_value_t = 3)]
+    pub retries: u32,
+    /// Show no progress at all.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl Target {
+    /// The limits a local run is held to.
+    pub fn limits(&self) -> Limits {
+        Limits { max_steps: self.max_steps, ..Limits::default() }
+    }
+}
+
+/// The exit code of a job file's verdict: 0 passed, 1 failed, else the failure's (its message printed).
+pub fn exit_code(verdict: Result<bool, Failure>) -> std::process::ExitCode {
+    match verdict {
+        Ok(true) => std::process::ExitCode::SUCCESS,
+        Ok(false) => std::process::ExitCode::FAILURE,
+        Err(failure) => {
+            eprintln!("error: {}", failure.message());
+            std::process::ExitCode::from(failure.code())
+        }
+    }
+}
+
 /// Why a job file ended without a verdict.
 #[derive(Debug)]
 pub enum Failure {

@@ -204,22 +204,8 @@ pub fn main() -> ExitCode {
         }
         Command::Serve(config) => serve(config),
         Command::Worker(args) => worker(args),
-        Command::Sweep(args) => Ok(match sweep::run(args) {
-            Ok(true) => ExitCode::SUCCESS,
-            Ok(false) => ExitCode::FAILURE,
-            Err(failure) => {
-                eprintln!("error: {}", failure.message());
-                ExitCode::from(failure.code())
-            }
-        }),
-        Command::Tune(args) => Ok(match tune::run(args) {
-            Ok(true) => ExitCode::SUCCESS,
-            Ok(false) => ExitCode::FAILURE,
-            Err(failure) => {
-                eprintln!("error: {}", failure.message());
-                ExitCode::from(failure.code())
-            }
-        }),
+        Command::Sweep(args) => Ok(jobfile::exit_code(sweep::run(args))),
+        Command::Tune(args) => Ok(jobfile::exit_code(tune::run(args))),
         Command::Healthcheck { url } => healthcheck(&url),
         Command::Inspect(args) => inspect(args),
         Command::Openapi => {

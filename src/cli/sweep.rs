@@ -15,7 +15,7 @@ use torquelab::spec::{Limits, parse_json_all};
 use torquelab::sweep::{self, JobRequest};
 
 use super::gates::{Baseline, Gate, Regression, summary_of};
-use super::jobfile::{Failure, Progress, Remote, infrastructure, invalid, run_locally};
+use super::jobfile::{Failure, Progress, Remote, Target, infrastructure, invalid, run_locally};
 use super::report;
 
 /// `torquelab sweep` arguments.
@@ -28,21 +28,9 @@ use super::report;
 pub struct SweepArgs {
     /// The job file: {"kind": "sweep" | "monte_carlo" | "batch", ...} as for POST /v1/jobs.
     file: PathBuf,
-    /// Run on this torquelab server instead of locally, e.g. http://127.0.0.1:8080.
-    #[arg(long, env = "TORQUELAB_SERVER")]
-    server: Option<String>,
-    /// Bearer token for the server.
-    #[arg(long, env = "TORQUELAB_API_TOKEN", hide_env_values = true)]
-    token: Option<String>,
-    /// Local worker threads (default: the number of cores).
-    #[arg(long)]
-    workers: Option<usize>,
-    /// Most runs of a local job (the server's default limit; raise it here).
-    #[arg(long, default_value_t = 20_000)]
-    max_runs_per_job: usize,
-    /// Most integration steps of a local run (the server's default limit; raise it here).
-    #[arg(long, default_value_t = 5_000_000)]
-    max_steps: u64,
+    /// Where it runs, and its limits.
+    #[command(flatten)]
+    target: Target,
     /// Write the per-run table as CSV here.
     #[arg(long)]
     csv: Option<PathBuf>,
@@ -74,12 +62,6 @@ pub struct SweepArgs {
     /// Do not fail on runs that diverged.
     #[arg(long)]
     allow_diverged: bool,
-    /// Tries again at a server that answers 503 (after its Retry-After, at most 30 s) this many times.
-    #[arg(long, default_value_t = 3)]
-    retries: u32,
-    /// Show no progress at all.
-    #[arg(long)]
-    quiet: bool,
 }
 
 /// The gates of the command line, all parsed (every problem at once).
@@ -153,27 +135,28 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
     if !problems.is_empty() {
         return Err(Failure::Invalid(problems));
     }
-    let progress = Progress::new(args.quiet);
-    let rows = match &args.server {
-        Some(server) => remote(server, args.token.as_deref(), &text, args.retries, &progress)?,
+    let progress = Progress::new(args.target.quiet);
+    let rows = match &args.target.server {
+        Some(server) => remote(server, args.target.token.as_deref(), &text, args.target.retries, &progress)?,
         None => {
-            let limits = Limits { max_steps: args.max_steps, ..Limits::default() };
-            let runs = sweep::expand(&request, &limits, args.max_runs_per_job).map_err(|problems| {
-                Failure::Invalid(
-                    problems
-                        .iter()
-                        .map(|p| {
-                            let hint = if p.message.contains("exceed the limit") {
-                                " (raise it with --max-runs-per-job or --max-steps)"
-                            } else {
-                                ""
-                            };
-                            format!("{}: {p}{hint}", args.file.display())
-                        })
-                        .collect(),
-                )
-            })?;
-            local(runs, limits, args.workers, &progress)?
+            let limits = args.target.limits();
+            let runs =
+                sweep::expand(&request, &limits, args.target.max_runs_per_job).map_err(|problems| {
+                    Failure::Invalid(
+                        problems
+                            .iter()
+                            .map(|p| {
+                                let hint = if p.message.contains("exceed the limit") {
+                                    " (raise it with --max-runs-per-job or --max-steps)"
+                                } else {
+                                    ""
+                                };
+                                format!("{}: {p}{hint}", args.file.display())
+                            })
+                            .collect(),
+                    )
+                })?;
+            local(runs, limits, args.target.workers, &progress)?
         }
     };
     progress.finish();

@@ -14,7 +14,7 @@ use torquelab::sweep::{self, JobRequest};
 use torquelab::tune::TunePlan;
 use torquelab::tune::study::TuneReport;
 
-use super::jobfile::{Failure, Progress, Remote, infrastructure, invalid, run_locally};
+use super::jobfile::{Failure, Progress, Remote, Target, infrastructure, invalid, run_locally};
 
 /// `torquelab tune` arguments.
 #[derive(clap::Args)]
@@ -25,33 +25,15 @@ use super::jobfile::{Failure, Progress, Remote, infrastructure, invalid, run_loc
 pub struct TuneArgs {
     /// The tune file: {"kind": "tune", "base": ..., "parameters": [...], "uncertainty": ..., "objective": ...}.
     file: PathBuf,
-    /// Run on this torquelab server instead of locally, e.g. http://127.0.0.1:8080.
-    #[arg(long, env = "TORQUELAB_SERVER")]
-    server: Option<String>,
-    /// Bearer token for the server.
-    #[arg(long, env = "TORQUELAB_API_TOKEN", hide_env_values = true)]
-    token: Option<String>,
-    /// Local worker threads (default: the number of cores).
-    #[arg(long)]
-    workers: Option<usize>,
-    /// Most runs of a local tune (the server's default limit; raise it here).
-    #[arg(long, default_value_t = 20_000)]
-    max_runs_per_job: usize,
-    /// Most integration steps of a local run (the server's default limit; raise it here).
-    #[arg(long, default_value_t = 5_000_000)]
-    max_steps: u64,
+    /// Where it runs, and its limits.
+    #[command(flatten)]
+    target: Target,
     /// Write the best spec here (ready for `torquelab run` or POST /v1/simulations).
     #[arg(long)]
     output: Option<PathBuf>,
     /// Write the full tune report (incumbent, history, candidates, Pareto set, validation) as JSON here.
     #[arg(long)]
     report: Option<PathBuf>,
-    /// Tries again at a server that answers 503 (after its Retry-After, at most 30 s) this many times.
-    #[arg(long, default_value_t = 3)]
-    retries: u32,
-    /// Show no progress at all.
-    #[arg(long)]
-    quiet: bool,
 }
 
 /// A tune's report and best spec (when one is feasible).
@@ -112,14 +94,14 @@ pub fn run(args: TuneArgs) -> Result<bool, Failure> {
             request.kind()
         )));
     };
-    let limits = Limits { max_steps: args.max_steps, ..Limits::default() };
-    let plan = TunePlan::new(spec, &limits, args.max_runs_per_job)
+    let limits = args.target.limits();
+    let plan = TunePlan::new(spec, &limits, args.target.max_runs_per_job)
         .map_err(|problems| Failure::Invalid(problems.iter().map(|p| format!("{file}: {p}")).collect()))?;
-    let progress = Progress::new(args.quiet);
+    let progress = Progress::new(args.target.quiet);
     let shape = (plan.runs_per_generation(), plan.generations);
-    let (report, best) = match &args.server {
+    let (report, best) = match &args.target.server {
         Some(server) => {
-            let remote = Remote::new(server, args.token.as_deref(), args.retries)?;
+            let remote = Remote::new(server, args.target.token.as_deref(), args.target.retries)?;
             let location = remote.submit(&text)?;
             remote.wait(&location, &progress, |view| {
                 let done = view["progress"]["done"].as_u64().unwrap_or(0) as usize;
@@ -138,7 +120,14 @@ pub fn run(args: TuneArgs) -> Result<bool, Failure> {
                 .map_err(infrastructure)?;
             (report, best)
         }
-        None => tune_locally(&request, limits, args.max_runs_per_job, args.workers, &progress, &file)?,
+        None => tune_locally(
+            &request,
+            limits,
+            args.target.max_runs_per_job,
+            args.target.workers,
+            &progress,
+            &file,
+        )?,
     };
     progress.finish();
     print!("{}", describe(&plan, &report));

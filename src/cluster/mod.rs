@@ -554,17 +554,7 @@ impl Cluster {
             .execute(&mut *tx)
             .await
             .map_err(err("recording runs not run"))?;
-            sqlx::query(
-                "UPDATE jobs SET done = done + $2, \
-                     finished_at = CASE WHEN done + $2 = total THEN extract(epoch FROM now()) END, \
-                     expires_at = CASE WHEN done + $2 = total THEN extract(epoch FROM now()) + ttl_s END \
-                 WHERE id = $1",
-            )
-            .bind(id.to_string())
-            .bind(not_run.len() as i32)
-            .execute(&mut *tx)
-            .await
-            .map_err(err("counting runs not run"))?;
+            count_done(&mut tx, id, not_run.len()).await?;
         }
         notify(&mut tx, id).await?;
         tx.commit().await.map_err(err("committing the runs"))?;
@@ -575,28 +565,44 @@ impl Cluster {
     async fn skip_runs(&self, id: Uuid, indices: &[usize], message: &str) -> Result<usize, StoreError> {
         let indices: Vec<i32> = indices.iter().map(|i| *i as i32).collect();
         let mut tx = self.db.begin().await.map_err(err("starting a transaction"))?;
-        let skipped: i64 = sqlx::query_scalar(
-            "WITH skipped AS (UPDATE runs SET state = 'cancelled', message = $3 \
-                              WHERE job_id = $1 AND idx = ANY($2) AND state = 'queued' RETURNING 1), \
-                  n AS (SELECT count(*)::int AS n FROM skipped), \
-                  counted AS (UPDATE jobs SET done = done + n.n, \
-                      finished_at = CASE WHEN done + n.n = total THEN extract(epoch FROM now()) END, \
-                      expires_at = CASE WHEN done + n.n = total THEN extract(epoch FROM now()) + ttl_s END \
-                      FROM n WHERE id = $1 AND n.n > 0 RETURNING n.n) \
-             SELECT coalesce((SELECT n FROM counted), 0)::int8",
+        let skipped = sqlx::query(
+            "UPDATE runs SET state = 'cancelled', message = $3 \
+             WHERE job_id = $1 AND idx = ANY($2) AND state = 'queued'",
         )
         .bind(id.to_string())
         .bind(indices)
         .bind(message)
-        .fetch_one(&mut *tx)
+        .execute(&mut *tx)
         .await
-        .map_err(err("skipping runs"))?;
+        .map_err(err("skipping runs"))?
+        .rows_affected();
         if skipped > 0 {
+            count_done(&mut tx, id, skipped as usize).await?;
             notify(&mut tx, id).await?;
         }
         tx.commit().await.map_err(err("committing skipped runs"))?;
         Ok(skipped as usize)
     }
+}
+
+/// Counts `n` more runs of job `id` done, finishing it when they were its last.
+async fn count_done(
+    tx: &mut sqlx::Transaction<'_, sqlx::Postgres>,
+    id: Uuid,
+    n: usize,
+) -> Result<(), StoreError> {
+    sqlx::query(
+        "UPDATE jobs SET done = done + $2, \
+             finished_at = CASE WHEN done + $2 = total THEN extract(epoch FROM now()) END, \
+             expires_at = CASE WHEN done + $2 = total THEN extract(epoch FROM now()) + ttl_s END \
+         WHERE id = $1",
+    )
+    .bind(id.to_string())
+    .bind(n as i32)
+    .execute(&mut **tx)
+    .await
+    .map_err(err("counting runs done"))?;
+    Ok(())
 }
 
 /// Announces a change of job `id` when the transaction commits.
