@@ -65,23 +65,20 @@ fn section(
     let plan = TunePlan::new(spec, &limits, usize::MAX).map_err(|p| anyhow::anyhow!("{file}: {p:?}"))?;
     let preset_spec = torquelab::presets::find(preset).with_context(|| format!("no preset {preset}"))?.spec;
     anyhow::ensure!(spec.base == preset_spec, "{file}'s base is not the {preset} preset any more");
-    let started = std::time::Instant::now();
     let (report, _) = tune_locally(&request, limits, usize::MAX, workers, &Progress::new(false), file)
         .map_err(|f| anyhow::anyhow!(f.message()))?;
     let runs = plan.validation_layout().end;
     let _ = writeln!(page, "## {}\n", spec.name.as_deref().unwrap_or(file));
+    let plural = |n: usize, one: &str| format!("{n} {one}{}", if n == 1 { "" } else { "s" });
     let _ = writeln!(
         page,
-        "`torquelab tune {file}` starts from the `{preset}` preset and tunes {} values over {} members \
-         ({} scenarios, {} Monte Carlo samples); {runs} runs in all ({} saved by pruning), {:.0} s on this \
-         machine with {} workers.\n",
-        plan.dimensions.len(),
-        plan.members.len(),
-        spec.uncertainty.scenarios.len(),
-        spec.uncertainty.monte_carlo.as_ref().map_or(0, |m| m.samples),
+        "`torquelab tune {file}` starts from the `{preset}` preset and tunes {} over {} ({} and {}); \
+         {runs} runs in all, {} of them saved by pruning.\n",
+        plural(plan.dimensions.len(), "value"),
+        plural(plan.members.len(), "member"),
+        plural(spec.uncertainty.scenarios.len(), "scenario"),
+        plural(spec.uncertainty.monte_carlo.as_ref().map_or(0, |m| m.samples), "Monte Carlo sample"),
         report.runs_saved_by_pruning,
-        started.elapsed().as_secs_f64(),
-        workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get())),
     );
     let _ = writeln!(page, "```text\n{}```\n", describe(&plan, &report));
     if let Some(r) = &report.reference {
