@@ -91,6 +91,8 @@ pub struct Page {
     pub offset: Option<usize>,
     /// Items to return. Default 100 for jobs, 10000 for runs.
     pub limit: Option<usize>,
+    /// For a tune: every candidate's runs on each member of the set, with their metrics. Default false.
+    pub members: Option<bool>,
 }
 
 fn brief(job: JobInfo) -> JobBrief {
@@ -254,7 +256,7 @@ pub async fn get(
     match representation {
         Representation::Json => {
             let tune = if job.kind == "tune" {
-                state.jobs.tune_report(job.id).await?.map(|(_, report)| report)
+                state.jobs.tune_report_with(job.id, page.members.unwrap_or(false)).await?
             } else {
                 None
             };

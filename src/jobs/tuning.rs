@@ -17,7 +17,7 @@ use super::{JobState, Jobs, Lookup, RunRow, RunState, StoreError};
 use crate::spec::{Limits, SimulationSpec};
 use crate::sweep::JobRequest;
 use crate::tune::TunePlan;
-use crate::tune::study::{NOT_RUN, Outcome, PRUNED, TuneReport, replay};
+use crate::tune::study::{MemberRun, NOT_RUN, Outcome, PRUNED, TuneReport, replay};
 
 /// How long a driver waits for a change of its job before it looks anyway.
 const LOOK_AGAIN: Duration = Duration::from_secs(1);
@@ -93,6 +93,29 @@ impl Jobs {
         })
         .await
         .map_err(|e| StoreError::new(format!("replaying a tune: {e}")))?;
+        Ok(Some(report))
+    }
+
+    /// A tune's report, with every candidate's runs on each member when `members`.
+    pub async fn tune_report_with(&self, id: Uuid, members: bool) -> Result<Option<TuneReport>, StoreError> {
+        let Some((plan, mut report)) = self.tune_report(id).await? else { return Ok(None) };
+        if members {
+            let rows = self.store().rows(id, 0, usize::MAX).await?;
+            for candidate in &mut report.candidates {
+                let runs = rows.iter().skip(candidate.first_run).take(plan.members.len());
+                candidate.members = Some(
+                    runs.zip(&plan.members)
+                        .map(|(row, member)| MemberRun {
+                            member: member.label.clone(),
+                            run: row.index,
+                            state: row.state.as_str().to_string(),
+                            message: row.message.clone(),
+                            metrics: row.metrics.clone(),
+                        })
+                        .collect(),
+                );
+            }
+        }
         Ok(Some(report))
     }
 

@@ -288,6 +288,18 @@ fn a_tune_gives_one_result_across_a_kill_a_restart_and_worker_counts(store: Stor
     let validation = &a["tune"]["validation"];
     assert!(validation["best_held_out"].as_f64().unwrap() > 0.0, "{validation}");
     assert!(validation["base_held_out"].as_f64().unwrap() > validation["best_held_out"].as_f64().unwrap());
+    // Per-member metrics on request: the incumbent's runs, by member.
+    let with_members = view(&node, &format!("{killed}?members=true"));
+    let candidate = best["candidate"].as_u64().unwrap() as usize;
+    let members = &with_members["tune"]["candidates"][candidate]["members"];
+    let labels: Vec<&str> =
+        members.as_array().unwrap().iter().map(|m| m["member"].as_str().unwrap()).collect();
+    assert_eq!(labels, ["scenario heavy forearm", "sample 0", "sample 1"]);
+    for (k, m) in members.as_array().unwrap().iter().enumerate() {
+        assert_eq!(m["run"], first + k);
+        assert_eq!(m["metrics"], runs[first + k]["metrics"]);
+    }
+    assert!(a["tune"]["candidates"][0].get("members").is_none(), "members only when asked for");
     // The best spec runs on its own, with the incumbent's values.
     let spec: Value = get(&node, &format!("/v1/jobs/{killed}/best")).json().unwrap();
     assert_eq!(spec["controller"]["kp"][1], best["values"][0]);

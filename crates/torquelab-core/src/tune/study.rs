@@ -151,6 +151,27 @@ pub struct CandidateView {
     pub cause: Option<String>,
     /// Index of its first run in the job (its members follow in order).
     pub first_run: usize,
+    /// Its runs on each member, with their metrics (only when asked for: `?members=true`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub members: Option<Vec<MemberRun>>,
+}
+
+/// A candidate's run on one member of the set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct MemberRun {
+    /// The member: `scenario NAME` or `sample K`.
+    pub member: String,
+    /// The run's index in the job.
+    pub run: usize,
+    /// queued, running, completed, diverged, cancelled (also: pruned, not run) or failed.
+    pub state: String,
+    /// Its message.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub message: Option<String>,
+    /// Its metrics, once it has them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub metrics: Option<Metrics>,
 }
 
 /// The best candidate and the base, on the training and the held-out sets.
@@ -378,6 +399,7 @@ fn view(candidate: usize, generation: usize, values: Vec<f64>, e: &Eval, first_r
         pareto_value: e.pareto,
         cause: e.cause.clone(),
         first_run,
+        members: None,
     }
 }
 
