@@ -134,8 +134,8 @@ pub struct CandidateView {
     pub generation: usize,
     /// Its value of every tuned parameter.
     pub values: Vec<f64>,
-    /// evaluated, pruned, running, or cancelled.
-    pub state: String,
+    /// Where it is.
+    pub state: CandidateState,
     /// True when evaluated and within every constraint and every run completed.
     pub feasible: bool,
     /// Its objective, when evaluated and feasible.
@@ -154,6 +154,21 @@ pub struct CandidateView {
     /// Its runs on each member, with their metrics (only when asked for: `?members=true`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub members: Option<Vec<MemberRun>>,
+}
+
+/// Where a candidate is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum CandidateState {
+    /// Every run finished: its score (or why it is infeasible) is final.
+    Evaluated,
+    /// Some runs are unfinished.
+    Running,
+    /// Its remaining runs were skipped: it can no longer change the result.
+    Pruned,
+    /// Its job was cancelled.
+    Cancelled,
 }
 
 /// A candidate's run on one member of the set.
@@ -379,19 +394,19 @@ fn search_points(plan: &TunePlan, g: usize) -> Vec<Vec<f64>> {
 /// A view of a candidate.
 fn view(candidate: usize, generation: usize, values: Vec<f64>, e: &Eval, first_run: usize) -> CandidateView {
     let state = if e.complete {
-        "evaluated"
+        CandidateState::Evaluated
     } else if e.cancelled {
-        "cancelled"
+        CandidateState::Cancelled
     } else if e.pruned {
-        "pruned"
+        CandidateState::Pruned
     } else {
-        "running"
+        CandidateState::Running
     };
     CandidateView {
         candidate,
         generation,
         values,
-        state: state.into(),
+        state,
         feasible: e.score.is_some(),
         score: e.score,
         lower_bound: e.lower_bound,
@@ -564,8 +579,8 @@ fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -
             es.tell(&best);
         }
     }
-    report.evaluated = report.candidates.iter().filter(|c| c.state == "evaluated").count();
-    report.pruned = report.candidates.iter().filter(|c| c.state == "pruned").count();
+    report.evaluated = report.candidates.iter().filter(|c| c.state == CandidateState::Evaluated).count();
+    report.pruned = report.candidates.iter().filter(|c| c.state == CandidateState::Pruned).count();
     report.incumbent = incumbent.as_ref().map(|(_, v)| v.clone());
     report.pareto = pareto(&report.candidates);
     if cancelled {
@@ -817,8 +832,11 @@ mod tests {
     #[test]
     fn a_failed_run_makes_its_candidate_infeasible_without_a_nan() {
         let (report, _) = run_to_end(&spec("sobol", false, "mean"), 6);
-        let infeasible: Vec<&CandidateView> =
-            report.candidates.iter().filter(|c| c.state == "evaluated" && !c.feasible).collect();
+        let infeasible: Vec<&CandidateView> = report
+            .candidates
+            .iter()
+            .filter(|c| c.state == CandidateState::Evaluated && !c.feasible)
+            .collect();
         assert!(!infeasible.is_empty(), "kp above 190 diverges or breaks the torque bound");
         for c in infeasible {
             assert!(c.score.is_none() && c.cause.is_some(), "{c:?}");
@@ -859,7 +877,7 @@ mod tests {
         assert!(best.constraints[0].unwrap() <= reference.bounds[0]);
         // 1.5 x 24.6 = 36.9 allows kp up to (36.9 - 23) / 0.2 = 69.5: every candidate above it is infeasible.
         assert!(best.values[0] < 69.5, "{:?}", best.values);
-        let evaluated = report.candidates.iter().filter(|c| c.state == "evaluated");
+        let evaluated = report.candidates.iter().filter(|c| c.state == CandidateState::Evaluated);
         let above: Vec<&CandidateView> =
             evaluated.filter(|c| c.values[0] > 69.6 && c.values[0] < 190.0).collect();
         assert!(!above.is_empty(), "no candidate tried a kp the bound forbids");
