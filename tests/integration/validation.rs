@@ -325,3 +325,42 @@ fn a_run_that_blows_up_names_the_quantity_that_failed_not_the_inertia_matrix() {
         result.warnings
     );
 }
+
+#[test]
+fn implausible_masses_lengths_and_inertias_are_refused_with_their_range_on_every_arm_model() {
+    let mut elbow = preset("paper-case-2");
+    let torquelab::spec::ArmSpec::TwoLinkPlanar(actual) = &mut elbow.robot.actual else { panic!() };
+    actual.m2 = 1e7;
+    actual.l1 = 5e3;
+    actual.i1 = 1e9;
+    let p = elbow.validate(&Limits::default()).unwrap_err();
+    for (pointer, range) in [
+        ("/robot/actual/m2", "[-1e5, 1e5]"),
+        ("/robot/actual/l1", "[-1e3, 1e3]"),
+        ("/robot/actual/i1", "[-1e6, 1e6]"),
+    ] {
+        assert!(p.iter().any(|p| p.pointer == pointer && p.message.contains(range)), "{pointer}: {p:?}");
+    }
+    let mut puma = preset("puma560-ctc");
+    let torquelab::spec::ArmSpec::Serial(chain) = &mut puma.robot.nominal else { panic!() };
+    chain.links[1].mass = 2e5;
+    chain.links[2].a = -4e3;
+    chain.links[3].inertia[0] = 5e6;
+    puma.robot.payload.as_mut().unwrap().mass = 1e6;
+    let p = puma.validate(&Limits::default()).unwrap_err();
+    for pointer in [
+        "/robot/nominal/links/1/mass",
+        "/robot/nominal/links/2/a",
+        "/robot/nominal/links/3/inertia/0",
+        "/robot/payload/mass",
+    ] {
+        assert!(
+            p.iter().any(|p| p.pointer == pointer && p.message.contains("plausible range")),
+            "{pointer}: {p:?}"
+        );
+    }
+    // Every preset and library arm is within the ranges.
+    for preset in torquelab::presets::all() {
+        assert!(preset.spec.validate(&Limits::default()).is_ok(), "{}", preset.name);
+    }
+}

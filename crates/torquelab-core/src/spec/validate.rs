@@ -80,6 +80,14 @@ impl Check {
         }
     }
 
+    /// A finite value whose magnitude exceeds `high` (a physical parameter beyond
+    /// its plausible range, [`MAX_MASS`] and the others) is refused with the range.
+    pub fn plausible(&mut self, p: &str, what: &str, v: f64, high: f64) {
+        if v.is_finite() && v.abs() > high {
+            self.fail(p, format!("{what} {v:e} is beyond the plausible range [-{high:e}, {high:e}]"));
+        }
+    }
+
     /// A finite value outside `[low, high]` is refused with the range and why.
     pub fn within(&mut self, p: &str, what: &str, v: f64, low: f64, high: f64, why: &str) {
         if v.is_finite() && v > 0.0 && !(low..=high).contains(&v) {
@@ -126,6 +134,18 @@ pub const MIN_RTOL: f64 = 1e-13;
 pub const MIN_ATOL: f64 = 1e-20;
 /// The largest controller gain accepted (any of Kp, Kv, Ki, the switching gain, the slope).
 pub const MAX_GAIN: f64 = 1e9;
+
+/// The plausible range of a physical parameter: masses up to 1e5 kg, lengths
+/// (link lengths, DH offsets, centre-of-mass offsets) up to 1e3 m in magnitude,
+/// inertias up to 1e6 kg m^2, gravity up to 1e3 m/s^2. Arms beyond these are
+/// not robots, and their dynamics reach magnitudes where torques lose every digit.
+pub const MAX_MASS: f64 = 1e5;
+/// See [`MAX_MASS`].
+pub const MAX_LENGTH: f64 = 1e3;
+/// See [`MAX_MASS`].
+pub const MAX_INERTIA: f64 = 1e6;
+/// See [`MAX_MASS`].
+pub const MAX_GRAVITY: f64 = 1e3;
 
 impl SimulationSpec {
     /// Number of joints (of the nominal arm).
@@ -185,7 +205,9 @@ impl SimulationSpec {
         }
         if let Some(p) = &self.robot.payload {
             c.positive("/robot/payload/mass", "payload mass", p.mass);
+            c.plausible("/robot/payload/mass", "payload mass", p.mass, MAX_MASS);
             c.non_negative("/robot/payload/inertia", "payload inertia", p.inertia);
+            c.plausible("/robot/payload/inertia", "payload inertia", p.inertia, MAX_INERTIA);
             c.non_negative("/robot/payload/attach_at", "attach time", p.attach_at);
             if let Some(d) = p.detach_at
                 && !(d.is_finite() && d > p.attach_at)
@@ -361,6 +383,19 @@ fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {
             let why = "inertia (must be positive definite)";
             c.positive(&format!("{p}/i1"), why, t.i1);
             c.positive(&format!("{p}/i2"), why, t.i2);
+            for (name, v, high) in [
+                ("m1", t.m1, MAX_MASS),
+                ("m2", t.m2, MAX_MASS),
+                ("l1", t.l1, MAX_LENGTH),
+                ("l2", t.l2, MAX_LENGTH),
+                ("i1", t.i1, MAX_INERTIA),
+                ("i2", t.i2, MAX_INERTIA),
+                ("lc1", t.lc1.unwrap_or(0.0), MAX_LENGTH),
+                ("lc2", t.lc2.unwrap_or(0.0), MAX_LENGTH),
+                ("g", t.g, MAX_GRAVITY),
+            ] {
+                c.plausible(&format!("{p}/{name}"), name, v, high);
+            }
             if let Some(v) = t.lc1 {
                 c.non_negative(&format!("{p}/lc1"), "centre-of-mass offset", v);
             }
@@ -510,12 +545,23 @@ fn check_serial(c: &mut Check, p: &str, s: &SerialArmSpec) {
     }
     for (k, g) in s.gravity.iter().enumerate() {
         c.any_finite(&format!("{p}/gravity/{k}"), "gravity", *g);
+        c.plausible(&format!("{p}/gravity/{k}"), "gravity", *g, MAX_GRAVITY);
     }
     for (i, l) in s.links.iter().enumerate() {
         let at = |f: &str| format!("{p}/links/{i}/{f}");
         for (name, v) in [("a", l.a), ("alpha", l.alpha), ("d", l.d), ("theta", l.theta)] {
             c.any_finite(&at(name), "DH parameter", v);
         }
+        c.plausible(&at("a"), "link length a", l.a, MAX_LENGTH);
+        c.plausible(&at("d"), "link offset d", l.d, MAX_LENGTH);
+        c.plausible(&at("mass"), "mass", l.mass * l.mass_scale, MAX_MASS);
+        for (k, v) in l.com.iter().enumerate() {
+            c.plausible(&format!("{p}/links/{i}/com/{k}"), "centre of mass", *v, MAX_LENGTH);
+        }
+        for (k, v) in l.inertia.iter().enumerate() {
+            c.plausible(&format!("{p}/links/{i}/inertia/{k}"), "inertia", *v, MAX_INERTIA);
+        }
+        c.plausible(&at("motor_inertia"), "motor inertia", l.motor_inertia, MAX_INERTIA);
         c.non_negative(&at("mass"), "mass", l.mass);
         c.positive(&at("mass_scale"), "mass scale", l.mass_scale);
         for (k, v) in l.com.iter().enumerate() {
