@@ -161,7 +161,19 @@ impl Jobs {
             }
             if !next.append.is_empty() {
                 match self.store().append(id, &next.append, &next.not_run, self.max_queued()).await? {
-                    Appended::Added | Appended::Stale => continue,
+                    Appended::Added => continue,
+                    // Another driver appended them: read again. Unless the job
+                    // still has exactly as many runs as before: then they do not
+                    // fit (it was cancelled meanwhile, or a node of another version
+                    // planned it otherwise), and the driver waits instead of spinning.
+                    Appended::Stale => {
+                        let stored = self.store().rows(id, outcomes.len(), 1).await?;
+                        if !stored.is_empty() {
+                            continue;
+                        }
+                        tracing::warn!("tune {id}: its next runs were refused at index {}", outcomes.len());
+                        return Ok(false);
+                    }
                     Appended::QueueFull => {
                         tokio::time::sleep(QUEUE_FULL_WAIT).await;
                         continue;
