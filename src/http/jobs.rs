@@ -271,7 +271,7 @@ pub async fn get(
     }
 }
 
-/// Cancel a job: queued runs are skipped, running ones stop within a few hundred steps.
+/// Cancel a job: queued runs are skipped, running ones stop at their next step.
 #[utoipa::path(
     delete,
     path = "/v1/jobs/{id}",

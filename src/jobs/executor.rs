@@ -36,12 +36,16 @@ impl Stats {
     }
 }
 
-/// Stops a run when its flag is raised (looked at every 512 steps).
+/// Stops a run when its flag is raised (looked at after every step).
 struct StopFlag<'a>(&'a AtomicBool);
 
 impl Observer for StopFlag<'_> {
     fn progress(&mut self, _: f64, _: f64) -> ControlFlow<()> {
-        if self.0.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+        if self.stop_now() { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    }
+
+    fn stop_now(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
     }
 }
 

@@ -109,6 +109,14 @@ pub struct SimulationResult {
 pub trait Observer {
     /// Called every few hundred steps with the current time.
     fn progress(&mut self, t: f64, t_end: f64) -> ControlFlow<()>;
+
+    /// Asked after every step: true stops the run there. A deadline or a
+    /// cancellation is obeyed within one step whatever a step costs (a step of a
+    /// many-joint arm can take longer than hundreds of steps of the elbow).
+    /// Keep it cheap: an atomic load.
+    fn stop_now(&self) -> bool {
+        false
+    }
 }
 
 /// An observer that never stops the run.
@@ -352,7 +360,8 @@ impl Runner<'_> {
     }
 
     fn keep_going(&mut self, t: f64, t_end: f64) -> bool {
-        !self.steps.is_multiple_of(PROGRESS_EVERY) || self.observer.progress(t, t_end).is_continue()
+        !self.observer.stop_now()
+            && (!self.steps.is_multiple_of(PROGRESS_EVERY) || self.observer.progress(t, t_end).is_continue())
     }
 
     fn fixed(&mut self, spec: &SimulationSpec, kind: IntegratorKind) -> End {
@@ -458,5 +467,40 @@ impl Runner<'_> {
             }
         }
         End::Completed
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Says stop once it has been asked `after` times.
+    struct StopAfter {
+        after: u64,
+        asked: std::cell::Cell<u64>,
+    }
+
+    impl Observer for StopAfter {
+        fn progress(&mut self, _: f64, _: f64) -> ControlFlow<()> {
+            ControlFlow::Continue(())
+        }
+        fn stop_now(&self) -> bool {
+            self.asked.set(self.asked.get() + 1);
+            self.asked.get() > self.after
+        }
+    }
+
+    #[test]
+    fn a_stop_is_obeyed_at_the_next_step_not_the_next_progress_report() {
+        for (integrator, after) in [(IntegratorKind::Rk4, 37), (IntegratorKind::DormandPrince45, 11)] {
+            let mut spec = SimulationSpec::default();
+            spec.simulation.integrator = integrator;
+            let prepared = prepare(&spec, &Limits::default()).unwrap();
+            let mut observer = StopAfter { after, asked: std::cell::Cell::new(0) };
+            let result = run(prepared, &mut observer);
+            assert_eq!(result.status, RunStatus::Cancelled, "{integrator:?}");
+            // Asked after each step: the (after + 1)-th answer, true, ends the run after step after + 1.
+            assert_eq!(result.steps, after + 1, "{integrator:?}: stopped at step {}", result.steps);
+        }
     }
 }
