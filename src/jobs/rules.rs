@@ -38,12 +38,14 @@ pub struct Jobs {
     ttl_s: Option<f64>,
     /// Most runs queued over all jobs.
     max_queued: usize,
+    /// Plans of tunes read lately (planning one again validates every member).
+    pub(super) tune_plans: super::tuning::PlanCache,
 }
 
 impl Jobs {
     /// The rules over `store`, for jobs accepted under `limits`.
     pub fn new(store: Arc<dyn JobStore>, limits: Limits, ttl_s: Option<f64>, max_queued: usize) -> Self {
-        Self { store, limits, ttl_s, max_queued }
+        Self { store, limits, ttl_s, max_queued, tune_plans: Default::default() }
     }
 
     /// The store.

@@ -24,10 +24,32 @@ const LOOK_AGAIN: Duration = Duration::from_secs(1);
 /// How long a driver waits while the queue is full before it tries again.
 const QUEUE_FULL_WAIT: Duration = Duration::from_millis(500);
 
+/// Most tune plans a node keeps ready (a plan is a few kB per member).
+const CACHED_PLANS: usize = 64;
+
+/// Plans of tunes by job, shared by a node's handlers and drivers: a job's
+/// request never changes, so neither does its plan.
+#[derive(Clone, Default)]
+pub struct PlanCache(Arc<Mutex<std::collections::HashMap<Uuid, Arc<TunePlan>>>>);
+
+impl PlanCache {
+    fn get(&self, id: Uuid) -> Option<Arc<TunePlan>> {
+        self.0.lock().expect("plan cache lock").get(&id).cloned()
+    }
+
+    fn keep(&self, id: Uuid, plan: Arc<TunePlan>) {
+        let mut plans = self.0.lock().expect("plan cache lock");
+        if plans.len() >= CACHED_PLANS {
+            plans.clear();
+        }
+        plans.insert(id, plan);
+    }
+}
+
 /// A tune as stored: its plan, and the outcomes of its runs so far.
 pub struct StoredTune {
     /// The plan, from the stored request.
-    pub plan: TunePlan,
+    pub plan: Arc<TunePlan>,
     /// Per stored run, its outcome (None while unfinished).
     pub outcomes: Vec<Option<Outcome>>,
     /// True when the job was cancelled.
@@ -71,21 +93,29 @@ pub fn plan_of(request: &str) -> Result<TunePlan, String> {
 impl Jobs {
     /// A tune job as stored; None when `id` is no tune.
     pub async fn stored_tune(&self, id: Uuid) -> Result<Option<StoredTune>, StoreError> {
-        let Some((kind, request)) = self.store().request(id).await? else { return Ok(None) };
-        if kind != "tune" {
-            return Ok(None);
-        }
-        let plan = tokio::task::spawn_blocking(move || plan_of(&request))
-            .await
-            .map_err(|e| StoreError::new(format!("planning a tune: {e}")))?
-            .map_err(|e| StoreError::new(format!("a stored tune does not plan: {e}")))?;
+        let plan = match self.tune_plans.get(id) {
+            Some(plan) => plan,
+            None => {
+                let Some((kind, request)) = self.store().request(id).await? else { return Ok(None) };
+                if kind != "tune" {
+                    return Ok(None);
+                }
+                let plan = tokio::task::spawn_blocking(move || plan_of(&request))
+                    .await
+                    .map_err(|e| StoreError::new(format!("planning a tune: {e}")))?
+                    .map_err(|e| StoreError::new(format!("a stored tune does not plan: {e}")))?;
+                let plan = Arc::new(plan);
+                self.tune_plans.keep(id, Arc::clone(&plan));
+                plan
+            }
+        };
         let rows = self.store().rows(id, 0, usize::MAX).await?;
         let cancelled = matches!(self.lookup(id).await?, Lookup::Found(info) if info.progress.state == JobState::Cancelled);
         Ok(Some(StoredTune { plan, outcomes: rows.iter().map(outcome).collect(), cancelled }))
     }
 
     /// A tune's report; None when `id` is no tune.
-    pub async fn tune_report(&self, id: Uuid) -> Result<Option<(TunePlan, TuneReport)>, StoreError> {
+    pub async fn tune_report(&self, id: Uuid) -> Result<Option<(Arc<TunePlan>, TuneReport)>, StoreError> {
         let Some(tune) = self.stored_tune(id).await? else { return Ok(None) };
         let report = tokio::task::spawn_blocking(move || {
             let (report, _) = replay(&tune.plan, &tune.outcomes, tune.cancelled);
@@ -187,7 +217,7 @@ impl Jobs {
     /// Drives one tune until it is over.
     async fn drive_tune(&self, id: Uuid) {
         let plan = match self.stored_tune(id).await {
-            Ok(Some(tune)) => Arc::new(tune.plan),
+            Ok(Some(tune)) => tune.plan,
             Ok(None) => return,
             Err(e) => {
                 tracing::error!("tune {id}: {e}");
