@@ -337,6 +337,21 @@ fn a_urdf_robot_runs_through_the_spec_and_bad_urdf_is_refused_with_its_pointer()
         p.iter().any(|x| x.pointer == "/robot/actual/urdf" && x.message.contains("not a readable URDF")),
         "{p:?}"
     );
+    // A readable URDF with an implausible link (the UR5's shoulder at 4e6 kg) is refused with the range.
+    let heavy =
+        shared_model("ur5_robot.urdf").replacen(r#"<mass value="3.7"/>"#, r#"<mass value="4e6"/>"#, 1);
+    assert_ne!(heavy, shared_model("ur5_robot.urdf"), "the UR5 file changed: update the mass it replaces");
+    spec.robot.actual = ArmSpec::Urdf(UrdfArmSpec {
+        urdf: heavy,
+        locked_joints: Default::default(),
+        gravity: [0.0, 0.0, -9.81],
+    });
+    let p = torquelab::sim::prepare(&spec, &Limits::default()).unwrap_err();
+    assert!(
+        p.iter().any(|x| x.pointer == "/robot/actual/urdf"
+            && x.message.contains("mass of 4e6 is beyond the plausible range")),
+        "{p:?}"
+    );
 }
 
 #[test]

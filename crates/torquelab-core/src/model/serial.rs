@@ -132,6 +132,29 @@ fn rot_x(a: f64) -> Rotation3<f64> {
 }
 
 impl SerialChain {
+    /// The first link parameter beyond its plausible range (the ranges of
+    /// `spec::validate`: [`crate::spec::MAX_MASS`] and the others), in words; an
+    /// arm read from URDF is checked with it after it is built.
+    pub fn implausible(&self) -> Option<String> {
+        use crate::spec::{MAX_INERTIA, MAX_LENGTH, MAX_MASS};
+        for (k, l) in self.links.iter().enumerate() {
+            let offsets =
+                l.pre.1.iter().chain(l.post.1.iter()).chain(l.com.iter()).chain(std::iter::once(&l.fixed));
+            let checks = [
+                ("mass", l.mass.abs(), MAX_MASS),
+                ("length or offset", offsets.fold(0.0_f64, |m, v| m.max(v.abs())), MAX_LENGTH),
+                ("inertia", l.inertia.iter().fold(l.motor.abs(), |m, v| m.max(v.abs())), MAX_INERTIA),
+            ];
+            if let Some((what, v, high)) = checks.into_iter().find(|(_, v, high)| v > high) {
+                return Some(format!(
+                    "joint {} (from 1): a {what} of {v:e} is beyond the plausible range [0, {high:e}]",
+                    k + 1
+                ));
+            }
+        }
+        None
+    }
+
     /// Builds a validated spec.
     pub fn new(spec: &SerialArmSpec) -> Self {
         let links = spec

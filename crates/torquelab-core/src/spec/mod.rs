@@ -14,7 +14,7 @@ pub use controller::*;
 pub use parse::{JsonError, Problem, escape_token, nearest, parse_json, parse_json_all, parse_spec};
 pub use robot::*;
 pub use signals::*;
-pub use validate::{Limits, check_tags};
+pub use validate::{Limits, MAX_GAIN, MAX_GRAVITY, MAX_INERTIA, MAX_LENGTH, MAX_MASS, check_tags};
 
 use serde::{Deserialize, Serialize};
 

@@ -371,8 +371,16 @@ fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {
             for (k, g) in u.gravity.iter().enumerate() {
                 c.any_finite(&format!("{p}/gravity/{k}"), "gravity", *g);
             }
-            if let Err(e) = crate::model::chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity) {
-                c.fail(format!("{p}/urdf"), e);
+            match crate::model::chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity) {
+                Err(e) => c.fail(format!("{p}/urdf"), e),
+                Ok(chain) => {
+                    if let Some(why) = chain.implausible() {
+                        c.fail(format!("{p}/urdf"), why);
+                    }
+                }
+            }
+            for (k, g) in u.gravity.iter().enumerate() {
+                c.plausible(&format!("{p}/gravity/{k}"), "gravity", *g, MAX_GRAVITY);
             }
         }
         ArmSpec::TwoLinkPlanar(t) => {
