@@ -111,6 +111,24 @@ async fn bad_tune_requests_are_refused_whole_with_every_problem_named() {
     let p = post_json(&state, "/v1/jobs", &corner).await.problem(422);
     assert!(p.to_string().contains("low end"), "a negative Kv at the low end is refused: {p}");
 
+    // Absurd sizes are refused from their counts, before a member is built.
+    let mut absurd = small_tune();
+    absurd["uncertainty"]["monte_carlo"]["samples"] = json!(1_000_000_000_000_000u64);
+    absurd["optimiser"]["population"] = json!(u64::MAX);
+    let p = post_json(&state, "/v1/jobs", &absurd).await.problem(422);
+    assert!(p.to_string().contains("more than 2^64"), "{p}");
+
+    // A scenario that replaces what a tuned pointer addresses is refused, not run without it.
+    let mut replaced = small_tune();
+    replaced["base"]["robot"] = json!({"payload": {"mass": 1.0}});
+    replaced["parameters"]
+        .as_array_mut()
+        .unwrap()
+        .push(json!({"pointer": "/robot/payload/mass", "low": 0.5, "high": 2.0}));
+    replaced["uncertainty"]["scenarios"][0]["patch"] = json!({"robot": {"payload": null}});
+    let p = post_json(&state, "/v1/jobs", &replaced).await.problem(422);
+    assert!(p.to_string().contains("addresses no real number in scenario heavy forearm"), "{p}");
+
     let list = get(&state, "/v1/jobs").await.json();
     assert_eq!(list["total"], 0, "nothing was stored");
 }

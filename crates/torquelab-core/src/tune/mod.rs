@@ -429,6 +429,37 @@ impl TunePlan {
         if let Some(p) = &spec.pareto {
             measure_problems("/pareto", p, base.dof(), &mut problems);
         }
+        // Sizes first, in checked arithmetic: members are built one by one, and
+        // an absurd count must be refused before any is.
+        let d = dimensions.len().max(1);
+        let population = spec.optimiser.population.unwrap_or_else(|| cmaes::default_population(d));
+        let samples = spec.uncertainty.monte_carlo.as_ref().map_or(0, |m| m.samples);
+        let held_out_samples = spec.validation.map_or(0, |v| v.samples);
+        let members_count = spec.uncertainty.scenarios.len().saturating_add(samples);
+        let generations = match spec.optimiser.budget {
+            Budget { evaluations: Some(e), generations: None } => e.div_ceil(population.max(1)),
+            Budget { evaluations: None, generations: Some(g) } => g,
+            _ => DEFAULT_GENERATIONS,
+        };
+        let reference = if spec.reference.is_some() { members_count } else { 0 };
+        let total = population
+            .checked_mul(members_count)
+            .and_then(|r| r.checked_mul(generations))
+            .and_then(|t| t.checked_add(reference))
+            .and_then(|t| t.checked_add(held_out_samples.checked_mul(2)?))
+            .and_then(|t| t.checked_add(members_count));
+        if total.is_none_or(|t| t > max_runs) {
+            problems.push(Problem::new(
+                "/optimiser/budget",
+                format!(
+                    "{generations} generations of {population} candidates on {members_count} members, with \
+                     the reference and {held_out_samples} held-out samples, are {} runs: over the limit of \
+                     {max_runs} runs per job",
+                    total.map_or("more than 2^64".to_string(), |t| t.to_string())
+                ),
+            ));
+            return Err(problems);
+        }
         let members = member_set(spec, &base_value, None, &mut problems);
         let held_out = match (&spec.validation, &spec.uncertainty.monte_carlo) {
             (None, _) => Vec::new(),
@@ -452,8 +483,6 @@ impl TunePlan {
                 member_set(spec, &base_value, Some(*v), &mut problems)
             }
         };
-        let d = dimensions.len().max(1);
-        let population = spec.optimiser.population.unwrap_or_else(|| cmaes::default_population(d));
         if population < 2 {
             problems.push(Problem::new("/optimiser/population", "a population has at least 2 candidates"));
         }
@@ -466,18 +495,12 @@ impl TunePlan {
                 ),
             ));
         }
-        let generations = match spec.optimiser.budget {
-            Budget { evaluations: Some(_), generations: Some(_) } => {
-                problems.push(Problem::new(
-                    "/optimiser/budget",
-                    "give the budget in evaluations or in generations, not both",
-                ));
-                0
-            }
-            Budget { evaluations: Some(e), generations: None } => e.div_ceil(population.max(1)),
-            Budget { evaluations: None, generations: Some(g) } => g,
-            Budget { evaluations: None, generations: None } => DEFAULT_GENERATIONS,
-        };
+        if let Budget { evaluations: Some(_), generations: Some(_) } = spec.optimiser.budget {
+            problems.push(Problem::new(
+                "/optimiser/budget",
+                "give the budget in evaluations or in generations, not both",
+            ));
+        }
         if generations == 0 && problems.is_empty() {
             problems.push(Problem::new("/optimiser/budget", "the budget must allow at least one generation"));
         }
@@ -493,20 +516,7 @@ impl TunePlan {
             generations,
             base: base_value,
         };
-        let total = plan.validation_layout().end;
-        if total > max_runs {
-            return Err(vec![Problem::new(
-                "/optimiser/budget",
-                format!(
-                    "{} generations of {} candidates on {} members, and {} reference and validation runs, are {total} runs: \
-                     over the limit of {max_runs} runs per job",
-                    plan.generations,
-                    plan.population,
-                    plan.members.len(),
-                    total - plan.generations * plan.runs_per_generation() - plan.reference_runs()
-                ),
-            )]);
-        }
+        debug_assert_eq!(Some(plan.validation_layout().end), total, "one count of a tune's runs");
         plan.check_corners(limits)?;
         plan.check_reference(limits)?;
         Ok(plan)
@@ -631,6 +641,25 @@ impl TunePlan {
     /// must be a valid spec (the Riccati equation aside: a candidate for which
     /// it has no solution fails its runs and is infeasible).
     fn check_corners(&self, limits: &Limits) -> Result<(), Vec<Problem>> {
+        // A tuned pointer must address a real number in every member too (a
+        // scenario's patch may have replaced the part it addresses).
+        let mut missing = Vec::new();
+        for (i, d) in self.dimensions.iter().enumerate() {
+            for member in self.members.iter().chain(&self.held_out) {
+                if let Some(p) =
+                    d.pointers.iter().find(|p| !member.spec.pointer(p).is_some_and(Value::is_f64))
+                {
+                    missing.push(Problem::new(
+                        format!("/parameters/{i}"),
+                        format!("{p:?} addresses no real number in {} (its patch replaced it)", member.label),
+                    ));
+                    break;
+                }
+            }
+        }
+        if !missing.is_empty() {
+            return Err(missing);
+        }
         let corners: [Vec<f64>; 2] = [
             self.dimensions.iter().map(|d| d.low).collect(),
             self.dimensions.iter().map(|d| d.high).collect(),
