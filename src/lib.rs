@@ -6,7 +6,9 @@
 //! crate is the service around it: jobs on a worker pool, the SQLite store, the
 //! shared PostgreSQL queue, the HTTP API and the CLI's output formats.
 
-pub use torquelab_core::{control, disturbance, library, model, presets, sim, spec, sweep, trajectory, tune};
+pub use torquelab_core::{
+    control, disturbance, league, library, model, presets, sim, spec, sweep, trajectory, tune,
+};
 
 pub mod cluster;
 pub mod codec;

@@ -108,6 +108,16 @@ function controllerTemplate(type, n) {
       return { type, kp: v(8), kv: v(5.5) };
     case "ctc_smc":
       return { type, kp: v(8), kv: v(5.5), lambda: v(5), gain: v(20), boundary_layer: v(0.05) };
+    case "ctc_ndob":
+      return { type, kp: v(8), kv: v(5.5), observer_gain: v(20) };
+    case "adrc":
+      return { type, observer_bandwidth: v(40), controller_bandwidth: v(8) };
+    case "tde":
+      return { type, kp: v(25), kv: v(10), m_bar: v(0.1) };
+    case "slotine_li":
+      return { type, lambda: v(5), kd: v(30), gamma: [0.05] };
+    case "rbf_nn":
+      return { type, lambda: v(5), kv: v(50), centres: 64, width: 0.5, rate: 1000, kappa: 0.01 };
     default:
       return {
         type: "ctc_fuzzy",
@@ -635,6 +645,9 @@ async function start() {
   });
   $("controller-type").addEventListener("change", () => {
     state.spec.controller = controllerTemplate($("controller-type").value, jointCount(state.spec));
+    // Time-delay estimation delays by one control period: give it one if the run has none.
+    const simulation = (state.spec.simulation ??= {});
+    if (state.spec.controller.type === "tde" && !simulation.control_period) simulation.control_period = simulation.dt ?? 0.001;
     setSpec(state.spec);
   });
   $("trajectory-type").addEventListener("change", () => {

@@ -3,6 +3,7 @@
 
 mod gates;
 mod jobfile;
+mod league;
 mod report;
 mod reproduce;
 mod sweep;
@@ -53,6 +54,9 @@ enum Command {
     Sweep(sweep::SweepArgs),
     /// Tune parameters over an uncertainty set (locally or on --server): CMA-ES, Sobol or random search
     Tune(tune::TuneArgs),
+    /// A league: controllers against scenarios, each cell tuned with the same budget and judged on
+    /// the same held-out samples (locally or on --server)
+    League(league::LeagueArgs),
     /// Exit 0 when a torquelab server answers GET /healthz (for container health checks).
     Healthcheck {
         /// The server's base URL.
@@ -206,6 +210,7 @@ pub fn main() -> ExitCode {
         Command::Worker(args) => worker(args),
         Command::Sweep(args) => Ok(jobfile::exit_code(sweep::run(args))),
         Command::Tune(args) => Ok(jobfile::exit_code(tune::run(args))),
+        Command::League(args) => Ok(jobfile::exit_code(league::run(args))),
         Command::Healthcheck { url } => healthcheck(&url),
         Command::Inspect(args) => inspect(args),
         Command::Openapi => {

@@ -109,6 +109,12 @@ fn joints(request: &JobRequest) -> Vec<usize> {
         JobRequest::Sweep(s) => vec![s.base.dof()],
         JobRequest::MonteCarlo(m) => vec![m.base.dof()],
         JobRequest::Tune(t) => vec![t.base.dof()],
+        JobRequest::League(l) => {
+            let mut n: Vec<usize> = l.scenarios.iter().map(|s| s.base.dof()).collect();
+            n.sort_unstable();
+            n.dedup();
+            n
+        }
     }
 }
 

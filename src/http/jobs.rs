@@ -66,6 +66,9 @@ pub struct JobView {
     /// the Pareto set and the validation, as far as its runs have gone.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tune: Option<crate::tune::study::TuneReport>,
+    /// For a league: every cell (its tuned gains and held-out judgement), the
+    /// ranks per scenario and the standings (null for other kinds).
+    pub league: Option<crate::league::LeagueReport>,
 }
 
 /// A page of jobs.
@@ -260,7 +263,9 @@ pub async fn get(
             } else {
                 None
             };
-            Ok(Json(JobView { brief: brief(job), runs_offset: offset, runs, summary, tune }).into_response())
+            let league = if job.kind == "league" { state.jobs.league_report(job.id).await? } else { None };
+            Ok(Json(JobView { brief: brief(job), runs_offset: offset, runs, summary, tune, league })
+                .into_response())
         }
         Representation::Csv => {
             let csv = tokio::task::spawn_blocking(move || crate::output::runs_csv(&runs))

@@ -1,6 +1,7 @@
-//! Driving tunes over any store: a tune job's later generations are appended
+//! Driving tunes and leagues over any store: a tune job's later generations are appended
 //! and its hopeless candidates pruned by replaying its stored outcomes
-//! ([`crate::tune::study::replay`]). A driver holds no state the store does
+//! ([`crate::tune::study::replay`]); a league is its cells' tunes one after
+//! another, replayed the same way ([`crate::league::replay`]). A driver holds no state the store does
 //! not: after a restart, or on another node, it reads the same runs and takes
 //! the same next step. Two drivers of one tune are harmless: an append is
 //! refused unless the job has exactly the runs it expects, and skipping a run
@@ -14,30 +15,52 @@ use uuid::Uuid;
 
 use super::store::Appended;
 use super::{JobState, Jobs, Lookup, RunRow, RunState, StoreError};
+use crate::league::{LeaguePlan, LeagueReport};
 use crate::spec::{Limits, SimulationSpec};
 use crate::sweep::JobRequest;
 use crate::tune::TunePlan;
-use crate::tune::study::{MemberRun, NOT_RUN, Outcome, PRUNED, TuneReport, replay};
+use crate::tune::study::{MemberRun, NOT_RUN, Next, Outcome, PRUNED, TuneReport, replay};
+
+/// The plan of a job whose runs a driver appends as its results come in.
+pub enum DrivenPlan {
+    /// A tune.
+    Tune(Box<TunePlan>),
+    /// A league of tunes.
+    League(Box<LeaguePlan>),
+}
+
+impl DrivenPlan {
+    /// The next step from the outcomes so far.
+    fn next(&self, outcomes: &[Option<Outcome>], cancelled: bool) -> Next {
+        match self {
+            DrivenPlan::Tune(plan) => replay(plan, outcomes, cancelled).1,
+            DrivenPlan::League(plan) => crate::league::replay(plan, outcomes, cancelled).1,
+        }
+    }
+
+    /// The kinds of job that are driven.
+    const KINDS: [&'static str; 2] = ["tune", "league"];
+}
 
 /// How long a driver waits for a change of its job before it looks anyway.
 const LOOK_AGAIN: Duration = Duration::from_secs(1);
 /// How long a driver waits while the queue is full before it tries again.
 const QUEUE_FULL_WAIT: Duration = Duration::from_millis(500);
 
-/// Most tune plans a node keeps ready (a plan is a few kB per member).
+/// Most tune and league plans a node keeps ready (a plan is a few kB per member).
 const CACHED_PLANS: usize = 64;
 
-/// Plans of tunes by job, shared by a node's handlers and drivers: a job's
+/// Plans of tunes and leagues by job, shared by a node's handlers and drivers: a job's
 /// request never changes, so neither does its plan.
 #[derive(Clone, Default)]
-pub struct PlanCache(Arc<Mutex<std::collections::HashMap<Uuid, Arc<TunePlan>>>>);
+pub struct PlanCache(Arc<Mutex<std::collections::HashMap<Uuid, Arc<DrivenPlan>>>>);
 
 impl PlanCache {
-    fn get(&self, id: Uuid) -> Option<Arc<TunePlan>> {
+    fn get(&self, id: Uuid) -> Option<Arc<DrivenPlan>> {
         self.0.lock().expect("plan cache lock").get(&id).cloned()
     }
 
-    fn keep(&self, id: Uuid, plan: Arc<TunePlan>) {
+    fn keep(&self, id: Uuid, plan: Arc<DrivenPlan>) {
         let mut plans = self.0.lock().expect("plan cache lock");
         if plans.len() >= CACHED_PLANS {
             plans.clear();
@@ -46,10 +69,10 @@ impl PlanCache {
     }
 }
 
-/// A tune as stored: its plan, and the outcomes of its runs so far.
+/// A tune or league as stored: its plan, and the outcomes of its runs so far.
 pub struct StoredTune {
     /// The plan, from the stored request.
-    pub plan: Arc<TunePlan>,
+    pub plan: Arc<DrivenPlan>,
     /// Per stored run, its outcome (None while unfinished).
     pub outcomes: Vec<Option<Outcome>>,
     /// True when the job was cancelled.
@@ -73,31 +96,37 @@ pub fn outcome(row: &RunRow) -> Option<Outcome> {
     }
 }
 
-/// The plan of a stored tune request. Limits were enforced when it was
+/// The plan of a stored tune or league request. Limits were enforced when it was
 /// accepted; planning it again only needs its members and dimensions.
-pub fn plan_of(request: &str) -> Result<TunePlan, String> {
-    let JobRequest::Tune(spec) = serde_json::from_str::<JobRequest>(request).map_err(|e| e.to_string())?
-    else {
-        return Err("not a tune request".into());
-    };
+pub fn plan_of(request: &str) -> Result<DrivenPlan, String> {
     let unlimited = Limits {
         max_steps: u64::MAX,
         max_rules: usize::MAX,
         max_recorded_samples: u64::MAX,
         max_joints: usize::MAX,
     };
-    TunePlan::new(&spec, &unlimited, usize::MAX)
-        .map_err(|problems| problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))
+    let words = |problems: Vec<crate::spec::Problem>| {
+        problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")
+    };
+    match serde_json::from_str::<JobRequest>(request).map_err(|e| e.to_string())? {
+        JobRequest::Tune(spec) => {
+            TunePlan::new(&spec, &unlimited, usize::MAX).map(|p| DrivenPlan::Tune(Box::new(p))).map_err(words)
+        }
+        JobRequest::League(spec) => LeaguePlan::new(&spec, &unlimited, usize::MAX)
+            .map(|p| DrivenPlan::League(Box::new(p)))
+            .map_err(words),
+        _ => Err("neither a tune nor a league".into()),
+    }
 }
 
 impl Jobs {
-    /// A tune job as stored; None when `id` is no tune.
+    /// A tune or league job as stored; None when `id` is neither.
     pub async fn stored_tune(&self, id: Uuid) -> Result<Option<StoredTune>, StoreError> {
         let plan = match self.tune_plans.get(id) {
             Some(plan) => plan,
             None => {
                 let Some((kind, request)) = self.store().request(id).await? else { return Ok(None) };
-                if kind != "tune" {
+                if !DrivenPlan::KINDS.contains(&kind.as_str()) {
                     return Ok(None);
                 }
                 let plan = tokio::task::spawn_blocking(move || plan_of(&request))
@@ -115,10 +144,14 @@ impl Jobs {
     }
 
     /// A tune's report; None when `id` is no tune.
-    pub async fn tune_report(&self, id: Uuid) -> Result<Option<(Arc<TunePlan>, TuneReport)>, StoreError> {
+    pub async fn tune_report(&self, id: Uuid) -> Result<Option<(Arc<DrivenPlan>, TuneReport)>, StoreError> {
         let Some(tune) = self.stored_tune(id).await? else { return Ok(None) };
+        if !matches!(*tune.plan, DrivenPlan::Tune(_)) {
+            return Ok(None);
+        }
         let report = tokio::task::spawn_blocking(move || {
-            let (report, _) = replay(&tune.plan, &tune.outcomes, tune.cancelled);
+            let DrivenPlan::Tune(plan) = &*tune.plan else { unreachable!("checked above") };
+            let (report, _) = replay(plan, &tune.outcomes, tune.cancelled);
             (tune.plan, report)
         })
         .await
@@ -126,9 +159,25 @@ impl Jobs {
         Ok(Some(report))
     }
 
+    /// A league's report; None when `id` is no league.
+    pub async fn league_report(&self, id: Uuid) -> Result<Option<LeagueReport>, StoreError> {
+        let Some(league) = self.stored_tune(id).await? else { return Ok(None) };
+        if !matches!(*league.plan, DrivenPlan::League(_)) {
+            return Ok(None);
+        }
+        let report = tokio::task::spawn_blocking(move || {
+            let DrivenPlan::League(plan) = &*league.plan else { unreachable!("checked above") };
+            crate::league::replay(plan, &league.outcomes, league.cancelled).0
+        })
+        .await
+        .map_err(|e| StoreError::new(format!("replaying a league: {e}")))?;
+        Ok(Some(report))
+    }
+
     /// A tune's report, with every candidate's runs on each member when `members`.
     pub async fn tune_report_with(&self, id: Uuid, members: bool) -> Result<Option<TuneReport>, StoreError> {
         let Some((plan, mut report)) = self.tune_report(id).await? else { return Ok(None) };
+        let DrivenPlan::Tune(plan) = &*plan else { return Ok(None) };
         if members {
             let rows = self.store().rows(id, 0, usize::MAX).await?;
             for candidate in &mut report.candidates {
@@ -152,6 +201,7 @@ impl Jobs {
     /// The best spec a tune has found so far, ready to run on its own.
     pub async fn tune_best(&self, id: Uuid) -> Result<Option<Option<SimulationSpec>>, StoreError> {
         let Some((plan, report)) = self.tune_report(id).await? else { return Ok(None) };
+        let DrivenPlan::Tune(plan) = &*plan else { return Ok(None) };
         Ok(Some(report.incumbent.filter(|best| best.feasible).and_then(|best| {
             let mut spec = plan.spec_with(&best.values).ok()?;
             spec.name = Some(format!("tuned: candidate {}", best.candidate));
@@ -163,7 +213,7 @@ impl Jobs {
     async fn step_tune(
         &self,
         id: Uuid,
-        plan: &Arc<TunePlan>,
+        plan: &Arc<DrivenPlan>,
         outcomes: &mut Vec<Option<Outcome>>,
     ) -> Result<bool, StoreError> {
         loop {
@@ -180,7 +230,7 @@ impl Jobs {
             // candidates) is CPU work: off the async runtime's threads.
             let (plan_now, taken) = (Arc::clone(plan), std::mem::take(outcomes));
             let (next, back) = tokio::task::spawn_blocking(move || {
-                let (_, next) = replay(&plan_now, &taken, cancelled);
+                let next = plan_now.next(&taken, cancelled);
                 (next, taken)
             })
             .await
@@ -236,7 +286,7 @@ impl Jobs {
         }
     }
 
-    /// Drives every unfinished tune of the store, now and as they are
+    /// Drives every unfinished tune and league of the store, now and as they are
     /// submitted, for as long as the runtime runs.
     pub fn drive_tunes(&self) {
         let jobs = self.clone();
@@ -244,7 +294,17 @@ impl Jobs {
         tokio::spawn(async move {
             let mut changes = jobs.store().changes();
             loop {
-                match jobs.store().unfinished("tune").await {
+                let mut listed = Ok(Vec::new());
+                for kind in DrivenPlan::KINDS {
+                    listed = match (listed, jobs.store().unfinished(kind).await) {
+                        (Ok(mut ids), Ok(more)) => {
+                            ids.extend(more);
+                            Ok(ids)
+                        }
+                        (Err(e), _) | (_, Err(e)) => Err(e),
+                    };
+                }
+                match listed {
                     Ok(ids) => {
                         for id in ids {
                             if driving.lock().expect("driving lock").insert(id) {
@@ -256,7 +316,7 @@ impl Jobs {
                             }
                         }
                     }
-                    Err(e) => tracing::warn!("listing unfinished tunes: {e}"),
+                    Err(e) => tracing::warn!("listing unfinished tunes and leagues: {e}"),
                 }
                 // A new job is announced; look again then, or after a while.
                 let _ = tokio::time::timeout(LOOK_AGAIN * 2, changes.recv()).await;

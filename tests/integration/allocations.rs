@@ -38,7 +38,7 @@ fn allocations_of_run(spec: &SimulationSpec) -> u64 {
     let before = ALLOCATIONS.with(Cell::get);
     let result = sim::run(prepared, &mut NoObserver);
     let after = ALLOCATIONS.with(Cell::get);
-    assert_eq!(result.status, sim::RunStatus::Completed);
+    assert_eq!(result.status, sim::RunStatus::Completed, "{}", result.message);
     after - before
 }
 
@@ -119,7 +119,37 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
     serial.initial_state = InitialState { q: vec![0.1; 3], qdot: vec![0.0; 3] };
     serial.trajectory = TrajectorySpec::Constant { position: vec![0.2; 3] };
     serial.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; 3], kv: vec![10.0; 3] });
-    out.push(("serial chain with payload and a varying link mass", serial));
+    out.push(("serial chain with payload and a varying link mass", serial.clone()));
+    // The comparison controllers, on the elbow and (those with a model regressor) the chain.
+    let v = |x: f64, n: usize| vec![x; n];
+    let comparators = |n: usize| {
+        vec![
+            ControllerSpec::CtcNdob(CtcNdobSpec { kp: v(8.0, n), kv: v(5.5, n), observer_gain: v(10.0, n) }),
+            ControllerSpec::Adrc(AdrcSpec {
+                observer_bandwidth: v(40.0, n),
+                controller_bandwidth: v(8.0, n),
+            }),
+            ControllerSpec::Tde(TdeSpec { kp: v(25.0, n), kv: v(10.0, n), m_bar: v(0.1, n) }),
+            ControllerSpec::SlotineLi(SlotineLiSpec {
+                lambda: v(5.0, n),
+                kd: v(30.0, n),
+                gamma: vec![0.05],
+                initial_parameters: None,
+            }),
+            ControllerSpec::RbfNn(
+                serde_json::from_value(serde_json::json!({"lambda": v(5.0, n), "kv": v(20.0, n)})).unwrap(),
+            ),
+        ]
+    };
+    for (arm, base) in [("elbow", preset("paper-case-3")), ("serial chain", serial)] {
+        for controller in comparators(base.dof()) {
+            let mut spec = base.clone();
+            spec.simulation.control_period = Some(2.0 * spec.simulation.dt);
+            let kind = serde_json::to_value(&controller).unwrap()["type"].as_str().unwrap().to_string();
+            spec.controller = controller;
+            out.push((Box::leak(format!("{kind} on the {arm}").into_boxed_str()), spec));
+        }
+    }
     out
 }
 

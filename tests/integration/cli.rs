@@ -171,7 +171,7 @@ fn the_readme_examples_work_as_written_against_a_live_server() {
     let dir = std::env::temp_dir().join(format!("torquelab-readme-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let blocks = readme_examples();
-    assert_eq!(blocks.len(), 6, "README examples changed: update the expectations below");
+    assert_eq!(blocks.len(), 7, "README examples changed: update the expectations below");
     let expectations = [
         vec!["\"status\":\"completed\"", "\"rms_error_tail\""],
         vec!["t,q_1,q_2"],
@@ -179,6 +179,7 @@ fn the_readme_examples_work_as_written_against_a_live_server() {
         vec!["event: completed", "\"summary\"", "t,e_1,e_2"],
         vec!["run", "state"],
         vec!["held-out set", "best: candidate", "\"status\":\"completed\""],
+        vec!["Stribeck friction (p50 / p95 over held-out samples)", "standings (mean rank over scenarios)"],
     ];
     for (block, expect) in blocks.iter().zip(expectations) {
         let script = block
@@ -186,7 +187,8 @@ fn the_readme_examples_work_as_written_against_a_live_server() {
             .replace("127.0.0.1:8080", &format!("127.0.0.1:{}", server.port))
             .replace("cargo run --release --", BIN)
             .replace("sweep-report.xml", dir.join("sweep-report.xml").to_str().unwrap())
-            .replace("tuned.json", dir.join("tuned.json").to_str().unwrap());
+            .replace("tuned.json", dir.join("tuned.json").to_str().unwrap())
+            .replace("league.csv", dir.join("league.csv").to_str().unwrap());
         let out = Command::new("bash")
             .args(["-euo", "pipefail", "-c", &script])
             .current_dir(ROOT)

@@ -333,3 +333,128 @@ fn the_gamma_convention_scales_the_adaptation() {
     let (wa, wb) = (a.series.w_hat_norm.as_ref().unwrap()[1], b.series.w_hat_norm.as_ref().unwrap()[1]);
     assert!((wb / wa - 81.0).abs() < 1.0, "ratio {}", wb / wa);
 }
+
+/// The nominal inertia diagonal M0_ii(q(0)) of a spec's arm.
+fn nominal_inertia(spec: &SimulationSpec) -> (Vec<f64>, f64) {
+    use torquelab::model::{Arm, Dynamics};
+    let arm = Arm::from_spec(&spec.robot.nominal);
+    let n = arm.dof();
+    let q = nalgebra::DVector::from_column_slice(&spec.initial_state.q);
+    let mut m = nalgebra::DMatrix::zeros(n, n);
+    arm.mass_matrix(&mut arm.data(), &q, &mut m);
+    let smallest = m.clone().symmetric_eigen().eigenvalues.min();
+    ((0..n).map(|i| m[(i, i)]).collect(), smallest)
+}
+
+/// The comparison controllers with gains a user would start from on an arm of
+/// `n` joints whose nominal inertia diagonal is `inertia`.
+fn comparators(inertia: &[f64], smallest: f64) -> Vec<ControllerSpec> {
+    let n = inertia.len();
+    let v = |x: f64| vec![x; n];
+    vec![
+        ControllerSpec::CtcNdob(CtcNdobSpec {
+            kp: v(25.0),
+            kv: v(10.0),
+            observer_gain: inertia.iter().map(|m| 20.0 * m).collect(),
+        }),
+        ControllerSpec::Adrc(AdrcSpec { observer_bandwidth: v(80.0), controller_bandwidth: v(10.0) }),
+        ControllerSpec::Tde(TdeSpec { kp: v(25.0), kv: v(10.0), m_bar: v(0.5 * smallest) }),
+        ControllerSpec::SlotineLi(SlotineLiSpec {
+            lambda: v(5.0),
+            kd: inertia.iter().map(|m| 20.0 * m).collect(),
+            gamma: vec![0.5],
+            initial_parameters: None,
+        }),
+        ControllerSpec::RbfNn(
+            serde_json::from_value(serde_json::json!({"lambda": v(5.0), "kv": inertia.iter().map(|m| 20.0 * m).collect::<Vec<_>>()}))
+                .unwrap(),
+        ),
+    ]
+}
+
+/// Every comparison controller runs on the PUMA 560 and the Panda carrying a
+/// payload and friction their models lack (the library presets) and completes;
+/// on the PUMA each beats CTC alone (worst tail RMS error below half of CTC's),
+/// on the Panda the two that use the whole model (Slotine-Li, RBF) do. Gains:
+/// what a user would start from, scaled by the nominal inertia at q(0); TDE's
+/// M_bar is half the smallest eigenvalue of M0(q(0)), inside its stability condition
+/// ||I - M^-1 M_bar|| < 1 there.
+#[test]
+fn every_comparison_controller_tracks_on_the_puma_560_and_the_panda() {
+    for name in ["puma560-ctc", "panda-ctc-fuzzy"] {
+        let mut base = preset(name);
+        base.simulation.t_end = 5.0;
+        base.simulation.control_period = Some(base.simulation.dt);
+        let (inertia, smallest) = nominal_inertia(&base);
+        let mut ctc = base.clone();
+        ctc.controller =
+            ControllerSpec::Ctc(CtcGains { kp: vec![25.0; inertia.len()], kv: vec![10.0; inertia.len()] });
+        let reference = run(&ctc).metrics.rms_error_tail;
+        for controller in comparators(&inertia, smallest) {
+            let mut spec = base.clone();
+            let kind = serde_json::to_value(&controller).unwrap()["type"].as_str().unwrap().to_string();
+            spec.controller = controller;
+            let result = run(&spec);
+            assert_eq!(result.status, RunStatus::Completed, "{name} {kind}: {}", result.message);
+            let worst = result.metrics.rms_error_tail.iter().cloned().fold(0.0, f64::max);
+            let worst_ctc = reference.iter().cloned().fold(0.0, f64::max);
+            eprintln!("{name} {kind}: worst tail RMS {worst:e} (CTC {worst_ctc:e})");
+            assert!(worst.is_finite(), "{name} {kind}");
+            // Per-joint observers and a constant M_bar ignore the coupling of the Panda's light
+            // wrist (M0_77 = 0.005 kg m^2 against 0.5 N m s/rad of friction): there they are not
+            // expected to beat CTC, and the league shows by how much they lose.
+            let decoupled = matches!(
+                spec.controller,
+                ControllerSpec::Adrc(_) | ControllerSpec::Tde(_) | ControllerSpec::CtcNdob(_)
+            );
+            if name.starts_with("puma") || !decoupled {
+                assert!(
+                    worst < 0.5 * worst_ctc,
+                    "{name} {kind}: worst tail RMS error {worst:e} rad, CTC {worst_ctc:e}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn comparison_controllers_name_every_wrong_setting_at_once() {
+    let mut spec = preset("paper-case-2");
+    spec.controller =
+        ControllerSpec::Tde(TdeSpec { kp: vec![1.0, -1.0], kv: vec![1.0], m_bar: vec![0.0, 1.0] });
+    let pointers = problem_pointers(&spec);
+    for want in ["/controller/kp/1", "/controller/kv", "/controller/m_bar/0", "/simulation/control_period"] {
+        assert!(pointers.iter().any(|p| p == want), "missing {want} in {pointers:?}");
+    }
+    spec.controller = ControllerSpec::SlotineLi(SlotineLiSpec {
+        lambda: vec![1.0, 1.0],
+        kd: vec![1.0, f64::NAN],
+        gamma: vec![1.0, 2.0],
+        initial_parameters: Some(vec![0.0; 3]),
+    });
+    let pointers = problem_pointers(&spec);
+    for want in ["/controller/kd/1", "/controller/gamma", "/controller/initial_parameters"] {
+        assert!(pointers.iter().any(|p| p == want), "missing {want} in {pointers:?}");
+    }
+    spec.controller = serde_json::from_value(serde_json::json!({
+        "type": "rbf_nn", "lambda": [1, 1], "kv": [1, 1], "centres": 0, "width": -1, "input_scale": [1, 1, 0, 1, 1], "kappa": -0.1
+    }))
+    .unwrap();
+    let pointers = problem_pointers(&spec);
+    for want in ["/controller/centres", "/controller/width", "/controller/input_scale/2", "/controller/kappa"]
+    {
+        assert!(pointers.iter().any(|p| p == want), "missing {want} in {pointers:?}");
+    }
+    spec.controller = ControllerSpec::Adrc(AdrcSpec {
+        observer_bandwidth: vec![0.0, 1.0],
+        controller_bandwidth: vec![1e12, 1.0],
+    });
+    let pointers = problem_pointers(&spec);
+    for want in ["/controller/observer_bandwidth/0", "/controller/controller_bandwidth/0"] {
+        assert!(pointers.iter().any(|p| p == want), "missing {want} in {pointers:?}");
+    }
+}
+
+fn problem_pointers(spec: &SimulationSpec) -> Vec<String> {
+    spec.validate(&Limits::default()).unwrap_err().into_iter().map(|p| p.pointer).collect()
+}

@@ -11,6 +11,7 @@ mod dashboard;
 mod durability;
 mod gates;
 mod layering;
+mod league;
 mod library;
 mod lifecycle;
 mod openapi;

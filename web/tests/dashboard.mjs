@@ -201,6 +201,27 @@ try {
   }, named.id);
   assert.deepEqual(namedRow, ["named study", "team=control"]);
 
+  step("each comparison controller from the picker runs on the elbow, with its estimates");
+  await page.click("#tab-run");
+  const saved = await page.evaluate(() => structuredClone(window.torquelab.spec));
+  for (const type of ["ctc_ndob", "adrc", "tde", "slotine_li", "rbf_nn"]) {
+    await page.selectOption("#controller-type", type);
+    await page.fill('[data-pointer="/simulation/t_end"]', "0.5");
+    await page.dispatchEvent('[data-pointer="/simulation/t_end"]', "change");
+    const count = await page.evaluate(() => window.torquelab.runs.length);
+    await page.click("#run-button");
+    await page.waitForFunction((n) => window.torquelab.runs.length === n + 1, count);
+    assert.match(await page.textContent("#run-status"), /completed/, type);
+    const ran = await page.evaluate(() => {
+      const r = window.torquelab.result;
+      return { type: r.resolved.spec.controller.type, tauC: r.series.tau_c?.[0]?.some((v) => v !== 0), weights: !!r.series.w_hat_norm };
+    });
+    assert.equal(ran.type, type);
+    assert.ok(ran.tauC, `${type}: its compensating torque tau_c is recorded`);
+    assert.equal(ran.weights, type === "slotine_li" || type === "rbf_nn", `${type}: w_hat_norm only for adaptive laws`);
+  }
+  await page.evaluate((spec) => { window.torquelab.spec = spec; }, saved);
+
   step("a library arm runs with one chart per joint");
   await page.click("#tab-run");
   await page.selectOption("#library-model", "puma560");

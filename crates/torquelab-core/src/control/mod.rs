@@ -1,9 +1,16 @@
 //! Tracking controllers: PD, PID, CTC (eq. 9), and CTC with a fuzzy (eqs. 12-22)
-//! or sliding-mode compensator. Controllers read the nominal model only and the
+//! or sliding-mode compensator; and the methods after the paper a researcher
+//! compares against: CTC with a nonlinear disturbance observer, linear ADRC,
+//! time-delay estimation, Slotine-Li adaptive control and an RBF neural network
+//! (`observer`, `adaptive`). Controllers read the nominal model only and the
 //! measured state; they never see the actual plant.
 
+mod adaptive;
 pub mod fuzzy;
+mod observer;
 pub mod riccati;
+
+pub use adaptive::RbfNetwork;
 
 use nalgebra::{DMatrix, DVector};
 
@@ -30,6 +37,16 @@ pub enum Controller {
     },
     /// CTC plus sliding-mode compensator with boundary layer.
     CtcSmc { kp: Vec<f64>, kv: Vec<f64>, lambda: Vec<f64>, gain: Vec<f64>, boundary: Vec<f64> },
+    /// CTC plus nonlinear disturbance observer; state: z (n).
+    CtcNdob { kp: Vec<f64>, kv: Vec<f64>, gain: Vec<f64> },
+    /// Linear ADRC; state: [z1, z2, z3] (3 n).
+    Adrc { observer: Vec<f64>, controller: Vec<f64> },
+    /// Time-delay estimation, at the control period `period`; memory in the workspace.
+    Tde { kp: Vec<f64>, kv: Vec<f64>, m_bar: Vec<f64>, period: f64 },
+    /// Slotine-Li; state: a_hat (the model's parameter count).
+    SlotineLi { lambda: Vec<f64>, kd: Vec<f64>, gamma: Vec<f64>, initial: Vec<f64> },
+    /// RBF neural network; state: W_hat (centres x n).
+    RbfNn(Box<RbfNetwork>),
 }
 
 /// What the controller is given at one instant.
@@ -42,6 +59,9 @@ pub struct ControlInput<'a> {
     pub qdot: &'a DVector<f64>,
     /// The plant acceleration held from the previous sample.
     pub qddot_held: &'a DVector<f64>,
+    /// The torque applied (after any limit) at the previous evaluation of the
+    /// plant: under a zero-order hold, the torque of the previous sample.
+    pub tau_applied: &'a DVector<f64>,
     /// q_d, qd_dot, qd_ddot.
     pub reference: &'a Reference,
 }
@@ -93,14 +113,27 @@ pub struct ControlWorkspace {
     /// [e; edot].
     pub x: Vec<f64>,
     v: DVector<f64>,
+    /// A per-joint scratch vector (s, r, or a right-hand side to solve).
+    aux: DVector<f64>,
+    chol: DMatrix<f64>,
+    qdot_r: DVector<f64>,
+    qddot_r: DVector<f64>,
+    /// The regressor, n x parameters (only for the controllers that use it).
+    y: DMatrix<f64>,
     fuzzy: Option<FuzzyWorkspace>,
+    rbf: Option<adaptive::RbfWorkspace>,
+    delay: Option<observer::DelayMemory>,
 }
 
 impl Controller {
-    /// Builds a validated spec for `n` joints. Fails only when the fuzzy
-    /// compensator's eq. (22) has no solution.
-    /// Builds a validated spec for `n` joints; the problem (at its field) when eq. (22) has no solution.
-    pub fn from_spec(spec: &ControllerSpec, n: usize) -> Result<Self, Problem> {
+    /// Builds a validated spec for the `nominal` model of `n` joints, with the
+    /// zero-order hold's `control_period`; the problem (at its field) when eq. (22) has no solution.
+    pub fn from_spec(
+        spec: &ControllerSpec,
+        nominal: &Arm,
+        control_period: Option<f64>,
+    ) -> Result<Self, Problem> {
+        let n = nominal.dof();
         Ok(match spec {
             ControllerSpec::Pd(s) => {
                 Controller::Pd { kp: s.kp.clone(), kv: s.kv.clone(), gravity: s.gravity_compensation }
@@ -126,6 +159,26 @@ impl Controller {
                 gain: s.gain.clone(),
                 boundary: s.boundary_layer.clone(),
             },
+            ControllerSpec::CtcNdob(s) => {
+                Controller::CtcNdob { kp: s.kp.clone(), kv: s.kv.clone(), gain: s.observer_gain.clone() }
+            }
+            ControllerSpec::Adrc(s) => Controller::Adrc {
+                observer: s.observer_bandwidth.clone(),
+                controller: s.controller_bandwidth.clone(),
+            },
+            ControllerSpec::Tde(s) => Controller::Tde {
+                kp: s.kp.clone(),
+                kv: s.kv.clone(),
+                m_bar: s.m_bar.clone(),
+                period: control_period.expect("validated: TDE has a control period"),
+            },
+            ControllerSpec::SlotineLi(s) => Controller::SlotineLi {
+                lambda: s.lambda.clone(),
+                kd: s.kd.clone(),
+                gamma: s.gamma.clone(),
+                initial: s.initial_parameters.clone().unwrap_or_else(|| nominal.parameters()),
+            },
+            ControllerSpec::RbfNn(s) => Controller::RbfNn(Box::new(RbfNetwork::new(s, nominal, n))),
         })
     }
 
@@ -134,16 +187,29 @@ impl Controller {
         match self {
             Controller::Pid { .. } => n,
             Controller::CtcFuzzy { compensator, .. } => compensator.state_len(),
+            Controller::CtcNdob { .. } => n,
+            Controller::Adrc { .. } => 3 * n,
+            Controller::SlotineLi { initial, .. } => initial.len(),
+            Controller::RbfNn(net) => net.state_len(),
             _ => 0,
         }
     }
 
-    /// Writes the initial controller state.
-    pub fn initial_state(&self, out: &mut [f64]) {
+    /// Writes the initial controller state for the initial plant state (q0, qdot0).
+    pub fn initial_state(&self, out: &mut [f64], q0: &[f64], qdot0: &[f64]) {
         match self {
             Controller::CtcFuzzy { compensator, .. } => out.copy_from_slice(compensator.initial_state()),
+            Controller::CtcNdob { gain, .. } => observer::ndob_initial_state(gain, qdot0, out),
+            Controller::Adrc { .. } => observer::adrc_initial_state(q0, qdot0, out),
+            Controller::SlotineLi { initial, .. } => out.copy_from_slice(initial),
             _ => out.fill(0.0),
         }
+    }
+
+    /// True when the controller adapts weights or parameters whose norm is
+    /// recorded as `w_hat_norm` (fuzzy, RBF, Slotine-Li).
+    pub fn adapts(&self) -> bool {
+        matches!(self, Controller::CtcFuzzy { .. } | Controller::RbfNn(_) | Controller::SlotineLi { .. })
     }
 
     /// The fuzzy compensator, if any.
@@ -156,6 +222,12 @@ impl Controller {
 
     /// Scratch space for `n` joints, controlling with the `nominal` model.
     pub fn workspace(&self, n: usize, nominal: &Arm) -> ControlWorkspace {
+        let uses_regressor = match self {
+            Controller::SlotineLi { .. } => true,
+            Controller::RbfNn(net) => net.uses_model(),
+            _ => false,
+        };
+        let parameters = if uses_regressor { nominal.parameter_count() } else { 0 };
         ControlWorkspace {
             model: nominal.data(),
             m0: DMatrix::zeros(n, n),
@@ -164,7 +236,17 @@ impl Controller {
             edot: DVector::zeros(n),
             x: vec![0.0; 2 * n],
             v: DVector::zeros(n),
+            aux: DVector::zeros(n),
+            chol: DMatrix::zeros(n, n),
+            qdot_r: DVector::zeros(n),
+            qddot_r: DVector::zeros(n),
+            y: DMatrix::zeros(n, parameters),
             fuzzy: self.fuzzy().map(FuzzyCompensator::workspace),
+            rbf: match self {
+                Controller::RbfNn(net) => Some(adaptive::RbfWorkspace::new(net, n)),
+                _ => None,
+            },
+            delay: matches!(self, Controller::Tde { .. }).then(|| observer::DelayMemory::new(n)),
         }
     }
 
@@ -229,6 +311,22 @@ impl Controller {
                 ws.m0.mul_to(&out.rho_hat, &mut out.tau_c);
                 out.tau_c.neg_mut();
             }
+            Controller::CtcNdob { kp, kv, gain } => {
+                ctc(nominal, ws, input, kp, kv, &mut out.tau0);
+                observer::ndob(gain, ws, input, state, dstate, out);
+            }
+            Controller::Adrc { observer, controller } => {
+                observer::adrc(observer, controller, nominal, ws, input, state, dstate, out)
+            }
+            Controller::Tde { kp, kv, m_bar, period } => {
+                let mut memory = ws.delay.take().expect("delay memory");
+                observer::tde(kp, kv, m_bar, *period, &mut memory, ws, input, out);
+                ws.delay = Some(memory);
+            }
+            Controller::SlotineLi { lambda, kd, gamma, .. } => {
+                adaptive::slotine_li(lambda, kd, gamma, nominal, ws, input, state, dstate, out)
+            }
+            Controller::RbfNn(net) => adaptive::rbf_nn(net, nominal, ws, input, state, dstate, out),
         }
         crate::model::copy_small(out.tau.as_mut_slice(), out.tau0.as_slice());
         out.tau += &out.tau_c;

@@ -12,8 +12,8 @@ mod urdf;
 
 pub use inspect::{InspectRequest, Inspection, inspect};
 pub use plant::Plant;
-pub use serial::{Friction, GeneralJoint, SerialChain};
-pub use two_link::TwoLinkPlanar;
+pub use serial::{Friction, GeneralJoint, PARAMETERS_PER_LINK, SerialChain};
+pub use two_link::{TWO_LINK_PARAMETERS, TwoLinkPlanar};
 pub use urdf::chain_from_urdf;
 
 use nalgebra::{DMatrix, DVector};
@@ -124,6 +124,44 @@ impl Arm {
             ArmSpec::Urdf(u) => Arm::Serial(Box::new(
                 chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity).expect("validated URDF"),
             )),
+        }
+    }
+}
+
+impl Arm {
+    /// Length of the parameter vector a in which the dynamics are linear.
+    pub fn parameter_count(&self) -> usize {
+        match self {
+            Arm::TwoLink(_) => TWO_LINK_PARAMETERS,
+            Arm::Serial(a) => PARAMETERS_PER_LINK * a.dof(),
+        }
+    }
+
+    /// The model's parameter vector a (`parameter_count` entries).
+    pub fn parameters(&self) -> Vec<f64> {
+        let mut out = vec![0.0; self.parameter_count()];
+        match self {
+            Arm::TwoLink(a) => a.parameters(&mut out),
+            Arm::Serial(a) => a.parameters(&mut out),
+        }
+        out
+    }
+
+    /// The regressor Y(q, qdot, qdot_r, qddot_r) (n x `parameter_count`):
+    /// Y a = M(q) qddot_r + C(q, qdot) qdot_r + G(q), C the Christoffel
+    /// factorisation, friction apart. Allocates nothing with data from [`Dynamics::data`].
+    pub fn regressor(
+        &self,
+        data: &mut ModelData,
+        q: &JointTrig,
+        qdot: &DVector<f64>,
+        qdot_r: &DVector<f64>,
+        qddot_r: &DVector<f64>,
+        y: &mut DMatrix<f64>,
+    ) {
+        match self {
+            Arm::TwoLink(a) => a.regressor(q, qdot, qdot_r, qddot_r, y),
+            Arm::Serial(a) => a.regressor(&mut data.chain, &q.q, qdot, qdot_r, qddot_r, y),
         }
     }
 }

@@ -43,6 +43,44 @@ impl TwoLinkPlanar {
     }
 }
 
+/// Length of the elbow's parameter vector [theta1, theta2, theta3, gravity1, gravity2].
+pub const TWO_LINK_PARAMETERS: usize = 5;
+
+impl TwoLinkPlanar {
+    /// The base parameters [theta1, theta2, theta3, gravity1, gravity2], in which
+    /// the dynamics are linear.
+    pub fn parameters(&self, out: &mut [f64]) {
+        out.copy_from_slice(&[self.theta1, self.theta2, self.theta3, self.gravity1, self.gravity2]);
+    }
+
+    /// Y(q, qdot, qdot_r, qddot_r) (2 x 5), in closed form: Y a = M qddot_r +
+    /// C(q, qdot) qdot_r + G with the C of this model (the Christoffel one).
+    pub fn regressor(
+        &self,
+        q: &JointTrig,
+        qdot: &DVector<f64>,
+        qdot_r: &DVector<f64>,
+        qddot_r: &DVector<f64>,
+        y: &mut DMatrix<f64>,
+    ) {
+        let (s1, c1, s2, c2) = (q.sin[0], q.cos[0], q.sin[1], q.cos[1]);
+        let c12 = c1 * c2 - s1 * s2;
+        let (a1, a2) = (qddot_r[0], qddot_r[1]);
+        let row0 = [
+            a1,
+            2.0 * c2 * a1 + c2 * a2 - s2 * qdot[1] * qdot_r[0] - s2 * (qdot[0] + qdot[1]) * qdot_r[1],
+            a1 + a2,
+            c1,
+            c12,
+        ];
+        let row1 = [0.0, c2 * a1 + s2 * qdot[0] * qdot_r[0], a1 + a2, 0.0, c12];
+        for j in 0..TWO_LINK_PARAMETERS {
+            y[(0, j)] = row0[j];
+            y[(1, j)] = row1[j];
+        }
+    }
+}
+
 impl Dynamics for TwoLinkPlanar {
     fn dof(&self) -> usize {
         2
@@ -115,5 +153,35 @@ impl Dynamics for TwoLinkPlanar {
         // dV/dq = G: V = gravity1 sin q1 + gravity2 sin(q1 + q2).
         let potential = self.gravity1 * q[0].sin() + self.gravity2 * (q[0] + q[1]).sin();
         (kinetic, potential)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_closed_form_regressor_is_m_qddot_r_plus_c_qdot_r_plus_g() {
+        let arm = TwoLinkPlanar::new(&TwoLinkParams::paper_nominal());
+        let mut theta = [0.0; TWO_LINK_PARAMETERS];
+        arm.parameters(&mut theta);
+        let theta = DVector::from_row_slice(&theta);
+        let mut trig = JointTrig::zeros(2);
+        let mut y = DMatrix::zeros(2, TWO_LINK_PARAMETERS);
+        let data = &mut ModelData::default();
+        for (q, qdot, qdot_r, qddot_r) in [
+            ([0.3, -1.2], [0.7, 2.1], [-0.4, 1.5], [3.0, -2.0]),
+            ([2.0, 0.9], [-1.3, 0.2], [0.8, -0.6], [-1.0, 0.5]),
+        ] {
+            let v = DVector::from_row_slice;
+            trig.set(&v(&q));
+            arm.regressor(&trig, &v(&qdot), &v(&qdot_r), &v(&qddot_r), &mut y);
+            let (mut m, mut c, mut g) = (DMatrix::zeros(2, 2), DMatrix::zeros(2, 2), DVector::zeros(2));
+            arm.mass_matrix(data, &v(&q), &mut m);
+            arm.coriolis_matrix(data, &v(&q), &v(&qdot), &mut c);
+            arm.gravity(data, &v(&q), &mut g);
+            let expected = m * v(&qddot_r) + c * v(&qdot_r) + g;
+            assert!((&y * &theta - &expected).amax() < 1e-12 * expected.amax().max(1.0));
+        }
     }
 }

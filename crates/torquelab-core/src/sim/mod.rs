@@ -1,6 +1,8 @@
 //! Running a simulation: building the closed loop from a spec, integrating it,
 //! recording and scoring it. No I/O happens here.
 
+#[cfg(test)]
+mod comparators;
 mod integrate;
 pub mod metrics;
 pub mod record;
@@ -153,9 +155,11 @@ pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<P
     let spec = &fitted_spec;
     spec.validate(limits)?;
     let n = spec.dof();
-    let controller = Controller::from_spec(&spec.controller, n).map_err(|problem| vec![problem])?;
+    let nominal = Arm::from_spec(&spec.robot.nominal);
+    let controller = Controller::from_spec(&spec.controller, &nominal, spec.simulation.control_period)
+        .map_err(|problem| vec![problem])?;
     let system = System::new(
-        Arm::from_spec(&spec.robot.nominal),
+        nominal,
         Plant::new(&spec.robot),
         controller,
         Trajectory::from_spec(&spec.trajectory),
@@ -229,7 +233,7 @@ pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult 
     let mut runner = Runner {
         stages: Stages::new(x.len()),
         metrics: MetricsAccumulator::new(n, s.t_end, spec.metrics.tail_window, spec.metrics.settling_band),
-        recorder: Recorder::new(&spec.record.series, n, capacity, system.controller.fuzzy().is_some()),
+        recorder: Recorder::new(&spec.record.series, n, capacity, &system.controller),
         system,
         x,
         steps: 0,

@@ -9,7 +9,12 @@ use crate::spec::SeriesName;
 
 /// Recorded time series. Per-joint series are one array per joint
 /// (`q[j][k]` is joint j at sample k); absent series were not requested or do
-/// not apply to the controller (`w_hat_norm` and `lyapunov` need the fuzzy compensator).
+/// not apply to the controller. `tau0` is each controller's base law and
+/// `tau_c` what it adds (compensator, observer, estimate: see the controller);
+/// `rho_hat` is the estimate of the paper's rho (fuzzy, sliding mode, the
+/// disturbance observer's M0^-1 d_hat) or ADRC's extended state z3, zero for the
+/// others; `w_hat_norm` the norm of the adapted weights or parameters (fuzzy,
+/// RBF, Slotine-Li's a_hat); `lyapunov` needs the fuzzy compensator.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[allow(missing_docs)]
@@ -142,19 +147,25 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Prepares for `capacity` samples of `names` for `n` joints; `fuzzy` tells
-    /// whether the fuzzy-only series apply.
-    pub fn new(names: &[SeriesName], n: usize, capacity: usize, fuzzy: bool) -> Self {
+    /// Prepares for `capacity` samples of `names` for `n` joints; the
+    /// `controller` tells which of the scalar series apply (`w_hat_norm` to the
+    /// adaptive ones, `lyapunov` to the fuzzy compensator).
+    pub fn new(
+        names: &[SeriesName],
+        n: usize,
+        capacity: usize,
+        controller: &crate::control::Controller,
+    ) -> Self {
         let mut series = Series { t: Vec::with_capacity(capacity), ..Series::default() };
         let mut joint_series = Vec::new();
         for &name in SeriesName::ALL.iter().filter(|s| names.contains(s)) {
             if name.per_joint() {
                 *series.joint_slot_mut(name) = Some((0..n).map(|_| Vec::with_capacity(capacity)).collect());
                 joint_series.push(name);
-            } else if fuzzy {
-                let slot =
-                    if name == SeriesName::WHatNorm { &mut series.w_hat_norm } else { &mut series.lyapunov };
-                *slot = Some(Vec::with_capacity(capacity));
+            } else if name == SeriesName::WHatNorm && controller.adapts() {
+                series.w_hat_norm = Some(Vec::with_capacity(capacity));
+            } else if name == SeriesName::Lyapunov && controller.fuzzy().is_some() {
+                series.lyapunov = Some(Vec::with_capacity(capacity));
             }
         }
         let v = || DVector::zeros(n);
@@ -210,14 +221,12 @@ impl Recorder {
                 }
             }
         }
-        if let Some(fz) = sys.controller.fuzzy() {
+        if let Some(s) = &mut self.series.w_hat_norm {
             let w = sys.controller_state(x);
-            if let Some(s) = &mut self.series.w_hat_norm {
-                s.push(w.iter().map(|v| v * v).sum::<f64>().sqrt());
-            }
-            if let Some(s) = &mut self.series.lyapunov {
-                s.push(fz.lyapunov(&self.x));
-            }
+            s.push(w.iter().map(|v| v * v).sum::<f64>().sqrt());
+        }
+        if let (Some(fz), Some(s)) = (sys.controller.fuzzy(), &mut self.series.lyapunov) {
+            s.push(fz.lyapunov(&self.x));
         }
     }
 

@@ -125,7 +125,7 @@ impl System {
         let mut x = vec![0.0; self.state_len()];
         x[..self.n].copy_from_slice(q0);
         x[self.n..2 * self.n].copy_from_slice(qdot0);
-        self.controller.initial_state(&mut x[2 * self.n..]);
+        self.controller.initial_state(&mut x[2 * self.n..], q0, qdot0);
         x
     }
 
@@ -176,6 +176,7 @@ impl System {
             q: &ws.q_meas,
             qdot: &ws.qdot_meas,
             qddot_held: &ws.qddot_held,
+            tau_applied: &ws.tau,
             reference: &ws.reference,
         };
         self.controller.compute(&self.nominal, &mut ws.control, &input, state, dstate, &mut ws.out);

@@ -34,12 +34,25 @@ fn fastest_root(m: f64, kp: f64, kv: f64) -> f64 {
 /// Per joint: the closed loop's fastest time constant 1 / |s| and what it came from.
 fn time_constants(spec: &SimulationSpec, nominal: &Arm) -> Vec<(f64, String)> {
     let n = nominal.dof();
-    let (kp, kv, decoupled) = match &spec.controller {
-        ControllerSpec::Pd(c) => (&c.kp, &c.kv, false),
-        ControllerSpec::Pid(c) => (&c.kp, &c.kv, false),
-        ControllerSpec::Ctc(c) => (&c.kp, &c.kv, true),
-        ControllerSpec::CtcFuzzy(c) => (&c.kp, &c.kv, true),
-        ControllerSpec::CtcSmc(c) => (&c.kp, &c.kv, true),
+    let product = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).collect::<Vec<f64>>();
+    // (Kp, Kv) of each joint's error dynamics m e'' + Kv e' + Kp e = 0, and whether m = 1.
+    let (kp, kv, decoupled): (Vec<f64>, Vec<f64>, bool) = match &spec.controller {
+        ControllerSpec::Pd(c) => (c.kp.clone(), c.kv.clone(), false),
+        ControllerSpec::Pid(c) => (c.kp.clone(), c.kv.clone(), false),
+        ControllerSpec::Ctc(c) => (c.kp.clone(), c.kv.clone(), true),
+        ControllerSpec::CtcFuzzy(c) => (c.kp.clone(), c.kv.clone(), true),
+        ControllerSpec::CtcSmc(c) => (c.kp.clone(), c.kv.clone(), true),
+        ControllerSpec::CtcNdob(c) => (c.kp.clone(), c.kv.clone(), true),
+        ControllerSpec::Tde(c) => (c.kp.clone(), c.kv.clone(), true),
+        // The observer's poles (-w_o, triple) are the fastest part of the loop when w_o > w_c.
+        ControllerSpec::Adrc(c) => {
+            let w: Vec<f64> =
+                c.observer_bandwidth.iter().zip(&c.controller_bandwidth).map(|(o, k)| o.max(*k)).collect();
+            (w.iter().map(|w| w * w).collect(), w.iter().map(|w| 2.0 * w).collect(), true)
+        }
+        // M e'' + K_D (e' + Lambda e) = 0 near the reference.
+        ControllerSpec::SlotineLi(c) => (product(&c.kd, &c.lambda), c.kd.clone(), false),
+        ControllerSpec::RbfNn(c) => (product(&c.kv, &c.lambda), c.kv.clone(), false),
     };
     // Without computed torque the loop's inertia is the arm's: M_ii at q(0).
     let inertia: Vec<f64> = if decoupled {

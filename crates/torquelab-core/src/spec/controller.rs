@@ -18,6 +18,21 @@ pub enum ControllerSpec {
     /// CTC plus a sliding-mode compensator with a boundary layer:
     /// tau_c = -M0(q) k sat(s / phi), s = edot + lambda e.
     CtcSmc(CtcSmcSpec),
+    /// CTC plus the nonlinear disturbance observer of Chen, Ballance, Gawthrop
+    /// and O'Reilly (IEEE TIE 47(4), 2000): tau = tau0 - d_hat.
+    CtcNdob(CtcNdobSpec),
+    /// Linear active disturbance rejection control (Gao, ACC 2003): one
+    /// extended state observer and one PD law per joint, bandwidth-parameterised.
+    Adrc(AdrcSpec),
+    /// Time-delay estimation control (Hsia and Gao 1990; Jin et al., IEEE TIE 2009):
+    /// tau(t) = tau(t - L) - M_bar qddot(t - L) + M_bar (qd_ddot - Kv edot - Kp e).
+    Tde(TdeSpec),
+    /// Slotine-Li adaptive control (IJRR 6(3), 1987): tau = Y a_hat - K_D s,
+    /// a_hat_dot = -Gamma Y^T s.
+    SlotineLi(SlotineLiSpec),
+    /// Neural-network adaptive control with Gaussian radial basis functions
+    /// (Lewis, Yesildirek and Liu, IEEE TNN 7(2), 1996, with e-modification).
+    RbfNn(RbfNnSpec),
 }
 
 impl Default for ControllerSpec {
@@ -115,6 +130,128 @@ pub struct CtcSmcSpec {
     pub gain: Vec<f64>,
     /// Boundary-layer width phi per joint, rad/s; 0 gives the discontinuous sign law.
     pub boundary_layer: Vec<f64>,
+}
+
+/// CTC plus a nonlinear disturbance observer (Chen et al. 2000).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct CtcNdobSpec {
+    /// CTC Kp per joint, 1/s^2.
+    pub kp: Vec<f64>,
+    /// CTC Kv per joint, 1/s.
+    pub kv: Vec<f64>,
+    /// The diagonal of the observer's constant X^-1, N m s/rad (kg m^2/s): the
+    /// estimate obeys d_hat_dot = X^-1 M0(q)^-1 (d - d_hat), so X^-1_ii close to
+    /// l M0_ii gives joint i an observer bandwidth of about l (1/s).
+    pub observer_gain: Vec<f64>,
+}
+
+/// Linear ADRC per joint (Gao 2003): b0_i = 1 / M0_ii(q), observer gains
+/// 3 w_o, 3 w_o^2, w_o^3, controller gains k_p = w_c^2, k_d = 2 w_c.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct AdrcSpec {
+    /// Observer bandwidth w_o per joint, rad/s (typically 3 to 10 times `controller_bandwidth`).
+    pub observer_bandwidth: Vec<f64>,
+    /// Controller bandwidth w_c per joint, rad/s.
+    pub controller_bandwidth: Vec<f64>,
+}
+
+/// Time-delay estimation control. Needs `simulation.control_period` (the delay L).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct TdeSpec {
+    /// Kp per joint, 1/s^2.
+    pub kp: Vec<f64>,
+    /// Kv per joint, 1/s.
+    pub kv: Vec<f64>,
+    /// The constant diagonal M_bar per joint, kg m^2 (kg for prismatic joints).
+    pub m_bar: Vec<f64>,
+}
+
+/// Slotine-Li adaptive control. The parameter vector a is the nominal model's:
+/// for the two-link elbow its five base parameters [theta1, theta2, theta3,
+/// gravity1, gravity2]; for a serial chain eleven per link, [m, m c_x, m c_y,
+/// m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz, I_a] with the inertia about the
+/// link frame's origin in that frame and I_a the reflected rotor inertia.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct SlotineLiSpec {
+    /// Lambda per joint (s = edot + Lambda e), 1/s.
+    pub lambda: Vec<f64>,
+    /// K_D per joint, N m s/rad.
+    pub kd: Vec<f64>,
+    /// The diagonal of Gamma: one value for every parameter, or one per parameter.
+    pub gamma: Vec<f64>,
+    /// a_hat(0). Default: the nominal model's parameters.
+    #[serde(default)]
+    pub initial_parameters: Option<Vec<f64>>,
+}
+
+/// Gaussian RBF network adaptive control (Lewis et al. 1996). With e = qd - q
+/// and r = edot + Lambda e (signs of the source): tau = f0 + W_hat^T phi(x) + Kv r,
+/// W_hat_dot = F phi r^T - kappa F ||r|| W_hat, x = [e, edot, qd, qd_dot, qd_ddot].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct RbfNnSpec {
+    /// Lambda per joint, 1/s.
+    pub lambda: Vec<f64>,
+    /// Kv per joint, N m s/rad.
+    pub kv: Vec<f64>,
+    /// Number of Gaussian centres (basis functions). Default 64.
+    #[serde(default = "default_rbf_centres")]
+    pub centres: usize,
+    /// Width of every Gaussian in the scaled input space (each input divided by
+    /// its `input_scale`), where the centres lie in [-1, 1]. Default 0.5.
+    #[serde(default = "default_rbf_width")]
+    pub width: f64,
+    /// The scale of each signal of x, in the order [e, edot, qd, qd_dot, qd_ddot]
+    /// (rad, rad/s, rad, rad/s, rad/s^2). Default [0.1, 0.5, 3, 3, 10].
+    #[serde(default = "default_rbf_scale")]
+    pub input_scale: [f64; 5],
+    /// F = rate I, the adaptation rate (the basis is normalised to sum to one,
+    /// so this is about the rate of the nearest centre's weights). Default 1000.
+    #[serde(default = "default_rbf_rate")]
+    pub rate: f64,
+    /// kappa of the e-modification (>= 0). Default 0.01.
+    #[serde(default = "default_rbf_kappa")]
+    pub kappa: f64,
+    /// Divide every phi by their sum (a normalised RBF network, which keeps
+    /// the basis active when x has many dimensions). Default true.
+    #[serde(default = "default_true")]
+    pub normalised: bool,
+    /// Add the nominal model's f0 = M0 (qd_ddot + Lambda edot) + C0 (qd_dot + Lambda e) + G0,
+    /// so the network learns only what the model lacks (a compensator, like the
+    /// fuzzy one); false: the network learns all of f, as in the source. Default true.
+    #[serde(default = "default_true")]
+    pub nominal_model: bool,
+    /// Seed of the centres, drawn uniformly in [-1, 1] per input. Default 0.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+fn default_rbf_centres() -> usize {
+    64
+}
+fn default_rbf_width() -> f64 {
+    0.5
+}
+fn default_rbf_scale() -> [f64; 5] {
+    [0.1, 0.5, 3.0, 3.0, 10.0]
+}
+fn default_rbf_rate() -> f64 {
+    1000.0
+}
+fn default_rbf_kappa() -> f64 {
+    0.01
+}
+fn default_true() -> bool {
+    true
 }
 
 /// How eq. (21)'s Gamma is read.
@@ -314,7 +451,23 @@ impl CtcFuzzySpec {
 
 use super::validate::{Check, Limits, finite_each, non_negative_each, positive_each};
 
-pub(crate) fn check_controller(c: &mut Check, spec: &ControllerSpec, n: usize, limits: &Limits) {
+/// The facts about the run a controller's checks need beyond its own settings.
+pub(crate) struct ControllerContext {
+    /// Joints.
+    pub n: usize,
+    /// Length of the nominal model's parameter vector (Slotine-Li's a).
+    pub parameters: usize,
+    /// The zero-order hold's period, if any.
+    pub control_period: Option<f64>,
+}
+
+pub(crate) fn check_controller(
+    c: &mut Check,
+    spec: &ControllerSpec,
+    cx: &ControllerContext,
+    limits: &Limits,
+) {
+    let n = cx.n;
     let p = "/controller";
     let at = |name: &str| format!("{p}/{name}");
     match spec {
@@ -336,6 +489,46 @@ pub(crate) fn check_controller(c: &mut Check, spec: &ControllerSpec, n: usize, l
             c.joints(&at("boundary_layer"), "boundary-layer width", &s.boundary_layer, n, non_negative_each);
         }
         ControllerSpec::CtcFuzzy(s) => check_fuzzy(c, p, s, n, limits),
+        ControllerSpec::CtcNdob(s) => {
+            check_ctc_gains(c, p, &s.kp, &s.kv, n);
+            c.joints(&at("observer_gain"), "observer gain X^-1", &s.observer_gain, n, positive_each);
+        }
+        ControllerSpec::Adrc(s) => {
+            c.joints(
+                &at("observer_bandwidth"),
+                "observer bandwidth",
+                &s.observer_bandwidth,
+                n,
+                positive_each,
+            );
+            c.joints(
+                &at("controller_bandwidth"),
+                "controller bandwidth",
+                &s.controller_bandwidth,
+                n,
+                positive_each,
+            );
+        }
+        ControllerSpec::Tde(s) => {
+            check_ctc_gains(c, p, &s.kp, &s.kv, n);
+            c.joints(&at("m_bar"), "M_bar", &s.m_bar, n, positive_each);
+            c.at_most_each(&at("m_bar"), "M_bar", &s.m_bar, n, super::validate::MAX_INERTIA);
+            if cx.control_period.is_none() {
+                c.fail(
+                    "/simulation/control_period",
+                    "time-delay estimation needs a control period: the delay L is one sample (set simulation.control_period)",
+                );
+            }
+        }
+        ControllerSpec::SlotineLi(s) => {
+            c.joints(&at("lambda"), "Lambda", &s.lambda, n, positive_each);
+            c.joints(&at("kd"), "K_D", &s.kd, n, positive_each);
+            check_parameter_list(c, &at("gamma"), "Gamma", &s.gamma, cx.parameters, true);
+            if let Some(a) = &s.initial_parameters {
+                check_parameter_list(c, &at("initial_parameters"), "a_hat(0)", a, cx.parameters, false);
+            }
+        }
+        ControllerSpec::RbfNn(s) => check_rbf(c, p, s, n, limits),
     }
     let gains: Vec<(&str, &Vec<f64>)> = match spec {
         ControllerSpec::Pd(s) => vec![("kp", &s.kp), ("kv", &s.kv)],
@@ -345,10 +538,66 @@ pub(crate) fn check_controller(c: &mut Check, spec: &ControllerSpec, n: usize, l
             vec![("kp", &s.kp), ("kv", &s.kv), ("lambda", &s.lambda), ("gain", &s.gain)]
         }
         ControllerSpec::CtcFuzzy(s) => vec![("kp", &s.kp), ("kv", &s.kv)],
+        ControllerSpec::CtcNdob(s) => vec![("kp", &s.kp), ("kv", &s.kv), ("observer_gain", &s.observer_gain)],
+        ControllerSpec::Adrc(s) => {
+            vec![
+                ("observer_bandwidth", &s.observer_bandwidth),
+                ("controller_bandwidth", &s.controller_bandwidth),
+            ]
+        }
+        ControllerSpec::Tde(s) => vec![("kp", &s.kp), ("kv", &s.kv)],
+        ControllerSpec::SlotineLi(s) => vec![("lambda", &s.lambda), ("kd", &s.kd)],
+        ControllerSpec::RbfNn(s) => vec![("lambda", &s.lambda), ("kv", &s.kv)],
     };
     for (name, values) in gains {
         c.at_most_each(&at(name), "gain", values, n, super::validate::MAX_GAIN);
     }
+}
+
+/// One value for all, or one per parameter of the model (`positive`: each > 0, else finite).
+fn check_parameter_list(c: &mut Check, p: &str, what: &str, v: &[f64], parameters: usize, positive: bool) {
+    let broadcast = positive && v.len() == 1;
+    if !broadcast && v.len() != parameters {
+        let one = if positive { "one value, or " } else { "" };
+        c.fail(p, format!("{what} needs {one}one value per model parameter ({parameters}), got {}", v.len()));
+        return;
+    }
+    for (i, &x) in v.iter().enumerate() {
+        let pi = format!("{p}/{i}");
+        if positive {
+            c.positive(&pi, what, x);
+            if x.is_finite() && x > super::validate::MAX_GAIN {
+                c.fail(
+                    pi,
+                    format!(
+                        "{what} {x:e} is beyond the plausible range [0, {:e}]",
+                        super::validate::MAX_GAIN
+                    ),
+                );
+            }
+        } else {
+            c.any_finite(&pi, what, x);
+        }
+    }
+}
+
+/// The most centres an RBF network may have (its weights are integrated state, centres x joints).
+pub const MAX_RBF_CENTRES: usize = 4096;
+
+fn check_rbf(c: &mut Check, p: &str, s: &RbfNnSpec, n: usize, limits: &Limits) {
+    let at = |name: &str| format!("{p}/{name}");
+    c.joints(&at("lambda"), "Lambda", &s.lambda, n, positive_each);
+    c.joints(&at("kv"), "Kv", &s.kv, n, positive_each);
+    let most = MAX_RBF_CENTRES.min(limits.max_rules);
+    if s.centres == 0 || s.centres > most {
+        c.fail(at("centres"), format!("the network needs between 1 and {most} centres, got {}", s.centres));
+    }
+    c.positive(&at("width"), "width", s.width);
+    for (i, &v) in s.input_scale.iter().enumerate() {
+        c.positive(&format!("{p}/input_scale/{i}"), "input scale", v);
+    }
+    c.positive(&at("rate"), "adaptation rate", s.rate);
+    c.non_negative(&at("kappa"), "kappa", s.kappa);
 }
 
 fn check_ctc_gains(c: &mut Check, p: &str, kp: &[f64], kv: &[f64], n: usize) {

@@ -72,6 +72,15 @@ impl ArmSpec {
             }
         }
     }
+
+    /// Length of the model's parameter vector (the regressor's columns) for `n`
+    /// joints: the elbow's five base parameters, or eleven per link of a chain.
+    pub fn parameter_count(&self, n: usize) -> usize {
+        match self {
+            ArmSpec::TwoLinkPlanar(_) => crate::model::TWO_LINK_PARAMETERS,
+            _ => crate::model::PARAMETERS_PER_LINK * n,
+        }
+    }
 }
 
 /// Which Denavit-Hartenberg convention a table uses.

@@ -167,7 +167,12 @@ impl SimulationSpec {
         for (i, d) in self.disturbances.iter().enumerate() {
             check_disturbance(&mut c, &format!("/disturbances/{i}"), d, n);
         }
-        super::controller::check_controller(&mut c, &self.controller, n, limits);
+        let context = super::controller::ControllerContext {
+            n,
+            parameters: self.robot.nominal.parameter_count(n),
+            control_period: self.simulation.control_period,
+        };
+        super::controller::check_controller(&mut c, &self.controller, &context, limits);
         self.check_simulation(&mut c, n, limits);
         if let Err(problems) = check_tags("", self.name.as_deref(), &self.labels) {
             c.problems.extend(problems);

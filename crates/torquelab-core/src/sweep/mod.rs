@@ -34,6 +34,9 @@ pub enum JobRequest {
     /// A search for the parameters that do best over an uncertainty set
     /// (`crate::tune`): its runs are queued a generation at a time.
     Tune(Box<crate::tune::TuneSpec>),
+    /// Controllers against scenarios, each cell tuned with the same budget and
+    /// judged on the same held-out samples (`crate::league`): its cells' tunes run one after another.
+    League(Box<crate::league::LeagueSpec>),
 }
 
 /// A job's runs to queue now, and how many it will have in all.
@@ -234,13 +237,14 @@ pub struct PlannedRun {
 }
 
 impl JobRequest {
-    /// The job's kind, as stored and shown: batch, sweep, monte_carlo or tune.
+    /// The job's kind, as stored and shown: batch, sweep, monte_carlo, tune or league.
     pub fn kind(&self) -> &'static str {
         match self {
             JobRequest::Batch { .. } => "batch",
             JobRequest::Sweep(_) => "sweep",
             JobRequest::MonteCarlo(_) => "monte_carlo",
             JobRequest::Tune(_) => "tune",
+            JobRequest::League(_) => "league",
         }
     }
 
@@ -251,6 +255,7 @@ impl JobRequest {
             JobRequest::Sweep(s) => s.name.as_deref(),
             JobRequest::MonteCarlo(m) => m.name.as_deref(),
             JobRequest::Tune(t) => t.name.as_deref(),
+            JobRequest::League(l) => l.name.as_deref(),
         }
     }
 
@@ -261,6 +266,7 @@ impl JobRequest {
             JobRequest::Sweep(s) => &s.labels,
             JobRequest::MonteCarlo(m) => &m.labels,
             JobRequest::Tune(t) => &t.labels,
+            JobRequest::League(l) => &l.labels,
         }
     }
 }
@@ -285,6 +291,10 @@ pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Res
         let plan = crate::tune::TunePlan::new(tune, limits, max_runs)?;
         return Ok(Expanded { runs: Vec::new(), total: plan.validation_layout().end });
     }
+    if let JobRequest::League(league) = request {
+        let plan = crate::league::LeaguePlan::new(league, limits, max_runs)?;
+        return Ok(Expanded { runs: Vec::new(), total: plan.total() });
+    }
     crate::spec::check_tags("", request.name(), request.labels())?;
     let runs: Vec<PlannedRun> = match request {
         JobRequest::Batch { specs, .. } => {
@@ -304,7 +314,7 @@ pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Res
         }
         JobRequest::Sweep(sweep) => sweep_runs(sweep, max_runs)?,
         JobRequest::MonteCarlo(mc) => monte_carlo_runs(mc, max_runs)?,
-        JobRequest::Tune(_) => unreachable!("tunes are planned above"),
+        JobRequest::Tune(_) | JobRequest::League(_) => unreachable!("tunes and leagues are planned above"),
     };
     let mut problems = Vec::new();
     // Eq. (22) is solved once per distinct (Kp, Kv, Q), so that a run refused

@@ -11,7 +11,11 @@
 //! `gravity`, `energy` and `inverse_dynamics` never allocate.
 //! `coriolis_matrix` (numerical Christoffel symbols, for tests and inspection) does.
 
+mod regressor;
+
 use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
+
+pub use regressor::PARAMETERS_PER_LINK;
 
 use super::{Dynamics, JointTrig, ModelData};
 use crate::spec::{DhConvention, JointKind, SerialArmSpec};

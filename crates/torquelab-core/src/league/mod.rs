@@ -1,0 +1,558 @@
+//! Leagues: controllers against scenarios, fair by construction. Every cell
+//! (a controller on a scenario) is a tune ([`crate::tune`]) with the same
+//! objective, constraints, optimiser and budget, over the scenario's training
+//! members, and is judged on the same held-out samples. A league's runs are its
+//! cells' tunes one after another (scenario-major), each at a fixed offset, so
+//! the whole league is replayed from its stored outcomes like a single tune.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::spec::{ControllerSpec, Limits, Problem};
+use crate::sweep::PlannedRun;
+use crate::tune::study::{Next, Outcome, TuneReport, replay as replay_tune};
+use crate::tune::{
+    Constraint, Measure, Optimiser, TuneParameter, TunePlan, TuneSpec, Uncertainty, Validation,
+};
+
+/// A league request (`"kind": "league"`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct LeagueSpec {
+    /// The entrants: each a controller with the gains it starts from and the
+    /// parameters its tune may move. All are written for the scenarios' joint count.
+    pub controllers: Vec<Entrant>,
+    /// The scenarios: each an arm, a trajectory and an uncertainty set.
+    pub scenarios: Vec<Arena>,
+    /// What every cell's tune minimises (and the league ranks by, on held-out samples).
+    pub objective: Measure,
+    /// Constraints every cell's tune must meet.
+    #[serde(default)]
+    pub constraints: Vec<Constraint>,
+    /// The one optimiser and budget of every cell.
+    #[serde(default)]
+    pub optimiser: Optimiser,
+    /// The held-out samples every tuned controller is judged on (fresh draws of each
+    /// scenario's Monte Carlo parameters, the same for every controller).
+    pub validation: Validation,
+    /// Prune hopeless candidates (exact; see the tune). Default true.
+    #[serde(default = "default_true")]
+    pub prune: bool,
+    /// A name for the league.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Labels (key = value).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub labels: BTreeMap<String, String>,
+}
+
+fn default_true() -> bool {
+    true
+}
+
+/// One controller of a league.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct Entrant {
+    /// Its name in the tables (unique in the league).
+    pub name: String,
+    /// The controller with its starting gains.
+    pub controller: ControllerSpec,
+    /// What its tune moves: pointers into the run spec (`/controller/kp/0`) and ranges.
+    pub parameters: Vec<TuneParameter>,
+}
+
+/// One scenario of a league.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct Arena {
+    /// Its name in the tables (unique in the league).
+    pub name: String,
+    /// The run: arm, trajectory, disturbances, settings (its controller is each entrant's).
+    pub base: crate::spec::SimulationSpec,
+    /// What is not known: scenarios as merge patches and Monte Carlo samples, as in a tune.
+    pub uncertainty: Uncertainty,
+}
+
+/// One cell: an entrant's tune on a scenario, at its place in the league's runs.
+#[derive(Debug, Clone)]
+pub struct Cell {
+    /// Index of the entrant.
+    pub controller: usize,
+    /// Index of the scenario.
+    pub scenario: usize,
+    /// The cell's tune.
+    pub plan: TunePlan,
+    /// The league's index of the tune's run 0.
+    pub first_run: usize,
+}
+
+impl Cell {
+    /// The league's runs of this cell: [first_run, end).
+    pub fn end(&self) -> usize {
+        self.first_run + self.plan.validation_layout().end
+    }
+}
+
+/// A validated league, its cells planned.
+#[derive(Debug, Clone)]
+pub struct LeaguePlan {
+    /// The request.
+    pub spec: LeagueSpec,
+    /// Scenario-major: scenario 0's entrants, then scenario 1's, ...
+    pub cells: Vec<Cell>,
+}
+
+/// Where a league's tune problem belongs in the league request.
+fn repoint(problem: Problem, controller: usize, scenario: usize) -> Problem {
+    let p = problem.pointer.as_str();
+    let pointer = if let Some(rest) = p.strip_prefix("/base/controller") {
+        format!("/controllers/{controller}/controller{rest}")
+    } else if let Some(rest) = p.strip_prefix("/base") {
+        format!("/scenarios/{scenario}/base{rest}")
+    } else if let Some(rest) = p.strip_prefix("/uncertainty") {
+        format!("/scenarios/{scenario}/uncertainty{rest}")
+    } else if let Some(rest) = p.strip_prefix("/parameters") {
+        format!("/controllers/{controller}/parameters{rest}")
+    } else {
+        p.to_string()
+    };
+    Problem::new(pointer, problem.message)
+}
+
+impl LeagueSpec {
+    /// The tune of `controller` on `scenario`.
+    pub fn cell_tune(&self, controller: usize, scenario: usize) -> TuneSpec {
+        let (entrant, arena) = (&self.controllers[controller], &self.scenarios[scenario]);
+        let mut base = arena.base.clone();
+        base.controller = entrant.controller.clone();
+        base.name = Some(format!("{} on {}", entrant.name, arena.name));
+        TuneSpec {
+            base,
+            parameters: entrant.parameters.clone(),
+            uncertainty: arena.uncertainty.clone(),
+            objective: self.objective.clone(),
+            constraints: self.constraints.clone(),
+            optimiser: self.optimiser.clone(),
+            reference: None,
+            validation: Some(self.validation),
+            pareto: None,
+            prune: self.prune,
+            name: None,
+            labels: BTreeMap::new(),
+        }
+    }
+}
+
+/// Most cells of one league.
+pub const MAX_CELLS: usize = 256;
+
+impl LeaguePlan {
+    /// Validates a league and plans its cells: every problem at once, each at its
+    /// pointer in the league request (a problem shared by several cells once).
+    pub fn new(spec: &LeagueSpec, limits: &Limits, max_runs: usize) -> Result<Self, Vec<Problem>> {
+        crate::spec::check_tags("", spec.name.as_deref(), &spec.labels)?;
+        let mut problems = Vec::new();
+        names(&mut problems, "/controllers", spec.controllers.iter().map(|c| c.name.as_str()));
+        names(&mut problems, "/scenarios", spec.scenarios.iter().map(|s| s.name.as_str()));
+        let cells = spec.controllers.len().saturating_mul(spec.scenarios.len());
+        if cells > MAX_CELLS {
+            problems
+                .push(Problem::new("/controllers", format!("{cells} cells exceed the limit of {MAX_CELLS}")));
+        }
+        if !problems.is_empty() {
+            return Err(problems);
+        }
+        let joints: Vec<usize> = spec.scenarios.iter().map(|s| s.base.dof()).collect();
+        for (s, n) in joints.iter().enumerate().skip(1) {
+            if *n != joints[0] {
+                problems.push(Problem::new(
+                    format!("/scenarios/{s}/base/robot"),
+                    format!(
+                        "every scenario needs an arm of the same joint count (the entrants' gains are per joint): \
+                         scenario 0 has {}, this one {n}",
+                        joints[0]
+                    ),
+                ));
+            }
+        }
+        if !problems.is_empty() {
+            return Err(problems);
+        }
+        let mut planned = Vec::new();
+        let mut first_run = 0usize;
+        for scenario in 0..spec.scenarios.len() {
+            for controller in 0..spec.controllers.len() {
+                match TunePlan::new(&spec.cell_tune(controller, scenario), limits, max_runs) {
+                    Ok(plan) => {
+                        let cell = Cell { controller, scenario, plan, first_run };
+                        first_run = cell.end();
+                        planned.push(cell);
+                    }
+                    Err(found) => {
+                        for p in found.into_iter().map(|p| repoint(p, controller, scenario)) {
+                            if !problems.contains(&p) {
+                                problems.push(p);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        if problems.is_empty() && first_run > max_runs {
+            problems.push(Problem::new(
+                "/optimiser/budget",
+                format!(
+                    "{} cells of {} runs on average are {first_run} runs: over the limit of {max_runs} runs per job",
+                    planned.len(),
+                    first_run / planned.len().max(1)
+                ),
+            ));
+        }
+        if problems.is_empty() { Ok(Self { spec: spec.clone(), cells: planned }) } else { Err(problems) }
+    }
+
+    /// Every run the league will have.
+    pub fn total(&self) -> usize {
+        self.cells.last().map_or(0, Cell::end)
+    }
+}
+
+fn names<'a>(problems: &mut Vec<Problem>, at: &str, names: impl Iterator<Item = &'a str>) {
+    let mut seen = std::collections::HashSet::new();
+    let mut any = false;
+    for (i, name) in names.enumerate() {
+        any = true;
+        if name.trim().is_empty() {
+            problems.push(Problem::new(format!("{at}/{i}/name"), "a name is needed"));
+        } else if !seen.insert(name) {
+            problems.push(Problem::new(format!("{at}/{i}/name"), format!("{name:?} is used twice")));
+        }
+    }
+    if !any {
+        problems.push(Problem::new(at, "a league needs at least one"));
+    }
+}
+
+/// Order statistics of one metric over the held-out samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct Spread {
+    /// Median over the samples that completed.
+    pub p50: Option<f64>,
+    /// 95th percentile (nearest rank) over the samples that completed.
+    pub p95: Option<f64>,
+}
+
+/// A cell as judged on the held-out samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct Judged {
+    /// The objective of the tuned controller on the held-out samples (the ranking
+    /// score); null when it is infeasible there (see `cause`).
+    pub score: Option<f64>,
+    /// Why the tuned controller has no score on the held-out samples (a constraint broken, runs failed).
+    pub cause: Option<String>,
+    /// Tail RMS error, the worst joint of each sample, rad.
+    pub rms_error_tail: Spread,
+    /// Largest absolute error, the worst joint of each sample, rad.
+    pub max_abs_error: Spread,
+    /// Torque variation, summed over joints, N m.
+    pub torque_variation: Spread,
+    /// Control energy, summed over joints.
+    pub control_energy: Spread,
+    /// Held-out samples that diverged or failed.
+    pub diverged: usize,
+    /// Held-out samples.
+    pub samples: usize,
+    /// Its held-out run of median score (to open in the Run view), league index.
+    pub median_run: Option<usize>,
+}
+
+/// One cell of the report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct CellView {
+    /// The entrant's name.
+    pub controller: String,
+    /// The scenario's name.
+    pub scenario: String,
+    /// The league index of the cell's first run, and one past its last.
+    pub runs: [usize; 2],
+    /// pending (not started), tuning, or done.
+    pub state: String,
+    /// The tuned values by parameter (its pointer, or its tied pointers), when one is feasible.
+    pub tuned: Option<BTreeMap<String, f64>>,
+    /// The judgement on the held-out samples, once the cell is done.
+    pub judged: Option<Judged>,
+    /// Rank within the scenario (1 = best score), once every cell of it is done.
+    pub rank: Option<usize>,
+}
+
+/// An entrant's standing over all scenarios.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct Standing {
+    /// The entrant's name.
+    pub controller: String,
+    /// Mean of its ranks over the scenarios (lower is better).
+    pub mean_rank: f64,
+    /// Scenarios it won.
+    pub wins: usize,
+}
+
+/// Where a league is and what it found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct LeagueReport {
+    /// Every cell, scenario-major.
+    pub cells: Vec<CellView>,
+    /// The overall ranking, best first, once every cell is done.
+    pub standings: Vec<Standing>,
+    /// No run will be added.
+    pub finished: bool,
+}
+
+fn spread(mut values: Vec<f64>) -> Spread {
+    values.sort_by(f64::total_cmp);
+    let rank = |p: f64| values.get(((p * values.len() as f64).ceil() as usize).saturating_sub(1)).copied();
+    Spread { p50: rank(0.5), p95: rank(0.95) }
+}
+
+/// The held-out judgement of a finished cell, from its runs' outcomes.
+fn judge(cell: &Cell, tune: &TuneReport, outcomes: &[Option<Outcome>]) -> Judged {
+    let layout = cell.plan.validation_layout();
+    let held_out = &outcomes[layout.best_held_out..layout.base_held_out.min(outcomes.len())];
+    let metrics: Vec<(usize, &crate::sim::Metrics)> = held_out
+        .iter()
+        .enumerate()
+        .filter_map(|(k, o)| match o {
+            Some(Outcome::Completed(m)) => Some((k, m.as_ref())),
+            _ => None,
+        })
+        .collect();
+    let worst = |v: &[f64]| v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let sum = |v: &[f64]| v.iter().sum::<f64>();
+    let of = |f: &dyn Fn(&crate::sim::Metrics) -> f64| spread(metrics.iter().map(|(_, m)| f(m)).collect());
+    let tail = |m: &crate::sim::Metrics| worst(&m.rms_error_tail);
+    let mut by_tail: Vec<(usize, f64)> = metrics.iter().map(|(k, m)| (*k, tail(m))).collect();
+    by_tail.sort_by(|a, b| a.1.total_cmp(&b.1));
+    Judged {
+        score: tune.validation.as_ref().and_then(|v| v.best_held_out),
+        cause: tune.validation.as_ref().and_then(|v| v.cause.clone()),
+        rms_error_tail: of(&tail),
+        max_abs_error: of(&|m| worst(&m.max_abs_error)),
+        torque_variation: of(&|m| sum(&m.torque_variation)),
+        control_energy: of(&|m| sum(&m.control_energy)),
+        diverged: held_out.len() - metrics.len(),
+        samples: held_out.len(),
+        median_run: by_tail
+            .get(by_tail.len().saturating_sub(1) / 2)
+            .map(|(k, _)| cell.first_run + layout.best_held_out + k),
+    }
+}
+
+/// From the outcomes of a league's runs so far (`outcomes[i]` of run i, None while
+/// unfinished), its report and its next step: the first unfinished cell's next
+/// step, at its place in the league; the league closes with its last cell.
+pub fn replay(plan: &LeaguePlan, outcomes: &[Option<Outcome>], cancelled: bool) -> (LeagueReport, Next) {
+    let mut next = Next { append: Vec::new(), not_run: Vec::new(), prune: Vec::new(), close: true };
+    let mut views = Vec::new();
+    let mut active = false;
+    for cell in &plan.cells {
+        let (entrant, arena) = (&plan.spec.controllers[cell.controller], &plan.spec.scenarios[cell.scenario]);
+        let mut view = CellView {
+            controller: entrant.name.clone(),
+            scenario: arena.name.clone(),
+            runs: [cell.first_run, cell.end()],
+            state: "pending".into(),
+            tuned: None,
+            judged: None,
+            rank: None,
+        };
+        if !active {
+            let mine = &outcomes[cell.first_run.min(outcomes.len())..cell.end().min(outcomes.len())];
+            let (report, step) = replay_tune(&cell.plan, mine, cancelled);
+            view.tuned = report.incumbent.as_ref().filter(|b| b.feasible).map(|b| {
+                cell.plan.dimensions.iter().map(|d| d.label()).zip(b.values.iter().copied()).collect()
+            });
+            let done = step.close && mine.iter().all(Option::is_some);
+            if done {
+                view.state = "done".into();
+                view.judged = Some(judge(cell, &report, mine));
+            } else {
+                view.state = "tuning".into();
+                active = true;
+                next = shifted(step, cell.first_run);
+            }
+        }
+        views.push(view);
+    }
+    let standings = rank(plan, &mut views);
+    let finished = next.close;
+    (LeagueReport { cells: views, standings, finished }, next)
+}
+
+/// A cell's next step in league indices.
+fn shifted(step: Next, by: usize) -> Next {
+    Next {
+        append: step.append.into_iter().map(|run| PlannedRun { index: run.index + by, ..run }).collect(),
+        not_run: step.not_run.into_iter().map(|(i, why)| (i + by, why)).collect(),
+        prune: step.prune.into_iter().map(|i| i + by).collect(),
+        close: step.close,
+    }
+}
+
+/// Ranks the cells of every finished scenario by held-out score (no score:
+/// last, tied), and the entrants by mean rank once every scenario is finished.
+fn rank(plan: &LeaguePlan, views: &mut [CellView]) -> Vec<Standing> {
+    let entrants = plan.spec.controllers.len();
+    let mut finished_all = true;
+    let mut ranks = vec![Vec::new(); entrants];
+    let mut wins = vec![0; entrants];
+    for scenario in views.chunks_mut(entrants) {
+        if scenario.iter().any(|v| v.judged.is_none()) {
+            finished_all = false;
+            continue;
+        }
+        let score = |v: &CellView| v.judged.as_ref().and_then(|j| j.score).unwrap_or(f64::INFINITY);
+        for k in 0..scenario.len() {
+            let mine = score(&scenario[k]);
+            let better = scenario.iter().filter(|v| score(v) < mine).count();
+            scenario[k].rank = Some(better + 1);
+            ranks[k].push((better + 1) as f64);
+            if better == 0 {
+                wins[k] += 1;
+            }
+        }
+    }
+    if !finished_all {
+        return Vec::new();
+    }
+    let mut standings: Vec<Standing> = plan
+        .spec
+        .controllers
+        .iter()
+        .enumerate()
+        .map(|(k, e)| Standing {
+            controller: e.name.clone(),
+            mean_rank: ranks[k].iter().sum::<f64>() / ranks[k].len().max(1) as f64,
+            wins: wins[k],
+        })
+        .collect();
+    standings.sort_by(|a, b| a.mean_rank.total_cmp(&b.mean_rank).then(b.wins.cmp(&a.wins)));
+    standings
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tune::study::Outcome;
+
+    fn league() -> LeagueSpec {
+        let tied = |name: &str, low: f64, high: f64| serde_json::json!({"pointers": [format!("/controller/{name}/0"), format!("/controller/{name}/1")], "low": low, "high": high, "scale": "log"});
+        let mc = serde_json::json!({"samples": 1, "seed": 1, "parameters": [
+            {"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 3.0, "high": 8.0}}]});
+        let base = |disturbance: serde_json::Value| {
+            serde_json::json!({"initial_state": {"q": [0.0, 0.0], "qdot": [0.0, 0.0]},
+                "disturbances": [disturbance], "simulation": {"t_end": 1.0}, "record": {"every": 100}})
+        };
+        serde_json::from_value(serde_json::json!({
+            "controllers": [
+                {"name": "CTC", "controller": {"type": "ctc", "kp": [8, 8], "kv": [5.5, 5.5]},
+                 "parameters": [tied("kp", 4.0, 400.0)]},
+                {"name": "NDOB", "controller": {"type": "ctc_ndob", "kp": [8, 8], "kv": [5.5, 5.5], "observer_gain": [20, 20]},
+                 "parameters": [tied("observer_gain", 1.0, 200.0)]}
+            ],
+            "scenarios": [
+                {"name": "paper", "base": base(serde_json::json!({"type": "paper"})), "uncertainty": {"monte_carlo": mc}},
+                {"name": "step", "base": base(serde_json::json!({"type": "step", "magnitude": [5, -3], "at": 0.2})), "uncertainty": {"monte_carlo": mc}}
+            ],
+            "objective": {"metric": "rms_error_tail", "over": "max"},
+            "optimiser": {"population": 3, "budget": {"generations": 2}, "seed": 3},
+            "validation": {"samples": 2, "seed": 2}
+        }))
+        .unwrap()
+    }
+
+    /// Runs a league to the end as a driver would: every run appended is simulated.
+    #[test]
+    fn a_league_runs_its_cells_one_after_another_and_ranks_them_on_held_out_samples() {
+        let plan = LeaguePlan::new(&league(), &Limits::default(), usize::MAX).unwrap();
+        assert_eq!(plan.cells.len(), 4);
+        let mut outcomes: Vec<Option<Outcome>> = Vec::new();
+        let mut started = Vec::new();
+        loop {
+            let (report, next) = replay(&plan, &outcomes, false);
+            if next.close {
+                assert!(report.finished);
+                break;
+            }
+            assert!(!next.append.is_empty(), "an open league with nothing to run");
+            // Appended runs extend the job contiguously, inside the one cell being tuned.
+            let tuning: Vec<usize> = (0..4).filter(|&k| report.cells[k].state == "tuning").collect();
+            assert_eq!(tuning.len(), 1, "{:?}", report.cells.iter().map(|c| &c.state).collect::<Vec<_>>());
+            let cell = &plan.cells[tuning[0]];
+            started.push(tuning[0]);
+            for (k, run) in next.append.iter().enumerate() {
+                assert_eq!(run.index, outcomes.len() + k);
+                assert!(run.index >= cell.first_run && run.index < cell.end());
+            }
+            for run in &next.append {
+                let result = crate::sim::simulate(&run.spec, &Limits::default()).unwrap();
+                outcomes.push(Some(Outcome::Completed(Box::new(result.metrics))));
+            }
+        }
+        started.dedup();
+        assert_eq!(started, vec![0, 1, 2, 3], "cells run in order, each once");
+        assert_eq!(outcomes.len(), plan.total());
+        let (report, _) = replay(&plan, &outcomes, false);
+        for scenario in report.cells.chunks(2) {
+            let scores: Vec<f64> =
+                scenario.iter().map(|c| c.judged.as_ref().unwrap().score.unwrap()).collect();
+            let ranks: Vec<usize> = scenario.iter().map(|c| c.rank.unwrap()).collect();
+            assert_eq!(ranks[0] < ranks[1], scores[0] < scores[1], "{scores:?} {ranks:?}");
+            for c in scenario {
+                let judged = c.judged.as_ref().unwrap();
+                assert_eq!((judged.samples, judged.diverged), (2, 0));
+                let run = judged.median_run.unwrap();
+                assert!(run >= c.runs[0] && run < c.runs[1]);
+                assert!(c.tuned.as_ref().is_some_and(|t| t.len() == 1));
+            }
+        }
+        assert_eq!(report.standings.len(), 2);
+        let wins: usize = report.standings.iter().map(|s| s.wins).sum();
+        assert_eq!(wins, 2, "one winner per scenario");
+    }
+
+    #[test]
+    fn a_league_names_every_problem_at_its_place_in_the_request() {
+        let mut spec = league();
+        spec.controllers[1].name = "CTC".into();
+        let problems = LeaguePlan::new(&spec, &Limits::default(), usize::MAX).unwrap_err();
+        assert_eq!(problems[0].pointer, "/controllers/1/name");
+        let mut spec = league();
+        spec.controllers[0].parameters[0].pointers[1] = "/controller/ki/1".into();
+        spec.scenarios[1].base.simulation.t_end = -1.0;
+        spec.scenarios[0].base.robot.nominal = crate::library::find("puma560").unwrap().arm;
+        let problems = LeaguePlan::new(&spec, &Limits::default(), usize::MAX).unwrap_err();
+        let pointers: Vec<&str> = problems.iter().map(|p| p.pointer.as_str()).collect();
+        assert!(pointers.contains(&"/scenarios/1/base/robot"), "{pointers:?}");
+        let mut spec = league();
+        spec.controllers[0].parameters[0].pointers[1] = "/controller/ki/1".into();
+        spec.scenarios[1].base.simulation.t_end = -1.0;
+        let problems = LeaguePlan::new(&spec, &Limits::default(), usize::MAX).unwrap_err();
+        let pointers: Vec<&str> = problems.iter().map(|p| p.pointer.as_str()).collect();
+        assert!(pointers.iter().any(|p| p.starts_with("/controllers/0/parameters/0")), "{pointers:?}");
+        assert!(pointers.contains(&"/scenarios/1/base/simulation/t_end"), "{pointers:?}");
+        let once = pointers.iter().filter(|p| p.starts_with("/controllers/0/parameters/0")).count();
+        assert_eq!(once, 1, "a problem of every cell of an entrant is named once: {pointers:?}");
+        let small = LeaguePlan::new(&league(), &Limits::default(), usize::MAX).unwrap().total();
+        let problems = LeaguePlan::new(&league(), &Limits::default(), small - 1).unwrap_err();
+        assert!(problems.iter().any(|p| p.pointer == "/optimiser/budget"), "{problems:?}");
+    }
+}

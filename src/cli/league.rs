@@ -1,0 +1,210 @@
+//! `torquelab league`: runs a league file (`{"kind": "league", ...}`, as for
+//! `POST /v1/jobs`) locally on the service's own job layer or on a server,
+//! prints one table per scenario (held-out p50 and p95 of each measure, the
+//! divergences, the rank) and the standings, and writes the report as JSON and the
+//! cells as CSV.
+//!
+//! Exit codes: 0 the league finished; 2 the command line or the file is invalid;
+//! 3 infrastructure.
+
+use std::path::PathBuf;
+
+use torquelab::jobs::Submission;
+use torquelab::league::{CellView, LeaguePlan, LeagueReport, Spread};
+use torquelab::spec::parse_json_all;
+use torquelab::sweep::{self, JobRequest};
+
+use super::jobfile::{Failure, Progress, Remote, Target, infrastructure, invalid, run_locally};
+
+/// `torquelab league` arguments.
+#[derive(clap::Args)]
+#[command(
+    after_help = "Exit codes: 0 the league finished; 2 the command line or the league file is invalid; \
+    3 infrastructure (server unreachable or unavailable, the job was cancelled)."
+)]
+pub struct LeagueArgs {
+    /// The league file: {"kind": "league", "controllers": [...], "scenarios": [...], "objective": ..., "validation": ...}.
+    file: PathBuf,
+    /// Where it runs, and its limits.
+    #[command(flatten)]
+    target: Target,
+    /// Write the full league report (every cell's tuned gains and judgement, the standings) as JSON here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Write one CSV row per cell here.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+}
+
+/// Runs a league request in this process (the service's job layer on a store in memory).
+pub fn league_locally(
+    request: &JobRequest,
+    target: &Target,
+    progress: &Progress,
+    file: &str,
+) -> Result<LeagueReport, Failure> {
+    let limits = target.limits();
+    let refused = |problems: Vec<torquelab::spec::Problem>| {
+        Failure::Invalid(problems.iter().map(|p| format!("{file}: {p}")).collect())
+    };
+    let expanded = sweep::expand_job(request, &limits, target.max_runs_per_job).map_err(refused)?;
+    let submission = Submission {
+        kind: request.kind().into(),
+        name: request.name().map(str::to_string),
+        labels: request.labels().clone(),
+        request: Some(request.clone()),
+        planned_total: Some(expanded.total),
+        ..Submission::default()
+    };
+    let read = async |jobs: &torquelab::jobs::Jobs, job: &torquelab::jobs::JobInfo| {
+        jobs.league_report(job.id)
+            .await
+            .map_err(infrastructure)?
+            .ok_or_else(|| infrastructure("the local league vanished"))
+    };
+    run_locally(submission, expanded.runs, limits, target.workers, progress, read, |_, _| {})
+}
+
+/// Runs the league; Ok(true) once it finished.
+pub fn run(args: LeagueArgs) -> Result<bool, Failure> {
+    let text =
+        std::fs::read(&args.file).map_err(|e| invalid(format!("reading {}: {e}", args.file.display())))?;
+    let file = args.file.display().to_string();
+    let request: JobRequest = parse_json_all(&text).map_err(|errors| {
+        Failure::Invalid(errors.iter().map(|e| format!("{file}: {}", e.problem)).collect())
+    })?;
+    let JobRequest::League(spec) = &request else {
+        return Err(invalid(format!("{file} is a {}, not a league", request.kind())));
+    };
+    let limits = args.target.limits();
+    let plan = LeaguePlan::new(spec, &limits, args.target.max_runs_per_job)
+        .map_err(|problems| Failure::Invalid(problems.iter().map(|p| format!("{file}: {p}")).collect()))?;
+    let progress = Progress::new(args.target.quiet);
+    let report = match &args.target.server {
+        Some(server) => {
+            let remote = Remote::new(server, args.target.token.as_deref(), args.target.retries)?;
+            let location = remote.submit(&text)?;
+            remote.wait(&location, &progress, |_| {})?;
+            let view = remote.get(&format!("{location}?limit=0"))?;
+            serde_json::from_value(view["league"].clone()).map_err(infrastructure)?
+        }
+        None => league_locally(&request, &args.target, &progress, &file)?,
+    };
+    progress.finish();
+    print!("{}", describe(&plan, &report));
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(&report).expect("reports serialise");
+        std::fs::write(path, json).map_err(|e| infrastructure(format!("writing {}: {e}", path.display())))?;
+    }
+    if let Some(path) = &args.csv {
+        std::fs::write(path, csv(&report))
+            .map_err(|e| infrastructure(format!("writing {}: {e}", path.display())))?;
+    }
+    Ok(report.finished)
+}
+
+fn number(v: Option<f64>) -> String {
+    v.map_or("-".into(), |v| format!("{v:.4e}"))
+}
+
+fn pair(s: &Spread) -> String {
+    format!("{} / {}", number(s.p50), number(s.p95))
+}
+
+/// One table per scenario and the standings, as text.
+pub fn describe(plan: &LeaguePlan, report: &LeagueReport) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let objective = &plan.spec.objective;
+    let _ = writeln!(
+        out,
+        "{} controllers on {} scenarios, each tuned with the same budget; judged on {} held-out samples by {} of {}",
+        plan.spec.controllers.len(),
+        plan.spec.scenarios.len(),
+        plan.spec.validation.samples,
+        torquelab::tune::name_of(&objective.over),
+        objective.metric
+    );
+    for scenario in &plan.spec.scenarios {
+        let _ = writeln!(out, "\n{} (p50 / p95 over held-out samples)", scenario.name);
+        let _ = writeln!(
+            out,
+            "{:>4} {:<24} {:>12} {:>25} {:>25} {:>25} {:>25} {:>9}",
+            "rank",
+            "controller",
+            "score",
+            "tail RMS error",
+            "max error",
+            "torque variation",
+            "control energy",
+            "diverged"
+        );
+        let mut rows: Vec<&CellView> = report.cells.iter().filter(|c| c.scenario == scenario.name).collect();
+        rows.sort_by_key(|c| c.rank.unwrap_or(usize::MAX));
+        for c in rows {
+            let rank = c.rank.map_or("-".into(), |r| r.to_string());
+            match &c.judged {
+                Some(j) => {
+                    let _ = writeln!(
+                        out,
+                        "{rank:>4} {:<24} {:>12} {:>25} {:>25} {:>25} {:>25} {:>9}",
+                        c.controller,
+                        number(j.score),
+                        pair(&j.rms_error_tail),
+                        pair(&j.max_abs_error),
+                        pair(&j.torque_variation),
+                        pair(&j.control_energy),
+                        format!("{}/{}", j.diverged, j.samples)
+                    );
+                }
+                None => {
+                    let _ = writeln!(out, "{rank:>4} {:<24} {}", c.controller, c.state);
+                }
+            }
+        }
+    }
+    if !report.standings.is_empty() {
+        let _ = writeln!(out, "\nstandings (mean rank over scenarios)");
+        for (k, s) in report.standings.iter().enumerate() {
+            let _ = writeln!(out, "{:>4} {:<24} {:>6.2} ({} wins)", k + 1, s.controller, s.mean_rank, s.wins);
+        }
+    }
+    out
+}
+
+/// One row per cell: names, state, rank, score, the p50 and p95 of each measure, divergences, the tuned values.
+pub fn csv(report: &LeagueReport) -> String {
+    let mut out = String::from(
+        "scenario,controller,state,rank,score,rms_error_tail_p50,rms_error_tail_p95,max_abs_error_p50,\
+         max_abs_error_p95,torque_variation_p50,torque_variation_p95,control_energy_p50,control_energy_p95,\
+         diverged,samples,tuned\n",
+    );
+    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+    for c in &report.cells {
+        let quoted = |s: &str| format!("\"{}\"", s.replace('"', "\"\""));
+        let tuned =
+            c.tuned.as_ref().map_or(String::new(), |t| serde_json::to_string(t).expect("values serialise"));
+        let mut row = vec![
+            quoted(&c.scenario),
+            quoted(&c.controller),
+            c.state.clone(),
+            c.rank.map_or(String::new(), |r| r.to_string()),
+        ];
+        match &c.judged {
+            Some(j) => {
+                row.push(opt(j.score));
+                for s in [&j.rms_error_tail, &j.max_abs_error, &j.torque_variation, &j.control_energy] {
+                    row.push(opt(s.p50));
+                    row.push(opt(s.p95));
+                }
+                row.push(j.diverged.to_string());
+                row.push(j.samples.to_string());
+            }
+            None => row.extend(std::iter::repeat_n(String::new(), 11)),
+        }
+        row.push(quoted(&tuned));
+        out.push_str(&row.join(","));
+        out.push('\n');
+    }
+    out
+}
