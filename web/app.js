@@ -3,6 +3,7 @@
 import { renderForm, clearErrors, showErrors, setAt, getAt, numericPointers, openSection } from "/form.js";
 import { timeChart, heatmap, histogram, fmt, download, colour } from "/charts.js";
 import { initTune } from "/tune.js";
+import { initLeague } from "/league.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -50,6 +51,7 @@ function show(view) {
   }
   if (view === "compare") renderCompareList();
   if (view === "jobs") refreshJobs();
+  if (view === "league") league?.refresh();
 }
 
 // ---------- the spec: form, JSON, URL ----------
@@ -78,6 +80,17 @@ function setSpec(spec, { keepUrl = false } = {}) {
 
 /** The Tune view (web/tune.js), wired at start. */
 let tune = null;
+/** The League view (web/league.js), wired at start. */
+let league = null;
+
+/** Shows a stored run's result (and its spec) in the Run view. */
+function openResult(result, label) {
+  setSpec(structuredClone(result.resolved.spec));
+  state.runs.push({ label: `${state.runs.length + 1}: ${label}`, spec: structuredClone(state.spec), result });
+  showResult(result);
+  $("run-status").textContent = `${label}: ${result.message}`;
+  show("run");
+}
 
 function syncJson(keepUrl = false) {
   $("spec-json").value = JSON.stringify(state.spec, null, 2);
@@ -707,6 +720,7 @@ async function start() {
   $("sweep-metric").addEventListener("change", () => drawSweep());
   $("refresh-jobs").addEventListener("click", refreshJobs);
   tune = initTune({ api, post, state, setSpec, show, numericPointers });
+  league = initLeague({ api, openResult });
   const fromUrl = specFromUrl();
   if (fromUrl) setSpec(fromUrl, { keepUrl: true });
   else await loadPreset();

@@ -134,7 +134,7 @@ pub fn describe(plan: &LeaguePlan, report: &LeagueReport) -> String {
             "controller",
             "score",
             "tail RMS error",
-            "max error",
+            "tail max error",
             "torque variation",
             "control energy",
             "diverged"
@@ -151,7 +151,7 @@ pub fn describe(plan: &LeaguePlan, report: &LeagueReport) -> String {
                         c.controller,
                         number(j.score),
                         pair(&j.rms_error_tail),
-                        pair(&j.max_abs_error),
+                        pair(&j.max_abs_error_tail),
                         pair(&j.torque_variation),
                         pair(&j.control_energy),
                         format!("{}/{}", j.diverged, j.samples)
@@ -175,8 +175,8 @@ pub fn describe(plan: &LeaguePlan, report: &LeagueReport) -> String {
 /// One row per cell: names, state, rank, score, the p50 and p95 of each measure, divergences, the tuned values.
 pub fn csv(report: &LeagueReport) -> String {
     let mut out = String::from(
-        "scenario,controller,state,rank,score,rms_error_tail_p50,rms_error_tail_p95,max_abs_error_p50,\
-         max_abs_error_p95,torque_variation_p50,torque_variation_p95,control_energy_p50,control_energy_p95,\
+        "scenario,controller,state,rank,score,rms_error_tail_p50,rms_error_tail_p95,max_abs_error_tail_p50,\
+         max_abs_error_tail_p95,torque_variation_p50,torque_variation_p95,control_energy_p50,control_energy_p95,\
          diverged,samples,tuned\n",
     );
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
@@ -193,7 +193,7 @@ pub fn csv(report: &LeagueReport) -> String {
         match &c.judged {
             Some(j) => {
                 row.push(opt(j.score));
-                for s in [&j.rms_error_tail, &j.max_abs_error, &j.torque_variation, &j.control_energy] {
+                for s in [&j.rms_error_tail, &j.max_abs_error_tail, &j.torque_variation, &j.control_energy] {
                     row.push(opt(s.p50));
                     row.push(opt(s.p95));
                 }

@@ -4,6 +4,7 @@
 mod gates;
 mod jobfile;
 mod league;
+mod league_docs;
 mod report;
 mod reproduce;
 mod sweep;
@@ -70,6 +71,15 @@ enum Command {
     /// Regenerate docs/tuning.md and its figures by running the tuning examples (examples/tuning/).
     DocumentTuning {
         /// Output directory (the page goes to DIR/tuning.md, figures to DIR/figures).
+        #[arg(long, default_value = "docs")]
+        out: PathBuf,
+        /// Worker threads (default: the number of cores).
+        #[arg(long)]
+        workers: Option<usize>,
+    },
+    /// Regenerate docs/league.md and its figures by running the league of examples/league/elbow.json.
+    DocumentLeague {
+        /// Output directory (the page goes to DIR/league.md, figures to DIR/figures).
         #[arg(long, default_value = "docs")]
         out: PathBuf,
         /// Worker threads (default: the number of cores).
@@ -205,6 +215,9 @@ pub fn main() -> ExitCode {
         Command::Reproduce { out } => reproduce::write(&out).map(|()| ExitCode::SUCCESS),
         Command::DocumentTuning { out, workers } => {
             tune_docs::write(&out, workers).map(|()| ExitCode::SUCCESS)
+        }
+        Command::DocumentLeague { out, workers } => {
+            league_docs::write(&out, workers).map(|()| ExitCode::SUCCESS)
         }
         Command::Serve(config) => serve(config),
         Command::Worker(args) => worker(args),

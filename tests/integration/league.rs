@@ -88,3 +88,17 @@ async fn bad_league_requests_are_refused_whole_with_every_problem_named() {
     let r = post_json(&state, "/v1/jobs", &bad).await;
     assert_eq!(r.status.as_u16(), 422, "{}", String::from_utf8_lossy(&r.body));
 }
+
+/// The documented league (docs/league.md) and the test league plan within the
+/// default limits of a server (so `POST /v1/jobs` takes them as they are).
+#[test]
+fn the_example_leagues_plan_within_the_default_limits() {
+    for file in ["elbow.json", "elbow-small.json"] {
+        let text = std::fs::read(format!("{ROOT}/examples/league/{file}")).unwrap();
+        let request: torquelab::sweep::JobRequest = torquelab::spec::parse_json_all(&text).unwrap();
+        let torquelab::sweep::JobRequest::League(spec) = request else { panic!("{file} is no league") };
+        let plan = torquelab::league::LeaguePlan::new(&spec, &torquelab::spec::Limits::default(), 20_000)
+            .unwrap_or_else(|p| panic!("{file}: {p:?}"));
+        assert_eq!(plan.cells.len(), spec.controllers.len() * spec.scenarios.len());
+    }
+}

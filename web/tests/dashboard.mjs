@@ -8,7 +8,7 @@
 
 import { openPage } from "./browser.mjs";
 import assert from "node:assert/strict";
-import { mkdirSync } from "node:fs";
+import { mkdirSync, readFileSync } from "node:fs";
 
 const [base, shots = "target/dashboard-screenshots"] = process.argv.slice(2);
 mkdirSync(shots, { recursive: true });
@@ -221,6 +221,46 @@ try {
     assert.equal(ran.weights, type === "slotine_li" || type === "rbf_nn", `${type}: w_hat_norm only for adaptive laws`);
   }
   await page.evaluate((spec) => { window.torquelab.spec = spec; }, saved);
+
+  step("a league's tables sort by any column, and a row opens its median held-out run");
+  const leagueFile = readFileSync(new URL("../../examples/league/elbow-small.json", import.meta.url), "utf8");
+  const submitted = await (await fetch(base + "/v1/jobs", {
+    method: "POST", headers: { "content-type": "application/json" }, body: leagueFile,
+  })).json();
+  for (let k = 0; ; k++) {
+    const v = await (await fetch(`${base}/v1/jobs/${submitted.id}?limit=0`)).json();
+    if (v.league?.finished) break;
+    assert.ok(k < 600, "the league did not finish in time");
+    await new Promise((r) => setTimeout(r, 200));
+  }
+  const saved2 = await page.evaluate(() => structuredClone(window.torquelab.spec));
+  await page.click("#tab-league");
+  await page.waitForFunction(() => document.querySelectorAll(".league-table tbody tr").length === 6);
+  assert.equal(await page.$$eval(".league-table", (t) => t.length), 2, "one table per scenario");
+  assert.equal(await page.$$eval("#league-standings tbody tr", (r) => r.length), 3);
+  const leagueColumn = (name) => page.$$eval(".league-table", (tables, name) => {
+    const t = tables[0];
+    const k = [...t.tHead.rows[0].cells].findIndex((c) => c.textContent === name);
+    return [...t.tBodies[0].rows].map((r) => r.cells[k].textContent);
+  }, name);
+  const ranks = await leagueColumn("rank");
+  assert.deepEqual(ranks, ["1", "2", "3"], `sorted by rank at first: ${ranks}`);
+  await page.click(".league-table >> nth=0 >> th:text-is('tail RMS p50')");
+  const ascending = (await leagueColumn("tail RMS p50")).map(Number);
+  assert.deepEqual(ascending, [...ascending].sort((a, b) => a - b), `ascending: ${ascending}`);
+  await page.click(".league-table >> nth=0 >> th:text-is('tail RMS p50')");
+  const descending = (await leagueColumn("tail RMS p50")).map(Number);
+  assert.deepEqual(descending, [...ascending].reverse(), `descending: ${descending}`);
+  await page.screenshot({ path: `${shots}/league.png`, fullPage: true });
+  const chosen = await page.$eval(".league-table tbody tr", (r) => r.dataset.controller);
+  await page.click(".league-table tbody tr >> nth=0");
+  await page.waitForFunction(() => !document.getElementById("view-run").hidden);
+  assert.match(await page.textContent("#run-status"), new RegExp(`${chosen.replace(/[+]/g, "\\+")} on .*median held-out run`));
+  const openedSpec = await page.evaluate(() => window.torquelab.result.resolved.spec);
+  const entrant = JSON.parse(leagueFile).controllers.find((c) => c.name === chosen);
+  assert.equal(openedSpec.controller.type, entrant.controller.type, `a run of ${chosen}`);
+  assert.match(openedSpec.name, /held out/, "a held-out run");
+  await page.evaluate((spec) => { window.torquelab.spec = spec; }, saved2);
 
   step("a library arm runs with one chart per joint");
   await page.click("#tab-run");

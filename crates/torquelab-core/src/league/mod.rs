@@ -259,8 +259,8 @@ pub struct Judged {
     pub cause: Option<String>,
     /// Tail RMS error, the worst joint of each sample, rad.
     pub rms_error_tail: Spread,
-    /// Largest absolute error, the worst joint of each sample, rad.
-    pub max_abs_error: Spread,
+    /// Largest absolute error over the tail window, the worst joint of each sample, rad.
+    pub max_abs_error_tail: Spread,
     /// Torque variation, summed over joints, N m.
     pub torque_variation: Spread,
     /// Control energy, summed over joints.
@@ -345,7 +345,7 @@ fn judge(cell: &Cell, tune: &TuneReport, outcomes: &[Option<Outcome>]) -> Judged
         score: tune.validation.as_ref().and_then(|v| v.best_held_out),
         cause: tune.validation.as_ref().and_then(|v| v.cause.clone()),
         rms_error_tail: of(&tail),
-        max_abs_error: of(&|m| worst(&m.max_abs_error)),
+        max_abs_error_tail: of(&|m| worst(&m.max_abs_error_tail)),
         torque_variation: of(&|m| sum(&m.torque_variation)),
         control_energy: of(&|m| sum(&m.control_energy)),
         diverged: held_out.len() - metrics.len(),
