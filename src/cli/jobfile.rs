@@ -163,6 +163,32 @@ impl Progress {
     }
 }
 
+/// A job file: its bytes (as sent to a server), its request, and its name for messages;
+/// every problem of a file that does not parse, each with the file's name.
+pub fn read_job_file(
+    path: &std::path::Path,
+) -> Result<(Vec<u8>, torquelab::sweep::JobRequest, String), Failure> {
+    let text = std::fs::read(path).map_err(|e| invalid(format!("reading {}: {e}", path.display())))?;
+    let file = path.display().to_string();
+    let request = torquelab::spec::parse_json_all(&text).map_err(|errors| {
+        Failure::Invalid(errors.iter().map(|e| format!("{file}: {}", e.problem)).collect())
+    })?;
+    Ok((text, request, file))
+}
+
+/// The submission of a job whose runs its driver appends (a tune or a league):
+/// its kind, name, labels and request, and the `total` runs it will have.
+pub fn driven_submission(request: &torquelab::sweep::JobRequest, total: usize) -> Submission {
+    Submission {
+        kind: request.kind().into(),
+        name: request.name().map(str::to_string),
+        labels: request.labels().clone(),
+        request: Some(request.clone()),
+        planned_total: Some(total),
+        ..Submission::default()
+    }
+}
+
 /// Runs a job on the service's own job layer in this process, on a store in
 /// memory with `workers` threads (default: the cores), showing progress; the
 /// job as it ended and the rules it ran under (to read its table or report).

@@ -9,12 +9,12 @@
 
 use std::path::PathBuf;
 
-use torquelab::jobs::Submission;
 use torquelab::league::{CellView, LeaguePlan, LeagueReport, Spread};
-use torquelab::spec::parse_json_all;
 use torquelab::sweep::{self, JobRequest};
 
-use super::jobfile::{Failure, Progress, Remote, Target, infrastructure, invalid, run_locally};
+use super::jobfile::{
+    Failure, Progress, Remote, Target, driven_submission, infrastructure, invalid, read_job_file, run_locally,
+};
 
 /// `torquelab league` arguments.
 #[derive(clap::Args)]
@@ -48,14 +48,7 @@ pub fn league_locally(
         Failure::Invalid(problems.iter().map(|p| format!("{file}: {p}")).collect())
     };
     let expanded = sweep::expand_job(request, &limits, target.max_runs_per_job).map_err(refused)?;
-    let submission = Submission {
-        kind: request.kind().into(),
-        name: request.name().map(str::to_string),
-        labels: request.labels().clone(),
-        request: Some(request.clone()),
-        planned_total: Some(expanded.total),
-        ..Submission::default()
-    };
+    let submission = driven_submission(request, expanded.total);
     let read = async |jobs: &torquelab::jobs::Jobs, job: &torquelab::jobs::JobInfo| {
         jobs.league_report(job.id)
             .await
@@ -67,12 +60,7 @@ pub fn league_locally(
 
 /// Runs the league; Ok(true) once it finished.
 pub fn run(args: LeagueArgs) -> Result<bool, Failure> {
-    let text =
-        std::fs::read(&args.file).map_err(|e| invalid(format!("reading {}: {e}", args.file.display())))?;
-    let file = args.file.display().to_string();
-    let request: JobRequest = parse_json_all(&text).map_err(|errors| {
-        Failure::Invalid(errors.iter().map(|e| format!("{file}: {}", e.problem)).collect())
-    })?;
+    let (text, request, file) = read_job_file(&args.file)?;
     let JobRequest::League(spec) = &request else {
         return Err(invalid(format!("{file} is a {}, not a league", request.kind())));
     };

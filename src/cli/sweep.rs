@@ -11,11 +11,13 @@
 use std::path::PathBuf;
 
 use torquelab::jobs::{Jobs, RunRow, RunState, Submission, Summary};
-use torquelab::spec::{Limits, parse_json_all};
+use torquelab::spec::Limits;
 use torquelab::sweep::{self, JobRequest};
 
 use super::gates::{Baseline, Gate, Regression, summary_of};
-use super::jobfile::{Failure, Progress, Remote, Target, infrastructure, invalid, run_locally};
+use super::jobfile::{
+    Failure, Progress, Remote, Target, infrastructure, invalid, read_job_file, run_locally,
+};
 use super::report;
 
 /// `torquelab sweep` arguments.
@@ -121,13 +123,10 @@ fn joints(request: &JobRequest) -> Vec<usize> {
 /// Runs the sweep; Ok(true) when every gate passed.
 pub fn run(args: SweepArgs) -> Result<bool, Failure> {
     let gates = parse_gates(&args)?;
-    let text =
-        std::fs::read(&args.file).map_err(|e| invalid(format!("reading {}: {e}", args.file.display())))?;
-    let request: JobRequest = parse_json_all(&text).map_err(|errors| {
-        Failure::Invalid(errors.iter().map(|e| format!("{}: {}", args.file.display(), e.problem)).collect())
-    })?;
-    if matches!(request, JobRequest::Tune(_)) {
-        return Err(invalid(format!("{} is a tune: run it with `torquelab tune`", args.file.display())));
+    let (text, request, file) = read_job_file(&args.file)?;
+    if let JobRequest::Tune(_) | JobRequest::League(_) = request {
+        let kind = request.kind();
+        return Err(invalid(format!("{file} is a {kind}: run it with `torquelab {kind}`")));
     }
     let mut problems = Vec::new();
     for n in joints(&request) {
@@ -157,7 +156,7 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
                                 } else {
                                     ""
                                 };
-                                format!("{}: {p}{hint}", args.file.display())
+                                format!("{}: {p}{hint}", file)
                             })
                             .collect(),
                     )

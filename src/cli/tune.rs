@@ -8,13 +8,14 @@
 
 use std::path::PathBuf;
 
-use torquelab::jobs::Submission;
-use torquelab::spec::{Limits, SimulationSpec, parse_json_all};
+use torquelab::spec::{Limits, SimulationSpec};
 use torquelab::sweep::{self, JobRequest};
 use torquelab::tune::TunePlan;
 use torquelab::tune::study::TuneReport;
 
-use super::jobfile::{Failure, Progress, Remote, Target, infrastructure, invalid, run_locally};
+use super::jobfile::{
+    Failure, Progress, Remote, Target, driven_submission, infrastructure, invalid, read_job_file, run_locally,
+};
 
 /// `torquelab tune` arguments.
 #[derive(clap::Args)]
@@ -55,14 +56,7 @@ pub fn tune_locally(
     let plan = TunePlan::new(spec, &limits, max_runs).map_err(refused)?;
     let shape = (plan.runs_per_generation(), plan.generations);
     let expanded = sweep::expand_job(request, &limits, max_runs).map_err(refused)?;
-    let submission = Submission {
-        kind: request.kind().into(),
-        name: request.name().map(str::to_string),
-        labels: request.labels().clone(),
-        request: Some(request.clone()),
-        planned_total: Some(expanded.total),
-        ..Submission::default()
-    };
+    let submission = driven_submission(request, expanded.total);
     let read = async |jobs: &torquelab::jobs::Jobs, job: &torquelab::jobs::JobInfo| {
         let report = jobs.tune_report(job.id).await.map_err(infrastructure)?;
         let best = jobs.tune_best(job.id).await.map_err(infrastructure)?.flatten();
@@ -82,12 +76,7 @@ fn generation_note(done: usize, (per, generations): (usize, usize)) -> String {
 
 /// Runs the tune; Ok(true) when a feasible best was found.
 pub fn run(args: TuneArgs) -> Result<bool, Failure> {
-    let text =
-        std::fs::read(&args.file).map_err(|e| invalid(format!("reading {}: {e}", args.file.display())))?;
-    let file = args.file.display().to_string();
-    let request: JobRequest = parse_json_all(&text).map_err(|errors| {
-        Failure::Invalid(errors.iter().map(|e| format!("{file}: {}", e.problem)).collect())
-    })?;
+    let (text, request, file) = read_job_file(&args.file)?;
     let JobRequest::Tune(spec) = &request else {
         return Err(invalid(format!(
             "{file} is a {}, not a tune: run it with `torquelab sweep`",

@@ -59,6 +59,9 @@ fn a_league_runs_locally_and_on_a_server_with_the_same_tables() {
     assert_eq!(String::from_utf8_lossy(&remote.stdout), text, "the same league, the same tables");
     let refused = torquelab(&["tune", &file]);
     assert_eq!(refused.status.code(), Some(2), "a league file is no tune");
+    let refused = torquelab(&["sweep", &file]);
+    assert_eq!(refused.status.code(), Some(2), "a league file is no sweep");
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("torquelab league"));
 }
 
 #[tokio::test]

@@ -171,6 +171,14 @@ mod tests {
         ]
     }
 
+    /// The chain's parameter vector, and a regressor buffer for it.
+    fn parameters_and_buffer(chain: &SerialChain) -> (DVector<f64>, DMatrix<f64>) {
+        let n = chain.dof();
+        let mut theta = vec![0.0; PARAMETERS_PER_LINK * n];
+        chain.parameters(&mut theta);
+        (DVector::from_vec(theta), DMatrix::zeros(n, PARAMETERS_PER_LINK * n))
+    }
+
     fn vector(n: usize, seed: f64) -> DVector<f64> {
         DVector::from_fn(n, |i, _| (seed * (i as f64 + 1.3)).sin() * 1.7)
     }
@@ -181,10 +189,7 @@ mod tests {
         for (name, chain) in arms() {
             let n = chain.dof();
             let mut data = chain.data();
-            let mut theta = vec![0.0; PARAMETERS_PER_LINK * n];
-            chain.parameters(&mut theta);
-            let theta = DVector::from_vec(theta);
-            let mut y = DMatrix::zeros(n, PARAMETERS_PER_LINK * n);
+            let (theta, mut y) = parameters_and_buffer(&chain);
             for seed in [0.3, 1.1, 2.9] {
                 let (q, qdot, qddot) = (vector(n, seed), vector(n, seed + 0.5), vector(n, seed + 1.7));
                 chain.regressor(&mut data.chain, &q, &qdot, &qdot, &qddot, &mut y);
@@ -206,12 +211,9 @@ mod tests {
         for (name, chain) in arms() {
             let n = chain.dof();
             let mut data = chain.data();
-            let mut theta = vec![0.0; PARAMETERS_PER_LINK * n];
-            chain.parameters(&mut theta);
-            let theta = DVector::from_vec(theta);
+            let (theta, mut y) = parameters_and_buffer(&chain);
             let (q, qdot, qdot_r, qddot_r) =
                 (vector(n, 0.7), vector(n, 1.9), vector(n, -0.4), vector(n, 2.3));
-            let mut y = DMatrix::zeros(n, PARAMETERS_PER_LINK * n);
             chain.regressor(&mut data.chain, &q, &qdot, &qdot_r, &qddot_r, &mut y);
             let (mut m, mut c, mut g) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n), DVector::zeros(n));
             chain.mass_matrix(&mut data, &q, &mut m);
