@@ -1,6 +1,6 @@
-//! `torquelab document-league`: runs the leagues of `examples/league/` (the
-//! paper's elbow on five scenarios, the PUMA 560 and the Panda with a payload
-//! their models lack) and writes `league.md` (the fairness rules, one table per
+//! `torquelab document-league`: runs the league of `examples/league/comparators.json`
+//! (nine controllers on the paper's elbow under five scenarios, and on the PUMA 560
+//! and the Panda with a payload their models lack) and writes `league.md` (the fairness rules, one table per
 //! scenario, the tuned gains of every cell, the standings, how long each took
 //! here) and one SVG figure per scenario. Every number on the page comes from these runs.
 
@@ -18,9 +18,8 @@ use torquelab::sweep::JobRequest;
 use super::jobfile::{Progress, Target};
 use super::league::{describe, league_locally};
 
-/// The leagues the page documents (one joint count each: entrants' gains are per joint).
-pub const LEAGUES: [&str; 3] =
-    ["examples/league/elbow.json", "examples/league/puma560.json", "examples/league/panda.json"];
+/// The leagues the page documents.
+pub const LEAGUES: [&str; 1] = ["examples/league/comparators.json"];
 
 /// Runs the leagues and writes the page under `out`, its figures under `out/figures`.
 pub fn write(out: &Path, workers: Option<usize>) -> anyhow::Result<()> {
@@ -38,8 +37,11 @@ pub fn write(out: &Path, workers: Option<usize>) -> anyhow::Result<()> {
          no score broke a constraint on the held-out draws (or failed there): it is ranked last, and the cause \
          is given. The tables give p50 / p95 over the held-out draws; errors are over the tail window and the \
          worst joint of each draw, torque variation and energy the sum over joints. Lower is better everywhere; \
-         the result stands whichever controller wins. On the elbow the paper's controller appears under its \
-         literal reading (eq. 21 as printed) and its reproducing reading (`docs/reproduction.md`).\n",
+         the result stands whichever controller wins. The paper's controller appears under its literal reading \
+         (eq. 21 as printed: Gamma as an inverse gain, the previous sample's acceleration, the paper's inputs and \
+         global normalisation) and its reproducing reading (`docs/reproduction.md`; on the library arms, the \
+         n-joint default). Each entrant is written once per joint count (`for_arms`): the same method with gains \
+         sized for the arm, tuned over the same ranges.\n",
         LEAGUES.iter().map(|f| format!("`{f}`")).collect::<Vec<_>>().join(", ")
     );
     for file in LEAGUES {

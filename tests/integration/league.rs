@@ -96,7 +96,7 @@ async fn bad_league_requests_are_refused_whole_with_every_problem_named() {
 /// default limits of a server (so `POST /v1/jobs` takes them as they are).
 #[test]
 fn the_example_leagues_plan_within_the_default_limits() {
-    for file in ["elbow.json", "elbow-small.json", "puma560.json", "panda.json"] {
+    for file in ["comparators.json", "elbow-small.json"] {
         let text = std::fs::read(format!("{ROOT}/examples/league/{file}")).unwrap();
         let request: torquelab::sweep::JobRequest = torquelab::spec::parse_json_all(&text).unwrap();
         let torquelab::sweep::JobRequest::League(spec) = request else { panic!("{file} is no league") };

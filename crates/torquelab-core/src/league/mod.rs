@@ -59,10 +59,39 @@ fn default_true() -> bool {
 pub struct Entrant {
     /// Its name in the tables (unique in the league).
     pub name: String,
-    /// The controller with its starting gains.
+    /// The controller with its starting gains (per joint, for the arms they fit).
     pub controller: ControllerSpec,
     /// What its tune moves: pointers into the run spec (`/controller/kp/0`) and ranges.
     pub parameters: Vec<TuneParameter>,
+    /// The same method written for arms of other joint counts (gains are per
+    /// joint): on a scenario whose arm has `joints` joints, its controller and
+    /// parameters replace the two above.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub for_arms: Vec<ForArm>,
+}
+
+/// An entrant written for arms of one joint count.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct ForArm {
+    /// The joint count it is for.
+    pub joints: usize,
+    /// The controller with its starting gains for such arms.
+    pub controller: ControllerSpec,
+    /// What its tune moves on such arms.
+    pub parameters: Vec<TuneParameter>,
+}
+
+impl Entrant {
+    /// The controller and parameters for an arm of `n` joints, and which of
+    /// `for_arms` they come from (None: the entrant's own).
+    pub fn for_joints(&self, n: usize) -> (&ControllerSpec, &[TuneParameter], Option<usize>) {
+        match self.for_arms.iter().position(|a| a.joints == n) {
+            Some(k) => (&self.for_arms[k].controller, &self.for_arms[k].parameters, Some(k)),
+            None => (&self.controller, &self.parameters, None),
+        }
+    }
 }
 
 /// One scenario of a league.
@@ -107,17 +136,22 @@ pub struct LeaguePlan {
     pub cells: Vec<Cell>,
 }
 
-/// Where a league's tune problem belongs in the league request.
-fn repoint(problem: Problem, controller: usize, scenario: usize) -> Problem {
+/// Where a league's tune problem belongs in the league request: the cell of
+/// entrant `controller` (its `for_arms[arm]` when given) on `scenario`.
+fn repoint(problem: Problem, controller: usize, arm: Option<usize>, scenario: usize) -> Problem {
     let p = problem.pointer.as_str();
+    let entrant = match arm {
+        Some(k) => format!("/controllers/{controller}/for_arms/{k}"),
+        None => format!("/controllers/{controller}"),
+    };
     let pointer = if let Some(rest) = p.strip_prefix("/base/controller") {
-        format!("/controllers/{controller}/controller{rest}")
+        format!("{entrant}/controller{rest}")
     } else if let Some(rest) = p.strip_prefix("/base") {
         format!("/scenarios/{scenario}/base{rest}")
     } else if let Some(rest) = p.strip_prefix("/uncertainty") {
         format!("/scenarios/{scenario}/uncertainty{rest}")
     } else if let Some(rest) = p.strip_prefix("/parameters") {
-        format!("/controllers/{controller}/parameters{rest}")
+        format!("{entrant}/parameters{rest}")
     } else {
         p.to_string()
     };
@@ -125,15 +159,16 @@ fn repoint(problem: Problem, controller: usize, scenario: usize) -> Problem {
 }
 
 impl LeagueSpec {
-    /// The tune of `controller` on `scenario`.
+    /// The tune of `controller` on `scenario` (the entrant as written for the scenario's arm).
     pub fn cell_tune(&self, controller: usize, scenario: usize) -> TuneSpec {
         let (entrant, arena) = (&self.controllers[controller], &self.scenarios[scenario]);
+        let (controller_spec, parameters, _) = entrant.for_joints(arena.base.dof());
         let mut base = arena.base.clone();
-        base.controller = entrant.controller.clone();
+        base.controller = controller_spec.clone();
         base.name = Some(format!("{} on {}", entrant.name, arena.name));
         TuneSpec {
             base,
-            parameters: entrant.parameters.clone(),
+            parameters: parameters.to_vec(),
             uncertainty: arena.uncertainty.clone(),
             objective: self.objective.clone(),
             constraints: self.constraints.clone(),
@@ -167,26 +202,29 @@ impl LeaguePlan {
         if !problems.is_empty() {
             return Err(problems);
         }
-        let joints: Vec<usize> = spec.scenarios.iter().map(|s| s.base.dof()).collect();
-        for (s, n) in joints.iter().enumerate().skip(1) {
-            if *n != joints[0] {
-                problems.push(Problem::new(
-                    format!("/scenarios/{s}/base/robot"),
-                    format!(
-                        "every scenario needs an arm of the same joint count (the entrants' gains are per joint): \
-                         scenario 0 has {}, this one {n}",
-                        joints[0]
-                    ),
-                ));
+        for (c, entrant) in spec.controllers.iter().enumerate() {
+            let mut seen = std::collections::HashSet::new();
+            for (k, arm) in entrant.for_arms.iter().enumerate() {
+                if arm.joints == 0 || !seen.insert(arm.joints) {
+                    problems.push(Problem::new(
+                        format!("/controllers/{c}/for_arms/{k}/joints"),
+                        format!(
+                            "{} joints: each entry is for a different joint count, at least 1",
+                            arm.joints
+                        ),
+                    ));
+                }
             }
         }
         if !problems.is_empty() {
             return Err(problems);
         }
+        let joints: Vec<usize> = spec.scenarios.iter().map(|s| s.base.dof()).collect();
         let mut planned = Vec::new();
         let mut first_run = 0usize;
         for scenario in 0..spec.scenarios.len() {
             for controller in 0..spec.controllers.len() {
+                let (_, _, arm) = spec.controllers[controller].for_joints(joints[scenario]);
                 match TunePlan::new(&spec.cell_tune(controller, scenario), limits, max_runs) {
                     Ok(plan) => {
                         let cell = Cell { controller, scenario, plan, first_run };
@@ -194,7 +232,7 @@ impl LeaguePlan {
                         planned.push(cell);
                     }
                     Err(found) => {
-                        for p in found.into_iter().map(|p| repoint(p, controller, scenario)) {
+                        for p in found.into_iter().map(|p| repoint(p, controller, arm, scenario)) {
                             if !problems.contains(&p) {
                                 problems.push(p);
                             }
@@ -479,6 +517,59 @@ mod tests {
         .unwrap()
     }
 
+    /// The PUMA 560 preset's run, short.
+    fn puma_base() -> crate::spec::SimulationSpec {
+        let mut base = crate::presets::find("puma560-ctc").unwrap().spec;
+        base.simulation.t_end = 0.3;
+        base.metrics.tail_window = 0.1;
+        base.record.every = 100;
+        base
+    }
+
+    fn six_joint_ctc() -> ForArm {
+        serde_json::from_value(serde_json::json!({
+            "joints": 6,
+            "controller": {"type": "ctc", "kp": [25, 25, 25, 25, 25, 25], "kv": [10, 10, 10, 10, 10, 10]},
+            "parameters": [{"pointers": (0..6).map(|j| format!("/controller/kp/{j}")).collect::<Vec<_>>(), "low": 4, "high": 400, "scale": "log"}]
+        }))
+        .unwrap()
+    }
+
+    /// A league over arms of different joint counts: each entrant as written for
+    /// each arm, ranked per scenario.
+    #[test]
+    fn a_league_over_arms_of_different_joint_counts_uses_each_entrants_version_for_each_arm() {
+        let mut spec = league();
+        spec.controllers.truncate(1);
+        spec.controllers[0].for_arms = vec![six_joint_ctc()];
+        let mut second = spec.controllers[0].clone();
+        second.name = "CTC, other seed of gains".into();
+        second.controller =
+            serde_json::from_value(serde_json::json!({"type": "ctc", "kp": [20, 20], "kv": [9, 9]})).unwrap();
+        spec.controllers.push(second);
+        spec.scenarios[1].base = puma_base();
+        spec.scenarios[1].uncertainty = serde_json::from_value(serde_json::json!({"monte_carlo": {"samples": 1, "seed": 1,
+            "parameters": [{"pointer": "/robot/payload/mass", "distribution": {"type": "uniform", "low": 1.0, "high": 3.0}}]}})).unwrap();
+        let plan = LeaguePlan::new(&spec, &Limits::default(), usize::MAX).unwrap();
+        let puma = &plan.cells[2].plan;
+        assert_eq!(puma.spec.base.dof(), 6);
+        assert_eq!(puma.dimensions[0].pointers.len(), 6, "the six-joint version's tied gains");
+        let mut outcomes: Vec<Option<Outcome>> = Vec::new();
+        loop {
+            let (report, next) = replay(&plan, &outcomes, false);
+            if next.close {
+                assert!(report.finished);
+                assert!(report.cells.iter().all(|c| c.rank.is_some()), "{:?}", report.cells);
+                assert_eq!(report.standings.len(), 2);
+                break;
+            }
+            for run in &next.append {
+                let result = crate::sim::simulate(&run.spec, &Limits::default()).unwrap();
+                outcomes.push(Some(Outcome::Completed(Box::new(result.metrics))));
+            }
+        }
+    }
+
     /// Runs a league to the end as a driver would: every run appended is simulated.
     #[test]
     fn a_league_runs_its_cells_one_after_another_and_ranks_them_on_held_out_samples() {
@@ -535,13 +626,23 @@ mod tests {
         spec.controllers[1].name = "CTC".into();
         let problems = LeaguePlan::new(&spec, &Limits::default(), usize::MAX).unwrap_err();
         assert_eq!(problems[0].pointer, "/controllers/1/name");
+        // An arm of another joint count: the entrant's own gains do not fit it, and say so at their place.
         let mut spec = league();
-        spec.controllers[0].parameters[0].pointers[1] = "/controller/ki/1".into();
-        spec.scenarios[1].base.simulation.t_end = -1.0;
-        spec.scenarios[0].base.robot.nominal = crate::library::find("puma560").unwrap().arm;
+        spec.scenarios[1].base = puma_base();
         let problems = LeaguePlan::new(&spec, &Limits::default(), usize::MAX).unwrap_err();
         let pointers: Vec<&str> = problems.iter().map(|p| p.pointer.as_str()).collect();
-        assert!(pointers.contains(&"/scenarios/1/base/robot"), "{pointers:?}");
+        assert!(pointers.contains(&"/controllers/0/controller/kp"), "{pointers:?}");
+        spec.controllers[0].for_arms = vec![six_joint_ctc(), six_joint_ctc()];
+        let problems = LeaguePlan::new(&spec, &Limits::default(), usize::MAX).unwrap_err();
+        assert_eq!(problems[0].pointer, "/controllers/0/for_arms/1/joints", "{problems:?}");
+        spec.controllers[0].for_arms.pop();
+        spec.controllers[0].for_arms[0].parameters[0].pointers[0] = "/controller/kq/0".into();
+        let problems = LeaguePlan::new(&spec, &Limits::default(), usize::MAX).unwrap_err();
+        let pointers: Vec<&str> = problems.iter().map(|p| p.pointer.as_str()).collect();
+        assert!(
+            pointers.iter().any(|p| p.starts_with("/controllers/0/for_arms/0/parameters/0")),
+            "{pointers:?}"
+        );
         let mut spec = league();
         spec.controllers[0].parameters[0].pointers[1] = "/controller/ki/1".into();
         spec.scenarios[1].base.simulation.t_end = -1.0;
