@@ -99,25 +99,18 @@ fn parse_gates(args: &SweepArgs) -> Result<Gates, Failure> {
     }
 }
 
-/// The number of joints of the job's arm, from its base spec (or every spec of a batch).
+/// The joint counts of the job's arms (its base spec, every spec of a batch, every scenario of a league).
 fn joints(request: &JobRequest) -> Vec<usize> {
-    match request {
-        JobRequest::Batch { specs, .. } => {
-            let mut n: Vec<usize> = specs.iter().map(|s| s.dof()).collect();
-            n.sort_unstable();
-            n.dedup();
-            n
-        }
+    let mut n: Vec<usize> = match request {
+        JobRequest::Batch { specs, .. } => specs.iter().map(|s| s.dof()).collect(),
         JobRequest::Sweep(s) => vec![s.base.dof()],
         JobRequest::MonteCarlo(m) => vec![m.base.dof()],
         JobRequest::Tune(t) => vec![t.base.dof()],
-        JobRequest::League(l) => {
-            let mut n: Vec<usize> = l.scenarios.iter().map(|s| s.base.dof()).collect();
-            n.sort_unstable();
-            n.dedup();
-            n
-        }
-    }
+        JobRequest::League(l) => l.scenarios.iter().map(|s| s.base.dof()).collect(),
+    };
+    n.sort_unstable();
+    n.dedup();
+    n
 }
 
 /// Runs the sweep; Ok(true) when every gate passed.

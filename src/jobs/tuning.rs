@@ -38,6 +38,22 @@ impl DrivenPlan {
         }
     }
 
+    /// The tune, if this is one.
+    pub fn as_tune(&self) -> Option<&TunePlan> {
+        match self {
+            DrivenPlan::Tune(plan) => Some(plan),
+            DrivenPlan::League(_) => None,
+        }
+    }
+
+    /// The league, if this is one.
+    pub fn as_league(&self) -> Option<&LeaguePlan> {
+        match self {
+            DrivenPlan::League(plan) => Some(plan),
+            DrivenPlan::Tune(_) => None,
+        }
+    }
+
     /// The kinds of job that are driven.
     const KINDS: [&'static str; 2] = ["tune", "league"];
 }
@@ -146,12 +162,11 @@ impl Jobs {
     /// A tune's report; None when `id` is no tune.
     pub async fn tune_report(&self, id: Uuid) -> Result<Option<(Arc<DrivenPlan>, TuneReport)>, StoreError> {
         let Some(tune) = self.stored_tune(id).await? else { return Ok(None) };
-        if !matches!(*tune.plan, DrivenPlan::Tune(_)) {
+        if tune.plan.as_tune().is_none() {
             return Ok(None);
         }
         let report = tokio::task::spawn_blocking(move || {
-            let DrivenPlan::Tune(plan) = &*tune.plan else { unreachable!("checked above") };
-            let (report, _) = replay(plan, &tune.outcomes, tune.cancelled);
+            let (report, _) = replay(tune.plan.as_tune().expect("a tune"), &tune.outcomes, tune.cancelled);
             (tune.plan, report)
         })
         .await
@@ -162,11 +177,11 @@ impl Jobs {
     /// A league's report; None when `id` is no league.
     pub async fn league_report(&self, id: Uuid) -> Result<Option<LeagueReport>, StoreError> {
         let Some(league) = self.stored_tune(id).await? else { return Ok(None) };
-        if !matches!(*league.plan, DrivenPlan::League(_)) {
+        if league.plan.as_league().is_none() {
             return Ok(None);
         }
         let report = tokio::task::spawn_blocking(move || {
-            let DrivenPlan::League(plan) = &*league.plan else { unreachable!("checked above") };
+            let plan = league.plan.as_league().expect("a league");
             crate::league::replay(plan, &league.outcomes, league.cancelled).0
         })
         .await
@@ -177,7 +192,7 @@ impl Jobs {
     /// A tune's report, with every candidate's runs on each member when `members`.
     pub async fn tune_report_with(&self, id: Uuid, members: bool) -> Result<Option<TuneReport>, StoreError> {
         let Some((plan, mut report)) = self.tune_report(id).await? else { return Ok(None) };
-        let DrivenPlan::Tune(plan) = &*plan else { return Ok(None) };
+        let Some(plan) = plan.as_tune() else { return Ok(None) };
         if members {
             let rows = self.store().rows(id, 0, usize::MAX).await?;
             for candidate in &mut report.candidates {
@@ -201,7 +216,7 @@ impl Jobs {
     /// The best spec a tune has found so far, ready to run on its own.
     pub async fn tune_best(&self, id: Uuid) -> Result<Option<Option<SimulationSpec>>, StoreError> {
         let Some((plan, report)) = self.tune_report(id).await? else { return Ok(None) };
-        let DrivenPlan::Tune(plan) = &*plan else { return Ok(None) };
+        let Some(plan) = plan.as_tune() else { return Ok(None) };
         Ok(Some(report.incumbent.filter(|best| best.feasible).and_then(|best| {
             let mut spec = plan.spec_with(&best.values).ok()?;
             spec.name = Some(format!("tuned: candidate {}", best.candidate));
@@ -286,6 +301,15 @@ impl Jobs {
         }
     }
 
+    /// Every unfinished tune and league of the store.
+    async fn unfinished_driven(&self) -> Result<Vec<Uuid>, StoreError> {
+        let mut ids = Vec::new();
+        for kind in DrivenPlan::KINDS {
+            ids.extend(self.store().unfinished(kind).await?);
+        }
+        Ok(ids)
+    }
+
     /// Drives every unfinished tune and league of the store, now and as they are
     /// submitted, for as long as the runtime runs.
     pub fn drive_tunes(&self) {
@@ -294,17 +318,7 @@ impl Jobs {
         tokio::spawn(async move {
             let mut changes = jobs.store().changes();
             loop {
-                let mut listed = Ok(Vec::new());
-                for kind in DrivenPlan::KINDS {
-                    listed = match (listed, jobs.store().unfinished(kind).await) {
-                        (Ok(mut ids), Ok(more)) => {
-                            ids.extend(more);
-                            Ok(ids)
-                        }
-                        (Err(e), _) | (_, Err(e)) => Err(e),
-                    };
-                }
-                match listed {
+                match jobs.unfinished_driven().await {
                     Ok(ids) => {
                         for id in ids {
                             if driving.lock().expect("driving lock").insert(id) {
