@@ -14,8 +14,7 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use torquelab::jobs::store::JobStore;
-use torquelab::jobs::{Executor, Jobs, Lookup, Submission};
+use torquelab::jobs::{Lookup, Submission};
 use torquelab::spec::Limits;
 use torquelab::sweep::{self, JobRequest};
 
@@ -32,24 +31,8 @@ fn request() -> JobRequest {
 fn tune_once(workers: usize) -> (f64, f64, usize) {
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
     runtime.block_on(async move {
-        let store: Arc<dyn JobStore> = Arc::new(torquelab::store::SqliteStore::in_memory().unwrap());
-        let executor = Arc::new(Executor::new(workers, 1));
-        let stats = Arc::clone(&executor.stats);
-        let jobs = Jobs::new(Arc::clone(&store), Limits::default(), None, usize::MAX);
-        jobs.drive_tunes();
-        let config = torquelab::jobs::worker::WorkerConfig {
-            lease_s: 30.0,
-            chunk: 4,
-            poll_s: 0.25,
-            grace_period_s: Some(0.0),
-        };
-        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let worker = tokio::spawn(async move {
-            let stop = async {
-                let _ = stop_rx.await;
-            };
-            torquelab::jobs::worker::work(store, executor, "bench", config, Arc::default(), stop).await
-        });
+        let node = torquelab::store::LocalNode::start(workers, Limits::default()).unwrap();
+        let (jobs, stats) = (&node.jobs, Arc::clone(&node.stats));
         let request = request();
         let expanded = sweep::expand_job(&request, &Limits::default(), usize::MAX).unwrap();
         let submission = Submission {
@@ -68,8 +51,7 @@ fn tune_once(workers: usize) -> (f64, f64, usize) {
             tokio::time::sleep(Duration::from_millis(2)).await;
         }
         let wall = started.elapsed().as_secs_f64();
-        let _ = stop_tx.send(());
-        let _ = worker.await;
+        node.shutdown().await;
         (wall, stats.busy_micros.load(Ordering::Relaxed) as f64 * 1e-6, expanded.total)
     })
 }

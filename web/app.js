@@ -249,6 +249,18 @@ function showResult(result) {
   }
   add("Lyapunov V(t)", [{ label: "V", values: s.lyapunov }]);
   add("norm of W_hat", [{ label: "||W_hat||", values: s.w_hat_norm }]);
+  // ADRC's observer states against the true state they estimate.
+  for (let j = 0; j < (s.q_hat?.length ?? 0); j++) {
+    add(`observer z1 and q, joint ${j + 1}`, [
+      { label: `q${j + 1}`, values: s.q?.[j] },
+      { label: `z1_${j + 1}`, values: s.q_hat[j], dash: [6, 4] },
+    ]);
+    add(`observer z2 and qdot, joint ${j + 1}`, [
+      { label: `qdot${j + 1}`, values: s.qdot?.[j] },
+      { label: `z2_${j + 1}`, values: s.qdot_hat?.[j], dash: [6, 4] },
+    ]);
+  }
+  if (s.theta_hat) add("parameter estimates a_hat", s.theta_hat.map((values, k) => ({ label: `a${k + 1}`, values })));
   $("metrics").replaceChildren(metricsTable(result.metrics));
   $("download-csv").disabled = false;
   // Time to charts on screen (the next frame), read by web/bench/charts.mjs.

@@ -4,7 +4,6 @@
 //! file, 3 for infrastructure (`docs/ci.md`).
 
 use std::io::IsTerminal;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use torquelab::jobs::{JobInfo, Jobs, Lookup, Submission};
@@ -208,24 +207,8 @@ pub fn run_locally<T>(
         .build()
         .map_err(infrastructure)?;
     runtime.block_on(async move {
-        let store: Arc<dyn torquelab::jobs::store::JobStore> =
-            Arc::new(torquelab::store::SqliteStore::in_memory().map_err(infrastructure)?);
-        let executor = Arc::new(torquelab::jobs::Executor::new(workers, 1));
-        let jobs = Jobs::new(Arc::clone(&store), limits, None, usize::MAX);
-        jobs.drive_tunes();
-        let config = torquelab::jobs::worker::WorkerConfig {
-            lease_s: 30.0,
-            chunk: 4,
-            poll_s: 0.25,
-            grace_period_s: Some(0.0),
-        };
-        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let worker = tokio::spawn(async move {
-            let stop = async {
-                let _ = stop_rx.await;
-            };
-            torquelab::jobs::worker::work(store, executor, "local", config, Arc::default(), stop).await
-        });
+        let node = torquelab::store::LocalNode::start(workers, limits).map_err(infrastructure)?;
+        let jobs = &node.jobs;
         let (job, _) = jobs
             .submit(submission, runs)
             .await
@@ -235,15 +218,14 @@ pub fn run_locally<T>(
                 return Err(infrastructure("the local job vanished"));
             };
             progress.update(now.progress.done, now.progress.total);
-            tick(&jobs, &now);
+            tick(jobs, &now);
             if now.progress.done == now.progress.total {
                 break now;
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         };
-        let answer = read(&jobs, &job).await;
-        let _ = stop_tx.send(());
-        let _ = worker.await;
+        let answer = read(jobs, &job).await;
+        node.shutdown().await;
         answer
     })
 }

@@ -661,8 +661,9 @@ fn claimed_row(r: &sqlx::postgres::PgRow) -> Result<ClaimedRow, StoreError> {
             max_steps: r.get::<i64, _>(4) as u64,
             max_rules: r.get::<i64, _>(5) as usize,
             max_recorded_samples: r.get::<i64, _>(6) as u64,
-            // The arm was checked against the accepting node's limit at submission.
+            // The arm and the cost were checked against the accepting node's limits at submission.
             max_joints: usize::MAX,
+            max_run_cost_s: f64::INFINITY,
         },
     })
 }

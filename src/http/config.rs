@@ -20,6 +20,18 @@ pub struct ServeConfig {
     /// Most steps of a run answered synchronously by POST /v1/simulations; larger runs go to /v1/jobs.
     #[arg(long, env = "TORQUELAB_MAX_SYNC_STEPS", default_value_t = 1_000_000)]
     pub max_sync_steps: u64,
+    /// Most predicted CPU-seconds of any one run (the cost model of docs/deploy.md: joints,
+    /// controller, integrator, steps, recorded samples); a run beyond it is refused with 422.
+    #[arg(long, env = "TORQUELAB_MAX_RUN_COST", default_value_t = 600.0)]
+    pub max_run_cost: f64,
+    /// Most predicted CPU-seconds of a run answered synchronously by POST /v1/simulations;
+    /// costlier runs go to /v1/jobs.
+    #[arg(long, env = "TORQUELAB_MAX_SYNC_COST", default_value_t = 30.0)]
+    pub max_sync_cost: f64,
+    /// Most predicted CPU-seconds of all the runs of one job (a tune or league: every run it
+    /// plans); the estimate is in POST /v1/jobs's answer.
+    #[arg(long, env = "TORQUELAB_MAX_JOB_COST", default_value_t = 36_000.0)]
+    pub max_job_cost: f64,
     /// Most recorded samples per run.
     #[arg(long, env = "TORQUELAB_MAX_RECORDED_SAMPLES", default_value_t = 1_000_000)]
     pub max_recorded_samples: u64,

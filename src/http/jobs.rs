@@ -48,6 +48,9 @@ pub struct JobBrief {
     pub labels: std::collections::BTreeMap<String, String>,
     /// Links.
     pub links: JobLinks,
+    /// Predicted CPU-seconds of all its runs (in the answer to POST /v1/jobs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimated_cpu_s: Option<f64>,
 }
 
 /// A job with its run table and summary.
@@ -110,6 +113,7 @@ fn brief(job: JobInfo) -> JobBrief {
             this: format!("/v1/jobs/{}", job.id),
             events: format!("/v1/jobs/{}/events", job.id),
         },
+        estimated_cpu_s: None,
     }
 }
 
@@ -182,6 +186,7 @@ pub async fn create(
     .await?
     .map_err(ApiError::Invalid);
     let (expanded, request) = expanded?;
+    check_job_cost(&request, expanded.estimated_cpu_s, state.config.max_job_cost, expanded.total)?;
     let (name, labels) = (request.name().map(str::to_string), request.labels().clone());
     let submission = Submission {
         kind: request.kind().into(),
@@ -191,16 +196,38 @@ pub async fn create(
         labels,
         planned_total: Some(expanded.total),
     };
-    let runs = expanded.runs;
+    let (runs, expanded_cost) = (expanded.runs, expanded.estimated_cpu_s);
     let (job, created) = state.jobs.submit(submission, runs).await?;
     let status = if created { StatusCode::ACCEPTED } else { StatusCode::OK };
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
-    let mut response = (status, Json(brief(job))).into_response();
+    let brief = JobBrief { estimated_cpu_s: Some(expanded_cost), ..brief(job) };
+    let mut response = (status, Json(brief)).into_response();
     response.headers_mut().insert(header::LOCATION, location);
     if !created {
         response.headers_mut().insert("idempotent-replayed", HeaderValue::from_static("true"));
     }
     Ok(response)
+}
+
+/// Refuses a job whose runs together are predicted to cost more than `limit` CPU-seconds.
+/// The problem is at what sets the number of runs.
+fn check_job_cost(request: &JobRequest, cpu_s: f64, limit: f64, runs: usize) -> Result<(), ApiError> {
+    if cpu_s <= limit {
+        return Ok(());
+    }
+    let pointer = match request {
+        JobRequest::Batch { .. } => "/specs",
+        JobRequest::Sweep(_) => "/parameters",
+        JobRequest::MonteCarlo(_) => "/samples",
+        JobRequest::Tune(_) | JobRequest::League(_) => "/optimiser/budget",
+    };
+    Err(ApiError::Invalid(vec![crate::spec::Problem::new(
+        pointer,
+        format!(
+            "the job's {runs} runs have an estimated cost of {cpu_s:.1} CPU-s, more than the limit of {limit} CPU-s \
+             per job: plan fewer runs or cheaper ones (each run's cost: docs/deploy.md)"
+        ),
+    )]))
 }
 
 /// List jobs, newest first.

@@ -115,6 +115,7 @@ impl AppState {
             max_steps: config.max_steps,
             max_recorded_samples: config.max_recorded_samples,
             max_joints: config.max_joints,
+            max_run_cost_s: config.max_run_cost,
             ..Limits::default()
         }
     }

@@ -45,6 +45,7 @@ pub async fn create(
     state.refuse_when_draining()?;
     check_sync_size(&spec, state.config.max_sync_steps)?;
     let prepared = sim::prepare(&spec, &state.limits).map_err(ApiError::Invalid)?;
+    check_sync_cost(prepared.spec(), state.config.max_sync_cost)?;
     let (cancel, rx) = state
         .executor
         .run_now(prepared, move |result| encode_now(&result, representation))
@@ -86,6 +87,16 @@ fn check_sync_size(spec: &SimulationSpec, max_sync_steps: u64) -> Result<(), Api
         )]));
     }
     Ok(())
+}
+
+/// Refuses runs whose predicted cost is too high for a synchronous answer.
+fn check_sync_cost(spec: &SimulationSpec, limit: f64) -> Result<(), ApiError> {
+    let cost = sim::cost::RunCost::of(spec);
+    if cost.cpu_s <= limit {
+        return Ok(());
+    }
+    let why = cost.refusal(limit, "for a synchronous answer (submit it to POST /v1/jobs)");
+    Err(ApiError::Invalid(vec![Problem::new(cost.pointer, why)]))
 }
 
 /// The encoded body and its media type.

@@ -115,12 +115,7 @@ pub fn outcome(row: &RunRow) -> Option<Outcome> {
 /// The plan of a stored tune or league request. Limits were enforced when it was
 /// accepted; planning it again only needs its members and dimensions.
 pub fn plan_of(request: &str) -> Result<DrivenPlan, String> {
-    let unlimited = Limits {
-        max_steps: u64::MAX,
-        max_rules: usize::MAX,
-        max_recorded_samples: u64::MAX,
-        max_joints: usize::MAX,
-    };
+    let unlimited = Limits::unlimited();
     let words = |problems: Vec<crate::spec::Problem>| {
         problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")
     };

@@ -6,12 +6,15 @@
 //! and one worker loop serve both. Schema changes are versioned migrations
 //! (`migrations/sqlite/`, applied in order at open, tracked by SQLite's
 //! `user_version`), so a database written by an older version opens in a newer one.
+//! [`LocalNode`] is a whole node on a store in memory, for the CLI's local runs.
 
+mod local;
 mod sqlite;
 
 use rusqlite_migration::{M, Migrations};
 
 pub use crate::jobs::StoreError;
+pub use local::LocalNode;
 pub use sqlite::SqliteStore;
 
 /// The schema's migrations, oldest first. Append; never edit a released one.

@@ -334,8 +334,9 @@ fn job_terms(conn: &Connection, id: &str) -> Result<(bool, Limits), StoreError> 
                     max_recorded_samples: r
                         .get::<_, Option<i64>>(3)?
                         .map_or(defaults.max_recorded_samples, |v| v as u64),
-                    // The arm was checked against the accepting node's limit at submission.
+                    // The arm and the cost were checked against the accepting node's limits at submission.
                     max_joints: usize::MAX,
+                    max_run_cost_s: f64::INFINITY,
                 },
             ))
         },

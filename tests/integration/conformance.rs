@@ -334,6 +334,48 @@ fn cancelling_a_tune_ends_it_with_every_planned_run_counted(store: Store) {
     );
 }
 
+/// The test league, `examples/league/elbow-small.json`: 3 controllers on 2
+/// scenarios, each cell a small tune.
+fn small_league() -> Value {
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/league/elbow-small.json"))
+            .unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+fn a_league_gives_one_table_across_a_kill_a_restart_and_worker_counts(store: Store) {
+    let node = store.node(&["--lease-s", "1"]);
+    let killed = submitted(&node, &small_league());
+    // Into its second cell, then a crash.
+    let started = until(&node, &killed, Duration::from_secs(120), |v| {
+        v["league"]["cells"]
+            .as_array()
+            .is_some_and(|c| c.iter().filter(|c| c["state"] == "done").count() >= 1)
+    });
+    assert_eq!(started["kind"], "league");
+    assert!(started["progress"]["done"].as_u64() < started["progress"]["total"].as_u64(), "{started}");
+    node.kill();
+    let node = store.node(&["--lease-s", "1", "--workers", "1"]);
+    let fresh = submitted(&node, &small_league());
+    let a = until(&node, &killed, Duration::from_secs(300), ended);
+    let b = until(&node, &fresh, Duration::from_secs(300), ended);
+    for v in [&a, &b] {
+        assert_eq!(v["progress"]["state"], "completed", "{v}");
+        assert_eq!(v["progress"]["done"], v["progress"]["total"]);
+        assert_eq!(v["league"]["finished"], true);
+        assert_eq!(v["league"]["cells"].as_array().unwrap().len(), 6);
+    }
+    assert_eq!(a["league"]["cells"], b["league"]["cells"], "a killed and resumed league differs");
+    assert_eq!(a["league"]["standings"], b["league"]["standings"]);
+    // Every cell was judged on the held-out samples with its median run in the job.
+    let runs = a["runs"].as_array().unwrap().len() as u64;
+    for cell in a["league"]["cells"].as_array().unwrap() {
+        assert_eq!(cell["state"], "done", "{cell}");
+        assert_eq!(cell["judged"]["samples"], 3);
+        assert!(cell["judged"]["median_run"].as_u64().is_some_and(|r| r < runs), "{cell}");
+    }
+}
+
 macro_rules! on_both_stores {
     ($($rule:ident),* $(,)?) => {
         mod sqlite {
@@ -356,4 +398,5 @@ on_both_stores!(
     jobs_and_runs_carry_names_and_labels_and_lists_filter_by_label,
     a_tune_gives_one_result_across_a_kill_a_restart_and_worker_counts,
     cancelling_a_tune_ends_it_with_every_planned_run_counted,
+    a_league_gives_one_table_across_a_kill_a_restart_and_worker_counts,
 );

@@ -386,6 +386,7 @@ fn every_comparison_controller_tracks_on_the_puma_560_and_the_panda() {
         base.simulation.t_end = 5.0;
         base.simulation.control_period = Some(base.simulation.dt);
         let (inertia, smallest) = nominal_inertia(&base);
+        let n = inertia.len();
         let mut ctc = base.clone();
         ctc.controller =
             ControllerSpec::Ctc(CtcGains { kp: vec![25.0; inertia.len()], kv: vec![10.0; inertia.len()] });
@@ -400,6 +401,26 @@ fn every_comparison_controller_tracks_on_the_puma_560_and_the_panda() {
             let worst_ctc = reference.iter().cloned().fold(0.0, f64::max);
             eprintln!("{name} {kind}: worst tail RMS {worst:e} (CTC {worst_ctc:e})");
             assert!(worst.is_finite(), "{name} {kind}");
+            // Each records its own estimates: ADRC its observer states per joint,
+            // Slotine-Li a_hat per model parameter (11 per link), starting at the model's.
+            let samples = result.series.t.len();
+            let adrc = matches!(spec.controller, ControllerSpec::Adrc(_));
+            assert_eq!(
+                result.series.q_hat.as_ref().map(|c| (c.len(), c[0].len())),
+                adrc.then_some((n, samples))
+            );
+            assert_eq!(result.series.qdot_hat.is_some(), adrc, "{name} {kind}");
+            let slotine_li = matches!(spec.controller, ControllerSpec::SlotineLi(_));
+            if slotine_li {
+                let a_hat = result.series.theta_hat.as_ref().unwrap();
+                let model = torquelab::model::Arm::from_spec(&spec.robot.nominal).parameters();
+                assert_eq!(a_hat.len(), model.len(), "{name}");
+                assert_eq!(model.len(), n * 11, "{name}");
+                assert!(a_hat.iter().zip(&model).all(|(a, m)| a[0] == *m && a.len() == samples));
+                assert!(a_hat.iter().any(|a| a.last() != a.first()), "{name}: a_hat adapts");
+            } else {
+                assert!(result.series.theta_hat.is_none(), "{name} {kind}");
+            }
             // Per-joint observers and a constant M_bar ignore the coupling of the Panda's light
             // wrist (M0_77 = 0.005 kg m^2 against 0.5 N m s/rad of friction): there they are not
             // expected to beat CTC, and the league shows by how much they lose.

@@ -7,6 +7,7 @@ mod common;
 mod conformance;
 mod controllers;
 mod convergence;
+mod cost;
 mod dashboard;
 mod durability;
 mod gates;

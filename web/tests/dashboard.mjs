@@ -216,6 +216,27 @@ try {
       const r = window.torquelab.result;
       return { type: r.resolved.spec.controller.type, tauC: r.series.tau_c?.[0]?.some((v) => v !== 0), weights: !!r.series.w_hat_norm };
     });
+    // Observer and parameter estimates are drawn as they were sent, checked against a run of
+    // the same spec made here, not the page's copy of the result.
+    const reference = await (await fetch(base + "/v1/simulations", {
+      method: "POST", headers: { "content-type": "application/json" },
+      body: JSON.stringify(await page.evaluate(() => window.torquelab.runs.at(-1).spec)),
+    })).json();
+    const drawn = Object.fromEntries(await page.evaluate(() => window.torquelab.charts.map((u) => [u.title, u.data])));
+    const s = reference.series;
+    if (type === "adrc") {
+      assert.deepEqual(drawn["observer z1 and q, joint 2"], [s.t, s.q[1], s.q_hat[1]]);
+      assert.deepEqual(drawn["observer z2 and qdot, joint 1"], [s.t, s.qdot[0], s.qdot_hat[0]]);
+    } else {
+      assert.equal(s.q_hat, undefined, `${type}: q_hat is ADRC's`);
+      assert.ok(!drawn["observer z1 and q, joint 1"], `${type}: no observer chart`);
+    }
+    if (type === "slotine_li") {
+      assert.equal(s.theta_hat.length, 5, "the elbow's five base parameters");
+      assert.deepEqual(drawn["parameter estimates a_hat"], [s.t, ...s.theta_hat]);
+    } else {
+      assert.ok(!drawn["parameter estimates a_hat"], `${type}: no parameter chart`);
+    }
     assert.equal(ran.type, type);
     assert.ok(ran.tauC, `${type}: its compensating torque tau_c is recorded`);
     assert.equal(ran.weights, type === "slotine_li" || type === "rbf_nn", `${type}: w_hat_norm only for adaptive laws`);

@@ -212,6 +212,19 @@ impl Controller {
         matches!(self, Controller::CtcFuzzy { .. } | Controller::RbfNn(_) | Controller::SlotineLi { .. })
     }
 
+    /// The part of the controller state recorded as the series `name`, one
+    /// array per element (ADRC's z1 as `q_hat` and z2 as `qdot_hat`,
+    /// Slotine-Li's a_hat as `theta_hat`); None where the series does not apply.
+    pub fn recorded_state(&self, name: crate::spec::SeriesName, n: usize) -> Option<std::ops::Range<usize>> {
+        use crate::spec::SeriesName;
+        match (self, name) {
+            (Controller::Adrc { .. }, SeriesName::QHat) => Some(0..n),
+            (Controller::Adrc { .. }, SeriesName::QdotHat) => Some(n..2 * n),
+            (Controller::SlotineLi { initial, .. }, SeriesName::ThetaHat) => Some(0..initial.len()),
+            _ => None,
+        }
+    }
+
     /// The fuzzy compensator, if any.
     pub fn fuzzy(&self) -> Option<&FuzzyCompensator> {
         match self {

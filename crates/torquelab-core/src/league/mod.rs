@@ -258,6 +258,11 @@ impl LeaguePlan {
     pub fn total(&self) -> usize {
         self.cells.last().map_or(0, Cell::end)
     }
+
+    /// Predicted CPU-seconds of all its runs: the sum over its cells' tunes.
+    pub fn estimated_cpu_s(&self) -> f64 {
+        self.cells.iter().map(|c| c.plan.estimated_cpu_s()).sum()
+    }
 }
 
 fn names<'a>(problems: &mut Vec<Problem>, at: &str, names: impl Iterator<Item = &'a str>) {

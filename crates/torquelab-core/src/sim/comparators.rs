@@ -44,6 +44,12 @@ fn the_disturbance_observer_rejects_a_constant_load_to_zero_steady_state_error()
         let (estimate, truth) = (last(&result.series.rho_hat, j), last(&result.series.rho, j));
         assert!((estimate - truth).abs() < 1e-6 * truth.abs().max(1.0), "joint {j}: {estimate} vs {truth}");
     }
+    // The observer states of other methods do not apply here.
+    assert!(
+        result.series.q_hat.is_none()
+            && result.series.qdot_hat.is_none()
+            && result.series.theta_hat.is_none()
+    );
 }
 
 #[test]
@@ -65,6 +71,17 @@ fn the_extended_state_observer_converges_to_the_total_disturbance() {
         let z3 = last(&result.series.rho_hat, j);
         assert!(f.abs() > 1.0, "joint {j}: the disturbance {f} is too small to test with");
         assert!((z3 - f).abs() < 1e-4 * f.abs(), "joint {j}: z3 = {z3}, f = {f}");
+        // z1 and z2, recorded as q_hat and qdot_hat, start at the initial state
+        // and converge to the true q and qdot.
+        let (q_hat, qdot_hat) =
+            (result.series.q_hat.as_ref().unwrap(), result.series.qdot_hat.as_ref().unwrap());
+        assert_eq!((q_hat[j][0], qdot_hat[j][0]), (spec.initial_state.q[j], spec.initial_state.qdot[j]));
+        let (z1, z2) = (last(&result.series.q_hat, j), last(&result.series.qdot_hat, j));
+        assert!((z1 - last(&result.series.q, j)).abs() < 1e-7, "joint {j}: z1 = {z1}");
+        assert!((z2 - last(&result.series.qdot, j)).abs() < 1e-5, "joint {j}: z2 = {z2}");
+        let moved =
+            q_hat[j].iter().zip(&result.series.q.as_ref().unwrap()[j]).any(|(z, q)| (z - q).abs() > 1e-5);
+        assert!(moved, "joint {j}: z1 never differs from q, so the test shows nothing");
         assert!(
             result.metrics.final_abs_error[j] < 1e-5,
             "joint {j}: {:e}",
@@ -226,12 +243,20 @@ fn slotine_li_parameters_converge_under_persistent_excitation() {
         gamma: vec![5.0, 5.0, 5.0, 100.0, 100.0],
         initial_parameters: None,
     });
-    let prepared = prepare(&spec, &Limits::default()).unwrap();
+    let result = simulate(&spec, &Limits::default()).unwrap();
     let truth = Arm::from_spec(&spec.robot.actual).parameters();
     let initial = Arm::from_spec(&spec.robot.nominal).parameters();
-    let mut final_estimate = Vec::new();
-    integrate(prepared, |_, system, x| final_estimate = system.controller_state(x).to_vec());
+    // a_hat is recorded as theta_hat, one array per parameter, starting at a_hat(0).
+    let recorded = result.series.theta_hat.as_ref().expect("theta_hat recorded for Slotine-Li");
+    assert_eq!(recorded.len(), truth.len());
+    let final_estimate: Vec<f64> = (0..truth.len()).map(|k| last(&result.series.theta_hat, k)).collect();
+    let norms = result.series.w_hat_norm.as_ref().unwrap();
+    for (sample, norm) in norms.iter().enumerate() {
+        let from_series = recorded.iter().map(|a| a[sample] * a[sample]).sum::<f64>().sqrt();
+        assert!((from_series - norm).abs() <= 1e-12 * norm, "sample {sample}: {from_series} vs {norm}");
+    }
     for (k, ((a, b), a0)) in final_estimate.iter().zip(&truth).zip(&initial).enumerate() {
+        assert_eq!(recorded[k][0], *a0, "parameter {k} starts at the nominal model's");
         let (now, start) = ((a - b).abs() / b.abs(), (a0 - b).abs() / b.abs());
         assert!(now < 0.02 && now < 0.1 * start, "parameter {k}: {a} vs {b} (started {a0})");
     }

@@ -3,6 +3,7 @@
 
 #[cfg(test)]
 mod comparators;
+pub mod cost;
 mod integrate;
 pub mod metrics;
 pub mod record;

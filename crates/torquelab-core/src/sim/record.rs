@@ -14,7 +14,9 @@ use crate::spec::SeriesName;
 /// `rho_hat` is the estimate of the paper's rho (fuzzy, sliding mode, the
 /// disturbance observer's M0^-1 d_hat) or ADRC's extended state z3, zero for the
 /// others; `w_hat_norm` the norm of the adapted weights or parameters (fuzzy,
-/// RBF, Slotine-Li's a_hat); `lyapunov` needs the fuzzy compensator.
+/// RBF, Slotine-Li's a_hat); `lyapunov` needs the fuzzy compensator;
+/// `q_hat` and `qdot_hat` are ADRC's observer states z1 and z2, and
+/// `theta_hat` Slotine-Li's a_hat, one array per model parameter.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[allow(missing_docs)]
@@ -51,10 +53,16 @@ pub struct Series {
     pub w_hat_norm: Option<Vec<f64>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lyapunov: Option<Vec<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_hat: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qdot_hat: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub theta_hat: Option<Vec<Vec<f64>>>,
 }
 
 impl Series {
-    /// The per-joint series by name.
+    /// The series with one array per joint (or per model parameter) by name.
     pub fn joint(&self, name: SeriesName) -> Option<&Vec<Vec<f64>>> {
         self.joint_slot(name).as_ref()
     }
@@ -105,6 +113,9 @@ impl Series {
             SeriesName::TauC => &mut self.tau_c,
             SeriesName::Rho => &mut self.rho,
             SeriesName::RhoHat => &mut self.rho_hat,
+            SeriesName::QHat => &mut self.q_hat,
+            SeriesName::QdotHat => &mut self.qdot_hat,
+            SeriesName::ThetaHat => &mut self.theta_hat,
             SeriesName::WHatNorm | SeriesName::Lyapunov => unreachable!("scalar series"),
         }
     }
@@ -124,6 +135,9 @@ impl Series {
             SeriesName::TauC => &self.tau_c,
             SeriesName::Rho => &self.rho,
             SeriesName::RhoHat => &self.rho_hat,
+            SeriesName::QHat => &self.q_hat,
+            SeriesName::QdotHat => &self.qdot_hat,
+            SeriesName::ThetaHat => &self.theta_hat,
             SeriesName::WHatNorm | SeriesName::Lyapunov => &None,
         }
     }
@@ -135,6 +149,8 @@ pub struct Recorder {
     /// What has been recorded.
     pub series: Series,
     joint_series: Vec<SeriesName>,
+    /// Series read from the controller state, with the part of it they record.
+    state_series: Vec<(SeriesName, std::ops::Range<usize>)>,
     e: DVector<f64>,
     edot: DVector<f64>,
     rho: DVector<f64>,
@@ -148,8 +164,9 @@ pub struct Recorder {
 
 impl Recorder {
     /// Prepares for `capacity` samples of `names` for `n` joints; the
-    /// `controller` tells which of the scalar series apply (`w_hat_norm` to the
-    /// adaptive ones, `lyapunov` to the fuzzy compensator).
+    /// `controller` tells which of its series apply (`w_hat_norm` to the
+    /// adaptive ones, `lyapunov` to the fuzzy compensator, the recorded states
+    /// of [`Controller::recorded_state`](crate::control::Controller::recorded_state)).
     pub fn new(
         names: &[SeriesName],
         n: usize,
@@ -158,9 +175,16 @@ impl Recorder {
     ) -> Self {
         let mut series = Series { t: Vec::with_capacity(capacity), ..Series::default() };
         let mut joint_series = Vec::new();
+        let mut state_series = Vec::new();
+        let columns = |count: usize| Some((0..count).map(|_| Vec::with_capacity(capacity)).collect());
         for &name in SeriesName::ALL.iter().filter(|s| names.contains(s)) {
-            if name.per_joint() {
-                *series.joint_slot_mut(name) = Some((0..n).map(|_| Vec::with_capacity(capacity)).collect());
+            if matches!(name, SeriesName::QHat | SeriesName::QdotHat | SeriesName::ThetaHat) {
+                if let Some(range) = controller.recorded_state(name, n) {
+                    *series.joint_slot_mut(name) = columns(range.len());
+                    state_series.push((name, range));
+                }
+            } else if !name.scalar() {
+                *series.joint_slot_mut(name) = columns(n);
                 joint_series.push(name);
             } else if name == SeriesName::WHatNorm && controller.adapts() {
                 series.w_hat_norm = Some(Vec::with_capacity(capacity));
@@ -172,6 +196,7 @@ impl Recorder {
         Self {
             series,
             joint_series,
+            state_series,
             e: v(),
             edot: v(),
             rho: v(),
@@ -213,10 +238,18 @@ impl Recorder {
                 SeriesName::TauC => &ws.out.tau_c,
                 SeriesName::Rho => &self.rho,
                 SeriesName::RhoHat => &ws.out.rho_hat,
-                SeriesName::WHatNorm | SeriesName::Lyapunov => continue,
+                _ => unreachable!("only per-joint signals are in joint_series"),
             };
             if let Some(cols) = self.series.joint_slot_mut(name) {
                 for (col, v) in cols.iter_mut().zip(source.iter()) {
+                    col.push(*v);
+                }
+            }
+        }
+        let state = sys.controller_state(x);
+        for (name, range) in &self.state_series {
+            if let Some(cols) = self.series.joint_slot_mut(*name) {
+                for (col, v) in cols.iter_mut().zip(&state[range.clone()]) {
                     col.push(*v);
                 }
             }

@@ -223,15 +223,22 @@ pub enum SeriesName {
     Rho,
     /// Compensator's estimate rho_hat (eq. 16; -M0^-1 tau_c for other compensators), rad/s^2.
     RhoHat,
-    /// Frobenius norm of W_hat (fuzzy compensator only).
+    /// Frobenius norm of the adapted weights or parameters (fuzzy, RBF, Slotine-Li).
     WHatNorm,
     /// x^T P x with x = [e; edot] and P from eq. (22) (fuzzy compensator only).
     Lyapunov,
+    /// The extended state observer's estimate z1 of q, rad (ADRC only).
+    QHat,
+    /// The extended state observer's estimate z2 of qdot, rad/s (ADRC only).
+    QdotHat,
+    /// Slotine-Li's parameter estimate a_hat, one array per model parameter in
+    /// the order of the controller's `initial_parameters` (Slotine-Li only).
+    ThetaHat,
 }
 
 impl SeriesName {
     /// Every series, in output order.
-    pub const ALL: [SeriesName; 15] = [
+    pub const ALL: [SeriesName; 18] = [
         Self::Q,
         Self::Qdot,
         Self::Qddot,
@@ -247,6 +254,9 @@ impl SeriesName {
         Self::RhoHat,
         Self::WHatNorm,
         Self::Lyapunov,
+        Self::QHat,
+        Self::QdotHat,
+        Self::ThetaHat,
     ];
 
     /// The JSON key of this series.
@@ -267,12 +277,16 @@ impl SeriesName {
             Self::RhoHat => "rho_hat",
             Self::WHatNorm => "w_hat_norm",
             Self::Lyapunov => "lyapunov",
+            Self::QHat => "q_hat",
+            Self::QdotHat => "qdot_hat",
+            Self::ThetaHat => "theta_hat",
         }
     }
 
-    /// True for series with one value per joint, false for scalars.
-    pub fn per_joint(self) -> bool {
-        !matches!(self, Self::WHatNorm | Self::Lyapunov)
+    /// True for scalar series (one array), false for those with one array
+    /// per joint or per model parameter.
+    pub fn scalar(self) -> bool {
+        matches!(self, Self::WHatNorm | Self::Lyapunov)
     }
 }
 

@@ -13,11 +13,33 @@ pub struct Limits {
     pub max_recorded_samples: u64,
     /// Most joints of an arm (a step's cost grows with n^2 to n^3, and inspection's answer with n^3).
     pub max_joints: usize,
+    /// Most predicted CPU-seconds of one run ([`RunCost`](crate::sim::cost::RunCost)).
+    /// Default: no limit (the service sets one).
+    pub max_run_cost_s: f64,
 }
 
 impl Default for Limits {
     fn default() -> Self {
-        Self { max_steps: 5_000_000, max_rules: 20_000, max_recorded_samples: 1_000_000, max_joints: 64 }
+        Self {
+            max_steps: 5_000_000,
+            max_rules: 20_000,
+            max_recorded_samples: 1_000_000,
+            max_joints: 64,
+            max_run_cost_s: f64::INFINITY,
+        }
+    }
+}
+
+impl Limits {
+    /// No limit at all: for planning again what was accepted under limits.
+    pub fn unlimited() -> Self {
+        Self {
+            max_steps: u64::MAX,
+            max_rules: usize::MAX,
+            max_recorded_samples: u64::MAX,
+            max_joints: usize::MAX,
+            max_run_cost_s: f64::INFINITY,
+        }
     }
 }
 
@@ -179,7 +201,19 @@ impl SimulationSpec {
         }
         c.positive("/metrics/tail_window", "tail window", self.metrics.tail_window);
         c.positive("/metrics/settling_band", "settling band", self.metrics.settling_band);
+        if c.problems.is_empty() {
+            self.check_cost(&mut c, limits.max_run_cost_s, "per run");
+        }
         if c.problems.is_empty() { Ok(()) } else { Err(c.problems) }
+    }
+
+    /// Refuses a (valid) spec whose predicted cost exceeds `limit` CPU-seconds,
+    /// saying the estimate, the limit and what drives it, at the field to change.
+    pub(crate) fn check_cost(&self, c: &mut Check, limit: f64, which: &str) {
+        let cost = crate::sim::cost::RunCost::of(self);
+        if cost.cpu_s > limit {
+            c.fail(cost.pointer.clone(), cost.refusal(limit, which));
+        }
     }
 
     fn check_robot(&self, c: &mut Check, n: usize, limits: &Limits) {
@@ -323,23 +357,19 @@ impl SimulationSpec {
             c.fail("/record/every", "record interval must be at least 1 step, got 0");
             return;
         }
-        let period = match r.period {
-            Some(period) => {
-                c.positive("/record/period", "record period", period);
-                if !(period > 0.0 && period.is_finite()) {
-                    return;
-                }
-                if fixed && !is_multiple(period, s.dt) {
-                    c.fail(
-                        "/record/period",
-                        format!("record period {period} s must be a whole multiple of dt = {} s", s.dt),
-                    );
-                }
-                period
+        if let Some(period) = r.period {
+            c.positive("/record/period", "record period", period);
+            if !(period > 0.0 && period.is_finite()) {
+                return;
             }
-            None => r.every as f64 * s.dt,
-        };
-        let samples = (s.t_end / period).floor() + 1.0;
+            if fixed && !is_multiple(period, s.dt) {
+                c.fail(
+                    "/record/period",
+                    format!("record period {period} s must be a whole multiple of dt = {} s", s.dt),
+                );
+            }
+        }
+        let samples = self.recorded_samples();
         if samples > limits.max_recorded_samples as f64 {
             let at = if r.period.is_some() { "/record/period" } else { "/record/every" };
             c.fail(
@@ -350,6 +380,15 @@ impl SimulationSpec {
                 ),
             );
         }
+    }
+}
+
+impl SimulationSpec {
+    /// Samples on the record grid: every `record.period` s, or every
+    /// `record.every` steps, from t = 0 to t_end.
+    pub fn recorded_samples(&self) -> f64 {
+        let period = self.record.period.unwrap_or(self.record.every as f64 * self.simulation.dt);
+        (self.simulation.t_end / period).floor() + 1.0
     }
 }
 

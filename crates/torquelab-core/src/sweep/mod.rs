@@ -46,6 +46,8 @@ pub struct Expanded {
     pub runs: Vec<PlannedRun>,
     /// Runs in all.
     pub total: usize,
+    /// Predicted CPU-seconds of all its runs ([`RunCost`](crate::sim::cost::RunCost)).
+    pub estimated_cpu_s: f64,
 }
 
 /// How sweep parameters are combined.
@@ -289,11 +291,16 @@ pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Res
         // whose Riccati equation has no solution fails its runs and is infeasible.
         // Its runs are appended by its driver, a generation at a time (the service's jobs::tuning).
         let plan = crate::tune::TunePlan::new(tune, limits, max_runs)?;
-        return Ok(Expanded { runs: Vec::new(), total: plan.validation_layout().end });
+        let (total, estimated_cpu_s) = (plan.validation_layout().end, plan.estimated_cpu_s());
+        return Ok(Expanded { runs: Vec::new(), total, estimated_cpu_s });
     }
     if let JobRequest::League(league) = request {
         let plan = crate::league::LeaguePlan::new(league, limits, max_runs)?;
-        return Ok(Expanded { runs: Vec::new(), total: plan.total() });
+        return Ok(Expanded {
+            runs: Vec::new(),
+            total: plan.total(),
+            estimated_cpu_s: plan.estimated_cpu_s(),
+        });
     }
     crate::spec::check_tags("", request.name(), request.labels())?;
     let runs: Vec<PlannedRun> = match request {
@@ -352,7 +359,11 @@ pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Res
             }
         }
     }
-    if problems.is_empty() { Ok(Expanded { total: runs.len(), runs }) } else { Err(problems) }
+    if !problems.is_empty() {
+        return Err(problems);
+    }
+    let estimated_cpu_s = runs.iter().map(|r| crate::sim::cost::RunCost::of(&r.spec).cpu_s).sum();
+    Ok(Expanded { total: runs.len(), runs, estimated_cpu_s })
 }
 
 fn describe(parameters: &[ParameterValue]) -> String {

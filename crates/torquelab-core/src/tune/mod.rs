@@ -522,6 +522,20 @@ impl TunePlan {
         Ok(plan)
     }
 
+    /// Predicted CPU-seconds of all its runs: each costs what its member's spec
+    /// costs (tuned gains do not change a run's cost): the training set once per
+    /// reference, candidate and the base's training run, the held-out set twice.
+    pub fn estimated_cpu_s(&self) -> f64 {
+        let cost = |m: &Member| {
+            serde_json::from_value::<SimulationSpec>(m.spec.clone())
+                .map_or(0.0, |s| crate::sim::cost::RunCost::of(&s).cpu_s)
+        };
+        let training: f64 = self.members.iter().map(cost).sum();
+        let held_out: f64 = self.held_out.iter().map(cost).sum();
+        let passes = usize::from(self.spec.reference.is_some()) + self.generations * self.population + 1;
+        training * passes as f64 + 2.0 * held_out
+    }
+
     /// Runs per generation: candidates × members.
     pub fn runs_per_generation(&self) -> usize {
         self.population * self.members.len()

@@ -1,0 +1,179 @@
+//! What a run will cost, predicted from its spec before it runs: CPU-seconds
+//! on the reference machine (the 2-core machine of docs/performance.md, one
+//! core per run). The service's limits on work (`--max-run-cost`,
+//! `--max-sync-cost`, `--max-job-cost`) are expressed in it, and
+//! `cargo bench --bench cost` checks it against measured times over a spread
+//! of specs (each within a factor of 2).
+//!
+//! The model counts what the integration loop does:
+//!
+//! - steps: t_end / dt; for Dormand-Prince, whose step count is not known
+//!   before the run, one step per record period (or per `max_step` if
+//!   smaller): its steps end on the record grid, and a smooth run takes no
+//!   more (a stiff one can, and is bounded by the deadlines instead);
+//! - model evaluations per step: 4 for RK4, 1 for the Euler schemes, 6 for
+//!   Dormand-Prince; each evaluates the plant (its inertia matrix, bias and a
+//!   Cholesky solve) and the controller;
+//! - the plant: the elbow's closed form, or a serial chain of n joints, whose
+//!   CRBA, RNEA and Cholesky factorisation cost a + b n + c n^2 + d n^3;
+//! - the controller, evaluated at every stage or once per control period: the
+//!   nominal model for the model-based laws, the fuzzy basis (rules x
+//!   (inputs + joints)), the RBF network (centres x 6 n), Slotine-Li's
+//!   regressor (11 n^2 entries, each a few Newton-Euler passes);
+//! - recording: per sample, per recorded column, and the nominal model again
+//!   when rho is recorded.
+
+use serde::{Deserialize, Serialize};
+
+use crate::spec::{ArmSpec, ControllerSpec, IntegratorKind, SeriesName, SimulationSpec};
+
+/// A run's predicted cost and what drives it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct RunCost {
+    /// Predicted CPU-seconds on the reference machine.
+    pub cpu_s: f64,
+    /// Integration steps (t_end / dt).
+    pub steps: f64,
+    /// Predicted seconds per step.
+    pub step_s: f64,
+    /// Recorded samples.
+    pub samples: f64,
+    /// The term that costs most, in words, e.g. "the plant: 64 joints".
+    pub driver: String,
+    /// The spec field to change to cost less (a JSON Pointer).
+    pub pointer: String,
+}
+
+// Coefficients, seconds, fitted on the reference machine by `cargo bench --bench cost`.
+/// One evaluation of the elbow's closed-form dynamics.
+const ELBOW_S: f64 = 110e-9;
+/// A serial chain's evaluation: a + b n + c n^2 + d n^3.
+const CHAIN_S: [f64; 4] = [100e-9, 200e-9, 4e-9, 0.05e-9];
+/// Per fuzzy rule and (input + joint).
+const RULE_S: f64 = 1.1e-9;
+/// Per RBF centre and input (6 n inputs and outputs).
+const CENTRE_S: f64 = 2.7e-9;
+/// Per regressor entry (n x 11 n) of Slotine-Li.
+const REGRESSOR_S: f64 = 15e-9;
+/// The elbow's closed-form regressor.
+const ELBOW_REGRESSOR_S: f64 = 100e-9;
+/// Per step: the metrics, the reference, disturbances (per joint).
+const STEP_JOINT_S: f64 = 40e-9;
+/// Per recorded value (sample x column).
+const RECORDED_S: f64 = 3e-9;
+
+impl RunCost {
+    /// The prediction for a validated spec (defaults fitted to its arm).
+    pub fn of(spec: &SimulationSpec) -> Self {
+        let n = spec.dof();
+        let s = &spec.simulation;
+        let samples = spec.recorded_samples();
+        let steps = match s.integrator {
+            // Its steps end on the record grid (and at max_step): at least one a record period.
+            IntegratorKind::DormandPrince45 => {
+                let period = s.t_end / (samples - 1.0).max(1.0);
+                (s.t_end / period.min(s.max_step.unwrap_or(f64::INFINITY))).ceil()
+            }
+            _ => s.planned_steps(),
+        };
+        let stages = match s.integrator {
+            IntegratorKind::Rk4 => 4.0,
+            IntegratorKind::DormandPrince45 => 6.0,
+            _ => 1.0,
+        };
+        let plant = model_s(&spec.robot.actual, n);
+        let nominal = model_s(&spec.robot.nominal, n);
+        let elbow = matches!(spec.robot.nominal, ArmSpec::TwoLinkPlanar(_));
+        let (controller, what, pointer) = controller_s(&spec.controller, nominal, elbow, n);
+        // With a control period the law runs once per period, not at every stage.
+        let law_evaluations = match s.control_period {
+            Some(period) if period > 0.0 => (s.dt / period).min(1.0),
+            None => stages,
+            Some(_) => stages,
+        };
+        let step_s = stages * plant + law_evaluations * controller + STEP_JOINT_S * n as f64;
+        let columns =
+            spec.record.series.iter().map(|name| if name.scalar() { 1 } else { n }).sum::<usize>() + 1;
+        let rho = if spec.record.series.contains(&SeriesName::Rho) { nominal } else { 0.0 };
+        let record_s = samples * (RECORDED_S * columns as f64 + rho);
+        let cpu_s = steps * step_s + record_s;
+        let terms = [
+            (stages * plant, format!("the plant: {n} joints, {stages} evaluations a step"), "/robot/actual"),
+            (law_evaluations * controller, what, pointer),
+        ];
+        let (_, driver, pointer) = terms
+            .into_iter()
+            .fold((f64::MIN, String::new(), ""), |best, term| if term.0 > best.0 { term } else { best });
+        let (driver, pointer) = if record_s > 0.5 * cpu_s {
+            (format!("recording: {samples} samples of {columns} columns"), "/record/every")
+        } else {
+            (format!("{steps} steps of {:.3e} s, most of it {driver}", step_s), pointer)
+        };
+        Self { cpu_s, steps, step_s, samples, driver, pointer: pointer.to_string() }
+    }
+}
+
+impl RunCost {
+    /// Why a run of this cost is refused under `limit` CPU-seconds (`which`:
+    /// "per run", "for a synchronous run").
+    pub fn refusal(&self, limit: f64, which: &str) -> String {
+        format!(
+            "the run's estimated cost of {:.3} CPU-s exceeds the limit of {limit} CPU-s {which}: {}; \
+             shorten t_end, enlarge dt or simplify what drives the cost",
+            self.cpu_s, self.driver
+        )
+    }
+}
+
+/// One evaluation of an arm's dynamics (inertia matrix, bias, solve).
+fn model_s(arm: &ArmSpec, n: usize) -> f64 {
+    match arm {
+        ArmSpec::TwoLinkPlanar(_) => ELBOW_S,
+        _ => {
+            let x = n as f64;
+            CHAIN_S[0] + CHAIN_S[1] * x + CHAIN_S[2] * x * x + CHAIN_S[3] * x * x * x
+        }
+    }
+}
+
+/// One evaluation of the control law, what it is in words, and where to change it.
+fn controller_s(
+    controller: &ControllerSpec,
+    nominal: f64,
+    elbow: bool,
+    n: usize,
+) -> (f64, String, &'static str) {
+    let x = n as f64;
+    match controller {
+        ControllerSpec::Pd(p) => {
+            (if p.gravity_compensation { 0.5 * nominal } else { 0.0 }, "PD".into(), "/controller")
+        }
+        ControllerSpec::Pid(p) => {
+            (if p.gravity_compensation { 0.5 * nominal } else { 0.0 }, "PID".into(), "/controller")
+        }
+        ControllerSpec::Ctc(_)
+        | ControllerSpec::CtcSmc(_)
+        | ControllerSpec::CtcNdob(_)
+        | ControllerSpec::Adrc(_) => (nominal, format!("the nominal model: {n} joints"), "/robot/nominal"),
+        ControllerSpec::Tde(_) => (0.0, "TDE".into(), "/controller"),
+        ControllerSpec::CtcFuzzy(f) => {
+            let rules = f.rule_count(n) as f64;
+            let basis = RULE_S * rules * (f.input_count(n) as f64 + x);
+            (nominal + basis, format!("the fuzzy compensator: {rules} rules"), "/controller/sets")
+        }
+        ControllerSpec::RbfNn(r) => {
+            let net = CENTRE_S * r.centres as f64 * 6.0 * x;
+            let model = if r.nominal_model { nominal } else { 0.0 };
+            (model + net, format!("the RBF network: {} centres", r.centres), "/controller/centres")
+        }
+        ControllerSpec::SlotineLi(_) if elbow => {
+            (ELBOW_REGRESSOR_S, "Slotine-Li's regressor".into(), "/controller")
+        }
+        ControllerSpec::SlotineLi(_) => (
+            REGRESSOR_S * 11.0 * x * x,
+            format!("Slotine-Li's regressor: {n} x {} entries", 11 * n),
+            "/robot/nominal",
+        ),
+    }
+}
