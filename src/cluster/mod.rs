@@ -664,6 +664,9 @@ fn claimed_row(r: &sqlx::postgres::PgRow) -> Result<ClaimedRow, StoreError> {
             // The arm and the cost were checked against the accepting node's limits at submission.
             max_joints: usize::MAX,
             max_run_cost_s: f64::INFINITY,
+            max_response_values: u64::MAX,
+            max_urdf_bytes: usize::MAX,
+            max_urdf_links: usize::MAX,
         },
     })
 }

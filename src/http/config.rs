@@ -32,6 +32,16 @@ pub struct ServeConfig {
     /// plans); the estimate is in POST /v1/jobs's answer.
     #[arg(long, env = "TORQUELAB_MAX_JOB_COST", default_value_t = 36_000.0)]
     pub max_job_cost: f64,
+    /// Most numbers in one answer: a run's recorded values (samples x columns, checked before it
+    /// runs) or an inspection's (n^2 + 4 n + 2); 422 beyond, saying how to ask for less.
+    #[arg(long, env = "TORQUELAB_MAX_RESPONSE_VALUES", default_value_t = 4_000_000)]
+    pub max_response_values: u64,
+    /// Longest URDF in a request, bytes (422 beyond, before it is parsed).
+    #[arg(long, env = "TORQUELAB_MAX_URDF_BYTES", default_value_t = 1 << 20)]
+    pub max_urdf_bytes: usize,
+    /// Most `<link>` elements in a URDF (fixed links count too: merging them costs work).
+    #[arg(long, env = "TORQUELAB_MAX_URDF_LINKS", default_value_t = 512)]
+    pub max_urdf_links: usize,
     /// Most recorded samples per run.
     #[arg(long, env = "TORQUELAB_MAX_RECORDED_SAMPLES", default_value_t = 1_000_000)]
     pub max_recorded_samples: u64,

@@ -116,6 +116,9 @@ impl AppState {
             max_recorded_samples: config.max_recorded_samples,
             max_joints: config.max_joints,
             max_run_cost_s: config.max_run_cost,
+            max_response_values: config.max_response_values,
+            max_urdf_bytes: config.max_urdf_bytes,
+            max_urdf_links: config.max_urdf_links,
             ..Limits::default()
         }
     }

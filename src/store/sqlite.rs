@@ -337,6 +337,9 @@ fn job_terms(conn: &Connection, id: &str) -> Result<(bool, Limits), StoreError> 
                     // The arm and the cost were checked against the accepting node's limits at submission.
                     max_joints: usize::MAX,
                     max_run_cost_s: f64::INFINITY,
+                    max_response_values: u64::MAX,
+                    max_urdf_bytes: usize::MAX,
+                    max_urdf_links: usize::MAX,
                 },
             ))
         },

@@ -98,3 +98,74 @@ async fn a_job_that_orders_days_of_compute_is_refused_and_an_accepted_one_states
         "{estimate} for {runs} runs of {one}"
     );
 }
+
+#[tokio::test]
+async fn answers_are_bounded_in_numbers_and_the_refusal_says_how_to_ask_for_less() {
+    let state = AppState::new(ServeConfig { max_joints: 5000, ..config() });
+    // The PUMA 560, every series at every step for 100 s: 100,001 samples of 192 columns.
+    let mut puma = serde_json::to_value(torquelab::presets::find("puma560-ctc").unwrap().spec).unwrap();
+    puma["simulation"]["t_end"] = json!(100.0);
+    puma["record"] = json!({"every": 1});
+    let started = Instant::now();
+    let p =
+        post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": [puma.clone()]})).await.problem(422);
+    assert_eq!(p["errors"][0]["pointer"], "/specs/0/record/every", "{p}");
+    let detail = p["errors"][0]["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("more than the limit of 4000000") && detail.contains("/record/series"),
+        "{detail}"
+    );
+    let columns = fitted(&puma).recorded_columns();
+    assert!(detail.contains(&format!("100001 samples of {columns} columns")), "{detail}");
+    // Fewer series fit.
+    puma["record"] = json!({"every": 1, "series": ["e", "tau"]});
+    let accepted = post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": [puma]})).await;
+    assert_eq!(accepted.status, 202, "{}", String::from_utf8_lossy(&accepted.body));
+    // An inspection of 3,000 joints would answer 9 million numbers (166 MB of JSON).
+    let inspect = json!({"robot": crate::service::chain(3000), "q": vec![0.0; 3000]});
+    let p = post_json(&state, "/v1/inspect", &inspect).await.problem(422);
+    assert_eq!(p["errors"][0]["pointer"], "/robot", "{p}");
+    assert!(p.to_string().contains("holds 9012002 numbers"), "{p}");
+    assert!(started.elapsed() < Duration::from_secs(10), "refused before any work: {:?}", started.elapsed());
+    let inspect = json!({"robot": crate::service::chain(300), "q": vec![0.0; 300]});
+    assert_eq!(post_json(&state, "/v1/inspect", &inspect).await.status, 200);
+}
+
+/// A URDF of `links` links joined by fixed joints but the last, a revolute one.
+fn urdf_of_fixed_links(links: usize) -> String {
+    let mut text = String::from("<robot name=\"long\">");
+    for k in 0..links {
+        text += &format!(
+            "<link name=\"l{k}\"><inertial><mass value=\"1\"/><inertia ixx=\"0.01\" iyy=\"0.01\" izz=\"0.01\" ixy=\"0\" ixz=\"0\" iyz=\"0\"/></inertial></link>"
+        );
+        if k > 0 {
+            text += &format!(
+                "<joint name=\"j{k}\" type=\"{}\"><parent link=\"l{}\"/><child link=\"l{k}\"/><axis xyz=\"0 0 1\"/></joint>",
+                if k + 1 == links { "revolute" } else { "fixed" },
+                k - 1
+            );
+        }
+    }
+    text + "</robot>"
+}
+
+#[tokio::test]
+async fn urdf_beyond_its_size_or_link_limit_is_refused_before_it_is_parsed() {
+    let state = AppState::new(ServeConfig { max_urdf_links: 100, ..config() });
+    let arm = |links| json!({"model": "urdf", "urdf": urdf_of_fixed_links(links)});
+    let p = post_json(&state, "/v1/inspect", &json!({"robot": arm(101), "q": []})).await.problem(422);
+    assert_eq!(p["errors"][0]["pointer"], "/robot/urdf", "{p}");
+    assert!(p.to_string().contains("101 <link> elements, more than the limit of 100"), "{p}");
+    let spec = json!({"robot": {"nominal": arm(101), "actual": arm(2)}});
+    let p = post_json(&state, "/v1/simulations", &spec).await.problem(422);
+    assert_eq!(p["errors"][0]["pointer"], "/robot/nominal/urdf", "{p}");
+    let state = AppState::new(ServeConfig { max_urdf_bytes: 10_000, ..config() });
+    let big = arm(80);
+    let p = post_json(&state, "/v1/inspect", &json!({"robot": big, "q": []})).await.problem(422);
+    assert!(p.to_string().contains("more than the limit of 10000 bytes"), "{p}");
+    // Within both limits the fixed links merge into one body on one joint.
+    let state = AppState::new(config());
+    let r = post_json(&state, "/v1/inspect", &json!({"robot": arm(101), "q": [0.0]})).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(r.json()["dof"], 1);
+}

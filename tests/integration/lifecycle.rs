@@ -180,6 +180,36 @@ async fn the_synchronous_timeout_answers_503_and_frees_the_worker() {
     }
 }
 
+/// A run whose every step is slow (a 64-joint chain, about a millisecond a
+/// step) is stopped by the synchronous deadline within a second of it, not at
+/// the next check a fixed number of steps away.
+#[tokio::test]
+async fn a_slow_many_joint_run_frees_its_worker_within_a_second_of_the_deadline() {
+    let state = AppState::new(ServeConfig {
+        workers: Some(1),
+        sync_timeout_s: 0.5,
+        max_sync_cost: 1e6,
+        max_run_cost: 1e6,
+        ..long_config()
+    });
+    let arm = crate::service::chain(64);
+    let spec = json!({"robot": {"nominal": arm, "actual": arm}, "simulation": {"t_end": 1000.0},
+                      "record": {"every": 1000, "series": ["e"]}});
+    let asked = Instant::now();
+    let p = post_json(&state, "/v1/simulations", &spec).await.problem(503);
+    assert!(p["detail"].as_str().unwrap().contains("synchronous limit"), "{p}");
+    // Preparing a 64-joint run (its Riccati equation included) comes before the deadline starts.
+    let answered = asked.elapsed();
+    let deadline = Instant::now() + Duration::from_secs(1);
+    while state.executor.load() != (0, 0, 0) {
+        assert!(Instant::now() < deadline, "the worker was still busy a second after the 503");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    assert!(answered < Duration::from_secs(10), "answered after {answered:?}");
+    let r = post_json(&state, "/v1/simulations", &short(0.2)).await;
+    assert_eq!(r.status, 200, "{}", String::from_utf8_lossy(&r.body));
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn shutdown_answers_a_run_in_flight_with_its_completed_result() {
     let state = AppState::new(ServeConfig { grace_period_s: 30.0, ..config() });

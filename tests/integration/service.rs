@@ -829,7 +829,7 @@ async fn no_message_the_bad_input_corpus_produces_shows_debug_output() {
 }
 
 /// A long chain of small links (what a request of a few hundred kB can describe).
-fn chain(joints: usize) -> Value {
+pub(crate) fn chain(joints: usize) -> Value {
     let link = json!({"a": 0.1, "mass": 1.0, "com": [0.05, 0, 0], "inertia": [0.01, 0.01, 0.01, 0, 0, 0]});
     json!({"model": "serial", "links": vec![link; joints]})
 }

@@ -74,6 +74,16 @@ pub fn inspect(request: &InspectRequest, limits: &crate::spec::Limits) -> Result
             problems.push(Problem::new(format!("/{name}/{i}"), "must be a finite number"));
         }
     }
+    let values = (n * n + 4 * n + 2) as u64;
+    if problems.is_empty() && values > limits.max_response_values {
+        problems.push(Problem::new(
+            "/robot",
+            format!(
+                "the answer for {n} joints holds {values} numbers (M(q) is n x n), more than the limit of {} in one answer; inspect fewer joints",
+                limits.max_response_values
+            ),
+        ));
+    }
     if !problems.is_empty() {
         return Err(problems);
     }

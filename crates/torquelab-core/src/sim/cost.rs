@@ -93,8 +93,7 @@ impl RunCost {
             Some(_) => stages,
         };
         let step_s = stages * plant + law_evaluations * controller + STEP_JOINT_S * n as f64;
-        let columns =
-            spec.record.series.iter().map(|name| if name.scalar() { 1 } else { n }).sum::<usize>() + 1;
+        let columns = spec.recorded_columns();
         let rho = if spec.record.series.contains(&SeriesName::Rho) { nominal } else { 0.0 };
         let record_s = samples * (RECORDED_S * columns as f64 + rho);
         let cpu_s = steps * step_s + record_s;

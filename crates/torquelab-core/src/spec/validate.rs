@@ -16,6 +16,13 @@ pub struct Limits {
     /// Most predicted CPU-seconds of one run ([`RunCost`](crate::sim::cost::RunCost)).
     /// Default: no limit (the service sets one).
     pub max_run_cost_s: f64,
+    /// Most numbers in one answer: a run's recorded values (samples x columns)
+    /// or an inspection's. Default: no limit (the service sets one).
+    pub max_response_values: u64,
+    /// Longest URDF text, bytes (checked before it is parsed).
+    pub max_urdf_bytes: usize,
+    /// Most `<link>` elements in a URDF (fixed links count: they are merged, at a cost).
+    pub max_urdf_links: usize,
 }
 
 impl Default for Limits {
@@ -26,6 +33,9 @@ impl Default for Limits {
             max_recorded_samples: 1_000_000,
             max_joints: 64,
             max_run_cost_s: f64::INFINITY,
+            max_response_values: u64::MAX,
+            max_urdf_bytes: 1 << 20,
+            max_urdf_links: 512,
         }
     }
 }
@@ -39,7 +49,35 @@ impl Limits {
             max_recorded_samples: u64::MAX,
             max_joints: usize::MAX,
             max_run_cost_s: f64::INFINITY,
+            max_response_values: u64::MAX,
+            max_urdf_bytes: usize::MAX,
+            max_urdf_links: usize::MAX,
         }
+    }
+
+    /// Refuses URDF text beyond the size and link limits, before it is parsed.
+    pub fn check_urdf(&self, pointer: &str, text: &str) -> Result<(), Problem> {
+        if text.len() > self.max_urdf_bytes {
+            return Err(Problem::new(
+                pointer,
+                format!(
+                    "the URDF is {} bytes, more than the limit of {} bytes",
+                    text.len(),
+                    self.max_urdf_bytes
+                ),
+            ));
+        }
+        let links = text.matches("<link").count();
+        if links > self.max_urdf_links {
+            return Err(Problem::new(
+                pointer,
+                format!(
+                    "the URDF has {links} <link> elements, more than the limit of {}",
+                    self.max_urdf_links
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -179,6 +217,18 @@ impl SimulationSpec {
     /// every problem found. Building the run (`sim::prepare`) adds the checks that
     /// need computation, such as the existence of the Riccati solution.
     pub fn validate(&self, limits: &Limits) -> Result<(), Vec<Problem>> {
+        // A URDF beyond its limits is not parsed at all (the joint count needs a parse).
+        let oversized: Vec<Problem> =
+            [("/robot/nominal", &self.robot.nominal), ("/robot/actual", &self.robot.actual)]
+                .into_iter()
+                .filter_map(|(p, arm)| match arm {
+                    ArmSpec::Urdf(u) => limits.check_urdf(&format!("{p}/urdf"), &u.urdf).err(),
+                    _ => None,
+                })
+                .collect();
+        if !oversized.is_empty() {
+            return Err(oversized);
+        }
         let mut c = Check::default();
         let n = self.dof();
         self.check_robot(&mut c, n, limits);
@@ -380,6 +430,19 @@ impl SimulationSpec {
                 ),
             );
         }
+        let values = samples * self.recorded_columns() as f64;
+        if values > limits.max_response_values as f64 {
+            let at = if r.period.is_some() { "/record/period" } else { "/record/every" };
+            c.fail(
+                at,
+                format!(
+                    "{samples} samples of {} columns are {values} recorded values, more than the limit of {} \
+                     in one answer; record fewer series (/record/series) or less often",
+                    self.recorded_columns(),
+                    limits.max_response_values
+                ),
+            );
+        }
     }
 }
 
@@ -389,6 +452,18 @@ impl SimulationSpec {
     pub fn recorded_samples(&self) -> f64 {
         let period = self.record.period.unwrap_or(self.record.every as f64 * self.simulation.dt);
         (self.simulation.t_end / period).floor() + 1.0
+    }
+
+    /// Columns of the recorded series at most, `t` included: one per joint of each
+    /// per-joint series (per model parameter for `theta_hat`), one per scalar series.
+    pub fn recorded_columns(&self) -> usize {
+        let n = self.dof();
+        let width = |name: &SeriesName| match name {
+            SeriesName::ThetaHat => self.robot.nominal.parameter_count(n),
+            name if name.scalar() => 1,
+            _ => n,
+        };
+        1 + self.record.series.iter().map(width).sum::<usize>()
     }
 }
 
