@@ -247,6 +247,7 @@ fn persistence(c: &mut Criterion) {
             max_queued: usize::MAX,
             name: None,
             labels: &labels,
+            estimated_cpu_s: None,
         };
         runtime.block_on(store.insert(job)).unwrap();
         runtime.block_on(store.claim("bench", 1, 30.0)).unwrap();

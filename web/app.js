@@ -614,7 +614,7 @@ async function refreshJobs() {
   const table = document.createElement("table");
   table.id = "jobs-list";
   const head = table.createTHead().insertRow();
-  head.append(th("id"), th("name"), th("labels"), th("kind"), th("state"), th("progress"), th("created"), th(""));
+  head.append(th("id"), th("name"), th("labels"), th("kind"), th("state"), th("progress"), th("CPU-s used / estimated"), th("created"), th(""));
   const body = table.createTBody();
   for (const job of list.items) {
     const row = body.insertRow();
@@ -624,6 +624,8 @@ async function refreshJobs() {
     row.insertCell().textContent = job.kind;
     row.insertCell().textContent = job.progress.state;
     row.insertCell().textContent = `${job.progress.done} / ${job.progress.total}`;
+    const estimate = job.estimated_cpu_s == null ? "–" : job.estimated_cpu_s.toPrecision(3);
+    row.insertCell().textContent = `${job.used_cpu_s.toPrecision(3)} / ${estimate}`;
     row.insertCell().textContent = new Date(job.created_at * 1000).toLocaleString();
     const open = document.createElement("button");
     open.type = "button";

@@ -41,7 +41,8 @@ macro_rules! job_query {
     ($rest:literal) => {
         concat!(
             "SELECT id, kind, created_at, total, done, failed, started, cancelled, \
-             coalesce(expires_at <= extract(epoch FROM now()), FALSE), name, labels FROM jobs ",
+             coalesce(expires_at <= extract(epoch FROM now()), FALSE), name, labels, \
+             estimated_cpu_s, used_cpu_s FROM jobs ",
             $rest
         )
     };
@@ -52,6 +53,7 @@ const MIGRATIONS: &[(&str, &str)] = &[
     ("jobs", include_str!("../../migrations/postgres/0001_jobs.sql")),
     ("summaries", include_str!("../../migrations/postgres/0002_summaries.sql")),
     ("names", include_str!("../../migrations/postgres/0003_names.sql")),
+    ("costs", include_str!("../../migrations/postgres/0004_costs.sql")),
 ];
 
 /// The channel on which the database announces job changes (the job's id as payload).
@@ -166,8 +168,8 @@ impl Cluster {
         let (key, hash) = job.idempotency.unzip();
         let inserted = sqlx::query(
             "INSERT INTO jobs (id, kind, created_at, request, total, max_steps, max_rules, max_samples, ttl_s, \
-             idempotency_key, request_hash, name, labels) \
-             VALUES ($1, $2, extract(epoch FROM now()), $3, $4, $5, $6, $7, $8, $9, $10, $11, $12) \
+             idempotency_key, request_hash, name, labels, estimated_cpu_s) \
+             VALUES ($1, $2, extract(epoch FROM now()), $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13) \
              ON CONFLICT (idempotency_key) DO NOTHING RETURNING seq, created_at",
         )
         .bind(job.id.to_string())
@@ -182,6 +184,7 @@ impl Cluster {
         .bind(hash)
         .bind(job.name)
         .bind((!job.labels.is_empty()).then(|| serde_json::to_string(job.labels).expect("labels serialise")))
+        .bind(job.estimated_cpu_s)
         .fetch_optional(&mut *tx)
         .await
         .map_err(err("inserting the job"))?;
@@ -203,6 +206,8 @@ impl Cluster {
             progress,
             name: job.name.map(str::to_string),
             labels: job.labels.clone(),
+            estimated_cpu_s: job.estimated_cpu_s,
+            used_cpu_s: 0.0,
         }))
     }
 
@@ -480,7 +485,7 @@ impl Cluster {
                      lease_owner = NULL, lease_expires_at = NULL \
                  WHERE job_id = $1 AND idx = $2 AND state IN ('queued', 'running') RETURNING job_id), \
              counted AS ( \
-                 UPDATE jobs SET done = done + 1, failed = failed + $8, \
+                 UPDATE jobs SET done = done + 1, failed = failed + $8, used_cpu_s = used_cpu_s + $10, \
                      finished_at = CASE WHEN done + 1 = total THEN extract(epoch FROM now()) END, \
                      expires_at = CASE WHEN done + 1 = total THEN extract(epoch FROM now()) + ttl_s END \
                  WHERE id IN (SELECT job_id FROM updated) RETURNING id) \
@@ -495,6 +500,7 @@ impl Cluster {
         .bind(worker)
         .bind(i32::from(finished.state == RunState::Failed))
         .bind(CHANGES)
+        .bind(finished.cpu_s)
         .fetch_optional(&self.db)
         .await
         .map_err(err("recording a run"))?;
@@ -720,6 +726,8 @@ fn job_info(r: &sqlx::postgres::PgRow) -> Result<JobInfo, StoreError> {
         progress: Progress { done: done as usize, total: total as usize, state },
         name: r.get(9),
         labels: labels.map(|l| parse_json(&l, "a job's labels")).transpose()?.unwrap_or_default(),
+        estimated_cpu_s: r.get(11),
+        used_cpu_s: r.get(12),
     })
 }
 

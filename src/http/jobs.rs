@@ -48,9 +48,12 @@ pub struct JobBrief {
     pub labels: std::collections::BTreeMap<String, String>,
     /// Links.
     pub links: JobLinks,
-    /// Predicted CPU-seconds of all its runs (in the answer to POST /v1/jobs).
+    /// Predicted CPU-seconds of all its runs, estimated at submission from the cost model
+    /// (absent for jobs from before estimates were kept).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub estimated_cpu_s: Option<f64>,
+    /// CPU-seconds its finished runs have used (their integration time), to set against the estimate.
+    pub used_cpu_s: f64,
 }
 
 /// A job with its run table and summary.
@@ -113,7 +116,8 @@ fn brief(job: JobInfo) -> JobBrief {
             this: format!("/v1/jobs/{}", job.id),
             events: format!("/v1/jobs/{}/events", job.id),
         },
-        estimated_cpu_s: None,
+        estimated_cpu_s: job.estimated_cpu_s,
+        used_cpu_s: job.used_cpu_s,
     }
 }
 
@@ -195,13 +199,13 @@ pub async fn create(
         name,
         labels,
         planned_total: Some(expanded.total),
+        estimated_cpu_s: Some(expanded.estimated_cpu_s),
     };
-    let (runs, expanded_cost) = (expanded.runs, expanded.estimated_cpu_s);
+    let runs = expanded.runs;
     let (job, created) = state.jobs.submit(submission, runs).await?;
     let status = if created { StatusCode::ACCEPTED } else { StatusCode::OK };
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
-    let brief = JobBrief { estimated_cpu_s: Some(expanded_cost), ..brief(job) };
-    let mut response = (status, Json(brief)).into_response();
+    let mut response = (status, Json(brief(job))).into_response();
     response.headers_mut().insert(header::LOCATION, location);
     if !created {
         response.headers_mut().insert("idempotent-replayed", HeaderValue::from_static("true"));

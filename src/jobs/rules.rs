@@ -89,6 +89,7 @@ impl Jobs {
                 max_queued: self.max_queued,
                 name: submission.name.as_deref(),
                 labels: &submission.labels,
+                estimated_cpu_s: submission.estimated_cpu_s,
             };
             match self.store.insert(job).await.map_err(refused)? {
                 Inserted::Created(info) => return Ok((info, true)),

@@ -50,6 +50,8 @@ pub struct NewJob<'a> {
     pub name: Option<&'a str>,
     /// Its labels.
     pub labels: &'a std::collections::BTreeMap<String, String>,
+    /// Predicted CPU-seconds of all its runs.
+    pub estimated_cpu_s: Option<f64>,
 }
 
 /// What appending runs to a job did.

@@ -135,6 +135,8 @@ pub struct Finished {
     pub metrics: Option<String>,
     /// The encoded result ([`crate::codec::encode_result`]).
     pub result: Option<Vec<u8>>,
+    /// CPU-seconds it used (its integration time; 0 without a result).
+    pub cpu_s: f64,
 }
 
 impl Finished {
@@ -150,12 +152,13 @@ impl Finished {
             message,
             metrics: Some(serde_json::to_string(metrics).expect("metrics serialise")),
             result: result.map(crate::codec::encode_result),
+            cpu_s: result.map_or(0.0, |r| r.wall_time_s),
         }
     }
 
     /// A run that ended without a result (skipped, or failed).
     pub fn without_result(state: RunState, message: String) -> Self {
-        Finished { state, message, metrics: None, result: None }
+        Finished { state, message, metrics: None, result: None, cpu_s: 0.0 }
     }
 }
 
@@ -195,6 +198,11 @@ pub struct JobInfo {
     pub name: Option<String>,
     /// Its labels.
     pub labels: std::collections::BTreeMap<String, String>,
+    /// Predicted CPU-seconds of all its runs, as estimated at submission (none for jobs
+    /// submitted before estimates were kept).
+    pub estimated_cpu_s: Option<f64>,
+    /// CPU-seconds its finished runs have used.
+    pub used_cpu_s: f64,
 }
 
 /// Seconds since the Unix epoch.
@@ -243,6 +251,8 @@ pub struct Submission {
     pub labels: std::collections::BTreeMap<String, String>,
     /// Runs it will have in all, when more than those submitted (a tune's later generations).
     pub planned_total: Option<usize>,
+    /// Predicted CPU-seconds of all its runs.
+    pub estimated_cpu_s: Option<f64>,
 }
 
 /// What looking a job up found.

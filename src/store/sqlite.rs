@@ -180,7 +180,7 @@ fn record_all(conn: &mut Connection, group: &[Write]) -> Result<Vec<bool>, Store
             .map_err(err("preparing a run update"))?;
         let mut job = tx
             .prepare_cached(
-                "UPDATE jobs SET done = done + 1, failed = failed + ?2, \
+                "UPDATE jobs SET done = done + 1, failed = failed + ?2, used_cpu_s = used_cpu_s + ?4, \
                  finished_at = CASE WHEN done + 1 = total THEN ?3 END, \
                  expires_at = CASE WHEN done + 1 = total THEN ?3 + ttl_s END WHERE id = ?1",
             )
@@ -192,7 +192,7 @@ fn record_all(conn: &mut Connection, group: &[Write]) -> Result<Vec<bool>, Store
                 .execute(params![id, w.index as i64, f.state.as_str(), f.message, f.metrics, f.result])
                 .map_err(err("recording a run"))?;
             if changed == 1 {
-                job.execute(params![id, i64::from(f.state == RunState::Failed), now])
+                job.execute(params![id, i64::from(f.state == RunState::Failed), now, f.cpu_s])
                     .map_err(err("counting a run done"))?;
             }
             counted.push(changed == 1);
@@ -288,7 +288,8 @@ fn plan_legacy_runs(conn: &mut Connection, replan: Replan<'_>) -> Result<(), Sto
 macro_rules! job_query {
     ($rest:literal) => {
         concat!(
-            "SELECT id, kind, created_at, total, done, failed, started, cancelled, expires_at, name, labels FROM jobs ",
+            "SELECT id, kind, created_at, total, done, failed, started, cancelled, expires_at, name, labels, \
+             estimated_cpu_s, used_cpu_s FROM jobs ",
             $rest
         )
     };
@@ -307,6 +308,8 @@ fn job_info(r: &rusqlite::Row<'_>) -> rusqlite::Result<(JobInfo, Option<f64>)> {
         progress: Progress { done: done as usize, total: total as usize, state },
         name: r.get(9)?,
         labels: labels.and_then(|l| serde_json::from_str(&l).ok()).unwrap_or_default(),
+        estimated_cpu_s: r.get(11)?,
+        used_cpu_s: r.get(12)?,
     };
     Ok((info, r.get(8)?))
 }
@@ -368,6 +371,7 @@ impl JobStore for SqliteStore {
         let idempotency = job.idempotency.map(|(k, h)| (k.to_string(), h.to_string()));
         let name = job.name.map(str::to_string);
         let labels = job.labels.clone();
+        let estimated_cpu_s = job.estimated_cpu_s;
         let labels_json =
             (!labels.is_empty()).then(|| serde_json::to_string(&labels).expect("labels serialise"));
         let runs = run_columns(job.runs);
@@ -384,8 +388,8 @@ impl JobStore for SqliteStore {
             let created_at = unix_now();
             let inserted = tx.execute(
                 "INSERT INTO jobs (id, kind, created_at, request, total, idempotency_key, request_hash, \
-                 max_steps, max_rules, max_samples, ttl_s, name, labels) \
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+                 max_steps, max_rules, max_samples, ttl_s, name, labels, estimated_cpu_s) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
                 params![
                     id.to_string(),
                     kind,
@@ -400,6 +404,7 @@ impl JobStore for SqliteStore {
                     ttl_s,
                     name,
                     labels_json,
+                    estimated_cpu_s,
                 ],
             );
             match inserted {
@@ -417,7 +422,16 @@ impl JobStore for SqliteStore {
             tx.commit().map_err(err("committing the job"))?;
             let state = JobState::of(0, total, false, false, false);
             let progress = Progress { done: 0, total, state };
-            Ok(Inserted::Created(JobInfo { id, kind, created_at, progress, name, labels }))
+            Ok(Inserted::Created(JobInfo {
+                id,
+                kind,
+                created_at,
+                progress,
+                name,
+                labels,
+                estimated_cpu_s,
+                used_cpu_s: 0.0,
+            }))
         });
         Box::pin(async move {
             let inserted = insert.await?;

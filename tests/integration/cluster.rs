@@ -334,8 +334,13 @@ async fn the_database_announces_each_start_finish_and_cancellation_of_a_job() {
     let claimed = claim(&cluster, "test-worker", 1, 30.0).await.unwrap();
     assert_eq!((claimed.len(), claimed[0].job, claimed[0].index), (1, job.id, 0));
     assert_eq!(announced(&mut changes).await, job.id, "the job started");
-    let finished =
-        Finished { state: RunState::Failed, message: "a test".into(), metrics: None, result: None };
+    let finished = Finished {
+        state: RunState::Failed,
+        message: "a test".into(),
+        metrics: None,
+        result: None,
+        cpu_s: 0.0,
+    };
     assert!(JobStore::finish(&cluster, "test-worker", job.id, 0, finished.clone()).await.unwrap());
     assert_eq!(announced(&mut changes).await, job.id, "a run finished");
     // A second write of the same run is refused, and announces nothing.

@@ -108,6 +108,19 @@ fn a_job_completes_with_its_table_summary_and_results(store: Store) {
     assert_eq!(get(&node, "/v1/jobs/6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e6f").status(), 404);
     let list: Value = get(&node, "/v1/jobs").json().unwrap();
     assert_eq!(list["items"][0]["id"], id.as_str());
+    // Estimated against used: the estimate made at submission is kept, and the CPU-seconds
+    // used are the sum of the runs' integration times.
+    let estimate = done["estimated_cpu_s"].as_f64().unwrap();
+    assert!(estimate > 0.0, "{done}");
+    assert_eq!(list["items"][0]["estimated_cpu_s"], done["estimated_cpu_s"]);
+    let used: f64 = (0..6)
+        .map(|i| {
+            let r: Value = get(&node, &format!("/v1/jobs/{id}/runs/{i}")).json().unwrap();
+            r["wall_time_s"].as_f64().unwrap()
+        })
+        .sum();
+    let recorded = done["used_cpu_s"].as_f64().unwrap();
+    assert!(used > 0.0 && (recorded - used).abs() <= 1e-9 * used, "used {recorded}, runs {used}");
 }
 
 fn an_idempotency_key_replays_its_job_and_refuses_another_request(store: Store) {

@@ -197,9 +197,15 @@ try {
   await page.waitForSelector(`#jobs-list td:text-is("${named.id}")`);
   const namedRow = await page.$$eval(`#jobs-list tr`, (rows, id) => {
     const row = rows.find((r) => r.cells[0]?.textContent === id);
-    return [row.cells[1].textContent, row.cells[2].textContent];
+    return [row.cells[1].textContent, row.cells[2].textContent, row.cells[6].textContent];
   }, named.id);
-  assert.deepEqual(namedRow, ["named study", "team=control"]);
+  assert.deepEqual(namedRow.slice(0, 2), ["named study", "team=control"]);
+  // CPU-seconds used against the estimate, as the API states them when the list was drawn.
+  const listed = (await (await fetch(base + "/v1/jobs")).json()).items.find((j) => j.id === named.id);
+  assert.equal(named.estimated_cpu_s, listed.estimated_cpu_s, "the estimate is kept");
+  const [used, estimated] = namedRow[2].split(" / ").map(Number);
+  assert.ok(Math.abs(estimated - listed.estimated_cpu_s) <= 0.005 * listed.estimated_cpu_s, namedRow[2]);
+  assert.ok(used >= 0 && used <= listed.used_cpu_s * 1.005 + 1e-12, `${namedRow[2]} vs ${listed.used_cpu_s}`);
 
   step("each comparison controller from the picker runs on the elbow, with its estimates");
   await page.click("#tab-run");
