@@ -100,6 +100,13 @@ pub struct ServeConfig {
     /// Bearer token required on every /v1 endpoint (health, metrics and docs stay open).
     #[arg(long, env = "TORQUELAB_API_TOKEN", hide_env_values = true)]
     pub api_token: Option<String>,
+    /// A JSON file of named tokens with quotas (requests per second, active jobs, queued
+    /// CPU-seconds; docs/deploy.md), each accepted on /v1 beside --api-token.
+    #[arg(long, env = "TORQUELAB_TOKENS_FILE")]
+    pub tokens_file: Option<std::path::PathBuf>,
+    /// The tokens read from `tokens_file` (filled in by `serve`).
+    #[arg(skip)]
+    pub tokens: Vec<super::quota::TokenSpec>,
 }
 
 impl Default for ServeConfig {

@@ -62,6 +62,8 @@ pub enum ApiError {
     Unauthorized,
     /// 503 with Retry-After (seconds).
     Unavailable { detail: String, retry_after: Option<u64> },
+    /// 429 with Retry-After (seconds): over a token's quota.
+    TooMany { detail: String, retry_after: u64 },
     /// 500: what went wrong, for the log only; the client is told no more than
     /// "internal error" and the request's id.
     Internal(String),
@@ -128,6 +130,7 @@ impl ApiError {
             ApiError::NotAcceptable(_) => StatusCode::NOT_ACCEPTABLE,
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
             ApiError::Unavailable { .. } => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::TooMany { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -154,6 +157,7 @@ impl ApiError {
             ApiError::NotAcceptable(d) => ("not-acceptable", d.clone(), vec![]),
             ApiError::Unauthorized => ("unauthorized", "a valid bearer token is required".into(), vec![]),
             ApiError::Unavailable { detail, .. } => ("unavailable", detail.clone(), vec![]),
+            ApiError::TooMany { detail, .. } => ("too-many-requests", detail.clone(), vec![]),
             ApiError::Internal(_) => ("internal", "internal error".to_string(), vec![]),
         };
         ProblemDetails {
@@ -182,7 +186,7 @@ impl IntoResponse for ApiError {
             response.extensions_mut().insert(InternalDetail(detail.clone()));
         }
         match &self {
-            ApiError::Unavailable { retry_after: Some(s), .. } => {
+            ApiError::Unavailable { retry_after: Some(s), .. } | ApiError::TooMany { retry_after: s, .. } => {
                 response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(*s));
             }
             ApiError::Unauthorized => {
@@ -250,13 +254,18 @@ pub async fn internal_errors(request: axum::extract::Request, next: axum::middle
     problem_response(status, &details)
 }
 
-/// The answer of a /v1 endpoint without the bearer token it requires (documented once, here).
+/// The answers of a /v1 endpoint to a request without the bearer token it requires, or over
+/// the token's quotas (documented once, here).
 #[derive(utoipa::IntoResponses)]
 #[allow(dead_code)] // Documentation: the answers are built by `ApiError`.
 pub enum AuthErrors {
     /// Missing or wrong bearer token
     #[response(status = 401, content_type = "application/problem+json")]
     Unauthorized(ProblemDetails),
+    /// Over the token's request rate, or (POST /v1/jobs) its active jobs or queued CPU-seconds; see Retry-After
+    #[response(status = 429, content_type = "application/problem+json",
+        headers(("Retry-After" = u64, description = "Seconds to wait")))]
+    TooManyRequests(ProblemDetails),
 }
 
 /// The answers to a request body that is not JSON, or too large (documented once, here).

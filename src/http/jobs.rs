@@ -177,6 +177,7 @@ fn idempotency(headers: &HeaderMap, request: &JobRequest) -> Result<Option<(Stri
 )]
 pub async fn create(
     State(state): State<AppState>,
+    caller: Option<axum::Extension<super::quota::Caller>>,
     headers: HeaderMap,
     JsonBody(request): JsonBody<JobRequest>,
 ) -> Result<Response, ApiError> {
@@ -191,7 +192,11 @@ pub async fn create(
     .map_err(ApiError::Invalid);
     let (expanded, request) = expanded?;
     check_job_cost(&request, expanded.estimated_cpu_s, state.config.max_job_cost, expanded.total)?;
-    let (name, labels) = (request.name().map(str::to_string), request.labels().clone());
+    let (name, mut labels) = (request.name().map(str::to_string), request.labels().clone());
+    if let Some(axum::Extension(caller)) = &caller {
+        check_quota(&state, caller, expanded.estimated_cpu_s).await?;
+        labels.insert(TOKEN_LABEL.into(), caller.name.clone());
+    }
     let submission = Submission {
         kind: request.kind().into(),
         request: Some(request),
@@ -203,6 +208,9 @@ pub async fn create(
     };
     let runs = expanded.runs;
     let (job, created) = state.jobs.submit(submission, runs).await?;
+    if created {
+        tracing::info!(job = %job.id, kind = %job.kind, runs = job.progress.total, estimated_cpu_s = ?job.estimated_cpu_s, "job accepted");
+    }
     let status = if created { StatusCode::ACCEPTED } else { StatusCode::OK };
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id)).expect("ascii");
     let mut response = (status, Json(brief(job))).into_response();
@@ -211,6 +219,46 @@ pub async fn create(
         response.headers_mut().insert("idempotent-replayed", HeaderValue::from_static("true"));
     }
     Ok(response)
+}
+
+/// The label that names the token a job was submitted with.
+const TOKEN_LABEL: &str = "token";
+
+/// Refuses (429) a job that would take a token past its quota of active jobs or
+/// of predicted CPU-seconds still to run over its unfinished jobs.
+async fn check_quota(state: &AppState, caller: &super::quota::Caller, cpu_s: f64) -> Result<(), ApiError> {
+    if caller.max_active_jobs.is_none() && caller.max_queued_cpu_s.is_none() {
+        return Ok(());
+    }
+    let (mut active, mut queued_cpu_s, mut offset) = (0usize, 0.0f64, 0usize);
+    let label = Some((TOKEN_LABEL.to_string(), Some(caller.name.clone())));
+    loop {
+        let (page, total) = state.jobs.list(offset, 1000, label.clone()).await?;
+        for job in page.iter().filter(|j| j.progress.done < j.progress.total) {
+            active += 1;
+            queued_cpu_s += (job.estimated_cpu_s.unwrap_or(0.0) - job.used_cpu_s).max(0.0);
+        }
+        offset += page.len();
+        if page.is_empty() || offset >= total {
+            break;
+        }
+    }
+    let refuse = |detail: String| Err(ApiError::TooMany { detail, retry_after: 10 });
+    if let Some(most) = caller.max_active_jobs
+        && active >= most
+    {
+        return refuse(format!("token {} has {active} jobs not yet ended, its limit is {most}", caller.name));
+    }
+    if let Some(most) = caller.max_queued_cpu_s
+        && queued_cpu_s + cpu_s > most
+    {
+        return refuse(format!(
+            "token {}'s unfinished jobs hold {queued_cpu_s:.1} predicted CPU-s still to run; with this job's \
+             {cpu_s:.1} that passes its limit of {most} CPU-s",
+            caller.name
+        ));
+    }
+    Ok(())
 }
 
 /// Refuses a job whose runs together are predicted to cost more than `limit` CPU-seconds.

@@ -9,6 +9,7 @@ mod extract;
 mod jobs;
 mod meta;
 mod metrics;
+pub mod quota;
 mod simulations;
 pub mod worker;
 
@@ -23,7 +24,6 @@ use axum::extract::{DefaultBodyLimit, Request, State};
 use axum::http::{HeaderName, HeaderValue, Method, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use subtle::ConstantTimeEq;
 use tokio::sync::watch;
 use tower_http::compression::CompressionLayer;
 use tower_http::cors::{AllowOrigin, CorsLayer};
@@ -64,6 +64,8 @@ pub struct Inner {
     worker: std::sync::Mutex<Option<tokio::task::JoinHandle<()>>>,
     draining: AtomicBool,
     shutdown: watch::Sender<bool>,
+    /// The accepted bearer tokens and their quotas; None: the API is open.
+    tokens: Option<quota::Tokens>,
 }
 
 /// Cheap-to-clone handle on [`Inner`].
@@ -127,6 +129,7 @@ impl AppState {
         let executor = Arc::new(Executor::new(config.worker_count(), config.max_queued_sync));
         let limits = Self::limits(&config);
         let jobs = Jobs::new(store, limits, config.result_ttl_s, config.max_queued_runs);
+        let config_tokens = (config.api_token.clone(), config.tokens.clone());
         let mut metrics = HttpMetrics::new(Arc::clone(&executor));
         let worker_stats = Arc::<WorkerStats>::default();
         if !config.api_only {
@@ -143,6 +146,7 @@ impl AppState {
             worker: std::sync::Mutex::new(None),
             draining: AtomicBool::new(false),
             shutdown,
+            tokens: quota::Tokens::new(config_tokens.0.as_deref(), &config_tokens.1),
         }));
         if tokio::runtime::Handle::try_current().is_ok() {
             // Tunes are driven on every node of their store (drivers agree; see jobs::tuning).
@@ -319,20 +323,25 @@ fn cors(origins: &[String]) -> Option<CorsLayer> {
     )
 }
 
-/// Bearer-token check on /v1, in constant time.
-async fn require_token(State(state): State<AppState>, request: Request, next: Next) -> Response {
-    if let Some(token) = &state.config.api_token {
-        let given = request
-            .headers()
-            .get(header::AUTHORIZATION)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "));
-        let ok = given.is_some_and(|g| bool::from(g.as_bytes().ct_eq(token.as_bytes())));
-        if !ok {
-            return ApiError::Unauthorized.into_response();
+/// Bearer-token check on /v1, in constant time, and the token's request rate;
+/// the caller's name goes to the request's extensions and its log span.
+async fn require_token(State(state): State<AppState>, mut request: Request, next: Next) -> Response {
+    use tracing::Instrument;
+    let Some(tokens) = &state.tokens else { return next.run(request).await };
+    let given = request.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok());
+    match tokens.admit(given) {
+        Ok(caller) => {
+            let span = tracing::info_span!("caller", token = %caller.name);
+            request.extensions_mut().insert(caller);
+            next.run(request).instrument(span).await
         }
+        Err(quota::Refusal::Unknown) => ApiError::Unauthorized.into_response(),
+        Err(quota::Refusal::TooFast(wait)) => ApiError::TooMany {
+            detail: "this token's request rate is exceeded; retry after the time in Retry-After".into(),
+            retry_after: wait.as_secs_f64().ceil().max(1.0) as u64,
+        }
+        .into_response(),
     }
-    next.run(request).await
 }
 
 /// Serves on `listener` until `stop` resolves, then drains: no new
@@ -428,7 +437,11 @@ async fn accept(
 const PURGE_EVERY: Duration = Duration::from_secs(1);
 
 /// `torquelab serve`: binds, serves, and shuts down cleanly on SIGTERM or Ctrl-C.
-pub async fn serve(config: ServeConfig) -> std::io::Result<()> {
+pub async fn serve(mut config: ServeConfig) -> std::io::Result<()> {
+    if let Some(path) = &config.tokens_file {
+        config.tokens = quota::Tokens::read_file(path).map_err(std::io::Error::other)?;
+        tracing::info!(tokens = config.tokens.len(), "tokens read from {}", path.display());
+    }
     let listener = tokio::net::TcpListener::bind(config.listen).await?;
     tracing::info!(address = %listener.local_addr()?, workers = config.worker_count(), "torquelab listening");
     let state = match &config.database_url {
