@@ -228,6 +228,9 @@ fn a_diverging_run_is_reported_with_finite_json() {
     let t = r.stopped_at.unwrap();
     assert!(t > 0.0 && t < 20.0);
     assert!(r.message.starts_with("diverged at t = "), "{}", r.message);
+    // The cause named is the check that failed: a joint's velocity or position past the bound.
+    assert!(r.message.contains("exceeds the divergence limit 10000"), "{}", r.message);
+    assert!(r.message.contains("|qdot_") || r.message.contains("|q_"), "{}", r.message);
     let text = serde_json::to_string(&r).unwrap();
     assert!(!text.contains("null,") || !text.contains("NaN"));
     let value: serde_json::Value = serde_json::from_str(&text).unwrap();

@@ -290,6 +290,26 @@ fn implausible_gains_and_unmeetable_tolerances_are_refused_with_their_range() {
         p.iter().any(|p| p.pointer == "/controller/kp/0" && p.message.contains("plausible range [0, 1e9]")),
         "{p:?}"
     );
+    let mut loud = preset("paper-case-2");
+    loud.disturbances = vec![
+        DisturbanceSpec::Step { magnitude: vec![1.7e308, 1.0], at: 0.5 },
+        DisturbanceSpec::Viscous { coefficient: vec![0.0, 1e12] },
+    ];
+    loud.simulation.torque_limit = Some(vec![1e10, 5.0]);
+    let p = loud.validate(&Limits::default()).unwrap_err();
+    for (pointer, what) in [
+        ("/disturbances/0/magnitude/0", "step magnitude 1.7e308"),
+        ("/disturbances/1/coefficient/1", "viscous coefficient 1e12"),
+        ("/simulation/torque_limit/0", "torque limit 1e10"),
+    ] {
+        assert!(
+            p.iter().any(|p| p.pointer == pointer
+                && p.message.contains(what)
+                && p.message.contains("[-1e9, 1e9]")),
+            "{pointer}: {p:?}"
+        );
+    }
+    assert_eq!(p.len(), 3, "{p:?}");
     let mut tight = preset("paper-case-1");
     tight.simulation.integrator = IntegratorKind::DormandPrince45;
     tight.simulation.rtol = 1e-300;

@@ -131,6 +131,10 @@ impl Observer for NoObserver {
     }
 }
 
+/// Dormand-Prince stops, diverged, when its step falls below this times max(t, 1 s):
+/// a step a few hundred ulps of t long no longer advances time.
+pub const MIN_RELATIVE_STEP: f64 = 1e-14;
+
 /// A validated, built run, ready to integrate.
 #[derive(Debug, Clone)]
 pub struct Prepared {
@@ -317,8 +321,19 @@ impl Runner<'_> {
             return Err(self.describe_bad_state());
         }
         let ws = &self.system.ws;
-        if ws.tau.iter().chain(ws.qddot.iter()).any(|v| !v.is_finite()) {
-            return Err("the torque or the acceleration is not finite".into());
+        if let Some(j) = ws.tau.iter().position(|v| !v.is_finite()) {
+            return Err(format!(
+                "the controller's torque on joint {} is {} (the control law overflowed: its gains or its state)",
+                j + 1,
+                ws.tau[j]
+            ));
+        }
+        if let Some(j) = ws.qddot.iter().position(|v| !v.is_finite()) {
+            return Err(format!(
+                "the acceleration of joint {} is {} (M(q)^-1 (tau - H - f) overflowed)",
+                j + 1,
+                ws.qddot[j]
+            ));
         }
         Ok(())
     }
@@ -348,10 +363,10 @@ impl Runner<'_> {
             let (what, index) = match i {
                 i if i < n => ("q", i),
                 i if i < 2 * n => ("qdot", i - n),
-                _ => ("controller state", i - 2 * n),
+                _ => ("the controller's state", i - 2 * n),
             };
             if !v.is_finite() {
-                return format!("{what}[{index}] is not finite");
+                return format!("{what}[{index}] is {v} (it overflowed inside a step)");
             }
             if i < 2 * n && v.abs() > self.limit {
                 return format!(
@@ -464,8 +479,14 @@ impl Runner<'_> {
                 self.rejected += 1;
                 h = h_try * factor.min(1.0);
             }
-            if h < 1e-14 * t.max(1.0) {
-                return End::Diverged(t, format!("step size fell to {h:.3e} s"));
+            if h < MIN_RELATIVE_STEP * t.max(1.0) {
+                return End::Diverged(
+                    t,
+                    format!(
+                        "Dormand-Prince's step size fell to {h:.3e} s, below the minimum of {MIN_RELATIVE_STEP:e} max(t, 1 s): \
+                         the tolerances cannot be met here (a stiff or discontinuous closed loop)"
+                    ),
+                );
             }
             if self.steps + self.rejected > max_attempts {
                 return End::Diverged(t, format!("more than {max_attempts} step attempts"));

@@ -148,6 +148,15 @@ impl Check {
         }
     }
 
+    /// Each of `values` (when one per joint) within [`Check::plausible`]'s range.
+    pub fn plausible_each(&mut self, p: &str, what: &str, values: &[f64], n: usize, high: f64) {
+        if values.len() == n {
+            for (i, v) in values.iter().enumerate() {
+                self.plausible(&format!("{p}/{i}"), what, *v, high);
+            }
+        }
+    }
+
     /// A finite value outside `[low, high]` is refused with the range and why.
     pub fn within(&mut self, p: &str, what: &str, v: f64, low: f64, high: f64, why: &str) {
         if v.is_finite() && v > 0.0 && !(low..=high).contains(&v) {
@@ -206,6 +215,10 @@ pub const MAX_LENGTH: f64 = 1e3;
 pub const MAX_INERTIA: f64 = 1e6;
 /// See [`MAX_MASS`].
 pub const MAX_GRAVITY: f64 = 1e3;
+/// The plausible range of a disturbance or friction torque (amplitudes, step
+/// magnitudes, Coulomb and stiction levels, noise deviations, torque limits), N m,
+/// and of a viscous coefficient, N m s/rad.
+pub const MAX_TORQUE: f64 = 1e9;
 
 impl SimulationSpec {
     /// Number of joints (of the nominal arm).
@@ -373,6 +386,7 @@ impl SimulationSpec {
         c.positive("/simulation/divergence_limit", "divergence limit", s.divergence_limit);
         if let Some(limit) = &s.torque_limit {
             c.joints("/simulation/torque_limit", "torque limit", limit, n, positive_each);
+            c.plausible_each("/simulation/torque_limit", "torque limit", limit, n, MAX_TORQUE);
         }
         if !(s.t_end > 0.0 && s.dt > 0.0 && s.t_end.is_finite() && s.dt.is_finite()) {
             return;
@@ -606,6 +620,20 @@ fn check_spline(c: &mut Check, p: &str, times: &[f64], points: &[Vec<f64>], n: u
 
 fn check_disturbance(c: &mut Check, p: &str, d: &DisturbanceSpec, n: usize) {
     let f = |name: &str| format!("{p}/{name}");
+    let torques: Vec<(&str, &str, &Vec<f64>)> = match d {
+        DisturbanceSpec::Sinusoid { amplitude, .. } => vec![("amplitude", "amplitude", amplitude)],
+        DisturbanceSpec::Step { magnitude, .. } => vec![("magnitude", "step magnitude", magnitude)],
+        DisturbanceSpec::Viscous { coefficient } => vec![("coefficient", "viscous coefficient", coefficient)],
+        DisturbanceSpec::Coulomb { level, .. } => vec![("level", "Coulomb level", level)],
+        DisturbanceSpec::Stribeck { coulomb, stiction, .. } => {
+            vec![("coulomb", "Coulomb level", coulomb), ("stiction", "stiction level", stiction)]
+        }
+        DisturbanceSpec::TorqueNoise { std, .. } => vec![("std", "standard deviation", std)],
+        _ => Vec::new(),
+    };
+    for (name, what, values) in torques {
+        c.plausible_each(&f(name), what, values, n, MAX_TORQUE);
+    }
     match d {
         DisturbanceSpec::Paper => needs_two_joints(c, p, "the paper's disturbance", n),
         DisturbanceSpec::Sinusoid { amplitude, omega, phase } => {
