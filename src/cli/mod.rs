@@ -227,7 +227,10 @@ pub fn main() -> ExitCode {
         Command::Healthcheck { url } => healthcheck(&url),
         Command::Inspect(args) => inspect(args),
         Command::Openapi => {
-            println!("{}", torquelab::http::openapi().to_pretty_json().expect("the document serialises"));
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&torquelab::http::openapi()).expect("the document serialises")
+            );
             Ok(ExitCode::SUCCESS)
         }
     };

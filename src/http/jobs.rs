@@ -158,6 +158,7 @@ fn idempotency(headers: &HeaderMap, request: &JobRequest) -> Result<Option<(Stri
 #[utoipa::path(
     post,
     path = "/v1/jobs",
+    operation_id = "submit_job",
     tag = "jobs",
     request_body = JobRequest,
     params(("Idempotency-Key" = Option<String>, Header,
@@ -286,6 +287,7 @@ fn check_job_cost(request: &JobRequest, cpu_s: f64, limit: f64, runs: usize) -> 
 #[utoipa::path(
     get,
     path = "/v1/jobs",
+    operation_id = "list_jobs",
     tag = "jobs",
     params(Page),
     responses(
@@ -314,6 +316,7 @@ pub async fn list(
 #[utoipa::path(
     get,
     path = "/v1/jobs/{id}",
+    operation_id = "get_job",
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id"), Page),
     responses(
@@ -359,6 +362,7 @@ pub async fn get(
 #[utoipa::path(
     delete,
     path = "/v1/jobs/{id}",
+    operation_id = "cancel_job",
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id")),
     responses(
@@ -384,6 +388,7 @@ pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Re
 #[utoipa::path(
     get,
     path = "/v1/jobs/{id}/runs/{index}",
+    operation_id = "get_run_result",
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id"), ("index" = usize, Path, description = "Run index, from 0")),
     responses(
@@ -416,6 +421,7 @@ pub async fn run_result(
 #[utoipa::path(
     get,
     path = "/v1/jobs/{id}/best",
+    operation_id = "get_best_spec",
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id (a tune)")),
     responses(
@@ -449,6 +455,7 @@ pub async fn best(
 #[utoipa::path(
     get,
     path = "/v1/jobs/{id}/events",
+    operation_id = "job_events",
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id")),
     responses(

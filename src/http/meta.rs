@@ -161,7 +161,7 @@ pub(super) fn openmetrics(text: String) -> Response {
 }
 
 /// M(q), C(q, qdot) qdot and G(q) of a model (two-link, DH or URDF) at one state.
-#[utoipa::path(post, path = "/v1/inspect", tag = "models",
+#[utoipa::path(post, path = "/v1/inspect", tag = "models", operation_id = "inspect_model",
     request_body = crate::model::InspectRequest,
     responses((status = 200, description = "M(q), C(q, qdot) qdot, G(q), friction and energy at the state", body = crate::model::Inspection),
         BodyErrors,

@@ -3,6 +3,7 @@
 //! result. Nothing here simulates.
 
 pub mod config;
+mod contract;
 mod dashboard;
 pub mod error;
 mod extract;
@@ -279,8 +280,14 @@ fn decorate(api: &mut OpenApiDoc) {
 }
 
 /// The OpenAPI document of the service (as served at /openapi.json).
-pub fn openapi() -> OpenApiDoc {
-    routes(&AppState::new(ServeConfig { workers: Some(1), in_memory: true, ..ServeConfig::default() })).1
+pub fn openapi() -> serde_json::Value {
+    let state = AppState::new(ServeConfig { workers: Some(1), in_memory: true, ..ServeConfig::default() });
+    finished(routes(&state).1)
+}
+
+/// utoipa's document with [`contract::finish`] applied.
+fn finished(api: OpenApiDoc) -> serde_json::Value {
+    contract::finish(serde_json::to_value(&api).expect("the document serialises"))
 }
 
 /// The whole application: routes, docs, middleware.
@@ -292,7 +299,7 @@ pub fn app(state: AppState) -> Router {
         .layer(middleware::from_fn_with_state(state.clone(), metrics::track))
         .layer(DefaultBodyLimit::max(state.config.max_body_bytes))
         .with_state(state.clone())
-        .merge(SwaggerUi::new("/docs").url("/openapi.json", api))
+        .merge(SwaggerUi::new("/docs").external_url_unchecked("/openapi.json", finished(api)))
         .merge(dashboard::router())
         .layer(middleware::map_response(error::problem_for_plain_errors))
         .layer(middleware::from_fn(error::internal_errors))

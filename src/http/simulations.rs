@@ -23,6 +23,7 @@ use crate::spec::{IntegratorKind, Problem, SimulationSpec};
 #[utoipa::path(
     post,
     path = "/v1/simulations",
+    operation_id = "run_simulation",
     tag = "simulations",
     request_body(content = SimulationSpec, description = "The run; `{}` is the paper's default set-up"),
     responses(

@@ -19,6 +19,7 @@ mod openapi;
 mod paper;
 mod physics;
 mod postgres;
+mod python;
 mod quota;
 mod serial;
 mod service;

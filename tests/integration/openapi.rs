@@ -6,7 +6,7 @@ use serde_json::Value;
 const PATH: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/openapi/openapi.json");
 
 fn generated() -> String {
-    torquelab::http::openapi().to_pretty_json().expect("serialises") + "\n"
+    serde_json::to_string_pretty(&torquelab::http::openapi()).expect("serialises") + "\n"
 }
 
 #[test]

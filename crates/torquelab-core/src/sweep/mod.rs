@@ -17,7 +17,8 @@ use crate::spec::{Limits, Problem, SimulationSpec};
 pub enum JobRequest {
     /// An explicit list of specs.
     Batch {
-        /// The specs, run in this order.
+        /// The specs, run in this order (at least one).
+        #[cfg_attr(feature = "openapi", schema(min_items = 1))]
         specs: Vec<SimulationSpec>,
         /// A name for people to read (shown in lists, the dashboard and reports), at most 200 characters.
         #[serde(default, skip_serializing_if = "Option::is_none")]
