@@ -161,7 +161,7 @@ fn idempotency(headers: &HeaderMap, request: &JobRequest) -> Result<Option<(Stri
     operation_id = "submit_job",
     tag = "jobs",
     request_body = JobRequest,
-    params(("Idempotency-Key" = Option<String>, Header,
+    params(("Idempotency-Key" = Option<String>, Header, pattern = r"^[!-~]{1,255}$",
         description = "Makes retries safe: the same key with the same request returns the job it created (200, \
                        header Idempotent-Replayed: true); the same key with a different request is refused (422)")),
     responses(
@@ -292,6 +292,7 @@ fn check_job_cost(request: &JobRequest, cpu_s: f64, limit: f64, runs: usize) -> 
     params(Page),
     responses(
         (status = 200, description = "A page of jobs, newest first", body = JobList),
+        (status = 400, description = "A query parameter that does not parse (`offset=abc`)", body = ProblemDetails, content_type = "application/problem+json"),
         AuthErrors,
         (status = 503, description = "The shared job database does not answer (see Retry-After)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
@@ -320,8 +321,9 @@ pub async fn list(
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id"), Page),
     responses(
-        (status = 200, description = "The job, its run table and summary", body = JobView, content_type = "application/json"),
-        (status = 200, description = "The run table as CSV", body = String, content_type = "text/csv"),
+        (status = 200, description = "The job, its run table and summary as JSON, or the run table as CSV (`Accept: text/csv`)",
+            content((JobView = "application/json"), (String = "text/csv"))),
+        (status = 400, description = "A query parameter that does not parse (`offset=abc`)", body = ProblemDetails, content_type = "application/problem+json"),
         AuthErrors,
         JobErrors,
         (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
@@ -392,8 +394,8 @@ pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Re
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id"), ("index" = usize, Path, description = "Run index, from 0")),
     responses(
-        (status = 200, description = "The run's full result", body = SimulationResult, content_type = "application/json"),
-        (status = 200, description = "The series as CSV", body = String, content_type = "text/csv"),
+        (status = 200, description = "The run's full result as JSON, or its series as CSV (`Accept: text/csv`)",
+            content((SimulationResult = "application/json"), (String = "text/csv"))),
         AuthErrors,
         JobErrors,
         (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
@@ -459,7 +461,9 @@ pub async fn best(
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id")),
     responses(
-        (status = 200, description = "text/event-stream of Progress objects", body = Progress, content_type = "text/event-stream"),
+        (status = 200, description = "Server-sent events: `progress` as runs finish, then one of `completed`, \
+            `failed` or `cancelled`, and the stream closes; each event's data is the job's Progress as JSON",
+            body = ProgressEvent, content_type = "text/event-stream"),
         AuthErrors,
         JobErrors,
     ),
@@ -488,4 +492,16 @@ fn final_name(s: JobState) -> &'static str {
         JobState::Cancelled => "cancelled",
         JobState::Queued | JobState::Running => "progress",
     }
+}
+
+/// One server-sent event of a job's stream (documentation of what `events` sends).
+#[derive(utoipa::ToSchema)]
+#[allow(dead_code)]
+pub struct ProgressEvent {
+    /// `progress` while the job runs; `completed`, `failed` or `cancelled` once, at its end.
+    #[schema(pattern = "^(progress|completed|failed|cancelled)$")]
+    event: String,
+    /// The job's Progress (`done`, `total`, `state`) as JSON text.
+    #[schema(content_media_type = "application/json")]
+    data: String,
 }

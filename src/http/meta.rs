@@ -125,7 +125,8 @@ const DATABASE_PATIENCE: Duration = Duration::from_secs(2);
 
 /// Prometheus text exposition.
 #[utoipa::path(get, path = "/metrics", tag = "operations",
-    responses((status = 200, description = "Prometheus metrics", body = String, content_type = "text/plain")))]
+    responses((status = 200, description = "Metrics in the OpenMetrics text format", body = String,
+        content_type = "application/openmetrics-text; version=1.0.0; charset=utf-8")))]
 pub async fn metrics(State(state): State<AppState>) -> Response {
     if state.jobs.store().is_shared()
         && let Some((queued, running)) = shared_queue_counts(state.jobs.store().as_ref()).await

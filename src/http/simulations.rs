@@ -27,9 +27,9 @@ use crate::spec::{IntegratorKind, Problem, SimulationSpec};
     tag = "simulations",
     request_body(content = SimulationSpec, description = "The run; `{}` is the paper's default set-up"),
     responses(
-        (status = 200, description = "The finished run (also when it diverged: see `status`)", body = SimulationResult,
-            content_type = "application/json"),
-        (status = 200, description = "The recorded series as CSV", body = String, content_type = "text/csv"),
+        (status = 200, description = "The finished run (also when it diverged: see `status`), as JSON, or its \
+            recorded series as CSV (`Accept: text/csv`)",
+            content((SimulationResult = "application/json"), (String = "text/csv"))),
         BodyErrors,
         AuthErrors,
         (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),

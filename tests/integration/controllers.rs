@@ -172,7 +172,7 @@ fn check_derivatives(trajectory: TrajectorySpec, t_end: f64) {
 
 #[test]
 fn every_trajectory_has_consistent_analytic_derivatives() {
-    check_derivatives(TrajectorySpec::Paper, 4.0);
+    check_derivatives(TrajectorySpec::Paper {}, 4.0);
     check_derivatives(
         TrajectorySpec::Sinusoids {
             joints: vec![

@@ -504,7 +504,7 @@ fn a_spec_that_names_only_a_six_joint_arm_runs_with_defaults_fitted_to_it() {
         .resolved
         .spec
         .trajectory,
-        TrajectorySpec::Paper
+        TrajectorySpec::Paper {}
     );
 }
 

@@ -23,7 +23,7 @@ fn paper_base(actual: TwoLinkParams, disturbed: bool, controller: ControllerSpec
             payload: None,
             variations: Vec::new(),
         },
-        disturbances: if disturbed { vec![DisturbanceSpec::Paper] } else { Vec::new() },
+        disturbances: if disturbed { vec![DisturbanceSpec::Paper {}] } else { Vec::new() },
         controller,
         ..SimulationSpec::default()
     }

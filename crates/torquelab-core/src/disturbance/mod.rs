@@ -93,7 +93,7 @@ impl Disturbances {
         let mut out = Self::default();
         for s in specs {
             let term = match s {
-                DisturbanceSpec::Paper => Term::Paper,
+                DisturbanceSpec::Paper {} => Term::Paper,
                 DisturbanceSpec::Sinusoid { amplitude, omega, phase } => Term::Sinusoid {
                     amplitude: amplitude.clone(),
                     omega: omega.clone(),

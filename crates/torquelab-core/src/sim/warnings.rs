@@ -81,7 +81,7 @@ fn time_constants(spec: &SimulationSpec, nominal: &Arm) -> Vec<(f64, String)> {
 /// The trajectory's fastest angular frequency, rad/s, when it has one.
 fn fastest_frequency(trajectory: &TrajectorySpec) -> Option<f64> {
     match trajectory {
-        TrajectorySpec::Paper => Some(3.0),
+        TrajectorySpec::Paper {} => Some(3.0),
         TrajectorySpec::Sinusoids { joints } => joints
             .iter()
             .flat_map(|j| j.components.iter().filter(|c| c.amplitude != 0.0).map(|c| c.omega.abs()))

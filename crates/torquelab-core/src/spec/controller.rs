@@ -213,6 +213,7 @@ pub struct RbfNnSpec {
     /// The scale of each signal of x, in the order [e, edot, qd, qd_dot, qd_ddot]
     /// (rad, rad/s, rad, rad/s, rad/s^2). Default [0.1, 0.5, 3, 3, 10].
     #[serde(default = "default_rbf_scale")]
+    #[cfg_attr(feature = "openapi", schema(min_items = 5, max_items = 5))]
     pub input_scale: [f64; 5],
     /// F = rate I, the adaptation rate (the basis is normalised to sum to one,
     /// so this is about the rate of the nearest centre's weights). Default 1000.

@@ -55,6 +55,7 @@ pub struct UrdfArmSpec {
     pub locked_joints: std::collections::BTreeMap<String, f64>,
     /// Gravity in the base frame, m/s^2. Default [0, 0, -9.81].
     #[serde(default = "default_gravity_vector")]
+    #[cfg_attr(feature = "openapi", schema(min_items = 3, max_items = 3))]
     pub gravity: [f64; 3],
 }
 
@@ -119,6 +120,7 @@ pub struct SerialArmSpec {
     pub convention: DhConvention,
     /// Gravity in the base frame, m/s^2. Default [0, 0, -9.81].
     #[serde(default = "default_gravity_vector")]
+    #[cfg_attr(feature = "openapi", schema(min_items = 3, max_items = 3))]
     pub gravity: [f64; 3],
     /// The links, base to tip.
     pub links: Vec<DhLink>,
@@ -158,8 +160,10 @@ pub struct DhLink {
     #[serde(default = "one")]
     pub mass_scale: f64,
     /// Centre of mass in the link frame, m.
+    #[cfg_attr(feature = "openapi", schema(min_items = 3, max_items = 3))]
     pub com: [f64; 3],
     /// Inertia about the centre of mass in the link frame, kg m^2: [Ixx, Iyy, Izz, Ixy, Ixz, Iyz].
+    #[cfg_attr(feature = "openapi", schema(min_items = 6, max_items = 6))]
     pub inertia: [f64; 6],
     /// Motor rotor inertia Jm, kg m^2 (reflected as G^2 Jm on M_ii). Default 0.
     #[serde(default)]
@@ -177,6 +181,7 @@ pub struct DhLink {
     /// qdot > 0, |G| Tc- when qdot < 0 and zero at rest, the Robotics Toolbox's
     /// convention. Default [0, 0].
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(min_items = 2, max_items = 2))]
     pub coulomb_friction: [f64; 2],
 }
 

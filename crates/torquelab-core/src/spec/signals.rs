@@ -3,13 +3,14 @@
 use serde::{Deserialize, Serialize};
 
 /// The reference q_d(t); every kind gives q_d, qd_dot and qd_ddot analytically.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+/// Default: the paper's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum TrajectorySpec {
     /// Section 4: q1d = 0.5 cos t + 0.2 sin 3t, q2d = -0.2 sin 2t - 0.5 cos t (two joints).
-    #[default]
-    Paper,
+    /// (A variant with no fields written `{}` so that serde refuses unknown fields on it too.)
+    Paper {},
     /// q_d,i(t) = offset_i + sum_k amplitude_k sin(omega_k t + phase_k), per joint.
     Sinusoids {
         /// One list of components per joint.
@@ -80,7 +81,7 @@ pub struct SinusoidComponent {
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum DisturbanceSpec {
     /// The paper's f = [sin t, cos t] N m (two joints).
-    Paper,
+    Paper {},
     /// f_i = amplitude_i sin(omega_i t + phase_i), N m, per joint.
     Sinusoid {
         /// Amplitude per joint, N m.
@@ -158,4 +159,10 @@ pub enum DisturbanceSpec {
 
 fn default_sharpness() -> f64 {
     100.0
+}
+
+impl Default for TrajectorySpec {
+    fn default() -> Self {
+        TrajectorySpec::Paper {}
+    }
 }

@@ -557,7 +557,7 @@ fn needs_two_joints(c: &mut Check, p: &str, what: &str, n: usize) {
 fn check_trajectory(c: &mut Check, t: &TrajectorySpec, n: usize) {
     let p = "/trajectory";
     match t {
-        TrajectorySpec::Paper => needs_two_joints(c, p, "the paper's trajectory", n),
+        TrajectorySpec::Paper {} => needs_two_joints(c, p, "the paper's trajectory", n),
         TrajectorySpec::Sinusoids { joints } => {
             if joints.len() != n {
                 c.fail(
@@ -635,7 +635,7 @@ fn check_disturbance(c: &mut Check, p: &str, d: &DisturbanceSpec, n: usize) {
         c.plausible_each(&f(name), what, values, n, MAX_TORQUE);
     }
     match d {
-        DisturbanceSpec::Paper => needs_two_joints(c, p, "the paper's disturbance", n),
+        DisturbanceSpec::Paper {} => needs_two_joints(c, p, "the paper's disturbance", n),
         DisturbanceSpec::Sinusoid { amplitude, omega, phase } => {
             c.joints(&f("amplitude"), "amplitude", amplitude, n, finite_each);
             c.joints(&f("omega"), "angular frequency", omega, n, finite_each);

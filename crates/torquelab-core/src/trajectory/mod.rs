@@ -42,7 +42,7 @@ impl Trajectory {
     /// Builds a validated trajectory spec.
     pub fn from_spec(spec: &TrajectorySpec) -> Self {
         match spec {
-            TrajectorySpec::Paper => Trajectory::Paper,
+            TrajectorySpec::Paper {} => Trajectory::Paper,
             TrajectorySpec::Sinusoids { joints } => Trajectory::Sinusoids(joints.clone()),
             TrajectorySpec::Quintic { start, goal, duration, t0 } => {
                 Trajectory::Quintic { start: start.clone(), goal: goal.clone(), duration: *duration, t0: *t0 }
