@@ -13,8 +13,56 @@
 
 use serde_json::{Map, Value, json};
 
+use crate::spec::Problem;
+
+/// Validators of request bodies against the finished document's schemas: a body
+/// that serde would read but the document refuses (an enum given by its index,
+/// a number past its bounds) is refused too, so that the server accepts exactly
+/// what the document says.
+pub struct BodySchemas {
+    validators: std::collections::HashMap<String, jsonschema::Validator>,
+}
+
+impl BodySchemas {
+    /// Validators for the `components` named, from the finished document `doc`.
+    pub fn new(doc: &Value, components: &[&str]) -> Self {
+        let validators = components
+            .iter()
+            .map(|name| {
+                let schema = json!({
+                    "$schema": "https://json-schema.org/draft/2020-12/schema",
+                    "$ref": format!("#/components/schemas/{name}"),
+                    "components": doc["components"],
+                });
+                let validator = jsonschema::options()
+                    .should_validate_formats(false)
+                    .build(&schema)
+                    .unwrap_or_else(|e| panic!("the document's schema {name} does not compile: {e}"));
+                (name.to_string(), validator)
+            })
+            .collect();
+        Self { validators }
+    }
+
+    /// Every place where `body` breaks the schema `component`, with its pointer.
+    pub fn check(&self, component: &str, body: &Value) -> Result<(), Vec<Problem>> {
+        let Some(validator) = self.validators.get(component) else { return Ok(()) };
+        let problems: Vec<Problem> = validator
+            .iter_errors(body)
+            .take(50)
+            .map(|e| {
+                let why = e.masked_with("the value").to_string();
+                Problem::new(e.instance_path().to_string(), format!("does not match the API's schema: {why}"))
+            })
+            .collect();
+        if problems.is_empty() { Ok(()) } else { Err(problems) }
+    }
+}
+
 /// The document, finished.
 pub fn finish(mut doc: Value) -> Value {
+    bound_integers(&mut doc["components"]);
+    link_jobs(&mut doc);
     let schemas = doc["components"]["schemas"].as_object().cloned().unwrap_or_default();
     let mut added = Map::new();
     let mut replaced = Map::new();
@@ -28,6 +76,46 @@ pub fn finish(mut doc: Value) -> Value {
     out.extend(replaced);
     out.extend(added);
     doc
+}
+
+/// OpenAPI links from an accepted job to what can be asked of it (its view, its
+/// events, its best spec, its cancellation), for clients and for stateful testing.
+fn link_jobs(doc: &mut Value) {
+    let id = json!({"id": "$response.body#/id"});
+    let links = json!({
+        "GetJob": {"operationId": "get_job", "parameters": id, "description": "The job's view"},
+        "JobEvents": {"operationId": "job_events", "parameters": id, "description": "Its progress as events"},
+        "GetBestSpec": {"operationId": "get_best_spec", "parameters": id, "description": "A tune's best spec"},
+        "CancelJob": {"operationId": "cancel_job", "parameters": id, "description": "Cancel it"},
+    });
+    for status in ["200", "202"] {
+        if let Some(response) = doc["paths"]["/v1/jobs"]["post"]["responses"].get_mut(status) {
+            response["links"] = links.clone();
+        }
+    }
+}
+
+/// utoipa writes u64 and u32 as `int64` and `int32` with `minimum: 0`; those formats
+/// end at i64::MAX and i32::MAX, so that is the documented maximum (and the one
+/// the body check enforces), where serde alone would read up to u64::MAX.
+fn bound_integers(node: &mut Value) {
+    match node {
+        Value::Object(map) => {
+            let maximum = match map.get("format").and_then(Value::as_str) {
+                Some("int64") => Some(json!(i64::MAX)),
+                Some("int32") => Some(json!(i32::MAX)),
+                _ => None,
+            };
+            if let Some(maximum) = maximum
+                && map.get("type") == Some(&json!("integer"))
+            {
+                map.entry("maximum").or_insert(maximum);
+            }
+            map.values_mut().for_each(bound_integers);
+        }
+        Value::Array(items) => items.iter_mut().for_each(bound_integers),
+        _ => {}
+    }
 }
 
 /// The tag property and its one value in a branch's object schema.

@@ -12,10 +12,11 @@ use crate::spec::parse_json_all;
 /// 400 for text that is not JSON, 422 (with the field's pointer) for JSON of the wrong shape.
 pub struct JsonBody<T>(pub T);
 
-impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for JsonBody<T> {
+impl<S: Send + Sync, T: DeserializeOwned + utoipa::ToSchema> FromRequest<S> for JsonBody<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let schemas = req.extensions().get::<std::sync::Arc<super::contract::BodySchemas>>().cloned();
         let json = req
             .headers()
             .get(header::CONTENT_TYPE)
@@ -38,11 +39,50 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for JsonBody<T> {
                 ApiError::Malformed(crate::spec::Problem::new("", rejection.body_text()))
             }
         })?;
-        match parse_json_all(&bytes) {
-            Ok(v) => Ok(JsonBody(v)),
-            Err(mut errors) if errors[0].syntax => Err(ApiError::Malformed(errors.remove(0).problem)),
-            Err(errors) => Err(ApiError::Invalid(errors.into_iter().map(|e| e.problem).collect())),
+        // A JSON number is a number: 486.0 where an integer is wanted is 486, as the schema says.
+        let document: Option<serde_json::Value> = serde_json::from_slice(&bytes).ok();
+        let normalised = document.map(|mut d| (integral_floats_as_integers(&mut d), d));
+        let bytes = match &normalised {
+            Some((true, d)) => Bytes::from(serde_json::to_vec(d).expect("a document serialises")),
+            _ => bytes,
+        };
+        let body = match parse_json_all(&bytes) {
+            Ok(v) => v,
+            Err(mut errors) if errors[0].syntax => return Err(ApiError::Malformed(errors.remove(0).problem)),
+            Err(errors) => return Err(ApiError::Invalid(errors.into_iter().map(|e| e.problem).collect())),
+        };
+        if let (Some(schemas), Some((_, document))) = (schemas, &normalised) {
+            schemas.check(&T::name(), document).map_err(ApiError::Invalid)?;
         }
+        Ok(JsonBody(body))
+    }
+}
+
+/// Rewrites every float with no fractional part that fits an i64 or u64 as that
+/// integer; true when anything changed.
+fn integral_floats_as_integers(value: &mut serde_json::Value) -> bool {
+    use serde_json::Value;
+    match value {
+        Value::Number(n) if n.is_f64() => {
+            let x = n.as_f64().expect("a float");
+            let integer = if x.fract() != 0.0 || !x.is_finite() {
+                None
+            } else if (0.0..18446744073709551616.0).contains(&x) {
+                Some(serde_json::Number::from(x as u64))
+            } else if x >= i64::MIN as f64 && x < 0.0 {
+                Some(serde_json::Number::from(x as i64))
+            } else {
+                None
+            };
+            integer.map(|i| *n = i).is_some()
+        }
+        Value::Array(items) => {
+            items.iter_mut().fold(false, |changed, v| integral_floats_as_integers(v) | changed)
+        }
+        Value::Object(fields) => {
+            fields.values_mut().fold(false, |changed, v| integral_floats_as_integers(v) | changed)
+        }
+        _ => false,
     }
 }
 
@@ -81,5 +121,20 @@ impl<S: Send + Sync> FromRequestParts<S> for Representation {
         Err(ApiError::NotAcceptable(format!(
             "cannot produce {accept:?}; ask for application/json or text/csv"
         )))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::json;
+
+    #[test]
+    fn integral_floats_become_integers_and_nothing_else_changes() {
+        let mut v = json!({"seed": 486.0, "a": [1.5, -3.0, 1e300, 2], "b": {"c": 0.0, "d": "7.0"}});
+        assert!(super::integral_floats_as_integers(&mut v));
+        assert_eq!(v, json!({"seed": 486, "a": [1.5, -3, 1e300, 2], "b": {"c": 0, "d": "7.0"}}));
+        assert!(v["seed"].is_u64() && v["a"][1].is_i64() && v["a"][2].is_f64());
+        let mut untouched = json!({"x": [1, 2.5], "y": "z"});
+        assert!(!super::integral_floats_as_integers(&mut untouched));
     }
 }

@@ -67,6 +67,8 @@ pub struct Inner {
     shutdown: watch::Sender<bool>,
     /// The accepted bearer tokens and their quotas; None: the API is open.
     tokens: Option<quota::Tokens>,
+    /// Request bodies' schemas from the finished document (built with the first router).
+    body_schemas: std::sync::OnceLock<Arc<contract::BodySchemas>>,
 }
 
 /// Cheap-to-clone handle on [`Inner`].
@@ -148,6 +150,7 @@ impl AppState {
             draining: AtomicBool::new(false),
             shutdown,
             tokens: quota::Tokens::new(config_tokens.0.as_deref(), &config_tokens.1),
+            body_schemas: std::sync::OnceLock::new(),
         }));
         if tokio::runtime::Handle::try_current().is_ok() {
             // Tunes are driven on every node of their store (drivers agree; see jobs::tuning).
@@ -293,13 +296,22 @@ fn finished(api: OpenApiDoc) -> serde_json::Value {
 /// The whole application: routes, docs, middleware.
 pub fn app(state: AppState) -> Router {
     let (router, api) = routes(&state);
+    let document = finished(api);
+    let schemas = state
+        .body_schemas
+        .get_or_init(|| {
+            let bodies = ["SimulationSpec", "JobRequest", "InspectRequest"];
+            Arc::new(contract::BodySchemas::new(&document, &bodies))
+        })
+        .clone();
     let request_id = HeaderName::from_static("x-request-id");
     let mut app = router
         .fallback(|| async { ApiError::NotFound("no such endpoint; see /docs".into()) })
         .layer(middleware::from_fn_with_state(state.clone(), metrics::track))
         .layer(DefaultBodyLimit::max(state.config.max_body_bytes))
+        .layer(axum::Extension(schemas))
         .with_state(state.clone())
-        .merge(SwaggerUi::new("/docs").external_url_unchecked("/openapi.json", finished(api)))
+        .merge(SwaggerUi::new("/docs").external_url_unchecked("/openapi.json", document))
         .merge(dashboard::router())
         .layer(middleware::map_response(error::problem_for_plain_errors))
         .layer(middleware::from_fn(error::internal_errors))

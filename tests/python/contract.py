@@ -106,6 +106,8 @@ refusals = [
     ("an unknown top-level field", {"simulations": {}}),
 ]
 refusals += [
+    ("an integrator given by its index", {"simulation": {"integrator": 0}}),
+    ("a trajectory's type given by its index", {"trajectory": {"type": 0}}),
     ("a disturbance with an unknown field", {"disturbances": [{"type": "step", "magnitude": [1, 1], "at": 0, "when": 1}]}),
     ("a trajectory with an unknown field", {"trajectory": {"type": "constant", "position": [0, 0], "speed": 1}}),
 ]
@@ -121,6 +123,15 @@ for what, job in [
     assert errors("JobRequest", job), f"the schema accepts {what}"
     status, problem = call("POST", "/v1/jobs", job)
     assert status in (400, 422), f"the server accepts {what}: {status}"
+# A JSON number is a number: 7.0 where an integer is wanted is 7, for the schema and the server.
+noisy = {
+    "disturbances": [{"type": "measurement_noise", "q_std": [0.001, 0.001], "qdot_std": [0, 0],
+                      "sample_period": 0.001, "seed": 7.0}],
+    "simulation": {"t_end": 0.1},
+}
+valid("SimulationSpec", noisy, "an integral float for an integer")
+status, _ = call("POST", "/v1/simulations", noisy)
+assert status == 200, status
 accepted = {"robot": {"nominal": elbow, "actual": elbow}, "simulation": {"t_end": 0.1}}
 valid("SimulationSpec", accepted, "the elbow given in full")
 status, _ = call("POST", "/v1/simulations", accepted)

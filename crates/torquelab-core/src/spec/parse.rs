@@ -64,7 +64,14 @@ pub fn parse_json_all<T: serde::de::DeserializeOwned>(json: &[u8]) -> Result<T, 
         Ok(value) => return Ok(value),
         Err(err) => err,
     };
-    let (error, unknown) = describe(first.path(), first.inner());
+    let (mut error, unknown) = describe(first.path(), first.inner());
+    let enum_as_number = first.inner().to_string().starts_with("expected value");
+    if error.syntax && enum_as_number && serde_json::from_slice::<serde_json::Value>(json).is_ok() {
+        // serde_json calls some shape errors syntax (an enum given as a number:
+        // "expected value"); the text is JSON, so the problem is its shape.
+        error.syntax = false;
+        error.problem.message = "has the wrong type: expected one of its names, as a string".into();
+    }
     if error.syntax || unknown.is_none() {
         return Err(vec![error]);
     }
