@@ -65,7 +65,8 @@ fn integral_floats_as_integers(value: &mut serde_json::Value) -> bool {
     match value {
         Value::Number(n) if n.is_f64() => {
             let x = n.as_f64().expect("a float");
-            let integer = if x.fract() != 0.0 || !x.is_finite() {
+            // -0.0 stays a float: as an integer it would lose its sign.
+            let integer = if x.fract() != 0.0 || !x.is_finite() || x.is_sign_negative() && x == 0.0 {
                 None
             } else if (0.0..18446744073709551616.0).contains(&x) {
                 Some(serde_json::Number::from(x as u64))
@@ -130,9 +131,10 @@ mod tests {
 
     #[test]
     fn integral_floats_become_integers_and_nothing_else_changes() {
-        let mut v = json!({"seed": 486.0, "a": [1.5, -3.0, 1e300, 2], "b": {"c": 0.0, "d": "7.0"}});
+        let mut v = json!({"seed": 486.0, "a": [1.5, -3.0, 1e300, 2, -0.0], "b": {"c": 0.0, "d": "7.0"}});
         assert!(super::integral_floats_as_integers(&mut v));
-        assert_eq!(v, json!({"seed": 486, "a": [1.5, -3, 1e300, 2], "b": {"c": 0, "d": "7.0"}}));
+        assert_eq!(v, json!({"seed": 486, "a": [1.5, -3, 1e300, 2, -0.0], "b": {"c": 0, "d": "7.0"}}));
+        assert!(v["a"][4].as_f64().unwrap().is_sign_negative());
         assert!(v["seed"].is_u64() && v["a"][1].is_i64() && v["a"][2].is_f64());
         let mut untouched = json!({"x": [1, 2.5], "y": "z"});
         assert!(!super::integral_floats_as_integers(&mut untouched));
