@@ -89,8 +89,7 @@ impl RunCost {
         // With a control period the law runs once per period, not at every stage.
         let law_evaluations = match s.control_period {
             Some(period) if period > 0.0 => (s.dt / period).min(1.0),
-            None => stages,
-            Some(_) => stages,
+            _ => stages,
         };
         let step_s = stages * plant + law_evaluations * controller + STEP_JOINT_S * n as f64;
         let columns = spec.recorded_columns();
