@@ -12,6 +12,7 @@ pub use torquelab_core::{
 
 pub mod cluster;
 pub mod codec;
+pub mod columnar;
 pub mod http;
 pub mod jobs;
 pub mod output;

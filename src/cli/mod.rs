@@ -19,6 +19,7 @@ use std::process::ExitCode;
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 
+use torquelab::columnar::{self, Columnar};
 use torquelab::spec::{Limits, Problem, SimulationSpec, parse_json_all};
 use torquelab::{output, presets, sim};
 
@@ -203,6 +204,10 @@ fn inspect(args: InspectArgs) -> anyhow::Result<ExitCode> {
 enum Format {
     Json,
     Csv,
+    /// The recorded series as an Arrow IPC stream (one row per sample).
+    Arrow,
+    /// The recorded series as Parquet (one row per sample).
+    Parquet,
 }
 
 /// Entry point.
@@ -272,6 +277,12 @@ fn load_spec(args: &RunArgs) -> anyhow::Result<Result<SimulationSpec, Vec<Proble
 }
 
 fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
+    if matches!(args.format, Format::Arrow | Format::Parquet)
+        && args.output.is_none()
+        && std::io::stdout().is_terminal()
+    {
+        bail!("--format arrow and parquet are binary: give --output FILE or redirect standard output");
+    }
     let spec = match load_spec(&args)? {
         Ok(spec) => spec,
         Err(problems) => return Ok(print_problems(&problems)),
@@ -291,16 +302,21 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     for w in &result.warnings {
         eprintln!("warning: {}: {}", w.pointer, w.message);
     }
-    let body = match args.format {
-        Format::Json => serde_json::to_string(&result)?,
-        Format::Csv => output::series_csv(&result),
+    let series = |format| columnar::encode(&columnar::series_batch(&result), format);
+    let (body, newline) = match args.format {
+        Format::Json => (serde_json::to_vec(&result)?, true),
+        Format::Csv => (output::series_csv(&result).into_bytes(), true),
+        Format::Arrow => (series(Columnar::Arrow)?, false),
+        Format::Parquet => (series(Columnar::Parquet)?, false),
     };
     match &args.output {
         Some(path) => std::fs::write(path, body).with_context(|| format!("writing {}", path.display()))?,
         None => {
             let mut out = std::io::stdout().lock();
-            out.write_all(body.as_bytes())?;
-            out.write_all(b"\n")?;
+            out.write_all(&body)?;
+            if newline {
+                out.write_all(b"\n")?;
+            }
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -10,6 +10,7 @@
 
 use std::path::PathBuf;
 
+use torquelab::columnar::{self, Columnar};
 use torquelab::jobs::{Jobs, RunRow, RunState, Submission, Summary};
 use torquelab::spec::Limits;
 use torquelab::sweep::{self, JobRequest};
@@ -36,6 +37,11 @@ pub struct SweepArgs {
     /// Write the per-run table as CSV here.
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// Write the per-run table as Parquet here: one row per run and joint, a
+    /// column per parameter and per metric (as `GET /v1/jobs/{id}` with
+    /// `Accept: application/vnd.apache.parquet`).
+    #[arg(long)]
+    parquet: Option<PathBuf>,
     /// Write a JUnit XML report here (one test case per run, its parameters as
     /// properties; one per statistic or regression gate).
     #[arg(long)]
@@ -170,17 +176,19 @@ fn report(args: &SweepArgs, gates: &Gates, rows: &[RunRow], name: Option<&str>) 
     print!("{}", report::table(rows));
     println!();
     print!("{}", report::summary_table(rows, &summary, &metrics));
-    let write = |path: &PathBuf, body: String| {
+    let write = |path: &PathBuf, body: Vec<u8>| {
         std::fs::write(path, body).map_err(|e| infrastructure(format!("writing {}: {e}", path.display())))
     };
     if let Some(path) = &args.csv {
-        write(path, report::csv(rows).map_err(infrastructure)?)?;
+        write(path, report::csv(rows).map_err(infrastructure)?.into_bytes())?;
+    }
+    if let Some(path) = &args.parquet {
+        let table = columnar::encode(&columnar::runs_batch(rows), Columnar::Parquet)
+            .map_err(|e| infrastructure(format!("encoding the run table as Parquet: {e}")))?;
+        write(path, table)?;
     }
     if let Some(path) = &args.write_baseline {
-        write(
-            path,
-            serde_json::to_string_pretty(&Baseline::of(rows, &summary)).expect("baselines serialise"),
-        )?;
+        write(path, serde_json::to_vec_pretty(&Baseline::of(rows, &summary)).expect("baselines serialise"))?;
     }
     let per_run: Vec<Vec<String>> =
         rows.iter().map(|r| run_failures(r, &gates.fail_if, args.allow_diverged)).collect();
@@ -198,14 +206,14 @@ fn report(args: &SweepArgs, gates: &Gates, rows: &[RunRow], name: Option<&str>) 
             .push((format!("{passed} of {} runs pass the per-run gates", rows.len()), passed < rows.len()));
     }
     if let Some(path) = &args.junit {
-        write(path, report::junit(rows, &per_run, &study))?;
+        write(path, report::junit(rows, &per_run, &study).into_bytes())?;
     }
     if let Some(path) = &args.report {
         let title = match name {
             Some(name) => format!("{name} (torquelab sweep {})", args.file.display()),
             None => format!("torquelab sweep {}", args.file.display()),
         };
-        write(path, report::markdown(&title, rows, &summary, &metrics, &verdicts))?;
+        write(path, report::markdown(&title, rows, &summary, &metrics, &verdicts).into_bytes())?;
     }
     for (what, failed) in &study {
         eprintln!("{} {what}", if *failed { "FAIL" } else { "ok  " });

@@ -62,6 +62,7 @@ impl BodySchemas {
 /// The document, finished.
 pub fn finish(mut doc: Value) -> Value {
     bound_integers(&mut doc["components"]);
+    bound_integers(&mut doc["paths"]);
     link_jobs(&mut doc);
     let schemas = doc["components"]["schemas"].as_object().cloned().unwrap_or_default();
     let mut added = Map::new();
@@ -86,6 +87,7 @@ fn link_jobs(doc: &mut Value) {
         "GetJob": {"operationId": "get_job", "parameters": id, "description": "The job's view"},
         "JobEvents": {"operationId": "job_events", "parameters": id, "description": "Its progress as events"},
         "GetBestSpec": {"operationId": "get_best_spec", "parameters": id, "description": "A tune's best spec"},
+        "JobSeries": {"operationId": "get_job_series", "parameters": id, "description": "Every run's series as Parquet"},
         "CancelJob": {"operationId": "cancel_job", "parameters": id, "description": "Cancel it"},
     });
     for status in ["200", "202"] {
@@ -97,13 +99,16 @@ fn link_jobs(doc: &mut Value) {
 
 /// utoipa writes u64 and u32 as `int64` and `int32` with `minimum: 0`; those formats
 /// end at i64::MAX and i32::MAX, so that is the documented maximum (and the one
-/// the body check enforces), where serde alone would read up to u64::MAX.
+/// the body check enforces), where serde alone would read up to u64::MAX. A usize
+/// (no format, `minimum: 0`) gets u64::MAX, where serde stops reading it.
 fn bound_integers(node: &mut Value) {
     match node {
         Value::Object(map) => {
             let maximum = match map.get("format").and_then(Value::as_str) {
                 Some("int64") => Some(json!(i64::MAX)),
                 Some("int32") => Some(json!(i32::MAX)),
+                // usize (a count or an index) has no format: it ends at u64::MAX.
+                None if map.get("minimum") == Some(&json!(0)) => Some(json!(u64::MAX)),
                 _ => None,
             };
             if let Some(maximum) = maximum

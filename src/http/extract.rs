@@ -2,10 +2,11 @@
 
 use axum::body::Bytes;
 use axum::extract::{FromRequest, FromRequestParts, Request};
-use axum::http::{StatusCode, header, request::Parts};
+use axum::http::{HeaderMap, StatusCode, header, request::Parts};
 use serde::de::DeserializeOwned;
 
 use super::error::ApiError;
+use crate::columnar::Columnar;
 use crate::spec::parse_json_all;
 
 /// A JSON body: 415 without a JSON content type, 413 over the body limit,
@@ -94,34 +95,52 @@ pub enum Representation {
     Json,
     /// text/csv.
     Csv,
+    /// Arrow IPC stream or Parquet.
+    Columnar(crate::columnar::Columnar),
 }
 
+impl Representation {
+    /// Every representation a result has, by media type, JSON first (the default).
+    pub const RESULT: [(&'static str, Representation); 4] = [
+        ("application/json", Representation::Json),
+        ("text/csv", Representation::Csv),
+        (crate::columnar::ARROW_STREAM, Representation::Columnar(Columnar::Arrow)),
+        (crate::columnar::PARQUET, Representation::Columnar(Columnar::Parquet)),
+    ];
+}
+
+/// The first of `offered` (media type, value) that `Accept` admits, in the
+/// client's order; a missing Accept, `*/*` or `application/*` get the first offered.
+pub fn negotiate<T: Copy>(headers: &HeaderMap, offered: &[(&str, T)]) -> Result<T, ApiError> {
+    let Some(accept) = headers.get(header::ACCEPT).and_then(|v| v.to_str().ok()) else {
+        return Ok(offered[0].1);
+    };
+    for range in accept.split(',') {
+        let mut pieces = range.split(';');
+        let media = pieces.next().unwrap_or("").trim().to_ascii_lowercase();
+        // q=0 refuses a range.
+        let refused = pieces
+            .any(|p| matches!(p.trim().strip_prefix("q="), Some(q) if q.trim().parse::<f64>() == Ok(0.0)));
+        if refused {
+            continue;
+        }
+        if media == "*/*" || media == "application/*" {
+            return Ok(offered[0].1);
+        }
+        if let Some((_, found)) = offered.iter().find(|(m, _)| *m == media) {
+            return Ok(*found);
+        }
+    }
+    let names: Vec<&str> = offered.iter().map(|(m, _)| *m).collect();
+    Err(ApiError::NotAcceptable(format!("cannot produce {accept:?}; ask for one of {}", names.join(", "))))
+}
+
+/// A result's representation (JSON, CSV, Arrow or Parquet) from `Accept`.
 impl<S: Send + Sync> FromRequestParts<S> for Representation {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, Self::Rejection> {
-        let Some(accept) = parts.headers.get(header::ACCEPT).and_then(|v| v.to_str().ok()) else {
-            return Ok(Representation::Json);
-        };
-        // First acceptable media range in the client's order (q-values of 0 refuse).
-        for range in accept.split(',') {
-            let mut pieces = range.split(';');
-            let media = pieces.next().unwrap_or("").trim().to_ascii_lowercase();
-            let refused = pieces.any(
-                |p| matches!(p.trim().strip_prefix("q="), Some(q) if q.trim().parse::<f64>() == Ok(0.0)),
-            );
-            if refused {
-                continue;
-            }
-            match media.as_str() {
-                "text/csv" => return Ok(Representation::Csv),
-                "application/json" | "application/*" | "*/*" => return Ok(Representation::Json),
-                _ => {}
-            }
-        }
-        Err(ApiError::NotAcceptable(format!(
-            "cannot produce {accept:?}; ask for application/json or text/csv"
-        )))
+        negotiate(&parts.headers, &Representation::RESULT)
     }
 }
 

@@ -14,7 +14,9 @@ use uuid::Uuid;
 use super::AppState;
 use super::error::{ApiError, AuthErrors, BodyErrors, JobErrors, ProblemDetails};
 use super::extract::{JsonBody, Representation};
+use super::series::ColumnarFile;
 use super::simulations::encode;
+use crate::columnar;
 use crate::jobs::{JobInfo, JobState, Lookup, Progress, RunRow, Submission, Summary};
 use crate::sim::SimulationResult;
 use crate::sweep::{self, JobRequest};
@@ -121,7 +123,7 @@ fn brief(job: JobInfo) -> JobBrief {
     }
 }
 
-async fn find(state: &AppState, id: &str) -> Result<JobInfo, ApiError> {
+pub(super) async fn find(state: &AppState, id: &str) -> Result<JobInfo, ApiError> {
     let lookup = match Uuid::parse_str(id) {
         Ok(uuid) => state.jobs.lookup(uuid).await?,
         Err(_) => Lookup::Missing,
@@ -321,12 +323,15 @@ pub async fn list(
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id"), Page),
     responses(
-        (status = 200, description = "The job, its run table and summary as JSON, or the run table as CSV (`Accept: text/csv`)",
-            content((JobView = "application/json"), (String = "text/csv"))),
+        (status = 200, description = "The job, its run table and summary as JSON, or the run table as CSV (`Accept: text/csv`), or as \
+            an Arrow IPC stream or Parquet (`application/vnd.apache.arrow.stream`, `application/vnd.apache.parquet`; \
+            one row per run and joint, a column per parameter and per metric)",
+            content((JobView = "application/json"), (String = "text/csv"),
+                (ColumnarFile = "application/vnd.apache.arrow.stream"), (ColumnarFile = "application/vnd.apache.parquet"))),
         (status = 400, description = "A query parameter that does not parse (`offset=abc`)", body = ProblemDetails, content_type = "application/problem+json"),
         AuthErrors,
         JobErrors,
-        (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 406, description = "Accept names none of JSON, CSV, Arrow or Parquet", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
@@ -356,6 +361,13 @@ pub async fn get(
                 .await?
                 .map_err(|e| ApiError::Internal(format!("writing the run table as CSV: {e}")))?;
             Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], csv).into_response())
+        }
+        Representation::Columnar(format) => {
+            let body =
+                tokio::task::spawn_blocking(move || columnar::encode(&columnar::runs_batch(&runs), format))
+                    .await?
+                    .map_err(|e| ApiError::Internal(format!("writing the run table as {format:?}: {e}")))?;
+            Ok(([(header::CONTENT_TYPE, format.media_type())], body).into_response())
         }
     }
 }
@@ -394,11 +406,13 @@ pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Re
     tag = "jobs",
     params(("id" = Uuid, Path, description = "Job id"), ("index" = usize, Path, description = "Run index, from 0")),
     responses(
-        (status = 200, description = "The run's full result as JSON, or its series as CSV (`Accept: text/csv`)",
-            content((SimulationResult = "application/json"), (String = "text/csv"))),
+        (status = 200, description = "The run's full result as JSON, or its series as CSV (`Accept: text/csv`), an Arrow IPC stream \
+            (`application/vnd.apache.arrow.stream`) or Parquet (`application/vnd.apache.parquet`): one row per sample",
+            content((SimulationResult = "application/json"), (String = "text/csv"),
+                (ColumnarFile = "application/vnd.apache.arrow.stream"), (ColumnarFile = "application/vnd.apache.parquet"))),
         AuthErrors,
         JobErrors,
-        (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 406, description = "Accept names none of JSON, CSV, Arrow or Parquet", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 409, description = "The run has no result (queued, running, cancelled or failed)", body = ProblemDetails, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))

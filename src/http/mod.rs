@@ -11,6 +11,7 @@ mod jobs;
 mod meta;
 mod metrics;
 pub mod quota;
+mod series;
 mod simulations;
 pub mod worker;
 
@@ -232,6 +233,7 @@ fn routes(state: &AppState) -> (Router<AppState>, OpenApiDoc) {
         .routes(routes!(jobs::create, jobs::list))
         .routes(routes!(jobs::get, jobs::cancel))
         .routes(routes!(jobs::run_result))
+        .routes(routes!(series::series))
         .routes(routes!(jobs::best))
         .routes(routes!(jobs::events))
         .routes(routes!(meta::list_presets))

@@ -10,16 +10,19 @@ use axum::response::{IntoResponse, Response};
 use super::AppState;
 use super::error::{ApiError, AuthErrors, BodyErrors, ProblemDetails};
 use super::extract::{JsonBody, Representation};
+use super::series::ColumnarFile;
 use crate::jobs::pool::QueueFull;
-use crate::output;
 use crate::sim::{self, SimulationResult};
 use crate::spec::{IntegratorKind, Problem, SimulationSpec};
+use crate::{columnar, output};
 
 /// Run one simulation now.
 ///
 /// The run executes on the worker pool with priority over job runs. The result
 /// (status, metrics, recorded series, resolved settings) is JSON, or the series
-/// as CSV with `Accept: text/csv`. Choose series and decimation in `record`.
+/// as CSV (`Accept: text/csv`), an Arrow IPC stream or Parquet
+/// (`application/vnd.apache.arrow.stream`, `application/vnd.apache.parquet`).
+/// Choose series and decimation in `record`.
 #[utoipa::path(
     post,
     path = "/v1/simulations",
@@ -28,11 +31,12 @@ use crate::spec::{IntegratorKind, Problem, SimulationSpec};
     request_body(content = SimulationSpec, description = "The run; `{}` is the paper's default set-up"),
     responses(
         (status = 200, description = "The finished run (also when it diverged: see `status`), as JSON, or its \
-            recorded series as CSV (`Accept: text/csv`)",
-            content((SimulationResult = "application/json"), (String = "text/csv"))),
+            recorded series as CSV, Arrow or Parquet (one row per sample)",
+            content((SimulationResult = "application/json"), (String = "text/csv"),
+                (ColumnarFile = "application/vnd.apache.arrow.stream"), (ColumnarFile = "application/vnd.apache.parquet"))),
         BodyErrors,
         AuthErrors,
-        (status = 406, description = "Accept names neither JSON nor CSV", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 406, description = "Accept names none of JSON, CSV, Arrow or Parquet", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 422, description = "Invalid spec, every problem with a JSON Pointer; also a run too long to answer synchronously", body = ProblemDetails, content_type = "application/problem+json"),
         (status = 503, description = "Queue full (see Retry-After), shutting down, or over the synchronous time limit", body = ProblemDetails, content_type = "application/problem+json"),
     ),
@@ -56,7 +60,7 @@ pub async fn create(
         })?;
     let timeout = Duration::from_secs_f64(state.config.sync_timeout_s);
     let (body, media) = match tokio::time::timeout(timeout, rx).await {
-        Ok(Ok(result)) => result,
+        Ok(Ok(encoded)) => encoded?,
         Ok(Err(_)) => return Err(ApiError::Internal("the worker dropped the run".into())),
         Err(_) => {
             cancel.store(true, Ordering::Relaxed);
@@ -101,11 +105,19 @@ fn check_sync_cost(spec: &SimulationSpec, limit: f64) -> Result<(), ApiError> {
 }
 
 /// The encoded body and its media type.
-fn encode_now(result: &SimulationResult, representation: Representation) -> (Vec<u8>, &'static str) {
-    match representation {
+fn encode_now(
+    result: &SimulationResult,
+    representation: Representation,
+) -> Result<(Vec<u8>, &'static str), ApiError> {
+    Ok(match representation {
         Representation::Json => (serde_json::to_vec(result).expect("results serialise"), "application/json"),
         Representation::Csv => (output::series_csv(result).into_bytes(), "text/csv; charset=utf-8"),
-    }
+        Representation::Columnar(format) => {
+            let body = columnar::encode(&columnar::series_batch(result), format)
+                .map_err(|e| ApiError::Internal(format!("encoding the series as {format:?}: {e}")))?;
+            (body, format.media_type())
+        }
+    })
 }
 
 fn with_type(body: Vec<u8>, media: &'static str) -> Response {
@@ -121,6 +133,6 @@ pub async fn encode(
 ) -> Result<Response, ApiError> {
     let (body, media) = tokio::task::spawn_blocking(move || encode_now(&result, representation))
         .await
-        .map_err(|e| ApiError::Internal(format!("encoding the result failed: {e}")))?;
+        .map_err(|e| ApiError::Internal(format!("encoding the result failed: {e}")))??;
     Ok(with_type(body, media))
 }

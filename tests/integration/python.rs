@@ -73,3 +73,103 @@ fn schemathesis_finds_nothing_with_every_check() {
     assert!(out.status.success(), "schemathesis found failures:\n{log}");
     assert!(log.contains("No issues found") || log.contains("passed"), "{log}");
 }
+
+/// The venv's `bin`, first on PATH (openapi-python-client runs ruff from there).
+fn venv_path(python: &Path) -> std::ffi::OsString {
+    let bin = python.parent().expect("the venv's python is in its bin");
+    let mut paths = vec![bin.to_path_buf()];
+    paths.extend(std::env::split_paths(&std::env::var_os("PATH").unwrap_or_default()));
+    std::env::join_paths(paths).expect("PATH joins")
+}
+
+fn log_of(out: &std::process::Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+}
+
+/// openapi-python-client generates a client from the committed document with no
+/// warning (`tests/python/generate_client.py` names the one generator bug it works
+/// around); `tests/python/generated_client.py` lists presets, runs a PUMA 560,
+/// is refused with a field's pointer, submits a sweep, follows it and reads a run.
+#[test]
+fn a_client_generated_from_the_document_runs_and_follows_a_sweep() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let python = python();
+    let out_dir = root.join("target/generated-python-client");
+    let generated = Command::new(&python)
+        .arg(root.join("tests/python/generate_client.py"))
+        .args(["generate", "--overwrite", "--path"])
+        .arg(root.join("openapi/openapi.json"))
+        .arg("--output-path")
+        .arg(&out_dir)
+        .arg("--config")
+        .arg(root.join("tests/python/generator-config.yaml"))
+        .env("PATH", venv_path(&python))
+        .output()
+        .expect("openapi-python-client runs");
+    let log = log_of(&generated);
+    assert!(generated.status.success(), "generation failed:\n{log}");
+    assert!(!log.contains("Warning") && !log.contains("WARNING"), "the generator warned:\n{log}");
+    let server = Server::start(&["--workers", "2", "--in-memory"]);
+    let out = Command::new(&python)
+        .arg(root.join("tests/python/generated_client.py"))
+        .arg(server.url(""))
+        .arg(&out_dir)
+        .output()
+        .expect("python runs");
+    server.terminate();
+    let log = log_of(&out);
+    assert!(out.status.success() && log.contains("generated client works"), "{log}");
+}
+
+/// `pip install ./clients/python`, then its pytest suite against the live binary.
+#[test]
+fn the_python_package_passes_its_tests_against_the_live_binary() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let python = python();
+    let installed = Command::new(&python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "-q",
+            "--disable-pip-version-check",
+            "--no-deps",
+            "--no-build-isolation",
+        ])
+        .args(["--force-reinstall", "--no-cache-dir"])
+        .arg(root.join("clients/python"))
+        .output()
+        .expect("pip runs");
+    assert!(installed.status.success(), "pip install ./clients/python failed:\n{}", log_of(&installed));
+    let server = Server::start(&["--workers", "2", "--in-memory"]);
+    let out = Command::new(&python)
+        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider"])
+        .arg(root.join("clients/python/tests"))
+        .env("TORQUELAB_URL", server.url(""))
+        .output()
+        .expect("pytest runs");
+    server.terminate();
+    let log = log_of(&out);
+    assert!(out.status.success(), "the package's tests failed:\n{log}");
+    assert!(log.contains(" passed") && !log.contains("skipped"), "{log}");
+}
+
+/// Arrow IPC and Parquet from the server and the CLI, read with pyarrow and
+/// pandas, equal the JSON of the same results (`tests/python/columnar.py`).
+#[test]
+fn arrow_and_parquet_round_trip_through_pyarrow_and_pandas() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let python = python();
+    let work = tempfile::tempdir().unwrap();
+    let server = Server::start(&["--workers", "2", "--in-memory"]);
+    let out = Command::new(&python)
+        .arg(root.join("tests/python/columnar.py"))
+        .arg(server.url(""))
+        .arg(env!("CARGO_BIN_EXE_torquelab"))
+        .arg(work.path())
+        .output()
+        .expect("python runs");
+    server.terminate();
+    let log = log_of(&out);
+    assert!(out.status.success() && log.contains("columnar round-trips hold"), "{log}");
+}

@@ -1,0 +1,176 @@
+"""The package against a live service: TORQUELAB_URL names it (the Rust suite,
+tests/integration/python.rs, starts the binary and runs these with pytest).
+
+Every flavour of table (pandas, polars when installed, dicts) is checked
+against the service's JSON, which the tests read themselves with httpx.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import httpx
+import pytest
+
+import torquelab
+from torquelab import Client, InvalidRequest, NotFound
+
+URL = os.environ["TORQUELAB_URL"]
+FLAVOURS = ["dict", "pandas"] + (["polars"] if __import__("importlib").util.find_spec("polars") else [])
+
+SWEEP = {
+    "kind": "sweep",
+    "name": "python-client-sweep",
+    "base": {"simulation": {"t_end": 1.0}, "record": {"every": 50, "series": ["e", "tau", "w_hat_norm"]}},
+    "parameters": [{"pointer": "/controller/gamma/0", "values": {"type": "list", "values": [1, 9, 27]}}],
+}
+
+
+def raw(method: str, path: str, body=None):
+    answer = httpx.request(method, URL + path, json=body, timeout=120)
+    answer.raise_for_status()
+    return answer.json()
+
+
+def without_timing(result: dict) -> dict:
+    """A result without its wall time (the one field that differs between two runs)."""
+    return {k: v for k, v in result.items() if k != "wall_time_s"}
+
+
+def rows_of(table, flavour: str) -> list[dict]:
+    """A table's rows as dicts, whatever its flavour (NaN and None both None)."""
+    if flavour == "pandas":
+        records = table.to_dict(orient="records")
+    elif flavour == "polars":
+        records = table.to_dicts()
+    else:
+        names = list(table)
+        records = [dict(zip(names, values)) for values in zip(*table.values())]
+
+    def clean(v):
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            return None
+        return v.item() if hasattr(v, "item") else v
+
+    return [{k: clean(v) for k, v in r.items()} for r in records]
+
+
+@pytest.fixture(scope="module")
+def sweep():
+    with Client(URL, frames="dict") as tl:
+        job = tl.submit(SWEEP)
+        done = tl.wait(job, progress=True, timeout=120)
+    return job, done
+
+
+def test_presets_and_models_are_the_services():
+    with Client(URL) as tl:
+        presets = tl.presets()
+        assert [p.name for p in presets] == [p["name"] for p in raw("GET", "/v1/presets")]
+        assert tl.preset("puma560-ctc") == raw("GET", "/v1/presets/puma560-ctc")["spec"]
+        assert [m["name"] for m in tl.models()] == [m["name"] for m in raw("GET", "/v1/models")]
+        assert tl.model("panda")["name"] == "panda"
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_a_run_by_preset_name_gives_its_series_and_metrics_as_tables(flavour):
+    spec = raw("GET", "/v1/presets/paper-case-3-reproduced")["spec"]
+    spec["simulation"]["t_end"] = 2.0
+    expected = raw("POST", "/v1/simulations", spec)
+    with Client(URL, frames=flavour) as tl:
+        result = tl.run(spec)
+    assert result.completed and result.status == expected["status"]
+    assert without_timing(result.raw) == without_timing(expected)
+    series = rows_of(result.series, flavour)
+    assert len(series) == len(expected["series"]["t"])
+    assert [r["t"] for r in series] == expected["series"]["t"]
+    assert [r["q_2"] for r in series] == expected["series"]["q"][1]
+    assert [r["w_hat_norm"] for r in series] == expected["series"]["w_hat_norm"]
+    metrics = rows_of(result.metrics, flavour)
+    assert [m["joint"] for m in metrics] == [1, 2]
+    assert [m["rms_error_tail"] for m in metrics] == expected["metrics"]["rms_error_tail"]
+
+
+def test_a_run_of_a_preset_by_name_is_that_preset():
+    with Client(URL, frames="dict") as tl:
+        result = tl.run("paper-case-1")
+    assert result.raw["spec_hash"] == raw("POST", "/v1/simulations", raw("GET", "/v1/presets/paper-case-1")["spec"])["spec_hash"]
+
+
+def test_bad_input_raises_an_error_that_names_every_field():
+    with Client(URL) as tl:
+        with pytest.raises(InvalidRequest) as refused:
+            tl.run({"controller": {"type": "ctc", "kp": [-1, 1], "kv": [1]}})
+    error = refused.value
+    assert error.status == 422
+    assert error.pointers == ["/controller/kp/0", "/controller/kv"]
+    assert "/controller/kp/0: Kp" in str(error) and "/controller/kv:" in str(error)
+    with Client(URL) as tl:
+        with pytest.raises(InvalidRequest) as refused:
+            tl.submit({"kind": "sweep", "base": {}, "parameters": [{"pointer": "/nowhere", "values": {"type": "list", "values": [1]}}]})
+    assert refused.value.pointers and refused.value.pointers[0].startswith("/parameters/0/pointer")
+    with Client(URL) as tl, pytest.raises(NotFound):
+        tl.result("00000000-0000-4000-8000-000000000000", 0)
+
+
+def test_wait_follows_a_job_to_its_end(sweep):
+    job, done = sweep
+    assert job.kind == "sweep" and job.total == 3
+    assert done.finished and done.state == "completed" and done.done == 3
+    assert done.used_cpu_s > 0
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_the_run_table_is_the_jobs(sweep, flavour):
+    job, _ = sweep
+    view = raw("GET", f"/v1/jobs/{job.id}")
+    with Client(URL, frames=flavour) as tl:
+        table = rows_of(tl.runs(job), flavour)
+    assert len(table) == 3 * 2  # three runs, two joints
+    for row in table:
+        source = view["runs"][row["run"]]
+        j = row["joint"] - 1
+        assert row["state"] == source["state"] == "completed"
+        assert row["/controller/gamma/0"] == source["parameters"][0]["value"]
+        for metric in ("rms_error", "max_abs_torque", "control_energy"):
+            assert row[metric] == source["metrics"][metric][j]
+        assert row["settling_time"] == source["metrics"]["settling_time"][j]
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_a_runs_result_and_the_jobs_series_are_the_services(sweep, flavour):
+    job, _ = sweep
+    with Client(URL, frames=flavour) as tl:
+        result = tl.result(job, 2)
+        long = rows_of(tl.series(job), flavour)
+    expected = raw("GET", f"/v1/jobs/{job.id}/runs/2")
+    assert result.raw == expected
+    assert [r["tau_1"] for r in rows_of(result.series, flavour)] == expected["series"]["tau"][0]
+    samples = len(expected["series"]["t"])
+    # e and tau per joint (2 + 2 columns) and the scalar w_hat_norm, for three runs.
+    assert len(long) == 3 * 5 * samples
+    run2 = [r for r in long if r["run"] == 2]
+    e2 = [r["value"] for r in run2 if r["series"] == "e" and r["index"] == 2]
+    assert e2 == expected["series"]["e"][1]
+    w = [r for r in run2 if r["series"] == "w_hat_norm"]
+    assert [r["value"] for r in w] == expected["series"]["w_hat_norm"]
+    assert all(r["index"] is None for r in w)
+    assert [r["t"] for r in w] == expected["series"]["t"]
+
+
+def test_cancel_stops_a_job():
+    long_sweep = dict(SWEEP, base={"simulation": {"t_end": 60.0}, "record": {"every": 1000}})
+    long_sweep["parameters"] = [{"pointer": "/controller/gamma/0", "values": {"type": "linspace", "start": 1, "stop": 30, "num": 40}}]
+    with Client(URL, frames="dict") as tl:
+        job = tl.submit(long_sweep)
+        tl.cancel(job)
+        ended = tl.wait(job, progress=False, timeout=60)
+        states = set(tl.runs(job)["state"])
+    assert ended.state == "cancelled" and ended.finished
+    assert "cancelled" in states, states
+
+
+def test_the_package_is_typed_and_versioned():
+    assert torquelab.__version__ == "0.1.0"
+    assert os.path.exists(os.path.join(os.path.dirname(torquelab.__file__), "py.typed"))

@@ -1,0 +1,147 @@
+//! `GET /v1/jobs/{id}/series`: every run's recorded series as one Parquet file
+//! (or Arrow IPC stream) in long format, streamed one run at a time, so that the
+//! memory it takes is one run's result and a few chunks whatever the job's size.
+
+use std::io::Write;
+
+use axum::body::{Body, Bytes};
+use axum::extract::{Path, State};
+use axum::http::{HeaderMap, header};
+use axum::response::{IntoResponse, Response};
+use tokio::sync::mpsc;
+use uuid::Uuid;
+
+use super::AppState;
+use super::error::{ApiError, AuthErrors, JobErrors, ProblemDetails};
+use super::extract::negotiate;
+use crate::columnar::{self, Columnar, ColumnarError, LongSeries};
+use crate::jobs::Jobs;
+
+/// Bytes sent to the client at a time.
+const CHUNK: usize = 1 << 16;
+
+/// A file of columnar data (Parquet or an Arrow IPC stream).
+#[derive(utoipa::ToSchema)]
+#[schema(value_type = String, format = Binary)]
+#[allow(dead_code)]
+pub(super) struct ColumnarFile(Vec<u8>);
+
+/// Every finished run's recorded series in long format: one row per run,
+/// series, column and sample, with columns `run` (u64), `series` (the JSON
+/// name, e.g. `q`), `index` (u32, the joint from 1, or the model parameter for
+/// `theta_hat`; null for a scalar series), `t` (s) and `value`. Parquet
+/// (zstd) by default, or an Arrow IPC stream. Runs without a result (queued,
+/// running, failed, cancelled) are left out; one row group (record batch) per run.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/series",
+    operation_id = "get_job_series",
+    tag = "jobs",
+    params(("id" = Uuid, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "The recorded series of every finished run, long format, as Parquet \
+            (`Accept: application/vnd.apache.parquet`, the default) or an Arrow IPC stream \
+            (`Accept: application/vnd.apache.arrow.stream`)",
+            content((ColumnarFile = "application/vnd.apache.parquet"), (ColumnarFile = "application/vnd.apache.arrow.stream"))),
+        AuthErrors,
+        JobErrors,
+        (status = 406, description = "Accept names neither Parquet nor Arrow", body = ProblemDetails, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn series(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
+    let format = negotiate(
+        &headers,
+        &[(columnar::PARQUET, Columnar::Parquet), (columnar::ARROW_STREAM, Columnar::Arrow)],
+    )?;
+    let job = super::jobs::find(&state, &id).await?;
+    let (tx, rx) = mpsc::channel(4);
+    let (jobs, total) = (state.jobs.clone(), job.progress.total);
+    tokio::spawn(async move {
+        if let Err(e) = write_series(&jobs, job.id, total, format, tx).await {
+            // A client that went away ends the stream; anything else is logged.
+            tracing::warn!(job = %job.id, "streaming the job's series stopped: {e}");
+        }
+    });
+    let extension = match format {
+        Columnar::Parquet => "parquet",
+        Columnar::Arrow => "arrows",
+    };
+    let disposition = format!("attachment; filename=\"{id}-series.{extension}\"");
+    let body = Body::from_stream(tokio_stream::wrappers::ReceiverStream::new(rx));
+    Ok((
+        [(header::CONTENT_TYPE, format.media_type().to_string()), (header::CONTENT_DISPOSITION, disposition)],
+        body,
+    )
+        .into_response())
+}
+
+/// Writes the file run by run; the encoding runs off the async threads.
+async fn write_series(
+    jobs: &Jobs,
+    id: Uuid,
+    total: usize,
+    format: Columnar,
+    tx: mpsc::Sender<std::io::Result<Bytes>>,
+) -> Result<(), ColumnarError> {
+    let sink = ChannelSink { tx, pending: Vec::with_capacity(CHUNK) };
+    let mut writer = blocking(move || LongSeries::new(sink, format)).await?;
+    for run in 0..total {
+        let result = match jobs.result(id, run).await {
+            Ok(Some(Ok(result))) => result,
+            Ok(_) => continue,
+            Err(e) => return Err(ColumnarError::Source(format!("reading run {run}: {e}"))),
+        };
+        writer = blocking(move || writer.push(run, &result).map(|()| writer)).await?;
+    }
+    blocking(move || {
+        let mut sink = writer.finish()?;
+        Ok(sink.flush()?)
+    })
+    .await
+}
+
+async fn blocking<T: Send + 'static>(
+    work: impl FnOnce() -> Result<T, ColumnarError> + Send + 'static,
+) -> Result<T, ColumnarError> {
+    tokio::task::spawn_blocking(work)
+        .await
+        .unwrap_or_else(|e| Err(ColumnarError::Source(format!("the encoding task failed: {e}"))))
+}
+
+/// A `Write` that sends what it is given to the response body in chunks (on
+/// blocking threads only). A client that has gone away is a broken pipe.
+struct ChannelSink {
+    tx: mpsc::Sender<std::io::Result<Bytes>>,
+    pending: Vec<u8>,
+}
+
+impl ChannelSink {
+    fn send_pending(&mut self) -> std::io::Result<()> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let chunk = Bytes::from(std::mem::replace(&mut self.pending, Vec::with_capacity(CHUNK)));
+        self.tx
+            .blocking_send(Ok(chunk))
+            .map_err(|_| std::io::Error::new(std::io::ErrorKind::BrokenPipe, "the client went away"))
+    }
+}
+
+impl Write for ChannelSink {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        self.pending.extend_from_slice(bytes);
+        if self.pending.len() >= CHUNK {
+            self.send_pending()?;
+        }
+        Ok(bytes.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.send_pending()
+    }
+}
