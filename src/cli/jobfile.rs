@@ -4,6 +4,7 @@
 //! file, 3 for infrastructure (`docs/ci.md`).
 
 use std::io::IsTerminal;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use torquelab::jobs::{JobInfo, Jobs, Lookup, Submission};
@@ -20,6 +21,10 @@ pub struct Target {
     /// Bearer token for the server.
     #[arg(long, env = "TORQUELAB_API_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// A PEM file of CA certificates to trust for an https:// server, besides
+    /// the system's (a private CA).
+    #[arg(long, env = "TORQUELAB_CA_CERT")]
+    pub ca_cert: Option<PathBuf>,
     /// Local worker threads (default: the number of cores).
     #[arg(long)]
     pub workers: Option<usize>,
@@ -230,6 +235,22 @@ pub fn run_locally<T>(
     })
 }
 
+/// An error and every cause under it (reqwest's own text stops at "error
+/// sending request"; the cause, such as an unknown certificate issuer, is below).
+fn causes(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(cause) = source {
+        let more = cause.to_string();
+        if !text.contains(&more) {
+            text.push_str(": ");
+            text.push_str(&more);
+        }
+        source = cause.source();
+    }
+    text
+}
+
 /// A torquelab server, asked with a bearer token if one is given, trying
 /// again after its Retry-After when it answers 503.
 pub struct Remote<'a> {
@@ -240,13 +261,27 @@ pub struct Remote<'a> {
 }
 
 impl<'a> Remote<'a> {
-    /// The server at `server` (e.g. http://127.0.0.1:8080).
-    pub fn new(server: &'a str, token: Option<&'a str>, retries: u32) -> Result<Self, Failure> {
-        let client = reqwest::blocking::Client::builder()
-            .timeout(Duration::from_secs(600))
-            .build()
-            .map_err(infrastructure)?;
-        Ok(Self { client, base: server.trim_end_matches('/'), token, retries })
+    /// The server at `server` (http:// or https://: reqwest's rustls, verifying
+    /// with the system's roots and those of `--ca-cert`), asked as `target` says.
+    pub fn new(server: &'a str, target: &'a Target) -> Result<Self, Failure> {
+        let mut builder = reqwest::blocking::Client::builder().timeout(Duration::from_secs(600));
+        if let Some(path) = &target.ca_cert {
+            let pem =
+                std::fs::read(path).map_err(|e| invalid(format!("--ca-cert {}: {e}", path.display())))?;
+            let certificates = reqwest::Certificate::from_pem_bundle(&pem)
+                .map_err(|e| invalid(format!("--ca-cert {}: not PEM certificates: {e}", path.display())))?;
+            if certificates.is_empty() {
+                return Err(invalid(format!("--ca-cert {}: holds no certificate", path.display())));
+            }
+            builder = builder.tls_certs_merge(certificates);
+        }
+        let client = builder.build().map_err(infrastructure)?;
+        Ok(Self {
+            client,
+            base: server.trim_end_matches('/'),
+            token: target.token.as_deref(),
+            retries: target.retries,
+        })
     }
 
     fn authorised(&self, r: reqwest::blocking::RequestBuilder) -> reqwest::blocking::RequestBuilder {
@@ -263,9 +298,9 @@ impl<'a> Remote<'a> {
     ) -> Result<reqwest::blocking::Response, Failure> {
         let base = self.base;
         for attempt in 1..=self.retries + 1 {
-            let response = request()
-                .send()
-                .map_err(|e| infrastructure(format!("{what}: the server at {base} does not answer: {e}")))?;
+            let response = request().send().map_err(|e| {
+                infrastructure(format!("{what}: the server at {base} does not answer: {}", causes(&e)))
+            })?;
             if response.status().as_u16() != 503 {
                 return Ok(response);
             }

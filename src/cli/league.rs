@@ -70,7 +70,7 @@ pub fn run(args: LeagueArgs) -> Result<bool, Failure> {
     let progress = Progress::new(args.target.quiet);
     let report = match &args.target.server {
         Some(server) => {
-            let remote = Remote::new(server, args.target.token.as_deref(), args.target.retries)?;
+            let remote = Remote::new(server, &args.target)?;
             let location = remote.submit(&text)?;
             remote.wait(&location, &progress, |_| {})?;
             let view = remote.get(&format!("{location}?limit=0"))?;

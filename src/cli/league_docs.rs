@@ -60,6 +60,7 @@ fn section(page: &mut String, figures: &Path, file: &str, workers: Option<usize>
     let target = Target {
         server: None,
         token: None,
+        ca_cert: None,
         workers,
         max_runs_per_job: usize::MAX,
         max_steps: 5_000_000,

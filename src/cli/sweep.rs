@@ -141,7 +141,7 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
     }
     let progress = Progress::new(args.target.quiet);
     let rows = match &args.target.server {
-        Some(server) => remote(server, args.target.token.as_deref(), &text, args.target.retries, &progress)?,
+        Some(server) => remote(server, &args.target, &text, &progress)?,
         None => {
             let limits = args.target.limits();
             let runs =
@@ -290,14 +290,8 @@ fn local(
     run_locally(submission, runs, limits, workers, progress, read, |_, _| {})
 }
 
-fn remote(
-    server: &str,
-    token: Option<&str>,
-    body: &[u8],
-    retries: u32,
-    progress: &Progress,
-) -> Result<Vec<RunRow>, Failure> {
-    let remote = Remote::new(server, token, retries)?;
+fn remote(server: &str, target: &Target, body: &[u8], progress: &Progress) -> Result<Vec<RunRow>, Failure> {
+    let remote = Remote::new(server, target)?;
     let location = remote.submit(body)?;
     remote.wait(&location, progress, |_| {})?;
     serde_json::from_value(remote.get(&location)?["runs"].clone()).map_err(infrastructure)

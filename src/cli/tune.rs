@@ -90,7 +90,7 @@ pub fn run(args: TuneArgs) -> Result<bool, Failure> {
     let shape = (plan.runs_per_generation(), plan.generations);
     let (report, best) = match &args.target.server {
         Some(server) => {
-            let remote = Remote::new(server, args.target.token.as_deref(), args.target.retries)?;
+            let remote = Remote::new(server, &args.target)?;
             let location = remote.submit(&text)?;
             remote.wait(&location, &progress, |view| {
                 let done = view["progress"]["done"].as_u64().unwrap_or(0) as usize;

@@ -59,3 +59,28 @@ fn the_core_crate_has_no_service_dependency() {
     let tree = core_tree(&[]);
     assert!(!tree.iter().any(|c| c == "utoipa"), "utoipa is behind the openapi feature");
 }
+
+/// The Dockerfile's dependency layer stubs every bench target of Cargo.toml
+/// (cargo refuses a manifest whose bench file is missing), so a new bench
+/// cannot break the image build unnoticed.
+#[test]
+fn the_dockerfile_stubs_every_bench_target() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let manifest = std::fs::read_to_string(root.join("Cargo.toml")).unwrap();
+    let dockerfile = std::fs::read_to_string(root.join("Dockerfile")).unwrap();
+    let stubs = dockerfile
+        .lines()
+        .find_map(|l| l.split("for b in ").nth(1).and_then(|rest| rest.split("; do").next()))
+        .expect("the Dockerfile stubs the benches in a `for b in ...; do` loop");
+    let stubbed: Vec<&str> = stubs.split_whitespace().collect();
+    let mut benches: Vec<&str> = manifest
+        .split("[[bench]]")
+        .skip(1)
+        .filter_map(|section| section.lines().find_map(|l| l.strip_prefix("name = ")))
+        .map(|name| name.trim_matches('"'))
+        .collect();
+    benches.sort_unstable();
+    let mut sorted = stubbed.clone();
+    sorted.sort_unstable();
+    assert_eq!(sorted, benches, "Dockerfile stubs {stubbed:?}, Cargo.toml has benches {benches:?}");
+}

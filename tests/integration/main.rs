@@ -23,5 +23,6 @@ mod python;
 mod quota;
 mod serial;
 mod service;
+mod tls;
 mod tuning;
 mod validation;
