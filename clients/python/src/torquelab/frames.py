@@ -13,24 +13,6 @@ from typing import Any, Literal, Mapping, Sequence
 Frames = Literal["auto", "pandas", "polars", "dict"]
 Table = Any  # a pandas or polars DataFrame, or a dict of lists
 
-# Metric names in the service's order (SimulationResult.metrics).
-METRICS = (
-    "rms_error",
-    "rms_error_tail",
-    "max_abs_error",
-    "max_abs_error_tail",
-    "iae",
-    "ise",
-    "itae",
-    "final_abs_error",
-    "settling_time",
-    "rms_torque",
-    "max_abs_torque",
-    "torque_variation",
-    "control_energy",
-)
-
-
 def _installed(module: str) -> bool:
     return importlib.util.find_spec(module) is not None
 
@@ -119,9 +101,8 @@ def metrics_columns(metrics: Mapping[str, Any]) -> dict[str, list[Any]]:
     """A result's metrics as columns, one row per joint (``joint`` from 1)."""
     joints = len(metrics.get("rms_error", []))
     columns: dict[str, list[Any]] = {"joint": list(range(1, joints + 1))}
-    for name in METRICS:
-        if name in metrics:
-            columns[name] = list(metrics[name])
+    # The service's order of metrics (its JSON keeps it).
+    columns.update({name: list(values) for name, values in metrics.items()})
     return columns
 
 
@@ -133,10 +114,12 @@ def run_rows(rows: Sequence[Mapping[str, Any]]) -> dict[str, list[Any]]:
         for p in row.get("parameters", []):
             if p["pointer"] not in pointers:
                 pointers.append(p["pointer"])
+    # The metrics' names and order, as the service sends them.
+    names = next((list(r["metrics"]) for r in rows if r.get("metrics")), [])
     columns: dict[str, list[Any]] = {"run": [], "name": []}
     columns.update({p: [] for p in pointers})
     columns.update({"state": [], "message": [], "joint": []})
-    columns.update({m: [] for m in METRICS})
+    columns.update({m: [] for m in names})
     for row in rows:
         metrics = row.get("metrics") or {}
         joints = len(metrics.get("rms_error", []))
@@ -149,7 +132,7 @@ def run_rows(rows: Sequence[Mapping[str, Any]]) -> dict[str, list[Any]]:
             columns["state"].append(row["state"])
             columns["message"].append(row.get("message"))
             columns["joint"].append(j + 1 if joints else None)
-            for m in METRICS:
+            for m in names:
                 columns[m].append(metrics[m][j] if joints and m in metrics else None)
     return columns
 
