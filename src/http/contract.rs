@@ -26,13 +26,15 @@ pub struct BodySchemas {
 impl BodySchemas {
     /// Validators for the `components` named, from the finished document `doc`.
     pub fn new(doc: &Value, components: &[&str]) -> Self {
+        let mut checked = doc["components"].clone();
+        without_number_bounds(&mut checked);
         let validators = components
             .iter()
             .map(|name| {
                 let schema = json!({
                     "$schema": "https://json-schema.org/draft/2020-12/schema",
                     "$ref": format!("#/components/schemas/{name}"),
-                    "components": doc["components"],
+                    "components": checked,
                 });
                 let validator = jsonschema::options()
                     .should_validate_formats(false)
@@ -47,15 +49,63 @@ impl BodySchemas {
     /// Every place where `body` breaks the schema `component`, with its pointer.
     pub fn check(&self, component: &str, body: &Value) -> Result<(), Vec<Problem>> {
         let Some(validator) = self.validators.get(component) else { return Ok(()) };
-        let problems: Vec<Problem> = validator
-            .iter_errors(body)
-            .take(50)
-            .map(|e| {
-                let why = e.masked_with("the value").to_string();
-                Problem::new(e.instance_path().to_string(), format!("does not match the API's schema: {why}"))
-            })
-            .collect();
+        let mut problems = Vec::new();
+        for error in validator.iter_errors(body).take(50) {
+            tagged_branch_errors(&error, &mut problems);
+        }
         if problems.is_empty() { Ok(()) } else { Err(problems) }
+    }
+}
+
+/// The error as problems: a tagged union that no branch matches is reported by
+/// the errors of the branch whose tag the value has (the one whose errors say
+/// nothing about a string at a property of the union's value), so that a wrong
+/// field inside a controller or a disturbance is named, not the whole object.
+fn tagged_branch_errors(error: &jsonschema::ValidationError, out: &mut Vec<Problem>) {
+    use jsonschema::error::ValidationErrorKind as Kind;
+    if let Kind::OneOfNotValid { context } = error.kind() {
+        let at = error.instance_path().to_string();
+        let tag_refused = |e: &jsonschema::ValidationError| {
+            let path = e.instance_path().to_string();
+            matches!(e.kind(), Kind::Enum { .. })
+                && e.instance().is_string()
+                && path.strip_prefix(at.as_str()).is_some_and(|rest| rest.matches('/').count() == 1)
+        };
+        let matching: Vec<_> = context.iter().filter(|branch| !branch.iter().any(tag_refused)).collect();
+        if let [branch] = matching.as_slice() {
+            branch.iter().for_each(|e| tagged_branch_errors(e, out));
+            return;
+        }
+    }
+    let why = error.masked_with("the value").to_string();
+    out.push(Problem::new(
+        error.instance_path().to_string(),
+        format!("does not match the API's schema: {why}"),
+    ));
+}
+
+/// The schemas without the bounds of `number` (not `integer`) values: the spec's
+/// validator enforces every such bound the document states (tests/python/contract.py
+/// walks them all and checks it), with a message that says what the value is
+/// ("Kp ... must be positive, got -1"), so the body check leaves them to it. Integer
+/// bounds stay: serde and this check are what enforce those.
+fn without_number_bounds(node: &mut Value) {
+    match node {
+        Value::Object(map) => {
+            let number = match map.get("type") {
+                Some(Value::String(t)) => t == "number",
+                Some(Value::Array(types)) => types.iter().any(|t| t == "number"),
+                _ => false,
+            };
+            if number {
+                for keyword in ["minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum"] {
+                    map.remove(keyword);
+                }
+            }
+            map.values_mut().for_each(without_number_bounds);
+        }
+        Value::Array(items) => items.iter_mut().for_each(without_number_bounds),
+        _ => {}
     }
 }
 

@@ -7,7 +7,7 @@ use serde::de::DeserializeOwned;
 
 use super::error::ApiError;
 use crate::columnar::Columnar;
-use crate::spec::parse_json_all;
+use crate::spec::{Problem, parse_json_all};
 
 /// A JSON body: 415 without a JSON content type, 413 over the body limit,
 /// 400 for text that is not JSON, 422 (with the field's pointer) for JSON of the wrong shape.
@@ -50,13 +50,38 @@ impl<S: Send + Sync, T: DeserializeOwned + utoipa::ToSchema> FromRequest<S> for 
         let body = match parse_json_all(&bytes) {
             Ok(v) => v,
             Err(mut errors) if errors[0].syntax => return Err(ApiError::Malformed(errors.remove(0).problem)),
-            Err(errors) => return Err(ApiError::Invalid(errors.into_iter().map(|e| e.problem).collect())),
+            Err(errors) => {
+                let mut problems: Vec<_> = errors.into_iter().map(|e| e.problem).collect();
+                // serde loses the path inside an internally tagged enum (a wrong
+                // `seed` of a disturbance is reported at the disturbance); the
+                // schema check names the field itself.
+                if let (Some(schemas), Some((_, document))) = (&schemas, &normalised)
+                    && let Err(found) = schemas.check(&T::name(), document)
+                {
+                    problems = most_specific(problems, found);
+                }
+                return Err(ApiError::Invalid(problems));
+            }
         };
         if let (Some(schemas), Some((_, document))) = (schemas, &normalised) {
             schemas.check(&T::name(), document).map_err(ApiError::Invalid)?;
         }
         Ok(JsonBody(body))
     }
+}
+
+/// The problems of `first` (serde's) and `second` (the schema's), each kept only
+/// when no other one points inside what it points at; at one pointer, `first`'s.
+fn most_specific(first: Vec<Problem>, second: Vec<Problem>) -> Vec<Problem> {
+    let inside = |outer: &str, inner: &str| {
+        inner.len() > outer.len() && inner.starts_with(outer) && inner.as_bytes()[outer.len()] == b'/'
+    };
+    let all: Vec<Problem> = first
+        .iter()
+        .cloned()
+        .chain(second.iter().filter(|p| !first.iter().any(|f| f.pointer == p.pointer)).cloned())
+        .collect();
+    all.iter().filter(|p| !all.iter().any(|q| inside(&p.pointer, &q.pointer))).cloned().collect()
 }
 
 /// Rewrites every float with no fractional part that fits an i64 or u64 as that

@@ -173,3 +173,22 @@ fn arrow_and_parquet_round_trip_through_pyarrow_and_pandas() {
     let log = log_of(&out);
     assert!(out.status.success() && log.contains("columnar round-trips hold"), "{log}");
 }
+
+/// Every numeric bound the document states for a spec is the server's, walked
+/// over instances that reach every bounded place (`tests/python/bounds.py`).
+#[test]
+fn every_numeric_bound_of_the_document_is_enforced_at_its_pointer() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let python = python();
+    let server = Server::start(&["--workers", "2", "--in-memory"]);
+    let out = Command::new(&python)
+        .arg(root.join("tests/python/bounds.py"))
+        .arg(server.url(""))
+        .arg(root.join("openapi/openapi.json"))
+        .arg(root.join("examples"))
+        .output()
+        .expect("python runs");
+    server.terminate();
+    let log = log_of(&out);
+    assert!(out.status.success() && log.contains("every bound holds"), "{log}");
+}

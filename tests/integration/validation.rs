@@ -346,6 +346,32 @@ fn a_run_that_blows_up_names_the_quantity_that_failed_not_the_inertia_matrix() {
     );
 }
 
+/// Found by schemathesis once the document stated its bounds: a nominal inertia
+/// of 5e-324 (positive, so valid) about a centre of mass on the joint makes M0 nearly singular, and the recorded
+/// lumped uncertainty rho = M0^-1 [...] overflowed while the run "completed",
+/// with nulls (NaN) in its series. A recorded value that is not finite now ends
+/// the run as diverged, naming it, and the series keep only finite samples.
+#[test]
+fn a_recorded_value_that_overflows_ends_the_run_naming_it_and_no_nan_is_kept() {
+    let mut spec = preset("paper-case-3");
+    let ArmSpec::TwoLinkPlanar(nominal) = &mut spec.robot.nominal else { panic!("the elbow") };
+    // With its centre of mass on the joint, link 2's inertia about it is i2 alone.
+    (nominal.i2, nominal.lc2) = (5e-324, Some(0.0));
+    spec.simulation.t_end = 0.5;
+    spec.record.series = vec![SeriesName::E, SeriesName::Rho];
+    let result = sim::simulate(&spec, &Limits::default()).unwrap();
+    assert_eq!(result.status, sim::RunStatus::Diverged, "{}", result.message);
+    assert!(
+        result.message.contains("the recorded rho [") && result.message.contains("M0"),
+        "{}",
+        result.message
+    );
+    let series = &result.series;
+    let columns = series.e.iter().flatten().chain(series.rho.iter().flatten());
+    assert!(columns.clone().all(|c| c.len() == series.t.len()), "every column as long as t");
+    assert!(columns.flatten().all(|v| v.is_finite()), "no value that is not finite is kept");
+}
+
 #[test]
 fn implausible_masses_lengths_and_inertias_are_refused_with_their_range_on_every_arm_model() {
     let mut elbow = preset("paper-case-2");

@@ -19,7 +19,7 @@ use sha2::{Digest, Sha256};
 use crate::control::Controller;
 use crate::disturbance::Disturbances;
 use crate::model::{Arm, Plant};
-use crate::spec::{IntegratorKind, Limits, Problem, SimulationSpec};
+use crate::spec::{IntegratorKind, Limits, Problem, SeriesName, SimulationSpec};
 use crate::trajectory::Trajectory;
 use integrate::Stages;
 pub use metrics::{Metrics, MetricsAccumulator};
@@ -306,6 +306,16 @@ impl Runner<'_> {
         self.metrics.push(t, e, ws.tau.as_slice());
         if record {
             self.recorder.push(t, &self.system, &self.x);
+            if let Some((name, j, v)) = self.recorder.last_non_finite() {
+                let why = match name {
+                    SeriesName::Rho => {
+                        " (rho = M0^-1 [...] overflowed: the nominal inertia matrix M0 is nearly singular)"
+                    }
+                    _ => " (a quantity of the nominal model or the controller's state overflowed)",
+                };
+                self.recorder.discard_last();
+                return Err(format!("the recorded {} [{}] is {v}{why}", name.key(), j + 1));
+            }
         }
         Ok(())
     }

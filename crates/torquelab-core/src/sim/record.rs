@@ -208,6 +208,38 @@ impl Recorder {
         }
     }
 
+    /// The first series whose last recorded sample is not finite: its name, the
+    /// column (joint, or model parameter for `theta_hat`) and the value.
+    pub fn last_non_finite(&self) -> Option<(SeriesName, usize, f64)> {
+        let bad = |col: &Vec<f64>| col.last().copied().filter(|v| !v.is_finite());
+        for name in SeriesName::ALL {
+            if let Some(cols) = self.series.joint(name) {
+                if let Some((j, v)) = cols.iter().enumerate().find_map(|(j, c)| bad(c).map(|v| (j, v))) {
+                    return Some((name, j, v));
+                }
+            } else if let Some(v) = self.series.scalar(name).and_then(bad) {
+                return Some((name, 0, v));
+            }
+        }
+        None
+    }
+
+    /// Removes the last sample of every series (one that is not finite is not kept).
+    pub fn discard_last(&mut self) {
+        let s = &mut self.series;
+        s.t.pop();
+        for name in SeriesName::ALL {
+            let columns: &mut [Vec<f64>] = match name {
+                SeriesName::WHatNorm => s.w_hat_norm.as_mut().map(std::slice::from_mut).unwrap_or_default(),
+                SeriesName::Lyapunov => s.lyapunov.as_mut().map(std::slice::from_mut).unwrap_or_default(),
+                _ => s.joint_slot_mut(name).as_deref_mut().unwrap_or_default(),
+            };
+            for column in columns {
+                column.pop();
+            }
+        }
+    }
+
     /// Records the signals of the system's last evaluation at (t, x).
     pub fn push(&mut self, t: f64, sys: &System, x: &[f64]) {
         let ws = &sys.ws;

@@ -67,8 +67,10 @@ impl ControllerSpec {
 #[serde(deny_unknown_fields)]
 pub struct PdSpec {
     /// Kp per joint, N m/rad.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
     pub kp: Vec<f64>,
     /// Kv per joint, N m s/rad.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
     pub kv: Vec<f64>,
     /// Add the nominal gravity G0(q). Default false.
     #[serde(default)]
@@ -81,13 +83,17 @@ pub struct PdSpec {
 #[serde(deny_unknown_fields)]
 pub struct PidSpec {
     /// Kp per joint, N m/rad.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
     pub kp: Vec<f64>,
     /// Ki per joint, N m/(rad s).
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
     pub ki: Vec<f64>,
     /// Kv per joint, N m s/rad.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
     pub kv: Vec<f64>,
     /// Anti-windup: |integral(e)_i| is held at or below this bound, rad s. Default 1.
     #[serde(default = "default_integral_limit")]
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub integral_limit: f64,
     /// Add the nominal gravity G0(q). Default false.
     #[serde(default)]
@@ -104,8 +110,10 @@ fn default_integral_limit() -> f64 {
 #[serde(deny_unknown_fields, default)]
 pub struct CtcGains {
     /// Kp per joint, 1/s^2.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kp: Vec<f64>,
     /// Kv per joint, 1/s.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kv: Vec<f64>,
 }
 
@@ -121,14 +129,19 @@ impl Default for CtcGains {
 #[serde(deny_unknown_fields)]
 pub struct CtcSmcSpec {
     /// CTC Kp per joint, 1/s^2.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kp: Vec<f64>,
     /// CTC Kv per joint, 1/s.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kv: Vec<f64>,
     /// Sliding-surface slope lambda per joint, 1/s.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub lambda: Vec<f64>,
     /// Switching gain k per joint, rad/s^2 (must exceed the uncertainty bound).
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
     pub gain: Vec<f64>,
     /// Boundary-layer width phi per joint, rad/s; 0 gives the discontinuous sign law.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegative>))]
     pub boundary_layer: Vec<f64>,
 }
 
@@ -138,12 +151,15 @@ pub struct CtcSmcSpec {
 #[serde(deny_unknown_fields)]
 pub struct CtcNdobSpec {
     /// CTC Kp per joint, 1/s^2.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kp: Vec<f64>,
     /// CTC Kv per joint, 1/s.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kv: Vec<f64>,
     /// The diagonal of the observer's constant X^-1, N m s/rad (kg m^2/s): the
     /// estimate obeys d_hat_dot = X^-1 M0(q)^-1 (d - d_hat), so X^-1_ii close to
     /// l M0_ii gives joint i an observer bandwidth of about l (1/s).
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub observer_gain: Vec<f64>,
 }
 
@@ -154,8 +170,10 @@ pub struct CtcNdobSpec {
 #[serde(deny_unknown_fields)]
 pub struct AdrcSpec {
     /// Observer bandwidth w_o per joint, rad/s (typically 3 to 10 times `controller_bandwidth`).
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub observer_bandwidth: Vec<f64>,
     /// Controller bandwidth w_c per joint, rad/s.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub controller_bandwidth: Vec<f64>,
 }
 
@@ -165,10 +183,13 @@ pub struct AdrcSpec {
 #[serde(deny_unknown_fields)]
 pub struct TdeSpec {
     /// Kp per joint, 1/s^2.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kp: Vec<f64>,
     /// Kv per joint, 1/s.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kv: Vec<f64>,
     /// The constant diagonal M_bar per joint, kg m^2 (kg for prismatic joints).
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveInertia>))]
     pub m_bar: Vec<f64>,
 }
 
@@ -182,10 +203,13 @@ pub struct TdeSpec {
 #[serde(deny_unknown_fields)]
 pub struct SlotineLiSpec {
     /// Lambda per joint (s = edot + Lambda e), 1/s.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub lambda: Vec<f64>,
     /// K_D per joint, N m s/rad.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kd: Vec<f64>,
     /// The diagonal of Gamma: one value for every parameter, or one per parameter.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub gamma: Vec<f64>,
     /// a_hat(0). Default: the nominal model's parameters.
     #[serde(default)]
@@ -200,27 +224,34 @@ pub struct SlotineLiSpec {
 #[serde(deny_unknown_fields)]
 pub struct RbfNnSpec {
     /// Lambda per joint, 1/s.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub lambda: Vec<f64>,
     /// Kv per joint, N m s/rad.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kv: Vec<f64>,
     /// Number of Gaussian centres (basis functions). Default 64.
     #[serde(default = "default_rbf_centres")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 4096))]
     pub centres: usize,
     /// Width of every Gaussian in the scaled input space (each input divided by
     /// its `input_scale`), where the centres lie in [-1, 1]. Default 0.5.
     #[serde(default = "default_rbf_width")]
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub width: f64,
     /// The scale of each signal of x, in the order [e, edot, qd, qd_dot, qd_ddot]
     /// (rad, rad/s, rad, rad/s, rad/s^2). Default [0.1, 0.5, 3, 3, 10].
     #[serde(default = "default_rbf_scale")]
     #[cfg_attr(feature = "openapi", schema(min_items = 5, max_items = 5))]
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::Positive>))]
     pub input_scale: [f64; 5],
     /// F = rate I, the adaptation rate (the basis is normalised to sum to one,
     /// so this is about the rate of the nearest centre's weights). Default 1000.
     #[serde(default = "default_rbf_rate")]
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub rate: f64,
     /// kappa of the e-modification (>= 0). Default 0.01.
     #[serde(default = "default_rbf_kappa")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0))]
     pub kappa: f64,
     /// Divide every phi by their sum (a normalised RBF network, which keeps
     /// the basis active when x has many dimensions). Default true.
@@ -335,6 +366,7 @@ pub enum MembershipSpec {
         /// Centre (unit of the input).
         centre: f64,
         /// Width (> 0).
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
         width: f64,
     },
     /// Triangle with feet `left` and `right` and peak at `peak` (left < peak < right).
@@ -365,8 +397,10 @@ pub enum RiccatiQ {
 #[serde(deny_unknown_fields, default)]
 pub struct CtcFuzzySpec {
     /// CTC Kp per joint, 1/s^2. Default [8, 8].
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kp: Vec<f64>,
     /// CTC Kv per joint, 1/s. Default [5.5, 5.5].
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
     pub kv: Vec<f64>,
     /// Signals fed to the fuzzy system, each giving one input per joint, in this
     /// order (z of eq. 14). Default: the paper's [qddot, qdot, q].
@@ -382,6 +416,7 @@ pub struct CtcFuzzySpec {
     /// Basis normalisation. Default `global` (eq. 4).
     pub normalisation: Normalisation,
     /// Gamma per joint (the diagonal of eq. 21's n x n Gamma). Default [9, 9].
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::Positive>))]
     pub gamma: Vec<f64>,
     /// How Gamma is read. Default `inverse_gain` (eq. 21 as printed).
     pub gamma_convention: GammaConvention,
@@ -392,8 +427,10 @@ pub struct CtcFuzzySpec {
     /// Acceleration fed to the fuzzy system. Default `previous_sample`.
     pub acceleration_source: AccelerationSource,
     /// Robust modification: keep ||W_hat||_F within this radius by projection. Default: off.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub projection_radius: Option<f64>,
     /// Robust modification: sigma-modification, adds -sigma W_hat to eq. (21). Default: off.
+    #[cfg_attr(feature = "openapi", schema(minimum = 0))]
     pub sigma: Option<f64>,
 }
 

@@ -4,6 +4,8 @@
 //! refused (`deny_unknown_fields`), so a typo never passes silently. This module
 //! only describes and checks; it builds nothing and runs nothing.
 
+#[cfg(feature = "openapi")]
+pub mod bounds;
 mod controller;
 mod parse;
 mod robot;
@@ -93,28 +95,36 @@ pub enum IntegratorKind {
 #[serde(deny_unknown_fields, default)]
 pub struct SimulationSettings {
     /// End time, s (the run starts at t = 0). Default 20 (the paper's runs).
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub t_end: f64,
     /// Step, s. Fixed step for RK4 and the Euler schemes; initial step for
     /// Dormand-Prince. Default 0.001.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub dt: f64,
     /// Integrator. Default `rk4`.
     pub integrator: IntegratorKind,
     /// Relative tolerance for `dormand_prince45`. Default 1e-6.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub rtol: f64,
     /// Absolute tolerance for `dormand_prince45`. Default 1e-9.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub atol: f64,
     /// Largest step `dormand_prince45` may take, s. Default: no limit beyond the record grid.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub max_step: Option<f64>,
     /// Per-joint torque limit |tau_i| <= limit_i, N m (or N for prismatic joints).
     /// Default: none. Applied after the controller, before the plant.
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<Vec<crate::spec::bounds::PositiveTorque>>))]
     pub torque_limit: Option<Vec<f64>>,
     /// Controller sample period, s, with zero-order hold of the torque (and of the
     /// controller-state derivative, i.e. the controller's own states advance by
     /// forward Euler at this rate). Must be a whole multiple of `dt` for fixed-step
     /// integrators. Default: none, the control law is evaluated at every integrator stage.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub control_period: Option<f64>,
     /// The run is stopped and reported as diverged when any |q_i| or |qdot_i|
     /// exceeds this bound (rad, rad/s) or a value stops being finite. Default 1e4.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub divergence_limit: f64,
 }
 
@@ -296,10 +306,12 @@ impl SeriesName {
 #[serde(deny_unknown_fields, default)]
 pub struct RecordSpec {
     /// Record every k-th step (fixed-step integrators). Default 10. Ignored when `period` is set.
+    #[cfg_attr(feature = "openapi", schema(minimum = 1))]
     pub every: u64,
     /// Record period, s: overrides `every`; must be a whole multiple of `dt` for
     /// fixed-step integrators. For Dormand-Prince the record grid is `period`
     /// (or `every * dt`).
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub period: Option<f64>,
     /// The series to record (`t` is always recorded). Default: all of them.
     pub series: Vec<SeriesName>,
@@ -318,9 +330,11 @@ impl Default for RecordSpec {
 #[serde(deny_unknown_fields, default)]
 pub struct MetricsSpec {
     /// Length of the tail window for `rms_error_tail` and `max_abs_error_tail`, s. Default 5.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub tail_window: f64,
     /// Settling band on |e_i|, rad: the settling time is the first time after which
     /// |e_i| stays within it. Default 0.02.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub settling_band: f64,
 }
 

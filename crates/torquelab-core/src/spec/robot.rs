@@ -56,6 +56,7 @@ pub struct UrdfArmSpec {
     /// Gravity in the base frame, m/s^2. Default [0, 0, -9.81].
     #[serde(default = "default_gravity_vector")]
     #[cfg_attr(feature = "openapi", schema(min_items = 3, max_items = 3))]
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::GravityComponent>))]
     pub gravity: [f64; 3],
 }
 
@@ -121,6 +122,7 @@ pub struct SerialArmSpec {
     /// Gravity in the base frame, m/s^2. Default [0, 0, -9.81].
     #[serde(default = "default_gravity_vector")]
     #[cfg_attr(feature = "openapi", schema(min_items = 3, max_items = 3))]
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::GravityComponent>))]
     pub gravity: [f64; 3],
     /// The links, base to tip.
     pub links: Vec<DhLink>,
@@ -140,12 +142,14 @@ pub struct DhLink {
     pub joint: JointKind,
     /// Link length a, m.
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(minimum = -1e3, maximum = 1e3))]
     pub a: f64,
     /// Link twist alpha, rad.
     #[serde(default)]
     pub alpha: f64,
     /// Link offset d, m (the joint variable's offset for a prismatic joint).
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(minimum = -1e3, maximum = 1e3))]
     pub d: f64,
     /// Joint angle offset theta, rad (the joint variable's offset for a revolute joint).
     #[serde(default)]
@@ -153,20 +157,25 @@ pub struct DhLink {
     /// Link mass, kg. Setting it alone (say by a sweep pointer) leaves `inertia`
     /// as it is: another link of the same inertia tensor. For the same link made
     /// heavier or lighter, use `mass_scale`.
+    #[cfg_attr(feature = "openapi", schema(minimum = 0))]
     pub mass: f64,
     /// Scales the link's mass and inertia tensor together (the same shape and
     /// centre of mass, another density): the usual reading of an uncertain link
     /// mass, and a number a sweep or Monte Carlo pointer can address. Default 1.
     #[serde(default = "one")]
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub mass_scale: f64,
     /// Centre of mass in the link frame, m.
     #[cfg_attr(feature = "openapi", schema(min_items = 3, max_items = 3))]
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::LengthComponent>))]
     pub com: [f64; 3],
     /// Inertia about the centre of mass in the link frame, kg m^2: [Ixx, Iyy, Izz, Ixy, Ixz, Iyz].
     #[cfg_attr(feature = "openapi", schema(min_items = 6, max_items = 6))]
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::InertiaComponent>))]
     pub inertia: [f64; 6],
     /// Motor rotor inertia Jm, kg m^2 (reflected as G^2 Jm on M_ii). Default 0.
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0, maximum = 1e6))]
     pub motor_inertia: f64,
     /// Gear ratio G (its sign, a convention for the motor's direction, does not
     /// enter the dynamics). Default 1.
@@ -175,6 +184,7 @@ pub struct DhLink {
     /// Viscous friction B measured at the motor, N m s/rad; at the joint it is
     /// G^2 B qdot (with G = 1, B is the joint's own coefficient). Default 0.
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0))]
     pub viscous_friction: f64,
     /// Coulomb friction [Tc+, Tc-] measured at the motor, N m, for positive and
     /// negative joint velocity (Tc+ >= 0 >= Tc-); at the joint it is |G| Tc+ when
@@ -217,25 +227,34 @@ impl Default for DhLink {
 #[serde(deny_unknown_fields)]
 pub struct TwoLinkParams {
     /// Mass of link 1, kg.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e5))]
     pub m1: f64,
     /// Mass of link 2, kg.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e5))]
     pub m2: f64,
     /// Length of link 1, m.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e3))]
     pub l1: f64,
     /// Length of link 2, m.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e3))]
     pub l2: f64,
     /// Moment of inertia of link 1 about its centre of mass, kg m^2.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e6))]
     pub i1: f64,
     /// Moment of inertia of link 2 about its centre of mass, kg m^2.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e6))]
     pub i2: f64,
     /// Distance from joint 1 to link 1's centre of mass, m. Default l1 / 2.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0, maximum = 1e3))]
     pub lc1: Option<f64>,
     /// Distance from joint 2 to link 2's centre of mass, m. Default l2 / 2.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0, maximum = 1e3))]
     pub lc2: Option<f64>,
     /// Gravitational acceleration, m/s^2. Default 9.81 (the paper's presets set 10).
     #[serde(default = "standard_gravity")]
+    #[cfg_attr(feature = "openapi", schema(minimum = -1e3, maximum = 1e3))]
     pub g: f64,
 }
 
@@ -262,12 +281,15 @@ impl TwoLinkParams {
 #[serde(deny_unknown_fields)]
 pub struct PayloadSpec {
     /// Payload mass, kg.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e5))]
     pub mass: f64,
     /// Payload moment of inertia about its own centre, kg m^2. Default 0 (a point mass).
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0, maximum = 1e6))]
     pub inertia: f64,
     /// Time the payload is picked up, s. Default 0 (carried from the start).
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0))]
     pub attach_at: f64,
     /// Time the payload is dropped, s. Default: never.
     #[serde(default)]
@@ -303,8 +325,10 @@ pub enum ParameterVariation {
         /// The parameter.
         parameter: ArmParameter,
         /// Switching time, s.
+        #[cfg_attr(feature = "openapi", schema(minimum = 0))]
         at: f64,
         /// New value (unit of the parameter).
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
         value: f64,
     },
     /// p(t) = p0 + amplitude * sin(2 pi frequency t + phase). The amplitude must be
@@ -315,6 +339,7 @@ pub enum ParameterVariation {
         /// Amplitude (unit of the parameter).
         amplitude: f64,
         /// Frequency, Hz.
+        #[cfg_attr(feature = "openapi", schema(minimum = 0))]
         frequency: f64,
         /// Phase, rad. Default 0.
         #[serde(default)]

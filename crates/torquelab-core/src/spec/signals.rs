@@ -24,9 +24,11 @@ pub enum TrajectorySpec {
         /// Goal position per joint, rad.
         goal: Vec<f64>,
         /// Motion duration, s.
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
         duration: f64,
         /// Start time of the motion, s. Default 0.
         #[serde(default)]
+        #[cfg_attr(feature = "openapi", schema(minimum = 0))]
         t0: f64,
     },
     /// A C2 spline through waypoints at strictly increasing times: quintic
@@ -35,6 +37,7 @@ pub enum TrajectorySpec {
     /// held before the first and after the last.
     Spline {
         /// Waypoint times, s, strictly increasing, at least two.
+        #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegative>))]
         times: Vec<f64>,
         /// One position vector (rad, per joint) per waypoint.
         points: Vec<Vec<f64>>,
@@ -85,6 +88,7 @@ pub enum DisturbanceSpec {
     /// f_i = amplitude_i sin(omega_i t + phase_i), N m, per joint.
     Sinusoid {
         /// Amplitude per joint, N m.
+        #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::TorqueMagnitude>))]
         amplitude: Vec<f64>,
         /// Angular frequency per joint, rad/s.
         omega: Vec<f64>,
@@ -95,13 +99,16 @@ pub enum DisturbanceSpec {
     /// f_i = magnitude_i for t >= at, N m.
     Step {
         /// Step size per joint, N m.
+        #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::TorqueMagnitude>))]
         magnitude: Vec<f64>,
         /// Step time, s.
+        #[cfg_attr(feature = "openapi", schema(minimum = 0))]
         at: f64,
     },
     /// Viscous friction f_i = b_i qdot_i, b in N m s/rad.
     Viscous {
         /// Coefficient per joint, N m s/rad (>= 0).
+        #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeTorqueCoefficient>))]
         coefficient: Vec<f64>,
     },
     /// Coulomb friction f_i = fc_i tanh(k qdot_i). The sign function is smoothed
@@ -111,32 +118,41 @@ pub enum DisturbanceSpec {
     /// approaching sign(qdot) for |qdot| >> 1/k.
     Coulomb {
         /// Coulomb level per joint, N m (>= 0).
+        #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeTorqueCoefficient>))]
         level: Vec<f64>,
         /// Sharpness k, s/rad. Default 100.
         #[serde(default = "default_sharpness")]
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
         sharpness: f64,
     },
     /// Stribeck friction f_i = (fc_i + (fs_i - fc_i) exp(-(qdot_i / vs_i)^2)) tanh(k qdot_i) + b_i qdot_i.
     Stribeck {
         /// Coulomb level per joint, N m.
+        #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeTorqueCoefficient>))]
         coulomb: Vec<f64>,
         /// Static (breakaway) level per joint, N m (>= coulomb).
+        #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeTorqueCoefficient>))]
         stiction: Vec<f64>,
         /// Stribeck velocity per joint, rad/s (> 0).
+        #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::Positive>))]
         stribeck_velocity: Vec<f64>,
         /// Viscous coefficient per joint, N m s/rad. Default zeros.
         #[serde(default)]
+        #[cfg_attr(feature = "openapi", schema(value_type = Option<Vec<crate::spec::bounds::NonNegative>>))]
         viscous: Option<Vec<f64>>,
         /// Sharpness k of the tanh, s/rad. Default 100.
         #[serde(default = "default_sharpness")]
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
         sharpness: f64,
     },
     /// Zero-mean Gaussian torque noise, std_i in N m, drawn once per `sample_period`
     /// and held in between. The same seed gives the same noise, whatever the integrator.
     TorqueNoise {
         /// Standard deviation per joint, N m.
+        #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeTorqueCoefficient>))]
         std: Vec<f64>,
         /// Hold period, s (> 0).
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
         sample_period: f64,
         /// Seed. Default 0.
         #[serde(default)]
@@ -146,10 +162,13 @@ pub enum DisturbanceSpec {
     /// and the metrics use the true state), held over `sample_period`.
     MeasurementNoise {
         /// Standard deviation on q per joint, rad.
+        #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegative>))]
         q_std: Vec<f64>,
         /// Standard deviation on qdot per joint, rad/s.
+        #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegative>))]
         qdot_std: Vec<f64>,
         /// Hold period, s (> 0).
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
         sample_period: f64,
         /// Seed. Default 0.
         #[serde(default)]
