@@ -10,8 +10,15 @@ use std::process::Command;
 
 use crate::cli::Server;
 
-/// The venv's python, made and filled from the requirements when missing.
+/// The venv's python, made and filled from the requirements when missing: once
+/// per test process, however many tests ask at once (two pip runs filling one
+/// venv read each other's half-installed packages).
 pub(crate) fn python() -> PathBuf {
+    static VENV: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    VENV.get_or_init(make_venv).clone()
+}
+
+fn make_venv() -> PathBuf {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let venv = root.join("target/py-venv");
     let python = venv.join("bin/python");
