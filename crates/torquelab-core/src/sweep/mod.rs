@@ -141,6 +141,7 @@ pub enum Values {
         /// Last value.
         stop: f64,
         /// Number of values (>= 1).
+        #[cfg_attr(feature = "openapi", schema(minimum = 1))]
         num: usize,
     },
     /// `num` geometrically spaced values from `start` to `stop` inclusive (both > 0),
@@ -151,6 +152,7 @@ pub enum Values {
         /// Last value (> 0).
         stop: f64,
         /// Number of values (>= 1).
+        #[cfg_attr(feature = "openapi", schema(minimum = 1))]
         num: usize,
     },
 }
@@ -164,6 +166,7 @@ pub struct MonteCarloSpec {
     #[serde(default)]
     pub base: SimulationSpec,
     /// Number of samples.
+    #[cfg_attr(feature = "openapi", schema(minimum = 1))]
     pub samples: usize,
     /// Seed; sample k's values depend only on (seed, k).
     #[serde(default)]

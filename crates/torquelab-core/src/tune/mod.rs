@@ -136,6 +136,7 @@ pub struct Scenario {
 #[serde(deny_unknown_fields)]
 pub struct Samples {
     /// Number of samples (>= 1).
+    #[cfg_attr(feature = "openapi", schema(minimum = 1))]
     pub samples: usize,
     /// Seed; sample k depends only on (seed, k).
     #[serde(default)]
@@ -230,6 +231,7 @@ pub struct Optimiser {
     pub method: Method,
     /// Candidates per generation (>= 2). Default 4 + floor(3 ln d) for d parameters.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 2))]
     pub population: Option<usize>,
     /// CMA-ES's initial step, as a fraction of every parameter's (scaled) range. Default 0.3.
     #[serde(default = "default_step")]
@@ -292,6 +294,7 @@ pub struct Budget {
 #[serde(deny_unknown_fields)]
 pub struct Validation {
     /// Number of held-out samples (>= 1).
+    #[cfg_attr(feature = "openapi", schema(minimum = 1))]
     pub samples: usize,
     /// Their seed (other than the training seed).
     pub seed: u64,
