@@ -44,19 +44,26 @@ fn make_venv() -> PathBuf {
 #[test]
 fn the_openapi_document_is_valid_and_the_live_server_keeps_to_it() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let args = [root.join("openapi/openapi.json"), root.join("examples")];
+    script_against_a_server("contract.py", &[], &args, "all checks passed");
+}
+
+/// Runs `tests/python/SCRIPT` with the venv's python against a server started with
+/// `server_args`: its arguments are the server's URL, then `args`. It must succeed
+/// and print `done`.
+fn script_against_a_server(script: &str, server_args: &[&str], args: &[PathBuf], done: &str) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let python = python();
-    let server = Server::start(&[]);
+    let server = Server::start(server_args);
     let out = Command::new(&python)
-        .arg(root.join("tests/python/contract.py"))
+        .arg(root.join("tests/python").join(script))
         .arg(server.url(""))
-        .arg(root.join("openapi/openapi.json"))
-        .arg(root.join("examples"))
+        .args(args)
         .output()
         .expect("python runs");
     server.terminate();
-    let log = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "contract.py failed:\n{log}");
-    assert!(log.contains("all checks passed"), "{log}");
+    let log = log_of(&out);
+    assert!(out.status.success() && log.contains(done), "{script} failed:\n{log}");
 }
 
 /// schemathesis, all checks and phases (examples, coverage, fuzzing, stateful through
@@ -116,16 +123,13 @@ fn a_client_generated_from_the_document_runs_and_follows_a_sweep() {
     let log = log_of(&generated);
     assert!(generated.status.success(), "generation failed:\n{log}");
     assert!(!log.contains("Warning") && !log.contains("WARNING"), "the generator warned:\n{log}");
-    let server = Server::start(&["--workers", "2", "--in-memory"]);
-    let out = Command::new(&python)
-        .arg(root.join("tests/python/generated_client.py"))
-        .arg(server.url(""))
-        .arg(&out_dir)
-        .output()
-        .expect("python runs");
-    server.terminate();
-    let log = log_of(&out);
-    assert!(out.status.success() && log.contains("generated client works"), "{log}");
+    let args = [out_dir];
+    script_against_a_server(
+        "generated_client.py",
+        &["--workers", "2", "--in-memory"],
+        &args,
+        "generated client works",
+    );
 }
 
 /// `pip install ./clients/python`, then its pytest suite against the live binary.
@@ -165,20 +169,14 @@ fn the_python_package_passes_its_tests_against_the_live_binary() {
 /// pandas, equal the JSON of the same results (`tests/python/columnar.py`).
 #[test]
 fn arrow_and_parquet_round_trip_through_pyarrow_and_pandas() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let python = python();
     let work = tempfile::tempdir().unwrap();
-    let server = Server::start(&["--workers", "2", "--in-memory"]);
-    let out = Command::new(&python)
-        .arg(root.join("tests/python/columnar.py"))
-        .arg(server.url(""))
-        .arg(env!("CARGO_BIN_EXE_torquelab"))
-        .arg(work.path())
-        .output()
-        .expect("python runs");
-    server.terminate();
-    let log = log_of(&out);
-    assert!(out.status.success() && log.contains("columnar round-trips hold"), "{log}");
+    let args = [PathBuf::from(env!("CARGO_BIN_EXE_torquelab")), work.path().to_path_buf()];
+    script_against_a_server(
+        "columnar.py",
+        &["--workers", "2", "--in-memory"],
+        &args,
+        "columnar round-trips hold",
+    );
 }
 
 /// Every numeric bound the document states for a spec is the server's, walked
@@ -186,16 +184,6 @@ fn arrow_and_parquet_round_trip_through_pyarrow_and_pandas() {
 #[test]
 fn every_numeric_bound_of_the_document_is_enforced_at_its_pointer() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let python = python();
-    let server = Server::start(&["--workers", "2", "--in-memory"]);
-    let out = Command::new(&python)
-        .arg(root.join("tests/python/bounds.py"))
-        .arg(server.url(""))
-        .arg(root.join("openapi/openapi.json"))
-        .arg(root.join("examples"))
-        .output()
-        .expect("python runs");
-    server.terminate();
-    let log = log_of(&out);
-    assert!(out.status.success() && log.contains("every bound holds"), "{log}");
+    let args = [root.join("openapi/openapi.json"), root.join("examples")];
+    script_against_a_server("bounds.py", &["--workers", "2", "--in-memory"], &args, "every bound holds");
 }
