@@ -57,21 +57,24 @@ impl BodySchemas {
     }
 }
 
-/// The error as problems: a tagged union that no branch matches is reported by
-/// the errors of the branch whose tag the value has (the one whose errors say
-/// nothing about a string at a property of the union's value), so that a wrong
-/// field inside a controller or a disturbance is named, not the whole object.
+/// The error as problems: a union that no branch matches is reported by the
+/// errors of the one branch that applies (the one with the value's tag, or the
+/// non-null one of an optional field), so that a wrong field inside a controller,
+/// a disturbance or an optional object is named, not the whole object.
 fn tagged_branch_errors(error: &jsonschema::ValidationError, out: &mut Vec<Problem>) {
     use jsonschema::error::ValidationErrorKind as Kind;
     if let Kind::OneOfNotValid { context } = error.kind() {
         let at = error.instance_path().to_string();
-        let tag_refused = |e: &jsonschema::ValidationError| {
+        // A branch that does not apply: another tag at a property of the value,
+        // or another type for the value itself (the null of an optional field).
+        let not_this_branch = |e: &jsonschema::ValidationError| {
             let path = e.instance_path().to_string();
-            matches!(e.kind(), Kind::Enum { .. })
+            let tag = matches!(e.kind(), Kind::Enum { .. })
                 && e.instance().is_string()
-                && path.strip_prefix(at.as_str()).is_some_and(|rest| rest.matches('/').count() == 1)
+                && path.strip_prefix(at.as_str()).is_some_and(|rest| rest.matches('/').count() == 1);
+            tag || (matches!(e.kind(), Kind::Type { .. }) && path == at)
         };
-        let matching: Vec<_> = context.iter().filter(|branch| !branch.iter().any(tag_refused)).collect();
+        let matching: Vec<_> = context.iter().filter(|branch| !branch.iter().any(not_this_branch)).collect();
         if let [branch] = matching.as_slice() {
             branch.iter().for_each(|e| tagged_branch_errors(e, out));
             return;
@@ -84,22 +87,34 @@ fn tagged_branch_errors(error: &jsonschema::ValidationError, out: &mut Vec<Probl
     ));
 }
 
-/// The schemas without the bounds of `number` (not `integer`) values: the spec's
-/// validator enforces every such bound the document states (tests/python/contract.py
-/// walks them all and checks it), with a message that says what the value is
-/// ("Kp ... must be positive, got -1"), so the body check leaves them to it. Integer
-/// bounds stay: serde and this check are what enforce those.
+/// The schemas without the bounds the spec's and jobs' validators enforce (every
+/// bound of a number, and an integer's own minimum such as `record.every >= 1`):
+/// those validators name what the value is ("Kp ... must be positive, got -1") and
+/// report every problem at once, where this check would stop at the first layer;
+/// tests/python/bounds.py walks every bound and checks that it holds. An integer's
+/// type bounds (unsigned, the end of int64) stay here: serde and this check are
+/// what enforce those.
 fn without_number_bounds(node: &mut Value) {
     match node {
         Value::Object(map) => {
-            let number = match map.get("type") {
-                Some(Value::String(t)) => t == "number",
-                Some(Value::Array(types)) => types.iter().any(|t| t == "number"),
+            let has_type = |name: &str| match map.get("type") {
+                Some(Value::String(t)) => t == name,
+                Some(Value::Array(types)) => types.iter().any(|t| t == name),
                 _ => false,
             };
-            if number {
+            let (number, integer) = (has_type("number"), has_type("integer"));
+            // An integer's type bounds (unsigned, and the end of its format) are
+            // the body check's own: nothing else enforces i64::MAX on a u64.
+            let type_bound = |keyword: &str, v: &Value| match keyword {
+                "minimum" => *v == json!(0),
+                "maximum" => [json!(i64::MAX), json!(i32::MAX), json!(u64::MAX)].contains(v),
+                _ => false,
+            };
+            if number || integer {
                 for keyword in ["minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum"] {
-                    map.remove(keyword);
+                    if map.get(keyword).is_some_and(|v| number || !type_bound(keyword, v)) {
+                        map.remove(keyword);
+                    }
                 }
             }
             map.values_mut().for_each(without_number_bounds);

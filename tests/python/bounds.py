@@ -145,7 +145,9 @@ def walk(value, schema, pointer, place, found):
         return
     if isinstance(value, dict):
         for key, item in value.items():
-            walk(item, schema["properties"][key], f"{pointer}/{key}", (name or place[0], key), found)
+            # A free-form object (a scenario's patch) or a map is not walked for bounds.
+            if key in schema.get("properties", {}):
+                walk(item, schema["properties"][key], f"{pointer}/{key}", (name or place[0], key), found)
     elif isinstance(value, list):
         for k, item in enumerate(value):
             items = schema.get("items") or (schema.get("prefixItems") or [])[k]
@@ -155,10 +157,10 @@ def walk(value, schema, pointer, place, found):
             found.append((pointer, place, schema))
 
 
-def reachable_bounded_places():
+def reachable_bounded_places(root="SimulationSpec"):
     """Every (component, property) whose value, or whose items, carry a bound,
-    in the components SimulationSpec reaches."""
-    seen, places, todo = set(), set(), ["SimulationSpec"]
+    in the components `root` reaches."""
+    seen, places, todo = set(), set(), [root]
 
     def bounded(schema, depth=0):
         schema, _ = resolve(schema)
@@ -248,4 +250,75 @@ for spec in resolved:
                     f"but refused there: {json.dumps(answer)[:400]}")
             tested += 1
 
-print(f"{tested} bounds at {len(met)} places, every bound holds")
+# Job requests: their own bounds (the specs inside them are those above).
+def submit(job):
+    request = urllib.request.Request(BASE + "/v1/jobs", data=json.dumps(job).encode(), method="POST")
+    request.add_header("content-type", "application/json")
+    try:
+        with urllib.request.urlopen(request, timeout=120) as answer:
+            brief = json.loads(answer.read())
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read() or b"null")
+    # Accepted: it is not what is being tested, so it is cancelled at once (409: it has already ended).
+    try:
+        urllib.request.urlopen(urllib.request.Request(BASE + f"/v1/jobs/{brief['id']}", method="DELETE"), timeout=60)
+    except urllib.error.HTTPError as e:
+        assert e.code == 409, e
+    return answer.status, brief
+
+
+short_base = {"simulation": {"t_end": 0.01}, "record": {"every": 5}}
+league = json.loads((EXAMPLES / "league/elbow-small.json").read_text())
+first = league["controllers"][0]
+first["for_arms"] = [{"joints": 3, "controller": {"type": "ctc", "kp": [8, 8, 8], "kv": [5, 5, 5]},
+                      "parameters": first["parameters"]}]
+tune = json.loads((EXAMPLES / "tuning/elbow-gains.json").read_text())
+tune["base"] = short_base
+tune["optimiser"]["initial_step"] = 0.3
+tune["uncertainty"]["monte_carlo"]["parameters"].append(
+    {"pointer": "/robot/actual/i2", "distribution": {"type": "log_uniform", "low": 0.3, "high": 0.5}})
+jobs = [
+    {"kind": "sweep", "base": short_base, "parameters": [
+        {"pointer": "/controller/gamma/0", "values": {"type": "logspace", "start": 1, "stop": 27, "num": 2}},
+        {"pointer": "/controller/gamma/1", "values": {"type": "linspace", "start": 1, "stop": 27, "num": 2}}]},
+    {"kind": "monte_carlo", "base": short_base, "samples": 2, "seed": 1, "parameters": [
+        {"pointer": "/controller/gamma/0", "distribution": {"type": "normal", "mean": 9, "std": 1}},
+        {"pointer": "/controller/gamma/1", "distribution": {"type": "log_uniform", "low": 1, "high": 10}}]},
+    tune,
+    dict(tune, optimiser={"population": 4, "budget": {"evaluations": 8}, "seed": 3}),
+    league,
+]
+for job in jobs:
+    status, answer = submit(job)
+    assert status == 202, f"a base job is refused: {json.dumps(answer)[:600]}"
+
+
+job_places = set()
+for job in jobs:
+    local = []
+    walk(job, {"$ref": "#/components/schemas/JobRequest"}, "", ("JobRequest", ""), local)
+    job_places |= {place for _, place, _ in local}
+    for pointer, place, schema in local:
+        for keyword in BOUNDS:
+            if keyword not in schema or per_place.get((place, keyword), 0) >= 2:
+                continue
+            per_place[(place, keyword)] = per_place.get((place, keyword), 0) + 1
+            integer = schema.get("type") == "integer" or "integer" in (schema.get("type") or [])
+            bad = beyond(keyword, schema[keyword], integer)
+            status, answer = submit(at(job, pointer, bad))
+            pointers = [e["pointer"] for e in (answer or {}).get("errors", [])]
+            assert status == 422 and pointer in pointers, (
+                f"{pointer} ({place[0]}.{place[1]}) = {bad!r} is past its documented {keyword} "
+                f"{schema[keyword]} but not refused there: {status} {json.dumps(answer)[:400]}")
+            if keyword in ("minimum", "maximum"):
+                status, answer = submit(at(job, pointer, schema[keyword]))
+                pointers = [e["pointer"] for e in (answer or {}).get("errors", []) if any(
+                    w in e["detail"] for w in ("positive", "negative", "range", "minimum", "maximum", "at least"))]
+                assert pointer not in pointers, (
+                    f"{pointer} ({place[0]}.{place[1]}) = {schema[keyword]!r} is on its documented {keyword} "
+                    f"but refused there: {json.dumps(answer)[:400]}")
+            tested += 1
+missing = reachable_bounded_places("JobRequest") - reachable_bounded_places("SimulationSpec") - job_places
+assert not missing, f"bounded places of job requests no job reaches (add one): {sorted(missing)}"
+
+print(f"{tested} bounds at {len(met | job_places)} places, every bound holds")

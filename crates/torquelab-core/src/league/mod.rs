@@ -76,6 +76,7 @@ pub struct Entrant {
 #[serde(deny_unknown_fields)]
 pub struct ForArm {
     /// The joint count it is for.
+    #[cfg_attr(feature = "openapi", schema(minimum = 1))]
     pub joints: usize,
     /// The controller with its starting gains for such arms.
     pub controller: ControllerSpec,

@@ -148,8 +148,10 @@ pub enum Values {
     /// rounded to 15 significant digits.
     Logspace {
         /// First value (> 0).
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
         start: f64,
         /// Last value (> 0).
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
         stop: f64,
         /// Number of values (>= 1).
         #[cfg_attr(feature = "openapi", schema(minimum = 1))]
@@ -210,13 +212,16 @@ pub enum Distribution {
         /// Mean.
         mean: f64,
         /// Standard deviation (>= 0).
+        #[cfg_attr(feature = "openapi", schema(minimum = 0))]
         std: f64,
     },
     /// log-uniform on [low, high): exp of a uniform between ln low and ln high.
     LogUniform {
         /// Lower bound (> 0).
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
         low: f64,
         /// Upper bound (> low).
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
         high: f64,
     },
 }
@@ -385,13 +390,13 @@ fn check_count(count: usize, max_runs: usize, pointer: &str) -> Result<(), Vec<P
 }
 
 impl Values {
-    /// The values, or a problem message.
-    pub fn expand(&self) -> Result<Vec<f64>, String> {
+    /// The values, or where (below the values' pointer) and what the problem is.
+    pub fn expand(&self) -> Result<Vec<f64>, (&'static str, String)> {
         let values = match *self {
             Values::List { ref values } => values.clone(),
             Values::Linspace { start, stop, num } => {
                 if num == 0 {
-                    return Err("num must be at least 1".into());
+                    return Err(("/num", "num must be at least 1".into()));
                 }
                 let step = if num > 1 { (stop - start) / (num - 1) as f64 } else { 0.0 };
                 (0..num)
@@ -400,10 +405,13 @@ impl Values {
             }
             Values::Logspace { start, stop, num } => {
                 if num == 0 {
-                    return Err("num must be at least 1".into());
+                    return Err(("/num", "num must be at least 1".into()));
                 }
-                if !(start > 0.0 && stop > 0.0) {
-                    return Err(format!("logspace needs positive start and stop, got {start} and {stop}"));
+                if start.is_nan() || start <= 0.0 {
+                    return Err(("/start", format!("logspace needs a positive start, got {start}")));
+                }
+                if stop.is_nan() || stop <= 0.0 {
+                    return Err(("/stop", format!("logspace needs a positive stop, got {stop}")));
                 }
                 let (a, b) = (start.ln(), stop.ln());
                 let step = if num > 1 { (b - a) / (num - 1) as f64 } else { 0.0 };
@@ -421,10 +429,10 @@ impl Values {
             }
         };
         if values.is_empty() {
-            return Err("at least one value is needed".into());
+            return Err(("/values", "at least one value is needed".into()));
         }
         if let Some(v) = values.iter().find(|v| !v.is_finite()) {
-            return Err(format!("values must be finite, got {v}"));
+            return Err(("", format!("values must be finite, got {v}")));
         }
         Ok(values)
     }
@@ -544,7 +552,7 @@ fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec
     for (i, p) in sweep.parameters.iter().enumerate() {
         match p.values.expand() {
             Ok(v) => lists.push(v),
-            Err(e) => problems.push(Problem::new(format!("/parameters/{i}/values"), e)),
+            Err((at, e)) => problems.push(Problem::new(format!("/parameters/{i}/values{at}"), e)),
         }
     }
     if !problems.is_empty() {
@@ -615,13 +623,42 @@ fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec
 }
 
 impl Distribution {
-    pub(crate) fn check(&self) -> Result<(), String> {
-        let ok = match *self {
-            Distribution::Uniform { low, high } => low.is_finite() && high.is_finite() && high > low,
-            Distribution::Normal { mean, std } => mean.is_finite() && std.is_finite() && std >= 0.0,
-            Distribution::LogUniform { low, high } => low > 0.0 && high.is_finite() && high > low,
+    /// Ok, or where (below the distribution's pointer) and what the problem is.
+    pub(crate) fn check(&self) -> Result<(), (&'static str, String)> {
+        let finite = |at: &'static str, v: f64| {
+            if v.is_finite() { Ok(()) } else { Err((at, format!("must be finite, got {v}"))) }
         };
-        if ok { Ok(()) } else { Err(format!("invalid distribution {self:?}")) }
+        match *self {
+            Distribution::Uniform { low, high } => {
+                finite("/low", low)?;
+                finite("/high", high)?;
+                if high > low {
+                    Ok(())
+                } else {
+                    Err(("/high", format!("high must exceed low = {low}, got {high}")))
+                }
+            }
+            Distribution::Normal { mean, std } => {
+                finite("/mean", mean)?;
+                finite("/std", std)?;
+                if std >= 0.0 {
+                    Ok(())
+                } else {
+                    Err(("/std", format!("a standard deviation must not be negative, got {std}")))
+                }
+            }
+            Distribution::LogUniform { low, high } => {
+                if low.is_nan() || low <= 0.0 {
+                    return Err(("/low", format!("a log-uniform low must be positive, got {low}")));
+                }
+                finite("/high", high)?;
+                if high > low {
+                    Ok(())
+                } else {
+                    Err(("/high", format!("high must exceed low = {low}, got {high}")))
+                }
+            }
+        }
     }
 
     fn sample(&self, rng: &mut ChaCha8Rng) -> f64 {
@@ -650,7 +687,10 @@ fn monte_carlo_runs(mc: &MonteCarloSpec, max_runs: usize) -> Result<Vec<PlannedR
         .iter()
         .enumerate()
         .filter_map(|(i, p)| {
-            p.distribution.check().err().map(|e| Problem::new(format!("/parameters/{i}/distribution"), e))
+            p.distribution
+                .check()
+                .err()
+                .map(|(at, e)| Problem::new(format!("/parameters/{i}/distribution{at}"), e))
         })
         .collect();
     if !problems.is_empty() {

@@ -235,6 +235,7 @@ pub struct Optimiser {
     pub population: Option<usize>,
     /// CMA-ES's initial step, as a fraction of every parameter's (scaled) range. Default 0.3.
     #[serde(default = "default_step")]
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1))]
     pub initial_step: f64,
     /// How many candidates to evaluate. Default 20 generations.
     #[serde(default)]
@@ -851,8 +852,8 @@ fn member_set(
                 if let Some(problem) = crate::sweep::number_problem(base, &p.pointer) {
                     problems.push(Problem::new(format!("{at}/pointer"), problem));
                 }
-                if let Err(e) = p.distribution.check() {
-                    problems.push(Problem::new(format!("{at}/distribution"), e));
+                if let Err((below, e)) = p.distribution.check() {
+                    problems.push(Problem::new(format!("{at}/distribution{below}"), e));
                 }
             }
         }
