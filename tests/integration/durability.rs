@@ -145,7 +145,7 @@ async fn a_retried_submission_with_its_idempotency_key_returns_the_same_job_even
 #[tokio::test]
 async fn a_job_past_its_time_to_live_answers_410_gone_also_after_a_restart() {
     let data = fresh_data_dir();
-    let config = || ServeConfig { data_dir: data.clone(), result_ttl_s: Some(0.5), ..config() };
+    let config = || ServeConfig { data_dir: data.clone(), result_ttl_s: Some(2.0), ..config() };
     let state = AppState::new(config());
     let created =
         post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": [short(0.2)]})).await.json();
@@ -153,7 +153,8 @@ async fn a_job_past_its_time_to_live_answers_410_gone_also_after_a_restart() {
     let done = wait_for_job(&state, &location).await;
     assert_eq!(done["progress"]["state"], "completed");
     assert_eq!(get(&state, &format!("{location}/runs/0")).await.status, StatusCode::OK);
-    // Gone once its time to live (0.5 s) has passed, and not before it finished.
+    // Gone once its time to live (2 s, so that a loaded machine still reads the run
+    // first) has passed, and not before it finished.
     let deadline = Instant::now() + Duration::from_secs(10);
     while get(&state, &location).await.status != StatusCode::GONE {
         assert!(Instant::now() < deadline, "never expired");
