@@ -219,36 +219,43 @@ missing = reachable_bounded_places() - met
 assert not missing, f"bounded places no instance reaches (add one): {sorted(missing)}"
 
 tested, per_place = 0, {}
-for spec in resolved:
+# Another rule may refuse a value on its bound there (waypoint times that do not
+# increase); a bound's refusal says so.
+ABOUT_BOUNDS = ("positive", "negative", "range", "minimum", "maximum", "at least", "at most")
+
+
+def check_bounds(document, root, send):
+    """Sends `document` with each bounded number past, and on, its bound; the
+    places it met. At most two occurrences of a place's bound are tried."""
+    global tested
     local = []
-    walk(spec, {"$ref": "#/components/schemas/SimulationSpec"}, "", ("SimulationSpec", ""), local)
+    walk(document, {"$ref": f"#/components/schemas/{root}"}, "", (root, ""), local)
     for pointer, place, schema in local:
         for keyword in BOUNDS:
-            if keyword not in schema:
+            if keyword not in schema or per_place.get((place, keyword), 0) >= 2:
                 continue
-            key = (place, keyword)
-            if per_place.get(key, 0) >= 2:
-                continue
-            per_place[key] = per_place.get(key, 0) + 1
+            per_place[(place, keyword)] = per_place.get((place, keyword), 0) + 1
             integer = schema.get("type") == "integer" or "integer" in (schema.get("type") or [])
             bound = schema[keyword]
             bad = beyond(keyword, bound, integer)
-            status, answer = post(at(spec, pointer, bad))
+            status, answer = send(at(document, pointer, bad))
             pointers = [e["pointer"] for e in (answer or {}).get("errors", [])]
             assert status == 422 and pointer in pointers, (
                 f"{pointer} ({place[0]}.{place[1]}) = {bad!r} is past its documented {keyword} {bound} "
                 f"but not refused there: {status} {json.dumps(answer)[:400]}")
             if keyword in ("minimum", "maximum"):
-                status, answer = post(at(spec, pointer, bound))
-                # Another rule may refuse the value there (waypoint times that do not increase);
-                # a bound's refusal says so.
-                about_bounds = ("positive", "negative", "range", "minimum", "maximum", "at least", "at most")
+                status, answer = send(at(document, pointer, bound))
                 pointers = [e["pointer"] for e in (answer or {}).get("errors", [])
-                            if any(w in e["detail"] for w in about_bounds)]
+                            if any(w in e["detail"] for w in ABOUT_BOUNDS)]
                 assert pointer not in pointers, (
                     f"{pointer} ({place[0]}.{place[1]}) = {bound!r} is on its documented {keyword} "
                     f"but refused there: {json.dumps(answer)[:400]}")
             tested += 1
+    return {place for _, place, _ in local}
+
+
+for spec in resolved:
+    check_bounds(spec, "SimulationSpec", post)
 
 # Job requests: their own bounds (the specs inside them are those above).
 def submit(job):
@@ -295,29 +302,7 @@ for job in jobs:
 
 job_places = set()
 for job in jobs:
-    local = []
-    walk(job, {"$ref": "#/components/schemas/JobRequest"}, "", ("JobRequest", ""), local)
-    job_places |= {place for _, place, _ in local}
-    for pointer, place, schema in local:
-        for keyword in BOUNDS:
-            if keyword not in schema or per_place.get((place, keyword), 0) >= 2:
-                continue
-            per_place[(place, keyword)] = per_place.get((place, keyword), 0) + 1
-            integer = schema.get("type") == "integer" or "integer" in (schema.get("type") or [])
-            bad = beyond(keyword, schema[keyword], integer)
-            status, answer = submit(at(job, pointer, bad))
-            pointers = [e["pointer"] for e in (answer or {}).get("errors", [])]
-            assert status == 422 and pointer in pointers, (
-                f"{pointer} ({place[0]}.{place[1]}) = {bad!r} is past its documented {keyword} "
-                f"{schema[keyword]} but not refused there: {status} {json.dumps(answer)[:400]}")
-            if keyword in ("minimum", "maximum"):
-                status, answer = submit(at(job, pointer, schema[keyword]))
-                pointers = [e["pointer"] for e in (answer or {}).get("errors", []) if any(
-                    w in e["detail"] for w in ("positive", "negative", "range", "minimum", "maximum", "at least"))]
-                assert pointer not in pointers, (
-                    f"{pointer} ({place[0]}.{place[1]}) = {schema[keyword]!r} is on its documented {keyword} "
-                    f"but refused there: {json.dumps(answer)[:400]}")
-            tested += 1
+    job_places |= check_bounds(job, "JobRequest", submit)
 missing = reachable_bounded_places("JobRequest") - reachable_bounded_places("SimulationSpec") - job_places
 assert not missing, f"bounded places of job requests no job reaches (add one): {sorted(missing)}"
 
