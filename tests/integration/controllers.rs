@@ -231,26 +231,31 @@ fn a_diverging_run_is_reported_with_finite_json() {
     // The cause named is the check that failed: a joint's velocity or position past the bound.
     assert!(r.message.contains("exceeds the divergence limit 10000"), "{}", r.message);
     assert!(r.message.contains("|qdot_") || r.message.contains("|q_"), "{}", r.message);
-    let text = serde_json::to_string(&r).unwrap();
-    assert!(!text.contains("null,") || !text.contains("NaN"));
-    let value: serde_json::Value = serde_json::from_str(&text).unwrap();
-    fn all_numbers_finite(v: &serde_json::Value, path: &str) {
+    // Every number written is finite and none is written as null (serde_json writes a
+    // non-finite f64 as null): walked value by value, and counted so the walk cannot pass
+    // over an empty result.
+    let value = serde_json::to_value(&r).unwrap();
+    fn finite_numbers(v: &serde_json::Value, path: &str) -> usize {
         match v {
             serde_json::Value::Null => panic!("null at {path}"),
             serde_json::Value::Array(a) => {
-                a.iter().enumerate().for_each(|(i, x)| all_numbers_finite(x, &format!("{path}/{i}")))
+                a.iter().enumerate().map(|(i, x)| finite_numbers(x, &format!("{path}/{i}"))).sum()
             }
             serde_json::Value::Object(o) => {
-                o.iter().for_each(|(k, x)| all_numbers_finite(x, &format!("{path}/{k}")))
+                o.iter().map(|(k, x)| finite_numbers(x, &format!("{path}/{k}"))).sum()
             }
-            serde_json::Value::Number(n) => assert!(n.as_f64().unwrap().is_finite()),
-            _ => {}
+            serde_json::Value::Number(n) => {
+                assert!(n.as_f64().unwrap().is_finite(), "{n} at {path}");
+                1
+            }
+            _ => 0,
         }
     }
-    all_numbers_finite(&value["series"], "/series");
+    let recorded = finite_numbers(&value["series"], "/series");
+    assert!(recorded >= 2 * r.series.t.len(), "{recorded} numbers for {} samples", r.series.t.len());
     let metrics = &value["metrics"];
     for name in torquelab::sim::Metrics::NAMES.iter().filter(|n| **n != "settling_time") {
-        all_numbers_finite(&metrics[name], name);
+        assert_eq!(finite_numbers(&metrics[name], name), 2, "{name}: one value per joint");
     }
     assert!(r.series.t.last().unwrap() <= &t);
 }

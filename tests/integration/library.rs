@@ -215,8 +215,8 @@ fn the_puma_560_written_as_urdf_has_the_dynamics_of_its_dh_table() {
 fn inspect_reports_friction_apart_from_the_coriolis_term() {
     let model = library::find("puma560").unwrap();
     let request = torquelab::model::InspectRequest {
-        robot: model.arm,
-        q: model.home,
+        robot: model.arm.clone(),
+        q: model.home.clone(),
         qdot: Some(vec![1.0, -1.0, 0.0, 1.0, 1.0, 1.0]),
     };
     let r = torquelab::model::inspect(&request, &Limits::default()).expect("valid");
@@ -225,7 +225,15 @@ fn inspect_reports_friction_apart_from_the_coriolis_term() {
     assert!((r.friction[0] - (g1 * g1 * 1.48e-3 + g1 * 0.395)).abs() < 1e-9, "{:?}", r.friction);
     assert!((r.friction[1] - (-g2 * g2 * 0.817e-3 - g2 * 0.071)).abs() < 1e-9, "{:?}", r.friction);
     assert_eq!(r.friction[2], 0.0);
+    let arm = Arm::from_spec(&request.robot);
+    let coriolis = crate::serial::christoffel_coriolis(
+        &arm,
+        &DVector::from_vec(request.q.clone()),
+        &DVector::from_vec(request.qdot.clone().unwrap()),
+    );
     for i in 0..6 {
+        let tolerance = 1e-6 * (1.0 + coriolis.amax());
+        assert!((r.coriolis[i] - coriolis[i]).abs() < tolerance, "{:?} vs {coriolis}", r.coriolis);
         assert!((r.bias[i] - (r.coriolis[i] + r.gravity[i] + r.friction[i])).abs() < 1e-12);
     }
 }

@@ -20,21 +20,50 @@ fn random_states(count: usize) -> Vec<(DVector<f64>, DVector<f64>)> {
         .collect()
 }
 
+fn params() -> [TwoLinkParams; 3] {
+    [TwoLinkParams::paper_nominal(), TwoLinkParams::paper_actual(), odd_two_link()]
+}
+
 fn arms() -> Vec<Arm> {
-    let odd = odd_two_link();
-    [TwoLinkParams::paper_nominal(), TwoLinkParams::paper_actual(), odd]
-        .iter()
-        .map(|p| Arm::from_spec(&ArmSpec::TwoLinkPlanar(*p)))
-        .collect()
+    params().iter().map(|p| Arm::from_spec(&ArmSpec::TwoLinkPlanar(*p))).collect()
+}
+
+/// Kinetic energy of the two links from their Cartesian motion, written here
+/// apart from the model: each link's centre of mass moves with the velocity of
+/// its position (differentiated by hand), and each link turns at its absolute rate.
+fn cartesian_kinetic_energy(p: &TwoLinkParams, q: &DVector<f64>, v: &DVector<f64>) -> f64 {
+    let (lc1, lc2) = (p.lc1.unwrap_or(p.l1 / 2.0), p.lc2.unwrap_or(p.l2 / 2.0));
+    let (a1, a12) = (q[0], q[0] + q[1]);
+    let (w1, w12) = (v[0], v[0] + v[1]);
+    // Link 1's centre at lc1 (cos a1, sin a1); link 2's at l1 (cos a1, sin a1) + lc2 (cos a12, sin a12).
+    let v1 = [-lc1 * a1.sin() * w1, lc1 * a1.cos() * w1];
+    let v2 = [-p.l1 * a1.sin() * w1 - lc2 * a12.sin() * w12, p.l1 * a1.cos() * w1 + lc2 * a12.cos() * w12];
+    let speed2 = |u: [f64; 2]| u[0] * u[0] + u[1] * u[1];
+    0.5 * (p.m1 * speed2(v1) + p.i1 * w1 * w1 + p.m2 * speed2(v2) + p.i2 * w12 * w12)
 }
 
 #[test]
-fn mass_matrix_is_symmetric_positive_definite() {
+fn mass_matrix_is_the_hessian_of_the_cartesian_kinetic_energy_and_positive_definite() {
     let mut m = DMatrix::zeros(2, 2);
-    for arm in arms() {
+    for p in params() {
+        let arm = Arm::from_spec(&ArmSpec::TwoLinkPlanar(p));
         for (q, _) in random_states(200) {
             arm.mass_matrix(&mut ModelData::default(), &q, &mut m);
-            assert_eq!(m[(0, 1)], m[(1, 0)]);
+            // T is quadratic in v, so M_ij = T(e_i + e_j) - T(e_i) - T(e_j) for i != j
+            // and M_ii = 2 T(e_i), exactly up to rounding: every cell is checked on its own.
+            let t = |v: [f64; 2]| cartesian_kinetic_energy(&p, &q, &DVector::from_row_slice(&v));
+            let unit = |i: usize| if i == 0 { [1.0, 0.0] } else { [0.0, 1.0] };
+            for i in 0..2 {
+                for j in 0..2 {
+                    let expected =
+                        if i == j { 2.0 * t(unit(i)) } else { t([1.0, 1.0]) - t(unit(0)) - t(unit(1)) };
+                    let scale = 1.0 + m.amax();
+                    assert!(
+                        (m[(i, j)] - expected).abs() < 1e-12 * scale,
+                        "M[{i},{j}] at {q}: {m} vs {expected}"
+                    );
+                }
+            }
             let eig = m.clone().symmetric_eigen().eigenvalues;
             assert!(eig.iter().all(|&l| l > 0.0), "M({q}) = {m}");
         }

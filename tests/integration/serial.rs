@@ -153,6 +153,34 @@ pub fn check_rigid_body_model(chain: &SerialChain) {
     }
 }
 
+/// The Coriolis and centrifugal torque C(q, qdot) qdot from the Christoffel symbols of
+/// M(q), with M's derivatives by central differences: an independent code for the
+/// term that `inspect` and the models compute from the bias.
+pub fn christoffel_coriolis(arm: &Arm, q: &DVector<f64>, v: &DVector<f64>) -> DVector<f64> {
+    let n = q.len();
+    let h = 1e-6;
+    let dm: Vec<DMatrix<f64>> = (0..n)
+        .map(|k| {
+            let (mut plus, mut minus) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n));
+            let mut dq = DVector::zeros(n);
+            dq[k] = h;
+            arm.mass_matrix(&mut ModelData::default(), &(q + &dq), &mut plus);
+            arm.mass_matrix(&mut ModelData::default(), &(q - &dq), &mut minus);
+            (plus - minus) / (2.0 * h)
+        })
+        .collect();
+    DVector::from_fn(n, |i, _| {
+        let mut sum = 0.0;
+        for j in 0..n {
+            for k in 0..n {
+                let gamma = 0.5 * (dm[k][(i, j)] + dm[j][(i, k)] - dm[i][(j, k)]);
+                sum += gamma * v[j] * v[k];
+            }
+        }
+        sum
+    })
+}
+
 /// Runs `spec` (a passive arm: zero torque, no friction) and checks that the
 /// total energy stays within `tolerance` of its scale.
 pub fn assert_energy_conserved(spec: &SimulationSpec, tolerance: f64) {
@@ -196,11 +224,23 @@ fn a_serial_arm_simulates_with_energy_conserved_and_tracks_under_ctc() {
     spec.simulation.t_end = 4.0;
     spec.simulation.dt = 1e-3;
     let tracked = run(&spec);
-    assert!(
-        tracked.metrics.final_abs_error.iter().all(|e| *e < 1e-3),
-        "{:?}",
-        tracked.metrics.final_abs_error
-    );
+    // Each joint's error obeys e'' + 10 e' + 25 e = 0 (critically damped at 5 rad/s):
+    // e(t) = (e0 + (v0 + 5 e0) t) exp(-5 t) with e0 = 0.3, v0 = 0.2, so 1.46e-8 at t = 4.
+    let closed_form = |t: f64| (0.3 + (0.2 + 5.0 * 0.3) * t) * (-5.0 * t).exp();
+    let e = tracked.series.e.as_ref().expect("error recorded");
+    for (k, t) in tracked.series.t.iter().enumerate() {
+        for (j, ej) in e.iter().enumerate() {
+            assert!(
+                (ej[k].abs() - closed_form(*t)).abs() < 1e-9,
+                "joint {j} at t = {t}: {} vs {}",
+                ej[k],
+                closed_form(*t)
+            );
+        }
+    }
+    for err in &tracked.metrics.final_abs_error {
+        assert!((err - closed_form(4.0)).abs() < 1e-10, "{:?}", tracked.metrics.final_abs_error);
+    }
 }
 
 #[test]
@@ -368,7 +408,13 @@ fn inspect_reports_the_model_terms_and_refuses_bad_states() {
     arm.gravity(&mut ModelData::default(), &q, &mut g);
     assert_eq!(r.mass_matrix, vec![vec![m[(0, 0)], m[(0, 1)]], vec![m[(1, 0)], m[(1, 1)]]]);
     assert_eq!(r.gravity, g.as_slice());
+    let coriolis = christoffel_coriolis(&arm, &q, &DVector::from_vec(vec![1.0, 0.5]));
     for j in 0..2 {
+        assert!(
+            (r.coriolis[j] - coriolis[j]).abs() < 1e-8 * (1.0 + coriolis.amax()),
+            "{:?} vs {coriolis}",
+            r.coriolis
+        );
         assert!((r.bias[j] - r.coriolis[j] - r.gravity[j]).abs() < 1e-12);
     }
     let bad = InspectRequest { q: vec![0.0], ..request };
