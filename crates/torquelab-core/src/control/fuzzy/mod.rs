@@ -40,8 +40,6 @@ pub struct FuzzyWorkspace {
     /// xi(z).
     pub xi: Vec<f64>,
     basis: BasisWorkspace,
-    /// B^T P x.
-    s: Vec<f64>,
 }
 
 impl FuzzyCompensator {
@@ -103,7 +101,6 @@ impl FuzzyCompensator {
             z: vec![0.0; self.basis.input_count()],
             xi: vec![0.0; self.basis.size()],
             basis: self.basis.workspace(),
-            s: vec![0.0; self.n],
         }
     }
 
@@ -129,18 +126,26 @@ impl FuzzyCompensator {
         let n = self.n;
         let size = self.basis.size();
         self.basis.evaluate(&ws.z, &mut ws.basis, &mut ws.xi);
-        for i in 0..n {
-            let row = &w[i * size..(i + 1) * size];
-            rho_hat[i] = row.iter().zip(&ws.xi).map(|(a, b)| a * b).sum();
+        // One pass per row of W_hat: rho_hat_i = W_i . xi and dW_i = gain_i xi - sigma W_i,
+        // with gain_i = rate_i (B^T P x)_i. The sums run in the order of the rows, as before.
+        let rows = w.chunks_exact(size).zip(dw.chunks_exact_mut(size));
+        for (i, (w_row, dw_row)) in rows.enumerate() {
             let bt_p = &self.bt_p[i * 2 * n..(i + 1) * 2 * n];
-            ws.s[i] = bt_p.iter().zip(x).map(|(a, b)| a * b).sum();
-        }
-        for i in 0..n {
-            let gain = self.adaptation_rate[i] * ws.s[i];
-            let (w_row, dw_row) = (&w[i * size..(i + 1) * size], &mut dw[i * size..(i + 1) * size]);
-            for ((d, xi), wij) in dw_row.iter_mut().zip(&ws.xi).zip(w_row) {
-                *d = gain * xi - self.sigma * wij;
+            let s: f64 = bt_p.iter().zip(x).map(|(a, b)| a * b).sum();
+            let gain = self.adaptation_rate[i] * s;
+            let mut rho = -0.0;
+            if self.sigma == 0.0 {
+                for ((d, &xi), &wij) in dw_row.iter_mut().zip(&ws.xi).zip(w_row) {
+                    rho += wij * xi;
+                    *d = gain * xi;
+                }
+            } else {
+                for ((d, &xi), &wij) in dw_row.iter_mut().zip(&ws.xi).zip(w_row) {
+                    rho += wij * xi;
+                    *d = gain * xi - self.sigma * wij;
+                }
             }
+            rho_hat[i] = rho;
         }
         if let Some(radius) = self.projection_radius {
             project(w, dw, radius);

@@ -43,6 +43,36 @@ struct Link {
     motor: f64,
     /// Joint friction, reflected through the gear.
     friction: Friction,
+    /// Which fixed parts of the transform do something (set by `SerialChain::from_links`).
+    shape: LinkShape,
+}
+
+/// What `place` can skip for one link: a fixed rotation that is the identity, a
+/// translation that is zero (every URDF joint's post-transform, every standard DH
+/// pre-transform), and the general rotation when the joint axis is a coordinate axis.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct LinkShape {
+    pre_rotates: bool,
+    pre_moves: bool,
+    post_rotates: bool,
+    post_moves: bool,
+    /// k when the axis is +-e_k.
+    coordinate_axis: Option<usize>,
+}
+
+impl LinkShape {
+    fn of(link: &Link) -> Self {
+        let identity = Rotation3::identity();
+        let a = link.axis.as_ref();
+        let coordinate = |k: usize| a[k].abs() == 1.0 && (0..3).all(|j| j == k || a[j] == 0.0);
+        Self {
+            pre_rotates: link.pre.0 != identity,
+            pre_moves: link.pre.1 != Vector3::zeros(),
+            post_rotates: link.post.0 != identity,
+            post_moves: link.post.1 != Vector3::zeros(),
+            coordinate_axis: (0..3).find(|&k| coordinate(k)),
+        }
+    }
 }
 
 /// Friction at one joint (joint side): viscous and direction-dependent Coulomb.
@@ -102,6 +132,10 @@ struct Frame {
     com: Vector3<f64>,
     /// Rotation of the link frame.
     rotation: Matrix3<f64>,
+    /// The link's inertia about its centre of mass, in the world frame (R I R^T).
+    inertia: Matrix3<f64>,
+    /// axis x origin (the CRBA's moment arm term).
+    axis_cross_origin: Vector3<f64>,
 }
 
 /// A serial arm: its links and gravity, nothing that changes with q (that is
@@ -129,6 +163,36 @@ impl ChainData {
             self.scratch.resize(n, [Vector3::zeros(); 5]);
         }
     }
+}
+
+/// The parallel-axis term m (|r|^2 1 - r r^T), written out (a symmetric matrix).
+fn parallel_axis(m: f64, r: Vector3<f64>) -> Matrix3<f64> {
+    let (x, y, z) = (r.x, r.y, r.z);
+    let d = r.dot(&r);
+    let (xy, xz, yz) = (-(m * (x * y)), -(m * (x * z)), -(m * (y * z)));
+    Matrix3::new(m * (d - x * x), xy, xz, xy, m * (d - y * y), yz, xz, yz, m * (d - z * z))
+}
+
+/// r <- r R(e_k, theta): only two columns of r change, each pair turned in its
+/// plane. It agrees with the general rotation to rounding (the general one's own
+/// entry for the axis is c + (1 - c), one ulp from 1 at worst).
+fn turn_about_coordinate_axis(r: &mut Matrix3<f64>, k: usize, theta: f64) {
+    let (s, c) = theta.sin_cos();
+    // The two columns turned, in the order (i, j) with (i, j, k) cyclic.
+    let (i, j) = ((k + 1) % 3, (k + 2) % 3);
+    for row in 0..3 {
+        let (ri, rj) = (r[(row, i)], r[(row, j)]);
+        r[(row, i)] = c * ri + s * rj;
+        r[(row, j)] = c * rj - s * ri;
+    }
+}
+
+/// R I R^T, symmetric by construction: the upper triangle of (R I) R^T, mirrored.
+fn rotate_inertia(r: &Matrix3<f64>, inertia: &Matrix3<f64>) -> Matrix3<f64> {
+    let a = r * inertia;
+    let cell = |i: usize, j: usize| a[(i, 0)] * r[(j, 0)] + a[(i, 1)] * r[(j, 1)] + a[(i, 2)] * r[(j, 2)];
+    let (xy, xz, yz) = (cell(0, 1), cell(0, 2), cell(1, 2));
+    Matrix3::new(cell(0, 0), xy, xz, xy, cell(1, 1), yz, xz, yz, cell(2, 2))
 }
 
 fn rot_x(a: f64) -> Rotation3<f64> {
@@ -197,6 +261,7 @@ impl SerialChain {
                         coulomb_positive: l.gear_ratio.abs() * l.coulomb_friction[0],
                         coulomb_negative: l.gear_ratio.abs() * l.coulomb_friction[1],
                     },
+                    shape: LinkShape::default(),
                 }
             })
             .collect();
@@ -222,12 +287,16 @@ impl SerialChain {
                 inertia: j.inertia,
                 motor: 0.0,
                 friction: j.friction,
+                shape: LinkShape::default(),
             })
             .collect();
         Self::from_links(links, gravity)
     }
 
-    fn from_links(links: Vec<Link>, gravity: Vector3<f64>) -> Self {
+    fn from_links(mut links: Vec<Link>, gravity: Vector3<f64>) -> Self {
+        for link in &mut links {
+            link.shape = LinkShape::of(link);
+        }
         Self { links, gravity }
     }
 
@@ -237,9 +306,9 @@ impl SerialChain {
         let last = self.links.last_mut().expect("at least one link");
         let total = last.mass + mass;
         let com = (last.com * last.mass + at * mass) / total;
-        let shift = |m: f64, r: Vector3<f64>| m * (Matrix3::identity() * r.dot(&r) - r * r.transpose());
-        last.inertia +=
-            shift(last.mass, last.com - com) + shift(mass, at - com) + Matrix3::identity() * extra_inertia;
+        last.inertia += parallel_axis(last.mass, last.com - com)
+            + parallel_axis(mass, at - com)
+            + Matrix3::identity() * extra_inertia;
         last.mass = total;
         last.com = com;
     }
@@ -264,28 +333,45 @@ impl SerialChain {
     }
 
     /// Places every link at configuration q (world frame, base at the origin).
+    /// What a link's [`LinkShape`] says does nothing is skipped: multiplying by an
+    /// identity or adding a zero would change nothing but the sign of a zero.
     fn place(&self, data: &mut ChainData, q: &DVector<f64>) {
         data.fit(self.links.len());
         let frames = &mut data.frames;
         let (mut r, mut p) = (Matrix3::<f64>::identity(), Vector3::<f64>::zeros());
         for (i, link) in self.links.iter().enumerate() {
+            let shape = link.shape;
             // Pre-transform, then the joint motion about/along the local z axis.
-            p += r * link.pre.1;
-            r *= link.pre.0.matrix();
+            if shape.pre_moves {
+                p += r * link.pre.1;
+            }
+            if shape.pre_rotates {
+                r *= link.pre.0.matrix();
+            }
             let (theta, d) = match link.joint {
                 JointKind::Revolute => (link.offset + q[i], link.fixed),
                 JointKind::Prismatic => (link.fixed, link.offset + q[i]),
             };
             let axis = r * link.axis.into_inner();
             let joint_point = p;
-            r *= Rotation3::from_axis_angle(&link.axis, theta).matrix();
+            match shape.coordinate_axis {
+                Some(k) => turn_about_coordinate_axis(&mut r, k, link.axis[k] * theta),
+                None => r *= Rotation3::from_axis_angle(&link.axis, theta).matrix(),
+            }
             p += axis * d;
             // For a revolute joint the origin on the axis is where it crosses the
             // previous frame; for a prismatic one it moves with the link.
             let origin = if link.joint == JointKind::Revolute { joint_point } else { p };
-            p += r * link.post.1;
-            r *= link.post.0.matrix();
-            frames[i] = Frame { axis, origin, com: p + r * link.com, rotation: r };
+            if shape.post_moves {
+                p += r * link.post.1;
+            }
+            if shape.post_rotates {
+                r *= link.post.0.matrix();
+            }
+            let inertia = rotate_inertia(&r, &link.inertia);
+            let axis_cross_origin = axis.cross(&origin);
+            frames[i] =
+                Frame { axis, origin, com: p + r * link.com, rotation: r, inertia, axis_cross_origin };
         }
     }
 
@@ -301,6 +387,18 @@ impl SerialChain {
         tau: &mut DVector<f64>,
     ) {
         self.place(data, q);
+        self.rnea_placed(data, qdot, qddot, gravity_scale, tau);
+    }
+
+    /// The RNEA with the frames already placed at q.
+    fn rnea_placed(
+        &self,
+        data: &mut ChainData,
+        qdot: Option<&DVector<f64>>,
+        qddot: Option<&DVector<f64>>,
+        gravity_scale: f64,
+        tau: &mut DVector<f64>,
+    ) {
         let ChainData { frames, scratch: s } = data;
         let n = self.links.len();
         let (mut w, mut dw, mut a) = (Vector3::zeros(), Vector3::zeros(), -self.gravity * gravity_scale);
@@ -319,7 +417,7 @@ impl SerialChain {
             }
             let rho = f.com - f.origin;
             let a_com = a + dw.cross(&rho) + w.cross(&w.cross(&rho));
-            let inertia = f.rotation * link.inertia * f.rotation.transpose();
+            let inertia = f.inertia;
             s[i] = [w, dw, a, a_com * link.mass, inertia * dw + w.cross(&(inertia * w))];
             prev_origin = f.origin;
         }
@@ -355,27 +453,35 @@ impl SerialChain {
     /// CRBA: M(q) from composite bodies (mass, centre, inertia about the centre), tip to base.
     fn crba(&self, data: &mut ChainData, q: &DVector<f64>, m: &mut DMatrix<f64>) {
         self.place(data, q);
+        self.crba_placed(data, m);
+    }
+
+    /// The CRBA with the frames already placed at q.
+    fn crba_placed(&self, data: &ChainData, m: &mut DMatrix<f64>) {
         let frames = &data.frames;
         let n = self.links.len();
         let (mut mass, mut centre, mut inertia) = (0.0, Vector3::zeros(), Matrix3::zeros());
-        let shift = |m: f64, r: Vector3<f64>| m * (Matrix3::identity() * r.dot(&r) - r * r.transpose());
         for j in (0..n).rev() {
             let (f, link) = (&frames[j], &self.links[j]);
             // Add link j to the composite of links j+1..n.
             let total = mass + link.mass;
             let c = if total > 0.0 { (centre * mass + f.com * link.mass) / total } else { f.com };
-            let i_link = f.rotation * link.inertia * f.rotation.transpose();
-            inertia = inertia + shift(mass, centre - c) + i_link + shift(link.mass, f.com - c);
+            inertia =
+                inertia + parallel_axis(mass, centre - c) + f.inertia + parallel_axis(link.mass, f.com - c);
             (mass, centre) = (total, c);
             // Force and moment (about the composite centre) for a unit acceleration of joint j.
             let (force, torque_c) = match link.joint {
                 JointKind::Revolute => (f.axis.cross(&(centre - f.origin)) * mass, inertia * f.axis),
                 JointKind::Prismatic => (f.axis * mass, Vector3::zeros()),
             };
+            // The moment about the world origin; about joint i's origin o_i it is
+            // moment - o_i x force, whose component along a_i is
+            // a_i . moment - (a_i x o_i) . force (the frame keeps a_i x o_i).
+            let moment = torque_c + centre.cross(&force);
             for i in 0..=j {
                 let fi = &frames[i];
                 let value = match self.links[i].joint {
-                    JointKind::Revolute => fi.axis.dot(&(torque_c + (centre - fi.origin).cross(&force))),
+                    JointKind::Revolute => fi.axis.dot(&moment) - fi.axis_cross_origin.dot(&force),
                     JointKind::Prismatic => fi.axis.dot(&force),
                 };
                 m[(i, j)] = value;
@@ -460,7 +566,7 @@ impl Dynamics for SerialChain {
                 JointKind::Prismatic => velocity_origin += f.axis * qdot[i],
             }
             let v_com = velocity_origin + w.cross(&(f.com - f.origin));
-            let inertia = f.rotation * link.inertia * f.rotation.transpose();
+            let inertia = f.inertia;
             kinetic += 0.5 * link.mass * v_com.norm_squared()
                 + 0.5 * w.dot(&(inertia * w))
                 + 0.5 * link.motor * qdot[i] * qdot[i];
@@ -478,7 +584,69 @@ impl Dynamics for SerialChain {
         m: &mut DMatrix<f64>,
         h: &mut DVector<f64>,
     ) {
-        self.crba(&mut data.chain, &q.q, m);
-        self.rnea(&mut data.chain, &q.q, Some(qdot), None, 1.0, h);
+        // Placed once for both.
+        self.place(&mut data.chain, &q.q);
+        self.crba_placed(&data.chain, m);
+        self.rnea_placed(&mut data.chain, Some(qdot), None, 1.0, h);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn turning_about_a_coordinate_axis_is_the_general_rotation() {
+        let r0 = *Rotation3::from_euler_angles(0.3, -1.1, 2.0).matrix();
+        let axes = [
+            Vector3::x(),
+            Vector3::y(),
+            Vector3::z(),
+            -Vector3::x(),
+            -Vector3::y(),
+            -Vector3::z(),
+            Vector3::new(0.3, -0.4, 0.5),
+        ];
+        for axis in axes {
+            let axis = nalgebra::Unit::new_normalize(axis);
+            let link = Link {
+                joint: JointKind::Revolute,
+                pre: (Rotation3::identity(), Vector3::zeros()),
+                post: (Rotation3::identity(), Vector3::zeros()),
+                axis,
+                offset: 0.0,
+                fixed: 0.0,
+                mass: 1.0,
+                com: Vector3::zeros(),
+                inertia: Matrix3::identity(),
+                motor: 0.0,
+                friction: Friction::default(),
+                shape: LinkShape::default(),
+            };
+            let shape = LinkShape::of(&link);
+            assert_eq!(shape.coordinate_axis.is_some(), axis.iter().filter(|a| **a == 0.0).count() == 2);
+            assert!(!shape.pre_rotates && !shape.pre_moves && !shape.post_rotates && !shape.post_moves);
+            for theta in [0.0, 0.7, -2.9, 1e-9, 3.1] {
+                let mut turned = r0;
+                match shape.coordinate_axis {
+                    Some(k) => turn_about_coordinate_axis(&mut turned, k, axis[k] * theta),
+                    None => turned *= Rotation3::from_axis_angle(&axis, theta).matrix(),
+                }
+                let general = r0 * Rotation3::from_axis_angle(&axis, theta).matrix();
+                assert!(
+                    (turned - general).amax() < 4.0 * f64::EPSILON,
+                    "{axis:?} {theta}: {turned} vs {general}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_rotated_inertia_is_r_i_r_transpose_and_symmetric() {
+        let r = *Rotation3::from_euler_angles(0.3, -1.1, 2.0).matrix();
+        let inertia = Matrix3::new(0.3, 0.01, -0.02, 0.01, 0.2, 0.03, -0.02, 0.03, 0.1);
+        let rotated = rotate_inertia(&r, &inertia);
+        assert_eq!(rotated, rotated.transpose());
+        assert!((rotated - r * inertia * r.transpose()).amax() < 4.0 * f64::EPSILON);
     }
 }
