@@ -311,7 +311,7 @@ impl Controller {
                 compensator.fill_inputs(fz, &signals);
                 compensator.evaluate(fz, &ws.x, state, dstate, &mut out.rho_hat);
                 // eq. (17): tau_c = -M0(q) rho_hat.
-                ws.m0.mul_to(&out.rho_hat, &mut out.tau_c);
+                crate::model::mat_vec_small(&ws.m0, &out.rho_hat, &mut out.tau_c);
                 out.tau_c.neg_mut();
             }
             Controller::CtcSmc { kp, kv, lambda, gain, boundary } => {
@@ -342,7 +342,7 @@ impl Controller {
             Controller::RbfNn(net) => adaptive::rbf_nn(net, nominal, ws, input, state, dstate, out),
         }
         crate::model::copy_small(out.tau.as_mut_slice(), out.tau0.as_slice());
-        out.tau += &out.tau_c;
+        crate::model::add_small(&mut out.tau, &out.tau_c);
     }
 }
 
@@ -383,6 +383,6 @@ fn ctc(
         ws.v[i] = input.reference.qddot[i] - kv[i] * ws.edot[i] - kp[i] * ws.e[i];
     }
     nominal.mass_and_bias(&mut ws.model, input.trig, input.qdot, &mut ws.m0, &mut ws.h0);
-    ws.m0.mul_to(&ws.v, tau0);
-    *tau0 += &ws.h0;
+    crate::model::mat_vec_small(&ws.m0, &ws.v, tau0);
+    crate::model::add_small(tau0, &ws.h0);
 }

@@ -315,9 +315,76 @@ pub fn copy_small(dst: &mut [f64], src: &[f64]) {
     }
 }
 
+/// out = m v, column by column in the order of nalgebra's `mul_to` (out_i = m_i0 v_0,
+/// then out_i += m_ij v_j), so the result is bit-identical to it, without the generic
+/// dimension checks and strides that showed up in the profile for 2 x 2 matrices.
+#[inline]
+pub fn mat_vec_small(m: &DMatrix<f64>, v: &DVector<f64>, out: &mut DVector<f64>) {
+    let n = out.len();
+    debug_assert!(m.nrows() == n && m.ncols() == v.len());
+    let (m, v, out) = (m.as_slice(), v.as_slice(), out.as_mut_slice());
+    if let ([m00, m10, m01, m11], [v0, v1], [o0, o1]) = (m, v, &mut *out) {
+        *o0 = m00 * v0 + m01 * v1;
+        *o1 = m10 * v0 + m11 * v1;
+        return;
+    }
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = m[i] * v[0];
+    }
+    for (j, &vj) in v.iter().enumerate().skip(1) {
+        let column = &m[j * n..(j + 1) * n];
+        for (o, &mij) in out.iter_mut().zip(column) {
+            *o += mij * vj;
+        }
+    }
+}
+
+/// a += b for vectors of equal length, element by element.
+#[inline]
+pub fn add_small(a: &mut DVector<f64>, b: &DVector<f64>) {
+    if let ([a0, a1], [b0, b1]) = (a.as_mut_slice(), b.as_slice()) {
+        *a0 += b0;
+        *a1 += b1;
+        return;
+    }
+    for (x, y) in a.as_mut_slice().iter_mut().zip(b.as_slice()) {
+        *x += y;
+    }
+}
+
+/// a -= b for vectors of equal length, element by element.
+#[inline]
+pub fn sub_small(a: &mut DVector<f64>, b: &DVector<f64>) {
+    if let ([a0, a1], [b0, b1]) = (a.as_mut_slice(), b.as_slice()) {
+        *a0 -= b0;
+        *a1 -= b1;
+        return;
+    }
+    for (x, y) in a.as_mut_slice().iter_mut().zip(b.as_slice()) {
+        *x -= y;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_small_matrix_vector_product_is_nalgebras_bit_for_bit() {
+        for n in [1, 2, 3, 6, 7] {
+            let m = DMatrix::from_fn(n, n, |i, j| ((i * 7 + j * 3) as f64).sin() * 1e3 + 0.1);
+            let v = DVector::from_fn(n, |i, _| ((i * 5) as f64).cos() / 3.0);
+            let (mut ours, mut theirs) = (DVector::zeros(n), DVector::zeros(n));
+            mat_vec_small(&m, &v, &mut ours);
+            m.mul_to(&v, &mut theirs);
+            assert_eq!(ours, theirs, "n = {n}");
+            let mut sum = ours.clone();
+            add_small(&mut sum, &v);
+            assert_eq!(sum, &ours + &v);
+            sub_small(&mut sum, &v);
+            assert_eq!(sum, &ours + &v - &v);
+        }
+    }
 
     #[test]
     fn spd_solve_matches_nalgebra_and_refuses_indefinite_matrices() {

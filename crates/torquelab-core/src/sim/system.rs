@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::control::{ControlInput, ControlOutput, ControlWorkspace, Controller};
 use crate::disturbance::Disturbances;
-use crate::model::{Arm, Dynamics, JointTrig, ModelData, Plant, copy_small, solve_spd_in_place};
+use crate::model::{Arm, Dynamics, JointTrig, ModelData, Plant, copy_small, solve_spd_in_place, sub_small};
 use crate::trajectory::{Reference, Trajectory};
 
 /// Every buffer the right-hand side writes, plus the values a step holds.
@@ -210,8 +210,8 @@ impl System {
         arm.mass_and_bias(&mut ws.plant_model, &ws.trig, &ws.qdot, &mut ws.m, &mut ws.h);
         // M qddot = tau - H - f.
         copy_small(ws.qddot.as_mut_slice(), ws.tau.as_slice());
-        ws.qddot -= &ws.h;
-        ws.qddot -= &ws.f;
+        sub_small(&mut ws.qddot, &ws.h);
+        sub_small(&mut ws.qddot, &ws.f);
         let ok = solve_spd_in_place(&ws.m, &mut ws.chol, &mut ws.qddot);
         copy_small(dq, &x[n..2 * n]);
         copy_small(dqdot, ws.qddot.as_slice());

@@ -112,12 +112,19 @@ impl UniformGrid {
         } else {
             0.0
         };
-        for k in nearest + 1..self.count {
-            out[k] = out[k - 1] * up;
+        // out[k] = out[k - 1] up_k above the nearest set, out[k] = out[k + 1] down_k below it.
+        let (below, rest) = out[..self.count].split_at_mut(nearest);
+        let (centre, above) = rest.split_first_mut().expect("nearest < count");
+        let mut previous = *centre;
+        for o in above {
+            previous *= up;
+            *o = previous;
             up *= self.ratio_decay;
         }
-        for k in (0..nearest).rev() {
-            out[k] = out[k + 1] * down;
+        previous = *centre;
+        for o in below.iter_mut().rev() {
+            previous *= down;
+            *o = previous;
             down *= self.ratio_decay;
         }
     }
