@@ -16,6 +16,7 @@ const state = {
   charts: [],
   result: null,
   job: null,
+  loadedPreset: null, // { name, spec } of the preset last loaded, to tell a preset's run from an edited one
 };
 window.torquelab = state;
 
@@ -60,10 +61,57 @@ function jointCount(spec) {
   return spec.initial_state?.q?.length ?? 2;
 }
 
+/** JSON with every object's keys sorted: two specs (or arms) are the same when these are equal. */
+function canonical(value) {
+  if (Array.isArray(value)) return `[${value.map(canonical).join(",")}]`;
+  if (value && typeof value === "object") {
+    return `{${Object.keys(value).sort().map((k) => `${JSON.stringify(k)}:${canonical(value[k])}`).join(",")}}`;
+  }
+  return JSON.stringify(value);
+}
+
+/** The library model whose arm the spec's nominal (else actual) arm is, if any. */
+function libraryArmOf(spec) {
+  const arms = [spec.robot?.nominal, spec.robot?.actual].filter(Boolean).map(canonical);
+  for (const arm of arms) {
+    const model = state.models.find((m) => canonical(m.arm) === arm);
+    if (model) return model.name;
+  }
+  return null;
+}
+
+/** The library picker names the spec's arm, or says the arm is the spec's own. */
+function syncLibraryPicker(spec) {
+  const picker = $("library-model");
+  const name = libraryArmOf(spec);
+  picker.querySelector("option[value='']")?.remove();
+  if (name) {
+    picker.value = name;
+  } else {
+    picker.prepend(new Option("(this spec's own arm)", "", true, true));
+    picker.value = "";
+  }
+}
+
+/** What a run is called in Compare and the run list: the spec's name when it has one,
+ *  else its controller on its arm and where the spec came from. */
+function runLabel(spec) {
+  if (spec.name) return spec.name;
+  const arm = libraryArmOf(spec) ?? (spec.robot?.actual?.model === "two_link_planar" ? "a planar elbow" : "its own arm");
+  const loaded = state.loadedPreset;
+  const source = loaded && canonical(loaded.spec) === canonical(spec) ? loaded.name : loaded ? `edited from ${loaded.name}` : "custom";
+  return `${spec.controller?.type ?? "run"} on ${arm} (${source})`;
+}
+
 function setSpec(spec, { keepUrl = false } = {}) {
   state.spec = spec;
+  syncLibraryPicker(spec);
   const onChange = (pointer, value) => {
+    // A field of a form drawn for an earlier spec (its change event can arrive after
+    // another preset was loaded) does not write into this one.
+    if (state.spec !== spec) return;
     setAt(state.spec, pointer, value);
+    if (pointer.startsWith("/robot/")) syncLibraryPicker(state.spec);
     syncJson();
   };
   onChange.remove = (list, index) => {
@@ -199,7 +247,7 @@ async function runSpec() {
   $("run-button").disabled = true;
   try {
     const result = await post("/v1/simulations", state.spec);
-    const label = `${state.runs.length + 1}: ${state.spec.controller?.type ?? "run"} (${$("preset").value || "custom"})`;
+    const label = `${state.runs.length + 1}: ${runLabel(state.spec)}`;
     state.runs.push({ label, spec: structuredClone(state.spec), result });
     showResult(result);
     $("run-status").textContent = result.message;
@@ -655,11 +703,17 @@ async function start() {
   state.models = await api("/v1/models");
   $("preset").replaceChildren(...state.presets.map((p) => new Option(p.name, p.name, false, p.name === "paper-case-3-reproduced")));
   $("library-model").replaceChildren(...state.models.map((m) => new Option(`${m.name} (${m.home.length} joints)`, m.name)));
-  const loadPreset = async () => setSpec((await api(`/v1/presets/${$("preset").value}`)).spec);
+  const loadPreset = async () => {
+    const name = $("preset").value;
+    const spec = (await api(`/v1/presets/${name}`)).spec;
+    state.loadedPreset = { name, spec: structuredClone(spec) };
+    setSpec(spec);
+  };
   $("load-preset").addEventListener("click", loadPreset);
   $("preset").addEventListener("change", loadPreset);
   $("use-model").addEventListener("click", () => {
     const m = state.models.find((x) => x.name === $("library-model").value);
+    if (!m) return;
     const spec = state.spec;
     spec.robot.nominal = structuredClone(m.arm);
     spec.robot.actual = structuredClone(m.arm);

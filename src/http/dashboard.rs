@@ -44,12 +44,15 @@ fn serve(file: rust_embed::EmbeddedFile) -> Response {
         .into_response()
 }
 
-/// The route of each embedded file (`index.html` also at `/`) and the file.
+/// The route of each embedded file (`index.html` also at `/`, `favicon.svg` also at
+/// `/favicon.ico`) and the file.
 fn files() -> impl Iterator<Item = (String, rust_embed::EmbeddedFile)> {
     let page = Page::iter().filter_map(|name| Some((format!("/{name}"), Page::get(&name)?)));
     let vendor = Vendor::iter().filter_map(|name| Some((format!("/vendor/{name}"), Vendor::get(&name)?)));
     let index = Page::get("index.html").map(|file| ("/".to_string(), file));
-    page.chain(vendor).chain(index)
+    // Browsers ask for /favicon.ico whatever the page links; it is the page's SVG icon.
+    let icon = Page::get("favicon.svg").map(|file| ("/favicon.ico".to_string(), file));
+    page.chain(vendor).chain(index).chain(icon)
 }
 
 /// GET routes for every dashboard file (no authentication: the page holds no

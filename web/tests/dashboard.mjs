@@ -301,6 +301,50 @@ try {
   for (let j = 1; j <= 6; j++) assert.ok(titles.includes(`q and qd, joint ${j}`), titles.join());
   assert.equal(await page.$$eval("#metrics-table thead th", (h) => h.length), 7, "metric + 6 joints");
 
+  step("the library picker and the run names follow the spec; the icon is served");
+  {
+    // The expectation comes from the API, matched here: the model whose arm is the preset's
+    // nominal arm, compared as JSON with sorted keys.
+    const sorted = (v) => Array.isArray(v) ? `[${v.map(sorted).join(",")}]`
+      : v && typeof v === "object" ? `{${Object.keys(v).sort().map((k) => `${JSON.stringify(k)}:${sorted(v[k])}`).join(",")}}`
+      : JSON.stringify(v);
+    const models = await (await fetch(base + "/v1/models")).json();
+    const modelOf = async (preset) => {
+      const { spec } = await (await fetch(`${base}/v1/presets/${preset}`)).json();
+      return models.find((m) => sorted(m.arm) === sorted(spec.robot.nominal))?.name;
+    };
+    const picked = () => page.$eval("#library-model", (s) => ({ value: s.value, text: s.selectedOptions[0]?.textContent }));
+    for (const preset of ["puma560-ctc", "paper-case-3"]) {
+      const expected = await modelOf(preset);
+      assert.ok(expected, `a library model is the nominal arm of ${preset}`);
+      await page.selectOption("#preset", preset);
+      await page.waitForFunction((name) => document.querySelector("#library-model").value === name, expected);
+      assert.ok((await picked()).text.startsWith(expected), `${preset}: the picker reads ${JSON.stringify(await picked())}`);
+    }
+    // paper-case-3's actual arm is not the library's elbow: once the nominal one is edited,
+    // neither arm is a library arm.
+    if (!(await page.isVisible('[data-pointer="/robot/nominal/m1"]'))) await page.click("#spec-form summary:text-is('robot')");
+    await page.fill('[data-pointer="/robot/nominal/m1"]', "4.5");
+    await page.dispatchEvent('[data-pointer="/robot/nominal/m1"]', "change");
+    assert.deepEqual(await picked(), { value: "", text: "(this spec's own arm)" });
+    // A run of an unedited preset is named by its controller, arm and preset.
+    await page.selectOption("#preset", "puma560-ctc");
+    await page.waitForFunction(() => document.querySelector("#library-model").value === "puma560");
+    await page.fill('[data-pointer="/simulation/t_end"]', "0.2");
+    await page.dispatchEvent('[data-pointer="/simulation/t_end"]', "change");
+    await page.click("#run-button");
+    await page.waitForFunction(() => document.querySelector("#run-status").textContent === "completed at t = 0.2 s")
+      .catch(async (e) => { throw new Error(`${e.message}; the status reads ${await page.textContent("#run-status")}`); });
+    await page.click("#tab-compare");
+    const labels = await page.$$eval("#compare-runs label", (ls) => ls.map((l) => l.textContent));
+    assert.match(labels.at(-1), /: ctc on puma560 \(edited from puma560-ctc\) — completed/, labels.join(" | "));
+    await page.click("#tab-run");
+    const icon = await fetch(base + "/favicon.ico");
+    assert.equal(icon.status, 200, "/favicon.ico");
+    assert.equal(icon.headers.get("content-type"), "image/svg+xml");
+    assert.match(await icon.text(), /<svg/);
+  }
+
   step("disturbances, a payload and a parameter step are added from the pickers");
   await page.selectOption("#disturbance-type", "viscous");
   await page.click("#add-disturbance");
