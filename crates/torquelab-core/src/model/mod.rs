@@ -339,30 +339,29 @@ pub fn mat_vec_small(m: &DMatrix<f64>, v: &DVector<f64>, out: &mut DVector<f64>)
     }
 }
 
+/// a_i <- op(a_i, b_i) for vectors of equal length; two elements written directly.
+#[inline]
+fn zip_small(a: &mut DVector<f64>, b: &DVector<f64>, op: impl Fn(&mut f64, f64)) {
+    if let ([a0, a1], [b0, b1]) = (a.as_mut_slice(), b.as_slice()) {
+        op(a0, *b0);
+        op(a1, *b1);
+        return;
+    }
+    for (x, &y) in a.as_mut_slice().iter_mut().zip(b.as_slice()) {
+        op(x, y);
+    }
+}
+
 /// a += b for vectors of equal length, element by element.
 #[inline]
 pub fn add_small(a: &mut DVector<f64>, b: &DVector<f64>) {
-    if let ([a0, a1], [b0, b1]) = (a.as_mut_slice(), b.as_slice()) {
-        *a0 += b0;
-        *a1 += b1;
-        return;
-    }
-    for (x, y) in a.as_mut_slice().iter_mut().zip(b.as_slice()) {
-        *x += y;
-    }
+    zip_small(a, b, |x, y| *x += y);
 }
 
 /// a -= b for vectors of equal length, element by element.
 #[inline]
 pub fn sub_small(a: &mut DVector<f64>, b: &DVector<f64>) {
-    if let ([a0, a1], [b0, b1]) = (a.as_mut_slice(), b.as_slice()) {
-        *a0 -= b0;
-        *a1 -= b1;
-        return;
-    }
-    for (x, y) in a.as_mut_slice().iter_mut().zip(b.as_slice()) {
-        *x -= y;
-    }
+    zip_small(a, b, |x, y| *x -= y);
 }
 
 #[cfg(test)]

@@ -134,6 +134,9 @@ impl FuzzyCompensator {
             let s: f64 = bt_p.iter().zip(x).map(|(a, b)| a * b).sum();
             let gain = self.adaptation_rate[i] * s;
             let mut rho = -0.0;
+            // Without sigma-modification (the paper's law) the -sigma W term is skipped:
+            // one loop for both cost the paper case 12 M more instructions under
+            // callgrind (447.9 M against 435.6 M), for a term that is zero.
             if self.sigma == 0.0 {
                 for ((d, &xi), &wij) in dw_row.iter_mut().zip(&ws.xi).zip(w_row) {
                     rho += wij * xi;
