@@ -3,7 +3,7 @@
 
 FROM rust:1.95-slim-bookworm AS build
 WORKDIR /src
-# The dashboard embeds uPlot from npm (web/package-lock.json) at build time.
+# The dashboard embeds uPlot and three.js from npm (web/package-lock.json) at build time.
 RUN apt-get update -qq && apt-get install -y -qq --no-install-recommends nodejs npm && rm -rf /var/lib/apt/lists/*
 COPY web/package.json web/package-lock.json web/
 RUN npm ci --prefix web --omit=dev --no-audit --no-fund

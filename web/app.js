@@ -1,7 +1,8 @@
 // The torquelab dashboard: Run, Compare, Sweep, Tune and Jobs views over the REST API.
 
 import { renderForm, clearErrors, showErrors, setAt, getAt, numericPointers, openSection } from "/form.js";
-import { timeChart, heatmap, histogram, fmt, download, colour } from "/charts.js";
+import { timeChart, heatmap, histogram, fmt, download, colour, cursorListeners, moveCursors } from "/charts.js";
+import { ArmView } from "/arm.js";
 import { initTune } from "/tune.js";
 import { initLeague } from "/league.js";
 
@@ -17,6 +18,9 @@ const state = {
   result: null,
   job: null,
   loadedPreset: null, // { name, spec } of the preset last loaded, to tell a preset's run from an edited one
+  arm: null, // the Run view's arm (web/arm.js)
+  compareArm: null, // the Compare view's arms, overlaid
+  compareCharts: [],
 };
 window.torquelab = state;
 
@@ -246,7 +250,7 @@ async function runSpec() {
   $("run-status").textContent = "Running…";
   $("run-button").disabled = true;
   try {
-    const result = await post("/v1/simulations", state.spec);
+    const result = await post("/v1/simulations", withArmSeries(state.spec));
     const label = `${state.runs.length + 1}: ${runLabel(state.spec)}`;
     state.runs.push({ label, spec: structuredClone(state.spec), result });
     showResult(result);
@@ -260,6 +264,16 @@ async function runSpec() {
   } finally {
     $("run-button").disabled = false;
   }
+}
+
+/** The arm's points at q and q_d, asked for beside the spec's own series (the
+ * arm view draws them); a spec that leaves `record.series` to the server's
+ * default is sent as it is. */
+const ARM_SERIES = ["frames", "frames_desired", "ee_error"];
+function withArmSeries(spec) {
+  const series = spec.record?.series;
+  if (!Array.isArray(series)) return spec;
+  return { ...spec, record: { ...spec.record, series: [...new Set([...series, ...ARM_SERIES])] } };
 }
 
 /** Draws every chart of one result, and its metrics table. */
@@ -309,6 +323,8 @@ function showResult(result) {
     ]);
   }
   if (s.theta_hat) add("parameter estimates a_hat", s.theta_hat.map((values, k) => ({ label: `a${k + 1}`, values })));
+  add("end-effector tracking error |p(q) - p(q_d)|", [{ label: "|e_p| (m)", values: s.ee_error }]);
+  state.arm.show(result, result.resolved?.spec ?? state.spec);
   $("metrics").replaceChildren(metricsTable(result.metrics));
   $("download-csv").disabled = false;
   // Time to charts on screen (the next frame), read by web/bench/charts.mjs.
@@ -375,18 +391,20 @@ function drawCompare() {
   const chosen = [...$("compare-runs").querySelectorAll("input:checked")].map((b) => state.runs[Number(b.value)]);
   const charts = $("compare-charts");
   charts.replaceChildren();
+  state.compareCharts = [];
   $("compare-metrics").replaceChildren();
-  if (chosen.length < 2) return;
+  if (chosen.length < 2) return state.compareArm.overlay([]);
   const t = chosen[0].result.series.t;
   const sameGrid = chosen.every((r) => r.result.series.t.length === t.length);
   const n = chosen[0].result.series.e?.length ?? 0;
   for (const [name, title] of [["e", "tracking error"], ["tau", "torque"]]) {
     for (let j = 0; j < n && sameGrid; j++) {
       const lines = chosen.map((r, k) => ({ label: `${r.label}`, values: r.result.series[name]?.[j], colour: colour(k) }));
-      if (lines.every((l) => l.values)) timeChart(charts, `${title}, joint ${j + 1}`, t, lines, "compare");
+      if (lines.every((l) => l.values)) state.compareCharts.push(timeChart(charts, `${title}, joint ${j + 1}`, t, lines, "compare"));
     }
   }
   if (!sameGrid) charts.textContent = "The chosen runs are recorded on different time grids; only metrics are compared.";
+  state.compareArm.overlay(chosen.map((r, k) => ({ result: r.result, spec: r.result.resolved?.spec ?? r.spec, colour: colour(k), label: r.label })));
   $("compare-metrics").replaceChildren(compareTable(chosen));
 }
 
@@ -699,6 +717,19 @@ async function start() {
     if (document.body.dataset.ready !== "true") location.reload();
   });
   for (const tab of document.querySelectorAll("[role=tab]")) tab.addEventListener("click", () => show(tab.id.slice(4)));
+  // The arm and the Run view's charts share one time: the slider moves the
+  // charts' cursor, a chart's cursor moves the arm.
+  state.arm = new ArmView($("arm"), { onSample: (i) => moveCursors(state.charts, state.result.series.t[i]) });
+  state.compareArm = new ArmView($("compare-arm"), {
+    prefix: "compare-arm",
+    onSample: (i) => moveCursors(state.compareCharts, state.compareArm.times[i]),
+  });
+  cursorListeners.add((u) => {
+    const i = u.cursor.idx;
+    if (i == null) return;
+    if (state.charts.includes(u)) state.arm.setTime(u.data[0][i]);
+    if (state.compareCharts.includes(u)) state.compareArm.setTime(u.data[0][i]);
+  });
   state.presets = await api("/v1/presets");
   state.models = await api("/v1/models");
   $("preset").replaceChildren(...state.presets.map((p) => new Option(p.name, p.name, false, p.name === "paper-case-3-reproduced")));

@@ -9,6 +9,9 @@ export function colour(i) {
   return COLOURS[i % COLOURS.length];
 }
 
+/** Functions called with a chart whenever its cursor moves (the arm view follows it). */
+export const cursorListeners = new Set();
+
 /**
  * One chart: `t` against each of `lines` ({ label, values, dash }). Returns the
  * uPlot instance (its `.data` is what is drawn).
@@ -32,6 +35,7 @@ export function timeChart(container, title, t, lines, syncKey = "torquelab", xLa
     width,
     height: 220,
     cursor: { sync: { key: syncKey, setSeries: true } },
+    hooks: { setCursor: [(u) => cursorListeners.forEach((listener) => listener(u))] },
     scales: { x: { time: false } },
     axes: [{ label: xLabel }, {}],
     series: [
@@ -161,4 +165,13 @@ export function fmt(x) {
   if (x === null || x === undefined || Number.isNaN(x)) return "–";
   if (!Number.isFinite(x)) return String(x);
   return Number(x).toPrecision(6);
+}
+
+/** Puts every chart's cursor at time `t` (charts zoomed away from t hide theirs). */
+export function moveCursors(charts, t) {
+  for (const u of charts) {
+    const left = u.valToPos(t, "x");
+    const inside = left >= 0 && left <= u.over.clientWidth;
+    u.setCursor({ left: inside ? left : -10, top: inside ? u.over.clientHeight / 2 : -10 }, false, false);
+  }
 }

@@ -1,6 +1,6 @@
-//! The browser dashboard: every file at the top of web/, and uPlot's two
-//! files (installed from npm by build.rs, pinned by web/package-lock.json)
-//! under /vendor/, embedded into the binary at build time by rust-embed, so
+//! The browser dashboard: every file at the top of web/, and the files it
+//! imports from uPlot and three.js (installed from npm by build.rs, pinned by
+//! web/package-lock.json) under /vendor/, embedded into the binary at build time by rust-embed, so
 //! that `torquelab serve` needs nothing else at run time and a new file under
 //! web/ is served without any list to edit.
 
@@ -27,6 +27,17 @@ struct Page;
 #[include = "uPlot.min.css"]
 struct Vendor;
 
+/// three.js (the 3-D arm view), its core and the orbit controls, at
+/// /vendor/three/ under their paths in the package (the page's import map
+/// resolves `three` to build/three.module.js).
+#[derive(Embed)]
+#[folder = "web/node_modules/three/"]
+#[include = "build/three.module.js"]
+#[include = "build/three.core.js"]
+#[include = "examples/jsm/controls/OrbitControls.js"]
+#[include = "LICENSE"]
+struct Three;
+
 fn serve(file: rust_embed::EmbeddedFile) -> Response {
     let mime = file.metadata.mimetype();
     let content_type =
@@ -48,7 +59,9 @@ fn serve(file: rust_embed::EmbeddedFile) -> Response {
 /// `/favicon.ico`) and the file.
 fn files() -> impl Iterator<Item = (String, rust_embed::EmbeddedFile)> {
     let page = Page::iter().filter_map(|name| Some((format!("/{name}"), Page::get(&name)?)));
-    let vendor = Vendor::iter().filter_map(|name| Some((format!("/vendor/{name}"), Vendor::get(&name)?)));
+    let vendor = Vendor::iter()
+        .filter_map(|name| Some((format!("/vendor/{name}"), Vendor::get(&name)?)))
+        .chain(Three::iter().filter_map(|name| Some((format!("/vendor/three/{name}"), Three::get(&name)?))));
     let index = Page::get("index.html").map(|file| ("/".to_string(), file));
     // Browsers ask for /favicon.ico whatever the page links; it is the page's SVG icon.
     let icon = Page::get("favicon.svg").map(|file| ("/favicon.ico".to_string(), file));

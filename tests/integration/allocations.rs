@@ -70,6 +70,12 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
     busy.robot.payload = Some(PayloadSpec { mass: 1.0, inertia: 0.0, attach_at: 0.5, detach_at: Some(1.5) });
     busy.simulation.control_period = Some(0.005);
     out.push(("noise, friction, payload, zero-order hold", busy));
+    let mut kinematic = preset("paper-case-3");
+    kinematic.record.series.extend([SeriesName::Frames, SeriesName::FramesDesired, SeriesName::EeError]);
+    out.push(("case 3 with the arm's points", kinematic));
+    let mut puma = preset("puma560-ctc");
+    puma.record.series = vec![SeriesName::Frames, SeriesName::FramesDesired, SeriesName::EeError];
+    out.push(("PUMA 560 with the arm's points", puma));
     let mut adaptive = preset("paper-case-2");
     adaptive.simulation.integrator = IntegratorKind::DormandPrince45;
     out.push(("Dormand-Prince", adaptive));

@@ -11,6 +11,7 @@ mod cost;
 mod dashboard;
 mod durability;
 mod gates;
+mod kinematics;
 mod layering;
 mod league;
 mod library;

@@ -16,9 +16,52 @@ mkdirSync(shots, { recursive: true });
 const { browser, page } = await openPage();
 const pageErrors = [];
 page.on("pageerror", (e) => pageErrors.push(e.message));
+// Every request the page makes stays on this server (no CDN, no fonts, no telemetry).
+const elsewhere = [];
+page.on("request", (r) => !r.url().startsWith(base) && !/^(data|blob):/.test(r.url()) && elsewhere.push(r.url()));
 
 const fmt = (x) => (x === null || x === undefined ? "–" : Number.isFinite(x) ? Number(x).toPrecision(6) : String(x));
 const step = (name) => console.log(`dashboard: ${name}`);
+
+// The test's own calls of the API (never the page's state).
+const preset = async (name) => (await (await fetch(`${base}/v1/presets/${name}`)).json()).spec;
+const simulate = async (spec) => {
+  const response = await fetch(base + "/v1/simulations", {
+    method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(spec),
+  });
+  assert.equal(response.status, 200, `the API runs the spec: ${await response.clone().text()}`);
+  return response.json();
+};
+const withFrames = (spec) => ({ ...spec, record: { ...spec.record, series: [...spec.record.series, "frames", "frames_desired"] } });
+// Point k of an API frames series at sample i, [x, y, z].
+const pointsAt = (frames, i) => Array.from({ length: frames.length / 3 }, (_, k) => [0, 1, 2].map((c) => frames[3 * k + c][i]));
+const armDrawn = () => page.evaluate(() => {
+  const d = document.querySelector("#arm-view").dataset;
+  return { sample: Number(d.sample), time: Number(d.time), points: JSON.parse(d.points ?? "null") };
+});
+// The time every Run chart's legend shows at its cursor (uPlot writes it, to 3 decimals).
+const legendTimes = () => page.$$eval("#charts .u-legend tr.u-series:first-child td.u-value", (cells) => cells.map((c) => c.textContent));
+async function assertArmAt(reference, i, what) {
+  const drawn = await armDrawn();
+  assert.equal(drawn.sample, i, `${what}: the sample drawn`);
+  assert.equal(drawn.time, reference.series.t[i], `${what}: its time`);
+  assert.deepEqual(drawn.points, pointsAt(reference.series.frames, i), `${what}: the joints drawn are the API's frames`);
+}
+async function slideTo(i) {
+  await page.fill("#arm-time", String(i));
+  await page.dispatchEvent("#arm-time", "input");
+}
+/** Distinct colours on the arm's canvas (a blank or failed WebGL canvas has one). */
+const canvasColours = () => page.evaluate(() => {
+  const source = document.querySelector("#arm-canvas");
+  const copy = Object.assign(document.createElement("canvas"), { width: source.width, height: source.height });
+  const ctx = copy.getContext("2d");
+  ctx.drawImage(source, 0, 0);
+  const px = ctx.getImageData(0, 0, copy.width, copy.height).data;
+  const seen = new Set();
+  for (let k = 0; k < px.length; k += 4 * 7) seen.add((px[k] << 16) | (px[k + 1] << 8) | px[k + 2]);
+  return seen.size;
+});
 
 try {
   step("load the page");
@@ -32,11 +75,8 @@ try {
   await page.waitForFunction(() => window.torquelab.charts.length > 0 && window.torquelab.result);
   await page.screenshot({ path: `${shots}/run-paper-case-3.png`, fullPage: true });
 
-  step("the charts hold the API's numbers for the same spec");
-  const spec = await page.evaluate(() => window.torquelab.spec);
-  const reference = await (await fetch(base + "/v1/simulations", {
-    method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(spec),
-  })).json();
+  step("the charts hold the API's numbers for the preset's spec");
+  const reference = await simulate(withFrames(await preset("paper-case-3")));
   const charts = await page.evaluate(() => window.torquelab.charts.map((u) => ({ title: u.title, data: u.data })));
   const byTitle = Object.fromEntries(charts.map((c) => [c.title, c.data]));
   const s = reference.series;
@@ -68,6 +108,39 @@ try {
   for (const [name, cells] of table) {
     assert.deepEqual(cells, [].concat(reference.metrics[name]).map(fmt), `metric ${name}`);
   }
+
+  step("the arm (2-D) follows the slider, the keyboard, play and the charts' cursor, at the API's frames");
+  await page.waitForSelector("#arm-view[data-sample='0']");
+  assert.equal(await page.getAttribute("#arm-canvas", "aria-label"), "The arm in its plane of motion");
+  await assertArmAt(reference, 0, "the first sample");
+  assert.equal(reference.series.frames.length, 9, "the elbow: base, elbow and tip");
+  await slideTo(800);
+  await assertArmAt(reference, 800, "slider at 8 s");
+  const shownTimes = await legendTimes();
+  assert.ok(shownTimes.length >= 9, `every chart has a legend (${shownTimes.length})`);
+  for (const text of shownTimes) assert.equal(Number(text), 8, `a chart's cursor follows the slider to 8 s (legend ${text})`);
+  await page.focus("#arm-time");
+  await page.keyboard.press("ArrowRight");
+  await assertArmAt(reference, 801, "one arrow key later");
+  await page.locator("#arm-view").screenshot({ path: `${shots}/arm-2d.png` });
+  assert.ok((await canvasColours()) > 3, "the 2-D arm is drawn");
+  // A chart's cursor moves the arm: hover the tracking-error chart a third of the way in.
+  const over = page.locator("#charts .chart", { hasText: "tracking error e" }).locator(".u-over");
+  const box = await over.boundingBox();
+  await page.mouse.move(box.x + box.width / 3, box.y + box.height / 2);
+  const hovered = await armDrawn();
+  const legend = await page.locator("#charts .chart", { hasText: "tracking error e" }).locator(".u-legend tr.u-series:first-child td.u-value").textContent();
+  assert.ok(Math.abs(hovered.time - Number(legend)) < 6e-3, `the arm is at the chart's time (${hovered.time} vs ${legend})`);
+  assert.ok(hovered.sample > 500 && hovered.sample < 900, `a third of 20 s (${hovered.sample})`);
+  await assertArmAt(reference, hovered.sample, "from the chart's cursor");
+  await page.mouse.move(0, 0);
+  await page.click("#arm-play");
+  assert.equal(await page.getAttribute("#arm-play", "aria-pressed"), "true");
+  await page.waitForFunction((start) => Number(document.querySelector("#arm-view").dataset.sample) > start + 10, hovered.sample);
+  await page.click("#arm-play");
+  assert.equal(await page.getAttribute("#arm-play", "aria-pressed"), "false");
+  const played = await armDrawn();
+  await assertArmAt(reference, played.sample, "paused after playing");
 
   step("an invalid value shows its error at its field");
   await page.fill('[data-pointer="/simulation/dt"]', "-1");
@@ -121,9 +194,32 @@ try {
   await page.dispatchEvent('[data-pointer="/controller/kp/0"]', "change");
   await page.click("#run-button");
   await page.waitForFunction(() => window.torquelab.runs.length === 3);
+  // A fourth run on the same grid as the third (kp = 12): Compare ticks the last two.
+  await page.fill('[data-pointer="/controller/kp/0"]', "12");
+  await page.dispatchEvent('[data-pointer="/controller/kp/0"]', "change");
+  await page.click("#run-button");
+  await page.waitForFunction(() => window.torquelab.runs.length === 4);
   await page.click("#tab-compare");
   await page.waitForSelector("#compare-table tbody tr");
   assert.ok((await page.$$("#compare-charts .chart")).length >= 2);
+  await page.waitForSelector("#compare-arm-view[data-sample='0']");
+  const [third, fourth] = await Promise.all([2, 3].map(async (k) =>
+    simulate(await page.evaluate((i) => window.torquelab.runs[i].result.resolved.spec, k))));
+  await page.fill("#compare-arm-time", "50");
+  await page.dispatchEvent("#compare-arm-time", "input");
+  const overlaid = await page.evaluate(() => JSON.parse(document.querySelector("#compare-arm-view").dataset.arms));
+  assert.equal(overlaid.length, 2, "two arms overlaid");
+  assert.deepEqual(overlaid[0], pointsAt(third.series.frames, 50), "the third run's arm at 0.5 s: the API's frames");
+  assert.deepEqual(overlaid[1], pointsAt(fourth.series.frames, 50), "the fourth run's arm at 0.5 s: the API's frames");
+  assert.notDeepEqual(overlaid[0], overlaid[1], "kp = 8 and kp = 12 move the arm differently");
+  const compareTimes = await page.$$eval("#compare-charts .u-legend tr.u-series:first-child td.u-value", (c) => c.map((x) => x.textContent));
+  assert.ok(compareTimes.length >= 2 && compareTimes.every((x) => Number(x) === 0.5), `the compare charts' cursors at 0.5 s: ${compareTimes}`);
+  // Run 2 was opened from the sweep (stored without the arm's points): the view says so.
+  await page.check("#compare-runs input[value='1']");
+  assert.match(await page.textContent("#compare-arm-message"), /did not record the series frames/);
+  await page.uncheck("#compare-runs input[value='1']");
+  await page.waitForSelector("#compare-arm-view[data-sample='0']");
+  await page.locator("#compare-arm-view").screenshot({ path: `${shots}/compare-arms.png` });
 
   step("a two-parameter grid draws a heatmap, a Monte Carlo study a histogram");
   await page.click("#tab-sweep");
@@ -301,6 +397,26 @@ try {
   for (let j = 1; j <= 6; j++) assert.ok(titles.includes(`q and qd, joint ${j}`), titles.join());
   assert.equal(await page.$$eval("#metrics-table thead th", (h) => h.length), 7, "metric + 6 joints");
 
+  step("the PUMA 560 and the Panda are drawn in 3-D at the API's frames");
+  for (const [name, n] of [["puma560-ctc", 6], ["panda-ctc-fuzzy", 7]]) {
+    await page.selectOption("#preset", name);
+    await page.waitForFunction((k) => window.torquelab.spec?.initial_state?.q?.length === k, n);
+    await page.fill('[data-pointer="/simulation/t_end"]', "0.3");
+    await page.dispatchEvent('[data-pointer="/simulation/t_end"]', "change");
+    await page.click("#run-button");
+    await page.waitForFunction((k) => window.torquelab.result?.series?.q?.length === k && document.querySelector("#arm-view").dataset.sample === "0", n);
+    const spec3d = await preset(name);
+    spec3d.simulation.t_end = 0.3;
+    const ref3d = await simulate(withFrames(spec3d));
+    assert.equal(ref3d.series.frames.length, 3 * (n + 1), `${name}: the base and ${n} frames`);
+    const last = ref3d.series.t.length - 1;
+    await slideTo(last);
+    await assertArmAt(ref3d, last, `${name} at its last sample`);
+    assert.ok((await canvasColours()) > 20, `${name}: the 3-D scene is drawn`);
+    await page.click("#arm-reset-view");
+    await page.locator("#arm-view").screenshot({ path: `${shots}/arm-3d-${name}.png` });
+  }
+
   step("the library picker and the run names follow the spec; the icon is served");
   {
     // The expectation comes from the API, matched here: the model whose arm is the preset's
@@ -444,6 +560,7 @@ try {
   assert.ok(overflow <= 420, `the page is ${overflow} px wide on a 420 px screen`);
   await page.screenshot({ path: `${shots}/narrow.png`, fullPage: true });
   assert.deepEqual(pageErrors, [], "no script errors on the page");
+  assert.deepEqual(elsewhere, [], "no request leaves the server");
   console.log("dashboard: all checks passed");
 } catch (e) {
   await page.screenshot({ path: `${shots}/failure.png`, fullPage: true }).catch(() => {});

@@ -129,6 +129,23 @@ impl Arm {
 }
 
 impl Arm {
+    /// Points of [`Arm::frame_points`]: the base and one per link.
+    pub fn frame_point_count(&self) -> usize {
+        self.dof() + 1
+    }
+
+    /// Forward kinematics for drawing and Cartesian errors: the base and the
+    /// origin of every link frame at q, in the world frame, m, as
+    /// `out[3 k + c]` (point k, coordinate c), so `3 (n + 1)` values. The last
+    /// point is the end effector: the elbow's tip, a DH chain's last frame, a
+    /// URDF chain's last joint frame (where a payload sits). Allocates nothing.
+    pub fn frame_points(&self, data: &mut ModelData, q: &DVector<f64>, out: &mut [f64]) {
+        match self {
+            Arm::TwoLink(arm) => arm.frame_points(q, out),
+            Arm::Serial(chain) => chain.frame_points(&mut data.chain, q, out),
+        }
+    }
+
     /// Length of the parameter vector a in which the dynamics are linear.
     pub fn parameter_count(&self) -> usize {
         match self {

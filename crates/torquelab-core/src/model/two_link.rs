@@ -26,6 +26,8 @@ pub struct TwoLinkPlanar {
     pub gravity1: f64,
     /// m2 lc2 g, N m.
     pub gravity2: f64,
+    /// Link lengths l1 and l2, m (the kinematics; the dynamics use only the constants above).
+    pub lengths: [f64; 2],
 }
 
 impl TwoLinkPlanar {
@@ -39,7 +41,20 @@ impl TwoLinkPlanar {
             theta3: p.i2 + p.m2 * lc2 * lc2,
             gravity1: (p.m1 * lc1 + p.m2 * p.l1) * p.g,
             gravity2: p.m2 * lc2 * p.g,
+            lengths: [p.l1, p.l2],
         }
+    }
+
+    /// The base, the elbow and the tip at q, in the plane of motion (x along
+    /// q = 0, y against gravity, z = 0), m: `out[3 k + c]` as in
+    /// [`crate::model::Arm::frame_points`].
+    pub fn frame_points(&self, q: &DVector<f64>, out: &mut [f64]) {
+        let [l1, l2] = self.lengths;
+        let (s1, c1) = q[0].sin_cos();
+        let (s12, c12) = (q[0] + q[1]).sin_cos();
+        let elbow = [l1 * c1, l1 * s1];
+        let tip = [elbow[0] + l2 * c12, elbow[1] + l2 * s12];
+        out[..9].copy_from_slice(&[0.0, 0.0, 0.0, elbow[0], elbow[1], 0.0, tip[0], tip[1], 0.0]);
     }
 }
 

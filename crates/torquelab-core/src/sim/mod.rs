@@ -238,7 +238,7 @@ pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult 
     let mut runner = Runner {
         stages: Stages::new(x.len()),
         metrics: MetricsAccumulator::new(n, s.t_end, spec.metrics.tail_window, spec.metrics.settling_band),
-        recorder: Recorder::new(&spec.record.series, n, capacity, &system.controller),
+        recorder: Recorder::new(&spec.record.series, n, capacity, &system.controller, system.plant.arm()),
         system,
         x,
         steps: 0,

@@ -16,7 +16,9 @@ use crate::spec::SeriesName;
 /// others; `w_hat_norm` the norm of the adapted weights or parameters (fuzzy,
 /// RBF, Slotine-Li's a_hat); `lyapunov` needs the fuzzy compensator;
 /// `q_hat` and `qdot_hat` are ADRC's observer states z1 and z2, and
-/// `theta_hat` Slotine-Li's a_hat, one array per model parameter.
+/// `theta_hat` Slotine-Li's a_hat, one array per model parameter; `frames`
+/// and `frames_desired` the arm's points (3 arrays per point: x, y, z) at q and
+/// q_d, `ee_error` the distance between their last points (the end effector).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[allow(missing_docs)]
@@ -59,6 +61,12 @@ pub struct Series {
     pub qdot_hat: Option<Vec<Vec<f64>>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub theta_hat: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames_desired: Option<Vec<Vec<f64>>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ee_error: Option<Vec<f64>>,
 }
 
 impl Series {
@@ -72,6 +80,7 @@ impl Series {
         match name {
             SeriesName::WHatNorm => self.w_hat_norm.as_ref(),
             SeriesName::Lyapunov => self.lyapunov.as_ref(),
+            SeriesName::EeError => self.ee_error.as_ref(),
             _ => None,
         }
     }
@@ -81,6 +90,7 @@ impl Series {
         match name {
             SeriesName::WHatNorm => self.w_hat_norm = columns.pop(),
             SeriesName::Lyapunov => self.lyapunov = columns.pop(),
+            SeriesName::EeError => self.ee_error = columns.pop(),
             _ => *self.joint_slot_mut(name) = Some(columns),
         }
     }
@@ -116,7 +126,11 @@ impl Series {
             SeriesName::QHat => &mut self.q_hat,
             SeriesName::QdotHat => &mut self.qdot_hat,
             SeriesName::ThetaHat => &mut self.theta_hat,
-            SeriesName::WHatNorm | SeriesName::Lyapunov => unreachable!("scalar series"),
+            SeriesName::Frames => &mut self.frames,
+            SeriesName::FramesDesired => &mut self.frames_desired,
+            SeriesName::WHatNorm | SeriesName::Lyapunov | SeriesName::EeError => {
+                unreachable!("scalar series")
+            }
         }
     }
 
@@ -138,7 +152,9 @@ impl Series {
             SeriesName::QHat => &self.q_hat,
             SeriesName::QdotHat => &self.qdot_hat,
             SeriesName::ThetaHat => &self.theta_hat,
-            SeriesName::WHatNorm | SeriesName::Lyapunov => &None,
+            SeriesName::Frames => &self.frames,
+            SeriesName::FramesDesired => &self.frames_desired,
+            SeriesName::WHatNorm | SeriesName::Lyapunov | SeriesName::EeError => &None,
         }
     }
 }
@@ -160,6 +176,11 @@ pub struct Recorder {
     model: crate::model::ModelData,
     chol: DMatrix<f64>,
     x: Vec<f64>,
+    /// The actual arm's scratch space for its points, and the points at q and q_d
+    /// (empty when no kinematic series is recorded).
+    kinematics: crate::model::ModelData,
+    points: Vec<f64>,
+    points_desired: Vec<f64>,
 }
 
 impl Recorder {
@@ -172,13 +193,18 @@ impl Recorder {
         n: usize,
         capacity: usize,
         controller: &crate::control::Controller,
+        plant: &crate::model::Arm,
     ) -> Self {
         let mut series = Series { t: Vec::with_capacity(capacity), ..Series::default() };
         let mut joint_series = Vec::new();
         let mut state_series = Vec::new();
         let columns = |count: usize| Some((0..count).map(|_| Vec::with_capacity(capacity)).collect());
         for &name in SeriesName::ALL.iter().filter(|s| names.contains(s)) {
-            if matches!(name, SeriesName::QHat | SeriesName::QdotHat | SeriesName::ThetaHat) {
+            if name.kinematic() {
+                *series.joint_slot_mut(name) = columns(3 * (n + 1));
+            } else if name == SeriesName::EeError {
+                series.ee_error = Some(Vec::with_capacity(capacity));
+            } else if matches!(name, SeriesName::QHat | SeriesName::QdotHat | SeriesName::ThetaHat) {
                 if let Some(range) = controller.recorded_state(name, n) {
                     *series.joint_slot_mut(name) = columns(range.len());
                     state_series.push((name, range));
@@ -193,7 +219,12 @@ impl Recorder {
             }
         }
         let v = || DVector::zeros(n);
+        let kinematic = names.iter().any(|s| s.kinematic() || *s == SeriesName::EeError);
+        let points = || vec![0.0; if kinematic { 3 * (n + 1) } else { 0 }];
         Self {
+            points: points(),
+            points_desired: points(),
+            kinematics: plant.data(),
             series,
             joint_series,
             state_series,
@@ -232,6 +263,7 @@ impl Recorder {
             let columns: &mut [Vec<f64>] = match name {
                 SeriesName::WHatNorm => s.w_hat_norm.as_mut().map(std::slice::from_mut).unwrap_or_default(),
                 SeriesName::Lyapunov => s.lyapunov.as_mut().map(std::slice::from_mut).unwrap_or_default(),
+                SeriesName::EeError => s.ee_error.as_mut().map(std::slice::from_mut).unwrap_or_default(),
                 _ => s.joint_slot_mut(name).as_deref_mut().unwrap_or_default(),
             };
             for column in columns {
@@ -292,6 +324,31 @@ impl Recorder {
         }
         if let (Some(fz), Some(s)) = (sys.controller.fuzzy(), &mut self.series.lyapunov) {
             s.push(fz.lyapunov(&self.x));
+        }
+        if !self.points.is_empty() {
+            self.record_kinematics(sys);
+        }
+    }
+
+    /// The arm's points at q and q_d (the actual arm's geometry) and the end
+    /// effector's distance between them.
+    fn record_kinematics(&mut self, sys: &System) {
+        let (ws, arm) = (&sys.ws, sys.plant.arm());
+        arm.frame_points(&mut self.kinematics, &ws.q, &mut self.points);
+        arm.frame_points(&mut self.kinematics, &ws.reference.q, &mut self.points_desired);
+        for (name, points) in
+            [(SeriesName::Frames, &self.points), (SeriesName::FramesDesired, &self.points_desired)]
+        {
+            if let Some(cols) = self.series.joint_slot_mut(name) {
+                for (col, v) in cols.iter_mut().zip(points) {
+                    col.push(*v);
+                }
+            }
+        }
+        if let Some(s) = &mut self.series.ee_error {
+            let tip = self.points.len() - 3;
+            let d = (0..3).map(|c| self.points[tip + c] - self.points_desired[tip + c]);
+            s.push(d.map(|v| v * v).sum::<f64>().sqrt());
         }
     }
 

@@ -244,11 +244,23 @@ pub enum SeriesName {
     /// Slotine-Li's parameter estimate a_hat, one array per model parameter in
     /// the order of the controller's `initial_parameters` (Slotine-Li only).
     ThetaHat,
+    /// The arm's points at q (forward kinematics of the true state), m, world
+    /// frame: the base and every link frame's origin, the last being the end
+    /// effector (the elbow's tip, a DH chain's last frame, a URDF chain's last
+    /// joint frame). 3 (n + 1) arrays: array 3 k + c is coordinate c (x, y, z)
+    /// of point k. The elbow moves in the x-y plane, y against gravity. Not
+    /// recorded by default.
+    Frames,
+    /// The same points at the desired position q_d, m. Not recorded by default.
+    FramesDesired,
+    /// Cartesian tracking error |p(q) - p(q_d)| of the end effector (the last
+    /// point of `frames`), m. Not recorded by default.
+    EeError,
 }
 
 impl SeriesName {
     /// Every series, in output order.
-    pub const ALL: [SeriesName; 18] = [
+    pub const ALL: [SeriesName; 21] = [
         Self::Q,
         Self::Qdot,
         Self::Qddot,
@@ -267,7 +279,22 @@ impl SeriesName {
         Self::QHat,
         Self::QdotHat,
         Self::ThetaHat,
+        Self::Frames,
+        Self::FramesDesired,
+        Self::EeError,
     ];
+
+    /// The series recorded when `record.series` is not given: all but the
+    /// kinematic ones (`frames`, `frames_desired`, `ee_error`), which are asked for.
+    pub const DEFAULT: [SeriesName; 18] = {
+        let mut out = [Self::Q; 18];
+        let mut i = 0;
+        while i < 18 {
+            out[i] = Self::ALL[i];
+            i += 1;
+        }
+        out
+    };
 
     /// The JSON key of this series.
     pub fn key(self) -> &'static str {
@@ -290,13 +317,21 @@ impl SeriesName {
             Self::QHat => "q_hat",
             Self::QdotHat => "qdot_hat",
             Self::ThetaHat => "theta_hat",
+            Self::Frames => "frames",
+            Self::FramesDesired => "frames_desired",
+            Self::EeError => "ee_error",
         }
     }
 
     /// True for scalar series (one array), false for those with one array
     /// per joint or per model parameter.
     pub fn scalar(self) -> bool {
-        matches!(self, Self::WHatNorm | Self::Lyapunov)
+        matches!(self, Self::WHatNorm | Self::Lyapunov | Self::EeError)
+    }
+
+    /// True for the series of forward kinematics (points of the arm), 3 (n + 1) arrays.
+    pub fn kinematic(self) -> bool {
+        matches!(self, Self::Frames | Self::FramesDesired)
     }
 }
 
@@ -313,13 +348,14 @@ pub struct RecordSpec {
     /// (or `every * dt`).
     #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub period: Option<f64>,
-    /// The series to record (`t` is always recorded). Default: all of them.
+    /// The series to record (`t` is always recorded). Default: every series but
+    /// `frames`, `frames_desired` and `ee_error`.
     pub series: Vec<SeriesName>,
 }
 
 impl Default for RecordSpec {
     fn default() -> Self {
-        Self { every: 10, period: None, series: SeriesName::ALL.to_vec() }
+        Self { every: 10, period: None, series: SeriesName::DEFAULT.to_vec() }
     }
 }
 

@@ -474,6 +474,7 @@ impl SimulationSpec {
         let n = self.dof();
         let width = |name: &SeriesName| match name {
             SeriesName::ThetaHat => self.robot.nominal.parameter_count(n),
+            name if name.kinematic() => 3 * (n + 1),
             name if name.scalar() => 1,
             _ => n,
         };

@@ -136,6 +136,8 @@ struct Frame {
     inertia: Matrix3<f64>,
     /// axis x origin (the CRBA's moment arm term).
     axis_cross_origin: Vector3<f64>,
+    /// Origin of the link frame (DH: the link's far end; URDF: its joint's frame).
+    position: Vector3<f64>,
 }
 
 /// A serial arm: its links and gravity, nothing that changes with q (that is
@@ -370,8 +372,25 @@ impl SerialChain {
             }
             let inertia = rotate_inertia(&r, &link.inertia);
             let axis_cross_origin = axis.cross(&origin);
-            frames[i] =
-                Frame { axis, origin, com: p + r * link.com, rotation: r, inertia, axis_cross_origin };
+            frames[i] = Frame {
+                axis,
+                origin,
+                com: p + r * link.com,
+                rotation: r,
+                inertia,
+                axis_cross_origin,
+                position: p,
+            };
+        }
+    }
+
+    /// The base (the origin) and every link frame's origin at q, world frame, m:
+    /// `out[3 k + c]` is coordinate c of point k (see [`crate::model::Arm::frame_points`]).
+    pub fn frame_points(&self, data: &mut ChainData, q: &DVector<f64>, out: &mut [f64]) {
+        self.place(data, q);
+        out[..3].fill(0.0);
+        for (f, point) in data.frames.iter().zip(out[3..].chunks_exact_mut(3)) {
+            point.copy_from_slice(f.position.as_slice());
         }
     }
 
