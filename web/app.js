@@ -3,6 +3,7 @@
 import { renderForm, clearErrors, showErrors, setAt, getAt, numericPointers, openSection } from "/form.js";
 import { timeChart, heatmap, histogram, fmt, download, colour, cursorListeners, moveCursors } from "/charts.js";
 import { ArmView } from "/arm.js";
+import { metricValue, studyAxes, brushed, parallelCoordinates, scatterPlot, importanceTable } from "/study.js";
 import { initTune } from "/tune.js";
 import { initLeague } from "/league.js";
 
@@ -21,6 +22,8 @@ const state = {
   arm: null, // the Run view's arm (web/arm.js)
   compareArm: null, // the Compare view's arms, overlaid
   compareCharts: [],
+  brushes: {}, // the Sweep view's parallel-coordinate brushes, { axis key: [lo, hi] }
+  sort: null, // the Sweep table's sort, { key, descending }
 };
 window.torquelab = state;
 
@@ -568,8 +571,14 @@ async function loadJob(id) {
     if (page.runs.length === 0) break;
     job.runs.push(...page.runs);
   }
+  if (state.job?.id !== id) [state.brushes, state.sort] = [{}, null];
   state.job = { ...(state.job?.id === id ? state.job : {}), id, view: job };
   setProgress(job.progress.done, job.progress.total);
+  const joints = Math.max(0, ...job.runs.map((r) => [].concat(Object.values(r.metrics ?? {})[0] ?? []).length));
+  const jointSelect = $("sweep-joint");
+  const joint = jointSelect.value;
+  jointSelect.replaceChildren(new Option("largest over joints", ""), ...Array.from({ length: joints }, (_, j) => new Option(`joint ${j + 1}`, String(j))));
+  jointSelect.value = joint !== "" && Number(joint) < joints ? joint : "";
   const metricNames = Object.keys(job.runs.find((r) => r.metrics)?.metrics ?? {});
   const select = $("sweep-metric");
   const current = select.value || "rms_error_tail";
@@ -577,23 +586,35 @@ async function loadJob(id) {
   drawSweep();
 }
 
-/** A run's value of a metric: the largest over joints. */
+/** The joint the Sweep view plots (from 0), or null for the largest over joints. */
+function chosenJoint() {
+  const v = $("sweep-joint").value;
+  return v === "" ? null : Number(v);
+}
+
+/** A run's value of a metric at the chosen joint. */
 function metricOf(run, name) {
-  const v = run.metrics?.[name];
-  if (v == null) return NaN;
-  const values = [].concat(v).filter((x) => x != null);
-  return values.length ? Math.max(...values) : NaN;
+  return metricValue(run, name, chosenJoint());
+}
+
+function jointWords() {
+  const j = chosenJoint();
+  return j === null ? "largest over joints" : `joint ${j + 1}`;
 }
 
 function drawSweep(sortKey = null, descending = false) {
   const job = state.job?.view;
   if (!job) return;
+  if (sortKey !== null) state.sort = { key: sortKey, descending };
   const metric = $("sweep-metric").value;
-  const runs = [...job.runs];
-  const pointers = runs[0]?.parameters.map((p) => p.pointer) ?? [];
-  if (sortKey !== null) {
-    const key = (r) => (sortKey.startsWith("/") ? r.parameters.find((p) => p.pointer === sortKey)?.value : sortKey === "#" ? r.index : metricOf(r, sortKey));
-    runs.sort((a, b) => (descending ? key(b) - key(a) : key(a) - key(b)));
+  const axes = studyAxes(job, metric, chosenJoint());
+  const kept = brushed(axes, state.brushes);
+  const runs = kept.map((i) => job.runs[i]);
+  const pointers = job.runs[0]?.parameters.map((p) => p.pointer) ?? [];
+  const sort = state.sort;
+  if (sort) {
+    const key = (r) => (sort.key.startsWith("/") ? r.parameters.find((p) => p.pointer === sort.key)?.value : sort.key === "#" ? r.index : metricOf(r, sort.key));
+    runs.sort((a, b) => (sort.descending ? key(b) - key(a) : key(a) - key(b)));
   }
   const metricNames = [...$("sweep-metric").options].map((o) => o.value);
   const table = document.createElement("table");
@@ -606,7 +627,7 @@ function drawSweep(sortKey = null, descending = false) {
     button.textContent = key;
     button.title = "Sort (click again to reverse)";
     if (key === "state" || key === "message") button.disabled = true;
-    else button.addEventListener("click", () => drawSweep(key, sortKey === key ? !descending : false));
+    else button.addEventListener("click", () => drawSweep(key, sort?.key === key ? !sort.descending : false));
     cell.append(button);
     head.append(cell);
   }
@@ -637,12 +658,45 @@ function drawSweep(sortKey = null, descending = false) {
     const ys = [...new Set(job.runs.map((r) => r.parameters[1].value))];
     const at = (i, j) => job.runs.find((r) => r.parameters[0].value === xs[i] && r.parameters[1].value === ys[j]);
     const value = (i, j) => metricOf(at(i, j) ?? {}, metric);
-    heatmap(canvas, { xs, ys, value, xLabel: pointers[0], yLabel: pointers[1], title: `${metric} (max over joints)` });
+    heatmap(canvas, { xs, ys, value, xLabel: pointers[0], yLabel: pointers[1], title: `${metric} (${jointWords()})` });
     state.plot = { kind: "heatmap", metric, xs, ys, cells: xs.map((_, i) => ys.map((_, j) => value(i, j))) };
   } else {
-    const values = job.runs.map((r) => metricOf(r, metric));
-    state.plot = { kind: "histogram", metric, ...histogram(canvas, { values, title: `${metric} (max over joints) over ${job.runs.length} runs` }) };
+    const values = runs.map((r) => metricOf(r, metric));
+    state.plot = { kind: "histogram", metric, ...histogram(canvas, { values, title: `${metric} (${jointWords()}) over ${runs.length} runs` }) };
   }
+  drawStudy(job, axes, kept);
+}
+
+/** The Sweep view's analytics over the job's runs (web/study.js). */
+function drawStudy(job, axes, kept) {
+  $("study").hidden = job.runs.length < 2;
+  if (job.runs.length < 2) return;
+  const started = performance.now();
+  const open = (i) => openRun(job.id, job.runs[i].index);
+  const onBrush = (key, range) => {
+    if (range) state.brushes[key] = range;
+    else delete state.brushes[key];
+    drawSweep();
+  };
+  parallelCoordinates($("study-parallel"), axes, state.brushes, { onBrush, onOpen: open });
+  state.studyTiming = { runs: job.runs.length, ms: performance.now() - started };
+  const brushAxis = $("brush-axis");
+  const chosenAxis = brushAxis.value;
+  brushAxis.replaceChildren(...axes.map((a) => new Option(a.key, a.key, false, a.key === chosenAxis)));
+  const active = Object.entries(state.brushes).map(([k, [lo, hi]]) => `${k} in [${fmt(lo)}, ${fmt(hi)}]`);
+  $("brush-status").textContent = `${kept.length} of ${job.runs.length} runs${active.length ? `: ${active.join(", ")}` : ""}`;
+  const parameters = axes.filter((a) => a.kind === "parameter");
+  const scatterX = $("scatter-x");
+  const chosenX = scatterX.value;
+  scatterX.replaceChildren(...parameters.map((a) => new Option(a.key, a.key, false, a.key === chosenX)));
+  const x = parameters.find((a) => a.key === scatterX.value) ?? parameters[0];
+  const y = axes.find((a) => a.kind === "metric");
+  if (x) {
+    scatterPlot($("study-scatter"), {
+      xs: x.values, ys: y.values, keep: kept, xLabel: x.key, yLabel: `${y.key} (${jointWords()})`, log: $("scatter-log").checked, onOpen: open,
+    });
+  }
+  $("study-importance").replaceChildren(importanceTable(axes, kept));
 }
 
 async function openRun(id, index) {
@@ -817,6 +871,18 @@ async function start() {
   $("add-parameter").addEventListener("click", () => addParameter());
   $("submit-sweep").addEventListener("click", submitSweep);
   $("sweep-metric").addEventListener("change", () => drawSweep());
+  $("sweep-joint").addEventListener("change", () => drawSweep());
+  $("scatter-x").addEventListener("change", () => drawSweep());
+  $("scatter-log").addEventListener("change", () => drawSweep());
+  $("brush-apply").addEventListener("click", () => {
+    const [lo, hi] = [Number($("brush-low").value), Number($("brush-high").value)];
+    if (Number.isFinite(lo) && Number.isFinite(hi) && $("brush-axis").value) state.brushes[$("brush-axis").value] = [Math.min(lo, hi), Math.max(lo, hi)];
+    drawSweep();
+  });
+  $("brush-clear").addEventListener("click", () => {
+    state.brushes = {};
+    drawSweep();
+  });
   $("refresh-jobs").addEventListener("click", refreshJobs);
   tune = initTune({ api, post, state, setSpec, show, numericPointers });
   league = initLeague({ api, openResult });

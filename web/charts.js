@@ -105,16 +105,24 @@ export function heatmap(canvas, { xs, ys, value, xLabel, yLabel, title }) {
   ctx.fillText(fmt(lo), left + w + 28, top + h - 20);
 }
 
-/** A histogram of `values` in `bins` bins. */
-export function histogram(canvas, { values, bins = 20, title }) {
+/** The p-quantile of sorted values, linear between order statistics (numpy's default). */
+export function quantile(sorted, p) {
+  if (sorted.length === 0) return NaN;
+  const at = (sorted.length - 1) * p, k = Math.floor(at);
+  return k + 1 < sorted.length ? sorted[k] + (at - k) * (sorted[k + 1] - sorted[k]) : sorted[k];
+}
+
+/** A histogram of `values` in `bins` bins, with five x ticks and the p50 and p95 marked. */
+export function histogram(canvas, { values, bins = 20, title, unit = "" }) {
   const ctx = frame(canvas, title);
-  const finite = values.filter(Number.isFinite);
+  const finite = values.filter(Number.isFinite).sort((a, b) => a - b);
   if (finite.length === 0) return { counts: [] };
-  const lo = Math.min(...finite), hi = Math.max(...finite);
+  const lo = finite[0], hi = finite[finite.length - 1];
   const width = hi > lo ? (hi - lo) / bins : 1;
   const counts = new Array(bins).fill(0);
   for (const v of finite) counts[Math.min(bins - 1, Math.floor((v - lo) / width))]++;
   const [left, top, w, h] = [50, 28, canvas.width - 70, canvas.height - 60];
+  const px = (v) => left + (hi > lo ? ((v - lo) / (hi - lo)) * w : w / 2);
   const most = Math.max(...counts);
   counts.forEach((c, k) => {
     ctx.fillStyle = colour(0);
@@ -122,10 +130,31 @@ export function histogram(canvas, { values, bins = 20, title }) {
     ctx.fillRect(left + (k * w) / bins, top + h - bh, w / bins - 2, bh);
   });
   ctx.fillStyle = "#1d2230";
-  ctx.fillText(fmt(lo), left, top + h + 14);
-  ctx.fillText(fmt(hi), left + w - 40, top + h + 14);
-  ctx.fillText(`max count ${most}, ${finite.length} runs`, left, top + 10);
-  return { lo, hi, counts };
+  ctx.textAlign = "center";
+  for (let k = 0; k <= 4; k++) {
+    const v = lo + ((hi - lo) * k) / 4;
+    ctx.fillRect(px(v), top + h, 1, 4);
+    ctx.fillText(fmt(v), Math.min(Math.max(px(v), left + 20), left + w - 20), top + h + 16);
+  }
+  ctx.textAlign = "start";
+  const p50 = quantile(finite, 0.5), p95 = quantile(finite, 0.95);
+  for (const [name, v, c] of [["p50", p50, "#2b8a3e"], ["p95", p95, "#c2255c"]]) {
+    ctx.strokeStyle = c;
+    ctx.fillStyle = c;
+    ctx.lineWidth = 2;
+    ctx.setLineDash([5, 3]);
+    ctx.beginPath();
+    ctx.moveTo(px(v), top);
+    ctx.lineTo(px(v), top + h);
+    ctx.stroke();
+    ctx.setLineDash([]);
+    ctx.fillText(`${name} ${fmt(v)}`, Math.min(px(v) + 4, left + w - 90), top + (name === "p50" ? 24 : 38));
+  }
+  ctx.fillStyle = "#1d2230";
+  ctx.fillText(`max count ${most}, ${finite.length} runs${unit ? `; x in ${unit}` : ""}`, left, top + 10);
+  canvas.dataset.p50 = String(p50);
+  canvas.dataset.p95 = String(p95);
+  return { lo, hi, counts, p50, p95 };
 }
 
 /**

@@ -236,8 +236,13 @@ try {
   const heat = await page.evaluate(() => window.torquelab.plot);
   assert.deepEqual(heat.xs, [4, 8, 16]);
   assert.deepEqual(heat.ys, [5, 6]);
-  const grid = await page.evaluate(() => window.torquelab.job.view.runs.map((r) => [r.parameters.map((p) => p.value), Math.max(...r.metrics.rms_error_tail)]));
-  for (const [[kp, kv], value] of grid) assert.equal(heat.cells[heat.xs.indexOf(kp)][heat.ys.indexOf(kv)], value);
+  // The cells against the job as the API lists it (not the page's copy).
+  const gridJob = await (await fetch(`${base}/v1/jobs/${await page.evaluate(() => window.torquelab.job.id)}?limit=100`)).json();
+  assert.equal(gridJob.runs.length, 6);
+  for (const r of gridJob.runs) {
+    const [kp, kv] = r.parameters.map((p) => p.value);
+    assert.equal(heat.cells[heat.xs.indexOf(kp)][heat.ys.indexOf(kv)], Math.max(...r.metrics.rms_error_tail), `cell kp ${kp}, kv ${kv}`);
+  }
   await page.screenshot({ path: `${shots}/heatmap.png`, fullPage: true });
   await page.click(".param:nth-child(2) .param-remove");
   await page.selectOption("#sweep-kind", "monte_carlo");
@@ -250,6 +255,67 @@ try {
   const hist = await page.evaluate(() => window.torquelab.plot);
   assert.equal(hist.counts.reduce((a, b) => a + b, 0), 7, "every sample in the histogram");
   await page.screenshot({ path: `${shots}/histogram.png`, fullPage: true });
+
+  step("the study's parallel coordinates, brushing, scatter, importance and p50/p95 hold the API's numbers");
+  const mcId = await page.evaluate(() => window.torquelab.job.id);
+  const mc = await (await fetch(`${base}/v1/jobs/${mcId}?limit=100`)).json();
+  const kpOf = (r) => r.parameters.find((p) => p.pointer === "/controller/kp/0").value;
+  const tailOf = (r, joint) => (joint === null ? Math.max(...r.metrics.rms_error_tail) : r.metrics.rms_error_tail[joint]);
+  // Written here, apart from web/study.js: ranks with ties averaged, Pearson of the ranks.
+  const rankOf = (xs) => xs.map((x) => { const below = xs.filter((y) => y < x).length, same = xs.filter((y) => y === x).length; return below + (same + 1) / 2; });
+  const pearson = (a, b) => {
+    const ma = a.reduce((s, x) => s + x, 0) / a.length, mb = b.reduce((s, x) => s + x, 0) / b.length;
+    const cov = a.reduce((s, x, i) => s + (x - ma) * (b[i] - mb), 0);
+    return cov / Math.sqrt(a.reduce((s, x) => s + (x - ma) ** 2, 0) * b.reduce((s, x) => s + (x - mb) ** 2, 0));
+  };
+  const quantileOf = (values, p) => { const v = [...values].sort((a, b) => a - b), at = (v.length - 1) * p, k = Math.floor(at); return k + 1 < v.length ? v[k] + (at - k) * (v[k + 1] - v[k]) : v[k]; };
+  for (const joint of [null, 1]) {
+    await page.selectOption("#sweep-joint", joint === null ? "" : String(joint));
+    const axes = JSON.parse(await page.getAttribute("#study-parallel", "data-axes"));
+    const kps = mc.runs.map(kpOf), tails = mc.runs.map((r) => tailOf(r, joint));
+    const byKey = Object.fromEntries(axes.map((a) => [a.key, a]));
+    assert.deepEqual([byKey["/controller/kp/0"].lo, byKey["/controller/kp/0"].hi, byKey["/controller/kp/0"].count], [Math.min(...kps), Math.max(...kps), 7], "the kp axis spans the job's kp");
+    assert.deepEqual([byKey.rms_error_tail.lo, byKey.rms_error_tail.hi], [Math.min(...tails), Math.max(...tails)], `the metric axis (joint ${joint})`);
+    const rho = Number(await page.getAttribute("#importance-table tr[data-parameter='/controller/kp/0']", "data-rho"));
+    assert.ok(Math.abs(rho - pearson(rankOf(kps), rankOf(tails))) < 1e-12, `importance = Spearman's rho (${rho})`);
+    assert.ok(Math.abs(Number(await page.getAttribute("#sweep-plot", "data-p50")) - quantileOf(tails, 0.5)) < 1e-12, "p50 marked");
+    assert.ok(Math.abs(Number(await page.getAttribute("#sweep-plot", "data-p95")) - quantileOf(tails, 0.95)) < 1e-12, "p95 marked");
+    assert.equal(await page.getAttribute("#study-scatter", "data-count"), "7");
+    assert.deepEqual(JSON.parse(await page.getAttribute("#study-scatter", "data-x")), [Math.min(...kps), Math.max(...kps)]);
+  }
+  // Brushing from the form (keyboard) and by dragging along an axis: the table keeps exactly those rows.
+  const rowIndices = () => page.$$eval("#sweep-results tbody tr", (rs) => rs.map((r) => Number(r.dataset.index)).sort((a, b) => a - b));
+  const inside = (lo, hi) => mc.runs.filter((r) => kpOf(r) >= lo && kpOf(r) <= hi).map((r) => r.index).sort((a, b) => a - b);
+  await page.selectOption("#brush-axis", "/controller/kp/0");
+  await page.fill("#brush-low", "6");
+  await page.fill("#brush-high", "10");
+  await page.click("#brush-apply");
+  assert.deepEqual(await rowIndices(), inside(6, 10), "the form's brush keeps kp in [6, 10]");
+  await page.click("#brush-clear");
+  assert.equal((await rowIndices()).length, 7);
+  const kpAxis = JSON.parse(await page.getAttribute("#study-parallel", "data-axes"))[0];
+  await page.locator("#study-parallel").scrollIntoViewIfNeeded();
+  const pc = await page.locator("#study-parallel").boundingBox();
+  const scale = pc.width / Number(await page.getAttribute("#study-parallel", "width"));
+  await page.mouse.move(pc.x + kpAxis.x * scale, pc.y + kpAxis.top * scale);
+  await page.mouse.down();
+  await page.mouse.move(pc.x + kpAxis.x * scale, pc.y + ((kpAxis.top + kpAxis.bottom) / 2) * scale, { steps: 4 });
+  await page.mouse.up();
+  const [dragLo, dragHi] = JSON.parse(await page.getAttribute("#study-parallel", "data-brushes"))["/controller/kp/0"];
+  assert.ok(Math.abs(dragHi - kpAxis.hi) < 1e-9 && Math.abs(dragLo - (kpAxis.lo + kpAxis.hi) / 2) < 0.05 * (kpAxis.hi - kpAxis.lo), `the dragged brush is the upper half (${dragLo}, ${dragHi})`);
+  assert.deepEqual(await rowIndices(), inside(dragLo, dragHi), "the dragged brush keeps the upper half of kp");
+  assert.match(await page.textContent("#brush-status"), new RegExp(`^${inside(dragLo, dragHi).length} of 7 runs`));
+  await page.screenshot({ path: `${shots}/study.png`, fullPage: true });
+  await page.click("#brush-clear");
+  // A click on a scatter point opens that run.
+  const [px, py, position] = JSON.parse(await page.getAttribute("#study-scatter", "data-pixels"))[3];
+  await page.locator("#study-scatter").scrollIntoViewIfNeeded();
+  const sc = await page.locator("#study-scatter").boundingBox();
+  const sscale = sc.width / Number(await page.getAttribute("#study-scatter", "width"));
+  await page.mouse.click(sc.x + px * sscale, sc.y + py * sscale);
+  await page.waitForSelector("#view-run:not([hidden])");
+  await page.waitForFunction((i) => document.querySelector("#run-status").textContent.includes(`run ${i}:`), mc.runs[position].index);
+  await page.click("#tab-sweep");
 
   step("a tune converges live, lists its candidates, draws its Pareto set and opens its best");
   await page.click("#tab-tune");
