@@ -24,6 +24,8 @@ const state = {
   compareCharts: [],
   brushes: {}, // the Sweep view's parallel-coordinate brushes, { axis key: [lo, hi] }
   sort: null, // the Sweep table's sort, { key, descending }
+  studyJob: null, // the job the brushes, the sort and the table's length belong to
+  tableRows: 500, // rows of the Sweep table shown
 };
 window.torquelab = state;
 
@@ -571,7 +573,7 @@ async function loadJob(id) {
     if (page.runs.length === 0) break;
     job.runs.push(...page.runs);
   }
-  if (state.job?.id !== id) [state.brushes, state.sort] = [{}, null];
+  if (state.studyJob !== id) [state.brushes, state.sort, state.studyJob, state.tableRows] = [{}, null, id, TABLE_PAGE];
   state.job = { ...(state.job?.id === id ? state.job : {}), id, view: job };
   setProgress(job.progress.done, job.progress.total);
   const joints = Math.max(0, ...job.runs.map((r) => [].concat(Object.values(r.metrics ?? {})[0] ?? []).length));
@@ -601,6 +603,9 @@ function jointWords() {
   const j = chosenJoint();
   return j === null ? "largest over joints" : `joint ${j + 1}`;
 }
+
+/** Rows of the Sweep table drawn at a time. */
+const TABLE_PAGE = 500;
 
 function drawSweep(sortKey = null, descending = false) {
   const job = state.job?.view;
@@ -632,7 +637,9 @@ function drawSweep(sortKey = null, descending = false) {
     head.append(cell);
   }
   const body = table.createTBody();
-  for (const run of runs) {
+  // At most `state.tableRows` rows in the page (a 20,000-run table would take
+  // seconds to lay out); sorting and brushing still cover every run.
+  for (const run of runs.slice(0, state.tableRows)) {
     const row = body.insertRow();
     row.className = "clickable";
     row.tabIndex = 0;
@@ -651,6 +658,17 @@ function drawSweep(sortKey = null, descending = false) {
     row.addEventListener("keydown", (e) => e.key === "Enter" && open());
   }
   $("sweep-table").replaceChildren(table);
+  if (runs.length > state.tableRows) {
+    const more = document.createElement("button");
+    more.type = "button";
+    more.id = "sweep-more";
+    more.textContent = `Show ${Math.min(TABLE_PAGE, runs.length - state.tableRows)} more of ${runs.length - state.tableRows} not shown`;
+    more.addEventListener("click", () => {
+      state.tableRows += TABLE_PAGE;
+      drawSweep();
+    });
+    $("sweep-table").append(more);
+  }
   const canvas = $("sweep-plot");
   const grid = job.kind === "sweep" && pointers.length === 2 && state.job.request?.combine !== "zip";
   if (grid) {

@@ -302,7 +302,9 @@ try {
   await page.mouse.move(pc.x + kpAxis.x * scale, pc.y + ((kpAxis.top + kpAxis.bottom) / 2) * scale, { steps: 4 });
   await page.mouse.up();
   const [dragLo, dragHi] = JSON.parse(await page.getAttribute("#study-parallel", "data-brushes"))["/controller/kp/0"];
-  assert.ok(Math.abs(dragHi - kpAxis.hi) < 1e-9 && Math.abs(dragLo - (kpAxis.lo + kpAxis.hi) / 2) < 0.05 * (kpAxis.hi - kpAxis.lo), `the dragged brush is the upper half (${dragLo}, ${dragHi})`);
+  // Pointer events carry whole CSS pixels: the ends are within 1% of the axis's span.
+  const span = kpAxis.hi - kpAxis.lo;
+  assert.ok(Math.abs(dragHi - kpAxis.hi) < 0.01 * span && Math.abs(dragLo - (kpAxis.lo + kpAxis.hi) / 2) < 0.01 * span, `the dragged brush is the upper half (${dragLo}, ${dragHi})`);
   assert.deepEqual(await rowIndices(), inside(dragLo, dragHi), "the dragged brush keeps the upper half of kp");
   assert.match(await page.textContent("#brush-status"), new RegExp(`^${inside(dragLo, dragHi).length} of 7 runs`));
   await page.screenshot({ path: `${shots}/study.png`, fullPage: true });
