@@ -22,6 +22,7 @@ const state = {
   arm: null, // the Run view's arm (web/arm.js)
   compareArm: null, // the Compare view's arms, overlaid
   compareCharts: [],
+  units: { series: {}, metrics: {} }, // from the OpenAPI document's x-unit
   brushes: {}, // the Sweep view's parallel-coordinate brushes, { axis key: [lo, hi] }
   sort: null, // the Sweep table's sort, { key, descending }
   studyJob: null, // the job the brushes, the sort and the table's length belong to
@@ -281,73 +282,125 @@ function withArmSeries(spec) {
   return { ...spec, record: { ...spec.record, series: [...new Set([...series, ...ARM_SERIES])] } };
 }
 
+/** Joint kinds of a spec's actual arm ("revolute" or "prismatic"), or null when the page cannot tell (URDF). */
+function jointKinds(spec) {
+  const arm = spec?.robot?.actual;
+  if (arm?.model === "two_link_planar") return ["revolute", "revolute"];
+  if (arm?.model === "serial") return arm.links.map((l) => l.joint ?? "revolute");
+  return null;
+}
+
+/**
+ * The unit of series or metric `key` (`kind` "series" or "metrics") at
+ * `joints` (indices; all of the arm's when null), from the OpenAPI document's
+ * `x-unit` and `x-unit-prismatic`: "rad", "m", or "rad or m" for a mix or an
+ * arm whose joint kinds the page cannot tell; "" for mixed or no units.
+ */
+function unitOf(kind, key, spec, joints = null) {
+  const entry = state.units[kind]?.[key];
+  if (!entry) return "";
+  const kinds = jointKinds(spec);
+  const at = joints ?? (kinds ? kinds.map((_, j) => j) : [0]);
+  const units = new Set(at.map((j) => (kinds ? (kinds[j] === "prismatic" ? entry.prismatic : entry.revolute) : null)));
+  if (units.has(null)) return entry.revolute === entry.prismatic ? entry.revolute : `${entry.revolute} or ${entry.prismatic}`;
+  return [...units].join(" or ");
+}
+
+/** "name (unit)", or the name alone for a quantity of mixed or no units. */
+function withUnit(name, unit) {
+  return unit ? `${name} (${unit})` : name;
+}
+
+/** The units of every series and metric, read once from the OpenAPI document. */
+async function loadUnits() {
+  const doc = await api("/openapi.json");
+  const read = (schema) =>
+    Object.fromEntries(Object.entries(doc.components.schemas[schema].properties)
+      .filter(([, p]) => "x-unit" in p)
+      .map(([key, p]) => [key, { revolute: p["x-unit"], prismatic: p["x-unit-prismatic"] }]));
+  state.units = { series: read("Series"), metrics: read("Metrics") };
+}
+
 /** Draws every chart of one result, and its metrics table. */
 function showResult(result) {
   const started = performance.now();
   state.result = result;
+  const spec = result.resolved?.spec ?? state.spec;
   const box = $("charts");
   box.replaceChildren();
   state.charts = [];
   const s = result.series;
   const t = s.t;
   const n = (s.q ?? s.e ?? s.tau ?? [[]]).length;
-  const add = (title, lines) => {
-    if (lines.every((l) => l.values)) state.charts.push(timeChart(box, title, t, lines));
+  const log = $("log-scale").checked;
+  const add = (title, lines, yLabel = "") => {
+    if (lines.every((l) => l.values)) state.charts.push(timeChart(box, title, t, lines, { yLabel, log }));
   };
+  const label = (name, key, joints = null) => withUnit(name, unitOf("series", key, spec, joints));
   for (let j = 0; j < n; j++) {
     add(`q and qd, joint ${j + 1}`, [
       { label: `q${j + 1}`, values: s.q?.[j] },
       { label: `qd${j + 1}`, values: s.qd?.[j], dash: [6, 4] },
-    ]);
+    ], label("q", "q", [j]));
   }
-  if (s.e) add("tracking error e", s.e.map((values, j) => ({ label: `e${j + 1}`, values })));
+  if (s.e) add("tracking error e", s.e.map((values, j) => ({ label: `e${j + 1}`, values })), label("e", "e"));
+  // A torque limit is drawn as two flat lines at +-limit.
+  const limit = spec?.simulation?.torque_limit;
   for (let j = 0; j < n; j++) {
+    const bounds = limit ? [
+      { label: "limit", values: t.map(() => limit[j]), colour: "#b3261e", dash: [2, 2] },
+      { label: "-limit", values: t.map(() => -limit[j]), colour: "#b3261e", dash: [2, 2] },
+    ] : [];
     add(`torques, joint ${j + 1}`, [
       { label: `tau${j + 1}`, values: s.tau?.[j] },
       { label: `tau0_${j + 1}`, values: s.tau0?.[j], dash: [6, 4] },
       { label: `tau_c${j + 1}`, values: s.tau_c?.[j], dash: [2, 3] },
-    ]);
+      ...bounds,
+    ], label("tau", "tau", [j]));
   }
   for (let j = 0; j < n; j++) {
     add(`rho and rho_hat, joint ${j + 1}`, [
       { label: `rho${j + 1}`, values: s.rho?.[j] },
       { label: `rho_hat${j + 1}`, values: s.rho_hat?.[j], dash: [6, 4] },
-    ]);
+    ], label("rho", "rho", [j]));
   }
-  add("Lyapunov V(t)", [{ label: "V", values: s.lyapunov }]);
-  add("norm of W_hat", [{ label: "||W_hat||", values: s.w_hat_norm }]);
+  add("Lyapunov V(t)", [{ label: "V", values: s.lyapunov }], "V = x^T P x");
+  add("norm of W_hat", [{ label: "||W_hat||", values: s.w_hat_norm }], "||W_hat||");
   // ADRC's observer states against the true state they estimate.
   for (let j = 0; j < (s.q_hat?.length ?? 0); j++) {
     add(`observer z1 and q, joint ${j + 1}`, [
       { label: `q${j + 1}`, values: s.q?.[j] },
       { label: `z1_${j + 1}`, values: s.q_hat[j], dash: [6, 4] },
-    ]);
+    ], label("q", "q_hat", [j]));
     add(`observer z2 and qdot, joint ${j + 1}`, [
       { label: `qdot${j + 1}`, values: s.qdot?.[j] },
       { label: `z2_${j + 1}`, values: s.qdot_hat?.[j], dash: [6, 4] },
-    ]);
+    ], label("qdot", "qdot_hat", [j]));
   }
-  if (s.theta_hat) add("parameter estimates a_hat", s.theta_hat.map((values, k) => ({ label: `a${k + 1}`, values })));
-  add("end-effector tracking error |p(q) - p(q_d)|", [{ label: "|e_p| (m)", values: s.ee_error }]);
-  state.arm.show(result, result.resolved?.spec ?? state.spec);
-  $("metrics").replaceChildren(metricsTable(result.metrics));
+  if (s.theta_hat) add("parameter estimates a_hat", s.theta_hat.map((values, k) => ({ label: `a${k + 1}`, values })), "a_hat (each in its own unit)");
+  add("end-effector tracking error |p(q) - p(q_d)|", [{ label: "|e_p|", values: s.ee_error }], label("|e_p|", "ee_error"));
+  state.arm.show(result, spec);
+  $("metrics").replaceChildren(metricsTable(result.metrics, spec));
   $("download-csv").disabled = false;
   // Time to charts on screen (the next frame), read by web/bench/charts.mjs.
   requestAnimationFrame(() => (state.timing = { samples: t.length, charts: state.charts.length, ms: performance.now() - started }));
 }
 
-function metricsTable(metrics) {
+function metricsTable(metrics, spec) {
   const table = document.createElement("table");
   table.id = "metrics-table";
   const names = Object.keys(metrics);
   const n = Math.max(...names.map((k) => (Array.isArray(metrics[k]) ? metrics[k].length : 1)));
   const head = table.createTHead().insertRow();
-  head.append(th("metric"), ...Array.from({ length: n }, (_, j) => th(`joint ${j + 1}`)));
+  head.append(th("metric"), th("unit"), ...Array.from({ length: n }, (_, j) => th(`joint ${j + 1}`)));
   const body = table.createTBody();
   for (const name of names) {
     const row = body.insertRow();
     row.dataset.metric = name;
     row.append(th(name));
+    const unit = row.insertCell();
+    unit.className = "unit";
+    unit.textContent = unitOf("metrics", name, spec);
     const values = Array.isArray(metrics[name]) ? metrics[name] : [metrics[name]];
     for (const v of values) row.insertCell().textContent = fmt(v);
   }
@@ -405,7 +458,7 @@ function drawCompare() {
   for (const [name, title] of [["e", "tracking error"], ["tau", "torque"]]) {
     for (let j = 0; j < n && sameGrid; j++) {
       const lines = chosen.map((r, k) => ({ label: `${r.label}`, values: r.result.series[name]?.[j], colour: colour(k) }));
-      if (lines.every((l) => l.values)) state.compareCharts.push(timeChart(charts, `${title}, joint ${j + 1}`, t, lines, "compare"));
+      if (lines.every((l) => l.values)) state.compareCharts.push(timeChart(charts, `${title}, joint ${j + 1}`, t, lines, { syncKey: "compare", yLabel: withUnit(name, unitOf("series", name, chosen[0].spec, [j])) }));
     }
   }
   if (!sameGrid) charts.textContent = "The chosen runs are recorded on different time grids; only metrics are compared.";
@@ -802,6 +855,8 @@ async function start() {
     if (state.charts.includes(u)) state.arm.setTime(u.data[0][i]);
     if (state.compareCharts.includes(u)) state.compareArm.setTime(u.data[0][i]);
   });
+  await loadUnits();
+  $("log-scale").addEventListener("change", () => state.result && showResult(state.result));
   state.presets = await api("/v1/presets");
   state.models = await api("/v1/models");
   $("preset").replaceChildren(...state.presets.map((p) => new Option(p.name, p.name, false, p.name === "paper-case-3-reproduced")));

@@ -13,10 +13,11 @@ export function colour(i) {
 export const cursorListeners = new Set();
 
 /**
- * One chart: `t` against each of `lines` ({ label, values, dash }). Returns the
- * uPlot instance (its `.data` is what is drawn).
+ * One chart: `t` against each of `lines` ({ label, values, dash, colour }), the
+ * axes labelled `xLabel` and `yLabel`; with `log`, |y| on a log scale (zeros
+ * left out). Returns the uPlot instance (its `.data` is what is drawn).
  */
-export function timeChart(container, title, t, lines, syncKey = "torquelab", xLabel = "t (s)") {
+export function timeChart(container, title, t, lines, { syncKey = "torquelab", xLabel = "t (s)", yLabel = "", log = false } = {}) {
   const box = document.createElement("figure");
   box.className = "chart";
   const head = document.createElement("h3");
@@ -30,19 +31,21 @@ export function timeChart(container, title, t, lines, syncKey = "torquelab", xLa
   box.append(head);
   container.append(box);
   const width = Math.max(240, Math.floor(box.clientWidth || 480));
+  const magnitude = (values) => values.map((v) => (v == null || v === 0 ? null : Math.abs(v)));
   const opts = {
     title: "",
     width,
     height: 220,
     cursor: { sync: { key: syncKey, setSeries: true } },
     hooks: { setCursor: [(u) => cursorListeners.forEach((listener) => listener(u))] },
-    scales: { x: { time: false } },
-    axes: [{ label: xLabel }, {}],
+    scales: { x: { time: false }, y: log ? { distr: 3 } : {} },
+    axes: [{ label: xLabel }, { label: log ? `|${yLabel || "y"}|, log scale` : yLabel, size: 60 }],
     series: [
       { label: "t" },
       ...lines.map((l, i) => ({ label: l.label, stroke: l.colour ?? colour(i), dash: l.dash, width: 1.25 })),
     ],
   };
+  lines = log ? lines.map((l) => ({ ...l, values: magnitude(l.values) })) : lines;
   const u = new uPlot(opts, [t, ...lines.map((l) => l.values)], box);
   u.title = title;
   // Follow the figure's width (a narrow screen, a resized window).

@@ -120,7 +120,7 @@ export function initTune(app) {
     ];
     $("tune-convergence").replaceChildren();
     state.tune.chart = gens.length
-      ? timeChart($("tune-convergence"), "convergence", gens, lines, "tune", "generation")
+      ? timeChart($("tune-convergence"), "convergence", gens, lines, { syncKey: "tune", xLabel: "generation" })
       : null;
     // Pareto: feasible candidates, objective against the second measure.
     const feasible = t.candidates.filter((c) => c.score != null && c.pareto_value != null);

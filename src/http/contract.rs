@@ -129,6 +129,7 @@ pub fn finish(mut doc: Value) -> Value {
     bound_integers(&mut doc["components"]);
     bound_integers(&mut doc["paths"]);
     link_jobs(&mut doc);
+    state_units(&mut doc["components"]["schemas"]);
     let schemas = doc["components"]["schemas"].as_object().cloned().unwrap_or_default();
     let mut added = Map::new();
     let mut replaced = Map::new();
@@ -142,6 +143,27 @@ pub fn finish(mut doc: Value) -> Value {
     out.extend(replaced);
     out.extend(added);
     doc
+}
+
+/// Every series and metric states its unit as `x-unit` (at a revolute joint,
+/// or for a quantity not per joint) and `x-unit-prismatic`, from
+/// [`SeriesName::unit`](crate::spec::SeriesName::unit) and
+/// [`Metrics::unit`](crate::sim::Metrics::unit): clients label axes and tables
+/// from the document ("" is a quantity of mixed or no units).
+fn state_units(schemas: &mut Value) {
+    let mut annotate = |schema: &str, key: &str, unit: crate::spec::Unit| {
+        if let Some(property) = schemas[schema]["properties"].get_mut(key).and_then(Value::as_object_mut) {
+            property.insert("x-unit".into(), unit.revolute.into());
+            property.insert("x-unit-prismatic".into(), unit.prismatic.into());
+        }
+    };
+    for name in crate::spec::SeriesName::ALL {
+        annotate("Series", name.key(), name.unit());
+    }
+    annotate("Series", "t", crate::spec::Unit { revolute: "s", prismatic: "s" });
+    for name in crate::sim::Metrics::NAMES {
+        annotate("Metrics", name, crate::sim::Metrics::unit(name).expect("every metric has a unit"));
+    }
 }
 
 /// OpenAPI links from an accepted job to what can be asked of it (its view, its

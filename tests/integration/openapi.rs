@@ -79,3 +79,37 @@ fn every_response_has_the_description_openapi_requires() {
     }
     assert!(missing.is_empty(), "responses without a description: {missing:?}");
 }
+
+/// Every series and metric states its unit (`x-unit`, `x-unit-prismatic`), the
+/// one its own description gives where it gives one, and the kinematic series
+/// are in metres whatever the joint.
+#[test]
+fn every_series_and_metric_states_its_unit() {
+    let doc: serde_json::Value = serde_json::from_str(&generated()).unwrap();
+    let schemas = &doc["components"]["schemas"];
+    for schema in ["Series", "Metrics"] {
+        let properties = schemas[schema]["properties"].as_object().unwrap();
+        assert!(properties.len() >= 13, "{schema}: {} properties", properties.len());
+        for (key, p) in properties {
+            let (unit, prismatic) = (p["x-unit"].as_str(), p["x-unit-prismatic"].as_str());
+            assert!(unit.is_some() && prismatic.is_some(), "{schema}.{key} states no unit: {p}");
+            if let (Some(description), Some(unit)) = (p["description"].as_str(), unit)
+                && !unit.is_empty()
+            {
+                assert!(
+                    description.contains(unit),
+                    "{schema}.{key}: '{unit}' is not the unit its description gives: {description}"
+                );
+            }
+        }
+    }
+    let series = &schemas["Series"]["properties"];
+    assert_eq!(
+        (series["q"]["x-unit"].as_str(), series["q"]["x-unit-prismatic"].as_str()),
+        (Some("rad"), Some("m"))
+    );
+    assert_eq!(series["tau"]["x-unit-prismatic"].as_str(), Some("N"));
+    for key in ["frames", "frames_desired", "ee_error", "t"] {
+        assert_ne!(series[key]["x-unit"].as_str(), Some(""), "{key}");
+    }
+}

@@ -103,11 +103,34 @@ try {
 
   step("the metrics table shows the same numbers");
   const table = await page.$$eval("#metrics-table tbody tr", (rows) =>
-    rows.map((r) => [r.dataset.metric, [...r.querySelectorAll("td")].map((c) => c.textContent)]));
+    rows.map((r) => [r.dataset.metric, [...r.querySelectorAll("td:not(.unit)")].map((c) => c.textContent)]));
   assert.ok(table.length >= 10, "metrics rows");
   for (const [name, cells] of table) {
     assert.deepEqual(cells, [].concat(reference.metrics[name]).map(fmt), `metric ${name}`);
   }
+
+  step("units come from the document: the metrics table, every chart's axis; a log scale shows |y|");
+  const doc = await (await fetch(`${base}/openapi.json`)).json();
+  const unitCells = await page.$$eval("#metrics-table tbody tr", (rows) => rows.map((r) => [r.dataset.metric, r.querySelector("td.unit").textContent]));
+  for (const [name, unit] of unitCells) assert.equal(unit, doc.components.schemas.Metrics.properties[name]["x-unit"], `unit of ${name}`);
+  assert.equal(Object.fromEntries(unitCells).max_abs_torque, "N m");
+  const axisLabels = await page.evaluate(() => Object.fromEntries(window.torquelab.charts.map((u) => [u.title, u.axes[1].label])));
+  const seriesUnit = (key) => doc.components.schemas.Series.properties[key]["x-unit"];
+  assert.equal(axisLabels["tracking error e"], `e (${seriesUnit("e")})`);
+  assert.equal(axisLabels["torques, joint 2"], `tau (${seriesUnit("tau")})`);
+  assert.equal(axisLabels["rho and rho_hat, joint 1"], `rho (${seriesUnit("rho")})`);
+  assert.equal(axisLabels["end-effector tracking error |p(q) - p(q_d)|"], `|e_p| (${seriesUnit("ee_error")})`);
+  assert.ok(Object.values(axisLabels).every((l) => l), `every chart's y axis is labelled: ${JSON.stringify(axisLabels)}`);
+  await page.check("#log-scale");
+  const logged = await page.evaluate(() => {
+    const u = window.torquelab.charts.find((c) => c.title === "tracking error e");
+    return { distr: u.scales.y.distr, label: u.axes[1].label, e1: u.data[1] };
+  });
+  assert.equal(logged.distr, 3, "a log y scale");
+  assert.equal(logged.label, `|e (${seriesUnit("e")})|, log scale`);
+  assert.deepEqual(logged.e1, reference.series.e[0].map((v) => (v === 0 ? null : Math.abs(v))), "|e1| drawn, zeros left out");
+  await page.uncheck("#log-scale");
+  assert.equal(await page.evaluate(() => window.torquelab.charts.find((c) => c.title === "tracking error e").scales.y.distr), 1);
 
   step("the arm (2-D) follows the slider, the keyboard, play and the charts' cursor, at the API's frames");
   await page.waitForSelector("#arm-view[data-sample='0']");
@@ -463,7 +486,7 @@ try {
   await page.waitForFunction(() => window.torquelab.result?.series?.q?.length === 6);
   const titles = await page.evaluate(() => window.torquelab.charts.map((c) => c.title));
   for (let j = 1; j <= 6; j++) assert.ok(titles.includes(`q and qd, joint ${j}`), titles.join());
-  assert.equal(await page.$$eval("#metrics-table thead th", (h) => h.length), 7, "metric + 6 joints");
+  assert.equal(await page.$$eval("#metrics-table thead th", (h) => h.length), 8, "metric, unit and 6 joints");
 
   step("the PUMA 560 and the Panda are drawn in 3-D at the API's frames");
   for (const [name, n] of [["puma560-ctc", 6], ["panda-ctc-fuzzy", 7]]) {
@@ -565,6 +588,17 @@ try {
   await page.waitForSelector("#run-warnings li");
   const shown = await page.$$eval("#run-warnings li", (items) => items.map((i) => i.textContent));
   assert.deepEqual(shown, expected.warnings.map((w) => `${w.pointer}: ${w.message}`));
+  // The limit is drawn on every torque chart as +-limit.
+  const overlays = await page.evaluate(() => window.torquelab.charts.filter((u) => u.title.startsWith("torques, joint")).map((u) => ({
+    labels: u.series.map((x) => x.label), data: u.data,
+  })));
+  assert.equal(overlays.length, limited.simulation.torque_limit.length);
+  overlays.forEach(({ labels, data }, j) => {
+    const [up, down] = [labels.indexOf("limit"), labels.indexOf("-limit")];
+    assert.ok(up > 0 && down > 0, `joint ${j + 1}: ${labels}`);
+    assert.ok(data[up].every((v) => v === limited.simulation.torque_limit[j]) && data[down].every((v) => v === -limited.simulation.torque_limit[j]));
+    assert.deepEqual(data[labels.indexOf(`tau${j + 1}`)], expected.series.tau[j], `joint ${j + 1}: the torque drawn is the API's, clipped`);
+  });
   await page.evaluate(() => {
     window.torquelab.spec.simulation.torque_limit = null;
   });

@@ -159,6 +159,24 @@ impl Metrics {
         })
     }
 
+    /// The unit of metric `name` (from [`Metrics::NAMES`]) at a revolute and at a prismatic joint.
+    pub fn unit(name: &str) -> Option<crate::spec::Unit> {
+        let per = |revolute, prismatic| Some(crate::spec::Unit { revolute, prismatic });
+        match name {
+            "rms_error" | "rms_error_tail" | "max_abs_error" | "max_abs_error_tail" | "final_abs_error" => {
+                per("rad", "m")
+            }
+            "iae" => per("rad s", "m s"),
+            "ise" => per("rad^2 s", "m^2 s"),
+            "itae" => per("rad s^2", "m s^2"),
+            "settling_time" => per("s", "s"),
+            "rms_torque" | "max_abs_torque" => per("N m", "N"),
+            "torque_variation" => per("N m/s", "N/s"),
+            "control_energy" => per("N^2 m^2 s", "N^2 s"),
+            _ => None,
+        }
+    }
+
     /// Names of every metric, in output order.
     pub const NAMES: [&'static str; 13] = [
         "rms_error",

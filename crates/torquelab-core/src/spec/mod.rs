@@ -329,10 +329,33 @@ impl SeriesName {
         matches!(self, Self::WHatNorm | Self::Lyapunov | Self::EeError)
     }
 
+    /// The series' unit for a revolute joint and for a prismatic one ("" for
+    /// a quantity of mixed or no units: weights' norms, V, parameter estimates).
+    pub fn unit(self) -> Unit {
+        let per = |revolute, prismatic| Unit { revolute, prismatic };
+        match self {
+            Self::Q | Self::Qd | Self::E | Self::QHat => per("rad", "m"),
+            Self::Qdot | Self::QdDot | Self::Edot | Self::QdotHat => per("rad/s", "m/s"),
+            Self::Qddot | Self::QdDdot | Self::Rho | Self::RhoHat => per("rad/s^2", "m/s^2"),
+            Self::Tau | Self::Tau0 | Self::TauC => per("N m", "N"),
+            Self::Frames | Self::FramesDesired | Self::EeError => per("m", "m"),
+            Self::WHatNorm | Self::Lyapunov | Self::ThetaHat => per("", ""),
+        }
+    }
+
     /// True for the series of forward kinematics (points of the arm), 3 (n + 1) arrays.
     pub fn kinematic(self) -> bool {
         matches!(self, Self::Frames | Self::FramesDesired)
     }
+}
+
+/// A quantity's unit at a revolute joint and at a prismatic one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Unit {
+    /// At a revolute joint (or for a quantity that is not per joint).
+    pub revolute: &'static str,
+    /// At a prismatic joint.
+    pub prismatic: &'static str,
 }
 
 /// What to record. Memory is bounded by the number of recorded samples, never by steps.
