@@ -1,6 +1,6 @@
 // The torquelab dashboard: Run, Compare, Sweep, Tune and Jobs views over the REST API.
 
-import { renderForm, clearErrors, showErrors, setAt, getAt, numericPointers, openSection } from "/form.js";
+import { renderForm, clearErrors, showErrors, setAt, getAt, numericPointers, openSection, useDocument } from "/form.js";
 import { timeChart, heatmap, histogram, fmt, download, colour, cursorListeners, moveCursors } from "/charts.js";
 import { ArmView } from "/arm.js";
 import { metricValue, studyAxes, brushed, parallelCoordinates, scatterPlot, importanceTable } from "/study.js";
@@ -22,6 +22,7 @@ const state = {
   arm: null, // the Run view's arm (web/arm.js)
   compareArm: null, // the Compare view's arms, overlaid
   compareCharts: [],
+  spectrumChart: null, // the Run view's torque spectrum
   units: { series: {}, metrics: {} }, // from the OpenAPI document's x-unit
   brushes: {}, // the Sweep view's parallel-coordinate brushes, { axis key: [lo, hi] }
   sort: null, // the Sweep table's sort, { key, descending }
@@ -256,7 +257,7 @@ async function runSpec() {
   $("run-status").textContent = "Running…";
   $("run-button").disabled = true;
   try {
-    const result = await post("/v1/simulations", withArmSeries(state.spec));
+    const result = await post("/v1/simulations", withDashboardRecording(state.spec));
     const label = `${state.runs.length + 1}: ${runLabel(state.spec)}`;
     state.runs.push({ label, spec: structuredClone(state.spec), result });
     showResult(result);
@@ -273,13 +274,32 @@ async function runSpec() {
 }
 
 /** The arm's points at q and q_d, asked for beside the spec's own series (the
- * arm view draws them); a spec that leaves `record.series` to the server's
- * default is sent as it is. */
+ * arm view draws them), and the torque spectrum (segments of up to 1,024
+ * steps, fixed-step integrators); a spec that leaves `record.series` to the
+ * server's default keeps it. */
 const ARM_SERIES = ["frames", "frames_desired", "ee_error"];
-function withArmSeries(spec) {
-  const series = spec.record?.series;
-  if (!Array.isArray(series)) return spec;
-  return { ...spec, record: { ...spec.record, series: [...new Set([...series, ...ARM_SERIES])] } };
+function withDashboardRecording(spec) {
+  const record = { ...spec.record };
+  if (Array.isArray(record.series)) record.series = [...new Set([...record.series, ...ARM_SERIES])];
+  const { t_end, dt, integrator } = spec.simulation ?? {};
+  const samples = Math.ceil(t_end / dt - 1e-9) + 1;
+  if (record.spectrum_segment == null && integrator !== "dormand_prince45" && samples >= 16) {
+    record.spectrum_segment = Math.min(1024, 2 ** Math.floor(Math.log2(samples)));
+  }
+  return { ...spec, record };
+}
+
+/** The applied torque's power spectral density per joint (computed by the API), in decibels. */
+function showSpectrum(box, result, spec) {
+  state.spectrumChart = null;
+  const sp = result.spectrum;
+  if (!sp) return;
+  const decibels = (values) => values.map((v) => (v > 0 ? 10 * Math.log10(v) : null));
+  const lines = sp.tau.map((values, j) => ({ label: `tau${j + 1}`, values: decibels(values) }));
+  const unit = unitOf("series", "tau", spec);
+  state.spectrumChart = timeChart(box, `torque spectrum (Welch, ${sp.segments} segments of ${sp.segment} steps)`, sp.frequency, lines, {
+    syncKey: "spectrum", xLabel: "f (Hz)", yLabel: `PSD of tau (dB re 1 (${unit})^2/Hz)`,
+  });
 }
 
 /** Joint kinds of a spec's actual arm ("revolute" or "prismatic"), or null when the page cannot tell (URDF). */
@@ -311,9 +331,11 @@ function withUnit(name, unit) {
   return unit ? `${name} (${unit})` : name;
 }
 
-/** The units of every series and metric, read once from the OpenAPI document. */
+/** The units of every series and metric, read once from the OpenAPI document
+ * (which the form also reads its fields' choices and help from). */
 async function loadUnits() {
   const doc = await api("/openapi.json");
+  useDocument(doc);
   const read = (schema) =>
     Object.fromEntries(Object.entries(doc.components.schemas[schema].properties)
       .filter(([, p]) => "x-unit" in p)
@@ -321,7 +343,24 @@ async function loadUnits() {
   state.units = { series: read("Series"), metrics: read("Metrics") };
 }
 
-/** Draws every chart of one result, and its metrics table. */
+/** A collapsible group of charts in the Run view (its open state kept across runs). */
+const closedGroups = new Set();
+function chartGroup(box, key, title) {
+  const details = document.createElement("details");
+  details.className = "chart-group";
+  details.dataset.group = key;
+  details.open = !closedGroups.has(key);
+  details.addEventListener("toggle", () => (details.open ? closedGroups.delete(key) : closedGroups.add(key)));
+  const summary = document.createElement("summary");
+  summary.textContent = title;
+  const grid = document.createElement("div");
+  grid.className = "charts";
+  details.append(summary, grid);
+  box.append(details);
+  return grid;
+}
+
+/** Draws every chart of one result, grouped with the most read first (tracking, torques), and its metrics table. */
 function showResult(result) {
   const started = performance.now();
   state.result = result;
@@ -329,21 +368,27 @@ function showResult(result) {
   const box = $("charts");
   box.replaceChildren();
   state.charts = [];
+  const groups = {
+    tracking: chartGroup(box, "tracking", "Tracking: errors and positions"),
+    torques: chartGroup(box, "torques", "Torques and their spectrum"),
+    estimates: chartGroup(box, "estimates", "Uncertainty, adaptation and estimates"),
+  };
   const s = result.series;
   const t = s.t;
   const n = (s.q ?? s.e ?? s.tau ?? [[]]).length;
   const log = $("log-scale").checked;
-  const add = (title, lines, yLabel = "") => {
-    if (lines.every((l) => l.values)) state.charts.push(timeChart(box, title, t, lines, { yLabel, log }));
+  const add = (group, title, lines, yLabel = "") => {
+    if (lines.every((l) => l.values)) state.charts.push(timeChart(groups[group], title, t, lines, { yLabel, log }));
   };
   const label = (name, key, joints = null) => withUnit(name, unitOf("series", key, spec, joints));
+  if (s.e) add("tracking", "tracking error e", s.e.map((values, j) => ({ label: `e${j + 1}`, values })), label("e", "e"));
+  add("tracking", "end-effector tracking error |p(q) - p(q_d)|", [{ label: "|e_p|", values: s.ee_error }], label("|e_p|", "ee_error"));
   for (let j = 0; j < n; j++) {
-    add(`q and qd, joint ${j + 1}`, [
+    add("tracking", `q and qd, joint ${j + 1}`, [
       { label: `q${j + 1}`, values: s.q?.[j] },
       { label: `qd${j + 1}`, values: s.qd?.[j], dash: [6, 4] },
     ], label("q", "q", [j]));
   }
-  if (s.e) add("tracking error e", s.e.map((values, j) => ({ label: `e${j + 1}`, values })), label("e", "e"));
   // A torque limit is drawn as two flat lines at +-limit.
   const limit = spec?.simulation?.torque_limit;
   for (let j = 0; j < n; j++) {
@@ -351,34 +396,35 @@ function showResult(result) {
       { label: "limit", values: t.map(() => limit[j]), colour: "#b3261e", dash: [2, 2] },
       { label: "-limit", values: t.map(() => -limit[j]), colour: "#b3261e", dash: [2, 2] },
     ] : [];
-    add(`torques, joint ${j + 1}`, [
+    add("torques", `torques, joint ${j + 1}`, [
       { label: `tau${j + 1}`, values: s.tau?.[j] },
       { label: `tau0_${j + 1}`, values: s.tau0?.[j], dash: [6, 4] },
       { label: `tau_c${j + 1}`, values: s.tau_c?.[j], dash: [2, 3] },
       ...bounds,
     ], label("tau", "tau", [j]));
   }
+  showSpectrum(groups.torques, result, spec);
   for (let j = 0; j < n; j++) {
-    add(`rho and rho_hat, joint ${j + 1}`, [
+    add("estimates", `rho and rho_hat, joint ${j + 1}`, [
       { label: `rho${j + 1}`, values: s.rho?.[j] },
       { label: `rho_hat${j + 1}`, values: s.rho_hat?.[j], dash: [6, 4] },
     ], label("rho", "rho", [j]));
   }
-  add("Lyapunov V(t)", [{ label: "V", values: s.lyapunov }], "V = x^T P x");
-  add("norm of W_hat", [{ label: "||W_hat||", values: s.w_hat_norm }], "||W_hat||");
+  add("estimates", "Lyapunov V(t)", [{ label: "V", values: s.lyapunov }], "V = x^T P x");
+  add("estimates", "norm of W_hat", [{ label: "||W_hat||", values: s.w_hat_norm }], "||W_hat||");
   // ADRC's observer states against the true state they estimate.
   for (let j = 0; j < (s.q_hat?.length ?? 0); j++) {
-    add(`observer z1 and q, joint ${j + 1}`, [
+    add("estimates", `observer z1 and q, joint ${j + 1}`, [
       { label: `q${j + 1}`, values: s.q?.[j] },
       { label: `z1_${j + 1}`, values: s.q_hat[j], dash: [6, 4] },
     ], label("q", "q_hat", [j]));
-    add(`observer z2 and qdot, joint ${j + 1}`, [
+    add("estimates", `observer z2 and qdot, joint ${j + 1}`, [
       { label: `qdot${j + 1}`, values: s.qdot?.[j] },
       { label: `z2_${j + 1}`, values: s.qdot_hat?.[j], dash: [6, 4] },
     ], label("qdot", "qdot_hat", [j]));
   }
-  if (s.theta_hat) add("parameter estimates a_hat", s.theta_hat.map((values, k) => ({ label: `a${k + 1}`, values })), "a_hat (each in its own unit)");
-  add("end-effector tracking error |p(q) - p(q_d)|", [{ label: "|e_p|", values: s.ee_error }], label("|e_p|", "ee_error"));
+  if (s.theta_hat) add("estimates", "parameter estimates a_hat", s.theta_hat.map((values, k) => ({ label: `a${k + 1}`, values })), "a_hat (each in its own unit)");
+  for (const grid of Object.values(groups)) grid.parentElement.hidden = grid.childElementCount === 0;
   state.arm.show(result, spec);
   $("metrics").replaceChildren(metricsTable(result.metrics, spec));
   $("download-csv").disabled = false;

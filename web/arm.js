@@ -365,7 +365,7 @@ class SpatialDrawing {
   }
 
   resetView() {
-    const d = this.size * 2.2;
+    const d = this.size * 1.5;
     this.camera.position.set(this.centre.x + d, this.centre.y - d, this.centre.z + d * 0.7);
     this.controls.target.copy(this.centre);
     this.controls.update();

@@ -18,6 +18,14 @@ export const cursorListeners = new Set();
  * left out). Returns the uPlot instance (its `.data` is what is drawn).
  */
 export function timeChart(container, title, t, lines, { syncKey = "torquelab", xLabel = "t (s)", yLabel = "", log = false } = {}) {
+  // A log scale spans whole decades from the largest |y| down to at most 12
+  // decades below it and not below 1e-15 (uPlot's log axes end at 1e-16, and
+  // cannot range nothing); smaller values are drawn at the bottom edge.
+  const positive = log ? lines.flatMap((l) => (l.values ?? []).map(Math.abs).filter((v) => v > 0 && Number.isFinite(v))) : [];
+  const top = positive.length ? positive.reduce((a, b) => Math.max(a, b)) : 0;
+  log &&= top > 1e-14;
+  const bottom = log ? Math.max(positive.reduce((a, b) => Math.min(a, b)), top * 1e-12, 1e-15) : 0;
+  const decades = [Math.floor(Math.log10(bottom)), Math.max(Math.ceil(Math.log10(top)), Math.floor(Math.log10(bottom)) + 1)];
   const box = document.createElement("figure");
   box.className = "chart";
   const head = document.createElement("h3");
@@ -38,7 +46,7 @@ export function timeChart(container, title, t, lines, { syncKey = "torquelab", x
     height: 220,
     cursor: { sync: { key: syncKey, setSeries: true } },
     hooks: { setCursor: [(u) => cursorListeners.forEach((listener) => listener(u))] },
-    scales: { x: { time: false }, y: log ? { distr: 3 } : {} },
+    scales: { x: { time: false }, y: log ? { distr: 3, range: () => decades.map((d) => 10 ** d) } : {} },
     axes: [{ label: xLabel }, { label: log ? `|${yLabel || "y"}|, log scale` : yLabel, size: 60 }],
     series: [
       { label: "t" },

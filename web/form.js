@@ -2,16 +2,72 @@
 // spec, each carrying the JSON Pointer (RFC 6901) of its value, so that the
 // API's problem+json errors land next to the field they point at.
 
-/** Choices for string fields, by property name. */
-const CHOICES = {
-  integrator: ["rk4", "euler", "semi_implicit_euler", "dormand_prince45"],
-  normalisation: ["global", "per_input", "none"],
-  gamma_convention: ["inverse_gain", "rate"],
-  acceleration_source: ["previous_sample", "desired"],
-  rules: ["single_antecedent", "product_grid"],
-  convention: ["standard", "modified"],
-  joint: ["revolute", "prismatic"],
-};
+// ---------- the OpenAPI document: each field's schema ----------
+
+/** The document the form reads enumerations and help from (set by `useDocument`). */
+let documentRoot = null;
+
+/** Reads every field's choices and help from this OpenAPI document from now on. */
+export function useDocument(doc) {
+  documentRoot = doc;
+}
+
+function resolve(schema) {
+  while (schema?.$ref) schema = documentRoot.components.schemas[schema.$ref.split("/").pop()];
+  return schema;
+}
+
+/** The branch of a schema that describes `value`: a tagged union's by its tag, an optional's non-null one. */
+function branchFor(schema, value) {
+  schema = resolve(schema);
+  for (let depth = 0; schema && depth < 8; depth++) {
+    const branches = schema.oneOf ?? schema.anyOf;
+    if (!branches) return schema;
+    const tag = schema.discriminator?.propertyName;
+    let next = null;
+    if (tag && value && typeof value === "object") {
+      const ref = schema.discriminator.mapping?.[value[tag]];
+      next = ref ? { $ref: ref } : null;
+    }
+    next ??= branches.find((b) => resolve(b)?.type !== "null" && !(Array.isArray(resolve(b)?.type) && resolve(b).type.length === 1 && resolve(b).type[0] === "null"));
+    // A description on the union itself is kept.
+    const chosen = resolve(next);
+    schema = chosen && !chosen.description && schema.description ? { ...chosen, description: schema.description } : chosen;
+  }
+  return schema;
+}
+
+/**
+ * The schema of the value at `pointer` of a spec (`doc`), walked from the
+ * document's `SimulationSpec`: properties, array items (and fixed-length
+ * prefixItems), tagged unions by the value's tag. Null when the page has no
+ * document or the pointer leaves the schema.
+ */
+export function schemaAt(doc, pointer) {
+  if (!documentRoot) return null;
+  let schema = branchFor(documentRoot.components.schemas.SimulationSpec, doc);
+  let value = doc;
+  for (const raw of pointer.split("/").slice(1)) {
+    const key = raw.replaceAll("~1", "/").replaceAll("~0", "~");
+    value = value?.[key];
+    const property = schema?.properties?.[key];
+    const item = Array.isArray(schema?.prefixItems) && /^\d+$/.test(key) ? schema.prefixItems[Number(key)] : schema?.items;
+    const next = property ?? (/^\d+$/.test(key) ? item : null);
+    if (!next) return null;
+    // A property's own description (the field's meaning) wins over its type's.
+    const described = next.description;
+    schema = branchFor(next, value);
+    if (described && schema && schema.description !== described) schema = { ...schema, description: described };
+  }
+  return schema;
+}
+
+/** The first sentence of a description, on one line. */
+export function oneLine(description) {
+  const text = (description ?? "").replace(/\s+/g, " ").trim();
+  const end = text.search(/\.(\s|$)/);
+  return end >= 0 ? text.slice(0, end + 1) : text;
+}
 
 export function escapePointer(key) {
   return String(key).replaceAll("~", "~0").replaceAll("/", "~1");
@@ -55,17 +111,18 @@ function errorSlot(pointer) {
   return span;
 }
 
-function input(pointer, value, onChange) {
+function input(pointer, value, onChange, schema) {
   const key = pointer.split("/").pop();
+  const choices = schema?.enum?.filter((c) => typeof c === "string");
   let el;
   if (typeof value === "boolean") {
     el = document.createElement("input");
     el.type = "checkbox";
     el.checked = value;
     el.addEventListener("change", () => onChange(pointer, el.checked));
-  } else if (typeof value === "string" && CHOICES[key]) {
+  } else if (typeof value === "string" && choices?.length && key !== "type" && key !== "model") {
     el = document.createElement("select");
-    for (const c of CHOICES[key]) el.add(new Option(c, c, false, c === value));
+    for (const c of choices) el.add(new Option(c, c, false, c === value));
     el.addEventListener("change", () => onChange(pointer, el.value));
   } else if (typeof value === "string" && value.length > 60) {
     el = document.createElement("textarea");
@@ -92,18 +149,33 @@ function input(pointer, value, onChange) {
   return el;
 }
 
-function leaf(pointer, value, onChange) {
+/** The field's one-line help from the document (its meaning, with its unit where it states one). */
+function help(pointer, schema) {
+  const text = oneLine(schema?.description);
+  if (!text) return null;
+  const small = document.createElement("small");
+  small.className = "help";
+  small.id = fieldId(pointer) + "-help";
+  small.textContent = text;
+  return small;
+}
+
+function leaf(pointer, value, onChange, spec) {
   const div = document.createElement("div");
   div.className = "field";
   const lab = document.createElement("label");
-  const el = input(pointer, value, onChange);
+  const schema = schemaAt(spec, pointer);
+  const el = input(pointer, value, onChange, schema);
   lab.htmlFor = el.id;
   lab.textContent = label(pointer);
+  const note = help(pointer, schema);
+  if (note) el.setAttribute("aria-describedby", `${note.id} ${el.id}-error`);
   div.append(lab, el, errorSlot(pointer));
+  if (note) div.append(note);
   return div;
 }
 
-function numberRow(pointer, values, onChange) {
+function numberRow(pointer, values, onChange, spec) {
   const fs = document.createElement("fieldset");
   fs.dataset.pointer = pointer;
   const lg = document.createElement("legend");
@@ -116,13 +188,15 @@ function numberRow(pointer, values, onChange) {
     row.append(el);
   });
   fs.append(lg, row, errorSlot(pointer));
+  const note = help(pointer, schemaAt(spec, pointer));
+  if (note) fs.append(note);
   values.forEach((_, i) => fs.append(errorSlot(`${pointer}/${i}`)));
   return fs;
 }
 
-function node(pointer, value, onChange) {
+function node(pointer, value, onChange, spec) {
   if (Array.isArray(value) && value.length > 0 && value.every((v) => typeof v === "number")) {
-    return numberRow(pointer, value, onChange);
+    return numberRow(pointer, value, onChange, spec);
   }
   if (value && typeof value === "object") {
     const fs = document.createElement("fieldset");
@@ -138,7 +212,7 @@ function node(pointer, value, onChange) {
       fs.append(none);
     }
     for (const [k, v] of entries) {
-      const child = node(`${pointer}/${escapePointer(k)}`, v, onChange);
+      const child = node(`${pointer}/${escapePointer(k)}`, v, onChange, spec);
       if (Array.isArray(value) && REMOVABLE.includes(pointer) && onChange.remove) {
         const remove = document.createElement("button");
         remove.type = "button";
@@ -152,7 +226,7 @@ function node(pointer, value, onChange) {
     fs.append(errorSlot(pointer));
     return fs;
   }
-  return leaf(pointer, value, onChange);
+  return leaf(pointer, value, onChange, spec);
 }
 
 /** Lists whose items the form can remove one by one. */
@@ -179,7 +253,7 @@ export function renderForm(form, spec, onChange) {
     details.addEventListener("toggle", () => (details.open ? openSections.add(key) : openSections.delete(key)));
     const summary = document.createElement("summary");
     summary.textContent = key.replaceAll("_", " ");
-    details.append(summary, node(`/${escapePointer(key)}`, value, onChange));
+    details.append(summary, node(`/${escapePointer(key)}`, value, onChange, spec));
     form.append(details);
   }
 }

@@ -290,7 +290,8 @@ fn metrics_match_their_definitions_on_recorded_data() {
 #[test]
 fn recording_is_decimated_and_limited_to_the_requested_series() {
     let mut spec = preset("paper-case-3");
-    spec.record = RecordSpec { every: 100, period: None, series: vec![SeriesName::E, SeriesName::WHatNorm] };
+    spec.record =
+        RecordSpec { every: 100, series: vec![SeriesName::E, SeriesName::WHatNorm], ..RecordSpec::default() };
     let r = run(&spec);
     assert_eq!(r.series.t.len(), 201);
     assert!(r.series.q.is_none() && r.series.tau.is_none());

@@ -187,3 +187,10 @@ fn every_numeric_bound_of_the_document_is_enforced_at_its_pointer() {
     let args = [root.join("openapi/openapi.json"), root.join("examples")];
     script_against_a_server("bounds.py", &["--workers", "2", "--in-memory"], &args, "every bound holds");
 }
+
+/// The torque spectrum equals `scipy.signal.welch` of the same torque recorded at
+/// every step, and what cannot be computed is refused at its field (`tests/python/spectrum.py`).
+#[test]
+fn the_torque_spectrum_equals_scipy_welch() {
+    script_against_a_server("spectrum.py", &["--in-memory"], &[], "the spectrum is scipy's");
+}

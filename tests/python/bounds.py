@@ -83,6 +83,7 @@ instances = [
     {"trajectory": {"type": "quintic", "start": [0, 0], "goal": two, "duration": 1.0, "t0": 0.0}},
     {"trajectory": {"type": "spline", "times": [0.0, 1.0, 2.0], "points": [[0, 0], [1, 1], [0, 0]]}},
     {"simulation": {"integrator": "dormand_prince45", "max_step": 0.001}},
+    {"record": {"spectrum_segment": 8}},
     {"controller": {"type": "pd", "kp": [50.0, 50.0], "kv": [10.0, 10.0]}},
     {"controller": {"type": "pid", "kp": [50.0, 50.0], "ki": [1.0, 1.0], "kv": [10.0, 10.0], "integral_limit": 1.0}},
     {"controller": {"type": "ctc_fuzzy", "projection_radius": 100.0, "sigma": 0.01}},

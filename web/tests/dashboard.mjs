@@ -15,13 +15,17 @@ mkdirSync(shots, { recursive: true });
 
 const { browser, page } = await openPage();
 const pageErrors = [];
-page.on("pageerror", (e) => pageErrors.push(e.message));
+let currentStep = "";
+page.on("pageerror", (e) => pageErrors.push(`${currentStep}: ${e.message} ${e.stack?.split("\n").slice(1, 6).join(" <- ") ?? ""}`));
 // Every request the page makes stays on this server (no CDN, no fonts, no telemetry).
 const elsewhere = [];
 page.on("request", (r) => !r.url().startsWith(base) && !/^(data|blob):/.test(r.url()) && elsewhere.push(r.url()));
 
 const fmt = (x) => (x === null || x === undefined ? "–" : Number.isFinite(x) ? Number(x).toPrecision(6) : String(x));
-const step = (name) => console.log(`dashboard: ${name}`);
+const step = (name) => {
+  currentStep = name;
+  console.log(`dashboard: ${name}`);
+};
 
 // The test's own calls of the API (never the page's state).
 const preset = async (name) => (await (await fetch(`${base}/v1/presets/${name}`)).json()).spec;
@@ -33,6 +37,8 @@ const simulate = async (spec) => {
   return response.json();
 };
 const withFrames = (spec) => ({ ...spec, record: { ...spec.record, series: [...spec.record.series, "frames", "frames_desired"] } });
+// The page asks for the torque spectrum in segments of the largest power of two up to 1,024 samples.
+const withSpectrum = (spec, segment) => ({ ...spec, record: { ...spec.record, spectrum_segment: segment } });
 // Point k of an API frames series at sample i, [x, y, z].
 const pointsAt = (frames, i) => Array.from({ length: frames.length / 3 }, (_, k) => [0, 1, 2].map((c) => frames[3 * k + c][i]));
 const armDrawn = () => page.evaluate(() => {
@@ -40,7 +46,10 @@ const armDrawn = () => page.evaluate(() => {
   return { sample: Number(d.sample), time: Number(d.time), points: JSON.parse(d.points ?? "null") };
 });
 // The time every Run chart's legend shows at its cursor (uPlot writes it, to 3 decimals).
-const legendTimes = () => page.$$eval("#charts .u-legend tr.u-series:first-child td.u-value", (cells) => cells.map((c) => c.textContent));
+// (The torque spectrum is drawn against frequency: it has no time cursor.)
+const legendTimes = () => page.$$eval("#charts .chart", (charts) => charts
+  .filter((c) => !c.querySelector("h3 span").textContent.startsWith("torque spectrum"))
+  .map((c) => c.querySelector(".u-legend tr.u-series:first-child td.u-value").textContent));
 async function assertArmAt(reference, i, what) {
   const drawn = await armDrawn();
   assert.equal(drawn.sample, i, `${what}: the sample drawn`);
@@ -76,7 +85,7 @@ try {
   await page.screenshot({ path: `${shots}/run-paper-case-3.png`, fullPage: true });
 
   step("the charts hold the API's numbers for the preset's spec");
-  const reference = await simulate(withFrames(await preset("paper-case-3")));
+  const reference = await simulate(withSpectrum(withFrames(await preset("paper-case-3")), 1024));
   const charts = await page.evaluate(() => window.torquelab.charts.map((u) => ({ title: u.title, data: u.data })));
   const byTitle = Object.fromEntries(charts.map((c) => [c.title, c.data]));
   const s = reference.series;
@@ -130,7 +139,40 @@ try {
   assert.equal(logged.label, `|e (${seriesUnit("e")})|, log scale`);
   assert.deepEqual(logged.e1, reference.series.e[0].map((v) => (v === 0 ? null : Math.abs(v))), "|e1| drawn, zeros left out");
   await page.uncheck("#log-scale");
+  // The torque spectrum is the API's, in decibels against frequency.
+  const spectrum = await page.evaluate(() => {
+    const u = window.torquelab.spectrumChart;
+    return { data: u.data, x: u.axes[0].label, y: u.axes[1].label, title: u.title };
+  });
+  assert.deepEqual(spectrum.data[0], reference.spectrum.frequency, "the spectrum's frequencies");
+  // (Node's and Chromium's Math.log10 may differ in the last bit.)
+  reference.spectrum.tau.forEach((p, j) => p.forEach((v, k) => {
+    const drawn = spectrum.data[j + 1][k];
+    assert.ok(v > 0 ? Math.abs(drawn - 10 * Math.log10(v)) < 1e-12 : drawn === null, `joint ${j + 1}'s PSD in dB at ${reference.spectrum.frequency[k]} Hz: ${drawn}`);
+  }));
+  assert.equal(spectrum.x, "f (Hz)");
+  assert.equal(spectrum.y, `PSD of tau (dB re 1 (${seriesUnit("tau")})^2/Hz)`);
+  assert.match(spectrum.title, /Welch, 38 segments of 1024 steps/);
   assert.equal(await page.evaluate(() => window.torquelab.charts.find((c) => c.title === "tracking error e").scales.y.distr), 1);
+
+  step("the form takes every enumeration's choices and each field's help from the document");
+  const schemas = doc.components.schemas;
+  const firstSentence = (d) => { const t = d.replace(/\s+/g, " ").trim(); const k = t.search(/\.(\s|$)/); return k >= 0 ? t.slice(0, k + 1) : t; };
+  const optionsOf = (pointer) => page.$$eval(`select[data-pointer="${pointer}"] option`, (os) => os.map((o) => o.value));
+  assert.deepEqual(await optionsOf("/simulation/integrator"), schemas.IntegratorKind.enum);
+  assert.deepEqual(await optionsOf("/record/series/0"), schemas.SeriesName.enum, "each recorded series is chosen from the document's names");
+  const fuzzy = schemas.ControllerSpec_ctc_fuzzy.properties;
+  for (const key of ["normalisation", "gamma_convention", "acceleration_source", "rules"]) {
+    const named = fuzzy[key].$ref ? schemas[fuzzy[key].$ref.split("/").pop()] : fuzzy[key];
+    assert.deepEqual(await optionsOf(`/controller/${key}`), named.enum, `the controller's ${key}`);
+  }
+  const helpOf = (pointer) => page.$eval(`[data-pointer="${pointer}"]`, (el) => document.getElementById(el.getAttribute("aria-describedby").split(" ")[0])?.textContent);
+  assert.equal(await helpOf("/simulation/dt"), firstSentence(schemas.SimulationSettings.properties.dt.description));
+  assert.equal(await helpOf("/simulation/integrator"), firstSentence(schemas.SimulationSettings.properties.integrator.description));
+  assert.equal(await page.textContent('[data-pointer="/controller/kp"] .help'), firstSentence(fuzzy.kp.description));
+  // Charts come in collapsible groups, tracking first.
+  assert.deepEqual(await page.$$eval("#charts > details.chart-group", (ds) => ds.map((d) => d.dataset.group)), ["tracking", "torques", "estimates"]);
+  assert.equal(await page.$eval("#charts details[data-group=tracking] .chart h3 span", (e) => e.textContent), "tracking error e");
 
   step("the arm (2-D) follows the slider, the keyboard, play and the charts' cursor, at the API's frames");
   await page.waitForSelector("#arm-view[data-sample='0']");
@@ -659,9 +701,11 @@ try {
   // Laid out for the new width once the Run view is shown again (two frames after the resize).
   await page.waitForFunction(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(() => r(true)))));
   const overflow = await page.evaluate(() => document.documentElement.scrollWidth);
-  assert.ok(overflow <= 420, `the page is ${overflow} px wide on a 420 px screen`);
+  const widest = await page.evaluate(() => [...document.querySelectorAll("#view-run *")]
+    .filter((e) => e.getBoundingClientRect().right > 421).slice(0, 5).map((e) => `${e.tagName}#${e.id}.${e.className} ${Math.round(e.getBoundingClientRect().right)}`));
+  assert.ok(overflow <= 420, `the page is ${overflow} px wide on a 420 px screen: ${widest.join(", ")}`);
   await page.screenshot({ path: `${shots}/narrow.png`, fullPage: true });
-  assert.deepEqual(pageErrors, [], "no script errors on the page");
+  assert.deepEqual(pageErrors, [], `no script errors on the page: ${pageErrors.join(" | ")}`);
   assert.deepEqual(elsewhere, [], "no request leaves the server");
   console.log("dashboard: all checks passed");
 } catch (e) {

@@ -7,6 +7,7 @@ pub mod cost;
 mod integrate;
 pub mod metrics;
 pub mod record;
+pub mod spectrum;
 pub mod system;
 pub mod warnings;
 
@@ -24,6 +25,7 @@ use crate::trajectory::Trajectory;
 use integrate::Stages;
 pub use metrics::{Metrics, MetricsAccumulator};
 pub use record::{Recorder, Series};
+pub use spectrum::{SpectrumAccumulator, TorqueSpectrum};
 pub use system::System;
 
 /// How a run ended.
@@ -106,6 +108,10 @@ pub struct SimulationResult {
     /// reached too often), each at its field.
     #[serde(default)]
     pub warnings: Vec<warnings::Warning>,
+    /// The applied torque's power spectrum from every step, when
+    /// `record.spectrum_segment` asks for it and at least one segment was run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spectrum: Option<TorqueSpectrum>,
 }
 
 /// Receives progress; may stop the run.
@@ -239,6 +245,10 @@ pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult 
         stages: Stages::new(x.len()),
         metrics: MetricsAccumulator::new(n, s.t_end, spec.metrics.tail_window, spec.metrics.settling_band),
         recorder: Recorder::new(&spec.record.series, n, capacity, &system.controller, system.plant.arm()),
+        spectrum: spec
+            .record
+            .spectrum_segment
+            .map(|segment| SpectrumAccumulator::new(n, segment as usize, 1.0 / s.dt)),
         system,
         x,
         steps: 0,
@@ -270,6 +280,7 @@ pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult 
         wall_time_s: started.elapsed().as_secs_f64(),
         version: env!("CARGO_PKG_VERSION").to_string(),
         spec_hash,
+        spectrum: runner.spectrum.and_then(SpectrumAccumulator::finish),
     }
 }
 
@@ -288,6 +299,7 @@ struct Runner<'a> {
     stages: Stages,
     metrics: MetricsAccumulator,
     recorder: Recorder,
+    spectrum: Option<SpectrumAccumulator>,
     steps: u64,
     rejected: u64,
     limit: f64,
@@ -304,6 +316,9 @@ impl Runner<'_> {
         let ws = &self.system.ws;
         let e = ws.q.iter().zip(ws.reference.q.iter()).map(|(q, qd)| q - qd);
         self.metrics.push(t, e, ws.tau.as_slice());
+        if let Some(spectrum) = &mut self.spectrum {
+            spectrum.push(ws.tau.as_slice());
+        }
         if record {
             self.recorder.push(t, &self.system, &self.x);
             if let Some((name, j, v)) = self.recorder.last_non_finite() {

@@ -374,11 +374,18 @@ pub struct RecordSpec {
     /// The series to record (`t` is always recorded). Default: every series but
     /// `frames`, `frames_desired` and `ee_error`.
     pub series: Vec<SeriesName>,
+    /// Samples per segment of a Welch estimate of the applied torque's power
+    /// spectrum, from every integrator step (the result's `spectrum`: Hann
+    /// window, half overlap, one-sided density, as `scipy.signal.welch`).
+    /// Fixed-step integrators only; at most the run's steps + 1. Default: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 8, maximum = 1048576))]
+    pub spectrum_segment: Option<u64>,
 }
 
 impl Default for RecordSpec {
     fn default() -> Self {
-        Self { every: 10, period: None, series: SeriesName::DEFAULT.to_vec() }
+        Self { every: 10, period: None, series: SeriesName::DEFAULT.to_vec(), spectrum_segment: None }
     }
 }
 

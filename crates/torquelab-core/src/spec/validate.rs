@@ -433,6 +433,28 @@ impl SimulationSpec {
                 );
             }
         }
+        if let Some(segment) = r.spectrum_segment {
+            let at = "/record/spectrum_segment";
+            if !(MIN_SPECTRUM_SEGMENT..=MAX_SPECTRUM_SEGMENT).contains(&segment) {
+                c.fail(
+                    at,
+                    format!(
+                        "a spectrum segment of {segment} samples is outside the range \
+                         [{MIN_SPECTRUM_SEGMENT}, {MAX_SPECTRUM_SEGMENT}]"
+                    ),
+                );
+            } else if !fixed {
+                c.fail(at, "the torque spectrum needs a fixed-step integrator (one sample per step of dt)");
+            } else if segment as f64 > s.planned_steps() + 1.0 {
+                c.fail(
+                    at,
+                    format!(
+                        "a segment of {segment} samples is longer than the run's {} steps + 1; shorten it or run longer",
+                        s.planned_steps()
+                    ),
+                );
+            }
+        }
         let samples = self.recorded_samples();
         if samples > limits.max_recorded_samples as f64 {
             let at = if r.period.is_some() { "/record/period" } else { "/record/every" };
@@ -481,6 +503,11 @@ impl SimulationSpec {
         1 + self.record.series.iter().map(width).sum::<usize>()
     }
 }
+
+/// Fewest samples in a torque-spectrum segment.
+pub const MIN_SPECTRUM_SEGMENT: u64 = 8;
+/// Most samples in a torque-spectrum segment (a buffer of this many per joint).
+pub const MAX_SPECTRUM_SEGMENT: u64 = 1 << 20;
 
 /// True when `a` is a whole multiple of `b` (to a relative 1e-9).
 pub(crate) fn is_multiple(a: f64, b: f64) -> bool {
