@@ -130,6 +130,7 @@ function setSpec(spec, { keepUrl = false } = {}) {
     setSpec(state.spec);
   };
   renderForm($("spec-form"), spec, onChange);
+  $("run-name").value = spec.name ?? "";
   $("controller-type").value = spec.controller?.type ?? "ctc_fuzzy";
   $("trajectory-type").value = spec.trajectory?.type ?? "paper";
   syncJson(keepUrl);
@@ -597,6 +598,8 @@ async function submitSweep() {
           parameters: params.map(({ pointer, distribution }) => ({ pointer, distribution })),
         }
       : { kind: "sweep", base: state.spec, combine: kind === "zip" ? "zip" : "grid", parameters: params.map(({ pointer, values }) => ({ pointer, values })) };
+  const name = $("job-name").value.trim();
+  if (name) request.name = name;
   $("sweep-status").textContent = "Submitting…";
   setProgress(0, 1);
   try {
@@ -964,6 +967,13 @@ async function start() {
     setSpec(state.spec);
   });
   $("run-button").addEventListener("click", runSpec);
+  // The spec's own name (`name`): the run's label here and in Compare, and the result's.
+  $("run-name").addEventListener("change", () => {
+    const name = $("run-name").value.trim();
+    if (name) state.spec.name = name;
+    else delete state.spec.name;
+    setSpec(state.spec);
+  });
   $("apply-json").addEventListener("click", () => {
     try {
       setSpec(JSON.parse($("spec-json").value));

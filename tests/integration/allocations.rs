@@ -76,6 +76,9 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
     let mut puma = preset("puma560-ctc");
     puma.record.series = vec![SeriesName::Frames, SeriesName::FramesDesired, SeriesName::EeError];
     out.push(("PUMA 560 with the arm's points", puma));
+    let mut spectrum = preset("paper-case-3");
+    spectrum.record.spectrum_segment = Some(256);
+    out.push(("case 3 with the torque spectrum", spectrum));
     let mut adaptive = preset("paper-case-2");
     adaptive.simulation.integrator = IntegratorKind::DormandPrince45;
     out.push(("Dormand-Prince", adaptive));

@@ -315,6 +315,7 @@ try {
   await page.selectOption(".param-mode", "uniform");
   await page.fill(".param-a", "4");
   await page.fill(".param-b", "12");
+  await page.fill("#job-name", "kp study");
   await page.click("#submit-sweep");
   await page.waitForFunction(`window.torquelab.plot?.kind === "histogram" && (${settled})(7)`);
   const hist = await page.evaluate(() => window.torquelab.plot);
@@ -324,6 +325,7 @@ try {
   step("the study's parallel coordinates, brushing, scatter, importance and p50/p95 hold the API's numbers");
   const mcId = await page.evaluate(() => window.torquelab.job.id);
   const mc = await (await fetch(`${base}/v1/jobs/${mcId}?limit=100`)).json();
+  assert.equal(mc.name, "kp study", "the job's name as the user set it");
   const kpOf = (r) => r.parameters.find((p) => p.pointer === "/controller/kp/0").value;
   const tailOf = (r, joint) => (joint === null ? Math.max(...r.metrics.rms_error_tail) : r.metrics.rms_error_tail[joint]);
   // Written here, apart from web/study.js: ranks with ties averaged, Pearson of the ranks.
@@ -588,6 +590,21 @@ try {
     const labels = await page.$$eval("#compare-runs label", (ls) => ls.map((l) => l.textContent));
     assert.match(labels.at(-1), /: ctc on puma560 \(edited from puma560-ctc\) — completed/, labels.join(" | "));
     await page.click("#tab-run");
+    // A name the user sets is the spec's name: the run's label and the result's.
+    await page.fill("#run-name", "PUMA, my gains");
+    await page.dispatchEvent("#run-name", "change");
+    assert.equal(await page.evaluate(() => JSON.parse(document.querySelector("#spec-json").value).name), "PUMA, my gains");
+    const namedRuns = await page.evaluate(() => window.torquelab.runs.length);
+    await page.click("#run-button");
+    await page.waitForFunction((k) => window.torquelab.runs.length === k + 1, namedRuns);
+    assert.equal(await page.evaluate(() => window.torquelab.result.resolved.spec.name), "PUMA, my gains", "the API ran the named spec");
+    await page.click("#tab-compare");
+    const named = await page.$$eval("#compare-runs label", (ls) => ls.at(-1).textContent);
+    assert.match(named, /: PUMA, my gains — completed/);
+    await page.click("#tab-run");
+    await page.fill("#run-name", "");
+    await page.dispatchEvent("#run-name", "change");
+    assert.equal(await page.evaluate(() => "name" in JSON.parse(document.querySelector("#spec-json").value)), false);
     const icon = await fetch(base + "/favicon.ico");
     assert.equal(icon.status, 200, "/favicon.ico");
     assert.equal(icon.headers.get("content-type"), "image/svg+xml");
