@@ -341,7 +341,7 @@ async function loadUnits() {
     Object.fromEntries(Object.entries(doc.components.schemas[schema].properties)
       .filter(([, p]) => "x-unit" in p)
       .map(([key, p]) => [key, { revolute: p["x-unit"], prismatic: p["x-unit-prismatic"] }]));
-  state.units = { series: read("Series"), metrics: read("Metrics") };
+  state.units = { series: read("Series"), metrics: read("Metrics"), cartesian: read("CartesianMetrics") };
 }
 
 /** A collapsible group of charts in the Run view (its open state kept across runs). */
@@ -428,6 +428,7 @@ function showResult(result) {
   for (const grid of Object.values(groups)) grid.parentElement.hidden = grid.childElementCount === 0;
   state.arm.show(result, spec);
   $("metrics").replaceChildren(metricsTable(result.metrics, spec));
+  if (result.cartesian) $("metrics").append(cartesianTable(result.cartesian));
   $("download-csv").disabled = false;
   // Time to charts on screen (the next frame), read by web/bench/charts.mjs.
   requestAnimationFrame(() => (state.timing = { samples: t.length, charts: state.charts.length, ms: performance.now() - started }));
@@ -450,6 +451,26 @@ function metricsTable(metrics, spec) {
     unit.textContent = unitOf("metrics", name, spec);
     const values = Array.isArray(metrics[name]) ? metrics[name] : [metrics[name]];
     for (const v of values) row.insertCell().textContent = fmt(v);
+  }
+  return table;
+}
+
+/** The end effector's Cartesian tracking-error metrics (every step, computed by the API). */
+function cartesianTable(metrics) {
+  const table = document.createElement("table");
+  table.id = "cartesian-table";
+  table.createCaption().textContent = "End effector: Cartesian tracking error |p(q) - p(q_d)|";
+  const head = table.createTHead().insertRow();
+  head.append(th("metric"), th("unit"), th("value"));
+  const body = table.createTBody();
+  for (const [name, value] of Object.entries(metrics)) {
+    const row = body.insertRow();
+    row.dataset.metric = name;
+    row.append(th(name));
+    const unit = row.insertCell();
+    unit.className = "unit";
+    unit.textContent = state.units.cartesian?.[name]?.revolute ?? "";
+    row.insertCell().textContent = fmt(value);
   }
   return table;
 }

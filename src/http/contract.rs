@@ -145,7 +145,7 @@ pub fn finish(mut doc: Value) -> Value {
     doc
 }
 
-/// Every series and metric states its unit as `x-unit` (at a revolute joint,
+/// Every series and metric (joint and Cartesian) states its unit as `x-unit` (at a revolute joint,
 /// or for a quantity not per joint) and `x-unit-prismatic`, from
 /// [`SeriesName::unit`](crate::spec::SeriesName::unit) and
 /// [`Metrics::unit`](crate::sim::Metrics::unit): clients label axes and tables
@@ -163,6 +163,10 @@ fn state_units(schemas: &mut Value) {
     annotate("Series", "t", crate::spec::Unit { revolute: "s", prismatic: "s" });
     for name in crate::sim::Metrics::NAMES {
         annotate("Metrics", name, crate::sim::Metrics::unit(name).expect("every metric has a unit"));
+    }
+    let metres = crate::spec::Unit { revolute: "m", prismatic: "m" };
+    for name in ["rms_error", "rms_error_tail", "max_error", "max_error_tail", "final_error"] {
+        annotate("CartesianMetrics", name, metres);
     }
 }
 

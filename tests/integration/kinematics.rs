@@ -234,3 +234,43 @@ fn a_run_records_the_points_at_q_and_q_d_and_the_end_effector_error_between_them
     assert!(!plain.record.series.contains(&SeriesName::Frames));
     assert_eq!(spec.recorded_columns(), 1 + 6 + 6 + 21 + 21 + 1);
 }
+
+/// The Cartesian metrics are those of the `ee_error` of every step: checked
+/// here with the trapezoidal rule written out over a run recorded at every step.
+#[test]
+fn the_cartesian_metrics_are_the_end_effector_error_of_every_step() {
+    for name in ["puma560-ctc", "paper-case-3"] {
+        let mut spec = preset(name);
+        spec.simulation.t_end = 1.0;
+        spec.metrics.tail_window = 0.25;
+        spec.record.every = 1;
+        spec.record.series = vec![SeriesName::EeError];
+        let r = run(&spec);
+        let (t, e) = (&r.series.t, r.series.ee_error.as_ref().unwrap());
+        assert_eq!(t.len(), 1001, "every step");
+        let integral = |from: f64| {
+            let mut sum = 0.0;
+            for k in 1..t.len() {
+                if t[k - 1] >= from - 1e-12 {
+                    sum += 0.5 * (e[k - 1].powi(2) + e[k].powi(2)) * (t[k] - t[k - 1]);
+                }
+            }
+            sum
+        };
+        let m = r.cartesian.as_ref().expect("asked for with ee_error");
+        let close = |a: f64, b: f64, what: &str| {
+            assert!((a - b).abs() <= 1e-12 * b.abs().max(1e-12), "{name}: {what}: {a} vs {b}")
+        };
+        close(m.rms_error, (integral(0.0) / 1.0).sqrt(), "rms");
+        close(m.rms_error_tail, (integral(0.75) / 0.25).sqrt(), "tail rms");
+        close(m.max_error, e.iter().cloned().fold(0.0, f64::max), "max");
+        let tail_max =
+            t.iter().zip(e).filter(|(t, _)| **t >= 0.75 - 1e-12).map(|(_, e)| *e).fold(0.0, f64::max);
+        close(m.max_error_tail, tail_max, "tail max");
+        close(m.final_error, *e.last().unwrap(), "final");
+        assert!(m.max_error > 1e-3, "{name}: a visible error ({})", m.max_error);
+        // Not asked for, not computed.
+        spec.record.series = vec![SeriesName::Q];
+        assert!(run(&spec).cartesian.is_none());
+    }
+}

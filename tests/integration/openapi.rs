@@ -87,9 +87,9 @@ fn every_response_has_the_description_openapi_requires() {
 fn every_series_and_metric_states_its_unit() {
     let doc: serde_json::Value = serde_json::from_str(&generated()).unwrap();
     let schemas = &doc["components"]["schemas"];
-    for schema in ["Series", "Metrics"] {
+    for schema in ["Series", "Metrics", "CartesianMetrics"] {
         let properties = schemas[schema]["properties"].as_object().unwrap();
-        assert!(properties.len() >= 13, "{schema}: {} properties", properties.len());
+        assert!(properties.len() >= 5, "{schema}: {} properties", properties.len());
         for (key, p) in properties {
             let (unit, prismatic) = (p["x-unit"].as_str(), p["x-unit-prismatic"].as_str());
             assert!(unit.is_some() && prismatic.is_some(), "{schema}.{key} states no unit: {p}");

@@ -36,7 +36,7 @@ const simulate = async (spec) => {
   assert.equal(response.status, 200, `the API runs the spec: ${await response.clone().text()}`);
   return response.json();
 };
-const withFrames = (spec) => ({ ...spec, record: { ...spec.record, series: [...spec.record.series, "frames", "frames_desired"] } });
+const withFrames = (spec) => ({ ...spec, record: { ...spec.record, series: [...spec.record.series, "frames", "frames_desired", "ee_error"] } });
 // The page asks for the torque spectrum in segments of the largest power of two up to 1,024 samples.
 const withSpectrum = (spec, segment) => ({ ...spec, record: { ...spec.record, spectrum_segment: segment } });
 // Point k of an API frames series at sample i, [x, y, z].
@@ -123,6 +123,13 @@ try {
   const unitCells = await page.$$eval("#metrics-table tbody tr", (rows) => rows.map((r) => [r.dataset.metric, r.querySelector("td.unit").textContent]));
   for (const [name, unit] of unitCells) assert.equal(unit, doc.components.schemas.Metrics.properties[name]["x-unit"], `unit of ${name}`);
   assert.equal(Object.fromEntries(unitCells).max_abs_torque, "N m");
+  // The end effector's Cartesian metrics, as the API computed them.
+  const cartesian = await page.$$eval("#cartesian-table tbody tr", (rows) => rows.map((r) => [r.dataset.metric, r.querySelector("td.unit").textContent, r.cells[2].textContent]));
+  assert.deepEqual(cartesian.map(([name]) => name), Object.keys(reference.cartesian));
+  for (const [name, unit, value] of cartesian) {
+    assert.equal(value, fmt(reference.cartesian[name]), `Cartesian ${name}`);
+    assert.equal(unit, doc.components.schemas.CartesianMetrics.properties[name]["x-unit"]);
+  }
   const axisLabels = await page.evaluate(() => Object.fromEntries(window.torquelab.charts.map((u) => [u.title, u.axes[1].label])));
   const seriesUnit = (key) => doc.components.schemas.Series.properties[key]["x-unit"];
   assert.equal(axisLabels["tracking error e"], `e (${seriesUnit("e")})`);

@@ -1,6 +1,7 @@
 //! Running a simulation: building the closed loop from a spec, integrating it,
 //! recording and scoring it. No I/O happens here.
 
+pub mod cartesian;
 #[cfg(test)]
 mod comparators;
 pub mod cost;
@@ -22,6 +23,7 @@ use crate::disturbance::Disturbances;
 use crate::model::{Arm, Plant};
 use crate::spec::{IntegratorKind, Limits, Problem, SeriesName, SimulationSpec};
 use crate::trajectory::Trajectory;
+pub use cartesian::{CartesianMetrics, CartesianTracker};
 use integrate::Stages;
 pub use metrics::{Metrics, MetricsAccumulator};
 pub use record::{Recorder, Series};
@@ -112,6 +114,10 @@ pub struct SimulationResult {
     /// `record.spectrum_segment` asks for it and at least one segment was run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub spectrum: Option<TorqueSpectrum>,
+    /// Metrics of the end effector's Cartesian tracking error over every step,
+    /// when `record.series` asks for `ee_error`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cartesian: Option<CartesianMetrics>,
 }
 
 /// Receives progress; may stop the run.
@@ -249,6 +255,11 @@ pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult 
             .record
             .spectrum_segment
             .map(|segment| SpectrumAccumulator::new(n, segment as usize, 1.0 / s.dt)),
+        cartesian: spec
+            .record
+            .series
+            .contains(&SeriesName::EeError)
+            .then(|| CartesianTracker::new(system.plant.arm(), s.t_end, spec.metrics.tail_window)),
         system,
         x,
         steps: 0,
@@ -281,6 +292,7 @@ pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult 
         version: env!("CARGO_PKG_VERSION").to_string(),
         spec_hash,
         spectrum: runner.spectrum.and_then(SpectrumAccumulator::finish),
+        cartesian: runner.cartesian.as_ref().map(CartesianTracker::finish),
     }
 }
 
@@ -300,6 +312,7 @@ struct Runner<'a> {
     metrics: MetricsAccumulator,
     recorder: Recorder,
     spectrum: Option<SpectrumAccumulator>,
+    cartesian: Option<CartesianTracker>,
     steps: u64,
     rejected: u64,
     limit: f64,
@@ -318,6 +331,9 @@ impl Runner<'_> {
         self.metrics.push(t, e, ws.tau.as_slice());
         if let Some(spectrum) = &mut self.spectrum {
             spectrum.push(ws.tau.as_slice());
+        }
+        if let Some(cartesian) = &mut self.cartesian {
+            cartesian.push(t, self.system.plant.arm(), &ws.q, &ws.reference.q);
         }
         if record {
             self.recorder.push(t, &self.system, &self.x);

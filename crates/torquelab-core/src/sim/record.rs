@@ -176,11 +176,8 @@ pub struct Recorder {
     model: crate::model::ModelData,
     chol: DMatrix<f64>,
     x: Vec<f64>,
-    /// The actual arm's scratch space for its points, and the points at q and q_d
-    /// (empty when no kinematic series is recorded).
-    kinematics: crate::model::ModelData,
-    points: Vec<f64>,
-    points_desired: Vec<f64>,
+    /// The actual arm's points at q and q_d (when a kinematic series is recorded).
+    kinematics: Option<super::cartesian::EndEffector>,
 }
 
 impl Recorder {
@@ -220,11 +217,8 @@ impl Recorder {
         }
         let v = || DVector::zeros(n);
         let kinematic = names.iter().any(|s| s.kinematic() || *s == SeriesName::EeError);
-        let points = || vec![0.0; if kinematic { 3 * (n + 1) } else { 0 }];
         Self {
-            points: points(),
-            points_desired: points(),
-            kinematics: plant.data(),
+            kinematics: kinematic.then(|| super::cartesian::EndEffector::new(plant)),
             series,
             joint_series,
             state_series,
@@ -325,20 +319,16 @@ impl Recorder {
         if let (Some(fz), Some(s)) = (sys.controller.fuzzy(), &mut self.series.lyapunov) {
             s.push(fz.lyapunov(&self.x));
         }
-        if !self.points.is_empty() {
-            self.record_kinematics(sys);
-        }
+        self.record_kinematics(sys);
     }
 
     /// The arm's points at q and q_d (the actual arm's geometry) and the end
     /// effector's distance between them.
     fn record_kinematics(&mut self, sys: &System) {
-        let (ws, arm) = (&sys.ws, sys.plant.arm());
-        arm.frame_points(&mut self.kinematics, &ws.q, &mut self.points);
-        arm.frame_points(&mut self.kinematics, &ws.reference.q, &mut self.points_desired);
-        for (name, points) in
-            [(SeriesName::Frames, &self.points), (SeriesName::FramesDesired, &self.points_desired)]
-        {
+        let ws = &sys.ws;
+        let Some(end) = &mut self.kinematics else { return };
+        let error = end.error(sys.plant.arm(), &ws.q, &ws.reference.q);
+        for (name, points) in [(SeriesName::Frames, &end.points), (SeriesName::FramesDesired, &end.desired)] {
             if let Some(cols) = self.series.joint_slot_mut(name) {
                 for (col, v) in cols.iter_mut().zip(points) {
                     col.push(*v);
@@ -346,9 +336,7 @@ impl Recorder {
             }
         }
         if let Some(s) = &mut self.series.ee_error {
-            let tip = self.points.len() - 3;
-            let d = (0..3).map(|c| self.points[tip + c] - self.points_desired[tip + c]);
-            s.push(d.map(|v| v * v).sum::<f64>().sqrt());
+            s.push(error);
         }
     }
 
