@@ -65,12 +65,22 @@ longer["simulation"]["t_end"] = 0.1
 longer["record"]["spectrum_segment"] = 102
 short = preset("paper-case-3")
 short["record"]["spectrum_segment"] = 4
-for spec, words in [(dopri, "fixed-step"), (longer, "longer than the run"), (short, "outside the range [8, 1048576]")]:
+for spec, words in [(dopri, "fixed-step"), (longer, "longer than the run"), (short, "outside the range [8, 65536]")]:
     status, problem = post("/v1/simulations", spec)
     assert status == 422, problem
     pointers = [e["pointer"] for e in problem["errors"]]
     assert "/record/spectrum_segment" in pointers, problem
     assert any(words in e["detail"] for e in problem["errors"]), problem
+# A spectrum counts in the answer's size (--max-response-values, 4,000,000 by
+# default): 148,001 samples of 27 columns are 3,996,027 values, and a segment of
+# 65,536 samples adds 3 x 32,769 more.
+big = preset("paper-case-3")
+big["simulation"]["t_end"] = 148.0
+thirteen = ["q", "qd", "e", "tau", "tau0", "tau_c", "rho", "rho_hat", "qdot", "qd_dot", "qddot", "qd_ddot", "edot"]
+big["record"] = {"every": 1, "series": thirteen, "spectrum_segment": 65536}
+status, problem = post("/v1/simulations", big)
+assert status == 422 and [e["pointer"] for e in problem["errors"]] == ["/record/spectrum_segment"], problem
+assert "spectrum values" in problem["errors"][0]["detail"], problem
 # The longest segment a 0.1 s run at 1 ms can take is its 101 samples.
 longer["record"]["spectrum_segment"] = 101
 status, result = post("/v1/simulations", longer)

@@ -545,8 +545,11 @@ try {
     await page.waitForFunction((k) => window.torquelab.spec?.initial_state?.q?.length === k, n);
     await page.fill('[data-pointer="/simulation/t_end"]', "0.3");
     await page.dispatchEvent('[data-pointer="/simulation/t_end"]', "change");
+    const runsBefore3d = await page.evaluate(() => window.torquelab.runs.length);
     await page.click("#run-button");
-    await page.waitForFunction((k) => window.torquelab.result?.series?.q?.length === k && document.querySelector("#arm-view").dataset.sample === "0", n);
+    // This run's result (not the last one's), drawn at its first sample.
+    await page.waitForFunction(([k, before]) => window.torquelab.runs.length === before + 1 && window.torquelab.result?.series?.q?.length === k
+      && document.querySelector("#arm-view").dataset.sample === "0", [n, runsBefore3d]);
     const spec3d = await preset(name);
     spec3d.simulation.t_end = 0.3;
     const ref3d = await simulate(withFrames(spec3d));

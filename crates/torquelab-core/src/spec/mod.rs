@@ -379,7 +379,7 @@ pub struct RecordSpec {
     /// window, half overlap, one-sided density, as `scipy.signal.welch`).
     /// Fixed-step integrators only; at most the run's steps + 1. Default: none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[cfg_attr(feature = "openapi", schema(minimum = 8, maximum = 1048576))]
+    #[cfg_attr(feature = "openapi", schema(minimum = 8, maximum = 65536))]
     pub spectrum_segment: Option<u64>,
 }
 

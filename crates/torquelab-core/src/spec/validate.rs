@@ -478,6 +478,18 @@ impl SimulationSpec {
                     limits.max_response_values
                 ),
             );
+        } else if let Some(segment) = r.spectrum_segment {
+            let bins = (self.dof() as f64 + 1.0) * (segment / 2 + 1) as f64;
+            if values + bins > limits.max_response_values as f64 {
+                c.fail(
+                    "/record/spectrum_segment",
+                    format!(
+                        "{values} recorded values and {bins} spectrum values are more than the limit of {} in one \
+                         answer; a shorter segment, fewer series (/record/series) or a sparser record",
+                        limits.max_response_values
+                    ),
+                );
+            }
         }
     }
 }
@@ -506,8 +518,9 @@ impl SimulationSpec {
 
 /// Fewest samples in a torque-spectrum segment.
 pub const MIN_SPECTRUM_SEGMENT: u64 = 8;
-/// Most samples in a torque-spectrum segment (a buffer of this many per joint).
-pub const MAX_SPECTRUM_SEGMENT: u64 = 1 << 20;
+/// Most samples in a torque-spectrum segment: per joint a buffer of this many
+/// samples (512 KiB), and half as many bins in the answer.
+pub const MAX_SPECTRUM_SEGMENT: u64 = 1 << 16;
 
 /// True when `a` is a whole multiple of `b` (to a relative 1e-9).
 pub(crate) fn is_multiple(a: f64, b: f64) -> bool {
