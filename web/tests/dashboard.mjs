@@ -17,6 +17,9 @@ const { browser, page } = await openPage();
 const pageErrors = [];
 let currentStep = "";
 page.on("pageerror", (e) => pageErrors.push(`${currentStep}: ${e.message} ${e.stack?.split("\n").slice(1, 6).join(" <- ") ?? ""}`));
+// Nothing the page logs as an error (a failed load, a warning turned error, a library's complaint).
+const consoleErrors = [];
+page.on("console", (m) => m.type() === "error" && consoleErrors.push(`${currentStep}: ${m.text()}`));
 // Every request the page makes stays on this server (no CDN, no fonts, no telemetry).
 const elsewhere = [];
 page.on("request", (r) => !r.url().startsWith(base) && !/^(data|blob):/.test(r.url()) && elsewhere.push(r.url()));
@@ -383,6 +386,25 @@ try {
   assert.match(await page.textContent("#brush-status"), new RegExp(`^${inside(dragLo, dragHi).length} of 7 runs`));
   await page.screenshot({ path: `${shots}/study.png`, fullPage: true });
   await page.click("#brush-clear");
+  // A click on a line between two axes opens that line's run: the line of the
+  // run with the largest kp (well apart from the others there), clicked a tenth
+  // of the way from the kp axis to the next (the metric of joint 2, still chosen).
+  {
+    const axesNow = JSON.parse(await page.getAttribute("#study-parallel", "data-axes"));
+    const [a0, a1] = axesNow;
+    const top = mc.runs.reduce((best, r) => (kpOf(r) > kpOf(best) ? r : best));
+    const yOf = (axis, v) => axis.bottom - ((v - axis.lo) / (axis.hi - axis.lo)) * (axis.bottom - axis.top);
+    assert.equal(a1.key, "rms_error_tail");
+    const [y0, y1] = [yOf(a0, kpOf(top)), yOf(a1, tailOf(top, 1))];
+    const midX = a0.x + 0.1 * (a1.x - a0.x), midY = y0 + 0.1 * (y1 - y0);
+    await page.locator("#study-parallel").scrollIntoViewIfNeeded();
+    const box = await page.locator("#study-parallel").boundingBox();
+    const k = box.width / Number(await page.getAttribute("#study-parallel", "width"));
+    await page.mouse.click(box.x + midX * k, box.y + midY * k);
+    await page.waitForSelector("#view-run:not([hidden])");
+    await page.waitForFunction((i) => document.querySelector("#run-status").textContent.includes(`run ${i}:`), top.index);
+    await page.click("#tab-sweep");
+  }
   // A click on a scatter point opens that run.
   const [px, py, position] = JSON.parse(await page.getAttribute("#study-scatter", "data-pixels"))[3];
   await page.locator("#study-scatter").scrollIntoViewIfNeeded();
@@ -734,6 +756,9 @@ try {
   await page.screenshot({ path: `${shots}/narrow.png`, fullPage: true });
   assert.deepEqual(pageErrors, [], `no script errors on the page: ${pageErrors.join(" | ")}`);
   assert.deepEqual(elsewhere, [], "no request leaves the server");
+  // The invalid-spec steps are answered 422 on purpose: the browser logs those responses.
+  const unexpected = consoleErrors.filter((e) => !/status of 422/.test(e));
+  assert.deepEqual(unexpected, [], `no console errors: ${unexpected.join(" | ")}`);
   console.log("dashboard: all checks passed");
 } catch (e) {
   await page.screenshot({ path: `${shots}/failure.png`, fullPage: true }).catch(() => {});
