@@ -3,7 +3,7 @@
 import { renderForm, clearErrors, showErrors, setAt, getAt, numericPointers, openSection, useDocument } from "/form.js";
 import { timeChart, heatmap, histogram, fmt, download, colour, cursorListeners, moveCursors } from "/charts.js";
 import { ArmView } from "/arm.js";
-import { metricValue, studyAxes, brushed, parallelCoordinates, scatterPlot, importanceTable } from "/study.js";
+import { metricValue, studyAxes, brushed, studyPanel } from "/study.js";
 import { initTune } from "/tune.js";
 import { initLeague } from "/league.js";
 
@@ -808,36 +808,27 @@ function drawSweep(sortKey = null, descending = false) {
   drawStudy(job, axes, kept);
 }
 
-/** The Sweep view's analytics over the job's runs (web/study.js). */
+/** The Sweep view's analytics panel (web/study.js), built at start. */
+let sweepStudy = null;
+
+/** The Sweep view's analytics over the job's runs. */
 function drawStudy(job, axes, kept) {
   $("study").hidden = job.runs.length < 2;
   if (job.runs.length < 2) return;
-  const started = performance.now();
-  const open = (i) => openRun(job.id, job.runs[i].index);
-  const onBrush = (key, range) => {
-    if (range) state.brushes[key] = range;
-    else delete state.brushes[key];
-    drawSweep();
-  };
-  parallelCoordinates($("study-parallel"), axes, state.brushes, { onBrush, onOpen: open });
-  state.studyTiming = { runs: job.runs.length, ms: performance.now() - started };
-  const brushAxis = $("brush-axis");
-  const chosenAxis = brushAxis.value;
-  brushAxis.replaceChildren(...axes.map((a) => new Option(a.key, a.key, false, a.key === chosenAxis)));
-  const active = Object.entries(state.brushes).map(([k, [lo, hi]]) => `${k} in [${fmt(lo)}, ${fmt(hi)}]`);
-  $("brush-status").textContent = `${kept.length} of ${job.runs.length} runs${active.length ? `: ${active.join(", ")}` : ""}`;
-  const parameters = axes.filter((a) => a.kind === "parameter");
-  const scatterX = $("scatter-x");
-  const chosenX = scatterX.value;
-  scatterX.replaceChildren(...parameters.map((a) => new Option(a.key, a.key, false, a.key === chosenX)));
-  const x = parameters.find((a) => a.key === scatterX.value) ?? parameters[0];
-  const y = axes.find((a) => a.kind === "metric");
-  if (x) {
-    scatterPlot($("study-scatter"), {
-      xs: x.values, ys: y.values, keep: kept, xLabel: x.key, yLabel: `${y.key} (${jointWords()})`, log: $("scatter-log").checked, onOpen: open,
-    });
-  }
-  $("study-importance").replaceChildren(importanceTable(axes, kept));
+  const metric = axes.find((a) => a.kind === "metric");
+  const ms = sweepStudy.draw({
+    axes,
+    kept,
+    brushes: state.brushes,
+    yNote: ` (${jointWords()})`,
+    onBrushes: (next) => {
+      state.brushes = next;
+      drawSweep();
+    },
+    onOpen: (i) => openRun(job.id, job.runs[i].index),
+    describe: (i) => `run ${job.runs[i].index}: ${metric.key} ${fmt(metric.values[i])}`,
+  });
+  state.studyTiming = { runs: job.runs.length, ms };
 }
 
 async function openRun(id, index) {
@@ -870,6 +861,24 @@ function showWarnings(warnings) {
 
 // ---------- jobs ----------
 
+/** The view that reads a job of each kind (sweeps, Monte Carlo studies and batches: Sweep). */
+const JOB_VIEWS = { tune: "Tune", league: "League" };
+
+/** Opens a job from the Jobs view in the view for its kind. */
+async function openJob(job) {
+  if (job.kind === "tune") {
+    tune.open(job.id);
+    show("tune");
+  } else if (job.kind === "league") {
+    league.want(job.id);
+    show("league");
+  } else {
+    state.job = { id: job.id };
+    show("sweep");
+    await loadJob(job.id);
+  }
+}
+
 async function refreshJobs() {
   const list = await api("/v1/jobs").catch((e) => ({ items: [], error: e.message }));
   const table = document.createElement("table");
@@ -890,12 +899,8 @@ async function refreshJobs() {
     row.insertCell().textContent = new Date(job.created_at * 1000).toLocaleString();
     const open = document.createElement("button");
     open.type = "button";
-    open.textContent = "Open";
-    open.addEventListener("click", async () => {
-      state.job = { id: job.id };
-      show("sweep");
-      await loadJob(job.id);
-    });
+    open.textContent = `Open in ${JOB_VIEWS[job.kind] ?? "Sweep"}`;
+    open.addEventListener("click", () => openJob(job));
     row.insertCell().append(open);
   }
   $("jobs-table").replaceChildren(table);
@@ -1022,19 +1027,9 @@ async function start() {
   $("submit-sweep").addEventListener("click", submitSweep);
   $("sweep-metric").addEventListener("change", () => drawSweep());
   $("sweep-joint").addEventListener("change", () => drawSweep());
-  $("scatter-x").addEventListener("change", () => drawSweep());
-  $("scatter-log").addEventListener("change", () => drawSweep());
-  $("brush-apply").addEventListener("click", () => {
-    const [lo, hi] = [Number($("brush-low").value), Number($("brush-high").value)];
-    if (Number.isFinite(lo) && Number.isFinite(hi) && $("brush-axis").value) state.brushes[$("brush-axis").value] = [Math.min(lo, hi), Math.max(lo, hi)];
-    drawSweep();
-  });
-  $("brush-clear").addEventListener("click", () => {
-    state.brushes = {};
-    drawSweep();
-  });
+  sweepStudy = studyPanel($("study"), "study", { noun: "run", hint: "Every run of the job." });
   $("refresh-jobs").addEventListener("click", refreshJobs);
-  tune = initTune({ api, post, state, setSpec, show, numericPointers });
+  tune = initTune({ api, post, state, setSpec, show, numericPointers, openResult });
   league = initLeague({ api, openResult });
   const fromUrl = specFromUrl();
   if (fromUrl) setSpec(fromUrl, { keepUrl: true });

@@ -241,21 +241,55 @@ export function openSection(key) {
 }
 
 /**
- * Renders `spec` into `form`, one collapsible section per top-level key.
+ * The form's groups, by meaning, in reading order: each has a heading, a line
+ * saying what it holds, and the spec's top-level keys it shows. A key in no
+ * group (a field added to the spec later) is shown under the last.
+ */
+const GROUPS = [
+  ["Control", "What acts on the arm: the control law and its gains.", ["controller"]],
+  ["Task", "What the arm must follow, and where it starts.", ["trajectory", "initial_state"]],
+  ["Arm and what is not known of it", "The nominal model the controller uses, the actual arm simulated, payloads and parameter steps; then the torques that disturb it.", ["robot", "disturbances"]],
+  ["Simulation", "Time span, integrator, tolerances, torque limit, control period and divergence limit.", ["simulation"]],
+  ["Output", "What is recorded and how the metrics are taken; the run's name and labels.", ["record", "metrics", "name", "labels"]],
+];
+
+/**
+ * Renders `spec` into `form`: the groups of `GROUPS`, each top-level key in
+ * them a collapsible section with its one-line help from the document.
  * `onChange(pointer, value)` is called on edits; `onChange.remove(listPointer, index)`,
  * if set, on a list item's Remove button.
  */
 export function renderForm(form, spec, onChange) {
   form.replaceChildren();
-  for (const [key, value] of Object.entries(spec)) {
-    const details = document.createElement("details");
-    details.open = openSections.has(key);
-    details.addEventListener("toggle", () => (details.open ? openSections.add(key) : openSections.delete(key)));
-    const summary = document.createElement("summary");
-    summary.textContent = key.replaceAll("_", " ");
-    details.append(summary, node(`/${escapePointer(key)}`, value, onChange, spec));
-    form.append(details);
-  }
+  const grouped = new Set(GROUPS.flatMap(([, , keys]) => keys));
+  const others = Object.keys(spec).filter((k) => !grouped.has(k));
+  GROUPS.forEach(([title, words, keys], g) => {
+    const present = [...keys, ...(g === GROUPS.length - 1 ? others : [])].filter((k) => k in spec);
+    if (!present.length) return;
+    const group = document.createElement("section");
+    group.className = "form-group";
+    group.setAttribute("aria-label", title);
+    const heading = Object.assign(document.createElement("h3"), { textContent: title });
+    const note = Object.assign(document.createElement("p"), { className: "hint", textContent: words });
+    group.append(heading, note);
+    for (const key of present) group.append(section(key, spec, onChange));
+    form.append(group);
+  });
+}
+
+/** One top-level key of the spec as a collapsible section (kept open or shut across re-renders). */
+function section(key, spec, onChange) {
+  const details = document.createElement("details");
+  details.dataset.section = key;
+  details.open = openSections.has(key);
+  details.addEventListener("toggle", () => (details.open ? openSections.add(key) : openSections.delete(key)));
+  const summary = document.createElement("summary");
+  summary.textContent = key.replaceAll("_", " ");
+  details.append(summary);
+  const meaning = help(`/${escapePointer(key)}`, schemaAt(spec, `/${escapePointer(key)}`));
+  if (meaning) details.append(meaning);
+  details.append(node(`/${escapePointer(key)}`, spec[key], onChange, spec));
+  return details;
 }
 
 /** Clears shown errors. */

@@ -1,8 +1,11 @@
 // The Tune view: a tune job over the current spec (POST /v1/jobs, "kind": "tune"),
-// its live convergence chart, the candidates table, the Pareto scatter, and the
-// best spec opened in the Run view.
+// or one opened from the Jobs view; its live convergence chart, the Pareto
+// scatter, the candidates at a glance (parallel coordinates with brushing, a
+// scatter, parameter importance: web/study.js), the candidates table, and the
+// best spec or any candidate's first run opened in the Run view.
 
 import { timeChart, scatter, fmt } from "/charts.js";
+import { brushed, studyAxis, studyPanel } from "/study.js";
 
 const $ = (id) => document.getElementById(id);
 const METRICS = [
@@ -12,7 +15,8 @@ const METRICS = [
 
 /** Wires the view; `app` gives the page's state and its helpers. */
 export function initTune(app) {
-  const { api, post, state, setSpec, show, numericPointers } = app;
+  const { api, post, state, setSpec, show, numericPointers, openResult } = app;
+  const study = studyPanel($("tune-study"), "tune-study", { noun: "candidate", hint: "Every candidate the search evaluated, scored on the training draws." });
 
   const pointers = () => numericPointers(state.spec);
   const fill = (select, value) =>
@@ -72,14 +76,20 @@ export function initTune(app) {
     $("tune-status").textContent = "Submitting…";
     $("tune-open-best").disabled = true;
     try {
-      const job = await post("/v1/jobs", request());
-      state.tune = { id: job.id, view: null, chart: null };
-      $("tune-status").textContent = `Tune ${job.id}: ${job.progress.state}`;
-      poll(job.id);
+      const sent = request();
+      const job = await post("/v1/jobs", sent);
+      follow(job.id, { objective: sent.objective.metric, pareto: sent.pareto.metric });
     } catch (e) {
       const listed = (e.problem?.errors ?? []).map((p) => `${p.pointer}: ${p.detail}`).join("; ");
       $("tune-status").textContent = `Refused: ${e.message}${listed ? ` (${listed})` : ""}`;
     }
+  }
+
+  /** Shows tune job `id` (named measures when this page submitted it) and polls it until it ends. */
+  function follow(id, measures = { objective: null, pareto: null }) {
+    state.tune = { id, view: null, chart: null, measures, brushes: {} };
+    $("tune-status").textContent = `Tune ${id}: loading`;
+    poll(id);
   }
 
   async function poll(id) {
@@ -128,27 +138,75 @@ export function initTune(app) {
     state.tune.pareto = scatter($("tune-pareto-plot"), {
       points: feasible.map((c) => ({ x: c.pareto_value, y: c.score })),
       front: t.pareto.map((k) => byId[k]).filter(Boolean).map((c) => ({ x: c.pareto_value, y: c.score })),
-      xLabel: $("tune-pareto").value,
-      yLabel: $("tune-metric").value,
+      xLabel: state.tune.measures.pareto ?? "second measure",
+      yLabel: state.tune.measures.objective ?? "score",
       title: "objective against the second measure",
     });
-    candidatesTable(t);
+    drawCandidates(t);
   }
 
-  function candidatesTable(t) {
+  /** The candidates' axes: each tuned field, the score, and the second measure when there is one. */
+  function candidateAxes(t) {
+    const cs = t.candidates;
+    const { objective, pareto } = state.tune.measures;
+    const axes = [
+      ...t.parameters.map((p, k) => studyAxis(p, "parameter", cs.map((c) => c.values[k]))),
+      studyAxis(objective ? `score (${objective})` : "score", "metric", cs.map((c) => c.score ?? NaN)),
+    ];
+    if (cs.some((c) => c.pareto_value != null)) axes.push(studyAxis(pareto ?? "second measure", "metric", cs.map((c) => c.pareto_value ?? NaN)));
+    return axes;
+  }
+
+  /** The analytics panel and the table, both over the candidates inside every brush. */
+  function drawCandidates(t) {
+    const axes = candidateAxes(t);
+    const kept = brushed(axes, state.tune.brushes);
+    $("tune-study").hidden = t.candidates.length < 2;
+    if (t.candidates.length >= 2) {
+      study.draw({
+        axes,
+        kept,
+        brushes: state.tune.brushes,
+        onBrushes: (next) => {
+          state.tune.brushes = next;
+          drawCandidates(t);
+        },
+        onOpen: (i) => openCandidate(t.candidates[i]),
+        describe: (i) => `candidate ${t.candidates[i].candidate}: ${axes[t.parameters.length].key} ${fmt(axes[t.parameters.length].values[i])}`,
+      });
+    }
+    candidatesTable(t, kept.map((i) => t.candidates[i]));
+  }
+
+  /** Opens a candidate's run on the first draw in the Run view. */
+  async function openCandidate(c) {
+    const id = state.tune.id;
+    try {
+      const result = await api(`/v1/jobs/${id}/runs/${c.first_run}`);
+      openResult(result, `tune ${id}, candidate ${c.candidate} on its first draw (run ${c.first_run})`);
+    } catch (e) {
+      $("tune-status").textContent = `Candidate ${c.candidate}'s first run (run ${c.first_run}) cannot be opened: ${e.message}`;
+    }
+  }
+
+  function candidatesTable(t, shownCandidates) {
     const table = document.createElement("table");
     table.id = "tune-table";
     const head = ["candidate", "generation", "state", "score", ...t.parameters, "cause"];
     table.createTHead().insertRow().append(...head.map((h) => Object.assign(document.createElement("th"), { textContent: h })));
     const body = table.createTBody();
-    const sorted = [...t.candidates].sort((a, b) => (a.score ?? Infinity) - (b.score ?? Infinity) || a.candidate - b.candidate);
+    const sorted = [...shownCandidates].sort((a, b) => (a.score ?? Infinity) - (b.score ?? Infinity) || a.candidate - b.candidate);
     for (const c of sorted) {
       const row = body.insertRow();
       row.dataset.candidate = c.candidate;
-      if (c.candidate === t.incumbent?.candidate) row.className = "best";
+      row.className = c.candidate === t.incumbent?.candidate ? "clickable best" : "clickable";
+      row.tabIndex = 0;
+      row.title = `Open candidate ${c.candidate}'s run on the first draw`;
       for (const cell of [c.candidate, c.generation, c.state, fmt(c.score), ...c.values.map(fmt), c.cause ?? ""]) {
         row.insertCell().textContent = cell;
       }
+      row.addEventListener("click", () => openCandidate(c));
+      row.addEventListener("keydown", (e) => e.key === "Enter" && openCandidate(c));
     }
     $("tune-candidates").replaceChildren(table);
   }
@@ -167,6 +225,8 @@ export function initTune(app) {
   $("submit-tune").addEventListener("click", submit);
   $("tune-open-best").addEventListener("click", openBest);
   return {
+    /** Shows a tune job from the Jobs view. */
+    open: (id) => follow(id),
     /** Called when the spec changes: the pickers list its numeric fields. */
     refresh() {
       for (const select of document.querySelectorAll(".tune-pointer")) fill(select, select.value);

@@ -180,6 +180,20 @@ try {
   assert.equal(await helpOf("/simulation/dt"), firstSentence(schemas.SimulationSettings.properties.dt.description));
   assert.equal(await helpOf("/simulation/integrator"), firstSentence(schemas.SimulationSettings.properties.integrator.description));
   assert.equal(await page.textContent('[data-pointer="/controller/kp"] .help'), firstSentence(fuzzy.kp.description));
+  // The form's sections are grouped by meaning, each with the document's line on it.
+  const formGroups = await page.$$eval("#spec-form > section.form-group", (gs) => gs.map((g) => [g.getAttribute("aria-label"), [...g.querySelectorAll(":scope > details")].map((d) => d.dataset.section)]));
+  assert.deepEqual(formGroups, [
+    ["Control", ["controller"]],
+    ["Task", ["trajectory", "initial_state"]],
+    ["Arm and what is not known of it", ["robot", "disturbances"]],
+    ["Simulation", ["simulation"]],
+    ["Output", ["record", "metrics"].concat(Object.keys(await page.evaluate(() => window.torquelab.spec)).filter((k) => ["name", "labels"].includes(k)))],
+  ]);
+  for (const key of ["robot", "trajectory", "simulation", "record"]) {
+    const property = schemas.SimulationSpec.properties[key];
+    const described = property.description ?? schemas[(property.$ref ?? property.allOf?.[0]?.$ref ?? "").split("/").pop()]?.description;
+    assert.equal(await page.textContent(`#spec-form details[data-section=${key}] > .help`), firstSentence(described), `the ${key} section's help`);
+  }
   // Charts come in collapsible groups, tracking first.
   assert.deepEqual(await page.$$eval("#charts > details.chart-group", (ds) => ds.map((d) => d.dataset.group)), ["tracking", "torques", "estimates"]);
   assert.equal(await page.$eval("#charts details[data-group=tracking] .chart h3 span", (e) => e.textContent), "tracking error e");
@@ -353,7 +367,7 @@ try {
     const byKey = Object.fromEntries(axes.map((a) => [a.key, a]));
     assert.deepEqual([byKey["/controller/kp/0"].lo, byKey["/controller/kp/0"].hi, byKey["/controller/kp/0"].count], [Math.min(...kps), Math.max(...kps), 7], "the kp axis spans the job's kp");
     assert.deepEqual([byKey.rms_error_tail.lo, byKey.rms_error_tail.hi], [Math.min(...tails), Math.max(...tails)], `the metric axis (joint ${joint})`);
-    const rho = Number(await page.getAttribute("#importance-table tr[data-parameter='/controller/kp/0']", "data-rho"));
+    const rho = Number(await page.getAttribute("#study-importance-table tr[data-parameter='/controller/kp/0']", "data-rho"));
     assert.ok(Math.abs(rho - pearson(rankOf(kps), rankOf(tails))) < 1e-12, `importance = Spearman's rho (${rho})`);
     assert.ok(Math.abs(Number(await page.getAttribute("#sweep-plot", "data-p50")) - quantileOf(tails, 0.5)) < 1e-12, "p50 marked");
     assert.ok(Math.abs(Number(await page.getAttribute("#sweep-plot", "data-p95")) - quantileOf(tails, 0.95)) < 1e-12, "p95 marked");
@@ -363,12 +377,12 @@ try {
   // Brushing from the form (keyboard) and by dragging along an axis: the table keeps exactly those rows.
   const rowIndices = () => page.$$eval("#sweep-results tbody tr", (rs) => rs.map((r) => Number(r.dataset.index)).sort((a, b) => a - b));
   const inside = (lo, hi) => mc.runs.filter((r) => kpOf(r) >= lo && kpOf(r) <= hi).map((r) => r.index).sort((a, b) => a - b);
-  await page.selectOption("#brush-axis", "/controller/kp/0");
-  await page.fill("#brush-low", "6");
-  await page.fill("#brush-high", "10");
-  await page.click("#brush-apply");
+  await page.selectOption("#study-brush-axis", "/controller/kp/0");
+  await page.fill("#study-brush-low", "6");
+  await page.fill("#study-brush-high", "10");
+  await page.click("#study-brush-apply");
   assert.deepEqual(await rowIndices(), inside(6, 10), "the form's brush keeps kp in [6, 10]");
-  await page.click("#brush-clear");
+  await page.click("#study-brush-clear");
   assert.equal((await rowIndices()).length, 7);
   const kpAxis = JSON.parse(await page.getAttribute("#study-parallel", "data-axes"))[0];
   await page.locator("#study-parallel").scrollIntoViewIfNeeded();
@@ -383,9 +397,9 @@ try {
   const span = kpAxis.hi - kpAxis.lo;
   assert.ok(Math.abs(dragHi - kpAxis.hi) < 0.01 * span && Math.abs(dragLo - (kpAxis.lo + kpAxis.hi) / 2) < 0.01 * span, `the dragged brush is the upper half (${dragLo}, ${dragHi})`);
   assert.deepEqual(await rowIndices(), inside(dragLo, dragHi), "the dragged brush keeps the upper half of kp");
-  assert.match(await page.textContent("#brush-status"), new RegExp(`^${inside(dragLo, dragHi).length} of 7 runs`));
+  assert.match(await page.textContent("#study-brush-status"), new RegExp(`^${inside(dragLo, dragHi).length} of 7 runs`));
   await page.screenshot({ path: `${shots}/study.png`, fullPage: true });
-  await page.click("#brush-clear");
+  await page.click("#study-brush-clear");
   // A click on a line between two axes opens that line's run: the line of the
   // run with the largest kp (well apart from the others there), clicked a tenth
   // of the way from the kp axis to the next (the metric of joint 2, still chosen).
@@ -414,6 +428,24 @@ try {
   await page.waitForSelector("#view-run:not([hidden])");
   await page.waitForFunction((i) => document.querySelector("#run-status").textContent.includes(`run ${i}:`), mc.runs[position].index);
   await page.click("#tab-sweep");
+  // From the keyboard: the charts take focus, the arrow keys step through the
+  // runs by the chosen metric (joint 2), smallest first, and Enter opens one.
+  {
+    const byTail = [...mc.runs.keys()].sort((a, b) => tailOf(mc.runs[a], 1) - tailOf(mc.runs[b], 1) || a - b);
+    const opened = new Set();
+    for (const [canvas, keys, position] of [["#study-parallel", ["Home", "ArrowDown"], byTail[1]], ["#study-scatter", ["End"], byTail.at(-1)]]) {
+      await page.focus(canvas);
+      for (const key of keys) await page.keyboard.press(key);
+      assert.equal(await page.getAttribute(canvas, "data-focused"), String(position), `${canvas}: ${keys.join(", ")} chooses run ${mc.runs[position].index}`);
+      assert.match(await page.textContent("#study-focus"), new RegExp(`^run ${mc.runs[position].index}: rms_error_tail`));
+      await page.keyboard.press("Enter");
+      await page.waitForSelector("#view-run:not([hidden])");
+      await page.waitForFunction((i) => document.querySelector("#run-status").textContent.includes(`run ${i}:`), mc.runs[position].index);
+      opened.add(position);
+      await page.click("#tab-sweep");
+    }
+    assert.equal(opened.size, 2);
+  }
 
   step("a tune converges live, lists its candidates, draws its Pareto set and opens its best");
   await page.click("#tab-tune");
@@ -437,6 +469,44 @@ try {
   const pareto = await page.evaluate(() => window.torquelab.tune.pareto);
   assert.equal(pareto.front, tuned.tune.pareto.length);
   await page.screenshot({ path: `${shots}/tune.png`, fullPage: true });
+  // The candidates at a glance, against the report as the API gives it.
+  {
+    const report = (await (await fetch(`${base}/v1/jobs/${tuned.id}?limit=0`)).json()).tune;
+    const cands = report.candidates;
+    const tAxes = Object.fromEntries(JSON.parse(await page.getAttribute("#tune-study-parallel", "data-axes")).map((a) => [a.key, a]));
+    report.parameters.forEach((p, k) => {
+      const v = cands.map((c) => c.values[k]);
+      assert.deepEqual([tAxes[p].lo, tAxes[p].hi, tAxes[p].count], [Math.min(...v), Math.max(...v), v.length], `the ${p} axis spans the candidates`);
+    });
+    const scored = cands.filter((c) => c.score != null);
+    const scoreAxis = tAxes["score (rms_error_tail)"];
+    assert.deepEqual([scoreAxis.lo, scoreAxis.hi, scoreAxis.count], [Math.min(...scored.map((c) => c.score)), Math.max(...scored.map((c) => c.score)), scored.length]);
+    const rho = Number(await page.getAttribute(`#tune-study-importance-table tr[data-parameter='${report.parameters[0]}']`, "data-rho"));
+    assert.ok(Math.abs(rho - pearson(rankOf(scored.map((c) => c.values[0])), rankOf(scored.map((c) => c.score)))) < 1e-12, `the candidates' importance is Spearman's rho (${rho})`);
+    // A brush on the first tuned field keeps exactly those candidates in the table.
+    const first = report.parameters[0];
+    const [lo, hi] = [tAxes[first].lo, (tAxes[first].lo + tAxes[first].hi) / 2];
+    await page.selectOption("#tune-study-brush-axis", first);
+    await page.fill("#tune-study-brush-low", String(lo));
+    await page.fill("#tune-study-brush-high", String(hi));
+    await page.click("#tune-study-brush-apply");
+    const listed = await page.$$eval("#tune-table tbody tr", (rs) => rs.map((r) => Number(r.dataset.candidate)).sort((a, b) => a - b));
+    assert.deepEqual(listed, cands.filter((c) => c.values[0] >= lo && c.values[0] <= hi).map((c) => c.candidate).sort((a, b) => a - b), "the brushed table");
+    assert.match(await page.textContent("#tune-study-brush-status"), new RegExp(`^${listed.length} of ${cands.length} candidates`));
+    await page.click("#tune-study-brush-clear");
+    // The keyboard opens the best-scored candidate's run on its first draw.
+    const best = [...scored].sort((a, b) => a.score - b.score || a.candidate - b.candidate)[0];
+    await page.focus("#tune-study-parallel");
+    await page.keyboard.press("Home");
+    assert.equal(Number(await page.getAttribute("#tune-study-parallel", "data-focused")), cands.indexOf(best));
+    await page.keyboard.press("Enter");
+    await page.waitForSelector("#view-run:not([hidden])");
+    await page.waitForFunction((c) => document.querySelector("#run-status").textContent.includes(`candidate ${c.candidate} on its first draw (run ${c.first_run})`), best);
+    const openedRun = await (await fetch(`${base}/v1/jobs/${tuned.id}/runs/${best.first_run}`)).json();
+    assert.deepEqual(await page.evaluate(() => window.torquelab.result.metrics), openedRun.metrics, "the opened run is the API's");
+    assert.equal(openedRun.resolved.spec.controller.kp[0], best.values[report.parameters.indexOf("/controller/kp/0")], "at the candidate's kp");
+    await page.click("#tab-tune");
+  }
   if (tuned.tune.incumbent?.feasible) {
     await page.waitForSelector("#tune-open-best:not([disabled])");
     await page.click("#tune-open-best");
@@ -466,6 +536,20 @@ try {
   const [used, estimated] = namedRow[2].split(" / ").map(Number);
   assert.ok(Math.abs(estimated - listed.estimated_cpu_s) <= 0.005 * listed.estimated_cpu_s, namedRow[2]);
   assert.ok(used >= 0 && used <= listed.used_cpu_s * 1.005 + 1e-12, `${namedRow[2]} vs ${listed.used_cpu_s}`);
+
+  // A tune job opens in the Tune view, drawn from the API afresh (the page's copy dropped first).
+  await page.evaluate(() => {
+    window.torquelab.tune = null;
+    document.getElementById("tune-candidates").replaceChildren();
+  });
+  await page.click(`#jobs-list tr:has(td:text-is("${tuned.id}")) button:text-is("Open in Tune")`);
+  await page.waitForSelector("#view-tune:not([hidden])");
+  await page.waitForFunction((n) => document.querySelectorAll("#tune-table tbody tr").length === n, tuned.tune.candidates.length);
+  assert.deepEqual(
+    await page.$$eval("#tune-table tbody tr", (rs) => rs.map((r) => Number(r.dataset.candidate)).sort((a, b) => a - b)),
+    tuned.tune.candidates.map((c) => c.candidate).sort((a, b) => a - b),
+  );
+  assert.equal(await page.evaluate(() => window.torquelab.tune.id), tuned.id);
 
   step("each comparison controller from the picker runs on the elbow, with its estimates");
   await page.click("#tab-run");
@@ -539,6 +623,37 @@ try {
   const descending = (await leagueColumn("tail RMS p50")).map(Number);
   assert.deepEqual(descending, [...ascending].reverse(), `descending: ${descending}`);
   await page.screenshot({ path: `${shots}/league.png`, fullPage: true });
+  // The spread chart holds each cell's held-out p50 and p95, as the API gives them, for each measure.
+  const leagueReport = (await (await fetch(`${base}/v1/jobs/${submitted.id}?limit=0`)).json()).league;
+  for (const measure of ["rms_error_tail", "torque_variation"]) {
+    await page.selectOption("#league-measure", measure);
+    const rows = JSON.parse(await page.getAttribute("#league-spread", "data-rows"));
+    const expected = leagueReport.cells.filter((c) => c.judged?.[measure].p50 > 0 && c.judged[measure].p95 > 0);
+    assert.equal(rows.length, expected.length, `${measure}: a row per judged cell`);
+    for (const c of expected) {
+      const row = rows.find((r) => r.scenario === c.scenario && r.controller === c.controller);
+      assert.deepEqual([row.p50, row.p95], [c.judged[measure].p50, c.judged[measure].p95], `${measure} of ${c.controller} on ${c.scenario}`);
+      assert.ok(row.x50 <= row.x95, "p50 left of p95");
+    }
+  }
+  {
+    const rows = JSON.parse(await page.getAttribute("#league-spread", "data-rows"));
+    const target = rows.at(-1);
+    const cell = leagueReport.cells.find((c) => c.scenario === target.scenario && c.controller === target.controller);
+    await page.locator("#league-spread").scrollIntoViewIfNeeded();
+    const box = await page.locator("#league-spread").boundingBox();
+    const k = box.width / Number(await page.getAttribute("#league-spread", "width"));
+    await page.mouse.click(box.x + target.x50 * k, box.y + target.y * k);
+    await page.waitForSelector("#view-run:not([hidden])");
+    await page.waitForFunction((t) => document.querySelector("#run-status").textContent.startsWith(t), `${cell.controller} on ${cell.scenario}, median held-out run ${cell.judged.median_run}`);
+    // From the Jobs view, the league opens in the League view.
+    await page.click("#tab-jobs");
+    await page.click("#refresh-jobs");
+    await page.click(`#jobs-list tr:has(td:text-is("${submitted.id}")) button:text-is("Open in League")`);
+    await page.waitForSelector("#view-league:not([hidden])");
+    await page.waitForFunction((id) => document.getElementById("league-job").value === id && document.querySelectorAll(".league-table").length === 2, submitted.id);
+    await page.selectOption("#league-measure", "rms_error_tail");
+  }
   const chosen = await page.$eval(".league-table tbody tr", (r) => r.dataset.controller);
   await page.click(".league-table tbody tr >> nth=0");
   await page.waitForFunction(() => !document.getElementById("view-run").hidden);
