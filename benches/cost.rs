@@ -108,6 +108,23 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
         ),
         ("PUMA 560 CTC", with(preset("puma560-ctc"), 5.0, |_| ())),
         (
+            "PUMA 560 CTC, frames and ee_error",
+            with(preset("puma560-ctc"), 5.0, |s| {
+                s.record.series.extend([SeriesName::Frames, SeriesName::FramesDesired, SeriesName::EeError]);
+            }),
+        ),
+        (
+            "PUMA 560 CTC, spectrum of 4096",
+            with(preset("puma560-ctc"), 5.0, |s| s.record.spectrum_segment = Some(4096)),
+        ),
+        (
+            "elbow CTC, spectrum of 1024, ee_error",
+            with(preset("paper-case-2"), 20.0, |s| {
+                s.record.spectrum_segment = Some(1024);
+                s.record.series.push(SeriesName::EeError);
+            }),
+        ),
+        (
             "PUMA 560 Slotine-Li",
             with(preset("puma560-ctc"), 2.0, |s| {
                 s.controller = ControllerSpec::SlotineLi(SlotineLiSpec {

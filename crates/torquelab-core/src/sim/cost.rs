@@ -21,7 +21,14 @@
 //!   (inputs + joints)), the RBF network (centres x 6 n), Slotine-Li's
 //!   regressor (11 n^2 entries, each a few Newton-Euler passes);
 //! - recording: per sample, per recorded column, and the nominal model again
-//!   when rho is recorded.
+//!   when rho is recorded;
+//! - the arm's forward kinematics (a + b n, at q and at q_d): at every
+//!   recorded sample when `frames`, `frames_desired` or `ee_error` is
+//!   recorded, and at every step as well for `ee_error` (its Cartesian
+//!   metrics integrate over the steps);
+//! - the torque spectrum: per step and joint, a sample kept and, amortised,
+//!   its share of Welch's FFTs (two per segment length with half-overlapping
+//!   segments, each c L log2 L), so c' log2 L a step and joint.
 
 use serde::{Deserialize, Serialize};
 
@@ -62,6 +69,12 @@ const ELBOW_REGRESSOR_S: f64 = 100e-9;
 const STEP_JOINT_S: f64 = 40e-9;
 /// Per recorded value (sample x column).
 const RECORDED_S: f64 = 3e-9;
+/// A serial arm's forward kinematics (every frame's origin): a + b n.
+const KINEMATICS_S: [f64; 2] = [40e-9, 40e-9];
+/// The elbow's forward kinematics (two sines and cosines).
+const ELBOW_KINEMATICS_S: f64 = 15e-9;
+/// Per step and joint of the torque spectrum: a + b log2(segment).
+const SPECTRUM_S: [f64; 2] = [5e-9, 2e-9];
 
 impl RunCost {
     /// The prediction for a validated spec (defaults fitted to its arm).
@@ -91,10 +104,19 @@ impl RunCost {
             Some(period) if period > 0.0 => (s.dt / period).min(1.0),
             _ => stages,
         };
-        let step_s = stages * plant + law_evaluations * controller + STEP_JOINT_S * n as f64;
+        let (step_kinematics, sample_kinematics) = kinematics_s(spec, n);
+        let spectrum = spec
+            .record
+            .spectrum_segment
+            .map_or(0.0, |segment| (SPECTRUM_S[0] + SPECTRUM_S[1] * (segment as f64).log2()) * n as f64);
+        let step_s = stages * plant
+            + law_evaluations * controller
+            + STEP_JOINT_S * n as f64
+            + step_kinematics
+            + spectrum;
         let columns = spec.recorded_columns();
         let rho = if spec.record.series.contains(&SeriesName::Rho) { nominal } else { 0.0 };
-        let record_s = samples * (RECORDED_S * columns as f64 + rho);
+        let record_s = samples * (RECORDED_S * columns as f64 + rho + sample_kinematics);
         let cpu_s = steps * step_s + record_s;
         let terms = [
             (stages * plant, format!("the plant: {n} joints, {stages} evaluations a step"), "/robot/actual"),
@@ -122,6 +144,24 @@ impl RunCost {
             self.cpu_s, self.driver
         )
     }
+}
+
+/// The forward kinematics a run does at q and q_d, seconds: per step (for
+/// `ee_error`'s Cartesian metrics) and per recorded sample (for the recorded
+/// frames and `ee_error`).
+fn kinematics_s(spec: &SimulationSpec, n: usize) -> (f64, f64) {
+    let once = match spec.robot.actual {
+        ArmSpec::TwoLinkPlanar(_) => ELBOW_KINEMATICS_S,
+        _ => KINEMATICS_S[0] + KINEMATICS_S[1] * n as f64,
+    };
+    let both = 2.0 * once;
+    let per_step = if spec.record.series.contains(&SeriesName::EeError) { both } else { 0.0 };
+    let per_sample = if spec.record.series.iter().any(|s| s.kinematic() || *s == SeriesName::EeError) {
+        both
+    } else {
+        0.0
+    };
+    (per_step, per_sample)
 }
 
 /// One evaluation of an arm's dynamics (inertia matrix, bias, solve).
@@ -173,5 +213,52 @@ fn controller_s(
             format!("Slotine-Li's regressor: {n} x {} entries", 11 * n),
             "/robot/nominal",
         ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn puma() -> SimulationSpec {
+        crate::presets::find("puma560-ctc").expect("preset").spec
+    }
+
+    #[test]
+    fn the_arms_kinematics_cost_two_placements_a_step_for_ee_error_and_two_a_sample_for_frames() {
+        let base = puma();
+        let steps = base.simulation.planned_steps();
+        let samples = base.recorded_samples();
+        let both = 2.0 * (KINEMATICS_S[0] + KINEMATICS_S[1] * 6.0);
+        let mut frames = base.clone();
+        frames.record.series.push(SeriesName::Frames);
+        let extra_columns = (frames.recorded_columns() - base.recorded_columns()) as f64;
+        let added = RunCost::of(&frames).cpu_s - RunCost::of(&base).cpu_s;
+        let want = samples * (both + RECORDED_S * extra_columns);
+        assert!((added - want).abs() < 1e-12 * want.max(1.0), "frames: {added} against {want}");
+        let mut error = base.clone();
+        error.record.series.push(SeriesName::EeError);
+        let added = RunCost::of(&error).cpu_s - RunCost::of(&base).cpu_s;
+        let want = steps * both + samples * (both + RECORDED_S);
+        assert!((added - want).abs() < 1e-9 * want, "ee_error: {added} against {want}");
+    }
+
+    #[test]
+    fn a_spectrum_costs_a_log_of_its_segment_per_step_and_joint() {
+        let base = puma();
+        let steps = base.simulation.planned_steps();
+        let cost = |segment: u64| {
+            let mut spec = base.clone();
+            spec.record.spectrum_segment = Some(segment);
+            RunCost::of(&spec).cpu_s - RunCost::of(&base).cpu_s
+        };
+        let per = |segment: f64| steps * 6.0 * (SPECTRUM_S[0] + SPECTRUM_S[1] * segment.log2());
+        for segment in [64, 4096] {
+            assert!(
+                (cost(segment) - per(segment as f64)).abs() < 1e-9 * per(segment as f64),
+                "segment {segment}"
+            );
+        }
+        assert!(cost(4096) > cost(64));
     }
 }
