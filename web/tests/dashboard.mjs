@@ -197,6 +197,13 @@ try {
   // Charts come in collapsible groups, tracking first.
   assert.deepEqual(await page.$$eval("#charts > details.chart-group", (ds) => ds.map((d) => d.dataset.group)), ["tracking", "torques", "estimates"]);
   assert.equal(await page.$eval("#charts details[data-group=tracking] .chart h3 span", (e) => e.textContent), "tracking error e");
+  // At 1280 px the metrics sit beside the arm, and the charts go two to a row.
+  {
+    const arm = await page.locator("#arm").boundingBox(), metrics = await page.locator("#metrics").boundingBox();
+    assert.ok(metrics.x >= arm.x + arm.width - 1 && metrics.y < arm.y + arm.height, `metrics beside the arm: ${JSON.stringify([arm, metrics])}`);
+    const boxes = await page.$$eval("#charts details[data-group=tracking] .chart", (cs) => cs.slice(0, 2).map((c) => c.getBoundingClientRect().toJSON()));
+    assert.ok(Math.abs(boxes[0].top - boxes[1].top) < 1 && boxes[1].left > boxes[0].right - 1, `two charts a row: ${JSON.stringify(boxes)}`);
+  }
 
   step("the arm (2-D) follows the slider, the keyboard, play and the charts' cursor, at the API's frames");
   await page.waitForSelector("#arm-view[data-sample='0']");
