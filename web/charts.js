@@ -170,9 +170,12 @@ export function histogram(canvas, { values, bins = 20, title, unit = "" }) {
 
 /**
  * A scatter of `points` ({x, y}), with `front` (points, in order) drawn as a
- * line over them; y on a log scale when every y is positive.
+ * line over them; y on a log scale when every y is positive. With `onOpen`,
+ * a click within 8 px of a point calls it with the point's position in
+ * `points`; the canvas's `data-pixels` holds where each point was drawn
+ * ([x, y] in canvas pixels), for tests.
  */
-export function scatter(canvas, { points, front, xLabel, yLabel, title }) {
+export function scatter(canvas, { points, front, xLabel, yLabel, title, onOpen = null }) {
   const ctx = frame(canvas, title);
   const [left, top, w, h] = [70, 28, canvas.width - 90, canvas.height - 70];
   if (points.length === 0) return { points: 0 };
@@ -198,6 +201,18 @@ export function scatter(canvas, { points, front, xLabel, yLabel, title }) {
   ctx.fillText(fmt(log ? 10 ** y1 : y1), 4, top + 10);
   ctx.fillText(fmt(log ? 10 ** y0 : y0), 4, top + h);
   ctx.fillText(`x: ${xLabel}    y: ${yLabel}${log ? " (log)" : ""}    grey: feasible candidates, line: Pareto set`, left, canvas.height - 8);
+  const drawn = points.map((p) => [px(p.x), py(p.y)]);
+  canvas.dataset.pixels = JSON.stringify(drawn);
+  canvas.onclick = onOpen && ((e) => {
+    const box = canvas.getBoundingClientRect();
+    const cx = ((e.clientX - box.left) * canvas.width) / box.width, cy = ((e.clientY - box.top) * canvas.height) / box.height;
+    let best = null, bestDistance = 8;
+    drawn.forEach(([x, y], i) => {
+      const d = Math.hypot(x - cx, y - cy);
+      if (d < bestDistance) [best, bestDistance] = [i, d];
+    });
+    if (best !== null) onOpen(best);
+  });
   return { points: points.length, front: front.length };
 }
 

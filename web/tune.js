@@ -141,6 +141,7 @@ export function initTune(app) {
       xLabel: state.tune.measures.pareto ?? "second measure",
       yLabel: state.tune.measures.objective ?? "score",
       title: "objective against the second measure",
+      onOpen: (k) => openCandidate(feasible[k]),
     });
     drawCandidates(t);
   }

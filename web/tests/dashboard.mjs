@@ -513,6 +513,17 @@ try {
     assert.deepEqual(await page.evaluate(() => window.torquelab.result.metrics), openedRun.metrics, "the opened run is the API's");
     assert.equal(openedRun.resolved.spec.controller.kp[0], best.values[report.parameters.indexOf("/controller/kp/0")], "at the candidate's kp");
     await page.click("#tab-tune");
+    // A click on a point of the Pareto plot opens that candidate (the feasible ones, in the report's order).
+    const feasible = cands.filter((c) => c.score != null && c.pareto_value != null);
+    const chosenPoint = feasible.length - 1;
+    const [ppx, ppy] = JSON.parse(await page.getAttribute("#tune-pareto-plot", "data-pixels"))[chosenPoint];
+    await page.locator("#tune-pareto-plot").scrollIntoViewIfNeeded();
+    const pbox = await page.locator("#tune-pareto-plot").boundingBox();
+    const pk = pbox.width / Number(await page.getAttribute("#tune-pareto-plot", "width"));
+    await page.mouse.click(pbox.x + ppx * pk, pbox.y + ppy * pk);
+    await page.waitForSelector("#view-run:not([hidden])");
+    await page.waitForFunction((c) => document.querySelector("#run-status").textContent.includes(`candidate ${c.candidate} on its first draw`), feasible[chosenPoint]);
+    await page.click("#tab-tune");
   }
   if (tuned.tune.incumbent?.feasible) {
     await page.waitForSelector("#tune-open-best:not([disabled])");
