@@ -214,6 +214,8 @@ function trajectoryTemplate(type, spec) {
       return { type, start: [...q0], goal: q0.map((q) => q + 0.5), duration: 2, t0: 0 };
     case "constant":
       return { type, position: [...q0] };
+    case "spline":
+      return { type, times: [0, 2, 4], points: [[...q0], q0.map((q) => q + 0.5), [...q0]] };
     default:
       return { type: "paper" };
   }
@@ -342,6 +344,28 @@ async function loadUnits() {
       .filter(([, p]) => "x-unit" in p)
       .map(([key, p]) => [key, { revolute: p["x-unit"], prismatic: p["x-unit-prismatic"] }]));
   state.units = { series: read("Series"), metrics: read("Metrics"), cartesian: read("CartesianMetrics") };
+  for (const [id, union] of Object.entries(TAG_PICKERS)) fillTagPicker($(id), doc, union);
+}
+
+/** The pickers above the form, each choosing a tagged union's variant. */
+const TAG_PICKERS = { "controller-type": "ControllerSpec", "trajectory-type": "TrajectorySpec", "disturbance-type": "DisturbanceSpec" };
+
+/** Words for a variant's tag in the pickers (a tag not listed shows as itself). */
+const TAG_WORDS = {
+  pd: "PD", pid: "PID", ctc: "CTC", ctc_fuzzy: "CTC + fuzzy", ctc_smc: "CTC + sliding mode",
+  ctc_ndob: "CTC + disturbance observer", adrc: "ADRC (linear, per joint)", tde: "Time-delay estimation",
+  slotine_li: "Slotine–Li adaptive", rbf_nn: "RBF neural network",
+  paper: "the paper's", sinusoids: "sinusoids", quintic: "quintic", constant: "constant", spline: "spline through waypoints",
+  viscous: "viscous friction", coulomb: "Coulomb friction", stribeck: "Stribeck friction", sinusoid: "sinusoidal torque",
+  step: "torque step", torque_noise: "torque noise", measurement_noise: "measurement noise",
+};
+
+/** Fills `select` with every variant of the document's tagged union `union`, in the document's order. */
+function fillTagPicker(select, doc, union) {
+  const resolve = (b) => (b.$ref ? doc.components.schemas[b.$ref.split("/").pop()] : b);
+  const tags = doc.components.schemas[union].oneOf.map((b) => resolve(b).properties.type.enum[0]);
+  const current = select.value;
+  select.replaceChildren(...tags.map((tag) => new Option(TAG_WORDS[tag] ?? tag, tag, false, tag === current)));
 }
 
 /** A collapsible group of charts in the Run view (its open state kept across runs). */

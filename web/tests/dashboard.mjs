@@ -611,6 +611,43 @@ try {
   }
   await page.evaluate((spec) => { window.torquelab.spec = spec; }, saved);
 
+  step("every controller, trajectory and disturbance the document names is in its picker, and its template runs");
+  {
+    const tagsOf = (union) => schemas[union].oneOf.map((b) => (b.$ref ? schemas[b.$ref.split("/").pop()] : b).properties.type.enum[0]);
+    const optionValues = (id) => page.$$eval(`#${id} option`, (os) => os.map((o) => o.value));
+    assert.deepEqual(await optionValues("controller-type"), tagsOf("ControllerSpec"));
+    assert.deepEqual(await optionValues("trajectory-type"), tagsOf("TrajectorySpec"));
+    assert.deepEqual(await optionValues("disturbance-type"), tagsOf("DisturbanceSpec"));
+    const before = await page.evaluate(() => structuredClone(window.torquelab.spec));
+    const runs = async (what) => {
+      const spec = await page.evaluate(() => structuredClone(window.torquelab.spec));
+      spec.simulation = { ...spec.simulation, t_end: 0.05 };
+      const response = await fetch(base + "/v1/simulations", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(spec) });
+      const body = await response.json();
+      assert.equal(response.status, 200, `${what}: ${JSON.stringify(body.errors ?? body.detail)}`);
+      assert.equal(body.status, "completed", `${what}: ${body.message}`);
+    };
+    for (const type of tagsOf("ControllerSpec")) {
+      await page.selectOption("#controller-type", type);
+      assert.equal(await page.evaluate(() => window.torquelab.spec.controller.type), type);
+      await runs(`controller ${type}`);
+    }
+    await page.selectOption("#controller-type", "ctc");
+    for (const type of tagsOf("TrajectorySpec")) {
+      await page.selectOption("#trajectory-type", type);
+      assert.equal(await page.evaluate(() => window.torquelab.spec.trajectory.type), type);
+      await runs(`trajectory ${type}`);
+    }
+    await page.click("#clear-disturbances");
+    for (const type of tagsOf("DisturbanceSpec")) {
+      await page.selectOption("#disturbance-type", type);
+      await page.click("#add-disturbance");
+      assert.equal(await page.evaluate(() => window.torquelab.spec.disturbances.at(-1).type), type);
+    }
+    await runs("every disturbance at once");
+    await page.evaluate((spec) => { window.torquelab.spec = spec; }, before);
+  }
+
   step("a league's tables sort by any column, and a row opens its median held-out run");
   const leagueFile = readFileSync(new URL("../../examples/league/elbow-small.json", import.meta.url), "utf8");
   const submitted = await (await fetch(base + "/v1/jobs", {
