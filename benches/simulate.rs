@@ -10,6 +10,9 @@ use torquelab::presets;
 use torquelab::sim::{self, NoObserver};
 use torquelab::spec::*;
 
+#[path = "common/chain.rs"]
+mod common_chain;
+
 fn spec(name: &str) -> SimulationSpec {
     presets::find(name).expect("preset").spec
 }
@@ -177,5 +180,22 @@ fn dynamics(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, full_case_3, per_step, scaling, dynamics);
+/// CTC + fuzzy (the default controller: the paper's rule structure, 15 n rules
+/// and 15 n^2 weights) on DH chains of n joints, 0.5 s at dt = 1 ms (500 RK4
+/// steps): how the cost of a step grows with n. Criterion reports the time of
+/// 500 steps; the throughput line is steps a second.
+fn fuzzy_by_joints(c: &mut Criterion) {
+    let mut group = c.benchmark_group("ctc_fuzzy_500_steps_by_joints");
+    group.throughput(Throughput::Elements(500));
+    for n in [2, 4, 8, 16, 32] {
+        let mut s = common_chain::chain(n);
+        s.controller = SimulationSpec::default().controller;
+        s.simulation.t_end = 0.5;
+        s.fit_defaults_to_arm();
+        group.bench_function(BenchmarkId::from_parameter(n), |b| b.iter(|| run(&s)));
+    }
+    group.finish();
+}
+
+criterion_group!(benches, full_case_3, per_step, scaling, dynamics, fuzzy_by_joints);
 criterion_main!(benches);
