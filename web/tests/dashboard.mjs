@@ -753,6 +753,30 @@ try {
     await page.click("#arm-reset-view");
     await page.locator("#arm-view").screenshot({ path: `${shots}/arm-3d-${name}.png` });
   }
+  // A study of the Panda's spec: a joint picker with its seven joints, and the chosen joint's axis at the API's numbers.
+  {
+    await page.click("#tab-sweep");
+    await page.selectOption("#sweep-kind", "monte_carlo");
+    await page.fill("#mc-samples", "3");
+    const first = page.locator(".param").first();
+    await first.locator(".param-pointer").selectOption("/controller/kp/0");
+    await first.locator(".param-mode").selectOption("uniform");
+    await first.locator(".param-a").fill("20");
+    await first.locator(".param-b").fill("40");
+    await page.fill("#job-name", "panda study");
+    await page.click("#submit-sweep");
+    await page.waitForFunction(() => window.torquelab.job?.view?.name === "panda study" && window.torquelab.job.view.runs.length === 3
+      && window.torquelab.job.view.runs.every((r) => r.state === "completed"), null, { timeout: 60000 });
+    const pandaJob = await (await fetch(`${base}/v1/jobs/${await page.evaluate(() => window.torquelab.job.id)}?limit=10`)).json();
+    assert.equal((await page.$$eval("#sweep-joint option", (os) => os.length)), 8, "the largest over joints and the Panda's seven");
+    await page.selectOption("#sweep-joint", "6");
+    const axes = Object.fromEntries(JSON.parse(await page.getAttribute("#study-parallel", "data-axes")).map((a) => [a.key, a]));
+    const joint7 = pandaJob.runs.map((r) => r.metrics.rms_error_tail[6]);
+    assert.deepEqual([axes.rms_error_tail.lo, axes.rms_error_tail.hi], [Math.min(...joint7), Math.max(...joint7)], "joint 7's tail RMS axis");
+    await page.screenshot({ path: `${shots}/study-panda.png`, fullPage: true });
+    await page.selectOption("#sweep-joint", "");
+    await page.click("#tab-run");
+  }
 
   step("the library picker and the run names follow the spec; the icon is served");
   {
