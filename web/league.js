@@ -46,14 +46,17 @@ function spreadChart(canvas, cells, measure, onOpen) {
   canvas.height = height;
   const ctx = canvas.getContext("2d");
   ctx.clearRect(0, 0, canvas.width, canvas.height);
+  canvas.dataset.rows = "[]";
+  canvas.onclick = null;
+  ctx.font = "12px system-ui, sans-serif";
+  ctx.fillStyle = "#1d2230";
+  if (rows.length === 0) return ctx.fillText("No cell has been judged on its held-out draws yet.", 6, 20);
   const [left, right, top] = [260, 30, 30];
   const values = rows.flatMap((c) => [c.judged[measure].p50, c.judged[measure].p95]);
   const lo = Math.floor(Math.log10(Math.min(...values))), hi = Math.max(Math.ceil(Math.log10(Math.max(...values))), lo + 1);
   const x = (v) => left + ((Math.log10(v) - lo) / (hi - lo)) * (canvas.width - left - right);
   const scenarios = [...new Set(rows.map((c) => c.scenario))];
-  ctx.font = "12px system-ui, sans-serif";
   ctx.strokeStyle = "#d6d9e0";
-  ctx.fillStyle = "#1d2230";
   // Grid lines at 1, 2 and 5 of each decade, labelled.
   for (let d = lo; d <= hi; d++) {
     for (const m of d < hi ? [1, 2, 5] : [1]) {
