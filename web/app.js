@@ -823,10 +823,15 @@ function drawSweep(sortKey = null, descending = false) {
     const ys = [...new Set(job.runs.map((r) => r.parameters[1].value))];
     const at = (i, j) => job.runs.find((r) => r.parameters[0].value === xs[i] && r.parameters[1].value === ys[j]);
     const value = (i, j) => metricOf(at(i, j) ?? {}, metric);
-    heatmap(canvas, { xs, ys, value, xLabel: pointers[0], yLabel: pointers[1], title: `${metric} (${jointWords()})` });
+    const onOpen = (i, j) => {
+      const run = at(i, j);
+      if (run) openRun(job.id, run.index);
+    };
+    heatmap(canvas, { xs, ys, value, xLabel: pointers[0], yLabel: pointers[1], title: `${metric} (${jointWords()})`, onOpen });
     state.plot = { kind: "heatmap", metric, xs, ys, cells: xs.map((_, i) => ys.map((_, j) => value(i, j))) };
   } else {
     const values = runs.map((r) => metricOf(r, metric));
+    canvas.onclick = null;
     state.plot = { kind: "histogram", metric, ...histogram(canvas, { values, title: `${metric} (${jointWords()}) over ${runs.length} runs` }) };
   }
   drawStudy(job, axes, kept);

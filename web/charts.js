@@ -89,8 +89,13 @@ function frame(canvas, title) {
   return ctx;
 }
 
-/** A heatmap of `value(i, j)` over the grid `xs` by `ys`. */
-export function heatmap(canvas, { xs, ys, value, xLabel, yLabel, title }) {
+/**
+ * A heatmap of `value(i, j)` over the grid `xs` by `ys`. With `onOpen`, a
+ * click on a cell calls it with (i, j); the canvas's `data-grid` holds the
+ * cells' geometry ({ left, top, width, height } of cell (0, 0) at the bottom
+ * left, in canvas pixels; cell (i, j) is i widths right and j heights up), for tests.
+ */
+export function heatmap(canvas, { xs, ys, value, xLabel, yLabel, title, onOpen = null }) {
   const ctx = frame(canvas, title);
   const [left, top, w, h] = [70, 28, canvas.width - 160, canvas.height - 70];
   const cells = xs.flatMap((_, i) => ys.map((_, j) => value(i, j))).filter(Number.isFinite);
@@ -114,6 +119,13 @@ export function heatmap(canvas, { xs, ys, value, xLabel, yLabel, title }) {
   ctx.fillStyle = "#1d2230";
   ctx.fillText(fmt(hi), left + w + 28, top + h - 140);
   ctx.fillText(fmt(lo), left + w + 28, top + h - 20);
+  canvas.dataset.grid = JSON.stringify({ left, top: top + (ys.length - 1) * ch, width: cw, height: ch });
+  canvas.onclick = onOpen && ((e) => {
+    const box = canvas.getBoundingClientRect();
+    const cx = ((e.clientX - box.left) * canvas.width) / box.width, cy = ((e.clientY - box.top) * canvas.height) / box.height;
+    const i = Math.floor((cx - left) / cw), j = ys.length - 1 - Math.floor((cy - top) / ch);
+    if (i >= 0 && i < xs.length && j >= 0 && j < ys.length) onOpen(i, j);
+  });
 }
 
 /** The p-quantile of sorted values, linear between order statistics (numpy's default). */

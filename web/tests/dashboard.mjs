@@ -340,6 +340,19 @@ try {
     assert.equal(heat.cells[heat.xs.indexOf(kp)][heat.ys.indexOf(kv)], Math.max(...r.metrics.rms_error_tail), `cell kp ${kp}, kv ${kv}`);
   }
   await page.screenshot({ path: `${shots}/heatmap.png`, fullPage: true });
+  // A click on the cell kp = 8, kv = 6 opens that run.
+  {
+    const grid = JSON.parse(await page.getAttribute("#sweep-plot", "data-grid"));
+    const [i, j] = [heat.xs.indexOf(8), heat.ys.indexOf(6)];
+    const target = gridJob.runs.find((r) => r.parameters[0].value === 8 && r.parameters[1].value === 6);
+    await page.locator("#sweep-plot").scrollIntoViewIfNeeded();
+    const box = await page.locator("#sweep-plot").boundingBox();
+    const k = box.width / Number(await page.getAttribute("#sweep-plot", "width"));
+    await page.mouse.click(box.x + (grid.left + (i + 0.5) * grid.width) * k, box.y + (grid.top - j * grid.height + 0.5 * grid.height) * k);
+    await page.waitForSelector("#view-run:not([hidden])");
+    await page.waitForFunction((n) => document.querySelector("#run-status").textContent.includes(`run ${n}:`), target.index);
+    await page.click("#tab-sweep");
+  }
   await page.click(".param:nth-child(2) .param-remove");
   await page.selectOption("#sweep-kind", "monte_carlo");
   await page.fill("#mc-samples", "7");
