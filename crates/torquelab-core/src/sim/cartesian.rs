@@ -25,7 +25,8 @@ pub struct CartesianMetrics {
     pub final_error: f64,
 }
 
-/// The arm's points at q and q_d and the end effector's distance between them.
+/// The arm's points at q and q_d and the end effector's distance between them,
+/// as last placed.
 #[derive(Debug, Clone)]
 pub struct EndEffector {
     data: ModelData,
@@ -33,21 +34,23 @@ pub struct EndEffector {
     pub points: Vec<f64>,
     /// The points at q_d.
     pub desired: Vec<f64>,
+    /// |p(q) - p(q_d)| of the last point.
+    pub error: f64,
 }
 
 impl EndEffector {
     /// Buffers for `arm`.
     pub fn new(arm: &Arm) -> Self {
         let len = 3 * arm.frame_point_count();
-        Self { data: arm.data(), points: vec![0.0; len], desired: vec![0.0; len] }
+        Self { data: arm.data(), points: vec![0.0; len], desired: vec![0.0; len], error: 0.0 }
     }
 
-    /// Places the arm at q and q_d; returns |p(q) - p(q_d)| of the last point.
-    pub fn error(&mut self, arm: &Arm, q: &DVector<f64>, qd: &DVector<f64>) -> f64 {
+    /// Places the arm at q and q_d.
+    pub fn place(&mut self, arm: &Arm, q: &DVector<f64>, qd: &DVector<f64>) {
         arm.frame_points(&mut self.data, q, &mut self.points);
         arm.frame_points(&mut self.data, qd, &mut self.desired);
         let tip = self.points.len() - 3;
-        (tip..tip + 3).map(|c| (self.points[c] - self.desired[c]).powi(2)).sum::<f64>().sqrt()
+        self.error = (tip..tip + 3).map(|c| (self.points[c] - self.desired[c]).powi(2)).sum::<f64>().sqrt();
     }
 }
 
@@ -69,8 +72,13 @@ impl CartesianTracker {
 
     /// Adds the step at time t.
     pub fn push(&mut self, t: f64, arm: &Arm, q: &DVector<f64>, qd: &DVector<f64>) {
-        let e = self.end_effector.error(arm, q, qd);
-        self.metrics.push(t, std::iter::once(e), &[0.0]);
+        self.end_effector.place(arm, q, qd);
+        self.metrics.push(t, std::iter::once(self.end_effector.error), &[0.0]);
+    }
+
+    /// The arm as placed at the last step pushed (the recorder reads its points from it).
+    pub fn end_effector(&self) -> &EndEffector {
+        &self.end_effector
     }
 
     /// The metrics over the steps pushed.

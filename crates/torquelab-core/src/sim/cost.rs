@@ -22,10 +22,10 @@
 //!   regressor (11 n^2 entries, each a few Newton-Euler passes);
 //! - recording: per sample, per recorded column, and the nominal model again
 //!   when rho is recorded;
-//! - the arm's forward kinematics (a + b n, at q and at q_d): at every
-//!   recorded sample when `frames`, `frames_desired` or `ee_error` is
-//!   recorded, and at every step as well for `ee_error` (its Cartesian
-//!   metrics integrate over the steps);
+//! - the arm's forward kinematics (a + b n, at q and at q_d): at every step
+//!   when `ee_error` is recorded (its Cartesian metrics integrate over the
+//!   steps, and the recorded frames are read from that placement), else at
+//!   every recorded sample when `frames` or `frames_desired` is;
 //! - the torque spectrum: per step and joint, a sample kept and, amortised,
 //!   its share of Welch's FFTs (two per segment length with half-overlapping
 //!   segments, each c L log2 L), so c' log2 L a step and joint.
@@ -147,8 +147,8 @@ impl RunCost {
 }
 
 /// The forward kinematics a run does at q and q_d, seconds: per step (for
-/// `ee_error`'s Cartesian metrics) and per recorded sample (for the recorded
-/// frames and `ee_error`).
+/// `ee_error`'s Cartesian metrics, which the recorded series reuse) or per
+/// recorded sample (for the frames alone).
 fn kinematics_s(spec: &SimulationSpec, n: usize) -> (f64, f64) {
     let once = match spec.robot.actual {
         ArmSpec::TwoLinkPlanar(_) => ELBOW_KINEMATICS_S,
@@ -156,11 +156,8 @@ fn kinematics_s(spec: &SimulationSpec, n: usize) -> (f64, f64) {
     };
     let both = 2.0 * once;
     let per_step = if spec.record.series.contains(&SeriesName::EeError) { both } else { 0.0 };
-    let per_sample = if spec.record.series.iter().any(|s| s.kinematic() || *s == SeriesName::EeError) {
-        both
-    } else {
-        0.0
-    };
+    let frames = spec.record.series.iter().any(|s| s.kinematic());
+    let per_sample = if frames && per_step == 0.0 { both } else { 0.0 };
     (per_step, per_sample)
 }
 
@@ -225,7 +222,7 @@ mod tests {
     }
 
     #[test]
-    fn the_arms_kinematics_cost_two_placements_a_step_for_ee_error_and_two_a_sample_for_frames() {
+    fn the_arms_kinematics_cost_two_placements_a_step_for_ee_error_or_two_a_sample_for_frames() {
         let base = puma();
         let steps = base.simulation.planned_steps();
         let samples = base.recorded_samples();
@@ -239,8 +236,14 @@ mod tests {
         let mut error = base.clone();
         error.record.series.push(SeriesName::EeError);
         let added = RunCost::of(&error).cpu_s - RunCost::of(&base).cpu_s;
-        let want = steps * both + samples * (both + RECORDED_S);
+        let want = steps * both + samples * RECORDED_S;
         assert!((added - want).abs() < 1e-9 * want, "ee_error: {added} against {want}");
+        // With ee_error, the recorded frames reuse its placement at every step.
+        let mut both_kinds = error.clone();
+        both_kinds.record.series.push(SeriesName::Frames);
+        let added = RunCost::of(&both_kinds).cpu_s - RunCost::of(&error).cpu_s;
+        let want = samples * RECORDED_S * extra_columns;
+        assert!((added - want).abs() < 1e-9 * want, "frames beside ee_error: {added} against {want}");
     }
 
     #[test]

@@ -336,7 +336,8 @@ impl Runner<'_> {
             cartesian.push(t, self.system.plant.arm(), &ws.q, &ws.reference.q);
         }
         if record {
-            self.recorder.push(t, &self.system, &self.x);
+            let placed = self.cartesian.as_ref().map(CartesianTracker::end_effector);
+            self.recorder.push(t, &self.system, &self.x, placed);
             if let Some((name, j, v)) = self.recorder.last_non_finite() {
                 let why = match name {
                     SeriesName::Rho => {

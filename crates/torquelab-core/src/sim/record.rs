@@ -3,6 +3,7 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
+use super::cartesian::EndEffector;
 use super::system::System;
 use crate::model::{Dynamics, solve_spd_in_place};
 use crate::spec::SeriesName;
@@ -176,8 +177,10 @@ pub struct Recorder {
     model: crate::model::ModelData,
     chol: DMatrix<f64>,
     x: Vec<f64>,
-    /// The actual arm's points at q and q_d (when a kinematic series is recorded).
-    kinematics: Option<super::cartesian::EndEffector>,
+    /// The actual arm's points at q and q_d, when `frames` or `frames_desired` is
+    /// recorded without `ee_error` (with it, the Cartesian tracker has placed the
+    /// arm at every step and the recorder reads its points).
+    kinematics: Option<EndEffector>,
 }
 
 impl Recorder {
@@ -216,9 +219,9 @@ impl Recorder {
             }
         }
         let v = || DVector::zeros(n);
-        let kinematic = names.iter().any(|s| s.kinematic() || *s == SeriesName::EeError);
+        let kinematic = names.iter().any(|s| s.kinematic()) && !names.contains(&SeriesName::EeError);
         Self {
-            kinematics: kinematic.then(|| super::cartesian::EndEffector::new(plant)),
+            kinematics: kinematic.then(|| EndEffector::new(plant)),
             series,
             joint_series,
             state_series,
@@ -267,7 +270,7 @@ impl Recorder {
     }
 
     /// Records the signals of the system's last evaluation at (t, x).
-    pub fn push(&mut self, t: f64, sys: &System, x: &[f64]) {
+    pub fn push(&mut self, t: f64, sys: &System, x: &[f64], placed: Option<&EndEffector>) {
         let ws = &sys.ws;
         let n = sys.n;
         for i in 0..n {
@@ -319,15 +322,22 @@ impl Recorder {
         if let (Some(fz), Some(s)) = (sys.controller.fuzzy(), &mut self.series.lyapunov) {
             s.push(fz.lyapunov(&self.x));
         }
-        self.record_kinematics(sys);
+        self.record_kinematics(sys, placed);
     }
 
     /// The arm's points at q and q_d (the actual arm's geometry) and the end
-    /// effector's distance between them.
-    fn record_kinematics(&mut self, sys: &System) {
+    /// effector's distance between them: from `placed` (the arm placed at this
+    /// sample already), else placed here when a kinematic series asks for it.
+    fn record_kinematics(&mut self, sys: &System, placed: Option<&EndEffector>) {
         let ws = &sys.ws;
-        let Some(end) = &mut self.kinematics else { return };
-        let error = end.error(sys.plant.arm(), &ws.q, &ws.reference.q);
+        let end = match (placed, &mut self.kinematics) {
+            (Some(end), _) => end,
+            (None, Some(own)) => {
+                own.place(sys.plant.arm(), &ws.q, &ws.reference.q);
+                &*own
+            }
+            (None, None) => return,
+        };
         for (name, points) in [(SeriesName::Frames, &end.points), (SeriesName::FramesDesired, &end.desired)] {
             if let Some(cols) = self.series.joint_slot_mut(name) {
                 for (col, v) in cols.iter_mut().zip(points) {
@@ -336,7 +346,7 @@ impl Recorder {
             }
         }
         if let Some(s) = &mut self.series.ee_error {
-            s.push(error);
+            s.push(end.error);
         }
     }
 
