@@ -125,6 +125,14 @@ pub struct ControlWorkspace {
     delay: Option<observer::DelayMemory>,
 }
 
+impl ControlWorkspace {
+    /// M0(q) and H0(q, qdot) of the last evaluation, for a controller that
+    /// [computes them](Controller::computes_nominal_dynamics).
+    pub fn nominal_dynamics(&self) -> (&DMatrix<f64>, &DVector<f64>) {
+        (&self.m0, &self.h0)
+    }
+}
+
 impl Controller {
     /// Builds a validated spec for the `nominal` model of `n` joints, with the
     /// zero-order hold's `control_period`; the problem (at its field) when eq. (22) has no solution.
@@ -204,6 +212,19 @@ impl Controller {
             Controller::SlotineLi { initial, .. } => out.copy_from_slice(initial),
             _ => out.fill(0.0),
         }
+    }
+
+    /// True when every evaluation of the law computes the nominal M0(q) and H0(q, qdot) at the
+    /// measured state (the CTC family), leaving them in the workspace
+    /// ([`ControlWorkspace::nominal_dynamics`]).
+    pub fn computes_nominal_dynamics(&self) -> bool {
+        matches!(
+            self,
+            Controller::Ctc { .. }
+                | Controller::CtcFuzzy { .. }
+                | Controller::CtcSmc { .. }
+                | Controller::CtcNdob { .. }
+        )
     }
 
     /// True when the controller adapts weights or parameters whose norm is

@@ -22,15 +22,22 @@ impl Stages {
     }
 }
 
-/// tmp = x + h sum_i a_i k_i.
+/// tmp = x + h sum_i a_i k_i, the first nonzero term fused with the copy of x.
 fn combine(tmp: &mut [f64], x: &[f64], h: f64, terms: &[(f64, &[f64])]) {
-    tmp.copy_from_slice(x);
-    for (a, k) in terms {
-        if *a != 0.0 {
+    let mut nonzero = terms.iter().filter(|(a, _)| *a != 0.0);
+    match nonzero.next() {
+        Some((a, k)) => {
             let ha = h * a;
-            for (t, ki) in tmp.iter_mut().zip(k.iter()) {
-                *t += ha * ki;
+            for ((t, xi), ki) in tmp.iter_mut().zip(x).zip(k.iter()) {
+                *t = xi + ha * ki;
             }
+        }
+        None => tmp.copy_from_slice(x),
+    }
+    for (a, k) in nonzero {
+        let ha = h * a;
+        for (t, ki) in tmp.iter_mut().zip(k.iter()) {
+            *t += ha * ki;
         }
     }
 }

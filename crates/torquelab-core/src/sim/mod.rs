@@ -558,6 +558,74 @@ mod tests {
         }
     }
 
+    /// A result as JSON without its wall time (the only field two identical runs may differ in).
+    fn without_wall_time(result: &SimulationResult) -> serde_json::Value {
+        let mut value = serde_json::to_value(result).unwrap();
+        value.as_object_mut().unwrap().remove("wall_time_s");
+        value
+    }
+
+    #[test]
+    fn a_plant_equal_to_the_nominal_model_shares_its_dynamics_bit_for_bit() {
+        // Arms of every kind (closed-form elbow, DH and URDF chains) under CTC and CTC + fuzzy:
+        // the run that takes M(q) and H from the controller equals, bit for bit, the run that
+        // computes them again.
+        let specs = ["paper-case-3", "puma560-ctc", "puma560-ctc-fuzzy", "panda-ctc-fuzzy"].map(|name| {
+            let mut spec = crate::presets::find(name).unwrap().spec;
+            spec.robot.actual = spec.robot.nominal.clone();
+            (spec.robot.payload, spec.robot.variations) = (None, Vec::new());
+            spec.simulation.t_end = spec.simulation.t_end.min(2.0);
+            (name, spec)
+        });
+        for (name, spec) in specs {
+            let shared = prepare(&spec, &Limits::default()).unwrap();
+            assert!(shared.system.shares_dynamics(), "{name}");
+            let mut apart = prepare(&spec, &Limits::default()).unwrap();
+            apart.system = apart.system.without_shared_dynamics();
+            let (a, b) = (run(shared, &mut NoObserver), run(apart, &mut NoObserver));
+            assert_eq!(a.status, RunStatus::Completed, "{name}");
+            assert!(a.steps > 1000, "{name}");
+            assert_eq!(without_wall_time(&a), without_wall_time(&b), "{name}");
+        }
+    }
+
+    #[test]
+    fn a_plant_that_differs_from_the_nominal_model_computes_its_own_dynamics() {
+        // The paper's case (the actual arm twice as heavy), a payload, measurement noise and a
+        // zero-order hold each keep the plant's dynamics apart; PD never computes M0.
+        let paper = crate::presets::find("paper-case-3").unwrap().spec;
+        let equal = {
+            let mut s = paper.clone();
+            s.robot.actual = s.robot.nominal.clone();
+            s
+        };
+        let mut cases = vec![("paper", paper)];
+        let mut s = equal.clone();
+        s.robot.payload =
+            Some(serde_json::from_value(serde_json::json!({"mass": 1.0, "attach_at": 1.0})).unwrap());
+        cases.push(("payload", s));
+        let mut s = equal.clone();
+        s.disturbances.push(
+            serde_json::from_value(serde_json::json!({
+                "type": "measurement_noise", "q_std": [1e-4, 1e-4], "qdot_std": [1e-3, 1e-3], "sample_period": 0.001
+            }))
+            .unwrap(),
+        );
+        cases.push(("measurement noise", s));
+        let mut s = equal.clone();
+        s.simulation.control_period = Some(0.002);
+        cases.push(("zero-order hold", s));
+        let mut s = equal;
+        s.controller =
+            serde_json::from_value(serde_json::json!({"type": "pd", "kp": [50.0, 50.0], "kv": [10.0, 10.0]}))
+                .unwrap();
+        cases.push(("pd", s));
+        for (name, spec) in cases {
+            let prepared = prepare(&spec, &Limits::default()).unwrap();
+            assert!(!prepared.system.shares_dynamics(), "{name}");
+        }
+    }
+
     #[test]
     fn a_stop_is_obeyed_at_the_next_step_not_the_next_progress_report() {
         for (integrator, after) in [(IntegratorKind::Rk4, 37), (IntegratorKind::DormandPrince45, 11)] {

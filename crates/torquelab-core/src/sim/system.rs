@@ -68,6 +68,9 @@ pub struct System {
     disturbances: Disturbances,
     torque_limit: Option<Vec<f64>>,
     control_period: Option<f64>,
+    /// The plant's M(q) and H(q, qdot) are the controller's M0 and H0 of the same evaluation:
+    /// see [`System::shares_dynamics`].
+    shared_dynamics: bool,
     /// Scratch space and the last evaluation's signals.
     pub ws: Workspace,
 }
@@ -112,7 +115,38 @@ impl System {
             next_sample: 0.0,
             time: None,
         };
-        Self { n, nominal, plant, controller, trajectory, disturbances, torque_limit, control_period, ws }
+        let shared_dynamics = controller.computes_nominal_dynamics()
+            && !plant.is_time_varying()
+            && plant.arm() == &nominal
+            && !disturbances.has_measurement_noise()
+            && control_period.is_none();
+        Self {
+            n,
+            nominal,
+            plant,
+            controller,
+            trajectory,
+            disturbances,
+            torque_limit,
+            control_period,
+            shared_dynamics,
+            ws,
+        }
+    }
+
+    /// True when the plant's dynamics are taken from the controller's nominal model instead of
+    /// being computed again: the two are the same arm, fixed in time, and the controller (one of
+    /// the CTC family, without a zero-order hold or measurement noise) has just evaluated M0(q)
+    /// and H0(q, qdot) at the plant's own state. The arithmetic is the same either way.
+    pub fn shares_dynamics(&self) -> bool {
+        self.shared_dynamics
+    }
+
+    /// The same system computing the plant's dynamics on its own at every evaluation (the
+    /// reference [`System::shares_dynamics`] is tested against).
+    pub fn without_shared_dynamics(mut self) -> Self {
+        self.shared_dynamics = false;
+        self
     }
 
     /// Length of the state vector.
@@ -206,8 +240,14 @@ impl System {
             ws.saturated += u64::from(reached);
         }
         self.disturbances.load_torque(t, &ws.qdot, &mut ws.f);
-        let arm = self.plant.arm();
-        arm.mass_and_bias(&mut ws.plant_model, &ws.trig, &ws.qdot, &mut ws.m, &mut ws.h);
+        if self.shared_dynamics {
+            let (m0, h0) = ws.control.nominal_dynamics();
+            ws.m.copy_from(m0);
+            copy_small(ws.h.as_mut_slice(), h0.as_slice());
+        } else {
+            let arm = self.plant.arm();
+            arm.mass_and_bias(&mut ws.plant_model, &ws.trig, &ws.qdot, &mut ws.m, &mut ws.h);
+        }
         // M qddot = tau - H - f.
         copy_small(ws.qddot.as_mut_slice(), ws.tau.as_slice());
         sub_small(&mut ws.qddot, &ws.h);

@@ -89,45 +89,67 @@ impl UniformGrid {
         })
     }
 
-    /// The nearest set and (u - k* d), the scaled offset from its centre.
-    fn nearest(&self, z: f64) -> (usize, f64) {
+    /// Where `z` falls on the grid: the nearest set, the scaled offset from its centre
+    /// (u - k* d), and the first ratios above and below it.
+    fn locate(&self, z: f64) -> GridPoint {
+        let d = self.step;
         let u = (z - self.first_centre) * self.inv_width;
         // Truncation of x + 0.5 rounds half up for x >= 0; below zero it gives
         // 0, which the clamp would give anyway (and `as` saturates; NaN -> 0).
-        let k = ((u * self.inv_step + 0.5) as i64).clamp(0, self.count as i64 - 1) as usize;
-        (k, u - k as f64 * self.step)
-    }
-
-    /// Writes exp(ln mu_k - top) for every set, given the nearest set and offset.
-    fn fill(&self, nearest: usize, offset: f64, top: f64, out: &mut [f64]) {
-        let d = self.step;
-        let ln_top = -offset * offset - top;
-        out[nearest] = if ln_top == 0.0 { 1.0 } else { ln_top.exp() };
+        let nearest = ((u * self.inv_step + 0.5) as i64).clamp(0, self.count as i64 - 1) as usize;
+        let offset = u - nearest as f64 * d;
         let interior = nearest > 0 && nearest + 1 < self.count;
-        let mut up = if nearest + 1 < self.count { (2.0 * offset * d - d * d).exp() } else { 0.0 };
-        let mut down = if interior && 2.0 * d * d < 700.0 {
+        let up = if nearest + 1 < self.count { (2.0 * offset * d - d * d).exp() } else { 0.0 };
+        let down = if interior && 2.0 * d * d < 700.0 {
             self.ratio_decay / up
         } else if nearest > 0 {
             (-2.0 * offset * d - d * d).exp()
         } else {
             0.0
         };
+        GridPoint { z_bits: Some(z.to_bits()), nearest, offset, up, down }
+    }
+
+    /// Writes exp(ln mu_k - top) for every set (`out` holds this grid's sets), from where the
+    /// input falls.
+    fn fill(&self, point: &GridPoint, top: f64, out: &mut [f64]) {
+        let GridPoint { nearest, offset, mut up, mut down, .. } = *point;
+        let ln_top = -offset * offset - top;
+        let centre = if ln_top == 0.0 { 1.0 } else { ln_top.exp() };
+        out[nearest] = centre;
         // out[k] = out[k - 1] up_k above the nearest set, out[k] = out[k + 1] down_k below it.
-        let (below, rest) = out[..self.count].split_at_mut(nearest);
-        let (centre, above) = rest.split_first_mut().expect("nearest < count");
-        let mut previous = *centre;
-        for o in above {
+        let mut previous = centre;
+        for o in &mut out[nearest + 1..] {
             previous *= up;
             *o = previous;
             up *= self.ratio_decay;
         }
-        previous = *centre;
-        for o in below.iter_mut().rev() {
+        previous = centre;
+        for o in out[..nearest].iter_mut().rev() {
             previous *= down;
             *o = previous;
             down *= self.ratio_decay;
         }
     }
+}
+
+/// One input's place on its grid ([`UniformGrid::locate`]), kept with the input it was found
+/// for: an input that has not changed since the last evaluation (the held acceleration through
+/// a step's stages) is not located again.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct GridPoint {
+    /// The input's bits (None before the first evaluation).
+    z_bits: Option<u64>,
+    nearest: usize,
+    offset: f64,
+    /// mu_nearest+1 / mu_nearest (0 at the top set).
+    up: f64,
+    /// mu_nearest-1 / mu_nearest (0 at the bottom set).
+    down: f64,
+}
+
+impl GridPoint {
+    const NONE: GridPoint = GridPoint { z_bits: None, nearest: 0, offset: 0.0, up: 0.0, down: 0.0 };
 }
 
 /// The basis of one fuzzy system: membership sets per input, a rule structure
@@ -147,8 +169,8 @@ pub struct FuzzyBasis {
 #[derive(Debug, Clone)]
 pub struct BasisWorkspace {
     ln_mu: Vec<f64>,
-    /// Per input: the nearest set and the scaled offset from it (uniform grids).
-    nearest: Vec<(usize, f64)>,
+    /// Per input: where it falls on its grid (uniform grids).
+    points: Vec<GridPoint>,
 }
 
 impl FuzzyBasis {
@@ -185,7 +207,7 @@ impl FuzzyBasis {
 
     /// Scratch space sized for this basis.
     pub fn workspace(&self) -> BasisWorkspace {
-        BasisWorkspace { ln_mu: vec![0.0; self.total_sets], nearest: vec![(0, 0.0); self.sets.len()] }
+        BasisWorkspace { ln_mu: vec![0.0; self.total_sets], points: vec![GridPoint::NONE; self.sets.len()] }
     }
 
     /// Writes xi(z) (length N) into `xi`. Finite for every finite z.
@@ -209,15 +231,17 @@ impl FuzzyBasis {
     fn evaluate_grids(&self, grids: &[UniformGrid], z: &[f64], ws: &mut BasisWorkspace, xi: &mut [f64]) {
         let global = self.normalisation == Normalisation::Global;
         let mut top = f64::NEG_INFINITY;
-        for ((g, &zi), near) in grids.iter().zip(z).zip(ws.nearest.iter_mut()) {
-            *near = g.nearest(zi);
-            top = top.max(-near.1 * near.1);
+        for ((g, &zi), point) in grids.iter().zip(z).zip(ws.points.iter_mut()) {
+            if point.z_bits != Some(zi.to_bits()) {
+                *point = g.locate(zi);
+            }
+            top = top.max(-point.offset * point.offset);
         }
         let mut start = 0;
-        for (g, &(k, offset)) in grids.iter().zip(&ws.nearest) {
-            let local_top = if global { top } else { -offset * offset };
+        for (g, point) in grids.iter().zip(&ws.points) {
+            let local_top = if global { top } else { -point.offset * point.offset };
             let chunk = &mut xi[start..start + g.count];
-            g.fill(k, offset, local_top, chunk);
+            g.fill(point, local_top, chunk);
             if !global {
                 scale_to_unit_sum(chunk);
             }

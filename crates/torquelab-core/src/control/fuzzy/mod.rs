@@ -133,18 +133,19 @@ impl FuzzyCompensator {
             let bt_p = &self.bt_p[i * 2 * n..(i + 1) * 2 * n];
             let s: f64 = bt_p.iter().zip(x).map(|(a, b)| a * b).sum();
             let gain = self.adaptation_rate[i] * s;
+            // rho_i as a sequential sum (the order the results depend on), then dW_i in a
+            // loop of its own, which the compiler vectorises.
             let mut rho = -0.0;
-            // Without sigma-modification (the paper's law) the -sigma W term is skipped:
-            // one loop for both cost the paper case 12 M more instructions under
-            // callgrind (447.9 M against 435.6 M), for a term that is zero.
+            for (&wij, &xi) in w_row.iter().zip(&ws.xi) {
+                rho += wij * xi;
+            }
+            // Without sigma-modification (the paper's law) the -sigma W term is skipped.
             if self.sigma == 0.0 {
-                for ((d, &xi), &wij) in dw_row.iter_mut().zip(&ws.xi).zip(w_row) {
-                    rho += wij * xi;
+                for (d, &xi) in dw_row.iter_mut().zip(&ws.xi) {
                     *d = gain * xi;
                 }
             } else {
                 for ((d, &xi), &wij) in dw_row.iter_mut().zip(&ws.xi).zip(w_row) {
-                    rho += wij * xi;
                     *d = gain * xi - self.sigma * wij;
                 }
             }
