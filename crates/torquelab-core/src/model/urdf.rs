@@ -4,7 +4,8 @@
 //! Branched trees and closed loops are refused with a message saying where.
 //! A joint's `<dynamics damping friction>` becomes its viscous and Coulomb friction.
 
-use std::collections::{BTreeMap, HashMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
+use std::sync::{Arc, Mutex};
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
@@ -68,8 +69,51 @@ impl Body {
     }
 }
 
+/// How many parsed URDF documents [`chain_from_urdf`] keeps (their text and their chain).
+pub const PARSED_URDF_KEPT: usize = 8;
+
+/// One parsed document: what it was parsed from, and what came of it.
+struct Parsed {
+    text: String,
+    locked: BTreeMap<String, f64>,
+    gravity: [u64; 3],
+    chain: Result<SerialChain, String>,
+}
+
+/// The last [`PARSED_URDF_KEPT`] documents parsed, oldest first.
+static PARSED: Mutex<VecDeque<Arc<Parsed>>> = Mutex::new(VecDeque::new());
+
 /// The chain described by `text`, with `locked` joints held at their values.
+///
+/// Validating and building one run asks for its arms' chains several times (the joint count,
+/// the checks, the nominal model, the plant), and every run of a study of a URDF arm asks for
+/// the same ones: the last [`PARSED_URDF_KEPT`] answers are kept, keyed by the whole text, the
+/// locked joints and the gravity's bits, so that a document is parsed once. The answer is the
+/// parse's, whether it comes from the parse or from what was kept.
 pub fn chain_from_urdf(
+    text: &str,
+    locked: &BTreeMap<String, f64>,
+    gravity: [f64; 3],
+) -> Result<SerialChain, String> {
+    let gravity_bits = gravity.map(f64::to_bits);
+    let kept = |p: &&Arc<Parsed>| p.gravity == gravity_bits && p.text == text && &p.locked == locked;
+    let parsed = PARSED.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    if let Some(hit) = parsed.iter().find(kept).cloned() {
+        return hit.chain.clone();
+    }
+    drop(parsed);
+    let chain = parse_chain(text, locked, gravity);
+    let mut parsed = PARSED.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    if parsed.len() >= PARSED_URDF_KEPT {
+        parsed.pop_front();
+    }
+    let entry = Parsed { text: text.to_owned(), locked: locked.clone(), gravity: gravity_bits, chain };
+    parsed.push_back(Arc::new(entry));
+    parsed.back().expect("just pushed").chain.clone()
+}
+
+/// [`chain_from_urdf`] without what was kept: the document parsed again.
+pub fn parse_chain(
     text: &str,
     locked: &BTreeMap<String, f64>,
     gravity: [f64; 3],
@@ -193,4 +237,75 @@ fn collect<'a>(
         }
     }
     Ok(())
+}
+
+/// A robot file of `../shared/models` (the UR5 and the Panda as published), for tests.
+#[cfg(test)]
+pub(crate) fn shared_urdf(name: &str) -> String {
+    let dirs = [
+        std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
+        format!("{}/../../../shared/models", env!("CARGO_MANIFEST_DIR")),
+        "/work/shared/models".to_string(),
+    ];
+    dirs.iter()
+        .filter(|d| !d.is_empty())
+        .find_map(|d| std::fs::read_to_string(format!("{d}/{name}")).ok())
+        .unwrap_or_else(|| panic!("{name} not found in {dirs:?}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The UR5 as published, as the spec of an arm.
+    fn ur5() -> crate::spec::UrdfArmSpec {
+        crate::spec::UrdfArmSpec {
+            urdf: shared_urdf("ur5_robot.urdf"),
+            locked_joints: BTreeMap::new(),
+            gravity: [0.0, 0.0, -9.81],
+        }
+    }
+
+    #[test]
+    fn a_kept_chain_is_the_chain_the_document_parses_to() {
+        let u = ur5();
+        for gravity in [[0.0, 0.0, -9.81], [0.0, -9.81, 0.0]] {
+            let fresh = parse_chain(&u.urdf, &u.locked_joints, gravity).unwrap();
+            let first = chain_from_urdf(&u.urdf, &u.locked_joints, gravity).unwrap();
+            let again = chain_from_urdf(&u.urdf, &u.locked_joints, gravity).unwrap();
+            assert_eq!(first, fresh);
+            assert_eq!(again, fresh);
+        }
+        // The key is the whole input: another gravity, or another joint locked, is another chain.
+        let down = chain_from_urdf(&u.urdf, &u.locked_joints, [0.0, 0.0, -9.81]).unwrap();
+        let sideways = chain_from_urdf(&u.urdf, &u.locked_joints, [0.0, -9.81, 0.0]).unwrap();
+        assert_ne!(down, sideways);
+        let mut locked = u.locked_joints.clone();
+        locked.insert("wrist_3_joint".into(), 0.3);
+        let fewer = chain_from_urdf(&u.urdf, &locked, [0.0, 0.0, -9.81]).unwrap();
+        use crate::model::Dynamics;
+        assert_eq!(fewer.dof() + 1, down.dof());
+    }
+
+    #[test]
+    fn a_refused_document_is_refused_the_same_way_each_time() {
+        let none = BTreeMap::new();
+        let fresh = parse_chain("<robot name='x'>", &none, [0.0, 0.0, -9.81]).unwrap_err();
+        for _ in 0..2 {
+            assert_eq!(chain_from_urdf("<robot name='x'>", &none, [0.0, 0.0, -9.81]).unwrap_err(), fresh);
+        }
+    }
+
+    #[test]
+    fn no_more_than_the_bound_is_kept() {
+        let u = ur5();
+        for k in 0..2 * PARSED_URDF_KEPT {
+            let gravity = [0.0, 0.0, -9.0 - k as f64 / 100.0];
+            assert_eq!(
+                chain_from_urdf(&u.urdf, &u.locked_joints, gravity),
+                parse_chain(&u.urdf, &u.locked_joints, gravity)
+            );
+            assert!(PARSED.lock().unwrap().len() <= PARSED_URDF_KEPT);
+        }
+    }
 }

@@ -126,19 +126,27 @@ impl FuzzyCompensator {
         let n = self.n;
         let size = self.basis.size();
         self.basis.evaluate(&ws.z, &mut ws.basis, &mut ws.xi);
-        // One pass per row of W_hat: rho_hat_i = W_i . xi and dW_i = gain_i xi - sigma W_i,
-        // with gain_i = rate_i (B^T P x)_i. The sums run in the order of the rows, as before.
-        let rows = w.chunks_exact(size).zip(dw.chunks_exact_mut(size));
-        for (i, (w_row, dw_row)) in rows.enumerate() {
+        // rho_hat = W_hat xi, each row's sum in the order of its elements, up to four rows at a
+        // time so that their sums advance side by side instead of one after another.
+        let mut done = 0;
+        while done < n {
+            let rows = (n - done).min(4);
+            let block = &w[done * size..(done + rows) * size];
+            let rho = &mut rho_hat.as_mut_slice()[done..done + rows];
+            match rows {
+                4 => rows_dot_xi::<4>(block, &ws.xi, rho),
+                3 => rows_dot_xi::<3>(block, &ws.xi, rho),
+                2 => rows_dot_xi::<2>(block, &ws.xi, rho),
+                _ => rows_dot_xi::<1>(block, &ws.xi, rho),
+            }
+            done += rows;
+        }
+        // dW_i = gain_i xi - sigma W_i with gain_i = rate_i (B^T P x)_i, a loop the compiler
+        // vectorises.
+        for (i, (w_row, dw_row)) in w.chunks_exact(size).zip(dw.chunks_exact_mut(size)).enumerate() {
             let bt_p = &self.bt_p[i * 2 * n..(i + 1) * 2 * n];
             let s: f64 = bt_p.iter().zip(x).map(|(a, b)| a * b).sum();
             let gain = self.adaptation_rate[i] * s;
-            // rho_i as a sequential sum (the order the results depend on), then dW_i in a
-            // loop of its own, which the compiler vectorises.
-            let mut rho = -0.0;
-            for (&wij, &xi) in w_row.iter().zip(&ws.xi) {
-                rho += wij * xi;
-            }
             // Without sigma-modification (the paper's law) the -sigma W term is skipped.
             if self.sigma == 0.0 {
                 for (d, &xi) in dw_row.iter_mut().zip(&ws.xi) {
@@ -149,7 +157,6 @@ impl FuzzyCompensator {
                     *d = gain * xi - self.sigma * wij;
                 }
             }
-            rho_hat[i] = rho;
         }
         if let Some(radius) = self.projection_radius {
             project(w, dw, radius);
@@ -162,6 +169,20 @@ impl FuzzyCompensator {
         let m = x.len();
         (0..m).map(|i| x[i] * (0..m).map(|k| p[(i, k)] * x[k]).sum::<f64>()).sum()
     }
+}
+
+/// out_r = W_r . xi for the `R` rows of `w` (row-major, each as long as `xi`), every sum in the
+/// order of its elements.
+fn rows_dot_xi<const R: usize>(w: &[f64], xi: &[f64], out: &mut [f64]) {
+    let size = xi.len();
+    let rows: [&[f64]; R] = std::array::from_fn(|r| &w[r * size..(r + 1) * size]);
+    let mut sums = [-0.0; R];
+    for (j, &x) in xi.iter().enumerate() {
+        for (sum, row) in sums.iter_mut().zip(&rows) {
+            *sum += row[j] * x;
+        }
+    }
+    out.copy_from_slice(&sums);
 }
 
 /// Projection onto the Frobenius ball ||W|| <= radius: on or outside the

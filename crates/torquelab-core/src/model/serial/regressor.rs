@@ -139,20 +139,8 @@ impl SerialChain {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::urdf::shared_urdf;
     use crate::model::{Arm, Dynamics};
-
-    /// A robot file of `../shared/models` (the UR5 and the Panda as published).
-    fn shared_urdf(name: &str) -> String {
-        let dirs = [
-            std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
-            format!("{}/../../../shared/models", env!("CARGO_MANIFEST_DIR")),
-            "/work/shared/models".to_string(),
-        ];
-        dirs.iter()
-            .filter(|d| !d.is_empty())
-            .find_map(|d| std::fs::read_to_string(format!("{d}/{name}")).ok())
-            .unwrap_or_else(|| panic!("{name} not found in {dirs:?}"))
-    }
 
     fn arms() -> Vec<(&'static str, SerialChain)> {
         let urdf = |file: &str, locked: &[&str]| {
