@@ -126,14 +126,19 @@ impl FuzzyCompensator {
         let n = self.n;
         let size = self.basis.size();
         self.basis.evaluate(&ws.z, &mut ws.basis, &mut ws.xi);
-        // rho_hat = W_hat xi, each row's sum in the order of its elements, up to four rows at a
-        // time so that their sums advance side by side instead of one after another.
+        // rho_hat = W_hat xi, each row's sum in the order of its elements, up to eight rows at a
+        // time so that their sums advance side by side (two to a vector register) instead of one
+        // after another.
         let mut done = 0;
         while done < n {
-            let rows = (n - done).min(4);
+            let rows = (n - done).min(8);
             let block = &w[done * size..(done + rows) * size];
             let rho = &mut rho_hat.as_mut_slice()[done..done + rows];
             match rows {
+                8 => rows_dot_xi::<8>(block, &ws.xi, rho),
+                7 => rows_dot_xi::<7>(block, &ws.xi, rho),
+                6 => rows_dot_xi::<6>(block, &ws.xi, rho),
+                5 => rows_dot_xi::<5>(block, &ws.xi, rho),
                 4 => rows_dot_xi::<4>(block, &ws.xi, rho),
                 3 => rows_dot_xi::<3>(block, &ws.xi, rho),
                 2 => rows_dot_xi::<2>(block, &ws.xi, rho),
