@@ -1,31 +1,79 @@
-//! Runs a preset (or a spec file, `*.json`) with the core alone and writes its result as JSON:
-//! the quick loop for work on the engine, with no service crate to rebuild. `cargo run --release
-//! -p torquelab-core --example preset_run -- paper-case-3 out.json [repeats]` (with repeats, it
-//! prints the best wall time).
+//! Runs a spec with the core alone and writes its result as JSON: the quick loop for work on the
+//! engine, with no service crate to rebuild, and one half of `benches/engine-ab.sh`, which
+//! builds it at two commits and times both in one sitting.
+//!
+//! usage: `cargo run --release -p torquelab-core --example preset_run -- SPEC OUT.json [REPEATS]`
+//!
+//! SPEC is a preset's name, a spec file (`*.json`), or `ur5-ctc-fuzzy-5s`: the benchmark
+//! `ctc_fuzzy_run_5s/6_joint_ur5` of `benches/simulate.rs` (the shared UR5 URDF as both the
+//! nominal model and the plant, the paper's fuzzy controller for six joints, a constant set
+//! point, viscous friction, 5 s). With REPEATS the spec runs that many times in the process and
+//! the best wall time is printed. The result is written with its wall time set to zero, so that
+//! the results of two builds can be compared byte for byte.
 
 use torquelab_core::presets;
-use torquelab_core::spec::Limits;
+use torquelab_core::spec::{
+    ArmSpec, ControllerSpec, DisturbanceSpec, InitialState, Limits, RiccatiQ, RobotSpec, SimulationSpec,
+    TrajectorySpec, UrdfArmSpec,
+};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let (name, out) = (&args[1], &args[2]);
     let repeats: usize = args.get(3).map_or(1, |r| r.parse().expect("repeats"));
-    let spec = if name.ends_with(".json") {
-        let text = std::fs::read_to_string(name).expect("a readable spec file");
-        serde_json::from_str(&text).expect("a spec")
-    } else {
-        presets::find(name).expect("a preset's name").spec
-    };
+    let spec = spec(name);
     let mut best = f64::INFINITY;
     let mut result = None;
     for _ in 0..repeats {
         let started = std::time::Instant::now();
-        let r = torquelab_core::sim::simulate(&spec, &Limits::default()).expect("a valid preset");
+        let r = torquelab_core::sim::simulate(&spec, &Limits::default()).expect("a valid spec");
         best = best.min(started.elapsed().as_secs_f64());
         result = Some(r);
     }
+    let mut result = result.expect("at least one run");
+    result.wall_time_s = 0.0;
     std::fs::write(out, serde_json::to_vec(&result).expect("serialisable")).expect("writable");
     if repeats > 1 {
         println!("{name}: best of {repeats}: {:.2} ms", best * 1e3);
     }
+}
+
+fn spec(name: &str) -> SimulationSpec {
+    if name == "ur5-ctc-fuzzy-5s" {
+        return ur5_ctc_fuzzy();
+    }
+    if name.ends_with(".json") {
+        let text = std::fs::read_to_string(name).expect("a readable spec file");
+        return serde_json::from_str(&text).expect("a spec");
+    }
+    presets::find(name).expect("a preset's name").spec
+}
+
+/// The same spec as `ctc_fuzzy_run_5s/6_joint_ur5` in `benches/simulate.rs`.
+fn ur5_ctc_fuzzy() -> SimulationSpec {
+    let models = [
+        std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
+        format!("{}/../../../shared/models", env!("CARGO_MANIFEST_DIR")),
+        "/work/shared/models".into(),
+    ];
+    let urdf = models
+        .iter()
+        .filter(|d| !d.is_empty())
+        .find_map(|d| std::fs::read_to_string(format!("{d}/ur5_robot.urdf")).ok())
+        .expect("ur5_robot.urdf; set TORQUELAB_SHARED_MODELS");
+    let arm =
+        ArmSpec::Urdf(UrdfArmSpec { urdf, locked_joints: Default::default(), gravity: [0.0, 0.0, -9.81] });
+    let mut s = presets::find("paper-case-3-reproduced").expect("the preset").spec;
+    s.robot = RobotSpec { nominal: arm.clone(), actual: arm, payload: None, variations: Vec::new() };
+    s.initial_state = InitialState { q: vec![0.2; 6], qdot: vec![0.0; 6] };
+    s.trajectory = TrajectorySpec::Constant { position: vec![0.5; 6] };
+    s.disturbances = vec![DisturbanceSpec::Viscous { coefficient: vec![0.5; 6] }];
+    if let ControllerSpec::CtcFuzzy(f) = &mut s.controller {
+        f.kp = vec![8.0; 6];
+        f.kv = vec![5.5; 6];
+        f.gamma = vec![9.0; 6];
+        f.riccati_q = RiccatiQ::Diagonal(vec![15.0; 12]);
+    }
+    s.simulation.t_end = 5.0;
+    s
 }

@@ -126,8 +126,8 @@ pub struct ControlWorkspace {
 }
 
 impl ControlWorkspace {
-    /// M0(q) and H0(q, qdot) of the last evaluation, for a controller that
-    /// [computes them](Controller::computes_nominal_dynamics).
+    /// M0(q) and H0(q, qdot) of the last evaluation, for a controller that computes them
+    /// ([`crate::spec::ControllerSpec::evaluates_nominal_dynamics`]).
     pub fn nominal_dynamics(&self) -> (&DMatrix<f64>, &DVector<f64>) {
         (&self.m0, &self.h0)
     }
@@ -212,19 +212,6 @@ impl Controller {
             Controller::SlotineLi { initial, .. } => out.copy_from_slice(initial),
             _ => out.fill(0.0),
         }
-    }
-
-    /// True when every evaluation of the law computes the nominal M0(q) and H0(q, qdot) at the
-    /// measured state (the CTC family), leaving them in the workspace
-    /// ([`ControlWorkspace::nominal_dynamics`]).
-    pub fn computes_nominal_dynamics(&self) -> bool {
-        matches!(
-            self,
-            Controller::Ctc { .. }
-                | Controller::CtcFuzzy { .. }
-                | Controller::CtcSmc { .. }
-                | Controller::CtcNdob { .. }
-        )
     }
 
     /// True when the controller adapts weights or parameters whose norm is

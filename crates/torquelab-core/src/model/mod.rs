@@ -8,7 +8,7 @@ mod inspect;
 mod plant;
 mod serial;
 mod two_link;
-mod urdf;
+pub(crate) mod urdf;
 
 pub use inspect::{InspectRequest, Inspection, inspect};
 pub use plant::Plant;

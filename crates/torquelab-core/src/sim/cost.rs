@@ -95,7 +95,8 @@ impl RunCost {
             IntegratorKind::DormandPrince45 => 6.0,
             _ => 1.0,
         };
-        let plant = model_s(&spec.robot.actual, n);
+        // A plant that is the nominal model takes M and H from the controller's evaluation.
+        let plant = if spec.shares_nominal_dynamics() { 0.0 } else { model_s(&spec.robot.actual, n) };
         let nominal = model_s(&spec.robot.nominal, n);
         let elbow = matches!(spec.robot.nominal, ArmSpec::TwoLinkPlanar(_));
         let (controller, what, pointer) = controller_s(&spec.controller, nominal, elbow, n);
@@ -219,6 +220,19 @@ mod tests {
 
     fn puma() -> SimulationSpec {
         crate::presets::find("puma560-ctc").expect("preset").spec
+    }
+
+    #[test]
+    fn a_plant_that_is_the_nominal_model_costs_nothing_more() {
+        // The PUMA preset carries a 2 kg payload: its plant is computed at every stage.
+        let with_payload = puma();
+        assert!(!with_payload.shares_nominal_dynamics());
+        let mut plain = with_payload.clone();
+        plain.robot.payload = None;
+        assert!(plain.shares_nominal_dynamics());
+        let saved = RunCost::of(&with_payload).step_s - RunCost::of(&plain).step_s;
+        let want = 4.0 * model_s(&with_payload.robot.actual, 6);
+        assert!((saved - want).abs() < 1e-12 * want, "{saved} against {want}");
     }
 
     #[test]

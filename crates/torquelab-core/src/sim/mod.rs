@@ -183,7 +183,8 @@ pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<P
         Disturbances::from_spec(&spec.disturbances, n),
         spec.simulation.torque_limit.clone(),
         spec.simulation.control_period,
-    );
+    )
+    .sharing_dynamics(spec.shares_nominal_dynamics());
     let mut resolved = resolve(spec, &system);
     resolved.conventions.extend(fitted);
     let json = serde_json::to_vec(spec).expect("a spec always serialises");
@@ -577,14 +578,25 @@ mod tests {
             spec.simulation.t_end = spec.simulation.t_end.min(2.0);
             (name, spec)
         });
-        for (name, spec) in specs {
+        let mut adaptive = specs[0].1.clone();
+        adaptive.simulation.integrator = IntegratorKind::DormandPrince45;
+        // The UR5 as published (URDF), in the PUMA's six-joint run.
+        let mut ur5 = specs[2].1.clone();
+        let arm = crate::spec::ArmSpec::Urdf(crate::spec::UrdfArmSpec {
+            urdf: crate::model::urdf::shared_urdf("ur5_robot.urdf"),
+            locked_joints: Default::default(),
+            gravity: [0.0, 0.0, -9.81],
+        });
+        (ur5.robot.nominal, ur5.robot.actual) = (arm.clone(), arm);
+        let more = [("paper-case-3, Dormand-Prince", adaptive), ("UR5 (URDF), CTC + fuzzy", ur5)];
+        for (name, spec) in specs.into_iter().chain(more) {
             let shared = prepare(&spec, &Limits::default()).unwrap();
             assert!(shared.system.shares_dynamics(), "{name}");
             let mut apart = prepare(&spec, &Limits::default()).unwrap();
-            apart.system = apart.system.without_shared_dynamics();
+            apart.system = apart.system.sharing_dynamics(false);
             let (a, b) = (run(shared, &mut NoObserver), run(apart, &mut NoObserver));
             assert_eq!(a.status, RunStatus::Completed, "{name}");
-            assert!(a.steps > 1000, "{name}");
+            assert!(a.steps > 100, "{name}");
             assert_eq!(without_wall_time(&a), without_wall_time(&b), "{name}");
         }
     }

@@ -115,11 +115,6 @@ impl System {
             next_sample: 0.0,
             time: None,
         };
-        let shared_dynamics = controller.computes_nominal_dynamics()
-            && !plant.is_time_varying()
-            && plant.arm() == &nominal
-            && !disturbances.has_measurement_noise()
-            && control_period.is_none();
         Self {
             n,
             nominal,
@@ -129,24 +124,25 @@ impl System {
             disturbances,
             torque_limit,
             control_period,
-            shared_dynamics,
+            shared_dynamics: false,
             ws,
         }
     }
 
-    /// True when the plant's dynamics are taken from the controller's nominal model instead of
-    /// being computed again: the two are the same arm, fixed in time, and the controller (one of
-    /// the CTC family, without a zero-order hold or measurement noise) has just evaluated M0(q)
-    /// and H0(q, qdot) at the plant's own state. The arithmetic is the same either way.
-    pub fn shares_dynamics(&self) -> bool {
-        self.shared_dynamics
+    /// The same system taking the plant's M(q) and H from the controller's evaluation of the
+    /// nominal model at the same state (`shared`), or computing them on its own. Only for a spec
+    /// whose [`shares_nominal_dynamics`](crate::spec::SimulationSpec::shares_nominal_dynamics)
+    /// holds: then the arithmetic is the same either way.
+    pub fn sharing_dynamics(mut self, shared: bool) -> Self {
+        debug_assert!(!shared || (self.plant.arm() == &self.nominal && !self.plant.is_time_varying()));
+        self.shared_dynamics = shared;
+        self
     }
 
-    /// The same system computing the plant's dynamics on its own at every evaluation (the
-    /// reference [`System::shares_dynamics`] is tested against).
-    pub fn without_shared_dynamics(mut self) -> Self {
-        self.shared_dynamics = false;
-        self
+    /// True when the plant's dynamics are taken from the controller's evaluation
+    /// ([`System::sharing_dynamics`]).
+    pub fn shares_dynamics(&self) -> bool {
+        self.shared_dynamics
     }
 
     /// Length of the state vector.

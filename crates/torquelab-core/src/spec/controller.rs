@@ -42,6 +42,19 @@ impl Default for ControllerSpec {
 }
 
 impl ControllerSpec {
+    /// True for the laws that evaluate the nominal M0(q) and H0(q, qdot) at the measured state
+    /// each time they run (the CTC family: CTC, with a fuzzy or sliding-mode compensator, with a
+    /// disturbance observer).
+    pub fn evaluates_nominal_dynamics(&self) -> bool {
+        matches!(
+            self,
+            ControllerSpec::Ctc(_)
+                | ControllerSpec::CtcFuzzy(_)
+                | ControllerSpec::CtcSmc(_)
+                | ControllerSpec::CtcNdob(_)
+        )
+    }
+
     /// The default controller for an arm of `n` joints other than the paper's
     /// elbow (see [`crate::spec::SimulationSpec::fit_defaults_to_arm`]): CTC + fuzzy
     /// with Kp = 25, Kv = 10, the desired acceleration, the velocity and the error

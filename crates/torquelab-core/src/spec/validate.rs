@@ -226,6 +226,22 @@ impl SimulationSpec {
         self.robot.nominal.dof()
     }
 
+    /// True when the plant is the nominal model itself (the same arm, no payload, no parameter
+    /// variations), measured without noise and controlled at every stage (no zero-order hold) by
+    /// a law that evaluates M0(q) and H0(q, qdot) there
+    /// ([`ControllerSpec::evaluates_nominal_dynamics`]). The run then takes the plant's M(q) and
+    /// H from the controller's evaluation instead of computing them again
+    /// ([`crate::sim::System::shares_dynamics`]), and its predicted cost counts one model.
+    pub fn shares_nominal_dynamics(&self) -> bool {
+        let robot = &self.robot;
+        robot.actual == robot.nominal
+            && robot.payload.is_none()
+            && robot.variations.is_empty()
+            && self.simulation.control_period.is_none()
+            && !self.disturbances.iter().any(|d| matches!(d, DisturbanceSpec::MeasurementNoise { .. }))
+            && self.controller.evaluates_nominal_dynamics()
+    }
+
     /// Checks everything that can be checked without building the run; returns
     /// every problem found. Building the run (`sim::prepare`) adds the checks that
     /// need computation, such as the existence of the Riccati solution.
