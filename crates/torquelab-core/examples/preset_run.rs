@@ -7,7 +7,8 @@
 //! SPEC is a preset's name, a spec file (`*.json`), or `ur5-ctc-fuzzy-5s`: the benchmark
 //! `ctc_fuzzy_run_5s/6_joint_ur5` of `benches/simulate.rs` (the shared UR5 URDF as both the
 //! nominal model and the plant, the paper's fuzzy controller for six joints, a constant set
-//! point, viscous friction, 5 s). With REPEATS the spec runs that many times in the process and
+//! point, viscous friction, 5 s); `ur5-ctc-fuzzy-1s` and the like are the same run cut to that
+//! many seconds (the difference of two lengths is the cost of the steps alone, without set-up). With REPEATS the spec runs that many times in the process and
 //! the best wall time is printed. The result is written with its wall time set to zero, so that
 //! the results of two builds can be compared byte for byte.
 
@@ -39,8 +40,10 @@ fn main() {
 }
 
 fn spec(name: &str) -> SimulationSpec {
-    if name == "ur5-ctc-fuzzy-5s" {
-        return ur5_ctc_fuzzy();
+    if let Some(seconds) = name.strip_prefix("ur5-ctc-fuzzy-").and_then(|s| s.strip_suffix('s')) {
+        let mut spec = ur5_ctc_fuzzy();
+        spec.simulation.t_end = seconds.parse().expect("ur5-ctc-fuzzy-<seconds>s");
+        return spec;
     }
     if name.ends_with(".json") {
         let text = std::fs::read_to_string(name).expect("a readable spec file");
