@@ -12,7 +12,7 @@ COPY Cargo.toml Cargo.lock rustfmt.toml build.rs ./
 COPY crates/torquelab-core/Cargo.toml crates/torquelab-core/
 RUN mkdir -p src benches crates/torquelab-core/src && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
     && echo '' > crates/torquelab-core/src/lib.rs \
-    && for b in simulate service cluster tuning cost; do echo 'fn main() {}' > benches/$b.rs; done \
+    && for b in simulate service sweep_efficiency cluster tuning cost; do echo 'fn main() {}' > benches/$b.rs; done \
     && cargo build --release --locked --bin torquelab && rm -rf src benches crates/torquelab-core/src
 COPY crates crates
 COPY src src

@@ -11,69 +11,14 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use torquelab::http::{AppState, ServeConfig, serve_on};
+use torquelab::jobs::Executor;
 use torquelab::jobs::store::JobStore;
-use torquelab::jobs::{Executor, Lookup, Submission};
-use torquelab::presets;
-use torquelab::spec::{Limits, SeriesName, SimulationSpec};
-use torquelab::sweep::{Combine, JobRequest, SweepParameter, SweepSpec, Values};
+use torquelab::spec::{Limits, SeriesName};
+use torquelab::sweep::JobRequest;
 
-fn case_3(t_end: f64) -> SimulationSpec {
-    let mut s = presets::find("paper-case-3").unwrap().spec;
-    s.simulation.t_end = t_end;
-    s
-}
-
-/// A sweep of `runs` values of Gamma_1 over `base`, and its planned runs.
-fn gamma_sweep(base: SimulationSpec, runs: usize) -> (JobRequest, Vec<torquelab::sweep::PlannedRun>) {
-    let request = JobRequest::Sweep(SweepSpec {
-        base,
-        parameters: vec![SweepParameter {
-            pointer: "/controller/gamma/0".into(),
-            pointers: Vec::new(),
-            values: Values::Linspace { start: 1.0, stop: 20.0, num: runs },
-            group: None,
-        }],
-        combine: Combine::Grid,
-        name: None,
-        labels: Default::default(),
-    });
-    let planned = torquelab::sweep::expand(&request, &Limits::default(), usize::MAX).unwrap();
-    (request, planned)
-}
-
-/// A node's job layer (its store, the rules, its worker and pool) on `runtime`:
-/// in memory, or on SQLite in `dir`.
-fn node(runtime: &tokio::runtime::Runtime, workers: usize, dir: Option<&std::path::Path>) -> AppState {
-    let _inside = runtime.enter();
-    AppState::new(ServeConfig {
-        workers: Some(workers),
-        in_memory: dir.is_none(),
-        data_dir: dir.map(|d| d.to_path_buf()).unwrap_or_default(),
-        max_queued_runs: usize::MAX,
-        max_runs_per_job: usize::MAX,
-        ..ServeConfig::default()
-    })
-}
-
-/// Submits `planned` to `state`, waits for every run, then returns the job's summary.
-fn run_sweep(
-    runtime: &tokio::runtime::Runtime,
-    state: &AppState,
-    planned: Vec<torquelab::sweep::PlannedRun>,
-) -> torquelab::jobs::Summary {
-    runtime.block_on(async {
-        let submission = Submission { kind: "sweep".into(), request: None, ..Submission::default() };
-        let (job, _) = state.jobs.submit(submission, planned).await.unwrap();
-        let job = loop {
-            let Lookup::Found(now) = state.jobs.lookup(job.id).await.unwrap() else { panic!("no job") };
-            if now.progress.done == now.progress.total {
-                break now;
-            }
-            tokio::time::sleep(Duration::from_millis(2)).await;
-        };
-        state.jobs.table(&job, 0, 0).await.unwrap().1
-    })
-}
+#[path = "common/jobs.rs"]
+mod common_jobs;
+use common_jobs::{case_3, gamma_sweep, node, run_sweep};
 
 /// Time this thread has spent on a CPU (CLOCK_THREAD_CPUTIME_ID), which leaves out waiting for the disk.
 fn thread_cpu() -> Duration {

@@ -5,7 +5,10 @@
 //! worker` runs one alone on the shared queue (`http::worker`).
 //!
 //! It claims again when a run ends, when the store announces a change (a new
-//! job), and every `poll_s` while it has room. A cancellation announced for a
+//! job), and every `poll_s` while it has room; it claims before its threads run
+//! dry, once the runs waiting on its pool are down to half a chunk, and a run
+//! whose result is still being written no longer takes a thread's place
+//! ([`claim_room`]). A cancellation announced for a
 //! job it holds runs of stops them at once; a lease lost to another worker
 //! stops its run at the next renewal.
 //!
@@ -17,7 +20,7 @@
 //! that dies without that (SIGKILL, a lost machine) leaves leases that run
 //! out; other workers (or the next start) then claim its runs again.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::future::Future;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
@@ -139,8 +142,12 @@ pub async fn work(
     let capacity = threads + config.chunk.max(1);
     let lease = config.lease_s;
     tracing::info!(worker = %me, threads, capacity, lease_s = lease, "working the job queue");
+    // A run's key comes on `ended` when its simulation ends, on `done` when its result is written.
+    let (ended_tx, mut ended_rx) = mpsc::unbounded_channel::<Key>();
     let (done_tx, mut done_rx) = mpsc::unbounded_channel::<Key>();
     let mut held: HashMap<Key, Held> = HashMap::new();
+    // Held runs whose simulation has ended and whose result is not yet written.
+    let mut unwritten: HashSet<Key> = HashSet::new();
     let mut renew = tokio::time::interval(Duration::from_secs_f64((lease / 3.0).max(0.05)));
     let poll = Duration::from_secs_f64(config.poll_s.max(0.01));
     let mut stopping = false;
@@ -150,10 +157,11 @@ pub async fn work(
     let mut failures = 0u32;
     tokio::pin!(stop);
     loop {
-        let hungry = !stopping && held.len() <= threads;
+        let room = claim_room(held.len() - unwritten.len(), unwritten.len(), threads, capacity);
+        let hungry = !stopping && room > 0;
         let mut starved = false;
         if hungry {
-            let wanted = capacity - held.len();
+            let wanted = room;
             match store
                 .claim(me, wanted, lease)
                 .await
@@ -165,13 +173,15 @@ pub async fn work(
                     stats.claimed.fetch_add(claimed.len() as u64, Ordering::Relaxed);
                     for c in claimed {
                         let key = (c.job, c.index);
-                        if let Some(h) = start(&store, &executor, me, c, &stats, done_tx.clone()).await {
+                        let tell = (ended_tx.clone(), done_tx.clone());
+                        if let Some(h) = start(&store, &executor, me, c, &stats, tell).await {
                             held.insert(key, h);
                         }
                     }
                     stats.held.store(held.len() as u64, Ordering::Relaxed);
-                    if !starved && held.len() <= threads {
-                        continue; // Every run claimed was recorded at once (skipped or failed): claim again.
+                    let active = held.len() - unwritten.len();
+                    if !starved && claim_room(active, unwritten.len(), threads, capacity) > 0 {
+                        continue; // Runs claimed were recorded at once (skipped or failed): claim again.
                     }
                 }
                 Err(e) => {
@@ -193,8 +203,15 @@ pub async fn work(
             }
         };
         tokio::select! {
+            Some(key) = ended_rx.recv() => {
+                // Done may have come first: only a run still held waits for its write.
+                if held.contains_key(&key) {
+                    unwritten.insert(key);
+                }
+            }
             Some(key) = done_rx.recv() => {
                 held.remove(&key);
+                unwritten.remove(&key);
                 stats.held.store(held.len() as u64, Ordering::Relaxed);
             }
             _ = renew.tick() => renew_leases(&store, me, lease, &held).await,
@@ -224,6 +241,18 @@ pub async fn work(
     tracing::info!(worker = %me, "stopped");
 }
 
+/// How many runs to claim now, for a worker of `threads` threads holding at most `capacity`
+/// runs that are on its pool (`active`: running or waiting there). It claims once the runs
+/// waiting on the pool are down to half a chunk (`capacity - threads` is the chunk), so that the
+/// next runs are claimed while the last ones still run and no thread waits for a claim. Runs
+/// whose simulation has ended and whose result is not yet written (`unwritten`) do not take a
+/// thread's place, but no more than `threads` of them may pile up (a database that writes slowly
+/// holds the claims back instead of letting finished results collect in memory).
+fn claim_room(active: usize, unwritten: usize, threads: usize, capacity: usize) -> usize {
+    let low_water = threads + (capacity - threads) / 2;
+    if active > low_water || unwritten > threads { 0 } else { capacity - active }
+}
+
 /// Starts a claimed run on the pool (or records it at once when there is
 /// nothing to simulate). Returns its flags while it runs.
 async fn start(
@@ -232,7 +261,7 @@ async fn start(
     me: &str,
     claimed: Claimed,
     stats: &Arc<WorkerStats>,
-    done: mpsc::UnboundedSender<Key>,
+    (ended, done): (mpsc::UnboundedSender<Key>, mpsc::UnboundedSender<Key>),
 ) -> Option<Held> {
     let (job, index) = (claimed.job, claimed.index);
     let spec = match claimed.work {
@@ -280,6 +309,7 @@ async fn start(
             }
             _ => Next::Record(Finished::of(outcome)),
         };
+        let _ = ended.send((job, index));
         runtime.spawn(async move {
             match next {
                 Next::Leave => {}
@@ -363,5 +393,38 @@ async fn renew_leases(store: &Arc<dyn JobStore>, me: &str, lease_s: f64, held: &
 fn log(outcome: Result<(), StoreError>, job: Uuid, index: usize) {
     if let Err(e) = outcome {
         tracing::error!("job {job} run {index}: {e}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::claim_room;
+
+    #[test]
+    fn a_worker_claims_before_its_threads_run_dry() {
+        // Two threads and a chunk of four: room for six runs, claims once two wait.
+        let (threads, capacity) = (2, 6);
+        assert_eq!(claim_room(0, 0, threads, capacity), 6);
+        assert_eq!(claim_room(6, 0, threads, capacity), 0);
+        assert_eq!(claim_room(5, 0, threads, capacity), 0);
+        // Two running and two waiting: the next two are claimed now, not when the pool is empty.
+        assert_eq!(claim_room(4, 0, threads, capacity), 2);
+        assert_eq!(claim_room(2, 0, threads, capacity), 4);
+    }
+
+    #[test]
+    fn results_being_written_do_not_hold_a_thread_but_cannot_pile_up() {
+        let (threads, capacity) = (2, 6);
+        // Two written slowly, four on the pool: as if the two were gone.
+        assert_eq!(claim_room(4, 2, threads, capacity), claim_room(4, 0, threads, capacity));
+        // More unwritten results than threads: no claims until the database catches up.
+        assert_eq!(claim_room(0, 3, threads, capacity), 0);
+    }
+
+    #[test]
+    fn a_chunk_of_one_claims_when_the_pool_has_nothing_waiting() {
+        // Room for one run beyond the threads: a claim as soon as nothing waits (as before).
+        assert_eq!(claim_room(3, 0, 2, 3), 0);
+        assert_eq!(claim_room(2, 0, 2, 3), 1);
     }
 }
