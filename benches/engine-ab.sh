@@ -1,9 +1,10 @@
 #!/bin/bash
 # The engine at an earlier commit against the working tree, in one sitting: builds the core-only
 # example `preset_run` (crates/torquelab-core/examples/) at BASE (with this tree's copy of the
-# example, so that both sides run the same driver) and here, then times each SPEC on both,
-# interleaved, best of REPEATS runs in one process, over ROUNDS rounds. Prints both times, their
-# ratio (here / BASE) and whether the two results are byte-for-byte equal (wall time aside).
+# example and of examples/common/, so that both sides run the same driver) and here, then times
+# each SPEC on both, interleaved, best of REPEATS runs in one process, over ROUNDS rounds. Prints
+# both times, their ratio (here / BASE) and whether the two results are byte-for-byte equal
+# (wall time aside).
 # usage: bash benches/engine-ab.sh BASE [SPEC ...]   (from the project root)
 #   SPEC: a preset's name, a spec file, or ur5-ctc-fuzzy-<seconds>s (e.g. 5s); default: paper-case-3 ur5-ctc-fuzzy-5s
 #   env: ROUNDS (3), REPEATS (15)
@@ -21,9 +22,9 @@ mkdir -p "$work"
 git worktree prune
 git worktree add --force --detach "$work/base" "$base" >/dev/null
 trap 'git worktree remove --force "$work/base"' EXIT
-cp crates/torquelab-core/examples/preset_run.rs "$work/base/crates/torquelab-core/examples/" 2>/dev/null ||
-  { mkdir -p "$work/base/crates/torquelab-core/examples" &&
-    cp crates/torquelab-core/examples/preset_run.rs "$work/base/crates/torquelab-core/examples/"; }
+mkdir -p "$work/base/crates/torquelab-core/examples"
+cp -r crates/torquelab-core/examples/preset_run.rs crates/torquelab-core/examples/common \
+  "$work/base/crates/torquelab-core/examples/"
 export TORQUELAB_SHARED_MODELS=${TORQUELAB_SHARED_MODELS:-$(cd .. && pwd)/shared/models}
 (cd "$work/base" && CARGO_TARGET_DIR="$(pwd)/../target-base" cargo build --quiet --release --locked \
   -p torquelab-core --example preset_run)

@@ -10,6 +10,10 @@ use torquelab::presets;
 use torquelab::sim::{self, NoObserver};
 use torquelab::spec::*;
 
+#[path = "../crates/torquelab-core/examples/common/ur5_ctc_fuzzy.rs"]
+mod ur5;
+use ur5::ur5_ctc_fuzzy;
+
 #[path = "common/chain.rs"]
 mod common_chain;
 
@@ -154,23 +158,7 @@ fn dynamics(c: &mut Criterion) {
     }
     group.finish();
     // A full CTC + fuzzy run on the 6-joint arm: 5 s at dt = 1 ms.
-    let arm = ArmSpec::Urdf(UrdfArmSpec {
-        urdf: shared_model("ur5_robot.urdf"),
-        locked_joints: Default::default(),
-        gravity: [0.0, 0.0, -9.81],
-    });
-    let mut s = spec("paper-case-3-reproduced");
-    s.robot = RobotSpec { nominal: arm.clone(), actual: arm, payload: None, variations: Vec::new() };
-    s.initial_state = InitialState { q: vec![0.2; 6], qdot: vec![0.0; 6] };
-    s.trajectory = TrajectorySpec::Constant { position: vec![0.5; 6] };
-    s.disturbances = vec![DisturbanceSpec::Viscous { coefficient: vec![0.5; 6] }];
-    if let ControllerSpec::CtcFuzzy(f) = &mut s.controller {
-        f.kp = vec![8.0; 6];
-        f.kv = vec![5.5; 6];
-        f.gamma = vec![9.0; 6];
-        f.riccati_q = RiccatiQ::Diagonal(vec![15.0; 12]);
-    }
-    s.simulation.t_end = 5.0;
+    let s = ur5_ctc_fuzzy(shared_model("ur5_robot.urdf"));
     let mut group = c.benchmark_group("ctc_fuzzy_run_5s");
     group.throughput(Throughput::Elements(5000));
     group.bench_function("6_joint_ur5", |b| b.iter(|| run(&s)));

@@ -12,11 +12,12 @@
 //! the best wall time is printed. The result is written with its wall time set to zero, so that
 //! the results of two builds can be compared byte for byte.
 
+#[path = "common/ur5_ctc_fuzzy.rs"]
+mod ur5;
+
 use torquelab_core::presets;
-use torquelab_core::spec::{
-    ArmSpec, ControllerSpec, DisturbanceSpec, InitialState, Limits, RiccatiQ, RobotSpec, SimulationSpec,
-    TrajectorySpec, UrdfArmSpec,
-};
+use torquelab_core::spec::{Limits, SimulationSpec};
+use ur5::ur5_ctc_fuzzy;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -41,7 +42,7 @@ fn main() {
 
 fn spec(name: &str) -> SimulationSpec {
     if let Some(seconds) = name.strip_prefix("ur5-ctc-fuzzy-").and_then(|s| s.strip_suffix('s')) {
-        let mut spec = ur5_ctc_fuzzy();
+        let mut spec = ur5_ctc_fuzzy(ur5_urdf());
         spec.simulation.t_end = seconds.parse().expect("ur5-ctc-fuzzy-<seconds>s");
         return spec;
     }
@@ -52,31 +53,16 @@ fn spec(name: &str) -> SimulationSpec {
     presets::find(name).expect("a preset's name").spec
 }
 
-/// The same spec as `ctc_fuzzy_run_5s/6_joint_ur5` in `benches/simulate.rs`.
-fn ur5_ctc_fuzzy() -> SimulationSpec {
+/// The shared UR5 URDF's text.
+fn ur5_urdf() -> String {
     let models = [
         std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
         format!("{}/../../../shared/models", env!("CARGO_MANIFEST_DIR")),
         "/work/shared/models".into(),
     ];
-    let urdf = models
+    models
         .iter()
         .filter(|d| !d.is_empty())
         .find_map(|d| std::fs::read_to_string(format!("{d}/ur5_robot.urdf")).ok())
-        .expect("ur5_robot.urdf; set TORQUELAB_SHARED_MODELS");
-    let arm =
-        ArmSpec::Urdf(UrdfArmSpec { urdf, locked_joints: Default::default(), gravity: [0.0, 0.0, -9.81] });
-    let mut s = presets::find("paper-case-3-reproduced").expect("the preset").spec;
-    s.robot = RobotSpec { nominal: arm.clone(), actual: arm, payload: None, variations: Vec::new() };
-    s.initial_state = InitialState { q: vec![0.2; 6], qdot: vec![0.0; 6] };
-    s.trajectory = TrajectorySpec::Constant { position: vec![0.5; 6] };
-    s.disturbances = vec![DisturbanceSpec::Viscous { coefficient: vec![0.5; 6] }];
-    if let ControllerSpec::CtcFuzzy(f) = &mut s.controller {
-        f.kp = vec![8.0; 6];
-        f.kv = vec![5.5; 6];
-        f.gamma = vec![9.0; 6];
-        f.riccati_q = RiccatiQ::Diagonal(vec![15.0; 12]);
-    }
-    s.simulation.t_end = 5.0;
-    s
+        .expect("ur5_robot.urdf; set TORQUELAB_SHARED_MODELS")
 }
