@@ -568,7 +568,8 @@ mod tests {
 
     #[test]
     fn a_plant_equal_to_the_nominal_model_shares_its_dynamics_bit_for_bit() {
-        // Arms of every kind (closed-form elbow, DH and URDF chains) under CTC and CTC + fuzzy:
+        // Arms of every kind (closed-form elbow, DH and URDF chains) under every law of the CTC
+        // family (CTC, with the fuzzy or sliding-mode compensator, with the disturbance observer):
         // the run that takes M(q) and H from the controller equals, bit for bit, the run that
         // computes them again.
         let specs = ["paper-case-3", "puma560-ctc", "puma560-ctc-fuzzy", "panda-ctc-fuzzy"].map(|name| {
@@ -588,7 +589,22 @@ mod tests {
             gravity: [0.0, 0.0, -9.81],
         });
         (ur5.robot.nominal, ur5.robot.actual) = (arm.clone(), arm);
-        let more = [("paper-case-3, Dormand-Prince", adaptive), ("UR5 (URDF), CTC + fuzzy", ur5)];
+        // The other two laws of the CTC family, on the elbow.
+        let law = |json: serde_json::Value| {
+            let mut spec = specs[0].1.clone();
+            spec.controller = serde_json::from_value(json).unwrap();
+            spec
+        };
+        let smc = law(serde_json::json!({"type": "ctc_smc", "kp": [25.0, 25.0], "kv": [10.0, 10.0],
+            "lambda": [5.0, 5.0], "gain": [2.0, 2.0], "boundary_layer": [0.05, 0.05]}));
+        let ndob = law(serde_json::json!({"type": "ctc_ndob", "kp": [25.0, 25.0], "kv": [10.0, 10.0],
+            "observer_gain": [5.0, 5.0]}));
+        let more = [
+            ("paper-case-3, Dormand-Prince", adaptive),
+            ("UR5 (URDF), CTC + fuzzy", ur5),
+            ("paper-case-3, CTC + sliding mode", smc),
+            ("paper-case-3, CTC + disturbance observer", ndob),
+        ];
         for (name, spec) in specs.into_iter().chain(more) {
             let shared = prepare(&spec, &Limits::default()).unwrap();
             assert!(shared.system.shares_dynamics(), "{name}");
