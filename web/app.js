@@ -667,6 +667,7 @@ function setProgress(done, total) {
 /** Follows a job's progress by its event stream (or by polling when a token is needed). */
 function follow(id) {
   const finish = async (state_) => {
+    if (state.job?.id !== id) return;
     $("sweep-status").textContent = `Job ${id}: ${state_}`;
     await loadJob(id);
   };
@@ -720,6 +721,9 @@ async function loadJob(id) {
     if (page.runs.length === 0) break;
     job.runs.push(...page.runs);
   }
+  // An answer for a job the page has left meanwhile (a refresh of the last study landing after
+  // the next one was submitted) must not replace the job it shows now.
+  if (state.job?.id !== id) return;
   if (state.studyJob !== id) [state.brushes, state.sort, state.studyJob, state.tableRows] = [{}, null, id, TABLE_PAGE];
   state.job = { ...(state.job?.id === id ? state.job : {}), id, view: job };
   setProgress(job.progress.done, job.progress.total);
