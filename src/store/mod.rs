@@ -25,6 +25,7 @@ pub const MIGRATIONS: &[&str] = &[
     include_str!("../../migrations/sqlite/0004_claims.sql"),
     include_str!("../../migrations/sqlite/0005_names.sql"),
     include_str!("../../migrations/sqlite/0006_costs.sql"),
+    include_str!("../../migrations/sqlite/0007_lease_owner_index.sql"),
 ];
 
 /// Migrations `0..count` (tests open a database written by an older version with it).

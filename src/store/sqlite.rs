@@ -135,6 +135,27 @@ impl Drop for Inner {
     }
 }
 
+// The statements run once or more per run of a job: each reads or writes only the rows it
+// names, through an index (`tests::per_run_statements_scan_no_table`).
+
+/// The next runs to claim: queued, or running with a lease that ran out; oldest job first.
+const CLAIMABLE_RUNS: &str = "SELECT job_id, idx FROM runs WHERE state IN ('queued', 'running') \
+     AND (state = 'queued' OR lease_expires_at < ?1) ORDER BY job_seq, idx LIMIT ?2";
+/// Leases one run to a worker.
+const CLAIM_RUN: &str = "UPDATE runs SET state = 'running', lease_owner = ?3, attempts = attempts + 1, \
+     lease_expires_at = ?4 WHERE job_id = ?1 AND idx = ?2 RETURNING spec, attempts";
+/// Extends a worker's leases (after every change announced for a job it holds runs of).
+const RENEW_LEASES: &str = "UPDATE runs SET lease_expires_at = ?2 WHERE lease_owner = ?1 AND state = 'running' \
+     RETURNING job_id, idx, (SELECT cancelled FROM jobs WHERE jobs.id = runs.job_id)";
+/// Records a finished run.
+const RECORD_RUN: &str = "UPDATE runs SET state = ?3, message = ?4, metrics = ?5, result = ?6, \
+     lease_owner = NULL, lease_expires_at = NULL \
+     WHERE job_id = ?1 AND idx = ?2 AND state IN ('queued', 'running')";
+/// Counts a recorded run in its job.
+const COUNT_RUN_DONE: &str = "UPDATE jobs SET done = done + 1, failed = failed + ?2, used_cpu_s = used_cpu_s + ?4, \
+     finished_at = CASE WHEN done + 1 = total THEN ?3 END, \
+     expires_at = CASE WHEN done + 1 = total THEN ?3 + ttl_s END WHERE id = ?1";
+
 /// The writer thread: group commit of finished runs, then each answered and announced.
 fn write_all(conn: &Mutex<Connection>, changes: &broadcast::Sender<Uuid>, queue: &mpsc::Receiver<Write>) {
     while let Ok(first) = queue.recv() {
@@ -171,20 +192,8 @@ fn record_all(conn: &mut Connection, group: &[Write]) -> Result<Vec<bool>, Store
     let now = unix_now();
     let mut counted = Vec::with_capacity(group.len());
     {
-        let mut run = tx
-            .prepare_cached(
-                "UPDATE runs SET state = ?3, message = ?4, metrics = ?5, result = ?6, \
-                 lease_owner = NULL, lease_expires_at = NULL \
-                 WHERE job_id = ?1 AND idx = ?2 AND state IN ('queued', 'running')",
-            )
-            .map_err(err("preparing a run update"))?;
-        let mut job = tx
-            .prepare_cached(
-                "UPDATE jobs SET done = done + 1, failed = failed + ?2, used_cpu_s = used_cpu_s + ?4, \
-                 finished_at = CASE WHEN done + 1 = total THEN ?3 END, \
-                 expires_at = CASE WHEN done + 1 = total THEN ?3 + ttl_s END WHERE id = ?1",
-            )
-            .map_err(err("preparing a job update"))?;
+        let mut run = tx.prepare_cached(RECORD_RUN).map_err(err("preparing a run update"))?;
+        let mut job = tx.prepare_cached(COUNT_RUN_DONE).map_err(err("preparing a job update"))?;
         for w in group {
             let f = &w.finished;
             let id = w.job.to_string();
@@ -674,10 +683,7 @@ impl JobStore for SqliteStore {
             let now = unix_now();
             let tx = c.transaction().map_err(err("starting a transaction"))?;
             let picked: Vec<(String, i64)> = tx
-                .prepare_cached(
-                    "SELECT job_id, idx FROM runs WHERE state IN ('queued', 'running') \
-                     AND (state = 'queued' OR lease_expires_at < ?1) ORDER BY job_seq, idx LIMIT ?2",
-                )
+                .prepare_cached(CLAIMABLE_RUNS)
                 .map_err(err("claiming runs"))?
                 .query_map(params![now, count as i64], |r| Ok((r.get(0)?, r.get(1)?)))
                 .map_err(err("claiming runs"))?
@@ -687,12 +693,9 @@ impl JobStore for SqliteStore {
             let mut started = Vec::new();
             for (job, idx) in picked {
                 let (spec, attempts): (Option<String>, i64) = tx
-                    .query_row(
-                        "UPDATE runs SET state = 'running', lease_owner = ?3, attempts = attempts + 1, \
-                         lease_expires_at = ?4 WHERE job_id = ?1 AND idx = ?2 RETURNING spec, attempts",
-                        params![job, idx, worker, now + lease_s],
-                        |r| Ok((r.get(0)?, r.get(1)?)),
-                    )
+                    .query_row(CLAIM_RUN, params![job, idx, worker, now + lease_s], |r| {
+                        Ok((r.get(0)?, r.get(1)?))
+                    })
                     .map_err(err("claiming a run"))?;
                 let (cancelled, limits) = job_terms(&tx, &job)?;
                 if tx
@@ -729,10 +732,7 @@ impl JobStore for SqliteStore {
         let worker = worker.to_string();
         self.blocking(move |c| {
             let rows: Vec<(String, i64, bool)> = c
-                .prepare_cached(
-                    "UPDATE runs SET lease_expires_at = ?2 WHERE lease_owner = ?1 AND state = 'running' \
-                     RETURNING job_id, idx, (SELECT cancelled FROM jobs WHERE jobs.id = runs.job_id)",
-                )
+                .prepare_cached(RENEW_LEASES)
                 .map_err(err("renewing leases"))?
                 .query_map(params![worker, unix_now() + lease_s], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
                 .map_err(err("renewing leases"))?
@@ -919,5 +919,39 @@ impl JobStore for SqliteStore {
 
     fn is_ephemeral(&self) -> bool {
         self.0.ephemeral
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// SQLite's plan for `sql`, one line per step.
+    fn plan(conn: &Connection, sql: &str) -> Vec<String> {
+        let mut statement = conn.prepare(&format!("EXPLAIN QUERY PLAN {sql}")).unwrap();
+        // Unbound parameters are NULL: the plan does not depend on their values.
+        let mut rows = statement.raw_query();
+        let mut steps = Vec::new();
+        while let Some(row) = rows.next().unwrap() {
+            steps.push(row.get::<_, String>(3).unwrap());
+        }
+        steps
+    }
+
+    #[test]
+    fn per_run_statements_scan_no_table() {
+        let mut conn = Connection::open_in_memory().unwrap();
+        migrations(MIGRATIONS.len()).to_latest(&mut conn).unwrap();
+        for sql in [CLAIMABLE_RUNS, CLAIM_RUN, RENEW_LEASES, RECORD_RUN, COUNT_RUN_DONE] {
+            let steps = plan(&conn, sql);
+            assert!(!steps.is_empty(), "{sql}: no plan");
+            // "SCAN runs USING INDEX ..." walks a partial index of the unfinished runs only.
+            let full_scans: Vec<_> =
+                steps.iter().filter(|s| s.starts_with("SCAN") && !s.contains("INDEX")).collect();
+            assert!(full_scans.is_empty(), "{sql}: {full_scans:?} in {steps:?}");
+        }
+        // Without the lease owner's index, the renewal scans every run.
+        conn.execute_batch("DROP INDEX runs_by_lease_owner").unwrap();
+        assert!(plan(&conn, RENEW_LEASES).iter().any(|s| s == "SCAN runs"));
     }
 }
