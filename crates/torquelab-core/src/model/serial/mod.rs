@@ -189,9 +189,13 @@ fn turn_about_coordinate_axis(r: &mut Matrix3<f64>, k: usize, theta: f64) {
     }
 }
 
-/// R I R^T, symmetric by construction: the upper triangle of (R I) R^T, mirrored.
+/// R I R^T, symmetric by construction: the upper triangle of (R I) R^T, mirrored. For an
+/// inertia on its principal axes (diagonal, as in most URDF files) R I scales R's columns
+/// instead of multiplying out the zeros: the same products, and sums that differ only where
+/// adding a zero would change the sign of a zero.
 fn rotate_inertia(r: &Matrix3<f64>, inertia: &Matrix3<f64>) -> Matrix3<f64> {
-    let a = r * inertia;
+    let diagonal = (0..3).all(|i| (0..3).all(|k| i == k || inertia[(i, k)] == 0.0));
+    let a = if diagonal { Matrix3::from_fn(|i, k| r[(i, k)] * inertia[(k, k)]) } else { r * inertia };
     let cell = |i: usize, j: usize| a[(i, 0)] * r[(j, 0)] + a[(i, 1)] * r[(j, 1)] + a[(i, 2)] * r[(j, 2)];
     let (xy, xz, yz) = (cell(0, 1), cell(0, 2), cell(1, 2));
     Matrix3::new(cell(0, 0), xy, xz, xy, cell(1, 1), yz, xz, yz, cell(2, 2))
@@ -354,7 +358,11 @@ impl SerialChain {
                 JointKind::Revolute => (link.offset + q[i], link.fixed),
                 JointKind::Prismatic => (link.fixed, link.offset + q[i]),
             };
-            let axis = r * link.axis.into_inner();
+            // About +-e_k the axis is +-column k of r (r e_k written out adds only zeros).
+            let axis = match shape.coordinate_axis {
+                Some(k) => r.column(k) * link.axis[k],
+                None => r * link.axis.into_inner(),
+            };
             let joint_point = p;
             match shape.coordinate_axis {
                 Some(k) => turn_about_coordinate_axis(&mut r, k, link.axis[k] * theta),
@@ -664,7 +672,10 @@ mod tests {
     fn a_rotated_inertia_is_r_i_r_transpose() {
         let r = *Rotation3::from_euler_angles(0.3, -1.1, 2.0).matrix();
         let inertia = Matrix3::new(0.3, 0.01, -0.02, 0.01, 0.2, 0.03, -0.02, 0.03, 0.1);
-        let rotated = rotate_inertia(&r, &inertia);
-        assert!((rotated - r * inertia * r.transpose()).amax() < 4.0 * f64::EPSILON);
+        let principal = Matrix3::from_diagonal(&Vector3::new(0.3, 0.2, 0.1));
+        for inertia in [inertia, principal] {
+            let rotated = rotate_inertia(&r, &inertia);
+            assert!((rotated - r * inertia * r.transpose()).amax() < 4.0 * f64::EPSILON);
+        }
     }
 }
