@@ -135,8 +135,9 @@ impl Drop for Inner {
     }
 }
 
-// The statements run once or more per run of a job: each reads or writes only the rows it
-// names, through an index (`tests::per_run_statements_scan_no_table`).
+// The statements run once or more per run of a job, and the queue's length read at each
+// submission: each reads or writes only the rows it names, through an index
+// (`tests::per_run_statements_scan_no_table`).
 
 /// The next runs to claim: queued, or running with a lease that ran out; oldest job first.
 const CLAIMABLE_RUNS: &str = "SELECT job_id, idx FROM runs WHERE state IN ('queued', 'running') \
@@ -151,6 +152,10 @@ const RENEW_LEASES: &str = "UPDATE runs SET lease_expires_at = ?2 WHERE lease_ow
 const RECORD_RUN: &str = "UPDATE runs SET state = ?3, message = ?4, metrics = ?5, result = ?6, \
      lease_owner = NULL, lease_expires_at = NULL \
      WHERE job_id = ?1 AND idx = ?2 AND state IN ('queued', 'running')";
+/// The runs waiting in the queue (checked against `max_queued_runs` at each submission): read
+/// from the index of the unfinished runs, not from every run the database holds.
+const QUEUED_RUNS: &str =
+    "SELECT count(*) FROM runs WHERE state IN ('queued', 'running') AND state = 'queued'";
 /// Counts a recorded run in its job.
 const COUNT_RUN_DONE: &str = "UPDATE jobs SET done = done + 1, failed = failed + ?2, used_cpu_s = used_cpu_s + ?4, \
      finished_at = CASE WHEN done + 1 = total THEN ?3 END, \
@@ -387,9 +392,8 @@ impl JobStore for SqliteStore {
         let store = self.clone();
         let insert = self.blocking(move |c| {
             let tx = c.transaction().map_err(err("starting a transaction"))?;
-            let queued: i64 = tx
-                .query_row("SELECT count(*) FROM runs WHERE state = 'queued'", [], |r| r.get(0))
-                .map_err(err("counting queued runs"))?;
+            let queued: i64 =
+                tx.query_row(QUEUED_RUNS, [], |r| r.get(0)).map_err(err("counting queued runs"))?;
             if queued as usize + runs.len() > max_queued {
                 return Ok(Inserted::QueueFull);
             }
@@ -808,7 +812,7 @@ impl JobStore for SqliteStore {
                 return Ok(Appended::Stale);
             }
             let queued: i64 = tx
-                .query_row("SELECT count(*) FROM runs WHERE state = 'queued'", [], |r| r.get(0))
+                .query_row(QUEUED_RUNS, [], |r| r.get(0))
                 .map_err(err("counting queued runs"))?;
             if queued as usize + columns.len() > max_queued {
                 return Ok(Appended::QueueFull);
@@ -942,7 +946,7 @@ mod tests {
     fn per_run_statements_scan_no_table() {
         let mut conn = Connection::open_in_memory().unwrap();
         migrations(MIGRATIONS.len()).to_latest(&mut conn).unwrap();
-        for sql in [CLAIMABLE_RUNS, CLAIM_RUN, RENEW_LEASES, RECORD_RUN, COUNT_RUN_DONE] {
+        for sql in [CLAIMABLE_RUNS, CLAIM_RUN, RENEW_LEASES, RECORD_RUN, COUNT_RUN_DONE, QUEUED_RUNS] {
             let steps = plan(&conn, sql);
             assert!(!steps.is_empty(), "{sql}: no plan");
             // "SCAN runs USING INDEX ..." walks a partial index of the unfinished runs only.
