@@ -11,10 +11,19 @@
 //! many seconds (the difference of two lengths is the cost of the steps alone, without set-up). With REPEATS the spec runs that many times in the process and
 //! the best wall time is printed. The result is written with its wall time set to zero, so that
 //! the results of two builds can be compared byte for byte.
+//!
+//! SPEC `mass-matrix-ur5` or `mass-matrix-panda` times the inertia matrix M(q) of the shared
+//! URDF instead (fingers locked at 0.02 m, q_i = 0.3 + 0.1 i, as `dynamics/*/mass_matrix` in
+//! `benches/simulate.rs`): a repeat is 10,000 evaluations, so its milliseconds are tenths of a
+//! microsecond per evaluation, and OUT holds M(q) by rows.
 
 #[path = "common/ur5_ctc_fuzzy.rs"]
 mod ur5;
 
+use std::hint::black_box;
+
+use nalgebra::{DMatrix, DVector};
+use torquelab_core::model::{Arm, Dynamics, chain_from_urdf};
 use torquelab_core::presets;
 use torquelab_core::spec::{Limits, SimulationSpec};
 use ur5::ur5_ctc_fuzzy;
@@ -23,6 +32,9 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let (name, out) = (&args[1], &args[2]);
     let repeats: usize = args.get(3).map_or(1, |r| r.parse().expect("repeats"));
+    if let Some(model) = name.strip_prefix("mass-matrix-") {
+        return time_mass_matrix(name, model, out, repeats);
+    }
     let spec = spec(name);
     let mut best = f64::INFINITY;
     let mut result = None;
@@ -40,9 +52,36 @@ fn main() {
     }
 }
 
+/// 10,000 evaluations of M(q) per repeat on the shared `model` (ur5 or panda).
+fn time_mass_matrix(name: &str, model: &str, out: &str, repeats: usize) {
+    let fingers: &[(&str, f64)] = &[("panda_finger_joint1", 0.02), ("panda_finger_joint2", 0.02)];
+    let (file, locked) = match model {
+        "ur5" => ("ur5_robot.urdf", &[][..]),
+        "panda" => ("panda.urdf", fingers),
+        _ => panic!("mass-matrix-ur5 or mass-matrix-panda"),
+    };
+    let locked = locked.iter().map(|&(j, v)| (j.to_string(), v)).collect();
+    let chain = chain_from_urdf(&shared_model(file), &locked, [0.0, 0.0, -9.81]).expect("the shared URDF");
+    let arm = Arm::Serial(Box::new(chain));
+    let n = arm.dof();
+    let q = DVector::from_fn(n, |i, _| 0.3 + 0.1 * i as f64);
+    let (mut data, mut m) = (arm.data(), DMatrix::zeros(n, n));
+    let mut best = f64::INFINITY;
+    for _ in 0..repeats {
+        let started = std::time::Instant::now();
+        for _ in 0..10_000 {
+            arm.mass_matrix(&mut data, black_box(&q), &mut m);
+        }
+        best = best.min(started.elapsed().as_secs_f64());
+    }
+    let rows: Vec<Vec<f64>> = m.row_iter().map(|r| r.iter().copied().collect()).collect();
+    std::fs::write(out, serde_json::to_vec(&rows).expect("serialisable")).expect("writable");
+    println!("{name}: best of {repeats}: {:.2} ms", best * 1e3);
+}
+
 fn spec(name: &str) -> SimulationSpec {
     if let Some(seconds) = name.strip_prefix("ur5-ctc-fuzzy-").and_then(|s| s.strip_suffix('s')) {
-        let mut spec = ur5_ctc_fuzzy(ur5_urdf());
+        let mut spec = ur5_ctc_fuzzy(shared_model("ur5_robot.urdf"));
         spec.simulation.t_end = seconds.parse().expect("ur5-ctc-fuzzy-<seconds>s");
         return spec;
     }
@@ -53,8 +92,8 @@ fn spec(name: &str) -> SimulationSpec {
     presets::find(name).expect("a preset's name").spec
 }
 
-/// The shared UR5 URDF's text.
-fn ur5_urdf() -> String {
+/// The text of `file` in the shared models.
+fn shared_model(file: &str) -> String {
     let models = [
         std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
         format!("{}/../../../shared/models", env!("CARGO_MANIFEST_DIR")),
@@ -63,6 +102,6 @@ fn ur5_urdf() -> String {
     models
         .iter()
         .filter(|d| !d.is_empty())
-        .find_map(|d| std::fs::read_to_string(format!("{d}/ur5_robot.urdf")).ok())
-        .expect("ur5_robot.urdf; set TORQUELAB_SHARED_MODELS")
+        .find_map(|d| std::fs::read_to_string(format!("{d}/{file}")).ok())
+        .unwrap_or_else(|| panic!("{file}; set TORQUELAB_SHARED_MODELS"))
 }
