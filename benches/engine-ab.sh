@@ -6,7 +6,8 @@
 # both times, their ratio (here / BASE) and whether the two results are byte-for-byte equal
 # (wall time aside).
 # usage: bash benches/engine-ab.sh BASE [SPEC ...]   (from the project root)
-#   SPEC: a preset's name, a spec file, or ur5-ctc-fuzzy-<seconds>s (e.g. 5s); default: paper-case-3 ur5-ctc-fuzzy-5s
+#   SPEC: a preset's name, a spec file, ur5-ctc-fuzzy-<seconds>s (e.g. 5s), or mass-matrix-ur5 /
+#   mass-matrix-panda (10,000 evaluations of M(q) a repeat); default: paper-case-3 ur5-ctc-fuzzy-5s
 #   env: ROUNDS (3), REPEATS (15)
 set -euo pipefail
 cd "$(dirname "$0")/.."
