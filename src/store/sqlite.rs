@@ -145,6 +145,10 @@ const CLAIMABLE_RUNS: &str = "SELECT job_id, idx FROM runs WHERE state IN ('queu
 /// Leases one run to a worker.
 const CLAIM_RUN: &str = "UPDATE runs SET state = 'running', lease_owner = ?3, attempts = attempts + 1, \
      lease_expires_at = ?4 WHERE job_id = ?1 AND idx = ?2 RETURNING spec, attempts";
+/// A claimed run's job: whether it was cancelled, and its limits.
+const JOB_TERMS: &str = "SELECT cancelled, max_steps, max_rules, max_samples FROM jobs WHERE id = ?1";
+/// Marks a job started at its first claim.
+const MARK_STARTED: &str = "UPDATE jobs SET started = 1 WHERE id = ?1 AND started = 0";
 /// Extends a worker's leases (after every change announced for a job it holds runs of).
 const RENEW_LEASES: &str = "UPDATE runs SET lease_expires_at = ?2 WHERE lease_owner = ?1 AND state = 'running' \
      RETURNING job_id, idx, (SELECT cancelled FROM jobs WHERE jobs.id = runs.job_id)";
@@ -338,29 +342,25 @@ fn parse_json<T: serde::de::DeserializeOwned>(text: &str, what: &str) -> Result<
 
 /// Whether job `id` was cancelled, and the limits its runs were accepted under.
 fn job_terms(conn: &Connection, id: &str) -> Result<(bool, Limits), StoreError> {
-    conn.query_row(
-        "SELECT cancelled, max_steps, max_rules, max_samples FROM jobs WHERE id = ?1",
-        params![id],
-        |r| {
-            let defaults = Limits::default();
-            Ok((
-                r.get::<_, bool>(0)?,
-                Limits {
-                    max_steps: r.get::<_, Option<i64>>(1)?.map_or(defaults.max_steps, |v| v as u64),
-                    max_rules: r.get::<_, Option<i64>>(2)?.map_or(defaults.max_rules, |v| v as usize),
-                    max_recorded_samples: r
-                        .get::<_, Option<i64>>(3)?
-                        .map_or(defaults.max_recorded_samples, |v| v as u64),
-                    // The arm and the cost were checked against the accepting node's limits at submission.
-                    max_joints: usize::MAX,
-                    max_run_cost_s: f64::INFINITY,
-                    max_response_values: u64::MAX,
-                    max_urdf_bytes: usize::MAX,
-                    max_urdf_links: usize::MAX,
-                },
-            ))
-        },
-    )
+    conn.query_row(JOB_TERMS, params![id], |r| {
+        let defaults = Limits::default();
+        Ok((
+            r.get::<_, bool>(0)?,
+            Limits {
+                max_steps: r.get::<_, Option<i64>>(1)?.map_or(defaults.max_steps, |v| v as u64),
+                max_rules: r.get::<_, Option<i64>>(2)?.map_or(defaults.max_rules, |v| v as usize),
+                max_recorded_samples: r
+                    .get::<_, Option<i64>>(3)?
+                    .map_or(defaults.max_recorded_samples, |v| v as u64),
+                // The arm and the cost were checked against the accepting node's limits at submission.
+                max_joints: usize::MAX,
+                max_run_cost_s: f64::INFINITY,
+                max_response_values: u64::MAX,
+                max_urdf_bytes: usize::MAX,
+                max_urdf_links: usize::MAX,
+            },
+        ))
+    })
     .map_err(err("reading a job's terms"))
 }
 
@@ -702,11 +702,7 @@ impl JobStore for SqliteStore {
                     })
                     .map_err(err("claiming a run"))?;
                 let (cancelled, limits) = job_terms(&tx, &job)?;
-                if tx
-                    .execute("UPDATE jobs SET started = 1 WHERE id = ?1 AND started = 0", params![job])
-                    .map_err(err("marking a job started"))?
-                    == 1
-                {
+                if tx.execute(MARK_STARTED, params![job]).map_err(err("marking a job started"))? == 1 {
                     started.push(job.clone());
                 }
                 claimed.push(ClaimedRow {
@@ -946,7 +942,9 @@ mod tests {
     fn per_run_statements_scan_no_table() {
         let mut conn = Connection::open_in_memory().unwrap();
         migrations(MIGRATIONS.len()).to_latest(&mut conn).unwrap();
-        for sql in [CLAIMABLE_RUNS, CLAIM_RUN, RENEW_LEASES, RECORD_RUN, COUNT_RUN_DONE, QUEUED_RUNS] {
+        let per_run =
+            [CLAIMABLE_RUNS, CLAIM_RUN, JOB_TERMS, MARK_STARTED, RENEW_LEASES, RECORD_RUN, COUNT_RUN_DONE];
+        for sql in per_run.into_iter().chain([QUEUED_RUNS]) {
             let steps = plan(&conn, sql);
             assert!(!steps.is_empty(), "{sql}: no plan");
             // "SCAN runs USING INDEX ..." walks a partial index of the unfinished runs only.
