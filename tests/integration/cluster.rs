@@ -553,16 +553,27 @@ fn workers_answer_health_and_readiness_and_count_what_they_did_in_their_metrics(
     // The worker alone runs a sweep: its metrics count every run.
     let job: Value = submit(&api, &sweep(6, 2.0), None).json().unwrap();
     wait_until(&api, job["id"].as_str().unwrap(), Duration::from_secs(120), finished);
-    let (status, scraped) = text(&at("/metrics"));
-    assert_eq!(status, 200);
-    for (name, value) in [
+    let expected = [
         ("torquelab_worker_runs_claimed_total", 6.0),
         ("torquelab_worker_results_written_total", 6.0),
         ("torquelab_worker_results_refused_total", 0.0),
         ("torquelab_worker_runs_held", 0.0),
         ("torquelab_runs_finished_total", 6.0),
         ("torquelab_workers", 1.0),
-    ] {
+    ];
+    // The job is finished once its last result is committed; the worker counts the write and
+    // lets go of the run just after it hears of the commit, so its gauges settle a moment later.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let scraped = loop {
+        let (status, scraped) = text(&at("/metrics"));
+        assert_eq!(status, 200);
+        if expected.iter().all(|&(name, value)| metric(&scraped, name) == value) || Instant::now() > deadline
+        {
+            break scraped;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    for (name, value) in expected {
         assert_eq!(metric(&scraped, name), value, "{name}");
     }
     assert!(scraped.contains(r#"torquelab_shared_queue_runs{state="queued"} 0"#), "{scraped}");
@@ -574,9 +585,17 @@ fn workers_answer_health_and_readiness_and_count_what_they_did_in_their_metrics(
     let node = Server::start(&["--database-url", &pg.url]);
     let job: Value = submit(&node, &sweep(8, 2.0), None).json().unwrap();
     wait_until(&node, job["id"].as_str().unwrap(), Duration::from_secs(120), finished);
-    let by_node = metric(&text(&node.url("/metrics")).1, "torquelab_worker_results_written_total");
-    let by_worker = metric(&text(&at("/metrics")).1, "torquelab_worker_results_written_total") - 6.0;
-    assert_eq!(by_node + by_worker, 8.0);
+    // (Counted as each write returns, so the two counters may trail the job's end a moment.)
+    let written = || {
+        let by_node = metric(&text(&node.url("/metrics")).1, "torquelab_worker_results_written_total");
+        let by_worker = metric(&text(&at("/metrics")).1, "torquelab_worker_results_written_total") - 6.0;
+        by_node + by_worker
+    };
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while written() != 8.0 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(written(), 8.0);
 
     // Without its database the worker is alive but not ready, and counts its failed claims.
     node.terminate();
