@@ -13,6 +13,9 @@ use torquelab::spec::*;
 #[path = "../crates/torquelab-core/examples/common/ur5_ctc_fuzzy.rs"]
 mod ur5;
 use ur5::ur5_ctc_fuzzy;
+#[path = "../crates/torquelab-core/examples/common/shared_models.rs"]
+mod shared_models;
+use shared_models::{panda_fingers_locked, shared_model};
 
 #[path = "common/chain.rs"]
 mod common_chain;
@@ -98,25 +101,11 @@ fn scaling(c: &mut Criterion) {
     group.finish();
 }
 
-/// The shared third-party URDF files (see tests/integration/serial.rs).
-fn shared_model(name: &str) -> String {
-    [
-        std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
-        format!("{}/../shared/models", env!("CARGO_MANIFEST_DIR")),
-        "/work/shared/models".into(),
-    ]
-    .iter()
-    .filter(|d| !d.is_empty())
-    .find_map(|d| std::fs::read_to_string(format!("{d}/{name}")).ok())
-    .unwrap_or_else(|| panic!("{name} not found; set TORQUELAB_SHARED_MODELS"))
-}
-
 /// M(q) (CRBA), the bias term (RNEA) and forward dynamics for 2, 6 and 7 joints.
 fn dynamics(c: &mut Criterion) {
     use nalgebra::{DMatrix, DVector};
     use torquelab::model::{Arm, Dynamics, JointTrig, chain_from_urdf, solve_spd_in_place};
-    let locked =
-        [("panda_finger_joint1".to_string(), 0.02), ("panda_finger_joint2".to_string(), 0.02)].into();
+    let locked = panda_fingers_locked();
     let arms: Vec<(&str, Arm)> = vec![
         ("2_closed_form", Arm::from_spec(&ArmSpec::TwoLinkPlanar(TwoLinkParams::paper_nominal()))),
         (

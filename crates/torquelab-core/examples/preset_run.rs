@@ -17,12 +17,15 @@
 //! `benches/simulate.rs`): a repeat is 10,000 evaluations, so its milliseconds are tenths of a
 //! microsecond per evaluation, and OUT holds M(q) by rows.
 
+#[path = "common/shared_models.rs"]
+mod shared_models;
 #[path = "common/ur5_ctc_fuzzy.rs"]
 mod ur5;
 
 use std::hint::black_box;
 
 use nalgebra::{DMatrix, DVector};
+use shared_models::{panda_fingers_locked, shared_model};
 use torquelab_core::model::{Arm, Dynamics, chain_from_urdf};
 use torquelab_core::presets;
 use torquelab_core::spec::{Limits, SimulationSpec};
@@ -54,13 +57,11 @@ fn main() {
 
 /// 10,000 evaluations of M(q) per repeat on the shared `model` (ur5 or panda).
 fn time_mass_matrix(name: &str, model: &str, out: &str, repeats: usize) {
-    let fingers: &[(&str, f64)] = &[("panda_finger_joint1", 0.02), ("panda_finger_joint2", 0.02)];
     let (file, locked) = match model {
-        "ur5" => ("ur5_robot.urdf", &[][..]),
-        "panda" => ("panda.urdf", fingers),
+        "ur5" => ("ur5_robot.urdf", Default::default()),
+        "panda" => ("panda.urdf", panda_fingers_locked()),
         _ => panic!("mass-matrix-ur5 or mass-matrix-panda"),
     };
-    let locked = locked.iter().map(|&(j, v)| (j.to_string(), v)).collect();
     let chain = chain_from_urdf(&shared_model(file), &locked, [0.0, 0.0, -9.81]).expect("the shared URDF");
     let arm = Arm::Serial(Box::new(chain));
     let n = arm.dof();
@@ -90,18 +91,4 @@ fn spec(name: &str) -> SimulationSpec {
         return serde_json::from_str(&text).expect("a spec");
     }
     presets::find(name).expect("a preset's name").spec
-}
-
-/// The text of `file` in the shared models.
-fn shared_model(file: &str) -> String {
-    let models = [
-        std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
-        format!("{}/../../../shared/models", env!("CARGO_MANIFEST_DIR")),
-        "/work/shared/models".into(),
-    ];
-    models
-        .iter()
-        .filter(|d| !d.is_empty())
-        .find_map(|d| std::fs::read_to_string(format!("{d}/{file}")).ok())
-        .unwrap_or_else(|| panic!("{file}; set TORQUELAB_SHARED_MODELS"))
 }
