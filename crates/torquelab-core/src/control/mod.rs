@@ -220,6 +220,15 @@ impl Controller {
         matches!(self, Controller::CtcFuzzy { .. } | Controller::RbfNn(_) | Controller::SlotineLi { .. })
     }
 
+    /// The norm of the adapted weights or parameters in `state`, recorded as `w_hat_norm`:
+    /// ||W_hat||_F summed row by row (joint by joint), whatever the state's layout.
+    pub fn weights_norm(&self, state: &[f64]) -> f64 {
+        match self {
+            Controller::CtcFuzzy { compensator, .. } => compensator.weights_norm(state),
+            _ => state.iter().map(|v| v * v).sum::<f64>().sqrt(),
+        }
+    }
+
     /// The part of the controller state recorded as the series `name`, one
     /// array per element (ADRC's z1 as `q_hat` and z2 as `qdot_hat`,
     /// Slotine-Li's a_hat as `theta_hat`); None where the series does not apply.

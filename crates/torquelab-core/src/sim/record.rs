@@ -316,8 +316,7 @@ impl Recorder {
             }
         }
         if let Some(s) = &mut self.series.w_hat_norm {
-            let w = sys.controller_state(x);
-            s.push(w.iter().map(|v| v * v).sum::<f64>().sqrt());
+            s.push(sys.controller.weights_norm(sys.controller_state(x)));
         }
         if let (Some(fz), Some(s)) = (sys.controller.fuzzy(), &mut self.series.lyapunov) {
             s.push(fz.lyapunov(&self.x));

@@ -12,8 +12,8 @@ use super::riccati::{self, RiccatiError, RiccatiSolution};
 use crate::spec::Problem;
 use crate::spec::{CtcFuzzySpec, FuzzySignal, GammaConvention, RiccatiQ};
 
-/// The compensator's constant data. Its state W_hat (n x N, row-major) lives
-/// in the integrated state vector.
+/// The compensator's constant data. Its state W_hat (n x N) lives in the
+/// integrated state vector, rule-major ([`FuzzyCompensator::weight_index`]).
 #[derive(Debug, Clone)]
 pub struct FuzzyCompensator {
     /// The fuzzy basis xi(z).
@@ -39,6 +39,8 @@ pub struct FuzzyWorkspace {
     pub z: Vec<f64>,
     /// xi(z).
     pub xi: Vec<f64>,
+    /// rate_i (B^T P x)_i.
+    gain: Vec<f64>,
     basis: BasisWorkspace,
 }
 
@@ -65,8 +67,9 @@ impl FuzzyCompensator {
             })
             .collect();
         let size = basis.size();
+        // Rule-major: rule j's weights of every joint together.
         let initial_weights = match &spec.initial_weights {
-            Some(rows) => rows.iter().flatten().copied().collect(),
+            Some(rows) => (0..size).flat_map(|j| rows.iter().map(move |row| row[j])).collect(),
             None => vec![0.0; n * size],
         };
         let m = 2 * n;
@@ -90,7 +93,7 @@ impl FuzzyCompensator {
         self.n * self.basis.size()
     }
 
-    /// W_hat(0), row-major.
+    /// W_hat(0), rule-major.
     pub fn initial_state(&self) -> &[f64] {
         &self.initial_weights
     }
@@ -100,6 +103,7 @@ impl FuzzyCompensator {
         FuzzyWorkspace {
             z: vec![0.0; self.basis.input_count()],
             xi: vec![0.0; self.basis.size()],
+            gain: vec![0.0; self.n],
             basis: self.basis.workspace(),
         }
     }
@@ -114,7 +118,8 @@ impl FuzzyCompensator {
     }
 
     /// Evaluates rho_hat = W_hat xi(z) and the update law dW_hat/dt.
-    /// `x` is [e; edot]; `w` and `dw` are W_hat and its derivative, row-major.
+    /// `x` is [e; edot]; `w` and `dw` are W_hat and its derivative, rule-major
+    /// ([`FuzzyCompensator::weight_index`]).
     pub fn evaluate(
         &self,
         ws: &mut FuzzyWorkspace,
@@ -124,47 +129,68 @@ impl FuzzyCompensator {
         rho_hat: &mut DVector<f64>,
     ) {
         let n = self.n;
-        let size = self.basis.size();
         self.basis.evaluate(&ws.z, &mut ws.basis, &mut ws.xi);
-        // rho_hat = W_hat xi, each row's sum in the order of its elements, up to eight rows at a
-        // time so that their sums advance side by side (two to a vector register) instead of one
-        // after another.
+        // gain_i = rate_i (B^T P x)_i, so that dW_i = gain_i xi - sigma W_i.
+        for (i, gain) in ws.gain.iter_mut().enumerate() {
+            let bt_p = &self.bt_p[i * 2 * n..(i + 1) * 2 * n];
+            let s: f64 = bt_p.iter().zip(x).map(|(a, b)| a * b).sum();
+            *gain = self.adaptation_rate[i] * s;
+        }
+        // One pass over the rules for both rho_hat = W_hat xi (each row's sum in the order of the
+        // rules) and the update law, up to eight rows at a time: a rule's weights of those rows
+        // are side by side in memory, so both go two to a vector register.
         let mut done = 0;
         while done < n {
             let rows = (n - done).min(8);
-            let block = &w[done * size..(done + rows) * size];
+            let block = RowBlock { n, first: done, sigma: self.sigma, gain: &ws.gain[done..done + rows] };
             let rho = &mut rho_hat.as_mut_slice()[done..done + rows];
             match rows {
-                8 => rows_dot_xi::<8>(block, &ws.xi, rho),
-                7 => rows_dot_xi::<7>(block, &ws.xi, rho),
-                6 => rows_dot_xi::<6>(block, &ws.xi, rho),
-                5 => rows_dot_xi::<5>(block, &ws.xi, rho),
-                4 => rows_dot_xi::<4>(block, &ws.xi, rho),
-                3 => rows_dot_xi::<3>(block, &ws.xi, rho),
-                2 => rows_dot_xi::<2>(block, &ws.xi, rho),
-                _ => rows_dot_xi::<1>(block, &ws.xi, rho),
+                8 => block.rho_and_update::<8>(w, dw, &ws.xi, rho),
+                7 => block.rho_and_update::<7>(w, dw, &ws.xi, rho),
+                6 => block.rho_and_update::<6>(w, dw, &ws.xi, rho),
+                5 => block.rho_and_update::<5>(w, dw, &ws.xi, rho),
+                4 => block.rho_and_update::<4>(w, dw, &ws.xi, rho),
+                3 => block.rho_and_update::<3>(w, dw, &ws.xi, rho),
+                2 => block.rho_and_update::<2>(w, dw, &ws.xi, rho),
+                _ => block.rho_and_update::<1>(w, dw, &ws.xi, rho),
             }
             done += rows;
         }
-        // dW_i = gain_i xi - sigma W_i with gain_i = rate_i (B^T P x)_i, a loop the compiler
-        // vectorises.
-        for (i, (w_row, dw_row)) in w.chunks_exact(size).zip(dw.chunks_exact_mut(size)).enumerate() {
-            let bt_p = &self.bt_p[i * 2 * n..(i + 1) * 2 * n];
-            let s: f64 = bt_p.iter().zip(x).map(|(a, b)| a * b).sum();
-            let gain = self.adaptation_rate[i] * s;
-            // Without sigma-modification (the paper's law) the -sigma W term is skipped.
-            if self.sigma == 0.0 {
-                for (d, &xi) in dw_row.iter_mut().zip(&ws.xi) {
-                    *d = gain * xi;
-                }
-            } else {
-                for ((d, &xi), &wij) in dw_row.iter_mut().zip(&ws.xi).zip(w_row) {
-                    *d = gain * xi - self.sigma * wij;
-                }
-            }
-        }
         if let Some(radius) = self.projection_radius {
-            project(w, dw, radius);
+            self.project(w, dw, radius);
+        }
+    }
+
+    /// Where W_hat(i, j) (joint i, rule j) sits in the state: rule-major, so that one rule's
+    /// weights of every joint are side by side.
+    pub fn weight_index(&self, i: usize, j: usize) -> usize {
+        j * self.n + i
+    }
+
+    /// The state's indices of W_hat row by row (joint by joint, rules in order): the order in
+    /// which sums over all weights are taken.
+    fn row_order(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..self.n).flat_map(move |i| (0..self.basis.size()).map(move |j| self.weight_index(i, j)))
+    }
+
+    /// ||W_hat||_F, summed row by row.
+    pub fn weights_norm(&self, w: &[f64]) -> f64 {
+        self.row_order().map(|k| w[k] * w[k]).sum::<f64>().sqrt()
+    }
+
+    /// Projection onto the Frobenius ball ||W|| <= radius: on or outside the
+    /// boundary, the outward component of dW is removed.
+    fn project(&self, w: &[f64], dw: &mut [f64], radius: f64) {
+        let norm2: f64 = self.row_order().map(|k| w[k] * w[k]).sum();
+        if norm2 < radius * radius {
+            return;
+        }
+        let outward: f64 = self.row_order().map(|k| w[k] * dw[k]).sum();
+        if outward > 0.0 {
+            let k = outward / norm2;
+            for (d, a) in dw.iter_mut().zip(w) {
+                *d -= k * a;
+            }
         }
     }
 
@@ -176,33 +202,40 @@ impl FuzzyCompensator {
     }
 }
 
-/// out_r = W_r . xi for the `R` rows of `w` (row-major, each as long as `xi`), every sum in the
-/// order of its elements.
-fn rows_dot_xi<const R: usize>(w: &[f64], xi: &[f64], out: &mut [f64]) {
-    let size = xi.len();
-    let rows: [&[f64]; R] = std::array::from_fn(|r| &w[r * size..(r + 1) * size]);
-    let mut sums = [-0.0; R];
-    for (j, &x) in xi.iter().enumerate() {
-        for (sum, row) in sums.iter_mut().zip(&rows) {
-            *sum += row[j] * x;
-        }
-    }
-    out.copy_from_slice(&sums);
+/// Rows `first..first + R` of W_hat for [`FuzzyCompensator::evaluate`].
+struct RowBlock<'a> {
+    n: usize,
+    first: usize,
+    sigma: f64,
+    /// gain_i of these rows.
+    gain: &'a [f64],
 }
 
-/// Projection onto the Frobenius ball ||W|| <= radius: on or outside the
-/// boundary, the outward component of dW is removed.
-fn project(w: &[f64], dw: &mut [f64], radius: f64) {
-    let norm2: f64 = w.iter().map(|v| v * v).sum();
-    if norm2 < radius * radius {
-        return;
-    }
-    let outward: f64 = w.iter().zip(dw.iter()).map(|(a, b)| a * b).sum();
-    if outward > 0.0 {
-        let k = outward / norm2;
-        for (d, a) in dw.iter_mut().zip(w) {
-            *d -= k * a;
+impl RowBlock<'_> {
+    /// rho_r = W_r . xi (each sum in the order of the rules, from -0) and
+    /// dW_r = gain_r xi - sigma W_r for the block's `R` rows.
+    fn rho_and_update<const R: usize>(&self, w: &[f64], dw: &mut [f64], xi: &[f64], rho: &mut [f64]) {
+        let gain: [f64; R] = self.gain.try_into().expect("R gains");
+        let mut sums = [-0.0; R];
+        let columns = w.chunks_exact(self.n).zip(dw.chunks_exact_mut(self.n));
+        for ((w_col, dw_col), &x) in columns.zip(xi) {
+            let w_rows: &[f64; R] = w_col[self.first..self.first + R].try_into().expect("R rows");
+            let dw_rows: &mut [f64; R] = (&mut dw_col[self.first..self.first + R]).try_into().expect("R rows");
+            for r in 0..R {
+                sums[r] += w_rows[r] * x;
+            }
+            // Without sigma-modification (the paper's law) the -sigma W term is skipped.
+            if self.sigma == 0.0 {
+                for r in 0..R {
+                    dw_rows[r] = gain[r] * x;
+                }
+            } else {
+                for r in 0..R {
+                    dw_rows[r] = gain[r] * x - self.sigma * w_rows[r];
+                }
+            }
         }
+        rho.copy_from_slice(&sums);
     }
 }
 
