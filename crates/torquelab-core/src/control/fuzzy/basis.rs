@@ -107,7 +107,7 @@ impl UniformGrid {
         } else {
             0.0
         };
-        GridPoint { z_bits: Some(z.to_bits()), nearest, offset, up, down }
+        GridPoint { z_bits: Some(z.to_bits()), moved: true, nearest, offset, up, down }
     }
 
     /// Writes exp(ln mu_k - top) for every set (`out` holds this grid's sets), from where the
@@ -140,6 +140,8 @@ impl UniformGrid {
 struct GridPoint {
     /// The input's bits (None before the first evaluation).
     z_bits: Option<u64>,
+    /// Whether the last evaluation had to locate the input again (it had moved).
+    moved: bool,
     nearest: usize,
     offset: f64,
     /// mu_nearest+1 / mu_nearest (0 at the top set).
@@ -149,7 +151,7 @@ struct GridPoint {
 }
 
 impl GridPoint {
-    const NONE: GridPoint = GridPoint { z_bits: None, nearest: 0, offset: 0.0, up: 0.0, down: 0.0 };
+    const NONE: GridPoint = GridPoint { z_bits: None, moved: true, nearest: 0, offset: 0.0, up: 0.0, down: 0.0 };
 }
 
 /// The basis of one fuzzy system: membership sets per input, a rule structure
@@ -165,9 +167,11 @@ pub struct FuzzyBasis {
     grids: Option<Vec<UniformGrid>>,
 }
 
-/// Scratch space of [`FuzzyBasis::evaluate`].
+/// Scratch space of [`FuzzyBasis::evaluate`], with its result.
 #[derive(Debug, Clone)]
 pub struct BasisWorkspace {
+    /// xi(z) of the last evaluation.
+    xi: Vec<f64>,
     ln_mu: Vec<f64>,
     /// Per input: where it falls on its grid (uniform grids).
     points: Vec<GridPoint>,
@@ -207,45 +211,60 @@ impl FuzzyBasis {
 
     /// Scratch space sized for this basis.
     pub fn workspace(&self) -> BasisWorkspace {
-        BasisWorkspace { ln_mu: vec![0.0; self.total_sets], points: vec![GridPoint::NONE; self.sets.len()] }
+        BasisWorkspace {
+            xi: vec![0.0; self.size],
+            ln_mu: vec![0.0; self.total_sets],
+            points: vec![GridPoint::NONE; self.sets.len()],
+        }
     }
 
-    /// Writes xi(z) (length N) into `xi`. Finite for every finite z.
-    pub fn evaluate(&self, z: &[f64], ws: &mut BasisWorkspace, xi: &mut [f64]) {
+    /// Evaluates xi(z) (length N) into the workspace and returns it. Finite for every finite z.
+    pub fn evaluate<'w>(&self, z: &[f64], ws: &'w mut BasisWorkspace) -> &'w [f64] {
         if let Some(grids) = &self.grids {
-            return self.evaluate_grids(grids, z, ws, xi);
+            self.evaluate_grids(grids, z, &mut ws.points, &mut ws.xi);
+        } else {
+            self.evaluate_sets(z, &mut ws.ln_mu, &mut ws.xi);
         }
+        &ws.xi
+    }
+
+    fn evaluate_sets(&self, z: &[f64], ln_mu: &mut [f64], xi: &mut [f64]) {
         let mut k = 0;
         for (sets, &zi) in self.sets.iter().zip(z) {
             for m in sets {
-                ws.ln_mu[k] = m.ln(zi);
+                ln_mu[k] = m.ln(zi);
                 k += 1;
             }
         }
         match self.rules {
-            RuleStructure::SingleAntecedent => self.single_antecedent(&ws.ln_mu, xi),
-            RuleStructure::ProductGrid => self.product_grid(&mut ws.ln_mu, xi),
+            RuleStructure::SingleAntecedent => self.single_antecedent(ln_mu, xi),
+            RuleStructure::ProductGrid => self.product_grid(ln_mu, xi),
         }
     }
 
-    fn evaluate_grids(&self, grids: &[UniformGrid], z: &[f64], ws: &mut BasisWorkspace, xi: &mut [f64]) {
+    /// The uniform-grid path. `xi` holds the last evaluation's result: under per-input
+    /// normalisation an input's sets depend on that input alone, so an input that has not
+    /// moved keeps its values from then.
+    fn evaluate_grids(&self, grids: &[UniformGrid], z: &[f64], points: &mut [GridPoint], xi: &mut [f64]) {
         let global = self.normalisation == Normalisation::Global;
         let mut top = f64::NEG_INFINITY;
-        for ((g, &zi), point) in grids.iter().zip(z).zip(ws.points.iter_mut()) {
-            if point.z_bits != Some(zi.to_bits()) {
+        for ((g, &zi), point) in grids.iter().zip(z).zip(points.iter_mut()) {
+            point.moved = point.z_bits != Some(zi.to_bits());
+            if point.moved {
                 *point = g.locate(zi);
             }
             top = top.max(-point.offset * point.offset);
         }
         let mut start = 0;
-        for (g, point) in grids.iter().zip(&ws.points) {
-            let local_top = if global { top } else { -point.offset * point.offset };
+        for (g, point) in grids.iter().zip(points.iter()) {
             let chunk = &mut xi[start..start + g.count];
-            g.fill(point, local_top, chunk);
-            if !global {
+            start += g.count;
+            if global {
+                g.fill(point, top, chunk);
+            } else if point.moved {
+                g.fill(point, -point.offset * point.offset, chunk);
                 scale_to_unit_sum(chunk);
             }
-            start += g.count;
         }
         if global {
             scale_to_unit_sum(xi);
@@ -359,9 +378,8 @@ mod tests {
 
     fn eval(b: &FuzzyBasis, z: &[f64]) -> Vec<f64> {
         let mut ws = b.workspace();
-        let mut xi = vec![f64::NAN; b.size()];
-        b.evaluate(z, &mut ws, &mut xi);
-        xi
+        ws.xi.fill(f64::NAN);
+        b.evaluate(z, &mut ws).to_vec()
     }
 
     const INPUTS: [[f64; 6]; 4] = [
@@ -392,6 +410,28 @@ mod tests {
                     // the set-by-set path flushes terms below e^-60 of the largest to zero
                     assert!((x - y).abs() <= 1e-13 * y + 1e-25, "{norm:?} {z:?}: {x} vs {y}");
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn a_reused_workspace_gives_what_a_fresh_one_gives_when_some_inputs_stay_put() {
+        // The grid path keeps each input's place, and under per-input normalisation its
+        // values, while the input does not move: a sequence of evaluations in one workspace,
+        // where each step moves some inputs and holds the rest, must give exactly what a fresh
+        // workspace gives at every step.
+        for norm in [Normalisation::Global, Normalisation::PerInput] {
+            let b = paper_basis(RuleStructure::SingleAntecedent, norm);
+            let mut ws = b.workspace();
+            let mut z = INPUTS[0];
+            for step in 0..200 {
+                for (i, zi) in z.iter_mut().enumerate() {
+                    if (step + i) % 3 == 0 {
+                        *zi = ((step * 7 + i * 13) % 97) as f64 / 8.0 - 6.0;
+                    }
+                }
+                let reused = b.evaluate(&z, &mut ws).to_vec();
+                assert_eq!(reused, eval(&b, &z), "{norm:?} at step {step}, z = {z:?}");
             }
         }
     }

@@ -37,8 +37,6 @@ pub struct FuzzyCompensator {
 pub struct FuzzyWorkspace {
     /// z of eq. (14).
     pub z: Vec<f64>,
-    /// xi(z).
-    pub xi: Vec<f64>,
     /// rate_i (B^T P x)_i.
     gain: Vec<f64>,
     basis: BasisWorkspace,
@@ -102,7 +100,6 @@ impl FuzzyCompensator {
     pub fn workspace(&self) -> FuzzyWorkspace {
         FuzzyWorkspace {
             z: vec![0.0; self.basis.input_count()],
-            xi: vec![0.0; self.basis.size()],
             gain: vec![0.0; self.n],
             basis: self.basis.workspace(),
         }
@@ -129,7 +126,7 @@ impl FuzzyCompensator {
         rho_hat: &mut DVector<f64>,
     ) {
         let n = self.n;
-        self.basis.evaluate(&ws.z, &mut ws.basis, &mut ws.xi);
+        let xi = self.basis.evaluate(&ws.z, &mut ws.basis);
         // gain_i = rate_i (B^T P x)_i, so that dW_i = gain_i xi - sigma W_i.
         for (i, gain) in ws.gain.iter_mut().enumerate() {
             let bt_p = &self.bt_p[i * 2 * n..(i + 1) * 2 * n];
@@ -145,14 +142,14 @@ impl FuzzyCompensator {
             let block = RowBlock { n, first: done, sigma: self.sigma, gain: &ws.gain[done..done + rows] };
             let rho = &mut rho_hat.as_mut_slice()[done..done + rows];
             match rows {
-                8 => block.rho_and_update::<8>(w, dw, &ws.xi, rho),
-                7 => block.rho_and_update::<7>(w, dw, &ws.xi, rho),
-                6 => block.rho_and_update::<6>(w, dw, &ws.xi, rho),
-                5 => block.rho_and_update::<5>(w, dw, &ws.xi, rho),
-                4 => block.rho_and_update::<4>(w, dw, &ws.xi, rho),
-                3 => block.rho_and_update::<3>(w, dw, &ws.xi, rho),
-                2 => block.rho_and_update::<2>(w, dw, &ws.xi, rho),
-                _ => block.rho_and_update::<1>(w, dw, &ws.xi, rho),
+                8 => block.rho_and_update::<8>(w, dw, xi, rho),
+                7 => block.rho_and_update::<7>(w, dw, xi, rho),
+                6 => block.rho_and_update::<6>(w, dw, xi, rho),
+                5 => block.rho_and_update::<5>(w, dw, xi, rho),
+                4 => block.rho_and_update::<4>(w, dw, xi, rho),
+                3 => block.rho_and_update::<3>(w, dw, xi, rho),
+                2 => block.rho_and_update::<2>(w, dw, xi, rho),
+                _ => block.rho_and_update::<1>(w, dw, xi, rho),
             }
             done += rows;
         }
