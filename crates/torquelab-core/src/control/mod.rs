@@ -220,6 +220,12 @@ impl Controller {
         matches!(self, Controller::CtcFuzzy { .. } | Controller::RbfNn(_) | Controller::SlotineLi { .. })
     }
 
+    /// The order in which sums over the whole controller state are taken, when it is not the
+    /// state's own: the fuzzy compensator's W_hat row by row (it is stored rule-major).
+    pub fn state_sum_order(&self) -> Option<Vec<usize>> {
+        self.fuzzy().map(|c| c.row_order().collect())
+    }
+
     /// The norm of the adapted weights or parameters in `state`, recorded as `w_hat_norm`:
     /// ||W_hat||_F summed row by row (joint by joint), whatever the state's layout.
     pub fn weights_norm(&self, state: &[f64]) -> f64 {

@@ -124,15 +124,18 @@ pub fn dormand_prince(
     if !ok {
         return None;
     }
-    let mut sum = 0.0;
-    for i in 0..x.len() {
+    let scaled_square = |i: usize| {
         let mut err = E[0] * st.k1[i];
         for s in 0..6 {
             err += E[s + 1] * st.k[s][i];
         }
         let scale = atol + rtol * x[i].abs().max(st.x_new[i].abs());
-        sum += (h * err / scale).powi(2);
-    }
+        (h * err / scale).powi(2)
+    };
+    let sum: f64 = match sys.sum_order() {
+        Some(order) => order.iter().map(|&i| scaled_square(i)).sum(),
+        None => (0..x.len()).map(scaled_square).sum(),
+    };
     let norm = (sum / x.len() as f64).sqrt();
     norm.is_finite().then_some(norm)
 }

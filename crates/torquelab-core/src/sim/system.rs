@@ -71,6 +71,8 @@ pub struct System {
     /// The plant's M(q) and H(q, qdot) are the controller's M0 and H0 of the same evaluation:
     /// see [`System::shares_dynamics`].
     shared_dynamics: bool,
+    /// See [`System::sum_order`].
+    sum_order: Option<Vec<usize>>,
     /// Scratch space and the last evaluation's signals.
     pub ws: Workspace,
 }
@@ -115,8 +117,12 @@ impl System {
             next_sample: 0.0,
             time: None,
         };
+        let sum_order = controller
+            .state_sum_order()
+            .map(|order| (0..2 * n).chain(order.into_iter().map(|k| 2 * n + k)).collect());
         Self {
             n,
+            sum_order,
             nominal,
             plant,
             controller,
@@ -252,6 +258,13 @@ impl System {
         copy_small(dq, &x[n..2 * n]);
         copy_small(dqdot, ws.qddot.as_slice());
         ok
+    }
+
+    /// The order in which sums over the whole state are taken (the error norm of an adaptive
+    /// step), when it is not the state's own: q, qdot, then the controller's state in
+    /// [`Controller::state_sum_order`]. None: the state's order.
+    pub fn sum_order(&self) -> Option<&[usize]> {
+        self.sum_order.as_deref()
     }
 
     /// Controller state (W_hat or the PID integral) of `x`.

@@ -151,7 +151,8 @@ struct GridPoint {
 }
 
 impl GridPoint {
-    const NONE: GridPoint = GridPoint { z_bits: None, moved: true, nearest: 0, offset: 0.0, up: 0.0, down: 0.0 };
+    const NONE: GridPoint =
+        GridPoint { z_bits: None, moved: true, nearest: 0, offset: 0.0, up: 0.0, down: 0.0 };
 }
 
 /// The basis of one fuzzy system: membership sets per input, a rule structure

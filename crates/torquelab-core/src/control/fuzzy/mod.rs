@@ -166,7 +166,7 @@ impl FuzzyCompensator {
 
     /// The state's indices of W_hat row by row (joint by joint, rules in order): the order in
     /// which sums over all weights are taken.
-    fn row_order(&self) -> impl Iterator<Item = usize> + '_ {
+    pub fn row_order(&self) -> impl Iterator<Item = usize> + '_ {
         (0..self.n).flat_map(move |i| (0..self.basis.size()).map(move |j| self.weight_index(i, j)))
     }
 
@@ -217,7 +217,8 @@ impl RowBlock<'_> {
         let columns = w.chunks_exact(self.n).zip(dw.chunks_exact_mut(self.n));
         for ((w_col, dw_col), &x) in columns.zip(xi) {
             let w_rows: &[f64; R] = w_col[self.first..self.first + R].try_into().expect("R rows");
-            let dw_rows: &mut [f64; R] = (&mut dw_col[self.first..self.first + R]).try_into().expect("R rows");
+            let dw_rows: &mut [f64; R] =
+                (&mut dw_col[self.first..self.first + R]).try_into().expect("R rows");
             for r in 0..R {
                 sums[r] += w_rows[r] * x;
             }
@@ -293,4 +294,31 @@ fn riccati_problem(q: &RiccatiQ, error: &RiccatiError) -> Problem {
         ),
     };
     Problem::new("/controller/riccati_q", format!("Q = {q}: {error}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn w_hat_is_stored_rule_major_and_summed_row_by_row() {
+        let n = 2;
+        let rows: Vec<Vec<f64>> = (0..n).map(|i| (0..30).map(|j| (100 * i + j) as f64).collect()).collect();
+        let spec = CtcFuzzySpec { initial_weights: Some(rows.clone()), ..CtcFuzzySpec::default() };
+        let c = FuzzyCompensator::new(&spec, n).expect("the paper's compensator");
+        let w = c.initial_state();
+        assert_eq!(w.len(), 60);
+        for (i, row) in rows.iter().enumerate() {
+            for (j, &v) in row.iter().enumerate() {
+                assert_eq!(c.weight_index(i, j), j * n + i);
+                assert_eq!(w[c.weight_index(i, j)], v, "W_hat({i}, {j})");
+            }
+        }
+        // Row by row: the order the sums over W_hat kept when it was stored row-major.
+        let order: Vec<usize> = c.row_order().collect();
+        let row_major: Vec<f64> = order.iter().map(|&k| w[k]).collect();
+        assert_eq!(row_major, rows.concat());
+        let norm = rows.concat().iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert_eq!(c.weights_norm(w).to_bits(), norm.to_bits());
+    }
 }
