@@ -267,7 +267,24 @@ pub fn solve_spd_in_place(m: &DMatrix<f64>, scratch: &mut DMatrix<f64>, b: &mut 
     if n == 2 {
         return solve_spd_2x2(a, b.as_mut_slice());
     }
-    let l = scratch.as_mut_slice();
+    let (l, b) = (scratch.as_mut_slice(), b.as_mut_slice());
+    // The common arms' sizes made concrete, so that the loops unroll.
+    match n {
+        3 => cholesky_solve::<3>(a, l, b),
+        4 => cholesky_solve::<4>(a, l, b),
+        5 => cholesky_solve::<5>(a, l, b),
+        6 => cholesky_solve::<6>(a, l, b),
+        7 => cholesky_solve::<7>(a, l, b),
+        _ => cholesky_solve::<0>(a, l, b),
+    }
+}
+
+/// The factorisation and the two triangular solves of [`solve_spd_in_place`] for an n x n
+/// column-major `a`, n = `N` when it is known when compiling, else (`N` = 0) the length of `b`.
+#[inline(always)]
+fn cholesky_solve<const N: usize>(a: &[f64], l: &mut [f64], b: &mut [f64]) -> bool {
+    let n = if N == 0 { b.len() } else { N };
+    let (a, l, b) = (&a[..n * n], &mut l[..n * n], &mut b[..n]);
     // Column-major: element (i, j) at i + j n.
     for j in 0..n {
         let mut d = a[j + j * n];
@@ -345,12 +362,27 @@ pub fn mat_vec_small(m: &DMatrix<f64>, v: &DVector<f64>, out: &mut DVector<f64>)
         *o1 = m10 * v0 + m11 * v1;
         return;
     }
-    for (i, o) in out.iter_mut().enumerate() {
+    // Square matrices of the common arms made concrete, so that the loops unroll.
+    match (n, v.len()) {
+        (3, 3) => columns_times::<3>(m, v, out),
+        (4, 4) => columns_times::<4>(m, v, out),
+        (5, 5) => columns_times::<5>(m, v, out),
+        (6, 6) => columns_times::<6>(m, v, out),
+        (7, 7) => columns_times::<7>(m, v, out),
+        _ => columns_times::<0>(m, v, out),
+    }
+}
+
+/// out = m v for a column-major `m`, column by column (see [`mat_vec_small`]). `N` is the
+/// length of a column when it is known when compiling, 0 when it is not.
+#[inline(always)]
+fn columns_times<const N: usize>(m: &[f64], v: &[f64], out: &mut [f64]) {
+    let n = if N == 0 { out.len() } else { N };
+    for (i, o) in out[..n].iter_mut().enumerate() {
         *o = m[i] * v[0];
     }
-    for (j, &vj) in v.iter().enumerate().skip(1) {
-        let column = &m[j * n..(j + 1) * n];
-        for (o, &mij) in out.iter_mut().zip(column) {
+    for (column, &vj) in m.chunks_exact(n).zip(v).skip(1) {
+        for (o, &mij) in out[..n].iter_mut().zip(&column[..n]) {
             *o += mij * vj;
         }
     }
@@ -387,7 +419,8 @@ mod tests {
 
     #[test]
     fn the_small_matrix_vector_product_is_nalgebras_bit_for_bit() {
-        for n in [1, 2, 3, 6, 7] {
+        // 2 and 3-7 are made concrete, 1 and 8-9 take the general loop.
+        for n in 1..=9 {
             let m = DMatrix::from_fn(n, n, |i, j| ((i * 7 + j * 3) as f64).sin() * 1e3 + 0.1);
             let v = DVector::from_fn(n, |i, _| ((i * 5) as f64).cos() / 3.0);
             let (mut ours, mut theirs) = (DVector::zeros(n), DVector::zeros(n));
@@ -418,5 +451,33 @@ mod tests {
         let indefinite = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
         let mut y = DVector::from_vec(vec![1.0, 1.0]);
         assert!(!solve_spd_in_place(&indefinite, &mut DMatrix::zeros(2, 2), &mut y));
+        // Every size, the concrete ones (3-7) and the general loop (1, 8, 9).
+        for n in 1..=9 {
+            let root = DMatrix::from_fn(n, n, |i, j| ((i * 5 + j * 3 + 1) as f64).sin());
+            let m = &root * root.transpose() + DMatrix::identity(n, n) * 0.5;
+            let b = DVector::from_fn(n, |i, _| (i as f64 * 0.7).cos());
+            let (mut x, mut scratch) = (b.clone(), DMatrix::zeros(n, n));
+            assert!(solve_spd_in_place(&m, &mut scratch, &mut x), "n = {n}");
+            let expected = m.clone().cholesky().unwrap().solve(&b);
+            assert!((&x - &expected).amax() < 1e-12 * expected.amax(), "n = {n}");
+            let mut indefinite = m.clone();
+            indefinite[(n - 1, n - 1)] = -1.0;
+            assert!(!solve_spd_in_place(&indefinite, &mut scratch, &mut b.clone()), "n = {n}");
+        }
+    }
+
+    #[test]
+    fn the_concrete_sizes_of_the_spd_solve_do_the_general_loops_arithmetic() {
+        let n = 6;
+        let root = DMatrix::from_fn(n, n, |i, j| ((i * 3 + j * 7 + 2) as f64).cos() * 1e2);
+        let m = &root * root.transpose() + DMatrix::identity(n, n);
+        let b: Vec<f64> = (0..n).map(|i| (i as f64).sin() * 1e-3 + 1.0).collect();
+        let (mut concrete, mut general) = (b.clone(), b);
+        let (mut l1, mut l2) = (vec![0.0; n * n], vec![0.0; n * n]);
+        assert!(cholesky_solve::<6>(m.as_slice(), &mut l1, &mut concrete));
+        assert!(cholesky_solve::<0>(m.as_slice(), &mut l2, &mut general));
+        assert_eq!(l1, l2);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&concrete), bits(&general));
     }
 }

@@ -320,6 +320,23 @@ struct Runner<'a> {
     observer: &'a mut dyn Observer,
 }
 
+/// Whether every value is finite, checked without a branch per value: 0 x is zero for a finite
+/// x and NaN otherwise, and a NaN stays in a sum, so eight running sums side by side (which the
+/// compiler puts in vector registers) tell at the end. For the controller's state, checked at
+/// every step (540 weights on a 6-joint arm).
+fn all_finite(values: &[f64]) -> bool {
+    const LANES: usize = 8;
+    let mut sums = [0.0; LANES];
+    let chunks = values.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (sum, v) in sums.iter_mut().zip(chunk) {
+            *sum += v * 0.0;
+        }
+    }
+    sums.iter().all(|s| *s == 0.0) && rest.iter().all(|v| v.is_finite())
+}
+
 impl Runner<'_> {
     /// Evaluates f(t, x) into k1 and accounts for the sample (metrics, record).
     fn sample(&mut self, t: f64, record: bool) -> Result<(), String> {
@@ -359,7 +376,7 @@ impl Runner<'_> {
             return Err(self.describe_breakdown());
         }
         let plant_ok = self.x[..2 * n].iter().all(|v| v.abs() <= self.limit);
-        let rest_ok = self.x[2 * n..].iter().all(|v| v.is_finite());
+        let rest_ok = all_finite(&self.x[2 * n..]);
         if !(plant_ok && rest_ok) {
             return Err(self.describe_bad_state());
         }
@@ -542,6 +559,23 @@ impl Runner<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn all_finite_finds_any_infinite_or_nan_value_wherever_it_is() {
+        for len in [0, 1, 7, 8, 9, 16, 540, 543] {
+            let mut v: Vec<f64> = (0..len).map(|i| (i as f64 - 200.0) * 1e300).collect();
+            assert!(all_finite(&v), "len {len}");
+            for i in 0..len {
+                for bad in [f64::INFINITY, f64::NEG_INFINITY, f64::NAN] {
+                    let kept = std::mem::replace(&mut v[i], bad);
+                    assert!(!all_finite(&v), "len {len}: {bad} at {i}");
+                    v[i] = kept;
+                }
+            }
+        }
+        // The extremes of the finite values are finite.
+        assert!(all_finite(&[f64::MAX, -f64::MAX, f64::MIN_POSITIVE, 0.0, -0.0, 5e-324, 1.0, 2.0]));
+    }
 
     /// Says stop once it has been asked `after` times.
     struct StopAfter {

@@ -397,9 +397,18 @@ mod tests {
             rng_state = rng_state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (rng_state >> 11) as f64 / (1u64 << 53) as f64
         };
-        for norm in [Normalisation::Global, Normalisation::PerInput] {
-            let fast = paper_basis(RuleStructure::SingleAntecedent, norm);
-            assert!(fast.grids.is_some(), "the paper's sets are a uniform grid");
+        // The paper's five sets and seven sets at another spacing and width.
+        let seven: Vec<MembershipSpec> =
+            (0..7).map(|k| MembershipSpec::Gaussian { centre: -2.4 + 0.8 * k as f64, width: 0.6 }).collect();
+        let seven_inputs: Vec<&[MembershipSpec]> = (0..6).map(|_| seven.as_slice()).collect();
+        let bases = [Normalisation::Global, Normalisation::PerInput].into_iter().flat_map(|norm| {
+            [
+                (norm, paper_basis(RuleStructure::SingleAntecedent, norm)),
+                (norm, FuzzyBasis::new(&seven_inputs, RuleStructure::SingleAntecedent, norm)),
+            ]
+        });
+        for (norm, fast) in bases {
+            assert!(fast.grids.is_some(), "evenly spaced sets of one width are a uniform grid");
             let slow = fast.clone().without_fast_path();
             let mut inputs: Vec<[f64; 6]> = INPUTS.to_vec();
             for _ in 0..500 {
