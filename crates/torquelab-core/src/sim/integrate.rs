@@ -22,7 +22,10 @@ impl Stages {
     }
 }
 
-/// tmp = x + h sum_i a_i k_i, the first nonzero term fused with the copy of x.
+/// tmp = x + h sum_i a_i k_i, the first nonzero term fused with the copy of x. Compiled a second
+/// time with AVX, chosen at run time where the processor has it: four values to a register
+/// instead of two, and the same sums (a multiply and an add each, never fused).
+#[multiversion::multiversion(targets("x86_64+avx"))]
 fn combine(tmp: &mut [f64], x: &[f64], h: f64, terms: &[(f64, &[f64])]) {
     let mut nonzero = terms.iter().filter(|(a, _)| *a != 0.0);
     match nonzero.next() {
@@ -51,10 +54,16 @@ pub fn rk4(sys: &mut System, t: f64, h: f64, x: &mut [f64], st: &mut Stages) -> 
     ok &= sys.derivative(t + 0.5 * h, &st.tmp, k3);
     combine(&mut st.tmp, x, h, &[(1.0, k3)]);
     ok &= sys.derivative(t + h, &st.tmp, k4);
-    for i in 0..x.len() {
-        x[i] += h / 6.0 * (st.k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
-    }
+    rk4_update(x, h, &st.k1, k2, k3, k4);
     ok
+}
+
+/// x += h / 6 (k1 + 2 (k2 + k3) + k4), with AVX where there is (see [`combine`]).
+#[multiversion::multiversion(targets("x86_64+avx"))]
+fn rk4_update(x: &mut [f64], h: f64, k1: &[f64], k2: &[f64], k3: &[f64], k4: &[f64]) {
+    for i in 0..x.len() {
+        x[i] += h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+    }
 }
 
 /// Explicit Euler.
@@ -138,4 +147,39 @@ pub fn dormand_prince(
     };
     let norm = (sum / x.len() as f64).sqrt();
     norm.is_finite().then_some(norm)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(len: usize, seed: u64) -> Vec<f64> {
+        (0..len).map(|i| ((i as u64 * 2654435761 + seed) % 1000) as f64 / 7.0 - 70.0).collect()
+    }
+
+    /// The versions chosen at run time (AVX where the processor has it) give what the plain
+    /// loops give, bit for bit: the same products and sums, four to a register or one at a time.
+    #[test]
+    fn the_stage_sums_chosen_at_run_time_are_the_plain_loops_bit_for_bit() {
+        for len in [1, 3, 4, 64, 551] {
+            let (x, k1, k2, k3, k4) =
+                (values(len, 1), values(len, 2), values(len, 3), values(len, 4), values(len, 5));
+            let h = 1e-3;
+            let mut ours = x.clone();
+            rk4_update(&mut ours, h, &k1, &k2, &k3, &k4);
+            let plain: Vec<f64> =
+                (0..len).map(|i| x[i] + h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])).collect();
+            assert_eq!(
+                ours.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                plain.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+            let mut tmp = vec![0.0; len];
+            combine(&mut tmp, &x, h, &[(0.0, &k1), (0.5, &k2), (-0.25, &k3)]);
+            let plain: Vec<f64> = (0..len).map(|i| (x[i] + h * 0.5 * k2[i]) + h * -0.25 * k3[i]).collect();
+            assert_eq!(
+                tmp.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                plain.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+        }
+    }
 }

@@ -142,14 +142,14 @@ impl FuzzyCompensator {
             let block = RowBlock { n, first: done, sigma: self.sigma, gain: &ws.gain[done..done + rows] };
             let rho = &mut rho_hat.as_mut_slice()[done..done + rows];
             match rows {
-                8 => block.rho_and_update::<8>(w, dw, xi, rho),
-                7 => block.rho_and_update::<7>(w, dw, xi, rho),
-                6 => block.rho_and_update::<6>(w, dw, xi, rho),
-                5 => block.rho_and_update::<5>(w, dw, xi, rho),
-                4 => block.rho_and_update::<4>(w, dw, xi, rho),
-                3 => block.rho_and_update::<3>(w, dw, xi, rho),
-                2 => block.rho_and_update::<2>(w, dw, xi, rho),
-                _ => block.rho_and_update::<1>(w, dw, xi, rho),
+                8 => rho_and_update::<8>(&block, w, dw, xi, rho),
+                7 => rho_and_update::<7>(&block, w, dw, xi, rho),
+                6 => rho_and_update::<6>(&block, w, dw, xi, rho),
+                5 => rho_and_update::<5>(&block, w, dw, xi, rho),
+                4 => rho_and_update::<4>(&block, w, dw, xi, rho),
+                3 => rho_and_update::<3>(&block, w, dw, xi, rho),
+                2 => rho_and_update::<2>(&block, w, dw, xi, rho),
+                _ => rho_and_update::<1>(&block, w, dw, xi, rho),
             }
             done += rows;
         }
@@ -200,6 +200,7 @@ impl FuzzyCompensator {
 }
 
 /// Rows `first..first + R` of W_hat for [`FuzzyCompensator::evaluate`].
+#[derive(Clone, Copy)]
 struct RowBlock<'a> {
     n: usize,
     first: usize,
@@ -208,33 +209,39 @@ struct RowBlock<'a> {
     gain: &'a [f64],
 }
 
-impl RowBlock<'_> {
-    /// rho_r = W_r . xi (each sum in the order of the rules, from -0) and
-    /// dW_r = gain_r xi - sigma W_r for the block's `R` rows.
-    fn rho_and_update<const R: usize>(&self, w: &[f64], dw: &mut [f64], xi: &[f64], rho: &mut [f64]) {
-        let gain: [f64; R] = self.gain.try_into().expect("R gains");
-        let mut sums = [-0.0; R];
-        let columns = w.chunks_exact(self.n).zip(dw.chunks_exact_mut(self.n));
-        for ((w_col, dw_col), &x) in columns.zip(xi) {
-            let w_rows: &[f64; R] = w_col[self.first..self.first + R].try_into().expect("R rows");
-            let dw_rows: &mut [f64; R] =
-                (&mut dw_col[self.first..self.first + R]).try_into().expect("R rows");
+/// rho_r = W_r . xi (each sum in the order of the rules, from -0) and dW_r = gain_r xi - sigma
+/// W_r for the `R` rows of `block`. Compiled a second time with AVX, chosen at run time where the
+/// processor has it (four weights to a register instead of two; the same products and sums).
+#[multiversion::multiversion(targets("x86_64+avx"))]
+fn rho_and_update<const R: usize>(
+    block: &RowBlock<'_>,
+    w: &[f64],
+    dw: &mut [f64],
+    xi: &[f64],
+    rho: &mut [f64],
+) {
+    let RowBlock { n, first, sigma, gain } = *block;
+    let gain: [f64; R] = gain.try_into().expect("R gains");
+    let mut sums = [-0.0; R];
+    let columns = w.chunks_exact(n).zip(dw.chunks_exact_mut(n));
+    for ((w_col, dw_col), &x) in columns.zip(xi) {
+        let w_rows: &[f64; R] = w_col[first..first + R].try_into().expect("R rows");
+        let dw_rows: &mut [f64; R] = (&mut dw_col[first..first + R]).try_into().expect("R rows");
+        for r in 0..R {
+            sums[r] += w_rows[r] * x;
+        }
+        // Without sigma-modification (the paper's law) the -sigma W term is skipped.
+        if sigma == 0.0 {
             for r in 0..R {
-                sums[r] += w_rows[r] * x;
+                dw_rows[r] = gain[r] * x;
             }
-            // Without sigma-modification (the paper's law) the -sigma W term is skipped.
-            if self.sigma == 0.0 {
-                for r in 0..R {
-                    dw_rows[r] = gain[r] * x;
-                }
-            } else {
-                for r in 0..R {
-                    dw_rows[r] = gain[r] * x - self.sigma * w_rows[r];
-                }
+        } else {
+            for r in 0..R {
+                dw_rows[r] = gain[r] * x - sigma * w_rows[r];
             }
         }
-        rho.copy_from_slice(&sums);
     }
+    rho.copy_from_slice(&sums);
 }
 
 /// The signals the controller sees, for building z.
@@ -299,6 +306,47 @@ fn riccati_problem(q: &RiccatiQ, error: &RiccatiError) -> Problem {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// rho_hat and dW_hat from the version chosen at run time (AVX where the processor has it,
+    /// in blocks of up to eight rows) are the plain sums, bit for bit.
+    #[test]
+    fn rho_hat_and_the_update_law_are_the_plain_sums_bit_for_bit() {
+        for (n, sigma) in [(1, None), (2, None), (6, None), (6, Some(0.1)), (9, Some(0.1))] {
+            let crate::spec::ControllerSpec::CtcFuzzy(mut spec) = crate::spec::ControllerSpec::default_for(n)
+            else {
+                unreachable!("the default controller is CTC + fuzzy")
+            };
+            spec.sigma = sigma;
+            let c = FuzzyCompensator::new(&spec, n).expect("a compensator");
+            let size = c.basis.size();
+            let w: Vec<f64> = (0..n * size).map(|k| ((k * 37 % 101) as f64 - 50.0) / 13.0).collect();
+            let x: Vec<f64> = (0..2 * n).map(|i| (i as f64 * 0.3).cos()).collect();
+            let mut ws = c.workspace();
+            for (i, z) in ws.z.iter_mut().enumerate() {
+                *z = (i as f64 * 0.37).sin() * 2.0;
+            }
+            let (mut dw, mut rho) = (vec![0.0; n * size], DVector::zeros(n));
+            c.evaluate(&mut ws, &x, &w, &mut dw, &mut rho);
+            let xi = c.basis.evaluate(&ws.z, &mut c.basis.workspace()).to_vec();
+            for i in 0..n {
+                let mut sum = -0.0;
+                for (j, xj) in xi.iter().enumerate() {
+                    sum += w[c.weight_index(i, j)] * xj;
+                }
+                assert_eq!(rho[i].to_bits(), sum.to_bits(), "n = {n}, row {i}");
+                let s: f64 = (0..2 * n).map(|k| c.bt_p[i * 2 * n + k] * x[k]).sum();
+                let gain = c.adaptation_rate[i] * s;
+                for (j, xj) in xi.iter().enumerate() {
+                    let k = c.weight_index(i, j);
+                    let plain = match sigma {
+                        None => gain * xj,
+                        Some(sigma) => gain * xj - sigma * w[k],
+                    };
+                    assert_eq!(dw[k].to_bits(), plain.to_bits(), "n = {n}, W({i}, {j})");
+                }
+            }
+        }
+    }
 
     #[test]
     fn w_hat_is_stored_rule_major_and_summed_row_by_row() {
