@@ -135,7 +135,7 @@ impl FuzzyCompensator {
         }
         // One pass over the rules for both rho_hat = W_hat xi (each row's sum in the order of the
         // rules) and the update law, up to eight rows at a time: a rule's weights of those rows
-        // are side by side in memory, so both go two to a vector register.
+        // are side by side in memory, so both go two (four with AVX) to a vector register.
         let mut done = 0;
         while done < n {
             let rows = (n - done).min(8);
