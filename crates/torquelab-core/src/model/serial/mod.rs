@@ -180,6 +180,11 @@ fn parallel_axis(m: f64, r: Vector3<f64>) -> Matrix3<f64> {
 /// entry for the axis is c + (1 - c), one ulp from 1 at worst).
 fn turn_about_coordinate_axis(r: &mut Matrix3<f64>, k: usize, theta: f64) {
     let (s, c) = theta.sin_cos();
+    turn_by(r, k, s, c);
+}
+
+/// [`turn_about_coordinate_axis`] by the angle whose sine and cosine are `s` and `c`.
+fn turn_by(r: &mut Matrix3<f64>, k: usize, s: f64, c: f64) {
     // The two columns turned, in the order (i, j) with (i, j, k) cyclic.
     let (i, j) = ((k + 1) % 3, (k + 2) % 3);
     for row in 0..3 {
@@ -342,6 +347,13 @@ impl SerialChain {
     /// What a link's [`LinkShape`] says does nothing is skipped: multiplying by an
     /// identity or adding a zero would change nothing but the sign of a zero.
     fn place(&self, data: &mut ChainData, q: &DVector<f64>) {
+        self.place_at(data, q, None);
+    }
+
+    /// [`SerialChain::place`], taking the sines and cosines of q from `trig` where a joint turns
+    /// by exactly q about a coordinate axis (no offset, the axis +-e_k): sin(+-q) = +-sin q and
+    /// cos(+-q) = cos q, so the frames are the same, without evaluating them again.
+    fn place_at(&self, data: &mut ChainData, q: &DVector<f64>, trig: Option<&JointTrig>) {
         data.fit(self.links.len());
         let frames = &mut data.frames;
         let (mut r, mut p) = (Matrix3::<f64>::identity(), Vector3::<f64>::zeros());
@@ -364,9 +376,16 @@ impl SerialChain {
                 None => r * link.axis.into_inner(),
             };
             let joint_point = p;
-            match shape.coordinate_axis {
-                Some(k) => turn_about_coordinate_axis(&mut r, k, link.axis[k] * theta),
-                None => r *= Rotation3::from_axis_angle(&link.axis, theta).matrix(),
+            match (shape.coordinate_axis, trig) {
+                (Some(k), Some(trig))
+                    if link.joint == JointKind::Revolute
+                        && link.offset == 0.0
+                        && link.axis[k].abs() == 1.0 =>
+                {
+                    turn_by(&mut r, k, link.axis[k] * trig.sin[i], trig.cos[i])
+                }
+                (Some(k), _) => turn_about_coordinate_axis(&mut r, k, link.axis[k] * theta),
+                (None, _) => r *= Rotation3::from_axis_angle(&link.axis, theta).matrix(),
             }
             p += axis * d;
             // For a revolute joint the origin on the axis is where it crosses the
@@ -612,7 +631,7 @@ impl Dynamics for SerialChain {
         h: &mut DVector<f64>,
     ) {
         // Placed once for both.
-        self.place(&mut data.chain, &q.q);
+        self.place_at(&mut data.chain, &q.q, Some(q));
         self.crba_placed(&data.chain, m);
         self.rnea_placed(&mut data.chain, Some(qdot), None, 1.0, h);
     }
@@ -621,6 +640,52 @@ impl Dynamics for SerialChain {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// M(q) and H placed with the sines and cosines of q already taken (`mass_and_bias`) are
+    /// those placed from q alone (`mass_matrix`, `bias`), bit for bit, on every library arm
+    /// (DH, offsets, prismatic joints) and the shared UR5 and Panda (URDF, axes +-e_k).
+    #[test]
+    fn placing_with_the_joints_trigonometry_gives_the_same_frames_bit_for_bit() {
+        let mut chains: Vec<SerialChain> = crate::library::all()
+            .into_iter()
+            .filter_map(|m| match crate::model::Arm::from_spec(&m.arm) {
+                crate::model::Arm::Serial(chain) => Some(*chain),
+                crate::model::Arm::TwoLink(_) => None,
+            })
+            .collect();
+        // The Panda with one finger locked: the other stays a prismatic joint.
+        let one_finger = [("panda_finger_joint2".to_string(), 0.02)].into_iter().collect();
+        let ur5 = crate::model::urdf::shared_urdf("ur5_robot.urdf");
+        // And the UR5 with its joints turning the other way about their axes (-e_y, -e_z).
+        let reversed = ur5
+            .replace(r#"<axis xyz="0 0 1"/>"#, r#"<axis xyz="0 0 -1"/>"#)
+            .replace(r#"<axis xyz="0 1 0"/>"#, r#"<axis xyz="0 -1 0"/>"#);
+        assert_ne!(reversed, ur5);
+        let panda = crate::model::urdf::shared_urdf("panda.urdf");
+        for (text, locked) in [(ur5, Default::default()), (reversed, Default::default()), (panda, one_finger)]
+        {
+            chains.push(crate::model::chain_from_urdf(&text, &locked, [0.0, 0.0, -9.81]).expect("a chain"));
+        }
+        assert!(chains.len() >= 5, "the library's chains and the two URDF arms");
+        for chain in &chains {
+            let n = chain.dof();
+            let mut data = chain.data();
+            for sample in 0..20 {
+                let q = DVector::from_fn(n, |i, _| ((sample * 7 + i * 3) as f64 * 0.91).sin() * 2.5);
+                let qdot = DVector::from_fn(n, |i, _| ((sample + i) as f64 * 0.37).cos());
+                let mut trig = JointTrig::zeros(n);
+                trig.set(&q);
+                let (mut m1, mut h1) = (DMatrix::zeros(n, n), DVector::zeros(n));
+                chain.mass_and_bias(&mut data, &trig, &qdot, &mut m1, &mut h1);
+                let (mut m2, mut h2) = (DMatrix::zeros(n, n), DVector::zeros(n));
+                chain.mass_matrix(&mut data, &q, &mut m2);
+                chain.bias(&mut data, &q, &qdot, &mut h2);
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(m1.as_slice()), bits(m2.as_slice()), "M(q) of a {n}-joint chain at {q}");
+                assert_eq!(bits(h1.as_slice()), bits(h2.as_slice()), "H of a {n}-joint chain at {q}");
+            }
+        }
+    }
 
     #[test]
     fn turning_about_a_coordinate_axis_is_the_general_rotation() {
