@@ -352,7 +352,9 @@ impl SerialChain {
 
     /// [`SerialChain::place`], taking the sines and cosines of q from `trig` where a joint turns
     /// by exactly q about a coordinate axis (no offset, the axis +-e_k): sin(+-q) = +-sin q and
-    /// cos(+-q) = cos q, so the frames are the same, without evaluating them again.
+    /// cos(+-q) = cos q, so the frames are the same, without evaluating them again (at q = -0
+    /// exactly the sine's zero keeps its sign, where 0 + q would have dropped it; a zero's sign
+    /// is all that can differ).
     fn place_at(&self, data: &mut ChainData, q: &DVector<f64>, trig: Option<&JointTrig>) {
         data.fit(self.links.len());
         let frames = &mut data.frames;
