@@ -28,7 +28,7 @@ use futures_util::future::BoxFuture;
 
 pub use crate::jobs::store::{Appended, Claimed, LabelFilter, Work};
 use crate::jobs::store::{
-    ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore, NewJob, Stored,
+    Change, ChangeKind, ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore, NewJob, Stored,
 };
 pub use crate::jobs::{Finished, MAX_ATTEMPTS};
 use crate::jobs::{JobInfo, JobState, Progress, RunRow, RunState, SKIPPED, StoreError, Summary};
@@ -56,7 +56,8 @@ const MIGRATIONS: &[(&str, &str)] = &[
     ("costs", include_str!("../../migrations/postgres/0004_costs.sql")),
 ];
 
-/// The channel on which the database announces job changes (the job's id as payload).
+/// The channel on which the database announces job changes (the payload: the job's id and the
+/// change's kind, [`announcement`]).
 const CHANGES: &str = "torquelab_job_changes";
 
 /// The transaction-level advisory lock that orders submissions (any 64-bit key
@@ -83,7 +84,7 @@ fn err(what: &'static str) -> impl Fn(sqlx::Error) -> StoreError {
 #[derive(Debug, Clone)]
 pub struct Cluster {
     db: PgPool,
-    changes: broadcast::Sender<Uuid>,
+    changes: broadcast::Sender<Change>,
 }
 
 impl Cluster {
@@ -190,12 +191,7 @@ impl Cluster {
         .map_err(err("inserting the job"))?;
         let Some(row) = inserted else { return Ok(Inserted::KeyTaken) };
         insert_runs(&mut tx, job.id, row.get(0), job.runs).await?;
-        sqlx::query("SELECT pg_notify($1, $2)")
-            .bind(CHANGES)
-            .bind(job.id.to_string())
-            .execute(&mut *tx)
-            .await
-            .map_err(err("announcing the job"))?;
+        notify(&mut tx, job.id, ChangeKind::Submitted).await?;
         tx.commit().await.map_err(err("committing the job"))?;
         let total = job.total;
         let progress = Progress { done: 0, total, state: JobState::of(0, total, false, false, false) };
@@ -384,12 +380,7 @@ impl Cluster {
         .execute(&mut *tx)
         .await
         .map_err(err("skipping queued runs"))?;
-        sqlx::query("SELECT pg_notify($1, $2)")
-            .bind(CHANGES)
-            .bind(id.to_string())
-            .execute(&mut *tx)
-            .await
-            .map_err(err("announcing the cancellation"))?;
+        notify(&mut tx, id, ChangeKind::Cancelled).await?;
         tx.commit().await.map_err(err("committing the cancellation"))?;
         Ok(true)
     }
@@ -425,10 +416,11 @@ impl Cluster {
         jobs.dedup();
         sqlx::query(
             "WITH started AS (UPDATE jobs SET started = TRUE WHERE id = ANY($1) AND NOT started RETURNING id) \
-             SELECT pg_notify($2, id) FROM started",
+             SELECT pg_notify($2, id || $3) FROM started",
         )
         .bind(&jobs)
         .bind(CHANGES)
+        .bind(announcement("", ChangeKind::Progress))
         .execute(&mut *tx)
         .await
         .map_err(err("marking jobs started"))?;
@@ -489,7 +481,7 @@ impl Cluster {
                      finished_at = CASE WHEN done + 1 = total THEN extract(epoch FROM now()) END, \
                      expires_at = CASE WHEN done + 1 = total THEN extract(epoch FROM now()) + ttl_s END \
                  WHERE id IN (SELECT job_id FROM updated) RETURNING id) \
-             SELECT pg_notify($9, id) FROM counted",
+             SELECT pg_notify($9, id || $11) FROM counted",
         )
         .bind(job.to_string())
         .bind(index as i32)
@@ -501,6 +493,7 @@ impl Cluster {
         .bind(i32::from(finished.state == RunState::Failed))
         .bind(CHANGES)
         .bind(finished.cpu_s)
+        .bind(announcement("", ChangeKind::Progress))
         .fetch_optional(&self.db)
         .await
         .map_err(err("recording a run"))?;
@@ -562,7 +555,7 @@ impl Cluster {
             .map_err(err("recording runs not run"))?;
             count_done(&mut tx, id, not_run.len()).await?;
         }
-        notify(&mut tx, id).await?;
+        notify(&mut tx, id, ChangeKind::Submitted).await?;
         tx.commit().await.map_err(err("committing the runs"))?;
         Ok(Appended::Added)
     }
@@ -584,7 +577,7 @@ impl Cluster {
         .rows_affected();
         if skipped > 0 {
             count_done(&mut tx, id, skipped as usize).await?;
-            notify(&mut tx, id).await?;
+            notify(&mut tx, id, ChangeKind::Progress).await?;
         }
         tx.commit().await.map_err(err("committing skipped runs"))?;
         Ok(skipped as usize)
@@ -612,10 +605,14 @@ async fn count_done(
 }
 
 /// Announces a change of job `id` when the transaction commits.
-async fn notify(tx: &mut sqlx::Transaction<'_, sqlx::Postgres>, id: Uuid) -> Result<(), StoreError> {
+async fn notify(
+    tx: &mut sqlx::Transaction<'_, sqlx::Postgres>,
+    id: Uuid,
+    kind: ChangeKind,
+) -> Result<(), StoreError> {
     sqlx::query("SELECT pg_notify($1, $2)")
         .bind(CHANGES)
-        .bind(id.to_string())
+        .bind(announcement(&id.to_string(), kind))
         .execute(&mut **tx)
         .await
         .map_err(err("announcing a change"))?;
@@ -677,9 +674,21 @@ fn claimed_row(r: &sqlx::postgres::PgRow) -> Result<ClaimedRow, StoreError> {
     })
 }
 
+/// The payload announcing a change of kind `kind` of the job `id`: "<id> <kind>" (SQL that
+/// announces a job it picks itself appends `announcement("", kind)` to the id).
+fn announcement(id: &str, kind: ChangeKind) -> String {
+    format!("{id} {}", kind.as_str())
+}
+
+/// The change a payload of [`announcement`] announces.
+fn parse_announcement(payload: &str) -> Option<Change> {
+    let (id, kind) = payload.split_once(' ')?;
+    Some(Change { job: Uuid::parse_str(id).ok()?, kind: ChangeKind::parse(kind)? })
+}
+
 /// A listener on the announcement channel, in a task that reconnects by
 /// itself, and the sender it feeds.
-async fn listen(db: &PgPool) -> Result<broadcast::Sender<Uuid>, StoreError> {
+async fn listen(db: &PgPool) -> Result<broadcast::Sender<Change>, StoreError> {
     let mut listener = PgListener::connect_with(db).await.map_err(err("listening for job changes"))?;
     listener.listen(CHANGES).await.map_err(err("listening for job changes"))?;
     let (changes, _) = broadcast::channel(1024);
@@ -687,11 +696,14 @@ async fn listen(db: &PgPool) -> Result<broadcast::Sender<Uuid>, StoreError> {
     tokio::spawn(async move {
         loop {
             match listener.recv().await {
-                Ok(n) => {
-                    if let Ok(id) = Uuid::parse_str(n.payload()) {
-                        let _ = sender.send(id);
+                Ok(n) => match parse_announcement(n.payload()) {
+                    Some(change) => {
+                        let _ = sender.send(change);
                     }
-                }
+                    None => {
+                        tracing::warn!("an announcement of a job change not understood: {:?}", n.payload())
+                    }
+                },
                 Err(e) => {
                     tracing::warn!("listening for job changes: {e}; reconnecting");
                     tokio::time::sleep(Duration::from_secs(1)).await;
@@ -846,7 +858,7 @@ impl JobStore for Cluster {
             ids.iter().map(|id| parse_id(id)).collect()
         })
     }
-    fn changes(&self) -> broadcast::Receiver<Uuid> {
+    fn changes(&self) -> broadcast::Receiver<Change> {
         self.changes.subscribe()
     }
     fn queue_counts(&self) -> Stored<'_, (i64, i64)> {

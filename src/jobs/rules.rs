@@ -10,7 +10,7 @@ use std::time::Duration;
 use futures_util::Stream;
 use uuid::Uuid;
 
-use super::store::{Claimed, ClaimedRow, Inserted, JobStore, NewJob, Work};
+use super::store::{Change, Claimed, ClaimedRow, Inserted, JobStore, NewJob, Work};
 use super::{JobInfo, Lookup, Progress, Refused, RunRow, RunState, StoreError, Submission, Summary};
 use crate::sim::SimulationResult;
 use crate::spec::Limits;
@@ -264,11 +264,19 @@ pub fn work_for(row: ClaimedRow) -> Claimed {
 }
 
 /// Resolves when job `id` is announced as changed (or announcements were missed).
-pub(super) async fn changed(changes: &mut tokio::sync::broadcast::Receiver<Uuid>, id: Uuid) {
+pub(super) async fn changed(changes: &mut tokio::sync::broadcast::Receiver<Change>, id: Uuid) {
+    announced(changes, |change| change.job == id).await
+}
+
+/// Resolves when a change that `wanted` picks is announced (or announcements were missed).
+pub(super) async fn announced(
+    changes: &mut tokio::sync::broadcast::Receiver<Change>,
+    wanted: impl Fn(&Change) -> bool,
+) {
     use tokio::sync::broadcast::error::RecvError;
     loop {
         match changes.recv().await {
-            Ok(job) if job == id => return,
+            Ok(change) if wanted(&change) => return,
             Ok(_) => {}
             Err(RecvError::Lagged(_)) => return,
             Err(RecvError::Closed) => std::future::pending().await,

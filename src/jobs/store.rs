@@ -13,7 +13,8 @@
 //! - a job reads as expired from the moment its expiry time passes, whether or
 //!   not [`JobStore::purge`] has removed it; removed jobs leave a tombstone;
 //! - every change of a job (inserted, a run claimed or finished, cancelled) is
-//!   announced on [`JobStore::changes`] once it has committed.
+//!   announced on [`JobStore::changes`] once it has committed, with what kind of
+//!   change it was ([`ChangeKind`]).
 
 use futures_util::future::BoxFuture;
 use tokio::sync::broadcast;
@@ -23,6 +24,44 @@ use super::{Finished, JobInfo, RunRow, RunState, StoreError, Summary};
 use crate::sim::{Metrics, RunStatus, SimulationResult};
 use crate::spec::{Limits, SimulationSpec};
 use crate::sweep::PlannedRun;
+
+/// What kind of change of a job was announced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ChangeKind {
+    /// The job was submitted, or runs were added to it: there is work to claim.
+    Submitted,
+    /// A run of it started, finished or was skipped.
+    Progress,
+    /// It was cancelled: the runs held of it stop.
+    Cancelled,
+}
+
+impl ChangeKind {
+    /// Its name in an announcement's text (PostgreSQL's payload).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ChangeKind::Submitted => "submitted",
+            ChangeKind::Progress => "progress",
+            ChangeKind::Cancelled => "cancelled",
+        }
+    }
+
+    /// The kind named `name` ([`ChangeKind::as_str`]).
+    pub fn parse(name: &str) -> Option<Self> {
+        [ChangeKind::Submitted, ChangeKind::Progress, ChangeKind::Cancelled]
+            .into_iter()
+            .find(|k| k.as_str() == name)
+    }
+}
+
+/// One announced change of a job, once it has committed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Change {
+    /// The job.
+    pub job: Uuid,
+    /// What changed.
+    pub kind: ChangeKind,
+}
 
 /// A job to insert, with every run's spec as accepted.
 #[derive(Debug, Clone)]
@@ -195,7 +234,7 @@ pub trait JobStore: Send + Sync + 'static {
     /// Unfinished, uncancelled jobs of a kind, oldest first.
     fn unfinished<'a>(&'a self, kind: &'a str) -> Stored<'a, Vec<Uuid>>;
     /// Announcements of changed jobs.
-    fn changes(&self) -> broadcast::Receiver<Uuid>;
+    fn changes(&self) -> broadcast::Receiver<Change>;
     /// Runs queued and running, over every job.
     fn queue_counts(&self) -> Stored<'_, (i64, i64)>;
     /// True when the database answers.

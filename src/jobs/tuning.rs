@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use uuid::Uuid;
 
-use super::store::Appended;
+use super::store::{Appended, ChangeKind};
 use super::{JobState, Jobs, Lookup, RunRow, RunState, StoreError};
 use crate::league::{LeaguePlan, LeagueReport};
 use crate::spec::{Limits, SimulationSpec};
@@ -327,8 +327,9 @@ impl Jobs {
                     }
                     Err(e) => tracing::warn!("listing unfinished tunes and leagues: {e}"),
                 }
-                // A new job is announced; look again then, or after a while.
-                let _ = tokio::time::timeout(LOOK_AGAIN * 2, changes.recv()).await;
+                // Look again when a job is submitted (not at every run's progress), or after a while.
+                let submitted = super::rules::announced(&mut changes, |c| c.kind == ChangeKind::Submitted);
+                let _ = tokio::time::timeout(LOOK_AGAIN * 2, submitted).await;
             }
         });
     }

@@ -9,7 +9,8 @@
 //! dry, once the runs waiting on its pool are down to half a chunk, and a run
 //! whose result is still being written no longer takes a thread's place
 //! ([`claim_room`]). A cancellation announced for a
-//! job it holds runs of stops them at once; a lease lost to another worker
+//! job it holds runs of stops them at once (it renews its leases then, and on a
+//! timer, not on every announced change); a lease lost to another worker
 //! stops its run at the next renewal.
 //!
 //! On shutdown it stops claiming, lets the runs it holds finish within the
@@ -32,7 +33,7 @@ use uuid::Uuid;
 
 use super::executor::Executor;
 use super::rules::work_for;
-use super::store::{Claimed, JobStore, Work};
+use super::store::{Change, ChangeKind, Claimed, JobStore, Work};
 use super::{Finished, RunState, SKIPPED, StoreError};
 use crate::sim::RunStatus;
 
@@ -217,12 +218,16 @@ pub async fn work(
             _ = renew.tick() => renew_leases(&store, me, lease, &held).await,
             () = tokio::time::sleep(wait), if hungry && starved => {}
             change = changes.recv() => {
-                // A new job to claim from, or a cancellation of one held: look now.
-                let held_job = match change {
-                    Ok(job) => held.keys().any(|(j, _)| *j == job),
+                // A new job to claim from (the loop claims again), or a cancellation of a job
+                // held: renewing the leases tells which runs stop. Progress needs nothing, so
+                // a finished run costs no renewal of every lease held.
+                let cancelled_held = match change {
+                    Ok(Change { job, kind: ChangeKind::Cancelled }) => held.keys().any(|(j, _)| *j == job),
+                    Ok(_) => false,
+                    // Announcements were missed: one may have been a cancellation.
                     Err(_) => !held.is_empty(),
                 };
-                if held_job {
+                if cancelled_held {
                     renew_leases(&store, me, lease, &held).await;
                 }
             }

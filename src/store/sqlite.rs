@@ -18,8 +18,8 @@ use uuid::Uuid;
 
 use super::{MIGRATIONS, StoreError, decode_result, migrations};
 use crate::jobs::store::{
-    Appended, ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore, LabelFilter, NewJob,
-    Stored,
+    Appended, Change, ChangeKind, ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore,
+    LabelFilter, NewJob, Stored,
 };
 use crate::jobs::{Finished, JobInfo, JobState, Progress, RunRow, RunState, SKIPPED, Summary, unix_now};
 use crate::sim::SimulationResult;
@@ -42,7 +42,7 @@ struct Write {
 
 struct Inner {
     conn: Arc<Mutex<Connection>>,
-    changes: broadcast::Sender<Uuid>,
+    changes: broadcast::Sender<Change>,
     writer: Mutex<Option<mpsc::Sender<Write>>>,
     ephemeral: bool,
 }
@@ -123,8 +123,8 @@ impl SqliteStore {
         })
     }
 
-    fn announce(&self, job: Uuid) {
-        let _ = self.0.changes.send(job);
+    fn announce(&self, job: Uuid, kind: ChangeKind) {
+        let _ = self.0.changes.send(Change { job, kind });
     }
 }
 
@@ -149,7 +149,7 @@ const CLAIM_RUN: &str = "UPDATE runs SET state = 'running', lease_owner = ?3, at
 const JOB_TERMS: &str = "SELECT cancelled, max_steps, max_rules, max_samples FROM jobs WHERE id = ?1";
 /// Marks a job started at its first claim.
 const MARK_STARTED: &str = "UPDATE jobs SET started = 1 WHERE id = ?1 AND started = 0";
-/// Extends a worker's leases (after every change announced for a job it holds runs of).
+/// Extends a worker's leases (periodically, and when a job it holds runs of is cancelled).
 const RENEW_LEASES: &str = "UPDATE runs SET lease_expires_at = ?2 WHERE lease_owner = ?1 AND state = 'running' \
      RETURNING job_id, idx, (SELECT cancelled FROM jobs WHERE jobs.id = runs.job_id)";
 /// Records a finished run.
@@ -166,7 +166,7 @@ const COUNT_RUN_DONE: &str = "UPDATE jobs SET done = done + 1, failed = failed +
      expires_at = CASE WHEN done + 1 = total THEN ?3 + ttl_s END WHERE id = ?1";
 
 /// The writer thread: group commit of finished runs, then each answered and announced.
-fn write_all(conn: &Mutex<Connection>, changes: &broadcast::Sender<Uuid>, queue: &mpsc::Receiver<Write>) {
+fn write_all(conn: &Mutex<Connection>, changes: &broadcast::Sender<Change>, queue: &mpsc::Receiver<Write>) {
     while let Ok(first) = queue.recv() {
         let mut group = vec![first];
         while group.len() < MAX_GROUP {
@@ -180,7 +180,7 @@ fn write_all(conn: &Mutex<Connection>, changes: &broadcast::Sender<Uuid>, queue:
             Ok(counted) => {
                 for (write, counted) in group.into_iter().zip(counted) {
                     if counted {
-                        let _ = changes.send(write.job);
+                        let _ = changes.send(Change { job: write.job, kind: ChangeKind::Progress });
                     }
                     let _ = write.answer.send(Ok(counted));
                 }
@@ -449,7 +449,7 @@ impl JobStore for SqliteStore {
         Box::pin(async move {
             let inserted = insert.await?;
             if matches!(inserted, Inserted::Created(_)) {
-                store.announce(id);
+                store.announce(id, ChangeKind::Submitted);
             }
             Ok(inserted)
         })
@@ -635,7 +635,7 @@ impl JobStore for SqliteStore {
         Box::pin(async move {
             let cancelled = cancel.await?;
             if cancelled {
-                store.announce(id);
+                store.announce(id, ChangeKind::Cancelled);
             }
             Ok(cancelled)
         })
@@ -721,7 +721,7 @@ impl JobStore for SqliteStore {
             let (claimed, started) = claim.await?;
             for job in started {
                 if let Ok(id) = Uuid::parse_str(&job) {
-                    store.announce(id);
+                    store.announce(id, ChangeKind::Progress);
                 }
             }
             Ok(claimed)
@@ -828,7 +828,7 @@ impl JobStore for SqliteStore {
         Box::pin(async move {
             let appended = append.await?;
             if appended == Appended::Added {
-                store.announce(id);
+                store.announce(id, ChangeKind::Submitted);
             }
             Ok(appended)
         })
@@ -859,7 +859,7 @@ impl JobStore for SqliteStore {
         Box::pin(async move {
             let skipped = skip.await?;
             if skipped > 0 {
-                store.announce(id);
+                store.announce(id, ChangeKind::Progress);
             }
             Ok(skipped)
         })
@@ -893,7 +893,7 @@ impl JobStore for SqliteStore {
         })
     }
 
-    fn changes(&self) -> broadcast::Receiver<Uuid> {
+    fn changes(&self) -> broadcast::Receiver<Change> {
         self.0.changes.subscribe()
     }
 

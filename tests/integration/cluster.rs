@@ -318,22 +318,38 @@ fn nodes_reach_postgresql_over_tls_and_refuse_a_certificate_they_cannot_verify()
 
 #[tokio::test(flavor = "multi_thread")]
 async fn the_database_announces_each_start_finish_and_cancellation_of_a_job() {
-    use torquelab::cluster::{Cluster, Finished};
-    use torquelab::jobs::{RunState, Submission};
-    use torquelab::spec::Limits;
     let pg = Postgres::start();
-    let cluster = Cluster::connect(&pg.url, 4, "torquelab test").await.unwrap();
-    let mut changes = JobStore::changes(&cluster);
+    let cluster = torquelab::cluster::Cluster::connect(&pg.url, 4, "torquelab test").await.unwrap();
+    announces_each_change_with_its_kind(std::sync::Arc::new(cluster)).await;
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_node_database_announces_each_change_with_its_kind() {
+    let store = torquelab::store::SqliteStore::in_memory().unwrap();
+    announces_each_change_with_its_kind(std::sync::Arc::new(store)).await;
+}
+
+/// Submission, a start, a finish and a cancellation are each announced once, with their kind;
+/// a refused second write announces nothing. The worker renews its leases only on a
+/// cancellation, so a kind announced wrongly would either miss a cancellation or renew on
+/// every finished run.
+async fn announces_each_change_with_its_kind(store: std::sync::Arc<dyn JobStore>) {
+    use torquelab::jobs::store::{Change, ChangeKind};
+    use torquelab::jobs::{Finished, RunState, Submission};
+    use torquelab::spec::Limits;
+    let jobs = torquelab::jobs::Jobs::new(std::sync::Arc::clone(&store), Limits::default(), None, 100);
+    let mut changes = store.changes();
     let request: torquelab::sweep::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": [{}, {}]})).unwrap();
     let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
     let submission = Submission { kind: "batch".into(), request: Some(request), ..Submission::default() };
-    let (job, created) = jobs_on(&cluster, 100).submit(submission.clone(), runs.clone()).await.unwrap();
+    let (job, created) = jobs.submit(submission.clone(), runs.clone()).await.unwrap();
     assert!(created);
-    assert_eq!(announced(&mut changes).await, job.id, "the job was submitted");
-    let claimed = claim(&cluster, "test-worker", 1, 30.0).await.unwrap();
+    let change = |kind| Change { job: job.id, kind };
+    assert_eq!(announced(&mut changes).await, change(ChangeKind::Submitted), "the job was submitted");
+    let claimed = store.claim("test-worker", 1, 30.0).await.unwrap();
     assert_eq!((claimed.len(), claimed[0].job, claimed[0].index), (1, job.id, 0));
-    assert_eq!(announced(&mut changes).await, job.id, "the job started");
+    assert_eq!(announced(&mut changes).await, change(ChangeKind::Progress), "the job started");
     let finished = Finished {
         state: RunState::Failed,
         message: "a test".into(),
@@ -341,15 +357,13 @@ async fn the_database_announces_each_start_finish_and_cancellation_of_a_job() {
         result: None,
         cpu_s: 0.0,
     };
-    assert!(JobStore::finish(&cluster, "test-worker", job.id, 0, finished.clone()).await.unwrap());
-    assert_eq!(announced(&mut changes).await, job.id, "a run finished");
+    assert!(store.finish("test-worker", job.id, 0, finished.clone()).await.unwrap());
+    assert_eq!(announced(&mut changes).await, change(ChangeKind::Progress), "a run finished");
     // A second write of the same run is refused, and announces nothing.
-    assert!(!JobStore::finish(&cluster, "another-worker", job.id, 0, finished).await.unwrap());
-    assert!(jobs_on(&cluster, 100).cancel(job.id).await.unwrap().is_some());
-    assert_eq!(announced(&mut changes).await, job.id, "the job was cancelled");
-    let torquelab::jobs::Lookup::Found(info) = jobs_on(&cluster, 100).lookup(job.id).await.unwrap() else {
-        panic!("no job")
-    };
+    assert!(!store.finish("another-worker", job.id, 0, finished).await.unwrap());
+    assert!(jobs.cancel(job.id).await.unwrap().is_some());
+    assert_eq!(announced(&mut changes).await, change(ChangeKind::Cancelled), "the job was cancelled");
+    let torquelab::jobs::Lookup::Found(info) = jobs.lookup(job.id).await.unwrap() else { panic!("no job") };
     let progress = info.progress;
     assert_eq!((progress.done, progress.total), (2, 2));
     assert!(changes.try_recv().is_err(), "nothing else was announced");
@@ -375,7 +389,9 @@ async fn claim(
         .collect())
 }
 
-async fn announced(changes: &mut tokio::sync::broadcast::Receiver<uuid::Uuid>) -> uuid::Uuid {
+async fn announced(
+    changes: &mut tokio::sync::broadcast::Receiver<torquelab::jobs::store::Change>,
+) -> torquelab::jobs::store::Change {
     tokio::time::timeout(Duration::from_secs(10), changes.recv()).await.expect("announced in time").unwrap()
 }
 
@@ -516,7 +532,7 @@ async fn announcements_resume_once_a_restarted_database_is_back() {
         };
         if jobs_on(&cluster, 100).cancel(job.id).await.is_ok_and(|c| c.is_some()) {
             let heard = tokio::time::timeout(Duration::from_millis(500), changes.recv()).await;
-            if heard.is_ok_and(|id| id.is_ok_and(|id| id == job.id)) {
+            if heard.is_ok_and(|change| change.is_ok_and(|change| change.job == job.id)) {
                 break;
             }
         }
