@@ -262,20 +262,11 @@ fn serial_specs_are_validated() {
     assert!(has("/robot/actual"), "7 joints against a 2-joint nominal arm: {p:?}");
 }
 
+#[path = "../../crates/torquelab-core/examples/common/shared_models.rs"]
+#[allow(dead_code)]
+mod shared_models;
 /// The shared third-party robot files (../shared/models, or TORQUELAB_SHARED_MODELS).
-pub fn shared_model(name: &str) -> String {
-    let candidates = [
-        std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
-        format!("{}/../shared/models", env!("CARGO_MANIFEST_DIR")),
-        "/work/shared/models".to_string(),
-    ];
-    for dir in candidates.iter().filter(|d| !d.is_empty()) {
-        if let Ok(text) = std::fs::read_to_string(format!("{dir}/{name}")) {
-            return text;
-        }
-    }
-    panic!("{name} not found in {candidates:?}: set TORQUELAB_SHARED_MODELS to the folder holding it");
-}
+pub use shared_models::shared_model;
 
 fn elbow_urdf(p: &TwoLinkParams) -> String {
     let lc1 = p.lc1.unwrap_or(p.l1 / 2.0);

@@ -239,19 +239,14 @@ fn collect<'a>(
     Ok(())
 }
 
-/// A robot file of `../shared/models` (the UR5 and the Panda as published), for tests.
+/// The robot files of `../shared/models` (the UR5 and the Panda as published), for tests: the
+/// one finder the benches and the integration tests use too.
 #[cfg(test)]
-pub(crate) fn shared_urdf(name: &str) -> String {
-    let dirs = [
-        std::env::var("TORQUELAB_SHARED_MODELS").unwrap_or_default(),
-        format!("{}/../../../shared/models", env!("CARGO_MANIFEST_DIR")),
-        "/work/shared/models".to_string(),
-    ];
-    dirs.iter()
-        .filter(|d| !d.is_empty())
-        .find_map(|d| std::fs::read_to_string(format!("{d}/{name}")).ok())
-        .unwrap_or_else(|| panic!("{name} not found in {dirs:?}"))
-}
+#[path = "../../examples/common/shared_models.rs"]
+#[allow(dead_code)]
+pub(crate) mod shared_models;
+#[cfg(test)]
+pub(crate) use shared_models::shared_model as shared_urdf;
 
 #[cfg(test)]
 mod tests {
