@@ -498,7 +498,9 @@ impl SerialChain {
         self.rnea(&mut data.chain, q, Some(qdot), Some(qddot), 1.0, tau);
     }
 
-    /// CRBA: M(q) from composite bodies (mass, centre, inertia about the centre), tip to base.
+    /// CRBA: M(q) from composite bodies, tip to base: each composite's mass m, first moment
+    /// h = sum m_k c_k and inertia J_O about the world origin, all sums (no division, no
+    /// composite centre to move).
     fn crba(&self, data: &mut ChainData, q: &DVector<f64>, m: &mut DMatrix<f64>) {
         self.place(data, q);
         self.crba_placed(data, m);
@@ -508,24 +510,26 @@ impl SerialChain {
     fn crba_placed(&self, data: &ChainData, m: &mut DMatrix<f64>) {
         let frames = &data.frames;
         let n = self.links.len();
-        let (mut mass, mut centre, mut inertia) = (0.0, Vector3::zeros(), Matrix3::zeros());
+        let (mut mass, mut first_moment, mut inertia) = (0.0, Vector3::zeros(), Matrix3::zeros());
         for j in (0..n).rev() {
             let (f, link) = (&frames[j], &self.links[j]);
             // Add link j to the composite of links j+1..n.
-            let total = mass + link.mass;
-            let c = if total > 0.0 { (centre * mass + f.com * link.mass) / total } else { f.com };
-            inertia =
-                inertia + parallel_axis(mass, centre - c) + f.inertia + parallel_axis(link.mass, f.com - c);
-            (mass, centre) = (total, c);
-            // Force and moment (about the composite centre) for a unit acceleration of joint j.
-            let (force, torque_c) = match link.joint {
-                JointKind::Revolute => (f.axis.cross(&(centre - f.origin)) * mass, inertia * f.axis),
-                JointKind::Prismatic => (f.axis * mass, Vector3::zeros()),
+            mass += link.mass;
+            first_moment += f.com * link.mass;
+            inertia += f.inertia + parallel_axis(link.mass, f.com);
+            // The composite's momentum for a unit velocity of joint j: its linear part (force)
+            // and its angular part about the world origin (moment). Turning about a through o,
+            // a point x moves at a x (x - o): force = a x h - m (a x o), moment = J_O a - h x (a x o).
+            // Sliding along a: force = m a, moment = h x a.
+            let (force, moment) = match link.joint {
+                JointKind::Revolute => (
+                    f.axis.cross(&first_moment) - f.axis_cross_origin * mass,
+                    inertia * f.axis - first_moment.cross(&f.axis_cross_origin),
+                ),
+                JointKind::Prismatic => (f.axis * mass, first_moment.cross(&f.axis)),
             };
-            // The moment about the world origin; about joint i's origin o_i it is
-            // moment - o_i x force, whose component along a_i is
-            // a_i . moment - (a_i x o_i) . force (the frame keeps a_i x o_i).
-            let moment = torque_c + centre.cross(&force);
+            // About joint i's origin o_i the moment is moment - o_i x force, whose component
+            // along a_i is a_i . moment - (a_i x o_i) . force (the frame keeps a_i x o_i).
             for i in 0..=j {
                 let fi = &frames[i];
                 let value = match self.links[i].joint {
@@ -643,11 +647,9 @@ impl Dynamics for SerialChain {
 mod tests {
     use super::*;
 
-    /// M(q) and H placed with the sines and cosines of q already taken (`mass_and_bias`) are
-    /// those placed from q alone (`mass_matrix`, `bias`), bit for bit, on every library arm
-    /// (DH, offsets, prismatic joints) and the shared UR5 and Panda (URDF, axes +-e_k).
-    #[test]
-    fn placing_with_the_joints_trigonometry_gives_the_same_frames_bit_for_bit() {
+    /// Every library arm (DH, offsets, prismatic joints), the shared UR5 and Panda (URDF, axes
+    /// +-e_k), the UR5 with its axes reversed, and the Panda with a prismatic finger.
+    fn test_chains() -> Vec<SerialChain> {
         let mut chains: Vec<SerialChain> = crate::library::all()
             .into_iter()
             .filter_map(|m| match crate::model::Arm::from_spec(&m.arm) {
@@ -669,6 +671,40 @@ mod tests {
             chains.push(crate::model::chain_from_urdf(&text, &locked, [0.0, 0.0, -9.81]).expect("a chain"));
         }
         assert!(chains.len() >= 5, "the library's chains and the two URDF arms");
+        chains
+    }
+
+    /// The CRBA's M(q) (composites summed about the world origin) against its columns from the
+    /// RNEA (M e_k: qddot = e_k, no velocity, no gravity), an independent code: within 4e-15 of
+    /// M's largest entry on every test chain. A wrong sign or term would be off by the term. The
+    /// worst seen is 1.1e-15, and 1.3e-15 for the CRBA about composite centres it replaced, so
+    /// summing about the origin (whose m |c|^2 terms exceed a wrist's entries) lost nothing
+    /// measurable.
+    #[test]
+    fn the_crba_equals_the_rnea_columns_to_rounding() {
+        for chain in &test_chains() {
+            let n = chain.dof();
+            let mut data = chain.data();
+            let (mut m, mut column) = (DMatrix::zeros(n, n), DVector::zeros(n));
+            for sample in 0..20 {
+                let q = DVector::from_fn(n, |i, _| ((sample * 5 + i * 2) as f64 * 0.83).sin() * 2.5);
+                chain.mass_matrix(&mut data, &q, &mut m);
+                let mut worst: f64 = 0.0;
+                for k in 0..n {
+                    let unit = DVector::from_fn(n, |i, _| if i == k { 1.0 } else { 0.0 });
+                    chain.rnea(&mut data.chain, &q, None, Some(&unit), 0.0, &mut column);
+                    worst = worst.max((m.column(k) - &column).amax());
+                }
+                assert!(worst <= 4e-15 * m.amax(), "{n} joints at {q}: {worst:e} against |M| {:e}", m.amax());
+            }
+        }
+    }
+
+    /// M(q) and H placed with the sines and cosines of q already taken (`mass_and_bias`) are
+    /// those placed from q alone (`mass_matrix`, `bias`), bit for bit, on every test chain.
+    #[test]
+    fn placing_with_the_joints_trigonometry_gives_the_same_frames_bit_for_bit() {
+        let chains = test_chains();
         for chain in &chains {
             let n = chain.dof();
             let mut data = chain.data();
