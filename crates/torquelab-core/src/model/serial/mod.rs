@@ -58,6 +58,9 @@ struct LinkShape {
     post_moves: bool,
     /// k when the axis is +-e_k.
     coordinate_axis: Option<usize>,
+    /// (k, sin, cos) when the pre-transform's rotation turns about e_k and its other entries
+    /// are exactly 0 and 1 (a URDF rpy of one angle): r R is two columns of r turned.
+    pre_turn: Option<(usize, f64, f64)>,
 }
 
 impl LinkShape {
@@ -71,8 +74,20 @@ impl LinkShape {
             post_rotates: link.post.0 != identity,
             post_moves: link.post.1 != Vector3::zeros(),
             coordinate_axis: (0..3).find(|&k| coordinate(k)),
+            pre_turn: turn_about_axis(link.pre.0.matrix()),
         }
     }
+}
+
+/// (k, sin, cos) when `m` is a rotation about e_k whose other entries are exactly 0 and 1, so
+/// that r m is [`turn_by`] (the products skipped are with those zeros and ones).
+fn turn_about_axis(m: &Matrix3<f64>) -> Option<(usize, f64, f64)> {
+    (0..3).find_map(|k| {
+        let (i, j) = ((k + 1) % 3, (k + 2) % 3);
+        let fixed = m[(k, k)] == 1.0 && [i, j].iter().all(|&o| m[(k, o)] == 0.0 && m[(o, k)] == 0.0);
+        let (c, s) = (m[(i, i)], m[(j, i)]);
+        (fixed && m[(j, j)] == c && m[(i, j)] == -s).then_some((k, s, c))
+    })
 }
 
 /// Friction at one joint (joint side): viscous and direction-dependent Coulomb.
@@ -185,12 +200,21 @@ fn turn_about_coordinate_axis(r: &mut Matrix3<f64>, k: usize, theta: f64) {
 
 /// [`turn_about_coordinate_axis`] by the angle whose sine and cosine are `s` and `c`.
 fn turn_by(r: &mut Matrix3<f64>, k: usize, s: f64, c: f64) {
-    // The two columns turned, in the order (i, j) with (i, j, k) cyclic.
-    let (i, j) = ((k + 1) % 3, (k + 2) % 3);
+    // The two columns turned, in the order (i, j) with (i, j, k) cyclic; made concrete so
+    // the six cells are at fixed places.
+    match k {
+        0 => turn_columns::<1, 2>(r, s, c),
+        1 => turn_columns::<2, 0>(r, s, c),
+        _ => turn_columns::<0, 1>(r, s, c),
+    }
+}
+
+/// Columns I and J of r turned in their plane: r_I <- c r_I + s r_J, r_J <- c r_J - s r_I.
+fn turn_columns<const I: usize, const J: usize>(r: &mut Matrix3<f64>, s: f64, c: f64) {
     for row in 0..3 {
-        let (ri, rj) = (r[(row, i)], r[(row, j)]);
-        r[(row, i)] = c * ri + s * rj;
-        r[(row, j)] = c * rj - s * ri;
+        let (ri, rj) = (r[(row, I)], r[(row, J)]);
+        r[(row, I)] = c * ri + s * rj;
+        r[(row, J)] = c * rj - s * ri;
     }
 }
 
@@ -366,7 +390,10 @@ impl SerialChain {
                 p += r * link.pre.1;
             }
             if shape.pre_rotates {
-                r *= link.pre.0.matrix();
+                match shape.pre_turn {
+                    Some((k, s, c)) => turn_by(&mut r, k, s, c),
+                    None => r *= link.pre.0.matrix(),
+                }
             }
             let (theta, d) = match link.joint {
                 JointKind::Revolute => (link.offset + q[i], link.fixed),
@@ -723,6 +750,31 @@ mod tests {
                 assert_eq!(bits(h1.as_slice()), bits(h2.as_slice()), "H of a {n}-joint chain at {q}");
             }
         }
+    }
+
+    /// A fixed rotation about a coordinate axis (the rpy of one angle: the Panda's Rx(+-pi/2),
+    /// the UR5's Ry(pi/2)) is applied as a turn of two columns, with the same numbers as the
+    /// full product (`==`, so a zero's sign aside) for frames at random; the test chains have
+    /// such rotations, so the turn is what their placement uses.
+    #[test]
+    fn a_fixed_turn_about_a_coordinate_axis_is_the_full_product() {
+        let mut turns = 0;
+        for chain in &test_chains() {
+            for (l, link) in chain.links.iter().enumerate() {
+                let Some((k, s, c)) = link.shape.pre_turn else { continue };
+                turns += 1;
+                for sample in 0..10 {
+                    let angle = |i: usize| ((sample * 3 + l + i) as f64 * 1.3).sin() * 3.0;
+                    let r0 = *Rotation3::from_euler_angles(angle(0), angle(1), angle(2)).matrix();
+                    let mut turned = r0;
+                    turn_by(&mut turned, k, s, c);
+                    assert_eq!(turned, r0 * link.pre.0.matrix(), "link {l} about e_{k}");
+                }
+            }
+        }
+        assert!(turns >= 8, "the Panda's six and the UR5's two: {turns}");
+        let general = Rotation3::from_euler_angles(0.1, 0.2, 0.3);
+        assert_eq!(turn_about_axis(general.matrix()), None, "a rotation about no coordinate axis");
     }
 
     #[test]
