@@ -219,15 +219,8 @@ pub async fn work(
             () = tokio::time::sleep(wait), if hungry && starved => {}
             change = changes.recv() => {
                 // A new job to claim from (the loop claims again), or a cancellation of a job
-                // held: renewing the leases tells which runs stop. Progress needs nothing, so
-                // a finished run costs no renewal of every lease held.
-                let cancelled_held = match change {
-                    Ok(Change { job, kind: ChangeKind::Cancelled }) => held.keys().any(|(j, _)| *j == job),
-                    Ok(_) => false,
-                    // Announcements were missed: one may have been a cancellation.
-                    Err(_) => !held.is_empty(),
-                };
-                if cancelled_held {
+                // held: renewing the leases tells which runs stop.
+                if renews_on(change.ok(), held.keys().map(|(job, _)| *job)) {
                     renew_leases(&store, me, lease, &held).await;
                 }
             }
@@ -256,6 +249,19 @@ pub async fn work(
 fn claim_room(active: usize, unwritten: usize, threads: usize, capacity: usize) -> usize {
     let low_water = threads + (capacity - threads) / 2;
     if active > low_water || unwritten > threads { 0 } else { capacity - active }
+}
+
+/// Whether an announcement (None: some were missed) makes a worker holding runs of `held` jobs
+/// renew its leases now: a cancellation of one of them (renewing tells which runs stop), or
+/// missed announcements while it holds any, since one may have been a cancellation. Progress
+/// and submissions need no renewal, so a finished run does not cost every worker holding runs
+/// of its job a renewal of all its leases.
+fn renews_on(change: Option<Change>, mut held: impl Iterator<Item = Uuid>) -> bool {
+    match change {
+        Some(Change { job, kind: ChangeKind::Cancelled }) => held.any(|j| j == job),
+        Some(_) => false,
+        None => held.next().is_some(),
+    }
 }
 
 /// Starts a claimed run on the pool (or records it at once when there is
@@ -403,7 +409,23 @@ fn log(outcome: Result<(), StoreError>, job: Uuid, index: usize) {
 
 #[cfg(test)]
 mod tests {
-    use super::claim_room;
+    use super::{claim_room, renews_on};
+    use crate::jobs::store::{Change, ChangeKind};
+    use uuid::Uuid;
+
+    #[test]
+    fn a_worker_renews_its_leases_on_a_cancellation_of_a_job_it_holds_and_on_nothing_else() {
+        let (mine, other) = (Uuid::from_u128(1), Uuid::from_u128(2));
+        let held = || [mine, mine].into_iter();
+        let change = |job, kind| Some(Change { job, kind });
+        assert!(renews_on(change(mine, ChangeKind::Cancelled), held()));
+        assert!(!renews_on(change(other, ChangeKind::Cancelled), held()), "another job's cancellation");
+        assert!(!renews_on(change(mine, ChangeKind::Progress), held()), "a run of its job finished");
+        assert!(!renews_on(change(mine, ChangeKind::Submitted), held()), "runs were added to its job");
+        // Missed announcements: renew if it holds anything.
+        assert!(renews_on(None, held()));
+        assert!(!renews_on(None, std::iter::empty()));
+    }
 
     #[test]
     fn a_worker_claims_before_its_threads_run_dry() {
