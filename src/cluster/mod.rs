@@ -420,7 +420,7 @@ impl Cluster {
         )
         .bind(&jobs)
         .bind(CHANGES)
-        .bind(announcement("", ChangeKind::Progress))
+        .bind(kind_suffix(ChangeKind::Progress))
         .execute(&mut *tx)
         .await
         .map_err(err("marking jobs started"))?;
@@ -493,7 +493,7 @@ impl Cluster {
         .bind(i32::from(finished.state == RunState::Failed))
         .bind(CHANGES)
         .bind(finished.cpu_s)
-        .bind(announcement("", ChangeKind::Progress))
+        .bind(kind_suffix(ChangeKind::Progress))
         .fetch_optional(&self.db)
         .await
         .map_err(err("recording a run"))?;
@@ -674,10 +674,16 @@ fn claimed_row(r: &sqlx::postgres::PgRow) -> Result<ClaimedRow, StoreError> {
     })
 }
 
-/// The payload announcing a change of kind `kind` of the job `id`: "<id> <kind>" (SQL that
-/// announces a job it picks itself appends `announcement("", kind)` to the id).
+/// The payload announcing a change of kind `kind` of the job `id`: "<id><suffix>", with the
+/// kind's [`kind_suffix`].
 fn announcement(id: &str, kind: ChangeKind) -> String {
-    format!("{id} {}", kind.as_str())
+    format!("{id}{}", kind_suffix(kind))
+}
+
+/// What follows the job's id in an announcement of kind `kind` (" progress"); SQL that announces
+/// jobs it picks itself appends it to each id (`id || $n`).
+fn kind_suffix(kind: ChangeKind) -> String {
+    format!(" {}", kind.as_str())
 }
 
 /// The change a payload of [`announcement`] announces.

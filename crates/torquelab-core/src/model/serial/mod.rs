@@ -68,13 +68,14 @@ impl LinkShape {
         let identity = Rotation3::identity();
         let a = link.axis.as_ref();
         let coordinate = |k: usize| a[k].abs() == 1.0 && (0..3).all(|j| j == k || a[j] == 0.0);
+        let pre_rotates = link.pre.0 != identity;
         Self {
-            pre_rotates: link.pre.0 != identity,
+            pre_rotates,
             pre_moves: link.pre.1 != Vector3::zeros(),
             post_rotates: link.post.0 != identity,
             post_moves: link.post.1 != Vector3::zeros(),
             coordinate_axis: (0..3).find(|&k| coordinate(k)),
-            pre_turn: turn_about_axis(link.pre.0.matrix()),
+            pre_turn: pre_rotates.then(|| turn_about_axis(link.pre.0.matrix())).flatten(),
         }
     }
 }
@@ -752,17 +753,18 @@ mod tests {
         }
     }
 
-    /// A fixed rotation about a coordinate axis (the rpy of one angle: the Panda's Rx(+-pi/2),
-    /// the UR5's Ry(pi/2)) is applied as a turn of two columns, with the same numbers as the
-    /// full product (`==`, so a zero's sign aside) for frames at random; the test chains have
-    /// such rotations, so the turn is what their placement uses.
+    /// A fixed rotation about a coordinate axis (the rpy of one angle: the Panda's Rx(+-pi/2) and
+    /// its hand's Rz(-pi/4), the UR5's Ry(pi/2)) is applied as a turn of two columns, with the
+    /// same numbers as the full product (`==`, so a zero's sign aside) for frames at random. The
+    /// URDF arms' count of such turns is checked exactly, so a detection that stopped firing (or
+    /// took an identity for a turn) fails here.
     #[test]
     fn a_fixed_turn_about_a_coordinate_axis_is_the_full_product() {
-        let mut turns = 0;
+        let mut turns = Vec::new();
         for chain in &test_chains() {
+            turns.push(chain.links.iter().filter(|link| link.shape.pre_turn.is_some()).count());
             for (l, link) in chain.links.iter().enumerate() {
                 let Some((k, s, c)) = link.shape.pre_turn else { continue };
-                turns += 1;
                 for sample in 0..10 {
                     let angle = |i: usize| ((sample * 3 + l + i) as f64 * 1.3).sin() * 3.0;
                     let r0 = *Rotation3::from_euler_angles(angle(0), angle(1), angle(2)).matrix();
@@ -772,7 +774,12 @@ mod tests {
                 }
             }
         }
-        assert!(turns >= 8, "the Panda's six and the UR5's two: {turns}");
+        // The last three test chains: the UR5, the UR5 reversed, the Panda (identities are no turn).
+        assert_eq!(
+            turns[turns.len() - 3..],
+            [2, 2, 7],
+            "the UR5's two Ry(pi/2); the Panda's six Rx(+-pi/2) and its hand's Rz(-pi/4) before the finger"
+        );
         let general = Rotation3::from_euler_angles(0.1, 0.2, 0.3);
         assert_eq!(turn_about_axis(general.matrix()), None, "a rotation about no coordinate axis");
     }
