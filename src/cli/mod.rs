@@ -302,24 +302,51 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     for w in &result.warnings {
         eprintln!("warning: {}: {}", w.pointer, w.message);
     }
-    let series = |format| columnar::encode(&columnar::series_batch(&result), format);
-    let (body, newline) = match args.format {
-        Format::Json => (serde_json::to_vec(&result)?, true),
-        Format::Csv => (output::series_csv(&result).into_bytes(), true),
-        Format::Arrow => (series(Columnar::Arrow)?, false),
-        Format::Parquet => (series(Columnar::Parquet)?, false),
-    };
+    let body = Body::encode(&result, args.format)?;
     match &args.output {
-        Some(path) => std::fs::write(path, body).with_context(|| format!("writing {}", path.display()))?,
-        None => {
-            let mut out = std::io::stdout().lock();
-            out.write_all(&body)?;
-            if newline {
-                out.write_all(b"\n")?;
-            }
+        Some(path) => {
+            let file = std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
+            body.write(file, false).with_context(|| format!("writing {}", path.display()))?;
         }
+        None => body.write(std::io::stdout().lock(), true)?,
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// What `torquelab run` writes: JSON is streamed from the result through a buffer rather than
+/// built whole in memory first (a 20 s run at the default recording is about 1 MB of it); the other
+/// formats are encoded before the output is opened, so a failed encoding leaves no file behind.
+enum Body<'a> {
+    Json(&'a sim::SimulationResult),
+    Text(String),
+    Binary(Vec<u8>),
+}
+
+impl<'a> Body<'a> {
+    fn encode(result: &'a sim::SimulationResult, format: Format) -> anyhow::Result<Self> {
+        let series = |format| columnar::encode(&columnar::series_batch(result), format);
+        Ok(match format {
+            Format::Json => Body::Json(result),
+            Format::Csv => Body::Text(output::series_csv(result)),
+            Format::Arrow => Body::Binary(series(Columnar::Arrow)?),
+            Format::Parquet => Body::Binary(series(Columnar::Parquet)?),
+        })
+    }
+
+    /// Writes the body to `out`; text ends with a newline when `newline` (standard output).
+    fn write(&self, out: impl Write, newline: bool) -> anyhow::Result<()> {
+        let mut out = std::io::BufWriter::with_capacity(1 << 16, out);
+        match self {
+            Body::Json(result) => serde_json::to_writer(&mut out, result)?,
+            Body::Text(text) => out.write_all(text.as_bytes())?,
+            Body::Binary(bytes) => out.write_all(bytes)?,
+        }
+        if newline && !matches!(self, Body::Binary(_)) {
+            out.write_all(b"\n")?;
+        }
+        out.flush()?;
+        Ok(())
+    }
 }
 
 /// A terminal progress bar over simulated time (indicatif), hidden when not wanted.

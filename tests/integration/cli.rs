@@ -44,6 +44,57 @@ fn run_prints_json_or_csv_and_refuses_bad_specs_with_pointers() {
     assert!(String::from_utf8(out.stdout).unwrap().contains("paper-case-3-reproduced"));
 }
 
+/// `run --output FILE` writes what standard output gets, in every format, without the newline a
+/// terminal or pipe is given after text; JSON is streamed to the file, not built whole first.
+#[test]
+fn run_writes_every_format_to_a_file_as_it_prints_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let without_wall_time = |bytes: &[u8]| {
+        let mut v: serde_json::Value = serde_json::from_slice(bytes).unwrap();
+        v.as_object_mut().unwrap().remove("wall_time_s").expect("a wall time");
+        v
+    };
+    for format in ["json", "csv", "arrow", "parquet"] {
+        let path = dir.path().join(format!("result.{format}"));
+        let file = path.to_str().unwrap();
+        let to_file = torquelab(&["run", "--preset", "paper-case-3", "--format", format, "--output", file]);
+        assert!(to_file.status.success(), "{format}: {}", String::from_utf8_lossy(&to_file.stderr));
+        assert!(to_file.stdout.is_empty(), "{format}: nothing on standard output");
+        let printed = torquelab(&["run", "--preset", "paper-case-3", "--format", format]);
+        assert!(printed.status.success(), "{format}");
+        let written = std::fs::read(&path).unwrap();
+        match format {
+            "json" => {
+                assert_eq!(printed.stdout.last(), Some(&b'\n'));
+                assert_eq!(written.last(), Some(&b'}'), "no newline in the file");
+                let v = without_wall_time(&written);
+                assert_eq!(v, without_wall_time(&printed.stdout));
+                assert_eq!(v["status"], "completed");
+                assert_eq!(v["series"]["t"].as_array().unwrap().len(), 2001);
+            }
+            "csv" => {
+                assert_eq!(printed.stdout, [written.as_slice(), b"\n"].concat());
+                assert_eq!(String::from_utf8(written).unwrap().lines().count(), 2002);
+            }
+            // An Arrow IPC stream opens with the continuation marker, Parquet with its magic.
+            "arrow" => {
+                assert_eq!(written[..4], [0xff; 4]);
+                assert_eq!(printed.stdout, written);
+            }
+            _ => {
+                assert_eq!(&written[..4], b"PAR1");
+                assert_eq!(&written[written.len() - 4..], b"PAR1");
+                assert_eq!(printed.stdout, written);
+            }
+        }
+    }
+    let unwritable = dir.path().join("no such directory").join("result.json");
+    let out = torquelab(&["run", "--preset", "paper-case-1", "--output", unwritable.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("writing") && err.contains("no such directory"), "{err}");
+}
+
 #[test]
 fn sweep_gates_exit_non_zero_naming_each_failing_run_and_write_reports() {
     let dir = std::env::temp_dir().join(format!("torquelab-sweep-{}", std::process::id()));
