@@ -158,7 +158,7 @@ impl EngineController {
             tau_applied: &self.tau_applied,
             reference: &self.reference,
         };
-        self.controller.compute(&self.nominal, &mut self.ws, &input, w, dw, &mut self.out);
+        self.controller.compute_for::<2>(&self.nominal, &mut self.ws, &input, w, dw, &mut self.out);
         [self.out.tau[0], self.out.tau[1]]
     }
 }

@@ -297,16 +297,36 @@ impl Controller {
         dstate: &mut [f64],
         out: &mut ControlOutput,
     ) {
-        let n = input.q.len();
+        self.compute_for::<0>(nominal, ws, input, state, dstate, out)
+    }
+
+    /// [`Controller::compute`] for `N` joints known when compiling, or (`N` = 0) as many as the
+    /// input has: the same code, with the per-joint loops of the common part made concrete.
+    pub fn compute_for<const N: usize>(
+        &self,
+        nominal: &Arm,
+        ws: &mut ControlWorkspace,
+        input: &ControlInput<'_>,
+        state: &[f64],
+        dstate: &mut [f64],
+        out: &mut ControlOutput,
+    ) {
+        let n = if N == 0 { input.q.len() } else { N };
         let r = input.reference;
-        for i in 0..n {
-            ws.e[i] = input.q[i] - r.q[i];
-            ws.edot[i] = input.qdot[i] - r.qdot[i];
-            ws.x[i] = ws.e[i];
-            ws.x[n + i] = ws.edot[i];
+        {
+            let (q, qdot) = (&input.q.as_slice()[..n], &input.qdot.as_slice()[..n]);
+            let (q_d, qd_dot) = (&r.q.as_slice()[..n], &r.qdot.as_slice()[..n]);
+            let (e, edot) = (&mut ws.e.as_mut_slice()[..n], &mut ws.edot.as_mut_slice()[..n]);
+            let (x_e, x_edot) = ws.x[..2 * n].split_at_mut(n);
+            for i in 0..n {
+                e[i] = q[i] - q_d[i];
+                edot[i] = qdot[i] - qd_dot[i];
+                x_e[i] = e[i];
+                x_edot[i] = edot[i];
+            }
         }
-        out.tau_c.fill(0.0);
-        out.rho_hat.fill(0.0);
+        out.tau_c.as_mut_slice()[..n].fill(0.0);
+        out.rho_hat.as_mut_slice()[..n].fill(0.0);
         match self {
             Controller::Pd { kp, kv, gravity } => {
                 pd(ws, kp, kv, &mut out.tau0);
@@ -322,23 +342,23 @@ impl Controller {
                 }
                 add_gravity(nominal, *gravity, input.q, ws, &mut out.tau0);
             }
-            Controller::Ctc { kp, kv } => ctc(nominal, ws, input, kp, kv, &mut out.tau0),
+            Controller::Ctc { kp, kv } => ctc::<N>(nominal, ws, input, kp, kv, &mut out.tau0),
             Controller::CtcFuzzy { kp, kv, compensator, acceleration } => {
-                ctc(nominal, ws, input, kp, kv, &mut out.tau0);
+                ctc::<N>(nominal, ws, input, kp, kv, &mut out.tau0);
                 let qddot = match acceleration {
                     AccelerationSource::PreviousSample => input.qddot_held,
                     AccelerationSource::Desired => &r.qddot,
                 };
                 let fz = ws.fuzzy.as_mut().expect("fuzzy workspace");
                 let signals = Signals { qddot, qdot: input.qdot, q: input.q, e: &ws.e, edot: &ws.edot };
-                compensator.fill_inputs(fz, &signals);
-                compensator.evaluate(fz, &ws.x, state, dstate, &mut out.rho_hat);
+                compensator.fill_inputs_for::<N>(fz, &signals);
+                compensator.evaluate_for::<N>(fz, &ws.x, state, dstate, &mut out.rho_hat);
                 // eq. (17): tau_c = -M0(q) rho_hat.
-                crate::model::mat_vec_small(&ws.m0, &out.rho_hat, &mut out.tau_c);
+                crate::model::mat_vec_for::<N>(&ws.m0, &out.rho_hat, &mut out.tau_c);
                 out.tau_c.neg_mut();
             }
             Controller::CtcSmc { kp, kv, lambda, gain, boundary } => {
-                ctc(nominal, ws, input, kp, kv, &mut out.tau0);
+                ctc::<N>(nominal, ws, input, kp, kv, &mut out.tau0);
                 for i in 0..n {
                     let s = ws.edot[i] + lambda[i] * ws.e[i];
                     let sat = if boundary[i] > 0.0 { (s / boundary[i]).clamp(-1.0, 1.0) } else { sign(s) };
@@ -348,7 +368,7 @@ impl Controller {
                 out.tau_c.neg_mut();
             }
             Controller::CtcNdob { kp, kv, gain } => {
-                ctc(nominal, ws, input, kp, kv, &mut out.tau0);
+                ctc::<N>(nominal, ws, input, kp, kv, &mut out.tau0);
                 observer::ndob(gain, ws, input, state, dstate, out);
             }
             Controller::Adrc { observer, controller } => {
@@ -364,8 +384,11 @@ impl Controller {
             }
             Controller::RbfNn(net) => adaptive::rbf_nn(net, nominal, ws, input, state, dstate, out),
         }
-        crate::model::copy_small(out.tau.as_mut_slice(), out.tau0.as_slice());
-        crate::model::add_small(&mut out.tau, &out.tau_c);
+        let (tau, tau0, tau_c) =
+            (&mut out.tau.as_mut_slice()[..n], &out.tau0.as_slice()[..n], &out.tau_c.as_slice()[..n]);
+        for i in 0..n {
+            tau[i] = tau0[i] + tau_c[i];
+        }
     }
 }
 
@@ -394,7 +417,8 @@ fn add_gravity(nominal: &Arm, on: bool, q: &DVector<f64>, ws: &mut ControlWorksp
 }
 
 /// eq. (9): tau0 = M0(q)(qd_ddot - Kv edot - Kp e) + H0(q, qdot). Leaves M0(q) in `ws.m0`.
-fn ctc(
+/// `N` as in [`Controller::compute_for`].
+fn ctc<const N: usize>(
     nominal: &Arm,
     ws: &mut ControlWorkspace,
     input: &ControlInput<'_>,
@@ -402,10 +426,18 @@ fn ctc(
     kv: &[f64],
     tau0: &mut DVector<f64>,
 ) {
-    for i in 0..kp.len() {
-        ws.v[i] = input.reference.qddot[i] - kv[i] * ws.edot[i] - kp[i] * ws.e[i];
+    let n = if N == 0 { kp.len() } else { N };
+    {
+        let (v, e, edot) = (&mut ws.v.as_mut_slice()[..n], &ws.e.as_slice()[..n], &ws.edot.as_slice()[..n]);
+        let (qd_ddot, kp, kv) = (&input.reference.qddot.as_slice()[..n], &kp[..n], &kv[..n]);
+        for i in 0..n {
+            v[i] = qd_ddot[i] - kv[i] * edot[i] - kp[i] * e[i];
+        }
     }
     nominal.mass_and_bias(&mut ws.model, input.trig, input.qdot, &mut ws.m0, &mut ws.h0);
-    crate::model::mat_vec_small(&ws.m0, &ws.v, tau0);
-    crate::model::add_small(tau0, &ws.h0);
+    crate::model::mat_vec_for::<N>(&ws.m0, &ws.v, tau0);
+    let (tau0, h0) = (&mut tau0.as_mut_slice()[..n], &ws.h0.as_slice()[..n]);
+    for i in 0..n {
+        tau0[i] += h0[i];
+    }
 }

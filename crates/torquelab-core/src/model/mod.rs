@@ -99,9 +99,17 @@ impl JointTrig {
 
     /// Moves to configuration `q`.
     pub fn set(&mut self, q: &DVector<f64>) {
-        copy_small(self.q.as_mut_slice(), q.as_slice());
-        for i in 0..q.len() {
-            (self.sin[i], self.cos[i]) = q[i].sin_cos();
+        self.set_for::<0>(q)
+    }
+
+    /// [`JointTrig::set`] for `N` joints known when compiling, or (`N` = 0) `q.len()`.
+    pub fn set_for<const N: usize>(&mut self, q: &DVector<f64>) {
+        let n = if N == 0 { q.len() } else { N };
+        let q = &q.as_slice()[..n];
+        self.q.as_mut_slice()[..n].copy_from_slice(q);
+        let (sin, cos) = (&mut self.sin.as_mut_slice()[..n], &mut self.cos.as_mut_slice()[..n]);
+        for i in 0..n {
+            (sin[i], cos[i]) = q[i].sin_cos();
         }
     }
 }
@@ -238,6 +246,7 @@ impl Dynamics for Arm {
             Arm::Serial(a) => a.energy(data, q, qdot),
         }
     }
+    #[inline]
     fn mass_and_bias(
         &self,
         data: &mut ModelData,
@@ -262,6 +271,20 @@ impl Dynamics for Arm {
 /// cost about 8% of a whole paper-case-3 run (profiled with `perf`); this loop
 /// does the same arithmetic in the same order without them.
 pub fn solve_spd_in_place(m: &DMatrix<f64>, scratch: &mut DMatrix<f64>, b: &mut DVector<f64>) -> bool {
+    solve_spd_for::<0>(m, scratch, b)
+}
+
+/// [`solve_spd_in_place`] for an `N` x `N` matrix, `N` known when compiling, or (`N` = 0) of any
+/// size.
+#[inline]
+pub fn solve_spd_for<const N: usize>(
+    m: &DMatrix<f64>,
+    scratch: &mut DMatrix<f64>,
+    b: &mut DVector<f64>,
+) -> bool {
+    if N == 2 {
+        return solve_spd_2x2(&m.as_slice()[..4], &mut b.as_mut_slice()[..2]);
+    }
     let n = m.nrows();
     let a = m.as_slice();
     if n == 2 {
@@ -324,6 +347,7 @@ fn cholesky_solve<const N: usize>(a: &[f64], l: &mut [f64], b: &mut [f64]) -> bo
 /// n = 2 (the paper's arm): positive definiteness from the leading minors, and
 /// the solve by the adjugate (one division; for a 2 x 2 SPD matrix this is as
 /// accurate as the factorisation).
+#[inline]
 fn solve_spd_2x2(a: &[f64], b: &mut [f64]) -> bool {
     let (a11, a21, a22) = (a[0], a[1], a[3]);
     let det = a11 * a22 - a21 * a21;
@@ -371,6 +395,16 @@ pub fn mat_vec_small(m: &DMatrix<f64>, v: &DVector<f64>, out: &mut DVector<f64>)
         (7, 7) => columns_times::<7>(m, v, out),
         _ => columns_times::<0>(m, v, out),
     }
+}
+
+/// [`mat_vec_small`] for an `N` x `N` matrix, `N` known when compiling, or (`N` = 0) of any size.
+#[inline]
+pub fn mat_vec_for<const N: usize>(m: &DMatrix<f64>, v: &DVector<f64>, out: &mut DVector<f64>) {
+    if N == 0 {
+        return mat_vec_small(m, v, out);
+    }
+    debug_assert!(m.nrows() == N && m.ncols() == N && v.len() == N && out.len() == N);
+    columns_times::<N>(&m.as_slice()[..N * N], &v.as_slice()[..N], &mut out.as_mut_slice()[..N]);
 }
 
 /// out = m v for a column-major `m`, column by column (see [`mat_vec_small`]). `N` is the

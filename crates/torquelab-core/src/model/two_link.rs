@@ -138,6 +138,7 @@ impl Dynamics for TwoLinkPlanar {
         h[1] = k * qdot[0] * qdot[0] + g12;
     }
 
+    #[inline]
     fn mass_and_bias(
         &self,
         _: &mut ModelData,
@@ -146,17 +147,22 @@ impl Dynamics for TwoLinkPlanar {
         m: &mut DMatrix<f64>,
         h: &mut DVector<f64>,
     ) {
+        let ([m00, m10, m01, m11], [h0, h1], [qd0, qd1]) =
+            (m.as_mut_slice(), h.as_mut_slice(), qdot.as_slice())
+        else {
+            panic!("the elbow has two joints: M is 2 x 2 (column-major), H and qdot have two entries")
+        };
         let (s1, c1, s2, c2) = (q.sin[0], q.cos[0], q.sin[1], q.cos[1]);
         let c12 = c1 * c2 - s1 * s2;
         let off = self.theta3 + self.theta2 * c2;
-        m[(0, 0)] = self.theta1 + self.theta3 + 2.0 * self.theta2 * c2;
-        m[(0, 1)] = off;
-        m[(1, 0)] = off;
-        m[(1, 1)] = self.theta3;
+        *m00 = self.theta1 + self.theta3 + 2.0 * self.theta2 * c2;
+        *m01 = off;
+        *m10 = off;
+        *m11 = self.theta3;
         let k = self.theta2 * s2;
         let g12 = self.gravity2 * c12;
-        h[0] = -k * (2.0 * qdot[0] * qdot[1] + qdot[1] * qdot[1]) + self.gravity1 * c1 + g12;
-        h[1] = k * qdot[0] * qdot[0] + g12;
+        *h0 = -k * (2.0 * *qd0 * *qd1 + *qd1 * *qd1) + self.gravity1 * c1 + g12;
+        *h1 = k * *qd0 * *qd0 + g12;
     }
 
     fn energy(&self, _: &mut ModelData, q: &DVector<f64>, qdot: &DVector<f64>) -> (f64, f64) {

@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::control::{ControlInput, ControlOutput, ControlWorkspace, Controller};
 use crate::disturbance::Disturbances;
-use crate::model::{Arm, Dynamics, JointTrig, ModelData, Plant, copy_small, solve_spd_in_place, sub_small};
+use crate::model::{Arm, Dynamics, JointTrig, ModelData, Plant, copy_small, solve_spd_for};
 use crate::trajectory::{Reference, Trajectory};
 
 /// Every buffer the right-hand side writes, plus the values a step holds.
@@ -52,6 +52,12 @@ pub struct Workspace {
     time: Option<f64>,
 }
 
+/// [`Controller::compute`]'s signature.
+type ComputeFn =
+    fn(&Controller, &Arm, &mut ControlWorkspace, &ControlInput<'_>, &[f64], &mut [f64], &mut ControlOutput);
+/// [`System::derivative`]'s signature.
+type DerivativeFn = fn(&mut System, f64, &[f64], &mut [f64]) -> bool;
+
 /// The closed-loop system of one run: models, controller, reference and
 /// disturbances, with their workspace.
 #[derive(Debug, Clone)]
@@ -73,6 +79,10 @@ pub struct System {
     shared_dynamics: bool,
     /// See [`System::sum_order`].
     sum_order: Option<Vec<usize>>,
+    /// [`Controller::compute_for`] made concrete for this run's number of joints, chosen once.
+    compute: ComputeFn,
+    /// [`System::derivative_for`] made concrete for this run's number of joints, chosen once.
+    derivative_fn: DerivativeFn,
     /// Scratch space and the last evaluation's signals.
     pub ws: Workspace,
 }
@@ -120,9 +130,17 @@ impl System {
         let sum_order = controller
             .state_sum_order()
             .map(|order| (0..2 * n).chain(order.into_iter().map(|k| 2 * n + k)).collect());
+        // The common two-joint arms made concrete; any other number of joints takes the same code
+        // with n read at run time.
+        let (compute, derivative_fn): (ComputeFn, DerivativeFn) = match n {
+            2 => (Controller::compute_for::<2>, System::derivative_for::<2>),
+            _ => (Controller::compute_for::<0>, System::derivative_for::<0>),
+        };
         Self {
             n,
             sum_order,
+            compute,
+            derivative_fn,
             nominal,
             plant,
             controller,
@@ -188,9 +206,14 @@ impl System {
     }
 
     fn load_state(&mut self, t: f64, x: &[f64]) {
-        let n = self.n;
-        copy_small(self.ws.q.as_mut_slice(), &x[..n]);
-        copy_small(self.ws.qdot.as_mut_slice(), &x[n..2 * n]);
+        self.load_state_for::<0>(t, x)
+    }
+
+    /// [`System::load_state`] for `N` joints known when compiling (see [`System::derivative_for`]).
+    fn load_state_for<const N: usize>(&mut self, t: f64, x: &[f64]) {
+        let n = if N == 0 { self.n } else { N };
+        self.ws.q.as_mut_slice()[..n].copy_from_slice(&x[..n]);
+        self.ws.qdot.as_mut_slice()[..n].copy_from_slice(&x[n..2 * n]);
         // RK4 evaluates stages 2 and 3 at the same time: the time-only parts are reused.
         if self.ws.time != Some(t) {
             self.plant.update(t);
@@ -198,7 +221,7 @@ impl System {
             self.ws.time = Some(t);
         }
         self.disturbances.measure(t, &self.ws.q, &self.ws.qdot, &mut self.ws.q_meas, &mut self.ws.qdot_meas);
-        self.ws.trig.set(&self.ws.q);
+        self.ws.trig.set_for::<N>(&self.ws.q);
         if self.disturbances.has_measurement_noise() {
             self.ws.trig_meas.set(&self.ws.q_meas);
         }
@@ -215,13 +238,20 @@ impl System {
             tau_applied: &ws.tau,
             reference: &ws.reference,
         };
-        self.controller.compute(&self.nominal, &mut ws.control, &input, state, dstate, &mut ws.out);
+        (self.compute)(&self.controller, &self.nominal, &mut ws.control, &input, state, dstate, &mut ws.out);
     }
 
     /// dx/dt at (t, x). Returns false when the plant's M(q) is not positive definite.
     pub fn derivative(&mut self, t: f64, x: &[f64], dx: &mut [f64]) -> bool {
-        let n = self.n;
-        self.load_state(t, x);
+        (self.derivative_fn)(self, t, x, dx)
+    }
+
+    /// [`System::derivative`] for `N` joints known when compiling, or (`N` = 0) `self.n`: the
+    /// same code, with the per-joint copies and sums made concrete. The run's is chosen once, in
+    /// [`System::new`].
+    fn derivative_for<const N: usize>(&mut self, t: f64, x: &[f64], dx: &mut [f64]) -> bool {
+        let n = if N == 0 { self.n } else { N };
+        self.load_state_for::<N>(t, x);
         let (dq, rest) = dx.split_at_mut(n);
         let (dqdot, dstate) = rest.split_at_mut(n);
         if self.control_period.is_some() {
@@ -231,7 +261,7 @@ impl System {
             self.control(&x[2 * n..], dstate);
         }
         let ws = &mut self.ws;
-        copy_small(ws.tau.as_mut_slice(), ws.out.tau.as_slice());
+        ws.tau.as_mut_slice()[..n].copy_from_slice(&ws.out.tau.as_slice()[..n]);
         if let Some(limit) = &self.torque_limit {
             let mut reached = false;
             for (t, l) in ws.tau.iter_mut().zip(limit) {
@@ -251,12 +281,16 @@ impl System {
             arm.mass_and_bias(&mut ws.plant_model, &ws.trig, &ws.qdot, &mut ws.m, &mut ws.h);
         }
         // M qddot = tau - H - f.
-        copy_small(ws.qddot.as_mut_slice(), ws.tau.as_slice());
-        sub_small(&mut ws.qddot, &ws.h);
-        sub_small(&mut ws.qddot, &ws.f);
-        let ok = solve_spd_in_place(&ws.m, &mut ws.chol, &mut ws.qddot);
-        copy_small(dq, &x[n..2 * n]);
-        copy_small(dqdot, ws.qddot.as_slice());
+        {
+            let (qddot, tau) = (&mut ws.qddot.as_mut_slice()[..n], &ws.tau.as_slice()[..n]);
+            let (h, f) = (&ws.h.as_slice()[..n], &ws.f.as_slice()[..n]);
+            for i in 0..n {
+                qddot[i] = tau[i] - h[i] - f[i];
+            }
+        }
+        let ok = solve_spd_for::<N>(&ws.m, &mut ws.chol, &mut ws.qddot);
+        dq[..n].copy_from_slice(&x[n..2 * n]);
+        dqdot[..n].copy_from_slice(&ws.qddot.as_slice()[..n]);
         ok
     }
 
@@ -270,5 +304,85 @@ impl System {
     /// Controller state (W_hat or the PID integral) of `x`.
     pub fn controller_state<'a>(&self, x: &'a [f64]) -> &'a [f64] {
         &x[2 * self.n..]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::{ControllerSpec, Limits, SimulationSpec};
+
+    /// The paper's elbow under every controller (TDE at a 1 ms control period, and one run with a
+    /// torque limit), as the specs of a test.
+    fn two_joint_specs() -> Vec<SimulationSpec> {
+        let base = crate::presets::find("paper-case-2").expect("a preset").spec;
+        let controllers = [
+            r#"{"type": "pd", "kp": [8, 8], "kv": [5.5, 5.5], "gravity_compensation": true}"#,
+            r#"{"type": "pid", "kp": [8, 8], "ki": [2, 2], "kv": [5.5, 5.5]}"#,
+            r#"{"type": "ctc", "kp": [8, 8], "kv": [5.5, 5.5]}"#,
+            r#"{"type": "ctc_smc", "kp": [8, 8], "kv": [5.5, 5.5], "lambda": [5, 5], "gain": [20, 20], "boundary_layer": [0.05, 0.05]}"#,
+            r#"{"type": "ctc_ndob", "kp": [8, 8], "kv": [5.5, 5.5], "observer_gain": [20, 20]}"#,
+            r#"{"type": "adrc", "observer_bandwidth": [40, 40], "controller_bandwidth": [8, 8]}"#,
+            r#"{"type": "tde", "kp": [25, 25], "kv": [10, 10], "m_bar": [0.1, 0.1]}"#,
+            r#"{"type": "slotine_li", "lambda": [5, 5], "kd": [30, 30], "gamma": [0.05]}"#,
+            r#"{"type": "rbf_nn", "lambda": [5, 5], "kv": [50, 50]}"#,
+        ];
+        let mut specs: Vec<SimulationSpec> = controllers
+            .iter()
+            .map(|json| {
+                let controller: ControllerSpec = serde_json::from_str(json).expect("a controller");
+                let mut spec = SimulationSpec { controller, ..base.clone() };
+                if matches!(spec.controller, ControllerSpec::Tde(_)) {
+                    spec.simulation.control_period = Some(1e-3);
+                }
+                spec
+            })
+            .collect();
+        for name in ["paper-case-3", "paper-case-3-reproduced"] {
+            specs.push(crate::presets::find(name).expect("a preset").spec);
+        }
+        let mut limited = crate::presets::find("paper-case-3").expect("a preset").spec;
+        limited.simulation.torque_limit = Some(vec![40.0, 15.0]);
+        specs.push(limited);
+        specs
+    }
+
+    /// A two-joint run takes the right-hand side and the control law made concrete for two joints
+    /// (`System::new` chooses them once). They must be the general code's arithmetic exactly: the
+    /// same derivative, bit for bit, for every controller, along a sequence of samples and stages
+    /// in which the controllers' held values (acceleration, torque, zero-order hold) change.
+    #[test]
+    fn the_two_joint_right_hand_side_is_the_general_one_bit_for_bit() {
+        for spec in two_joint_specs() {
+            let prepared = crate::sim::prepare(&spec, &Limits::default()).expect("a valid spec");
+            let mut concrete = prepared.system;
+            assert_eq!(concrete.n, 2);
+            let mut general = concrete.clone();
+            (general.compute, general.derivative_fn) =
+                (Controller::compute_for::<0>, System::derivative_for::<0>);
+            let mut x = concrete.initial_state(&spec.initial_state.q, &spec.initial_state.qdot);
+            let len = x.len();
+            let (mut a, mut b) = (vec![0.0; len], vec![0.0; len]);
+            for k in 0..200 {
+                let t = k as f64 * 1e-3;
+                concrete.begin_sample(t, &x);
+                general.begin_sample(t, &x);
+                for (stage, dt) in [0.0, 5e-4, 5e-4, 1e-3].into_iter().enumerate() {
+                    let ok =
+                        (concrete.derivative(t + dt, &x, &mut a), general.derivative(t + dt, &x, &mut b));
+                    assert_eq!(ok.0, ok.1);
+                    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&a), bits(&b), "{:?} at t = {t}, stage {stage}", spec.controller);
+                    if stage == 0 {
+                        concrete.end_first_stage();
+                        general.end_first_stage();
+                    }
+                }
+                // Move along the derivative, far enough for every input to change.
+                for (xi, ai) in x.iter_mut().zip(&a) {
+                    *xi += 1e-2 * ai;
+                }
+            }
+        }
     }
 }

@@ -107,10 +107,14 @@ impl FuzzyCompensator {
 
     /// Fills z (eq. 14) from the signals the controller sees.
     pub fn fill_inputs(&self, ws: &mut FuzzyWorkspace, values: &Signals<'_>) {
-        let n = self.n;
-        for (s, kind) in self.signals.iter().enumerate() {
-            let v = values.get(*kind);
-            crate::model::copy_small(&mut ws.z[s * n..(s + 1) * n], v.as_slice());
+        self.fill_inputs_for::<0>(ws, values)
+    }
+
+    /// [`FuzzyCompensator::fill_inputs`] for `N` joints known when compiling, or (`N` = 0) any.
+    pub fn fill_inputs_for<const N: usize>(&self, ws: &mut FuzzyWorkspace, values: &Signals<'_>) {
+        let n = if N == 0 { self.n } else { N };
+        for (z, kind) in ws.z.chunks_exact_mut(n).zip(&self.signals) {
+            z.copy_from_slice(&values.get(*kind).as_slice()[..n]);
         }
     }
 
@@ -125,18 +129,37 @@ impl FuzzyCompensator {
         dw: &mut [f64],
         rho_hat: &mut DVector<f64>,
     ) {
-        let n = self.n;
+        self.evaluate_for::<0>(ws, x, w, dw, rho_hat)
+    }
+
+    /// [`FuzzyCompensator::evaluate`] for `N` joints known when compiling, or (`N` = 0) any.
+    pub fn evaluate_for<const N: usize>(
+        &self,
+        ws: &mut FuzzyWorkspace,
+        x: &[f64],
+        w: &[f64],
+        dw: &mut [f64],
+        rho_hat: &mut DVector<f64>,
+    ) {
+        let n = if N == 0 { self.n } else { N };
         let xi = self.basis.evaluate(&ws.z, &mut ws.basis);
         // gain_i = rate_i (B^T P x)_i, so that dW_i = gain_i xi - sigma W_i.
-        for (i, gain) in ws.gain.iter_mut().enumerate() {
+        for (i, gain) in ws.gain[..n].iter_mut().enumerate() {
             let bt_p = &self.bt_p[i * 2 * n..(i + 1) * 2 * n];
-            let s: f64 = bt_p.iter().zip(x).map(|(a, b)| a * b).sum();
+            let s: f64 = bt_p.iter().zip(&x[..2 * n]).map(|(a, b)| a * b).sum();
             *gain = self.adaptation_rate[i] * s;
         }
         // One pass over the rules for both rho_hat = W_hat xi (each row's sum in the order of the
         // rules) and the update law, up to eight rows at a time: a rule's weights of those rows
         // are side by side in memory, so both go two (four with AVX) to a vector register.
-        let mut done = 0;
+        // With the number of joints known, all rows are one block of that size.
+        let mut done = if N != 0 && N <= 8 {
+            let block = RowBlock { n, first: 0, sigma: self.sigma, gain: &ws.gain[..n] };
+            rho_and_update::<N>(&block, w, dw, xi, &mut rho_hat.as_mut_slice()[..n]);
+            n
+        } else {
+            0
+        };
         while done < n {
             let rows = (n - done).min(8);
             let block = RowBlock { n, first: done, sigma: self.sigma, gain: &ws.gain[done..done + rows] };
