@@ -130,10 +130,12 @@ impl System {
         let sum_order = controller
             .state_sum_order()
             .map(|order| (0..2 * n).chain(order.into_iter().map(|k| 2 * n + k)).collect());
-        // The common two-joint arms made concrete; any other number of joints takes the same code
-        // with n read at run time.
+        // The paper's elbow and the common six- and seven-joint arms made concrete; any other
+        // number of joints takes the same code with n read at run time.
         let (compute, derivative_fn): (ComputeFn, DerivativeFn) = match n {
             2 => (Controller::compute_for::<2>, System::derivative_for::<2>),
+            6 => (Controller::compute_for::<6>, System::derivative_for::<6>),
+            7 => (Controller::compute_for::<7>, System::derivative_for::<7>),
             _ => (Controller::compute_for::<0>, System::derivative_for::<0>),
         };
         Self {
@@ -347,17 +349,37 @@ mod tests {
         specs
     }
 
-    /// A two-joint run takes the right-hand side and the control law made concrete for two joints
-    /// (`System::new` chooses them once). They must be the general code's arithmetic exactly: the
-    /// same derivative, bit for bit, for every controller, along a sequence of samples and stages
-    /// in which the controllers' held values (acceleration, torque, zero-order hold) change.
+    /// The library's six- and seven-joint presets (the PUMA 560 and the Stanford arm under CTC and
+    /// CTC + fuzzy, the Panda under CTC + fuzzy).
+    fn six_and_seven_joint_specs() -> Vec<SimulationSpec> {
+        ["puma560-ctc", "puma560-ctc-fuzzy", "stanford-arm-ctc-fuzzy", "panda-ctc-fuzzy"]
+            .into_iter()
+            .map(|name| crate::presets::find(name).expect("a preset").spec)
+            .collect()
+    }
+
+    /// A run of two, six or seven joints takes the right-hand side and the control law made
+    /// concrete for that many (`System::new` chooses them once). They must be the general code's
+    /// arithmetic exactly: the same derivative, bit for bit, for every controller on the elbow and
+    /// the library's arms, along a sequence of samples and stages in which the controllers' held
+    /// values (acceleration, torque, zero-order hold) change.
     #[test]
-    fn the_two_joint_right_hand_side_is_the_general_one_bit_for_bit() {
-        for spec in two_joint_specs() {
+    fn the_right_hand_side_made_concrete_is_the_general_one_bit_for_bit() {
+        for (spec, joints) in two_joint_specs()
+            .into_iter()
+            .map(|s| (s, 2))
+            .chain(six_and_seven_joint_specs().into_iter().map(|s| (s.clone(), s.dof())))
+        {
             let prepared = crate::sim::prepare(&spec, &Limits::default()).expect("a valid spec");
             let mut concrete = prepared.system;
-            assert_eq!(concrete.n, 2);
+            assert_eq!(concrete.n, joints);
             let mut general = concrete.clone();
+            // System::new chose a path made concrete for this many joints, not the general one.
+            assert!(!std::ptr::fn_addr_eq(
+                concrete.derivative_fn,
+                System::derivative_for::<0> as DerivativeFn
+            ));
+            assert!(!std::ptr::fn_addr_eq(concrete.compute, Controller::compute_for::<0> as ComputeFn));
             (general.compute, general.derivative_fn) =
                 (Controller::compute_for::<0>, System::derivative_for::<0>);
             let mut x = concrete.initial_state(&spec.initial_state.q, &spec.initial_state.qdot);
