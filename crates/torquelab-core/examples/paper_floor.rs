@@ -158,7 +158,7 @@ impl EngineController {
             tau_applied: &self.tau_applied,
             reference: &self.reference,
         };
-        self.controller.compute_for::<2>(&self.nominal, &mut self.ws, &input, w, dw, &mut self.out);
+        self.controller.compute::<2>(&self.nominal, &mut self.ws, &input, w, dw, &mut self.out);
         [self.out.tau[0], self.out.tau[1]]
     }
 }
@@ -311,7 +311,7 @@ impl Floor {
         let rho = if self.substitute == Substitute::Compensator {
             self.compensator_ws.z.copy_from_slice(&z);
             let (w, dw) = (&x[4..], &mut dx[4..]);
-            self.compensator.evaluate(&mut self.compensator_ws, &xc, w, dw, &mut self.rho_hat);
+            self.compensator.evaluate::<2>(&mut self.compensator_ws, &xc, w, dw, &mut self.rho_hat);
             [self.rho_hat[0], self.rho_hat[1]]
         } else {
             let mut xi = [0.0; RULES];

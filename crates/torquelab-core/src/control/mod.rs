@@ -286,23 +286,10 @@ impl Controller {
         }
     }
 
-    /// Evaluates the control law: writes the torques into `out` and the
-    /// controller-state derivative into `dstate`.
-    pub fn compute(
-        &self,
-        nominal: &Arm,
-        ws: &mut ControlWorkspace,
-        input: &ControlInput<'_>,
-        state: &[f64],
-        dstate: &mut [f64],
-        out: &mut ControlOutput,
-    ) {
-        self.compute_for::<0>(nominal, ws, input, state, dstate, out)
-    }
-
-    /// [`Controller::compute`] for `N` joints known when compiling, or (`N` = 0) as many as the
-    /// input has: the same code, with the per-joint loops of the common part made concrete.
-    pub fn compute_for<const N: usize>(
+    /// Evaluates the control law: writes the torques into `out` and the controller-state
+    /// derivative into `dstate`. `N` is the number of joints when it is known when compiling, so
+    /// that the per-joint loops are concrete, or 0 for as many as the input has: the same code.
+    pub fn compute<const N: usize>(
         &self,
         nominal: &Arm,
         ws: &mut ControlWorkspace,
@@ -351,8 +338,8 @@ impl Controller {
                 };
                 let fz = ws.fuzzy.as_mut().expect("fuzzy workspace");
                 let signals = Signals { qddot, qdot: input.qdot, q: input.q, e: &ws.e, edot: &ws.edot };
-                compensator.fill_inputs_for::<N>(fz, &signals);
-                compensator.evaluate_for::<N>(fz, &ws.x, state, dstate, &mut out.rho_hat);
+                compensator.fill_inputs::<N>(fz, &signals);
+                compensator.evaluate::<N>(fz, &ws.x, state, dstate, &mut out.rho_hat);
                 // eq. (17): tau_c = -M0(q) rho_hat.
                 crate::model::mat_vec_for::<N>(&ws.m0, &out.rho_hat, &mut out.tau_c);
                 out.tau_c.neg_mut();
@@ -417,7 +404,7 @@ fn add_gravity(nominal: &Arm, on: bool, q: &DVector<f64>, ws: &mut ControlWorksp
 }
 
 /// eq. (9): tau0 = M0(q)(qd_ddot - Kv edot - Kp e) + H0(q, qdot). Leaves M0(q) in `ws.m0`.
-/// `N` as in [`Controller::compute_for`].
+/// `N` as in [`Controller::compute`].
 fn ctc<const N: usize>(
     nominal: &Arm,
     ws: &mut ControlWorkspace,

@@ -79,7 +79,7 @@ pub struct System {
     shared_dynamics: bool,
     /// See [`System::sum_order`].
     sum_order: Option<Vec<usize>>,
-    /// [`Controller::compute_for`] made concrete for this run's number of joints, chosen once.
+    /// [`Controller::compute`] made concrete for this run's number of joints, chosen once.
     compute: ComputeFn,
     /// [`System::derivative_for`] made concrete for this run's number of joints, chosen once.
     derivative_fn: DerivativeFn,
@@ -133,10 +133,10 @@ impl System {
         // The paper's elbow and the common six- and seven-joint arms made concrete; any other
         // number of joints takes the same code with n read at run time.
         let (compute, derivative_fn): (ComputeFn, DerivativeFn) = match n {
-            2 => (Controller::compute_for::<2>, System::derivative_for::<2>),
-            6 => (Controller::compute_for::<6>, System::derivative_for::<6>),
-            7 => (Controller::compute_for::<7>, System::derivative_for::<7>),
-            _ => (Controller::compute_for::<0>, System::derivative_for::<0>),
+            2 => (Controller::compute::<2>, System::derivative_for::<2>),
+            6 => (Controller::compute::<6>, System::derivative_for::<6>),
+            7 => (Controller::compute::<7>, System::derivative_for::<7>),
+            _ => (Controller::compute::<0>, System::derivative_for::<0>),
         };
         Self {
             n,
@@ -379,9 +379,9 @@ mod tests {
                 concrete.derivative_fn,
                 System::derivative_for::<0> as DerivativeFn
             ));
-            assert!(!std::ptr::fn_addr_eq(concrete.compute, Controller::compute_for::<0> as ComputeFn));
+            assert!(!std::ptr::fn_addr_eq(concrete.compute, Controller::compute::<0> as ComputeFn));
             (general.compute, general.derivative_fn) =
-                (Controller::compute_for::<0>, System::derivative_for::<0>);
+                (Controller::compute::<0>, System::derivative_for::<0>);
             let mut x = concrete.initial_state(&spec.initial_state.q, &spec.initial_state.qdot);
             let len = x.len();
             let (mut a, mut b) = (vec![0.0; len], vec![0.0; len]);

@@ -105,13 +105,9 @@ impl FuzzyCompensator {
         }
     }
 
-    /// Fills z (eq. 14) from the signals the controller sees.
-    pub fn fill_inputs(&self, ws: &mut FuzzyWorkspace, values: &Signals<'_>) {
-        self.fill_inputs_for::<0>(ws, values)
-    }
-
-    /// [`FuzzyCompensator::fill_inputs`] for `N` joints known when compiling, or (`N` = 0) any.
-    pub fn fill_inputs_for<const N: usize>(&self, ws: &mut FuzzyWorkspace, values: &Signals<'_>) {
+    /// Fills z (eq. 14) from the signals the controller sees, for `N` joints known when compiling,
+    /// or (`N` = 0) any number.
+    pub fn fill_inputs<const N: usize>(&self, ws: &mut FuzzyWorkspace, values: &Signals<'_>) {
         let n = if N == 0 { self.n } else { N };
         for (z, kind) in ws.z.chunks_exact_mut(n).zip(&self.signals) {
             z.copy_from_slice(&values.get(*kind).as_slice()[..n]);
@@ -121,19 +117,8 @@ impl FuzzyCompensator {
     /// Evaluates rho_hat = W_hat xi(z) and the update law dW_hat/dt.
     /// `x` is [e; edot]; `w` and `dw` are W_hat and its derivative, rule-major
     /// ([`FuzzyCompensator::weight_index`]).
-    pub fn evaluate(
-        &self,
-        ws: &mut FuzzyWorkspace,
-        x: &[f64],
-        w: &[f64],
-        dw: &mut [f64],
-        rho_hat: &mut DVector<f64>,
-    ) {
-        self.evaluate_for::<0>(ws, x, w, dw, rho_hat)
-    }
-
-    /// [`FuzzyCompensator::evaluate`] for `N` joints known when compiling, or (`N` = 0) any.
-    pub fn evaluate_for<const N: usize>(
+    /// `N` is the number of joints when it is known when compiling, or 0 for any number.
+    pub fn evaluate<const N: usize>(
         &self,
         ws: &mut FuzzyWorkspace,
         x: &[f64],
@@ -349,7 +334,7 @@ mod tests {
                 *z = (i as f64 * 0.37).sin() * 2.0;
             }
             let (mut dw, mut rho) = (vec![0.0; n * size], DVector::zeros(n));
-            c.evaluate(&mut ws, &x, &w, &mut dw, &mut rho);
+            c.evaluate::<0>(&mut ws, &x, &w, &mut dw, &mut rho);
             let xi = c.basis.evaluate(&ws.z, &mut c.basis.workspace()).to_vec();
             for i in 0..n {
                 let mut sum = -0.0;
