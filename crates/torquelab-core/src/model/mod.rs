@@ -422,31 +422,6 @@ fn columns_times<const N: usize>(m: &[f64], v: &[f64], out: &mut [f64]) {
     }
 }
 
-/// a_i <- op(a_i, b_i) for vectors of equal length; two elements written directly.
-#[inline]
-fn zip_small(a: &mut DVector<f64>, b: &DVector<f64>, op: impl Fn(&mut f64, f64)) {
-    if let ([a0, a1], [b0, b1]) = (a.as_mut_slice(), b.as_slice()) {
-        op(a0, *b0);
-        op(a1, *b1);
-        return;
-    }
-    for (x, &y) in a.as_mut_slice().iter_mut().zip(b.as_slice()) {
-        op(x, y);
-    }
-}
-
-/// a += b for vectors of equal length, element by element.
-#[inline]
-pub fn add_small(a: &mut DVector<f64>, b: &DVector<f64>) {
-    zip_small(a, b, |x, y| *x += y);
-}
-
-/// a -= b for vectors of equal length, element by element.
-#[inline]
-pub fn sub_small(a: &mut DVector<f64>, b: &DVector<f64>) {
-    zip_small(a, b, |x, y| *x -= y);
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -461,11 +436,15 @@ mod tests {
             mat_vec_small(&m, &v, &mut ours);
             m.mul_to(&v, &mut theirs);
             assert_eq!(ours, theirs, "n = {n}");
-            let mut sum = ours.clone();
-            add_small(&mut sum, &v);
-            assert_eq!(sum, &ours + &v);
-            sub_small(&mut sum, &v);
-            assert_eq!(sum, &ours + &v - &v);
+            // The sizes the engine makes concrete by a const parameter give the same.
+            let mut concrete = DVector::zeros(n);
+            match n {
+                2 => mat_vec_for::<2>(&m, &v, &mut concrete),
+                6 => mat_vec_for::<6>(&m, &v, &mut concrete),
+                7 => mat_vec_for::<7>(&m, &v, &mut concrete),
+                _ => mat_vec_for::<0>(&m, &v, &mut concrete),
+            }
+            assert_eq!(concrete, theirs, "n = {n}, concrete");
         }
     }
 
@@ -494,6 +473,15 @@ mod tests {
             assert!(solve_spd_in_place(&m, &mut scratch, &mut x), "n = {n}");
             let expected = m.clone().cholesky().unwrap().solve(&b);
             assert!((&x - &expected).amax() < 1e-12 * expected.amax(), "n = {n}");
+            // The sizes the engine makes concrete by a const parameter give the same, bit for bit.
+            let mut concrete = b.clone();
+            assert!(match n {
+                2 => solve_spd_for::<2>(&m, &mut scratch, &mut concrete),
+                6 => solve_spd_for::<6>(&m, &mut scratch, &mut concrete),
+                7 => solve_spd_for::<7>(&m, &mut scratch, &mut concrete),
+                _ => solve_spd_for::<0>(&m, &mut scratch, &mut concrete),
+            });
+            assert_eq!(concrete, x, "n = {n}, concrete");
             let mut indefinite = m.clone();
             indefinite[(n - 1, n - 1)] = -1.0;
             assert!(!solve_spd_in_place(&indefinite, &mut scratch, &mut b.clone()), "n = {n}");
