@@ -128,7 +128,7 @@ fn dynamics(c: &mut Criterion) {
         let q = DVector::from_fn(n, |i, _| 0.3 + 0.1 * i as f64);
         let v = DVector::from_fn(n, |i, _| 0.5 - 0.1 * i as f64);
         let mut trig = JointTrig::zeros(n);
-        trig.set(&q);
+        trig.set::<0>(&q);
         let (mut m, mut chol, mut h) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n), DVector::zeros(n));
         let mut data = arm.data();
         group.bench_function(format!("{name}/mass_matrix"), |b| {

@@ -186,7 +186,7 @@ fn a_serial_chain_evaluated_with_its_data_allocates_nothing_per_call() {
     let mut data = arm.data();
     let (q, v) = (DVector::from_element(n, 0.3), DVector::from_element(n, -0.2));
     let mut trig = JointTrig::zeros(n);
-    trig.set(&q);
+    trig.set::<0>(&q);
     let (mut m, mut h, mut g) = (DMatrix::zeros(n, n), DVector::zeros(n), DVector::zeros(n));
     let before = ALLOCATIONS.with(Cell::get);
     for _ in 0..10 {

@@ -146,7 +146,7 @@ impl EngineController {
         self.q.copy_from_slice(&q);
         self.qdot.copy_from_slice(&qdot);
         self.qddot_held.copy_from_slice(&held);
-        self.trig.set(&self.q);
+        self.trig.set::<0>(&self.q);
         self.reference.q.copy_from_slice(&reference[0]);
         self.reference.qdot.copy_from_slice(&reference[1]);
         self.reference.qddot.copy_from_slice(&reference[2]);

@@ -298,7 +298,7 @@ impl Controller {
         dstate: &mut [f64],
         out: &mut ControlOutput,
     ) {
-        let n = if N == 0 { input.q.len() } else { N };
+        let n = crate::model::joints::<N>(input.q.len());
         let r = input.reference;
         {
             let (q, qdot) = (&input.q.as_slice()[..n], &input.qdot.as_slice()[..n]);
@@ -413,7 +413,7 @@ fn ctc<const N: usize>(
     kv: &[f64],
     tau0: &mut DVector<f64>,
 ) {
-    let n = if N == 0 { kp.len() } else { N };
+    let n = crate::model::joints::<N>(kp.len());
     {
         let (v, e, edot) = (&mut ws.v.as_mut_slice()[..n], &ws.e.as_slice()[..n], &ws.edot.as_slice()[..n]);
         let (qd_ddot, kp, kv) = (&input.reference.qddot.as_slice()[..n], &kp[..n], &kv[..n]);

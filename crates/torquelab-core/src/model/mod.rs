@@ -97,14 +97,9 @@ impl JointTrig {
         Self { q: DVector::zeros(n), sin: DVector::zeros(n), cos: DVector::from_element(n, 1.0) }
     }
 
-    /// Moves to configuration `q`.
-    pub fn set(&mut self, q: &DVector<f64>) {
-        self.set_for::<0>(q)
-    }
-
-    /// [`JointTrig::set`] for `N` joints known when compiling, or (`N` = 0) `q.len()`.
-    pub fn set_for<const N: usize>(&mut self, q: &DVector<f64>) {
-        let n = if N == 0 { q.len() } else { N };
+    /// Moves to configuration `q`, of `N` joints ([`joints`]).
+    pub fn set<const N: usize>(&mut self, q: &DVector<f64>) {
+        let n = joints::<N>(q.len());
         let q = &q.as_slice()[..n];
         self.q.as_mut_slice()[..n].copy_from_slice(q);
         let (sin, cos) = (&mut self.sin.as_mut_slice()[..n], &mut self.cos.as_mut_slice()[..n]);
@@ -112,6 +107,14 @@ impl JointTrig {
             (sin[i], cos[i]) = q[i].sin_cos();
         }
     }
+}
+
+/// The number of joints of a function generic over `N`: `N` when it is known when compiling
+/// (the engine makes 2, 6 and 7 concrete, so that per-joint loops have a constant bound), else
+/// (`N` = 0) the count read at run time. One rule for every such function.
+#[inline(always)]
+pub const fn joints<const N: usize>(at_run_time: usize) -> usize {
+    if N == 0 { at_run_time } else { N }
 }
 
 /// Any supported arm, dispatched without trait objects.
@@ -306,7 +309,7 @@ pub fn solve_spd_for<const N: usize>(
 /// column-major `a`, n = `N` when it is known when compiling, else (`N` = 0) the length of `b`.
 #[inline(always)]
 fn cholesky_solve<const N: usize>(a: &[f64], l: &mut [f64], b: &mut [f64]) -> bool {
-    let n = if N == 0 { b.len() } else { N };
+    let n = joints::<N>(b.len());
     let (a, l, b) = (&a[..n * n], &mut l[..n * n], &mut b[..n]);
     // Column-major: element (i, j) at i + j n.
     for j in 0..n {
@@ -411,7 +414,7 @@ pub fn mat_vec_for<const N: usize>(m: &DMatrix<f64>, v: &DVector<f64>, out: &mut
 /// length of a column when it is known when compiling, 0 when it is not.
 #[inline(always)]
 fn columns_times<const N: usize>(m: &[f64], v: &[f64], out: &mut [f64]) {
-    let n = if N == 0 { out.len() } else { N };
+    let n = joints::<N>(out.len());
     for (i, o) in out[..n].iter_mut().enumerate() {
         *o = m[i] * v[0];
     }

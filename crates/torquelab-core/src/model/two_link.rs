@@ -195,7 +195,7 @@ mod tests {
             ([2.0, 0.9], [-1.3, 0.2], [0.8, -0.6], [-1.0, 0.5]),
         ] {
             let v = DVector::from_row_slice;
-            trig.set(&v(&q));
+            trig.set::<0>(&v(&q));
             arm.regressor(&trig, &v(&qdot), &v(&qdot_r), &v(&qddot_r), &mut y);
             let (mut m, mut c, mut g) = (DMatrix::zeros(2, 2), DMatrix::zeros(2, 2), DVector::zeros(2));
             arm.mass_matrix(data, &v(&q), &mut m);

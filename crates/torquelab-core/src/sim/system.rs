@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::control::{ControlInput, ControlOutput, ControlWorkspace, Controller};
 use crate::disturbance::Disturbances;
-use crate::model::{Arm, Dynamics, JointTrig, ModelData, Plant, copy_small, solve_spd_for};
+use crate::model::{Arm, Dynamics, JointTrig, ModelData, Plant, copy_small, joints, solve_spd_for};
 use crate::trajectory::{Reference, Trajectory};
 
 /// Every buffer the right-hand side writes, plus the values a step holds.
@@ -192,7 +192,7 @@ impl System {
         if let Some(period) = self.control_period
             && t >= self.ws.next_sample - 1e-9 * period
         {
-            self.load_state(t, x);
+            self.load_state::<0>(t, x);
             let mut dstate = std::mem::take(&mut self.ws.zoh_dstate);
             self.control(&x[2 * self.n..], &mut dstate);
             self.ws.zoh_dstate = dstate;
@@ -207,13 +207,9 @@ impl System {
         copy_small(self.ws.qddot_candidate.as_mut_slice(), self.ws.qddot.as_slice());
     }
 
-    fn load_state(&mut self, t: f64, x: &[f64]) {
-        self.load_state_for::<0>(t, x)
-    }
-
-    /// [`System::load_state`] for `N` joints known when compiling (see [`System::derivative_for`]).
-    fn load_state_for<const N: usize>(&mut self, t: f64, x: &[f64]) {
-        let n = if N == 0 { self.n } else { N };
+    /// Loads (t, x) into the workspace, for `N` joints ([`joints`]).
+    fn load_state<const N: usize>(&mut self, t: f64, x: &[f64]) {
+        let n = joints::<N>(self.n);
         self.ws.q.as_mut_slice()[..n].copy_from_slice(&x[..n]);
         self.ws.qdot.as_mut_slice()[..n].copy_from_slice(&x[n..2 * n]);
         // RK4 evaluates stages 2 and 3 at the same time: the time-only parts are reused.
@@ -223,9 +219,9 @@ impl System {
             self.ws.time = Some(t);
         }
         self.disturbances.measure(t, &self.ws.q, &self.ws.qdot, &mut self.ws.q_meas, &mut self.ws.qdot_meas);
-        self.ws.trig.set_for::<N>(&self.ws.q);
+        self.ws.trig.set::<N>(&self.ws.q);
         if self.disturbances.has_measurement_noise() {
-            self.ws.trig_meas.set(&self.ws.q_meas);
+            self.ws.trig_meas.set::<N>(&self.ws.q_meas);
         }
     }
 
@@ -252,8 +248,8 @@ impl System {
     /// same code, with the per-joint copies and sums made concrete. The run's is chosen once, in
     /// [`System::new`].
     fn derivative_for<const N: usize>(&mut self, t: f64, x: &[f64], dx: &mut [f64]) -> bool {
-        let n = if N == 0 { self.n } else { N };
-        self.load_state_for::<N>(t, x);
+        let n = joints::<N>(self.n);
+        self.load_state::<N>(t, x);
         let (dq, rest) = dx.split_at_mut(n);
         let (dqdot, dstate) = rest.split_at_mut(n);
         if self.control_period.is_some() {

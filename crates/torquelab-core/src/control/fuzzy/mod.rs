@@ -108,7 +108,7 @@ impl FuzzyCompensator {
     /// Fills z (eq. 14) from the signals the controller sees, for `N` joints known when compiling,
     /// or (`N` = 0) any number.
     pub fn fill_inputs<const N: usize>(&self, ws: &mut FuzzyWorkspace, values: &Signals<'_>) {
-        let n = if N == 0 { self.n } else { N };
+        let n = crate::model::joints::<N>(self.n);
         for (z, kind) in ws.z.chunks_exact_mut(n).zip(&self.signals) {
             z.copy_from_slice(&values.get(*kind).as_slice()[..n]);
         }
@@ -126,7 +126,7 @@ impl FuzzyCompensator {
         dw: &mut [f64],
         rho_hat: &mut DVector<f64>,
     ) {
-        let n = if N == 0 { self.n } else { N };
+        let n = crate::model::joints::<N>(self.n);
         let xi = self.basis.evaluate(&ws.z, &mut ws.basis);
         // gain_i = rate_i (B^T P x)_i, so that dW_i = gain_i xi - sigma W_i.
         for (i, gain) in ws.gain[..n].iter_mut().enumerate() {

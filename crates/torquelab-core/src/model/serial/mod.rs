@@ -740,7 +740,7 @@ mod tests {
                 let q = DVector::from_fn(n, |i, _| ((sample * 7 + i * 3) as f64 * 0.91).sin() * 2.5);
                 let qdot = DVector::from_fn(n, |i, _| ((sample + i) as f64 * 0.37).cos());
                 let mut trig = JointTrig::zeros(n);
-                trig.set(&q);
+                trig.set::<0>(&q);
                 let (mut m1, mut h1) = (DMatrix::zeros(n, n), DVector::zeros(n));
                 chain.mass_and_bias(&mut data, &trig, &qdot, &mut m1, &mut h1);
                 let (mut m2, mut h2) = (DMatrix::zeros(n, n), DVector::zeros(n));
