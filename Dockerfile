@@ -13,13 +13,13 @@ COPY crates/torquelab-core/Cargo.toml crates/torquelab-core/
 RUN mkdir -p src benches crates/torquelab-core/src && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
     && echo '' > crates/torquelab-core/src/lib.rs \
     && for b in simulate service sweep_efficiency cluster tuning cost; do echo 'fn main() {}' > benches/$b.rs; done \
-    && cargo build --release --locked --bin torquelab && rm -rf src benches crates/torquelab-core/src
+    && cargo build --profile dist --locked --bin torquelab && rm -rf src benches crates/torquelab-core/src
 COPY crates crates
 COPY src src
 COPY benches benches
 COPY web web
 COPY migrations migrations
-RUN touch src/main.rs src/lib.rs crates/torquelab-core/src/lib.rs && cargo build --release --locked --bin torquelab
+RUN touch src/main.rs src/lib.rs crates/torquelab-core/src/lib.rs && cargo build --profile dist --locked --bin torquelab
 
 FROM debian:bookworm-slim AS runtime
 # CA certificates: `torquelab sweep --server https://...` verifies with the system's roots.
@@ -27,7 +27,7 @@ RUN apt-get update -qq && apt-get install -y -qq --no-install-recommends ca-cert
     && rm -rf /var/lib/apt/lists/*
 RUN useradd --system --uid 10001 --user-group --home-dir /data --shell /usr/sbin/nologin torquelab \
     && mkdir -p /data && chown torquelab:torquelab /data
-COPY --from=build /src/target/release/torquelab /usr/local/bin/torquelab
+COPY --from=build /src/target/dist/torquelab /usr/local/bin/torquelab
 USER torquelab
 WORKDIR /data
 # The job database (SQLite, torquelab.db) lives here.
