@@ -331,7 +331,9 @@ impl Controller {
             }
             Controller::Ctc { kp, kv } => ctc::<N>(nominal, ws, input, kp, kv, &mut out.tau0),
             Controller::CtcFuzzy { kp, kv, compensator, acceleration } => {
-                ctc::<N>(nominal, ws, input, kp, kv, &mut out.tau0);
+                // M0 and H0 first, the law of eq. (9) after the compensator: M0 is then read
+                // long after it was written ([`ctc_torque`]).
+                nominal_dynamics(nominal, ws, input);
                 let qddot = match acceleration {
                     AccelerationSource::PreviousSample => input.qddot_held,
                     AccelerationSource::Desired => &r.qddot,
@@ -340,9 +342,10 @@ impl Controller {
                 let signals = Signals { qddot, qdot: input.qdot, q: input.q, e: &ws.e, edot: &ws.edot };
                 compensator.fill_inputs::<N>(fz, &signals);
                 compensator.evaluate::<N>(fz, &ws.x, state, dstate, &mut out.rho_hat);
+                ctc_torque::<N>(ws, input, kp, kv, &mut out.tau0);
                 // eq. (17): tau_c = -M0(q) rho_hat.
                 crate::model::mat_vec_for::<N>(&ws.m0, &out.rho_hat, &mut out.tau_c);
-                out.tau_c.neg_mut();
+                negate::<N>(&mut out.tau_c);
             }
             Controller::CtcSmc { kp, kv, lambda, gain, boundary } => {
                 ctc::<N>(nominal, ws, input, kp, kv, &mut out.tau0);
@@ -352,7 +355,7 @@ impl Controller {
                     out.rho_hat[i] = gain[i] * sat;
                 }
                 ws.m0.mul_to(&out.rho_hat, &mut out.tau_c);
-                out.tau_c.neg_mut();
+                negate::<N>(&mut out.tau_c);
             }
             Controller::CtcNdob { kp, kv, gain } => {
                 ctc::<N>(nominal, ws, input, kp, kv, &mut out.tau0);
@@ -376,6 +379,17 @@ impl Controller {
         for i in 0..n {
             tau[i] = tau0[i] + tau_c[i];
         }
+    }
+}
+
+/// v = -v, for `N` joints ([`crate::model::joints`]). Each value is negated in a register and
+/// stored whole: nalgebra's `neg_mut` compiles to a one-byte `xor` of the sign in memory, and
+/// reading the value back right after (tau = tau0 + tau_c) then waits for that narrow store
+/// to reach the cache, which the processor cannot forward to a full-width load.
+fn negate<const N: usize>(v: &mut DVector<f64>) {
+    let n = crate::model::joints::<N>(v.len());
+    for x in &mut v.as_mut_slice()[..n] {
+        *x = -*x;
     }
 }
 
@@ -413,6 +427,26 @@ fn ctc<const N: usize>(
     kv: &[f64],
     tau0: &mut DVector<f64>,
 ) {
+    nominal_dynamics(nominal, ws, input);
+    ctc_torque::<N>(ws, input, kp, kv, tau0);
+}
+
+/// M0(q) and H0(q, qdot) of the nominal model at the measured state, into `ws.m0` and `ws.h0`.
+fn nominal_dynamics(nominal: &Arm, ws: &mut ControlWorkspace, input: &ControlInput<'_>) {
+    nominal.mass_and_bias(&mut ws.model, input.trig, input.qdot, &mut ws.m0, &mut ws.h0);
+}
+
+/// eq. (9) from the M0 and H0 that [`nominal_dynamics`] left in `ws`. Apart from it so that a
+/// controller with other work to do between the two (CTC + fuzzy) can put it there: M0 is
+/// written one value at a time and read two at a time, and a read right after the writes waits
+/// for them to leave the store buffer.
+fn ctc_torque<const N: usize>(
+    ws: &mut ControlWorkspace,
+    input: &ControlInput<'_>,
+    kp: &[f64],
+    kv: &[f64],
+    tau0: &mut DVector<f64>,
+) {
     let n = crate::model::joints::<N>(kp.len());
     {
         let (v, e, edot) = (&mut ws.v.as_mut_slice()[..n], &ws.e.as_slice()[..n], &ws.edot.as_slice()[..n]);
@@ -421,7 +455,6 @@ fn ctc<const N: usize>(
             v[i] = qd_ddot[i] - kv[i] * edot[i] - kp[i] * e[i];
         }
     }
-    nominal.mass_and_bias(&mut ws.model, input.trig, input.qdot, &mut ws.m0, &mut ws.h0);
     crate::model::mat_vec_for::<N>(&ws.m0, &ws.v, tau0);
     let (tau0, h0) = (&mut tau0.as_mut_slice()[..n], &ws.h0.as_slice()[..n]);
     for i in 0..n {

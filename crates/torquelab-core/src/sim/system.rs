@@ -250,6 +250,15 @@ impl System {
     fn derivative_for<const N: usize>(&mut self, t: f64, x: &[f64], dx: &mut [f64]) -> bool {
         let n = joints::<N>(self.n);
         self.load_state::<N>(t, x);
+        // The plant's M(q) and H depend on the true state only, so they are evaluated before the
+        // control law, and the torque is copied after the load torque: by the time M is read as
+        // pairs (the solve) and the torque as a whole (the copy), the single values just stored
+        // have left the store buffer, which cannot forward them to a wider load. The arithmetic
+        // is the same in either order.
+        if !self.shared_dynamics {
+            let ws = &mut self.ws;
+            self.plant.arm().mass_and_bias(&mut ws.plant_model, &ws.trig, &ws.qdot, &mut ws.m, &mut ws.h);
+        }
         let (dq, rest) = dx.split_at_mut(n);
         let (dqdot, dstate) = rest.split_at_mut(n);
         if self.control_period.is_some() {
@@ -259,6 +268,7 @@ impl System {
             self.control(&x[2 * n..], dstate);
         }
         let ws = &mut self.ws;
+        self.disturbances.load_torque(t, &ws.qdot, &mut ws.f);
         ws.tau.as_mut_slice()[..n].copy_from_slice(&ws.out.tau.as_slice()[..n]);
         if let Some(limit) = &self.torque_limit {
             let mut reached = false;
@@ -269,14 +279,10 @@ impl System {
             ws.evaluations += 1;
             ws.saturated += u64::from(reached);
         }
-        self.disturbances.load_torque(t, &ws.qdot, &mut ws.f);
         if self.shared_dynamics {
             let (m0, h0) = ws.control.nominal_dynamics();
             ws.m.copy_from(m0);
             copy_small(ws.h.as_mut_slice(), h0.as_slice());
-        } else {
-            let arm = self.plant.arm();
-            arm.mass_and_bias(&mut ws.plant_model, &ws.trig, &ws.qdot, &mut ws.m, &mut ws.h);
         }
         // M qddot = tau - H - f.
         {
