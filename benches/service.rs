@@ -246,6 +246,59 @@ fn persistence(c: &mut Criterion) {
     let runs = 100;
     let (_, planned) = gamma_sweep(spec, runs);
     let (_, errors_planned) = gamma_sweep(errors_only, runs);
+
+    // What the queue costs a run, without simulating it: claiming a 100-run job six runs at a
+    // time (as a two-thread worker does), and finishing each claimed run with an `e`-only result,
+    // on a database in memory. Inserting the job is not timed.
+    let mut group = c.benchmark_group(format!("queue_{runs}_runs"));
+    group.throughput(Throughput::Elements(runs as u64));
+    let finished = Finished::new(small.status, small.message.clone(), &small.metrics, Some(&small));
+    let queued = || {
+        let store = SqliteStore::in_memory().unwrap();
+        let id = uuid::Uuid::new_v4();
+        let job = NewJob {
+            id,
+            kind: "sweep",
+            request: "{}".into(),
+            runs: &errors_planned,
+            total: errors_planned.len(),
+            limits: Limits::default(),
+            ttl_s: None,
+            idempotency: None,
+            max_queued: usize::MAX,
+            name: None,
+            labels: &labels,
+            estimated_cpu_s: None,
+        };
+        runtime.block_on(store.insert(job)).unwrap();
+        (store, id)
+    };
+    let claim_all = |store: &SqliteStore| {
+        let mut claimed = Vec::with_capacity(runs);
+        loop {
+            let rows = runtime.block_on(store.claim("bench", 6, 30.0)).unwrap();
+            if rows.is_empty() {
+                break claimed;
+            }
+            claimed.extend(rows.into_iter().map(|r| (r.job, r.index)));
+        }
+    };
+    group.bench_function("claim_in_sixes", |b| {
+        b.iter_batched(queued, |(store, _)| black_box(claim_all(&store)), criterion::BatchSize::PerIteration)
+    });
+    group.bench_function("claim_in_sixes_and_finish", |b| {
+        b.iter_batched(
+            queued,
+            |(store, _)| {
+                for (job, index) in claim_all(&store) {
+                    assert!(runtime.block_on(store.finish("bench", job, index, finished.clone())).unwrap());
+                }
+                store
+            },
+            criterion::BatchSize::PerIteration,
+        )
+    });
+    group.finish();
     let mut group = c.benchmark_group(format!("sweep_{runs}_runs_20s_case3_stored"));
     group.throughput(Throughput::Elements(runs as u64));
     group.sample_size(10);

@@ -342,26 +342,29 @@ fn parse_json<T: serde::de::DeserializeOwned>(text: &str, what: &str) -> Result<
 
 /// Whether job `id` was cancelled, and the limits its runs were accepted under.
 fn job_terms(conn: &Connection, id: &str) -> Result<(bool, Limits), StoreError> {
-    conn.query_row(JOB_TERMS, params![id], |r| {
-        let defaults = Limits::default();
-        Ok((
-            r.get::<_, bool>(0)?,
-            Limits {
-                max_steps: r.get::<_, Option<i64>>(1)?.map_or(defaults.max_steps, |v| v as u64),
-                max_rules: r.get::<_, Option<i64>>(2)?.map_or(defaults.max_rules, |v| v as usize),
-                max_recorded_samples: r
-                    .get::<_, Option<i64>>(3)?
-                    .map_or(defaults.max_recorded_samples, |v| v as u64),
-                // The arm and the cost were checked against the accepting node's limits at submission.
-                max_joints: usize::MAX,
-                max_run_cost_s: f64::INFINITY,
-                max_response_values: u64::MAX,
-                max_urdf_bytes: usize::MAX,
-                max_urdf_links: usize::MAX,
-            },
-        ))
-    })
-    .map_err(err("reading a job's terms"))
+    conn.prepare_cached(JOB_TERMS)
+        .and_then(|mut s| {
+            s.query_row(params![id], |r| {
+                let defaults = Limits::default();
+                Ok((
+                    r.get::<_, bool>(0)?,
+                    Limits {
+                        max_steps: r.get::<_, Option<i64>>(1)?.map_or(defaults.max_steps, |v| v as u64),
+                        max_rules: r.get::<_, Option<i64>>(2)?.map_or(defaults.max_rules, |v| v as usize),
+                        max_recorded_samples: r
+                            .get::<_, Option<i64>>(3)?
+                            .map_or(defaults.max_recorded_samples, |v| v as u64),
+                        // The arm and the cost were checked against the accepting node's limits at submission.
+                        max_joints: usize::MAX,
+                        max_run_cost_s: f64::INFINITY,
+                        max_response_values: u64::MAX,
+                        max_urdf_bytes: usize::MAX,
+                        max_urdf_links: usize::MAX,
+                    },
+                ))
+            })
+        })
+        .map_err(err("reading a job's terms"))
 }
 
 /// Counts `skipped` more runs of job `id` done, finishing it when they were the last.
@@ -475,8 +478,8 @@ impl JobStore for SqliteStore {
     fn job(&self, id: Uuid) -> Stored<'_, Option<JobRecord>> {
         self.blocking(move |c| {
             let found = c
-                .query_row(job_query!("WHERE id = ?1"), params![id.to_string()], job_info)
-                .optional()
+                .prepare_cached(job_query!("WHERE id = ?1"))
+                .and_then(|mut s| s.query_row(params![id.to_string()], job_info).optional())
                 .map_err(err("reading a job"))?;
             let now = unix_now();
             Ok(found.map(|(info, expires_at)| JobRecord {
@@ -644,12 +647,13 @@ impl JobStore for SqliteStore {
     fn result(&self, id: Uuid, index: usize) -> Stored<'_, Option<Result<SimulationResult, RunState>>> {
         self.blocking(move |c| {
             let row: Option<(String, Option<Vec<u8>>)> = c
-                .query_row(
-                    "SELECT state, result FROM runs WHERE job_id = ?1 AND idx = ?2",
-                    params![id.to_string(), index.min(i64::MAX as usize) as i64],
-                    |r| Ok((r.get(0)?, r.get(1)?)),
-                )
-                .optional()
+                .prepare_cached("SELECT state, result FROM runs WHERE job_id = ?1 AND idx = ?2")
+                .and_then(|mut s| {
+                    s.query_row(params![id.to_string(), index.min(i64::MAX as usize) as i64], |r| {
+                        Ok((r.get(0)?, r.get(1)?))
+                    })
+                    .optional()
+                })
                 .map_err(err("reading a result"))?;
             let Some((state, blob)) = row else { return Ok(None) };
             Ok(Some(match blob {
@@ -697,12 +701,14 @@ impl JobStore for SqliteStore {
             let mut started = Vec::new();
             for (job, idx) in picked {
                 let (spec, attempts): (Option<String>, i64) = tx
-                    .query_row(CLAIM_RUN, params![job, idx, worker, now + lease_s], |r| {
-                        Ok((r.get(0)?, r.get(1)?))
+                    .prepare_cached(CLAIM_RUN)
+                    .and_then(|mut s| {
+                        s.query_row(params![job, idx, worker, now + lease_s], |r| Ok((r.get(0)?, r.get(1)?)))
                     })
                     .map_err(err("claiming a run"))?;
                 let (cancelled, limits) = job_terms(&tx, &job)?;
-                if tx.execute(MARK_STARTED, params![job]).map_err(err("marking a job started"))? == 1 {
+                let marked = tx.prepare_cached(MARK_STARTED).and_then(|mut s| s.execute(params![job]));
+                if marked.map_err(err("marking a job started"))? == 1 {
                     started.push(job.clone());
                 }
                 claimed.push(ClaimedRow {
