@@ -320,8 +320,10 @@ async fn start(
             }
             _ => Next::Record(Finished::of(outcome)),
         };
-        let _ = ended.send((job, index));
+        // The worker loop hears that the run has left its thread from the task that writes the
+        // result, not from here: one wake of the runtime a run instead of two.
         runtime.spawn(async move {
+            let _ = ended.send((job, index));
             match next {
                 Next::Leave => {}
                 Next::Release => {
