@@ -158,7 +158,6 @@ fn encoding(c: &mut Criterion) {
 /// memory, on 1 and 2 worker threads.
 fn persistence(c: &mut Criterion) {
     use torquelab::jobs::Finished;
-    use torquelab::jobs::store::NewJob;
     use torquelab::store::{SqliteStore, encode_result};
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
     let spec = case_3(20.0);
@@ -177,24 +176,8 @@ fn persistence(c: &mut Criterion) {
         1,
     )
     .unwrap();
-    let labels = std::collections::BTreeMap::new();
     let new_job = || {
-        let id = uuid::Uuid::new_v4();
-        let job = NewJob {
-            id,
-            kind: "batch",
-            request: "{}".into(),
-            runs: &one,
-            total: one.len(),
-            limits: Limits::default(),
-            ttl_s: None,
-            idempotency: None,
-            max_queued: usize::MAX,
-            name: None,
-            labels: &labels,
-            estimated_cpu_s: None,
-        };
-        runtime.block_on(store.insert(job)).unwrap();
+        let id = insert_job(&runtime, &store, "batch", &one);
         runtime.block_on(store.claim("bench", 1, 30.0)).unwrap();
         id
     };
@@ -255,22 +238,7 @@ fn persistence(c: &mut Criterion) {
     let finished = Finished::new(small.status, small.message.clone(), &small.metrics, Some(&small));
     let queued = || {
         let store = SqliteStore::in_memory().unwrap();
-        let id = uuid::Uuid::new_v4();
-        let job = NewJob {
-            id,
-            kind: "sweep",
-            request: "{}".into(),
-            runs: &errors_planned,
-            total: errors_planned.len(),
-            limits: Limits::default(),
-            ttl_s: None,
-            idempotency: None,
-            max_queued: usize::MAX,
-            name: None,
-            labels: &labels,
-            estimated_cpu_s: None,
-        };
-        runtime.block_on(store.insert(job)).unwrap();
+        let id = insert_job(&runtime, &store, "sweep", &errors_planned);
         (store, id)
     };
     let claim_all = |store: &SqliteStore| {
@@ -331,6 +299,34 @@ fn persistence(c: &mut Criterion) {
         });
     }
     group.finish();
+}
+
+/// Inserts a job of `runs` into `store` (no limits beyond the defaults, no name or labels) and
+/// returns its id.
+fn insert_job(
+    runtime: &tokio::runtime::Runtime,
+    store: &torquelab::store::SqliteStore,
+    kind: &str,
+    runs: &[torquelab::sweep::PlannedRun],
+) -> uuid::Uuid {
+    let id = uuid::Uuid::new_v4();
+    let labels = std::collections::BTreeMap::new();
+    let job = torquelab::jobs::store::NewJob {
+        id,
+        kind,
+        request: "{}".into(),
+        runs,
+        total: runs.len(),
+        limits: Limits::default(),
+        ttl_s: None,
+        idempotency: None,
+        max_queued: usize::MAX,
+        name: None,
+        labels: &labels,
+        estimated_cpu_s: None,
+    };
+    runtime.block_on(store.insert(job)).unwrap();
+    id
 }
 
 criterion_group!(benches, http_overhead, encoding, sweep_scaling, persistence);
