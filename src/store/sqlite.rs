@@ -87,6 +87,12 @@ impl SqliteStore {
 
     fn start(mut conn: Connection, ephemeral: bool, replan: Replan<'_>) -> Result<Self, StoreError> {
         conn.pragma_update(None, "foreign_keys", "ON").map_err(err("enabling foreign keys"))?;
+        // The query planner's stability guarantee: a cached statement keeps its plan whatever
+        // it is bound to. Without it, this build of SQLite (STAT4) compiles a statement again
+        // at the first step after a new binding of a value the planner looked at (both of the
+        // claim's: its time and its count), so caching it saved nothing there.
+        conn.set_db_config(rusqlite::config::DbConfig::SQLITE_DBCONFIG_ENABLE_QPSG, true)
+            .map_err(err("fixing the query plans"))?;
         conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(err("setting the busy timeout"))?;
         migrations(MIGRATIONS.len())
             .to_latest(&mut conn)
@@ -942,6 +948,27 @@ mod tests {
             steps.push(row.get::<_, String>(3).unwrap());
         }
         steps
+    }
+
+    /// The claim's cached statement keeps its compiled program when bound to new values (another
+    /// time, another count), in both kinds of store: this build of SQLite (STAT4) would otherwise
+    /// compile it again at the first step after each new binding.
+    #[test]
+    fn the_claim_is_not_compiled_again_for_new_values() {
+        let dir = tempfile::tempdir().unwrap();
+        let stores = [
+            SqliteStore::in_memory().unwrap(),
+            SqliteStore::open(&dir.path().join("t.db"), &|_| None).unwrap(),
+        ];
+        for store in stores {
+            let conn = store.0.conn.lock().unwrap();
+            let mut claimable = conn.prepare_cached(CLAIMABLE_RUNS).unwrap();
+            for (now, count) in [(1.0, 2), (2.5, 6), (4.0, 1)] {
+                assert_eq!(claimable.query_map(params![now, count], |_| Ok(())).unwrap().count(), 0);
+            }
+            let recompiled = claimable.get_status(rusqlite::StatementStatus::RePrepare);
+            assert_eq!(recompiled, 0, "{store:?}: compiled again {recompiled} times");
+        }
     }
 
     #[test]
