@@ -228,45 +228,55 @@ fn persistence(c: &mut Criterion) {
 
     let runs = 100;
     let (_, planned) = gamma_sweep(spec, runs);
-    let (_, errors_planned) = gamma_sweep(errors_only, runs);
+    let (_, errors_planned) = gamma_sweep(errors_only.clone(), runs);
 
-    // What the queue costs a run, without simulating it: claiming a 100-run job six runs at a
-    // time (as a two-thread worker does), and finishing each claimed run with an `e`-only result,
-    // on a database in memory. Inserting the job is not timed.
-    let mut group = c.benchmark_group(format!("queue_{runs}_runs"));
-    group.throughput(Throughput::Elements(runs as u64));
+    // What the queue costs a run, without simulating it: claiming a job's runs six at a time (as
+    // a two-thread worker does), and finishing each claimed run with an `e`-only result, on a
+    // database in memory; for a 100-run job and for the 1000 runs of issue 16's sweep (the
+    // database holds what it has been written, so a cost that grows with it shows in the second).
+    // Inserting the job is not timed.
     let finished = Finished::new(small.status, small.message.clone(), &small.metrics, Some(&small));
-    let queued = || {
-        let store = SqliteStore::in_memory().unwrap();
-        let id = insert_job(&runtime, &store, "sweep", &errors_planned);
-        (store, id)
-    };
-    let claim_all = |store: &SqliteStore| {
-        let mut claimed = Vec::with_capacity(runs);
-        loop {
-            let rows = runtime.block_on(store.claim("bench", 6, 30.0)).unwrap();
-            if rows.is_empty() {
-                break claimed;
-            }
-            claimed.extend(rows.into_iter().map(|r| (r.job, r.index)));
+    for queue_runs in [runs, 1000] {
+        let (_, queue_planned) = gamma_sweep(errors_only.clone(), queue_runs);
+        let mut group = c.benchmark_group(format!("queue_{queue_runs}_runs"));
+        group.throughput(Throughput::Elements(queue_runs as u64));
+        if queue_runs > runs {
+            group.sample_size(10);
         }
-    };
-    group.bench_function("claim_in_sixes", |b| {
-        b.iter_batched(queued, |(store, _)| black_box(claim_all(&store)), criterion::BatchSize::PerIteration)
-    });
-    group.bench_function("claim_in_sixes_and_finish", |b| {
-        b.iter_batched(
-            queued,
-            |(store, _)| {
-                for (job, index) in claim_all(&store) {
-                    assert!(runtime.block_on(store.finish("bench", job, index, finished.clone())).unwrap());
+        let queued = || {
+            let store = SqliteStore::in_memory().unwrap();
+            insert_job(&runtime, &store, "sweep", &queue_planned);
+            store
+        };
+        let claim_all = |store: &SqliteStore| {
+            let mut claimed = Vec::with_capacity(queue_runs);
+            loop {
+                let rows = runtime.block_on(store.claim("bench", 6, 30.0)).unwrap();
+                if rows.is_empty() {
+                    break claimed;
                 }
-                store
-            },
-            criterion::BatchSize::PerIteration,
-        )
-    });
-    group.finish();
+                claimed.extend(rows.into_iter().map(|r| (r.job, r.index)));
+            }
+        };
+        group.bench_function("claim_in_sixes", |b| {
+            b.iter_batched(queued, |store| black_box(claim_all(&store)), criterion::BatchSize::PerIteration)
+        });
+        group.bench_function("claim_in_sixes_and_finish", |b| {
+            b.iter_batched(
+                queued,
+                |store| {
+                    for (job, index) in claim_all(&store) {
+                        assert!(
+                            runtime.block_on(store.finish("bench", job, index, finished.clone())).unwrap()
+                        );
+                    }
+                    store
+                },
+                criterion::BatchSize::PerIteration,
+            )
+        });
+        group.finish();
+    }
     let mut group = c.benchmark_group(format!("sweep_{runs}_runs_20s_case3_stored"));
     group.throughput(Throughput::Elements(runs as u64));
     group.sample_size(10);

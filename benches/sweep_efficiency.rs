@@ -10,12 +10,19 @@
 //! - what the job layer costs, t_plain_threads / t_pool: below one by what scheduling, encoding,
 //!   the store and its locks take.
 //!
+//! Each side also prints where its threads' time went, from the kernel's per-thread accounting
+//! (`/proc/self/task/*/schedstat`, Linux): for each kind of thread, the time on a core and the
+//! time it was ready but waiting for one (preempted or not yet scheduled), so that a slower run
+//! on the pool can be told apart as less CPU given to it or more CPU taken by it.
+//!
 //! The medians of the rounds are the figures. `criterion`'s sweep group in `benches/service.rs`
 //! times the pool and one thread one after the other instead, minutes apart.
 //!
 //! `cargo bench --bench sweep_efficiency`; `TORQUELAB_BENCH_SWEEP_RUNS` runs per sweep (default
-//! 200) and `TORQUELAB_BENCH_SWEEP_ROUNDS` rounds (default 5).
+//! 200), `TORQUELAB_BENCH_SWEEP_ROUNDS` rounds (default 5), and `TORQUELAB_BENCH_SWEEP_KEEP_NODE=1`
+//! to run every round's sweep on one node instead of a new one each round.
 
+use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Instant;
@@ -39,44 +46,68 @@ fn main() {
     base.record.series = vec![SeriesName::E];
     let (_, planned) = gamma_sweep(base, runs);
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
-    let state = node(&runtime, workers, None);
+    // Each round's sweep runs on a new node (started and stopped untimed), as a first sweep
+    // does; with TORQUELAB_BENCH_SWEEP_KEEP_NODE=1 one node takes every round's sweep, and its
+    // store holds the results of the rounds before (see docs/performance.md on what that costs
+    // a store in memory).
+    let keep_node = std::env::var("TORQUELAB_BENCH_SWEEP_KEEP_NODE").is_ok_and(|v| v == "1");
+    let kept = keep_node.then(|| node(&runtime, workers, None));
     // The two sides on many threads also report the share of their threads' time spent
     // integrating and the integration time a run (from `SimulationResult::wall_time_s`).
-    let busy_micros = || state.executor.stats.busy_micros.load(Ordering::Relaxed);
     let pool = || {
+        let fresh = kept.is_none().then(|| node(&runtime, workers, None));
+        let state = kept.as_ref().or(fresh.as_ref()).expect("a node");
+        let busy_micros = || state.executor.stats.busy_micros.load(Ordering::Relaxed);
+        let threads_before = ThreadTimes::of_process();
         let (started, busy_before) = (Instant::now(), busy_micros());
-        black_box(run_sweep(&runtime, &state, planned.clone()));
+        black_box(run_sweep(&runtime, state, planned.clone()));
         let elapsed = started.elapsed().as_secs_f64();
         report_integration("pool", elapsed, busy_micros() - busy_before, workers, runs);
+        ThreadTimes::of_process().since(&threads_before).report(elapsed, runs);
+        // A node's worker goes on claiming until it is told to stop.
+        if let Some(node) = fresh {
+            node.begin_shutdown();
+        }
         elapsed
     };
     let one_thread = || {
+        let before = ThreadTimes::of_this_thread("one thread");
         let started = Instant::now();
         for run in &planned {
             black_box(torquelab::sim::simulate(&run.spec, &Limits::default()).unwrap());
         }
-        started.elapsed().as_secs_f64()
+        let elapsed = started.elapsed().as_secs_f64();
+        ThreadTimes::of_this_thread("one thread").since(&before).report(elapsed, runs);
+        elapsed
     };
     let plain_busy = AtomicU64::new(0);
     let plain_threads = || {
         let next = AtomicUsize::new(0);
         plain_busy.store(0, Ordering::Relaxed);
+        let times = std::sync::Mutex::new(ThreadTimes::default());
         let started = Instant::now();
         std::thread::scope(|scope| {
             for _ in 0..workers {
                 scope.spawn(|| {
+                    let before = ThreadTimes::of_this_thread("plain thread");
                     while let Some(run) = planned.get(next.fetch_add(1, Ordering::Relaxed)) {
                         let r = black_box(torquelab::sim::simulate(&run.spec, &Limits::default()).unwrap());
                         plain_busy.fetch_add((r.wall_time_s * 1e6) as u64, Ordering::Relaxed);
                     }
+                    let mine = ThreadTimes::of_this_thread("plain thread").since(&before);
+                    times.lock().unwrap().add(&mine);
                 });
             }
         });
         let elapsed = started.elapsed().as_secs_f64();
         report_integration("plain threads", elapsed, plain_busy.load(Ordering::Relaxed), workers, runs);
+        times.into_inner().unwrap().report(elapsed, runs);
         elapsed
     };
-    println!("{runs} runs of 20 s paper-case-3 (e recorded) per sweep, {workers} workers, {rounds} rounds");
+    println!(
+        "{runs} runs of 20 s paper-case-3 (e recorded) per sweep, {workers} workers, {rounds} rounds, {}",
+        if keep_node { "one node for every round" } else { "a new node each round" }
+    );
     let (mut efficiency, mut side_by_side, mut job_layer) = (Vec::new(), Vec::new(), Vec::new());
     for round in 0..rounds {
         // The three sides in turn, each first once every three rounds.
@@ -128,4 +159,90 @@ fn report_integration(side: &str, elapsed: f64, busy_micros: u64, workers: usize
 fn median(mut values: Vec<f64>) -> f64 {
     values.sort_by(f64::total_cmp);
     values[values.len() / 2]
+}
+
+/// Time on a core and time ready but waiting for one, in nanoseconds, and how many times each
+/// got a core, summed over threads of one kind (the thread's name without its number).
+#[derive(Default, Clone)]
+struct ThreadTimes {
+    /// By tid: (kind, on a core, waiting, times scheduled).
+    threads: BTreeMap<String, (String, u64, u64, u64)>,
+}
+
+impl ThreadTimes {
+    fn read(stat: &str, kind: String) -> Option<(String, u64, u64, u64)> {
+        let mut f = stat.split_whitespace().map(|v| v.parse::<u64>().ok());
+        Some((kind, f.next()??, f.next()??, f.next()??))
+    }
+
+    /// Every thread of this process (the main thread counted as "main").
+    fn of_process() -> Self {
+        let mut threads = BTreeMap::new();
+        let pid = std::process::id().to_string();
+        for entry in std::fs::read_dir("/proc/self/task").into_iter().flatten().flatten() {
+            let tid = entry.file_name().to_string_lossy().into_owned();
+            let (Ok(stat), Ok(comm)) = (
+                std::fs::read_to_string(entry.path().join("schedstat")),
+                std::fs::read_to_string(entry.path().join("comm")),
+            ) else {
+                continue;
+            };
+            let kind = if tid == pid {
+                "main".to_string()
+            } else {
+                comm.trim().trim_end_matches(|c: char| c.is_ascii_digit()).trim_end_matches('-').to_string()
+            };
+            if let Some(t) = Self::read(&stat, kind) {
+                threads.insert(tid, t);
+            }
+        }
+        Self { threads }
+    }
+
+    /// The calling thread alone, as `kind`.
+    fn of_this_thread(kind: &str) -> Self {
+        let stat = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap_or_default();
+        let tid = std::fs::read_link("/proc/thread-self")
+            .map(|p| p.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        Self { threads: Self::read(&stat, kind.to_string()).map(|t| (tid, t)).into_iter().collect() }
+    }
+
+    /// What each thread used since `before` (threads new since then from zero).
+    fn since(&self, before: &Self) -> Self {
+        let threads = self
+            .threads
+            .iter()
+            .map(|(tid, (kind, run, wait, slices))| {
+                let (r0, w0, s0) = before.threads.get(tid).map_or((0, 0, 0), |b| (b.1, b.2, b.3));
+                (tid.clone(), (kind.clone(), run - r0, wait - w0, slices - s0))
+            })
+            .collect();
+        Self { threads }
+    }
+
+    fn add(&mut self, other: &Self) {
+        self.threads.extend(other.threads.iter().map(|(k, v)| (k.clone(), v.clone())));
+    }
+
+    fn report(&self, elapsed: f64, runs: usize) {
+        let mut kinds: BTreeMap<&str, (usize, u64, u64, u64)> = BTreeMap::new();
+        // Threads that did not run (a node's from an earlier round, idle) are left out.
+        for (kind, run, wait, slices) in self.threads.values().filter(|t| t.1 > 0) {
+            let k = kinds.entry(kind).or_default();
+            *k = (k.0 + 1, k.1 + run, k.2 + wait, k.3 + slices);
+        }
+        for (kind, (count, run, wait, slices)) in kinds {
+            if run < 1_000_000 {
+                continue;
+            }
+            println!(
+                "    {count} x {kind}: on a core {:.3} s ({:.3} ms a run), waiting for one {:.3} s, scheduled {slices} times ({:.3} of {elapsed:.3} s each)",
+                run as f64 * 1e-9,
+                run as f64 * 1e-6 / runs as f64,
+                wait as f64 * 1e-9,
+                run as f64 * 1e-9 / count as f64 / elapsed,
+            );
+        }
+    }
 }
