@@ -215,6 +215,8 @@ impl ThreadTimes {
             .iter()
             .map(|(tid, (kind, run, wait, slices))| {
                 let (r0, w0, s0) = before.threads.get(tid).map_or((0, 0, 0), |b| (b.1, b.2, b.3));
+                // Counters below their earlier values: the kernel gave the tid to a new thread.
+                let (r0, w0, s0) = if *run < r0 { (0, 0, 0) } else { (r0, w0, s0) };
                 (tid.clone(), (kind.clone(), run - r0, wait - w0, slices - s0))
             })
             .collect();
@@ -237,7 +239,7 @@ impl ThreadTimes {
                 continue;
             }
             println!(
-                "    {count} x {kind}: on a core {:.3} s ({:.3} ms a run), waiting for one {:.3} s, scheduled {slices} times ({:.3} of {elapsed:.3} s each)",
+                "    {count} x {kind}: on a core {:.3} s ({:.3} ms a run), waiting for one {:.3} s, scheduled {slices} times, each on a core {:.3} of the {elapsed:.3} s",
                 run as f64 * 1e-9,
                 run as f64 * 1e-6 / runs as f64,
                 wait as f64 * 1e-9,
