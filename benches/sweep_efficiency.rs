@@ -161,20 +161,41 @@ fn median(mut values: Vec<f64>) -> f64 {
     values[values.len() / 2]
 }
 
-/// Time on a core and time ready but waiting for one, in nanoseconds, and how many times each
-/// got a core, summed over threads of one kind (the thread's name without its number).
+/// One thread's scheduler counters (`/proc/.../schedstat`): nanoseconds on a core, nanoseconds
+/// ready but waiting for one, and how many times it got one.
+#[derive(Default, Clone, Copy)]
+struct Sched {
+    on_core: u64,
+    waiting: u64,
+    scheduled: u64,
+}
+
+impl Sched {
+    fn parse(stat: &str) -> Option<Self> {
+        let mut f = stat.split_whitespace().map(|v| v.parse::<u64>().ok());
+        Some(Self { on_core: f.next()??, waiting: f.next()??, scheduled: f.next()?? })
+    }
+
+    /// What was used since `before`; counters below their earlier values mean the kernel gave
+    /// the tid to a new thread, which counts from zero.
+    fn since(self, before: Self) -> Self {
+        let before = if self.on_core < before.on_core { Self::default() } else { before };
+        Self {
+            on_core: self.on_core - before.on_core,
+            waiting: self.waiting - before.waiting,
+            scheduled: self.scheduled - before.scheduled,
+        }
+    }
+}
+
+/// The counters of some threads, by tid, each with its kind (the thread's name without its
+/// number), reported summed over each kind.
 #[derive(Default, Clone)]
 struct ThreadTimes {
-    /// By tid: (kind, on a core, waiting, times scheduled).
-    threads: BTreeMap<String, (String, u64, u64, u64)>,
+    threads: BTreeMap<String, (String, Sched)>,
 }
 
 impl ThreadTimes {
-    fn read(stat: &str, kind: String) -> Option<(String, u64, u64, u64)> {
-        let mut f = stat.split_whitespace().map(|v| v.parse::<u64>().ok());
-        Some((kind, f.next()??, f.next()??, f.next()??))
-    }
-
     /// Every thread of this process (the main thread counted as "main").
     fn of_process() -> Self {
         let mut threads = BTreeMap::new();
@@ -192,8 +213,8 @@ impl ThreadTimes {
             } else {
                 comm.trim().trim_end_matches(|c: char| c.is_ascii_digit()).trim_end_matches('-').to_string()
             };
-            if let Some(t) = Self::read(&stat, kind) {
-                threads.insert(tid, t);
+            if let Some(sched) = Sched::parse(&stat) {
+                threads.insert(tid, (kind, sched));
             }
         }
         Self { threads }
@@ -205,7 +226,9 @@ impl ThreadTimes {
         let tid = std::fs::read_link("/proc/thread-self")
             .map(|p| p.to_string_lossy().into_owned())
             .unwrap_or_default();
-        Self { threads: Self::read(&stat, kind.to_string()).map(|t| (tid, t)).into_iter().collect() }
+        Self {
+            threads: Sched::parse(&stat).map(|sched| (tid, (kind.to_string(), sched))).into_iter().collect(),
+        }
     }
 
     /// What each thread used since `before` (threads new since then from zero).
@@ -213,11 +236,9 @@ impl ThreadTimes {
         let threads = self
             .threads
             .iter()
-            .map(|(tid, (kind, run, wait, slices))| {
-                let (r0, w0, s0) = before.threads.get(tid).map_or((0, 0, 0), |b| (b.1, b.2, b.3));
-                // Counters below their earlier values: the kernel gave the tid to a new thread.
-                let (r0, w0, s0) = if *run < r0 { (0, 0, 0) } else { (r0, w0, s0) };
-                (tid.clone(), (kind.clone(), run - r0, wait - w0, slices - s0))
+            .map(|(tid, (kind, now))| {
+                let earlier = before.threads.get(tid).map_or_else(Sched::default, |b| b.1);
+                (tid.clone(), (kind.clone(), now.since(earlier)))
             })
             .collect();
         Self { threads }
@@ -228,22 +249,25 @@ impl ThreadTimes {
     }
 
     fn report(&self, elapsed: f64, runs: usize) {
-        let mut kinds: BTreeMap<&str, (usize, u64, u64, u64)> = BTreeMap::new();
+        let mut kinds: BTreeMap<&str, (usize, Sched)> = BTreeMap::new();
         // Threads that did not run (a node's from an earlier round, idle) are left out.
-        for (kind, run, wait, slices) in self.threads.values().filter(|t| t.1 > 0) {
-            let k = kinds.entry(kind).or_default();
-            *k = (k.0 + 1, k.1 + run, k.2 + wait, k.3 + slices);
+        for (kind, t) in self.threads.values().filter(|(_, t)| t.on_core > 0) {
+            let (count, sum) = kinds.entry(kind).or_default();
+            *count += 1;
+            sum.on_core += t.on_core;
+            sum.waiting += t.waiting;
+            sum.scheduled += t.scheduled;
         }
-        for (kind, (count, run, wait, slices)) in kinds {
-            if run < 1_000_000 {
+        for (kind, (count, Sched { on_core, waiting, scheduled })) in kinds {
+            if on_core < 1_000_000 {
                 continue;
             }
             println!(
-                "    {count} x {kind}: on a core {:.3} s ({:.3} ms a run), waiting for one {:.3} s, scheduled {slices} times, each on a core {:.3} of the {elapsed:.3} s",
-                run as f64 * 1e-9,
-                run as f64 * 1e-6 / runs as f64,
-                wait as f64 * 1e-9,
-                run as f64 * 1e-9 / count as f64 / elapsed,
+                "    {count} x {kind}: on a core {:.3} s ({:.3} ms a run), waiting for one {:.3} s, scheduled {scheduled} times, each on a core {:.3} of the {elapsed:.3} s",
+                on_core as f64 * 1e-9,
+                on_core as f64 * 1e-6 / runs as f64,
+                waiting as f64 * 1e-9,
+                on_core as f64 * 1e-9 / count as f64 / elapsed,
             );
         }
     }
