@@ -288,8 +288,8 @@ impl Floor {
                 [-0.5 * s1 + 0.6 * c3, -0.4 * c2 + 0.5 * s1],
                 [-0.5 * c1 - 1.8 * s3, 0.8 * s2 + 0.5 * c1],
             ];
-            let (s, c) = t.sin_cos();
-            self.f = [0.0 + s, 0.0 + c];
+            // f = [sin t, cos t] from the same sin_cos, as the engine's `TimeTrig` shares it.
+            self.f = [0.0 + s1, 0.0 + c1];
             self.time = Some(t);
         }
         if let Some(engine) = &mut self.engine_controller {

@@ -11,6 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::spec::DisturbanceSpec;
+use crate::trajectory::TimeTrig;
 
 /// One torque term of f.
 #[derive(Debug, Clone)]
@@ -32,11 +33,11 @@ impl Term {
 }
 
 impl Term {
-    /// Adds this term's torque at (t, qdot) to `f`.
-    fn add(&mut self, t: f64, qdot: &DVector<f64>, f: &mut [f64]) {
+    /// Adds this term's torque at (t, qdot) to `f`, with sin t and cos t from `time`.
+    fn add(&mut self, t: f64, time: &mut TimeTrig, qdot: &DVector<f64>, f: &mut [f64]) {
         match self {
             Term::Paper => {
-                let (s, c) = t.sin_cos();
+                let (s, c) = time.of(t);
                 f[0] += s;
                 f[1] += c;
             }
@@ -140,18 +141,19 @@ impl Disturbances {
         self.terms.is_empty()
     }
 
-    /// Writes f(qdot, t) into `f` (no term here depends on q).
-    pub fn load_torque(&mut self, t: f64, qdot: &DVector<f64>, f: &mut DVector<f64>) {
+    /// Writes f(qdot, t) into `f` (no term here depends on q), with sin t and cos t from `time`,
+    /// which the reference of the same evaluation may have computed already.
+    pub fn load_torque(&mut self, t: f64, time: &mut TimeTrig, qdot: &DVector<f64>, f: &mut DVector<f64>) {
         if self.time_part_at != Some(t) {
             self.time_part.fill(0.0);
             for term in self.terms.iter_mut().filter(|term| term.time_only()) {
-                term.add(t, qdot, &mut self.time_part);
+                term.add(t, time, qdot, &mut self.time_part);
             }
             self.time_part_at = Some(t);
         }
         crate::model::copy_small(f.as_mut_slice(), &self.time_part);
         for term in self.terms.iter_mut().filter(|term| !term.time_only()) {
-            term.add(t, qdot, f.as_mut_slice());
+            term.add(t, time, qdot, f.as_mut_slice());
         }
     }
 
@@ -210,5 +212,36 @@ impl HeldGaussian {
             self.index = Some(k);
         }
         &self.value
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trajectory::{Reference, Trajectory};
+
+    #[test]
+    fn the_paper_load_torque_is_sin_t_cos_t_whether_the_reference_computed_them_or_not() {
+        let mut shared = Disturbances::from_spec(&[DisturbanceSpec::Paper {}], 2);
+        let mut alone = shared.clone();
+        let (qdot, mut f_shared, mut f_alone) = (DVector::zeros(2), DVector::zeros(2), DVector::zeros(2));
+        let (mut time, mut reference) = (TimeTrig::default(), Reference::zeros(2));
+        // RK4's stage times: t, t + h/2 twice, then t + h (the next step's first).
+        let times = (0..200).flat_map(|k| {
+            let t = k as f64 * 1e-3;
+            [t, t + 5e-4, t + 5e-4]
+        });
+        for t in times {
+            Trajectory::Paper.eval_sharing(t, &mut time, &mut reference);
+            shared.load_torque(t, &mut time, &qdot, &mut f_shared);
+            alone.load_torque(t, &mut TimeTrig::default(), &qdot, &mut f_alone);
+            let (s, c) = t.sin_cos();
+            assert_eq!(f_shared.map(f64::to_bits), f_alone.map(f64::to_bits), "at t = {t}");
+            assert_eq!(
+                [f_shared[0].to_bits(), f_shared[1].to_bits()],
+                [s.to_bits(), c.to_bits()],
+                "at t = {t}"
+            );
+        }
     }
 }

@@ -6,7 +6,7 @@ use nalgebra::{DMatrix, DVector};
 use crate::control::{ControlInput, ControlOutput, ControlWorkspace, Controller};
 use crate::disturbance::Disturbances;
 use crate::model::{Arm, Dynamics, JointTrig, ModelData, Plant, copy_small, joints, solve_spd_for};
-use crate::trajectory::{Reference, Trajectory};
+use crate::trajectory::{Reference, TimeTrig, Trajectory};
 
 /// Every buffer the right-hand side writes, plus the values a step holds.
 #[derive(Debug, Clone)]
@@ -23,6 +23,8 @@ pub struct Workspace {
     trig_meas: JointTrig,
     /// Reference at the last evaluation.
     pub reference: Reference,
+    /// sin t and cos t of the last evaluation's time, shared by the reference and the load torque.
+    time_trig: TimeTrig,
     /// Controller outputs at the last evaluation (before saturation).
     pub out: ControlOutput,
     /// Applied torque (after saturation).
@@ -109,6 +111,7 @@ impl System {
             trig: JointTrig::zeros(n),
             trig_meas: JointTrig::zeros(n),
             reference: Reference::zeros(n),
+            time_trig: TimeTrig::default(),
             out: ControlOutput::zeros(n),
             tau: v(),
             f: v(),
@@ -215,7 +218,7 @@ impl System {
         // RK4 evaluates stages 2 and 3 at the same time: the time-only parts are reused.
         if self.ws.time != Some(t) {
             self.plant.update(t);
-            self.trajectory.eval(t, &mut self.ws.reference);
+            self.trajectory.eval_sharing(t, &mut self.ws.time_trig, &mut self.ws.reference);
             self.ws.time = Some(t);
         }
         self.disturbances.measure(t, &self.ws.q, &self.ws.qdot, &mut self.ws.q_meas, &mut self.ws.qdot_meas);
@@ -268,7 +271,7 @@ impl System {
             self.control(&x[2 * n..], dstate);
         }
         let ws = &mut self.ws;
-        self.disturbances.load_torque(t, &ws.qdot, &mut ws.f);
+        self.disturbances.load_torque(t, &mut ws.time_trig, &ws.qdot, &mut ws.f);
         ws.tau.as_mut_slice()[..n].copy_from_slice(&ws.out.tau.as_slice()[..n]);
         if let Some(limit) = &self.torque_limit {
             let mut reached = false;

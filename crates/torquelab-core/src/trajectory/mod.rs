@@ -63,8 +63,14 @@ impl Trajectory {
 
     /// Evaluates q_d(t), qd_dot(t) and qd_ddot(t) into `r`.
     pub fn eval(&self, t: f64, r: &mut Reference) {
+        self.eval_sharing(t, &mut TimeTrig::default(), r);
+    }
+
+    /// [`Trajectory::eval`], taking sin t and cos t from `time`, which other time terms of the
+    /// same evaluation (the paper's load torque) share.
+    pub fn eval_sharing(&self, t: f64, time: &mut TimeTrig, r: &mut Reference) {
         match self {
-            Trajectory::Paper => paper(t, r),
+            Trajectory::Paper => paper(time.of(t), r),
             Trajectory::Sinusoids(joints) => {
                 for (j, s) in joints.iter().enumerate() {
                     let (mut q, mut v, mut a) = (s.offset, 0.0, 0.0);
@@ -103,10 +109,31 @@ impl Trajectory {
     }
 }
 
-/// q1d = 0.5 cos t + 0.2 sin 3t, q2d = -0.2 sin 2t - 0.5 cos t.
-fn paper(t: f64, r: &mut Reference) {
+/// sin t and cos t at one time, computed once for every term that uses them: the paper's
+/// reference (eq. 25) and the paper's load torque f = [sin t, cos t] call the same function with
+/// the same argument, so sharing the result leaves every value as it was.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TimeTrig {
+    /// The bits of the time of `sin_cos` (bits, so that 0 and -0 are told apart).
+    at: Option<u64>,
+    sin_cos: (f64, f64),
+}
+
+impl TimeTrig {
+    /// (sin t, cos t), computed when `t` is not the time of the last call.
+    #[inline]
+    pub fn of(&mut self, t: f64) -> (f64, f64) {
+        if self.at != Some(t.to_bits()) {
+            self.sin_cos = t.sin_cos();
+            self.at = Some(t.to_bits());
+        }
+        self.sin_cos
+    }
+}
+
+/// q1d = 0.5 cos t + 0.2 sin 3t, q2d = -0.2 sin 2t - 0.5 cos t, from (sin t, cos t).
+fn paper((s1, c1): (f64, f64), r: &mut Reference) {
     // Multiple-angle identities: one sin_cos instead of three.
-    let (s1, c1) = t.sin_cos();
     let (s2, c2) = (2.0 * s1 * c1, c1 * c1 - s1 * s1);
     let (s3, c3) = (s1 * (3.0 - 4.0 * s1 * s1), c1 * (4.0 * c1 * c1 - 3.0));
     r.q[0] = 0.5 * c1 + 0.2 * s3;
@@ -204,4 +231,45 @@ fn clamped_cubic_knots(times: &[f64], values: &[f64]) -> (Vec<f64>, Vec<f64>) {
         (0..m - 1).map(|i| slope[i] - h[i] * (2.0 * curvature[i] + curvature[i + 1]) / 6.0).collect();
     velocity.push(0.0);
     (velocity, curvature.as_slice().to_vec())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn time_trig_is_sin_cos_of_the_time_asked_and_tells_zero_from_minus_zero() {
+        let mut time = TimeTrig::default();
+        for t in [0.0, 0.0005, 0.0005, 0.001, -0.0, 0.0, 17.25, 17.25, 1e-300] {
+            let (s, c) = time.of(t);
+            let (s_direct, c_direct) = t.sin_cos();
+            assert_eq!((s.to_bits(), c.to_bits()), (s_direct.to_bits(), c_direct.to_bits()), "at t = {t:e}");
+        }
+        // sin(-0) is -0: a cache keyed on the value (0 == -0) would answer +0.
+        time.of(0.0);
+        assert!(time.of(-0.0).0.is_sign_negative());
+    }
+
+    #[test]
+    fn the_paper_reference_is_eq_25_and_the_same_shared_or_not() {
+        let mut time = TimeTrig::default();
+        let (mut shared, mut alone) = (Reference::zeros(2), Reference::zeros(2));
+        for k in 0..2000 {
+            let t = k as f64 * 0.0137;
+            Trajectory::Paper.eval_sharing(t, &mut time, &mut shared);
+            Trajectory::Paper.eval(t, &mut alone);
+            for v in [(&shared.q, &alone.q), (&shared.qdot, &alone.qdot), (&shared.qddot, &alone.qddot)] {
+                assert_eq!(v.0.map(f64::to_bits), v.1.map(f64::to_bits), "at t = {t}");
+            }
+            // eq. (25) with the multiple angles evaluated directly, and its derivatives.
+            let q = [0.5 * t.cos() + 0.2 * (3.0 * t).sin(), -0.2 * (2.0 * t).sin() - 0.5 * t.cos()];
+            let qdot = [-0.5 * t.sin() + 0.6 * (3.0 * t).cos(), -0.4 * (2.0 * t).cos() + 0.5 * t.sin()];
+            let qddot = [-0.5 * t.cos() - 1.8 * (3.0 * t).sin(), 0.8 * (2.0 * t).sin() + 0.5 * t.cos()];
+            for j in 0..2 {
+                assert!((shared.q[j] - q[j]).abs() < 1e-14, "q_{j} at t = {t}");
+                assert!((shared.qdot[j] - qdot[j]).abs() < 1e-14, "qdot_{j} at t = {t}");
+                assert!((shared.qddot[j] - qddot[j]).abs() < 1e-13, "qddot_{j} at t = {t}");
+            }
+        }
+    }
 }
