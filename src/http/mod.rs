@@ -155,7 +155,7 @@ impl AppState {
         }));
         if tokio::runtime::Handle::try_current().is_ok() {
             // Tunes are driven on every node of their store (drivers agree; see jobs::tuning).
-            state.jobs.drive_tunes();
+            state.jobs.drive_tunes(state.shutdown_signal());
             if !state.config.api_only {
                 state.start_worker();
             }

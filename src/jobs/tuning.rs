@@ -7,10 +7,11 @@
 //! refused unless the job has exactly the runs it expects, and skipping a run
 //! twice skips it once.
 
-use std::collections::HashSet;
+use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use tokio::task::{JoinHandle, JoinSet};
 use uuid::Uuid;
 
 use super::store::{Appended, ChangeKind};
@@ -69,7 +70,7 @@ const CACHED_PLANS: usize = 64;
 /// Plans of tunes and leagues by job, shared by a node's handlers and drivers: a job's
 /// request never changes, so neither does its plan.
 #[derive(Clone, Default)]
-pub struct PlanCache(Arc<Mutex<std::collections::HashMap<Uuid, Arc<DrivenPlan>>>>);
+pub struct PlanCache(Arc<Mutex<HashMap<Uuid, Arc<DrivenPlan>>>>);
 
 impl PlanCache {
     fn get(&self, id: Uuid) -> Option<Arc<DrivenPlan>> {
@@ -305,23 +306,33 @@ impl Jobs {
         Ok(ids)
     }
 
-    /// Drives every unfinished tune and league of the store, now and as they are
-    /// submitted, for as long as the runtime runs.
-    pub fn drive_tunes(&self) {
+    /// Drives every unfinished tune and league of the store, now and as they are submitted,
+    /// until `stop` resolves: then the drivers are stopped between two of their store calls (as
+    /// a crash would, which the next driver recovers from: see the module's text), and the
+    /// returned task ends, letting go of the store.
+    pub fn drive_tunes(&self, stop: impl Future<Output = ()> + Send + 'static) -> JoinHandle<()> {
         let jobs = self.clone();
-        let driving: Arc<Mutex<HashSet<Uuid>>> = Arc::default();
         tokio::spawn(async move {
+            let mut stop = std::pin::pin!(stop);
             let mut changes = jobs.store().changes();
+            // The task driving each job, by the task's id (a driver that panicked is known by it).
+            let mut drivers: JoinSet<Uuid> = JoinSet::new();
+            let mut driving: HashMap<tokio::task::Id, Uuid> = HashMap::new();
             loop {
+                while let Some(ended) = drivers.try_join_next_with_id() {
+                    let task = ended.map_or_else(|e| e.id(), |(task, _)| task);
+                    driving.remove(&task);
+                }
                 match jobs.unfinished_driven().await {
                     Ok(ids) => {
                         for id in ids {
-                            if driving.lock().expect("driving lock").insert(id) {
-                                let (jobs, driving) = (jobs.clone(), Arc::clone(&driving));
-                                tokio::spawn(async move {
+                            if !driving.values().any(|&driven| driven == id) {
+                                let jobs = jobs.clone();
+                                let task = drivers.spawn(async move {
                                     jobs.drive_tune(id).await;
-                                    driving.lock().expect("driving lock").remove(&id);
+                                    id
                                 });
+                                driving.insert(task.id(), id);
                             }
                         }
                     }
@@ -329,8 +340,13 @@ impl Jobs {
                 }
                 // Look again when a job is submitted (not at every run's progress), or after a while.
                 let submitted = super::rules::announced(&mut changes, |c| c.kind == ChangeKind::Submitted);
-                let _ = tokio::time::timeout(LOOK_AGAIN * 2, submitted).await;
+                tokio::select! {
+                    biased;
+                    () = &mut stop => break,
+                    _ = tokio::time::timeout(LOOK_AGAIN * 2, submitted) => {}
+                }
             }
-        });
+            drivers.shutdown().await;
+        })
     }
 }

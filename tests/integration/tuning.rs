@@ -170,3 +170,40 @@ fn checking_the_riccati_equation_of_every_first_generation_candidate_returns() {
     assert_eq!(appended, 9 + 8 * 9, "the reference's runs and generation 0's");
     assert!(not_run.iter().all(|(_, why)| why.starts_with("not run: ")), "{not_run:?}");
 }
+
+/// A node's driver of tunes ends with the node. It used to live on after `LocalNode::shutdown`,
+/// holding the store (and so its writer thread) until the runtime ended: one more per node in a
+/// process that starts nodes one after another (the sweep benchmark, a notebook).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_local_node_stops_its_driver_of_tunes_and_lets_its_store_go() {
+    use std::sync::Arc;
+    use torquelab::jobs::{Lookup, Submission};
+    use torquelab::spec::Limits;
+    use torquelab::sweep::JobRequest;
+
+    let limits = Limits::default();
+    let node = torquelab::store::LocalNode::start(1, limits).unwrap();
+    let request: JobRequest = serde_json::from_value(small_tune()).unwrap();
+    let expanded = torquelab::sweep::expand_job(&request, &limits, 10_000).unwrap();
+    let submission = Submission {
+        kind: request.kind().into(),
+        request: Some(request.clone()),
+        planned_total: Some(expanded.total),
+        ..Submission::default()
+    };
+    let (job, _) = node.jobs.submit(submission, expanded.runs).await.unwrap();
+    // Stopped while the tune is under way: some of its runs are done, not all of them.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let Lookup::Found(now) = node.jobs.lookup(job.id).await.unwrap() else { panic!("the tune vanished") };
+        if now.progress.done >= 2 {
+            assert!(now.progress.done < now.progress.total, "the tune ended before the node was stopped");
+            break;
+        }
+        assert!(Instant::now() < deadline, "no run of the tune finished");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let store = Arc::clone(node.jobs.store());
+    tokio::time::timeout(Duration::from_secs(30), node.shutdown()).await.expect("the node stops");
+    assert_eq!(Arc::strong_count(&store), 1, "something of the stopped node still holds its store");
+}
