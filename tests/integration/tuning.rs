@@ -172,8 +172,9 @@ fn checking_the_riccati_equation_of_every_first_generation_candidate_returns() {
 }
 
 /// A node's driver of tunes ends with the node. It used to live on after `LocalNode::shutdown`,
-/// holding the store (and so its writer thread) until the runtime ended: one more per node in a
-/// process that starts nodes one after another (the sweep benchmark, a notebook).
+/// holding the store (and so its writer thread) until the runtime ended: one more for each node a
+/// process starts on one runtime (`benches/tuning.rs` starts one per iteration; the service's
+/// nodes take the same stop from their shutdown signal).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_local_node_stops_its_driver_of_tunes_and_lets_its_store_go() {
     use std::sync::Arc;
