@@ -232,7 +232,7 @@ mod tests {
             [t, t + 5e-4, t + 5e-4]
         });
         for t in times {
-            Trajectory::Paper.eval_sharing(t, &mut time, &mut reference);
+            Trajectory::Paper.eval(t, &mut time, &mut reference);
             shared.load_torque(t, &mut time, &qdot, &mut f_shared);
             alone.load_torque(t, &mut TimeTrig::default(), &qdot, &mut f_alone);
             let (s, c) = t.sin_cos();

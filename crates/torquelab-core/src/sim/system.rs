@@ -218,7 +218,7 @@ impl System {
         // RK4 evaluates stages 2 and 3 at the same time: the time-only parts are reused.
         if self.ws.time != Some(t) {
             self.plant.update(t);
-            self.trajectory.eval_sharing(t, &mut self.ws.time_trig, &mut self.ws.reference);
+            self.trajectory.eval(t, &mut self.ws.time_trig, &mut self.ws.reference);
             self.ws.time = Some(t);
         }
         self.disturbances.measure(t, &self.ws.q, &self.ws.qdot, &mut self.ws.q_meas, &mut self.ws.qdot_meas);

@@ -61,14 +61,9 @@ impl Trajectory {
         }
     }
 
-    /// Evaluates q_d(t), qd_dot(t) and qd_ddot(t) into `r`.
-    pub fn eval(&self, t: f64, r: &mut Reference) {
-        self.eval_sharing(t, &mut TimeTrig::default(), r);
-    }
-
-    /// [`Trajectory::eval`], taking sin t and cos t from `time`, which other time terms of the
-    /// same evaluation (the paper's load torque) share.
-    pub fn eval_sharing(&self, t: f64, time: &mut TimeTrig, r: &mut Reference) {
+    /// Evaluates q_d(t), qd_dot(t) and qd_ddot(t) into `r`, taking sin t and cos t from `time`,
+    /// which other time terms of the same evaluation (the paper's load torque) share.
+    pub fn eval(&self, t: f64, time: &mut TimeTrig, r: &mut Reference) {
         match self {
             Trajectory::Paper => paper(time.of(t), r),
             Trajectory::Sinusoids(joints) => {
@@ -256,8 +251,8 @@ mod tests {
         let (mut shared, mut alone) = (Reference::zeros(2), Reference::zeros(2));
         for k in 0..2000 {
             let t = k as f64 * 0.0137;
-            Trajectory::Paper.eval_sharing(t, &mut time, &mut shared);
-            Trajectory::Paper.eval(t, &mut alone);
+            Trajectory::Paper.eval(t, &mut time, &mut shared);
+            Trajectory::Paper.eval(t, &mut TimeTrig::default(), &mut alone);
             for v in [(&shared.q, &alone.q), (&shared.qdot, &alone.qdot), (&shared.qddot, &alone.qddot)] {
                 assert_eq!(v.0.map(f64::to_bits), v.1.map(f64::to_bits), "at t = {t}");
             }
