@@ -30,8 +30,8 @@ fn private_ca() -> (String, rustls::ServerConfig) {
         CertificateParams::new(vec!["localhost".to_string(), "127.0.0.1".to_string()]).unwrap();
     let server_cert = server_params.signed_by(&server_key, &issuer).unwrap();
     let key = PrivateKeyDer::Pkcs8(PrivatePkcs8KeyDer::from(server_key.serialize_der()));
-    #[allow(deprecated)] // ring, as the CLI and sqlx use
-    let provider = Arc::new(rustls::crypto::ring::default_provider());
+    // aws-lc-rs, the one provider in the build: reqwest's (the CLI's) and sqlx's.
+    let provider = Arc::new(rustls::crypto::aws_lc_rs::default_provider());
     let config = rustls::ServerConfig::builder_with_provider(provider)
         .with_safe_default_protocol_versions()
         .unwrap()
