@@ -13,65 +13,72 @@ use rand_distr::{Distribution, StandardNormal};
 use crate::spec::DisturbanceSpec;
 use crate::trajectory::TimeTrig;
 
-/// One torque term of f.
+/// A torque term of f that depends on time alone.
 #[derive(Debug, Clone)]
-enum Term {
+enum TimeTerm {
     Paper,
     Sinusoid { amplitude: Vec<f64>, omega: Vec<f64>, phase: Vec<f64> },
     Step { magnitude: Vec<f64>, at: f64 },
-    Viscous(Vec<f64>),
-    Coulomb { level: Vec<f64>, sharpness: f64 },
-    Stribeck { coulomb: Vec<f64>, stiction: Vec<f64>, velocity: Vec<f64>, viscous: Vec<f64>, sharpness: f64 },
     Noise(HeldGaussian),
 }
 
-impl Term {
-    /// True for terms that depend on time only (not on the state).
-    fn time_only(&self) -> bool {
-        matches!(self, Term::Paper | Term::Sinusoid { .. } | Term::Step { .. } | Term::Noise(_))
-    }
-}
-
-impl Term {
-    /// Adds this term's torque at (t, qdot) to `f`, with sin t and cos t from `time`.
-    fn add(&mut self, t: f64, time: &mut TimeTrig, qdot: &DVector<f64>, f: &mut [f64]) {
+impl TimeTerm {
+    /// Adds this term's torque at the time of `time` to `f`, with sin t and cos t from `time`.
+    fn add(&mut self, time: &mut TimeTrig, f: &mut [f64]) {
+        let t = time.t();
         match self {
-            Term::Paper => {
-                let (s, c) = time.of(t);
+            TimeTerm::Paper => {
+                let (s, c) = time.sin_cos();
                 f[0] += s;
                 f[1] += c;
             }
-            Term::Sinusoid { amplitude, omega, phase } => {
+            TimeTerm::Sinusoid { amplitude, omega, phase } => {
                 for i in 0..f.len() {
                     f[i] += amplitude[i] * (omega[i] * t + phase[i]).sin();
                 }
             }
-            Term::Step { magnitude, at } if t >= *at => {
+            TimeTerm::Step { magnitude, at } if t >= *at => {
                 for (fi, m) in f.iter_mut().zip(magnitude.iter()) {
                     *fi += m;
                 }
             }
-            Term::Step { .. } => {}
-            Term::Viscous(b) => {
+            TimeTerm::Step { .. } => {}
+            TimeTerm::Noise(noise) => {
+                for (fi, w) in f.iter_mut().zip(noise.sample(t)) {
+                    *fi += w;
+                }
+            }
+        }
+    }
+}
+
+/// A torque term of f that depends on the joint velocities (friction).
+#[derive(Debug, Clone)]
+enum StateTerm {
+    Viscous(Vec<f64>),
+    Coulomb { level: Vec<f64>, sharpness: f64 },
+    Stribeck { coulomb: Vec<f64>, stiction: Vec<f64>, velocity: Vec<f64>, viscous: Vec<f64>, sharpness: f64 },
+}
+
+impl StateTerm {
+    /// Adds this term's torque at `qdot` to `f`.
+    fn add(&self, qdot: &DVector<f64>, f: &mut [f64]) {
+        match self {
+            StateTerm::Viscous(b) => {
                 for i in 0..f.len() {
                     f[i] += b[i] * qdot[i];
                 }
             }
-            Term::Coulomb { level, sharpness } => {
+            StateTerm::Coulomb { level, sharpness } => {
                 for i in 0..f.len() {
                     f[i] += level[i] * (*sharpness * qdot[i]).tanh();
                 }
             }
-            Term::Stribeck { coulomb, stiction, velocity, viscous, sharpness } => {
+            StateTerm::Stribeck { coulomb, stiction, velocity, viscous, sharpness } => {
                 for i in 0..f.len() {
                     let v = qdot[i] / velocity[i];
                     let level = coulomb[i] + (stiction[i] - coulomb[i]) * (-v * v).exp();
                     f[i] += level * (*sharpness * qdot[i]).tanh() + viscous[i] * qdot[i];
-                }
-            }
-            Term::Noise(noise) => {
-                for (fi, w) in f.iter_mut().zip(noise.sample(t)) {
-                    *fi += w;
                 }
             }
         }
@@ -81,11 +88,12 @@ impl Term {
 /// All disturbances of a run, with their noise caches.
 #[derive(Debug, Clone, Default)]
 pub struct Disturbances {
-    terms: Vec<Term>,
+    /// In the spec's order, as are `state_terms`.
+    time_terms: Vec<TimeTerm>,
+    state_terms: Vec<StateTerm>,
     measurement: Option<HeldGaussian>,
-    /// Sum of the time-only terms at `time_part_at` (RK4's two mid-step stages share a time).
+    /// Sum of the time terms at the last time given to [`Disturbances::set_time`].
     time_part: Vec<f64>,
-    time_part_at: Option<f64>,
 }
 
 impl Disturbances {
@@ -93,31 +101,36 @@ impl Disturbances {
     pub fn from_spec(specs: &[DisturbanceSpec], n: usize) -> Self {
         let mut out = Self::default();
         for s in specs {
-            let term = match s {
-                DisturbanceSpec::Paper {} => Term::Paper,
-                DisturbanceSpec::Sinusoid { amplitude, omega, phase } => Term::Sinusoid {
+            let time_term = match s {
+                DisturbanceSpec::Paper {} => TimeTerm::Paper,
+                DisturbanceSpec::Sinusoid { amplitude, omega, phase } => TimeTerm::Sinusoid {
                     amplitude: amplitude.clone(),
                     omega: omega.clone(),
                     phase: phase.clone().unwrap_or_else(|| vec![0.0; n]),
                 },
                 DisturbanceSpec::Step { magnitude, at } => {
-                    Term::Step { magnitude: magnitude.clone(), at: *at }
+                    TimeTerm::Step { magnitude: magnitude.clone(), at: *at }
                 }
-                DisturbanceSpec::Viscous { coefficient } => Term::Viscous(coefficient.clone()),
+                DisturbanceSpec::TorqueNoise { std, sample_period, seed } => {
+                    TimeTerm::Noise(HeldGaussian::new(*seed, *sample_period, std.clone()))
+                }
+                DisturbanceSpec::Viscous { coefficient } => {
+                    out.state_terms.push(StateTerm::Viscous(coefficient.clone()));
+                    continue;
+                }
                 DisturbanceSpec::Coulomb { level, sharpness } => {
-                    Term::Coulomb { level: level.clone(), sharpness: *sharpness }
+                    out.state_terms.push(StateTerm::Coulomb { level: level.clone(), sharpness: *sharpness });
+                    continue;
                 }
                 DisturbanceSpec::Stribeck { coulomb, stiction, stribeck_velocity, viscous, sharpness } => {
-                    Term::Stribeck {
+                    out.state_terms.push(StateTerm::Stribeck {
                         coulomb: coulomb.clone(),
                         stiction: stiction.clone(),
                         velocity: stribeck_velocity.clone(),
                         viscous: viscous.clone().unwrap_or_else(|| vec![0.0; n]),
                         sharpness: *sharpness,
-                    }
-                }
-                DisturbanceSpec::TorqueNoise { std, sample_period, seed } => {
-                    Term::Noise(HeldGaussian::new(*seed, *sample_period, std.clone()))
+                    });
+                    continue;
                 }
                 DisturbanceSpec::MeasurementNoise { q_std, qdot_std, sample_period, seed } => {
                     let std = q_std.iter().chain(qdot_std).copied().collect();
@@ -125,7 +138,7 @@ impl Disturbances {
                     continue;
                 }
             };
-            out.terms.push(term);
+            out.time_terms.push(time_term);
         }
         out.time_part = vec![0.0; n];
         out
@@ -138,22 +151,27 @@ impl Disturbances {
 
     /// True when no torque term is present.
     pub fn is_torque_free(&self) -> bool {
-        self.terms.is_empty()
+        self.time_terms.is_empty() && self.state_terms.is_empty()
     }
 
-    /// Writes f(qdot, t) into `f` (no term here depends on q), with sin t and cos t from `time`,
-    /// which the reference of the same evaluation may have computed already.
-    pub fn load_torque(&mut self, t: f64, time: &mut TimeTrig, qdot: &DVector<f64>, f: &mut DVector<f64>) {
-        if self.time_part_at != Some(t) {
-            self.time_part.fill(0.0);
-            for term in self.terms.iter_mut().filter(|term| term.time_only()) {
-                term.add(t, time, qdot, &mut self.time_part);
-            }
-            self.time_part_at = Some(t);
+    /// Sums the terms that depend on time alone at the time of `time` (with its sin t and cos t,
+    /// which the reference of that time may have computed already). [`System`] calls it once per
+    /// new time, with the other time terms: RK4's two mid-step stages share one.
+    ///
+    /// [`System`]: crate::sim::system::System
+    pub fn set_time(&mut self, time: &mut TimeTrig) {
+        self.time_part.fill(0.0);
+        for term in &mut self.time_terms {
+            term.add(time, &mut self.time_part);
         }
+    }
+
+    /// Writes f(qdot, t) into `f` (no term here depends on q): the time terms' sum at the last
+    /// [`Disturbances::set_time`], then the velocity terms at `qdot`.
+    pub fn load_torque(&self, qdot: &DVector<f64>, f: &mut DVector<f64>) {
         crate::model::copy_small(f.as_mut_slice(), &self.time_part);
-        for term in self.terms.iter_mut().filter(|term| !term.time_only()) {
-            term.add(t, time, qdot, f.as_mut_slice());
+        for term in &self.state_terms {
+            term.add(qdot, f.as_mut_slice());
         }
     }
 
@@ -225,16 +243,15 @@ mod tests {
         let mut shared = Disturbances::from_spec(&[DisturbanceSpec::Paper {}], 2);
         let mut alone = shared.clone();
         let (qdot, mut f_shared, mut f_alone) = (DVector::zeros(2), DVector::zeros(2), DVector::zeros(2));
-        let (mut time, mut reference) = (TimeTrig::default(), Reference::zeros(2));
-        // RK4's stage times: t, t + h/2 twice, then t + h (the next step's first).
-        let times = (0..200).flat_map(|k| {
-            let t = k as f64 * 1e-3;
-            [t, t + 5e-4, t + 5e-4]
-        });
-        for t in times {
-            Trajectory::Paper.eval(t, &mut time, &mut reference);
-            shared.load_torque(t, &mut time, &qdot, &mut f_shared);
-            alone.load_torque(t, &mut TimeTrig::default(), &qdot, &mut f_alone);
+        let mut reference = Reference::zeros(2);
+        for k in 0..400 {
+            let t = k as f64 * 5e-4;
+            let mut time = TimeTrig::at(t);
+            Trajectory::Paper.eval(&mut time, &mut reference);
+            shared.set_time(&mut time);
+            shared.load_torque(&qdot, &mut f_shared);
+            alone.set_time(&mut TimeTrig::at(t));
+            alone.load_torque(&qdot, &mut f_alone);
             let (s, c) = t.sin_cos();
             assert_eq!(f_shared.map(f64::to_bits), f_alone.map(f64::to_bits), "at t = {t}");
             assert_eq!(

@@ -23,8 +23,6 @@ pub struct Workspace {
     trig_meas: JointTrig,
     /// Reference at the last evaluation.
     pub reference: Reference,
-    /// sin t and cos t of the last evaluation's time, shared by the reference and the load torque.
-    time_trig: TimeTrig,
     /// Controller outputs at the last evaluation (before saturation).
     pub out: ControlOutput,
     /// Applied torque (after saturation).
@@ -50,7 +48,8 @@ pub struct Workspace {
     zoh_out: ControlOutput,
     zoh_dstate: Vec<f64>,
     next_sample: f64,
-    /// Time of the last trajectory and plant update.
+    /// Time of the last update of the terms of time alone (the plant, the reference, the
+    /// disturbances' time part).
     time: Option<f64>,
 }
 
@@ -111,7 +110,6 @@ impl System {
             trig: JointTrig::zeros(n),
             trig_meas: JointTrig::zeros(n),
             reference: Reference::zeros(n),
-            time_trig: TimeTrig::default(),
             out: ControlOutput::zeros(n),
             tau: v(),
             f: v(),
@@ -215,10 +213,13 @@ impl System {
         let n = joints::<N>(self.n);
         self.ws.q.as_mut_slice()[..n].copy_from_slice(&x[..n]);
         self.ws.qdot.as_mut_slice()[..n].copy_from_slice(&x[n..2 * n]);
-        // RK4 evaluates stages 2 and 3 at the same time: the time-only parts are reused.
+        // Every term that depends on time alone, once per time: RK4 evaluates stages 2 and 3 at
+        // the same time. The reference and the load torque share sin t and cos t.
         if self.ws.time != Some(t) {
             self.plant.update(t);
-            self.trajectory.eval(t, &mut self.ws.time_trig, &mut self.ws.reference);
+            let mut time = TimeTrig::at(t);
+            self.trajectory.eval(&mut time, &mut self.ws.reference);
+            self.disturbances.set_time(&mut time);
             self.ws.time = Some(t);
         }
         self.disturbances.measure(t, &self.ws.q, &self.ws.qdot, &mut self.ws.q_meas, &mut self.ws.qdot_meas);
@@ -271,7 +272,7 @@ impl System {
             self.control(&x[2 * n..], dstate);
         }
         let ws = &mut self.ws;
-        self.disturbances.load_torque(t, &mut ws.time_trig, &ws.qdot, &mut ws.f);
+        self.disturbances.load_torque(&ws.qdot, &mut ws.f);
         ws.tau.as_mut_slice()[..n].copy_from_slice(&ws.out.tau.as_slice()[..n]);
         if let Some(limit) = &self.torque_limit {
             let mut reached = false;

@@ -61,11 +61,12 @@ impl Trajectory {
         }
     }
 
-    /// Evaluates q_d(t), qd_dot(t) and qd_ddot(t) into `r`, taking sin t and cos t from `time`,
-    /// which other time terms of the same evaluation (the paper's load torque) share.
-    pub fn eval(&self, t: f64, time: &mut TimeTrig, r: &mut Reference) {
+    /// Evaluates q_d(t), qd_dot(t) and qd_ddot(t) into `r` at the time of `time`, taking sin t
+    /// and cos t from it, which the other terms of that time (the paper's load torque) share.
+    pub fn eval(&self, time: &mut TimeTrig, r: &mut Reference) {
+        let t = time.t();
         match self {
-            Trajectory::Paper => paper(time.of(t), r),
+            Trajectory::Paper => paper(time.sin_cos(), r),
             Trajectory::Sinusoids(joints) => {
                 for (j, s) in joints.iter().enumerate() {
                     let (mut q, mut v, mut a) = (s.offset, 0.0, 0.0);
@@ -104,26 +105,40 @@ impl Trajectory {
     }
 }
 
-/// sin t and cos t at one time, computed once for every term that uses them: the paper's
-/// reference (eq. 25) and the paper's load torque f = [sin t, cos t] call the same function with
-/// the same argument, so sharing the result leaves every value as it was.
-#[derive(Debug, Clone, Copy, Default)]
+/// A time, with its sine and cosine computed when first asked: the paper's reference (eq. 25)
+/// and the paper's load torque f = [sin t, cos t] call the same function with the same argument,
+/// so they share one result and every value is what it would be alone. `System` makes one at
+/// each new time, where it evaluates every term that depends on time alone.
+#[derive(Debug, Clone, Copy)]
 pub struct TimeTrig {
-    /// The bits of the time of `sin_cos` (bits, so that 0 and -0 are told apart).
-    at: Option<u64>,
-    sin_cos: (f64, f64),
+    t: f64,
+    sin_cos: Option<(f64, f64)>,
 }
 
 impl TimeTrig {
-    /// (sin t, cos t), computed when `t` is not the time of the last call.
-    #[inline]
-    pub fn of(&mut self, t: f64) -> (f64, f64) {
-        if self.at != Some(t.to_bits()) {
-            self.sin_cos = t.sin_cos();
-            self.at = Some(t.to_bits());
-        }
-        self.sin_cos
+    /// The time `t`, its sine and cosine not yet computed.
+    pub fn at(t: f64) -> Self {
+        Self { t, sin_cos: None }
     }
+
+    /// The time.
+    pub fn t(&self) -> f64 {
+        self.t
+    }
+
+    /// (sin t, cos t), computed at the first call.
+    #[inline]
+    pub fn sin_cos(&mut self) -> (f64, f64) {
+        let t = self.t;
+        *self.sin_cos.get_or_insert_with(|| sin_cos_of(t))
+    }
+}
+
+/// `t.sin_cos()`, kept out of line: inlined, the compiler takes the call for a cheap pure one
+/// and makes it ahead of the check of `TimeTrig::sin_cos`, at every call, computed or not.
+#[inline(never)]
+fn sin_cos_of(t: f64) -> (f64, f64) {
+    t.sin_cos()
 }
 
 /// q1d = 0.5 cos t + 0.2 sin 3t, q2d = -0.2 sin 2t - 0.5 cos t, from (sin t, cos t).
@@ -233,26 +248,31 @@ mod tests {
     use super::*;
 
     #[test]
-    fn time_trig_is_sin_cos_of_the_time_asked_and_tells_zero_from_minus_zero() {
-        let mut time = TimeTrig::default();
-        for t in [0.0, 0.0005, 0.0005, 0.001, -0.0, 0.0, 17.25, 17.25, 1e-300] {
-            let (s, c) = time.of(t);
+    fn time_trig_is_sin_cos_of_its_time_computed_once() {
+        for t in [0.0, -0.0, 0.0005, 0.001, 17.25, 1e-300] {
+            let mut time = TimeTrig::at(t);
             let (s_direct, c_direct) = t.sin_cos();
-            assert_eq!((s.to_bits(), c.to_bits()), (s_direct.to_bits(), c_direct.to_bits()), "at t = {t:e}");
+            for _ in 0..2 {
+                let (s, c) = time.sin_cos();
+                assert_eq!(
+                    (s.to_bits(), c.to_bits()),
+                    (s_direct.to_bits(), c_direct.to_bits()),
+                    "at t = {t:e}"
+                );
+            }
         }
-        // sin(-0) is -0: a cache keyed on the value (0 == -0) would answer +0.
-        time.of(0.0);
-        assert!(time.of(-0.0).0.is_sign_negative());
     }
 
     #[test]
     fn the_paper_reference_is_eq_25_and_the_same_shared_or_not() {
-        let mut time = TimeTrig::default();
         let (mut shared, mut alone) = (Reference::zeros(2), Reference::zeros(2));
         for k in 0..2000 {
             let t = k as f64 * 0.0137;
-            Trajectory::Paper.eval(t, &mut time, &mut shared);
-            Trajectory::Paper.eval(t, &mut TimeTrig::default(), &mut alone);
+            // Shared: sin t and cos t already computed (by the load torque) when the reference asks.
+            let mut time = TimeTrig::at(t);
+            time.sin_cos();
+            Trajectory::Paper.eval(&mut time, &mut shared);
+            Trajectory::Paper.eval(&mut TimeTrig::at(t), &mut alone);
             for v in [(&shared.q, &alone.q), (&shared.qdot, &alone.qdot), (&shared.qddot, &alone.qddot)] {
                 assert_eq!(v.0.map(f64::to_bits), v.1.map(f64::to_bits), "at t = {t}");
             }
