@@ -206,7 +206,7 @@ fn persistence(c: &mut Criterion) {
             b.iter_custom(|iterations| {
                 (0..iterations)
                     .map(|_| {
-                        submit(&runtime, &cluster, "batch", &request, &planned);
+                        submit(&runtime, &cluster, &request, &planned);
                         what(&cluster)
                     })
                     .sum()
@@ -237,7 +237,7 @@ fn persistence(c: &mut Criterion) {
     for (name, result) in [("every series", &result), ("e only", &small)] {
         let jobs = 200;
         for _ in 0..jobs {
-            submit(&runtime, &cluster, "batch", &request, &planned);
+            submit(&runtime, &cluster, &request, &planned);
         }
         let claimed = runtime.block_on(cluster.claim("bench", jobs, 30.0)).unwrap();
         let finished = stored(result);
@@ -250,8 +250,8 @@ fn persistence(c: &mut Criterion) {
     }
 
     // Submitting the largest job allowed by default: 20,000 runs, each with its spec.
-    let request: torquelab::sweep::JobRequest = serde_json::from_value(sweep(20_000)).unwrap();
-    let planned = torquelab::sweep::expand(&request, &Limits::default(), 20_000).unwrap();
+    let request: torquelab::job::JobRequest = serde_json::from_value(sweep(20_000)).unwrap();
+    let planned = torquelab::job::expand(&request, &Limits::default(), 20_000).unwrap();
     let mut group = c.benchmark_group("postgres_submit");
     group.sample_size(10);
     group.bench_function("sweep_of_20000_runs", |b| {
@@ -259,7 +259,7 @@ fn persistence(c: &mut Criterion) {
             (0..iterations)
                 .map(|_| {
                     let start = Instant::now();
-                    submit(&runtime, &cluster, "sweep", &request, &planned);
+                    submit(&runtime, &cluster, &request, &planned);
                     let spent = start.elapsed();
                     pg.query("DELETE FROM jobs");
                     spent
@@ -279,12 +279,10 @@ fn stored(result: &torquelab::sim::SimulationResult) -> Finished {
 fn submit(
     runtime: &tokio::runtime::Runtime,
     cluster: &Cluster,
-    kind: &str,
-    request: &torquelab::sweep::JobRequest,
+    request: &torquelab::job::JobRequest,
     planned: &[torquelab::sweep::PlannedRun],
 ) {
-    let submission =
-        Submission { kind: kind.into(), request: Some(request.clone()), ..Submission::default() };
+    let submission = Submission { request: Some(request.clone()), ..Submission::of(request.kind()) };
     let store: std::sync::Arc<dyn JobStore> = std::sync::Arc::new(cluster.clone());
     let jobs = torquelab::jobs::Jobs::new(store, Limits::default(), None, usize::MAX);
     runtime.block_on(jobs.submit(submission, planned.to_vec())).unwrap();
@@ -292,13 +290,13 @@ fn submit(
 
 fn one_run(
     spec: &torquelab::spec::SimulationSpec,
-) -> (torquelab::sweep::JobRequest, Vec<torquelab::sweep::PlannedRun>) {
-    let request = torquelab::sweep::JobRequest::Batch {
+) -> (torquelab::job::JobRequest, Vec<torquelab::sweep::PlannedRun>) {
+    let request = torquelab::job::JobRequest::Batch {
         specs: vec![spec.clone()],
         name: None,
         labels: Default::default(),
     };
-    let planned = torquelab::sweep::expand(&request, &Limits::default(), 1).unwrap();
+    let planned = torquelab::job::expand(&request, &Limits::default(), 1).unwrap();
     (request, planned)
 }
 

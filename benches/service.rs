@@ -11,10 +11,10 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use torquelab::http::{AppState, ServeConfig, serve_on};
+use torquelab::job::{JobKind, JobRequest};
 use torquelab::jobs::Executor;
 use torquelab::jobs::store::JobStore;
 use torquelab::spec::{Limits, SeriesName};
-use torquelab::sweep::JobRequest;
 
 #[path = "common/jobs.rs"]
 mod common_jobs;
@@ -170,14 +170,14 @@ fn persistence(c: &mut Criterion) {
     let mut group = c.benchmark_group("persistence_20s_case3");
     group
         .bench_function("run", |b| b.iter(|| black_box(torquelab::sim::simulate(&spec, &Limits::default()))));
-    let one = torquelab::sweep::expand(
+    let one = torquelab::job::expand(
         &JobRequest::Batch { specs: vec![spec.clone()], name: None, labels: Default::default() },
         &Limits::default(),
         1,
     )
     .unwrap();
     let new_job = || {
-        let id = insert_job(&runtime, &store, "batch", &one);
+        let id = insert_job(&runtime, &store, JobKind::Batch, &one);
         runtime.block_on(store.claim("bench", 1, 30.0)).unwrap();
         id
     };
@@ -245,7 +245,7 @@ fn persistence(c: &mut Criterion) {
         }
         let queued = || {
             let store = SqliteStore::in_memory().unwrap();
-            insert_job(&runtime, &store, "sweep", &queue_planned);
+            insert_job(&runtime, &store, JobKind::Sweep, &queue_planned);
             store
         };
         let claim_all = |store: &SqliteStore| {
@@ -316,7 +316,7 @@ fn persistence(c: &mut Criterion) {
 fn insert_job(
     runtime: &tokio::runtime::Runtime,
     store: &torquelab::store::SqliteStore,
-    kind: &str,
+    kind: JobKind,
     runs: &[torquelab::sweep::PlannedRun],
 ) -> uuid::Uuid {
     let id = uuid::Uuid::new_v4();
@@ -334,6 +334,7 @@ fn insert_job(
         name: None,
         labels: &labels,
         estimated_cpu_s: None,
+        owner: None,
     };
     runtime.block_on(store.insert(job)).unwrap();
     id

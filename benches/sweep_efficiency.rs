@@ -57,7 +57,7 @@ fn main() {
     let pool = || {
         let fresh = kept.is_none().then(|| node(&runtime, workers, None));
         let state = kept.as_ref().or(fresh.as_ref()).expect("a node");
-        let busy_micros = || state.executor.stats.busy_micros.load(Ordering::Relaxed);
+        let busy_micros = || state.node.executor.stats.busy_micros.load(Ordering::Relaxed);
         let threads_before = ThreadTimes::of_process();
         let (started, busy_before) = (Instant::now(), busy_micros());
         black_box(run_sweep(&runtime, state, planned.clone()));

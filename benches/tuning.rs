@@ -14,9 +14,9 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+use torquelab::job::{self, JobRequest};
 use torquelab::jobs::{Lookup, Submission};
 use torquelab::spec::Limits;
-use torquelab::sweep::{self, JobRequest};
 
 fn request() -> JobRequest {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/tuning/elbow-gains.json");
@@ -31,15 +31,14 @@ fn request() -> JobRequest {
 fn tune_once(workers: usize) -> (f64, f64, usize) {
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
     runtime.block_on(async move {
-        let node = torquelab::store::LocalNode::start(workers, Limits::default()).unwrap();
-        let (jobs, stats) = (&node.jobs, Arc::clone(&node.stats));
+        let node = torquelab::node::Node::local(workers, Limits::default()).unwrap();
+        let (jobs, stats) = (&node.jobs, Arc::clone(&node.executor.stats));
         let request = request();
-        let expanded = sweep::expand_job(&request, &Limits::default(), usize::MAX).unwrap();
+        let expanded = job::expand_job(&request, &Limits::default(), usize::MAX).unwrap();
         let submission = Submission {
-            kind: "tune".into(),
             request: Some(request),
             planned_total: Some(expanded.total),
-            ..Submission::default()
+            ..Submission::of(torquelab::job::JobKind::Tune)
         };
         let started = Instant::now();
         let (job, _) = jobs.submit(submission, expanded.runs).await.unwrap();

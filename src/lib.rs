@@ -7,7 +7,7 @@
 //! shared PostgreSQL queue, the HTTP API and the CLI's output formats.
 
 pub use torquelab_core::{
-    control, disturbance, league, library, model, presets, sim, spec, sweep, trajectory, tune,
+    control, disturbance, job, league, library, model, presets, sim, spec, sweep, trajectory, tune,
 };
 
 pub mod cluster;
@@ -15,5 +15,6 @@ pub mod codec;
 pub mod columnar;
 pub mod http;
 pub mod jobs;
+pub mod node;
 pub mod output;
 pub mod store;

@@ -4,10 +4,11 @@
 use std::time::Duration;
 
 use torquelab::http::{AppState, ServeConfig};
+use torquelab::job::JobRequest;
 use torquelab::jobs::{Lookup, Submission};
 use torquelab::presets;
 use torquelab::spec::{Limits, SimulationSpec};
-use torquelab::sweep::{Combine, JobRequest, SweepParameter, SweepSpec, Values};
+use torquelab::sweep::{Combine, SweepParameter, SweepSpec, Values};
 
 /// paper-case-3 cut to `t_end` seconds.
 pub fn case_3(t_end: f64) -> SimulationSpec {
@@ -30,7 +31,7 @@ pub fn gamma_sweep(base: SimulationSpec, runs: usize) -> (JobRequest, Vec<torque
         name: None,
         labels: Default::default(),
     });
-    let planned = torquelab::sweep::expand(&request, &Limits::default(), usize::MAX).unwrap();
+    let planned = torquelab::job::expand(&request, &Limits::default(), usize::MAX).unwrap();
     (request, planned)
 }
 
@@ -55,15 +56,15 @@ pub fn run_sweep(
     planned: Vec<torquelab::sweep::PlannedRun>,
 ) -> torquelab::jobs::Summary {
     runtime.block_on(async {
-        let submission = Submission { kind: "sweep".into(), request: None, ..Submission::default() };
-        let (job, _) = state.jobs.submit(submission, planned).await.unwrap();
+        let submission = Submission::of(torquelab::job::JobKind::Sweep);
+        let (job, _) = state.jobs().submit(submission, planned).await.unwrap();
         let job = loop {
-            let Lookup::Found(now) = state.jobs.lookup(job.id).await.unwrap() else { panic!("no job") };
+            let Lookup::Found(now) = state.jobs().lookup(job.id).await.unwrap() else { panic!("no job") };
             if now.progress.done == now.progress.total {
                 break now;
             }
             tokio::time::sleep(Duration::from_millis(25)).await;
         };
-        state.jobs.table(&job, 0, 0).await.unwrap().1
+        state.jobs().table(&job, 0, 0).await.unwrap().1
     })
 }

@@ -171,7 +171,7 @@ impl Progress {
 /// every problem of a file that does not parse, each with the file's name.
 pub fn read_job_file(
     path: &std::path::Path,
-) -> Result<(Vec<u8>, torquelab::sweep::JobRequest, String), Failure> {
+) -> Result<(Vec<u8>, torquelab::job::JobRequest, String), Failure> {
     let text = std::fs::read(path).map_err(|e| invalid(format!("reading {}: {e}", path.display())))?;
     let file = path.display().to_string();
     let request = torquelab::spec::parse_json_all(&text).map_err(|errors| {
@@ -182,14 +182,14 @@ pub fn read_job_file(
 
 /// The submission of a job whose runs its driver appends (a tune or a league):
 /// its kind, name, labels and request, and the `total` runs it will have.
-pub fn driven_submission(request: &torquelab::sweep::JobRequest, total: usize) -> Submission {
+pub fn driven_submission(request: &torquelab::job::JobRequest, total: usize) -> Submission {
+    let tags = request.tags();
     Submission {
-        kind: request.kind().into(),
-        name: request.name().map(str::to_string),
-        labels: request.labels().clone(),
+        name: tags.name,
+        labels: tags.labels,
         request: Some(request.clone()),
         planned_total: Some(total),
-        ..Submission::default()
+        ..Submission::of(request.kind())
     }
 }
 
@@ -212,7 +212,7 @@ pub fn run_locally<T>(
         .build()
         .map_err(infrastructure)?;
     runtime.block_on(async move {
-        let node = torquelab::store::LocalNode::start(workers, limits).map_err(infrastructure)?;
+        let node = torquelab::node::Node::local(workers, limits).map_err(infrastructure)?;
         let jobs = &node.jobs;
         let (job, _) = jobs
             .submit(submission, runs)

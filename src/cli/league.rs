@@ -9,8 +9,8 @@
 
 use std::path::PathBuf;
 
+use torquelab::job::{self, JobRequest};
 use torquelab::league::{CellView, LeaguePlan, LeagueReport, Spread};
-use torquelab::sweep::{self, JobRequest};
 
 use super::jobfile::{
     Failure, Progress, Remote, Target, driven_submission, infrastructure, invalid, read_job_file, run_locally,
@@ -47,7 +47,7 @@ pub fn league_locally(
     let refused = |problems: Vec<torquelab::spec::Problem>| {
         Failure::Invalid(problems.iter().map(|p| format!("{file}: {p}")).collect())
     };
-    let expanded = sweep::expand_job(request, &limits, target.max_runs_per_job).map_err(refused)?;
+    let expanded = job::expand_job(request, &limits, target.max_runs_per_job).map_err(refused)?;
     let submission = driven_submission(request, expanded.total);
     let read = async |jobs: &torquelab::jobs::Jobs, job: &torquelab::jobs::JobInfo| {
         jobs.league_report(job.id)

@@ -11,9 +11,9 @@ use std::time::Instant;
 use anyhow::Context;
 use plotters::prelude::*;
 
+use torquelab::job::JobRequest;
 use torquelab::league::{LeaguePlan, LeagueReport};
 use torquelab::spec::parse_json_all;
-use torquelab::sweep::JobRequest;
 
 use super::jobfile::{Progress, Target};
 use super::league::{describe, league_locally};

@@ -10,6 +10,7 @@ mod reproduce;
 mod sweep;
 mod tune;
 mod tune_docs;
+mod worker;
 
 use std::io::{IsTerminal, Write};
 use std::ops::ControlFlow;
@@ -387,13 +388,8 @@ fn worker(args: WorkerArgs) -> anyhow::Result<ExitCode> {
     let threads = args.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
     let config = args.claims.worker(Some(args.grace_period_s));
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
-    let work = torquelab::http::worker::run(
-        &args.database_url,
-        threads.max(1),
-        config,
-        args.listen,
-        torquelab::http::termination(),
-    );
+    let work =
+        worker::run(&args.database_url, threads.max(1), config, args.listen, torquelab::http::termination());
     runtime.block_on(work).context("working the shared queue")?;
     Ok(ExitCode::SUCCESS)
 }

@@ -11,9 +11,9 @@
 use std::path::PathBuf;
 
 use torquelab::columnar::{self, Columnar};
+use torquelab::job::{self, JobRequest};
 use torquelab::jobs::{Jobs, RunRow, RunState, Submission, Summary};
 use torquelab::spec::Limits;
-use torquelab::sweep::{self, JobRequest};
 
 use super::gates::{Baseline, Gate, Regression, summary_of};
 use super::jobfile::{
@@ -144,22 +144,21 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
         Some(server) => remote(server, &args.target, &text, &progress)?,
         None => {
             let limits = args.target.limits();
-            let runs =
-                sweep::expand(&request, &limits, args.target.max_runs_per_job).map_err(|problems| {
-                    Failure::Invalid(
-                        problems
-                            .iter()
-                            .map(|p| {
-                                let hint = if p.message.contains("exceed the limit") {
-                                    " (raise it with --max-runs-per-job or --max-steps)"
-                                } else {
-                                    ""
-                                };
-                                format!("{}: {p}{hint}", file)
-                            })
-                            .collect(),
-                    )
-                })?;
+            let runs = job::expand(&request, &limits, args.target.max_runs_per_job).map_err(|problems| {
+                Failure::Invalid(
+                    problems
+                        .iter()
+                        .map(|p| {
+                            let hint = if p.message.contains("exceed the limit") {
+                                " (raise it with --max-runs-per-job or --max-steps)"
+                            } else {
+                                ""
+                            };
+                            format!("{}: {p}{hint}", file)
+                        })
+                        .collect(),
+                )
+            })?;
             local(runs, limits, args.target.workers, &progress)?
         }
     };
@@ -278,12 +277,12 @@ fn run_failures(row: &RunRow, gates: &[Gate], allow_diverged: bool) -> Vec<Strin
 }
 
 fn local(
-    runs: Vec<sweep::PlannedRun>,
+    runs: Vec<torquelab::sweep::PlannedRun>,
     limits: Limits,
     workers: Option<usize>,
     progress: &Progress,
 ) -> Result<Vec<RunRow>, Failure> {
-    let submission = Submission { kind: "sweep".into(), ..Submission::default() };
+    let submission = Submission::of(torquelab::job::JobKind::Sweep);
     let read = async |jobs: &Jobs, job: &torquelab::jobs::JobInfo| {
         jobs.table(job, 0, usize::MAX).await.map(|(rows, _)| rows).map_err(infrastructure)
     };

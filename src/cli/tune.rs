@@ -8,8 +8,8 @@
 
 use std::path::PathBuf;
 
+use torquelab::job::{self, JobRequest};
 use torquelab::spec::{Limits, SimulationSpec};
-use torquelab::sweep::{self, JobRequest};
 use torquelab::tune::TunePlan;
 use torquelab::tune::study::TuneReport;
 
@@ -55,7 +55,7 @@ pub fn tune_locally(
     let JobRequest::Tune(spec) = request else { return Err(invalid(format!("{file} is no tune"))) };
     let plan = TunePlan::new(spec, &limits, max_runs).map_err(refused)?;
     let shape = (plan.runs_per_generation(), plan.generations);
-    let expanded = sweep::expand_job(request, &limits, max_runs).map_err(refused)?;
+    let expanded = job::expand_job(request, &limits, max_runs).map_err(refused)?;
     let submission = driven_submission(request, expanded.total);
     let read = async |jobs: &torquelab::jobs::Jobs, job: &torquelab::jobs::JobInfo| {
         let report = jobs.tune_report(job.id).await.map_err(infrastructure)?;

@@ -9,8 +9,8 @@ use std::path::Path;
 use anyhow::Context;
 use plotters::prelude::*;
 
+use torquelab::job::JobRequest;
 use torquelab::spec::{Limits, parse_json_all};
-use torquelab::sweep::JobRequest;
 use torquelab::tune::TunePlan;
 use torquelab::tune::study::TuneReport;
 

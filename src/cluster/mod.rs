@@ -26,6 +26,7 @@ use uuid::Uuid;
 
 use futures_util::future::BoxFuture;
 
+use crate::job::JobKind;
 pub use crate::jobs::store::{Appended, Claimed, LabelFilter, Work};
 use crate::jobs::store::{
     Change, ChangeKind, ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore, NewJob, Stored,
@@ -54,6 +55,7 @@ const MIGRATIONS: &[(&str, &str)] = &[
     ("summaries", include_str!("../../migrations/postgres/0002_summaries.sql")),
     ("names", include_str!("../../migrations/postgres/0003_names.sql")),
     ("costs", include_str!("../../migrations/postgres/0004_costs.sql")),
+    ("owners", include_str!("../../migrations/postgres/0005_owners.sql")),
 ];
 
 /// The channel on which the database announces job changes (the payload: the job's id and the
@@ -166,15 +168,29 @@ impl Cluster {
         if queued as usize + job.runs.len() > job.max_queued {
             return Ok(Inserted::QueueFull);
         }
+        if let Some(owner) = job.owner.filter(|o| o.has_quota()) {
+            // Under the submission lock: no other submission of this owner is between this count and the insert.
+            let (active, held): (i64, f64) = sqlx::query_as(
+                "SELECT count(*), coalesce(sum(greatest(coalesce(estimated_cpu_s, 0) - used_cpu_s, 0)), 0) \
+                 FROM jobs WHERE owner = $1 AND done < total AND NOT cancelled",
+            )
+            .bind(&owner.name)
+            .fetch_one(&mut *tx)
+            .await
+            .map_err(err("counting the owner's unfinished jobs"))?;
+            if let Some(why) = owner.refusal(active as usize, held, job.estimated_cpu_s.unwrap_or(0.0)) {
+                return Ok(Inserted::OverQuota(why));
+            }
+        }
         let (key, hash) = job.idempotency.unzip();
         let inserted = sqlx::query(
             "INSERT INTO jobs (id, kind, created_at, request, total, max_steps, max_rules, max_samples, ttl_s, \
-             idempotency_key, request_hash, name, labels, estimated_cpu_s) \
-             VALUES ($1, $2, extract(epoch FROM now()), $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13) \
+             idempotency_key, request_hash, name, labels, estimated_cpu_s, owner) \
+             VALUES ($1, $2, extract(epoch FROM now()), $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14) \
              ON CONFLICT (idempotency_key) DO NOTHING RETURNING seq, created_at",
         )
         .bind(job.id.to_string())
-        .bind(job.kind)
+        .bind(job.kind.as_str())
         .bind(&job.request)
         .bind(job.total as i32)
         .bind(job.limits.max_steps as i64)
@@ -186,6 +202,7 @@ impl Cluster {
         .bind(job.name)
         .bind((!job.labels.is_empty()).then(|| serde_json::to_string(job.labels).expect("labels serialise")))
         .bind(job.estimated_cpu_s)
+        .bind(job.owner.map(|o| o.name.as_str()))
         .fetch_optional(&mut *tx)
         .await
         .map_err(err("inserting the job"))?;
@@ -197,7 +214,7 @@ impl Cluster {
         let progress = Progress { done: 0, total, state: JobState::of(0, total, false, false, false) };
         Ok(Inserted::Created(JobInfo {
             id: job.id,
-            kind: job.kind.to_string(),
+            kind: job.kind,
             created_at: row.get(1),
             progress,
             name: job.name.map(str::to_string),
@@ -739,7 +756,7 @@ fn job_info(r: &sqlx::postgres::PgRow) -> Result<JobInfo, StoreError> {
     let labels: Option<String> = r.get(10);
     Ok(JobInfo {
         id: parse_id(r.get(0))?,
-        kind: r.get(1),
+        kind: parse_kind(r.get(1))?,
         created_at: r.get(2),
         progress: Progress { done: done as usize, total: total as usize, state },
         name: r.get(9),
@@ -751,6 +768,10 @@ fn job_info(r: &sqlx::postgres::PgRow) -> Result<JobInfo, StoreError> {
 
 fn parse_id(id: &str) -> Result<Uuid, StoreError> {
     Uuid::parse_str(id).map_err(|e| StoreError::new(format!("a stored job id {id:?}: {e}")))
+}
+
+fn parse_kind(kind: &str) -> Result<JobKind, StoreError> {
+    kind.parse().map_err(StoreError::new)
 }
 
 fn parse_json<T: serde::de::DeserializeOwned>(text: &str, what: &str) -> Result<T, StoreError> {
@@ -842,22 +863,22 @@ impl JobStore for Cluster {
     fn skip<'a>(&'a self, id: Uuid, indices: &'a [usize], message: &'a str) -> Stored<'a, usize> {
         Box::pin(self.skip_runs(id, indices, message))
     }
-    fn request(&self, id: Uuid) -> Stored<'_, Option<(String, String)>> {
+    fn request(&self, id: Uuid) -> Stored<'_, Option<(JobKind, String)>> {
         Box::pin(async move {
             let row = sqlx::query("SELECT kind, request FROM jobs WHERE id = $1")
                 .bind(id.to_string())
                 .fetch_optional(&self.db)
                 .await
                 .map_err(err("reading a job's request"))?;
-            Ok(row.map(|r| (r.get(0), r.get(1))))
+            row.map(|r| Ok((parse_kind(r.get(0))?, r.get(1)))).transpose()
         })
     }
-    fn unfinished<'a>(&'a self, kind: &'a str) -> Stored<'a, Vec<Uuid>> {
+    fn unfinished(&self, kind: JobKind) -> Stored<'_, Vec<Uuid>> {
         Box::pin(async move {
             let ids: Vec<String> = sqlx::query_scalar(
                 "SELECT id FROM jobs WHERE kind = $1 AND done < total AND NOT cancelled ORDER BY seq",
             )
-            .bind(kind)
+            .bind(kind.as_str())
             .fetch_all(&self.db)
             .await
             .map_err(err("listing unfinished jobs"))?;

@@ -122,6 +122,39 @@ impl Default for ServeConfig {
 }
 
 impl ServeConfig {
+    /// The limits runs are validated and accepted under.
+    pub fn limits(&self) -> crate::spec::Limits {
+        crate::spec::Limits {
+            max_steps: self.max_steps,
+            max_recorded_samples: self.max_recorded_samples,
+            max_joints: self.max_joints,
+            max_run_cost_s: self.max_run_cost,
+            max_response_values: self.max_response_values,
+            max_urdf_bytes: self.max_urdf_bytes,
+            max_urdf_links: self.max_urdf_links,
+            ..crate::spec::Limits::default()
+        }
+    }
+
+    /// The node this configuration starts: its pool, limits, retention, queue bound, and a
+    /// worker unless `--api-only`; every node with an API drives tunes.
+    pub fn node(&self) -> crate::node::NodeConfig {
+        crate::node::NodeConfig {
+            threads: self.worker_count(),
+            max_queued_sync: self.max_queued_sync,
+            limits: self.limits(),
+            result_ttl_s: self.result_ttl_s,
+            max_queued_runs: self.max_queued_runs,
+            job_limits: crate::jobs::JobLimits {
+                max_runs: self.max_runs_per_job,
+                max_cost_s: self.max_job_cost,
+            },
+            worker: (!self.api_only).then(|| self.claims.worker(Some(self.grace_period_s))),
+            drive_tunes: true,
+            name: crate::jobs::worker::worker_name(),
+        }
+    }
+
     /// The worker count actually used.
     pub fn worker_count(&self) -> usize {
         self.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get())).max(1)

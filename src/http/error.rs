@@ -93,6 +93,16 @@ impl From<crate::jobs::Refused> for ApiError {
                 tracing::warn!("the job database does not answer: {e}");
                 database_silent()
             }
+            Refused::OverQuota(detail) => ApiError::TooMany { detail, retry_after: 10 },
+        }
+    }
+}
+
+impl From<crate::jobs::NotAdmitted> for ApiError {
+    fn from(not: crate::jobs::NotAdmitted) -> Self {
+        match not {
+            crate::jobs::NotAdmitted::Invalid(problems) => ApiError::Invalid(problems),
+            crate::jobs::NotAdmitted::Refused(refused) => refused.into(),
         }
     }
 }

@@ -11,15 +11,14 @@ use futures_util::{Stream, StreamExt};
 use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 
-use super::AppState;
+use super::answer::{ColumnarFile, encode, find};
 use super::error::{ApiError, AuthErrors, BodyErrors, JobErrors, ProblemDetails};
 use super::extract::{JsonBody, Representation};
-use super::series::ColumnarFile;
-use super::simulations::encode;
+use super::state::AppState;
 use crate::columnar;
-use crate::jobs::{JobInfo, JobState, Lookup, Progress, RunRow, Submission, Summary};
+use crate::job::{JobKind, JobRequest};
+use crate::jobs::{JobInfo, JobState, Progress, RunRow, Summary};
 use crate::sim::SimulationResult;
-use crate::sweep::{self, JobRequest};
 
 /// Where to find a job.
 #[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
@@ -36,8 +35,8 @@ pub struct JobLinks {
 pub struct JobBrief {
     /// Identifier.
     pub id: Uuid,
-    /// batch, sweep or monte_carlo.
-    pub kind: String,
+    /// What kind of job it is.
+    pub kind: JobKind,
     /// Submission time, seconds since the Unix epoch.
     pub created_at: f64,
     /// State and runs done.
@@ -123,23 +122,8 @@ fn brief(job: JobInfo) -> JobBrief {
     }
 }
 
-pub(super) async fn find(state: &AppState, id: &str) -> Result<JobInfo, ApiError> {
-    let lookup = match Uuid::parse_str(id) {
-        Ok(uuid) => state.jobs.lookup(uuid).await?,
-        Err(_) => Lookup::Missing,
-    };
-    match lookup {
-        Lookup::Found(job) => Ok(job),
-        Lookup::Expired => Err(ApiError::Gone(format!(
-            "job {id} and its results were removed when their time to live ended"
-        ))),
-        Lookup::Missing => Err(ApiError::NotFound(format!("no job {id}"))),
-    }
-}
-
-/// The Idempotency-Key header, if any, with a hash of the request it came with.
-fn idempotency(headers: &HeaderMap, request: &JobRequest) -> Result<Option<(String, String)>, ApiError> {
-    use sha2::{Digest, Sha256};
+/// The Idempotency-Key header, if any (1 to 255 visible ASCII characters).
+fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     let Some(key) = headers.get("idempotency-key") else { return Ok(None) };
     let key = key.to_str().ok().filter(|k| !k.is_empty() && k.len() <= 255).ok_or_else(|| {
         ApiError::Invalid(vec![crate::spec::Problem::new(
@@ -147,9 +131,7 @@ fn idempotency(headers: &HeaderMap, request: &JobRequest) -> Result<Option<(Stri
             "the Idempotency-Key header must be 1 to 255 visible ASCII characters",
         )])
     })?;
-    let canonical = serde_json::to_vec(request).expect("requests serialise");
-    let hash: String = Sha256::digest(&canonical).iter().map(|b| format!("{b:02x}")).collect();
-    Ok(Some((key.to_string(), hash)))
+    Ok(Some(key.to_string()))
 }
 
 /// Submit a batch, sweep or Monte Carlo study.
@@ -185,32 +167,9 @@ pub async fn create(
     JsonBody(request): JsonBody<JobRequest>,
 ) -> Result<Response, ApiError> {
     state.refuse_when_draining()?;
-    let idempotency = idempotency(&headers, &request)?;
-    let (limits, max_runs) = (state.limits, state.config.max_runs_per_job);
-    // Expanding and validating every run is blocking work.
-    let expanded = tokio::task::spawn_blocking(move || {
-        sweep::expand_job(&request, &limits, max_runs).map(|e| (e, request))
-    })
-    .await?
-    .map_err(ApiError::Invalid);
-    let (expanded, request) = expanded?;
-    check_job_cost(&request, expanded.estimated_cpu_s, state.config.max_job_cost, expanded.total)?;
-    let (name, mut labels) = (request.name().map(str::to_string), request.labels().clone());
-    if let Some(axum::Extension(caller)) = &caller {
-        check_quota(&state, caller, expanded.estimated_cpu_s).await?;
-        labels.insert(TOKEN_LABEL.into(), caller.name.clone());
-    }
-    let submission = Submission {
-        kind: request.kind().into(),
-        request: Some(request),
-        idempotency,
-        name,
-        labels,
-        planned_total: Some(expanded.total),
-        estimated_cpu_s: Some(expanded.estimated_cpu_s),
-    };
-    let runs = expanded.runs;
-    let (job, created) = state.jobs.submit(submission, runs).await?;
+    let key = idempotency_key(&headers)?;
+    let owner = caller.map(|axum::Extension(caller)| caller.owner());
+    let (job, created) = state.jobs().admit(request, owner, key).await?;
     if created {
         tracing::info!(job = %job.id, kind = %job.kind, runs = job.progress.total, estimated_cpu_s = ?job.estimated_cpu_s, "job accepted");
     }
@@ -222,67 +181,6 @@ pub async fn create(
         response.headers_mut().insert("idempotent-replayed", HeaderValue::from_static("true"));
     }
     Ok(response)
-}
-
-/// The label that names the token a job was submitted with.
-const TOKEN_LABEL: &str = "token";
-
-/// Refuses (429) a job that would take a token past its quota of active jobs or
-/// of predicted CPU-seconds still to run over its unfinished jobs.
-async fn check_quota(state: &AppState, caller: &super::quota::Caller, cpu_s: f64) -> Result<(), ApiError> {
-    if caller.max_active_jobs.is_none() && caller.max_queued_cpu_s.is_none() {
-        return Ok(());
-    }
-    let (mut active, mut queued_cpu_s, mut offset) = (0usize, 0.0f64, 0usize);
-    let label = Some((TOKEN_LABEL.to_string(), Some(caller.name.clone())));
-    loop {
-        let (page, total) = state.jobs.list(offset, 1000, label.clone()).await?;
-        for job in page.iter().filter(|j| j.progress.done < j.progress.total) {
-            active += 1;
-            queued_cpu_s += (job.estimated_cpu_s.unwrap_or(0.0) - job.used_cpu_s).max(0.0);
-        }
-        offset += page.len();
-        if page.is_empty() || offset >= total {
-            break;
-        }
-    }
-    let refuse = |detail: String| Err(ApiError::TooMany { detail, retry_after: 10 });
-    if let Some(most) = caller.max_active_jobs
-        && active >= most
-    {
-        return refuse(format!("token {} has {active} jobs not yet ended, its limit is {most}", caller.name));
-    }
-    if let Some(most) = caller.max_queued_cpu_s
-        && queued_cpu_s + cpu_s > most
-    {
-        return refuse(format!(
-            "token {}'s unfinished jobs hold {queued_cpu_s:.1} predicted CPU-s still to run; with this job's \
-             {cpu_s:.1} that passes its limit of {most} CPU-s",
-            caller.name
-        ));
-    }
-    Ok(())
-}
-
-/// Refuses a job whose runs together are predicted to cost more than `limit` CPU-seconds.
-/// The problem is at what sets the number of runs.
-fn check_job_cost(request: &JobRequest, cpu_s: f64, limit: f64, runs: usize) -> Result<(), ApiError> {
-    if cpu_s <= limit {
-        return Ok(());
-    }
-    let pointer = match request {
-        JobRequest::Batch { .. } => "/specs",
-        JobRequest::Sweep(_) => "/parameters",
-        JobRequest::MonteCarlo(_) => "/samples",
-        JobRequest::Tune(_) | JobRequest::League(_) => "/optimiser/budget",
-    };
-    Err(ApiError::Invalid(vec![crate::spec::Problem::new(
-        pointer,
-        format!(
-            "the job's {runs} runs have an estimated cost of {cpu_s:.1} CPU-s, more than the limit of {limit} CPU-s \
-             per job: plan fewer runs or cheaper ones (each run's cost: docs/deploy.md)"
-        ),
-    )]))
 }
 
 /// List jobs, newest first.
@@ -309,7 +207,7 @@ pub async fn list(
         Some((key, value)) => (key.to_string(), Some(value.to_string())),
         None => (l.to_string(), None),
     });
-    let (jobs, total) = state.jobs.list(offset, limit, label).await?;
+    let (jobs, total) = state.jobs().list(offset, limit, label).await?;
     Ok(Json(JobList { items: jobs.into_iter().map(brief).collect(), total, offset, limit }))
 }
 
@@ -344,15 +242,16 @@ pub async fn get(
     let job = find(&state, &id).await?;
     let offset = page.offset.unwrap_or(0);
     let limit = page.limit.unwrap_or(10_000);
-    let (runs, summary) = state.jobs.table(&job, offset, limit).await?;
+    let (runs, summary) = state.jobs().table(&job, offset, limit).await?;
     match representation {
         Representation::Json => {
-            let tune = if job.kind == "tune" {
-                state.jobs.tune_report_with(job.id, page.members.unwrap_or(false)).await?
+            let tune = if job.kind == JobKind::Tune {
+                state.jobs().tune_report_with(job.id, page.members.unwrap_or(false)).await?
             } else {
                 None
             };
-            let league = if job.kind == "league" { state.jobs.league_report(job.id).await? } else { None };
+            let league =
+                if job.kind == JobKind::League { state.jobs().league_report(job.id).await? } else { None };
             Ok(Json(JobView { brief: brief(job), runs_offset: offset, runs, summary, tune, league })
                 .into_response())
         }
@@ -389,7 +288,7 @@ pub async fn get(
 )]
 pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     let job = find(&state, &id).await?;
-    match state.jobs.cancel(job.id).await? {
+    match state.jobs().cancel(job.id).await? {
         Some(cancelled) => Ok((StatusCode::ACCEPTED, Json(brief(cancelled))).into_response()),
         None => {
             let now = find(&state, &id).await?;
@@ -426,7 +325,7 @@ pub async fn run_result(
     let total = job.progress.total;
     let missing = || ApiError::NotFound(format!("job {id} has no run {index} (it has {total})"));
     let i: usize = index.parse().map_err(|_| missing())?;
-    match state.jobs.result(job.id, i).await?.ok_or_else(missing)? {
+    match state.jobs().result(job.id, i).await?.ok_or_else(missing)? {
         Ok(result) => encode(result, representation).await,
         Err(state) => Err(ApiError::Conflict(format!("run {i} has no result: it is {}", state.as_str()))),
     }
@@ -453,7 +352,7 @@ pub async fn best(
     Path(id): Path<String>,
 ) -> Result<Json<crate::spec::SimulationSpec>, ApiError> {
     let job = find(&state, &id).await?;
-    match state.jobs.tune_best(job.id).await? {
+    match state.jobs().tune_best(job.id).await? {
         None => Err(ApiError::Conflict(format!("job {id} is a {}, not a tune", job.kind))),
         Some(None) => Err(ApiError::Conflict(format!(
             "job {id} has no feasible evaluated candidate yet ({} of {} runs done)",
@@ -489,7 +388,7 @@ pub async fn events(
 ) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
     let job = find(&state, &id).await?;
     let stream = state
-        .jobs
+        .jobs()
         .progress(job.id)
         .map(|p| {
             let name = if p.state.is_final() { final_name(p.state) } else { "progress" };

@@ -8,8 +8,8 @@ use serde::{Deserialize, Serialize};
 
 use std::time::Duration;
 
-use super::AppState;
 use super::error::{ApiError, AuthErrors, BodyErrors, ProblemDetails};
+use super::state::AppState;
 use crate::jobs::store::JobStore;
 use crate::library::{self, LibraryModel};
 use crate::presets;
@@ -105,7 +105,7 @@ pub async fn healthz() -> Json<Health> {
     responses((status = 200, description = "Ready for requests", body = Health),
         (status = 503, description = "Draining, or the shared job database does not answer", body = Health)))]
 pub async fn readyz(State(state): State<AppState>) -> Response {
-    readiness(state.is_draining(), state.jobs.store().as_ref()).await
+    readiness(state.is_draining(), state.jobs().store().as_ref()).await
 }
 
 /// The readiness answer of a node or worker: draining, or its database (if any) silent, is 503.
@@ -128,8 +128,8 @@ const DATABASE_PATIENCE: Duration = Duration::from_secs(2);
     responses((status = 200, description = "Metrics in the OpenMetrics text format", body = String,
         content_type = "application/openmetrics-text; version=1.0.0; charset=utf-8")))]
 pub async fn metrics(State(state): State<AppState>) -> Response {
-    if state.jobs.store().is_shared()
-        && let Some((queued, running)) = shared_queue_counts(state.jobs.store().as_ref()).await
+    if state.jobs().store().is_shared()
+        && let Some((queued, running)) = shared_queue_counts(state.jobs().store().as_ref()).await
     {
         state.metrics.set_shared_queue(queued, running);
     }

@@ -4,11 +4,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::time::Instant;
 
-use axum::extract::{MatchedPath, Request, State};
-use axum::middleware::Next;
-use axum::response::Response;
 use prometheus_client::collector::Collector;
 use prometheus_client::encoding::{DescriptorEncoder, EncodeLabelSet, EncodeMetric};
 use prometheus_client::metrics::counter::{ConstCounter, Counter};
@@ -17,7 +13,6 @@ use prometheus_client::metrics::gauge::{ConstGauge, Gauge};
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
 
-use super::AppState;
 use crate::jobs::Executor;
 use crate::jobs::worker::WorkerStats;
 
@@ -223,19 +218,10 @@ impl Collector for WorkerCollector {
     }
 }
 
-/// Middleware recording every request.
-pub async fn track(State(state): State<AppState>, request: Request, next: Next) -> Response {
-    let route = request
-        .extensions()
-        .get::<MatchedPath>()
-        .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
-    let method = request.method().to_string();
-    let started = Instant::now();
-    let response = next.run(request).await;
-    let m = &state.metrics;
-    m.requests
-        .get_or_create(&RequestLabels { route: route.clone(), method, status: response.status().as_u16() })
-        .inc();
-    m.latency.get_or_create(&RouteLabels { route }).observe(started.elapsed().as_secs_f64());
-    response
+impl HttpMetrics {
+    /// Counts one answered request of `route` and `method`, with its status and how long it took.
+    pub fn record(&self, route: String, method: String, status: u16, elapsed: std::time::Duration) {
+        self.requests.get_or_create(&RequestLabels { route: route.clone(), method, status }).inc();
+        self.latency.get_or_create(&RouteLabels { route }).observe(elapsed.as_secs_f64());
+    }
 }

@@ -45,6 +45,17 @@ pub struct Caller {
     pub max_queued_cpu_s: Option<f64>,
 }
 
+impl Caller {
+    /// The caller as the owner of the jobs it submits, with its quotas.
+    pub fn owner(self) -> crate::jobs::Owner {
+        crate::jobs::Owner {
+            name: self.name,
+            max_active_jobs: self.max_active_jobs,
+            max_queued_cpu_s: self.max_queued_cpu_s,
+        }
+    }
+}
+
 /// The configured tokens and their rate limiters.
 pub struct Tokens {
     entries: Vec<(TokenSpec, Option<DefaultDirectRateLimiter>)>,

@@ -11,20 +11,15 @@ use axum::response::{IntoResponse, Response};
 use tokio::sync::mpsc;
 use uuid::Uuid;
 
-use super::AppState;
+use super::answer::{ColumnarFile, find};
 use super::error::{ApiError, AuthErrors, JobErrors, ProblemDetails};
 use super::extract::negotiate;
+use super::state::AppState;
 use crate::columnar::{self, Columnar, ColumnarError, LongSeries};
 use crate::jobs::Jobs;
 
 /// Bytes sent to the client at a time.
 const CHUNK: usize = 1 << 16;
-
-/// A file of columnar data (Parquet or an Arrow IPC stream).
-#[derive(utoipa::ToSchema)]
-#[schema(value_type = String, format = Binary)]
-#[allow(dead_code)]
-pub(super) struct ColumnarFile(Vec<u8>);
 
 /// Every finished run's recorded series in long format: one row per run,
 /// series, column and sample, with columns `run` (u64), `series` (the JSON
@@ -58,9 +53,9 @@ pub async fn series(
         &headers,
         &[(columnar::PARQUET, Columnar::Parquet), (columnar::ARROW_STREAM, Columnar::Arrow)],
     )?;
-    let job = super::jobs::find(&state, &id).await?;
+    let job = find(&state, &id).await?;
     let (tx, rx) = mpsc::channel(4);
-    let (jobs, total) = (state.jobs.clone(), job.progress.total);
+    let (jobs, total) = (state.jobs().clone(), job.progress.total);
     tokio::spawn(async move {
         if let Err(e) = write_series(&jobs, job.id, total, format, tx).await {
             // A client that went away ends the stream; anything else is logged.

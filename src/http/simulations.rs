@@ -4,17 +4,15 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use axum::extract::State;
-use axum::http::{HeaderValue, header};
-use axum::response::{IntoResponse, Response};
+use axum::response::Response;
 
-use super::AppState;
+use super::answer::{ColumnarFile, encode_now, with_type};
 use super::error::{ApiError, AuthErrors, BodyErrors, ProblemDetails};
 use super::extract::{JsonBody, Representation};
-use super::series::ColumnarFile;
+use super::state::AppState;
 use crate::jobs::pool::QueueFull;
 use crate::sim::{self, SimulationResult};
 use crate::spec::{IntegratorKind, Problem, SimulationSpec};
-use crate::{columnar, output};
 
 /// Run one simulation now.
 ///
@@ -51,13 +49,13 @@ pub async fn create(
     check_sync_size(&spec, state.config.max_sync_steps)?;
     let prepared = sim::prepare(&spec, &state.limits).map_err(ApiError::Invalid)?;
     check_sync_cost(prepared.spec(), state.config.max_sync_cost)?;
-    let (cancel, rx) = state
-        .executor
-        .run_now(prepared, move |result| encode_now(&result, representation))
-        .map_err(|QueueFull| ApiError::Unavailable {
-            detail: "the synchronous queue is full; retry later".into(),
-            retry_after: Some(1),
-        })?;
+    let (cancel, rx) =
+        state.node.executor.run_now(prepared, move |result| encode_now(&result, representation)).map_err(
+            |QueueFull| ApiError::Unavailable {
+                detail: "the synchronous queue is full; retry later".into(),
+                retry_after: Some(1),
+            },
+        )?;
     let timeout = Duration::from_secs_f64(state.config.sync_timeout_s);
     let (body, media) = match tokio::time::timeout(timeout, rx).await {
         Ok(Ok(encoded)) => encoded?,
@@ -102,37 +100,4 @@ fn check_sync_cost(spec: &SimulationSpec, limit: f64) -> Result<(), ApiError> {
     }
     let why = cost.refusal(limit, "for a synchronous answer (submit it to POST /v1/jobs)");
     Err(ApiError::Invalid(vec![Problem::new(cost.pointer, why)]))
-}
-
-/// The encoded body and its media type.
-fn encode_now(
-    result: &SimulationResult,
-    representation: Representation,
-) -> Result<(Vec<u8>, &'static str), ApiError> {
-    Ok(match representation {
-        Representation::Json => (serde_json::to_vec(result).expect("results serialise"), "application/json"),
-        Representation::Csv => (output::series_csv(result).into_bytes(), "text/csv; charset=utf-8"),
-        Representation::Columnar(format) => {
-            let body = columnar::encode(&columnar::series_batch(result), format)
-                .map_err(|e| ApiError::Internal(format!("encoding the series as {format:?}: {e}")))?;
-            (body, format.media_type())
-        }
-    })
-}
-
-fn with_type(body: Vec<u8>, media: &'static str) -> Response {
-    let mut response = body.into_response();
-    response.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static(media));
-    response
-}
-
-/// Serialises a result off the async runtime (a 20,000-sample result takes milliseconds).
-pub async fn encode(
-    result: std::sync::Arc<SimulationResult>,
-    representation: Representation,
-) -> Result<Response, ApiError> {
-    let (body, media) = tokio::task::spawn_blocking(move || encode_now(&result, representation))
-        .await
-        .map_err(|e| ApiError::Internal(format!("encoding the result failed: {e}")))??;
-    Ok(with_type(body, media))
 }

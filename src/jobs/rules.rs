@@ -38,6 +38,8 @@ pub struct Jobs {
     ttl_s: Option<f64>,
     /// Most runs queued over all jobs.
     max_queued: usize,
+    /// What one job may plan and cost ([`Jobs::admit`]).
+    job_limits: super::admission::JobLimits,
     /// Plans of tunes read lately (planning one again validates every member).
     pub(super) tune_plans: super::tuning::PlanCache,
 }
@@ -45,7 +47,23 @@ pub struct Jobs {
 impl Jobs {
     /// The rules over `store`, for jobs accepted under `limits`.
     pub fn new(store: Arc<dyn JobStore>, limits: Limits, ttl_s: Option<f64>, max_queued: usize) -> Self {
-        Self { store, limits, ttl_s, max_queued, tune_plans: Default::default() }
+        let job_limits = Default::default();
+        Self { store, limits, ttl_s, max_queued, job_limits, tune_plans: Default::default() }
+    }
+
+    /// The same rules, admitting jobs under `job_limits`.
+    pub fn with_job_limits(self, job_limits: super::admission::JobLimits) -> Self {
+        Self { job_limits, ..self }
+    }
+
+    /// The limits each run is accepted under.
+    pub fn limits(&self) -> Limits {
+        self.limits
+    }
+
+    /// What one job may plan and cost.
+    pub fn job_limits(&self) -> super::admission::JobLimits {
+        self.job_limits
     }
 
     /// The store.
@@ -79,7 +97,7 @@ impl Jobs {
             }
             let job = NewJob {
                 id: Uuid::new_v4(),
-                kind: &submission.kind,
+                kind: submission.kind,
                 request: serde_json::to_string(&submission.request).expect("requests serialise"),
                 runs: &runs,
                 total: submission.planned_total.unwrap_or(0).max(runs.len()),
@@ -90,10 +108,12 @@ impl Jobs {
                 name: submission.name.as_deref(),
                 labels: &submission.labels,
                 estimated_cpu_s: submission.estimated_cpu_s,
+                owner: submission.owner.as_ref(),
             };
             match self.store.insert(job).await.map_err(refused)? {
                 Inserted::Created(info) => return Ok((info, true)),
                 Inserted::QueueFull => return Err(Refused::QueueFull),
+                Inserted::OverQuota(why) => return Err(Refused::OverQuota(why)),
                 Inserted::KeyTaken => continue,
             }
         }

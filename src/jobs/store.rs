@@ -20,7 +20,8 @@ use futures_util::future::BoxFuture;
 use tokio::sync::broadcast;
 use uuid::Uuid;
 
-use super::{Finished, JobInfo, RunRow, RunState, StoreError, Summary};
+use super::{Finished, JobInfo, Owner, RunRow, RunState, StoreError, Summary};
+use crate::job::JobKind;
 use crate::sim::{Metrics, RunStatus, SimulationResult};
 use crate::spec::{Limits, SimulationSpec};
 use crate::sweep::PlannedRun;
@@ -68,8 +69,8 @@ pub struct Change {
 pub struct NewJob<'a> {
     /// Its identifier.
     pub id: Uuid,
-    /// batch, sweep or monte_carlo.
-    pub kind: &'a str,
+    /// Its kind.
+    pub kind: JobKind,
     /// The request as JSON (kept for reference; runs are never planned from it again).
     pub request: String,
     /// The runs inserted now.
@@ -91,6 +92,10 @@ pub struct NewJob<'a> {
     pub labels: &'a std::collections::BTreeMap<String, String>,
     /// Predicted CPU-seconds of all its runs.
     pub estimated_cpu_s: Option<f64>,
+    /// Who submits it: its quotas are checked in the insert's transaction
+    /// ([`Owner::refusal`] over the owner's unfinished jobs), so concurrent submissions
+    /// cannot both pass a quota that only one fits in.
+    pub owner: Option<&'a Owner>,
 }
 
 /// What appending runs to a job did.
@@ -117,6 +122,8 @@ pub enum Inserted {
     KeyTaken,
     /// The queue cannot take this many runs now.
     QueueFull,
+    /// The owner's quota would be passed (why, from [`Owner::refusal`]).
+    OverQuota(String),
 }
 
 /// A job as stored, and whether its time to live has passed.
@@ -230,9 +237,9 @@ pub trait JobStore: Send + Sync + 'static {
     /// `message`, counting them done; how many.
     fn skip<'a>(&'a self, id: Uuid, indices: &'a [usize], message: &'a str) -> Stored<'a, usize>;
     /// A job's kind and its request as stored.
-    fn request(&self, id: Uuid) -> Stored<'_, Option<(String, String)>>;
+    fn request(&self, id: Uuid) -> Stored<'_, Option<(JobKind, String)>>;
     /// Unfinished, uncancelled jobs of a kind, oldest first.
-    fn unfinished<'a>(&'a self, kind: &'a str) -> Stored<'a, Vec<Uuid>>;
+    fn unfinished(&self, kind: JobKind) -> Stored<'_, Vec<Uuid>>;
     /// Announcements of changed jobs.
     fn changes(&self) -> broadcast::Receiver<Change>;
     /// Runs queued and running, over every job.

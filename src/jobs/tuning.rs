@@ -16,9 +16,9 @@ use uuid::Uuid;
 
 use super::store::{Appended, ChangeKind};
 use super::{JobState, Jobs, Lookup, RunRow, RunState, StoreError};
+use crate::job::{JobKind, JobRequest};
 use crate::league::{LeaguePlan, LeagueReport};
 use crate::spec::{Limits, SimulationSpec};
-use crate::sweep::JobRequest;
 use crate::tune::TunePlan;
 use crate::tune::study::{MemberRun, NOT_RUN, Next, Outcome, PRUNED, TuneReport, replay};
 
@@ -54,9 +54,6 @@ impl DrivenPlan {
             DrivenPlan::Tune(_) => None,
         }
     }
-
-    /// The kinds of job that are driven.
-    const KINDS: [&'static str; 2] = ["tune", "league"];
 }
 
 /// How long a driver waits for a change of its job before it looks anyway.
@@ -138,7 +135,7 @@ impl Jobs {
             Some(plan) => plan,
             None => {
                 let Some((kind, request)) = self.store().request(id).await? else { return Ok(None) };
-                if !DrivenPlan::KINDS.contains(&kind.as_str()) {
+                if !kind.is_driven() {
                     return Ok(None);
                 }
                 let plan = tokio::task::spawn_blocking(move || plan_of(&request))
@@ -300,7 +297,7 @@ impl Jobs {
     /// Every unfinished tune and league of the store.
     async fn unfinished_driven(&self) -> Result<Vec<Uuid>, StoreError> {
         let mut ids = Vec::new();
-        for kind in DrivenPlan::KINDS {
+        for kind in JobKind::ALL.into_iter().filter(|k| k.is_driven()) {
             ids.extend(self.store().unfinished(kind).await?);
         }
         Ok(ids)

@@ -7,8 +7,9 @@ use std::time::SystemTime;
 use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 
+use crate::job::{JobKind, JobRequest};
 use crate::sim::{Metrics, RunStatus, SimulationResult};
-use crate::sweep::{JobRequest, ParameterValue};
+use crate::sweep::ParameterValue;
 
 /// Where a job is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -188,8 +189,8 @@ pub struct RunRow {
 pub struct JobInfo {
     /// Identifier.
     pub id: Uuid,
-    /// batch, sweep or monte_carlo.
-    pub kind: String,
+    /// Its kind.
+    pub kind: JobKind,
     /// Submission time, seconds since the Unix epoch.
     pub created_at: f64,
     /// State and runs done.
@@ -221,6 +222,8 @@ pub enum Refused {
     Store(String),
     /// The store could not be reached (retry later).
     Unreachable(String),
+    /// The job would take its owner past a quota (why, in words).
+    OverQuota(String),
 }
 
 impl std::fmt::Display for Refused {
@@ -232,15 +235,16 @@ impl std::fmt::Display for Refused {
             }
             Refused::Store(e) => write!(f, "the job could not be stored: {e}"),
             Refused::Unreachable(e) => write!(f, "the job database does not answer: {e}"),
+            Refused::OverQuota(why) => f.write_str(why),
         }
     }
 }
 
 /// What a submission carries besides its runs.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct Submission {
-    /// batch, sweep or monte_carlo.
-    pub kind: String,
+    /// Its kind.
+    pub kind: JobKind,
     /// The request the runs were expanded from (stored, to plan them again after a restart).
     pub request: Option<JobRequest>,
     /// The client's Idempotency-Key and a hash of its request.
@@ -253,6 +257,63 @@ pub struct Submission {
     pub planned_total: Option<usize>,
     /// Predicted CPU-seconds of all its runs.
     pub estimated_cpu_s: Option<f64>,
+    /// Who submits it, with their quotas (None: nobody in particular, no quota).
+    pub owner: Option<Owner>,
+}
+
+/// Who submits a job (a token's name) and the quotas its unfinished jobs are held to.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Owner {
+    /// The name, kept with each of its jobs (and shown as the `token` label).
+    pub name: String,
+    /// Most of its jobs not yet ended at once.
+    pub max_active_jobs: Option<usize>,
+    /// Most predicted CPU-seconds still to run over its unfinished jobs, the new one included.
+    pub max_queued_cpu_s: Option<f64>,
+}
+
+impl Owner {
+    /// True when a quota is set (only then do the stores count the owner's jobs).
+    pub fn has_quota(&self) -> bool {
+        self.max_active_jobs.is_some() || self.max_queued_cpu_s.is_some()
+    }
+
+    /// Why a new job of `cpu_s` predicted CPU-seconds is refused when the owner already has
+    /// `active` unfinished jobs holding `queued_cpu_s` still to run; None: it is admitted.
+    /// Both stores apply this rule inside the transaction that inserts the job.
+    pub fn refusal(&self, active: usize, queued_cpu_s: f64, cpu_s: f64) -> Option<String> {
+        if let Some(most) = self.max_active_jobs
+            && active >= most
+        {
+            return Some(format!("token {} has {active} jobs not yet ended, its limit is {most}", self.name));
+        }
+        if let Some(most) = self.max_queued_cpu_s
+            && queued_cpu_s + cpu_s > most
+        {
+            return Some(format!(
+                "token {}'s unfinished jobs hold {queued_cpu_s:.1} predicted CPU-s still to run; with this job's \
+                 {cpu_s:.1} that passes its limit of {most} CPU-s",
+                self.name
+            ));
+        }
+        None
+    }
+}
+
+impl Submission {
+    /// A submission of `kind` with nothing else said (no request, key, name, labels or estimate).
+    pub fn of(kind: JobKind) -> Self {
+        Submission {
+            kind,
+            request: None,
+            idempotency: None,
+            name: None,
+            labels: Default::default(),
+            planned_total: None,
+            estimated_cpu_s: None,
+            owner: None,
+        }
+    }
 }
 
 /// What looking a job up found.

@@ -2,7 +2,7 @@
 //! executor, renews its leases, and writes each outcome as it finishes. One
 //! loop for both stores: `torquelab serve` runs one beside the API on its own
 //! database (and with `--database-url` unless `--api-only`); `torquelab
-//! worker` runs one alone on the shared queue (`http::worker`).
+//! worker` runs one alone on the shared queue (`torquelab worker`, `src/cli/worker.rs`).
 //!
 //! It claims again when a run ends, when the store announces a change (a new
 //! job), and every `poll_s` while it has room; it claims before its threads run

@@ -6,15 +6,12 @@
 //! and one worker loop serve both. Schema changes are versioned migrations
 //! (`migrations/sqlite/`, applied in order at open, tracked by SQLite's
 //! `user_version`), so a database written by an older version opens in a newer one.
-//! [`LocalNode`] is a whole node on a store in memory, for the CLI's local runs.
 
-mod local;
 mod sqlite;
 
 use rusqlite_migration::{M, Migrations};
 
 pub use crate::jobs::StoreError;
-pub use local::LocalNode;
 pub use sqlite::SqliteStore;
 
 /// The schema's migrations, oldest first. Append; never edit a released one.
@@ -26,6 +23,7 @@ pub const MIGRATIONS: &[&str] = &[
     include_str!("../../migrations/sqlite/0005_names.sql"),
     include_str!("../../migrations/sqlite/0006_costs.sql"),
     include_str!("../../migrations/sqlite/0007_lease_owner_index.sql"),
+    include_str!("../../migrations/sqlite/0008_owners.sql"),
 ];
 
 /// Migrations `0..count` (tests open a database written by an older version with it).

@@ -17,6 +17,7 @@ use tokio::sync::{broadcast, oneshot};
 use uuid::Uuid;
 
 use super::{MIGRATIONS, StoreError, decode_result, migrations};
+use crate::job::JobKind;
 use crate::jobs::store::{
     Appended, Change, ChangeKind, ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore,
     LabelFilter, NewJob, Stored,
@@ -327,7 +328,7 @@ fn job_info(r: &rusqlite::Row<'_>) -> rusqlite::Result<(JobInfo, Option<f64>)> {
     let labels: Option<String> = r.get(10)?;
     let info = JobInfo {
         id: Uuid::parse_str(&id).unwrap_or_default(),
-        kind: r.get(1)?,
+        kind: parse_kind(r, 1)?,
         created_at: r.get(2)?,
         progress: Progress { done: done as usize, total: total as usize, state },
         name: r.get(9)?,
@@ -340,6 +341,14 @@ fn job_info(r: &rusqlite::Row<'_>) -> rusqlite::Result<(JobInfo, Option<f64>)> {
 
 fn parse_state(state: &str) -> Result<RunState, StoreError> {
     RunState::parse(state).ok_or_else(|| StoreError::new(format!("a stored run state {state:?}")))
+}
+
+/// Column `at` of `r` as a job kind (a stored kind this version does not know fails the read).
+fn parse_kind(r: &rusqlite::Row<'_>, at: usize) -> rusqlite::Result<JobKind> {
+    let text: String = r.get(at)?;
+    text.parse().map_err(|e: String| {
+        rusqlite::Error::FromSqlConversionFailure(at, rusqlite::types::Type::Text, e.into())
+    })
 }
 
 fn parse_json<T: serde::de::DeserializeOwned>(text: &str, what: &str) -> Result<T, StoreError> {
@@ -374,6 +383,11 @@ fn job_terms(conn: &Connection, id: &str) -> Result<(bool, Limits), StoreError> 
 }
 
 /// Counts `skipped` more runs of job `id` done, finishing it when they were the last.
+/// An owner's unfinished jobs and the predicted CPU-seconds they still hold (through the
+/// partial index `jobs_unfinished_by_owner`: only that owner's unfinished jobs are read).
+const OWNER_HOLDS: &str = "SELECT count(*), coalesce(sum(max(coalesce(estimated_cpu_s, 0) - used_cpu_s, 0)), 0.0) \
+     FROM jobs WHERE owner = ?1 AND done < total AND cancelled = 0";
+
 fn count_done(conn: &Connection, id: &str, skipped: usize, now: f64) -> Result<(), StoreError> {
     conn.execute(
         "UPDATE jobs SET done = done + ?2, \
@@ -388,13 +402,14 @@ fn count_done(conn: &Connection, id: &str, skipped: usize, now: f64) -> Result<(
 impl JobStore for SqliteStore {
     fn insert<'a>(&'a self, job: NewJob<'a>) -> Stored<'a, Inserted> {
         let id = job.id;
-        let kind = job.kind.to_string();
+        let (job_kind, kind) = (job.kind, job.kind.as_str());
         let request = job.request.clone();
         let (limits, ttl_s, max_queued, total) = (job.limits, job.ttl_s, job.max_queued, job.total);
         let idempotency = job.idempotency.map(|(k, h)| (k.to_string(), h.to_string()));
         let name = job.name.map(str::to_string);
         let labels = job.labels.clone();
         let estimated_cpu_s = job.estimated_cpu_s;
+        let owner = job.owner.cloned();
         let labels_json =
             (!labels.is_empty()).then(|| serde_json::to_string(&labels).expect("labels serialise"));
         let runs = run_columns(job.runs);
@@ -406,12 +421,20 @@ impl JobStore for SqliteStore {
             if queued as usize + runs.len() > max_queued {
                 return Ok(Inserted::QueueFull);
             }
+            if let Some(owner) = owner.as_ref().filter(|o| o.has_quota()) {
+                let (active, held): (i64, f64) = tx
+                    .query_row(OWNER_HOLDS, params![owner.name], |r| Ok((r.get(0)?, r.get(1)?)))
+                    .map_err(err("counting the owner's unfinished jobs"))?;
+                if let Some(why) = owner.refusal(active as usize, held, estimated_cpu_s.unwrap_or(0.0)) {
+                    return Ok(Inserted::OverQuota(why));
+                }
+            }
             let (key, hash) = idempotency.unzip();
             let created_at = unix_now();
             let inserted = tx.execute(
                 "INSERT INTO jobs (id, kind, created_at, request, total, idempotency_key, request_hash, \
-                 max_steps, max_rules, max_samples, ttl_s, name, labels, estimated_cpu_s) \
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
+                 max_steps, max_rules, max_samples, ttl_s, name, labels, estimated_cpu_s, owner) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
                 params![
                     id.to_string(),
                     kind,
@@ -427,6 +450,7 @@ impl JobStore for SqliteStore {
                     name,
                     labels_json,
                     estimated_cpu_s,
+                    owner.as_ref().map(|o| o.name.as_str()),
                 ],
             );
             match inserted {
@@ -446,7 +470,7 @@ impl JobStore for SqliteStore {
             let progress = Progress { done: 0, total, state };
             Ok(Inserted::Created(JobInfo {
                 id,
-                kind,
+                kind: job_kind,
                 created_at,
                 progress,
                 name,
@@ -877,18 +901,18 @@ impl JobStore for SqliteStore {
         })
     }
 
-    fn request(&self, id: Uuid) -> Stored<'_, Option<(String, String)>> {
+    fn request(&self, id: Uuid) -> Stored<'_, Option<(JobKind, String)>> {
         self.blocking(move |c| {
             c.query_row("SELECT kind, request FROM jobs WHERE id = ?1", params![id.to_string()], |r| {
-                Ok((r.get(0)?, r.get(1)?))
+                Ok((parse_kind(r, 0)?, r.get(1)?))
             })
             .optional()
             .map_err(err("reading a job's request"))
         })
     }
 
-    fn unfinished<'a>(&'a self, kind: &'a str) -> Stored<'a, Vec<Uuid>> {
-        let kind = kind.to_string();
+    fn unfinished(&self, kind: JobKind) -> Stored<'_, Vec<Uuid>> {
+        let kind = kind.as_str();
         self.blocking(move |c| {
             let ids: Vec<String> = c
                 .prepare_cached(

@@ -339,10 +339,10 @@ async fn announces_each_change_with_its_kind(store: std::sync::Arc<dyn JobStore>
     use torquelab::spec::Limits;
     let jobs = torquelab::jobs::Jobs::new(std::sync::Arc::clone(&store), Limits::default(), None, 100);
     let mut changes = store.changes();
-    let request: torquelab::sweep::JobRequest =
+    let request: torquelab::job::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": [{}, {}]})).unwrap();
-    let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
-    let submission = Submission { kind: "batch".into(), request: Some(request), ..Submission::default() };
+    let runs = torquelab::job::expand(&request, &Limits::default(), 10).unwrap();
+    let submission = Submission { request: Some(request), ..Submission::of(torquelab::job::JobKind::Batch) };
     let (job, created) = jobs.submit(submission.clone(), runs.clone()).await.unwrap();
     assert!(created);
     let change = |kind| Change { job: job.id, kind };
@@ -402,10 +402,10 @@ async fn a_run_whose_workers_keep_dying_is_failed_after_five_attempts_and_a_rele
     use torquelab::spec::Limits;
     let pg = Postgres::start();
     let cluster = Cluster::connect(&pg.url, 4, "torquelab test").await.unwrap();
-    let request: torquelab::sweep::JobRequest =
+    let request: torquelab::job::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": [{}]})).unwrap();
-    let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
-    let submission = Submission { kind: "batch".into(), request: Some(request), ..Submission::default() };
+    let runs = torquelab::job::expand(&request, &Limits::default(), 10).unwrap();
+    let submission = Submission { request: Some(request), ..Submission::of(torquelab::job::JobKind::Batch) };
     let (job, _) = jobs_on(&cluster, 100).submit(submission.clone(), runs.clone()).await.unwrap();
     // Released on purpose (a clean shutdown) twice: not counted as attempts.
     for _ in 0..2 {
@@ -437,10 +437,10 @@ async fn concurrent_submissions_never_fill_the_shared_queue_past_its_limit() {
     ];
     // Every connection open before the race starts.
     futures_util::future::join_all((0..16).map(|i| JobStore::ping(&nodes[i % 2]))).await;
-    let request: torquelab::sweep::JobRequest =
+    let request: torquelab::job::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": vec![json!({}); 300]})).unwrap();
-    let runs = torquelab::sweep::expand(&request, &Limits::default(), 300).unwrap();
-    let submission = Submission { kind: "batch".into(), request: Some(request), ..Submission::default() };
+    let runs = torquelab::job::expand(&request, &Limits::default(), 300).unwrap();
+    let submission = Submission { request: Some(request), ..Submission::of(torquelab::job::JobKind::Batch) };
     // 16 submissions of 300 runs at once into a queue of 1000: three fit.
     let start = std::sync::Arc::new(tokio::sync::Barrier::new(16));
     let attempts: Vec<_> = (0..16)
@@ -516,10 +516,10 @@ async fn announcements_resume_once_a_restarted_database_is_back() {
     let cluster = Cluster::connect(&pg.url, 4, "torquelab test").await.unwrap();
     let mut changes = JobStore::changes(&cluster);
     tokio::task::block_in_place(|| pg.restart(Duration::from_secs(1)));
-    let request: torquelab::sweep::JobRequest =
+    let request: torquelab::job::JobRequest =
         serde_json::from_value(json!({"kind": "batch", "specs": [{}]})).unwrap();
-    let runs = torquelab::sweep::expand(&request, &Limits::default(), 10).unwrap();
-    let submission = Submission { kind: "batch".into(), request: Some(request), ..Submission::default() };
+    let runs = torquelab::job::expand(&request, &Limits::default(), 10).unwrap();
+    let submission = Submission { request: Some(request), ..Submission::of(torquelab::job::JobKind::Batch) };
     // The pool's connections died with the server, and the listener's: the
     // first uses may fail, then both reconnect. The listener misses what
     // happened while it was away, but hears what happens after.

@@ -37,7 +37,7 @@ fn long_config() -> ServeConfig {
 /// Waits until the service has started `count` runs on its workers in all.
 async fn started(state: &AppState, count: u64) {
     let deadline = Instant::now() + Duration::from_secs(60);
-    while state.executor.stats.runs_started.load(std::sync::atomic::Ordering::Relaxed) < count {
+    while state.node.executor.stats.runs_started.load(std::sync::atomic::Ordering::Relaxed) < count {
         assert!(Instant::now() < deadline, "fewer than {count} runs started");
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
@@ -132,9 +132,9 @@ async fn the_grace_period_interrupts_a_running_run_and_a_restart_runs_it_again()
     tokio::time::timeout(Duration::from_secs(30), server).await.expect("server stopped").unwrap().unwrap();
     assert!(stopping.elapsed() < Duration::from_secs(15), "the grace period bounds the shutdown");
     // Interrupted, not mislabelled: the running run is queued again, not cancelled.
-    let job = state.jobs.list(0, 1, None).await.unwrap().0.remove(0);
+    let job = state.jobs().list(0, 1, None).await.unwrap().0.remove(0);
     assert_ne!(job.progress.state, JobState::Cancelled);
-    let (rows, _) = state.jobs.table(&job, 0, 2).await.unwrap();
+    let (rows, _) = state.jobs().table(&job, 0, 2).await.unwrap();
     assert_eq!(rows[0].state, RunState::Queued, "{rows:?}");
     drop((state, job));
 
@@ -174,8 +174,8 @@ async fn the_synchronous_timeout_answers_503_and_frees_the_worker() {
     assert!(freed.elapsed() < Duration::from_secs(10), "the worker was busy for {:?}", freed.elapsed());
     // Nothing is left on the pool (the short run's task returns just after it answers).
     let deadline = Instant::now() + Duration::from_secs(2);
-    while state.executor.load() != (0, 0, 0) {
-        assert!(Instant::now() < deadline, "still on the pool: {:?}", state.executor.load());
+    while state.node.executor.load() != (0, 0, 0) {
+        assert!(Instant::now() < deadline, "still on the pool: {:?}", state.node.executor.load());
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
 }
@@ -201,7 +201,7 @@ async fn a_slow_many_joint_run_frees_its_worker_within_a_second_of_the_deadline(
     // Preparing a 64-joint run (its Riccati equation included) comes before the deadline starts.
     let answered = asked.elapsed();
     let deadline = Instant::now() + Duration::from_secs(1);
-    while state.executor.load() != (0, 0, 0) {
+    while state.node.executor.load() != (0, 0, 0) {
         assert!(Instant::now() < deadline, "the worker was still busy a second after the 503");
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
@@ -237,7 +237,7 @@ async fn recorded_samples_over_the_limit_are_refused_before_the_run() {
     let errors = p["errors"].as_array().unwrap();
     assert!(errors.iter().any(|e| e["pointer"].as_str().unwrap().starts_with("/record")), "{p}");
     assert!(p.to_string().contains("100"), "the limit is named: {p}");
-    assert_eq!(state.executor.stats.runs_started.load(std::sync::atomic::Ordering::Relaxed), 0);
+    assert_eq!(state.node.executor.stats.runs_started.load(std::sync::atomic::Ordering::Relaxed), 0);
     let within = json!({"simulation": {"t_end": 1.0}, "record": {"every": 20}});
     assert_eq!(post_json(&state, "/v1/simulations", &within).await.status, 200);
 }

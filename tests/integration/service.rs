@@ -511,7 +511,7 @@ async fn shutdown_finishes_work_in_flight_and_closes_event_streams() {
     let (state, job) = shut_down_with_work_in_flight(ServeConfig { grace_period_s: 1.0, ..config() }).await;
     assert_ne!(job.progress.state, torquelab::jobs::JobState::Cancelled);
     assert!(job.progress.done < 200);
-    let (rows, _) = state.jobs.table(&job, 0, 200).await.unwrap();
+    let (rows, _) = state.jobs().table(&job, 0, 200).await.unwrap();
     assert!(rows.iter().all(|r| matches!(r.state, RunState::Completed | RunState::Queued)), "{rows:?}");
     // In memory: they are cancelled.
     let (_, job) =
@@ -549,7 +549,7 @@ async fn shut_down_with_work_in_flight(config: ServeConfig) -> (AppState, torque
     assert!(waited.elapsed() < Duration::from_secs(15), "the grace period bounds the wait");
     assert!(client.get(format!("{base}/healthz")).send().await.is_err(), "no new connections after shutdown");
     // The long job could not finish in the grace period.
-    let job = state.jobs.list(0, 1, None).await.unwrap().0.remove(0);
+    let job = state.jobs().list(0, 1, None).await.unwrap().0.remove(0);
     (state, job)
 }
 

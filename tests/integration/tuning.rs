@@ -141,9 +141,9 @@ fn the_tuning_examples_start_from_their_presets_within_three_thousand_runs() {
         [("paper-case-3.json", "paper-case-3-reproduced"), ("puma560-ctc-fuzzy.json", "puma560-ctc-fuzzy")]
     {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/tuning").join(file);
-        let request: torquelab::sweep::JobRequest =
+        let request: torquelab::job::JobRequest =
             serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-        let torquelab::sweep::JobRequest::Tune(spec) = request else { panic!("{file} is no tune") };
+        let torquelab::job::JobRequest::Tune(spec) = request else { panic!("{file} is no tune") };
         assert_eq!(spec.base, torquelab::presets::find(preset).unwrap().spec, "{file}");
         let plan = torquelab::tune::TunePlan::new(&spec, &torquelab::spec::Limits::default(), 3000).unwrap();
         assert!(plan.validation_layout().end <= 3000, "{file}");
@@ -157,9 +157,9 @@ fn the_tuning_examples_start_from_their_presets_within_three_thousand_runs() {
 fn checking_the_riccati_equation_of_every_first_generation_candidate_returns() {
     let path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/tuning/puma560-ctc-fuzzy.json");
-    let request: torquelab::sweep::JobRequest =
+    let request: torquelab::job::JobRequest =
         serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let torquelab::sweep::JobRequest::Tune(spec) = request else { panic!() };
+    let torquelab::job::JobRequest::Tune(spec) = request else { panic!() };
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         let plan = torquelab::tune::TunePlan::new(&spec, &torquelab::spec::Limits::default(), 3000).unwrap();
@@ -171,26 +171,25 @@ fn checking_the_riccati_equation_of_every_first_generation_candidate_returns() {
     assert!(not_run.iter().all(|(_, why)| why.starts_with("not run: ")), "{not_run:?}");
 }
 
-/// A node's driver of tunes ends with the node. It used to live on after `LocalNode::shutdown`,
+/// A node's driver of tunes ends with the node. It used to live on after `Node::shutdown`,
 /// holding the store (and so its writer thread) until the runtime ended: one more for each node a
 /// process starts on one runtime (`benches/tuning.rs` starts one per iteration; the service's
 /// nodes take the same stop from their shutdown signal).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_local_node_stops_its_driver_of_tunes_and_lets_its_store_go() {
     use std::sync::Arc;
+    use torquelab::job::JobRequest;
     use torquelab::jobs::{Lookup, Submission};
     use torquelab::spec::Limits;
-    use torquelab::sweep::JobRequest;
 
     let limits = Limits::default();
-    let node = torquelab::store::LocalNode::start(1, limits).unwrap();
+    let node = torquelab::node::Node::local(1, limits).unwrap();
     let request: JobRequest = serde_json::from_value(small_tune()).unwrap();
-    let expanded = torquelab::sweep::expand_job(&request, &limits, 10_000).unwrap();
+    let expanded = torquelab::job::expand_job(&request, &limits, 10_000).unwrap();
     let submission = Submission {
-        kind: request.kind().into(),
         request: Some(request.clone()),
         planned_total: Some(expanded.total),
-        ..Submission::default()
+        ..Submission::of(request.kind())
     };
     let (job, _) = node.jobs.submit(submission, expanded.runs).await.unwrap();
     // Stopped while the tune is under way: some of its runs are done, not all of them.

@@ -223,7 +223,7 @@ fn a_refused_urdf_is_reported_once_without_per_joint_cascades() {
 
 #[test]
 fn a_sweep_pointer_typo_gets_the_nearest_pointer_to_a_number() {
-    let request: torquelab::sweep::JobRequest = serde_json::from_value(serde_json::json!({
+    let request: torquelab::job::JobRequest = serde_json::from_value(serde_json::json!({
         "kind": "sweep",
         "base": {},
         "parameters": [
@@ -232,7 +232,7 @@ fn a_sweep_pointer_typo_gets_the_nearest_pointer_to_a_number() {
         ]
     }))
     .unwrap();
-    let problems = torquelab::sweep::expand(&request, &Limits::default(), 100).unwrap_err();
+    let problems = torquelab::job::expand(&request, &Limits::default(), 100).unwrap_err();
     assert_eq!(problems[0].pointer, "/parameters/0/pointer");
     assert!(problems[0].message.contains("did you mean \"/robot/actual/m2\"?"), "{problems:?}");
     assert!(problems[1].message.contains("did you mean \"/controller/gamma/1\"?"), "{problems:?}");

@@ -17,6 +17,7 @@
 
 pub mod control;
 pub mod disturbance;
+pub mod job;
 pub mod league;
 pub mod library;
 pub mod model;

@@ -1,55 +1,16 @@
-//! Expanding a job request (a batch of specs, a parameter sweep, or a Monte
-//! Carlo study) into individual runs. Parameters address numbers in the spec
-//! by JSON Pointer (RFC 6901). Expansion is deterministic: the same request
-//! gives the same runs, in the same order, whoever executes them.
+//! Sweeps and Monte Carlo studies, and the pieces that tunes and leagues build
+//! on: parameters addressing numbers in a spec by JSON Pointer (RFC 6901),
+//! value lists, distributions and their seeded draws, a planned run. The job
+//! request that holds every kind, and its expansion, is [`crate::job`], above
+//! this module. Expansion is deterministic: the same request gives the same
+//! runs, in the same order, whoever executes them.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution as _, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::spec::{Limits, Problem, SimulationSpec};
-
-/// A job: several runs executed on the worker pool.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum JobRequest {
-    /// An explicit list of specs.
-    Batch {
-        /// The specs, run in this order (at least one).
-        #[cfg_attr(feature = "openapi", schema(min_items = 1))]
-        specs: Vec<SimulationSpec>,
-        /// A name for people to read (shown in lists, the dashboard and reports), at most 200 characters.
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        name: Option<String>,
-        /// Labels to find and group by (`GET /v1/jobs?label=key=value`): at most 32, keys of
-        /// letters, digits, `_`, `-` and `.`, values of at most 100 characters.
-        #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
-        labels: std::collections::BTreeMap<String, String>,
-    },
-    /// A base spec with parameters set from value lists.
-    Sweep(SweepSpec),
-    /// A base spec with parameters drawn at random.
-    MonteCarlo(MonteCarloSpec),
-    /// A search for the parameters that do best over an uncertainty set
-    /// (`crate::tune`): its runs are queued a generation at a time.
-    Tune(Box<crate::tune::TuneSpec>),
-    /// Controllers against scenarios, each cell tuned with the same budget and
-    /// judged on the same held-out samples (`crate::league`): its cells' tunes run one after another.
-    League(Box<crate::league::LeagueSpec>),
-}
-
-/// A job's runs to queue now, and how many it will have in all.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Expanded {
-    /// The runs to queue now (all of them; none for a tune, whose driver appends them a generation at a time).
-    pub runs: Vec<PlannedRun>,
-    /// Runs in all.
-    pub total: usize,
-    /// Predicted CPU-seconds of all its runs ([`RunCost`](crate::sim::cost::RunCost)).
-    pub estimated_cpu_s: f64,
-}
+use crate::spec::{Problem, SimulationSpec};
 
 /// How sweep parameters are combined.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -247,139 +208,11 @@ pub struct PlannedRun {
     pub spec: SimulationSpec,
 }
 
-impl JobRequest {
-    /// The job's kind, as stored and shown: batch, sweep, monte_carlo, tune or league.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            JobRequest::Batch { .. } => "batch",
-            JobRequest::Sweep(_) => "sweep",
-            JobRequest::MonteCarlo(_) => "monte_carlo",
-            JobRequest::Tune(_) => "tune",
-            JobRequest::League(_) => "league",
-        }
-    }
-
-    /// The job's name, if it has one.
-    pub fn name(&self) -> Option<&str> {
-        match self {
-            JobRequest::Batch { name, .. } => name.as_deref(),
-            JobRequest::Sweep(s) => s.name.as_deref(),
-            JobRequest::MonteCarlo(m) => m.name.as_deref(),
-            JobRequest::Tune(t) => t.name.as_deref(),
-            JobRequest::League(l) => l.name.as_deref(),
-        }
-    }
-
-    /// The job's labels.
-    pub fn labels(&self) -> &std::collections::BTreeMap<String, String> {
-        match self {
-            JobRequest::Batch { labels, .. } => labels,
-            JobRequest::Sweep(s) => &s.labels,
-            JobRequest::MonteCarlo(m) => &m.labels,
-            JobRequest::Tune(t) => &t.labels,
-            JobRequest::League(l) => &l.labels,
-        }
-    }
-}
-
-/// Expands a job request into validated runs, or every problem found, with
-/// pointers into the request body (a tune: none, see [`expand_job`]).
-pub fn expand(
-    request: &JobRequest,
-    limits: &Limits,
-    max_runs: usize,
-) -> Result<Vec<PlannedRun>, Vec<Problem>> {
-    expand_job(request, limits, max_runs).map(|e| e.runs)
-}
-
-/// Expands a job request: the runs to queue now, validated, and how many
-/// the job will have; or every problem found, with pointers into the request body.
-pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Result<Expanded, Vec<Problem>> {
-    if let JobRequest::Tune(tune) = request {
-        // A tune's ranges were checked at both ends on every member; a candidate
-        // whose Riccati equation has no solution fails its runs and is infeasible.
-        // Its runs are appended by its driver, a generation at a time (the service's jobs::tuning).
-        let plan = crate::tune::TunePlan::new(tune, limits, max_runs)?;
-        let (total, estimated_cpu_s) = (plan.validation_layout().end, plan.estimated_cpu_s());
-        return Ok(Expanded { runs: Vec::new(), total, estimated_cpu_s });
-    }
-    if let JobRequest::League(league) = request {
-        let plan = crate::league::LeaguePlan::new(league, limits, max_runs)?;
-        return Ok(Expanded {
-            runs: Vec::new(),
-            total: plan.total(),
-            estimated_cpu_s: plan.estimated_cpu_s(),
-        });
-    }
-    crate::spec::check_tags("", request.name(), request.labels())?;
-    let runs: Vec<PlannedRun> = match request {
-        JobRequest::Batch { specs, .. } => {
-            if specs.is_empty() {
-                return Err(vec![Problem::new("/specs", "a batch needs at least one spec")]);
-            }
-            check_count(specs.len(), max_runs, "/specs")?;
-            specs
-                .iter()
-                .enumerate()
-                .map(|(index, spec)| {
-                    let mut spec = spec.clone();
-                    spec.fit_defaults_to_arm();
-                    PlannedRun { index, parameters: Vec::new(), spec }
-                })
-                .collect()
-        }
-        JobRequest::Sweep(sweep) => sweep_runs(sweep, max_runs)?,
-        JobRequest::MonteCarlo(mc) => monte_carlo_runs(mc, max_runs)?,
-        JobRequest::Tune(_) | JobRequest::League(_) => unreachable!("tunes and leagues are planned above"),
-    };
-    let mut problems = Vec::new();
-    // Eq. (22) is solved once per distinct (Kp, Kv, Q), so that a run refused
-    // for its Q is refused at submission, not failed when it runs.
-    let mut solvable: std::collections::HashMap<String, Result<(), Problem>> =
-        std::collections::HashMap::new();
-    for run in &runs {
-        let checked = run.spec.validate(limits).and_then(|()| match &run.spec.controller {
-            crate::spec::ControllerSpec::CtcFuzzy(f) => {
-                let key = serde_json::to_string(&(&f.kp, &f.kv, &f.riccati_q)).expect("gains serialise");
-                let n = run.spec.dof();
-                solvable
-                    .entry(key)
-                    .or_insert_with(|| crate::control::fuzzy::check_riccati(f, n))
-                    .clone()
-                    .map_err(|p| vec![p])
-            }
-            _ => Ok(()),
-        });
-        if let Err(found) = checked {
-            let prefix = match request {
-                JobRequest::Batch { .. } => format!("/specs/{}", run.index),
-                _ => "/base".to_string(),
-            };
-            for p in found {
-                let with = if run.parameters.is_empty() {
-                    p.message
-                } else {
-                    format!("{} (run {} with {})", p.message, run.index, describe(&run.parameters))
-                };
-                problems.push(Problem::new(format!("{prefix}{}", p.pointer), with));
-            }
-            if problems.len() >= 50 {
-                break;
-            }
-        }
-    }
-    if !problems.is_empty() {
-        return Err(problems);
-    }
-    let estimated_cpu_s = runs.iter().map(|r| crate::sim::cost::RunCost::of(&r.spec).cpu_s).sum();
-    Ok(Expanded { total: runs.len(), runs, estimated_cpu_s })
-}
-
-fn describe(parameters: &[ParameterValue]) -> String {
+pub(crate) fn describe(parameters: &[ParameterValue]) -> String {
     parameters.iter().map(|p| format!("{} = {}", p.pointer, p.value)).collect::<Vec<_>>().join(", ")
 }
 
-fn check_count(count: usize, max_runs: usize, pointer: &str) -> Result<(), Vec<Problem>> {
+pub(crate) fn check_count(count: usize, max_runs: usize, pointer: &str) -> Result<(), Vec<Problem>> {
     if count > max_runs {
         return Err(vec![Problem::new(
             pointer,
@@ -525,7 +358,7 @@ fn instantiate(
     Ok(PlannedRun { index, parameters: parameters.to_vec(), spec })
 }
 
-fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec<Problem>> {
+pub(crate) fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec<Problem>> {
     if sweep.parameters.is_empty() {
         return Err(vec![Problem::new("/parameters", "a sweep needs at least one parameter")]);
     }
@@ -675,7 +508,10 @@ impl Distribution {
     }
 }
 
-fn monte_carlo_runs(mc: &MonteCarloSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec<Problem>> {
+pub(crate) fn monte_carlo_runs(
+    mc: &MonteCarloSpec,
+    max_runs: usize,
+) -> Result<Vec<PlannedRun>, Vec<Problem>> {
     if mc.samples == 0 {
         return Err(vec![Problem::new("/samples", "at least one sample is needed")]);
     }

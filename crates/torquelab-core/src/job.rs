@@ -1,0 +1,278 @@
+//! A job request (a batch of specs, a sweep, a Monte Carlo study, a tune or a
+//! league) and its expansion into validated runs. This module sits above the
+//! kinds it holds: [`crate::sweep`] (which tunes build on), [`crate::tune`] and
+//! [`crate::league`] (which builds on tunes); none of them imports it.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::league::{LeaguePlan, LeagueSpec};
+use crate::spec::{Limits, Problem, SimulationSpec};
+use crate::sweep::{self, PlannedRun};
+use crate::tune::{TunePlan, TuneSpec};
+
+/// The kind of a job, as the request's `kind` names it and the stores keep it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum JobKind {
+    /// An explicit list of specs.
+    Batch,
+    /// A base spec with parameters set from value lists.
+    Sweep,
+    /// A base spec with parameters drawn at random.
+    MonteCarlo,
+    /// Robust tuning (runs appended a generation at a time).
+    Tune,
+    /// Controllers against scenarios, each cell a tune.
+    League,
+}
+
+impl JobKind {
+    /// Every kind, in the order of [`JobRequest`]'s variants.
+    pub const ALL: [JobKind; 5] =
+        [JobKind::Batch, JobKind::Sweep, JobKind::MonteCarlo, JobKind::Tune, JobKind::League];
+
+    /// The kind's name, as in a request's `kind` and in the stores.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobKind::Batch => "batch",
+            JobKind::Sweep => "sweep",
+            JobKind::MonteCarlo => "monte_carlo",
+            JobKind::Tune => "tune",
+            JobKind::League => "league",
+        }
+    }
+
+    /// True for the kinds whose runs a driver appends as earlier ones finish (tunes, leagues).
+    pub fn is_driven(self) -> bool {
+        matches!(self, JobKind::Tune | JobKind::League)
+    }
+}
+
+impl fmt::Display for JobKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for JobKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        JobKind::ALL.into_iter().find(|k| k.as_str() == s).ok_or_else(|| format!("no job kind {s:?}"))
+    }
+}
+
+/// What every kind of job request shares: a name for people and labels to find it by.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct JobTags {
+    /// A name for people to read, at most 200 characters.
+    pub name: Option<String>,
+    /// Labels to find and group by.
+    pub labels: BTreeMap<String, String>,
+}
+
+/// A job: several runs executed on the worker pool.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum JobRequest {
+    /// An explicit list of specs.
+    Batch {
+        /// The specs, run in this order (at least one).
+        #[cfg_attr(feature = "openapi", schema(min_items = 1))]
+        specs: Vec<SimulationSpec>,
+        /// A name for people to read (shown in lists, the dashboard and reports), at most 200 characters.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        name: Option<String>,
+        /// Labels to find and group by (`GET /v1/jobs?label=key=value`): at most 32, keys of
+        /// letters, digits, `_`, `-` and `.`, values of at most 100 characters.
+        #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+        labels: BTreeMap<String, String>,
+    },
+    /// A base spec with parameters set from value lists.
+    Sweep(sweep::SweepSpec),
+    /// A base spec with parameters drawn at random.
+    MonteCarlo(sweep::MonteCarloSpec),
+    /// A search for the parameters that do best over an uncertainty set
+    /// (`crate::tune`): its runs are queued a generation at a time.
+    Tune(Box<TuneSpec>),
+    /// Controllers against scenarios, each cell tuned with the same budget and
+    /// judged on the same held-out samples (`crate::league`): its cells' tunes run one after another.
+    League(Box<LeagueSpec>),
+}
+
+/// A job's runs to queue now, and how many it will have in all.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Expanded {
+    /// The runs to queue now (all of them; none for a tune, whose driver appends them a generation at a time).
+    pub runs: Vec<PlannedRun>,
+    /// Runs in all.
+    pub total: usize,
+    /// Predicted CPU-seconds of all its runs ([`RunCost`](crate::sim::cost::RunCost)).
+    pub estimated_cpu_s: f64,
+}
+
+impl JobRequest {
+    /// The job's kind.
+    pub fn kind(&self) -> JobKind {
+        match self {
+            JobRequest::Batch { .. } => JobKind::Batch,
+            JobRequest::Sweep(_) => JobKind::Sweep,
+            JobRequest::MonteCarlo(_) => JobKind::MonteCarlo,
+            JobRequest::Tune(_) => JobKind::Tune,
+            JobRequest::League(_) => JobKind::League,
+        }
+    }
+
+    /// What every kind shares: its name and labels.
+    pub fn tags(&self) -> JobTags {
+        JobTags { name: self.name().map(str::to_owned), labels: self.labels().clone() }
+    }
+
+    /// The pointer of what sets how many runs the job has (where a refusal for its size points).
+    pub fn size_pointer(&self) -> &'static str {
+        match self {
+            JobRequest::Batch { .. } => "/specs",
+            JobRequest::Sweep(_) => "/parameters",
+            JobRequest::MonteCarlo(_) => "/samples",
+            JobRequest::Tune(_) | JobRequest::League(_) => "/optimiser/budget",
+        }
+    }
+
+    /// The job's name, if it has one.
+    pub fn name(&self) -> Option<&str> {
+        match self {
+            JobRequest::Batch { name, .. } => name.as_deref(),
+            JobRequest::Sweep(s) => s.name.as_deref(),
+            JobRequest::MonteCarlo(m) => m.name.as_deref(),
+            JobRequest::Tune(t) => t.name.as_deref(),
+            JobRequest::League(l) => l.name.as_deref(),
+        }
+    }
+
+    /// The job's labels.
+    pub fn labels(&self) -> &BTreeMap<String, String> {
+        match self {
+            JobRequest::Batch { labels, .. } => labels,
+            JobRequest::Sweep(s) => &s.labels,
+            JobRequest::MonteCarlo(m) => &m.labels,
+            JobRequest::Tune(t) => &t.labels,
+            JobRequest::League(l) => &l.labels,
+        }
+    }
+}
+
+/// Expands a job request into validated runs, or every problem found, with
+/// pointers into the request body (a tune: none, see [`expand_job`]).
+pub fn expand(
+    request: &JobRequest,
+    limits: &Limits,
+    max_runs: usize,
+) -> Result<Vec<PlannedRun>, Vec<Problem>> {
+    expand_job(request, limits, max_runs).map(|e| e.runs)
+}
+
+/// Expands a job request: the runs to queue now, validated, and how many
+/// the job will have; or every problem found, with pointers into the request body.
+pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Result<Expanded, Vec<Problem>> {
+    if let JobRequest::Tune(tune) = request {
+        // A tune's ranges were checked at both ends on every member; a candidate
+        // whose Riccati equation has no solution fails its runs and is infeasible.
+        // Its runs are appended by its driver, a generation at a time (the service's jobs::tuning).
+        let plan = TunePlan::new(tune, limits, max_runs)?;
+        let (total, estimated_cpu_s) = (plan.validation_layout().end, plan.estimated_cpu_s());
+        return Ok(Expanded { runs: Vec::new(), total, estimated_cpu_s });
+    }
+    if let JobRequest::League(league) = request {
+        let plan = LeaguePlan::new(league, limits, max_runs)?;
+        return Ok(Expanded {
+            runs: Vec::new(),
+            total: plan.total(),
+            estimated_cpu_s: plan.estimated_cpu_s(),
+        });
+    }
+    crate::spec::check_tags("", request.name(), request.labels())?;
+    let runs: Vec<PlannedRun> = match request {
+        JobRequest::Batch { specs, .. } => {
+            if specs.is_empty() {
+                return Err(vec![Problem::new("/specs", "a batch needs at least one spec")]);
+            }
+            sweep::check_count(specs.len(), max_runs, "/specs")?;
+            specs
+                .iter()
+                .enumerate()
+                .map(|(index, spec)| {
+                    let mut spec = spec.clone();
+                    spec.fit_defaults_to_arm();
+                    PlannedRun { index, parameters: Vec::new(), spec }
+                })
+                .collect()
+        }
+        JobRequest::Sweep(sweep) => sweep::sweep_runs(sweep, max_runs)?,
+        JobRequest::MonteCarlo(mc) => sweep::monte_carlo_runs(mc, max_runs)?,
+        JobRequest::Tune(_) | JobRequest::League(_) => unreachable!("tunes and leagues are planned above"),
+    };
+    let mut problems = Vec::new();
+    // Eq. (22) is solved once per distinct (Kp, Kv, Q), so that a run refused
+    // for its Q is refused at submission, not failed when it runs.
+    let mut solvable: std::collections::HashMap<String, Result<(), Problem>> =
+        std::collections::HashMap::new();
+    for run in &runs {
+        let checked = run.spec.validate(limits).and_then(|()| match &run.spec.controller {
+            crate::spec::ControllerSpec::CtcFuzzy(f) => {
+                let key = serde_json::to_string(&(&f.kp, &f.kv, &f.riccati_q)).expect("gains serialise");
+                let n = run.spec.dof();
+                solvable
+                    .entry(key)
+                    .or_insert_with(|| crate::control::fuzzy::check_riccati(f, n))
+                    .clone()
+                    .map_err(|p| vec![p])
+            }
+            _ => Ok(()),
+        });
+        if let Err(found) = checked {
+            let prefix = match request {
+                JobRequest::Batch { .. } => format!("/specs/{}", run.index),
+                _ => "/base".to_string(),
+            };
+            for p in found {
+                let with = if run.parameters.is_empty() {
+                    p.message
+                } else {
+                    format!("{} (run {} with {})", p.message, run.index, sweep::describe(&run.parameters))
+                };
+                problems.push(Problem::new(format!("{prefix}{}", p.pointer), with));
+            }
+            if problems.len() >= 50 {
+                break;
+            }
+        }
+    }
+    if !problems.is_empty() {
+        return Err(problems);
+    }
+    let estimated_cpu_s = runs.iter().map(|r| crate::sim::cost::RunCost::of(&r.spec).cpu_s).sum();
+    Ok(Expanded { total: runs.len(), runs, estimated_cpu_s })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_kind_is_named_as_the_request_names_it() {
+        for kind in JobKind::ALL {
+            assert_eq!(kind.as_str().parse::<JobKind>(), Ok(kind));
+            assert_eq!(serde_json::to_value(kind).unwrap(), serde_json::json!(kind.as_str()));
+        }
+        let batch: JobRequest =
+            serde_json::from_value(serde_json::json!({"kind": "batch", "specs": [{}], "name": "b"})).unwrap();
+        assert_eq!(batch.kind(), JobKind::Batch);
+        assert_eq!(batch.tags().name.as_deref(), Some("b"));
+        assert!("tuning".parse::<JobKind>().is_err());
+    }
+}

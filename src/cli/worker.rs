@@ -1,0 +1,60 @@
+//! `torquelab worker`: a node ([`torquelab::node`]) on the shared PostgreSQL
+//! queue with no API. With `--listen` it has a small HTTP face for operators
+//! ([`torquelab::http::operator`]: `/healthz`, `/readyz`, `/metrics`). It claims
+//! runs until its stop, then shuts down as [`Node::finish`] describes.
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use torquelab::cluster::Cluster;
+use torquelab::http::metrics::WorkerMetrics;
+use torquelab::jobs::store::JobStore;
+use torquelab::jobs::worker::{WorkerConfig, worker_name};
+use torquelab::node::{Node, NodeConfig};
+use torquelab::spec::Limits;
+
+/// Connects to the queue at `url`, serves the operators' endpoints on `listen` if given, and
+/// works the queue with `threads` simulation threads until `stop` resolves.
+pub async fn run(
+    url: &str,
+    threads: usize,
+    claims: WorkerConfig,
+    listen: Option<SocketAddr>,
+    stop: impl Future<Output = ()>,
+) -> std::io::Result<()> {
+    let name = worker_name();
+    let cluster = Cluster::connect(url, threads as u32 + 2, &format!("torquelab worker {name}"))
+        .await
+        .map_err(std::io::Error::other)?;
+    let store: Arc<dyn JobStore> = Arc::new(cluster);
+    let config = NodeConfig {
+        threads,
+        max_queued_sync: 0,
+        // Runs are claimed with the limits they were accepted under; these bound nothing here.
+        limits: Limits::default(),
+        result_ttl_s: None,
+        max_queued_runs: usize::MAX,
+        job_limits: torquelab::jobs::JobLimits::default(),
+        worker: Some(claims),
+        drive_tunes: false,
+        name,
+    };
+    let node = Node::start(Arc::clone(&store), config);
+    if let Some(address) = listen {
+        let listener = tokio::net::TcpListener::bind(address).await?;
+        tracing::info!(address = %listener.local_addr()?, "worker health and metrics listening");
+        let metrics = WorkerMetrics::new(Arc::clone(&node.executor), Arc::clone(&node.worker_stats));
+        let router = torquelab::http::operator::router(store, metrics, node.watch_stop());
+        // Served until the process exits, so that a draining worker stays observable.
+        tokio::spawn(async move {
+            if let Err(e) = axum::serve(listener, router).await {
+                tracing::error!("worker health and metrics: {e}");
+            }
+        });
+    }
+    stop.await;
+    node.begin_stop();
+    node.finish().await;
+    Ok(())
+}

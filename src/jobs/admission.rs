@@ -1,0 +1,135 @@
+//! Admission: whether a job request may be queued, decided in one place for every
+//! front end. A request is expanded and validated (every problem at once), its
+//! predicted cost held to the per-job limit, its owner's quotas checked by the
+//! store in the transaction that inserts it, and then it is queued whole or not at
+//! all. Limits are in what a job costs (predicted CPU-seconds, runs), from
+//! [`crate::sim::cost`].
+
+use sha2::{Digest, Sha256};
+
+use super::rules::Jobs;
+use super::{JobInfo, Owner, Refused, Submission};
+use crate::job::{self, JobRequest};
+use crate::spec::Problem;
+
+/// The limits a job is admitted under, besides the runs' own ([`crate::spec::Limits`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JobLimits {
+    /// Most runs of one job.
+    pub max_runs: usize,
+    /// Most predicted CPU-seconds of all the runs of one job (a tune or league: every run it plans).
+    pub max_cost_s: f64,
+}
+
+impl Default for JobLimits {
+    fn default() -> Self {
+        JobLimits { max_runs: usize::MAX, max_cost_s: f64::INFINITY }
+    }
+}
+
+/// Why a job was not admitted.
+#[derive(Debug, Clone, PartialEq)]
+pub enum NotAdmitted {
+    /// The request is invalid or too large: every problem, with pointers into it.
+    Invalid(Vec<Problem>),
+    /// The store or a quota refused it.
+    Refused(Refused),
+}
+
+/// The label that names the owner (a token) of a job.
+pub const OWNER_LABEL: &str = "token";
+
+impl Jobs {
+    /// Admits `request` from `owner` (a token, with its quotas) and queues it, or says why not.
+    /// With an Idempotency-Key seen before: the job it created (and false) when the request is
+    /// the same, refused otherwise. Expansion and validation run on a blocking thread.
+    pub async fn admit(
+        &self,
+        request: JobRequest,
+        owner: Option<Owner>,
+        idempotency_key: Option<String>,
+    ) -> Result<(JobInfo, bool), NotAdmitted> {
+        let (limits, job_limits) = (self.limits(), self.job_limits());
+        let expanded = tokio::task::spawn_blocking(move || {
+            job::expand_job(&request, &limits, job_limits.max_runs).map(|e| (e, request))
+        })
+        .await
+        .map_err(|e| NotAdmitted::Refused(Refused::Store(format!("expanding the job: {e}"))))?;
+        let (expanded, request) = expanded.map_err(NotAdmitted::Invalid)?;
+        check_cost(&request, expanded.estimated_cpu_s, job_limits.max_cost_s, expanded.total)
+            .map_err(|p| NotAdmitted::Invalid(vec![p]))?;
+        let tags = request.tags();
+        let mut labels = tags.labels;
+        if let Some(owner) = &owner {
+            labels.insert(OWNER_LABEL.into(), owner.name.clone());
+        }
+        let submission = Submission {
+            idempotency: idempotency_key.map(|key| (key, request_hash(&request))),
+            name: tags.name,
+            labels,
+            planned_total: Some(expanded.total),
+            estimated_cpu_s: Some(expanded.estimated_cpu_s),
+            owner,
+            request: Some(request.clone()),
+            ..Submission::of(request.kind())
+        };
+        self.submit(submission, expanded.runs).await.map_err(NotAdmitted::Refused)
+    }
+}
+
+/// The hash an Idempotency-Key is kept with: SHA-256 of the request as serialised.
+pub fn request_hash(request: &JobRequest) -> String {
+    let canonical = serde_json::to_vec(request).expect("requests serialise");
+    Sha256::digest(&canonical).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Refuses a job whose runs together are predicted to cost more than `limit` CPU-seconds.
+/// The problem is at what sets the number of runs.
+fn check_cost(request: &JobRequest, cpu_s: f64, limit: f64, runs: usize) -> Result<(), Problem> {
+    if cpu_s <= limit {
+        return Ok(());
+    }
+    Err(Problem::new(
+        request.size_pointer(),
+        format!(
+            "the job's {runs} runs have an estimated cost of {cpu_s:.1} CPU-s, more than the limit of {limit} CPU-s \
+             per job: plan fewer runs or cheaper ones (each run's cost: docs/deploy.md)"
+        ),
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn owner(max_active_jobs: Option<usize>, max_queued_cpu_s: Option<f64>) -> Owner {
+        Owner { name: "ci".into(), max_active_jobs, max_queued_cpu_s }
+    }
+
+    #[test]
+    fn an_owner_is_refused_at_its_limits_and_not_below_them() {
+        assert_eq!(owner(Some(2), None).refusal(1, 0.0, 5.0), None);
+        let why = owner(Some(2), None).refusal(2, 0.0, 5.0).unwrap();
+        assert!(why.contains("2 jobs not yet ended, its limit is 2"), "{why}");
+        assert_eq!(owner(None, Some(10.0)).refusal(3, 4.0, 6.0), None, "exactly at the limit is admitted");
+        let why = owner(None, Some(10.0)).refusal(3, 4.0, 6.5).unwrap();
+        assert!(why.contains("4.0 predicted CPU-s") && why.contains("6.5"), "{why}");
+        assert!(!owner(None, None).has_quota());
+    }
+
+    #[test]
+    fn a_job_over_the_cost_limit_is_refused_at_what_sets_its_size() {
+        let request: JobRequest = serde_json::from_value(serde_json::json!({
+            "kind": "monte_carlo", "base": {}, "samples": 3, "seed": 1, "parameters": []
+        }))
+        .unwrap();
+        assert!(check_cost(&request, 10.0, 10.0, 3).is_ok());
+        let refused = check_cost(&request, 10.5, 10.0, 3).unwrap_err();
+        assert_eq!(refused.pointer, "/samples");
+        assert!(
+            refused.message.contains("3 runs have an estimated cost of 10.5 CPU-s"),
+            "{}",
+            refused.message
+        );
+    }
+}
