@@ -10,8 +10,11 @@ RUN npm ci --prefix web --omit=dev --no-audit --no-fund
 # Dependencies first, so that source edits do not rebuild them.
 COPY Cargo.toml Cargo.lock rustfmt.toml build.rs ./
 COPY crates/torquelab-core/Cargo.toml crates/torquelab-core/
-RUN mkdir -p src benches crates/torquelab-core/src && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
-    && echo '' > crates/torquelab-core/src/lib.rs \
+# The workspace's other member, the documentation tasks (`cargo xtask`), is not in the image:
+# a stub lets cargo read the workspace.
+COPY xtask/Cargo.toml xtask/
+RUN mkdir -p src benches crates/torquelab-core/src xtask/src && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
+    && echo '' > crates/torquelab-core/src/lib.rs && echo 'fn main() {}' > xtask/src/main.rs \
     && for b in simulate service sweep_efficiency cluster tuning cost; do echo 'fn main() {}' > benches/$b.rs; done \
     && cargo build --profile dist --locked --bin torquelab && rm -rf src benches crates/torquelab-core/src
 COPY crates crates

@@ -11,7 +11,7 @@
 
 use std::time::Instant;
 
-use torquelab::sim::cost::RunCost;
+use torquelab::spec::cost::RunCost;
 use torquelab::spec::*;
 
 fn preset(name: &str) -> SimulationSpec {

@@ -157,8 +157,9 @@ fn encoding(c: &mut Criterion) {
 /// 100-run sweep on a node's SQLite store against the same sweep on a store in
 /// memory, on 1 and 2 worker threads.
 fn persistence(c: &mut Criterion) {
+    use torquelab::codec::encode_result;
     use torquelab::jobs::Finished;
-    use torquelab::store::{SqliteStore, encode_result};
+    use torquelab::store::SqliteStore;
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
     let spec = case_3(20.0);
     let result = torquelab::sim::simulate(&spec, &Limits::default()).unwrap();

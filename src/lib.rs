@@ -7,7 +7,7 @@
 //! shared PostgreSQL queue, the HTTP API and the CLI's output formats.
 
 pub use torquelab_core::{
-    control, disturbance, job, league, library, model, presets, sim, spec, sweep, trajectory, tune,
+    control, disturbance, inspect, job, league, library, model, presets, sim, spec, sweep, trajectory, tune,
 };
 
 pub mod cluster;

@@ -1,11 +1,15 @@
-// The torquelab dashboard: Run, Compare, Sweep, Tune and Jobs views over the REST API.
+// The torquelab dashboard over the REST API: the page's state, the API calls, the spec (form,
+// JSON, URL) and the Run view here; the other views in files of their own (compare.js,
+// sweep.js, tune.js, league.js, jobs.js), each wired at start with what it needs of the page.
 
 import { renderForm, clearErrors, showErrors, setAt, getAt, numericPointers, openSection, useDocument } from "/form.js";
-import { timeChart, heatmap, histogram, fmt, download, colour, cursorListeners, moveCursors } from "/charts.js";
+import { timeChart, fmt, download, colour, cursorListeners, moveCursors } from "/charts.js";
 import { ArmView } from "/arm.js";
-import { metricValue, studyAxes, brushed, studyPanel } from "/study.js";
 import { initTune } from "/tune.js";
 import { initLeague } from "/league.js";
+import { initCompare } from "/compare.js";
+import { initSweep } from "/sweep.js";
+import { initJobs } from "/jobs.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -61,8 +65,8 @@ function show(view) {
     tab.setAttribute("aria-selected", String(on));
     $(tab.getAttribute("aria-controls")).hidden = !on;
   }
-  if (view === "compare") renderCompareList();
-  if (view === "jobs") refreshJobs();
+  if (view === "compare") compare?.render();
+  if (view === "jobs") jobs?.refresh();
   if (view === "league") league?.refresh();
 }
 
@@ -134,14 +138,16 @@ function setSpec(spec, { keepUrl = false } = {}) {
   $("controller-type").value = spec.controller?.type ?? "ctc_fuzzy";
   $("trajectory-type").value = spec.trajectory?.type ?? "paper";
   syncJson(keepUrl);
-  fillPointerPickers();
+  sweep?.refresh();
   tune?.refresh();
 }
 
-/** The Tune view (web/tune.js), wired at start. */
+/** The views in files of their own (web/tune.js, league.js, compare.js, sweep.js, jobs.js), wired at start. */
 let tune = null;
-/** The League view (web/league.js), wired at start. */
 let league = null;
+let compare = null;
+let sweep = null;
+let jobs = null;
 
 /** Shows a stored run's result (and its spec) in the Run view. */
 function openResult(result, label) {
@@ -170,39 +176,17 @@ function specFromUrl() {
   }
 }
 
-function controllerTemplate(type, n) {
-  const v = (x) => new Array(n).fill(x);
-  switch (type) {
-    case "pd":
-      return { type, kp: v(100), kv: v(20), gravity_compensation: true };
-    case "pid":
-      return { type, kp: v(100), ki: v(10), kv: v(20), integral_limit: 1, gravity_compensation: true };
-    case "ctc":
-      return { type, kp: v(8), kv: v(5.5) };
-    case "ctc_smc":
-      return { type, kp: v(8), kv: v(5.5), lambda: v(5), gain: v(20), boundary_layer: v(0.05) };
-    case "ctc_ndob":
-      return { type, kp: v(8), kv: v(5.5), observer_gain: v(20) };
-    case "adrc":
-      return { type, observer_bandwidth: v(40), controller_bandwidth: v(8) };
-    case "tde":
-      return { type, kp: v(25), kv: v(10), m_bar: v(0.1) };
-    case "slotine_li":
-      return { type, lambda: v(5), kd: v(30), gamma: [0.05] };
-    case "rbf_nn":
-      return { type, lambda: v(5), kv: v(50), centres: 64, width: 0.5, rate: 1000, kappa: 0.01 };
-    default:
-      return {
-        type: "ctc_fuzzy",
-        kp: v(8),
-        kv: v(5.5),
-        gamma: v(9),
-        normalisation: "per_input",
-        gamma_convention: "rate",
-        acceleration_source: "desired",
-        riccati_q: { diagonal: new Array(2 * n).fill(15) },
-      };
+/** One controller of each type sized for `n` joints, as the API gives them
+ * (`GET /v1/controllers?joints=n`), asked for once per joint count. */
+const templatesByJoints = new Map();
+async function controllerTemplate(type, n) {
+  if (!templatesByJoints.has(n)) {
+    const asked = api(`/v1/controllers?joints=${n}`).then((r) => r.controllers);
+    asked.catch(() => templatesByJoints.delete(n));
+    templatesByJoints.set(n, asked);
   }
+  const all = await templatesByJoints.get(n);
+  return structuredClone(all.find((c) => c.type === type) ?? all.find((c) => c.type === "ctc_fuzzy"));
 }
 
 function trajectoryTemplate(type, spec) {
@@ -519,365 +503,6 @@ function resultCsv(result) {
   return lines.join("\n") + "\n";
 }
 
-// ---------- compare ----------
-
-function renderCompareList() {
-  const box = $("compare-runs");
-  box.querySelectorAll("label").forEach((l) => l.remove());
-  state.runs.forEach((run, i) => {
-    const lab = document.createElement("label");
-    const box2 = document.createElement("input");
-    box2.type = "checkbox";
-    box2.value = i;
-    box2.checked = i >= state.runs.length - 2;
-    box2.addEventListener("change", drawCompare);
-    lab.append(box2, ` ${run.label} — ${run.result.message}`);
-    box.append(lab);
-  });
-  drawCompare();
-}
-
-function drawCompare() {
-  const chosen = [...$("compare-runs").querySelectorAll("input:checked")].map((b) => state.runs[Number(b.value)]);
-  const charts = $("compare-charts");
-  charts.replaceChildren();
-  state.compareCharts = [];
-  $("compare-metrics").replaceChildren();
-  if (chosen.length < 2) return state.compareArm.overlay([]);
-  const t = chosen[0].result.series.t;
-  const sameGrid = chosen.every((r) => r.result.series.t.length === t.length);
-  const n = chosen[0].result.series.e?.length ?? 0;
-  for (const [name, title] of [["e", "tracking error"], ["tau", "torque"]]) {
-    for (let j = 0; j < n && sameGrid; j++) {
-      const lines = chosen.map((r, k) => ({ label: `${r.label}`, values: r.result.series[name]?.[j], colour: colour(k) }));
-      if (lines.every((l) => l.values)) state.compareCharts.push(timeChart(charts, `${title}, joint ${j + 1}`, t, lines, { syncKey: "compare", yLabel: withUnit(name, unitOf("series", name, chosen[0].spec, [j])) }));
-    }
-  }
-  if (!sameGrid) charts.textContent = "The chosen runs are recorded on different time grids; only metrics are compared.";
-  state.compareArm.overlay(chosen.map((r, k) => ({ result: r.result, spec: r.result.resolved?.spec ?? r.spec, colour: colour(k), label: r.label })));
-  $("compare-metrics").replaceChildren(compareTable(chosen));
-}
-
-function compareTable(runs) {
-  const table = document.createElement("table");
-  table.id = "compare-table";
-  const head = table.createTHead().insertRow();
-  head.append(th("metric"), th("joint"), ...runs.map((r) => th(r.label)), ...runs.slice(1).map((r) => th(`${r.label} − first`)));
-  const body = table.createTBody();
-  for (const name of Object.keys(runs[0].result.metrics)) {
-    const first = [].concat(runs[0].result.metrics[name]);
-    first.forEach((_, j) => {
-      const row = body.insertRow();
-      row.append(th(name));
-      row.insertCell().textContent = j + 1;
-      const values = runs.map((r) => [].concat(r.result.metrics[name])[j]);
-      for (const v of values) row.insertCell().textContent = fmt(v);
-      for (const v of values.slice(1)) row.insertCell().textContent = v == null || values[0] == null ? "–" : fmt(v - values[0]);
-    });
-  }
-  return table;
-}
-
-// ---------- sweeps ----------
-
-function fillPointerPickers() {
-  const pointers = numericPointers(state.spec);
-  for (const select of document.querySelectorAll(".param-pointer")) {
-    const current = select.value;
-    select.replaceChildren(...pointers.map((p) => new Option(p, p, false, p === current)));
-  }
-}
-
-function addParameter(pointer = "/controller/kp/0") {
-  const div = document.createElement("div");
-  div.className = "param";
-  const k = document.querySelectorAll(".param").length + 1;
-  div.innerHTML = `
-    <div class="row">
-      <label>Field ${k} <select class="param-pointer"></select></label>
-      <label>Values <select class="param-mode">
-        <option value="linspace">linspace</option><option value="logspace">logspace</option><option value="list">list</option>
-        <option value="uniform">uniform (MC)</option><option value="normal">normal (MC)</option><option value="log_uniform">log-uniform (MC)</option>
-      </select></label>
-      <label>a <input class="param-a" type="number" step="any" value="4"></label>
-      <label>b <input class="param-b" type="number" step="any" value="12"></label>
-      <label>count <input class="param-num" type="number" min="1" value="3"></label>
-      <label>list <input class="param-list" placeholder="1, 2, 3"></label>
-      <button type="button" class="param-remove">Remove</button>
-    </div>`;
-  $("sweep-parameters").append(div);
-  fillPointerPickers();
-  div.querySelector(".param-pointer").value = pointer;
-  div.querySelector(".param-remove").addEventListener("click", () => div.remove());
-  return div;
-}
-
-function parameterRequests() {
-  return [...document.querySelectorAll(".param")].map((div) => {
-    const get = (c) => div.querySelector(c).value;
-    const [a, b, num] = [Number(get(".param-a")), Number(get(".param-b")), Number(get(".param-num"))];
-    const mode = get(".param-mode");
-    const pointer = get(".param-pointer");
-    const values =
-      mode === "list"
-        ? { type: "list", values: get(".param-list").split(",").map(Number) }
-        : mode === "logspace"
-          ? { type: "logspace", start: a, stop: b, num }
-          : { type: "linspace", start: a, stop: b, num };
-    const distribution =
-      mode === "normal" ? { type: "normal", mean: a, std: b } : { type: mode === "log_uniform" ? "log_uniform" : "uniform", low: a, high: b };
-    return { pointer, values, distribution };
-  });
-}
-
-async function submitSweep() {
-  const kind = $("sweep-kind").value;
-  const params = parameterRequests();
-  const request =
-    kind === "monte_carlo"
-      ? {
-          kind,
-          base: state.spec,
-          samples: Number($("mc-samples").value),
-          seed: Number($("mc-seed").value),
-          parameters: params.map(({ pointer, distribution }) => ({ pointer, distribution })),
-        }
-      : { kind: "sweep", base: state.spec, combine: kind === "zip" ? "zip" : "grid", parameters: params.map(({ pointer, values }) => ({ pointer, values })) };
-  const name = $("job-name").value.trim();
-  if (name) request.name = name;
-  $("sweep-status").textContent = "Submitting…";
-  setProgress(0, 1);
-  try {
-    const job = await post("/v1/jobs", request);
-    state.job = { id: job.id, request };
-    $("sweep-status").textContent = `Job ${job.id}: ${job.progress.state}`;
-    follow(job.id);
-  } catch (e) {
-    const listed = (e.problem?.errors ?? []).map((p) => `${p.pointer}: ${p.detail}`).join("; ");
-    $("sweep-status").textContent = `Refused: ${e.message}${listed ? ` (${listed})` : ""}`;
-  }
-}
-
-function setProgress(done, total) {
-  const pct = total ? Math.round((100 * done) / total) : 0;
-  $("sweep-progress").value = pct;
-  $("sweep-percent").textContent = `${pct}% (${done} of ${total})`;
-}
-
-/** Follows a job's progress by its event stream (or by polling when a token is needed). */
-function follow(id) {
-  const finish = async (state_) => {
-    if (state.job?.id !== id) return;
-    $("sweep-status").textContent = `Job ${id}: ${state_}`;
-    await loadJob(id);
-  };
-  if (!$("token").value) {
-    const events = new EventSource(`/v1/jobs/${id}/events`);
-    const onProgress = (e) => {
-      const p = JSON.parse(e.data);
-      setProgress(p.done, p.total);
-      refreshRowsSoon(id);
-    };
-    events.addEventListener("progress", onProgress);
-    for (const end of ["completed", "failed", "cancelled"]) {
-      events.addEventListener(end, (e) => {
-        onProgress(e);
-        events.close();
-        finish(end);
-      });
-    }
-    events.onerror = () => events.close();
-    return;
-  }
-  const poll = async () => {
-    const job = await api(`/v1/jobs/${id}?limit=0`).catch(() => null);
-    if (!job) return;
-    setProgress(job.progress.done, job.progress.total);
-    refreshRowsSoon(id);
-    if (["completed", "failed", "cancelled"].includes(job.progress.state)) finish(job.progress.state);
-    else setTimeout(poll, 300);
-  };
-  poll();
-}
-
-/**
- * While a job runs, its table and plot are refreshed at most once a second,
- * so that a large sweep streaming in never keeps the page busy.
- */
-let refreshTimer = null;
-function refreshRowsSoon(id) {
-  if (refreshTimer) return;
-  refreshTimer = setTimeout(async () => {
-    refreshTimer = null;
-    if (state.job?.id === id) await loadJob(id).catch(() => {});
-  }, 1000);
-}
-
-async function loadJob(id) {
-  // The job with every run row, a page of 10,000 at a time.
-  const job = await api(`/v1/jobs/${id}?limit=10000`);
-  while (job.runs.length < job.progress.total) {
-    const page = await api(`/v1/jobs/${id}?offset=${job.runs.length}&limit=10000`);
-    if (page.runs.length === 0) break;
-    job.runs.push(...page.runs);
-  }
-  // An answer for a job the page has left meanwhile (a refresh of the last study landing after
-  // the next one was submitted) must not replace the job it shows now.
-  if (state.job?.id !== id) return;
-  if (state.studyJob !== id) [state.brushes, state.sort, state.studyJob, state.tableRows] = [{}, null, id, TABLE_PAGE];
-  state.job = { ...(state.job?.id === id ? state.job : {}), id, view: job };
-  setProgress(job.progress.done, job.progress.total);
-  const joints = Math.max(0, ...job.runs.map((r) => [].concat(Object.values(r.metrics ?? {})[0] ?? []).length));
-  const jointSelect = $("sweep-joint");
-  const joint = jointSelect.value;
-  jointSelect.replaceChildren(new Option("largest over joints", ""), ...Array.from({ length: joints }, (_, j) => new Option(`joint ${j + 1}`, String(j))));
-  jointSelect.value = joint !== "" && Number(joint) < joints ? joint : "";
-  const metricNames = Object.keys(job.runs.find((r) => r.metrics)?.metrics ?? {});
-  const select = $("sweep-metric");
-  const current = select.value || "rms_error_tail";
-  select.replaceChildren(...metricNames.map((m) => new Option(m, m, false, m === current)));
-  drawSweep();
-}
-
-/** The joint the Sweep view plots (from 0), or null for the largest over joints. */
-function chosenJoint() {
-  const v = $("sweep-joint").value;
-  return v === "" ? null : Number(v);
-}
-
-/** A run's value of a metric at the chosen joint. */
-function metricOf(run, name) {
-  return metricValue(run, name, chosenJoint());
-}
-
-function jointWords() {
-  const j = chosenJoint();
-  return j === null ? "largest over joints" : `joint ${j + 1}`;
-}
-
-/** Rows of the Sweep table drawn at a time. */
-const TABLE_PAGE = 500;
-
-function drawSweep(sortKey = null, descending = false) {
-  const job = state.job?.view;
-  if (!job) return;
-  if (sortKey !== null) state.sort = { key: sortKey, descending };
-  const metric = $("sweep-metric").value;
-  const axes = studyAxes(job, metric, chosenJoint());
-  const kept = brushed(axes, state.brushes);
-  const runs = kept.map((i) => job.runs[i]);
-  const pointers = job.runs[0]?.parameters.map((p) => p.pointer) ?? [];
-  const sort = state.sort;
-  if (sort) {
-    const key = (r) => (sort.key.startsWith("/") ? r.parameters.find((p) => p.pointer === sort.key)?.value : sort.key === "#" ? r.index : metricOf(r, sort.key));
-    runs.sort((a, b) => (sort.descending ? key(b) - key(a) : key(a) - key(b)));
-  }
-  const metricNames = [...$("sweep-metric").options].map((o) => o.value);
-  const table = document.createElement("table");
-  table.id = "sweep-results";
-  const head = table.createTHead().insertRow();
-  for (const key of ["#", ...pointers, "state", ...metricNames, "message"]) {
-    const cell = th("");
-    const button = document.createElement("button");
-    button.type = "button";
-    button.textContent = key;
-    button.title = "Sort (click again to reverse)";
-    if (key === "state" || key === "message") button.disabled = true;
-    else button.addEventListener("click", () => drawSweep(key, sort?.key === key ? !sort.descending : false));
-    cell.append(button);
-    head.append(cell);
-  }
-  const body = table.createTBody();
-  // At most `state.tableRows` rows in the page (a 20,000-run table would take
-  // seconds to lay out); sorting and brushing still cover every run.
-  for (const run of runs.slice(0, state.tableRows)) {
-    const row = body.insertRow();
-    row.className = "clickable";
-    row.tabIndex = 0;
-    row.dataset.index = run.index;
-    row.insertCell().textContent = run.index;
-    for (const p of pointers) row.insertCell().textContent = fmt(run.parameters.find((x) => x.pointer === p)?.value);
-    const stateCell = row.insertCell();
-    stateCell.textContent = run.state;
-    if (run.message) stateCell.title = run.message;
-    for (const m of metricNames) row.insertCell().textContent = fmt(metricOf(run, m));
-    const message = row.insertCell();
-    message.textContent = run.message ?? "";
-    message.className = "message";
-    const open = () => openRun(job.id, run.index);
-    row.addEventListener("click", open);
-    row.addEventListener("keydown", (e) => e.key === "Enter" && open());
-  }
-  $("sweep-table").replaceChildren(table);
-  if (runs.length > state.tableRows) {
-    const more = document.createElement("button");
-    more.type = "button";
-    more.id = "sweep-more";
-    more.textContent = `Show ${Math.min(TABLE_PAGE, runs.length - state.tableRows)} more of ${runs.length - state.tableRows} not shown`;
-    more.addEventListener("click", () => {
-      state.tableRows += TABLE_PAGE;
-      drawSweep();
-    });
-    $("sweep-table").append(more);
-  }
-  const canvas = $("sweep-plot");
-  const grid = job.kind === "sweep" && pointers.length === 2 && state.job.request?.combine !== "zip";
-  if (grid) {
-    const xs = [...new Set(job.runs.map((r) => r.parameters[0].value))];
-    const ys = [...new Set(job.runs.map((r) => r.parameters[1].value))];
-    const at = (i, j) => job.runs.find((r) => r.parameters[0].value === xs[i] && r.parameters[1].value === ys[j]);
-    const value = (i, j) => metricOf(at(i, j) ?? {}, metric);
-    const onOpen = (i, j) => {
-      const run = at(i, j);
-      if (run) openRun(job.id, run.index);
-    };
-    heatmap(canvas, { xs, ys, value, xLabel: pointers[0], yLabel: pointers[1], title: `${metric} (${jointWords()})`, onOpen });
-    state.plot = { kind: "heatmap", metric, xs, ys, cells: xs.map((_, i) => ys.map((_, j) => value(i, j))) };
-  } else {
-    const values = runs.map((r) => metricOf(r, metric));
-    canvas.onclick = null;
-    state.plot = { kind: "histogram", metric, ...histogram(canvas, { values, title: `${metric} (${jointWords()}) over ${runs.length} runs` }) };
-  }
-  drawStudy(job, axes, kept);
-}
-
-/** The Sweep view's analytics panel (web/study.js), built at start. */
-let sweepStudy = null;
-
-/** The Sweep view's analytics over the job's runs. */
-function drawStudy(job, axes, kept) {
-  $("study").hidden = job.runs.length < 2;
-  if (job.runs.length < 2) return;
-  const metric = axes.find((a) => a.kind === "metric");
-  const ms = sweepStudy.draw({
-    axes,
-    kept,
-    brushes: state.brushes,
-    yNote: ` (${jointWords()})`,
-    onBrushes: (next) => {
-      state.brushes = next;
-      drawSweep();
-    },
-    onOpen: (i) => openRun(job.id, job.runs[i].index),
-    describe: (i) => `run ${job.runs[i].index}: ${metric.key} ${fmt(metric.values[i])}`,
-  });
-  state.studyTiming = { runs: job.runs.length, ms };
-}
-
-async function openRun(id, index) {
-  const result = await api(`/v1/jobs/${id}/runs/${index}`);
-  const request = state.job?.request;
-  if (request?.base) {
-    const spec = structuredClone(request.base);
-    for (const p of state.job.view.runs.find((r) => r.index === index)?.parameters ?? []) setAt(spec, p.pointer, p.value);
-    setSpec(spec);
-  }
-  state.runs.push({ label: `${state.runs.length + 1}: job run ${index}`, spec: structuredClone(state.spec), result });
-  showResult(result);
-  $("run-status").textContent = `Job ${id}, run ${index}: ${result.message}`;
-  show("run");
-}
-
 /** The result's warnings (legal but suspect settings), each at its field. */
 function showWarnings(warnings) {
   const list = $("run-warnings");
@@ -890,54 +515,6 @@ function showWarnings(warnings) {
     }),
   );
   list.hidden = warnings.length === 0;
-}
-
-// ---------- jobs ----------
-
-/** The view that reads a job of each kind (sweeps, Monte Carlo studies and batches: Sweep). */
-const JOB_VIEWS = { tune: "Tune", league: "League" };
-
-/** Opens a job from the Jobs view in the view for its kind. */
-async function openJob(job) {
-  if (job.kind === "tune") {
-    tune.open(job.id);
-    show("tune");
-  } else if (job.kind === "league") {
-    league.want(job.id);
-    show("league");
-  } else {
-    state.job = { id: job.id };
-    show("sweep");
-    await loadJob(job.id);
-  }
-}
-
-async function refreshJobs() {
-  const list = await api("/v1/jobs").catch((e) => ({ items: [], error: e.message }));
-  const table = document.createElement("table");
-  table.id = "jobs-list";
-  const head = table.createTHead().insertRow();
-  head.append(th("id"), th("name"), th("labels"), th("kind"), th("state"), th("progress"), th("CPU-s used / estimated"), th("created"), th(""));
-  const body = table.createTBody();
-  for (const job of list.items) {
-    const row = body.insertRow();
-    row.insertCell().textContent = job.id;
-    row.insertCell().textContent = job.name ?? "";
-    row.insertCell().textContent = Object.entries(job.labels ?? {}).map(([k, v]) => `${k}=${v}`).join(", ");
-    row.insertCell().textContent = job.kind;
-    row.insertCell().textContent = job.progress.state;
-    row.insertCell().textContent = `${job.progress.done} / ${job.progress.total}`;
-    const estimate = job.estimated_cpu_s == null ? "–" : job.estimated_cpu_s.toPrecision(3);
-    row.insertCell().textContent = `${job.used_cpu_s.toPrecision(3)} / ${estimate}`;
-    row.insertCell().textContent = new Date(job.created_at * 1000).toLocaleString();
-    const open = document.createElement("button");
-    open.type = "button";
-    open.textContent = `Open in ${JOB_VIEWS[job.kind] ?? "Sweep"}`;
-    open.addEventListener("click", () => openJob(job));
-    row.insertCell().append(open);
-  }
-  $("jobs-table").replaceChildren(table);
-  if (list.error) $("jobs-table").append(` (${list.error})`);
 }
 
 // ---------- start ----------
@@ -977,21 +554,22 @@ async function start() {
   };
   $("load-preset").addEventListener("click", loadPreset);
   $("preset").addEventListener("change", loadPreset);
-  $("use-model").addEventListener("click", () => {
+  $("use-model").addEventListener("click", async () => {
     const m = state.models.find((x) => x.name === $("library-model").value);
     if (!m) return;
+    const controller = await controllerTemplate(state.spec.controller.type, m.home.length);
     const spec = state.spec;
     spec.robot.nominal = structuredClone(m.arm);
     spec.robot.actual = structuredClone(m.arm);
     spec.robot.variations = [];
     spec.initial_state = { q: [...m.home], qdot: m.home.map(() => 0) };
-    spec.controller = controllerTemplate(spec.controller.type, m.home.length);
+    spec.controller = controller;
     spec.trajectory = trajectoryTemplate("sinusoids", spec);
     spec.disturbances = [];
     setSpec(spec);
   });
-  $("controller-type").addEventListener("change", () => {
-    state.spec.controller = controllerTemplate($("controller-type").value, jointCount(state.spec));
+  $("controller-type").addEventListener("change", async () => {
+    state.spec.controller = await controllerTemplate($("controller-type").value, jointCount(state.spec));
     // Time-delay estimation delays by one control period: give it one if the run has none.
     const simulation = (state.spec.simulation ??= {});
     if (state.spec.controller.type === "tde" && !simulation.control_period) simulation.control_period = simulation.dt ?? 0.001;
@@ -1056,18 +634,15 @@ async function start() {
   $("download-csv").addEventListener("click", () =>
     download("result.csv", URL.createObjectURL(new Blob([resultCsv(state.result)], { type: "text/csv" }))),
   );
-  $("add-parameter").addEventListener("click", () => addParameter());
-  $("submit-sweep").addEventListener("click", submitSweep);
-  $("sweep-metric").addEventListener("change", () => drawSweep());
-  $("sweep-joint").addEventListener("change", () => drawSweep());
-  sweepStudy = studyPanel($("study"), "study", { noun: "run", hint: "Every run of the job." });
-  $("refresh-jobs").addEventListener("click", refreshJobs);
   tune = initTune({ api, post, state, setSpec, show, numericPointers, openResult });
   league = initLeague({ api, openResult });
+  compare = initCompare({ state, th, withUnit, unitOf });
+  sweep = initSweep({ api, post, state, setSpec, show, showResult, numericPointers, th });
+  jobs = initJobs({ api, show, th, views: { tune, league, sweep } });
   const fromUrl = specFromUrl();
   if (fromUrl) setSpec(fromUrl, { keepUrl: true });
   else await loadPreset();
-  addParameter();
+  sweep.addParameter();
   document.body.dataset.ready = "true";
 }
 

@@ -4,12 +4,9 @@
 mod gates;
 mod jobfile;
 mod league;
-mod league_docs;
 mod report;
-mod reproduce;
 mod sweep;
 mod tune;
-mod tune_docs;
 mod worker;
 
 use std::io::{IsTerminal, Write};
@@ -70,30 +67,6 @@ enum Command {
     Inspect(InspectArgs),
     /// Print the service's OpenAPI document.
     Openapi,
-    /// Regenerate docs/tuning.md and its figures by running the tuning examples (examples/tuning/).
-    DocumentTuning {
-        /// Output directory (the page goes to DIR/tuning.md, figures to DIR/figures).
-        #[arg(long, default_value = "docs")]
-        out: PathBuf,
-        /// Worker threads (default: the number of cores).
-        #[arg(long)]
-        workers: Option<usize>,
-    },
-    /// Regenerate docs/league.md and its figures by running the league of examples/league/elbow.json.
-    DocumentLeague {
-        /// Output directory (the page goes to DIR/league.md, figures to DIR/figures).
-        #[arg(long, default_value = "docs")]
-        out: PathBuf,
-        /// Worker threads (default: the number of cores).
-        #[arg(long)]
-        workers: Option<usize>,
-    },
-    /// Regenerate docs/reproduction.md and its figures from simulations.
-    Reproduce {
-        /// Output directory (the page goes to DIR/reproduction.md, figures to DIR/figures).
-        #[arg(long, default_value = "docs")]
-        out: PathBuf,
-    },
 }
 
 #[derive(clap::Args)]
@@ -186,13 +159,13 @@ fn inspect(args: InspectArgs) -> anyhow::Result<ExitCode> {
     } else {
         bail!("give --preset, --model, --arm or --urdf");
     };
-    let request = torquelab::model::InspectRequest {
+    let request = torquelab::inspect::InspectRequest {
         robot,
         q: args.q,
         qdot: if args.qdot.is_empty() { None } else { Some(args.qdot) },
     };
     // Local: the user's own machine, so no joint limit.
-    match torquelab::model::inspect(&request, &Limits { max_joints: usize::MAX, ..Limits::default() }) {
+    match torquelab::inspect::inspect(&request, &Limits { max_joints: usize::MAX, ..Limits::default() }) {
         Ok(result) => {
             println!("{}", serde_json::to_string_pretty(&result)?);
             Ok(ExitCode::SUCCESS)
@@ -218,13 +191,6 @@ pub fn main() -> ExitCode {
         Command::Run(args) => run(args),
         Command::Presets { name } => list_presets(name),
         Command::Models { name } => list_models(name),
-        Command::Reproduce { out } => reproduce::write(&out).map(|()| ExitCode::SUCCESS),
-        Command::DocumentTuning { out, workers } => {
-            tune_docs::write(&out, workers).map(|()| ExitCode::SUCCESS)
-        }
-        Command::DocumentLeague { out, workers } => {
-            league_docs::write(&out, workers).map(|()| ExitCode::SUCCESS)
-        }
         Command::Serve(config) => serve(config),
         Command::Worker(args) => worker(args),
         Command::Sweep(args) => Ok(jobfile::exit_code(sweep::run(args))),

@@ -40,12 +40,12 @@ pub async fn run(
         drive_tunes: false,
         name,
     };
-    let node = Node::start(Arc::clone(&store), config);
+    let node = Node::start(store, config);
     if let Some(address) = listen {
         let listener = tokio::net::TcpListener::bind(address).await?;
         tracing::info!(address = %listener.local_addr()?, "worker health and metrics listening");
         let metrics = WorkerMetrics::new(Arc::clone(&node.executor), Arc::clone(&node.worker_stats));
-        let router = torquelab::http::operator::router(store, metrics, node.watch_stop());
+        let router = torquelab::http::operator::router(node.jobs.clone(), metrics, node.watch_stop());
         // Served until the process exits, so that a draining worker stays observable.
         tokio::spawn(async move {
             if let Err(e) = axum::serve(listener, router).await {

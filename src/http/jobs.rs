@@ -1,4 +1,4 @@
-//! `/v1/jobs`: batches, sweeps and Monte Carlo studies on the worker pool.
+//! `/v1/jobs`: batches, sweeps, Monte Carlo studies, tunes and leagues on the worker pool.
 
 use std::convert::Infallible;
 
@@ -134,11 +134,13 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     Ok(Some(key.to_string()))
 }
 
-/// Submit a batch, sweep or Monte Carlo study.
+/// Submit a batch, sweep, Monte Carlo study, tune or league.
 ///
 /// Every run is expanded and validated before anything is queued; the job is
 /// queued whole or refused whole. Sweep and Monte Carlo parameters are JSON
-/// Pointers to numbers of the (default-filled) base spec.
+/// Pointers to numbers of the (default-filled) base spec. A tune or league is
+/// planned whole at submission (its total is fixed then) and its runs are
+/// queued a generation at a time as earlier ones finish.
 #[utoipa::path(
     post,
     path = "/v1/jobs",

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use super::error::{ApiError, AuthErrors, BodyErrors, ProblemDetails};
 use super::state::AppState;
-use crate::jobs::store::JobStore;
+use crate::jobs::Jobs;
 use crate::library::{self, LibraryModel};
 use crate::presets;
 use crate::spec::SimulationSpec;
@@ -87,6 +87,49 @@ pub async fn get_preset(Path(name): Path<String>) -> Result<Json<PresetView>, Ap
     Ok(Json(PresetView { name: p.name.into(), description: p.description.into(), spec: p.spec }))
 }
 
+/// The arm a list of controllers is sized for.
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct Joints {
+    /// Joints of the arm, from 1 to the server's `--max-joints`. Default 2 (the paper's elbow).
+    #[param(minimum = 1)]
+    pub joints: Option<usize>,
+}
+
+/// One controller of every type, sized for an arm.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ControllerTemplates {
+    /// The joints they are sized for.
+    pub joints: usize,
+    /// One controller of each type, in the order of `ControllerSpec`'s branches.
+    pub controllers: Vec<crate::spec::ControllerSpec>,
+}
+
+/// A controller of every type to start from, sized for an arm of `joints` joints: the paper's
+/// gains on the elbow, critically damped CTC gains (Kp = 25, Kv = 10) on any other arm. What the
+/// dashboard's controller picker puts into the spec.
+#[utoipa::path(get, path = "/v1/controllers", operation_id = "list_controllers", tag = "presets",
+    params(Joints),
+    responses((status = 200, description = "One controller of each type", body = ControllerTemplates),
+        (status = 400, description = "A query parameter that does not parse (`joints=abc`)", body = ProblemDetails, content_type = "application/problem+json"),
+        (status = 422, description = "No joints, or more than the server's limit", body = ProblemDetails, content_type = "application/problem+json"),
+        AuthErrors),
+    security((), ("bearer" = [])))]
+pub async fn list_controllers(
+    State(state): State<AppState>,
+    axum::extract::Query(query): axum::extract::Query<Joints>,
+) -> Result<Json<ControllerTemplates>, ApiError> {
+    let joints = query.joints.unwrap_or(2);
+    let most = state.limits.max_joints;
+    if joints == 0 || joints > most {
+        return Err(ApiError::Invalid(vec![crate::spec::Problem::new(
+            "",
+            format!("joints must be from 1 to {most} (the server's --max-joints), got {joints}"),
+        )]));
+    }
+    Ok(Json(ControllerTemplates { joints, controllers: crate::spec::controller_templates(joints) }))
+}
+
 /// Health and readiness answers.
 #[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Health {
@@ -105,50 +148,33 @@ pub async fn healthz() -> Json<Health> {
     responses((status = 200, description = "Ready for requests", body = Health),
         (status = 503, description = "Draining, or the shared job database does not answer", body = Health)))]
 pub async fn readyz(State(state): State<AppState>) -> Response {
-    readiness(state.is_draining(), state.jobs().store().as_ref()).await
+    readiness(state.is_draining(), state.jobs()).await
 }
 
 /// The readiness answer of a node or worker: draining, or its database (if any) silent, is 503.
-pub(super) async fn readiness(draining: bool, store: &dyn JobStore) -> Response {
+pub(super) async fn readiness(draining: bool, jobs: &Jobs) -> Response {
     let unready = |status: &str| (StatusCode::SERVICE_UNAVAILABLE, Json(Health { status: status.into() }));
     if draining {
         return unready("draining").into_response();
     }
-    if !tokio::time::timeout(DATABASE_PATIENCE, store.ping()).await.unwrap_or(false) {
+    if !jobs.store_answers_within(DATABASE_PATIENCE).await {
         return unready("database unreachable").into_response();
     }
     Json(Health { status: "ok".into() }).into_response()
 }
 
 /// How long a health or metrics request waits for the shared database.
-const DATABASE_PATIENCE: Duration = Duration::from_secs(2);
+pub(super) const DATABASE_PATIENCE: Duration = Duration::from_secs(2);
 
 /// Prometheus text exposition.
 #[utoipa::path(get, path = "/metrics", tag = "operations",
     responses((status = 200, description = "Metrics in the OpenMetrics text format", body = String,
         content_type = "application/openmetrics-text; version=1.0.0; charset=utf-8")))]
 pub async fn metrics(State(state): State<AppState>) -> Response {
-    if state.jobs().store().is_shared()
-        && let Some((queued, running)) = shared_queue_counts(state.jobs().store().as_ref()).await
-    {
+    if let Some((queued, running)) = state.jobs().shared_queue_counts(DATABASE_PATIENCE).await {
         state.metrics.set_shared_queue(queued, running);
     }
     openmetrics(state.metrics.render())
-}
-
-/// The shared queue's runs queued and running, or None (logged) when the database does not answer.
-pub(super) async fn shared_queue_counts(cluster: &dyn JobStore) -> Option<(i64, i64)> {
-    match tokio::time::timeout(DATABASE_PATIENCE, cluster.queue_counts()).await {
-        Ok(Ok(counts)) => Some(counts),
-        Ok(Err(e)) => {
-            tracing::warn!("reading the shared queue's counts: {e}");
-            None
-        }
-        Err(_) => {
-            tracing::warn!("reading the shared queue's counts: no answer in {DATABASE_PATIENCE:?}");
-            None
-        }
-    }
 }
 
 /// A metrics exposition with its content type.
@@ -163,17 +189,17 @@ pub(super) fn openmetrics(text: String) -> Response {
 
 /// M(q), C(q, qdot) qdot and G(q) of a model (two-link, DH or URDF) at one state.
 #[utoipa::path(post, path = "/v1/inspect", tag = "models", operation_id = "inspect_model",
-    request_body = crate::model::InspectRequest,
-    responses((status = 200, description = "M(q), C(q, qdot) qdot, G(q), friction and energy at the state", body = crate::model::Inspection),
+    request_body = crate::inspect::InspectRequest,
+    responses((status = 200, description = "M(q), C(q, qdot) qdot, G(q), friction and energy at the state", body = crate::inspect::Inspection),
         BodyErrors,
         AuthErrors,
         (status = 422, description = "Invalid model or state", body = ProblemDetails, content_type = "application/problem+json")),
     security((), ("bearer" = [])))]
 pub async fn inspect(
     State(state): State<AppState>,
-    super::extract::JsonBody(request): super::extract::JsonBody<crate::model::InspectRequest>,
-) -> Result<Json<crate::model::Inspection>, ApiError> {
+    super::extract::JsonBody(request): super::extract::JsonBody<crate::inspect::InspectRequest>,
+) -> Result<Json<crate::inspect::Inspection>, ApiError> {
     let limits = state.limits;
-    let result = tokio::task::spawn_blocking(move || crate::model::inspect(&request, &limits)).await?;
+    let result = tokio::task::spawn_blocking(move || crate::inspect::inspect(&request, &limits)).await?;
     result.map(Json).map_err(ApiError::Invalid)
 }

@@ -11,20 +11,20 @@ use axum::response::Response;
 use axum::routing::get;
 use tokio::sync::watch;
 
-use super::meta::{healthz, openmetrics, readiness, shared_queue_counts};
+use super::meta::{DATABASE_PATIENCE, healthz, openmetrics, readiness};
 use super::metrics::WorkerMetrics;
-use crate::jobs::store::JobStore;
+use crate::jobs::Jobs;
 
 /// What the endpoints read.
 struct Observed {
-    store: Arc<dyn JobStore>,
+    jobs: Jobs,
     metrics: WorkerMetrics,
     stopping: watch::Receiver<bool>,
 }
 
-/// The endpoints over `store`, the node's `metrics`, and its stop (`stopping`).
-pub fn router(store: Arc<dyn JobStore>, metrics: WorkerMetrics, stopping: watch::Receiver<bool>) -> Router {
-    let observed = Arc::new(Observed { store, metrics, stopping });
+/// The endpoints over the node's `jobs`, its `metrics`, and its stop (`stopping`).
+pub fn router(jobs: Jobs, metrics: WorkerMetrics, stopping: watch::Receiver<bool>) -> Router {
+    let observed = Arc::new(Observed { jobs, metrics, stopping });
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
@@ -34,11 +34,11 @@ pub fn router(store: Arc<dyn JobStore>, metrics: WorkerMetrics, stopping: watch:
 
 async fn readyz(State(observed): State<Arc<Observed>>) -> Response {
     let stopping = *observed.stopping.borrow();
-    readiness(stopping, observed.store.as_ref()).await
+    readiness(stopping, &observed.jobs).await
 }
 
 async fn metrics_text(State(observed): State<Arc<Observed>>) -> Response {
-    if let Some((queued, running)) = shared_queue_counts(observed.store.as_ref()).await {
+    if let Some((queued, running)) = observed.jobs.shared_queue_counts(DATABASE_PATIENCE).await {
         observed.metrics.set_shared_queue(queued, running);
     }
     openmetrics(observed.metrics.render())

@@ -8,6 +8,7 @@ use axum::extract::DefaultBodyLimit;
 use axum::http::HeaderName;
 use axum::middleware;
 use tower_http::compression::CompressionLayer;
+use tower_http::decompression::RequestDecompressionLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::TraceLayer;
 use utoipa::OpenApi;
@@ -32,8 +33,8 @@ use super::{contract, dashboard, jobs, meta, middleware as layers, series, simul
     ),
     tags(
         (name = "simulations", description = "One run, answered synchronously"),
-        (name = "jobs", description = "Batches, sweeps and Monte Carlo studies on the worker pool"),
-        (name = "presets", description = "Ready-to-run specs (the paper's cases, the library arms) and the model library"),
+        (name = "jobs", description = "Batches, sweeps, Monte Carlo studies, tunes and leagues on the worker pool"),
+        (name = "presets", description = "Ready-to-run specs (the paper's cases, the library arms), the model library, and controllers to start from"),
         (name = "models", description = "Evaluating a robot model at a state"),
         (name = "operations", description = "Health, readiness, metrics")
     )
@@ -54,6 +55,7 @@ fn routes(state: &AppState) -> (Router<AppState>, OpenApiDoc) {
         .routes(routes!(meta::get_preset))
         .routes(routes!(meta::list_models))
         .routes(routes!(meta::get_model))
+        .routes(routes!(meta::list_controllers))
         .routes(routes!(meta::inspect))
         .route_layer(middleware::from_fn_with_state(state.clone(), layers::require_token));
     let open = OpenApiRouter::new()
@@ -129,6 +131,9 @@ pub fn app(state: AppState) -> Router {
         .with_state(state.clone())
         .merge(SwaggerUi::new("/docs").external_url_unchecked("/openapi.json", document))
         .merge(dashboard::router())
+        // Request bodies in gzip or zstd are decoded (the body limit holds for what they decode
+        // to); any other Content-Encoding is answered 415 with the Accept-Encoding it takes.
+        .layer(RequestDecompressionLayer::new().gzip(true).zstd(true))
         .layer(middleware::map_response(error::problem_for_plain_errors))
         .layer(middleware::from_fn(error::internal_errors))
         .layer(CompressionLayer::new().gzip(true).zstd(true))

@@ -94,7 +94,7 @@ fn check_sync_size(spec: &SimulationSpec, max_sync_steps: u64) -> Result<(), Api
 
 /// Refuses runs whose predicted cost is too high for a synchronous answer.
 fn check_sync_cost(spec: &SimulationSpec, limit: f64) -> Result<(), ApiError> {
-    let cost = sim::cost::RunCost::of(spec);
+    let cost = crate::spec::cost::RunCost::of(spec);
     if cost.cpu_s <= limit {
         return Ok(());
     }

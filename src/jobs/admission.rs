@@ -3,7 +3,7 @@
 //! predicted cost held to the per-job limit, its owner's quotas checked by the
 //! store in the transaction that inserts it, and then it is queued whole or not at
 //! all. Limits are in what a job costs (predicted CPU-seconds, runs), from
-//! [`crate::sim::cost`].
+//! [`crate::spec::cost`].
 
 use sha2::{Digest, Sha256};
 

@@ -10,7 +10,7 @@ use std::time::Duration;
 use futures_util::Stream;
 use uuid::Uuid;
 
-use super::store::{Change, Claimed, ClaimedRow, Inserted, JobStore, NewJob, Work};
+use super::store::{Claimed, ClaimedRow, Inserted, JobStore, NewJob, Work, changed};
 use super::{JobInfo, Lookup, Progress, Refused, RunRow, RunState, StoreError, Submission, Summary};
 use crate::sim::SimulationResult;
 use crate::spec::Limits;
@@ -74,6 +74,30 @@ impl Jobs {
     /// Most runs queued over all jobs.
     pub fn max_queued(&self) -> usize {
         self.max_queued
+    }
+
+    /// True when the store answers within `patience` (the readiness probes).
+    pub async fn store_answers_within(&self, patience: Duration) -> bool {
+        tokio::time::timeout(patience, self.store.ping()).await.unwrap_or(false)
+    }
+
+    /// A shared store's runs queued and running over every job, read within `patience`; None on
+    /// a node's own store, or when the database does not answer (logged).
+    pub async fn shared_queue_counts(&self, patience: Duration) -> Option<(i64, i64)> {
+        if !self.store.is_shared() {
+            return None;
+        }
+        match tokio::time::timeout(patience, self.store.queue_counts()).await {
+            Ok(Ok(counts)) => Some(counts),
+            Ok(Err(e)) => {
+                tracing::warn!("reading the shared queue's counts: {e}");
+                None
+            }
+            Err(_) => {
+                tracing::warn!("reading the shared queue's counts: no answer in {patience:?}");
+                None
+            }
+        }
     }
 
     /// Queues a validated job, all runs or none. With an Idempotency-Key seen
@@ -281,25 +305,4 @@ pub fn work_for(row: ClaimedRow) -> Claimed {
         }
     };
     Claimed { job: row.job, index: row.index, work, limits: row.limits }
-}
-
-/// Resolves when job `id` is announced as changed (or announcements were missed).
-pub(super) async fn changed(changes: &mut tokio::sync::broadcast::Receiver<Change>, id: Uuid) {
-    announced(changes, |change| change.job == id).await
-}
-
-/// Resolves when a change that `wanted` picks is announced (or announcements were missed).
-pub(super) async fn announced(
-    changes: &mut tokio::sync::broadcast::Receiver<Change>,
-    wanted: impl Fn(&Change) -> bool,
-) {
-    use tokio::sync::broadcast::error::RecvError;
-    loop {
-        match changes.recv().await {
-            Ok(change) if wanted(&change) => return,
-            Ok(_) => {}
-            Err(RecvError::Lagged(_)) => return,
-            Err(RecvError::Closed) => std::future::pending().await,
-        }
-    }
 }

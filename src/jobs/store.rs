@@ -64,6 +64,26 @@ pub struct Change {
     pub kind: ChangeKind,
 }
 
+/// Waiting on a store's announcements ([`JobStore::changes`]), for every part of the job layer
+/// that follows jobs (event streams, the driver of tunes).
+/// Resolves when job `id` is announced as changed (or announcements were missed).
+pub async fn changed(changes: &mut broadcast::Receiver<Change>, id: Uuid) {
+    announced(changes, |change| change.job == id).await
+}
+
+/// Resolves when a change that `wanted` picks is announced (or announcements were missed).
+pub async fn announced(changes: &mut broadcast::Receiver<Change>, wanted: impl Fn(&Change) -> bool) {
+    use tokio::sync::broadcast::error::RecvError;
+    loop {
+        match changes.recv().await {
+            Ok(change) if wanted(&change) => return,
+            Ok(_) => {}
+            Err(RecvError::Lagged(_)) => return,
+            Err(RecvError::Closed) => std::future::pending().await,
+        }
+    }
+}
+
 /// A job to insert, with every run's spec as accepted.
 #[derive(Debug, Clone)]
 pub struct NewJob<'a> {

@@ -290,7 +290,7 @@ impl Jobs {
                 Ok(false) => {}
                 Err(e) => tracing::warn!("tune {id}: {e}"),
             }
-            let _ = tokio::time::timeout(LOOK_AGAIN, super::rules::changed(&mut changes, id)).await;
+            let _ = tokio::time::timeout(LOOK_AGAIN, super::store::changed(&mut changes, id)).await;
         }
     }
 
@@ -336,7 +336,7 @@ impl Jobs {
                     Err(e) => tracing::warn!("listing unfinished tunes and leagues: {e}"),
                 }
                 // Look again when a job is submitted (not at every run's progress), or after a while.
-                let submitted = super::rules::announced(&mut changes, |c| c.kind == ChangeKind::Submitted);
+                let submitted = super::store::announced(&mut changes, |c| c.kind == ChangeKind::Submitted);
                 tokio::select! {
                     biased;
                     () = &mut stop => break,

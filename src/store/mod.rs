@@ -1,5 +1,4 @@
-//! The SQLite job store (rusqlite, bundled) and the compact encoding of
-//! results that both stores keep. [`SqliteStore`] is a node's own job
+//! The SQLite job store (rusqlite, bundled). [`SqliteStore`] is a node's own job
 //! database (or one in memory): jobs, every run's spec, state and metrics, and
 //! each result in the `TLR1` encoding, with the same counters and leases as
 //! the shared PostgreSQL queue, so that one set of rules ([`crate::jobs::Jobs`])
@@ -30,5 +29,3 @@ pub const MIGRATIONS: &[&str] = &[
 pub fn migrations(count: usize) -> Migrations<'static> {
     Migrations::new(MIGRATIONS[..count].iter().map(|sql| M::up(sql)).collect())
 }
-
-pub use crate::codec::{decode_result, encode_result};

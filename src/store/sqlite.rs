@@ -16,7 +16,8 @@ use rusqlite::{Connection, OptionalExtension, params};
 use tokio::sync::{broadcast, oneshot};
 use uuid::Uuid;
 
-use super::{MIGRATIONS, StoreError, decode_result, migrations};
+use super::{MIGRATIONS, StoreError, migrations};
+use crate::codec::decode_result;
 use crate::job::JobKind;
 use crate::jobs::store::{
     Appended, Change, ChangeKind, ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore,

@@ -143,6 +143,12 @@ impl Server {
     /// A server keeping its jobs in `data_dir`.
     pub(crate) fn start_in(data_dir: &std::path::Path, extra: &[&str]) -> Self {
         let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        Self::start_on(data_dir, port, extra)
+    }
+
+    /// A server keeping its jobs in `data_dir`, listening on `port` (a restart on the port
+    /// its clients know).
+    pub(crate) fn start_on(data_dir: &std::path::Path, port: u16, extra: &[&str]) -> Self {
         let listen = format!("127.0.0.1:{port}");
         let child = Command::new(BIN)
             .args(["serve", "--listen", &listen])

@@ -42,6 +42,51 @@ impl Store {
     }
 }
 
+impl Store {
+    /// Runs of job `id` still queued or running, read from the database itself (right after
+    /// a kill, with no node to ask).
+    fn unfinished_runs(&self, id: &str) -> i64 {
+        match self {
+            Store::Sqlite(dir) => {
+                let db = rusqlite::Connection::open(dir.join("torquelab.db")).unwrap();
+                let sql = "SELECT count(*) FROM runs WHERE job_id = ?1 AND state IN ('queued', 'running')";
+                db.query_row(sql, [id], |r| r.get(0)).unwrap()
+            }
+            Store::Postgres(pg) => {
+                let sql = format!(
+                    "SELECT count(*) FROM runs WHERE job_id = '{id}' AND state IN ('queued', 'running')"
+                );
+                pg.query(&sql)[0].parse().unwrap()
+            }
+        }
+    }
+
+    /// How many times each run of job `id` was claimed, in index order.
+    fn attempts(&self, id: &str) -> Vec<i64> {
+        match self {
+            Store::Sqlite(dir) => {
+                let db = rusqlite::Connection::open(dir.join("torquelab.db")).unwrap();
+                let mut query =
+                    db.prepare("SELECT attempts FROM runs WHERE job_id = ?1 ORDER BY idx").unwrap();
+                query.query_map([id], |r| r.get(0)).unwrap().map(Result::unwrap).collect()
+            }
+            Store::Postgres(pg) => pg
+                .query(&format!("SELECT attempts FROM runs WHERE job_id = '{id}' ORDER BY idx"))
+                .iter()
+                .map(|a| a.parse().unwrap())
+                .collect(),
+        }
+    }
+
+    /// Kills `node` and asserts that job `id` had runs not yet finished at that moment, so
+    /// that what follows a restart is a resumption, not a job that had already ended.
+    fn kill_mid_job(&self, node: Server, id: &str) {
+        node.kill();
+        let unfinished = self.unfinished_runs(id);
+        assert!(unfinished > 0, "every run of {id} had finished before the kill: make its runs longer");
+    }
+}
+
 fn get(node: &Server, path: &str) -> reqwest::blocking::Response {
     http().get(node.url(path)).send().unwrap()
 }
@@ -141,6 +186,39 @@ fn an_idempotency_key_replays_its_job_and_refuses_another_request(store: Store) 
     assert_eq!(submit(&node, &sweep(2, 0.2), Some("k-1")).json::<Value>().unwrap()["id"], id);
 }
 
+/// Submissions with one Idempotency-Key sent at once (to one node on SQLite, split over two
+/// nodes on PostgreSQL) make exactly one job: one answer 202, the others replay it.
+fn concurrent_submissions_with_one_key_make_exactly_one_job(store: Store) {
+    let nodes = match store {
+        Store::Sqlite(_) => vec![store.node(&[])],
+        Store::Postgres(_) => vec![store.node(&[]), store.node(&[])],
+    };
+    let body = sweep(2, 0.2);
+    let start = std::sync::Barrier::new(12);
+    let answers: Vec<(u16, Value)> = std::thread::scope(|scope| {
+        let sent: Vec<_> = (0..12)
+            .map(|i| {
+                let (node, body, start) = (&nodes[i % nodes.len()], &body, &start);
+                scope.spawn(move || {
+                    start.wait();
+                    let r = submit(node, body, Some("one-key-at-once"));
+                    (r.status().as_u16(), r.json::<Value>().unwrap())
+                })
+            })
+            .collect();
+        sent.into_iter().map(|t| t.join().unwrap()).collect()
+    });
+    let created = answers.iter().filter(|(status, _)| *status == 202).count();
+    assert_eq!(created, 1, "{answers:?}");
+    assert!(answers.iter().all(|(status, _)| [200, 202].contains(status)), "{answers:?}");
+    let id = &answers.iter().find(|(status, _)| *status == 202).unwrap().1["id"];
+    assert!(answers.iter().all(|(_, job)| &job["id"] == id), "{answers:?}");
+    for node in &nodes {
+        let list: Value = get(node, "/v1/jobs").json().unwrap();
+        assert_eq!(list["total"], 1, "{list}");
+    }
+}
+
 fn events_stream_progress_to_the_final_state(store: Store) {
     let node = store.node(&[]);
     let id = submitted(&node, &sweep(4, 0.5));
@@ -207,15 +285,32 @@ fn limits_refuse_a_job_before_anything_runs(store: Store) {
 
 fn a_node_killed_mid_job_finishes_it_after_a_restart(store: Store) {
     let node = store.node(&["--lease-s", "1"]);
-    let id = submitted(&node, &sweep(16, 2.0));
+    // Runs of about 0.2 s of a core each: 16 of them on two threads outlast the poll below.
+    let id = submitted(&node, &sweep(16, 200.0));
     until(&node, &id, Duration::from_secs(60), |v| v["progress"]["done"].as_u64().unwrap() >= 2);
-    node.kill();
+    store.kill_mid_job(node, &id);
     let node = store.node(&["--lease-s", "1"]);
     let v = until(&node, &id, Duration::from_secs(120), ended);
     assert_eq!(v["progress"], json!({"done": 16, "total": 16, "state": "completed"}), "{v}");
     let indices: Vec<u64> =
         v["runs"].as_array().unwrap().iter().map(|r| r["index"].as_u64().unwrap()).collect();
     assert_eq!(indices, (0..16).collect::<Vec<_>>());
+}
+
+fn a_run_longer_than_its_lease_finishes_once_on_one_claim(store: Store) {
+    // A lease of 1 s; a run of 2 x 10^6 steps takes several: only renewals keep it.
+    let node = store.node(&["--lease-s", "1", "--max-steps", "20000000"]);
+    let spec =
+        json!({"simulation": {"t_end": 200.0, "dt": 1e-4}, "record": {"every": 100000, "series": ["e"]}});
+    let id = submitted(&node, &json!({"kind": "batch", "specs": [spec.clone(), spec]}));
+    let v = until(&node, &id, Duration::from_secs(300), ended);
+    assert_eq!(v["progress"], json!({"done": 2, "total": 2, "state": "completed"}), "{v}");
+    for i in 0..2 {
+        let run: Value = get(&node, &format!("/v1/jobs/{id}/runs/{i}")).json().unwrap();
+        let took = run["wall_time_s"].as_f64().unwrap();
+        assert!(took > 1.5, "run {i} took {took} s, not long enough to outlast its 1 s lease");
+    }
+    assert_eq!(store.attempts(&id), [1, 1], "a run was claimed again while it ran");
 }
 
 fn jobs_and_runs_carry_names_and_labels_and_lists_filter_by_label(store: Store) {
@@ -268,14 +363,22 @@ pub(crate) fn tune_result(v: &Value) -> Value {
            "validation": tune["validation"], "pareto": tune["pareto"]})
 }
 
+/// `small_tune` with runs five times longer (10 s, about 10 ms of a core), so that a kill
+/// polled for finds runs of a generation still queued or running.
+fn slower_tune() -> Value {
+    let mut tune = small_tune();
+    tune["base"]["simulation"]["t_end"] = json!(10.0);
+    tune
+}
+
 fn a_tune_gives_one_result_across_a_kill_a_restart_and_worker_counts(store: Store) {
     let node = store.node(&["--lease-s", "1"]);
-    let killed = submitted(&node, &small_tune());
+    let killed = submitted(&node, &slower_tune());
     // Into its second generation (runs 18 to 35), then a crash.
     until(&node, &killed, Duration::from_secs(120), |v| v["progress"]["done"].as_u64().unwrap() >= 20);
-    node.kill();
+    store.kill_mid_job(node, &killed);
     let node = store.node(&["--lease-s", "1", "--workers", "1"]);
-    let fresh = submitted(&node, &small_tune());
+    let fresh = submitted(&node, &slower_tune());
     let a = until(&node, &killed, Duration::from_secs(300), ended);
     let b = until(&node, &fresh, Duration::from_secs(300), ended);
     for v in [&a, &b] {
@@ -356,9 +459,18 @@ fn small_league() -> Value {
     serde_json::from_str(&text).unwrap()
 }
 
+/// `small_league` with runs five times longer (10 s), for the same reason as `slower_tune`.
+fn slower_league() -> Value {
+    let mut league = small_league();
+    for scenario in league["scenarios"].as_array_mut().unwrap() {
+        scenario["base"]["simulation"]["t_end"] = json!(10.0);
+    }
+    league
+}
+
 fn a_league_gives_one_table_across_a_kill_a_restart_and_worker_counts(store: Store) {
     let node = store.node(&["--lease-s", "1"]);
-    let killed = submitted(&node, &small_league());
+    let killed = submitted(&node, &slower_league());
     // Into its second cell, then a crash.
     let started = until(&node, &killed, Duration::from_secs(120), |v| {
         v["league"]["cells"]
@@ -367,9 +479,9 @@ fn a_league_gives_one_table_across_a_kill_a_restart_and_worker_counts(store: Sto
     });
     assert_eq!(started["kind"], "league");
     assert!(started["progress"]["done"].as_u64() < started["progress"]["total"].as_u64(), "{started}");
-    node.kill();
+    store.kill_mid_job(node, &killed);
     let node = store.node(&["--lease-s", "1", "--workers", "1"]);
-    let fresh = submitted(&node, &small_league());
+    let fresh = submitted(&node, &slower_league());
     let a = until(&node, &killed, Duration::from_secs(300), ended);
     let b = until(&node, &fresh, Duration::from_secs(300), ended);
     for v in [&a, &b] {
@@ -403,11 +515,13 @@ macro_rules! on_both_stores {
 on_both_stores!(
     a_job_completes_with_its_table_summary_and_results,
     an_idempotency_key_replays_its_job_and_refuses_another_request,
+    concurrent_submissions_with_one_key_make_exactly_one_job,
     events_stream_progress_to_the_final_state,
     cancelling_stops_running_runs_and_skips_queued_ones,
     a_job_past_its_time_to_live_is_gone_and_stays_gone,
     limits_refuse_a_job_before_anything_runs,
     a_node_killed_mid_job_finishes_it_after_a_restart,
+    a_run_longer_than_its_lease_finishes_once_on_one_claim,
     jobs_and_runs_carry_names_and_labels_and_lists_filter_by_label,
     a_tune_gives_one_result_across_a_kill_a_restart_and_worker_counts,
     cancelling_a_tune_ends_it_with_every_planned_run_counted,

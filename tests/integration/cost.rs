@@ -7,8 +7,8 @@ use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
 use torquelab::http::{AppState, ServeConfig};
-use torquelab::sim::cost::RunCost;
 use torquelab::spec::SimulationSpec;
+use torquelab::spec::cost::RunCost;
 
 use crate::service::{config, post_json};
 

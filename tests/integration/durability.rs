@@ -188,7 +188,7 @@ async fn stored_results_are_compressed_and_read_back_identical() {
             |r| r.get(0),
         )
         .expect("a stored result");
-    let stored = torquelab::store::decode_result(&blob).unwrap();
+    let stored = torquelab::codec::decode_result(&blob).unwrap();
     assert_eq!(serde_json::to_value(&stored).unwrap(), served.json(), "bit for bit, through the store");
     let raw =
         8 * stored.series.t.len() * (1 + stored.series.present().iter().map(|(_, c)| c.len()).sum::<usize>());
@@ -201,7 +201,7 @@ async fn stored_results_are_compressed_and_read_back_identical() {
         served.body.len()
     );
     assert!(
-        torquelab::store::decode_result(&blob[..blob.len() - 10]).is_err(),
+        torquelab::codec::decode_result(&blob[..blob.len() - 10]).is_err(),
         "a truncated blob is refused"
     );
 }

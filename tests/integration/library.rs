@@ -214,12 +214,12 @@ fn the_puma_560_written_as_urdf_has_the_dynamics_of_its_dh_table() {
 #[test]
 fn inspect_reports_friction_apart_from_the_coriolis_term() {
     let model = library::find("puma560").unwrap();
-    let request = torquelab::model::InspectRequest {
+    let request = torquelab::inspect::InspectRequest {
         robot: model.arm.clone(),
         q: model.home.clone(),
         qdot: Some(vec![1.0, -1.0, 0.0, 1.0, 1.0, 1.0]),
     };
-    let r = torquelab::model::inspect(&request, &Limits::default()).expect("valid");
+    let r = torquelab::inspect::inspect(&request, &Limits::default()).expect("valid");
     // Joint 1 turns at +1 rad/s: G^2 B + |G| Tc+; joint 2 at -1 rad/s: -(G^2 B) + |G| Tc-.
     let (g1, g2) = (62.6111_f64, 107.815_f64);
     assert!((r.friction[0] - (g1 * g1 * 1.48e-3 + g1 * 0.395)).abs() < 1e-9, "{:?}", r.friction);

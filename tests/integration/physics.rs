@@ -4,7 +4,8 @@ use nalgebra::{DMatrix, DVector};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use torquelab::model::ModelData;
-use torquelab::model::{Arm, Dynamics, Plant};
+use torquelab::model::{Arm, Dynamics};
+use torquelab::sim::Plant;
 use torquelab::spec::*;
 
 use crate::common::*;

@@ -153,16 +153,85 @@ fn the_python_package_passes_its_tests_against_the_live_binary() {
         .expect("pip runs");
     assert!(installed.status.success(), "pip install ./clients/python failed:\n{}", log_of(&installed));
     let server = Server::start(&["--workers", "2", "--in-memory"]);
+    // A second service that asks for tokens: "open" without limits, "slow" at one request a second.
+    let tokens = tempfile::NamedTempFile::new().unwrap();
+    let specs = serde_json::json!([
+        {"name": "open", "token": "t-open-0123456789abcdef"},
+        {"name": "slow", "token": "t-slow-0123456789abcdef", "requests_per_second": 1, "burst": 1}
+    ]);
+    std::fs::write(tokens.path(), specs.to_string()).unwrap();
+    let guarded =
+        Server::start(&["--workers", "1", "--in-memory", "--tokens-file", tokens.path().to_str().unwrap()]);
     let out = Command::new(&python)
         .args(["-m", "pytest", "-q", "-p", "no:cacheprovider"])
         .arg(root.join("clients/python/tests"))
         .env("TORQUELAB_URL", server.url(""))
+        .env("TORQUELAB_GUARDED_URL", guarded.url(""))
         .output()
         .expect("pytest runs");
     server.terminate();
+    guarded.terminate();
     let log = log_of(&out);
     assert!(out.status.success(), "the package's tests failed:\n{log}");
     assert!(log.contains(" passed") && !log.contains("skipped"), "{log}");
+    a_wait_cut_by_a_restart_follows_the_job_to_its_end(&python);
+}
+
+/// `Client.wait` on a job whose service stops (SIGTERM: its event streams close, then it is
+/// gone) and starts again on the same port and data: it follows the job to its end.
+fn a_wait_cut_by_a_restart_follows_the_job_to_its_end(python: &Path) {
+    use serde_json::{Value, json};
+    let data = crate::service::fresh_data_dir();
+    let server = Server::start_in(&data, &["--workers", "1", "--grace-period-s", "0.2"]);
+    let port = server.port;
+    // Eight runs of about 0.3 s of a core each, on one thread: a few seconds in all.
+    let spec = json!({"simulation": {"t_end": 300.0}, "record": {"every": 1000, "series": ["e"]}});
+    let job: Value = crate::durability::http()
+        .post(server.url("/v1/jobs"))
+        .json(&json!({"kind": "batch", "specs": vec![spec; 8]}))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let id = job["id"].as_str().unwrap().to_string();
+    let follow = "import sys, torquelab\n\
+                  job = torquelab.Client(sys.argv[1]).wait(sys.argv[2], progress=False, timeout=120)\n\
+                  print(job.state, job.done, job.total)\n";
+    let waiting = Command::new(python)
+        .args(["-c", follow, &server.url(""), &id])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The restart comes once the client follows the stream (the server has counted its request
+    // to /events) and the job is under way, not finished (both observed, not slept for).
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        let metrics = crate::durability::http().get(server.url("/metrics")).send().unwrap().text().unwrap();
+        let following =
+            metrics.lines().any(|l| l.starts_with("torquelab_http_requests_total") && l.contains("/events"));
+        let view: Value = crate::durability::http()
+            .get(server.url(&format!("/v1/jobs/{id}")))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        let done = view["progress"]["done"].as_u64().unwrap();
+        assert!(done < 8, "the job ended before the restart: make its runs longer: {view}");
+        if following && done >= 1 {
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "the client never followed the job: {view}");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(server.terminate().success());
+    std::thread::sleep(std::time::Duration::from_millis(700));
+    let restarted = Server::start_on(&data, port, &["--workers", "1"]);
+    let out = waiting.wait_with_output().unwrap();
+    restarted.terminate();
+    let log = log_of(&out);
+    assert!(out.status.success(), "wait() did not follow the job across the restart:\n{log}");
+    assert_eq!(log.trim(), "completed 8 8", "{log}");
 }
 
 /// Arrow IPC and Parquet from the server and the CLI, read with pyarrow and

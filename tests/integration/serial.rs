@@ -387,7 +387,7 @@ fn a_urdf_robot_runs_through_the_spec_and_bad_urdf_is_refused_with_its_pointer()
 
 #[test]
 fn inspect_reports_the_model_terms_and_refuses_bad_states() {
-    use torquelab::model::{InspectRequest, inspect};
+    use torquelab::inspect::{InspectRequest, inspect};
     let p = TwoLinkParams::paper_nominal();
     let request =
         InspectRequest { robot: ArmSpec::TwoLinkPlanar(p), q: vec![0.3, -0.2], qdot: Some(vec![1.0, 0.5]) };

@@ -96,10 +96,22 @@ pub(crate) fn short(t_end: f64) -> Value {
 }
 
 pub(crate) async fn wait_for_job(state: &AppState, location: &str) -> Value {
+    wait_for(state, location, |job| {
+        ["completed", "failed", "cancelled"].contains(&job["progress"]["state"].as_str().unwrap_or(""))
+    })
+    .await
+}
+
+/// Polls the job at `location` until `ready(view)`, for two minutes at most. A job that is not
+/// there to read (404, or 410 once its time to live has ended) fails the test with its answer.
+pub(crate) async fn wait_for(state: &AppState, location: &str, ready: impl Fn(&Value) -> bool) -> Value {
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
-        let job = get(state, location).await.json();
-        if ["completed", "failed", "cancelled"].contains(&job["progress"]["state"].as_str().unwrap()) {
+        let reply = get(state, location).await;
+        let status = reply.status;
+        let job = reply.json();
+        assert_eq!(status, 200, "waiting for {location}, it answered {status}: {job}");
+        if ready(&job) {
             return job;
         }
         assert!(Instant::now() < deadline, "job did not finish: {job}");
@@ -281,6 +293,44 @@ async fn presets_health_metrics_and_docs_are_served() {
     assert!(spec["paths"]["/v1/jobs/{id}/events"].is_object());
 }
 
+/// A request body in gzip or zstd is decoded, and the body limit holds for what it decodes to (a
+/// small body that inflates past it is 413); any other Content-Encoding is 415, naming the ones
+/// taken in Accept-Encoding.
+#[tokio::test]
+async fn compressed_request_bodies_are_decoded_and_other_encodings_are_refused_with_415() {
+    use std::io::Write;
+    let state = AppState::new(ServeConfig { max_body_bytes: 4096, ..config() });
+    let body = short(0.5).to_string();
+    let mut plain = post_json(&state, "/v1/simulations", &short(0.5)).await.json();
+    plain["wall_time_s"] = json!(0);
+    let gzip = |bytes: &[u8]| {
+        let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+        encoder.write_all(bytes).unwrap();
+        encoder.finish().unwrap()
+    };
+    let encoded = [("gzip", gzip(body.as_bytes())), ("zstd", zstd::encode_all(body.as_bytes(), 3).unwrap())];
+    for (encoding, bytes) in encoded {
+        let headers = [("content-type", "application/json"), ("content-encoding", encoding)];
+        let r = call(&state, Method::POST, "/v1/simulations", &headers, bytes).await;
+        assert_eq!(r.status, 200, "{encoding}: {}", String::from_utf8_lossy(&r.body));
+        let mut decoded = r.json();
+        decoded["wall_time_s"] = json!(0);
+        assert_eq!(decoded, plain, "{encoding}");
+    }
+    let headers = [("content-type", "application/json"), ("content-encoding", "br")];
+    let refused = call(&state, Method::POST, "/v1/simulations", &headers, body.clone()).await;
+    refused.problem(415);
+    let accepted = refused.headers.get(header::ACCEPT_ENCODING).unwrap().to_str().unwrap();
+    assert!(accepted.contains("gzip") && accepted.contains("zstd"), "{accepted}");
+    // 1 MB of JSON whitespace in a few kB of gzip: refused for what it decodes to.
+    let mut bomb = vec![b' '; 1 << 20];
+    bomb.extend_from_slice(body.as_bytes());
+    let small = gzip(&bomb);
+    assert!(small.len() < 4096, "{} bytes", small.len());
+    let headers = [("content-type", "application/json"), ("content-encoding", "gzip")];
+    call(&state, Method::POST, "/v1/simulations", &headers, small).await.problem(413);
+}
+
 #[tokio::test]
 async fn compression_is_offered_and_decodes_to_the_same_result() {
     use std::io::Read;
@@ -432,29 +482,31 @@ async fn monte_carlo_is_reproducible_bit_for_bit_whatever_the_worker_count() {
 
 #[tokio::test]
 async fn cancelling_a_job_stops_its_runs() {
-    let state = AppState::new(config());
-    let specs: Vec<Value> = (0..40).map(|_| short(20.0)).collect();
-    let r = post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": specs})).await;
+    let state = AppState::new(ServeConfig { max_steps: 20_000_000, ..config() });
+    // Runs of 10^7 steps (tens of seconds each): none can finish before the cancel.
+    let long =
+        json!({"simulation": {"t_end": 1000.0, "dt": 1e-4}, "record": {"every": 100000, "series": ["e"]}});
+    let r = post_json(&state, "/v1/jobs", &json!({"kind": "batch", "specs": vec![long; 40]})).await;
     let location = r.headers.get(header::LOCATION).unwrap().to_str().unwrap().to_string();
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    // Cancelled once both threads are on a run (observed, not slept for).
+    wait_for(&state, &location, |job| {
+        job["runs"].as_array().unwrap().iter().filter(|r| r["state"] == "running").count() >= 2
+    })
+    .await;
     let started = Instant::now();
     let d = call(&state, Method::DELETE, &location, &[], Body::empty()).await;
     assert_eq!(d.status, 202);
-    let mut job = wait_for_job(&state, &location).await;
-    while job["progress"]["done"] != 40 {
-        assert!(
-            started.elapsed() < Duration::from_secs(5),
-            "cancellation took {:?}: {job}",
-            started.elapsed()
-        );
-        tokio::time::sleep(Duration::from_millis(10)).await;
-        job = get(&state, &location).await.json();
-    }
+    let job = wait_for(&state, &location, |job| job["progress"]["done"] == 40).await;
+    assert!(started.elapsed() < Duration::from_secs(5), "cancellation took {:?}: {job}", started.elapsed());
     assert_eq!(job["progress"]["state"], "cancelled");
-    assert_eq!(job["progress"]["done"], 40);
-    let states: Vec<&str> =
-        job["runs"].as_array().unwrap().iter().map(|r| r["state"].as_str().unwrap()).collect();
-    assert!(states.iter().filter(|s| **s == "cancelled").count() >= 30, "{states:?}");
+    let messages: Vec<&str> =
+        job["runs"].as_array().unwrap().iter().map(|r| r["message"].as_str().unwrap()).collect();
+    assert!(job["runs"].as_array().unwrap().iter().all(|r| r["state"] == "cancelled"), "{job}");
+    // The running runs were stopped where they were; every other one never started.
+    let stopped = messages.iter().filter(|m| m.starts_with("cancelled at t = ")).count();
+    let skipped = messages.iter().filter(|m| **m == "cancelled before it started").count();
+    assert!(stopped >= 2, "{messages:?}");
+    assert_eq!(stopped + skipped, 40, "{messages:?}");
     call(&state, Method::DELETE, &location, &[], Body::empty()).await.problem(409);
 }
 
@@ -506,6 +558,38 @@ async fn events_stream_progress_to_completion_over_a_real_socket() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn an_ended_jobs_events_are_one_final_event_and_then_the_stream_closes() {
+    let (base, stop, server) = listen(AppState::new(config())).await;
+    let client = reqwest::Client::new();
+    let location = submit_batch(&client, &base, 2, 0.2).await;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let view: Value = client.get(format!("{base}{location}")).send().await.unwrap().json().await.unwrap();
+        if view["progress"]["state"] == "completed" {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the job did not end: {view}");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let events = client.get(format!("{base}{location}/events")).send().await.unwrap();
+    assert_eq!(events.status(), 200);
+    let body = tokio::time::timeout(Duration::from_secs(10), events.text())
+        .await
+        .expect("the stream of an ended job closes by itself")
+        .unwrap();
+    let names: Vec<&str> = body.lines().filter_map(|l| l.strip_prefix("event:")).map(str::trim).collect();
+    assert_eq!(names, ["completed"], "{body}");
+    let data: Vec<Value> = body
+        .lines()
+        .filter_map(|l| l.strip_prefix("data:"))
+        .map(|d| serde_json::from_str(d.trim()).unwrap())
+        .collect();
+    assert_eq!(data, [json!({"done": 2, "total": 2, "state": "completed"})]);
+    stop.send(()).unwrap();
+    server.await.unwrap().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn shutdown_finishes_work_in_flight_and_closes_event_streams() {
     // Durable: the long job's unfinished runs stay queued for the next start.
     let (state, job) = shut_down_with_work_in_flight(ServeConfig { grace_period_s: 1.0, ..config() }).await;
@@ -525,25 +609,39 @@ async fn shut_down_with_work_in_flight(config: ServeConfig) -> (AppState, torque
     let state = AppState::new(config);
     let (base, stop, server) = listen(state.clone()).await;
     let client = reqwest::Client::new();
-    let location = submit_batch(&client, &base, 200, 20.0).await;
-    let events = client.get(format!("{base}{location}/events")).send().await.unwrap();
+    // A synchronous run in flight: sent first, and on the pool before anything else is.
+    let started = || state.node.executor.stats.runs_started.load(std::sync::atomic::Ordering::Relaxed);
     let in_flight = {
         let client = client.clone();
         let url = format!("{base}/v1/simulations");
-        tokio::spawn(async move { client.post(url).json(&short(5.0)).send().await.unwrap() })
+        tokio::spawn(async move { client.post(url).json(&short(60.0)).send().await.unwrap() })
     };
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while started() == 0 {
+        assert!(Instant::now() < deadline, "the synchronous run never started");
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    let location = submit_batch(&client, &base, 200, 20.0).await;
+    let mut events = client.get(format!("{base}{location}/events")).send().await.unwrap().bytes_stream();
+    // The stream is under way (its first event has arrived) before the stop.
+    let first = tokio::time::timeout(Duration::from_secs(10), events.next()).await.expect("a first event");
+    assert!(!first.expect("the stream is open").unwrap().is_empty());
+    // Stopped once the job's runs are being claimed (observed, not slept for).
+    while state.node.worker_stats.claimed.load(std::sync::atomic::Ordering::Relaxed) == 0 {
+        assert!(Instant::now() < deadline, "no run of the job was claimed: {:?}", state.node.executor.load());
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
     stop.send(()).unwrap();
-    tokio::time::sleep(Duration::from_millis(50)).await;
-    assert!(state.is_draining());
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !state.is_draining() {
+        assert!(Instant::now() < deadline, "the server never began draining");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
     // The in-flight request is answered, the event stream ends, the server returns.
     let answered = in_flight.await.unwrap();
     assert_eq!(answered.status(), 200);
-    let body: Vec<_> =
-        tokio::time::timeout(Duration::from_secs(10), events.bytes_stream().collect::<Vec<_>>())
-            .await
-            .expect("stream closed");
-    assert!(!body.is_empty());
+    // The event stream ends with the shutdown.
+    tokio::time::timeout(Duration::from_secs(10), events.collect::<Vec<_>>()).await.expect("stream closed");
     let waited = Instant::now();
     tokio::time::timeout(Duration::from_secs(30), server).await.expect("server stopped").unwrap().unwrap();
     assert!(waited.elapsed() < Duration::from_secs(15), "the grace period bounds the wait");
@@ -914,4 +1012,53 @@ async fn slow_clients_are_timed_out_connections_are_capped_and_event_streams_out
     assert!(metrics.contains("torquelab_refused_connections_total 1"), "{metrics}");
     stop.send(()).unwrap();
     server.await.unwrap().unwrap();
+}
+
+/// `GET /v1/controllers`: one controller of every type the document names, sized for the arm,
+/// each of which runs on it; a joint count out of range is refused.
+#[tokio::test]
+async fn the_controllers_to_start_from_cover_every_type_and_run_on_the_arm_they_are_sized_for() {
+    let state = AppState::new(config());
+    let document = torquelab::http::openapi();
+    let tags: Vec<String> = document["components"]["schemas"]["ControllerSpec"]["oneOf"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|branch| {
+            let schema = match branch.get("$ref") {
+                Some(r) => {
+                    &document["components"]["schemas"][r.as_str().unwrap().rsplit('/').next().unwrap()]
+                }
+                None => branch,
+            };
+            schema["properties"]["type"]["enum"][0].as_str().unwrap().to_string()
+        })
+        .collect();
+    for (joints, preset) in [(2, "paper-case-3"), (6, "puma560-ctc")] {
+        let answer = get(&state, &format!("/v1/controllers?joints={joints}")).await;
+        assert_eq!(answer.status, 200);
+        let body = answer.json();
+        assert_eq!(body["joints"], joints);
+        let controllers = body["controllers"].as_array().unwrap();
+        let types: Vec<&str> = controllers.iter().map(|c| c["type"].as_str().unwrap()).collect();
+        assert_eq!(types, tags, "one of each type, in the document's order");
+        let mut spec = serde_json::to_value(torquelab::presets::find(preset).unwrap().spec).unwrap();
+        spec["simulation"]["t_end"] = json!(0.05);
+        spec["simulation"]["control_period"] = json!(0.001);
+        for controller in controllers {
+            spec["controller"] = controller.clone();
+            let run = post_json(&state, "/v1/simulations", &spec).await;
+            assert_eq!(run.status, 200, "{controller} on {preset}: {}", String::from_utf8_lossy(&run.body));
+            assert_eq!(run.json()["status"], "completed", "{controller} on {preset}");
+        }
+    }
+    assert_eq!(get(&state, "/v1/controllers").await.json()["joints"], 2, "the elbow by default");
+    let refused = get(&state, "/v1/controllers?joints=0").await.problem(422);
+    assert!(
+        refused["detail"].as_str().unwrap().contains("joints must be from 1 to 64")
+            || refused.to_string().contains("joints must be from 1 to 64"),
+        "{refused}"
+    );
+    get(&state, "/v1/controllers?joints=65").await.problem(422);
+    get(&state, "/v1/controllers?joints=two").await.problem(400);
 }

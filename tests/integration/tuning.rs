@@ -134,7 +134,7 @@ async fn bad_tune_requests_are_refused_whole_with_every_problem_named() {
 }
 
 /// Every tuning example plans within the target's 3,000 runs from its preset
-/// (so `torquelab document-tuning` runs what the page says).
+/// (so `cargo xtask docs tuning` runs what the page says).
 #[test]
 fn the_tuning_examples_start_from_their_presets_within_three_thousand_runs() {
     for (file, preset) in

@@ -267,6 +267,21 @@ try {
   assert.equal(await page.textContent("#sweep-percent"), "100% (3 of 3)");
   await page.screenshot({ path: `${shots}/sweep.png`, fullPage: true });
 
+  step("a sweep whose event stream breaks is followed to its end by polling");
+  // The same sweep again, its event stream cut as a restart or a proxy would cut it.
+  const firstSweep = await page.evaluate(() => window.torquelab.job.id);
+  await page.route("**/v1/jobs/*/events", (route) => route.abort());
+  await page.click("#submit-sweep");
+  await page.waitForFunction((first) => window.torquelab.job && window.torquelab.job.id !== first, firstSweep);
+  const polled = await page.evaluate(() => window.torquelab.job.id);
+  await page.waitForFunction((id) => document.querySelector("#sweep-status").textContent === `Job ${id}: completed`, polled);
+  const polledJob = await (await fetch(`${base}/v1/jobs/${polled}`)).json();
+  assert.equal(polledJob.progress.state, "completed");
+  assert.equal(await page.textContent("#sweep-percent"), "100% (3 of 3)");
+  await page.unroute("**/v1/jobs/*/events");
+  // The browser logs the cut stream's request as failed: expected here, and only here.
+  consoleErrors.splice(0, consoleErrors.length, ...consoleErrors.filter((e) => !e.startsWith(`${currentStep}:`)));
+
   step("sorting by a metric orders the rows");
   await page.click('#sweep-results thead button:text-is("rms_error_tail")');
   const column = await page.$$eval("#sweep-results thead th", (h) => h.map((x) => x.textContent).indexOf("rms_error_tail"));
@@ -585,8 +600,13 @@ try {
   step("each comparison controller from the picker runs on the elbow, with its estimates");
   await page.click("#tab-run");
   const saved = await page.evaluate(() => structuredClone(window.torquelab.spec));
+  // The picker's controllers come from the API (GET /v1/controllers), sized for the arm.
+  const templates = (await (await fetch(`${base}/v1/controllers?joints=2`)).json()).controllers;
   for (const type of ["ctc_ndob", "adrc", "tde", "slotine_li", "rbf_nn"]) {
     await page.selectOption("#controller-type", type);
+    await page.waitForFunction((t) => window.torquelab.spec.controller.type === t, type);
+    const picked = await page.evaluate(() => window.torquelab.spec.controller);
+    assert.deepEqual(picked, templates.find((c) => c.type === type), `${type}: the API's template`);
     await page.fill('[data-pointer="/simulation/t_end"]', "0.5");
     await page.dispatchEvent('[data-pointer="/simulation/t_end"]', "change");
     const count = await page.evaluate(() => window.torquelab.runs.length);
@@ -642,10 +662,11 @@ try {
     };
     for (const type of tagsOf("ControllerSpec")) {
       await page.selectOption("#controller-type", type);
-      assert.equal(await page.evaluate(() => window.torquelab.spec.controller.type), type);
+      await page.waitForFunction((t) => window.torquelab.spec.controller.type === t, type);
       await runs(`controller ${type}`);
     }
     await page.selectOption("#controller-type", "ctc");
+    await page.waitForFunction(() => window.torquelab.spec.controller.type === "ctc");
     for (const type of tagsOf("TrajectorySpec")) {
       await page.selectOption("#trajectory-type", type);
       assert.equal(await page.evaluate(() => window.torquelab.spec.trajectory.type), type);
@@ -736,6 +757,10 @@ try {
   await page.click("#tab-run");
   await page.selectOption("#library-model", "puma560");
   await page.click("#use-model");
+  await page.waitForFunction(() => window.torquelab.spec.controller.kp?.length === 6 || window.torquelab.spec.controller.lambda?.length === 6);
+  const puma = (await (await fetch(`${base}/v1/controllers?joints=6`)).json()).controllers;
+  const usedController = await page.evaluate(() => window.torquelab.spec.controller);
+  assert.deepEqual(usedController, puma.find((c) => c.type === usedController.type), "the API's controller sized for six joints");
   await page.fill('[data-pointer="/simulation/t_end"]', "0.5");
   await page.dispatchEvent('[data-pointer="/simulation/t_end"]', "change");
   await page.click("#run-button");

@@ -14,9 +14,12 @@ import httpx
 import pytest
 
 import torquelab
-from torquelab import Client, InvalidRequest, NotFound
+from torquelab import Client, InvalidRequest, NotFound, TooManyRequests, Unauthorized
 
 URL = os.environ["TORQUELAB_URL"]
+# A second service that asks for bearer tokens (its tokens file: "open", no limit; "slow", one
+# request a second).
+GUARDED = os.environ["TORQUELAB_GUARDED_URL"]
 FLAVOURS = ["dict", "pandas"] + (["polars"] if __import__("importlib").util.find_spec("polars") else [])
 
 SWEEP = {
@@ -174,3 +177,41 @@ def test_cancel_stops_a_job():
 def test_the_package_is_typed_and_versioned():
     assert torquelab.__version__ == "0.1.0"
     assert os.path.exists(os.path.join(os.path.dirname(torquelab.__file__), "py.typed"))
+
+
+def test_the_token_is_sent_and_a_missing_or_unknown_one_is_refused():
+    expected = [p["name"] for p in raw("GET", "/v1/presets")]
+    for token in (None, "not-a-token"):
+        with Client(GUARDED, token=token, frames="dict") as tl:
+            with pytest.raises(Unauthorized) as refused:
+                tl.presets()
+        assert refused.value.status == 401, refused.value
+    with Client(GUARDED, token="t-open-0123456789abcdef", frames="dict") as tl:
+        assert [p.name for p in tl.presets()] == expected
+
+
+def test_over_its_rate_a_token_is_answered_429_with_when_to_retry():
+    with Client(GUARDED, token="t-slow-0123456789abcdef", frames="dict") as tl:
+        tl.presets()
+        with pytest.raises(TooManyRequests) as refused:
+            tl.presets()
+    assert refused.value.status == 429
+    assert refused.value.retry_after is not None and refused.value.retry_after >= 1, refused.value
+
+
+def test_a_request_past_the_clients_timeout_raises_and_wait_keeps_its_deadline():
+    # 10^5 steps: well past a 20 ms timeout, short enough not to hold a worker long after it.
+    short = {"simulation": {"t_end": 10.0, "dt": 1e-4}, "record": {"every": 100000, "series": ["e"]}}
+    with Client(URL, frames="dict", timeout=0.02) as impatient:
+        with pytest.raises(httpx.TimeoutException):
+            impatient.run(short)
+    # 9 x 10^5 steps, silent between its start and its end: wait() must not outlive its deadline.
+    long = {"simulation": {"t_end": 90.0, "dt": 1e-4}, "record": {"every": 100000, "series": ["e"]}}
+    with Client(URL, frames="dict") as tl:
+        job = tl.submit({"kind": "batch", "specs": [long]})
+        started = __import__("time").monotonic()
+        with pytest.raises(TimeoutError):
+            tl.wait(job, progress=False, timeout=0.5)
+        assert __import__("time").monotonic() - started < 5.0
+        tl.cancel(job)
+        assert tl.wait(job, progress=False, timeout=60).state == "cancelled"

@@ -112,7 +112,7 @@ pub struct Expanded {
     pub runs: Vec<PlannedRun>,
     /// Runs in all.
     pub total: usize,
-    /// Predicted CPU-seconds of all its runs ([`RunCost`](crate::sim::cost::RunCost)).
+    /// Predicted CPU-seconds of all its runs ([`RunCost`](crate::spec::cost::RunCost)).
     pub estimated_cpu_s: f64,
 }
 
@@ -255,7 +255,7 @@ pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Res
     if !problems.is_empty() {
         return Err(problems);
     }
-    let estimated_cpu_s = runs.iter().map(|r| crate::sim::cost::RunCost::of(&r.spec).cpu_s).sum();
+    let estimated_cpu_s = runs.iter().map(|r| crate::spec::cost::RunCost::of(&r.spec).cpu_s).sum();
     Ok(Expanded { total: runs.len(), runs, estimated_cpu_s })
 }
 

@@ -13,11 +13,13 @@ from typing import Any, Generator, Mapping, Optional, Union
 import httpx
 
 from . import frames as _frames
-from .errors import TorqueLabError, from_response
+from .errors import TorqueLabError, Unavailable, from_response
 from .frames import Frames, Table
 
 PARQUET = "application/vnd.apache.parquet"
 FINAL_STATES = ("completed", "failed", "cancelled")
+#: Seconds between two attempts to reach the service again while :meth:`Client.wait` follows a job.
+RECONNECT_S = 0.5
 # The most runs the service returns in one page of a job's table.
 PAGE = 10_000
 
@@ -175,19 +177,29 @@ class Client:
         """Follows the job's events until it ends and returns it (its ``state``
         says how it ended). ``progress``: a progress bar (tqdm, in terminals and
         notebooks, when installed; else a line on a terminal's stderr).
-        ``timeout``: seconds before :class:`TimeoutError`."""
+        ``timeout``: seconds before :class:`TimeoutError`. A stream cut by a
+        restart of the service (or a proxy) is followed again once the service
+        answers: while it does not (no connection, 503), ``wait`` asks again
+        every ``RECONNECT_S`` seconds until the job ends or the deadline."""
         deadline = None if timeout is None else time.monotonic() + timeout
         current = job if isinstance(job, Job) else self.job(job)
         with _Bar(current.total, progress, f"job {current.id[:8]}") as bar:
             bar.update(current.done)
             while not current.finished:
-                with closing(self._events(current.id, deadline)) as events:
-                    for event, data in events:
-                        bar.update(data["done"])
-                        if event in FINAL_STATES:
-                            break
-                # The stream ended (a final event, or the service went away): ask.
-                current = self.job(current.id)
+                try:
+                    with closing(self._events(current.id, deadline)) as events:
+                        for event, data in events:
+                            bar.update(data["done"])
+                            if event in FINAL_STATES:
+                                break
+                    # The stream ended (a final event, or the service went away): ask.
+                    current = self.job(current.id)
+                except (httpx.TransportError, Unavailable):
+                    # Restarting, or draining before a restart: the job is still there.
+                    if deadline is not None and time.monotonic() > deadline:
+                        raise TimeoutError(f"job {current.id}: the service did not answer for {timeout} s") from None
+                    time.sleep(RECONNECT_S)
+                    continue
                 bar.update(current.done)
                 if not current.finished and deadline is not None and time.monotonic() > deadline:
                     raise TimeoutError(f"job {current.id} still {current.state} after {timeout} s")
@@ -279,8 +291,14 @@ class Client:
         return self._send("GET", path, params=params, headers={"accept": media}).content
 
     def _events(self, id: str, deadline: Optional[float]) -> Generator[tuple[str, dict[str, Any]], None, None]:
-        """(event, data) of the job's Server-Sent Events until the stream closes."""
-        with self._http.stream("GET", f"/v1/jobs/{id}/events", headers={"accept": "text/event-stream"}) as s:
+        """(event, data) of the job's Server-Sent Events until the stream closes. With a
+        ``deadline``, a stream silent past it raises ``httpx.ReadTimeout`` (a run can take longer
+        than the deadline between two events)."""
+        timeout: Any = httpx.USE_CLIENT_DEFAULT
+        if deadline is not None:
+            timeout = httpx.Timeout(self._http.timeout.connect, read=max(0.01, deadline - time.monotonic()))
+        headers = {"accept": "text/event-stream"}
+        with self._http.stream("GET", f"/v1/jobs/{id}/events", headers=headers, timeout=timeout) as s:
             if not s.is_success:
                 s.read()
                 raise from_response(s.status_code, _json_or_text(s), s.headers)

@@ -451,8 +451,11 @@ fn shifted(step: Next, by: usize) -> Next {
     }
 }
 
-/// Ranks the cells of every finished scenario by held-out score (no score:
-/// last, tied), and the entrants by mean rank once every scenario is finished.
+/// Ranks the cells of every finished scenario by held-out score, and the entrants by mean rank
+/// once every scenario is finished. Cells with a score rank 1 + the number of cells that scored
+/// lower (equal scores share a rank: 1, 1, 3); a cell with no score (infeasible on the held-out
+/// samples) ranks last, tied with the others that have none, at the scenario's last place. A
+/// win is a rank of 1 with a score: in a scenario where nobody has one, nobody wins.
 fn rank(plan: &LeaguePlan, views: &mut [CellView]) -> Vec<Standing> {
     let entrants = plan.spec.controllers.len();
     let mut finished_all = true;
@@ -463,13 +466,16 @@ fn rank(plan: &LeaguePlan, views: &mut [CellView]) -> Vec<Standing> {
             finished_all = false;
             continue;
         }
-        let score = |v: &CellView| v.judged.as_ref().and_then(|j| j.score).unwrap_or(f64::INFINITY);
-        for k in 0..scenario.len() {
-            let mine = score(&scenario[k]);
-            let better = scenario.iter().filter(|v| score(v) < mine).count();
-            scenario[k].rank = Some(better + 1);
-            ranks[k].push((better + 1) as f64);
-            if better == 0 {
+        let scores: Vec<Option<f64>> =
+            scenario.iter().map(|v| v.judged.as_ref().and_then(|j| j.score)).collect();
+        for (k, mine) in scores.iter().enumerate() {
+            let place = match mine {
+                Some(mine) => 1 + scores.iter().flatten().filter(|s| *s < mine).count(),
+                None => scores.len(),
+            };
+            scenario[k].rank = Some(place);
+            ranks[k].push(place as f64);
+            if place == 1 && mine.is_some() {
                 wins[k] += 1;
             }
         }
@@ -521,6 +527,86 @@ mod tests {
             "validation": {"samples": 2, "seed": 2}
         }))
         .unwrap()
+    }
+
+    /// The cells of `league()` (two entrants, two scenarios) judged with `scores`, scenario-major.
+    fn ranked(scores: [[Option<f64>; 2]; 2]) -> (Vec<CellView>, Vec<Standing>) {
+        let plan = LeaguePlan::new(&league(), &Limits::default(), usize::MAX).unwrap();
+        let spread = Spread { p50: None, p95: None };
+        let mut views: Vec<CellView> = scores
+            .iter()
+            .flatten()
+            .map(|score| CellView {
+                controller: String::new(),
+                scenario: String::new(),
+                runs: [0, 0],
+                state: "done".into(),
+                tuned: None,
+                judged: Some(Judged {
+                    score: *score,
+                    cause: score.is_none().then(|| "infeasible".into()),
+                    rms_error_tail: spread.clone(),
+                    max_abs_error_tail: spread.clone(),
+                    torque_variation: spread.clone(),
+                    control_energy: spread.clone(),
+                    diverged: 0,
+                    samples: 2,
+                    median_run: None,
+                }),
+                rank: None,
+            })
+            .collect();
+        let standings = rank(&plan, &mut views);
+        (views, standings)
+    }
+
+    fn places(views: &[CellView]) -> Vec<Option<usize>> {
+        views.iter().map(|v| v.rank).collect()
+    }
+
+    #[test]
+    fn equal_scores_share_a_rank_and_both_win() {
+        let (views, standings) = ranked([[Some(0.5), Some(0.5)], [Some(0.2), Some(0.3)]]);
+        assert_eq!(places(&views), [Some(1), Some(1), Some(1), Some(2)]);
+        assert_eq!(standings[0].controller, "CTC");
+        assert_eq!((standings[0].mean_rank, standings[0].wins), (1.0, 2));
+        assert_eq!((standings[1].mean_rank, standings[1].wins), (1.5, 1));
+    }
+
+    #[test]
+    fn an_infeasible_cell_ranks_last_and_does_not_win() {
+        let (views, standings) = ranked([[None, Some(9.0)], [Some(0.1), Some(0.2)]]);
+        assert_eq!(places(&views), [Some(2), Some(1), Some(1), Some(2)]);
+        let ctc = standings.iter().find(|s| s.controller == "CTC").unwrap();
+        let ndob = standings.iter().find(|s| s.controller == "NDOB").unwrap();
+        assert_eq!((ctc.mean_rank, ctc.wins), (1.5, 1));
+        assert_eq!((ndob.mean_rank, ndob.wins), (1.5, 1));
+        // Level on mean rank and wins: the order is the entrants' (a stable sort).
+        assert_eq!(standings[0].controller, "CTC");
+    }
+
+    #[test]
+    fn in_a_scenario_where_nobody_has_a_score_nobody_wins() {
+        let (views, standings) = ranked([[None, None], [Some(0.3), Some(0.1)]]);
+        assert_eq!(places(&views), [Some(2), Some(2), Some(2), Some(1)]);
+        assert_eq!(
+            standings.iter().map(|s| s.wins).sum::<usize>(),
+            1,
+            "only the scored scenario has a winner"
+        );
+        assert_eq!(standings[0].controller, "NDOB");
+        assert_eq!((standings[0].mean_rank, standings[0].wins), (1.5, 1));
+        assert_eq!((standings[1].mean_rank, standings[1].wins), (2.0, 0));
+    }
+
+    #[test]
+    fn standings_wait_for_every_scenario() {
+        let plan = LeaguePlan::new(&league(), &Limits::default(), usize::MAX).unwrap();
+        let (mut views, _) = ranked([[Some(0.1), Some(0.2)], [Some(0.3), Some(0.4)]]);
+        views[3].judged = None;
+        views.iter_mut().for_each(|v| v.rank = None);
+        assert_eq!(rank(&plan, &mut views), Vec::new());
+        assert_eq!(places(&views), [Some(1), Some(2), None, None], "the finished scenario is ranked");
     }
 
     /// The PUMA 560 preset's run, short.

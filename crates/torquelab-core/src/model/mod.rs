@@ -2,23 +2,19 @@
 //!
 //! Follows Pinocchio's split: a model holds what never changes during a run,
 //! and every buffer an algorithm writes lives in caller-owned outputs, so no
-//! call allocates. This module knows nothing of controllers or time.
+//! call allocates. This module knows nothing of controllers, time or requests:
+//! the spec builds models from its descriptions (`Arm::from_spec` and
+//! `SerialChain::new` live in `spec/robot.rs`), not the other way round.
 
-mod inspect;
-mod plant;
 mod serial;
 mod two_link;
 pub(crate) mod urdf;
 
-pub use inspect::{InspectRequest, Inspection, inspect};
-pub use plant::Plant;
-pub use serial::{Friction, GeneralJoint, PARAMETERS_PER_LINK, SerialChain};
-pub use two_link::{TWO_LINK_PARAMETERS, TwoLinkPlanar};
+pub use serial::{DhConvention, DhRow, Friction, GeneralJoint, JointKind, PARAMETERS_PER_LINK, SerialChain};
+pub use two_link::{TWO_LINK_PARAMETERS, TwoLinkParams, TwoLinkPlanar};
 pub use urdf::chain_from_urdf;
 
 use nalgebra::{DMatrix, DVector};
-
-use crate::spec::ArmSpec;
 
 /// Dynamics of an n-joint arm, M(q) qddot + C(q, qdot) qdot + G(q) = tau.
 /// Implementations write into caller-owned buffers and never allocate.
@@ -124,19 +120,6 @@ pub enum Arm {
     TwoLink(TwoLinkPlanar),
     /// A serial chain from a DH table.
     Serial(Box<SerialChain>),
-}
-
-impl Arm {
-    /// Builds the model of a validated arm spec.
-    pub fn from_spec(spec: &ArmSpec) -> Self {
-        match spec {
-            ArmSpec::TwoLinkPlanar(p) => Arm::TwoLink(TwoLinkPlanar::new(p)),
-            ArmSpec::Serial(s) => Arm::Serial(Box::new(SerialChain::new(s))),
-            ArmSpec::Urdf(u) => Arm::Serial(Box::new(
-                chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity).expect("validated URDF"),
-            )),
-        }
-    }
 }
 
 impl Arm {

@@ -2,8 +2,63 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use serde::{Deserialize, Serialize};
+
 use super::{Dynamics, JointTrig, ModelData};
-use crate::spec::TwoLinkParams;
+
+/// Parameters of the two-link planar elbow. Angles are measured so that gravity
+/// enters through cos(q1) and cos(q1 + q2) (the paper's convention).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct TwoLinkParams {
+    /// Mass of link 1, kg.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e5))]
+    pub m1: f64,
+    /// Mass of link 2, kg.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e5))]
+    pub m2: f64,
+    /// Length of link 1, m.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e3))]
+    pub l1: f64,
+    /// Length of link 2, m.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e3))]
+    pub l2: f64,
+    /// Moment of inertia of link 1 about its centre of mass, kg m^2.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e6))]
+    pub i1: f64,
+    /// Moment of inertia of link 2 about its centre of mass, kg m^2.
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e6))]
+    pub i2: f64,
+    /// Distance from joint 1 to link 1's centre of mass, m. Default l1 / 2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0, maximum = 1e3))]
+    pub lc1: Option<f64>,
+    /// Distance from joint 2 to link 2's centre of mass, m. Default l2 / 2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0, maximum = 1e3))]
+    pub lc2: Option<f64>,
+    /// Gravitational acceleration, m/s^2. Default 9.81 (the paper's presets set 10).
+    #[serde(default = "standard_gravity")]
+    #[cfg_attr(feature = "openapi", schema(minimum = -1e3, maximum = 1e3))]
+    pub g: f64,
+}
+
+fn standard_gravity() -> f64 {
+    9.81
+}
+
+impl TwoLinkParams {
+    /// Table 1, nominal column: m = 4 kg, l = 0.5 m, I = 0.2 kg m^2, g = 10 m/s^2.
+    pub fn paper_nominal() -> Self {
+        Self { m1: 4.0, m2: 4.0, l1: 0.5, l2: 0.5, i1: 0.2, i2: 0.2, lc1: None, lc2: None, g: 10.0 }
+    }
+
+    /// Table 1, actual column: m = 8 kg, I = 0.4 kg m^2, lengths unchanged.
+    pub fn paper_actual() -> Self {
+        Self { m1: 8.0, m2: 8.0, i1: 0.4, i2: 0.4, ..Self::paper_nominal() }
+    }
+}
 
 /// Closed-form dynamics of the two-link planar elbow. With centre-of-mass
 /// offsets lc_i (the paper: lc_i = l_i / 2):

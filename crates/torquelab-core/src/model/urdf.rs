@@ -9,8 +9,7 @@ use std::sync::{Arc, Mutex};
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
-use super::serial::{Friction, GeneralJoint, SerialChain};
-use crate::spec::JointKind;
+use super::serial::{Friction, GeneralJoint, JointKind, SerialChain};
 
 /// A rigid transform (rotation, translation).
 #[derive(Clone, Copy)]

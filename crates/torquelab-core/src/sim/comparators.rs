@@ -111,6 +111,45 @@ fn tde_run(period: f64, noise: bool) -> SimulationResult {
     result
 }
 
+/// TDE's defining property, read from the recorded series: at each control sample t_k the
+/// estimate tau_c is the torque applied over the previous sample less M_bar times the backward
+/// difference of the measured velocities, tau(t_k-1) - M_bar (qdot(t_k) - qdot(t_k-1)) / L, and
+/// zero at the first sample (nothing is remembered yet).
+#[test]
+fn time_delay_estimation_is_the_previous_torque_less_m_bar_times_the_velocity_difference() {
+    let (period, m_bar) = (1e-3, [1.0, 0.3]);
+    let mut spec = SimulationSpec::default();
+    spec.robot.actual = ArmSpec::TwoLinkPlanar(TwoLinkParams::paper_actual());
+    spec.controller =
+        ControllerSpec::Tde(TdeSpec { kp: vec![100.0; 2], kv: vec![20.0; 2], m_bar: m_bar.to_vec() });
+    spec.simulation.dt = 2.5e-4;
+    spec.simulation.control_period = Some(period);
+    spec.simulation.t_end = 2.0;
+    // One sample per control period, at the control instants.
+    spec.record.every = 4;
+    spec.record.series = vec![SeriesName::Qdot, SeriesName::Tau, SeriesName::TauC];
+    let result = simulate(&spec, &Limits::default()).unwrap();
+    assert_eq!(result.status, RunStatus::Completed, "{}", result.message);
+    let s = &result.series;
+    let (qdot, tau, tau_c) = (s.qdot.as_ref().unwrap(), s.tau.as_ref().unwrap(), s.tau_c.as_ref().unwrap());
+    assert!((s.t[1] - s.t[0] - period).abs() < 1e-12, "sampled at the control period");
+    assert_eq!(s.t.len(), 2001);
+    for j in 0..2 {
+        assert_eq!(tau_c[j][0], 0.0, "joint {j}: no estimate before the first sample");
+        let mut largest = 0.0_f64;
+        for k in 1..s.t.len() {
+            let expected = tau[j][k - 1] - m_bar[j] * (qdot[j][k] - qdot[j][k - 1]) / period;
+            let off = (tau_c[j][k] - expected).abs() / expected.abs().max(1.0);
+            assert!(off <= 1e-12, "joint {j}, t = {}: tau_c {} against {expected}", s.t[k], tau_c[j][k]);
+            largest = largest.max(tau_c[j][k].abs());
+        }
+        assert!(
+            largest > 1.0,
+            "joint {j}: the estimate carries the unknown dynamics, |tau_c| up to {largest}"
+        );
+    }
+}
+
 /// Time-delay estimation is exact in the limit L -> 0 (the estimate is the
 /// unknown dynamics one sample ago): the error shrinks with the period. And the
 /// velocity difference divides measurement noise by L: the torque gets rougher.

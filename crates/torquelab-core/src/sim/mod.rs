@@ -4,9 +4,9 @@
 pub mod cartesian;
 #[cfg(test)]
 mod comparators;
-pub mod cost;
 mod integrate;
 pub mod metrics;
+mod plant;
 pub mod record;
 pub mod spectrum;
 pub mod system;
@@ -20,12 +20,13 @@ use sha2::{Digest, Sha256};
 
 use crate::control::Controller;
 use crate::disturbance::Disturbances;
-use crate::model::{Arm, Plant};
+use crate::model::Arm;
 use crate::spec::{IntegratorKind, Limits, Problem, SeriesName, SimulationSpec};
 use crate::trajectory::Trajectory;
 pub use cartesian::{CartesianMetrics, CartesianTracker};
 use integrate::Stages;
 pub use metrics::{Metrics, MetricsAccumulator};
+pub use plant::Plant;
 pub use record::{Recorder, Series};
 pub use spectrum::{SpectrumAccumulator, TorqueSpectrum};
 pub use system::System;

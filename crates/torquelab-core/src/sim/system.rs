@@ -3,9 +3,10 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use super::Plant;
 use crate::control::{ControlInput, ControlOutput, ControlWorkspace, Controller};
 use crate::disturbance::Disturbances;
-use crate::model::{Arm, Dynamics, JointTrig, ModelData, Plant, copy_small, joints, solve_spd_for};
+use crate::model::{Arm, Dynamics, JointTrig, ModelData, copy_small, joints, solve_spd_for};
 use crate::trajectory::{Reference, TimeTrig, Trajectory};
 
 /// Every buffer the right-hand side writes, plus the values a step holds.

@@ -74,6 +74,38 @@ impl ControllerSpec {
     }
 }
 
+/// The controllers a person starts from, one of each type in the order of [`ControllerSpec`]'s
+/// variants, sized for `n` joints: what the dashboard's picker puts into a spec
+/// (`GET /v1/controllers?joints=n`). On the paper's elbow (n = 2) the CTC family keeps the
+/// paper's Kp = 8, Kv = 5.5 (CTC + fuzzy as `paper-case-3-reproduced` reads the paper); on any
+/// other arm it takes Kp = 25, Kv = 10 (critically damped error dynamics at 5 rad/s), CTC + fuzzy
+/// as [`ControllerSpec::default_for`]. The rest is per joint as written here, the same for any n.
+pub fn controller_templates(n: usize) -> Vec<ControllerSpec> {
+    let v = |x: f64| vec![x; n];
+    let (kp, kv) = if n == 2 { (v(8.0), v(5.5)) } else { (v(25.0), v(10.0)) };
+    // On the elbow, the paper's inputs (qddot_d, qdot, q) as `paper-case-3-reproduced` has them.
+    let fuzzy = match ControllerSpec::default_for(n) {
+        ControllerSpec::CtcFuzzy(f) if n == 2 => {
+            let inputs = CtcFuzzySpec::default().inputs;
+            ControllerSpec::CtcFuzzy(CtcFuzzySpec { inputs, kp: kp.clone(), kv: kv.clone(), ..f })
+        }
+        other => other,
+    };
+    let written = serde_json::json!([
+        {"type": "pd", "kp": v(100.0), "kv": v(20.0), "gravity_compensation": true},
+        {"type": "pid", "kp": v(100.0), "ki": v(10.0), "kv": v(20.0), "integral_limit": 1.0, "gravity_compensation": true},
+        {"type": "ctc", "kp": kp, "kv": kv},
+        serde_json::to_value(&fuzzy).expect("specs serialise"),
+        {"type": "ctc_smc", "kp": kp, "kv": kv, "lambda": v(5.0), "gain": v(20.0), "boundary_layer": v(0.05)},
+        {"type": "ctc_ndob", "kp": kp, "kv": kv, "observer_gain": v(20.0)},
+        {"type": "adrc", "observer_bandwidth": v(40.0), "controller_bandwidth": v(8.0)},
+        {"type": "tde", "kp": v(25.0), "kv": v(10.0), "m_bar": v(0.1)},
+        {"type": "slotine_li", "lambda": v(5.0), "kd": v(30.0), "gamma": [0.05]},
+        {"type": "rbf_nn", "lambda": v(5.0), "kv": v(50.0), "centres": 64, "width": 0.5, "rate": 1000.0, "kappa": 0.01}
+    ]);
+    serde_json::from_value(written).expect("the templates are controller specs")
+}
+
 /// PD gains.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -746,5 +778,47 @@ fn check_riccati_q(c: &mut Check, p: &str, q: &RiccatiQ, n: usize) {
                 c.fail(format!("{p}/full"), "Q must be positive definite");
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod template_tests {
+    use super::*;
+
+    #[test]
+    fn there_is_one_template_of_every_controller_type_sized_for_the_arm() {
+        for n in [1, 2, 6, 7] {
+            let templates = controller_templates(n);
+            let tags: Vec<String> = templates
+                .iter()
+                .map(|c| serde_json::to_value(c).unwrap()["type"].as_str().unwrap().to_string())
+                .collect();
+            assert_eq!(
+                tags,
+                [
+                    "pd",
+                    "pid",
+                    "ctc",
+                    "ctc_fuzzy",
+                    "ctc_smc",
+                    "ctc_ndob",
+                    "adrc",
+                    "tde",
+                    "slotine_li",
+                    "rbf_nn"
+                ]
+            );
+            for c in &templates {
+                let json = serde_json::to_value(c).unwrap();
+                let per_joint = ["kp", "kv", "kd", "lambda", "observer_bandwidth"];
+                for key in per_joint.iter().filter(|k| json.get(**k).is_some()) {
+                    assert_eq!(json[key].as_array().unwrap().len(), n, "{key} of {json}");
+                }
+            }
+        }
+        assert_eq!(
+            controller_templates(2)[3],
+            crate::presets::find("paper-case-3-reproduced").unwrap().spec.controller
+        );
     }
 }

@@ -7,6 +7,7 @@
 #[cfg(feature = "openapi")]
 pub mod bounds;
 mod controller;
+pub mod cost;
 mod parse;
 mod robot;
 mod signals;

@@ -2,6 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::model::{Arm, DhRow, SerialChain, TwoLinkPlanar};
+pub use crate::model::{DhConvention, JointKind, TwoLinkParams};
+
 /// The two arms of a run. The controller only ever sees `nominal`; the plant is
 /// `actual`, optionally with a payload and time-varying parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -85,30 +88,48 @@ impl ArmSpec {
     }
 }
 
-/// Which Denavit-Hartenberg convention a table uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-pub enum DhConvention {
-    /// Standard (distal) DH: T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i); link frame i at the
-    /// far end of link i, joint i moves about z_(i-1).
-    #[default]
-    Standard,
-    /// Modified (proximal, Craig) DH: T_i = Rx(alpha_i-1) Tx(a_i-1) Rz(theta_i) Tz(d_i); link
-    /// frame i at joint i. Each row holds a_(i-1) and alpha_(i-1) as `a` and `alpha`.
-    Modified,
+impl Arm {
+    /// The model an arm spec describes (a validated one: a URDF that does not build is a
+    /// validation problem, reported before anything is built).
+    pub fn from_spec(spec: &ArmSpec) -> Self {
+        match spec {
+            ArmSpec::TwoLinkPlanar(p) => Arm::TwoLink(TwoLinkPlanar::new(p)),
+            ArmSpec::Serial(s) => Arm::Serial(Box::new(SerialChain::new(s))),
+            ArmSpec::Urdf(u) => Arm::Serial(Box::new(
+                crate::model::chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity)
+                    .expect("a validated URDF builds"),
+            )),
+        }
+    }
 }
 
-/// A joint type.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-pub enum JointKind {
-    /// q is added to theta (rad).
-    #[default]
-    Revolute,
-    /// q is added to d (m).
-    Prismatic,
+impl SerialChain {
+    /// The chain a DH table describes.
+    pub fn new(spec: &SerialArmSpec) -> Self {
+        let rows: Vec<DhRow> = spec.links.iter().map(DhLink::dh_row).collect();
+        SerialChain::from_dh(spec.convention, &rows, spec.gravity)
+    }
+}
+
+impl DhLink {
+    /// This row as the chain takes it: the link's mass and inertia scaled by `mass_scale`,
+    /// the drive's rotor inertia and friction given on the motor side with the gear ratio.
+    pub fn dh_row(&self) -> DhRow {
+        DhRow {
+            joint: self.joint,
+            a: self.a,
+            alpha: self.alpha,
+            d: self.d,
+            theta: self.theta,
+            mass: self.mass * self.mass_scale,
+            com: self.com,
+            inertia: self.inertia.map(|i| i * self.mass_scale),
+            gear_ratio: self.gear_ratio,
+            motor_inertia: self.motor_inertia,
+            viscous_friction: self.viscous_friction,
+            coulomb_friction: self.coulomb_friction,
+        }
+    }
 }
 
 /// A serial arm given by a DH table with link inertias.
@@ -217,60 +238,6 @@ impl Default for DhLink {
             viscous_friction: 0.0,
             coulomb_friction: [0.0; 2],
         }
-    }
-}
-
-/// Parameters of the two-link planar elbow. Angles are measured so that gravity
-/// enters through cos(q1) and cos(q1 + q2) (the paper's convention).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(deny_unknown_fields)]
-pub struct TwoLinkParams {
-    /// Mass of link 1, kg.
-    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e5))]
-    pub m1: f64,
-    /// Mass of link 2, kg.
-    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e5))]
-    pub m2: f64,
-    /// Length of link 1, m.
-    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e3))]
-    pub l1: f64,
-    /// Length of link 2, m.
-    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e3))]
-    pub l2: f64,
-    /// Moment of inertia of link 1 about its centre of mass, kg m^2.
-    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e6))]
-    pub i1: f64,
-    /// Moment of inertia of link 2 about its centre of mass, kg m^2.
-    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0, maximum = 1e6))]
-    pub i2: f64,
-    /// Distance from joint 1 to link 1's centre of mass, m. Default l1 / 2.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[cfg_attr(feature = "openapi", schema(minimum = 0, maximum = 1e3))]
-    pub lc1: Option<f64>,
-    /// Distance from joint 2 to link 2's centre of mass, m. Default l2 / 2.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[cfg_attr(feature = "openapi", schema(minimum = 0, maximum = 1e3))]
-    pub lc2: Option<f64>,
-    /// Gravitational acceleration, m/s^2. Default 9.81 (the paper's presets set 10).
-    #[serde(default = "standard_gravity")]
-    #[cfg_attr(feature = "openapi", schema(minimum = -1e3, maximum = 1e3))]
-    pub g: f64,
-}
-
-fn standard_gravity() -> f64 {
-    9.81
-}
-
-impl TwoLinkParams {
-    /// Table 1, nominal column: m = 4 kg, l = 0.5 m, I = 0.2 kg m^2, g = 10 m/s^2.
-    pub fn paper_nominal() -> Self {
-        Self { m1: 4.0, m2: 4.0, l1: 0.5, l2: 0.5, i1: 0.2, i2: 0.2, lc1: None, lc2: None, g: 10.0 }
-    }
-
-    /// Table 1, actual column: m = 8 kg, I = 0.4 kg m^2, lengths unchanged.
-    pub fn paper_actual() -> Self {
-        Self { m1: 8.0, m2: 8.0, i1: 0.4, i2: 0.4, ..Self::paper_nominal() }
     }
 }
 

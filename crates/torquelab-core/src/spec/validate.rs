@@ -13,7 +13,7 @@ pub struct Limits {
     pub max_recorded_samples: u64,
     /// Most joints of an arm (a step's cost grows with n^2 to n^3, and inspection's answer with n^3).
     pub max_joints: usize,
-    /// Most predicted CPU-seconds of one run ([`RunCost`](crate::sim::cost::RunCost)).
+    /// Most predicted CPU-seconds of one run ([`RunCost`](crate::spec::cost::RunCost)).
     /// Default: no limit (the service sets one).
     pub max_run_cost_s: f64,
     /// Most numbers in one answer: a run's recorded values (samples x columns)
@@ -289,7 +289,7 @@ impl SimulationSpec {
     /// Refuses a (valid) spec whose predicted cost exceeds `limit` CPU-seconds,
     /// saying the estimate, the limit and what drives it, at the field to change.
     pub(crate) fn check_cost(&self, c: &mut Check, limit: f64, which: &str) {
-        let cost = crate::sim::cost::RunCost::of(self);
+        let cost = crate::spec::cost::RunCost::of(self);
         if cost.cpu_s > limit {
             c.fail(cost.pointer.clone(), cost.refusal(limit, which));
         }
@@ -564,7 +564,7 @@ fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {
             match crate::model::chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity) {
                 Err(e) => c.fail(format!("{p}/urdf"), e),
                 Ok(chain) => {
-                    if let Some(why) = chain.implausible() {
+                    if let Some(why) = chain.implausible(MAX_MASS, MAX_LENGTH, MAX_INERTIA) {
                         c.fail(format!("{p}/urdf"), why);
                     }
                 }

@@ -484,7 +484,11 @@ impl TunePlan {
                 if v.samples == 0 {
                     problems.push(Problem::new("/validation/samples", "at least one sample is needed"));
                 }
-                member_set(spec, &base_value, Some(*v), &mut problems)
+                let held_out = member_set(spec, &base_value, Some(*v), &mut problems);
+                if let Some(problem) = held_out_in_training(&held_out, &members) {
+                    problems.push(problem);
+                }
+                held_out
             }
         };
         if population < 2 {
@@ -532,7 +536,7 @@ impl TunePlan {
     pub fn estimated_cpu_s(&self) -> f64 {
         let cost = |m: &Member| {
             serde_json::from_value::<SimulationSpec>(m.spec.clone())
-                .map_or(0.0, |s| crate::sim::cost::RunCost::of(&s).cpu_s)
+                .map_or(0.0, |s| crate::spec::cost::RunCost::of(&s).cpu_s)
         };
         let training: f64 = self.members.iter().map(cost).sum();
         let held_out: f64 = self.held_out.iter().map(cost).sum();
@@ -874,6 +878,23 @@ fn member_set(
     out
 }
 
+/// The first held-out member that is also a training member (the same spec), as a problem: a
+/// held-out set that repeats the training set judges nothing. Distinct seeds draw distinct
+/// samples of a distribution of any width; a zero-width one (`low` = `high`, `std` 0) does not.
+fn held_out_in_training(held_out: &[Member], training: &[Member]) -> Option<Problem> {
+    held_out.iter().enumerate().find_map(|(k, h)| {
+        let twin = training.iter().find(|t| t.spec == h.spec)?;
+        Some(Problem::new(
+            "/validation",
+            format!(
+                "held-out sample {k} is the training member {:?}: every held-out draw must differ from the \
+                 training set (is a distribution of zero width?)",
+                twin.label
+            ),
+        ))
+    })
+}
+
 /// A value's name as written in JSON (`p95`, `{"cvar":0.9}`).
 pub fn name_of(v: &impl Serialize) -> String {
     match serde_json::to_value(v).expect("names serialise") {
@@ -898,5 +919,51 @@ pub fn merge_patch(target: &mut Value, patch: &Value) {
         } else {
             merge_patch(object.entry(key.clone()).or_insert(Value::Null), value);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The README's tune of the elbow's gains: a scenario and two Monte Carlo draws for training,
+    /// two held-out samples.
+    fn elbow_tune() -> Value {
+        serde_json::from_str(include_str!("../../../../examples/tuning/elbow-gains.json")).unwrap()
+    }
+
+    fn planned(tune: Value) -> Result<TunePlan, Vec<Problem>> {
+        let spec: TuneSpec = match serde_json::from_value(tune).unwrap() {
+            crate::job::JobRequest::Tune(spec) => *spec,
+            other => panic!("not a tune: {other:?}"),
+        };
+        TunePlan::new(&spec, &Limits::default(), 100_000)
+    }
+
+    #[test]
+    fn a_validation_seed_equal_to_the_training_seed_is_refused_at_its_pointer() {
+        let mut tune = elbow_tune();
+        tune["validation"]["seed"] = tune["uncertainty"]["monte_carlo"]["seed"].clone();
+        let problems = planned(tune).unwrap_err();
+        assert!(problems.iter().any(|p| p.pointer == "/validation/seed"), "{problems:?}");
+    }
+
+    #[test]
+    fn no_held_out_draw_is_a_training_member() {
+        let plan = planned(elbow_tune()).unwrap();
+        assert!(!plan.held_out.is_empty() && plan.members.len() >= 2);
+        for h in &plan.held_out {
+            assert!(plan.members.iter().all(|t| t.spec != h.spec && t.drawn != h.drawn), "{}", h.label);
+        }
+        // A distribution of zero width draws the same value under every seed: refused.
+        let mut degenerate = elbow_tune();
+        for p in degenerate["uncertainty"]["monte_carlo"]["parameters"].as_array_mut().unwrap() {
+            p["distribution"] = serde_json::json!({"type": "normal", "mean": 8.0, "std": 0.0});
+        }
+        degenerate["uncertainty"]["scenarios"] = serde_json::json!([]);
+        let problems = planned(degenerate).unwrap_err();
+        let at_validation: Vec<&Problem> = problems.iter().filter(|p| p.pointer == "/validation").collect();
+        assert_eq!(at_validation.len(), 1, "{problems:?}");
+        assert!(at_validation[0].message.contains("held-out sample 0 is the training member \"sample 0\""));
     }
 }

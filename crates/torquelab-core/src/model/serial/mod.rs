@@ -18,7 +18,63 @@ use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
 pub use regressor::PARAMETERS_PER_LINK;
 
 use super::{Dynamics, JointTrig, ModelData};
-use crate::spec::{DhConvention, JointKind, SerialArmSpec};
+use serde::{Deserialize, Serialize};
+
+/// Which Denavit-Hartenberg convention a table uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum DhConvention {
+    /// Standard (distal) DH: T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i); link frame i at the
+    /// far end of link i, joint i moves about z_(i-1).
+    #[default]
+    Standard,
+    /// Modified (proximal, Craig) DH: T_i = Rx(alpha_i-1) Tx(a_i-1) Rz(theta_i) Tz(d_i); link
+    /// frame i at joint i. Each row holds a_(i-1) and alpha_(i-1) as `a` and `alpha`.
+    Modified,
+}
+
+/// A joint type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum JointKind {
+    /// q is added to theta (rad).
+    #[default]
+    Revolute,
+    /// q is added to d (m).
+    Prismatic,
+}
+
+/// One row of a DH table with its link's inertial parameters, as [`SerialChain::from_dh`]
+/// takes it (the spec's `DhLink` gives one with its mass scale applied).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DhRow {
+    /// The joint's type.
+    pub joint: JointKind,
+    /// a, m (modified DH: a_(i-1)).
+    pub a: f64,
+    /// alpha, rad (modified DH: alpha_(i-1)).
+    pub alpha: f64,
+    /// d, m (the joint variable's offset for a prismatic joint).
+    pub d: f64,
+    /// theta, rad (the joint variable's offset for a revolute joint).
+    pub theta: f64,
+    /// Mass, kg.
+    pub mass: f64,
+    /// Centre of mass in the link frame, m.
+    pub com: [f64; 3],
+    /// Inertia about the centre of mass in the link frame: xx, yy, zz, xy, xz, yz, kg m^2.
+    pub inertia: [f64; 6],
+    /// Gear ratio g from motor to joint.
+    pub gear_ratio: f64,
+    /// Rotor inertia on the motor side (g^2 of it is seen at the joint), kg m^2.
+    pub motor_inertia: f64,
+    /// Viscous friction on the motor side (g^2 of it at the joint).
+    pub viscous_friction: f64,
+    /// Coulomb friction on the motor side, positive and negative direction (|g| of it at the joint).
+    pub coulomb_friction: [f64; 2],
+}
 
 /// One link: its joint, the fixed parts of its DH transform, its inertia.
 #[derive(Debug, Clone, PartialEq)]
@@ -236,18 +292,17 @@ fn rot_x(a: f64) -> Rotation3<f64> {
 }
 
 impl SerialChain {
-    /// The first link parameter beyond its plausible range (the ranges of
-    /// `spec::validate`: [`crate::spec::MAX_MASS`] and the others), in words; an
-    /// arm read from URDF is checked with it after it is built.
-    pub fn implausible(&self) -> Option<String> {
-        use crate::spec::{MAX_INERTIA, MAX_LENGTH, MAX_MASS};
+    /// The first link parameter beyond the plausible ranges given (mass, kg; length or
+    /// offset, m; inertia, kg m^2), in words. The spec's validation checks an arm read from
+    /// URDF with its own ranges (`spec::MAX_MASS` and the others) after it is built.
+    pub fn implausible(&self, max_mass: f64, max_length: f64, max_inertia: f64) -> Option<String> {
         for (k, l) in self.links.iter().enumerate() {
             let offsets =
                 l.pre.1.iter().chain(l.post.1.iter()).chain(l.com.iter()).chain(std::iter::once(&l.fixed));
             let checks = [
-                ("mass", l.mass.abs(), MAX_MASS),
-                ("length or offset", offsets.fold(0.0_f64, |m, v| m.max(v.abs())), MAX_LENGTH),
-                ("inertia", l.inertia.iter().fold(l.motor.abs(), |m, v| m.max(v.abs())), MAX_INERTIA),
+                ("mass", l.mass.abs(), max_mass),
+                ("length or offset", offsets.fold(0.0_f64, |m, v| m.max(v.abs())), max_length),
+                ("inertia", l.inertia.iter().fold(l.motor.abs(), |m, v| m.max(v.abs())), max_inertia),
             ];
             if let Some((what, v, high)) = checks.into_iter().find(|(_, v, high)| v > high) {
                 return Some(format!(
@@ -259,13 +314,12 @@ impl SerialChain {
         None
     }
 
-    /// Builds a validated spec.
-    pub fn new(spec: &SerialArmSpec) -> Self {
-        let links = spec
-            .links
+    /// The chain of a DH table in `convention`, under `gravity` (m/s^2, base frame).
+    pub fn from_dh(convention: DhConvention, rows: &[DhRow], gravity: [f64; 3]) -> Self {
+        let links = rows
             .iter()
             .map(|l| {
-                let (pre, post) = match spec.convention {
+                let (pre, post) = match convention {
                     DhConvention::Standard => (
                         (Rotation3::identity(), Vector3::zeros()),
                         (rot_x(l.alpha), Vector3::new(l.a, 0.0, 0.0)),
@@ -287,10 +341,9 @@ impl SerialChain {
                     axis: Vector3::z_axis(),
                     offset,
                     fixed,
-                    mass: l.mass * l.mass_scale,
+                    mass: l.mass,
                     com: Vector3::from_column_slice(&l.com),
-                    inertia: Matrix3::new(i[0], i[3], i[4], i[3], i[1], i[5], i[4], i[5], i[2])
-                        * l.mass_scale,
+                    inertia: Matrix3::new(i[0], i[3], i[4], i[3], i[1], i[5], i[4], i[5], i[2]),
                     motor: l.gear_ratio * l.gear_ratio * l.motor_inertia,
                     friction: Friction {
                         viscous: l.gear_ratio * l.gear_ratio * l.viscous_friction,
@@ -301,7 +354,7 @@ impl SerialChain {
                 }
             })
             .collect();
-        Self::from_links(links, Vector3::from_column_slice(&spec.gravity))
+        Self::from_links(links, Vector3::from_column_slice(&gravity))
     }
 
     /// A chain from general joints: for each, the fixed transform from the

@@ -18,8 +18,8 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
+use super::JointKind;
 use super::{ChainData, SerialChain};
-use crate::spec::JointKind;
 
 /// Parameters per link: [m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz,
 /// I_zz, I_a], the inertia about the link frame's origin in the link frame

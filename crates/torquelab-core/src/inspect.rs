@@ -4,7 +4,7 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use super::{Arm, Dynamics};
+use crate::model::{Arm, Dynamics};
 use crate::spec::{ArmSpec, Problem};
 
 /// A request to evaluate a model at one state.

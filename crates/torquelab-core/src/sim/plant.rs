@@ -3,7 +3,7 @@
 
 use nalgebra::Vector3;
 
-use super::{Arm, SerialChain, TwoLinkPlanar};
+use crate::model::{Arm, SerialChain, TwoLinkPlanar};
 use crate::spec::{ArmParameter, ArmSpec, ParameterVariation, PayloadSpec, RobotSpec, TwoLinkParams};
 
 /// How the plant changes in time.
