@@ -70,6 +70,10 @@ enum Command {
 }
 
 #[derive(clap::Args)]
+#[command(
+    after_help = "Exit codes: 0 the run completed; 1 an error (a file that cannot be read or written); 2 the spec \
+    is invalid (every problem is listed); 4 the run diverged (its result, with the cause, is written all the same)."
+)]
 struct RunArgs {
     /// Spec file (JSON); `-` reads standard input.
     #[arg(conflicts_with = "preset", required_unless_present = "preset")]
@@ -186,6 +190,7 @@ enum Format {
 
 /// Entry point.
 pub fn main() -> ExitCode {
+    quiet_on_closed_pipe();
     let cli = Cli::parse();
     let outcome = match cli.command {
         Command::Run(args) => run(args),
@@ -207,13 +212,48 @@ pub fn main() -> ExitCode {
         }
     };
     outcome.unwrap_or_else(|err| {
+        if is_closed_pipe(&err) {
+            return ExitCode::SUCCESS;
+        }
         eprintln!("error: {err:#}");
         ExitCode::FAILURE
     })
 }
 
+/// A reader that goes away (`torquelab openapi | head -c 10`) ends the command quietly with exit
+/// 0, as it does other Unix tools. Rust ignores SIGPIPE, so a write to the closed pipe fails:
+/// `print!` panics with the error (this hook turns that panic into the exit, without a
+/// backtrace), and a write that returns it ends in [`is_closed_pipe`].
+fn quiet_on_closed_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let message = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied());
+        if message.is_some_and(|m| m.contains("failed printing to stdout") && m.contains("Broken pipe")) {
+            std::process::exit(0);
+        }
+        default(info);
+    }));
+}
+
+/// True when `err` is (or was caused by) a write to a pipe whose reader has gone, directly or
+/// through the JSON writer.
+fn is_closed_pipe(err: &anyhow::Error) -> bool {
+    use std::io::ErrorKind::BrokenPipe;
+    err.chain().any(|e| {
+        e.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == BrokenPipe)
+            || e.downcast_ref::<serde_json::Error>().and_then(serde_json::Error::io_error_kind)
+                == Some(BrokenPipe)
+    })
+}
+
 /// Exit code for a spec that fails parsing or validation.
 const INVALID_SPEC: u8 = 2;
+/// Exit code of `torquelab run` for a run that diverged (its result is written all the same).
+const DIVERGED: u8 = 4;
 
 fn print_problems(problems: &[Problem]) -> ExitCode {
     eprintln!(
@@ -277,7 +317,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         }
         None => body.write(std::io::stdout().lock(), true)?,
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(if result.status == sim::RunStatus::Diverged { ExitCode::from(DIVERGED) } else { ExitCode::SUCCESS })
 }
 
 /// What `torquelab run` writes: JSON is streamed from the result through a buffer rather than

@@ -12,19 +12,10 @@ use torquelab::sim::Metrics;
 pub const SUMMARY_METRICS: [&str; 4] =
     ["rms_error_tail", "max_abs_error", "max_abs_torque", "torque_variation"];
 
-/// The unit of a metric, for tables (N m for a revolute joint; N for a prismatic one).
+/// The unit of a metric at a revolute joint, for tables: the one the document states as
+/// `x-unit` (`Metrics::unit`, the one home of metric units).
 pub fn unit(metric: &str) -> &'static str {
-    match metric {
-        "rms_error" | "rms_error_tail" | "max_abs_error" | "max_abs_error_tail" | "final_abs_error" => "rad",
-        "iae" => "rad s",
-        "ise" => "rad^2 s",
-        "itae" => "rad s^2",
-        "settling_time" => "s",
-        "rms_torque" | "max_abs_torque" => "N m",
-        "torque_variation" => "N m",
-        "control_energy" => "N^2 m^2 s",
-        _ => "",
-    }
+    Metrics::unit(metric).map_or("", |u| u.revolute)
 }
 
 /// ` "name" (p = v, ...)` of a run: its name, if it has one, and its parameters, if any.
@@ -311,6 +302,17 @@ pub fn junit(rows: &[RunRow], failures: &[Vec<String>], study: &[(String, bool)]
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every metric's label in the CLI's tables is the unit the OpenAPI document states for it.
+    #[test]
+    fn the_tables_units_are_the_documents() {
+        let document = torquelab::http::openapi();
+        let properties = &document["components"]["schemas"]["Metrics"]["properties"];
+        for name in Metrics::NAMES {
+            assert_eq!(Some(unit(name)), properties[name]["x-unit"].as_str(), "{name}");
+        }
+        assert_eq!(unit("torque_variation"), "N m/s");
+    }
 
     fn row(index: usize, gamma: f64, tail: [f64; 2]) -> RunRow {
         let text = serde_json::json!({

@@ -91,8 +91,8 @@ pub async fn get_preset(Path(name): Path<String>) -> Result<Json<PresetView>, Ap
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct Joints {
-    /// Joints of the arm, from 1 to the server's `--max-joints`. Default 2 (the paper's elbow).
-    #[param(minimum = 1)]
+    /// Joints of the arm, from 1 to the server's `--max-joints` (422 otherwise). Default 2 (the
+    /// paper's elbow).
     pub joints: Option<usize>,
 }
 

@@ -12,6 +12,20 @@ fn torquelab(args: &[&str]) -> std::process::Output {
     Command::new(BIN).args(args).current_dir(ROOT).output().unwrap()
 }
 
+/// `torquelab ARGS` with `input` on its standard input.
+fn torquelab_with_input(args: &[&str], input: &[u8]) -> std::process::Output {
+    let mut child = Command::new(BIN)
+        .args(args)
+        .current_dir(ROOT)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(input).unwrap();
+    child.wait_with_output().unwrap()
+}
+
 #[test]
 fn run_prints_json_or_csv_and_refuses_bad_specs_with_pointers() {
     let out = torquelab(&["run", "--preset", "paper-case-1"]);
@@ -20,20 +34,8 @@ fn run_prints_json_or_csv_and_refuses_bad_specs_with_pointers() {
     assert_eq!(v["status"], "completed");
     let out = torquelab(&["run", "--preset", "paper-case-2", "--format", "csv"]);
     assert!(String::from_utf8(out.stdout).unwrap().starts_with("t,q_1,q_2"));
-    let mut child = Command::new(BIN)
-        .args(["run", "-"])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(br#"{"simulation": {"dt": -1}, "initial_state": {"q": [1]}}"#)
-        .unwrap();
-    let out = child.wait_with_output().unwrap();
+    let out =
+        torquelab_with_input(&["run", "-"], br#"{"simulation": {"dt": -1}, "initial_state": {"q": [1]}}"#);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("/simulation/dt: time step must be positive, got -1"), "{err}");
@@ -343,4 +345,43 @@ fn tune_runs_locally_and_on_a_server_with_the_same_best_spec() {
     let refused = torquelab(&["sweep", file.to_str().unwrap()]);
     assert_eq!(refused.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&refused.stderr).contains("torquelab tune"));
+}
+
+/// A reader that goes away is normal use: every command stops quietly with exit 0 (issue 40),
+/// whether it prints (`openapi`, `presets`, `models`) or writes (`run`).
+#[test]
+fn a_closed_pipe_ends_a_command_quietly_with_exit_0() {
+    use std::io::Read;
+    let commands: [&[&str]; 4] =
+        [&["openapi"], &["run", "--preset", "paper-case-3"], &["presets"], &["models", "puma560"]];
+    for args in commands {
+        let mut child =
+            Command::new(BIN).args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+        let mut out = child.stdout.take().unwrap();
+        let mut first = [0u8; 10];
+        out.read_exact(&mut first).unwrap();
+        drop(out);
+        let done = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&done.stderr);
+        assert_eq!(done.status.code(), Some(0), "torquelab {args:?}: {stderr}");
+        assert!(stderr.is_empty(), "torquelab {args:?} said: {stderr}");
+    }
+}
+
+/// A diverged run is a result, written in full, and its own exit code (4), apart from an invalid
+/// spec (2) and success (0); `torquelab run --help` documents them.
+#[test]
+fn a_diverged_run_writes_its_result_and_exits_4() {
+    // The elbow with a tiny divergence bound: it leaves the bound at once.
+    let spec = r#"{"simulation": {"t_end": 1.0, "divergence_limit": 0.5}, "record": {"every": 100}}"#;
+    let out = torquelab_with_input(&["run", "-"], spec.as_bytes());
+    assert_eq!(out.status.code(), Some(4), "{}", String::from_utf8_lossy(&out.stderr));
+    let result: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(result["status"], "diverged");
+    assert!(result["message"].as_str().unwrap().starts_with("diverged at t = "), "{result}");
+    let completed =
+        Command::new(BIN).args(["run", "--preset", "paper-case-1", "--format", "csv"]).output().unwrap();
+    assert_eq!(completed.status.code(), Some(0));
+    let help = String::from_utf8(Command::new(BIN).args(["run", "--help"]).output().unwrap().stdout).unwrap();
+    assert!(help.contains("4 the run diverged"), "{help}");
 }

@@ -231,6 +231,12 @@ fn a_diverging_run_is_reported_with_finite_json() {
     // The cause named is the check that failed: a joint's velocity or position past the bound.
     assert!(r.message.contains("exceeds the divergence limit 10000"), "{}", r.message);
     assert!(r.message.contains("|qdot_") || r.message.contains("|q_"), "{}", r.message);
+    // The absolute value is written as one: non-negative, past the bound, with the signed value beside it.
+    let magnitude: f64 =
+        r.message.split("| = ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+    assert!(magnitude > 1e4, "{}", r.message);
+    let signed: f64 = r.message.rsplit(" = ").next().unwrap().trim_end_matches(')').parse().unwrap();
+    assert_eq!(signed.abs(), magnitude, "{}", r.message);
     // Every number written is finite and none is written as null (serde_json writes a
     // non-finite f64 as null): walked value by value, and counted so the walk cannot pass
     // over an empty result.

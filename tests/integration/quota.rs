@@ -156,3 +156,46 @@ fn a_tokens_file_is_checked_and_the_token_name_is_in_the_servers_log() {
 fn as_json(t: &TokenSpec) -> Value {
     json!({"name": t.name, "token": t.token})
 }
+
+/// A token's quota holds under submissions sent at once: with room for one active job, eight
+/// concurrent submissions make exactly one job (the store checks the quota in the transaction
+/// that inserts it), and its owner column counts only its unfinished jobs.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_quota_holds_when_submissions_race() {
+    let tokens = vec![token("dave", |t| t.max_active_jobs = Some(1))];
+    let state = AppState::new(ServeConfig { tokens, workers: Some(1), ..config() });
+    let body = long_job();
+    let sent: Vec<_> = (0..8)
+        .map(|_| {
+            let (state, body) = (state.clone(), body.clone());
+            tokio::spawn(
+                async move { as_caller(&state, "dave", Method::POST, "/v1/jobs", Some(&body)).await },
+            )
+        })
+        .collect();
+    let mut statuses = Vec::new();
+    for reply in sent {
+        statuses.push(reply.await.unwrap().status.as_u16());
+    }
+    statuses.sort_unstable();
+    assert_eq!(statuses, [202, 429, 429, 429, 429, 429, 429, 429], "{statuses:?}");
+    let (jobs, total) = state.jobs().list(0, 10, Some(("token".into(), Some("dave".into())))).await.unwrap();
+    assert_eq!((jobs.len(), total), (1, 1));
+    // Once it is cancelled (ended), the token has room again.
+    let id = jobs[0].id;
+    assert_eq!(as_caller(&state, "dave", Method::DELETE, &format!("/v1/jobs/{id}"), None).await.status, 202);
+    let again = as_caller(&state, "dave", Method::POST, "/v1/jobs", Some(&body)).await;
+    assert_eq!(again.status, 202, "{}", String::from_utf8_lossy(&again.body));
+    assert_eq!(
+        as_caller(
+            &state,
+            "dave",
+            Method::DELETE,
+            &format!("/v1/jobs/{}", again.json()["id"].as_str().unwrap()),
+            None
+        )
+        .await
+        .status,
+        202
+    );
+}

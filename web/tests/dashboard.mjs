@@ -496,13 +496,16 @@ try {
   assert.equal(tuned.progress.done, tuned.progress.total);
   assert.equal(tuned.tune.generations_done, 2);
   assert.equal(await page.textContent("#tune-percent"), `100% (${tuned.progress.total} of ${tuned.progress.total} runs)`);
+  // Against the report as the API gives it now, not the page's copy.
+  const tuneReport = (await (await fetch(`${base}/v1/jobs/${tuned.id}?limit=0`)).json()).tune;
   const candidates = await page.$$eval("#tune-table tbody tr", (r) => r.length);
-  assert.equal(candidates, 8, "every candidate of both generations in the table");
+  assert.equal(candidates, tuneReport.candidates.length, "every candidate of both generations in the table");
+  assert.equal(candidates, 8);
   const chart = await page.evaluate(() => window.torquelab.tune.chart.data);
-  assert.deepEqual(chart[0], [0, 1], "one point per generation");
-  assert.deepEqual(chart[2], tuned.tune.history.map((h) => h.incumbent), "the chart draws the report's numbers");
+  assert.deepEqual(chart[0], tuneReport.history.map((h) => h.generation), "one point per generation");
+  assert.deepEqual(chart[2], tuneReport.history.map((h) => h.incumbent), "the chart draws the API's numbers");
   const pareto = await page.evaluate(() => window.torquelab.tune.pareto);
-  assert.equal(pareto.front, tuned.tune.pareto.length);
+  assert.equal(pareto.front, tuneReport.pareto.length, "the Pareto set is the API's");
   await page.screenshot({ path: `${shots}/tune.png`, fullPage: true });
   // The candidates at a glance, against the report as the API gives it.
   {
@@ -705,6 +708,20 @@ try {
   }, name);
   const ranks = await leagueColumn("rank");
   assert.deepEqual(ranks, ["1", "2", "3"], `sorted by rank at first: ${ranks}`);
+  // Each controller's rank is the API's, not the page's own ranking.
+  {
+    const report = (await (await fetch(`${base}/v1/jobs/${submitted.id}?limit=0`)).json()).league;
+    const first = report.cells[0].scenario;
+    const fromApi = report.cells.filter((c) => c.scenario === first).map((c) => [c.controller, String(c.rank)]).sort((a, b) => a[1].localeCompare(b[1]));
+    const shown = await page.$$eval(".league-table", (tables) => {
+      const t = tables[0];
+      const k = [...t.tHead.rows[0].cells].findIndex((c) => c.textContent === "rank");
+      return [...t.tBodies[0].rows].map((r) => [r.dataset.controller, r.cells[k].textContent]);
+    });
+    assert.deepEqual(shown, fromApi, "the ranks of the first scenario");
+    const standings = await page.$$eval("#league-standings tbody tr", (rows) => rows.map((r) => [r.cells[1].textContent, Number(r.cells[3].textContent)]));
+    assert.deepEqual(standings, report.standings.map((s) => [s.controller, s.wins]), "the standings are the API's, in its order");
+  }
   await page.click(".league-table >> nth=0 >> th:text-is('tail RMS p50')");
   const ascending = (await leagueColumn("tail RMS p50")).map(Number);
   assert.deepEqual(ascending, [...ascending].sort((a, b) => a - b), `ascending: ${ascending}`);

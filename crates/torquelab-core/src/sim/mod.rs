@@ -430,10 +430,13 @@ impl Runner<'_> {
                 return format!("{what}[{index}] is {v} (it overflowed inside a step)");
             }
             if i < 2 * n && v.abs() > self.limit {
+                // The absolute value is what is compared; the signed value says which way it went.
                 return format!(
-                    "|{what}_{}| = {v:.3e} exceeds the divergence limit {}",
+                    "|{what}_{}| = {:.3e} exceeds the divergence limit {} ({what}_{} = {v:.3e})",
                     index + 1,
-                    self.limit
+                    v.abs(),
+                    self.limit,
+                    index + 1
                 );
             }
         }

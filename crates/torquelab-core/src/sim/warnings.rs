@@ -104,7 +104,7 @@ pub fn before_run(spec: &SimulationSpec, nominal: &Arm) -> Vec<Warning> {
             out.push(Warning {
                 pointer: "/simulation/dt".into(),
                 message: format!(
-                    "dt = {} s is larger than a tenth of the closed loop's fastest time constant ({tau:.4} s on joint {}, from {from}); the integration error may dominate the result: use dt <= {:.2e} s",
+                    "dt = {} s is larger than a tenth of the closed loop's fastest time constant ({tau:.3e} s on joint {}, from {from}); the integration error may dominate the result: use dt <= {:.2e} s",
                     s.dt,
                     joint + 1,
                     STEP_SHARE_OF_TIME_CONSTANT * tau
