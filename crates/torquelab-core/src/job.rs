@@ -275,4 +275,37 @@ mod tests {
         assert_eq!(batch.tags().name.as_deref(), Some("b"));
         assert!("tuning".parse::<JobKind>().is_err());
     }
+
+    /// Every kind's name and labels reach the job layer as one `JobTags`, and every example
+    /// request of the repository parses to the kind its `kind` names.
+    #[test]
+    fn every_kind_carries_its_name_and_labels_as_job_tags() {
+        let examples = [
+            ("sweep", "../../examples/sweeps/gamma-grid.json"),
+            ("monte_carlo", "../../examples/sweeps/payload-monte-carlo.json"),
+            ("tune", "../../examples/tuning/elbow-gains.json"),
+            ("league", "../../examples/league/elbow-small.json"),
+        ];
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut seen = std::collections::BTreeSet::new();
+        for (_, file) in examples {
+            let mut request: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(root.join(file)).unwrap()).unwrap();
+            request["name"] = serde_json::json!("named");
+            request["labels"] = serde_json::json!({"team": "control"});
+            let kind = request["kind"].as_str().unwrap().to_string();
+            let parsed: JobRequest = serde_json::from_value(request).unwrap();
+            assert_eq!(parsed.kind().as_str(), kind);
+            let tags = parsed.tags();
+            assert_eq!(tags.name.as_deref(), Some("named"), "{kind}");
+            assert_eq!(tags.labels.get("team").map(String::as_str), Some("control"), "{kind}");
+            seen.insert(kind);
+        }
+        let monte_carlo: JobRequest = serde_json::from_value(serde_json::json!({
+            "kind": "monte_carlo", "base": {}, "samples": 1, "seed": 1, "parameters": [], "labels": {"a": "b"}
+        }))
+        .unwrap();
+        assert_eq!(monte_carlo.tags(), JobTags { name: None, labels: [("a".into(), "b".into())].into() });
+        assert!(seen.len() >= 3, "{seen:?}");
+    }
 }
