@@ -51,7 +51,9 @@ pub struct SweepSpec {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SweepParameter {
-    /// JSON Pointer to a number in the spec, e.g. `/controller/gamma/0` or `/robot/actual/m2`.
+    /// JSON Pointer to a number in the spec, e.g. `/controller/gamma/0` or `/robot/actual/m2`;
+    /// a segment `*` stands for every index of the array there, tied (`/controller/kp/*`: every
+    /// joint's Kp takes the value).
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub pointer: String,
     /// Instead of `pointer`: several pointers that take one value (e.g. Gamma on every joint).
@@ -287,6 +289,41 @@ fn base_value(base: &SimulationSpec, pointers: &[&str]) -> Result<serde_json::Va
     if problems.is_empty() { Ok(value) } else { Err(problems) }
 }
 
+/// The pointers `pointer` stands for in `spec` (a spec as JSON): itself, or, where a segment is
+/// `*`, one pointer per index of the array there (`/controller/kp/*` is every joint's Kp, tied),
+/// in index order; several `*` expand in turn. `at` is where the pointer was written, for the
+/// problem when a `*` stands at no array.
+pub(crate) fn expand_wildcards(
+    spec: &serde_json::Value,
+    at: &str,
+    pointer: &str,
+) -> Result<Vec<String>, Problem> {
+    let Some(star) = pointer.split('/').position(|segment| segment == "*") else {
+        return Ok(vec![pointer.to_string()]);
+    };
+    let segments: Vec<&str> = pointer.split('/').collect();
+    let prefix = segments[..star].join("/");
+    let rest = segments[star + 1..].iter().map(|s| format!("/{s}")).collect::<String>();
+    let count = match spec.pointer(&prefix) {
+        Some(serde_json::Value::Array(items)) if !items.is_empty() => items.len(),
+        other => {
+            let found = other.map_or("nothing", kind_of);
+            return Err(Problem::new(
+                at,
+                format!(
+                    "{pointer:?}: `*` stands for every index of an array, and {prefix:?} addresses {found} in the \
+                     spec (defaults included)"
+                ),
+            ));
+        }
+    };
+    let mut out = Vec::new();
+    for k in 0..count {
+        out.extend(expand_wildcards(spec, at, &format!("{prefix}/{k}{rest}"))?);
+    }
+    Ok(out)
+}
+
 /// Why `pointer` does not address a number of `spec` (a spec as JSON), if it does not.
 pub(crate) fn number_problem(spec: &serde_json::Value, pointer: &str) -> Option<String> {
     let what = match spec.pointer(pointer) {
@@ -376,6 +413,17 @@ pub(crate) fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<Plann
     let mut base = sweep.base.clone();
     base.fit_defaults_to_arm();
     let base = serde_json::to_value(&base).expect("a spec always serialises");
+    // A `*` segment stands for every index there (tied): the same value at each.
+    for parameter in &mut targets {
+        let mut expanded = Vec::new();
+        for (at, pointer) in parameter.iter() {
+            match expand_wildcards(&base, at, pointer) {
+                Ok(all) => expanded.extend(all.into_iter().map(|p| (at.clone(), p))),
+                Err(e) => problems.push(e),
+            }
+        }
+        *parameter = expanded;
+    }
     for (at, pointer) in targets.iter().flatten() {
         if let Some(problem) = number_problem(&base, pointer) {
             problems.push(Problem::new(at, problem));
@@ -552,6 +600,43 @@ pub(crate) fn draw(seed: u64, index: usize, parameters: &[RandomParameter]) -> V
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_star_stands_for_every_index_of_the_array_there() {
+        let spec = serde_json::json!({"controller": {"kp": [1.0, 2.0, 3.0], "gains": {"a": 1.0}}, "m": [[1.0, 2.0], [3.0]]});
+        assert_eq!(
+            expand_wildcards(&spec, "/p", "/controller/kp/*").unwrap(),
+            ["/controller/kp/0", "/controller/kp/1", "/controller/kp/2"]
+        );
+        assert_eq!(expand_wildcards(&spec, "/p", "/m/*/0").unwrap(), ["/m/0/0", "/m/1/0"]);
+        assert_eq!(expand_wildcards(&spec, "/p", "/m/*/*").unwrap(), ["/m/0/0", "/m/0/1", "/m/1/0"]);
+        assert_eq!(expand_wildcards(&spec, "/p", "/controller/kp/1").unwrap(), ["/controller/kp/1"]);
+        let refused = expand_wildcards(&spec, "/parameters/0/pointer", "/controller/*/0").unwrap_err();
+        assert_eq!(refused.pointer, "/parameters/0/pointer");
+        assert!(refused.message.contains("\"/controller\" addresses an object"), "{}", refused.message);
+        assert!(
+            expand_wildcards(&spec, "/p", "/nothing/*").unwrap_err().message.contains("addresses nothing")
+        );
+    }
+
+    #[test]
+    fn a_swept_star_ties_every_joint_to_the_value() {
+        let sweep: SweepSpec = serde_json::from_value(serde_json::json!({
+            "base": crate::presets::find("puma560-ctc").unwrap().spec,
+            "parameters": [{"pointer": "/controller/kp/*", "values": {"type": "list", "values": [10.0, 20.0]}}]
+        }))
+        .unwrap();
+        let runs = sweep_runs(&sweep, 10).unwrap();
+        assert_eq!(runs.len(), 2);
+        for (run, value) in runs.iter().zip([10.0, 20.0]) {
+            assert_eq!(run.parameters.len(), 6, "one value per joint, tied");
+            let kp = match &run.spec.controller {
+                crate::spec::ControllerSpec::Ctc(g) => g.kp.clone(),
+                other => panic!("{other:?}"),
+            };
+            assert_eq!(kp, vec![value; 6]);
+        }
+    }
 
     #[test]
     fn value_lists_expand_as_documented() {

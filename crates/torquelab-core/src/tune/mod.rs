@@ -78,7 +78,8 @@ fn default_true() -> bool {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct TuneParameter {
-    /// JSON Pointer to a number in the spec, e.g. `/controller/kp/0`.
+    /// JSON Pointer to a number in the spec, e.g. `/controller/kp/0`; a segment `*` stands for
+    /// every index of the array there, tied (`/controller/kp/*`: one value for every joint's Kp).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pointer: Option<String>,
     /// Several pointers that take one value (e.g. the same Gamma on every joint).
@@ -745,6 +746,15 @@ fn dimensions(spec: &TuneSpec, base: &Value, problems: &mut Vec<Problem>) -> Vec
                 continue;
             }
         };
+        // A `*` segment stands for every index there, tied (`/controller/kp/*`: every joint's Kp).
+        let mut expanded = Vec::new();
+        for (where_, pointer) in pointers {
+            match crate::sweep::expand_wildcards(base, &where_, &pointer) {
+                Ok(all) => expanded.extend(all.into_iter().map(|p| (where_.clone(), p))),
+                Err(e) => problems.push(e),
+            }
+        }
+        let pointers = expanded;
         for (where_, pointer) in &pointers {
             if let Some(problem) = crate::sweep::number_problem(base, pointer) {
                 problems.push(Problem::new(where_, problem));
@@ -938,6 +948,24 @@ mod tests {
             other => panic!("not a tune: {other:?}"),
         };
         TunePlan::new(&spec, &Limits::default(), 100_000)
+    }
+
+    #[test]
+    fn a_tuned_star_is_one_value_tied_over_every_index() {
+        let mut tune = elbow_tune();
+        tune["parameters"] = serde_json::json!([
+            {"pointer": "/controller/kp/*", "low": 20, "high": 400, "scale": "log"},
+            {"pointers": ["/controller/kv/*"], "low": 1, "high": 60, "scale": "log"}
+        ]);
+        let plan = planned(tune.clone()).unwrap();
+        assert_eq!(plan.dimensions[0].pointers, ["/controller/kp/0", "/controller/kp/1"]);
+        assert_eq!(plan.dimensions[1].pointers, ["/controller/kv/0", "/controller/kv/1"]);
+        tune["parameters"][0]["pointer"] = serde_json::json!("/controller/*/0");
+        let problems = planned(tune).unwrap_err();
+        assert!(
+            problems.iter().any(|p| p.pointer == "/parameters/0/pointer" && p.message.contains("`*`")),
+            "{problems:?}"
+        );
     }
 
     #[test]
