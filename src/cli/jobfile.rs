@@ -180,19 +180,6 @@ pub fn read_job_file(
     Ok((text, request, file))
 }
 
-/// The submission of a job whose runs its driver appends (a tune or a league):
-/// its kind, name, labels and request, and the `total` runs it will have.
-pub fn driven_submission(request: &torquelab::job::JobRequest, total: usize) -> Submission {
-    let tags = request.tags();
-    Submission {
-        name: tags.name,
-        labels: tags.labels,
-        request: Some(request.clone()),
-        planned_total: Some(total),
-        ..Submission::of(request.kind())
-    }
-}
-
 /// Runs a job on the service's own job layer in this process, on a store in
 /// memory with `workers` threads (default: the cores), showing progress; the
 /// job as it ended and the rules it ran under (to read its table or report).

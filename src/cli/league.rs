@@ -10,10 +10,11 @@
 use std::path::PathBuf;
 
 use torquelab::job::{self, JobRequest};
+use torquelab::jobs::Submission;
 use torquelab::league::{CellView, LeaguePlan, LeagueReport, Spread};
 
 use super::jobfile::{
-    Failure, Progress, Remote, Target, driven_submission, infrastructure, invalid, read_job_file, run_locally,
+    Failure, Progress, Remote, Target, infrastructure, invalid, read_job_file, run_locally,
 };
 
 /// `torquelab league` arguments.
@@ -48,7 +49,7 @@ pub fn league_locally(
         Failure::Invalid(problems.iter().map(|p| format!("{file}: {p}")).collect())
     };
     let expanded = job::expand_job(request, &limits, target.max_runs_per_job).map_err(refused)?;
-    let submission = driven_submission(request, expanded.total);
+    let submission = Submission::of_request(request, expanded.total);
     let read = async |jobs: &torquelab::jobs::Jobs, job: &torquelab::jobs::JobInfo| {
         jobs.league_report(job.id)
             .await

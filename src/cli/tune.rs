@@ -9,12 +9,13 @@
 use std::path::PathBuf;
 
 use torquelab::job::{self, JobRequest};
+use torquelab::jobs::Submission;
 use torquelab::spec::{Limits, SimulationSpec};
 use torquelab::tune::TunePlan;
 use torquelab::tune::study::TuneReport;
 
 use super::jobfile::{
-    Failure, Progress, Remote, Target, driven_submission, infrastructure, invalid, read_job_file, run_locally,
+    Failure, Progress, Remote, Target, infrastructure, invalid, read_job_file, run_locally,
 };
 
 /// `torquelab tune` arguments.
@@ -56,7 +57,7 @@ pub fn tune_locally(
     let plan = TunePlan::new(spec, &limits, max_runs).map_err(refused)?;
     let shape = (plan.runs_per_generation(), plan.generations);
     let expanded = job::expand_job(request, &limits, max_runs).map_err(refused)?;
-    let submission = driven_submission(request, expanded.total);
+    let submission = Submission::of_request(request, expanded.total);
     let read = async |jobs: &torquelab::jobs::Jobs, job: &torquelab::jobs::JobInfo| {
         let report = jobs.tune_report(job.id).await.map_err(infrastructure)?;
         let best = jobs.tune_best(job.id).await.map_err(infrastructure)?.flatten();

@@ -120,7 +120,7 @@ pub async fn list_controllers(
     axum::extract::Query(query): axum::extract::Query<Joints>,
 ) -> Result<Json<ControllerTemplates>, ApiError> {
     let joints = query.joints.unwrap_or(2);
-    let most = state.limits.max_joints;
+    let most = state.limits().max_joints;
     if joints == 0 || joints > most {
         return Err(ApiError::Invalid(vec![crate::spec::Problem::new(
             "",
@@ -199,7 +199,7 @@ pub async fn inspect(
     State(state): State<AppState>,
     super::extract::JsonBody(request): super::extract::JsonBody<crate::inspect::InspectRequest>,
 ) -> Result<Json<crate::inspect::Inspection>, ApiError> {
-    let limits = state.limits;
+    let limits = state.limits();
     let result = tokio::task::spawn_blocking(move || crate::inspect::inspect(&request, &limits)).await?;
     result.map(Json).map_err(ApiError::Invalid)
 }

@@ -47,7 +47,7 @@ pub async fn create(
 ) -> Result<Response, ApiError> {
     state.refuse_when_draining()?;
     check_sync_size(&spec, state.config.max_sync_steps)?;
-    let prepared = sim::prepare(&spec, &state.limits).map_err(ApiError::Invalid)?;
+    let prepared = sim::prepare(&spec, &state.limits()).map_err(ApiError::Invalid)?;
     check_sync_cost(prepared.spec(), state.config.max_sync_cost)?;
     let (cancel, rx) =
         state.node.executor.run_now(prepared, move |result| encode_now(&result, representation)).map_err(

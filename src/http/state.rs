@@ -4,7 +4,6 @@
 use std::future::Future;
 use std::ops::Deref;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use super::config::ServeConfig;
 use super::contract;
@@ -23,10 +22,7 @@ pub struct Inner {
     pub config: ServeConfig,
     /// The node: its pool, its jobs on this node's store or the shared queue, its worker.
     pub node: Node,
-    /// Validation limits derived from the configuration.
-    pub limits: Limits,
     pub(super) metrics: HttpMetrics,
-    draining: AtomicBool,
     /// The accepted bearer tokens and their quotas; None: the API is open.
     pub(super) tokens: Option<quota::Tokens>,
     /// Request bodies' schemas from the finished document (built with the first router).
@@ -72,15 +68,7 @@ impl AppState {
             metrics.count_worker(Arc::clone(&node.worker_stats));
         }
         let tokens = quota::Tokens::new(config.api_token.as_deref(), &config.tokens);
-        Self(Arc::new(Inner {
-            limits: config.limits(),
-            config,
-            node,
-            metrics,
-            draining: AtomicBool::new(false),
-            tokens,
-            body_schemas: std::sync::OnceLock::new(),
-        }))
+        Self(Arc::new(Inner { config, node, metrics, tokens, body_schemas: std::sync::OnceLock::new() }))
     }
 
     /// The job layer of this node.
@@ -88,9 +76,14 @@ impl AppState {
         &self.node.jobs
     }
 
-    /// True once shutdown has begun.
+    /// The limits runs are validated and accepted under (the node's, from the configuration).
+    pub fn limits(&self) -> Limits {
+        self.node.jobs.limits()
+    }
+
+    /// True once shutdown has begun (the node's stop: nothing else stops it).
     pub fn is_draining(&self) -> bool {
-        self.draining.load(Ordering::Acquire)
+        self.node.is_stopping()
     }
 
     pub(super) fn refuse_when_draining(&self) -> Result<(), ApiError> {
@@ -105,7 +98,6 @@ impl AppState {
 
     /// Marks the service as draining, ends event streams and stops the node's worker claiming.
     pub fn begin_shutdown(&self) {
-        self.draining.store(true, Ordering::Release);
         self.node.begin_stop();
     }
 

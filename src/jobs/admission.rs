@@ -58,21 +58,13 @@ impl Jobs {
         let (expanded, request) = expanded.map_err(NotAdmitted::Invalid)?;
         check_cost(&request, expanded.estimated_cpu_s, job_limits.max_cost_s, expanded.total)
             .map_err(|p| NotAdmitted::Invalid(vec![p]))?;
-        let tags = request.tags();
-        let mut labels = tags.labels;
+        let mut submission = Submission::of_request(&request, expanded.total);
         if let Some(owner) = &owner {
-            labels.insert(OWNER_LABEL.into(), owner.name.clone());
+            submission.labels.insert(OWNER_LABEL.into(), owner.name.clone());
         }
-        let submission = Submission {
-            idempotency: idempotency_key.map(|key| (key, request_hash(&request))),
-            name: tags.name,
-            labels,
-            planned_total: Some(expanded.total),
-            estimated_cpu_s: Some(expanded.estimated_cpu_s),
-            owner,
-            request: Some(request.clone()),
-            ..Submission::of(request.kind())
-        };
+        submission.idempotency = idempotency_key.map(|key| (key, request_hash(&request)));
+        submission.estimated_cpu_s = Some(expanded.estimated_cpu_s);
+        submission.owner = owner;
         self.submit(submission, expanded.runs).await.map_err(NotAdmitted::Refused)
     }
 }

@@ -301,6 +301,19 @@ impl Owner {
 }
 
 impl Submission {
+    /// The submission of `request` as it stands: its kind, name, labels and the request itself,
+    /// with `total` runs in all (no key, owner or estimate).
+    pub fn of_request(request: &JobRequest, total: usize) -> Self {
+        let tags = request.tags();
+        Submission {
+            name: tags.name,
+            labels: tags.labels,
+            request: Some(request.clone()),
+            planned_total: Some(total),
+            ..Submission::of(request.kind())
+        }
+    }
+
     /// A submission of `kind` with nothing else said (no request, key, name, labels or estimate).
     pub fn of(kind: JobKind) -> Self {
         Submission {
