@@ -43,20 +43,17 @@ impl Store {
 }
 
 impl Store {
-    /// Runs of job `id` still queued or running, read from the database itself (right after
-    /// a kill, with no node to ask).
+    /// Runs of job `id` not yet done, read from the database itself (right after a kill, with
+    /// no node to ask): queued or running, and, for a tune or league, those its driver has yet to
+    /// append (the job's total less its done count).
     fn unfinished_runs(&self, id: &str) -> i64 {
         match self {
             Store::Sqlite(dir) => {
                 let db = rusqlite::Connection::open(dir.join("torquelab.db")).unwrap();
-                let sql = "SELECT count(*) FROM runs WHERE job_id = ?1 AND state IN ('queued', 'running')";
-                db.query_row(sql, [id], |r| r.get(0)).unwrap()
+                db.query_row("SELECT total - done FROM jobs WHERE id = ?1", [id], |r| r.get(0)).unwrap()
             }
             Store::Postgres(pg) => {
-                let sql = format!(
-                    "SELECT count(*) FROM runs WHERE job_id = '{id}' AND state IN ('queued', 'running')"
-                );
-                pg.query(&sql)[0].parse().unwrap()
+                pg.query(&format!("SELECT total - done FROM jobs WHERE id = '{id}'"))[0].parse().unwrap()
             }
         }
     }
