@@ -216,12 +216,20 @@ pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Res
         JobRequest::MonteCarlo(mc) => sweep::monte_carlo_runs(mc, max_runs)?,
         JobRequest::Tune(_) | JobRequest::League(_) => unreachable!("tunes and leagues are planned above"),
     };
+    check_runs(request, &runs, limits)?;
+    let estimated_cpu_s = runs.iter().map(|r| crate::spec::cost::RunCost::of(&r.spec).cpu_s).sum();
+    Ok(Expanded { total: runs.len(), runs, estimated_cpu_s })
+}
+
+/// Validates planned runs, each against the limits, and each distinct (Kp, Kv, Q) of eq. (22)
+/// once: every problem (at most 50), at its pointer in the request, naming the run.
+fn check_runs(request: &JobRequest, runs: &[PlannedRun], limits: &Limits) -> Result<(), Vec<Problem>> {
     let mut problems = Vec::new();
     // Eq. (22) is solved once per distinct (Kp, Kv, Q), so that a run refused
     // for its Q is refused at submission, not failed when it runs.
     let mut solvable: std::collections::HashMap<String, Result<(), Problem>> =
         std::collections::HashMap::new();
-    for run in &runs {
+    for run in runs {
         let checked = run.spec.validate(limits).and_then(|()| match &run.spec.controller {
             crate::spec::ControllerSpec::CtcFuzzy(f) => {
                 let key = serde_json::to_string(&(&f.kp, &f.kv, &f.riccati_q)).expect("gains serialise");
@@ -252,16 +260,125 @@ pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Res
             }
         }
     }
-    if !problems.is_empty() {
-        return Err(problems);
+    if problems.is_empty() { Ok(()) } else { Err(problems) }
+}
+
+/// A sweep or Monte Carlo study planned as columns ([`crate::sweep::StudyColumns`]): what a
+/// study too large for a spec per run is stored as.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedStudy {
+    /// The base, the columns, and every run's values.
+    pub values: sweep::StudyValues,
+    /// Predicted CPU-seconds of all its runs (the checked runs' mean cost times the runs).
+    pub estimated_cpu_s: f64,
+}
+
+/// Runs of a study checked in full at submission, besides those with each column's least and
+/// greatest value: the rest are checked as they run, and one refused then is a failed run
+/// that names its problem.
+pub const STUDY_RUNS_CHECKED: usize = 64;
+
+/// Plans a sweep or Monte Carlo request as a study, without a spec per run: every value
+/// checked, and the runs with each column's extremes (and the first [`STUDY_RUNS_CHECKED`])
+/// validated as runs. None for the other kinds.
+pub fn plan_study(
+    request: &JobRequest,
+    limits: &Limits,
+    max_runs: usize,
+) -> Result<Option<PlannedStudy>, Vec<Problem>> {
+    let values = match request {
+        JobRequest::Sweep(s) => sweep::sweep_values(s, max_runs)?,
+        JobRequest::MonteCarlo(m) => sweep::monte_carlo_values(m, max_runs)?,
+        _ => return Ok(None),
+    };
+    crate::spec::check_tags("", request.name(), request.labels())?;
+    let width = values.columns.width();
+    let mut checked: Vec<usize> = (0..values.count.min(STUDY_RUNS_CHECKED)).collect();
+    for c in 0..width {
+        let column = |k: usize| values.values[k * width + c];
+        let by = |a: &usize, b: &usize| column(*a).total_cmp(&column(*b));
+        checked.extend((0..values.count).min_by(by));
+        checked.extend((0..values.count).max_by(by));
     }
-    let estimated_cpu_s = runs.iter().map(|r| crate::spec::cost::RunCost::of(&r.spec).cpu_s).sum();
-    Ok(Expanded { total: runs.len(), runs, estimated_cpu_s })
+    checked.sort_unstable();
+    checked.dedup();
+    let mut scratch = values.columns.base.clone();
+    let runs = checked
+        .iter()
+        .map(|&index| {
+            let row = &values.values[index * width..(index + 1) * width];
+            let spec = values
+                .columns
+                .spec(&mut scratch, row)
+                .map_err(|e| vec![Problem::new("/parameters", format!("run {index}: {e}"))])?;
+            Ok(PlannedRun { index, parameters: values.columns.parameters(row), spec })
+        })
+        .collect::<Result<Vec<_>, Vec<Problem>>>()?;
+    check_runs(request, &runs, limits)?;
+    let mean_cpu_s = runs.iter().map(|r| crate::spec::cost::RunCost::of(&r.spec).cpu_s).sum::<f64>()
+        / runs.len().max(1) as f64;
+    Ok(Some(PlannedStudy { estimated_cpu_s: mean_cpu_s * values.count as f64, values }))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A study planned as columns runs exactly the specs the run-by-run expansion plans, with
+    /// the same parameter values, for sweeps (tied pointers, groups, `*`) and Monte Carlo.
+    #[test]
+    fn a_study_planned_as_columns_runs_the_specs_the_expansion_plans() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let sweep = serde_json::json!({
+            "kind": "sweep",
+            "parameters": [
+                {"pointers": ["/controller/gamma/0", "/controller/gamma/1"], "values": {"type": "list", "values": [1, 2, 3]}},
+                {"pointer": "/controller/kp/*", "group": "g", "values": {"type": "list", "values": [10, 20]}},
+                {"pointer": "/controller/kv/0", "group": "g", "values": {"type": "list", "values": [5, 6]}}
+            ]
+        });
+        let monte_carlo: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(root.join("../../examples/sweeps/payload-monte-carlo.json")).unwrap(),
+        )
+        .unwrap();
+        let limits = Limits::default();
+        for request in [sweep, monte_carlo] {
+            let request: JobRequest = serde_json::from_value(request).unwrap();
+            let runs = expand(&request, &limits, 1000).unwrap();
+            let study = plan_study(&request, &limits, 1000).unwrap().expect("a study");
+            let columns = &study.values.columns;
+            assert_eq!(study.values.count, runs.len());
+            let mut scratch = columns.base.clone();
+            for run in &runs {
+                let row =
+                    &study.values.values[run.index * columns.width()..(run.index + 1) * columns.width()];
+                assert_eq!(columns.parameters(row), run.parameters, "run {}", run.index);
+                assert_eq!(columns.spec(&mut scratch, row).unwrap(), run.spec, "run {}", run.index);
+            }
+            let expected: f64 = expand_job(&request, &limits, 1000).unwrap().estimated_cpu_s;
+            assert!(
+                (study.estimated_cpu_s - expected).abs() <= 0.05 * expected,
+                "{} {expected}",
+                study.estimated_cpu_s
+            );
+        }
+        let batch: JobRequest =
+            serde_json::from_value(serde_json::json!({"kind": "batch", "specs": [{}]})).unwrap();
+        assert!(plan_study(&batch, &limits, 10).unwrap().is_none());
+    }
+
+    /// A study checks the runs at each column's extremes at submission: a mass drawn negative
+    /// somewhere is refused with the run that has it.
+    #[test]
+    fn a_study_is_refused_at_the_run_with_a_columns_extreme() {
+        let request: JobRequest = serde_json::from_value(serde_json::json!({
+            "kind": "sweep",
+            "parameters": [{"pointer": "/robot/actual/m2", "values": {"type": "linspace", "start": 8.0, "stop": -1.0, "num": 1000}}]
+        }))
+        .unwrap();
+        let problems = plan_study(&request, &Limits::default(), 10_000).unwrap_err();
+        assert!(problems.iter().any(|p| p.message.contains("run 999")), "{problems:?}");
+    }
 
     #[test]
     fn a_kind_is_named_as_the_request_names_it() {

@@ -60,9 +60,37 @@ pub fn residual_matrix(
 /// converges in a few times 2n sweeps when it converges at all).
 const SCHUR_SWEEPS: usize = 10_000;
 
+/// Solutions this thread solved last, by the bits of (Kp, Kv, Q): a study's runs share their
+/// gains and Q (a Monte Carlo of masses solves eq. (22) once, not once a run), and solving it
+/// was a third of building a run of the elbow (40 us of 105).
+const REMEMBERED: usize = 8;
+
+type Remembered = Vec<(Vec<u64>, Result<RiccatiSolution, RiccatiError>)>;
+
+thread_local! {
+    static SOLVED: std::cell::RefCell<Remembered> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
 /// Solves eq. (22) for the CTC gains `kp`, `kv` (per joint) and a symmetric
-/// positive-definite `q` (2n x 2n).
+/// positive-definite `q` (2n x 2n). The same inputs, bit for bit, give the same answer, so the
+/// last few answers of this thread are remembered ([`REMEMBERED`]).
 pub fn solve(kp: &[f64], kv: &[f64], q: &DMatrix<f64>) -> Result<RiccatiSolution, RiccatiError> {
+    let key: Vec<u64> =
+        kp.iter().chain(kv).chain(q.iter()).map(|v| v.to_bits()).chain([kp.len() as u64]).collect();
+    if let Some(found) = SOLVED.with_borrow(|s| s.iter().find(|(k, _)| *k == key).map(|(_, r)| r.clone())) {
+        return found;
+    }
+    let solved = solve_anew(kp, kv, q);
+    SOLVED.with_borrow_mut(|s| {
+        if s.len() == REMEMBERED {
+            drop(s.remove(0));
+        }
+        s.push((key, solved.clone()));
+    });
+    solved
+}
+
+fn solve_anew(kp: &[f64], kv: &[f64], q: &DMatrix<f64>) -> Result<RiccatiSolution, RiccatiError> {
     let (a, b) = error_dynamics(kp, kv);
     let m = a.nrows();
     let mut h = DMatrix::zeros(2 * m, 2 * m);
@@ -165,6 +193,36 @@ mod tests {
             assert!((sol.p[(2 + j, 2 + j)] - 1.86).abs() < 0.01, "{}", sol.p);
         }
         assert!(sol.p[(0, 1)].abs() < 1e-10, "joints must decouple");
+    }
+
+    #[test]
+    fn a_remembered_answer_is_the_answer_solved_anew_and_only_for_the_same_inputs() {
+        let (kp, kv) = ([8.0, 8.0], [5.5, 5.5]);
+        let first = solve(&kp, &kv, &q_diag(15.0, 4)).unwrap();
+        let again = solve(&kp, &kv, &q_diag(15.0, 4)).unwrap();
+        let anew = solve_anew(&kp, &kv, &q_diag(15.0, 4)).unwrap();
+        assert_eq!(again.p, anew.p);
+        assert_eq!(first.p, anew.p);
+        // One bit of Q more, or other gains: solved for what they are.
+        let nudged = solve(&kp, &kv, &q_diag(f64::from_bits(15f64.to_bits() + 1), 4)).unwrap();
+        assert_eq!(
+            nudged.p,
+            solve_anew(&kp, &kv, &q_diag(f64::from_bits(15f64.to_bits() + 1), 4)).unwrap().p
+        );
+        let other = solve(&[9.0, 9.0], &kv, &q_diag(15.0, 4)).unwrap();
+        assert_ne!(other.p, first.p);
+        // Refusals are remembered as refusals.
+        for _ in 0..2 {
+            assert!(solve(&kp, &kv, &q_diag(30.0, 4)).is_err());
+        }
+        // More distinct inputs than it keeps: each still answered for itself.
+        for k in 0..2 * REMEMBERED {
+            let kp = [8.0 + k as f64, 8.0];
+            assert_eq!(
+                solve(&kp, &kv, &q_diag(15.0, 4)).unwrap().p,
+                solve_anew(&kp, &kv, &q_diag(15.0, 4)).unwrap().p
+            );
+        }
     }
 
     #[test]

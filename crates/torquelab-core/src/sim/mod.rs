@@ -168,9 +168,25 @@ impl Prepared {
 /// Validates and builds a run. Every problem is reported at once, including a
 /// Q for which eq. (22) has no solution.
 pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<Problem>> {
-    let mut fitted_spec = spec.clone();
-    let fitted = fitted_spec.fit_defaults_to_arm();
-    let spec = &fitted_spec;
+    let Built { spec, system, fitted } = build(spec, limits)?;
+    let mut resolved = resolve(&spec, &system);
+    resolved.conventions.extend(fitted);
+    let json = serde_json::to_vec(&spec).expect("a spec always serialises");
+    let spec_hash = Sha256::digest(&json).iter().map(|b| format!("{b:02x}")).collect();
+    let warnings = warnings::before_run(&spec, &system.nominal);
+    Ok(Prepared { spec, system, resolved, spec_hash, warnings })
+}
+
+/// A validated spec with the arm's defaults filled in, its system built, and the defaults fitted.
+struct Built {
+    spec: SimulationSpec,
+    system: System,
+    fitted: Option<String>,
+}
+
+fn build(spec: &SimulationSpec, limits: &Limits) -> Result<Built, Vec<Problem>> {
+    let mut spec = spec.clone();
+    let fitted = spec.fit_defaults_to_arm();
     spec.validate(limits)?;
     let n = spec.dof();
     let nominal = Arm::from_spec(&spec.robot.nominal);
@@ -186,12 +202,44 @@ pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<P
         spec.simulation.control_period,
     )
     .sharing_dynamics(spec.shares_nominal_dynamics());
-    let mut resolved = resolve(spec, &system);
-    resolved.conventions.extend(fitted);
-    let json = serde_json::to_vec(spec).expect("a spec always serialises");
-    let spec_hash = Sha256::digest(&json).iter().map(|b| format!("{b:02x}")).collect();
-    let warnings = warnings::before_run(spec, &system.nominal);
-    Ok(Prepared { spec: spec.clone(), system, resolved, spec_hash, warnings })
+    Ok(Built { spec, system, fitted })
+}
+
+/// How a run ended and its metrics: what a study's table keeps of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOutcome {
+    /// How the run ended.
+    pub status: RunStatus,
+    /// One sentence, as [`SimulationResult::message`].
+    pub message: String,
+    /// Per-joint metrics over the part of the run that was simulated.
+    pub metrics: Metrics,
+    /// Integration steps taken.
+    pub steps: u64,
+    /// Wall-clock time of the integration, s.
+    pub wall_time_s: f64,
+}
+
+/// Validates, builds and runs a spec for its metrics alone: the status, message and metrics
+/// that [`prepare`] and [`run`] give, bit for bit, without recording series and without the
+/// spec's hash, its resolved conventions and its warnings (a study's short runs cost a tenth of
+/// a millisecond, and those were a third as much again).
+pub fn run_for_metrics(
+    spec: &SimulationSpec,
+    limits: &Limits,
+    observer: &mut dyn Observer,
+) -> Result<RunOutcome, Vec<Problem>> {
+    let Built { mut spec, system, .. } = build(spec, limits)?;
+    spec.record.series.clear();
+    spec.record.spectrum_segment = None;
+    let done = integrate(&spec, system, observer);
+    Ok(RunOutcome {
+        status: done.status,
+        message: done.message,
+        metrics: done.runner.metrics.finish(),
+        steps: done.runner.steps,
+        wall_time_s: done.wall_time_s,
+    })
 }
 
 fn record_period(spec: &SimulationSpec) -> f64 {
@@ -243,10 +291,41 @@ pub fn simulate(spec: &SimulationSpec, limits: &Limits) -> Result<SimulationResu
 /// Integrates a prepared run to the end, to divergence or to cancellation.
 pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult {
     let Prepared { spec, system, resolved, spec_hash, mut warnings } = prepared;
+    let Integrated { status, message, stopped_at, runner, wall_time_s } = integrate(&spec, system, observer);
+    let ws = &runner.system.ws;
+    warnings.extend(warnings::after_run(ws.saturated, ws.evaluations));
+    SimulationResult {
+        status,
+        message,
+        stopped_at,
+        warnings,
+        metrics: runner.metrics.finish(),
+        series: runner.recorder.series,
+        resolved,
+        steps: runner.steps,
+        rejected_steps: runner.rejected,
+        wall_time_s,
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        spec_hash,
+        spectrum: runner.spectrum.and_then(SpectrumAccumulator::finish),
+        cartesian: runner.cartesian.as_ref().map(CartesianTracker::finish),
+    }
+}
+
+/// An integrated run: how it ended, and its runner with what it accumulated.
+struct Integrated<'a> {
+    status: RunStatus,
+    message: String,
+    stopped_at: Option<f64>,
+    runner: Runner<'a>,
+    wall_time_s: f64,
+}
+
+fn integrate<'a>(spec: &SimulationSpec, system: System, observer: &'a mut dyn Observer) -> Integrated<'a> {
     let started = Instant::now();
     let s = &spec.simulation;
     let x = system.initial_state(&spec.initial_state.q, &spec.initial_state.qdot);
-    let period = record_period(&spec);
+    let period = record_period(spec);
     let capacity = (s.t_end / period).floor() as usize + 2;
     let n = system.n;
     let mut runner = Runner {
@@ -270,32 +349,15 @@ pub fn run(prepared: Prepared, observer: &mut dyn Observer) -> SimulationResult 
         observer,
     };
     let end = match s.integrator {
-        IntegratorKind::DormandPrince45 => runner.adaptive(&spec, period),
-        kind => runner.fixed(&spec, kind),
+        IntegratorKind::DormandPrince45 => runner.adaptive(spec, period),
+        kind => runner.fixed(spec, kind),
     };
     let (status, message, stopped_at) = match end {
         End::Completed => (RunStatus::Completed, format!("completed at t = {} s", s.t_end), None),
         End::Diverged(t, why) => (RunStatus::Diverged, format!("diverged at t = {t:.6} s: {why}"), Some(t)),
         End::Cancelled(t) => (RunStatus::Cancelled, format!("cancelled at t = {t:.6} s"), Some(t)),
     };
-    let ws = &runner.system.ws;
-    warnings.extend(warnings::after_run(ws.saturated, ws.evaluations));
-    SimulationResult {
-        status,
-        message,
-        stopped_at,
-        warnings,
-        metrics: runner.metrics.finish(),
-        series: runner.recorder.series,
-        resolved,
-        steps: runner.steps,
-        rejected_steps: runner.rejected,
-        wall_time_s: started.elapsed().as_secs_f64(),
-        version: env!("CARGO_PKG_VERSION").to_string(),
-        spec_hash,
-        spectrum: runner.spectrum.and_then(SpectrumAccumulator::finish),
-        cartesian: runner.cartesian.as_ref().map(CartesianTracker::finish),
-    }
+    Integrated { status, message, stopped_at, runner, wall_time_s: started.elapsed().as_secs_f64() }
 }
 
 enum End {
@@ -579,6 +641,33 @@ mod tests {
         }
         // The extremes of the finite values are finite.
         assert!(all_finite(&[f64::MAX, -f64::MAX, f64::MIN_POSITIVE, 0.0, -0.0, 5e-324, 1.0, 2.0]));
+    }
+
+    /// The metrics-only path gives what a full run gives of the same spec, bit for bit: a
+    /// completed run, a diverged one, and one with series and a spectrum asked for.
+    #[test]
+    fn a_run_for_metrics_alone_ends_and_measures_as_the_full_run() {
+        let limits = Limits::default();
+        let mut completed = SimulationSpec::default();
+        completed.simulation.t_end = 0.3;
+        completed.record.series = vec![SeriesName::E, SeriesName::Tau];
+        completed.record.spectrum_segment = Some(64);
+        let mut diverged = completed.clone();
+        diverged.simulation.divergence_limit = 1e-3;
+        for spec in [completed, diverged] {
+            let full = simulate(&spec, &limits).unwrap();
+            let lean = run_for_metrics(&spec, &limits, &mut NoObserver).unwrap();
+            assert_eq!(lean.status, full.status);
+            assert_eq!(lean.message, full.message);
+            assert_eq!(lean.steps, full.steps);
+            assert_eq!(
+                serde_json::to_string(&lean.metrics).unwrap(),
+                serde_json::to_string(&full.metrics).unwrap()
+            );
+        }
+        let mut refused = SimulationSpec::default();
+        refused.simulation.dt = -1.0;
+        assert!(run_for_metrics(&refused, &limits, &mut NoObserver).is_err());
     }
 
     /// Says stop once it has been asked `after` times.

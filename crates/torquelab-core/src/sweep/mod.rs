@@ -395,110 +395,213 @@ fn instantiate(
     Ok(PlannedRun { index, parameters: parameters.to_vec(), spec })
 }
 
-pub(crate) fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec<Problem>> {
-    if sweep.parameters.is_empty() {
-        return Err(vec![Problem::new("/parameters", "a sweep needs at least one parameter")]);
-    }
-    let mut problems = Vec::new();
-    let mut targets: Vec<Vec<(String, String)>> = Vec::new();
-    for (i, p) in sweep.parameters.iter().enumerate() {
-        match p.targets(i) {
-            Ok(t) => targets.push(t),
-            Err(e) => problems.push(e),
+/// A sweep's plan before any run is built: the base as JSON, each parameter's pointers (a `*`
+/// expanded), its values, and the axes that combine them.
+struct SweepAxes {
+    base: serde_json::Value,
+    /// Per parameter, the pointers its value goes to.
+    targets: Vec<Vec<String>>,
+    /// Per parameter, its values.
+    lists: Vec<Vec<f64>>,
+    /// The parameters that move together, in order of first appearance.
+    axes: Vec<Vec<usize>>,
+    count: usize,
+}
+
+impl SweepAxes {
+    fn plan(sweep: &SweepSpec, max_runs: usize) -> Result<Self, Vec<Problem>> {
+        if sweep.parameters.is_empty() {
+            return Err(vec![Problem::new("/parameters", "a sweep needs at least one parameter")]);
         }
-    }
-    if !problems.is_empty() {
-        return Err(problems);
-    }
-    let mut base = sweep.base.clone();
-    base.fit_defaults_to_arm();
-    let base = serde_json::to_value(&base).expect("a spec always serialises");
-    // A `*` segment stands for every index there (tied): the same value at each.
-    for parameter in &mut targets {
-        let mut expanded = Vec::new();
-        for (at, pointer) in parameter.iter() {
-            match expand_wildcards(&base, at, pointer) {
-                Ok(all) => expanded.extend(all.into_iter().map(|p| (at.clone(), p))),
+        let mut problems = Vec::new();
+        let mut targets: Vec<Vec<(String, String)>> = Vec::new();
+        for (i, p) in sweep.parameters.iter().enumerate() {
+            match p.targets(i) {
+                Ok(t) => targets.push(t),
                 Err(e) => problems.push(e),
             }
         }
-        *parameter = expanded;
-    }
-    for (at, pointer) in targets.iter().flatten() {
-        if let Some(problem) = number_problem(&base, pointer) {
-            problems.push(Problem::new(at, problem));
+        if !problems.is_empty() {
+            return Err(problems);
         }
-    }
-    let mut lists = Vec::new();
-    for (i, p) in sweep.parameters.iter().enumerate() {
-        match p.values.expand() {
-            Ok(v) => lists.push(v),
-            Err((at, e)) => problems.push(Problem::new(format!("/parameters/{i}/values{at}"), e)),
-        }
-    }
-    if !problems.is_empty() {
-        return Err(problems);
-    }
-    // Axes: the parameters that move together (a group, every parameter under
-    // zip, or one parameter alone), in order of first appearance.
-    let mut axes: Vec<Vec<usize>> = Vec::new();
-    for (i, p) in sweep.parameters.iter().enumerate() {
-        let joins = match (&sweep.combine, &p.group) {
-            (Combine::Zip, _) => axes.first_mut(),
-            (Combine::Grid, Some(g)) => {
-                axes.iter_mut().find(|axis| sweep.parameters[axis[0]].group.as_ref() == Some(g))
-            }
-            (Combine::Grid, None) => None,
-        };
-        match joins {
-            Some(axis) => axis.push(i),
-            None => axes.push(vec![i]),
-        }
-    }
-    for axis in &axes {
-        let n = lists[axis[0]].len();
-        if let Some(&i) = axis.iter().find(|&&i| lists[i].len() != n) {
-            let with = match &sweep.parameters[i].group {
-                Some(g) if sweep.combine == Combine::Grid => format!("the parameters of group {g:?}"),
-                _ => "zip".to_string(),
-            };
-            return Err(vec![Problem::new(
-                format!("/parameters/{i}/values"),
-                format!(
-                    "{with} need lists of equal length: {} values here, {n} in parameter {}",
-                    lists[i].len(),
-                    axis[0]
-                ),
-            )]);
-        }
-    }
-    let count =
-        axes.iter().try_fold(1usize, |acc, axis| acc.checked_mul(lists[axis[0]].len())).unwrap_or(usize::MAX);
-    check_count(count, max_runs, "/parameters")?;
-    (0..count)
-        .map(|index| {
-            // The last axis varies fastest.
-            let mut rest = index;
-            let mut position = vec![0; axes.len()];
-            for (a, axis) in axes.iter().enumerate().rev() {
-                let len = lists[axis[0]].len();
-                position[a] = rest % len;
-                rest /= len;
-            }
-            let mut values = vec![0.0; lists.len()];
-            for (a, axis) in axes.iter().enumerate() {
-                for &i in axis {
-                    values[i] = lists[i][position[a]];
+        let mut base = sweep.base.clone();
+        base.fit_defaults_to_arm();
+        let base = serde_json::to_value(&base).expect("a spec always serialises");
+        // A `*` segment stands for every index there (tied): the same value at each.
+        for parameter in &mut targets {
+            let mut expanded = Vec::new();
+            for (at, pointer) in parameter.iter() {
+                match expand_wildcards(&base, at, pointer) {
+                    Ok(all) => expanded.extend(all.into_iter().map(|p| (at.clone(), p))),
+                    Err(e) => problems.push(e),
                 }
             }
-            let parameters = targets
+            *parameter = expanded;
+        }
+        for (at, pointer) in targets.iter().flatten() {
+            if let Some(problem) = number_problem(&base, pointer) {
+                problems.push(Problem::new(at, problem));
+            }
+        }
+        let mut lists = Vec::new();
+        for (i, p) in sweep.parameters.iter().enumerate() {
+            match p.values.expand() {
+                Ok(v) => lists.push(v),
+                Err((at, e)) => problems.push(Problem::new(format!("/parameters/{i}/values{at}"), e)),
+            }
+        }
+        if !problems.is_empty() {
+            return Err(problems);
+        }
+        let mut axes: Vec<Vec<usize>> = Vec::new();
+        for (i, p) in sweep.parameters.iter().enumerate() {
+            let joins = match (&sweep.combine, &p.group) {
+                (Combine::Zip, _) => axes.first_mut(),
+                (Combine::Grid, Some(g)) => {
+                    axes.iter_mut().find(|axis| sweep.parameters[axis[0]].group.as_ref() == Some(g))
+                }
+                (Combine::Grid, None) => None,
+            };
+            match joins {
+                Some(axis) => axis.push(i),
+                None => axes.push(vec![i]),
+            }
+        }
+        for axis in &axes {
+            let n = lists[axis[0]].len();
+            if let Some(&i) = axis.iter().find(|&&i| lists[i].len() != n) {
+                let with = match &sweep.parameters[i].group {
+                    Some(g) if sweep.combine == Combine::Grid => format!("the parameters of group {g:?}"),
+                    _ => "zip".to_string(),
+                };
+                return Err(vec![Problem::new(
+                    format!("/parameters/{i}/values"),
+                    format!(
+                        "{with} need lists of equal length: {} values here, {n} in parameter {}",
+                        lists[i].len(),
+                        axis[0]
+                    ),
+                )]);
+            }
+        }
+        let count = axes
+            .iter()
+            .try_fold(1usize, |acc, axis| acc.checked_mul(lists[axis[0]].len()))
+            .unwrap_or(usize::MAX);
+        check_count(count, max_runs, "/parameters")?;
+        let targets = targets.into_iter().map(|t| t.into_iter().map(|(_, p)| p).collect()).collect();
+        Ok(Self { base, targets, lists, axes, count })
+    }
+
+    /// Run `index`'s value of each parameter (the last axis varies fastest).
+    fn values(&self, index: usize) -> Vec<f64> {
+        let mut rest = index;
+        let mut position = vec![0; self.axes.len()];
+        for (a, axis) in self.axes.iter().enumerate().rev() {
+            let len = self.lists[axis[0]].len();
+            position[a] = rest % len;
+            rest /= len;
+        }
+        let mut values = vec![0.0; self.lists.len()];
+        for (a, axis) in self.axes.iter().enumerate() {
+            for &i in axis {
+                values[i] = self.lists[i][position[a]];
+            }
+        }
+        values
+    }
+}
+
+/// A sweep or Monte Carlo study as columns: the base spec once (its arm's defaults filled in),
+/// and per column (a parameter) the pointers its value goes to. A run is the base with one row
+/// of values set ([`StudyColumns::spec`]); its values are kept, not planned again.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StudyColumns {
+    /// The spec every run starts from, as JSON.
+    pub base: serde_json::Value,
+    /// Per column, the pointers its value goes to (several: tied).
+    pub columns: Vec<Vec<String>>,
+}
+
+/// A study's columns and every run's values, run after run (`count x columns`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StudyValues {
+    /// The base and the columns.
+    pub columns: StudyColumns,
+    /// Run `k`'s values are `values[k * width..(k + 1) * width]`.
+    pub values: Vec<f64>,
+    /// Runs.
+    pub count: usize,
+}
+
+impl StudyColumns {
+    /// Values per run.
+    pub fn width(&self) -> usize {
+        self.columns.len()
+    }
+
+    /// The run with these values: the base with each column's pointers set. `scratch` is the
+    /// base as JSON, set in place (every run sets the same pointers, so no value stays from
+    /// the run before).
+    pub fn spec(&self, scratch: &mut serde_json::Value, values: &[f64]) -> Result<SimulationSpec, String> {
+        for (pointers, value) in self.columns.iter().zip(values) {
+            let number =
+                serde_json::Number::from_f64(*value).ok_or_else(|| format!("{value} is not finite"))?;
+            for p in pointers {
+                let slot =
+                    scratch.pointer_mut(p).ok_or_else(|| format!("{p:?} addresses nothing in the base"))?;
+                *slot = serde_json::Value::Number(number.clone());
+            }
+        }
+        SimulationSpec::deserialize(&*scratch).map_err(|e| e.to_string())
+    }
+
+    /// The parameter values of a run, one per pointer, as a run's table row names them.
+    pub fn parameters(&self, values: &[f64]) -> Vec<ParameterValue> {
+        self.columns
+            .iter()
+            .zip(values)
+            .flat_map(|(pointers, v)| {
+                pointers.iter().map(|p| ParameterValue { pointer: p.clone(), value: *v })
+            })
+            .collect()
+    }
+}
+
+/// A sweep's columns and values, every value checked (its pointers address numbers, its lists
+/// are finite), no run's spec built.
+pub(crate) fn sweep_values(sweep: &SweepSpec, max_runs: usize) -> Result<StudyValues, Vec<Problem>> {
+    let plan = SweepAxes::plan(sweep, max_runs)?;
+    let mut values = Vec::with_capacity(plan.count * plan.lists.len());
+    for index in 0..plan.count {
+        values.extend(plan.values(index));
+    }
+    let columns = StudyColumns { base: plan.base, columns: plan.targets };
+    Ok(StudyValues { columns, values, count: plan.count })
+}
+
+/// A Monte Carlo study's columns and draws (sample k's from (seed, k)).
+pub(crate) fn monte_carlo_values(mc: &MonteCarloSpec, max_runs: usize) -> Result<StudyValues, Vec<Problem>> {
+    let base = monte_carlo_base(mc, max_runs)?;
+    let mut values = Vec::with_capacity(mc.samples * mc.parameters.len());
+    for index in 0..mc.samples {
+        values.extend(draw(mc.seed, index, &mc.parameters).into_iter().map(|p| p.value));
+    }
+    let columns = mc.parameters.iter().map(|p| vec![p.pointer.clone()]).collect();
+    Ok(StudyValues { columns: StudyColumns { base, columns }, values, count: mc.samples })
+}
+
+pub(crate) fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec<Problem>> {
+    let plan = SweepAxes::plan(sweep, max_runs)?;
+    (0..plan.count)
+        .map(|index| {
+            let parameters = plan
+                .targets
                 .iter()
-                .zip(&values)
-                .flat_map(|(t, value)| {
-                    t.iter().map(|(_, p)| ParameterValue { pointer: p.clone(), value: *value })
-                })
+                .zip(plan.values(index))
+                .flat_map(|(t, value)| t.iter().map(move |p| ParameterValue { pointer: p.clone(), value }))
                 .collect::<Vec<_>>();
-            instantiate(&base, &parameters, index).map_err(|p| vec![p])
+            instantiate(&plan.base, &parameters, index).map_err(|p| vec![p])
         })
         .collect()
 }
@@ -556,10 +659,8 @@ impl Distribution {
     }
 }
 
-pub(crate) fn monte_carlo_runs(
-    mc: &MonteCarloSpec,
-    max_runs: usize,
-) -> Result<Vec<PlannedRun>, Vec<Problem>> {
+/// A Monte Carlo study's base as JSON, its sample count and distributions checked.
+fn monte_carlo_base(mc: &MonteCarloSpec, max_runs: usize) -> Result<serde_json::Value, Vec<Problem>> {
     if mc.samples == 0 {
         return Err(vec![Problem::new("/samples", "at least one sample is needed")]);
     }
@@ -577,9 +678,14 @@ pub(crate) fn monte_carlo_runs(
                 .map(|(at, e)| Problem::new(format!("/parameters/{i}/distribution{at}"), e))
         })
         .collect();
-    if !problems.is_empty() {
-        return Err(problems);
-    }
+    if problems.is_empty() { Ok(base) } else { Err(problems) }
+}
+
+pub(crate) fn monte_carlo_runs(
+    mc: &MonteCarloSpec,
+    max_runs: usize,
+) -> Result<Vec<PlannedRun>, Vec<Problem>> {
+    let base = monte_carlo_base(mc, max_runs)?;
     (0..mc.samples)
         .map(|index| instantiate(&base, &draw(mc.seed, index, &mc.parameters), index).map_err(|p| vec![p]))
         .collect()
