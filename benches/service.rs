@@ -336,6 +336,7 @@ fn insert_job(
         labels: &labels,
         estimated_cpu_s: None,
         owner: None,
+        study: None,
     };
     runtime.block_on(store.insert(job)).unwrap();
     id

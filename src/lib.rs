@@ -17,4 +17,5 @@ pub mod http;
 pub mod jobs;
 pub mod node;
 pub mod output;
+pub mod results;
 pub mod store;

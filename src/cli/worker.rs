@@ -39,6 +39,8 @@ pub async fn run(
         worker: Some(claims),
         drive_tunes: false,
         name,
+        // The shared queue holds no studies yet.
+        studies: None,
     };
     let node = Node::start(store, config);
     if let Some(address) = listen {

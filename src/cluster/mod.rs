@@ -153,6 +153,11 @@ impl Cluster {
 
     /// Writes a job and its queued runs in one transaction (see [`JobStore::insert`]).
     async fn insert_job(&self, job: NewJob<'_>) -> Result<Inserted, StoreError> {
+        if job.study.is_some() {
+            return Err(StoreError::new(
+                "the shared PostgreSQL queue does not hold studies (jobs planned in shards)",
+            ));
+        }
         let mut tx = self.db.begin().await.map_err(err("starting a transaction"))?;
         // One submission at a time across all nodes, so that two of them cannot
         // both see room for their runs in the queue (held until commit).

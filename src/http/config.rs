@@ -57,9 +57,23 @@ pub struct ServeConfig {
     /// Most open connections; a connection past the cap is closed at once (the client may retry).
     #[arg(long, env = "TORQUELAB_MAX_CONNECTIONS", default_value_t = 1024)]
     pub max_connections: usize,
-    /// Most runs in one job.
+    /// Most runs in one job planned run by run (each with its spec, its row and its full
+    /// result). A sweep or Monte Carlo study of more runs than --study-above-runs is a study instead.
     #[arg(long, env = "TORQUELAB_MAX_RUNS_PER_JOB", default_value_t = 20_000)]
     pub max_runs_per_job: usize,
+    /// Sweeps and Monte Carlo studies of more runs than this are studies: their runs are
+    /// planned, claimed and run in shards, their table kept as Parquet objects in the results
+    /// store, their summary from merged sketches (docs/scale.md). At or below it they run run by run.
+    #[arg(long, env = "TORQUELAB_STUDY_ABOVE_RUNS", default_value_t = 20_000)]
+    pub study_above_runs: usize,
+    /// Most runs of one study (its predicted cost is held to --max-job-cost as well).
+    #[arg(long, env = "TORQUELAB_MAX_STUDY_RUNS", default_value_t = 10_000_000)]
+    pub max_study_runs: usize,
+    /// Where studies' tables are kept: `s3://BUCKET/PREFIX` (S3-compatible object storage;
+    /// endpoint, region and credentials from the `AWS_*` environment variables), `file:///DIR`,
+    /// or by default `DATA_DIR/results` (in memory with --in-memory).
+    #[arg(long, env = "TORQUELAB_RESULTS_URL")]
+    pub results_url: Option<String>,
     /// Most job runs waiting in the queue (over all jobs); beyond it submissions get 503.
     #[arg(long, env = "TORQUELAB_MAX_QUEUED_RUNS", default_value_t = 100_000)]
     pub max_queued_runs: usize,
@@ -147,11 +161,23 @@ impl ServeConfig {
             max_queued_runs: self.max_queued_runs,
             job_limits: crate::jobs::JobLimits {
                 max_runs: self.max_runs_per_job,
+                max_study_runs: self.max_study_runs,
                 max_cost_s: self.max_job_cost,
             },
             worker: (!self.api_only).then(|| self.claims.worker(Some(self.grace_period_s))),
             drive_tunes: true,
             name: crate::jobs::worker::worker_name(),
+            studies: None,
+        }
+    }
+
+    /// Where this node keeps studies' tables: --results-url, else `DATA_DIR/results` (in
+    /// memory with --in-memory).
+    pub fn results_store(&self) -> Result<crate::results::ResultsStore, crate::jobs::StoreError> {
+        match (&self.results_url, self.in_memory) {
+            (Some(url), _) => crate::results::ResultsStore::from_url(url),
+            (None, true) => Ok(crate::results::ResultsStore::in_memory()),
+            (None, false) => crate::results::ResultsStore::local(&self.data_dir.join("results")),
         }
     }
 

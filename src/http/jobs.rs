@@ -11,11 +11,11 @@ use futures_util::{Stream, StreamExt};
 use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 
-use super::answer::{ColumnarFile, encode, find};
+use super::answer::{ColumnarFile, encode, find, run_now};
 use super::error::{ApiError, AuthErrors, BodyErrors, JobErrors, ProblemDetails};
 use super::extract::{JsonBody, Representation};
 use super::state::AppState;
-use crate::columnar;
+use crate::columnar::{self, Columnar};
 use crate::job::{JobKind, JobRequest};
 use crate::jobs::{JobInfo, JobState, Progress, RunRow, Summary};
 use crate::sim::SimulationResult;
@@ -244,6 +244,13 @@ pub async fn get(
     let job = find(&state, &id).await?;
     let offset = page.offset.unwrap_or(0);
     let limit = page.limit.unwrap_or(10_000);
+    if let Representation::Columnar(format) = representation
+        && let Some(study) = state.jobs().study_of(job.id).await?
+    {
+        return Ok(
+            ([(header::CONTENT_TYPE, format.media_type())], stream_table(study, format)).into_response()
+        );
+    }
     let (runs, summary) = state.jobs().table(&job, offset, limit).await?;
     match representation {
         Representation::Json => {
@@ -270,6 +277,93 @@ pub async fn get(
                     .map_err(|e| ApiError::Internal(format!("writing the run table as {format:?}: {e}")))?;
             Ok(([(header::CONTENT_TYPE, format.media_type())], body).into_response())
         }
+    }
+}
+
+/// A study's whole table in `format`, streamed shard by shard (one shard's table in memory at
+/// a time): each committed shard's object read back, the others' runs as they stand.
+fn stream_table(study: crate::jobs::study::StudyView, format: Columnar) -> axum::body::Body {
+    let (tx, rx) = tokio::sync::mpsc::channel::<Result<bytes::Bytes, std::io::Error>>(4);
+    tokio::spawn(async move {
+        let failed = tx.clone();
+        if let Err(e) = write_table(study, format, tx).await {
+            tracing::error!("streaming a study's table: {e}");
+            let _ = failed.send(Err(std::io::Error::other("the table could not be read to its end"))).await;
+        }
+    });
+    axum::body::Body::from_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+}
+
+async fn write_table(
+    study: crate::jobs::study::StudyView,
+    format: Columnar,
+    tx: tokio::sync::mpsc::Sender<Result<bytes::Bytes, std::io::Error>>,
+) -> Result<(), String> {
+    let mut writer: Option<columnar::BatchWriter<ChannelWriter>> = None;
+    for shard in study.shards() {
+        let batches = study.batches(shard).await.map_err(|e| e.to_string())?;
+        let (sink, mut open) = (ChannelWriter::new(tx.clone()), writer.take());
+        open = tokio::task::spawn_blocking(move || -> Result<_, String> {
+            let mut w = match open {
+                Some(w) => w,
+                None => {
+                    let schema = batches.first().map(|b| b.schema()).ok_or("a shard without a table")?;
+                    columnar::BatchWriter::new(sink, schema, format).map_err(|e| e.to_string())?
+                }
+            };
+            for batch in &batches {
+                w.write(batch).map_err(|e| e.to_string())?;
+            }
+            Ok(Some(w))
+        })
+        .await
+        .map_err(|e| e.to_string())??;
+        writer = open;
+    }
+    if let Some(w) = writer {
+        tokio::task::spawn_blocking(move || w.finish().and_then(|mut sink| Ok(sink.flush_now()?)))
+            .await
+            .map_err(|e| e.to_string())?
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+/// A `Write` that sends what it is given, a megabyte at a time, to a response body's channel
+/// (from a blocking thread).
+struct ChannelWriter {
+    tx: tokio::sync::mpsc::Sender<Result<bytes::Bytes, std::io::Error>>,
+    buffer: Vec<u8>,
+}
+
+impl ChannelWriter {
+    const CHUNK: usize = 1 << 20;
+
+    fn new(tx: tokio::sync::mpsc::Sender<Result<bytes::Bytes, std::io::Error>>) -> Self {
+        Self { tx, buffer: Vec::with_capacity(Self::CHUNK) }
+    }
+
+    fn flush_now(&mut self) -> std::io::Result<()> {
+        if self.buffer.is_empty() {
+            return Ok(());
+        }
+        let chunk = bytes::Bytes::from(std::mem::replace(&mut self.buffer, Vec::with_capacity(Self::CHUNK)));
+        self.tx.blocking_send(Ok(chunk)).map_err(|_| std::io::Error::other("the client went away"))
+    }
+}
+
+impl std::io::Write for ChannelWriter {
+    fn write(&mut self, data: &[u8]) -> std::io::Result<usize> {
+        self.buffer.extend_from_slice(data);
+        if self.buffer.len() >= Self::CHUNK {
+            self.flush_now()?;
+        }
+        Ok(data.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        // Batches flush after each one; a chunk is sent once it is a megabyte or the file ends.
+        Ok(())
     }
 }
 
@@ -327,6 +421,13 @@ pub async fn run_result(
     let total = job.progress.total;
     let missing = || ApiError::NotFound(format!("job {id} has no run {index} (it has {total})"));
     let i: usize = index.parse().map_err(|_| missing())?;
+    if let Some(study) = state.jobs().study_of(job.id).await? {
+        // A study keeps no series: its run is run again, as its shard ran it (the same status
+        // and metrics, bit for bit), with the series its spec records.
+        let spec = study.spec_of(i).await?.ok_or_else(missing)?;
+        state.refuse_when_draining()?;
+        return run_now(&state, &spec, representation).await;
+    }
     match state.jobs().result(job.id, i).await?.ok_or_else(missing)? {
         Ok(result) => encode(result, representation).await,
         Err(state) => Err(ApiError::Conflict(format!("run {i} has no result: it is {}", state.as_str()))),

@@ -52,17 +52,22 @@ impl AppState {
     pub fn open(config: ServeConfig) -> Result<Self, crate::jobs::StoreError> {
         let path = (!config.in_memory).then(|| config.data_dir.join("torquelab.db"));
         let store = crate::node::open_sqlite(path.as_deref(), config.limits(), config.max_runs_per_job)?;
-        Ok(Self::assemble(config, Arc::new(store)))
+        let studies = Some((config.results_store()?, config.study_above_runs));
+        Ok(Self::assemble(config, Arc::new(store), studies))
     }
 
     /// Builds the node for `config`, with jobs in the shared queue of `cluster`; within a
     /// Tokio runtime, and unless `--api-only`, the node's worker starts on it.
     pub fn shared(config: ServeConfig, cluster: Cluster) -> Self {
-        Self::assemble(config, Arc::new(cluster))
+        Self::assemble(config, Arc::new(cluster), None)
     }
 
-    fn assemble(config: ServeConfig, store: Arc<dyn JobStore>) -> Self {
-        let node = Node::start(store, config.node());
+    fn assemble(
+        config: ServeConfig,
+        store: Arc<dyn JobStore>,
+        studies: Option<(crate::results::ResultsStore, usize)>,
+    ) -> Self {
+        let node = Node::start(store, crate::node::NodeConfig { studies, ..config.node() });
         let mut metrics = HttpMetrics::new(Arc::clone(&node.executor));
         if !config.api_only {
             metrics.count_worker(Arc::clone(&node.worker_stats));

@@ -9,21 +9,23 @@ use sha2::{Digest, Sha256};
 
 use super::rules::Jobs;
 use super::{JobInfo, Owner, Refused, Submission};
-use crate::job::{self, JobRequest};
+use crate::job::{self, JobKind, JobRequest};
 use crate::spec::Problem;
 
 /// The limits a job is admitted under, besides the runs' own ([`crate::spec::Limits`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JobLimits {
-    /// Most runs of one job.
+    /// Most runs of one job planned run by run (a study is planned in shards above it).
     pub max_runs: usize,
+    /// Most runs of one study (a sweep or Monte Carlo study planned in shards).
+    pub max_study_runs: usize,
     /// Most predicted CPU-seconds of all the runs of one job (a tune or league: every run it plans).
     pub max_cost_s: f64,
 }
 
 impl Default for JobLimits {
     fn default() -> Self {
-        JobLimits { max_runs: usize::MAX, max_cost_s: f64::INFINITY }
+        JobLimits { max_runs: usize::MAX, max_study_runs: usize::MAX, max_cost_s: f64::INFINITY }
     }
 }
 
@@ -50,6 +52,16 @@ impl Jobs {
         idempotency_key: Option<String>,
     ) -> Result<(JobInfo, bool), NotAdmitted> {
         let (limits, job_limits) = (self.limits(), self.job_limits());
+        let is_study_kind = matches!(request.kind(), JobKind::Sweep | JobKind::MonteCarlo);
+        let request = match self.studies() {
+            Some((_, above_runs)) if is_study_kind => {
+                match self.admit_study(request, above_runs, owner.clone(), idempotency_key.clone()).await? {
+                    Ok(admitted) => return Ok(admitted),
+                    Err(small) => small,
+                }
+            }
+            _ => request,
+        };
         let expanded = tokio::task::spawn_blocking(move || {
             job::expand_job(&request, &limits, job_limits.max_runs).map(|e| (e, request))
         })
@@ -58,15 +70,58 @@ impl Jobs {
         let (expanded, request) = expanded.map_err(NotAdmitted::Invalid)?;
         check_cost(&request, expanded.estimated_cpu_s, job_limits.max_cost_s, expanded.total)
             .map_err(|p| NotAdmitted::Invalid(vec![p]))?;
-        let mut submission = Submission::of_request(&request, expanded.total);
-        if let Some(owner) = &owner {
-            submission.labels.insert(OWNER_LABEL.into(), owner.name.clone());
-        }
-        submission.idempotency = idempotency_key.map(|key| (key, request_hash(&request)));
-        submission.estimated_cpu_s = Some(expanded.estimated_cpu_s);
-        submission.owner = owner;
+        let submission =
+            submission(&request, expanded.total, expanded.estimated_cpu_s, owner, idempotency_key);
         self.submit(submission, expanded.runs).await.map_err(NotAdmitted::Refused)
     }
+
+    /// Admits a sweep or Monte Carlo request of more than `above_runs` runs as a study (its runs
+    /// in shards, [`super::study`]); gives the request back when it has fewer runs.
+    async fn admit_study(
+        &self,
+        request: JobRequest,
+        above_runs: usize,
+        owner: Option<Owner>,
+        idempotency_key: Option<String>,
+    ) -> Result<Result<(JobInfo, bool), JobRequest>, NotAdmitted> {
+        let (limits, job_limits) = (self.limits(), self.job_limits());
+        let planned = tokio::task::spawn_blocking(move || {
+            job::plan_study(&request, &limits, job_limits.max_study_runs).map(|p| (p, request))
+        })
+        .await
+        .map_err(|e| NotAdmitted::Refused(Refused::Store(format!("planning the study: {e}"))))?;
+        let (planned, request) = planned.map_err(NotAdmitted::Invalid)?;
+        let Some(planned) = planned.filter(|p| p.values.count > above_runs) else { return Ok(Err(request)) };
+        let total = planned.values.count;
+        check_cost(&request, planned.estimated_cpu_s, job_limits.max_cost_s, total)
+            .map_err(|p| NotAdmitted::Invalid(vec![p]))?;
+        let submission = submission(&request, total, planned.estimated_cpu_s, owner, idempotency_key);
+        let (record, shards) =
+            super::study::plan_shards(planned.values, planned.estimated_cpu_s / total as f64);
+        let record = serde_json::to_string(&record).expect("a study's record serialises");
+        self.submit_with(submission, Vec::new(), Some((record, shards)))
+            .await
+            .map(Ok)
+            .map_err(NotAdmitted::Refused)
+    }
+}
+
+/// What a submission of `request` carries: its owner's label, its key and its predicted cost.
+fn submission(
+    request: &JobRequest,
+    total: usize,
+    estimated_cpu_s: f64,
+    owner: Option<Owner>,
+    idempotency_key: Option<String>,
+) -> Submission {
+    let mut submission = Submission::of_request(request, total);
+    if let Some(owner) = &owner {
+        submission.labels.insert(OWNER_LABEL.into(), owner.name.clone());
+    }
+    submission.idempotency = idempotency_key.map(|key| (key, request_hash(request)));
+    submission.estimated_cpu_s = Some(estimated_cpu_s);
+    submission.owner = owner;
+    submission
 }
 
 /// The hash an Idempotency-Key is kept with: SHA-256 of the request as serialised.

@@ -117,6 +117,12 @@ impl Executor {
         self.pool.resubmit(Priority::Batch, vec![task]);
     }
 
+    /// Runs a task with batch priority, whatever the queue's length (its claimer bounds it): a
+    /// study's shard, which runs its runs one after another on one thread.
+    pub fn run_task(&self, task: Task) {
+        self.pool.resubmit(Priority::Batch, vec![task]);
+    }
+
     /// The pool's (interactive waiting, batch waiting, running).
     pub fn load(&self) -> (usize, usize, usize) {
         self.pool.load()

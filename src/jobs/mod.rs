@@ -19,6 +19,8 @@ pub mod executor;
 pub mod pool;
 pub mod rules;
 pub mod store;
+pub mod study;
+pub mod study_worker;
 mod summary;
 pub mod tuning;
 mod vocab;

@@ -42,13 +42,38 @@ pub struct Jobs {
     job_limits: super::admission::JobLimits,
     /// Plans of tunes read lately (planning one again validates every member).
     pub(super) tune_plans: super::tuning::PlanCache,
+    /// Where studies' shards are kept (None: this node plans no studies).
+    results: Option<crate::results::ResultsStore>,
+    /// Sweeps and Monte Carlo studies of more runs than this are planned as studies.
+    study_above_runs: usize,
 }
 
 impl Jobs {
     /// The rules over `store`, for jobs accepted under `limits`.
     pub fn new(store: Arc<dyn JobStore>, limits: Limits, ttl_s: Option<f64>, max_queued: usize) -> Self {
         let job_limits = Default::default();
-        Self { store, limits, ttl_s, max_queued, job_limits, tune_plans: Default::default() }
+        Self {
+            store,
+            limits,
+            ttl_s,
+            max_queued,
+            job_limits,
+            tune_plans: Default::default(),
+            results: None,
+            study_above_runs: usize::MAX,
+        }
+    }
+
+    /// The same rules, planning sweeps and Monte Carlo studies of more than `above_runs` runs as
+    /// studies whose shards are kept in `results` (when the store holds studies).
+    pub fn with_studies(self, results: crate::results::ResultsStore, above_runs: usize) -> Self {
+        Self { results: Some(results), study_above_runs: above_runs, ..self }
+    }
+
+    /// The results store and the size above which a sweep is a study, when this node plans studies.
+    pub fn studies(&self) -> Option<(&crate::results::ResultsStore, usize)> {
+        let results = self.results.as_ref().filter(|_| self.store.shards().is_some())?;
+        Some((results, self.study_above_runs))
     }
 
     /// The same rules, admitting jobs under `job_limits`.
@@ -108,6 +133,16 @@ impl Jobs {
         submission: Submission,
         runs: Vec<PlannedRun>,
     ) -> Result<(JobInfo, bool), Refused> {
+        self.submit_with(submission, runs, None).await
+    }
+
+    /// [`Jobs::submit`], of a study's record and shards instead of runs when `study` is given.
+    pub async fn submit_with(
+        &self,
+        submission: Submission,
+        runs: Vec<PlannedRun>,
+        study: Option<(String, Vec<super::study::NewShard>)>,
+    ) -> Result<(JobInfo, bool), Refused> {
         let refused = |e: StoreError| {
             if e.unreachable { Refused::Unreachable(e.to_string()) } else { Refused::Store(e.to_string()) }
         };
@@ -133,6 +168,7 @@ impl Jobs {
                 labels: &submission.labels,
                 estimated_cpu_s: submission.estimated_cpu_s,
                 owner: submission.owner.as_ref(),
+                study: study.as_ref().map(|(record, shards)| super::store::NewStudy { record, shards }),
             };
             match self.store.insert(job).await.map_err(refused)? {
                 Inserted::Created(info) => return Ok((info, true)),
@@ -195,6 +231,9 @@ impl Jobs {
         offset: usize,
         limit: usize,
     ) -> Result<(Vec<RunRow>, Summary), StoreError> {
+        if let Some(study) = self.study_of(job.id).await? {
+            return study.table(offset, limit).await;
+        }
         let rows = self.store.rows(job.id, offset, limit).await?;
         let ended = job.progress.done == job.progress.total;
         if ended && let Some(summary) = self.store.kept_summary(job.id).await? {

@@ -116,6 +116,105 @@ pub struct NewJob<'a> {
     /// ([`Owner::refusal`] over the owner's unfinished jobs), so concurrent submissions
     /// cannot both pass a quota that only one fits in.
     pub owner: Option<&'a Owner>,
+    /// For a study: its record and shards, stored instead of runs (`runs` is empty).
+    pub study: Option<NewStudy<'a>>,
+}
+
+/// A study's part of a job to insert.
+#[derive(Debug, Clone, Copy)]
+pub struct NewStudy<'a> {
+    /// Its [`super::study::StudyRecord`] as JSON.
+    pub record: &'a str,
+    /// Its shards, in order.
+    pub shards: &'a [super::study::NewShard],
+}
+
+/// A shard claimed by a worker, with what it needs to run it.
+#[derive(Debug, Clone)]
+pub struct ClaimedShard {
+    /// Its job.
+    pub job: Uuid,
+    /// Its number in the job.
+    pub shard: usize,
+    /// Index of its first run.
+    pub first: usize,
+    /// Its runs.
+    pub count: usize,
+    /// Its runs' values ([`super::study::values_of`]).
+    pub values: Vec<u8>,
+    /// The study's record, JSON.
+    pub study: String,
+    /// Whether its job was cancelled.
+    pub cancelled: bool,
+    /// Claims of it so far, this one included.
+    pub attempts: u32,
+    /// The limits its job was accepted under.
+    pub limits: Limits,
+}
+
+/// A shard's outcome, committed with its object.
+#[derive(Debug, Clone)]
+pub struct CommittedShard {
+    /// The key of its Parquet object.
+    pub object: String,
+    /// The object's SHA-256.
+    pub checksum: String,
+    /// Its [`super::study::ShardStats`], JSON.
+    pub stats: String,
+    /// Its runs that failed.
+    pub failed: usize,
+    /// CPU-seconds its runs integrated.
+    pub cpu_s: f64,
+}
+
+/// A shard as stored, for reading a study's table.
+#[derive(Debug, Clone)]
+pub struct ShardRow {
+    /// Its number.
+    pub shard: usize,
+    /// Index of its first run.
+    pub first: usize,
+    /// Its runs.
+    pub count: usize,
+    /// queued, running, committed or skipped.
+    pub state: String,
+    /// Its object's key and SHA-256, once committed.
+    pub object: Option<(String, String)>,
+    /// Its statistics (JSON), once committed.
+    pub stats: Option<String>,
+    /// Its runs' values, while it has no object.
+    pub values: Option<Vec<u8>>,
+}
+
+/// The store of a node that holds studies: shards claimed, renewed, released and committed as
+/// runs are, one row a shard. Invariants (as for runs): a shard is committed once, in the
+/// transaction that counts its runs done; a shard's runs are counted once.
+pub trait ShardStore: Send + Sync {
+    /// Claims up to `count` shards for `worker`, oldest job first: queued ones, and running
+    /// ones whose lease ran out.
+    fn claim_shards<'a>(
+        &'a self,
+        worker: &'a str,
+        count: usize,
+        lease_s: f64,
+    ) -> Stored<'a, Vec<ClaimedShard>>;
+    /// Extends `worker`'s leases on shards; those it still holds, each with whether its job was cancelled.
+    fn renew_shards<'a>(&'a self, worker: &'a str, lease_s: f64) -> Stored<'a, Vec<HeldRun>>;
+    /// Puts a shard `worker` holds back in the queue (not counted as an attempt).
+    fn release_shard<'a>(&'a self, worker: &'a str, job: Uuid, shard: usize) -> Stored<'a, ()>;
+    /// Commits a shard `worker` holds (or one nobody finished): its object, statistics, and its
+    /// runs counted done; false when it was committed or skipped already.
+    fn commit_shard<'a>(
+        &'a self,
+        worker: &'a str,
+        job: Uuid,
+        shard: usize,
+        committed: CommittedShard,
+    ) -> Stored<'a, bool>;
+    /// A study's shards, in order.
+    fn shard_rows(&self, job: Uuid) -> Stored<'_, Vec<ShardRow>>;
+    /// A study's record (JSON); None for a job that is not a study.
+    fn study(&self, job: Uuid) -> Stored<'_, Option<String>>;
 }
 
 /// What appending runs to a job did.
@@ -271,4 +370,8 @@ pub trait JobStore: Send + Sync + 'static {
     /// True for a store that does not outlive the process (in memory): its
     /// running runs are cancelled at shutdown rather than kept for a next start.
     fn is_ephemeral(&self) -> bool;
+    /// The store's studies, if it holds any (the shared PostgreSQL queue does not yet).
+    fn shards(&self) -> Option<&dyn ShardStore> {
+        None
+    }
 }

@@ -35,6 +35,11 @@ pub struct Summary {
     pub diverged: usize,
     /// Per metric name, one entry per joint (absent for a metric with no finite values, such as a settling time never reached).
     pub metrics: BTreeMap<String, Vec<Option<MetricSummary>>>,
+    /// Absent when median and p95 are exact (read from every run). For a study (a job run in
+    /// shards), they come from merged quantile sketches and are within this fraction of the
+    /// exact values (0.01: 1%); counts, best, worst, mean and max stay exact.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quantile_relative_error: Option<f64>,
 }
 
 impl Summary {
@@ -60,7 +65,15 @@ impl Summary {
                 metrics.insert(name.to_string(), per_joint);
             }
         }
-        Self { completed: completed.len(), diverged, metrics }
+        Self { completed: completed.len(), diverged, metrics, quantile_relative_error: None }
+    }
+}
+
+impl Summary {
+    /// The exact summary of one metric's values, each with its run (the rule every summary
+    /// computed from the runs themselves follows; tests hold sketches to it).
+    pub fn of_values(values: &[(usize, f64)]) -> Option<MetricSummary> {
+        summarise(values)
     }
 }
 

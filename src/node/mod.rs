@@ -45,12 +45,20 @@ pub struct NodeConfig {
     pub drive_tunes: bool,
     /// The worker's name in the store's leases.
     pub name: String,
+    /// Where studies' tables are kept, and the runs above which a sweep is a study; None: this
+    /// node plans no studies (sweeps of any size run run by run, up to `job_limits.max_runs`).
+    pub studies: Option<(crate::results::ResultsStore, usize)>,
 }
+
+/// Sweeps and Monte Carlo studies of more runs than this are studies by default (the largest
+/// job planned run by run before studies existed).
+pub const STUDY_ABOVE_RUNS: usize = 20_000;
 
 /// The tasks a node runs on its runtime.
 #[derive(Default)]
 struct Tasks {
     worker: Option<JoinHandle<()>>,
+    shard_worker: Option<JoinHandle<()>>,
     driver: Option<JoinHandle<()>>,
 }
 
@@ -74,8 +82,12 @@ impl Node {
     /// OpenAPI document is built without a runtime) it has a pool and no tasks.
     pub fn start(store: Arc<dyn JobStore>, config: NodeConfig) -> Self {
         let executor = Arc::new(Executor::new(config.threads, config.max_queued_sync));
-        let jobs = Jobs::new(Arc::clone(&store), config.limits, config.result_ttl_s, config.max_queued_runs)
-            .with_job_limits(config.job_limits);
+        let mut jobs =
+            Jobs::new(Arc::clone(&store), config.limits, config.result_ttl_s, config.max_queued_runs)
+                .with_job_limits(config.job_limits);
+        if let Some((results, above_runs)) = config.studies.clone() {
+            jobs = jobs.with_studies(results, above_runs);
+        }
         let (stop, _) = watch::channel(false);
         let grace_period_s = config.worker.as_ref().and_then(|w| w.grace_period_s).unwrap_or(0.0);
         let node = Self {
@@ -98,6 +110,14 @@ impl Node {
             // `finish` cancels the unfinished jobs when the grace period ends.
             if store.is_ephemeral() {
                 claims.grace_period_s = None;
+            }
+            if let Some((results, _)) = config.studies.clone() {
+                let (store, executor, stop) =
+                    (Arc::clone(&store), Arc::clone(&node.executor), node.stopping());
+                let name = config.name.clone();
+                tasks.shard_worker = Some(tokio::spawn(async move {
+                    crate::jobs::study_worker::work_shards(store, results, executor, name, claims, stop).await
+                }));
             }
             let (executor, stats, stop) =
                 (Arc::clone(&node.executor), Arc::clone(&node.worker_stats), node.stopping());
@@ -128,6 +148,7 @@ impl Node {
                 worker: Some(claims),
                 drive_tunes: true,
                 name: "local".into(),
+                studies: Some((crate::results::ResultsStore::in_memory(), STUDY_ABOVE_RUNS)),
             },
         ))
     }
@@ -160,6 +181,9 @@ impl Node {
     /// unfinished jobs are cancelled once the grace period is over.
     pub async fn finish(&self) {
         let tasks = std::mem::take(&mut *self.tasks.lock().expect("tasks lock"));
+        if let Some(shard_worker) = tasks.shard_worker {
+            let _ = shard_worker.await;
+        }
         if let Some(mut worker) = tasks.worker {
             if self.jobs.store().is_ephemeral() {
                 let grace = Duration::from_secs_f64(self.grace_period_s.max(0.0));

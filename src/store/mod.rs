@@ -23,6 +23,7 @@ pub const MIGRATIONS: &[&str] = &[
     include_str!("../../migrations/sqlite/0006_costs.sql"),
     include_str!("../../migrations/sqlite/0007_lease_owner_index.sql"),
     include_str!("../../migrations/sqlite/0008_owners.sql"),
+    include_str!("../../migrations/sqlite/0009_studies.sql"),
 ];
 
 /// Migrations `0..count` (tests open a database written by an older version with it).

@@ -20,8 +20,8 @@ use super::{MIGRATIONS, StoreError, migrations};
 use crate::codec::decode_result;
 use crate::job::JobKind;
 use crate::jobs::store::{
-    Appended, Change, ChangeKind, ClaimedRow, FinishedMetrics, HeldRun, Inserted, JobRecord, JobStore,
-    LabelFilter, NewJob, Stored,
+    Appended, Change, ChangeKind, ClaimedRow, ClaimedShard, CommittedShard, FinishedMetrics, HeldRun,
+    Inserted, JobRecord, JobStore, LabelFilter, NewJob, ShardRow, Stored,
 };
 use crate::jobs::{Finished, JobInfo, JobState, Progress, RunRow, RunState, SKIPPED, Summary, unix_now};
 use crate::sim::SimulationResult;
@@ -104,6 +104,11 @@ impl SqliteStore {
             [],
         )
         .map_err(err("queueing interrupted runs again"))?;
+        conn.execute(
+            "UPDATE shards SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL WHERE state = 'running'",
+            [],
+        )
+        .map_err(err("queueing interrupted shards again"))?;
         plan_legacy_runs(&mut conn, replan)?;
         let (changes, _) = broadcast::channel(1024);
         let (tx, rx) = mpsc::channel();
@@ -265,6 +270,29 @@ fn insert_runs(
     Ok(())
 }
 
+/// Inserts a study's record and its queued shards.
+fn insert_shards(
+    tx: &Connection,
+    id: &str,
+    seq: i64,
+    record: &str,
+    shards: &[crate::jobs::study::NewShard],
+) -> Result<(), StoreError> {
+    tx.execute("UPDATE jobs SET study = ?2 WHERE id = ?1", params![id, record])
+        .map_err(err("storing the study"))?;
+    let mut insert = tx
+        .prepare_cached(
+            "INSERT INTO shards (job_id, shard, job_seq, first, count, vals) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+        )
+        .map_err(err("preparing the shards"))?;
+    for (k, shard) in shards.iter().enumerate() {
+        insert
+            .execute(params![id, k as i64, seq, shard.first as i64, shard.count as i64, shard.values])
+            .map_err(err("inserting a shard"))?;
+    }
+    Ok(())
+}
+
 /// Queued runs without a spec (a database written before specs were kept)
 /// get the spec their job's request plans for them now, once, at open.
 fn plan_legacy_runs(conn: &mut Connection, replan: Replan<'_>) -> Result<(), StoreError> {
@@ -414,6 +442,7 @@ impl JobStore for SqliteStore {
         let labels_json =
             (!labels.is_empty()).then(|| serde_json::to_string(&labels).expect("labels serialise"));
         let runs = run_columns(job.runs);
+        let study = job.study.map(|s| (s.record.to_string(), s.shards.to_vec()));
         let store = self.clone();
         let insert = self.blocking(move |c| {
             let tx = c.transaction().map_err(err("starting a transaction"))?;
@@ -463,8 +492,9 @@ impl JobStore for SqliteStore {
                 other => other.map_err(err("inserting the job"))?,
             };
             let seq = tx.last_insert_rowid();
-            {
-                insert_runs(&tx, &id.to_string(), seq, 0, &runs)?;
+            insert_runs(&tx, &id.to_string(), seq, 0, &runs)?;
+            if let Some((record, shards)) = &study {
+                insert_shards(&tx, &id.to_string(), seq, record, shards)?;
             }
             tx.commit().map_err(err("committing the job"))?;
             let state = JobState::of(0, total, false, false, false);
@@ -655,9 +685,20 @@ impl JobStore for SqliteStore {
                     params![key, SKIPPED],
                 )
                 .map_err(err("skipping queued runs"))?;
+            let skipped_in_shards: i64 = tx
+                .query_row(
+                    "SELECT coalesce(sum(count), 0) FROM shards WHERE job_id = ?1 AND state = 'queued'",
+                    params![key],
+                    |r| r.get(0),
+                )
+                .map_err(err("counting queued shards"))?;
+            tx.execute("UPDATE shards SET state = 'skipped' WHERE job_id = ?1 AND state = 'queued'", params![key])
+                .map_err(err("skipping queued shards"))?;
+            let skipped = skipped + skipped_in_shards as usize;
             let never_appended: i64 = tx
                 .query_row(
-                    "SELECT total - (SELECT count(*) FROM runs WHERE job_id = ?1) FROM jobs WHERE id = ?1",
+                    "SELECT total - (SELECT count(*) FROM runs WHERE job_id = ?1) \
+                     - (SELECT coalesce(sum(count), 0) FROM shards WHERE job_id = ?1) FROM jobs WHERE id = ?1",
                     params![key],
                     |r| r.get(0),
                 )
@@ -954,8 +995,199 @@ impl JobStore for SqliteStore {
         false
     }
 
+    fn shards(&self) -> Option<&dyn crate::jobs::store::ShardStore> {
+        Some(self)
+    }
+
     fn is_ephemeral(&self) -> bool {
         self.0.ephemeral
+    }
+}
+
+fn job_id(text: &str) -> Result<Uuid, StoreError> {
+    Uuid::parse_str(text).map_err(|e| StoreError::new(format!("a job id: {e}")))
+}
+
+impl crate::jobs::store::ShardStore for SqliteStore {
+    fn claim_shards<'a>(
+        &'a self,
+        worker: &'a str,
+        count: usize,
+        lease_s: f64,
+    ) -> Stored<'a, Vec<ClaimedShard>> {
+        let worker = worker.to_string();
+        let store = self.clone();
+        let claim = self.blocking(move |c| {
+            let now = unix_now();
+            let tx = c.transaction().map_err(err("starting a transaction"))?;
+            let picked: Vec<(String, i64)> = tx
+                .prepare_cached(
+                    "SELECT job_id, shard FROM shards WHERE state IN ('queued', 'running') \
+                     AND (state = 'queued' OR lease_expires_at < ?1) ORDER BY job_seq, shard LIMIT ?2",
+                )
+                .map_err(err("claiming shards"))?
+                .query_map(params![now, count as i64], |r| Ok((r.get(0)?, r.get(1)?)))
+                .map_err(err("claiming shards"))?
+                .collect::<Result<_, _>>()
+                .map_err(err("claiming shards"))?;
+            let mut claimed = Vec::with_capacity(picked.len());
+            let mut started = Vec::new();
+            for (job, shard) in picked {
+                let (first, count, values, attempts, study): (i64, i64, Vec<u8>, i64, Option<String>) = tx
+                    .prepare_cached(
+                        "UPDATE shards SET state = 'running', lease_owner = ?3, lease_expires_at = ?4, \
+                         attempts = attempts + 1 WHERE job_id = ?1 AND shard = ?2 \
+                         RETURNING first, count, vals, attempts, (SELECT study FROM jobs WHERE id = ?1)",
+                    )
+                    .and_then(|mut s| {
+                        s.query_row(params![job, shard, worker, now + lease_s], |r| {
+                            Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?))
+                        })
+                    })
+                    .map_err(err("claiming a shard"))?;
+                let (cancelled, limits) = job_terms(&tx, &job)?;
+                let marked = tx.prepare_cached(MARK_STARTED).and_then(|mut s| s.execute(params![job]));
+                if marked.map_err(err("marking a job started"))? == 1 {
+                    started.push(job.clone());
+                }
+                claimed.push(ClaimedShard {
+                    job: job_id(&job)?,
+                    shard: shard as usize,
+                    first: first as usize,
+                    count: count as usize,
+                    values,
+                    study: study.unwrap_or_default(),
+                    cancelled,
+                    attempts: attempts as u32,
+                    limits,
+                });
+            }
+            tx.commit().map_err(err("committing the claim"))?;
+            Ok((claimed, started))
+        });
+        Box::pin(async move {
+            let (claimed, started) = claim.await?;
+            for job in started {
+                store.announce(job_id(&job)?, ChangeKind::Progress);
+            }
+            Ok(claimed)
+        })
+    }
+
+    fn renew_shards<'a>(&'a self, worker: &'a str, lease_s: f64) -> Stored<'a, Vec<HeldRun>> {
+        let worker = worker.to_string();
+        self.blocking(move |c| {
+            let rows: Vec<(String, i64, bool)> = c
+                .prepare_cached(
+                    "UPDATE shards SET lease_expires_at = ?2 WHERE lease_owner = ?1 AND state = 'running' \
+                     RETURNING job_id, shard, (SELECT cancelled FROM jobs WHERE jobs.id = shards.job_id)",
+                )
+                .map_err(err("renewing shard leases"))?
+                .query_map(params![worker, unix_now() + lease_s], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+                .map_err(err("renewing shard leases"))?
+                .collect::<Result<_, _>>()
+                .map_err(err("renewing shard leases"))?;
+            rows.into_iter()
+                .map(|(job, shard, cancelled)| Ok((job_id(&job)?, shard as usize, cancelled)))
+                .collect()
+        })
+    }
+
+    fn release_shard<'a>(&'a self, worker: &'a str, job: Uuid, shard: usize) -> Stored<'a, ()> {
+        let worker = worker.to_string();
+        self.blocking(move |c| {
+            c.execute(
+                "UPDATE shards SET state = 'queued', lease_owner = NULL, lease_expires_at = NULL, \
+                 attempts = attempts - 1 WHERE job_id = ?1 AND shard = ?2 AND lease_owner = ?3 AND state = 'running'",
+                params![job.to_string(), shard as i64, worker],
+            )
+            .map_err(err("releasing a shard"))?;
+            Ok(())
+        })
+    }
+
+    fn commit_shard<'a>(
+        &'a self,
+        _worker: &'a str,
+        job: Uuid,
+        shard: usize,
+        committed: CommittedShard,
+    ) -> Stored<'a, bool> {
+        let store = self.clone();
+        let commit = self.blocking(move |c| {
+            let tx = c.transaction().map_err(err("starting a transaction"))?;
+            let id = job.to_string();
+            let count: Option<i64> = tx
+                .query_row(
+                    "UPDATE shards SET state = 'committed', object = ?3, checksum = ?4, stats = ?5, failed = ?6, \
+                     cpu_s = ?7, lease_owner = NULL, lease_expires_at = NULL \
+                     WHERE job_id = ?1 AND shard = ?2 AND state IN ('queued', 'running') RETURNING count",
+                    params![
+                        id,
+                        shard as i64,
+                        committed.object,
+                        committed.checksum,
+                        committed.stats,
+                        committed.failed as i64,
+                        committed.cpu_s
+                    ],
+                    |r| r.get(0),
+                )
+                .optional()
+                .map_err(err("committing a shard"))?;
+            let Some(count) = count else { return Ok(false) };
+            tx.execute(
+                "UPDATE jobs SET done = done + ?2, failed = failed + ?3, used_cpu_s = used_cpu_s + ?4, \
+                 finished_at = CASE WHEN done + ?2 = total THEN ?5 END, \
+                 expires_at = CASE WHEN done + ?2 = total THEN ?5 + ttl_s END WHERE id = ?1",
+                params![id, count, committed.failed as i64, committed.cpu_s, unix_now()],
+            )
+            .map_err(err("counting a shard's runs done"))?;
+            tx.commit().map_err(err("committing a shard"))?;
+            Ok(true)
+        });
+        Box::pin(async move {
+            let counted = commit.await?;
+            if counted {
+                store.announce(job, ChangeKind::Progress);
+            }
+            Ok(counted)
+        })
+    }
+
+    fn shard_rows(&self, job: Uuid) -> Stored<'_, Vec<ShardRow>> {
+        self.blocking(move |c| {
+            c.prepare_cached(
+                "SELECT shard, first, count, state, object, checksum, stats, \
+                 CASE WHEN object IS NULL THEN vals END FROM shards WHERE job_id = ?1 ORDER BY shard",
+            )
+            .map_err(err("reading a study's shards"))?
+            .query_map(params![job.to_string()], |r| {
+                let object: Option<String> = r.get(4)?;
+                let checksum: Option<String> = r.get(5)?;
+                Ok(ShardRow {
+                    shard: r.get::<_, i64>(0)? as usize,
+                    first: r.get::<_, i64>(1)? as usize,
+                    count: r.get::<_, i64>(2)? as usize,
+                    state: r.get(3)?,
+                    object: object.zip(checksum),
+                    stats: r.get(6)?,
+                    values: r.get(7)?,
+                })
+            })
+            .map_err(err("reading a study's shards"))?
+            .collect::<Result<_, _>>()
+            .map_err(err("reading a study's shards"))
+        })
+    }
+
+    fn study(&self, job: Uuid) -> Stored<'_, Option<String>> {
+        self.blocking(move |c| {
+            c.query_row("SELECT study FROM jobs WHERE id = ?1", params![job.to_string()], |r| r.get(0))
+                .optional()
+                .map(Option::flatten)
+                .map_err(err("reading a study"))
+        })
     }
 }
 

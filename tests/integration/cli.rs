@@ -151,8 +151,19 @@ impl Server {
     /// A server keeping its jobs in `data_dir`, listening on `port` (a restart on the port
     /// its clients know).
     pub(crate) fn start_on(data_dir: &std::path::Path, port: u16, extra: &[&str]) -> Self {
+        Self::start_with_env(data_dir, port, extra, &[])
+    }
+
+    /// [`Server::start_on`] with these environment variables set for the server alone.
+    pub(crate) fn start_with_env(
+        data_dir: &std::path::Path,
+        port: u16,
+        extra: &[&str],
+        env: &[(&str, &str)],
+    ) -> Self {
         let listen = format!("127.0.0.1:{port}");
         let child = Command::new(BIN)
+            .envs(env.iter().copied())
             .args(["serve", "--listen", &listen])
             .args(if extra.contains(&"--workers") { &[][..] } else { &["--workers", "2"][..] })
             .args(if extra.contains(&"--grace-period-s") { &[][..] } else { &["--grace-period-s", "5"][..] })

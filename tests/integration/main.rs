@@ -24,6 +24,7 @@ mod python;
 mod quota;
 mod serial;
 mod service;
+mod studies;
 mod tls;
 mod tuning;
 mod validation;

@@ -138,6 +138,27 @@ impl MetricsAccumulator {
 }
 
 impl Metrics {
+    /// Metric `name` of one joint, as [`Metrics::by_name`] gives it, without copying the metric.
+    pub fn at(&self, name: &str, joint: usize) -> Option<f64> {
+        let values = match name {
+            "rms_error" => &self.rms_error,
+            "rms_error_tail" => &self.rms_error_tail,
+            "max_abs_error" => &self.max_abs_error,
+            "max_abs_error_tail" => &self.max_abs_error_tail,
+            "iae" => &self.iae,
+            "ise" => &self.ise,
+            "itae" => &self.itae,
+            "final_abs_error" => &self.final_abs_error,
+            "settling_time" => return self.settling_time.get(joint).map(|s| s.unwrap_or(f64::INFINITY)),
+            "rms_torque" => &self.rms_torque,
+            "max_abs_torque" => &self.max_abs_torque,
+            "torque_variation" => &self.torque_variation,
+            "control_energy" => &self.control_energy,
+            _ => return None,
+        };
+        values.get(joint).copied()
+    }
+
     /// The per-joint values of a metric by its JSON name (settling time: null
     /// becomes +inf here, for comparisons only).
     pub fn by_name(&self, name: &str) -> Option<Vec<f64>> {

@@ -1,0 +1,514 @@
+//! Studies: sweeps and Monte Carlo studies too large for a row per run. A study is stored as
+//! its columns ([`StudyColumns`]: the base spec once, the pointers each parameter sets) and its
+//! runs in shards: contiguous ranges of run indices, each with its runs' values (8 bytes a value),
+//! claimed, run and committed as one unit. A committed shard's table is one Parquet object in
+//! the results store ([`crate::results`]) and its statistics are mergeable
+//! ([`ShardStats`]: counts, sums, extremes with their runs, a DDSketch per metric and joint),
+//! so the job's summary and every gate read merged statistics, never the table.
+//!
+//! A shard's output depends only on its stored values and the study's columns: a shard run
+//! again after a crash writes the same bytes under the same key.
+
+use std::collections::BTreeMap;
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use serde::{Deserialize, Serialize};
+use sketches_ddsketch::{Config, DDSketch};
+
+use super::summary::{MetricSummary, Summary};
+use super::{RunRow, RunState, SKIPPED};
+use crate::columnar::{self, Columnar, ColumnarError};
+use crate::sim::{self, Metrics, Observer};
+use crate::spec::Limits;
+use crate::sweep::{StudyColumns, StudyValues};
+
+/// The relative accuracy of the quantile sketches: a quantile read from a sketch is within this
+/// fraction of the exact quantile's value ([DDSketch](https://arxiv.org/abs/1908.10693), with
+/// 2048 bins: values from 1e-9 up to about 10^8 times the smallest positive value seen).
+pub const SKETCH_RELATIVE_ERROR: f64 = 0.01;
+
+fn sketch() -> DDSketch {
+    DDSketch::new(Config::new(SKETCH_RELATIVE_ERROR, 2048, 1e-9))
+}
+
+/// CPU-seconds of work a shard is planned to hold: long enough that claiming and committing it
+/// are nothing beside its runs, short enough that a crash loses little.
+pub const SHARD_CPU_S: f64 = 10.0;
+/// Fewest shards a study is cut into when it has the runs for them (so that every thread of a
+/// node, or every worker of a cluster, has shards to claim).
+pub const MIN_SHARDS: usize = 16;
+/// Most runs of one shard (its table is held in memory while it is written).
+pub const MAX_SHARD_RUNS: usize = 50_000;
+
+/// What is stored with a study job: its columns and how its runs were cut into shards.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StudyRecord {
+    /// The base spec and the pointers of each column.
+    pub columns: StudyColumns,
+    /// Runs per shard (the last one may have fewer).
+    pub shard_runs: usize,
+}
+
+/// A shard to insert: its first run, its number of runs, and their values (f64, little-endian,
+/// run after run).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewShard {
+    /// Index of its first run.
+    pub first: usize,
+    /// Its runs.
+    pub count: usize,
+    /// Its runs' values.
+    pub values: Vec<u8>,
+}
+
+/// Runs per shard for `count` runs of `mean_cpu_s` each.
+pub fn shard_runs(count: usize, mean_cpu_s: f64) -> usize {
+    let by_cost = if mean_cpu_s > 0.0 { (SHARD_CPU_S / mean_cpu_s).ceil() as usize } else { MAX_SHARD_RUNS };
+    by_cost.min(count.div_ceil(MIN_SHARDS)).clamp(1, MAX_SHARD_RUNS)
+}
+
+/// A study's record and its shards.
+pub fn plan_shards(values: StudyValues, mean_cpu_s: f64) -> (StudyRecord, Vec<NewShard>) {
+    let per = shard_runs(values.count, mean_cpu_s);
+    let width = values.columns.width();
+    let shards = (0..values.count)
+        .step_by(per)
+        .map(|first| {
+            let count = per.min(values.count - first);
+            let bytes = values.values[first * width..(first + count) * width]
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect();
+            NewShard { first, count, values: bytes }
+        })
+        .collect();
+    (StudyRecord { columns: values.columns, shard_runs: per }, shards)
+}
+
+/// Stored values back as numbers.
+pub fn values_of(bytes: &[u8]) -> Vec<f64> {
+    bytes.chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes"))).collect()
+}
+
+/// One metric on one joint over a shard's (or a study's) completed runs.
+#[derive(Clone, Serialize, Deserialize)]
+pub struct MetricStats {
+    count: u64,
+    sum: f64,
+    min: f64,
+    min_run: usize,
+    max: f64,
+    max_run: usize,
+    sketch: DDSketch,
+}
+
+impl MetricStats {
+    fn new(run: usize, v: f64) -> Self {
+        let mut sketch = sketch();
+        sketch.add(v);
+        Self { count: 1, sum: v, min: v, min_run: run, max: v, max_run: run, sketch }
+    }
+
+    fn add(&mut self, run: usize, v: f64) {
+        self.count += 1;
+        self.sum += v;
+        // Ties go as in the exact summary (`min_by`, `max_by` over runs in order): the best
+        // to the first run, the worst to the last.
+        if v < self.min || (v == self.min && run < self.min_run) {
+            (self.min, self.min_run) = (v, run);
+        }
+        if v > self.max || (v == self.max && run > self.max_run) {
+            (self.max, self.max_run) = (v, run);
+        }
+        self.sketch.add(v);
+    }
+
+    fn merge(&mut self, other: &MetricStats) {
+        self.count += other.count;
+        self.sum += other.sum;
+        if other.min < self.min || (other.min == self.min && other.min_run < self.min_run) {
+            (self.min, self.min_run) = (other.min, other.min_run);
+        }
+        if other.max > self.max || (other.max == self.max && other.max_run > self.max_run) {
+            (self.max, self.max_run) = (other.max, other.max_run);
+        }
+        self.sketch.merge(&other.sketch).expect("every sketch has one configuration");
+    }
+
+    /// The value at 0-based rank `rank` of the sorted values, from the sketch.
+    fn at_rank(&self, rank: u64) -> f64 {
+        if rank + 1 >= self.count {
+            return self.max;
+        }
+        if rank == 0 {
+            return self.min;
+        }
+        // DDSketch reads rank floor(q (n - 1)); half a rank above lands on `rank` exactly.
+        let q = ((rank as f64 + 0.5) / (self.count - 1) as f64).min(1.0);
+        self.sketch.quantile(q).ok().flatten().unwrap_or(f64::NAN).clamp(self.min, self.max)
+    }
+
+    fn summary(&self) -> MetricSummary {
+        let n = self.count;
+        let median = if n % 2 == 1 {
+            self.at_rank(n / 2)
+        } else {
+            0.5 * (self.at_rank(n / 2 - 1) + self.at_rank(n / 2))
+        };
+        // Nearest rank, as the exact summary's p95.
+        let p95 = self.at_rank(((0.95 * n as f64).ceil() as u64).clamp(1, n) - 1);
+        MetricSummary {
+            best_run: self.min_run,
+            best: self.min,
+            worst_run: self.max_run,
+            mean: self.sum / n as f64,
+            median,
+            p95,
+            max: self.max,
+        }
+    }
+}
+
+/// Mergeable statistics of a shard's runs, or of several shards merged.
+#[derive(Clone, Default, Serialize, Deserialize)]
+pub struct ShardStats {
+    /// Runs that completed.
+    pub completed: usize,
+    /// Runs that diverged.
+    pub diverged: usize,
+    /// Runs that failed (a spec refused when it ran).
+    pub failed: usize,
+    /// Runs cancelled.
+    pub cancelled: usize,
+    /// Per metric, per joint: statistics of its finite values over completed runs.
+    metrics: BTreeMap<String, Vec<Option<MetricStats>>>,
+}
+
+impl ShardStats {
+    /// Counts a finished run, and its metrics when it completed (as [`Summary::of`] does).
+    pub fn add(&mut self, run: usize, state: RunState, metrics: Option<&Metrics>) {
+        match state {
+            RunState::Completed => self.completed += 1,
+            RunState::Diverged => self.diverged += 1,
+            RunState::Failed => self.failed += 1,
+            _ => self.cancelled += 1,
+        }
+        let (RunState::Completed, Some(m)) = (state, metrics) else { return };
+        for name in Metrics::NAMES {
+            let joints =
+                self.metrics.entry(name.to_string()).or_insert_with(|| vec![None; m.rms_error.len()]);
+            for (j, slot) in joints.iter_mut().enumerate() {
+                let Some(v) = m.at(name, j).filter(|v| v.is_finite()) else { continue };
+                match slot {
+                    Some(stats) => stats.add(run, v),
+                    None => *slot = Some(MetricStats::new(run, v)),
+                }
+            }
+        }
+    }
+
+    /// Adds another shard's statistics.
+    pub fn merge(&mut self, other: &ShardStats) {
+        self.completed += other.completed;
+        self.diverged += other.diverged;
+        self.failed += other.failed;
+        self.cancelled += other.cancelled;
+        for (name, joints) in &other.metrics {
+            let mine = self.metrics.entry(name.clone()).or_insert_with(|| vec![None; joints.len()]);
+            for (slot, theirs) in mine.iter_mut().zip(joints) {
+                match (slot.as_mut(), theirs) {
+                    (Some(stats), Some(t)) => stats.merge(t),
+                    (None, Some(t)) => *slot = Some(t.clone()),
+                    (_, None) => {}
+                }
+            }
+        }
+    }
+
+    /// The job summary these statistics give: exact counts, extremes and means; median and p95
+    /// from the sketches, within [`SKETCH_RELATIVE_ERROR`] of the exact values.
+    pub fn summary(&self) -> Summary {
+        let metrics = self
+            .metrics
+            .iter()
+            .map(|(name, joints)| {
+                (name.clone(), joints.iter().map(|s| s.as_ref().map(MetricStats::summary)).collect())
+            })
+            .collect();
+        Summary {
+            completed: self.completed,
+            diverged: self.diverged,
+            metrics,
+            quantile_relative_error: Some(SKETCH_RELATIVE_ERROR),
+        }
+    }
+}
+
+/// Stops a shard's run when the shard's flag is raised.
+struct StopFlag<'a>(&'a AtomicBool);
+
+impl Observer for StopFlag<'_> {
+    fn progress(&mut self, _: f64, _: f64) -> ControlFlow<()> {
+        if self.stop_now() { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    }
+
+    fn stop_now(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// What running a shard gave.
+pub struct ShardOutput {
+    /// Its table as one Parquet file ([`columnar::runs_batch`]'s columns).
+    pub parquet: Vec<u8>,
+    /// Its statistics.
+    pub stats: ShardStats,
+    /// CPU-seconds its runs integrated.
+    pub cpu_s: f64,
+    /// Its runs.
+    pub runs: usize,
+}
+
+/// Runs a shard's runs one after another on this thread: run `first + k` has values
+/// `values[k * width..]`. Once `stop` is raised the run under way ends as cancelled and the
+/// rest are recorded as cancelled before they started. A run whose spec is refused is a failed
+/// run that names the problem.
+pub fn run_shard(
+    columns: &StudyColumns,
+    first: usize,
+    count: usize,
+    values: &[f64],
+    limits: &Limits,
+    stop: &AtomicBool,
+) -> Result<ShardOutput, ColumnarError> {
+    let width = columns.width();
+    let mut scratch = columns.base.clone();
+    let name = columns.base.get("name").and_then(|n| n.as_str()).map(str::to_string);
+    let mut stats = ShardStats::default();
+    let mut rows = Vec::with_capacity(count);
+    let mut cpu_s = 0.0;
+    for k in 0..count {
+        let index = first + k;
+        let row = &values[k * width..(k + 1) * width];
+        let parameters = columns.parameters(row);
+        let (state, message, metrics) = if stop.load(Ordering::Relaxed) {
+            (RunState::Cancelled, SKIPPED.to_string(), None)
+        } else {
+            match columns.spec(&mut scratch, row) {
+                Err(e) => (RunState::Failed, format!("its spec does not parse: {e}"), None),
+                Ok(spec) => match sim::run_for_metrics(&spec, limits, &mut StopFlag(stop)) {
+                    Ok(outcome) => {
+                        cpu_s += outcome.wall_time_s;
+                        (RunState::from(outcome.status), outcome.message, Some(outcome.metrics))
+                    }
+                    Err(problems) => (
+                        RunState::Failed,
+                        format!(
+                            "the spec was refused: {}",
+                            problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("; ")
+                        ),
+                        None,
+                    ),
+                },
+            }
+        };
+        stats.add(index, state, metrics.as_ref());
+        rows.push(RunRow { index, parameters, name: name.clone(), state, message: Some(message), metrics });
+    }
+    let parquet = columnar::encode(&columnar::runs_batch(&rows), Columnar::Parquet)?;
+    Ok(ShardOutput { parquet, stats, cpu_s, runs: count })
+}
+
+/// A study as stored, for reading its table and summary.
+pub struct StudyView {
+    record: StudyRecord,
+    shards: Vec<super::store::ShardRow>,
+    results: crate::results::ResultsStore,
+}
+
+impl super::Jobs {
+    /// The study job `id` is, if it is one.
+    pub async fn study_of(&self, id: uuid::Uuid) -> Result<Option<StudyView>, super::StoreError> {
+        let Some((results, _)) = self.studies() else { return Ok(None) };
+        let shards = self.store().shards().expect("a store of studies");
+        let Some(record) = shards.study(id).await? else { return Ok(None) };
+        let record: StudyRecord = serde_json::from_str(&record).map_err(|e| {
+            super::StoreError::new(format!("job {id}: its study's record does not parse: {e}"))
+        })?;
+        Ok(Some(StudyView { record, shards: shards.shard_rows(id).await?, results: results.clone() }))
+    }
+}
+
+impl StudyView {
+    /// Its shards, in order.
+    pub fn shards(&self) -> &[super::store::ShardRow] {
+        &self.shards
+    }
+
+    /// The merged statistics of its committed shards.
+    pub fn stats(&self) -> Result<ShardStats, super::StoreError> {
+        let mut merged = ShardStats::default();
+        for shard in &self.shards {
+            if let Some(stats) = &shard.stats {
+                let stats: ShardStats = serde_json::from_str(stats)
+                    .map_err(|e| super::StoreError::new(format!("a shard's statistics do not parse: {e}")))?;
+                merged.merge(&stats);
+            }
+        }
+        Ok(merged)
+    }
+
+    /// Rows `offset..offset + limit` of its table, and its summary from the merged statistics.
+    pub async fn table(
+        self,
+        offset: usize,
+        limit: usize,
+    ) -> Result<(Vec<RunRow>, Summary), super::StoreError> {
+        let summary = self.stats()?.summary();
+        let end = offset.saturating_add(limit);
+        let mut rows = Vec::new();
+        for shard in self.shards.iter().filter(|s| s.first < end && s.first + s.count > offset) {
+            let mut page = self.rows(shard).await?;
+            page.retain(|r| r.index >= offset && r.index < end);
+            rows.extend(page);
+        }
+        Ok((rows, summary))
+    }
+
+    /// A shard's rows: read from its object once committed, else its runs as they stand.
+    pub async fn rows(&self, shard: &super::store::ShardRow) -> Result<Vec<RunRow>, super::StoreError> {
+        let mut rows = Vec::with_capacity(shard.count);
+        for batch in self.batches(shard).await? {
+            rows.extend(
+                columnar::rows_of_batch(&batch)
+                    .map_err(|e| super::StoreError::new(format!("a shard's table: {e}")))?,
+            );
+        }
+        Ok(rows)
+    }
+
+    /// A shard's table as record batches ([`columnar::runs_batch`]'s columns).
+    pub async fn batches(
+        &self,
+        shard: &super::store::ShardRow,
+    ) -> Result<Vec<arrow_array::RecordBatch>, super::StoreError> {
+        let failed = |e: ColumnarError| super::StoreError::new(format!("a shard's table: {e}"));
+        if let Some((key, checksum)) = &shard.object {
+            let bytes = self.results.get(key, checksum).await?;
+            return tokio::task::spawn_blocking(move || columnar::parquet_batches(bytes))
+                .await
+                .map_err(|e| super::StoreError::new(format!("reading a shard: {e}")))?
+                .map_err(failed);
+        }
+        let state = match shard.state.as_str() {
+            "running" => RunState::Running,
+            "skipped" => RunState::Cancelled,
+            _ => RunState::Queued,
+        };
+        let values = values_of(shard.values.as_deref().unwrap_or_default());
+        let width = self.record.columns.width();
+        let name = self.record.columns.base.get("name").and_then(|n| n.as_str()).map(str::to_string);
+        let rows: Vec<RunRow> = (0..shard.count)
+            .map(|k| (k, &values[k * width..(k + 1) * width]))
+            .map(|(k, row)| RunRow {
+                index: shard.first + k,
+                parameters: self.record.columns.parameters(row),
+                name: name.clone(),
+                state,
+                message: (state == RunState::Cancelled).then(|| SKIPPED.to_string()),
+                metrics: None,
+            })
+            .collect();
+        Ok(vec![columnar::runs_batch(&rows)])
+    }
+}
+
+impl StudyView {
+    /// Run `index`'s spec, as its shard ran it (from its stored values, or once committed from
+    /// its row in the shard's table); None beyond the last run.
+    pub async fn spec_of(
+        &self,
+        index: usize,
+    ) -> Result<Option<crate::spec::SimulationSpec>, super::StoreError> {
+        let Some(shard) = self.shards.iter().find(|s| s.first <= index && index < s.first + s.count) else {
+            return Ok(None);
+        };
+        let columns = &self.record.columns;
+        let width = columns.width();
+        let k = index - shard.first;
+        let row: Vec<f64> = match &shard.values {
+            Some(v) => values_of(v)[k * width..(k + 1) * width].to_vec(),
+            None => {
+                let rows = self.rows(shard).await?;
+                let run = rows.iter().find(|r| r.index == index).ok_or_else(|| {
+                    super::StoreError::new(format!("run {index} is missing from its shard's table"))
+                })?;
+                columns
+                    .columns
+                    .iter()
+                    .map(|pointers| {
+                        run.parameters.iter().find(|p| Some(&p.pointer) == pointers.first()).map(|p| p.value)
+                    })
+                    .collect::<Option<_>>()
+                    .ok_or_else(|| super::StoreError::new(format!("run {index}'s values are missing")))?
+            }
+        };
+        let mut scratch = columns.base.clone();
+        columns.spec(&mut scratch, &row).map(Some).map_err(super::StoreError::new)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Sketches merged over shards against the exact order statistics of 10^5 values spread
+    /// over five decades: median and p95 within the stated relative error, the rest exact.
+    #[test]
+    fn merged_sketches_give_quantiles_within_their_stated_bound_on_a_hundred_thousand_runs() {
+        let n = 100_000usize;
+        // A skewed spread (log-uniform over 1e-3..1e2), in a scrambled order.
+        let value = |k: usize| 10f64.powf(-3.0 + 5.0 * ((k * 7919) % n) as f64 / n as f64);
+        let mut merged: Option<MetricStats> = None;
+        for shard in 0..20 {
+            let mut stats: Option<MetricStats> = None;
+            for k in (shard * n / 20)..((shard + 1) * n / 20) {
+                match &mut stats {
+                    Some(s) => s.add(k, value(k)),
+                    None => stats = Some(MetricStats::new(k, value(k))),
+                }
+            }
+            match (&mut merged, stats) {
+                (Some(m), Some(s)) => m.merge(&s),
+                (None, s) => merged = s,
+                _ => {}
+            }
+        }
+        let sketched = merged.unwrap().summary();
+        let exact = Summary::of_values(&(0..n).map(|k| (k, value(k))).collect::<Vec<_>>()).unwrap();
+        assert_eq!((sketched.best_run, sketched.worst_run), (exact.best_run, exact.worst_run));
+        assert_eq!((sketched.best, sketched.max), (exact.best, exact.max));
+        assert!((sketched.mean - exact.mean).abs() <= 1e-9 * exact.mean);
+        for (got, want) in [(sketched.median, exact.median), (sketched.p95, exact.p95)] {
+            assert!((got - want).abs() <= SKETCH_RELATIVE_ERROR * want, "{got} against {want}");
+        }
+    }
+
+    #[test]
+    fn shards_hold_tens_of_seconds_of_work_and_a_study_has_enough_of_them() {
+        assert_eq!(shard_runs(1_000_000, 1e-4), MAX_SHARD_RUNS);
+        assert_eq!(shard_runs(100_000, 1e-4), 100_000usize.div_ceil(MIN_SHARDS));
+        assert_eq!(shard_runs(1_000_000, 1.0), 10, "ten seconds of one-second runs");
+        assert_eq!(shard_runs(5, 1e-4), 1);
+        let values = crate::sweep::StudyValues {
+            columns: StudyColumns { base: serde_json::json!({}), columns: vec![vec!["/a".into()]] },
+            values: (0..100).map(f64::from).collect(),
+            count: 100,
+        };
+        let (record, shards) = plan_shards(values, 1e-4);
+        assert_eq!(record.shard_runs, 7);
+        assert_eq!(shards.iter().map(|s| s.count).sum::<usize>(), 100);
+        assert_eq!(values_of(&shards[1].values), (7..14).map(f64::from).collect::<Vec<_>>());
+    }
+}

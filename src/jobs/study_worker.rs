@@ -1,0 +1,242 @@
+//! The shard worker: claims a study's shards from a store that holds studies, runs each on one
+//! thread of the executor (its runs one after another, nothing written per run), writes its
+//! Parquet object to the results store, then commits the shard's row with the object's key,
+//! checksum and statistics: an object is written before its shard is committed, and a shard
+//! is committed once, so every run is counted exactly once whatever crashes in between (a shard
+//! claimed again writes the same bytes under the same key).
+//!
+//! Leases, cancellation and shutdown are as for runs ([`super::worker`]): leases renewed on a
+//! timer and when a held job is cancelled; a cancelled shard ends its run under way as cancelled
+//! and records the rest as cancelled before they started, and is committed; a lease lost to
+//! another worker drops the shard's output; at shutdown the shards held finish within the grace
+//! period, then stop and go back to the queue.
+
+use std::collections::HashMap;
+use std::future::Future;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::time::Duration;
+
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+use uuid::Uuid;
+
+use super::executor::Executor;
+use super::store::{ChangeKind, ClaimedShard, CommittedShard, JobStore};
+use super::study::{StudyRecord, run_shard, values_of};
+use super::worker::WorkerConfig;
+use super::{MAX_ATTEMPTS, StoreError};
+use crate::results::ResultsStore;
+
+type Key = (Uuid, usize);
+
+/// Why a held shard was told to stop (the first reason raised wins).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+enum Stop {
+    Go = 0,
+    Cancelled = 1,
+    Lost = 2,
+    Shutdown = 3,
+}
+
+struct Held {
+    stop: Arc<AtomicBool>,
+    why: Arc<AtomicU8>,
+}
+
+impl Held {
+    fn raise(&self, why: Stop) {
+        let _ = self.why.compare_exchange(Stop::Go as u8, why as u8, Ordering::AcqRel, Ordering::Acquire);
+        self.stop.store(true, Ordering::Release);
+    }
+}
+
+/// Works the shards of `store` (which must hold studies) on `executor` until `stop` resolves.
+pub async fn work_shards(
+    store: Arc<dyn JobStore>,
+    results: ResultsStore,
+    executor: Arc<Executor>,
+    me: String,
+    config: WorkerConfig,
+    stop: impl Future<Output = ()>,
+) {
+    if store.shards().is_none() {
+        return;
+    }
+    let threads = executor.workers();
+    let mut changes = store.changes();
+    let (done_tx, mut done_rx) = mpsc::unbounded_channel::<Key>();
+    let mut held: HashMap<Key, Held> = HashMap::new();
+    let lease = config.lease_s;
+    let mut renew = tokio::time::interval(Duration::from_secs_f64((lease / 3.0).max(0.05)));
+    let poll = Duration::from_secs_f64(config.poll_s.max(0.01));
+    let (mut stopping, mut deadline): (bool, Option<Instant>) = (false, None);
+    tokio::pin!(stop);
+    loop {
+        let room = threads.saturating_sub(held.len());
+        let mut starved = false;
+        if !stopping && room > 0 {
+            let shards = store.shards().expect("checked above");
+            match shards.claim_shards(&me, room, lease).await {
+                Ok(claimed) => {
+                    starved = claimed.len() < room;
+                    for shard in claimed {
+                        let key = (shard.job, shard.shard);
+                        let h = start(&store, &results, &executor, &me, shard, done_tx.clone());
+                        held.insert(key, h);
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!("claiming shards: {e}");
+                    starved = true;
+                }
+            }
+        }
+        if stopping && held.is_empty() {
+            break;
+        }
+        let grace_over = async move {
+            match deadline {
+                Some(at) => tokio::time::sleep_until(at).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            Some(key) = done_rx.recv() => { held.remove(&key); }
+            _ = renew.tick() => renew_leases(&store, &me, lease, &held).await,
+            () = tokio::time::sleep(poll), if !stopping && starved => {}
+            change = changes.recv() => {
+                let cancelled_held = match change {
+                    Ok(c) => c.kind == ChangeKind::Cancelled && held.keys().any(|(job, _)| *job == c.job),
+                    Err(_) => !held.is_empty(),
+                };
+                if cancelled_held {
+                    renew_leases(&store, &me, lease, &held).await;
+                }
+            }
+            () = &mut stop, if !stopping => {
+                stopping = true;
+                deadline = config.grace_period_s.map(|g| Instant::now() + Duration::from_secs_f64(g.max(0.0)));
+            }
+            () = grace_over => {
+                deadline = None;
+                held.values().for_each(|h| h.raise(Stop::Shutdown));
+            }
+        }
+    }
+}
+
+/// Starts a claimed shard on the pool; it writes its object and commits itself when it ends.
+fn start(
+    store: &Arc<dyn JobStore>,
+    results: &ResultsStore,
+    executor: &Executor,
+    me: &str,
+    shard: ClaimedShard,
+    done: mpsc::UnboundedSender<Key>,
+) -> Held {
+    let held = Held { stop: Arc::new(AtomicBool::new(shard.cancelled)), why: Arc::new(AtomicU8::new(0)) };
+    if shard.cancelled {
+        held.raise(Stop::Cancelled);
+    }
+    let (stop, why) = (Arc::clone(&held.stop), Arc::clone(&held.why));
+    let (store, results, me, runtime) =
+        (Arc::clone(store), results.clone(), me.to_string(), tokio::runtime::Handle::current());
+    let stats = Arc::clone(&executor.stats);
+    executor.run_task(Box::new(move || {
+        let key = (shard.job, shard.shard);
+        let output = run_claimed(&shard, &stop);
+        if let Ok(o) = &output {
+            stats.runs_started.fetch_add(o.runs as u64, Ordering::Relaxed);
+            stats.runs_finished.fetch_add(o.runs as u64, Ordering::Relaxed);
+        }
+        let reason = why.load(Ordering::Acquire);
+        runtime.spawn(async move {
+            match (reason, output) {
+                (r, _) if r == Stop::Lost as u8 => {}
+                (r, _) if r == Stop::Shutdown as u8 => {
+                    if let Err(e) =
+                        store.shards().expect("a store of studies").release_shard(&me, key.0, key.1).await
+                    {
+                        tracing::warn!("job {} shard {}: releasing it: {e}", key.0, key.1);
+                    }
+                }
+                (_, Err(e)) => tracing::error!("job {} shard {}: {e}", key.0, key.1),
+                (_, Ok(output)) => commit(&*store, &results, &me, key, output).await,
+            }
+            let _ = done.send(key);
+        });
+    }));
+    held
+}
+
+/// Runs a claimed shard: its stored values through the study's columns.
+fn run_claimed(shard: &ClaimedShard, stop: &AtomicBool) -> Result<super::study::ShardOutput, String> {
+    if shard.attempts > MAX_ATTEMPTS {
+        // Its workers died during each attempt: its runs are recorded as cancelled, not tried again.
+        tracing::error!(job = %shard.job, shard = shard.shard, "a shard's workers stopped during each of its attempts");
+        stop.store(true, Ordering::Relaxed);
+    }
+    let record: StudyRecord =
+        serde_json::from_str(&shard.study).map_err(|e| format!("its study's record does not parse: {e}"))?;
+    run_shard(&record.columns, shard.first, shard.count, &values_of(&shard.values), &shard.limits, stop)
+        .map_err(|e| format!("writing its table: {e}"))
+}
+
+/// Writes a shard's object, then commits its row; retried for a while when either fails (if
+/// it keeps failing the lease runs out and the shard is run again).
+async fn commit(
+    store: &dyn JobStore,
+    results: &ResultsStore,
+    me: &str,
+    (job, shard): Key,
+    output: super::study::ShardOutput,
+) {
+    let stats = match serde_json::to_string(&output.stats) {
+        Ok(s) => s,
+        Err(e) => return tracing::error!("job {job} shard {shard}: its statistics: {e}"),
+    };
+    let bytes = bytes::Bytes::from(output.parquet);
+    for attempt in 0..6u32 {
+        if attempt > 0 {
+            tokio::time::sleep(Duration::from_secs(1 << attempt.min(4))).await;
+        }
+        let written: Result<bool, StoreError> = async {
+            let (object, checksum) = results.put_shard(job, shard, bytes.clone()).await?;
+            let committed = CommittedShard {
+                object,
+                checksum,
+                stats: stats.clone(),
+                failed: output.stats.failed,
+                cpu_s: output.cpu_s,
+            };
+            store.shards().expect("a store of studies").commit_shard(me, job, shard, committed).await
+        }
+        .await;
+        match written {
+            Ok(_) => return,
+            Err(e) => tracing::warn!("job {job} shard {shard}: committing it (attempt {}): {e}", attempt + 1),
+        }
+    }
+    tracing::error!("job {job} shard {shard}: not committed; it is claimed again once its lease runs out");
+}
+
+async fn renew_leases(store: &Arc<dyn JobStore>, me: &str, lease_s: f64, held: &HashMap<Key, Held>) {
+    if held.is_empty() {
+        return;
+    }
+    match store.shards().expect("a store of studies").renew_shards(me, lease_s).await {
+        Ok(still) => {
+            let still: HashMap<Key, bool> = still.into_iter().map(|(j, s, c)| ((j, s), c)).collect();
+            for (key, h) in held {
+                match still.get(key) {
+                    Some(true) => h.raise(Stop::Cancelled),
+                    Some(false) => {}
+                    None => h.raise(Stop::Lost),
+                }
+            }
+        }
+        Err(e) => tracing::warn!("renewing shard leases: {e}"),
+    }
+}

@@ -1,0 +1,226 @@
+//! Studies (sweeps and Monte Carlo studies planned in shards, their tables Parquet objects in
+//! the results store): the whole table read back as Parquet, pages as JSON, the summary from
+//! merged sketches against the exact statistics of the table, a run's full result computed again
+//! bit for bit, cancellation, and a server killed mid-shard that finishes the study after a
+//! restart with a table byte-identical to an uninterrupted one.
+
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+use torquelab::jobs::RunRow;
+
+use crate::cli::Server;
+use crate::durability::http;
+use crate::service::fresh_data_dir;
+
+/// A Monte Carlo study of the elbow: `samples` runs of `t_end` seconds, two random masses.
+fn study(samples: usize, t_end: f64) -> Value {
+    json!({
+        "kind": "monte_carlo", "samples": samples, "seed": 11,
+        "base": {"simulation": {"t_end": t_end}, "record": {"series": ["e"]}},
+        "parameters": [
+            {"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 6.0, "high": 10.0}},
+            {"pointer": "/robot/actual/m1", "distribution": {"type": "uniform", "low": 9.0, "high": 11.0}}
+        ]
+    })
+}
+
+fn submit(server: &Server, body: &Value) -> String {
+    let job: Value = http().post(server.url("/v1/jobs")).json(body).send().unwrap().json().unwrap();
+    job["id"].as_str().unwrap_or_else(|| panic!("{job}")).to_string()
+}
+
+fn view(server: &Server, id: &str, query: &str) -> Value {
+    http().get(server.url(&format!("/v1/jobs/{id}{query}"))).send().unwrap().json().unwrap()
+}
+
+fn wait_ended(server: &Server, id: &str) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(240);
+    loop {
+        let v = view(server, id, "?limit=0");
+        if v["progress"]["done"] == v["progress"]["total"] {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "the study did not end: {v}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn parquet_table(server: &Server, id: &str) -> Vec<u8> {
+    let reply = http()
+        .get(server.url(&format!("/v1/jobs/{id}")))
+        .header("accept", "application/vnd.apache.parquet")
+        .send()
+        .unwrap();
+    assert_eq!(reply.status(), 200);
+    assert_eq!(reply.headers()["content-type"], "application/vnd.apache.parquet");
+    reply.bytes().unwrap().to_vec()
+}
+
+fn rows_of(parquet: Vec<u8>) -> Vec<RunRow> {
+    torquelab::columnar::parquet_batches(parquet.into())
+        .unwrap()
+        .iter()
+        .flat_map(|b| torquelab::columnar::rows_of_batch(b).unwrap())
+        .collect()
+}
+
+#[test]
+fn a_study_reads_back_whole_as_parquet_paged_as_json_and_summarised_within_its_sketch_bound() {
+    let server = Server::start(&["--study-above-runs", "100"]);
+    let runs = 3000;
+    let id = submit(&server, &study(runs, 0.02));
+    let ended = wait_ended(&server, &id);
+    assert_eq!(ended["progress"]["state"], "completed", "{ended}");
+    let rows = rows_of(parquet_table(&server, &id));
+    assert_eq!(
+        rows.iter().map(|r| r.index).collect::<Vec<_>>(),
+        (0..runs).collect::<Vec<_>>(),
+        "every run once, in order"
+    );
+    assert!(rows.iter().all(|r| r.state == torquelab::jobs::RunState::Completed && r.parameters.len() == 2));
+    // A page of JSON is the same rows.
+    let page = view(&server, &id, "?offset=1000&limit=3");
+    assert_eq!(page["runs_offset"], 1000);
+    let paged: Vec<RunRow> = serde_json::from_value(page["runs"].clone()).unwrap();
+    assert_eq!(paged.len(), 3);
+    for row in &paged {
+        let whole = &rows[row.index];
+        assert_eq!(serde_json::to_value(row).unwrap(), serde_json::to_value(whole).unwrap());
+    }
+    // The summary: exact counts, extremes and means; median and p95 within the stated bound.
+    let summary = &page["summary"];
+    assert_eq!(summary["completed"], runs);
+    assert_eq!(summary["quantile_relative_error"], 0.01);
+    let finished: Vec<_> = rows
+        .iter()
+        .map(|r| (r.index, torquelab::sim::RunStatus::Completed, r.metrics.clone().unwrap()))
+        .collect();
+    let exact = torquelab::jobs::Summary::of(&finished);
+    for (name, joints) in &exact.metrics {
+        for (j, e) in joints.iter().enumerate() {
+            let (Some(e), s) = (e, &summary["metrics"][name][j]) else { continue };
+            assert_eq!(s["best_run"], e.best_run, "{name} {j}");
+            assert_eq!(s["worst_run"], e.worst_run, "{name} {j}");
+            assert_eq!(s["best"].as_f64().unwrap(), e.best, "{name} {j}");
+            assert_eq!(s["max"].as_f64().unwrap(), e.max, "{name} {j}");
+            assert!(
+                (s["mean"].as_f64().unwrap() - e.mean).abs() <= 1e-9 * e.mean.abs().max(1e-300),
+                "{name} {j}"
+            );
+            for q in ["median", "p95"] {
+                let (got, want) = (s[q].as_f64().unwrap(), if q == "median" { e.median } else { e.p95 });
+                assert!(
+                    (got - want).abs() <= 0.01 * want.abs() + 1e-12,
+                    "{name} {j} {q}: {got} against {want}"
+                );
+            }
+        }
+    }
+    // A run's full result is computed again: the table's status and metrics, bit for bit, and its series.
+    let run: Value =
+        http().get(server.url(&format!("/v1/jobs/{id}/runs/1234"))).send().unwrap().json().unwrap();
+    assert_eq!(run["metrics"], serde_json::to_value(&rows[1234].metrics).unwrap());
+    assert!(run["series"]["e"].is_array(), "{}", run["series"]);
+    let beyond = http().get(server.url(&format!("/v1/jobs/{id}/runs/{runs}"))).send().unwrap();
+    assert_eq!(beyond.status(), 404);
+    // Its shards' objects are in the data directory's results store.
+    server.terminate();
+}
+
+#[test]
+fn a_cancelled_study_skips_its_queued_shards_and_counts_every_run_once() {
+    let server = Server::start(&["--study-above-runs", "100", "--workers", "1"]);
+    let id = submit(&server, &study(20_000, 0.5));
+    std::thread::sleep(Duration::from_millis(300));
+    let cancelled = http().delete(server.url(&format!("/v1/jobs/{id}"))).send().unwrap();
+    assert_eq!(cancelled.status(), 202);
+    let ended = wait_ended(&server, &id);
+    assert_eq!(ended["progress"]["state"], "cancelled", "{ended}");
+    let rows = rows_of(parquet_table(&server, &id));
+    assert_eq!(rows.len(), 20_000, "every run in the table once");
+    let skipped = rows.iter().filter(|r| r.message.as_deref() == Some(torquelab::jobs::SKIPPED)).count();
+    assert!(skipped > 10_000, "queued shards are skipped: {skipped} of 20000");
+    server.terminate();
+}
+
+#[test]
+fn a_study_killed_mid_shard_finishes_after_a_restart_with_a_table_byte_identical_to_one_never_killed() {
+    let request = study(4000, 1.0);
+    let calm = Server::start(&["--study-above-runs", "100"]);
+    let calm_id = submit(&calm, &request);
+    wait_ended(&calm, &calm_id);
+    let expected = parquet_table(&calm, &calm_id);
+    calm.terminate();
+
+    let data = fresh_data_dir();
+    let server = Server::start_in(&data, &["--study-above-runs", "100"]);
+    let id = submit(&server, &request);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let v = view(&server, &id, "?limit=0");
+        let done = v["progress"]["done"].as_u64().unwrap();
+        if done > 0 {
+            assert!(done < 4000, "the study ended before the kill; make its runs longer");
+            break;
+        }
+        assert!(Instant::now() < deadline, "no shard committed: {v}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    server.kill();
+    let server = Server::start_in(&data, &["--study-above-runs", "100"]);
+    let ended = wait_ended(&server, &id);
+    assert_eq!(ended["progress"]["done"], 4000);
+    assert_eq!(ended["progress"]["state"], "completed", "{ended}");
+    assert!(parquet_table(&server, &id) == expected, "the table differs from the uninterrupted study's");
+    server.terminate();
+}
+
+/// A study's table in S3-compatible object storage: moto's S3 server (from the suite's venv),
+/// a bucket made over its API, the objects listed there, the table read back whole.
+#[test]
+fn a_study_keeps_its_shards_in_s3_compatible_object_storage() {
+    let python = crate::python::python();
+    let moto_port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let mut moto = std::process::Command::new(python.with_file_name("moto_server"))
+        .args(["-H", "127.0.0.1", "-p", &moto_port.to_string()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("starting moto_server from the suite's venv");
+    let endpoint = format!("http://127.0.0.1:{moto_port}");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while http().get(&endpoint).send().is_err() {
+        assert!(Instant::now() < deadline, "moto's server did not start");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        http().put(format!("{endpoint}/studies")).send().unwrap().status().is_success(),
+        "making the bucket"
+    );
+    let env = [
+        ("AWS_ENDPOINT_URL", endpoint.as_str()),
+        ("AWS_ALLOW_HTTP", "true"),
+        ("AWS_REGION", "us-east-1"),
+        ("AWS_ACCESS_KEY_ID", "testing"),
+        ("AWS_SECRET_ACCESS_KEY", "testing"),
+    ];
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let extra = ["--study-above-runs", "100", "--results-url", "s3://studies/torquelab"];
+    let server = Server::start_with_env(&fresh_data_dir(), port, &extra, &env);
+    let id = submit(&server, &study(1500, 0.02));
+    let ended = wait_ended(&server, &id);
+    assert_eq!(ended["progress"]["state"], "completed", "{ended}");
+    let rows = rows_of(parquet_table(&server, &id));
+    assert_eq!(rows.iter().map(|r| r.index).collect::<Vec<_>>(), (0..1500).collect::<Vec<_>>());
+    let listing = http()
+        .get(format!("{endpoint}/studies?list-type=2&prefix=torquelab/jobs/{id}/"))
+        .send()
+        .unwrap()
+        .text()
+        .unwrap();
+    assert_eq!(listing.matches("<Key>").count(), 16, "one object a shard: {listing}");
+    server.terminate();
+    let _ = moto.kill();
+    let _ = moto.wait();
+}
