@@ -15,7 +15,7 @@ COPY crates/torquelab-core/Cargo.toml crates/torquelab-core/
 COPY xtask/Cargo.toml xtask/
 RUN mkdir -p src benches crates/torquelab-core/src xtask/src && echo 'fn main() {}' > src/main.rs && echo '' > src/lib.rs \
     && echo '' > crates/torquelab-core/src/lib.rs && echo 'fn main() {}' > xtask/src/main.rs \
-    && for b in simulate service sweep_efficiency cluster tuning cost; do echo 'fn main() {}' > benches/$b.rs; done \
+    && for b in simulate service sweep_efficiency cluster tuning cost study; do echo 'fn main() {}' > benches/$b.rs; done \
     && cargo build --profile dist --locked --bin torquelab && rm -rf src benches crates/torquelab-core/src
 COPY crates crates
 COPY src src

@@ -6,7 +6,8 @@
 //!   over workers x wall time from submission to the end;
 //! - the server's peak RSS (VmHWM) and its RSS at the end;
 //! - bytes on disk per run (the data directory, database and results, after the study);
-//! - the seconds to read the whole table as Parquet, and its rows.
+//! - the seconds to read the whole table as Parquet, and its rows;
+//! - the peak RSS once the study was accepted, and once it had run (before the read).
 //!
 //! `cargo bench --bench study`; `TORQUELAB_BENCH_STUDY_RUNS` sizes (comma-separated, default
 //! `10000,100000,1000000`), `TORQUELAB_BENCH_STUDY_WORKERS` (default: the cores).
@@ -104,6 +105,7 @@ fn main() {
         let job: Value =
             client.post(format!("{}/v1/jobs", server.base)).json(&request).send().unwrap().json().unwrap();
         let id = job["id"].as_str().unwrap_or_else(|| panic!("{job}")).to_string();
+        let peak_submitted = server.status("VmHWM:");
         let view = loop {
             let view: Value =
                 client.get(format!("{}/v1/jobs/{id}?limit=0", server.base)).send().unwrap().json().unwrap();
@@ -114,6 +116,7 @@ fn main() {
         };
         let wall = started.elapsed().as_secs_f64();
         let cpu = view["used_cpu_s"].as_f64().unwrap();
+        let peak_ran = server.status("VmHWM:");
         let read = Instant::now();
         let table = client
             .get(format!("{}/v1/jobs/{id}", server.base))
@@ -127,7 +130,7 @@ fn main() {
             .map(|r| parquet::file::reader::FileReader::metadata(&r).file_metadata().num_rows())
             .unwrap_or(-1);
         println!(
-            "{runs},{workers},{:.3},{wall:.2},{cpu:.2},{:.1},{:.1},{:.0},{read_s:.2},{rows}",
+            "{runs},{workers},{:.3},{wall:.2},{cpu:.2},{:.1},{:.1},{:.0},{read_s:.2},{rows},{peak_submitted:.1},{peak_ran:.1}",
             cpu / (workers as f64 * wall),
             server.status("VmHWM:"),
             server.status("VmRSS:"),

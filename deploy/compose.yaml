@@ -7,9 +7,12 @@
 # - worker: `torquelab worker`, runs job runs; serves only health and metrics.
 #   More workers: `docker compose -f deploy/compose.yaml up --scale worker=3`.
 #
+# - objects: MinIO, the S3-compatible store of studies' Parquet tables (bucket
+#   `studies`, made by objects-bucket); sweeps of more than 20,000 runs are studies.
+#
 # Jobs submitted to either API node are claimed by api-1 and the workers; kill
-# any of them and its runs are claimed again when their leases (30 s) run out.
-# See docs/deploy.md.
+# any of them and its runs (or a study's shards) are claimed again when their
+# leases (30 s) run out. See docs/deploy.md and docs/scale.md.
 
 x-torquelab: &torquelab
   build:
@@ -20,9 +23,17 @@ x-torquelab: &torquelab
   depends_on:
     postgres:
       condition: service_healthy
+    objects-bucket:
+      condition: service_completed_successfully
   stop_grace_period: 40s
   environment:
     TORQUELAB_DATABASE_URL: postgres://torquelab:torquelab@postgres:5432/torquelab
+    TORQUELAB_RESULTS_URL: s3://studies/torquelab
+    AWS_ENDPOINT_URL: http://objects:9000
+    AWS_ALLOW_HTTP: "true"
+    AWS_REGION: us-east-1
+    AWS_ACCESS_KEY_ID: torquelab
+    AWS_SECRET_ACCESS_KEY: torquelab-objects
     TORQUELAB_RESULT_TTL_S: "604800"
     TORQUELAB_LOG: info
 
@@ -40,6 +51,30 @@ services:
       interval: 2s
       timeout: 3s
       retries: 30
+
+  objects:
+    image: minio/minio:latest
+    command: ["server", "/data"]
+    environment:
+      MINIO_ROOT_USER: torquelab
+      MINIO_ROOT_PASSWORD: torquelab-objects
+    volumes:
+      - objects:/data
+    healthcheck:
+      test: ["CMD", "mc", "ready", "local"]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+
+  objects-bucket:
+    image: minio/mc:latest
+    depends_on:
+      objects:
+        condition: service_healthy
+    entrypoint:
+      - sh
+      - -c
+      - mc alias set store http://objects:9000 torquelab torquelab-objects && mc mb --ignore-existing store/studies
 
   api-1:
     <<: *torquelab
@@ -61,3 +96,4 @@ services:
 
 volumes:
   pgdata: {}
+  objects: {}

@@ -2,9 +2,10 @@
 //! a job's run table and a job's recorded series, for pandas, polars and pyarrow.
 //!
 //! - [`series_batch`]: one row per sample, columns `t` then `NAME_J` as in the CSV.
-//! - [`runs_batch`]: one row per run and joint: `run`, `name`, one column per
-//!   parameter pointer, `state`, `message`, `joint` (from 1), then one column per
-//!   metric (a settling time never reached is null, not infinity).
+//! - [`RunTable`]: a run table built in batches, one row per run and joint: `run`, `name`, one
+//!   column per parameter pointer, `state`, `message`, `joint` (from 1), then one column per
+//!   metric (a settling time never reached is null, not infinity); `jobs::table` fills it
+//!   from a job's rows and reads rows back from it.
 //! - [`LongSeries`]: one row per run, series, column and sample (`run`, `series`,
 //!   `index`, `t`, `value`), written run by run so that a job of any size is
 //!   streamed through one run's result at a time.
@@ -20,7 +21,6 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::errors::ParquetError;
 use parquet::file::properties::WriterProperties;
 
-use crate::jobs::RunRow;
 use crate::sim::{Metrics, SimulationResult};
 
 /// Media type of the Arrow IPC stream format.
@@ -77,143 +77,112 @@ pub fn series_batch(result: &SimulationResult) -> RecordBatch {
     RecordBatch::try_new(Arc::new(Schema::new(fields)), columns).expect("series columns have one length")
 }
 
-/// A job's run table, one row per run and joint (a run without metrics has one
-/// row, its joint and metrics null).
-pub fn runs_batch(rows: &[RunRow]) -> RecordBatch {
-    let mut pointers: Vec<&str> = Vec::new();
-    for p in rows.iter().flat_map(|r| &r.parameters) {
-        if !pointers.contains(&p.pointer.as_str()) {
-            pointers.push(&p.pointer);
+/// A run table built run by run, in batches (a job's run table, `jobs::table`'s columns: `run`, `name`, one column
+/// per parameter pointer, `state`, `message`, `joint`, one column per metric). A study's shard
+/// writes one batch every few thousand runs, so that its table is never all in memory as rows.
+pub struct RunTable {
+    pointers: Vec<String>,
+    schema: SchemaRef,
+    run: UInt64Builder,
+    name: StringBuilder,
+    parameters: Vec<Float64Builder>,
+    state: StringBuilder,
+    message: StringBuilder,
+    joint: UInt32Builder,
+    metrics: Vec<Float64Builder>,
+    runs: usize,
+}
+
+impl RunTable {
+    /// An empty table with these parameter columns.
+    pub fn new(pointers: Vec<String>) -> Self {
+        let mut fields =
+            vec![Field::new("run", DataType::UInt64, false), Field::new("name", DataType::Utf8, true)];
+        fields.extend(pointers.iter().map(|p| Field::new(p, DataType::Float64, true)));
+        fields.extend([
+            Field::new("state", DataType::Utf8, false),
+            Field::new("message", DataType::Utf8, true),
+            Field::new("joint", DataType::UInt32, true),
+        ]);
+        fields.extend(Metrics::NAMES.iter().map(|m| Field::new(*m, DataType::Float64, true)));
+        Self {
+            parameters: pointers.iter().map(|_| Float64Builder::new()).collect(),
+            pointers,
+            schema: Arc::new(Schema::new(fields)),
+            run: UInt64Builder::new(),
+            name: StringBuilder::new(),
+            state: StringBuilder::new(),
+            message: StringBuilder::new(),
+            joint: UInt32Builder::new(),
+            metrics: Metrics::NAMES.iter().map(|_| Float64Builder::new()).collect(),
+            runs: 0,
         }
     }
-    let mut run = UInt64Builder::new();
-    let mut name = StringBuilder::new();
-    let mut parameters: Vec<Float64Builder> = pointers.iter().map(|_| Float64Builder::new()).collect();
-    let mut state = StringBuilder::new();
-    let mut message = StringBuilder::new();
-    let mut joint = UInt32Builder::new();
-    let mut metrics: Vec<Float64Builder> = Metrics::NAMES.iter().map(|_| Float64Builder::new()).collect();
-    for r in rows {
-        let joints = r.metrics.as_ref().map_or(0, |m| m.rms_error.len());
+
+    /// Its parameter columns' pointers.
+    pub fn pointers(&self) -> &[String] {
+        &self.pointers
+    }
+
+    /// Its schema.
+    pub fn schema(&self) -> SchemaRef {
+        Arc::clone(&self.schema)
+    }
+
+    /// Runs pushed since the last batch.
+    pub fn runs(&self) -> usize {
+        self.runs
+    }
+
+    /// Appends a run: one row per joint of its metrics (one row without metrics); `values` has
+    /// one entry per parameter column.
+    pub fn push(
+        &mut self,
+        index: usize,
+        name: Option<&str>,
+        values: &[Option<f64>],
+        state: &str,
+        message: Option<&str>,
+        metrics: Option<&Metrics>,
+    ) {
+        let joints = metrics.map_or(0, |m| m.rms_error.len());
         for j in 0..joints.max(1) {
-            run.append_value(r.index as u64);
-            name.append_option(r.name.as_deref());
-            for (builder, pointer) in parameters.iter_mut().zip(&pointers) {
-                builder.append_option(r.parameters.iter().find(|p| p.pointer == *pointer).map(|p| p.value));
+            self.run.append_value(index as u64);
+            self.name.append_option(name);
+            for (builder, value) in self.parameters.iter_mut().zip(values) {
+                builder.append_option(*value);
             }
-            state.append_value(r.state.as_str());
-            message.append_option(r.message.as_deref());
-            match &r.metrics {
+            self.state.append_value(state);
+            self.message.append_option(message);
+            match metrics {
                 Some(m) if joints > 0 => {
-                    joint.append_value(j as u32 + 1);
-                    for (builder, metric) in metrics.iter_mut().zip(Metrics::NAMES) {
+                    self.joint.append_value(j as u32 + 1);
+                    for (builder, metric) in self.metrics.iter_mut().zip(Metrics::NAMES) {
                         builder.append_option(metric_value(m, metric, j));
                     }
                 }
                 _ => {
-                    joint.append_null();
-                    metrics.iter_mut().for_each(|b| b.append_null());
+                    self.joint.append_null();
+                    self.metrics.iter_mut().for_each(|b| b.append_null());
                 }
             }
         }
+        self.runs += 1;
     }
-    let mut fields =
-        vec![Field::new("run", DataType::UInt64, false), Field::new("name", DataType::Utf8, true)];
-    fields.extend(pointers.iter().map(|p| Field::new(*p, DataType::Float64, true)));
-    fields.extend([
-        Field::new("state", DataType::Utf8, false),
-        Field::new("message", DataType::Utf8, true),
-        Field::new("joint", DataType::UInt32, true),
-    ]);
-    fields.extend(Metrics::NAMES.iter().map(|m| Field::new(*m, DataType::Float64, true)));
-    let mut columns: Vec<ArrayRef> = vec![Arc::new(run.finish()), Arc::new(name.finish())];
-    columns.extend(parameters.iter_mut().map(|b| Arc::new(b.finish()) as ArrayRef));
-    columns.extend([
-        Arc::new(state.finish()) as ArrayRef,
-        Arc::new(message.finish()),
-        Arc::new(joint.finish()),
-    ]);
-    columns.extend(metrics.iter_mut().map(|b| Arc::new(b.finish()) as ArrayRef));
-    RecordBatch::try_new(Arc::new(Schema::new(fields)), columns).expect("run table columns have one length")
-}
 
-/// The rows of a run table written by [`runs_batch`]: one per run, its joints' rows gathered
-/// (what a page of a study's table is read back as).
-pub fn rows_of_batch(batch: &RecordBatch) -> Result<Vec<RunRow>, ColumnarError> {
-    use arrow_array::{Array, StringArray, UInt32Array, UInt64Array};
-    let bad = |what: &str| ColumnarError::Source(format!("a run table without a proper {what} column"));
-    let schema = batch.schema();
-    let column = |name: &str| schema.index_of(name).map(|i| batch.column(i)).map_err(|_| bad(name));
-    let runs = column("run")?.as_any().downcast_ref::<UInt64Array>().ok_or_else(|| bad("run"))?;
-    let names = column("name")?.as_any().downcast_ref::<StringArray>().ok_or_else(|| bad("name"))?;
-    let states = column("state")?.as_any().downcast_ref::<StringArray>().ok_or_else(|| bad("state"))?;
-    let messages = column("message")?.as_any().downcast_ref::<StringArray>().ok_or_else(|| bad("message"))?;
-    let joints = column("joint")?.as_any().downcast_ref::<UInt32Array>().ok_or_else(|| bad("joint"))?;
-    let (first_parameter, state_at) = (2, schema.index_of("state").map_err(|_| bad("state"))?);
-    let parameters: Vec<(&str, &Float64Array)> = (first_parameter..state_at)
-        .map(|i| {
-            let values =
-                batch.column(i).as_any().downcast_ref::<Float64Array>().ok_or_else(|| bad("parameter"))?;
-            Ok((schema.field(i).name().as_str(), values))
-        })
-        .collect::<Result<_, ColumnarError>>()?;
-    let metrics: Vec<(&str, &Float64Array)> = Metrics::NAMES
-        .iter()
-        .map(|m| Ok((*m, column(m)?.as_any().downcast_ref::<Float64Array>().ok_or_else(|| bad(m))?)))
-        .collect::<Result<_, ColumnarError>>()?;
-    let value = |a: &Float64Array, i: usize| (!a.is_null(i)).then(|| a.value(i));
-    let mut rows: Vec<RunRow> = Vec::new();
-    let mut i = 0;
-    while i < batch.num_rows() {
-        let run = runs.value(i);
-        let end = (i..batch.num_rows()).find(|&k| runs.value(k) != run).unwrap_or(batch.num_rows());
-        let state = crate::jobs::RunState::parse(states.value(i)).ok_or_else(|| bad("state"))?;
-        let metrics = (!joints.is_null(i)).then(|| {
-            let of = |name: &str| -> Vec<Option<f64>> {
-                let values = metrics.iter().find(|(m, _)| *m == name).map(|(_, v)| *v).expect("every metric");
-                (i..end).map(|k| value(values, k)).collect()
-            };
-            // A null is a settling time never reached; other metrics are never null.
-            let full = |name: &str| of(name).into_iter().map(|v| v.unwrap_or(f64::NAN)).collect::<Vec<f64>>();
-            Metrics {
-                rms_error: full("rms_error"),
-                rms_error_tail: full("rms_error_tail"),
-                max_abs_error: full("max_abs_error"),
-                max_abs_error_tail: full("max_abs_error_tail"),
-                iae: full("iae"),
-                ise: full("ise"),
-                itae: full("itae"),
-                final_abs_error: full("final_abs_error"),
-                settling_time: of("settling_time"),
-                rms_torque: full("rms_torque"),
-                max_abs_torque: full("max_abs_torque"),
-                torque_variation: full("torque_variation"),
-                control_energy: full("control_energy"),
-            }
-        });
-        rows.push(RunRow {
-            index: run as usize,
-            parameters: parameters
-                .iter()
-                .filter_map(|(pointer, values)| {
-                    value(values, i)
-                        .map(|v| crate::sweep::ParameterValue { pointer: pointer.to_string(), value: v })
-                })
-                .collect(),
-            name: (!names.is_null(i)).then(|| names.value(i).to_string()),
-            state,
-            message: (!messages.is_null(i)).then(|| messages.value(i).to_string()),
-            metrics,
-        });
-        i = end;
+    /// The runs pushed since the last batch, as one batch; the table is empty again.
+    pub fn finish(&mut self) -> RecordBatch {
+        let mut columns: Vec<ArrayRef> = vec![Arc::new(self.run.finish()), Arc::new(self.name.finish())];
+        columns.extend(self.parameters.iter_mut().map(|b| Arc::new(b.finish()) as ArrayRef));
+        columns.extend([
+            Arc::new(self.state.finish()) as ArrayRef,
+            Arc::new(self.message.finish()),
+            Arc::new(self.joint.finish()),
+        ]);
+        columns.extend(self.metrics.iter_mut().map(|b| Arc::new(b.finish()) as ArrayRef));
+        self.runs = 0;
+        RecordBatch::try_new(self.schema(), columns).expect("run table columns have one length")
     }
-    Ok(rows)
-}
-
-/// Reads every batch of a Parquet file held in memory.
-pub fn parquet_batches(bytes: bytes::Bytes) -> Result<Vec<RecordBatch>, ColumnarError> {
-    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(bytes)?.build()?;
-    Ok(reader.collect::<Result<Vec<_>, ArrowError>>()?)
 }
 
 /// One metric of one joint; a settling time never reached is None.
@@ -221,7 +190,13 @@ fn metric_value(m: &Metrics, metric: &str, joint: usize) -> Option<f64> {
     if metric == "settling_time" {
         return m.settling_time.get(joint).copied().flatten();
     }
-    m.by_name(metric).and_then(|v| v.get(joint).copied())
+    m.at(metric, joint)
+}
+
+/// Reads every batch of a Parquet file held in memory.
+pub fn parquet_batches(bytes: bytes::Bytes) -> Result<Vec<RecordBatch>, ColumnarError> {
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(bytes)?.build()?;
+    Ok(reader.collect::<Result<Vec<_>, ArrowError>>()?)
 }
 
 /// Encodes one batch as a whole file of the format.

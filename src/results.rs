@@ -17,7 +17,16 @@ use object_store::{ObjectStore, ObjectStoreExt, PutPayload};
 use sha2::{Digest, Sha256};
 use uuid::Uuid;
 
-use crate::jobs::StoreError;
+/// Why the results store refused or failed, with what was being done.
+#[derive(Debug, thiserror::Error)]
+#[error("results store: {0}")]
+pub struct ResultsError(String);
+
+impl ResultsError {
+    fn new(message: impl Into<String>) -> Self {
+        Self(message.into())
+    }
+}
 
 /// Where shards' objects live.
 #[derive(Clone)]
@@ -34,8 +43,8 @@ impl std::fmt::Debug for ResultsStore {
     }
 }
 
-fn failed(what: &str) -> impl Fn(object_store::Error) -> StoreError + '_ {
-    move |e| StoreError::new(format!("{what}: {e}"))
+fn failed(what: &str) -> impl Fn(object_store::Error) -> ResultsError + '_ {
+    move |e| ResultsError::new(format!("{what}: {e}"))
 }
 
 impl ResultsStore {
@@ -49,9 +58,9 @@ impl ResultsStore {
     }
 
     /// Objects as files under `dir` (created if needed).
-    pub fn local(dir: &std::path::Path) -> Result<Self, StoreError> {
+    pub fn local(dir: &std::path::Path) -> Result<Self, ResultsError> {
         std::fs::create_dir_all(dir)
-            .map_err(|e| StoreError::new(format!("creating {}: {e}", dir.display())))?;
+            .map_err(|e| ResultsError::new(format!("creating {}: {e}", dir.display())))?;
         let objects = object_store::local::LocalFileSystem::new_with_prefix(dir)
             .map_err(failed("opening the results directory"))?;
         Ok(Self { objects: Arc::new(objects), prefix: Path::default(), name: dir.display().to_string() })
@@ -60,13 +69,13 @@ impl ResultsStore {
     /// The store a URL names: `s3://BUCKET/PREFIX` (settings from the `AWS_*` environment
     /// variables: `AWS_ENDPOINT_URL`, `AWS_REGION`, `AWS_ACCESS_KEY_ID`,
     /// `AWS_SECRET_ACCESS_KEY`, `AWS_ALLOW_HTTP`, ...), `gs://`, `az://`, `file:///DIR` or `memory:///`.
-    pub fn from_url(url: &str) -> Result<Self, StoreError> {
+    pub fn from_url(url: &str) -> Result<Self, ResultsError> {
         let parsed =
-            url::Url::parse(url).map_err(|e| StoreError::new(format!("the results URL {url:?}: {e}")))?;
+            url::Url::parse(url).map_err(|e| ResultsError::new(format!("the results URL {url:?}: {e}")))?;
         if parsed.scheme() == "file" {
-            let dir = parsed
-                .to_file_path()
-                .map_err(|()| StoreError::new(format!("the results URL {url:?} names no local directory")))?;
+            let dir = parsed.to_file_path().map_err(|()| {
+                ResultsError::new(format!("the results URL {url:?} names no local directory"))
+            })?;
             return Self::local(&dir);
         }
         let options: Vec<(String, String)> = std::env::vars()
@@ -74,7 +83,7 @@ impl ResultsStore {
             .map(|(k, v)| (k.to_ascii_lowercase(), v))
             .collect();
         let (objects, prefix) = object_store::parse_url_opts(&parsed, options)
-            .map_err(|e| StoreError::new(format!("opening the results store {url:?}: {e}")))?;
+            .map_err(|e| ResultsError::new(format!("opening the results store {url:?}: {e}")))?;
         let name = format!("{}://{}/{}", parsed.scheme(), parsed.host_str().unwrap_or(""), prefix);
         Ok(Self { objects: Arc::from(objects), prefix, name })
     }
@@ -95,7 +104,7 @@ impl ResultsStore {
         job: Uuid,
         shard: usize,
         bytes: Bytes,
-    ) -> Result<(String, String), StoreError> {
+    ) -> Result<(String, String), ResultsError> {
         let key = self.shard_key(job, shard);
         let checksum = sha256(&bytes);
         self.objects
@@ -106,8 +115,8 @@ impl ResultsStore {
     }
 
     /// Reads the object at `key`, checked against its SHA-256.
-    pub async fn get(&self, key: &str, checksum: &str) -> Result<Bytes, StoreError> {
-        let path = Path::parse(key).map_err(|e| StoreError::new(format!("a shard's key {key:?}: {e}")))?;
+    pub async fn get(&self, key: &str, checksum: &str) -> Result<Bytes, ResultsError> {
+        let path = Path::parse(key).map_err(|e| ResultsError::new(format!("a shard's key {key:?}: {e}")))?;
         let bytes = self
             .objects
             .get(&path)
@@ -118,7 +127,7 @@ impl ResultsStore {
             .map_err(failed("reading a shard's results"))?;
         let found = sha256(&bytes);
         if found != checksum {
-            return Err(StoreError::new(format!(
+            return Err(ResultsError::new(format!(
                 "the results object {key} has SHA-256 {found}, its shard was committed with {checksum}"
             )));
         }
@@ -126,7 +135,7 @@ impl ResultsStore {
     }
 
     /// Removes every object of a job (its retention ended).
-    pub async fn delete_job(&self, job: Uuid) -> Result<(), StoreError> {
+    pub async fn delete_job(&self, job: Uuid) -> Result<(), ResultsError> {
         let prefix = self.prefix.clone().join("jobs").join(job.to_string());
         let keys: Vec<Path> = self
             .objects

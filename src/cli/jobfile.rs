@@ -364,6 +364,16 @@ impl<'a> Remote<'a> {
         response.json().map_err(infrastructure)
     }
 
+    /// GETs a path of the server as the bytes of `media` (a table as Parquet, say).
+    pub fn get_bytes(&self, path: &str, media: &str) -> Result<bytes::Bytes, Failure> {
+        let get = || self.authorised(self.client.get(format!("{}{path}", self.base))).header("accept", media);
+        let response = self.send(&get, "reading the job's table")?;
+        if !response.status().is_success() {
+            return Err(infrastructure(format!("reading {path}: {}", response.status())));
+        }
+        response.bytes().map_err(infrastructure)
+    }
+
     /// Polls a job until all its runs are done, showing progress; its view (without runs).
     pub fn wait(
         &self,

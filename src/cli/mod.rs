@@ -109,6 +109,10 @@ struct WorkerArgs {
     /// Serve /healthz, /readyz and /metrics (Prometheus) on this address; nothing else. Default: no HTTP.
     #[arg(long, env = "TORQUELAB_LISTEN")]
     listen: Option<std::net::SocketAddr>,
+    /// Where studies' tables are kept (the URL the API nodes were given, `s3://BUCKET/PREFIX` or
+    /// `file:///DIR` on a shared filesystem); without it this worker runs no study's shards.
+    #[arg(long, env = "TORQUELAB_RESULTS_URL")]
+    results_url: Option<String>,
     #[command(flatten)]
     claims: torquelab::http::config::ClaimArgs,
 }
@@ -394,8 +398,15 @@ fn worker(args: WorkerArgs) -> anyhow::Result<ExitCode> {
     let threads = args.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
     let config = args.claims.worker(Some(args.grace_period_s));
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
-    let work =
-        worker::run(&args.database_url, threads.max(1), config, args.listen, torquelab::http::termination());
+    let results = args.results_url.as_deref().map(torquelab::results::ResultsStore::from_url).transpose()?;
+    let work = worker::run(
+        &args.database_url,
+        threads.max(1),
+        config,
+        args.listen,
+        results,
+        torquelab::http::termination(),
+    );
     runtime.block_on(work).context("working the shared queue")?;
     Ok(ExitCode::SUCCESS)
 }

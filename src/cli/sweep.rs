@@ -70,6 +70,11 @@ pub struct SweepArgs {
     /// Do not fail on runs that diverged.
     #[arg(long)]
     allow_diverged: bool,
+    /// Judge statistic gates on exact quantiles computed here from the whole table, rather than
+    /// on the server's summary (for a study, its median and p95 come from merged sketches,
+    /// within 1% of the exact values: docs/scale.md).
+    #[arg(long)]
+    exact: bool,
 }
 
 /// The gates of the command line, all parsed (every problem at once).
@@ -140,8 +145,11 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
         return Err(Failure::Invalid(problems));
     }
     let progress = Progress::new(args.target.quiet);
-    let rows = match &args.target.server {
-        Some(server) => remote(server, &args.target, &text, &progress)?,
+    let (rows, server_summary) = match &args.target.server {
+        Some(server) => {
+            let (rows, summary) = remote(server, &args.target, &text, &progress)?;
+            (rows, Some(summary))
+        }
         None => {
             let limits = args.target.limits();
             let runs = job::expand(&request, &limits, args.target.max_runs_per_job).map_err(|problems| {
@@ -159,22 +167,39 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
                         .collect(),
                 )
             })?;
-            local(runs, limits, args.target.workers, &progress)?
+            (local(runs, limits, args.target.workers, &progress)?, None)
         }
     };
     progress.finish();
-    report(&args, &gates, &rows, request.name())
+    // The server's summary is the job's (for a study, from merged sketches); --exact, or a
+    // sweep run here, summarises the table itself.
+    let summary = match server_summary {
+        Some(summary) if !args.exact => summary,
+        _ => summary_of(&rows),
+    };
+    report(&args, &gates, &rows, &summary, request.name())
 }
 
 /// Prints the tables, writes the files, and judges the gates.
-fn report(args: &SweepArgs, gates: &Gates, rows: &[RunRow], name: Option<&str>) -> Result<bool, Failure> {
-    let summary = summary_of(rows);
+fn report(
+    args: &SweepArgs,
+    gates: &Gates,
+    rows: &[RunRow],
+    summary: &Summary,
+    name: Option<&str>,
+) -> Result<bool, Failure> {
     let gated = gates.fail_if.iter().map(|g| g.measure.metric.as_str());
     let metrics =
         report::summary_metrics(gated.chain(gates.regressions.iter().map(|r| r.measure.metric.as_str())));
     print!("{}", report::table(rows));
     println!();
-    print!("{}", report::summary_table(rows, &summary, &metrics));
+    print!("{}", report::summary_table(rows, summary, &metrics));
+    if let Some(error) = summary.quantile_relative_error {
+        println!(
+            "(median and p95 from the server's merged sketches, within {}% of the exact values; --exact computes them from the table)",
+            error * 100.0
+        );
+    }
     let write = |path: &PathBuf, body: Vec<u8>| {
         std::fs::write(path, body).map_err(|e| infrastructure(format!("writing {}: {e}", path.display())))
     };
@@ -182,16 +207,16 @@ fn report(args: &SweepArgs, gates: &Gates, rows: &[RunRow], name: Option<&str>) 
         write(path, report::csv(rows).map_err(infrastructure)?.into_bytes())?;
     }
     if let Some(path) = &args.parquet {
-        let table = columnar::encode(&columnar::runs_batch(rows), Columnar::Parquet)
+        let table = columnar::encode(&torquelab::jobs::table::runs_batch(rows), Columnar::Parquet)
             .map_err(|e| infrastructure(format!("encoding the run table as Parquet: {e}")))?;
         write(path, table)?;
     }
     if let Some(path) = &args.write_baseline {
-        write(path, serde_json::to_vec_pretty(&Baseline::of(rows, &summary)).expect("baselines serialise"))?;
+        write(path, serde_json::to_vec_pretty(&Baseline::of(rows, summary)).expect("baselines serialise"))?;
     }
     let per_run: Vec<Vec<String>> =
         rows.iter().map(|r| run_failures(r, &gates.fail_if, args.allow_diverged)).collect();
-    let study = study_verdicts(rows, &summary, gates)?;
+    let study = study_verdicts(rows, summary, gates)?;
     let mut verdicts: Vec<(String, bool)> = study.clone();
     for (row, failures) in rows.iter().zip(&per_run) {
         if !failures.is_empty() {
@@ -212,7 +237,7 @@ fn report(args: &SweepArgs, gates: &Gates, rows: &[RunRow], name: Option<&str>) 
             Some(name) => format!("{name} (torquelab sweep {})", args.file.display()),
             None => format!("torquelab sweep {}", args.file.display()),
         };
-        write(path, report::markdown(&title, rows, &summary, &metrics, &verdicts).into_bytes())?;
+        write(path, report::markdown(&title, rows, summary, &metrics, &verdicts).into_bytes())?;
     }
     for (what, failed) in &study {
         eprintln!("{} {what}", if *failed { "FAIL" } else { "ok  " });
@@ -289,9 +314,23 @@ fn local(
     run_locally(submission, runs, limits, workers, progress, read, |_, _| {})
 }
 
-fn remote(server: &str, target: &Target, body: &[u8], progress: &Progress) -> Result<Vec<RunRow>, Failure> {
+/// Runs the job on the server: every run of its table (read as Parquet, whole) and its summary.
+fn remote(
+    server: &str,
+    target: &Target,
+    body: &[u8],
+    progress: &Progress,
+) -> Result<(Vec<RunRow>, Summary), Failure> {
     let remote = Remote::new(server, target)?;
     let location = remote.submit(body)?;
-    remote.wait(&location, progress, |_| {})?;
-    serde_json::from_value(remote.get(&location)?["runs"].clone()).map_err(infrastructure)
+    let view = remote.wait(&location, progress, |_| {})?;
+    let summary: Summary = serde_json::from_value(view["summary"].clone()).map_err(infrastructure)?;
+    let total = view["progress"]["total"].as_u64().unwrap_or(0);
+    let table = remote.get_bytes(&format!("{location}?limit={total}"), columnar::PARQUET)?;
+    let rows = columnar::parquet_batches(table)
+        .and_then(|batches| {
+            batches.iter().map(torquelab::jobs::table::rows_of_batch).collect::<Result<Vec<_>, _>>()
+        })
+        .map_err(|e| infrastructure(format!("reading the job's table: {e}")))?;
+    Ok((rows.into_iter().flatten().collect(), summary))
 }

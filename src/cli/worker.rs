@@ -21,6 +21,7 @@ pub async fn run(
     threads: usize,
     claims: WorkerConfig,
     listen: Option<SocketAddr>,
+    results: Option<torquelab::results::ResultsStore>,
     stop: impl Future<Output = ()>,
 ) -> std::io::Result<()> {
     let name = worker_name();
@@ -39,8 +40,8 @@ pub async fn run(
         worker: Some(claims),
         drive_tunes: false,
         name,
-        // The shared queue holds no studies yet.
-        studies: None,
+        // A worker admits nothing: the threshold is the API nodes'.
+        studies: results.map(|r| (r, usize::MAX)),
     };
     let node = Node::start(store, config);
     if let Some(address) = listen {

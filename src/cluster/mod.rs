@@ -49,6 +49,9 @@ macro_rules! job_query {
     };
 }
 
+mod shards;
+use shards::insert_shards;
+
 /// The schema's migrations, oldest first. Append; never edit a released one.
 const MIGRATIONS: &[(&str, &str)] = &[
     ("jobs", include_str!("../../migrations/postgres/0001_jobs.sql")),
@@ -56,6 +59,7 @@ const MIGRATIONS: &[(&str, &str)] = &[
     ("names", include_str!("../../migrations/postgres/0003_names.sql")),
     ("costs", include_str!("../../migrations/postgres/0004_costs.sql")),
     ("owners", include_str!("../../migrations/postgres/0005_owners.sql")),
+    ("studies", include_str!("../../migrations/postgres/0006_studies.sql")),
 ];
 
 /// The channel on which the database announces job changes (the payload: the job's id and the
@@ -153,11 +157,6 @@ impl Cluster {
 
     /// Writes a job and its queued runs in one transaction (see [`JobStore::insert`]).
     async fn insert_job(&self, job: NewJob<'_>) -> Result<Inserted, StoreError> {
-        if job.study.is_some() {
-            return Err(StoreError::new(
-                "the shared PostgreSQL queue does not hold studies (jobs planned in shards)",
-            ));
-        }
         let mut tx = self.db.begin().await.map_err(err("starting a transaction"))?;
         // One submission at a time across all nodes, so that two of them cannot
         // both see room for their runs in the queue (held until commit).
@@ -213,6 +212,9 @@ impl Cluster {
         .map_err(err("inserting the job"))?;
         let Some(row) = inserted else { return Ok(Inserted::KeyTaken) };
         insert_runs(&mut tx, job.id, row.get(0), job.runs).await?;
+        if let Some(study) = job.study {
+            insert_shards(&mut tx, job.id, row.get(0), study).await?;
+        }
         notify(&mut tx, job.id, ChangeKind::Submitted).await?;
         tx.commit().await.map_err(err("committing the job"))?;
         let total = job.total;
@@ -389,8 +391,12 @@ impl Cluster {
         sqlx::query(
             "WITH skipped AS (UPDATE runs SET state = 'cancelled', message = $2 \
                               WHERE job_id = $1 AND state = 'queued' RETURNING 1), \
-                  stored AS (SELECT count(*)::int AS n FROM runs WHERE job_id = $1), \
+                  skipped_shards AS (UPDATE shards SET state = 'skipped' \
+                              WHERE job_id = $1 AND state = 'queued' RETURNING count), \
+                  stored AS (SELECT (SELECT count(*)::int FROM runs WHERE job_id = $1) \
+                               + (SELECT coalesce(sum(count), 0)::int FROM shards WHERE job_id = $1) AS n), \
                   n AS (SELECT (SELECT count(*)::int FROM skipped) \
+                               + (SELECT coalesce(sum(count), 0)::int FROM skipped_shards) \
                                + greatest(0, (SELECT total FROM jobs WHERE id = $1) - stored.n) AS n FROM stored) \
              UPDATE jobs SET done = done + n.n, \
                  finished_at = CASE WHEN done + n.n = total THEN extract(epoch FROM now()) END, \
@@ -682,18 +688,24 @@ fn claimed_row(r: &sqlx::postgres::PgRow) -> Result<ClaimedRow, StoreError> {
         spec: r.get(2),
         cancelled: r.get(3),
         attempts: r.get::<i32, _>(7).max(0) as u32,
-        limits: Limits {
-            max_steps: r.get::<i64, _>(4) as u64,
-            max_rules: r.get::<i64, _>(5) as usize,
-            max_recorded_samples: r.get::<i64, _>(6) as u64,
-            // The arm and the cost were checked against the accepting node's limits at submission.
-            max_joints: usize::MAX,
-            max_run_cost_s: f64::INFINITY,
-            max_response_values: u64::MAX,
-            max_urdf_bytes: usize::MAX,
-            max_urdf_links: usize::MAX,
-        },
+        limits: limits_at(r, 4),
     })
+}
+
+/// The limits a job was accepted under, from its `max_steps`, `max_rules` and `max_samples`
+/// at columns `first..first + 3` of a row.
+fn limits_at(r: &sqlx::postgres::PgRow, first: usize) -> Limits {
+    Limits {
+        max_steps: r.get::<i64, _>(first) as u64,
+        max_rules: r.get::<i64, _>(first + 1) as usize,
+        max_recorded_samples: r.get::<i64, _>(first + 2) as u64,
+        // The arm and the cost were checked against the accepting node's limits at submission.
+        max_joints: usize::MAX,
+        max_run_cost_s: f64::INFINITY,
+        max_response_values: u64::MAX,
+        max_urdf_bytes: usize::MAX,
+        max_urdf_links: usize::MAX,
+    }
 }
 
 /// The payload announcing a change of kind `kind` of the job `id`: "<id><suffix>", with the
@@ -902,6 +914,10 @@ impl JobStore for Cluster {
     fn is_shared(&self) -> bool {
         true
     }
+    fn shards(&self) -> Option<&dyn crate::jobs::store::ShardStore> {
+        Some(self)
+    }
+
     fn is_ephemeral(&self) -> bool {
         false
     }

@@ -173,7 +173,7 @@ impl ServeConfig {
 
     /// Where this node keeps studies' tables: --results-url, else `DATA_DIR/results` (in
     /// memory with --in-memory).
-    pub fn results_store(&self) -> Result<crate::results::ResultsStore, crate::jobs::StoreError> {
+    pub fn results_store(&self) -> Result<crate::results::ResultsStore, crate::results::ResultsError> {
         match (&self.results_url, self.in_memory) {
             (Some(url), _) => crate::results::ResultsStore::from_url(url),
             (None, true) => Ok(crate::results::ResultsStore::in_memory()),

@@ -271,10 +271,11 @@ pub async fn get(
             Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], csv).into_response())
         }
         Representation::Columnar(format) => {
-            let body =
-                tokio::task::spawn_blocking(move || columnar::encode(&columnar::runs_batch(&runs), format))
-                    .await?
-                    .map_err(|e| ApiError::Internal(format!("writing the run table as {format:?}: {e}")))?;
+            let body = tokio::task::spawn_blocking(move || {
+                columnar::encode(&crate::jobs::table::runs_batch(&runs), format)
+            })
+            .await?
+            .map_err(|e| ApiError::Internal(format!("writing the run table as {format:?}: {e}")))?;
             Ok(([(header::CONTENT_TYPE, format.media_type())], body).into_response())
         }
     }

@@ -97,7 +97,7 @@ pub async fn serve(mut config: ServeConfig) -> std::io::Result<()> {
             let connections = config.worker_count() as u32 + 8;
             let name = format!("torquelab serve {}", std::process::id());
             let cluster = Cluster::connect(url, connections, &name).await.map_err(std::io::Error::other)?;
-            AppState::shared(config, cluster)
+            AppState::shared(config, cluster).map_err(std::io::Error::other)?
         }
         None => AppState::open(config).map_err(std::io::Error::other)?,
     };

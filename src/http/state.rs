@@ -52,14 +52,24 @@ impl AppState {
     pub fn open(config: ServeConfig) -> Result<Self, crate::jobs::StoreError> {
         let path = (!config.in_memory).then(|| config.data_dir.join("torquelab.db"));
         let store = crate::node::open_sqlite(path.as_deref(), config.limits(), config.max_runs_per_job)?;
-        let studies = Some((config.results_store()?, config.study_above_runs));
+        let studies =
+            Some((config.results_store().map_err(crate::jobs::StoreError::from)?, config.study_above_runs));
         Ok(Self::assemble(config, Arc::new(store), studies))
     }
 
     /// Builds the node for `config`, with jobs in the shared queue of `cluster`; within a
     /// Tokio runtime, and unless `--api-only`, the node's worker starts on it.
-    pub fn shared(config: ServeConfig, cluster: Cluster) -> Self {
-        Self::assemble(config, Arc::new(cluster), None)
+    /// Studies need a results store every node reaches (`--results-url`): without one, sweeps
+    /// of any size run run by run on the shared queue.
+    pub fn shared(config: ServeConfig, cluster: Cluster) -> Result<Self, crate::jobs::StoreError> {
+        let studies = match &config.results_url {
+            Some(_) => Some((
+                config.results_store().map_err(crate::jobs::StoreError::from)?,
+                config.study_above_runs,
+            )),
+            None => None,
+        };
+        Ok(Self::assemble(config, Arc::new(cluster), studies))
     }
 
     fn assemble(

@@ -22,6 +22,7 @@ pub mod store;
 pub mod study;
 pub mod study_worker;
 mod summary;
+pub mod table;
 pub mod tuning;
 mod vocab;
 pub mod worker;

@@ -308,6 +308,14 @@ impl Jobs {
     /// Removes the jobs whose time to live has ended. Reads never do this
     /// (they answer an expired job as expired already).
     pub async fn purge_expired(&self) -> Result<(), StoreError> {
+        // A study's objects go first: a purge interrupted between the two leaves rows that
+        // read as expired, never rows whose objects are gone unnoticed.
+        if let Some((results, _)) = self.studies() {
+            let shards = self.store.shards().expect("a store of studies");
+            for id in shards.expired_studies().await? {
+                results.delete_job(id).await?;
+            }
+        }
         self.store.purge().await
     }
 

@@ -215,6 +215,8 @@ pub trait ShardStore: Send + Sync {
     fn shard_rows(&self, job: Uuid) -> Stored<'_, Vec<ShardRow>>;
     /// A study's record (JSON); None for a job that is not a study.
     fn study(&self, job: Uuid) -> Stored<'_, Option<String>>;
+    /// Studies whose time to live has passed (their objects go before their rows are purged).
+    fn expired_studies(&self) -> Stored<'_, Vec<Uuid>>;
 }
 
 /// What appending runs to a job did.

@@ -38,8 +38,10 @@ pub const SHARD_CPU_S: f64 = 10.0;
 /// Fewest shards a study is cut into when it has the runs for them (so that every thread of a
 /// node, or every worker of a cluster, has shards to claim).
 pub const MIN_SHARDS: usize = 16;
-/// Most runs of one shard (its table is held in memory while it is written).
-pub const MAX_SHARD_RUNS: usize = 50_000;
+/// Most runs of one shard: its Parquet file is held in memory while it is written and while it
+/// is read back (10,000 runs of the elbow are about 3 MB), so a node's memory does not grow with
+/// the size of a study. Tiny runs make shards of less than `SHARD_CPU_S` then.
+pub const MAX_SHARD_RUNS: usize = 10_000;
 
 /// What is stored with a study job: its columns and how its runs were cut into shards.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -260,7 +262,7 @@ impl Observer for StopFlag<'_> {
 
 /// What running a shard gave.
 pub struct ShardOutput {
-    /// Its table as one Parquet file ([`columnar::runs_batch`]'s columns).
+    /// Its table as one Parquet file ([`super::table`]'s columns).
     pub parquet: Vec<u8>,
     /// Its statistics.
     pub stats: ShardStats,
@@ -283,19 +285,21 @@ pub fn run_shard(
     stop: &AtomicBool,
 ) -> Result<ShardOutput, ColumnarError> {
     let width = columns.width();
-    let mut scratch = columns.base.clone();
+    let (pointers, column_of) = table_columns(columns);
+    let mut table = columnar::RunTable::new(pointers);
+    let mut file = columnar::BatchWriter::new(Vec::new(), table.schema(), Columnar::Parquet)?;
+    let mut specs = columns.specs();
     let name = columns.base.get("name").and_then(|n| n.as_str()).map(str::to_string);
     let mut stats = ShardStats::default();
-    let mut rows = Vec::with_capacity(count);
     let mut cpu_s = 0.0;
+    let mut parameters = Vec::with_capacity(column_of.len());
     for k in 0..count {
         let index = first + k;
         let row = &values[k * width..(k + 1) * width];
-        let parameters = columns.parameters(row);
         let (state, message, metrics) = if stop.load(Ordering::Relaxed) {
             (RunState::Cancelled, SKIPPED.to_string(), None)
         } else {
-            match columns.spec(&mut scratch, row) {
+            match specs.as_mut().map_err(|e| e.clone()).and_then(|s| s.spec(row)) {
                 Err(e) => (RunState::Failed, format!("its spec does not parse: {e}"), None),
                 Ok(spec) => match sim::run_for_metrics(&spec, limits, &mut StopFlag(stop)) {
                     Ok(outcome) => {
@@ -314,10 +318,37 @@ pub fn run_shard(
             }
         };
         stats.add(index, state, metrics.as_ref());
-        rows.push(RunRow { index, parameters, name: name.clone(), state, message: Some(message), metrics });
+        parameters.clear();
+        parameters.extend(column_of.iter().map(|&c| Some(row[c])));
+        table.push(index, name.as_deref(), &parameters, state.as_str(), Some(&message), metrics.as_ref());
+        if table.runs() == RUNS_PER_ROW_GROUP {
+            file.write(&table.finish())?;
+        }
     }
-    let parquet = columnar::encode(&columnar::runs_batch(&rows), Columnar::Parquet)?;
-    Ok(ShardOutput { parquet, stats, cpu_s, runs: count })
+    if table.runs() > 0 || count == 0 {
+        file.write(&table.finish())?;
+    }
+    Ok(ShardOutput { parquet: file.finish()?, stats, cpu_s, runs: count })
+}
+
+/// Runs of a shard written as one batch (a Parquet row group): what a shard holds in memory
+/// besides its encoded file.
+pub const RUNS_PER_ROW_GROUP: usize = 4096;
+
+/// A study's table's parameter columns: every pointer once, in order of first appearance, each
+/// with the study column whose value it takes (the first that sets it, as [`RunRow`]s name them).
+fn table_columns(columns: &StudyColumns) -> (Vec<String>, Vec<usize>) {
+    let mut pointers: Vec<String> = Vec::new();
+    let mut column_of = Vec::new();
+    for (c, set) in columns.columns.iter().enumerate() {
+        for p in set {
+            if !pointers.contains(p) {
+                pointers.push(p.clone());
+                column_of.push(c);
+            }
+        }
+    }
+    (pointers, column_of)
 }
 
 /// A study as stored, for reading its table and summary.
@@ -381,14 +412,14 @@ impl StudyView {
         let mut rows = Vec::with_capacity(shard.count);
         for batch in self.batches(shard).await? {
             rows.extend(
-                columnar::rows_of_batch(&batch)
+                super::table::rows_of_batch(&batch)
                     .map_err(|e| super::StoreError::new(format!("a shard's table: {e}")))?,
             );
         }
         Ok(rows)
     }
 
-    /// A shard's table as record batches ([`columnar::runs_batch`]'s columns).
+    /// A shard's table as record batches ([`super::table`]'s columns).
     pub async fn batches(
         &self,
         shard: &super::store::ShardRow,
@@ -407,20 +438,18 @@ impl StudyView {
             _ => RunState::Queued,
         };
         let values = values_of(shard.values.as_deref().unwrap_or_default());
-        let width = self.record.columns.width();
-        let name = self.record.columns.base.get("name").and_then(|n| n.as_str()).map(str::to_string);
-        let rows: Vec<RunRow> = (0..shard.count)
-            .map(|k| (k, &values[k * width..(k + 1) * width]))
-            .map(|(k, row)| RunRow {
-                index: shard.first + k,
-                parameters: self.record.columns.parameters(row),
-                name: name.clone(),
-                state,
-                message: (state == RunState::Cancelled).then(|| SKIPPED.to_string()),
-                metrics: None,
-            })
-            .collect();
-        Ok(vec![columnar::runs_batch(&rows)])
+        let columns = &self.record.columns;
+        let width = columns.width();
+        let name = columns.base.get("name").and_then(|n| n.as_str());
+        let message = (state == RunState::Cancelled).then_some(SKIPPED);
+        let (pointers, column_of) = table_columns(columns);
+        let mut table = columnar::RunTable::new(pointers);
+        for k in 0..shard.count {
+            let row = &values[k * width..(k + 1) * width];
+            let parameters: Vec<Option<f64>> = column_of.iter().map(|&c| Some(row[c])).collect();
+            table.push(shard.first + k, name, &parameters, state.as_str(), message, None);
+        }
+        Ok(vec![table.finish()])
     }
 }
 
@@ -454,8 +483,7 @@ impl StudyView {
                     .ok_or_else(|| super::StoreError::new(format!("run {index}'s values are missing")))?
             }
         };
-        let mut scratch = columns.base.clone();
-        columns.spec(&mut scratch, &row).map(Some).map_err(super::StoreError::new)
+        columns.specs().and_then(|mut s| s.spec(&row)).map(Some).map_err(super::StoreError::new)
     }
 }
 
@@ -498,7 +526,7 @@ mod tests {
     #[test]
     fn shards_hold_tens_of_seconds_of_work_and_a_study_has_enough_of_them() {
         assert_eq!(shard_runs(1_000_000, 1e-4), MAX_SHARD_RUNS);
-        assert_eq!(shard_runs(100_000, 1e-4), 100_000usize.div_ceil(MIN_SHARDS));
+        assert_eq!(shard_runs(100_000, 1e-4), MAX_SHARD_RUNS.min(100_000usize.div_ceil(MIN_SHARDS)));
         assert_eq!(shard_runs(1_000_000, 1.0), 10, "ten seconds of one-second runs");
         assert_eq!(shard_runs(5, 1e-4), 1);
         let values = crate::sweep::StudyValues {

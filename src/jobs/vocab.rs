@@ -358,6 +358,12 @@ pub struct StoreError {
     pub unreachable: bool,
 }
 
+impl From<crate::results::ResultsError> for StoreError {
+    fn from(e: crate::results::ResultsError) -> Self {
+        StoreError::new(e.to_string())
+    }
+}
+
 impl StoreError {
     /// An error with this message.
     pub fn new(message: impl Into<String>) -> Self {

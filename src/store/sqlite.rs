@@ -1181,6 +1181,19 @@ impl crate::jobs::store::ShardStore for SqliteStore {
         })
     }
 
+    fn expired_studies(&self) -> Stored<'_, Vec<Uuid>> {
+        self.blocking(move |c| {
+            let ids: Vec<String> = c
+                .prepare_cached("SELECT id FROM jobs WHERE study IS NOT NULL AND expires_at <= ?1")
+                .map_err(err("listing expired studies"))?
+                .query_map(params![unix_now()], |r| r.get(0))
+                .map_err(err("listing expired studies"))?
+                .collect::<Result<_, _>>()
+                .map_err(err("listing expired studies"))?;
+            ids.iter().map(|id| job_id(id)).collect()
+        })
+    }
+
     fn study(&self, job: Uuid) -> Stored<'_, Option<String>> {
         self.blocking(move |c| {
             c.query_row("SELECT study FROM jobs WHERE id = ?1", params![job.to_string()], |r| r.get(0))

@@ -20,7 +20,13 @@ pub(crate) struct Worker(Child);
 
 impl Worker {
     pub(crate) fn start(url: &str, extra: &[&str]) -> Self {
+        Self::start_with_env(url, extra, &[])
+    }
+
+    /// [`Worker::start`] with these environment variables set for the worker alone.
+    pub(crate) fn start_with_env(url: &str, extra: &[&str], env: &[(&str, &str)]) -> Self {
         let child = Command::new(BIN)
+            .envs(env.iter().copied())
             .args(["worker", "--database-url", url, "--workers", "1", "--poll-s", "0.05"])
             .args(extra)
             .stdout(Stdio::null())
@@ -30,18 +36,18 @@ impl Worker {
         Self(child)
     }
 
-    fn pid(&self) -> u32 {
+    pub(crate) fn pid(&self) -> u32 {
         self.0.id()
     }
 
     /// SIGKILL, as in a crash.
-    fn kill(mut self) {
+    pub(crate) fn kill(mut self) {
         self.0.kill().unwrap();
         self.0.wait().unwrap();
     }
 
     /// SIGTERM, and the exit status.
-    fn terminate(mut self) -> std::process::ExitStatus {
+    pub(crate) fn terminate(mut self) -> std::process::ExitStatus {
         Command::new("kill").args(["-TERM", &self.0.id().to_string()]).status().unwrap();
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {

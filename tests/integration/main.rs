@@ -9,6 +9,7 @@ mod controllers;
 mod convergence;
 mod cost;
 mod dashboard;
+mod deploy;
 mod durability;
 mod gates;
 mod kinematics;

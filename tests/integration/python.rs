@@ -152,7 +152,17 @@ fn the_python_package_passes_its_tests_against_the_live_binary() {
         .output()
         .expect("pip runs");
     assert!(installed.status.success(), "pip install ./clients/python failed:\n{}", log_of(&installed));
-    let server = Server::start(&["--workers", "2", "--in-memory"]);
+    let results = tempfile::tempdir().unwrap();
+    let results_url = format!("file://{}", results.path().display());
+    let server = Server::start(&[
+        "--workers",
+        "2",
+        "--in-memory",
+        "--study-above-runs",
+        "1000",
+        "--results-url",
+        &results_url,
+    ]);
     // A second service that asks for tokens: "open" without limits, "slow" at one request a second.
     let tokens = tempfile::NamedTempFile::new().unwrap();
     let specs = serde_json::json!([
@@ -167,6 +177,7 @@ fn the_python_package_passes_its_tests_against_the_live_binary() {
         .arg(root.join("clients/python/tests"))
         .env("TORQUELAB_URL", server.url(""))
         .env("TORQUELAB_GUARDED_URL", guarded.url(""))
+        .env("TORQUELAB_RESULTS_URL", &results_url)
         .output()
         .expect("pytest runs");
     server.terminate();

@@ -61,7 +61,7 @@ fn rows_of(parquet: Vec<u8>) -> Vec<RunRow> {
     torquelab::columnar::parquet_batches(parquet.into())
         .unwrap()
         .iter()
-        .flat_map(|b| torquelab::columnar::rows_of_batch(b).unwrap())
+        .flat_map(|b| torquelab::jobs::table::rows_of_batch(b).unwrap())
         .collect()
 }
 
@@ -176,51 +176,145 @@ fn a_study_killed_mid_shard_finishes_after_a_restart_with_a_table_byte_identical
     server.terminate();
 }
 
-/// A study's table in S3-compatible object storage: moto's S3 server (from the suite's venv),
-/// a bucket made over its API, the objects listed there, the table read back whole.
+/// moto's S3 server from the suite's venv, with a bucket `studies`, and the `AWS_*` settings
+/// that reach it.
+struct S3 {
+    server: std::process::Child,
+    endpoint: String,
+}
+
+impl S3 {
+    fn start() -> Self {
+        let python = crate::python::python();
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let server = std::process::Command::new(python.with_file_name("moto_server"))
+            .args(["-H", "127.0.0.1", "-p", &port.to_string()])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("starting moto_server from the suite's venv");
+        let endpoint = format!("http://127.0.0.1:{port}");
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while http().get(&endpoint).send().is_err() {
+            assert!(Instant::now() < deadline, "moto's server did not start");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let made = http().put(format!("{endpoint}/studies")).send().unwrap();
+        assert!(made.status().is_success(), "making the bucket: {}", made.status());
+        Self { server, endpoint }
+    }
+
+    fn env(&self) -> [(&str, &str); 5] {
+        [
+            ("AWS_ENDPOINT_URL", self.endpoint.as_str()),
+            ("AWS_ALLOW_HTTP", "true"),
+            ("AWS_REGION", "us-east-1"),
+            ("AWS_ACCESS_KEY_ID", "testing"),
+            ("AWS_SECRET_ACCESS_KEY", "testing"),
+        ]
+    }
+
+    /// The keys under `prefix` in the bucket.
+    fn keys(&self, prefix: &str) -> usize {
+        let listing = http()
+            .get(format!("{}/studies?list-type=2&prefix={prefix}", self.endpoint))
+            .send()
+            .unwrap()
+            .text()
+            .unwrap();
+        listing.matches("<Key>").count()
+    }
+}
+
+impl Drop for S3 {
+    fn drop(&mut self) {
+        let _ = self.server.kill();
+        let _ = self.server.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A study's table in S3-compatible object storage: the objects listed there, the table read back whole.
 #[test]
 fn a_study_keeps_its_shards_in_s3_compatible_object_storage() {
-    let python = crate::python::python();
-    let moto_port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let mut moto = std::process::Command::new(python.with_file_name("moto_server"))
-        .args(["-H", "127.0.0.1", "-p", &moto_port.to_string()])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("starting moto_server from the suite's venv");
-    let endpoint = format!("http://127.0.0.1:{moto_port}");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while http().get(&endpoint).send().is_err() {
-        assert!(Instant::now() < deadline, "moto's server did not start");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    assert!(
-        http().put(format!("{endpoint}/studies")).send().unwrap().status().is_success(),
-        "making the bucket"
-    );
-    let env = [
-        ("AWS_ENDPOINT_URL", endpoint.as_str()),
-        ("AWS_ALLOW_HTTP", "true"),
-        ("AWS_REGION", "us-east-1"),
-        ("AWS_ACCESS_KEY_ID", "testing"),
-        ("AWS_SECRET_ACCESS_KEY", "testing"),
-    ];
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let s3 = S3::start();
     let extra = ["--study-above-runs", "100", "--results-url", "s3://studies/torquelab"];
-    let server = Server::start_with_env(&fresh_data_dir(), port, &extra, &env);
+    let server = Server::start_with_env(&fresh_data_dir(), free_port(), &extra, &s3.env());
     let id = submit(&server, &study(1500, 0.02));
     let ended = wait_ended(&server, &id);
     assert_eq!(ended["progress"]["state"], "completed", "{ended}");
     let rows = rows_of(parquet_table(&server, &id));
     assert_eq!(rows.iter().map(|r| r.index).collect::<Vec<_>>(), (0..1500).collect::<Vec<_>>());
-    let listing = http()
-        .get(format!("{endpoint}/studies?list-type=2&prefix=torquelab/jobs/{id}/"))
-        .send()
-        .unwrap()
-        .text()
-        .unwrap();
-    assert_eq!(listing.matches("<Key>").count(), 16, "one object a shard: {listing}");
+    assert_eq!(s3.keys(&format!("torquelab/jobs/{id}/")), 16, "one object a shard");
     server.terminate();
-    let _ = moto.kill();
-    let _ = moto.wait();
+}
+
+/// PostgreSQL and the S3 test server, an API node and two workers, one SIGKILLed while it holds
+/// a shard: every run counted once, and the table byte-identical to a single SQLite node's.
+#[test]
+fn two_workers_share_a_study_through_postgresql_and_one_killed_mid_shard_loses_nothing() {
+    use crate::cluster::Worker;
+    let request = study(4000, 1.0);
+    let single = Server::start(&["--study-above-runs", "100"]);
+    let single_id = submit(&single, &request);
+    wait_ended(&single, &single_id);
+    let expected = parquet_table(&single, &single_id);
+    single.terminate();
+
+    let (pg, s3) = (crate::postgres::Postgres::start(), S3::start());
+    let results = ["--results-url", "s3://studies/shared"];
+    let api_args =
+        [&["--database-url", &pg.url, "--api-only", "--study-above-runs", "100"][..], &results[..]].concat();
+    let api = Server::start_with_env(&fresh_data_dir(), free_port(), &api_args, &s3.env());
+    let worker_args = [&["--lease-s", "2"][..], &results[..]].concat();
+    let doomed = Worker::start_with_env(&pg.url, &worker_args, &s3.env());
+    let survivor = Worker::start_with_env(&pg.url, &worker_args, &s3.env());
+    let id = submit(&api, &request);
+    let owner = format!("%:{}:%", doomed.pid());
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let held = pg.query(&format!(
+            "SELECT count(*) FROM shards WHERE state = 'running' AND lease_owner LIKE '{owner}'"
+        ));
+        if held[0] != "0" {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the doomed worker never held a shard");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    doomed.kill();
+    let ended = wait_ended(&api, &id);
+    assert_eq!(ended["progress"]["state"], "completed", "{ended}");
+    assert_eq!(ended["progress"]["done"], 4000);
+    let again = pg.query(&format!("SELECT count(*) FROM shards WHERE job_id = '{id}' AND attempts > 1"));
+    assert_ne!(again[0], "0", "the killed worker's shard was claimed again");
+    assert!(parquet_table(&api, &id) == expected, "the shared study's table differs from one node's");
+    assert_eq!(s3.keys(&format!("shared/jobs/{id}/")), 16, "one object a shard, none twice");
+    assert!(survivor.terminate().success());
+    api.terminate();
+}
+
+/// A study past its time to live answers 410 and its objects are removed from the results store.
+#[test]
+fn an_expired_study_leaves_no_objects_behind() {
+    let data = fresh_data_dir();
+    let server = Server::start_in(&data, &["--study-above-runs", "100", "--result-ttl-s", "2"]);
+    let id = submit(&server, &study(500, 0.02));
+    wait_ended(&server, &id);
+    let objects = data.join("results").join("jobs").join(&id);
+    assert_eq!(std::fs::read_dir(&objects).unwrap().count(), 16, "one object a shard");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while http().get(server.url(&format!("/v1/jobs/{id}"))).send().unwrap().status() != 410 {
+        assert!(Instant::now() < deadline, "the study never expired");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while std::fs::read_dir(&objects).is_ok_and(|d| d.count() > 0) {
+        assert!(Instant::now() < deadline, "the expired study's objects are still in {}", objects.display());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    server.terminate();
 }

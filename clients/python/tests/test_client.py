@@ -17,6 +17,8 @@ import torquelab
 from torquelab import Client, InvalidRequest, NotFound, TooManyRequests, Unauthorized
 
 URL = os.environ["TORQUELAB_URL"]
+# Where that service keeps studies' tables (it plans sweeps of more than 1000 runs as studies).
+RESULTS_URL = os.environ["TORQUELAB_RESULTS_URL"]
 # A second service that asks for bearer tokens (its tokens file: "open", no limit; "slow", one
 # request a second).
 GUARDED = os.environ["TORQUELAB_GUARDED_URL"]
@@ -215,3 +217,22 @@ def test_a_request_past_the_clients_timeout_raises_and_wait_keeps_its_deadline()
         assert __import__("time").monotonic() - started < 5.0
         tl.cancel(job)
         assert tl.wait(job, progress=False, timeout=60).state == "cancelled"
+
+
+def test_a_studys_table_reads_as_one_frame_through_the_api_and_straight_from_its_store():
+    study = {
+        "kind": "monte_carlo", "samples": 1500, "seed": 3,
+        "base": {"simulation": {"t_end": 0.02}},
+        "parameters": [{"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 6, "high": 10}}],
+    }
+    with Client(URL, frames="pandas") as tl:
+        job = tl.wait(tl.submit(study), progress=False, timeout=120)
+        assert job.state == "completed"
+        frame = tl.runs(job)
+        assert len(frame) == 2 * 1500  # one row per run and joint
+        assert sorted(set(frame["run"])) == list(range(1500))
+        summary = tl.view(job)["summary"]
+        assert summary["quantile_relative_error"] == 0.01
+    stored = torquelab.study_dataset(RESULTS_URL, job).to_table().to_pandas()
+    stored = stored.sort_values(["run", "joint"]).reset_index(drop=True)
+    assert stored.equals(frame.sort_values(["run", "joint"]).reset_index(drop=True))

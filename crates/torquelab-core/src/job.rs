@@ -302,14 +302,13 @@ pub fn plan_study(
     }
     checked.sort_unstable();
     checked.dedup();
-    let mut scratch = values.columns.base.clone();
+    let mut specs = values.columns.specs().map_err(|e| vec![Problem::new("/base", e)])?;
     let runs = checked
         .iter()
         .map(|&index| {
             let row = &values.values[index * width..(index + 1) * width];
-            let spec = values
-                .columns
-                .spec(&mut scratch, row)
+            let spec = specs
+                .spec(row)
                 .map_err(|e| vec![Problem::new("/parameters", format!("run {index}: {e}"))])?;
             Ok(PlannedRun { index, parameters: values.columns.parameters(row), spec })
         })
@@ -348,12 +347,12 @@ mod tests {
             let study = plan_study(&request, &limits, 1000).unwrap().expect("a study");
             let columns = &study.values.columns;
             assert_eq!(study.values.count, runs.len());
-            let mut scratch = columns.base.clone();
+            let mut specs = columns.specs().unwrap();
             for run in &runs {
                 let row =
                     &study.values.values[run.index * columns.width()..(run.index + 1) * columns.width()];
                 assert_eq!(columns.parameters(row), run.parameters, "run {}", run.index);
-                assert_eq!(columns.spec(&mut scratch, row).unwrap(), run.spec, "run {}", run.index);
+                assert_eq!(specs.spec(row).unwrap(), run.spec, "run {}", run.index);
             }
             let expected: f64 = expand_job(&request, &limits, 1000).unwrap().estimated_cpu_s;
             assert!(

@@ -9,7 +9,7 @@ a torquelab service, with results as pandas or polars DataFrames.
 See the package's README for more.
 """
 
-from .client import Client, Job, Preset, Result
+from .client import Client, Job, Preset, Result, study_dataset
 from .errors import (
     Conflict,
     FieldError,
@@ -36,4 +36,5 @@ __all__ = [
     "TorqueLabError",
     "Unauthorized",
     "Unavailable",
+    "study_dataset",
 ]

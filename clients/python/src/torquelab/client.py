@@ -95,6 +95,23 @@ def _id(job: JobRef) -> str:
     return job.id if isinstance(job, Job) else str(job)
 
 
+def study_dataset(results_url: str, job: JobRef, filesystem: Any = None) -> Any:
+    """A study's table read straight from its results store, as a ``pyarrow.dataset``
+    over the job's objects (one Parquet file a shard, the columns of :meth:`Client.runs`).
+
+    ``results_url`` is the service's ``--results-url`` (``s3://BUCKET/PREFIX``,
+    ``file:///DIR``; the default store is ``file://DATA_DIR/results``). For S3 the
+    ``AWS_*`` environment variables configure pyarrow as they configure the service;
+    pass ``filesystem`` (a ``pyarrow.fs.FileSystem``) to set it up otherwise.
+    """
+    import pyarrow.dataset as ds
+    import pyarrow.fs as fs
+
+    found, root = fs.FileSystem.from_uri(results_url)
+    path = f"{root.rstrip('/')}/jobs/{_id(job)}"
+    return ds.dataset(path, format="parquet", filesystem=filesystem or found)
+
+
 class Client:
     """A torquelab service at ``url``.
 
@@ -212,19 +229,18 @@ class Client:
     def runs(self, job: JobRef) -> Table:
         """The job's run table, one row per run and joint: ``run``, ``name``, a
         column per parameter pointer, ``state``, ``message``, ``joint`` (from 1)
-        and a column per metric. Read as Parquet into pandas or polars, or as
+        and a column per metric. Read as one Parquet file into pandas or polars
+        (a study's whole table is streamed from its shards), or page by page as
         JSON into dicts."""
         total = self.job(job).total
+        if self.flavour != "dict":
+            data = self._bytes(f"/v1/jobs/{_id(job)}", PARQUET, {"limit": max(total, 1)})
+            return _frames.from_parquet(data, self.flavour)
         tables = []
         for offset in range(0, max(total, 1), PAGE):
-            params = {"offset": offset, "limit": PAGE}
-            if self.flavour == "dict":
-                view = self._json("GET", f"/v1/jobs/{_id(job)}", params=params)
-                tables.append(_frames.run_rows(view["runs"]))
-            else:
-                data = self._bytes(f"/v1/jobs/{_id(job)}", PARQUET, params)
-                tables.append(_frames.from_parquet(data, self.flavour))
-        return tables[0] if len(tables) == 1 else _frames.concat(tables, self.flavour)
+            view = self._json("GET", f"/v1/jobs/{_id(job)}", params={"offset": offset, "limit": PAGE})
+            tables.append(_frames.run_rows(view["runs"]))
+        return tables[0] if len(tables) == 1 else _frames.concat(tables, "dict")
 
     def result(self, job: JobRef, index: int) -> Result:
         """One run's result (``GET /v1/jobs/{id}/runs/{index}``)."""

@@ -523,6 +523,53 @@ pub struct StudyColumns {
     pub columns: Vec<Vec<String>>,
 }
 
+/// Builds a study's runs' specs: the base as a spec once, and per run only the sections its
+/// pointers reach (`robot`, `controller`, ...) read again from the base as JSON with the run's
+/// values set (the spec the whole document would give, at a fraction of reading it whole).
+pub struct StudySpecs<'a> {
+    columns: &'a StudyColumns,
+    /// The base as JSON, set in place (every run sets the same pointers).
+    scratch: serde_json::Value,
+    base: SimulationSpec,
+    /// The top-level members the pointers reach.
+    sections: Vec<String>,
+}
+
+impl StudySpecs<'_> {
+    /// The run with these values: the base with each column's pointers set.
+    pub fn spec(&mut self, values: &[f64]) -> Result<SimulationSpec, String> {
+        for (pointers, value) in self.columns.columns.iter().zip(values) {
+            let number =
+                serde_json::Number::from_f64(*value).ok_or_else(|| format!("{value} is not finite"))?;
+            for p in pointers {
+                let slot = self
+                    .scratch
+                    .pointer_mut(p)
+                    .ok_or_else(|| format!("{p:?} addresses nothing in the base"))?;
+                *slot = serde_json::Value::Number(number.clone());
+            }
+        }
+        let mut spec = self.base.clone();
+        for section in &self.sections {
+            let part = &self.scratch[section.as_str()];
+            let read = |e: serde_json::Error| format!("/{section}: {e}");
+            match section.as_str() {
+                "robot" => spec.robot = Deserialize::deserialize(part).map_err(read)?,
+                "initial_state" => spec.initial_state = Deserialize::deserialize(part).map_err(read)?,
+                "trajectory" => spec.trajectory = Deserialize::deserialize(part).map_err(read)?,
+                "disturbances" => spec.disturbances = Deserialize::deserialize(part).map_err(read)?,
+                "controller" => spec.controller = Deserialize::deserialize(part).map_err(read)?,
+                "simulation" => spec.simulation = Deserialize::deserialize(part).map_err(read)?,
+                "record" => spec.record = Deserialize::deserialize(part).map_err(read)?,
+                "metrics" => spec.metrics = Deserialize::deserialize(part).map_err(read)?,
+                // A number anywhere else (none is a spec field today): the whole document.
+                _ => return SimulationSpec::deserialize(&self.scratch).map_err(|e| e.to_string()),
+            }
+        }
+        Ok(spec)
+    }
+}
+
 /// A study's columns and every run's values, run after run (`count x columns`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StudyValues {
@@ -540,20 +587,14 @@ impl StudyColumns {
         self.columns.len()
     }
 
-    /// The run with these values: the base with each column's pointers set. `scratch` is the
-    /// base as JSON, set in place (every run sets the same pointers, so no value stays from
-    /// the run before).
-    pub fn spec(&self, scratch: &mut serde_json::Value, values: &[f64]) -> Result<SimulationSpec, String> {
-        for (pointers, value) in self.columns.iter().zip(values) {
-            let number =
-                serde_json::Number::from_f64(*value).ok_or_else(|| format!("{value} is not finite"))?;
-            for p in pointers {
-                let slot =
-                    scratch.pointer_mut(p).ok_or_else(|| format!("{p:?} addresses nothing in the base"))?;
-                *slot = serde_json::Value::Number(number.clone());
-            }
-        }
-        SimulationSpec::deserialize(&*scratch).map_err(|e| e.to_string())
+    /// What builds this study's runs' specs ([`StudySpecs::spec`]); fails when the base is no spec.
+    pub fn specs(&self) -> Result<StudySpecs<'_>, String> {
+        let base = SimulationSpec::deserialize(&self.base).map_err(|e| e.to_string())?;
+        let mut sections: Vec<String> =
+            self.columns.iter().flatten().filter_map(|p| p.split('/').nth(1).map(str::to_string)).collect();
+        sections.sort();
+        sections.dedup();
+        Ok(StudySpecs { columns: self, scratch: self.base.clone(), base, sections })
     }
 
     /// The parameter values of a run, one per pointer, as a run's table row names them.
