@@ -7,19 +7,120 @@
 //! - the server's peak RSS (VmHWM) and its RSS at the end;
 //! - bytes on disk per run (the data directory, database and results, after the study);
 //! - the seconds to read the whole table as Parquet, and its rows;
-//! - the peak RSS once the study was accepted, and once it had run (before the read).
+//! - the peak RSS once the study had run (before the read).
+//!
+//! Then the same study across processes: PostgreSQL (Debian's server, started here, as the
+//! tests do), an API node and two `torquelab worker` processes of one thread each, sharing a
+//! results directory (`file://`, one machine); printed: efficiency over the two workers, and
+//! the CPU-seconds PostgreSQL's processes spent per run.
 //!
 //! `cargo bench --bench study`; `TORQUELAB_BENCH_STUDY_RUNS` sizes (comma-separated, default
-//! `10000,100000,1000000`), `TORQUELAB_BENCH_STUDY_WORKERS` (default: the cores).
+//! `10000,100000,1000000`), `TORQUELAB_BENCH_STUDY_WORKERS` (default: the cores),
+//! `TORQUELAB_BENCH_STUDY_CLUSTER_RUNS` the cluster's study (default 100000; 0 skips it).
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
 
+// Only its server is used here (not its queries).
+#[allow(dead_code)]
+#[path = "../tests/integration/postgres.rs"]
+mod postgres;
+
 struct Server {
     child: Child,
     base: String,
+}
+
+/// The Monte Carlo study of the elbow the figures are for.
+fn study(runs: usize) -> Value {
+    json!({
+        "kind": "monte_carlo", "samples": runs, "seed": 1,
+        "base": {"simulation": {"t_end": 0.05}},
+        "parameters": [
+            {"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 6.0, "high": 10.0}},
+            {"pointer": "/robot/actual/m1", "distribution": {"type": "uniform", "low": 9.0, "high": 11.0}}
+        ]
+    })
+}
+
+/// Submits a study and waits for it: its id, its view at the end, and the wall time.
+fn run_study(client: &reqwest::blocking::Client, base: &str, runs: usize) -> (String, Value, f64) {
+    let started = Instant::now();
+    let job: Value =
+        client.post(format!("{base}/v1/jobs")).json(&study(runs)).send().unwrap().json().unwrap();
+    let id = job["id"].as_str().unwrap_or_else(|| panic!("{job}")).to_string();
+    loop {
+        let view: Value = client.get(format!("{base}/v1/jobs/{id}?limit=0")).send().unwrap().json().unwrap();
+        if view["progress"]["done"] == view["progress"]["total"] {
+            return (id, view, started.elapsed().as_secs_f64());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// CPU time of a process and its children, seconds (PostgreSQL's backends are children of its postmaster).
+fn tree_cpu_seconds(root: u32) -> f64 {
+    let cpu = |pid: u32| -> f64 {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        let fields: Vec<&str> =
+            stat.rsplit_once(')').map_or("", |(_, rest)| rest).split_whitespace().collect();
+        let ticks: f64 =
+            fields.get(11..13).map_or(0.0, |t| t.iter().map(|v| v.parse::<f64>().unwrap_or(0.0)).sum());
+        // SAFETY: sysconf has no preconditions.
+        ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+    };
+    let parent = |pid: u32| -> Option<u32> {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+        stat.rsplit_once(')')?.1.split_whitespace().nth(1)?.parse().ok()
+    };
+    let pids =
+        std::fs::read_dir("/proc").unwrap().filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok());
+    cpu(root) + pids.filter(|pid| parent(*pid) == Some(root)).map(cpu).sum::<f64>()
+}
+
+/// The study across processes: PostgreSQL, an API node, two one-thread workers.
+fn cluster(runs: usize) {
+    let pg = postgres::Postgres::start();
+    let results = tempfile::tempdir().unwrap();
+    let results_url = format!("file://{}", results.path().display());
+    let port = 18790;
+    let api = Command::new(env!("CARGO_BIN_EXE_torquelab"))
+        .args(["serve", "--listen", &format!("127.0.0.1:{port}"), "--database-url", &pg.url, "--api-only"])
+        .args(["--study-above-runs", "1000", "--results-url", &results_url])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("starting the API node");
+    let _api = Server { child: api, base: format!("http://127.0.0.1:{port}") };
+    let base = _api.base.clone();
+    let client = reqwest::blocking::Client::builder().timeout(Duration::from_secs(600)).build().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while client.get(format!("{base}/healthz")).send().is_err() {
+        assert!(Instant::now() < deadline, "the API node did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let workers: Vec<Server> = (0..2)
+        .map(|_| {
+            let child = Command::new(env!("CARGO_BIN_EXE_torquelab"))
+                .args(["worker", "--database-url", &pg.url, "--workers", "1", "--results-url", &results_url])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .expect("starting a worker");
+            Server { child, base: String::new() }
+        })
+        .collect();
+    // A small study first, so that both workers are connected and warm.
+    run_study(&client, &base, 2000);
+    let db_before = tree_cpu_seconds(pg.pid());
+    let (_, view, wall) = run_study(&client, &base, runs);
+    let db_ms_per_run = 1e3 * (tree_cpu_seconds(pg.pid()) - db_before) / runs as f64;
+    let cpu = view["used_cpu_s"].as_f64().unwrap();
+    println!("cluster_runs,workers,efficiency,wall_s,runs_cpu_s,database_cpu_ms_per_run");
+    println!("{runs},2,{:.3},{wall:.2},{cpu:.2},{db_ms_per_run:.4}", cpu / (2.0 * wall));
+    drop(workers);
 }
 
 impl Server {
@@ -88,33 +189,12 @@ fn main() {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
     let client = reqwest::blocking::Client::builder().timeout(Duration::from_secs(600)).build().unwrap();
     println!(
-        "runs,workers,efficiency,wall_s,runs_cpu_s,peak_rss_mb,end_rss_mb,disk_bytes_per_run,read_parquet_s,table_rows"
+        "runs,workers,efficiency,wall_s,runs_cpu_s,peak_rss_mb,end_rss_mb,disk_bytes_per_run,read_parquet_s,table_rows,peak_rss_ran_mb"
     );
     for (k, &runs) in sizes.iter().enumerate() {
         let data = tempfile::tempdir().unwrap();
         let server = Server::start(data.path(), workers, 18700 + k as u16);
-        let request = json!({
-            "kind": "monte_carlo", "samples": runs, "seed": 1,
-            "base": {"simulation": {"t_end": 0.05}},
-            "parameters": [
-                {"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 6.0, "high": 10.0}},
-                {"pointer": "/robot/actual/m1", "distribution": {"type": "uniform", "low": 9.0, "high": 11.0}}
-            ]
-        });
-        let started = Instant::now();
-        let job: Value =
-            client.post(format!("{}/v1/jobs", server.base)).json(&request).send().unwrap().json().unwrap();
-        let id = job["id"].as_str().unwrap_or_else(|| panic!("{job}")).to_string();
-        let peak_submitted = server.status("VmHWM:");
-        let view = loop {
-            let view: Value =
-                client.get(format!("{}/v1/jobs/{id}?limit=0", server.base)).send().unwrap().json().unwrap();
-            if view["progress"]["done"] == view["progress"]["total"] {
-                break view;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        };
-        let wall = started.elapsed().as_secs_f64();
+        let (id, view, wall) = run_study(&client, &server.base, runs);
         let cpu = view["used_cpu_s"].as_f64().unwrap();
         let peak_ran = server.status("VmHWM:");
         let read = Instant::now();
@@ -130,12 +210,19 @@ fn main() {
             .map(|r| parquet::file::reader::FileReader::metadata(&r).file_metadata().num_rows())
             .unwrap_or(-1);
         println!(
-            "{runs},{workers},{:.3},{wall:.2},{cpu:.2},{:.1},{:.1},{:.0},{read_s:.2},{rows},{peak_submitted:.1},{peak_ran:.1}",
+            "{runs},{workers},{:.3},{wall:.2},{cpu:.2},{:.1},{:.1},{:.0},{read_s:.2},{rows},{peak_ran:.1}",
             cpu / (workers as f64 * wall),
             server.status("VmHWM:"),
             server.status("VmRSS:"),
             disk_bytes(data.path()) as f64 / runs as f64,
         );
         drop(server);
+    }
+    let cluster_runs = std::env::var("TORQUELAB_BENCH_STUDY_CLUSTER_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(100_000usize);
+    if cluster_runs > 0 {
+        cluster(cluster_runs);
     }
 }

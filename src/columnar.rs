@@ -193,9 +193,12 @@ fn metric_value(m: &Metrics, metric: &str, joint: usize) -> Option<f64> {
     m.at(metric, joint)
 }
 
-/// Reads every batch of a Parquet file held in memory.
+/// Reads every batch of a Parquet file held in memory, a row group a batch (up to 64 Ki rows:
+/// written again, a file keeps its row groups rather than becoming one per 1024 rows).
 pub fn parquet_batches(bytes: bytes::Bytes) -> Result<Vec<RecordBatch>, ColumnarError> {
-    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(bytes)?.build()?;
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(bytes)?
+        .with_batch_size(1 << 16)
+        .build()?;
     Ok(reader.collect::<Result<Vec<_>, ArrowError>>()?)
 }
 

@@ -194,8 +194,7 @@ impl ShardStore for Cluster {
     fn shard_rows(&self, job: Uuid) -> Stored<'_, Vec<ShardRow>> {
         Box::pin(async move {
             let rows = sqlx::query(
-                "SELECT shard, first, count, state, object, checksum, stats, \
-                     CASE WHEN object IS NULL THEN vals END FROM shards WHERE job_id = $1 ORDER BY shard",
+                "SELECT shard, first, count, state, object, checksum, stats FROM shards WHERE job_id = $1 ORDER BY shard",
             )
             .bind(job.to_string())
             .fetch_all(&self.db)
@@ -213,10 +212,20 @@ impl ShardStore for Cluster {
                         state: r.get(3),
                         object: object.zip(checksum),
                         stats: r.get(6),
-                        values: r.get(7),
                     }
                 })
                 .collect())
+        })
+    }
+
+    fn shard_values(&self, job: Uuid, shard: usize) -> Stored<'_, Vec<u8>> {
+        Box::pin(async move {
+            sqlx::query_scalar("SELECT vals FROM shards WHERE job_id = $1 AND shard = $2")
+                .bind(job.to_string())
+                .bind(shard as i32)
+                .fetch_one(&self.db)
+                .await
+                .map_err(err("reading a shard's values"))
         })
     }
 

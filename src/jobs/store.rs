@@ -182,8 +182,6 @@ pub struct ShardRow {
     pub object: Option<(String, String)>,
     /// Its statistics (JSON), once committed.
     pub stats: Option<String>,
-    /// Its runs' values, while it has no object.
-    pub values: Option<Vec<u8>>,
 }
 
 /// The store of a node that holds studies: shards claimed, renewed, released and committed as
@@ -211,8 +209,11 @@ pub trait ShardStore: Send + Sync {
         shard: usize,
         committed: CommittedShard,
     ) -> Stored<'a, bool>;
-    /// A study's shards, in order.
+    /// A study's shards, in order (without their values: a study's view reads them for the
+    /// shards its page shows, [`ShardStore::shard_values`]).
     fn shard_rows(&self, job: Uuid) -> Stored<'_, Vec<ShardRow>>;
+    /// A shard's runs' values ([`super::study::values_of`]).
+    fn shard_values(&self, job: Uuid, shard: usize) -> Stored<'_, Vec<u8>>;
     /// A study's record (JSON); None for a job that is not a study.
     fn study(&self, job: Uuid) -> Stored<'_, Option<String>>;
     /// Studies whose time to live has passed (their objects go before their rows are purged).

@@ -353,9 +353,11 @@ fn table_columns(columns: &StudyColumns) -> (Vec<String>, Vec<usize>) {
 
 /// A study as stored, for reading its table and summary.
 pub struct StudyView {
+    job: uuid::Uuid,
     record: StudyRecord,
     shards: Vec<super::store::ShardRow>,
     results: crate::results::ResultsStore,
+    store: std::sync::Arc<dyn super::store::JobStore>,
 }
 
 impl super::Jobs {
@@ -367,7 +369,13 @@ impl super::Jobs {
         let record: StudyRecord = serde_json::from_str(&record).map_err(|e| {
             super::StoreError::new(format!("job {id}: its study's record does not parse: {e}"))
         })?;
-        Ok(Some(StudyView { record, shards: shards.shard_rows(id).await?, results: results.clone() }))
+        Ok(Some(StudyView {
+            job: id,
+            record,
+            shards: shards.shard_rows(id).await?,
+            results: results.clone(),
+            store: std::sync::Arc::clone(self.store()),
+        }))
     }
 }
 
@@ -437,7 +445,7 @@ impl StudyView {
             "skipped" => RunState::Cancelled,
             _ => RunState::Queued,
         };
-        let values = values_of(shard.values.as_deref().unwrap_or_default());
+        let values = self.values(shard).await?;
         let columns = &self.record.columns;
         let width = columns.width();
         let name = columns.base.get("name").and_then(|n| n.as_str());
@@ -454,8 +462,13 @@ impl StudyView {
 }
 
 impl StudyView {
-    /// Run `index`'s spec, as its shard ran it (from its stored values, or once committed from
-    /// its row in the shard's table); None beyond the last run.
+    /// A shard's runs' values, as stored.
+    async fn values(&self, shard: &super::store::ShardRow) -> Result<Vec<f64>, super::StoreError> {
+        let shards = self.store.shards().expect("a store of studies");
+        Ok(values_of(&shards.shard_values(self.job, shard.shard).await?))
+    }
+
+    /// Run `index`'s spec, as its shard ran it (from its stored values); None beyond the last run.
     pub async fn spec_of(
         &self,
         index: usize,
@@ -466,23 +479,7 @@ impl StudyView {
         let columns = &self.record.columns;
         let width = columns.width();
         let k = index - shard.first;
-        let row: Vec<f64> = match &shard.values {
-            Some(v) => values_of(v)[k * width..(k + 1) * width].to_vec(),
-            None => {
-                let rows = self.rows(shard).await?;
-                let run = rows.iter().find(|r| r.index == index).ok_or_else(|| {
-                    super::StoreError::new(format!("run {index} is missing from its shard's table"))
-                })?;
-                columns
-                    .columns
-                    .iter()
-                    .map(|pointers| {
-                        run.parameters.iter().find(|p| Some(&p.pointer) == pointers.first()).map(|p| p.value)
-                    })
-                    .collect::<Option<_>>()
-                    .ok_or_else(|| super::StoreError::new(format!("run {index}'s values are missing")))?
-            }
-        };
+        let row = self.values(shard).await?[k * width..(k + 1) * width].to_vec();
         columns.specs().and_then(|mut s| s.spec(&row)).map(Some).map_err(super::StoreError::new)
     }
 }

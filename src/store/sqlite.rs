@@ -1158,8 +1158,7 @@ impl crate::jobs::store::ShardStore for SqliteStore {
     fn shard_rows(&self, job: Uuid) -> Stored<'_, Vec<ShardRow>> {
         self.blocking(move |c| {
             c.prepare_cached(
-                "SELECT shard, first, count, state, object, checksum, stats, \
-                 CASE WHEN object IS NULL THEN vals END FROM shards WHERE job_id = ?1 ORDER BY shard",
+                "SELECT shard, first, count, state, object, checksum, stats FROM shards WHERE job_id = ?1 ORDER BY shard",
             )
             .map_err(err("reading a study's shards"))?
             .query_map(params![job.to_string()], |r| {
@@ -1172,12 +1171,22 @@ impl crate::jobs::store::ShardStore for SqliteStore {
                     state: r.get(3)?,
                     object: object.zip(checksum),
                     stats: r.get(6)?,
-                    values: r.get(7)?,
                 })
             })
             .map_err(err("reading a study's shards"))?
             .collect::<Result<_, _>>()
             .map_err(err("reading a study's shards"))
+        })
+    }
+
+    fn shard_values(&self, job: Uuid, shard: usize) -> Stored<'_, Vec<u8>> {
+        self.blocking(move |c| {
+            c.query_row(
+                "SELECT vals FROM shards WHERE job_id = ?1 AND shard = ?2",
+                params![job.to_string(), shard as i64],
+                |r| r.get(0),
+            )
+            .map_err(err("reading a shard's values"))
         })
     }
 

@@ -677,15 +677,15 @@ fn check_rbf(c: &mut Check, p: &str, s: &RbfNnSpec, n: usize, limits: &Limits) {
     }
     c.positive(&at("width"), "width", s.width);
     for (i, &v) in s.input_scale.iter().enumerate() {
-        c.positive(&format!("{p}/input_scale/{i}"), "input scale", v);
+        c.positive(format_args!("{p}/input_scale/{i}"), "input scale", v);
     }
     c.positive(&at("rate"), "adaptation rate", s.rate);
     c.non_negative(&at("kappa"), "kappa", s.kappa);
 }
 
 fn check_ctc_gains(c: &mut Check, p: &str, kp: &[f64], kv: &[f64], n: usize) {
-    c.joints(&format!("{p}/kp"), "Kp (must be positive definite, Remark 1)", kp, n, positive_each);
-    c.joints(&format!("{p}/kv"), "Kv (must be positive definite, Remark 1)", kv, n, positive_each);
+    c.joints(format_args!("{p}/kp"), "Kp (must be positive definite, Remark 1)", kp, n, positive_each);
+    c.joints(format_args!("{p}/kv"), "Kv (must be positive definite, Remark 1)", kv, n, positive_each);
 }
 
 fn check_fuzzy(c: &mut Check, p: &str, s: &CtcFuzzySpec, n: usize, limits: &Limits) {
@@ -742,8 +742,8 @@ fn check_sets(c: &mut Check, p: &str, sets: &[MembershipSpec]) {
         let pk = format!("{p}/{k}");
         match *m {
             MembershipSpec::Gaussian { centre, width } => {
-                c.any_finite(&format!("{pk}/centre"), "centre", centre);
-                c.positive(&format!("{pk}/width"), "width", width);
+                c.any_finite(format_args!("{pk}/centre"), "centre", centre);
+                c.positive(format_args!("{pk}/width"), "width", width);
             }
             MembershipSpec::Triangular { left, peak, right } => {
                 let ok = [left, peak, right].iter().all(|v| v.is_finite()) && left < peak && peak < right;
@@ -760,9 +760,13 @@ fn check_sets(c: &mut Check, p: &str, sets: &[MembershipSpec]) {
 
 fn check_riccati_q(c: &mut Check, p: &str, q: &RiccatiQ, n: usize) {
     match q {
-        RiccatiQ::Diagonal(d) => {
-            c.joints(&format!("{p}/diagonal"), "Q diagonal (2n entries, positive)", d, 2 * n, positive_each)
-        }
+        RiccatiQ::Diagonal(d) => c.joints(
+            format_args!("{p}/diagonal"),
+            "Q diagonal (2n entries, positive)",
+            d,
+            2 * n,
+            positive_each,
+        ),
         RiccatiQ::Full(rows) => {
             let m = 2 * n;
             if rows.len() != m || rows.iter().any(|r| r.len() != m) {

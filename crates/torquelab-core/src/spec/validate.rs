@@ -1,6 +1,7 @@
 //! Semantic validation: every problem at once, each with its JSON Pointer.
 
 use super::*;
+use std::fmt::Display;
 
 /// Configurable limits enforced at validation time.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,41 +93,41 @@ pub(crate) struct Check {
 }
 
 impl Check {
-    pub fn fail(&mut self, pointer: impl Into<String>, message: impl Into<String>) {
-        self.problems.push(Problem::new(pointer, message));
+    pub fn fail(&mut self, pointer: impl Display, message: impl Into<String>) {
+        self.problems.push(Problem::new(pointer.to_string(), message));
     }
 
-    fn finite(&mut self, p: &str, what: &str, v: f64) -> bool {
+    fn finite(&mut self, p: impl Display + Copy, what: &str, v: f64) -> bool {
         if !v.is_finite() {
             self.fail(p, format!("{what} must be a finite number, got {v}"));
         }
         v.is_finite()
     }
 
-    pub fn positive(&mut self, p: &str, what: &str, v: f64) {
+    pub fn positive(&mut self, p: impl Display + Copy, what: &str, v: f64) {
         if self.finite(p, what, v) && v <= 0.0 {
             self.fail(p, format!("{what} must be positive, got {v}"));
         }
     }
 
-    pub fn non_negative(&mut self, p: &str, what: &str, v: f64) {
+    pub fn non_negative(&mut self, p: impl Display + Copy, what: &str, v: f64) {
         if self.finite(p, what, v) && v < 0.0 {
             self.fail(p, format!("{what} must not be negative, got {v}"));
         }
     }
 
-    pub fn any_finite(&mut self, p: &str, what: &str, v: f64) {
+    pub fn any_finite(&mut self, p: impl Display + Copy, what: &str, v: f64) {
         self.finite(p, what, v);
     }
 
     /// Checks the length, then applies `each` to every element with its pointer.
     pub fn joints(
         &mut self,
-        p: &str,
+        p: impl Display + Copy,
         what: &str,
         v: &[f64],
         n: usize,
-        each: fn(&mut Check, &str, &str, f64),
+        each: fn(&mut Check, &dyn Display, &str, f64),
     ) {
         if self.joints_unknown {
             return;
@@ -136,29 +137,36 @@ impl Check {
             return;
         }
         for (i, &x) in v.iter().enumerate() {
-            each(self, &format!("{p}/{i}"), what, x);
+            each(self, &format_args!("{p}/{i}"), what, x);
         }
     }
 
     /// A finite value whose magnitude exceeds `high` (a physical parameter beyond
     /// its plausible range, [`MAX_MASS`] and the others) is refused with the range.
-    pub fn plausible(&mut self, p: &str, what: &str, v: f64, high: f64) {
+    pub fn plausible(&mut self, p: impl Display + Copy, what: &str, v: f64, high: f64) {
         if v.is_finite() && v.abs() > high {
             self.fail(p, format!("{what} {v:e} is beyond the plausible range [-{high:e}, {high:e}]"));
         }
     }
 
     /// Each of `values` (when one per joint) within [`Check::plausible`]'s range.
-    pub fn plausible_each(&mut self, p: &str, what: &str, values: &[f64], n: usize, high: f64) {
+    pub fn plausible_each(
+        &mut self,
+        p: impl Display + Copy,
+        what: &str,
+        values: &[f64],
+        n: usize,
+        high: f64,
+    ) {
         if values.len() == n {
             for (i, v) in values.iter().enumerate() {
-                self.plausible(&format!("{p}/{i}"), what, *v, high);
+                self.plausible(format_args!("{p}/{i}"), what, *v, high);
             }
         }
     }
 
     /// A finite value outside `[low, high]` is refused with the range and why.
-    pub fn within(&mut self, p: &str, what: &str, v: f64, low: f64, high: f64, why: &str) {
+    pub fn within(&mut self, p: impl Display + Copy, what: &str, v: f64, low: f64, high: f64, why: &str) {
         if v.is_finite() && v > 0.0 && !(low..=high).contains(&v) {
             self.fail(p, format!("{what} {v:e} is outside the supported range [{low:e}, {high:e}]: {why}"));
         }
@@ -166,34 +174,34 @@ impl Check {
 
     /// Each value at most `high` (when the length is right): beyond it a
     /// computed torque overflows f64 long before the run could mean anything.
-    pub fn at_most_each(&mut self, p: &str, what: &str, v: &[f64], n: usize, high: f64) {
+    pub fn at_most_each(&mut self, p: impl Display + Copy, what: &str, v: &[f64], n: usize, high: f64) {
         if v.len() != n {
             return;
         }
         for (i, &x) in v.iter().enumerate() {
             if x.is_finite() && x.abs() > high {
                 self.fail(
-                    format!("{p}/{i}"),
+                    format_args!("{p}/{i}"),
                     format!("{what} {x:e} is beyond the plausible range [0, {high:e}]: torques computed from it overflow"),
                 );
             }
         }
     }
 
-    fn opt_positive(&mut self, p: &str, what: &str, v: Option<f64>) {
+    fn opt_positive(&mut self, p: impl Display + Copy, what: &str, v: Option<f64>) {
         if let Some(v) = v {
             self.positive(p, what, v);
         }
     }
 }
 
-pub(crate) fn positive_each(c: &mut Check, p: &str, w: &str, v: f64) {
+pub(crate) fn positive_each(c: &mut Check, p: &dyn Display, w: &str, v: f64) {
     c.positive(p, w, v)
 }
-pub(crate) fn non_negative_each(c: &mut Check, p: &str, w: &str, v: f64) {
+pub(crate) fn non_negative_each(c: &mut Check, p: &dyn Display, w: &str, v: f64) {
     c.non_negative(p, w, v)
 }
-pub(crate) fn finite_each(c: &mut Check, p: &str, w: &str, v: f64) {
+pub(crate) fn finite_each(c: &mut Check, p: &dyn Display, w: &str, v: f64) {
     c.any_finite(p, w, v)
 }
 
@@ -354,13 +362,13 @@ impl SimulationSpec {
             };
             match v {
                 ParameterVariation::Step { at, value, .. } => {
-                    c.non_negative(&format!("{p}/at"), "step time", *at);
-                    c.positive(&format!("{p}/value"), "parameter value", *value);
+                    c.non_negative(format_args!("{p}/at"), "step time", *at);
+                    c.positive(format_args!("{p}/value"), "parameter value", *value);
                 }
                 ParameterVariation::Sinusoid { amplitude, frequency, phase, .. } => {
                     let p0 = base_value;
-                    c.any_finite(&format!("{p}/phase"), "phase", *phase);
-                    c.non_negative(&format!("{p}/frequency"), "frequency", *frequency);
+                    c.any_finite(format_args!("{p}/phase"), "phase", *phase);
+                    c.non_negative(format_args!("{p}/frequency"), "frequency", *frequency);
                     if !(amplitude.is_finite() && amplitude.abs() < p0) {
                         c.fail(
                             format!("{p}/amplitude"),
@@ -559,7 +567,7 @@ fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {
         ArmSpec::Serial(s) => check_serial(c, p, s),
         ArmSpec::Urdf(u) => {
             for (k, g) in u.gravity.iter().enumerate() {
-                c.any_finite(&format!("{p}/gravity/{k}"), "gravity", *g);
+                c.any_finite(format_args!("{p}/gravity/{k}"), "gravity", *g);
             }
             match crate::model::chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity) {
                 Err(e) => c.fail(format!("{p}/urdf"), e),
@@ -570,17 +578,17 @@ fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {
                 }
             }
             for (k, g) in u.gravity.iter().enumerate() {
-                c.plausible(&format!("{p}/gravity/{k}"), "gravity", *g, MAX_GRAVITY);
+                c.plausible(format_args!("{p}/gravity/{k}"), "gravity", *g, MAX_GRAVITY);
             }
         }
         ArmSpec::TwoLinkPlanar(t) => {
-            c.positive(&format!("{p}/m1"), "mass", t.m1);
-            c.positive(&format!("{p}/m2"), "mass", t.m2);
-            c.positive(&format!("{p}/l1"), "length", t.l1);
-            c.positive(&format!("{p}/l2"), "length", t.l2);
+            c.positive(format_args!("{p}/m1"), "mass", t.m1);
+            c.positive(format_args!("{p}/m2"), "mass", t.m2);
+            c.positive(format_args!("{p}/l1"), "length", t.l1);
+            c.positive(format_args!("{p}/l2"), "length", t.l2);
             let why = "inertia (must be positive definite)";
-            c.positive(&format!("{p}/i1"), why, t.i1);
-            c.positive(&format!("{p}/i2"), why, t.i2);
+            c.positive(format_args!("{p}/i1"), why, t.i1);
+            c.positive(format_args!("{p}/i2"), why, t.i2);
             for (name, v, high) in [
                 ("m1", t.m1, MAX_MASS),
                 ("m2", t.m2, MAX_MASS),
@@ -592,15 +600,15 @@ fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {
                 ("lc2", t.lc2.unwrap_or(0.0), MAX_LENGTH),
                 ("g", t.g, MAX_GRAVITY),
             ] {
-                c.plausible(&format!("{p}/{name}"), name, v, high);
+                c.plausible(format_args!("{p}/{name}"), name, v, high);
             }
             if let Some(v) = t.lc1 {
-                c.non_negative(&format!("{p}/lc1"), "centre-of-mass offset", v);
+                c.non_negative(format_args!("{p}/lc1"), "centre-of-mass offset", v);
             }
             if let Some(v) = t.lc2 {
-                c.non_negative(&format!("{p}/lc2"), "centre-of-mass offset", v);
+                c.non_negative(format_args!("{p}/lc2"), "centre-of-mass offset", v);
             }
-            c.any_finite(&format!("{p}/g"), "gravity", t.g);
+            c.any_finite(format_args!("{p}/g"), "gravity", t.g);
         }
     }
 }
@@ -624,28 +632,28 @@ fn check_trajectory(c: &mut Check, t: &TrajectorySpec, n: usize) {
             }
             for (j, s) in joints.iter().enumerate() {
                 let pj = format!("{p}/joints/{j}");
-                c.any_finite(&format!("{pj}/offset"), "offset", s.offset);
+                c.any_finite(format_args!("{pj}/offset"), "offset", s.offset);
                 check_components(c, &format!("{pj}/components"), &s.components);
             }
         }
         TrajectorySpec::Quintic { start, goal, duration, t0 } => {
-            c.joints(&format!("{p}/start"), "start position", start, n, finite_each);
-            c.joints(&format!("{p}/goal"), "goal position", goal, n, finite_each);
-            c.positive(&format!("{p}/duration"), "duration", *duration);
-            c.non_negative(&format!("{p}/t0"), "start time", *t0);
+            c.joints(format_args!("{p}/start"), "start position", start, n, finite_each);
+            c.joints(format_args!("{p}/goal"), "goal position", goal, n, finite_each);
+            c.positive(format_args!("{p}/duration"), "duration", *duration);
+            c.non_negative(format_args!("{p}/t0"), "start time", *t0);
         }
         TrajectorySpec::Spline { times, points } => check_spline(c, p, times, points, n),
         TrajectorySpec::Constant { position } => {
-            c.joints(&format!("{p}/position"), "set point", position, n, finite_each);
+            c.joints(format_args!("{p}/position"), "set point", position, n, finite_each);
         }
     }
 }
 
 fn check_components(c: &mut Check, p: &str, components: &[SinusoidComponent]) {
     for (k, s) in components.iter().enumerate() {
-        c.any_finite(&format!("{p}/{k}/amplitude"), "amplitude", s.amplitude);
-        c.any_finite(&format!("{p}/{k}/omega"), "angular frequency", s.omega);
-        c.any_finite(&format!("{p}/{k}/phase"), "phase", s.phase);
+        c.any_finite(format_args!("{p}/{k}/amplitude"), "amplitude", s.amplitude);
+        c.any_finite(format_args!("{p}/{k}/omega"), "angular frequency", s.omega);
+        c.any_finite(format_args!("{p}/{k}/phase"), "phase", s.phase);
     }
 }
 
@@ -668,10 +676,10 @@ fn check_spline(c: &mut Check, p: &str, times: &[f64], points: &[Vec<f64>], n: u
         }
     }
     for (k, &t) in times.iter().enumerate() {
-        c.non_negative(&format!("{p}/times/{k}"), "waypoint time", t);
+        c.non_negative(format_args!("{p}/times/{k}"), "waypoint time", t);
     }
     for (k, pt) in points.iter().enumerate() {
-        c.joints(&format!("{p}/points/{k}"), "waypoint", pt, n, finite_each);
+        c.joints(format_args!("{p}/points/{k}"), "waypoint", pt, n, finite_each);
     }
 }
 
@@ -756,8 +764,8 @@ fn check_serial(c: &mut Check, p: &str, s: &SerialArmSpec) {
         c.fail(format!("{p}/links"), "a serial arm needs at least one link");
     }
     for (k, g) in s.gravity.iter().enumerate() {
-        c.any_finite(&format!("{p}/gravity/{k}"), "gravity", *g);
-        c.plausible(&format!("{p}/gravity/{k}"), "gravity", *g, MAX_GRAVITY);
+        c.any_finite(format_args!("{p}/gravity/{k}"), "gravity", *g);
+        c.plausible(format_args!("{p}/gravity/{k}"), "gravity", *g, MAX_GRAVITY);
     }
     for (i, l) in s.links.iter().enumerate() {
         let at = |f: &str| format!("{p}/links/{i}/{f}");
@@ -768,16 +776,16 @@ fn check_serial(c: &mut Check, p: &str, s: &SerialArmSpec) {
         c.plausible(&at("d"), "link offset d", l.d, MAX_LENGTH);
         c.plausible(&at("mass"), "mass", l.mass * l.mass_scale, MAX_MASS);
         for (k, v) in l.com.iter().enumerate() {
-            c.plausible(&format!("{p}/links/{i}/com/{k}"), "centre of mass", *v, MAX_LENGTH);
+            c.plausible(format_args!("{p}/links/{i}/com/{k}"), "centre of mass", *v, MAX_LENGTH);
         }
         for (k, v) in l.inertia.iter().enumerate() {
-            c.plausible(&format!("{p}/links/{i}/inertia/{k}"), "inertia", *v, MAX_INERTIA);
+            c.plausible(format_args!("{p}/links/{i}/inertia/{k}"), "inertia", *v, MAX_INERTIA);
         }
         c.plausible(&at("motor_inertia"), "motor inertia", l.motor_inertia, MAX_INERTIA);
         c.non_negative(&at("mass"), "mass", l.mass);
         c.positive(&at("mass_scale"), "mass scale", l.mass_scale);
         for (k, v) in l.com.iter().enumerate() {
-            c.any_finite(&format!("{p}/links/{i}/com/{k}"), "centre of mass", *v);
+            c.any_finite(format_args!("{p}/links/{i}/com/{k}"), "centre of mass", *v);
         }
         c.non_negative(&at("motor_inertia"), "motor inertia", l.motor_inertia);
         if !(l.gear_ratio.is_finite() && l.gear_ratio != 0.0) {
