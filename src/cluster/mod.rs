@@ -439,19 +439,7 @@ impl Cluster {
         .fetch_all(&mut *tx)
         .await
         .map_err(err("claiming runs"))?;
-        let mut jobs: Vec<String> = rows.iter().map(|r| r.get::<String, _>(0)).collect();
-        jobs.sort();
-        jobs.dedup();
-        sqlx::query(
-            "WITH started AS (UPDATE jobs SET started = TRUE WHERE id = ANY($1) AND NOT started RETURNING id) \
-             SELECT pg_notify($2, id || $3) FROM started",
-        )
-        .bind(&jobs)
-        .bind(CHANGES)
-        .bind(kind_suffix(ChangeKind::Progress))
-        .execute(&mut *tx)
-        .await
-        .map_err(err("marking jobs started"))?;
+        mark_started(&mut tx, &rows).await?;
         tx.commit().await.map_err(err("committing the claim"))?;
         rows.iter().map(claimed_row).collect()
     }
@@ -677,6 +665,28 @@ async fn insert_runs(
         .await
         .map_err(err("inserting runs"))?;
     }
+    Ok(())
+}
+
+/// Marks the jobs of claimed rows (their first column, the job's id) started, announcing each
+/// job that starts now.
+async fn mark_started(
+    tx: &mut sqlx::Transaction<'_, sqlx::Postgres>,
+    rows: &[sqlx::postgres::PgRow],
+) -> Result<(), StoreError> {
+    let mut jobs: Vec<String> = rows.iter().map(|r| r.get::<String, _>(0)).collect();
+    jobs.sort();
+    jobs.dedup();
+    sqlx::query(
+        "WITH started AS (UPDATE jobs SET started = TRUE WHERE id = ANY($1) AND NOT started RETURNING id) \
+         SELECT pg_notify($2, id || $3) FROM started",
+    )
+    .bind(&jobs)
+    .bind(CHANGES)
+    .bind(kind_suffix(ChangeKind::Progress))
+    .execute(&mut **tx)
+    .await
+    .map_err(err("marking jobs started"))?;
     Ok(())
 }
 

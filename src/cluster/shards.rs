@@ -6,7 +6,7 @@
 use sqlx::Row;
 use uuid::Uuid;
 
-use super::{CHANGES, Cluster, err, kind_suffix, limits_at, parse_id};
+use super::{CHANGES, Cluster, err, kind_suffix, limits_at, mark_started, parse_id};
 use crate::jobs::StoreError;
 use crate::jobs::store::{
     ChangeKind, ClaimedShard, CommittedShard, HeldRun, NewStudy, ShardRow, ShardStore, Stored,
@@ -71,19 +71,7 @@ impl Cluster {
         .fetch_all(&mut *tx)
         .await
         .map_err(err("claiming shards"))?;
-        let mut jobs: Vec<String> = rows.iter().map(|r| r.get::<String, _>(0)).collect();
-        jobs.sort();
-        jobs.dedup();
-        sqlx::query(
-            "WITH started AS (UPDATE jobs SET started = TRUE WHERE id = ANY($1) AND NOT started RETURNING id) \
-             SELECT pg_notify($2, id || $3) FROM started",
-        )
-        .bind(&jobs)
-        .bind(CHANGES)
-        .bind(kind_suffix(ChangeKind::Progress))
-        .execute(&mut *tx)
-        .await
-        .map_err(err("marking jobs started"))?;
+        mark_started(&mut tx, &rows).await?;
         tx.commit().await.map_err(err("committing the claim"))?;
         rows.iter()
             .map(|r| {

@@ -37,7 +37,7 @@ impl Stats {
 }
 
 /// Stops a run when its flag is raised (looked at after every step).
-struct StopFlag<'a>(&'a AtomicBool);
+pub(super) struct StopFlag<'a>(pub(super) &'a AtomicBool);
 
 impl Observer for StopFlag<'_> {
     fn progress(&mut self, _: f64, _: f64) -> ControlFlow<()> {

@@ -10,16 +10,16 @@
 //! again after a crash writes the same bytes under the same key.
 
 use std::collections::BTreeMap;
-use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use serde::{Deserialize, Serialize};
 use sketches_ddsketch::{Config, DDSketch};
 
+use super::executor::StopFlag;
 use super::summary::{MetricSummary, Summary};
 use super::{RunRow, RunState, SKIPPED};
 use crate::columnar::{self, Columnar, ColumnarError};
-use crate::sim::{self, Metrics, Observer};
+use crate::sim::{self, Metrics};
 use crate::spec::Limits;
 use crate::sweep::{StudyColumns, StudyValues};
 
@@ -244,19 +244,6 @@ impl ShardStats {
             metrics,
             quantile_relative_error: Some(SKETCH_RELATIVE_ERROR),
         }
-    }
-}
-
-/// Stops a shard's run when the shard's flag is raised.
-struct StopFlag<'a>(&'a AtomicBool);
-
-impl Observer for StopFlag<'_> {
-    fn progress(&mut self, _: f64, _: f64) -> ControlFlow<()> {
-        if self.stop_now() { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-    }
-
-    fn stop_now(&self) -> bool {
-        self.0.load(Ordering::Relaxed)
     }
 }
 

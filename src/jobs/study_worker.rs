@@ -14,43 +14,18 @@
 use std::collections::HashMap;
 use std::future::Future;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use tokio::sync::mpsc;
 use tokio::time::Instant;
-use uuid::Uuid;
 
 use super::executor::Executor;
 use super::store::{ChangeKind, ClaimedShard, CommittedShard, JobStore};
 use super::study::{StudyRecord, run_shard, values_of};
-use super::worker::WorkerConfig;
+use super::worker::{Held, Key, Stop, WorkerConfig, stop_by_renewal};
 use super::{MAX_ATTEMPTS, StoreError};
 use crate::results::ResultsStore;
-
-type Key = (Uuid, usize);
-
-/// Why a held shard was told to stop (the first reason raised wins).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-enum Stop {
-    Go = 0,
-    Cancelled = 1,
-    Lost = 2,
-    Shutdown = 3,
-}
-
-struct Held {
-    stop: Arc<AtomicBool>,
-    why: Arc<AtomicU8>,
-}
-
-impl Held {
-    fn raise(&self, why: Stop) {
-        let _ = self.why.compare_exchange(Stop::Go as u8, why as u8, Ordering::AcqRel, Ordering::Acquire);
-        self.stop.store(true, Ordering::Release);
-    }
-}
 
 /// Works the shards of `store` (which must hold studies) on `executor` until `stop` resolves.
 pub async fn work_shards(
@@ -136,7 +111,7 @@ fn start(
     shard: ClaimedShard,
     done: mpsc::UnboundedSender<Key>,
 ) -> Held {
-    let held = Held { stop: Arc::new(AtomicBool::new(shard.cancelled)), why: Arc::new(AtomicU8::new(0)) };
+    let held = Held::new();
     if shard.cancelled {
         held.raise(Stop::Cancelled);
     }
@@ -151,11 +126,11 @@ fn start(
             stats.runs_started.fetch_add(o.runs as u64, Ordering::Relaxed);
             stats.runs_finished.fetch_add(o.runs as u64, Ordering::Relaxed);
         }
-        let reason = why.load(Ordering::Acquire);
+        let reason = Stop::of(why.load(Ordering::Acquire));
         runtime.spawn(async move {
             match (reason, output) {
-                (r, _) if r == Stop::Lost as u8 => {}
-                (r, _) if r == Stop::Shutdown as u8 => {
+                (Stop::Lost, _) => {}
+                (Stop::Shutdown, _) => {
                     if let Err(e) =
                         store.shards().expect("a store of studies").release_shard(&me, key.0, key.1).await
                     {
@@ -227,16 +202,7 @@ async fn renew_leases(store: &Arc<dyn JobStore>, me: &str, lease_s: f64, held: &
         return;
     }
     match store.shards().expect("a store of studies").renew_shards(me, lease_s).await {
-        Ok(still) => {
-            let still: HashMap<Key, bool> = still.into_iter().map(|(j, s, c)| ((j, s), c)).collect();
-            for (key, h) in held {
-                match still.get(key) {
-                    Some(true) => h.raise(Stop::Cancelled),
-                    Some(false) => {}
-                    None => h.raise(Stop::Lost),
-                }
-            }
-        }
+        Ok(still) => stop_by_renewal(held, still),
         Err(e) => tracing::warn!("renewing shard leases: {e}"),
     }
 }

@@ -82,10 +82,10 @@ fn count(counter: &AtomicU64) {
     counter.fetch_add(1, Ordering::Relaxed);
 }
 
-/// Why a held run was told to stop (the first reason raised wins).
+/// Why a held run (or shard) was told to stop (the first reason raised wins).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]
-enum Stop {
+pub(super) enum Stop {
     /// Not told to stop.
     Go = 0,
     /// Its job was cancelled: its partial result is recorded.
@@ -97,7 +97,7 @@ enum Stop {
 }
 
 impl Stop {
-    fn of(code: u8) -> Self {
+    pub(super) fn of(code: u8) -> Self {
         [Stop::Go, Stop::Cancelled, Stop::Lost, Stop::Shutdown]
             .into_iter()
             .find(|s| *s as u8 == code)
@@ -105,20 +105,26 @@ impl Stop {
     }
 }
 
-/// A run this worker holds: its stop flag (read by the simulation) and why it was raised.
-struct Held {
-    stop: Arc<AtomicBool>,
-    why: Arc<AtomicU8>,
+/// A run (or shard) this worker holds: its stop flag (read by the simulation) and why it was raised.
+pub(super) struct Held {
+    pub(super) stop: Arc<AtomicBool>,
+    pub(super) why: Arc<AtomicU8>,
 }
 
 impl Held {
-    fn raise(&self, why: Stop) {
+    /// Not told to stop.
+    pub(super) fn new() -> Self {
+        Self { stop: Arc::new(AtomicBool::new(false)), why: Arc::new(AtomicU8::new(Stop::Go as u8)) }
+    }
+
+    pub(super) fn raise(&self, why: Stop) {
         let _ = self.why.compare_exchange(Stop::Go as u8, why as u8, Ordering::AcqRel, Ordering::Acquire);
         self.stop.store(true, Ordering::Release);
     }
 }
 
-type Key = (Uuid, usize);
+/// A held run's job and index (or a shard's job and number).
+pub(super) type Key = (Uuid, usize);
 
 /// A name for this worker's leases: host, process and a random part.
 pub fn worker_name() -> String {
@@ -294,7 +300,7 @@ async fn start(
             return None;
         }
     };
-    let held = Held { stop: Arc::new(AtomicBool::new(false)), why: Arc::new(AtomicU8::new(Stop::Go as u8)) };
+    let held = Held::new();
     let (why, store, me, stats, runtime) = (
         Arc::clone(&held.why),
         Arc::clone(store),
@@ -389,17 +395,21 @@ async fn renew_leases(store: &Arc<dyn JobStore>, me: &str, lease_s: f64, held: &
         return;
     }
     match store.renew(me, lease_s).await {
-        Ok(still) => {
-            let still: HashMap<Key, bool> = still.into_iter().map(|(j, i, c)| ((j, i), c)).collect();
-            for (key, h) in held {
-                match still.get(key) {
-                    Some(true) => h.raise(Stop::Cancelled),
-                    Some(false) => {}
-                    None => h.raise(Stop::Lost),
-                }
-            }
-        }
+        Ok(still) => stop_by_renewal(held, still),
         Err(e) => tracing::warn!("renewing leases: {e}"),
+    }
+}
+
+/// After a renewal that answered `still` (what is still held, each with whether its job was
+/// cancelled): stops what was cancelled, and what is no longer held (its lease went elsewhere).
+pub(super) fn stop_by_renewal(held: &HashMap<Key, Held>, still: Vec<super::store::HeldRun>) {
+    let still: HashMap<Key, bool> = still.into_iter().map(|(j, i, c)| ((j, i), c)).collect();
+    for (key, h) in held {
+        match still.get(key) {
+            Some(true) => h.raise(Stop::Cancelled),
+            Some(false) => {}
+            None => h.raise(Stop::Lost),
+        }
     }
 }
 
