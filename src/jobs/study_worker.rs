@@ -21,9 +21,9 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 
 use super::executor::Executor;
-use super::store::{ChangeKind, ClaimedShard, CommittedShard, JobStore};
+use super::store::{ClaimedShard, CommittedShard, JobStore};
 use super::study::{StudyRecord, run_shard, values_of};
-use super::worker::{Held, Key, Stop, WorkerConfig, stop_by_renewal};
+use super::worker::{Held, Key, Stop, WorkerConfig, renews_on, stop_by_renewal};
 use super::{MAX_ATTEMPTS, StoreError};
 use crate::results::ResultsStore;
 
@@ -82,11 +82,7 @@ pub async fn work_shards(
             _ = renew.tick() => renew_leases(&store, &me, lease, &held).await,
             () = tokio::time::sleep(poll), if !stopping && starved => {}
             change = changes.recv() => {
-                let cancelled_held = match change {
-                    Ok(c) => c.kind == ChangeKind::Cancelled && held.keys().any(|(job, _)| *job == c.job),
-                    Err(_) => !held.is_empty(),
-                };
-                if cancelled_held {
+                if renews_on(change.ok(), held.keys().map(|(job, _)| *job)) {
                     renew_leases(&store, &me, lease, &held).await;
                 }
             }

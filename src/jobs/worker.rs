@@ -262,7 +262,7 @@ fn claim_room(active: usize, unwritten: usize, threads: usize, capacity: usize) 
 /// missed announcements while it holds any, since one may have been a cancellation. Progress
 /// and submissions need no renewal, so a finished run does not cost every worker holding runs
 /// of its job a renewal of all its leases.
-fn renews_on(change: Option<Change>, mut held: impl Iterator<Item = Uuid>) -> bool {
+pub(super) fn renews_on(change: Option<Change>, mut held: impl Iterator<Item = Uuid>) -> bool {
     match change {
         Some(Change { job, kind: ChangeKind::Cancelled }) => held.any(|j| j == job),
         Some(_) => false,
