@@ -136,3 +136,44 @@ pub(super) async fn find(state: &AppState, id: &str) -> Result<JobInfo, ApiError
         Lookup::Missing => Err(ApiError::NotFound(format!("no job {id}"))),
     }
 }
+
+/// Bytes sent to the client at a time.
+const CHUNK: usize = 1 << 16;
+
+/// A `Write` that sends what it is given to the response body in chunks (on
+/// blocking threads only). A client that has gone away is a broken pipe.
+pub(super) struct ChannelSink {
+    tx: tokio::sync::mpsc::Sender<std::io::Result<bytes::Bytes>>,
+    pending: Vec<u8>,
+}
+
+impl ChannelSink {
+    /// A sink into a response body's channel.
+    pub(super) fn new(tx: tokio::sync::mpsc::Sender<std::io::Result<bytes::Bytes>>) -> Self {
+        Self { tx, pending: Vec::with_capacity(CHUNK) }
+    }
+
+    fn send_pending(&mut self) -> std::io::Result<()> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let chunk = bytes::Bytes::from(std::mem::replace(&mut self.pending, Vec::with_capacity(CHUNK)));
+        self.tx
+            .blocking_send(Ok(chunk))
+            .map_err(|_| std::io::Error::new(std::io::ErrorKind::BrokenPipe, "the client went away"))
+    }
+}
+
+impl std::io::Write for ChannelSink {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        self.pending.extend_from_slice(bytes);
+        if self.pending.len() >= CHUNK {
+            self.send_pending()?;
+        }
+        Ok(bytes.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.send_pending()
+    }
+}

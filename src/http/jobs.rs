@@ -11,7 +11,7 @@ use futures_util::{Stream, StreamExt};
 use serde::{Deserialize, Serialize};
 use uuid::Uuid;
 
-use super::answer::{ColumnarFile, encode, find, run_now};
+use super::answer::{ChannelSink, ColumnarFile, encode, find, run_now};
 use super::error::{ApiError, AuthErrors, BodyErrors, JobErrors, ProblemDetails};
 use super::extract::{JsonBody, Representation};
 use super::state::AppState;
@@ -300,10 +300,10 @@ async fn write_table(
     format: Columnar,
     tx: tokio::sync::mpsc::Sender<Result<bytes::Bytes, std::io::Error>>,
 ) -> Result<(), String> {
-    let mut writer: Option<columnar::BatchWriter<ChannelWriter>> = None;
+    let mut writer: Option<columnar::BatchWriter<ChannelSink>> = None;
     for shard in study.shards() {
         let batches = study.batches(shard).await.map_err(|e| e.to_string())?;
-        let (sink, mut open) = (ChannelWriter::new(tx.clone()), writer.take());
+        let (sink, mut open) = (ChannelSink::new(tx.clone()), writer.take());
         open = tokio::task::spawn_blocking(move || -> Result<_, String> {
             let mut w = match open {
                 Some(w) => w,
@@ -322,50 +322,14 @@ async fn write_table(
         writer = open;
     }
     if let Some(w) = writer {
-        tokio::task::spawn_blocking(move || w.finish().and_then(|mut sink| Ok(sink.flush_now()?)))
-            .await
-            .map_err(|e| e.to_string())?
-            .map_err(|e| e.to_string())?;
+        tokio::task::spawn_blocking(move || {
+            w.finish().and_then(|mut sink| Ok(std::io::Write::flush(&mut sink)?))
+        })
+        .await
+        .map_err(|e| e.to_string())?
+        .map_err(|e| e.to_string())?;
     }
     Ok(())
-}
-
-/// A `Write` that sends what it is given, a megabyte at a time, to a response body's channel
-/// (from a blocking thread).
-struct ChannelWriter {
-    tx: tokio::sync::mpsc::Sender<Result<bytes::Bytes, std::io::Error>>,
-    buffer: Vec<u8>,
-}
-
-impl ChannelWriter {
-    const CHUNK: usize = 1 << 20;
-
-    fn new(tx: tokio::sync::mpsc::Sender<Result<bytes::Bytes, std::io::Error>>) -> Self {
-        Self { tx, buffer: Vec::with_capacity(Self::CHUNK) }
-    }
-
-    fn flush_now(&mut self) -> std::io::Result<()> {
-        if self.buffer.is_empty() {
-            return Ok(());
-        }
-        let chunk = bytes::Bytes::from(std::mem::replace(&mut self.buffer, Vec::with_capacity(Self::CHUNK)));
-        self.tx.blocking_send(Ok(chunk)).map_err(|_| std::io::Error::other("the client went away"))
-    }
-}
-
-impl std::io::Write for ChannelWriter {
-    fn write(&mut self, data: &[u8]) -> std::io::Result<usize> {
-        self.buffer.extend_from_slice(data);
-        if self.buffer.len() >= Self::CHUNK {
-            self.flush_now()?;
-        }
-        Ok(data.len())
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        // Batches flush after each one; a chunk is sent once it is a megabyte or the file ends.
-        Ok(())
-    }
 }
 
 /// Cancel a job: queued runs are skipped, running ones stop at their next step.

@@ -11,15 +11,12 @@ use axum::response::{IntoResponse, Response};
 use tokio::sync::mpsc;
 use uuid::Uuid;
 
-use super::answer::{ColumnarFile, find};
+use super::answer::{ChannelSink, ColumnarFile, find};
 use super::error::{ApiError, AuthErrors, JobErrors, ProblemDetails};
 use super::extract::negotiate;
 use super::state::AppState;
 use crate::columnar::{self, Columnar, ColumnarError, LongSeries};
 use crate::jobs::Jobs;
-
-/// Bytes sent to the client at a time.
-const CHUNK: usize = 1 << 16;
 
 /// Every finished run's recorded series in long format: one row per run,
 /// series, column and sample, with columns `run` (u64), `series` (the JSON
@@ -83,7 +80,7 @@ async fn write_series(
     format: Columnar,
     tx: mpsc::Sender<std::io::Result<Bytes>>,
 ) -> Result<(), ColumnarError> {
-    let sink = ChannelSink { tx, pending: Vec::with_capacity(CHUNK) };
+    let sink = ChannelSink::new(tx);
     let mut writer = blocking(move || LongSeries::new(sink, format)).await?;
     for run in 0..total {
         let result = match jobs.result(id, run).await {
@@ -106,37 +103,4 @@ async fn blocking<T: Send + 'static>(
     tokio::task::spawn_blocking(work)
         .await
         .unwrap_or_else(|e| Err(ColumnarError::Source(format!("the encoding task failed: {e}"))))
-}
-
-/// A `Write` that sends what it is given to the response body in chunks (on
-/// blocking threads only). A client that has gone away is a broken pipe.
-struct ChannelSink {
-    tx: mpsc::Sender<std::io::Result<Bytes>>,
-    pending: Vec<u8>,
-}
-
-impl ChannelSink {
-    fn send_pending(&mut self) -> std::io::Result<()> {
-        if self.pending.is_empty() {
-            return Ok(());
-        }
-        let chunk = Bytes::from(std::mem::replace(&mut self.pending, Vec::with_capacity(CHUNK)));
-        self.tx
-            .blocking_send(Ok(chunk))
-            .map_err(|_| std::io::Error::new(std::io::ErrorKind::BrokenPipe, "the client went away"))
-    }
-}
-
-impl Write for ChannelSink {
-    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
-        self.pending.extend_from_slice(bytes);
-        if self.pending.len() >= CHUNK {
-            self.send_pending()?;
-        }
-        Ok(bytes.len())
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.send_pending()
-    }
 }

@@ -69,10 +69,11 @@ impl Summary {
     }
 }
 
+#[cfg(test)]
 impl Summary {
     /// The exact summary of one metric's values, each with its run (the rule every summary
     /// computed from the runs themselves follows; tests hold sketches to it).
-    pub fn of_values(values: &[(usize, f64)]) -> Option<MetricSummary> {
+    pub(crate) fn of_values(values: &[(usize, f64)]) -> Option<MetricSummary> {
         summarise(values)
     }
 }
