@@ -17,6 +17,7 @@
 
 pub mod control;
 pub mod disturbance;
+pub mod identify;
 pub mod inspect;
 pub mod job;
 pub mod league;

@@ -12,7 +12,7 @@ pub(crate) mod urdf;
 
 pub use serial::{DhConvention, DhRow, Friction, GeneralJoint, JointKind, PARAMETERS_PER_LINK, SerialChain};
 pub use two_link::{TWO_LINK_PARAMETERS, TwoLinkParams, TwoLinkPlanar};
-pub use urdf::chain_from_urdf;
+pub use urdf::{UrdfBody, chain_from_urdf, with_bodies};
 
 use nalgebra::{DMatrix, DVector};
 

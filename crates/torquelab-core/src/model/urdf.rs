@@ -192,6 +192,108 @@ pub fn parse_chain(
     Ok(SerialChain::from_joints(joints, Vector3::from_column_slice(&gravity)))
 }
 
+/// One movable joint's body as [`with_bodies`] writes it: mass, centre of mass and inertia
+/// about it (in the joint frame), and the joint's viscous and Coulomb friction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UrdfBody {
+    /// kg.
+    pub mass: f64,
+    /// m, in the joint frame.
+    pub com: Vector3<f64>,
+    /// kg m^2, about the centre of mass, in the joint frame.
+    pub inertia: Matrix3<f64>,
+    /// N m s/rad.
+    pub damping: f64,
+    /// N m.
+    pub friction: f64,
+}
+
+/// `text` with the body of each movable joint (in chain order) replaced by `bodies`: the
+/// joint's child link (whose frame is the joint frame) gets the body's inertial, every link
+/// merged into that body by fixed or locked joints loses its own, and the joint gets the
+/// body's `<dynamics>`. Everything else is as the document had it, so the chain built from
+/// the answer has exactly these bodies.
+pub fn with_bodies(
+    text: &str,
+    locked: &BTreeMap<String, f64>,
+    bodies: &[UrdfBody],
+) -> Result<String, String> {
+    let mut robot = urdf_rs::read_from_string(text).map_err(|e| format!("not a readable URDF: {e}"))?;
+    let movable = |j: &urdf_rs::Joint| {
+        matches!(
+            j.joint_type,
+            urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous | urdf_rs::JointType::Prismatic
+        ) && !locked.contains_key(&j.name)
+    };
+    // From the root, body by body: the links merged into each, and the movable joint after it.
+    let children: HashMap<String, Vec<usize>> =
+        robot.joints.iter().enumerate().fold(HashMap::new(), |mut m, (i, j)| {
+            m.entry(j.parent.link.clone()).or_default().push(i);
+            m
+        });
+    let child_links: HashSet<&str> = robot.joints.iter().map(|j| j.child.link.as_str()).collect();
+    let mut root = robot
+        .links
+        .iter()
+        .map(|l| l.name.clone())
+        .find(|l| !child_links.contains(l.as_str()))
+        .ok_or("a URDF needs a root link")?;
+    let mut k = 0;
+    let mut first_body = true;
+    loop {
+        let (mut merged, mut next) = (vec![root.clone()], None);
+        let mut at = 0;
+        while at < merged.len() {
+            for &j in children.get(&merged[at]).map(Vec::as_slice).unwrap_or(&[]) {
+                let joint = &robot.joints[j];
+                if movable(joint) {
+                    next = Some(j);
+                } else {
+                    merged.push(joint.child.link.clone());
+                }
+            }
+            at += 1;
+        }
+        if !first_body {
+            let body = bodies.get(k).ok_or("fewer bodies than movable joints")?;
+            for link in robot.links.iter_mut().filter(|l| merged.contains(&l.name)) {
+                link.inertial = if link.name == root {
+                    let i = &body.inertia;
+                    urdf_rs::Inertial {
+                        origin: urdf_rs::Pose {
+                            xyz: urdf_rs::Vec3([body.com.x, body.com.y, body.com.z]),
+                            rpy: urdf_rs::Vec3([0.0; 3]),
+                        },
+                        mass: urdf_rs::Mass { value: body.mass },
+                        inertia: urdf_rs::Inertia {
+                            ixx: i[(0, 0)],
+                            ixy: i[(0, 1)],
+                            ixz: i[(0, 2)],
+                            iyy: i[(1, 1)],
+                            iyz: i[(1, 2)],
+                            izz: i[(2, 2)],
+                        },
+                    }
+                } else {
+                    urdf_rs::Inertial::default()
+                };
+            }
+            k += 1;
+        }
+        first_body = false;
+        let Some(j) = next else { break };
+        if let Some(body) = bodies.get(k) {
+            robot.joints[j].dynamics =
+                Some(urdf_rs::Dynamics { damping: body.damping, friction: body.friction });
+        }
+        root = robot.joints[j].child.link.clone();
+    }
+    if k != bodies.len() {
+        return Err(format!("{} bodies for {k} movable joints", bodies.len()));
+    }
+    urdf_rs::write_to_string(&robot).map_err(|e| format!("writing the URDF: {e}"))
+}
+
 /// Walks the links rigidly attached to `link` (at `pose` in the body frame),
 /// adding their inertia to `body` and collecting the movable joints that leave them.
 fn collect<'a>(

@@ -724,6 +724,35 @@ impl Dynamics for SerialChain {
     }
 }
 
+impl SerialChain {
+    /// Joint `k`'s friction, at the joint (gear ratios applied).
+    pub fn joint_friction(&self, k: usize) -> Friction {
+        self.links[k].friction
+    }
+
+    /// Joint `k`'s axis in link `k`'s frame (the frame its inertial parameters are given in).
+    pub fn axis_in_link_frame(&self, k: usize) -> Vector3<f64> {
+        let l = &self.links[k];
+        l.post.0.inverse() * l.axis.into_inner()
+    }
+
+    /// Joint `k`'s kind.
+    pub fn joint_kind(&self, k: usize) -> JointKind {
+        self.links[k].joint
+    }
+
+    /// Sets joint `k`'s friction, at the joint.
+    pub fn set_joint_friction(&mut self, k: usize, friction: Friction) {
+        self.links[k].friction = friction;
+    }
+
+    /// Link `k`'s mass, centre of mass and inertia about the centre of mass, in its frame.
+    pub fn link_inertial(&self, k: usize) -> (f64, Vector3<f64>, Matrix3<f64>) {
+        let l = &self.links[k];
+        (l.mass, l.com, l.inertia)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

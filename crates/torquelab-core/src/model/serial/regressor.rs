@@ -136,6 +136,25 @@ impl SerialChain {
     }
 }
 
+impl SerialChain {
+    /// Sets every link's inertial parameters from a vector a laid out as [`Self::parameters`]
+    /// writes it: the mass, the centre of mass m c / m, the inertia moved from the frame's
+    /// origin to the centre of mass, the rotor inertia. A link of zero mass gets its centre at
+    /// the origin (its first moment must then be zero for the round trip to hold).
+    pub fn set_parameters(&mut self, a: &[f64]) {
+        for (k, link) in self.links.iter_mut().enumerate() {
+            let p = &a[PARAMETERS_PER_LINK * k..PARAMETERS_PER_LINK * (k + 1)];
+            let m = p[0];
+            let c = if m != 0.0 { Vector3::new(p[1], p[2], p[3]) / m } else { Vector3::zeros() };
+            let origin = Matrix3::new(p[4], p[5], p[7], p[5], p[6], p[8], p[7], p[8], p[9]);
+            link.mass = m;
+            link.com = c;
+            link.inertia = origin - m * (Matrix3::identity() * c.dot(&c) - c * c.transpose());
+            link.motor = p[10];
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
