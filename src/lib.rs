@@ -7,7 +7,8 @@
 //! shared PostgreSQL queue, the HTTP API and the CLI's output formats.
 
 pub use torquelab_core::{
-    control, disturbance, inspect, job, league, library, model, presets, sim, spec, sweep, trajectory, tune,
+    control, disturbance, identify, inspect, job, league, library, model, presets, sim, spec, sweep,
+    trajectory, tune,
 };
 
 pub mod cluster;
@@ -15,6 +16,7 @@ pub mod codec;
 pub mod columnar;
 pub mod http;
 pub mod jobs;
+pub mod logs;
 pub mod node;
 pub mod output;
 pub mod results;

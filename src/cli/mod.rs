@@ -2,6 +2,7 @@
 //! library, write results. Errors go to stderr with a non-zero exit code.
 
 mod gates;
+mod identify;
 mod jobfile;
 mod league;
 mod report;
@@ -65,6 +66,9 @@ enum Command {
     },
     /// Print M(q), C(q, qdot) qdot and G(q) of a model as JSON.
     Inspect(InspectArgs),
+    /// Identify an arm's base parameters and joint friction from a log (CSV or Parquet) by
+    /// weighted least squares, with their covariance; the identified arm drops into `robot.nominal`.
+    Identify(identify::IdentifyArgs),
     /// Print the service's OpenAPI document.
     Openapi,
 }
@@ -142,7 +146,7 @@ struct InspectArgs {
     qdot: Vec<f64>,
 }
 
-fn parse_lock(s: &str) -> Result<(String, f64), String> {
+pub(crate) fn parse_lock(s: &str) -> Result<(String, f64), String> {
     let (name, value) = s.split_once('=').ok_or("expected NAME=VALUE")?;
     Ok((name.to_string(), value.parse().map_err(|_| format!("{value:?} is not a number"))?))
 }
@@ -207,6 +211,7 @@ pub fn main() -> ExitCode {
         Command::League(args) => Ok(jobfile::exit_code(league::run(args))),
         Command::Healthcheck { url } => healthcheck(&url),
         Command::Inspect(args) => inspect(args),
+        Command::Identify(args) => identify::run(args),
         Command::Openapi => {
             println!(
                 "{}",

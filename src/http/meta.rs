@@ -203,3 +203,23 @@ pub async fn inspect(
     let result = tokio::task::spawn_blocking(move || crate::inspect::inspect(&request, &limits)).await?;
     result.map(Json).map_err(ApiError::Invalid)
 }
+
+/// Identifies an arm's base parameters and joint friction from a log (columns of numbers),
+/// by weighted least squares with their covariance. Answered in the request: the cost is a
+/// few passes over the log, which the body limit bounds.
+#[utoipa::path(post, path = "/v1/identify", tag = "models", operation_id = "identify_arm",
+    request_body = crate::identify::IdentifyRequest,
+    responses((status = 200, description = "The base parameters with their covariance, the identified arm, and the fit's figures", body = crate::identify::Identification),
+        BodyErrors,
+        AuthErrors,
+        (status = 422, description = "An arm that is not a serial chain, a missing, misnamed or non-finite column, time that does not increase, or a log that does not excite every base parameter (named)", body = ProblemDetails, content_type = "application/problem+json")),
+    security((), ("bearer" = [])))]
+pub async fn identify(
+    State(state): State<AppState>,
+    super::extract::JsonBody(request): super::extract::JsonBody<crate::identify::IdentifyRequest>,
+) -> Result<Json<crate::identify::Identification>, ApiError> {
+    let limits = state.limits();
+    let result =
+        tokio::task::spawn_blocking(move || crate::identify::identify_request(&request, &limits)).await?;
+    result.map(Json).map_err(ApiError::Invalid)
+}

@@ -57,6 +57,7 @@ fn routes(state: &AppState) -> (Router<AppState>, OpenApiDoc) {
         .routes(routes!(meta::get_model))
         .routes(routes!(meta::list_controllers))
         .routes(routes!(meta::inspect))
+        .routes(routes!(meta::identify))
         .route_layer(middleware::from_fn_with_state(state.clone(), layers::require_token));
     let open = OpenApiRouter::new()
         .routes(routes!(meta::healthz))

@@ -12,6 +12,7 @@ mod dashboard;
 mod deploy;
 mod durability;
 mod gates;
+mod identify;
 mod kinematics;
 mod layering;
 mod league;

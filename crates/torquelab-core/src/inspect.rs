@@ -43,25 +43,31 @@ pub struct Inspection {
     pub potential_energy: f64,
 }
 
-/// Evaluates the request, or says what is wrong with it (pointers into the request).
-/// Evaluates the model of `request` at its state, within `limits` (the arm's joint count).
-pub fn inspect(request: &InspectRequest, limits: &crate::spec::Limits) -> Result<Inspection, Vec<Problem>> {
+/// What the spec's validation finds wrong with `arm`, at pointers under `at` (the arm is
+/// validated as a run's nominal arm would be).
+pub fn arm_problems(arm: &crate::spec::ArmSpec, limits: &crate::spec::Limits, at: &str) -> Vec<Problem> {
     let mut spec = crate::spec::SimulationSpec::default();
-    spec.robot.nominal = request.robot.clone();
-    spec.robot.actual = request.robot.clone();
-    let n = request.robot.dof();
-    let qdot = request.qdot.clone().unwrap_or_else(|| vec![0.0; n]);
-    let mut problems: Vec<Problem> = match spec.validate(limits) {
+    spec.robot.nominal = arm.clone();
+    spec.robot.actual = arm.clone();
+    match spec.validate(limits) {
         Ok(()) => Vec::new(),
         Err(found) => found
             .into_iter()
             .filter_map(|p| {
                 p.pointer
                     .strip_prefix("/robot/nominal")
-                    .map(|rest| Problem::new(format!("/robot{rest}"), p.message))
+                    .map(|rest| Problem::new(format!("{at}{rest}"), p.message))
             })
             .collect(),
-    };
+    }
+}
+
+/// Evaluates the request, or says what is wrong with it (pointers into the request).
+/// Evaluates the model of `request` at its state, within `limits` (the arm's joint count).
+pub fn inspect(request: &InspectRequest, limits: &crate::spec::Limits) -> Result<Inspection, Vec<Problem>> {
+    let n = request.robot.dof();
+    let qdot = request.qdot.clone().unwrap_or_else(|| vec![0.0; n]);
+    let mut problems = arm_problems(&request.robot, limits, "/robot");
     let state_checks =
         if problems.is_empty() { [("q", &request.q), ("qdot", &qdot)].to_vec() } else { Vec::new() };
     for (name, v) in state_checks {

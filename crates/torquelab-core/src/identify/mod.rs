@@ -6,10 +6,10 @@
 //! The flow: [`Parameterisation`] lists the parameters the arm's format can carry (ten
 //! inertial ones per link about its frame's origin, the rotor inertia for DH rows, viscous
 //! and Coulomb friction); [`BaseParameters`] finds the combinations the torques depend on;
-//! [`filter::prepare`] estimates what the log lacks; [`estimate::fit`] fits; the full
-//! parameters closest to the given arm's that have the fitted base values become the
-//! identified arm (what no log can determine stays as the given arm has it), each link
-//! checked for physical consistency.
+//! [`filter::prepare`] estimates what the log lacks; [`estimate::fit`] fits; the physically
+//! consistent full parameters nearest the given arm's that have the fitted base values
+//! ([`physical`]) become the identified arm (what no log can determine stays as near the
+//! given arm as physics allows), each link checked for physical consistency.
 
 mod arm;
 pub mod base;
@@ -17,6 +17,7 @@ pub mod estimate;
 pub mod filter;
 pub mod log;
 pub mod parameters;
+mod physical;
 
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
@@ -66,31 +67,43 @@ pub struct Problem {
     pub place: Place,
     /// What is wrong, in words.
     pub message: String,
+    /// Whether it is in the held-out log (else in the log fitted, the settings or the arm).
+    pub held_out: bool,
 }
 
 impl Problem {
-    fn column(column: &str, message: String) -> Self {
-        Self { place: Place::Column { column: column.to_string() }, message }
+    /// A problem with a whole column.
+    pub fn column(column: &str, message: String) -> Self {
+        Self { place: Place::Column { column: column.to_string() }, message, held_out: false }
     }
-    fn cell(column: &str, row: usize, message: String) -> Self {
-        Self { place: Place::Cell { column: column.to_string(), row }, message }
+    /// A problem with one cell.
+    pub fn cell(column: &str, row: usize, message: String) -> Self {
+        Self { place: Place::Cell { column: column.to_string(), row }, message, held_out: false }
     }
-    fn log(message: String) -> Self {
-        Self { place: Place::Log, message }
+    /// A problem with the log as a whole.
+    pub fn log(message: String) -> Self {
+        Self { place: Place::Log, message, held_out: false }
     }
     fn setting(name: &str, message: String) -> Self {
-        Self { place: Place::Setting { name: name.to_string() }, message }
+        Self { place: Place::Setting { name: name.to_string() }, message, held_out: false }
     }
     fn arm(message: String) -> Self {
-        Self { place: Place::Arm, message }
+        Self { place: Place::Arm, message, held_out: false }
     }
     fn parameters(names: Vec<String>, message: String) -> Self {
-        Self { place: Place::Parameters { names }, message }
+        Self { place: Place::Parameters { names }, message, held_out: false }
     }
 
-    /// A JSON Pointer to where the problem lies in a request whose log is at `log` and whose
-    /// settings and arm are at `/settings` and `/arm`: `/log/tau_3`, `/log/q_2/17`.
+    /// The same problem, found in the held-out log.
+    fn in_held_out(self) -> Self {
+        Self { held_out: true, ..self }
+    }
+
+    /// A JSON Pointer to where the problem lies in a request whose log is at `log` (its
+    /// held-out log at `/held_out`) and whose settings and arm are at `/settings` and `/arm`:
+    /// `/log/tau_3`, `/log/q_2/17`.
     pub fn pointer(&self, log: &str) -> String {
+        let log = if self.held_out { "/held_out" } else { log };
         match &self.place {
             Place::Column { column } => format!("{log}/{column}"),
             Place::Cell { column, row } => format!("{log}/{column}/{row}"),
@@ -103,6 +116,9 @@ impl Problem {
 
 impl std::fmt::Display for Problem {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.held_out {
+            write!(f, "held-out log: ")?;
+        }
         match &self.place {
             Place::Column { column } => write!(f, "column {column} {}", self.message),
             // Rows as a person counts them in a file: the header is line 1.
@@ -227,6 +243,10 @@ pub struct Identification {
     pub held_out_residual_rms: Option<Vec<f64>>,
     /// Each link's physical consistency.
     pub links: Vec<LinkCheck>,
+    /// Why no physically consistent arm has the estimated base parameters, when none has (the
+    /// arm is then the nearest one of any kind, and `links` says which links are not physical).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub not_physical: Option<String>,
 }
 
 /// Identifies `arm`'s parameters from `log` (and checks them on `held_out` when given).
@@ -243,13 +263,19 @@ pub fn identify(
     let residual_rms = estimate::residual_rms(&model, &base, &fit.theta, &data);
     let held_out_residual_rms = match held_out {
         Some(h) => {
-            let prepared = filter::prepare(h, settings.cutoff_hz, settings.dead_band)?;
+            let prepared = filter::prepare(h, settings.cutoff_hz, settings.dead_band)
+                .map_err(|found| found.into_iter().map(Problem::in_held_out).collect::<Vec<_>>())?;
             Some(estimate::residual_rms(&model, &base, &fit.theta, &prepared))
         }
         None => None,
     };
     let given = model.values();
-    let full = base.lift(&fit.theta, &given);
+    // The physically consistent arm nearest the given one, or (when none has the estimate's
+    // base parameters) the nearest arm of any kind, said to be not physical link by link.
+    let (full, consistency) = match physical::consistent(&model, &base, &fit.theta, &given) {
+        Ok(full) => (full, None),
+        Err(why) => (base.lift(&fit.theta, &given), Some(why)),
+    };
     let (names, units) = (model.names(), model.units());
     let given_base = base.of_values(&given);
     let base_parameters = (0..base.count())
@@ -287,7 +313,111 @@ pub fn identify(
         residual_rms,
         held_out_residual_rms,
         links,
+        not_physical: consistency,
     })
+}
+
+/// A request to identify an arm from a log given as columns (`POST /v1/identify`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct IdentifyRequest {
+    /// The arm the log is of (a DH table or URDF): its kinematics, and the values of every
+    /// parameter the log cannot determine.
+    pub arm: ArmSpec,
+    /// The log, column by column: `t` (s), `q_J` and `tau_J` for every joint J from 1, and
+    /// optionally `qdot_J` and `qddot_J` (otherwise estimated). Other columns are ignored.
+    #[cfg_attr(feature = "openapi", schema(value_type = std::collections::BTreeMap<String, Vec<f64>>))]
+    pub log: std::collections::BTreeMap<String, Vec<f64>>,
+    /// A log not fitted, to check the identified model's predictions on (same columns).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<std::collections::BTreeMap<String, Vec<f64>>>))]
+    pub held_out: Option<std::collections::BTreeMap<String, Vec<f64>>>,
+    /// How to identify.
+    #[serde(default)]
+    pub settings: Settings,
+}
+
+/// [`identify`] of a request, every problem given a JSON Pointer into it (`/arm/...`,
+/// `/log/q_2/17`, `/settings/cutoff_hz`).
+pub fn identify_request(
+    request: &IdentifyRequest,
+    limits: &crate::spec::Limits,
+) -> Result<Identification, Vec<crate::spec::Problem>> {
+    let problems = crate::inspect::arm_problems(&request.arm, limits, "/arm");
+    if !problems.is_empty() {
+        return Err(problems);
+    }
+    Parameterisation::of(&request.arm).map_err(|e| vec![crate::spec::Problem::new("/arm", e)])?;
+    let n = request.arm.dof();
+    let at = |pointer: &'static str| move |found: Vec<Problem>| pointed(found, pointer);
+    let columns = |c: &std::collections::BTreeMap<String, Vec<f64>>| {
+        c.iter().map(|(k, v)| (k.clone(), v.clone())).collect()
+    };
+    let log = Log::from_columns(columns(&request.log), n).map_err(at("/log"))?;
+    let held_out =
+        match &request.held_out {
+            Some(h) => Some(Log::from_columns(columns(h), n).map_err(|found| {
+                pointed(found.into_iter().map(Problem::in_held_out).collect(), "/held_out")
+            })?),
+            None => None,
+        };
+    identify(&request.arm, &log, held_out.as_ref(), &request.settings).map_err(at("/log"))
+}
+
+/// Problems with pointers into a request whose log is at `log`.
+pub fn pointed(found: Vec<Problem>, log: &str) -> Vec<crate::spec::Problem> {
+    found.into_iter().map(|p| crate::spec::Problem::new(p.pointer(log), p.to_string())).collect()
+}
+
+/// The log `arm` would give following `motion` at times `t`: `motion(t, q, qdot, qddot)`
+/// fills the state, the torques are the arm's inverse dynamics there (friction included) plus
+/// zero-mean normal noise of standard deviation `noise[j]` on joint j (from `seed`). For
+/// synthetic checks of identification, and for designing experiments.
+pub fn inverse_dynamics_log(
+    arm: &ArmSpec,
+    t: &[f64],
+    mut motion: impl FnMut(f64, &mut [f64], &mut [f64], &mut [f64]),
+    noise: &[f64],
+    seed: u64,
+) -> Result<Log, String> {
+    use crate::model::Dynamics;
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let crate::model::Arm::Serial(chain) = crate::model::Arm::from_spec(arm) else {
+        return Err("only serial arms (DH or URDF) are identified".into());
+    };
+    let n = chain.dof();
+    if noise.len() != n {
+        return Err(format!("{} noise levels for {n} joints", noise.len()));
+    }
+    let mut data = chain.data();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let (mut q, mut qd, mut qdd, mut tau) =
+        (DVector::zeros(n), DVector::zeros(n), DVector::zeros(n), DVector::zeros(n));
+    let mut log = Log {
+        t: t.to_vec(),
+        q: vec![Vec::with_capacity(t.len()); n],
+        qdot: Some(vec![Vec::with_capacity(t.len()); n]),
+        qddot: Some(vec![Vec::with_capacity(t.len()); n]),
+        tau: vec![Vec::with_capacity(t.len()); n],
+    };
+    let (qdot_log, qddot_log) = (log.qdot.as_mut().expect("set"), log.qddot.as_mut().expect("set"));
+    for &time in t {
+        motion(time, q.as_mut_slice(), qd.as_mut_slice(), qdd.as_mut_slice());
+        chain.inverse_dynamics(&mut data, &q, &qd, &qdd, &mut tau);
+        for j in 0..n {
+            let e = match rand_distr::Normal::new(0.0, noise[j]) {
+                Ok(d) if noise[j] > 0.0 => d.sample(&mut rng),
+                _ => 0.0,
+            };
+            log.q[j].push(q[j]);
+            qdot_log[j].push(qd[j]);
+            qddot_log[j].push(qdd[j]);
+            log.tau[j].push(tau[j] + e);
+        }
+    }
+    Ok(log)
 }
 
 /// The base parameters' values of `arm` (in [`BaseParameters::of`]'s order), e.g. the truth a

@@ -1,9 +1,6 @@
 //! Identification on logs made from a known arm: the truth is the arm's own parameters.
 
 use nalgebra::DVector;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 
 use super::*;
 use crate::model::{Arm, Dynamics};
@@ -11,22 +8,9 @@ use crate::model::{Arm, Dynamics};
 /// A log of `arm` following a sum of sines per joint (distinct frequencies), with the
 /// torques of its own inverse dynamics (friction included), `noise` added to each torque.
 pub(crate) fn sine_log(arm: &ArmSpec, samples: usize, dt: f64, noise: &[f64], seed: u64, phase: f64) -> Log {
-    let Arm::Serial(chain) = Arm::from_spec(arm) else { panic!("a serial arm") };
-    let n = chain.dof();
-    let mut data = chain.data();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (mut q, mut qd, mut qdd, mut tau) =
-        (DVector::zeros(n), DVector::zeros(n), DVector::zeros(n), DVector::zeros(n));
-    let mut log = Log {
-        t: Vec::new(),
-        q: vec![Vec::new(); n],
-        qdot: Some(vec![Vec::new(); n]),
-        qddot: Some(vec![Vec::new(); n]),
-        tau: vec![Vec::new(); n],
-    };
-    for k in 0..samples {
-        let t = k as f64 * dt;
-        for j in 0..n {
+    let t: Vec<f64> = (0..samples).map(|k| k as f64 * dt).collect();
+    let motion = |t: f64, q: &mut [f64], qd: &mut [f64], qdd: &mut [f64]| {
+        for j in 0..q.len() {
             (q[j], qd[j], qdd[j]) = (0.0, 0.0, 0.0);
             for h in 1..=3 {
                 let w = 0.7 * (1.0 + 0.37 * j as f64) * h as f64;
@@ -37,17 +21,8 @@ pub(crate) fn sine_log(arm: &ArmSpec, samples: usize, dt: f64, noise: &[f64], se
                 qdd[j] -= a * w * w * arg.sin();
             }
         }
-        chain.inverse_dynamics(&mut data, &q, &qd, &qdd, &mut tau);
-        log.t.push(t);
-        for j in 0..n {
-            log.q[j].push(q[j]);
-            log.qdot.as_mut().unwrap()[j].push(qd[j]);
-            log.qddot.as_mut().unwrap()[j].push(qdd[j]);
-            let e = if noise[j] > 0.0 { Normal::new(0.0, noise[j]).unwrap().sample(&mut rng) } else { 0.0 };
-            log.tau[j].push(tau[j] + e);
-        }
-    }
-    log
+    };
+    inverse_dynamics_log(arm, &t, motion, noise, seed).unwrap()
 }
 
 fn puma() -> ArmSpec {
