@@ -200,6 +200,8 @@ function trajectoryTemplate(type, spec) {
       return { type, position: [...q0] };
     case "spline":
       return { type, times: [0, 2, 4], points: [[...q0], q0.map((q) => q + 0.5), [...q0]] };
+    case "fourier":
+      return { type, period: 10, joints: q0.map((q, i) => ({ offset: q, a: [0.3, 0.1 * (i + 1)], b: [0, 0.1] })) };
     default:
       return { type: "paper" };
   }
@@ -340,6 +342,7 @@ const TAG_WORDS = {
   ctc_ndob: "CTC + disturbance observer", adrc: "ADRC (linear, per joint)", tde: "Time-delay estimation",
   slotine_li: "Slotine–Li adaptive", rbf_nn: "RBF neural network",
   paper: "the paper's", sinusoids: "sinusoids", quintic: "quintic", constant: "constant", spline: "spline through waypoints",
+  fourier: "Fourier series (excitation)",
   viscous: "viscous friction", coulomb: "Coulomb friction", stribeck: "Stribeck friction", sinusoid: "sinusoidal torque",
   step: "torque step", torque_noise: "torque noise", measurement_noise: "measurement noise",
 };

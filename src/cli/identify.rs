@@ -1,4 +1,5 @@
-//! `torquelab identify LOG --arm ARM`: base parameters and friction from a log file.
+//! `torquelab identify LOG --arm ARM`: base parameters and friction from a log file;
+//! `torquelab excite --arm ARM`: a Fourier trajectory that excites them.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -6,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 
-use torquelab::identify::{self, Identification, Log, Settings};
+use torquelab::identify::{self, ExciteSettings, Identification, Log, Settings};
 use torquelab::spec::{ArmSpec, Limits, Problem, UrdfArmSpec};
 
 #[derive(Args)]
@@ -116,7 +117,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<ExitCode> {
 
 /// Problems of the log as the CLI prints them: the message says where (column, row, line).
 fn as_problems(found: Vec<identify::Problem>) -> Vec<Problem> {
-    found.into_iter().map(|p| Problem::new(p.pointer(""), p.to_string())).collect()
+    found.into_iter().map(|p| Problem::new(p.pointer("/log"), p.to_string())).collect()
 }
 
 fn refused(what: &str, problems: &[Problem]) -> ExitCode {
@@ -126,7 +127,12 @@ fn refused(what: &str, problems: &[Problem]) -> ExitCode {
         if problems.len() == 1 { "" } else { "s" }
     );
     for p in problems {
-        eprintln!("  {}", p.message);
+        // A log's problems say where in their words; a setting's or an arm's by pointer.
+        if p.pointer.is_empty() || p.pointer.starts_with("/log") || p.pointer.starts_with("/held_out") {
+            eprintln!("  {}", p.message);
+        } else {
+            eprintln!("  {p}");
+        }
     }
     ExitCode::from(super::INVALID_SPEC)
 }
@@ -170,4 +176,79 @@ fn table(id: &Identification) -> String {
         s.push_str(&format!("link {} is not physical: {}\n", l.joint, l.why.as_deref().unwrap_or("")));
     }
     s
+}
+
+#[derive(Args)]
+pub struct ExciteArgs {
+    /// The arm: a library model's name, a URDF file, or a JSON file holding an arm.
+    #[arg(long)]
+    arm: String,
+    /// Lock a URDF joint at a value, NAME=VALUE (repeatable).
+    #[arg(long = "lock", value_parser = super::parse_lock)]
+    locked: Vec<(String, f64)>,
+    /// The period, s.
+    #[arg(long, default_value_t = ExciteSettings::default().period)]
+    period: f64,
+    /// Harmonics per joint.
+    #[arg(long, default_value_t = ExciteSettings::default().harmonics)]
+    harmonics: usize,
+    /// Samples of the period the condition number is computed on.
+    #[arg(long, default_value_t = ExciteSettings::default().samples)]
+    samples: usize,
+    /// Each joint's centre, comma-separated (default: a library model's home pose, else zeros).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    centre: Vec<f64>,
+    /// Largest excursion from the centre, rad (or m), every joint.
+    #[arg(long, default_value_t = ExciteSettings::default().range)]
+    range: f64,
+    /// Largest |qdot|, rad/s, every joint.
+    #[arg(long, default_value_t = ExciteSettings::default().velocity_limit)]
+    velocity_limit: f64,
+    /// Largest |qddot|, rad/s^2, every joint.
+    #[arg(long, default_value_t = ExciteSettings::default().acceleration_limit)]
+    acceleration_limit: f64,
+    /// CMA-ES generations.
+    #[arg(long, default_value_t = ExciteSettings::default().generations)]
+    generations: usize,
+    /// Seed of the search.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Also write the trajectory alone (JSON, for a spec's `trajectory`) to this file.
+    #[arg(long)]
+    trajectory_out: Option<PathBuf>,
+}
+
+/// `torquelab excite`: a Fourier excitation trajectory for identification.
+pub fn excite(args: ExciteArgs) -> anyhow::Result<ExitCode> {
+    let arm = resolve_arm(&args.arm, &args.locked)?;
+    let limits = Limits { max_joints: usize::MAX, ..Limits::default() };
+    let problems = torquelab::inspect::arm_problems(&arm, &limits, "/arm");
+    if !problems.is_empty() {
+        return Ok(refused("the arm", &problems));
+    }
+    let home = torquelab::library::find(&args.arm).map(|m| m.home);
+    let centre = if args.centre.is_empty() { home } else { Some(args.centre) };
+    let settings = ExciteSettings {
+        period: args.period,
+        harmonics: args.harmonics,
+        samples: args.samples,
+        centre,
+        range: args.range,
+        velocity_limit: args.velocity_limit,
+        acceleration_limit: args.acceleration_limit,
+        generations: args.generations,
+        seed: args.seed,
+    };
+    let design = match identify::excite(&arm, &settings) {
+        Ok(d) => d,
+        Err(problems) => return Ok(refused("the excitation", &problems)),
+    };
+    if let Some(path) = &args.trajectory_out {
+        let text = serde_json::to_string_pretty(&design.trajectory)?;
+        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    let mut out = std::io::stdout().lock();
+    serde_json::to_writer_pretty(&mut out, &design)?;
+    std::io::Write::write_all(&mut out, b"\n")?;
+    Ok(ExitCode::SUCCESS)
 }

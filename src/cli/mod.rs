@@ -69,6 +69,9 @@ enum Command {
     /// Identify an arm's base parameters and joint friction from a log (CSV or Parquet) by
     /// weighted least squares, with their covariance; the identified arm drops into `robot.nominal`.
     Identify(identify::IdentifyArgs),
+    /// Design an excitation trajectory for identification: a Fourier series per joint whose
+    /// regressor is as well conditioned as CMA-ES finds, within position, velocity and acceleration limits.
+    Excite(identify::ExciteArgs),
     /// Print the service's OpenAPI document.
     Openapi,
 }
@@ -212,6 +215,7 @@ pub fn main() -> ExitCode {
         Command::Healthcheck { url } => healthcheck(&url),
         Command::Inspect(args) => inspect(args),
         Command::Identify(args) => identify::run(args),
+        Command::Excite(args) => identify::excite(args),
         Command::Openapi => {
             println!(
                 "{}",

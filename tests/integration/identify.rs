@@ -109,6 +109,7 @@ fn assert_predicts(arm: &ArmSpec, log: &Log, relative: f64) {
 #[test]
 fn noise_free_logs_of_the_ur5_and_the_panda_give_their_base_parameters_to_round_off() {
     let fingers = [("panda_finger_joint1", 0.0), ("panda_finger_joint2", 0.0)];
+    let mut unphysical_plain = 0;
     for given in [urdf("ur5_robot.urdf", &[]), urdf("panda.urdf", &fingers)] {
         let truth = heavier(&given);
         let n = truth.dof();
@@ -121,7 +122,17 @@ fn noise_free_logs_of_the_ur5_and_the_panda_give_their_base_parameters_to_round_
             identify::inverse_dynamics_log(&truth, &times(500, 0.013), sines(2.0), &vec![0.0; n], 1).unwrap();
         assert_predicts(&id.arm, &held, 1e-9);
         assert!(id.links.iter().all(|l| l.physical), "{:?}", id.links);
+        assert!(id.not_physical.is_none());
+        // The plain least-change completion of the same base parameters (least squares in
+        // the parameters' own units) is not physical: the consistent one is, with the same
+        // torques (same base parameters, so the same residual).
+        let model = identify::Parameterisation::of(&given).unwrap();
+        let base = identify::BaseParameters::of(&model).unwrap();
+        let estimate = DVector::from_iterator(base.count(), id.base_parameters.iter().map(|b| b.estimate));
+        let plain = model.chain_with(&base.lift(&estimate, &model.values()));
+        unphysical_plain += identify::link_checks(&plain).iter().filter(|l| !l.physical).count();
     }
+    assert!(unphysical_plain > 0, "the plain completion was physical: the test shows nothing");
 }
 
 /// Where the PUMA's run starts and its sines are centred.
@@ -290,4 +301,34 @@ async fn post_identify_answers_with_the_estimates_and_refuses_bad_logs_by_pointe
     let request = json!({"arm": given, "log": only_q, "settings": {"cutoff_hz": 80.0}});
     let problem = post_json(&state, "/v1/identify", &request).await.problem(422);
     assert_eq!(problem["errors"][0]["pointer"], "/settings/cutoff_hz");
+}
+
+#[test]
+fn excite_writes_a_fourier_trajectory_that_runs_and_beats_a_plain_sinusoid() {
+    let dir = tempfile::tempdir().unwrap();
+    let trajectory = dir.path().join("trajectory.json");
+    let out = Command::new(BIN)
+        .args(["excite", "--arm", "puma560", "--harmonics", "3", "--samples", "60", "--generations", "30"])
+        .args(["--trajectory-out", trajectory.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let design: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let (optimised, plain) =
+        (design["condition_number"].as_f64().unwrap(), design["sinusoid_condition_number"].as_f64().unwrap());
+    assert!(optimised <= 0.5 * plain, "{optimised} against {plain}");
+    // The trajectory runs as a spec's reference, starting where it starts.
+    let fourier: Value = serde_json::from_slice(&std::fs::read(&trajectory).unwrap()).unwrap();
+    assert_eq!(fourier["type"], "fourier");
+    let mut spec = puma_run(&torquelab::library::find("puma560").unwrap().arm, 0.2);
+    spec["trajectory"] = fourier;
+    let spec_path = dir.path().join("spec.json");
+    std::fs::write(&spec_path, spec.to_string()).unwrap();
+    let run =
+        Command::new(BIN).args(["run", spec_path.to_str().unwrap(), "--format", "csv"]).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    // Settings out of range are refused by name, exit 2.
+    let out = Command::new(BIN).args(["excite", "--arm", "puma560", "--range=-1"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/settings/range"));
 }

@@ -82,6 +82,8 @@ instances = [
     ]},
     {"trajectory": {"type": "quintic", "start": [0, 0], "goal": two, "duration": 1.0, "t0": 0.0}},
     {"trajectory": {"type": "spline", "times": [0.0, 1.0, 2.0], "points": [[0, 0], [1, 1], [0, 0]]}},
+    {"trajectory": {"type": "fourier", "period": 5.0, "joints": [{"offset": 0.1, "a": [0.2, 0.1], "b": [0.0, 0.1]},
+                                                              {"a": [0.1], "b": [0.3]}]}},
     {"simulation": {"integrator": "dormand_prince45", "max_step": 0.001}},
     {"record": {"spectrum_segment": 8}},
     {"controller": {"type": "pd", "kp": [50.0, 50.0], "kv": [10.0, 10.0]}},

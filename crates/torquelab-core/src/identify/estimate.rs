@@ -209,6 +209,28 @@ fn solve(factor: &Factor) -> Result<DVector<f64>, Vec<Problem>> {
         .ok_or_else(|| vec![Problem::log("does not determine the base parameters (R is singular)".into())])
 }
 
+/// The whole stacked base regressor of `data` (for short designs; fits take it in blocks).
+pub fn stacked(model: &Parameterisation, base: &BaseParameters, data: &Prepared) -> DMatrix<f64> {
+    let n = model.joints();
+    let mut w = DMatrix::zeros(data.t.len() * n, base.count());
+    Rows { model, base, data }.each_block(|first, block, _| {
+        w.view_mut((first * n, 0), (block.nrows(), block.ncols())).copy_from(block);
+    });
+    w
+}
+
+/// cond(W D), D scaling W's columns to unit norm (the one condition number identification
+/// reports and excitation minimises); infinite when a column is zero or W is rank deficient.
+pub fn unit_column_condition(w: &DMatrix<f64>) -> f64 {
+    let norms: Vec<f64> = (0..w.ncols()).map(|c| w.column(c).norm()).collect();
+    if norms.contains(&0.0) {
+        return f64::INFINITY;
+    }
+    let scaled = DMatrix::from_fn(w.nrows(), w.ncols(), |i, c| w[(i, c)] / norms[c]);
+    let s = scaled.singular_values();
+    if s.min() > 0.0 { s.max() / s.min() } else { f64::INFINITY }
+}
+
 /// cond(W D), D scaling W's columns to unit norm, from R (W D = Q R D); or the base parameters
 /// the log cannot tell apart, from the singular vectors of the smallest singular values.
 fn determined(r: &DMatrix<f64>, names: &[String]) -> Result<f64, Vec<Problem>> {

@@ -14,15 +14,18 @@
 mod arm;
 pub mod base;
 pub mod estimate;
+pub mod excite;
 pub mod filter;
 pub mod log;
 pub mod parameters;
 mod physical;
+pub mod uncertainty;
 
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
 pub use base::BaseParameters;
+pub use excite::{Excitation, ExciteSettings, excite};
 pub use log::Log;
 pub use parameters::{FrictionForm, Parameterisation};
 
@@ -247,6 +250,11 @@ pub struct Identification {
     /// arm is then the nearest one of any kind, and `links` says which links are not physical).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub not_physical: Option<String>,
+    /// The covariance as an uncertainty block (DH arms): a correlated normal over the
+    /// identified arm's link masses, rotor inertias and friction, for a tune's
+    /// `uncertainty.monte_carlo.parameters` or a Monte Carlo study's `parameters`, with this
+    /// `arm` as `robot.actual`. Empty for URDF arms (pointers cannot address URDF text).
+    pub uncertainty: Vec<crate::sweep::RandomParameter>,
 }
 
 /// Identifies `arm`'s parameters from `log` (and checks them on `held_out` when given).
@@ -293,6 +301,10 @@ pub fn identify(
         })
         .collect();
     let identified = arm::write(arm, &model, &full).map_err(|e| vec![Problem::arm(e)])?;
+    let uncertainty = match &identified {
+        ArmSpec::Serial(spec) => uncertainty::of(&model, &base, &fit.covariance, &full, spec),
+        _ => Vec::new(),
+    };
     let links = arm::checks(&model.chain_with(&full));
     let covariance = (0..base.count()).map(|i| fit.covariance.row(i).iter().copied().collect()).collect();
     let named = |which: &[usize]| which.iter().map(|&c| names[c].clone()).collect();
@@ -314,6 +326,7 @@ pub fn identify(
         held_out_residual_rms,
         links,
         not_physical: consistency,
+        uncertainty,
     })
 }
 
@@ -418,6 +431,11 @@ pub fn inverse_dynamics_log(
         }
     }
     Ok(log)
+}
+
+/// Each link's physical consistency in `chain` (as [`Identification::links`] reports it).
+pub fn link_checks(chain: &crate::model::SerialChain) -> Vec<LinkCheck> {
+    arm::checks(chain)
 }
 
 /// The base parameters' values of `arm` (in [`BaseParameters::of`]'s order), e.g. the truth a

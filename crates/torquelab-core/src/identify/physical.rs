@@ -16,8 +16,12 @@ use nalgebra::{DMatrix, DVector, Matrix4, SymmetricEigen};
 use super::base::BaseParameters;
 use super::parameters::{FrictionForm, Parameterisation};
 
-/// Projection rounds at most.
-const ROUNDS: usize = 50_000;
+/// Rounds over which the gap between the iterates must shrink by 2% for the search to go on.
+const STALL: usize = 2000;
+
+/// Projection rounds at most (about 20 us each for six or seven links): the Panda of
+/// `tests/integration/identify.rs` takes about 11,500.
+const ROUNDS: usize = 30_000;
 
 /// Each link's J is projected onto eigenvalues of at least this fraction of its largest: a
 /// margin inside the cone, so that the iterates on the affine set, which approach the
@@ -65,7 +69,7 @@ fn parameters_of(j: &Matrix4<f64>, p: &mut [f64]) {
 }
 
 /// The metric: per link the Gram matrix of the map to J under tr(J J'), 1 elsewhere.
-fn metric(model: &Parameterisation) -> DMatrix<f64> {
+pub(super) fn metric(model: &Parameterisation) -> DMatrix<f64> {
     let (p, per) = (model.count(), model.per_joint());
     let mut g = DMatrix::identity(p, p);
     let unit = |a: usize| {
@@ -99,17 +103,27 @@ pub(super) fn consistent(
     let onto_base = |x: &DVector<f64>| -> DVector<f64> { x + &gc * gram.solve(&(base_values - c * x)) };
     let mut x = DVector::from_column_slice(prior);
     let mut q = DVector::zeros(x.len());
-    for _ in 0..ROUNDS {
+    let mut last_violation = f64::INFINITY;
+    for round in 0..ROUNDS {
         let y = onto_base(&x);
         let z = &y + &q;
         let projected = onto_physical(model, &z);
         q = &z - &projected;
-        x = projected;
         // The iterates on the affine set approach the intersection; the first that is
         // physical is the answer (within the margin of the nearest).
         if physical(model, &y) {
             return Ok(y.as_slice().to_vec());
         }
+        // Between sets that do not meet, the iterates' violation of the cones settles at a
+        // positive level: stop once it has shrunk by less than 2% over the last STALL rounds.
+        if round % STALL == STALL - 1 {
+            let now = violation(model, &y);
+            if now > 0.98 * last_violation {
+                break;
+            }
+            last_violation = now;
+        }
+        x = projected;
     }
     Err("no physically consistent arm has the estimated base parameters (the estimate is not \
          physical, and the nearest physical arms do not reach it: noise, or a model that lacks \
@@ -143,6 +157,14 @@ fn onto_physical(model: &Parameterisation, x: &DVector<f64>) -> DVector<f64> {
         }
     }
     out
+}
+
+/// How far the worst link's J is from positive semidefinite: minus its smallest eigenvalue.
+fn violation(model: &Parameterisation, x: &DVector<f64>) -> f64 {
+    let per = model.per_joint();
+    (0..model.joints())
+        .map(|j| -pseudo_inertia(&x.as_slice()[j * per..j * per + 10]).symmetric_eigenvalues().min())
+        .fold(f64::NEG_INFINITY, f64::max)
 }
 
 /// Whether every link's J is positive definite and the drive parameters have their signs.

@@ -239,3 +239,47 @@ fn the_elbow_is_refused_with_the_reason() {
     let e = identify(&arm, &log, None, &Settings::default()).unwrap_err();
     assert_eq!(e[0].place, Place::Arm);
 }
+
+#[test]
+fn the_covariance_becomes_a_correlated_uncertainty_block_a_monte_carlo_study_draws() {
+    let truth = perturbed(&puma());
+    let noise = [0.5, 0.8, 0.3, 0.05, 0.05, 0.02];
+    let log = sine_log(&truth, 1500, 0.01, &noise, 11, 0.0);
+    let id = identify(&puma(), &log, None, &Settings::default()).unwrap();
+    assert!(id.uncertainty.len() >= 18, "{} quantities", id.uncertainty.len());
+    assert!(crate::sweep::distribution_problems(&id.uncertainty).is_empty());
+    // A friction parameter is its own base parameter: its variance is the fit's, in the DH
+    // row's units (at the motor: / G^2 for viscous friction).
+    let ArmSpec::Serial(arm) = &id.arm else { unreachable!() };
+    let g = arm.links[1].gear_ratio;
+    let b = id.base_parameters.iter().position(|b| b.name == "Fv_2").unwrap();
+    let member =
+        id.uncertainty.iter().find(|p| p.pointer == "/robot/actual/links/1/viscous_friction").unwrap();
+    let crate::sweep::Distribution::CorrelatedNormal { mean, covariance, .. } = &member.distribution else {
+        unreachable!()
+    };
+    let row = id.uncertainty.iter().position(|p| p.pointer == member.pointer).unwrap();
+    let want = id.covariance[b][b] / g.powi(4);
+    assert!((covariance[row] - want).abs() <= 1e-9 * want, "{} against {want}", covariance[row]);
+    assert!((mean - arm.links[1].viscous_friction).abs() <= 1e-12 * mean.abs());
+    // A Monte Carlo study of the identified arm with it expands into valid runs.
+    let mut base = crate::spec::SimulationSpec::default();
+    base.robot.nominal = id.arm.clone();
+    base.robot.actual = id.arm.clone();
+    base.initial_state.q = vec![0.0; 6];
+    base.initial_state.qdot = vec![0.0; 6];
+    base.trajectory = crate::spec::TrajectorySpec::Constant { position: vec![0.0; 6] };
+    base.controller =
+        crate::spec::ControllerSpec::Ctc(crate::spec::CtcGains { kp: vec![25.0; 6], kv: vec![10.0; 6] });
+    base.simulation.t_end = 0.01;
+    let mc = crate::sweep::MonteCarloSpec {
+        base,
+        samples: 8,
+        seed: 1,
+        parameters: id.uncertainty.clone(),
+        name: None,
+        labels: Default::default(),
+    };
+    let runs = crate::sweep::monte_carlo_runs(&mc, 100).unwrap();
+    assert_eq!(runs.len(), 8);
+}

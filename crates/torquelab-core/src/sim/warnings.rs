@@ -86,6 +86,11 @@ fn fastest_frequency(trajectory: &TrajectorySpec) -> Option<f64> {
             .iter()
             .flat_map(|j| j.components.iter().filter(|c| c.amplitude != 0.0).map(|c| c.omega.abs()))
             .fold(None, |best: Option<f64>, w| Some(best.map_or(w, |b| b.max(w)))),
+        TrajectorySpec::Fourier { period, joints } => joints
+            .iter()
+            .filter_map(|j| j.a.iter().zip(&j.b).rposition(|(a, b)| *a != 0.0 || *b != 0.0))
+            .max()
+            .map(|l| 2.0 * std::f64::consts::PI / period * (l + 1) as f64),
         _ => None,
     }
 }

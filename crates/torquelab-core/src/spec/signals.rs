@@ -42,6 +42,17 @@ pub enum TrajectorySpec {
         /// One position vector (rad, per joint) per waypoint.
         points: Vec<Vec<f64>>,
     },
+    /// A finite Fourier series per joint (Swevers, Ganseman, Tukel, De Schutter and Van Brussel,
+    /// IEEE TRA 13(5), 1997), periodic with `period`: q_d,j(t) = offset_j + sum_l
+    /// [a_jl / (w_f l) sin(w_f l t) - b_jl / (w_f l) cos(w_f l t)], w_f = 2 pi / period; its
+    /// velocity and acceleration analytic. The excitation trajectories of `torquelab excite`.
+    Fourier {
+        /// The period, s.
+        #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
+        period: f64,
+        /// One series per joint.
+        joints: Vec<FourierSeries>,
+    },
     /// Regulation to a fixed position (rad, per joint).
     Constant {
         /// The set point per joint, rad.
@@ -59,6 +70,39 @@ pub struct SinusoidSum {
     pub offset: f64,
     /// The components.
     pub components: Vec<SinusoidComponent>,
+}
+
+/// One joint's Fourier series: its offset and the coefficients of each harmonic l = 1, 2, ...
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct FourierSeries {
+    /// q_j0, rad (or m). Default 0.
+    #[serde(default)]
+    pub offset: f64,
+    /// a_jl, rad/s: the sine coefficients (the velocity's cosine amplitudes).
+    pub a: Vec<f64>,
+    /// b_jl, rad/s: the cosine coefficients (as many as `a`).
+    pub b: Vec<f64>,
+}
+
+impl FourierSeries {
+    /// The same motion as a sum of sinusoids (a sin x - b cos x = R sin(x - atan2(b, a))):
+    /// the one evaluator of periodic references.
+    pub fn as_sinusoids(&self, period: f64) -> SinusoidSum {
+        let base = 2.0 * std::f64::consts::PI / period;
+        let components = self
+            .a
+            .iter()
+            .zip(&self.b)
+            .enumerate()
+            .map(|(l, (a, b))| {
+                let omega = base * (l + 1) as f64;
+                SinusoidComponent { amplitude: a.hypot(*b) / omega, omega, phase: -b.atan2(*a) }
+            })
+            .collect();
+        SinusoidSum { offset: self.offset, components }
+    }
 }
 
 /// amplitude * sin(omega t + phase).

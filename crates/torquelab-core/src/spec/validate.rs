@@ -636,6 +636,30 @@ fn check_trajectory(c: &mut Check, t: &TrajectorySpec, n: usize) {
                 check_components(c, &format!("{pj}/components"), &s.components);
             }
         }
+        TrajectorySpec::Fourier { period, joints } => {
+            c.positive(format_args!("{p}/period"), "period", *period);
+            if joints.len() != n {
+                c.fail(
+                    format!("{p}/joints"),
+                    format!("needs one entry per joint ({n}), got {}", joints.len()),
+                );
+            }
+            for (j, s) in joints.iter().enumerate() {
+                let pj = format!("{p}/joints/{j}");
+                c.any_finite(format_args!("{pj}/offset"), "offset", s.offset);
+                if s.a.len() != s.b.len() {
+                    c.fail(
+                        format!("{pj}/b"),
+                        format!("needs one coefficient per harmonic of a ({}), got {}", s.a.len(), s.b.len()),
+                    );
+                }
+                for (name, values) in [("a", &s.a), ("b", &s.b)] {
+                    for (l, v) in values.iter().enumerate() {
+                        c.any_finite(format_args!("{pj}/{name}/{l}"), "Fourier coefficient", *v);
+                    }
+                }
+            }
+        }
         TrajectorySpec::Quintic { start, goal, duration, t0 } => {
             c.joints(format_args!("{p}/start"), "start position", start, n, finite_each);
             c.joints(format_args!("{p}/goal"), "goal position", goal, n, finite_each);

@@ -178,6 +178,18 @@ pub enum Distribution {
         #[cfg_attr(feature = "openapi", schema(minimum = 0))]
         std: f64,
     },
+    /// Normal jointly with the other members of its `group` (a multivariate normal): each
+    /// member gives its mean and its row of the group's covariance, over the members in the
+    /// order they are listed (symmetric, positive definite). `torquelab identify` writes these
+    /// from an identification's covariance.
+    CorrelatedNormal {
+        /// The group's name: its members are drawn together.
+        group: String,
+        /// Mean.
+        mean: f64,
+        /// This member's row of the group's covariance.
+        covariance: Vec<f64>,
+    },
     /// log-uniform on [low, high): exp of a uniform between ln low and ln high.
     LogUniform {
         /// Lower bound (> 0).
@@ -654,6 +666,10 @@ impl Distribution {
             if v.is_finite() { Ok(()) } else { Err((at, format!("must be finite, got {v}"))) }
         };
         match *self {
+            Distribution::CorrelatedNormal { mean, ref covariance, .. } => {
+                finite("/mean", mean)?;
+                covariance.iter().try_for_each(|v| finite("/covariance", *v))
+            }
             Distribution::Uniform { low, high } => {
                 finite("/low", low)?;
                 finite("/high", high)?;
@@ -686,8 +702,10 @@ impl Distribution {
         }
     }
 
+    /// A draw of an independent distribution (a correlated one is drawn with its group).
     fn sample(&self, rng: &mut ChaCha8Rng) -> f64 {
         match *self {
+            Distribution::CorrelatedNormal { .. } => unreachable!("drawn with its group"),
             Distribution::Uniform { low, high } => low + (high - low) * rand::RngExt::random::<f64>(rng),
             Distribution::Normal { mean, std } => {
                 let z: f64 = StandardNormal.sample(rng);
@@ -708,16 +726,9 @@ fn monte_carlo_base(mc: &MonteCarloSpec, max_runs: usize) -> Result<serde_json::
     check_count(mc.samples, max_runs, "/samples")?;
     let pointers: Vec<&str> = mc.parameters.iter().map(|p| p.pointer.as_str()).collect();
     let base = base_value(&mc.base, &pointers)?;
-    let problems: Vec<Problem> = mc
-        .parameters
-        .iter()
-        .enumerate()
-        .filter_map(|(i, p)| {
-            p.distribution
-                .check()
-                .err()
-                .map(|(at, e)| Problem::new(format!("/parameters/{i}/distribution{at}"), e))
-        })
+    let problems: Vec<Problem> = distribution_problems(&mc.parameters)
+        .into_iter()
+        .map(|(i, at, e)| Problem::new(format!("/parameters/{i}/distribution{at}"), e))
         .collect();
     if problems.is_empty() { Ok(base) } else { Err(problems) }
 }
@@ -732,21 +743,154 @@ pub(crate) fn monte_carlo_runs(
         .collect()
 }
 
+/// Every problem of `parameters`' distributions: (parameter, where below its distribution,
+/// what), each distribution alone, then each correlated group as a whole (one row per member,
+/// symmetric, positive definite).
+pub(crate) fn distribution_problems(parameters: &[RandomParameter]) -> Vec<(usize, &'static str, String)> {
+    let mut problems: Vec<(usize, &'static str, String)> = parameters
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| p.distribution.check().err().map(|(at, e)| (i, at, e)))
+        .collect();
+    let mut seen: Vec<&str> = Vec::new();
+    for p in parameters {
+        let Distribution::CorrelatedNormal { group, .. } = &p.distribution else { continue };
+        if seen.contains(&group.as_str()) {
+            continue;
+        }
+        seen.push(group);
+        let members = group_members(parameters, group);
+        let m = members.len();
+        if let Some(&(i, _, row)) = members.iter().find(|(_, _, row)| row.len() != m) {
+            problems.push((
+                i,
+                "/covariance",
+                format!("needs one entry per member of group {group:?} ({m}), got {}", row.len()),
+            ));
+            continue;
+        }
+        let sigma = nalgebra::DMatrix::from_fn(m, m, |r, c| members[r].2[c]);
+        let scale = sigma.amax().max(f64::MIN_POSITIVE);
+        if let Some((r, c)) = (0..m)
+            .flat_map(|r| (0..m).map(move |c| (r, c)))
+            .find(|&(r, c)| (sigma[(r, c)] - sigma[(c, r)]).abs() > 1e-12 * scale)
+        {
+            problems.push((members[r].0, "/covariance", format!("the group's covariance must be symmetric: entry {c} is {}, and member {c}'s entry {r} is {}", sigma[(r, c)], sigma[(c, r)])));
+        } else if sigma.cholesky().is_none() {
+            problems.push((
+                members[0].0,
+                "/covariance",
+                format!("the covariance of group {group:?} is not positive definite"),
+            ));
+        }
+    }
+    problems
+}
+
+/// The members of a correlated group: (index among the parameters, mean, covariance row).
+fn group_members<'a>(parameters: &'a [RandomParameter], group: &str) -> Vec<(usize, f64, &'a [f64])> {
+    parameters
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| match &p.distribution {
+            Distribution::CorrelatedNormal { group: g, mean, covariance } if g == group => {
+                Some((i, *mean, covariance.as_slice()))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+/// One draw of a correlated group: mean + L z, L the Cholesky factor of its covariance and z
+/// standard normals drawn in the members' order.
+fn draw_group(parameters: &[RandomParameter], group: &str, rng: &mut ChaCha8Rng) -> Vec<f64> {
+    let members = group_members(parameters, group);
+    let m = members.len();
+    let sigma = nalgebra::DMatrix::from_fn(m, m, |r, c| members[r].2[c]);
+    let l = sigma.cholesky().expect("validated positive definite").l();
+    let z = nalgebra::DVector::from_iterator(m, (0..m).map(|_| StandardNormal.sample(rng)));
+    let x = l * z;
+    members.iter().enumerate().map(|(k, (_, mean, _))| mean + x[k]).collect()
+}
+
 /// Sample `index`'s values of `parameters`: they depend only on (seed, index).
 pub(crate) fn draw(seed: u64, index: usize, parameters: &[RandomParameter]) -> Vec<ParameterValue> {
     let mut key = [0u8; 32];
     key[..8].copy_from_slice(&seed.to_le_bytes());
     key[8..16].copy_from_slice(&(index as u64).to_le_bytes());
     let mut rng = ChaCha8Rng::from_seed(key);
+    // A correlated group is drawn whole where its first member is listed.
+    let mut groups: Vec<(&str, Vec<f64>, usize)> = Vec::new();
     parameters
         .iter()
-        .map(|p| ParameterValue { pointer: p.pointer.clone(), value: p.distribution.sample(&mut rng) })
+        .map(|p| {
+            let value = match &p.distribution {
+                Distribution::CorrelatedNormal { group, .. } => {
+                    let at = match groups.iter().position(|(g, _, _)| g == group) {
+                        Some(at) => at,
+                        None => {
+                            groups.push((group, draw_group(parameters, group, &mut rng), 0));
+                            groups.len() - 1
+                        }
+                    };
+                    let (_, values, next) = &mut groups[at];
+                    *next += 1;
+                    values[*next - 1]
+                }
+                d => d.sample(&mut rng),
+            };
+            ParameterValue { pointer: p.pointer.clone(), value }
+        })
         .collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_correlated_group_is_drawn_with_its_covariance() {
+        let member = |pointer: &str, mean: f64, covariance: Vec<f64>| RandomParameter {
+            pointer: pointer.into(),
+            distribution: Distribution::CorrelatedNormal { group: "id".into(), mean, covariance },
+        };
+        let parameters = vec![
+            member("/a", 1.0, vec![4.0, 1.2]),
+            RandomParameter {
+                pointer: "/u".into(),
+                distribution: Distribution::Uniform { low: 0.0, high: 1.0 },
+            },
+            member("/b", -2.0, vec![1.2, 1.0]),
+        ];
+        assert!(distribution_problems(&parameters).is_empty());
+        let draws: Vec<[f64; 2]> = (0..20_000)
+            .map(|k| {
+                let d = draw(3, k, &parameters);
+                [d[0].value, d[2].value]
+            })
+            .collect();
+        let n = draws.len() as f64;
+        let mean = [draws.iter().map(|d| d[0]).sum::<f64>() / n, draws.iter().map(|d| d[1]).sum::<f64>() / n];
+        let cov = |a: usize, b: usize| {
+            draws.iter().map(|d| (d[a] - mean[a]) * (d[b] - mean[b])).sum::<f64>() / (n - 1.0)
+        };
+        // Standard errors at 20,000 draws: about 0.014 on the means, 0.04 on the variance 4.
+        assert!((mean[0] - 1.0).abs() < 0.05 && (mean[1] + 2.0).abs() < 0.03, "{mean:?}");
+        assert!(
+            (cov(0, 0) - 4.0).abs() < 0.15
+                && (cov(1, 1) - 1.0).abs() < 0.04
+                && (cov(0, 1) - 1.2).abs() < 0.06
+        );
+        // Deterministic in (seed, index).
+        assert_eq!(draw(3, 17, &parameters), draw(3, 17, &parameters));
+        // A covariance that is not one.
+        let bad = vec![member("/a", 1.0, vec![1.0, 2.0]), member("/b", 0.0, vec![2.0, 1.0])];
+        assert!(distribution_problems(&bad)[0].2.contains("not positive definite"));
+        let bad = vec![member("/a", 1.0, vec![1.0, 0.5]), member("/b", 0.0, vec![0.4, 1.0])];
+        assert!(distribution_problems(&bad)[0].2.contains("symmetric"));
+        let bad = vec![member("/a", 1.0, vec![1.0]), member("/b", 0.0, vec![0.0, 1.0])];
+        assert!(distribution_problems(&bad)[0].2.contains("one entry per member"));
+    }
 
     #[test]
     fn a_star_stands_for_every_index_of_the_array_there() {

@@ -44,6 +44,9 @@ impl Trajectory {
         match spec {
             TrajectorySpec::Paper {} => Trajectory::Paper,
             TrajectorySpec::Sinusoids { joints } => Trajectory::Sinusoids(joints.clone()),
+            TrajectorySpec::Fourier { period, joints } => {
+                Trajectory::Sinusoids(joints.iter().map(|j| j.as_sinusoids(*period)).collect())
+            }
             TrajectorySpec::Quintic { start, goal, duration, t0 } => {
                 Trajectory::Quintic { start: start.clone(), goal: goal.clone(), duration: *duration, t0: *t0 }
             }

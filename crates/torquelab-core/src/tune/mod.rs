@@ -860,15 +860,20 @@ fn member_set(
         if held_out.is_none() && samples == 0 {
             problems.push(Problem::new("/uncertainty/monte_carlo/samples", "at least one sample is needed"));
         }
-        for (i, p) in mc.parameters.iter().enumerate() {
-            let at = format!("/uncertainty/monte_carlo/parameters/{i}");
-            if held_out.is_none() {
+        if held_out.is_none() {
+            for (i, p) in mc.parameters.iter().enumerate() {
                 if let Some(problem) = crate::sweep::number_problem(base, &p.pointer) {
-                    problems.push(Problem::new(format!("{at}/pointer"), problem));
+                    problems.push(Problem::new(
+                        format!("/uncertainty/monte_carlo/parameters/{i}/pointer"),
+                        problem,
+                    ));
                 }
-                if let Err((below, e)) = p.distribution.check() {
-                    problems.push(Problem::new(format!("{at}/distribution{below}"), e));
-                }
+            }
+            for (i, below, e) in crate::sweep::distribution_problems(&mc.parameters) {
+                problems.push(Problem::new(
+                    format!("/uncertainty/monte_carlo/parameters/{i}/distribution{below}"),
+                    e,
+                ));
             }
         }
         if !problems.is_empty() {
