@@ -71,18 +71,25 @@ pub fn resolve_arm(arg: &str, locked: &[(String, f64)]) -> anyhow::Result<ArmSpe
     }
 }
 
+/// The arm `--arm` names, validated as a nominal arm (locally: no joint limit), or the exit
+/// of its refusal.
+fn checked_arm(arg: &str, locked: &[(String, f64)]) -> anyhow::Result<Result<ArmSpec, ExitCode>> {
+    let arm = resolve_arm(arg, locked)?;
+    let limits = Limits { max_joints: usize::MAX, ..Limits::default() };
+    let problems = torquelab::inspect::arm_problems(&arm, &limits, "/arm");
+    Ok(if problems.is_empty() { Ok(arm) } else { Err(refused("the arm", &problems)) })
+}
+
 fn read_log(path: &Path, joints: usize) -> anyhow::Result<Result<Log, Vec<identify::Problem>>> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     Ok(torquelab::logs::read(&bytes).and_then(|columns| Log::from_columns(columns, joints)))
 }
 
 pub fn run(args: IdentifyArgs) -> anyhow::Result<ExitCode> {
-    let arm = resolve_arm(&args.arm, &args.locked)?;
-    let limits = Limits { max_joints: usize::MAX, ..Limits::default() };
-    let problems = torquelab::inspect::arm_problems(&arm, &limits, "/arm");
-    if !problems.is_empty() {
-        return Ok(refused("the arm", &problems));
-    }
+    let arm = match checked_arm(&args.arm, &args.locked)? {
+        Ok(arm) => arm,
+        Err(code) => return Ok(code),
+    };
     let n = arm.dof();
     let log = match read_log(&args.log, n)? {
         Ok(log) => log,
@@ -220,12 +227,10 @@ pub struct ExciteArgs {
 
 /// `torquelab excite`: a Fourier excitation trajectory for identification.
 pub fn excite(args: ExciteArgs) -> anyhow::Result<ExitCode> {
-    let arm = resolve_arm(&args.arm, &args.locked)?;
-    let limits = Limits { max_joints: usize::MAX, ..Limits::default() };
-    let problems = torquelab::inspect::arm_problems(&arm, &limits, "/arm");
-    if !problems.is_empty() {
-        return Ok(refused("the arm", &problems));
-    }
+    let arm = match checked_arm(&args.arm, &args.locked)? {
+        Ok(arm) => arm,
+        Err(code) => return Ok(code),
+    };
     let home = torquelab::library::find(&args.arm).map(|m| m.home);
     let centre = if args.centre.is_empty() { home } else { Some(args.centre) };
     let settings = ExciteSettings {

@@ -185,23 +185,6 @@ pub fn residual_rms(
     (0..n).map(|j| (squares[j] / counted[j].max(1) as f64).sqrt()).collect()
 }
 
-/// The predicted torques of `theta` on `data`, per joint.
-pub fn predicted(
-    model: &Parameterisation,
-    base: &BaseParameters,
-    theta: &DVector<f64>,
-    data: &Prepared,
-) -> Vec<Vec<f64>> {
-    let n = model.joints();
-    let mut out = vec![Vec::with_capacity(data.t.len()); n];
-    Rows { model, base, data }.each_block(|_, w, _| {
-        for (i, v) in (w * theta).iter().enumerate() {
-            out[i % n].push(*v);
-        }
-    });
-    out
-}
-
 fn solve(factor: &Factor) -> Result<DVector<f64>, Vec<Problem>> {
     factor
         .r

@@ -19,8 +19,7 @@ use super::parameters::{FrictionForm, Parameterisation};
 /// Rounds over which the gap between the iterates must shrink by 2% for the search to go on.
 const STALL: usize = 2000;
 
-/// Projection rounds at most (about 20 us each for six or seven links): the Panda of
-/// `tests/integration/identify.rs` takes about 11,500.
+/// Projection rounds at most: the Panda of `tests/integration/identify.rs` takes about 11,500.
 const ROUNDS: usize = 30_000;
 
 /// Each link's J is projected onto eigenvalues of at least this fraction of its largest: a

@@ -624,29 +624,14 @@ fn check_trajectory(c: &mut Check, t: &TrajectorySpec, n: usize) {
     match t {
         TrajectorySpec::Paper {} => needs_two_joints(c, p, "the paper's trajectory", n),
         TrajectorySpec::Sinusoids { joints } => {
-            if joints.len() != n {
-                c.fail(
-                    format!("{p}/joints"),
-                    format!("needs one entry per joint ({n}), got {}", joints.len()),
-                );
-            }
-            for (j, s) in joints.iter().enumerate() {
-                let pj = format!("{p}/joints/{j}");
-                c.any_finite(format_args!("{pj}/offset"), "offset", s.offset);
-                check_components(c, &format!("{pj}/components"), &s.components);
+            for (j, s) in per_joint(c, p, joints, n, |s| s.offset) {
+                check_components(c, &format!("{p}/joints/{j}/components"), &s.components);
             }
         }
         TrajectorySpec::Fourier { period, joints } => {
             c.positive(format_args!("{p}/period"), "period", *period);
-            if joints.len() != n {
-                c.fail(
-                    format!("{p}/joints"),
-                    format!("needs one entry per joint ({n}), got {}", joints.len()),
-                );
-            }
-            for (j, s) in joints.iter().enumerate() {
+            for (j, s) in per_joint(c, p, joints, n, |s| s.offset) {
                 let pj = format!("{p}/joints/{j}");
-                c.any_finite(format_args!("{pj}/offset"), "offset", s.offset);
                 if s.a.len() != s.b.len() {
                     c.fail(
                         format!("{pj}/b"),
@@ -671,6 +656,24 @@ fn check_trajectory(c: &mut Check, t: &TrajectorySpec, n: usize) {
             c.joints(format_args!("{p}/position"), "set point", position, n, finite_each);
         }
     }
+}
+
+/// A periodic trajectory's per-joint entries: one per joint, each offset finite; the entries
+/// with their index, for the checks of their own kind.
+fn per_joint<'a, T>(
+    c: &mut Check,
+    p: &str,
+    joints: &'a [T],
+    n: usize,
+    offset: impl Fn(&T) -> f64,
+) -> std::iter::Enumerate<std::slice::Iter<'a, T>> {
+    if joints.len() != n {
+        c.fail(format!("{p}/joints"), format!("needs one entry per joint ({n}), got {}", joints.len()));
+    }
+    for (j, s) in joints.iter().enumerate() {
+        c.any_finite(format_args!("{p}/joints/{j}/offset"), "offset", offset(s));
+    }
+    joints.iter().enumerate()
 }
 
 fn check_components(c: &mut Check, p: &str, components: &[SinusoidComponent]) {
