@@ -12,7 +12,7 @@ mod worker;
 
 use std::io::{IsTerminal, Write};
 use std::ops::ControlFlow;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, bail};
@@ -72,6 +72,12 @@ enum Command {
     /// Design an excitation trajectory for identification: a Fourier series per joint whose
     /// regressor is as well conditioned as CMA-ES finds, within position, velocity and acceleration limits.
     Excite(identify::ExciteArgs),
+    /// Print a spec or job file as it is read: library arms, the actual arm given as the nominal
+    /// with changes, and presets resolved, every default filled in (exit 2 when it does not read).
+    Resolve {
+        /// The spec or job file (a job file has a `kind`), or `-` for standard input.
+        file: PathBuf,
+    },
     /// Print the service's OpenAPI document.
     Openapi,
 }
@@ -216,6 +222,7 @@ pub fn main() -> ExitCode {
         Command::Inspect(args) => inspect(args),
         Command::Identify(args) => identify::run(args),
         Command::Excite(args) => identify::excite(args),
+        Command::Resolve { file } => resolve(&file),
         Command::Openapi => {
             println!(
                 "{}",
@@ -280,6 +287,35 @@ fn print_problems(problems: &[Problem]) -> ExitCode {
     ExitCode::from(INVALID_SPEC)
 }
 
+fn resolve(path: &Path) -> anyhow::Result<ExitCode> {
+    let text = read_input(path)?;
+    let document: serde_json::Value = match serde_json::from_str(&text) {
+        Ok(document) => document,
+        Err(e) => return Ok(print_problems(&[Problem::new("", e.to_string())])),
+    };
+    let read = if document.get("kind").is_some() {
+        parse_json_all::<torquelab::job::JobRequest>(text.as_bytes()).map(serde_json::to_value)
+    } else {
+        parse_json_all::<SimulationSpec>(text.as_bytes()).map(serde_json::to_value)
+    };
+    match read {
+        Ok(resolved) => {
+            println!("{}", serde_json::to_string_pretty(&resolved?)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(errors) => Ok(print_problems(&errors.into_iter().map(|e| e.problem).collect::<Vec<_>>())),
+    }
+}
+
+/// The text of a file, or of standard input for `-`.
+fn read_input(path: &Path) -> anyhow::Result<String> {
+    if path.as_os_str() == "-" {
+        std::io::read_to_string(std::io::stdin()).context("reading standard input")
+    } else {
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))
+    }
+}
+
 fn load_spec(args: &RunArgs) -> anyhow::Result<Result<SimulationSpec, Vec<Problem>>> {
     if let Some(name) = &args.preset {
         return match presets::find(name) {
@@ -288,11 +324,7 @@ fn load_spec(args: &RunArgs) -> anyhow::Result<Result<SimulationSpec, Vec<Proble
         };
     }
     let path = args.spec.as_ref().expect("clap requires a spec or a preset");
-    let text = if path.as_os_str() == "-" {
-        std::io::read_to_string(std::io::stdin()).context("reading the spec from standard input")?
-    } else {
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?
-    };
+    let text = read_input(path)?;
     Ok(parse_json_all(text.as_bytes()).map_err(|errors| errors.into_iter().map(|e| e.problem).collect()))
 }
 

@@ -142,7 +142,55 @@ pub fn finish(mut doc: Value) -> Value {
     let out = doc["components"]["schemas"].as_object_mut().expect("the document has schemas");
     out.extend(replaced);
     out.extend(added);
+    references(out);
     doc
+}
+
+/// The names [`spec::reference`](crate::spec::reference) resolves before a body is read: a
+/// library arm wherever an arm is (`ArmSpec_library`), the actual arm as the nominal with
+/// changes (`ActualArmSpec_nominal`, only at `robot.actual`), a preset as the start of a spec.
+fn references(schemas: &mut Map<String, Value>) {
+    use crate::spec::reference::{LibraryArm, NominalArm};
+    use utoipa::PartialSchema;
+    let variant = |schema: utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>, tag: &str| {
+        let mut schema = serde_json::to_value(schema).expect("a schema serialises");
+        schema["properties"]["model"] = json!({"type": "string", "enum": [tag]});
+        let required =
+            schema.as_object_mut().expect("an object schema").entry("required").or_insert(json!([]));
+        required.as_array_mut().expect("a list").insert(0, "model".into());
+        schema["additionalProperties"] = false.into();
+        schema
+    };
+    let mut library = variant(LibraryArm::schema(), "library");
+    let names: Vec<&str> = crate::library::all().iter().map(|m| m.name).collect();
+    library["properties"]["name"]["enum"] = json!(names);
+    add_variant(schemas, "ArmSpec", "library", library);
+    let mut actual = schemas["ArmSpec"].clone();
+    actual["description"] =
+        "The actual arm: any arm, or the nominal arm with changes (`\"model\": \"nominal\"`).".into();
+    schemas.insert("ActualArmSpec".into(), actual);
+    let nominal = variant(NominalArm::schema(), "nominal");
+    add_variant(schemas, "ActualArmSpec", "nominal", nominal);
+    schemas["RobotSpec"]["properties"]["actual"]["$ref"] = "#/components/schemas/ActualArmSpec".into();
+    let presets: Vec<&str> = crate::presets::all().iter().map(|p| p.name).collect();
+    schemas["SimulationSpec"]["properties"]["preset"] = json!({
+        "type": "string",
+        "enum": presets,
+        "description": "Start from this preset (`GET /v1/presets` lists them): the other members given are \
+                        merged into the preset's spec, an object member by member (null removes a member, so \
+                        that it takes its default), a tagged object (`type`, `model`) of another kind replacing \
+                        the preset's; a change to a tagged object names its tag."
+    });
+}
+
+/// Adds `schema` as the variant `tag` of the tagged union `union` (a component `{union}_{tag}`).
+fn add_variant(schemas: &mut Map<String, Value>, union: &str, tag: &str, schema: Value) {
+    let component = format!("{union}_{tag}");
+    let reference = format!("#/components/schemas/{component}");
+    schemas.insert(component, schema);
+    let union = &mut schemas[union];
+    union["oneOf"].as_array_mut().expect("a union").push(json!({"$ref": reference}));
+    union["discriminator"]["mapping"][tag] = reference.into();
 }
 
 /// Every series and metric (joint and Cartesian) states its unit as `x-unit` (at a revolute joint,

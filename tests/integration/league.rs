@@ -72,7 +72,7 @@ async fn bad_league_requests_are_refused_whole_with_every_problem_named() {
     let p = post_json(&state, "/v1/jobs", &bad).await.problem(422);
     assert_eq!(p["errors"][0]["pointer"], "/controllers/1/name", "{p}");
     let mut bad = small_league();
-    bad["controllers"][0]["parameters"][0]["pointers"][1] = json!("/controller/kpp/1");
+    bad["controllers"][0]["parameters"][0]["pointers"][0] = json!("/controller/kpp/1");
     bad["controllers"][2]["controller"]["gamma"] = json!([1.0, 2.0]);
     bad["scenarios"][1]["base"]["simulation"]["t_end"] = json!(-2);
     bad["validation"]["samples"] = json!(0);
@@ -80,7 +80,7 @@ async fn bad_league_requests_are_refused_whole_with_every_problem_named() {
     let pointers: Vec<&str> =
         p["errors"].as_array().unwrap().iter().map(|e| e["pointer"].as_str().unwrap()).collect();
     for expected in [
-        "/controllers/0/parameters/0/pointers/1",
+        "/controllers/0/parameters/0/pointers/0",
         "/controllers/2/controller/gamma",
         "/scenarios/1/base/simulation/t_end",
     ] {

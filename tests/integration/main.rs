@@ -24,6 +24,7 @@ mod physics;
 mod postgres;
 mod python;
 mod quota;
+mod references;
 mod serial;
 mod service;
 mod studies;

@@ -410,3 +410,16 @@ fn implausible_masses_lengths_and_inertias_are_refused_with_their_range_on_every
         assert!(preset.spec.validate(&Limits::default()).is_ok(), "{}", preset.name);
     }
 }
+
+/// A step longer than the run is refused: its record period (`record.every` steps) overflowed to
+/// infinity and was answered as null where the document promises a number (schemathesis found it).
+#[test]
+fn a_step_longer_than_the_run_is_refused() {
+    let mut spec = preset("paper-case-1");
+    spec.simulation.t_end = 4e16;
+    spec.simulation.dt = 6.8e307;
+    let p = problems(&spec);
+    assert!(has(&p, "/simulation/dt", "longer than the run (t_end = 40000000000000000 s)"), "{p:?}");
+    spec.simulation.dt = spec.simulation.t_end;
+    assert!(!problems(&spec).iter().any(|p| p.message.contains("longer than the run")));
+}

@@ -9,6 +9,7 @@ pub mod bounds;
 mod controller;
 pub mod cost;
 mod parse;
+pub mod reference;
 mod robot;
 mod signals;
 mod validate;

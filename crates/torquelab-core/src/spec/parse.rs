@@ -59,6 +59,24 @@ const MAX_PARSE_PROBLEMS: usize = 50;
 /// (each with the nearest valid name suggested), then the first other problem
 /// of shape or type; a syntax error alone. Never empty on failure.
 pub fn parse_json_all<T: serde::de::DeserializeOwned>(json: &[u8]) -> Result<T, Vec<JsonError>> {
+    // Library arms, the actual arm as the nominal with changes, presets: resolved first.
+    let resolved;
+    let json = match serde_json::from_slice::<serde_json::Value>(json) {
+        Ok(mut document) => match super::reference::resolve(&mut document) {
+            Ok(false) => json,
+            Ok(true) => {
+                resolved = serde_json::to_vec(&document).expect("a document serialises");
+                &resolved[..]
+            }
+            Err(problems) => {
+                return Err(problems
+                    .into_iter()
+                    .map(|problem| JsonError { problem, syntax: false })
+                    .collect());
+            }
+        },
+        Err(_) => json,
+    };
     let de = &mut serde_json::Deserializer::from_slice(json);
     let first = match serde_path_to_error::deserialize(de) {
         Ok(value) => return Ok(value),

@@ -415,6 +415,15 @@ impl SimulationSpec {
         if !(s.t_end > 0.0 && s.dt > 0.0 && s.t_end.is_finite() && s.dt.is_finite()) {
             return;
         }
+        if s.dt > s.t_end {
+            // A step longer than the run records nothing past t = 0 (and its record period,
+            // `record.every` steps, can overflow to infinity).
+            c.fail(
+                "/simulation/dt",
+                format!("the time step {} s is longer than the run (t_end = {} s)", s.dt, s.t_end),
+            );
+            return;
+        }
         let fixed = s.integrator != IntegratorKind::DormandPrince45;
         let steps = s.planned_steps();
         if fixed && steps > limits.max_steps as f64 {
