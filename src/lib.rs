@@ -7,8 +7,8 @@
 //! shared PostgreSQL queue, the HTTP API and the CLI's output formats.
 
 pub use torquelab_core::{
-    control, disturbance, identify, inspect, job, league, library, model, presets, sim, spec, sweep,
-    trajectory, tune,
+    control, defaults, disturbance, document, identify, inspect, job, league, library, model, presets, sim,
+    spec, sweep, trajectory, tune,
 };
 
 pub mod cluster;

@@ -59,7 +59,7 @@ pub fn resolve_arm(arg: &str, locked: &[(String, f64)]) -> anyhow::Result<ArmSpe
                 gravity: [0.0, 0.0, -9.81],
             }));
         }
-        return torquelab::spec::parse_json::<ArmSpec>(text.as_bytes())
+        return torquelab::document::parse_json::<ArmSpec>(text.as_bytes())
             .map_err(|e| anyhow::anyhow!("{arg}: {}", e.problem));
     }
     match torquelab::library::find(arg) {

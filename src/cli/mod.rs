@@ -19,7 +19,8 @@ use anyhow::{Context, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 
 use torquelab::columnar::{self, Columnar};
-use torquelab::spec::{Limits, Problem, SimulationSpec, parse_json_all};
+use torquelab::document::parse_json_all;
+use torquelab::spec::{Limits, Problem, SimulationSpec};
 use torquelab::{output, presets, sim};
 
 #[derive(Parser)]
@@ -168,7 +169,7 @@ fn inspect(args: InspectArgs) -> anyhow::Result<ExitCode> {
         torquelab::library::find(name).ok_or_else(|| anyhow::anyhow!("no model named {name:?}"))?.arm
     } else if let Some(path) = &args.arm {
         let text = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-        torquelab::spec::parse_json::<ArmSpec>(&text)
+        torquelab::document::parse_json::<ArmSpec>(&text)
             .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.problem))?
     } else if let Some(path) = &args.urdf {
         let urdf = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;

@@ -146,11 +146,11 @@ pub fn finish(mut doc: Value) -> Value {
     doc
 }
 
-/// The names [`spec::reference`](crate::spec::reference) resolves before a body is read: a
+/// The names [`document`](crate::document) resolves before a body is read: a
 /// library arm wherever an arm is (`ArmSpec_library`), the actual arm as the nominal with
 /// changes (`ActualArmSpec_nominal`, only at `robot.actual`), a preset as the start of a spec.
 fn references(schemas: &mut Map<String, Value>) {
-    use crate::spec::reference::{LibraryArm, NominalArm};
+    use crate::document::{LibraryArm, NominalArm};
     use utoipa::PartialSchema;
     let variant = |schema: utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>, tag: &str| {
         let mut schema = serde_json::to_value(schema).expect("a schema serialises");

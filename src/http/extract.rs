@@ -7,7 +7,8 @@ use serde::de::DeserializeOwned;
 
 use super::error::ApiError;
 use crate::columnar::Columnar;
-use crate::spec::{Problem, parse_json_all};
+use crate::document::parse_json_all;
+use crate::spec::Problem;
 
 /// A JSON body: 415 without a JSON content type, 413 over the body limit,
 /// 400 for text that is not JSON, 422 (with the field's pointer) for JSON of the wrong shape.

@@ -107,7 +107,9 @@ pub struct ControllerTemplates {
 
 /// A controller of every type to start from, sized for an arm of `joints` joints: the paper's
 /// gains on the elbow, critically damped CTC gains (Kp = 25, Kv = 10) on any other arm. What the
-/// dashboard's controller picker puts into the spec.
+/// dashboard's controller picker puts into the spec, and where a spec's missing per-joint members
+/// come from (torque-level gains and inertias, given here for a joint of unit inertia, scaled by
+/// the joint's M0_ii(q(0)) there).
 #[utoipa::path(get, path = "/v1/controllers", operation_id = "list_controllers", tag = "presets",
     params(Joints),
     responses((status = 200, description = "One controller of each type", body = ControllerTemplates),

@@ -98,7 +98,7 @@ async fn bad_league_requests_are_refused_whole_with_every_problem_named() {
 fn the_example_leagues_plan_within_the_default_limits() {
     for file in ["comparators.json", "elbow-small.json"] {
         let text = std::fs::read(format!("{ROOT}/examples/league/{file}")).unwrap();
-        let request: torquelab::job::JobRequest = torquelab::spec::parse_json_all(&text).unwrap();
+        let request: torquelab::job::JobRequest = torquelab::document::parse_json_all(&text).unwrap();
         let torquelab::job::JobRequest::League(spec) = request else { panic!("{file} is no league") };
         let plan = torquelab::league::LeaguePlan::new(&spec, &torquelab::spec::Limits::default(), 20_000)
             .unwrap_or_else(|p| panic!("{file}: {p:?}"));

@@ -88,7 +88,7 @@ fn the_default_spec_is_the_literal_case_3_without_disturbance() {
     let mut literal = preset("paper-case-3");
     literal.disturbances.clear();
     assert_eq!(SimulationSpec::default(), literal);
-    let parsed = parse_spec("{}").unwrap();
+    let parsed = torquelab::document::parse_spec("{}").unwrap();
     assert_eq!(parsed, SimulationSpec::default());
 }
 

@@ -512,13 +512,15 @@ fn a_spec_that_names_only_a_six_joint_arm_runs_with_defaults_fitted_to_it() {
     let result = sim::simulate(&spec, &Limits::default()).expect("runs from the defaults");
     assert_eq!(result.status, sim::RunStatus::Completed, "{}", result.message);
     let resolved = &result.resolved;
-    assert_eq!(resolved.spec.initial_state.q, vec![0.0; 6]);
+    let home = torquelab::library::find("puma560").unwrap().home;
+    assert_eq!(resolved.spec.initial_state.q, home, "q(0) is the library model's home pose");
     assert_eq!(resolved.spec.controller, ControllerSpec::default_for(6));
     let TrajectorySpec::Sinusoids { joints } = &resolved.spec.trajectory else {
         panic!("{:?}", resolved.spec.trajectory)
     };
     assert_eq!(joints.len(), 6);
     assert_eq!(joints[5].components[0].omega, 1.0 + 0.25 * 5.0);
+    assert_eq!(joints.iter().map(|j| j.offset).collect::<Vec<_>>(), home, "the reference starts at q(0)");
     assert!(
         resolved.conventions.iter().any(|c| c.contains("fitted to the 6-joint arm")),
         "{:?}",
@@ -576,4 +578,60 @@ fn mass_scale_scales_mass_and_inertia_together_and_mass_alone_leaves_the_inertia
     spec.robot.actual = ArmSpec::Serial(bad);
     let problems = spec.validate(&Limits::default()).unwrap_err();
     assert!(problems.iter().any(|p| p.pointer == "/robot/nominal/links/2/mass_scale"), "{problems:?}");
+}
+
+/// Every controller runs on a 6-joint arm from its type alone: what it leaves out is sized for
+/// the arm (per-joint vectors from its template, torque-level gains and inertias times the
+/// joint's M0_ii(q(0)), TDE's control period one step), and what it gives stays.
+#[test]
+fn every_controller_runs_on_six_joints_from_its_type_alone() {
+    for arm in ["puma560", "stanford-arm"] {
+        let model = torquelab::library::find(arm).unwrap();
+        for template in torquelab::spec::controller_templates(6) {
+            let kind = template.kind();
+            let text = serde_json::json!({
+                "robot": {"nominal": {"model": "library", "name": arm}, "actual": {"model": "nominal"}},
+                "controller": {"type": kind},
+                "simulation": {"t_end": 2.0},
+                "record": {"every": 100}
+            });
+            let spec: SimulationSpec =
+                torquelab::document::parse_json_all(text.to_string().as_bytes()).unwrap();
+            let result =
+                sim::simulate(&spec, &Limits::default()).unwrap_or_else(|p| panic!("{arm} {kind}: {p:?}"));
+            assert_eq!(result.status, sim::RunStatus::Completed, "{arm} {kind}: {}", result.message);
+            let worst = result.metrics.rms_error_tail.iter().cloned().fold(0.0, f64::max);
+            assert!(worst < 0.2, "{arm} {kind} tracks within 0.2 rad rms: {worst}");
+            assert_eq!(result.resolved.spec.initial_state.q, model.home);
+        }
+    }
+    // PD's gains are 100 and 20 per unit of inertia: at home, times diag M0(q(0)).
+    let puma = torquelab::library::find("puma560").unwrap();
+    let request =
+        torquelab::inspect::InspectRequest { robot: puma.arm.clone(), q: puma.home.clone(), qdot: None };
+    let m = torquelab::inspect::inspect(&request, &Limits::default()).unwrap().mass_matrix;
+    let mut spec = SimulationSpec::default();
+    spec.robot.nominal = puma.arm.clone();
+    spec.robot.actual = puma.arm.clone();
+    spec.controller =
+        ControllerSpec::Pd(PdSpec { kp: Vec::new(), kv: Vec::new(), gravity_compensation: true });
+    let fitted = spec.fit_defaults_to_arm().unwrap();
+    let ControllerSpec::Pd(pd) = &spec.controller else { unreachable!() };
+    for (i, row) in m.iter().enumerate() {
+        assert!((pd.kp[i] - 100.0 * row[i]).abs() <= 1e-12 * pd.kp[i], "{i}: {} vs {}", pd.kp[i], row[i]);
+        assert!((pd.kv[i] - 20.0 * row[i]).abs() <= 1e-12 * pd.kv[i]);
+    }
+    assert!(fitted.contains("kp (times M0_ii(q(0)))"), "{fitted}");
+    // Given members stay; the elbow's two-value defaults make way; q alone takes qdot = 0.
+    let text = serde_json::json!({
+        "robot": {"nominal": {"model": "library", "name": "puma560"}, "actual": {"model": "nominal"}},
+        "initial_state": {"q": [0.1, 0.7, 3.0, 0.0, 0.7, 0.0]},
+        "controller": {"type": "ctc", "kp": [16, 16, 16, 16, 16, 16]}
+    });
+    let mut spec: SimulationSpec = torquelab::document::parse_json_all(text.to_string().as_bytes()).unwrap();
+    spec.fit_defaults_to_arm();
+    assert_eq!(spec.controller, ControllerSpec::Ctc(CtcGains { kp: vec![16.0; 6], kv: vec![10.0; 6] }));
+    assert_eq!(spec.initial_state.qdot, vec![0.0; 6]);
+    assert_eq!(spec.initial_state.q, vec![0.1, 0.7, 3.0, 0.0, 0.7, 0.0]);
+    assert!(spec.validate(&Limits::default()).is_ok());
 }

@@ -142,7 +142,7 @@ fn the_tuning_examples_start_from_their_presets_within_three_thousand_runs() {
     {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/tuning").join(file);
         let request: torquelab::job::JobRequest =
-            torquelab::spec::parse_json_all(&std::fs::read(&path).unwrap()).unwrap();
+            torquelab::document::parse_json_all(&std::fs::read(&path).unwrap()).unwrap();
         let torquelab::job::JobRequest::Tune(spec) = request else { panic!("{file} is no tune") };
         assert_eq!(spec.base, torquelab::presets::find(preset).unwrap().spec, "{file}");
         let plan = torquelab::tune::TunePlan::new(&spec, &torquelab::spec::Limits::default(), 3000).unwrap();
@@ -158,7 +158,7 @@ fn checking_the_riccati_equation_of_every_first_generation_candidate_returns() {
     let path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/tuning/puma560-ctc-fuzzy.json");
     let request: torquelab::job::JobRequest =
-        torquelab::spec::parse_json_all(&std::fs::read(path).unwrap()).unwrap();
+        torquelab::document::parse_json_all(&std::fs::read(path).unwrap()).unwrap();
     let torquelab::job::JobRequest::Tune(spec) = request else { panic!() };
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {

@@ -1,5 +1,6 @@
 //! Bad input is refused before anything runs, each problem named by a JSON Pointer.
 
+use torquelab::document::parse_spec;
 use torquelab::sim;
 use torquelab::spec::*;
 
@@ -182,7 +183,7 @@ fn sampling_periods_must_align_with_dt() {
 fn every_unknown_field_is_named_at_once_with_the_nearest_valid_name() {
     let text = r#"{"simulaton": {"t_end": 1}, "controller": {"type": "ctc_fuzzy", "gama": [1, 1]},
                    "record": {"evry": 10}}"#;
-    let errors = torquelab::spec::parse_json_all::<SimulationSpec>(text.as_bytes()).unwrap_err();
+    let errors = torquelab::document::parse_json_all::<SimulationSpec>(text.as_bytes()).unwrap_err();
     let problems: Vec<String> = errors.iter().map(|e| e.problem.to_string()).collect();
     assert_eq!(problems.len(), 3, "{problems:?}");
     assert!(
@@ -198,11 +199,11 @@ fn every_unknown_field_is_named_at_once_with_the_nearest_valid_name() {
         problems.iter().any(|p| p.starts_with("/record/evry:") && p.contains("did you mean `every`?")),
         "{problems:?}"
     );
-    let e = torquelab::spec::parse_json_all::<SimulationSpec>(br#"{"controller": {"type": "ctc_fuzy"}}"#)
+    let e = torquelab::document::parse_json_all::<SimulationSpec>(br#"{"controller": {"type": "ctc_fuzy"}}"#)
         .unwrap_err();
     assert!(e[0].problem.message.contains("did you mean `ctc_fuzzy`?"), "{:?}", e[0].problem);
     // A syntax error is reported alone.
-    let e = torquelab::spec::parse_json_all::<SimulationSpec>(b"{\"simulation\": ").unwrap_err();
+    let e = torquelab::document::parse_json_all::<SimulationSpec>(b"{\"simulation\": ").unwrap_err();
     assert!(e.len() == 1 && e[0].syntax);
 }
 
@@ -240,8 +241,9 @@ fn a_sweep_pointer_typo_gets_the_nearest_pointer_to_a_number() {
 
 #[test]
 fn an_unknown_field_before_broken_json_is_reported_as_the_syntax_error_it_is() {
-    let e = torquelab::spec::parse_json_all::<SimulationSpec>(br#"{"simulaton": {}, "record" {"every": 1}}"#)
-        .unwrap_err();
+    let e =
+        torquelab::document::parse_json_all::<SimulationSpec>(br#"{"simulaton": {}, "record" {"every": 1}}"#)
+            .unwrap_err();
     assert_eq!(e.len(), 1);
     assert!(e[0].syntax, "{:?}", e[0]);
 }

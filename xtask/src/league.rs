@@ -9,9 +9,10 @@ use std::time::Instant;
 use anyhow::Context;
 use plotters::prelude::*;
 
+use torquelab::document::parse_json_all;
 use torquelab::job::JobRequest;
 use torquelab::league::{LeaguePlan, LeagueReport};
-use torquelab::spec::{Limits, parse_json_all};
+use torquelab::spec::Limits;
 
 use crate::template::fill;
 

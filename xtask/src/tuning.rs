@@ -8,8 +8,9 @@ use std::path::Path;
 use anyhow::Context;
 use plotters::prelude::*;
 
+use torquelab::document::parse_json_all;
 use torquelab::job::JobRequest;
-use torquelab::spec::{Limits, parse_json_all};
+use torquelab::spec::Limits;
 use torquelab::tune::TunePlan;
 use torquelab::tune::study::TuneReport;
 

@@ -16,7 +16,9 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod control;
+pub mod defaults;
 pub mod disturbance;
+pub mod document;
 pub mod identify;
 pub mod inspect;
 pub mod job;

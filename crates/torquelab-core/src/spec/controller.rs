@@ -55,6 +55,160 @@ impl ControllerSpec {
         )
     }
 
+    /// The controller's name in a spec (`type`).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            ControllerSpec::Pd(_) => "pd",
+            ControllerSpec::Pid(_) => "pid",
+            ControllerSpec::Ctc(_) => "ctc",
+            ControllerSpec::CtcFuzzy(_) => "ctc_fuzzy",
+            ControllerSpec::CtcSmc(_) => "ctc_smc",
+            ControllerSpec::CtcNdob(_) => "ctc_ndob",
+            ControllerSpec::Adrc(_) => "adrc",
+            ControllerSpec::Tde(_) => "tde",
+            ControllerSpec::SlotineLi(_) => "slotine_li",
+            ControllerSpec::RbfNn(_) => "rbf_nn",
+        }
+    }
+
+    /// The per-joint vectors (and Slotine-Li's per-parameter Gamma), by name, each marked when
+    /// it is a torque-level gain or an inertia (its template value is for a joint of unit
+    /// inertia: a default is scaled by the joint's M0_ii(q(0))).
+    fn vectors(&mut self) -> Vec<(&'static str, bool, &mut Vec<f64>)> {
+        match self {
+            ControllerSpec::Pd(s) => vec![("kp", true, &mut s.kp), ("kv", true, &mut s.kv)],
+            ControllerSpec::Pid(s) => {
+                vec![("kp", true, &mut s.kp), ("ki", true, &mut s.ki), ("kv", true, &mut s.kv)]
+            }
+            ControllerSpec::Ctc(s) => vec![("kp", false, &mut s.kp), ("kv", false, &mut s.kv)],
+            ControllerSpec::CtcFuzzy(s) => {
+                vec![("kp", false, &mut s.kp), ("kv", false, &mut s.kv), ("gamma", false, &mut s.gamma)]
+            }
+            ControllerSpec::CtcSmc(s) => vec![
+                ("kp", false, &mut s.kp),
+                ("kv", false, &mut s.kv),
+                ("lambda", false, &mut s.lambda),
+                ("gain", false, &mut s.gain),
+                ("boundary_layer", false, &mut s.boundary_layer),
+            ],
+            ControllerSpec::CtcNdob(s) => vec![
+                ("kp", false, &mut s.kp),
+                ("kv", false, &mut s.kv),
+                ("observer_gain", true, &mut s.observer_gain),
+            ],
+            ControllerSpec::Adrc(s) => vec![
+                ("observer_bandwidth", false, &mut s.observer_bandwidth),
+                ("controller_bandwidth", false, &mut s.controller_bandwidth),
+            ],
+            ControllerSpec::Tde(s) => {
+                vec![("kp", false, &mut s.kp), ("kv", false, &mut s.kv), ("m_bar", true, &mut s.m_bar)]
+            }
+            ControllerSpec::SlotineLi(s) => {
+                vec![
+                    ("lambda", false, &mut s.lambda),
+                    ("kd", true, &mut s.kd),
+                    ("gamma", false, &mut s.gamma),
+                ]
+            }
+            ControllerSpec::RbfNn(s) => vec![("lambda", false, &mut s.lambda), ("kv", true, &mut s.kv)],
+        }
+    }
+
+    /// Fills what the spec leaves to an arm of `n` joints from the controller's template for it
+    /// ([`controller_templates`], the one home of these defaults): every per-joint vector not
+    /// given (a torque-level gain or an inertia scaled by the joint's M0_ii(q(0)), `inertia`'s
+    /// answer, asked only when needed), and, on an arm other than the elbow (n != 2), every
+    /// per-joint member of CTC or CTC + fuzzy still at the elbow's default (whose two values
+    /// cannot fit it; a CTC + fuzzy left entirely at its default takes the template's whole
+    /// design: inputs, normalisation, Gamma's convention, the acceleration source). Returns
+    /// the members filled, those scaled by inertia marked.
+    pub fn fit_to_joints(&mut self, n: usize, inertia: impl FnOnce() -> Vec<f64>) -> Vec<String> {
+        let elbow_default = n != 2 && self.elbow_defaults_left();
+        if !elbow_default && !self.vectors().iter().any(|(_, _, v)| v.is_empty()) {
+            return Vec::new();
+        }
+        let kind = self.kind();
+        let mut template = controller_templates(n)
+            .into_iter()
+            .find(|t| t.kind() == kind)
+            .expect("a template for every controller");
+        let mut filled: Vec<String> = Vec::new();
+        if elbow_default {
+            filled.extend(self.take_elbow_defaults(&template).into_iter().map(String::from));
+        }
+        let mut inertia = Some(inertia);
+        let mut diagonal: Option<Vec<f64>> = None;
+        for ((name, scaled, given), (_, _, default)) in self.vectors().into_iter().zip(template.vectors()) {
+            if !given.is_empty() {
+                continue;
+            }
+            *given = std::mem::take(default);
+            if scaled && given.len() == n {
+                let m = diagonal.get_or_insert_with(|| inertia.take().map_or_else(Vec::new, |f| f()));
+                given.iter_mut().zip(m.iter()).for_each(|(g, m)| *g *= m);
+                filled.push(format!("{name} (times M0_ii(q(0)))"));
+            } else {
+                filled.push(name.to_string());
+            }
+        }
+        filled
+    }
+
+    /// True when a member of CTC or CTC + fuzzy is at the elbow's default.
+    fn elbow_defaults_left(&self) -> bool {
+        let (ctc, fuzzy) = (CtcGains::default(), CtcFuzzySpec::default());
+        match self {
+            ControllerSpec::Ctc(s) => s.kp == ctc.kp || s.kv == ctc.kv,
+            ControllerSpec::CtcFuzzy(s) => {
+                s.kp == fuzzy.kp
+                    || s.kv == fuzzy.kv
+                    || s.gamma == fuzzy.gamma
+                    || s.riccati_q == fuzzy.riccati_q
+            }
+            _ => false,
+        }
+    }
+
+    /// Every member of CTC or CTC + fuzzy still at the elbow's default takes the template's.
+    fn take_elbow_defaults(&mut self, template: &ControllerSpec) -> Vec<&'static str> {
+        fn take<T: PartialEq + Clone>(
+            name: &'static str,
+            given: &mut T,
+            elbow: &T,
+            arm: &T,
+            out: &mut Vec<&'static str>,
+        ) {
+            if given == elbow && given != arm {
+                *given = arm.clone();
+                out.push(name);
+            }
+        }
+        let mut out = Vec::new();
+        match (self, template) {
+            (ControllerSpec::Ctc(s), ControllerSpec::Ctc(t)) => {
+                let elbow = CtcGains::default();
+                take("kp", &mut s.kp, &elbow.kp, &t.kp, &mut out);
+                take("kv", &mut s.kv, &elbow.kv, &t.kv, &mut out);
+            }
+            (ControllerSpec::CtcFuzzy(s), ControllerSpec::CtcFuzzy(t)) => {
+                let e = CtcFuzzySpec::default();
+                if *s == e {
+                    // Left entirely at the elbow's default: the arm's whole default design.
+                    *s = t.clone();
+                    out.push("every member");
+                    return out;
+                }
+                // Otherwise only what cannot fit the arm; the choices that fit any arm stay.
+                take("kp", &mut s.kp, &e.kp, &t.kp, &mut out);
+                take("kv", &mut s.kv, &e.kv, &t.kv, &mut out);
+                take("gamma", &mut s.gamma, &e.gamma, &t.gamma, &mut out);
+                take("riccati_q", &mut s.riccati_q, &e.riccati_q, &t.riccati_q, &mut out);
+            }
+            _ => {}
+        }
+        out
+    }
+
     /// The default controller for an arm of `n` joints other than the paper's
     /// elbow (see [`crate::spec::SimulationSpec::fit_defaults_to_arm`]): CTC + fuzzy
     /// with Kp = 25, Kv = 10, the desired acceleration, the velocity and the error
@@ -111,11 +265,13 @@ pub fn controller_templates(n: usize) -> Vec<ControllerSpec> {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PdSpec {
-    /// Kp per joint, N m/rad.
+    /// Kp per joint, N m/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[serde(default)]
     pub kp: Vec<f64>,
-    /// Kv per joint, N m s/rad.
+    /// Kv per joint, N m s/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[serde(default)]
     pub kv: Vec<f64>,
     /// Add the nominal gravity G0(q). Default false.
     #[serde(default)]
@@ -127,14 +283,17 @@ pub struct PdSpec {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PidSpec {
-    /// Kp per joint, N m/rad.
+    /// Kp per joint, N m/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[serde(default)]
     pub kp: Vec<f64>,
-    /// Ki per joint, N m/(rad s).
+    /// Ki per joint, N m/(rad s). Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[serde(default)]
     pub ki: Vec<f64>,
-    /// Kv per joint, N m s/rad.
+    /// Kv per joint, N m s/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[serde(default)]
     pub kv: Vec<f64>,
     /// Anti-windup: |integral(e)_i| is held at or below this bound, rad s. Default 1.
     #[serde(default = "default_integral_limit")]
@@ -173,20 +332,25 @@ impl Default for CtcGains {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct CtcSmcSpec {
-    /// CTC Kp per joint, 1/s^2.
+    /// CTC Kp per joint, 1/s^2. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub kp: Vec<f64>,
-    /// CTC Kv per joint, 1/s.
+    /// CTC Kv per joint, 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub kv: Vec<f64>,
-    /// Sliding-surface slope lambda per joint, 1/s.
+    /// Sliding-surface slope lambda per joint, 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub lambda: Vec<f64>,
-    /// Switching gain k per joint, rad/s^2 (must exceed the uncertainty bound).
+    /// Switching gain k per joint, rad/s^2 (must exceed the uncertainty bound). Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[serde(default)]
     pub gain: Vec<f64>,
-    /// Boundary-layer width phi per joint, rad/s; 0 gives the discontinuous sign law.
+    /// Boundary-layer width phi per joint, rad/s; 0 gives the discontinuous sign law. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegative>))]
+    #[serde(default)]
     pub boundary_layer: Vec<f64>,
 }
 
@@ -195,16 +359,19 @@ pub struct CtcSmcSpec {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct CtcNdobSpec {
-    /// CTC Kp per joint, 1/s^2.
+    /// CTC Kp per joint, 1/s^2. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub kp: Vec<f64>,
-    /// CTC Kv per joint, 1/s.
+    /// CTC Kv per joint, 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub kv: Vec<f64>,
     /// The diagonal of the observer's constant X^-1, N m s/rad (kg m^2/s): the
     /// estimate obeys d_hat_dot = X^-1 M0(q)^-1 (d - d_hat), so X^-1_ii close to
-    /// l M0_ii gives joint i an observer bandwidth of about l (1/s).
+    /// l M0_ii gives joint i an observer bandwidth of about l (1/s). Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub observer_gain: Vec<f64>,
 }
 
@@ -214,11 +381,13 @@ pub struct CtcNdobSpec {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct AdrcSpec {
-    /// Observer bandwidth w_o per joint, rad/s (typically 3 to 10 times `controller_bandwidth`).
+    /// Observer bandwidth w_o per joint, rad/s (typically 3 to 10 times `controller_bandwidth`). Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub observer_bandwidth: Vec<f64>,
-    /// Controller bandwidth w_c per joint, rad/s.
+    /// Controller bandwidth w_c per joint, rad/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub controller_bandwidth: Vec<f64>,
 }
 
@@ -227,14 +396,17 @@ pub struct AdrcSpec {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct TdeSpec {
-    /// Kp per joint, 1/s^2.
+    /// Kp per joint, 1/s^2. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub kp: Vec<f64>,
-    /// Kv per joint, 1/s.
+    /// Kv per joint, 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub kv: Vec<f64>,
-    /// The constant diagonal M_bar per joint, kg m^2 (kg for prismatic joints).
+    /// The constant diagonal M_bar per joint, kg m^2 (kg for prismatic joints). Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveInertia>))]
+    #[serde(default)]
     pub m_bar: Vec<f64>,
 }
 
@@ -247,14 +419,17 @@ pub struct TdeSpec {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SlotineLiSpec {
-    /// Lambda per joint (s = edot + Lambda e), 1/s.
+    /// Lambda per joint (s = edot + Lambda e), 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub lambda: Vec<f64>,
-    /// K_D per joint, N m s/rad.
+    /// K_D per joint, N m s/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub kd: Vec<f64>,
-    /// The diagonal of Gamma: one value for every parameter, or one per parameter.
+    /// The diagonal of Gamma: one value for every parameter, or one per parameter. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub gamma: Vec<f64>,
     /// a_hat(0). Default: the nominal model's parameters.
     #[serde(default)]
@@ -268,11 +443,13 @@ pub struct SlotineLiSpec {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct RbfNnSpec {
-    /// Lambda per joint, 1/s.
+    /// Lambda per joint, 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub lambda: Vec<f64>,
-    /// Kv per joint, N m s/rad.
+    /// Kv per joint, N m s/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[serde(default)]
     pub kv: Vec<f64>,
     /// Number of Gaussian centres (basis functions). Default 64.
     #[serde(default = "default_rbf_centres")]

@@ -8,17 +8,19 @@
 pub mod bounds;
 mod controller;
 pub mod cost;
-mod parse;
-pub mod reference;
+pub(crate) mod parse;
+pub mod pointer;
 mod robot;
 mod signals;
 mod validate;
 
 pub use controller::*;
-pub use parse::{JsonError, Problem, escape_token, nearest, parse_json, parse_json_all, parse_spec};
+pub use parse::{JsonError, Problem, escape_token, nearest};
 pub use robot::*;
 pub use signals::*;
-pub use validate::{Limits, MAX_GAIN, MAX_GRAVITY, MAX_INERTIA, MAX_LENGTH, MAX_MASS, check_tags};
+pub use validate::{
+    Limits, MAX_GAIN, MAX_GRAVITY, MAX_INERTIA, MAX_LENGTH, MAX_MASS, check_tags, structure_known,
+};
 
 use serde::{Deserialize, Serialize};
 
@@ -128,53 +130,6 @@ pub struct SimulationSettings {
     /// exceeds this bound (rad, rad/s) or a value stops being finite. Default 1e4.
     #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
     pub divergence_limit: f64,
-}
-
-impl SimulationSpec {
-    /// Fits the sections still at the two-joint elbow's defaults to an arm of n
-    /// joints (n other than 2), by a stated rule, and says what it chose:
-    /// - `initial_state`: q = qdot = 0 (the arm's zero configuration);
-    /// - `trajectory`: per joint i (from 0), q_d,i = 0.3 sin((1 + 0.25 i) t) rad
-    ///   about q = 0, so that the arm starts on its reference;
-    /// - `controller`: CTC + fuzzy compensator with Kp = 25, Kv = 10 on every joint
-    ///   (critically damped error dynamics, natural frequency 5 rad/s), the tracking
-    ///   error, its rate and the desired acceleration as fuzzy inputs normalised per
-    ///   input, Gamma = 9 as a rate, and Q = 15 I in eq. (22).
-    ///
-    /// A section the request set stays as it is. Returns None when nothing changed.
-    pub fn fit_defaults_to_arm(&mut self) -> Option<String> {
-        let n = self.dof();
-        if n == 2 || n == 0 {
-            return None;
-        }
-        let mut fitted = Vec::new();
-        if self.initial_state == InitialState::default() {
-            self.initial_state = InitialState { q: vec![0.0; n], qdot: vec![0.0; n] };
-            fitted.push("initial_state: q = qdot = 0");
-        }
-        if self.trajectory == TrajectorySpec::default() {
-            let joints = (0..n)
-                .map(|i| SinusoidSum {
-                    offset: 0.0,
-                    components: vec![SinusoidComponent {
-                        amplitude: 0.3,
-                        omega: 1.0 + 0.25 * i as f64,
-                        phase: 0.0,
-                    }],
-                })
-                .collect();
-            self.trajectory = TrajectorySpec::Sinusoids { joints };
-            fitted.push("trajectory: q_d,i = 0.3 sin((1 + 0.25 i) t) rad per joint i from 0");
-        }
-        if self.controller == ControllerSpec::default() {
-            self.controller = ControllerSpec::default_for(n);
-            fitted.push(
-                "controller: CTC + fuzzy, Kp = 25, Kv = 10, inputs qddot_d, qdot, e (per input), Gamma = 9 (rate), Q = 15 I",
-            );
-        }
-        (!fitted.is_empty())
-            .then(|| format!("the elbow's defaults were fitted to the {n}-joint arm: {}", fitted.join("; ")))
-    }
 }
 
 impl SimulationSettings {

@@ -2,8 +2,6 @@
 
 use serde::Serialize;
 
-use super::SimulationSpec;
-
 /// One thing wrong with a request: where (an RFC 6901 JSON Pointer into the
 /// request body, "" for the whole document) and what, in a plain sentence.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
@@ -29,13 +27,6 @@ impl std::fmt::Display for Problem {
     }
 }
 
-/// Parses a spec from JSON. Syntax errors, unknown fields and wrong types are
-/// reported with the pointer of the field involved. The spec is not validated
-/// semantically here; call [`SimulationSpec::validate`] next.
-pub fn parse_spec(json: &str) -> Result<SimulationSpec, Problem> {
-    parse_json(json.as_bytes()).map_err(|e| e.problem)
-}
-
 /// A JSON document that could not be read as the expected type.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct JsonError {
@@ -46,12 +37,6 @@ pub struct JsonError {
     pub syntax: bool,
 }
 
-/// Parses any request type from JSON bytes, naming the offending field (the
-/// first problem; [`parse_json_all`] finds every unknown field at once).
-pub fn parse_json<T: serde::de::DeserializeOwned>(json: &[u8]) -> Result<T, JsonError> {
-    parse_json_all(json).map_err(|mut errors| errors.remove(0))
-}
-
 /// Most problems one parse reports.
 const MAX_PARSE_PROBLEMS: usize = 50;
 
@@ -59,24 +44,6 @@ const MAX_PARSE_PROBLEMS: usize = 50;
 /// (each with the nearest valid name suggested), then the first other problem
 /// of shape or type; a syntax error alone. Never empty on failure.
 pub fn parse_json_all<T: serde::de::DeserializeOwned>(json: &[u8]) -> Result<T, Vec<JsonError>> {
-    // Library arms, the actual arm as the nominal with changes, presets: resolved first.
-    let resolved;
-    let json = match serde_json::from_slice::<serde_json::Value>(json) {
-        Ok(mut document) => match super::reference::resolve(&mut document) {
-            Ok(false) => json,
-            Ok(true) => {
-                resolved = serde_json::to_vec(&document).expect("a document serialises");
-                &resolved[..]
-            }
-            Err(problems) => {
-                return Err(problems
-                    .into_iter()
-                    .map(|problem| JsonError { problem, syntax: false })
-                    .collect());
-            }
-        },
-        Err(_) => json,
-    };
     let de = &mut serde_json::Deserializer::from_slice(json);
     let first = match serde_path_to_error::deserialize(de) {
         Ok(value) => return Ok(value),

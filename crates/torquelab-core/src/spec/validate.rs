@@ -563,7 +563,7 @@ pub(crate) fn is_multiple(a: f64, b: f64) -> bool {
 
 /// True when the arm's joints are known: its description builds a chain (a
 /// refused URDF has none, and its problem is reported once, at `/urdf`).
-fn structure_known(arm: &ArmSpec) -> bool {
+pub fn structure_known(arm: &ArmSpec) -> bool {
     match arm {
         ArmSpec::Urdf(u) => crate::model::chain_from_urdf(&u.urdf, &u.locked_joints, u.gravity).is_ok(),
         ArmSpec::Serial(s) => !s.links.is_empty(),

@@ -643,7 +643,10 @@ impl TunePlan {
             spec["controller"] = controller.clone();
             let checked = serde_json::from_value::<SimulationSpec>(spec)
                 .map_err(|e| vec![Problem::new("", e.to_string())])
-                .and_then(|s| s.validate(limits));
+                .and_then(|mut s| {
+                    s.fit_defaults_to_arm();
+                    s.validate(limits)
+                });
             if let Err(found) = checked {
                 return Err(found
                     .into_iter()
@@ -693,7 +696,10 @@ impl TunePlan {
                 let (spec, _) = self.with_values(&member.spec, values);
                 let checked = serde_json::from_value::<SimulationSpec>(spec)
                     .map_err(|e| vec![Problem::new("", e.to_string())])
-                    .and_then(|s| s.validate(limits));
+                    .and_then(|mut s| {
+                        s.fit_defaults_to_arm();
+                        s.validate(limits)
+                    });
                 if let Err(found) = checked {
                     for p in found {
                         problems.push(Problem::new(
@@ -749,7 +755,7 @@ fn dimensions(spec: &TuneSpec, base: &Value, problems: &mut Vec<Problem>) -> Vec
         // A `*` segment stands for every index there, tied (`/controller/kp/*`: every joint's Kp).
         let mut expanded = Vec::new();
         for (where_, pointer) in pointers {
-            match crate::sweep::expand_wildcards(base, &where_, &pointer) {
+            match crate::spec::pointer::expand_wildcards(base, &where_, &pointer) {
                 Ok(all) => expanded.extend(all.into_iter().map(|p| (where_.clone(), p))),
                 Err(e) => problems.push(e),
             }

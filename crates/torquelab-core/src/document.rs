@@ -1,4 +1,7 @@
-//! Names for what would otherwise be pasted in full, resolved in the JSON before it is read:
+//! Reading a request document: the names below resolved in the JSON, then the document parsed
+//! ([`parse_json_all`], the one entry point of the server, the CLI and the tools).
+//!
+//! Names for what would otherwise be pasted in full:
 //!
 //! - a library arm, anywhere an arm is: `{"model": "library", "name": "puma560"}`;
 //! - the actual arm as the nominal with changes: `"actual": {"model": "nominal", "scale":
@@ -16,7 +19,7 @@ use std::collections::BTreeMap;
 use serde::Deserialize;
 use serde_json::Value;
 
-use super::{Problem, escape_token, nearest};
+use crate::spec::{JsonError, Problem, escape_token, nearest};
 
 /// A library arm by name, with changes.
 #[derive(Debug, Clone, Deserialize)]
@@ -48,6 +51,40 @@ pub struct NominalArm {
     /// (`/links/*/mass_scale`), `*` for every index of an array. Default: none.
     #[serde(default)]
     pub scale: BTreeMap<String, f64>,
+}
+
+/// Parses any request type from JSON bytes after resolving its references ([`resolve`]):
+/// every reference problem at once, else what [`crate::spec::parse::parse_json_all`] finds.
+pub fn parse_json_all<T: serde::de::DeserializeOwned>(json: &[u8]) -> Result<T, Vec<JsonError>> {
+    let resolved;
+    let json = match serde_json::from_slice::<Value>(json) {
+        Ok(mut document) => match resolve(&mut document) {
+            Ok(false) => json,
+            Ok(true) => {
+                resolved = serde_json::to_vec(&document).expect("a document serialises");
+                &resolved[..]
+            }
+            Err(problems) => {
+                return Err(problems
+                    .into_iter()
+                    .map(|problem| JsonError { problem, syntax: false })
+                    .collect());
+            }
+        },
+        Err(_) => json,
+    };
+    crate::spec::parse::parse_json_all(json)
+}
+
+/// [`parse_json_all`]'s first problem.
+pub fn parse_json<T: serde::de::DeserializeOwned>(json: &[u8]) -> Result<T, JsonError> {
+    parse_json_all(json).map_err(|mut errors| errors.remove(0))
+}
+
+/// A spec from JSON text, references resolved; not validated (call
+/// [`SimulationSpec::validate`](crate::spec::SimulationSpec::validate) next).
+pub fn parse_spec(json: &str) -> Result<crate::spec::SimulationSpec, Problem> {
+    parse_json(json.as_bytes()).map_err(|e| e.problem)
 }
 
 /// Resolves every reference in `document` in place; true when there was one. Every problem is
@@ -170,7 +207,7 @@ impl Walk {
 /// A reference's own members read as `T`, the problem named at `at` and below.
 fn read<T: serde::de::DeserializeOwned>(members: Value, at: &str) -> Result<T, Problem> {
     serde_path_to_error::deserialize(&members).map_err(|e| {
-        let inner = super::parse::path_to_pointer(e.path());
+        let inner = crate::spec::parse::path_to_pointer(e.path());
         let message = e.inner().to_string();
         let message = match message.split_once("unknown field `") {
             Some((_, rest)) => {
@@ -237,7 +274,7 @@ fn targets(arm: &Value, pointer: &str, here: &str, what: &str, problems: &mut Ve
         problems.push(Problem::new(here, format!("{pointer:?} is not a JSON Pointer (they start with `/`)")));
         return Vec::new();
     }
-    let expanded = match crate::sweep::expand_wildcards(arm, here, pointer) {
+    let expanded = match crate::spec::pointer::expand_wildcards(arm, here, pointer) {
         Ok(expanded) => expanded,
         Err(mut problem) => {
             problem.message =
