@@ -129,7 +129,8 @@ impl Walk {
             _ => {}
         }
         if let Value::Object(members) = value {
-            for (key, member) in members.iter_mut() {
+            // Labels are the user's words (`{"preset": "fast"}` is a label, not a preset).
+            for (key, member) in members.iter_mut().filter(|(key, _)| key.as_str() != "labels") {
                 self.within(at, &escape_token(key), |walk, at| walk.value(member, at));
             }
         }
@@ -429,6 +430,13 @@ mod tests {
         // Another kind replaces.
         let doc = resolved(json!({"preset": "puma560-ctc", "controller": {"type": "pd", "kp": [1]}}));
         assert_eq!(doc["controller"], json!({"type": "pd", "kp": [1]}));
+    }
+
+    #[test]
+    fn labels_are_words_not_references() {
+        let labels = json!({"preset": "fast", "model": "library"});
+        let doc = json!({"kind": "batch", "labels": labels.clone(), "specs": [{"labels": labels.clone()}]});
+        assert_eq!(resolved(doc.clone()), doc);
     }
 
     #[test]
