@@ -11,13 +11,9 @@ use torquelab::jobs::{JobInfo, Jobs, Lookup, Submission};
 use torquelab::spec::Limits;
 use torquelab::sweep::PlannedRun;
 
-/// Where a job file runs, and under which limits: the options `torquelab sweep`
-/// and `torquelab tune` share.
+/// How to reach a torquelab server: the options every command that asks one shares.
 #[derive(clap::Args)]
-pub struct Target {
-    /// Run on this torquelab server instead of locally, e.g. http://127.0.0.1:8080.
-    #[arg(long, env = "TORQUELAB_SERVER")]
-    pub server: Option<String>,
+pub struct Connection {
     /// Bearer token for the server.
     #[arg(long, env = "TORQUELAB_API_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
@@ -25,6 +21,21 @@ pub struct Target {
     /// the system's (a private CA).
     #[arg(long, env = "TORQUELAB_CA_CERT")]
     pub ca_cert: Option<PathBuf>,
+    /// Tries again at a server that answers 503 (after its Retry-After, at most 30 s) this many times.
+    #[arg(long, default_value_t = 3)]
+    pub retries: u32,
+}
+
+/// Where a job file runs, and under which limits: the options `torquelab sweep`
+/// and `torquelab tune` share.
+#[derive(clap::Args)]
+pub struct Target {
+    /// Run on this torquelab server instead of locally, e.g. http://127.0.0.1:8080.
+    #[arg(long, env = "TORQUELAB_SERVER")]
+    pub server: Option<String>,
+    /// How the server is asked.
+    #[command(flatten)]
+    pub connection: Connection,
     /// Local worker threads (default: the number of cores).
     #[arg(long)]
     pub workers: Option<usize>,
@@ -34,9 +45,6 @@ pub struct Target {
     /// Most integration steps of a local run (the server's default limit; raise it here).
     #[arg(long, default_value_t = 5_000_000)]
     pub max_steps: u64,
-    /// Tries again at a server that answers 503 (after its Retry-After, at most 30 s) this many times.
-    #[arg(long, default_value_t = 3)]
-    pub retries: u32,
     /// Show no progress at all.
     #[arg(long)]
     pub quiet: bool,
@@ -58,6 +66,20 @@ pub fn exit_code(verdict: Result<bool, Failure>) -> std::process::ExitCode {
             eprintln!("error: {}", failure.message());
             std::process::ExitCode::from(failure.code())
         }
+    }
+}
+
+/// What a server's refusal of a GET or DELETE of `path` means: the caller's mistake (exit 2:
+/// no such job, expired, not a tune, no token) with the server's own words, or infrastructure.
+fn refusal(path: &str, response: reqwest::blocking::Response) -> Failure {
+    let status = response.status().as_u16();
+    let problem: serde_json::Value = response.json().unwrap_or_default();
+    let detail = problem["detail"].as_str().unwrap_or("").to_string();
+    let path = path.split('?').next().unwrap_or(path);
+    match status {
+        401 => invalid("the server wants a bearer token (--token or TORQUELAB_API_TOKEN)"),
+        400 | 404 | 406 | 409 | 410 | 422 => invalid(format!("{path}: {detail} ({status})")),
+        _ => infrastructure(format!("reading {path}: the server answered {status}: {detail}")),
     }
 }
 
@@ -249,10 +271,10 @@ pub struct Remote<'a> {
 
 impl<'a> Remote<'a> {
     /// The server at `server` (http:// or https://: reqwest's rustls, verifying
-    /// with the system's roots and those of `--ca-cert`), asked as `target` says.
-    pub fn new(server: &'a str, target: &'a Target) -> Result<Self, Failure> {
+    /// with the system's roots and those of `--ca-cert`), asked as `connection` says.
+    pub fn new(server: &'a str, connection: &'a Connection) -> Result<Self, Failure> {
         let mut builder = reqwest::blocking::Client::builder().timeout(Duration::from_secs(600));
-        if let Some(path) = &target.ca_cert {
+        if let Some(path) = &connection.ca_cert {
             let pem =
                 std::fs::read(path).map_err(|e| invalid(format!("--ca-cert {}: {e}", path.display())))?;
             let certificates = reqwest::Certificate::from_pem_bundle(&pem)
@@ -266,8 +288,8 @@ impl<'a> Remote<'a> {
         Ok(Self {
             client,
             base: server.trim_end_matches('/'),
-            token: target.token.as_deref(),
-            retries: target.retries,
+            token: connection.token.as_deref(),
+            retries: connection.retries,
         })
     }
 
@@ -359,19 +381,45 @@ impl<'a> Remote<'a> {
         let get = || self.authorised(self.client.get(format!("{}{path}", self.base)));
         let response = self.send(&get, "reading the job")?;
         if !response.status().is_success() {
-            return Err(infrastructure(format!("reading {path}: {}", response.status())));
+            return Err(refusal(path, response));
         }
         response.json().map_err(infrastructure)
     }
 
-    /// GETs a path of the server as the bytes of `media` (a table as Parquet, say).
-    pub fn get_bytes(&self, path: &str, media: &str) -> Result<bytes::Bytes, Failure> {
+    /// GETs a path of the server as `media` (a table as Parquet, say): the response, its status checked.
+    pub fn get_media(&self, path: &str, media: &str) -> Result<reqwest::blocking::Response, Failure> {
         let get = || self.authorised(self.client.get(format!("{}{path}", self.base))).header("accept", media);
         let response = self.send(&get, "reading the job's table")?;
         if !response.status().is_success() {
-            return Err(infrastructure(format!("reading {path}: {}", response.status())));
+            return Err(refusal(path, response));
         }
-        response.bytes().map_err(infrastructure)
+        Ok(response)
+    }
+
+    /// GETs a path of the server as the bytes of `media`.
+    pub fn get_bytes(&self, path: &str, media: &str) -> Result<bytes::Bytes, Failure> {
+        self.get_media(path, media)?.bytes().map_err(infrastructure)
+    }
+
+    /// Every run of the job at `location` (of `total` runs): its table read as Parquet, whole.
+    pub fn table_rows(&self, location: &str, total: u64) -> Result<Vec<torquelab::jobs::RunRow>, Failure> {
+        let table = self.get_bytes(&format!("{location}?limit={total}"), torquelab::columnar::PARQUET)?;
+        let batches = torquelab::columnar::parquet_batches(table)
+            .and_then(|batches| {
+                batches.iter().map(torquelab::jobs::table::rows_of_batch).collect::<Result<Vec<_>, _>>()
+            })
+            .map_err(|e| infrastructure(format!("reading the job's table: {e}")))?;
+        Ok(batches.into_iter().flatten().collect())
+    }
+
+    /// DELETEs a path of the server; its answer as JSON.
+    pub fn delete(&self, path: &str) -> Result<serde_json::Value, Failure> {
+        let delete = || self.authorised(self.client.delete(format!("{}{path}", self.base)));
+        let response = self.send(&delete, "cancelling the job")?;
+        if !response.status().is_success() {
+            return Err(refusal(path, response));
+        }
+        response.json().map_err(infrastructure)
     }
 
     /// Polls a job until all its runs are done, showing progress; its view (without runs).

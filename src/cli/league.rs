@@ -71,7 +71,7 @@ pub fn run(args: LeagueArgs) -> Result<bool, Failure> {
     let progress = Progress::new(args.target.quiet);
     let report = match &args.target.server {
         Some(server) => {
-            let remote = Remote::new(server, &args.target)?;
+            let remote = Remote::new(server, &args.target.connection)?;
             let location = remote.submit(&text)?;
             remote.wait(&location, &progress, |_| {})?;
             let view = remote.get(&format!("{location}?limit=0"))?;
@@ -114,8 +114,22 @@ pub fn describe(plan: &LeaguePlan, report: &LeagueReport) -> String {
         torquelab::tune::name_of(&objective.over),
         objective.metric
     );
-    for scenario in &plan.spec.scenarios {
-        let _ = writeln!(out, "\n{} (p50 / p95 over held-out samples)", scenario.name);
+    out + &tables(report)
+}
+
+/// One table per scenario (in the order of the report's cells) and the standings: what a
+/// league's report says without its plan.
+pub fn tables(report: &LeagueReport) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let mut scenarios: Vec<&str> = Vec::new();
+    for cell in &report.cells {
+        if !scenarios.contains(&cell.scenario.as_str()) {
+            scenarios.push(&cell.scenario);
+        }
+    }
+    for scenario in scenarios {
+        let _ = writeln!(out, "\n{scenario} (p50 / p95 over held-out samples)");
         let _ = writeln!(
             out,
             "{:>4} {:<24} {:>12} {:>25} {:>25} {:>25} {:>25} {:>9}",
@@ -128,7 +142,7 @@ pub fn describe(plan: &LeaguePlan, report: &LeagueReport) -> String {
             "control energy",
             "diverged"
         );
-        let mut rows: Vec<&CellView> = report.cells.iter().filter(|c| c.scenario == scenario.name).collect();
+        let mut rows: Vec<&CellView> = report.cells.iter().filter(|c| c.scenario == scenario).collect();
         rows.sort_by_key(|c| c.rank.unwrap_or(usize::MAX));
         for c in rows {
             let rank = c.rank.map_or("-".into(), |r| r.to_string());

@@ -4,6 +4,7 @@
 mod gates;
 mod identify;
 mod jobfile;
+mod jobs;
 mod league;
 mod report;
 mod sweep;
@@ -59,6 +60,9 @@ enum Command {
     /// A league: controllers against scenarios, each cell tuned with the same budget and judged on
     /// the same held-out samples (locally or on --server)
     League(league::LeagueArgs),
+    /// Read the jobs stored on a server: list, show (summary), table (CSV or Parquet), best
+    /// (a tune's best spec), wait, cancel.
+    Jobs(jobs::JobsArgs),
     /// Exit 0 when a torquelab server answers GET /healthz (for container health checks).
     Healthcheck {
         /// The server's base URL.
@@ -219,6 +223,7 @@ pub fn main() -> ExitCode {
         Command::Sweep(args) => Ok(jobfile::exit_code(sweep::run(args))),
         Command::Tune(args) => Ok(jobfile::exit_code(tune::run(args))),
         Command::League(args) => Ok(jobfile::exit_code(league::run(args))),
+        Command::Jobs(args) => Ok(jobs::run(args)),
         Command::Healthcheck { url } => healthcheck(&url),
         Command::Inspect(args) => inspect(args),
         Command::Identify(args) => identify::run(args),

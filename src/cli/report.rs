@@ -119,7 +119,14 @@ pub fn counts(rows: &[RunRow]) -> String {
 
 /// The summary as fixed-width text (statistics over the completed runs).
 pub fn summary_table(rows: &[RunRow], summary: &Summary, metrics: &[String]) -> String {
-    let mut out = format!("summary over {} runs ({}):\n", rows.len(), counts(rows));
+    let heading = format!("summary over {} runs ({}):\n", rows.len(), counts(rows));
+    heading + &summary_lines_table(rows, summary, metrics)
+}
+
+/// The summary's lines as fixed-width text, under their column names; the worst run's
+/// parameters shown when `rows` holds it.
+pub fn summary_lines_table(rows: &[RunRow], summary: &Summary, metrics: &[String]) -> String {
+    let mut out = String::new();
     let _ = writeln!(
         out,
         "{:>20} {:>5} {:>13} {:>13} {:>13}  worst run",

@@ -321,16 +321,11 @@ fn remote(
     body: &[u8],
     progress: &Progress,
 ) -> Result<(Vec<RunRow>, Summary), Failure> {
-    let remote = Remote::new(server, target)?;
+    let remote = Remote::new(server, &target.connection)?;
     let location = remote.submit(body)?;
     let view = remote.wait(&location, progress, |_| {})?;
     let summary: Summary = serde_json::from_value(view["summary"].clone()).map_err(infrastructure)?;
     let total = view["progress"]["total"].as_u64().unwrap_or(0);
-    let table = remote.get_bytes(&format!("{location}?limit={total}"), columnar::PARQUET)?;
-    let rows = columnar::parquet_batches(table)
-        .and_then(|batches| {
-            batches.iter().map(torquelab::jobs::table::rows_of_batch).collect::<Result<Vec<_>, _>>()
-        })
-        .map_err(|e| infrastructure(format!("reading the job's table: {e}")))?;
-    Ok((rows.into_iter().flatten().collect(), summary))
+    let rows = remote.table_rows(&location, total)?;
+    Ok((rows, summary))
 }

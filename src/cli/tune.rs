@@ -91,7 +91,7 @@ pub fn run(args: TuneArgs) -> Result<bool, Failure> {
     let shape = (plan.runs_per_generation(), plan.generations);
     let (report, best) = match &args.target.server {
         Some(server) => {
-            let remote = Remote::new(server, &args.target)?;
+            let remote = Remote::new(server, &args.target.connection)?;
             let location = remote.submit(&text)?;
             remote.wait(&location, &progress, |view| {
                 let done = view["progress"]["done"].as_u64().unwrap_or(0) as usize;
@@ -144,45 +144,11 @@ fn number(v: Option<f64>) -> String {
     v.map_or("-".into(), |v| format!("{v:.6}"))
 }
 
-/// The tuned values against the base's, the convergence, the validation and the Pareto set, as text.
-pub fn describe(plan: &TunePlan, report: &TuneReport) -> String {
+/// The training and held-out scores and the history by generation, as text: what a tune's
+/// report says without its plan.
+pub fn scores_and_history(report: &TuneReport) -> String {
     use std::fmt::Write;
     let mut out = String::new();
-    let objective = &plan.spec.objective;
-    let _ = writeln!(
-        out,
-        "{} over {} generations of {} candidates on {} members: {} evaluated, {} pruned ({} runs saved)",
-        name(&report.method),
-        report.generations_done,
-        report.population,
-        report.members,
-        report.evaluated,
-        report.pruned,
-        report.runs_saved_by_pruning
-    );
-    let _ = writeln!(
-        out,
-        "objective: {} over the set of {} ({} over joints)",
-        name(&objective.over),
-        objective.metric,
-        name(&objective.joints)
-    );
-    let _ = writeln!(out, "\n{:<40} {:>14} {:>14}   range", "parameter", "base", "tuned");
-    let base = plan.values(&plan.base_point());
-    let tuned = report.incumbent.as_ref().map(|b| b.values.clone());
-    for (k, d) in plan.dimensions.iter().enumerate() {
-        let scale = if d.log { "log" } else { "linear" };
-        let value = tuned.as_ref().map(|t| format!("{:.6}", t[k])).unwrap_or("-".into());
-        let _ = writeln!(
-            out,
-            "{:<40} {:>14.6} {:>14}   [{}, {}] {scale}",
-            d.label(),
-            base[k],
-            value,
-            d.low,
-            d.high
-        );
-    }
     if let Some(v) = &report.validation {
         let _ = writeln!(out, "\n{:<40} {:>14} {:>14}", "score", "base", "tuned");
         let _ = writeln!(
@@ -220,6 +186,83 @@ pub fn describe(plan: &TunePlan, report: &TuneReport) -> String {
             number(h.incumbent)
         );
     }
+    out
+}
+
+/// "cma_es over 12 generations of 8 candidates on 16 members: ..."
+fn progress_line(report: &TuneReport) -> String {
+    format!(
+        "{} over {} generations of {} candidates on {} members: {} evaluated, {} pruned ({} runs saved)\n",
+        name(&report.method),
+        report.generations_done,
+        report.population,
+        report.members,
+        report.evaluated,
+        report.pruned,
+        report.runs_saved_by_pruning
+    )
+}
+
+/// "best: candidate 41 (generation 5), score ..." or "no feasible candidate".
+fn best_line(report: &TuneReport) -> String {
+    match &report.incumbent {
+        Some(b) if b.feasible => format!(
+            "\nbest: candidate {} (generation {}), score {}\n",
+            b.candidate,
+            b.generation,
+            number(b.score)
+        ),
+        _ => "\nno feasible candidate\n".into(),
+    }
+}
+
+/// A tune's report as text without its plan (a stored job read from a server): the tuned
+/// values by name, the scores, the history and the best.
+pub fn describe_report(report: &TuneReport) -> String {
+    use std::fmt::Write;
+    let mut out = progress_line(report);
+    let _ = writeln!(out, "\n{:<40} {:>14}", "parameter", "tuned");
+    let tuned = report.incumbent.as_ref().map(|b| &b.values);
+    for (k, parameter) in report.parameters.iter().enumerate() {
+        let value = tuned.and_then(|t| t.get(k)).map_or("-".into(), |v| format!("{v:.6}"));
+        let _ = writeln!(out, "{parameter:<40} {value:>14}");
+    }
+    out.push_str(&scores_and_history(report));
+    if !report.pareto.is_empty() {
+        let _ = writeln!(out, "\nPareto set: candidates {:?}", report.pareto);
+    }
+    out + &best_line(report)
+}
+
+/// The tuned values against the base's, the convergence, the validation and the Pareto set, as text.
+pub fn describe(plan: &TunePlan, report: &TuneReport) -> String {
+    use std::fmt::Write;
+    let mut out = progress_line(report);
+    let objective = &plan.spec.objective;
+    let _ = writeln!(
+        out,
+        "objective: {} over the set of {} ({} over joints)",
+        name(&objective.over),
+        objective.metric,
+        name(&objective.joints)
+    );
+    let _ = writeln!(out, "\n{:<40} {:>14} {:>14}   range", "parameter", "base", "tuned");
+    let base = plan.values(&plan.base_point());
+    let tuned = report.incumbent.as_ref().map(|b| b.values.clone());
+    for (k, d) in plan.dimensions.iter().enumerate() {
+        let scale = if d.log { "log" } else { "linear" };
+        let value = tuned.as_ref().map(|t| format!("{:.6}", t[k])).unwrap_or("-".into());
+        let _ = writeln!(
+            out,
+            "{:<40} {:>14.6} {:>14}   [{}, {}] {scale}",
+            d.label(),
+            base[k],
+            value,
+            d.low,
+            d.high
+        );
+    }
+    out.push_str(&scores_and_history(report));
     if let Some(p) = &plan.spec.pareto {
         let _ = writeln!(
             out,
@@ -229,19 +272,5 @@ pub fn describe(plan: &TunePlan, report: &TuneReport) -> String {
             report.pareto
         );
     }
-    match &report.incumbent {
-        Some(b) if b.feasible => {
-            let _ = writeln!(
-                out,
-                "\nbest: candidate {} (generation {}), score {}",
-                b.candidate,
-                b.generation,
-                number(b.score)
-            );
-        }
-        _ => {
-            let _ = writeln!(out, "\nno feasible candidate");
-        }
-    }
-    out
+    out + &best_line(report)
 }

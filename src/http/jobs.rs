@@ -467,12 +467,7 @@ pub async fn events(
 }
 
 fn final_name(s: JobState) -> &'static str {
-    match s {
-        JobState::Completed => "completed",
-        JobState::Failed => "failed",
-        JobState::Cancelled => "cancelled",
-        JobState::Queued | JobState::Running => "progress",
-    }
+    if s.is_final() { s.as_str() } else { "progress" }
 }
 
 /// One server-sent event of a job's stream (documentation of what `events` sends).

@@ -358,6 +358,104 @@ fn tune_runs_locally_and_on_a_server_with_the_same_best_spec() {
     assert!(String::from_utf8_lossy(&refused.stderr).contains("torquelab tune"));
 }
 
+/// `torquelab jobs` reads what a server keeps: the list, a job's summary, its whole table (the
+/// same CSV `sweep --csv` wrote, and Parquet), a tune's best spec; `wait` ends with the job's
+/// state (0 completed, 1 cancelled, 124 at its timeout); an unknown or malformed id is exit 2.
+#[test]
+fn stored_jobs_are_read_from_the_command_line() {
+    let dir = crate::service::fresh_data_dir();
+    let server = Server::start(&[]);
+    let url = server.url("");
+    let jobs = |args: &[&str]| {
+        let mut all = vec!["jobs", "--server", &url];
+        all.extend_from_slice(args);
+        torquelab(&all)
+    };
+    let text = |out: &std::process::Output| String::from_utf8_lossy(&out.stdout).to_string();
+    let csv = dir.join("sweep.csv");
+    let sweep = torquelab(&[
+        "sweep",
+        "examples/sweeps/gamma-grid.json",
+        "--quiet",
+        "--server",
+        &url,
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(sweep.status.success(), "{}", String::from_utf8_lossy(&sweep.stderr));
+    let (tune_file, best_file) = (dir.join("tune.json"), dir.join("best.json"));
+    std::fs::write(&tune_file, crate::conformance::small_tune().to_string()).unwrap();
+    let tune = torquelab(&[
+        "tune",
+        tune_file.to_str().unwrap(),
+        "--quiet",
+        "--server",
+        &url,
+        "--output",
+        best_file.to_str().unwrap(),
+    ]);
+    assert!(tune.status.success(), "{}", String::from_utf8_lossy(&tune.stderr));
+
+    let listed: serde_json::Value = serde_json::from_str(&text(&jobs(&["list", "--json"]))).unwrap();
+    assert_eq!(listed["total"], 2);
+    let (tune_id, sweep_id) =
+        (listed["items"][0]["id"].as_str().unwrap(), listed["items"][1]["id"].as_str().unwrap());
+    assert_eq!(listed["items"][0]["kind"], "tune");
+    let table = text(&jobs(&["list"]));
+    assert!(table.contains(sweep_id) && table.contains("8/8") && table.contains("completed"), "{table}");
+
+    let shown = text(&jobs(&["show", sweep_id]));
+    assert!(shown.contains("state: completed, 8 of 8 runs done"), "{shown}");
+    assert!(shown.contains("rms_error_tail [rad]") && shown.contains("summary over 8 completed"), "{shown}");
+    let read_back = jobs(&["table", sweep_id]);
+    assert!(read_back.status.success());
+    assert_eq!(text(&read_back), std::fs::read_to_string(&csv).unwrap(), "the table as sweep --csv wrote it");
+    let parquet = dir.join("table.parquet");
+    let written = jobs(&["table", sweep_id, "--format", "parquet", "--output", parquet.to_str().unwrap()]);
+    assert!(written.status.success(), "{}", String::from_utf8_lossy(&written.stderr));
+    let batches = torquelab::columnar::parquet_batches(std::fs::read(&parquet).unwrap().into()).unwrap();
+    let rows: Vec<_> =
+        batches.iter().flat_map(|b| torquelab::jobs::table::rows_of_batch(b).unwrap()).collect();
+    assert_eq!(rows.len(), 8);
+    assert_eq!(torquelab::output::runs_csv(&rows).unwrap(), std::fs::read_to_string(&csv).unwrap());
+
+    let best = jobs(&["best", tune_id]);
+    assert!(best.status.success(), "{}", String::from_utf8_lossy(&best.stderr));
+    let best: serde_json::Value = serde_json::from_slice(&best.stdout).unwrap();
+    let tuned: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&best_file).unwrap()).unwrap();
+    assert_eq!(best, tuned, "the best spec, as `tune --output` wrote it");
+    let shown = text(&jobs(&["show", tune_id]));
+    assert!(shown.contains("held-out set") && shown.contains("best: candidate"), "{shown}");
+    assert!(shown.contains("/controller/kp/0"), "the tuned values by name: {shown}");
+
+    let not_a_tune = jobs(&["best", sweep_id]);
+    assert_eq!(not_a_tune.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&not_a_tune.stderr).contains("not a tune"));
+    let unknown = jobs(&["show", "00000000-0000-0000-0000-000000000000"]);
+    assert_eq!(unknown.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&unknown.stderr).contains("no job"),
+        "{}",
+        String::from_utf8_lossy(&unknown.stderr)
+    );
+    assert_eq!(jobs(&["show", "nonsense"]).status.code(), Some(2));
+    assert_eq!(jobs(&["wait", sweep_id, "--quiet"]).status.code(), Some(0));
+
+    // A job of long runs: wait gives up at its timeout, then sees the cancellation.
+    let long = serde_json::json!({"kind": "sweep", "base": {"simulation": {"t_end": 200.0}},
+        "parameters": [{"pointer": "/controller/gamma/0", "values": {"type": "list", "values": [1, 2, 3, 4]}}]});
+    let posted = crate::durability::http().post(server.url("/v1/jobs")).json(&long).send().unwrap();
+    assert_eq!(posted.status(), 202);
+    let id = posted.json::<serde_json::Value>().unwrap()["id"].as_str().unwrap().to_string();
+    let waited = jobs(&["wait", &id, "--timeout", "0.3", "--quiet"]);
+    assert_eq!(waited.status.code(), Some(124), "{}", String::from_utf8_lossy(&waited.stderr));
+    assert!(jobs(&["cancel", &id]).status.success());
+    let cancelled = jobs(&["wait", &id, "--quiet"]);
+    assert_eq!(cancelled.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&cancelled.stderr).contains("cancelled"));
+}
+
 /// A reader that goes away is normal use: every command stops quietly with exit 0 (issue 40),
 /// whether it prints (`openapi`, `presets`, `models`) or writes (`run`).
 #[test]
