@@ -196,8 +196,8 @@ pub fn read_job_file(
 ) -> Result<(Vec<u8>, torquelab::job::JobRequest, String), Failure> {
     let text = std::fs::read(path).map_err(|e| invalid(format!("reading {}: {e}", path.display())))?;
     let file = path.display().to_string();
-    let request = torquelab::document::parse_json_all(&text).map_err(|errors| {
-        Failure::Invalid(errors.iter().map(|e| format!("{file}: {}", e.problem)).collect())
+    let request = torquelab::http::read_request(&text).map_err(|problems| {
+        Failure::Invalid(problems.iter().map(|problem| format!("{file}: {problem}")).collect())
     })?;
     Ok((text, request, file))
 }

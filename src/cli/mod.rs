@@ -20,7 +20,7 @@ use anyhow::{Context, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 
 use torquelab::columnar::{self, Columnar};
-use torquelab::document::parse_json_all;
+use torquelab::http::read_request;
 use torquelab::spec::{Limits, Problem, SimulationSpec};
 use torquelab::{output, presets, sim};
 
@@ -300,16 +300,16 @@ fn resolve(path: &Path) -> anyhow::Result<ExitCode> {
         Err(e) => return Ok(print_problems(&[Problem::new("", e.to_string())])),
     };
     let read = if document.get("kind").is_some() {
-        parse_json_all::<torquelab::job::JobRequest>(text.as_bytes()).map(serde_json::to_value)
+        read_request::<torquelab::job::JobRequest>(text.as_bytes()).map(serde_json::to_value)
     } else {
-        parse_json_all::<SimulationSpec>(text.as_bytes()).map(serde_json::to_value)
+        read_request::<SimulationSpec>(text.as_bytes()).map(serde_json::to_value)
     };
     match read {
         Ok(resolved) => {
             println!("{}", serde_json::to_string_pretty(&resolved?)?);
             Ok(ExitCode::SUCCESS)
         }
-        Err(errors) => Ok(print_problems(&errors.into_iter().map(|e| e.problem).collect::<Vec<_>>())),
+        Err(problems) => Ok(print_problems(&problems)),
     }
 }
 
@@ -331,7 +331,10 @@ fn load_spec(args: &RunArgs) -> anyhow::Result<Result<SimulationSpec, Vec<Proble
     }
     let path = args.spec.as_ref().expect("clap requires a spec or a preset");
     let text = read_input(path)?;
-    Ok(parse_json_all(text.as_bytes()).map_err(|errors| errors.into_iter().map(|e| e.problem).collect()))
+    // Compiling the document's schemas costs a run of a small spec about 50 ms and 20 MB, so a
+    // spec serde reads runs at once; one it refuses is read again as the server reads it, for
+    // the server's problems at the server's pointers.
+    Ok(torquelab::document::parse_json(text.as_bytes()).or_else(|_| read_request(text.as_bytes())))
 }
 
 fn run(args: RunArgs) -> anyhow::Result<ExitCode> {

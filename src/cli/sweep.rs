@@ -124,6 +124,17 @@ fn joints(request: &JobRequest) -> Vec<usize> {
     n
 }
 
+/// The option that raises the local limit a refusal names, if it names one of them.
+fn limit_hint(message: &str) -> &'static str {
+    if message.contains("runs per job") {
+        " (raise it with --max-runs-per-job; on a server, --server, a job of more runs is a study run in shards)"
+    } else if message.contains("steps exceeds the limit") {
+        " (raise it with --max-steps)"
+    } else {
+        ""
+    }
+}
+
 /// Runs the sweep; Ok(true) when every gate passed.
 pub fn run(args: SweepArgs) -> Result<bool, Failure> {
     let gates = parse_gates(&args)?;
@@ -154,17 +165,7 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
             let limits = args.target.limits();
             let runs = job::expand(&request, &limits, args.target.max_runs_per_job).map_err(|problems| {
                 Failure::Invalid(
-                    problems
-                        .iter()
-                        .map(|p| {
-                            let hint = if p.message.contains("exceed the limit") {
-                                " (raise it with --max-runs-per-job or --max-steps)"
-                            } else {
-                                ""
-                            };
-                            format!("{}: {p}{hint}", file)
-                        })
-                        .collect(),
+                    problems.iter().map(|p| format!("{file}: {p}{}", limit_hint(&p.message))).collect(),
                 )
             })?;
             (local(runs, limits, args.target.workers, &progress)?, None)

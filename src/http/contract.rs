@@ -20,7 +20,7 @@ use crate::spec::Problem;
 /// a number past its bounds) is refused too, so that the server accepts exactly
 /// what the document says.
 pub struct BodySchemas {
-    validators: std::collections::HashMap<String, jsonschema::Validator>,
+    validators: std::collections::HashMap<String, (jsonschema::Validator, Value)>,
 }
 
 impl BodySchemas {
@@ -40,7 +40,7 @@ impl BodySchemas {
                     .should_validate_formats(false)
                     .build(&schema)
                     .unwrap_or_else(|e| panic!("the document's schema {name} does not compile: {e}"));
-                (name.to_string(), validator)
+                (name.to_string(), (validator, schema))
             })
             .collect();
         Self { validators }
@@ -48,43 +48,219 @@ impl BodySchemas {
 
     /// Every place where `body` breaks the schema `component`, with its pointer.
     pub fn check(&self, component: &str, body: &Value) -> Result<(), Vec<Problem>> {
-        let Some(validator) = self.validators.get(component) else { return Ok(()) };
+        let Some((validator, root)) = self.validators.get(component) else { return Ok(()) };
         let mut problems = Vec::new();
         for error in validator.iter_errors(body).take(50) {
-            tagged_branch_errors(&error, &mut problems);
+            Errors { root }.problems_of(&error, &mut problems);
         }
         if problems.is_empty() { Ok(()) } else { Err(problems) }
     }
 }
 
-/// The error as problems: a union that no branch matches is reported by the
-/// errors of the one branch that applies (the one with the value's tag, or the
-/// non-null one of an optional field), so that a wrong field inside a controller,
-/// a disturbance or an optional object is named, not the whole object.
-fn tagged_branch_errors(error: &jsonschema::ValidationError, out: &mut Vec<Problem>) {
+/// A validator's errors as problems, with the schema they were found against (to name the
+/// forms a union accepts).
+struct Errors<'a> {
+    root: &'a Value,
+}
+
+type Branch<'e> = Vec<jsonschema::ValidationError<'e>>;
+
+impl Errors<'_> {
+    /// The error as problems: a union that no branch matches is reported by the errors of the
+    /// one branch that applies (the one with the value's tag, of the value's type, or the
+    /// non-null one of an optional field), so that a wrong field inside a controller, a
+    /// disturbance or an optional object is named, not the whole object; a union no branch
+    /// of which applies says which forms it accepts, and for a wrong tag the nearest one.
+    fn problems_of(&self, error: &jsonschema::ValidationError, out: &mut Vec<Problem>) {
+        use jsonschema::error::ValidationErrorKind as Kind;
+        if let Kind::OneOfNotValid { context } = error.kind() {
+            let applying = applying_branches(error, context);
+            if let [branch] = applying.as_slice() {
+                branch.iter().for_each(|e| self.problems_of(e, out));
+                return;
+            }
+            if let Some(union) = self.schema_at(&error.schema_path().to_string()) {
+                let at = error.instance_path().to_string();
+                let (within, message) =
+                    forms_message(self.root, union, error.instance(), applying.is_empty());
+                out.push(Problem::new(at + &within, message));
+                return;
+            }
+        }
+        let why = error.masked_with("the value").to_string();
+        out.push(Problem::new(
+            error.instance_path().to_string(),
+            format!("does not match the API's schema: {why}"),
+        ));
+    }
+
+    /// The schema at a validator's schema path (its keyword location, `$ref`s followed).
+    fn schema_at(&self, path: &str) -> Option<&Value> {
+        let mut node = self.root;
+        for token in path.split('/').skip(1) {
+            let token = token.replace("~1", "/").replace("~0", "~");
+            node = match (token.as_str(), node) {
+                ("$ref", Value::Object(map)) => resolve_ref(self.root, map.get("$ref")?.as_str()?)?,
+                (_, Value::Object(map)) => map.get(&token)?,
+                (_, Value::Array(items)) => items.get(token.parse::<usize>().ok()?)?,
+                _ => return None,
+            };
+        }
+        Some(node)
+    }
+}
+
+/// The schema a local `$ref` (`#/components/schemas/Name`) names.
+fn resolve_ref<'a>(root: &'a Value, reference: &str) -> Option<&'a Value> {
+    root.pointer(reference.strip_prefix('#')?)
+}
+
+/// The branches of a union that apply to the value: none that wants another type of value,
+/// another tag at a property of it, or is itself a union none of whose branches applies.
+fn applying_branches<'c, 'e>(
+    error: &jsonschema::ValidationError,
+    context: &'c [Branch<'e>],
+) -> Vec<&'c Branch<'e>> {
     use jsonschema::error::ValidationErrorKind as Kind;
-    if let Kind::OneOfNotValid { context } = error.kind() {
-        let at = error.instance_path().to_string();
-        // A branch that does not apply: another tag at a property of the value,
-        // or another type for the value itself (the null of an optional field).
-        let not_this_branch = |e: &jsonschema::ValidationError| {
-            let path = e.instance_path().to_string();
-            let tag = matches!(e.kind(), Kind::Enum { .. })
-                && e.instance().is_string()
-                && path.strip_prefix(at.as_str()).is_some_and(|rest| rest.matches('/').count() == 1);
-            tag || (matches!(e.kind(), Kind::Type { .. }) && path == at)
+    let at = error.instance_path().to_string();
+    let not_this_branch = |e: &jsonschema::ValidationError| {
+        let path = e.instance_path().to_string();
+        let tag = matches!(e.kind(), Kind::Enum { .. } | Kind::Constant { .. })
+            && e.instance().is_string()
+            && path.strip_prefix(at.as_str()).is_some_and(|rest| rest.matches('/').count() == 1);
+        let union_of_none = match e.kind() {
+            Kind::OneOfNotValid { context } => path == at && applying_branches(e, context).is_empty(),
+            _ => false,
         };
-        let matching: Vec<_> = context.iter().filter(|branch| !branch.iter().any(not_this_branch)).collect();
-        if let [branch] = matching.as_slice() {
-            branch.iter().for_each(|e| tagged_branch_errors(e, out));
-            return;
+        tag || union_of_none || (matches!(e.kind(), Kind::Type { .. }) && path == at)
+    };
+    context.iter().filter(|branch| !branch.iter().any(not_this_branch)).collect()
+}
+
+/// One form a union accepts: a tagged object (its tag property and value, its required
+/// members), or a value of a type.
+enum Form {
+    Tagged { property: String, tag: String, required: Vec<String> },
+    Typed(String),
+}
+
+impl Form {
+    fn describe(&self) -> String {
+        match self {
+            Form::Tagged { property, tag, required } if required.is_empty() => {
+                format!("{{{property:?}: {tag:?}}}")
+            }
+            Form::Tagged { property, tag, required } => {
+                format!("{{{property:?}: {tag:?}, {}}}", required.join(", "))
+            }
+            Form::Typed(what) => what.clone(),
         }
     }
-    let why = error.masked_with("the value").to_string();
-    out.push(Problem::new(
-        error.instance_path().to_string(),
-        format!("does not match the API's schema: {why}"),
-    ));
+}
+
+/// The forms of the union `schema` (`oneOf`, its branches' `$ref`s followed and their own
+/// unions flattened).
+fn forms_of(root: &Value, schema: &Value, out: &mut Vec<Form>) {
+    let branches = schema["oneOf"].as_array().or_else(|| schema.as_array());
+    for branch in branches.into_iter().flatten() {
+        let branch = match branch["$ref"].as_str() {
+            Some(reference) => resolve_ref(root, reference).unwrap_or(branch),
+            None => branch,
+        };
+        if branch.get("oneOf").is_some() {
+            forms_of(root, branch, out);
+            continue;
+        }
+        let required: Vec<String> = branch["required"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|r| r.as_str().map(String::from))
+            .collect();
+        let tag = branch["properties"].as_object().and_then(|properties| {
+            properties.iter().find_map(|(name, p)| {
+                let single = p["enum"].as_array().filter(|e| e.len() == 1).map(|e| &e[0]).or(p.get("const"));
+                let tag = single?.as_str()?;
+                required.contains(name).then(|| (name.clone(), tag.to_string()))
+            })
+        });
+        out.push(match tag {
+            Some((property, tag)) => {
+                let required = required.iter().filter(|r| **r != property).cloned().collect();
+                Form::Tagged { property, tag, required }
+            }
+            None => Form::Typed(typed_form(branch)),
+        });
+    }
+}
+
+/// "an array of numbers", "a string", "null".
+fn typed_form(schema: &Value) -> String {
+    match schema["type"].as_str() {
+        Some("array") => match schema["items"]["type"].as_str() {
+            Some(item) => format!("an array of {item}s"),
+            None => "an array".into(),
+        },
+        Some("null") => "null".into(),
+        Some(t @ ("object" | "integer")) => format!("an {t}"),
+        Some(t) => format!("a {t}"),
+        None => "a value of another shape".into(),
+    }
+}
+
+/// What a value that fits none of (or several of) a union's forms should have been: every
+/// accepted form, and for a tag that is no form's the nearest one (`"type" is "lnspace", not
+/// one of "list", "linspace", "logspace": did you mean "linspace"?`, at the tag: the pointer's
+/// tail within the value comes first).
+fn forms_message(root: &Value, union: &Value, value: &Value, none_applies: bool) -> (String, String) {
+    let mut forms = Vec::new();
+    forms_of(root, union, &mut forms);
+    let tags: Vec<(&str, &str)> = forms
+        .iter()
+        .filter_map(|f| match f {
+            Form::Tagged { property, tag, .. } => Some((property.as_str(), tag.as_str())),
+            Form::Typed(_) => None,
+        })
+        .collect();
+    let accepted: Vec<String> = forms.iter().map(Form::describe).collect();
+    let accepted = accepted.join("; ");
+    if let (Some(object), Some((property, _))) = (value.as_object(), tags.first()) {
+        let options: Vec<String> = tags.iter().map(|(_, t)| format!("{t:?}")).collect();
+        match object.get(*property) {
+            Some(Value::String(given)) if !tags.iter().any(|(_, t)| t == given) => {
+                let nearest = tags
+                    .iter()
+                    .map(|(_, t)| (strsim::normalized_damerau_levenshtein(t, given), *t))
+                    .filter(|(score, _)| *score >= 0.5)
+                    .max_by(|a, b| a.0.total_cmp(&b.0));
+                let hint = nearest.map(|(_, t)| format!("; did you mean {t:?}?")).unwrap_or_default();
+                let at_tag = format!("/{}", property.replace('~', "~0").replace('/', "~1"));
+                return (at_tag, format!("is {given:?}, not one of {}{hint}", options.join(", ")));
+            }
+            None => {
+                let message = format!(
+                    "has no {property:?}: give one of {} (the forms: {accepted})",
+                    options.join(", ")
+                );
+                return (String::new(), message);
+            }
+            _ => {}
+        }
+    }
+    let fits = if none_applies { "none" } else { "more than one" };
+    (String::new(), format!("is {}, which fits {fits} of the accepted forms: {accepted}", typed_value(value)))
+}
+
+/// "a number", "an object", "the string \"1,2\"".
+fn typed_value(value: &Value) -> String {
+    match value {
+        Value::Null => "null".into(),
+        Value::Bool(b) => format!("the boolean {b}"),
+        Value::Number(n) => format!("the number {n}"),
+        Value::String(s) => format!("the string {s:?}"),
+        Value::Array(_) => "an array".into(),
+        Value::Object(_) => "an object".into(),
+    }
 }
 
 /// The schemas without the bounds the spec's and jobs' validators enforce (every
@@ -143,7 +319,23 @@ pub fn finish(mut doc: Value) -> Value {
     out.extend(replaced);
     out.extend(added);
     references(out);
+    plain_sweep_values(out);
     doc
+}
+
+/// A sweep parameter's `values` as serde reads them: a plain array of numbers (a list) or one
+/// of the tagged forms.
+fn plain_sweep_values(schemas: &mut Map<String, Value>) {
+    let values = &mut schemas["SweepParameter"]["properties"]["values"];
+    let description = values["description"].clone();
+    *values = json!({
+        "description": description,
+        "oneOf": [
+            {"type": "array", "items": {"type": "number"},
+             "description": "These values: the same as `{\"type\": \"list\", \"values\": [...]}`."},
+            {"$ref": "#/components/schemas/Values"}
+        ]
+    });
 }
 
 /// The names [`document`](crate::document) resolves before a body is read: a

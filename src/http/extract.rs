@@ -41,42 +41,75 @@ impl<S: Send + Sync, T: DeserializeOwned + utoipa::ToSchema> FromRequest<S> for 
                 ApiError::Malformed(crate::spec::Problem::new("", rejection.body_text()))
             }
         })?;
-        // A JSON number is a number: 486.0 where an integer is wanted is 486, as the schema says.
-        let document: Option<serde_json::Value> = serde_json::from_slice(&bytes).ok();
-        let normalised = document.map(|mut d| (integral_floats_as_integers(&mut d), d));
-        let bytes = match &normalised {
-            Some((true, d)) => Bytes::from(serde_json::to_vec(d).expect("a document serialises")),
-            _ => bytes,
-        };
-        let body = match parse_json_all(&bytes) {
-            Ok(v) => v,
-            Err(mut errors) if errors[0].syntax => return Err(ApiError::Malformed(errors.remove(0).problem)),
-            Err(errors) => {
-                let mut problems: Vec<_> = errors.into_iter().map(|e| e.problem).collect();
-                // serde loses the path inside an internally tagged enum (a wrong
-                // `seed` of a disturbance is reported at the disturbance); the
-                // schema check names the field itself.
-                if let (Some(schemas), Some((_, document))) = (&schemas, &normalised)
-                    && let Err(found) = schemas.check(&T::name(), document)
-                {
-                    problems = most_specific(problems, found);
-                }
-                return Err(ApiError::Invalid(problems));
-            }
-        };
-        if let (Some(schemas), Some((_, document))) = (schemas, &normalised) {
-            schemas.check(&T::name(), document).map_err(ApiError::Invalid)?;
-        }
-        Ok(JsonBody(body))
+        read_body(schemas.as_deref(), &T::name(), &bytes).map(JsonBody).map_err(|refusal| match refusal {
+            Refusal::Malformed(problem) => ApiError::Malformed(problem),
+            Refusal::Invalid(problems) => ApiError::Invalid(problems),
+        })
     }
 }
 
+/// Why a body was not read.
+pub enum Refusal {
+    /// It is not JSON (400).
+    Malformed(Problem),
+    /// It is JSON of the wrong shape, or breaks the document's schema (422): every problem.
+    Invalid(Vec<Problem>),
+}
+
+/// Reads a JSON body as the schema `component` of the API: references resolved, integral
+/// floats read as integers, serde's problems and the schema's (`schemas`), each named at the
+/// most specific pointer. The one reader of request bodies: the server's extractor and the
+/// CLI's job and spec files ([`super::read_request`]).
+pub fn read_body<T: DeserializeOwned>(
+    schemas: Option<&super::contract::BodySchemas>,
+    component: &str,
+    bytes: &[u8],
+) -> Result<T, Refusal> {
+    // A JSON number is a number: 486.0 where an integer is wanted is 486, as the schema says.
+    let document: Option<serde_json::Value> = serde_json::from_slice(bytes).ok();
+    let normalised = document.map(|mut d| (integral_floats_as_integers(&mut d), d));
+    let rewritten;
+    let bytes = match &normalised {
+        Some((true, d)) => {
+            rewritten = serde_json::to_vec(d).expect("a document serialises");
+            &rewritten[..]
+        }
+        _ => bytes,
+    };
+    let body = match parse_json_all(bytes) {
+        Ok(v) => v,
+        Err(mut errors) if errors[0].syntax => return Err(Refusal::Malformed(errors.remove(0).problem)),
+        Err(errors) => {
+            let mut problems: Vec<_> = errors.into_iter().map(|e| e.problem).collect();
+            // serde loses the path inside an internally tagged enum (a wrong
+            // `seed` of a disturbance is reported at the disturbance); the
+            // schema check names the field itself.
+            if let (Some(schemas), Some((_, document))) = (schemas, &normalised)
+                && let Err(found) = schemas.check(component, document)
+            {
+                problems = most_specific(problems, found);
+            }
+            return Err(Refusal::Invalid(problems));
+        }
+    };
+    if let (Some(schemas), Some((_, document))) = (schemas, &normalised) {
+        schemas.check(component, document).map_err(Refusal::Invalid)?;
+    }
+    Ok(body)
+}
+
 /// The problems of `first` (serde's) and `second` (the schema's), each kept only
-/// when no other one points inside what it points at; at one pointer, `first`'s.
+/// when no other one points inside what it points at; at one pointer, `first`'s, but for
+/// a tag serde does not know, where the schema's names every form (references included).
 fn most_specific(first: Vec<Problem>, second: Vec<Problem>) -> Vec<Problem> {
     let inside = |outer: &str, inner: &str| {
         inner.len() > outer.len() && inner.starts_with(outer) && inner.as_bytes()[outer.len()] == b'/'
     };
+    let unknown_tag = |p: &Problem| p.message.starts_with("unknown variant");
+    let first: Vec<Problem> = first
+        .into_iter()
+        .filter(|f| !(unknown_tag(f) && second.iter().any(|s| s.pointer == f.pointer)))
+        .collect();
     let all: Vec<Problem> = first
         .iter()
         .cloned()

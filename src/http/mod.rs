@@ -33,3 +33,16 @@ pub use config::ServeConfig;
 pub use routes::{app, openapi};
 pub use server::{serve, serve_on, termination};
 pub use state::{AppState, Inner};
+
+/// Reads a request (a spec, a job file) from JSON exactly as the server reads its body
+/// ([`extract::read_body`]): the same problems, at the same pointers, for the CLI's files.
+pub fn read_request<T: serde::de::DeserializeOwned + utoipa::ToSchema>(
+    json: &[u8],
+) -> Result<T, Vec<crate::spec::Problem>> {
+    static SCHEMAS: std::sync::OnceLock<contract::BodySchemas> = std::sync::OnceLock::new();
+    let schemas = SCHEMAS.get_or_init(|| contract::BodySchemas::new(&openapi(), &routes::BODIES));
+    extract::read_body(Some(schemas), &T::name(), json).map_err(|refusal| match refusal {
+        extract::Refusal::Malformed(problem) => vec![problem],
+        extract::Refusal::Invalid(problems) => problems,
+    })
+}

@@ -101,6 +101,9 @@ fn decorate(api: &mut OpenApiDoc) {
     }
 }
 
+/// The request bodies checked against the document's schemas.
+pub(super) const BODIES: [&str; 3] = ["SimulationSpec", "JobRequest", "InspectRequest"];
+
 /// The OpenAPI document of the service (as served at /openapi.json).
 pub fn openapi() -> serde_json::Value {
     let state = AppState::new(ServeConfig { workers: Some(1), in_memory: true, ..ServeConfig::default() });
@@ -116,13 +119,8 @@ fn finished(api: OpenApiDoc) -> serde_json::Value {
 pub fn app(state: AppState) -> Router {
     let (router, api) = routes(&state);
     let document = finished(api);
-    let schemas = state
-        .body_schemas
-        .get_or_init(|| {
-            let bodies = ["SimulationSpec", "JobRequest", "InspectRequest"];
-            Arc::new(contract::BodySchemas::new(&document, &bodies))
-        })
-        .clone();
+    let schemas =
+        state.body_schemas.get_or_init(|| Arc::new(contract::BodySchemas::new(&document, &BODIES))).clone();
     let request_id = HeaderName::from_static("x-request-id");
     let mut app = router
         .fallback(|| async { ApiError::NotFound("no such endpoint; see /docs".into()) })

@@ -456,6 +456,80 @@ fn stored_jobs_are_read_from_the_command_line() {
     assert!(String::from_utf8_lossy(&cancelled.stderr).contains("cancelled"));
 }
 
+/// A job file's problems are the server's, at the server's pointers, and show the accepted
+/// forms (issue 40, item 4): a sweep's `values` as a plain array is a list; a wrong tag names
+/// the nearest; a value of no accepted form lists them; a wrong item is named at its index.
+#[test]
+fn a_job_files_problems_are_the_servers_and_show_the_accepted_forms() {
+    let dir = crate::service::fresh_data_dir();
+    let server = Server::start(&[]);
+    let sweep = |values: serde_json::Value| {
+        serde_json::json!({"kind": "sweep", "base": {"simulation": {"t_end": 0.1}},
+                           "parameters": [{"pointer": "/controller/gamma/0", "values": values}]})
+    };
+    let file = dir.join("sweep.json");
+    let write = |job: &serde_json::Value| std::fs::write(&file, job.to_string()).unwrap();
+
+    write(&sweep(serde_json::json!([1.0, 2.0])));
+    let resolved = torquelab(&["resolve", file.to_str().unwrap()]);
+    assert!(resolved.status.success(), "{}", String::from_utf8_lossy(&resolved.stderr));
+    let resolved: serde_json::Value = serde_json::from_slice(&resolved.stdout).unwrap();
+    assert_eq!(
+        resolved["parameters"][0]["values"],
+        serde_json::json!({"type": "list", "values": [1.0, 2.0]})
+    );
+    let ran = torquelab(&["sweep", file.to_str().unwrap(), "--quiet"]);
+    assert!(ran.status.success(), "a plain array is a list: {}", String::from_utf8_lossy(&ran.stderr));
+
+    let cases = [
+        (
+            serde_json::json!({"type": "lnspace", "start": 1, "stop": 2, "num": 3}),
+            "/parameters/0/values/type",
+            "did you mean \"linspace\"?",
+        ),
+        (
+            serde_json::json!(5),
+            "/parameters/0/values",
+            "is the number 5, which fits none of the accepted forms: an array of numbers; {\"type\": \"list\", values}; {\"type\": \"linspace\", start, stop, num}",
+        ),
+        (serde_json::json!(["a"]), "/parameters/0/values/0", "not of type \"number\""),
+        (
+            serde_json::json!({"start": 1}),
+            "/parameters/0/values",
+            "has no \"type\": give one of \"list\", \"linspace\", \"logspace\"",
+        ),
+    ];
+    for (values, pointer, text) in cases {
+        let job = sweep(values);
+        write(&job);
+        let local = torquelab(&["sweep", file.to_str().unwrap(), "--quiet"]);
+        assert_eq!(local.status.code(), Some(2));
+        let stderr = String::from_utf8_lossy(&local.stderr);
+        let answer = crate::durability::http().post(server.url("/v1/jobs")).json(&job).send().unwrap();
+        assert_eq!(answer.status(), 422);
+        let problem: serde_json::Value = answer.json().unwrap();
+        let errors = problem["errors"].as_array().unwrap();
+        assert_eq!(errors.len(), 1, "{problem}");
+        assert_eq!(errors[0]["pointer"], pointer, "{problem}");
+        let detail = errors[0]["detail"].as_str().unwrap();
+        assert!(detail.contains(text), "{detail}");
+        assert!(
+            stderr.contains(&format!("{pointer}: {detail}")),
+            "the CLI says what the server says: {stderr}"
+        );
+    }
+    // A wrong tag of a reference is named with the reference among the forms.
+    let spec = r#"{"robot": {"nominal": {"model": "libary", "name": "puma560"}}}"#;
+    let out = torquelab_with_input(&["run", "-"], spec.as_bytes());
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("/robot/nominal/model: is \"libary\"")
+            && stderr.contains("did you mean \"library\"?"),
+        "{stderr}"
+    );
+}
+
 /// A reader that goes away is normal use: every command stops quietly with exit 0 (issue 40),
 /// whether it prints (`openapi`, `presets`, `models`) or writes (`run`).
 #[test]

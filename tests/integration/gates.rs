@@ -140,9 +140,12 @@ fn the_local_cli_applies_the_servers_limits_and_can_raise_them() {
         err.contains("8 runs exceed the limit of 4 runs per job") && err.contains("--max-runs-per-job"),
         "{err}"
     );
+    // Each refusal names the option that raises its own limit, not the other one (issue 40).
+    assert!(!err.contains("--max-steps"), "{err}");
     let (code, _, err) = sweep(&[GRID, "--max-steps", "1000"]);
     assert_eq!(code, Some(2), "{err}");
-    assert!(err.contains("exceeds the limit of 1000 steps"), "{err}");
+    assert!(err.contains("exceeds the limit of 1000 steps") && err.contains("--max-steps"), "{err}");
+    assert!(!err.contains("--max-runs-per-job"), "{err}");
     let (code, _, err) = sweep(&[GRID, "--max-runs-per-job", "8"]);
     assert_eq!(code, Some(0), "{err}");
 }

@@ -425,3 +425,34 @@ fn a_step_longer_than_the_run_is_refused() {
     spec.simulation.dt = spec.simulation.t_end;
     assert!(!problems(&spec).iter().any(|p| p.message.contains("longer than the run")));
 }
+
+/// A URDF that does not read (a branched tree) is its own problem, and no cascade: the paper's
+/// trajectory is not refused for "0 joints" beside it (issue 40, item 4).
+#[test]
+fn a_branched_urdf_is_one_problem_per_arm_and_no_cascade() {
+    let link = |name: &str| {
+        format!(
+            r#"<link name="{name}"><inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>"#
+        )
+    };
+    let joint = |name: &str, child: &str| {
+        format!(
+            r#"<joint name="{name}" type="revolute"><parent link="base"/><child link="{child}"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="10" velocity="1"/></joint>"#
+        )
+    };
+    let urdf = format!(
+        r#"<robot name="branched"><link name="base"/>{}{}{}{}</robot>"#,
+        link("a"),
+        link("b"),
+        joint("j1", "a"),
+        joint("j2", "b")
+    );
+    let arm = serde_json::json!({"model": "urdf", "urdf": urdf});
+    let spec = serde_json::json!({"robot": {"nominal": arm, "actual": arm}, "controller": {"type": "ctc"}});
+    let spec = parse_spec(&spec.to_string()).unwrap();
+    let p = problems(&spec);
+    assert_eq!(p.len(), 2, "{p:?}");
+    assert!(
+        has(&p, "/robot/nominal/urdf", "branched tree") && has(&p, "/robot/actual/urdf", "branched tree")
+    );
+}

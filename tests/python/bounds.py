@@ -129,6 +129,9 @@ def branch(schema, value):
     if value is None:
         return None
     others = [o for o in options if resolve(o)[0].get("type") != "null"]
+    # A form of another JSON type (a plain array beside tagged objects) is not the value's.
+    json_type = {dict: "object", list: "array"}.get(type(value))
+    others = [o for o in others if resolve(o)[0].get("type") in (None, json_type)] if json_type else others
     if isinstance(value, dict) and len(others) > 1:
         # An externally tagged union: the branch whose required keys the value has.
         others = [o for o in others if set(resolve(o)[0].get("required", [])) <= set(value)]

@@ -623,7 +623,8 @@ fn check_arm(c: &mut Check, p: &str, arm: &ArmSpec) {
 }
 
 fn needs_two_joints(c: &mut Check, p: &str, what: &str, n: usize) {
-    if n != 2 {
+    // An arm whose joints are not known (a URDF that does not read) has its own problem.
+    if n != 2 && !c.joints_unknown {
         c.fail(p, format!("{what} is defined for two joints only, the arm has {n}"));
     }
 }

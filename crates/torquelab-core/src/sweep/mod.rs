@@ -60,7 +60,9 @@ pub struct SweepParameter {
     /// Instead of `pointer`: several pointers that take one value (e.g. Gamma on every joint).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub pointers: Vec<String>,
-    /// Its values.
+    /// Its values: a plain array (`[1, 2, 4]`, the same as `{"type": "list", "values": [1, 2, 4]}`)
+    /// or a tagged object (`list`, `linspace`, `logspace`).
+    #[serde(deserialize_with = "values_or_plain_array")]
     pub values: Values,
     /// Parameters of one group take their k-th values together (zip; equal lengths);
     /// groups, and parameters without one, are combined by `combine`. Default: none.
@@ -86,6 +88,35 @@ impl SweepParameter {
             )),
         }
     }
+}
+
+/// A swept parameter's values as written: a plain array of numbers is a [`Values::List`], an
+/// object is one of the tagged forms (serde's own errors, with their paths, for either).
+fn values_or_plain_array<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Values, D::Error> {
+    struct Form;
+    impl<'de> serde::de::Visitor<'de> for Form {
+        type Value = Values;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str(
+                "an array of numbers, or an object with `type` list (`values`), linspace or logspace \
+                 (`start`, `stop`, `num`)",
+            )
+        }
+
+        fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Values, A::Error> {
+            let mut values = Vec::new();
+            while let Some(v) = seq.next_element::<f64>()? {
+                values.push(v);
+            }
+            Ok(Values::List { values })
+        }
+
+        fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<Values, A::Error> {
+            Values::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+        }
+    }
+    d.deserialize_any(Form)
 }
 
 /// Values of a swept parameter.
