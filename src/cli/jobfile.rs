@@ -376,24 +376,35 @@ impl<'a> Remote<'a> {
             .ok_or_else(|| infrastructure("the server's answer has no Location header"))
     }
 
-    /// GETs a path of the server as JSON.
-    pub fn get(&self, path: &str) -> Result<serde_json::Value, Failure> {
-        let get = || self.authorised(self.client.get(format!("{}{path}", self.base)));
-        let response = self.send(&get, "reading the job")?;
+    /// Asks the server for `path` with `method`, accepting `accept`: the response, its status
+    /// checked (a refusal as [`refusal`] says).
+    fn answered(
+        &self,
+        method: reqwest::Method,
+        path: &str,
+        accept: &str,
+        what: &str,
+    ) -> Result<reqwest::blocking::Response, Failure> {
+        let request = || {
+            self.authorised(self.client.request(method.clone(), format!("{}{path}", self.base)))
+                .header("accept", accept)
+        };
+        let response = self.send(&request, what)?;
         if !response.status().is_success() {
             return Err(refusal(path, response));
         }
+        Ok(response)
+    }
+
+    /// GETs a path of the server as JSON.
+    pub fn get(&self, path: &str) -> Result<serde_json::Value, Failure> {
+        let response = self.answered(reqwest::Method::GET, path, "application/json", "reading the job")?;
         response.json().map_err(infrastructure)
     }
 
     /// GETs a path of the server as `media` (a table as Parquet, say): the response, its status checked.
     pub fn get_media(&self, path: &str, media: &str) -> Result<reqwest::blocking::Response, Failure> {
-        let get = || self.authorised(self.client.get(format!("{}{path}", self.base))).header("accept", media);
-        let response = self.send(&get, "reading the job's table")?;
-        if !response.status().is_success() {
-            return Err(refusal(path, response));
-        }
-        Ok(response)
+        self.answered(reqwest::Method::GET, path, media, "reading the job's table")
     }
 
     /// GETs a path of the server as the bytes of `media`.
@@ -414,11 +425,8 @@ impl<'a> Remote<'a> {
 
     /// DELETEs a path of the server; its answer as JSON.
     pub fn delete(&self, path: &str) -> Result<serde_json::Value, Failure> {
-        let delete = || self.authorised(self.client.delete(format!("{}{path}", self.base)));
-        let response = self.send(&delete, "cancelling the job")?;
-        if !response.status().is_success() {
-            return Err(refusal(path, response));
-        }
+        let response =
+            self.answered(reqwest::Method::DELETE, path, "application/json", "cancelling the job")?;
         response.json().map_err(infrastructure)
     }
 
