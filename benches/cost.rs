@@ -42,8 +42,8 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
             "elbow PD, Euler",
             with(preset("paper-case-1"), 20.0, |s| {
                 s.controller = ControllerSpec::Pd(PdSpec {
-                    kp: v(200.0, 2),
-                    kv: v(40.0, 2),
+                    kp: v(200.0, 2).into(),
+                    kv: v(40.0, 2).into(),
                     gravity_compensation: false,
                 });
                 s.simulation.integrator = IntegratorKind::Euler;
@@ -78,9 +78,9 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
             "elbow Slotine-Li",
             with(preset("paper-case-2"), 20.0, |s| {
                 s.controller = ControllerSpec::SlotineLi(SlotineLiSpec {
-                    lambda: v(5.0, 2),
-                    kd: v(20.0, 2),
-                    gamma: vec![1.0],
+                    lambda: v(5.0, 2).into(),
+                    kd: v(20.0, 2).into(),
+                    gamma: vec![1.0].into(),
                     initial_parameters: None,
                 });
             }),
@@ -107,9 +107,9 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
             "PUMA 560 Slotine-Li",
             with(preset("puma560-ctc"), 2.0, |s| {
                 s.controller = ControllerSpec::SlotineLi(SlotineLiSpec {
-                    lambda: v(5.0, 6),
-                    kd: v(5.0, 6),
-                    gamma: vec![0.5],
+                    lambda: v(5.0, 6).into(),
+                    kd: v(5.0, 6).into(),
+                    gamma: vec![0.5].into(),
                     initial_parameters: None,
                 });
             }),

@@ -45,17 +45,17 @@ fn controllers() -> Vec<(&'static str, ControllerSpec)> {
         (
             "pd",
             ControllerSpec::Pd(PdSpec {
-                kp: gains.0.clone(),
-                kv: gains.1.clone(),
+                kp: gains.0.clone().into(),
+                kv: gains.1.clone().into(),
                 gravity_compensation: true,
             }),
         ),
         (
             "pid",
             ControllerSpec::Pid(PidSpec {
-                kp: gains.0.clone(),
-                ki: vec![50.0, 25.0],
-                kv: gains.1.clone(),
+                kp: gains.0.clone().into(),
+                ki: vec![50.0, 25.0].into(),
+                kv: gains.1.clone().into(),
                 integral_limit: 1.0,
                 gravity_compensation: false,
             }),
@@ -65,11 +65,11 @@ fn controllers() -> Vec<(&'static str, ControllerSpec)> {
         (
             "ctc_smc",
             ControllerSpec::CtcSmc(CtcSmcSpec {
-                kp: vec![8.0, 8.0],
-                kv: vec![5.5, 5.5],
-                lambda: vec![2.0, 2.0],
-                gain: vec![30.0, 30.0],
-                boundary_layer: vec![0.2, 0.2],
+                kp: vec![8.0, 8.0].into(),
+                kv: vec![5.5, 5.5].into(),
+                lambda: vec![2.0, 2.0].into(),
+                gain: vec![30.0, 30.0].into(),
+                boundary_layer: vec![0.2, 0.2].into(),
             }),
         ),
     ]

@@ -20,7 +20,7 @@ pub fn chain(n: usize) -> SimulationSpec {
     });
     let mut spec = SimulationSpec {
         robot: RobotSpec { nominal: arm.clone(), actual: arm, payload: None, variations: Vec::new() },
-        controller: ControllerSpec::Ctc(CtcGains { kp: vec![25.0; n], kv: vec![10.0; n] }),
+        controller: ControllerSpec::Ctc(CtcGains { kp: vec![25.0; n].into(), kv: vec![10.0; n].into() }),
         ..SimulationSpec::default()
     };
     spec.fit_defaults_to_arm();

@@ -84,9 +84,9 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
     out.push(("Dormand-Prince", adaptive));
     let mut pid = preset("paper-case-2");
     pid.controller = ControllerSpec::Pid(PidSpec {
-        kp: vec![100.0; 2],
-        ki: vec![10.0; 2],
-        kv: vec![20.0; 2],
+        kp: vec![100.0; 2].into(),
+        ki: vec![10.0; 2].into(),
+        kv: vec![20.0; 2].into(),
         integral_limit: 1.0,
         gravity_compensation: true,
     });
@@ -127,22 +127,30 @@ fn specs() -> Vec<(&'static str, SimulationSpec)> {
     };
     serial.initial_state = InitialState { q: vec![0.1; 3], qdot: vec![0.0; 3] };
     serial.trajectory = TrajectorySpec::Constant { position: vec![0.2; 3] };
-    serial.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; 3], kv: vec![10.0; 3] });
+    serial.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; 3].into(), kv: vec![10.0; 3].into() });
     out.push(("serial chain with payload and a varying link mass", serial.clone()));
     // The comparison controllers, on the elbow and (those with a model regressor) the chain.
     let v = |x: f64, n: usize| vec![x; n];
     let comparators = |n: usize| {
         vec![
-            ControllerSpec::CtcNdob(CtcNdobSpec { kp: v(8.0, n), kv: v(5.5, n), observer_gain: v(10.0, n) }),
-            ControllerSpec::Adrc(AdrcSpec {
-                observer_bandwidth: v(40.0, n),
-                controller_bandwidth: v(8.0, n),
+            ControllerSpec::CtcNdob(CtcNdobSpec {
+                kp: v(8.0, n).into(),
+                kv: v(5.5, n).into(),
+                observer_gain: v(10.0, n).into(),
             }),
-            ControllerSpec::Tde(TdeSpec { kp: v(25.0, n), kv: v(10.0, n), m_bar: v(0.1, n) }),
+            ControllerSpec::Adrc(AdrcSpec {
+                observer_bandwidth: v(40.0, n).into(),
+                controller_bandwidth: v(8.0, n).into(),
+            }),
+            ControllerSpec::Tde(TdeSpec {
+                kp: v(25.0, n).into(),
+                kv: v(10.0, n).into(),
+                m_bar: v(0.1, n).into(),
+            }),
             ControllerSpec::SlotineLi(SlotineLiSpec {
-                lambda: v(5.0, n),
-                kd: v(30.0, n),
-                gamma: vec![0.05],
+                lambda: v(5.0, n).into(),
+                kd: v(30.0, n).into(),
+                gamma: vec![0.05].into(),
                 initial_parameters: None,
             }),
             ControllerSpec::RbfNn(

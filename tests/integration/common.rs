@@ -15,8 +15,11 @@ pub fn run(spec: &SimulationSpec) -> SimulationResult {
 /// The paper's arm with zero torque (PD with zero gains), no disturbance.
 pub fn passive(q0: [f64; 2], t_end: f64, dt: f64) -> SimulationSpec {
     let mut spec = preset("paper-case-1");
-    spec.controller =
-        ControllerSpec::Pd(PdSpec { kp: vec![0.0; 2], kv: vec![0.0; 2], gravity_compensation: false });
+    spec.controller = ControllerSpec::Pd(PdSpec {
+        kp: vec![0.0; 2].into(),
+        kv: vec![0.0; 2].into(),
+        gravity_compensation: false,
+    });
     spec.initial_state = InitialState { q: q0.to_vec(), qdot: vec![0.5, -0.3] };
     spec.simulation.t_end = t_end;
     spec.simulation.dt = dt;

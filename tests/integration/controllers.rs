@@ -16,8 +16,8 @@ fn with_controller(c: ControllerSpec) -> SimulationSpec {
 fn every_baseline_runs_and_pd_with_gravity_beats_plain_pd() {
     let pd = |gravity| {
         ControllerSpec::Pd(PdSpec {
-            kp: vec![200.0, 100.0],
-            kv: vec![40.0, 20.0],
+            kp: vec![200.0, 100.0].into(),
+            kv: vec![40.0, 20.0].into(),
             gravity_compensation: gravity,
         })
     };
@@ -26,9 +26,9 @@ fn every_baseline_runs_and_pd_with_gravity_beats_plain_pd() {
     assert_eq!(plain.status, RunStatus::Completed);
     assert!(grav.metrics.rms_error_tail[0] < plain.metrics.rms_error_tail[0]);
     let pid = run(&with_controller(ControllerSpec::Pid(PidSpec {
-        kp: vec![200.0, 100.0],
-        ki: vec![100.0, 50.0],
-        kv: vec![40.0, 20.0],
+        kp: vec![200.0, 100.0].into(),
+        ki: vec![100.0, 50.0].into(),
+        kv: vec![40.0, 20.0].into(),
         integral_limit: 0.5,
         gravity_compensation: false,
     })));
@@ -43,9 +43,9 @@ fn every_baseline_runs_and_pd_with_gravity_beats_plain_pd() {
 fn pid_integral_is_held_within_its_anti_windup_bound() {
     // A tiny torque limit makes the error persist, so an unclamped integral would grow without bound.
     let mut spec = with_controller(ControllerSpec::Pid(PidSpec {
-        kp: vec![10.0, 10.0],
-        ki: vec![5.0, 5.0],
-        kv: vec![1.0, 1.0],
+        kp: vec![10.0, 10.0].into(),
+        ki: vec![5.0, 5.0].into(),
+        kv: vec![1.0, 1.0].into(),
         integral_limit: 0.3,
         gravity_compensation: false,
     }));
@@ -91,11 +91,11 @@ fn sliding_mode_without_boundary_layer_chatters_and_with_one_does_not() {
         let mut spec = preset("paper-case-2");
         spec.simulation.t_end = 10.0;
         spec.controller = ControllerSpec::CtcSmc(CtcSmcSpec {
-            kp: vec![8.0, 8.0],
-            kv: vec![5.5, 5.5],
-            lambda: vec![2.0, 2.0],
-            gain: vec![30.0, 30.0],
-            boundary_layer: vec![phi, phi],
+            kp: vec![8.0, 8.0].into(),
+            kv: vec![5.5, 5.5].into(),
+            lambda: vec![2.0, 2.0].into(),
+            gain: vec![30.0, 30.0].into(),
+            boundary_layer: vec![phi, phi].into(),
         });
         run(&spec)
     };
@@ -222,7 +222,7 @@ fn a_diverging_run_is_reported_with_finite_json() {
     let mut spec = preset("paper-case-2");
     spec.simulation.integrator = IntegratorKind::Euler;
     spec.simulation.dt = 0.05;
-    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![1e4, 1e4], kv: vec![1e2, 1e2] });
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![1e4, 1e4].into(), kv: vec![1e2, 1e2].into() });
     let r = run(&spec);
     assert_eq!(r.status, RunStatus::Diverged);
     let t = r.stopped_at.unwrap();
@@ -368,16 +368,16 @@ fn comparators(inertia: &[f64], smallest: f64) -> Vec<ControllerSpec> {
     let v = |x: f64| vec![x; n];
     vec![
         ControllerSpec::CtcNdob(CtcNdobSpec {
-            kp: v(25.0),
-            kv: v(10.0),
+            kp: v(25.0).into(),
+            kv: v(10.0).into(),
             observer_gain: inertia.iter().map(|m| 20.0 * m).collect(),
         }),
-        ControllerSpec::Adrc(AdrcSpec { observer_bandwidth: v(80.0), controller_bandwidth: v(10.0) }),
-        ControllerSpec::Tde(TdeSpec { kp: v(25.0), kv: v(10.0), m_bar: v(0.5 * smallest) }),
+        ControllerSpec::Adrc(AdrcSpec { observer_bandwidth: v(80.0).into(), controller_bandwidth: v(10.0).into() }),
+        ControllerSpec::Tde(TdeSpec { kp: v(25.0).into(), kv: v(10.0).into(), m_bar: v(0.5 * smallest).into() }),
         ControllerSpec::SlotineLi(SlotineLiSpec {
-            lambda: v(5.0),
+            lambda: v(5.0).into(),
             kd: inertia.iter().map(|m| 20.0 * m).collect(),
-            gamma: vec![0.5],
+            gamma: vec![0.5].into(),
             initial_parameters: None,
         }),
         ControllerSpec::RbfNn(
@@ -403,8 +403,10 @@ fn every_comparison_controller_tracks_on_the_puma_560_and_the_panda() {
         let (inertia, smallest) = nominal_inertia(&base);
         let n = inertia.len();
         let mut ctc = base.clone();
-        ctc.controller =
-            ControllerSpec::Ctc(CtcGains { kp: vec![25.0; inertia.len()], kv: vec![10.0; inertia.len()] });
+        ctc.controller = ControllerSpec::Ctc(CtcGains {
+            kp: vec![25.0; inertia.len()].into(),
+            kv: vec![10.0; inertia.len()].into(),
+        });
         let reference = run(&ctc).metrics.rms_error_tail;
         for controller in comparators(&inertia, smallest) {
             let mut spec = base.clone();
@@ -456,16 +458,19 @@ fn every_comparison_controller_tracks_on_the_puma_560_and_the_panda() {
 #[test]
 fn comparison_controllers_name_every_wrong_setting_at_once() {
     let mut spec = preset("paper-case-2");
-    spec.controller =
-        ControllerSpec::Tde(TdeSpec { kp: vec![1.0, -1.0], kv: vec![1.0], m_bar: vec![0.0, 1.0] });
+    spec.controller = ControllerSpec::Tde(TdeSpec {
+        kp: vec![1.0, -1.0].into(),
+        kv: vec![1.0].into(),
+        m_bar: vec![0.0, 1.0].into(),
+    });
     let pointers = problem_pointers(&spec);
     for want in ["/controller/kp/1", "/controller/kv", "/controller/m_bar/0", "/simulation/control_period"] {
         assert!(pointers.iter().any(|p| p == want), "missing {want} in {pointers:?}");
     }
     spec.controller = ControllerSpec::SlotineLi(SlotineLiSpec {
-        lambda: vec![1.0, 1.0],
-        kd: vec![1.0, f64::NAN],
-        gamma: vec![1.0, 2.0],
+        lambda: vec![1.0, 1.0].into(),
+        kd: vec![1.0, f64::NAN].into(),
+        gamma: vec![1.0, 2.0].into(),
         initial_parameters: Some(vec![0.0; 3]),
     });
     let pointers = problem_pointers(&spec);
@@ -482,8 +487,8 @@ fn comparison_controllers_name_every_wrong_setting_at_once() {
         assert!(pointers.iter().any(|p| p == want), "missing {want} in {pointers:?}");
     }
     spec.controller = ControllerSpec::Adrc(AdrcSpec {
-        observer_bandwidth: vec![0.0, 1.0],
-        controller_bandwidth: vec![1e12, 1.0],
+        observer_bandwidth: vec![0.0, 1.0].into(),
+        controller_bandwidth: vec![1e12, 1.0].into(),
     });
     let pointers = problem_pointers(&spec);
     for want in ["/controller/observer_bandwidth/0", "/controller/controller_bandwidth/0"] {

@@ -135,8 +135,11 @@ fn passive_from(arm: ArmSpec, q0: Vec<f64>) -> SimulationSpec {
     spec.disturbances.clear();
     spec.initial_state = InitialState { q: q0.clone(), qdot: vec![0.3; n] };
     spec.trajectory = TrajectorySpec::Constant { position: q0 };
-    spec.controller =
-        ControllerSpec::Pd(PdSpec { kp: vec![0.0; n], kv: vec![0.0; n], gravity_compensation: false });
+    spec.controller = ControllerSpec::Pd(PdSpec {
+        kp: vec![0.0; n].into(),
+        kv: vec![0.0; n].into(),
+        gravity_compensation: false,
+    });
     spec
 }
 
@@ -282,22 +285,22 @@ fn every_controller_trajectory_and_disturbance_works_for_six_joints() {
     let home = library::find("puma560").unwrap().home;
     let v = |x: f64| vec![x; 6];
     let controllers = [
-        ControllerSpec::Pd(PdSpec { kp: v(400.0), kv: v(40.0), gravity_compensation: true }),
+        ControllerSpec::Pd(PdSpec { kp: v(400.0).into(), kv: v(40.0).into(), gravity_compensation: true }),
         ControllerSpec::Pid(PidSpec {
-            kp: v(400.0),
-            ki: v(50.0),
-            kv: v(40.0),
+            kp: v(400.0).into(),
+            ki: v(50.0).into(),
+            kv: v(40.0).into(),
             integral_limit: 1.0,
             gravity_compensation: true,
         }),
-        ControllerSpec::Ctc(CtcGains { kp: v(25.0), kv: v(10.0) }),
+        ControllerSpec::Ctc(CtcGains { kp: v(25.0).into(), kv: v(10.0).into() }),
         preset("puma560-ctc-fuzzy").controller,
         ControllerSpec::CtcSmc(CtcSmcSpec {
-            kp: v(25.0),
-            kv: v(10.0),
-            lambda: v(5.0),
-            gain: v(5.0),
-            boundary_layer: v(0.05),
+            kp: v(25.0).into(),
+            kv: v(10.0).into(),
+            lambda: v(5.0).into(),
+            gain: v(5.0).into(),
+            boundary_layer: v(0.05).into(),
         }),
     ];
     let trajectories = [

@@ -214,13 +214,16 @@ fn a_serial_arm_simulates_with_energy_conserved_and_tracks_under_ctc() {
     spec.robot = RobotSpec { nominal: arm.clone(), actual: arm, payload: None, variations: Vec::new() };
     spec.initial_state = InitialState { q: vec![0.3; n], qdot: vec![0.2; n] };
     spec.trajectory = TrajectorySpec::Constant { position: vec![0.0; n] };
-    spec.controller =
-        ControllerSpec::Pd(PdSpec { kp: vec![0.0; n], kv: vec![0.0; n], gravity_compensation: false });
+    spec.controller = ControllerSpec::Pd(PdSpec {
+        kp: vec![0.0; n].into(),
+        kv: vec![0.0; n].into(),
+        gravity_compensation: false,
+    });
     spec.simulation.t_end = 2.0;
     spec.simulation.dt = 2.5e-4;
     assert_energy_conserved(&spec, 1e-7);
     // CTC on the exact model tracks a reference exactly (the closed-loop error dynamics are linear).
-    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; n], kv: vec![10.0; n] });
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; n].into(), kv: vec![10.0; n].into() });
     spec.simulation.t_end = 4.0;
     spec.simulation.dt = 1e-3;
     let tracked = run(&spec);
@@ -352,7 +355,7 @@ fn a_urdf_robot_runs_through_the_spec_and_bad_urdf_is_refused_with_its_pointer()
     };
     spec.initial_state = InitialState { q: vec![0.1; 6], qdot: vec![0.0; 6] };
     spec.trajectory = TrajectorySpec::Constant { position: vec![0.3; 6] };
-    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; 6], kv: vec![10.0; 6] });
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; 6].into(), kv: vec![10.0; 6].into() });
     spec.simulation.t_end = 1.0;
     let r = run(&spec);
     assert_eq!(r.status, torquelab::sim::RunStatus::Completed, "{}", r.message);
@@ -426,7 +429,7 @@ fn link_mass_variations_change_a_serial_plant_as_the_scaled_link_would() {
     };
     spec.initial_state = InitialState { q: vec![0.2; n], qdot: vec![0.0; n] };
     spec.trajectory = TrajectorySpec::Constant { position: vec![0.4; n] };
-    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; n], kv: vec![10.0; n] });
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![25.0; n].into(), kv: vec![10.0; n].into() });
     spec.simulation.t_end = 1.0;
     let step = |at: f64| ParameterVariation::Step {
         parameter: ArmParameter::LinkMass(3),
@@ -527,7 +530,7 @@ fn a_spec_that_names_only_a_six_joint_arm_runs_with_defaults_fitted_to_it() {
         resolved.conventions
     );
     // A section the request set stays: a CTC given for six joints is kept.
-    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![16.0; 6], kv: vec![8.0; 6] });
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![16.0; 6].into(), kv: vec![8.0; 6].into() });
     let result = sim::simulate(&spec, &Limits::default()).unwrap();
     assert_eq!(result.resolved.spec.controller, spec.controller);
     // The elbow is untouched.
@@ -613,8 +616,11 @@ fn every_controller_runs_on_six_joints_from_its_type_alone() {
     let mut spec = SimulationSpec::default();
     spec.robot.nominal = puma.arm.clone();
     spec.robot.actual = puma.arm.clone();
-    spec.controller =
-        ControllerSpec::Pd(PdSpec { kp: Vec::new(), kv: Vec::new(), gravity_compensation: true });
+    spec.controller = ControllerSpec::Pd(PdSpec {
+        kp: Vec::new().into(),
+        kv: Vec::new().into(),
+        gravity_compensation: true,
+    });
     let fitted = spec.fit_defaults_to_arm().unwrap();
     let ControllerSpec::Pd(pd) = &spec.controller else { unreachable!() };
     for (i, row) in m.iter().enumerate() {
@@ -630,8 +636,68 @@ fn every_controller_runs_on_six_joints_from_its_type_alone() {
     });
     let mut spec: SimulationSpec = torquelab::document::parse_json_all(text.to_string().as_bytes()).unwrap();
     spec.fit_defaults_to_arm();
-    assert_eq!(spec.controller, ControllerSpec::Ctc(CtcGains { kp: vec![16.0; 6], kv: vec![10.0; 6] }));
+    assert_eq!(
+        spec.controller,
+        ControllerSpec::Ctc(CtcGains { kp: vec![16.0; 6].into(), kv: vec![10.0; 6].into() })
+    );
     assert_eq!(spec.initial_state.qdot, vec![0.0; 6]);
     assert_eq!(spec.initial_state.q, vec![0.1, 0.7, 3.0, 0.0, 0.7, 0.0]);
     assert!(spec.validate(&Limits::default()).is_ok());
+}
+
+/// A per-joint member written as one number is every joint's (issue 40, item 2): on the PUMA,
+/// `"kp": 25` runs bit for bit as `[25, 25, 25, 25, 25, 25]`; an array of one value is not a
+/// number and stays refused on a two-joint arm; Slotine-Li's Gamma as one number is every model
+/// parameter's; the document says each such member is one number or an array.
+#[test]
+fn one_number_is_every_joints_value() {
+    let parse = |text: serde_json::Value| -> SimulationSpec {
+        torquelab::document::parse_json_all(text.to_string().as_bytes()).unwrap()
+    };
+    let puma = |controller: serde_json::Value| {
+        parse(serde_json::json!({
+            "robot": {"nominal": {"model": "library", "name": "puma560"}, "actual": {"model": "nominal"}},
+            "controller": controller,
+            "simulation": {"t_end": 0.5},
+            "record": {"every": 50}
+        }))
+    };
+    let limits = Limits::default();
+    let one = puma(serde_json::json!({"type": "ctc", "kp": 25, "kv": 10.0}));
+    assert_eq!(serde_json::to_value(&one.controller).unwrap()["kp"], 25.0, "kept as written until fitted");
+    let one = sim::simulate(&one, &limits).unwrap();
+    let every = puma(serde_json::json!({"type": "ctc", "kp": vec![25; 6], "kv": vec![10.0; 6]}));
+    let every = sim::simulate(&every, &limits).unwrap();
+    assert_eq!(one.metrics, every.metrics);
+    let ControllerSpec::Ctc(gains) = &one.resolved.spec.controller else { unreachable!() };
+    assert_eq!(*gains.kp, vec![25.0; 6]);
+    assert_eq!(serde_json::to_value(gains).unwrap()["kv"], serde_json::json!(vec![10.0; 6]));
+
+    let refused = sim::simulate(&puma(serde_json::json!({"type": "ctc", "kp": -1})), &limits).unwrap_err();
+    assert!(refused.iter().any(|p| p.pointer.starts_with("/controller/kp/")), "{refused:?}");
+    let refused =
+        sim::simulate(&puma(serde_json::json!({"type": "ctc", "kp": [25, 25]})), &limits).unwrap_err();
+    assert!(refused.iter().any(|p| p.pointer == "/controller/kp"), "{refused:?}");
+    let elbow = parse(serde_json::json!({"controller": {"type": "ctc", "kp": [8], "kv": 5.5}}));
+    let refused = sim::simulate(&elbow, &limits).unwrap_err();
+    assert_eq!(refused.iter().map(|p| p.pointer.as_str()).collect::<Vec<_>>(), ["/controller/kp"]);
+
+    let slotine = |gamma: serde_json::Value| {
+        let spec = parse(serde_json::json!({
+            "controller": {"type": "slotine_li", "lambda": 5, "kd": 20, "gamma": gamma},
+            "simulation": {"t_end": 0.5}
+        }));
+        sim::simulate(&spec, &limits).unwrap()
+    };
+    let (number, array) = (slotine(serde_json::json!(0.5)), slotine(serde_json::json!([0.5])));
+    assert_eq!(number.metrics, array.metrics);
+    let ControllerSpec::SlotineLi(s) = &number.resolved.spec.controller else { unreachable!() };
+    assert_eq!((&*s.lambda, &*s.gamma), (&vec![5.0; 2], &vec![0.5]));
+
+    let doc = torquelab::http::openapi();
+    let schemas = &doc["components"]["schemas"];
+    assert_eq!(schemas["CtcGains"]["properties"]["kp"]["$ref"], "#/components/schemas/PerJointPositiveGain");
+    let forms = &schemas["PerJointPositiveGain"]["oneOf"];
+    assert_eq!(forms[0]["$ref"], "#/components/schemas/PositiveGain");
+    assert_eq!((&forms[1]["type"], &forms[1]["items"]["$ref"]), (&"array".into(), &forms[0]["$ref"]));
 }

@@ -65,7 +65,7 @@ fn too_many_steps_are_refused_with_the_limit_named() {
 fn wrong_vector_lengths_are_refused_everywhere() {
     let mut spec = preset("paper-case-3");
     spec.controller = ControllerSpec::CtcFuzzy(CtcFuzzySpec {
-        gamma: vec![9.0; 4],
+        gamma: vec![9.0; 4].into(),
         riccati_q: RiccatiQ::Diagonal(vec![15.0; 2]),
         ..CtcFuzzySpec::default()
     });
@@ -283,9 +283,10 @@ fn legal_but_suspect_settings_come_back_as_warnings_at_their_field() {
 fn implausible_gains_and_unmeetable_tolerances_are_refused_with_their_range() {
     let mut huge = preset("paper-case-1");
     if let ControllerSpec::CtcFuzzy(f) = &mut huge.controller {
-        f.kp = vec![1e300, 1e300];
+        f.kp = vec![1e300, 1e300].into();
     } else {
-        huge.controller = ControllerSpec::Ctc(CtcGains { kp: vec![1e300, 1e300], kv: vec![1.0, 1.0] });
+        huge.controller =
+            ControllerSpec::Ctc(CtcGains { kp: vec![1e300, 1e300].into(), kv: vec![1.0, 1.0].into() });
     }
     let p = huge.validate(&Limits::default()).unwrap_err();
     assert!(
@@ -329,7 +330,7 @@ fn a_run_that_blows_up_names_the_quantity_that_failed_not_the_inertia_matrix() {
     // The largest accepted gains with a step far too large for them: the error
     // dynamics are unstable under RK4 and the state leaves its bounds.
     let mut spec = preset("paper-case-1");
-    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![1e9, 1e9], kv: vec![1e5, 1e5] });
+    spec.controller = ControllerSpec::Ctc(CtcGains { kp: vec![1e9, 1e9].into(), kv: vec![1e5, 1e5].into() });
     spec.simulation.t_end = 1.0;
     let result = sim::simulate(&spec, &Limits::default()).unwrap();
     assert_eq!(result.status, sim::RunStatus::Diverged);

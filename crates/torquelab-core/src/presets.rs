@@ -109,7 +109,7 @@ fn library_run(model: &str, payload: f64, controller: ControllerSpec) -> Simulat
 
 /// CTC with Kp = 25, Kv = 10 on every joint.
 fn library_ctc(n: usize) -> ControllerSpec {
-    ControllerSpec::Ctc(CtcGains { kp: vec![25.0; n], kv: vec![10.0; n] })
+    ControllerSpec::Ctc(CtcGains { kp: vec![25.0; n].into(), kv: vec![10.0; n].into() })
 }
 
 /// The same CTC plus the fuzzy compensator under the reproducing reading, with

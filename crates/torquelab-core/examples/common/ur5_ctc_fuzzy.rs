@@ -18,9 +18,9 @@ pub fn ur5_ctc_fuzzy(urdf: String) -> SimulationSpec {
     s.trajectory = TrajectorySpec::Constant { position: vec![0.5; 6] };
     s.disturbances = vec![DisturbanceSpec::Viscous { coefficient: vec![0.5; 6] }];
     if let ControllerSpec::CtcFuzzy(f) = &mut s.controller {
-        f.kp = vec![8.0; 6];
-        f.kv = vec![5.5; 6];
-        f.gamma = vec![9.0; 6];
+        f.kp = vec![8.0; 6].into();
+        f.kv = vec![5.5; 6].into();
+        f.gamma = vec![9.0; 6].into();
         f.riccati_q = RiccatiQ::Diagonal(vec![15.0; 12]);
     }
     s.simulation.t_end = 5.0;

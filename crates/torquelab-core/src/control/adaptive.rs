@@ -74,8 +74,8 @@ impl RbfNetwork {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(spec.seed);
         let centres = DMatrix::from_fn(5 * n, spec.centres, |_, _| rng.random_range(-1.0..=1.0));
         Self {
-            lambda: spec.lambda.clone(),
-            kv: spec.kv.clone(),
+            lambda: spec.lambda.to_vec(),
+            kv: spec.kv.to_vec(),
             centres,
             inverse_width_squared: 1.0 / (spec.width * spec.width),
             scale: spec.input_scale,

@@ -144,46 +144,46 @@ impl Controller {
         let n = nominal.dof();
         Ok(match spec {
             ControllerSpec::Pd(s) => {
-                Controller::Pd { kp: s.kp.clone(), kv: s.kv.clone(), gravity: s.gravity_compensation }
+                Controller::Pd { kp: s.kp.to_vec(), kv: s.kv.to_vec(), gravity: s.gravity_compensation }
             }
             ControllerSpec::Pid(s) => Controller::Pid {
-                kp: s.kp.clone(),
-                ki: s.ki.clone(),
-                kv: s.kv.clone(),
+                kp: s.kp.to_vec(),
+                ki: s.ki.to_vec(),
+                kv: s.kv.to_vec(),
                 limit: s.integral_limit,
                 gravity: s.gravity_compensation,
             },
-            ControllerSpec::Ctc(g) => Controller::Ctc { kp: g.kp.clone(), kv: g.kv.clone() },
+            ControllerSpec::Ctc(g) => Controller::Ctc { kp: g.kp.to_vec(), kv: g.kv.to_vec() },
             ControllerSpec::CtcFuzzy(s) => Controller::CtcFuzzy {
-                kp: s.kp.clone(),
-                kv: s.kv.clone(),
+                kp: s.kp.to_vec(),
+                kv: s.kv.to_vec(),
                 compensator: Box::new(FuzzyCompensator::new(s, n)?),
                 acceleration: s.acceleration_source,
             },
             ControllerSpec::CtcSmc(s) => Controller::CtcSmc {
-                kp: s.kp.clone(),
-                kv: s.kv.clone(),
-                lambda: s.lambda.clone(),
-                gain: s.gain.clone(),
-                boundary: s.boundary_layer.clone(),
+                kp: s.kp.to_vec(),
+                kv: s.kv.to_vec(),
+                lambda: s.lambda.to_vec(),
+                gain: s.gain.to_vec(),
+                boundary: s.boundary_layer.to_vec(),
             },
             ControllerSpec::CtcNdob(s) => {
-                Controller::CtcNdob { kp: s.kp.clone(), kv: s.kv.clone(), gain: s.observer_gain.clone() }
+                Controller::CtcNdob { kp: s.kp.to_vec(), kv: s.kv.to_vec(), gain: s.observer_gain.to_vec() }
             }
             ControllerSpec::Adrc(s) => Controller::Adrc {
-                observer: s.observer_bandwidth.clone(),
-                controller: s.controller_bandwidth.clone(),
+                observer: s.observer_bandwidth.to_vec(),
+                controller: s.controller_bandwidth.to_vec(),
             },
             ControllerSpec::Tde(s) => Controller::Tde {
-                kp: s.kp.clone(),
-                kv: s.kv.clone(),
-                m_bar: s.m_bar.clone(),
+                kp: s.kp.to_vec(),
+                kv: s.kv.to_vec(),
+                m_bar: s.m_bar.to_vec(),
                 period: control_period.expect("validated: TDE has a control period"),
             },
             ControllerSpec::SlotineLi(s) => Controller::SlotineLi {
-                lambda: s.lambda.clone(),
-                kd: s.kd.clone(),
-                gamma: s.gamma.clone(),
+                lambda: s.lambda.to_vec(),
+                kd: s.kd.to_vec(),
+                gamma: s.gamma.to_vec(),
                 initial: s.initial_parameters.clone().unwrap_or_else(|| nominal.parameters()),
             },
             ControllerSpec::RbfNn(s) => Controller::RbfNn(Box::new(RbfNetwork::new(s, nominal, n))),

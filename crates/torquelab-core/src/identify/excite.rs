@@ -276,8 +276,10 @@ mod tests {
         spec.trajectory = e.trajectory.clone();
         spec.initial_state.q = home;
         spec.initial_state.qdot = vec![0.0; 6];
-        spec.controller =
-            crate::spec::ControllerSpec::Ctc(crate::spec::CtcGains { kp: vec![25.0; 6], kv: vec![10.0; 6] });
+        spec.controller = crate::spec::ControllerSpec::Ctc(crate::spec::CtcGains {
+            kp: vec![25.0; 6].into(),
+            kv: vec![10.0; 6].into(),
+        });
         spec.validate(&crate::spec::Limits::default()).unwrap();
     }
 

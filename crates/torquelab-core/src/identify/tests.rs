@@ -269,8 +269,10 @@ fn the_covariance_becomes_a_correlated_uncertainty_block_a_monte_carlo_study_dra
     base.initial_state.q = vec![0.0; 6];
     base.initial_state.qdot = vec![0.0; 6];
     base.trajectory = crate::spec::TrajectorySpec::Constant { position: vec![0.0; 6] };
-    base.controller =
-        crate::spec::ControllerSpec::Ctc(crate::spec::CtcGains { kp: vec![25.0; 6], kv: vec![10.0; 6] });
+    base.controller = crate::spec::ControllerSpec::Ctc(crate::spec::CtcGains {
+        kp: vec![25.0; 6].into(),
+        kv: vec![10.0; 6].into(),
+    });
     base.simulation.t_end = 0.01;
     let mc = crate::sweep::MonteCarloSpec {
         base,

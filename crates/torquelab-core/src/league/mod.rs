@@ -723,8 +723,8 @@ mod tests {
         spec.scenarios[1].base = puma_base();
         // (Gains left at the elbow's defaults would be sized for the arm: these are written.)
         spec.controllers[0].controller = crate::spec::ControllerSpec::Ctc(crate::spec::CtcGains {
-            kp: vec![9.0, 9.0],
-            kv: vec![6.0, 6.0],
+            kp: vec![9.0, 9.0].into(),
+            kv: vec![6.0, 6.0].into(),
         });
         let problems = LeaguePlan::new(&spec, &Limits::default(), usize::MAX).unwrap_err();
         let pointers: Vec<&str> = problems.iter().map(|p| p.pointer.as_str()).collect();

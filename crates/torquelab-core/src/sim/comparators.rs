@@ -30,11 +30,14 @@ fn ctc_gains() -> (Vec<f64>, Vec<f64>) {
 #[test]
 fn the_disturbance_observer_rejects_a_constant_load_to_zero_steady_state_error() {
     let (kp, kv) = ctc_gains();
-    let ndob =
-        ControllerSpec::CtcNdob(CtcNdobSpec { kp: kp.clone(), kv: kv.clone(), observer_gain: vec![20.0; 2] });
+    let ndob = ControllerSpec::CtcNdob(CtcNdobSpec {
+        kp: kp.clone().into(),
+        kv: kv.clone().into(),
+        observer_gain: vec![20.0; 2].into(),
+    });
     let result = simulate(&elbow_hold(TwoLinkParams::paper_nominal(), ndob), &Limits::default()).unwrap();
     assert_eq!(result.status, RunStatus::Completed);
-    let plain = ControllerSpec::Ctc(CtcGains { kp, kv });
+    let plain = ControllerSpec::Ctc(CtcGains { kp: kp.into(), kv: kv.into() });
     let ctc = simulate(&elbow_hold(TwoLinkParams::paper_nominal(), plain), &Limits::default()).unwrap();
     for j in 0..2 {
         let (observed, alone) = (result.metrics.final_abs_error[j], ctc.metrics.final_abs_error[j]);
@@ -55,8 +58,8 @@ fn the_disturbance_observer_rejects_a_constant_load_to_zero_steady_state_error()
 #[test]
 fn the_extended_state_observer_converges_to_the_total_disturbance() {
     let adrc = ControllerSpec::Adrc(AdrcSpec {
-        observer_bandwidth: vec![40.0; 2],
-        controller_bandwidth: vec![8.0; 2],
+        observer_bandwidth: vec![40.0; 2].into(),
+        controller_bandwidth: vec![8.0; 2].into(),
     });
     // The plant is twice the model, and loaded: f_i = qddot_i - b0_i tau_i is far from zero.
     let spec = elbow_hold(TwoLinkParams::paper_actual(), adrc);
@@ -93,8 +96,11 @@ fn the_extended_state_observer_converges_to_the_total_disturbance() {
 fn tde_run(period: f64, noise: bool) -> SimulationResult {
     let mut spec = SimulationSpec::default();
     spec.robot.actual = ArmSpec::TwoLinkPlanar(TwoLinkParams::paper_actual());
-    spec.controller =
-        ControllerSpec::Tde(TdeSpec { kp: vec![100.0; 2], kv: vec![20.0; 2], m_bar: vec![1.0, 0.3] });
+    spec.controller = ControllerSpec::Tde(TdeSpec {
+        kp: vec![100.0; 2].into(),
+        kv: vec![20.0; 2].into(),
+        m_bar: vec![1.0, 0.3].into(),
+    });
     spec.simulation.dt = 2.5e-4;
     spec.simulation.control_period = Some(period);
     spec.simulation.t_end = 10.0;
@@ -120,8 +126,11 @@ fn time_delay_estimation_is_the_previous_torque_less_m_bar_times_the_velocity_di
     let (period, m_bar) = (1e-3, [1.0, 0.3]);
     let mut spec = SimulationSpec::default();
     spec.robot.actual = ArmSpec::TwoLinkPlanar(TwoLinkParams::paper_actual());
-    spec.controller =
-        ControllerSpec::Tde(TdeSpec { kp: vec![100.0; 2], kv: vec![20.0; 2], m_bar: m_bar.to_vec() });
+    spec.controller = ControllerSpec::Tde(TdeSpec {
+        kp: vec![100.0; 2].into(),
+        kv: vec![20.0; 2].into(),
+        m_bar: m_bar.to_vec().into(),
+    });
     spec.simulation.dt = 2.5e-4;
     spec.simulation.control_period = Some(period);
     spec.simulation.t_end = 2.0;
@@ -202,9 +211,9 @@ fn slotine_li_energy(system: &System, x: &[f64], gamma: f64, kd: &[f64]) -> (f64
 
 fn slotine_li(n: usize, gamma: f64, kd: f64) -> ControllerSpec {
     ControllerSpec::SlotineLi(SlotineLiSpec {
-        lambda: vec![5.0; n],
-        kd: vec![kd; n],
-        gamma: vec![gamma],
+        lambda: vec![5.0; n].into(),
+        kd: vec![kd; n].into(),
+        gamma: vec![gamma].into(),
         initial_parameters: None,
     })
 }
@@ -277,9 +286,9 @@ fn slotine_li_parameters_converge_under_persistent_excitation() {
     spec.initial_state = InitialState { q: vec![0.2, 0.2], qdot: vec![0.0; 2] };
     spec.simulation.t_end = 60.0;
     spec.controller = ControllerSpec::SlotineLi(SlotineLiSpec {
-        lambda: vec![5.0; 2],
-        kd: vec![20.0; 2],
-        gamma: vec![5.0, 5.0, 5.0, 100.0, 100.0],
+        lambda: vec![5.0; 2].into(),
+        kd: vec![20.0; 2].into(),
+        gamma: vec![5.0, 5.0, 5.0, 100.0, 100.0].into(),
         initial_parameters: None,
     });
     let result = simulate(&spec, &Limits::default()).unwrap();
@@ -309,8 +318,8 @@ fn the_rbf_network_learns_what_the_model_lacks_with_bounded_weights() {
     let run = |rate: f64| {
         let mut spec = crate::presets::find("paper-case-3").unwrap().spec;
         spec.controller = ControllerSpec::RbfNn(RbfNnSpec {
-            lambda: vec![5.0; 2],
-            kv: vec![50.0; 2],
+            lambda: vec![5.0; 2].into(),
+            kv: vec![50.0; 2].into(),
             centres: 64,
             width: 0.5,
             input_scale: [0.1, 0.5, 3.0, 3.0, 10.0],

@@ -37,13 +37,13 @@ fn time_constants(spec: &SimulationSpec, nominal: &Arm) -> Vec<(f64, String)> {
     let product = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).collect::<Vec<f64>>();
     // (Kp, Kv) of each joint's error dynamics m e'' + Kv e' + Kp e = 0, and whether m = 1.
     let (kp, kv, decoupled): (Vec<f64>, Vec<f64>, bool) = match &spec.controller {
-        ControllerSpec::Pd(c) => (c.kp.clone(), c.kv.clone(), false),
-        ControllerSpec::Pid(c) => (c.kp.clone(), c.kv.clone(), false),
-        ControllerSpec::Ctc(c) => (c.kp.clone(), c.kv.clone(), true),
-        ControllerSpec::CtcFuzzy(c) => (c.kp.clone(), c.kv.clone(), true),
-        ControllerSpec::CtcSmc(c) => (c.kp.clone(), c.kv.clone(), true),
-        ControllerSpec::CtcNdob(c) => (c.kp.clone(), c.kv.clone(), true),
-        ControllerSpec::Tde(c) => (c.kp.clone(), c.kv.clone(), true),
+        ControllerSpec::Pd(c) => (c.kp.to_vec(), c.kv.to_vec(), false),
+        ControllerSpec::Pid(c) => (c.kp.to_vec(), c.kv.to_vec(), false),
+        ControllerSpec::Ctc(c) => (c.kp.to_vec(), c.kv.to_vec(), true),
+        ControllerSpec::CtcFuzzy(c) => (c.kp.to_vec(), c.kv.to_vec(), true),
+        ControllerSpec::CtcSmc(c) => (c.kp.to_vec(), c.kv.to_vec(), true),
+        ControllerSpec::CtcNdob(c) => (c.kp.to_vec(), c.kv.to_vec(), true),
+        ControllerSpec::Tde(c) => (c.kp.to_vec(), c.kv.to_vec(), true),
         // The observer's poles (-w_o, triple) are the fastest part of the loop when w_o > w_c.
         ControllerSpec::Adrc(c) => {
             let w: Vec<f64> =
@@ -51,8 +51,8 @@ fn time_constants(spec: &SimulationSpec, nominal: &Arm) -> Vec<(f64, String)> {
             (w.iter().map(|w| w * w).collect(), w.iter().map(|w| 2.0 * w).collect(), true)
         }
         // M e'' + K_D (e' + Lambda e) = 0 near the reference.
-        ControllerSpec::SlotineLi(c) => (product(&c.kd, &c.lambda), c.kd.clone(), false),
-        ControllerSpec::RbfNn(c) => (product(&c.kv, &c.lambda), c.kv.clone(), false),
+        ControllerSpec::SlotineLi(c) => (product(&c.kd, &c.lambda), c.kd.to_vec(), false),
+        ControllerSpec::RbfNn(c) => (product(&c.kv, &c.lambda), c.kv.to_vec(), false),
     };
     // Without computed torque the loop's inertia is the arm's: M_ii at q(0).
     let inertia: Vec<f64> = if decoupled {

@@ -85,3 +85,47 @@ bounded!(
     GravityComponent,
     |n| n.minimum(Some(-MAX_GRAVITY)).maximum(Some(MAX_GRAVITY))
 );
+
+bounded!(
+    /// Gamma of the fuzzy compensator's eq. (21), within [1e-9, 1e9]: read as a rate or as its inverse, the adaptation rate is finite.
+    FuzzyGamma,
+    |n| n.minimum(Some(super::controller::MIN_GAMMA)).maximum(Some(MAX_GAIN))
+);
+
+/// A per-joint vector's schema ([`super::PerJoint`]): one number of a bound for every joint,
+/// or an array of them, one per joint.
+fn per_joint<B: utoipa::ToSchema>() -> RefOr<Schema> {
+    use utoipa::openapi::Ref;
+    use utoipa::openapi::schema::{ArrayBuilder, OneOfBuilder};
+    let mut one = Ref::from_schema_name(B::name());
+    one.description = "One value for every joint.".into();
+    let each = ArrayBuilder::new()
+        .items(RefOr::Ref(Ref::from_schema_name(B::name())))
+        .description(Some("One value per joint."));
+    RefOr::T(Schema::OneOf(OneOfBuilder::new().item(RefOr::Ref(one)).item(each).build()))
+}
+
+macro_rules! per_joint {
+    ($($name:ident of $bound:ident),* $(,)?) => {$(
+        #[doc = concat!("A per-joint vector of [`", stringify!($bound), "`]: one for every joint, or one per joint.")]
+        pub struct $name;
+        impl utoipa::PartialSchema for $name {
+            fn schema() -> RefOr<Schema> {
+                per_joint::<$bound>()
+            }
+        }
+        impl utoipa::ToSchema for $name {
+            fn schemas(schemas: &mut Vec<(String, RefOr<Schema>)>) {
+                schemas.push((<$bound as utoipa::ToSchema>::name().into_owned(), <$bound as utoipa::PartialSchema>::schema()));
+            }
+        }
+    )*};
+}
+
+per_joint!(
+    PerJointGamma of FuzzyGamma,
+    PerJointNonNegative of NonNegative,
+    PerJointPositiveGain of PositiveGain,
+    PerJointNonNegativeGain of NonNegativeGain,
+    PerJointPositiveInertia of PositiveInertia,
+);

@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::PerJoint;
+
 /// The tracking controller, chosen by `type`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -74,7 +76,7 @@ impl ControllerSpec {
     /// The per-joint vectors (and Slotine-Li's per-parameter Gamma), by name, each marked when
     /// it is a torque-level gain or an inertia (its template value is for a joint of unit
     /// inertia: a default is scaled by the joint's M0_ii(q(0))).
-    fn vectors(&mut self) -> Vec<(&'static str, bool, &mut Vec<f64>)> {
+    fn vectors(&mut self) -> Vec<(&'static str, bool, &mut PerJoint)> {
         match self {
             ControllerSpec::Pd(s) => vec![("kp", true, &mut s.kp), ("kv", true, &mut s.kv)],
             ControllerSpec::Pid(s) => {
@@ -123,6 +125,7 @@ impl ControllerSpec {
     /// design: inputs, normalisation, Gamma's convention, the acceleration source). Returns
     /// the members filled, those scaled by inertia marked.
     pub fn fit_to_joints(&mut self, n: usize, inertia: impl FnOnce() -> Vec<f64>) -> Vec<String> {
+        self.broadcast_every_joint(n);
         let elbow_default = n != 2 && self.elbow_defaults_left();
         if !elbow_default && !self.vectors().iter().any(|(_, _, v)| v.is_empty()) {
             return Vec::new();
@@ -152,6 +155,16 @@ impl ControllerSpec {
             }
         }
         filled
+    }
+
+    /// Every per-joint member written as one number becomes that number for each of the `n`
+    /// joints (Slotine-Li's Gamma, one value per model parameter, keeps its one value: the
+    /// controller reads one value as every parameter's).
+    fn broadcast_every_joint(&mut self, n: usize) {
+        let slotine_li = matches!(self, ControllerSpec::SlotineLi(_));
+        for (name, _, vector) in self.vectors() {
+            vector.broadcast(if slotine_li && name == "gamma" { 1 } else { n });
+        }
     }
 
     /// True when a member of CTC or CTC + fuzzy is at the elbow's default.
@@ -215,11 +228,11 @@ impl ControllerSpec {
     /// as inputs normalised per input, Gamma = 9 as a rate, Q = 15 I.
     pub fn default_for(n: usize) -> Self {
         ControllerSpec::CtcFuzzy(CtcFuzzySpec {
-            kp: vec![25.0; n],
-            kv: vec![10.0; n],
+            kp: vec![25.0; n].into(),
+            kv: vec![10.0; n].into(),
             inputs: vec![FuzzySignal::Qddot, FuzzySignal::Qdot, FuzzySignal::E],
             normalisation: Normalisation::PerInput,
-            gamma: vec![9.0; n],
+            gamma: vec![9.0; n].into(),
             gamma_convention: GammaConvention::Rate,
             riccati_q: RiccatiQ::Diagonal(vec![15.0; 2 * n]),
             acceleration_source: AccelerationSource::Desired,
@@ -241,7 +254,12 @@ pub fn controller_templates(n: usize) -> Vec<ControllerSpec> {
     let fuzzy = match ControllerSpec::default_for(n) {
         ControllerSpec::CtcFuzzy(f) if n == 2 => {
             let inputs = CtcFuzzySpec::default().inputs;
-            ControllerSpec::CtcFuzzy(CtcFuzzySpec { inputs, kp: kp.clone(), kv: kv.clone(), ..f })
+            ControllerSpec::CtcFuzzy(CtcFuzzySpec {
+                inputs,
+                kp: PerJoint::from(kp.clone()),
+                kv: PerJoint::from(kv.clone()),
+                ..f
+            })
         }
         other => other,
     };
@@ -266,13 +284,13 @@ pub fn controller_templates(n: usize) -> Vec<ControllerSpec> {
 #[serde(deny_unknown_fields)]
 pub struct PdSpec {
     /// Kp per joint, N m/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointNonNegativeGain))]
     #[serde(default)]
-    pub kp: Vec<f64>,
+    pub kp: PerJoint,
     /// Kv per joint, N m s/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointNonNegativeGain))]
     #[serde(default)]
-    pub kv: Vec<f64>,
+    pub kv: PerJoint,
     /// Add the nominal gravity G0(q). Default false.
     #[serde(default)]
     pub gravity_compensation: bool,
@@ -284,17 +302,17 @@ pub struct PdSpec {
 #[serde(deny_unknown_fields)]
 pub struct PidSpec {
     /// Kp per joint, N m/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointNonNegativeGain))]
     #[serde(default)]
-    pub kp: Vec<f64>,
+    pub kp: PerJoint,
     /// Ki per joint, N m/(rad s). Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointNonNegativeGain))]
     #[serde(default)]
-    pub ki: Vec<f64>,
+    pub ki: PerJoint,
     /// Kv per joint, N m s/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointNonNegativeGain))]
     #[serde(default)]
-    pub kv: Vec<f64>,
+    pub kv: PerJoint,
     /// Anti-windup: |integral(e)_i| is held at or below this bound, rad s. Default 1.
     #[serde(default = "default_integral_limit")]
     #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0))]
@@ -314,16 +332,16 @@ fn default_integral_limit() -> f64 {
 #[serde(deny_unknown_fields, default)]
 pub struct CtcGains {
     /// Kp per joint, 1/s^2.
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
-    pub kp: Vec<f64>,
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
+    pub kp: PerJoint,
     /// Kv per joint, 1/s.
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
-    pub kv: Vec<f64>,
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
+    pub kv: PerJoint,
 }
 
 impl Default for CtcGains {
     fn default() -> Self {
-        Self { kp: vec![8.0, 8.0], kv: vec![5.5, 5.5] }
+        Self { kp: vec![8.0, 8.0].into(), kv: vec![5.5, 5.5].into() }
     }
 }
 
@@ -333,25 +351,25 @@ impl Default for CtcGains {
 #[serde(deny_unknown_fields)]
 pub struct CtcSmcSpec {
     /// CTC Kp per joint, 1/s^2. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub kp: Vec<f64>,
+    pub kp: PerJoint,
     /// CTC Kv per joint, 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub kv: Vec<f64>,
+    pub kv: PerJoint,
     /// Sliding-surface slope lambda per joint, 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub lambda: Vec<f64>,
+    pub lambda: PerJoint,
     /// Switching gain k per joint, rad/s^2 (must exceed the uncertainty bound). Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegativeGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointNonNegativeGain))]
     #[serde(default)]
-    pub gain: Vec<f64>,
+    pub gain: PerJoint,
     /// Boundary-layer width phi per joint, rad/s; 0 gives the discontinuous sign law. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::NonNegative>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointNonNegative))]
     #[serde(default)]
-    pub boundary_layer: Vec<f64>,
+    pub boundary_layer: PerJoint,
 }
 
 /// CTC plus a nonlinear disturbance observer (Chen et al. 2000).
@@ -360,19 +378,19 @@ pub struct CtcSmcSpec {
 #[serde(deny_unknown_fields)]
 pub struct CtcNdobSpec {
     /// CTC Kp per joint, 1/s^2. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub kp: Vec<f64>,
+    pub kp: PerJoint,
     /// CTC Kv per joint, 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub kv: Vec<f64>,
+    pub kv: PerJoint,
     /// The diagonal of the observer's constant X^-1, N m s/rad (kg m^2/s): the
     /// estimate obeys d_hat_dot = X^-1 M0(q)^-1 (d - d_hat), so X^-1_ii close to
     /// l M0_ii gives joint i an observer bandwidth of about l (1/s). Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub observer_gain: Vec<f64>,
+    pub observer_gain: PerJoint,
 }
 
 /// Linear ADRC per joint (Gao 2003): b0_i = 1 / M0_ii(q), observer gains
@@ -382,13 +400,13 @@ pub struct CtcNdobSpec {
 #[serde(deny_unknown_fields)]
 pub struct AdrcSpec {
     /// Observer bandwidth w_o per joint, rad/s (typically 3 to 10 times `controller_bandwidth`). Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub observer_bandwidth: Vec<f64>,
+    pub observer_bandwidth: PerJoint,
     /// Controller bandwidth w_c per joint, rad/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub controller_bandwidth: Vec<f64>,
+    pub controller_bandwidth: PerJoint,
 }
 
 /// Time-delay estimation control. Needs `simulation.control_period` (the delay L).
@@ -397,17 +415,17 @@ pub struct AdrcSpec {
 #[serde(deny_unknown_fields)]
 pub struct TdeSpec {
     /// Kp per joint, 1/s^2. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub kp: Vec<f64>,
+    pub kp: PerJoint,
     /// Kv per joint, 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub kv: Vec<f64>,
+    pub kv: PerJoint,
     /// The constant diagonal M_bar per joint, kg m^2 (kg for prismatic joints). Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveInertia>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveInertia))]
     #[serde(default)]
-    pub m_bar: Vec<f64>,
+    pub m_bar: PerJoint,
 }
 
 /// Slotine-Li adaptive control. The parameter vector a is the nominal model's:
@@ -420,17 +438,17 @@ pub struct TdeSpec {
 #[serde(deny_unknown_fields)]
 pub struct SlotineLiSpec {
     /// Lambda per joint (s = edot + Lambda e), 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub lambda: Vec<f64>,
+    pub lambda: PerJoint,
     /// K_D per joint, N m s/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub kd: Vec<f64>,
+    pub kd: PerJoint,
     /// The diagonal of Gamma: one value for every parameter, or one per parameter. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub gamma: Vec<f64>,
+    pub gamma: PerJoint,
     /// a_hat(0). Default: the nominal model's parameters.
     #[serde(default)]
     pub initial_parameters: Option<Vec<f64>>,
@@ -444,13 +462,13 @@ pub struct SlotineLiSpec {
 #[serde(deny_unknown_fields)]
 pub struct RbfNnSpec {
     /// Lambda per joint, 1/s. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub lambda: Vec<f64>,
+    pub lambda: PerJoint,
     /// Kv per joint, N m s/rad. Default: the arm's template (`GET /v1/controllers?joints=n`).
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
     #[serde(default)]
-    pub kv: Vec<f64>,
+    pub kv: PerJoint,
     /// Number of Gaussian centres (basis functions). Default 64.
     #[serde(default = "default_rbf_centres")]
     #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 4096))]
@@ -619,11 +637,11 @@ pub enum RiccatiQ {
 #[serde(deny_unknown_fields, default)]
 pub struct CtcFuzzySpec {
     /// CTC Kp per joint, 1/s^2. Default [8, 8].
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
-    pub kp: Vec<f64>,
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
+    pub kp: PerJoint,
     /// CTC Kv per joint, 1/s. Default [5.5, 5.5].
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::PositiveGain>))]
-    pub kv: Vec<f64>,
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointPositiveGain))]
+    pub kv: PerJoint,
     /// Signals fed to the fuzzy system, each giving one input per joint, in this
     /// order (z of eq. 14). Default: the paper's [qddot, qdot, q].
     pub inputs: Vec<FuzzySignal>,
@@ -638,8 +656,8 @@ pub struct CtcFuzzySpec {
     /// Basis normalisation. Default `global` (eq. 4).
     pub normalisation: Normalisation,
     /// Gamma per joint (the diagonal of eq. 21's n x n Gamma). Default [9, 9].
-    #[cfg_attr(feature = "openapi", schema(value_type = Vec<crate::spec::bounds::Positive>))]
-    pub gamma: Vec<f64>,
+    #[cfg_attr(feature = "openapi", schema(value_type = crate::spec::bounds::PerJointGamma))]
+    pub gamma: PerJoint,
     /// How Gamma is read. Default `inverse_gain` (eq. 21 as printed).
     pub gamma_convention: GammaConvention,
     /// Q of eq. (22). Default diagonal 15 (the paper's diag(15, 15, 15, 15)).
@@ -659,14 +677,14 @@ pub struct CtcFuzzySpec {
 impl Default for CtcFuzzySpec {
     fn default() -> Self {
         Self {
-            kp: vec![8.0, 8.0],
-            kv: vec![5.5, 5.5],
+            kp: vec![8.0, 8.0].into(),
+            kv: vec![5.5, 5.5].into(),
             inputs: vec![FuzzySignal::Qddot, FuzzySignal::Qdot, FuzzySignal::Q],
             sets: paper_membership_sets(),
             sets_per_input: None,
             rules: RuleStructure::SingleAntecedent,
             normalisation: Normalisation::Global,
-            gamma: vec![9.0, 9.0],
+            gamma: vec![9.0, 9.0].into(),
             gamma_convention: GammaConvention::InverseGain,
             riccati_q: RiccatiQ::Diagonal(vec![15.0; 4]),
             initial_weights: None,
@@ -865,6 +883,17 @@ fn check_ctc_gains(c: &mut Check, p: &str, kp: &[f64], kv: &[f64], n: usize) {
     c.joints(format_args!("{p}/kv"), "Kv (must be positive definite, Remark 1)", kv, n, positive_each);
 }
 
+/// Eq. (21)'s Gamma within [1e-9, 1e9] ([`MIN_GAMMA`], [`super::validate::MAX_GAIN`]): read
+/// as a rate or as its inverse, the adaptation rate it gives is finite.
+fn gamma_each(c: &mut Check, p: &dyn std::fmt::Display, what: &str, v: f64) {
+    c.positive(p, what, v);
+    let why = "read as a rate or as its inverse (`gamma_convention`), it must give a finite adaptation rate";
+    c.within(p, what, v, MIN_GAMMA, super::validate::MAX_GAIN, why);
+}
+
+/// The smallest Gamma of the fuzzy compensator (the inverse of the largest gain).
+pub const MIN_GAMMA: f64 = 1.0 / super::validate::MAX_GAIN;
+
 fn check_fuzzy(c: &mut Check, p: &str, s: &CtcFuzzySpec, n: usize, limits: &Limits) {
     let at = |name: &str| format!("{p}/{name}");
     check_ctc_gains(c, p, &s.kp, &s.kv, n);
@@ -892,7 +921,7 @@ fn check_fuzzy(c: &mut Check, p: &str, s: &CtcFuzzySpec, n: usize, limits: &Limi
     if rules > limits.max_rules {
         c.fail(at("rules"), format!("{rules} rules exceed the limit of {}", limits.max_rules));
     }
-    c.joints(&at("gamma"), "Gamma", &s.gamma, n, positive_each);
+    c.joints(&at("gamma"), "Gamma", &s.gamma, n, gamma_each);
     check_riccati_q(c, &at("riccati_q"), &s.riccati_q, n);
     if let Some(w) = &s.initial_weights {
         if w.len() != n {

@@ -9,6 +9,7 @@ pub mod bounds;
 mod controller;
 pub mod cost;
 pub(crate) mod parse;
+mod per_joint;
 pub mod pointer;
 mod robot;
 mod signals;
@@ -16,6 +17,7 @@ mod validate;
 
 pub use controller::*;
 pub use parse::{JsonError, Problem, escape_token, nearest};
+pub use per_joint::PerJoint;
 pub use robot::*;
 pub use signals::*;
 pub use validate::{

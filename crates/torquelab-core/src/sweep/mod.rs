@@ -911,7 +911,7 @@ mod tests {
                 crate::spec::ControllerSpec::Ctc(g) => g.kp.clone(),
                 other => panic!("{other:?}"),
             };
-            assert_eq!(kp, vec![value; 6]);
+            assert_eq!(kp, vec![value; 6].into());
         }
     }
 
@@ -960,7 +960,7 @@ mod tests {
         assert_eq!(zip.len(), 2);
         assert_eq!((zip[1].parameters[0].value, zip[1].parameters[1].value), (2.0, 4.0));
         let crate::spec::ControllerSpec::CtcFuzzy(f) = &zip[1].spec.controller else { panic!() };
-        assert_eq!(f.gamma, [2.0, 4.0]);
+        assert_eq!(f.gamma, [2.0, 4.0].into());
         assert!(sweep_runs(&sweep(Combine::Grid), 3).is_err(), "run limit");
     }
 
