@@ -1,5 +1,7 @@
-// The League view: a league job's tables, one per scenario (held-out p50 and
-// p95 of each measure, divergences, rank), sortable by any column; a chart of
+// The League view: a league job's tables, one per scenario (the score as the
+// median over optimiser seeds with their range, held-out p50 and p95 of each
+// measure, divergences, rank, whether every tune converged; figures to the
+// digits the seeds' range supports), sortable by any column; a chart of
 // every cell's held-out spread of one measure (p50 to p95, log scale); the
 // standings. A click on a row or on a cell's mark opens that cell's median
 // held-out run in the Run view.
@@ -13,6 +15,8 @@ const COLUMNS = [
   ["rank", (c) => c.rank, "integer"],
   ["controller", (c) => c.controller],
   ["score", (c) => c.judged?.score],
+  ["seeds' range", (c) => (c.judged?.score_range ? c.judged.score_range.map((v) => figure(v, c)).join(" – ") : null)],
+  ["converged", (c) => (c.judged ? (c.judged.converged ? "yes" : "no *") : null)],
   ["tail RMS p50", (c) => c.judged?.rms_error_tail.p50],
   ["tail RMS p95", (c) => c.judged?.rms_error_tail.p95],
   ["tail max p50", (c) => c.judged?.max_abs_error_tail.p50],
@@ -24,6 +28,12 @@ const COLUMNS = [
   ["diverged", (c) => (c.judged ? `${c.judged.diverged}/${c.judged.samples}` : c.state)],
   ["tuned", (c) => (c.tuned ? Object.entries(c.tuned).map(([k, v]) => `${k} = ${fmt(v)}`).join(", ") : c.judged?.cause ?? "")],
 ];
+
+/** A cell's figure to the significant digits the spread of its seeds' scores supports. */
+function figure(v, c) {
+  const digits = c.judged?.significant_digits;
+  return digits && Number.isFinite(v) ? Number(v).toPrecision(digits) : fmt(v);
+}
 
 /** The measures the spread chart can show: the report's key and its words. */
 const SPREADS = [
@@ -178,7 +188,7 @@ export function initLeague(app) {
       row.dataset.controller = c.controller;
       for (const [, f, integer] of COLUMNS) {
         const v = f(c);
-        row.insertCell().textContent = typeof v === "number" && !integer ? fmt(v) : String(v ?? "-");
+        row.insertCell().textContent = typeof v === "number" && !integer ? figure(v, c) : String(v ?? "-");
       }
       if (c.judged?.median_run != null) {
         row.className = "clickable";

@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 use torquelab::job::{self, JobRequest};
 use torquelab::jobs::Submission;
-use torquelab::league::{CellView, LeaguePlan, LeagueReport, Spread};
+use torquelab::league::{CellView, Judged, LeaguePlan, LeagueReport, Spread, with_digits};
 
 use super::jobfile::{
     Failure, Progress, Remote, Target, infrastructure, invalid, read_job_file, run_locally,
@@ -92,12 +92,27 @@ pub fn run(args: LeagueArgs) -> Result<bool, Failure> {
     Ok(report.finished)
 }
 
-fn number(v: Option<f64>) -> String {
-    v.map_or("-".into(), |v| format!("{v:.4e}"))
+/// A figure to the significant digits its cell's spread over seeds supports.
+fn number(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".into(), |v| with_digits(v, digits))
 }
 
-fn pair(s: &Spread) -> String {
-    format!("{} / {}", number(s.p50), number(s.p95))
+fn pair(s: &Spread, digits: usize) -> String {
+    format!("{} / {}", number(s.p50, digits), number(s.p95, digits))
+}
+
+/// The score as the median over seeds with their range, `*` when a tune had not converged.
+fn score(j: &Judged) -> String {
+    let digits = j.significant_digits;
+    let range = j.score_range.map_or(String::new(), |[low, high]| {
+        format!(" [{}, {}]", with_digits(low, digits), with_digits(high, digits))
+    });
+    let flag = if j.converged { "" } else { " *" };
+    match j.score {
+        Some(score) => format!("{}{range}{flag}", with_digits(score, digits)),
+        None if j.score_range.is_some() => format!("- ({} infeasible){range}{flag}", j.infeasible_tunes),
+        None => format!("- (none feasible){flag}"),
+    }
 }
 
 /// One table per scenario and the standings, as text.
@@ -107,9 +122,11 @@ pub fn describe(plan: &LeaguePlan, report: &LeagueReport) -> String {
     let objective = &plan.spec.objective;
     let _ = writeln!(
         out,
-        "{} controllers on {} scenarios, each tuned with the same budget; judged on {} held-out samples by {} of {}",
+        "{} controllers on {} scenarios, each tuned with the same budget and {} optimiser seeds; judged on {} \
+         held-out samples by {} of {}",
         plan.spec.controllers.len(),
         plan.spec.scenarios.len(),
+        plan.spec.seeds,
         plan.spec.validation.samples,
         torquelab::tune::name_of(&objective.over),
         objective.metric
@@ -123,6 +140,7 @@ pub fn tables(report: &LeagueReport) -> String {
     use std::fmt::Write;
     let mut out = String::new();
     let mut scenarios: Vec<&str> = Vec::new();
+    let mut unconverged = false;
     for cell in &report.cells {
         if !scenarios.contains(&cell.scenario.as_str()) {
             scenarios.push(&cell.scenario);
@@ -132,10 +150,10 @@ pub fn tables(report: &LeagueReport) -> String {
         let _ = writeln!(out, "\n{scenario} (p50 / p95 over held-out samples)");
         let _ = writeln!(
             out,
-            "{:>4} {:<24} {:>12} {:>25} {:>25} {:>25} {:>25} {:>9}",
+            "{:>4} {:<24} {:>30} {:>25} {:>25} {:>25} {:>25} {:>9}",
             "rank",
             "controller",
-            "score",
+            "score: median [range] of seeds",
             "tail RMS error",
             "tail max error",
             "torque variation",
@@ -148,15 +166,17 @@ pub fn tables(report: &LeagueReport) -> String {
             let rank = c.rank.map_or("-".into(), |r| r.to_string());
             match &c.judged {
                 Some(j) => {
+                    let digits = j.significant_digits;
+                    unconverged |= !j.converged;
                     let _ = writeln!(
                         out,
-                        "{rank:>4} {:<24} {:>12} {:>25} {:>25} {:>25} {:>25} {:>9}",
+                        "{rank:>4} {:<24} {:>30} {:>25} {:>25} {:>25} {:>25} {:>9}",
                         c.controller,
-                        number(j.score),
-                        pair(&j.rms_error_tail),
-                        pair(&j.max_abs_error_tail),
-                        pair(&j.torque_variation),
-                        pair(&j.control_energy),
+                        score(j),
+                        pair(&j.rms_error_tail, digits),
+                        pair(&j.max_abs_error_tail, digits),
+                        pair(&j.torque_variation, digits),
+                        pair(&j.control_energy, digits),
                         format!("{}/{}", j.diverged, j.samples)
                     );
                 }
@@ -165,6 +185,18 @@ pub fn tables(report: &LeagueReport) -> String {
                 }
             }
         }
+    }
+    let seeds = report.cells.first().map_or(0, |c| c.seeds.len());
+    let _ = writeln!(
+        out,
+        "\nEach cell tuned with {seeds} optimiser seeds: its score is their median, its figures to the digits \
+         the seeds' range supports (the other measures are the median tune's)."
+    );
+    if unconverged {
+        let _ = writeln!(
+            out,
+            "* a tune of this cell was still improving in its last generations: a larger budget may change its rank"
+        );
     }
     if !report.standings.is_empty() {
         let _ = writeln!(out, "\nstandings (mean rank over scenarios)");
@@ -175,10 +207,12 @@ pub fn tables(report: &LeagueReport) -> String {
     out
 }
 
-/// One row per cell: names, state, rank, score, the p50 and p95 of each measure, divergences, the tuned values.
+/// One row per cell: names, state, rank, score (the median over seeds), its range, digits and
+/// convergence, the p50 and p95 of each measure, divergences, the tuned values.
 pub fn csv(report: &LeagueReport) -> String {
     let mut out = String::from(
-        "scenario,controller,state,rank,score,rms_error_tail_p50,rms_error_tail_p95,max_abs_error_tail_p50,\
+        "scenario,controller,state,rank,score,score_low,score_high,significant_digits,converged,\
+         infeasible_tunes,rms_error_tail_p50,rms_error_tail_p95,max_abs_error_tail_p50,\
          max_abs_error_tail_p95,torque_variation_p50,torque_variation_p95,control_energy_p50,control_energy_p95,\
          diverged,samples,tuned\n",
     );
@@ -196,6 +230,11 @@ pub fn csv(report: &LeagueReport) -> String {
         match &c.judged {
             Some(j) => {
                 row.push(opt(j.score));
+                row.push(opt(j.score_range.map(|r| r[0])));
+                row.push(opt(j.score_range.map(|r| r[1])));
+                row.push(j.significant_digits.to_string());
+                row.push(j.converged.to_string());
+                row.push(j.infeasible_tunes.to_string());
                 for s in [&j.rms_error_tail, &j.max_abs_error_tail, &j.torque_variation, &j.control_energy] {
                     row.push(opt(s.p50));
                     row.push(opt(s.p95));
@@ -203,7 +242,7 @@ pub fn csv(report: &LeagueReport) -> String {
                 row.push(j.diverged.to_string());
                 row.push(j.samples.to_string());
             }
-            None => row.extend(std::iter::repeat_n(String::new(), 11)),
+            None => row.extend(std::iter::repeat_n(String::new(), 16)),
         }
         row.push(quoted(&tuned));
         out.push_str(&row.join(","));

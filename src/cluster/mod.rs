@@ -60,6 +60,7 @@ const MIGRATIONS: &[(&str, &str)] = &[
     ("costs", include_str!("../../migrations/postgres/0004_costs.sql")),
     ("owners", include_str!("../../migrations/postgres/0005_owners.sql")),
     ("studies", include_str!("../../migrations/postgres/0006_studies.sql")),
+    ("league_seeds", include_str!("../../migrations/postgres/0007_league_seeds.sql")),
 ];
 
 /// The channel on which the database announces job changes (the payload: the job's id and the

@@ -24,6 +24,7 @@ pub const MIGRATIONS: &[&str] = &[
     include_str!("../../migrations/sqlite/0007_lease_owner_index.sql"),
     include_str!("../../migrations/sqlite/0008_owners.sql"),
     include_str!("../../migrations/sqlite/0009_studies.sql"),
+    include_str!("../../migrations/sqlite/0010_league_seeds.sql"),
 ];
 
 /// Migrations `0..count` (tests open a database written by an older version with it).

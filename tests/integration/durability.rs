@@ -241,6 +241,45 @@ fn a_database_written_by_the_first_schema_opens_with_the_current_one() {
     assert_eq!(tombstones, 0, "the second migration's table exists");
 }
 
+/// A league stored before leagues tuned each cell with several optimiser seeds had one tune per
+/// cell: after the upgrade its request says `"seeds": 1`, so its stored runs replay as the plan
+/// they were made by (the default of 3 would put every outcome in the wrong tune).
+#[test]
+fn a_league_stored_before_seeds_replays_with_one_seed_per_cell() {
+    let path = fresh_data_dir().join("league.db");
+    let league: Value = serde_json::from_str(
+        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/league/elbow-small.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    let mut old = league.clone();
+    old.as_object_mut().unwrap().remove("seeds");
+    let mut new = league;
+    new["seeds"] = json!(2);
+    {
+        let mut conn = rusqlite::Connection::open(&path).unwrap();
+        torquelab::store::migrations(torquelab::store::MIGRATIONS.len() - 1).to_latest(&mut conn).unwrap();
+        for (id, request) in
+            [("6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e60", &old), ("6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e61", &new)]
+        {
+            conn.execute(
+                "INSERT INTO jobs (id, kind, created_at, request, total) VALUES (?1, 'league', 1.0, ?2, 0)",
+                rusqlite::params![id, request.to_string()],
+            )
+            .unwrap();
+        }
+    }
+    drop(torquelab::store::SqliteStore::open(&path, &|_| None).unwrap());
+    let db = rusqlite::Connection::open(&path).unwrap();
+    let seeds = |id: &str| -> Value {
+        let text: String =
+            db.query_row("SELECT request FROM jobs WHERE id = ?1", [id], |r| r.get(0)).unwrap();
+        serde_json::from_str::<Value>(&text).unwrap()["seeds"].clone()
+    };
+    assert_eq!(seeds("6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e60"), json!(1), "the old league: one tune per cell");
+    assert_eq!(seeds("6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e61"), json!(2), "a league that says keeps its word");
+}
+
 #[test]
 fn a_server_stopped_with_sigterm_mid_sweep_resumes_it_at_the_next_start() {
     let data = fresh_data_dir();

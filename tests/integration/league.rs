@@ -43,7 +43,23 @@ fn a_league_runs_locally_and_on_a_server_with_the_same_tables() {
         assert_eq!(cell["state"], "done", "{cell}");
         assert_eq!(cell["judged"]["samples"], 3);
         assert!(cell["rank"].as_u64().is_some_and(|r| (1..=3).contains(&r)), "{cell}");
+        // Three optimiser seeds per cell (the default): the score is their median, with their range.
+        let seeds = cell["seeds"].as_array().unwrap();
+        let numbers: Vec<u64> = seeds.iter().map(|s| s["seed"].as_u64().unwrap()).collect();
+        assert_eq!(numbers.len(), 3, "{cell}");
+        assert!(numbers.windows(2).all(|w| w[1] == w[0] + 1), "consecutive seeds: {numbers:?}");
+        let mut scores: Vec<f64> = seeds.iter().filter_map(|s| s["held_out"].as_f64()).collect();
+        scores.sort_by(f64::total_cmp);
+        let judged = &cell["judged"];
+        if scores.len() == 3 {
+            assert_eq!(judged["score"].as_f64(), Some(scores[1]), "{cell}");
+            assert_eq!(judged["score_range"], json!([scores[0], scores[2]]), "{cell}");
+        }
+        assert_eq!(judged["infeasible_tunes"], 3 - scores.len(), "{cell}");
+        let converged = seeds.iter().all(|s| s["converged"] == true);
+        assert_eq!(judged["converged"], converged, "{cell}");
     }
+    assert!(text.contains("3 optimiser seeds") && text.contains("median [range] of seeds"), "{text}");
     // Slotine-Li breaks the torque constraint there: no score, its cause said, ranked last.
     let infeasible: Vec<&Value> = cells.iter().filter(|c| c["judged"]["score"].is_null()).collect();
     for c in &infeasible {
@@ -102,6 +118,7 @@ fn the_example_leagues_plan_within_the_default_limits() {
         let torquelab::job::JobRequest::League(spec) = request else { panic!("{file} is no league") };
         let plan = torquelab::league::LeaguePlan::new(&spec, &torquelab::spec::Limits::default(), 20_000)
             .unwrap_or_else(|p| panic!("{file}: {p:?}"));
-        assert_eq!(plan.cells.len(), spec.controllers.len() * spec.scenarios.len());
+        assert_eq!(plan.cells.len(), spec.controllers.len() * spec.scenarios.len() * spec.seeds);
+        assert_eq!(spec.seeds, 3, "{file}: the default number of optimiser seeds");
     }
 }

@@ -719,6 +719,20 @@ try {
       return [...t.tBodies[0].rows].map((r) => [r.dataset.controller, r.cells[k].textContent]);
     });
     assert.deepEqual(shown, fromApi, "the ranks of the first scenario");
+    // The score is the median over seeds, to the digits their range supports, with the range and the flag.
+    const scores = await page.$$eval(".league-table", (tables) => {
+      const t = tables[0];
+      const column = (name) => [...t.tHead.rows[0].cells].findIndex((c) => c.textContent === name);
+      const [score, range, converged] = ["score", "seeds' range", "converged"].map(column);
+      return [...t.tBodies[0].rows].map((r) => [r.dataset.controller, r.cells[score].textContent, r.cells[range].textContent, r.cells[converged].textContent]);
+    });
+    for (const [controller, score, range, converged] of scores) {
+      const j = report.cells.find((c) => c.scenario === first && c.controller === controller).judged;
+      const digits = (v) => Number(v).toPrecision(j.significant_digits);
+      assert.equal(score, j.score == null ? "-" : digits(j.score), `${controller}'s score`);
+      assert.equal(range, j.score_range == null ? "-" : j.score_range.map(digits).join(" – "));
+      assert.equal(converged, j.converged ? "yes" : "no *");
+    }
     const standings = await page.$$eval("#league-standings tbody tr", (rows) => rows.map((r) => [r.cells[1].textContent, Number(r.cells[3].textContent)]));
     assert.deepEqual(standings, report.standings.map((s) => [s.controller, s.wins]), "the standings are the API's, in its order");
   }

@@ -1,9 +1,12 @@
 //! Leagues: controllers against scenarios, fair by construction. Every cell
-//! (a controller on a scenario) is a tune ([`crate::tune`]) with the same
+//! (a controller on a scenario) is tuned ([`crate::tune`]) with the same
 //! objective, constraints, optimiser and budget, over the scenario's training
-//! members, and is judged on the same held-out samples. A league's runs are its
-//! cells' tunes one after another (scenario-major), each at a fixed offset, so
-//! the whole league is replayed from its stored outcomes like a single tune.
+//! members, once per optimiser seed ([`LeagueSpec::seeds`]), and is judged on the
+//! same held-out samples: its score is the median of its seeds' held-out scores,
+//! stated with their range, and a cell whose tunes were still improving is flagged.
+//! A league's runs are its tunes one after another (scenario-major, then entrant,
+//! then seed), each at a fixed offset, so the whole league is replayed from its
+//! stored outcomes like a single tune.
 
 use std::collections::BTreeMap;
 
@@ -34,6 +37,13 @@ pub struct LeagueSpec {
     /// The one optimiser and budget of every cell.
     #[serde(default)]
     pub optimiser: Optimiser,
+    /// How many times each cell is tuned, with optimiser seeds `optimiser.seed`,
+    /// `optimiser.seed + 1`, ...: a cell's score is the median of its tunes' held-out scores,
+    /// given with their range (at small budgets the seed alone moves a score several-fold).
+    /// Default 3.
+    #[serde(default = "default_seeds")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 16))]
+    pub seeds: usize,
     /// The held-out samples every tuned controller is judged on (fresh draws of each
     /// scenario's Monte Carlo parameters, the same for every controller).
     pub validation: Validation,
@@ -51,6 +61,17 @@ pub struct LeagueSpec {
 fn default_true() -> bool {
     true
 }
+
+fn default_seeds() -> usize {
+    3
+}
+
+/// Most optimiser seeds per cell.
+pub const MAX_SEEDS: usize = 16;
+
+/// A tune counts as converged when its incumbent improved by less than this fraction over its
+/// last quarter of generations (at least its last one).
+pub const CONVERGED_IMPROVEMENT: f64 = 0.01;
 
 /// One controller of a league.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -108,14 +129,17 @@ pub struct Arena {
     pub uncertainty: Uncertainty,
 }
 
-/// One cell: an entrant's tune on a scenario, at its place in the league's runs.
+/// One of a cell's tunes: an entrant tuned on a scenario with one optimiser seed, at its place
+/// in the league's runs.
 #[derive(Debug, Clone)]
 pub struct Cell {
     /// Index of the entrant.
     pub controller: usize,
     /// Index of the scenario.
     pub scenario: usize,
-    /// The cell's tune.
+    /// Which of the cell's tunes (its optimiser seed is `optimiser.seed + repeat`).
+    pub repeat: usize,
+    /// The tune.
     pub plan: TunePlan,
     /// The league's index of the tune's run 0.
     pub first_run: usize,
@@ -133,7 +157,8 @@ impl Cell {
 pub struct LeaguePlan {
     /// The request.
     pub spec: LeagueSpec,
-    /// Scenario-major: scenario 0's entrants, then scenario 1's, ...
+    /// The tunes, scenario-major, then entrant, then seed: scenario 0's first entrant's
+    /// `seeds` tunes, its second entrant's, ..., then scenario 1's.
     pub cells: Vec<Cell>,
 }
 
@@ -160,8 +185,9 @@ fn repoint(problem: Problem, controller: usize, arm: Option<usize>, scenario: us
 }
 
 impl LeagueSpec {
-    /// The tune of `controller` on `scenario` (the entrant as written for the scenario's arm).
-    pub fn cell_tune(&self, controller: usize, scenario: usize) -> TuneSpec {
+    /// The tune of `controller` on `scenario` (the entrant as written for the scenario's arm)
+    /// with the cell's `repeat`-th optimiser seed.
+    pub fn cell_tune(&self, controller: usize, scenario: usize, repeat: usize) -> TuneSpec {
         let (entrant, arena) = (&self.controllers[controller], &self.scenarios[scenario]);
         let (controller_spec, parameters, _) = entrant.for_joints(arena.base.dof());
         let mut base = arena.base.clone();
@@ -173,7 +199,10 @@ impl LeagueSpec {
             uncertainty: arena.uncertainty.clone(),
             objective: self.objective.clone(),
             constraints: self.constraints.clone(),
-            optimiser: self.optimiser.clone(),
+            optimiser: Optimiser {
+                seed: self.optimiser.seed.wrapping_add(repeat as u64),
+                ..self.optimiser.clone()
+            },
             reference: None,
             validation: Some(self.validation),
             pareto: None,
@@ -199,6 +228,12 @@ impl LeaguePlan {
         if cells > MAX_CELLS {
             problems
                 .push(Problem::new("/controllers", format!("{cells} cells exceed the limit of {MAX_CELLS}")));
+        }
+        if !(1..=MAX_SEEDS).contains(&spec.seeds) {
+            problems.push(Problem::new(
+                "/seeds",
+                format!("a cell is tuned with 1 to {MAX_SEEDS} optimiser seeds, got {}", spec.seeds),
+            ));
         }
         if !problems.is_empty() {
             return Err(problems);
@@ -226,17 +261,21 @@ impl LeaguePlan {
         for scenario in 0..spec.scenarios.len() {
             for controller in 0..spec.controllers.len() {
                 let (_, _, arm) = spec.controllers[controller].for_joints(joints[scenario]);
-                match TunePlan::new(&spec.cell_tune(controller, scenario), limits, max_runs) {
-                    Ok(plan) => {
-                        let cell = Cell { controller, scenario, plan, first_run };
-                        first_run = cell.end();
-                        planned.push(cell);
-                    }
-                    Err(found) => {
-                        for p in found.into_iter().map(|p| repoint(p, controller, arm, scenario)) {
-                            if !problems.contains(&p) {
-                                problems.push(p);
+                for repeat in 0..spec.seeds {
+                    match TunePlan::new(&spec.cell_tune(controller, scenario, repeat), limits, max_runs) {
+                        Ok(plan) => {
+                            let cell = Cell { controller, scenario, repeat, plan, first_run };
+                            first_run = cell.end();
+                            planned.push(cell);
+                        }
+                        Err(found) => {
+                            for p in found.into_iter().map(|p| repoint(p, controller, arm, scenario)) {
+                                if !problems.contains(&p) {
+                                    problems.push(p);
+                                }
                             }
+                            // The seed changes no problem: its other tunes would repeat them.
+                            break;
                         }
                     }
                 }
@@ -246,8 +285,10 @@ impl LeaguePlan {
             problems.push(Problem::new(
                 "/optimiser/budget",
                 format!(
-                    "{} cells of {} runs on average are {first_run} runs: over the limit of {max_runs} runs per job",
+                    "{} tunes ({} seeds per cell) of {} runs on average are {first_run} runs: over the limit of \
+                     {max_runs} runs per job",
                     planned.len(),
+                    spec.seeds,
                     first_run / planned.len().max(1)
                 ),
             ));
@@ -292,14 +333,29 @@ pub struct Spread {
     pub p95: Option<f64>,
 }
 
-/// A cell as judged on the held-out samples.
+/// A cell as judged on the held-out samples: the ranking score is the median of its tunes'
+/// (one per optimiser seed) held-out scores; the spreads, the runs and the tuned values are
+/// those of the tune of median score (the lower median for an even count).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Judged {
-    /// The objective of the tuned controller on the held-out samples (the ranking
-    /// score); null when it is infeasible there (see `cause`).
+    /// The median over the cell's tunes of the tuned controller's objective on the held-out
+    /// samples (a tune infeasible there counted as worse than any score): the ranking score;
+    /// null when the median tune is infeasible there (see `cause`).
     pub score: Option<f64>,
-    /// Why the tuned controller has no score on the held-out samples (a constraint broken, runs failed).
+    /// The lowest and highest held-out score of the cell's tunes that have one: how far the
+    /// optimiser's seed alone moves the score.
+    pub score_range: Option<[f64; 2]>,
+    /// The significant figures of `score` its range supports: the figure at which the range
+    /// starts to show is the last one (6 when the tunes agree; 3 with fewer than two scores).
+    pub significant_digits: usize,
+    /// The cell's tunes infeasible on the held-out samples.
+    pub infeasible_tunes: usize,
+    /// True when every tune of the cell had converged: its incumbent improved by less than 1%
+    /// over its last quarter of generations (at least its last one). False flags a budget too
+    /// small to trust the ranking.
+    pub converged: bool,
+    /// Why the median tune has no score on the held-out samples (a constraint broken, runs failed).
     pub cause: Option<String>,
     /// Tail RMS error, the worst joint of each sample, rad.
     pub rms_error_tail: Spread,
@@ -317,6 +373,27 @@ pub struct Judged {
     pub median_run: Option<usize>,
 }
 
+/// One of a cell's tunes (one optimiser seed).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct SeedTune {
+    /// Its optimiser seed.
+    pub seed: u64,
+    /// The league index of its first run, and one past its last.
+    pub runs: [usize; 2],
+    /// pending (not started), tuning, or done.
+    pub state: String,
+    /// Its best candidate's objective on the training set.
+    pub training: Option<f64>,
+    /// Its best candidate's objective on the held-out samples (null when infeasible there or
+    /// not yet judged).
+    pub held_out: Option<f64>,
+    /// Whether its incumbent had stopped improving (see `Judged::converged`); null until done.
+    pub converged: Option<bool>,
+    /// The tuned values by parameter, when one is feasible.
+    pub tuned: Option<BTreeMap<String, f64>>,
+}
+
 /// One cell of the report.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -329,8 +406,11 @@ pub struct CellView {
     pub runs: [usize; 2],
     /// pending (not started), tuning, or done.
     pub state: String,
-    /// The tuned values by parameter (its pointer, or its tied pointers), when one is feasible.
+    /// The tuned values by parameter (its pointer, or its tied pointers) of the tune of median
+    /// held-out score once the cell is done (before: of its latest tune), when one is feasible.
     pub tuned: Option<BTreeMap<String, f64>>,
+    /// Its tunes, one per optimiser seed.
+    pub seeds: Vec<SeedTune>,
     /// The judgement on the held-out samples, once the cell is done.
     pub judged: Option<Judged>,
     /// Rank within the scenario (1 = best score), once every cell of it is done.
@@ -387,6 +467,10 @@ fn judge(cell: &Cell, tune: &TuneReport, outcomes: &[Option<Outcome>]) -> Judged
     by_tail.sort_by(|a, b| a.1.total_cmp(&b.1));
     Judged {
         score: tune.validation.as_ref().and_then(|v| v.best_held_out),
+        score_range: None,
+        significant_digits: MAX_DIGITS,
+        infeasible_tunes: 0,
+        converged: false,
         cause: tune.validation.as_ref().and_then(|v| v.cause.clone()),
         rms_error_tail: of(&tail),
         max_abs_error_tail: of(&|m| worst(&m.max_abs_error_tail)),
@@ -401,44 +485,159 @@ fn judge(cell: &Cell, tune: &TuneReport, outcomes: &[Option<Outcome>]) -> Judged
 }
 
 /// From the outcomes of a league's runs so far (`outcomes[i]` of run i, None while
-/// unfinished), its report and its next step: the first unfinished cell's next
-/// step, at its place in the league; the league closes with its last cell.
+/// unfinished), its report and its next step: the first unfinished tune's next
+/// step, at its place in the league; the league closes with its last tune.
 pub fn replay(plan: &LeaguePlan, outcomes: &[Option<Outcome>], cancelled: bool) -> (LeagueReport, Next) {
     let mut next = Next { append: Vec::new(), not_run: Vec::new(), prune: Vec::new(), close: true };
     let mut views = Vec::new();
     let mut active = false;
-    for cell in &plan.cells {
-        let (entrant, arena) = (&plan.spec.controllers[cell.controller], &plan.spec.scenarios[cell.scenario]);
-        let mut view = CellView {
+    for tunes in plan.cells.chunk_by(|a, b| (a.scenario, a.controller) == (b.scenario, b.controller)) {
+        let first = &tunes[0];
+        let (entrant, arena) =
+            (&plan.spec.controllers[first.controller], &plan.spec.scenarios[first.scenario]);
+        let mut seeds = Vec::new();
+        let mut judged = Vec::new();
+        for cell in tunes {
+            let mut seed = SeedTune {
+                seed: cell.plan.spec.optimiser.seed,
+                runs: [cell.first_run, cell.end()],
+                state: "pending".into(),
+                training: None,
+                held_out: None,
+                converged: None,
+                tuned: None,
+            };
+            if !active {
+                let mine = &outcomes[cell.first_run.min(outcomes.len())..cell.end().min(outcomes.len())];
+                let (report, step) = replay_tune(&cell.plan, mine, cancelled);
+                seed.tuned = report.incumbent.as_ref().filter(|b| b.feasible).map(|b| {
+                    cell.plan.dimensions.iter().map(|d| d.label()).zip(b.values.iter().copied()).collect()
+                });
+                seed.training = report.incumbent.as_ref().and_then(|b| b.score);
+                if step.close && mine.iter().all(Option::is_some) {
+                    seed.state = "done".into();
+                    seed.converged = Some(converged(&report));
+                    let verdict = judge(cell, &report, mine);
+                    seed.held_out = verdict.score;
+                    judged.push(verdict);
+                } else {
+                    seed.state = "tuning".into();
+                    active = true;
+                    next = shifted(step, cell.first_run);
+                }
+            }
+            seeds.push(seed);
+        }
+        let state = if judged.len() == tunes.len() {
+            "done"
+        } else if seeds.iter().any(|s| s.state != "pending") {
+            "tuning"
+        } else {
+            "pending"
+        };
+        let median = (judged.len() == tunes.len()).then(|| median_tune(&judged));
+        let tuned = match median {
+            Some(k) => seeds[k].tuned.clone(),
+            None => seeds.iter().rev().find_map(|s| s.tuned.clone()),
+        };
+        views.push(CellView {
             controller: entrant.name.clone(),
             scenario: arena.name.clone(),
-            runs: [cell.first_run, cell.end()],
-            state: "pending".into(),
-            tuned: None,
-            judged: None,
+            runs: [first.first_run, tunes[tunes.len() - 1].end()],
+            state: state.into(),
+            tuned,
+            judged: median.map(|k| over_seeds(judged.swap_remove(k), &seeds)),
             rank: None,
-        };
-        if !active {
-            let mine = &outcomes[cell.first_run.min(outcomes.len())..cell.end().min(outcomes.len())];
-            let (report, step) = replay_tune(&cell.plan, mine, cancelled);
-            view.tuned = report.incumbent.as_ref().filter(|b| b.feasible).map(|b| {
-                cell.plan.dimensions.iter().map(|d| d.label()).zip(b.values.iter().copied()).collect()
-            });
-            let done = step.close && mine.iter().all(Option::is_some);
-            if done {
-                view.state = "done".into();
-                view.judged = Some(judge(cell, &report, mine));
-            } else {
-                view.state = "tuning".into();
-                active = true;
-                next = shifted(step, cell.first_run);
-            }
-        }
-        views.push(view);
+            seeds,
+        });
     }
     let standings = rank(plan, &mut views);
     let finished = next.close;
     (LeagueReport { cells: views, standings, finished }, next)
+}
+
+/// The index of the tune of median held-out score (the lower median; a tune with no score
+/// counts as worse than any, ties by seed order).
+fn median_tune(judged: &[Judged]) -> usize {
+    let mut order: Vec<usize> = (0..judged.len()).collect();
+    order.sort_by(|&a, &b| {
+        let key = |k: usize| judged[k].score.unwrap_or(f64::INFINITY);
+        key(a).total_cmp(&key(b)).then(a.cmp(&b))
+    });
+    order[(order.len() - 1) / 2]
+}
+
+/// The median tune's judgement as the cell's: with the range of its seeds' scores, the
+/// figures that range supports, and whether every seed converged.
+fn over_seeds(median: Judged, seeds: &[SeedTune]) -> Judged {
+    let scores: Vec<f64> = seeds.iter().filter_map(|s| s.held_out).collect();
+    let score_range = (!scores.is_empty()).then(|| {
+        [
+            scores.iter().copied().fold(f64::INFINITY, f64::min),
+            scores.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        ]
+    });
+    let significant_digits = match median.score {
+        Some(m) if scores.len() >= 2 => supported_digits(m, score_range),
+        _ => DIGITS_WITHOUT_SPREAD,
+    };
+    Judged {
+        significant_digits,
+        score_range,
+        infeasible_tunes: seeds.len() - scores.len(),
+        converged: seeds.iter().all(|s| s.converged == Some(true)),
+        ..median
+    }
+}
+
+/// The most significant figures a league prints.
+pub const MAX_DIGITS: usize = 6;
+/// The figures a league prints of a cell with fewer than two scored tunes (no spread to go by).
+pub const DIGITS_WITHOUT_SPREAD: usize = 3;
+
+/// The significant figures of `value` that a spread over `range` supports: the figure at which
+/// the range's width shows is the last one printed (so 0.01234 over [0.0110, 0.0140] is 0.012);
+/// [`MAX_DIGITS`] when the range has no width.
+pub fn supported_digits(value: f64, range: Option<[f64; 2]>) -> usize {
+    let width = range.map_or(0.0, |[low, high]| high - low);
+    if !(width > 0.0 && width.is_finite() && value != 0.0 && value.is_finite()) {
+        return MAX_DIGITS;
+    }
+    let digits = value.abs().log10().floor() - width.log10().floor() + 1.0;
+    digits.clamp(1.0, MAX_DIGITS as f64) as usize
+}
+
+/// `value` to `digits` significant figures, in plain notation where that is short (0.012, 350,
+/// 1.2e-5).
+pub fn with_digits(value: f64, digits: usize) -> String {
+    if value == 0.0 || !value.is_finite() {
+        return format!("{value}");
+    }
+    let digits = digits.max(1);
+    let exponent = value.abs().log10().floor() as i32;
+    if !(-4..6).contains(&exponent) {
+        return format!("{value:.*e}", digits - 1);
+    }
+    let decimals = (digits as i32 - 1 - exponent).max(0) as usize;
+    let scale = 10f64.powi(exponent - digits as i32 + 1);
+    let rounded = if decimals == 0 { (value / scale).round() * scale } else { value };
+    format!("{rounded:.decimals$}")
+}
+
+/// A finished tune had converged: its incumbent improved by less than
+/// [`CONVERGED_IMPROVEMENT`] (relative) over its last quarter of generations, at least its last
+/// one. A tune with no feasible incumbent, or too few generations to tell, had not.
+pub fn converged(report: &TuneReport) -> bool {
+    let incumbents: Vec<Option<f64>> = report.history.iter().map(|g| g.incumbent).collect();
+    let last = incumbents.len();
+    let window = report.generations.div_ceil(4).max(1);
+    if last <= window {
+        return false;
+    }
+    match (incumbents[last - 1 - window], incumbents[last - 1]) {
+        (Some(before), Some(now)) => before - now <= CONVERGED_IMPROVEMENT * before.abs(),
+        _ => false,
+    }
 }
 
 /// A cell's next step in league indices.
@@ -542,8 +741,13 @@ mod tests {
                 runs: [0, 0],
                 state: "done".into(),
                 tuned: None,
+                seeds: Vec::new(),
                 judged: Some(Judged {
                     score: *score,
+                    score_range: score.map(|s| [s, s]),
+                    significant_digits: MAX_DIGITS,
+                    infeasible_tunes: usize::from(score.is_none()),
+                    converged: true,
                     cause: score.is_none().then(|| "infeasible".into()),
                     rms_error_tail: spread.clone(),
                     max_abs_error_tail: spread.clone(),
@@ -643,7 +847,7 @@ mod tests {
         spec.scenarios[1].uncertainty = serde_json::from_value(serde_json::json!({"monte_carlo": {"samples": 1, "seed": 1,
             "parameters": [{"pointer": "/robot/payload/mass", "distribution": {"type": "uniform", "low": 1.0, "high": 3.0}}]}})).unwrap();
         let plan = LeaguePlan::new(&spec, &Limits::default(), usize::MAX).unwrap();
-        let puma = &plan.cells[2].plan;
+        let puma = &plan.cells[6].plan;
         assert_eq!(puma.spec.base.dof(), 6);
         assert_eq!(puma.dimensions[0].pointers.len(), 6, "the six-joint version's tied gains");
         let mut outcomes: Vec<Option<Outcome>> = Vec::new();
@@ -666,7 +870,9 @@ mod tests {
     #[test]
     fn a_league_runs_its_cells_one_after_another_and_ranks_them_on_held_out_samples() {
         let plan = LeaguePlan::new(&league(), &Limits::default(), usize::MAX).unwrap();
-        assert_eq!(plan.cells.len(), 4);
+        assert_eq!(plan.cells.len(), 4 * 3, "four cells of three seeds each");
+        let seeds: Vec<u64> = plan.cells[..3].iter().map(|c| c.plan.spec.optimiser.seed).collect();
+        assert_eq!(seeds, [3, 4, 5], "seeds from the optimiser's");
         let mut outcomes: Vec<Option<Outcome>> = Vec::new();
         let mut started = Vec::new();
         loop {
@@ -679,11 +885,13 @@ mod tests {
             // Appended runs extend the job contiguously, inside the one cell being tuned.
             let tuning: Vec<usize> = (0..4).filter(|&k| report.cells[k].state == "tuning").collect();
             assert_eq!(tuning.len(), 1, "{:?}", report.cells.iter().map(|c| &c.state).collect::<Vec<_>>());
-            let cell = &plan.cells[tuning[0]];
+            let tuning_seeds: Vec<&SeedTune> =
+                report.cells.iter().flat_map(|c| &c.seeds).filter(|s| s.state == "tuning").collect();
+            assert_eq!(tuning_seeds.len(), 1, "one tune at a time");
             started.push(tuning[0]);
             for (k, run) in next.append.iter().enumerate() {
                 assert_eq!(run.index, outcomes.len() + k);
-                assert!(run.index >= cell.first_run && run.index < cell.end());
+                assert!(run.index >= tuning_seeds[0].runs[0] && run.index < tuning_seeds[0].runs[1]);
             }
             for run in &next.append {
                 let result = crate::sim::simulate(&run.spec, &Limits::default()).unwrap();
@@ -702,6 +910,16 @@ mod tests {
             for c in scenario {
                 let judged = c.judged.as_ref().unwrap();
                 assert_eq!((judged.samples, judged.diverged), (2, 0));
+                // The score is the median of the three seeds', within their range.
+                let mut held_out: Vec<f64> = c.seeds.iter().map(|s| s.held_out.unwrap()).collect();
+                held_out.sort_by(f64::total_cmp);
+                assert_eq!(judged.score, Some(held_out[1]), "{:?}", c.seeds);
+                assert_eq!(judged.score_range, Some([held_out[0], held_out[2]]));
+                let [low, high] = judged.score_range.unwrap();
+                assert_eq!(judged.significant_digits, supported_digits(held_out[1], Some([low, high])));
+                assert_eq!(judged.converged, c.seeds.iter().all(|s| s.converged == Some(true)));
+                let median = c.seeds.iter().find(|s| s.held_out == judged.score).unwrap();
+                assert_eq!(c.tuned, median.tuned, "the tuned values are the median tune's");
                 let run = judged.median_run.unwrap();
                 assert!(run >= c.runs[0] && run < c.runs[1]);
                 assert!(c.tuned.as_ref().is_some_and(|t| t.len() == 1));
@@ -710,6 +928,76 @@ mod tests {
         assert_eq!(report.standings.len(), 2);
         let wins: usize = report.standings.iter().map(|s| s.wins).sum();
         assert_eq!(wins, 2, "one winner per scenario");
+    }
+
+    #[test]
+    fn figures_are_printed_to_the_precision_their_spread_supports() {
+        assert_eq!(supported_digits(0.01234, Some([0.0110, 0.0140])), 2);
+        assert_eq!(with_digits(0.01234, 2), "0.012");
+        assert_eq!(supported_digits(0.01234, Some([0.01233, 0.01235])), 4);
+        assert_eq!(with_digits(0.01234, 4), "0.01234");
+        assert_eq!(supported_digits(0.5, Some([0.1, 3.3])), 1, "a several-fold range: one figure");
+        assert_eq!(supported_digits(0.5, None), MAX_DIGITS);
+        assert_eq!(supported_digits(0.5, Some([0.5, 0.5])), MAX_DIGITS);
+        assert_eq!(with_digits(1234.5, 2), "1200");
+        assert_eq!(with_digits(2.5e-7, 2), "2.5e-7");
+        assert_eq!(with_digits(-0.0456, 1), "-0.05");
+    }
+
+    #[test]
+    fn the_median_tune_counts_one_without_a_score_as_the_worst() {
+        let judged = |score: Option<f64>| {
+            let (views, _) = ranked([[score, None], [None, None]]);
+            views[0].judged.clone().unwrap()
+        };
+        assert_eq!(median_tune(&[judged(Some(3.0)), judged(Some(1.0)), judged(Some(2.0))]), 2);
+        assert_eq!(median_tune(&[judged(None), judged(Some(1.0)), judged(None)]), 0, "two of three without");
+        assert_eq!(median_tune(&[judged(Some(2.0)), judged(Some(1.0))]), 1, "the lower median");
+    }
+
+    #[test]
+    fn a_tune_converged_when_its_incumbent_stopped_improving_over_its_last_quarter() {
+        let plan = LeaguePlan::new(&league(), &Limits::default(), usize::MAX).unwrap();
+        let (mut report, _) = replay_tune(&plan.cells[0].plan, &[], false);
+        let mut with = |incumbents: &[Option<f64>]| {
+            report.generations = incumbents.len();
+            report.history = incumbents
+                .iter()
+                .enumerate()
+                .map(|(generation, &incumbent)| crate::tune::study::GenerationView {
+                    generation,
+                    best: incumbent,
+                    median: incumbent,
+                    step_size: None,
+                    incumbent,
+                })
+                .collect();
+            converged(&report)
+        };
+        // Eight generations: the last quarter is two; the incumbent two generations back counts.
+        let flat = [Some(1.0), Some(0.5), Some(0.4), Some(0.3), Some(0.2), Some(0.1), Some(0.1), Some(0.1)];
+        assert!(with(&flat));
+        let improving =
+            [Some(1.0), Some(0.5), Some(0.4), Some(0.3), Some(0.2), Some(0.1), Some(0.1), Some(0.095)];
+        assert!(!with(&improving), "5% better in the last quarter");
+        let slight =
+            [Some(1.0), Some(0.5), Some(0.4), Some(0.3), Some(0.2), Some(0.1), Some(0.1), Some(0.0995)];
+        assert!(with(&slight), "0.5% is within 1%");
+        assert!(!with(&[None, None, None, None]), "no feasible incumbent");
+        assert!(!with(&[Some(1.0)]), "one generation cannot tell");
+        assert!(with(&[Some(1.0), Some(1.0)]));
+    }
+
+    #[test]
+    fn a_league_asks_for_one_to_sixteen_seeds() {
+        for seeds in [0, MAX_SEEDS + 1] {
+            let problems = LeaguePlan::new(&LeagueSpec { seeds, ..league() }, &Limits::default(), usize::MAX)
+                .unwrap_err();
+            assert_eq!(problems[0].pointer, "/seeds", "{problems:?}");
+        }
+        let one =
+            LeaguePlan::new(&LeagueSpec { seeds: 1, ..league() }, &Limits::default(), usize::MAX).unwrap();
+        assert_eq!(one.cells.len(), 4);
     }
 
     #[test]
