@@ -168,6 +168,17 @@ pub fn scores_and_history(report: &TuneReport) -> String {
         if let Some(cause) = &v.cause {
             let _ = writeln!(out, "the best is infeasible on the held-out set: {cause}");
         }
+        if let Some(shifted) = &v.shifted {
+            let label = format!("shifted set ({} samples)", shifted.samples);
+            let _ = writeln!(out, "{label:<40} {:>14} {:>14}", number(shifted.base), number(shifted.best));
+            let _ = writeln!(out, "  shifted: {}", shifted.name);
+            if let Some(cause) = &shifted.cause {
+                let _ = writeln!(out, "  the best there: {cause}");
+            }
+            if let Some(cause) = &shifted.base_cause {
+                let _ = writeln!(out, "  the base there: {cause}");
+            }
+        }
     }
     let _ = writeln!(
         out,

@@ -147,6 +147,24 @@ fn the_tuning_examples_start_from_their_presets_within_three_thousand_runs() {
         assert_eq!(spec.base, torquelab::presets::find(preset).unwrap().spec, "{file}");
         let plan = torquelab::tune::TunePlan::new(&spec, &torquelab::spec::Limits::default(), 3000).unwrap();
         assert!(plan.validation_layout().end <= 3000, "{file}");
+        // Each is also judged on a shifted set, beyond every training draw of what it shifts.
+        let shifted = spec.validation.as_ref().and_then(|v| v.shifted.as_ref()).expect("a shifted set");
+        assert!(!plan.shifted.is_empty() && !shifted.parameters.is_empty(), "{file}");
+        let training = &spec.uncertainty.monte_carlo.as_ref().unwrap().parameters;
+        for p in &shifted.parameters {
+            let low = |d: &torquelab::sweep::Distribution| match d {
+                torquelab::sweep::Distribution::Uniform { low, high } => (*low, *high),
+                other => panic!("{file}: a uniform shift, not {other:?}"),
+            };
+            let (shifted_low, _) = low(&p.distribution);
+            if let Some(t) = training.iter().find(|t| t.pointer == p.pointer) {
+                assert!(
+                    shifted_low >= low(&t.distribution).1,
+                    "{file}: {} overlaps its training range",
+                    p.pointer
+                );
+            }
+        }
     }
 }
 

@@ -148,12 +148,42 @@ fn verdict(report: &TuneReport, runs: usize) -> anyhow::Result<String> {
                     ("training", v.best_training.map_or("-".into(), |t| format!("{t:.6}"))),
                 ],
             )?;
-            Ok(page.trim_end().to_string())
+            Ok(page.trim_end().to_string() + &shifted_verdict(v))
         }
         _ => Ok(format!(
             "**Held out:** infeasible ({}); the target is **not met**.",
             v.cause.as_deref().unwrap_or("no score")
         )),
+    }
+}
+
+/// The shifted set's scores and whether the target holds there, in words (empty without one).
+fn shifted_verdict(v: &torquelab::tune::study::ValidationView) -> String {
+    let Some(s) = &v.shifted else { return String::new() };
+    match (s.best, s.base) {
+        (Some(best), Some(base)) => {
+            let ratio = best / base;
+            let met = if ratio <= TARGET_RATIO { "met" } else { "**not met**" };
+            let breaks = |who: &str, cause: &Option<String>| {
+                cause.as_ref().map_or(String::new(), |c| {
+                    format!(" There the {who} breaks {c} (the training set's bound).")
+                })
+            };
+            format!(
+                "\n\n**Shifted** ({}, {} draws the tune never saw the like of): the tuned controller scores \
+                 {best:.6} against the preset's {base:.6}, a ratio of {ratio:.3}: the target (at most \
+                 {TARGET_RATIO}) is {met} there.{}{}",
+                s.name,
+                s.samples,
+                breaks("tuned controller", &s.cause),
+                breaks("preset", &s.base_cause)
+            )
+        }
+        _ => format!(
+            "\n\n**Shifted** ({}): the tuned controller is infeasible there ({}); the target is **not met**.",
+            s.name,
+            s.cause.as_deref().unwrap_or("no score")
+        ),
     }
 }
 

@@ -204,7 +204,7 @@ impl LeagueSpec {
                 ..self.optimiser.clone()
             },
             reference: None,
-            validation: Some(self.validation),
+            validation: Some(self.validation.clone()),
             pareto: None,
             prune: self.prune,
             name: None,

@@ -290,8 +290,9 @@ pub struct Budget {
     pub generations: Option<usize>,
 }
 
-/// The held-out set: fresh Monte Carlo samples of the same parameters, another seed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// The held-out set: fresh Monte Carlo samples of the same parameters, another seed; and, when
+/// asked for, a shifted set drawn from distributions of its own.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Validation {
@@ -300,6 +301,28 @@ pub struct Validation {
     pub samples: usize,
     /// Their seed (other than the training seed).
     pub seed: u64,
+    /// A second held-out set whose uncertainty is not the training set's (heavier payloads,
+    /// wider mass spreads, a friction the training set lacks): the best candidate and the base
+    /// are judged on it too, reported beside the training and held-out scores, so over-fitting
+    /// to the training distribution shows. Default: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shifted: Option<ShiftedSet>,
+}
+
+/// A held-out set of its own distributions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct ShiftedSet {
+    /// What it shifts, in words (the report names it).
+    pub name: String,
+    /// Number of its samples (>= 1). Default: the held-out set's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 1))]
+    pub samples: Option<usize>,
+    /// Its random parameters, in place of the training set's (any number in the base spec,
+    /// also one the training set does not vary), drawn with the held-out seed.
+    pub parameters: Vec<RandomParameter>,
 }
 
 /// Most tuned parameters.
@@ -372,6 +395,8 @@ pub struct TunePlan {
     pub members: Vec<Member>,
     /// The held-out set (empty without validation).
     pub held_out: Vec<Member>,
+    /// The shifted held-out set (empty without one).
+    pub shifted: Vec<Member>,
     /// Candidates per generation.
     pub population: usize,
     /// Generations.
@@ -389,6 +414,10 @@ pub struct ValidationLayout {
     pub base_held_out: usize,
     /// Then the base on the training set.
     pub base_training: usize,
+    /// Then the best candidate on the shifted set.
+    pub best_shifted: usize,
+    /// Then the base on the shifted set.
+    pub base_shifted: usize,
     /// One past the last run of the job.
     pub end: usize,
 }
@@ -439,7 +468,9 @@ impl TunePlan {
         let d = dimensions.len().max(1);
         let population = spec.optimiser.population.unwrap_or_else(|| cmaes::default_population(d));
         let samples = spec.uncertainty.monte_carlo.as_ref().map_or(0, |m| m.samples);
-        let held_out_samples = spec.validation.map_or(0, |v| v.samples);
+        let held_out_samples = spec.validation.as_ref().map_or(0, |v| {
+            v.samples.saturating_add(v.shifted.as_ref().map_or(0, |s| s.samples.unwrap_or(v.samples)))
+        });
         let members_count = spec.uncertainty.scenarios.len().saturating_add(samples);
         let generations = match spec.optimiser.budget {
             Budget { evaluations: Some(e), generations: None } => e.div_ceil(population.max(1)),
@@ -485,12 +516,16 @@ impl TunePlan {
                 if v.samples == 0 {
                     problems.push(Problem::new("/validation/samples", "at least one sample is needed"));
                 }
-                let held_out = member_set(spec, &base_value, Some(*v), &mut problems);
+                let held_out = member_set(spec, &base_value, Some(v), &mut problems);
                 if let Some(problem) = held_out_in_training(&held_out, &members) {
                     problems.push(problem);
                 }
                 held_out
             }
+        };
+        let shifted = match spec.validation.as_ref().and_then(|v| Some((v, v.shifted.as_ref()?))) {
+            Some((v, set)) => shifted_set(&base_value, v, set, &mut problems),
+            None => Vec::new(),
         };
         if population < 2 {
             problems.push(Problem::new("/optimiser/population", "a population has at least 2 candidates"));
@@ -521,6 +556,7 @@ impl TunePlan {
             dimensions,
             members,
             held_out,
+            shifted,
             population,
             generations,
             base: base_value,
@@ -540,7 +576,7 @@ impl TunePlan {
                 .map_or(0.0, |s| crate::spec::cost::RunCost::of(&s).cpu_s)
         };
         let training: f64 = self.members.iter().map(cost).sum();
-        let held_out: f64 = self.held_out.iter().map(cost).sum();
+        let held_out: f64 = self.held_out.iter().chain(&self.shifted).map(cost).sum();
         let passes = usize::from(self.spec.reference.is_some()) + self.generations * self.population + 1;
         training * passes as f64 + 2.0 * held_out
     }
@@ -580,12 +616,15 @@ impl TunePlan {
     /// Where the validation runs are.
     pub fn validation_layout(&self) -> ValidationLayout {
         let start = self.first_generation() + self.generations * self.runs_per_generation();
-        let v = self.held_out.len();
+        let (v, s) = (self.held_out.len(), self.shifted.len());
+        let best_shifted = start + 2 * v + self.members.len();
         ValidationLayout {
             best_held_out: start,
             base_held_out: start + v,
             base_training: start + 2 * v,
-            end: start + 2 * v + self.members.len(),
+            best_shifted,
+            base_shifted: best_shifted + s,
+            end: best_shifted + 2 * s,
         }
     }
 
@@ -825,11 +864,52 @@ fn measure_problems(at: &str, m: &Measure, joints: usize, problems: &mut Vec<Pro
     }
 }
 
+/// The shifted held-out set: `set.samples` (default the held-out set's) draws of its own
+/// parameters with the held-out seed, every problem at its pointer under `/validation/shifted`.
+fn shifted_set(base: &Value, v: &Validation, set: &ShiftedSet, problems: &mut Vec<Problem>) -> Vec<Member> {
+    let at = "/validation/shifted";
+    let samples = set.samples.unwrap_or(v.samples);
+    if samples == 0 {
+        problems.push(Problem::new(format!("{at}/samples"), "at least one sample is needed"));
+    }
+    if set.parameters.is_empty() {
+        problems.push(Problem::new(
+            format!("{at}/parameters"),
+            "a shifted set needs at least one random parameter (else it is the base, not a set)",
+        ));
+    }
+    let before = problems.len();
+    for (i, p) in set.parameters.iter().enumerate() {
+        if let Some(problem) = crate::sweep::number_problem(base, &p.pointer) {
+            problems.push(Problem::new(format!("{at}/parameters/{i}/pointer"), problem));
+        }
+    }
+    for (i, below, e) in crate::sweep::distribution_problems(&set.parameters) {
+        problems.push(Problem::new(format!("{at}/parameters/{i}/distribution{below}"), e));
+    }
+    if problems.len() > before || samples == 0 {
+        return Vec::new();
+    }
+    (0..samples).map(|k| drawn_member(base, v.seed, k, &set.parameters, "shifted sample")).collect()
+}
+
+/// Sample `k` of `parameters` drawn with `seed` into the base.
+fn drawn_member(base: &Value, seed: u64, k: usize, parameters: &[RandomParameter], label: &str) -> Member {
+    let drawn = crate::sweep::draw(seed, k, parameters);
+    let mut value = base.clone();
+    for d in &drawn {
+        if let Some(slot) = value.pointer_mut(&d.pointer) {
+            *slot = serde_json::Number::from_f64(d.value).map(Value::Number).unwrap_or(Value::Null);
+        }
+    }
+    Member { label: format!("{label} {k}"), drawn, spec: value }
+}
+
 /// The members of the training set (`held_out` None) or of the held-out set.
 fn member_set(
     spec: &TuneSpec,
     base: &Value,
-    held_out: Option<Validation>,
+    held_out: Option<&Validation>,
     problems: &mut Vec<Problem>,
 ) -> Vec<Member> {
     let mut out = Vec::new();
@@ -885,16 +965,7 @@ fn member_set(
         if !problems.is_empty() {
             return out;
         }
-        for k in 0..samples {
-            let drawn = crate::sweep::draw(seed, k, &mc.parameters);
-            let mut value = base.clone();
-            for d in &drawn {
-                if let Some(slot) = value.pointer_mut(&d.pointer) {
-                    *slot = serde_json::Number::from_f64(d.value).map(Value::Number).unwrap_or(Value::Null);
-                }
-            }
-            out.push(Member { label: format!("sample {k}"), drawn, spec: value });
-        }
+        out.extend((0..samples).map(|k| drawn_member(base, seed, k, &mc.parameters, "sample")));
     }
     out
 }

@@ -206,6 +206,32 @@ pub struct ValidationView {
     /// Why the best is infeasible on the held-out set, if it is.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cause: Option<String>,
+    /// The best candidate and the base on the shifted held-out set, when one was asked for.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shifted: Option<ShiftedView>,
+}
+
+/// The best candidate and the base on the shifted held-out set (`validation.shifted`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct ShiftedView {
+    /// The set's name, as the request gave it.
+    pub name: String,
+    /// Its samples.
+    pub samples: usize,
+    /// The best candidate's objective there (null when a run failed or diverged there). A
+    /// constraint it breaks there (its bounds are the training set's) is named in `cause`, and
+    /// does not hide the score: how far the tuned gains carry beyond the training set is the
+    /// question this set answers.
+    pub best: Option<f64>,
+    /// The base spec's objective there (null when a run failed or diverged there).
+    pub base: Option<f64>,
+    /// Why the best has no score there or which constraint it breaks there, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cause: Option<String>,
+    /// The same for the base.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base_cause: Option<String>,
 }
 
 /// A total order on candidates: feasible ones by score, then infeasible ones
@@ -227,6 +253,8 @@ struct Eval {
     /// Its unfinished runs.
     pending: Vec<usize>,
     score: Option<f64>,
+    /// Its objective once every run completed, whether or not it meets the constraints.
+    objective: Option<f64>,
     lower_bound: Option<f64>,
     constraints: Vec<Option<f64>>,
     pareto: Option<f64>,
@@ -352,6 +380,7 @@ fn evaluate(
         cancelled,
         pending,
         score: feasible.then_some(objective),
+        objective: (complete && failed == 0).then_some(objective),
         lower_bound: (bound.0 == 0).then_some(objective),
         constraints: constraint_values.iter().map(|v| complete.then_some(*v)).collect(),
         pareto: (complete && measures.len() > 1).then_some(pareto_bound),
@@ -600,6 +629,8 @@ fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -
         next.append = runs(plan, layout.best_held_out, "best (held out)", &best_values, &plan.held_out);
         next.append.extend(runs(plan, layout.base_held_out, "base (held out)", &base_values, &plan.held_out));
         next.append.extend(runs(plan, layout.base_training, "base", &base_values, &plan.members));
+        next.append.extend(runs(plan, layout.best_shifted, "best (shifted)", &best_values, &plan.shifted));
+        next.append.extend(runs(plan, layout.base_shifted, "base (shifted)", &base_values, &plan.shifted));
         return (report, next);
     }
     let v = plan.held_out.len();
@@ -607,7 +638,12 @@ fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -
     let best_held_out = evaluate(plan, layout.best_held_out, v, outcomes, &bounds);
     let base_held_out = evaluate(plan, layout.base_held_out, v, outcomes, &bounds);
     let base_training = evaluate(plan, layout.base_training, m, outcomes, &bounds);
-    let done = [&best_held_out, &base_held_out, &base_training].iter().all(|e| e.pending.is_empty());
+    let s = plan.shifted.len();
+    let best_shifted = evaluate(plan, layout.best_shifted, s, outcomes, &bounds);
+    let base_shifted = evaluate(plan, layout.base_shifted, s, outcomes, &bounds);
+    let done = [&best_held_out, &base_held_out, &base_training, &best_shifted, &base_shifted]
+        .iter()
+        .all(|e| e.pending.is_empty());
     if let Some(best) = best
         && done
     {
@@ -618,6 +654,16 @@ fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -
             base_training: base_training.score,
             base_held_out: if v > 0 { base_held_out.score } else { None },
             cause: if v > 0 { best_held_out.cause.clone() } else { None },
+            shifted: plan.spec.validation.as_ref().and_then(|v| v.shifted.as_ref()).filter(|_| s > 0).map(
+                |set| ShiftedView {
+                    name: set.name.clone(),
+                    samples: s,
+                    best: best_shifted.objective,
+                    base: base_shifted.objective,
+                    cause: best_shifted.cause.clone(),
+                    base_cause: base_shifted.cause.clone(),
+                },
+            ),
         });
     }
     if done {
@@ -782,6 +828,40 @@ mod tests {
             }
         }
         panic!("the tune did not end");
+    }
+
+    /// A shifted held-out set of its own distributions (heavier forearms than any training
+    /// draw): the best and the base are judged there too, after the other validation runs.
+    #[test]
+    fn a_shifted_set_judges_the_best_and_the_base_on_distributions_of_its_own() {
+        let mut shifted = spec("cma_es", true, "p95");
+        let set = serde_json::json!({"name": "forearm 4 to 6 kg", "samples": 4, "parameters": [
+            {"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 4.0, "high": 6.0}}]});
+        shifted.validation.as_mut().unwrap().shifted = Some(serde_json::from_value(set).unwrap());
+        let plain_plan = TunePlan::new(&spec("cma_es", true, "p95"), &Limits::default(), 100_000).unwrap();
+        let plan = TunePlan::new(&shifted, &Limits::default(), 100_000).unwrap();
+        let layout = plan.validation_layout();
+        assert_eq!(layout.end, plain_plan.validation_layout().end + 2 * 4, "two passes over four draws");
+        assert_eq!(layout.best_shifted, plain_plan.validation_layout().end, "after the other runs");
+        let m2: Vec<f64> = plan.shifted.iter().map(|m| m.drawn[0].value).collect();
+        assert!(m2.iter().all(|m| (4.0..=6.0).contains(m)), "{m2:?}");
+        let (report, runs) = run_to_end(&shifted, 4);
+        assert_eq!(runs, layout.end);
+        let v = report.validation.unwrap();
+        let set = v.shifted.unwrap();
+        assert_eq!((set.name.as_str(), set.samples), ("forearm 4 to 6 kg", 4));
+        let (best, base) = (set.best.unwrap(), set.base.unwrap());
+        assert!(best < base, "the tuned gains are better there too: {best} vs {base}");
+        assert!(best > v.best_held_out.unwrap(), "heavier forearms track worse: {best}");
+
+        let mut bad = shifted.clone();
+        let set = bad.validation.as_mut().unwrap().shifted.as_mut().unwrap();
+        set.parameters[0].pointer = "/robot/actual/m3".into();
+        set.samples = Some(0);
+        let problems = TunePlan::new(&bad, &Limits::default(), 100_000).unwrap_err();
+        let pointers: Vec<&str> = problems.iter().map(|p| p.pointer.as_str()).collect();
+        assert!(pointers.contains(&"/validation/shifted/samples"), "{pointers:?}");
+        assert!(pointers.contains(&"/validation/shifted/parameters/0/pointer"), "{pointers:?}");
     }
 
     #[test]
