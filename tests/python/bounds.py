@@ -290,6 +290,9 @@ tune["base"] = short_base
 tune["optimiser"]["initial_step"] = 0.3
 tune["uncertainty"]["monte_carlo"]["parameters"].append(
     {"pointer": "/robot/actual/i2", "distribution": {"type": "log_uniform", "low": 0.3, "high": 0.5}})
+tune["validation"]["shifted"] = {"name": "heavier forearm", "samples": 2, "parameters": [
+    {"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 14, "high": 16}}]}
+league["seeds"] = 2
 jobs = [
     {"kind": "sweep", "base": short_base, "parameters": [
         {"pointer": "/controller/gamma/0", "values": {"type": "logspace", "start": 1, "stop": 27, "num": 2}},
