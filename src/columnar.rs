@@ -317,6 +317,11 @@ impl<W: Write + Send> LongSeries<W> {
         self.writer.write(&RecordBatch::try_new(Self::schema(), columns)?)
     }
 
+    /// Appends a batch already in the long format (a study's kept series, read back).
+    pub fn write_batch(&mut self, batch: &RecordBatch) -> Result<(), ColumnarError> {
+        self.writer.write(batch)
+    }
+
     /// Ends the file and returns the sink.
     pub fn finish(self) -> Result<W, ColumnarError> {
         self.writer.finish()

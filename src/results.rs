@@ -98,6 +98,33 @@ impl ResultsStore {
         self.prefix.clone().join("jobs").join(job.to_string()).join(format!("shard-{shard:06}.parquet"))
     }
 
+    /// The key of a shard's kept series (beside the tables, so a dataset over a job's tables
+    /// holds tables only).
+    pub fn series_key(&self, job: Uuid, shard: usize) -> Path {
+        self.prefix.clone().join("series").join(job.to_string()).join(format!("shard-{shard:06}.parquet"))
+    }
+
+    /// Writes a shard's kept series; its key and SHA-256 (hex).
+    pub async fn put_series(
+        &self,
+        job: Uuid,
+        shard: usize,
+        bytes: Bytes,
+    ) -> Result<(String, String), ResultsError> {
+        self.put(self.series_key(job, shard), bytes, "writing a shard's series").await
+    }
+
+    async fn put(
+        &self,
+        key: Path,
+        bytes: Bytes,
+        what: &'static str,
+    ) -> Result<(String, String), ResultsError> {
+        let checksum = sha256(&bytes);
+        self.objects.put(&key, PutPayload::from_bytes(bytes)).await.map_err(failed(what))?;
+        Ok((key.to_string(), checksum))
+    }
+
     /// Writes a shard's object; its key and SHA-256 (hex).
     pub async fn put_shard(
         &self,
@@ -105,13 +132,7 @@ impl ResultsStore {
         shard: usize,
         bytes: Bytes,
     ) -> Result<(String, String), ResultsError> {
-        let key = self.shard_key(job, shard);
-        let checksum = sha256(&bytes);
-        self.objects
-            .put(&key, PutPayload::from_bytes(bytes))
-            .await
-            .map_err(failed("writing a shard's results"))?;
-        Ok((key.to_string(), checksum))
+        self.put(self.shard_key(job, shard), bytes, "writing a shard's results").await
     }
 
     /// Reads the object at `key`, checked against its SHA-256.
@@ -136,16 +157,18 @@ impl ResultsStore {
 
     /// Removes every object of a job (its retention ended).
     pub async fn delete_job(&self, job: Uuid) -> Result<(), ResultsError> {
-        let prefix = self.prefix.clone().join("jobs").join(job.to_string());
-        let keys: Vec<Path> = self
-            .objects
-            .list(Some(&prefix))
-            .map_ok(|meta| meta.location)
-            .try_collect()
-            .await
-            .map_err(failed("listing a job's results"))?;
-        for key in keys {
-            self.objects.delete(&key).await.map_err(failed("removing a job's results"))?;
+        for top in ["jobs", "series"] {
+            let prefix = self.prefix.clone().join(top).join(job.to_string());
+            let keys: Vec<Path> = self
+                .objects
+                .list(Some(&prefix))
+                .map_ok(|meta| meta.location)
+                .try_collect()
+                .await
+                .map_err(failed("listing a job's results"))?;
+            for key in keys {
+                self.objects.delete(&key).await.map_err(failed("removing a job's results"))?;
+            }
         }
         Ok(())
     }

@@ -30,6 +30,7 @@ pub fn gamma_sweep(base: SimulationSpec, runs: usize) -> (JobRequest, Vec<torque
         combine: Combine::Grid,
         name: None,
         labels: Default::default(),
+        keep_series: None,
     });
     let planned = torquelab::job::expand(&request, &Limits::default(), usize::MAX).unwrap();
     (request, planned)

@@ -69,6 +69,10 @@ pub struct ServeConfig {
     /// Most runs of one study (its predicted cost is held to --max-job-cost as well).
     #[arg(long, env = "TORQUELAB_MAX_STUDY_RUNS", default_value_t = 10_000_000)]
     pub max_study_runs: usize,
+    /// Most recorded values a study's kept series may hold (the runs named by its
+    /// `keep_series` times a run's recorded values; 10^8 values are 0.8 GB before compression).
+    #[arg(long, env = "TORQUELAB_MAX_KEPT_SERIES_VALUES", default_value_t = 1e8)]
+    pub max_kept_series_values: f64,
     /// Where studies' tables are kept: `s3://BUCKET/PREFIX` (S3-compatible object storage;
     /// endpoint, region and credentials from the `AWS_*` environment variables), `file:///DIR`,
     /// or by default `DATA_DIR/results` (in memory with --in-memory).
@@ -162,6 +166,7 @@ impl ServeConfig {
             job_limits: crate::jobs::JobLimits {
                 max_runs: self.max_runs_per_job,
                 max_study_runs: self.max_study_runs,
+                max_kept_series_values: self.max_kept_series_values,
                 max_cost_s: self.max_job_cost,
             },
             worker: (!self.api_only).then(|| self.claims.worker(Some(self.grace_period_s))),

@@ -18,8 +18,8 @@ use super::state::AppState;
 use crate::columnar::{self, Columnar, ColumnarError, LongSeries};
 use crate::jobs::Jobs;
 
-/// Every finished run's recorded series in long format: one row per run,
-/// series, column and sample, with columns `run` (u64), `series` (the JSON
+/// Every finished run's recorded series in long format (for a study: the runs it keeps series
+/// for, `summary.kept_series`): one row per run, series, column and sample, with columns `run` (u64), `series` (the JSON
 /// name, e.g. `q`), `index` (u32, the joint from 1, or the model parameter for
 /// `theta_hat`; null for a scalar series), `t` (s) and `value`. Parquet
 /// (zstd) by default, or an Arrow IPC stream. Runs without a result (queued,
@@ -53,8 +53,13 @@ pub async fn series(
     let job = find(&state, &id).await?;
     let (tx, rx) = mpsc::channel(4);
     let (jobs, total) = (state.jobs().clone(), job.progress.total);
+    let study = jobs.study_of(job.id).await?;
     tokio::spawn(async move {
-        if let Err(e) = write_series(&jobs, job.id, total, format, tx).await {
+        let written = match study {
+            Some(study) => write_kept_series(study, format, tx).await,
+            None => write_series(&jobs, job.id, total, format, tx).await,
+        };
+        if let Err(e) = written {
             // A client that went away ends the stream; anything else is logged.
             tracing::warn!(job = %job.id, "streaming the job's series stopped: {e}");
         }
@@ -89,6 +94,33 @@ async fn write_series(
             Err(e) => return Err(ColumnarError::Source(format!("reading run {run}: {e}"))),
         };
         writer = blocking(move || writer.push(run, &result).map(|()| writer)).await?;
+    }
+    blocking(move || {
+        let mut sink = writer.finish()?;
+        Ok(sink.flush()?)
+    })
+    .await
+}
+
+/// Writes a study's kept series, shard by shard (one shard's series in memory at a time).
+async fn write_kept_series(
+    study: crate::jobs::study::StudyView,
+    format: Columnar,
+    tx: mpsc::Sender<std::io::Result<Bytes>>,
+) -> Result<(), ColumnarError> {
+    let sink = ChannelSink::new(tx);
+    let mut writer = blocking(move || LongSeries::new(sink, format)).await?;
+    let kept: Vec<_> = study.kept_objects().collect();
+    for object in &kept {
+        let batches = study
+            .series_batches(object)
+            .await
+            .map_err(|e| ColumnarError::Source(format!("reading a shard's series: {e}")))?;
+        writer = blocking(move || {
+            batches.iter().try_for_each(|b| writer.write_batch(b))?;
+            Ok(writer)
+        })
+        .await?;
     }
     blocking(move || {
         let mut sink = writer.finish()?;

@@ -19,13 +19,21 @@ pub struct JobLimits {
     pub max_runs: usize,
     /// Most runs of one study (a sweep or Monte Carlo study planned in shards).
     pub max_study_runs: usize,
+    /// Most recorded values a study's kept series may hold (its runs' series times the runs
+    /// that keep them, at most).
+    pub max_kept_series_values: f64,
     /// Most predicted CPU-seconds of all the runs of one job (a tune or league: every run it plans).
     pub max_cost_s: f64,
 }
 
 impl Default for JobLimits {
     fn default() -> Self {
-        JobLimits { max_runs: usize::MAX, max_study_runs: usize::MAX, max_cost_s: f64::INFINITY }
+        JobLimits {
+            max_runs: usize::MAX,
+            max_study_runs: usize::MAX,
+            max_kept_series_values: f64::INFINITY,
+            max_cost_s: f64::INFINITY,
+        }
     }
 }
 
@@ -97,7 +105,9 @@ impl Jobs {
             .map_err(|p| NotAdmitted::Invalid(vec![p]))?;
         let submission = submission(&request, total, planned.estimated_cpu_s, owner, idempotency_key);
         let (record, shards) =
-            super::study::plan_shards(planned.values, planned.estimated_cpu_s / total as f64);
+            super::study::plan_shards(planned.values, planned.series, planned.estimated_cpu_s / total as f64);
+        check_kept_series(&record.series, shards.len(), total, planned.series_values_per_run, job_limits)
+            .map_err(|p| NotAdmitted::Invalid(vec![p]))?;
         let record = serde_json::to_string(&record).expect("a study's record serialises");
         self.submit_with(submission, Vec::new(), Some((record, shards)))
             .await
@@ -128,6 +138,31 @@ fn submission(
 pub fn request_hash(request: &JobRequest) -> String {
     let canonical = serde_json::to_vec(request).expect("requests serialise");
     Sha256::digest(&canonical).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Refuses a study whose kept series could hold more values than the limit: at most each
+/// shard's worst runs, and the runs sampled and named, each with a run's recorded values.
+fn check_kept_series(
+    series: &crate::sweep::keep::SeriesPlan,
+    shards: usize,
+    runs: usize,
+    values_per_run: f64,
+    limits: JobLimits,
+) -> Result<(), Problem> {
+    let kept = series.most_kept(shards, runs);
+    let values = kept as f64 * values_per_run;
+    if values <= limits.max_kept_series_values {
+        return Ok(());
+    }
+    Err(Problem::new(
+        "/keep_series",
+        format!(
+            "up to {kept} runs keep their series ({} recorded values each, {values:.3e} in all), more than \
+             the limit of {:.3e} values a study's kept series may hold (--max-kept-series-values): keep \
+             fewer runs (a study of {shards} shards keeps each shard's worst), or record less (/base/record)",
+            values_per_run, limits.max_kept_series_values
+        ),
+    ))
 }
 
 /// Refuses a job whose runs together are predicted to cost more than `limit` CPU-seconds.

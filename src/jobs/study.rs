@@ -16,11 +16,12 @@ use serde::{Deserialize, Serialize};
 use sketches_ddsketch::{Config, DDSketch};
 
 use super::executor::StopFlag;
-use super::summary::{MetricSummary, Summary};
+use super::summary::{KeptSeriesView, MetricSummary, Summary, WorstRun};
 use super::{RunRow, RunState, SKIPPED};
 use crate::columnar::{self, Columnar, ColumnarError};
 use crate::sim::{self, Metrics};
 use crate::spec::Limits;
+use crate::sweep::keep::{SeriesPlan, WorstSoFar};
 use crate::sweep::{StudyColumns, StudyValues};
 
 /// The relative accuracy of the quantile sketches: a quantile read from a sketch is within this
@@ -50,6 +51,9 @@ pub struct StudyRecord {
     pub columns: StudyColumns,
     /// Runs per shard (the last one may have fewer).
     pub shard_runs: usize,
+    /// The runs that keep their series (none for a study stored before they were kept).
+    #[serde(default)]
+    pub series: SeriesPlan,
 }
 
 /// A shard to insert: its first run, its number of runs, and their values (f64, little-endian,
@@ -71,7 +75,7 @@ pub fn shard_runs(count: usize, mean_cpu_s: f64) -> usize {
 }
 
 /// A study's record and its shards.
-pub fn plan_shards(values: StudyValues, mean_cpu_s: f64) -> (StudyRecord, Vec<NewShard>) {
+pub fn plan_shards(values: StudyValues, series: SeriesPlan, mean_cpu_s: f64) -> (StudyRecord, Vec<NewShard>) {
     let per = shard_runs(values.count, mean_cpu_s);
     let width = values.columns.width();
     let shards = (0..values.count)
@@ -85,7 +89,7 @@ pub fn plan_shards(values: StudyValues, mean_cpu_s: f64) -> (StudyRecord, Vec<Ne
             NewShard { first, count, values: bytes }
         })
         .collect();
-    (StudyRecord { columns: values.columns, shard_runs: per }, shards)
+    (StudyRecord { columns: values.columns, shard_runs: per, series }, shards)
 }
 
 /// Stored values back as numbers.
@@ -185,6 +189,24 @@ pub struct ShardStats {
     pub cancelled: usize,
     /// Per metric, per joint: statistics of its finite values over completed runs.
     metrics: BTreeMap<String, Vec<Option<MetricStats>>>,
+    /// Its worst runs by the study's `keep_series.worst` measure, worst first: (run, value;
+    /// null for a run that diverged, worse than any value). Merged: every shard's.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub worst: Vec<(usize, Option<f64>)>,
+    /// Its kept series: their object and runs (a shard's own, not merged).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub series: Option<KeptSeries>,
+}
+
+/// A shard's kept series: one Parquet object in the long format of `GET /v1/jobs/{id}/series`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct KeptSeries {
+    /// Its key in the results store.
+    pub object: String,
+    /// Its SHA-256.
+    pub checksum: String,
+    /// The runs in it, ascending.
+    pub runs: Vec<usize>,
 }
 
 impl ShardStats {
@@ -216,6 +238,7 @@ impl ShardStats {
         self.diverged += other.diverged;
         self.failed += other.failed;
         self.cancelled += other.cancelled;
+        self.worst.extend(other.worst.iter().copied());
         for (name, joints) in &other.metrics {
             let mine = self.metrics.entry(name.clone()).or_insert_with(|| vec![None; joints.len()]);
             for (slot, theirs) in mine.iter_mut().zip(joints) {
@@ -243,14 +266,33 @@ impl ShardStats {
             diverged: self.diverged,
             metrics,
             quantile_relative_error: Some(SKETCH_RELATIVE_ERROR),
+            kept_series: None,
         }
     }
+}
+
+fn joints_word(joints: &crate::tune::JointCombine) -> &'static str {
+    match joints {
+        crate::tune::JointCombine::Max => "max",
+        crate::tune::JointCombine::Sum => "sum",
+        crate::tune::JointCombine::Weights(_) => "weighted sum",
+    }
+}
+
+/// A shard's kept runs' series as one Parquet file (long format), and the runs in it.
+pub struct KeptFile {
+    /// The file.
+    pub parquet: Vec<u8>,
+    /// Its runs, ascending.
+    pub runs: Vec<usize>,
 }
 
 /// What running a shard gave.
 pub struct ShardOutput {
     /// Its table as one Parquet file ([`super::table`]'s columns).
     pub parquet: Vec<u8>,
+    /// Its kept runs' series, when it keeps any.
+    pub series: Option<KeptFile>,
     /// Its statistics.
     pub stats: ShardStats,
     /// CPU-seconds its runs integrated.
@@ -262,15 +304,17 @@ pub struct ShardOutput {
 /// Runs a shard's runs one after another on this thread: run `first + k` has values
 /// `values[k * width..]`. Once `stop` is raised the run under way ends as cancelled and the
 /// rest are recorded as cancelled before they started. A run whose spec is refused is a failed
-/// run that names the problem.
+/// run that names the problem. Then the runs it keeps series for (its worst by the study's
+/// measure, and those sampled or named in its range) run again, recording.
 pub fn run_shard(
-    columns: &StudyColumns,
+    record: &StudyRecord,
     first: usize,
     count: usize,
     values: &[f64],
     limits: &Limits,
     stop: &AtomicBool,
 ) -> Result<ShardOutput, ColumnarError> {
+    let columns = &record.columns;
     let width = columns.width();
     let (pointers, column_of) = table_columns(columns);
     let mut table = columnar::RunTable::new(pointers);
@@ -278,6 +322,8 @@ pub fn run_shard(
     let mut specs = columns.specs();
     let name = columns.base.get("name").and_then(|n| n.as_str()).map(str::to_string);
     let mut stats = ShardStats::default();
+    let measure = record.series.worst.as_ref();
+    let mut worst = WorstSoFar::new(measure.map_or(0, |w| w.count));
     let mut cpu_s = 0.0;
     let mut parameters = Vec::with_capacity(column_of.len());
     for k in 0..count {
@@ -293,17 +339,19 @@ pub fn run_shard(
                         cpu_s += outcome.wall_time_s;
                         (RunState::from(outcome.status), outcome.message, Some(outcome.metrics))
                     }
-                    Err(problems) => (
-                        RunState::Failed,
-                        format!(
-                            "the spec was refused: {}",
-                            problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("; ")
-                        ),
-                        None,
-                    ),
+                    Err(problems) => (RunState::Failed, refused(&problems), None),
                 },
             }
         };
+        match (state, measure, &metrics) {
+            (RunState::Diverged, Some(_), _) => worst.offer(index, None),
+            (RunState::Completed, Some(w), Some(m)) => {
+                if let Some(v) = w.value(m) {
+                    worst.offer(index, Some(v));
+                }
+            }
+            _ => {}
+        }
         stats.add(index, state, metrics.as_ref());
         parameters.clear();
         parameters.extend(column_of.iter().map(|&c| Some(row[c])));
@@ -315,7 +363,54 @@ pub fn run_shard(
     if table.runs() > 0 || count == 0 {
         file.write(&table.finish())?;
     }
-    Ok(ShardOutput { parquet: file.finish()?, stats, cpu_s, runs: count })
+    stats.worst = worst.worst_first();
+    let series = if stop.load(Ordering::Relaxed) {
+        None
+    } else {
+        let mut kept: Vec<usize> = record.series.named_in(first, count);
+        kept.extend(stats.worst.iter().map(|&(run, _)| run));
+        kept.sort_unstable();
+        kept.dedup();
+        kept_series(columns, first, width, values, &kept, limits, stop)?
+    };
+    Ok(ShardOutput { parquet: file.finish()?, series, stats, cpu_s, runs: count })
+}
+
+fn refused(problems: &[crate::spec::Problem]) -> String {
+    let each: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
+    format!("the spec was refused: {}", each.join("; "))
+}
+
+/// The series of a shard's `kept` runs, run again recording (as `GET /v1/jobs/{id}/runs/{k}`
+/// runs them): one Parquet file in long format, and the runs that recorded; None when none did.
+fn kept_series(
+    columns: &StudyColumns,
+    first: usize,
+    width: usize,
+    values: &[f64],
+    kept: &[usize],
+    limits: &Limits,
+    stop: &AtomicBool,
+) -> Result<Option<KeptFile>, ColumnarError> {
+    if kept.is_empty() {
+        return Ok(None);
+    }
+    let Ok(mut specs) = columns.specs() else { return Ok(None) };
+    let mut file = columnar::LongSeries::new(Vec::new(), Columnar::Parquet)?;
+    let mut runs = Vec::with_capacity(kept.len());
+    for &index in kept {
+        let k = index - first;
+        let Ok(spec) = specs.spec(&values[k * width..(k + 1) * width]) else { continue };
+        let Ok(prepared) = sim::prepare(&spec, limits) else { continue };
+        let result = sim::run(prepared, &mut StopFlag(stop));
+        file.push(index, &result)?;
+        runs.push(index);
+    }
+    // A shard stopped while these ran is cancelled: it keeps nothing half-run.
+    if stop.load(Ordering::Relaxed) {
+        return Ok(None);
+    }
+    Ok(Some(KeptFile { parquet: file.finish()?, runs }))
 }
 
 /// Runs of a shard written as one batch (a Parquet row group): what a shard holds in memory
@@ -385,13 +480,58 @@ impl StudyView {
         Ok(merged)
     }
 
+    /// Its summary from the merged statistics, with the runs whose series it keeps.
+    pub fn summary(&self) -> Result<Summary, super::StoreError> {
+        let stats = self.stats()?;
+        let plan = &self.record.series;
+        let worst = plan.worst.as_ref().map_or(Vec::new(), |w| {
+            let mut worst = WorstSoFar::new(w.count);
+            worst.merge(&stats.worst);
+            worst.worst_first()
+        });
+        let stored = self.kept_objects().map(|k| k.runs.len()).sum();
+        Ok(Summary {
+            kept_series: Some(KeptSeriesView {
+                measure: plan
+                    .worst
+                    .as_ref()
+                    .map(|w| format!("{} (joints: {})", w.metric, joints_word(&w.joints))),
+                worst: worst.into_iter().map(|(run, value)| WorstRun { run, value }).collect(),
+                sampled: plan.sampled.clone(),
+                named: plan.named.clone(),
+                stored,
+            }),
+            ..stats.summary()
+        })
+    }
+
+    /// Its committed shards' kept series objects, in shard order.
+    pub fn kept_objects(&self) -> impl Iterator<Item = KeptSeries> + '_ {
+        self.shards.iter().filter_map(|shard| {
+            let stats: ShardStats = serde_json::from_str(shard.stats.as_deref()?).ok()?;
+            stats.series
+        })
+    }
+
+    /// A shard's kept series as record batches (the long format of `GET /v1/jobs/{id}/series`).
+    pub async fn series_batches(
+        &self,
+        kept: &KeptSeries,
+    ) -> Result<Vec<arrow_array::RecordBatch>, super::StoreError> {
+        let bytes = self.results.get(&kept.object, &kept.checksum).await?;
+        tokio::task::spawn_blocking(move || columnar::parquet_batches(bytes))
+            .await
+            .map_err(|e| super::StoreError::new(format!("reading a shard's series: {e}")))?
+            .map_err(|e| super::StoreError::new(format!("a shard's series: {e}")))
+    }
+
     /// Rows `offset..offset + limit` of its table, and its summary from the merged statistics.
     pub async fn table(
         self,
         offset: usize,
         limit: usize,
     ) -> Result<(Vec<RunRow>, Summary), super::StoreError> {
-        let summary = self.stats()?.summary();
+        let summary = self.summary()?;
         let end = offset.saturating_add(limit);
         let mut rows = Vec::new();
         for shard in self.shards.iter().filter(|s| s.first < end && s.first + s.count > offset) {
@@ -518,7 +658,7 @@ mod tests {
             values: (0..100).map(f64::from).collect(),
             count: 100,
         };
-        let (record, shards) = plan_shards(values, 1e-4);
+        let (record, shards) = plan_shards(values, SeriesPlan::default(), 1e-4);
         assert_eq!(record.shard_runs, 7);
         assert_eq!(shards.iter().map(|s| s.count).sum::<usize>(), 100);
         assert_eq!(values_of(&shards[1].values), (7..14).map(f64::from).collect::<Vec<_>>());

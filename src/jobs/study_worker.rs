@@ -22,7 +22,7 @@ use tokio::time::Instant;
 
 use super::executor::Executor;
 use super::store::{ClaimedShard, CommittedShard, JobStore};
-use super::study::{StudyRecord, run_shard, values_of};
+use super::study::{KeptSeries, StudyRecord, run_shard, values_of};
 use super::worker::{Held, Key, Stop, WorkerConfig, renews_on, stop_by_renewal};
 use super::{MAX_ATTEMPTS, StoreError};
 use crate::results::ResultsStore;
@@ -151,7 +151,7 @@ fn run_claimed(shard: &ClaimedShard, stop: &AtomicBool) -> Result<super::study::
     }
     let record: StudyRecord =
         serde_json::from_str(&shard.study).map_err(|e| format!("its study's record does not parse: {e}"))?;
-    run_shard(&record.columns, shard.first, shard.count, &values_of(&shard.values), &shard.limits, stop)
+    run_shard(&record, shard.first, shard.count, &values_of(&shard.values), &shard.limits, stop)
         .map_err(|e| format!("writing its table: {e}"))
 }
 
@@ -164,24 +164,23 @@ async fn commit(
     (job, shard): Key,
     output: super::study::ShardOutput,
 ) {
-    let stats = match serde_json::to_string(&output.stats) {
-        Ok(s) => s,
-        Err(e) => return tracing::error!("job {job} shard {shard}: its statistics: {e}"),
-    };
     let bytes = bytes::Bytes::from(output.parquet);
+    let series = output.series.map(|kept| (bytes::Bytes::from(kept.parquet), kept.runs));
     for attempt in 0..6u32 {
         if attempt > 0 {
             tokio::time::sleep(Duration::from_secs(1 << attempt.min(4))).await;
         }
         let written: Result<bool, StoreError> = async {
+            let mut stats = output.stats.clone();
+            if let Some((file, runs)) = &series {
+                let (object, checksum) = results.put_series(job, shard, file.clone()).await?;
+                stats.series = Some(KeptSeries { object, checksum, runs: runs.clone() });
+            }
+            let stats = serde_json::to_string(&stats)
+                .map_err(|e| StoreError::new(format!("a shard's statistics: {e}")))?;
             let (object, checksum) = results.put_shard(job, shard, bytes.clone()).await?;
-            let committed = CommittedShard {
-                object,
-                checksum,
-                stats: stats.clone(),
-                failed: output.stats.failed,
-                cpu_s: output.cpu_s,
-            };
+            let committed =
+                CommittedShard { object, checksum, stats, failed: output.stats.failed, cpu_s: output.cpu_s };
             store.shards().expect("a store of studies").commit_shard(me, job, shard, committed).await
         }
         .await;

@@ -40,6 +40,36 @@ pub struct Summary {
     /// exact values (0.01: 1%); counts, best, worst, mean and max stay exact.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub quantile_relative_error: Option<f64>,
+    /// For a study: the runs whose series it keeps (`GET /v1/jobs/{id}/series`; every other
+    /// run's series come from running it again, `GET /v1/jobs/{id}/runs/{index}`). Absent for a
+    /// job run run by run, which keeps every run's result.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kept_series: Option<KeptSeriesView>,
+}
+
+/// A study's runs with kept series, and why each is kept.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+pub struct KeptSeriesView {
+    /// The measure the worst runs are ranked by, e.g. `rms_error` (joints: max).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub measure: Option<String>,
+    /// The study's worst runs by the measure so far, worst first (value null: it diverged).
+    pub worst: Vec<WorstRun>,
+    /// The runs of the uniform sample, ascending.
+    pub sampled: Vec<usize>,
+    /// The runs named by index, ascending.
+    pub named: Vec<usize>,
+    /// Runs whose series are stored so far (each shard keeps its own worst, so more than `worst`).
+    pub stored: usize,
+}
+
+/// One of a study's worst runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct WorstRun {
+    /// The run's index.
+    pub run: usize,
+    /// Its value of the measure; null when it diverged (worse than any value).
+    pub value: Option<f64>,
 }
 
 impl Summary {
@@ -65,7 +95,13 @@ impl Summary {
                 metrics.insert(name.to_string(), per_joint);
             }
         }
-        Self { completed: completed.len(), diverged, metrics, quantile_relative_error: None }
+        Self {
+            completed: completed.len(),
+            diverged,
+            metrics,
+            quantile_relative_error: None,
+            kept_series: None,
+        }
     }
 }
 

@@ -128,6 +128,113 @@ fn a_study_reads_back_whole_as_parquet_paged_as_json_and_summarised_within_its_s
     server.terminate();
 }
 
+/// The kept series of a study, read back as `GET /v1/jobs/{id}/series` gives them: per run, its
+/// `e` series (joint 1) as (t, value).
+fn kept_series(server: &Server, id: &str) -> std::collections::BTreeMap<u64, Vec<(f64, f64)>> {
+    use arrow_array::{Array, Float64Array, StringArray, UInt32Array, UInt64Array};
+    let reply = http()
+        .get(server.url(&format!("/v1/jobs/{id}/series")))
+        .header("accept", "application/vnd.apache.parquet")
+        .send()
+        .unwrap();
+    assert_eq!(reply.status(), 200);
+    let mut runs = std::collections::BTreeMap::<u64, Vec<(f64, f64)>>::new();
+    for batch in torquelab::columnar::parquet_batches(reply.bytes().unwrap()).unwrap() {
+        let column = |name: &str| batch.column_by_name(name).unwrap().clone();
+        let (run, series, index, t, value) =
+            (column("run"), column("series"), column("index"), column("t"), column("value"));
+        let run = run.as_any().downcast_ref::<UInt64Array>().unwrap();
+        let series = series.as_any().downcast_ref::<StringArray>().unwrap();
+        let index = index.as_any().downcast_ref::<UInt32Array>().unwrap();
+        let t = t.as_any().downcast_ref::<Float64Array>().unwrap();
+        let value = value.as_any().downcast_ref::<Float64Array>().unwrap();
+        for r in 0..batch.num_rows() {
+            if series.value(r) == "e" && !index.is_null(r) && index.value(r) == 1 {
+                runs.entry(run.value(r)).or_default().push((t.value(r), value.value(r)));
+            }
+        }
+    }
+    runs
+}
+
+/// A study keeps series for the runs its request names: its worst by a measure (the exact worst
+/// of its table), a uniform sample and explicit indices, each equal to the run computed again;
+/// by default its worst 10 by `rms_error`; a request whose kept series would pass the limit is
+/// refused at submission with the numbers.
+#[test]
+fn a_study_keeps_series_for_its_worst_sampled_and_named_runs() {
+    let server = Server::start(&["--study-above-runs", "100", "--max-kept-series-values", "10000"]);
+    let runs = 3000;
+    let mut request = study(runs, 0.02);
+    request["keep_series"] =
+        json!({"worst": {"metric": "rms_error_tail", "count": 5}, "sample": 4, "indices": [17, 2999, 17]});
+    let id = submit(&server, &request);
+    assert_eq!(wait_ended(&server, &id)["progress"]["state"], "completed");
+    let rows = rows_of(parquet_table(&server, &id));
+    let kept = view(&server, &id, "?limit=0")["summary"]["kept_series"].clone();
+    // The worst five: the table's five largest rms_error_tail over joints, worst first.
+    let mut by_value: Vec<(f64, usize)> = rows
+        .iter()
+        .map(|r| (r.metrics.as_ref().unwrap().rms_error_tail.iter().copied().fold(0.0, f64::max), r.index))
+        .collect();
+    by_value.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1)));
+    let expected: Vec<Value> = by_value[..5].iter().map(|(v, run)| json!({"run": run, "value": v})).collect();
+    assert_eq!(kept["worst"], json!(expected), "{kept}");
+    assert_eq!(kept["measure"], "rms_error_tail (joints: max)");
+    assert_eq!(kept["named"], json!([17, 2999]));
+    let sampled: Vec<u64> = serde_json::from_value(kept["sampled"].clone()).unwrap();
+    assert_eq!(sampled.len(), 4);
+    // Every named, sampled and worst run has its series, and nothing else is stored but the
+    // shards' own worst (5 a shard).
+    let series = kept_series(&server, &id);
+    let wanted =
+        sampled.iter().copied().chain([17, 2999]).chain(by_value[..5].iter().map(|(_, r)| *r as u64));
+    for run in wanted {
+        assert!(series.contains_key(&run), "run {run} has no kept series");
+    }
+    assert_eq!(series.len() as u64, kept["stored"].as_u64().unwrap());
+    assert!(series.len() <= 16 * 5 + 6, "{} runs kept", series.len());
+    // A kept series is the run's own: the same as running it again.
+    for run in [17, by_value[0].1 as u64] {
+        let again: Value =
+            http().get(server.url(&format!("/v1/jobs/{id}/runs/{run}"))).send().unwrap().json().unwrap();
+        let t: Vec<f64> = serde_json::from_value(again["series"]["t"].clone()).unwrap();
+        let e: Vec<f64> = serde_json::from_value(again["series"]["e"][0].clone()).unwrap();
+        let stored: Vec<(f64, f64)> = t.into_iter().zip(e).collect();
+        assert_eq!(series[&run], stored, "run {run}");
+    }
+    // By default: the worst 10 by rms_error.
+    let id = submit(&server, &study(200, 0.01));
+    wait_ended(&server, &id);
+    let kept = view(&server, &id, "?limit=0")["summary"]["kept_series"].clone();
+    assert_eq!(kept["measure"], "rms_error (joints: max)");
+    assert_eq!(kept["worst"].as_array().unwrap().len(), 10);
+    // Refused at submission: every run's series past the limit, a sample larger than the study,
+    // an index beyond it, a misspelt metric.
+    let mut all = study(runs, 0.02);
+    all["keep_series"] = json!({"sample": runs});
+    let refused = http().post(server.url("/v1/jobs")).json(&all).send().unwrap();
+    assert_eq!(refused.status(), 422);
+    let problem: Value = refused.json().unwrap();
+    let detail = problem.to_string();
+    assert!(
+        detail.contains("/keep_series") && detail.contains("up to 3000 runs keep their series"),
+        "{detail}"
+    );
+    assert!(detail.contains("--max-kept-series-values"), "{detail}");
+    all["keep_series"] =
+        json!({"sample": runs + 1, "indices": [runs], "worst": {"metric": "rms", "count": 1}});
+    let problem: Value = http().post(server.url("/v1/jobs")).json(&all).send().unwrap().json().unwrap();
+    let at: Vec<&str> =
+        problem["errors"].as_array().unwrap().iter().map(|e| e["pointer"].as_str().unwrap()).collect();
+    assert_eq!(
+        at,
+        ["/keep_series/worst/metric", "/keep_series/sample", "/keep_series/indices/0"],
+        "{problem}"
+    );
+    server.terminate();
+}
+
 #[test]
 fn a_cancelled_study_skips_its_queued_shards_and_counts_every_run_once() {
     let server = Server::start(&["--study-above-runs", "100", "--workers", "1"]);
@@ -306,13 +413,15 @@ fn an_expired_study_leaves_no_objects_behind() {
     wait_ended(&server, &id);
     let objects = data.join("results").join("jobs").join(&id);
     assert_eq!(std::fs::read_dir(&objects).unwrap().count(), 16, "one object a shard");
+    let series = data.join("results").join("series").join(&id);
+    assert_eq!(std::fs::read_dir(&series).unwrap().count(), 16, "one series object a shard (its worst 10)");
     let deadline = Instant::now() + Duration::from_secs(30);
     while http().get(server.url(&format!("/v1/jobs/{id}"))).send().unwrap().status() != 410 {
         assert!(Instant::now() < deadline, "the study never expired");
         std::thread::sleep(Duration::from_millis(50));
     }
     let deadline = Instant::now() + Duration::from_secs(10);
-    while std::fs::read_dir(&objects).is_ok_and(|d| d.count() > 0) {
+    while [&objects, &series].iter().any(|d| std::fs::read_dir(d).is_ok_and(|d| d.count() > 0)) {
         assert!(Instant::now() < deadline, "the expired study's objects are still in {}", objects.display());
         std::thread::sleep(Duration::from_millis(50));
     }

@@ -297,7 +297,8 @@ jobs = [
     {"kind": "sweep", "base": short_base, "parameters": [
         {"pointer": "/controller/gamma/0", "values": {"type": "logspace", "start": 1, "stop": 27, "num": 2}},
         {"pointer": "/controller/gamma/1", "values": {"type": "linspace", "start": 1, "stop": 27, "num": 2}}]},
-    {"kind": "monte_carlo", "base": short_base, "samples": 2, "seed": 1, "parameters": [
+    {"kind": "monte_carlo", "base": short_base, "samples": 2, "seed": 1,
+     "keep_series": {"worst": {"metric": "rms_error", "count": 1}, "sample": 1, "indices": [0]}, "parameters": [
         {"pointer": "/controller/gamma/0", "distribution": {"type": "normal", "mean": 9, "std": 1}},
         {"pointer": "/controller/gamma/1", "distribution": {"type": "log_uniform", "low": 1, "high": 10}}]},
     tune,

@@ -217,6 +217,8 @@ pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Res
         JobRequest::Tune(_) | JobRequest::League(_) => unreachable!("tunes and leagues are planned above"),
     };
     check_runs(request, &runs, limits)?;
+    // A job of this size keeps every run's series; what it names is checked all the same.
+    keep_series_plan(request, runs.len(), runs.first().map_or(0, |r| r.spec.dof()))?;
     let estimated_cpu_s = runs.iter().map(|r| crate::spec::cost::RunCost::of(&r.spec).cpu_s).sum();
     Ok(Expanded { total: runs.len(), runs, estimated_cpu_s })
 }
@@ -271,6 +273,10 @@ pub struct PlannedStudy {
     pub values: sweep::StudyValues,
     /// Predicted CPU-seconds of all its runs (the checked runs' mean cost times the runs).
     pub estimated_cpu_s: f64,
+    /// The runs that keep their series.
+    pub series: sweep::keep::SeriesPlan,
+    /// Most recorded values of one run's series (over the runs checked).
+    pub series_values_per_run: f64,
 }
 
 /// Runs of a study checked in full at submission, besides those with each column's least and
@@ -314,9 +320,34 @@ pub fn plan_study(
         })
         .collect::<Result<Vec<_>, Vec<Problem>>>()?;
     check_runs(request, &runs, limits)?;
+    let series = keep_series_plan(request, values.count, runs.first().map_or(0, |r| r.spec.dof()))?
+        .unwrap_or_default();
     let mean_cpu_s = runs.iter().map(|r| crate::spec::cost::RunCost::of(&r.spec).cpu_s).sum::<f64>()
         / runs.len().max(1) as f64;
-    Ok(Some(PlannedStudy { estimated_cpu_s: mean_cpu_s * values.count as f64, values }))
+    let series_values_per_run =
+        runs.iter().map(|r| r.spec.recorded_samples() * r.spec.recorded_columns() as f64).fold(0.0, f64::max);
+    Ok(Some(PlannedStudy {
+        estimated_cpu_s: mean_cpu_s * values.count as f64,
+        values,
+        series,
+        series_values_per_run,
+    }))
+}
+
+/// A sweep's or Monte Carlo study's `keep_series` planned for `runs` runs of `joints` joints
+/// (the default when it names none); None for the other kinds.
+fn keep_series_plan(
+    request: &JobRequest,
+    runs: usize,
+    joints: usize,
+) -> Result<Option<sweep::keep::SeriesPlan>, Vec<Problem>> {
+    let (keep, seed) = match request {
+        JobRequest::Sweep(s) => (&s.keep_series, 0),
+        JobRequest::MonteCarlo(m) => (&m.keep_series, m.seed),
+        _ => return Ok(None),
+    };
+    let keep = keep.clone().unwrap_or_else(sweep::keep::KeepSeries::default_for_studies);
+    sweep::keep::plan(&keep, runs, joints, seed).map(Some)
 }
 
 #[cfg(test)]

@@ -281,6 +281,7 @@ fn the_covariance_becomes_a_correlated_uncertainty_block_a_monte_carlo_study_dra
         parameters: id.uncertainty.clone(),
         name: None,
         labels: Default::default(),
+        keep_series: None,
     };
     let runs = crate::sweep::monte_carlo_runs(&mc, 100).unwrap();
     assert_eq!(runs.len(), 8);

@@ -5,6 +5,8 @@
 //! this module. Expansion is deterministic: the same request gives the same
 //! runs, in the same order, whoever executes them.
 
+pub mod keep;
+
 use crate::spec::pointer::{expand_wildcards, kind_of};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -45,6 +47,10 @@ pub struct SweepSpec {
     /// letters, digits, `_`, `-` and `.`, values of at most 100 characters.
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub labels: std::collections::BTreeMap<String, String>,
+    /// A study (more runs than the server's `--study-above-runs`) keeps series only for the
+    /// runs named here (default: the worst 10 by `rms_error`); a smaller job keeps every run's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keep_series: Option<keep::KeepSeries>,
 }
 
 /// One swept parameter.
@@ -177,6 +183,10 @@ pub struct MonteCarloSpec {
     /// letters, digits, `_`, `-` and `.`, values of at most 100 characters.
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub labels: std::collections::BTreeMap<String, String>,
+    /// A study (more runs than the server's `--study-above-runs`) keeps series only for the
+    /// runs named here (default: the worst 10 by `rms_error`); a smaller job keeps every run's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keep_series: Option<keep::KeepSeries>,
 }
 
 /// One random parameter.
@@ -951,6 +961,7 @@ mod tests {
             combine,
             name: None,
             labels: Default::default(),
+            keep_series: None,
         };
         let grid = sweep_runs(&sweep(Combine::Grid), 100).unwrap();
         let values: Vec<(f64, f64)> =

@@ -835,7 +835,7 @@ fn dimensions(spec: &TuneSpec, base: &Value, problems: &mut Vec<Problem>) -> Vec
 }
 
 /// Problems of a measure: an unknown metric, weights that do not fit the arm.
-fn measure_problems(at: &str, m: &Measure, joints: usize, problems: &mut Vec<Problem>) {
+pub(crate) fn measure_problems(at: &str, m: &Measure, joints: usize, problems: &mut Vec<Problem>) {
     if !crate::sim::Metrics::NAMES.contains(&m.metric.as_str()) {
         let hint = crate::spec::nearest(&m.metric, &crate::sim::Metrics::NAMES)
             .map_or(String::new(), |near| format!(" (did you mean {near:?}?)"));

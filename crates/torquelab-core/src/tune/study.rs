@@ -264,7 +264,7 @@ struct Eval {
 }
 
 /// A measure's per-member value of one run's metrics; Err when not finite.
-fn member_value(m: &Measure, metrics: &Metrics) -> Result<f64, String> {
+pub(crate) fn member_value(m: &Measure, metrics: &Metrics) -> Result<f64, String> {
     let per_joint = metrics.by_name(&m.metric).unwrap_or_default();
     let v = match &m.joints {
         JointCombine::Max => per_joint.iter().copied().fold(0.0, f64::max),
