@@ -32,37 +32,77 @@ pub fn series_csv(result: &SimulationResult) -> String {
 /// A job's run table as CSV: run, each parameter's value (one column per
 /// pointer), state, message, then `METRIC_J` for every metric and joint (1-based).
 pub fn runs_csv(rows: &[crate::jobs::RunRow]) -> Result<String, csv::Error> {
+    let layout = RunsCsv::of_rows(rows);
     let mut w = csv::Writer::from_writer(Vec::new());
-    // Every parameter any run set, in order of first use (a tune's Monte Carlo
-    // members set parameters its scenarios do not); empty where a run did not set it.
-    let mut pointers: Vec<String> = Vec::new();
-    for p in rows.iter().flat_map(|r| &r.parameters) {
-        if !pointers.contains(&p.pointer) {
-            pointers.push(p.pointer.clone());
-        }
-    }
-    let joints = rows.iter().find_map(|r| r.metrics.as_ref().map(|m| m.rms_error.len())).unwrap_or(0);
-    let mut header: Vec<String> = vec!["run".into()];
-    header.extend(pointers.iter().cloned());
-    header.extend(["state".into(), "message".into()]);
-    for name in crate::sim::Metrics::NAMES {
-        header.extend((1..=joints).map(|j| format!("{name}_{j}")));
-    }
-    w.write_record(&header)?;
-    for r in rows {
-        let mut record = vec![r.index.to_string()];
-        record.extend(pointers.iter().map(|pointer| {
-            r.parameters.iter().find(|p| &p.pointer == pointer).map_or(String::new(), |p| p.value.to_string())
-        }));
-        record.extend([r.state.as_str().to_string(), r.message.clone().unwrap_or_default()]);
-        for name in crate::sim::Metrics::NAMES {
-            let values = r.metrics.as_ref().and_then(|m| m.by_name(name)).unwrap_or_default();
-            record.extend((0..joints).map(|j| values.get(j).map_or(String::new(), |v| v.to_string())));
-        }
-        w.write_record(&record)?;
-    }
+    w.write_record(layout.header())?;
+    layout.write(&mut w, rows)?;
     let bytes = w.into_inner().map_err(|e| e.into_error())?;
     Ok(String::from_utf8(bytes).expect("CSV of UTF-8 fields is UTF-8"))
+}
+
+/// The columns of a run table as CSV: `run`, a column per parameter pointer, `state`,
+/// `message`, then `METRIC_J` per metric and joint (from 1).
+pub struct RunsCsv {
+    pointers: Vec<String>,
+    joints: usize,
+}
+
+impl RunsCsv {
+    /// The columns of these rows: every parameter any run set, in order of first use (a tune's
+    /// Monte Carlo members set parameters its scenarios do not), empty where a run did not set
+    /// it; the joints of the first run with metrics.
+    pub fn of_rows(rows: &[crate::jobs::RunRow]) -> Self {
+        let mut pointers: Vec<String> = Vec::new();
+        for p in rows.iter().flat_map(|r| &r.parameters) {
+            if !pointers.contains(&p.pointer) {
+                pointers.push(p.pointer.clone());
+            }
+        }
+        let joints = rows.iter().find_map(|r| r.metrics.as_ref().map(|m| m.rms_error.len())).unwrap_or(0);
+        RunsCsv { pointers, joints }
+    }
+
+    /// The columns of a table whose every run sets `pointers` on an arm of `joints` joints (a
+    /// study's, written shard by shard).
+    pub fn new(pointers: Vec<String>, joints: usize) -> Self {
+        RunsCsv { pointers, joints }
+    }
+
+    /// The header record.
+    pub fn header(&self) -> Vec<String> {
+        let mut header: Vec<String> = vec!["run".into()];
+        header.extend(self.pointers.iter().cloned());
+        header.extend(["state".into(), "message".into()]);
+        for name in crate::sim::Metrics::NAMES {
+            header.extend((1..=self.joints).map(|j| format!("{name}_{j}")));
+        }
+        header
+    }
+
+    /// Writes `rows`' records (no header).
+    pub fn write<W: std::io::Write>(
+        &self,
+        w: &mut csv::Writer<W>,
+        rows: &[crate::jobs::RunRow],
+    ) -> csv::Result<()> {
+        for r in rows {
+            let mut record = vec![r.index.to_string()];
+            record.extend(self.pointers.iter().map(|pointer| {
+                r.parameters
+                    .iter()
+                    .find(|p| &p.pointer == pointer)
+                    .map_or(String::new(), |p| p.value.to_string())
+            }));
+            record.extend([r.state.as_str().to_string(), r.message.clone().unwrap_or_default()]);
+            for name in crate::sim::Metrics::NAMES {
+                let values = r.metrics.as_ref().and_then(|m| m.by_name(name)).unwrap_or_default();
+                record
+                    .extend((0..self.joints).map(|j| values.get(j).map_or(String::new(), |v| v.to_string())));
+            }
+            w.write_record(&record)?;
+        }
+        Ok(())
+    }
 }
 
 fn columns(series: &Series) -> Vec<(String, &Vec<f64>)> {

@@ -215,7 +215,8 @@ pub async fn list(
 
 /// A job's state, progress, per-run metrics and summary; with `Accept: text/csv`,
 /// its run table (the page asked for) as CSV: run, parameters, state, message,
-/// then `METRIC_J` for every metric and joint.
+/// then `METRIC_J` for every metric and joint. A study (a job run in shards) answers CSV,
+/// Arrow and Parquet with every run, streamed, not a page; its JSON stays paged.
 #[utoipa::path(
     get,
     path = "/v1/jobs/{id}",
@@ -225,7 +226,8 @@ pub async fn list(
     responses(
         (status = 200, description = "The job, its run table and summary as JSON, or the run table as CSV (`Accept: text/csv`), or as \
             an Arrow IPC stream or Parquet (`application/vnd.apache.arrow.stream`, `application/vnd.apache.parquet`; \
-            one row per run and joint, a column per parameter and per metric)",
+            one row per run and joint, a column per parameter and per metric); for a study, CSV, Arrow and Parquet hold every run, \
+            streamed",
             content((JobView = "application/json"), (String = "text/csv"),
                 (ColumnarFile = "application/vnd.apache.arrow.stream"), (ColumnarFile = "application/vnd.apache.parquet"))),
         (status = 400, description = "A query parameter that does not parse (`offset=abc`)", body = ProblemDetails, content_type = "application/problem+json"),
@@ -244,12 +246,15 @@ pub async fn get(
     let job = find(&state, &id).await?;
     let offset = page.offset.unwrap_or(0);
     let limit = page.limit.unwrap_or(10_000);
-    if let Representation::Columnar(format) = representation
+    if !matches!(representation, Representation::Json)
         && let Some(study) = state.jobs().study_of(job.id).await?
     {
-        return Ok(
-            ([(header::CONTENT_TYPE, format.media_type())], stream_table(study, format)).into_response()
-        );
+        return Ok(match representation {
+            Representation::Columnar(format) => {
+                ([(header::CONTENT_TYPE, format.media_type())], stream_table(study, format)).into_response()
+            }
+            _ => ([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], stream_csv(study)).into_response(),
+        });
     }
     let (runs, summary) = state.jobs().table(&job, offset, limit).await?;
     match representation {
@@ -293,6 +298,46 @@ fn stream_table(study: crate::jobs::study::StudyView, format: Columnar) -> axum:
         }
     });
     axum::body::Body::from_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+}
+
+/// A study's whole table as CSV (the columns of a paged one), streamed shard by shard.
+fn stream_csv(study: crate::jobs::study::StudyView) -> axum::body::Body {
+    let (tx, rx) = tokio::sync::mpsc::channel::<Result<bytes::Bytes, std::io::Error>>(4);
+    tokio::spawn(async move {
+        let failed = tx.clone();
+        if let Err(e) = write_csv(study, tx).await {
+            tracing::error!("streaming a study's table as CSV: {e}");
+            let _ = failed.send(Err(std::io::Error::other("the table could not be read to its end"))).await;
+        }
+    });
+    axum::body::Body::from_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+}
+
+async fn write_csv(
+    study: crate::jobs::study::StudyView,
+    tx: tokio::sync::mpsc::Sender<Result<bytes::Bytes, std::io::Error>>,
+) -> Result<(), String> {
+    let layout = std::sync::Arc::new(study.csv_layout().map_err(|e| e.to_string())?);
+    let encode = |layout: &crate::output::RunsCsv, rows: Option<&[crate::jobs::RunRow]>| {
+        let mut w = csv::Writer::from_writer(Vec::new());
+        match rows {
+            None => w.write_record(layout.header()),
+            Some(rows) => layout.write(&mut w, rows),
+        }
+        .map_err(|e| e.to_string())?;
+        w.into_inner().map_err(|e| e.to_string())
+    };
+    let header = encode(&layout, None)?;
+    tx.send(Ok(header.into())).await.map_err(|_| "the client went away")?;
+    for shard in study.shards() {
+        let rows = study.rows(shard).await.map_err(|e| e.to_string())?;
+        let layout = std::sync::Arc::clone(&layout);
+        let bytes = tokio::task::spawn_blocking(move || encode(&layout, Some(&rows)))
+            .await
+            .map_err(|e| e.to_string())??;
+        tx.send(Ok(bytes.into())).await.map_err(|_| "the client went away")?;
+    }
+    Ok(())
 }
 
 async fn write_table(

@@ -505,6 +505,13 @@ impl StudyView {
         })
     }
 
+    /// The CSV columns of its table: every run sets every pointer, on the base's arm.
+    pub fn csv_layout(&self) -> Result<crate::output::RunsCsv, super::StoreError> {
+        let base = crate::spec::SimulationSpec::deserialize(&self.record.columns.base)
+            .map_err(|e| super::StoreError::new(format!("a study's base does not parse: {e}")))?;
+        Ok(crate::output::RunsCsv::new(table_columns(&self.record.columns).0, base.dof()))
+    }
+
     /// Its committed shards' kept series objects, in shard order.
     pub fn kept_objects(&self) -> impl Iterator<Item = KeptSeries> + '_ {
         self.shards.iter().filter_map(|shard| {

@@ -117,6 +117,16 @@ fn a_study_reads_back_whole_as_parquet_paged_as_json_and_summarised_within_its_s
             }
         }
     }
+    // CSV: every run (not a page), streamed, exactly the CSV of the whole table's rows.
+    let csv = http()
+        .get(server.url(&format!("/v1/jobs/{id}?limit=3")))
+        .header("accept", "text/csv")
+        .send()
+        .unwrap()
+        .text()
+        .unwrap();
+    assert_eq!(csv, torquelab::output::runs_csv(&rows).unwrap());
+    assert_eq!(csv.lines().count(), runs + 1);
     // A run's full result is computed again: the table's status and metrics, bit for bit, and its series.
     let run: Value =
         http().get(server.url(&format!("/v1/jobs/{id}/runs/1234"))).send().unwrap().json().unwrap();
