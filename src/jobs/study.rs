@@ -220,8 +220,10 @@ impl ShardStats {
         }
         let (RunState::Completed, Some(m)) = (state, metrics) else { return };
         for name in Metrics::NAMES {
-            let joints =
-                self.metrics.entry(name.to_string()).or_insert_with(|| vec![None; m.rms_error.len()]);
+            if !self.metrics.contains_key(name) {
+                self.metrics.insert(name.to_string(), vec![None; m.rms_error.len()]);
+            }
+            let joints = self.metrics.get_mut(name).expect("inserted above");
             for (j, slot) in joints.iter_mut().enumerate() {
                 let Some(v) = m.at(name, j).filter(|v| v.is_finite()) else { continue };
                 match slot {

@@ -895,6 +895,26 @@ fn gamma_each(c: &mut Check, p: &dyn std::fmt::Display, what: &str, v: f64) {
 pub const MIN_GAMMA: f64 = 1.0 / super::validate::MAX_GAIN;
 
 fn check_fuzzy(c: &mut Check, p: &str, s: &CtcFuzzySpec, n: usize, limits: &Limits) {
+    // The runs of a study or a tune's members mostly share one compensator: one found valid
+    // last on this thread (the same settings, joints and rule limit) is not walked again.
+    thread_local! {
+        static LAST_VALID: std::cell::RefCell<Option<(CtcFuzzySpec, usize, usize)>> =
+            const { std::cell::RefCell::new(None) };
+    }
+    let seen = LAST_VALID.with_borrow(|last| {
+        last.as_ref().is_some_and(|(v, k, rules)| *k == n && *rules == limits.max_rules && v == s)
+    });
+    if seen && !c.joints_unknown {
+        return;
+    }
+    let before = c.problems.len();
+    walk_fuzzy(c, p, s, n, limits);
+    if c.problems.len() == before && !c.joints_unknown {
+        LAST_VALID.with_borrow_mut(|last| *last = Some((s.clone(), n, limits.max_rules)));
+    }
+}
+
+fn walk_fuzzy(c: &mut Check, p: &str, s: &CtcFuzzySpec, n: usize, limits: &Limits) {
     let at = |name: &str| format!("{p}/{name}");
     check_ctc_gains(c, p, &s.kp, &s.kv, n);
     if s.inputs.is_empty() {

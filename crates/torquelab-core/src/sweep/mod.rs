@@ -559,9 +559,15 @@ impl StudySpecs<'_> {
         }
         let mut spec = self.base.clone();
         for section in &self.sections {
-            let part = &self.scratch[section.as_str()];
+            let part = match section.split_once('/') {
+                Some((top, member)) => &self.scratch[top][member],
+                None => &self.scratch[section.as_str()],
+            };
             let read = |e: serde_json::Error| format!("/{section}: {e}");
             match section.as_str() {
+                // The arm a pointer reaches, not both (a Monte Carlo study of the plant).
+                "robot/actual" => spec.robot.actual = Deserialize::deserialize(part).map_err(read)?,
+                "robot/nominal" => spec.robot.nominal = Deserialize::deserialize(part).map_err(read)?,
                 "robot" => spec.robot = Deserialize::deserialize(part).map_err(read)?,
                 "initial_state" => spec.initial_state = Deserialize::deserialize(part).map_err(read)?,
                 "trajectory" => spec.trajectory = Deserialize::deserialize(part).map_err(read)?,
@@ -575,6 +581,19 @@ impl StudySpecs<'_> {
             }
         }
         Ok(spec)
+    }
+}
+
+/// The part of a spec a pointer's run reads again: its top-level member, or the arm it sets
+/// (`robot/actual`, `robot/nominal`).
+fn section_of(pointer: &str) -> Option<String> {
+    let mut segments = pointer.split('/').skip(1);
+    let top = segments.next()?;
+    match (top, segments.next()) {
+        ("robot", Some(arm @ ("actual" | "nominal"))) if segments.next().is_some() => {
+            Some(format!("robot/{arm}"))
+        }
+        _ => Some(top.to_string()),
     }
 }
 
@@ -598,10 +617,13 @@ impl StudyColumns {
     /// What builds this study's runs' specs ([`StudySpecs::spec`]); fails when the base is no spec.
     pub fn specs(&self) -> Result<StudySpecs<'_>, String> {
         let base = SimulationSpec::deserialize(&self.base).map_err(|e| e.to_string())?;
-        let mut sections: Vec<String> =
-            self.columns.iter().flatten().filter_map(|p| p.split('/').nth(1).map(str::to_string)).collect();
+        let mut sections: Vec<String> = self.columns.iter().flatten().filter_map(|p| section_of(p)).collect();
         sections.sort();
         sections.dedup();
+        // A pointer into the whole of `robot` (or one of its other members) reads it whole.
+        if sections.iter().any(|s| s == "robot") {
+            sections.retain(|s| !s.starts_with("robot/"));
+        }
         Ok(StudySpecs { columns: self, scratch: self.base.clone(), base, sections })
     }
 

@@ -51,7 +51,29 @@ impl FuzzyCompensator {
 
     /// Builds a validated spec for `n` joints; fails when eq. (22) has no
     /// solution, with the problem at `/controller/riccati_q` (the Q the user chose).
+    ///
+    /// The compensator is a pure function of (spec, n), and the runs of a study or a tune's
+    /// members mostly share one: the last one built on this thread is kept and cloned when
+    /// asked for again (its basis and eq. (22) cost a short run several percent of its time).
     pub fn new(spec: &CtcFuzzySpec, n: usize) -> Result<Self, Problem> {
+        thread_local! {
+            static LAST: std::cell::RefCell<Option<(CtcFuzzySpec, usize, FuzzyCompensator)>> =
+                const { std::cell::RefCell::new(None) };
+        }
+        LAST.with_borrow_mut(|last| {
+            if let Some((s, k, built)) = last.as_ref()
+                && *k == n
+                && s == spec
+            {
+                return Ok(built.clone());
+            }
+            let built = Self::build(spec, n)?;
+            *last = Some((spec.clone(), n, built.clone()));
+            Ok(built)
+        })
+    }
+
+    fn build(spec: &CtcFuzzySpec, n: usize) -> Result<Self, Problem> {
         let sets: Vec<_> = (0..spec.input_count(n)).map(|i| spec.sets_of_input(i)).collect();
         let basis = FuzzyBasis::new(&sets, spec.rules, spec.normalisation);
         let riccati = riccati::solve(&spec.kp, &spec.kv, &q_matrix(&spec.riccati_q, n))
