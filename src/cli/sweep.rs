@@ -181,6 +181,11 @@ pub fn run(args: SweepArgs) -> Result<bool, Failure> {
     report(&args, &gates, &rows, &summary, request.name())
 }
 
+/// Most runs whose rows are printed: a study of 10^6 runs prints its summary, not its table.
+const PRINTED_RUNS: usize = 200;
+/// Most failing runs named on the terminal and in the report (the JUnit file names every one).
+const PRINTED_FAILURES: usize = 20;
+
 /// Prints the tables, writes the files, and judges the gates.
 fn report(
     args: &SweepArgs,
@@ -192,7 +197,14 @@ fn report(
     let gated = gates.fail_if.iter().map(|g| g.measure.metric.as_str());
     let metrics =
         report::summary_metrics(gated.chain(gates.regressions.iter().map(|r| r.measure.metric.as_str())));
-    print!("{}", report::table(rows));
+    if rows.len() <= PRINTED_RUNS {
+        print!("{}", report::table(rows));
+    } else {
+        println!(
+            "{} runs: the per-run table is printed for at most {PRINTED_RUNS} (write it whole with --csv or --parquet)",
+            rows.len()
+        );
+    }
     println!();
     print!("{}", report::summary_table(rows, summary, &metrics));
     if let Some(error) = summary.quantile_relative_error {
@@ -219,11 +231,17 @@ fn report(
         rows.iter().map(|r| run_failures(r, &gates.fail_if, args.allow_diverged)).collect();
     let study = study_verdicts(rows, summary, gates)?;
     let mut verdicts: Vec<(String, bool)> = study.clone();
-    for (row, failures) in rows.iter().zip(&per_run) {
-        if !failures.is_empty() {
-            verdicts
-                .push((format!("run {}{}: {}", row.index, report::params(row), failures.join("; ")), true));
-        }
+    let failing: Vec<String> = rows
+        .iter()
+        .zip(&per_run)
+        .filter(|(_, failures)| !failures.is_empty())
+        .map(|(row, failures)| format!("run {}{}: {}", row.index, report::params(row), failures.join("; ")))
+        .collect();
+    verdicts.extend(failing.iter().take(PRINTED_FAILURES).map(|f| (f.clone(), true)));
+    if failing.len() > PRINTED_FAILURES {
+        let more = failing.len() - PRINTED_FAILURES;
+        verdicts
+            .push((format!("... and {more} more runs fail the per-run gates (every one in --junit)"), true));
     }
     if gates.fail_if.iter().any(|g| g.measure.aggregate.is_none()) || per_run.iter().any(|f| !f.is_empty()) {
         let passed = per_run.iter().filter(|f| f.is_empty()).count();
@@ -243,10 +261,11 @@ fn report(
     for (what, failed) in &study {
         eprintln!("{} {what}", if *failed { "FAIL" } else { "ok  " });
     }
-    for (row, failures) in rows.iter().zip(&per_run) {
-        if !failures.is_empty() {
-            eprintln!("FAIL run {}{}: {}", row.index, report::params(row), failures.join("; "));
-        }
+    for failure in failing.iter().take(PRINTED_FAILURES) {
+        eprintln!("FAIL {failure}");
+    }
+    if failing.len() > PRINTED_FAILURES {
+        eprintln!("FAIL ... and {} more runs (every one in --junit)", failing.len() - PRINTED_FAILURES);
     }
     // A run that failed inside the service says nothing of the controller.
     if let Some(broken) = rows.iter().find(|r| r.state == RunState::Failed) {

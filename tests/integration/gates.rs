@@ -184,3 +184,29 @@ fn a_server_that_stays_unavailable_is_infrastructure_and_a_refused_job_is_invali
     assert!(err.contains("did you mean \"/robot/actual/m2\"?"), "{err}");
     drop(server);
 }
+
+/// A sweep of many runs prints its summary, not a row per run, and names at most 20 failing
+/// runs (the JUnit file names every one).
+#[test]
+fn a_large_sweep_prints_its_summary_and_the_first_failures_not_every_run() {
+    let job = scratch("many.json");
+    std::fs::write(
+        &job,
+        r#"{"kind": "sweep", "base": {"simulation": {"t_end": 0.01}},
+            "parameters": [{"pointer": "/controller/gamma/0", "values": {"type": "linspace", "start": 1, "stop": 30, "num": 300}}]}"#,
+    )
+    .unwrap();
+    let junit = scratch("many.xml");
+    let (code, out, err) =
+        sweep(&[job.to_str().unwrap(), "--fail-if", "rms_error >= 0", "--junit", junit.to_str().unwrap()]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(out.contains("300 runs: the per-run table is printed for at most 200"), "{out}");
+    assert!(out.lines().count() < 100, "{} lines printed", out.lines().count());
+    assert!(out.contains("summary over 300 runs"), "{out}");
+    let named = err.lines().filter(|l| l.starts_with("FAIL run ")).count();
+    assert_eq!(named, 20, "{err}");
+    assert!(err.contains("FAIL ... and 280 more runs (every one in --junit)"), "{err}");
+    assert!(err.contains("300 gate failures over 300 runs"), "{err}");
+    let xml = std::fs::read_to_string(&junit).unwrap();
+    assert_eq!(xml.matches("<failure").count(), 300, "the JUnit file names every failing run");
+}
