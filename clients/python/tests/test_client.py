@@ -236,3 +236,28 @@ def test_a_studys_table_reads_as_one_frame_through_the_api_and_straight_from_its
     stored = torquelab.study_dataset(RESULTS_URL, job).to_table().to_pandas()
     stored = stored.sort_values(["run", "joint"]).reset_index(drop=True)
     assert stored.equals(frame.sort_values(["run", "joint"]).reset_index(drop=True))
+
+
+def test_a_studys_kept_series_read_through_the_api_and_from_its_store_are_the_same():
+    study = {
+        "kind": "monte_carlo", "samples": 1500, "seed": 4,
+        "base": {"simulation": {"t_end": 0.02}, "record": {"series": ["e"]}},
+        "parameters": [{"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 6, "high": 10}}],
+        "keep_series": {"worst": {"metric": "rms_error", "count": 2}, "indices": [7]},
+    }
+    with Client(URL, frames="pandas") as tl:
+        job = tl.wait(tl.submit(study), progress=False, timeout=120)
+        kept = tl.view(job)["summary"]["kept_series"]
+        frame = tl.series(job)
+    assert kept["named"] == [7] and len(kept["worst"]) == 2
+    runs = set(frame["run"])
+    assert {7} | {w["run"] for w in kept["worst"]} <= runs and len(runs) == kept["stored"]
+    stored = torquelab.series_dataset(RESULTS_URL, job).to_table().to_pandas()
+    order = ["run", "series", "index", "t"]
+    assert stored.sort_values(order).reset_index(drop=True).equals(frame.sort_values(order).reset_index(drop=True))
+    # Dicts: the study's named and worst runs, computed again, the same numbers.
+    with Client(URL, frames="dict") as tl:
+        rows = tl.series(job)
+    again = [v for r, s, v in zip(rows["run"], rows["series"], rows["value"]) if r == 7 and s == "e"]
+    seven = frame[(frame["run"] == 7) & (frame["series"] == "e")]
+    assert again and sorted(again) == sorted(seven["value"].tolist())

@@ -9,7 +9,7 @@ a torquelab service, with results as pandas or polars DataFrames.
 See the package's README for more.
 """
 
-from .client import Client, Job, Preset, Result, study_dataset
+from .client import Client, Job, Preset, Result, series_dataset, study_dataset
 from .errors import (
     Conflict,
     FieldError,
@@ -36,5 +36,6 @@ __all__ = [
     "TorqueLabError",
     "Unauthorized",
     "Unavailable",
+    "series_dataset",
     "study_dataset",
 ]

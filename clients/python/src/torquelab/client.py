@@ -112,6 +112,20 @@ def study_dataset(results_url: str, job: JobRef, filesystem: Any = None) -> Any:
     return ds.dataset(path, format="parquet", filesystem=filesystem or found)
 
 
+def series_dataset(results_url: str, job: JobRef, filesystem: Any = None) -> Any:
+    """A study's kept series (the runs its ``keep_series`` names, and each shard's worst) read
+    straight from its results store, as a ``pyarrow.dataset`` in the long format of
+    :meth:`Client.series` (one Parquet file a shard, under ``series/{job}``). Settings as
+    :func:`study_dataset`.
+    """
+    import pyarrow.dataset as ds
+    import pyarrow.fs as fs
+
+    found, root = fs.FileSystem.from_uri(results_url)
+    path = f"{root.rstrip('/')}/series/{_id(job)}"
+    return ds.dataset(path, format="parquet", filesystem=filesystem or found)
+
+
 class Client:
     """A torquelab service at ``url``.
 
@@ -249,12 +263,21 @@ class Client:
     def series(self, job: JobRef) -> Table:
         """Every finished run's recorded series in long format: ``run``,
         ``series``, ``index`` (the joint from 1; null for scalar series), ``t``
-        and ``value``. One Parquet file (``GET /v1/jobs/{id}/series``) into
-        pandas or polars; run by run from JSON into dicts."""
+        and ``value``; for a study, the runs it keeps series for
+        (``summary.kept_series``). One Parquet file (``GET /v1/jobs/{id}/series``) into
+        pandas or polars; run by run from JSON into dicts (for a study: its worst, sampled
+        and named runs, each computed again by the server)."""
         if self.flavour != "dict":
             return _frames.from_parquet(self._bytes(f"/v1/jobs/{_id(job)}/series", PARQUET), self.flavour)
         view = self.view(job)
         tables = []
+        kept = view["summary"].get("kept_series")
+        if kept is not None:
+            runs = sorted({w["run"] for w in kept["worst"]} | set(kept["sampled"]) | set(kept["named"]))
+            for index in runs:
+                run = self._json("GET", f"/v1/jobs/{_id(job)}/runs/{index}")
+                tables.append(_frames.long_series(index, run["series"]))
+            return _frames.concat(tables, "dict") if tables else _frames.long_series(0, {})
         for offset in range(0, view["progress"]["total"], PAGE):
             page = self._json("GET", f"/v1/jobs/{_id(job)}", params={"offset": offset, "limit": PAGE})
             for row in page["runs"]:
