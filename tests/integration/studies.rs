@@ -46,15 +46,17 @@ fn wait_ended(server: &Server, id: &str) -> Value {
     }
 }
 
-fn parquet_table(server: &Server, id: &str) -> Vec<u8> {
-    let reply = http()
-        .get(server.url(&format!("/v1/jobs/{id}")))
-        .header("accept", "application/vnd.apache.parquet")
-        .send()
-        .unwrap();
+/// `path` as Parquet.
+fn parquet_at(server: &Server, path: &str) -> Vec<u8> {
+    let reply =
+        http().get(server.url(path)).header("accept", "application/vnd.apache.parquet").send().unwrap();
     assert_eq!(reply.status(), 200);
     assert_eq!(reply.headers()["content-type"], "application/vnd.apache.parquet");
     reply.bytes().unwrap().to_vec()
+}
+
+fn parquet_table(server: &Server, id: &str) -> Vec<u8> {
+    parquet_at(server, &format!("/v1/jobs/{id}"))
 }
 
 fn rows_of(parquet: Vec<u8>) -> Vec<RunRow> {
@@ -142,14 +144,9 @@ fn a_study_reads_back_whole_as_parquet_paged_as_json_and_summarised_within_its_s
 /// `e` series (joint 1) as (t, value).
 fn kept_series(server: &Server, id: &str) -> std::collections::BTreeMap<u64, Vec<(f64, f64)>> {
     use arrow_array::{Array, Float64Array, StringArray, UInt32Array, UInt64Array};
-    let reply = http()
-        .get(server.url(&format!("/v1/jobs/{id}/series")))
-        .header("accept", "application/vnd.apache.parquet")
-        .send()
-        .unwrap();
-    assert_eq!(reply.status(), 200);
+    let file = parquet_at(server, &format!("/v1/jobs/{id}/series"));
     let mut runs = std::collections::BTreeMap::<u64, Vec<(f64, f64)>>::new();
-    for batch in torquelab::columnar::parquet_batches(reply.bytes().unwrap()).unwrap() {
+    for batch in torquelab::columnar::parquet_batches(file.into()).unwrap() {
         let column = |name: &str| batch.column_by_name(name).unwrap().clone();
         let (run, series, index, t, value) =
             (column("run"), column("series"), column("index"), column("t"), column("value"));
