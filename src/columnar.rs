@@ -20,6 +20,7 @@ use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::errors::ParquetError;
 use parquet::file::properties::WriterProperties;
+use parquet::schema::types::ColumnPath;
 
 use crate::sim::{Metrics, SimulationResult};
 
@@ -222,7 +223,17 @@ impl<W: Write + Send> BatchWriter<W> {
         Ok(match format {
             Columnar::Arrow => BatchWriter::Arrow(arrow_ipc::writer::StreamWriter::try_new(sink, &schema)?),
             Columnar::Parquet => {
-                let properties = WriterProperties::builder()
+                // Dictionaries for the columns that repeat (names, states, messages, joint and
+                // sample numbers), not for floats, whose dictionary a shard's values overflow
+                // at once: building it first cost 0.5% of a study's worker time.
+                let repeated = |t: &DataType| matches!(t, DataType::Utf8 | DataType::UInt32);
+                let properties = schema
+                    .fields()
+                    .iter()
+                    .filter(|f| repeated(f.data_type()))
+                    .fold(WriterProperties::builder().set_dictionary_enabled(false), |b, f| {
+                        b.set_column_dictionary_enabled(ColumnPath::from(f.name().as_str()), true)
+                    })
                     .set_compression(Compression::ZSTD(ZstdLevel::try_new(1)?))
                     .build();
                 BatchWriter::Parquet(ArrowWriter::try_new(sink, schema, Some(properties))?)

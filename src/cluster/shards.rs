@@ -179,12 +179,14 @@ impl ShardStore for Cluster {
         Box::pin(self.commit_shard_now(worker, job, shard, committed))
     }
 
-    fn shard_rows(&self, job: Uuid) -> Stored<'_, Vec<ShardRow>> {
+    fn shard_rows(&self, job: Uuid, stats_from: usize) -> Stored<'_, Vec<ShardRow>> {
         Box::pin(async move {
             let rows = sqlx::query(
-                "SELECT shard, first, count, state, object, checksum, stats FROM shards WHERE job_id = $1 ORDER BY shard",
+                "SELECT shard, first, count, state, object, checksum, CASE WHEN shard >= $2 THEN stats END \
+                 FROM shards WHERE job_id = $1 ORDER BY shard",
             )
             .bind(job.to_string())
+            .bind(stats_from as i32)
             .fetch_all(&self.db)
             .await
             .map_err(err("reading a study's shards"))?;

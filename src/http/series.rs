@@ -110,7 +110,8 @@ async fn write_kept_series(
 ) -> Result<(), ColumnarError> {
     let sink = ChannelSink::new(tx);
     let mut writer = blocking(move || LongSeries::new(sink, format)).await?;
-    let kept: Vec<_> = study.kept_objects().collect();
+    let kept =
+        study.kept_objects().map_err(|e| ColumnarError::Source(format!("reading a study's shards: {e}")))?;
     for object in &kept {
         let batches = study
             .series_batches(object)

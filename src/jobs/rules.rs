@@ -42,6 +42,8 @@ pub struct Jobs {
     job_limits: super::admission::JobLimits,
     /// Plans of tunes read lately (planning one again validates every member).
     pub(super) tune_plans: super::tuning::PlanCache,
+    /// Studies' merged statistics read lately.
+    pub(super) study_stats: super::study::MergedStats,
     /// Where studies' shards are kept (None: this node plans no studies).
     results: Option<crate::results::ResultsStore>,
     /// Sweeps and Monte Carlo studies of more runs than this are planned as studies.
@@ -59,6 +61,7 @@ impl Jobs {
             max_queued,
             job_limits,
             tune_plans: Default::default(),
+            study_stats: Default::default(),
             results: None,
             study_above_runs: usize::MAX,
         }

@@ -180,7 +180,7 @@ pub struct ShardRow {
     pub state: String,
     /// Its object's key and SHA-256, once committed.
     pub object: Option<(String, String)>,
-    /// Its statistics (JSON), once committed.
+    /// Its statistics (JSON), once committed, when they were asked for.
     pub stats: Option<String>,
 }
 
@@ -210,8 +210,9 @@ pub trait ShardStore: Send + Sync {
         committed: CommittedShard,
     ) -> Stored<'a, bool>;
     /// A study's shards, in order (without their values: a study's view reads them for the
-    /// shards its page shows, [`ShardStore::shard_values`]).
-    fn shard_rows(&self, job: Uuid) -> Stored<'_, Vec<ShardRow>>;
+    /// shards its page shows, [`ShardStore::shard_values`]), with the statistics of those
+    /// numbered `stats_from` and later (a node keeps the earlier ones merged).
+    fn shard_rows(&self, job: Uuid, stats_from: usize) -> Stored<'_, Vec<ShardRow>>;
     /// A shard's runs' values ([`super::study::values_of`]).
     fn shard_values(&self, job: Uuid, shard: usize) -> Stored<'_, Vec<u8>>;
     /// A study's record (JSON); None for a job that is not a study.

@@ -9,7 +9,7 @@
 //! A shard's output depends only on its stored values and the study's columns: a shard run
 //! again after a crash writes the same bytes under the same key.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use serde::{Deserialize, Serialize};
@@ -219,11 +219,12 @@ impl ShardStats {
             _ => self.cancelled += 1,
         }
         let (RunState::Completed, Some(m)) = (state, metrics) else { return };
-        for name in Metrics::NAMES {
-            if !self.metrics.contains_key(name) {
-                self.metrics.insert(name.to_string(), vec![None; m.rms_error.len()]);
+        if self.metrics.len() != Metrics::NAMES.len() {
+            for name in Metrics::NAMES {
+                self.metrics.entry(name.to_string()).or_insert_with(|| vec![None; m.rms_error.len()]);
             }
-            let joints = self.metrics.get_mut(name).expect("inserted above");
+        }
+        for (name, joints) in self.metrics.iter_mut() {
             for (j, slot) in joints.iter_mut().enumerate() {
                 let Some(v) = m.at(name, j).filter(|v| v.is_finite()) else { continue };
                 match slot {
@@ -336,7 +337,7 @@ pub fn run_shard(
         } else {
             match specs.as_mut().map_err(|e| e.clone()).and_then(|s| s.spec(row)) {
                 Err(e) => (RunState::Failed, format!("its spec does not parse: {e}"), None),
-                Ok(spec) => match sim::run_for_metrics(&spec, limits, &mut StopFlag(stop)) {
+                Ok(spec) => match sim::run_for_metrics(spec, limits, &mut StopFlag(stop)) {
                     Ok(outcome) => {
                         cpu_s += outcome.wall_time_s;
                         (RunState::from(outcome.status), outcome.message, Some(outcome.metrics))
@@ -442,6 +443,49 @@ pub struct StudyView {
     shards: Vec<super::store::ShardRow>,
     results: crate::results::ResultsStore,
     store: std::sync::Arc<dyn super::store::JobStore>,
+    merged: MergedStats,
+    /// The merged statistics cached when it was read: `shards` holds statistics from there on.
+    prefix: std::sync::Arc<MergedPrefix>,
+}
+
+/// Most studies whose merged statistics a node keeps (tens of kB each).
+const MERGED_STUDIES: usize = 64;
+
+/// The merged statistics of the longest run of committed shards from a study's first, by
+/// job, and their kept series: a poll of a study's view parses only the shards committed
+/// since (a shard's statistics are tens of kB of JSON; a view of a 10^6-run study parsed a
+/// hundred of them). Merging goes in shard order, from the first, whatever is cached, so a
+/// summary is the same bit for bit on every node.
+#[derive(Clone, Default)]
+pub struct MergedStats(std::sync::Arc<std::sync::Mutex<HashMap<uuid::Uuid, std::sync::Arc<MergedPrefix>>>>);
+
+/// Shards `0..shards` of a study merged.
+#[derive(Clone, Default)]
+struct MergedPrefix {
+    shards: usize,
+    stats: ShardStats,
+    kept: Vec<KeptSeries>,
+}
+
+impl MergedPrefix {
+    fn add(&mut self, stats: ShardStats) {
+        self.stats.merge(&stats);
+        self.kept.extend(stats.series);
+    }
+}
+
+impl MergedStats {
+    fn get(&self, job: uuid::Uuid) -> Option<std::sync::Arc<MergedPrefix>> {
+        self.0.lock().expect("merged statistics lock").get(&job).cloned()
+    }
+
+    fn keep(&self, job: uuid::Uuid, prefix: MergedPrefix) {
+        let mut kept = self.0.lock().expect("merged statistics lock");
+        if kept.len() >= MERGED_STUDIES && !kept.contains_key(&job) {
+            kept.clear();
+        }
+        kept.insert(job, std::sync::Arc::new(prefix));
+    }
 }
 
 impl super::Jobs {
@@ -453,12 +497,15 @@ impl super::Jobs {
         let record: StudyRecord = serde_json::from_str(&record).map_err(|e| {
             super::StoreError::new(format!("job {id}: its study's record does not parse: {e}"))
         })?;
+        let prefix = self.study_stats.get(id).unwrap_or_default();
         Ok(Some(StudyView {
             job: id,
             record,
-            shards: shards.shard_rows(id).await?,
+            shards: shards.shard_rows(id, prefix.shards).await?,
             results: results.clone(),
             store: std::sync::Arc::clone(self.store()),
+            merged: self.study_stats.clone(),
+            prefix,
         }))
     }
 }
@@ -469,29 +516,43 @@ impl StudyView {
         &self.shards
     }
 
+    /// The merged statistics of its committed shards, and their kept series in shard order.
+    fn merged(&self) -> Result<(ShardStats, Vec<KeptSeries>), super::StoreError> {
+        let parse = |stats: &str| -> Result<ShardStats, super::StoreError> {
+            serde_json::from_str(stats)
+                .map_err(|e| super::StoreError::new(format!("a shard's statistics do not parse: {e}")))
+        };
+        let mut prefix = MergedPrefix::clone(&self.prefix);
+        let from = prefix.shards;
+        for shard in self.shards.iter().skip(from) {
+            let Some(stats) = &shard.stats else { break };
+            prefix.add(parse(stats)?);
+            prefix.shards += 1;
+        }
+        if prefix.shards > from {
+            self.merged.keep(self.job, prefix.clone());
+        }
+        for stats in self.shards.iter().skip(prefix.shards).filter_map(|s| s.stats.as_deref()) {
+            prefix.add(parse(stats)?);
+        }
+        Ok((prefix.stats, prefix.kept))
+    }
+
     /// The merged statistics of its committed shards.
     pub fn stats(&self) -> Result<ShardStats, super::StoreError> {
-        let mut merged = ShardStats::default();
-        for shard in &self.shards {
-            if let Some(stats) = &shard.stats {
-                let stats: ShardStats = serde_json::from_str(stats)
-                    .map_err(|e| super::StoreError::new(format!("a shard's statistics do not parse: {e}")))?;
-                merged.merge(&stats);
-            }
-        }
-        Ok(merged)
+        Ok(self.merged()?.0)
     }
 
     /// Its summary from the merged statistics, with the runs whose series it keeps.
     pub fn summary(&self) -> Result<Summary, super::StoreError> {
-        let stats = self.stats()?;
+        let (stats, kept) = self.merged()?;
         let plan = &self.record.series;
         let worst = plan.worst.as_ref().map_or(Vec::new(), |w| {
             let mut worst = WorstSoFar::new(w.count);
             worst.merge(&stats.worst);
             worst.worst_first()
         });
-        let stored = self.kept_objects().map(|k| k.runs.len()).sum();
+        let stored = kept.iter().map(|k| k.runs.len()).sum();
         Ok(Summary {
             kept_series: Some(KeptSeriesView {
                 measure: plan
@@ -515,11 +576,8 @@ impl StudyView {
     }
 
     /// Its committed shards' kept series objects, in shard order.
-    pub fn kept_objects(&self) -> impl Iterator<Item = KeptSeries> + '_ {
-        self.shards.iter().filter_map(|shard| {
-            let stats: ShardStats = serde_json::from_str(shard.stats.as_deref()?).ok()?;
-            stats.series
-        })
+    pub fn kept_objects(&self) -> Result<Vec<KeptSeries>, super::StoreError> {
+        Ok(self.merged()?.1)
     }
 
     /// A shard's kept series as record batches (the long format of `GET /v1/jobs/{id}/series`).

@@ -11,7 +11,7 @@
 //! another worker drops the shard's output; at shutdown the shards held finish within the grace
 //! period, then stop and go back to the queue.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::future::Future;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -42,14 +42,19 @@ pub async fn work_shards(
     let threads = executor.workers();
     let mut changes = store.changes();
     let (done_tx, mut done_rx) = mpsc::unbounded_channel::<Key>();
+    let (freed_tx, mut freed_rx) = mpsc::unbounded_channel::<Key>();
+    // Held: claimed and not yet committed (their leases are renewed). Running: on a thread. A
+    // thread that has run its shard claims the next while the last one's object is written and
+    // its row committed, so a thread does not wait for those round trips.
     let mut held: HashMap<Key, Held> = HashMap::new();
+    let mut running: HashSet<Key> = HashSet::new();
     let lease = config.lease_s;
     let mut renew = tokio::time::interval(Duration::from_secs_f64((lease / 3.0).max(0.05)));
     let poll = Duration::from_secs_f64(config.poll_s.max(0.01));
     let (mut stopping, mut deadline): (bool, Option<Instant>) = (false, None);
     tokio::pin!(stop);
     loop {
-        let room = threads.saturating_sub(held.len());
+        let room = threads.saturating_sub(running.len());
         let mut starved = false;
         if !stopping && room > 0 {
             let shards = store.shards().expect("checked above");
@@ -58,8 +63,10 @@ pub async fn work_shards(
                     starved = claimed.len() < room;
                     for shard in claimed {
                         let key = (shard.job, shard.shard);
-                        let h = start(&store, &results, &executor, &me, shard, done_tx.clone());
+                        let ends = Ends { freed: freed_tx.clone(), done: done_tx.clone() };
+                        let h = start(&store, &results, &executor, &me, shard, ends);
                         held.insert(key, h);
+                        running.insert(key);
                     }
                 }
                 Err(e) => {
@@ -78,7 +85,8 @@ pub async fn work_shards(
             }
         };
         tokio::select! {
-            Some(key) = done_rx.recv() => { held.remove(&key); }
+            Some(key) = freed_rx.recv() => { running.remove(&key); }
+            Some(key) = done_rx.recv() => { held.remove(&key); running.remove(&key); }
             _ = renew.tick() => renew_leases(&store, &me, lease, &held).await,
             () = tokio::time::sleep(poll), if !stopping && starved => {}
             change = changes.recv() => {
@@ -98,6 +106,12 @@ pub async fn work_shards(
     }
 }
 
+/// Where a started shard says that its thread is free, and that it is committed (or dropped).
+struct Ends {
+    freed: mpsc::UnboundedSender<Key>,
+    done: mpsc::UnboundedSender<Key>,
+}
+
 /// Starts a claimed shard on the pool; it writes its object and commits itself when it ends.
 fn start(
     store: &Arc<dyn JobStore>,
@@ -105,7 +119,7 @@ fn start(
     executor: &Executor,
     me: &str,
     shard: ClaimedShard,
-    done: mpsc::UnboundedSender<Key>,
+    Ends { freed, done }: Ends,
 ) -> Held {
     let held = Held::new();
     if shard.cancelled {
@@ -118,6 +132,7 @@ fn start(
     executor.run_task(Box::new(move || {
         let key = (shard.job, shard.shard);
         let output = run_claimed(&shard, &stop);
+        let _ = freed.send(key);
         if let Ok(o) = &output {
             stats.runs_started.fetch_add(o.runs as u64, Ordering::Relaxed);
             stats.runs_finished.fetch_add(o.runs as u64, Ordering::Relaxed);

@@ -25,6 +25,7 @@ pub const MIGRATIONS: &[&str] = &[
     include_str!("../../migrations/sqlite/0008_owners.sql"),
     include_str!("../../migrations/sqlite/0009_studies.sql"),
     include_str!("../../migrations/sqlite/0010_league_seeds.sql"),
+    include_str!("../../migrations/sqlite/0011_shard_values.sql"),
 ];
 
 /// Migrations `0..count` (tests open a database written by an older version with it).

@@ -282,13 +282,17 @@ fn insert_shards(
         .map_err(err("storing the study"))?;
     let mut insert = tx
         .prepare_cached(
-            "INSERT INTO shards (job_id, shard, job_seq, first, count, vals) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+            "INSERT INTO shards (job_id, shard, job_seq, first, count) VALUES (?1, ?2, ?3, ?4, ?5)",
         )
+        .map_err(err("preparing the shards"))?;
+    let mut values = tx
+        .prepare_cached("INSERT INTO shard_values (job_id, shard, vals) VALUES (?1, ?2, ?3)")
         .map_err(err("preparing the shards"))?;
     for (k, shard) in shards.iter().enumerate() {
         insert
-            .execute(params![id, k as i64, seq, shard.first as i64, shard.count as i64, shard.values])
+            .execute(params![id, k as i64, seq, shard.first as i64, shard.count as i64])
             .map_err(err("inserting a shard"))?;
+        values.execute(params![id, k as i64, shard.values]).map_err(err("inserting a shard's values"))?;
     }
     Ok(())
 }
@@ -1037,7 +1041,9 @@ impl crate::jobs::store::ShardStore for SqliteStore {
                     .prepare_cached(
                         "UPDATE shards SET state = 'running', lease_owner = ?3, lease_expires_at = ?4, \
                          attempts = attempts + 1 WHERE job_id = ?1 AND shard = ?2 \
-                         RETURNING first, count, vals, attempts, (SELECT study FROM jobs WHERE id = ?1)",
+                         RETURNING first, count, \
+                         (SELECT vals FROM shard_values v WHERE v.job_id = ?1 AND v.shard = ?2), attempts, \
+                         (SELECT study FROM jobs WHERE id = ?1)",
                     )
                     .and_then(|mut s| {
                         s.query_row(params![job, shard, worker, now + lease_s], |r| {
@@ -1155,13 +1161,14 @@ impl crate::jobs::store::ShardStore for SqliteStore {
         })
     }
 
-    fn shard_rows(&self, job: Uuid) -> Stored<'_, Vec<ShardRow>> {
+    fn shard_rows(&self, job: Uuid, stats_from: usize) -> Stored<'_, Vec<ShardRow>> {
         self.blocking(move |c| {
             c.prepare_cached(
-                "SELECT shard, first, count, state, object, checksum, stats FROM shards WHERE job_id = ?1 ORDER BY shard",
+                "SELECT shard, first, count, state, object, checksum, CASE WHEN shard >= ?2 THEN stats END \
+                 FROM shards WHERE job_id = ?1 ORDER BY shard",
             )
             .map_err(err("reading a study's shards"))?
-            .query_map(params![job.to_string()], |r| {
+            .query_map(params![job.to_string(), stats_from as i64], |r| {
                 let object: Option<String> = r.get(4)?;
                 let checksum: Option<String> = r.get(5)?;
                 Ok(ShardRow {
@@ -1182,7 +1189,7 @@ impl crate::jobs::store::ShardStore for SqliteStore {
     fn shard_values(&self, job: Uuid, shard: usize) -> Stored<'_, Vec<u8>> {
         self.blocking(move |c| {
             c.query_row(
-                "SELECT vals FROM shards WHERE job_id = ?1 AND shard = ?2",
+                "SELECT vals FROM shard_values WHERE job_id = ?1 AND shard = ?2",
                 params![job.to_string(), shard as i64],
                 |r| r.get(0),
             )

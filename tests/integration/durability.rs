@@ -258,7 +258,8 @@ fn a_league_stored_before_seeds_replays_with_one_seed_per_cell() {
     new["seeds"] = json!(2);
     {
         let mut conn = rusqlite::Connection::open(&path).unwrap();
-        torquelab::store::migrations(torquelab::store::MIGRATIONS.len() - 1).to_latest(&mut conn).unwrap();
+        // The schema before 0010_league_seeds.sql.
+        torquelab::store::migrations(9).to_latest(&mut conn).unwrap();
         for (id, request) in
             [("6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e60", &old), ("6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e61", &new)]
         {
@@ -278,6 +279,52 @@ fn a_league_stored_before_seeds_replays_with_one_seed_per_cell() {
     };
     assert_eq!(seeds("6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e60"), json!(1), "the old league: one tune per cell");
     assert_eq!(seeds("6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e61"), json!(2), "a league that says keeps its word");
+}
+
+/// A study's shards stored with their values in their rows (before 0011_shard_values.sql) keep
+/// every value byte for byte in `shard_values` after the upgrade, and the rows no longer carry them.
+#[test]
+fn a_study_stored_before_shard_values_had_their_table_keeps_its_values() {
+    let path = fresh_data_dir().join("study.db");
+    let id = "6a1f0b8e-4a4b-4c5e-9d7e-2f1b3c4d5e70";
+    let values: Vec<u8> = (0..4000u32).flat_map(|k| (k as f64 * 0.5).to_le_bytes()).collect();
+    {
+        let mut conn = rusqlite::Connection::open(&path).unwrap();
+        torquelab::store::migrations(10).to_latest(&mut conn).unwrap();
+        conn.execute(
+            "INSERT INTO jobs (id, kind, created_at, request, total, study) VALUES (?1, 'monte_carlo', 1.0, '{}', 4000, '{}')",
+            rusqlite::params![id],
+        )
+        .unwrap();
+        for shard in 0..2i64 {
+            conn.execute(
+                "INSERT INTO shards (job_id, shard, job_seq, first, count, vals) VALUES (?1, ?2, 1, ?3, 2000, ?4)",
+                rusqlite::params![id, shard, shard * 2000, &values[shard as usize * 16000..(shard as usize + 1) * 16000]],
+            )
+            .unwrap();
+        }
+    }
+    drop(torquelab::store::SqliteStore::open(&path, &|_| None).unwrap());
+    let db = rusqlite::Connection::open(&path).unwrap();
+    let kept: Vec<u8> = (0..2i64)
+        .flat_map(|shard| {
+            db.query_row(
+                "SELECT vals FROM shard_values WHERE job_id = ?1 AND shard = ?2",
+                rusqlite::params![id, shard],
+                |r| r.get::<_, Vec<u8>>(0),
+            )
+            .unwrap()
+        })
+        .collect();
+    assert_eq!(kept, values);
+    let columns: Vec<String> = db
+        .prepare("SELECT name FROM pragma_table_info('shards')")
+        .unwrap()
+        .query_map([], |r| r.get(0))
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert!(columns.contains(&"stats".to_string()) && !columns.contains(&"vals".to_string()), "{columns:?}");
 }
 
 #[test]

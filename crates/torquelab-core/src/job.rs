@@ -219,7 +219,7 @@ pub fn expand_job(request: &JobRequest, limits: &Limits, max_runs: usize) -> Res
     check_runs(request, &runs, limits)?;
     // A job of this size keeps every run's series; what it names is checked all the same.
     keep_series_plan(request, runs.len(), runs.first().map_or(0, |r| r.spec.dof()))?;
-    let estimated_cpu_s = runs.iter().map(|r| crate::spec::cost::RunCost::of(&r.spec).cpu_s).sum();
+    let estimated_cpu_s = runs.iter().map(|r| crate::spec::cost::RunCost::cpu_s_of(&r.spec)).sum();
     Ok(Expanded { total: runs.len(), runs, estimated_cpu_s })
 }
 
@@ -322,7 +322,7 @@ pub fn plan_study(
     check_runs(request, &runs, limits)?;
     let series = keep_series_plan(request, values.count, runs.first().map_or(0, |r| r.spec.dof()))?
         .unwrap_or_default();
-    let mean_cpu_s = runs.iter().map(|r| crate::spec::cost::RunCost::of(&r.spec).cpu_s).sum::<f64>()
+    let mean_cpu_s = runs.iter().map(|r| crate::spec::cost::RunCost::cpu_s_of(&r.spec)).sum::<f64>()
         / runs.len().max(1) as f64;
     let series_values_per_run =
         runs.iter().map(|r| r.spec.recorded_samples() * r.spec.recorded_columns() as f64).fold(0.0, f64::max);

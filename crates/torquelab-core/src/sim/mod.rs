@@ -168,7 +168,7 @@ impl Prepared {
 /// Validates and builds a run. Every problem is reported at once, including a
 /// Q for which eq. (22) has no solution.
 pub fn prepare(spec: &SimulationSpec, limits: &Limits) -> Result<Prepared, Vec<Problem>> {
-    let Built { spec, system, fitted } = build(spec, limits)?;
+    let Built { spec, system, fitted } = build(spec.clone(), limits)?;
     let mut resolved = resolve(&spec, &system);
     resolved.conventions.extend(fitted);
     let json = serde_json::to_vec(&spec).expect("a spec always serialises");
@@ -184,8 +184,7 @@ struct Built {
     fitted: Option<String>,
 }
 
-fn build(spec: &SimulationSpec, limits: &Limits) -> Result<Built, Vec<Problem>> {
-    let mut spec = spec.clone();
+fn build(mut spec: SimulationSpec, limits: &Limits) -> Result<Built, Vec<Problem>> {
     let fitted = spec.fit_defaults_to_arm();
     spec.validate(limits)?;
     let n = spec.dof();
@@ -223,9 +222,10 @@ pub struct RunOutcome {
 /// Validates, builds and runs a spec for its metrics alone: the status, message and metrics
 /// that [`prepare`] and [`run`] give, bit for bit, without recording series and without the
 /// spec's hash, its resolved conventions and its warnings (a study's short runs cost a tenth of
-/// a millisecond, and those were a third as much again).
+/// a millisecond, and those were a third as much again). It takes the spec, which a study has
+/// just made for this run, rather than copy it.
 pub fn run_for_metrics(
-    spec: &SimulationSpec,
+    spec: SimulationSpec,
     limits: &Limits,
     observer: &mut dyn Observer,
 ) -> Result<RunOutcome, Vec<Problem>> {
@@ -656,7 +656,7 @@ mod tests {
         diverged.simulation.divergence_limit = 1e-3;
         for spec in [completed, diverged] {
             let full = simulate(&spec, &limits).unwrap();
-            let lean = run_for_metrics(&spec, &limits, &mut NoObserver).unwrap();
+            let lean = run_for_metrics(spec.clone(), &limits, &mut NoObserver).unwrap();
             assert_eq!(lean.status, full.status);
             assert_eq!(lean.message, full.message);
             assert_eq!(lean.steps, full.steps);
@@ -667,7 +667,7 @@ mod tests {
         }
         let mut refused = SimulationSpec::default();
         refused.simulation.dt = -1.0;
-        assert!(run_for_metrics(&refused, &limits, &mut NoObserver).is_err());
+        assert!(run_for_metrics(refused, &limits, &mut NoObserver).is_err());
     }
 
     /// Says stop once it has been asked `after` times.

@@ -747,40 +747,45 @@ pub(crate) fn check_controller(
 ) {
     let n = cx.n;
     let p = "/controller";
-    let at = |name: &str| format!("{p}/{name}");
     match spec {
         ControllerSpec::Pd(s) => {
-            c.joints(&at("kp"), "Kp", &s.kp, n, non_negative_each);
-            c.joints(&at("kv"), "Kv", &s.kv, n, non_negative_each);
+            c.joints("/controller/kp", "Kp", &s.kp, n, non_negative_each);
+            c.joints("/controller/kv", "Kv", &s.kv, n, non_negative_each);
         }
         ControllerSpec::Pid(s) => {
-            c.joints(&at("kp"), "Kp", &s.kp, n, non_negative_each);
-            c.joints(&at("ki"), "Ki", &s.ki, n, non_negative_each);
-            c.joints(&at("kv"), "Kv", &s.kv, n, non_negative_each);
-            c.positive(&at("integral_limit"), "integral limit", s.integral_limit);
+            c.joints("/controller/kp", "Kp", &s.kp, n, non_negative_each);
+            c.joints("/controller/ki", "Ki", &s.ki, n, non_negative_each);
+            c.joints("/controller/kv", "Kv", &s.kv, n, non_negative_each);
+            c.positive("/controller/integral_limit", "integral limit", s.integral_limit);
         }
         ControllerSpec::Ctc(g) => check_ctc_gains(c, p, &g.kp, &g.kv, n),
         ControllerSpec::CtcSmc(s) => {
             check_ctc_gains(c, p, &s.kp, &s.kv, n);
-            c.joints(&at("lambda"), "sliding-surface slope", &s.lambda, n, positive_each);
-            c.joints(&at("gain"), "switching gain", &s.gain, n, non_negative_each);
-            c.joints(&at("boundary_layer"), "boundary-layer width", &s.boundary_layer, n, non_negative_each);
+            c.joints("/controller/lambda", "sliding-surface slope", &s.lambda, n, positive_each);
+            c.joints("/controller/gain", "switching gain", &s.gain, n, non_negative_each);
+            c.joints(
+                "/controller/boundary_layer",
+                "boundary-layer width",
+                &s.boundary_layer,
+                n,
+                non_negative_each,
+            );
         }
         ControllerSpec::CtcFuzzy(s) => check_fuzzy(c, p, s, n, limits),
         ControllerSpec::CtcNdob(s) => {
             check_ctc_gains(c, p, &s.kp, &s.kv, n);
-            c.joints(&at("observer_gain"), "observer gain X^-1", &s.observer_gain, n, positive_each);
+            c.joints("/controller/observer_gain", "observer gain X^-1", &s.observer_gain, n, positive_each);
         }
         ControllerSpec::Adrc(s) => {
             c.joints(
-                &at("observer_bandwidth"),
+                "/controller/observer_bandwidth",
                 "observer bandwidth",
                 &s.observer_bandwidth,
                 n,
                 positive_each,
             );
             c.joints(
-                &at("controller_bandwidth"),
+                "/controller/controller_bandwidth",
                 "controller bandwidth",
                 &s.controller_bandwidth,
                 n,
@@ -789,8 +794,8 @@ pub(crate) fn check_controller(
         }
         ControllerSpec::Tde(s) => {
             check_ctc_gains(c, p, &s.kp, &s.kv, n);
-            c.joints(&at("m_bar"), "M_bar", &s.m_bar, n, positive_each);
-            c.at_most_each(&at("m_bar"), "M_bar", &s.m_bar, n, super::validate::MAX_INERTIA);
+            c.joints("/controller/m_bar", "M_bar", &s.m_bar, n, positive_each);
+            c.at_most_each("/controller/m_bar", "M_bar", &s.m_bar, n, super::validate::MAX_INERTIA);
             if cx.control_period.is_none() {
                 c.fail(
                     "/simulation/control_period",
@@ -799,36 +804,54 @@ pub(crate) fn check_controller(
             }
         }
         ControllerSpec::SlotineLi(s) => {
-            c.joints(&at("lambda"), "Lambda", &s.lambda, n, positive_each);
-            c.joints(&at("kd"), "K_D", &s.kd, n, positive_each);
-            check_parameter_list(c, &at("gamma"), "Gamma", &s.gamma, cx.parameters, true);
+            c.joints("/controller/lambda", "Lambda", &s.lambda, n, positive_each);
+            c.joints("/controller/kd", "K_D", &s.kd, n, positive_each);
+            check_parameter_list(c, "/controller/gamma", "Gamma", &s.gamma, cx.parameters, true);
             if let Some(a) = &s.initial_parameters {
-                check_parameter_list(c, &at("initial_parameters"), "a_hat(0)", a, cx.parameters, false);
+                check_parameter_list(
+                    c,
+                    "/controller/initial_parameters",
+                    "a_hat(0)",
+                    a,
+                    cx.parameters,
+                    false,
+                );
             }
         }
         ControllerSpec::RbfNn(s) => check_rbf(c, p, s, n, limits),
     }
     let gains: Vec<(&str, &Vec<f64>)> = match spec {
-        ControllerSpec::Pd(s) => vec![("kp", &s.kp), ("kv", &s.kv)],
-        ControllerSpec::Pid(s) => vec![("kp", &s.kp), ("ki", &s.ki), ("kv", &s.kv)],
-        ControllerSpec::Ctc(g) => vec![("kp", &g.kp), ("kv", &g.kv)],
-        ControllerSpec::CtcSmc(s) => {
-            vec![("kp", &s.kp), ("kv", &s.kv), ("lambda", &s.lambda), ("gain", &s.gain)]
+        ControllerSpec::Pd(s) => vec![("/controller/kp", &s.kp), ("/controller/kv", &s.kv)],
+        ControllerSpec::Pid(s) => {
+            vec![("/controller/kp", &s.kp), ("/controller/ki", &s.ki), ("/controller/kv", &s.kv)]
         }
-        ControllerSpec::CtcFuzzy(s) => vec![("kp", &s.kp), ("kv", &s.kv)],
-        ControllerSpec::CtcNdob(s) => vec![("kp", &s.kp), ("kv", &s.kv), ("observer_gain", &s.observer_gain)],
-        ControllerSpec::Adrc(s) => {
+        ControllerSpec::Ctc(g) => vec![("/controller/kp", &g.kp), ("/controller/kv", &g.kv)],
+        ControllerSpec::CtcSmc(s) => {
             vec![
-                ("observer_bandwidth", &s.observer_bandwidth),
-                ("controller_bandwidth", &s.controller_bandwidth),
+                ("/controller/kp", &s.kp),
+                ("/controller/kv", &s.kv),
+                ("/controller/lambda", &s.lambda),
+                ("/controller/gain", &s.gain),
             ]
         }
-        ControllerSpec::Tde(s) => vec![("kp", &s.kp), ("kv", &s.kv)],
-        ControllerSpec::SlotineLi(s) => vec![("lambda", &s.lambda), ("kd", &s.kd)],
-        ControllerSpec::RbfNn(s) => vec![("lambda", &s.lambda), ("kv", &s.kv)],
+        ControllerSpec::CtcFuzzy(s) => vec![("/controller/kp", &s.kp), ("/controller/kv", &s.kv)],
+        ControllerSpec::CtcNdob(s) => vec![
+            ("/controller/kp", &s.kp),
+            ("/controller/kv", &s.kv),
+            ("/controller/observer_gain", &s.observer_gain),
+        ],
+        ControllerSpec::Adrc(s) => {
+            vec![
+                ("/controller/observer_bandwidth", &s.observer_bandwidth),
+                ("/controller/controller_bandwidth", &s.controller_bandwidth),
+            ]
+        }
+        ControllerSpec::Tde(s) => vec![("/controller/kp", &s.kp), ("/controller/kv", &s.kv)],
+        ControllerSpec::SlotineLi(s) => vec![("/controller/lambda", &s.lambda), ("/controller/kd", &s.kd)],
+        ControllerSpec::RbfNn(s) => vec![("/controller/lambda", &s.lambda), ("/controller/kv", &s.kv)],
     };
-    for (name, values) in gains {
-        c.at_most_each(&at(name), "gain", values, n, super::validate::MAX_GAIN);
+    for (pointer, values) in gains {
+        c.at_most_each(pointer, "gain", values, n, super::validate::MAX_GAIN);
     }
 }
 

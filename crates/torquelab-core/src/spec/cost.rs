@@ -79,6 +79,29 @@ const SPECTRUM_S: [f64; 2] = [5e-9, 2e-9];
 impl RunCost {
     /// The prediction for a validated spec (defaults fitted to its arm).
     pub fn of(spec: &SimulationSpec) -> Self {
+        Estimate::of(spec).worded(spec)
+    }
+
+    /// Its predicted CPU-seconds alone, without the words (what each run of a study checks).
+    pub fn cpu_s_of(spec: &SimulationSpec) -> f64 {
+        Estimate::of(spec).cpu_s
+    }
+}
+
+/// The prediction's numbers, before they are put in words.
+struct Estimate {
+    cpu_s: f64,
+    steps: f64,
+    step_s: f64,
+    samples: f64,
+    record_s: f64,
+    /// The plant's and the control law's seconds a step.
+    plant_s: f64,
+    law_s: f64,
+}
+
+impl Estimate {
+    fn of(spec: &SimulationSpec) -> Self {
         let n = spec.dof();
         let s = &spec.simulation;
         let samples = spec.recorded_samples();
@@ -90,16 +113,12 @@ impl RunCost {
             }
             _ => s.planned_steps(),
         };
-        let stages = match s.integrator {
-            IntegratorKind::Rk4 => 4.0,
-            IntegratorKind::DormandPrince45 => 6.0,
-            _ => 1.0,
-        };
+        let stages = stages(s.integrator);
         // A plant that is the nominal model takes M and H from the controller's evaluation.
         let plant = if spec.shares_nominal_dynamics() { 0.0 } else { model_s(&spec.robot.actual, n) };
         let nominal = model_s(&spec.robot.nominal, n);
         let elbow = matches!(spec.robot.nominal, ArmSpec::TwoLinkPlanar(_));
-        let (controller, what, pointer) = controller_s(&spec.controller, nominal, elbow, n);
+        let controller = controller_s(&spec.controller, nominal, elbow, n);
         // With a control period the law runs once per period, not at every stage.
         let law_evaluations = match s.control_period {
             Some(period) if period > 0.0 => (s.dt / period).min(1.0),
@@ -119,19 +138,44 @@ impl RunCost {
         let rho = if spec.record.series.contains(&SeriesName::Rho) { nominal } else { 0.0 };
         let record_s = samples * (RECORDED_S * columns as f64 + rho + sample_kinematics);
         let cpu_s = steps * step_s + record_s;
-        let terms = [
-            (stages * plant, format!("the plant: {n} joints, {stages} evaluations a step"), "/robot/actual"),
-            (law_evaluations * controller, what, pointer),
-        ];
-        let (_, driver, pointer) = terms
-            .into_iter()
-            .fold((f64::MIN, String::new(), ""), |best, term| if term.0 > best.0 { term } else { best });
+        Self {
+            cpu_s,
+            steps,
+            step_s,
+            samples,
+            record_s,
+            plant_s: stages * plant,
+            law_s: law_evaluations * controller,
+        }
+    }
+
+    /// The prediction with what drives it in words and the field to change.
+    fn worded(self, spec: &SimulationSpec) -> RunCost {
+        let n = spec.dof();
+        let Self { cpu_s, steps, step_s, samples, record_s, plant_s, law_s } = self;
         let (driver, pointer) = if record_s > 0.5 * cpu_s {
+            let columns = spec.recorded_columns();
             (format!("recording: {samples} samples of {columns} columns"), "/record/every")
         } else {
-            (format!("{steps} steps of {:.3e} s, most of it {driver}", step_s), pointer)
+            let (term, pointer) = if plant_s >= law_s {
+                let stages = stages(spec.simulation.integrator);
+                (format!("the plant: {n} joints, {stages} evaluations a step"), "/robot/actual")
+            } else {
+                let elbow = matches!(spec.robot.nominal, ArmSpec::TwoLinkPlanar(_));
+                controller_words(&spec.controller, elbow, n)
+            };
+            (format!("{steps} steps of {:.3e} s, most of it {term}", step_s), pointer)
         };
-        Self { cpu_s, steps, step_s, samples, driver, pointer: pointer.to_string() }
+        RunCost { cpu_s, steps, step_s, samples, driver, pointer: pointer.to_string() }
+    }
+}
+
+/// Model evaluations a step.
+fn stages(integrator: IntegratorKind) -> f64 {
+    match integrator {
+        IntegratorKind::Rk4 => 4.0,
+        IntegratorKind::DormandPrince45 => 6.0,
+        _ => 1.0,
     }
 }
 
@@ -173,44 +217,61 @@ fn model_s(arm: &ArmSpec, n: usize) -> f64 {
     }
 }
 
-/// One evaluation of the control law, what it is in words, and where to change it.
-fn controller_s(
-    controller: &ControllerSpec,
-    nominal: f64,
-    elbow: bool,
-    n: usize,
-) -> (f64, String, &'static str) {
+/// One evaluation of the control law, seconds.
+fn controller_s(controller: &ControllerSpec, nominal: f64, elbow: bool, n: usize) -> f64 {
     let x = n as f64;
     match controller {
         ControllerSpec::Pd(p) => {
-            (if p.gravity_compensation { 0.5 * nominal } else { 0.0 }, "PD".into(), "/controller")
+            if p.gravity_compensation {
+                0.5 * nominal
+            } else {
+                0.0
+            }
         }
         ControllerSpec::Pid(p) => {
-            (if p.gravity_compensation { 0.5 * nominal } else { 0.0 }, "PID".into(), "/controller")
+            if p.gravity_compensation {
+                0.5 * nominal
+            } else {
+                0.0
+            }
         }
         ControllerSpec::Ctc(_)
         | ControllerSpec::CtcSmc(_)
         | ControllerSpec::CtcNdob(_)
-        | ControllerSpec::Adrc(_) => (nominal, format!("the nominal model: {n} joints"), "/robot/nominal"),
-        ControllerSpec::Tde(_) => (0.0, "TDE".into(), "/controller"),
+        | ControllerSpec::Adrc(_) => nominal,
+        ControllerSpec::Tde(_) => 0.0,
         ControllerSpec::CtcFuzzy(f) => {
-            let rules = f.rule_count(n) as f64;
-            let basis = RULE_S * rules * (f.input_count(n) as f64 + x);
-            (nominal + basis, format!("the fuzzy compensator: {rules} rules"), "/controller/sets")
+            nominal + RULE_S * f.rule_count(n) as f64 * (f.input_count(n) as f64 + x)
         }
         ControllerSpec::RbfNn(r) => {
-            let net = CENTRE_S * r.centres as f64 * 6.0 * x;
             let model = if r.nominal_model { nominal } else { 0.0 };
-            (model + net, format!("the RBF network: {} centres", r.centres), "/controller/centres")
+            model + CENTRE_S * r.centres as f64 * 6.0 * x
         }
-        ControllerSpec::SlotineLi(_) if elbow => {
-            (ELBOW_REGRESSOR_S, "Slotine-Li's regressor".into(), "/controller")
+        ControllerSpec::SlotineLi(_) if elbow => ELBOW_REGRESSOR_S,
+        ControllerSpec::SlotineLi(_) => REGRESSOR_S * 11.0 * x * x,
+    }
+}
+
+/// What the control law's cost is, in words, and where to change it.
+fn controller_words(controller: &ControllerSpec, elbow: bool, n: usize) -> (String, &'static str) {
+    match controller {
+        ControllerSpec::Pd(_) => ("PD".into(), "/controller"),
+        ControllerSpec::Pid(_) => ("PID".into(), "/controller"),
+        ControllerSpec::Ctc(_)
+        | ControllerSpec::CtcSmc(_)
+        | ControllerSpec::CtcNdob(_)
+        | ControllerSpec::Adrc(_) => (format!("the nominal model: {n} joints"), "/robot/nominal"),
+        ControllerSpec::Tde(_) => ("TDE".into(), "/controller"),
+        ControllerSpec::CtcFuzzy(f) => {
+            (format!("the fuzzy compensator: {} rules", f.rule_count(n) as f64), "/controller/sets")
         }
-        ControllerSpec::SlotineLi(_) => (
-            REGRESSOR_S * 11.0 * x * x,
-            format!("Slotine-Li's regressor: {n} x {} entries", 11 * n),
-            "/robot/nominal",
-        ),
+        ControllerSpec::RbfNn(r) => {
+            (format!("the RBF network: {} centres", r.centres), "/controller/centres")
+        }
+        ControllerSpec::SlotineLi(_) if elbow => ("Slotine-Li's regressor".into(), "/controller"),
+        ControllerSpec::SlotineLi(_) => {
+            (format!("Slotine-Li's regressor: {n} x {} entries", 11 * n), "/robot/nominal")
+        }
     }
 }
 

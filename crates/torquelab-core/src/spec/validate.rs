@@ -297,8 +297,8 @@ impl SimulationSpec {
     /// Refuses a (valid) spec whose predicted cost exceeds `limit` CPU-seconds,
     /// saying the estimate, the limit and what drives it, at the field to change.
     pub(crate) fn check_cost(&self, c: &mut Check, limit: f64, which: &str) {
-        let cost = crate::spec::cost::RunCost::of(self);
-        if cost.cpu_s > limit {
+        if crate::spec::cost::RunCost::cpu_s_of(self) > limit {
+            let cost = crate::spec::cost::RunCost::of(self);
             c.fail(cost.pointer.clone(), cost.refusal(limit, which));
         }
     }

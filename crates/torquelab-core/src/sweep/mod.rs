@@ -541,18 +541,18 @@ pub struct StudySpecs<'a> {
     base: SimulationSpec,
     /// The top-level members the pointers reach.
     sections: Vec<String>,
+    /// Per column, per pointer, its reference tokens unescaped (read once, not per run).
+    tokens: Vec<Vec<Vec<String>>>,
 }
 
 impl StudySpecs<'_> {
     /// The run with these values: the base with each column's pointers set.
     pub fn spec(&mut self, values: &[f64]) -> Result<SimulationSpec, String> {
-        for (pointers, value) in self.columns.columns.iter().zip(values) {
+        for ((pointers, tokens), value) in self.columns.columns.iter().zip(&self.tokens).zip(values) {
             let number =
                 serde_json::Number::from_f64(*value).ok_or_else(|| format!("{value} is not finite"))?;
-            for p in pointers {
-                let slot = self
-                    .scratch
-                    .pointer_mut(p)
+            for (p, tokens) in pointers.iter().zip(tokens) {
+                let slot = slot_at(&mut self.scratch, tokens)
                     .ok_or_else(|| format!("{p:?} addresses nothing in the base"))?;
                 *slot = serde_json::Value::Number(number.clone());
             }
@@ -582,6 +582,26 @@ impl StudySpecs<'_> {
         }
         Ok(spec)
     }
+}
+
+/// A JSON Pointer's reference tokens, unescaped (RFC 6901).
+fn reference_tokens(pointer: &str) -> Vec<String> {
+    pointer.split('/').skip(1).map(|t| t.replace("~1", "/").replace("~0", "~")).collect()
+}
+
+/// The value at a pointer's tokens, as `serde_json::Value::pointer_mut` finds it (an array
+/// index is decimal digits without a leading zero).
+fn slot_at<'v>(value: &'v mut serde_json::Value, tokens: &[String]) -> Option<&'v mut serde_json::Value> {
+    tokens.iter().try_fold(value, |v, token| match v {
+        serde_json::Value::Object(map) => map.get_mut(token),
+        serde_json::Value::Array(list) => {
+            let digits = !token.is_empty() && token.bytes().all(|b| b.is_ascii_digit());
+            let index: usize =
+                (digits && (token == "0" || !token.starts_with('0'))).then(|| token.parse().ok())??;
+            list.get_mut(index)
+        }
+        _ => None,
+    })
 }
 
 /// The part of a spec a pointer's run reads again: its top-level member, or the arm it sets
@@ -624,7 +644,9 @@ impl StudyColumns {
         if sections.iter().any(|s| s == "robot") {
             sections.retain(|s| !s.starts_with("robot/"));
         }
-        Ok(StudySpecs { columns: self, scratch: self.base.clone(), base, sections })
+        let tokens =
+            self.columns.iter().map(|set| set.iter().map(|p| reference_tokens(p)).collect()).collect();
+        Ok(StudySpecs { columns: self, scratch: self.base.clone(), base, sections, tokens })
     }
 
     /// The parameter values of a run, one per pointer, as a run's table row names them.
@@ -865,6 +887,27 @@ pub(crate) fn draw(seed: u64, index: usize, parameters: &[RandomParameter]) -> V
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The tokens read once find what `pointer_mut` finds, and nothing where it finds nothing.
+    #[test]
+    fn pointer_tokens_address_what_serde_jsons_pointer_does() {
+        let document = serde_json::json!({
+            "a": {"b": [1, {"c": 2}], "d/e": 3, "f~g": 4, "": 5},
+            "list": [10, 11, 12]
+        });
+        for pointer in [
+            "", "/a", "/a/b/0", "/a/b/1/c", "/a/d~1e", "/a/f~0g", "/a/", "/list/2", "/list/3", "/list/01",
+            "/list/+1", "/list/-", "/list/", "/a/b/0/x", "/missing", "/a/d~01e",
+        ] {
+            let mut ours = document.clone();
+            let mut theirs = document.clone();
+            assert_eq!(
+                slot_at(&mut ours, &reference_tokens(pointer)).map(|v| v.clone()),
+                theirs.pointer_mut(pointer).map(|v| v.clone()),
+                "{pointer:?}"
+            );
+        }
+    }
 
     #[test]
     fn a_correlated_group_is_drawn_with_its_covariance() {

@@ -573,7 +573,7 @@ impl TunePlan {
     pub fn estimated_cpu_s(&self) -> f64 {
         let cost = |m: &Member| {
             serde_json::from_value::<SimulationSpec>(m.spec.clone())
-                .map_or(0.0, |s| crate::spec::cost::RunCost::of(&s).cpu_s)
+                .map_or(0.0, |s| crate::spec::cost::RunCost::cpu_s_of(&s))
         };
         let training: f64 = self.members.iter().map(cost).sum();
         let held_out: f64 = self.held_out.iter().chain(&self.shifted).map(cost).sum();
