@@ -36,9 +36,11 @@ fn sketch() -> DDSketch {
 /// CPU-seconds of work a shard is planned to hold: long enough that claiming and committing it
 /// are nothing beside its runs, short enough that a crash loses little.
 pub const SHARD_CPU_S: f64 = 10.0;
-/// Fewest shards a study is cut into when it has the runs for them (so that every thread of a
-/// node, or every worker of a cluster, has shards to claim).
-pub const MIN_SHARDS: usize = 16;
+/// Fewest shards a study is cut into when it has the runs for them: every thread of a node, or
+/// every worker of a cluster, has shards to claim, and the last shards, which some threads run
+/// while others have none left, are a small part of the study (with 16, two one-thread workers
+/// ran 10^5 runs of the elbow at efficiency 0.842, idle for half a shard at the end).
+pub const MIN_SHARDS: usize = 32;
 /// Most runs of one shard: its Parquet file is held in memory while it is written and while it
 /// is read back (10,000 runs of the elbow are about 3 MB), so a node's memory does not grow with
 /// the size of a study. Tiny runs make shards of less than `SHARD_CPU_S` then.

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
 use torquelab::jobs::RunRow;
+use torquelab::jobs::study::MIN_SHARDS;
 
 use crate::cli::Server;
 use crate::durability::http;
@@ -200,7 +201,7 @@ fn a_study_keeps_series_for_its_worst_sampled_and_named_runs() {
         assert!(series.contains_key(&run), "run {run} has no kept series");
     }
     assert_eq!(series.len() as u64, kept["stored"].as_u64().unwrap());
-    assert!(series.len() <= 16 * 5 + 6, "{} runs kept", series.len());
+    assert!(series.len() <= MIN_SHARDS * 5 + 6, "{} runs kept", series.len());
     // A kept series is the run's own: the same as running it again.
     for run in [17, by_value[0].1 as u64] {
         let again: Value =
@@ -362,7 +363,7 @@ fn a_study_keeps_its_shards_in_s3_compatible_object_storage() {
     assert_eq!(ended["progress"]["state"], "completed", "{ended}");
     let rows = rows_of(parquet_table(&server, &id));
     assert_eq!(rows.iter().map(|r| r.index).collect::<Vec<_>>(), (0..1500).collect::<Vec<_>>());
-    assert_eq!(s3.keys(&format!("torquelab/jobs/{id}/")), 16, "one object a shard");
+    assert_eq!(s3.keys(&format!("torquelab/jobs/{id}/")), MIN_SHARDS, "one object a shard");
     server.terminate();
 }
 
@@ -406,7 +407,7 @@ fn two_workers_share_a_study_through_postgresql_and_one_killed_mid_shard_loses_n
     let again = pg.query(&format!("SELECT count(*) FROM shards WHERE job_id = '{id}' AND attempts > 1"));
     assert_ne!(again[0], "0", "the killed worker's shard was claimed again");
     assert!(parquet_table(&api, &id) == expected, "the shared study's table differs from one node's");
-    assert_eq!(s3.keys(&format!("shared/jobs/{id}/")), 16, "one object a shard, none twice");
+    assert_eq!(s3.keys(&format!("shared/jobs/{id}/")), MIN_SHARDS, "one object a shard, none twice");
     assert!(survivor.terminate().success());
     api.terminate();
 }
@@ -419,9 +420,13 @@ fn an_expired_study_leaves_no_objects_behind() {
     let id = submit(&server, &study(500, 0.02));
     wait_ended(&server, &id);
     let objects = data.join("results").join("jobs").join(&id);
-    assert_eq!(std::fs::read_dir(&objects).unwrap().count(), 16, "one object a shard");
+    assert_eq!(std::fs::read_dir(&objects).unwrap().count(), MIN_SHARDS, "one object a shard");
     let series = data.join("results").join("series").join(&id);
-    assert_eq!(std::fs::read_dir(&series).unwrap().count(), 16, "one series object a shard (its worst 10)");
+    assert_eq!(
+        std::fs::read_dir(&series).unwrap().count(),
+        MIN_SHARDS,
+        "one series object a shard (its worst 10)"
+    );
     let deadline = Instant::now() + Duration::from_secs(30);
     while http().get(server.url(&format!("/v1/jobs/{id}"))).send().unwrap().status() != 410 {
         assert!(Instant::now() < deadline, "the study never expired");
