@@ -70,7 +70,8 @@ fn rows_of(parquet: Vec<u8>) -> Vec<RunRow> {
 
 #[test]
 fn a_study_reads_back_whole_as_parquet_paged_as_json_and_summarised_within_its_sketch_bound() {
-    let server = Server::start(&["--study-above-runs", "100"]);
+    let data = fresh_data_dir();
+    let server = Server::start_in(&data, &["--study-above-runs", "100"]);
     let runs = 3000;
     let id = submit(&server, &study(runs, 0.02));
     let ended = wait_ended(&server, &id);
@@ -137,8 +138,12 @@ fn a_study_reads_back_whole_as_parquet_paged_as_json_and_summarised_within_its_s
     assert!(run["series"]["e"].is_array(), "{}", run["series"]);
     let beyond = http().get(server.url(&format!("/v1/jobs/{id}/runs/{runs}"))).send().unwrap();
     assert_eq!(beyond.status(), 404);
-    // Its shards' objects are in the data directory's results store.
-    server.terminate();
+    // The summary this node merged shard by shard while it was polled is bit for bit the one a
+    // node that never saw the study merges at once from the same shards.
+    assert!(server.terminate().success());
+    let fresh = Server::start_in(&data, &["--study-above-runs", "100"]);
+    assert_eq!(view(&fresh, &id, "?limit=0")["summary"], *summary);
+    fresh.terminate();
 }
 
 /// The kept series of a study, read back as `GET /v1/jobs/{id}/series` gives them: per run, its
