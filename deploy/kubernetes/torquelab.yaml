@@ -123,6 +123,37 @@ spec:
             requests: {cpu: "2", memory: 512Mi}
             limits: {memory: 1Gi}
 ---
+# Workers for one large study instead of (or beside) the Deployment: submit the study to the
+# API first, then apply this Job; each of its pods works the queue and exits 0 once it has had
+# nothing to run for a minute, so the Job completes when the study does.
+apiVersion: batch/v1
+kind: Job
+metadata:
+  name: torquelab-study-workers
+  namespace: torquelab
+spec:
+  completionMode: Indexed
+  completions: 8
+  parallelism: 8
+  backoffLimit: 4
+  template:
+    spec:
+      restartPolicy: OnFailure
+      terminationGracePeriodSeconds: 40
+      containers:
+        - name: worker
+          image: torquelab:local
+          args: ["worker", "--exit-when-idle-s", "60"]
+          envFrom:
+            - secretRef: {name: torquelab}
+            - configMapRef: {name: torquelab}
+          env:
+            - name: TORQUELAB_WORKERS
+              value: "2"
+          resources:
+            requests: {cpu: "2", memory: 512Mi}
+            limits: {memory: 1Gi}
+---
 apiVersion: apps/v1
 kind: StatefulSet
 metadata:

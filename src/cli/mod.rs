@@ -131,6 +131,11 @@ struct WorkerArgs {
     /// `file:///DIR` on a shared filesystem); without it this worker runs no study's shards.
     #[arg(long, env = "TORQUELAB_RESULTS_URL")]
     results_url: Option<String>,
+    /// Exit (status 0) once nothing has waited or run on this worker for this long, seconds: a
+    /// batch of workers (a Kubernetes Indexed Job) that ends when the queue is empty. Default:
+    /// work until SIGTERM.
+    #[arg(long, env = "TORQUELAB_EXIT_WHEN_IDLE_S")]
+    exit_when_idle_s: Option<f64>,
     #[command(flatten)]
     claims: torquelab::http::config::ClaimArgs,
 }
@@ -449,13 +454,18 @@ fn worker(args: WorkerArgs) -> anyhow::Result<ExitCode> {
     let config = args.claims.worker(Some(args.grace_period_s));
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     let results = args.results_url.as_deref().map(torquelab::results::ResultsStore::from_url).transpose()?;
+    let idle = match args.exit_when_idle_s {
+        Some(s) if s.is_finite() && s >= 0.0 => Some(std::time::Duration::from_secs_f64(s)),
+        Some(s) => anyhow::bail!("--exit-when-idle-s {s}: not a number of seconds"),
+        None => None,
+    };
     let work = worker::run(
         &args.database_url,
         threads.max(1),
         config,
         args.listen,
         results,
-        torquelab::http::termination(),
+        worker::Stop { signal: torquelab::http::termination(), idle },
     );
     runtime.block_on(work).context("working the shared queue")?;
     Ok(ExitCode::SUCCESS)

@@ -49,12 +49,19 @@ impl Worker {
     /// SIGTERM, and the exit status.
     pub(crate) fn terminate(mut self) -> std::process::ExitStatus {
         Command::new("kill").args(["-TERM", &self.0.id().to_string()]).status().unwrap();
-        let deadline = Instant::now() + Duration::from_secs(30);
+        self.exit_within(Duration::from_secs(30)).expect("worker ignored SIGTERM")
+    }
+
+    /// Its exit status once it has exited, if it does within `timeout`.
+    pub(crate) fn exit_within(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let deadline = Instant::now() + timeout;
         loop {
             if let Some(status) = self.0.try_wait().unwrap() {
-                return status;
+                return Some(status);
             }
-            assert!(Instant::now() < deadline, "worker ignored SIGTERM");
+            if Instant::now() >= deadline {
+                return None;
+            }
             std::thread::sleep(Duration::from_millis(50));
         }
     }

@@ -417,6 +417,38 @@ fn two_workers_share_a_study_through_postgresql_and_one_killed_mid_shard_loses_n
     api.terminate();
 }
 
+/// Workers told to exit when idle (a Kubernetes Indexed Job's) run a study submitted before they
+/// start, then exit 0 on their own once the queue has nothing for them; a wrong idle time is
+/// refused before the worker connects.
+#[test]
+fn workers_that_exit_when_idle_finish_a_study_then_exit_on_their_own() {
+    use crate::cluster::Worker;
+    let pg = crate::postgres::Postgres::start();
+    let results = fresh_data_dir().join("results");
+    let results_url = format!("file://{}", results.display());
+    let api_args =
+        ["--database-url", &pg.url, "--api-only", "--study-above-runs", "100", "--results-url", &results_url];
+    let api = Server::start_with_env(&fresh_data_dir(), free_port(), &api_args, &[]);
+    let id = submit(&api, &study(2000, 0.02));
+    let worker_args = ["--exit-when-idle-s", "1", "--results-url", &results_url];
+    let mut workers = [Worker::start(&pg.url, &worker_args), Worker::start(&pg.url, &worker_args)];
+    let ended = wait_ended(&api, &id);
+    assert_eq!(ended["progress"]["state"], "completed", "{ended}");
+    assert_eq!(ended["progress"]["done"], 2000);
+    for worker in &mut workers {
+        let status = worker.exit_within(Duration::from_secs(20)).expect("an idle worker did not exit");
+        assert!(status.success(), "{status}");
+    }
+    let refused = std::process::Command::new(env!("CARGO_BIN_EXE_torquelab"))
+        .args(["worker", "--database-url", &pg.url, "--exit-when-idle-s=-1"])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    let said = String::from_utf8_lossy(&refused.stderr);
+    assert!(said.contains("--exit-when-idle-s -1: not a number of seconds"), "{said}");
+    api.terminate();
+}
+
 /// A study past its time to live answers 410 and its objects are removed from the results store.
 #[test]
 fn an_expired_study_leaves_no_objects_behind() {
