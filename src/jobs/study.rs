@@ -728,8 +728,9 @@ mod tests {
             count: 100,
         };
         let (record, shards) = plan_shards(values, SeriesPlan::default(), 1e-4);
-        assert_eq!(record.shard_runs, 7);
+        let per = 100usize.div_ceil(MIN_SHARDS);
+        assert_eq!(record.shard_runs, per);
         assert_eq!(shards.iter().map(|s| s.count).sum::<usize>(), 100);
-        assert_eq!(values_of(&shards[1].values), (7..14).map(f64::from).collect::<Vec<_>>());
+        assert_eq!(values_of(&shards[1].values), (per..2 * per).map(|k| k as f64).collect::<Vec<_>>());
     }
 }
