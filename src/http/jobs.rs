@@ -317,7 +317,8 @@ async fn write_csv(
     study: crate::jobs::study::StudyView,
     tx: tokio::sync::mpsc::Sender<Result<bytes::Bytes, std::io::Error>>,
 ) -> Result<(), String> {
-    let layout = std::sync::Arc::new(study.csv_layout().map_err(|e| e.to_string())?);
+    let (pointers, joints) = study.csv_columns().map_err(|e| e.to_string())?;
+    let layout = std::sync::Arc::new(crate::output::RunsCsv::new(pointers, joints));
     let encode = |layout: &crate::output::RunsCsv, rows: Option<&[crate::jobs::RunRow]>| {
         let mut w = csv::Writer::from_writer(Vec::new());
         match rows {

@@ -570,11 +570,12 @@ impl StudyView {
         })
     }
 
-    /// The CSV columns of its table: every run sets every pointer, on the base's arm.
-    pub fn csv_layout(&self) -> Result<crate::output::RunsCsv, super::StoreError> {
+    /// The columns of its table as CSV lays them out: its parameter pointers (every run sets
+    /// every one) and the base arm's joints.
+    pub fn csv_columns(&self) -> Result<(Vec<String>, usize), super::StoreError> {
         let base = crate::spec::SimulationSpec::deserialize(&self.record.columns.base)
             .map_err(|e| super::StoreError::new(format!("a study's base does not parse: {e}")))?;
-        Ok(crate::output::RunsCsv::new(table_columns(&self.record.columns).0, base.dof()))
+        Ok((table_columns(&self.record.columns).0, base.dof()))
     }
 
     /// Its committed shards' kept series objects, in shard order.

@@ -24,6 +24,7 @@ pub mod inspect;
 pub mod job;
 pub mod league;
 pub mod library;
+pub mod measure;
 pub mod model;
 pub mod presets;
 pub mod sim;

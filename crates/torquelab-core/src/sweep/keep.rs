@@ -7,9 +7,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::measure::{Aggregate, JointCombine, Measure};
 use crate::sim::Metrics;
 use crate::spec::Problem;
-use crate::tune::{Aggregate, JointCombine, Measure};
 
 /// The runs whose series a study keeps. Default (no `keep_series`): the worst
 /// [`DEFAULT_WORST`] by `rms_error` on their worst joint.
@@ -72,7 +72,7 @@ impl WorstRuns {
 
     /// A run's value of the measure; None when it is not finite.
     pub fn value(&self, metrics: &Metrics) -> Option<f64> {
-        crate::tune::study::member_value(&self.measure(), metrics).ok()
+        crate::measure::member_value(&self.measure(), metrics).ok()
     }
 }
 
@@ -114,7 +114,7 @@ impl SeriesPlan {
 pub fn plan(keep: &KeepSeries, runs: usize, joints: usize, seed: u64) -> Result<SeriesPlan, Vec<Problem>> {
     let mut problems = Vec::new();
     if let Some(w) = &keep.worst {
-        crate::tune::measure_problems("/keep_series/worst", &w.measure(), joints, &mut problems);
+        crate::measure::measure_problems("/keep_series/worst", &w.measure(), joints, &mut problems);
         if w.count == 0 {
             problems.push(Problem::new("/keep_series/worst/count", "must be at least 1"));
         }

@@ -146,20 +146,8 @@ pub struct Samples {
     pub parameters: Vec<RandomParameter>,
 }
 
-/// A metric, combined over joints, then over the uncertainty set.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(deny_unknown_fields)]
-pub struct Measure {
-    /// A metric of the result document, e.g. `rms_error_tail`.
-    pub metric: String,
-    /// How joints combine. Default max.
-    #[serde(default)]
-    pub joints: JointCombine,
-    /// How members of the set combine. Default mean.
-    #[serde(default)]
-    pub over: Aggregate,
-}
+pub(crate) use crate::measure::measure_problems;
+pub use crate::measure::{Aggregate, JointCombine, Measure};
 
 /// A reference to judge candidates against.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -189,37 +177,6 @@ pub struct Constraint {
     /// The largest value, as a multiple of the reference's value of the same measure.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub at_most_times_reference: Option<f64>,
-}
-
-/// How a metric's per-joint values combine into one number.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-pub enum JointCombine {
-    /// The largest joint's value.
-    #[default]
-    Max,
-    /// The sum over joints.
-    Sum,
-    /// A weighted sum, one weight (>= 0) per joint.
-    Weights(Vec<f64>),
-}
-
-/// How a measure's values over the uncertainty set combine into one number.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-pub enum Aggregate {
-    /// The mean.
-    #[default]
-    Mean,
-    /// The worst member.
-    Max,
-    /// The 95th percentile (nearest rank).
-    P95,
-    /// Conditional value at risk at this level in (0, 1): the mean of the worst
-    /// ceil((1 - level) M) members.
-    Cvar(f64),
 }
 
 /// How candidates are chosen.
@@ -832,36 +789,6 @@ fn dimensions(spec: &TuneSpec, base: &Value, problems: &mut Vec<Problem>) -> Vec
         });
     }
     out
-}
-
-/// Problems of a measure: an unknown metric, weights that do not fit the arm.
-pub(crate) fn measure_problems(at: &str, m: &Measure, joints: usize, problems: &mut Vec<Problem>) {
-    if !crate::sim::Metrics::NAMES.contains(&m.metric.as_str()) {
-        let hint = crate::spec::nearest(&m.metric, &crate::sim::Metrics::NAMES)
-            .map_or(String::new(), |near| format!(" (did you mean {near:?}?)"));
-        problems.push(Problem::new(
-            format!("{at}/metric"),
-            format!("{:?} is not a metric of the result document{hint}", m.metric),
-        ));
-    }
-    if let JointCombine::Weights(w) = &m.joints
-        && (w.len() != joints
-            || w.iter().any(|v| !(v.is_finite() && *v >= 0.0))
-            || w.iter().all(|v| *v == 0.0))
-    {
-        problems.push(Problem::new(
-            format!("{at}/joints/weights"),
-            format!("one finite weight >= 0 per joint ({joints}), not all zero, got {w:?}"),
-        ));
-    }
-    if let Aggregate::Cvar(level) = m.over
-        && !(level > 0.0 && level < 1.0)
-    {
-        problems.push(Problem::new(
-            format!("{at}/over/cvar"),
-            format!("a CVaR level lies in (0, 1), got {level}"),
-        ));
-    }
 }
 
 /// The shifted held-out set: `set.samples` (default the held-out set's) draws of its own

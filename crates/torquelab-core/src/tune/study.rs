@@ -13,7 +13,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::cmaes::CmaEs;
-use super::{Aggregate, JointCombine, Measure, Member, Method, TunePlan};
+use super::{Measure, Member, Method, TunePlan};
 use crate::sim::Metrics;
 use crate::sweep::PlannedRun;
 
@@ -263,35 +263,8 @@ struct Eval {
     cause: Option<String>,
 }
 
-/// A measure's per-member value of one run's metrics; Err when not finite.
-pub(crate) fn member_value(m: &Measure, metrics: &Metrics) -> Result<f64, String> {
-    let per_joint = metrics.by_name(&m.metric).unwrap_or_default();
-    let v = match &m.joints {
-        JointCombine::Max => per_joint.iter().copied().fold(0.0, f64::max),
-        JointCombine::Sum => per_joint.iter().sum(),
-        JointCombine::Weights(w) => per_joint.iter().zip(w).map(|(v, w)| v * w).sum(),
-    };
-    if v.is_finite() { Ok(v) } else { Err(format!("its {} is not finite (never reached)", m.metric)) }
-}
-
-/// The aggregate of per-member values, unknown members counted as 0.
-pub fn aggregate(over: Aggregate, values: &[Option<f64>]) -> f64 {
-    let mut v: Vec<f64> = values.iter().map(|v| v.unwrap_or(0.0)).collect();
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(f64::total_cmp);
-    let m = v.len();
-    match over {
-        Aggregate::Mean => v.iter().sum::<f64>() / m as f64,
-        Aggregate::Max => v[m - 1],
-        Aggregate::P95 => v[((0.95 * m as f64).ceil() as usize).clamp(1, m) - 1],
-        Aggregate::Cvar(level) => {
-            let k = (((1.0 - level) * m as f64).ceil() as usize).clamp(1, m);
-            v[m - k..].iter().sum::<f64>() / k as f64
-        }
-    }
-}
+pub use crate::measure::aggregate;
+pub(crate) use crate::measure::member_value;
 
 /// Reads the runs `first .. first + members` of one candidate (or of the base).
 fn evaluate(
@@ -732,7 +705,7 @@ fn pareto(candidates: &[CandidateView]) -> Vec<usize> {
 mod tests {
     use super::*;
     use crate::spec::Limits;
-    use crate::tune::TuneSpec;
+    use crate::tune::{Aggregate, TuneSpec};
 
     fn spec(method: &str, prune: bool, over: &str) -> TuneSpec {
         serde_json::from_value(serde_json::json!({
