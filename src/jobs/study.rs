@@ -540,11 +540,6 @@ impl StudyView {
         Ok((prefix.stats, prefix.kept))
     }
 
-    /// The merged statistics of its committed shards.
-    pub fn stats(&self) -> Result<ShardStats, super::StoreError> {
-        Ok(self.merged()?.0)
-    }
-
     /// Its summary from the merged statistics, with the runs whose series it keeps.
     pub fn summary(&self) -> Result<Summary, super::StoreError> {
         let (stats, kept) = self.merged()?;
