@@ -359,7 +359,7 @@ pub fn run_shard(
         }
         stats.add(index, state, metrics.as_ref());
         parameters.clear();
-        parameters.extend(column_of.iter().map(|&c| Some(row[c])));
+        parameters.extend(table_values(columns, &column_of, row));
         table.push(index, name.as_deref(), &parameters, state.as_str(), Some(&message), metrics.as_ref());
         if table.runs() == RUNS_PER_ROW_GROUP {
             file.write(&table.finish())?;
@@ -436,6 +436,17 @@ fn table_columns(columns: &StudyColumns) -> (Vec<String>, Vec<usize>) {
         }
     }
     (pointers, column_of)
+}
+
+/// A run's values in its table's parameter columns ([`table_columns`]): null where its row
+/// sets nothing (NaN: a column that is not this run's).
+fn table_values<'r>(
+    columns: &StudyColumns,
+    column_of: &'r [usize],
+    row: &'r [f64],
+) -> impl Iterator<Item = Option<f64>> + 'r {
+    let first = columns.first_column();
+    column_of.iter().map(move |&c| Some(row[first + c]).filter(|v| !v.is_nan()))
 }
 
 /// A study as stored, for reading its table and summary.
@@ -646,7 +657,7 @@ impl StudyView {
         let mut table = columnar::RunTable::new(pointers);
         for k in 0..shard.count {
             let row = &values[k * width..(k + 1) * width];
-            let parameters: Vec<Option<f64>> = column_of.iter().map(|&c| Some(row[c])).collect();
+            let parameters: Vec<Option<f64>> = table_values(columns, &column_of, row).collect();
             table.push(shard.first + k, name, &parameters, state.as_str(), message, None);
         }
         Ok(vec![table.finish()])
@@ -719,7 +730,11 @@ mod tests {
         assert_eq!(shard_runs(1_000_000, 1.0), 10, "ten seconds of one-second runs");
         assert_eq!(shard_runs(5, 1e-4), 1);
         let values = crate::sweep::StudyValues {
-            columns: StudyColumns { base: serde_json::json!({}), columns: vec![vec!["/a".into()]] },
+            columns: StudyColumns {
+                base: serde_json::json!({}),
+                columns: vec![vec!["/a".into()]],
+                bases: Vec::new(),
+            },
             values: (0..100).map(f64::from).collect(),
             count: 100,
         };

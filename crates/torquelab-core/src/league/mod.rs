@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::spec::{ControllerSpec, Limits, Problem};
 use crate::sweep::PlannedRun;
+use crate::tune::columns::{StudyColumnsBuilder, TuneColumns};
 use crate::tune::study::{Next, Outcome, TuneReport, replay as replay_tune};
 use crate::tune::{
     Constraint, Measure, Optimiser, TuneParameter, TunePlan, TuneSpec, Uncertainty, Validation,
@@ -160,6 +161,25 @@ pub struct LeaguePlan {
     /// The tunes, scenario-major, then entrant, then seed: scenario 0's first entrant's
     /// `seeds` tunes, its second entrant's, ..., then scenario 1's.
     pub cells: Vec<Cell>,
+}
+
+impl LeaguePlan {
+    /// Its cells' runs as one study's columns (bases and columns shared where cells share
+    /// them), and where each cell's runs go in them.
+    pub fn study_columns(&self) -> (crate::sweep::StudyColumns, Vec<TuneColumns>) {
+        let mut study = StudyColumnsBuilder::default();
+        let cells: Vec<TuneColumns> = self.cells.iter().map(|c| c.plan.columns_in(&mut study)).collect();
+        let columns = study.finish();
+        let cells = cells.into_iter().map(|c| c.within(&columns)).collect();
+        (columns, cells)
+    }
+
+    /// The row of the league's run `run` ([`TuneColumns::row`] of its cell's tune).
+    pub fn row(&self, cells: &[TuneColumns], run: &PlannedRun) -> Vec<f64> {
+        let cell = self.cells.partition_point(|c| c.end() <= run.index).min(self.cells.len() - 1);
+        let c = &self.cells[cell];
+        cells[cell].row(&c.plan, run.index - c.first_run, &run.parameters)
+    }
 }
 
 /// Where a league's tune problem belongs in the league request: the cell of
@@ -851,6 +871,14 @@ mod tests {
         assert_eq!(puma.spec.base.dof(), 6);
         assert_eq!(puma.dimensions[0].pointers.len(), 6, "the six-joint version's tied gains");
         let mut outcomes: Vec<Option<Outcome>> = Vec::new();
+        // Arms of two joint counts in one study's columns: each run's row reads back as planned.
+        let (columns, cells) = plan.study_columns();
+        let mut specs = columns.specs().unwrap();
+        let unnamed = |spec: &crate::spec::SimulationSpec| {
+            let mut v = serde_json::to_value(spec).unwrap();
+            v.as_object_mut().unwrap().remove("name");
+            v
+        };
         loop {
             let (report, next) = replay(&plan, &outcomes, false);
             if next.close {
@@ -860,6 +888,8 @@ mod tests {
                 break;
             }
             for run in &next.append {
+                let read_back = specs.spec(&plan.row(&cells, run)).unwrap();
+                assert_eq!(unnamed(&read_back), unnamed(&run.spec), "run {}", run.index);
                 let result = crate::sim::simulate(&run.spec, &Limits::default()).unwrap();
                 outcomes.push(Some(Outcome::Completed(Box::new(result.metrics))));
             }
@@ -875,6 +905,15 @@ mod tests {
         assert_eq!(seeds, [3, 4, 5], "seeds from the optimiser's");
         let mut outcomes: Vec<Option<Outcome>> = Vec::new();
         let mut started = Vec::new();
+        // Every run as a study's row, read back: the spec the league planned, but for its name.
+        let (columns, cells) = plan.study_columns();
+        assert_eq!(columns.bases.len(), 2 * 2, "two entrants on two arenas, shared by their seeds");
+        let mut specs = columns.specs().unwrap();
+        let unnamed = |spec: &crate::spec::SimulationSpec| {
+            let mut v = serde_json::to_value(spec).unwrap();
+            v.as_object_mut().unwrap().remove("name");
+            v
+        };
         loop {
             let (report, next) = replay(&plan, &outcomes, false);
             if next.close {
@@ -894,6 +933,8 @@ mod tests {
                 assert!(run.index >= tuning_seeds[0].runs[0] && run.index < tuning_seeds[0].runs[1]);
             }
             for run in &next.append {
+                let read_back = specs.spec(&plan.row(&cells, run)).unwrap();
+                assert_eq!(unnamed(&read_back), unnamed(&run.spec), "run {}", run.index);
                 let result = crate::sim::simulate(&run.spec, &Limits::default()).unwrap();
                 outcomes.push(Some(Outcome::Completed(Box::new(result.metrics))));
             }

@@ -520,25 +520,40 @@ impl SweepAxes {
     }
 }
 
-/// A sweep or Monte Carlo study as columns: the base spec once (its arm's defaults filled in),
-/// and per column (a parameter) the pointers its value goes to. A run is the base with one row
-/// of values set ([`StudyColumns::spec`]); its values are kept, not planned again.
+/// A study as columns: the base spec once (its arm's defaults filled in), and per column (a
+/// parameter) the pointers its value goes to. A run is the base with one row of values set
+/// ([`StudySpecs::spec`]); its values are kept, not planned again.
+///
+/// A tune or league has several bases (the base and each scenario, each also with the
+/// reference's controller; a league's arenas and entrants): `bases` lists them, and each run's
+/// first value is the index of its base. A value that is NaN sets nothing (its column is not
+/// this run's: a reference run sets no tuned value, a scenario member draws nothing).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StudyColumns {
-    /// The spec every run starts from, as JSON.
+    /// The spec every run starts from, as JSON (with `bases`: the first of them).
     pub base: serde_json::Value,
     /// Per column, the pointers its value goes to (several: tied).
     pub columns: Vec<Vec<String>>,
+    /// The specs runs start from, when there are several (a run's first value picks one).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub bases: Vec<serde_json::Value>,
 }
 
-/// Builds a study's runs' specs: the base as a spec once, and per run only the sections its
+/// One base of a study, ready for its runs: as JSON, set in place (every run sets the same
+/// pointers), as JSON untouched (what a column a run does not set goes back to), and as a spec.
+struct ReadyBase {
+    scratch: serde_json::Value,
+    pristine: serde_json::Value,
+    spec: SimulationSpec,
+}
+
+/// Builds a study's runs' specs: each base as a spec once, and per run only the sections its
 /// pointers reach (`robot`, `controller`, ...) read again from the base as JSON with the run's
 /// values set (the spec the whole document would give, at a fraction of reading it whole).
 pub struct StudySpecs<'a> {
     columns: &'a StudyColumns,
-    /// The base as JSON, set in place (every run sets the same pointers).
-    scratch: serde_json::Value,
-    base: SimulationSpec,
+    /// Per base, once a run has used it.
+    ready: Vec<Option<ReadyBase>>,
     /// The top-level members the pointers reach.
     sections: Vec<String>,
     /// Per column, per pointer, its reference tokens unescaped (read once, not per run).
@@ -546,22 +561,47 @@ pub struct StudySpecs<'a> {
 }
 
 impl StudySpecs<'_> {
-    /// The run with these values: the base with each column's pointers set.
+    /// The run with these values: its base with each column's pointers set.
     pub fn spec(&mut self, values: &[f64]) -> Result<SimulationSpec, String> {
-        for ((pointers, tokens), value) in self.columns.columns.iter().zip(&self.tokens).zip(values) {
+        let (which, values) = match self.columns.bases.len() {
+            0 => (0, values),
+            n => match values.split_first() {
+                Some((&b, rest)) if b >= 0.0 && b < n as f64 && b.fract() == 0.0 => (b as usize, rest),
+                _ => return Err(format!("a run's base must be one of its {n} bases")),
+            },
+        };
+        if self.ready[which].is_none() {
+            let pristine = self.columns.bases.get(which).unwrap_or(&self.columns.base).clone();
+            let spec = SimulationSpec::deserialize(&pristine).map_err(|e| e.to_string())?;
+            self.ready[which] = Some(ReadyBase { scratch: pristine.clone(), pristine, spec });
+        }
+        let base = self.ready[which].as_mut().expect("made ready above");
+        let columns = self.columns.columns.iter().zip(&self.tokens).zip(values);
+        // Columns that are not this run's first, back to its base's values (a pointer of another
+        // base may address nothing in this one); then the run's values, in column order.
+        for ((_, tokens), _) in columns.clone().filter(|(_, v)| v.is_nan()) {
+            for tokens in tokens {
+                if let (Some(slot), Some(pristine)) =
+                    (slot_at(&mut base.scratch, tokens), slot_at(&mut base.pristine, tokens))
+                {
+                    *slot = pristine.clone();
+                }
+            }
+        }
+        for ((pointers, tokens), value) in columns.filter(|(_, v)| !v.is_nan()) {
             let number =
                 serde_json::Number::from_f64(*value).ok_or_else(|| format!("{value} is not finite"))?;
             for (p, tokens) in pointers.iter().zip(tokens) {
-                let slot = slot_at(&mut self.scratch, tokens)
+                let slot = slot_at(&mut base.scratch, tokens)
                     .ok_or_else(|| format!("{p:?} addresses nothing in the base"))?;
                 *slot = serde_json::Value::Number(number.clone());
             }
         }
-        let mut spec = self.base.clone();
+        let mut spec = base.spec.clone();
         for section in &self.sections {
             let part = match section.split_once('/') {
-                Some((top, member)) => &self.scratch[top][member],
-                None => &self.scratch[section.as_str()],
+                Some((top, member)) => &base.scratch[top][member],
+                None => &base.scratch[section.as_str()],
             };
             let read = |e: serde_json::Error| format!("/{section}: {e}");
             match section.as_str() {
@@ -577,7 +617,7 @@ impl StudySpecs<'_> {
                 "record" => spec.record = Deserialize::deserialize(part).map_err(read)?,
                 "metrics" => spec.metrics = Deserialize::deserialize(part).map_err(read)?,
                 // A number anywhere else (none is a spec field today): the whole document.
-                _ => return SimulationSpec::deserialize(&self.scratch).map_err(|e| e.to_string()),
+                _ => return SimulationSpec::deserialize(&base.scratch).map_err(|e| e.to_string()),
             }
         }
         Ok(spec)
@@ -629,9 +669,14 @@ pub struct StudyValues {
 }
 
 impl StudyColumns {
-    /// Values per run.
+    /// Values per run (the base's index first, when there are several bases).
     pub fn width(&self) -> usize {
-        self.columns.len()
+        self.columns.len() + usize::from(!self.bases.is_empty())
+    }
+
+    /// Where a run's column values start in its row (after its base's index, if any).
+    pub fn first_column(&self) -> usize {
+        usize::from(!self.bases.is_empty())
     }
 
     /// What builds this study's runs' specs ([`StudySpecs::spec`]); fails when the base is no spec.
@@ -646,14 +691,20 @@ impl StudyColumns {
         }
         let tokens =
             self.columns.iter().map(|set| set.iter().map(|p| reference_tokens(p)).collect()).collect();
-        Ok(StudySpecs { columns: self, scratch: self.base.clone(), base, sections, tokens })
+        let mut ready: Vec<Option<ReadyBase>> = (0..self.bases.len().max(1)).map(|_| None).collect();
+        if self.bases.is_empty() {
+            let pristine = self.base.clone();
+            ready[0] = Some(ReadyBase { scratch: pristine.clone(), pristine, spec: base });
+        }
+        Ok(StudySpecs { columns: self, ready, sections, tokens })
     }
 
-    /// The parameter values of a run, one per pointer, as a run's table row names them.
+    /// The parameter values of a run, one per pointer it sets, as a run's table row names them.
     pub fn parameters(&self, values: &[f64]) -> Vec<ParameterValue> {
         self.columns
             .iter()
-            .zip(values)
+            .zip(&values[self.first_column()..])
+            .filter(|(_, v)| !v.is_nan())
             .flat_map(|(pointers, v)| {
                 pointers.iter().map(|p| ParameterValue { pointer: p.clone(), value: *v })
             })
@@ -669,7 +720,7 @@ pub(crate) fn sweep_values(sweep: &SweepSpec, max_runs: usize) -> Result<StudyVa
     for index in 0..plan.count {
         values.extend(plan.values(index));
     }
-    let columns = StudyColumns { base: plan.base, columns: plan.targets };
+    let columns = StudyColumns { base: plan.base, columns: plan.targets, bases: Vec::new() };
     Ok(StudyValues { columns, values, count: plan.count })
 }
 
@@ -681,7 +732,7 @@ pub(crate) fn monte_carlo_values(mc: &MonteCarloSpec, max_runs: usize) -> Result
         values.extend(draw(mc.seed, index, &mc.parameters).into_iter().map(|p| p.value));
     }
     let columns = mc.parameters.iter().map(|p| vec![p.pointer.clone()]).collect();
-    Ok(StudyValues { columns: StudyColumns { base, columns }, values, count: mc.samples })
+    Ok(StudyValues { columns: StudyColumns { base, columns, bases: Vec::new() }, values, count: mc.samples })
 }
 
 pub(crate) fn sweep_runs(sweep: &SweepSpec, max_runs: usize) -> Result<Vec<PlannedRun>, Vec<Problem>> {

@@ -17,6 +17,7 @@
 //! resumed after a restart continues exactly where it was.
 
 pub mod cmaes;
+pub mod columns;
 pub mod study;
 
 use serde::{Deserialize, Serialize};
@@ -337,6 +338,8 @@ pub struct Member {
     pub label: String,
     /// The parameters its sample drew (empty for scenarios).
     pub drawn: Vec<ParameterValue>,
+    /// What it starts from: 0 for the tune's base (a sample), 1 + i for scenario i.
+    pub base: usize,
     /// Its spec, defaults filled in, as JSON.
     pub spec: Value,
 }
@@ -829,7 +832,7 @@ fn drawn_member(base: &Value, seed: u64, k: usize, parameters: &[RandomParameter
             *slot = serde_json::Number::from_f64(d.value).map(Value::Number).unwrap_or(Value::Null);
         }
     }
-    Member { label: format!("{label} {k}"), drawn, spec: value }
+    Member { label: format!("{label} {k}"), drawn, base: 0, spec: value }
 }
 
 /// The members of the training set (`held_out` None) or of the held-out set.
@@ -862,7 +865,12 @@ fn member_set(
                 Ok(mut member) => {
                     member.fit_defaults_to_arm();
                     let spec = serde_json::to_value(&member).expect("a spec always serialises");
-                    out.push(Member { label: format!("scenario {}", s.name), drawn: Vec::new(), spec });
+                    out.push(Member {
+                        label: format!("scenario {}", s.name),
+                        drawn: Vec::new(),
+                        base: 1 + i,
+                        spec,
+                    });
                 }
                 Err(e) => problems.push(Problem::new(&at, format!("the patched base is not a spec: {e}"))),
             }

@@ -765,6 +765,12 @@ mod tests {
     /// Runs a tune to its end, finishing runs in an order drawn from `order_seed`
     /// (a few at a time, as workers would), applying prunes as they come.
     fn run_to_end(spec: &TuneSpec, order_seed: u64) -> (TuneReport, usize) {
+        let (report, planned) = planned_to_end(spec, order_seed);
+        (report, planned.len())
+    }
+
+    /// [`run_to_end`], with every run it planned.
+    fn planned_to_end(spec: &TuneSpec, order_seed: u64) -> (TuneReport, Vec<PlannedRun>) {
         use rand::SeedableRng;
         let plan = TunePlan::new(spec, &Limits::default(), 100_000).unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(order_seed);
@@ -785,7 +791,7 @@ mod tests {
             }
             planned.extend(next.append);
             if next.close {
-                return (report, planned.len());
+                return (report, planned);
             }
             let open: Vec<usize> = (0..outcomes.len()).filter(|i| outcomes[*i].is_none()).collect();
             if pruned && open.is_empty() {
@@ -801,6 +807,48 @@ mod tests {
             }
         }
         panic!("the tune did not end");
+    }
+
+    /// Every run of a tune with scenarios, samples, a reference, a held-out and a shifted set,
+    /// written as a study's row and read back, is the spec the tune planned (but for its name).
+    #[test]
+    fn a_tunes_runs_as_study_rows_give_back_the_specs_it_planned() {
+        let mut tune = spec("cma_es", false, "p95");
+        tune.reference = Some(
+            serde_json::from_value(serde_json::json!({"controller": {
+            "type": "ctc", "kp": [8.0, 8.0], "kv": [5.5, 5.5]}}))
+            .unwrap(),
+        );
+        let set = serde_json::json!({"name": "heavier", "samples": 2, "parameters": [
+            {"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 4.0, "high": 6.0}}]});
+        tune.validation.as_mut().unwrap().shifted = Some(serde_json::from_value(set).unwrap());
+        tune.optimiser.budget.generations = Some(2);
+        let plan = TunePlan::new(&tune, &Limits::default(), 100_000).unwrap();
+        let (_, planned) = planned_to_end(&tune, 7);
+        assert_eq!(planned.len(), plan.validation_layout().end);
+        let (columns, at) = plan.study_columns();
+        assert_eq!(columns.bases.len(), 4, "the base and the scenario, each also with the reference");
+        let mut specs = columns.specs().unwrap();
+        let unnamed = |spec: &crate::spec::SimulationSpec| {
+            let mut v = serde_json::to_value(spec).unwrap();
+            v.as_object_mut().unwrap().remove("name");
+            v
+        };
+        for run in &planned {
+            let row = at.row(&plan, run.index, &run.parameters);
+            assert_eq!(row.len(), columns.width());
+            let spec = specs.spec(&row).unwrap();
+            assert_eq!(
+                unnamed(&spec),
+                unnamed(&run.spec),
+                "run {}: {}",
+                run.index,
+                run.spec.name.as_deref().unwrap()
+            );
+        }
+        let reference = at.row(&plan, 0, &planned[0].parameters);
+        let tuned = columns.columns.iter().position(|c| c[0] == "/controller/kp/0").unwrap();
+        assert!(reference[1 + tuned].is_nan(), "a reference run sets no tuned value");
     }
 
     /// A shifted held-out set of its own distributions (heavier forearms than any training
