@@ -50,7 +50,7 @@ macro_rules! job_query {
 }
 
 mod shards;
-use shards::insert_shards;
+use shards::insert_study;
 
 /// The schema's migrations, oldest first. Append; never edit a released one.
 const MIGRATIONS: &[(&str, &str)] = &[
@@ -214,7 +214,7 @@ impl Cluster {
         let Some(row) = inserted else { return Ok(Inserted::KeyTaken) };
         insert_runs(&mut tx, job.id, row.get(0), job.runs).await?;
         if let Some(study) = job.study {
-            insert_shards(&mut tx, job.id, row.get(0), study).await?;
+            insert_study(&mut tx, job.id, row.get(0), study).await?;
         }
         notify(&mut tx, job.id, ChangeKind::Submitted).await?;
         tx.commit().await.map_err(err("committing the job"))?;

@@ -9,11 +9,12 @@ use uuid::Uuid;
 use super::{CHANGES, Cluster, err, kind_suffix, limits_at, mark_started, parse_id};
 use crate::jobs::StoreError;
 use crate::jobs::store::{
-    ChangeKind, ClaimedShard, CommittedShard, HeldRun, NewStudy, ShardRow, ShardStore, Stored,
+    Appended, ChangeKind, ClaimedShard, CommittedShard, HeldRun, NewStudy, ShardRow, ShardStore, Stored,
 };
+use crate::jobs::study::NewShard;
 
 /// Inserts a study's record and its queued shards, in the job's transaction.
-pub(super) async fn insert_shards(
+pub(super) async fn insert_study(
     tx: &mut sqlx::Transaction<'_, sqlx::Postgres>,
     id: Uuid,
     seq: i64,
@@ -25,10 +26,21 @@ pub(super) async fn insert_shards(
         .execute(&mut **tx)
         .await
         .map_err(err("storing the study"))?;
-    let numbers: Vec<i32> = (0..study.shards.len() as i32).collect();
-    let firsts: Vec<i32> = study.shards.iter().map(|s| s.first as i32).collect();
-    let counts: Vec<i32> = study.shards.iter().map(|s| s.count as i32).collect();
-    let values: Vec<Vec<u8>> = study.shards.iter().map(|s| s.values.clone()).collect();
+    insert_shards(tx, id, seq, 0, study.shards).await
+}
+
+/// Inserts a study's queued shards, numbered from `from`.
+async fn insert_shards(
+    tx: &mut sqlx::Transaction<'_, sqlx::Postgres>,
+    id: Uuid,
+    seq: i64,
+    from: usize,
+    shards: &[NewShard],
+) -> Result<(), StoreError> {
+    let numbers: Vec<i32> = (from as i32..(from + shards.len()) as i32).collect();
+    let firsts: Vec<i32> = shards.iter().map(|s| s.first as i32).collect();
+    let counts: Vec<i32> = shards.iter().map(|s| s.count as i32).collect();
+    let values: Vec<Vec<u8>> = shards.iter().map(|s| s.values.clone()).collect();
     sqlx::query(
         "INSERT INTO shards (job_id, job_seq, shard, first, count, vals) \
          SELECT $1, $2, * FROM UNNEST($3::int4[], $4::int4[], $5::int4[], $6::bytea[])",
@@ -240,5 +252,38 @@ impl ShardStore for Cluster {
                 .map_err(err("reading a study"))?;
             Ok(row.and_then(|r| r.get::<Option<String>, _>(0)))
         })
+    }
+
+    fn append_shards<'a>(&'a self, job: Uuid, shards: &'a [NewShard]) -> Stored<'a, Appended> {
+        Box::pin(self.append_shards_now(job, shards))
+    }
+}
+
+impl Cluster {
+    async fn append_shards_now(&self, job: Uuid, shards: &[NewShard]) -> Result<Appended, StoreError> {
+        let mut tx = self.db.begin().await.map_err(err("starting a transaction"))?;
+        // The job's row locked: two drivers appending at once append once.
+        let found = sqlx::query(
+            "SELECT seq, total, cancelled, \
+             (SELECT count(*) FROM shards WHERE job_id = $1), \
+             (SELECT coalesce(max(first + count), 0)::int8 FROM shards WHERE job_id = $1) \
+             FROM jobs WHERE id = $1 AND study IS NOT NULL FOR UPDATE",
+        )
+        .bind(job.to_string())
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(err("reading a study"))?;
+        let Some(found) = found else { return Ok(Appended::Stale) };
+        let (seq, total, cancelled, numbered, end): (i64, i32, bool, i64, i64) =
+            (found.get(0), found.get(1), found.get(2), found.get(3), found.get(4));
+        let first = shards.first().map_or(end as usize, |s| s.first);
+        let runs: usize = shards.iter().map(|s| s.count).sum();
+        if cancelled || first != end as usize || first + runs > total as usize {
+            return Ok(Appended::Stale);
+        }
+        insert_shards(&mut tx, job, seq, numbered as usize, shards).await?;
+        super::notify(&mut tx, job, ChangeKind::Submitted).await?;
+        tx.commit().await.map_err(err("committing the shards"))?;
+        Ok(Appended::Added)
     }
 }

@@ -70,17 +70,55 @@ impl Jobs {
             }
             _ => request,
         };
+        // A tune or league of more runs than a study's threshold rides shards as a study does.
+        let driven_above = self.studies().filter(|_| request.kind().is_driven()).map(|(_, above)| above);
+        let max_runs = match driven_above {
+            Some(_) => job_limits.max_runs.max(job_limits.max_study_runs),
+            None => job_limits.max_runs,
+        };
         let expanded = tokio::task::spawn_blocking(move || {
-            job::expand_job(&request, &limits, job_limits.max_runs).map(|e| (e, request))
+            let expanded = job::expand_job(&request, &limits, max_runs)?;
+            let as_study = driven_above.is_some_and(|above| expanded.total > above);
+            if !as_study && expanded.total > job_limits.max_runs {
+                // Run by run, a job is held to --max-runs: its refusal names where.
+                job::expand_job(&request, &limits, job_limits.max_runs)?;
+            }
+            Ok((expanded, as_study, request))
         })
         .await
         .map_err(|e| NotAdmitted::Refused(Refused::Store(format!("expanding the job: {e}"))))?;
-        let (expanded, request) = expanded.map_err(NotAdmitted::Invalid)?;
+        let (expanded, as_study, request) = expanded.map_err(NotAdmitted::Invalid)?;
         check_cost(&request, expanded.estimated_cpu_s, job_limits.max_cost_s, expanded.total)
             .map_err(|p| NotAdmitted::Invalid(vec![p]))?;
         let submission =
             submission(&request, expanded.total, expanded.estimated_cpu_s, owner, idempotency_key);
+        if as_study {
+            return self.submit_driven_study(request, submission).await;
+        }
         self.submit(submission, expanded.runs).await.map_err(NotAdmitted::Refused)
+    }
+
+    /// Queues a tune or league as a study: its record now (its bases and columns,
+    /// [`crate::tune::columns`]), its shards as its driver appends them.
+    async fn submit_driven_study(
+        &self,
+        request: JobRequest,
+        submission: Submission,
+    ) -> Result<(JobInfo, bool), NotAdmitted> {
+        let record = tokio::task::spawn_blocking(move || {
+            let plan = super::tuning::DrivenPlan::of(&request)?;
+            let (columns, _) = plan.study_columns();
+            let (total, cpu_s) = plan.size();
+            let shard_runs = super::study::shard_runs(total, cpu_s / total.max(1) as f64);
+            let record = super::study::StudyRecord { columns, shard_runs, series: Default::default() };
+            Ok::<_, String>(serde_json::to_string(&record).expect("a study's record serialises"))
+        })
+        .await
+        .map_err(|e| NotAdmitted::Refused(Refused::Store(format!("planning the study: {e}"))))?
+        .map_err(|e| NotAdmitted::Refused(Refused::Store(format!("planning the study: {e}"))))?;
+        self.submit_with(submission, Vec::new(), Some((record, Vec::new())))
+            .await
+            .map_err(NotAdmitted::Refused)
     }
 
     /// Admits a sweep or Monte Carlo request of more than `above_runs` runs as a study (its runs

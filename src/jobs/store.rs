@@ -217,6 +217,10 @@ pub trait ShardStore: Send + Sync {
     fn shard_values(&self, job: Uuid, shard: usize) -> Stored<'_, Vec<u8>>;
     /// A study's record (JSON); None for a job that is not a study.
     fn study(&self, job: Uuid) -> Stored<'_, Option<String>>;
+    /// Appends shards to a study (a tune's or league's next runs), numbered after its last:
+    /// Stale unless its shards end where the first new one begins, it was not cancelled, and
+    /// they fit in its total (as [`JobStore::append`] for runs).
+    fn append_shards<'a>(&'a self, job: Uuid, shards: &'a [super::study::NewShard]) -> Stored<'a, Appended>;
     /// Studies whose time to live has passed (their objects go before their rows are purged).
     fn expired_studies(&self) -> Stored<'_, Vec<Uuid>>;
 }

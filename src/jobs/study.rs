@@ -79,19 +79,20 @@ pub fn shard_runs(count: usize, mean_cpu_s: f64) -> usize {
 /// A study's record and its shards.
 pub fn plan_shards(values: StudyValues, series: SeriesPlan, mean_cpu_s: f64) -> (StudyRecord, Vec<NewShard>) {
     let per = shard_runs(values.count, mean_cpu_s);
-    let width = values.columns.width();
-    let shards = (0..values.count)
-        .step_by(per)
-        .map(|first| {
-            let count = per.min(values.count - first);
-            let bytes = values.values[first * width..(first + count) * width]
-                .iter()
-                .flat_map(|v| v.to_le_bytes())
-                .collect();
-            NewShard { first, count, values: bytes }
-        })
-        .collect();
+    let shards = cut_shards(0, values.count, values.columns.width(), &values.values, per);
     (StudyRecord { columns: values.columns, shard_runs: per, series }, shards)
+}
+
+/// `count` runs from `first` on, `width` values each (run after run), cut into shards of `per` runs.
+pub fn cut_shards(first: usize, count: usize, width: usize, values: &[f64], per: usize) -> Vec<NewShard> {
+    (0..count)
+        .step_by(per.max(1))
+        .map(|k| {
+            let runs = per.max(1).min(count - k);
+            let bytes = values[k * width..(k + runs) * width].iter().flat_map(|v| v.to_le_bytes()).collect();
+            NewShard { first: first + k, count: runs, values: bytes }
+        })
+        .collect()
 }
 
 /// Stored values back as numbers.
@@ -599,6 +600,30 @@ impl StudyView {
             .await
             .map_err(|e| super::StoreError::new(format!("reading a shard's series: {e}")))?
             .map_err(|e| super::StoreError::new(format!("a shard's series: {e}")))
+    }
+
+    /// Rows `offset..` of its table as a tune reads them: committed shards' from their objects,
+    /// the runs of unfinished shards as they stand, without their values (no parameters).
+    pub async fn rows_from(&self, offset: usize) -> Result<Vec<RunRow>, super::StoreError> {
+        let mut rows = Vec::new();
+        for shard in self.shards.iter().filter(|s| s.first + s.count > offset) {
+            if shard.object.is_some() || shard.state == "skipped" {
+                let mut read = self.rows(shard).await?;
+                read.retain(|r| r.index >= offset);
+                rows.extend(read);
+                continue;
+            }
+            let state = if shard.state == "running" { RunState::Running } else { RunState::Queued };
+            rows.extend((shard.first.max(offset)..shard.first + shard.count).map(|index| RunRow {
+                index,
+                parameters: Vec::new(),
+                name: None,
+                state,
+                message: None,
+                metrics: None,
+            }));
+        }
+        Ok(rows)
     }
 
     /// Rows `offset..offset + limit` of its table, and its summary from the merged statistics.

@@ -19,7 +19,9 @@ use super::{JobState, Jobs, Lookup, RunRow, RunState, StoreError};
 use crate::job::{JobKind, JobRequest};
 use crate::league::{LeaguePlan, LeagueReport};
 use crate::spec::{Limits, SimulationSpec};
+use crate::sweep::{PlannedRun, StudyColumns};
 use crate::tune::TunePlan;
+use crate::tune::columns::TuneColumns;
 use crate::tune::study::{MemberRun, NOT_RUN, Next, Outcome, PRUNED, TuneReport, replay};
 
 /// The plan of a job whose runs a driver appends as its results come in.
@@ -36,6 +38,50 @@ impl DrivenPlan {
         match self {
             DrivenPlan::Tune(plan) => replay(plan, outcomes, cancelled).1,
             DrivenPlan::League(plan) => crate::league::replay(plan, outcomes, cancelled).1,
+        }
+    }
+
+    /// Its runs as a study's columns ([`crate::tune::columns`]), and where each tune's runs go.
+    pub fn study_columns(&self) -> (StudyColumns, Vec<TuneColumns>) {
+        match self {
+            DrivenPlan::Tune(plan) => {
+                let (columns, tune) = plan.study_columns();
+                (columns, vec![tune])
+            }
+            DrivenPlan::League(plan) => plan.study_columns(),
+        }
+    }
+
+    /// A planned run's row in [`DrivenPlan::study_columns`].
+    fn row(&self, tunes: &[TuneColumns], run: &PlannedRun) -> Vec<f64> {
+        match self {
+            DrivenPlan::Tune(plan) => tunes[0].row(plan, run.index, &run.parameters),
+            DrivenPlan::League(plan) => plan.row(tunes, run),
+        }
+    }
+
+    /// Its runs in all, and their predicted CPU-seconds.
+    pub fn size(&self) -> (usize, f64) {
+        match self {
+            DrivenPlan::Tune(plan) => (plan.validation_layout().end, plan.estimated_cpu_s()),
+            DrivenPlan::League(plan) => (plan.total(), plan.estimated_cpu_s()),
+        }
+    }
+
+    /// The plan of a tune or league request (its limits were enforced when it was accepted).
+    pub fn of(request: &JobRequest) -> Result<DrivenPlan, String> {
+        let unlimited = Limits::unlimited();
+        let words = |problems: Vec<crate::spec::Problem>| {
+            problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")
+        };
+        match request {
+            JobRequest::Tune(spec) => TunePlan::new(spec, &unlimited, usize::MAX)
+                .map(|p| DrivenPlan::Tune(Box::new(p)))
+                .map_err(words),
+            JobRequest::League(spec) => LeaguePlan::new(spec, &unlimited, usize::MAX)
+                .map(|p| DrivenPlan::League(Box::new(p)))
+                .map_err(words),
+            _ => Err("neither a tune nor a league".into()),
         }
     }
 
@@ -110,25 +156,46 @@ pub fn outcome(row: &RunRow) -> Option<Outcome> {
     }
 }
 
-/// The plan of a stored tune or league request. Limits were enforced when it was
-/// accepted; planning it again only needs its members and dimensions.
+/// The plan of a stored tune or league request ([`DrivenPlan::of`]).
 pub fn plan_of(request: &str) -> Result<DrivenPlan, String> {
-    let unlimited = Limits::unlimited();
-    let words = |problems: Vec<crate::spec::Problem>| {
-        problems.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")
-    };
-    match serde_json::from_str::<JobRequest>(request).map_err(|e| e.to_string())? {
-        JobRequest::Tune(spec) => {
-            TunePlan::new(&spec, &unlimited, usize::MAX).map(|p| DrivenPlan::Tune(Box::new(p))).map_err(words)
-        }
-        JobRequest::League(spec) => LeaguePlan::new(&spec, &unlimited, usize::MAX)
-            .map(|p| DrivenPlan::League(Box::new(p)))
-            .map_err(words),
-        _ => Err("neither a tune nor a league".into()),
+    DrivenPlan::of(&serde_json::from_str::<JobRequest>(request).map_err(|e| e.to_string())?)
+}
+
+/// A driven job's runs as a study: its columns, where each tune's runs go, and the shards
+/// its next runs are cut into.
+struct DrivenStudy {
+    tunes: Vec<TuneColumns>,
+    width: usize,
+    /// Runs per shard of an append of `n` runs: [`super::study::shard_runs`] at the mean run's cost.
+    mean_cpu_s: f64,
+}
+
+impl DrivenStudy {
+    fn of(plan: &DrivenPlan) -> Self {
+        let (columns, tunes) = plan.study_columns();
+        let (total, cpu_s) = plan.size();
+        DrivenStudy { tunes, width: columns.width(), mean_cpu_s: cpu_s / total.max(1) as f64 }
+    }
+
+    /// `runs` (contiguous) as shards.
+    fn shards(&self, plan: &DrivenPlan, runs: &[PlannedRun]) -> Vec<super::study::NewShard> {
+        let values: Vec<f64> = runs.iter().flat_map(|run| plan.row(&self.tunes, run)).collect();
+        let per = super::study::shard_runs(runs.len(), self.mean_cpu_s);
+        let first = runs.first().map_or(0, |r| r.index);
+        super::study::cut_shards(first, runs.len(), self.width, &values, per)
     }
 }
 
 impl Jobs {
+    /// A tune's or league's runs from `from` on: its run rows, or, when its runs ride shards,
+    /// its study's ([`super::study::StudyView::rows_from`]).
+    async fn driven_rows(&self, id: Uuid, from: usize) -> Result<Vec<RunRow>, StoreError> {
+        match self.study_of(id).await? {
+            Some(study) => study.rows_from(from).await,
+            None => self.store().rows(id, from, usize::MAX).await,
+        }
+    }
+
     /// A tune or league job as stored; None when `id` is neither.
     pub async fn stored_tune(&self, id: Uuid) -> Result<Option<StoredTune>, StoreError> {
         let plan = match self.tune_plans.get(id) {
@@ -147,7 +214,7 @@ impl Jobs {
                 plan
             }
         };
-        let rows = self.store().rows(id, 0, usize::MAX).await?;
+        let rows = self.driven_rows(id, 0).await?;
         let cancelled = matches!(self.lookup(id).await?, Lookup::Found(info) if info.progress.state == JobState::Cancelled);
         Ok(Some(StoredTune { plan, outcomes: rows.iter().map(outcome).collect(), cancelled }))
     }
@@ -187,7 +254,7 @@ impl Jobs {
         let Some((plan, mut report)) = self.tune_report(id).await? else { return Ok(None) };
         let Some(plan) = plan.as_tune() else { return Ok(None) };
         if members {
-            let rows = self.store().rows(id, 0, usize::MAX).await?;
+            let rows = self.driven_rows(id, 0).await?;
             for candidate in &mut report.candidates {
                 let runs = rows.iter().skip(candidate.first_run).take(plan.members.len());
                 candidate.members = Some(
@@ -222,12 +289,13 @@ impl Jobs {
         &self,
         id: Uuid,
         plan: &Arc<DrivenPlan>,
+        study: Option<&DrivenStudy>,
         outcomes: &mut Vec<Option<Outcome>>,
     ) -> Result<bool, StoreError> {
         loop {
             // Finished runs never change: read from the first unfinished one.
             let from = outcomes.iter().position(Option::is_none).unwrap_or(outcomes.len());
-            let rows = self.store().rows(id, from, usize::MAX).await?;
+            let rows = self.driven_rows(id, from).await?;
             outcomes.truncate(from);
             outcomes.extend(rows.iter().map(outcome));
             let cancelled = match self.lookup(id).await? {
@@ -244,18 +312,31 @@ impl Jobs {
             .await
             .map_err(|e| StoreError::new(format!("replaying a tune: {e}")))?;
             *outcomes = back;
-            if !next.prune.is_empty() && self.store().skip(id, &next.prune, PRUNED).await? > 0 {
+            // A shard commits its runs together: pruning skips runs, and applies to run rows only
+            // (skipping it never changes a tune's result, only what it costs).
+            if study.is_none()
+                && !next.prune.is_empty()
+                && self.store().skip(id, &next.prune, PRUNED).await? > 0
+            {
                 continue;
             }
             if !next.append.is_empty() {
-                match self.store().append(id, &next.append, &next.not_run, self.max_queued()).await? {
+                let appended = match study {
+                    // A run that cannot run fails in its shard, naming why, as `not_run` records it.
+                    Some(study) => {
+                        let shards = study.shards(plan, &next.append);
+                        self.store().shards().expect("a store of studies").append_shards(id, &shards).await?
+                    }
+                    None => self.store().append(id, &next.append, &next.not_run, self.max_queued()).await?,
+                };
+                match appended {
                     Appended::Added => continue,
                     // Another driver appended them: read again. Unless the job
                     // still has exactly as many runs as before: then they do not
                     // fit (it was cancelled meanwhile, or a node of another version
                     // planned it otherwise), and the driver waits instead of spinning.
                     Appended::Stale => {
-                        let stored = self.store().rows(id, outcomes.len(), 1).await?;
+                        let stored = self.driven_rows(id, outcomes.len()).await?;
                         if !stored.is_empty() {
                             continue;
                         }
@@ -282,10 +363,27 @@ impl Jobs {
                 return;
             }
         };
+        let study = match self.study_of(id).await {
+            Ok(Some(_)) => {
+                let plan = Arc::clone(&plan);
+                match tokio::task::spawn_blocking(move || DrivenStudy::of(&plan)).await {
+                    Ok(study) => Some(study),
+                    Err(e) => {
+                        tracing::error!("tune {id}: its study's columns: {e}");
+                        return;
+                    }
+                }
+            }
+            Ok(None) => None,
+            Err(e) => {
+                tracing::error!("tune {id}: {e}");
+                return;
+            }
+        };
         let mut changes = self.store().changes();
         let mut outcomes = Vec::new();
         loop {
-            match self.step_tune(id, &plan, &mut outcomes).await {
+            match self.step_tune(id, &plan, study.as_ref(), &mut outcomes).await {
                 Ok(true) => return,
                 Ok(false) => {}
                 Err(e) => tracing::warn!("tune {id}: {e}"),

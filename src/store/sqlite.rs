@@ -270,16 +270,14 @@ fn insert_runs(
     Ok(())
 }
 
-/// Inserts a study's record and its queued shards.
+/// Inserts a study's queued shards, numbered from `from`.
 fn insert_shards(
     tx: &Connection,
     id: &str,
     seq: i64,
-    record: &str,
+    from: usize,
     shards: &[crate::jobs::study::NewShard],
 ) -> Result<(), StoreError> {
-    tx.execute("UPDATE jobs SET study = ?2 WHERE id = ?1", params![id, record])
-        .map_err(err("storing the study"))?;
     let mut insert = tx
         .prepare_cached(
             "INSERT INTO shards (job_id, shard, job_seq, first, count) VALUES (?1, ?2, ?3, ?4, ?5)",
@@ -288,7 +286,7 @@ fn insert_shards(
     let mut values = tx
         .prepare_cached("INSERT INTO shard_values (job_id, shard, vals) VALUES (?1, ?2, ?3)")
         .map_err(err("preparing the shards"))?;
-    for (k, shard) in shards.iter().enumerate() {
+    for (k, shard) in (from..).zip(shards) {
         insert
             .execute(params![id, k as i64, seq, shard.first as i64, shard.count as i64])
             .map_err(err("inserting a shard"))?;
@@ -498,7 +496,9 @@ impl JobStore for SqliteStore {
             let seq = tx.last_insert_rowid();
             insert_runs(&tx, &id.to_string(), seq, 0, &runs)?;
             if let Some((record, shards)) = &study {
-                insert_shards(&tx, &id.to_string(), seq, record, shards)?;
+                tx.execute("UPDATE jobs SET study = ?2 WHERE id = ?1", params![id.to_string(), record])
+                    .map_err(err("storing the study"))?;
+                insert_shards(&tx, &id.to_string(), seq, 0, shards)?;
             }
             tx.commit().map_err(err("committing the job"))?;
             let state = JobState::of(0, total, false, false, false);
@@ -1216,6 +1216,46 @@ impl crate::jobs::store::ShardStore for SqliteStore {
                 .optional()
                 .map(Option::flatten)
                 .map_err(err("reading a study"))
+        })
+    }
+
+    fn append_shards<'a>(
+        &'a self,
+        job: Uuid,
+        shards: &'a [crate::jobs::study::NewShard],
+    ) -> Stored<'a, Appended> {
+        let shards = shards.to_vec();
+        let store = self.clone();
+        let append = self.blocking(move |c| {
+            let tx = c.transaction().map_err(err("starting a transaction"))?;
+            let key = job.to_string();
+            let found: Option<(i64, i64, bool, i64, i64)> = tx
+                .query_row(
+                    "SELECT rowid, total, cancelled, \
+                     (SELECT count(*) FROM shards WHERE job_id = ?1), \
+                     (SELECT coalesce(max(first + count), 0) FROM shards WHERE job_id = ?1) \
+                     FROM jobs WHERE id = ?1 AND study IS NOT NULL",
+                    params![key],
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?)),
+                )
+                .optional()
+                .map_err(err("reading a study"))?;
+            let Some((seq, total, cancelled, numbered, end)) = found else { return Ok(Appended::Stale) };
+            let first = shards.first().map_or(end as usize, |s| s.first);
+            let runs: usize = shards.iter().map(|s| s.count).sum();
+            if cancelled || first != end as usize || first + runs > total as usize {
+                return Ok(Appended::Stale);
+            }
+            insert_shards(&tx, &key, seq, numbered as usize, &shards)?;
+            tx.commit().map_err(err("committing the shards"))?;
+            Ok(Appended::Added)
+        });
+        Box::pin(async move {
+            let appended = append.await?;
+            if appended == Appended::Added {
+                store.announce(job, ChangeKind::Submitted);
+            }
+            Ok(appended)
         })
     }
 }

@@ -73,6 +73,11 @@ fn a_league_runs_locally_and_on_a_server_with_the_same_tables() {
     let remote = torquelab(&["league", &file, "--quiet", "--server", &server.url("")]);
     assert!(remote.status.success(), "{}", String::from_utf8_lossy(&remote.stderr));
     assert_eq!(String::from_utf8_lossy(&remote.stdout), text, "the same league, the same tables");
+    // Above --study-above-runs its cells' runs ride shards: the same tables again.
+    let studies = crate::cli::Server::start(&["--study-above-runs", "0"]);
+    let on_shards = torquelab(&["league", &file, "--quiet", "--server", &studies.url("")]);
+    assert!(on_shards.status.success(), "{}", String::from_utf8_lossy(&on_shards.stderr));
+    assert_eq!(String::from_utf8_lossy(&on_shards.stdout), text, "a league on shards, the same tables");
     let refused = torquelab(&["tune", &file]);
     assert_eq!(refused.status.code(), Some(2), "a league file is no tune");
     let refused = torquelab(&["sweep", &file]);

@@ -476,3 +476,95 @@ fn an_expired_study_leaves_no_objects_behind() {
     }
     server.terminate();
 }
+
+/// A tune's and a league's members on each candidate, as the report lists them.
+fn member_runs(v: &Value) -> Vec<(u64, String, Value)> {
+    let mut runs = Vec::new();
+    for candidate in v["tune"]["candidates"].as_array().unwrap() {
+        if candidate["state"] != "evaluated" {
+            continue;
+        }
+        for m in candidate["members"].as_array().unwrap() {
+            runs.push((
+                m["run"].as_u64().unwrap(),
+                m["state"].as_str().unwrap().into(),
+                m["metrics"].clone(),
+            ));
+        }
+    }
+    runs
+}
+
+/// A tune of more runs than `--study-above-runs` rides shards (its runs a study's rows: its
+/// bases, draws and tuned values as columns, its generations appended as shards): the same
+/// candidates, history, incumbent, validation and Pareto set as run by run, and every evaluated
+/// candidate's runs with the same metrics; its table reads back from its shards' objects.
+#[test]
+fn a_tune_above_the_study_threshold_rides_shards_with_the_result_it_has_run_by_run() {
+    use crate::conformance::{small_tune, tune_result};
+    let by_rows = Server::start(&[]);
+    let by_shards = Server::start(&["--study-above-runs", "0"]);
+    let tune = small_tune();
+    let (a, b) = (submit(&by_rows, &tune), submit(&by_shards, &tune));
+    let (rows, shards) = (wait_tuned(&by_rows, &a), wait_tuned(&by_shards, &b));
+    assert_eq!(shards["progress"]["state"], "completed", "{shards}");
+    assert_eq!(shards["progress"]["total"], rows["progress"]["total"]);
+    assert_eq!(tune_result(&shards), tune_result(&rows));
+    assert!(shards["summary"]["quantile_relative_error"].is_number(), "a study's summary: {shards}");
+    assert!(rows["summary"]["quantile_relative_error"].is_null(), "run by run: {rows}");
+    assert_eq!(shards["tune"]["runs_saved_by_pruning"], 0, "a shard commits its runs together");
+    let (with_rows, with_shards) =
+        (view(&by_rows, &a, "?members=true"), view(&by_shards, &b, "?members=true"));
+    let on_shards = member_runs(&with_shards);
+    for run in member_runs(&with_rows) {
+        assert!(on_shards.contains(&run), "run {} differs on shards", run.0);
+    }
+    assert!(!on_shards.is_empty());
+    let table = rows_of(parquet_table(&by_shards, &b));
+    assert_eq!(table.len() as u64, shards["progress"]["total"].as_u64().unwrap());
+    assert!(table.iter().enumerate().all(|(k, r)| r.index == k && r.metrics.is_some()));
+}
+
+fn wait_tuned(server: &Server, id: &str) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(300);
+    loop {
+        let v = view(server, id, "");
+        if v["progress"]["done"] == v["progress"]["total"] && v["tune"]["finished"] == true {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "the tune did not finish: {v}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The same tune on shards across a PostgreSQL queue, two worker processes and S3-compatible
+/// object storage: the result a single node has.
+#[test]
+fn a_tune_on_shards_gives_one_nodes_result_across_workers_on_postgresql() {
+    use crate::cluster::Worker;
+    use crate::conformance::{small_tune, tune_result};
+    let single = Server::start(&["--study-above-runs", "0"]);
+    let local = submit(&single, &small_tune());
+    let local = wait_tuned(&single, &local);
+    let (pg, s3) = (crate::postgres::Postgres::start(), S3::start());
+    let results = ["--results-url", "s3://studies/tunes"];
+    let api_args =
+        [&["--database-url", &pg.url, "--api-only", "--study-above-runs", "0"][..], &results[..]].concat();
+    let api = Server::start_with_env(&fresh_data_dir(), free_port(), &api_args, &s3.env());
+    let workers = [
+        Worker::start_with_env(&pg.url, &results, &s3.env()),
+        Worker::start_with_env(&pg.url, &results, &s3.env()),
+    ];
+    let id = submit(&api, &small_tune());
+    let shared = wait_tuned(&api, &id);
+    assert_eq!(shared["progress"]["state"], "completed", "{shared}");
+    assert_eq!(tune_result(&shared), tune_result(&local));
+    let shards = pg.query(&format!("SELECT count(*) FROM shards WHERE job_id = '{id}'"));
+    assert!(shards[0].parse::<usize>().unwrap() > 1, "its generations were appended as shards");
+    let rows = pg.query(&format!("SELECT count(*) FROM runs WHERE job_id = '{id}'"));
+    assert_eq!(rows[0], "0", "no run row");
+    for w in workers {
+        assert!(w.terminate().success());
+    }
+    api.terminate();
+}
