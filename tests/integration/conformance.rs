@@ -18,6 +18,8 @@ use crate::postgres::Postgres;
 enum Store {
     Sqlite(std::path::PathBuf),
     Postgres(Postgres),
+    /// SQLite, every tune and league a study (`--study-above-runs 0`): its runs in shards.
+    SqliteShards(std::path::PathBuf),
 }
 
 impl Store {
@@ -29,10 +31,17 @@ impl Store {
         Store::Postgres(Postgres::start())
     }
 
+    fn sqlite_shards() -> Self {
+        Store::SqliteShards(crate::service::fresh_data_dir())
+    }
+
     /// A node on this store, with `extra` flags.
     fn node(&self, extra: &[&str]) -> Server {
         match self {
             Store::Sqlite(dir) => Server::start_in(dir, extra),
+            Store::SqliteShards(dir) => {
+                Server::start_in(dir, &[&["--study-above-runs", "0"], extra].concat())
+            }
             Store::Postgres(pg) => {
                 let mut args = vec!["--database-url", pg.url.as_str(), "--poll-s", "0.05"];
                 args.extend_from_slice(extra);
@@ -48,7 +57,7 @@ impl Store {
     /// append (the job's total less its done count).
     fn unfinished_runs(&self, id: &str) -> i64 {
         match self {
-            Store::Sqlite(dir) => {
+            Store::Sqlite(dir) | Store::SqliteShards(dir) => {
                 let db = rusqlite::Connection::open(dir.join("torquelab.db")).unwrap();
                 db.query_row("SELECT total - done FROM jobs WHERE id = ?1", [id], |r| r.get(0)).unwrap()
             }
@@ -61,7 +70,7 @@ impl Store {
     /// How many times each run of job `id` was claimed, in index order.
     fn attempts(&self, id: &str) -> Vec<i64> {
         match self {
-            Store::Sqlite(dir) => {
+            Store::Sqlite(dir) | Store::SqliteShards(dir) => {
                 let db = rusqlite::Connection::open(dir.join("torquelab.db")).unwrap();
                 let mut query =
                     db.prepare("SELECT attempts FROM runs WHERE job_id = ?1 ORDER BY idx").unwrap();
@@ -187,7 +196,7 @@ fn an_idempotency_key_replays_its_job_and_refuses_another_request(store: Store) 
 /// nodes on PostgreSQL) make exactly one job: one answer 202, the others replay it.
 fn concurrent_submissions_with_one_key_make_exactly_one_job(store: Store) {
     let nodes = match store {
-        Store::Sqlite(_) => vec![store.node(&[])],
+        Store::Sqlite(_) | Store::SqliteShards(_) => vec![store.node(&[])],
         Store::Postgres(_) => vec![store.node(&[]), store.node(&[])],
     };
     let body = sweep(2, 0.2);
@@ -524,3 +533,21 @@ on_both_stores!(
     cancelling_a_tune_ends_it_with_every_planned_run_counted,
     a_league_gives_one_table_across_a_kill_a_restart_and_worker_counts,
 );
+
+/// The rules of tunes and leagues again, their runs in shards.
+mod sqlite_shards {
+    #[test]
+    fn a_tune_gives_one_result_across_a_kill_a_restart_and_worker_counts() {
+        super::a_tune_gives_one_result_across_a_kill_a_restart_and_worker_counts(super::Store::sqlite_shards())
+    }
+    #[test]
+    fn cancelling_a_tune_ends_it_with_every_planned_run_counted() {
+        super::cancelling_a_tune_ends_it_with_every_planned_run_counted(super::Store::sqlite_shards())
+    }
+    #[test]
+    fn a_league_gives_one_table_across_a_kill_a_restart_and_worker_counts() {
+        super::a_league_gives_one_table_across_a_kill_a_restart_and_worker_counts(
+            super::Store::sqlite_shards(),
+        )
+    }
+}
