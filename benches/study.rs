@@ -14,9 +14,15 @@
 //! results directory (`file://`, one machine); printed: efficiency over the two workers, and
 //! the CPU-seconds PostgreSQL's processes spent per run.
 //!
+//! Then a tune on shards (issue 37's item 6): the elbow's CTC gains tuned by CMA-ES, 16
+//! candidates a generation for 3 generations on `TORQUELAB_BENCH_STUDY_TUNE_MEMBERS` Monte Carlo
+//! members (default 2000: about 10^5 runs of 0.05 s, with the validation), on one node; printed:
+//! its runs, efficiency (each generation waits for its slowest shard) and wall time.
+//!
 //! `cargo bench --bench study`; `TORQUELAB_BENCH_STUDY_RUNS` sizes (comma-separated, default
 //! `10000,100000,1000000`), `TORQUELAB_BENCH_STUDY_WORKERS` (default: the cores),
-//! `TORQUELAB_BENCH_STUDY_CLUSTER_RUNS` the cluster's study (default 100000; 0 skips it).
+//! `TORQUELAB_BENCH_STUDY_CLUSTER_RUNS` the cluster's study (default 100000; 0 skips it),
+//! `TORQUELAB_BENCH_STUDY_TUNE_MEMBERS` (0 skips the tune).
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -45,11 +51,32 @@ fn study(runs: usize) -> Value {
     })
 }
 
+/// The tune on shards the figures are for: `members` Monte Carlo draws of the forearm.
+fn tune(members: usize) -> Value {
+    json!({
+        "kind": "tune",
+        "base": {"simulation": {"t_end": 0.05}, "controller": {"type": "ctc", "kp": [50, 50], "kv": [14, 14]}},
+        "parameters": [
+            {"pointers": ["/controller/kp/*"], "low": 20, "high": 400, "scale": "log"},
+            {"pointers": ["/controller/kv/*"], "low": 5, "high": 60, "scale": "log"}
+        ],
+        "uncertainty": {"monte_carlo": {"samples": members, "seed": 1, "parameters": [
+            {"pointer": "/robot/actual/m2", "distribution": {"type": "uniform", "low": 1.0, "high": 4.0}}]}},
+        "objective": {"metric": "rms_error_tail", "over": "p95"},
+        "optimiser": {"population": 16, "budget": {"generations": 3}, "seed": 3},
+        "validation": {"samples": 100, "seed": 2}
+    })
+}
+
 /// Submits a study and waits for it: its id, its view at the end, and the wall time.
 fn run_study(client: &reqwest::blocking::Client, base: &str, runs: usize) -> (String, Value, f64) {
+    run_job(client, base, &study(runs))
+}
+
+/// Submits a job and waits for it: its id, its view at the end, and the wall time.
+fn run_job(client: &reqwest::blocking::Client, base: &str, body: &Value) -> (String, Value, f64) {
     let started = Instant::now();
-    let job: Value =
-        client.post(format!("{base}/v1/jobs")).json(&study(runs)).send().unwrap().json().unwrap();
+    let job: Value = client.post(format!("{base}/v1/jobs")).json(body).send().unwrap().json().unwrap();
     let id = job["id"].as_str().unwrap_or_else(|| panic!("{job}")).to_string();
     loop {
         let view: Value = client.get(format!("{base}/v1/jobs/{id}?limit=0")).send().unwrap().json().unwrap();
@@ -215,6 +242,25 @@ fn main() {
             server.status("VmHWM:"),
             server.status("VmRSS:"),
             disk_bytes(data.path()) as f64 / runs as f64,
+        );
+        drop(server);
+    }
+    let members = std::env::var("TORQUELAB_BENCH_STUDY_TUNE_MEMBERS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2000usize);
+    if members > 0 {
+        let data = tempfile::tempdir().unwrap();
+        let server = Server::start(data.path(), workers, 18780);
+        let (_, view, wall) = run_job(&client, &server.base, &tune(members));
+        let cpu = view["used_cpu_s"].as_f64().unwrap();
+        assert!(view["summary"]["quantile_relative_error"].is_number(), "the tune rode shards: {view}");
+        println!("tune_runs,workers,efficiency,wall_s,runs_cpu_s,state");
+        println!(
+            "{},{workers},{:.3},{wall:.2},{cpu:.2},{}",
+            view["progress"]["total"],
+            cpu / (workers as f64 * wall),
+            view["progress"]["state"]
         );
         drop(server);
     }

@@ -58,12 +58,13 @@ pub struct ServeConfig {
     #[arg(long, env = "TORQUELAB_MAX_CONNECTIONS", default_value_t = 1024)]
     pub max_connections: usize,
     /// Most runs in one job planned run by run (each with its spec, its row and its full
-    /// result). A sweep or Monte Carlo study of more runs than --study-above-runs is a study instead.
+    /// result). A job of more runs than --study-above-runs is a study instead.
     #[arg(long, env = "TORQUELAB_MAX_RUNS_PER_JOB", default_value_t = 20_000)]
     pub max_runs_per_job: usize,
-    /// Sweeps and Monte Carlo studies of more runs than this are studies: their runs are
-    /// planned, claimed and run in shards, their table kept as Parquet objects in the results
-    /// store, their summary from merged sketches (docs/scale.md). At or below it they run run by run.
+    /// Sweeps, Monte Carlo studies, tunes and leagues of more runs than this are studies: their
+    /// runs are planned, claimed and run in shards, their table kept as Parquet objects in the
+    /// results store, their summary from merged sketches (docs/scale.md; a tune's or league's
+    /// shards are appended a generation at a time). At or below it they run run by run.
     #[arg(long, env = "TORQUELAB_STUDY_ABOVE_RUNS", default_value_t = 20_000)]
     pub study_above_runs: usize,
     /// Most runs of one study (its predicted cost is held to --max-job-cost as well).

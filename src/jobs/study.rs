@@ -577,12 +577,17 @@ impl StudyView {
         })
     }
 
-    /// The columns of its table as CSV lays them out: its parameter pointers (every run sets
-    /// every one) and the base arm's joints.
+    /// The columns of its table as CSV lays them out: its parameter pointers and the most
+    /// joints of its bases' arms (a league's arms may differ).
     pub fn csv_columns(&self) -> Result<(Vec<String>, usize), super::StoreError> {
-        let base = crate::spec::SimulationSpec::deserialize(&self.record.columns.base)
-            .map_err(|e| super::StoreError::new(format!("a study's base does not parse: {e}")))?;
-        Ok((table_columns(&self.record.columns).0, base.dof()))
+        let columns = &self.record.columns;
+        let mut joints = 0;
+        for base in std::iter::once(&columns.base).chain(&columns.bases) {
+            let spec = crate::spec::SimulationSpec::deserialize(base)
+                .map_err(|e| super::StoreError::new(format!("a study's base does not parse: {e}")))?;
+            joints = joints.max(spec.dof());
+        }
+        Ok((table_columns(columns).0, joints))
     }
 
     /// Its committed shards' kept series objects, in shard order.

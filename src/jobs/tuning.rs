@@ -196,6 +196,38 @@ impl Jobs {
         }
     }
 
+    /// Brings a driver's `outcomes` of job `id` up to date. Finished runs never change: run
+    /// rows are read from the first unfinished one; a study's shards are read once each, when
+    /// committed (a generation's shards commit in any order).
+    async fn read_outcomes(
+        &self,
+        id: Uuid,
+        on_shards: bool,
+        outcomes: &mut Vec<Option<Outcome>>,
+    ) -> Result<(), StoreError> {
+        let study = if on_shards { self.study_of(id).await? } else { None };
+        let Some(study) = study else {
+            let from = outcomes.iter().position(Option::is_none).unwrap_or(outcomes.len());
+            let rows = self.store().rows(id, from, usize::MAX).await?;
+            outcomes.truncate(from);
+            outcomes.extend(rows.iter().map(outcome));
+            return Ok(());
+        };
+        for shard in study.shards() {
+            let end = shard.first + shard.count;
+            if outcomes.len() < end {
+                outcomes.resize(end, None);
+            }
+            let finished = shard.object.is_some() || shard.state == "skipped";
+            if finished && outcomes[shard.first..end].iter().any(Option::is_none) {
+                for row in study.rows(shard).await? {
+                    outcomes[row.index] = outcome(&row);
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// A tune or league job as stored; None when `id` is neither.
     pub async fn stored_tune(&self, id: Uuid) -> Result<Option<StoredTune>, StoreError> {
         let plan = match self.tune_plans.get(id) {
@@ -293,11 +325,7 @@ impl Jobs {
         outcomes: &mut Vec<Option<Outcome>>,
     ) -> Result<bool, StoreError> {
         loop {
-            // Finished runs never change: read from the first unfinished one.
-            let from = outcomes.iter().position(Option::is_none).unwrap_or(outcomes.len());
-            let rows = self.driven_rows(id, from).await?;
-            outcomes.truncate(from);
-            outcomes.extend(rows.iter().map(outcome));
+            self.read_outcomes(id, study.is_some(), outcomes).await?;
             let cancelled = match self.lookup(id).await? {
                 Lookup::Found(info) => info.progress.state == JobState::Cancelled,
                 Lookup::Expired | Lookup::Missing => return Ok(true),
