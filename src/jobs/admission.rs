@@ -105,20 +105,26 @@ impl Jobs {
         request: JobRequest,
         submission: Submission,
     ) -> Result<(JobInfo, bool), NotAdmitted> {
-        let record = tokio::task::spawn_blocking(move || {
+        let planned = tokio::task::spawn_blocking(move || {
             let plan = super::tuning::DrivenPlan::of(&request)?;
             let (columns, _) = plan.study_columns();
             let (total, cpu_s) = plan.size();
             let shard_runs = super::study::shard_runs(total, cpu_s / total.max(1) as f64);
             let record = super::study::StudyRecord { columns, shard_runs, series: Default::default() };
-            Ok::<_, String>(serde_json::to_string(&record).expect("a study's record serialises"))
+            let record = serde_json::to_string(&record).expect("a study's record serialises");
+            Ok::<_, String>((record, plan))
         })
         .await
-        .map_err(|e| NotAdmitted::Refused(Refused::Store(format!("planning the study: {e}"))))?
         .map_err(|e| NotAdmitted::Refused(Refused::Store(format!("planning the study: {e}"))))?;
-        self.submit_with(submission, Vec::new(), Some((record, Vec::new())))
+        let (record, plan) =
+            planned.map_err(|e| NotAdmitted::Refused(Refused::Store(format!("planning the study: {e}"))))?;
+        let (info, created) = self
+            .submit_with(submission, Vec::new(), Some((record, Vec::new())))
             .await
-            .map_err(NotAdmitted::Refused)
+            .map_err(NotAdmitted::Refused)?;
+        // This node's driver starts from the plan made here rather than making it again.
+        self.tune_plans.keep(info.id, std::sync::Arc::new(plan));
+        Ok((info, created))
     }
 
     /// Admits a sweep or Monte Carlo request of more than `above_runs` runs as a study (its runs

@@ -42,6 +42,8 @@ pub struct Jobs {
     job_limits: super::admission::JobLimits,
     /// Plans of tunes read lately (planning one again validates every member).
     pub(super) tune_plans: super::tuning::PlanCache,
+    /// The outcomes read so far of the tunes and leagues on shards its views replay.
+    pub(super) tune_outcomes: super::tuning::OutcomeCache,
     /// Studies' merged statistics read lately.
     pub(super) study_stats: super::study::MergedStats,
     /// Where studies' shards are kept (None: this node plans no studies).
@@ -61,6 +63,7 @@ impl Jobs {
             max_queued,
             job_limits,
             tune_plans: Default::default(),
+            tune_outcomes: Default::default(),
             study_stats: Default::default(),
             results: None,
             study_above_runs: usize::MAX,

@@ -22,7 +22,7 @@ use crate::spec::{Limits, SimulationSpec};
 use crate::sweep::{PlannedRun, StudyColumns};
 use crate::tune::TunePlan;
 use crate::tune::columns::TuneColumns;
-use crate::tune::study::{MemberRun, NOT_RUN, Next, Outcome, PRUNED, TuneReport, replay};
+use crate::tune::study::{MemberRun, NOT_RUN, Next, Outcome, PRUNED, RowRun, TuneReport, replay, replay_as};
 
 /// The plan of a job whose runs a driver appends as its results come in.
 pub enum DrivenPlan {
@@ -52,10 +52,18 @@ impl DrivenPlan {
         }
     }
 
-    /// A planned run's row in [`DrivenPlan::study_columns`].
-    fn row(&self, tunes: &[TuneColumns], run: &PlannedRun) -> Vec<f64> {
+    /// The next step from the outcomes so far, its runs as a study's rows need them.
+    fn next_rows(&self, outcomes: &[Option<Outcome>], cancelled: bool) -> Next<RowRun> {
         match self {
-            DrivenPlan::Tune(plan) => tunes[0].row(plan, run.index, &run.parameters),
+            DrivenPlan::Tune(plan) => replay_as::<RowRun>(plan, outcomes, cancelled).1,
+            DrivenPlan::League(plan) => crate::league::replay_as::<RowRun>(plan, outcomes, cancelled).1,
+        }
+    }
+
+    /// A run's row in [`DrivenPlan::study_columns`].
+    fn row(&self, tunes: &[TuneColumns], run: &RowRun) -> Vec<f64> {
+        match self {
+            DrivenPlan::Tune(plan) => tunes[0].row(plan, run),
             DrivenPlan::League(plan) => plan.row(tunes, run),
         }
     }
@@ -120,7 +128,7 @@ impl PlanCache {
         self.0.lock().expect("plan cache lock").get(&id).cloned()
     }
 
-    fn keep(&self, id: Uuid, plan: Arc<DrivenPlan>) {
+    pub(super) fn keep(&self, id: Uuid, plan: Arc<DrivenPlan>) {
         let mut plans = self.0.lock().expect("plan cache lock");
         if plans.len() >= CACHED_PLANS {
             plans.clear();
@@ -129,12 +137,39 @@ impl PlanCache {
     }
 }
 
+/// Most tunes and leagues on shards whose outcomes a node keeps read (about 0.7 kB a run of the
+/// elbow: a tune of 10^5 runs holds some 70 MB).
+const CACHED_OUTCOMES: usize = 8;
+
+/// Per tune or league on shards, the outcomes of its runs as far as they were read, so that a
+/// view reads only the shards committed since the last one did (a shard's outcomes never change
+/// once it is committed).
+#[derive(Clone, Default)]
+pub struct OutcomeCache(Arc<Mutex<HashMap<Uuid, Outcomes>>>);
+
+/// Per run of a tune or league, its outcome (None while unfinished), shared.
+pub type Outcomes = Arc<Vec<Option<Outcome>>>;
+
+impl OutcomeCache {
+    fn get(&self, id: Uuid) -> Option<Outcomes> {
+        self.0.lock().expect("outcome cache lock").get(&id).cloned()
+    }
+
+    fn keep(&self, id: Uuid, outcomes: Outcomes) {
+        let mut kept = self.0.lock().expect("outcome cache lock");
+        if kept.len() >= CACHED_OUTCOMES && !kept.contains_key(&id) {
+            kept.clear();
+        }
+        kept.insert(id, outcomes);
+    }
+}
+
 /// A tune or league as stored: its plan, and the outcomes of its runs so far.
 pub struct StoredTune {
     /// The plan, from the stored request.
     pub plan: Arc<DrivenPlan>,
     /// Per stored run, its outcome (None while unfinished).
-    pub outcomes: Vec<Option<Outcome>>,
+    pub outcomes: Outcomes,
     /// True when the job was cancelled.
     pub cancelled: bool,
 }
@@ -178,11 +213,68 @@ impl DrivenStudy {
     }
 
     /// `runs` (contiguous) as shards.
-    fn shards(&self, plan: &DrivenPlan, runs: &[PlannedRun]) -> Vec<super::study::NewShard> {
+    fn shards(&self, plan: &DrivenPlan, runs: &[RowRun]) -> Vec<super::study::NewShard> {
         let values: Vec<f64> = runs.iter().flat_map(|run| plan.row(&self.tunes, run)).collect();
         let per = super::study::shard_runs(runs.len(), self.mean_cpu_s);
         let first = runs.first().map_or(0, |r| r.index);
         super::study::cut_shards(first, runs.len(), self.width, &values, per)
+    }
+}
+
+/// Brings `outcomes` of a study's runs up to date: the shards committed (or skipped) since they
+/// were last read, each read once; true when any was.
+async fn read_shards(
+    study: &super::study::StudyView,
+    outcomes: &mut Vec<Option<Outcome>>,
+) -> Result<bool, StoreError> {
+    let mut read = false;
+    for shard in study.shards() {
+        let end = shard.first + shard.count;
+        if outcomes.len() < end {
+            outcomes.resize(end, None);
+            read = true;
+        }
+        let finished = shard.object.is_some() || shard.state == "skipped";
+        if finished && outcomes[shard.first..end].iter().any(Option::is_none) {
+            for row in study.rows(shard).await? {
+                outcomes[row.index] = outcome(&row);
+            }
+            read = true;
+        }
+    }
+    Ok(read)
+}
+
+/// What a driver does after a replay: runs to skip, what to append, and whether it is over.
+struct Step {
+    prune: Vec<usize>,
+    append: Append,
+    close: bool,
+}
+
+/// What a driver appends to its job.
+enum Append {
+    Nothing,
+    /// Run rows, and those of them recorded as not run.
+    Runs(Vec<PlannedRun>, Vec<(usize, String)>),
+    /// A study's shards.
+    Shards(Vec<super::study::NewShard>),
+}
+
+impl Step {
+    fn of_runs(next: Next) -> Self {
+        let append =
+            if next.append.is_empty() { Append::Nothing } else { Append::Runs(next.append, next.not_run) };
+        Step { prune: next.prune, append, close: next.close }
+    }
+
+    fn of_rows(next: Next<RowRun>, study: &DrivenStudy, plan: &DrivenPlan) -> Self {
+        let append = if next.append.is_empty() {
+            Append::Nothing
+        } else {
+            Append::Shards(study.shards(plan, &next.append))
+        };
+        Step { prune: next.prune, append, close: next.close }
     }
 }
 
@@ -213,19 +305,21 @@ impl Jobs {
             outcomes.extend(rows.iter().map(outcome));
             return Ok(());
         };
-        for shard in study.shards() {
-            let end = shard.first + shard.count;
-            if outcomes.len() < end {
-                outcomes.resize(end, None);
-            }
-            let finished = shard.object.is_some() || shard.state == "skipped";
-            if finished && outcomes[shard.first..end].iter().any(Option::is_none) {
-                for row in study.rows(shard).await? {
-                    outcomes[row.index] = outcome(&row);
-                }
-            }
+        read_shards(&study, outcomes).await.map(|_| ())
+    }
+
+    /// Every outcome of a tune or league so far: its run rows, or its shards' (each read once
+    /// on this node, [`OutcomeCache`]).
+    async fn driven_outcomes(&self, id: Uuid) -> Result<Outcomes, StoreError> {
+        let Some(study) = self.study_of(id).await? else {
+            let rows = self.store().rows(id, 0, usize::MAX).await?;
+            return Ok(Arc::new(rows.iter().map(outcome).collect()));
+        };
+        let mut outcomes = self.tune_outcomes.get(id).unwrap_or_default();
+        if read_shards(&study, Arc::make_mut(&mut outcomes)).await? {
+            self.tune_outcomes.keep(id, Arc::clone(&outcomes));
         }
-        Ok(())
+        Ok(outcomes)
     }
 
     /// A tune or league job as stored; None when `id` is neither.
@@ -246,9 +340,9 @@ impl Jobs {
                 plan
             }
         };
-        let rows = self.driven_rows(id, 0).await?;
+        let outcomes = self.driven_outcomes(id).await?;
         let cancelled = matches!(self.lookup(id).await?, Lookup::Found(info) if info.progress.state == JobState::Cancelled);
-        Ok(Some(StoredTune { plan, outcomes: rows.iter().map(outcome).collect(), cancelled }))
+        Ok(Some(StoredTune { plan, outcomes, cancelled }))
     }
 
     /// A tune's report; None when `id` is no tune.
@@ -258,7 +352,9 @@ impl Jobs {
             return Ok(None);
         }
         let report = tokio::task::spawn_blocking(move || {
-            let (report, _) = replay(tune.plan.as_tune().expect("a tune"), &tune.outcomes, tune.cancelled);
+            // The report alone: its next runs as rows, not specs (the report is the same either way).
+            let (report, _) =
+                replay_as::<RowRun>(tune.plan.as_tune().expect("a tune"), &tune.outcomes, tune.cancelled);
             (tune.plan, report)
         })
         .await
@@ -274,7 +370,7 @@ impl Jobs {
         }
         let report = tokio::task::spawn_blocking(move || {
             let plan = league.plan.as_league().expect("a league");
-            crate::league::replay(plan, &league.outcomes, league.cancelled).0
+            crate::league::replay_as::<RowRun>(plan, &league.outcomes, league.cancelled).0
         })
         .await
         .map_err(|e| StoreError::new(format!("replaying a league: {e}")))?;
@@ -321,7 +417,7 @@ impl Jobs {
         &self,
         id: Uuid,
         plan: &Arc<DrivenPlan>,
-        study: Option<&DrivenStudy>,
+        study: Option<&Arc<DrivenStudy>>,
         outcomes: &mut Vec<Option<Outcome>>,
     ) -> Result<bool, StoreError> {
         loop {
@@ -331,10 +427,13 @@ impl Jobs {
                 Lookup::Expired | Lookup::Missing => return Ok(true),
             };
             // Replaying (CMA-ES over every generation, the Riccati check of new
-            // candidates) is CPU work: off the async runtime's threads.
-            let (plan_now, taken) = (Arc::clone(plan), std::mem::take(outcomes));
+            // candidates, a study's rows) is CPU work: off the async runtime's threads.
+            let (plan_now, taken, study_now) = (Arc::clone(plan), std::mem::take(outcomes), study.cloned());
             let (next, back) = tokio::task::spawn_blocking(move || {
-                let next = plan_now.next(&taken, cancelled);
+                let next = match &study_now {
+                    Some(study) => Step::of_rows(plan_now.next_rows(&taken, cancelled), study, &plan_now),
+                    None => Step::of_runs(plan_now.next(&taken, cancelled)),
+                };
                 (next, taken)
             })
             .await
@@ -348,15 +447,17 @@ impl Jobs {
             {
                 continue;
             }
-            if !next.append.is_empty() {
-                let appended = match study {
-                    // A run that cannot run fails in its shard, naming why, as `not_run` records it.
-                    Some(study) => {
-                        let shards = study.shards(plan, &next.append);
-                        self.store().shards().expect("a store of studies").append_shards(id, &shards).await?
-                    }
-                    None => self.store().append(id, &next.append, &next.not_run, self.max_queued()).await?,
-                };
+            let appended = match &next.append {
+                Append::Nothing => None,
+                // A run that cannot run fails in its shard, naming why, as `not_run` records it.
+                Append::Shards(shards) => {
+                    Some(self.store().shards().expect("a store of studies").append_shards(id, shards).await?)
+                }
+                Append::Runs(runs, not_run) => {
+                    Some(self.store().append(id, runs, not_run, self.max_queued()).await?)
+                }
+            };
+            if let Some(appended) = appended {
                 match appended {
                     Appended::Added => continue,
                     // Another driver appended them: read again. Unless the job
@@ -395,7 +496,7 @@ impl Jobs {
             Ok(Some(_)) => {
                 let plan = Arc::clone(&plan);
                 match tokio::task::spawn_blocking(move || DrivenStudy::of(&plan)).await {
-                    Ok(study) => Some(study),
+                    Ok(study) => Some(Arc::new(study)),
                     Err(e) => {
                         tracing::error!("tune {id}: its study's columns: {e}");
                         return;

@@ -99,11 +99,13 @@ async fn bad_tune_requests_are_refused_whole_with_every_problem_named() {
     let p = post_json(&state, "/v1/jobs", &none).await.problem(422);
     assert_eq!(p["errors"][0]["pointer"], "/parameters", "{p}");
 
+    // Above --study-above-runs a tune is a study, held to --max-study-runs (10^7): 4 x 10^6
+    // candidates on three members are over it.
     let mut over_budget = small_tune();
-    over_budget["optimiser"]["budget"] = json!({"evaluations": 100_000});
+    over_budget["optimiser"]["budget"] = json!({"evaluations": 4_000_000});
     let p = post_json(&state, "/v1/jobs", &over_budget).await.problem(422);
     assert_eq!(p["errors"][0]["pointer"], "/optimiser/budget", "{p}");
-    assert!(p.to_string().contains("over the limit"), "{p}");
+    assert!(p.to_string().contains("over the limit of 10000000 runs"), "{p}");
 
     let mut corner = small_tune();
     corner["parameters"][1]["low"] = json!(-5.0);

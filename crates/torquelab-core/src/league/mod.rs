@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::spec::{ControllerSpec, Limits, Problem};
 use crate::sweep::PlannedRun;
 use crate::tune::columns::{StudyColumnsBuilder, TuneColumns};
-use crate::tune::study::{Next, Outcome, TuneReport, replay as replay_tune};
+use crate::tune::study::{Next, Outcome, PlanRun, RowRun, TuneReport, replay_as as replay_tune_as};
 use crate::tune::{
     Constraint, Measure, Optimiser, TuneParameter, TunePlan, TuneSpec, Uncertainty, Validation,
 };
@@ -175,10 +175,10 @@ impl LeaguePlan {
     }
 
     /// The row of the league's run `run` ([`TuneColumns::row`] of its cell's tune).
-    pub fn row(&self, cells: &[TuneColumns], run: &PlannedRun) -> Vec<f64> {
+    pub fn row(&self, cells: &[TuneColumns], run: &RowRun) -> Vec<f64> {
         let cell = self.cells.partition_point(|c| c.end() <= run.index).min(self.cells.len() - 1);
         let c = &self.cells[cell];
-        cells[cell].row(&c.plan, run.index - c.first_run, &run.parameters)
+        cells[cell].row(&c.plan, &RowRun { index: run.index - c.first_run, tuned: run.tuned.clone() })
     }
 }
 
@@ -508,7 +508,18 @@ fn judge(cell: &Cell, tune: &TuneReport, outcomes: &[Option<Outcome>]) -> Judged
 /// unfinished), its report and its next step: the first unfinished tune's next
 /// step, at its place in the league; the league closes with its last tune.
 pub fn replay(plan: &LeaguePlan, outcomes: &[Option<Outcome>], cancelled: bool) -> (LeagueReport, Next) {
-    let mut next = Next { append: Vec::new(), not_run: Vec::new(), prune: Vec::new(), close: true };
+    let (report, mut next) = replay_as::<PlannedRun>(plan, outcomes, cancelled);
+    next.not_run = crate::tune::study::not_runnable(&next.append);
+    (report, next)
+}
+
+/// [`replay`], its next runs planned as `R` ([`crate::tune::study::replay_as`]).
+pub fn replay_as<R: PlanRun>(
+    plan: &LeaguePlan,
+    outcomes: &[Option<Outcome>],
+    cancelled: bool,
+) -> (LeagueReport, Next<R>) {
+    let mut next = Next::<R> { close: true, ..Next::default() };
     let mut views = Vec::new();
     let mut active = false;
     for tunes in plan.cells.chunk_by(|a, b| (a.scenario, a.controller) == (b.scenario, b.controller)) {
@@ -529,7 +540,7 @@ pub fn replay(plan: &LeaguePlan, outcomes: &[Option<Outcome>], cancelled: bool) 
             };
             if !active {
                 let mine = &outcomes[cell.first_run.min(outcomes.len())..cell.end().min(outcomes.len())];
-                let (report, step) = replay_tune(&cell.plan, mine, cancelled);
+                let (report, step) = replay_tune_as::<R>(&cell.plan, mine, cancelled);
                 seed.tuned = report.incumbent.as_ref().filter(|b| b.feasible).map(|b| {
                     cell.plan.dimensions.iter().map(|d| d.label()).zip(b.values.iter().copied()).collect()
                 });
@@ -543,7 +554,7 @@ pub fn replay(plan: &LeaguePlan, outcomes: &[Option<Outcome>], cancelled: bool) 
                 } else {
                     seed.state = "tuning".into();
                     active = true;
-                    next = shifted(step, cell.first_run);
+                    next = step.shifted(cell.first_run);
                 }
             }
             seeds.push(seed);
@@ -657,16 +668,6 @@ pub fn converged(report: &TuneReport) -> bool {
     match (incumbents[last - 1 - window], incumbents[last - 1]) {
         (Some(before), Some(now)) => before - now <= CONVERGED_IMPROVEMENT * before.abs(),
         _ => false,
-    }
-}
-
-/// A cell's next step in league indices.
-fn shifted(step: Next, by: usize) -> Next {
-    Next {
-        append: step.append.into_iter().map(|run| PlannedRun { index: run.index + by, ..run }).collect(),
-        not_run: step.not_run.into_iter().map(|(i, why)| (i + by, why)).collect(),
-        prune: step.prune.into_iter().map(|i| i + by).collect(),
-        close: step.close,
     }
 }
 
@@ -887,8 +888,11 @@ mod tests {
                 assert_eq!(report.standings.len(), 2);
                 break;
             }
-            for run in &next.append {
-                let read_back = specs.spec(&plan.row(&cells, run)).unwrap();
+            let (_, as_rows) = replay_as::<RowRun>(&plan, &outcomes, false);
+            assert_eq!(as_rows.append.len(), next.append.len());
+            for (run, as_row) in next.append.iter().zip(&as_rows.append) {
+                assert_eq!(as_row.index, run.index);
+                let read_back = specs.spec(&plan.row(&cells, as_row)).unwrap();
                 assert_eq!(unnamed(&read_back), unnamed(&run.spec), "run {}", run.index);
                 let result = crate::sim::simulate(&run.spec, &Limits::default()).unwrap();
                 outcomes.push(Some(Outcome::Completed(Box::new(result.metrics))));
@@ -932,8 +936,11 @@ mod tests {
                 assert_eq!(run.index, outcomes.len() + k);
                 assert!(run.index >= tuning_seeds[0].runs[0] && run.index < tuning_seeds[0].runs[1]);
             }
-            for run in &next.append {
-                let read_back = specs.spec(&plan.row(&cells, run)).unwrap();
+            let (_, as_rows) = replay_as::<RowRun>(&plan, &outcomes, false);
+            assert_eq!(as_rows.append.len(), next.append.len());
+            for (run, as_row) in next.append.iter().zip(&as_rows.append) {
+                assert_eq!(as_row.index, run.index);
+                let read_back = specs.spec(&plan.row(&cells, as_row)).unwrap();
                 assert_eq!(unnamed(&read_back), unnamed(&run.spec), "run {}", run.index);
                 let result = crate::sim::simulate(&run.spec, &Limits::default()).unwrap();
                 outcomes.push(Some(Outcome::Completed(Box::new(result.metrics))));
@@ -999,7 +1006,7 @@ mod tests {
     #[test]
     fn a_tune_converged_when_its_incumbent_stopped_improving_over_its_last_quarter() {
         let plan = LeaguePlan::new(&league(), &Limits::default(), usize::MAX).unwrap();
-        let (mut report, _) = replay_tune(&plan.cells[0].plan, &[], false);
+        let (mut report, _) = crate::tune::study::replay(&plan.cells[0].plan, &[], false);
         let mut with = |incumbents: &[Option<f64>]| {
             report.generations = incumbents.len();
             report.history = incumbents

@@ -5,12 +5,13 @@
 //! bases and columns ([`StudyColumnsBuilder`]), each cell with its own [`TuneColumns`].
 //!
 //! What a run's row gives back is the spec the tune plans for it ([`TunePlan::run`],
-//! [`TunePlan::reference_plan`]) but for its name, which is its base's.
+//! [`TunePlan::reference_run`]) but for its name, which is its base's.
 
 use serde_json::Value;
 
+use super::study::RowRun;
 use super::{Member, TunePlan};
-use crate::sweep::{ParameterValue, StudyColumns};
+use crate::sweep::StudyColumns;
 
 /// The bases and columns of one study, each kept once however many tunes use it.
 #[derive(Debug, Default)]
@@ -132,11 +133,11 @@ impl TuneColumns {
         self
     }
 
-    /// The row of run `index` of `plan` (its index in the tune), which sets `parameters` (as
-    /// planned): its base, its draws, its tuned values, NaN in every other column.
-    pub fn row(&self, plan: &TunePlan, index: usize, parameters: &[ParameterValue]) -> Vec<f64> {
+    /// The row of `run` of `plan` (its index in the tune): its base, its draws, its tuned
+    /// values, NaN in every other column.
+    pub fn row(&self, plan: &TunePlan, run: &RowRun) -> Vec<f64> {
         let mut row = vec![f64::NAN; self.width];
-        let Some((member, reference)) = plan.member_at(index) else { return row };
+        let Some((member, reference)) = plan.member_at(run.index) else { return row };
         let which = if reference { self.bases.len() / 2 + member.base } else { member.base };
         row[0] = self.bases[which] as f64;
         for d in &member.drawn {
@@ -149,13 +150,8 @@ impl TuneColumns {
             }
         }
         if !reference {
-            // A candidate's run sets each dimension's pointers first, in order ([`TunePlan::run`]).
-            let mut at = 0;
-            for (d, column) in plan.dimensions.iter().zip(&self.tuned) {
-                if let Some(p) = parameters.get(at) {
-                    row[1 + column] = p.value;
-                }
-                at += d.pointers.len();
+            for (column, value) in self.tuned.iter().zip(&run.tuned) {
+                row[1 + column] = *value;
             }
         }
         row

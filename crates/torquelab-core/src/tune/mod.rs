@@ -558,19 +558,20 @@ impl TunePlan {
 
     /// The reference's run on each training member, from index 0 (none without a reference).
     pub fn reference_plan(&self) -> Vec<PlannedRun> {
-        let Some(reference) = &self.spec.reference else { return Vec::new() };
-        let controller = serde_json::to_value(&reference.controller).expect("controllers serialise");
-        self.members
-            .iter()
-            .enumerate()
-            .map(|(index, member)| {
-                let mut spec = member.spec.clone();
-                spec["controller"] = controller.clone();
-                spec["name"] = Value::String(format!("reference · {}", member.label));
-                let spec = serde_json::from_value(spec).expect("checked at submission");
-                PlannedRun { index, parameters: member.drawn.clone(), spec }
-            })
-            .collect()
+        if self.spec.reference.is_none() {
+            return Vec::new();
+        }
+        self.members.iter().enumerate().map(|(index, member)| self.reference_run(index, member)).collect()
+    }
+
+    /// The reference's run on training `member`, at `index` (the tune has a reference).
+    pub fn reference_run(&self, index: usize, member: &Member) -> PlannedRun {
+        let reference = self.spec.reference.as_ref().expect("a tune with a reference");
+        let mut spec = member.spec.clone();
+        spec["controller"] = serde_json::to_value(&reference.controller).expect("controllers serialise");
+        spec["name"] = Value::String(format!("reference · {}", member.label));
+        let spec = serde_json::from_value(spec).expect("checked at submission");
+        PlannedRun { index, parameters: member.drawn.clone(), spec }
     }
 
     /// Where the validation runs are.

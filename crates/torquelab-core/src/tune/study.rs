@@ -37,17 +37,107 @@ pub enum Outcome {
     Cancelled,
 }
 
-/// What the service should do next for a tune.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Next {
+/// What the service should do next for a tune; its runs to add as `R`: planned in full
+/// ([`PlannedRun`], what runs them run by run) or as a study's rows need them ([`RowRun`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Next<R = PlannedRun> {
     /// Runs to add at the end of the job (their indices follow its last run).
-    pub append: Vec<PlannedRun>,
-    /// Those of `append` to record at once as not run, with why (each message begins with [`NOT_RUN`]).
+    pub append: Vec<R>,
+    /// Those of `append` to record at once as not run, with why (each message begins with
+    /// [`NOT_RUN`]; only with runs planned in full).
     pub not_run: Vec<(usize, String)>,
     /// Unfinished runs to skip (their candidates were pruned).
     pub prune: Vec<usize>,
     /// The tune is over: no run will be added.
     pub close: bool,
+}
+
+impl<R> Default for Next<R> {
+    fn default() -> Self {
+        Next { append: Vec::new(), not_run: Vec::new(), prune: Vec::new(), close: false }
+    }
+}
+
+impl<R: PlanRun> Next<R> {
+    /// This step with its run indices moved by `by` (a league's cell, at its place in the league).
+    pub fn shifted(self, by: usize) -> Self {
+        Next {
+            append: self.append.into_iter().map(|run| run.shifted(by)).collect(),
+            not_run: self.not_run.into_iter().map(|(i, why)| (i + by, why)).collect(),
+            prune: self.prune.into_iter().map(|i| i + by).collect(),
+            close: self.close,
+        }
+    }
+}
+
+/// A run of a tune as a study's row needs it ([`crate::tune::columns`]): its index (its member
+/// follows from it, [`TunePlan::member_at`]) and its candidate's values (none for the reference).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RowRun {
+    /// Position in the job, from 0.
+    pub index: usize,
+    /// The tuned values, one per dimension (empty for a reference run).
+    pub tuned: Vec<f64>,
+}
+
+/// How a replay plans a run: a candidate's (its values) on a member, or the reference's.
+pub trait PlanRun: Sized {
+    /// Candidate `values` on `member`, at `index`; `name` names it (called only when needed).
+    fn candidate(
+        plan: &TunePlan,
+        index: usize,
+        name: impl FnOnce() -> String,
+        values: &[f64],
+        member: &Member,
+    ) -> Self;
+    /// The reference's run on training member `index`.
+    fn reference(plan: &TunePlan, index: usize, member: &Member) -> Self;
+    /// Its index in the job.
+    fn index(&self) -> usize;
+    /// The same run `by` places later.
+    fn shifted(self, by: usize) -> Self;
+}
+
+impl PlanRun for PlannedRun {
+    fn candidate(
+        plan: &TunePlan,
+        index: usize,
+        name: impl FnOnce() -> String,
+        values: &[f64],
+        member: &Member,
+    ) -> Self {
+        plan.run(index, name(), values, member)
+    }
+
+    fn reference(plan: &TunePlan, index: usize, member: &Member) -> Self {
+        plan.reference_run(index, member)
+    }
+
+    fn index(&self) -> usize {
+        self.index
+    }
+
+    fn shifted(self, by: usize) -> Self {
+        PlannedRun { index: self.index + by, ..self }
+    }
+}
+
+impl PlanRun for RowRun {
+    fn candidate(_: &TunePlan, index: usize, _: impl FnOnce() -> String, values: &[f64], _: &Member) -> Self {
+        RowRun { index, tuned: values.to_vec() }
+    }
+
+    fn reference(_: &TunePlan, index: usize, _: &Member) -> Self {
+        RowRun { index, tuned: Vec::new() }
+    }
+
+    fn index(&self) -> usize {
+        self.index
+    }
+
+    fn shifted(self, by: usize) -> Self {
+        RowRun { index: self.index + by, ..self }
+    }
 }
 
 /// Where a tune is, and what it found.
@@ -421,23 +511,31 @@ fn view(candidate: usize, generation: usize, values: Vec<f64>, e: &Eval, first_r
 }
 
 /// The runs of one candidate (its values) on each of `members`, from index `first`.
-fn runs(plan: &TunePlan, first: usize, who: &str, values: &[f64], members: &[Member]) -> Vec<PlannedRun> {
+fn runs<R: PlanRun>(plan: &TunePlan, first: usize, who: &str, values: &[f64], members: &[Member]) -> Vec<R> {
     members
         .iter()
         .enumerate()
-        .map(|(m, member)| plan.run(first + m, format!("{who} · {}", member.label), values, member))
+        .map(|(m, member)| {
+            R::candidate(plan, first + m, || format!("{who} · {}", member.label), values, member)
+        })
         .collect()
 }
 
 /// The report of a tune whose job holds `outcomes.len()` runs (None: not
 /// finished yet), and what to do next. `cancelled`: the job was cancelled.
 pub fn replay(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -> (TuneReport, Next) {
-    let (report, mut next) = replay_runs(plan, outcomes, cancelled);
+    let (report, mut next) = replay_as::<PlannedRun>(plan, outcomes, cancelled);
     next.not_run = not_runnable(&next.append);
     (report, next)
 }
 
-fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -> (TuneReport, Next) {
+/// [`replay`], its next runs planned as `R` (and none recorded as not run: with [`RowRun`]s, a
+/// run that cannot run fails when it runs, naming why).
+pub fn replay_as<R: PlanRun>(
+    plan: &TunePlan,
+    outcomes: &[Option<Outcome>],
+    cancelled: bool,
+) -> (TuneReport, Next<R>) {
     let total = outcomes.len();
     let r = plan.runs_per_generation();
     let m = plan.members.len();
@@ -466,7 +564,7 @@ fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -
         validation: None,
         finished: false,
     };
-    let mut next = Next::default();
+    let mut next = Next::<R>::default();
     // The reference first: it fixes the relative bounds.
     let offset = plan.first_generation();
     let unbounded = vec![f64::INFINITY; plan.spec.constraints.len()];
@@ -490,8 +588,8 @@ fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -
         bounds: bounds.clone().unwrap_or_default(),
         cause: r.cause.clone(),
     });
-    if total == 0 && !cancelled {
-        next.append = plan.reference_plan();
+    if total == 0 && !cancelled && plan.spec.reference.is_some() {
+        next.append = plan.members.iter().enumerate().map(|(k, m)| R::reference(plan, k, m)).collect();
     }
     // The best complete candidate so far: (key, candidate number), and its view.
     let mut incumbent: Option<((Key, usize), CandidateView)> = None;
@@ -648,7 +746,7 @@ fn replay_runs(plan: &TunePlan, outcomes: &[Option<Outcome>], cancelled: bool) -
 
 /// The runs of `append` that cannot run, and why: their controller's Riccati
 /// equation (eq. 22) has no solution.
-fn not_runnable(append: &[PlannedRun]) -> Vec<(usize, String)> {
+pub(crate) fn not_runnable(append: &[PlannedRun]) -> Vec<(usize, String)> {
     append
         .iter()
         .filter_map(|run| match &run.spec.controller {
@@ -672,7 +770,7 @@ fn points(plan: &TunePlan, es: &CmaEs, g: usize) -> Vec<Vec<f64>> {
 }
 
 /// Generation g's runs: each candidate on each member.
-fn generation_runs(plan: &TunePlan, g: usize, points: &[Vec<f64>]) -> Vec<PlannedRun> {
+fn generation_runs<R: PlanRun>(plan: &TunePlan, g: usize, points: &[Vec<f64>]) -> Vec<R> {
     let start = plan.first_generation() + g * plan.runs_per_generation();
     let m = plan.members.len();
     points
@@ -765,19 +863,28 @@ mod tests {
     /// Runs a tune to its end, finishing runs in an order drawn from `order_seed`
     /// (a few at a time, as workers would), applying prunes as they come.
     fn run_to_end(spec: &TuneSpec, order_seed: u64) -> (TuneReport, usize) {
-        let (report, planned) = planned_to_end(spec, order_seed);
+        let (report, planned, _) = planned_to_end(spec, order_seed);
         (report, planned.len())
     }
 
-    /// [`run_to_end`], with every run it planned.
-    fn planned_to_end(spec: &TuneSpec, order_seed: u64) -> (TuneReport, Vec<PlannedRun>) {
+    /// [`run_to_end`], with every run it planned, in full and as rows ([`replay_as`]).
+    fn planned_to_end(spec: &TuneSpec, order_seed: u64) -> (TuneReport, Vec<PlannedRun>, Vec<RowRun>) {
         use rand::SeedableRng;
         let plan = TunePlan::new(spec, &Limits::default(), 100_000).unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(order_seed);
         let mut planned: Vec<PlannedRun> = Vec::new();
+        let mut rows: Vec<RowRun> = Vec::new();
         let mut outcomes: Vec<Option<Outcome>> = Vec::new();
         for _ in 0..100_000 {
             let (report, next) = replay(&plan, &outcomes, false);
+            let (same, as_rows) = replay_as::<RowRun>(&plan, &outcomes, false);
+            assert_eq!(same, report, "the report does not depend on how runs are planned");
+            assert_eq!((&as_rows.prune, as_rows.close), (&next.prune, next.close));
+            assert_eq!(
+                as_rows.append.iter().map(|r| r.index).collect::<Vec<_>>(),
+                next.append.iter().map(|r| r.index).collect::<Vec<_>>()
+            );
+            rows.extend(as_rows.append);
             let pruned = !next.prune.is_empty();
             for i in next.prune {
                 if outcomes[i].is_none() {
@@ -791,7 +898,7 @@ mod tests {
             }
             planned.extend(next.append);
             if next.close {
-                return (report, planned);
+                return (report, planned, rows);
             }
             let open: Vec<usize> = (0..outcomes.len()).filter(|i| outcomes[*i].is_none()).collect();
             if pruned && open.is_empty() {
@@ -824,7 +931,7 @@ mod tests {
         tune.validation.as_mut().unwrap().shifted = Some(serde_json::from_value(set).unwrap());
         tune.optimiser.budget.generations = Some(2);
         let plan = TunePlan::new(&tune, &Limits::default(), 100_000).unwrap();
-        let (_, planned) = planned_to_end(&tune, 7);
+        let (_, planned, rows) = planned_to_end(&tune, 7);
         assert_eq!(planned.len(), plan.validation_layout().end);
         let (columns, at) = plan.study_columns();
         assert_eq!(columns.bases.len(), 4, "the base and the scenario, each also with the reference");
@@ -834,8 +941,8 @@ mod tests {
             v.as_object_mut().unwrap().remove("name");
             v
         };
-        for run in &planned {
-            let row = at.row(&plan, run.index, &run.parameters);
+        for (run, as_row) in planned.iter().zip(&rows) {
+            let row = at.row(&plan, as_row);
             assert_eq!(row.len(), columns.width());
             let spec = specs.spec(&row).unwrap();
             assert_eq!(
@@ -846,7 +953,7 @@ mod tests {
                 run.spec.name.as_deref().unwrap()
             );
         }
-        let reference = at.row(&plan, 0, &planned[0].parameters);
+        let reference = at.row(&plan, &rows[0]);
         let tuned = columns.columns.iter().position(|c| c[0] == "/controller/kp/0").unwrap();
         assert!(reference[1 + tuned].is_nan(), "a reference run sets no tuned value");
     }
