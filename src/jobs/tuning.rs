@@ -137,8 +137,8 @@ impl PlanCache {
     }
 }
 
-/// Most tunes and leagues on shards whose outcomes a node keeps read (about 0.7 kB a run of the
-/// elbow: a tune of 10^5 runs holds some 70 MB).
+/// Most tunes and leagues on shards whose outcomes a node keeps read (each run's metrics: 13
+/// per-joint vectors).
 const CACHED_OUTCOMES: usize = 8;
 
 /// Per tune or league on shards, the outcomes of its runs as far as they were read, so that a
