@@ -721,7 +721,26 @@ fn rank(plan: &LeaguePlan, views: &mut [CellView]) -> Vec<Standing> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tune::columns::without_name;
     use crate::tune::study::Outcome;
+
+    /// The runs of `next`, planned as rows from the same outcomes ([`replay_as`]), read back
+    /// from their rows: the specs `next` planned, but for their names.
+    fn rows_read_back_as_planned(
+        plan: &LeaguePlan,
+        cells: &[TuneColumns],
+        specs: &mut crate::sweep::StudySpecs<'_>,
+        outcomes: &[Option<Outcome>],
+        next: &Next,
+    ) {
+        let (_, as_rows) = replay_as::<RowRun>(plan, outcomes, false);
+        assert_eq!(as_rows.append.len(), next.append.len());
+        for (run, as_row) in next.append.iter().zip(&as_rows.append) {
+            assert_eq!(as_row.index, run.index);
+            let read_back = specs.spec(&plan.row(cells, as_row)).unwrap();
+            assert_eq!(without_name(&read_back), without_name(&run.spec), "run {}", run.index);
+        }
+    }
 
     fn league() -> LeagueSpec {
         let tied = |name: &str, low: f64, high: f64| serde_json::json!({"pointers": [format!("/controller/{name}/0"), format!("/controller/{name}/1")], "low": low, "high": high, "scale": "log"});
@@ -875,11 +894,6 @@ mod tests {
         // Arms of two joint counts in one study's columns: each run's row reads back as planned.
         let (columns, cells) = plan.study_columns();
         let mut specs = columns.specs().unwrap();
-        let unnamed = |spec: &crate::spec::SimulationSpec| {
-            let mut v = serde_json::to_value(spec).unwrap();
-            v.as_object_mut().unwrap().remove("name");
-            v
-        };
         loop {
             let (report, next) = replay(&plan, &outcomes, false);
             if next.close {
@@ -888,12 +902,8 @@ mod tests {
                 assert_eq!(report.standings.len(), 2);
                 break;
             }
-            let (_, as_rows) = replay_as::<RowRun>(&plan, &outcomes, false);
-            assert_eq!(as_rows.append.len(), next.append.len());
-            for (run, as_row) in next.append.iter().zip(&as_rows.append) {
-                assert_eq!(as_row.index, run.index);
-                let read_back = specs.spec(&plan.row(&cells, as_row)).unwrap();
-                assert_eq!(unnamed(&read_back), unnamed(&run.spec), "run {}", run.index);
+            rows_read_back_as_planned(&plan, &cells, &mut specs, &outcomes, &next);
+            for run in &next.append {
                 let result = crate::sim::simulate(&run.spec, &Limits::default()).unwrap();
                 outcomes.push(Some(Outcome::Completed(Box::new(result.metrics))));
             }
@@ -913,11 +923,6 @@ mod tests {
         let (columns, cells) = plan.study_columns();
         assert_eq!(columns.bases.len(), 2 * 2, "two entrants on two arenas, shared by their seeds");
         let mut specs = columns.specs().unwrap();
-        let unnamed = |spec: &crate::spec::SimulationSpec| {
-            let mut v = serde_json::to_value(spec).unwrap();
-            v.as_object_mut().unwrap().remove("name");
-            v
-        };
         loop {
             let (report, next) = replay(&plan, &outcomes, false);
             if next.close {
@@ -936,12 +941,8 @@ mod tests {
                 assert_eq!(run.index, outcomes.len() + k);
                 assert!(run.index >= tuning_seeds[0].runs[0] && run.index < tuning_seeds[0].runs[1]);
             }
-            let (_, as_rows) = replay_as::<RowRun>(&plan, &outcomes, false);
-            assert_eq!(as_rows.append.len(), next.append.len());
-            for (run, as_row) in next.append.iter().zip(&as_rows.append) {
-                assert_eq!(as_row.index, run.index);
-                let read_back = specs.spec(&plan.row(&cells, as_row)).unwrap();
-                assert_eq!(unnamed(&read_back), unnamed(&run.spec), "run {}", run.index);
+            rows_read_back_as_planned(&plan, &cells, &mut specs, &outcomes, &next);
+            for run in &next.append {
                 let result = crate::sim::simulate(&run.spec, &Limits::default()).unwrap();
                 outcomes.push(Some(Outcome::Completed(Box::new(result.metrics))));
             }

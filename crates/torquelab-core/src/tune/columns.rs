@@ -157,3 +157,12 @@ impl TuneColumns {
         row
     }
 }
+
+/// A spec as JSON without its name: what a run read back from its row must equal (a run on
+/// shards is named by its base).
+#[cfg(test)]
+pub(crate) fn without_name(spec: &crate::spec::SimulationSpec) -> Value {
+    let mut v = serde_json::to_value(spec).expect("a spec serialises");
+    v.as_object_mut().expect("a spec is an object").remove("name");
+    v
+}

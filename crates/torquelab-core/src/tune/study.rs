@@ -92,8 +92,6 @@ pub trait PlanRun: Sized {
     ) -> Self;
     /// The reference's run on training member `index`.
     fn reference(plan: &TunePlan, index: usize, member: &Member) -> Self;
-    /// Its index in the job.
-    fn index(&self) -> usize;
     /// The same run `by` places later.
     fn shifted(self, by: usize) -> Self;
 }
@@ -113,10 +111,6 @@ impl PlanRun for PlannedRun {
         plan.reference_run(index, member)
     }
 
-    fn index(&self) -> usize {
-        self.index
-    }
-
     fn shifted(self, by: usize) -> Self {
         PlannedRun { index: self.index + by, ..self }
     }
@@ -129,10 +123,6 @@ impl PlanRun for RowRun {
 
     fn reference(_: &TunePlan, index: usize, _: &Member) -> Self {
         RowRun { index, tuned: Vec::new() }
-    }
-
-    fn index(&self) -> usize {
-        self.index
     }
 
     fn shifted(self, by: usize) -> Self {
@@ -803,6 +793,7 @@ fn pareto(candidates: &[CandidateView]) -> Vec<usize> {
 mod tests {
     use super::*;
     use crate::spec::Limits;
+    use crate::tune::columns::without_name;
     use crate::tune::{Aggregate, TuneSpec};
 
     fn spec(method: &str, prune: bool, over: &str) -> TuneSpec {
@@ -936,18 +927,13 @@ mod tests {
         let (columns, at) = plan.study_columns();
         assert_eq!(columns.bases.len(), 4, "the base and the scenario, each also with the reference");
         let mut specs = columns.specs().unwrap();
-        let unnamed = |spec: &crate::spec::SimulationSpec| {
-            let mut v = serde_json::to_value(spec).unwrap();
-            v.as_object_mut().unwrap().remove("name");
-            v
-        };
         for (run, as_row) in planned.iter().zip(&rows) {
             let row = at.row(&plan, as_row);
             assert_eq!(row.len(), columns.width());
             let spec = specs.spec(&row).unwrap();
             assert_eq!(
-                unnamed(&spec),
-                unnamed(&run.spec),
+                without_name(&spec),
+                without_name(&run.spec),
                 "run {}: {}",
                 run.index,
                 run.spec.name.as_deref().unwrap()
