@@ -525,6 +525,11 @@ impl super::Jobs {
 }
 
 impl StudyView {
+    /// Its columns, as stored at submission.
+    pub fn columns(&self) -> &StudyColumns {
+        &self.record.columns
+    }
+
     /// Its shards, in order.
     pub fn shards(&self) -> &[super::store::ShardRow] {
         &self.shards

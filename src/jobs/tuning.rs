@@ -206,10 +206,15 @@ struct DrivenStudy {
 }
 
 impl DrivenStudy {
-    fn of(plan: &DrivenPlan) -> Self {
+    /// The study of `plan`, when its columns are those `stored` at submission (a node whose
+    /// code lays a tune's columns out otherwise must not write rows against the stored ones).
+    fn of(plan: &DrivenPlan, stored: &StudyColumns) -> Result<Self, String> {
         let (columns, tunes) = plan.study_columns();
+        if columns != *stored {
+            return Err("its columns, planned again, differ from those stored at submission".into());
+        }
         let (total, cpu_s) = plan.size();
-        DrivenStudy { tunes, width: columns.width(), mean_cpu_s: cpu_s / total.max(1) as f64 }
+        Ok(DrivenStudy { tunes, width: columns.width(), mean_cpu_s: cpu_s / total.max(1) as f64 })
     }
 
     /// `runs` (contiguous) as shards.
@@ -493,10 +498,14 @@ impl Jobs {
             }
         };
         let study = match self.study_of(id).await {
-            Ok(Some(_)) => {
-                let plan = Arc::clone(&plan);
-                match tokio::task::spawn_blocking(move || DrivenStudy::of(&plan)).await {
-                    Ok(study) => Some(Arc::new(study)),
+            Ok(Some(view)) => {
+                let (plan, stored) = (Arc::clone(&plan), view.columns().clone());
+                match tokio::task::spawn_blocking(move || DrivenStudy::of(&plan, &stored)).await {
+                    Ok(Ok(study)) => Some(Arc::new(study)),
+                    Ok(Err(e)) => {
+                        tracing::error!("tune {id}: not driven: {e}");
+                        return;
+                    }
                     Err(e) => {
                         tracing::error!("tune {id}: its study's columns: {e}");
                         return;
