@@ -179,6 +179,22 @@ fn table(id: &Identification) -> String {
             id.without_effect.join(", ")
         ));
     }
+    if let Some(why) = &id.not_physical {
+        s.push_str(&format!("least squares: {why}\n"));
+    }
+    if let Some(c) = &id.consistent_estimate {
+        s.push_str(&format!(
+            "physically consistent estimate (the arm written): weighted squares {:.3} above least \
+             squares' (chi-square, {} base parameters), {} rounds of cutting planes\n",
+            c.added_squares,
+            c.base_values.len(),
+            c.rounds
+        ));
+        s.push_str(&format!("  residual RMS per joint (N m): {}\n", list(&c.residual_rms)));
+        if let Some(h) = &c.held_out_residual_rms {
+            s.push_str(&format!("  held-out residual RMS per joint (N m): {}\n", list(h)));
+        }
+    }
     for l in id.links.iter().filter(|l| !l.physical) {
         s.push_str(&format!("link {} is not physical: {}\n", l.joint, l.why.as_deref().unwrap_or("")));
     }

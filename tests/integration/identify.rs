@@ -138,6 +138,31 @@ fn noise_free_logs_of_the_ur5_and_the_panda_give_their_base_parameters_to_round_
 /// Where the PUMA's run starts and its sines are centred.
 const HOME: [f64; 6] = [0.0, 0.785, 3.0, 0.0, 0.785, 0.0];
 
+#[test]
+fn noisy_urdf_logs_whose_least_squares_is_not_physical_get_a_physical_arm_that_fits_within_5_percent() {
+    let fingers = [("panda_finger_joint1", 0.0), ("panda_finger_joint2", 0.0)];
+    for given in [urdf("ur5_robot.urdf", &[]), urdf("panda.urdf", &fingers)] {
+        let truth = heavier(&given);
+        let n = truth.dof();
+        // A short log with noise of 1% to 3% of the torques: the light wrist links' least-squares
+        // parameters are outside every physical arm.
+        let noise: Vec<f64> = (0..n).map(|j| if j < 3 { 0.3 } else { 0.03 }).collect();
+        let log = identify::inverse_dynamics_log(&truth, &times(400, 0.01), sines(0.0), &noise, 5).unwrap();
+        let id = identify::identify(&given, &log, None, &Settings::default()).unwrap();
+        assert!(id.not_physical.is_some(), "least squares should not be physical on this log");
+        let consistent = id.consistent_estimate.as_ref().expect("a consistent estimate");
+        assert!(id.links.iter().all(|l| l.physical), "{:?}", id.links);
+        // The URDF written is the consistent arm: built again, its links are physical.
+        let ArmSpec::Urdf(_) = &id.arm else { panic!("a URDF arm in, a URDF arm out") };
+        let Arm::Serial(chain) = Arm::from_spec(&id.arm) else { unreachable!() };
+        assert!(identify::link_checks(&chain).iter().all(|l| l.physical));
+        for j in 0..n {
+            let (c, ls) = (consistent.residual_rms[j], id.residual_rms[j]);
+            assert!(c <= 1.05 * ls, "joint {}: {c} against least squares' {ls}", j + 1);
+        }
+    }
+}
+
 /// A spec that runs the PUMA 560 (the library's kinematics, `truth`'s masses) under CTC along
 /// sines, recording what a log holds.
 fn puma_run(truth: &ArmSpec, t_end: f64) -> Value {

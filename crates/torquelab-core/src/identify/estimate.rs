@@ -29,6 +29,9 @@ pub struct Fit {
     pub noise_std: Vec<f64>,
     /// cond(W) with W's columns scaled to unit norm (the scaling removes the parameters' units).
     pub condition_number: f64,
+    /// R of the weighted fit (upper triangular, covariance = R^-1 R^-T): the weighted residual's
+    /// squares of base values b are those of `theta` plus |R (b - theta)|^2.
+    pub information_factor: DMatrix<f64>,
 }
 
 /// Rows of W (the base columns of the regressor) for the samples of `data`, block by block.
@@ -161,7 +164,7 @@ pub fn fit(model: &Parameterisation, base: &BaseParameters, data: &Prepared) -> 
             vec![Problem::log("does not determine the base parameters (R is singular)".into())]
         })?;
     let covariance = &r_inverse * r_inverse.transpose();
-    Ok(Fit { theta, covariance, noise_std, condition_number })
+    Ok(Fit { theta, covariance, noise_std, condition_number, information_factor: weighted.r })
 }
 
 /// The torque residual's RMS per joint of `theta` on `data` (the equations fitted).

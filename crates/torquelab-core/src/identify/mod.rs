@@ -13,6 +13,7 @@
 
 mod arm;
 pub mod base;
+mod constrained;
 pub mod estimate;
 pub mod excite;
 pub mod filter;
@@ -246,15 +247,43 @@ pub struct Identification {
     pub held_out_residual_rms: Option<Vec<f64>>,
     /// Each link's physical consistency.
     pub links: Vec<LinkCheck>,
-    /// Why no physically consistent arm has the estimated base parameters, when none has (the
-    /// arm is then the nearest one of any kind, and `links` says which links are not physical).
+    /// Why no physically consistent arm has the estimated base parameters, when none has: the
+    /// arm is then `consistent_estimate`'s, or (when that fails too, said here) the nearest
+    /// arm of any kind, and `links` says which links are not physical.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub not_physical: Option<String>,
+    /// The physically consistent estimate, made when the least-squares one is not physical:
+    /// the best-fitting arm whose every link has a positive definite pseudo-inertia (and
+    /// drives of the right signs). `arm` and `parameters` are then this estimate's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub consistent_estimate: Option<ConsistentEstimate>,
     /// The covariance as an uncertainty block (DH arms): a correlated normal over the
     /// identified arm's link masses, rotor inertias and friction, for a tune's
     /// `uncertainty.monte_carlo.parameters` or a Monte Carlo study's `parameters`, with this
     /// `arm` as `robot.actual`. Empty for URDF arms (pointers cannot address URDF text).
     pub uncertainty: Vec<crate::sweep::RandomParameter>,
+}
+
+/// The best-fitting physically consistent arm's base parameters and fit, when the least-squares
+/// estimate is not physical.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct ConsistentEstimate {
+    /// Its base parameters' values, in `base_parameters`' order.
+    pub base_values: Vec<f64>,
+    /// RMS of its torque residual per joint on the fitted log (at least the least-squares one).
+    pub residual_rms: Vec<f64>,
+    /// RMS of its torque residual per joint on the held-out log, when one was given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub held_out_residual_rms: Option<Vec<f64>>,
+    /// How much the weighted residual's sum of squares grew over the least-squares fit's, in
+    /// units of the noise's variance (the chi-square distance of the two estimates: compare
+    /// with the number of base parameters).
+    pub added_squares: f64,
+    /// Rounds of cutting planes the solver took (each a quadratic program solved by Clarabel).
+    pub rounds: usize,
+    /// Half-spaces standing for the links' pseudo-inertia LMIs at the end.
+    pub cuts: usize,
 }
 
 /// Identifies `arm`'s parameters from `log` (and checks them on `held_out` when given).
@@ -268,22 +297,42 @@ pub fn identify(
     let base = BaseParameters::of(&model).map_err(|e| vec![Problem::arm(e)])?;
     let data = filter::prepare(log, settings.cutoff_hz, settings.dead_band)?;
     let fit = estimate::fit(&model, &base, &data)?;
-    let residual_rms = estimate::residual_rms(&model, &base, &fit.theta, &data);
-    let held_out_residual_rms = match held_out {
-        Some(h) => {
-            let prepared = filter::prepare(h, settings.cutoff_hz, settings.dead_band)
-                .map_err(|found| found.into_iter().map(Problem::in_held_out).collect::<Vec<_>>())?;
-            Some(estimate::residual_rms(&model, &base, &fit.theta, &prepared))
-        }
+    let held_out = match held_out {
+        Some(h) => Some(
+            filter::prepare(h, settings.cutoff_hz, settings.dead_band)
+                .map_err(|found| found.into_iter().map(Problem::in_held_out).collect::<Vec<_>>())?,
+        ),
         None => None,
     };
-    let given = model.values();
-    // The physically consistent arm nearest the given one, or (when none has the estimate's
-    // base parameters) the nearest arm of any kind, said to be not physical link by link.
-    let (full, consistency) = match physical::consistent(&model, &base, &fit.theta, &given) {
-        Ok(full) => (full, None),
-        Err(why) => (base.lift(&fit.theta, &given), Some(why)),
+    let residuals = |theta: &DVector<f64>| {
+        let on_held_out = held_out.as_ref().map(|h| estimate::residual_rms(&model, &base, theta, h));
+        (estimate::residual_rms(&model, &base, theta, &data), on_held_out)
     };
+    let (residual_rms, held_out_residual_rms) = residuals(&fit.theta);
+    let given = model.values();
+    // The physically consistent arm nearest the given one with the estimate's base parameters;
+    // when there is none, the best-fitting physical arm (the consistent estimate); when that
+    // fails too, the nearest arm of any kind, said to be not physical link by link.
+    let (full, not_physical, consistent_estimate) =
+        match physical::consistent(&model, &base, &fit.theta, &given) {
+            Ok(full) => (full, None, None),
+            Err(why) => match constrained::estimate(&model, &base, &fit, &given) {
+                Ok(found) => {
+                    let base_values = base.of_values(&found.theta);
+                    let (residual_rms, held_out_residual_rms) = residuals(&base_values);
+                    let estimate = ConsistentEstimate {
+                        base_values: base_values.as_slice().to_vec(),
+                        residual_rms,
+                        held_out_residual_rms,
+                        added_squares: found.added_squares,
+                        rounds: found.rounds,
+                        cuts: found.cuts,
+                    };
+                    (found.theta, Some(why), Some(estimate))
+                }
+                Err(failed) => (base.lift(&fit.theta, &given), Some(format!("{why}; {failed}")), None),
+            },
+        };
     let (names, units) = (model.names(), model.units());
     let given_base = base.of_values(&given);
     let base_parameters = (0..base.count())
@@ -325,7 +374,8 @@ pub fn identify(
         residual_rms,
         held_out_residual_rms,
         links,
-        not_physical: consistency,
+        not_physical,
+        consistent_estimate,
         uncertainty,
     })
 }

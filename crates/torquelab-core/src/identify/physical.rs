@@ -27,10 +27,10 @@ const ROUNDS: usize = 30_000;
 /// intersection from outside, become strictly physical after a few thousand rounds rather
 /// than only in the limit. (A link of the library as thin as this is thickened by at most
 /// this fraction of its largest second moment.)
-const MARGIN: f64 = 1e-4;
+pub(super) const MARGIN: f64 = 1e-4;
 
 /// A link's pseudo-inertia from its ten parameters [m, hx, hy, hz, Ixx, Ixy, Iyy, Ixz, Iyz, Izz].
-fn pseudo_inertia(p: &[f64]) -> Matrix4<f64> {
+pub(super) fn pseudo_inertia(p: &[f64]) -> Matrix4<f64> {
     let (m, h) = (p[0], [p[1], p[2], p[3]]);
     let (ixx, ixy, iyy, ixz, iyz, izz) = (p[4], p[5], p[6], p[7], p[8], p[9]);
     let half = 0.5 * (ixx + iyy + izz);
@@ -167,7 +167,7 @@ fn violation(model: &Parameterisation, x: &DVector<f64>) -> f64 {
 }
 
 /// Whether every link's J is positive definite and the drive parameters have their signs.
-fn physical(model: &Parameterisation, x: &DVector<f64>) -> bool {
+pub(super) fn physical(model: &Parameterisation, x: &DVector<f64>) -> bool {
     let per = model.per_joint();
     let inertial = if model.rotor { 11 } else { 10 };
     (0..model.joints()).all(|j| {

@@ -286,3 +286,68 @@ fn the_covariance_becomes_a_correlated_uncertainty_block_a_monte_carlo_study_dra
     let runs = crate::sweep::monte_carlo_runs(&mc, 100).unwrap();
     assert_eq!(runs.len(), 8);
 }
+
+/// (b - c)^T Sigma^-1 (b - c) with Sigma the identification's covariance.
+fn chi_square(id: &Identification, b: &[f64], c: &[f64]) -> f64 {
+    let r = b.len();
+    let sigma = nalgebra::DMatrix::from_fn(r, r, |i, k| id.covariance[i][k]);
+    let d = DVector::from_iterator(r, b.iter().zip(c).map(|(x, y)| x - y));
+    (d.transpose() * sigma.cholesky().unwrap().solve(&d))[0]
+}
+
+#[test]
+fn where_least_squares_is_not_physical_the_consistent_estimate_is_and_fits_nearly_as_well() {
+    let truth = perturbed(&puma());
+    let noise = [0.5, 0.8, 0.3, 0.05, 0.05, 0.02];
+    // A short noisy log: the least-squares wrist parameters fall outside every physical arm.
+    let log = sine_log(&truth, 300, 0.01, &noise, 0, 0.0);
+    let held = sine_log(&truth, 1500, 0.01, &noise, 1, 2.1);
+    let id = identify(&puma(), &log, Some(&held), &Settings::default()).unwrap();
+    assert!(id.not_physical.is_some(), "the least-squares estimate should not be physical here");
+    let consistent = id.consistent_estimate.as_ref().expect("a consistent estimate");
+    // The arm written is physical, link by link, and has the consistent estimate's base values.
+    let Arm::Serial(chain) = Arm::from_spec(&id.arm) else { unreachable!() };
+    assert!(link_checks(&chain).iter().all(|l| l.physical), "{:?}", link_checks(&chain));
+    let written = base_values(&id.arm).unwrap();
+    for (w, c) in written.iter().zip(&consistent.base_values) {
+        assert!((w - c).abs() <= 1e-9 * c.abs().max(1e-3), "{w} against {c}");
+    }
+    // Its residual is within 5% of the unconstrained fit's, joint by joint, on both logs.
+    let held_ls = id.held_out_residual_rms.as_ref().unwrap();
+    let held_c = consistent.held_out_residual_rms.as_ref().unwrap();
+    for j in 0..6 {
+        let (c, ls) = (consistent.residual_rms[j], id.residual_rms[j]);
+        assert!(c <= 1.05 * ls, "joint {}: {c} against least squares' {ls}", j + 1);
+    }
+    // On the held-out log it predicts better overall (each joint's squares over its noise's).
+    let normalised = |rms: &[f64]| rms.iter().zip(&noise).map(|(e, s)| (e / s).powi(2)).sum::<f64>();
+    assert!(normalised(held_c) <= normalised(held_ls), "{held_c:?} against least squares' {held_ls:?}");
+    // The best physical fit: the true arm (physical) fits this log no better.
+    let estimate: Vec<f64> = id.base_parameters.iter().map(|b| b.estimate).collect();
+    let want = base_values(&truth).unwrap();
+    let truth_growth = chi_square(&id, &estimate, want.as_slice());
+    let growth = chi_square(&id, &estimate, &consistent.base_values);
+    assert!((growth - consistent.added_squares).abs() <= 1e-6 * growth.max(1.0));
+    assert!(growth <= truth_growth, "{growth} against the truth's {truth_growth}");
+}
+
+#[test]
+fn where_least_squares_is_physical_the_consistent_estimate_is_least_squares() {
+    // The solver's check: where a physical arm has the least-squares base parameters (a long
+    // log with little noise), the best physical fit is the least-squares one.
+    let truth = perturbed(&puma());
+    let noise = [5e-3, 8e-3, 3e-3, 5e-4, 5e-4, 2e-4];
+    let model = Parameterisation::of(&puma()).unwrap();
+    let base = BaseParameters::of(&model).unwrap();
+    for seed in 0..4 {
+        let log = sine_log(&truth, 3000, 0.01, &noise, seed, 0.0);
+        let data = filter::prepare(&log, 10.0, 0.01).unwrap();
+        let fit = estimate::fit(&model, &base, &data).unwrap();
+        let exact = physical::consistent(&model, &base, &fit.theta, &model.values());
+        assert!(exact.is_ok(), "seed {seed}: a physical arm has these base parameters");
+        let found = constrained::estimate(&model, &base, &fit, &model.values()).unwrap();
+        // In units of the noise's variance: the same fit.
+        assert!(found.added_squares < 1e-6, "seed {seed}: {}", found.added_squares);
+        assert!(physical::physical(&model, &DVector::from_column_slice(&found.theta)));
+    }
+}
