@@ -76,8 +76,11 @@ for model in models:
     status, one = call("GET", f"/v1/models/{model['name']}")
     assert status == 200 and one == model
     checked += 1
+# Every example is a job, but for the worked identification loop's arms and trajectory.
+NOT_JOBS = {"truth.json": "ArmSpec", "identified.json": "ArmSpec", "excite.json": "TrajectorySpec"}
 for path in sorted(EXAMPLES.rglob("*.json")):
-    valid("JobRequest", json.loads(path.read_text()), str(path))
+    component = NOT_JOBS.get(path.name, "JobRequest") if path.parent.name == "identify" else "JobRequest"
+    valid(component, json.loads(path.read_text()), str(path))
     checked += 1
 
 # A run's answer and a job's view validate against their schemas.

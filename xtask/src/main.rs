@@ -6,10 +6,13 @@
 //! - `docs/tuning.md` and `docs/figures/tune-*.svg`: the tuning examples, each run by the shipped
 //!   binary as a user would (`torquelab tune FILE --report REPORT`);
 //! - `docs/league.md` and `docs/figures/league-*.svg`: the league of comparators
-//!   (`torquelab league FILE --report REPORT`).
+//!   (`torquelab league FILE --report REPORT`);
+//! - `docs/identification.md`: the worked loop of `examples/identify/` (excite, simulate a log,
+//!   identify, tune on the identified and the library nominal, judge on the true arm).
 //!
 //! The prose of each page is a Markdown template in `xtask/templates/`.
 
+mod identification;
 mod league;
 mod reproduction;
 mod template;
@@ -50,6 +53,7 @@ enum Page {
     Reproduction,
     Tuning,
     League,
+    Identification,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -62,13 +66,16 @@ fn main() -> anyhow::Result<()> {
     if matches!(page, Page::All | Page::Reproduction) {
         reproduction::write(&out)?;
     }
-    if matches!(page, Page::All | Page::Tuning | Page::League) {
+    if matches!(page, Page::All | Page::Tuning | Page::League | Page::Identification) {
         let binary = shipped_binary()?;
         if matches!(page, Page::All | Page::Tuning) {
             tuning::write(&binary, &out, workers)?;
         }
         if matches!(page, Page::All | Page::League) {
             league::write(&binary, &out, workers)?;
+        }
+        if matches!(page, Page::All | Page::Identification) {
+            identification::write(&binary, &out, workers)?;
         }
     }
     Ok(())

@@ -223,7 +223,10 @@ pub enum Distribution {
     /// Normal jointly with the other members of its `group` (a multivariate normal): each
     /// member gives its mean and its row of the group's covariance, over the members in the
     /// order they are listed (symmetric, positive definite). `torquelab identify` writes these
-    /// from an identification's covariance.
+    /// from an identification's covariance. Optional bounds truncate the group: a draw with
+    /// any member outside its bounds is drawn again whole (up to 1000 times; a group still
+    /// outside then has its members clamped to their bounds), so that a mass or a friction
+    /// level keeps its sign.
     CorrelatedNormal {
         /// The group's name: its members are drawn together.
         group: String,
@@ -231,6 +234,12 @@ pub enum Distribution {
         mean: f64,
         /// This member's row of the group's covariance.
         covariance: Vec<f64>,
+        /// Least value of a draw (below the mean).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        low: Option<f64>,
+        /// Greatest value of a draw (above the mean).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        high: Option<f64>,
     },
     /// log-uniform on [low, high): exp of a uniform between ln low and ln high.
     LogUniform {
@@ -757,9 +766,22 @@ impl Distribution {
             if v.is_finite() { Ok(()) } else { Err((at, format!("must be finite, got {v}"))) }
         };
         match *self {
-            Distribution::CorrelatedNormal { mean, ref covariance, .. } => {
+            Distribution::CorrelatedNormal { mean, ref covariance, low, high, .. } => {
                 finite("/mean", mean)?;
-                covariance.iter().try_for_each(|v| finite("/covariance", *v))
+                covariance.iter().try_for_each(|v| finite("/covariance", *v))?;
+                if let Some(low) = low {
+                    finite("/low", low)?;
+                    if low >= mean {
+                        return Err(("/low", format!("must lie below the mean {mean}, got {low}")));
+                    }
+                }
+                if let Some(high) = high {
+                    finite("/high", high)?;
+                    if high <= mean {
+                        return Err(("/high", format!("must lie above the mean {mean}, got {high}")));
+                    }
+                }
+                Ok(())
             }
             Distribution::Uniform { low, high } => {
                 finite("/low", low)?;
@@ -852,7 +874,8 @@ pub(crate) fn distribution_problems(parameters: &[RandomParameter]) -> Vec<(usiz
         seen.push(group);
         let members = group_members(parameters, group);
         let m = members.len();
-        if let Some(&(i, _, row)) = members.iter().find(|(_, _, row)| row.len() != m) {
+        if let Some(member) = members.iter().find(|member| member.covariance.len() != m) {
+            let (i, row) = (member.index, member.covariance);
             problems.push((
                 i,
                 "/covariance",
@@ -860,16 +883,16 @@ pub(crate) fn distribution_problems(parameters: &[RandomParameter]) -> Vec<(usiz
             ));
             continue;
         }
-        let sigma = nalgebra::DMatrix::from_fn(m, m, |r, c| members[r].2[c]);
+        let sigma = nalgebra::DMatrix::from_fn(m, m, |r, c| members[r].covariance[c]);
         let scale = sigma.amax().max(f64::MIN_POSITIVE);
         if let Some((r, c)) = (0..m)
             .flat_map(|r| (0..m).map(move |c| (r, c)))
             .find(|&(r, c)| (sigma[(r, c)] - sigma[(c, r)]).abs() > 1e-12 * scale)
         {
-            problems.push((members[r].0, "/covariance", format!("the group's covariance must be symmetric: entry {c} is {}, and member {c}'s entry {r} is {}", sigma[(r, c)], sigma[(c, r)])));
+            problems.push((members[r].index, "/covariance", format!("the group's covariance must be symmetric: entry {c} is {}, and member {c}'s entry {r} is {}", sigma[(r, c)], sigma[(c, r)])));
         } else if sigma.cholesky().is_none() {
             problems.push((
-                members[0].0,
+                members[0].index,
                 "/covariance",
                 format!("the covariance of group {group:?} is not positive definite"),
             ));
@@ -878,30 +901,56 @@ pub(crate) fn distribution_problems(parameters: &[RandomParameter]) -> Vec<(usiz
     problems
 }
 
-/// The members of a correlated group: (index among the parameters, mean, covariance row).
-fn group_members<'a>(parameters: &'a [RandomParameter], group: &str) -> Vec<(usize, f64, &'a [f64])> {
+/// One member of a correlated group.
+struct Member<'a> {
+    /// Its index among the parameters.
+    index: usize,
+    mean: f64,
+    covariance: &'a [f64],
+    low: f64,
+    high: f64,
+}
+
+/// The members of a correlated group, in the order they are listed.
+fn group_members<'a>(parameters: &'a [RandomParameter], group: &str) -> Vec<Member<'a>> {
     parameters
         .iter()
         .enumerate()
-        .filter_map(|(i, p)| match &p.distribution {
-            Distribution::CorrelatedNormal { group: g, mean, covariance } if g == group => {
-                Some((i, *mean, covariance.as_slice()))
+        .filter_map(|(index, p)| match &p.distribution {
+            Distribution::CorrelatedNormal { group: g, mean, covariance, low, high } if g == group => {
+                Some(Member {
+                    index,
+                    mean: *mean,
+                    covariance: covariance.as_slice(),
+                    low: low.unwrap_or(f64::NEG_INFINITY),
+                    high: high.unwrap_or(f64::INFINITY),
+                })
             }
             _ => None,
         })
         .collect()
 }
 
+/// Draws of a truncated group before its members are clamped to their bounds.
+const GROUP_REDRAWS: usize = 1000;
+
 /// One draw of a correlated group: mean + L z, L the Cholesky factor of its covariance and z
-/// standard normals drawn in the members' order.
+/// standard normals drawn in the members' order; drawn again while a member is out of bounds.
 fn draw_group(parameters: &[RandomParameter], group: &str, rng: &mut ChaCha8Rng) -> Vec<f64> {
     let members = group_members(parameters, group);
     let m = members.len();
-    let sigma = nalgebra::DMatrix::from_fn(m, m, |r, c| members[r].2[c]);
+    let sigma = nalgebra::DMatrix::from_fn(m, m, |r, c| members[r].covariance[c]);
     let l = sigma.cholesky().expect("validated positive definite").l();
-    let z = nalgebra::DVector::from_iterator(m, (0..m).map(|_| StandardNormal.sample(rng)));
-    let x = l * z;
-    members.iter().enumerate().map(|(k, (_, mean, _))| mean + x[k]).collect()
+    let mut values = Vec::new();
+    for _ in 0..GROUP_REDRAWS {
+        let z = nalgebra::DVector::from_iterator(m, (0..m).map(|_| StandardNormal.sample(rng)));
+        let x = l.clone() * z;
+        values = members.iter().enumerate().map(|(k, member)| member.mean + x[k]).collect();
+        if members.iter().zip(&values).all(|(member, v)| (member.low..=member.high).contains(v)) {
+            return values;
+        }
+    }
+    members.iter().zip(values).map(|(member, v)| v.clamp(member.low, member.high)).collect()
 }
 
 /// Sample `index`'s values of `parameters`: they depend only on (seed, index).
@@ -964,7 +1013,13 @@ mod tests {
     fn a_correlated_group_is_drawn_with_its_covariance() {
         let member = |pointer: &str, mean: f64, covariance: Vec<f64>| RandomParameter {
             pointer: pointer.into(),
-            distribution: Distribution::CorrelatedNormal { group: "id".into(), mean, covariance },
+            distribution: Distribution::CorrelatedNormal {
+                group: "id".into(),
+                mean,
+                covariance,
+                low: None,
+                high: None,
+            },
         };
         let parameters = vec![
             member("/a", 1.0, vec![4.0, 1.2]),
@@ -1002,6 +1057,36 @@ mod tests {
         assert!(distribution_problems(&bad)[0].2.contains("symmetric"));
         let bad = vec![member("/a", 1.0, vec![1.0]), member("/b", 0.0, vec![0.0, 1.0])];
         assert!(distribution_problems(&bad)[0].2.contains("one entry per member"));
+    }
+
+    #[test]
+    fn a_bounded_group_is_drawn_within_its_bounds_as_a_truncated_normal() {
+        let member = |pointer: &str, mean: f64, covariance: Vec<f64>, low, high| RandomParameter {
+            pointer: pointer.into(),
+            distribution: Distribution::CorrelatedNormal { group: "id".into(), mean, covariance, low, high },
+        };
+        // A mass of 0.5 +- 1 that cannot be negative, correlated with a level that cannot be positive.
+        let parameters = vec![
+            member("/m", 0.5, vec![1.0, -0.3], Some(0.0), None),
+            member("/c", -1.0, vec![-0.3, 1.0], None, Some(0.0)),
+        ];
+        assert!(distribution_problems(&parameters).is_empty());
+        let draws: Vec<(f64, f64)> = (0..20_000)
+            .map(|k| {
+                let d = draw(5, k, &parameters);
+                (d[0].value, d[1].value)
+            })
+            .collect();
+        assert!(draws.iter().all(|&(m, c)| m >= 0.0 && c <= 0.0));
+        // Truncation moves the mean inwards: a normal of mean 0.5, std 1 cut at 0 has mean
+        // 0.5 + phi(0.5) / Phi(0.5) = 1.0092 (the second member's cut shifts it little more).
+        let mean = draws.iter().map(|d| d.0).sum::<f64>() / draws.len() as f64;
+        assert!(mean > 0.95 && mean < 1.15, "{mean}");
+        // Bounds must enclose the mean.
+        let bad = vec![member("/m", 0.5, vec![1.0], Some(0.5), None)];
+        assert!(distribution_problems(&bad)[0].2.contains("below the mean"));
+        let bad = vec![member("/m", 0.5, vec![1.0], None, Some(0.1))];
+        assert!(distribution_problems(&bad)[0].2.contains("above the mean"));
     }
 
     #[test]
