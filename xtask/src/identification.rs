@@ -317,49 +317,57 @@ fn tune_spec(preset: &Value, nominal: &Value, uncertainty: Value, controller: &V
     })
 }
 
-/// How many of the true base parameters lie within their 95% intervals, in words.
-fn coverage(identification: &Value, truth: &Value) -> anyhow::Result<String> {
+/// For each base parameter: the truth's value, and whether it lies in the estimate's 95% interval.
+fn against_truth(identification: &Value, truth: &Value) -> anyhow::Result<Vec<(f64, bool)>> {
     let arm: torquelab::spec::ArmSpec = serde_json::from_value(truth.clone())?;
     let want = torquelab::identify::base_values(&arm).map_err(|e| anyhow::anyhow!(e))?;
     let base = identification["base_parameters"].as_array().context("no base_parameters")?;
-    let inside = base
+    anyhow::ensure!(
+        base.len() == want.len(),
+        "{} base parameters against the truth's {}",
+        base.len(),
+        want.len()
+    );
+    Ok(base
         .iter()
-        .enumerate()
-        .filter(|(i, b)| {
+        .zip(want.iter())
+        .map(|(b, &truth)| {
             let (estimate, std) =
                 (b["estimate"].as_f64().unwrap_or(f64::NAN), b["std"].as_f64().unwrap_or(f64::NAN));
-            (estimate - want[*i]).abs() <= 1.96 * std
+            (truth, (estimate - truth).abs() <= 1.96 * std)
         })
-        .count();
-    Ok(format!("{inside} of {}", base.len()))
+        .collect())
+}
+
+/// How many of the true base parameters lie within their 95% intervals, in words.
+fn coverage(identification: &Value, truth: &Value) -> anyhow::Result<String> {
+    let found = against_truth(identification, truth)?;
+    Ok(format!("{} of {}", found.iter().filter(|(_, inside)| *inside).count(), found.len()))
 }
 
 /// The base parameters' estimates with their 95% intervals against the truth's values.
 fn estimates(identification: &Value, truth: &Value) -> anyhow::Result<String> {
-    let arm: torquelab::spec::ArmSpec = serde_json::from_value(truth.clone())?;
-    let want = torquelab::identify::base_values(&arm).map_err(|e| anyhow::anyhow!(e))?;
+    let found = against_truth(identification, truth)?;
     let base = identification["base_parameters"].as_array().context("no base_parameters")?;
     let consistent = identification["consistent_estimate"]["base_values"].as_array();
     let mut s = String::from(
         "| base parameter | truth | estimate +- 1.96 std | inside | consistent estimate | library |\n|---|---|---|---|---|---|\n",
     );
-    let mut inside = 0;
-    for (i, b) in base.iter().enumerate() {
-        let (estimate, std) =
-            (b["estimate"].as_f64().unwrap_or(f64::NAN), b["std"].as_f64().unwrap_or(f64::NAN));
-        let hit = (estimate - want[i]).abs() <= 1.96 * std;
-        inside += usize::from(hit);
+    for (i, (b, (truth, inside))) in base.iter().zip(&found).enumerate() {
         let c = consistent.and_then(|c| c[i].as_f64()).map_or("-".into(), |c| format!("{c:.4e}"));
         s.push_str(&format!(
-            "| `{}` | {:.4e} | {estimate:.4e} +- {:.2e} | {} | {c} | {:.4e} |\n",
+            "| `{}` | {truth:.4e} | {:.4e} +- {:.2e} | {} | {c} | {:.4e} |\n",
             b["name"].as_str().unwrap_or("?"),
-            want[i],
-            1.96 * std,
-            if hit { "yes" } else { "no" },
+            b["estimate"].as_f64().unwrap_or(f64::NAN),
+            1.96 * b["std"].as_f64().unwrap_or(f64::NAN),
+            if *inside { "yes" } else { "no" },
             b["given"].as_f64().unwrap_or(f64::NAN)
         ));
     }
-    s.push_str(&format!("\n{inside} of {} true values lie inside their 95% interval.\n", base.len()));
+    s.push_str(&format!(
+        "\n{} true values lie inside their 95% interval.\n",
+        coverage(identification, truth)?
+    ));
     Ok(s)
 }
 

@@ -219,7 +219,10 @@ pub struct Identification {
     pub arm: ArmSpec,
     /// The base parameters with their estimates.
     pub base_parameters: Vec<BaseEstimate>,
-    /// Covariance of the base parameters' estimates (in their order).
+    /// Covariance of the base parameters' estimates (in their order). It takes the regressor
+    /// as exact and the torque noise as white: when velocities and accelerations were
+    /// estimated from positions (`cutoff_hz` is present) their errors are not in it, and its
+    /// intervals are too narrow (docs/identification.md, the worked loop).
     pub covariance: Vec<Vec<f64>>,
     /// Parameters no torque depends on (kept as the given arm has them).
     pub without_effect: Vec<String>,
