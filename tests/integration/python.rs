@@ -183,7 +183,7 @@ fn the_python_package_passes_its_tests_against_the_live_binary() {
     server.terminate();
     guarded.terminate();
     let log = log_of(&out);
-    assert!(out.status.success(), "the package's tests failed:\n{log}");
+    assert!(out.status.success(), "the package's tests failed ({}):\n{log}", out.status);
     assert!(log.contains(" passed") && !log.contains("skipped"), "{log}");
     a_wait_cut_by_a_restart_follows_the_job_to_its_end(&python);
 }
