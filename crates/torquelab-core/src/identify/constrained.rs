@@ -90,8 +90,8 @@ impl Problem {
         Self { start, hessian: csc(&hessian, true), linear, equalities }
     }
 
-    /// theta under `constraints`, and the weighted residual's growth.
-    fn solve(&self, constraints: &[AtLeast]) -> Result<(DVector<f64>, f64), String> {
+    /// theta under `constraints`.
+    fn solve(&self, constraints: &[AtLeast]) -> Result<DVector<f64>, String> {
         let (r, columns) = (self.equalities.nrows(), self.equalities.ncols());
         let p = self.start.len();
         let mut a = DMatrix::zeros(r + constraints.len(), columns);
@@ -114,10 +114,7 @@ impl Problem {
         solver.solve();
         match solver.solution.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {
-                let v = &solver.solution.x;
-                let theta = &self.start + DVector::from_column_slice(&v[..p]);
-                let grown = v[p..].iter().map(|y| y * y).sum();
-                Ok((theta, grown))
+                Ok(&self.start + DVector::from_column_slice(&solver.solution.x[..p]))
             }
             other => Err(format!("the consistent estimate's solver stopped: {other:?}")),
         }
@@ -148,7 +145,7 @@ pub(super) fn estimate(
     }
     let mut link_cuts = 4 * model.joints();
     for round in 1..=ROUNDS {
-        let (theta, _) = problem.solve(&constraints)?;
+        let theta = problem.solve(&constraints)?;
         let mut violated = false;
         for (j, &margin) in margins.iter().enumerate() {
             let eigen = SymmetricEigen::new(pseudo_inertia(&theta.as_slice()[j * per..j * per + 10]));
